@@ -1,0 +1,77 @@
+"""The `advo` console script: a thin layer over the stage modules.
+
+Subcommands are registered by module name and imported on demand; nothing heavy (torch, open3d, cv2)
+is imported before a subcommand actually runs. Known errors (`InputError`, missing files) become one
+line on stderr and exit status 2.
+"""
+from __future__ import annotations
+
+import argparse
+import importlib
+import logging
+import os
+import sys
+
+from pipeline import __version__
+
+# name -> module under pipeline.commands; order is the order shown in --help.
+COMMANDS: dict[str, str] = {
+    "eval": "eval_cmd",
+}
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with usage errors that exit 2 in one line (argparse already uses 2)."""
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(
+        prog="advo",
+        description="Metric-scale monocular visual odometry: raw RGB video -> depth -> AD-VO trajectory "
+        "and coloured point cloud. Run `advo SUB --help` for each subcommand.",
+    )
+    parser.add_argument("--version", action="version", version=f"advo {__version__}")
+    parser.add_argument("-v", "--verbose", action="count", default=0, help="more log output (-vv for debug)")
+    parser.add_argument("-q", "--quiet", action="store_true", help="only warnings and errors")
+    sub = parser.add_subparsers(dest="command", metavar="SUB")
+    for name, module_name in COMMANDS.items():
+        module = importlib.import_module(f"pipeline.commands.{module_name}")
+        p = sub.add_parser(name, help=module.HELP, description=getattr(module, "DESCRIPTION", module.HELP),
+                           formatter_class=argparse.RawDescriptionHelpFormatter)
+        module.add_arguments(p)
+        p.set_defaults(_run=module.run)
+    return parser
+
+
+def _configure_logging(verbose: int, quiet: bool) -> None:
+    level = logging.WARNING if quiet else (logging.DEBUG if verbose > 1 else logging.INFO)
+    logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s" if verbose > 1 else "%(message)s")
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "_run", None):
+        parser.print_help()
+        return 2
+    _configure_logging(args.verbose, args.quiet)
+    from depth.errors import InputError  # light: no torch
+
+    try:
+        return int(args._run(args) or 0)
+    except InputError as exc:
+        print(f"advo: error: {exc}", file=sys.stderr)
+        return 2
+    except FileNotFoundError as exc:
+        print(f"advo: error: {exc.filename or exc}: no such file or directory", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("advo: interrupted", file=sys.stderr)
+        return 130
+    except BrokenPipeError:
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
