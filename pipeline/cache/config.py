@@ -1,0 +1,28 @@
+"""`CacheConfig`: everything `advo cache` needs, frozen; saved as ``config.yaml`` in the cache directory."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class CacheConfig:
+    """Stage two: run the depth network over KITTI frames and store the disparities.
+
+    ``size`` is the stored (W, H); None keeps the network's output size (its input size). ``batch_size``
+    is also the chunk: the unit of resume and of sharding, so it is fixed per sequence once a run has
+    started (a resumed run keeps the chunk it began with). ``threads`` None: torch's default.
+    """
+
+    ckpt: str = ""                      # depth checkpoint (advo-ckpt, kind "depth")
+    data: str = ""                      # KITTI root (odometry or raw layout)
+    seqs: tuple[str, ...] = ()          # empty: every ROOT/sequences/* folder
+    out: str = "cache"                  # parent folder; the cache goes in OUT/disp-<sha12>-<W>x<H>[-pp][-amp]
+    cams: tuple[int, ...] = (2,)        # 2 = left colour camera, 3 = right
+    size: tuple[int, int] | None = None  # stored (W, H); None = network size
+    post_process: bool = True           # Godard's flip-and-blend post-processing
+    batch_size: int = 8
+    workers: int = 2                    # image-decoding DataLoader workers (0 = decode in the main process)
+    device: str = "auto"
+    threads: int | None = None
+    channels_last: bool = True
+    amp: bool = False                   # fp16 autocast on CUDA (different bytes: part of the cache name)

@@ -1,0 +1,57 @@
+"""The depth network as the cache sees it: a predictor plus the identity of what produced the values."""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any, Protocol
+
+import torch
+
+from depth.engine.checkpoint import file_sha256
+from depth.errors import InputError
+
+
+class Predictor(Protocol):
+    """What the cache needs of `depth.inference.DisparityPredictor` (tests inject a fake one).
+
+    ``input_size``: (W, H) the network runs at; ``predict``: float (B, 3, H, W) RGB in [0, 1] ->
+    (B, 1, h, w) disparity as a fraction of width. Optional ``config`` (dict, the depth config) and
+    ``post_process`` (bool) are recorded in the manifest.
+    """
+
+    input_size: tuple[int, int]
+
+    def predict(self, images: torch.Tensor) -> torch.Tensor: ...
+
+
+def checkpoint_sha(path: str | Path) -> str:
+    """Full sha256 of the checkpoint file (InputError when it is missing)."""
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"{path}: depth checkpoint not found")
+    return file_sha256(path, length=64)
+
+
+def load_predictor(ckpt: str | Path, device: torch.device, post_process: bool) -> Predictor:
+    """`DisparityPredictor.from_checkpoint`; a file that is not a depth checkpoint raises InputError."""
+    from depth.inference import DisparityPredictor
+
+    return DisparityPredictor.from_checkpoint(ckpt, device=device, post_process=post_process)
+
+
+def depth_config(predictor: Predictor, ckpt: str | Path) -> dict[str, Any]:
+    """The depth network's config: ``predictor.config`` if it has one, else the checkpoint's
+    ``model_config`` (the network) and ``config`` (how it was trained); {} for a placeholder file."""
+    config = getattr(predictor, "config", None)
+    if config is None:
+        from depth.engine.checkpoint import load_checkpoint
+
+        try:
+            state = load_checkpoint(ckpt, kind="depth")
+        except InputError:
+            return {}  # an injected predictor (tests) named by a file that is not a checkpoint
+        config = {"model": state.get("model_config"), "train": state.get("config")}
+    if not isinstance(config, dict):
+        from depth.engine.config import to_dict
+
+        config = to_dict(config)
+    return config

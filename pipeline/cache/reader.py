@@ -1,0 +1,106 @@
+"""Reading a disparity cache: `DisparityCache(path).sequence("08")[i] -> float32 (H, W)`.
+
+Light: numpy only (no torch), memory-mapped, so opening a sequence reads a header, not the frames.
+"""
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from depth.errors import InputError
+from pipeline.cache import layout as L
+
+
+class CachedSequence:
+    """One camera of one cached sequence. ``seq[i]`` -> float32 (H, W) fraction of width; a slice, an
+    integer array or a list gives float32 (n, H, W). ``seq.raw`` is the float16 (N, H, W) memmap."""
+
+    def __init__(self, name: str, cam: int, path: Path, manifest: dict[str, Any]):
+        self.name, self.cam, self.path, self.manifest = name, cam, path, manifest
+        try:
+            raw = np.load(path, mmap_mode="r")
+        except FileNotFoundError:
+            raise InputError(f"{path}: cached disparities missing (manifest lists image_{cam})") from None
+        except (ValueError, OSError) as exc:
+            raise InputError(f"{path}: not a readable NPY file ({exc})") from None
+        expected = (int(manifest["frames"]), *(int(v) for v in manifest["shape"]))
+        if raw.shape != expected or raw.dtype != np.dtype(manifest["dtype"]):
+            raise InputError(f"{path}: holds {raw.dtype} {raw.shape}, manifest says {manifest['dtype']} {expected}")
+        self.raw: np.memmap = raw
+
+    def __len__(self) -> int:
+        return self.raw.shape[0]
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        """(H, W) of one frame."""
+        return self.raw.shape[1], self.raw.shape[2]
+
+    def __getitem__(self, index) -> np.ndarray:
+        if isinstance(index, (int, np.integer)):
+            i = int(index)
+            if not -len(self) <= i < len(self):
+                raise IndexError(f"frame {i} out of range for sequence {self.name} ({len(self)} frames)")
+            return self.raw[i].astype(np.float32)
+        if isinstance(index, slice):
+            return self.raw[index].astype(np.float32)
+        index = np.asarray(index)
+        if index.dtype == bool or not np.issubdtype(index.dtype, np.integer) or index.ndim != 1:
+            raise TypeError(f"index frames by int, slice or a 1-D integer array, got {index.dtype} {index.shape}")
+        return self.raw[index].astype(np.float32)  # numpy fancy indexing reads only these frames
+
+    def __iter__(self):
+        for i in range(len(self)):
+            yield self[i]
+
+    def __repr__(self) -> str:
+        return f"CachedSequence({self.name!r}, cam={self.cam}, frames={len(self)}, shape={self.shape})"
+
+
+class DisparityCache:
+    """A complete cache folder written by ``advo cache`` (or the ``--out`` parent holding exactly one).
+
+    Only sequences with a manifest are visible: a sequence still being filled, or one whose run was
+    killed, raises InputError on `sequence` until ``advo cache`` has resumed and finished it.
+    """
+
+    def __init__(self, path: str | os.PathLike):
+        self.path = L.resolve_cache_dir(path)
+        ident_path = self.path / L.IDENTITY_FILE
+        self.identity = L.read_json(ident_path, "cache identity")
+        L.check_format(self.identity, ident_path)
+
+    @property
+    def sequences(self) -> list[str]:
+        """Names of the complete sequences."""
+        return sorted(p.parent.name for p in self.path.glob(f"*/{L.MANIFEST_FILE}"))
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        """(H, W) of every stored frame."""
+        width, height = self.identity["output_size"]
+        return int(height), int(width)
+
+    def manifest(self, name: str) -> dict[str, Any]:
+        path = self.path / str(name) / L.MANIFEST_FILE
+        if not path.is_file():
+            state = "incomplete (run `advo cache` again to resume)" if (self.path / str(name)).is_dir() else "not cached"
+            raise InputError(f"{self.path}: sequence {name} is {state}; complete: {', '.join(self.sequences) or 'none'}")
+        manifest = L.read_json(path, "sequence manifest")
+        L.check_identity(manifest, self.identity, path)
+        return manifest
+
+    def sequence(self, name: str, cam: int = 2) -> CachedSequence:
+        manifest = self.manifest(name)
+        if int(cam) not in manifest.get("cams", []):
+            raise InputError(f"{self.path / str(name)}: camera {cam} not cached (cams {manifest.get('cams')})")
+        return CachedSequence(str(name), int(cam), self.path / str(name) / L.cam_file(int(cam)), manifest)
+
+    def __contains__(self, name: str) -> bool:
+        return (self.path / str(name) / L.MANIFEST_FILE).is_file()
+
+    def __repr__(self) -> str:
+        return f"DisparityCache({str(self.path)!r}, sequences={self.sequences})"

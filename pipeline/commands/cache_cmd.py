@@ -1,0 +1,64 @@
+"""`advo cache`: run the depth network over every frame once and store the disparities (stage two)."""
+from __future__ import annotations
+
+import argparse
+
+HELP = "run the depth network over KITTI frames and cache the disparities (resumable, sharded)"
+DESCRIPTION = """\
+Run the depth network over every frame of image_2 (and image_3 with --cams 2 3) of the given
+sequences and store the disparities (fraction of image width, float16) as memory-mapped NPY files
+in OUT/disp-<sha12>-<W>x<H>[-pp][-amp]/<seq>/image_<cam>.npy, named after the checkpoint, so a
+different checkpoint never mixes into an old cache. Prints the cache folder.
+
+Resumable: run the same command again after an interruption (even kill -9) and it continues where
+it stopped. Sharded: `torchrun --nproc_per_node N $(which advo) cache ...` splits the frames over
+N processes (GPUs, or CPU processes with gloo); the result is the same bytes as one process.
+
+example:
+  advo cache --ckpt runs/depth/best.pt --data data/kitti --seqs 00 01 02 08 09 10 --out cache
+  torchrun --nproc_per_node 4 $(which advo) cache --ckpt runs/depth/best.pt --data data/kitti --out cache
+"""
+
+
+def _size(text: str) -> tuple[int, int]:
+    try:
+        width, height = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected WxH such as 512x256, got {text!r}") from None
+    if width < 1 or height < 1:
+        raise argparse.ArgumentTypeError(f"size must be positive, got {text!r}")
+    return width, height
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--ckpt", help="depth checkpoint (from `advo depth train`)")
+    parser.add_argument("--data", help="KITTI root (odometry layout ROOT/sequences/NN, or raw layout)")
+    parser.add_argument("--seqs", nargs="+", metavar="SEQ", help="sequences (default: all in ROOT/sequences)")
+    parser.add_argument("--out", help="parent folder of the cache (default: cache)")
+    parser.add_argument("--cams", nargs="+", type=int, choices=(2, 3), help="cameras (default: 2)")
+    parser.add_argument("--size", type=_size, metavar="WxH", help="stored size (default: the network's input size)")
+    parser.add_argument("--no-post-process", dest="post_process", action="store_const", const=False,
+                        default=None, help="skip the flip-and-blend post-processing (2x faster)")
+    parser.add_argument("--batch-size", type=int, help="frames per batch = per resume/shard chunk (default: 8)")
+    parser.add_argument("--workers", type=int, help="image-decoding workers (default: 2)")
+    parser.add_argument("--device", help="auto | cpu | cuda | cuda:N (default: auto)")
+    parser.add_argument("--threads", type=int, help="CPU threads for torch (default: torch's choice)")
+    parser.add_argument("--amp", action="store_const", const=True, default=None, help="fp16 autocast on CUDA")
+    parser.add_argument("--config", metavar="YAML", help="CacheConfig YAML; flags override it")
+
+
+def run(args: argparse.Namespace) -> int:
+    import os
+
+    from depth.engine.config import resolve_config
+    from pipeline.cache import CacheConfig, main
+
+    conf = resolve_config(CacheConfig, args.config, {
+        "ckpt": args.ckpt, "data": args.data, "seqs": args.seqs, "out": args.out, "cams": args.cams,
+        "size": args.size, "post_process": args.post_process, "batch_size": args.batch_size,
+        "workers": args.workers, "device": args.device, "threads": args.threads, "amp": args.amp,
+    })
+    path = main(conf)
+    if int(os.environ.get("RANK", "0")) == 0:  # one line, not one per torchrun rank
+        print(path)
+    return 0
