@@ -1,0 +1,133 @@
+"""One frame's depth map -> filtered, coloured 3-D points in the world frame (pure numpy + OpenCV).
+
+Camera frame as in KITTI: x right, y down, z forward. A pixel (u, v) with depth Z (metres along z) is
+the point Z * K^-1 (u, v, 1). Pixel centres are at integer coordinates (OpenCV's convention, the one
+KITTI's projection matrices use).
+"""
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from pipeline.cloud.config import CloudConfig
+
+
+def disparity_to_depth(disparity: np.ndarray, fx_over_width: float, baseline: float) -> np.ndarray:
+    """Disparity as a fraction of the image width (h, w) -> depth in metres (h, w) float32, 0 = none.
+
+    depth = (fx / W) * baseline / disparity; the ratio fx / W is the same at every image size, so the
+    disparity map may have any resolution. Non-finite or non-positive disparity (sky) gives 0.
+    """
+    disparity = np.asarray(disparity, dtype=np.float32)
+    if disparity.ndim != 2:
+        raise ValueError(f"disparity_to_depth: expected (h, w), got {disparity.shape}")
+    if not (fx_over_width > 0 and baseline > 0):
+        raise ValueError(f"disparity_to_depth: need fx/W > 0 and baseline > 0, got {fx_over_width}, {baseline}")
+    ok = np.isfinite(disparity) & (disparity > 0)
+    depth = np.zeros_like(disparity)
+    depth[ok] = np.float32(fx_over_width * baseline) / disparity[ok]
+    return depth
+
+
+def scale_intrinsics(K: np.ndarray, from_size: tuple[int, int], to_size: tuple[int, int]) -> np.ndarray:
+    """(3, 3) intrinsics of an image of ``from_size`` (W, H) -> those of the image resized to ``to_size``.
+
+    Resizing maps pixel centres x -> (x + 0.5) * s - 0.5, so cx' = (cx + 0.5) * s - 0.5 (same for y).
+    """
+    sx, sy = to_size[0] / from_size[0], to_size[1] / from_size[1]
+    K2 = np.array(K, dtype=np.float64, copy=True)
+    K2[0, 0], K2[0, 1], K2[0, 2] = K[0, 0] * sx, K[0, 1] * sx, (K[0, 2] + 0.5) * sx - 0.5
+    K2[1, 1], K2[1, 2] = K[1, 1] * sy, (K[1, 2] + 0.5) * sy - 0.5
+    return K2
+
+
+def resize_depth(depth: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+    """Depth (h, w) metres, 0 = none -> depth at ``size`` (W', H'), exact for planes.
+
+    Inverse depth is affine in the pixel coordinates on a plane, so averaging it over each target
+    pixel's footprint (INTER_AREA; bilinear when enlarging) gives the plane's depth at the target pixel's
+    centre, where nearest neighbour would be off by a fraction of a pixel. A target pixel that any
+    depth-less source pixel touches gets no depth; pixels mixing two surfaces are left to the depth-edge
+    filter, whose score is high there.
+    """
+    valid = (np.isfinite(depth) & (depth > 0)).astype(np.float32)
+    inv = np.zeros_like(depth, dtype=np.float32)
+    np.divide(1.0, depth, out=inv, where=valid > 0)
+    interp = cv2.INTER_AREA if size[0] < depth.shape[1] else cv2.INTER_LINEAR
+    inv = cv2.resize(inv, size, interpolation=interp)
+    valid = cv2.resize(valid, size, interpolation=interp)
+    out = np.zeros_like(inv)
+    ok = (valid > 0.999) & (inv > 0)
+    out[ok] = 1.0 / inv[ok]
+    return out
+
+
+def working_frame(image: np.ndarray, depth: np.ndarray, K: np.ndarray, max_width: int = 0):
+    """Bring an RGB frame and its depth map to one size: the depth map's, at most ``max_width`` wide.
+
+    image (H, W, 3) uint8 RGB with intrinsics K (3, 3); depth (h, w) metres (0 = none), any size.
+    Depth is resized with `resize_depth`, colour with area averaging (bilinear when enlarging).
+    Returns (image (h', w', 3), depth (h', w'), K' (3, 3) of that size).
+    """
+    if image.ndim != 3 or image.shape[2] != 3:
+        raise ValueError(f"working_frame: expected an RGB image (H, W, 3), got {image.shape}")
+    if depth.ndim != 2:
+        raise ValueError(f"working_frame: expected a depth map (h, w), got {depth.shape}")
+    H, W = image.shape[:2]
+    h, w = depth.shape
+    if max_width and w > max_width:
+        h2, w2 = max(1, round(h * max_width / w)), max_width
+        depth = resize_depth(depth, (w2, h2))
+        h, w = h2, w2
+    if (h, w) != (H, W):
+        image = cv2.resize(image, (w, h), interpolation=cv2.INTER_AREA if w < W else cv2.INTER_LINEAR)
+    return image, depth, scale_intrinsics(K, (W, H), (w, h))
+
+
+def edge_score(depth: np.ndarray, fx: float) -> np.ndarray:
+    """|grad Z| * fx / Z per pixel (h, w), gradient by central differences in metres per pixel.
+
+    Pixels without depth count as Z = 0, so pixels next to the sky or a hole score high too (their depth
+    is the least trustworthy). Pixels without depth score +inf.
+    """
+    gy, gx = np.gradient(depth.astype(np.float32))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        score = np.hypot(gx, gy) * np.float32(fx) / depth
+    score[~(depth > 0)] = np.inf
+    return score
+
+
+def keep_mask(depth: np.ndarray, fx: float, conf: CloudConfig) -> np.ndarray:
+    """Boolean (h, w): pixels worth back-projecting (see `CloudConfig` for each rule)."""
+    h, w = depth.shape
+    keep = np.isfinite(depth) & (depth > conf.min_depth) & (depth <= conf.max_depth)
+    if conf.border > 0:
+        b = max(1, round(conf.border * w))
+        keep[:b], keep[-b:], keep[:, :b], keep[:, -b:] = False, False, False, False
+    if conf.edge_threshold > 0:
+        keep &= edge_score(np.where(np.isfinite(depth), depth, 0), fx) <= conf.edge_threshold
+    return keep
+
+
+def backproject(depth: np.ndarray, K: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """Depth (h, w) metres, intrinsics (3, 3), mask (h, w) bool -> camera-frame points (M, 3) float64."""
+    v, u = np.nonzero(mask)
+    z = depth[v, u].astype(np.float64)
+    x = (u - K[0, 2] - K[0, 1] * (v - K[1, 2]) / K[1, 1]) / K[0, 0] * z
+    y = (v - K[1, 2]) / K[1, 1] * z
+    return np.stack([x, y, z], axis=1)
+
+
+def frame_points(image: np.ndarray, depth: np.ndarray, K: np.ndarray, T_w_cam: np.ndarray, conf: CloudConfig):
+    """One frame -> (points (M, 3) float64 in the world frame, colours (M, 3) uint8 RGB).
+
+    image (H, W, 3) uint8 RGB; depth (h, w) metres, 0 = none, any resolution; K (3, 3) of the image;
+    T_w_cam (4, 4) maps this camera's coordinates into the world.
+    """
+    if np.shape(T_w_cam) != (4, 4):
+        raise ValueError(f"frame_points: expected T_w_cam (4, 4), got {np.shape(T_w_cam)}")
+    image, depth, K = working_frame(image, depth, K, conf.max_width)
+    mask = keep_mask(depth, K[0, 0], conf)
+    p_cam = backproject(depth, K, mask)
+    p_w = p_cam @ T_w_cam[:3, :3].T + T_w_cam[:3, 3]
+    return p_w, image[mask]

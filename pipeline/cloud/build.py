@@ -1,0 +1,157 @@
+"""Frames + depth + poses -> one coloured point cloud (and optionally a TSDF mesh): the pure core.
+
+`build_cloud` takes arrays (or lazy sequences of arrays) and returns Open3D geometry, so `advo run` can
+call it with whatever it holds in memory or in its cache; `write_cloud` writes the result as binary PLY.
+"""
+from __future__ import annotations
+
+import logging
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+
+from pipeline.cloud.backproject import disparity_to_depth, frame_points, keep_mask, working_frame
+from pipeline.cloud.config import CloudConfig
+from pipeline.cloud.voxel_grid import VoxelAccumulator
+from pipeline.errors import InputError
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class CloudResult:
+    """``cloud``: open3d.geometry.PointCloud (world frame = first camera-0 frame, metres, colours);
+    ``mesh``: open3d.geometry.TriangleMesh or None; ``frames``: indices used; ``stats``: counts."""
+
+    cloud: Any
+    mesh: Any = None
+    frames: list[int] = field(default_factory=list)
+    stats: dict = field(default_factory=dict)
+
+
+def build_cloud(
+    images: Sequence[np.ndarray],
+    poses: np.ndarray,
+    K: np.ndarray,
+    *,
+    disparities: Sequence[np.ndarray] | None = None,
+    depths: Sequence[np.ndarray] | None = None,
+    baseline: float | None = None,
+    T_cam_cam0: np.ndarray | None = None,
+    conf: CloudConfig = CloudConfig(),
+    frames: Sequence[int] | None = None,
+    progress: bool = True,
+) -> CloudResult:
+    """Back-project every ``conf.stride``-th frame, filter, colour, transform, accumulate, clean.
+
+    images: N frames (anything with len() and [i]), each (H, W, 3) uint8 RGB of one camera.
+    poses: (N, 4, 4) T_w_cam0 (KITTI convention: camera-0 poses in the first camera-0 frame).
+    K: (3, 3) intrinsics of that camera at the images' size (W, H).
+    disparities: N maps (h, w) float, disparity as a fraction of the image width (any h, w), with
+        ``baseline`` (metres) the stereo baseline they encode: depth = (fx / W) * baseline / disparity.
+    depths: instead of disparities, N maps (h, w) float32 metres (0 = no depth).
+    T_cam_cam0: (4, 4) maps camera-0 coordinates into this camera's (calib.T_cam_cam0(2) for KITTI's
+        colour camera); identity when the images are camera 0's. The camera pose is
+        T_w_cam = T_w_cam0 @ inv(T_cam_cam0).
+    frames: explicit frame indices (default: range(0, N, conf.stride)).
+    Only the frames used are read, one at a time, so lazy sequences keep memory bounded.
+    """
+    import open3d as o3d
+    from tqdm import tqdm
+
+    conf.check()
+    if (disparities is None) == (depths is None):
+        raise InputError("build_cloud: give exactly one of disparities or depths")
+    if disparities is not None and not (baseline and baseline > 0):
+        raise InputError(f"build_cloud: disparities need a positive stereo baseline in metres, got {baseline}")
+    n = len(images)
+    if n == 0:
+        raise InputError("build_cloud: no frames")
+    poses = np.asarray(poses, dtype=np.float64)
+    if poses.shape != (n, 4, 4):
+        raise InputError(f"build_cloud: {n} frames but poses of shape {poses.shape} (expected ({n}, 4, 4))")
+    maps = disparities if disparities is not None else depths
+    if len(maps) != n:
+        raise InputError(f"build_cloud: {n} frames but {len(maps)} {'disparity' if disparities is not None else 'depth'} maps")
+    K = np.asarray(K, dtype=np.float64)
+    if K.shape != (3, 3) or not (K[0, 0] > 0 and K[1, 1] > 0):
+        raise InputError(f"build_cloud: expected intrinsics K (3, 3) with positive focal lengths, got {K.tolist()}")
+    if not np.isfinite(poses).all():
+        raise InputError("build_cloud: poses contain NaN or inf")
+    cam_from_cam0 = np.eye(4) if T_cam_cam0 is None else np.asarray(T_cam_cam0, dtype=np.float64)
+    cam0_from_cam = np.linalg.inv(cam_from_cam0)
+    frames = list(range(0, n, conf.stride)) if frames is None else [int(i) for i in frames]
+    if not frames or min(frames) < 0 or max(frames) >= n:
+        raise InputError(f"build_cloud: frame indices must lie in 0..{n - 1}")
+
+    acc = VoxelAccumulator(conf.voxel_size)
+    mesher = None
+    if conf.mesh:
+        from pipeline.cloud.tsdf import TSDFMesher
+
+        mesher = TSDFMesher(conf.mesh_voxel, conf.mesh_trunc_voxels, conf.max_depth, conf.device, conf.mesh_min_weight)
+    raw = 0
+    for i in tqdm(frames, desc="cloud", unit="frame", disable=None if progress else True):
+        image = np.asarray(images[i])
+        if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
+            raise InputError(f"build_cloud: frame {i}: expected an RGB uint8 image (H, W, 3), got {image.dtype} {image.shape}")
+        m = np.asarray(maps[i], dtype=np.float32)
+        if m.ndim == 3 and m.shape[0] == 1:
+            m = m[0]
+        if m.ndim != 2:
+            raise InputError(f"build_cloud: frame {i}: expected a (h, w) map, got {m.shape}")
+        depth = disparity_to_depth(m, K[0, 0] / image.shape[1], baseline) if disparities is not None else m
+        T_w_cam = poses[i] @ cam0_from_cam
+        xyz, rgb = frame_points(image, depth, K, T_w_cam, conf)
+        raw += len(xyz)
+        acc.add(xyz, rgb)
+        if mesher is not None:
+            img_s, depth_s, K_s = working_frame(image, depth, K, conf.max_width)
+            mesher.integrate(np.where(keep_mask(depth_s, K_s[0, 0], conf), depth_s, 0), img_s, K_s, T_w_cam)
+
+    xyz, rgb = acc.points()
+    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(xyz))
+    cloud.colors = o3d.utility.Vector3dVector(np.clip(rgb, 0, 1))
+    voxels = len(cloud.points)
+    if conf.outlier_neighbors > 0 and voxels > conf.outlier_neighbors:
+        cloud, _ = cloud.remove_statistical_outlier(nb_neighbors=conf.outlier_neighbors, std_ratio=conf.outlier_std)
+    stats = {"frames": len(frames), "raw_points": raw, "voxels": voxels, "points": len(cloud.points)}
+    mesh = None
+    if mesher is not None:
+        mesh = mesher.mesh()
+        stats["mesh_vertices"], stats["mesh_triangles"] = len(mesh.vertices), len(mesh.triangles)
+    log.info("cloud: %(frames)d frames, %(raw_points)d points back-projected, %(voxels)d voxels, %(points)d after outlier removal", stats)
+    return CloudResult(cloud=cloud, mesh=mesh, frames=frames, stats=stats)
+
+
+def _write_open3d(path: Path, writer) -> Path:
+    """Open3D writes by file name (format from the suffix): write a hidden .ply next to it, then rename."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp{path.suffix or '.ply'}")
+    try:
+        if not writer(str(tmp)):
+            raise OSError(f"{path}: Open3D could not write the file")
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+    return path
+
+
+def write_cloud(result: CloudResult, path: str | os.PathLike, mesh_path: str | os.PathLike | None = None) -> Path:
+    """Write ``result.cloud`` as binary PLY with colours at ``path`` (atomically); the mesh, if any, at
+    ``mesh_path`` (default: ``<stem>_mesh.ply`` beside it). Returns ``path``."""
+    import open3d as o3d
+
+    path = Path(path)
+    if len(result.cloud.points) == 0:
+        log.warning("%s: the cloud is empty (no pixel passed the filters)", path)
+    _write_open3d(path, lambda p: o3d.io.write_point_cloud(p, result.cloud, write_ascii=False, compressed=False))
+    if result.mesh is not None:
+        mesh_path = Path(mesh_path) if mesh_path else path.with_name(f"{path.stem}_mesh.ply")
+        _write_open3d(mesh_path, lambda p: o3d.io.write_triangle_mesh(p, result.mesh, write_ascii=False))
+    return path

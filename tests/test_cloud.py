@@ -1,0 +1,263 @@
+"""Point clouds: back-projection against analytic scenes, filters, voxel means, PLY round trip, errors."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from pipeline.cloud import CloudConfig, build_cloud, write_cloud
+from pipeline.cloud.backproject import disparity_to_depth, edge_score, keep_mask, scale_intrinsics
+from pipeline.cloud.voxel_grid import VoxelAccumulator
+from pipeline.errors import InputError
+
+W, H = 128, 64
+K = np.array([[64.0, 0.0, 63.5], [0.0, 64.0, 20.0], [0.0, 0.0, 1.0]])
+HEIGHT = 1.65  # camera above the ground plane: the road is y = +1.65 (y points down)
+BOX = dict(z=8.0, x0=-1.0, x1=1.5, y0=-0.5, y1=HEIGHT)  # a frontal board standing on the road (world frame)
+
+
+def pose(x=0.0, z=0.0, yaw=0.0):
+    """T_w_cam: camera at (x, 0, z) turned by ``yaw`` about the (downward) y axis."""
+    c, s = np.cos(yaw), np.sin(yaw)
+    T = np.eye(4)
+    T[:3, :3] = [[c, 0, s], [0, 1, 0], [-s, 0, c]]
+    T[:3, 3] = [x, 0.0, z]
+    return T
+
+
+def checker(xw, zw):
+    """Ground colour at world (x, z): 1-m checker of red and blue."""
+    red = (np.floor(xw) + np.floor(zw)).astype(int) % 2 == 0
+    return np.where(red[..., None], [220, 30, 30], [30, 30, 220]).astype(np.uint8)
+
+
+def render(T_w_cam, with_box=True, K=K, size=(W, H)):
+    """Exact depth (h, w) metres (0 = sky) and RGB (h, w, 3) of the ground plane (+ the board)."""
+    W, H = size
+    v, u = np.mgrid[0:H, 0:W].astype(np.float64)
+    rays = np.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.ones_like(u)], -1)  # z = 1: t = depth
+    d = rays @ T_w_cam[:3, :3].T
+    c = T_w_cam[:3, 3]
+    depth = np.zeros((H, W))
+    rgb = np.zeros((H, W, 3), np.uint8)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = (HEIGHT - c[1]) / d[..., 1]
+    ground = np.isfinite(t) & (t > 0)
+    depth[ground] = t[ground]
+    p = c + d * np.where(ground, t, 0)[..., None]
+    rgb[ground] = checker(p[..., 0], p[..., 2])[ground]
+    if with_box:
+        with np.errstate(divide="ignore", invalid="ignore"):
+            tb = (BOX["z"] - c[2]) / d[..., 2]
+        pb = c + d * np.where(np.isfinite(tb), tb, 0)[..., None]
+        hit = (tb > 0) & (pb[..., 0] >= BOX["x0"]) & (pb[..., 0] <= BOX["x1"]) & (pb[..., 1] >= BOX["y0"]) & (pb[..., 1] < BOX["y1"])
+        hit &= (depth == 0) | (tb < depth)
+        depth[hit] = tb[hit]
+        rgb[hit] = [30, 200, 30]
+    return depth.astype(np.float32), rgb
+
+
+def on_surface(xyz, tol):
+    """Points within ``tol`` of the ground or of the board."""
+    ground = np.abs(xyz[:, 1] - HEIGHT) < tol
+    board = (np.abs(xyz[:, 2] - BOX["z"]) < tol) & (xyz[:, 0] > BOX["x0"] - tol) & (xyz[:, 0] < BOX["x1"] + tol)
+    return ground | board
+
+
+EXACT = CloudConfig(stride=1, voxel_size=0.0, outlier_neighbors=0, max_width=0, border=0.0, edge_threshold=0.0, max_depth=60.0)
+POSES = np.stack([pose(), pose(x=0.3, z=2.0, yaw=0.1), pose(x=0.5, z=4.0, yaw=-0.05)])
+
+
+def test_disparity_to_depth_hand_worked():
+    frac = np.array([[0.1, 0.0], [-0.2, np.nan]], np.float32)
+    depth = disparity_to_depth(frac, 0.58, 0.54)
+    assert depth[0, 0] == pytest.approx(0.58 * 0.54 / 0.1, rel=1e-6)
+    assert (depth.ravel()[1:] == 0).all()  # no disparity = sky = no depth
+
+
+def test_scale_intrinsics_keeps_pixel_centres():
+    K2 = scale_intrinsics(K, (W, H), (W // 2, H // 2))
+    # pixel centre 10 of the full image sits at 4.75 in the half image (OpenCV's resize convention)
+    assert K2[0, 0] == 32 and K2[0, 2] == pytest.approx((63.5 + 0.5) / 2 - 0.5)
+    assert K2[0, 0] / (W // 2) == K[0, 0] / W  # fx / W is size-independent
+
+
+def test_ground_plane_and_board_back_project_onto_the_surfaces():
+    depths, images = zip(*(render(T) for T in POSES))
+    res = build_cloud(list(images), POSES, K, depths=list(depths), conf=EXACT, progress=False)
+    xyz, rgb = np.asarray(res.cloud.points), np.asarray(res.cloud.colors)
+    assert len(xyz) == sum(int((d > 0.5).sum() - (d > 60).sum()) for d in depths)
+    assert on_surface(xyz, 1e-4).all()
+    ground = np.abs(xyz[:, 1] - HEIGHT) < 1e-4
+    assert ground.sum() > 0.5 * len(xyz) and (~ground).sum() > 100  # both surfaces seen
+    # colours travel with their points: each ground point has the checker colour of its world position
+    # (away from the checker lines, where a pixel straddles two squares)
+    g = xyz[ground]
+    inner = (np.abs(g[:, [0, 2]] - np.round(g[:, [0, 2]])) > 0.05).all(axis=1)
+    np.testing.assert_allclose(rgb[ground][inner], checker(g[inner, 0], g[inner, 2]) / 255.0, atol=1e-6)
+
+
+def test_two_frames_agree_in_the_world_frame():
+    """The same world point seen from two poses lands at the same place (the pose is applied right)."""
+    conf = EXACT
+    d0, i0 = render(POSES[0])
+    d1, i1 = render(POSES[1])
+    a = np.asarray(build_cloud([i0], POSES[:1], K, depths=[d0], conf=conf, progress=False).cloud.points)
+    b = np.asarray(build_cloud([i1], POSES[1:2], K, depths=[d1], conf=conf, progress=False).cloud.points)
+    # board points of both frames: same plane z = 8 in the world, overlapping x ranges
+    ba, bb = a[np.abs(a[:, 2] - BOX["z"]) < 1e-4], b[np.abs(b[:, 2] - BOX["z"]) < 1e-4]
+    assert len(ba) > 50 and len(bb) > 50
+    import open3d as o3d
+
+    pa = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(ba))
+    pb = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(bb))
+    # nearest-neighbour gap is at most the pixel footprint (8 m / 64 px = 0.125 m), not a misplacement
+    assert np.median(np.asarray(pb.compute_point_cloud_distance(pa))) < 0.1
+    # a wrong pose (identity for frame 1) would put its board at z = 8 in the camera, i.e. 10 in the world
+    wrong = np.asarray(build_cloud([i1], POSES[:1], K, depths=[d1], conf=conf, progress=False).cloud.points)
+    assert not on_surface(wrong, 0.05).all()
+
+
+def test_camera_extrinsic_is_applied():
+    """Images of camera 2 (0.06 m left... right of camera 0) with camera-0 poses land on the surfaces."""
+    T_cam2_cam0 = np.eye(4)
+    T_cam2_cam0[0, 3] = 0.06  # KITTI: camera 2 sits 6 cm along -x of camera 0, so x_cam2 = x_cam0 + 0.06
+    T_w_cam2 = POSES[1] @ np.linalg.inv(T_cam2_cam0)
+    d, img = render(T_w_cam2)
+    res = build_cloud([img], POSES[1:2], K, depths=[d], T_cam_cam0=T_cam2_cam0, conf=EXACT, progress=False)
+    assert on_surface(np.asarray(res.cloud.points), 1e-4).all()
+    res = build_cloud([img], POSES[1:2], K, depths=[d], conf=EXACT, progress=False)  # extrinsic ignored
+    board = np.asarray(res.cloud.points)
+    board = board[np.abs(board[:, 1] - HEIGHT) > 0.01]
+    assert np.abs(board[:, 2] - BOX["z"]).min() > 1e-3  # shifted off the board plane by the 6 cm
+
+
+def test_disparity_input_matches_depth_input():
+    d, img = render(POSES[0])
+    fx_over_w, B = K[0, 0] / W, 0.54
+    frac = np.where(d > 0, fx_over_w * B / np.maximum(d, 1e-9), 0).astype(np.float32)
+    a = build_cloud([img], POSES[:1], K, depths=[d], conf=EXACT, progress=False)
+    b = build_cloud([img], POSES[:1], K, disparities=[frac], baseline=B, conf=EXACT, progress=False)
+    np.testing.assert_allclose(np.asarray(b.cloud.points), np.asarray(a.cloud.points), atol=1e-4)
+
+
+def test_low_resolution_depth_works_at_its_own_size():
+    """A depth map smaller than the image (the network's size) back-projects with K scaled to it, and
+    max_width shrinks a full-size map without moving the surfaces (inverse depth is area-averaged)."""
+    d, img = render(POSES[0])
+    small, _ = render(POSES[0], K=scale_intrinsics(K, (W, H), (W // 2, H // 2)), size=(W // 2, H // 2))
+    res = build_cloud([img], POSES[:1], K, depths=[small], conf=EXACT, progress=False)
+    xyz = np.asarray(res.cloud.points)
+    assert 0.5 * (W // 2) * (H // 2) < len(xyz) <= (W // 2) * (H // 2)
+    assert on_surface(xyz, 1e-4).all()
+    shrunk = CloudConfig(stride=1, voxel_size=0.0, outlier_neighbors=0, max_width=W // 2, border=0.0, max_depth=60.0)
+    xyz = np.asarray(build_cloud([img], POSES[:1], K, depths=[d], conf=shrunk, progress=False).cloud.points)
+    assert len(xyz) > 0.4 * (W // 2) * (H // 2)
+    assert on_surface(xyz, 1e-3).mean() > 0.99
+
+
+def test_filters_far_border_sky_and_depth_edges():
+    d, img = render(POSES[0])
+    conf = CloudConfig(max_depth=20.0, border=0.05, edge_threshold=30.0)
+    keep = keep_mask(d, K[0, 0], conf)
+    assert not keep[d == 0].any() and not keep[d > 20].any()  # sky and far
+    b = round(0.05 * W)
+    assert not keep[:b].any() and not keep[:, -b:].any()
+    # the road scores Z / h (about the cotangent of the viewing angle), hand-worked at 10 m
+    score = edge_score(d, K[0, 0])
+    row = int(round(K[1, 2] + K[1, 1] * HEIGHT / 10.0))
+    z = d[row, 5]
+    assert score[row, 5] == pytest.approx(z / HEIGHT, rel=0.05)
+    # a network's disparity is smooth across occlusions: blurred inverse depth puts points in mid-air
+    # around the board; the edge filter removes most (rendered at 256 x 128, where a 5-px blur is
+    # a realistic width for a depth edge)
+    import cv2
+
+    K2 = scale_intrinsics(K, (W, H), (2 * W, 2 * H))
+    d2, img2 = render(POSES[0], K=K2, size=(2 * W, 2 * H))
+    inv = cv2.blur(np.where(d2 > 0, 1 / np.maximum(d2, 1e-9), 0).astype(np.float32), (5, 5))
+    blurred = np.where(inv > 0, 1 / np.maximum(inv, 1e-9), 0).astype(np.float32)
+    loose = CloudConfig(stride=1, voxel_size=0.0, outlier_neighbors=0, max_width=0, border=0.0, edge_threshold=0.0)
+    tight = CloudConfig(stride=1, voxel_size=0.0, outlier_neighbors=0, max_width=0, border=0.0, edge_threshold=30.0)
+    xa = np.asarray(build_cloud([img2], POSES[:1], K2, depths=[blurred], conf=loose, progress=False).cloud.points)
+    xb = np.asarray(build_cloud([img2], POSES[:1], K2, depths=[blurred], conf=tight, progress=False).cloud.points)
+    off_a, off_b = (~on_surface(xa, 0.3)).mean(), (~on_surface(xb, 0.3)).mean()
+    assert off_a > 0.01 and off_b < 0.3 * off_a
+    assert len(xb) > 0.95 * len(xa)  # ... while the road and the board stay
+
+
+def test_voxel_accumulator_keeps_exact_means_across_merges():
+    rng = np.random.default_rng(1)
+    acc = VoxelAccumulator(1.0, pending_limit=7)  # tiny limit: many merges
+    pts = rng.uniform(0, 3, (500, 3))
+    cols = rng.integers(0, 256, (500, 3)).astype(np.uint8)
+    for k in range(0, 500, 50):
+        acc.add(pts[k:k + 50], cols[k:k + 50])
+    xyz, rgb = acc.points()
+    keys = np.floor(pts).astype(int) @ [9, 3, 1]
+    assert len(xyz) == len(np.unique(keys)) == len(acc)
+    order = np.argsort(np.floor(xyz).astype(int) @ [9, 3, 1])
+    for j, key in enumerate(np.unique(keys)):
+        sel = keys == key
+        np.testing.assert_allclose(xyz[order[j]], pts[sel].mean(0), atol=1e-12)
+        np.testing.assert_allclose(rgb[order[j]], cols[sel].mean(0) / 255, atol=1e-12)
+
+
+def test_voxel_downsampling_bounds_the_cloud_and_outliers_go():
+    """Many frames of the same view cost no more points than one; a lone far point is removed."""
+    d, img = render(POSES[0])
+    conf = CloudConfig(stride=1, voxel_size=0.2, outlier_neighbors=0)
+    one = build_cloud([img], POSES[:1], K, depths=[d], conf=conf, progress=False)
+    many = build_cloud([img] * 6, np.repeat(POSES[:1], 6, 0), K, depths=[d] * 6, conf=conf, progress=False)
+    assert len(many.cloud.points) == len(one.cloud.points) and many.stats["raw_points"] == 6 * one.stats["raw_points"]
+    spiky = d.copy()
+    spiky[40, 64] = 3.0  # one pixel far in front of the road
+    conf = CloudConfig(stride=1, voxel_size=0.05, outlier_neighbors=10, outlier_std=1.0, edge_threshold=0.0)
+    xyz = np.asarray(build_cloud([img], POSES[:1], K, depths=[spiky], conf=conf, progress=False).cloud.points)
+    assert on_surface(xyz, 0.05).all()
+
+
+def test_ply_reads_back_with_colours(tmp_path):
+    import open3d as o3d
+
+    depths, images = zip(*(render(T) for T in POSES))
+    res = build_cloud(list(images), POSES, K, depths=list(depths), conf=CloudConfig(stride=1, voxel_size=0.1), progress=False)
+    out = write_cloud(res, tmp_path / "sub" / "cloud.ply")
+    assert out.read_bytes()[:200].find(b"format binary_little_endian") > 0
+    back = o3d.io.read_point_cloud(str(out))
+    assert back.has_colors() and len(back.points) == len(res.cloud.points) > 100
+    np.testing.assert_allclose(np.asarray(back.points), np.asarray(res.cloud.points), atol=1e-6)
+    np.testing.assert_allclose(np.asarray(back.colors), np.asarray(res.cloud.colors), atol=1 / 255 + 1e-6)
+    assert sorted(p.name for p in out.parent.iterdir()) == ["cloud.ply"]  # no temporary left behind
+
+
+def test_tsdf_mesh_lies_on_the_ground(tmp_path):
+    import open3d as o3d
+
+    depths, images = zip(*(render(T, with_box=False) for T in POSES))
+    conf = CloudConfig(stride=1, mesh=True, mesh_voxel=0.1, max_depth=15.0)
+    res = build_cloud(list(images), POSES, K, depths=list(depths), conf=conf, progress=False)
+    verts = np.asarray(res.mesh.vertices)
+    assert len(res.mesh.triangles) > 100 and res.mesh.has_vertex_colors()
+    assert np.median(np.abs(verts[:, 1] - HEIGHT)) < 0.02  # half a pixel off would be ~0.05 (see tsdf.py)
+    write_cloud(res, tmp_path / "cloud.ply")
+    mesh = o3d.io.read_triangle_mesh(str(tmp_path / "cloud_mesh.ply"))
+    assert len(mesh.triangles) == len(res.mesh.triangles)
+
+
+@pytest.mark.parametrize(
+    "kwargs, message",
+    [
+        (dict(images=[]), "no frames"),
+        (dict(poses=POSES[:2]), "poses of shape"),
+        (dict(depths=None), "exactly one of"),
+        (dict(K=np.zeros((3, 3))), "intrinsics"),
+        (dict(depths=None, disparities=[np.ones((H, W), np.float32)] * 3), "baseline"),
+    ],
+)
+def test_bad_inputs_are_one_line_input_errors(kwargs, message):
+    d, img = render(POSES[0])
+    args = dict(images=[img] * 3, poses=POSES, K=K, depths=[d] * 3, conf=EXACT, progress=False)
+    args.update(kwargs)
+    with pytest.raises(InputError, match=message) as info:
+        build_cloud(**args)
+    assert "\n" not in str(info.value)
