@@ -1,0 +1,492 @@
+"""KITTI sequences on disk: the odometry layout and the raw layout behind one `Sequence` interface.
+
+Layouts (auto-detected by `open_sequence`):
+
+- odometry: ``ROOT/sequences/NN/image_0 .. image_3/*.png`` (0/1 grey left/right, 2/3 colour left/right),
+  ``ROOT/sequences/NN/calib.txt`` (``P0..P3``, ``Tr``), ``ROOT/sequences/NN/times.txt`` (seconds) and
+  ``ROOT/poses/NN.txt`` (ground truth ``T_w_cam0``, 12 values per line; sequences 00-10 only). The
+  synthetic world adds ``depth_2/``, ``depth_3/`` beside the image folders.
+- raw: ``ROOT/DATE/DATE_drive_XXXX_sync/image_00 .. image_03/data/*.png`` with the calibration of the
+  day at ``ROOT/DATE/calib_cam_to_cam.txt`` (``P_rect_0X``, ``S_rect_0X``, ``R_rect_00``),
+  ``calib_velo_to_cam.txt`` and ``calib_imu_to_velo.txt``; times from ``image_0X/timestamps.txt``
+  (also accepted: ``image_0X_timestamps.txt`` in the drive folder, or ``oxts/timestamps.txt``); optional
+  ``depth_02/data``, ``depth_03/data``.
+
+Conventions
+- Camera numbers are 0..3 in both layouts. Frames are the image files of the camera folder holding
+  the most images (file stems, sorted); other cameras use the same stems.
+- ``Calib.P[cam]`` is the rectified 3x4 projection of camera ``cam`` in rectified camera-0
+  coordinates, for images of size ``Calib.image_size(cam)``. ``T_cam_cam0(cam)`` and ``baseline`` use
+  the x offsets ``P[cam][0,3] / P[cam][0,0]`` (pykitti's and the devkit's rectified convention; the
+  sub-millimetre y/z entries of ``P[:,3]`` are ignored).
+- Image sizes come from the image files (header only). The raw calibration also states a rectified
+  size (``S_rect_0X``); if the images on disk have another size (a resized copy of KITTI), the
+  intrinsics are rescaled to the images and a warning is logged.
+- Depth PNGs are uint16 with metres * 256; 0 means no depth. ``depth()`` returns None when the
+  sequence has no depth folder for that camera or no file for that frame.
+- Raw poses: from OXTS (pykitti), as ``T_w_cam0`` relative to the first frame, when ``oxts/data``
+  holds one record per frame; otherwise None. Raw timestamps are seconds since the first frame.
+
+Calibration files are parsed with pykitti's rules (``KEY: numbers`` per line, non-numeric values only
+for ``calib_time``), plus line-level validation that pykitti does not do: a malformed line, a missing
+key or a wrong value count raises `InputError` naming the file and line.
+"""
+from __future__ import annotations
+
+import logging
+import os
+import re
+from dataclasses import dataclass, field
+from datetime import datetime
+from pathlib import Path
+
+import numpy as np
+
+from pipeline.errors import InputError
+from vo.pose_io import read_kitti_poses, read_times
+
+log = logging.getLogger(__name__)
+
+CAMERAS = (0, 1, 2, 3)
+IMAGE_EXTS = (".png", ".jpg", ".jpeg")
+_RAW_DRIVE = re.compile(r"^(\d{4}_\d{2}_\d{2})_drive_(\d{4})_(sync|extract)$")
+_DATE = re.compile(r"^\d{4}_\d{2}_\d{2}$")
+_TEXT_KEYS = {"calib_time"}  # the only non-numeric values in KITTI calibration files
+
+__all__ = ["Calib", "Sequence", "open_sequence", "read_calib_file", "read_odometry_calib", "read_raw_calib"]
+
+
+# ----------------------------------------------------------------------------------------- calibration
+def _readonly(a: np.ndarray) -> np.ndarray:
+    a = np.array(a, dtype=np.float64)
+    a.setflags(write=False)
+    return a
+
+
+@dataclass(frozen=True, eq=False)
+class Calib:
+    """Rectified calibration of one sequence.
+
+    ``P``: cam -> (3,4) float64 projection; ``sizes``: cam -> (W,H) the image size ``P`` refers to;
+    ``T_cam0_velo``: (4,4) velodyne -> rectified camera 0, or None.
+    """
+
+    P: dict[int, np.ndarray]
+    sizes: dict[int, tuple[int, int]]
+    T_cam0_velo: np.ndarray | None = None
+    source: str = field(default="", compare=False)
+
+    def __post_init__(self):
+        object.__setattr__(self, "P", {int(c): _readonly(p) for c, p in self.P.items()})
+        object.__setattr__(self, "sizes", {int(c): (int(s[0]), int(s[1])) for c, s in self.sizes.items()})
+        if self.T_cam0_velo is not None:
+            object.__setattr__(self, "T_cam0_velo", _readonly(self.T_cam0_velo))
+        for c, p in self.P.items():
+            if p.shape != (3, 4):
+                raise ValueError(f"P[{c}] must be (3,4), got {p.shape}")
+            if c not in self.sizes:
+                raise ValueError(f"no image size for camera {c}")
+
+    def __eq__(self, other: object) -> bool:
+        if not isinstance(other, Calib):
+            return NotImplemented
+        same_velo = (self.T_cam0_velo is None) == (other.T_cam0_velo is None) and (
+            self.T_cam0_velo is None or np.array_equal(self.T_cam0_velo, other.T_cam0_velo))
+        return (self.sizes == other.sizes and self.P.keys() == other.P.keys() and same_velo
+                and all(np.array_equal(self.P[c], other.P[c]) for c in self.P))
+
+    __hash__ = None  # holds arrays
+
+    def _p(self, cam: int) -> np.ndarray:
+        if cam not in self.P:
+            raise InputError(f"{self.source or 'calibration'}: no camera {cam} (has {sorted(self.P)})")
+        return self.P[cam]
+
+    def K(self, cam: int = 2) -> np.ndarray:
+        """(3,3) intrinsics of camera ``cam`` (left 3x3 of its projection)."""
+        return np.array(self._p(cam)[:, :3])
+
+    def image_size(self, cam: int = 2) -> tuple[int, int]:
+        """(W, H) of the images ``P[cam]`` refers to."""
+        self._p(cam)
+        return self.sizes[cam]
+
+    def baseline(self, left: int = 2, right: int = 3) -> float:
+        """Stereo baseline in metres, ``(P[left][0,3] - P[right][0,3]) / fx``; positive when ``right`` is right of ``left``."""
+        pl, pr = self._p(left), self._p(right)
+        return float((pl[0, 3] - pr[0, 3]) / pl[0, 0])
+
+    def T_cam_cam0(self, cam: int) -> np.ndarray:
+        """(4,4) rectified camera 0 -> camera ``cam`` (a pure x translation of ``P[cam][0,3]/fx``)."""
+        p = self._p(cam)
+        T = np.eye(4)
+        T[0, 3] = p[0, 3] / p[0, 0]
+        return T
+
+    def scaled(self, W: int, H: int) -> "Calib":
+        """The same cameras for images resized to (W, H): rows 0 and 1 of every P scaled by W/W0, H/H0.
+
+        ``fx / W`` and the baseline do not change (plain scaling, no half-pixel shift, as Monodepth).
+        """
+        if W <= 0 or H <= 0:
+            raise ValueError(f"image size must be positive, got {(W, H)}")
+        P = {c: _scale_projection(p, self.sizes[c], (W, H)) for c, p in self.P.items()}
+        return Calib(P=P, sizes={c: (W, H) for c in self.P}, T_cam0_velo=self.T_cam0_velo, source=self.source)
+
+
+def _scale_projection(P: np.ndarray, old: tuple[int, int], new: tuple[int, int]) -> np.ndarray:
+    return np.diag([new[0] / old[0], new[1] / old[1], 1.0]) @ P
+
+
+def read_calib_file(path: str | os.PathLike, required: dict[str, int]) -> dict[str, np.ndarray]:
+    """Parse a KITTI ``KEY: v1 v2 ...`` calibration file -> {key: float64 array}.
+
+    ``required`` maps keys that must be present to their value counts; any key present with a known
+    count is checked too. Blank lines are skipped. `InputError` (file and line) on a malformed line.
+    """
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except FileNotFoundError:
+        raise InputError(f"{path}: calibration file not found") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise InputError(f"{path}: cannot read calibration ({exc})") from None
+    data: dict[str, np.ndarray] = {}
+    for lineno, line in enumerate(text.splitlines(), 1):
+        if not line.strip():
+            continue
+        key, sep, value = line.partition(":")
+        key = key.strip()
+        if not sep or not key or len(key.split()) != 1:
+            raise InputError(f"{path}:{lineno}: malformed line, expected 'KEY: numbers'")
+        if key in _TEXT_KEYS:
+            continue
+        try:
+            vals = np.array([float(x) for x in value.split()], dtype=np.float64)
+        except ValueError:
+            raise InputError(f"{path}:{lineno}: {key} has a value that is not a number") from None
+        if not np.isfinite(vals).all():
+            raise InputError(f"{path}:{lineno}: {key} has NaN or infinite values")
+        if key in required and vals.size != required[key]:
+            raise InputError(f"{path}:{lineno}: {key} has {vals.size} values, expected {required[key]}")
+        data[key] = vals
+    missing = [k for k in required if k not in data]
+    if missing:
+        raise InputError(f"{path}: missing {', '.join(missing)}")
+    return data
+
+
+def read_odometry_calib(path: str | os.PathLike, sizes: dict[int, tuple[int, int]]) -> Calib:
+    """Odometry ``calib.txt`` (``P0..P3`` and optional ``Tr``) -> `Calib` for images of ``sizes``."""
+    path = Path(path)
+    data = read_calib_file(path, {f"P{c}": 12 for c in CAMERAS})
+    if "Tr" in data and data["Tr"].size != 12:
+        raise InputError(f"{path}: Tr has {data['Tr'].size} values, expected 12")
+    P = {c: data[f"P{c}"].reshape(3, 4) for c in CAMERAS}
+    _check_projections(path, P)
+    T = None
+    if "Tr" in data:
+        T = np.vstack([data["Tr"].reshape(3, 4), [0.0, 0.0, 0.0, 1.0]])
+    return Calib(P=P, sizes=dict(sizes), T_cam0_velo=T, source=str(path))
+
+
+def read_raw_calib(date_dir: str | os.PathLike) -> Calib:
+    """Raw ``DATE/calib_cam_to_cam.txt`` (+ ``calib_velo_to_cam.txt`` if present) -> `Calib`.
+
+    Sizes are the rectified sizes ``S_rect_0X`` of the file.
+    """
+    date_dir = Path(date_dir)
+    c2c = date_dir / "calib_cam_to_cam.txt"
+    req = {f"P_rect_0{c}": 12 for c in CAMERAS} | {f"S_rect_0{c}": 2 for c in CAMERAS} | {"R_rect_00": 9}
+    data = read_calib_file(c2c, req)
+    P = {c: data[f"P_rect_0{c}"].reshape(3, 4) for c in CAMERAS}
+    _check_projections(c2c, P)
+    sizes = {}
+    for c in CAMERAS:
+        w, h = data[f"S_rect_0{c}"]
+        if w <= 0 or h <= 0 or w != int(w) or h != int(h):
+            raise InputError(f"{c2c}: S_rect_0{c} = {w:g} {h:g} is not an image size")
+        sizes[c] = (int(w), int(h))
+    T = None
+    v2c = date_dir / "calib_velo_to_cam.txt"
+    if v2c.exists():
+        rigid = read_calib_file(v2c, {"R": 9, "T": 3})
+        T_unrect = np.eye(4)
+        T_unrect[:3, :3] = rigid["R"].reshape(3, 3)
+        T_unrect[:3, 3] = rigid["T"]
+        R_rect = np.eye(4)
+        R_rect[:3, :3] = data["R_rect_00"].reshape(3, 3)
+        T = R_rect @ T_unrect  # P_rect_00 has no x offset, as pykitti: T0 @ R_rect_00 @ T_velo
+    return Calib(P=P, sizes=sizes, T_cam0_velo=T, source=str(c2c))
+
+
+def _check_projections(path: Path, P: dict[int, np.ndarray]) -> None:
+    for c, p in P.items():
+        if not (p[0, 0] > 0 and p[1, 1] > 0 and p[2, 2] != 0):
+            raise InputError(f"{path}: projection of camera {c} has fx={p[0, 0]:g}, fy={p[1, 1]:g}: not a camera")
+
+
+# ------------------------------------------------------------------------------------------ sequences
+def _list_images(folder: Path) -> list[Path]:
+    if not folder.is_dir():
+        return []
+    files = [p for p in folder.iterdir() if p.suffix.lower() in IMAGE_EXTS and p.is_file()]
+    return sorted(files)
+
+
+def _image_size(path: Path) -> tuple[int, int]:
+    from PIL import Image, UnidentifiedImageError
+
+    try:
+        with Image.open(path) as im:  # header only
+            return im.size
+    except (OSError, UnidentifiedImageError):
+        raise InputError(f"{path}: cannot read image") from None
+
+
+class Sequence:
+    """One KITTI sequence (odometry or raw layout); see the module docstring for the conventions.
+
+    Attributes: ``name``, ``layout`` ("odometry" or "raw"), ``path`` (sequence folder), ``calib``
+    (`Calib`), ``poses`` ((N,4,4) float64 ``T_w_cam0`` or None), ``timestamps`` ((N,) s or None).
+    """
+
+    def __init__(self, name: str, layout: str, path: Path, image_dirs: dict[int, Path],
+                 depth_dirs: dict[int, Path], calib: Calib, poses: np.ndarray | None,
+                 timestamps: np.ndarray | None, stems: list[str], exts: dict[int, str]):
+        self.name = name
+        self.layout = layout
+        self.path = path
+        self._image_dirs = image_dirs
+        self._depth_dirs = depth_dirs
+        self.calib = calib
+        self.poses = poses
+        self.timestamps = timestamps
+        self._stems = stems
+        self._exts = exts
+
+    def __len__(self) -> int:
+        return len(self._stems)
+
+    def __repr__(self) -> str:
+        cams = [c for c in CAMERAS if self.has_camera(c)]
+        return f"Sequence({self.name!r}, {self.layout}, {len(self)} frames, cameras {cams})"
+
+    def has_camera(self, cam: int) -> bool:
+        """True when the sequence has a non-empty image folder for camera ``cam``."""
+        return cam in self._exts
+
+    def _index(self, i: int) -> int:
+        n = len(self._stems)
+        if not -n <= i < n:
+            raise IndexError(f"frame {i} out of range for {self.name} ({n} frames)")
+        return i % n
+
+    def image_path(self, i: int, cam: int = 2) -> Path:
+        """Path of frame ``i`` of camera ``cam`` (it may not exist if that camera lacks the frame)."""
+        if cam not in self._image_dirs:
+            raise InputError(f"{self.path}: no image folder for camera {cam}")
+        return self._image_dirs[cam] / (self._stems[self._index(i)] + self._exts.get(cam, ".png"))
+
+    def image(self, i: int, cam: int = 2) -> np.ndarray:
+        """Frame ``i`` of camera ``cam`` as (H,W,3) uint8 RGB (grey cameras repeated to 3 channels)."""
+        import cv2
+
+        path = self.image_path(i, cam)
+        if not path.is_file():
+            raise InputError(f"{path}: image not found")
+        img = cv2.imread(str(path), cv2.IMREAD_COLOR)  # grey files come back as 3 equal channels
+        if img is None:
+            raise InputError(f"{path}: cannot read image")
+        return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+
+    def depth(self, i: int, cam: int = 2) -> np.ndarray | None:
+        """Depth of frame ``i`` of camera ``cam``: (H,W) float32 metres, 0 = none; None without a depth file."""
+        import cv2
+
+        folder = self._depth_dirs.get(cam)
+        if folder is None:
+            return None
+        path = folder / (self._stems[self._index(i)] + ".png")
+        if not path.is_file():
+            return None
+        raw = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+        if raw is None:
+            raise InputError(f"{path}: cannot read depth image")
+        if raw.dtype != np.uint16 or raw.ndim != 2:
+            raise InputError(f"{path}: depth must be a 1-channel uint16 PNG (metres*256), got {raw.dtype} {raw.shape}")
+        return raw.astype(np.float32) / np.float32(256.0)
+
+
+def _frames(seq_dir: Path, image_dirs: dict[int, Path]) -> tuple[list[str], dict[int, str], dict[int, Path]]:
+    """Frame stems from the fullest camera folder; per-camera extension and first image."""
+    if not image_dirs:
+        raise InputError(f"{seq_dir}: no image folder (expected image_0..image_3 or image_00..image_03/data)")
+    listed = {c: _list_images(d) for c, d in image_dirs.items()}
+    listed = {c: f for c, f in listed.items() if f}
+    if not listed:
+        raise InputError(f"{next(iter(image_dirs.values()))}: no images (empty sequence)")
+    ref = max(listed, key=lambda c: (len(listed[c]), c in (2, 3)))
+    stems = [p.stem for p in listed[ref]]
+    exts = {c: f[0].suffix for c, f in listed.items()}
+    first = {c: f[0] for c, f in listed.items()}
+    return stems, exts, first
+
+
+def _sizes(first: dict[int, Path]) -> dict[int, tuple[int, int]]:
+    sizes = {c: _image_size(p) for c, p in first.items()}
+    ref = sizes.get(2) or next(iter(sizes.values()))
+    return {c: sizes.get(c, ref) for c in CAMERAS}  # KITTI's rectified cameras share one size
+
+
+def _check_count(path: Path, what: str, n: int, frames: int) -> None:
+    if n != frames:
+        raise InputError(f"{path}: {n} {what} for {frames} frames")
+
+
+def _open_odometry(seq_dir: Path, root: Path | None) -> Sequence:
+    image_dirs = {c: seq_dir / f"image_{c}" for c in CAMERAS if (seq_dir / f"image_{c}").is_dir()}
+    stems, exts, first = _frames(seq_dir, image_dirs)
+    calib = read_odometry_calib(seq_dir / "calib.txt", _sizes(first))
+    depth_dirs = {c: seq_dir / f"depth_{c}" for c in CAMERAS if (seq_dir / f"depth_{c}").is_dir()}
+    times = None
+    if (seq_dir / "times.txt").exists():
+        times = read_times(seq_dir / "times.txt")
+        _check_count(seq_dir / "times.txt", "times", len(times), len(stems))
+    poses = None
+    pose_file = root / "poses" / f"{seq_dir.name}.txt" if root is not None else None
+    if pose_file is not None and pose_file.exists():
+        poses = read_kitti_poses(pose_file)
+        _check_count(pose_file, "poses", len(poses), len(stems))
+    return Sequence(seq_dir.name, "odometry", seq_dir, image_dirs, depth_dirs, calib, poses, times, stems, exts)
+
+
+def _parse_raw_times(path: Path) -> np.ndarray:
+    """``YYYY-MM-DD HH:MM:SS.fffffffff`` lines -> seconds since the first line (nanoseconds kept)."""
+    stamps = []
+    for lineno, line in enumerate(path.read_text().splitlines(), 1):
+        s = line.strip()
+        if not s:
+            continue
+        head, _, frac = s.partition(".")
+        try:
+            base = datetime.strptime(head, "%Y-%m-%d %H:%M:%S")
+            ns = int((frac + "000000000")[:9]) if frac else 0
+            if frac and not frac.isdigit():
+                raise ValueError
+        except ValueError:
+            raise InputError(f"{path}:{lineno}: not a timestamp 'YYYY-MM-DD HH:MM:SS.fff'") from None
+        stamps.append((base, ns))
+    if not stamps:
+        raise InputError(f"{path}: empty timestamp file")
+    t0, ns0 = stamps[0]
+    return np.array([(b - t0).total_seconds() + (ns - ns0) * 1e-9 for b, ns in stamps])
+
+
+def _raw_poses(drive_dir: Path, calib_dir: Path, frames: int) -> np.ndarray | None:
+    oxts = sorted((drive_dir / "oxts" / "data").glob("*.txt"))
+    if len(oxts) != frames:
+        if oxts:
+            log.info("%s: %d OXTS records for %d frames; no poses", drive_dir / "oxts", len(oxts), frames)
+        return None
+    import pykitti.utils as ku
+
+    imu2velo = read_calib_file(calib_dir / "calib_imu_to_velo.txt", {"R": 9, "T": 3})
+    velo2cam = read_calib_file(calib_dir / "calib_velo_to_cam.txt", {"R": 9, "T": 3})
+    c2c = read_calib_file(calib_dir / "calib_cam_to_cam.txt", {"R_rect_00": 9})
+    T_velo_imu = ku.transform_from_rot_trans(imu2velo["R"], imu2velo["T"])
+    R_rect = np.eye(4)
+    R_rect[:3, :3] = c2c["R_rect_00"].reshape(3, 3)
+    T_cam0_imu = R_rect @ ku.transform_from_rot_trans(velo2cam["R"], velo2cam["T"]) @ T_velo_imu
+    try:
+        packets = ku.load_oxts_packets_and_poses([str(p) for p in oxts])
+    except (ValueError, TypeError) as exc:
+        raise InputError(f"{drive_dir / 'oxts' / 'data'}: malformed OXTS record ({exc})") from None
+    T_w_cam0 = np.stack([o.T_w_imu for o in packets]) @ np.linalg.inv(T_cam0_imu)
+    return np.linalg.inv(T_w_cam0[0]) @ T_w_cam0  # first frame = identity, as the odometry poses
+
+
+def _open_raw(drive_dir: Path) -> Sequence:
+    calib_dir = drive_dir.parent
+    image_dirs = {c: drive_dir / f"image_0{c}" / "data" for c in CAMERAS if (drive_dir / f"image_0{c}" / "data").is_dir()}
+    stems, exts, first = _frames(drive_dir, image_dirs)
+    calib = read_raw_calib(calib_dir)
+    actual = _sizes(first)
+    P = dict(calib.P)
+    for c in first:
+        if actual[c] != calib.sizes[c]:
+            log.warning("%s: images of camera %d are %dx%d, calibration says %dx%d: intrinsics rescaled",
+                        drive_dir, c, *actual[c], *calib.sizes[c])
+            P[c] = _scale_projection(P[c], calib.sizes[c], actual[c])
+    calib = Calib(P=P, sizes={c: actual[c] if c in first else calib.sizes[c] for c in CAMERAS},
+                  T_cam0_velo=calib.T_cam0_velo, source=calib.source)
+    depth_dirs = {c: drive_dir / f"depth_0{c}" / "data" for c in CAMERAS
+                  if (drive_dir / f"depth_0{c}" / "data").is_dir()}
+    ref = max(first, key=lambda c: c in (2, 3))
+    times = None
+    for cand in (drive_dir / f"image_0{ref}" / "timestamps.txt", drive_dir / f"image_0{ref}_timestamps.txt",
+                 drive_dir / "oxts" / "timestamps.txt"):
+        if cand.exists():
+            times = _parse_raw_times(cand)
+            _check_count(cand, "timestamps", len(times), len(stems))
+            break
+    poses = _raw_poses(drive_dir, calib_dir, len(stems))
+    return Sequence(drive_dir.name, "raw", drive_dir, image_dirs, depth_dirs, calib, poses, times, stems, exts)
+
+
+def _is_odometry_seq(p: Path) -> bool:
+    return (p / "calib.txt").exists() or any((p / f"image_{c}").is_dir() for c in CAMERAS)
+
+
+def _is_raw_drive(p: Path) -> bool:
+    return bool(_RAW_DRIVE.match(p.name)) or any((p / f"image_0{c}" / "data").is_dir() for c in CAMERAS)
+
+
+def open_sequence(path_or_root: str | os.PathLike, seq: str | int | None = None) -> Sequence:
+    """Open a KITTI sequence, detecting the layout.
+
+    Accepted forms:
+    - ``open_sequence(ROOT, "00")`` or ``(ROOT, 0)``: odometry root holding ``sequences/`` (and ``poses/``);
+      with ``seq=None`` a root holding exactly one sequence opens that one.
+    - ``open_sequence(ROOT/sequences/00)``: an odometry sequence folder (poses from ``../../poses``).
+    - ``open_sequence(ROOT/2011_09_26/2011_09_26_drive_0001_sync)``: a raw drive folder.
+    - ``open_sequence(ROOT/2011_09_26, "0001")`` / ``(ROOT/2011_09_26, 1)``: a raw date folder and drive;
+      ``open_sequence(ROOT, "2011_09_26_drive_0001_sync")``: a raw root and the drive's folder name.
+    """
+    p = Path(path_or_root)
+    if not p.exists():
+        raise InputError(f"{p}: no such file or directory")
+    if not p.is_dir():
+        raise InputError(f"{p}: not a directory (expected a KITTI root or sequence folder)")
+    if seq is None:
+        if _is_raw_drive(p):
+            return _open_raw(p)
+        if _is_odometry_seq(p):
+            root = p.parent.parent if p.parent.name == "sequences" else None
+            return _open_odometry(p, root)
+        if (p / "sequences").is_dir():
+            names = sorted(d.name for d in (p / "sequences").iterdir() if d.is_dir())
+            if len(names) == 1:
+                return _open_odometry(p / "sequences" / names[0], p)
+            raise InputError(f"{p}: odometry root with sequences {', '.join(names) or '(none)'}: name one")
+        raise InputError(f"{p}: not a KITTI odometry or raw sequence")
+    s = str(seq)
+    if (p / "sequences").is_dir():
+        name = f"{int(s):02d}" if s.isdigit() else s
+        d = p / "sequences" / name
+        if not d.is_dir():
+            names = sorted(x.name for x in (p / "sequences").iterdir() if x.is_dir())
+            raise InputError(f"{d}: no such sequence (have {', '.join(names) or 'none'})")
+        return _open_odometry(d, p)
+    m = _RAW_DRIVE.match(s)
+    if m:
+        for d in (p / m.group(1) / s, p / s):
+            if d.is_dir():
+                return _open_raw(d)
+        raise InputError(f"{p / m.group(1) / s}: no such raw drive")
+    if _DATE.match(p.name) and s.isdigit():
+        d = p / f"{p.name}_drive_{int(s):04d}_sync"
+        if not d.is_dir():
+            raise InputError(f"{d}: no such raw drive")
+        return _open_raw(d)
+    raise InputError(f"{p}: cannot find sequence {s!r} (odometry root with sequences/, or raw date folder)")
