@@ -1,0 +1,69 @@
+"""Disparity inference from a trained checkpoint (the API the other stages call).
+
+    predictor = DisparityPredictor.from_checkpoint("run/model.pt", device="auto", post_process=True)
+    disp = predictor.predict(images)      # images (B, 3, H, W) RGB in [0, 1], any H, W
+    # disp: (B, 1, h, w) left-view disparity as a FRACTION OF WIDTH at predictor.input_size = (w, h)
+    # pixels at width W' after resizing: disp * W';  depth_m = (fx / W) * baseline_m / disp
+
+Images are resized (bilinear, antialiased) to the network's input size. With ``post_process`` the
+batch is run together with its mirror image and blended with Godard's edge ramps (twice the compute).
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import torch
+import torch.nn.functional as F
+
+from depth.engine.checkpoint import load_checkpoint
+from depth.engine.config import from_dict
+from depth.engine.device import resolve_device, to_memory_format
+from depth.errors import InputError
+from depth.networks.model import DepthNet, DepthNetConfig, build_model
+from depth.postprocess import post_process as blend_with_mirror
+
+
+class DisparityPredictor:
+    """A trained `DepthNet` in eval mode on a device, with its input size."""
+
+    def __init__(self, model: DepthNet, input_size: tuple[int, int], device: str | torch.device = "auto",
+                 post_process: bool = True, meta: dict | None = None) -> None:
+        self.device = resolve_device(device) if isinstance(device, str) else device
+        self.channels_last = self.device.type == "cuda"
+        self.model = to_memory_format(model.to(self.device).eval(), self.device, self.channels_last)
+        self.input_size = (int(input_size[0]), int(input_size[1]))
+        self.post_process = post_process
+        self.meta = dict(meta or {})  # e.g. {"baseline_m": ..., "fx_over_width": ...} of the training rig
+
+    @classmethod
+    def from_checkpoint(cls, path: str | Path, device: str | torch.device = "auto", post_process: bool = True) -> "DisparityPredictor":
+        """Rebuild the network from a "depth" checkpoint alone (full training state or exported model)."""
+        state = load_checkpoint(path, kind="depth")
+        try:
+            conf = from_dict(DepthNetConfig, state["model_config"], f"{path}: model_config")
+            model = build_model(conf, load_encoder_weights=False)
+            model.load_state_dict(state["model"])
+            width, height = state["input_size"]
+        except (KeyError, RuntimeError, TypeError, ValueError) as exc:
+            if isinstance(exc, InputError):
+                raise
+            raise InputError(f"{path}: depth checkpoint does not match the network ({str(exc).strip().splitlines()[0][:160]})") from None
+        return cls(model, (width, height), device, post_process, state.get("meta"))
+
+    def predict(self, images: torch.Tensor) -> torch.Tensor:
+        """images: (B, 3, H, W) float RGB in [0, 1] -> (B, 1, h, w) disparity, fraction of width, at input_size."""
+        if images.ndim != 4 or images.shape[1] != 3:
+            raise ValueError(f"expected images (B,3,H,W), got {tuple(images.shape)}")
+        width, height = self.input_size
+        with torch.inference_mode():
+            x = images.to(self.device, torch.float32, non_blocking=True)
+            if tuple(x.shape[-2:]) != (height, width):
+                x = F.interpolate(x, size=(height, width), mode="bilinear", align_corners=False, antialias=True)
+            if self.post_process:
+                x = torch.cat([x, x.flip(-1)], 0)
+            x = to_memory_format(x, self.device, self.channels_last)
+            disp = self.model(x)[0][:, 0:1].float().contiguous()
+            if self.post_process:
+                plain, mirrored = disp.chunk(2, 0)
+                disp = blend_with_mirror(plain, mirrored)
+            return disp

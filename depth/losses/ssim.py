@@ -1,0 +1,36 @@
+"""Godard's SSIM: statistics over a 3x3 BOX window without padding ("VALID"), C1 = 0.01^2, C2 = 0.03^2.
+
+`kornia.metrics.ssim` weights its window with a Gaussian and pads the border, which gives different
+numbers, so this module writes Godard's version with `avg_pool2d` (as his code does).
+"""
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+
+C1 = 0.01**2
+C2 = 0.03**2
+
+
+def ssim_map(x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+    """SSIM index per 3x3 window. x, y: (B, C, H, W) with H, W >= 3 -> (B, C, H-2, W-2).
+
+    Variances are population variances over the 9 window values (E[x^2] - E[x]^2), as in Godard.
+    """
+    if x.shape != y.shape or x.ndim != 4:
+        raise ValueError(f"expected two (B,C,H,W) tensors of one shape, got {tuple(x.shape)} and {tuple(y.shape)}")
+    if x.shape[-1] < 3 or x.shape[-2] < 3:
+        raise ValueError(f"SSIM needs H, W >= 3, got {tuple(x.shape)}")
+    mu_x = F.avg_pool2d(x, 3, 1)
+    mu_y = F.avg_pool2d(y, 3, 1)
+    sigma_x = F.avg_pool2d(x * x, 3, 1) - mu_x**2
+    sigma_y = F.avg_pool2d(y * y, 3, 1) - mu_y**2
+    sigma_xy = F.avg_pool2d(x * y, 3, 1) - mu_x * mu_y
+    numerator = (2 * mu_x * mu_y + C1) * (2 * sigma_xy + C2)
+    denominator = (mu_x**2 + mu_y**2 + C1) * (sigma_x + sigma_y + C2)
+    return numerator / denominator
+
+
+def ssim_dissimilarity(x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+    """Godard's SSIM loss map ``clip((1 - SSIM) / 2, 0, 1)``: 0 for identical windows. Shapes as `ssim_map`."""
+    return torch.clamp((1 - ssim_map(x, y)) / 2, 0, 1)

@@ -1,0 +1,90 @@
+"""The depth trainer: Godard's schedule, checkpoints, exact resume, the dataset contract."""
+import dataclasses
+
+import pytest
+import torch
+
+from depth.engine.checkpoint import load_checkpoint
+from depth.errors import InputError
+from depth.networks import DepthNetConfig
+from depth.train import DepthTrainConfig, make_scheduler, step_generator, train
+
+
+class ShiftedTextures(torch.utils.data.Dataset):
+    """Random textures and their copies shifted by ``shift`` pixels: a stereo pair of a fronto-parallel plane."""
+
+    def __init__(self, n=4, h=32, w=64, shift=4):
+        g = torch.Generator().manual_seed(7)
+        self.left = torch.rand(n, 3, h, w, generator=g)
+        self.right = torch.cat([self.left[..., shift:], self.left[..., -1:].expand(-1, -1, -1, shift)], -1)
+
+    def __len__(self):
+        return len(self.left)
+
+    def __getitem__(self, i):
+        return {"left": self.left[i], "right": self.right[i]}
+
+
+def tiny_conf(**kw):
+    base = dict(model=DepthNetConfig(encoder="lite"), width=64, height=32, epochs=2, batch_size=2, num_workers=0,
+                deterministic=True, device="cpu", seed=3)
+    return DepthTrainConfig(**{**base, **kw})
+
+
+def test_godard_schedule_halves_at_three_and_four_fifths():
+    assert (DepthTrainConfig().lr, DepthTrainConfig().batch_size, DepthTrainConfig().epochs) == (1e-4, 8, 50)
+    opt = torch.optim.Adam([torch.zeros(1, requires_grad=True)], lr=1e-4)
+    sched = make_scheduler(opt, 10, DepthTrainConfig())
+    lrs = []
+    for _ in range(10):
+        lrs.append(opt.param_groups[0]["lr"])
+        opt.step()
+        sched.step()
+    assert lrs == pytest.approx([1e-4] * 6 + [5e-5] * 2 + [2.5e-5] * 2)
+
+
+def test_augmentation_rng_is_a_function_of_seed_epoch_step_rank():
+    a = torch.rand(4, generator=step_generator(0, 1, 2, 0))
+    assert torch.equal(a, torch.rand(4, generator=step_generator(0, 1, 2, 0)))
+    assert not torch.equal(a, torch.rand(4, generator=step_generator(0, 1, 2, 1)))
+
+
+def test_interrupted_and_resumed_run_ends_with_identical_weights(tmp_path):
+    data = ShiftedTextures()
+    conf = tiny_conf()
+    straight = train(conf, data, tmp_path / "a")
+
+    def interrupt(epoch, record):
+        if epoch == 0:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        train(conf, data, tmp_path / "b", on_epoch_end=interrupt)
+    half = load_checkpoint(tmp_path / "b" / "checkpoints" / "last.pt", kind="depth")
+    assert half["epoch"] == 1 and half["step"] == 2 and not (tmp_path / "b" / "model.pt").exists()
+    assert {"model", "optimizer", "scheduler", "rng", "model_config", "input_size", "config"} <= set(half)
+    resumed = train(conf, data, tmp_path / "b", resume=True)
+    a, b = load_checkpoint(straight, kind="depth"), load_checkpoint(resumed, kind="depth")
+    assert a["step"] == b["step"] == 4
+    for key, value in a["model"].items():
+        assert torch.equal(value, b["model"][key]), key
+    assert [r["total"] for r in a["history"]] == [r["total"] for r in b["history"]]
+    assert (tmp_path / "b" / "history.jsonl").read_text().count("\n") == 2
+    # the weights moved at all (so equality is not trivial)
+    assert not torch.equal(half["model"]["decoder.disp_heads.0.weight"], b["model"]["decoder.disp_heads.0.weight"])
+
+
+def test_resume_refuses_another_config_and_missing_checkpoint(tmp_path):
+    data = ShiftedTextures(n=2)
+    train(tiny_conf(epochs=1), data, tmp_path / "run")
+    with pytest.raises(InputError, match="another config"):
+        train(tiny_conf(epochs=1, lr=1e-3), data, tmp_path / "run", resume=True)
+    with pytest.raises(InputError, match="no checkpoint"):
+        train(tiny_conf(), data, tmp_path / "empty", resume=True)
+
+
+def test_dataset_contract_is_checked(tmp_path):
+    with pytest.raises(InputError, match=r"expected a tensor of shape \(3, 64, 128\)"):
+        train(tiny_conf(width=128, height=64), ShiftedTextures(n=2), tmp_path / "run")
+    with pytest.raises(InputError, match="train.epochs"):
+        dataclasses.replace(tiny_conf(), epochs=0)
