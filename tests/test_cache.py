@@ -1,0 +1,300 @@
+"""Disparity cache (stage two) with a fake, deterministic predictor: layout, manifest, reader, resume
+(in-process crashes at every chunk, and a real SIGKILL), identity checks and the live source."""
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+import torch
+
+from depth.errors import InputError
+from pipeline.cache import CacheConfig, DisparityCache, LiveDisparity, main
+from pipeline.cache.frames import prepare_image
+
+SHARED = Path(__file__).resolve().parents[1].parent / "shared"
+CALIB = SHARED / "kitti" / "real" / "sequences" / "00" / "calib.txt"
+TESTS = Path(__file__).resolve().parent
+
+
+# --------------------------------------------------------------------------------------------- helpers
+def make_kitti(root: Path, frames: dict[str, int], size=(64, 32), cams=(2,), seed=0) -> Path:
+    """A tiny odometry layout: ROOT/sequences/NN/image_C/%06d.png (random RGB) + the real calib.txt."""
+    rng = np.random.default_rng(seed)
+    for seq, n in frames.items():
+        seq_dir = root / "sequences" / seq
+        for cam in cams:
+            (seq_dir / f"image_{cam}").mkdir(parents=True, exist_ok=True)
+            for i in range(n):
+                image = rng.integers(0, 256, (size[1], size[0], 3), dtype=np.uint8)
+                cv2.imwrite(str(seq_dir / f"image_{cam}" / f"{i:06d}.png"), image)
+        shutil.copy(CALIB, seq_dir / "calib.txt")
+    return root
+
+
+class FakePredictor:
+    """Deterministic stand-in for DisparityPredictor: depends on pixel values and on position."""
+
+    post_process = False
+
+    def __init__(self, input_size=(32, 16), delay: float = 0.0, fail_after: int | None = None):
+        self.input_size, self.delay, self.fail_after, self.calls = tuple(input_size), delay, fail_after, 0
+
+    def predict(self, x: torch.Tensor) -> torch.Tensor:
+        if self.fail_after is not None and self.calls >= self.fail_after:
+            raise RuntimeError("injected crash")
+        self.calls += 1
+        if self.delay:
+            time.sleep(self.delay)
+        width = x.shape[-1]
+        ramp = torch.arange(width, dtype=torch.float32) / width
+        return 0.01 + 0.25 * x.mean(1, keepdim=True) + 0.01 * ramp
+
+
+def expected(root: Path, seq: str, i: int, cam: int = 2, fake=None) -> np.ndarray:
+    fake = fake or FakePredictor()
+    image = cv2.cvtColor(cv2.imread(str(root / "sequences" / seq / f"image_{cam}" / f"{i:06d}.png")), cv2.COLOR_BGR2RGB)
+    return fake.predict(prepare_image(image, fake.input_size)[None])[0, 0].numpy().astype(np.float16)
+
+
+def placeholder_ckpt(path: Path, content: bytes = b"fake checkpoint A") -> Path:
+    path.write_bytes(content)  # names the cache; the fake predictor replaces the network
+    return path
+
+
+def conf_for(tmp: Path, data: Path, **kw) -> CacheConfig:
+    base = dict(ckpt=str(tmp / "fake.pt"), data=str(data), out=str(tmp / "out"), batch_size=3, workers=0)
+    base.update(kw)
+    return CacheConfig(**base)
+
+
+def fill(conf: CacheConfig, predictor=None) -> Path:
+    return main(conf, predictor=predictor or FakePredictor())
+
+
+def tree_bytes(folder: Path) -> dict[str, bytes]:
+    return {str(p.relative_to(folder)): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+# ----------------------------------------------------------------------------------------------- tests
+def test_write_and_read_back(tmp_path):
+    data = make_kitti(tmp_path / "kitti", {"00": 7, "01": 4})
+    placeholder_ckpt(tmp_path / "fake.pt")
+    path = fill(conf_for(tmp_path, data, workers=1))
+    assert path.parent == tmp_path / "out" and path.name.startswith("disp-") and path.name.endswith("-32x16")
+    sha = json.loads((path / "cache.json").read_text())["checkpoint_sha256"]
+    assert path.name == f"disp-{sha[:12]}-32x16" and len(sha) == 64
+    assert sorted(p.name for p in (path / "00").iterdir()) == ["image_2.npy", "manifest.json"]  # .partial removed
+
+    manifest = json.loads((path / "00" / "manifest.json").read_text())
+    assert manifest["frames"] == 7 and manifest["shape"] == [16, 32] and manifest["dtype"] == "float16"
+    assert manifest["version"] == 1 and manifest["cams"] == [2] and manifest["bytes_per_frame"] == 16 * 32 * 2
+    assert manifest["input_size"] == [32, 16] and manifest["output_size"] == [32, 16] and manifest["chunk"] == 3
+    assert manifest["post_process"] is False and "created" in manifest and manifest["checkpoint_sha256"] == sha
+    raw = np.load(path / "00" / "image_2.npy")
+    assert raw.dtype == np.float16 and raw.shape == (7, 16, 32)
+    # file = NPY header + frames, nothing else: bytes per frame is exactly H*W*2
+    assert (path / "00" / "image_2.npy").stat().st_size - 7 * 1024 == 128
+
+    cache = DisparityCache(tmp_path / "out")  # the --out parent resolves to its only cache
+    assert cache.path == path and cache.sequences == ["00", "01"] and cache.shape == (16, 32)
+    seq = cache.sequence("00")
+    assert len(seq) == 7 and seq.shape == (16, 32)
+    for i in range(7):
+        assert seq[i].dtype == np.float32
+        np.testing.assert_array_equal(seq[i], expected(data, "00", i).astype(np.float32))
+    np.testing.assert_array_equal(seq[-1], seq[6])
+    np.testing.assert_array_equal(seq[2:5], np.stack([seq[2], seq[3], seq[4]]))
+    np.testing.assert_array_equal(seq[[5, 0, 5]], np.stack([seq[5], seq[0], seq[5]]))
+    np.testing.assert_array_equal(seq[np.array([1, 3])], np.stack([seq[1], seq[3]]))
+    with pytest.raises(IndexError):
+        seq[7]
+    np.testing.assert_array_equal(cache.sequence("01")[3], expected(data, "01", 3).astype(np.float32))
+    with pytest.raises(InputError, match="not cached"):
+        cache.sequence("02")
+    with pytest.raises(InputError, match="camera 3 not cached"):
+        cache.sequence("00", cam=3)
+
+
+def test_output_size_and_second_camera_added_later(tmp_path):
+    data = make_kitti(tmp_path / "kitti", {"00": 5}, cams=(2, 3))
+    placeholder_ckpt(tmp_path / "fake.pt")
+    path = fill(conf_for(tmp_path, data, size=(20, 10)))
+    assert path.name.endswith("-20x10")
+    seq = DisparityCache(path).sequence("00")
+    assert seq.shape == (10, 20)
+    full = torch.from_numpy(expected(data, "00", 2).astype(np.float32))[None, None]
+    resized = torch.nn.functional.interpolate(full, size=(10, 20), mode="bilinear", align_corners=False)
+    np.testing.assert_allclose(seq[2], resized[0, 0].numpy(), atol=2e-4)  # float16 of a float32 resize
+
+    before = (path / "00" / "image_2.npy").read_bytes()
+    again = fill(conf_for(tmp_path, data, size=(20, 10), cams=(2, 3)))
+    assert again == path
+    assert (path / "00" / "image_2.npy").read_bytes() == before  # cam 2 untouched
+    cache = DisparityCache(path)
+    assert json.loads((path / "00" / "manifest.json").read_text())["cams"] == [2, 3]
+    cam3 = cache.sequence("00", cam=3)[4]
+    ref = torch.from_numpy(expected(data, "00", 4, cam=3).astype(np.float32))[None, None]
+    np.testing.assert_allclose(cam3, torch.nn.functional.interpolate(ref, size=(10, 20), mode="bilinear",
+                                                                     align_corners=False)[0, 0].numpy(), atol=2e-4)
+
+
+@pytest.mark.parametrize("crash_after", [0, 1, 2, 3, 4])
+def test_resume_after_crash_at_every_chunk_is_byte_identical(tmp_path, crash_after):
+    data = make_kitti(tmp_path / "kitti", {"00": 7, "01": 5})  # chunks of 3: 3 + 2 chunks
+    placeholder_ckpt(tmp_path / "fake.pt")
+    clean = fill(conf_for(tmp_path, data, out=str(tmp_path / "clean")), predictor=FakePredictor())
+
+    crashing = FakePredictor(fail_after=crash_after)
+    with pytest.raises(RuntimeError, match="injected crash"):
+        fill(conf_for(tmp_path, data), predictor=crashing)
+    partial = tmp_path / "out" / clean.name
+    cache = DisparityCache(partial)
+    if crash_after < 3:  # sequence 00 was not finished: never visible as complete
+        assert not (partial / "00" / "manifest.json").exists() and "00" not in cache
+        with pytest.raises(InputError, match="incomplete"):
+            cache.sequence("00")
+    resumed = FakePredictor()
+    assert fill(conf_for(tmp_path, data), predictor=resumed) == partial
+    assert resumed.calls == 5 - crash_after  # only the chunks not marked done were computed again
+    for seq in ("00", "01"):
+        assert (partial / seq / "image_2.npy").read_bytes() == (clean / seq / "image_2.npy").read_bytes()
+        assert not (partial / seq / ".partial").exists()
+
+
+def test_resume_keeps_the_chunk_size_it_started_with(tmp_path):
+    data = make_kitti(tmp_path / "kitti", {"00": 7})
+    placeholder_ckpt(tmp_path / "fake.pt")
+    clean = fill(conf_for(tmp_path, data, out=str(tmp_path / "clean")))
+    with pytest.raises(RuntimeError):
+        fill(conf_for(tmp_path, data), predictor=FakePredictor(fail_after=1))
+    path = fill(conf_for(tmp_path, data, batch_size=5), predictor=FakePredictor())
+    assert json.loads((path / "00" / "manifest.json").read_text())["chunk"] == 3
+    assert (path / "00" / "image_2.npy").read_bytes() == (clean / "00" / "image_2.npy").read_bytes()
+
+
+SCRIPT = """
+import sys
+sys.path.insert(0, {tests!r})
+from test_cache import FakePredictor
+from pipeline.cache import CacheConfig, main
+conf = CacheConfig(ckpt={ckpt!r}, data={data!r}, out={out!r}, batch_size=2, workers=1)
+print(main(conf, predictor=FakePredictor(delay=float(sys.argv[1]))))
+"""
+
+
+def test_sigkill_mid_run_then_resume_is_byte_identical(tmp_path):
+    data = make_kitti(tmp_path / "kitti", {"00": 16})  # 8 chunks of 2
+    ckpt = placeholder_ckpt(tmp_path / "fake.pt")
+    script = tmp_path / "fill.py"
+    script.write_text(SCRIPT.format(tests=str(TESTS), ckpt=str(ckpt), data=str(data), out=str(tmp_path / "out")))
+    proc = subprocess.Popen([sys.executable, str(script), "0.25"], stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    bitmap = None
+    deadline = time.monotonic() + 60
+    try:
+        while time.monotonic() < deadline and proc.poll() is None:
+            found = list((tmp_path / "out").glob("disp-*/00/.partial/image_2.rank0.bin"))
+            if found and np.frombuffer(found[0].read_bytes(), np.uint8).sum() >= 2:
+                bitmap = found[0]
+                break
+            time.sleep(0.02)
+        assert proc.poll() is None, f"finished before it could be killed: {proc.communicate()}"
+        os.kill(proc.pid, signal.SIGKILL)
+    finally:
+        proc.kill()
+        proc.wait()
+    assert proc.returncode == -signal.SIGKILL and bitmap is not None
+    cache_dir = bitmap.parents[2]
+    marked = int(np.frombuffer(bitmap.read_bytes(), np.uint8).sum())
+    assert 2 <= marked < 8
+    assert not (cache_dir / "00" / "manifest.json").exists()
+    with pytest.raises(InputError, match="incomplete"):
+        DisparityCache(cache_dir).sequence("00")
+
+    resumed = FakePredictor()
+    conf = CacheConfig(ckpt=str(ckpt), data=str(data), out=str(tmp_path / "out"), batch_size=2, workers=0)
+    assert main(conf, predictor=resumed) == cache_dir
+    assert resumed.calls == 8 - marked
+    clean = main(CacheConfig(ckpt=str(ckpt), data=str(data), out=str(tmp_path / "clean"), batch_size=2, workers=0),
+                 predictor=FakePredictor())
+    assert (cache_dir / "00" / "image_2.npy").read_bytes() == (clean / "00" / "image_2.npy").read_bytes()
+    ours, theirs = (json.loads((d / "00" / "manifest.json").read_text()) for d in (cache_dir, clean))
+    for manifest in (ours, theirs):
+        manifest.pop("created")
+    assert ours == theirs
+
+
+def test_another_checkpoint_never_mixes_in(tmp_path):
+    data = make_kitti(tmp_path / "kitti", {"00": 4})
+    placeholder_ckpt(tmp_path / "fake.pt", b"checkpoint A")
+    first = fill(conf_for(tmp_path, data))
+    snapshot = tree_bytes(first)
+    placeholder_ckpt(tmp_path / "fake.pt", b"checkpoint B")
+    second = fill(conf_for(tmp_path, data), predictor=FakePredictor(input_size=(16, 8)))
+    assert second != first and second.parent == first.parent and second.name.endswith("-16x8")
+    assert tree_bytes(first) == snapshot
+    with pytest.raises(InputError, match="holds 2 caches"):
+        DisparityCache(tmp_path / "out")
+
+
+def test_cache_of_another_version_or_identity_is_refused_untouched(tmp_path):
+    data = make_kitti(tmp_path / "kitti", {"00": 4, "01": 3})
+    placeholder_ckpt(tmp_path / "fake.pt")
+    path = fill(conf_for(tmp_path, data, seqs=("00",)))
+    ident = json.loads((path / "cache.json").read_text())
+
+    (path / "cache.json").write_text(json.dumps({**ident, "version": 99}))
+    snapshot = tree_bytes(path)
+    with pytest.raises(InputError, match="format version 99"):
+        fill(conf_for(tmp_path, data))  # would add sequence 01: refused, nothing written
+    assert tree_bytes(path) == snapshot
+    with pytest.raises(InputError, match="format version 99"):
+        DisparityCache(path)
+
+    (path / "cache.json").write_text(json.dumps({**ident, "checkpoint_sha256": "0" * 64}))
+    snapshot = tree_bytes(path)
+    with pytest.raises(InputError, match="checkpoint_sha256"):
+        fill(conf_for(tmp_path, data))
+    assert tree_bytes(path) == snapshot
+    with pytest.raises(InputError, match="checkpoint_sha256"):
+        DisparityCache(path).sequence("00")  # the manifest disagrees with the cache identity
+
+
+def test_missing_frames_are_refused_before_writing(tmp_path):
+    data = make_kitti(tmp_path / "kitti", {"00": 6}, cams=(2, 3))
+    placeholder_ckpt(tmp_path / "fake.pt")
+    (data / "sequences" / "00" / "image_3" / "000004.png").unlink()
+    with pytest.raises(InputError, match=r"image_3/000004\.png"):
+        fill(conf_for(tmp_path, data, cams=(2, 3)))
+    (data / "sequences" / "00" / "image_2" / "000002.png").unlink()
+    with pytest.raises(InputError, match=r"image_2/000002\.png: frame missing"):
+        fill(conf_for(tmp_path, data))
+    (data / "sequences" / "00" / "image_2" / "000003.png").write_bytes(b"not a png")
+    (data / "sequences" / "00" / "image_2" / "000002.png").write_bytes(b"not a png")
+    with pytest.raises(InputError, match=r"000002\.png: cannot read"):
+        fill(conf_for(tmp_path, data))
+    assert not (tmp_path / "out").exists() or not list((tmp_path / "out").glob("*/00/manifest.json"))
+    with pytest.raises(InputError, match="no sequence|no such sequence"):
+        fill(conf_for(tmp_path, data, seqs=("05",)))
+
+
+def test_live_source_matches_the_cache(tmp_path):
+    data = make_kitti(tmp_path / "kitti", {"00": 5})
+    placeholder_ckpt(tmp_path / "fake.pt")
+    path = fill(conf_for(tmp_path, data, size=(24, 12)))
+    cached = DisparityCache(path).sequence("00")
+    live = LiveDisparity(FakePredictor(), data, size=(24, 12), batch_size=2, keep=3).sequence("00")
+    assert len(live) == 5 and live.shape == (12, 24)
+    np.testing.assert_array_equal(live[3], cached[3])
+    np.testing.assert_array_equal(live[[4, 0, 1, 2]], cached[[4, 0, 1, 2]])  # more than the LRU keeps
+    np.testing.assert_array_equal(live[1:4], cached[1:4])
+    exact = LiveDisparity(FakePredictor(), data, size=(24, 12), round_fp16=False).sequence("00")[3]
+    assert exact.dtype == np.float32 and np.abs(exact - cached[3]).max() < 1e-3 and not np.array_equal(exact, cached[3])

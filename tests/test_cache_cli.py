@@ -1,0 +1,137 @@
+"""`advo cache` end to end with a tiny untrained depth checkpoint: values, torchrun sharding (2 CPU
+processes, gloo) byte-identical to 1 process, the live source, and bad input (exit 2, nothing written)."""
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+import torch
+
+from depth.engine.checkpoint import save_checkpoint
+from depth.engine.config import to_dict
+from depth.inference import DisparityPredictor
+from depth.networks.model import DepthNetConfig, build_model
+from pipeline import cli
+from pipeline.cache import DisparityCache, LiveDisparity
+from test_cache import make_kitti, tree_bytes
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def tiny_checkpoint(path: Path, seed: int = 0, input_size=(64, 32)) -> Path:
+    """An untrained "lite" DepthNet saved in the depth trainer's inference format."""
+    torch.manual_seed(seed)
+    conf = DepthNetConfig(encoder="lite")
+    model = build_model(conf)
+    return save_checkpoint(path, {"kind": "depth", "config": {"note": "untrained test network"},
+                                  "model_config": to_dict(conf), "input_size": list(input_size),
+                                  "model": model.state_dict(), "meta": {}})
+
+
+@pytest.fixture(scope="module")
+def setup(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("cache_cli")
+    data = make_kitti(tmp / "kitti", {"00": 5, "01": 3}, size=(96, 48))
+    return tmp, data, tiny_checkpoint(tmp / "depth.pt")
+
+
+def advo(*args: str) -> list[str]:
+    return ["cache", *args]
+
+
+def test_cli_end_to_end_with_a_real_checkpoint(setup, capsys):
+    tmp, data, ckpt = setup
+    out = tmp / "out"
+    argv = advo("--ckpt", str(ckpt), "--data", str(data), "--seqs", "00", "01", "--out", str(out),
+                "--batch-size", "2", "--workers", "1", "--device", "cpu")
+    assert cli.main(argv) == 0
+    printed = capsys.readouterr().out.strip().splitlines()
+    path = Path(printed[-1])
+    assert path.parent == out and path.name.endswith("-64x32-pp")  # post-processing on by default
+
+    manifest = json.loads((path / "00" / "manifest.json").read_text())
+    assert manifest["depth_config"]["model"]["encoder"] == "lite" and manifest["post_process"] is True
+    assert manifest["input_size"] == [64, 32] and manifest["frames"] == 5
+    assert (path / "config.yaml").is_file()
+
+    predictor = DisparityPredictor.from_checkpoint(ckpt, device="cpu", post_process=True)
+    seq = DisparityCache(path).sequence("00")
+    for i in (0, 4):
+        image = cv2.cvtColor(cv2.imread(str(data / "sequences" / "00" / "image_2" / f"{i:06d}.png")), cv2.COLOR_BGR2RGB)
+        x = torch.from_numpy(image).permute(2, 0, 1)[None].float() / 255
+        ref = predictor.predict(x)[0, 0].numpy()  # the depth helper's own resize and post-processing
+        assert ref.shape == seq.shape == (32, 64)
+        np.testing.assert_allclose(seq[i], ref, rtol=2e-3, atol=1e-5)  # float16 storage
+
+    live = LiveDisparity(ckpt, data, device="cpu").sequence("01")
+    cached = DisparityCache(path).sequence("01")
+    np.testing.assert_allclose(live[0:3], cached[0:3], rtol=1e-3, atol=1e-6)  # other batches: fp16 ulp at most
+
+    snapshot = tree_bytes(path)
+    assert cli.main(argv) == 0  # complete: nothing recomputed, nothing changed
+    after = tree_bytes(path)
+    assert after.keys() == snapshot.keys()
+    assert all(after[k] == snapshot[k] for k in after if k != "config.yaml")
+
+
+def test_torchrun_two_cpu_processes_give_the_same_bytes(setup, capsys):
+    tmp, data, ckpt = setup
+    common = ["--ckpt", str(ckpt), "--data", str(data), "--seqs", "00", "01", "--batch-size", "2",
+              "--workers", "0", "--device", "cpu", "--threads", "1", "--no-post-process"]
+    assert cli.main(advo(*common, "--out", str(tmp / "one"))) == 0
+    one = Path(capsys.readouterr().out.strip().splitlines()[-1])
+    torch.set_num_threads(2)  # --threads 1 above set it for this process; the conftest default again
+
+    proc = subprocess.run([sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2",
+                           "-m", "pipeline.cli", "cache", *common, "--out", str(tmp / "two")],
+                          cwd=ROOT, capture_output=True, text=True, timeout=240)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    lines = proc.stdout.strip().splitlines()
+    assert len(lines) == 1, proc.stdout  # only rank 0 prints
+    two = Path(lines[0])
+    assert two.name == one.name and "rank 1/2 does 1" in proc.stderr  # 00: chunks 0,2 -> rank 0, chunk 1 -> rank 1
+    for seq in ("00", "01"):
+        assert (two / seq / "image_2.npy").read_bytes() == (one / seq / "image_2.npy").read_bytes()
+        ours, theirs = (json.loads((d / seq / "manifest.json").read_text()) for d in (one, two))
+        assert {k: v for k, v in ours.items() if k not in ("created", "checkpoint")} == \
+               {k: v for k, v in theirs.items() if k not in ("created", "checkpoint")}
+
+
+def test_bad_checkpoint_exits_2_and_writes_nothing(setup, capsys, tmp_path):
+    _, data, _ = setup
+    junk = tmp_path / "junk.pt"
+    junk.write_text("this is not a checkpoint\n")
+    vo_ckpt = save_checkpoint(tmp_path / "vo.pt", {"kind": "vo", "model": {}})
+    for ckpt in (junk, vo_ckpt, tmp_path / "missing.pt"):
+        assert cli.main(advo("--ckpt", str(ckpt), "--data", str(data), "--out", str(tmp_path / "out"))) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and err[0].startswith("advo: error:") and str(ckpt) in err[0]
+        assert not (tmp_path / "out").exists()
+
+
+def test_another_format_version_exits_2_untouched(setup, capsys):
+    tmp, data, ckpt = setup
+    out = tmp / "versioned"
+    argv = advo("--ckpt", str(ckpt), "--data", str(data), "--seqs", "01", "--out", str(out), "--workers", "0",
+                "--device", "cpu", "--no-post-process")
+    assert cli.main(argv) == 0
+    path = Path(capsys.readouterr().out.strip().splitlines()[-1])
+    ident = json.loads((path / "cache.json").read_text())
+    (path / "cache.json").write_text(json.dumps({**ident, "version": 0}))
+    snapshot = tree_bytes(path)
+    assert cli.main(argv[:6] + ["00", "01"] + argv[7:]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "format version 0" in err[0]
+    assert tree_bytes(path) == snapshot and not (path / "00").exists()
+
+
+def test_help_has_an_example(capsys):
+    with pytest.raises(SystemExit):
+        cli.main(["cache", "--help"])
+    text = capsys.readouterr().out
+    assert "advo cache --ckpt" in text and "torchrun --nproc_per_node" in text
