@@ -261,3 +261,148 @@ def test_bad_inputs_are_one_line_input_errors(kwargs, message):
     with pytest.raises(InputError, match=message) as info:
         build_cloud(**args)
     assert "\n" not in str(info.value)
+
+
+# ------------------------------------------------------------------ export-ply from files on disk
+FX = K[0, 0]
+T_CAM2_CAM0 = np.eye(4)
+T_CAM2_CAM0[0, 3] = 0.06
+
+
+def make_sequence(root, n=4, with_depth=True, gt=True):
+    """A KITTI odometry layout of the analytic scene: image_2 (camera 2, 6 cm right of camera 0... as
+    KITTI: P2[0,3] = fx * 0.06), depth_2 (uint16 metres*256), calib.txt, times.txt, poses/00.txt."""
+    import cv2
+
+    from vo.pose_io import write_kitti_poses
+
+    seq = root / "sequences" / "00"
+    (seq / "image_2").mkdir(parents=True)
+    poses = np.stack([pose(x=0.1 * i, z=1.5 * i, yaw=0.03 * i) for i in range(n)])
+    for i, T in enumerate(poses):
+        d, img = render(T @ np.linalg.inv(T_CAM2_CAM0))
+        cv2.imwrite(str(seq / "image_2" / f"{i:06d}.png"), cv2.cvtColor(img, cv2.COLOR_RGB2BGR))
+        if with_depth:
+            (seq / "depth_2").mkdir(exist_ok=True)
+            cv2.imwrite(str(seq / "depth_2" / f"{i:06d}.png"), np.clip(np.round(d * 256), 0, 65535).astype(np.uint16))
+    Kp = np.hstack([K, np.zeros((3, 1))])
+    lines = []
+    for c, tx in enumerate((0.0, -0.54, 0.06, -0.48)):
+        P = Kp.copy()
+        P[0, 3] = FX * tx
+        lines.append(f"P{c}: " + " ".join(f"{v:.12e}" for v in P.ravel()))
+    (seq / "calib.txt").write_text("\n".join(lines) + "\n")
+    (seq / "times.txt").write_text("".join(f"{0.1 * i:.6e}\n" for i in range(n)))
+    if gt:
+        write_kitti_poses(root / "poses" / "00.txt", poses)
+    return root, poses
+
+
+def export(tmp_path, **kw):
+    from pipeline.cloud.export import ExportConfig, main
+
+    base = dict(data=str(tmp_path / "kitti"), seq="00", out=str(tmp_path / "out" / "cloud.ply"),
+                cloud=CloudConfig(stride=1, voxel_size=0.05, max_depth=30.0))
+    base.update(kw)
+    return main(ExportConfig(**base))
+
+
+def test_export_exact_depth_with_ground_truth_lies_on_the_surfaces(tmp_path):
+    import open3d as o3d
+
+    make_sequence(tmp_path / "kitti")
+    out = export(tmp_path, poses="gt", exact_depth=True)
+    cloud = o3d.io.read_point_cloud(str(out))
+    xyz = np.asarray(cloud.points)
+    assert cloud.has_colors() and len(xyz) > 1000
+    assert on_surface(xyz, 0.01).mean() > 0.999  # depth PNGs hold 1/256 m steps
+    road = np.abs(xyz[:, 1] - HEIGHT) < 0.2
+    assert abs(np.median(xyz[road, 1]) - HEIGHT) < 0.005
+    assert (out.parent / "cloud.yaml").is_file()
+
+
+def test_export_trajectory_file_and_indexed_gaps(tmp_path):
+    from vo.pose_io import write_kitti_poses
+
+    _, poses = make_sequence(tmp_path / "kitti", gt=False)
+    write_kitti_poses(tmp_path / "traj.txt", poses)
+    import open3d as o3d
+
+    xyz = np.asarray(o3d.io.read_point_cloud(str(export(tmp_path, poses=str(tmp_path / "traj.txt"), exact_depth=True))).points)
+    assert on_surface(xyz, 0.01).mean() > 0.999
+    # indexed form with frames 1 and 2 missing: only frames 0 and 3 are used
+    rows = [f"{i} " + " ".join(f"{v:.12e}" for v in poses[i, :3].ravel()) for i in (0, 3)]
+    (tmp_path / "idx.txt").write_text("\n".join(rows) + "\n")
+    from pipeline.cloud.export import ExportConfig, resolve_inputs
+
+    conf = ExportConfig(data=str(tmp_path / "kitti"), seq="00", poses=str(tmp_path / "idx.txt"), exact_depth=True,
+                        cloud=CloudConfig(stride=1))
+    _, frames, _ = resolve_inputs(conf)
+    assert frames == [0, 3]
+    xyz = np.asarray(o3d.io.read_point_cloud(str(export(tmp_path, poses=str(tmp_path / "idx.txt"), exact_depth=True))).points)
+    assert on_surface(xyz, 0.01).mean() > 0.999
+
+
+class ConstantDisparity:
+    """Stand-in depth network: disparity 0.05 of the width everywhere, at 64 x 32."""
+
+    input_size = (64, 32)
+    post_process = False
+
+    def predict(self, x):
+        return x.new_full((x.shape[0], 1, 32, 64), 0.05)
+
+
+def test_export_from_a_disparity_cache_uses_fx_over_w_and_the_baseline(tmp_path):
+    from pipeline.cache import CacheConfig
+    from pipeline.cache import main as fill_cache
+
+    make_sequence(tmp_path / "kitti", n=2, with_depth=False)
+    (tmp_path / "fake.pt").write_bytes(b"fake checkpoint")
+    cache = fill_cache(CacheConfig(ckpt=str(tmp_path / "fake.pt"), data=str(tmp_path / "kitti"), out=str(tmp_path / "cache"),
+                                   workers=0, batch_size=2), predictor=ConstantDisparity())
+    cfg = CloudConfig(stride=2, voxel_size=0.0, outlier_neighbors=0, border=0.0, edge_threshold=0.0)
+    out = export(tmp_path, poses="gt", cache=str(cache), cloud=cfg)
+    import open3d as o3d
+
+    xyz = np.asarray(o3d.io.read_point_cloud(str(out)).points)
+    # frame 0 only (stride 2): its camera-2 frame is the world shifted by the 6 cm extrinsic
+    assert len(xyz) == 64 * 32
+    np.testing.assert_allclose(xyz[:, 2], (FX / W) * 0.54 / 0.05, rtol=1e-3)  # float16 cache
+    assert abs(xyz[:, 0].mean() + 0.06) < 1e-3  # without T_cam_cam0 the mean would be 0
+
+
+@pytest.mark.parametrize(
+    "kw, message",
+    [
+        (dict(poses="gt"), "exactly one depth source"),
+        (dict(poses="", exact_depth=True), "no trajectory"),
+        (dict(poses="MISSING", exact_depth=True), "no such file"),
+        (dict(poses="SHORT", exact_depth=True), "3 poses but sequence 00 has 4 frames"),
+        (dict(poses="gt", exact_depth=True, data="NOGT"), "no ground-truth poses"),
+        (dict(poses="gt", exact_depth=True, data="NODEPTH"), "no exact depth"),
+        (dict(poses="gt", exact_depth=True, data="NOCALIB"), "calib"),
+        (dict(poses="gt", exact_depth=True, data="EMPTY"), "no images"),
+    ],
+)
+def test_export_bad_inputs_are_one_line_errors_and_write_nothing(tmp_path, kw, message):
+    from vo.pose_io import write_kitti_poses
+
+    _, poses = make_sequence(tmp_path / "kitti")
+    write_kitti_poses(tmp_path / "short.txt", poses[:3])
+    special = {"NOGT": (dict(gt=False), "nogt"), "NODEPTH": (dict(with_depth=False), "nodepth"),
+               "NOCALIB": ({}, "nocalib"), "EMPTY": ({}, "empty")}
+    if kw.get("data") in special:
+        opts, name = special[kw["data"]]
+        make_sequence(tmp_path / name, **opts)
+        if name == "nocalib":
+            (tmp_path / name / "sequences" / "00" / "calib.txt").unlink()
+        if name == "empty":
+            for p in (tmp_path / name / "sequences" / "00" / "image_2").iterdir():
+                p.unlink()
+        kw["data"] = str(tmp_path / name)
+    kw["poses"] = {"MISSING": str(tmp_path / "nope.txt"), "SHORT": str(tmp_path / "short.txt")}.get(kw["poses"], kw["poses"])
+    with pytest.raises(InputError, match=message) as info:
+        export(tmp_path, **kw)
+    assert "\n" not in str(info.value)
+    assert not (tmp_path / "out").exists()

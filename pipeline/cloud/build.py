@@ -79,13 +79,13 @@ def build_cloud(
     K = np.asarray(K, dtype=np.float64)
     if K.shape != (3, 3) or not (K[0, 0] > 0 and K[1, 1] > 0):
         raise InputError(f"build_cloud: expected intrinsics K (3, 3) with positive focal lengths, got {K.tolist()}")
-    if not np.isfinite(poses).all():
-        raise InputError("build_cloud: poses contain NaN or inf")
     cam_from_cam0 = np.eye(4) if T_cam_cam0 is None else np.asarray(T_cam_cam0, dtype=np.float64)
     cam0_from_cam = np.linalg.inv(cam_from_cam0)
     frames = list(range(0, n, conf.stride)) if frames is None else [int(i) for i in frames]
     if not frames or min(frames) < 0 or max(frames) >= n:
         raise InputError(f"build_cloud: frame indices must lie in 0..{n - 1}")
+    if not np.isfinite(poses[frames]).all():  # rows of frames not used may be NaN (a trajectory with gaps)
+        raise InputError("build_cloud: poses of the frames used contain NaN or inf")
 
     acc = VoxelAccumulator(conf.voxel_size)
     mesher = None
