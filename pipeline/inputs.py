@@ -1,0 +1,111 @@
+"""What `advo run` accepts, opened as one `pipeline.kitti.Sequence`.
+
+- a KITTI odometry sequence or raw drive (any form `pipeline.kitti.open_sequence` takes);
+- a folder of images (PNG/JPEG, sorted by name) with the camera's intrinsics and the stereo baseline the
+  depth net was trained with (metric scale comes from that baseline), or a KITTI-style ``calib.txt``;
+- a video file: its frames are decoded once with OpenCV into ``WORK_DIR/frames/`` (reused when complete)
+  and then read like an image folder.
+
+Image folders and videos become a one-camera sequence (camera 2) with a calibration whose P3 places
+a virtual right camera ``baseline`` metres to the right, so every consumer reads ``calib.baseline()``.
+"""
+from __future__ import annotations
+
+import logging
+import os
+from pathlib import Path
+
+import numpy as np
+
+from pipeline.errors import InputError
+from pipeline.kitti import IMAGE_EXTS, Calib, Sequence, open_sequence, read_odometry_calib
+
+log = logging.getLogger(__name__)
+
+VIDEO_EXTS = (".mp4", ".avi", ".mov", ".mkv", ".webm", ".m4v", ".mpg", ".mpeg")
+
+
+def calib_from_intrinsics(fx: float, fy: float, cx: float, cy: float, baseline_m: float, size: tuple[int, int]) -> Calib:
+    """Rectified stereo calibration for camera 2 (+ a virtual camera 3 ``baseline_m`` to its right)."""
+    values = np.array([fx, fy, cx, cy, baseline_m], dtype=np.float64)
+    if not np.isfinite(values).all() or fx <= 0 or fy <= 0 or baseline_m <= 0:
+        raise InputError(f"intrinsics fx={fx} fy={fy} cx={cx} cy={cy} and baseline {baseline_m} m must be finite, fx, fy, baseline > 0")
+    K = np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
+    P2 = np.hstack([K, np.zeros((3, 1))])
+    P3 = P2.copy()
+    P3[0, 3] = -fx * baseline_m
+    return Calib(P={2: P2, 3: P3}, sizes={2: size, 3: size}, source="command-line intrinsics")
+
+
+def open_input(path: str | os.PathLike, *, seq: str | None = None, intrinsics: tuple[float, float, float, float] | None = None,
+               baseline: float | None = None, calib_file: str | os.PathLike | None = None,
+               work_dir: str | os.PathLike | None = None, max_frames: int | None = None) -> Sequence:
+    """Open any supported input as a `Sequence` (see the module docstring)."""
+    p = Path(path)
+    if not p.exists():
+        raise InputError(f"{p}: no such file or directory")
+    if p.is_file():
+        if p.suffix.lower() not in VIDEO_EXTS:
+            raise InputError(f"{p}: not a video file (known: {', '.join(VIDEO_EXTS)}) nor a folder")
+        if work_dir is None:
+            raise InputError(f"{p}: a video input needs a work folder for its decoded frames")
+        frames_dir = decode_video(p, Path(work_dir) / "frames", max_frames=max_frames)
+        return _image_folder(frames_dir, p.stem, intrinsics, baseline, calib_file)
+    images = [f for f in p.iterdir() if f.suffix.lower() in IMAGE_EXTS] if p.is_dir() else []
+    if images and not (p / "calib.txt").exists():
+        return _image_folder(p, p.name, intrinsics, baseline, calib_file)
+    return open_sequence(p, seq)
+
+
+def _image_folder(folder: Path, name: str, intrinsics, baseline, calib_file) -> Sequence:
+    import cv2
+
+    files = sorted(f for f in folder.iterdir() if f.suffix.lower() in IMAGE_EXTS)
+    if not files:
+        raise InputError(f"{folder}: no images (empty sequence)")
+    first = cv2.imread(str(files[0]), cv2.IMREAD_UNCHANGED)
+    if first is None:
+        raise InputError(f"{files[0]}: cannot read image")
+    size = (first.shape[1], first.shape[0])
+    if calib_file is not None:
+        calib = read_odometry_calib(calib_file, {c: size for c in range(4)})
+    elif intrinsics is not None and baseline is not None:
+        calib = calib_from_intrinsics(*intrinsics, baseline, size)
+    else:
+        raise InputError(f"{folder}: a folder of images needs --intrinsics FX FY CX CY and --baseline METRES (or --calib FILE)")
+    exts = {f.suffix for f in files}
+    if len(exts) > 1:
+        raise InputError(f"{folder}: mixed image types {sorted(exts)}; use one")
+    return Sequence(name, "images", folder, {2: folder}, {}, calib, None, None, [f.stem for f in files], {2: files[0].suffix})
+
+
+def decode_video(video: Path, out_dir: Path, max_frames: int | None = None) -> Path:
+    """Decode ``video`` into ``out_dir/%06d.png`` once; a ``.complete`` marker makes reruns free."""
+    import cv2
+    from tqdm import tqdm
+
+    marker = out_dir / ".complete"
+    if marker.exists() and marker.read_text().strip() == f"{video.resolve()} {max_frames}":
+        return out_dir
+    cap = cv2.VideoCapture(str(video))
+    if not cap.isOpened():
+        raise InputError(f"{video}: cannot open video (unreadable or unsupported codec)")
+    out_dir.mkdir(parents=True, exist_ok=True)
+    total = int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) or None
+    count = 0
+    with tqdm(total=min(total or 10**9, max_frames or 10**9) if total else max_frames, desc="decode video", unit="frame", disable=None) as bar:
+        while max_frames is None or count < max_frames:
+            ok, frame = cap.read()
+            if not ok:
+                break
+            cv2.imwrite(str(out_dir / f"{count:06d}.png"), frame)
+            count += 1
+            bar.update()
+    cap.release()
+    if count == 0:
+        raise InputError(f"{video}: no frames could be decoded")
+    for stale in sorted(out_dir.glob("*.png"))[count:]:  # a longer earlier decode
+        stale.unlink()
+    marker.write_text(f"{video.resolve()} {max_frames}\n")
+    log.info("decoded %d frames of %s", count, video)
+    return out_dir
