@@ -18,6 +18,7 @@ from pipeline import __version__
 COMMANDS: dict[str, str] = {
     "eval": "eval_cmd",
     "export-ply": "export_ply_cmd",
+    "baseline": "baseline_cmd",
     "cache": "cache_cmd",
 }
 

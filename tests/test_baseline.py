@@ -1,0 +1,230 @@
+"""Classical monocular baseline on a rendered textured street (tests/_corridor.py): GT-range scale,
+metric scale from exact depth, held motion on failed frames, camera-2 extrinsic, files and CLI."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+import _corridor as C
+from pipeline.baseline import BaselineConfig, gt_range_scale, run_baseline
+from pipeline.errors import InputError
+from vo.geometry import matrix_to_euler
+
+K = C.intrinsics(320, 96)
+N = 12
+
+
+def _render(poses):
+    frames = [C.render(T, K, ss=2) for T in poses]
+    return [f[0] for f in frames], [f[1] for f in frames]
+
+
+@pytest.fixture(scope="module")
+def steady():
+    """Constant speed (1 m/frame), gentle weaving."""
+    poses = C.drive(N)
+    return (poses, *_render(poses))
+
+
+@pytest.fixture(scope="module")
+def varying():
+    """Speed 0.45..1.35 m/frame."""
+    poses = C.drive(N, speed=lambda k: 0.9 + 0.45 * np.sin(0.5 * k))
+    return (poses, *_render(poses))
+
+
+def steps(poses):
+    return np.linalg.norm(np.diff(poses[:, :3, 3], axis=0), axis=1)
+
+
+def yaw_error_deg(a, b):
+    return np.degrees(np.abs(matrix_to_euler(a[:, :3, :3])[:, 1] - matrix_to_euler(b[:, :3, :3])[:, 1])).max()
+
+
+def test_gt_range_scale_hand_worked():
+    est = np.array([[0, 0, 0], [0, 0, 1], [0, 0, 2.0]])
+    gt = np.array([[0, 0, 0], [0.3, 0, 1.5], [0, 0, 4.0]])
+    # bounding-box diagonals: |(0.3, 0, 4)| / |(0, 0, 2)|
+    assert gt_range_scale(est, gt) == pytest.approx(np.hypot(0.3, 4.0) / 2.0)
+
+
+def test_gt_scale_trajectory_error_is_small(steady):
+    poses, images, _ = steady
+    est, stats = run_baseline(images, K, BaselineConfig(scale="gt"), gt_poses=poses, progress=False)
+    assert est.shape == (N, 4, 4) and stats["failed"] == 0 and stats["ok"] == N - 1
+    np.testing.assert_allclose(est[0], np.eye(4), atol=1e-12)
+    path = steps(poses).sum()
+    assert np.linalg.norm(est[:, :3, 3] - poses[:, :3, 3], axis=1).max() < 0.02 * path
+    assert yaw_error_deg(est, poses) < 0.5
+    # the factor undoes unit steps: 1 m per frame here
+    assert stats["scale_factor"] == pytest.approx(1.0, rel=0.02)
+
+
+def test_disparity_scale_from_exact_depth_recovers_metric_steps(varying):
+    poses, images, depths = varying
+    conf = BaselineConfig(scale="disparity", oracle=True)
+    est, stats = run_baseline(images, K, conf, depths=depths, progress=False)  # no ground truth given
+    assert stats["failed"] == 0 and stats["scale_held"] == 0
+    ratio = steps(est) / steps(poses)
+    assert abs(ratio.sum() / len(ratio) - 1) < 0.03 and np.abs(ratio - 1).max() < 0.08
+    assert yaw_error_deg(est, poses) < 0.5
+    # the GT-range factor cannot follow the speed changes: its steps are all equal
+    est_gt, _ = run_baseline(images, K, BaselineConfig(scale="gt"), gt_poses=poses, progress=False)
+    assert np.abs(steps(est_gt) / steps(poses) - 1).max() > 0.3
+
+
+def test_failed_and_static_frames_keep_one_row_per_frame(steady):
+    poses, images, depths = steady
+    blank = np.full_like(images[0], 128)  # nothing to track: the pair into and out of it fails
+    imgs = images[:5] + [blank] + images[5:8] + [images[7]]  # and a repeated frame: standing still
+    est, stats = run_baseline(imgs, K, BaselineConfig(scale="gt"), gt_poses=poses[:10], progress=False)
+    assert est.shape == (10, 4, 4)
+    assert stats["failed"] >= 1 and stats["static"] == 1
+    rel = np.linalg.inv(est[:-1]) @ est[1:]
+    np.testing.assert_allclose(rel[4], rel[3], atol=1e-9)  # frame 4 -> blank: the last motion, held
+    np.testing.assert_allclose(rel[-1], np.eye(4), atol=1e-12)  # the repeated frame: no motion
+
+
+def test_camera_two_motion_becomes_camera_zero_poses(steady):
+    poses, _, _ = steady
+    T_c2c0 = np.eye(4)
+    T_c2c0[0, 3] = 0.06
+    images = [C.render(T @ np.linalg.inv(T_c2c0), K, ss=2)[0] for T in poses[:6]]
+    est, _ = run_baseline(images, K, BaselineConfig(scale="gt"), T_cam_cam0=T_c2c0, gt_poses=poses[:6], progress=False)
+    assert np.linalg.norm(est[:, :3, 3] - poses[:6, :3, 3], axis=1).max() < 0.1
+    np.testing.assert_allclose(est[0], np.eye(4), atol=1e-12)
+
+
+@pytest.mark.parametrize(
+    "conf, kw, message",
+    [
+        (BaselineConfig(scale="gt"), {}, "needs ground-truth poses"),
+        (BaselineConfig(scale="disparity"), {}, "exactly one of --cache DIR or --oracle"),
+        (BaselineConfig(scale="disparity", oracle=True), {}, "one depth map per frame"),
+        (BaselineConfig(scale="metric"), {}, "scale must be"),
+        (BaselineConfig(scale="gt"), dict(gt_poses=np.tile(np.eye(4), (3, 1, 1))), "3 poses for 4 frames"),
+    ],
+)
+def test_bad_inputs_are_one_line_input_errors(steady, conf, kw, message):
+    _, images, _ = steady
+    with pytest.raises(InputError, match=message) as info:
+        run_baseline(images[:4], K, conf, progress=False, **kw)
+    assert "\n" not in str(info.value)
+
+
+# ------------------------------------------------------------------------------ files and the CLI
+def write_sequence(root, poses, images, depths=None, gt=True):
+    """KITTI odometry layout: image_2 rendered at camera-2 poses, calib.txt as KITTI (P2 = +6 cm)."""
+    import cv2
+
+    from vo.pose_io import write_kitti_poses
+
+    seq = root / "sequences" / "00"
+    (seq / "image_2").mkdir(parents=True)
+    for i, img in enumerate(images):
+        cv2.imwrite(str(seq / "image_2" / f"{i:06d}.png"), cv2.cvtColor(img, cv2.COLOR_RGB2BGR))
+    if depths is not None:
+        (seq / "depth_2").mkdir()
+        for i, d in enumerate(depths):
+            cv2.imwrite(str(seq / "depth_2" / f"{i:06d}.png"), np.clip(np.round(d * 256), 0, 65535).astype(np.uint16))
+    lines = []
+    for c, tx in enumerate((0.0, -0.54, 0.06, -0.48)):
+        P = np.hstack([K, np.zeros((3, 1))])
+        P[0, 3] = K[0, 0] * tx
+        lines.append(f"P{c}: " + " ".join(f"{v:.12e}" for v in P.ravel()))
+    (seq / "calib.txt").write_text("\n".join(lines) + "\n")
+    (seq / "times.txt").write_text("".join(f"{0.1 * i:.6e}\n" for i in range(len(images))))
+    if gt:
+        write_kitti_poses(root / "poses" / "00.txt", poses)
+    return root
+
+
+def advo(*args):
+    from pipeline.cli import main
+
+    return main(["-q", *args])
+
+
+def test_cli_writes_kitti_and_tum_one_row_per_frame(tmp_path, varying, capsys):
+    from vo.pose_io import read_kitti_poses
+
+    poses, images, depths = varying
+    # camera-2 images of the camera-0 poses (render moves 6 cm right); depth of camera 2
+    T_c2c0 = np.eye(4)
+    T_c2c0[0, 3] = 0.06
+    frames = [C.render(T @ np.linalg.inv(T_c2c0), K, ss=2) for T in poses[:8]]
+    data = write_sequence(tmp_path / "kitti", poses[:8], [f[0] for f in frames], [f[1] for f in frames])
+    out = tmp_path / "out"
+    assert advo("baseline", "--data", str(data), "--seq", "00", "--out", str(out), "--scale", "disparity", "--oracle") == 0
+    assert capsys.readouterr().out.strip() == str(out / "00.txt")
+    est = read_kitti_poses(out / "00.txt")
+    assert est.shape == (8, 4, 4)
+    assert np.abs(steps(est) / steps(poses[:8]) - 1).max() < 0.08
+    tum = np.loadtxt(out / "00_tum.txt")
+    assert tum.shape == (8, 8)
+    np.testing.assert_allclose(tum[:, 1:4], est[:, :3, 3], atol=1e-9)
+    assert json.loads((out / "00_baseline.json").read_text())["frames"] == 8
+    assert (out / "00_baseline.yaml").is_file()
+
+
+def test_cli_cache_scale_matches_the_same_depth_in_memory(tmp_path, steady):
+    """--cache converts disparity (fraction of width) to metres with fx/W and the calibration's baseline."""
+    from pipeline.cache import CacheConfig
+    from pipeline.cache import main as fill_cache
+    from vo.pose_io import read_kitti_poses
+
+    poses, images, _ = steady
+    data = write_sequence(tmp_path / "kitti", poses[:6], images[:6])
+
+    class Constant:  # stand-in depth network: 0.05 of the width everywhere
+        input_size, post_process = (64, 32), False
+
+        def predict(self, x):
+            return x.new_full((x.shape[0], 1, 32, 64), 0.05)
+
+    (tmp_path / "fake.pt").write_bytes(b"fake")
+    cache = fill_cache(CacheConfig(ckpt=str(tmp_path / "fake.pt"), data=str(data), out=str(tmp_path / "cache"),
+                                   workers=0, batch_size=3), predictor=Constant())
+    assert advo("baseline", "--data", str(data), "--seq", "00", "--out", str(tmp_path / "o"), "--scale", "disparity",
+                "--cache", str(cache)) == 0
+    depth = np.full((32, 64), (K[0, 0] / 320) * 0.54 / float(np.float16(0.05)), np.float32)  # the cache is float16
+    T_c2c0 = np.eye(4)
+    T_c2c0[0, 3] = 0.06
+    want, _ = run_baseline(images[:6], K, BaselineConfig(scale="disparity", oracle=True), T_cam_cam0=T_c2c0,
+                           depths=[depth] * 6, progress=False)
+    np.testing.assert_allclose(read_kitti_poses(tmp_path / "o" / "00.txt"), want, atol=1e-6)
+
+
+@pytest.mark.parametrize(
+    "extra, gt, message",
+    [
+        (["--scale", "disparity"], True, "exactly one of --cache DIR or --oracle"),
+        (["--scale", "gt"], False, "no ground-truth poses"),
+        (["--scale", "disparity", "--oracle"], True, "no exact depth"),
+        (["--scale", "gt", "--oracle"], True, "only apply to --scale disparity"),
+    ],
+)
+def test_cli_bad_inputs_exit_2_with_one_line(tmp_path, steady, capsys, extra, gt, message):
+    poses, images, _ = steady
+    data = write_sequence(tmp_path / "kitti", poses[:3], images[:3], gt=gt)
+    assert advo("baseline", "--data", str(data), "--seq", "00", "--out", str(tmp_path / "out"), *extra) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("advo: error:") and message in err and "\n" not in err
+    assert not (tmp_path / "out").exists()
+
+
+def test_help_is_instant_and_has_examples(capsys):
+    import subprocess
+    import sys
+
+    code = ("import sys, pipeline.commands.baseline_cmd, pipeline.commands.export_ply_cmd\n"
+            "heavy = [m for m in ('cv2', 'open3d', 'torch', 'numpy') if m in sys.modules]\n"
+            "print(','.join(heavy))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip()
+    assert out == ""
+    for name in ("baseline", "export-ply"):
+        with pytest.raises(SystemExit):
+            advo(name, "--help")
+        assert "example" in capsys.readouterr().out
