@@ -406,3 +406,16 @@ def test_export_bad_inputs_are_one_line_errors_and_write_nothing(tmp_path, kw, m
         export(tmp_path, **kw)
     assert "\n" not in str(info.value)
     assert not (tmp_path / "out").exists()
+
+
+def test_cloud_distance_measures_a_known_offset():
+    from pipeline.cloud.accuracy import cloud_distance
+
+    rng = np.random.default_rng(3)
+    ref = np.column_stack([rng.uniform(-5, 5, 4000), np.full(4000, HEIGHT), rng.uniform(2, 20, 4000)])
+    other = np.column_stack([rng.uniform(-5, 5, 2000), np.full(2000, HEIGHT + 0.05), rng.uniform(2, 20, 2000)])
+    res = cloud_distance(other, ref)
+    # point-to-surface sees the 5 cm offset; point-to-point adds the sampling gap between points
+    assert res["p2s"]["median_m"] == pytest.approx(0.05, abs=1e-6)
+    assert res["p2p"]["median_m"] > 0.05
+    assert cloud_distance(ref, ref)["p2s"]["median_m"] == 0

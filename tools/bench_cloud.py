@@ -1,0 +1,153 @@
+#!/usr/bin/env python
+"""Accuracy of a point cloud against the exact one on the synthetic world (issue 7).
+
+The reference is the cloud of the synthetic world's exact depth (depth_2/) under the ground-truth
+poses. A cloud from predicted / noisy depth (or any PLY, e.g. the one `advo run` wrote) is compared
+with it:
+
+- ``p2s``: point-to-surface distance, |n . (p - q)| to the nearest reference point q with the
+  reference's normal n (the reference is sampled at its voxel size, so point-to-point distances have a
+  floor of about half a voxel even for a perfect cloud); points farther than ``gap`` metres from every
+  reference point count with their full distance;
+- ``p2p``: open3d's compute_point_cloud_distance (nearest reference point);
+- ``completeness``: the same p2s the other way round (reference to cloud): holes show up there.
+Each as median / mean / 90th percentile in metres.
+
+    from pipeline.cloud.accuracy import cloud_distance      # the metric (library)
+    from tools.bench_cloud import exact_cloud                 # the reference of a synthetic sequence
+    ref = exact_cloud("data/synth", "09")
+    print(cloud_distance(my_cloud, ref))
+
+Command line (prints one JSON object):
+    python tools/bench_cloud.py --data data/synth --seq 09 --noise 0.05         # simulated net depth
+    python tools/bench_cloud.py --data data/synth --seq 09 --cache cache        # cached predictions
+    python tools/bench_cloud.py --data data/synth --seq 09 --cloud runs/09/cloud.ply --poses gt
+Only frames ``--start .. --start + --frames`` are used (default: all), every ``--stride``-th.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+
+
+class _Slice:
+    """frames[start:stop] of a lazy sequence (len and [i])."""
+
+    def __init__(self, seq, start: int, stop: int):
+        self.seq, self.start, self.stop = seq, start, stop
+
+    def __len__(self) -> int:
+        return self.stop - self.start
+
+    def __getitem__(self, i: int):
+        return self.seq[self.start + i]
+
+
+class NoisyDepth:
+    """Exact depth made to look like a network's: disparity blurred over ``blur`` px (edges smear into
+    the background, as Monodepth's do) and multiplied by (1 + N(0, sigma)) per frame-wide smooth field."""
+
+    def __init__(self, depths, sigma: float = 0.05, blur: int = 5, seed: int = 0):
+        self.depths, self.sigma, self.blur, self.seed = depths, sigma, blur, seed
+
+    def __len__(self) -> int:
+        return len(self.depths)
+
+    def __getitem__(self, i: int) -> np.ndarray:
+        import cv2
+
+        d = np.asarray(self.depths[i], dtype=np.float32)
+        inv = np.where(d > 0, 1.0 / np.maximum(d, 1e-6), 0).astype(np.float32)
+        if self.blur > 1:
+            inv = cv2.blur(inv, (self.blur, self.blur))
+        rng = np.random.default_rng((self.seed, i))
+        h, w = d.shape
+        coarse = rng.normal(0, self.sigma, (max(2, h // 16), max(2, w // 16))).astype(np.float32)
+        inv *= 1 + cv2.resize(coarse, (w, h), interpolation=cv2.INTER_CUBIC)
+        return np.where(inv > 0, 1.0 / np.maximum(inv, 1e-6), 0).astype(np.float32)
+
+
+def _open(data: str, seq_name: str | None, cam: int):
+    from pipeline.cloud.export import _ExactDepth, _Images, _intrinsics
+    from pipeline.kitti import open_sequence
+
+    seq = open_sequence(data, seq_name)
+    return seq, _Images(seq, cam), _ExactDepth(seq, cam), _intrinsics(seq, cam)
+
+
+def exact_cloud(data: str, seq: str | None = None, conf=None, start: int = 0, frames: int | None = None, cam: int = 2):
+    """The reference: exact depth + ground-truth poses of frames start..start+frames (CloudConfig ``conf``;
+    default: every 2nd frame, 0.05 m voxels)."""
+    from pipeline.cloud import CloudConfig, build_cloud
+
+    conf = conf or CloudConfig(voxel_size=0.05)
+    s, images, depths, K = _open(data, seq, cam)
+    stop = len(s) if frames is None else min(len(s), start + frames)
+    return build_cloud(_Slice(images, start, stop), s.poses[start:stop], K, depths=_Slice(depths, start, stop),
+                       T_cam_cam0=s.calib.T_cam_cam0(cam), conf=conf, progress=False).cloud
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--data", required=True)
+    ap.add_argument("--seq")
+    ap.add_argument("--cam", type=int, default=2)
+    src = ap.add_mutually_exclusive_group(required=True)
+    src.add_argument("--noise", type=float, help="simulate network depth: relative disparity noise (e.g. 0.05)")
+    src.add_argument("--cache", help="disparity cache from `advo cache`")
+    src.add_argument("--cloud", help="a PLY to measure (e.g. advo run's cloud.ply)")
+    ap.add_argument("--poses", default="gt", help="trajectory for --noise/--cache clouds (default: gt)")
+    ap.add_argument("--blur", type=int, default=5, help="--noise: disparity blur in px (default 5)")
+    ap.add_argument("--start", type=int, default=0)
+    ap.add_argument("--frames", type=int)
+    ap.add_argument("--stride", type=int, default=2)
+    ap.add_argument("--voxel", type=float, default=0.1, help="voxel of the measured cloud (reference: half)")
+    args = ap.parse_args(argv)
+
+    import dataclasses
+
+    import open3d as o3d
+
+    from pipeline.cloud import CloudConfig, build_cloud
+    from pipeline.cloud.accuracy import cloud_distance
+    from pipeline.cloud.export import load_trajectory
+
+    t0 = time.perf_counter()
+    conf = CloudConfig(stride=args.stride, voxel_size=args.voxel)
+    ref = exact_cloud(args.data, args.seq, dataclasses.replace(conf, voxel_size=args.voxel / 2), args.start, args.frames, args.cam)
+    s, images, depths, K = _open(args.data, args.seq, args.cam)
+    stop = len(s) if args.frames is None else min(len(s), args.start + args.frames)
+    if args.cloud:
+        cloud = o3d.io.read_point_cloud(args.cloud)
+        what = args.cloud
+    else:
+        poses, _ = load_trajectory(args.poses, s)
+        kw = dict(T_cam_cam0=s.calib.T_cam_cam0(args.cam), conf=conf, progress=False)
+        if args.noise is not None:
+            kw["depths"] = _Slice(NoisyDepth(depths, args.noise, args.blur), args.start, stop)
+            what = f"exact depth, disparity blur {args.blur} px, noise {args.noise:.0%}"
+        else:
+            from pipeline.cache import DisparityCache
+
+            kw["disparities"] = _Slice(DisparityCache(args.cache).sequence(s.name, args.cam), args.start, stop)
+            kw["baseline"] = s.calib.baseline(2, 3)
+            what = f"cache {args.cache}"
+        cloud = build_cloud(_Slice(images, args.start, stop), poses[args.start:stop], K, **kw).cloud
+    res = {"sequence": s.name, "frames": [args.start, stop], "stride": args.stride, "cloud": what,
+           "poses": None if args.cloud else args.poses} | cloud_distance(cloud, ref)
+    res["wall_s"] = round(time.perf_counter() - t0, 2)
+    print(json.dumps(res, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
