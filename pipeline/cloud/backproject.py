@@ -1,4 +1,4 @@
-"""One frame's depth map -> filtered, coloured 3-D points in the world frame (pure numpy + OpenCV).
+"""One depth map -> the pixels worth keeping and their 3-D points in the camera frame (numpy + OpenCV).
 
 Camera frame as in KITTI: x right, y down, z forward. A pixel (u, v) with depth Z (metres along z) is
 the point Z * K^-1 (u, v, 1). Pixel centres are at integer coordinates (OpenCV's convention, the one
@@ -116,18 +116,3 @@ def backproject(depth: np.ndarray, K: np.ndarray, mask: np.ndarray) -> np.ndarra
     x = (u - K[0, 2] - K[0, 1] * (v - K[1, 2]) / K[1, 1]) / K[0, 0] * z
     y = (v - K[1, 2]) / K[1, 1] * z
     return np.stack([x, y, z], axis=1)
-
-
-def frame_points(image: np.ndarray, depth: np.ndarray, K: np.ndarray, T_w_cam: np.ndarray, conf: CloudConfig):
-    """One frame -> (points (M, 3) float64 in the world frame, colours (M, 3) uint8 RGB).
-
-    image (H, W, 3) uint8 RGB; depth (h, w) metres, 0 = none, any resolution; K (3, 3) of the image;
-    T_w_cam (4, 4) maps this camera's coordinates into the world.
-    """
-    if np.shape(T_w_cam) != (4, 4):
-        raise ValueError(f"frame_points: expected T_w_cam (4, 4), got {np.shape(T_w_cam)}")
-    image, depth, K = working_frame(image, depth, K, conf.max_width)
-    mask = keep_mask(depth, K[0, 0], conf)
-    p_cam = backproject(depth, K, mask)
-    p_w = p_cam @ T_w_cam[:3, :3].T + T_w_cam[:3, 3]
-    return p_w, image[mask]

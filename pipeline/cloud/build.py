@@ -13,7 +13,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from pipeline.cloud.backproject import disparity_to_depth, frame_points, keep_mask, working_frame
+from pipeline.cloud.backproject import backproject, disparity_to_depth, keep_mask, working_frame
 from pipeline.cloud.config import CloudConfig
 from pipeline.cloud.voxel_grid import VoxelAccumulator
 from pipeline.errors import InputError
@@ -105,12 +105,13 @@ def build_cloud(
             raise InputError(f"build_cloud: frame {i}: expected a (h, w) map, got {m.shape}")
         depth = disparity_to_depth(m, K[0, 0] / image.shape[1], baseline) if disparities is not None else m
         T_w_cam = poses[i] @ cam0_from_cam
-        xyz, rgb = frame_points(image, depth, K, T_w_cam, conf)
+        img_s, depth_s, K_s = working_frame(image, depth, K, conf.max_width)
+        mask = keep_mask(depth_s, K_s[0, 0], conf)
+        xyz = backproject(depth_s, K_s, mask) @ T_w_cam[:3, :3].T + T_w_cam[:3, 3]
         raw += len(xyz)
-        acc.add(xyz, rgb)
+        acc.add(xyz, img_s[mask])
         if mesher is not None:
-            img_s, depth_s, K_s = working_frame(image, depth, K, conf.max_width)
-            mesher.integrate(np.where(keep_mask(depth_s, K_s[0, 0], conf), depth_s, 0), img_s, K_s, T_w_cam)
+            mesher.integrate(np.where(mask, depth_s, 0), img_s, K_s, T_w_cam)
 
     xyz, rgb = acc.points()
     cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(xyz))
