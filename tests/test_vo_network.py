@@ -1,0 +1,138 @@
+"""The AD-VO network: shapes, attention range, gradient paths, layer counts, the shipped variant configs."""
+import numpy as np
+import pytest
+import torch
+from torch import nn
+
+from depth.engine.config import resolve_config
+from depth.errors import InputError
+from vo.network import VONet, VONetConfig, build_net
+from vo.train import VOTrainConfig, model_pairs
+from vo.variants import VARIANTS, config_path
+
+TINY = dict(input_size=(64, 24), feature_channels=(4, 8, 8, 8), attention_channels=(4, 4, 4), head_channels=8,
+            head_hidden=16, head_pool=(1, 3))
+
+
+def _net(**kw) -> VONet:
+    torch.manual_seed(0)
+    return VONet(VONetConfig(**{**TINY, **kw}))
+
+
+def test_shapes_and_attention_range():
+    net = _net()
+    x = torch.rand(2, 3, 1, 24, 64) * 0.3
+    euler, trans = net(x, [(0, 1), (1, 2), (0, 2)])
+    assert euler.shape == trans.shape == (2, 3, 3)
+    z, att = net.encode(x[:, 0], return_attention=True)
+    assert z.shape == (2, 8, 3, 8) and att.shape == (2, 1, 3, 8)
+    assert (att > 0).all() and (att < 1).all()
+    # Far out-of-range inputs saturate in float32 but never leave [0, 1]; the product is pixel-wise.
+    _, att2 = net.encode(x[:, 0] * 500, return_attention=True)
+    assert ((att2 >= 0) & (att2 <= 1)).all()
+    feats = net.features((x[:, 0] - net.input_offset) * net.input_scale)
+    torch.testing.assert_close(z, feats * att)
+    # decode of the encoded frames equals forward on the pair.
+    e2, t2 = net.decode(net.encode(x[:, 1]), net.encode(x[:, 2]))
+    torch.testing.assert_close(e2, euler[:, 1])
+    torch.testing.assert_close(t2, trans[:, 1])
+
+
+def test_order_of_frames_matters():
+    net = _net()
+    x = torch.rand(1, 2, 1, 24, 64) * 0.3
+    forward, _ = net(x, [(0, 1)])
+    backward, _ = net(x, [(1, 0)])
+    assert not torch.allclose(forward, backward)
+
+
+def test_gradient_reaches_both_heads_and_both_blocks():
+    net = _net()
+    x = torch.rand(2, 3, 1, 24, 64) * 0.3
+    euler, trans = net(x, [(0, 1), (1, 2)])
+    (euler.square().sum() + trans.square().sum()).backward()
+    for name in ("features", "attention", "translation", "rotation"):
+        grads = [p.grad for p in getattr(net, name).parameters()]
+        assert all(g is not None for g in grads), name
+        assert sum(float(g.abs().sum()) for g in grads) > 0, name
+    # Each head gets gradient only from its own output.
+    net.zero_grad()
+    _, trans = net(x, [(0, 1)])
+    trans.sum().backward()
+    assert all(p.grad is None or float(p.grad.abs().sum()) == 0 for p in net.rotation.parameters())
+    assert sum(float(p.grad.abs().sum()) for p in net.translation.parameters()) > 0
+
+
+def _layers(head) -> int:
+    return sum(isinstance(m, (nn.Conv2d, nn.Linear)) for m in head.modules())
+
+
+def test_rotation_block_has_two_more_layers_and_attention_ends_in_sigmoid():
+    net = VONet(VONetConfig())
+    assert _layers(net.translation) == 4 and _layers(net.rotation) == 6
+    assert isinstance(net.attention[-1], nn.Sigmoid)
+    relus = [m for m in net.modules() if isinstance(m, nn.ReLU)]
+    convs_fcs = [m for m in net.modules() if isinstance(m, (nn.Conv2d, nn.Linear))]
+    # Every layer but the attention's last conv (sigmoid) and the two linear outputs is ReLU.
+    assert len(relus) == len(convs_fcs) - 3
+    assert VONet(VONetConfig(attention=False)).attention is None
+
+
+def test_without_attention_features_pass_unweighted():
+    net = _net(attention=False)
+    x = torch.rand(2, 1, 24, 64) * 0.3
+    z, att = net.encode(x, return_attention=True)
+    assert att is None
+    torch.testing.assert_close(z, net.features((x - net.input_offset) * net.input_scale))
+
+
+def test_flow_net_is_single_stream_and_rgb_has_three_channels():
+    flow = _net(input="flow")
+    x = torch.randn(2, 3, 2, 24, 64) * 0.02
+    euler, trans = flow(x, None)
+    assert euler.shape == trans.shape == (2, 3, 3)
+    with pytest.raises(ValueError, match="pairs must be None"):
+        flow(x, [(0, 1)])
+    rgb = _net(input="rgb", attention=False)
+    assert rgb(torch.rand(1, 3, 3, 24, 64), [(0, 1)])[0].shape == (1, 1, 3)
+    with pytest.raises(ValueError, match=r"\(N, 3, H, W\)"):
+        rgb.encode(torch.rand(1, 1, 24, 64))
+
+
+def test_normalisation_defaults_and_checkpointed_buffers():
+    assert VONetConfig().normalisation == (0.0, 10.0)
+    assert VONetConfig(input="rgb").normalisation == (0.5, 4.0)
+    assert VONetConfig(input="rgb", input_scale=2.0).normalisation == (0.5, 2.0)
+    net = _net(input="rgb")
+    state = net.state_dict()
+    assert float(state["input_scale"]) == 4.0 and float(state["input_offset"]) == 0.5
+
+
+def test_bad_net_configs_are_input_errors():
+    with pytest.raises(InputError, match="net.input"):
+        VONetConfig(input="depth")
+    with pytest.raises(InputError, match="input_size"):
+        VONetConfig(input_size=(4, 4))
+
+
+@pytest.mark.parametrize("name", VARIANTS)
+def test_each_shipped_config_loads_and_builds(name):
+    conf = resolve_config(VOTrainConfig, config_path(name))
+    assert conf.variant == name
+    assert conf.alpha == 350.0 and conf.optim.lr == 1e-5 and conf.epochs == 30
+    assert conf.optim.lr_step_epochs == 5 and conf.optim.lr_gamma == 0.5
+    assert conf.data.train == ("00", "01", "02", "03", "04", "05", "06", "07") and conf.data.test == ("08", "09", "10")
+    expected = {"rgb-vo": ("rgb", False, True), "d-vo-noso": ("disparity", False, False), "d-vo-so": ("disparity", False, True),
+                "ad-vo": ("disparity", True, True), "flow-vo": ("flow", False, True)}[name]
+    assert (conf.net.input, conf.net.attention, conf.skip_ordering) == expected
+    net = build_net(conf.net)
+    w, h = conf.net.input_size
+    k = 3
+    x = torch.rand(1, k, conf.net.in_channels, h, w) * 0.1
+    euler, trans = net(x, model_pairs(conf.net, conf.skip_ordering))
+    assert euler.shape == (1, 3 if conf.skip_ordering else 2, 3)
+
+
+def test_unknown_config_name_is_an_input_error():
+    with pytest.raises(InputError, match="shipped variant"):
+        config_path("advo-typo")

@@ -1,0 +1,344 @@
+"""AD-VO training over a Dataset of triples (`vo.dataset.TripleDataset`): the loop, checkpoints, resume.
+
+    conf = resolve_config(VOTrainConfig, config_path("ad-vo"), {"optim.lr": 1e-4})
+    model_pt = train(conf, ConcatDataset([...]), "runs/ad-vo", val_set=..., resume=False)
+
+Paper defaults: loss alpha * L_R + L_T with alpha = 350 over the pairs 21, 32 (+ 31 with skip-ordering),
+Adam lr 1e-5 halved every 5 epochs, 30 epochs. The infrastructure is the depth stage's (`depth.engine`):
+
+- ``OUT/checkpoints/last.pt`` (every ``checkpoint_every`` steps and after every epoch; ``resume``
+  reads it) is an atomic checkpoint of kind "vo" with the model, optimiser, scheduler, AMP scaler, RNG
+  states, position (epoch, batch within the epoch, step) and the full config. ``OUT/model.pt`` (end of
+  training) and ``OUT/checkpoints/best.pt`` (lowest validation loss, when there is a validation set)
+  hold the net alone. All carry ``state["net"]``, from which inference rebuilds the net.
+  ``OUT/config.yaml`` is the resolved config, ``OUT/metrics.jsonl`` the log (a resumed run appends;
+  lines written after the last checkpoint of a killed run appear twice).
+- Exact resume: the batch order of epoch e is a permutation seeded by (seed, e), so a resumed run
+  skips the batches already done and continues bit for bit (CPU, ``deterministic: true``).
+- CUDA: AMP (fp16 autocast + GradScaler; the loss is computed in float32) and channels_last when on.
+- DDP under torchrun: every rank takes its slice of each global batch (batch_size per rank, the last
+  incomplete global batch dropped so ranks stay in step); rank 0 validates and writes.
+"""
+from __future__ import annotations
+
+import json
+import logging
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import torch
+from torch.utils.data import DataLoader, Dataset
+
+from depth.engine.checkpoint import load_checkpoint, rng_state, save_checkpoint, set_rng_state
+from depth.engine.config import save_config, to_dict
+from depth.engine.determinism import seed_everything, set_deterministic, worker_seed_fn
+from depth.engine.device import autocast, grad_scaler, resolve_device, set_cpu_threads, to_memory_format
+from depth.engine.distributed import all_reduce_mean, barrier, init_distributed, unwrap, wrap_ddp
+from depth.errors import InputError
+from vo.loss import pose_loss
+from vo.network import VONet, VONetConfig, build_net
+from vo.targets import triple_pairs
+
+log = logging.getLogger(__name__)
+
+KITTI_TRAIN = ("00", "01", "02", "03", "04", "05", "06", "07")
+KITTI_TEST = ("08", "09", "10")
+CHECKPOINT_KIND = "vo"
+# Keys that may differ between a checkpoint and the config that resumes it (they change neither the
+# model nor the optimisation path).
+RESUME_MAY_CHANGE = ("epochs", "log_every", "checkpoint_every", "device", "cpu_threads", "data.num_workers")
+
+
+@dataclass(frozen=True)
+class OptimConfig:
+    lr: float = 1e-5
+    lr_step_epochs: int = 5
+    lr_gamma: float = 0.5
+    weight_decay: float = 0.0
+    grad_clip: float = 0.0  # max gradient norm; 0 = off
+
+
+@dataclass(frozen=True)
+class DataConfig:
+    train: tuple[str, ...] = KITTI_TRAIN
+    test: tuple[str, ...] = KITTI_TEST  # not used in training: what `advo vo run` / the benchmark evaluate
+    val: tuple[str, ...] = ()  # validation loss per epoch and checkpoints/best.pt (the paper has none)
+    num_workers: int = 2
+
+
+@dataclass(frozen=True)
+class VOTrainConfig:
+    variant: str = "ad-vo"
+    net: VONetConfig = field(default_factory=VONetConfig)
+    skip_ordering: bool = True
+    alpha: float = 350.0
+    epochs: int = 30
+    batch_size: int = 8  # triples per step (per rank under DDP)
+    optim: OptimConfig = field(default_factory=OptimConfig)
+    data: DataConfig = field(default_factory=DataConfig)
+    seed: int = 0
+    deterministic: bool = False
+    device: str = "auto"
+    amp: bool = True  # CUDA only; ignored on CPU
+    channels_last: bool = True  # CUDA only
+    cpu_threads: int = 0  # 0 = torch's default
+    checkpoint_every: int = 0  # steps; 0 = after every epoch only
+    log_every: int = 50
+
+    def __post_init__(self) -> None:
+        if self.epochs < 1 or self.batch_size < 1:
+            raise InputError(f"epochs and batch_size must be >= 1, got {self.epochs} and {self.batch_size}")
+        if self.optim.lr <= 0 or self.optim.lr_step_epochs < 1 or not 0 < self.optim.lr_gamma <= 1:
+            raise InputError(f"optim: need lr > 0, lr_step_epochs >= 1, 0 < lr_gamma <= 1, got {self.optim}")
+
+
+@dataclass
+class Position:
+    """Where training stands: epochs finished, batches done in the current epoch, optimiser steps."""
+
+    epoch: int = 0
+    batch: int = 0
+    step: int = 0
+
+
+def build_optimizer(model: torch.nn.Module, conf: OptimConfig) -> torch.optim.Optimizer:
+    return torch.optim.Adam(model.parameters(), lr=conf.lr, weight_decay=conf.weight_decay)
+
+
+def build_scheduler(optimizer: torch.optim.Optimizer, conf: OptimConfig):
+    """Learning rate times lr_gamma every lr_step_epochs epochs (stepped once per epoch)."""
+    return torch.optim.lr_scheduler.StepLR(optimizer, step_size=conf.lr_step_epochs, gamma=conf.lr_gamma)
+
+
+def epoch_batches(n: int, batch_size: int, seed: int, epoch: int, rank: int = 0, world: int = 1) -> list[list[int]]:
+    """This rank's batches (dataset indices) of one epoch: a permutation seeded by (seed, epoch).
+
+    Single process: every index once, the last batch possibly short. DDP: global batches of
+    batch_size * world, rank r takes the r-th slice of each, an incomplete last global batch is dropped.
+    """
+    g = torch.Generator().manual_seed(seed * 1_000_003 + epoch)
+    order = torch.randperm(n, generator=g).tolist()
+    if world == 1:
+        return [order[i : i + batch_size] for i in range(0, n, batch_size)]
+    glob = batch_size * world
+    if n < glob:
+        raise InputError(f"training set of {n} triples is smaller than one global batch ({batch_size} x {world} ranks)")
+    return [order[b * glob + rank * batch_size : b * glob + (rank + 1) * batch_size] for b in range(n // glob)]
+
+
+def _check_dataset(dataset: Dataset, conf: VOTrainConfig, what: str) -> None:
+    if len(dataset) == 0:
+        raise InputError(f"{what} set is empty")
+    item = dataset[0]
+    pairs = triple_pairs(conf.skip_ordering)
+    if tuple(item["euler"].shape) != (len(pairs), 3):
+        raise ValueError(f"{what} set yields {tuple(item['euler'].shape)} targets; skip_ordering={conf.skip_ordering} trains {len(pairs)} pairs")
+    x = item["x"]
+    w, h = conf.net.input_size
+    if x.ndim != 4 or x.shape[1] != conf.net.in_channels or tuple(x.shape[-2:]) != (h, w):
+        raise ValueError(f"{what} set yields x {tuple(x.shape)}; net wants (K, {conf.net.in_channels}, {h}, {w}) {conf.net.input} inputs")
+
+
+def model_pairs(net_conf: VONetConfig, skip_ordering: bool):
+    """The ``pairs`` argument of `VONet.forward`: frame index pairs for siamese nets, None for flow nets."""
+    return triple_pairs(skip_ordering) if net_conf.siamese else None
+
+
+def train_step(model, batch: dict, pairs, optimizer, scaler, conf: VOTrainConfig, device: torch.device) -> dict[str, torch.Tensor]:
+    """One optimiser step on one batch; returns the detached loss parts."""
+    x = batch["x"].to(device, non_blocking=True)
+    euler, trans = batch["euler"].to(device), batch["trans"].to(device)
+    optimizer.zero_grad(set_to_none=True)
+    with autocast(device, conf.amp):
+        pred_euler, pred_trans = model(x, pairs)
+    loss, parts = pose_loss(pred_euler, pred_trans, euler, trans, conf.alpha)
+    if not torch.isfinite(loss):
+        raise FloatingPointError(f"non-finite loss {loss.item()} (lower optim.lr or enable optim.grad_clip)")
+    scaler.scale(loss).backward()
+    if conf.optim.grad_clip > 0:
+        scaler.unscale_(optimizer)
+        torch.nn.utils.clip_grad_norm_(model.parameters(), conf.optim.grad_clip)
+    scaler.step(optimizer)
+    scaler.update()
+    return {"loss": loss.detach(), **parts}
+
+
+@torch.inference_mode()
+def evaluate(model: VONet, dataset: Dataset, conf: VOTrainConfig, device: torch.device) -> dict[str, float]:
+    """Mean loss (and its parts) over ``dataset``, weighted by batch size."""
+    model.eval()
+    pairs = model_pairs(conf.net, conf.skip_ordering)
+    loader = DataLoader(dataset, batch_size=conf.batch_size, shuffle=False, num_workers=conf.data.num_workers)
+    sums = {"loss": 0.0, "rot": 0.0, "trans": 0.0}
+    n = 0
+    for batch in loader:
+        with autocast(device, conf.amp):
+            pred_euler, pred_trans = model(batch["x"].to(device), pairs)
+        loss, parts = pose_loss(pred_euler, pred_trans, batch["euler"].to(device), batch["trans"].to(device), conf.alpha)
+        b = len(batch["x"])
+        for key, value in (("loss", loss), *parts.items()):
+            sums[key] += float(value) * b
+        n += b
+    model.train()
+    return {key: value / max(n, 1) for key, value in sums.items()}
+
+
+def checkpoint_state(model, optimizer, scheduler, scaler, conf: VOTrainConfig, pos: Position, metrics: dict) -> dict:
+    """Full training state (``checkpoints/last.pt``)."""
+    return {
+        **model_state(model, conf, pos, metrics),
+        "optimizer": optimizer.state_dict(),
+        "scheduler": scheduler.state_dict(),
+        "scaler": scaler.state_dict(),
+        "batch_in_epoch": pos.batch,
+        "rng": rng_state(),
+    }
+
+
+def model_state(model, conf: VOTrainConfig, pos: Position, metrics: dict) -> dict:
+    """The net alone with what rebuilds it (``model.pt``, ``checkpoints/best.pt``)."""
+    return {"kind": CHECKPOINT_KIND, "config": to_dict(conf), "net": to_dict(conf.net),
+            "model": unwrap(model).state_dict(), "epoch": pos.epoch, "step": pos.step, "metrics": metrics}
+
+
+def _flatten(d: dict, prefix: str = "") -> dict:
+    out = {}
+    for key, value in d.items():
+        if isinstance(value, dict):
+            out.update(_flatten(value, f"{prefix}{key}."))
+        else:
+            out[f"{prefix}{key}"] = value
+    return out
+
+
+def check_resume_config(state: dict, conf: VOTrainConfig, path) -> None:
+    """A resumed run must train what the checkpoint trained: only `RESUME_MAY_CHANGE` keys may differ."""
+    old, new = _flatten(state["config"]), _flatten(to_dict(conf))
+    diff = sorted(k for k in set(old) | set(new) if k not in RESUME_MAY_CHANGE and old.get(k) != new.get(k))
+    if diff:
+        shown = ", ".join(f"{k}: {old.get(k)!r} in the checkpoint, {new.get(k)!r} now" for k in diff[:3])
+        raise InputError(f"{path}: cannot resume with another config ({shown})")
+    if conf.epochs <= state["epoch"] and state["batch_in_epoch"] == 0:
+        log.info("%s already finished %d epochs (config asks for %d)", path, state["epoch"], conf.epochs)
+
+
+def restore(state: dict, model, optimizer, scheduler, scaler) -> Position:
+    unwrap(model).load_state_dict(state["model"])
+    optimizer.load_state_dict(state["optimizer"])
+    scheduler.load_state_dict(state["scheduler"])
+    if state.get("scaler"):
+        scaler.load_state_dict(state["scaler"])
+    set_rng_state(state["rng"])
+    return Position(int(state["epoch"]), int(state["batch_in_epoch"]), int(state["step"]))
+
+
+class _MetricsLog:
+    """Appends JSON lines to OUT/metrics.jsonl (main rank only)."""
+
+    def __init__(self, path: Path, enabled: bool):
+        self.path, self.enabled = path, enabled
+
+    def write(self, **record) -> None:
+        if self.enabled:
+            with open(self.path, "a") as handle:
+                handle.write(json.dumps({k: (round(v, 8) if isinstance(v, float) else v) for k, v in record.items()}) + "\n")
+
+
+def train(conf: VOTrainConfig, train_set: Dataset, out_dir, val_set: Dataset | None = None, resume: bool = False,
+          max_steps: int | None = None) -> Path:
+    """Train (or, with ``resume``, continue ``OUT/checkpoints/last.pt``); returns the path of ``OUT/model.pt``.
+
+    train_set / val_set: datasets of triples (`vo.dataset.TripleDataset` contract) at the net's input
+    size with ``conf.skip_ordering``'s pairs. ``max_steps`` stops early, right after a checkpoint, once
+    that many optimiser steps are done in total (an interruption on purpose, for tests and smoke runs);
+    it then returns the path of ``checkpoints/last.pt``.
+    """
+    from tqdm import tqdm
+
+    out_dir = Path(out_dir)
+    last, best, final = out_dir / "checkpoints" / "last.pt", out_dir / "checkpoints" / "best.pt", out_dir / "model.pt"
+    device = resolve_device(conf.device)
+    dist_info = init_distributed(device)
+    set_cpu_threads(conf.cpu_threads)
+    if conf.deterministic:
+        set_deterministic(True)
+    seed_everything(conf.seed + dist_info.rank)
+    _check_dataset(train_set, conf, "training")
+    if val_set is not None:
+        _check_dataset(val_set, conf, "validation")
+
+    model = to_memory_format(build_net(conf.net).to(device), device, conf.channels_last)
+    optimizer = build_optimizer(model, conf.optim)
+    scheduler = build_scheduler(optimizer, conf.optim)
+    scaler = grad_scaler(device, conf.amp)
+    pos, metrics = Position(), {"best_val_loss": math.inf}
+    if resume:
+        state = load_checkpoint(last, kind=CHECKPOINT_KIND, map_location=device)
+        check_resume_config(state, conf, last)
+        pos = restore(state, model, optimizer, scheduler, scaler)
+        metrics = dict(state.get("metrics") or metrics)
+        log.info("resumed %s at epoch %d, batch %d, step %d", last, pos.epoch, pos.batch, pos.step)
+    ddp_model = wrap_ddp(model, device)
+    pairs = model_pairs(conf.net, conf.skip_ordering)
+    metrics_log = _MetricsLog(out_dir / "metrics.jsonl", dist_info.is_main)
+    if dist_info.is_main:
+        out_dir.mkdir(parents=True, exist_ok=True)
+        save_config(conf, out_dir / "config.yaml")
+
+    def save(path: Path, full: bool = True) -> None:
+        if dist_info.is_main:
+            state = checkpoint_state(model, optimizer, scheduler, scaler, conf, pos, metrics) if full else model_state(model, conf, pos, metrics)
+            save_checkpoint(path, state)
+        barrier()
+
+    model.train()
+    while pos.epoch < conf.epochs:
+        batches = epoch_batches(len(train_set), conf.batch_size, conf.seed, pos.epoch, dist_info.rank, dist_info.world_size)
+        loader = DataLoader(train_set, batch_sampler=batches[pos.batch :], num_workers=conf.data.num_workers,
+                            worker_init_fn=worker_seed_fn(conf.seed + pos.epoch), pin_memory=device.type == "cuda")
+        lr = optimizer.param_groups[0]["lr"]
+        # Running sums stay on the device: no host sync per step, one all-reduce per log line / epoch.
+        sums = {k: torch.zeros((), device=device) for k in ("loss", "rot", "trans")}
+        count, started = 0, time.perf_counter()
+        bar = tqdm(loader, total=len(batches) - pos.batch, desc=f"vo epoch {pos.epoch + 1}/{conf.epochs}",
+                   disable=None if dist_info.is_main else True, leave=False)
+        for batch in bar:
+            parts = train_step(ddp_model, batch, pairs, optimizer, scaler, conf, device)
+            pos.batch += 1
+            pos.step += 1
+            for key, value in parts.items():
+                sums[key] += value.float()
+            count += 1
+            if conf.log_every and pos.step % conf.log_every == 0:
+                values = {k: float(all_reduce_mean(v.float())) for k, v in parts.items()}
+                bar.set_postfix(loss=f"{values['loss']:.4g}")
+                metrics_log.write(step=pos.step, epoch=pos.epoch, lr=lr, **values)
+            stop = max_steps is not None and pos.step >= max_steps
+            if stop or (conf.checkpoint_every and pos.step % conf.checkpoint_every == 0):
+                save(last)
+            if stop:
+                bar.close()
+                log.info("stopped after %d steps (max_steps); resume from %s", pos.step, last)
+                return last
+        bar.close()
+        scheduler.step()
+        pos.epoch, pos.batch = pos.epoch + 1, 0
+        seconds = time.perf_counter() - started
+        record = {"epoch": pos.epoch, "lr": lr, "seconds": round(seconds, 3),
+                  **({f"train_{k}": float(all_reduce_mean(v)) / count for k, v in sums.items()} if count else {})}
+        if val_set is not None and dist_info.is_main:
+            record.update({f"val_{k}": v for k, v in evaluate(model, val_set, conf, device).items()})
+        metrics["last"] = record
+        improved = "val_loss" in record and record["val_loss"] < metrics.get("best_val_loss", math.inf)
+        if improved:
+            metrics["best_val_loss"] = record["val_loss"]
+        metrics_log.write(**record)
+        log.info("vo epoch %d/%d: train loss %.5g%s (%.1f s, lr %.3g)", pos.epoch, conf.epochs, record.get("train_loss", math.nan),
+                 f", val loss {record['val_loss']:.5g}" if "val_loss" in record else "", seconds, lr)
+        save(last)
+        if improved:
+            save(best, full=False)
+    save(final, full=False)
+    return final
