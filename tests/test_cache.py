@@ -181,12 +181,34 @@ def test_resume_keeps_the_chunk_size_it_started_with(tmp_path):
     assert (path / "00" / "image_2.npy").read_bytes() == (clean / "00" / "image_2.npy").read_bytes()
 
 
+def test_resume_reads_the_union_of_every_ranks_progress(tmp_path):
+    """A run sharded over 2 ranks, killed, resumed by 1 process: rank 1's finished chunks are kept."""
+    data = make_kitti(tmp_path / "kitti", {"00": 7})  # chunks [0,3) [3,6) [6,7)
+    placeholder_ckpt(tmp_path / "fake.pt")
+    clean = fill(conf_for(tmp_path, data, out=str(tmp_path / "clean")))
+    with pytest.raises(RuntimeError):
+        fill(conf_for(tmp_path, data), predictor=FakePredictor(fail_after=1))  # chunk 0 done as rank 0
+    path = tmp_path / "out" / clean.name
+    # what a rank 1 would have left: the bytes of chunk 2 (frame 6) written, then its own bitmap
+    npy = path / "00" / "image_2.npy"
+    frame = 16 * 32 * 2
+    with open(npy, "r+b") as handle, open(clean / "00" / "image_2.npy", "rb") as ref:
+        ref.seek(128 + 6 * frame)
+        handle.seek(128 + 6 * frame)
+        handle.write(ref.read(frame))
+    (path / "00" / ".partial" / "image_2.rank1.bin").write_bytes(bytes([0, 0, 1]))
+    resumed = FakePredictor()
+    fill(conf_for(tmp_path, data), predictor=resumed)
+    assert resumed.calls == 1  # only chunk 1
+    assert npy.read_bytes() == (clean / "00" / "image_2.npy").read_bytes()
+
+
 SCRIPT = """
 import sys
 sys.path.insert(0, {tests!r})
 from test_cache import FakePredictor
 from pipeline.cache import CacheConfig, main
-conf = CacheConfig(ckpt={ckpt!r}, data={data!r}, out={out!r}, batch_size=2, workers=1)
+conf = CacheConfig(ckpt={ckpt!r}, data={data!r}, out={out!r}, batch_size=2, workers=1, sync_seconds=0)
 print(main(conf, predictor=FakePredictor(delay=float(sys.argv[1]))))
 """
 

@@ -26,3 +26,4 @@ class CacheConfig:
     threads: int | None = None
     channels_last: bool = True
     amp: bool = False                   # fp16 autocast on CUDA (different bytes: part of the cache name)
+    sync_seconds: float = 1.0           # fsync + resume bitmap at most this often (work redone after a kill)

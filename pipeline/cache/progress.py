@@ -10,6 +10,8 @@ may use another number of ranks.
 """
 from __future__ import annotations
 
+import os
+import time
 from pathlib import Path
 
 import numpy as np
@@ -42,12 +44,28 @@ def load_done(partial: Path, cam: int, chunks: int) -> np.ndarray:
 
 
 class RankProgress:
-    """This rank's bitmap: starts from the union on disk, `mark` persists one more finished chunk."""
+    """This rank's bitmap: starts from the union on disk; `add` notes a chunk whose bytes were written,
+    `sync` fsyncs the data file and then persists the noted chunks (at most every ``sync_seconds``,
+    so a fast GPU does not wait on fsync for every batch; a kill redoes at most that much work)."""
 
-    def __init__(self, partial: Path, cam: int, rank: int, done: np.ndarray):
+    def __init__(self, partial: Path, cam: int, rank: int, done: np.ndarray, sync_seconds: float = 1.0):
         self.path = partial / f"image_{cam}.rank{rank}.bin"
         self.bits = done.astype(np.uint8).copy()
+        self.sync_seconds = float(sync_seconds)
+        self.pending: list[int] = []
+        self.last = time.monotonic()
 
-    def mark(self, index: int) -> None:
-        self.bits[index] = 1
+    def add(self, index: int) -> None:
+        self.pending.append(int(index))
+
+    def due(self) -> bool:
+        return bool(self.pending) and time.monotonic() - self.last >= self.sync_seconds
+
+    def sync(self, fd: int) -> None:
+        if not self.pending:
+            return
+        os.fsync(fd)  # the bytes are on disk before their chunks are marked done
+        self.bits[self.pending] = 1
         atomic_write_bytes(self.path, self.bits.tobytes())
+        self.pending.clear()
+        self.last = time.monotonic()

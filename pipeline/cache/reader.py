@@ -1,6 +1,7 @@
 """Reading a disparity cache: `DisparityCache(path).sequence("08")[i] -> float32 (H, W)`.
 
-Light: numpy only (no torch), memory-mapped, so opening a sequence reads a header, not the frames.
+Memory-mapped, so opening a sequence reads a header, not the frames. The float16 -> float32 widening
+goes through torch (F16C-vectorised, 2-5x numpy's ``astype``), imported on the first read only.
 """
 from __future__ import annotations
 
@@ -44,13 +45,13 @@ class CachedSequence:
             i = int(index)
             if not -len(self) <= i < len(self):
                 raise IndexError(f"frame {i} out of range for sequence {self.name} ({len(self)} frames)")
-            return self.raw[i].astype(np.float32)
+            return _widen(np.array(self.raw[i]))
         if isinstance(index, slice):
-            return self.raw[index].astype(np.float32)
+            return _widen(np.array(self.raw[index]))
         index = np.asarray(index)
         if index.dtype == bool or not np.issubdtype(index.dtype, np.integer) or index.ndim != 1:
             raise TypeError(f"index frames by int, slice or a 1-D integer array, got {index.dtype} {index.shape}")
-        return self.raw[index].astype(np.float32)  # numpy fancy indexing reads only these frames
+        return _widen(self.raw[index])  # fancy indexing copies only these frames out of the map
 
     def __iter__(self):
         for i in range(len(self)):
@@ -58,6 +59,25 @@ class CachedSequence:
 
     def __repr__(self) -> str:
         return f"CachedSequence({self.name!r}, cam={self.cam}, frames={len(self)}, shape={self.shape})"
+
+
+_SERIAL = 32768  # torch runs an elementwise copy of at most this many elements on one thread
+
+
+def _widen(half: np.ndarray) -> np.ndarray:
+    """float16 array (a private copy) -> float32.
+
+    In pieces below torch's parallel grain: one thread per read, so reads from many DataLoader
+    workers, or beside a training step that holds every core, do not fight over OpenMP threads
+    (a whole-frame copy was 0.5k-18k frames/s on a loaded 2-core machine, pieces a steady ~9k).
+    """
+    import torch
+
+    src = torch.from_numpy(np.ascontiguousarray(half)).view(-1)
+    out = torch.empty(src.shape, dtype=torch.float32)
+    for dst_piece, src_piece in zip(out.split(_SERIAL), src.split(_SERIAL)):
+        dst_piece.copy_(src_piece)
+    return out.view(half.shape).numpy()
 
 
 class DisparityCache:

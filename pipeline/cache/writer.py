@@ -7,9 +7,10 @@ Order of work, so that bad input never changes anything on disk and a kill at an
 2. Rank 0 writes ``cache.json`` (once) and ``config.yaml``, and per sequence ``.partial/layout.json``
    and the preallocated ``image_<cam>.npy`` files (created under a temporary name, then renamed).
 3. Every rank takes its share of the chunks not yet done (round robin over the pending chunks), runs
-   the network one chunk per batch, ``pwrite``s the bytes at the chunk's offset, fsyncs, then marks
-   the chunk in its own bitmap (atomic rename). Batches are always whole chunks, so each frame is
-   computed in the same batch whatever the number of ranks or restarts: the bytes are identical.
+   the network one chunk per batch and ``pwrite``s the bytes at the chunk's offset; about every
+   ``sync_seconds`` it fsyncs and then marks the written chunks in its own bitmap (atomic rename).
+   Batches are always whole chunks, so each frame is computed in the same batch whatever the number
+   of ranks or restarts: the bytes are identical.
 4. After a barrier, rank 0 checks that every chunk is marked and writes ``manifest.json`` atomically:
    only then is the sequence visible as complete to `DisparityCache`.
 """
@@ -133,14 +134,27 @@ def _open_sequences(conf: CacheConfig, cams: tuple[int, ...]) -> list[Any]:
         for cam in cams:
             if not seq.has_camera(cam):
                 raise InputError(f"{root}: sequence {seq.name} has no camera {cam} (image_{cam})")
-            for i in range(len(seq)):
-                path = seq.image_path(i, cam)
-                if not Path(path).is_file():
-                    raise InputError(f"{path}: frame {i} of sequence {seq.name} is missing")
+            _check_frames(seq, cam)
         sequences.append(seq)
     if len({s.name for s in sequences}) != len(sequences):
         raise InputError(f"cache: sequence listed twice in {names}")
     return sequences
+
+
+def _check_frames(seq, cam: int) -> None:
+    """Every frame file exists, and numbered frames (KITTI's 000123.png) have no gap in the numbering."""
+    paths = [Path(seq.image_path(i, cam)) for i in range(len(seq))]
+    for i, path in enumerate(paths):
+        if not path.is_file():
+            raise InputError(f"{path}: frame {i} of sequence {seq.name} is missing")
+    stems = [p.stem for p in paths]
+    if all(s.isdigit() for s in stems):
+        first = int(stems[0])
+        for i, stem in enumerate(stems):
+            if int(stem) != first + i:
+                missing = paths[i].with_name(f"{first + i:0{len(stem)}d}{paths[i].suffix}")
+                raise InputError(f"{missing}: frame missing from sequence {seq.name} (numbering jumps from "
+                                 f"{stems[i - 1]} to {stem})")
 
 
 def _plan(cache_dir: Path, identity: dict, sequences: list, cams: tuple[int, ...],
@@ -187,7 +201,7 @@ def _fill_sequence(conf: CacheConfig, plan: _SeqPlan, cache_dir: Path, identity:
                  plan.frames, int((~done).sum()), chunks, info.rank, info.world_size, len(mine))
         if len(mine) == 0:
             continue
-        progress = RankProgress(partial, cam, info.rank, done)
+        progress = RankProgress(partial, cam, info.rank, done, conf.sync_seconds)
         path = seq_dir / L.cam_file(cam)
         offset = _data_offset(path)
         loader = torch.utils.data.DataLoader(
@@ -208,10 +222,12 @@ def _fill_sequence(conf: CacheConfig, plan: _SeqPlan, cache_dir: Path, identity:
                     if len(data) != len(indices) * frame_bytes:
                         raise RuntimeError(f"chunk of {len(indices)} frames gave {len(data)} bytes")
                     os.pwrite(fd, data, offset + indices[0] * frame_bytes)
-                    os.fsync(fd)  # the bytes are on disk before the chunk is marked done
-                    progress.mark(indices[0] // chunk)
+                    progress.add(indices[0] // chunk)
+                    if progress.due():
+                        progress.sync(fd)
                     bar.update(len(indices))
         finally:
+            progress.sync(fd)  # also on an exception: the chunks written so far are kept (a kill skips this)
             os.close(fd)
             bar.close()
     dist.barrier()
