@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import pickle
 import shutil
 import signal
 import subprocess
@@ -118,6 +119,9 @@ def test_write_and_read_back(tmp_path):
     with pytest.raises(IndexError):
         seq[7]
     np.testing.assert_array_equal(cache.sequence("01")[3], expected(data, "01", 3).astype(np.float32))
+    blob = pickle.dumps(seq)
+    assert len(blob) < 2000  # a path, not the frames (spawned DataLoader workers)
+    np.testing.assert_array_equal(pickle.loads(blob)[4], seq[4])
     with pytest.raises(InputError, match="not cached"):
         cache.sequence("02")
     with pytest.raises(InputError, match="camera 3 not cached"):

@@ -102,6 +102,36 @@ def test_torchrun_two_cpu_processes_give_the_same_bytes(setup, capsys):
                {k: v for k, v in theirs.items() if k not in ("created", "checkpoint")}
 
 
+class _CrashAfter:
+    """The real predictor, failing on its second batch."""
+
+    def __init__(self, predictor):
+        self.inner, self.input_size, self.post_process, self.calls = predictor, predictor.input_size, predictor.post_process, 0
+
+    def predict(self, x):
+        self.calls += 1
+        if self.calls > 1:
+            raise RuntimeError("injected crash")
+        return self.inner.predict(x)
+
+
+def test_real_network_resume_is_byte_identical(setup):
+    tmp, data, ckpt = setup
+    from pipeline.cache import CacheConfig, main
+
+    def conf(out):
+        return CacheConfig(ckpt=str(ckpt), data=str(data), seqs=("00",), out=str(tmp / out), batch_size=2,
+                           workers=1, device="cpu")
+
+    clean = main(conf("real_clean"))
+    predictor = DisparityPredictor.from_checkpoint(ckpt, device="cpu", post_process=True)
+    with pytest.raises(RuntimeError, match="injected crash"):
+        main(conf("real_resumed"), predictor=_CrashAfter(predictor))
+    resumed = main(conf("real_resumed"))
+    assert resumed.name == clean.name
+    assert (resumed / "00" / "image_2.npy").read_bytes() == (clean / "00" / "image_2.npy").read_bytes()
+
+
 def test_bad_checkpoint_exits_2_and_writes_nothing(setup, capsys, tmp_path):
     _, data, _ = setup
     junk = tmp_path / "junk.pt"

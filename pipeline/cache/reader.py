@@ -32,6 +32,13 @@ class CachedSequence:
             raise InputError(f"{path}: holds {raw.dtype} {raw.shape}, manifest says {manifest['dtype']} {expected}")
         self.raw: np.memmap = raw
 
+    def __getstate__(self):
+        # pickled into spawned DataLoader workers: send the path, not the mapped frames
+        return {"name": self.name, "cam": self.cam, "path": self.path, "manifest": self.manifest}
+
+    def __setstate__(self, state):
+        self.__init__(state["name"], state["cam"], state["path"], state["manifest"])
+
     def __len__(self) -> int:
         return self.raw.shape[0]
 

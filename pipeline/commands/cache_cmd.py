@@ -15,8 +15,8 @@ it stopped. Sharded: `torchrun --nproc_per_node N $(which advo) cache ...` split
 N processes (GPUs, or CPU processes with gloo); the result is the same bytes as one process.
 
 example:
-  advo cache --ckpt runs/depth/best.pt --data data/kitti --seqs 00 01 02 08 09 10 --out cache
-  torchrun --nproc_per_node 4 $(which advo) cache --ckpt runs/depth/best.pt --data data/kitti --out cache
+  advo cache --ckpt runs/depth/model.pt --data data/kitti --seqs 00 01 02 08 09 10 --out cache
+  torchrun --nproc_per_node 4 $(which advo) cache --ckpt runs/depth/model.pt --data data/kitti --out cache
 """
 
 
