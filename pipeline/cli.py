@@ -20,6 +20,8 @@ COMMANDS: dict[str, str] = {
     "export-ply": "export_ply_cmd",
     "baseline": "baseline_cmd",
     "cache": "cache_cmd",
+    "depth": "depth_cmd",
+    "vo": "vo_cmd",
 }
 
 

@@ -4,14 +4,24 @@ levels.
 
 Upsampling goes to the exact size of the skip it meets (not a blind x2), so inputs whose size is not
 a multiple of the encoder's stride work too.
+
+The disparity heads' biases start at ``INIT_DISPARITY`` (0.03 of the width, a typical KITTI value).
+With Godard's zero bias every scale starts at 0.15 of the width, beyond nearly all scene points; at
+small training sizes the finest scale then tends to stay stuck there (seen on the test world: coarse
+scales converged, scale 0 stayed at ~0.18 while the truth was 0.008..0.08).
 """
 from __future__ import annotations
+
+import math
 
 import torch
 import torch.nn.functional as F
 from torch import nn
 
 from depth.networks.encoders import conv_elu
+
+
+INIT_DISPARITY = 0.03
 
 
 def upsample_to(x: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
@@ -44,6 +54,9 @@ class DisparityDecoder(nn.Module):
             self.upconvs.append(conv_elu(below, dec_channels[level], 3))
             self.iconvs.append(conv_elu(dec_channels[level] + skip + coarser_disp, dec_channels[level], 3))
             self.disp_heads.append(nn.Conv2d(dec_channels[level], 2, 3, 1, 1) if level < num_scales else nn.Identity())
+        init = min(INIT_DISPARITY, max_disparity / 2)
+        for head in self.disp_heads[:num_scales]:
+            nn.init.constant_(head.bias, math.log(init / (max_disparity - init)))  # sigmoid^-1(init / max)
 
     def forward(self, feats: list[torch.Tensor], image_size: tuple[int, int]) -> list[torch.Tensor]:
         if len(feats) != len(self.upconvs):

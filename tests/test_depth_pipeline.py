@@ -1,0 +1,174 @@
+"""Stage one end to end: stereo data from the KITTI layout, overfitting an exact world, `advo depth
+train | predict | eval` (incl. real KITTI frames at full resolution), ground truth, bad inputs."""
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import torch
+
+import _depth_world as world
+from depth.augment import AugmentConfig
+from depth.inference import DisparityPredictor
+from depth.metrics import evaluate_depth
+from depth.networks import DepthNetConfig, build_model
+from depth.train import DepthTrainConfig, train
+from pipeline.cli import main as advo
+from pipeline.depth_data import StereoDataConfig, StereoPairDataset, open_sequences, rig_meta
+from pipeline.depth_gt import kitti2015_depth, project_velodyne
+from pipeline.errors import InputError
+from pipeline.kitti import open_sequence, read_raw_calib
+
+
+@pytest.fixture(scope="module")
+def world_root(tmp_path_factory):
+    root = tmp_path_factory.mktemp("depth_world")
+    world.write_sequence(root, "00", frames=4)
+    world.write_sequence(root, "01", frames=2, seed=5)
+    return root
+
+
+@pytest.fixture(scope="module")
+def tiny_run(world_root, tmp_path_factory):
+    """A lite model trained for a few steps through the CLI (shared by the predict/eval tests)."""
+    out = tmp_path_factory.mktemp("depth_run") / "run"
+    rc = advo(["-q", "depth", "train", "--data", str(world_root), "--encoder", "lite", "--size", "64", "32",
+               "--epochs", "1", "--batch-size", "2", "--workers", "0", "--device", "cpu", "--out", str(out)])
+    assert rc == 0
+    return out
+
+
+def test_stereo_pairs_from_the_odometry_layout(world_root):
+    sequences = open_sequences(StereoDataConfig(root=str(world_root)))
+    assert [s.name for s in sequences] == ["00", "01"]
+    data = StereoPairDataset(sequences, (64, 32), stride=2)
+    assert len(data) == 3  # frames 0, 2 of 00 and 0 of 01
+    sample = data[0]
+    assert sample["left"].shape == sample["right"].shape == (3, 32, 64) and sample["left"].dtype == torch.float32
+    assert 0 <= float(sample["left"].min()) and float(sample["left"].max()) <= 1
+    assert not torch.equal(sample["left"], sample["right"])
+    meta = rig_meta(sequences)
+    assert meta["baseline_m"] == pytest.approx(0.54) and meta["fx_over_width"] == pytest.approx(world.FX_OVER_W)
+    with pytest.raises(InputError, match="camera 0"):
+        open_sequences(StereoDataConfig(root=str(world_root), sequences=("00",), cams=(0, 1)))
+    with pytest.raises(InputError, match="no such sequence"):
+        open_sequences(StereoDataConfig(root=str(world_root), sequences=("07",)))
+
+
+def test_a_tiny_model_overfits_a_short_exact_sequence(world_root, tmp_path):
+    data = StereoPairDataset(open_sequences(StereoDataConfig(root=str(world_root), sequences=("00",))), (64, 32))
+    frames = [data[i] for i in range(len(data))]
+
+    class Repeated(torch.utils.data.Dataset):  # 4 frames x 8 = 32 pairs per epoch, loaded once
+        def __len__(self):
+            return 8 * len(frames)
+
+        def __getitem__(self, i):
+            return frames[i % len(frames)]
+
+    conf = DepthTrainConfig(model=DepthNetConfig(encoder="lite"), width=64, height=32, epochs=3, batch_size=4, lr=1e-3,
+                            num_workers=0, device="cpu", deterministic=True, augment=AugmentConfig(flip_p=0, photometric_p=0))
+    model = train(conf, Repeated(), tmp_path / "run")
+    history = torch.load(model, weights_only=True)["history"]
+    assert history[-1]["appearance"] < 0.5 * history[0]["appearance"]
+    predictor = DisparityPredictor.from_checkpoint(model, device="cpu", post_process=False)
+    disp = predictor.predict(torch.stack([f["left"] for f in frames]))[:, 0].numpy()
+    gt = world.depth_map(64, 32)
+    untrained = evaluate_depth(gt, np.full_like(gt, world.FX_OVER_W * world.BASELINE / 0.03))["abs_rel"]
+    abs_rel = np.mean([evaluate_depth(gt, world.FX_OVER_W * world.BASELINE / d)["abs_rel"] for d in disp])
+    assert abs_rel < 0.25 and abs_rel < 0.4 * untrained
+
+
+def test_predict_on_real_kitti_frames_at_full_resolution(tiny_run, shared_dir, tmp_path, capsys):
+    seq_dir = shared_dir / "kitti" / "real" / "sequences" / "00"
+    out = tmp_path / "pred"
+    assert advo(["-q", "depth", "predict", "--ckpt", str(tiny_run / "model.pt"), "--input", str(seq_dir),
+                 "--out", str(out), "--device", "cpu", "--max-frames", "2"]) == 0
+    disp = np.load(out / "disparity" / "000000.npy")
+    assert disp.shape == (376, 1241) and disp.dtype == np.float32  # input resolution, pixels
+    assert np.isfinite(disp).all() and disp.min() > 0 and disp.max() < 0.3 * 1241
+    depth = np.load(out / "depth" / "000001.npy")
+    summary = json.loads((out / "summary.json").read_text())
+    # grey camera 0 (the only one there); depth = fx * baseline / disparity with the training rig's baseline
+    assert summary["depth"]["baseline_m"] == pytest.approx(0.54) and summary["input"].startswith("sequence 00 camera 0")
+    np.testing.assert_allclose(depth * np.load(out / "disparity" / "000001.npy"), 718.856 * 0.54, rtol=1e-4)
+    assert (out / "preview" / "000000.png").stat().st_size > 1000 and (out / "config.yaml").exists()
+
+
+def test_eval_on_the_exact_world_reports_metrics(tiny_run, world_root, tmp_path, capsys):
+    assert advo(["depth", "eval", "--ckpt", str(tiny_run / "model.pt"), "--data", str(world_root), "--sequences", "00",
+                 "--device", "cpu", "--garg-crop", "--out", str(tmp_path / "ev")]) == 0
+    printed = capsys.readouterr().out
+    assert "abs_rel" in printed and "NOT comparable" in printed
+    report = json.loads((tmp_path / "ev" / "metrics.json").read_text())
+    assert set(report["caps"]) == {"80", "50"} and report["frames"] == {"80": 4, "50": 4}
+    assert report["ground_truth"] == ["synthetic"] and report["median_scaling"] is False
+    assert 0 < report["caps"]["80"]["abs_rel"] and 0 <= report["caps"]["80"]["a1"] <= 1
+
+
+def test_bad_inputs_exit_2_with_one_line(tiny_run, tmp_path, capsys):
+    junk = tmp_path / "junk.pt"
+    junk.write_text("not a checkpoint")
+    cases = [
+        ["depth", "predict", "--ckpt", str(junk), "--input", str(tmp_path), "--out", str(tmp_path / "o1")],
+        ["depth", "predict", "--ckpt", str(tiny_run / "model.pt"), "--input", str(tmp_path / "missing"), "--out", str(tmp_path / "o2")],
+        ["depth", "eval", "--ckpt", str(tiny_run / "model.pt"), "--data", str(tmp_path / "missing")],
+        ["depth", "train", "--data", str(tmp_path / "missing"), "--out", str(tmp_path / "o3")],
+        ["depth", "train", "--out", str(tiny_run)],  # would overwrite a run
+        ["depth", "train", "--out", str(tmp_path / "o4"), "--set", "train.nonsense=1"],
+    ]
+    for argv in cases:
+        capsys.readouterr()
+        assert advo(argv) == 2, argv
+        err = capsys.readouterr().err
+        assert err.startswith("advo: error: ") and err.count("\n") == 1, err
+    assert not (tmp_path / "o1").exists() and not (tmp_path / "o2").exists()
+
+
+def test_velodyne_projection_follows_godards_protocol(shared_dir):
+    calib = read_raw_calib(shared_dir / "kitti" / "raw_calib" / "2011_09_26")
+    P, T = calib.P[2], calib.T_cam0_velo
+    # Two points on one ray of camera 2 (at ~10 m and ~20 m), and one behind the velodyne.
+    K = P[:, :3]
+    centre = -np.linalg.solve(K, P[:, 3])  # camera 2's centre in rectified camera-0 coordinates
+    ray = np.linalg.solve(K, np.array([400.0, 250.0, 1.0]))
+    to_velo = np.linalg.inv(T)
+    points = np.array([(to_velo @ np.append(centre + s * ray, 1.0))[:3] for s in (10.0, 20.0)] + [[-5.0, 0.0, 0.0]])
+    depth = project_velodyne(points, P, T, (375, 1242))
+    cam = P @ T @ np.append(points[0], 1.0)
+    u, v = int(np.round(cam[0] / cam[2]) - 1), int(np.round(cam[1] / cam[2]) - 1)
+    assert (u, v) == (399, 249)  # Godard's round(x) - 1
+    assert np.count_nonzero(depth) == 1
+    assert depth[v, u] == pytest.approx(cam[2], rel=1e-6) and 9.9 < cam[2] < 10.1  # the nearer point wins its pixel
+
+
+def test_kitti2015_disparity_png_to_depth(tmp_path):
+    import cv2
+
+    disp = np.zeros((375, 1242), np.uint16)
+    disp[100, 200] = 50 * 256  # 50 px
+    cv2.imwrite(str(tmp_path / "d.png"), disp)
+    depth, fx_w = kitti2015_depth(tmp_path / "d.png")
+    assert depth[100, 200] == pytest.approx(721.5377 * 0.54 / 50) and np.count_nonzero(depth) == 1
+    assert fx_w == pytest.approx(721.5377 / 1242)
+
+
+def test_ddp_on_two_cpu_processes_matches_one_process_with_the_double_batch(world_root, tmp_path):
+    common = ["depth", "train", "--data", str(world_root), "--sequences", "00", "--encoder", "lite", "--size", "64", "32",
+              "--epochs", "1", "--workers", "0", "--device", "cpu", "--deterministic", "--set", "train.augment.flip_p=0",
+              "--set", "train.augment.photometric_p=0"]
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2", "-m", "pipeline.cli", "-q",
+           *common, "--batch-size", "1", "--out", str(tmp_path / "ddp")]
+    env = {**__import__("os").environ, "OMP_NUM_THREADS": "1"}
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=240, env=env)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert advo(["-q", *common, "--batch-size", "2", "--out", str(tmp_path / "single")]) == 0
+    a = torch.load(tmp_path / "ddp" / "model.pt", weights_only=True)
+    b = torch.load(tmp_path / "single" / "model.pt", weights_only=True)
+    assert a["step"] == b["step"] == 2  # 4 frames: 2 steps of 2 x 1 pairs vs 2 steps of 2 pairs
+    for key, value in a["model"].items():
+        torch.testing.assert_close(value, b["model"][key], rtol=1e-4, atol=1e-5, msg=key)
+    torch.manual_seed(0)  # the trainer's seed: the weights both runs started from
+    start = build_model(DepthNetConfig(encoder="lite")).state_dict()
+    assert not torch.allclose(start["decoder.disp_heads.0.weight"], a["model"]["decoder.disp_heads.0.weight"])
