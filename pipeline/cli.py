@@ -21,7 +21,6 @@ COMMANDS: dict[str, str] = {
     "baseline": "baseline_cmd",
     "cache": "cache_cmd",
     "depth": "depth_cmd",
-    "vo": "vo_cmd",
 }
 
 
