@@ -49,28 +49,30 @@ class _SeqPlan:
     cams_todo: tuple[int, ...]
 
 
-def main(conf: CacheConfig, predictor: Predictor | None = None) -> Path:
+def main(conf: CacheConfig, predictor: Predictor | None = None, sequences: list | None = None) -> Path:
     """Fill ``conf.out/disp-<sha12>-<W>x<H>[-pp][-amp]`` and return that folder.
 
     ``predictor`` (optional) replaces the network loaded from ``conf.ckpt`` (tests, benchmarks); the
-    checkpoint file still names the cache. Under torchrun each rank calls this; all return the path.
+    checkpoint file still names the cache. ``sequences`` (optional) are already opened
+    `pipeline.kitti.Sequence` objects (image folders, decoded videos: `advo run`) used instead of
+    ``conf.data``/``conf.seqs``. Under torchrun each rank calls this; all return the path.
     """
-    _check_conf(conf)
+    _check_conf(conf, need_data=sequences is None)
     device = resolve_device(conf.device)
     set_cpu_threads(conf.threads)
     owns_group = not (torch.distributed.is_available() and torch.distributed.is_initialized())
     info = dist.init_distributed(device)
     try:
-        return _run(conf, predictor, device, info)
+        return _run(conf, predictor, device, info, sequences)
     finally:
         if owns_group:
             dist.shutdown()
 
 
-def _check_conf(conf: CacheConfig) -> None:
+def _check_conf(conf: CacheConfig, need_data: bool = True) -> None:
     if not conf.ckpt:
         raise InputError("cache: no depth checkpoint given (--ckpt)")
-    if not conf.data:
+    if need_data and not conf.data:
         raise InputError("cache: no data root given (--data)")
     if conf.batch_size < 1:
         raise InputError(f"cache: batch_size must be >= 1, got {conf.batch_size}")
@@ -80,9 +82,10 @@ def _check_conf(conf: CacheConfig) -> None:
         raise InputError(f"cache: size must be W H > 0, got {conf.size}")
 
 
-def _run(conf: CacheConfig, predictor: Predictor | None, device: torch.device, info: dist.DistInfo) -> Path:
+def _run(conf: CacheConfig, predictor: Predictor | None, device: torch.device, info: dist.DistInfo,
+         sequences: list | None = None) -> Path:
     cams = tuple(dict.fromkeys(conf.cams))
-    sequences = _open_sequences(conf, cams)
+    sequences = _open_sequences(conf, cams) if sequences is None else _check_sequences(sequences, cams, conf.data or "cache")
     sha = checkpoint_sha(conf.ckpt)
     if predictor is None:
         predictor = load_predictor(conf.ckpt, device, conf.post_process)
@@ -126,18 +129,20 @@ def _open_sequences(conf: CacheConfig, cams: tuple[int, ...]) -> list[Any]:
         names = sorted(p.name for p in (root / "sequences").glob("*") if p.is_dir())
         if not names:
             raise InputError(f"{root}: no sequences/* folders; name the sequences with --seqs")
-    sequences = []
-    for name in names:
-        seq = open_sequence(root, name)
+    return _check_sequences([open_sequence(root, name) for name in names], cams, root)
+
+
+def _check_sequences(sequences: list, cams: tuple[int, ...], root) -> list:
+    """Every sequence has frames and every frame file of each camera; no sequence twice."""
+    for seq in sequences:
         if len(seq) == 0:
-            raise InputError(f"{root}: sequence {name} has no frames")
+            raise InputError(f"{root}: sequence {seq.name} has no frames")
         for cam in cams:
             if not seq.has_camera(cam):
                 raise InputError(f"{root}: sequence {seq.name} has no camera {cam} (image_{cam})")
             _check_frames(seq, cam)
-        sequences.append(seq)
     if len({s.name for s in sequences}) != len(sequences):
-        raise InputError(f"cache: sequence listed twice in {names}")
+        raise InputError(f"cache: sequence listed twice in {[s.name for s in sequences]}")
     return sequences
 
 
