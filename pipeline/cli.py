@@ -17,6 +17,7 @@ from pipeline import __version__
 # name -> module under pipeline.commands; order is the order shown in --help.
 COMMANDS: dict[str, str] = {
     "eval": "eval_cmd",
+    "synth": "synth_cmd",
     "export-ply": "export_ply_cmd",
     "baseline": "baseline_cmd",
     "cache": "cache_cmd",

@@ -1,0 +1,50 @@
+"""`advo synth`: render a synthetic KITTI-format stereo sequence with exact depth."""
+from __future__ import annotations
+
+HELP = "render a synthetic KITTI-format stereo sequence (images, exact depth, poses, calib)"
+DESCRIPTION = """Render a street world built around a drive, in KITTI's odometry (or raw) layout:
+image_2/, image_3/ (cameras 2 and 3 as in KITTI's calib.txt), depth_2/, depth_3/ (exact depth,
+uint16 = metres * 256, 0 = sky), calib.txt, times.txt and poses/NN.txt (T_w_cam0).
+
+examples:
+  advo synth --out data --seq 08 --trajectory ../shared/kitti/poses/08.txt --start 0 --frames 100
+  advo synth --out data --seq 00 --procedural --frames 300 --seed 3
+  advo synth --out raw --seq 1 --procedural --frames 50 --layout raw
+"""
+
+
+def add_arguments(p) -> None:
+    p.add_argument("--out", required=True, metavar="ROOT", help="output root (ROOT/sequences/NN, ROOT/poses/NN.txt)")
+    p.add_argument("--seq", required=True, metavar="NN", help="sequence number (also seeds the world)")
+    src = p.add_mutually_exclusive_group()
+    src.add_argument("--trajectory", metavar="FILE", help="KITTI poses file (12 values per line) to drive along")
+    src.add_argument("--procedural", action="store_true", default=None,
+                     help="a built-in KITTI-like drive (straights, turns, stops, 0-15 m/s at 10 Hz)")
+    p.add_argument("--start", type=int, metavar="K", help="first frame of the trajectory to render (default 0)")
+    p.add_argument("--frames", type=int, metavar="N", help="frames to render (default: to the end; procedural: 200)")
+    p.add_argument("--size", metavar="WxH", help="image size (default 640x192)")
+    p.add_argument("--seed", type=int, metavar="S", help="world seed (default 0)")
+    p.add_argument("--layout", choices=("odometry", "raw"), help="KITTI odometry layout (default) or raw layout")
+    p.add_argument("--rebase", action="store_true", default=None, help="write poses relative to the first rendered frame")
+    p.add_argument("--workers", type=int, metavar="W", help="render processes (default: automatic)")
+    p.add_argument("--config", metavar="YAML", help="a SynthConfig YAML file; command-line options override it")
+
+
+def run(args) -> int:
+    from depth.engine.config import resolve_config
+    from pipeline.synth import SynthConfig, main, parse_size
+
+    overrides = {
+        "out": args.out, "seq": args.seq, "trajectory": args.trajectory, "procedural": args.procedural,
+        "start": args.start, "frames": args.frames, "seed": args.seed, "layout": args.layout,
+        "rebase": args.rebase, "workers": args.workers,
+        "size": list(parse_size(args.size)) if args.size else None,
+    }
+    conf = resolve_config(SynthConfig, args.config, overrides)
+    if args.trajectory:  # the command line picks the source: drop the other one a config file may set
+        conf = conf.__class__(**{**conf.__dict__, "procedural": False})
+    elif args.procedural:
+        conf = conf.__class__(**{**conf.__dict__, "trajectory": None})
+    out = main(conf)
+    print(out)
+    return 0

@@ -1,0 +1,215 @@
+"""The synthetic KITTI-format world: stereo sequences with exact depth along real or procedural drives.
+
+    from pipeline.synth import SynthConfig, main
+    seq_dir = main(SynthConfig(out="data", seq="08", trajectory="../shared/kitti/poses/08.txt",
+                               start=0, frames=100, size=(640, 192)))
+
+writes ``data/sequences/08/{image_2,image_3,depth_2,depth_3}/000000.png ...``, ``calib.txt``,
+``times.txt``, ``synth_config.yaml`` and ``data/poses/08.txt`` (see `pipeline.synth.writer` for both
+layouts) and returns the sequence folder.
+
+Pieces: `trajectory` (a KITTI file slice or a procedural drive) -> `path` (the road centreline) ->
+`world` (street layout, chunked triangle meshes) + `textures` (seeded world-fixed materials) ->
+`render` (Embree ray casting, shading, z-depth) -> `writer` (KITTI layouts). Everything is seeded
+from ``(seed, seq)``: the same configuration gives byte-identical files, whatever the worker count.
+"""
+from __future__ import annotations
+
+import logging
+import os
+import re
+import time
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+
+from pipeline.errors import InputError
+
+log = logging.getLogger(__name__)
+
+__all__ = ["SynthConfig", "main", "Session"]
+
+PROCEDURAL_FRAMES = 200  # frames of a procedural drive when --frames is not given
+AUTO_SINGLE = 40  # fewer frames than this render in-process (worker start-up would cost more)
+
+
+@dataclass(frozen=True)
+class SynthConfig:
+    """What `advo synth` renders. ``trajectory`` (a KITTI pose file) or ``procedural`` selects the drive;
+    ``start``/``frames`` take a slice (frames=None: to the end, or `PROCEDURAL_FRAMES`); ``size`` is (W, H);
+    ``rebase`` writes poses relative to the first written frame; ``workers``: render processes
+    (0 = automatic); ``frame_dt``: seconds between frames (times.txt and raw timestamps)."""
+
+    out: str = "advo-synth"
+    seq: str = "00"
+    trajectory: str | None = None
+    procedural: bool = False
+    start: int = 0
+    frames: int | None = None
+    size: tuple[int, int] = (640, 192)
+    seed: int = 0
+    layout: str = "odometry"
+    rebase: bool = False
+    workers: int = 0
+    frame_dt: float = 0.1
+
+
+def parse_size(text: str) -> tuple[int, int]:
+    """'640x192' -> (640, 192); anything else is an `InputError`."""
+    m = re.fullmatch(r"\s*(\d+)\s*[xX]\s*(\d+)\s*", str(text))
+    if not m:
+        raise InputError(f"--size {text!r}: expected WIDTHxHEIGHT, e.g. 640x192")
+    return int(m.group(1)), int(m.group(2))
+
+
+def validate(conf: SynthConfig) -> SynthConfig:
+    """Check ``conf``; returns it with ``seq`` normalised (two digits). Raises `InputError`."""
+    if bool(conf.trajectory) == bool(conf.procedural):
+        raise InputError("give exactly one of --trajectory FILE or --procedural")
+    seq = str(conf.seq).strip()
+    if not seq.isdigit() or int(seq) > 9999:
+        raise InputError(f"--seq {conf.seq!r}: expected a sequence number 0..9999, e.g. 08")
+    seq = f"{int(seq):02d}"
+    try:
+        W, H = (int(v) for v in conf.size)
+    except (TypeError, ValueError):
+        raise InputError(f"--size {conf.size!r}: expected WIDTHxHEIGHT") from None
+    if not (16 <= W <= 8192 and 8 <= H <= 8192):
+        raise InputError(f"--size {W}x{H}: width must be 16..8192 and height 8..8192 pixels")
+    if conf.layout not in ("odometry", "raw"):
+        raise InputError(f"--layout {conf.layout!r}: expected odometry or raw")
+    if conf.start < 0:
+        raise InputError(f"--start {conf.start}: must be >= 0")
+    if conf.frames is not None and conf.frames < 1:
+        raise InputError(f"--frames {conf.frames}: must be >= 1")
+    if not conf.frame_dt > 0:
+        raise InputError(f"frame_dt {conf.frame_dt}: must be > 0")
+    if conf.workers < 0:
+        raise InputError(f"--workers {conf.workers}: must be >= 0")
+    if conf.trajectory and not Path(conf.trajectory).is_file():
+        raise InputError(f"{conf.trajectory}: no such trajectory file")
+    return replace(conf, seq=seq, size=(W, H))
+
+
+def load_trajectory(conf: SynthConfig):
+    from pipeline.synth import trajectory as tr
+
+    if conf.procedural:
+        frames = conf.frames if conf.frames is not None else PROCEDURAL_FRAMES
+        return tr.procedural(frames, conf.start, seed=conf.seed, seq=int(conf.seq), dt=conf.frame_dt,
+                             rebase=conf.rebase)
+    return tr.from_kitti_file(conf.trajectory, conf.start, conf.frames, rebase=conf.rebase)
+
+
+class Session:
+    """Everything needed to render frames of one configuration (built identically in every worker)."""
+
+    def __init__(self, conf: SynthConfig, traj=None, render_threads: int = 0, write_threads: int = 1):
+        from pipeline.synth.calib import make_rig
+        from pipeline.synth.path import RoadPath
+        from pipeline.synth.render import Renderer, draw_lighting
+        from pipeline.synth.textures import build_textures
+        from pipeline.synth.world import World
+        from pipeline.synth.writer import FrameWriter, make_layout
+
+        self.conf = conf
+        self.traj = traj if traj is not None else load_trajectory(conf)
+        key = [int(conf.seed), int(conf.seq)]
+        self.rig = make_rig(conf.layout, conf.size)
+        self.path = RoadPath(self.traj.source_poses)
+        self.textures = build_textures(key)
+        self.world = World(self.path, key, self.textures)
+        self.renderer = Renderer(self.rig, self.textures, draw_lighting(np.random.default_rng(key + [31])),
+                                 self.world.street.lines(), threads=render_threads)
+        self.layout = make_layout(conf.layout, Path(conf.out), conf.seq)
+        self.writer = FrameWriter(self.layout, threads=write_threads)
+        self._keys = None
+
+    def render(self, i: int) -> tuple[np.ndarray, np.ndarray]:
+        """Frame ``i`` of the selection -> (rgb (2,H,W,3) uint8, depth (2,H,W) float32)."""
+        T = self.traj.poses[i]
+        keys = self.world.active(T[:3, 3])
+        if keys != self._keys:
+            self.renderer.set_mesh(self.world.mesh(keys))
+            self._keys = keys
+        return self.renderer.render(T)
+
+    def render_range(self, a: int, b: int, progress=None) -> int:
+        for i in range(a, b):
+            rgb, depth = self.render(i)
+            self.writer.write(i, rgb, depth)
+            if progress is not None:
+                progress(1)
+        return b - a
+
+    def close(self) -> None:
+        self.writer.close()
+
+
+# ------------------------------------------------------------------------------------ worker pool
+_SESSION: Session | None = None
+
+
+def _worker_init(conf: SynthConfig) -> None:
+    global _SESSION
+    import cv2
+
+    cv2.setNumThreads(1)  # the processes are the parallelism
+    _SESSION = Session(conf, render_threads=1, write_threads=1)
+
+
+def _worker_run(block: tuple[int, int]) -> int:
+    n = _SESSION.render_range(*block)
+    _SESSION.writer.close()  # every frame of the block is on disk when the block is reported
+    from pipeline.synth.writer import FrameWriter
+
+    _SESSION.writer = FrameWriter(_SESSION.layout, threads=1)
+    return n
+
+
+def _blocks(n: int, workers: int) -> list[tuple[int, int]]:
+    """Contiguous blocks, big enough that a worker rarely rebuilds a scene it could have kept."""
+    size = int(np.clip(n // (4 * workers), 8, 64))
+    return [(a, min(a + size, n)) for a in range(0, n, size)]
+
+
+def main(conf: SynthConfig) -> Path:
+    """Render the sequence of ``conf``; returns the sequence folder. Bad input -> `InputError`."""
+    from tqdm import tqdm
+
+    from depth.engine.config import save_config
+    from pipeline.synth.calib import make_rig
+    from pipeline.synth.writer import make_layout
+
+    conf = validate(conf)
+    traj = load_trajectory(conf)
+    conf = replace(conf, frames=len(traj))
+    n = len(traj)
+    layout = make_layout(conf.layout, Path(conf.out), conf.seq)
+    rig = make_rig(conf.layout, conf.size)
+    layout.check(rig)  # everything is validated before the first file is touched
+    times = np.arange(n) * conf.frame_dt
+    layout.prepare(rig, traj.lines, times, traj.poses)
+    save_config(conf, layout.config_path())
+    workers = conf.workers or (1 if n < AUTO_SINGLE else min(2, os.cpu_count() or 1))
+    t0 = time.perf_counter()
+    log.info("synth: %d frames %dx%d along %s -> %s (%d worker%s)", n, *conf.size, traj.source,
+             layout.sequence_dir(), workers, "s" if workers > 1 else "")
+    with tqdm(total=n, unit="frame", desc=f"synth {conf.seq}", disable=None) as bar:
+        if workers == 1:
+            session = Session(conf, traj=traj)
+            try:
+                session.render_range(0, n, progress=bar.update)
+            finally:
+                session.close()
+        else:
+            import multiprocessing as mp
+
+            ctx = mp.get_context("spawn")  # no fork after open3d/OpenCV thread pools exist
+            with ctx.Pool(workers, initializer=_worker_init, initargs=(conf,)) as pool:
+                for done in pool.imap_unordered(_worker_run, _blocks(n, workers)):
+                    bar.update(done)
+    dt = time.perf_counter() - t0
+    log.info("synth: %d stereo frames in %.1f s (%.1f frames/s)", n, dt, n / max(dt, 1e-9))
+    return layout.sequence_dir()

@@ -1,0 +1,151 @@
+"""The road under the drive: the camera path resampled every metre, smoothed and extended at both ends.
+
+Everything in the world is laid out in the path's coordinates: ``s`` (metres along the path) and
+``l`` (metres to the right of it, horizontal). `RoadPath.in_band` answers "does this point lie on the
+road (or within a lateral band) of ANY part of the drive?", which keeps every pass of a looping
+drive clear: KITTI drives cross and re-drive their own streets.
+
+World axes are KITTI's: y points down, so the road at a sample is ``camera position + CAMERA_HEIGHT``
+in y, and "up" is -y.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from pipeline.synth.trajectory import CAMERA_HEIGHT
+
+STEP = 1.0  # metres between samples
+EXTEND = 160.0  # straight road beyond both ends of the drive (what the first/last frame sees)
+SMOOTH = 2.0  # metres, Gaussian smoothing of the centreline (x and z)
+MAX_GRADE = 0.15  # steepest road; real KITTI drives stay below 0.13 except the artefact of 08's start
+# Road height bias: later samples lie up to 1 cm lower (sawtooth over 500 m), so where two parts of
+# the drive overlap (turn corners, re-driven streets) one road surface is always strictly on top.
+BIAS_M, BIAS_PERIOD = 0.01, 500.0
+
+
+def _gauss(x: np.ndarray, sigma: float) -> np.ndarray:
+    r = max(1, int(3 * sigma))
+    k = np.exp(-0.5 * (np.arange(-r, r + 1) / sigma) ** 2)
+    k /= k.sum()
+    pad = np.pad(x, [(r, r)] + [(0, 0)] * (x.ndim - 1), mode="edge")
+    if x.ndim == 1:
+        return np.convolve(pad, k, mode="valid")
+    return np.stack([np.convolve(pad[:, j], k, mode="valid") for j in range(x.shape[1])], axis=1)
+
+
+class RoadPath:
+    """Samples ``k = 0..M-1`` at arc length ``s[k]`` (the first frame at s = 0; negative before it).
+
+    Arrays: ``s`` (M,), ``p`` (M,3) road centre points (world, on the road surface), ``t`` (M,3)
+    horizontal unit tangents, ``r`` (M,3) horizontal unit right vectors, ``kappa`` (M,) signed
+    curvature (1/m, positive = turning right), ``frame_s`` (N,) arc length of every source frame.
+    """
+
+    def __init__(self, poses: np.ndarray):
+        if poses.ndim != 3 or poses.shape[1:] != (4, 4) or len(poses) < 1:
+            raise ValueError(f"poses must be (N,4,4), got {poses.shape}")
+        cam = poses[:, :3, 3]
+        step = np.linalg.norm(np.diff(cam[:, [0, 2]], axis=0), axis=1)
+        frame_s = np.concatenate([[0.0], np.cumsum(step)])
+        self.frame_s = frame_s
+        moving = np.concatenate([[True], np.diff(frame_s) > 1e-6])
+        fs, fp = frame_s[moving], cam[moving]
+        total = fs[-1]
+        fwd0 = _horizontal(poses[0, :3, 2])
+        fwd1 = _horizontal(poses[-1, :3, 2])
+        if len(fs) >= 2:  # directions of travel at the ends, from the path itself where it moves
+            fwd0 = _horizontal(fp[min(len(fp) - 1, np.searchsorted(fs, 3.0))] - fp[0], fwd0)
+            fwd1 = _horizontal(fp[-1] - fp[max(0, np.searchsorted(fs, total - 3.0) - 1)], fwd1)
+        s = np.arange(-EXTEND, total + EXTEND + STEP, STEP)
+        p = np.empty((len(s), 3))
+        inside = (s >= 0) & (s <= total)
+        for j in range(3):
+            p[inside, j] = np.interp(s[inside], fs, fp[:, j]) if len(fs) >= 2 else fp[0, j]
+        before, after = s < 0, s > total
+        p[before] = fp[0] + s[before, None] * fwd0
+        p[after] = fp[-1] + (s[after, None] - total) * fwd1
+        road_y = p[:, 1] + CAMERA_HEIGHT
+        p = _gauss(p, SMOOTH / STEP)
+        # Height: at least CAMERA_HEIGHT below every camera over the sample (stops where the ground
+        # truth drifts vertically), then at most MAX_GRADE steep (KITTI 08 starts with a 15 m "climb"
+        # in 30 m with a level camera, a GPS altitude artefact); both only ever lower the road.
+        near = np.clip(np.round((frame_s - s[0]) / STEP).astype(np.int64), 0, len(s) - 1)
+        for off in (-1, 0, 1):
+            np.maximum.at(road_y, np.clip(near + off, 0, len(s) - 1), cam[:, 1] + CAMERA_HEIGHT)
+        p[:, 1] = _grade_limited(road_y, MAX_GRADE * STEP)
+        self.height_gap = p[near, 1] - cam[:, 1]  # (N,) camera height above the road at each frame
+        p[:, 1] += BIAS_M * np.mod(s - s[0], BIAS_PERIOD) / BIAS_PERIOD
+        t = np.gradient(p, axis=0)
+        t[:, 1] = 0.0
+        t /= np.maximum(np.linalg.norm(t, axis=1, keepdims=True), 1e-9)
+        heading = np.unwrap(np.arctan2(t[:, 0], t[:, 2]))
+        self.s, self.p, self.t = s, p, t
+        self.r = np.stack([t[:, 2], np.zeros(len(s)), -t[:, 0]], axis=1)
+        self.kappa = _gauss(np.gradient(heading) / STEP, 1.5)
+
+    def __len__(self) -> int:
+        return len(self.s)
+
+    def index(self, s: float) -> int:
+        return int(np.clip(round((s - self.s[0]) / STEP), 0, len(self.s) - 1))
+
+    def at(self, k: np.ndarray, l: np.ndarray, up: np.ndarray | float = 0.0) -> np.ndarray:
+        """World points ``l`` metres right of samples ``k`` and ``up`` metres above the road."""
+        k = np.asarray(k)
+        l = np.asarray(l, dtype=np.float64)
+        pt = self.p[k] + l[..., None] * self.r[k]
+        pt[..., 1] -= up
+        return pt
+
+    def in_band(self, points: np.ndarray, left: float, right: float, margin: float = 0.0,
+                exclude: tuple[float, float] | None = None) -> np.ndarray:
+        """(Q,) bool: point lies laterally within ``[-left - margin, right + margin]`` of some sample
+        (and within half a step of it along the path). ``exclude=(s0, s1)`` ignores samples there."""
+        points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+        out = np.zeros(len(points), dtype=bool)
+        if not len(points):
+            return out
+        reach = max(left, right) + margin + STEP
+        lo = points[:, [0, 2]].min(axis=0) - reach
+        hi = points[:, [0, 2]].max(axis=0) + reach
+        pxz = self.p[:, [0, 2]]
+        cand = np.flatnonzero(((pxz >= lo) & (pxz <= hi)).all(axis=1))
+        if exclude is not None:
+            cand = cand[(self.s[cand] < exclude[0]) | (self.s[cand] > exclude[1])]
+        if not len(cand):
+            return out
+        for a in range(0, len(points), 512):  # bounded (512 x candidates) pairwise blocks
+            q = points[a:a + 512, None, [0, 2]] - pxz[None, cand]
+            along = q[..., 0] * self.t[cand, 0] + q[..., 1] * self.t[cand, 2]
+            lat = q[..., 0] * self.r[cand, 0] + q[..., 1] * self.r[cand, 2]
+            hit = (np.abs(along) <= 0.5 * STEP) & (lat >= -left - margin) & (lat <= right + margin)
+            out[a:a + 512] = hit.any(axis=1)
+        return out
+
+    def nearest(self, xz: np.ndarray) -> np.ndarray:
+        """(Q,) index of the horizontally nearest sample to each (x, z)."""
+        xz = np.asarray(xz, dtype=np.float64).reshape(-1, 2)
+        pxz = self.p[:, [0, 2]]
+        out = np.empty(len(xz), dtype=np.int64)
+        for a in range(0, len(xz), 256):
+            d = ((xz[a:a + 256, None, :] - pxz[None]) ** 2).sum(-1)
+            out[a:a + 256] = d.argmin(axis=1)
+        return out
+
+
+def _grade_limited(y: np.ndarray, step: float) -> np.ndarray:
+    """The lowest-lying road (largest y, y down) >= ``y`` whose height changes by at most ``step`` per sample."""
+    y = y.copy()
+    for k in range(1, len(y)):
+        y[k] = max(y[k], y[k - 1] - step)
+    for k in range(len(y) - 2, -1, -1):
+        y[k] = max(y[k], y[k + 1] - step)
+    return y
+
+
+def _horizontal(v: np.ndarray, fallback: np.ndarray | None = None) -> np.ndarray:
+    v = np.array([v[0], 0.0, v[2]], dtype=np.float64)
+    n = np.linalg.norm(v)
+    if n < 1e-6:
+        return fallback if fallback is not None else np.array([0.0, 0.0, 1.0])
+    return v / n

@@ -1,0 +1,453 @@
+"""The street world, laid out along the drive and built in chunks.
+
+Layout (per sequence, from the seed): one street cross-section (lanes of 3.0-3.6 m, the car in the
+right-most lane, 0-1 lanes to its right, 1-3 to its left, parking lanes, curbs of 11-15 cm,
+sidewalks of 1.8-4 m), then along both sides lots of 8-28 m: building blocks (a front and a second
+row, 2-7 floors, set back 0.3-4 m behind the sidewalk, eight seeded facade styles with tints) and
+gaps; parked cars in the parking lanes; trees and street lights on the sidewalks; a ground height
+field everywhere around. Object descriptors for the whole drive are drawn once (numbers only); the
+triangles are built per chunk on demand.
+
+Clearance: nothing but road is ever placed where any part of the drive needs it. Buildings stay off
+the road and sidewalks of every pass (`RoadPath.in_band`), cars off a 1.5 m corridor around every
+pass, trees and poles off every road; where the drive turns tightly, the inner road edge is pulled
+in so the road strip never folds over itself. Loops and re-driven streets therefore stay clear and
+the same place looks the same on every visit (the world depends on position, not on time).
+
+Chunks: path chunks of `CHUNK` samples (road, curbs, sidewalks and the objects anchored there) and
+ground tiles of `TILE` metres; `World.active(position)` lists the ones within `VIEW` metres, so the
+scene and memory stay bounded however long the drive.
+"""
+from __future__ import annotations
+
+import math
+from collections import OrderedDict
+from dataclasses import dataclass
+
+import numpy as np
+
+from pipeline.synth.mesh import KIND_ROAD, Mesh, MeshBuilder, icosphere, planar_uv
+from pipeline.synth.path import RoadPath
+from pipeline.synth.textures import TextureSet
+
+CHUNK = 32  # path samples (metres) per chunk
+ROAD_STRIPS = 1  # lateral pieces of the road surface (more did not speed up Embree here)
+TILE = 64.0  # metres per ground tile side
+TILE_CELLS = 16  # height-field cells per tile side
+VIEW = 150.0  # metres: chunks and tiles closer than this are in the scene
+GROUND_REACH = 170.0  # ground tiles exist this far from the path
+GROUND_DROP = 0.25  # metres: ground lies below the road, so the road is always on top
+CAR_CORRIDOR = 1.5  # metres each side of every pass kept free of parked cars
+FLOOR = 10.24 / 3  # facade texture floor height (3 floors per 10.24 m texture)
+
+
+@dataclass(frozen=True)
+class Street:
+    lane_w: float
+    n_left: int
+    n_right: int
+    park_left: bool
+    park_right: bool
+    walk_left: float
+    walk_right: float
+    curb_h: float
+
+    @property
+    def drive_left(self) -> float:
+        return self.lane_w * (0.5 + self.n_left)
+
+    @property
+    def drive_right(self) -> float:
+        return self.lane_w * (0.5 + self.n_right)
+
+    @property
+    def left(self) -> float:
+        return self.drive_left + 2.3 * self.park_left
+
+    @property
+    def right(self) -> float:
+        return self.drive_right + 2.3 * self.park_right
+
+    def lines(self) -> tuple:
+        """Lane markings: (lateral offset l, width, dashed) in metres."""
+        out = [(-self.drive_left, 0.14, False), (self.drive_right, 0.14, False)]
+        out += [(self.lane_w * (0.5 + j), 0.12, True) for j in range(self.n_right)]
+        out += [(-self.lane_w * (0.5 + j), 0.12, True) for j in range(self.n_left)]
+        return tuple(sorted(out))
+
+
+def draw_street(rng: np.random.Generator) -> Street:
+    return Street(
+        lane_w=float(rng.uniform(3.0, 3.6)),
+        n_left=int(rng.choice([1, 2, 3], p=[0.6, 0.28, 0.12])),
+        n_right=int(rng.choice([0, 1], p=[0.75, 0.25])),
+        park_left=bool(rng.random() < 0.5),
+        park_right=bool(rng.random() < 0.7),
+        walk_left=float(rng.uniform(1.8, 4.0)),
+        walk_right=float(rng.uniform(1.8, 4.0)),
+        curb_h=float(rng.uniform(0.11, 0.15)),
+    )
+
+
+CAR_COLOURS = [(0.75, 0.76, 0.78), (0.12, 0.12, 0.13), (0.9, 0.9, 0.88), (0.55, 0.08, 0.07), (0.1, 0.18, 0.45),
+               (0.35, 0.36, 0.38), (0.2, 0.32, 0.22), (0.6, 0.55, 0.45), (0.85, 0.7, 0.15)]
+
+
+class World:
+    """The world along ``path`` for ``seed_seq`` (e.g. ``[seed, seq]``), textured by ``textures``."""
+
+    def __init__(self, path: RoadPath, seed_seq: list[int], textures: TextureSet, cache_size: int = 96):
+        self.path = path
+        self.tx = textures
+        self.seed = list(seed_seq)
+        rng = np.random.default_rng(self.seed + [11])
+        self.street = draw_street(rng)
+        self.n_chunks = int(math.ceil((len(path) - 1) / CHUNK))
+        self._lots = {c: [] for c in range(self.n_chunks)}
+        self._cars = {c: [] for c in range(self.n_chunks)}
+        self._trees = {c: [] for c in range(self.n_chunks)}
+        self._poles = {c: [] for c in range(self.n_chunks)}
+        for side in (-1, 1):
+            self._draw_side(np.random.default_rng(self.seed + [12, side + 1]), side)
+        self._clamp_road()
+        self._tiles = self._ground_tiles()
+        self._cache: OrderedDict = OrderedDict()
+        self._cache_size = cache_size
+        self._chunk_box = {}
+
+    # ------------------------------------------------------------------------------- descriptors
+    def _chunk_of(self, k: int) -> int:
+        return min(max(k // CHUNK, 0), self.n_chunks - 1)
+
+    def _draw_side(self, rng: np.random.Generator, side: int) -> None:
+        st, M = self.street, len(self.path)
+        walk = st.walk_right if side > 0 else st.walk_left
+        park = st.park_right if side > 0 else st.park_left
+        density = rng.uniform(0.65, 0.95)  # share of lots with a building
+        k = int(rng.integers(0, 10))
+        while k < M - 2:
+            if rng.random() < density:
+                width = int(rng.uniform(8, 28))
+                lot = dict(ka=k, kb=min(k + width, M - 1), side=side,
+                           setback=float(rng.uniform(0.3, 4.0)), depth=float(rng.uniform(8, 16)),
+                           floors=int(rng.integers(2, 8)), parapet=float(rng.uniform(0.2, 1.0)),
+                           style=int(rng.integers(len(self.tx.facade_ids))), tint=rng.uniform(0.9, 1.1, 3),
+                           u0=float(rng.uniform(0, 100)), back=None)
+                if rng.random() < 0.6:  # a second row behind, usually taller
+                    lot["back"] = dict(gap=float(rng.uniform(2, 12)), depth=float(rng.uniform(10, 20)),
+                                       floors=int(rng.integers(3, 10)), style=int(rng.integers(len(self.tx.facade_ids))),
+                                       tint=rng.uniform(0.9, 1.1, 3), u0=float(rng.uniform(0, 100)))
+                self._lots[self._chunk_of(k)].append(lot)
+                k += width + int(rng.integers(0, 2))
+            else:
+                k += int(rng.uniform(3, 14))
+        if park:
+            occupancy = rng.uniform(0.3, 0.85)
+            k = int(rng.integers(0, 8))
+            while k < M - 3:
+                length = float(rng.uniform(3.8, 4.9))
+                if rng.random() < occupancy:
+                    self._cars[self._chunk_of(k)].append(dict(
+                        k=k, side=side, length=length, width=float(rng.uniform(1.7, 1.9)),
+                        height=float(rng.uniform(1.35, 1.6)), colour=np.array(CAR_COLOURS[int(rng.integers(len(CAR_COLOURS)))]),
+                        shade=float(rng.uniform(0.85, 1.1)), cabin=float(rng.uniform(0.45, 0.65)),
+                        shift=float(rng.uniform(-0.15, 0.15)), u0=float(rng.uniform(0, 50))))
+                k += int(math.ceil(length + rng.uniform(0.8, 5.0)))
+        if walk >= 1.8 and rng.random() < 0.75:
+            spacing = rng.uniform(7, 15)
+            s = rng.uniform(0, spacing)
+            while s < M - 2:
+                self._trees[self._chunk_of(int(s))].append(dict(
+                    k=int(s), side=side, off=float(rng.uniform(0.6, 0.9)), trunk=float(rng.uniform(2.8, 4.5)),
+                    radius=float(rng.uniform(1.5, 2.8)), tint=rng.uniform(0.85, 1.15, 3), seed=int(rng.integers(1 << 30))))
+                s += spacing * rng.uniform(0.8, 1.25)
+        spacing = rng.uniform(25, 40)
+        s = rng.uniform(0, spacing)
+        while s < M - 2:
+            self._poles[self._chunk_of(int(s))].append(dict(k=int(s), side=side, height=float(rng.uniform(6.0, 8.0))))
+            s += spacing
+
+    def _clamp_road(self) -> None:
+        """Inner road edges at tight turns: at most 85% of the turn radius, so the strip never folds."""
+        kap = self.path.kappa
+        win = 8
+        pad_r = np.pad(np.maximum(kap, 0), win, mode="edge")
+        pad_l = np.pad(np.maximum(-kap, 0), win, mode="edge")
+        kr = np.max(np.lib.stride_tricks.sliding_window_view(pad_r, 2 * win + 1), axis=1)
+        kl = np.max(np.lib.stride_tricks.sliding_window_view(pad_l, 2 * win + 1), axis=1)
+        self.right_edge = np.minimum(self.street.right, 0.85 / np.maximum(kr, 1e-9))
+        self.left_edge = np.minimum(self.street.left, 0.85 / np.maximum(kl, 1e-9))
+
+    def _ground_tiles(self) -> set:
+        xz = self.path.p[:, [0, 2]]
+        reach = int(math.ceil(GROUND_REACH / TILE))
+        base = np.floor(xz / TILE).astype(np.int64)
+        off = np.arange(-reach, reach + 1)
+        cand = (base[:, None, None, :] + np.stack(np.meshgrid(off, off, indexing="ij"), -1)[None]).reshape(-1, 2)
+        cand = np.unique(cand, axis=0)
+        centre = (cand + 0.5) * TILE
+        keep = np.zeros(len(cand), dtype=bool)
+        for a in range(0, len(cand), 256):  # a tile exists if some sample is within reach of its centre
+            d = ((centre[a:a + 256, None, :] - xz[None]) ** 2).sum(-1).min(axis=1)
+            keep[a:a + 256] = d <= (GROUND_REACH + TILE * 0.71) ** 2
+        return {(int(i), int(j)) for i, j in cand[keep]}
+
+    # ---------------------------------------------------------------------------------- the scene
+    def active(self, position: np.ndarray) -> tuple:
+        """Sorted keys of the chunks and tiles within `VIEW` metres (horizontally) of ``position``."""
+        x, z = float(position[0]), float(position[2])
+        keys = []
+        for c in range(self.n_chunks):
+            lo, hi = self._chunk_bounds(c)
+            dx = max(lo[0] - x, 0.0, x - hi[0])
+            dz = max(lo[1] - z, 0.0, z - hi[1])
+            if dx * dx + dz * dz <= VIEW * VIEW:
+                keys.append(("c", c))
+        r = int(math.ceil(VIEW / TILE))
+        i0, j0 = int(math.floor(x / TILE)), int(math.floor(z / TILE))
+        for i in range(i0 - r, i0 + r + 1):
+            for j in range(j0 - r, j0 + r + 1):
+                if (i, j) not in self._tiles:
+                    continue
+                dx = max(i * TILE - x, 0.0, x - (i + 1) * TILE)
+                dz = max(j * TILE - z, 0.0, z - (j + 1) * TILE)
+                if dx * dx + dz * dz <= VIEW * VIEW:
+                    keys.append(("g", i, j))
+        return tuple(keys)
+
+    def _chunk_bounds(self, c: int):
+        """Conservative horizontal bounds of chunk ``c``: its samples plus the lateral reach of what it holds."""
+        if c not in self._chunk_box:
+            st = self.street
+            k0, k1 = c * CHUNK, min((c + 1) * CHUNK, len(self.path) - 1)
+            pts = self.path.p[k0:k1 + 1][:, [0, 2]]
+            reach = max(st.left + st.walk_left, st.right + st.walk_right) + 4.0  # sidewalks, trees, cars
+            for lot in self._lots[c]:
+                edge = (st.right + st.walk_right) if lot["side"] > 0 else (st.left + st.walk_left)
+                far = edge + lot["setback"] + lot["depth"]
+                if lot["back"] is not None:
+                    far += lot["back"]["gap"] + lot["back"]["depth"]
+                reach = max(reach, far + 30.0)  # + 30: lots run up to 28 m past their first sample
+            self._chunk_box[c] = (pts.min(axis=0) - reach, pts.max(axis=0) + reach)
+        return self._chunk_box[c]
+
+    def mesh(self, keys) -> Mesh:
+        """The triangles of ``keys`` (from `active`), concatenated in key order."""
+        return Mesh.concat([self._get(k) for k in keys])
+
+    def _get(self, key) -> Mesh:
+        if key in self._cache:
+            self._cache.move_to_end(key)
+            return self._cache[key]
+        m = self.chunk_mesh(key[1]) if key[0] == "c" else self.tile_mesh(key[1], key[2])
+        self._cache[key] = m
+        while len(self._cache) > self._cache_size:
+            self._cache.popitem(last=False)
+        return m
+
+    # ------------------------------------------------------------------------------ chunk meshes
+    def chunk_mesh(self, c: int) -> Mesh:
+        b = MeshBuilder()
+        k0, k1 = c * CHUNK, min((c + 1) * CHUNK, len(self.path) - 1)
+        self._road(b, k0, k1)
+        for side in (-1, 1):
+            self._sidewalk(b, k0, k1, side)
+        for lot in self._lots[c]:
+            self._building(b, lot)
+        for car in self._cars[c]:
+            self._car(b, car)
+        for tree in self._trees[c]:
+            self._tree(b, tree)
+        for pole in self._poles[c]:
+            self._pole(b, pole)
+        return b.build()
+
+    def _road(self, b: MeshBuilder, k0: int, k1: int) -> None:
+        P, ks = self.path, np.arange(k0, k1 + 1)
+        L, R = -self.left_edge[ks], self.right_edge[ks]
+        left, right = P.at(ks, L), P.at(ks, R)
+        s = P.s[ks]
+        tex = self.tx.index["asphalt"]
+        n_lat = ROAD_STRIPS
+        for j in range(n_lat):
+            la, lb = L + (R - L) * (j / n_lat), L + (R - L) * ((j + 1) / n_lat)
+            A, B = P.at(ks, la), P.at(ks, lb)
+            uva, uvb = np.stack([s, la], 1), np.stack([s, lb], 1)
+            b.quads(A[:-1], A[1:], B[1:], B[:-1], uva[:-1], uva[1:], uvb[1:], uvb[:-1], tex, KIND_ROAD)
+        for edge, l in ((left, L), (right, R)):  # skirts down to the ground where no curb hides the edge
+            low = edge.copy()
+            low[:, 1] += GROUND_DROP + 0.1
+            uv_top, uv_low = np.stack([s, np.zeros_like(s)], 1), np.stack([s, np.full_like(s, -0.35)], 1)
+            b.quads(edge[:-1], edge[1:], low[1:], low[:-1], uv_top[:-1], uv_top[1:], uv_low[1:], uv_low[:-1],
+                    self.tx.index["curb"], tint=(0.7, 0.7, 0.7))
+
+    def _sidewalk(self, b: MeshBuilder, k0: int, k1: int, side: int) -> None:
+        st, P = self.street, self.path
+        edge = st.right if side > 0 else st.left
+        walk = st.walk_right if side > 0 else st.walk_left
+        ks = np.arange(k0, k1 + 1)
+        eff = self.right_edge[ks] if side > 0 else self.left_edge[ks]
+        inner, outer = side * edge, side * (edge + walk)
+        pts = np.concatenate([P.at(ks, np.full(len(ks), inner + side * 0.02)), P.at(ks, np.full(len(ks), outer))])
+        bad = P.in_band(pts, st.left, st.right, margin=-0.05).reshape(2, -1).any(axis=0) | (eff < edge - 1e-9)
+        ok = ~(bad[:-1] | bad[1:])
+        if not ok.any():
+            return
+        i = np.flatnonzero(ok)
+        s = P.s[ks]
+        h = st.curb_h
+        road_in = P.at(ks, np.full(len(ks), inner))
+        top_in = P.at(ks, np.full(len(ks), inner), up=h)
+        top_out = P.at(ks, np.full(len(ks), outer), up=h)
+        low_out = P.at(ks, np.full(len(ks), outer), up=-(GROUND_DROP + 0.1))
+        curb, walk_tex = self.tx.index["curb"], self.tx.index["sidewalk"]
+        a, c = i, i + 1
+        z0, zh = np.zeros(len(ks)), np.full(len(ks), h)
+        b.quads(road_in[a], road_in[c], top_in[c], top_in[a], np.stack([s[a], z0[a]], 1), np.stack([s[c], z0[c]], 1),
+                np.stack([s[c], zh[c]], 1), np.stack([s[a], zh[a]], 1), curb)
+        li, lo = np.full(len(ks), inner), np.full(len(ks), outer)
+        b.quads(top_in[a], top_in[c], top_out[c], top_out[a], np.stack([s[a], li[a]], 1), np.stack([s[c], li[c]], 1),
+                np.stack([s[c], lo[c]], 1), np.stack([s[a], lo[a]], 1), walk_tex)
+        b.quads(top_out[a], top_out[c], low_out[c], low_out[a], np.stack([s[a], zh[a]], 1), np.stack([s[c], zh[c]], 1),
+                np.stack([s[c], z0[c] - 0.35], 1), np.stack([s[a], z0[a] - 0.35], 1), curb)
+        # end caps where a stretch of sidewalk stops (intersections): close the curb's side
+        starts = i[~np.isin(i - 1, i)]
+        ends = i[~np.isin(i + 1, i)] + 1
+        for k in np.concatenate([starts, ends]):
+            b.quads(road_in[k], low_out[k], top_out[k], top_in[k], (0, 0), (walk, -0.35), (walk, h), (0, h), curb)
+
+    def _footprint_ok(self, pts: np.ndarray, left: float, right: float, margin: float) -> bool:
+        return not self.path.in_band(pts, left, right, margin=margin).any()
+
+    def _building(self, b: MeshBuilder, lot: dict) -> None:
+        st, P = self.street, self.path
+        side = lot["side"]
+        edge = (st.right + st.walk_right) if side > 0 else (st.left + st.walk_left)
+        band = (st.left + st.walk_left, st.right + st.walk_right)
+        ks = np.arange(lot["ka"], lot["kb"] + 1)
+        if len(ks) < 3:
+            return
+        front = edge + lot["setback"]
+        self._block(b, ks, front, lot["depth"], lot["floors"], lot["parapet"], lot["style"], lot["tint"], lot["u0"], side, band)
+        back = lot["back"]
+        if back is not None:
+            self._block(b, ks, front + lot["depth"] + back["gap"], back["depth"], back["floors"], 0.5,
+                        back["style"], back["tint"], back["u0"], side, band)
+
+    def _block(self, b, ks, front, depth, floors, parapet, style, tint, u0, side, band) -> None:
+        P = self.path
+        lf, lb = side * front, side * (front + depth)
+        F, B = P.at(ks, np.full(len(ks), lf)), P.at(ks, np.full(len(ks), lb))
+        mid = 0.5 * (F[:-1] + F[1:])
+        if not self._footprint_ok(np.concatenate([F, B, mid, 0.5 * (B[:-1] + B[1:])]), band[0], band[1], 0.15):
+            return
+        step_f = np.linalg.norm(np.diff(F[:, [0, 2]], axis=0), axis=1)
+        step_b = np.linalg.norm(np.diff(B[:, [0, 2]], axis=0), axis=1)
+        if step_f.min() < 0.25 or step_b.min() < 0.25:  # a polyline that bunches up (fold): no building
+            return
+        road_y = P.p[ks, 1]
+        top_y = road_y.min() - (floors * FLOOR + parapet)
+        base_y = road_y + 0.5
+        Ft, Bt, Fb, Bb = F.copy(), B.copy(), F.copy(), B.copy()
+        Ft[:, 1], Bt[:, 1], Fb[:, 1], Bb[:, 1] = top_y, top_y, base_y, base_y
+        h_top, h_base = road_y - top_y, np.full(len(ks), -0.5)
+        uf = u0 + np.concatenate([[0.0], np.cumsum(step_f)])
+        ub = u0 + np.concatenate([[0.0], np.cumsum(step_b)])
+        tex = self.tx.facade_ids[style]
+        a, c = slice(0, -1), slice(1, None)
+
+        def uv(u, v):
+            return np.stack([u, v], 1)
+
+        b.quads(Fb[a], Fb[c], Ft[c], Ft[a], uv(uf[a], h_base[a]), uv(uf[c], h_base[c]), uv(uf[c], h_top[c]), uv(uf[a], h_top[a]), tex, tint=tint)
+        b.quads(Bb[a], Bb[c], Bt[c], Bt[a], uv(ub[a], h_base[a]), uv(ub[c], h_base[c]), uv(ub[c], h_top[c]), uv(ub[a], h_top[a]), tex, tint=tint)
+        for i in (0, len(ks) - 1):  # the two side walls
+            d = depth
+            b.quads(Fb[i], Bb[i], Bt[i], Ft[i], (u0, h_base[i]), (u0 + d, h_base[i]), (u0 + d, h_top[i]), (u0, h_top[i]), tex, tint=tint)
+        roof = self.tx.index["roof"]
+        b.quads(Ft[a], Ft[c], Bt[c], Bt[a], Ft[a][:, [0, 2]], Ft[c][:, [0, 2]], Bt[c][:, [0, 2]], Bt[a][:, [0, 2]], roof)
+
+    def _car(self, b: MeshBuilder, car: dict) -> None:
+        st, P = self.street, self.path
+        k, side = car["k"], car["side"]
+        eff = self.right_edge[k] if side > 0 else self.left_edge[k]
+        edge = st.right if side > 0 else st.left
+        if eff < edge - 1e-9:
+            return
+        drive = st.drive_right if side > 0 else st.drive_left
+        l = side * (drive + 1.15 + car["shift"])
+        centre = P.at(k, l)
+        t, r = P.t[k], P.r[k]
+        hl, hw = car["length"] / 2, car["width"] / 2
+        corners = np.array([centre + t * a * hl + r * c * hw for a in (-1, 0, 1) for c in (-1, 1)])
+        if not self._footprint_ok(corners, CAR_CORRIDOR, CAR_CORRIDOR, 0.0):
+            return
+        up = np.array([0.0, -1.0, 0.0])
+        axes = np.stack([t, up, r], 1)
+        paint, glass, tyre = self.tx.index["paint"], self.tx.index["glass"], self.tx.index["tyre"]
+        tint = car["colour"] * car["shade"]
+        body_h = car["height"] * 0.5
+        body_c = centre + up * (0.28 + body_h / 2)
+        b.box(body_c, axes, (hl, body_h / 2, hw), paint, tint=tint, uv_offset=(car["u0"], 0))
+        cab_l = car["length"] * car["cabin"] / 2
+        cab_h = car["height"] - 0.28 - body_h
+        cab_c = centre + up * (0.28 + body_h + cab_h / 2) - t * 0.1 * hl
+        b.box(cab_c, axes, (cab_l, cab_h / 2, hw - 0.08), {"front": glass, "back": glass, "left": glass,
+              "right": glass, "top": paint}, tint=(1, 1, 1), uv_offset=(car["u0"], 0))
+        b.box(cab_c + up * cab_h / 2, axes, (cab_l, 0.03, hw - 0.07), paint, tint=tint, faces=("top",))
+        for a in (-0.68, 0.68):
+            for c in (-1, 1):
+                wc = centre + t * a * hl + r * c * (hw - 0.12) + up * 0.33
+                b.box(wc, axes, (0.33, 0.33, 0.12), tyre, uv_offset=(car["u0"], 0))
+
+    def _tree(self, b: MeshBuilder, tree: dict) -> None:
+        st, P = self.street, self.path
+        k, side = tree["k"], tree["side"]
+        edge = st.right if side > 0 else st.left
+        l = side * (edge + tree["off"])
+        base = P.at(k, l)
+        if not self._footprint_ok(base[None], st.left, st.right, 0.3):
+            return
+        up = np.array([0.0, -1.0, 0.0])
+        axes = np.stack([P.t[k], up, P.r[k]], 1)
+        h = tree["trunk"]
+        r = tree["radius"]
+        b.box(base + up * (h + 0.5 * r) / 2 - up * 0.2, axes, (0.14, (h + 0.5 * r) / 2 + 0.1, 0.14), self.tx.index["bark"])
+        rng = np.random.default_rng(tree["seed"])
+        sph = icosphere(1)
+        verts, inv = np.unique(sph.reshape(-1, 3).round(9), axis=0, return_inverse=True)
+        verts = verts * rng.uniform(0.82, 1.12, (len(verts), 1))  # knobbly, consistently per shared vertex
+        tris = verts[inv.reshape(-1, 3)] * np.array([r, 0.8 * r, r])
+        tris = tris + base + up * (h + 0.8 * r)
+        b.tris(tris, planar_uv(tris), self.tx.index["leaves"], tint=tree["tint"])
+
+    def _pole(self, b: MeshBuilder, pole: dict) -> None:
+        st, P = self.street, self.path
+        k, side = pole["k"], pole["side"]
+        edge = st.right if side > 0 else st.left
+        base = P.at(k, side * (edge + 0.35))
+        if not self._footprint_ok(base[None], st.left, st.right, 0.2):
+            return
+        up = np.array([0.0, -1.0, 0.0])
+        t, r = P.t[k], P.r[k]
+        axes = np.stack([t, up, r], 1)
+        h = pole["height"]
+        metal = self.tx.index["metal"]
+        b.box(base + up * (h / 2 - 0.2), axes, (0.08, h / 2 + 0.2, 0.08), metal)
+        arm = base + up * (h - 0.1) - r * side * 0.9
+        b.box(arm, axes, (0.05, 0.05, 0.95), metal)
+        b.box(base + up * (h - 0.2) - r * side * 1.7, axes, (0.22, 0.08, 0.35), metal, tint=(1.3, 1.3, 1.25))
+
+    # ------------------------------------------------------------------------------- ground tiles
+    def tile_mesh(self, i: int, j: int) -> Mesh:
+        n = TILE_CELLS
+        g = np.linspace(0.0, TILE, n + 1)
+        X, Z = np.meshgrid(i * TILE + g, j * TILE + g, indexing="ij")
+        xz = np.stack([X.ravel(), Z.ravel()], 1)
+        Y = self.path.p[self.path.nearest(xz), 1] + GROUND_DROP
+        V = np.stack([xz[:, 0], Y, xz[:, 1]], 1).reshape(n + 1, n + 1, 3)
+        A, B, C, D = V[:-1, :-1], V[1:, :-1], V[1:, 1:], V[:-1, 1:]
+        A, B, C, D = (x.reshape(-1, 3) for x in (A, B, C, D))
+        b = MeshBuilder()
+        b.quads(A, B, C, D, A[:, [0, 2]], B[:, [0, 2]], C[:, [0, 2]], D[:, [0, 2]], self.tx.index["ground"])
+        return b.build()
