@@ -77,6 +77,7 @@ class BaselineConfig:
     max_depth: float = 40.0
     min_parallax_deg: float = 1.0  # triangulation angle a point needs to vote on the scale (small angles bias it)
     min_scale_points: int = 10
+    max_depth_spread: float = 0.05  # a point votes only where the depth around it varies less (relative)
     tracker: TrackerConfig = field(default_factory=TrackerConfig)
 
     def check(self) -> "BaselineConfig":
@@ -197,21 +198,35 @@ def two_view(p0: np.ndarray, p1: np.ndarray, K: np.ndarray, conf: BaselineConfig
     return Step(R_ji, T_ji, "ok", p0[inl][ok].astype(np.float64), X[2][ok])
 
 
-def sample_depth(depth: np.ndarray, pixels: np.ndarray, image_size: tuple[int, int]) -> np.ndarray:
-    """Depth map (h, w) of any size; pixels (M, 2) in an image of ``image_size`` (W, H) -> (M,) metres
-    (nearest pixel; 0 where there is none)."""
+def sample_depth(depth: np.ndarray, pixels: np.ndarray, image_size: tuple[int, int], max_spread: float = 0.0) -> np.ndarray:
+    """Depth map (h, w) metres (0 = none) of any size; pixels (M, 2) in an image of ``image_size`` (W, H)
+    -> (M,) metres, 0 where there is none. Inverse depth is interpolated bilinearly (exact on planes;
+    nearest-pixel depth on a slanted road is biased long, since depth is convex in the image row);
+    a point whose four neighbours do not all have depth gets 0, and so does one on a depth edge: the
+    four depths differ by more than ``max_spread`` relative (> 0 to enable; corners tracked on an object's
+    outline would otherwise read the background's depth)."""
     h, w = depth.shape
     W, H = image_size
-    u = np.clip(np.round((pixels[:, 0] + 0.5) * w / W - 0.5).astype(int), 0, w - 1)
-    v = np.clip(np.round((pixels[:, 1] + 0.5) * h / H - 0.5).astype(int), 0, h - 1)
-    return depth[v, u]
+    u = np.clip((pixels[:, 0] + 0.5) * w / W - 0.5, 0, w - 1)
+    v = np.clip((pixels[:, 1] + 0.5) * h / H - 0.5, 0, h - 1)
+    u0, v0 = np.minimum(np.floor(u).astype(int), w - 2), np.minimum(np.floor(v).astype(int), h - 2)
+    fu, fv = u - u0, v - v0
+    corners = np.stack([depth[v0, u0], depth[v0, u0 + 1], depth[v0 + 1, u0], depth[v0 + 1, u0 + 1]])
+    ok = (corners > 0).all(0)
+    if max_spread > 0:
+        ok &= corners.max(0) <= (1 + max_spread) * corners.min(0)
+    inv = 1.0 / np.where(corners > 0, corners, 1.0)
+    weights = np.stack([(1 - fu) * (1 - fv), fu * (1 - fv), (1 - fu) * fv, fu * fv])
+    out = np.zeros(len(pixels))
+    out[ok] = 1.0 / (inv * weights).sum(0)[ok]
+    return out
 
 
 def step_scale(step: Step, depth: np.ndarray, image_size, conf: BaselineConfig) -> float | None:
     """Metric length of a unit step: median of (measured depth / unit-baseline depth) over its points."""
     if step.status != "ok" or len(step.pixels) == 0:
         return None
-    D = sample_depth(depth, step.pixels, image_size)
+    D = sample_depth(depth, step.pixels, image_size, conf.max_depth_spread)
     ok = (D >= conf.min_depth) & (D <= conf.max_depth)
     if ok.sum() < conf.min_scale_points:
         return None

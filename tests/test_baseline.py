@@ -50,6 +50,25 @@ def test_gt_range_scale_hand_worked():
     assert gt_range_scale(est, gt) == pytest.approx(np.hypot(0.3, 4.0) / 2.0)
 
 
+def test_sample_depth_is_exact_on_a_plane_and_refuses_depth_edges():
+    from pipeline.baseline import sample_depth
+
+    W, H = 64, 32
+    v, u = np.mgrid[0:H, 0:W].astype(float)
+    road = np.where(v > 10.5, 20.0 * 1.65 / np.maximum(v - 10.0, 1e-9), 0).astype(np.float32)  # f = 20, cy = 10
+    px = np.array([[20.3, 15.7], [40.0, 25.25], [5.5, 5.0]])
+    got = sample_depth(road, px, (W, H))
+    np.testing.assert_allclose(got[:2], 20.0 * 1.65 / (px[:2, 1] - 10.0), rtol=1e-5)  # nearest: 3 % off
+    assert got[2] == 0  # sky
+    # half the map as large: same answer (pixel-centre scaling)
+    half = 20.0 * 1.65 / np.maximum((np.mgrid[0:H // 2, 0:W // 2][0] + 0.5) * 2 - 0.5 - 10.0, 1e-9)
+    half = np.where(half > 0, half, 0).astype(np.float32)
+    np.testing.assert_allclose(sample_depth(half, px[:2], (W, H)), got[:2], rtol=1e-4)
+    step = np.where(u < 30, 5.0, 20.0).astype(np.float32)  # an object's outline
+    assert sample_depth(step, np.array([[29.5, 10.0]]), (W, H), max_spread=0.05)[0] == 0
+    assert sample_depth(step, np.array([[29.5, 10.0]]), (W, H))[0] > 0
+
+
 def test_gt_scale_trajectory_error_is_small(steady):
     poses, images, _ = steady
     est, stats = run_baseline(images, K, BaselineConfig(scale="gt"), gt_poses=poses, progress=False)
