@@ -419,3 +419,44 @@ def test_cloud_distance_measures_a_known_offset():
     assert res["p2s"]["median_m"] == pytest.approx(0.05, abs=1e-6)
     assert res["p2p"]["median_m"] > 0.05
     assert cloud_distance(ref, ref)["p2s"]["median_m"] == 0
+
+
+# ------------------------------------------------------------------------ the synthetic world
+@pytest.fixture(scope="module")
+def synth_seq(tmp_path_factory):
+    """12 frames of the synthetic world along the start of KITTI 04 (a road driven once: see the report
+    on 00, whose loop brings back the road of a later pass, higher by the ground truth's drift), 320 x 96."""
+    from pathlib import Path
+
+    from pipeline.synth import SynthConfig, main
+
+    shared = Path(__file__).resolve().parents[1].parent / "shared"
+    root = tmp_path_factory.mktemp("synth")
+    main(SynthConfig(out=str(root), seq="00", trajectory=str(shared / "kitti" / "poses" / "04.txt"), frames=12,
+                     size=(320, 96), workers=1))
+    return root
+
+
+def test_synthetic_road_points_lie_at_the_road_height(synth_seq, tmp_path):
+    """Cloud of exact depth + ground truth: points on the lane ahead (within 1 m of the path, 3-12 m
+    ahead of some frame) lie 1.65 m below the camera that drove over them (KITTI camera height)."""
+    import open3d as o3d
+
+    from pipeline.cloud.export import ExportConfig, main
+    from pipeline.kitti import open_sequence
+
+    out = main(ExportConfig(data=str(synth_seq), seq="00", poses="gt", exact_depth=True, out=str(tmp_path / "c.ply"),
+                            cloud=CloudConfig(stride=1, voxel_size=0.05)))
+    xyz = np.asarray(o3d.io.read_point_cloud(str(out)).points)
+    poses = open_sequence(synth_seq, "00").poses
+    cams = poses[:, :3, 3]
+    # the camera that passed closest (in x-z) to each point, and the point in that camera's frame
+    d2 = ((xyz[:, None, [0, 2]] - cams[None, :, [0, 2]]) ** 2).sum(-1)
+    k = d2.argmin(1)
+    local = np.einsum("nji,nj->ni", poses[k, :3, :3], xyz - cams[k])  # R^T (p - c)
+    lane = (np.sqrt(d2[np.arange(len(xyz)), k]) < 1.0) & (local[:, 1] > 1.0) & (k > 0) & (k < len(poses) - 1)
+    # ... and seen from a frame 3-12 m before (the road right under a camera is outside every view)
+    assert lane.sum() > 200
+    height = local[lane, 1]
+    assert abs(np.median(height) - 1.65) < 0.03
+    assert np.percentile(np.abs(height - 1.65), 90) < 0.08
