@@ -94,6 +94,25 @@ def test_disparity_scale_from_exact_depth_recovers_metric_steps(varying):
     assert np.abs(steps(est_gt) / steps(poses) - 1).max() > 0.3
 
 
+def test_synthetic_world_gt_and_exact_depth_scale(tmp_path_factory):
+    """12 rendered frames of the synthetic world along KITTI 04 (camera 2, real trajectory)."""
+    from _synth_short import synth_short
+
+    from pipeline.kitti import open_sequence
+
+    s = open_sequence(synth_short(tmp_path_factory), "04")
+    images, depths = [s.image(i) for i in range(len(s))], [s.depth(i) for i in range(len(s))]
+    K2, T = s.calib.K(2), s.calib.T_cam_cam0(2)
+    est, stats = run_baseline(images, K2, BaselineConfig(scale="gt"), T_cam_cam0=T, gt_poses=s.poses, progress=False)
+    assert stats["failed"] == 0
+    assert np.linalg.norm(est[:, :3, 3] - s.poses[:, :3, 3], axis=1).max() < 0.03 * steps(s.poses).sum()
+    assert yaw_error_deg(est, s.poses) < 0.5
+    est, stats = run_baseline(images, K2, BaselineConfig(scale="disparity", oracle=True), T_cam_cam0=T, depths=depths,
+                              progress=False)
+    ratio = steps(est) / steps(s.poses)
+    assert stats["scale_held"] == 0 and abs(ratio.mean() - 1) < 0.04
+
+
 def test_failed_and_static_frames_keep_one_row_per_frame(steady):
     poses, images, depths = steady
     blank = np.full_like(images[0], 128)  # nothing to track: the pair into and out of it fails

@@ -424,17 +424,9 @@ def test_cloud_distance_measures_a_known_offset():
 # ------------------------------------------------------------------------ the synthetic world
 @pytest.fixture(scope="module")
 def synth_seq(tmp_path_factory):
-    """12 frames of the synthetic world along the start of KITTI 04 (a road driven once: see the report
-    on 00, whose loop brings back the road of a later pass, higher by the ground truth's drift), 320 x 96."""
-    from pathlib import Path
+    from _synth_short import synth_short
 
-    from pipeline.synth import SynthConfig, main
-
-    shared = Path(__file__).resolve().parents[1].parent / "shared"
-    root = tmp_path_factory.mktemp("synth")
-    main(SynthConfig(out=str(root), seq="00", trajectory=str(shared / "kitti" / "poses" / "04.txt"), frames=12,
-                     size=(320, 96), workers=1))
-    return root
+    return synth_short(tmp_path_factory)
 
 
 def test_synthetic_road_points_lie_at_the_road_height(synth_seq, tmp_path):
@@ -445,10 +437,10 @@ def test_synthetic_road_points_lie_at_the_road_height(synth_seq, tmp_path):
     from pipeline.cloud.export import ExportConfig, main
     from pipeline.kitti import open_sequence
 
-    out = main(ExportConfig(data=str(synth_seq), seq="00", poses="gt", exact_depth=True, out=str(tmp_path / "c.ply"),
+    out = main(ExportConfig(data=str(synth_seq), seq="04", poses="gt", exact_depth=True, out=str(tmp_path / "c.ply"),
                             cloud=CloudConfig(stride=1, voxel_size=0.05)))
     xyz = np.asarray(o3d.io.read_point_cloud(str(out)).points)
-    poses = open_sequence(synth_seq, "00").poses
+    poses = open_sequence(synth_seq, "04").poses
     cams = poses[:, :3, 3]
     # the camera that passed closest (in x-z) to each point, and the point in that camera's frame
     d2 = ((xyz[:, None, [0, 2]] - cams[None, :, [0, 2]]) ** 2).sum(-1)
