@@ -129,7 +129,7 @@ class Session:
     def render(self, i: int) -> tuple[np.ndarray, np.ndarray]:
         """Frame ``i`` of the selection -> (rgb (2,H,W,3) uint8, depth (2,H,W) float32)."""
         T = self.traj.poses[i]
-        keys = self.world.active(T[:3, 3])
+        keys = self.world.active(T[:3, 3], float(self.path.frame_s[self.traj.first + i]))
         if keys != self._keys:
             self.renderer.set_mesh(self.world.mesh(keys))
             self._keys = keys

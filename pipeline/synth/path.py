@@ -17,10 +17,16 @@ from pipeline.synth.trajectory import CAMERA_HEIGHT
 STEP = 1.0  # metres between samples
 EXTEND = 160.0  # straight road beyond both ends of the drive (what the first/last frame sees)
 SMOOTH = 2.0  # metres, Gaussian smoothing of the centreline (x and z)
+MERGE, MERGE_GAP = 3.0, 30.0  # passes this close (corridors overlap; MERGE_GAP m apart along the path) share one road height
+# Scenes are local in time (see `World.active`): parts of the drive further apart than PASS_WINDOW
+# metres along the path never share a scene, so they need not agree (KITTI heights drift between visits).
+BUCKET, REACH_T = 200.0, 400.0  # a scene holds the path within REACH_T of its BUCKET-long stretch
+PASS_WINDOW = BUCKET + REACH_T + 40.0  # + a chunk: the furthest apart two visible samples can be
+SAME_SCENE = REACH_T - 40.0  # samples closer than this along the path are always in one scene
 MAX_GRADE = 0.15  # steepest road; real KITTI drives stay below 0.13 except the artefact of 08's start
-# Road height bias: later samples lie up to 1 cm lower (sawtooth over 500 m), so where two parts of
-# the drive overlap (turn corners, re-driven streets) one road surface is always strictly on top.
-BIAS_M, BIAS_PERIOD = 0.01, 500.0
+# Road height bias: later samples lie lower, by up to 1 cm at the end, so where two parts of the
+# drive overlap (turn corners, re-driven streets) the earlier road surface is always strictly on top.
+BIAS_M = 0.01
 
 
 def _gauss(x: np.ndarray, sigma: float) -> np.ndarray:
@@ -67,14 +73,16 @@ class RoadPath:
         road_y = p[:, 1] + CAMERA_HEIGHT
         p = _gauss(p, SMOOTH / STEP)
         # Height: at least CAMERA_HEIGHT below every camera over the sample (stops where the ground
-        # truth drifts vertically), then at most MAX_GRADE steep (KITTI 08 starts with a 15 m "climb"
-        # in 30 m with a level camera, a GPS altitude artefact); both only ever lower the road.
+        # truth drifts vertically), one height per place where passes meet (KITTI's ground truth
+        # differs by up to 7 m between visits of one street), at most MAX_GRADE steep (08 starts with
+        # a 15 m "climb" in 30 m with a level camera, a GPS altitude artefact). All of it only ever
+        # lowers the road, so a camera is never less than CAMERA_HEIGHT above it, sometimes more.
         near = np.clip(np.round((frame_s - s[0]) / STEP).astype(np.int64), 0, len(s) - 1)
         for off in (-1, 0, 1):
             np.maximum.at(road_y, np.clip(near + off, 0, len(s) - 1), cam[:, 1] + CAMERA_HEIGHT)
-        p[:, 1] = _grade_limited(road_y, MAX_GRADE * STEP)
+        p[:, 1] = _reconciled(road_y, p[:, [0, 2]], s)
         self.height_gap = p[near, 1] - cam[:, 1]  # (N,) camera height above the road at each frame
-        p[:, 1] += BIAS_M * np.mod(s - s[0], BIAS_PERIOD) / BIAS_PERIOD
+        p[:, 1] += BIAS_M * (s - s[0]) / max(s[-1] - s[0], 1e-9)
         t = np.gradient(p, axis=0)
         t[:, 1] = 0.0
         t /= np.maximum(np.linalg.norm(t, axis=1, keepdims=True), 1e-9)
@@ -98,39 +106,108 @@ class RoadPath:
         return pt
 
     def in_band(self, points: np.ndarray, left: float, right: float, margin: float = 0.0,
-                exclude: tuple[float, float] | None = None) -> np.ndarray:
-        """(Q,) bool: point lies laterally within ``[-left - margin, right + margin]`` of some sample
-        (and within half a step of it along the path). ``exclude=(s0, s1)`` ignores samples there."""
+                s_own=None, ds_range: tuple[float, float] | None = None, dirs=None, mode: str = "all",
+                max_cos: float = 0.87, above_road: bool = False) -> np.ndarray:
+        """(Q,) bool: point lies laterally within ``[-left - margin, right + margin]`` of a sample (and
+        within half a step of it along the path). Optional filters on which samples count:
+
+        - ``s_own`` ((Q,) or scalar arc length of each point's own sample) with ``ds_range=(lo, hi)``:
+          only samples with ``lo < |s - s_own| <= hi``;
+        - ``dirs`` ((Q,3) or (3,) horizontal unit vectors) with ``mode``: "crossing" = samples at least
+          ~30 degrees off (|cos| < max_cos: turn corners, crossing streets), "parallel" = the others;
+        - ``above_road``: only where the point lies above that sample's road (by > 5 cm) and below
+          its camera + 2 m, i.e. inside the volume a car there occupies.
+        """
         points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
         out = np.zeros(len(points), dtype=bool)
         if not len(points):
             return out
         reach = max(left, right) + margin + STEP
-        lo = points[:, [0, 2]].min(axis=0) - reach
-        hi = points[:, [0, 2]].max(axis=0) + reach
+        lo, hi = points[:, [0, 2]].min(axis=0) - reach, points[:, [0, 2]].max(axis=0) + reach
         pxz = self.p[:, [0, 2]]
-        cand = np.flatnonzero(((pxz >= lo) & (pxz <= hi)).all(axis=1))
-        if exclude is not None:
-            cand = cand[(self.s[cand] < exclude[0]) | (self.s[cand] > exclude[1])]
+        keep = ((pxz >= lo) & (pxz <= hi)).all(axis=1)
+        if s_own is not None and ds_range is not None:
+            so = np.broadcast_to(np.asarray(s_own, dtype=np.float64), (len(points),))
+            keep &= (self.s > so.min() - ds_range[1]) & (self.s < so.max() + ds_range[1])
+        cand = np.flatnonzero(keep)
         if not len(cand):
             return out
+        if s_own is not None:
+            s_own = np.broadcast_to(np.asarray(s_own, dtype=np.float64), (len(points),))
+        if dirs is not None:
+            dirs = np.broadcast_to(np.asarray(dirs, dtype=np.float64), points.shape)
         for a in range(0, len(points), 512):  # bounded (512 x candidates) pairwise blocks
-            q = points[a:a + 512, None, [0, 2]] - pxz[None, cand]
+            b = slice(a, a + 512)
+            q = points[b, None, [0, 2]] - pxz[None, cand]
             along = q[..., 0] * self.t[cand, 0] + q[..., 1] * self.t[cand, 2]
             lat = q[..., 0] * self.r[cand, 0] + q[..., 1] * self.r[cand, 2]
             hit = (np.abs(along) <= 0.5 * STEP) & (lat >= -left - margin) & (lat <= right + margin)
-            out[a:a + 512] = hit.any(axis=1)
+            if s_own is not None and ds_range is not None:
+                ds = np.abs(self.s[cand][None, :] - s_own[b, None])
+                hit &= (ds > ds_range[0]) & (ds <= ds_range[1])
+            if dirs is not None and mode != "all":
+                c = np.abs(dirs[b] @ self.t[cand].T)
+                hit &= (c < max_cos) if mode == "crossing" else (c >= max_cos)
+            if above_road:
+                dy = self.p[cand, 1][None, :] - points[b, 1, None]  # > 0: the point is above the road
+                hit &= (dy > 0.05) & (dy < CAMERA_HEIGHT + 2.0)
+            out[b] = hit.any(axis=1)
         return out
 
-    def nearest(self, xz: np.ndarray) -> np.ndarray:
-        """(Q,) index of the horizontally nearest sample to each (x, z)."""
-        xz = np.asarray(xz, dtype=np.float64).reshape(-1, 2)
+    def revisits(self, k0: int, k1: int, reach: float, gap: float = 60.0, min_cos: float = 0.87) -> np.ndarray:
+        """(k1-k0,) bool: sample k re-drives a street driven shortly before: some sample ``gap`` to
+        `SAME_SCENE` metres earlier (so always in the same scene) lies within ``reach`` metres and runs
+        parallel or antiparallel to it."""
+        ks = np.arange(k0, k1)
         pxz = self.p[:, [0, 2]]
+        q = pxz[ks]
+        lo, hi = q.min(axis=0) - reach, q.max(axis=0) + reach
+        cand = np.flatnonzero(((pxz >= lo) & (pxz <= hi)).all(axis=1) & (self.s < self.s[k1 - 1] - gap))
+        out = np.zeros(len(ks), dtype=bool)
+        if not len(cand):
+            return out
+        d2 = ((q[:, None, :] - pxz[None, cand]) ** 2).sum(-1)
+        par = np.abs(self.t[ks] @ self.t[cand].T) >= min_cos
+        ds = self.s[ks][:, None] - self.s[cand][None, :]
+        early = (ds > gap) & (ds <= SAME_SCENE)
+        return ((d2 <= reach * reach) & par & early).any(axis=1)
+
+    def nearest(self, xz: np.ndarray, subset: np.ndarray | None = None) -> np.ndarray:
+        """(Q,) index of the horizontally nearest sample (of ``subset``, if given) to each (x, z)."""
+        xz = np.asarray(xz, dtype=np.float64).reshape(-1, 2)
+        idx = np.arange(len(self.s)) if subset is None else np.asarray(subset)
+        pxz = self.p[idx][:, [0, 2]]
         out = np.empty(len(xz), dtype=np.int64)
         for a in range(0, len(xz), 256):
             d = ((xz[a:a + 256, None, :] - pxz[None]) ** 2).sum(-1)
-            out[a:a + 256] = d.argmin(axis=1)
+            out[a:a + 256] = idx[d.argmin(axis=1)]
         return out
+
+    def window(self, s: float) -> tuple[float, float]:
+        """Arc-length range of the scene of a camera at arc length ``s`` (see `World.active`)."""
+        b = np.floor(s / BUCKET)
+        return float(b * BUCKET - REACH_T), float((b + 1) * BUCKET + REACH_T)
+
+
+def _reconciled(y: np.ndarray, xz: np.ndarray, s: np.ndarray) -> np.ndarray:
+    """Road heights where a sample and its nearest sample of another pass within `MERGE` metres share
+    the lower height (larger y), within `MAX_GRADE`. Two rounds, nearest partner only: taking the
+    lowest of several neighbours on a slope would ratchet the road down round after round."""
+    partner = np.full(len(xz), -1, dtype=np.int64)
+    for a in range(0, len(xz), 256):  # the nearest sample in space that is far along the path
+        d2 = ((xz[a:a + 256, None, :] - xz[None]) ** 2).sum(-1)
+        ds = np.abs(s[a:a + 256, None] - s[None])
+        d2 = np.where((ds > MERGE_GAP) & (ds <= PASS_WINDOW), d2, np.inf)
+        j = d2.argmin(axis=1)
+        ok = d2[np.arange(len(j)), j] <= MERGE * MERGE
+        partner[a:a + 256] = np.where(ok, j, -1)
+    has = np.flatnonzero(partner >= 0)
+    y = _grade_limited(y, MAX_GRADE * STEP)
+    for _ in range(2):
+        merged = y.copy()
+        merged[has] = np.maximum(y[has], y[partner[has]])
+        y = _grade_limited(merged, MAX_GRADE * STEP)
+    return y
 
 
 def _grade_limited(y: np.ndarray, step: float) -> np.ndarray:

@@ -8,11 +8,15 @@ gaps; parked cars in the parking lanes; trees and street lights on the sidewalks
 field everywhere around. Object descriptors for the whole drive are drawn once (numbers only); the
 triangles are built per chunk on demand.
 
-Clearance: nothing but road is ever placed where any part of the drive needs it. Buildings stay off
-the road and sidewalks of every pass (`RoadPath.in_band`), cars off a 1.5 m corridor around every
-pass, trees and poles off every road; where the drive turns tightly, the inner road edge is pulled
-in so the road strip never folds over itself. Loops and re-driven streets therefore stay clear and
-the same place looks the same on every visit (the world depends on position, not on time).
+Clearance (`World._clear`), for every pass of a drive that loops and re-drives its streets:
+- nothing but road within `HARD` metres of any pass: the car never drives through anything;
+- a street that crosses (or the corner of a turn) keeps its road clear of curbs, cars, trees and
+  poles, and its road and sidewalks clear of buildings: samples at least ~30 degrees off an object's
+  own direction count with their full cross-section;
+- a later pass along a street driven before (parallel or antiparallel within `REVISIT_REACH`) adds
+  no second street: it drives through the first one, which it finds as it was;
+- where the drive turns tightly, the inner road edge is pulled in so the road strip never folds.
+The world depends on position, not on time, so a place looks the same on every visit.
 
 Chunks: path chunks of `CHUNK` samples (road, curbs, sidewalks and the objects anchored there) and
 ground tiles of `TILE` metres; `World.active(position)` lists the ones within `VIEW` metres, so the
@@ -27,7 +31,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from pipeline.synth.mesh import KIND_ROAD, Mesh, MeshBuilder, icosphere, planar_uv
-from pipeline.synth.path import RoadPath
+from pipeline.synth.path import BUCKET, MERGE_GAP, PASS_WINDOW, SAME_SCENE, RoadPath
 from pipeline.synth.textures import TextureSet
 
 CHUNK = 32  # path samples (metres) per chunk
@@ -37,7 +41,8 @@ TILE_CELLS = 16  # height-field cells per tile side
 VIEW = 150.0  # metres: chunks and tiles closer than this are in the scene
 GROUND_REACH = 170.0  # ground tiles exist this far from the path
 GROUND_DROP = 0.25  # metres: ground lies below the road, so the road is always on top
-CAR_CORRIDOR = 1.5  # metres each side of every pass kept free of parked cars
+HARD = 1.3  # metres each side of every pass where nothing but road may be (car half-width 0.9 + 0.4)
+REVISIT_REACH = 8.0  # metres: a later pass this close to, and parallel with, an earlier one re-drives its street
 FLOOR = 10.24 / 3  # facade texture floor height (3 floors per 10.24 m texture)
 
 
@@ -110,7 +115,8 @@ class World:
         for side in (-1, 1):
             self._draw_side(np.random.default_rng(self.seed + [12, side + 1]), side)
         self._clamp_road()
-        self._tiles = self._ground_tiles()
+        self._tiles: dict = {}
+        self._rev_k0, self._rev = 0, np.zeros(0, dtype=bool)
         self._cache: OrderedDict = OrderedDict()
         self._cache_size = cache_size
         self._chunk_box = {}
@@ -178,10 +184,17 @@ class World:
         self.right_edge = np.minimum(self.street.right, 0.85 / np.maximum(kr, 1e-9))
         self.left_edge = np.minimum(self.street.left, 0.85 / np.maximum(kl, 1e-9))
 
-    def _ground_tiles(self) -> set:
-        xz = self.path.p[:, [0, 2]]
+    def _window_samples(self, bucket: int) -> np.ndarray:
+        lo, hi = self.path.window(bucket * BUCKET)
+        return np.flatnonzero((self.path.s >= lo) & (self.path.s <= hi))
+
+    def _bucket_tiles(self, bucket: int) -> set:
+        """Ground tiles of a scene window: those within `GROUND_REACH` of one of its samples."""
+        if bucket in self._tiles:
+            return self._tiles[bucket]
+        xz = self.path.p[self._window_samples(bucket)][:, [0, 2]]
         reach = int(math.ceil(GROUND_REACH / TILE))
-        base = np.floor(xz / TILE).astype(np.int64)
+        base = np.unique(np.floor(xz / TILE).astype(np.int64), axis=0)
         off = np.arange(-reach, reach + 1)
         cand = (base[:, None, None, :] + np.stack(np.meshgrid(off, off, indexing="ij"), -1)[None]).reshape(-1, 2)
         cand = np.unique(cand, axis=0)
@@ -190,29 +203,42 @@ class World:
         for a in range(0, len(cand), 256):  # a tile exists if some sample is within reach of its centre
             d = ((centre[a:a + 256, None, :] - xz[None]) ** 2).sum(-1).min(axis=1)
             keep[a:a + 256] = d <= (GROUND_REACH + TILE * 0.71) ** 2
-        return {(int(i), int(j)) for i, j in cand[keep]}
+        self._tiles[bucket] = {(int(i), int(j)) for i, j in cand[keep]}
+        if len(self._tiles) > 8:
+            self._tiles.pop(next(iter(self._tiles)))
+        return self._tiles[bucket]
 
     # ---------------------------------------------------------------------------------- the scene
-    def active(self, position: np.ndarray) -> tuple:
-        """Sorted keys of the chunks and tiles within `VIEW` metres (horizontally) of ``position``."""
+    def active(self, position: np.ndarray, s: float) -> tuple:
+        """Sorted keys of what a camera at ``position`` and arc length ``s`` sees: the chunks and ground
+        tiles within `VIEW` metres (horizontally) that belong to its stretch of the drive,
+        ``path.window(s)``. Scenes are local in time: a street driven again much later is built anew
+        for that visit, so KITTI's height drift between visits never puts two roads on top of each
+        other; within a window (up to a few hundred metres of driving) the world is one and the same."""
         x, z = float(position[0]), float(position[2])
+        lo_s, hi_s = self.path.window(s)
+        bucket = int(np.floor(s / BUCKET))
         keys = []
         for c in range(self.n_chunks):
+            k0, k1 = c * CHUNK, min((c + 1) * CHUNK, len(self.path) - 1)
+            if self.path.s[k1] < lo_s or self.path.s[k0] > hi_s:
+                continue
             lo, hi = self._chunk_bounds(c)
             dx = max(lo[0] - x, 0.0, x - hi[0])
             dz = max(lo[1] - z, 0.0, z - hi[1])
             if dx * dx + dz * dz <= VIEW * VIEW:
                 keys.append(("c", c))
+        tiles = self._bucket_tiles(bucket)
         r = int(math.ceil(VIEW / TILE))
         i0, j0 = int(math.floor(x / TILE)), int(math.floor(z / TILE))
         for i in range(i0 - r, i0 + r + 1):
             for j in range(j0 - r, j0 + r + 1):
-                if (i, j) not in self._tiles:
+                if (i, j) not in tiles:
                     continue
                 dx = max(i * TILE - x, 0.0, x - (i + 1) * TILE)
                 dz = max(j * TILE - z, 0.0, z - (j + 1) * TILE)
                 if dx * dx + dz * dz <= VIEW * VIEW:
-                    keys.append(("g", i, j))
+                    keys.append(("g", i, j, bucket))
         return tuple(keys)
 
     def _chunk_bounds(self, c: int):
@@ -239,16 +265,38 @@ class World:
         if key in self._cache:
             self._cache.move_to_end(key)
             return self._cache[key]
-        m = self.chunk_mesh(key[1]) if key[0] == "c" else self.tile_mesh(key[1], key[2])
+        m = self.chunk_mesh(key[1]) if key[0] == "c" else self.tile_mesh(key[1], key[2], key[3])
         self._cache[key] = m
         while len(self._cache) > self._cache_size:
             self._cache.popitem(last=False)
         return m
 
     # ------------------------------------------------------------------------------ chunk meshes
+    def _clear(self, pts: np.ndarray, ks, left: float, right: float, margin: float) -> np.ndarray:
+        """(Q,) bool: points (Q,3) that belong to samples ``ks`` (scalar or (Q,)) are clear of the hard
+        corridor of every pass that can share a scene with them, of the ``[-left, right]`` band
+        (+ margin) of crossing samples, and of that band of parallel passes that are not always in
+        the same scene (those build a street of their own)."""
+        P = self.path
+        pts = np.asarray(pts, dtype=np.float64).reshape(-1, 3)
+        ks = np.broadcast_to(np.asarray(ks), (len(pts),))
+        s_own, dirs = P.s[ks], P.t[ks]
+        win = (-1.0, PASS_WINDOW)
+        bad = P.in_band(pts, HARD, HARD, s_own=s_own, ds_range=win)
+        bad |= P.in_band(pts, left, right, margin, s_own=s_own, ds_range=win, dirs=dirs, mode="crossing")
+        bad |= P.in_band(pts, left, right, margin, s_own=s_own, ds_range=(SAME_SCENE, PASS_WINDOW),
+                         dirs=dirs, mode="parallel")
+        return ~bad
+
+    def _revisit(self, k: int) -> bool:
+        return bool(self._rev[k - self._rev_k0]) if self._rev_k0 <= k < self._rev_k0 + len(self._rev) else \
+            bool(self.path.revisits(k, k + 1, REVISIT_REACH)[0])
+
     def chunk_mesh(self, c: int) -> Mesh:
         b = MeshBuilder()
         k0, k1 = c * CHUNK, min((c + 1) * CHUNK, len(self.path) - 1)
+        self._rev_k0 = k0
+        self._rev = self.path.revisits(k0, min(k1 + 32, len(self.path)), REVISIT_REACH)
         self._road(b, k0, k1)
         for side in (-1, 1):
             self._sidewalk(b, k0, k1, side)
@@ -272,8 +320,15 @@ class World:
         for j in range(n_lat):
             la, lb = L + (R - L) * (j / n_lat), L + (R - L) * ((j + 1) / n_lat)
             A, B = P.at(ks, la), P.at(ks, lb)
+            # Road pieces inside the volume of a car of another pass at another height (two streets
+            # near each other at different levels) are cut out: the car never drives through them.
+            probe = np.concatenate([A[:-1], A[1:], B[1:], B[:-1], 0.25 * (A[:-1] + A[1:] + B[1:] + B[:-1])])
+            own = np.tile(ks[:-1], 5)
+            hit = P.in_band(probe, HARD, HARD, s_own=P.s[own], ds_range=(MERGE_GAP, PASS_WINDOW), above_road=True)
+            keep = ~hit.reshape(5, -1).any(axis=0)
             uva, uvb = np.stack([s, la], 1), np.stack([s, lb], 1)
-            b.quads(A[:-1], A[1:], B[1:], B[:-1], uva[:-1], uva[1:], uvb[1:], uvb[:-1], tex, KIND_ROAD)
+            q, q1 = np.flatnonzero(keep), np.flatnonzero(keep) + 1
+            b.quads(A[q], A[q1], B[q1], B[q], uva[q], uva[q1], uvb[q1], uvb[q], tex, KIND_ROAD)
         for edge, l in ((left, L), (right, R)):  # skirts down to the ground where no curb hides the edge
             low = edge.copy()
             low[:, 1] += GROUND_DROP + 0.1
@@ -289,7 +344,9 @@ class World:
         eff = self.right_edge[ks] if side > 0 else self.left_edge[ks]
         inner, outer = side * edge, side * (edge + walk)
         pts = np.concatenate([P.at(ks, np.full(len(ks), inner + side * 0.02)), P.at(ks, np.full(len(ks), outer))])
-        bad = P.in_band(pts, st.left, st.right, margin=-0.05).reshape(2, -1).any(axis=0) | (eff < edge - 1e-9)
+        clear = self._clear(pts, np.concatenate([ks, ks]), st.left, st.right, -0.05).reshape(2, -1).all(axis=0)
+        rev = np.array([self._revisit(k) for k in ks])
+        bad = ~clear | rev | (eff < edge - 1e-9)
         ok = ~(bad[:-1] | bad[1:])
         if not ok.any():
             return
@@ -316,8 +373,8 @@ class World:
         for k in np.concatenate([starts, ends]):
             b.quads(road_in[k], low_out[k], top_out[k], top_in[k], (0, 0), (walk, -0.35), (walk, h), (0, h), curb)
 
-    def _footprint_ok(self, pts: np.ndarray, left: float, right: float, margin: float) -> bool:
-        return not self.path.in_band(pts, left, right, margin=margin).any()
+    def _footprint_ok(self, pts: np.ndarray, k: int, left: float, right: float, margin: float) -> bool:
+        return not self._revisit(k) and bool(self._clear(pts, k, left, right, margin).all())
 
     def _building(self, b: MeshBuilder, lot: dict) -> None:
         st, P = self.street, self.path
@@ -339,7 +396,8 @@ class World:
         lf, lb = side * front, side * (front + depth)
         F, B = P.at(ks, np.full(len(ks), lf)), P.at(ks, np.full(len(ks), lb))
         mid = 0.5 * (F[:-1] + F[1:])
-        if not self._footprint_ok(np.concatenate([F, B, mid, 0.5 * (B[:-1] + B[1:])]), band[0], band[1], 0.15):
+        if any(self._revisit(k) for k in ks[::4]) or not self._footprint_ok(
+                np.concatenate([F, B, mid, 0.5 * (B[:-1] + B[1:])]), int(ks[len(ks) // 2]), band[0], band[1], 0.15):
             return
         step_f = np.linalg.norm(np.diff(F[:, [0, 2]], axis=0), axis=1)
         step_b = np.linalg.norm(np.diff(B[:, [0, 2]], axis=0), axis=1)
@@ -380,7 +438,7 @@ class World:
         t, r = P.t[k], P.r[k]
         hl, hw = car["length"] / 2, car["width"] / 2
         corners = np.array([centre + t * a * hl + r * c * hw for a in (-1, 0, 1) for c in (-1, 1)])
-        if not self._footprint_ok(corners, CAR_CORRIDOR, CAR_CORRIDOR, 0.0):
+        if not self._footprint_ok(corners, k, st.left, st.right, 0.0):
             return
         up = np.array([0.0, -1.0, 0.0])
         axes = np.stack([t, up, r], 1)
@@ -406,7 +464,7 @@ class World:
         edge = st.right if side > 0 else st.left
         l = side * (edge + tree["off"])
         base = P.at(k, l)
-        if not self._footprint_ok(base[None], st.left, st.right, 0.3):
+        if not self._footprint_ok(base[None], k, st.left, st.right, 0.3):
             return
         up = np.array([0.0, -1.0, 0.0])
         axes = np.stack([P.t[k], up, P.r[k]], 1)
@@ -426,7 +484,7 @@ class World:
         k, side = pole["k"], pole["side"]
         edge = st.right if side > 0 else st.left
         base = P.at(k, side * (edge + 0.35))
-        if not self._footprint_ok(base[None], st.left, st.right, 0.2):
+        if not self._footprint_ok(base[None], k, st.left, st.right, 0.2):
             return
         up = np.array([0.0, -1.0, 0.0])
         t, r = P.t[k], P.r[k]
@@ -439,12 +497,13 @@ class World:
         b.box(base + up * (h - 0.2) - r * side * 1.7, axes, (0.22, 0.08, 0.35), metal, tint=(1.3, 1.3, 1.25))
 
     # ------------------------------------------------------------------------------- ground tiles
-    def tile_mesh(self, i: int, j: int) -> Mesh:
+    def tile_mesh(self, i: int, j: int, bucket: int) -> Mesh:
+        """Ground tile (i, j) of the scene window ``bucket``: heights of its nearest window sample."""
         n = TILE_CELLS
         g = np.linspace(0.0, TILE, n + 1)
         X, Z = np.meshgrid(i * TILE + g, j * TILE + g, indexing="ij")
         xz = np.stack([X.ravel(), Z.ravel()], 1)
-        Y = self.path.p[self.path.nearest(xz), 1] + GROUND_DROP
+        Y = self.path.p[self.path.nearest(xz, self._window_samples(bucket)), 1] + GROUND_DROP
         V = np.stack([xz[:, 0], Y, xz[:, 1]], 1).reshape(n + 1, n + 1, 3)
         A, B, C, D = V[:-1, :-1], V[1:, :-1], V[1:, 1:], V[:-1, 1:]
         A, B, C, D = (x.reshape(-1, 3) for x in (A, B, C, D))
