@@ -59,6 +59,8 @@ def _select(n_total: int, start: int, frames: int | None, what: str) -> int:
     if start < 0:
         raise InputError(f"--start {start}: must be >= 0")
     if frames is None:
+        if start >= n_total:
+            raise InputError(f"{what}: has {n_total} poses; --start {start} leaves no frame")
         frames = n_total - start
     if frames < 1:
         raise InputError(f"--frames {frames}: must be >= 1")
