@@ -76,8 +76,8 @@ def _check_conf(conf: CacheConfig, need_data: bool = True) -> None:
         raise InputError("cache: no data root given (--data)")
     if conf.batch_size < 1:
         raise InputError(f"cache: batch_size must be >= 1, got {conf.batch_size}")
-    if not conf.cams or any(c not in (2, 3) for c in conf.cams):
-        raise InputError(f"cache: cams must be 2 and/or 3, got {list(conf.cams)}")
+    if not conf.cams or any(c not in (0, 1, 2, 3) for c in conf.cams):  # 0/1: KITTI's grey pair, promoted to RGB
+        raise InputError(f"cache: cams must be among 0-3 (2, 3 colour; 0, 1 grey), got {list(conf.cams)}")
     if conf.size is not None and (len(conf.size) != 2 or min(conf.size) < 1):
         raise InputError(f"cache: size must be W H > 0, got {conf.size}")
 

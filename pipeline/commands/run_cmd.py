@@ -1,0 +1,59 @@
+"""`advo run`: the whole pipeline, RGB in, trajectory + point cloud out."""
+from __future__ import annotations
+
+import argparse
+
+HELP = "run the full pipeline: RGB frames -> depth -> AD-VO trajectory, plots, metrics, point cloud"
+DESCRIPTION = """\
+Run depth (cached on disk under --out, reused when present), AD-VO and integration on one input, and
+write trajectory.txt (KITTI 12 columns), trajectory_tum.txt, trajectory.png (x-z, with ground truth
+when the input has poses), cloud.ply (binary, coloured) and, with ground truth, metrics.json in
+`advo eval --json`'s schema.
+
+Inputs: a KITTI odometry sequence (ROOT --seq NN, or ROOT/sequences/NN), a KITTI raw drive folder,
+a folder of images with --intrinsics and --baseline (or --calib), or a video file (decoded once).
+--baseline is the stereo baseline the depth net was trained with: it gives the metric scale.
+Without --depth-ckpt/--vo-ckpt the shipped weights are used; they are trained on advo's synthetic
+world only (see README), so on real KITTI train your own first.
+
+examples:
+  advo run --input data/kitti --seq 09 --out runs/09 --depth-ckpt depth.pt --vo-ckpt vo.pt
+  advo run --input my_drive.mp4 --intrinsics 718.9 718.9 607.2 185.2 --baseline 0.54 --out runs/mine
+"""
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--input", required=True, metavar="PATH", help="KITTI root/sequence/drive, image folder or video file")
+    parser.add_argument("--seq", metavar="NN", help="sequence under a KITTI odometry root (or drive under a date folder)")
+    parser.add_argument("--out", default="advo-run", metavar="DIR", help="output folder (default: advo-run)")
+    parser.add_argument("--depth-ckpt", metavar="FILE", help="depth checkpoint (default: shipped synthetic-world weights)")
+    parser.add_argument("--vo-ckpt", metavar="FILE", help="AD-VO checkpoint (default: shipped synthetic-world weights)")
+    parser.add_argument("--intrinsics", nargs=4, type=float, metavar=("FX", "FY", "CX", "CY"),
+                        help="pinhole intrinsics in pixels of the input images (image folders and videos)")
+    parser.add_argument("--baseline", type=float, metavar="METRES", help="stereo baseline the depth net was trained with")
+    parser.add_argument("--calib", metavar="FILE", help="KITTI-style calib.txt instead of --intrinsics/--baseline")
+    parser.add_argument("--max-frames", type=int, metavar="N", help="use only the first N frames of a video")
+    parser.add_argument("--device", metavar="DEV", help="auto (default), cpu, cuda, cuda:N")
+    parser.add_argument("--batch-size", type=int, metavar="N", help="frames per inference batch (default 16)")
+    parser.add_argument("--cloud-stride", type=int, metavar="K", help="use every K-th frame for the cloud (default 3)")
+    parser.add_argument("--max-depth", type=float, metavar="M", help="drop cloud points farther than M metres (default 40)")
+    parser.add_argument("--voxel", type=float, metavar="M", help="cloud voxel size in metres (default 0.1)")
+    parser.add_argument("--mesh", action="store_const", const=True, default=None, help="also write a TSDF mesh (mesh.ply)")
+    parser.add_argument("--no-cloud", action="store_true", help="skip the point cloud")
+    parser.add_argument("--config", metavar="YAML", help="RunConfig YAML; flags override it")
+
+
+def run(args: argparse.Namespace) -> int:
+    from depth.engine.config import resolve_config
+    from pipeline.run import RunConfig, main
+
+    conf = resolve_config(RunConfig, args.config, {
+        "input": args.input, "seq": args.seq, "out": args.out, "depth_ckpt": args.depth_ckpt, "vo_ckpt": args.vo_ckpt,
+        "intrinsics": tuple(args.intrinsics) if args.intrinsics else None, "baseline": args.baseline,
+        "calib": args.calib, "max_frames": args.max_frames, "device": args.device, "batch_size": args.batch_size,
+        "cloud.stride": args.cloud_stride, "cloud.max_depth": args.max_depth, "cloud.voxel_size": args.voxel,
+        "cloud.mesh": args.mesh, "write_cloud": False if args.no_cloud else None,
+    })
+    out = main(conf)
+    print(f"wrote {out}/ (trajectory.txt, trajectory_tum.txt, trajectory.png{', cloud.ply' if conf.write_cloud else ''})")
+    return 0

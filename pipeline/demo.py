@@ -1,0 +1,45 @@
+"""`advo demo`: the whole pipeline on the embedded default, with no arguments and no downloads.
+
+Synthesizes a procedural drive (a seed no shipped weight was trained on) in KITTI's odometry layout,
+runs `pipeline.run` on it with the shipped synthetic-world weights, and prints the devkit table against
+the drive's exact ground truth. Everything goes under ``out`` (default ``./advo-demo``).
+"""
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+from pathlib import Path
+
+log = logging.getLogger(__name__)
+
+DEMO_SEED = 20261213  # not among the training seeds of tools/train_demo_weights.py (100..115)
+
+
+@dataclass(frozen=True)
+class DemoConfig:
+    out: str = "advo-demo"
+    frames: int = 300  # at 10 Hz and up to 15 m/s: a few hundred metres, so the devkit has 100 m+ segments
+    seed: int = DEMO_SEED
+    device: str = "auto"
+
+
+def main(conf: DemoConfig) -> tuple[Path, str]:
+    """Run the demo; returns (output folder, devkit table text)."""
+    from depth.engine.checkpoint import load_checkpoint
+    from pipeline.evaluate import EvalConfig, evaluate, format_table
+    from pipeline.run import RunConfig
+    from pipeline.run import main as run_main
+    from pipeline.synth import SynthConfig
+    from pipeline.synth import main as synth_main
+    from pipeline.weights import shipped
+
+    out = Path(conf.out)
+    depth_ckpt, vo_ckpt = shipped("depth.pt"), shipped("vo.pt")
+    size = tuple(load_checkpoint(depth_ckpt, kind="depth")["input_size"])  # render at the net's own size
+    data = out / "data"
+    if not (data / "poses" / "00.txt").exists():  # the drive is deterministic: reuse it on a rerun
+        synth_main(SynthConfig(out=str(data), seq="00", procedural=True, frames=conf.frames, size=size, seed=conf.seed))
+    run_main(RunConfig(input=str(data), seq="00", out=str(out), depth_ckpt=str(depth_ckpt), vo_ckpt=str(vo_ckpt),
+                       device=conf.device))
+    ev = evaluate(EvalConfig(gt=str(data / "poses" / "00.txt"), pred=(str(out / "trajectory.txt"),)))
+    return out, format_table(ev)

@@ -1,0 +1,184 @@
+"""The full pipeline, `advo run`: RGB frames -> disparity (cached) -> AD-VO -> trajectory, plots, cloud.
+
+    out = main(RunConfig(input="data/sequences/09", out="runs/09"))
+
+Writes under ``out``: ``trajectory.txt`` (KITTI 12 columns, one row per frame), ``trajectory_tum.txt``,
+``trajectory.png`` (x-z, with ground truth when the sequence has poses), ``cloud.ply`` (binary, coloured),
+``metrics.json`` (``advo eval --json`` schema) when there is ground truth, ``run_config.yaml`` and the
+disparity cache under ``cache/`` (reused by a later run with the same depth checkpoint).
+"""
+from __future__ import annotations
+
+import json
+import logging
+import time
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+
+from depth.engine.atomic import atomic_write_text
+from depth.engine.config import save_config
+from pipeline.cloud.config import CloudConfig
+from pipeline.errors import InputError
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    """``input``: KITTI sequence/drive, image folder or video (see `pipeline.inputs`); ``seq`` picks a
+    sequence under a KITTI root. Image folders/videos need ``intrinsics`` (fx fy cx cy, pixels of the
+    given images) and ``baseline`` (metres, the training rig's: it sets the metric scale) or ``calib``.
+    ``depth_ckpt``/``vo_ckpt`` default to the shipped synthetic-world weights."""
+
+    input: str = ""
+    out: str = "advo-run"
+    seq: str | None = None
+    depth_ckpt: str | None = None
+    vo_ckpt: str | None = None
+    intrinsics: tuple[float, ...] | None = None
+    baseline: float | None = None
+    calib: str | None = None
+    max_frames: int | None = None
+    cam: int | None = None  # None: colour camera 2, or grey camera 0 (promoted to RGB) when there is no 2
+    device: str = "auto"
+    batch_size: int = 16
+    post_process: bool = True
+    cloud: CloudConfig = field(default_factory=lambda: CloudConfig(stride=3))
+    write_cloud: bool = True
+    plot: bool = True
+
+
+def _timed(timings: dict, key: str, start: float) -> None:
+    timings[key] = round(time.perf_counter() - start, 3)
+
+
+def main(conf: RunConfig) -> Path:
+    """Run every stage on ``conf.input``; returns the output folder."""
+    from pipeline.inputs import open_input
+    from pipeline.weights import shipped
+
+    if not conf.input:
+        raise InputError("run: no input given")
+    out = Path(conf.out)
+    seq = open_input(conf.input, seq=conf.seq, intrinsics=conf.intrinsics, baseline=conf.baseline,
+                     calib_file=conf.calib, work_dir=out, max_frames=conf.max_frames)
+    if len(seq) < 2:
+        raise InputError(f"{conf.input}: {len(seq)} frame(s); the trajectory needs at least 2")
+    cam = conf.cam if conf.cam is not None else (2 if seq.has_camera(2) else 0)
+    if not seq.has_camera(cam):
+        raise InputError(f"{seq.path}: no images of camera {cam} (image_{cam} or image_0{cam}/data)")
+    if cam + 1 not in seq.calib.P:
+        raise InputError(f"{seq.calib.source}: no camera {cam + 1}: the stereo baseline that gives the disparity its metric scale")
+    depth_ckpt = Path(conf.depth_ckpt) if conf.depth_ckpt else shipped("depth.pt")
+    vo_ckpt = Path(conf.vo_ckpt) if conf.vo_ckpt else shipped("vo.pt")
+    conf = replace(conf, depth_ckpt=str(depth_ckpt), vo_ckpt=str(vo_ckpt), cam=cam)
+    out.mkdir(parents=True, exist_ok=True)
+    save_config(conf, out / "run_config.yaml")
+    timings: dict[str, float] = {}
+
+    # Stage 1+2: disparity of every frame, cached on disk under the output (reused when present).
+    from pipeline.cache import CacheConfig, DisparityCache
+    from pipeline.cache import main as cache_main
+
+    t0 = time.perf_counter()
+    cache_conf = CacheConfig(ckpt=str(depth_ckpt), data=str(seq.path), seqs=(seq.name,), out=str(out / "cache"),
+                             cams=(cam,), post_process=conf.post_process, batch_size=conf.batch_size, device=conf.device,
+                             workers=1)
+    cache_dir = cache_main(cache_conf, sequences=[seq])
+    disparity = DisparityCache(cache_dir).sequence(seq.name, cam=cam)
+    _timed(timings, "depth_s", t0)
+
+    # Stage 3: AD-VO over consecutive pairs, integrated from the identity (paper Eq. 3).
+    from vo.inference import PosePredictor
+
+    t0 = time.perf_counter()
+    predictor = PosePredictor.from_checkpoint(vo_ckpt, device=conf.device)
+    if predictor.input_kind != "disparity":
+        raise InputError(f"{vo_ckpt}: a {predictor.input_kind!r}-input VO checkpoint; `advo run` needs a disparity-input (AD-VO / D-VO) one")
+    poses = predictor.run_sequence(disparity, batch_size=conf.batch_size, progress=True)
+    _timed(timings, "vo_s", t0)
+    written = _write_trajectory(out, seq, poses, conf.plot)
+
+    if seq.poses is not None:
+        written.append(_write_metrics(out, seq, poses))
+    if conf.write_cloud:
+        t0 = time.perf_counter()
+        written.append(_write_cloud(out, seq, cam, poses, disparity, conf.cloud))
+        _timed(timings, "cloud_s", t0)
+    summary = {"input": str(conf.input), "frames": len(seq), "path_length_m": float(_path_length(poses)),
+               "timings": timings, "outputs": [str(p) for p in written], "cache": str(cache_dir)}
+    atomic_write_text(out / "summary.json", json.dumps(summary, indent=2) + "\n")
+    log.info("advo run: %d frames, %.1f m estimated path; wrote %s", len(seq), summary["path_length_m"],
+             ", ".join(p.name for p in written))
+    return out
+
+
+def _path_length(poses: np.ndarray) -> float:
+    return float(np.linalg.norm(np.diff(poses[:, :3, 3], axis=0), axis=1).sum())
+
+
+def _write_trajectory(out: Path, seq, poses: np.ndarray, plot: bool) -> list[Path]:
+    from vo.pose_io import write_kitti_poses, write_tum
+
+    written = [write_kitti_poses(out / "trajectory.txt", poses)]
+    stamps = seq.timestamps if seq.timestamps is not None else np.arange(len(poses)) * 0.1  # KITTI's 10 Hz
+    written.append(write_tum(out / "trajectory_tum.txt", poses, stamps))
+    if plot:
+        written.append(_plot_xz(out / "trajectory.png", seq, poses))
+    return written
+
+
+def _plot_xz(path: Path, seq, poses: np.ndarray) -> Path:
+    from pipeline.eval_plots import plot_trajectory
+
+    if seq.poses is not None:
+        gt = np.linalg.inv(seq.poses[0]) @ seq.poses  # the estimate starts at the identity
+        return plot_trajectory(path, seq.name, gt, {"advo": poses})
+    return plot_trajectory(path, seq.name, poses, {})
+
+
+def _write_metrics(out: Path, seq, poses: np.ndarray) -> Path:
+    from vo import devkit
+
+    gt = np.linalg.inv(seq.poses[0]) @ seq.poses
+    result = devkit.evaluate_sequence(gt, poses)
+    summary = devkit.summarize([result])
+    doc = {"sequences": {seq.name: result.metrics()}, "avg": summary["avg"], "std": summary["std"]}
+    path = out / "metrics.json"
+    atomic_write_text(path, json.dumps(_finite(doc), indent=2, allow_nan=False) + "\n")
+    return path
+
+
+def _finite(x):
+    if isinstance(x, dict):
+        return {k: _finite(v) for k, v in x.items()}
+    if isinstance(x, float) and not np.isfinite(x):
+        return None
+    return x
+
+
+def _write_cloud(out: Path, seq, cam: int, poses: np.ndarray, disparity, conf: CloudConfig) -> Path:
+    from pipeline.cloud.build import build_cloud, write_cloud
+
+    calib = seq.calib
+    # The disparity encodes the rig's baseline (camera cam -> cam + 1; for image folders and videos the
+    # user's --baseline, i.e. the training rig's).
+    result = build_cloud(_LazyImages(seq, cam), poses, calib.K(cam), disparities=disparity,
+                         baseline=calib.baseline(cam, cam + 1), T_cam_cam0=calib.T_cam_cam0(cam), conf=conf)
+    mesh_path = out / "mesh.ply" if conf.mesh else None
+    return write_cloud(result, out / "cloud.ply", mesh_path)
+
+
+class _LazyImages:
+    """Frames of one camera read on demand (the cloud uses every k-th one)."""
+
+    def __init__(self, seq, cam: int):
+        self.seq, self.cam = seq, cam
+
+    def __len__(self) -> int:
+        return len(self.seq)
+
+    def __getitem__(self, i: int) -> np.ndarray:
+        return self.seq.image(i, self.cam)

@@ -1,0 +1,164 @@
+"""`advo run` / `advo demo` end to end, on each input kind, with tiny untrained networks.
+
+The networks are untrained, so these tests check plumbing and contracts (files, formats, shapes,
+errors), not accuracy; accuracy lives in the benchmarks (BENCHMARKS.md).
+"""
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+import torch
+
+from depth.engine.checkpoint import save_checkpoint
+from depth.engine.config import to_dict
+from depth.networks.model import DepthNetConfig, build_model
+from pipeline.cli import main as cli
+from vo.network import VONetConfig, build_net
+from vo.pose_io import read_kitti_poses
+
+SIZE = (64, 32)
+
+
+@pytest.fixture(scope="module")
+def ckpts(tmp_path_factory):
+    d = tmp_path_factory.mktemp("ckpts")
+    torch.manual_seed(0)
+    conf = DepthNetConfig(encoder="lite")
+    depth = save_checkpoint(d / "depth.pt", {"kind": "depth", "model_config": to_dict(conf), "input_size": list(SIZE),
+                                             "model": build_model(conf).state_dict(), "meta": {}})
+    net_conf = VONetConfig(input="disparity", attention=True, input_size=SIZE)
+    vo = save_checkpoint(d / "vo.pt", {"kind": "vo", "net": to_dict(net_conf), "model": build_net(net_conf).state_dict()})
+    return depth, vo
+
+
+@pytest.fixture(scope="module")
+def world(tmp_path_factory):
+    """A short synthetic drive in KITTI's odometry layout (with ground truth)."""
+    root = tmp_path_factory.mktemp("world")
+    assert cli(["synth", "--out", str(root), "--seq", "00", "--procedural", "--frames", "8", "--size", "96x32", "--seed", "5"]) == 0
+    return root
+
+
+def _run(ckpts, *args) -> int:
+    depth, vo = ckpts
+    return cli(["run", "--depth-ckpt", str(depth), "--vo-ckpt", str(vo), "--cloud-stride", "2", *args])
+
+
+def _check_outputs(out: Path, frames: int, with_metrics: bool) -> None:
+    import open3d as o3d
+
+    poses = read_kitti_poses(out / "trajectory.txt")
+    assert poses.shape == (frames, 4, 4)
+    np.testing.assert_allclose(poses[0], np.eye(4), atol=1e-12)  # Eq. 3 starts at the identity
+    tum = np.loadtxt(out / "trajectory_tum.txt")
+    assert tum.shape == (frames, 8)
+    np.testing.assert_allclose(tum[:, 1:4], poses[:, :3, 3], atol=1e-6)
+    assert cv2.imread(str(out / "trajectory.png")) is not None
+    cloud = o3d.io.read_point_cloud(str(out / "cloud.ply"))
+    assert len(cloud.points) > 0 and cloud.has_colors()
+    assert (out / "metrics.json").exists() == with_metrics
+    assert (out / "run_config.yaml").is_file()
+
+
+def test_run_on_a_kitti_odometry_sequence_writes_every_output(ckpts, world, tmp_path):
+    out = tmp_path / "run"
+    assert _run(ckpts, "--input", str(world), "--seq", "00", "--out", str(out)) == 0
+    _check_outputs(out, 8, with_metrics=True)
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert set(metrics) == {"sequences", "avg", "std"}
+    assert set(metrics["sequences"]["00"]) == {"segments", "t_err_pct", "r_err_deg_per_m", "r_err_deg_per_100m",
+                                               "ate_m", "rpe_t_m", "rpe_r_deg"}
+    # The cache is reused by a second run (same checkpoint -> same cache folder, nothing recomputed).
+    cache_dirs = list((out / "cache").iterdir())
+    stamp = (cache_dirs[0] / "00" / "manifest.json").stat().st_mtime_ns
+    assert _run(ckpts, "--input", str(world), "--seq", "00", "--out", str(out), "--no-cloud") == 0
+    assert list((out / "cache").iterdir()) == cache_dirs
+    assert (cache_dirs[0] / "00" / "manifest.json").stat().st_mtime_ns == stamp
+
+
+def test_run_on_a_raw_drive(ckpts, tmp_path):
+    root = tmp_path / "raw"
+    assert cli(["synth", "--out", str(root), "--seq", "1", "--procedural", "--frames", "6", "--size", "96x32",
+                "--layout", "raw"]) == 0
+    drive = next(root.glob("*/*_drive_*_sync"))
+    out = tmp_path / "run"
+    assert _run(ckpts, "--input", str(drive), "--out", str(out)) == 0
+    _check_outputs(out, 6, with_metrics=True)
+
+
+def test_run_on_an_image_folder_and_a_video(ckpts, world, tmp_path):
+    images = tmp_path / "images"
+    images.mkdir()
+    src = sorted((world / "sequences" / "00" / "image_2").glob("*.png"))
+    for i, p in enumerate(src):
+        shutil.copy(p, images / f"frame_{i:03d}.png")
+    intrinsics = ["--intrinsics", "50", "50", "48", "16", "--baseline", "0.54"]
+    out = tmp_path / "run_images"
+    assert _run(ckpts, "--input", str(images), "--out", str(out), *intrinsics) == 0
+    _check_outputs(out, len(src), with_metrics=False)
+
+    video = tmp_path / "drive.avi"
+    writer = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"), 10, (96, 32))
+    for p in src:
+        writer.write(cv2.imread(str(p)))
+    writer.release()
+    out = tmp_path / "run_video"
+    assert _run(ckpts, "--input", str(video), "--out", str(out), *intrinsics) == 0
+    _check_outputs(out, len(src), with_metrics=False)
+    assert len(list((out / "frames").glob("*.png"))) == len(src)
+
+
+def test_run_on_real_kitti_frames_uses_the_grey_left_camera(ckpts, shared_dir, tmp_path):
+    """The six real frames of sequence 00 have cameras 0/1 only: run falls back to camera 0."""
+    real = shared_dir / "kitti" / "real"
+    out = tmp_path / "run"
+    assert _run(ckpts, "--input", str(real), "--seq", "00", "--out", str(out)) == 0
+    _check_outputs(out, 6, with_metrics=True)
+    import yaml
+
+    assert yaml.safe_load((out / "run_config.yaml").read_text())["cam"] == 0
+
+
+@pytest.mark.parametrize("make_input, extra, message", [
+    (lambda d: d / "missing", [], "no such file or directory"),
+    (lambda d: (d / "empty").mkdir() or d / "empty", [], "not a KITTI odometry or raw sequence"),
+    (lambda d: _one_image_folder(d), [], "needs --intrinsics"),
+    (lambda d: _file(d / "x.mp4", b"not a video"), ["--intrinsics", "1", "1", "0", "0", "--baseline", "0.5"],
+     "cannot open video"),
+])
+def test_bad_inputs_exit_2_with_one_line(ckpts, tmp_path, capsys, make_input, extra, message):
+    out = tmp_path / "out"
+    assert _run(ckpts, "--input", str(make_input(tmp_path)), "--out", str(out), *extra) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("advo: error:") and message in err[0], err
+    assert not (out / "trajectory.txt").exists()
+
+
+def _file(path: Path, data: bytes) -> Path:
+    path.write_bytes(data)
+    return path
+
+
+def _one_image_folder(d: Path) -> Path:
+    folder = d / "imgs"
+    folder.mkdir()
+    cv2.imwrite(str(folder / "a.png"), np.zeros((8, 8, 3), np.uint8))
+    return folder
+
+
+def test_run_and_demo_help_do_not_import_torch():
+    code = ("import sys; from pipeline.cli import main\n"
+            "for sub in ('run', 'demo'):\n"
+            "    try: main([sub, '--help'])\n"
+            "    except SystemExit: pass\n"
+            "assert 'torch' not in sys.modules and 'open3d' not in sys.modules, sorted(m for m in sys.modules if 'torch' in m)[:3]\n")
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert result.returncode == 0, result.stderr
+    assert "example" in result.stdout

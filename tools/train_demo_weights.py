@@ -1,0 +1,162 @@
+#!/usr/bin/env python3
+"""Train the weights shipped in `pipeline/weights/` (the demo's), on advo's synthetic world only.
+
+    .venv/bin/python tools/train_demo_weights.py --work /tmp/advo-weights
+
+Steps (each a stage `main`, so this is also a worked example of the Python API):
+1. `advo synth`: slices of the real KITTI ground-truth trajectories 00-07 (../shared/kitti/poses),
+   rendered at --size. The demo drives a procedural route with another seed, never trained on.
+2. `advo depth train`: the `lite` Monodepth net on those stereo pairs (self-supervised: no depth used).
+3. `advo cache`: its disparities of every left frame.
+4. `advo vo train`: AD-VO (ad-vo.yaml: attention, skip-ordering) on the cached disparities.
+5. Export: model weights only (no optimiser state) to pipeline/weights/{depth,vo}.pt + weights.json.
+
+Everything resumes: rerun the same command after an interruption. These are synthetic-world weights:
+for real KITTI, train on KITTI with `advo depth train` / `advo cache` / `advo vo train` (README).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+SHARED = REPO.parent / "shared"
+TRAIN_SEQS = ("00", "01", "02", "03", "04", "05", "06", "07")
+
+
+def parse_args(argv=None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--work", default="/tmp/advo-weights", help="working folder (data, cache, runs)")
+    p.add_argument("--size", default="320x96", help="render, depth and VO size WxH (default 320x96)")
+    p.add_argument("--frames", type=int, default=200, help="frames per trajectory slice (default 200)")
+    p.add_argument("--slices", type=int, default=2, help="slices per KITTI trajectory 00-07 (default 2)")
+    p.add_argument("--depth-epochs", type=int, default=6)
+    p.add_argument("--depth-lr", type=float, default=2e-4)
+    p.add_argument("--vo-epochs", type=int, default=12)
+    p.add_argument("--vo-lr", type=float, default=2e-4)
+    p.add_argument("--export", default=str(REPO / "pipeline" / "weights"), help="where depth.pt/vo.pt go")
+    p.add_argument("--threads", type=int, default=0, help="torch CPU threads (0: default)")
+    return p.parse_args(argv)
+
+
+def synthesize(work: Path, size: tuple[int, int], frames: int, slices: int) -> tuple[Path, list[str]]:
+    """Slices of each training trajectory, spread along it; one synthetic sequence per slice."""
+    from pipeline.synth import SynthConfig
+    from pipeline.synth import main as synth_main
+    from vo.pose_io import read_kitti_poses
+
+    data = work / "data"
+    names = []
+    for k, seq in enumerate(TRAIN_SEQS):
+        traj = SHARED / "kitti" / "poses" / f"{seq}.txt"
+        n = len(read_kitti_poses(traj))
+        for s in range(slices):
+            start = int((n - frames) * (s + 0.5) / slices)
+            name = f"{k * slices + s:02d}"
+            names.append(name)
+            if (data / "poses" / f"{name}.txt").exists():
+                continue
+            synth_main(SynthConfig(out=str(data), seq=name, trajectory=str(traj), start=start, frames=frames,
+                                   size=size, seed=100 + k * slices + s, rebase=True))
+    return data, names
+
+
+def train_depth(work: Path, data: Path, names: list[str], size: tuple[int, int], epochs: int, lr: float) -> Path:
+    from depth.engine.config import resolve_config
+    from pipeline.depth_stage import DepthTrainStageConfig, train_main
+
+    out = work / "depth"
+    conf = resolve_config(DepthTrainStageConfig, None, {
+        "data.root": str(data), "data.sequences": tuple(names),
+        "train.model.encoder": "lite", "train.width": size[0], "train.height": size[1],
+        "train.epochs": epochs, "train.lr": lr, "train.num_workers": 1,
+    })
+    if (out / "model.pt").exists() and not (out / "checkpoints" / "last.pt").exists():
+        return out / "model.pt"
+    resume = (out / "checkpoints" / "last.pt").exists()
+    return train_main(conf, out, resume=resume)
+
+
+def cache(work: Path, data: Path, names: list[str], depth_ckpt: Path) -> Path:
+    from pipeline.cache import CacheConfig
+    from pipeline.cache import main as cache_main
+
+    return cache_main(CacheConfig(ckpt=str(depth_ckpt), data=str(data), seqs=tuple(names), out=str(work / "cache"),
+                                  batch_size=16, workers=1))
+
+
+def train_vo(work: Path, data: Path, cache_dir: Path, names: list[str], size: tuple[int, int], epochs: int, lr: float) -> Path:
+    from depth.engine.config import resolve_config
+    from pipeline.vo_stage import VOInputs, train_main
+    from vo.train import VOTrainConfig
+    from vo.variants import config_path
+
+    out = work / "vo"
+    conf = resolve_config(VOTrainConfig, config_path("ad-vo"), {
+        "net.input_size": size, "epochs": epochs, "optim.lr": lr, "optim.lr_step_epochs": max(1, epochs // 3),
+        "data.train": tuple(names), "data.test": (),
+    })
+    resume = (out / "checkpoints" / "last.pt").exists()
+    if (out / "model.pt").exists() and not resume:
+        return out / "model.pt"
+    return train_main(conf, out, VOInputs(cache=str(cache_dir), data=str(data)), resume=resume)
+
+
+def export(depth_ckpt: Path, vo_ckpt: Path, dest: Path, record: dict) -> None:
+    import torch
+
+    from depth.engine.checkpoint import load_checkpoint, save_checkpoint
+
+    dest.mkdir(parents=True, exist_ok=True)
+    for src, kind, name in ((depth_ckpt, "depth", "depth.pt"), (vo_ckpt, "vo", "vo.pt")):
+        state = load_checkpoint(src, kind=kind)
+        slim = {k: v for k, v in state.items() if k not in ("optimizer", "scheduler", "scaler", "rng", "format", "version")}
+        slim["model"] = {k: v.to(torch.float32) if v.is_floating_point() else v for k, v in slim["model"].items()}
+        save_checkpoint(dest / name, slim)
+    (dest / "weights.json").write_text(json.dumps(record, indent=2) + "\n")
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(message)s")
+    import torch
+
+    from pipeline.synth import parse_size
+
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    size = parse_size(args.size)
+    work = Path(args.work)
+    timings = {}
+    t0 = time.perf_counter()
+    data, names = synthesize(work, size, args.frames, args.slices)
+    timings["synth_s"] = round(time.perf_counter() - t0, 1)
+    t0 = time.perf_counter()
+    depth_ckpt = train_depth(work, data, names, size, args.depth_epochs, args.depth_lr)
+    timings["depth_train_s"] = round(time.perf_counter() - t0, 1)
+    t0 = time.perf_counter()
+    cache_dir = cache(work, data, names, depth_ckpt)
+    timings["cache_s"] = round(time.perf_counter() - t0, 1)
+    t0 = time.perf_counter()
+    vo_ckpt = train_vo(work, data, cache_dir, names, size, args.vo_epochs, args.vo_lr)
+    timings["vo_train_s"] = round(time.perf_counter() - t0, 1)
+    record = {
+        "what": "advo demo weights, trained on advo's SYNTHETIC world only (not KITTI images)",
+        "command": "tools/train_demo_weights.py " + " ".join(sys.argv[1:] if argv is None else argv),
+        "training_data": f"synthetic renders along real KITTI ground-truth trajectories {', '.join(TRAIN_SEQS)} "
+                         f"({args.slices} slices x {args.frames} frames each, {args.size})",
+        "depth": {"encoder": "lite", "epochs": args.depth_epochs, "lr": args.depth_lr, "size": list(size)},
+        "vo": {"variant": "ad-vo", "epochs": args.vo_epochs, "lr": args.vo_lr, "size": list(size)},
+        "timings": timings, "torch": torch.__version__,
+    }
+    export(depth_ckpt, vo_ckpt, Path(args.export), record)
+    print(json.dumps(record, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
