@@ -234,7 +234,7 @@ def train(conf: DepthTrainConfig, dataset: Dataset, out_dir: str | Path, resume:
     device = resolve_device(conf.device)
     info = dist.init_distributed(device)
     seed_everything(conf.seed)
-    model = build_model(conf.model).to(device)
+    model = build_model(conf.model, load_encoder_weights=not resume).to(device)  # resume: weights come from the checkpoint
     model = to_memory_format(model, device, conf.channels_last)
     loader, sampler = make_loader(dataset, conf, info, device)
     steps_per_epoch = len(loader) if conf.max_steps_per_epoch is None else min(len(loader), conf.max_steps_per_epoch)

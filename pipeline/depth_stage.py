@@ -24,7 +24,7 @@ from typing import Iterator
 import numpy as np
 
 from depth.engine.atomic import atomic_open, atomic_write_text
-from depth.engine.config import save_config, to_dict
+from depth.engine.config import load_yaml, save_config, to_dict
 from depth.metrics import GODARD_EIGEN_K, METRIC_NAMES, evaluate_depth, mean_metrics
 from depth.train import DepthTrainConfig
 from pipeline.depth_data import StereoDataConfig, StereoPairDataset, rig_meta
@@ -60,8 +60,12 @@ def train_main(conf: DepthTrainStageConfig, out_dir: str | Path, resume: bool = 
     if len(dataset) == 0:
         raise InputError(f"{conf.data.root}: no stereo pairs selected")
     meta = rig_meta(dataset.sequences, conf.data.cams) | {"sequences": [s.name for s in dataset.sequences]}
-    if is_main_process():
-        save_config(conf, out_dir / "config.yaml")
+    saved = out_dir / "config.yaml"
+    if resume and saved.is_file():
+        if load_yaml(saved) != to_dict(conf):  # data and training config alike; never rewrite the run's config
+            raise InputError(f"{saved}: resuming with another config than the run's own; drop the changed flags")
+    elif is_main_process():
+        save_config(conf, saved)
     try:
         return train(conf.train, dataset, out_dir, resume=resume, meta=meta)
     finally:

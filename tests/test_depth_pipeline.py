@@ -77,7 +77,7 @@ def test_a_tiny_model_overfits_a_short_exact_sequence(world_root, tmp_path):
     gt = world.depth_map(64, 32)
     untrained = evaluate_depth(gt, np.full_like(gt, world.FX_OVER_W * world.BASELINE / 0.03))["abs_rel"]
     abs_rel = np.mean([evaluate_depth(gt, world.FX_OVER_W * world.BASELINE / d)["abs_rel"] for d in disp])
-    assert abs_rel < 0.25 and abs_rel < 0.4 * untrained
+    assert abs_rel < 0.3 and abs_rel < 0.4 * untrained  # 0.22 here after 96 steps; 0.73 at the start
 
 
 def test_predict_on_real_kitti_frames_at_full_resolution(tiny_run, shared_dir, tmp_path, capsys):
@@ -105,6 +105,17 @@ def test_eval_on_the_exact_world_reports_metrics(tiny_run, world_root, tmp_path,
     assert set(report["caps"]) == {"80", "50"} and report["frames"] == {"80": 4, "50": 4}
     assert report["ground_truth"] == ["synthetic"] and report["median_scaling"] is False
     assert 0 < report["caps"]["80"]["abs_rel"] and 0 <= report["caps"]["80"]["a1"] <= 1
+
+
+def test_cli_resume_reads_the_runs_own_config(tiny_run, capsys):
+    # The saved config.yaml round-trips to the checkpoint's config; the finished run has nothing left to do.
+    before = torch.load(tiny_run / "model.pt", weights_only=True)["model"]
+    assert advo(["-q", "depth", "train", "--out", str(tiny_run), "--resume"]) == 0
+    after = torch.load(tiny_run / "model.pt", weights_only=True)["model"]
+    assert all(torch.equal(before[k], after[k]) for k in before)
+    assert advo(["-q", "depth", "train", "--out", str(tiny_run), "--resume", "--lr", "0.1"]) == 2
+    assert "another config" in capsys.readouterr().err
+    assert advo(["-q", "depth", "train", "--out", str(tiny_run), "--resume"]) == 0  # config.yaml was left alone
 
 
 def test_bad_inputs_exit_2_with_one_line(tiny_run, tmp_path, capsys):

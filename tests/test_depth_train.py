@@ -76,9 +76,10 @@ def test_interrupted_and_resumed_run_ends_with_identical_weights(tmp_path):
 
 def test_resume_refuses_another_config_and_missing_checkpoint(tmp_path):
     data = ShiftedTextures(n=2)
-    train(tiny_conf(epochs=1), data, tmp_path / "run")
+    train(tiny_conf(epochs=1, tensorboard=True), data, tmp_path / "run")  # TensorBoard: used if installed, else skipped
+    assert (tmp_path / "run" / "model.pt").exists()
     with pytest.raises(InputError, match="another config"):
-        train(tiny_conf(epochs=1, lr=1e-3), data, tmp_path / "run", resume=True)
+        train(tiny_conf(epochs=1, tensorboard=True, lr=1e-3), data, tmp_path / "run", resume=True)
     with pytest.raises(InputError, match="no checkpoint"):
         train(tiny_conf(), data, tmp_path / "empty", resume=True)
 

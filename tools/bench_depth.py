@@ -97,11 +97,11 @@ def main() -> int:
     parser.add_argument("--lr", type=float, default=1e-4)
     parser.add_argument("--train-seconds", type=float, default=120.0)
     parser.add_argument("--threads", type=int, default=0, help="torch threads (0: default)")
+    parser.add_argument("--ckpt", help="evaluate and time this checkpoint instead of training (training rate from its history)")
     args = parser.parse_args()
 
     import torch
 
-    from depth.engine.config import to_dict
     from depth.inference import DisparityPredictor
     from depth.networks import DepthNetConfig
     from depth.train import DepthTrainConfig, train
@@ -120,7 +120,7 @@ def main() -> int:
     conf = DepthTrainConfig(model=DepthNetConfig(encoder=args.encoder), width=width, height=height, epochs=args.epochs,
                             batch_size=args.batch_size, lr=args.lr, num_workers=1, device="cpu")
     run_dir = out / "run"
-    if (run_dir / "checkpoints" / "last.pt").exists():
+    if not args.ckpt and (run_dir / "checkpoints" / "last.pt").exists():
         for f in (run_dir / "checkpoints" / "last.pt", run_dir / "model.pt"):
             f.unlink(missing_ok=True)
     start = time.perf_counter()
@@ -129,12 +129,17 @@ def main() -> int:
         if time.perf_counter() - start > args.train_seconds:
             raise BudgetReached
 
-    try:
-        ckpt = train(conf, data, run_dir, meta=rig_meta(data.sequences), on_epoch_end=budget)
-    except BudgetReached:
-        ckpt = run_dir / "checkpoints" / "last.pt"
-    train_s = time.perf_counter() - start
-    history = torch.load(ckpt, weights_only=True)["history"]
+    if args.ckpt:
+        ckpt = Path(args.ckpt)
+    else:
+        try:
+            ckpt = train(conf, data, run_dir, meta=rig_meta(data.sequences), on_epoch_end=budget)
+        except BudgetReached:
+            ckpt = run_dir / "checkpoints" / "last.pt"
+    state = torch.load(ckpt, weights_only=True)
+    history = state["history"]
+    train_s = sum(r["seconds"] for r in history)
+    conf_dict = state["config"]
     steady = history[1:] or history
     train_ips = sum(r["images_per_s"] for r in steady) / len(steady)
 
@@ -151,7 +156,7 @@ def main() -> int:
                     "torch": torch.__version__, "note": "shared 2-core machine; other jobs ran at the same time"},
         "world": {"root": str(world), "frames_per_sequence": args.frames, "start": args.start, "size": [width, height],
                   "render_seconds": render_s},
-        "training": {"config": to_dict(conf), "pairs": len(data), "epochs_done": len(history), "seconds": train_s,
+        "training": {"config": conf_dict, "pairs": len(data), "checkpoint": str(ckpt), "epochs_done": len(history), "seconds": train_s,
                      "images_per_s": train_ips, "final_loss": history[-1]["total"]},
         "eval_08_10": report["caps"], "eval_frames": report["frames"], "note": NOT_COMPARABLE,
         "inference": {"frames_per_s": fps, "gflops_per_frame": gflops, "matmul_peak_gflops": peak,

@@ -145,7 +145,8 @@ class ResNetEncoder(nn.Module):
 
 
 class LiteEncoder(nn.Module):
-    """Five (stride-2 3x3, 3x3) ELU levels of 16, 24, 32, 48, 64 channels: ~0.1 GFLOP at 320x96."""
+    """Five (stride-2 3x3, 3x3) ELU levels of 16, 24, 32, 48, 64 channels; with its decoder 0.26 M parameters
+    and 0.48 GFLOP (FlopCounterMode, 2 per multiply-add) per 320x96 frame."""
 
     channels = (16, 24, 32, 48, 64)
     decoder_channels = (8, 16, 24, 32, 48)
