@@ -69,6 +69,31 @@ def test_sample_depth_is_exact_on_a_plane_and_refuses_depth_edges():
     assert sample_depth(step, np.array([[29.5, 10.0]]), (W, H))[0] > 0
 
 
+def test_refine_forward_recovers_a_known_motion_from_a_sideways_start():
+    """Tracks (0.05 px noise) of a known turn; started from a wrong, sideways heading with extra yaw,
+    the refinement (prior at the previous step's heading, here the true one) returns the true motion."""
+    import cv2
+
+    from pipeline.baseline import heading_angles, refine_forward
+    from vo.geometry import euler_to_matrix
+
+    rng = np.random.default_rng(0)
+    X = np.column_stack([rng.uniform(-8, 8, 300), rng.uniform(-2, 1.6, 300), rng.uniform(4, 40, 300)])
+    R_ji = euler_to_matrix(np.array([0.002, 0.02, -0.001]))
+    T_ji = np.array([0.01, -0.015, 1.0])
+    T_ji /= np.linalg.norm(T_ji)
+    R, t = R_ji.T, -R_ji.T @ T_ji  # frame i -> frame i+1
+    proj = lambda P: (P @ K.T)[:, :2] / P[:, 2:]
+    p0, p1 = proj(X), proj(X @ R.T + t) + rng.normal(0, 0.05, (300, 2))
+    R_bad = euler_to_matrix(np.array([0.0, 0.05, 0.0])).T  # 2.9 deg of extra yaw
+    t_bad = -R_bad @ np.array([-0.6, 0.0, 0.8])  # and a sideways heading
+    R2, t2 = refine_forward(p0, p1, K, R_bad, t_bad.reshape(3, 1), huber_px=0.5, prior_deg=1.0,
+                            prior_heading=heading_angles(T_ji))
+    angle = np.degrees(np.linalg.norm(cv2.Rodrigues(R2 @ R.T)[0]))
+    heading = -R2.T @ t2.ravel()
+    assert angle < 0.01 and np.degrees(np.arccos(np.clip(heading @ T_ji, -1, 1))) < 0.1
+
+
 def test_gt_scale_trajectory_error_is_small(steady):
     poses, images, _ = steady
     est, stats = run_baseline(images, K, BaselineConfig(scale="gt"), gt_poses=poses, progress=False)
