@@ -24,6 +24,8 @@ def shift_horizontally(image: torch.Tensor, offset: torch.Tensor) -> torch.Tenso
         raise ValueError(f"expected image (B,C,H,W) and offset (B,1,H,W), got {tuple(image.shape)} and {tuple(offset.shape)}")
     if offset.shape[0] != image.shape[0] or offset.shape[-2:] != image.shape[-2:]:
         raise ValueError(f"offset {tuple(offset.shape)} does not match image {tuple(image.shape)}")
+    if not offset.is_floating_point():
+        offset = offset.to(image.dtype if image.is_floating_point() else torch.get_default_dtype())
     batch, _, height, width = image.shape
     xs = torch.arange(width, device=image.device, dtype=offset.dtype).view(1, 1, width)
     ys = torch.arange(height, device=image.device, dtype=offset.dtype).view(1, height, 1)

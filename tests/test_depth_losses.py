@@ -37,6 +37,8 @@ def test_warp_half_pixel_is_the_mean_of_neighbours():
     image = texture(4, 16, 1)
     out = shift_horizontally(image, torch.full((1, 1, 4, 16), 0.5 / 16))
     torch.testing.assert_close(out[..., :-1], 0.5 * (image[..., :-1] + image[..., 1:]))
+    # an integer offset tensor is promoted, not handed to grid_sample as Long
+    torch.testing.assert_close(shift_horizontally(image, torch.zeros(1, 1, 4, 16, dtype=torch.long)), image)
 
 
 def test_warp_and_ssim_gradcheck():

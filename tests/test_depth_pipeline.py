@@ -183,3 +183,25 @@ def test_ddp_on_two_cpu_processes_matches_one_process_with_the_double_batch(worl
     torch.manual_seed(0)  # the trainer's seed: the weights both runs started from
     start = build_model(DepthNetConfig(encoder="lite")).state_dict()
     assert not torch.allclose(start["decoder.disp_heads.0.weight"], a["model"]["decoder.disp_heads.0.weight"])
+
+
+def test_synthetic_world_pairs_agree_with_the_warp_convention(tmp_path_factory):
+    """The rendered world (pipeline.synth) and this stage's warp agree: its exact depth, turned into
+    disparity, reconstructs the left view from the right one far better than any constant disparity."""
+    from _synth_short import SEQ, synth_short
+
+    from depth.losses import appearance_loss
+    from depth.warp import reconstruct_left
+
+    root = synth_short(tmp_path_factory)
+    seq = open_sequence(root, SEQ)
+    data = StereoPairDataset([seq], (320, 96), max_frames=3)
+    fx_over_w = seq.calib.K(2)[0, 0] / seq.calib.image_size(2)[0]
+    for i in range(len(data)):
+        depth = seq.depth(i, 2)
+        assert depth.shape == (96, 320)
+        disp = np.where(depth > 0, fx_over_w * seq.calib.baseline(2, 3) / np.maximum(depth, 1e-3), 0.0)  # sky: 0
+        left, right = data[i]["left"][None], data[i]["right"][None]
+        exact = float(appearance_loss(reconstruct_left(right, torch.from_numpy(disp).float()[None, None]), left))
+        for constant in (0.0, 0.01, 0.03):
+            assert exact < 0.5 * float(appearance_loss(reconstruct_left(right, torch.full((1, 1, 96, 320), constant)), left))
