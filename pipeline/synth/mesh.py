@@ -17,6 +17,7 @@ import numpy as np
 TEX, KIND, TINT, UV = 0, 1, slice(2, 5), slice(5, 11)
 NATTR = 11
 KIND_PLAIN, KIND_ROAD = 0, 1
+FACES = ("front", "back", "right", "left", "top", "bottom")
 UV_PERIOD = 153.6  # metres: common multiple of all texture periods (256 texels x 1/1.5/2/4/5 cm) and the macro map
 
 
@@ -68,47 +69,61 @@ class MeshBuilder:
     def quads(self, A, B, C, D, uvA, uvB, uvC, uvD, tex, kind=KIND_PLAIN, tint=(1.0, 1.0, 1.0)) -> None:
         """Quads with corners A, B, C, D in order around the edge, each (n,3); uv* (n,2)."""
         A, B, C, D = (np.asarray(x, dtype=np.float64).reshape(-1, 3) for x in (A, B, C, D))
-        uA, uB, uC, uD = (np.broadcast_to(np.asarray(x, dtype=np.float64), (len(A), 2)) for x in (uvA, uvB, uvC, uvD))
-        P = np.concatenate([np.stack([A, B, C], 1), np.stack([A, C, D], 1)])
-        uv = np.concatenate([np.stack([uA, uB, uC], 1), np.stack([uA, uC, uD], 1)])
         n = len(A)
-        tex = np.broadcast_to(np.asarray(tex), (n,))
-        kind = np.broadcast_to(np.asarray(kind), (n,))
-        tint = np.broadcast_to(np.asarray(tint, dtype=np.float64), (n, 3))
-        self.tris(P, uv, np.concatenate([tex, tex]), np.concatenate([kind, kind]), np.concatenate([tint, tint]))
+        if not n:
+            return
+        P = np.empty((2 * n, 3, 3))
+        P[:n, 0], P[:n, 1], P[:n, 2], P[n:, 0], P[n:, 1], P[n:, 2] = A, B, C, A, C, D
+        uv = np.empty((2 * n, 3, 2))
+        uv[:n, 0], uv[:n, 1], uv[:n, 2], uv[n:, 0], uv[n:, 1], uv[n:, 2] = uvA, uvB, uvC, uvA, uvC, uvD
+        a = np.empty((2 * n, 5))
+        a[:, 0] = np.tile(np.broadcast_to(tex, (n,)), 2)
+        a[:, 1] = np.tile(np.broadcast_to(kind, (n,)), 2)
+        a[:, 2:5] = np.tile(np.broadcast_to(np.asarray(tint, dtype=np.float64), (n, 3)), (2, 1))
+        self._tris.append(P)
+        self._uv.append(uv)
+        self._attr.append(a)
 
     def box(self, centre, axes, half, tex, tint=(1.0, 1.0, 1.0), uv_offset=(0.0, 0.0), faces=None) -> None:
-        """An oriented box: ``axes`` (3,3) columns = unit (along, up, across) directions in the world,
-        ``half`` sizes along them. ``tex``: one id or a dict face -> id (faces named front/back/left/
-        right/top/bottom; 'front' is +along; a face missing from the dict is left out). UVs are
-        face-local metres plus ``uv_offset``."""
-        c = np.asarray(centre, dtype=np.float64)
+        """One oriented box (see `boxes`); ``tex`` one id or a dict face name -> id (a face missing
+        from the dict is left out), ``faces`` an optional subset of `FACES` to build."""
+        ids = [tex.get(f, -1) if isinstance(tex, dict) else tex for f in FACES]
+        if faces is not None:
+            ids = [t if f in faces else -1 for f, t in zip(FACES, ids)]
+        self.boxes(np.asarray(centre, dtype=np.float64)[None], np.asarray(axes, dtype=np.float64)[None],
+                   np.asarray(half, dtype=np.float64)[None], np.array([ids]), np.asarray(tint, dtype=np.float64)[None],
+                   np.asarray(uv_offset, dtype=np.float64)[None])
+
+    def boxes(self, centres, axes, half, tex, tint, uv_offset) -> None:
+        """n oriented boxes at once: ``centres`` (n,3); ``axes`` (n,3,3), columns = unit (along, up,
+        across) directions in the world; ``half`` (n,3) half sizes along them; ``tex`` (n,6) texture id
+        per face in `FACES` order (-1: no face); ``tint`` (n,3); ``uv_offset`` (n,2). Face UVs are
+        face-local metres ('front' is +along)."""
+        c = np.asarray(centres, dtype=np.float64)
+        if not len(c):
+            return
         ax = np.asarray(axes, dtype=np.float64)
         h = np.asarray(half, dtype=np.float64)
-        a, up, x = ax[:, 0], ax[:, 1], ax[:, 2]
-        names, offs, uax, vax, uh, vh, texs = [], [], [], [], [], [], []
-        spec = (("front", a * h[0], x, up, h[2], h[1]), ("back", -a * h[0], -x, up, h[2], h[1]),
-                ("right", x * h[2], -a, up, h[0], h[1]), ("left", -x * h[2], a, up, h[0], h[1]),
-                ("top", up * h[1], a, x, h[0], h[2]), ("bottom", -up * h[1], a, -x, h[0], h[2]))
-        for name, off, ua, va, hu, hv in spec:
-            if faces is not None and name not in faces:
-                continue
-            t = tex.get(name) if isinstance(tex, dict) else tex
-            if t is None:
-                continue
-            offs.append(off), uax.append(ua), vax.append(va), uh.append(hu), vh.append(hv), texs.append(t)
-        if not texs:
-            return
-        fc = c + np.array(offs)
-        U = np.array(uax) * np.array(uh)[:, None]
-        Vv = np.array(vax) * np.array(vh)[:, None]
-        du, dv = uv_offset
-        uh2, vh2 = 2 * np.array(uh), 2 * np.array(vh)
-        z = np.zeros(len(texs))
-        self.quads(fc - U - Vv, fc + U - Vv, fc + U + Vv, fc - U + Vv,
-                   np.stack([z + du, z + dv], 1), np.stack([du + uh2, z + dv], 1),
-                   np.stack([du + uh2, dv + vh2], 1), np.stack([z + du, dv + vh2], 1),
-                   np.array(texs), tint=tint)
+        a, up, x = ax[:, :, 0], ax[:, :, 1], ax[:, :, 2]
+        h0, h1, h2 = h[:, 0:1], h[:, 1:2], h[:, 2:3]
+        off = np.stack([a * h0, -a * h0, x * h2, -x * h2, up * h1, -up * h1], 1)  # (n,6,3)
+        ua = np.stack([x, -x, -a, a, a, a], 1)
+        va = np.stack([up, up, up, up, x, -x], 1)
+        uh = np.concatenate([h2, h2, h0, h0, h0, h0], 1)  # (n,6)
+        vh = np.concatenate([h1, h1, h1, h1, h2, h2], 1)
+        tex = np.broadcast_to(np.asarray(tex), (len(c), 6))
+        keep = tex >= 0
+        fc = (c[:, None, :] + off)[keep]
+        U = (ua * uh[..., None])[keep]
+        V = (va * vh[..., None])[keep]
+        du = np.broadcast_to(np.asarray(uv_offset, dtype=np.float64)[:, None, :], (len(c), 6, 2))[keep]
+        uh2, vh2 = 2 * uh[keep], 2 * vh[keep]
+        tint = np.broadcast_to(np.asarray(tint, dtype=np.float64)[:, None, :], (len(c), 6, 3))[keep]
+        uv0 = du
+        uv1 = du + np.stack([uh2, 0 * uh2], 1)
+        uv2 = du + np.stack([uh2, vh2], 1)
+        uv3 = du + np.stack([0 * uh2, vh2], 1)
+        self.quads(fc - U - V, fc + U - V, fc + U + V, fc - U + V, uv0, uv1, uv2, uv3, tex[keep], tint=tint)
 
     def build(self) -> Mesh:
         if not self._tris:

@@ -94,6 +94,10 @@ def draw_street(rng: np.random.Generator) -> Street:
     )
 
 
+_ICO = icosphere(1)
+_ICO_VERTS, _ICO_FACES = np.unique(_ICO.reshape(-1, 3).round(9), axis=0, return_inverse=True)
+_ICO_FACES = _ICO_FACES.reshape(-1, 3)
+
 CAR_COLOURS = [(0.75, 0.76, 0.78), (0.12, 0.12, 0.13), (0.9, 0.9, 0.88), (0.55, 0.08, 0.07), (0.1, 0.18, 0.45),
                (0.35, 0.36, 0.38), (0.2, 0.32, 0.22), (0.6, 0.55, 0.45), (0.85, 0.7, 0.15)]
 
@@ -300,14 +304,10 @@ class World:
         self._road(b, k0, k1)
         for side in (-1, 1):
             self._sidewalk(b, k0, k1, side)
-        for lot in self._lots[c]:
-            self._building(b, lot)
-        for car in self._cars[c]:
-            self._car(b, car)
-        for tree in self._trees[c]:
-            self._tree(b, tree)
-        for pole in self._poles[c]:
-            self._pole(b, pole)
+        self._buildings_of(b, self._lots[c])
+        self._cars_of(b, self._cars[c])
+        self._trees_of(b, self._trees[c])
+        self._poles_of(b, self._poles[c])
         return b.build()
 
     def _road(self, b: MeshBuilder, k0: int, k1: int) -> None:
@@ -376,125 +376,175 @@ class World:
     def _footprint_ok(self, pts: np.ndarray, k: int, left: float, right: float, margin: float) -> bool:
         return not self._revisit(k) and bool(self._clear(pts, k, left, right, margin).all())
 
-    def _building(self, b: MeshBuilder, lot: dict) -> None:
+    def _buildings_of(self, b: MeshBuilder, lots: list) -> None:
+        """The blocks of ``lots`` (front row and second row), clearance checked in one query."""
         st, P = self.street, self.path
-        side = lot["side"]
-        edge = (st.right + st.walk_right) if side > 0 else (st.left + st.walk_left)
         band = (st.left + st.walk_left, st.right + st.walk_right)
-        ks = np.arange(lot["ka"], lot["kb"] + 1)
-        if len(ks) < 3:
+        blocks, probes = [], []
+        for lot in lots:
+            side = lot["side"]
+            ks = np.arange(lot["ka"], lot["kb"] + 1)
+            if len(ks) < 3 or any(self._revisit(k) for k in ks[::4]):
+                continue
+            front = ((st.right + st.walk_right) if side > 0 else (st.left + st.walk_left)) + lot["setback"]
+            rows = [(front, lot["depth"], lot["floors"], lot["parapet"], lot["style"], lot["tint"], lot["u0"])]
+            back = lot["back"]
+            if back is not None:
+                rows.append((front + lot["depth"] + back["gap"], back["depth"], back["floors"], 0.5,
+                             back["style"], back["tint"], back["u0"]))
+            for front_l, depth, floors, parapet, style, tint, u0 in rows:
+                F = P.at(ks, np.full(len(ks), side * front_l))
+                B = P.at(ks, np.full(len(ks), side * (front_l + depth)))
+                step_f = np.linalg.norm(np.diff(F[:, [0, 2]], axis=0), axis=1)
+                step_b = np.linalg.norm(np.diff(B[:, [0, 2]], axis=0), axis=1)
+                if step_f.min() < 0.25 or step_b.min() < 0.25:  # a polyline that bunches up (fold)
+                    continue
+                blocks.append(dict(k=int(ks[len(ks) // 2]), ks=ks, F=F, B=B, sf=step_f, sb=step_b, depth=depth,
+                                   floors=floors, parapet=parapet, style=style, tint=tint, u0=u0))
+                probes.append(np.concatenate([F, B, 0.5 * (F[:-1] + F[1:]), 0.5 * (B[:-1] + B[1:])]))
+        blocks = self._accepted(blocks, probes, band[0], band[1], 0.15)
+        if not blocks:
             return
-        front = edge + lot["setback"]
-        self._block(b, ks, front, lot["depth"], lot["floors"], lot["parapet"], lot["style"], lot["tint"], lot["u0"], side, band)
-        back = lot["back"]
-        if back is not None:
-            self._block(b, ks, front + lot["depth"] + back["gap"], back["depth"], back["floors"], 0.5,
-                        back["style"], back["tint"], back["u0"], side, band)
+        walls, roofs = [[] for _ in range(8)], [[] for _ in range(4)]
+        wtex, wtint, rtex = [], [], []
+        for blk in blocks:
+            ks, F, B = blk["ks"], blk["F"], blk["B"]
+            road_y = P.p[ks, 1]
+            top_y = road_y.min() - (blk["floors"] * FLOOR + blk["parapet"])
+            Ft, Bt, Fb, Bb = F.copy(), B.copy(), F.copy(), B.copy()
+            Ft[:, 1], Bt[:, 1] = top_y, top_y
+            Fb[:, 1], Bb[:, 1] = road_y + 0.5, road_y + 0.5  # walls reach below the ground on slopes
+            h_top, h_base = road_y - top_y, np.full(len(ks), -0.5)
+            u0 = blk["u0"]
+            uf = u0 + np.concatenate([[0.0], np.cumsum(blk["sf"])])
+            ub = u0 + np.concatenate([[0.0], np.cumsum(blk["sb"])])
+            a, c = slice(0, -1), slice(1, None)
+            e = [0, len(ks) - 1]  # the two side walls
+            d = blk["depth"]
+            parts = [
+                (Fb[a], Fb[c], Ft[c], Ft[a], (uf[a], h_base[a]), (uf[c], h_base[c]), (uf[c], h_top[c]), (uf[a], h_top[a])),
+                (Bb[a], Bb[c], Bt[c], Bt[a], (ub[a], h_base[a]), (ub[c], h_base[c]), (ub[c], h_top[c]), (ub[a], h_top[a])),
+                (Fb[e], Bb[e], Bt[e], Ft[e], (np.full(2, u0), h_base[e]), (np.full(2, u0 + d), h_base[e]),
+                 (np.full(2, u0 + d), h_top[e]), (np.full(2, u0), h_top[e])),
+            ]
+            for A, Bq, C, D, ua, ub_, uc, ud in parts:
+                for lst, val in zip(walls, (A, Bq, C, D, np.stack(ua, 1), np.stack(ub_, 1), np.stack(uc, 1), np.stack(ud, 1))):
+                    lst.append(val)
+                wtex.append(np.full(len(A), self.tx.facade_ids[blk["style"]]))
+                wtint.append(np.broadcast_to(blk["tint"], (len(A), 3)))
+            for lst, val in zip(roofs, (Ft[a], Ft[c], Bt[c], Bt[a])):
+                lst.append(val)
+        b.quads(*[np.concatenate(x) for x in walls], np.concatenate(wtex), tint=np.concatenate(wtint))
+        R = [np.concatenate(x) for x in roofs]
+        b.quads(*R, *[r[:, [0, 2]] for r in R], self.tx.index["roof"])
 
-    def _block(self, b, ks, front, depth, floors, parapet, style, tint, u0, side, band) -> None:
-        P = self.path
-        lf, lb = side * front, side * (front + depth)
-        F, B = P.at(ks, np.full(len(ks), lf)), P.at(ks, np.full(len(ks), lb))
-        mid = 0.5 * (F[:-1] + F[1:])
-        if any(self._revisit(k) for k in ks[::4]) or not self._footprint_ok(
-                np.concatenate([F, B, mid, 0.5 * (B[:-1] + B[1:])]), int(ks[len(ks) // 2]), band[0], band[1], 0.15):
-            return
-        step_f = np.linalg.norm(np.diff(F[:, [0, 2]], axis=0), axis=1)
-        step_b = np.linalg.norm(np.diff(B[:, [0, 2]], axis=0), axis=1)
-        if step_f.min() < 0.25 or step_b.min() < 0.25:  # a polyline that bunches up (fold): no building
-            return
-        road_y = P.p[ks, 1]
-        top_y = road_y.min() - (floors * FLOOR + parapet)
-        base_y = road_y + 0.5
-        Ft, Bt, Fb, Bb = F.copy(), B.copy(), F.copy(), B.copy()
-        Ft[:, 1], Bt[:, 1], Fb[:, 1], Bb[:, 1] = top_y, top_y, base_y, base_y
-        h_top, h_base = road_y - top_y, np.full(len(ks), -0.5)
-        uf = u0 + np.concatenate([[0.0], np.cumsum(step_f)])
-        ub = u0 + np.concatenate([[0.0], np.cumsum(step_b)])
-        tex = self.tx.facade_ids[style]
-        a, c = slice(0, -1), slice(1, None)
+    def _accepted(self, objs: list, probes: list, left: float, right: float, margin: float) -> list:
+        """The objects whose probe points (one (m,3) array each) are all clear (one query per chunk)."""
+        if not objs:
+            return []
+        pts = np.concatenate(probes)
+        ks = np.concatenate([np.full(len(p), o["k"]) for o, p in zip(objs, probes)])
+        ok = self._clear(pts, ks, left, right, margin)
+        owner = np.concatenate([np.full(len(p), i) for i, p in enumerate(probes)])
+        bad = np.zeros(len(objs), dtype=bool)
+        np.logical_or.at(bad, owner, ~ok)
+        return [o for o, b in zip(objs, bad) if not b and not self._revisit(o["k"])]
 
-        def uv(u, v):
-            return np.stack([u, v], 1)
-
-        b.quads(Fb[a], Fb[c], Ft[c], Ft[a], uv(uf[a], h_base[a]), uv(uf[c], h_base[c]), uv(uf[c], h_top[c]), uv(uf[a], h_top[a]), tex, tint=tint)
-        b.quads(Bb[a], Bb[c], Bt[c], Bt[a], uv(ub[a], h_base[a]), uv(ub[c], h_base[c]), uv(ub[c], h_top[c]), uv(ub[a], h_top[a]), tex, tint=tint)
-        for i in (0, len(ks) - 1):  # the two side walls
-            d = depth
-            b.quads(Fb[i], Bb[i], Bt[i], Ft[i], (u0, h_base[i]), (u0 + d, h_base[i]), (u0 + d, h_top[i]), (u0, h_top[i]), tex, tint=tint)
-        roof = self.tx.index["roof"]
-        b.quads(Ft[a], Ft[c], Bt[c], Bt[a], Ft[a][:, [0, 2]], Ft[c][:, [0, 2]], Bt[c][:, [0, 2]], Bt[a][:, [0, 2]], roof)
-
-    def _car(self, b: MeshBuilder, car: dict) -> None:
+    def _cars_of(self, b: MeshBuilder, cars: list) -> None:
         st, P = self.street, self.path
-        k, side = car["k"], car["side"]
-        eff = self.right_edge[k] if side > 0 else self.left_edge[k]
-        edge = st.right if side > 0 else st.left
-        if eff < edge - 1e-9:
+        objs, probes = [], []
+        for car in cars:
+            k, side = car["k"], car["side"]
+            eff = self.right_edge[k] if side > 0 else self.left_edge[k]
+            if eff < (st.right if side > 0 else st.left) - 1e-9:
+                continue  # the road is pulled in here (tight turn): no parking lane
+            drive = st.drive_right if side > 0 else st.drive_left
+            centre = P.at(k, side * (drive + 1.15 + car["shift"]))
+            hl, hw = car["length"] / 2, car["width"] / 2
+            corners = np.array([centre + P.t[k] * a * hl + P.r[k] * c * hw for a in (-1, 0, 1) for c in (-1, 1)])
+            objs.append(dict(car, centre=centre))
+            probes.append(corners)
+        cars = self._accepted(objs, probes, st.left, st.right, 0.0)
+        if not cars:
             return
-        drive = st.drive_right if side > 0 else st.drive_left
-        l = side * (drive + 1.15 + car["shift"])
-        centre = P.at(k, l)
-        t, r = P.t[k], P.r[k]
-        hl, hw = car["length"] / 2, car["width"] / 2
-        corners = np.array([centre + t * a * hl + r * c * hw for a in (-1, 0, 1) for c in (-1, 1)])
-        if not self._footprint_ok(corners, k, st.left, st.right, 0.0):
-            return
-        up = np.array([0.0, -1.0, 0.0])
-        axes = np.stack([t, up, r], 1)
         paint, glass, tyre = self.tx.index["paint"], self.tx.index["glass"], self.tx.index["tyre"]
-        tint = car["colour"] * car["shade"]
-        body_h = car["height"] * 0.5
-        body_c = centre + up * (0.28 + body_h / 2)
-        b.box(body_c, axes, (hl, body_h / 2, hw), paint, tint=tint, uv_offset=(car["u0"], 0))
-        cab_l = car["length"] * car["cabin"] / 2
-        cab_h = car["height"] - 0.28 - body_h
-        cab_c = centre + up * (0.28 + body_h + cab_h / 2) - t * 0.1 * hl
-        b.box(cab_c, axes, (cab_l, cab_h / 2, hw - 0.08), {"front": glass, "back": glass, "left": glass,
-              "right": glass, "top": paint}, tint=(1, 1, 1), uv_offset=(car["u0"], 0))
-        b.box(cab_c + up * cab_h / 2, axes, (cab_l, 0.03, hw - 0.07), paint, tint=tint, faces=("top",))
-        for a in (-0.68, 0.68):
-            for c in (-1, 1):
-                wc = centre + t * a * hl + r * c * (hw - 0.12) + up * 0.33
-                b.box(wc, axes, (0.33, 0.33, 0.12), tyre, uv_offset=(car["u0"], 0))
+        up = np.array([0.0, -1.0, 0.0])
+        C, X, Hf, T, N, UV = [], [], [], [], [], []
+        for car in cars:
+            k, centre = car["k"], car["centre"]
+            t, r = P.t[k], P.r[k]
+            axes = np.stack([t, up, r], 1)
+            hl, hw = car["length"] / 2, car["width"] / 2
+            tint = car["colour"] * car["shade"]
+            body_h = car["height"] * 0.5
+            cab_l = car["length"] * car["cabin"] / 2
+            cab_h = car["height"] - 0.28 - body_h
+            cab_c = centre + up * (0.28 + body_h + cab_h / 2) - t * 0.1 * hl
+            parts = [  # (centre, half sizes, face textures, tint)
+                (centre + up * (0.28 + body_h / 2), (hl, body_h / 2, hw), [paint] * 6, tint),
+                (cab_c, (cab_l, cab_h / 2, hw - 0.08), [glass, glass, glass, glass, paint, -1], (1.0, 1.0, 1.0)),
+                (cab_c + up * cab_h / 2, (cab_l, 0.03, hw - 0.07), [-1, -1, -1, -1, paint, -1], tint),
+            ]
+            for a in (-0.68, 0.68):
+                for c in (-1, 1):
+                    parts.append((centre + t * a * hl + r * c * (hw - 0.12) + up * 0.33, (0.33, 0.33, 0.12), [tyre] * 6, (1.0, 1.0, 1.0)))
+            for pc, half, faces, tn in parts:
+                C.append(pc), X.append(axes), Hf.append(half), T.append(faces), N.append(tn), UV.append((car["u0"], 0.0))
+        b.boxes(np.array(C), np.array(X), np.array(Hf), np.array(T), np.array(N, dtype=np.float64), np.array(UV))
 
-    def _tree(self, b: MeshBuilder, tree: dict) -> None:
+    def _trees_of(self, b: MeshBuilder, trees: list) -> None:
         st, P = self.street, self.path
-        k, side = tree["k"], tree["side"]
-        edge = st.right if side > 0 else st.left
-        l = side * (edge + tree["off"])
-        base = P.at(k, l)
-        if not self._footprint_ok(base[None], k, st.left, st.right, 0.3):
+        objs, probes = [], []
+        for tree in trees:
+            k, side = tree["k"], tree["side"]
+            base = P.at(k, side * ((st.right if side > 0 else st.left) + tree["off"]))
+            objs.append(dict(tree, base=base))
+            probes.append(base[None])
+        trees = self._accepted(objs, probes, st.left, st.right, 0.3)
+        if not trees:
             return
         up = np.array([0.0, -1.0, 0.0])
-        axes = np.stack([P.t[k], up, P.r[k]], 1)
-        h = tree["trunk"]
-        r = tree["radius"]
-        b.box(base + up * (h + 0.5 * r) / 2 - up * 0.2, axes, (0.14, (h + 0.5 * r) / 2 + 0.1, 0.14), self.tx.index["bark"])
-        rng = np.random.default_rng(tree["seed"])
-        sph = icosphere(1)
-        verts, inv = np.unique(sph.reshape(-1, 3).round(9), axis=0, return_inverse=True)
-        verts = verts * rng.uniform(0.82, 1.12, (len(verts), 1))  # knobbly, consistently per shared vertex
-        tris = verts[inv.reshape(-1, 3)] * np.array([r, 0.8 * r, r])
-        tris = tris + base + up * (h + 0.8 * r)
-        b.tris(tris, planar_uv(tris), self.tx.index["leaves"], tint=tree["tint"])
+        bark, leaves = self.tx.index["bark"], self.tx.index["leaves"]
+        C, X, Hf = [], [], []
+        crowns, tints = [], []
+        for tree in trees:
+            k, base, h, r = tree["k"], tree["base"], tree["trunk"], tree["radius"]
+            C.append(base + up * (h + 0.5 * r) / 2 - up * 0.2)
+            X.append(np.stack([P.t[k], up, P.r[k]], 1))
+            Hf.append((0.14, (h + 0.5 * r) / 2 + 0.1, 0.14))
+            rng = np.random.default_rng(tree["seed"])
+            verts = _ICO_VERTS * rng.uniform(0.82, 1.12, (len(_ICO_VERTS), 1))  # knobbly, per shared vertex
+            crowns.append(verts[_ICO_FACES] * np.array([r, 0.8 * r, r]) + base + up * (h + 0.8 * r))
+            tints.append(np.broadcast_to(tree["tint"], (len(_ICO_FACES), 3)))
+        n = len(C)
+        b.boxes(np.array(C), np.array(X), np.array(Hf), np.full((n, 6), bark), np.ones((n, 3)), np.zeros((n, 2)))
+        tris = np.concatenate(crowns)
+        b.tris(tris, planar_uv(tris), leaves, tint=np.concatenate(tints))
 
-    def _pole(self, b: MeshBuilder, pole: dict) -> None:
+    def _poles_of(self, b: MeshBuilder, poles: list) -> None:
         st, P = self.street, self.path
-        k, side = pole["k"], pole["side"]
-        edge = st.right if side > 0 else st.left
-        base = P.at(k, side * (edge + 0.35))
-        if not self._footprint_ok(base[None], k, st.left, st.right, 0.2):
+        objs, probes = [], []
+        for pole in poles:
+            k, side = pole["k"], pole["side"]
+            base = P.at(k, side * ((st.right if side > 0 else st.left) + 0.35))
+            objs.append(dict(pole, base=base))
+            probes.append(base[None])
+        poles = self._accepted(objs, probes, st.left, st.right, 0.2)
+        if not poles:
             return
         up = np.array([0.0, -1.0, 0.0])
-        t, r = P.t[k], P.r[k]
-        axes = np.stack([t, up, r], 1)
-        h = pole["height"]
         metal = self.tx.index["metal"]
-        b.box(base + up * (h / 2 - 0.2), axes, (0.08, h / 2 + 0.2, 0.08), metal)
-        arm = base + up * (h - 0.1) - r * side * 0.9
-        b.box(arm, axes, (0.05, 0.05, 0.95), metal)
-        b.box(base + up * (h - 0.2) - r * side * 1.7, axes, (0.22, 0.08, 0.35), metal, tint=(1.3, 1.3, 1.25))
+        C, X, Hf, N = [], [], [], []
+        for pole in poles:
+            k, side, base, h = pole["k"], pole["side"], pole["base"], pole["height"]
+            axes = np.stack([P.t[k], up, P.r[k]], 1)
+            r = P.r[k]
+            for pc, half, tn in ((base + up * (h / 2 - 0.2), (0.08, h / 2 + 0.2, 0.08), (1.0, 1.0, 1.0)),
+                                 (base + up * (h - 0.1) - r * side * 0.9, (0.05, 0.05, 0.95), (1.0, 1.0, 1.0)),
+                                 (base + up * (h - 0.2) - r * side * 1.7, (0.22, 0.08, 0.35), (1.3, 1.3, 1.25))):
+                C.append(pc), X.append(axes), Hf.append(half), N.append(tn)
+        n = len(C)
+        b.boxes(np.array(C), np.array(X), np.array(Hf), np.full((n, 6), metal), np.array(N), np.zeros((n, 2)))
 
     # ------------------------------------------------------------------------------- ground tiles
     def tile_mesh(self, i: int, j: int, bucket: int) -> Mesh:
