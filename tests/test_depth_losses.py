@@ -156,3 +156,10 @@ def test_depth_metrics_by_hand():
     assert (rows.min(), rows.max() + 1, cols.min(), cols.max() + 1) == (153, 371, 44, 1197)
     assert mean_metrics([m, m])["rmse"] == pytest.approx(m["rmse"])
     assert disparity_to_depth(np.array([0.1]), 0.58, 0.54)[0] == pytest.approx(0.58 * 0.54 / 0.1)
+
+
+def test_box_mean_is_godards_avg_pool():
+    from depth.losses.ssim import box_mean3
+
+    t = texture(9, 11, 4, seed=5)
+    torch.testing.assert_close(box_mean3(t), torch.nn.functional.avg_pool2d(t, 3, 1), rtol=0, atol=1e-6)
