@@ -452,3 +452,32 @@ def test_synthetic_road_points_lie_at_the_road_height(synth_seq, tmp_path):
     height = local[lane, 1]
     assert abs(np.median(height) - 1.65) < 0.03
     assert np.percentile(np.abs(height - 1.65), 90) < 0.08
+
+
+def test_cli_export_ply_with_a_depth_checkpoint_and_bad_input(tmp_path, capsys):
+    """`advo export-ply --checkpoint` runs an (untrained, tiny) depth network on the frames used."""
+    import open3d as o3d
+    import torch
+
+    from depth.engine.checkpoint import save_checkpoint
+    from depth.engine.config import to_dict
+    from depth.networks import DepthNetConfig, build_model
+    from pipeline.cli import main as advo
+
+    make_sequence(tmp_path / "kitti", n=3, with_depth=False)
+    torch.manual_seed(0)
+    conf = DepthNetConfig(encoder="lite")
+    ckpt = save_checkpoint(tmp_path / "depth.pt", {"kind": "depth", "config": {}, "model_config": to_dict(conf),
+                                                    "input_size": [64, 32], "model": build_model(conf).state_dict(), "meta": {}})
+    out = tmp_path / "out" / "cloud.ply"
+    base = ["-q", "export-ply", "--data", str(tmp_path / "kitti"), "--seq", "00", "--out", str(out)]
+    assert advo(base + ["--checkpoint", str(ckpt), "--poses", "gt", "--device", "cpu", "--max-depth", "1000"]) == 0
+    assert capsys.readouterr().out.strip() == str(out)
+    cloud = o3d.io.read_point_cloud(str(out))
+    assert cloud.has_colors() and len(cloud.points) > 100
+    # bad input: one line on stderr, exit 2, the earlier output untouched
+    before = out.read_bytes()
+    assert advo(base + ["--exact-depth", "--poses", str(tmp_path / "missing.txt")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("advo: error:") and "missing.txt" in err and "\n" not in err
+    assert out.read_bytes() == before
