@@ -22,6 +22,7 @@ COMMANDS: dict[str, str] = {
     "baseline": "baseline_cmd",
     "cache": "cache_cmd",
     "depth": "depth_cmd",
+    "vo": "vo_cmd",
     "run": "run_cmd",
     "demo": "demo_cmd",
 }

@@ -24,7 +24,9 @@ from __future__ import annotations
 import json
 import logging
 import math
+import re
 import time
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -323,7 +325,10 @@ def train(conf: VOTrainConfig, train_set: Dataset, out_dir, val_set: Dataset | N
                 log.info("stopped after %d steps (max_steps); resume from %s", pos.step, last)
                 return last
         bar.close()
-        scheduler.step()
+        with warnings.catch_warnings():
+            # Legitimate here: an epoch whose batches were all done before a resume, or AMP skipping steps.
+            warnings.filterwarnings("ignore", message=re.escape("Detected call of `lr_scheduler.step()` before `optimizer.step()`"))
+            scheduler.step()
         pos.epoch, pos.batch = pos.epoch + 1, 0
         seconds = time.perf_counter() - started
         record = {"epoch": pos.epoch, "lr": lr, "seconds": round(seconds, 3),

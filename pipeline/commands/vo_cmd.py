@@ -1,0 +1,143 @@
+"""`advo vo train | run | variants`: stage three (AD-VO) on its own."""
+from __future__ import annotations
+
+import argparse
+
+HELP = "train AD-VO (and its ablations) on disparity/RGB/flow, run it into KITTI/TUM trajectories"
+DESCRIPTION = """Stage three: AD-VO, frame-to-frame odometry from attentive disparity maps (Lee et al.).
+
+  advo vo train --config ad-vo --cache CACHE_DIR --data KITTI_ROOT --out runs/ad-vo
+  advo vo train --config ad-vo --oracle SYNTH_ROOT --set data.train=[00,01] --epochs 5 --lr 1e-4 --out runs/oracle
+  advo vo train --config rgb-vo --data SYNTH_ROOT --out runs/rgb-vo
+  torchrun --nproc_per_node 4 -m pipeline.cli vo train --config ad-vo --cache C --data R --out runs/ad-vo
+  advo vo train --out runs/ad-vo --resume
+  advo vo run --ckpt runs/ad-vo/model.pt --cache CACHE_DIR --seq 08 09 10 --out runs/ad-vo/poses --attention att/
+  advo eval --gt KITTI_ROOT/poses --pred runs/ad-vo/poses --seqs 08 09 10
+
+Configs: a shipped variant name (`advo vo variants`) or a YAML file; defaults in code <- --config <- the
+flags below <- --set key=value (dotted keys, YAML values). The resolved config is saved as OUT/config.yaml.
+Inputs by the net's kind: disparity from --cache (advo cache) or --oracle (a synthetic root's exact depth);
+rgb and flow from the images under --data. Ground-truth poses: --poses DIR, else those of --data / --oracle.
+"""
+
+
+def _add_inputs(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--cache", metavar="DIR", help="disparity cache written by `advo cache` (disparity nets)")
+    p.add_argument("--oracle", metavar="ROOT", help="synthetic-world root: disparity from its exact depth (disparity nets)")
+    p.add_argument("--data", metavar="ROOT", help="KITTI-layout root: images (rgb/flow nets), poses and times")
+    p.add_argument("--cam", type=int, default=2, help="camera (default 2)")
+    p.add_argument("--device", help="auto (default), cpu, cuda, cuda:N")
+    p.add_argument("--workers", type=int, help="DataLoader workers")
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    sub = parser.add_subparsers(dest="vo_command", metavar="ACTION", required=True)
+    t = sub.add_parser("train", help="train a variant on triples (t, t+1, t+2) with Eq. 1 targets",
+                       description="Train an AD-VO variant. Writes OUT/model.pt (the net), OUT/checkpoints/last.pt "
+                       "(full state, every epoch and every checkpoint_every steps), OUT/config.yaml, OUT/inputs.json "
+                       "and OUT/metrics.jsonl.")
+    t.add_argument("--out", required=True, help="run folder")
+    t.add_argument("--config", metavar="NAME_OR_YAML", help="shipped variant (ad-vo, d-vo-so, d-vo-noso, rgb-vo, flow-vo) or a YAML file")
+    t.add_argument("--resume", action="store_true", help="continue OUT/checkpoints/last.pt (config and inputs from OUT unless given)")
+    t.add_argument("--poses", metavar="DIR", help="folder of NN.txt ground-truth poses")
+    t.add_argument("--sequences", nargs="+", metavar="SEQ", help="training sequences (data.train; default 00-07)")
+    t.add_argument("--epochs", type=int)
+    t.add_argument("--batch-size", type=int)
+    t.add_argument("--lr", type=float)
+    t.add_argument("--seed", type=int)
+    t.add_argument("--deterministic", action="store_true", default=None, help="deterministic kernels (exact resume)")
+    t.add_argument("--no-amp", dest="amp", action="store_false", default=None, help="fp32 on CUDA")
+    t.add_argument("--max-steps", type=int, help="stop after this many optimiser steps in total (a checkpoint is saved; --resume continues)")
+    t.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="override one config value (YAML syntax), repeatable")
+    _add_inputs(t)
+
+    r = sub.add_parser("run", help="trajectory of sequences: OUT/SEQ.txt (KITTI), OUT/SEQ_tum.txt, OUT/SEQ_run.json",
+                       description="Predict every consecutive frame pair, integrate from the identity (Eq. 3) and write "
+                       "OUT/SEQ.txt (12 values per frame, for advo eval / the devkit), OUT/SEQ_tum.txt (TUM, for evo) "
+                       "and OUT/SEQ_run.json (frames per second). The input kind comes from the checkpoint.")
+    r.add_argument("--ckpt", required=True, help="VO checkpoint (OUT/model.pt or a checkpoints/*.pt)")
+    r.add_argument("--seq", nargs="+", required=True, metavar="SEQ", help="sequence name(s)")
+    r.add_argument("--out", required=True, help="output folder")
+    r.add_argument("--attention", metavar="DIR", help="write attention overlays DIR/SEQ/%%06d.png (AD-VO nets)")
+    r.add_argument("--batch-size", type=int, default=32, help="frames per forward pass (default 32)")
+    _add_inputs(r)
+
+    sub.add_parser("variants", help="list the shipped configs (one per row of the paper's Table 2)")
+
+
+def _overrides(pairs: list[str]) -> dict:
+    import yaml
+
+    from depth.errors import InputError
+
+    out = {}
+    for item in pairs:
+        key, sep, value = item.partition("=")
+        if not sep or not key.strip():
+            raise InputError(f"--set {item!r}: expected KEY=VALUE")
+        try:
+            out[key.strip()] = yaml.safe_load(value)
+        except yaml.YAMLError:
+            raise InputError(f"--set {item!r}: value is not valid YAML") from None
+    return out
+
+
+def _inputs(args):
+    from pipeline.vo_stage import VOInputs
+
+    return VOInputs(data=args.data, cache=args.cache, oracle=args.oracle, poses=getattr(args, "poses", None), cam=args.cam)
+
+
+def _train(args) -> int:
+    from pathlib import Path
+
+    from depth.engine.config import resolve_config
+    from pipeline import vo_stage
+    from vo.train import VOTrainConfig
+    from vo.variants import config_path
+
+    config = config_path(args.config) if args.config else None
+    if args.resume and config is None and (Path(args.out) / "config.yaml").is_file():
+        config = Path(args.out) / "config.yaml"  # the run's own config
+    flags = {"data.train": args.sequences, "epochs": args.epochs, "batch_size": args.batch_size, "optim.lr": args.lr,
+             "seed": args.seed, "deterministic": args.deterministic, "amp": args.amp, "device": args.device,
+             "data.num_workers": args.workers}
+    conf = resolve_config(VOTrainConfig, config, flags | _overrides(args.overrides))
+    path = vo_stage.train_main(conf, args.out, _inputs(args), resume=args.resume, max_steps=args.max_steps)
+    if vo_stage.is_main_process():
+        print(path)
+    return 0
+
+
+def _run(args) -> int:
+    from pathlib import Path
+
+    from pipeline import vo_stage
+
+    for seq in args.seq:
+        attention = Path(args.attention) / seq if args.attention else None
+        print(vo_stage.run_main(args.ckpt, seq, args.out, _inputs(args), attention, args.batch_size,
+                                args.device or "auto", args.workers or 0))
+    return 0
+
+
+def _variants() -> int:
+    from vo.variants import CONFIG_DIR, VARIANTS
+
+    import yaml
+
+    for name in VARIANTS:
+        data = yaml.safe_load((CONFIG_DIR / f"{name}.yaml").read_text())
+        net = data.get("net", {})
+        print(f"{name:10s} input={net.get('input'):9s} attention={str(net.get('attention')).lower():5s} "
+              f"skip_ordering={str(data.get('skip_ordering')).lower():5s} {CONFIG_DIR / (name + '.yaml')}")
+    return 0
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.vo_command == "train":
+        return _train(args)
+    if args.vo_command == "run":
+        return _run(args)
+    return _variants()

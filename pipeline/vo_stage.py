@@ -1,0 +1,191 @@
+"""Stage three from files: AD-VO training and trajectory inference (``advo vo train | run``).
+
+- `train_main(conf, out_dir, inputs, resume)`: triples of the ``conf.data.train`` sequences (frames from
+  `VOInputs`, poses from the data root or a poses folder) -> `vo.train.train` -> ``OUT/model.pt``.
+- `run_main(ckpt, seq, out_dir, inputs, ...)`: every consecutive pair of one sequence -> Eq. 3 trajectory
+  -> ``OUT/SEQ.txt`` (KITTI, 12 values per frame), ``OUT/SEQ_tum.txt`` (TUM), ``OUT/SEQ_run.json``
+  (frames, seconds, frames per second) and, with ``attention_dir``, one coloured overlay per frame.
+
+Where frames come from (`VOInputs`), by the net's input kind:
+- disparity: ``cache`` (a disparity cache of ``advo cache``) or ``oracle`` (exact depth of a synthetic
+  root, `pipeline.oracle`);
+- rgb, flow: the images of camera ``cam`` under ``data`` (`pipeline.vo_inputs`).
+Poses (training only): ``poses/NN.txt`` under ``poses`` if given, else the sequence's own (``data``, else
+``oracle``). Timestamps for TUM: the sequence's ``times.txt`` when a root is known, else 10 Hz.
+"""
+from __future__ import annotations
+
+import json
+import logging
+import os
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from depth.engine.atomic import atomic_write_text
+from pipeline.errors import InputError
+
+log = logging.getLogger(__name__)
+
+INPUTS_FILE = "inputs.json"
+KITTI_RATE_HZ = 10.0
+
+
+@dataclass(frozen=True)
+class VOInputs:
+    data: str | None = None  # KITTI-layout root (images for rgb/flow nets; poses, times)
+    cache: str | None = None  # disparity cache folder (advo cache)
+    oracle: str | None = None  # synthetic-world root: disparity from exact depth
+    poses: str | None = None  # folder of NN.txt ground-truth poses (overrides the roots' poses)
+    cam: int = 2
+
+    def root(self) -> str | None:
+        """The KITTI-layout root that holds images, poses and times (data, else oracle)."""
+        return self.data or self.oracle
+
+
+def is_main_process() -> bool:
+    return int(os.environ.get("RANK", 0)) == 0
+
+
+def open_frames(kind: str, name: str, inputs: VOInputs, size: tuple[int, int]):
+    """The `vo.sources` sequence of ``name`` that a net of input ``kind`` reads."""
+    if kind == "disparity":
+        if inputs.cache and inputs.oracle:
+            raise InputError("give either --cache or --oracle for a disparity net, not both")
+        if inputs.cache:
+            from pipeline.cache import DisparityCache
+
+            return DisparityCache(inputs.cache).sequence(name, inputs.cam)
+        if inputs.oracle:
+            from pipeline.oracle import OracleDisparity
+
+            return OracleDisparity(inputs.oracle, size, inputs.cam).sequence(name)
+        raise InputError("a disparity net needs --cache CACHE_DIR (advo cache) or --oracle SYNTH_ROOT")
+    if not inputs.data:
+        raise InputError(f"an {kind} net reads images: give --data ROOT (KITTI layout)")
+    from pipeline.kitti import open_sequence
+    from pipeline.vo_inputs import FlowPairs, RGBFrames
+
+    seq = open_sequence(inputs.data, name)
+    if not seq.has_camera(inputs.cam):
+        raise InputError(f"{seq.path}: no images of camera {inputs.cam}")
+    return RGBFrames(seq, size, inputs.cam) if kind == "rgb" else FlowPairs(seq, size, inputs.cam)
+
+
+def load_poses(name: str, inputs: VOInputs) -> np.ndarray:
+    """(N, 4, 4) ground-truth T_w_cam0 of sequence ``name``."""
+    if inputs.poses:
+        from vo.pose_io import read_kitti_poses
+
+        return read_kitti_poses(Path(inputs.poses) / f"{name}.txt")
+    root = inputs.root()
+    if not root:
+        raise InputError(f"sequence {name}: no ground-truth poses (give --data ROOT or --poses DIR)")
+    from pipeline.kitti import open_sequence
+
+    seq = open_sequence(root, name)
+    if seq.poses is None:
+        raise InputError(f"{seq.path}: no ground-truth poses for sequence {name} (give --poses DIR)")
+    return seq.poses
+
+
+def build_triples(conf, names, inputs: VOInputs):
+    """ConcatDataset of one `vo.dataset.TripleDataset` per sequence of ``names``."""
+    from torch.utils.data import ConcatDataset
+
+    from vo.dataset import TripleDataset
+
+    size = tuple(conf.net.input_size)
+    parts = []
+    for name in names:
+        frames = open_frames(conf.net.input, name, inputs, size)
+        poses = load_poses(name, inputs)
+        if len(poses) != len(frames):
+            raise InputError(f"sequence {name}: {len(frames)} frames but {len(poses)} ground-truth poses")
+        parts.append(TripleDataset(frames, poses, conf.skip_ordering, size, name))
+    return ConcatDataset(parts)
+
+
+def _merge_inputs(out_dir: Path, inputs: VOInputs, resume: bool) -> VOInputs:
+    """On resume, inputs not given again come from the run's ``inputs.json``."""
+    path = out_dir / INPUTS_FILE
+    if not (resume and path.is_file()):
+        return inputs
+    saved = json.loads(path.read_text())
+    given = asdict(inputs)
+    return VOInputs(**{k: given[k] if given[k] not in (None, VOInputs.__dataclass_fields__[k].default) else saved.get(k, given[k]) for k in given})
+
+
+def train_main(conf, out_dir, inputs: VOInputs, resume: bool = False, max_steps: int | None = None) -> Path:
+    """Train the variant ``conf`` (`vo.train.VOTrainConfig`); returns ``OUT/model.pt``. Refuses to overwrite a run."""
+    from depth.engine import distributed
+    from vo.train import train
+
+    out_dir = Path(out_dir)
+    last = out_dir / "checkpoints" / "last.pt"
+    if resume and not last.is_file():
+        raise InputError(f"{last}: nothing to resume")
+    if not resume and last.exists():
+        raise InputError(f"{out_dir}: already holds a training run (use --resume to continue it, or another --out)")
+    inputs = _merge_inputs(out_dir, inputs, resume)
+    train_set = build_triples(conf, conf.data.train, inputs)
+    val_set = build_triples(conf, conf.data.val, inputs) if conf.data.val else None
+    log.info("vo train %s: %d triples from %s%s", conf.variant, len(train_set), ", ".join(conf.data.train),
+             f"; validation {len(val_set)} triples from {', '.join(conf.data.val)}" if val_set else "")
+    if is_main_process():  # the process group does not exist yet
+        out_dir.mkdir(parents=True, exist_ok=True)
+        atomic_write_text(out_dir / INPUTS_FILE, json.dumps(asdict(inputs), indent=2) + "\n")
+    try:
+        return train(conf, train_set, out_dir, val_set=val_set, resume=resume, max_steps=max_steps)
+    finally:
+        distributed.shutdown()
+
+
+def _timestamps(name: str, n: int, inputs: VOInputs) -> np.ndarray:
+    root = inputs.root()
+    if root:
+        from pipeline.kitti import open_sequence
+
+        seq = open_sequence(root, name)
+        if seq.timestamps is not None and len(seq.timestamps) == n:
+            return np.asarray(seq.timestamps, dtype=np.float64)
+    log.info("sequence %s: no times.txt, TUM timestamps at %g Hz", name, KITTI_RATE_HZ)
+    return np.arange(n, dtype=np.float64) / KITTI_RATE_HZ
+
+
+def run_main(ckpt, seq: str, out_dir, inputs: VOInputs, attention_dir=None, batch_size: int = 32,
+             device: str = "auto", num_workers: int = 0, progress: bool = True) -> Path:
+    """Trajectory of sequence ``seq`` by a trained VO checkpoint; returns ``OUT/SEQ.txt``."""
+    from vo.inference import PosePredictor
+    from vo.pose_io import write_kitti_poses, write_tum
+
+    if batch_size < 1:
+        raise InputError(f"--batch-size must be >= 1, got {batch_size}")
+    predictor = PosePredictor.from_checkpoint(ckpt, device)
+    frames = open_frames(predictor.input_kind, seq, inputs, predictor.input_size)
+    if len(frames) < 2:
+        raise InputError(f"sequence {seq}: {len(frames)} frame(s), need at least 2")
+    writer = None
+    if attention_dir is not None:
+        if not predictor.has_attention:
+            raise InputError(f"{ckpt}: this {predictor.config.input} net has no attention block (--attention needs an AD-VO checkpoint)")
+        from pipeline.vo_attention import AttentionWriter
+
+        writer = AttentionWriter(attention_dir, predictor.input_kind)
+    started = time.perf_counter()
+    poses = predictor.run_sequence(frames, batch_size, num_workers, on_attention=writer, progress=progress)
+    seconds = time.perf_counter() - started
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    path = write_kitti_poses(out_dir / f"{seq}.txt", poses)
+    write_tum(out_dir / f"{seq}_tum.txt", poses, _timestamps(seq, len(poses), inputs))
+    stats = {"sequence": seq, "frames": len(poses), "seconds": round(seconds, 4), "fps": round(len(poses) / seconds, 2),
+             "batch_size": batch_size, "device": str(predictor.device), "input": predictor.input_kind,
+             "attention_maps": writer is not None, "checkpoint": str(ckpt)}
+    atomic_write_text(out_dir / f"{seq}_run.json", json.dumps(stats, indent=2) + "\n")
+    log.info("vo run %s: %d frames in %.2f s (%.1f frames/s, batch %d, %s)%s", seq, len(poses), seconds, stats["fps"],
+             batch_size, predictor.device, " incl. attention overlays" if writer else "")
+    return path

@@ -1,0 +1,194 @@
+"""AD-VO from files: oracle disparity, RGB/flow inputs, `advo vo train | run` end to end, bad input."""
+import json
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+import torch
+import yaml
+
+import _vo_world as world
+from depth.engine.checkpoint import save_checkpoint
+from pipeline.cli import main as advo
+from pipeline.kitti import open_sequence
+from pipeline.oracle import OracleDisparity, resize_disparity
+from pipeline.vo_inputs import FlowPairs, RGBFrames
+from vo.pose_io import read_kitti_poses
+
+TINY = {"net": {"input_size": [64, 24], "feature_channels": [4, 8, 8, 8], "attention_channels": [4, 4, 4],
+                "head_channels": 8, "head_hidden": 16, "head_pool": [1, 3]},
+        "batch_size": 4, "optim": {"lr": 1e-3}, "cpu_threads": 1, "log_every": 1,
+        "data": {"train": ["09"], "num_workers": 0}}
+
+
+@pytest.fixture(scope="module")
+def root(tmp_path_factory):
+    """An analytic odometry layout (not the project's renderer): 8 frames of sequence 09 at 128x48."""
+    r = tmp_path_factory.mktemp("vo_world")
+    poses, depth = world.write_odometry(r, "09", 8, (128, 48))
+    return r, poses, depth
+
+
+@pytest.fixture
+def threads():
+    n = torch.get_num_threads()
+    yield
+    torch.set_num_threads(n)  # cpu_threads in a config is process-wide
+
+
+def _config(tmp_path, variant, **extra):
+    base = yaml.safe_load((Path(__file__).resolve().parents[1] / "vo" / "configs" / f"{variant}.yaml").read_text())
+    conf = {**base, **TINY, **extra, "net": {**base["net"], **TINY["net"]}}
+    path = tmp_path / f"{variant}.yaml"
+    path.write_text(yaml.safe_dump(conf))
+    return str(path)
+
+
+def test_oracle_disparity_is_exact_and_resizes_with_a_sky_mask(root):
+    r, _, depth = root
+    full = OracleDisparity(r).sequence("09")
+    assert len(full) == 8 and full.shape == (48, 128)
+    d0 = full[0]
+    valid = depth[0] > 0
+    expected = np.where(valid, world.FX_OVER_W * world.BASELINE / np.where(valid, depth[0], 1), 0)
+    np.testing.assert_allclose(d0, expected, rtol=1e-5, atol=1e-9)
+    assert (d0[~valid] == 0).all() and (~valid).any()  # the sky is there and stays 0
+    half = OracleDisparity(r, size=(64, 24)).sequence("09")
+    assert half.shape == (24, 64)
+    h0 = half[0]
+    # Factor 2: each output pixel is the mean of the valid disparities of its 2x2 block, 0 if < 2 valid.
+    blocks = d0.reshape(24, 2, 64, 2).transpose(0, 2, 1, 3).reshape(24, 64, 4)
+    count = (blocks > 0).sum(-1)
+    ref = np.where(count >= 2, blocks.sum(-1) / np.maximum(count, 1), 0)
+    np.testing.assert_allclose(h0, ref, rtol=1e-5, atol=1e-7)
+    # No value at the skyline below the smallest valid neighbour: nothing is mixed with the sky's 0.
+    assert h0[h0 > 0].min() >= blocks[blocks > 0].min() - 1e-7
+    np.testing.assert_array_equal(resize_disparity(d0, (128, 48)), d0)
+
+
+def test_oracle_needs_exact_depth(tmp_path):
+    import shutil
+
+    poses, _ = world.write_odometry(tmp_path, "09", 3, (32, 16))
+    shutil.rmtree(tmp_path / "sequences" / "09" / "depth_2")
+    from depth.errors import InputError
+
+    with pytest.raises(InputError, match="no exact depth"):
+        OracleDisparity(tmp_path).sequence("09")
+
+
+def test_rgb_frames_and_farneback_flow_of_a_known_shift():
+    class Shifted:
+        """Frame k is a smooth random texture moved k * 2 pixels to the right."""
+
+        name = "shift"
+
+        def __init__(self):
+            rng = np.random.default_rng(0)
+            base = cv2.GaussianBlur(rng.uniform(0, 255, (60, 200)).astype(np.float32), (0, 0), 2.0)
+            self.frames = [np.repeat(np.clip(base[:, 40 - 2 * k : 200 - 2 * k], 0, 255).astype(np.uint8)[..., None], 3, -1) for k in range(3)]
+
+        def __len__(self):
+            return 3
+
+        def image(self, i, cam=2):
+            return self.frames[i]
+
+    seq = Shifted()
+    rgb = RGBFrames(seq, (160, 60))
+    assert rgb.shape == (60, 160) and len(rgb) == 3
+    f = rgb[1]
+    assert f.shape == (3, 60, 160) and f.dtype == np.float32 and 0 <= f.min() and f.max() <= 1
+    np.testing.assert_allclose(f[0] * 255, seq.frames[1][..., 0], atol=1e-3)
+    flow = FlowPairs(seq, (160, 60))
+    for (i, j), shift in (((0, 1), 2.0), ((0, 2), 4.0), ((1, 2), 2.0)):
+        m = flow.pair(i, j)
+        assert m.shape == (2, 60, 160) and m.dtype == np.float32
+        inner = m[:, 10:-10, 20:-20]
+        assert np.median(inner[0]) * 160 == pytest.approx(shift, abs=0.15)  # dx / W back in pixels
+        assert abs(np.median(inner[1]) * 160) < 0.15
+
+
+def test_vo_train_resume_and_run_end_to_end(root, tmp_path, capsys, threads):
+    r, poses, _ = root
+    run = tmp_path / "run"
+    cfg = _config(tmp_path, "ad-vo", epochs=2)
+    assert advo(["vo", "train", "--config", cfg, "--oracle", str(r), "--out", str(run), "--device", "cpu", "--max-steps", "1"]) == 0
+    assert capsys.readouterr().out.strip().endswith("checkpoints/last.pt")
+    assert json.loads((run / "inputs.json").read_text())["oracle"] == str(r)
+    assert yaml.safe_load((run / "config.yaml").read_text())["net"]["attention"] is True
+    # --resume takes the run's config and inputs (nothing else given) and finishes both epochs.
+    assert advo(["vo", "train", "--out", str(run), "--resume", "--device", "cpu"]) == 0
+    assert capsys.readouterr().out.strip() == str(run / "model.pt")
+    lines = [json.loads(x) for x in (run / "metrics.jsonl").read_text().splitlines()]
+    assert [x["epoch"] for x in lines if "train_loss" in x] == [1, 2]
+    # Training again into the same folder without --resume is refused.
+    assert advo(["vo", "train", "--config", cfg, "--oracle", str(r), "--out", str(run)]) == 2
+    assert "already holds a training run" in capsys.readouterr().err
+
+    out, att = tmp_path / "poses", tmp_path / "att"
+    assert advo(["vo", "run", "--ckpt", str(run / "model.pt"), "--oracle", str(r), "--seq", "09", "--out", str(out),
+                 "--attention", str(att), "--batch-size", "3", "--device", "cpu"]) == 0
+    est = read_kitti_poses(out / "09.txt")
+    assert est.shape == (8, 4, 4)
+    np.testing.assert_allclose(est[0], np.eye(4), atol=1e-12)
+    assert len((out / "09.txt").read_text().splitlines()[0].split()) == 12
+    tum = np.loadtxt(out / "09_tum.txt")
+    assert tum.shape == (8, 8)
+    np.testing.assert_allclose(tum[:, 0], np.arange(8) * 0.1, atol=1e-6)  # times.txt
+    np.testing.assert_allclose(tum[:, 1:4], est[:, :3, 3], atol=1e-9)
+    stats = json.loads((out / "09_run.json").read_text())
+    assert stats["frames"] == 8 and stats["fps"] > 0 and stats["attention_maps"]
+    pngs = sorted((att / "09").glob("*.png"))
+    assert [p.name for p in pngs] == [f"{k:06d}.png" for k in range(8)]
+    assert cv2.imread(str(pngs[0])).shape == (24, 64, 3)
+    # The devkit side accepts the file against the ground truth of the layout.
+    assert advo(["eval", "--gt", str(r / "poses" / "09.txt"), "--pred", str(out / "09.txt")]) == 0
+
+
+@pytest.mark.parametrize("variant", ["rgb-vo", "flow-vo", "d-vo-noso"])
+def test_each_input_kind_trains_and_runs_from_files(root, tmp_path, capsys, threads, variant):
+    r, _, _ = root
+    run = tmp_path / "run"
+    source = ["--oracle", str(r)] if variant.startswith("d-") else ["--data", str(r)]
+    assert advo(["vo", "train", "--config", _config(tmp_path, variant, epochs=1), *source, "--out", str(run), "--device", "cpu"]) == 0
+    capsys.readouterr()
+    assert advo(["vo", "run", "--ckpt", str(run / "model.pt"), *source, "--seq", "09", "--out", str(tmp_path / "p"), "--device", "cpu"]) == 0
+    assert read_kitti_poses(tmp_path / "p" / "09.txt").shape == (8, 4, 4)
+
+
+def _error(capsys, argv):
+    assert advo(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("advo: error: ") and "\n" not in err, err
+    return err
+
+
+def test_bad_inputs_exit_2_with_one_line(root, tmp_path, capsys, threads):
+    r, _, _ = root
+    out = tmp_path / "out"
+    # A trained AD-VO net to run with bad inputs.
+    run = tmp_path / "run"
+    assert advo(["vo", "train", "--config", _config(tmp_path, "ad-vo", epochs=1), "--oracle", str(r), "--out", str(run),
+                 "--device", "cpu", "--max-steps", "1"]) == 0
+    ckpt = str(run / "checkpoints" / "last.pt")
+    assert "missing: disparity cache not found" in _error(capsys, ["vo", "run", "--ckpt", ckpt, "--cache", str(tmp_path / "missing"), "--seq", "09", "--out", str(out)])
+    assert "--cache" in _error(capsys, ["vo", "run", "--ckpt", ckpt, "--seq", "09", "--out", str(out)])
+    depth_ckpt = tmp_path / "depth.pt"
+    save_checkpoint(depth_ckpt, {"kind": "depth", "model": {}})
+    assert "'depth' checkpoint, expected 'vo'" in _error(capsys, ["vo", "run", "--ckpt", str(depth_ckpt), "--oracle", str(r), "--seq", "09", "--out", str(out)])
+    (tmp_path / "junk.pt").write_text("not a checkpoint")
+    assert "junk.pt" in _error(capsys, ["vo", "run", "--ckpt", str(tmp_path / "junk.pt"), "--oracle", str(r), "--seq", "09", "--out", str(out)])
+    assert "no such sequence" in _error(capsys, ["vo", "run", "--ckpt", ckpt, "--oracle", str(r), "--seq", "07", "--out", str(out)])
+    assert not out.exists()  # nothing written on bad input
+    assert "unknown key" in _error(capsys, ["vo", "train", "--config", "ad-vo", "--set", "optim.lrr=1", "--oracle", str(r), "--out", str(tmp_path / "r2")])
+    assert "shipped variant" in _error(capsys, ["vo", "train", "--config", "ad-v0", "--oracle", str(r), "--out", str(tmp_path / "r2")])
+    assert "nothing to resume" in _error(capsys, ["vo", "train", "--out", str(tmp_path / "r3"), "--resume", "--oracle", str(r)])
+    no_att = tmp_path / "noatt"
+    assert advo(["vo", "train", "--config", _config(tmp_path, "d-vo-so", epochs=1), "--oracle", str(r), "--out", str(no_att),
+                 "--device", "cpu", "--max-steps", "1"]) == 0
+    capsys.readouterr()
+    assert "no attention block" in _error(capsys, ["vo", "run", "--ckpt", str(no_att / "checkpoints" / "last.pt"), "--oracle", str(r),
+                                                   "--seq", "09", "--out", str(out), "--attention", str(tmp_path / "a")])
+    assert "--data" in _error(capsys, ["vo", "train", "--config", "rgb-vo", "--oracle", str(r), "--out", str(tmp_path / "r4")])

@@ -1,0 +1,153 @@
+"""AD-VO training: a small model overfits a short rendered drive (beats constant velocity by far), exact resume,
+batch order, and batched inference that matches pairwise prediction."""
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from torch.utils.data import ConcatDataset
+
+import _vo_world as world
+from depth.engine.checkpoint import load_checkpoint
+from depth.errors import InputError
+from vo.dataset import TripleDataset
+from vo.devkit import ate
+from vo.geometry import integrate_euler, matrix_to_euler, relative_poses
+from vo.inference import PosePredictor
+from vo.network import VONetConfig
+from vo.sources import ArraySequence
+from vo.train import DataConfig, OptimConfig, VOTrainConfig, epoch_batches, train
+
+SHARED = Path(__file__).resolve().parents[1].parent / "shared"
+SIZE = (64, 24)
+SMALL_NET = VONetConfig(input="disparity", attention=True, input_size=SIZE, feature_channels=(8, 16, 32, 32),
+                        attention_channels=(8, 8, 8), head_channels=32, head_hidden=64, head_pool=(1, 3))
+
+
+@pytest.fixture
+def deterministic():
+    threads = torch.get_num_threads()
+    yield
+    # set_deterministic and cpu_threads are process-wide: leave them as found for the other tests.
+    torch.use_deterministic_algorithms(False)
+    torch.set_num_threads(threads)
+
+
+def _conf(**kw) -> VOTrainConfig:
+    base = dict(net=SMALL_NET, epochs=3, batch_size=4, optim=OptimConfig(lr=3e-3, lr_step_epochs=2, lr_gamma=0.5),
+                data=DataConfig(num_workers=0), log_every=1, deterministic=True, cpu_threads=1)  # 1: no oversubscription on shared cores
+    return VOTrainConfig(**{**base, **kw})
+
+
+def constant_velocity(gt: np.ndarray) -> np.ndarray:
+    """The best constant-motion guess: the mean frame-to-frame motion of the ground truth, repeated."""
+    rel = relative_poses(gt, 1)
+    n = len(rel)
+    return integrate_euler(np.tile(matrix_to_euler(rel[:, :3, :3]).mean(0), (n, 1)), np.tile(rel[:, :3, 3].mean(0), (n, 1)))
+
+
+@pytest.fixture(scope="module")
+def rendered_drive(tmp_path_factory):
+    """20 frames of the synthetic street world (`advo synth`, 128x40) along real KITTI 10 from frame 835:
+    a turn with changing speed, where a constant-velocity guess is 0.57 m off (ATE)."""
+    from pipeline.synth import SynthConfig, main
+
+    root = tmp_path_factory.mktemp("synth")
+    main(SynthConfig(out=str(root), seq="10", trajectory=str(SHARED / "kitti" / "poses" / "10.txt"), start=835,
+                     frames=20, size=(128, 40), rebase=True, workers=1))
+    return root
+
+
+def test_small_model_overfits_a_short_rendered_drive(rendered_drive, tmp_path, deterministic):
+    from pipeline.kitti import open_sequence
+    from pipeline.oracle import OracleDisparity
+
+    oracle = OracleDisparity(rendered_drive, size=SIZE).sequence("10")
+    seq = ArraySequence(np.stack([oracle[i] for i in range(len(oracle))]))  # decoded once, not per step
+    poses = open_sequence(rendered_drive, "10").poses
+    triples = TripleDataset(seq, poses, skip_ordering=True, size=SIZE, name="10")
+    # 10 passes over the 18 triples per epoch, 20 epochs: 900 steps of 4 triples; lr x0.1 for the last 5.
+    # (12 epochs are not always enough: with some seeds the rotation block sits on a plateau for a while.)
+    conf = _conf(epochs=20, optim=OptimConfig(lr=3e-3, lr_step_epochs=15, lr_gamma=0.1), log_every=0)
+    model = train(conf, ConcatDataset([triples] * 10), tmp_path / "run")
+    assert model == tmp_path / "run" / "model.pt"
+    est = PosePredictor.from_checkpoint(model, device="cpu").run_sequence(seq)
+    gt = np.linalg.inv(poses[0]) @ poses
+    net_err, cv_err = ate(gt, est), ate(gt, constant_velocity(gt))
+    assert cv_err > 0.4  # the drive really turns and changes speed
+    assert net_err < 0.2 * cv_err, (net_err, cv_err)
+    np.testing.assert_allclose(est[0], np.eye(4), atol=1e-12)
+    # What run() needs is in the checkpoint alone; model.pt carries no optimiser state.
+    state = load_checkpoint(model, kind="vo")
+    assert state["net"]["input"] == "disparity" and "optimizer" not in state
+    log = [json.loads(line) for line in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
+    assert log[-1]["epoch"] == 20 and log[-1]["train_loss"] < 0.1 * log[0]["train_loss"]
+
+
+def _triples(n=12, skip_ordering=True):
+    disparity, poses = world.sequence(n, SIZE, seed=3)
+    return TripleDataset(ArraySequence(disparity), poses, skip_ordering, SIZE)
+
+
+@pytest.mark.parametrize("stop_after", [5, 3])  # mid-epoch, and exactly at an epoch's end
+def test_resume_equals_uninterrupted(tmp_path, deterministic, stop_after):
+    data = _triples()  # 10 triples, batches of 4: 3 steps per epoch, 9 in all
+    conf = _conf()
+    full = train(conf, data, tmp_path / "full")
+    part = train(conf, data, tmp_path / "part", max_steps=stop_after)
+    assert part == tmp_path / "part" / "checkpoints" / "last.pt"
+    assert load_checkpoint(part, kind="vo")["step"] == stop_after
+    torch.manual_seed(1234)  # disturb the global RNG: resume must restore it
+    resumed = train(conf, data, tmp_path / "part", resume=True)
+    a, b = load_checkpoint(full, kind="vo"), load_checkpoint(resumed, kind="vo")
+    assert a["step"] == b["step"] == 9
+    for key in a["model"]:
+        assert torch.equal(a["model"][key], b["model"][key]), key
+    last_a = load_checkpoint(tmp_path / "full" / "checkpoints" / "last.pt", kind="vo")
+    last_b = load_checkpoint(tmp_path / "part" / "checkpoints" / "last.pt", kind="vo")
+    assert last_a["scheduler"] == last_b["scheduler"]
+    assert torch.equal(last_a["optimizer"]["state"][0]["exp_avg_sq"], last_b["optimizer"]["state"][0]["exp_avg_sq"])
+
+
+def test_resume_refuses_another_config(tmp_path, deterministic):
+    data = _triples()
+    train(_conf(), data, tmp_path / "run", max_steps=2)
+    with pytest.raises(InputError, match="alpha"):
+        train(_conf(alpha=100.0), data, tmp_path / "run", resume=True)
+    # More epochs is allowed (extending a run).
+    train(_conf(epochs=4), data, tmp_path / "run", resume=True, max_steps=3)
+
+
+def test_training_set_must_match_skip_ordering(tmp_path):
+    with pytest.raises(ValueError, match="skip_ordering=True trains 3 pairs"):
+        train(_conf(), _triples(skip_ordering=False), tmp_path / "run")
+
+
+def test_epoch_batches_are_seeded_permutations_and_shard_evenly():
+    one = epoch_batches(10, 4, seed=0, epoch=0)
+    assert [len(b) for b in one] == [4, 4, 2] and sorted(sum(one, [])) == list(range(10))
+    assert one == epoch_batches(10, 4, seed=0, epoch=0) and one != epoch_batches(10, 4, seed=0, epoch=1)
+    ranks = [epoch_batches(10, 2, seed=0, epoch=0, rank=r, world=2) for r in (0, 1)]
+    assert [len(r) for r in ranks] == [2, 2]  # 2 full global batches of 4; the last 2 triples dropped
+    flat = sum(ranks[0], []) + sum(ranks[1], [])
+    assert len(set(flat)) == 8
+    with pytest.raises(InputError, match="global batch"):
+        epoch_batches(3, 2, seed=0, epoch=0, rank=0, world=2)
+
+
+def test_batched_inference_matches_pairwise_prediction(deterministic):
+    torch.manual_seed(0)
+    from vo.network import VONet
+
+    predictor = PosePredictor(VONet(SMALL_NET), device="cpu")
+    disparity, _ = world.sequence(7, (96, 36))  # not the net's size: frames are resized
+    seq = ArraySequence(disparity)
+    maps = []
+    poses = {bs: predictor.run_sequence(seq, batch_size=bs, on_attention=lambda i, x, a: maps.append((i, a.shape))) for bs in (1, 3, 32)}
+    for bs in (3, 32):
+        np.testing.assert_allclose(poses[bs], poses[1], atol=1e-5)
+    frames = torch.stack([torch.from_numpy(d)[None] for d in disparity])
+    euler, trans = predictor.predict_pairs(frames[:-1], frames[1:])
+    np.testing.assert_allclose(poses[1], integrate_euler(euler.double().numpy(), trans.double().numpy()), atol=1e-5)
+    assert [i for i, _ in maps] == list(range(7)) * 3 and maps[0][1] == (1, 3, 8)
