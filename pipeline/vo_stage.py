@@ -50,6 +50,12 @@ def is_main_process() -> bool:
     return int(os.environ.get("RANK", 0)) == 0
 
 
+def seq_name(name) -> str:
+    """KITTI's two-digit form of a numeric sequence name ("9" -> "09"); other names unchanged."""
+    name = str(name)
+    return name.zfill(2) if name.isdigit() else name
+
+
 def open_frames(kind: str, name: str, inputs: VOInputs, size: tuple[int, int]):
     """The `vo.sources` sequence of ``name`` that a net of input ``kind`` reads."""
     if kind == "disparity":
@@ -164,6 +170,7 @@ def run_main(ckpt, seq: str, out_dir, inputs: VOInputs, attention_dir=None, batc
 
     if batch_size < 1:
         raise InputError(f"--batch-size must be >= 1, got {batch_size}")
+    seq = seq_name(seq)
     predictor = PosePredictor.from_checkpoint(ckpt, device)
     frames = open_frames(predictor.input_kind, seq, inputs, predictor.input_size)
     if len(frames) < 2:

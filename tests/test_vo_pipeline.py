@@ -24,9 +24,11 @@ TINY = {"net": {"input_size": [64, 24], "feature_channels": [4, 8, 8, 8], "atten
 
 @pytest.fixture(scope="module")
 def root(tmp_path_factory):
-    """An analytic odometry layout (not the project's renderer): 8 frames of sequence 09 at 128x48."""
+    """An analytic odometry layout (not the project's renderer): 8 frames of sequence 09 at 128x48 (and
+    10 frames of 08 for the DDP check)."""
     r = tmp_path_factory.mktemp("vo_world")
     poses, depth = world.write_odometry(r, "09", 8, (128, 48))
+    world.write_odometry(r, "08", 10, (128, 48), seed=1)
     return r, poses, depth
 
 
@@ -192,3 +194,45 @@ def test_bad_inputs_exit_2_with_one_line(root, tmp_path, capsys, threads):
     assert "no attention block" in _error(capsys, ["vo", "run", "--ckpt", str(no_att / "checkpoints" / "last.pt"), "--oracle", str(r),
                                                    "--seq", "09", "--out", str(out), "--attention", str(tmp_path / "a")])
     assert "--data" in _error(capsys, ["vo", "train", "--config", "rgb-vo", "--oracle", str(r), "--out", str(tmp_path / "r4")])
+
+
+def test_runs_on_a_disparity_cache_written_by_advo_cache(root, tmp_path, capsys, threads):
+    from test_cache_cli import tiny_checkpoint  # an untrained depth net in the depth stage's format
+
+    r, _, _ = root
+    cache = tmp_path / "cache"
+    assert advo(["cache", "--ckpt", str(tiny_checkpoint(tmp_path / "depth.pt")), "--data", str(r), "--seqs", "09",
+                 "--out", str(cache), "--device", "cpu", "--workers", "0"]) == 0
+    run = tmp_path / "run"
+    assert advo(["vo", "train", "--config", _config(tmp_path, "ad-vo", epochs=1), "--cache", str(cache), "--data", str(r),
+                 "--out", str(run), "--device", "cpu"]) == 0
+    capsys.readouterr()
+    assert advo(["vo", "run", "--ckpt", str(run / "model.pt"), "--cache", str(cache), "--seq", "09", "--out", str(tmp_path / "p"),
+                 "--device", "cpu"]) == 0
+    assert read_kitti_poses(tmp_path / "p" / "09.txt").shape == (8, 4, 4)
+    tum = np.loadtxt(tmp_path / "p" / "09_tum.txt")
+    np.testing.assert_allclose(tum[:, 0], np.arange(8) * 0.1, atol=1e-9)  # no root given: 10 Hz
+
+
+def test_torchrun_two_cpu_ranks_equal_one_process_with_the_global_batch(root, tmp_path, threads):
+    """DDP (gloo): 2 ranks x batch 2 average their gradients = 1 process with batch 4, step for step."""
+    import os
+    import subprocess
+    import sys
+
+    from depth.engine.checkpoint import load_checkpoint
+
+    r, _, _ = root
+    def argv(out, batch):
+        cfg = _config(tmp_path, "ad-vo", epochs=2, batch_size=batch, deterministic=True, data={"train": ["08"], "num_workers": 0})
+        return ["vo", "train", "--config", cfg, "--oracle", str(r), "--out", str(out), "--device", "cpu"]
+    assert advo(argv(tmp_path / "one", 4)) == 0  # 8 triples: 2 steps per epoch either way
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    done = subprocess.run([sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2",
+                           "-m", "pipeline.cli", *argv(tmp_path / "two", 2)], env=env, capture_output=True, text=True, timeout=240)
+    assert done.returncode == 0, done.stderr[-2000:]
+    a = load_checkpoint(tmp_path / "one" / "model.pt", kind="vo")
+    b = load_checkpoint(tmp_path / "two" / "model.pt", kind="vo")
+    assert a["step"] == b["step"] == 4
+    for key in a["model"]:
+        torch.testing.assert_close(a["model"][key], b["model"][key], rtol=1e-4, atol=1e-6)

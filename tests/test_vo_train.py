@@ -151,3 +151,20 @@ def test_batched_inference_matches_pairwise_prediction(deterministic):
     euler, trans = predictor.predict_pairs(frames[:-1], frames[1:])
     np.testing.assert_allclose(poses[1], integrate_euler(euler.double().numpy(), trans.double().numpy()), atol=1e-5)
     assert [i for i, _ in maps] == list(range(7)) * 3 and maps[0][1] == (1, 3, 8)
+
+
+def test_validation_set_gives_best_checkpoint_and_val_loss(tmp_path, deterministic):
+    data = _triples()
+    train(_conf(epochs=2), data, tmp_path / "run", val_set=data)
+    best = load_checkpoint(tmp_path / "run" / "checkpoints" / "best.pt", kind="vo")
+    log = [json.loads(line) for line in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines() if "epoch" in line]
+    epochs = [x for x in log if "val_loss" in x]
+    assert [x["epoch"] for x in epochs] == [1, 2]
+    assert best["metrics"]["best_val_loss"] == pytest.approx(min(x["val_loss"] for x in epochs), rel=1e-6)  # log rounds
+
+
+def test_sequence_names_keep_kittis_two_digits():
+    from depth.engine.config import resolve_config
+
+    conf = resolve_config(VOTrainConfig, None, {"data.train": [0, 7, "2011_09_26_drive_0001_sync"], "data.val": [9]})
+    assert conf.data.train == ("00", "07", "2011_09_26_drive_0001_sync") and conf.data.val == ("09",)

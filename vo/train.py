@@ -69,6 +69,12 @@ class DataConfig:
     val: tuple[str, ...] = ()  # validation loss per epoch and checkpoints/best.pt (the paper has none)
     num_workers: int = 2
 
+    def __post_init__(self) -> None:
+        # YAML reads an unquoted 00 as the number 0: give KITTI's two-digit names back.
+        for key in ("train", "test", "val"):
+            names = tuple(str(n).zfill(2) if str(n).isdigit() else str(n) for n in getattr(self, key))
+            object.__setattr__(self, key, names)
+
 
 @dataclass(frozen=True)
 class VOTrainConfig:
@@ -156,8 +162,6 @@ def train_step(model, batch: dict, pairs, optimizer, scaler, conf: VOTrainConfig
     with autocast(device, conf.amp):
         pred_euler, pred_trans = model(x, pairs)
     loss, parts = pose_loss(pred_euler, pred_trans, euler, trans, conf.alpha)
-    if not torch.isfinite(loss):
-        raise FloatingPointError(f"non-finite loss {loss.item()} (lower optim.lr or enable optim.grad_clip)")
     scaler.scale(loss).backward()
     if conf.optim.grad_clip > 0:
         scaler.unscale_(optimizer)
@@ -185,6 +189,12 @@ def evaluate(model: VONet, dataset: Dataset, conf: VOTrainConfig, device: torch.
         n += b
     model.train()
     return {key: value / max(n, 1) for key, value in sums.items()}
+
+
+def _check_finite(loss: float, pos: Position) -> None:
+    # Checked where the loss reaches the host anyway (log lines, epoch ends): no sync per step.
+    if not math.isfinite(loss):
+        raise FloatingPointError(f"non-finite training loss {loss} at step {pos.step} (lower optim.lr or set optim.grad_clip)")
 
 
 def checkpoint_state(model, optimizer, scheduler, scaler, conf: VOTrainConfig, pos: Position, metrics: dict) -> dict:
@@ -248,6 +258,25 @@ class _MetricsLog:
                 handle.write(json.dumps({k: (round(v, 8) if isinstance(v, float) else v) for k, v in record.items()}) + "\n")
 
 
+def _epoch_loader(train_set: Dataset, conf: VOTrainConfig, pos: Position, dist_info, device: torch.device) -> DataLoader:
+    """The rest of epoch ``pos.epoch`` (its first ``pos.batch`` batches are done) for this rank."""
+    batches = epoch_batches(len(train_set), conf.batch_size, conf.seed, pos.epoch, dist_info.rank, dist_info.world_size)
+    return DataLoader(train_set, batch_sampler=batches[pos.batch :], num_workers=conf.data.num_workers,
+                      worker_init_fn=worker_seed_fn(conf.seed + pos.epoch), pin_memory=device.type == "cuda")
+
+
+def _record_epoch(record: dict, metrics: dict, metrics_log: _MetricsLog, conf: VOTrainConfig) -> bool:
+    """Log an epoch's summary into ``metrics`` and metrics.jsonl; True when the validation loss improved."""
+    metrics["last"] = record
+    improved = "val_loss" in record and record["val_loss"] < metrics.get("best_val_loss", math.inf)
+    if improved:
+        metrics["best_val_loss"] = record["val_loss"]
+    metrics_log.write(**record)
+    log.info("vo epoch %d/%d: train loss %.5g%s (%.1f s, lr %.3g)", record["epoch"], conf.epochs, record.get("train_loss", math.nan),
+             f", val loss {record['val_loss']:.5g}" if "val_loss" in record else "", record["seconds"], record["lr"])
+    return improved
+
+
 def train(conf: VOTrainConfig, train_set: Dataset, out_dir, val_set: Dataset | None = None, resume: bool = False,
           max_steps: int | None = None) -> Path:
     """Train (or, with ``resume``, continue ``OUT/checkpoints/last.pt``); returns the path of ``OUT/model.pt``.
@@ -297,14 +326,12 @@ def train(conf: VOTrainConfig, train_set: Dataset, out_dir, val_set: Dataset | N
 
     model.train()
     while pos.epoch < conf.epochs:
-        batches = epoch_batches(len(train_set), conf.batch_size, conf.seed, pos.epoch, dist_info.rank, dist_info.world_size)
-        loader = DataLoader(train_set, batch_sampler=batches[pos.batch :], num_workers=conf.data.num_workers,
-                            worker_init_fn=worker_seed_fn(conf.seed + pos.epoch), pin_memory=device.type == "cuda")
+        loader = _epoch_loader(train_set, conf, pos, dist_info, device)
         lr = optimizer.param_groups[0]["lr"]
         # Running sums stay on the device: no host sync per step, one all-reduce per log line / epoch.
         sums = {k: torch.zeros((), device=device) for k in ("loss", "rot", "trans")}
         count, started = 0, time.perf_counter()
-        bar = tqdm(loader, total=len(batches) - pos.batch, desc=f"vo epoch {pos.epoch + 1}/{conf.epochs}",
+        bar = tqdm(loader, total=len(loader), desc=f"vo epoch {pos.epoch + 1}/{conf.epochs}",
                    disable=None if dist_info.is_main else True, leave=False)
         for batch in bar:
             parts = train_step(ddp_model, batch, pairs, optimizer, scaler, conf, device)
@@ -315,10 +342,12 @@ def train(conf: VOTrainConfig, train_set: Dataset, out_dir, val_set: Dataset | N
             count += 1
             if conf.log_every and pos.step % conf.log_every == 0:
                 values = {k: float(all_reduce_mean(v.float())) for k, v in parts.items()}
+                _check_finite(values["loss"], pos)
                 bar.set_postfix(loss=f"{values['loss']:.4g}")
                 metrics_log.write(step=pos.step, epoch=pos.epoch, lr=lr, **values)
             stop = max_steps is not None and pos.step >= max_steps
             if stop or (conf.checkpoint_every and pos.step % conf.checkpoint_every == 0):
+                _check_finite(float(all_reduce_mean(sums["loss"])), pos)  # never checkpoint NaN weights
                 save(last)
             if stop:
                 bar.close()
@@ -330,18 +359,13 @@ def train(conf: VOTrainConfig, train_set: Dataset, out_dir, val_set: Dataset | N
             warnings.filterwarnings("ignore", message=re.escape("Detected call of `lr_scheduler.step()` before `optimizer.step()`"))
             scheduler.step()
         pos.epoch, pos.batch = pos.epoch + 1, 0
-        seconds = time.perf_counter() - started
-        record = {"epoch": pos.epoch, "lr": lr, "seconds": round(seconds, 3),
+        record = {"epoch": pos.epoch, "lr": lr, "seconds": round(time.perf_counter() - started, 3),
                   **({f"train_{k}": float(all_reduce_mean(v)) / count for k, v in sums.items()} if count else {})}
+        if count:
+            _check_finite(record["train_loss"], pos)
         if val_set is not None and dist_info.is_main:
             record.update({f"val_{k}": v for k, v in evaluate(model, val_set, conf, device).items()})
-        metrics["last"] = record
-        improved = "val_loss" in record and record["val_loss"] < metrics.get("best_val_loss", math.inf)
-        if improved:
-            metrics["best_val_loss"] = record["val_loss"]
-        metrics_log.write(**record)
-        log.info("vo epoch %d/%d: train loss %.5g%s (%.1f s, lr %.3g)", pos.epoch, conf.epochs, record.get("train_loss", math.nan),
-                 f", val loss {record['val_loss']:.5g}" if "val_loss" in record else "", seconds, lr)
+        improved = _record_epoch(record, metrics, metrics_log, conf)
         save(last)
         if improved:
             save(best, full=False)

@@ -7,7 +7,7 @@ HELP = "train AD-VO (and its ablations) on disparity/RGB/flow, run it into KITTI
 DESCRIPTION = """Stage three: AD-VO, frame-to-frame odometry from attentive disparity maps (Lee et al.).
 
   advo vo train --config ad-vo --cache CACHE_DIR --data KITTI_ROOT --out runs/ad-vo
-  advo vo train --config ad-vo --oracle SYNTH_ROOT --set data.train=[00,01] --epochs 5 --lr 1e-4 --out runs/oracle
+  advo vo train --config ad-vo --oracle SYNTH_ROOT --sequences 00 01 --epochs 5 --lr 1e-4 --out runs/oracle
   advo vo train --config rgb-vo --data SYNTH_ROOT --out runs/rgb-vo
   torchrun --nproc_per_node 4 -m pipeline.cli vo train --config ad-vo --cache C --data R --out runs/ad-vo
   advo vo train --out runs/ad-vo --resume
