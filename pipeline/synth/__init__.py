@@ -131,7 +131,7 @@ class Session:
         T = self.traj.poses[i]
         keys = self.world.active(T[:3, 3], float(self.path.frame_s[self.traj.first + i]))
         if keys != self._keys:
-            self.renderer.set_mesh(self.world.mesh(keys))
+            self.renderer.set_scene(list(keys), self.world.meshes(keys))
             self._keys = keys
         return self.renderer.render(T)
 

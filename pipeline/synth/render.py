@@ -14,9 +14,9 @@ that hit nothing see a sky gradient with sun glow and clouds; their depth is 0.
 from __future__ import annotations
 
 import math
+from collections import OrderedDict
 from dataclasses import dataclass
 
-import cv2
 import numpy as np
 
 from pipeline.synth.calib import StereoRig
@@ -78,27 +78,48 @@ class Renderer:
         self._dirs_c = (pix @ np.linalg.inv(rig.K).T).astype(np.float32)  # (HW, 3), z = 1
         self._dnorm = np.linalg.norm(self._dirs_c, axis=1).astype(np.float32)
         self._dnorm_tiled = np.tile(self._dnorm, 2)
+        self._table_cache: OrderedDict = OrderedDict()
         self._scene = None
         self._lit, self._light2 = np.zeros((1, LIT), np.float32), np.zeros((2, 3), np.float32)
 
     def set_mesh(self, mesh: Mesh) -> None:
         """Build the ray-casting scene (Embree BVH) of ``mesh`` and its per-triangle shading tables."""
+        self.set_scene([None], [mesh])
+
+    def set_scene(self, keys: list, meshes: list) -> None:
+        """The scene of several meshes (concatenated in order); the shading tables of meshes with a
+        key (not None) are kept for the next scenes, so a scene change costs little more than the BVH."""
         o3d = self._o3d
-        if not len(mesh):
+        tables = []
+        for key, mesh in zip(keys, meshes):
+            if key is not None and key in self._table_cache:
+                self._table_cache.move_to_end(key)
+                tables.append(self._table_cache[key])
+                continue
+            t = self._tables(mesh)
+            tables.append(t)
+            if key is not None:
+                self._table_cache[key] = t
+                while len(self._table_cache) > 160:
+                    self._table_cache.popitem(last=False)
+        verts = np.concatenate([m.verts for m in meshes]) if meshes else np.zeros((0, 3), np.float32)
+        if not len(verts):
             self._scene, self._lit, self._light2 = None, np.zeros((1, LIT), np.float32), np.zeros((2, 3), np.float32)
             return
         scene = o3d.t.geometry.RaycastingScene()
-        tris = np.arange(len(mesh.verts), dtype=np.uint32).reshape(-1, 3)
-        scene.add_triangles(o3d.core.Tensor.from_numpy(np.ascontiguousarray(mesh.verts)),
-                            o3d.core.Tensor.from_numpy(tris))
+        tris = np.arange(len(verts), dtype=np.uint32).reshape(-1, 3)
+        scene.add_triangles(o3d.core.Tensor.from_numpy(np.ascontiguousarray(verts)), o3d.core.Tensor.from_numpy(tris))
         self._scene = scene
-        self._lit, self._light2 = self._tables(mesh)
+        self._lit = np.concatenate([t[0] for t in tables])
+        self._light2 = np.concatenate([t[1] for t in tables])
 
     def _tables(self, mesh: Mesh) -> tuple[np.ndarray, np.ndarray]:
         """Per triangle: (T, LIT) = kind, texture parameters (4), uv (6), unit normal (3); and
         (2T, 3) = light x tint of its front side (row 2t) and back side (row 2t+1)."""
         L = self.light
         V = mesh.verts.reshape(-1, 3, 3).astype(np.float64)
+        if not len(V):
+            return np.zeros((0, LIT), np.float32), np.zeros((0, 3), np.float32)
         n = np.cross(V[:, 1] - V[:, 0], V[:, 2] - V[:, 0])
         n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-20)
         lit = np.empty((len(n), LIT), np.float32)

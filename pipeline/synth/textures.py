@@ -297,6 +297,20 @@ def remap(img: np.ndarray, mx: np.ndarray, my: np.ndarray) -> np.ndarray:
     return out.reshape(rows * cols, -1)[:n] if out.ndim == 3 else out.reshape(-1)[:n]
 
 
+def _level_tables() -> np.ndarray:
+    """(6, LEVELS) float32 per mip level l: l, 2^-l, texels per period, and atlas x/y offsets of level
+    l and y of level l+1 within a texture's block (with the -0.5 of pixel-centre sampling)."""
+    out = np.zeros((6, LEVELS), np.float32)
+    for lv in range(LEVELS):
+        scale = 2.0 ** -lv
+        y_of = lambda k: PAD + (S * (1 - 2 * 2.0 ** -k) + 2 * PAD * (k - 1) if k >= 1 else 0.0)  # noqa: E731
+        out[:, lv] = (lv, scale, S * scale, PAD + (S + 2 * PAD if lv >= 1 else 0) - 0.5, y_of(lv) - 0.5, y_of(lv + 1) - 0.5)
+    return out
+
+
+_LEVEL = _level_tables()
+
+
 def texture_params(ts: TextureSet, tex: np.ndarray) -> np.ndarray:
     """(N, 4) float32 per texture id: 1/texel (1/m), macro strength, atlas block x, block y."""
     block = ts.origin.reshape(-1, LEVELS, 2)[:, 0] - PAD
@@ -321,25 +335,22 @@ def sample_params(ts: TextureSet, inv_texel, amp, bx, by, u, v, footprint) -> tu
     lod = np.log2(np.maximum(footprint * inv_texel, f32(1.0)))
     np.minimum(lod, f32(LEVELS - 1), out=lod)
     l0 = np.minimum(lod.astype(np.int32), LEVELS - 2)
-    lf = l0.astype(np.float32)
-    w = (lod - lf)[:, None]
+    w = lod
+    w -= np.take(_LEVEL[0], l0)  # the blend weight of level l0 + 1
     # Level-l0 texel coordinates, wrapped once; level l0+1 is exactly half of them.
-    scale = np.exp2(-lf)
-    n = f32(S) * scale
-    k = inv_texel * scale
+    k = inv_texel * np.take(_LEVEL[1], l0)
+    n = np.take(_LEVEL[2], l0)
     tu, tv = u * k, v * k
     tu -= np.floor(tu / n) * n
     tv -= np.floor(tv / n) * n
-    # Atlas origin of each level (see _pack): level 0 at the block corner, levels >= 1 stacked beside it.
-    first = l0 >= 1
-    x0 = bx + f32(PAD) + np.where(first, f32(S + 2 * PAD), f32(0))
-    y0 = by + f32(PAD) + np.where(first, f32(S) * (f32(1) - f32(2) * scale) + f32(2 * PAD) * (lf - f32(1)), f32(0))
-    x1 = bx + f32(S + 3 * PAD)
-    y1 = by + f32(PAD) + f32(S) * (f32(1) - scale) + f32(2 * PAD) * lf
-    c0 = remap(ts.atlas, x0 + tu - f32(0.5), y0 + tv - f32(0.5))
-    c1 = remap(ts.atlas, x1 + f32(0.5) * tu - f32(0.5), y1 + f32(0.5) * tv - f32(0.5))
+    # Atlas positions (see _pack): level 0 at the block corner, levels >= 1 stacked beside it; the
+    # tables fold in the half-texel shift of pixel-centre sampling.
+    c0 = remap(ts.atlas, bx + np.take(_LEVEL[3], l0) + tu, by + np.take(_LEVEL[4], l0) + tv)
+    tu *= f32(0.5)
+    tv *= f32(0.5)
+    c1 = remap(ts.atlas, bx + f32(S + 3 * PAD - 0.5) + tu, by + np.take(_LEVEL[5], l0) + tv)
     c1 -= c0
-    c1 *= w
+    c1 *= w[:, None]
     c0 += c1
     mu, mv = u * f32(1.0 / MACRO_TEXEL), v * f32(1.0 / MACRO_TEXEL)
     mu -= np.floor(mu * f32(1.0 / MACRO_S)) * f32(MACRO_S)

@@ -8,19 +8,26 @@ gaps; parked cars in the parking lanes; trees and street lights on the sidewalks
 field everywhere around. Object descriptors for the whole drive are drawn once (numbers only); the
 triangles are built per chunk on demand.
 
-Clearance (`World._clear`), for every pass of a drive that loops and re-drives its streets:
-- nothing but road within `HARD` metres of any pass: the car never drives through anything;
+Scenes are local in time (`World.active`): a frame sees the chunks of its stretch of the drive
+(`pipeline.synth.path.window`, some hundreds of metres either way), within `VIEW` metres. KITTI's
+ground-truth heights drift by metres between two visits of one street, so one static world could
+not put the road 1.65 m under both; a street re-driven much later is built anew for that visit.
+Within a window the world is one and the same (a loop of a few hundred metres comes back to the
+same buildings), and it depends on position only: the same place looks the same from every frame.
+
+Clearance (`World._clear`), against every pass that can share a scene with an object:
+- nothing but road within `HARD` metres of any pass: the car never drives through anything (road
+  pieces of another street at another height are cut out of a car's volume, see `_road`);
 - a street that crosses (or the corner of a turn) keeps its road clear of curbs, cars, trees and
   poles, and its road and sidewalks clear of buildings: samples at least ~30 degrees off an object's
   own direction count with their full cross-section;
-- a later pass along a street driven before (parallel or antiparallel within `REVISIT_REACH`) adds
-  no second street: it drives through the first one, which it finds as it was;
+- a later pass along a street driven shortly before (parallel or antiparallel within
+  `REVISIT_REACH`, always in the same scene) adds no second street: it drives through the first one;
+  passes that only sometimes share a scene keep off each other's roads;
 - where the drive turns tightly, the inner road edge is pulled in so the road strip never folds.
-The world depends on position, not on time, so a place looks the same on every visit.
 
 Chunks: path chunks of `CHUNK` samples (road, curbs, sidewalks and the objects anchored there) and
-ground tiles of `TILE` metres; `World.active(position)` lists the ones within `VIEW` metres, so the
-scene and memory stay bounded however long the drive.
+ground tiles of `TILE` metres per scene window; memory stays bounded however long the drive (LRU).
 """
 from __future__ import annotations
 
@@ -39,6 +46,7 @@ ROAD_STRIPS = 1  # lateral pieces of the road surface (more did not speed up Emb
 TILE = 64.0  # metres per ground tile side
 TILE_CELLS = 16  # height-field cells per tile side
 VIEW = 150.0  # metres: chunks and tiles closer than this are in the scene
+CELL = 16.0  # metres: the scene is chosen per cell of this grid (see World.active)
 GROUND_REACH = 170.0  # ground tiles exist this far from the path
 GROUND_DROP = 0.25  # metres: ground lies below the road, so the road is always on top
 HARD = 1.3  # metres each side of every pass where nothing but road may be (car half-width 0.9 + 0.4)
@@ -219,7 +227,11 @@ class World:
         ``path.window(s)``. Scenes are local in time: a street driven again much later is built anew
         for that visit, so KITTI's height drift between visits never puts two roads on top of each
         other; within a window (up to a few hundred metres of driving) the world is one and the same."""
-        x, z = float(position[0]), float(position[2])
+        # The scene of a whole CELL-metre grid cell (everything within VIEW of any point in it), so it
+        # changes every CELL metres, not every metre; still a function of position alone.
+        x = (math.floor(float(position[0]) / CELL) + 0.5) * CELL
+        z = (math.floor(float(position[2]) / CELL) + 0.5) * CELL
+        view = VIEW + CELL * 0.7072
         lo_s, hi_s = self.path.window(s)
         bucket = int(np.floor(s / BUCKET))
         keys = []
@@ -230,10 +242,10 @@ class World:
             lo, hi = self._chunk_bounds(c)
             dx = max(lo[0] - x, 0.0, x - hi[0])
             dz = max(lo[1] - z, 0.0, z - hi[1])
-            if dx * dx + dz * dz <= VIEW * VIEW:
+            if dx * dx + dz * dz <= view * view:
                 keys.append(("c", c))
         tiles = self._bucket_tiles(bucket)
-        r = int(math.ceil(VIEW / TILE))
+        r = int(math.ceil(view / TILE))
         i0, j0 = int(math.floor(x / TILE)), int(math.floor(z / TILE))
         for i in range(i0 - r, i0 + r + 1):
             for j in range(j0 - r, j0 + r + 1):
@@ -241,7 +253,7 @@ class World:
                     continue
                 dx = max(i * TILE - x, 0.0, x - (i + 1) * TILE)
                 dz = max(j * TILE - z, 0.0, z - (j + 1) * TILE)
-                if dx * dx + dz * dz <= VIEW * VIEW:
+                if dx * dx + dz * dz <= view * view:
                     keys.append(("g", i, j, bucket))
         return tuple(keys)
 
@@ -264,6 +276,10 @@ class World:
     def mesh(self, keys) -> Mesh:
         """The triangles of ``keys`` (from `active`), concatenated in key order."""
         return Mesh.concat([self._get(k) for k in keys])
+
+    def meshes(self, keys) -> list:
+        """The meshes of ``keys`` (from `active`), in key order."""
+        return [self._get(k) for k in keys]
 
     def _get(self, key) -> Mesh:
         if key in self._cache:

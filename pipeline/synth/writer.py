@@ -40,6 +40,8 @@ from pipeline.errors import InputError
 from pipeline.synth.calib import RAW_DATE, StereoRig, odometry_calib_text, raw_calib_texts, raw_T_cam0_imu
 
 DEPTH_SCALE = 256.0
+# zlib level 1 with the SUB filter: as fast as OpenCV's default here, and depth PNGs half the size
+PNG_PARAMS = [cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_SUB, cv2.IMWRITE_PNG_COMPRESSION, 1]
 RAW_T0 = dt.datetime(2011, 9, 26, 13, 0, 0)
 LAT0, LON0, ALT0 = 49.011, 8.4235, 116.0  # Karlsruhe, where KITTI drove
 EARTH_R = 6378137.0  # pykitti's earth radius
@@ -90,7 +92,7 @@ def _write_bytes(path: Path, data: bytes) -> None:
 
 
 def _encode(path: Path, img: np.ndarray) -> None:
-    ok, buf = cv2.imencode(".png", img)
+    ok, buf = cv2.imencode(".png", img, PNG_PARAMS)
     if not ok:  # pragma: no cover - cv2 only fails on unsupported arrays
         raise RuntimeError(f"{path}: PNG encoding failed")
     _write_bytes(path, buf.tobytes())
