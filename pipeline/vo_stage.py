@@ -120,9 +120,18 @@ def _merge_inputs(out_dir: Path, inputs: VOInputs, resume: bool) -> VOInputs:
     path = out_dir / INPUTS_FILE
     if not (resume and path.is_file()):
         return inputs
-    saved = json.loads(path.read_text())
-    given = asdict(inputs)
-    return VOInputs(**{k: given[k] if given[k] not in (None, VOInputs.__dataclass_fields__[k].default) else saved.get(k, given[k]) for k in given})
+    try:
+        saved = json.loads(path.read_text())
+    except json.JSONDecodeError:
+        raise InputError(f"{path}: not valid JSON") from None
+    defaults = asdict(VOInputs())
+    return VOInputs(**{k: v if v != defaults[k] else saved.get(k, v) for k, v in asdict(inputs).items()})
+
+
+def _absolute(inputs: VOInputs) -> VOInputs:
+    """Paths made absolute, so that ``inputs.json`` still works from another working directory."""
+    paths = {k: str(Path(v).resolve()) for k in ("data", "cache", "oracle", "poses") if (v := getattr(inputs, k))}
+    return VOInputs(**{**asdict(inputs), **paths})
 
 
 def train_main(conf, out_dir, inputs: VOInputs, resume: bool = False, max_steps: int | None = None) -> Path:
@@ -136,7 +145,7 @@ def train_main(conf, out_dir, inputs: VOInputs, resume: bool = False, max_steps:
         raise InputError(f"{last}: nothing to resume")
     if not resume and last.exists():
         raise InputError(f"{out_dir}: already holds a training run (use --resume to continue it, or another --out)")
-    inputs = _merge_inputs(out_dir, inputs, resume)
+    inputs = _absolute(_merge_inputs(out_dir, inputs, resume))
     train_set = build_triples(conf, conf.data.train, inputs)
     val_set = build_triples(conf, conf.data.val, inputs) if conf.data.val else None
     log.info("vo train %s: %d triples from %s%s", conf.variant, len(train_set), ", ".join(conf.data.train),
@@ -163,7 +172,7 @@ def _timestamps(name: str, n: int, inputs: VOInputs) -> np.ndarray:
 
 
 def run_main(ckpt, seq: str, out_dir, inputs: VOInputs, attention_dir=None, batch_size: int = 32,
-             device: str = "auto", num_workers: int = 0, progress: bool = True) -> Path:
+             device: str = "auto", num_workers: int = 0, progress: bool = True, amp: bool = False) -> Path:
     """Trajectory of sequence ``seq`` by a trained VO checkpoint; returns ``OUT/SEQ.txt``."""
     from vo.inference import PosePredictor
     from vo.pose_io import write_kitti_poses, write_tum
@@ -171,7 +180,7 @@ def run_main(ckpt, seq: str, out_dir, inputs: VOInputs, attention_dir=None, batc
     if batch_size < 1:
         raise InputError(f"--batch-size must be >= 1, got {batch_size}")
     seq = seq_name(seq)
-    predictor = PosePredictor.from_checkpoint(ckpt, device)
+    predictor = PosePredictor.from_checkpoint(ckpt, device, amp=amp)
     frames = open_frames(predictor.input_kind, seq, inputs, predictor.input_size)
     if len(frames) < 2:
         raise InputError(f"sequence {seq}: {len(frames)} frame(s), need at least 2")

@@ -118,7 +118,7 @@ def test_vo_train_resume_and_run_end_to_end(root, tmp_path, capsys, threads):
     cfg = _config(tmp_path, "ad-vo", epochs=2)
     assert advo(["vo", "train", "--config", cfg, "--oracle", str(r), "--out", str(run), "--device", "cpu", "--max-steps", "1"]) == 0
     assert capsys.readouterr().out.strip().endswith("checkpoints/last.pt")
-    assert json.loads((run / "inputs.json").read_text())["oracle"] == str(r)
+    assert json.loads((run / "inputs.json").read_text())["oracle"] == str(Path(r).resolve())
     assert yaml.safe_load((run / "config.yaml").read_text())["net"]["attention"] is True
     # --resume takes the run's config and inputs (nothing else given) and finishes both epochs.
     assert advo(["vo", "train", "--out", str(run), "--resume", "--device", "cpu"]) == 0

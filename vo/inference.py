@@ -17,7 +17,7 @@ import torch
 from torch.utils.data import DataLoader
 
 from depth.engine.checkpoint import load_checkpoint
-from depth.engine.device import resolve_device, to_memory_format
+from depth.engine.device import autocast, resolve_device, to_memory_format
 from vo.dataset import FrameDataset, PairDataset, frame_tensor
 from vo.geometry import integrate_euler
 from vo.network import VONet, VONetConfig, build_net
@@ -34,18 +34,19 @@ AttentionCallback = Callable[[int, torch.Tensor, torch.Tensor], None]
 class PosePredictor:
     """A trained VO net on a device, in eval mode, with its config (`VONetConfig`)."""
 
-    def __init__(self, net: VONet, device="auto", channels_last: bool = True):
+    def __init__(self, net: VONet, device="auto", channels_last: bool = True, amp: bool = False):
         self.device = resolve_device(device) if isinstance(device, str) else device
         self.net = to_memory_format(net.to(self.device).eval(), self.device, channels_last)
         self.config: VONetConfig = net.config
+        self.amp = amp  # fp16 autocast on CUDA (no effect on CPU); outputs are returned in float32/64
 
     @classmethod
-    def from_checkpoint(cls, path, device="auto") -> "PosePredictor":
+    def from_checkpoint(cls, path, device="auto", amp: bool = False) -> "PosePredictor":
         """Rebuild the net from the checkpoint alone (its ``net`` config and weights; weights_only load)."""
         state = load_checkpoint(path, kind=CHECKPOINT_KIND)
         net = build_net(state["net"])
         net.load_state_dict(state["model"])
-        return cls(net, device)
+        return cls(net, device, amp=amp)
 
     @property
     def input_kind(self) -> str:
@@ -67,9 +68,10 @@ class PosePredictor:
 
         Flow nets take the pair maps as ``a`` and no ``b``. Inputs are in physical units (see `vo.network`).
         """
-        za = self.net.encode(self._prepare(a))
-        zb = None if b is None else self.net.encode(self._prepare(b))
-        euler, trans = self.net.decode(za, zb)
+        with autocast(self.device, self.amp):
+            za = self.net.encode(self._prepare(a))
+            zb = None if b is None else self.net.encode(self._prepare(b))
+            euler, trans = self.net.decode(za, zb)
         return euler.float().cpu(), trans.float().cpu()
 
     def _prepare(self, x: torch.Tensor) -> torch.Tensor:
@@ -97,19 +99,22 @@ class PosePredictor:
                             pin_memory=self.device.type == "cuda")
         eulers, transes, prev, start = [], [], None, 0
         for x in tqdm(loader, desc="vo", disable=not progress or None, leave=False):
-            z, att = self.net.encode(x.to(self.device, non_blocking=True), return_attention=True)
+            with autocast(self.device, self.amp):
+                z, att = self.net.encode(x.to(self.device, non_blocking=True), return_attention=True)
             if on_attention is not None and att is not None:
                 for k in range(len(x)):
                     on_attention(start + k, x[k], att[k].float().cpu())
             if pairwise:
-                euler, trans = self.net.decode(z)
+                with autocast(self.device, self.amp):
+                    euler, trans = self.net.decode(z)
             else:
                 codes = z if prev is None else torch.cat([prev, z])
                 prev = z[-1:]
                 if len(codes) < 2:
                     start += len(x)
                     continue
-                euler, trans = self.net.decode(codes[:-1], codes[1:])
+                with autocast(self.device, self.amp):
+                    euler, trans = self.net.decode(codes[:-1], codes[1:])
             eulers.append(euler.double().cpu())
             transes.append(trans.double().cpu())
             start += len(x)

@@ -61,6 +61,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     r.add_argument("--out", required=True, help="output folder")
     r.add_argument("--attention", metavar="DIR", help="write attention overlays DIR/SEQ/%%06d.png (AD-VO nets)")
     r.add_argument("--batch-size", type=int, default=32, help="frames per forward pass (default 32)")
+    r.add_argument("--amp", action="store_true", help="fp16 autocast on CUDA (ignored on CPU)")
     _add_inputs(r)
 
     sub.add_parser("variants", help="list the shipped configs (one per row of the paper's Table 2)")
@@ -118,7 +119,7 @@ def _run(args) -> int:
     for seq in args.seq:
         attention = Path(args.attention) / seq if args.attention else None
         print(vo_stage.run_main(args.ckpt, seq, args.out, _inputs(args), attention, args.batch_size,
-                                args.device or "auto", args.workers or 0))
+                                args.device or "auto", args.workers or 0, amp=args.amp))
     return 0
 
 
