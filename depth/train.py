@@ -120,6 +120,11 @@ def make_loader(dataset: Dataset, conf: DepthTrainConfig, info: dist.DistInfo, d
     return loader, sampler
 
 
+def epoch_steps(loader: DataLoader, conf: DepthTrainConfig) -> int:
+    """Optimisation steps per epoch: the loader's batches, capped by ``max_steps_per_epoch``."""
+    return len(loader) if conf.max_steps_per_epoch is None else min(len(loader), conf.max_steps_per_epoch)
+
+
 def train_step(model: torch.nn.Module, left: torch.Tensor, right: torch.Tensor, optimizer: torch.optim.Optimizer,
                scaler: torch.amp.GradScaler, conf: DepthTrainConfig, device: torch.device,
                generator: torch.Generator) -> dict[str, torch.Tensor]:
@@ -142,7 +147,7 @@ def train_epoch(model, loader, sampler, optimizer, scheduler, scaler, conf: Dept
     sampler.set_epoch(epoch)
     model.train()
     sums: dict[str, torch.Tensor] = {}
-    steps = len(loader) if conf.max_steps_per_epoch is None else min(len(loader), conf.max_steps_per_epoch)
+    steps = epoch_steps(loader, conf)
     samples = 0
     bar = tqdm(loader, total=steps, desc=f"epoch {epoch + 1}/{conf.epochs}", leave=False,
                disable=None if info.is_main else True)
@@ -237,7 +242,7 @@ def train(conf: DepthTrainConfig, dataset: Dataset, out_dir: str | Path, resume:
     model = build_model(conf.model, load_encoder_weights=not resume).to(device)  # resume: weights come from the checkpoint
     model = to_memory_format(model, device, conf.channels_last)
     loader, sampler = make_loader(dataset, conf, info, device)
-    steps_per_epoch = len(loader) if conf.max_steps_per_epoch is None else min(len(loader), conf.max_steps_per_epoch)
+    steps_per_epoch = epoch_steps(loader, conf)
     optimizer = make_optimizer(model, conf)
     scheduler = make_scheduler(optimizer, steps_per_epoch * conf.epochs, conf)
     scaler = grad_scaler(device, conf.amp)

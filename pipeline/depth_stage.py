@@ -27,11 +27,13 @@ from depth.engine.atomic import atomic_open, atomic_write_text
 from depth.engine.config import load_yaml, save_config, to_dict
 from depth.metrics import GODARD_EIGEN_K, METRIC_NAMES, evaluate_depth, mean_metrics
 from depth.train import DepthTrainConfig
-from pipeline.depth_data import StereoDataConfig, StereoPairDataset, rig_meta
+from pipeline.depth_data import StereoDataConfig, StereoPairDataset, fx_over_width, rig_meta
 from pipeline.errors import InputError
 from pipeline.kitti import IMAGE_EXTS, open_sequence, read_odometry_calib
 
 log = logging.getLogger(__name__)
+
+STEREO_PARTNER = {0: 1, 1: 0, 2: 3, 3: 2}  # KITTI's grey and colour pairs
 
 NOT_COMPARABLE = ("synthetic-world numbers are NOT comparable with Godard et al.'s KITTI Eigen-split result "
                   "(K-only, 80 m cap, Garg crop: abs rel 0.148, sq rel 1.344, RMSE 5.927, RMSE log 0.247, d<1.25 0.803)")
@@ -123,7 +125,7 @@ def open_frames(conf: DepthPredictConfig) -> FrameSource:
                 raise InputError(f"{files[0]}: cannot read image")
             size = (first.shape[1], first.shape[0])
             calib = read_odometry_calib(conf.calib, {c: size for c in range(4)})
-            fx_w, baseline = calib.K(2)[0, 0] / size[0], calib.baseline(2, 3)
+            fx_w, baseline = fx_over_width(calib, 2), calib.baseline(2, 3)
 
         def load_file(i: int) -> np.ndarray:
             image = cv2.imread(str(files[i]), cv2.IMREAD_COLOR)
@@ -136,11 +138,10 @@ def open_frames(conf: DepthPredictConfig) -> FrameSource:
     cam = conf.cam if conf.cam is not None else (2 if seq.has_camera(2) else 0)
     if not seq.has_camera(cam):
         raise InputError(f"{seq.path}: no images for camera {cam}")
-    right = {0: 1, 1: 0, 2: 3, 3: 2}[cam]
     count = len(seq) if conf.max_frames is None else min(len(seq), conf.max_frames)
     names = [seq.image_path(i, cam).stem for i in range(count)]
-    fx_w = seq.calib.K(cam)[0, 0] / seq.calib.image_size(cam)[0]
-    return FrameSource(names, lambda i: seq.image(i, cam), fx_w, abs(seq.calib.baseline(cam, right)),
+    fx_w = fx_over_width(seq.calib, cam)
+    return FrameSource(names, lambda i: seq.image(i, cam), fx_w, abs(seq.calib.baseline(cam, STEREO_PARTNER[cam])),
                        f"sequence {seq.name} camera {cam} ({count} frames)")
 
 
@@ -323,9 +324,8 @@ def eval_sets(conf: DepthEvalConfig) -> list[EvalSet]:
         else:
             def gt(i, seq=seq, frames=frames):
                 return velodyne_depth(seq, frames[i], conf.cam)
-        right = {0: 1, 1: 0, 2: 3, 3: 2}[conf.cam]
         sets.append(EvalSet(seq.name, source, len(frames), lambda i, seq=seq, frames=frames: seq.image(frames[i], conf.cam), gt,
-                            seq.calib.K(conf.cam)[0, 0] / seq.calib.image_size(conf.cam)[0], abs(seq.calib.baseline(conf.cam, right))))
+                            fx_over_width(seq.calib, conf.cam), abs(seq.calib.baseline(conf.cam, STEREO_PARTNER[conf.cam]))))
     return sets
 
 

@@ -72,16 +72,20 @@ def model_gflops(model, width: int, height: int) -> float:
     return counter.get_total_flops() / 1e9
 
 
-def inference_fps(predictor, width: int, height: int, batch: int, seconds: float = 8.0) -> float:
+def inference_fps(predictor, width: int, height: int, batch: int, seconds: float = 8.0) -> dict[str, float]:
+    """Frames/s of `predictor.predict` over ``seconds``: median and best call (robust to other jobs' bursts)."""
+    import statistics
+
     import torch
 
     images = torch.rand(batch, 3, height, width)
     predictor.predict(images)
-    count, start = 0, time.perf_counter()
-    while time.perf_counter() - start < seconds:
+    times, start = [], time.perf_counter()
+    while time.perf_counter() - start < seconds or len(times) < 5:
+        t = time.perf_counter()
         predictor.predict(images)
-        count += batch
-    return count / (time.perf_counter() - start)
+        times.append(time.perf_counter() - t)
+    return {"median": batch / statistics.median(times), "best": batch / min(times)}
 
 
 def main() -> int:
@@ -160,15 +164,17 @@ def main() -> int:
                      "images_per_s": train_ips, "final_loss": history[-1]["total"]},
         "eval_08_10": report["caps"], "eval_frames": report["frames"], "note": NOT_COMPARABLE,
         "inference": {"frames_per_s": fps, "gflops_per_frame": gflops, "matmul_peak_gflops": peak,
-                      "fraction_of_peak_batch8": fps["batch8"] * gflops / peak},
+                      "fraction_of_peak_batch8": {k: v * gflops / peak for k, v in fps["batch8"].items()}},
     }
     out.mkdir(parents=True, exist_ok=True)
     (out / "bench_depth.json").write_text(json.dumps(result, indent=2) + "\n")
     m = report["caps"]["80"]
     print(f"trained {len(history)} epoch(s) on {len(data)} pairs in {train_s:.0f} s: {train_ips:.1f} images/s")
     print("08-10, cap 80 m: " + ", ".join(f"{k} {v:.3f}" for k, v in m.items()))
-    print(f"inference {width}x{height}: " + ", ".join(f"{k} {v:.1f} fps" for k, v in fps.items()))
-    print(f"{gflops:.3f} GFLOP/frame; matmul peak {peak:.1f} GFLOP/s; batch-8 inference reaches {100 * result['inference']['fraction_of_peak_batch8']:.1f} % of it")
+    print(f"inference {width}x{height} (median / best call): " + ", ".join(f"{k} {v['median']:.1f} / {v['best']:.1f} fps" for k, v in fps.items()))
+    frac = result["inference"]["fraction_of_peak_batch8"]
+    print(f"{gflops:.3f} GFLOP/frame; matmul peak {peak:.1f} GFLOP/s; batch-8 inference reaches {100 * frac['median']:.1f} % "
+          f"(median) / {100 * frac['best']:.1f} % (best call) of it")
     print("note: " + NOT_COMPARABLE)
     return 0
 
