@@ -41,7 +41,7 @@ from depth.engine.determinism import seed_everything, set_deterministic, worker_
 from depth.engine.device import autocast, grad_scaler, resolve_device, set_cpu_threads, to_memory_format
 from depth.errors import InputError
 from depth.losses.total import LossConfig, monodepth_loss
-from depth.networks.model import DepthNet, DepthNetConfig, build_model
+from depth.networks.model import DepthNetConfig, build_model
 
 log = logging.getLogger(__name__)
 

@@ -205,3 +205,50 @@ def test_synthetic_world_pairs_agree_with_the_warp_convention(tmp_path_factory):
         exact = float(appearance_loss(reconstruct_left(right, torch.from_numpy(disp).float()[None, None]), left))
         for constant in (0.0, 0.01, 0.03):
             assert exact < 0.5 * float(appearance_loss(reconstruct_left(right, torch.full((1, 1, 96, 320), constant)), left))
+
+
+def _write_png(path, rgb):
+    import cv2
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    cv2.imwrite(str(path), rgb)
+
+
+def test_eval_against_velodyne_scans_of_a_raw_drive(tiny_run, shared_dir, tmp_path):
+    import shutil
+
+    date = tmp_path / "raw" / "2011_09_26"
+    drive = date / "2011_09_26_drive_0001_sync"
+    for name in ("calib_cam_to_cam.txt", "calib_velo_to_cam.txt", "calib_imu_to_velo.txt"):
+        date.mkdir(parents=True, exist_ok=True)
+        shutil.copy(shared_dir / "kitti" / "raw_calib" / "2011_09_26" / name, date / name)
+    rng = np.random.default_rng(0)
+    _write_png(drive / "image_02" / "data" / "0000000000.png", rng.integers(0, 255, (375, 1242, 3), dtype=np.uint8))
+    # a wall of velodyne points 12 m ahead
+    ys, zs = np.meshgrid(np.linspace(-4, 4, 40), np.linspace(-1.5, 1.0, 12))
+    scan = np.stack([np.full(ys.size, 12.0), ys.ravel(), zs.ravel(), np.ones(ys.size)], 1).astype(np.float32)
+    (drive / "velodyne_points" / "data").mkdir(parents=True)
+    scan.tofile(drive / "velodyne_points" / "data" / "0000000000.bin")
+    out = tmp_path / "ev"
+    assert advo(["-q", "depth", "eval", "--ckpt", str(tiny_run / "model.pt"), "--data", str(tmp_path / "raw"),
+                 "--sequences", "2011_09_26_drive_0001_sync", "--device", "cpu", "--out", str(out)]) == 0
+    report = json.loads((out / "metrics.json").read_text())
+    assert report["ground_truth"] == ["velodyne"] and report["frames"]["80"] == 1
+    assert np.isfinite(list(report["caps"]["80"].values())).all()
+
+
+def test_eval_against_kitti2015_disparities(tiny_run, tmp_path):
+    import cv2
+
+    base = tmp_path / "data_scene_flow" / "training"
+    _write_png(base / "image_2" / "000000_10.png", np.full((375, 1242, 3), 128, np.uint8))
+    disp = np.zeros((375, 1242), np.uint16)
+    disp[200:300, 100:1100] = 30 * 256  # 30 px = 13 m
+    (base / "disp_occ_0").mkdir(parents=True)
+    cv2.imwrite(str(base / "disp_occ_0" / "000000_10.png"), disp)
+    out = tmp_path / "ev"
+    assert advo(["-q", "depth", "eval", "--ckpt", str(tiny_run / "model.pt"), "--data", str(tmp_path / "data_scene_flow"),
+                 "--device", "cpu", "--median-scaling", "--out", str(out)]) == 0
+    report = json.loads((out / "metrics.json").read_text())
+    assert report["ground_truth"] == ["kitti2015"] and report["median_scaling"] is True
+    assert 0 <= report["caps"]["80"]["abs_rel"] < 1 and report["frames"] == {"80": 1, "50": 1}
