@@ -6,8 +6,9 @@ a street with buildings on both sides) at ``--size`` (default 640x192) with the 
 count, and reports
 - end-to-end stereo frames/s (start-up included: imports, textures, the first scenes),
 - steady-state frames/s (from the first to the last PNG written),
-- CPU seconds per stereo frame (all processes) and the machine's load average before/after (the
-  machine may be shared: frames/s then understate what the code does on idle cores),
+- CPU seconds per stereo frame (all processes), the marginal CPU seconds per frame (from a 20-frame
+  run before it: start-up excluded) and the rate that gives on two idle cores, and the machine's
+  load average before/after (the machine may be shared: measured frames/s then understate the code),
 - peak resident memory of the whole process tree, sampled while it runs, at 10/50/90/100 % of the
   frames (flat = bounded: frames are streamed, scenes are local).
 
@@ -100,7 +101,7 @@ def run_once(trajectory: Path, seq: str, start: int, frames: int, size: tuple[in
         marks[f"{pct}%"] = round(max(m for t, m in samples if t <= t_cut), 1)
     return {
         "trajectory": str(trajectory), "start": start, "frames": frames, "size": f"{size[0]}x{size[1]}",
-        "workers": workers or "auto", "wall_s": round(wall, 2), "fps_end_to_end": round(frames / wall, 2),
+        "workers": workers or "auto", "cpu_total_s": round(cpu, 2), "wall_s": round(wall, 2), "fps_end_to_end": round(frames / wall, 2),
         "fps_steady": round(steady, 2), "cpu_s_per_frame": round(cpu / frames, 3),
         "peak_rss_mib": marks, "loadavg_before": [round(x, 2) for x in load0],
         "loadavg_after": [round(x, 2) for x in load1], "cores": os.cpu_count(),
@@ -108,7 +109,24 @@ def run_once(trajectory: Path, seq: str, start: int, frames: int, size: tuple[in
     }
 
 
+def run_isolated(trajectory: Path, seq: str, start: int, frames: int, size: str, workers: int, out: Path) -> dict:
+    """`run_once` in a fresh interpreter, so memory and CPU time are this run's alone."""
+    import subprocess
+
+    cmd = [sys.executable, __file__, "--_one", json.dumps([str(trajectory), seq, start, frames, size, workers, str(out)])]
+    res = subprocess.run(cmd, capture_output=True, text=True)
+    if res.returncode:
+        raise RuntimeError(f"benchmark run failed:\n{res.stderr[-2000:]}")
+    return json.loads(res.stdout.strip().splitlines()[-1])
+
+
 def main() -> int:
+    if len(sys.argv) == 3 and sys.argv[1] == "--_one":
+        from pipeline.synth import parse_size
+
+        traj, seq, start, frames, size, workers, out = json.loads(sys.argv[2])
+        print(json.dumps(run_once(Path(traj), seq, start, frames, parse_size(size), workers, Path(out))))
+        return 0
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--trajectory", default=str(SHARED / "kitti/poses/08.txt"))
     ap.add_argument("--start", type=int, default=1000)
@@ -126,14 +144,23 @@ def main() -> int:
     tmp = Path(args.out) if args.out else Path(tempfile.mkdtemp(prefix="bench_synth_"))
     results = []
     try:
-        results.append(run_once(Path(args.trajectory), "08", args.start, args.frames, parse_size(args.size),
-                                args.workers, tmp / "short"))
+        # A 20-frame run first: the difference in CPU time is the marginal cost of a frame (start-up
+        # excluded), from which an idle-machine rate follows (cores / marginal CPU seconds).
+        workers = args.workers or (1 if args.frames < 40 else min(2, os.cpu_count() or 1))  # as advo synth
+        parse_size(args.size)
+        warm = run_isolated(Path(args.trajectory), "08", args.start, 20, args.size, workers, tmp / "warm")
+        main_run = run_isolated(Path(args.trajectory), "08", args.start, args.frames, args.size, workers, tmp / "short")
+        cpu_w, cpu_m = warm["cpu_total_s"], main_run["cpu_total_s"]
+        marginal = (cpu_m - cpu_w) / max(args.frames - 20, 1)
+        main_run["cpu_s_per_frame_marginal"] = round(marginal, 4)
+        main_run["fps_idle_estimate"] = round(min(main_run["cores"], 2) / max(marginal, 1e-9), 1)
+        results.append(main_run)
         if args.long:
             from vo.pose_io import read_kitti_poses
 
             n = len(read_kitti_poses(args.long_trajectory))
-            results.append(run_once(Path(args.long_trajectory), "00", 0, n, parse_size(args.long_size),
-                                    args.workers, tmp / "long"))
+            parse_size(args.long_size)
+            results.append(run_isolated(Path(args.long_trajectory), "00", 0, n, args.long_size, args.workers, tmp / "long"))
     finally:
         if not args.out:
             shutil.rmtree(tmp, ignore_errors=True)
@@ -142,6 +169,9 @@ def main() -> int:
               f"(workers {r['workers']}, {r['cores']} cores):")
         print(f"  {r['fps_end_to_end']:.2f} frames/s end to end ({r['wall_s']:.1f} s), "
               f"{r['fps_steady']:.2f} frames/s steady, {r['cpu_s_per_frame']:.3f} CPU s/frame")
+        if "fps_idle_estimate" in r:
+            print(f"  marginal {r['cpu_s_per_frame_marginal']:.3f} CPU s/frame (start-up excluded): "
+                  f"{r['fps_idle_estimate']:.1f} frames/s on {min(r['cores'], 2)} idle cores")
         print(f"  peak RSS (all processes) at 10/50/90/100%: {r['peak_rss_mib']} MiB; "
               f"{r['bytes_per_frame'] / 1e3:.0f} kB of PNG per frame")
         print(f"  load average before {r['loadavg_before']} after {r['loadavg_after']}")

@@ -2,8 +2,15 @@
 
 Everything in the world is laid out in the path's coordinates: ``s`` (metres along the path) and
 ``l`` (metres to the right of it, horizontal). `RoadPath.in_band` answers "does this point lie on the
-road (or within a lateral band) of ANY part of the drive?", which keeps every pass of a looping
-drive clear: KITTI drives cross and re-drive their own streets.
+road (or within a lateral band) of some part of the drive?" (optionally: of the parts within a range
+of ``s``, crossing or parallel, with the point inside a car's volume there), which keeps every pass
+of a looping drive clear: KITTI drives cross and re-drive their own streets.
+
+Road height: `CAMERA_HEIGHT` below the camera, except where that cannot hold for one static road:
+at least that far below every camera over a sample, shared by passes that meet (nearest partner
+within `MERGE` m), at most `MAX_GRADE` steep; all of which only ever lowers the road, so a camera
+is sometimes higher above it (`RoadPath.height_gap`: 1.65-1.9 m for nearly all KITTI frames; the
+first ~130 frames of 08, where the ground truth climbs 15 m in 30 m with a level camera, up to 12 m).
 
 World axes are KITTI's: y points down, so the road at a sample is ``camera position + CAMERA_HEIGHT``
 in y, and "up" is -y.

@@ -71,7 +71,9 @@ def _select(n_total: int, start: int, frames: int | None, what: str) -> int:
 
 def rebased_lines(poses: np.ndarray) -> list[str]:
     """Rows of ``inv(poses[0]) @ poses`` (first frame = identity), printed as written."""
-    return _format_rows(np.linalg.inv(poses[0]) @ poses)
+    rel = np.linalg.inv(poses[0]) @ poses
+    rel[0] = np.eye(4)  # exactly, not to rounding
+    return _format_rows(rel)
 
 
 def from_kitti_file(path: str | os.PathLike, start: int = 0, frames: int | None = None,
