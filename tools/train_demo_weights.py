@@ -32,12 +32,13 @@ def parse_args(argv=None) -> argparse.Namespace:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--work", default="/tmp/advo-weights", help="working folder (data, cache, runs)")
     p.add_argument("--size", default="320x96", help="render, depth and VO size WxH (default 320x96)")
-    p.add_argument("--frames", type=int, default=200, help="frames per trajectory slice (default 200)")
+    p.add_argument("--frames", type=int, default=150, help="frames per trajectory slice (default 150)")
     p.add_argument("--slices", type=int, default=2, help="slices per KITTI trajectory 00-07 (default 2)")
-    p.add_argument("--depth-epochs", type=int, default=6)
+    p.add_argument("--depth-epochs", type=int, default=4)
+    p.add_argument("--depth-steps", type=int, default=100, help="steps per depth epoch (batches of 8; 0 = all)")
     p.add_argument("--depth-lr", type=float, default=2e-4)
-    p.add_argument("--vo-epochs", type=int, default=12)
-    p.add_argument("--vo-lr", type=float, default=2e-4)
+    p.add_argument("--vo-epochs", type=int, default=15)
+    p.add_argument("--vo-lr", type=float, default=5e-4)
     p.add_argument("--export", default=str(REPO / "pipeline" / "weights"), help="where depth.pt/vo.pt go")
     p.add_argument("--threads", type=int, default=0, help="torch CPU threads (0: default)")
     return p.parse_args(argv)
@@ -65,7 +66,7 @@ def synthesize(work: Path, size: tuple[int, int], frames: int, slices: int) -> t
     return data, names
 
 
-def train_depth(work: Path, data: Path, names: list[str], size: tuple[int, int], epochs: int, lr: float) -> Path:
+def train_depth(work: Path, data: Path, names: list[str], size: tuple[int, int], epochs: int, steps: int, lr: float) -> Path:
     from depth.engine.config import resolve_config
     from pipeline.depth_stage import DepthTrainStageConfig, train_main
 
@@ -73,7 +74,7 @@ def train_depth(work: Path, data: Path, names: list[str], size: tuple[int, int],
     conf = resolve_config(DepthTrainStageConfig, None, {
         "data.root": str(data), "data.sequences": tuple(names),
         "train.model.encoder": "lite", "train.width": size[0], "train.height": size[1],
-        "train.epochs": epochs, "train.lr": lr, "train.num_workers": 1,
+        "train.epochs": epochs, "train.lr": lr, "train.num_workers": 1, "train.max_steps_per_epoch": steps or None,
     })
     if (out / "model.pt").exists() and not (out / "checkpoints" / "last.pt").exists():
         return out / "model.pt"
@@ -136,7 +137,7 @@ def main(argv=None) -> int:
     data, names = synthesize(work, size, args.frames, args.slices)
     timings["synth_s"] = round(time.perf_counter() - t0, 1)
     t0 = time.perf_counter()
-    depth_ckpt = train_depth(work, data, names, size, args.depth_epochs, args.depth_lr)
+    depth_ckpt = train_depth(work, data, names, size, args.depth_epochs, args.depth_steps, args.depth_lr)
     timings["depth_train_s"] = round(time.perf_counter() - t0, 1)
     t0 = time.perf_counter()
     cache_dir = cache(work, data, names, depth_ckpt)
@@ -149,7 +150,8 @@ def main(argv=None) -> int:
         "command": "tools/train_demo_weights.py " + " ".join(sys.argv[1:] if argv is None else argv),
         "training_data": f"synthetic renders along real KITTI ground-truth trajectories {', '.join(TRAIN_SEQS)} "
                          f"({args.slices} slices x {args.frames} frames each, {args.size})",
-        "depth": {"encoder": "lite", "epochs": args.depth_epochs, "lr": args.depth_lr, "size": list(size)},
+        "depth": {"encoder": "lite", "epochs": args.depth_epochs, "steps_per_epoch": args.depth_steps, "batch": 8,
+                  "lr": args.depth_lr, "size": list(size)},
         "vo": {"variant": "ad-vo", "epochs": args.vo_epochs, "lr": args.vo_lr, "size": list(size)},
         "timings": timings, "torch": torch.__version__,
     }
