@@ -236,10 +236,16 @@ def _clean(x):
     return x
 
 
+def metrics_json(sequences: dict[str, devkit.SequenceResult]) -> dict:
+    """The ``--json`` document of one method from its per-sequence results (NaN/inf -> null)."""
+    summary = devkit.summarize(list(sequences.values()))
+    return _clean({"sequences": {s: r.metrics() for s, r in sequences.items()},
+                   "avg": dict(summary["avg"]), "std": dict(summary["std"])})
+
+
 def method_json(m: MethodResult) -> dict:
     """The ``--json`` document of one method."""
-    return _clean({"sequences": {s: r.metrics() for s, r in m.sequences.items()},
-                   "avg": dict(m.summary["avg"]), "std": dict(m.summary["std"])})
+    return metrics_json(m.sequences)
 
 
 def to_json(ev: Evaluation) -> dict:

@@ -53,7 +53,7 @@ _RAW_DRIVE = re.compile(r"^(\d{4}_\d{2}_\d{2})_drive_(\d{4})_(sync|extract)$")
 _DATE = re.compile(r"^\d{4}_\d{2}_\d{2}$")
 _TEXT_KEYS = {"calib_time"}  # the only non-numeric values in KITTI calibration files
 
-__all__ = ["Calib", "Sequence", "open_sequence", "read_calib_file", "read_odometry_calib", "read_raw_calib"]
+__all__ = ["Calib", "CameraImages", "Sequence", "open_sequence", "read_calib_file", "read_odometry_calib", "read_raw_calib"]
 
 
 # ----------------------------------------------------------------------------------------- calibration
@@ -316,6 +316,22 @@ class Sequence:
         if raw.dtype != np.uint16 or raw.ndim != 2:
             raise InputError(f"{path}: depth must be a 1-channel uint16 PNG (metres*256), got {raw.dtype} {raw.shape}")
         return raw.astype(np.float32) / np.float32(256.0)
+
+
+class CameraImages:
+    """The frames of one camera of a `Sequence` as a lazy list: ``len()`` and ``[i] -> (H, W, 3) uint8 RGB``.
+
+    Consumers that read every k-th frame (point clouds) keep memory bounded with it.
+    """
+
+    def __init__(self, seq: Sequence, cam: int):
+        self.seq, self.cam = seq, cam
+
+    def __len__(self) -> int:
+        return len(self.seq)
+
+    def __getitem__(self, i: int) -> np.ndarray:
+        return self.seq.image(i, self.cam)
 
 
 def _frames(seq_dir: Path, image_dirs: dict[int, Path]) -> tuple[list[str], dict[int, str], dict[int, Path]]:

@@ -140,45 +140,25 @@ def _plot_xz(path: Path, seq, poses: np.ndarray) -> Path:
 
 
 def _write_metrics(out: Path, seq, poses: np.ndarray) -> Path:
+    from pipeline.evaluate import metrics_json
     from vo import devkit
 
-    gt = np.linalg.inv(seq.poses[0]) @ seq.poses
-    result = devkit.evaluate_sequence(gt, poses)
-    summary = devkit.summarize([result])
-    doc = {"sequences": {seq.name: result.metrics()}, "avg": summary["avg"], "std": summary["std"]}
+    gt = np.linalg.inv(seq.poses[0]) @ seq.poses  # the estimate starts at the identity
+    doc = metrics_json({seq.name: devkit.evaluate_sequence(gt, poses)})
     path = out / "metrics.json"
-    atomic_write_text(path, json.dumps(_finite(doc), indent=2, allow_nan=False) + "\n")
+    atomic_write_text(path, json.dumps(doc, indent=2, allow_nan=False) + "\n")
     return path
-
-
-def _finite(x):
-    if isinstance(x, dict):
-        return {k: _finite(v) for k, v in x.items()}
-    if isinstance(x, float) and not np.isfinite(x):
-        return None
-    return x
 
 
 def _write_cloud(out: Path, seq, cam: int, poses: np.ndarray, disparity, conf: CloudConfig) -> Path:
     from pipeline.cloud.build import build_cloud, write_cloud
+    from pipeline.kitti import CameraImages
 
     calib = seq.calib
     # The disparity encodes the rig's baseline (camera cam -> cam + 1; for image folders and videos the
     # user's --baseline, i.e. the training rig's).
-    result = build_cloud(_LazyImages(seq, cam), poses, calib.K(cam), disparities=disparity,
+    result = build_cloud(CameraImages(seq, cam), poses, calib.K(cam), disparities=disparity,
                          baseline=calib.baseline(cam, cam + 1), T_cam_cam0=calib.T_cam_cam0(cam), conf=conf)
     mesh_path = out / "mesh.ply" if conf.mesh else None
     return write_cloud(result, out / "cloud.ply", mesh_path)
 
-
-class _LazyImages:
-    """Frames of one camera read on demand (the cloud uses every k-th one)."""
-
-    def __init__(self, seq, cam: int):
-        self.seq, self.cam = seq, cam
-
-    def __len__(self) -> int:
-        return len(self.seq)
-
-    def __getitem__(self, i: int) -> np.ndarray:
-        return self.seq.image(i, self.cam)

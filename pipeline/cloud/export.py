@@ -18,6 +18,7 @@ import numpy as np
 
 from pipeline.cloud.config import CloudConfig
 from pipeline.errors import InputError
+from pipeline.kitti import CameraImages
 
 log = logging.getLogger(__name__)
 
@@ -37,20 +38,7 @@ class ExportConfig:
     cloud: CloudConfig = field(default_factory=CloudConfig)
 
 
-class _Images:
-    """Lazy frames of one camera: len() and [i] -> (H, W, 3) uint8 RGB."""
-
-    def __init__(self, seq, cam: int):
-        self.seq, self.cam = seq, cam
-
-    def __len__(self) -> int:
-        return len(self.seq)
-
-    def __getitem__(self, i: int) -> np.ndarray:
-        return self.seq.image(i, self.cam)
-
-
-class _ExactDepth(_Images):
+class _ExactDepth(CameraImages):
     def __getitem__(self, i: int) -> np.ndarray:
         depth = self.seq.depth(i, self.cam)
         if depth is None:
@@ -116,7 +104,7 @@ def resolve_inputs(conf: ExportConfig):
     stride = conf.cloud.stride
     frames = [i for i in have if i % stride == 0] or have[:1]
     K = _intrinsics(seq, cam)
-    kwargs = dict(images=_Images(seq, cam), poses=poses, K=K, T_cam_cam0=seq.calib.T_cam_cam0(cam))
+    kwargs = dict(images=CameraImages(seq, cam), poses=poses, K=K, T_cam_cam0=seq.calib.T_cam_cam0(cam))
     if conf.exact_depth:
         kwargs["depths"] = _ExactDepth(seq, cam)
     else:
