@@ -16,15 +16,15 @@ from pipeline import __version__
 
 # name -> module under pipeline.commands; order is the order shown in --help.
 COMMANDS: dict[str, str] = {
-    "eval": "eval_cmd",
+    "demo": "demo_cmd",
+    "run": "run_cmd",
     "synth": "synth_cmd",
+    "depth": "depth_cmd",
+    "cache": "cache_cmd",
+    "vo": "vo_cmd",
+    "eval": "eval_cmd",
     "export-ply": "export_ply_cmd",
     "baseline": "baseline_cmd",
-    "cache": "cache_cmd",
-    "depth": "depth_cmd",
-    "vo": "vo_cmd",
-    "run": "run_cmd",
-    "demo": "demo_cmd",
 }
 
 
