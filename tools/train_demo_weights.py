@@ -59,7 +59,8 @@ def synthesize(work: Path, size: tuple[int, int], frames: int, slices: int) -> t
             start = int((n - frames) * (s + 0.5) / slices)
             name = f"{k * slices + s:02d}"
             names.append(name)
-            if (data / "poses" / f"{name}.txt").exists():
+            # Complete when every frame of both cameras is there (synth writes the poses first).
+            if all(len(list((data / "sequences" / name / f"image_{c}").glob("*.png"))) == frames for c in (2, 3)):
                 continue
             synth_main(SynthConfig(out=str(data), seq=name, trajectory=str(traj), start=start, frames=frames,
                                    size=size, seed=100 + k * slices + s, rebase=True))
