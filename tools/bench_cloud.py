@@ -77,7 +77,8 @@ class NoisyDepth:
 
 
 def _open(data: str, seq_name: str | None, cam: int):
-    from pipeline.cloud.export import _ExactDepth, _Images, _intrinsics
+    from pipeline.cloud.export import _ExactDepth, _intrinsics
+    from pipeline.kitti import CameraImages as _Images
     from pipeline.kitti import open_sequence
 
     seq = open_sequence(data, seq_name)
