@@ -76,6 +76,12 @@ def _coerce(hint, value, where: str):
         return list(value)
     if hint is float and isinstance(value, (int, float)) and not isinstance(value, bool):
         return float(value)
+    if hint is float and isinstance(value, str):
+        # YAML 1.1 (PyYAML) reads "1e-4" as a string; users write learning rates that way.
+        try:
+            return float(value)
+        except ValueError:
+            raise InputError(f"{where}: expected float, got {value!r}") from None
     if hint is int and isinstance(value, float) and value.is_integer():
         return int(value)
     if hint in (int, float, str, bool) and not isinstance(value, hint):
@@ -112,6 +118,20 @@ def apply_overrides(data: dict, overrides: dict[str, Any]) -> dict:
             node = node.setdefault(part, {})
         node[leaf] = value
     return data
+
+
+def parse_set_overrides(pairs: list[str]) -> dict[str, Any]:
+    """Command-line ``--set KEY=VALUE`` items -> {dotted key: YAML-parsed value} for `resolve_config`."""
+    out: dict[str, Any] = {}
+    for item in pairs:
+        key, sep, value = item.partition("=")
+        if not sep or not key.strip():
+            raise InputError(f"--set {item!r}: expected KEY=VALUE")
+        try:
+            out[key.strip()] = yaml.safe_load(value)
+        except yaml.YAMLError:
+            raise InputError(f"--set {item!r}: value is not valid YAML") from None
+    return out
 
 
 def resolve_config(cls: type[C], yaml_path: str | os.PathLike | None = None, overrides: dict[str, Any] | None = None) -> C:

@@ -87,20 +87,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _overrides(pairs: list[str]) -> dict:
-    import yaml
+    from depth.engine.config import parse_set_overrides
 
-    from depth.errors import InputError
-
-    out = {}
-    for item in pairs:
-        key, sep, value = item.partition("=")
-        if not sep or not key:
-            raise InputError(f"--set {item!r}: expected KEY=VALUE")
-        try:
-            out[key.strip()] = yaml.safe_load(value)
-        except yaml.YAMLError:
-            raise InputError(f"--set {item!r}: value is not valid YAML") from None
-    return out
+    return parse_set_overrides(pairs)
 
 
 def run(args: argparse.Namespace) -> int:
