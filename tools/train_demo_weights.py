@@ -34,7 +34,7 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--size", default="320x96", help="render, depth and VO size WxH (default 320x96)")
     p.add_argument("--frames", type=int, default=150, help="frames per trajectory slice (default 150)")
     p.add_argument("--slices", type=int, default=2, help="slices per KITTI trajectory 00-07 (default 2)")
-    p.add_argument("--depth-epochs", type=int, default=4)
+    p.add_argument("--depth-epochs", type=int, default=15)
     p.add_argument("--depth-steps", type=int, default=100, help="steps per depth epoch (batches of 8; 0 = all)")
     p.add_argument("--depth-lr", type=float, default=2e-4)
     p.add_argument("--vo-epochs", type=int, default=15)
