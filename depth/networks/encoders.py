@@ -31,7 +31,18 @@ def conv_block(in_ch: int, out_ch: int, kernel: int) -> nn.Sequential:
     return nn.Sequential(conv_elu(in_ch, out_ch, kernel, 1), conv_elu(out_ch, out_ch, kernel, 2))
 
 
-class VGGEncoder(nn.Module):
+class _ChainEncoder(nn.Module):
+    """Encoders that are a plain chain of ``self.blocks``; every block's output is a skip feature."""
+
+    def forward(self, x: torch.Tensor) -> list[torch.Tensor]:
+        feats = []
+        for block in self.blocks:
+            x = block(x)
+            feats.append(x)
+        return feats
+
+
+class VGGEncoder(_ChainEncoder):
     """Godard's VGG encoder: conv blocks of (32,7), (64,5), (128,3), (256,3), (512,3) x3; levels /2 ... /128."""
 
     channels = (32, 64, 128, 256, 512, 512, 512)
@@ -42,13 +53,6 @@ class VGGEncoder(nn.Module):
         kernels = (7, 5, 3, 3, 3, 3, 3)
         in_chs = (3,) + self.channels[:-1]
         self.blocks = nn.ModuleList(conv_block(i, o, k) for i, o, k in zip(in_chs, self.channels, kernels))
-
-    def forward(self, x: torch.Tensor) -> list[torch.Tensor]:
-        feats = []
-        for block in self.blocks:
-            x = block(x)
-            feats.append(x)
-        return feats
 
 
 class BasicBlock(nn.Module):
@@ -144,7 +148,7 @@ class ResNetEncoder(nn.Module):
         return [stem, f1, f2, f3, self.layer4(f3)]
 
 
-class LiteEncoder(nn.Module):
+class LiteEncoder(_ChainEncoder):
     """Five (stride-2 3x3, 3x3) ELU levels of 16, 24, 32, 48, 64 channels; with its decoder 0.26 M parameters
     and 0.48 GFLOP (FlopCounterMode, 2 per multiply-add) per 320x96 frame."""
 
@@ -156,13 +160,6 @@ class LiteEncoder(nn.Module):
         in_chs = (3,) + self.channels[:-1]
         self.blocks = nn.ModuleList(
             nn.Sequential(conv_elu(i, o, 3, 2), conv_elu(o, o, 3, 1)) for i, o in zip(in_chs, self.channels))
-
-    def forward(self, x: torch.Tensor) -> list[torch.Tensor]:
-        feats = []
-        for block in self.blocks:
-            x = block(x)
-            feats.append(x)
-        return feats
 
 
 ENCODERS = ("vgg", "resnet18", "resnet50", "lite")
