@@ -90,13 +90,13 @@ def test_mini_budget(bench):
     for seq, frames in bench.test_plan(bench.PROFILES["smoke"], lengths):
         assert _path_length(seq, frames) > 100.0, seq
     plan = bench.train_plan(mini, lengths)
-    assert len(plan) == 16 and len({name for name, *_ in plan}) == 16
+    assert len(plan) == 48 and len({name for name, *_ in plan}) == 48
     assert not {name for name, *_ in plan} & set(bench.TEST_SEQS)
     for _, traj, start, frames, _ in plan:
         assert traj in bench.TRAIN_SEQS and 0 <= start and start + frames <= lengths[traj]
     work = bench.workload(mini, lengths)
-    assert work["train_frames"] == 2400 and work["test_frames"] == 930 + 800 + 980
-    assert work["triples_per_epoch"] == 16 * 148 and work["depth_steps"] == 5 * 200
+    assert work["train_frames"] == 7200 and work["test_frames"] == 930 + 800 + 980
+    assert work["triples_per_epoch"] == 48 * 148 and work["depth_steps"] == 5 * 200
     full = bench.workload(bench.PROFILES["full"], lengths)  # whole trajectories
     assert full["train_frames"] == sum(lengths[s] for s in bench.TRAIN_SEQS)
     assert full["test_frames"] == 4071 + 1591 + 1201

@@ -85,13 +85,15 @@ PROFILES = {
     "smoke": Profile("smoke", (320, 96), train_frames=16, train_slices=1, test_frames=(150, 125, 140),
                      depth_encoder="lite", depth_epochs=1, depth_steps=4, depth_lr=2e-4, depth_batch=8,
                      vo_epochs=1, vo_lr=5e-4, vo_lr_step=1, vo_batch=8, workers=0, speed_seconds=1.5, e2e_frames=12),
-    # One hour on 2 CPU cores: 2 x 150-frame slices of each of 00-07 (2400 training frames, the demo
-    # weights' recipe), 08/09/10 up to 930/800/980 frames (879/830/824 m: every devkit length 100..800 m
-    # exists), lite depth net 1000 steps of 8, every VO row 6 epochs (1776 steps of 8) at lr 5e-4
-    # halved every 2. VO training is most of the hour (about 5 min per epoch for the six rows together).
-    "mini": Profile("mini", (320, 96), train_frames=150, train_slices=2, test_frames=(930, 800, 980),
+    # One hour on 2 CPU cores: 6 x 150-frame slices of each of 00-07 (7200 training frames), 08/09/10 up
+    # to 930/800/980 frames (879/830/824 m: every devkit length 100..800 m exists), lite depth net 1000
+    # steps of 8, every VO row 2 epochs (1776 steps of 8) at lr 5e-4 halved after the first. VO training
+    # is most of the hour. The step budget is fixed by the hour; it is spent on 3x more distinct frames
+    # rather than 3x more epochs over 2 slices per trajectory, because with 2400 frames the VO nets
+    # memorised their training streets (training loss down, no skill on 08-10; BENCHMARKS.md).
+    "mini": Profile("mini", (320, 96), train_frames=150, train_slices=6, test_frames=(930, 800, 980),
                     depth_encoder="lite", depth_epochs=5, depth_steps=200, depth_lr=2e-4, depth_batch=8,
-                    vo_epochs=6, vo_lr=5e-4, vo_lr_step=2, vo_batch=8, workers=1, speed_seconds=6.0, e2e_frames=80),
+                    vo_epochs=2, vo_lr=5e-4, vo_lr_step=1, vo_batch=8, workers=1, speed_seconds=6.0, e2e_frames=80),
     # A GPU: whole trajectories, 640x192, Godard's vgg (30 of his 50 epochs), the paper's VO schedule
     # (Adam 1e-5 halved every 5 epochs, 30 epochs, batch 8).
     "full": Profile("full", (640, 192), train_frames=None, train_slices=1, test_frames=(None, None, None),
