@@ -500,6 +500,79 @@ def run_vo_rows(state: State, work: Path, data: Path, cache_dir: Path, models: d
             state.record(f"vo-run:{row.key}:{seq}", t0, frames=int(frames))
 
 
+def skill_train_names(train_names: list[str], kitti: bool) -> list[str]:
+    """Training sequences the learned rows are also run on (motion skill on what they were fitted to):
+    the first slice of each trajectory 00-07 (KITTI: 03 and 04, the two shortest)."""
+    if kitti:
+        return [n for n in ("03", "04") if n in train_names]
+    return [n for n in train_names if n.endswith("0")] or train_names[:1]
+
+
+def run_vo_rows_on_train(state: State, work: Path, data: Path, cache_dir: Path, models: dict[str, Path],
+                         names: list[str], device: str, kitti: bool) -> None:
+    """`advo vo run` of every learned row on training sequences ``names`` -> WORK/runs-train/ROW/NAME.txt."""
+    from pipeline.vo_stage import run_main
+
+    for row in learned_rows(kitti):
+        out = work / "runs-train" / row.key
+        todo = [n for n in names if not (out / f"{n}.txt").is_file()]
+        if not todo:
+            continue
+        t0 = clock()
+        for name in todo:
+            run_main(models[row.key], name, out, _vo_inputs(row, data, cache_dir), batch_size=32, device=device,
+                     progress=False)
+        state.record(f"vo-run-train:{row.key}", t0, frames=_frames_of(data, todo) if not kitti else None)
+
+
+def motion_skills(work: Path, gt_dir: Path, train_names: list[str], skill_names: list[str], tests: list[str],
+                  kitti: bool) -> dict:
+    """Per row: `vo.skill` of forward motion and yaw on the test sequences (pooled) and, for learned rows,
+    on the training sequences ``skill_names``; the reference is the mean motion of all training poses."""
+    import numpy as np
+
+    from vo.pose_io import read_kitti_poses
+    from vo.skill import mean_motion, motion_skill, pooled_skill
+
+    gt = {n: read_kitti_poses(gt_dir / f"{n}.txt") for n in {*train_names, *tests}}
+    ref = mean_motion([gt[n] for n in train_names])
+    out = {"reference": {k: v.tolist() for k, v in ref.items()}, "rows": {}}
+    rows = [r for r in ROWS if not (kitti and r.source == "oracle")]
+    for row in rows:
+        entry = {}
+        for split, folder, names in (("test", work / "runs" / row.key, tests),
+                                     ("train", work / "runs-train" / row.key, skill_names if row.kind == "vo" else [])):
+            found = [n for n in names if (folder / f"{n}.txt").is_file()]
+            if not found:
+                continue
+            per = [motion_skill(read_kitti_poses(folder / f"{n}.txt"), gt[n][: len(read_kitti_poses(folder / f"{n}.txt"))], ref)
+                   for n in found]
+            counts = [len(gt[n]) - 1 for n in found]
+            pooled = pooled_skill(per, counts)
+            mean_pred = sum(p["forward"]["mean_pred"] * c for p, c in zip(per, counts)) / sum(counts)
+            mean_gt = sum(p["forward"]["mean_gt"] * c for p, c in zip(per, counts)) / sum(counts)
+            yaw_corr = float(np.nanmean([p["yaw"]["correlation"] for p in per]))
+            entry[split] = {"sequences": found, "forward_skill": pooled["forward"], "yaw_skill": pooled["yaw"],
+                            "lateral_skill": pooled["lateral"], "forward_mean_pred": mean_pred, "forward_mean_gt": mean_gt,
+                            "yaw_correlation": yaw_corr, "per_sequence": dict(zip(found, per))}
+        out["rows"][row.key] = entry
+    return out
+
+
+def format_skill(skills: dict) -> list[str]:
+    labels = {r.key: r.label for r in ROWS}
+    md = ["| method | forward skill (test / train) | yaw skill (test / train) | yaw correlation (test / train) | "
+          "mean forward step, predicted / true (test) |", "|---|---|---|---|---|"]
+    for key, entry in skills["rows"].items():
+        te, tr = entry.get("test"), entry.get("train")
+        if not te:
+            continue
+        pair = lambda k, f: f"{te[k]:{f}}" + (f" / {tr[k]:{f}}" if tr else "")
+        md.append(f"| {labels[key]} | {pair('forward_skill', '.2f')} | {pair('yaw_skill', '.2f')} | "
+                  f"{pair('yaw_correlation', '.2f')} | {te['forward_mean_pred']:.3f} / {te['forward_mean_gt']:.3f} m |")
+    return md
+
+
 def evaluate_rows(state: State, work: Path, gt_dir: Path, tests: list[str], kitti: bool):
     """`advo eval` of every row against ``gt_dir`` (always redone: cheap); returns (Evaluation, its JSON)."""
     from pipeline.evaluate import EvalConfig, evaluate, to_json, write_outputs
@@ -701,7 +774,7 @@ def _fmt_s(seconds: float | None) -> str:
 
 
 def write_report(work: Path, state: State, prof: Profile, methods: dict, speed: dict, args, wall_s: float,
-                 tests: list[tuple[str, int]], kitti: str | None) -> Path:
+                 tests: list[tuple[str, int]], kitti: str | None, skills: dict | None = None) -> Path:
     from depth.engine.atomic import atomic_write_text
 
     lengths = kitti_lengths()
@@ -749,8 +822,20 @@ def write_report(work: Path, state: State, prof: Profile, methods: dict, speed: 
                                           for s, v in order["per_sequence"].items())]
     if order["holds"] is False:
         md += ["- The paper's ordering is NOT reproduced by this run. It is reported as measured, not tuned for. "
-               "See the training summary below (final training losses, epochs) and the oracle row for how far "
+               "See the motion skill below (does each net read motion from its input, or output the average "
+               "motion?), the training summary (final training losses, epochs) and the oracle row for how far "
                "each net is from what its input allows."]
+    if skills:
+        ref = skills["reference"]
+        md += ["", "### Motion skill: per-frame motion against the constant predictor (`vo/skill.py`)", "",
+               f"skill = 1 - MSE / MSE of always predicting the training set's mean frame-to-frame motion "
+               f"({ref['trans'][2]:.3f} m forward, yaw {ref['euler'][1]:.4f} rad): 1 is perfect, 0 means the net "
+               "outputs its training average whatever it sees, below 0 is worse than that. Test: 08-10 pooled; "
+               "train: " + ", ".join(next((e['train']['sequences'] for e in skills['rows'].values() if e.get('train')), []))
+               + " (sequences the nets were fitted to). A net with train skill well above its test skill has memorised "
+               "its training streets; a mean forward step above the truth is a scale error that t_err inherits "
+               "(skip-ordering trains on 2-frame steps too, so a net that cannot see the step size drifts towards "
+               "the mean of 1- and 2-frame steps).", ""] + format_skill(skills)
     md += ["", f"### {paper_note}", "", format_table(paper_methods(), exact=True), "",
            f"Paper's ordering: {check_ordering({k: paper_methods()[v] for k, v in PAPER_KEYS.items()})['text']}.", ""]
     md += ["## Training summary", "", "| row | epochs | triples seen | final train loss | rot part | trans part | seconds |",
@@ -813,7 +898,7 @@ def write_report(work: Path, state: State, prof: Profile, methods: dict, speed: 
     atomic_write_text(report_md, "\n".join(md))
     report = {"profile": asdict(prof), "command": cmd, "machine": machine, "kitti": kitti,
               "wall_s_this_invocation": round(wall_s, 1), "wall_s_all_steps": round(step_total, 1),
-              "tests": dict(tests), "workload": measured, "table": methods, "ordering": order,
+              "tests": dict(tests), "workload": measured, "table": methods, "ordering": order, "motion_skill": skills,
               "paper_real_kitti_not_comparable": paper_methods(), "speed": speed, "steps": steps,
               "projections": projections,
               "plots": sorted(str(p.relative_to(work)) for p in (work / "eval").glob("*.png"))}
@@ -932,7 +1017,10 @@ def run(args) -> int:
     run_baselines(state, work, data, cache_dir, test_names)
     models = train_vo_rows(state, work, data, cache_dir, train_names, test_names, prof, args.device, bool(kitti))
     run_vo_rows(state, work, data, cache_dir, models, test_names, args.device, bool(kitti))
+    skill_names = skill_train_names(train_names, bool(kitti))
+    run_vo_rows_on_train(state, work, data, cache_dir, models, skill_names, args.device, bool(kitti))
     ev, methods = evaluate_rows(state, work, gt_dir, test_names, bool(kitti))
+    skills = motion_skills(work, gt_dir, train_names, skill_names, test_names, bool(kitti))
     t0 = clock()
     fresh = not (work / "speed.json").is_file()
     speed = measure_speed(work, data, depth_ckpt, cache_dir, models["ad-vo"], test_names[1], prof, args.device)
@@ -943,7 +1031,7 @@ def run(args) -> int:
     state.data["invocations"][-1]["wall_s"] = round(wall, 1)
     state.data["invocations"][-1]["cpu_share"] = round((cpu - started[1]) / max(wall * (os.cpu_count() or 1), 1e-9), 3)
     state.save()
-    report = write_report(work, state, prof, methods, speed, args, wall, tests, kitti)
+    report = write_report(work, state, prof, methods, speed, args, wall, tests, kitti, skills)
     print(report.read_text())
     print(f"wrote {report} and {work / 'report.json'}")
     return 0
