@@ -168,3 +168,25 @@ def test_sequence_names_keep_kittis_two_digits():
 
     conf = resolve_config(VOTrainConfig, None, {"data.train": [0, 7, "2011_09_26_drive_0001_sync"], "data.val": [9]})
     assert conf.data.train == ("00", "07", "2011_09_26_drive_0001_sync") and conf.data.val == ("09",)
+
+
+def test_resume_drops_log_lines_written_after_the_last_checkpoint(tmp_path, deterministic):
+    data = _triples()  # 3 steps per epoch, 9 in all
+    conf = _conf(log_every=1)
+    train(conf, data, tmp_path / "full")
+    train(conf, data, tmp_path / "part", max_steps=5)
+    log_path = tmp_path / "part" / "metrics.jsonl"
+    # What a run killed after step 7 would have left: two step lines past the checkpoint, a cut line.
+    with open(log_path, "a") as handle:
+        handle.write('{"step": 6, "epoch": 1, "lr": 0.001, "loss": 9.0}\n{"step": 7, "epoch": 2, "lr": 0.001, "loss": 9.0}\n{"step": 8, "ep')
+    train(conf, data, tmp_path / "part", resume=True)
+
+    def lines(path):
+        return [json.loads(line) for line in path.read_text().splitlines()]
+
+    full, part = lines(tmp_path / "full" / "metrics.jsonl"), lines(log_path)
+    assert [r.get("step") for r in part] == [r.get("step") for r in full]
+    assert [r["epoch"] for r in part] == [r["epoch"] for r in full]
+    for a, b in zip(full, part):
+        if "step" in a:
+            assert a["loss"] == pytest.approx(b["loss"], rel=1e-6)

@@ -11,8 +11,8 @@ Adam lr 1e-5 halved every 5 epochs, 30 epochs. The infrastructure is the depth s
   states, position (epoch, batch within the epoch, step) and the full config. ``OUT/model.pt`` (end of
   training) and ``OUT/checkpoints/best.pt`` (lowest validation loss, when there is a validation set)
   hold the net alone. All carry ``state["net"]``, from which inference rebuilds the net.
-  ``OUT/config.yaml`` is the resolved config, ``OUT/metrics.jsonl`` the log (a resumed run appends;
-  lines written after the last checkpoint of a killed run appear twice).
+  ``OUT/config.yaml`` is the resolved config, ``OUT/metrics.jsonl`` the log (a resumed run first drops
+  the lines a killed run wrote after its last checkpoint, then appends).
 - Exact resume: the batch order of epoch e is a permutation seeded by (seed, e), so a resumed run
   skips the batches already done and continues bit for bit (CPU, ``deterministic: true``).
 - CUDA: AMP (fp16 autocast + GradScaler; the loss is computed in float32) and channels_last when on.
@@ -33,6 +33,7 @@ from pathlib import Path
 import torch
 from torch.utils.data import DataLoader, Dataset
 
+from depth.engine.atomic import atomic_write_text
 from depth.engine.checkpoint import load_checkpoint, rng_state, save_checkpoint, set_rng_state
 from depth.engine.config import save_config, to_dict
 from depth.engine.determinism import seed_everything, set_deterministic, worker_seed_fn
@@ -252,6 +253,23 @@ class _MetricsLog:
     def __init__(self, path: Path, enabled: bool):
         self.path, self.enabled = path, enabled
 
+    def rewind(self, pos: Position) -> None:
+        """Drop the lines a killed run wrote after its last checkpoint (``pos``), so that a resumed run
+        does not log them twice: step lines beyond ``pos.step``, epoch lines beyond ``pos.epoch``."""
+        if not (self.enabled and self.path.is_file()):
+            return
+        lines = [line for line in self.path.read_text().splitlines() if line.strip()]
+        keep = []
+        for line in lines:
+            try:
+                record = json.loads(line)
+            except json.JSONDecodeError:  # a line cut by the kill
+                continue
+            if ("step" in record and record["step"] <= pos.step) or ("step" not in record and record.get("epoch", 0) <= pos.epoch):
+                keep.append(line)
+        if len(keep) != len(lines):
+            atomic_write_text(self.path, "".join(line + "\n" for line in keep))
+
     def write(self, **record) -> None:
         if self.enabled:
             with open(self.path, "a") as handle:
@@ -314,6 +332,8 @@ def train(conf: VOTrainConfig, train_set: Dataset, out_dir, val_set: Dataset | N
     ddp_model = wrap_ddp(model, device)
     pairs = model_pairs(conf.net, conf.skip_ordering)
     metrics_log = _MetricsLog(out_dir / "metrics.jsonl", dist_info.is_main)
+    if resume:
+        metrics_log.rewind(pos)
     if dist_info.is_main:
         out_dir.mkdir(parents=True, exist_ok=True)
         save_config(conf, out_dir / "config.yaml")
