@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from pipeline.errors import InputError
-from pipeline.kitti import open_sequence
+from pipeline.kitti import SequenceStream, open_sequence
 
 
 def depth_to_disparity(depth: np.ndarray, fx_over_w: float, baseline: float) -> np.ndarray:
@@ -49,11 +49,11 @@ def resize_disparity(disp: np.ndarray, size: tuple[int, int]) -> np.ndarray:
     return out
 
 
-class OracleSequence:
+class OracleSequence(SequenceStream):
     """`vo.sources.FrameSequence` of one sequence: ``seq[i]`` -> float32 (H, W) exact disparity."""
 
     def __init__(self, seq, size: tuple[int, int] | None, cam: int):
-        self.kitti, self.cam = seq, cam
+        super().__init__(seq, size, cam)
         w0, _ = seq.calib.image_size(cam)
         self.fx_over_w = float(seq.calib.K(cam)[0, 0]) / w0
         self.baseline = float(seq.calib.baseline(2, 3))
@@ -61,15 +61,6 @@ class OracleSequence:
             raise InputError(f"{seq.path}: stereo baseline {self.baseline} m from the calibration; oracle disparity needs cameras 2 and 3")
         if seq.depth(0, cam) is None:
             raise InputError(f"{seq.path}: no exact depth for camera {cam} (depth_{cam}/); the oracle needs the synthetic world")
-        self.size = tuple(size) if size is not None else seq.calib.image_size(cam)
-        self.name = seq.name
-
-    def __len__(self) -> int:
-        return len(self.kitti)
-
-    @property
-    def shape(self) -> tuple[int, int]:
-        return self.size[1], self.size[0]
 
     def __getitem__(self, i: int) -> np.ndarray:
         depth = self.kitti.depth(i, self.cam)

@@ -16,6 +16,8 @@ from collections import OrderedDict
 
 import numpy as np
 
+from pipeline.kitti import SequenceStream
+
 FARNEBACK = {"pyr_scale": 0.5, "levels": 4, "winsize": 15, "iterations": 3, "poly_n": 5, "poly_sigma": 1.2, "flags": 0}
 
 
@@ -28,40 +30,24 @@ def _resized(image: np.ndarray, size: tuple[int, int]) -> np.ndarray:
     return cv2.resize(image, (w, h), interpolation=cv2.INTER_AREA)
 
 
-class RGBFrames:
+class RGBFrames(SequenceStream):
     """Camera ``cam`` of a `pipeline.kitti.Sequence` as float32 (3, H, W) in [0, 1] at ``size``."""
 
     def __init__(self, seq, size: tuple[int, int], cam: int = 2):
-        self.kitti, self.size, self.cam = seq, tuple(size), cam
-        self.name = seq.name
-
-    def __len__(self) -> int:
-        return len(self.kitti)
-
-    @property
-    def shape(self) -> tuple[int, int]:
-        return self.size[1], self.size[0]
+        super().__init__(seq, size, cam)
 
     def __getitem__(self, i: int) -> np.ndarray:
         rgb = _resized(self.kitti.image(i, self.cam), self.size)
         return np.ascontiguousarray(rgb.transpose(2, 0, 1), dtype=np.float32) / np.float32(255.0)
 
 
-class FlowPairs:
+class FlowPairs(SequenceStream):
     """Farneback flow of frame pairs of a `pipeline.kitti.Sequence` at ``size``: (2, H, W) / W."""
 
     def __init__(self, seq, size: tuple[int, int], cam: int = 2, keep: int = 4):
-        self.kitti, self.size, self.cam = seq, tuple(size), cam
-        self.name = seq.name
+        super().__init__(seq, size, cam)
         self._grey: OrderedDict[int, np.ndarray] = OrderedDict()
         self._keep = keep  # frames reused by the overlapping pairs of a triple / a sequence sweep
-
-    def __len__(self) -> int:
-        return len(self.kitti)
-
-    @property
-    def shape(self) -> tuple[int, int]:
-        return self.size[1], self.size[0]
 
     def grey(self, i: int) -> np.ndarray:
         import cv2
