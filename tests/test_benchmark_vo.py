@@ -110,7 +110,7 @@ def test_projection(bench):
     for row in bench.ROWS:
         if row.kind == "baseline":
             steps[f"baseline:{row.key}:08"] = {"seconds": 2.0, "frames": 50}
-        else:
+        elif row.kind == "vo":
             steps[f"vo-train:{row.key}"] = {"seconds": 7.0, "loop_seconds": 5.0, "triples": 10}
             steps[f"vo-run:{row.key}:08"] = {"seconds": 1.0, "frames": 50}
     target = {"synth_frames": 1000, "depth_images": 200, "test_frames": 500, "triples_per_epoch": 100, "vo_epochs": 3}
@@ -136,3 +136,23 @@ def test_profiles_resolve_overrides(bench):
     assert prof.size == (160, 48) and prof.test_frames == (10, None, 20) and prof.depth_steps is None
     assert prof.vo_epochs == bench.PROFILES["mini"].vo_epochs
     assert re.fullmatch(r"[a-z]+", prof.name)
+
+
+def test_constant_row_integrates_the_training_mean_motion(bench, tmp_path):
+    from vo.pose_io import read_kitti_poses, write_kitti_poses
+    from vo.skill import frame_motions
+
+    gt_dir = tmp_path / "poses"
+    gt_dir.mkdir()
+    real = read_kitti_poses(SHARED / "kitti" / "poses" / "07.txt")
+    write_kitti_poses(gt_dir / "a.txt", real[:100])
+    write_kitti_poses(gt_dir / "b.txt", real[500:550])
+    write_kitti_poses(gt_dir / "08.txt", real[:30])
+    bench.run_constant(tmp_path, gt_dir, ["a", "b"], [("08", 30)])
+    poses = read_kitti_poses(tmp_path / "runs" / "constant" / "08.txt")
+    assert poses.shape == (30, 4, 4)
+    np.testing.assert_allclose(poses[0], np.eye(4), atol=1e-12)
+    euler, trans = frame_motions(poses)
+    want = np.concatenate([frame_motions(real[:100])[1], frame_motions(real[500:550])[1]]).mean(0)
+    np.testing.assert_allclose(trans, np.tile(want, (29, 1)), atol=1e-6)  # KITTI's 6-digit print format
+    assert np.ptp(euler, axis=0).max() < 1e-6

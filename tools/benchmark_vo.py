@@ -121,6 +121,8 @@ ROWS = (
     Row("ad-vo", "**AD-VO** (disparity, SO, attention)", "vo", "ad-vo"),
     Row("flow-vo", "Flow-VO (Farneback flow, SO; P-CNN-style)", "vo", "flow-vo"),
     Row("ad-vo-oracle", "AD-VO on oracle disparity (exact depth; upper bound)", "vo", "ad-vo", "oracle"),
+    # Not a method: what a net that ignores its input would do at best (the floor a learned row must beat).
+    Row("constant", "Constant motion: the training set's mean frame-to-frame motion, every frame (no input)", "reference"),
 )
 ORDERING = ("ad-vo", "d-vo-so", "d-vo-noso")  # expected: translation error increasing along this tuple
 SHORT = {"ad-vo": "AD-VO", "d-vo-so": "D-VO (SO)", "d-vo-noso": "D-VO (no SO)"}
@@ -277,6 +279,8 @@ def project(steps: dict, target: dict[str, int], measured_speed_seconds: float, 
     rate = per("cache", "frames")
     stages["cache"] = (None if rate is None else rate * target["synth_frames"], "cache")
     for row in ROWS:
+        if row.kind == "reference":
+            continue
         if row.kind == "baseline":
             rate = per(f"baseline:{row.key}", "frames")
             stages[f"baseline {row.key}"] = (None if rate is None else rate * target["test_frames"], f"baseline:{row.key}")
@@ -573,6 +577,23 @@ def format_skill(skills: dict) -> list[str]:
     return md
 
 
+def run_constant(work: Path, gt_dir: Path, train_names: list[str], tests: list[tuple[str, int]]) -> None:
+    """WORK/runs/constant/SEQ.txt: the training trajectories' mean frame-to-frame motion, integrated
+    (paper Eq. 3) over each test sequence's length. Cheap and deterministic: always rewritten."""
+    import numpy as np
+
+    from vo.geometry import integrate_euler
+    from vo.pose_io import read_kitti_poses, write_kitti_poses
+    from vo.skill import mean_motion
+
+    ref = mean_motion([read_kitti_poses(gt_dir / f"{n}.txt") for n in train_names])
+    out = work / "runs" / "constant"
+    out.mkdir(parents=True, exist_ok=True)
+    for seq, frames in tests:
+        poses = integrate_euler(np.tile(ref["euler"], (frames - 1, 1)), np.tile(ref["trans"], (frames - 1, 1)))
+        write_kitti_poses(out / f"{seq}.txt", poses)
+
+
 def evaluate_rows(state: State, work: Path, gt_dir: Path, tests: list[str], kitti: bool):
     """`advo eval` of every row against ``gt_dir`` (always redone: cheap); returns (Evaluation, its JSON)."""
     from pipeline.evaluate import EvalConfig, evaluate, to_json, write_outputs
@@ -601,7 +622,8 @@ def plot_fig3(ev, path: Path) -> Path:
     for ax, s in zip(axes, ev.seqs):
         gt = ev.gt[s]
         for m in ev.methods:
-            ax.plot(m.poses[s][:, 0, 3], m.poses[s][:, 2, 3], lw=1.1, label=m.name)
+            style = {"ls": "--", "color": "grey"} if m.name == "constant" else {}
+            ax.plot(m.poses[s][:, 0, 3], m.poses[s][:, 2, 3], lw=1.1, label=m.name, **style)
         ax.plot(gt[:, 0, 3], gt[:, 2, 3], color="black", lw=1.8, label="ground truth")
         ax.plot(gt[0, 0, 3], gt[0, 2, 3], "ks", ms=6)
         lo, hi = gt[:, [0, 2], 3].min(axis=0), gt[:, [0, 2], 3].max(axis=0)
@@ -1019,6 +1041,7 @@ def run(args) -> int:
     run_vo_rows(state, work, data, cache_dir, models, test_names, args.device, bool(kitti))
     skill_names = skill_train_names(train_names, bool(kitti))
     run_vo_rows_on_train(state, work, data, cache_dir, models, skill_names, args.device, bool(kitti))
+    run_constant(work, gt_dir, train_names, tests)
     ev, methods = evaluate_rows(state, work, gt_dir, test_names, bool(kitti))
     skills = motion_skills(work, gt_dir, train_names, skill_names, test_names, bool(kitti))
     t0 = clock()
