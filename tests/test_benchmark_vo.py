@@ -156,3 +156,24 @@ def test_constant_row_integrates_the_training_mean_motion(bench, tmp_path):
     want = np.concatenate([frame_motions(real[:100])[1], frame_motions(real[500:550])[1]]).mean(0)
     np.testing.assert_allclose(trans, np.tile(want, (29, 1)), atol=1e-6)  # KITTI's 6-digit print format
     assert np.ptp(euler, axis=0).max() < 1e-6
+
+
+def test_scale_to_gt_path_fixes_a_global_scale_error_only(bench):
+    from vo.geometry import integrate_euler
+
+    rng = np.random.default_rng(0)
+    euler = rng.normal(0.0, 0.01, (40, 3))
+    trans = np.column_stack([rng.normal(0, 0.05, 40), rng.normal(0, 0.02, 40), rng.uniform(0.8, 1.2, 40)])
+    gt = integrate_euler(euler, trans)
+    too_long = integrate_euler(euler, 1.5 * trans)  # the right motion, every step 1.5x too long
+    scaled, factor = bench.scale_to_gt_path(too_long, np.concatenate([gt, gt[-1:]]))  # gt may be longer
+    assert math.isclose(factor, 1 / 1.5, rel_tol=1e-9)
+    np.testing.assert_allclose(scaled, gt, atol=1e-9)
+    np.testing.assert_array_equal(too_long[:, :3, 3] * 1.0, integrate_euler(euler, 1.5 * trans)[:, :3, 3])  # input kept
+    noisy = integrate_euler(euler + rng.normal(0, 0.01, euler.shape), 1.5 * trans)  # a wrong direction stays wrong
+    scaled, _ = bench.scale_to_gt_path(noisy, gt)
+    assert np.abs(scaled[:, :3, 3] - gt[:, :3, 3]).max() > 0.1
+    np.testing.assert_array_equal(scaled[:, :3, :3], noisy[:, :3, :3])
+    lines = bench.format_scaled({"methods": {"ad-vo": {"sequences": {"08": {"t_err_pct": 7.0}}, "avg": {"t_err_pct": 7.0}}},
+                                 "factors": {"ad-vo": {"08": 0.6667}}}, ["08"])
+    assert lines[-1] == "| **AD-VO** (disparity, SO, attention) | 7.00 | 7.00 | 0.667 |"

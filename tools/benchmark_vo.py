@@ -608,6 +608,55 @@ def evaluate_rows(state: State, work: Path, gt_dir: Path, tests: list[str], kitt
     return ev, to_json(ev)["methods"]
 
 
+def scale_to_gt_path(pred, gt):
+    """``pred`` (N, 4, 4) T_w_cam with every translation scaled by GT path length / predicted path length
+    over the first N frames of ``gt``: every relative translation scales by the same factor, rotations stay.
+    Returns (scaled poses, factor). A diagnostic (it uses the ground truth), not a method."""
+    import numpy as np
+
+    n = len(pred)
+    length = lambda p: float(np.linalg.norm(np.diff(p[:, :3, 3], axis=0), axis=1).sum())
+    factor = length(gt[:n]) / max(length(pred), 1e-12)
+    scaled = np.array(pred, dtype=np.float64, copy=True)
+    scaled[:, :3, 3] *= factor
+    return scaled, factor
+
+
+def evaluate_scaled(work: Path, gt_dir: Path, tests: list[str], kitti: bool) -> dict:
+    """Every row's 08-10 runs with its scale taken from the GT path length of each sequence
+    (WORK/runs-scaled/ROW/SEQ.txt, always redone), evaluated: does a row lose to another only by scale?
+    Returns {"methods": {key: method_json}, "factors": {key: {seq: factor}}, "ordering": check_ordering}."""
+    from pipeline.evaluate import EvalConfig, evaluate, to_json
+    from vo.pose_io import read_kitti_poses, write_kitti_poses
+
+    rows = [r for r in ROWS if not (kitti and r.source == "oracle") and (work / "runs" / r.key).is_dir()]
+    factors = {}
+    for row in rows:
+        out = work / "runs-scaled" / row.key
+        out.mkdir(parents=True, exist_ok=True)
+        factors[row.key] = {}
+        for seq in tests:
+            scaled, f = scale_to_gt_path(read_kitti_poses(work / "runs" / row.key / f"{seq}.txt"),
+                                         read_kitti_poses(gt_dir / f"{seq}.txt"))
+            write_kitti_poses(out / f"{seq}.txt", scaled)
+            factors[row.key][seq] = round(f, 4)
+    ev = evaluate(EvalConfig(gt=str(gt_dir), pred=tuple(str(work / "runs-scaled" / r.key) for r in rows), seqs=tuple(tests)))
+    methods = to_json(ev)["methods"] if len(rows) > 1 else {rows[0].key: to_json(ev)}
+    return {"methods": methods, "factors": factors, "ordering": check_ordering(methods)}
+
+
+def format_scaled(scaled: dict, seqs) -> list[str]:
+    labels = {r.key: r.label for r in ROWS}
+    md = ["| method | " + " | ".join(seqs) + " | avg | scale factor " + " / ".join(seqs) + " |",
+          "|---|" + "---|" * (len(seqs) + 2)]
+    for key, m in scaled["methods"].items():
+        t = lambda d: "-" if not d or not math.isfinite(_num(d.get("t_err_pct"))) else f"{d['t_err_pct']:.2f}"
+        cells = [t((m.get("sequences") or {}).get(s)) for s in seqs] + [t(m.get("avg"))]
+        md.append(f"| {labels[key]} | " + " | ".join(cells) + " | "
+                  + " / ".join(f"{scaled['factors'][key][s]:.3f}" for s in seqs) + " |")
+    return md
+
+
 def plot_fig3(ev, path: Path) -> Path:
     """The paper's Fig. 3: x-z trajectories of every row and the ground truth, one panel per sequence.
     Each panel's view is the ground truth's extent plus a margin, so a diverging row leaves the view
@@ -796,7 +845,8 @@ def _fmt_s(seconds: float | None) -> str:
 
 
 def write_report(work: Path, state: State, prof: Profile, methods: dict, speed: dict, args, wall_s: float,
-                 tests: list[tuple[str, int]], kitti: str | None, skills: dict | None = None) -> Path:
+                 tests: list[tuple[str, int]], kitti: str | None, skills: dict | None = None,
+                 scaled: dict | None = None) -> Path:
     from depth.engine.atomic import atomic_write_text
 
     lengths = kitti_lengths()
@@ -858,6 +908,13 @@ def write_report(work: Path, state: State, prof: Profile, methods: dict, speed: 
                "its training streets; a mean forward step above the truth is a scale error that t_err inherits "
                "(skip-ordering trains on 2-frame steps too, so a net that cannot see the step size drifts towards "
                "the mean of 1- and 2-frame steps).", ""] + format_skill(skills)
+    if scaled:
+        md += ["", "### Diagnostic: every row with its scale from the GT path length (uses the ground truth)", "",
+               "Each run's translations multiplied, per sequence, by the GT path length over the predicted path "
+               "length (`scale_to_gt_path`), then evaluated again; r_err does not change. What is left is the "
+               "error in direction and in the frame-to-frame variation of the step: if the ordering holds here "
+               "but not above, the rows differ above by a global scale bias.", ""]
+        md += format_scaled(scaled, [s for s, _ in tests]) + ["", f"- scaled: {scaled['ordering']['text']}"]
     md += ["", f"### {paper_note}", "", format_table(paper_methods(), exact=True), "",
            f"Paper's ordering: {check_ordering({k: paper_methods()[v] for k, v in PAPER_KEYS.items()})['text']}.", ""]
     md += ["## Training summary", "", "| row | epochs | triples seen | final train loss | rot part | trans part | seconds |",
@@ -920,7 +977,7 @@ def write_report(work: Path, state: State, prof: Profile, methods: dict, speed: 
     atomic_write_text(report_md, "\n".join(md))
     report = {"profile": asdict(prof), "command": cmd, "machine": machine, "kitti": kitti,
               "wall_s_this_invocation": round(wall_s, 1), "wall_s_all_steps": round(step_total, 1),
-              "tests": dict(tests), "workload": measured, "table": methods, "ordering": order, "motion_skill": skills,
+              "tests": dict(tests), "workload": measured, "table": methods, "ordering": order, "motion_skill": skills, "scaled_to_gt_path": scaled,
               "paper_real_kitti_not_comparable": paper_methods(), "speed": speed, "steps": steps,
               "projections": projections,
               "plots": sorted(str(p.relative_to(work)) for p in (work / "eval").glob("*.png"))}
@@ -1044,6 +1101,7 @@ def run(args) -> int:
     run_constant(work, gt_dir, train_names, tests)
     ev, methods = evaluate_rows(state, work, gt_dir, test_names, bool(kitti))
     skills = motion_skills(work, gt_dir, train_names, skill_names, test_names, bool(kitti))
+    scaled = evaluate_scaled(work, gt_dir, test_names, bool(kitti))
     t0 = clock()
     fresh = not (work / "speed.json").is_file()
     speed = measure_speed(work, data, depth_ckpt, cache_dir, models["ad-vo"], test_names[1], prof, args.device)
@@ -1054,7 +1112,7 @@ def run(args) -> int:
     state.data["invocations"][-1]["wall_s"] = round(wall, 1)
     state.data["invocations"][-1]["cpu_share"] = round((cpu - started[1]) / max(wall * (os.cpu_count() or 1), 1e-9), 3)
     state.save()
-    report = write_report(work, state, prof, methods, speed, args, wall, tests, kitti, skills)
+    report = write_report(work, state, prof, methods, speed, args, wall, tests, kitti, skills, scaled)
     print(report.read_text())
     print(f"wrote {report} and {work / 'report.json'}")
     return 0
