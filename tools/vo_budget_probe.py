@@ -136,7 +136,11 @@ def main(argv=None) -> int:
     p.add_argument("--lr-step", type=int, default=2, help="halve the learning rate every N epochs (default: %(default)s)")
     p.add_argument("--device", default="auto", help="auto | cpu | cuda (default: %(default)s)")
     args = p.parse_args(argv)
+    import logging
+
     from pipeline.errors import InputError
+
+    logging.basicConfig(level=logging.INFO, format="%(message)s")  # the stages' progress lines
 
     try:
         result = probe(args.work, args.row, args.epochs, args.lr_step, args.device)
