@@ -90,24 +90,19 @@ def probe(work: Path, row_key: str, epochs: int, lr_step: int, device: str) -> d
 
 
 def _skills(gt_dir: Path, train_names, tests, skill_names, folders: dict) -> dict:
+    """label -> {"test"|"train": {"forward", "yaw"}} for (test runs folder, training runs folder) pairs."""
     from vo.pose_io import read_kitti_poses
-    from vo.skill import mean_motion, motion_skill, pooled_skill
+    from vo.skill import mean_motion
 
     gt = {n: read_kitti_poses(gt_dir / f"{n}.txt") for n in {*train_names, *tests}}
     ref = mean_motion([gt[n] for n in train_names])
     out = {}
     for label, (test_dir, train_dir) in folders.items():
-        entry = {}
+        out[label] = {}
         for split, folder, names in (("test", test_dir, tests), ("train", train_dir, skill_names)):
-            found = [n for n in names if (folder / f"{n}.txt").is_file()]
-            if found:
-                per = []
-                for n in found:
-                    pred = read_kitti_poses(folder / f"{n}.txt")
-                    per.append(motion_skill(pred, gt[n][: len(pred)], ref))
-                pooled = pooled_skill(per, [len(gt[n]) - 1 for n in found])
-                entry[split] = {"forward": pooled["forward"], "yaw": pooled["yaw"]}
-        out[label] = entry
+            skill = bench.split_skill(folder, names, gt, ref)
+            if skill:
+                out[label][split] = {"forward": skill["forward_skill"], "yaw": skill["yaw_skill"]}
     return out
 
 
