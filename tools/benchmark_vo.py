@@ -454,12 +454,24 @@ def learned_rows(kitti: bool) -> list[Row]:
     return [r for r in ROWS if r.kind == "vo" and not (kitti and r.source == "oracle")]
 
 
-def train_vo_rows(state: State, work: Path, data: Path, cache_dir: Path, names: list[str], tests: list[str],
-                  prof: Profile, device: str, kitti: bool) -> dict[str, Path]:
+def vo_train_conf(row: Row, prof: Profile, names: list[str], tests: list[str], device: str,
+                  epochs: int | None = None, lr_step: int | None = None):
+    """The `VOTrainConfig` of a learned row: its shipped variant with the profile's schedule (``epochs``,
+    ``lr_step``: override the profile's, for `tools/vo_budget_probe.py`)."""
     from depth.engine.config import resolve_config
-    from pipeline.vo_stage import train_main
     from vo.train import VOTrainConfig
     from vo.variants import config_path
+
+    return resolve_config(VOTrainConfig, config_path(row.variant), {
+        "net.input_size": prof.size, "epochs": epochs or prof.vo_epochs, "batch_size": prof.vo_batch,
+        "optim.lr": prof.vo_lr, "optim.lr_step_epochs": lr_step or prof.vo_lr_step,
+        "data.train": tuple(names), "data.test": tuple(tests), "data.num_workers": prof.workers, "device": device,
+    })
+
+
+def train_vo_rows(state: State, work: Path, data: Path, cache_dir: Path, names: list[str], tests: list[str],
+                  prof: Profile, device: str, kitti: bool) -> dict[str, Path]:
+    from pipeline.vo_stage import train_main
 
     models = {}
     for row in learned_rows(kitti):
@@ -467,11 +479,7 @@ def train_vo_rows(state: State, work: Path, data: Path, cache_dir: Path, names: 
         models[row.key] = out / "model.pt"
         if (out / "model.pt").is_file():
             continue
-        conf = resolve_config(VOTrainConfig, config_path(row.variant), {
-            "net.input_size": prof.size, "epochs": prof.vo_epochs, "batch_size": prof.vo_batch,
-            "optim.lr": prof.vo_lr, "optim.lr_step_epochs": prof.vo_lr_step,
-            "data.train": tuple(names), "data.test": tuple(tests), "data.num_workers": prof.workers, "device": device,
-        })
+        conf = vo_train_conf(row, prof, names, tests, device)
         t0 = clock()
         train_main(conf, out, _vo_inputs(row, data, cache_dir), resume=(out / "checkpoints" / "last.pt").is_file())
         epochs = [r for r in _jsonl(out / "metrics.jsonl") if "seconds" in r and "step" not in r]
@@ -642,14 +650,14 @@ def evaluate_scaled(work: Path, gt_dir: Path, tests: list[str], kitti: bool) -> 
     from vo.pose_io import read_kitti_poses, write_kitti_poses
 
     rows = [r for r in ROWS if not (kitti and r.source == "oracle") and (work / "runs" / r.key).is_dir()]
+    gt = {seq: read_kitti_poses(gt_dir / f"{seq}.txt") for seq in tests}
     factors = {}
     for row in rows:
         out = work / "runs-scaled" / row.key
         out.mkdir(parents=True, exist_ok=True)
         factors[row.key] = {}
         for seq in tests:
-            scaled, f = scale_to_gt_path(read_kitti_poses(work / "runs" / row.key / f"{seq}.txt"),
-                                         read_kitti_poses(gt_dir / f"{seq}.txt"))
+            scaled, f = scale_to_gt_path(read_kitti_poses(work / "runs" / row.key / f"{seq}.txt"), gt[seq])
             write_kitti_poses(out / f"{seq}.txt", scaled)
             factors[row.key][seq] = round(f, 4)
     ev = evaluate(EvalConfig(gt=str(gt_dir), pred=tuple(str(work / "runs-scaled" / r.key) for r in rows), seqs=tuple(tests)))

@@ -39,12 +39,9 @@ def load_run(work: Path) -> tuple[bench.Profile, dict]:
 
 
 def probe(work: Path, row_key: str, epochs: int, lr_step: int, device: str) -> dict:
-    from depth.engine.config import resolve_config
     from pipeline.errors import InputError
     from pipeline.evaluate import EvalConfig, evaluate, to_json
     from pipeline.vo_stage import run_main, train_main
-    from vo.train import VOTrainConfig
-    from vo.variants import config_path
 
     prof, state = load_run(work)
     rows = {r.key: r for r in bench.learned_rows(kitti=False)}
@@ -60,11 +57,7 @@ def probe(work: Path, row_key: str, epochs: int, lr_step: int, device: str) -> d
     key = f"{row_key}-e{epochs}"
     out = work / "probe" / key
     if not (out / "model.pt").is_file():
-        conf = resolve_config(VOTrainConfig, config_path(row.variant), {
-            "net.input_size": prof.size, "epochs": epochs, "batch_size": prof.vo_batch, "optim.lr": prof.vo_lr,
-            "optim.lr_step_epochs": lr_step, "data.train": tuple(train_names), "data.test": tuple(tests),
-            "data.num_workers": prof.workers, "device": device,
-        })
+        conf = bench.vo_train_conf(row, prof, train_names, tests, device, epochs=epochs, lr_step=lr_step)
         train_main(conf, out, bench._vo_inputs(row, data, cache_dir), resume=(out / "checkpoints" / "last.pt").is_file())
     runs, runs_train = work / "probe" / "runs" / key, work / "probe" / "runs-train" / key
     for folder, names in ((runs, tests), (runs_train, skill_names)):
@@ -80,8 +73,7 @@ def probe(work: Path, row_key: str, epochs: int, lr_step: int, device: str) -> d
     skill = _skills(gt_dir, train_names, tests, skill_names, {
         f"{row_key} ({prof.vo_epochs} epochs, the benchmark)": (work / "runs" / row_key, work / "runs-train" / row_key),
         f"{row_key} ({epochs} epochs)": (runs, runs_train)})
-    history = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines() if line.strip()]
-    epochs_log = [r for r in history if "seconds" in r and "step" not in r]
+    epochs_log = [r for r in bench._jsonl(out / "metrics.jsonl") if "seconds" in r and "step" not in r]
     result = {"work": str(work), "row": row_key, "epochs": epochs, "lr_step": lr_step, "methods": methods,
               "skill": skill, "train_loss": [r.get("train_loss") for r in epochs_log],
               "train_seconds": round(sum(r["seconds"] for r in epochs_log), 1)}
