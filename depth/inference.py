@@ -7,6 +7,8 @@
 
 Images are resized (bilinear, antialiased) to the network's input size. With ``post_process`` the
 batch is run together with its mirror image and blended with Godard's edge ramps (twice the compute).
+``precision`` (`depth.engine.precision`; ``auto``: bf16 on AMX CPUs, fp16 on CUDA) is the autocast of
+the network; the returned disparity is float32 either way.
 """
 from __future__ import annotations
 
@@ -17,7 +19,8 @@ import torch.nn.functional as F
 
 from depth.engine.checkpoint import load_checkpoint
 from depth.engine.config import from_dict
-from depth.engine.device import resolve_device, to_memory_format
+from depth.engine.device import resolve_device
+from depth.engine.precision import Precision, resolve_precision
 from depth.errors import InputError
 from depth.networks.model import DepthNet, DepthNetConfig, build_model
 from depth.postprocess import post_process as blend_with_mirror
@@ -27,16 +30,17 @@ class DisparityPredictor:
     """A trained `DepthNet` in eval mode on a device, with its input size."""
 
     def __init__(self, model: DepthNet, input_size: tuple[int, int], device: str | torch.device = "auto",
-                 post_process: bool = True, meta: dict | None = None) -> None:
+                 post_process: bool = True, meta: dict | None = None, precision: str | Precision = "auto") -> None:
         self.device = resolve_device(device) if isinstance(device, str) else device
-        self.channels_last = self.device.type == "cuda"
-        self.model = to_memory_format(model.to(self.device).eval(), self.device, self.channels_last)
+        self.precision = precision if isinstance(precision, Precision) else resolve_precision(precision, self.device)
+        self.model = self.precision.to_memory_format(model.to(self.device).eval())
         self.input_size = (int(input_size[0]), int(input_size[1]))
         self.post_process = post_process
         self.meta = dict(meta or {})  # e.g. {"baseline_m": ..., "fx_over_width": ...} of the training rig
 
     @classmethod
-    def from_checkpoint(cls, path: str | Path, device: str | torch.device = "auto", post_process: bool = True) -> "DisparityPredictor":
+    def from_checkpoint(cls, path: str | Path, device: str | torch.device = "auto", post_process: bool = True,
+                        precision: str | Precision = "auto") -> "DisparityPredictor":
         """Rebuild the network from a "depth" checkpoint alone (full training state or exported model)."""
         state = load_checkpoint(path, kind="depth")
         try:
@@ -48,7 +52,7 @@ class DisparityPredictor:
             if isinstance(exc, InputError):
                 raise
             raise InputError(f"{path}: depth checkpoint does not match the network ({str(exc).strip().splitlines()[0][:160]})") from None
-        return cls(model, (width, height), device, post_process, state.get("meta"))
+        return cls(model, (width, height), device, post_process, state.get("meta"), precision)
 
     def predict(self, images: torch.Tensor) -> torch.Tensor:
         """images: (B, 3, H, W) float RGB in [0, 1] -> (B, 1, h, w) disparity, fraction of width, at input_size."""
@@ -61,8 +65,9 @@ class DisparityPredictor:
                 x = F.interpolate(x, size=(height, width), mode="bilinear", align_corners=False, antialias=True)
             if self.post_process:
                 x = torch.cat([x, x.flip(-1)], 0)
-            x = to_memory_format(x, self.device, self.channels_last)
-            disp = self.model(x)[0][:, 0:1].float().contiguous()
+            with self.precision.autocast():
+                disp = self.model(self.precision.to_memory_format(x))[0][:, 0:1]
+            disp = disp.float().contiguous()
             if self.post_process:
                 plain, mirrored = disp.chunk(2, 0)
                 disp = blend_with_mirror(plain, mirrored)

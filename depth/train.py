@@ -17,13 +17,18 @@ Exact resume: the sampler order is a function of (seed, epoch), the augmentation
 checkpoint, so on CPU with ``deterministic: true`` an interrupted run resumed with ``resume=True``
 ends bit-identical to an uninterrupted one. Multi-GPU (or multi-process CPU) through torchrun: each
 rank gets a `DistributedSampler` shard; gradients are averaged by DDP; rank 0 writes the files.
+
+Precision (`depth.engine.precision`): ``conf.precision`` is resolved once (``auto``: bf16 autocast on
+CPUs with AMX/AVX512-BF16, fp16 AMP on CUDA, else fp32) and the resolved name is what the checkpoint
+and config record, so a resume that would run another precision is refused. Weights, optimiser state
+and the loss stay float32.
 """
 from __future__ import annotations
 
 import json
 import logging
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Callable
 
@@ -38,7 +43,8 @@ from depth.engine.atomic import atomic_write_text
 from depth.engine.checkpoint import load_checkpoint, rng_state, save_checkpoint, set_rng_state
 from depth.engine.config import to_dict
 from depth.engine.determinism import seed_everything, set_deterministic, worker_seed_fn
-from depth.engine.device import autocast, grad_scaler, resolve_device, set_cpu_threads, to_memory_format
+from depth.engine.device import resolve_device, set_cpu_threads
+from depth.engine.precision import PRECISIONS, Precision, resolve_precision
 from depth.errors import InputError
 from depth.losses.total import LossConfig, monodepth_loss
 from depth.networks.model import DepthNetConfig, build_model
@@ -66,8 +72,8 @@ class DepthTrainConfig:
     seed: int = 0
     deterministic: bool = False  # deterministic kernels (exact resume on CPU)
     device: str = "auto"  # auto | cpu | cuda | cuda:N
-    amp: bool = True  # fp16 autocast + grad scaling on CUDA (ignored on CPU)
-    channels_last: bool = True  # on CUDA
+    precision: str = "auto"  # auto | fp32 | bf16 | fp16 (`depth.engine.precision`); saved resolved
+    channels_last: bool = True  # where the precision policy measures it faster (CUDA; bf16 on CPU)
     num_workers: int = 2
     cpu_threads: int = 0  # 0: torch's default
     tensorboard: bool = False
@@ -78,7 +84,7 @@ class DepthTrainConfig:
                   ("batch_size", self.batch_size >= 1), ("lr", self.lr > 0), ("lr_decay", self.lr_decay > 0),
                   ("lr_decay_at", all(0 < f < 1 for f in self.lr_decay_at)), ("num_workers", self.num_workers >= 0),
                   ("max_steps_per_epoch", self.max_steps_per_epoch is None or self.max_steps_per_epoch >= 1),
-                  ("log_every", self.log_every >= 1)]
+                  ("log_every", self.log_every >= 1), ("precision", self.precision in PRECISIONS)]
         for name, ok in checks:
             if not ok:
                 raise InputError(f"train.{name}: invalid value {getattr(self, name)!r}")
@@ -126,13 +132,15 @@ def epoch_steps(loader: DataLoader, conf: DepthTrainConfig) -> int:
 
 
 def train_step(model: torch.nn.Module, left: torch.Tensor, right: torch.Tensor, optimizer: torch.optim.Optimizer,
-               scaler: torch.amp.GradScaler, conf: DepthTrainConfig, device: torch.device,
+               scaler: torch.amp.GradScaler, conf: DepthTrainConfig, precision: Precision,
                generator: torch.Generator) -> dict[str, torch.Tensor]:
-    """One optimisation step on a batch (B, 3, H, W) x2; returns the detached loss terms."""
+    """One optimisation step on a batch (B, 3, H, W) x2; returns the detached loss terms.
+
+    Only the network runs under autocast; the loss (warps, SSIM) is float32 (`monodepth_loss`).
+    """
     left, right = augment_pair(left, right, conf.augment, generator)
-    left = to_memory_format(left, device, conf.channels_last)
-    with autocast(device, conf.amp):
-        disps = model(left)
+    with precision.autocast():
+        disps = model(precision.to_memory_format(left))
     loss, parts = monodepth_loss(left, right, disps, conf.loss)
     optimizer.zero_grad(set_to_none=True)
     scaler.scale(loss).backward()
@@ -142,7 +150,7 @@ def train_step(model: torch.nn.Module, left: torch.Tensor, right: torch.Tensor, 
 
 
 def train_epoch(model, loader, sampler, optimizer, scheduler, scaler, conf: DepthTrainConfig, device: torch.device,
-                info: dist.DistInfo, epoch: int, step: int, writer=None) -> tuple[dict[str, float], int, int]:
+                precision: Precision, info: dist.DistInfo, epoch: int, step: int, writer=None) -> tuple[dict[str, float], int, int]:
     """One epoch; returns (mean loss terms over ranks, global step after it, samples seen by this rank)."""
     sampler.set_epoch(epoch)
     model.train()
@@ -156,7 +164,7 @@ def train_epoch(model, loader, sampler, optimizer, scheduler, scaler, conf: Dept
             break
         left = batch["left"].to(device, non_blocking=True)
         right = batch["right"].to(device, non_blocking=True)
-        parts = train_step(model, left, right, optimizer, scaler, conf, device, step_generator(conf.seed, epoch, i, info.rank))
+        parts = train_step(model, left, right, optimizer, scaler, conf, precision, step_generator(conf.seed, epoch, i, info.rank))
         scheduler.step()
         step += 1
         samples += left.shape[0]
@@ -237,15 +245,17 @@ def train(conf: DepthTrainConfig, dataset: Dataset, out_dir: str | Path, resume:
     set_cpu_threads(conf.cpu_threads)
     set_deterministic(conf.deterministic)
     device = resolve_device(conf.device)
+    precision = resolve_precision(conf.precision, device, conf.channels_last)
+    conf = replace(conf, precision=precision.name)  # saved resolved: a resume must keep the precision
     info = dist.init_distributed(device)
     seed_everything(conf.seed)
     model = build_model(conf.model, load_encoder_weights=not resume).to(device)  # resume: weights come from the checkpoint
-    model = to_memory_format(model, device, conf.channels_last)
+    model = precision.to_memory_format(model)
     loader, sampler = make_loader(dataset, conf, info, device)
     steps_per_epoch = epoch_steps(loader, conf)
     optimizer = make_optimizer(model, conf)
     scheduler = make_scheduler(optimizer, steps_per_epoch * conf.epochs, conf)
-    scaler = grad_scaler(device, conf.amp)
+    scaler = precision.grad_scaler()
     start_epoch, step, history = 0, 0, []
     if resume:
         start_epoch, step, history = restore(ckpt_path, model, optimizer, scheduler, scaler, conf)
@@ -253,13 +263,14 @@ def train(conf: DepthTrainConfig, dataset: Dataset, out_dir: str | Path, resume:
     model = dist.wrap_ddp(model, device)
     writer = open_writer(conf, out_dir, info)
     meta = dict(meta or {})
-    log.info("training %s on %d pairs at %dx%d, %d epoch(s) x %d step(s), batch %d x %d process(es), device %s",
+    log.info("training %s on %d pairs at %dx%d, %d epoch(s) x %d step(s), batch %d x %d process(es), device %s, %s",
              conf.model.encoder, len(dataset), conf.width, conf.height, conf.epochs, steps_per_epoch,
-             conf.batch_size, info.world_size, device)
+             conf.batch_size, info.world_size, device, precision.name)
     try:
         for epoch in range(start_epoch, conf.epochs):
             start = time.perf_counter()
-            means, step, samples = train_epoch(model, loader, sampler, optimizer, scheduler, scaler, conf, device, info, epoch, step, writer)
+            means, step, samples = train_epoch(model, loader, sampler, optimizer, scheduler, scaler, conf, device, precision,
+                                               info, epoch, step, writer)
             seconds = time.perf_counter() - start
             record = {"epoch": epoch + 1, "step": step, **means, "lr": optimizer.param_groups[0]["lr"],
                       "images_per_s": samples * info.world_size / max(seconds, 1e-9), "seconds": seconds}

@@ -21,11 +21,14 @@ class DemoConfig:
     frames: int = 300  # at 10 Hz and up to 15 m/s: a few hundred metres, so the devkit has 100 m+ segments
     seed: int = DEMO_SEED
     device: str = "auto"
+    precision: str = "auto"  # auto | fp32 | bf16 | fp16 (depth.engine.precision)
 
 
 def main(conf: DemoConfig) -> tuple[Path, str]:
     """Run the demo; returns (output folder, devkit table text)."""
     from depth.engine.checkpoint import load_checkpoint
+    from depth.engine.device import resolve_device
+    from depth.engine.precision import resolve_precision
     from pipeline.evaluate import EvalConfig, evaluate, format_table
     from pipeline.run import RunConfig
     from pipeline.run import main as run_main
@@ -33,6 +36,7 @@ def main(conf: DemoConfig) -> tuple[Path, str]:
     from pipeline.synth import main as synth_main
     from pipeline.weights import shipped
 
+    resolve_precision(conf.precision, resolve_device(conf.device))  # a bad --device fails before synthesising
     out = Path(conf.out)
     depth_ckpt, vo_ckpt = shipped("depth.pt"), shipped("vo.pt")
     size = tuple(load_checkpoint(depth_ckpt, kind="depth")["input_size"])  # render at the net's own size
@@ -40,6 +44,6 @@ def main(conf: DemoConfig) -> tuple[Path, str]:
     if not (data / "poses" / "00.txt").exists():  # the drive is deterministic: reuse it on a rerun
         synth_main(SynthConfig(out=str(data), seq="00", procedural=True, frames=conf.frames, size=size, seed=conf.seed))
     run_main(RunConfig(input=str(data), seq="00", out=str(out), depth_ckpt=str(depth_ckpt), vo_ckpt=str(vo_ckpt),
-                       device=conf.device))
+                       device=conf.device, precision=conf.precision))
     ev = evaluate(EvalConfig(gt=str(data / "poses" / "00.txt"), pred=(str(out / "trajectory.txt"),)))
     return out, format_table(ev)

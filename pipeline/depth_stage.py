@@ -17,7 +17,7 @@ from __future__ import annotations
 import json
 import logging
 import os
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Iterator
 
@@ -53,8 +53,13 @@ def is_main_process() -> bool:
 def train_main(conf: DepthTrainStageConfig, out_dir: str | Path, resume: bool = False) -> Path:
     """Train the network on ``conf.data``; returns ``out_dir/model.pt``. Refuses to overwrite a run."""
     from depth.engine import distributed
+    from depth.engine.device import resolve_device
+    from depth.engine.precision import resolve_precision
     from depth.train import train
 
+    # The saved config records the precision that runs (auto -> bf16 here), so a resume keeps it.
+    precision = resolve_precision(conf.train.precision, resolve_device(conf.train.device), conf.train.channels_last)
+    conf = replace(conf, train=replace(conf.train, precision=precision.name))
     out_dir = Path(out_dir)
     if not resume and (out_dir / "checkpoints" / "last.pt").exists():
         raise InputError(f"{out_dir}: already holds a training run (use --resume to continue it, or another --out)")
@@ -87,6 +92,7 @@ class DepthPredictConfig:
     batch_size: int = 4
     post_process: bool = True
     device: str = "auto"
+    precision: str = "auto"  # auto | fp32 | bf16 | fp16 (depth.engine.precision); saved resolved
     max_frames: int | None = None
     previews: bool = True
 
@@ -204,7 +210,9 @@ def predict_main(conf: DepthPredictConfig) -> Path:
 
     if not conf.out:
         raise InputError("--out: no output folder given")
-    predictor = DisparityPredictor.from_checkpoint(conf.ckpt, device=conf.device, post_process=conf.post_process)
+    predictor = DisparityPredictor.from_checkpoint(conf.ckpt, device=conf.device, post_process=conf.post_process,
+                                                   precision=conf.precision)
+    conf = replace(conf, precision=predictor.precision.name)  # the config saved below records what ran
     frames = open_frames(conf)
     baseline, baseline_source = choose_baseline(conf.baseline, predictor.meta, frames.baseline_m)
     out = Path(conf.out)
@@ -255,6 +263,7 @@ class DepthEvalConfig:
     baseline: float | None = None
     batch_size: int = 4
     device: str = "auto"
+    precision: str = "auto"  # auto | fp32 | bf16 | fp16 (depth.engine.precision); saved resolved
     out: str | None = None  # folder for metrics.json (+ config.yaml)
 
     def __post_init__(self) -> None:
@@ -363,7 +372,9 @@ def eval_main(conf: DepthEvalConfig) -> dict:
     """Evaluate and return {"caps": {"80": metrics, ...}, "sequences": {...}, ...}; writes metrics.json if ``out``."""
     from depth.inference import DisparityPredictor
 
-    predictor = DisparityPredictor.from_checkpoint(conf.ckpt, device=conf.device, post_process=conf.post_process)
+    predictor = DisparityPredictor.from_checkpoint(conf.ckpt, device=conf.device, post_process=conf.post_process,
+                                                   precision=conf.precision)
+    conf = replace(conf, precision=predictor.precision.name)  # the config saved below records what ran
     sets = eval_sets(conf)
     baseline, baseline_source = choose_baseline(conf.baseline, predictor.meta, None)
     pooled: dict[float, list[dict]] = {cap: [] for cap in conf.caps}

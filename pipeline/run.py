@@ -43,6 +43,7 @@ class RunConfig:
     max_frames: int | None = None
     cam: int | None = None  # None: colour camera 2, or grey camera 0 (promoted to RGB) when there is no 2
     device: str = "auto"
+    precision: str = "auto"  # auto | fp32 | bf16 | fp16 (depth.engine.precision); saved resolved
     batch_size: int = 16
     post_process: bool = True
     cloud: CloudConfig = field(default_factory=lambda: CloudConfig(stride=3))
@@ -56,11 +57,15 @@ def _timed(timings: dict, key: str, start: float) -> None:
 
 def main(conf: RunConfig) -> Path:
     """Run every stage on ``conf.input``; returns the output folder."""
+    from depth.engine.device import resolve_device
+    from depth.engine.precision import resolve_precision
     from pipeline.inputs import open_input
     from pipeline.weights import shipped
 
     if not conf.input:
         raise InputError("run: no input given")
+    device = resolve_device(conf.device)  # a bad --device or --precision fails before any work
+    precision = resolve_precision(conf.precision, device)
     out = Path(conf.out)
     seq = open_input(conf.input, seq=conf.seq, intrinsics=conf.intrinsics, baseline=conf.baseline,
                      calib_file=conf.calib, work_dir=out, max_frames=conf.max_frames)
@@ -73,7 +78,7 @@ def main(conf: RunConfig) -> Path:
         raise InputError(f"{seq.calib.source}: no camera {cam + 1}: the stereo baseline that gives the disparity its metric scale")
     depth_ckpt = Path(conf.depth_ckpt) if conf.depth_ckpt else shipped("depth.pt")
     vo_ckpt = Path(conf.vo_ckpt) if conf.vo_ckpt else shipped("vo.pt")
-    conf = replace(conf, depth_ckpt=str(depth_ckpt), vo_ckpt=str(vo_ckpt), cam=cam)
+    conf = replace(conf, depth_ckpt=str(depth_ckpt), vo_ckpt=str(vo_ckpt), cam=cam, precision=precision.name)
     out.mkdir(parents=True, exist_ok=True)
     save_config(conf, out / "run_config.yaml")
     timings: dict[str, float] = {}
@@ -85,7 +90,7 @@ def main(conf: RunConfig) -> Path:
     t0 = time.perf_counter()
     cache_conf = CacheConfig(ckpt=str(depth_ckpt), data=str(seq.path), seqs=(seq.name,), out=str(out / "cache"),
                              cams=(cam,), post_process=conf.post_process, batch_size=conf.batch_size, device=conf.device,
-                             workers=1)
+                             precision=precision.name, workers=1)
     cache_dir = cache_main(cache_conf, sequences=[seq])
     disparity = DisparityCache(cache_dir).sequence(seq.name, cam=cam)
     _timed(timings, "depth_s", t0)
@@ -94,7 +99,7 @@ def main(conf: RunConfig) -> Path:
     from vo.inference import PosePredictor
 
     t0 = time.perf_counter()
-    predictor = PosePredictor.from_checkpoint(vo_ckpt, device=conf.device)
+    predictor = PosePredictor.from_checkpoint(vo_ckpt, device=device, precision=precision)
     if predictor.input_kind != "disparity":
         raise InputError(f"{vo_ckpt}: a {predictor.input_kind!r}-input VO checkpoint; `advo run` needs a disparity-input (AD-VO / D-VO) one")
     poses = predictor.run_sequence(disparity, batch_size=conf.batch_size, progress=True)
@@ -107,7 +112,8 @@ def main(conf: RunConfig) -> Path:
         t0 = time.perf_counter()
         written.append(_write_cloud(out, seq, cam, poses, disparity, conf.cloud))
         _timed(timings, "cloud_s", t0)
-    summary = {"input": str(conf.input), "frames": len(seq), "path_length_m": float(_path_length(poses)),
+    summary = {"input": str(conf.input), "frames": len(seq), "precision": precision.name, "device": str(device),
+               "path_length_m": float(_path_length(poses)),
                "timings": timings, "outputs": [str(p) for p in written], "cache": str(cache_dir)}
     atomic_write_text(out / "summary.json", json.dumps(summary, indent=2) + "\n")
     log.info("advo run: %d frames, %.1f m estimated path; wrote %s", len(seq), summary["path_length_m"],

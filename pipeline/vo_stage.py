@@ -172,7 +172,7 @@ def _timestamps(name: str, n: int, inputs: VOInputs) -> np.ndarray:
 
 
 def run_main(ckpt, seq: str, out_dir, inputs: VOInputs, attention_dir=None, batch_size: int = 32,
-             device: str = "auto", num_workers: int = 0, progress: bool = True, amp: bool = False) -> Path:
+             device: str = "auto", num_workers: int = 0, progress: bool = True, precision: str = "auto") -> Path:
     """Trajectory of sequence ``seq`` by a trained VO checkpoint; returns ``OUT/SEQ.txt``."""
     from vo.inference import PosePredictor
     from vo.pose_io import write_kitti_poses, write_tum
@@ -180,7 +180,7 @@ def run_main(ckpt, seq: str, out_dir, inputs: VOInputs, attention_dir=None, batc
     if batch_size < 1:
         raise InputError(f"--batch-size must be >= 1, got {batch_size}")
     seq = seq_name(seq)
-    predictor = PosePredictor.from_checkpoint(ckpt, device, amp=amp)
+    predictor = PosePredictor.from_checkpoint(ckpt, device, precision=precision)
     frames = open_frames(predictor.input_kind, seq, inputs, predictor.input_size)
     if len(frames) < 2:
         raise InputError(f"sequence {seq}: {len(frames)} frame(s), need at least 2")
@@ -199,7 +199,8 @@ def run_main(ckpt, seq: str, out_dir, inputs: VOInputs, attention_dir=None, batc
     path = write_kitti_poses(out_dir / f"{seq}.txt", poses)
     write_tum(out_dir / f"{seq}_tum.txt", poses, _timestamps(seq, len(poses), inputs))
     stats = {"sequence": seq, "frames": len(poses), "seconds": round(seconds, 4), "fps": round(len(poses) / seconds, 2),
-             "batch_size": batch_size, "device": str(predictor.device), "input": predictor.input_kind,
+             "batch_size": batch_size, "device": str(predictor.device), "precision": predictor.precision.name,
+             "input": predictor.input_kind,
              "attention_maps": writer is not None, "checkpoint": str(ckpt)}
     atomic_write_text(out_dir / f"{seq}_run.json", json.dumps(stats, indent=2) + "\n")
     log.info("vo run %s: %d frames in %.2f s (%.1f frames/s, batch %d, %s)%s", seq, len(poses), seconds, stats["fps"],

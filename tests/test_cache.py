@@ -72,7 +72,7 @@ def placeholder_ckpt(path: Path, content: bytes = b"fake checkpoint A") -> Path:
 
 
 def conf_for(tmp: Path, data: Path, **kw) -> CacheConfig:
-    base = dict(ckpt=str(tmp / "fake.pt"), data=str(data), out=str(tmp / "out"), batch_size=3, workers=0)
+    base = dict(ckpt=str(tmp / "fake.pt"), data=str(data), out=str(tmp / "out"), batch_size=3, workers=0, precision="fp32")
     base.update(kw)
     return CacheConfig(**base)
 
@@ -90,14 +90,14 @@ def test_write_and_read_back(tmp_path):
     data = make_kitti(tmp_path / "kitti", {"00": 7, "01": 4})
     placeholder_ckpt(tmp_path / "fake.pt")
     path = fill(conf_for(tmp_path, data, workers=1))
-    assert path.parent == tmp_path / "out" and path.name.startswith("disp-") and path.name.endswith("-32x16")
+    assert path.parent == tmp_path / "out" and path.name.startswith("disp-") and path.name.endswith("-32x16-fp32")
     sha = json.loads((path / "cache.json").read_text())["checkpoint_sha256"]
-    assert path.name == f"disp-{sha[:12]}-32x16" and len(sha) == 64
+    assert path.name == f"disp-{sha[:12]}-32x16-fp32" and len(sha) == 64
     assert sorted(p.name for p in (path / "00").iterdir()) == ["image_2.npy", "manifest.json"]  # .partial removed
 
     manifest = json.loads((path / "00" / "manifest.json").read_text())
     assert manifest["frames"] == 7 and manifest["shape"] == [16, 32] and manifest["dtype"] == "float16"
-    assert manifest["version"] == 1 and manifest["cams"] == [2] and manifest["bytes_per_frame"] == 16 * 32 * 2
+    assert manifest["version"] == 2 and manifest["precision"] == "fp32" and manifest["cams"] == [2] and manifest["bytes_per_frame"] == 16 * 32 * 2
     assert manifest["input_size"] == [32, 16] and manifest["output_size"] == [32, 16] and manifest["chunk"] == 3
     assert manifest["post_process"] is False and "created" in manifest and manifest["checkpoint_sha256"] == sha
     raw = np.load(path / "00" / "image_2.npy")
@@ -132,7 +132,7 @@ def test_output_size_and_second_camera_added_later(tmp_path):
     data = make_kitti(tmp_path / "kitti", {"00": 5}, cams=(2, 3))
     placeholder_ckpt(tmp_path / "fake.pt")
     path = fill(conf_for(tmp_path, data, size=(20, 10)))
-    assert path.name.endswith("-20x10")
+    assert path.name.endswith("-20x10-fp32")
     seq = DisparityCache(path).sequence("00")
     assert seq.shape == (10, 20)
     full = torch.from_numpy(expected(data, "00", 2).astype(np.float32))[None, None]
@@ -265,7 +265,7 @@ def test_another_checkpoint_never_mixes_in(tmp_path):
     snapshot = tree_bytes(first)
     placeholder_ckpt(tmp_path / "fake.pt", b"checkpoint B")
     second = fill(conf_for(tmp_path, data), predictor=FakePredictor(input_size=(16, 8)))
-    assert second != first and second.parent == first.parent and second.name.endswith("-16x8")
+    assert second != first and second.parent == first.parent and second.name.endswith("-16x8-fp32")
     assert tree_bytes(first) == snapshot
     with pytest.raises(InputError, match="holds 2 caches"):
         DisparityCache(tmp_path / "out")

@@ -14,6 +14,7 @@ import torch
 
 from depth.engine.checkpoint import save_checkpoint
 from depth.engine.config import to_dict
+from depth.engine.precision import resolve_precision
 from depth.inference import DisparityPredictor
 from depth.networks.model import DepthNetConfig, build_model
 from pipeline import cli
@@ -52,7 +53,9 @@ def test_cli_end_to_end_with_a_real_checkpoint(setup, capsys):
     assert cli.main(argv) == 0
     printed = capsys.readouterr().out.strip().splitlines()
     path = Path(printed[-1])
-    assert path.parent == out and path.name.endswith("-64x32-pp")  # post-processing on by default
+    auto = resolve_precision("auto", torch.device("cpu")).name  # bf16 on AMX / AVX512-BF16 CPUs, else fp32
+    assert path.parent == out and path.name.endswith(f"-64x32-pp-{auto}")  # post-processing on by default
+    assert json.loads((path / "cache.json").read_text())["precision"] == auto
 
     manifest = json.loads((path / "00" / "manifest.json").read_text())
     assert manifest["depth_config"]["model"]["encoder"] == "lite" and manifest["post_process"] is True

@@ -58,7 +58,7 @@ def test_predictor_rebuilds_from_checkpoint(tmp_path):
     net = DepthNet(conf).eval()
     path = save_checkpoint(tmp_path / "model.pt", {"kind": "depth", "model_config": to_dict(conf),
                                                    "input_size": [64, 32], "model": net.state_dict(), "meta": {"baseline_m": 0.54}})
-    predictor = DisparityPredictor.from_checkpoint(path, device="cpu", post_process=False)
+    predictor = DisparityPredictor.from_checkpoint(path, device="cpu", post_process=False, precision="fp32")  # exact reference
     assert predictor.input_size == (64, 32) and predictor.meta == {"baseline_m": 0.54}
     images = torch.rand(3, 3, 50, 100)
     disp = predictor.predict(images)

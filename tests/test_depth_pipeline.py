@@ -168,7 +168,8 @@ def test_kitti2015_disparity_png_to_depth(tmp_path):
 def test_ddp_on_two_cpu_processes_matches_one_process_with_the_double_batch(world_root, tmp_path):
     common = ["depth", "train", "--data", str(world_root), "--sequences", "00", "--encoder", "lite", "--size", "64", "32",
               "--epochs", "1", "--workers", "0", "--device", "cpu", "--deterministic", "--set", "train.augment.flip_p=0",
-              "--set", "train.augment.photometric_p=0"]
+              "--set", "train.augment.photometric_p=0",
+              "--precision", "fp32"]  # DDP's arithmetic, not bf16's batch-size-dependent rounding, is under test
     cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2", "-m", "pipeline.cli", "-q",
            *common, "--batch-size", "1", "--out", str(tmp_path / "ddp")]
     env = {**__import__("os").environ, "OMP_NUM_THREADS": "1"}

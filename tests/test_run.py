@@ -83,6 +83,20 @@ def test_run_on_a_kitti_odometry_sequence_writes_every_output(ckpts, world, tmp_
     assert (cache_dirs[0] / "00" / "manifest.json").stat().st_mtime_ns == stamp
 
 
+def test_run_records_the_resolved_precision_and_fp32_gets_its_own_cache(ckpts, world, tmp_path):
+    from depth.engine.precision import resolve_precision
+
+    out = tmp_path / "run"
+    auto = resolve_precision("auto", "cpu").name  # bf16 on AMX / AVX512-BF16 CPUs, else fp32
+    assert _run(ckpts, "--input", str(world), "--seq", "00", "--out", str(out), "--no-cloud") == 0
+    assert json.loads((out / "summary.json").read_text())["precision"] == auto
+    assert f"precision: {auto}" in (out / "run_config.yaml").read_text()
+    assert _run(ckpts, "--input", str(world), "--seq", "00", "--out", str(out), "--no-cloud", "--precision", "fp32") == 0
+    assert json.loads((out / "summary.json").read_text())["precision"] == "fp32"
+    names = sorted(p.name.rsplit("-", 1)[1] for p in (out / "cache").iterdir())
+    assert names == sorted({auto, "fp32"})
+
+
 def test_run_on_a_raw_drive(ckpts, tmp_path):
     root = tmp_path / "raw"
     assert cli(["synth", "--out", str(root), "--seq", "1", "--procedural", "--frames", "6", "--size", "96x32",

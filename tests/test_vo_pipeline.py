@@ -225,7 +225,8 @@ def test_torchrun_two_cpu_ranks_equal_one_process_with_the_global_batch(root, tm
     r, _, _ = root
     def argv(out, batch):
         cfg = _config(tmp_path, "ad-vo", epochs=2, batch_size=batch, deterministic=True, data={"train": ["08"], "num_workers": 0})
-        return ["vo", "train", "--config", cfg, "--oracle", str(r), "--out", str(out), "--device", "cpu"]
+        # fp32: DDP's arithmetic, not bf16's batch-size-dependent rounding, is under test
+        return ["vo", "train", "--config", cfg, "--oracle", str(r), "--out", str(out), "--device", "cpu", "--precision", "fp32"]
     assert advo(argv(tmp_path / "one", 4)) == 0  # 8 triples: 2 steps per epoch either way
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     done = subprocess.run([sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2",

@@ -17,7 +17,8 @@ import torch
 from torch.utils.data import DataLoader
 
 from depth.engine.checkpoint import load_checkpoint
-from depth.engine.device import autocast, resolve_device, to_memory_format
+from depth.engine.device import resolve_device
+from depth.engine.precision import Precision, resolve_precision
 from vo.dataset import FrameDataset, PairDataset, frame_tensor
 from vo.geometry import integrate_euler
 from vo.network import VONet, VONetConfig, build_net
@@ -34,19 +35,20 @@ AttentionCallback = Callable[[int, torch.Tensor, torch.Tensor], None]
 class PosePredictor:
     """A trained VO net on a device, in eval mode, with its config (`VONetConfig`)."""
 
-    def __init__(self, net: VONet, device="auto", channels_last: bool = True, amp: bool = False):
+    def __init__(self, net: VONet, device="auto", channels_last: bool = True, precision: str | Precision = "auto"):
         self.device = resolve_device(device) if isinstance(device, str) else device
-        self.net = to_memory_format(net.to(self.device).eval(), self.device, channels_last)
+        # `depth.engine.precision`: auto = bf16 on AMX CPUs, fp16 on CUDA; outputs are float32/64 either way
+        self.precision = precision if isinstance(precision, Precision) else resolve_precision(precision, self.device, channels_last)
+        self.net = self.precision.to_memory_format(net.to(self.device).eval())
         self.config: VONetConfig = net.config
-        self.amp = amp  # fp16 autocast on CUDA (no effect on CPU); outputs are returned in float32/64
 
     @classmethod
-    def from_checkpoint(cls, path, device="auto", amp: bool = False) -> "PosePredictor":
+    def from_checkpoint(cls, path, device="auto", precision: str | Precision = "auto") -> "PosePredictor":
         """Rebuild the net from the checkpoint alone (its ``net`` config and weights; weights_only load)."""
         state = load_checkpoint(path, kind=CHECKPOINT_KIND)
         net = build_net(state["net"])
         net.load_state_dict(state["model"])
-        return cls(net, device, amp=amp)
+        return cls(net, device, precision=precision)
 
     @property
     def input_kind(self) -> str:
@@ -68,7 +70,7 @@ class PosePredictor:
 
         Flow nets take the pair maps as ``a`` and no ``b``. Inputs are in physical units (see `vo.network`).
         """
-        with autocast(self.device, self.amp):
+        with self.precision.autocast():
             za = self.net.encode(self._prepare(a))
             zb = None if b is None else self.net.encode(self._prepare(b))
             euler, trans = self.net.decode(za, zb)
@@ -99,13 +101,13 @@ class PosePredictor:
                             pin_memory=self.device.type == "cuda")
         eulers, transes, prev, start = [], [], None, 0
         for x in tqdm(loader, desc="vo", disable=not progress or None, leave=False):
-            with autocast(self.device, self.amp):
+            with self.precision.autocast():
                 z, att = self.net.encode(x.to(self.device, non_blocking=True), return_attention=True)
             if on_attention is not None and att is not None:
                 for k in range(len(x)):
                     on_attention(start + k, x[k], att[k].float().cpu())
             if pairwise:
-                with autocast(self.device, self.amp):
+                with self.precision.autocast():
                     euler, trans = self.net.decode(z)
             else:
                 codes = z if prev is None else torch.cat([prev, z])
@@ -113,7 +115,7 @@ class PosePredictor:
                 if len(codes) < 2:
                     start += len(x)
                     continue
-                with autocast(self.device, self.amp):
+                with self.precision.autocast():
                     euler, trans = self.net.decode(codes[:-1], codes[1:])
             eulers.append(euler.double().cpu())
             transes.append(trans.double().cpu())

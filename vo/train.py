@@ -15,7 +15,9 @@ Adam lr 1e-5 halved every 5 epochs, 30 epochs. The infrastructure is the depth s
   the lines a killed run wrote after its last checkpoint, then appends).
 - Exact resume: the batch order of epoch e is a permutation seeded by (seed, e), so a resumed run
   skips the batches already done and continues bit for bit (CPU, ``deterministic: true``).
-- CUDA: AMP (fp16 autocast + GradScaler; the loss is computed in float32) and channels_last when on.
+- Precision (`depth.engine.precision`): ``precision: auto`` is bf16 autocast on CPUs with AMX/AVX512-BF16,
+  fp16 AMP (+ GradScaler) on CUDA, else fp32; saved resolved, so a resume keeps it. The loss, weights
+  and optimiser state stay float32; channels_last where the policy measures it faster.
 - DDP under torchrun: every rank takes its slice of each global batch (batch_size per rank, the last
   incomplete global batch dropped so ranks stay in step); rank 0 validates and writes.
 """
@@ -27,7 +29,7 @@ import math
 import re
 import time
 import warnings
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import torch
@@ -37,7 +39,8 @@ from depth.engine.atomic import atomic_write_text
 from depth.engine.checkpoint import load_checkpoint, rng_state, save_checkpoint, set_rng_state
 from depth.engine.config import save_config, to_dict
 from depth.engine.determinism import seed_everything, set_deterministic, worker_seed_fn
-from depth.engine.device import autocast, grad_scaler, resolve_device, set_cpu_threads, to_memory_format
+from depth.engine.device import resolve_device, set_cpu_threads
+from depth.engine.precision import PRECISIONS, Precision, resolve_precision
 from depth.engine.distributed import all_reduce_mean, barrier, init_distributed, unwrap, wrap_ddp
 from depth.errors import InputError
 from vo.loss import pose_loss
@@ -90,8 +93,8 @@ class VOTrainConfig:
     seed: int = 0
     deterministic: bool = False
     device: str = "auto"
-    amp: bool = True  # CUDA only; ignored on CPU
-    channels_last: bool = True  # CUDA only
+    precision: str = "auto"  # auto | fp32 | bf16 | fp16 (`depth.engine.precision`); saved resolved
+    channels_last: bool = True  # where the precision policy measures it faster (CUDA; bf16 on CPU)
     cpu_threads: int = 0  # 0 = torch's default
     checkpoint_every: int = 0  # steps; 0 = after every epoch only
     log_every: int = 50
@@ -101,6 +104,8 @@ class VOTrainConfig:
             raise InputError(f"epochs and batch_size must be >= 1, got {self.epochs} and {self.batch_size}")
         if self.optim.lr <= 0 or self.optim.lr_step_epochs < 1 or not 0 < self.optim.lr_gamma <= 1:
             raise InputError(f"optim: need lr > 0, lr_step_epochs >= 1, 0 < lr_gamma <= 1, got {self.optim}")
+        if self.precision not in PRECISIONS:
+            raise InputError(f"precision {self.precision!r}: choose one of {', '.join(PRECISIONS)}")
 
 
 @dataclass
@@ -155,12 +160,13 @@ def model_pairs(net_conf: VONetConfig, skip_ordering: bool):
     return triple_pairs(skip_ordering) if net_conf.siamese else None
 
 
-def train_step(model, batch: dict, pairs, optimizer, scaler, conf: VOTrainConfig, device: torch.device) -> dict[str, torch.Tensor]:
-    """One optimiser step on one batch; returns the detached loss parts."""
+def train_step(model, batch: dict, pairs, optimizer, scaler, conf: VOTrainConfig, device: torch.device,
+               precision: Precision) -> dict[str, torch.Tensor]:
+    """One optimiser step on one batch; returns the detached loss parts (the loss is float32)."""
     x = batch["x"].to(device, non_blocking=True)
     euler, trans = batch["euler"].to(device), batch["trans"].to(device)
     optimizer.zero_grad(set_to_none=True)
-    with autocast(device, conf.amp):
+    with precision.autocast():
         pred_euler, pred_trans = model(x, pairs)
     loss, parts = pose_loss(pred_euler, pred_trans, euler, trans, conf.alpha)
     scaler.scale(loss).backward()
@@ -173,15 +179,17 @@ def train_step(model, batch: dict, pairs, optimizer, scaler, conf: VOTrainConfig
 
 
 @torch.inference_mode()
-def evaluate(model: VONet, dataset: Dataset, conf: VOTrainConfig, device: torch.device) -> dict[str, float]:
-    """Mean loss (and its parts) over ``dataset``, weighted by batch size."""
+def evaluate(model: VONet, dataset: Dataset, conf: VOTrainConfig, device: torch.device,
+             precision: Precision | None = None) -> dict[str, float]:
+    """Mean loss (and its parts) over ``dataset``, weighted by batch size (``precision``: the run's)."""
+    precision = precision or resolve_precision(conf.precision, device, conf.channels_last)
     model.eval()
     pairs = model_pairs(conf.net, conf.skip_ordering)
     loader = DataLoader(dataset, batch_size=conf.batch_size, shuffle=False, num_workers=conf.data.num_workers)
     sums = {"loss": 0.0, "rot": 0.0, "trans": 0.0}
     n = 0
     for batch in loader:
-        with autocast(device, conf.amp):
+        with precision.autocast():
             pred_euler, pred_trans = model(batch["x"].to(device), pairs)
         loss, parts = pose_loss(pred_euler, pred_trans, batch["euler"].to(device), batch["trans"].to(device), conf.alpha)
         b = len(batch["x"])
@@ -309,6 +317,8 @@ def train(conf: VOTrainConfig, train_set: Dataset, out_dir, val_set: Dataset | N
     out_dir = Path(out_dir)
     last, best, final = out_dir / "checkpoints" / "last.pt", out_dir / "checkpoints" / "best.pt", out_dir / "model.pt"
     device = resolve_device(conf.device)
+    precision = resolve_precision(conf.precision, device, conf.channels_last)
+    conf = replace(conf, precision=precision.name)  # saved resolved: a resume must keep the precision
     dist_info = init_distributed(device)
     set_cpu_threads(conf.cpu_threads)
     if conf.deterministic:
@@ -318,10 +328,10 @@ def train(conf: VOTrainConfig, train_set: Dataset, out_dir, val_set: Dataset | N
     if val_set is not None:
         _check_dataset(val_set, conf, "validation")
 
-    model = to_memory_format(build_net(conf.net).to(device), device, conf.channels_last)
+    model = precision.to_memory_format(build_net(conf.net).to(device))
     optimizer = build_optimizer(model, conf.optim)
     scheduler = build_scheduler(optimizer, conf.optim)
-    scaler = grad_scaler(device, conf.amp)
+    scaler = precision.grad_scaler()
     pos, metrics = Position(), {"best_val_loss": math.inf}
     if resume:
         state = load_checkpoint(last, kind=CHECKPOINT_KIND, map_location=device)
@@ -354,7 +364,7 @@ def train(conf: VOTrainConfig, train_set: Dataset, out_dir, val_set: Dataset | N
         bar = tqdm(loader, total=len(loader), desc=f"vo epoch {pos.epoch + 1}/{conf.epochs}",
                    disable=None if dist_info.is_main else True, leave=False)
         for batch in bar:
-            parts = train_step(ddp_model, batch, pairs, optimizer, scaler, conf, device)
+            parts = train_step(ddp_model, batch, pairs, optimizer, scaler, conf, device, precision)
             pos.batch += 1
             pos.step += 1
             for key, value in parts.items():
@@ -384,7 +394,7 @@ def train(conf: VOTrainConfig, train_set: Dataset, out_dir, val_set: Dataset | N
         if count:
             _check_finite(record["train_loss"], pos)
         if val_set is not None and dist_info.is_main:
-            record.update({f"val_{k}": v for k, v in evaluate(model, val_set, conf, device).items()})
+            record.update({f"val_{k}": v for k, v in evaluate(model, val_set, conf, device, precision).items()})
         improved = _record_epoch(record, metrics, metrics_log, conf)
         save(last)
         if improved:

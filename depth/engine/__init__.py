@@ -4,7 +4,8 @@
 - `checkpoint`: full training state (model, optimiser, scheduler, RNG) saved atomically and loaded
   with ``torch.load(weights_only=True)``.
 - `determinism`: seeds and deterministic kernels for exact resume.
-- `device`: device choice, AMP autocast/GradScaler, channels_last, CPU threads.
+- `device`: device choice, CPU threads.
+- `precision`: the precision policy (fp32 / bf16 / fp16 autocast, channels_last, loss scaling).
 - `distributed`: DistributedDataParallel through torchrun (NCCL on GPU, gloo on CPU).
 - `config`: frozen dataclass configs <-> YAML, with command-line overrides.
 """

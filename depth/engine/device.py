@@ -1,7 +1,6 @@
-"""Device choice, mixed precision and memory format, one place for both trainers."""
+"""Device choice and CPU threads, one place for every stage (precision: `depth.engine.precision`)."""
 from __future__ import annotations
 
-import contextlib
 import os
 
 import torch
@@ -13,31 +12,19 @@ def resolve_device(name: str = "auto") -> torch.device:
         if torch.cuda.is_available():
             return torch.device("cuda", int(os.environ.get("LOCAL_RANK", 0)))
         return torch.device("cpu")
-    device = torch.device(name)
+    from depth.errors import InputError
+
+    try:
+        device = torch.device(name)
+    except (RuntimeError, TypeError):
+        raise InputError(f"device {name!r}: not a device (auto, cpu, cuda or cuda:N)") from None
+    if device.type not in ("cpu", "cuda"):
+        raise InputError(f"device {name!r}: advo runs on cpu or cuda")
     if device.type == "cuda" and not torch.cuda.is_available():
-        from depth.errors import InputError
-
         raise InputError(f"device {name!r} requested but CUDA is not available in this torch build")
+    if device.type == "cuda" and device.index is not None and device.index >= torch.cuda.device_count():
+        raise InputError(f"device {name!r}: only {torch.cuda.device_count()} CUDA device(s) here")
     return device
-
-
-def autocast(device: torch.device, enabled: bool, dtype: torch.dtype | None = None):
-    """AMP autocast on CUDA (fp16 by default, bf16 if asked); a no-op context on CPU or when disabled."""
-    if not enabled or device.type != "cuda":
-        return contextlib.nullcontext()
-    return torch.autocast(device_type="cuda", dtype=dtype or torch.float16)
-
-
-def grad_scaler(device: torch.device, enabled: bool) -> torch.amp.GradScaler:
-    """Loss scaler for fp16 AMP; disabled (identity) on CPU."""
-    return torch.amp.GradScaler("cuda", enabled=enabled and device.type == "cuda")
-
-
-def to_memory_format(module_or_tensor, device: torch.device, channels_last: bool):
-    """channels_last on CUDA when asked (faster convolutions with AMP); unchanged elsewhere."""
-    if channels_last and device.type == "cuda":
-        return module_or_tensor.to(memory_format=torch.channels_last)
-    return module_or_tensor
 
 
 def set_cpu_threads(threads: int | None) -> None:

@@ -1,6 +1,6 @@
 """Stage two: the disparity cache (``advo cache``) and the disparity sources AD-VO reads.
 
-- `CacheConfig`, `main(conf) -> Path` (`writer`): fill ``OUT/disp-<sha12>-<W>x<H>[-pp][-amp]``,
+- `CacheConfig`, `main(conf) -> Path` (`writer`): fill ``OUT/disp-<sha12>-<W>x<H>[-pp]-<precision>``,
   resumable after a kill at any moment, sharded over torchrun ranks.
 - `DisparityCache(path).sequence("08")[i] -> float32 (H, W)` (`reader`): memory-mapped float16 NPY.
 - `LiveDisparity(ckpt, data_root).sequence("08")[i]` (`live`): the same interface, computed on demand.

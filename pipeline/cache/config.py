@@ -16,7 +16,7 @@ class CacheConfig:
     ckpt: str = ""                      # depth checkpoint (advo-ckpt, kind "depth")
     data: str = ""                      # KITTI root (odometry or raw layout)
     seqs: tuple[str, ...] = ()          # empty: every ROOT/sequences/* folder
-    out: str = "cache"                  # parent folder; the cache goes in OUT/disp-<sha12>-<W>x<H>[-pp][-amp]
+    out: str = "cache"                  # parent folder; the cache goes in OUT/disp-<sha12>-<W>x<H>[-pp]-<precision>
     cams: tuple[int, ...] = (2,)        # 2 = left colour camera, 3 = right
     size: tuple[int, int] | None = None  # stored (W, H); None = network size
     post_process: bool = True           # Godard's flip-and-blend post-processing
@@ -25,5 +25,5 @@ class CacheConfig:
     device: str = "auto"
     threads: int | None = None
     channels_last: bool = True
-    amp: bool = False                   # fp16 autocast on CUDA (different bytes: part of the cache name)
+    precision: str = "auto"             # auto|fp32|bf16|fp16 (depth.engine.precision); part of the cache name
     sync_seconds: float = 1.0           # fsync + resume bitmap at most this often (work redone after a kill)

@@ -17,7 +17,6 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from depth.engine.device import autocast, to_memory_format
 from depth.errors import InputError
 
 Predict = Callable[[torch.Tensor], torch.Tensor]  # (B,3,H,W) float in [0,1] -> (B,1,h,w) fraction of width
@@ -67,17 +66,16 @@ def collate_frames(items) -> tuple[list[int], torch.Tensor]:
 
 
 def disparity_batch(predict: Predict, images: torch.Tensor, out_size: tuple[int, int], device: torch.device,
-                    channels_last: bool = True, amp: bool = False, half: bool = True) -> torch.Tensor:
+                    half: bool = True) -> torch.Tensor:
     """float (B, 3, H_in, W_in) in [0, 1] -> float16 (B, H, W) disparity (fraction of width) on the CPU.
 
     ``out_size`` is the stored (W, H); ``half=False`` returns float32 (not rounded to the cache's
-    float16). Call under ``torch.inference_mode()``.
+    float16). The predictor owns its precision and memory format (`DisparityPredictor`). Call under
+    ``torch.inference_mode()``.
     """
     if images.ndim != 4 or images.shape[1] != 3 or not images.is_floating_point():
         raise ValueError(f"images: expected float (B, 3, H, W), got {images.dtype} {tuple(images.shape)}")
-    x = to_memory_format(images.to(device, non_blocking=True), device, channels_last)
-    with autocast(device, amp):
-        disp = predict(x)
+    disp = predict(images.to(device, non_blocking=True))
     if disp.ndim != 4 or disp.shape[:2] != (images.shape[0], 1):
         raise ValueError(f"predictor returned {tuple(disp.shape)}, expected (B={images.shape[0]}, 1, h, w)")
     disp = disp.float()

@@ -2,9 +2,9 @@
 
 ::
 
-    OUT/disp-<sha12>-<W>x<H>[-pp][-amp]/     named after what produced it
+    OUT/disp-<sha12>-<W>x<H>[-pp]-<precision>/   named after what produced it (precision: fp32|bf16|fp16)
         cache.json          identity: format + version, checkpoint sha256, depth config, input/output
-                            size, post-processing, dtype, amp, unit, creation time (written first)
+                            size, post-processing, dtype, precision, unit, creation time (written first)
         config.yaml         resolved CacheConfig of the latest run
         <seq>/
             image_2.npy     float16 (N, H, W) C-order NPY: np.load(mmap_mode="r") reads single frames
@@ -28,7 +28,7 @@ from depth.engine.atomic import atomic_write_text
 from depth.errors import InputError
 
 FORMAT = "advo-disparity-cache"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2  # 2: the precision that computed the values is part of the identity (was: amp)
 DTYPE = "float16"
 UNIT = "disparity as a fraction of image width"
 IDENTITY_FILE = "cache.json"
@@ -36,12 +36,13 @@ MANIFEST_FILE = "manifest.json"
 PARTIAL_DIR = ".partial"
 # identity keys that must agree between a cache on disk and a run that wants to add to it
 IDENTITY_KEYS = ("format", "version", "checkpoint_sha256", "depth_config", "input_size", "output_size",
-                 "post_process", "dtype", "amp")
+                 "post_process", "dtype", "precision")
 
 
-def cache_name(sha: str, size: tuple[int, int], post_process: bool, amp: bool = False) -> str:
-    """``disp-<sha12>-<W>x<H>[-pp][-amp]``: a different checkpoint or size never shares a folder."""
-    return f"disp-{sha[:12]}-{size[0]}x{size[1]}" + ("-pp" if post_process else "") + ("-amp" if amp else "")
+def cache_name(sha: str, size: tuple[int, int], post_process: bool, precision: str) -> str:
+    """``disp-<sha12>-<W>x<H>[-pp]-<precision>``: a different checkpoint, size or precision (bf16 and
+    fp32 give different bytes) never shares a folder."""
+    return f"disp-{sha[:12]}-{size[0]}x{size[1]}" + ("-pp" if post_process else "") + f"-{precision}"
 
 
 def cam_file(cam: int) -> str:

@@ -86,21 +86,22 @@ class LiveDisparity:
     def __init__(self, model: str | os.PathLike | Predictor, data_root: str | os.PathLike,
                  size: tuple[int, int] | None = None, cam: int = 2, device: str = "auto",
                  post_process: bool = True, batch_size: int = 8, keep: int = 16, round_fp16: bool = True,
-                 channels_last: bool = True):
+                 channels_last: bool = True, precision: str = "auto"):
         self.device = resolve_device(device)
         if isinstance(model, (str, os.PathLike)):
-            model = load_predictor(model, self.device, post_process)
+            from depth.engine.precision import resolve_precision
+
+            model = load_predictor(model, self.device, post_process, resolve_precision(precision, self.device, channels_last))
         self.predictor = model
         self.input_size = tuple(int(v) for v in model.input_size)
         self.size = tuple(int(v) for v in (size or self.input_size))
         self.data_root, self.cam, self.batch_size = Path(data_root), int(cam), max(1, int(batch_size))
-        self.keep, self.round_fp16, self.channels_last = max(1, int(keep)), round_fp16, channels_last
+        self.keep, self.round_fp16 = max(1, int(keep)), round_fp16
 
     def infer(self, images: torch.Tensor) -> np.ndarray:
         """float (B, 3, H_in, W_in) from `prepare_image` -> float32 (B, H, W)."""
         with torch.inference_mode():
-            disp = disparity_batch(self.predictor.predict, images, self.size, self.device,
-                                   self.channels_last, half=self.round_fp16)
+            disp = disparity_batch(self.predictor.predict, images, self.size, self.device, half=self.round_fp16)
         return disp.numpy().astype(np.float32, copy=False)
 
     def sequence(self, name: str, cam: int | None = None) -> LiveSequence:

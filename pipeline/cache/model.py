@@ -19,6 +19,7 @@ class Predictor(Protocol):
     """
 
     input_size: tuple[int, int]
+    # optional ``precision`` (`depth.engine.precision.Precision`): what the cache records; else the config's
 
     def predict(self, images: torch.Tensor) -> torch.Tensor: ...
 
@@ -31,11 +32,21 @@ def checkpoint_sha(path: str | Path) -> str:
     return file_sha256(path, length=64)
 
 
-def load_predictor(ckpt: str | Path, device: torch.device, post_process: bool) -> Predictor:
+def load_predictor(ckpt: str | Path, device: torch.device, post_process: bool, precision: str = "auto") -> Predictor:
     """`DisparityPredictor.from_checkpoint`; a file that is not a depth checkpoint raises InputError."""
     from depth.inference import DisparityPredictor
 
-    return DisparityPredictor.from_checkpoint(ckpt, device=device, post_process=post_process)
+    return DisparityPredictor.from_checkpoint(ckpt, device=device, post_process=post_process, precision=precision)
+
+
+def predictor_precision(predictor: Predictor, precision: str, device: torch.device, channels_last: bool = True) -> str:
+    """The resolved precision the predictor's values come from: its own, else ``precision`` resolved."""
+    own = getattr(predictor, "precision", None)
+    if own is not None:
+        return own.name
+    from depth.engine.precision import resolve_precision
+
+    return resolve_precision(precision, device, channels_last).name
 
 
 def depth_config(predictor: Predictor, ckpt: str | Path) -> dict[str, Any]:

@@ -34,7 +34,7 @@ from depth.errors import InputError
 from pipeline.cache import layout as L
 from pipeline.cache.config import CacheConfig
 from pipeline.cache.frames import FrameDataset, collate_frames, disparity_batch
-from pipeline.cache.model import Predictor, checkpoint_sha, depth_config, load_predictor
+from pipeline.cache.model import Predictor, checkpoint_sha, depth_config, load_predictor, predictor_precision
 from pipeline.cache.progress import RankProgress, chunk_range, load_done, n_chunks
 
 log = logging.getLogger(__name__)
@@ -50,7 +50,7 @@ class _SeqPlan:
 
 
 def main(conf: CacheConfig, predictor: Predictor | None = None, sequences: list | None = None) -> Path:
-    """Fill ``conf.out/disp-<sha12>-<W>x<H>[-pp][-amp]`` and return that folder.
+    """Fill ``conf.out/disp-<sha12>-<W>x<H>[-pp]-<precision>`` and return that folder.
 
     ``predictor`` (optional) replaces the network loaded from ``conf.ckpt`` (tests, benchmarks); the
     checkpoint file still names the cache. ``sequences`` (optional) are already opened
@@ -88,26 +88,30 @@ def _run(conf: CacheConfig, predictor: Predictor | None, device: torch.device, i
     sequences = _open_sequences(conf, cams) if sequences is None else _check_sequences(sequences, cams, conf.data or "cache")
     sha = checkpoint_sha(conf.ckpt)
     if predictor is None:
-        predictor = load_predictor(conf.ckpt, device, conf.post_process)
+        from depth.engine.precision import resolve_precision
+
+        precision = resolve_precision(conf.precision, device, conf.channels_last)
+        predictor = load_predictor(conf.ckpt, device, conf.post_process, precision)
     input_size = tuple(int(v) for v in predictor.input_size)
     out_size = tuple(int(v) for v in (conf.size or input_size))
     post_process = bool(getattr(predictor, "post_process", conf.post_process))
-    amp = bool(conf.amp and device.type == "cuda")  # autocast is a no-op on CPU: same bytes, same name
+    precision = predictor_precision(predictor, conf.precision, device, conf.channels_last)  # bf16, fp32 bytes differ
     identity = {
         "format": L.FORMAT, "version": L.FORMAT_VERSION, "checkpoint_sha256": sha,
         "checkpoint": str(Path(conf.ckpt).resolve()), "depth_config": depth_config(predictor, conf.ckpt),
         "input_size": list(input_size), "output_size": list(out_size), "post_process": post_process,
-        "dtype": L.DTYPE, "amp": amp, "unit": L.UNIT,
+        "dtype": L.DTYPE, "precision": precision, "unit": L.UNIT,
     }
-    cache_dir = Path(conf.out) / L.cache_name(sha, out_size, post_process, amp)
+    cache_dir = Path(conf.out) / L.cache_name(sha, out_size, post_process, precision)
     plans = _plan(cache_dir, identity, sequences, cams, (out_size[1], out_size[0]))
 
     if info.is_main:
         if not (cache_dir / L.IDENTITY_FILE).is_file():
             L.write_json(cache_dir / L.IDENTITY_FILE, {**identity, "created": _now()})
-        save_config(replace(conf, cams=cams, seqs=tuple(s.name for s in sequences), post_process=post_process),
+        save_config(replace(conf, cams=cams, seqs=tuple(s.name for s in sequences), post_process=post_process,
+                            precision=precision),
                     cache_dir / "config.yaml")
-    predict = predictor.predict  # DisparityPredictor sets eval mode and channels_last itself
+    predict = predictor.predict  # DisparityPredictor sets eval mode, precision and channels_last itself
     for plan in plans:
         if plan.cams_todo:
             _fill_sequence(conf, plan, cache_dir, identity, predict, device, info)
@@ -222,7 +226,7 @@ def _fill_sequence(conf: CacheConfig, plan: _SeqPlan, cache_dir: Path, identity:
         try:
             with torch.inference_mode():
                 for indices, images in loader:
-                    disp = disparity_batch(predict, images, (width, height), device, conf.channels_last, identity["amp"])
+                    disp = disparity_batch(predict, images, (width, height), device)
                     data = disp.numpy().tobytes()
                     if len(data) != len(indices) * frame_bytes:
                         raise RuntimeError(f"chunk of {len(indices)} frames gave {len(data)} bytes")
@@ -296,7 +300,7 @@ def _finish_sequence(partial: Path, seq_dir: Path, plan: _SeqPlan, identity: dic
     cams = sorted(set(plan.cams_done) | set(plan.cams_todo))
     manifest = {
         **{k: identity[k] for k in ("format", "version", "checkpoint_sha256", "checkpoint", "depth_config",
-                                    "input_size", "output_size", "post_process", "dtype", "amp", "unit")},
+                                    "input_size", "output_size", "post_process", "dtype", "precision", "unit")},
         "sequence": plan.name, "frames": plan.frames, "shape": list(shape), "cams": cams,
         "files": {str(c): L.cam_file(c) for c in cams},
         "bytes_per_frame": shape[0] * shape[1] * np.dtype(L.DTYPE).itemsize,

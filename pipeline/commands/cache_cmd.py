@@ -3,12 +3,14 @@ from __future__ import annotations
 
 import argparse
 
+from pipeline.commands.common import add_precision
+
 HELP = "run the depth network over KITTI frames and cache the disparities (resumable, sharded)"
 DESCRIPTION = """\
 Run the depth network over every frame of image_2 (and image_3 with --cams 2 3) of the given
 sequences and store the disparities (fraction of image width, float16) as memory-mapped NPY files
-in OUT/disp-<sha12>-<W>x<H>[-pp][-amp]/<seq>/image_<cam>.npy, named after the checkpoint, so a
-different checkpoint never mixes into an old cache. Prints the cache folder.
+in OUT/disp-<sha12>-<W>x<H>[-pp]-<precision>/<seq>/image_<cam>.npy, named after the checkpoint and
+the precision, so a different checkpoint or precision never mixes into an old cache. Prints the cache folder.
 
 Resumable: run the same command again after an interruption (even kill -9) and it continues where
 it stopped. Sharded: `torchrun --nproc_per_node N $(which advo) cache ...` splits the frames over
@@ -43,7 +45,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--workers", type=int, help="image-decoding workers (default: 2)")
     parser.add_argument("--device", help="auto | cpu | cuda | cuda:N (default: auto)")
     parser.add_argument("--threads", type=int, help="CPU threads for torch (default: torch's choice)")
-    parser.add_argument("--amp", action="store_const", const=True, default=None, help="fp16 autocast on CUDA")
+    add_precision(parser, legacy="--amp")
     parser.add_argument("--config", metavar="YAML", help="CacheConfig YAML; flags override it")
 
 
@@ -56,7 +58,7 @@ def run(args: argparse.Namespace) -> int:
     conf = resolve_config(CacheConfig, args.config, {
         "ckpt": args.ckpt, "data": args.data, "seqs": args.seqs, "out": args.out, "cams": args.cams,
         "size": args.size, "post_process": args.post_process, "batch_size": args.batch_size,
-        "workers": args.workers, "device": args.device, "threads": args.threads, "amp": args.amp,
+        "workers": args.workers, "device": args.device, "threads": args.threads, "precision": args.precision,
     })
     path = main(conf)
     if int(os.environ.get("RANK", "0")) == 0:  # one line, not one per torchrun rank

@@ -3,6 +3,8 @@ from __future__ import annotations
 
 import argparse
 
+from pipeline.commands.common import add_precision
+
 HELP = "run the whole pipeline on a synthesized drive with the shipped weights (no arguments needed)"
 DESCRIPTION = """\
 Synthesize a short procedural drive in KITTI's layout (never seen in training), run depth -> cache ->
@@ -23,6 +25,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--frames", type=int, metavar="N", help="frames of the synthesized drive (default 300)")
     parser.add_argument("--seed", type=int, metavar="S", help="world and route seed")
     parser.add_argument("--device", metavar="DEV", help="auto (default), cpu, cuda")
+    add_precision(parser)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -32,7 +35,8 @@ def run(args: argparse.Namespace) -> int:
     from pipeline.demo import DemoConfig, main
 
     t0 = time.perf_counter()
-    conf = resolve_config(DemoConfig, None, {"out": args.out, "frames": args.frames, "seed": args.seed, "device": args.device})
+    conf = resolve_config(DemoConfig, None, {"out": args.out, "frames": args.frames, "seed": args.seed, "device": args.device,
+                                               "precision": args.precision})
     out, table = main(conf)
     print(table)
     print(f"advo demo: done in {time.perf_counter() - t0:.0f} s; outputs in {out}/ "

@@ -3,6 +3,8 @@ from __future__ import annotations
 
 import argparse
 
+from pipeline.commands.common import add_precision
+
 HELP = "train, run and evaluate the stereo-trained disparity network (stage one)"
 DESCRIPTION = """Stage one: Godard et al.'s left-right-consistency disparity network.
 
@@ -22,6 +24,11 @@ def _add_common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="override one config value (YAML syntax), repeatable")
     p.add_argument("--device", help="auto (default), cpu, cuda, cuda:N")
+
+
+def _add_inference(p: argparse.ArgumentParser) -> None:
+    _add_common(p)
+    add_precision(p)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -45,7 +52,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     t.add_argument("--seed", type=int)
     t.add_argument("--deterministic", action="store_true", default=None, help="deterministic kernels (exact resume)")
     t.add_argument("--tensorboard", action="store_true", default=None, help="TensorBoard logs in OUT/tensorboard")
-    t.add_argument("--no-amp", dest="amp", action="store_false", default=None, help="fp32 on CUDA")
+    add_precision(t, legacy="--no-amp")
     _add_common(t)
 
     p = sub.add_parser("predict", help="disparity (pixels, .npy), depth (.npy) and coloured previews per frame",
@@ -64,7 +71,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     p.add_argument("--no-post-process", dest="post_process", action="store_false", default=None,
                    help="skip Godard's mirror blending (half the compute)")
     p.add_argument("--no-previews", dest="previews", action="store_false", default=None)
-    _add_common(p)
+    _add_inference(p)
 
     e = sub.add_parser("eval", help="abs rel, sq rel, RMSE, RMSE log, d<1.25^k against ground-truth depth",
                        description="Evaluate against the synthetic world's exact depth, KITTI velodyne scans projected "
@@ -83,7 +90,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     e.add_argument("--baseline", type=float)
     e.add_argument("--batch-size", type=int)
     e.add_argument("--out", help="folder for metrics.json")
-    _add_common(e)
+    _add_inference(e)
 
 
 def _overrides(pairs: list[str]) -> dict:
@@ -105,7 +112,7 @@ def run(args: argparse.Namespace) -> int:
                  "train.epochs": args.epochs, "train.batch_size": args.batch_size, "train.lr": args.lr,
                  "train.max_steps_per_epoch": args.max_steps_per_epoch, "train.num_workers": args.workers,
                  "train.seed": args.seed, "train.deterministic": args.deterministic, "train.tensorboard": args.tensorboard,
-                 "train.amp": args.amp, "train.device": args.device}
+                 "train.precision": args.precision, "train.device": args.device}
         config = args.config
         if args.resume and config is None and (Path(args.out) / "config.yaml").is_file():
             config = Path(args.out) / "config.yaml"  # the run's own config
@@ -118,14 +125,14 @@ def run(args: argparse.Namespace) -> int:
         flags = {"ckpt": args.ckpt, "input": args.input, "out": args.out, "seq": args.seq, "cam": args.cam,
                  "calib": args.calib, "baseline": args.baseline, "batch_size": args.batch_size,
                  "max_frames": args.max_frames, "post_process": args.post_process, "previews": args.previews,
-                 "device": args.device}
+                 "device": args.device, "precision": args.precision}
         conf = resolve_config(depth_stage.DepthPredictConfig, args.config, flags | _overrides(args.overrides))
         print(depth_stage.predict_main(conf))
         return 0
     flags = {"ckpt": args.ckpt, "data": args.data, "sequences": args.sequences, "gt": args.gt, "cam": args.cam,
              "stride": args.stride, "max_frames": args.max_frames, "caps": args.caps, "garg_crop": args.garg_crop,
              "median_scaling": args.median_scaling, "post_process": args.post_process, "baseline": args.baseline,
-             "batch_size": args.batch_size, "out": args.out, "device": args.device}
+             "batch_size": args.batch_size, "out": args.out, "device": args.device, "precision": args.precision}
     conf = resolve_config(depth_stage.DepthEvalConfig, args.config, flags | _overrides(args.overrides))
     print(depth_stage.format_report(depth_stage.eval_main(conf)))
     return 0

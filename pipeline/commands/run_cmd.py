@@ -3,6 +3,8 @@ from __future__ import annotations
 
 import argparse
 
+from pipeline.commands.common import add_precision
+
 HELP = "run the full pipeline: RGB frames -> depth -> AD-VO trajectory, plots, metrics, point cloud"
 DESCRIPTION = """\
 Run depth (cached on disk under --out, reused when present), AD-VO and integration on one input, and
@@ -35,6 +37,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--max-frames", type=int, metavar="N", help="use only the first N frames of a video")
     parser.add_argument("--device", metavar="DEV", help="auto (default), cpu, cuda, cuda:N")
     parser.add_argument("--batch-size", type=int, metavar="N", help="frames per inference batch (default 16)")
+    add_precision(parser)
     parser.add_argument("--cloud-stride", type=int, metavar="K", help="use every K-th frame for the cloud (default 3)")
     parser.add_argument("--max-depth", type=float, metavar="M", help="drop cloud points farther than M metres (default 40)")
     parser.add_argument("--voxel", type=float, metavar="M", help="cloud voxel size in metres (default 0.1)")
@@ -51,6 +54,7 @@ def run(args: argparse.Namespace) -> int:
         "input": args.input, "seq": args.seq, "out": args.out, "depth_ckpt": args.depth_ckpt, "vo_ckpt": args.vo_ckpt,
         "intrinsics": tuple(args.intrinsics) if args.intrinsics else None, "baseline": args.baseline,
         "calib": args.calib, "max_frames": args.max_frames, "device": args.device, "batch_size": args.batch_size,
+        "precision": args.precision,
         "cloud.stride": args.cloud_stride, "cloud.max_depth": args.max_depth, "cloud.voxel_size": args.voxel,
         "cloud.mesh": args.mesh, "write_cloud": False if args.no_cloud else None,
     })

@@ -3,6 +3,8 @@ from __future__ import annotations
 
 import argparse
 
+from pipeline.commands.common import add_precision
+
 HELP = "train AD-VO (and its ablations) on disparity/RGB/flow, run it into KITTI/TUM trajectories"
 DESCRIPTION = """Stage three: AD-VO, frame-to-frame odometry from attentive disparity maps (Lee et al.).
 
@@ -46,7 +48,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     t.add_argument("--lr", type=float)
     t.add_argument("--seed", type=int)
     t.add_argument("--deterministic", action="store_true", default=None, help="deterministic kernels (exact resume)")
-    t.add_argument("--no-amp", dest="amp", action="store_false", default=None, help="fp32 on CUDA")
+    add_precision(t, legacy="--no-amp")
     t.add_argument("--max-steps", type=int, help="stop after this many optimiser steps in total (a checkpoint is saved; --resume continues)")
     t.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="override one config value (YAML syntax), repeatable")
@@ -61,7 +63,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     r.add_argument("--out", required=True, help="output folder")
     r.add_argument("--attention", metavar="DIR", help="write attention overlays DIR/SEQ/%%06d.png (AD-VO nets)")
     r.add_argument("--batch-size", type=int, default=32, help="frames per forward pass (default 32)")
-    r.add_argument("--amp", action="store_true", help="fp16 autocast on CUDA (ignored on CPU)")
+    add_precision(r, legacy="--amp")
     _add_inputs(r)
 
     sub.add_parser("variants", help="list the shipped configs (one per row of the paper's Table 2)")
@@ -91,7 +93,7 @@ def _train(args) -> int:
     if args.resume and config is None and (Path(args.out) / "config.yaml").is_file():
         config = Path(args.out) / "config.yaml"  # the run's own config
     flags = {"data.train": args.sequences, "epochs": args.epochs, "batch_size": args.batch_size, "optim.lr": args.lr,
-             "seed": args.seed, "deterministic": args.deterministic, "amp": args.amp, "device": args.device,
+             "seed": args.seed, "deterministic": args.deterministic, "precision": args.precision, "device": args.device,
              "data.num_workers": args.workers}
     conf = resolve_config(VOTrainConfig, config, flags | _overrides(args.overrides))
     path = vo_stage.train_main(conf, args.out, _inputs(args), resume=args.resume, max_steps=args.max_steps)
@@ -108,7 +110,8 @@ def _run(args) -> int:
     for seq in args.seq:
         attention = Path(args.attention) / seq if args.attention else None
         print(vo_stage.run_main(args.ckpt, seq, args.out, _inputs(args), attention, args.batch_size,
-                                args.device or "auto", args.workers or 0, amp=args.amp))
+                                args.device or "auto", args.workers or 0,
+                                precision=args.precision or "auto"))
     return 0
 
 

@@ -1,0 +1,129 @@
+"""The precision policy: which autocast dtype and memory format every net runs with, one place for all.
+
+    precision = resolve_precision("auto", device)          # Precision(name="bf16", device_type="cpu")
+    model = precision.to_memory_format(model)
+    with precision.autocast():
+        out = model(precision.to_memory_format(x))
+    loss = criterion(out.float(), target)                     # losses stay float32
+
+Names (the ``--precision`` flag and the ``precision`` config key of every stage):
+
+- ``fp32``: no autocast.
+- ``bf16``: bfloat16 autocast. On CPUs with AMX-BF16 or AVX512-BF16 oneDNN runs convolutions and
+  matmuls 3-5x faster than fp32 (measured in BENCHMARKS.md); elsewhere torch emulates it (slow).
+- ``fp16``: float16 autocast with loss scaling; CUDA only (the CPU has no fast fp16 path).
+- ``auto``: CUDA -> fp16 AMP (what advo always did on GPUs); a CPU whose flags include
+  ``amx_bf16`` or ``avx512_bf16`` -> bf16; any other CPU -> fp32.
+
+Master weights, optimiser state and losses stay float32 whatever the precision: autocast only
+changes the dtype of the ops inside it. channels_last is used where it is measured faster: on CUDA
+(as before) and with bf16 on the CPU (oneDNN's blocked bf16 convolutions want NHWC; fp32 convolutions
+on the CPU are no faster in it).
+"""
+from __future__ import annotations
+
+import contextlib
+import logging
+from dataclasses import dataclass
+from pathlib import Path
+
+import torch
+
+from depth.errors import InputError
+
+log = logging.getLogger(__name__)
+
+PRECISIONS = ("auto", "fp32", "bf16", "fp16")
+RESOLVED = ("fp32", "bf16", "fp16")
+CPU_BF16_FLAGS = ("amx_bf16", "avx512_bf16")
+_DTYPES = {"fp32": None, "bf16": torch.bfloat16, "fp16": torch.float16}
+
+
+@dataclass(frozen=True)
+class Precision:
+    """A resolved precision on one device type: ``name`` in ("fp32", "bf16", "fp16")."""
+
+    name: str = "fp32"
+    device_type: str = "cpu"
+    channels_last: bool = True  # allowed by the caller; applied only where `uses_channels_last`
+
+    def __post_init__(self) -> None:
+        if self.name not in RESOLVED:
+            raise InputError(f"precision {self.name!r} is not resolved (one of {', '.join(RESOLVED)})")
+
+    @property
+    def autocast_dtype(self) -> torch.dtype | None:
+        """The autocast dtype, None for fp32."""
+        return _DTYPES[self.name]
+
+    @property
+    def grad_scaling(self) -> bool:
+        """fp16 needs loss scaling (its 5-bit exponent underflows small gradients); bf16 does not."""
+        return self.name == "fp16" and self.device_type == "cuda"
+
+    @property
+    def uses_channels_last(self) -> bool:
+        return self.channels_last and (self.device_type == "cuda" or self.name == "bf16")
+
+    def autocast(self):
+        """``torch.autocast`` for this precision; a no-op context for fp32."""
+        if self.autocast_dtype is None:
+            return contextlib.nullcontext()
+        return torch.autocast(device_type=self.device_type, dtype=self.autocast_dtype)
+
+    def to_memory_format(self, module_or_tensor):
+        """channels_last where it pays (see the module docstring); unchanged otherwise. 4-D tensors only."""
+        if not self.uses_channels_last:
+            return module_or_tensor
+        if isinstance(module_or_tensor, torch.Tensor) and module_or_tensor.ndim != 4:
+            return module_or_tensor
+        return module_or_tensor.to(memory_format=torch.channels_last)
+
+    def grad_scaler(self) -> torch.amp.GradScaler:
+        """Loss scaler: active for fp16 on CUDA, the identity otherwise."""
+        return torch.amp.GradScaler("cuda", enabled=self.grad_scaling)
+
+
+def cpu_flags(cpuinfo: str | Path = "/proc/cpuinfo") -> set[str]:
+    """The CPU feature flags of the first ``flags`` line of ``cpuinfo`` (empty set when unreadable)."""
+    try:
+        text = Path(cpuinfo).read_text()
+    except OSError:
+        return set()
+    for line in text.splitlines():
+        key, sep, value = line.partition(":")
+        if sep and key.strip() in ("flags", "Features"):
+            return set(value.split())
+    return set()
+
+
+def cpu_has_fast_bf16(flags: set[str] | None = None) -> bool:
+    """True when the CPU reports AMX-BF16 or AVX512-BF16 (``flags`` default: this machine's) and
+    torch's oneDNN backend is there to use them."""
+    flags = cpu_flags() if flags is None else set(flags)
+    return bool(flags & set(CPU_BF16_FLAGS)) and torch.backends.mkldnn.is_available()
+
+
+def resolve_precision(name: str, device: torch.device | str, channels_last: bool = True,
+                      flags: set[str] | None = None) -> Precision:
+    """``name`` in `PRECISIONS` on ``device`` -> a `Precision`; InputError for a choice the device cannot run.
+
+    ``flags``: the CPU flags to decide ``auto`` by (default: read from /proc/cpuinfo).
+    """
+    device = torch.device(device)
+    if name not in PRECISIONS:
+        raise InputError(f"precision {name!r}: choose one of {', '.join(PRECISIONS)}")
+    if name == "auto":
+        if device.type == "cuda":
+            name = "fp16"
+        elif device.type == "cpu" and cpu_has_fast_bf16(flags):
+            name = "bf16"
+        else:
+            name = "fp32"
+    if name == "fp16" and device.type != "cuda":
+        raise InputError(f"precision fp16 needs a CUDA device (this one is {device.type}); use bf16 or fp32")
+    if name == "bf16" and device.type == "cuda" and not torch.cuda.is_bf16_supported():
+        raise InputError("precision bf16: this GPU does not support bfloat16; use fp16 or fp32")
+    if name == "bf16" and device.type == "cpu" and not cpu_has_fast_bf16(flags):
+        log.warning("precision bf16 on a CPU without AMX-BF16/AVX512-BF16: emulated, likely slower than fp32")
+    return Precision(name, device.type, channels_last)

@@ -1,0 +1,19 @@
+"""Flags shared by several subcommands (standard library only: `--help` stays instant)."""
+from __future__ import annotations
+
+import argparse
+
+# The same names as `depth.engine.precision.PRECISIONS` (a test keeps them equal); not imported
+# from there because that module imports torch.
+PRECISIONS = ("auto", "fp32", "bf16", "fp16")
+PRECISION_HELP = ("auto (default): bf16 autocast on CPUs with AMX/AVX512-BF16, fp16 AMP on CUDA, else fp32; "
+                  "fp16 needs CUDA. Weights and losses stay float32")
+
+
+def add_precision(parser: argparse.ArgumentParser, legacy: str | None = None) -> None:
+    """``--precision``; ``legacy``: the old flag kept as a hidden alias ("--amp" = fp16, "--no-amp" = fp32)."""
+    parser.add_argument("--precision", choices=PRECISIONS, default=None, help=PRECISION_HELP)
+    if legacy == "--amp":
+        parser.add_argument("--amp", dest="precision", action="store_const", const="fp16", help=argparse.SUPPRESS)
+    elif legacy == "--no-amp":
+        parser.add_argument("--no-amp", dest="precision", action="store_const", const="fp32", help=argparse.SUPPRESS)

@@ -1,0 +1,284 @@
+#!/usr/bin/env python
+"""fp32 against bf16 autocast, measured in one run, for every net and stage of advo (CPU or CUDA).
+
+Measures, each in fp32 and in bf16 (the `--precision` policy of `depth.engine.precision`, channels_last
+included where the policy uses it), alternating the two so that drifting machine load hits both alike:
+
+1. the machine's matmul peak (2048^2 torch.mm, best of 10) in fp32 and in bf16;
+2. depth inference frames/s (batch 8, no post-processing) and training steps/s (batch 8, Godard's loss,
+   augmentation and Adam) for every encoder at 320x96 and 640x192, with GFLOP/frame (FlopCounterMode)
+   and the fraction of the same-precision matmul peak reached;
+3. AD-VO inference frames/s (`PosePredictor.run_sequence`, batch 32) and training steps/s (8 triples with
+   skip-ordering), default net at 320x96;
+4. the cache stage (`advo cache` with the shipped depth net) and `advo run` end to end (shipped weights,
+   point cloud on) over a synthetic drive along real KITTI 09 at 640x192: wall frames/s and the
+   trajectory's devkit t_err / r_err in both precisions.
+
+Synthetic-world numbers; not KITTI numbers. Example (about 10 minutes on 2 idle cores):
+    .venv/bin/python tools/bench_precision.py --out bench-out/precision
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import shutil
+import statistics
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+SHARED = HERE.parent.parent / "shared"
+ENCODERS = ("lite", "vgg", "resnet18", "resnet50")
+SIZES = ((320, 96), (640, 192))
+MODES = ("fp32", "bf16")
+
+
+def timed_calls(fn, min_seconds: float, min_calls: int = 3, warmup: int = 1) -> float:
+    """Median seconds of one ``fn()`` call over at least ``min_seconds`` and ``min_calls`` calls."""
+    for _ in range(warmup):
+        fn()
+    times, start = [], time.perf_counter()
+    while len(times) < min_calls or time.perf_counter() - start < min_seconds:
+        t = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t)
+    return statistics.median(times)
+
+
+def matmul_peak(dtype, device, n: int = 2048, repeats: int = 10) -> float:
+    """Best-of matmul GFLOP/s in ``dtype`` (2 n^3 FLOPs per product)."""
+    import torch
+
+    a, b = torch.randn(n, n, device=device).to(dtype), torch.randn(n, n, device=device).to(dtype)
+    torch.mm(a, b)
+    best = float("inf")
+    for _ in range(repeats):
+        t = time.perf_counter()
+        torch.mm(a, b)
+        if device.type == "cuda":
+            torch.cuda.synchronize()
+        best = min(best, time.perf_counter() - t)
+    return 2 * n**3 / best / 1e9
+
+
+def forward_gflops(fn) -> float:
+    """GFLOPs that ``fn()`` runs (FlopCounterMode counts a multiply-add as 2)."""
+    import torch
+    from torch.utils.flop_counter import FlopCounterMode
+
+    counter = FlopCounterMode(display=False)
+    with torch.inference_mode(), counter:
+        fn()
+    return counter.get_total_flops() / 1e9
+
+
+def bench_depth(device, seconds: float, encoders, sizes) -> list[dict]:
+    import torch
+
+    from depth.engine.precision import resolve_precision
+    from depth.inference import DisparityPredictor
+    from depth.networks import DepthNetConfig, build_model
+    from depth.train import DepthTrainConfig, train_step
+
+    rows = []
+    for encoder in encoders:
+        for width, height in sizes:
+            torch.manual_seed(0)
+            init = build_model(DepthNetConfig(encoder=encoder)).state_dict()
+            images = torch.rand(8, 3, height, width)
+            left, right = torch.rand(8, 3, height, width), torch.rand(8, 3, height, width)
+            row = {"encoder": encoder, "size": f"{width}x{height}"}
+            net = build_model(DepthNetConfig(encoder=encoder))
+            row["gflop_per_frame"] = forward_gflops(lambda: net(images[:1]))
+            for mode in MODES:
+                precision = resolve_precision(mode, device)
+                net = build_model(DepthNetConfig(encoder=encoder))
+                net.load_state_dict(init)
+                predictor = DisparityPredictor(net, (width, height), device, post_process=False, precision=precision)
+                row[f"infer_fps_{mode}"] = 8 / timed_calls(lambda: predictor.predict(images), seconds)
+
+                conf = DepthTrainConfig(model=DepthNetConfig(encoder=encoder), width=width, height=height, device=str(device),
+                                        precision=mode)
+                model = build_model(conf.model).to(device)
+                model.load_state_dict(init)
+                model = precision.to_memory_format(model.train())
+                opt = torch.optim.Adam(model.parameters(), lr=1e-4)
+                scaler = precision.grad_scaler()
+                gen = torch.Generator().manual_seed(0)
+                step = lambda: train_step(model, left.to(device), right.to(device), opt, scaler, conf, precision, gen)  # noqa: E731
+                row[f"train_steps_per_s_{mode}"] = 1 / timed_calls(step, seconds, min_calls=2)
+            row["infer_speedup"] = row["infer_fps_bf16"] / row["infer_fps_fp32"]
+            row["train_speedup"] = row["train_steps_per_s_bf16"] / row["train_steps_per_s_fp32"]
+            print(f"  depth {encoder:8s} {width}x{height}: inference {row['infer_fps_fp32']:7.1f} -> {row['infer_fps_bf16']:7.1f} fps "
+                  f"(x{row['infer_speedup']:.2f}); training {row['train_steps_per_s_fp32']:6.2f} -> {row['train_steps_per_s_bf16']:6.2f} "
+                  f"steps/s (x{row['train_speedup']:.2f})", flush=True)
+            rows.append(row)
+    return rows
+
+
+def bench_vo(device, seconds: float) -> dict:
+    import numpy as np
+    import torch
+
+    from depth.engine.precision import resolve_precision
+    from vo.inference import PosePredictor
+    from vo.network import VONet, VONetConfig
+    from vo.sources import ArraySequence
+    from vo.targets import triple_pairs
+    from vo.train import VOTrainConfig, train_step
+
+    conf_net = VONetConfig(input_size=(320, 96))
+    torch.manual_seed(0)
+    init = VONet(conf_net).state_dict()
+    frames = 200
+    seq = ArraySequence(np.random.default_rng(0).uniform(0, 0.2, (frames, 96, 320)).astype(np.float32))
+    batch = {"x": torch.rand(8, 3, 1, 96, 320) * 0.2, "euler": torch.zeros(8, 3, 3), "trans": torch.zeros(8, 3, 3)}
+    pairs = triple_pairs(True)
+    net = VONet(conf_net)
+    out = {"net": "ad-vo 320x96", "gflop_per_frame_encode": forward_gflops(lambda: net.encode(torch.rand(1, 1, 96, 320)))}
+    out["gflop_per_train_step_forward"] = forward_gflops(lambda: net(batch["x"], pairs))
+    for mode in MODES:
+        precision = resolve_precision(mode, device)
+        net = VONet(conf_net)
+        net.load_state_dict(init)
+        predictor = PosePredictor(net, device, precision=precision)
+        out[f"infer_fps_{mode}"] = frames / timed_calls(lambda: predictor.run_sequence(seq, batch_size=32), seconds)
+        model = VONet(conf_net)
+        model.load_state_dict(init)
+        model = precision.to_memory_format(model.to(device).train())
+        opt = torch.optim.Adam(model.parameters(), lr=1e-5)
+        conf = VOTrainConfig(net=conf_net, device=str(device), precision=mode)
+        scaler = precision.grad_scaler()
+        step = lambda: train_step(model, batch, pairs, opt, scaler, conf, device, precision)  # noqa: E731
+        out[f"train_steps_per_s_{mode}"] = 1 / timed_calls(step, seconds)
+    out["infer_speedup"] = out["infer_fps_bf16"] / out["infer_fps_fp32"]
+    out["train_speedup"] = out["train_steps_per_s_bf16"] / out["train_steps_per_s_fp32"]
+    print(f"  AD-VO 320x96: inference {out['infer_fps_fp32']:.0f} -> {out['infer_fps_bf16']:.0f} fps (x{out['infer_speedup']:.2f}); "
+          f"training {out['train_steps_per_s_fp32']:.2f} -> {out['train_steps_per_s_bf16']:.2f} steps/s (x{out['train_speedup']:.2f})", flush=True)
+    return out
+
+
+def render_drive(root: Path, frames: int, size: tuple[int, int]) -> Path:
+    """Synthetic drive along real KITTI 09 (frames 0..frames-1) at ``size``, unless already rendered."""
+    seq_dir = root / "sequences" / "09"
+    if len(list((seq_dir / "image_2").glob("*.png"))) < frames or not (root / "poses" / "09.txt").is_file():
+        subprocess.run([str(Path(sys.executable).parent / "advo"), "-q", "synth", "--out", str(root), "--seq", "09",
+                        "--trajectory", str(SHARED / "kitti" / "poses" / "09.txt"), "--frames", str(frames),
+                        "--size", f"{size[0]}x{size[1]}"], check=True)
+    return root
+
+
+def bench_stages(device, root: Path, work: Path, frames: int) -> dict:
+    """The cache and `advo run` (shipped weights, cloud on) in fp32 and bf16, alternating."""
+    from pipeline.cache import CacheConfig
+    from pipeline.cache import main as cache_main
+    from pipeline.run import RunConfig
+    from pipeline.run import main as run_main
+    from pipeline.weights import shipped
+
+    out: dict = {"frames": frames, "input": str(root / "sequences" / "09")}
+    for mode in MODES:
+        cache_out = work / f"cache_{mode}"
+        shutil.rmtree(cache_out, ignore_errors=True)
+        t = time.perf_counter()
+        cache_main(CacheConfig(ckpt=str(shipped("depth.pt")), data=str(root), seqs=("09",), out=str(cache_out),
+                               device=str(device), precision=mode, workers=1, batch_size=16))
+        out[f"cache_fps_{mode}"] = frames / (time.perf_counter() - t)
+    for mode in MODES:
+        run_out = work / f"run_{mode}"
+        shutil.rmtree(run_out, ignore_errors=True)
+        t = time.perf_counter()
+        run_main(RunConfig(input=str(root), seq="09", out=str(run_out), device=str(device), precision=mode))
+        out[f"run_fps_{mode}"] = frames / (time.perf_counter() - t)
+        summary = json.loads((run_out / "summary.json").read_text())
+        metrics = json.loads((run_out / "metrics.json").read_text())
+        out[f"run_timings_{mode}"] = summary["timings"]
+        seq_metrics = metrics["sequences"]["09"] if "sequences" in metrics else metrics
+        out[f"run_metrics_{mode}"] = seq_metrics
+    out["cache_speedup"] = out["cache_fps_bf16"] / out["cache_fps_fp32"]
+    out["run_speedup"] = out["run_fps_bf16"] / out["run_fps_fp32"]
+    print(f"  cache 640x192: {out['cache_fps_fp32']:.1f} -> {out['cache_fps_bf16']:.1f} frames/s (x{out['cache_speedup']:.2f}); "
+          f"advo run end to end: {out['run_fps_fp32']:.1f} -> {out['run_fps_bf16']:.1f} frames/s (x{out['run_speedup']:.2f})", flush=True)
+    return out
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--out", default="bench-out/precision", help="work folder and bench_precision.json")
+    parser.add_argument("--device", default="auto", help="auto | cpu | cuda")
+    parser.add_argument("--seconds", type=float, default=3.0, help="minimum timing window per measurement")
+    parser.add_argument("--frames", type=int, default=300, help="frames of the drive for the cache and advo run")
+    parser.add_argument("--encoders", nargs="+", default=list(ENCODERS), choices=ENCODERS)
+    parser.add_argument("--skip-stages", action="store_true", help="nets only (no cache / advo run)")
+    args = parser.parse_args()
+
+    import torch
+
+    from depth.engine.device import resolve_device
+    from depth.engine.precision import cpu_has_fast_bf16
+
+    device = resolve_device(args.device)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    load0 = os.getloadavg()
+    result = {"machine": {"device": str(device), "cpu_count": os.cpu_count(), "torch_threads": torch.get_num_threads(),
+                          "torch": torch.__version__, "platform": platform.platform(), "cpu_fast_bf16": cpu_has_fast_bf16(),
+                          "loadavg_before": [round(v, 2) for v in load0]},
+              "command": " ".join([Path(sys.argv[0]).name, *sys.argv[1:]])}
+    started = time.perf_counter()
+    peaks = {mode: matmul_peak(torch.float32 if mode == "fp32" else torch.bfloat16, device) for mode in MODES}
+    result["matmul_peak_gflops"] = peaks
+    print(f"matmul peak: fp32 {peaks['fp32']:.0f}, bf16 {peaks['bf16']:.0f} GFLOP/s (x{peaks['bf16'] / peaks['fp32']:.2f})", flush=True)
+
+    result["depth"] = bench_depth(device, args.seconds, args.encoders, SIZES)
+    for row in result["depth"]:
+        for mode in MODES:
+            row[f"infer_peak_fraction_{mode}"] = row[f"infer_fps_{mode}"] * row["gflop_per_frame"] / peaks[mode]
+            # a training step is about 3 forward passes of work (forward, backward of activations and weights)
+            row[f"train_peak_fraction_{mode}"] = row[f"train_steps_per_s_{mode}"] * 8 * 3 * row["gflop_per_frame"] / peaks[mode]
+    vo = bench_vo(device, args.seconds)
+    for mode in MODES:
+        vo[f"infer_peak_fraction_{mode}"] = vo[f"infer_fps_{mode}"] * vo["gflop_per_frame_encode"] / peaks[mode]
+        vo[f"train_peak_fraction_{mode}"] = vo[f"train_steps_per_s_{mode}"] * 3 * vo["gflop_per_train_step_forward"] / peaks[mode]
+    result["vo"] = vo
+    if not args.skip_stages:
+        root = render_drive(out / "world", args.frames, (640, 192))
+        result["stages"] = bench_stages(device, root, out, args.frames)
+    result["seconds"] = round(time.perf_counter() - started, 1)
+    result["machine"]["loadavg_after"] = [round(v, 2) for v in os.getloadavg()]
+    (out / "bench_precision.json").write_text(json.dumps(result, indent=2) + "\n")
+    print(markdown(result))
+    print(f"wrote {out / 'bench_precision.json'} ({result['seconds']:.0f} s)")
+    return 0
+
+
+def markdown(r: dict) -> str:
+    """The tables of BENCHMARKS.md from a result dict."""
+    lines = ["| net | size | inference fps fp32 -> bf16 | x | % of peak fp32 / bf16 | training steps/s fp32 -> bf16 | x |",
+             "| --- | --- | --- | --- | --- | --- | --- |"]
+    for row in r["depth"]:
+        lines.append(f"| depth {row['encoder']} | {row['size']} | {row['infer_fps_fp32']:.1f} -> {row['infer_fps_bf16']:.1f} | "
+                     f"{row['infer_speedup']:.2f} | {100 * row['infer_peak_fraction_fp32']:.0f} / {100 * row['infer_peak_fraction_bf16']:.0f} | "
+                     f"{row['train_steps_per_s_fp32']:.2f} -> {row['train_steps_per_s_bf16']:.2f} | {row['train_speedup']:.2f} |")
+    vo = r["vo"]
+    lines.append(f"| AD-VO | 320x96 | {vo['infer_fps_fp32']:.0f} -> {vo['infer_fps_bf16']:.0f} | {vo['infer_speedup']:.2f} | "
+                 f"{100 * vo['infer_peak_fraction_fp32']:.0f} / {100 * vo['infer_peak_fraction_bf16']:.0f} | "
+                 f"{vo['train_steps_per_s_fp32']:.2f} -> {vo['train_steps_per_s_bf16']:.2f} | {vo['train_speedup']:.2f} |")
+    if "stages" in r:
+        s = r["stages"]
+        lines += ["", "| stage (640x192, shipped weights) | fp32 | bf16 | x |", "| --- | --- | --- | --- |",
+                  f"| cache, frames/s | {s['cache_fps_fp32']:.1f} | {s['cache_fps_bf16']:.1f} | {s['cache_speedup']:.2f} |",
+                  f"| advo run end to end (cloud on), frames/s | {s['run_fps_fp32']:.1f} | {s['run_fps_bf16']:.1f} | {s['run_speedup']:.2f} |"]
+        m32, m16 = s["run_metrics_fp32"], s["run_metrics_bf16"]
+        for key in ("t_err_pct", "r_err_deg_per_m", "ate_m"):
+            if key in m32:
+                lines.append(f"| advo run {key} | {m32[key]:.4g} | {m16[key]:.4g} | |")
+    return "\n".join(lines)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
