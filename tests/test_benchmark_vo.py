@@ -1,8 +1,9 @@
-"""tools/benchmark_vo.py without running a benchmark: the paper-layout table, the ordering check, the
-paper's numbers against ../shared/ADVO.md, the mini budget against the devkit's lengths, projections."""
+"""tools/benchmark_vo.py and its package tools/vobench without running a benchmark: the paper-layout table,
+the ordering check, the paper's numbers against ../shared/ADVO.md, the mini budget against the devkit's
+lengths, projections."""
 from __future__ import annotations
 
-import importlib.util
+import importlib
 import math
 import re
 import sys
@@ -16,60 +17,70 @@ SHARED = REPO.parent / "shared"
 
 
 @pytest.fixture(scope="module")
-def bench():
-    spec = importlib.util.spec_from_file_location("benchmark_vo", REPO / "tools" / "benchmark_vo.py")
-    module = importlib.util.module_from_spec(spec)
-    sys.modules["benchmark_vo"] = module  # dataclasses look their module up here
+def vobench():
+    """tools/vobench with its modules; tools/ is not installed, so it is on sys.path for this file only."""
+    saved = list(sys.path)
+    sys.path.insert(0, str(REPO / "tools"))
     try:
-        spec.loader.exec_module(module)
-        yield module
+        package = importlib.import_module("vobench")
+        for module in ("evaluation", "paper", "profiles", "projection", "rows", "runs", "sequences", "tables"):
+            importlib.import_module(f"vobench.{module}")
+        yield package
     finally:
-        sys.modules.pop("benchmark_vo", None)
+        sys.path[:] = saved
+        for name in [n for n in sys.modules if n.split(".")[0] in ("vobench", "benchmark_vo")]:
+            del sys.modules[name]
 
 
-def test_paper_numbers_are_advo_md_table(bench):
+@pytest.fixture(scope="module")
+def script(vobench):
+    """tools/benchmark_vo.py as a module (its flags), imported while `vobench` has tools/ on sys.path."""
+    return importlib.import_module("benchmark_vo")
+
+
+def test_paper_numbers_are_advo_md_table(vobench):
     rows = {}
     for line in (SHARED / "ADVO.md").read_text().splitlines():
         cells = [c.strip() for c in line.strip().strip("|").split("|")]
         if len(cells) == 6 and "/" in cells[1]:
             values = [tuple(float(v.strip("* ")) for v in c.split("/")) for c in cells[1:]]
             rows[cells[0]] = tuple(values)
-    assert set(rows) == set(bench.PAPER)
-    for name, values in bench.PAPER.items():
+    assert set(rows) == set(vobench.paper.PAPER)
+    for name, values in vobench.paper.PAPER.items():
         assert values == rows[name], name
 
 
-def test_table_in_paper_layout(bench):
-    methods = bench.paper_methods()
+def test_table_in_paper_layout(vobench):
+    methods = vobench.paper.paper_methods()
     methods["row with a short sequence"] = {"sequences": {"08": {"t_err_pct": 5.0, "r_err_deg_per_m": 0.01},
                                                           "09": {"t_err_pct": None, "r_err_deg_per_m": None}},
                                             "avg": {"t_err_pct": float("nan"), "r_err_deg_per_m": 0.01}, "std": {}}
-    lines = bench.format_table(methods).splitlines()
+    lines = vobench.tables.format_table(methods).splitlines()
     assert lines[0] == "| method | 08 | 09 | 10 | avg | std |"
     assert lines[1] == "|---|---|---|---|---|---|"
     ad = next(line for line in lines if line.startswith("| **AD-VO**"))
     assert ad == "| **AD-VO** (disparity, SO, attention) | 9.21 / 0.0341 | 7.43 / 0.0320 | 7.26 / 0.0317 | 8.59 / 0.0334 | 0.868 / 0.0010 |"
     assert lines[-1] == "| row with a short sequence | 5.00 / 0.0100 | - | - | - | - |"
-    exact = bench.format_table(bench.paper_methods(), exact=True).splitlines()
+    exact = vobench.tables.format_table(vobench.paper.paper_methods(), exact=True).splitlines()
     assert "| 26.213 / 0.0247 |" in exact[2] and exact[2].endswith("| 15.305 / 0.015 |")
 
 
-def test_ordering_check(bench):
-    paper = {k: bench.paper_methods()[v] for k, v in bench.PAPER_KEYS.items()}
-    ok = bench.check_ordering(paper)
+def test_ordering_check(vobench):
+    paper = {k: vobench.paper.paper_methods()[v] for k, v in vobench.paper.PAPER_KEYS.items()}
+    ok = vobench.evaluation.check_ordering(paper)
     assert ok["holds"] is True and "HOLDS" in ok["text"]
     assert ok["values"] == {"ad-vo": 8.59, "d-vo-so": 12.44, "d-vo-noso": 16.02}
     assert ok["per_sequence"] == {"08": True, "09": True, "10": True}
     # swap the two D-VO rows: the second inequality breaks, AD-VO is still best
     swapped = {"ad-vo": paper["ad-vo"], "d-vo-so": paper["d-vo-noso"], "d-vo-noso": paper["d-vo-so"]}
-    bad = bench.check_ordering(swapped)
+    bad = vobench.evaluation.check_ordering(swapped)
     assert bad["holds"] is False
     assert "does NOT hold" in bad["text"] and "D-VO (SO) >= D-VO (no SO)" in bad["text"]
     assert "AD-VO >=" not in bad["text"]
     # a tie is not "<"; a missing row cannot be checked
-    tie = {k: {"avg": {"t_err_pct": 10.0}} for k in bench.ORDERING}
-    assert bench.check_ordering(tie)["holds"] is False
-    missing = bench.check_ordering({"ad-vo": paper["ad-vo"], "d-vo-so": {"avg": {"t_err_pct": None}}})
+    tie = {k: {"avg": {"t_err_pct": 10.0}} for k in vobench.evaluation.ORDERING}
+    assert vobench.evaluation.check_ordering(tie)["holds"] is False
+    missing = vobench.evaluation.check_ordering({"ad-vo": paper["ad-vo"], "d-vo-so": {"avg": {"t_err_pct": None}}})
     assert missing["holds"] is None and "d-vo-so, d-vo-noso" in missing["text"]
 
 
@@ -80,41 +91,41 @@ def _path_length(seq: str, frames: int) -> float:
     return float(np.linalg.norm(np.diff(p, axis=0), axis=1).sum())
 
 
-def test_mini_budget(bench):
-    lengths = bench.kitti_lengths()
+def test_mini_budget(vobench):
+    lengths = vobench.sequences.kitti_lengths()
     assert lengths == {"00": 4541, "01": 1101, "02": 4661, "03": 801, "04": 271, "05": 2761, "06": 1101, "07": 1101,
                        "08": 4071, "09": 1591, "10": 1201}
-    mini = bench.PROFILES["mini"]
-    for seq, frames in bench.test_plan(mini, lengths):  # every devkit length 100..800 m has sub-sequences
+    mini = vobench.profiles.PROFILES["mini"]
+    for seq, frames in vobench.profiles.test_plan(mini, lengths):  # every devkit length 100..800 m has sub-sequences
         assert _path_length(seq, frames) > 800.0, seq
-    for seq, frames in bench.test_plan(bench.PROFILES["smoke"], lengths):
+    for seq, frames in vobench.profiles.test_plan(vobench.profiles.PROFILES["smoke"], lengths):
         assert _path_length(seq, frames) > 100.0, seq
-    plan = bench.train_plan(mini, lengths)
+    plan = vobench.profiles.train_plan(mini, lengths)
     assert len(plan) == 48 and len({name for name, *_ in plan}) == 48
-    assert not {name for name, *_ in plan} & set(bench.TEST_SEQS)
+    assert not {name for name, *_ in plan} & set(vobench.sequences.TEST_SEQS)
     for _, traj, start, frames, _ in plan:
-        assert traj in bench.TRAIN_SEQS and 0 <= start and start + frames <= lengths[traj]
-    work = bench.workload(mini, lengths)
+        assert traj in vobench.sequences.TRAIN_SEQS and 0 <= start and start + frames <= lengths[traj]
+    work = vobench.profiles.workload(mini, lengths)
     assert work["train_frames"] == 7200 and work["test_frames"] == 930 + 800 + 980
     assert work["triples_per_epoch"] == 48 * 148 and work["depth_steps"] == 5 * 200
-    full = bench.workload(bench.PROFILES["full"], lengths)  # whole trajectories
-    assert full["train_frames"] == sum(lengths[s] for s in bench.TRAIN_SEQS)
+    full = vobench.profiles.workload(vobench.profiles.PROFILES["full"], lengths)  # whole trajectories
+    assert full["train_frames"] == sum(lengths[s] for s in vobench.sequences.TRAIN_SEQS)
     assert full["test_frames"] == 4071 + 1591 + 1201
 
 
-def test_projection(bench):
+def test_projection(vobench):
     steps = {"synth:a": {"seconds": 4.0, "frames": 40}, "synth:b": {"seconds": 6.0, "frames": 60},
              "depth": {"seconds": 12.0, "loop_seconds": 10.0, "images": 20},
              "cache": {"seconds": 5.0, "frames": 100}, "eval": {"seconds": 1.0, "frames": 50},
              "speed": {"seconds": 30.0}}
-    for row in bench.ROWS:
+    for row in vobench.rows.ROWS:
         if row.kind == "baseline":
             steps[f"baseline:{row.key}:08"] = {"seconds": 2.0, "frames": 50}
         elif row.kind == "vo":
             steps[f"vo-train:{row.key}"] = {"seconds": 7.0, "loop_seconds": 5.0, "triples": 10}
             steps[f"vo-run:{row.key}:08"] = {"seconds": 1.0, "frames": 50}
     target = {"synth_frames": 1000, "depth_images": 200, "test_frames": 500, "triples_per_epoch": 100, "vo_epochs": 3}
-    p = bench.project(steps, target, measured_speed_seconds=1.0, target_speed_seconds=2.0)
+    p = vobench.projection.project(steps, target, measured_speed_seconds=1.0, target_speed_seconds=2.0)
     s = p["stages_s"]
     assert s["synth"] == 100.0  # 0.1 s/frame x 1000
     assert s["depth_train"] == 2.0 + 0.5 * 200  # start-up + 0.5 s/image
@@ -125,20 +136,21 @@ def test_projection(bench):
     assert p["cpu_bound_s"] == p["total_s"]  # no CPU times recorded: taken as one busy core
     for v in steps.values():  # half a core busy per wall second, on 2 cores: a quarter of the wall time
         v["cpu_seconds"] = v["seconds"] / 2
-    assert math.isclose(bench.project(steps, target, 1.0, 2.0, cores=2)["cpu_bound_s"], p["total_s"] / 4, rel_tol=1e-3)
+    cpu_bound = vobench.projection.project(steps, target, 1.0, 2.0, cores=2)["cpu_bound_s"]
+    assert math.isclose(cpu_bound, p["total_s"] / 4, rel_tol=1e-3)
     del steps["cache"]
-    assert bench.project(steps, target, 1.0, 1.0) is None
+    assert vobench.projection.project(steps, target, 1.0, 1.0) is None
 
 
-def test_profiles_resolve_overrides(bench):
-    args = bench.parse_args(["--profile", "mini", "--size", "160x48", "--test-frames", "10", "0", "20", "--depth-steps", "0"])
-    prof = bench.resolve_profile(args)
+def test_profiles_resolve_overrides(vobench, script):
+    args = script.parse_args(["--profile", "mini", "--size", "160x48", "--test-frames", "10", "0", "20", "--depth-steps", "0"])
+    prof = vobench.profiles.resolve_profile(args)
     assert prof.size == (160, 48) and prof.test_frames == (10, None, 20) and prof.depth_steps is None
-    assert prof.vo_epochs == bench.PROFILES["mini"].vo_epochs
+    assert prof.vo_epochs == vobench.profiles.PROFILES["mini"].vo_epochs
     assert re.fullmatch(r"[a-z]+", prof.name)
 
 
-def test_constant_row_integrates_the_training_mean_motion(bench, tmp_path):
+def test_constant_row_integrates_the_training_mean_motion(vobench, tmp_path):
     from vo.pose_io import read_kitti_poses, write_kitti_poses
     from vo.skill import frame_motions
 
@@ -148,7 +160,7 @@ def test_constant_row_integrates_the_training_mean_motion(bench, tmp_path):
     write_kitti_poses(gt_dir / "a.txt", real[:100])
     write_kitti_poses(gt_dir / "b.txt", real[500:550])
     write_kitti_poses(gt_dir / "08.txt", real[:30])
-    bench.run_constant(tmp_path, gt_dir, ["a", "b"], [("08", 30)])
+    vobench.runs.run_constant(tmp_path, gt_dir, ["a", "b"], [("08", 30)])
     poses = read_kitti_poses(tmp_path / "runs" / "constant" / "08.txt")
     assert poses.shape == (30, 4, 4)
     np.testing.assert_allclose(poses[0], np.eye(4), atol=1e-12)
@@ -158,7 +170,7 @@ def test_constant_row_integrates_the_training_mean_motion(bench, tmp_path):
     assert np.ptp(euler, axis=0).max() < 1e-6
 
 
-def test_scale_to_gt_path_fixes_a_global_scale_error_only(bench):
+def test_scale_to_gt_path_fixes_a_global_scale_error_only(vobench):
     from vo.geometry import integrate_euler
 
     rng = np.random.default_rng(0)
@@ -166,14 +178,14 @@ def test_scale_to_gt_path_fixes_a_global_scale_error_only(bench):
     trans = np.column_stack([rng.normal(0, 0.05, 40), rng.normal(0, 0.02, 40), rng.uniform(0.8, 1.2, 40)])
     gt = integrate_euler(euler, trans)
     too_long = integrate_euler(euler, 1.5 * trans)  # the right motion, every step 1.5x too long
-    scaled, factor = bench.scale_to_gt_path(too_long, np.concatenate([gt, gt[-1:]]))  # gt may be longer
+    scaled, factor = vobench.evaluation.scale_to_gt_path(too_long, np.concatenate([gt, gt[-1:]]))  # gt may be longer
     assert math.isclose(factor, 1 / 1.5, rel_tol=1e-9)
     np.testing.assert_allclose(scaled, gt, atol=1e-9)
     np.testing.assert_array_equal(too_long[:, :3, 3] * 1.0, integrate_euler(euler, 1.5 * trans)[:, :3, 3])  # input kept
     noisy = integrate_euler(euler + rng.normal(0, 0.01, euler.shape), 1.5 * trans)  # a wrong direction stays wrong
-    scaled, _ = bench.scale_to_gt_path(noisy, gt)
+    scaled, _ = vobench.evaluation.scale_to_gt_path(noisy, gt)
     assert np.abs(scaled[:, :3, 3] - gt[:, :3, 3]).max() > 0.1
     np.testing.assert_array_equal(scaled[:, :3, :3], noisy[:, :3, :3])
-    lines = bench.format_scaled({"methods": {"ad-vo": {"sequences": {"08": {"t_err_pct": 7.0}}, "avg": {"t_err_pct": 7.0}}},
-                                 "factors": {"ad-vo": {"08": 0.6667}}}, ["08"])
+    lines = vobench.tables.format_scaled({"methods": {"ad-vo": {"sequences": {"08": {"t_err_pct": 7.0}}, "avg": {"t_err_pct": 7.0}}},
+                                          "factors": {"ad-vo": {"08": 0.6667}}}, ["08"])
     assert lines[-1] == "| **AD-VO** (disparity, SO, attention) | 7.00 | 7.00 | 0.667 |"

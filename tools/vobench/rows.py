@@ -1,0 +1,67 @@
+"""The rows of the benchmark's table: classical baselines, learned VO rows, the constant reference."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+from .profiles import Profile
+
+
+@dataclass(frozen=True)
+class Row:
+    key: str  # run folder name, plot legend
+    label: str  # table row
+    kind: str  # "baseline" | "vo"
+    variant: str = ""  # shipped VO config (vo/variants.py) or baseline scale ("gt" | "disparity")
+    source: str = "cache"  # disparity VO rows: "cache" or "oracle"
+
+
+ROWS = (
+    Row("classical-gt", "Classical mono VO, scale from GT position range (VISO2-M's role)", "baseline", "gt"),
+    Row("classical-disp", "Classical mono VO, scale from cached disparity (no GT)", "baseline", "disparity"),
+    Row("rgb-vo", "RGB-VO (RGB, SO, no attention)", "vo", "rgb-vo"),
+    Row("d-vo-noso", "D-VO (disparity, no SO, no attention)", "vo", "d-vo-noso"),
+    Row("d-vo-so", "D-VO (disparity, SO, no attention)", "vo", "d-vo-so"),
+    Row("ad-vo", "**AD-VO** (disparity, SO, attention)", "vo", "ad-vo"),
+    Row("flow-vo", "Flow-VO (Farneback flow, SO; P-CNN-style)", "vo", "flow-vo"),
+    Row("ad-vo-oracle", "AD-VO on oracle disparity (exact depth; upper bound)", "vo", "ad-vo", "oracle"),
+    # Not a method: what a net that ignores its input would do at best (the floor a learned row must beat).
+    Row("constant", "Constant motion: the training set's mean frame-to-frame motion, every frame (no input)", "reference"),
+)
+LABELS = {r.key: r.label for r in ROWS}
+
+
+def rows_for(kitti: bool) -> list[Row]:
+    """The rows a run has: no oracle on real KITTI (it has no exact depth)."""
+    return [r for r in ROWS if not (kitti and r.source == "oracle")]
+
+
+def learned_rows(kitti: bool) -> list[Row]:
+    """The learned VO rows of `rows_for` ``kitti``."""
+    return [r for r in rows_for(kitti) if r.kind == "vo"]
+
+
+def vo_inputs(row: Row, data: Path, cache_dir: Path):
+    """Where a learned row reads its frames: the cache, the oracle (exact depth) or the images."""
+    from pipeline.vo_stage import VOInputs
+
+    if row.source == "oracle":
+        return VOInputs(oracle=str(data))
+    if row.variant in ("rgb-vo", "flow-vo"):
+        return VOInputs(data=str(data))
+    return VOInputs(cache=str(cache_dir), data=str(data))
+
+
+def vo_train_conf(row: Row, prof: Profile, names: list[str], tests: list[str], device: str,
+                  epochs: int | None = None, lr_step: int | None = None):
+    """The `VOTrainConfig` of a learned row: its shipped variant with the profile's schedule (``epochs``,
+    ``lr_step``: override the profile's, for the budget probe)."""
+    from depth.engine.config import resolve_config
+    from vo.train import VOTrainConfig
+    from vo.variants import config_path
+
+    return resolve_config(VOTrainConfig, config_path(row.variant), {
+        "net.input_size": prof.size, "epochs": epochs or prof.vo_epochs, "batch_size": prof.vo_batch,
+        "optim.lr": prof.vo_lr, "optim.lr_step_epochs": lr_step or prof.vo_lr_step,
+        "data.train": tuple(names), "data.test": tuple(tests), "data.num_workers": prof.workers, "device": device,
+    })
