@@ -168,7 +168,7 @@ def render_drive(root: Path, frames: int, size: tuple[int, int]) -> Path:
     if len(list((seq_dir / "image_2").glob("*.png"))) < frames or not (root / "poses" / "09.txt").is_file():
         subprocess.run([str(Path(sys.executable).parent / "advo"), "-q", "synth", "--out", str(root), "--seq", "09",
                         "--trajectory", str(SHARED / "kitti" / "poses" / "09.txt"), "--frames", str(frames),
-                        "--size", f"{size[0]}x{size[1]}"], check=True)
+                        "--size", f"{size[0]}x{size[1]}"], check=True, stdout=subprocess.DEVNULL)
     return root
 
 
@@ -275,8 +275,8 @@ def markdown(r: dict) -> str:
                   f"| advo run end to end (cloud on), frames/s | {s['run_fps_fp32']:.1f} | {s['run_fps_bf16']:.1f} | {s['run_speedup']:.2f} |"]
         m32, m16 = s["run_metrics_fp32"], s["run_metrics_bf16"]
         for key in ("t_err_pct", "r_err_deg_per_m", "ate_m"):
-            if key in m32:
-                lines.append(f"| advo run {key} | {m32[key]:.4g} | {m16[key]:.4g} | |")
+            fmt = lambda v: "-" if v is None else f"{v:.4g}"  # noqa: E731  (None: too short for the devkit's segments)
+            lines.append(f"| advo run {key} | {fmt(m32.get(key))} | {fmt(m16.get(key))} | |")
     return "\n".join(lines)
 
 
