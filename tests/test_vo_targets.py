@@ -9,7 +9,7 @@ from vo.dataset import TripleDataset
 from vo.geometry import euler_to_matrix, integrate_euler
 from vo.loss import pose_loss
 from vo.sources import ArraySequence
-from vo.targets import PAIRS_SKIP_ORDERING, pair_names, triple_pairs, triple_targets
+from vo.targets import PAIRS_SKIP_ORDERING, triple_pairs, triple_targets
 
 SHARED = Path(__file__).resolve().parents[1].parent / "shared"
 
@@ -33,7 +33,6 @@ def _hand_triple():
 def test_skip_ordering_yields_exactly_three_pairs_and_two_without():
     assert triple_pairs(True) == ((0, 1), (1, 2), (0, 2))
     assert triple_pairs(False) == ((0, 1), (1, 2))
-    assert pair_names(triple_pairs(True)) == ["21", "32", "31"]
     poses = _hand_triple()
     euler, trans = triple_targets(poses, triple_pairs(True))
     assert euler.shape == trans.shape == (1, 3, 3)

@@ -70,10 +70,6 @@ def matrix_to_euler(R):
     return lib.stack([rx, ry, rz], -1) if _is_torch(R) else np.stack([rx, ry, rz], axis=-1)
 
 
-def _transpose(R):
-    return R.transpose(-1, -2) if _is_torch(R) else np.swapaxes(R, -1, -2)
-
-
 def relative_motion(R_i1, P_i1, R_j1, P_j1):
     """Paper Eq. 1: motion of frame j relative to frame i.
 

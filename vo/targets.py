@@ -20,11 +20,6 @@ def triple_pairs(skip_ordering: bool) -> tuple[tuple[int, int], ...]:
     return PAIRS_SKIP_ORDERING if skip_ordering else PAIRS_CONSECUTIVE
 
 
-def pair_names(pairs) -> list[str]:
-    """Paper names of the pairs: (0, 1) -> "21", (1, 2) -> "32", (0, 2) -> "31"."""
-    return [f"{j + 1}{i + 1}" for i, j in pairs]
-
-
 def triple_targets(poses: np.ndarray, pairs) -> tuple[np.ndarray, np.ndarray]:
     """Targets of every triple of a trajectory.
 
