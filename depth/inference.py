@@ -17,7 +17,7 @@ from pathlib import Path
 import torch
 import torch.nn.functional as F
 
-from depth.engine.checkpoint import load_checkpoint
+from depth.engine.checkpoint import check_finite, load_checkpoint
 from depth.engine.config import from_dict
 from depth.engine.device import resolve_device
 from depth.engine.precision import Precision, resolve_precision
@@ -47,6 +47,7 @@ class DisparityPredictor:
             conf = from_dict(DepthNetConfig, state["model_config"], f"{path}: model_config")
             model = build_model(conf, load_encoder_weights=False)
             model.load_state_dict(state["model"])
+            check_finite(state["model"], path)
             width, height = state["input_size"]
         except (KeyError, RuntimeError, TypeError, ValueError) as exc:
             if isinstance(exc, InputError):

@@ -39,6 +39,7 @@ from typing import Sequence as Seq
 
 import numpy as np
 
+from depth.engine.ranges import check_ranges
 from pipeline.errors import InputError
 
 log = logging.getLogger(__name__)
@@ -58,6 +59,10 @@ class TrackerConfig:
     fb_max_error: float = 1.0  # px, forward-backward consistency
     border: float = 0.01  # corners this close to the edge (fraction of the width) are not used
     max_width: int = 0  # track on images shrunk to at most this width (0 = full size)
+
+    def __post_init__(self) -> None:
+        check_ranges(self, {"max_features": ">=1", "min_tracks": ">=1", "lk_window": ">=2", "lk_levels": ">=0",
+                            "max_width": ">=0"}, "tracker.")
 
 
 @dataclass(frozen=True)
@@ -83,6 +88,9 @@ class BaselineConfig:
     min_scale_points: int = 10
     max_depth_spread: float = 0.05  # a point votes only where the depth around it varies less (relative)
     tracker: TrackerConfig = field(default_factory=TrackerConfig)
+
+    def __post_init__(self) -> None:
+        check_ranges(self, {"baseline": ">0", "min_inliers": ">=1", "min_scale_points": ">=1"})
 
     def check(self) -> "BaselineConfig":
         if self.scale not in ("gt", "disparity"):

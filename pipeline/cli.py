@@ -10,6 +10,7 @@ import argparse
 import importlib
 import logging
 import os
+import re
 import sys
 
 from pipeline import __version__
@@ -29,7 +30,29 @@ COMMANDS: dict[str, str] = {
 
 
 class _Parser(argparse.ArgumentParser):
-    """argparse with usage errors that exit 2 in one line (argparse already uses 2)."""
+    """argparse with usage errors that exit 2 in one line: ``advo SUB: error: ... (see 'advo SUB --help')``."""
+
+    def error(self, message: str):
+        message = " ".join(message.split())  # one line, whatever argparse composed
+        self.exit(2, f"{self.prog}: error: {message} (see '{self.prog} --help')\n")
+
+
+# torch re-raises an exception from a DataLoader worker as the same type with the message
+# "Caught X in DataLoader worker process N.\nOriginal Traceback (most recent call last): ...\nmod.X: msg"
+# (torch._utils.ExceptionWrapper.reraise); the user's one line is the last "X: msg" line.
+_WORKER_ERROR = re.compile(r"\ACaught (\w+) [^\n]*\nOriginal Traceback")
+
+
+def _one_line(exc: BaseException) -> str:
+    """The message of ``exc`` as one line; for a DataLoader worker's exception, the original message."""
+    text = str(exc)
+    worker = _WORKER_ERROR.match(text)
+    if worker:
+        head = re.compile(rf"^(?:[\w.]+\.)?{re.escape(worker.group(1))}: (.*)$")
+        found = [m.group(1) for m in map(head.match, text.splitlines()) if m]
+        if found:
+            text = found[-1]
+    return " ".join(text.split()) or type(exc).__name__
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -41,7 +64,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"advo {__version__}")
     parser.add_argument("-v", "--verbose", action="count", default=0, help="more log output (-vv for debug)")
     parser.add_argument("-q", "--quiet", action="store_true", help="only warnings and errors")
-    sub = parser.add_subparsers(dest="command", metavar="SUB")
+    sub = parser.add_subparsers(dest="command", metavar="SUB", parser_class=_Parser)
     for name, module_name in COMMANDS.items():
         module = importlib.import_module(f"pipeline.commands.{module_name}")
         p = sub.add_parser(name, help=module.HELP, description=getattr(module, "DESCRIPTION", module.HELP),
@@ -51,6 +74,17 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _chosen_parser(parser: argparse.ArgumentParser, args: argparse.Namespace) -> argparse.ArgumentParser:
+    """The innermost (sub)parser ``args`` went through, e.g. the one of ``advo depth train``."""
+    while True:
+        for action in parser._actions:
+            if isinstance(action, argparse._SubParsersAction) and getattr(args, action.dest, None) in action.choices:
+                parser = action.choices[getattr(args, action.dest)]
+                break
+        else:
+            return parser
+
+
 def _configure_logging(verbose: int, quiet: bool) -> None:
     level = logging.WARNING if quiet else (logging.DEBUG if verbose > 1 else logging.INFO)
     logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s" if verbose > 1 else "%(message)s")
@@ -58,7 +92,9 @@ def _configure_logging(verbose: int, quiet: bool) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args, extra = parser.parse_known_args(argv)
+    if extra:  # argparse would report these from the top parser; name the subcommand they were given to
+        _chosen_parser(parser, args).error(f"unrecognized arguments: {' '.join(extra)}")
     if not getattr(args, "_run", None):
         parser.print_help()
         return 2
@@ -68,16 +104,20 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return int(args._run(args) or 0)
     except InputError as exc:
-        print(f"advo: error: {exc}", file=sys.stderr)
+        print(f"advo: error: {_one_line(exc)}", file=sys.stderr)
         return 2
     except FileNotFoundError as exc:
-        print(f"advo: error: {exc.filename or exc}: no such file or directory", file=sys.stderr)
+        print(f"advo: error: {exc.filename or _one_line(exc)}: no such file or directory", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("advo: interrupted", file=sys.stderr)
         return 130
     except BrokenPipeError:
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 1
+    except OSError as exc:  # not knowable in advance (disk full, permissions changed mid-run): one line, status 1
+        where = f"{exc.filename}: " if exc.filename else ""
+        print(f"advo: error: {where}{exc.strerror or _one_line(exc)}", file=sys.stderr)
         return 1
 
 

@@ -23,6 +23,11 @@ class DemoConfig:
     device: str = "auto"
     precision: str = "auto"  # auto | fp32 | bf16 | fp16 (depth.engine.precision)
 
+    def __post_init__(self) -> None:
+        from depth.engine.ranges import check_ranges
+
+        check_ranges(self, {"frames": ">=2"})  # a trajectory needs two frames
+
 
 def main(conf: DemoConfig) -> tuple[Path, str]:
     """Run the demo; returns (output folder, devkit table text)."""

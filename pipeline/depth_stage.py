@@ -25,6 +25,7 @@ import numpy as np
 
 from depth.engine.atomic import atomic_open, atomic_write_text
 from depth.engine.config import load_yaml, save_config, to_dict
+from depth.engine.ranges import check_ranges
 from depth.metrics import GODARD_EIGEN_K, METRIC_NAMES, evaluate_depth, mean_metrics
 from depth.train import DepthTrainConfig
 from pipeline.depth_data import StereoDataConfig, StereoPairDataset, fx_over_width, rig_meta
@@ -95,6 +96,9 @@ class DepthPredictConfig:
     precision: str = "auto"  # auto | fp32 | bf16 | fp16 (depth.engine.precision); saved resolved
     max_frames: int | None = None
     previews: bool = True
+
+    def __post_init__(self) -> None:
+        check_ranges(self, {"batch_size": ">=1", "max_frames": ">=1", "baseline": ">0"})
 
 
 @dataclass
@@ -216,7 +220,6 @@ def predict_main(conf: DepthPredictConfig) -> Path:
     frames = open_frames(conf)
     baseline, baseline_source = choose_baseline(conf.baseline, predictor.meta, frames.baseline_m)
     out = Path(conf.out)
-    save_config(conf, out / "config.yaml")
     stats = []
     with tqdm(total=len(frames.names), desc="depth predict", disable=None) as bar:
         for start, images, disp_frac in predict_batches(predictor, frames.load, len(frames.names), conf.batch_size):
@@ -236,6 +239,7 @@ def predict_main(conf: DepthPredictConfig) -> Path:
                                 "max": max(s[2] for s in stats)},
                "depth": None if baseline is None or frames.fx_over_width is None else
                {"fx_over_width": frames.fx_over_width, "baseline_m": baseline, "baseline_from": baseline_source}}
+    save_config(conf, out / "config.yaml")  # last, with the summary: a failed run rewrites neither
     atomic_write_text(out / "summary.json", json.dumps(summary, indent=2) + "\n")
     log.info("wrote %d disparity maps to %s (disparity %.1f..%.1f px)", len(stats), out,
              summary["disparity_px"]["min"], summary["disparity_px"]["max"])
@@ -271,6 +275,7 @@ class DepthEvalConfig:
             raise InputError(f"gt: unknown ground truth {self.gt!r} (choose from {', '.join(GT_SOURCES)})")
         if not self.caps or any(c <= self.min_depth for c in self.caps):
             raise InputError(f"caps: need max depths above min_depth {self.min_depth}, got {list(self.caps)}")
+        check_ranges(self, {"stride": ">=1", "max_frames": ">=1", "batch_size": ">=1", "baseline": ">0"})
 
 
 @dataclass

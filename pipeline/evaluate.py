@@ -211,6 +211,9 @@ def evaluate(conf: EvalConfig) -> Evaluation:
             raise InputError(f"{p}: {what} names a directory, expected a file")
         if what == "--plots" and p.exists() and not p.is_dir():
             raise InputError(f"{p}: {what} names a file, expected a directory")
+        from pipeline.outputs import check_writable_dir, check_writable_file
+
+        (check_writable_file if what == "--json" else check_writable_dir)(p, f"{what} output")
     seqs, gt_files, methods = _resolve(conf)
     gt = {s: read_kitti_poses(gt_files[s]) for s in seqs}
     results = []

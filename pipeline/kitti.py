@@ -298,6 +298,12 @@ class Sequence:
         img = cv2.imread(str(path), cv2.IMREAD_COLOR)  # grey files come back as 3 equal channels
         if img is None:
             raise InputError(f"{path}: cannot read image")
+        # One size per sequence: the calibration's, taken from the camera's first frame. Every consumer
+        # (cache, run, baseline, depth training) reads frames here, so none silently resizes a stray one.
+        size = self.calib.sizes.get(cam)
+        if size is not None and (img.shape[1], img.shape[0]) != size:
+            raise InputError(f"{path}: frame is {img.shape[1]}x{img.shape[0]}, the sequence's frames are "
+                             f"{size[0]}x{size[1]} (its first frame's size): frames of one sequence must have one size")
         return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
 
     def depth(self, i: int, cam: int = 2) -> np.ndarray | None:

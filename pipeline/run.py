@@ -19,10 +19,14 @@ import numpy as np
 
 from depth.engine.atomic import atomic_write_text
 from depth.engine.config import save_config
+from depth.engine.ranges import check_ranges
 from pipeline.cloud.config import CloudConfig
 from pipeline.errors import InputError
 
 log = logging.getLogger(__name__)
+
+# What CloudConfig.check does not refuse yet (NaN passes its comparisons); shared with `advo export-ply`.
+CLOUD_RANGES = {"cloud.max_depth": ">0", "cloud.voxel_size": ">=0", "cloud.mesh_voxel": ">0"}
 
 
 @dataclass(frozen=True)
@@ -49,6 +53,10 @@ class RunConfig:
     cloud: CloudConfig = field(default_factory=lambda: CloudConfig(stride=3))
     write_cloud: bool = True
     plot: bool = True
+
+    def __post_init__(self) -> None:
+        check_ranges(self, {"max_frames": ">=1", "batch_size": ">=1", "baseline": ">0"} | CLOUD_RANGES)
+        self.cloud.check()  # a bad cloud setting fails here, not after depth and VO have run
 
 
 def _timed(timings: dict, key: str, start: float) -> None:
@@ -79,8 +87,15 @@ def main(conf: RunConfig) -> Path:
     depth_ckpt = Path(conf.depth_ckpt) if conf.depth_ckpt else shipped("depth.pt")
     vo_ckpt = Path(conf.vo_ckpt) if conf.vo_ckpt else shipped("vo.pt")
     conf = replace(conf, depth_ckpt=str(depth_ckpt), vo_ckpt=str(vo_ckpt), cam=cam, precision=precision.name)
+    # Both checkpoints are checked before anything is written: a broken one must not cost the depth stage.
+    from depth.engine.checkpoint import check_finite, load_checkpoint
+    from vo.inference import PosePredictor
+
+    check_finite(load_checkpoint(depth_ckpt, kind="depth").get("model", {}), depth_ckpt)
+    predictor = PosePredictor.from_checkpoint(vo_ckpt, device=device, precision=precision)
+    if predictor.input_kind != "disparity":
+        raise InputError(f"{vo_ckpt}: a {predictor.input_kind!r}-input VO checkpoint; `advo run` needs a disparity-input (AD-VO / D-VO) one")
     out.mkdir(parents=True, exist_ok=True)
-    save_config(conf, out / "run_config.yaml")
     timings: dict[str, float] = {}
 
     # Stage 1+2: disparity of every frame, cached on disk under the output (reused when present).
@@ -96,12 +111,7 @@ def main(conf: RunConfig) -> Path:
     _timed(timings, "depth_s", t0)
 
     # Stage 3: AD-VO over consecutive pairs, integrated from the identity (paper Eq. 3).
-    from vo.inference import PosePredictor
-
     t0 = time.perf_counter()
-    predictor = PosePredictor.from_checkpoint(vo_ckpt, device=device, precision=precision)
-    if predictor.input_kind != "disparity":
-        raise InputError(f"{vo_ckpt}: a {predictor.input_kind!r}-input VO checkpoint; `advo run` needs a disparity-input (AD-VO / D-VO) one")
     poses = predictor.run_sequence(disparity, batch_size=conf.batch_size, progress=True)
     _timed(timings, "vo_s", t0)
     written = _write_trajectory(out, seq, poses, conf.plot)
@@ -115,6 +125,7 @@ def main(conf: RunConfig) -> Path:
     summary = {"input": str(conf.input), "frames": len(seq), "precision": precision.name, "device": str(device),
                "path_length_m": float(_path_length(poses)),
                "timings": timings, "outputs": [str(p) for p in written], "cache": str(cache_dir)}
+    save_config(conf, out / "run_config.yaml")  # last, with the summary: a run that failed rewrites neither
     atomic_write_text(out / "summary.json", json.dumps(summary, indent=2) + "\n")
     log.info("advo run: %d frames, %.1f m estimated path; wrote %s", len(seq), summary["path_length_m"],
              ", ".join(p.name for p in written))

@@ -25,6 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from depth.engine.atomic import atomic_write_text
+from depth.engine.ranges import check_value
 from pipeline.errors import InputError
 
 log = logging.getLogger(__name__)
@@ -139,6 +140,7 @@ def train_main(conf, out_dir, inputs: VOInputs, resume: bool = False, max_steps:
     from depth.engine import distributed
     from vo.train import train
 
+    check_value("max_steps", max_steps, ">=1")
     out_dir = Path(out_dir)
     last = out_dir / "checkpoints" / "last.pt"
     if resume and not last.is_file():
@@ -177,8 +179,8 @@ def run_main(ckpt, seq: str, out_dir, inputs: VOInputs, attention_dir=None, batc
     from vo.inference import PosePredictor
     from vo.pose_io import write_kitti_poses, write_tum
 
-    if batch_size < 1:
-        raise InputError(f"--batch-size must be >= 1, got {batch_size}")
+    check_value("batch_size", batch_size, ">=1")
+    check_value("num_workers", num_workers, ">=0")
     seq = seq_name(seq)
     predictor = PosePredictor.from_checkpoint(ckpt, device, precision=precision)
     frames = open_frames(predictor.input_kind, seq, inputs, predictor.input_size)

@@ -5,8 +5,10 @@ import numpy as np
 import pytest
 
 from pipeline.cloud import CloudConfig, build_cloud, write_cloud
-from pipeline.cloud.backproject import disparity_to_depth, edge_score, keep_mask, scale_intrinsics
-from pipeline.cloud.voxel_grid import VoxelAccumulator
+from pipeline.cloud.backproject import (backproject, backproject_world, disparity_to_depth, edge_score, keep_mask,
+                                       pixel_rays, scale_intrinsics, working_frame)
+from pipeline.cloud.build import prefetch, write_ply_xyzrgb
+from pipeline.cloud.voxel_grid import VoxelAccumulator, morton_keys, reduce_by_key
 from pipeline.errors import InputError
 
 W, H = 128, 64
@@ -200,6 +202,161 @@ def test_voxel_accumulator_keeps_exact_means_across_merges():
         sel = keys == key
         np.testing.assert_allclose(xyz[order[j]], pts[sel].mean(0), atol=1e-12)
         np.testing.assert_allclose(rgb[order[j]], cols[sel].mean(0) / 255, atol=1e-12)
+
+
+def test_voxel_means_hand_worked():
+    """Four points in two 1-m voxels: the means and colours worked out by hand, whatever the split."""
+    xyz = np.array([[0.2, 0.2, 0.2], [0.6, 0.4, 0.8], [1.5, 0.5, 0.5], [1.1, 0.9, 0.1]])
+    rgb = np.array([[0, 0, 255], [100, 50, 255], [255, 0, 0], [155, 10, 0]], np.uint8)
+    mean = {(0, 0, 0): ([0.4, 0.3, 0.5], [50, 25, 255]), (1, 0, 0): ([1.3, 0.7, 0.3], [205, 5, 0])}
+    for splits in ([4], [1, 3], [2, 1, 1]):  # one add, or several adds merged
+        acc = VoxelAccumulator(1.0, pending_limit=1)
+        for a, b in zip(np.cumsum([0] + splits[:-1]), np.cumsum(splits)):
+            acc.add(xyz[a:b], rgb[a:b])
+        p, c = acc.points()
+        assert len(p) == 2 == len(acc)
+        for pi, ci in zip(p, c):
+            want_p, want_c = mean[tuple(np.floor(pi).astype(int))]
+            np.testing.assert_allclose(pi, want_p, atol=1e-12)
+            np.testing.assert_allclose(ci, np.array(want_c) / 255, atol=1e-12)
+    keys, sums, _, counts = reduce_by_key(np.array([7, 3, 7, 7]), xyz, rgb.astype(float))
+    np.testing.assert_array_equal(keys, [3, 7])
+    np.testing.assert_array_equal(counts, [1, 3])
+    np.testing.assert_allclose(sums[1], xyz[[0, 2, 3]].sum(0), atol=1e-12)
+
+
+def test_morton_keys_interleave_the_axes_and_are_one_to_one():
+    idx = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1], [3, 0, 0], [1, 1, 1], [(1 << 21) - 1] * 3])
+    np.testing.assert_array_equal(morton_keys(idx), [0, 1, 2, 4, 9, 7, (1 << 63) - 1])
+    rng = np.random.default_rng(3)
+    many = rng.integers(0, 1 << 21, (20000, 3))
+    many[:5000] = many[:5000] % 8  # plenty of repeats
+    assert len(np.unique(morton_keys(many))) == len(np.unique(many, axis=0))
+
+
+def test_voxel_accumulator_float_colours_and_no_downsampling():
+    acc = VoxelAccumulator(1.0)
+    acc.add([[0.1, 0.1, 0.1], [0.3, 0.3, 0.3]], [[0.2, 0.4, 1.0], [0.4, 0.0, 0.0]])
+    np.testing.assert_allclose(acc.points()[1], [[0.3, 0.2, 0.5]], atol=1e-12)
+    keep = VoxelAccumulator(0.0)  # every point kept, in the order added
+    pts = np.arange(12.0).reshape(4, 3)
+    keep.add(pts[:3], np.zeros((3, 3), np.uint8))
+    keep.add(pts[3:], np.full((1, 3), 255, np.uint8))
+    p, c = keep.points()
+    np.testing.assert_array_equal(p, pts)
+    np.testing.assert_array_equal(c[:, 0], [0, 0, 0, 1])
+
+
+def test_backprojection_of_a_plane_at_known_depth():
+    """A fronto-parallel plane Z = 5 seen through a skewed K lies at K^-1 (u, v, 1) * 5, then at
+    R p + t in the world; the two back-projections agree with each other and with the hand formula."""
+    Ks = np.array([[50.0, 2.0, 20.0], [0.0, 40.0, 10.0], [0.0, 0.0, 1.0]])
+    depth = np.full((16, 32), 5.0, np.float32)
+    mask = np.zeros(depth.shape, bool)
+    mask[[0, 3, 15], [0, 31, 7]] = True
+    cam = backproject(depth, Ks, mask)
+    v, u = np.nonzero(mask)
+    y = (v - 10.0) / 40.0
+    x = (u - 20.0 - 2.0 * y) / 50.0
+    np.testing.assert_allclose(cam, np.stack([x, y, np.ones_like(x)], 1) * 5.0, atol=1e-12)
+    np.testing.assert_allclose(pixel_rays(Ks, depth.shape)[v, u] @ Ks.T, np.stack([u, v, np.ones_like(u)], 1), atol=1e-12)
+    T = pose(x=1.0, z=-2.0, yaw=0.3)
+    world = backproject_world(depth, pixel_rays(Ks, depth.shape), mask, T)
+    np.testing.assert_allclose(world, cam @ T[:3, :3].T + T[:3, 3], atol=1e-12)
+
+
+def _reference_cloud(images, depths, poses, K, conf):
+    """The slow, obvious build: a per-pixel loop and a dict of voxel sums (filters from keep_mask)."""
+    sums = {}
+    for img, d, T in zip(images, depths, poses):
+        img_s, d_s, K_s = working_frame(img, d, K, conf.max_width)
+        keep = keep_mask(d_s, K_s[0, 0], conf)
+        Kinv = np.linalg.inv(K_s)
+        for v in range(d_s.shape[0]):
+            for u in range(d_s.shape[1]):
+                if keep[v, u]:
+                    p = T[:3, :3] @ (Kinv @ [u, v, 1.0] * d_s[v, u]) + T[:3, 3]
+                    key = tuple(np.floor(p / conf.voxel_size).astype(int))
+                    s = sums.setdefault(key, [np.zeros(3), np.zeros(3), 0])
+                    s[0] += p
+                    s[1] += img_s[v, u] / 255.0
+                    s[2] += 1
+    xyz = np.array([s[0] / s[2] for s in sums.values()])
+    rgb = np.array([s[1] / s[2] for s in sums.values()])
+    return xyz, rgb
+
+
+def _sorted_rows(*arrays):
+    order = np.lexsort(arrays[0].T[::-1])
+    return [a[order] for a in arrays]
+
+
+def test_build_cloud_equals_a_per_pixel_reference_on_random_frames():
+    """Random depth, colours, intrinsics (with skew) and poses, several points per voxel, frames
+    shrunk by max_width: the same voxel means and colours as the loop; with outlier removal the same
+    survivors as open3d's on the reference cloud (the Morton order of the voxels changes nothing)."""
+    import open3d as o3d
+
+    rng = np.random.default_rng(7)
+    Kr = np.array([[30.0, 0.5, 23.5], [0.0, 28.0, 11.0], [0.0, 0.0, 1.0]])
+    images = [rng.integers(0, 256, (24, 48, 3), dtype=np.uint8) for _ in range(3)]
+    depths = [rng.uniform(1.0, 6.0, (24, 48)).astype(np.float32) for _ in range(3)]
+    depths[1][:3] = 0  # some pixels without depth
+    poses = np.stack([pose(), pose(x=0.4, z=1.0, yaw=0.2), pose(x=-0.3, z=2.0, yaw=-0.4)])
+    conf = CloudConfig(stride=1, voxel_size=1.0, outlier_neighbors=0, border=0.05, edge_threshold=0.0, max_width=32)
+    res = build_cloud(images, poses, Kr, depths=depths, conf=conf, progress=False)
+    xyz, rgb = np.asarray(res.cloud.points), np.asarray(res.cloud.colors)
+    ref_xyz, ref_rgb = _reference_cloud(images, depths, poses, Kr, conf)
+    assert len(ref_xyz) < 0.5 * res.stats["raw_points"] and len(xyz) == len(ref_xyz)  # voxels do average
+    xyz, rgb = _sorted_rows(xyz, rgb)
+    ref_xyz, ref_rgb = _sorted_rows(ref_xyz, ref_rgb)
+    np.testing.assert_allclose(xyz, ref_xyz, atol=1e-9)
+    np.testing.assert_allclose(rgb, ref_rgb, atol=1e-12)
+
+    sor = CloudConfig(stride=1, voxel_size=1.0, outlier_neighbors=8, outlier_std=1.0, border=0.05, edge_threshold=0.0, max_width=32)
+    kept = build_cloud(images, poses, Kr, depths=depths, conf=sor, progress=False).cloud
+    _, ref = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(ref_xyz)).remove_statistical_outlier(8, 1.0)
+    assert 0 < len(kept.points) < len(ref_xyz)
+    got = _sorted_rows(np.asarray(kept.points), np.asarray(kept.colors))  # colours stay with their points
+    for a, b in zip(got, _sorted_rows(ref_xyz[ref], ref_rgb[ref])):
+        np.testing.assert_allclose(a, b, atol=1e-9)
+
+
+def test_ply_writer_matches_open3d_byte_for_byte(tmp_path):
+    import open3d as o3d
+
+    rng = np.random.default_rng(5)
+    xyz = rng.normal(0, 10, (1000, 3))
+    rgb = rng.uniform(-0.1, 1.1, (1000, 3))  # out of range: clipped
+    rgb[:10] = (np.arange(30).reshape(10, 3) + 0.5) / 255  # halves: open3d rounds them up
+    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(xyz))
+    cloud.colors = o3d.utility.Vector3dVector(rgb)
+    assert o3d.io.write_point_cloud(str(tmp_path / "o3d.ply"), cloud, write_ascii=False, compressed=False)
+    assert write_ply_xyzrgb(str(tmp_path / "ours.ply"), np.asarray(cloud.points), np.asarray(cloud.colors))
+    assert (tmp_path / "ours.ply").read_bytes() == (tmp_path / "o3d.ply").read_bytes()
+    assert not write_ply_xyzrgb(str(tmp_path / "empty.ply"), np.empty((0, 3)), np.empty((0, 3)))
+
+
+def test_prefetch_keeps_order_reads_ahead_boundedly_and_raises_at_the_frame():
+    import threading
+
+    reads, lock = [], threading.Lock()
+
+    def read(i):
+        with lock:
+            reads.append(i)
+        if i == 6:
+            raise InputError("frame 6 is broken")
+        return i * 10
+
+    got = []
+    with pytest.raises(InputError, match="frame 6"):
+        for x in prefetch([0, 2, 4, 6, 8, 10], read, ahead=2):
+            got.append(x)
+            with lock:
+                assert len(reads) <= len(got) + 2  # never more than `ahead` frames beyond the current
+    assert got == [0, 20, 40] and reads[:4] == [0, 2, 4, 6]
+    assert list(prefetch(range(5), lambda i: -i)) == [0, -1, -2, -3, -4]
 
 
 def test_voxel_downsampling_bounds_the_cloud_and_outliers_go():

@@ -56,6 +56,18 @@ def load_checkpoint(path: str | os.PathLike, kind: str | None = None, map_locati
     return state
 
 
+def check_finite(state_dict: dict[str, Any], path: str | os.PathLike) -> None:
+    """Refuse weights with NaN or infinity (a diverged run): `InputError` naming ``path`` and the first such tensor.
+
+    Called by the checkpoint loaders of the predictors, so a broken checkpoint stops at load instead of
+    writing NaN disparities or poses with exit status 0.
+    """
+    for name, value in state_dict.items():
+        if isinstance(value, torch.Tensor) and value.is_floating_point() and not bool(torch.isfinite(value).all()):
+            bad = int((~torch.isfinite(value)).sum())
+            raise InputError(f"{path}: weights are not finite: {name} has {bad} NaN/inf value(s) of {value.numel()}")
+
+
 def file_sha256(path: str | os.PathLike, length: int = 12) -> str:
     """Hex digest prefix of a file's bytes: a stable name for what a checkpoint produced."""
     digest = hashlib.sha256()

@@ -3,6 +3,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from depth.engine.ranges import check_ranges
+
 
 @dataclass(frozen=True)
 class CacheConfig:
@@ -27,3 +29,6 @@ class CacheConfig:
     channels_last: bool = True
     precision: str = "auto"             # auto|fp32|bf16|fp16 (depth.engine.precision); part of the cache name
     sync_seconds: float = 1.0           # fsync + resume bitmap at most this often (work redone after a kill)
+
+    def __post_init__(self) -> None:
+        check_ranges(self, {"batch_size": ">=1", "workers": ">=0", "threads": ">=0", "sync_seconds": ">=0"})

@@ -52,13 +52,30 @@ class CachedSequence:
             i = int(index)
             if not -len(self) <= i < len(self):
                 raise IndexError(f"frame {i} out of range for sequence {self.name} ({len(self)} frames)")
-            return _widen(np.array(self.raw[i]))
+            return self._finite(_widen(np.array(self.raw[i])), i)
         if isinstance(index, slice):
-            return _widen(np.array(self.raw[index]))
+            return self._finite(_widen(np.array(self.raw[index])), index)
         index = np.asarray(index)
         if index.dtype == bool or not np.issubdtype(index.dtype, np.integer) or index.ndim != 1:
             raise TypeError(f"index frames by int, slice or a 1-D integer array, got {index.dtype} {index.shape}")
-        return _widen(self.raw[index])  # fancy indexing copies only these frames out of the map
+        # fancy indexing copies only these frames out of the map
+        return self._finite(_widen(self.raw[index]), index)
+
+    def _finite(self, frames: np.ndarray, index) -> np.ndarray:
+        """``frames`` (read with ``index``) unless one holds NaN/inf: then `InputError` naming file and frame.
+
+        Every consumer (VO, point clouds, the baseline's scale) reads through here, so a damaged cache
+        stops with one line instead of a traceback, a dropped frame or a silently held motion.
+        """
+        if np.isfinite(frames).all():  # numpy: one thread, like `_widen`
+            return frames
+        if frames.ndim == 2:
+            frame = int(index) % len(self)
+        else:
+            numbers = range(len(self))[index] if isinstance(index, slice) else [int(i) % len(self) for i in index]
+            frame = numbers[int(np.flatnonzero(~np.isfinite(frames.reshape(len(frames), -1)).all(axis=1))[0])]
+        raise InputError(f"{self.path}: frame {frame} holds NaN or infinite disparities "
+                         "(a damaged cache: delete its sequence folder and run `advo cache` again)")
 
     def __iter__(self):
         for i in range(len(self)):

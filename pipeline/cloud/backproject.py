@@ -109,10 +109,32 @@ def keep_mask(depth: np.ndarray, fx: float, conf: CloudConfig) -> np.ndarray:
     return keep
 
 
+def pixel_rays(K: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+    """Intrinsics (3, 3), image shape (h, w) -> K^-1 (u, v, 1) of every pixel, (h, w, 3) float64.
+
+    A pixel with depth Z is the point Z * ray; the rays depend on K and the size only, so a sequence
+    computes them once instead of once per frame.
+    """
+    h, w = shape
+    v, u = np.mgrid[0:h, 0:w].astype(np.float64)
+    rays = np.empty((h, w, 3))
+    rays[..., 0] = (u - K[0, 2] - K[0, 1] * (v - K[1, 2]) / K[1, 1]) / K[0, 0]
+    rays[..., 1] = (v - K[1, 2]) / K[1, 1]
+    rays[..., 2] = 1.0
+    return rays
+
+
 def backproject(depth: np.ndarray, K: np.ndarray, mask: np.ndarray) -> np.ndarray:
     """Depth (h, w) metres, intrinsics (3, 3), mask (h, w) bool -> camera-frame points (M, 3) float64."""
-    v, u = np.nonzero(mask)
-    z = depth[v, u].astype(np.float64)
-    x = (u - K[0, 2] - K[0, 1] * (v - K[1, 2]) / K[1, 1]) / K[0, 0] * z
-    y = (v - K[1, 2]) / K[1, 1] * z
-    return np.stack([x, y, z], axis=1)
+    return pixel_rays(K, depth.shape)[mask] * depth[mask].astype(np.float64)[:, None]
+
+
+def backproject_world(depth: np.ndarray, rays: np.ndarray, mask: np.ndarray, T_w_cam: np.ndarray) -> np.ndarray:
+    """Depth (h, w) metres, rays (h, w, 3) of `pixel_rays`, mask (h, w) bool, pose (4, 4) T_w_cam
+    -> world points (M, 3) float64 of the masked pixels, row-major order (as np.nonzero(mask))."""
+    # rotate the M rays (not the M points) and scale after: one (M, 3) @ (3, 3) and no camera-frame copy;
+    # a contiguous R^T: numpy's matmul with a transposed view is 20x slower on a busy machine
+    d = rays[mask] @ np.ascontiguousarray(T_w_cam[:3, :3].T)
+    d *= depth[mask].astype(np.float64)[:, None]
+    d += T_w_cam[:3, 3]
+    return d

@@ -7,13 +7,15 @@ from __future__ import annotations
 
 import logging
 import os
+from collections import deque
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any, Callable, Iterable, Iterator, Sequence
 
 import numpy as np
 
-from pipeline.cloud.backproject import backproject, disparity_to_depth, keep_mask, working_frame
+from pipeline.cloud.backproject import backproject_world, disparity_to_depth, keep_mask, pixel_rays, working_frame
 from pipeline.cloud.config import CloudConfig
 from pipeline.cloud.voxel_grid import VoxelAccumulator
 from pipeline.errors import InputError
@@ -23,7 +25,8 @@ log = logging.getLogger(__name__)
 
 @dataclass
 class CloudResult:
-    """``cloud``: open3d.geometry.PointCloud (world frame = first camera-0 frame, metres, colours);
+    """``cloud``: open3d.geometry.PointCloud (world frame = first camera-0 frame, metres, colours; one
+    point per voxel, in the Morton order of the voxels, see `VoxelAccumulator`);
     ``mesh``: open3d.geometry.TriangleMesh or None; ``frames``: indices used; ``stats``: counts."""
 
     cloud: Any
@@ -94,32 +97,43 @@ def build_cloud(
 
         mesher = TSDFMesher(conf.mesh_voxel, conf.mesh_trunc_voxels, conf.max_depth, conf.device, conf.mesh_min_weight)
     raw = 0
-    for i in tqdm(frames, desc="cloud", unit="frame", disable=None if progress else True):
-        image = np.asarray(images[i])
-        if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
-            raise InputError(f"build_cloud: frame {i}: expected an RGB uint8 image (H, W, 3), got {image.dtype} {image.shape}")
-        m = np.asarray(maps[i], dtype=np.float32)
-        if m.ndim == 3 and m.shape[0] == 1:
-            m = m[0]
-        if m.ndim != 2:
-            raise InputError(f"build_cloud: frame {i}: expected a (h, w) map, got {m.shape}")
-        depth = disparity_to_depth(m, K[0, 0] / image.shape[1], baseline) if disparities is not None else m
-        T_w_cam = poses[i] @ cam0_from_cam
-        img_s, depth_s, K_s = working_frame(image, depth, K, conf.max_width)
-        mask = keep_mask(depth_s, K_s[0, 0], conf)
-        # a contiguous R^T: numpy's matmul with a transposed view is 20x slower on a busy machine
-        xyz = backproject(depth_s, K_s, mask) @ np.ascontiguousarray(T_w_cam[:3, :3].T) + T_w_cam[:3, 3]
-        raw += len(xyz)
-        acc.add(xyz, img_s[mask])
-        if mesher is not None:
-            mesher.integrate(np.where(mask, depth_s, 0), img_s, K_s, T_w_cam)
+    rays, rays_of = None, None
+
+    def read(i: int):
+        return np.asarray(images[i]), np.asarray(maps[i], dtype=np.float32)
+
+    frame_data = prefetch(frames, read)
+    try:
+        for i, (image, m) in zip(tqdm(frames, desc="cloud", unit="frame", disable=None if progress else True), frame_data):
+            if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
+                raise InputError(f"build_cloud: frame {i}: expected an RGB uint8 image (H, W, 3), got {image.dtype} {image.shape}")
+            if m.ndim == 3 and m.shape[0] == 1:
+                m = m[0]
+            if m.ndim != 2:
+                raise InputError(f"build_cloud: frame {i}: expected a (h, w) map, got {m.shape}")
+            depth = disparity_to_depth(m, K[0, 0] / image.shape[1], baseline) if disparities is not None else m
+            T_w_cam = poses[i] @ cam0_from_cam
+            img_s, depth_s, K_s = working_frame(image, depth, K, conf.max_width)
+            mask = keep_mask(depth_s, K_s[0, 0], conf)
+            if rays_of != (depth_s.shape, K_s.tobytes()):  # frames of a sequence share one size: rays once
+                rays, rays_of = pixel_rays(K_s, depth_s.shape), (depth_s.shape, K_s.tobytes())
+            xyz = backproject_world(depth_s, rays, mask, T_w_cam)
+            raw += len(xyz)
+            acc.add(xyz, img_s[mask])
+            if mesher is not None:
+                mesher.integrate(np.where(mask, depth_s, 0), img_s, K_s, T_w_cam)
+    finally:
+        frame_data.close()  # stop the reader thread now, not when the generator is collected
 
     xyz, rgb = acc.points()
     cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(xyz))
-    cloud.colors = o3d.utility.Vector3dVector(np.clip(rgb, 0, 1))
-    voxels = len(cloud.points)
+    voxels = len(xyz)
     if conf.outlier_neighbors > 0 and voxels > conf.outlier_neighbors:
-        cloud, _ = cloud.remove_statistical_outlier(nb_neighbors=conf.outlier_neighbors, std_ratio=conf.outlier_std)
+        # colours are attached after: open3d then copies points only; the voxels' Morton order keeps
+        # its k-NN queries cache-friendly (the outlier removal is most of this stage's time)
+        cloud, kept = cloud.remove_statistical_outlier(nb_neighbors=conf.outlier_neighbors, std_ratio=conf.outlier_std)
+        rgb = rgb[np.asarray(kept, dtype=np.int64)]
+    cloud.colors = o3d.utility.Vector3dVector(np.clip(rgb, 0, 1))
     stats = {"frames": len(frames), "raw_points": raw, "voxels": voxels, "points": len(cloud.points)}
     mesh = None
     if mesher is not None:
@@ -127,6 +141,28 @@ def build_cloud(
         stats["mesh_vertices"], stats["mesh_triangles"] = len(mesh.vertices), len(mesh.triangles)
     log.info("cloud: %(frames)d frames, %(raw_points)d points back-projected, %(voxels)d voxels, %(points)d after outlier removal", stats)
     return CloudResult(cloud=cloud, mesh=mesh, frames=frames, stats=stats)
+
+
+def prefetch(frames: Iterable[int], read: Callable[[int], Any], ahead: int = 3) -> Iterator[Any]:
+    """Yield ``read(i)`` for each i of ``frames`` in order, reading up to ``ahead`` frames in advance.
+
+    One background thread does every read, in order, so sequences need not be thread-safe; PNG
+    decoding and file reads release the GIL, so they overlap the back-projection of earlier frames.
+    At most ``ahead`` frames are held beyond the current one; exceptions surface at their frame.
+    """
+    frames = iter(frames)
+    with ThreadPoolExecutor(1, thread_name_prefix="cloud-read") as pool:
+        queue = deque(pool.submit(read, i) for _, i in zip(range(max(1, ahead)), frames))
+        try:
+            while queue:
+                data = queue.popleft().result()
+                nxt = next(frames, None)
+                if nxt is not None:
+                    queue.append(pool.submit(read, nxt))
+                yield data
+        finally:
+            for fut in queue:  # a failed or abandoned build: drop the reads not started yet
+                fut.cancel()
 
 
 def _write_open3d(path: Path, writer) -> Path:
@@ -144,15 +180,43 @@ def _write_open3d(path: Path, writer) -> Path:
     return path
 
 
+# open3d's header, comment included, so a cloud's file is the same bytes whichever writer made it
+_PLY_HEADER = ("ply\nformat binary_little_endian 1.0\ncomment Created by Open3D\nelement vertex {n}\n"
+               "property double x\nproperty double y\nproperty double z\n"
+               "property uchar red\nproperty uchar green\nproperty uchar blue\nend_header\n")
+
+
+def write_ply_xyzrgb(path: str, xyz: np.ndarray, rgb: np.ndarray) -> bool:
+    """Points (N, 3) float64 and colours (N, 3) in [0, 1] -> binary PLY at ``path``, byte for byte what
+    open3d.io.write_point_cloud writes for such a cloud (same header; colours round(clip(c) * 255)), in
+    one buffered write instead of open3d's per-value rply calls. False (nothing written) when N = 0, as
+    open3d."""
+    n = len(xyz)
+    if n == 0:
+        return False
+    rows = np.empty(n, dtype=[("xyz", "<f8", (3,)), ("rgb", "u1", (3,))])  # packed: 27 bytes a vertex
+    rows["xyz"] = xyz
+    rows["rgb"] = np.floor(np.clip(rgb, 0.0, 1.0) * 255.0 + 0.5)  # open3d rounds half away from zero
+    with open(path, "wb") as f:
+        f.write(_PLY_HEADER.format(n=n).encode("ascii"))
+        rows.tofile(f)
+    return True
+
+
 def write_cloud(result: CloudResult, path: str | os.PathLike, mesh_path: str | os.PathLike | None = None) -> Path:
     """Write ``result.cloud`` as binary PLY with colours at ``path`` (atomically); the mesh, if any, at
     ``mesh_path`` (default: ``<stem>_mesh.ply`` beside it). Returns ``path``."""
     import open3d as o3d
 
     path = Path(path)
-    if len(result.cloud.points) == 0:
+    cloud = result.cloud
+    if len(cloud.points) == 0:
         log.warning("%s: the cloud is empty (no pixel passed the filters)", path)
-    _write_open3d(path, lambda p: o3d.io.write_point_cloud(p, result.cloud, write_ascii=False, compressed=False))
+    if cloud.has_colors() and not cloud.has_normals():  # what build_cloud makes: the fast writer
+        xyz, rgb = np.asarray(cloud.points), np.asarray(cloud.colors)
+        _write_open3d(path, lambda p: write_ply_xyzrgb(p, xyz, rgb))
+    else:
+        _write_open3d(path, lambda p: o3d.io.write_point_cloud(p, cloud, write_ascii=False, compressed=False))
     if result.mesh is not None:
         mesh_path = Path(mesh_path) if mesh_path else path.with_name(f"{path.stem}_mesh.ply")
         _write_open3d(mesh_path, lambda p: o3d.io.write_triangle_mesh(p, result.mesh, write_ascii=False))

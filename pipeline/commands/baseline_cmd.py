@@ -52,5 +52,8 @@ def run(args: argparse.Namespace) -> int:
         "data": args.data, "seq": args.seq, "out": args.out, "scale": args.scale, "cache": args.cache,
         "oracle": args.oracle, "cam": args.cam, "baseline": args.baseline, "tracker.max_width": args.max_width,
     })
+    from pipeline.outputs import check_writable_dir
+
+    check_writable_dir(conf.out)
     print(main(conf))
     return 0

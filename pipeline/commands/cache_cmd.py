@@ -60,6 +60,11 @@ def run(args: argparse.Namespace) -> int:
         "size": args.size, "post_process": args.post_process, "batch_size": args.batch_size,
         "workers": args.workers, "device": args.device, "threads": args.threads, "precision": args.precision,
     })
+    from pipeline.commands.common import check_device
+    from pipeline.outputs import check_writable_dir
+
+    check_device(conf.device)
+    check_writable_dir(conf.out, "cache folder")
     path = main(conf)
     if int(os.environ.get("RANK", "0")) == 0:  # one line, not one per torchrun rank
         print(path)

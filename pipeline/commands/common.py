@@ -17,3 +17,11 @@ def add_precision(parser: argparse.ArgumentParser, legacy: str | None = None) ->
         parser.add_argument("--amp", dest="precision", action="store_const", const="fp16", help=argparse.SUPPRESS)
     elif legacy == "--no-amp":
         parser.add_argument("--no-amp", dest="precision", action="store_const", const="fp32", help=argparse.SUPPRESS)
+
+
+def check_device(name: str | None) -> None:
+    """Resolve ``--device`` before any work: a device that does not exist is one line, not a late failure."""
+    if name and name != "auto":
+        from depth.engine.device import resolve_device  # imports torch: only when a device is named
+
+        resolve_device(name)

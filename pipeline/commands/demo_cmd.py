@@ -37,6 +37,11 @@ def run(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     conf = resolve_config(DemoConfig, None, {"out": args.out, "frames": args.frames, "seed": args.seed, "device": args.device,
                                                "precision": args.precision})
+    from pipeline.commands.common import check_device
+    from pipeline.outputs import check_writable_dir
+
+    check_device(conf.device)
+    check_writable_dir(conf.out)
     out, table = main(conf)
     print(table)
     print(f"advo demo: done in {time.perf_counter() - t0:.0f} s; outputs in {out}/ "

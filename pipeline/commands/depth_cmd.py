@@ -104,6 +104,8 @@ def run(args: argparse.Namespace) -> int:
 
     from depth.engine.config import resolve_config
     from pipeline import depth_stage
+    from pipeline.commands.common import check_device
+    from pipeline.outputs import check_writable_dir
 
     if args.depth_command == "train":
         flags = {"data.root": args.data, "data.sequences": args.sequences, "data.cams": args.cams,
@@ -117,6 +119,8 @@ def run(args: argparse.Namespace) -> int:
         if args.resume and config is None and (Path(args.out) / "config.yaml").is_file():
             config = Path(args.out) / "config.yaml"  # the run's own config
         conf = resolve_config(depth_stage.DepthTrainStageConfig, config, flags | _overrides(args.overrides))
+        check_device(conf.train.device)
+        check_writable_dir(args.out, "run folder")
         model = depth_stage.train_main(conf, args.out, resume=args.resume)
         if depth_stage.is_main_process():
             print(model)
@@ -127,6 +131,8 @@ def run(args: argparse.Namespace) -> int:
                  "max_frames": args.max_frames, "post_process": args.post_process, "previews": args.previews,
                  "device": args.device, "precision": args.precision}
         conf = resolve_config(depth_stage.DepthPredictConfig, args.config, flags | _overrides(args.overrides))
+        check_device(conf.device)
+        check_writable_dir(conf.out)
         print(depth_stage.predict_main(conf))
         return 0
     flags = {"ckpt": args.ckpt, "data": args.data, "sequences": args.sequences, "gt": args.gt, "cam": args.cam,
@@ -134,5 +140,8 @@ def run(args: argparse.Namespace) -> int:
              "median_scaling": args.median_scaling, "post_process": args.post_process, "baseline": args.baseline,
              "batch_size": args.batch_size, "out": args.out, "device": args.device, "precision": args.precision}
     conf = resolve_config(depth_stage.DepthEvalConfig, args.config, flags | _overrides(args.overrides))
+    check_device(conf.device)
+    if conf.out:
+        check_writable_dir(conf.out)
     print(depth_stage.format_report(depth_stage.eval_main(conf)))
     return 0

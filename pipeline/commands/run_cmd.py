@@ -58,6 +58,11 @@ def run(args: argparse.Namespace) -> int:
         "cloud.stride": args.cloud_stride, "cloud.max_depth": args.max_depth, "cloud.voxel_size": args.voxel,
         "cloud.mesh": args.mesh, "write_cloud": False if args.no_cloud else None,
     })
+    from pipeline.commands.common import check_device
+    from pipeline.outputs import check_writable_dir
+
+    check_device(conf.device)
+    check_writable_dir(conf.out)
     out = main(conf)
     print(f"wrote {out}/ (trajectory.txt, trajectory_tum.txt, trajectory.png{', cloud.ply' if conf.write_cloud else ''})")
     return 0

@@ -96,6 +96,11 @@ def _train(args) -> int:
              "seed": args.seed, "deterministic": args.deterministic, "precision": args.precision, "device": args.device,
              "data.num_workers": args.workers}
     conf = resolve_config(VOTrainConfig, config, flags | _overrides(args.overrides))
+    from pipeline.commands.common import check_device
+    from pipeline.outputs import check_writable_dir
+
+    check_device(conf.device)
+    check_writable_dir(args.out, "run folder")
     path = vo_stage.train_main(conf, args.out, _inputs(args), resume=args.resume, max_steps=args.max_steps)
     if vo_stage.is_main_process():
         print(path)
@@ -106,7 +111,13 @@ def _run(args) -> int:
     from pathlib import Path
 
     from pipeline import vo_stage
+    from pipeline.commands.common import check_device
+    from pipeline.outputs import check_writable_dir
 
+    check_device(args.device)
+    check_writable_dir(args.out)
+    if args.attention:
+        check_writable_dir(args.attention, "--attention folder")
     for seq in args.seq:
         attention = Path(args.attention) / seq if args.attention else None
         print(vo_stage.run_main(args.ckpt, seq, args.out, _inputs(args), attention, args.batch_size,
