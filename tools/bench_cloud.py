@@ -23,12 +23,22 @@ Command line (prints one JSON object):
     python tools/bench_cloud.py --data data/synth --seq 09 --cache cache        # cached predictions
     python tools/bench_cloud.py --data data/synth --seq 09 --cloud runs/09/cloud.ply --poses gt
 Only frames ``--start .. --start + --frames`` are used (default: all), every ``--stride``-th.
+
+``--time N`` times the stage instead (no reference, no accuracy): build_cloud + write_cloud as
+`advo run` calls them, N times, min wall and CPU seconds; ``--against REV`` times pipeline/cloud of git
+revision REV too, interleaved in the same process, and reports the ratio. E.g. what `advo run` does
+on its own output (every 3rd frame, its cache and trajectory):
+    python tools/bench_cloud.py --data D --seq 00 --cache runs/00/cache --poses runs/00/trajectory.txt \
+        --stride 3 --time 3 --against HEAD
 """
 from __future__ import annotations
 
 import argparse
+import importlib
 import json
+import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -97,6 +107,45 @@ def exact_cloud(data: str, seq: str | None = None, conf=None, start: int = 0, fr
                        T_cam_cam0=s.calib.T_cam_cam0(cam), conf=conf, progress=False).cloud
 
 
+def cloud_at_revision(rev: str, into: Path):
+    """pipeline/cloud as of git revision ``rev``, importable as its own package (a copy under ``into``
+    with its ``pipeline.cloud`` imports renamed): returns (build_cloud, write_cloud, CloudConfig)."""
+    name = "cloud_" + "".join(c if c.isalnum() else "_" for c in rev)
+    files = subprocess.run(["git", "ls-tree", "--name-only", f"{rev}:pipeline/cloud"], cwd=ROOT,
+                           check=True, capture_output=True, text=True).stdout.split()
+    (into / name).mkdir(parents=True, exist_ok=True)
+    for f in (f for f in files if f.endswith(".py")):
+        src = subprocess.run(["git", "show", f"{rev}:pipeline/cloud/{f}"], cwd=ROOT, check=True,
+                             capture_output=True, text=True).stdout
+        (into / name / f).write_text(src.replace("pipeline.cloud", name))
+    sys.path.insert(0, str(into))
+    build = importlib.import_module(f"{name}.build")
+    return build.build_cloud, build.write_cloud, importlib.import_module(f"{name}.config").CloudConfig
+
+
+def time_stage(impls: dict, images, poses, K, kw: dict, conf_fields: dict, repeat: int, out: Path) -> dict:
+    """Min wall and CPU seconds (all threads) of build_cloud and write_cloud per implementation, runs
+    interleaved (a shared machine's load then hits every implementation alike; CPU seconds vary less)."""
+    keys = ("build_s", "write_s", "total_s", "total_cpu_s")
+    best = {name: dict.fromkeys(keys, float("inf")) for name in impls}
+    for _ in range(repeat):
+        for name, (build_cloud, write_cloud, CloudConfig) in impls.items():
+            t0, c0 = time.perf_counter(), time.process_time()
+            res = build_cloud(images, poses, K, conf=CloudConfig(**conf_fields), progress=False, **kw)
+            t1 = time.perf_counter()
+            write_cloud(res, out / f"{name}.ply")
+            t2, c2 = time.perf_counter(), time.process_time()
+            b = best[name]
+            for k, v in zip(keys, (t1 - t0, t2 - t1, t2 - t0, c2 - c0)):
+                b[k] = min(b[k], v)
+            b.update(res.stats)
+    for b in best.values():
+        b["frames_per_s"] = b["frames"] / b["total_s"]
+        for k in (*keys, "frames_per_s"):
+            b[k] = round(b[k], 3)
+    return best
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--data", required=True)
@@ -112,7 +161,12 @@ def main(argv=None) -> int:
     ap.add_argument("--frames", type=int)
     ap.add_argument("--stride", type=int, default=2)
     ap.add_argument("--voxel", type=float, default=0.1, help="voxel of the measured cloud (reference: half)")
+    ap.add_argument("--outlier-neighbors", type=int, default=20, help="statistical outlier removal's k (0: off; default 20)")
+    ap.add_argument("--time", type=int, metavar="N", help="time the stage N times (min) instead of measuring accuracy")
+    ap.add_argument("--against", metavar="REV", help="--time: also time pipeline/cloud of git revision REV")
     args = ap.parse_args(argv)
+    if args.time is not None and args.cloud:
+        ap.error("--time builds the cloud: give --noise or --cache, not --cloud")
 
     import dataclasses
 
@@ -120,10 +174,11 @@ def main(argv=None) -> int:
 
     from pipeline.cloud import CloudConfig, build_cloud
     from pipeline.cloud.accuracy import cloud_distance
-    from pipeline.cloud.export import load_trajectory
 
     t0 = time.perf_counter()
-    conf = CloudConfig(stride=args.stride, voxel_size=args.voxel)
+    conf = CloudConfig(stride=args.stride, voxel_size=args.voxel, outlier_neighbors=args.outlier_neighbors)
+    if args.time is not None:
+        return _time_main(args, conf)
     ref = exact_cloud(args.data, args.seq, dataclasses.replace(conf, voxel_size=args.voxel / 2), args.start, args.frames, args.cam)
     s, images, depths, K = _open(args.data, args.seq, args.cam)
     stop = len(s) if args.frames is None else min(len(s), args.start + args.frames)
@@ -131,21 +186,55 @@ def main(argv=None) -> int:
         cloud = o3d.io.read_point_cloud(args.cloud)
         what = args.cloud
     else:
-        poses, _ = load_trajectory(args.poses, s)
-        kw = dict(T_cam_cam0=s.calib.T_cam_cam0(args.cam), conf=conf, progress=False)
-        if args.noise is not None:
-            kw["depths"] = _Slice(NoisyDepth(depths, args.noise, args.blur), args.start, stop)
-            what = f"exact depth, disparity blur {args.blur} px, noise {args.noise:.0%}"
-        else:
-            from pipeline.cache import DisparityCache
-
-            kw["disparities"] = _Slice(DisparityCache(args.cache).sequence(s.name, args.cam), args.start, stop)
-            kw["baseline"] = s.calib.baseline(2, 3)
-            what = f"cache {args.cache}"
-        cloud = build_cloud(_Slice(images, args.start, stop), poses[args.start:stop], K, **kw).cloud
+        images, poses, K, kw, what, stop = _inputs(args, s, images, depths, K)
+        cloud = build_cloud(images, poses, K, conf=conf, progress=False, **kw).cloud
     res = {"sequence": s.name, "frames": [args.start, stop], "stride": args.stride, "cloud": what,
            "poses": None if args.cloud else args.poses} | cloud_distance(cloud, ref)
     res["wall_s"] = round(time.perf_counter() - t0, 2)
+    print(json.dumps(res, indent=2))
+    return 0
+
+
+def _inputs(args, s, images, depths, K):
+    """build_cloud's (images, poses, K, keyword arguments, description) for --noise / --cache."""
+    from pipeline.cloud.export import load_trajectory
+
+    stop = len(s) if args.frames is None else min(len(s), args.start + args.frames)
+    poses, _ = load_trajectory(args.poses, s)
+    kw = dict(T_cam_cam0=s.calib.T_cam_cam0(args.cam))
+    if args.noise is not None:
+        kw["depths"] = _Slice(NoisyDepth(depths, args.noise, args.blur), args.start, stop)
+        what = f"exact depth, disparity blur {args.blur} px, noise {args.noise:.0%}"
+    else:
+        from pipeline.cache import DisparityCache
+
+        kw["disparities"] = _Slice(DisparityCache(args.cache).sequence(s.name, args.cam), args.start, stop)
+        kw["baseline"] = s.calib.baseline(2, 3)
+        what = f"cache {args.cache}"
+    return _Slice(images, args.start, stop), poses[args.start:stop], K, kw, what, stop
+
+
+def _time_main(args, conf) -> int:
+    import dataclasses
+
+    import open3d  # noqa: F401  (imported once, outside the timings: ~0.5 s)
+
+    from pipeline.cloud import build_cloud, write_cloud
+    from pipeline.cloud.config import CloudConfig
+
+    s, images, depths, K = _open(args.data, args.seq, args.cam)
+    images, poses, K, kw, what, stop = _inputs(args, s, images, depths, K)
+    with tempfile.TemporaryDirectory(prefix="bench_cloud_") as tmp:
+        impls = {"current": (build_cloud, write_cloud, CloudConfig)}
+        if args.against:
+            impls[args.against] = cloud_at_revision(args.against, Path(tmp) / "rev")
+        fields = {f.name: getattr(conf, f.name) for f in dataclasses.fields(conf)}
+        res = {"sequence": s.name, "frames": [args.start, stop], "stride": args.stride, "cloud": what,
+               "poses": args.poses, "repeat": args.time}
+        res |= time_stage(impls, images, poses, K, kw, fields, args.time, Path(tmp))
+    if args.against:
+        for k in ("total_s", "total_cpu_s"):
+            res[f"ratio_{k}"] = round(res[args.against][k] / res["current"][k], 2)  # > 1: current is faster
     print(json.dumps(res, indent=2))
     return 0
 
