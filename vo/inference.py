@@ -16,7 +16,7 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader
 
-from depth.engine.checkpoint import load_checkpoint
+from depth.engine.checkpoint import check_finite, load_checkpoint
 from depth.engine.device import resolve_device
 from depth.engine.precision import Precision, resolve_precision
 from vo.dataset import FrameDataset, PairDataset, frame_tensor
@@ -48,6 +48,7 @@ class PosePredictor:
         state = load_checkpoint(path, kind=CHECKPOINT_KIND)
         net = build_net(state["net"])
         net.load_state_dict(state["model"])
+        check_finite(state["model"], path)
         return cls(net, device, precision=precision)
 
     @property

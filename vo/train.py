@@ -41,6 +41,7 @@ from depth.engine.config import save_config, to_dict
 from depth.engine.determinism import seed_everything, set_deterministic, worker_seed_fn
 from depth.engine.device import resolve_device, set_cpu_threads
 from depth.engine.precision import PRECISIONS, Precision, resolve_precision
+from depth.engine.ranges import check_ranges
 from depth.engine.distributed import all_reduce_mean, barrier, init_distributed, unwrap, wrap_ddp
 from depth.errors import InputError
 from vo.loss import pose_loss
@@ -74,6 +75,7 @@ class DataConfig:
     num_workers: int = 2
 
     def __post_init__(self) -> None:
+        check_ranges(self, {"num_workers": ">=0"}, "data.")
         # YAML reads an unquoted 00 as the number 0: give KITTI's two-digit names back.
         for key in ("train", "test", "val"):
             names = tuple(str(n).zfill(2) if str(n).isdigit() else str(n) for n in getattr(self, key))
@@ -106,6 +108,7 @@ class VOTrainConfig:
             raise InputError(f"optim: need lr > 0, lr_step_epochs >= 1, 0 < lr_gamma <= 1, got {self.optim}")
         if self.precision not in PRECISIONS:
             raise InputError(f"precision {self.precision!r}: choose one of {', '.join(PRECISIONS)}")
+        check_ranges(self, {"checkpoint_every": ">=0", "log_every": ">=0", "cpu_threads": ">=0"})  # 0: off
 
 
 @dataclass
