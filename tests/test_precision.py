@@ -68,8 +68,8 @@ def test_cpu_flags_are_read_from_the_flags_line(tmp_path):
 
 
 def test_policy_details_channels_last_and_loss_scaling():
-    bf16, fp32 = Precision("bf16", "cpu"), Precision("fp32", "cpu")
-    assert bf16.uses_channels_last and not fp32.uses_channels_last  # fp32 CPU convs gain nothing from NHWC
+    bf16, fp32 = Precision("bf16", "cpu"), Precision("fp32", "cpu", channels_last=False)
+    assert bf16.uses_channels_last and not fp32.uses_channels_last
     assert not Precision("bf16", "cpu", channels_last=False).uses_channels_last
     assert Precision("fp16", "cuda").grad_scaling and not Precision("bf16", "cuda").grad_scaling
     x = torch.zeros(2, 3, 8, 8)

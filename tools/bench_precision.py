@@ -35,6 +35,17 @@ SHARED = HERE.parent.parent / "shared"
 ENCODERS = ("lite", "vgg", "resnet18", "resnet50")
 SIZES = ((320, 96), (640, 192))
 MODES = ("fp32", "bf16")
+# The nets are also timed in the pre-policy fp32 path (NCHW, no channels_last): the baseline of the
+# "x" columns, what advo ran before `--precision` existed.
+NET_MODES = ("fp32-nchw", "fp32", "bf16")
+
+
+def net_precision(mode: str, device):
+    from depth.engine.precision import Precision, resolve_precision
+
+    if mode == "fp32-nchw":
+        return Precision("fp32", device.type, channels_last=False)
+    return resolve_precision(mode, device)
 
 
 def timed_calls(fn, min_seconds: float, min_calls: int = 3, warmup: int = 1) -> float:
@@ -94,15 +105,15 @@ def bench_depth(device, seconds: float, encoders, sizes) -> list[dict]:
             row = {"encoder": encoder, "size": f"{width}x{height}"}
             net = build_model(DepthNetConfig(encoder=encoder))
             row["gflop_per_frame"] = forward_gflops(lambda: net(images[:1]))
-            for mode in MODES:
-                precision = resolve_precision(mode, device)
+            for mode in NET_MODES:
+                precision = net_precision(mode, device)
                 net = build_model(DepthNetConfig(encoder=encoder))
                 net.load_state_dict(init)
                 predictor = DisparityPredictor(net, (width, height), device, post_process=False, precision=precision)
                 row[f"infer_fps_{mode}"] = 8 / timed_calls(lambda: predictor.predict(images), seconds)
 
                 conf = DepthTrainConfig(model=DepthNetConfig(encoder=encoder), width=width, height=height, device=str(device),
-                                        precision=mode)
+                                        precision=precision.name, channels_last=precision.channels_last)
                 model = build_model(conf.model).to(device)
                 model.load_state_dict(init)
                 model = precision.to_memory_format(model.train())
@@ -111,11 +122,12 @@ def bench_depth(device, seconds: float, encoders, sizes) -> list[dict]:
                 gen = torch.Generator().manual_seed(0)
                 step = lambda: train_step(model, left.to(device), right.to(device), opt, scaler, conf, precision, gen)  # noqa: E731
                 row[f"train_steps_per_s_{mode}"] = 1 / timed_calls(step, seconds, min_calls=2)
-            row["infer_speedup"] = row["infer_fps_bf16"] / row["infer_fps_fp32"]
-            row["train_speedup"] = row["train_steps_per_s_bf16"] / row["train_steps_per_s_fp32"]
-            print(f"  depth {encoder:8s} {width}x{height}: inference {row['infer_fps_fp32']:7.1f} -> {row['infer_fps_bf16']:7.1f} fps "
-                  f"(x{row['infer_speedup']:.2f}); training {row['train_steps_per_s_fp32']:6.2f} -> {row['train_steps_per_s_bf16']:6.2f} "
-                  f"steps/s (x{row['train_speedup']:.2f})", flush=True)
+            row["infer_speedup"] = row["infer_fps_bf16"] / row["infer_fps_fp32-nchw"]
+            row["train_speedup"] = row["train_steps_per_s_bf16"] / row["train_steps_per_s_fp32-nchw"]
+            print(f"  depth {encoder:8s} {width}x{height}: inference {row['infer_fps_fp32-nchw']:6.1f} / {row['infer_fps_fp32']:6.1f} / "
+                  f"{row['infer_fps_bf16']:6.1f} fps (x{row['infer_speedup']:.2f}); training {row['train_steps_per_s_fp32-nchw']:5.2f} / "
+                  f"{row['train_steps_per_s_fp32']:5.2f} / {row['train_steps_per_s_bf16']:5.2f} steps/s (x{row['train_speedup']:.2f}) "
+                  "[fp32 NCHW / fp32 / bf16]", flush=True)
             rows.append(row)
     return rows
 
@@ -141,8 +153,8 @@ def bench_vo(device, seconds: float) -> dict:
     net = VONet(conf_net)
     out = {"net": "ad-vo 320x96", "gflop_per_frame_encode": forward_gflops(lambda: net.encode(torch.rand(1, 1, 96, 320)))}
     out["gflop_per_train_step_forward"] = forward_gflops(lambda: net(batch["x"], pairs))
-    for mode in MODES:
-        precision = resolve_precision(mode, device)
+    for mode in NET_MODES:
+        precision = net_precision(mode, device)
         net = VONet(conf_net)
         net.load_state_dict(init)
         predictor = PosePredictor(net, device, precision=precision)
@@ -151,14 +163,15 @@ def bench_vo(device, seconds: float) -> dict:
         model.load_state_dict(init)
         model = precision.to_memory_format(model.to(device).train())
         opt = torch.optim.Adam(model.parameters(), lr=1e-5)
-        conf = VOTrainConfig(net=conf_net, device=str(device), precision=mode)
+        conf = VOTrainConfig(net=conf_net, device=str(device), precision=precision.name, channels_last=precision.channels_last)
         scaler = precision.grad_scaler()
         step = lambda: train_step(model, batch, pairs, opt, scaler, conf, device, precision)  # noqa: E731
         out[f"train_steps_per_s_{mode}"] = 1 / timed_calls(step, seconds)
-    out["infer_speedup"] = out["infer_fps_bf16"] / out["infer_fps_fp32"]
-    out["train_speedup"] = out["train_steps_per_s_bf16"] / out["train_steps_per_s_fp32"]
-    print(f"  AD-VO 320x96: inference {out['infer_fps_fp32']:.0f} -> {out['infer_fps_bf16']:.0f} fps (x{out['infer_speedup']:.2f}); "
-          f"training {out['train_steps_per_s_fp32']:.2f} -> {out['train_steps_per_s_bf16']:.2f} steps/s (x{out['train_speedup']:.2f})", flush=True)
+    out["infer_speedup"] = out["infer_fps_bf16"] / out["infer_fps_fp32-nchw"]
+    out["train_speedup"] = out["train_steps_per_s_bf16"] / out["train_steps_per_s_fp32-nchw"]
+    print(f"  AD-VO 320x96: inference {out['infer_fps_fp32-nchw']:.0f} / {out['infer_fps_fp32']:.0f} / {out['infer_fps_bf16']:.0f} fps "
+          f"(x{out['infer_speedup']:.2f}); training {out['train_steps_per_s_fp32-nchw']:.2f} / {out['train_steps_per_s_fp32']:.2f} / "
+          f"{out['train_steps_per_s_bf16']:.2f} steps/s (x{out['train_speedup']:.2f}) [fp32 NCHW / fp32 / bf16]", flush=True)
     return out
 
 
@@ -214,6 +227,7 @@ def main() -> int:
     parser.add_argument("--frames", type=int, default=300, help="frames of the drive for the cache and advo run")
     parser.add_argument("--encoders", nargs="+", default=list(ENCODERS), choices=ENCODERS)
     parser.add_argument("--skip-stages", action="store_true", help="nets only (no cache / advo run)")
+    parser.add_argument("--stages-only", action="store_true", help="the cache and advo run only (no per-net rows)")
     args = parser.parse_args()
 
     import torch
@@ -234,17 +248,19 @@ def main() -> int:
     result["matmul_peak_gflops"] = peaks
     print(f"matmul peak: fp32 {peaks['fp32']:.0f}, bf16 {peaks['bf16']:.0f} GFLOP/s (x{peaks['bf16'] / peaks['fp32']:.2f})", flush=True)
 
-    result["depth"] = bench_depth(device, args.seconds, args.encoders, SIZES)
+    result["depth"] = [] if args.stages_only else bench_depth(device, args.seconds, args.encoders, SIZES)
+    peaks["fp32-nchw"] = peaks["fp32"]
     for row in result["depth"]:
-        for mode in MODES:
+        for mode in NET_MODES:
             row[f"infer_peak_fraction_{mode}"] = row[f"infer_fps_{mode}"] * row["gflop_per_frame"] / peaks[mode]
             # a training step is about 3 forward passes of work (forward, backward of activations and weights)
             row[f"train_peak_fraction_{mode}"] = row[f"train_steps_per_s_{mode}"] * 8 * 3 * row["gflop_per_frame"] / peaks[mode]
-    vo = bench_vo(device, args.seconds)
-    for mode in MODES:
-        vo[f"infer_peak_fraction_{mode}"] = vo[f"infer_fps_{mode}"] * vo["gflop_per_frame_encode"] / peaks[mode]
-        vo[f"train_peak_fraction_{mode}"] = vo[f"train_steps_per_s_{mode}"] * 3 * vo["gflop_per_train_step_forward"] / peaks[mode]
-    result["vo"] = vo
+    if not args.stages_only:
+        vo = bench_vo(device, args.seconds)
+        for mode in NET_MODES:
+            vo[f"infer_peak_fraction_{mode}"] = vo[f"infer_fps_{mode}"] * vo["gflop_per_frame_encode"] / peaks[mode]
+            vo[f"train_peak_fraction_{mode}"] = vo[f"train_steps_per_s_{mode}"] * 3 * vo["gflop_per_train_step_forward"] / peaks[mode]
+        result["vo"] = vo
     if not args.skip_stages:
         root = render_drive(out / "world", args.frames, (640, 192))
         result["stages"] = bench_stages(device, root, out, args.frames)
@@ -258,16 +274,16 @@ def main() -> int:
 
 def markdown(r: dict) -> str:
     """The tables of BENCHMARKS.md from a result dict."""
-    lines = ["| net | size | inference fps fp32 -> bf16 | x | % of peak fp32 / bf16 | training steps/s fp32 -> bf16 | x |",
-             "| --- | --- | --- | --- | --- | --- | --- |"]
-    for row in r["depth"]:
-        lines.append(f"| depth {row['encoder']} | {row['size']} | {row['infer_fps_fp32']:.1f} -> {row['infer_fps_bf16']:.1f} | "
-                     f"{row['infer_speedup']:.2f} | {100 * row['infer_peak_fraction_fp32']:.0f} / {100 * row['infer_peak_fraction_bf16']:.0f} | "
-                     f"{row['train_steps_per_s_fp32']:.2f} -> {row['train_steps_per_s_bf16']:.2f} | {row['train_speedup']:.2f} |")
-    vo = r["vo"]
-    lines.append(f"| AD-VO | 320x96 | {vo['infer_fps_fp32']:.0f} -> {vo['infer_fps_bf16']:.0f} | {vo['infer_speedup']:.2f} | "
-                 f"{100 * vo['infer_peak_fraction_fp32']:.0f} / {100 * vo['infer_peak_fraction_bf16']:.0f} | "
-                 f"{vo['train_steps_per_s_fp32']:.2f} -> {vo['train_steps_per_s_bf16']:.2f} | {vo['train_speedup']:.2f} |")
+    lines = ["| net | size | inference fps: fp32 NCHW / fp32 / bf16 | x | % of peak (bf16) | training steps/s: fp32 NCHW / fp32 / bf16 | x | % of peak (bf16) |",
+             "| --- | --- | --- | --- | --- | --- | --- | --- |"]
+    rows = [(f"depth {row['encoder']}", row['size'], row) for row in r["depth"]]
+    if r.get("vo"):
+        rows.append(("AD-VO", "320x96", r["vo"]))
+    for name, size, row in rows:
+        fps = " / ".join(f"{row[f'infer_fps_{m}']:.1f}" for m in NET_MODES)
+        sps = " / ".join(f"{row[f'train_steps_per_s_{m}']:.2f}" for m in NET_MODES)
+        lines.append(f"| {name} | {size} | {fps} | {row['infer_speedup']:.2f} | {100 * row['infer_peak_fraction_bf16']:.0f} | "
+                     f"{sps} | {row['train_speedup']:.2f} | {100 * row['train_peak_fraction_bf16']:.0f} |")
     if "stages" in r:
         s = r["stages"]
         lines += ["", "| stage (640x192, shipped weights) | fp32 | bf16 | x |", "| --- | --- | --- | --- |",

@@ -16,9 +16,9 @@ Names (the ``--precision`` flag and the ``precision`` config key of every stage)
   ``amx_bf16`` or ``avx512_bf16`` -> bf16; any other CPU -> fp32.
 
 Master weights, optimiser state and losses stay float32 whatever the precision: autocast only
-changes the dtype of the ops inside it. channels_last is used where it is measured faster: on CUDA
-(as before) and with bf16 on the CPU (oneDNN's blocked bf16 convolutions want NHWC; fp32 convolutions
-on the CPU are no faster in it).
+changes the dtype of the ops inside it. channels_last (NHWC) is used for every precision unless the
+caller turns it off: on CUDA as before, and on the CPU oneDNN's convolutions are faster in it in fp32
+as well as in bf16 (measured in BENCHMARKS.md: depth inference 1.5-2x in fp32; never slower).
 """
 from __future__ import annotations
 
@@ -45,7 +45,7 @@ class Precision:
 
     name: str = "fp32"
     device_type: str = "cpu"
-    channels_last: bool = True  # allowed by the caller; applied only where `uses_channels_last`
+    channels_last: bool = True  # NHWC memory format for the nets and their 4-D inputs
 
     def __post_init__(self) -> None:
         if self.name not in RESOLVED:
@@ -63,7 +63,7 @@ class Precision:
 
     @property
     def uses_channels_last(self) -> bool:
-        return self.channels_last and (self.device_type == "cuda" or self.name == "bf16")
+        return self.channels_last
 
     def autocast(self):
         """``torch.autocast`` for this precision; a no-op context for fp32."""
@@ -72,7 +72,7 @@ class Precision:
         return torch.autocast(device_type=self.device_type, dtype=self.autocast_dtype)
 
     def to_memory_format(self, module_or_tensor):
-        """channels_last where it pays (see the module docstring); unchanged otherwise. 4-D tensors only."""
+        """channels_last when the policy uses it (see the module docstring); unchanged otherwise. 4-D tensors only."""
         if not self.uses_channels_last:
             return module_or_tensor
         if isinstance(module_or_tensor, torch.Tensor) and module_or_tensor.ndim != 4:
