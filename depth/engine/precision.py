@@ -17,8 +17,8 @@ Names (the ``--precision`` flag and the ``precision`` config key of every stage)
 
 Master weights, optimiser state and losses stay float32 whatever the precision: autocast only
 changes the dtype of the ops inside it. channels_last (NHWC) is used for every precision unless the
-caller turns it off: on CUDA as before, and on the CPU oneDNN's convolutions are faster in it in fp32
-as well as in bf16 (measured in BENCHMARKS.md: depth inference 1.5-2x in fp32; never slower).
+caller turns it off: on CUDA as before, and on the CPU oneDNN's convolutions are mostly faster in it,
+in bf16 and in fp32 alike (BENCHMARKS.md: fp32 depth nets up to 1.8x faster, 3 of 18 rows 6-12 % slower).
 """
 from __future__ import annotations
 
