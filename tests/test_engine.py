@@ -87,6 +87,37 @@ def test_atomic_write_replaces_whole_or_not_at_all(tmp_path):
     assert path.read_text() == "new" and stat.S_IMODE(path.stat().st_mode) == 0o644
 
 
+def _dead_pid() -> int:
+    import subprocess
+    import sys
+
+    child = subprocess.Popen([sys.executable, "-c", "pass"])
+    child.wait()
+    return child.pid
+
+
+@pytest.mark.parametrize("target", ["out.txt", "cloud.ply"])
+def test_temporaries_of_killed_writers_are_removed_by_the_next_write(tmp_path, target):
+    """A kill -9 mid-write leaves ``.<name>.<pid>.*.tmp*``; the next write of that file removes it,
+    and keeps a live writer's temporary and other files' temporaries."""
+    path = tmp_path / target
+    stale = tmp_path / f".{target}.{_dead_pid()}.x1y2.tmp.ply"
+    live = tmp_path / f".{target}.{os.getpid()}.a3b4.tmp"
+    other = tmp_path / f".other.txt.{_dead_pid()}.c5d6.tmp"
+    for f in (stale, live, other):
+        f.write_text("partial")
+    if target.endswith(".ply"):
+        import numpy as np
+
+        from pipeline.cloud.build import _write_open3d, write_ply_xyzrgb
+
+        _write_open3d(path, lambda name: write_ply_xyzrgb(name, np.zeros((1, 3)), np.ones((1, 3))))
+    else:
+        atomic_write_text(path, "whole")
+    assert path.is_file() and not stale.exists() and live.exists() and other.exists()
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted([target, live.name, other.name])
+
+
 def test_checkpoint_round_trip_and_refusals(tmp_path):
     model = torch.nn.Linear(3, 2)
     path = save_checkpoint(tmp_path / "a.pt", {"kind": "depth", "model": model.state_dict(), "epoch": 4})

@@ -12,12 +12,44 @@ from pathlib import Path
 from typing import IO, Iterator
 
 
+def temp_prefix(path: Path) -> str:
+    """``.<name>.<pid>.``: the temporary files of ``path`` name the process that writes them, so a
+    later run can tell the leftovers of a killed writer from a live writer's file."""
+    return f".{path.name}.{os.getpid()}."
+
+
+def remove_stale_temps(path: str | os.PathLike) -> list[Path]:
+    """Delete the temporary files of ``path`` (``.<name>.<pid>.*.tmp*``) whose writer process is gone
+    (a kill -9 skips every cleanup); returns what was removed. Files of live processes are kept."""
+    path = Path(path)
+    removed = []
+    for tmp in path.parent.glob(f".{path.name}.*.tmp*"):
+        pid = tmp.name[len(path.name) + 2:].split(".", 1)[0]
+        if pid.isdigit() and not _alive(int(pid)):
+            tmp.unlink(missing_ok=True)
+            removed.append(tmp)
+    return removed
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # someone else's live process
+        return True
+    return True
+
+
 @contextmanager
 def atomic_open(path: str | os.PathLike, mode: str = "wb") -> Iterator[IO]:
-    """Open a temporary file next to ``path``; on clean exit it replaces ``path`` atomically."""
+    """Open a temporary file next to ``path``; on clean exit it replaces ``path`` atomically.
+
+    Leftover temporaries of ``path`` from killed writers are removed first (`remove_stale_temps`)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    remove_stale_temps(path)
+    fd, tmp = tempfile.mkstemp(prefix=temp_prefix(path), suffix=".tmp", dir=path.parent)
     os.fchmod(fd, 0o666 & ~_umask())  # mkstemp makes 0600; outputs get the permissions open() would give
     try:
         with os.fdopen(fd, mode) as handle:

@@ -167,9 +167,12 @@ def prefetch(frames: Iterable[int], read: Callable[[int], Any], ahead: int = 3) 
 
 def _write_open3d(path: Path, writer) -> Path:
     """Open3D writes by file name (format from the suffix): write a hidden .ply next to it, then rename."""
+    from depth.engine.atomic import remove_stale_temps, temp_prefix
+
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp{path.suffix or '.ply'}")
+    remove_stale_temps(path)  # what a writer killed mid-write left (kill -9 skips the finally below)
+    tmp = path.with_name(f"{temp_prefix(path)}tmp{path.suffix or '.ply'}")
     try:
         if not writer(str(tmp)):
             raise OSError(f"{path}: Open3D could not write the file")
