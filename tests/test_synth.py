@@ -270,9 +270,9 @@ def test_deterministic_across_runs_and_workers(tmp_path):
             assert filecmp.cmp(a / rel, b / rel, shallow=False), rel
 
 
-def test_rerun_with_fewer_frames_removes_stale_frames(tmp_path):
+def test_overwrite_with_fewer_frames_removes_stale_frames(tmp_path):
     main(SynthConfig(out=str(tmp_path), seq="1", procedural=True, frames=4, size=(32, 16), workers=1))
-    main(SynthConfig(out=str(tmp_path), seq="1", procedural=True, frames=2, size=(32, 16), workers=1))
+    main(SynthConfig(out=str(tmp_path), seq="1", procedural=True, frames=2, size=(32, 16), workers=1, overwrite=True))
     assert sorted(p.name for p in (tmp_path / "sequences/01/image_2").iterdir()) == ["000000.png", "000001.png"]
     assert len((tmp_path / "poses/01.txt").read_text().splitlines()) == 2
 
@@ -309,3 +309,27 @@ def test_bad_input_is_one_line_and_writes_nothing(tmp_path, capsys, extra, messa
     assert err.startswith("advo: error: ") and err.count("\n") == 1, err
     assert message in err
     assert not out.exists()
+
+
+def test_a_sequence_rendered_with_other_settings_is_not_replaced_silently(tmp_path, capsys):
+    from pipeline.cli import main as cli
+
+    root = tmp_path / "w"
+    base = ["synth", "--out", str(root), "--seq", "00", "--procedural", "--size", "64x32", "--seed", "1"]
+    assert cli([*base, "--frames", "4"]) == 0
+    frames = root / "sequences" / "00" / "image_2"
+    before = {p.name: p.read_bytes() for p in frames.iterdir()}
+    assert cli([*base, "--frames", "4", "--workers", "1"]) == 0  # same output settings: allowed, same bytes
+    assert {p.name: p.read_bytes() for p in frames.iterdir()} == before
+    capsys.readouterr()
+    assert cli([*base, "--frames", "3"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and "synth_config.yaml" in err and "frames 4 -> 3" in err and "--overwrite" in err
+    assert {p.name: p.read_bytes() for p in frames.iterdir()} == before
+    assert cli([*base, "--frames", "3", "--overwrite"]) == 0
+    assert sorted(p.name for p in frames.iterdir()) == ["000000.png", "000001.png", "000002.png"]
+    real = tmp_path / "real" / "sequences" / "00" / "image_2"
+    real.mkdir(parents=True)
+    (real / "000000.png").write_bytes(b"a real frame")
+    assert cli(["synth", "--out", str(tmp_path / "real"), "--seq", "00", "--procedural", "--frames", "2", "--size", "64x32"]) == 2
+    assert "did not write" in capsys.readouterr().err and (real / "000000.png").read_bytes() == b"a real frame"

@@ -42,7 +42,7 @@ def render_world(out: Path, frames: int, size: str, start: int) -> float:
             continue
         cmd = [str(Path(sys.executable).parent / "advo"), "-q", "synth", "--out", str(out), "--seq", seq,
                "--trajectory", str(SHARED / "kitti" / "poses" / f"{seq}.txt"), "--start", str(start),
-               "--frames", str(frames), "--size", size, "--seed", str(n)]
+               "--frames", str(frames), "--size", size, "--seed", str(n), "--overwrite"]  # our own work folder
         subprocess.run(cmd, check=True)
     return time.perf_counter() - t0
 

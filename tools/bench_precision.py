@@ -181,7 +181,7 @@ def render_drive(root: Path, frames: int, size: tuple[int, int]) -> Path:
     if len(list((seq_dir / "image_2").glob("*.png"))) < frames or not (root / "poses" / "09.txt").is_file():
         subprocess.run([str(Path(sys.executable).parent / "advo"), "-q", "synth", "--out", str(root), "--seq", "09",
                         "--trajectory", str(SHARED / "kitti" / "poses" / "09.txt"), "--frames", str(frames),
-                        "--size", f"{size[0]}x{size[1]}"], check=True, stdout=subprocess.DEVNULL)
+                        "--size", f"{size[0]}x{size[1]}", "--overwrite"], check=True, stdout=subprocess.DEVNULL)
     return root
 
 

@@ -27,6 +27,8 @@ def add_arguments(p) -> None:
     p.add_argument("--layout", choices=("odometry", "raw"), help="KITTI odometry layout (default) or raw layout")
     p.add_argument("--rebase", action="store_true", default=None, help="write poses relative to the first rendered frame")
     p.add_argument("--workers", type=int, metavar="W", help="render processes (default: automatic)")
+    p.add_argument("--overwrite", action="store_true", default=None,
+                   help="replace a sequence of ROOT rendered with other settings (default: refused)")
     p.add_argument("--config", metavar="YAML", help="a SynthConfig YAML file; command-line options override it")
 
 
@@ -37,7 +39,7 @@ def run(args) -> int:
     overrides = {
         "out": args.out, "seq": args.seq, "trajectory": args.trajectory, "procedural": args.procedural,
         "start": args.start, "frames": args.frames, "seed": args.seed, "layout": args.layout,
-        "rebase": args.rebase, "workers": args.workers,
+        "rebase": args.rebase, "workers": args.workers, "overwrite": args.overwrite,
         "size": list(parse_size(args.size)) if args.size else None,
     }
     conf = resolve_config(SynthConfig, args.config, overrides)

@@ -53,6 +53,7 @@ class SynthConfig:
     rebase: bool = False
     workers: int = 0
     frame_dt: float = 0.1
+    overwrite: bool = False  # replace a sequence this root holds from other settings (else refused)
 
 
 def parse_size(text: str) -> tuple[int, int]:
@@ -174,6 +175,28 @@ def _blocks(n: int, workers: int) -> list[tuple[int, int]]:
     return [(a, min(a + size, n)) for a in range(0, n, size)]
 
 
+# Settings that change no byte of the output: a rerun may differ in them.
+_NOT_OUTPUT = ("workers", "overwrite")
+
+
+def _check_existing(layout, conf: SynthConfig) -> None:
+    """Refuse to replace a sequence rendered with other settings, or one advo synth did not write (real
+    KITTI frames, say), unless ``conf.overwrite``; the same settings again rewrite the same bytes."""
+    from depth.engine.config import load_yaml, to_dict
+
+    folder, saved = layout.sequence_dir(), layout.config_path()
+    if conf.overwrite or not folder.is_dir() or not any(folder.iterdir()):
+        return
+    if not saved.is_file():
+        raise InputError(f"{folder}: holds a sequence advo synth did not write; use another --out or --seq")
+    old, new = load_yaml(saved), to_dict(conf)
+    changed = sorted(k for k in set(old) | set(new) if k not in _NOT_OUTPUT and old.get(k) != new.get(k))
+    if changed:
+        shown = ", ".join(f"{k} {old.get(k)!r} -> {new.get(k)!r}" for k in changed[:3])
+        raise InputError(f"{saved}: this sequence was synthesised with other settings ({shown}); "
+                         "use another --out or --seq, or --overwrite to replace it")
+
+
 def main(conf: SynthConfig) -> Path:
     """Render the sequence of ``conf``; returns the sequence folder. Bad input -> `InputError`."""
     from tqdm import tqdm
@@ -189,6 +212,7 @@ def main(conf: SynthConfig) -> Path:
     layout = make_layout(conf.layout, Path(conf.out), conf.seq)
     rig = make_rig(conf.layout, conf.size)
     layout.check(rig)  # everything is validated before the first file is touched
+    _check_existing(layout, conf)
     times = np.arange(n) * conf.frame_dt
     layout.prepare(rig, traj.lines, times, traj.poses)
     save_config(conf, layout.config_path())
