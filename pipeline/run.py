@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import json
 import logging
+import os
+import shutil
 import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -114,22 +116,60 @@ def main(conf: RunConfig) -> Path:
     t0 = time.perf_counter()
     poses = predictor.run_sequence(disparity, batch_size=conf.batch_size, progress=True)
     _timed(timings, "vo_s", t0)
-    written = _write_trajectory(out, seq, poses, conf.plot)
 
-    if seq.poses is not None:
-        written.append(_write_metrics(out, seq, poses))
-    if conf.write_cloud:
-        t0 = time.perf_counter()
-        written.append(_write_cloud(out, seq, cam, poses, disparity, conf.cloud))
-        _timed(timings, "cloud_s", t0)
-    summary = {"input": str(conf.input), "frames": len(seq), "precision": precision.name, "device": str(device),
-               "path_length_m": float(_path_length(poses)),
-               "timings": timings, "outputs": [str(p) for p in written], "cache": str(cache_dir)}
-    save_config(conf, out / "run_config.yaml")  # last, with the summary: a run that failed rewrites neither
-    atomic_write_text(out / "summary.json", json.dumps(summary, indent=2) + "\n")
+    # The outputs are written into a staging folder and published together at the end: a run that
+    # fails leaves the previous run's outputs untouched, and one that succeeds never leaves another
+    # run's metrics.json or cloud.ply beside its trajectory.
+    stage = _staging_dir(out)
+    try:
+        written = _write_trajectory(stage, seq, poses, conf.plot)
+        if seq.poses is not None:
+            written.append(_write_metrics(stage, seq, poses))
+        if conf.write_cloud:
+            t0 = time.perf_counter()
+            written.append(_write_cloud(stage, seq, cam, poses, disparity, conf.cloud))
+            _timed(timings, "cloud_s", t0)
+        finals = [out / p.name for p in written] + [out / "run_config.yaml", out / "summary.json"]
+        summary = {"input": str(conf.input), "frames": len(seq), "precision": precision.name, "device": str(device),
+                   "path_length_m": float(_path_length(poses)),
+                   "timings": timings, "outputs": [str(p) for p in finals[:-2]], "cache": str(cache_dir)}
+        save_config(conf, stage / "run_config.yaml")
+        atomic_write_text(stage / "summary.json", json.dumps(summary, indent=2) + "\n")
+        _publish(stage, out)
+    finally:
+        shutil.rmtree(stage, ignore_errors=True)
     log.info("advo run: %d frames, %.1f m estimated path; wrote %s", len(seq), summary["path_length_m"],
-             ", ".join(p.name for p in written))
+             ", ".join(p.name for p in finals))
     return out
+
+
+# Every file `advo run` writes at the top of OUT (the cache and decoded frames live in subfolders).
+RUN_OUTPUTS = ("trajectory.txt", "trajectory_tum.txt", "trajectory.png", "metrics.json", "cloud.ply", "mesh.ply",
+               "run_config.yaml", "summary.json")
+
+
+def _staging_dir(out: Path) -> Path:
+    """``OUT/.run.<pid>.tmp/``, after removing the staging folders of runs killed mid-write."""
+    from depth.engine.atomic import pid_alive
+
+    for old in out.glob(".run.*.tmp"):
+        pid = old.name.split(".")[2]
+        if pid.isdigit() and not pid_alive(int(pid)):
+            shutil.rmtree(old, ignore_errors=True)
+    stage = out / f".run.{os.getpid()}.tmp"
+    shutil.rmtree(stage, ignore_errors=True)
+    stage.mkdir(parents=True)
+    return stage
+
+
+def _publish(stage: Path, out: Path) -> None:
+    """Drop OUT's outputs of an earlier run that this run does not write, move the staged ones over
+    (renames within one file system), summary.json last: it marks a complete set."""
+    staged = {name for name in RUN_OUTPUTS if (stage / name).exists()}
+    for name in set(RUN_OUTPUTS) - staged:
+        (out / name).unlink(missing_ok=True)
+    for name in sorted(staged - {"summary.json"}) + ["summary.json"]:
+        os.replace(stage / name, out / name)
 
 
 def _path_length(poses: np.ndarray) -> float:

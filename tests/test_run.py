@@ -176,3 +176,30 @@ def test_run_and_demo_help_do_not_import_torch():
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert result.returncode == 0, result.stderr
     assert "example" in result.stdout
+
+
+def test_a_rerun_replaces_the_outputs_together_and_a_failed_one_keeps_them(ckpts, world, tmp_path, capsys):
+    out = tmp_path / "run"
+    assert _run(ckpts, "--input", str(world), "--seq", "00", "--out", str(out)) == 0
+    assert {"metrics.json", "cloud.ply", "trajectory.txt"} <= {p.name for p in out.iterdir()}
+    # Another input without ground truth and without a cloud: the earlier run's metrics and cloud must go.
+    frames = tmp_path / "frames"
+    frames.mkdir()
+    for p in sorted((world / "sequences" / "00" / "image_2").glob("*.png"))[:5]:
+        (frames / p.name).write_bytes(p.read_bytes())
+    assert _run(ckpts, "--input", str(frames), "--intrinsics", "90", "90", "48", "16", "--baseline", "0.54",
+                "--out", str(out), "--no-cloud") == 0
+    names = {p.name for p in out.iterdir()}
+    assert "metrics.json" not in names and "cloud.ply" not in names and not any(n.startswith(".run.") for n in names)
+    assert len(read_kitti_poses(out / "trajectory.txt")) == 5
+    snapshot = {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()}
+    # A rerun that fails late (a stale staging folder of a killed run is cleared on the way) changes nothing.
+    (out / ".run.999999999.tmp").mkdir()
+    (frames / "000004.png").write_bytes(b"truncated")
+    import shutil
+
+    shutil.rmtree(out / "cache")  # recomputed, so the damaged frame is read
+    capsys.readouterr()
+    assert _run(ckpts, "--input", str(frames), "--intrinsics", "90", "90", "48", "16", "--baseline", "0.54",
+                "--out", str(out), "--no-cloud") == 2
+    assert {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()} == snapshot
