@@ -113,6 +113,26 @@ def test_total_loss_is_lowest_at_the_true_disparity():
         assert float(loss_at(wrong)[0]) > float(best) + 0.05
 
 
+def test_full_resolution_option_scores_every_scale_on_the_input_images():
+    """A constant disparity upsamples to itself, so with ``full_resolution`` every scale's appearance and
+    consistency terms equal scale 0's exactly; Godard's per-scale losses on area-resized images do not."""
+    from depth.losses import LossConfig
+
+    left = texture(32, 64, seed=5)
+    right = torch.cat([left[..., 3:], left[..., -1:].expand(-1, -1, -1, 3)], -1)
+    disps = [torch.full((1, 2, 32 // 2**s, 64 // 2**s), 2.5 / 64) for s in range(4)]  # slightly off: appearance > 0
+    _, full = monodepth_loss(left, right, disps, LossConfig(full_resolution=True))
+    _, godard = monodepth_loss(left, right, disps)
+    _, scale0 = monodepth_loss(left, right, disps[:1])
+    assert float(full["appearance"]) == pytest.approx(4 * float(scale0["appearance"]), rel=1e-5)
+    assert float(godard["appearance"]) != pytest.approx(4 * float(scale0["appearance"]), rel=1e-2)
+    assert float(full["smoothness"]) == float(godard["smoothness"]) == 0.0  # still at each scale's size
+    # gradients reach every scale through the upsampling
+    disps = [d.clone().requires_grad_() for d in disps]
+    monodepth_loss(left, right, disps, LossConfig(full_resolution=True))[0].backward()
+    assert all(float(d.grad.abs().sum()) > 0 for d in disps)
+
+
 def test_flip_and_swap_and_photometric():
     left, right = texture(seed=1), texture(seed=2)
     new_left, new_right = flip_and_swap(left, right, torch.tensor([True]))

@@ -7,6 +7,12 @@ Per scale s (0 = full resolution), with the images area-resized to that scale's 
         + lr_weight * (|d_l - warp(d_r)| + |d_r - warp(d_l)|)
 
 and the loss is the sum over scales. Defaults are Godard's (alpha 0.85, smoothness 0.1, lr 1.0).
+
+``full_resolution`` (Monodepth2's finding, Godard et al. 2019, off by default): each scale's disparity
+is bilinearly upsampled to the input size and the appearance and left-right terms are computed there,
+on the full-resolution images, so that low-resolution scales no longer fit low-resolution images (the
+source of holes and texture-copy artefacts); the smoothness term stays at each scale's resolution.
+It costs the full-resolution photometric work once per scale.
 """
 from __future__ import annotations
 
@@ -26,6 +32,7 @@ class LossConfig:
     alpha_ssim: float = 0.85  # weight of the SSIM term in the appearance loss (the rest is L1)
     smoothness_weight: float = 0.1  # divided by 2**scale
     lr_weight: float = 1.0
+    full_resolution: bool = False  # appearance + consistency at the input size for every scale (Monodepth2)
 
 
 def resize_to(image: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
@@ -40,19 +47,29 @@ def scale_loss(left: torch.Tensor, right: torch.Tensor, disp: torch.Tensor, scal
 
     Returns {"appearance", "smoothness", "consistency"} scalars, already weighted.
     """
+    return {**photometric_terms(left, right, disp, conf), "smoothness": smoothness_term(left, right, disp, scale, conf)}
+
+
+def _check(left: torch.Tensor, right: torch.Tensor, disp: torch.Tensor) -> None:
     if disp.ndim != 4 or disp.shape[1] != 2 or disp.shape[-2:] != left.shape[-2:] or left.shape != right.shape:
         raise ValueError(f"expected left/right (B,3,H,W) and disp (B,2,H,W) of one size, got {tuple(left.shape)}, {tuple(right.shape)}, {tuple(disp.shape)}")
+
+
+def photometric_terms(left: torch.Tensor, right: torch.Tensor, disp: torch.Tensor, conf: LossConfig) -> dict[str, torch.Tensor]:
+    """{"appearance", "consistency"} (weighted) of both views; images and disp (B, 2, H, W) of one size."""
+    _check(left, right, disp)
     disp_l, disp_r = disp[:, 0:1], disp[:, 1:2]
     left_est = reconstruct_left(right, disp_l)
     right_est = reconstruct_right(left, disp_r)
     appearance = appearance_loss(left_est, left, conf.alpha_ssim) + appearance_loss(right_est, right, conf.alpha_ssim)
-    smooth = smoothness_loss(disp_l, left) + smoothness_loss(disp_r, right)
-    consistency = lr_consistency_loss(disp_l, disp_r)
-    return {
-        "appearance": appearance,
-        "smoothness": conf.smoothness_weight / 2**scale * smooth,
-        "consistency": conf.lr_weight * consistency,
-    }
+    return {"appearance": appearance, "consistency": conf.lr_weight * lr_consistency_loss(disp_l, disp_r)}
+
+
+def smoothness_term(left: torch.Tensor, right: torch.Tensor, disp: torch.Tensor, scale: int, conf: LossConfig) -> torch.Tensor:
+    """Edge-aware smoothness of both views, weighted by smoothness_weight / 2**scale; shapes as `scale_loss`."""
+    _check(left, right, disp)
+    smooth = smoothness_loss(disp[:, 0:1], left) + smoothness_loss(disp[:, 1:2], right)
+    return conf.smoothness_weight / 2**scale * smooth
 
 
 def monodepth_loss(left: torch.Tensor, right: torch.Tensor, disps: list[torch.Tensor], conf: LossConfig = LossConfig()) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
@@ -64,9 +81,16 @@ def monodepth_loss(left: torch.Tensor, right: torch.Tensor, disps: list[torch.Te
     """
     left, right = left.float(), right.float()
     totals: dict[str, torch.Tensor] = {}
+    full = tuple(left.shape[-2:])
     for scale, disp in enumerate(disps):
-        size = tuple(disp.shape[-2:])
-        terms = scale_loss(resize_to(left, size), resize_to(right, size), disp.float(), scale, conf)
+        size, disp = tuple(disp.shape[-2:]), disp.float()
+        small_left, small_right = resize_to(left, size), resize_to(right, size)
+        if conf.full_resolution and size != full:
+            upsampled = F.interpolate(disp, size=full, mode="bilinear", align_corners=False)
+            terms = {**photometric_terms(left, right, upsampled, conf),
+                     "smoothness": smoothness_term(small_left, small_right, disp, scale, conf)}
+        else:
+            terms = scale_loss(small_left, small_right, disp, scale, conf)
         for name, value in terms.items():
             totals[name] = totals[name] + value if name in totals else value
     loss = totals["appearance"] + totals["smoothness"] + totals["consistency"]
