@@ -1,0 +1,183 @@
+#!/usr/bin/env python
+"""Depth-recipe ablation: train each arm for the same wall-clock budget, evaluate on held-out drives.
+
+The world (rendered once into WORK/world, reused by later runs):
+
+- training: ``--slices`` slices of ``--frames`` stereo pairs along each real KITTI trajectory 00-07,
+  every slice with its own world seed (scene styles, colours and lighting vary by seed);
+- test: one slice along each of 08, 09, 10 (seeds no training slice has);
+- unseen styles: ``--unseen`` procedural drives with seeds far from the training ones.
+
+Arms (``--arms``, each a change against ``godard``, Godard's recipe with the `lite` encoder):
+
+    godard      Godard's losses at 4 scales, lite encoder, Adam, batch 8
+    fullres     + Monodepth2's full-resolution appearance/consistency (`LossConfig.full_resolution`)
+    resnet18    the ResNet-18 encoder instead of lite
+    lr2e-4      learning rate 2e-4 instead of 1e-4
+
+Each arm trains for ``--minutes`` of wall time (the lr schedule is laid out for ``--epochs`` of
+``--steps`` steps and is cut by the budget), at ``--precision`` (auto: bf16 on AMX CPUs), and is
+evaluated at 80 m without median scaling on the test and unseen drives. Synthetic-world numbers, not
+KITTI numbers. Example (about 3 x 12 minutes on 2 cores):
+
+    .venv/bin/python tools/bench_depth_recipe.py --work bench-out/depth-recipe --minutes 10 --arms godard fullres resnet18
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+SHARED = HERE.parent.parent / "shared"
+TRAIN_TRAJ = tuple(f"{n:02d}" for n in range(8))
+TEST_TRAJ = ("08", "09", "10")
+ARMS = ("godard", "fullres", "resnet18", "lr2e-4")
+
+
+class BudgetReached(Exception):
+    pass
+
+
+def synth(root: Path, seq: str, frames: int, size: str, seed: int, trajectory: str | None = None, start: int = 0) -> None:
+    """Render one sequence unless all its frames are there (same settings: the same bytes)."""
+    folder = root / "sequences" / seq / "image_3"
+    if folder.is_dir() and len(list(folder.glob("*.png"))) >= frames:
+        return
+    cmd = [str(Path(sys.executable).parent / "advo"), "-q", "synth", "--out", str(root), "--seq", seq,
+           "--frames", str(frames), "--size", size, "--seed", str(seed), "--overwrite"]
+    cmd += ["--trajectory", str(SHARED / "kitti" / "poses" / f"{trajectory}.txt"), "--start", str(start)] if trajectory else ["--procedural"]
+    subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL)
+
+
+def render_world(root: Path, slices: int, frames: int, unseen: int, size: str) -> dict[str, list[str]]:
+    """Render the training, test and unseen-style sequences; returns their names."""
+    lengths = {t: sum(1 for _ in open(SHARED / "kitti" / "poses" / f"{t}.txt")) for t in TRAIN_TRAJ + TEST_TRAJ}
+    names: dict[str, list[str]] = {"train": [], "test": [], "unseen": []}
+    for k, traj in enumerate(TRAIN_TRAJ):
+        for j in range(slices):
+            seq = f"{20 + k * slices + j:02d}"
+            start = int((j + 0.5) * (lengths[traj] - frames) / slices)
+            synth(root, seq, frames, size, seed=100 + k * slices + j, trajectory=traj, start=start)
+            names["train"].append(seq)
+    for traj in TEST_TRAJ:
+        synth(root, traj, frames, size, seed=500 + int(traj), trajectory=traj, start=lengths[traj] // 3)
+        names["test"].append(traj)
+    for j in range(unseen):
+        seq = f"{90 + j:02d}"
+        synth(root, seq, frames, size, seed=9000 + j)
+        names["unseen"].append(seq)
+    return names
+
+
+def arm_config(arm: str, base):
+    from depth.losses import LossConfig
+    from depth.networks import DepthNetConfig
+
+    if arm == "godard":
+        return base
+    if arm == "fullres":
+        return dataclasses.replace(base, loss=LossConfig(full_resolution=True))
+    if arm == "resnet18":
+        return dataclasses.replace(base, model=DepthNetConfig(encoder="resnet18"))
+    if arm == "lr2e-4":
+        return dataclasses.replace(base, lr=2e-4)
+    raise SystemExit(f"unknown arm {arm!r} (choose from {', '.join(ARMS)})")
+
+
+def train_arm(arm: str, conf, data, meta: dict, run_dir: Path, minutes: float) -> tuple[Path, dict]:
+    """Train (or reuse a finished) arm within the budget; returns (checkpoint, training summary)."""
+    import torch
+
+    from depth.train import train
+
+    done = run_dir / "arm.json"
+    if done.is_file():
+        summary = json.loads(done.read_text())
+        return Path(summary["checkpoint"]), summary
+    for stale in (run_dir / "checkpoints" / "last.pt", run_dir / "model.pt"):
+        stale.unlink(missing_ok=True)  # an interrupted arm starts over: its budget must be one run
+    start = time.perf_counter()
+
+    def budget(epoch: int, record: dict) -> None:
+        if time.perf_counter() - start > minutes * 60:
+            raise BudgetReached
+
+    try:
+        ckpt = train(conf, data, run_dir, meta=meta, on_epoch_end=budget)
+    except BudgetReached:
+        ckpt = run_dir / "checkpoints" / "last.pt"
+    history = torch.load(ckpt, weights_only=True)["history"]
+    summary = {"arm": arm, "checkpoint": str(ckpt), "epochs": len(history), "steps": history[-1]["step"],
+               "train_seconds": round(sum(r["seconds"] for r in history), 1), "final_loss": history[-1]["total"],
+               "images_per_s": round(sum(r["images_per_s"] for r in history) / len(history), 2),
+               "precision": conf.precision, "loadavg": [round(v, 2) for v in os.getloadavg()]}
+    done.write_text(json.dumps(summary, indent=2) + "\n")
+    return ckpt, summary
+
+
+def evaluate(ckpt: Path, world: Path, seqs: list[str], out: Path) -> dict:
+    from pipeline.depth_stage import DepthEvalConfig, eval_main
+
+    report = eval_main(DepthEvalConfig(ckpt=str(ckpt), data=str(world), sequences=tuple(seqs), device="cpu", out=str(out)))
+    return report["caps"]["80"]
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--work", default="bench-out/depth-recipe")
+    parser.add_argument("--arms", nargs="+", default=["godard", "fullres"], choices=ARMS)
+    parser.add_argument("--minutes", type=float, default=10.0, help="wall-clock training budget per arm")
+    parser.add_argument("--slices", type=int, default=2, help="training slices per trajectory 00-07")
+    parser.add_argument("--frames", type=int, default=60, help="frames per slice")
+    parser.add_argument("--unseen", type=int, default=2, help="procedural drives of unseen seeds")
+    parser.add_argument("--size", default="320x96")
+    parser.add_argument("--epochs", type=int, default=30, help="schedule length in epochs (the budget cuts it)")
+    parser.add_argument("--steps", type=int, default=50, help="steps per epoch (the budget is checked per epoch)")
+    parser.add_argument("--precision", default="auto")
+    args = parser.parse_args()
+
+    from depth.networks import DepthNetConfig
+    from depth.train import DepthTrainConfig
+    from pipeline.depth_data import StereoDataConfig, StereoPairDataset, rig_meta
+
+    work = Path(args.work)
+    world = work / "world"
+    t0 = time.perf_counter()
+    names = render_world(world, args.slices, args.frames, args.unseen, args.size)
+    render_s = time.perf_counter() - t0
+    width, height = (int(v) for v in args.size.split("x"))
+    data = StereoPairDataset.from_config(StereoDataConfig(root=str(world), sequences=tuple(names["train"])), (width, height))
+    meta = rig_meta(data.sequences) | {"sequences": names["train"]}
+    base = DepthTrainConfig(model=DepthNetConfig(encoder="lite"), width=width, height=height, epochs=args.epochs,
+                            max_steps_per_epoch=args.steps, batch_size=8, num_workers=1, device="cpu", precision=args.precision)
+    rows = []
+    for arm in args.arms:
+        conf = arm_config(arm, base)
+        print(f"arm {arm}: training for {args.minutes:g} min on {len(data)} pairs", flush=True)
+        ckpt, summary = train_arm(arm, conf, data, meta, work / arm, args.minutes)
+        summary["test_08_10"] = evaluate(ckpt, world, names["test"], work / arm / "eval_test")
+        summary["unseen"] = evaluate(ckpt, world, names["unseen"], work / arm / "eval_unseen")
+        rows.append(summary)
+        t, u = summary["test_08_10"], summary["unseen"]
+        print(f"  {arm}: {summary['steps']} steps; 08-10 abs rel {t['abs_rel']:.3f} d1 {t['a1']:.3f}; "
+              f"unseen abs rel {u['abs_rel']:.3f} d1 {u['a1']:.3f}", flush=True)
+    result = {"command": " ".join([Path(sys.argv[0]).name, *sys.argv[1:]]), "render_seconds": round(render_s, 1),
+              "world": names, "pairs": len(data), "arms": rows}
+    (work / "recipe.json").write_text(json.dumps(result, indent=2) + "\n")
+    print("| arm | steps in budget | images/s | 08-10 abs rel | sq rel | RMSE | d<1.25 | unseen abs rel | unseen d<1.25 |")
+    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- |")
+    for r in rows:
+        t, u = r["test_08_10"], r["unseen"]
+        print(f"| {r['arm']} | {r['steps']} | {r['images_per_s']} | {t['abs_rel']:.3f} | {t['sq_rel']:.3f} | {t['rmse']:.2f} | "
+              f"{t['a1']:.3f} | {u['abs_rel']:.3f} | {u['a1']:.3f} |")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
