@@ -13,6 +13,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from depth.rig import disparity_to_depth  # noqa: F401  (re-exported: disparity -> metres lives in depth.rig)
+
 METRIC_NAMES = ("abs_rel", "sq_rel", "rmse", "rmse_log", "a1", "a2", "a3")
 
 # Godard et al. 2017, Table 1, "Ours" trained on KITTI only (K), Eigen split, cap 80 m, Garg crop.
@@ -69,8 +71,3 @@ def mean_metrics(per_image: list[dict[str, float]]) -> dict[str, float]:
         raise ValueError("no image with valid ground truth to average")
     return {name: float(np.mean([m[name] for m in per_image])) for name in METRIC_NAMES}
 
-
-def disparity_to_depth(disp_fraction: np.ndarray, fx_over_width: float, baseline_m: float) -> np.ndarray:
-    """depth_m = (fx / W) * baseline / disparity_fraction; (fx / W) is unchanged by resizing. 0 disparity -> inf."""
-    with np.errstate(divide="ignore"):
-        return (fx_over_width * baseline_m / np.asarray(disp_fraction, np.float64)).astype(np.float32)

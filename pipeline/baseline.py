@@ -74,7 +74,7 @@ class BaselineConfig:
     cache: str | None = None  # disparity cache (scale="disparity")
     oracle: bool = False  # the synthetic world's exact depth (scale="disparity")
     cam: int | None = None  # camera (None: 2 when present, else 0)
-    baseline: float | None = None  # metres the cached disparities encode (None: calibration, cam 2 - cam 3)
+    baseline: float | None = None  # metres the cached disparities encode (None: the cache's training rig, else the calib's pair; depth.rig)
     ransac_method: str = "usac_accurate"  # ransac | usac_accurate (RANSAC + local optimisation) | usac_magsac | lmeds
     ransac_threshold: float = 0.5  # px, Sampson distance in findEssentialMat
     ransac_prob: float = 0.999
@@ -312,10 +312,11 @@ def sample_depth(depth: np.ndarray, pixels: np.ndarray, image_size: tuple[int, i
     a point whose four neighbours do not all have depth gets 0, and so does one on a depth edge: the
     four depths differ by more than ``max_spread`` relative (> 0 to enable; corners tracked on an object's
     outline would otherwise read the background's depth)."""
+    from depth.rig import map_pixels
+
     h, w = depth.shape
-    W, H = image_size
-    u = np.clip((pixels[:, 0] + 0.5) * w / W - 0.5, 0, w - 1)
-    v = np.clip((pixels[:, 1] + 0.5) * h / H - 0.5, 0, h - 1)
+    uv = map_pixels(pixels, image_size, (w, h))
+    u, v = np.clip(uv[:, 0], 0, w - 1), np.clip(uv[:, 1], 0, h - 1)
     u0, v0 = np.minimum(np.floor(u).astype(int), w - 2), np.minimum(np.floor(v).astype(int), h - 2)
     fu, fv = u - u0, v - v0
     corners = np.stack([depth[v0, u0], depth[v0, u0 + 1], depth[v0 + 1, u0], depth[v0 + 1, u0 + 1]])
@@ -356,7 +357,7 @@ def estimate_steps(images: Seq[np.ndarray], K: np.ndarray, conf: BaselineConfig,
     the previous motion, status "failed")."""
     from tqdm import tqdm
 
-    from pipeline.cloud.backproject import scale_intrinsics
+    from depth.rig import map_pixels, scale_intrinsics
 
     tracker = Tracker(conf.tracker)
     steps: list[Step] = []
@@ -366,8 +367,8 @@ def estimate_steps(images: Seq[np.ndarray], K: np.ndarray, conf: BaselineConfig,
         image = np.asarray(images[i])
         gray = _gray(image, conf.tracker.max_width)
         if Kt is None:
-            Kt = scale_intrinsics(K, (image.shape[1], image.shape[0]), (gray.shape[1], gray.shape[0]))
-            sx = image.shape[1] / gray.shape[1]
+            full, small = (image.shape[1], image.shape[0]), (gray.shape[1], gray.shape[0])
+            Kt = scale_intrinsics(K, full, small)
         p0, p1 = tracker.step(gray)
         if i == 0:
             continue
@@ -375,8 +376,8 @@ def estimate_steps(images: Seq[np.ndarray], K: np.ndarray, conf: BaselineConfig,
         if step is None:
             step = Step(last.R, last.t, "failed")
         else:
-            if sx != 1:  # pixels back to full size for the depth lookup
-                step.pixels = (step.pixels + 0.5) * sx - 0.5
+            if small != full:  # pixels back to full size for the depth lookup
+                step.pixels = map_pixels(step.pixels, small, full)
             last = step
         steps.append(step)
     return steps
@@ -476,7 +477,7 @@ class _CachedDepth:
         return len(self.disp)
 
     def __getitem__(self, i: int) -> np.ndarray:
-        from pipeline.cloud.backproject import disparity_to_depth
+        from depth.rig import disparity_to_depth
 
         return disparity_to_depth(self.disp[i], self.fx_over_w, self.baseline)
 
@@ -501,7 +502,7 @@ def main(conf: BaselineConfig) -> Path:
     K = seq.calib.K(cam)
     H, W = seq.image(0, cam).shape[:2]
     if seq.calib.image_size(cam) != (W, H):
-        from pipeline.cloud.backproject import scale_intrinsics
+        from depth.rig import scale_intrinsics
 
         K = scale_intrinsics(K, seq.calib.image_size(cam), (W, H))
     depths = None
@@ -509,12 +510,16 @@ def main(conf: BaselineConfig) -> Path:
         if conf.oracle:
             depths = _Frames(seq, cam, "depth")
         else:
+            from depth.rig import choose_baseline, fx_over_width
             from pipeline.cache import DisparityCache
 
-            B = conf.baseline if conf.baseline is not None else seq.calib.baseline(2, 3)
-            if not B > 0:
-                raise InputError(f"stereo baseline must be positive, got {B} (pass --baseline METRES)")
-            depths = _CachedDepth(DisparityCache(conf.cache).sequence(seq.name, cam), K[0, 0] / W, B)
+            cache = DisparityCache(conf.cache)
+            own = seq.calib.stereo_baseline(cam) if seq.calib.has_stereo_partner(cam) else None
+            B, _ = choose_baseline(conf.baseline, cache.training_rig, own)  # the rig rule of depth.rig
+            if B is None or not B > 0:
+                raise InputError(f"stereo baseline unknown or not positive ({B}): the cache records no training rig "
+                                 "and the calibration has no positive stereo pair (pass --baseline METRES)")
+            depths = _CachedDepth(cache.sequence(seq.name, cam), fx_over_width(K, W), B)
     elif seq.poses is None:
         raise InputError(f"{seq.path}: sequence {seq.name} has no ground-truth poses for --scale gt; use --scale disparity")
     poses, stats = run_baseline(_Frames(seq, cam), K, conf, T_cam_cam0=seq.calib.T_cam_cam0(cam),

@@ -66,15 +66,11 @@ def open_sequences(conf: StereoDataConfig) -> list[Sequence]:
     return sequences
 
 
-def fx_over_width(calib, cam: int) -> float:
-    """fx / W of camera ``cam``: unchanged by resizing, so depth = fx_over_width * baseline / disparity_fraction."""
-    return float(calib.K(cam)[0, 0] / calib.image_size(cam)[0])
-
-
 def rig_meta(sequences: list[Sequence], cams: tuple[int, int] = (2, 3)) -> dict[str, float]:
-    """The training rig as the checkpoint records it: mean stereo baseline (m) and fx / W."""
+    """The training rig as the checkpoint records it: mean stereo baseline (m) and fx / W (read back by
+    `depth.rig.training_rig`)."""
     baselines = np.array([s.calib.baseline(*cams) for s in sequences])
-    fx_over_w = np.array([fx_over_width(s.calib, cams[0]) for s in sequences])
+    fx_over_w = np.array([s.calib.fx_over_width(cams[0]) for s in sequences])
     if baselines.max() > 1.05 * baselines.min():
         log.warning("training sequences have different stereo baselines (%.3f..%.3f m): their disparities mean different depths",
                     baselines.min(), baselines.max())

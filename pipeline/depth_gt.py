@@ -82,9 +82,8 @@ def kitti2015_depth(disp_png: str | Path) -> tuple[np.ndarray, float]:
     width = raw.shape[1]
     if width not in KITTI2015_FOCAL:
         raise InputError(f"{disp_png}: image width {width} is not a KITTI 2015 width ({', '.join(map(str, KITTI2015_FOCAL))})")
-    disp = raw.astype(np.float32) / 256.0
+    from depth.rig import disparity_to_depth
+
+    disp = raw.astype(np.float32) / 256.0  # pixels
     fx = KITTI2015_FOCAL[width]
-    depth = np.zeros_like(disp)
-    valid = disp > 0
-    depth[valid] = fx * KITTI2015_BASELINE / disp[valid]
-    return depth, fx / width
+    return disparity_to_depth(disp / np.float32(width), fx / width, KITTI2015_BASELINE), fx / width

@@ -9,8 +9,9 @@
 - `eval_main(DepthEvalConfig)`: Eigen/Godard depth metrics against the synthetic world's exact depth,
   projected KITTI velodyne scans or KITTI 2015 disparities -> ``metrics.json``.
 
-Baseline of depth = fx * baseline / disparity: ``baseline`` when given, else the training rig's (stored
-in the checkpoint: the network's disparities are those that rig would see), else the input's calib.
+Baseline of depth = fx * baseline / disparity: `depth.rig.choose_baseline`: ``baseline`` when given, else
+the training rig's (stored in the checkpoint: the network's disparities are those that rig would see),
+else the input's calib (the camera and its stereo partner, `depth.rig.stereo_partner`).
 """
 from __future__ import annotations
 
@@ -27,14 +28,13 @@ from depth.engine.atomic import atomic_open, atomic_write_text
 from depth.engine.config import load_yaml, save_config, to_dict
 from depth.engine.ranges import check_ranges
 from depth.metrics import GODARD_EIGEN_K, METRIC_NAMES, evaluate_depth, mean_metrics
+from depth.rig import choose_baseline, disparity_to_depth, training_rig
 from depth.train import DepthTrainConfig
-from pipeline.depth_data import StereoDataConfig, StereoPairDataset, fx_over_width, rig_meta
+from pipeline.depth_data import StereoDataConfig, StereoPairDataset, rig_meta
 from pipeline.errors import InputError
 from pipeline.kitti import IMAGE_EXTS, open_sequence, read_odometry_calib
 
 log = logging.getLogger(__name__)
-
-STEREO_PARTNER = {0: 1, 1: 0, 2: 3, 3: 2}  # KITTI's grey and colour pairs
 
 NOT_COMPARABLE = ("synthetic-world numbers are NOT comparable with Godard et al.'s KITTI Eigen-split result "
                   "(K-only, 80 m cap, Garg crop: abs rel 0.148, sq rel 1.344, RMSE 5.927, RMSE log 0.247, d<1.25 0.803)")
@@ -135,7 +135,7 @@ def open_frames(conf: DepthPredictConfig) -> FrameSource:
                 raise InputError(f"{files[0]}: cannot read image")
             size = (first.shape[1], first.shape[0])
             calib = read_odometry_calib(conf.calib, {c: size for c in range(4)})
-            fx_w, baseline = fx_over_width(calib, 2), calib.baseline(2, 3)
+            fx_w, baseline = calib.fx_over_width(2), calib.stereo_baseline(2)
 
         def load_file(i: int) -> np.ndarray:
             image = cv2.imread(str(files[i]), cv2.IMREAD_COLOR)
@@ -150,22 +150,9 @@ def open_frames(conf: DepthPredictConfig) -> FrameSource:
         raise InputError(f"{seq.path}: no images for camera {cam}")
     count = len(seq) if conf.max_frames is None else min(len(seq), conf.max_frames)
     names = [seq.image_path(i, cam).stem for i in range(count)]
-    fx_w = fx_over_width(seq.calib, cam)
-    return FrameSource(names, lambda i: seq.image(i, cam), fx_w, abs(seq.calib.baseline(cam, STEREO_PARTNER[cam])),
+    fx_w = seq.calib.fx_over_width(cam)
+    return FrameSource(names, lambda i: seq.image(i, cam), fx_w, seq.calib.stereo_baseline(cam),
                        f"sequence {seq.name} camera {cam} ({count} frames)")
-
-
-def choose_baseline(explicit: float | None, predictor_meta: dict, data_baseline: float | None) -> tuple[float | None, str]:
-    """The baseline for depth = fx * baseline / disparity, and where it came from."""
-    if explicit is not None:
-        if not explicit > 0:
-            raise InputError(f"baseline {explicit} must be > 0 metres")
-        return float(explicit), "given"
-    if predictor_meta.get("baseline_m"):
-        return float(predictor_meta["baseline_m"]), "training rig (checkpoint)"
-    if data_baseline:
-        return float(data_baseline), "input calibration"
-    return None, "unknown"
 
 
 def predict_batches(predictor, load, count: int, batch_size: int) -> Iterator[tuple[int, list[np.ndarray], np.ndarray]]:
@@ -218,7 +205,7 @@ def predict_main(conf: DepthPredictConfig) -> Path:
                                                    precision=conf.precision)
     conf = replace(conf, precision=predictor.precision.name)  # the config saved below records what ran
     frames = open_frames(conf)
-    baseline, baseline_source = choose_baseline(conf.baseline, predictor.meta, frames.baseline_m)
+    baseline, baseline_source = choose_baseline(conf.baseline, training_rig(predictor.meta), frames.baseline_m)
     out = Path(conf.out)
     stats = []
     with tqdm(total=len(frames.names), desc="depth predict", disable=None) as bar:
@@ -230,7 +217,7 @@ def predict_main(conf: DepthPredictConfig) -> Path:
                 if conf.previews:
                     save_png(out / "preview" / f"{name}.png", colourise(disp_px))
                 if frames.fx_over_width is not None and baseline is not None:
-                    save_npy(out / "depth" / f"{name}.npy", (frames.fx_over_width * frac.shape[1] * baseline / disp_px).astype(np.float32))
+                    save_npy(out / "depth" / f"{name}.npy", disparity_to_depth(frac, frames.fx_over_width, baseline, invalid=np.inf))
                 stats.append((float(disp_px.min()), float(np.median(disp_px)), float(disp_px.max())))
             bar.update(len(images))
     summary = {"input": frames.description, "frames": len(stats), "checkpoint": str(conf.ckpt),
@@ -339,7 +326,7 @@ def eval_sets(conf: DepthEvalConfig) -> list[EvalSet]:
             def gt(i, seq=seq, frames=frames):
                 return velodyne_depth(seq, frames[i], conf.cam)
         sets.append(EvalSet(seq.name, source, len(frames), lambda i, seq=seq, frames=frames: seq.image(frames[i], conf.cam), gt,
-                            fx_over_width(seq.calib, conf.cam), abs(seq.calib.baseline(conf.cam, STEREO_PARTNER[conf.cam]))))
+                            seq.calib.fx_over_width(conf.cam), seq.calib.stereo_baseline(conf.cam)))
     return sets
 
 
@@ -364,8 +351,7 @@ def evaluate_set(predictor, s: EvalSet, conf: DepthEvalConfig, baseline: float |
             gt = s.depth(start + k)
             if gt.shape != frac.shape:
                 raise InputError(f"{s.name} frame {start + k}: ground truth {gt.shape} and image {frac.shape} differ in size")
-            with np.errstate(divide="ignore"):
-                pred = s.fx_over_width * b / frac
+            pred = disparity_to_depth(frac, s.fx_over_width, b, invalid=np.inf)
             for cap in conf.caps:
                 m = evaluate_depth(gt, pred, cap, conf.min_depth, conf.garg_crop, conf.median_scaling)
                 if m is not None:
@@ -381,7 +367,7 @@ def eval_main(conf: DepthEvalConfig) -> dict:
                                                    precision=conf.precision)
     conf = replace(conf, precision=predictor.precision.name)  # the config saved below records what ran
     sets = eval_sets(conf)
-    baseline, baseline_source = choose_baseline(conf.baseline, predictor.meta, None)
+    baseline, baseline_source = choose_baseline(conf.baseline, training_rig(predictor.meta), None)
     pooled: dict[float, list[dict]] = {cap: [] for cap in conf.caps}
     per_set = {}
     for s in sets:

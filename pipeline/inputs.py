@@ -2,7 +2,8 @@
 
 - a KITTI odometry sequence or raw drive (any form `pipeline.kitti.open_sequence` takes);
 - a folder of images (PNG/JPEG, sorted by name) with the camera's intrinsics and the stereo baseline the
-  depth net was trained with (metric scale comes from that baseline), or a KITTI-style ``calib.txt``;
+  depth net was trained with (metric scale comes from that baseline; `advo run` passes the depth
+  checkpoint's training rig unless ``--baseline`` overrides it, see `depth.rig`), or a KITTI-style ``calib.txt``;
 - a video file: its frames are decoded once with OpenCV into ``WORK_DIR/frames/`` (reused when complete)
   and then read like an image folder.
 
@@ -72,7 +73,8 @@ def _image_folder(folder: Path, name: str, intrinsics, baseline, calib_file) -> 
     elif intrinsics is not None and baseline is not None:
         calib = calib_from_intrinsics(*intrinsics, baseline, size)
     else:
-        raise InputError(f"{folder}: a folder of images needs --intrinsics FX FY CX CY and --baseline METRES (or --calib FILE)")
+        raise InputError(f"{folder}: a folder of images needs --intrinsics FX FY CX CY (or --calib FILE) and a stereo "
+                         "baseline: --baseline METRES, or a depth checkpoint that records its training rig")
     exts = {f.suffix for f in files}
     if len(exts) > 1:
         raise InputError(f"{folder}: mixed image types {sorted(exts)}; use one")

@@ -18,7 +18,8 @@ Conventions
 - ``Calib.P[cam]`` is the rectified 3x4 projection of camera ``cam`` in rectified camera-0
   coordinates, for images of size ``Calib.image_size(cam)``. ``T_cam_cam0(cam)`` and ``baseline`` use
   the x offsets ``P[cam][0,3] / P[cam][0,0]`` (pykitti's and the devkit's rectified convention; the
-  sub-millimetre y/z entries of ``P[:,3]`` are ignored).
+  sub-millimetre y/z entries of ``P[:,3]`` are ignored). Stereo partners, baselines and resized
+  intrinsics follow `depth.rig` (the one place for those rules).
 - Image sizes come from the image files (header only). The raw calibration also states a rectified
   size (``S_rect_0X``); if the images on disk have another size (a resized copy of KITTI), the
   intrinsics are rescaled to the images and a warning is logged.
@@ -42,6 +43,7 @@ from pathlib import Path
 
 import numpy as np
 
+from depth.rig import fx_over_width, pair_baseline, scale_projection, stereo_partner
 from pipeline.errors import InputError
 from vo.pose_io import read_kitti_poses, read_times
 
@@ -113,8 +115,19 @@ class Calib:
 
     def baseline(self, left: int = 2, right: int = 3) -> float:
         """Stereo baseline in metres, ``(P[left][0,3] - P[right][0,3]) / fx``; positive when ``right`` is right of ``left``."""
-        pl, pr = self._p(left), self._p(right)
-        return float((pl[0, 3] - pr[0, 3]) / pl[0, 0])
+        return pair_baseline(self._p(left), self._p(right))
+
+    def has_stereo_partner(self, cam: int) -> bool:
+        """Whether the calibration holds ``cam``'s stereo partner (`depth.rig.stereo_partner`)."""
+        return cam in self.P and stereo_partner(cam) in self.P
+
+    def stereo_baseline(self, cam: int = 2) -> float:
+        """Metres between ``cam`` and its stereo partner (0 <-> 1, 2 <-> 3), positive either way round."""
+        return abs(self.baseline(cam, stereo_partner(cam)))
+
+    def fx_over_width(self, cam: int = 2) -> float:
+        """``fx / W`` of camera ``cam`` (unchanged by resizing; `depth.rig.disparity_to_depth`)."""
+        return fx_over_width(self._p(cam), self.sizes[cam][0])
 
     def T_cam_cam0(self, cam: int) -> np.ndarray:
         """(4,4) rectified camera 0 -> camera ``cam`` (a pure x translation of ``P[cam][0,3]/fx``)."""
@@ -124,18 +137,14 @@ class Calib:
         return T
 
     def scaled(self, W: int, H: int) -> "Calib":
-        """The same cameras for images resized to (W, H): rows 0 and 1 of every P scaled by W/W0, H/H0.
-
-        ``fx / W`` and the baseline do not change (plain scaling, no half-pixel shift, as Monodepth).
+        """The same cameras for images resized to (W, H): every P mapped by `depth.rig.scale_projection`
+        (pixel centres kept: ``cx' = (cx + 0.5) * W/W0 - 0.5``). ``fx / W``, the camera offsets and the
+        baseline do not change.
         """
         if W <= 0 or H <= 0:
             raise ValueError(f"image size must be positive, got {(W, H)}")
-        P = {c: _scale_projection(p, self.sizes[c], (W, H)) for c, p in self.P.items()}
+        P = {c: scale_projection(p, self.sizes[c], (W, H)) for c, p in self.P.items()}
         return Calib(P=P, sizes={c: (W, H) for c in self.P}, T_cam0_velo=self.T_cam0_velo, source=self.source)
-
-
-def _scale_projection(P: np.ndarray, old: tuple[int, int], new: tuple[int, int]) -> np.ndarray:
-    return np.diag([new[0] / old[0], new[1] / old[1], 1.0]) @ P
 
 
 def read_calib_file(path: str | os.PathLike, required: dict[str, int]) -> dict[str, np.ndarray]:
@@ -456,7 +465,7 @@ def _open_raw(drive_dir: Path) -> Sequence:
         if actual[c] != calib.sizes[c]:
             log.warning("%s: images of camera %d are %dx%d, calibration says %dx%d: intrinsics rescaled",
                         drive_dir, c, *actual[c], *calib.sizes[c])
-            P[c] = _scale_projection(P[c], calib.sizes[c], actual[c])
+            P[c] = scale_projection(P[c], calib.sizes[c], actual[c])
     calib = Calib(P=P, sizes={c: actual[c] if c in first else calib.sizes[c] for c in CAMERAS},
                   T_cam0_velo=calib.T_cam0_velo, source=calib.source)
     depth_dirs = {c: drive_dir / f"depth_0{c}" / "data" for c in CAMERAS

@@ -4,8 +4,9 @@
     seq = source.sequence("09")            # len(seq), seq.shape == (96, 320)
     d = seq[0]                             # float32 (96, 320), disparity as a fraction of image width
 
-disparity_frac = (fx / W) * B / depth with fx, W of the camera's calibration and B the stereo baseline
-of cameras 2-3 (`Calib.baseline`), 0 where the depth is 0 (sky, no surface).
+disparity_frac = (fx / W) * B / depth (`depth.rig.depth_to_disparity`) with fx, W of the camera's
+calibration and B the baseline of the camera and its stereo partner (`Calib.stereo_baseline`: 2-3 for
+the colour cameras), 0 where the depth is 0 (sky, no surface).
 
 Resizing to ``size`` is a masked area average: each output pixel averages the disparity of the valid
 (depth > 0) input pixels it covers and is 0 (sky) when fewer than half of them are valid. So the sky
@@ -20,17 +21,9 @@ from pathlib import Path
 
 import numpy as np
 
+from depth.rig import depth_to_disparity, stereo_partner
 from pipeline.errors import InputError
 from pipeline.kitti import SequenceStream, open_sequence
-
-
-def depth_to_disparity(depth: np.ndarray, fx_over_w: float, baseline: float) -> np.ndarray:
-    """(H, W) metres (0 = none) -> (H, W) float32 disparity as a fraction of width (0 where no depth)."""
-    depth = np.asarray(depth, dtype=np.float32)
-    valid = depth > 0
-    out = np.zeros_like(depth)
-    out[valid] = np.float32(fx_over_w * baseline) / depth[valid]
-    return out
 
 
 def resize_disparity(disp: np.ndarray, size: tuple[int, int]) -> np.ndarray:
@@ -54,11 +47,12 @@ class OracleSequence(SequenceStream):
 
     def __init__(self, seq, size: tuple[int, int] | None, cam: int):
         super().__init__(seq, size, cam)
-        w0, _ = seq.calib.image_size(cam)
-        self.fx_over_w = float(seq.calib.K(cam)[0, 0]) / w0
-        self.baseline = float(seq.calib.baseline(2, 3))
+        self.fx_over_w = seq.calib.fx_over_width(cam)
+        partner = stereo_partner(cam)
+        self.baseline = seq.calib.stereo_baseline(cam)
         if self.baseline <= 0:
-            raise InputError(f"{seq.path}: stereo baseline {self.baseline} m from the calibration; oracle disparity needs cameras 2 and 3")
+            raise InputError(f"{seq.path}: stereo baseline {self.baseline} m from the calibration; oracle disparity needs "
+                             f"cameras {min(cam, partner)} and {max(cam, partner)}")
         if seq.depth(0, cam) is None:
             raise InputError(f"{seq.path}: no exact depth for camera {cam} (depth_{cam}/); the oracle needs the synthetic world")
 

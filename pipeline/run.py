@@ -5,7 +5,8 @@
 Writes under ``out``: ``trajectory.txt`` (KITTI 12 columns, one row per frame), ``trajectory_tum.txt``,
 ``trajectory.png`` (x-z, with ground truth when the sequence has poses), ``cloud.ply`` (binary, coloured),
 ``metrics.json`` (``advo eval --json`` schema) when there is ground truth, ``run_config.yaml`` and the
-disparity cache under ``cache/`` (reused by a later run with the same depth checkpoint).
+disparity cache under ``cache/`` (reused by a later run with the same depth checkpoint and the same input; a
+sequence cached from another input, by its fingerprint, is recomputed).
 """
 from __future__ import annotations
 
@@ -35,7 +36,8 @@ CLOUD_RANGES = {"cloud.max_depth": ">0", "cloud.voxel_size": ">=0", "cloud.mesh_
 class RunConfig:
     """``input``: KITTI sequence/drive, image folder or video (see `pipeline.inputs`); ``seq`` picks a
     sequence under a KITTI root. Image folders/videos need ``intrinsics`` (fx fy cx cy, pixels of the
-    given images) and ``baseline`` (metres, the training rig's: it sets the metric scale) or ``calib``.
+    given images) or ``calib``; ``baseline`` (metres) overrides the depth checkpoint's training rig, which
+    sets the metric scale (the rule of `depth.rig`); it is needed only for a checkpoint without that record.
     ``depth_ckpt``/``vo_ckpt`` default to the shipped synthetic-world weights."""
 
     input: str = ""
@@ -77,23 +79,35 @@ def main(conf: RunConfig) -> Path:
     device = resolve_device(conf.device)  # a bad --device or --precision fails before any work
     precision = resolve_precision(conf.precision, device)
     out = Path(conf.out)
-    seq = open_input(conf.input, seq=conf.seq, intrinsics=conf.intrinsics, baseline=conf.baseline,
+    # Both checkpoints are checked before anything is written: a broken one must not cost the depth stage.
+    from depth.engine.checkpoint import check_finite, load_checkpoint
+    from depth.rig import choose_baseline, stereo_partner, training_rig
+    from vo.inference import PosePredictor
+
+    depth_ckpt = Path(conf.depth_ckpt) if conf.depth_ckpt else shipped("depth.pt")
+    depth_state = load_checkpoint(depth_ckpt, kind="depth")
+    check_finite(depth_state.get("model", {}), depth_ckpt)
+    # The rig (depth.rig): the disparity encodes the depth net's TRAINING baseline, so metric depth is
+    # (fx / W of this input's camera) * (--baseline, else the checkpoint's training rig, else the input's
+    # own stereo pair) / disparity. Image folders and videos get that baseline as their virtual camera 3.
+    trained = training_rig(depth_state.get("meta"))
+    seq = open_input(conf.input, seq=conf.seq, intrinsics=conf.intrinsics,
+                     baseline=conf.baseline if conf.baseline is not None else (trained or {}).get("baseline_m"),
                      calib_file=conf.calib, work_dir=out, max_frames=conf.max_frames)
     if len(seq) < 2:
         raise InputError(f"{conf.input}: {len(seq)} frame(s); the trajectory needs at least 2")
     cam = conf.cam if conf.cam is not None else (2 if seq.has_camera(2) else 0)
     if not seq.has_camera(cam):
         raise InputError(f"{seq.path}: no images of camera {cam} (image_{cam} or image_0{cam}/data)")
-    if cam + 1 not in seq.calib.P:
-        raise InputError(f"{seq.calib.source}: no camera {cam + 1}: the stereo baseline that gives the disparity its metric scale")
-    depth_ckpt = Path(conf.depth_ckpt) if conf.depth_ckpt else shipped("depth.pt")
+    own = seq.calib.stereo_baseline(cam) if seq.calib.has_stereo_partner(cam) else None
+    baseline, baseline_from = choose_baseline(conf.baseline, trained, own)
+    if baseline is None:
+        raise InputError(f"{depth_ckpt}: records no training rig and {seq.calib.source or seq.path} has no stereo partner "
+                         f"of camera {cam} (camera {stereo_partner(cam)}): pass --baseline METRES, the baseline the depth "
+                         "net was trained with (it gives the disparity its metric scale)")
+    log.info("metric scale: stereo baseline %.4f m (%s)", baseline, baseline_from)
     vo_ckpt = Path(conf.vo_ckpt) if conf.vo_ckpt else shipped("vo.pt")
     conf = replace(conf, depth_ckpt=str(depth_ckpt), vo_ckpt=str(vo_ckpt), cam=cam, precision=precision.name)
-    # Both checkpoints are checked before anything is written: a broken one must not cost the depth stage.
-    from depth.engine.checkpoint import check_finite, load_checkpoint
-    from vo.inference import PosePredictor
-
-    check_finite(load_checkpoint(depth_ckpt, kind="depth").get("model", {}), depth_ckpt)
     predictor = PosePredictor.from_checkpoint(vo_ckpt, device=device, precision=precision)
     if predictor.input_kind != "disparity":
         raise InputError(f"{vo_ckpt}: a {predictor.input_kind!r}-input VO checkpoint; `advo run` needs a disparity-input (AD-VO / D-VO) one")
@@ -108,7 +122,7 @@ def main(conf: RunConfig) -> Path:
     cache_conf = CacheConfig(ckpt=str(depth_ckpt), data=str(seq.path), seqs=(seq.name,), out=str(out / "cache"),
                              cams=(cam,), post_process=conf.post_process, batch_size=conf.batch_size, device=conf.device,
                              precision=precision.name, workers=1)
-    cache_dir = cache_main(cache_conf, sequences=[seq])
+    cache_dir = cache_main(cache_conf, sequences=[seq], on_changed_input="recompute")  # the run owns OUT/cache
     disparity = DisparityCache(cache_dir).sequence(seq.name, cam=cam)
     _timed(timings, "depth_s", t0)
 
@@ -127,7 +141,7 @@ def main(conf: RunConfig) -> Path:
             written.append(_write_metrics(stage, seq, poses))
         if conf.write_cloud:
             t0 = time.perf_counter()
-            written.append(_write_cloud(stage, seq, cam, poses, disparity, conf.cloud))
+            written.append(_write_cloud(stage, seq, cam, poses, disparity, conf.cloud, baseline))
             _timed(timings, "cloud_s", t0)
         finals = [out / p.name for p in written] + [out / "run_config.yaml", out / "summary.json"]
         summary = {"input": str(conf.input), "frames": len(seq), "precision": precision.name, "device": str(device),
@@ -207,15 +221,14 @@ def _write_metrics(out: Path, seq, poses: np.ndarray) -> Path:
     return path
 
 
-def _write_cloud(out: Path, seq, cam: int, poses: np.ndarray, disparity, conf: CloudConfig) -> Path:
+def _write_cloud(out: Path, seq, cam: int, poses: np.ndarray, disparity, conf: CloudConfig, baseline: float) -> Path:
     from pipeline.cloud.build import build_cloud, write_cloud
     from pipeline.kitti import CameraImages
 
     calib = seq.calib
-    # The disparity encodes the rig's baseline (camera cam -> cam + 1; for image folders and videos the
-    # user's --baseline, i.e. the training rig's).
+    # ``baseline``: the one the disparity encodes, chosen in `main` by the rule of depth.rig.
     result = build_cloud(CameraImages(seq, cam), poses, calib.K(cam), disparities=disparity,
-                         baseline=calib.baseline(cam, cam + 1), T_cam_cam0=calib.T_cam_cam0(cam), conf=conf)
+                         baseline=baseline, T_cam_cam0=calib.T_cam_cam0(cam), conf=conf)
     mesh_path = out / "mesh.ply" if conf.mesh else None
     return write_cloud(result, out / "cloud.ply", mesh_path)
 

@@ -97,7 +97,7 @@ def test_write_and_read_back(tmp_path):
 
     manifest = json.loads((path / "00" / "manifest.json").read_text())
     assert manifest["frames"] == 7 and manifest["shape"] == [16, 32] and manifest["dtype"] == "float16"
-    assert manifest["version"] == 2 and manifest["precision"] == "fp32" and manifest["cams"] == [2] and manifest["bytes_per_frame"] == 16 * 32 * 2
+    assert manifest["version"] == 3 and manifest["precision"] == "fp32" and manifest["cams"] == [2] and manifest["bytes_per_frame"] == 16 * 32 * 2
     assert manifest["input_size"] == [32, 16] and manifest["output_size"] == [32, 16] and manifest["chunk"] == 3
     assert manifest["post_process"] is False and "created" in manifest and manifest["checkpoint_sha256"] == sha
     raw = np.load(path / "00" / "image_2.npy")
@@ -324,3 +324,94 @@ def test_live_source_matches_the_cache(tmp_path):
     np.testing.assert_array_equal(live[1:4], cached[1:4])
     exact = LiveDisparity(FakePredictor(), data, size=(24, 12), round_fp16=False).sequence("00")[3]
     assert exact.dtype == np.float32 and np.abs(exact - cached[3]).max() < 1e-3 and not np.array_equal(exact, cached[3])
+
+
+# ------------------------------------------------------------------- the rig and the input's identity
+class RigPredictor(FakePredictor):
+    meta = {"baseline_m": 0.54, "fx_over_width": 0.58, "sequences": ["00"]}  # as depth training records it
+
+
+def test_identity_and_manifest_record_the_training_rig(tmp_path):
+    data = make_kitti(tmp_path / "kitti", {"00": 3})
+    placeholder_ckpt(tmp_path / "fake.pt")
+    path = main(conf_for(tmp_path, data), predictor=RigPredictor())
+    rig = {"baseline_m": 0.54, "fx_over_width": 0.58}
+    assert json.loads((path / "cache.json").read_text())["training_rig"] == rig
+    assert json.loads((path / "00" / "manifest.json").read_text())["training_rig"] == rig
+    assert DisparityCache(path).training_rig == rig
+    # a checkpoint without that record (FakePredictor has no meta, the placeholder is no checkpoint): null
+    other = fill(conf_for(tmp_path, data, out=str(tmp_path / "plain")))
+    assert json.loads((other / "cache.json").read_text())["training_rig"] is None
+    assert DisparityCache(other).training_rig is None
+
+
+def test_training_rig_is_read_from_a_real_checkpoint(tmp_path):
+    from depth.engine.checkpoint import save_checkpoint
+    from depth.engine.config import to_dict
+    from depth.networks.model import DepthNetConfig, build_model
+
+    data = make_kitti(tmp_path / "kitti", {"00": 2})
+    conf = DepthNetConfig(encoder="lite")
+    ckpt = save_checkpoint(tmp_path / "depth.pt", {"kind": "depth", "model_config": to_dict(conf), "input_size": [32, 16],
+                                                   "model": build_model(conf).state_dict(),
+                                                   "meta": {"baseline_m": 0.3, "fx_over_width": 0.9}})
+    path = main(conf_for(tmp_path, data, ckpt=str(ckpt), post_process=False, batch_size=2))
+    assert DisparityCache(path).training_rig == {"baseline_m": 0.3, "fx_over_width": 0.9}
+
+
+def test_a_cache_of_another_input_with_the_same_name_and_count_is_refused(tmp_path):
+    data = make_kitti(tmp_path / "kitti", {"00": 4})
+    placeholder_ckpt(tmp_path / "fake.pt")
+    path = fill(conf_for(tmp_path, data))
+    manifest = json.loads((path / "00" / "manifest.json").read_text())
+    assert set(manifest["input_fingerprint"]) == {"2"} and len(manifest["input_fingerprint"]["2"]) == 64
+    again = fill(conf_for(tmp_path, data))  # the same input: reused, nothing rewritten
+    assert again == path and json.loads((path / "00" / "manifest.json").read_text()) == manifest
+    snapshot = tree_bytes(path)
+
+    # another input with the same sequence name and frame count (other pixels, same file names)
+    other = make_kitti(tmp_path / "other", {"00": 4}, seed=7)
+    with pytest.raises(InputError, match="the input changed") as err:
+        fill(conf_for(tmp_path, other))
+    assert str(path / "00" / "manifest.json") in str(err.value) and "use another --out" in str(err.value)
+    assert "\n" not in str(err.value) and tree_bytes(path) == snapshot
+
+    # one frame replaced in place (same name), or only touched: refused too
+    frame = data / "sequences" / "00" / "image_2" / "000002.png"
+    os.utime(frame, ns=(frame.stat().st_atime_ns, frame.stat().st_mtime_ns + 10**9))
+    with pytest.raises(InputError, match="the input changed"):
+        fill(conf_for(tmp_path, data))
+    assert tree_bytes(path) == snapshot
+    # a new folder computes it; the values are those of the new input
+    fresh = fill(conf_for(tmp_path, other, out=str(tmp_path / "out2")))
+    np.testing.assert_array_equal(DisparityCache(fresh).sequence("00")[1], expected(other, "00", 1).astype(np.float32))
+
+
+def test_recompute_mode_replaces_another_inputs_sequence(tmp_path):
+    data = make_kitti(tmp_path / "kitti", {"00": 4}, cams=(2, 3))
+    placeholder_ckpt(tmp_path / "fake.pt")
+    path = fill(conf_for(tmp_path, data, cams=(2, 3)))
+    other = make_kitti(tmp_path / "other", {"00": 4}, seed=7)  # camera 2 only
+    again = main(conf_for(tmp_path, other), predictor=FakePredictor(), on_changed_input="recompute")
+    assert again == path
+    manifest = json.loads((path / "00" / "manifest.json").read_text())
+    assert manifest["cams"] == [2] and manifest["source"] == str(other / "sequences" / "00")
+    assert not (path / "00" / "image_3.npy").exists()  # the other input's camera 3 is gone with it
+    for i in range(4):
+        np.testing.assert_array_equal(DisparityCache(path).sequence("00")[i], expected(other, "00", i).astype(np.float32))
+
+
+def test_a_version_2_cache_is_refused_with_one_line(tmp_path):
+    data = make_kitti(tmp_path / "kitti", {"00": 3})
+    placeholder_ckpt(tmp_path / "fake.pt")
+    path = fill(conf_for(tmp_path, data))
+    for name in ("cache.json", "00/manifest.json"):  # what advo 2 wrote: no training rig, no fingerprint
+        doc = json.loads((path / name).read_text())
+        doc.pop("training_rig"), doc.pop("input_fingerprint", None)
+        (path / name).write_text(json.dumps({**doc, "version": 2}))
+    snapshot = tree_bytes(path)
+    for call in (lambda: fill(conf_for(tmp_path, data)), lambda: DisparityCache(path)):
+        with pytest.raises(InputError, match="format version 2 \\(this advo reads and writes version 3\\)") as err:
+            call()
+        assert "\n" not in str(err.value)
+    assert tree_bytes(path) == snapshot

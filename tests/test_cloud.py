@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 
 from pipeline.cloud import CloudConfig, build_cloud, write_cloud
-from pipeline.cloud.backproject import (backproject, backproject_world, disparity_to_depth, edge_score, keep_mask,
-                                       pixel_rays, scale_intrinsics, working_frame)
+from depth.rig import disparity_to_depth, scale_intrinsics
+from pipeline.cloud.backproject import backproject, backproject_world, edge_score, keep_mask, pixel_rays, working_frame
 from pipeline.cloud.build import prefetch, write_ply_xyzrgb
 from pipeline.cloud.voxel_grid import VoxelAccumulator, morton_keys, reduce_by_key
 from pipeline.errors import InputError

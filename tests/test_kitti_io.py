@@ -84,7 +84,9 @@ def test_scaled_calibration():
     s = c.scaled(620, 188)
     assert s.image_size(2) == (620, 188)
     sx, sy = 620 / 1241, 188 / 376
-    np.testing.assert_allclose(s.K(2), [[FX0 * sx, 0, CX0 * sx], [0, FX0 * sy, CY0 * sy], [0, 0, 1]])
+    # pixel centres kept (cv2.resize / F.interpolate with align_corners=False): c' = (c + 0.5) * s - 0.5;
+    # the old expectation CX0 * sx (plain scaling) was off by (1 - s) / 2 = 0.25 px
+    np.testing.assert_allclose(s.K(2), [[FX0 * sx, 0, (CX0 + 0.5) * sx - 0.5], [0, FX0 * sy, (CY0 + 0.5) * sy - 0.5], [0, 0, 1]])
     assert s.baseline() == pytest.approx(c.baseline(), rel=1e-12)
     assert s.K(2)[0, 0] / 620 == pytest.approx(c.K(2)[0, 0] / 1241, rel=1e-12)
     np.testing.assert_allclose(s.scaled(1241, 376).P[3], c.P[3], rtol=1e-12)

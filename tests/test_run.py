@@ -129,6 +129,74 @@ def test_run_on_an_image_folder_and_a_video(ckpts, world, tmp_path):
     assert len(list((out / "frames").glob("*.png"))) == len(src)
 
 
+def _image_folder(world, folder: Path) -> Path:
+    folder.mkdir()
+    for i, p in enumerate(sorted((world / "sequences" / "00" / "image_2").glob("*.png"))):
+        shutil.copy(p, folder / f"frame_{i:03d}.png")
+    return folder
+
+
+def _rig_ckpt(ckpts, path: Path, baseline: float) -> Path:
+    """The fixture's depth net with its training rig recorded in meta, as `advo depth train` writes it."""
+    state = torch.load(ckpts[0], map_location="cpu", weights_only=False)
+    return save_checkpoint(path, {**state, "meta": {"baseline_m": baseline, "fx_over_width": 0.52}})
+
+
+def _cloud_points(out: Path) -> np.ndarray:
+    import open3d as o3d
+
+    xyz = np.asarray(o3d.io.read_point_cloud(str(out / "cloud.ply")).points)
+    return xyz[np.lexsort(xyz.T[::-1])]
+
+
+def test_run_on_an_image_folder_takes_the_baseline_from_the_checkpoint(ckpts, world, tmp_path):
+    images = _image_folder(world, tmp_path / "images")
+    depth = _rig_ckpt(ckpts, tmp_path / "rig.pt", 0.54)
+    # frame 0 only (its pose is the identity, camera 2 at camera 0), no voxel averaging: points = depth x rays
+    cloud = ["--cloud-stride", "100", "--voxel", "0", "--max-depth", "1000"]
+    runs = {}
+    for name, extra in [("meta", []), ("flag", ["--baseline", "0.54"]), ("double", ["--baseline", "1.08"])]:
+        out = tmp_path / name
+        assert cli(["run", "--depth-ckpt", str(depth), "--vo-ckpt", str(ckpts[1]), "--input", str(images), "--out", str(out),
+                    "--intrinsics", "50", "50", "48", "16", *cloud, *extra]) == 0
+        runs[name] = (read_kitti_poses(out / "trajectory.txt"), _cloud_points(out))
+    # without --baseline the checkpoint's training rig (0.54 m) is used: the same run as with --baseline 0.54
+    np.testing.assert_array_equal(runs["meta"][0], runs["flag"][0])
+    np.testing.assert_array_equal(runs["meta"][1], runs["flag"][1])
+    # a given flag wins over the checkpoint: twice the baseline, every point twice as far from the camera
+    np.testing.assert_array_equal(runs["double"][0], runs["meta"][0])  # AD-VO reads disparity, not the baseline
+    assert len(runs["double"][1]) == len(runs["meta"][1]) > 100
+    np.testing.assert_allclose(runs["double"][1], 2 * runs["meta"][1], rtol=1e-5, atol=1e-6)
+    cache = json.loads(next((tmp_path / "meta" / "cache").glob("disp-*/images/manifest.json")).read_text())
+    assert cache["training_rig"] == {"baseline_m": 0.54, "fx_over_width": 0.52}
+
+
+def test_run_without_any_baseline_is_one_line(ckpts, world, tmp_path, capsys):
+    images = _image_folder(world, tmp_path / "images")  # the fixture's checkpoint has an empty meta
+    assert _run(ckpts, "--input", str(images), "--out", str(tmp_path / "out"), "--intrinsics", "50", "50", "48", "16") == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--baseline METRES" in err[0] and "training rig" in err[0], err
+
+
+def test_run_recomputes_a_cache_of_another_input(ckpts, world, tmp_path):
+    images = _image_folder(world, tmp_path / "images")
+    out = tmp_path / "run"
+    args = ["--input", str(images), "--out", str(out), "--intrinsics", "50", "50", "48", "16", "--baseline", "0.54", "--no-cloud"]
+    assert _run(ckpts, *args) == 0
+    manifest = next((out / "cache").glob("disp-*/images/manifest.json"))
+    before = np.load(manifest.parent / "image_2.npy").copy()
+    # the same folder name and frame count, one frame replaced by another picture
+    frame = images / "frame_003.png"
+    cv2.imwrite(str(frame), np.full((32, 96, 3), 200, np.uint8))
+    assert _run(ckpts, *args) == 0
+    after = np.load(manifest.parent / "image_2.npy")
+    assert not np.array_equal(after[3], before[3])  # recomputed, not the stale frame
+    np.testing.assert_array_equal(after[:3], before[:3])
+    fresh = tmp_path / "fresh"
+    assert _run(ckpts, *args[:2], "--out", str(fresh), *args[4:]) == 0
+    np.testing.assert_array_equal(np.load(next((fresh / "cache").glob("disp-*/images/image_2.npy"))), after)
+
+
 def test_run_on_real_kitti_frames_uses_the_grey_left_camera(ckpts, shared_dir, tmp_path):
     """The six real frames of sequence 00 have cameras 0/1 only: run falls back to camera 0."""
     real = shared_dir / "kitti" / "real"

@@ -89,8 +89,13 @@ def test_written_calib_scales_back_to_kitti(kitti_root):
     rig = make_rig("odometry", SIZE)
     np.testing.assert_array_equal(seq.calib.K(2), rig.K)
     assert seq.calib.baseline() == pytest.approx(rig.baseline(), abs=1e-12)
-    full = seq.calib.scaled(*ODOMETRY_SIZE)  # the foundation's scaling inverts ours
-    np.testing.assert_allclose(full.K(2), np.array(ODOMETRY_P[2]).reshape(3, 4)[:, :3], rtol=1e-6)
+    full = seq.calib.scaled(*ODOMETRY_SIZE)
+    # The synthetic camera is defined at its size by plain scaling (no image is resized); Calib.scaled is an
+    # image resize (depth.rig: pixel centres kept), so going back to 1241x376 gives KITTI's fx exactly and
+    # its principal point moved by the half-pixel term (W0/W - 1) / 2 (was: compared with plain scaling).
+    K0 = np.array(ODOMETRY_P[2]).reshape(3, 4)[:, :3]
+    shift = [0.5 * (ODOMETRY_SIZE[0] / SIZE[0] - 1), 0.5 * (ODOMETRY_SIZE[1] / SIZE[1] - 1)]
+    np.testing.assert_allclose(full.K(2), K0 + [[0, 0, shift[0]], [0, 0, shift[1]], [0, 0, 0]], rtol=1e-6)
     tr = _parse_calib(kitti_root / "sequences/08/calib.txt")["Tr"]
     np.testing.assert_array_equal(tr, ODOMETRY_TR)
 

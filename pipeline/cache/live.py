@@ -98,6 +98,13 @@ class LiveDisparity:
         self.data_root, self.cam, self.batch_size = Path(data_root), int(cam), max(1, int(batch_size))
         self.keep, self.round_fp16 = max(1, int(keep)), round_fp16
 
+    @property
+    def training_rig(self) -> dict | None:
+        """The rig the network was trained on (`depth.rig.training_rig` of its checkpoint's meta), or None."""
+        from depth.rig import training_rig
+
+        return training_rig(getattr(self.predictor, "meta", None))
+
     def infer(self, images: torch.Tensor) -> np.ndarray:
         """float (B, 3, H_in, W_in) from `prepare_image` -> float32 (B, H, W)."""
         with torch.inference_mode():

@@ -66,3 +66,19 @@ def depth_config(predictor: Predictor, ckpt: str | Path) -> dict[str, Any]:
 
         config = to_dict(config)
     return config
+
+
+def training_rig(predictor: Predictor, ckpt: str | Path) -> dict[str, Any] | None:
+    """The training rig the disparities encode (`depth.rig.training_rig` of the checkpoint's ``meta``):
+    ``predictor.meta`` if it has one, else the checkpoint's; None when neither records it."""
+    from depth.rig import training_rig as rig_of
+
+    meta = getattr(predictor, "meta", None)
+    if meta is None:
+        from depth.engine.checkpoint import load_checkpoint
+
+        try:
+            meta = load_checkpoint(ckpt, kind="depth").get("meta")
+        except InputError:
+            return None  # an injected predictor (tests) named by a file that is not a checkpoint
+    return rig_of(meta if isinstance(meta, dict) else None)

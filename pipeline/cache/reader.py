@@ -123,6 +123,13 @@ class DisparityCache:
         return sorted(p.parent.name for p in self.path.glob(f"*/{L.MANIFEST_FILE}"))
 
     @property
+    def training_rig(self) -> dict[str, Any] | None:
+        """``{"baseline_m", "fx_over_width"}`` of the rig the depth net was trained on (the baseline its
+        disparities encode, `depth.rig`), or None when the checkpoint did not record it."""
+        rig = self.identity.get("training_rig")
+        return dict(rig) if isinstance(rig, dict) else None
+
+    @property
     def shape(self) -> tuple[int, int]:
         """(H, W) of every stored frame."""
         width, height = self.identity["output_size"]

@@ -3,7 +3,9 @@
 Order of work, so that bad input never changes anything on disk and a kill at any moment is harmless:
 
 1. Check everything first (sequences, cameras, every frame file, the checkpoint, an existing cache's
-   identity and manifests). Any problem: InputError, nothing written.
+   identity and manifests, and each manifest's input fingerprint against the frames on disk: see
+   `pipeline.cache.layout`). Any problem: InputError, nothing written. A sequence whose input changed
+   is refused (``on_changed_input="refuse"``, `advo cache`) or recomputed (``"recompute"``, `advo run`).
 2. Rank 0 writes ``cache.json`` (once) and ``config.yaml``, and per sequence ``.partial/layout.json``
    and the preallocated ``image_<cam>.npy`` files (created under a temporary name, then renamed).
 3. Every rank takes its share of the chunks not yet done (round robin over the pending chunks), runs
@@ -34,7 +36,7 @@ from depth.errors import InputError
 from pipeline.cache import layout as L
 from pipeline.cache.config import CacheConfig
 from pipeline.cache.frames import FrameDataset, collate_frames, disparity_batch
-from pipeline.cache.model import Predictor, checkpoint_sha, depth_config, load_predictor, predictor_precision
+from pipeline.cache.model import Predictor, checkpoint_sha, depth_config, load_predictor, predictor_precision, training_rig
 from pipeline.cache.progress import RankProgress, chunk_range, load_done, n_chunks
 
 log = logging.getLogger(__name__)
@@ -47,23 +49,33 @@ class _SeqPlan:
     frames: int
     cams_done: tuple[int, ...]   # already complete (from an existing manifest)
     cams_todo: tuple[int, ...]
+    fingerprints: dict[str, str]  # cam -> input fingerprint (layout.input_fingerprint) of its frames + calib
+    stale: bool = False          # an existing manifest of another input: recompute the sequence from scratch
 
 
-def main(conf: CacheConfig, predictor: Predictor | None = None, sequences: list | None = None) -> Path:
+CHANGED_INPUT = ("refuse", "recompute")
+
+
+def main(conf: CacheConfig, predictor: Predictor | None = None, sequences: list | None = None,
+         on_changed_input: str = "refuse") -> Path:
     """Fill ``conf.out/disp-<sha12>-<W>x<H>[-pp]-<precision>`` and return that folder.
 
     ``predictor`` (optional) replaces the network loaded from ``conf.ckpt`` (tests, benchmarks); the
     checkpoint file still names the cache. ``sequences`` (optional) are already opened
     `pipeline.kitti.Sequence` objects (image folders, decoded videos: `advo run`) used instead of
-    ``conf.data``/``conf.seqs``. Under torchrun each rank calls this; all return the path.
+    ``conf.data``/``conf.seqs``. ``on_changed_input``: what to do with a cached sequence whose input
+    fingerprint differs from the input's ("refuse": InputError; "recompute": compute it again, as
+    `advo run` does with its own cache). Under torchrun each rank calls this; all return the path.
     """
+    if on_changed_input not in CHANGED_INPUT:
+        raise ValueError(f"on_changed_input must be one of {CHANGED_INPUT}, got {on_changed_input!r}")
     _check_conf(conf, need_data=sequences is None)
     device = resolve_device(conf.device)
     set_cpu_threads(conf.threads)
     owns_group = not (torch.distributed.is_available() and torch.distributed.is_initialized())
     info = dist.init_distributed(device)
     try:
-        return _run(conf, predictor, device, info, sequences)
+        return _run(conf, predictor, device, info, sequences, on_changed_input)
     finally:
         if owns_group:
             dist.shutdown()
@@ -83,7 +95,7 @@ def _check_conf(conf: CacheConfig, need_data: bool = True) -> None:
 
 
 def _run(conf: CacheConfig, predictor: Predictor | None, device: torch.device, info: dist.DistInfo,
-         sequences: list | None = None) -> Path:
+         sequences: list | None = None, on_changed_input: str = "refuse") -> Path:
     cams = tuple(dict.fromkeys(conf.cams))
     sequences = _open_sequences(conf, cams) if sequences is None else _check_sequences(sequences, cams, conf.data or "cache")
     sha = checkpoint_sha(conf.ckpt)
@@ -101,9 +113,10 @@ def _run(conf: CacheConfig, predictor: Predictor | None, device: torch.device, i
         "checkpoint": str(Path(conf.ckpt).resolve()), "depth_config": depth_config(predictor, conf.ckpt),
         "input_size": list(input_size), "output_size": list(out_size), "post_process": post_process,
         "dtype": L.DTYPE, "precision": precision, "unit": L.UNIT,
+        "training_rig": training_rig(predictor, conf.ckpt),  # the baseline the disparities encode (depth.rig)
     }
     cache_dir = Path(conf.out) / L.cache_name(sha, out_size, post_process, precision)
-    plans = _plan(cache_dir, identity, sequences, cams, (out_size[1], out_size[0]))
+    plans = _plan(cache_dir, identity, sequences, cams, (out_size[1], out_size[0]), on_changed_input)
 
     if info.is_main:
         if not (cache_dir / L.IDENTITY_FILE).is_file():
@@ -166,8 +179,17 @@ def _check_frames(seq, cam: int) -> None:
                                  f"{stems[i - 1]} to {stem})")
 
 
+def _fingerprint(seq, cam: int) -> str:
+    """`layout.input_fingerprint` of camera ``cam``'s frame files and the sequence's calibration file."""
+    files = [Path(seq.image_path(i, cam)) for i in range(len(seq))] if seq.has_camera(cam) else []
+    calib = Path(str(getattr(getattr(seq, "calib", None), "source", "") or ""))
+    if str(calib) and calib.is_file():
+        files.append(calib)
+    return L.input_fingerprint(getattr(seq, "path", "."), files) if files else "no frames"
+
+
 def _plan(cache_dir: Path, identity: dict, sequences: list, cams: tuple[int, ...],
-          shape: tuple[int, int]) -> list[_SeqPlan]:
+          shape: tuple[int, int], on_changed_input: str = "refuse") -> list[_SeqPlan]:
     """What is left to do per sequence; InputError (before any write) when the cache on disk disagrees."""
     if cache_dir.exists():
         ident = cache_dir / L.IDENTITY_FILE
@@ -179,15 +201,32 @@ def _plan(cache_dir: Path, identity: dict, sequences: list, cams: tuple[int, ...
     plans = []
     for seq in sequences:
         done: tuple[int, ...] = ()
+        stale = False
+        prints = {str(c): _fingerprint(seq, c) for c in cams}
         manifest_path = cache_dir / seq.name / L.MANIFEST_FILE
         if manifest_path.is_file():
             manifest = L.read_json(manifest_path, "sequence manifest")
             L.check_identity(manifest, identity, manifest_path)
-            if manifest.get("frames") != len(seq) or manifest.get("shape") != list(shape):
+            cached = {str(c) for c in manifest.get("cams", [])}
+            stored = manifest.get("input_fingerprint") if isinstance(manifest.get("input_fingerprint"), dict) else {}
+            prints.update({c: _fingerprint(seq, int(c)) for c in cached if c not in prints})
+            changed = sorted(c for c in cached if stored.get(c) != prints[c])
+            other = manifest.get("frames") != len(seq) or manifest.get("shape") != list(shape)
+            if (changed or other) and on_changed_input == "recompute":
+                log.warning("%s: cached from another input (%s); recomputing sequence %s", manifest_path,
+                            manifest.get("source"), seq.name)
+                stale = True
+                prints = {str(c): prints[str(c)] for c in cams}
+            elif changed:
+                raise InputError(f"{manifest_path}: the input changed since it was cached (camera {', '.join(changed)} "
+                                 f"frames or calibration differ in name, size or time; cached from "
+                                 f"{manifest.get('source')}); use another --out, or delete {manifest_path.parent}")
+            elif other:
                 raise InputError(f"{manifest_path}: cached {manifest.get('frames')} frames of {manifest.get('shape')}, "
                                  f"the data has {len(seq)} of {list(shape)}: other data; use another --out")
-            done = tuple(int(c) for c in manifest.get("cams", []))
-        plans.append(_SeqPlan(seq, seq.name, len(seq), done, tuple(c for c in cams if c not in done)))
+            else:
+                done = tuple(int(c) for c in manifest.get("cams", []))
+        plans.append(_SeqPlan(seq, seq.name, len(seq), done, tuple(c for c in cams if c not in done), prints, stale))
     return plans
 
 
@@ -197,6 +236,12 @@ def _fill_sequence(conf: CacheConfig, plan: _SeqPlan, cache_dir: Path, identity:
     partial = seq_dir / L.PARTIAL_DIR
     height, width = identity["output_size"][1], identity["output_size"][0]
     if info.is_main:
+        if plan.stale:  # another input's results: never let a kill leave them looking complete
+            (seq_dir / L.MANIFEST_FILE).unlink(missing_ok=True)
+            shutil.rmtree(partial, ignore_errors=True)
+            for old in seq_dir.glob("image_*.npy"):
+                if old.name not in {L.cam_file(c) for c in plan.cams_todo}:
+                    old.unlink()
         _prepare_partial(partial, seq_dir, plan, conf.batch_size, (height, width))
     dist.barrier()
     chunk = int(L.read_json(partial / "layout.json", "cache layout")["chunk"])
@@ -247,12 +292,17 @@ def _fill_sequence(conf: CacheConfig, plan: _SeqPlan, cache_dir: Path, identity:
 def _prepare_partial(partial: Path, seq_dir: Path, plan: _SeqPlan, chunk: int, shape: tuple[int, int]) -> None:
     """Layout (chunk size) and preallocated NPY files; reuse what a killed run left when it still fits."""
     layout_path = partial / "layout.json"
-    wanted = {"frames": plan.frames, "shape": list(shape), "chunk": chunk}
+    todo_prints = {str(c): plan.fingerprints[str(c)] for c in plan.cams_todo}
+    wanted = {"frames": plan.frames, "shape": list(shape), "chunk": chunk, "input_fingerprint": todo_prints}
     layout = L.read_json(layout_path, "cache layout") if layout_path.is_file() else None
-    if layout is not None and (layout.get("frames"), layout.get("shape")) == (plan.frames, list(shape)):
+    known = layout.get("input_fingerprint") if layout is not None and isinstance(layout.get("input_fingerprint"), dict) else {}
+    if (layout is not None and (layout.get("frames"), layout.get("shape")) == (plan.frames, list(shape))
+            and all(known.get(c, fp) == fp for c, fp in todo_prints.items())):  # a killed run of this same input
         if layout.get("chunk") != chunk:
             log.info("%s: resuming with the chunk size it was started with (%s, not %d)", plan.name,
                      layout.get("chunk"), chunk)
+        if any(c not in known for c in todo_prints):
+            L.write_json(layout_path, {**layout, "input_fingerprint": {**known, **todo_prints}})
     else:
         # no layout, or the state of other data: start this sequence's partial state over
         shutil.rmtree(partial, ignore_errors=True)
@@ -300,11 +350,14 @@ def _finish_sequence(partial: Path, seq_dir: Path, plan: _SeqPlan, identity: dic
     cams = sorted(set(plan.cams_done) | set(plan.cams_todo))
     manifest = {
         **{k: identity[k] for k in ("format", "version", "checkpoint_sha256", "checkpoint", "depth_config",
-                                    "input_size", "output_size", "post_process", "dtype", "precision", "unit")},
+                                    "input_size", "output_size", "post_process", "dtype", "precision", "unit",
+                                    "training_rig")},
         "sequence": plan.name, "frames": plan.frames, "shape": list(shape), "cams": cams,
         "files": {str(c): L.cam_file(c) for c in cams},
         "bytes_per_frame": shape[0] * shape[1] * np.dtype(L.DTYPE).itemsize,
-        "chunk": chunk, "source": str(getattr(plan.seq, "path", "")), "created": _now(),
+        "chunk": chunk, "source": str(getattr(plan.seq, "path", "")),
+        "input_fingerprint": {str(c): plan.fingerprints[str(c)] for c in cams},
+        "created": _now(),
     }
     L.write_json(seq_dir / L.MANIFEST_FILE, manifest)
     shutil.rmtree(partial, ignore_errors=True)

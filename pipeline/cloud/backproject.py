@@ -2,43 +2,15 @@
 
 Camera frame as in KITTI: x right, y down, z forward. A pixel (u, v) with depth Z (metres along z) is
 the point Z * K^-1 (u, v, 1). Pixel centres are at integer coordinates (OpenCV's convention, the one
-KITTI's projection matrices use).
+KITTI's projection matrices use). Disparity -> depth and resized intrinsics: `depth.rig`.
 """
 from __future__ import annotations
 
 import cv2
 import numpy as np
 
+from depth.rig import scale_intrinsics
 from pipeline.cloud.config import CloudConfig
-
-
-def disparity_to_depth(disparity: np.ndarray, fx_over_width: float, baseline: float) -> np.ndarray:
-    """Disparity as a fraction of the image width (h, w) -> depth in metres (h, w) float32, 0 = none.
-
-    depth = (fx / W) * baseline / disparity; the ratio fx / W is the same at every image size, so the
-    disparity map may have any resolution. Non-finite or non-positive disparity (sky) gives 0.
-    """
-    disparity = np.asarray(disparity, dtype=np.float32)
-    if disparity.ndim != 2:
-        raise ValueError(f"disparity_to_depth: expected (h, w), got {disparity.shape}")
-    if not (fx_over_width > 0 and baseline > 0):
-        raise ValueError(f"disparity_to_depth: need fx/W > 0 and baseline > 0, got {fx_over_width}, {baseline}")
-    ok = np.isfinite(disparity) & (disparity > 0)
-    depth = np.zeros_like(disparity)
-    depth[ok] = np.float32(fx_over_width * baseline) / disparity[ok]
-    return depth
-
-
-def scale_intrinsics(K: np.ndarray, from_size: tuple[int, int], to_size: tuple[int, int]) -> np.ndarray:
-    """(3, 3) intrinsics of an image of ``from_size`` (W, H) -> those of the image resized to ``to_size``.
-
-    Resizing maps pixel centres x -> (x + 0.5) * s - 0.5, so cx' = (cx + 0.5) * s - 0.5 (same for y).
-    """
-    sx, sy = to_size[0] / from_size[0], to_size[1] / from_size[1]
-    K2 = np.array(K, dtype=np.float64, copy=True)
-    K2[0, 0], K2[0, 1], K2[0, 2] = K[0, 0] * sx, K[0, 1] * sx, (K[0, 2] + 0.5) * sx - 0.5
-    K2[1, 1], K2[1, 2] = K[1, 1] * sy, (K[1, 2] + 0.5) * sy - 0.5
-    return K2
 
 
 def resize_depth(depth: np.ndarray, size: tuple[int, int]) -> np.ndarray:

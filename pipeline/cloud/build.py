@@ -15,7 +15,8 @@ from typing import Any, Callable, Iterable, Iterator, Sequence
 
 import numpy as np
 
-from pipeline.cloud.backproject import backproject_world, disparity_to_depth, keep_mask, pixel_rays, working_frame
+from depth.rig import disparity_to_depth, fx_over_width
+from pipeline.cloud.backproject import backproject_world, keep_mask, pixel_rays, working_frame
 from pipeline.cloud.config import CloudConfig
 from pipeline.cloud.voxel_grid import VoxelAccumulator
 from pipeline.errors import InputError
@@ -111,7 +112,7 @@ def build_cloud(
                 m = m[0]
             if m.ndim != 2:
                 raise InputError(f"build_cloud: frame {i}: expected a (h, w) map, got {m.shape}")
-            depth = disparity_to_depth(m, K[0, 0] / image.shape[1], baseline) if disparities is not None else m
+            depth = disparity_to_depth(m, fx_over_width(K, image.shape[1]), baseline) if disparities is not None else m
             T_w_cam = poses[i] @ cam0_from_cam
             img_s, depth_s, K_s = working_frame(image, depth, K, conf.max_width)
             mask = keep_mask(depth_s, K_s[0, 0], conf)

@@ -32,7 +32,7 @@ class ExportConfig:
     checkpoint: str | None = None  # depth checkpoint, run on the frames used
     exact_depth: bool = False  # the synthetic world's exact depth (depth_<cam>/)
     cam: int | None = None  # camera of the images (None: 2 when present, else 0)
-    baseline: float | None = None  # metres the disparities encode (None: the calibration's cam 2 - cam 3)
+    baseline: float | None = None  # metres the disparities encode (None: the training rig's, else the calib's pair; depth.rig)
     device: str = "auto"  # for --checkpoint
     out: str = "cloud.ply"
     cloud: CloudConfig = field(default_factory=CloudConfig)
@@ -73,7 +73,7 @@ def load_trajectory(spec: str, seq) -> tuple[np.ndarray, list[int]]:
 
 def _intrinsics(seq, cam: int) -> np.ndarray:
     """K of camera ``cam`` at the size of its image files."""
-    from pipeline.cloud.backproject import scale_intrinsics
+    from depth.rig import scale_intrinsics
 
     calib = seq.calib
     K = calib.K(cam)
@@ -108,18 +108,24 @@ def resolve_inputs(conf: ExportConfig):
     if conf.exact_depth:
         kwargs["depths"] = _ExactDepth(seq, cam)
     else:
-        baseline = conf.baseline if conf.baseline is not None else seq.calib.baseline(2, 3)
-        if not baseline > 0:
-            raise InputError(f"stereo baseline must be positive, got {baseline} (pass --baseline METRES)")
-        kwargs["baseline"] = baseline
+        from depth.rig import choose_baseline
+
         if conf.cache is not None:
             from pipeline.cache import DisparityCache
 
-            disp = DisparityCache(conf.cache).sequence(seq.name, cam)
+            source = DisparityCache(conf.cache)
+            disp = source.sequence(seq.name, cam)
         else:
             from pipeline.cache import LiveDisparity, LiveSequence
 
-            disp = LiveSequence(LiveDisparity(conf.checkpoint, conf.data, cam=cam, device=conf.device), seq, cam)
+            source = LiveDisparity(conf.checkpoint, conf.data, cam=cam, device=conf.device)
+            disp = LiveSequence(source, seq, cam)
+        own = seq.calib.stereo_baseline(cam) if seq.calib.has_stereo_partner(cam) else None
+        baseline, _ = choose_baseline(conf.baseline, source.training_rig, own)
+        if baseline is None or not baseline > 0:
+            raise InputError(f"stereo baseline unknown or not positive ({baseline}): the depth source records no "
+                             "training rig and the calibration has no positive stereo pair (pass --baseline METRES)")
+        kwargs["baseline"] = baseline
         if len(disp) != len(seq):
             raise InputError(f"{conf.cache or conf.checkpoint}: {len(disp)} disparity maps but sequence {seq.name} has {len(seq)} frames")
         kwargs["disparities"] = disp

@@ -39,7 +39,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                      help="the synthetic world's exact depth (depth_2/) (--scale disparity)")
     parser.add_argument("--cam", type=int, choices=(0, 1, 2, 3), help="camera (default: 2, else 0)")
     parser.add_argument("--baseline", type=float, metavar="M", help="stereo baseline the cached disparities "
-                        "encode (default: from the calibration, camera 2 to 3)")
+                        "encode (default: the cache's training rig, else the calibration's stereo pair)")
     parser.add_argument("--max-width", type=int, metavar="PX", help="track on images at most this wide (default: full size)")
     parser.add_argument("--config", metavar="YAML", help="BaselineConfig YAML (keys as in OUT/NN_baseline.yaml); flags override it")
 

@@ -40,7 +40,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", help="output PLY (default: cloud.ply)")
     parser.add_argument("--cam", type=int, choices=(0, 1, 2, 3), help="camera of the images (default: 2, else 0)")
     parser.add_argument("--baseline", type=float, metavar="M", help="stereo baseline the disparities encode "
-                        "(default: from the calibration, camera 2 to 3)")
+                        "(default: the depth net's training rig, else the calibration's stereo pair)")
     parser.add_argument("--stride", type=int, metavar="K", help="use every K-th frame (default: 2)")
     parser.add_argument("--max-depth", type=float, metavar="M", help="drop points farther than M metres (default: 40)")
     parser.add_argument("--voxel", type=float, metavar="M", help="voxel size of the cloud in metres (default: 0.1)")

@@ -13,8 +13,9 @@ when the input has poses), cloud.ply (binary, coloured) and, with ground truth, 
 `advo eval --json`'s schema.
 
 Inputs: a KITTI odometry sequence (ROOT --seq NN, or ROOT/sequences/NN), a KITTI raw drive folder,
-a folder of images with --intrinsics and --baseline (or --calib), or a video file (decoded once).
---baseline is the stereo baseline the depth net was trained with: it gives the metric scale.
+a folder of images with --intrinsics (or --calib), or a video file (decoded once).
+The metric scale is the stereo baseline the depth net was trained with, read from the depth checkpoint;
+--baseline overrides it (needed only for a checkpoint that does not record its training rig).
 Without --depth-ckpt/--vo-ckpt the shipped weights are used; they are trained on advo's synthetic
 world only (see README), so on real KITTI train your own first.
 
@@ -32,8 +33,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--vo-ckpt", metavar="FILE", help="AD-VO checkpoint (default: shipped synthetic-world weights)")
     parser.add_argument("--intrinsics", nargs=4, type=float, metavar=("FX", "FY", "CX", "CY"),
                         help="pinhole intrinsics in pixels of the input images (image folders and videos)")
-    parser.add_argument("--baseline", type=float, metavar="METRES", help="stereo baseline the depth net was trained with")
-    parser.add_argument("--calib", metavar="FILE", help="KITTI-style calib.txt instead of --intrinsics/--baseline")
+    parser.add_argument("--baseline", type=float, metavar="METRES", help="override the stereo baseline the depth net was trained with (default: from the depth checkpoint)")
+    parser.add_argument("--calib", metavar="FILE", help="KITTI-style calib.txt instead of --intrinsics")
     parser.add_argument("--max-frames", type=int, metavar="N", help="use only the first N frames of a video")
     parser.add_argument("--device", metavar="DEV", help="auto (default), cpu, cuda, cuda:N")
     parser.add_argument("--batch-size", type=int, metavar="N", help="frames per inference batch (default 16)")

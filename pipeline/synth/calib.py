@@ -7,8 +7,11 @@ Two templates (the numbers of KITTI's own files, so the output reads like KITTI)
   ``calib_velo_to_cam.txt``, ``calib_imu_to_velo.txt``.
 
 Scaling to an output size (W, H) multiplies rows 0 and 1 of every projection by ``W/W0`` and
-``H/H0`` (plain scaling, no half-pixel shift: the convention of `pipeline.kitti.Calib.scaled` and of
-Monodepth), so ``fx/W`` and the baseline do not change.
+``H/H0`` (plain scaling, no half-pixel shift), so ``fx/W`` and the baseline do not change. This DEFINES
+the synthetic camera at its size (images are rendered with it and the written calibration describes
+them exactly); it is not an image resize. Resizing images (``Calib.scaled``, the pipeline's resizes)
+follows `depth.rig`'s pixel-centre convention, so scaling the written calibration back to KITTI's size
+gives KITTI's fx exactly and its principal point moved by ``(W0/W - 1) / 2`` pixels.
 
 KITTI's rectified projections hold sub-millimetre y/z offsets in ``P[:,3]`` that every consumer
 (pykitti, the devkit) ignores: camera ``c`` sits at ``x = -P[c][0,3]/fx`` in camera-0 coordinates.
