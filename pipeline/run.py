@@ -145,6 +145,7 @@ def main(conf: RunConfig) -> Path:
             _timed(timings, "cloud_s", t0)
         finals = [out / p.name for p in written] + [out / "run_config.yaml", out / "summary.json"]
         summary = {"input": str(conf.input), "frames": len(seq), "precision": precision.name, "device": str(device),
+                   "baseline_m": baseline, "baseline_from": baseline_from,
                    "path_length_m": float(_path_length(poses)),
                    "timings": timings, "outputs": [str(p) for p in finals[:-2]], "cache": str(cache_dir)}
         save_config(conf, stage / "run_config.yaml")

@@ -208,8 +208,12 @@ def _inputs(args, s, images, depths, K):
     else:
         from pipeline.cache import DisparityCache
 
-        kw["disparities"] = _Slice(DisparityCache(args.cache).sequence(s.name, args.cam), args.start, stop)
-        kw["baseline"] = s.calib.baseline(2, 3)
+        from depth.rig import choose_baseline
+
+        cache = DisparityCache(args.cache)
+        kw["disparities"] = _Slice(cache.sequence(s.name, args.cam), args.start, stop)
+        # the rule of depth.rig: the cache's training rig, else the sequence's own stereo pair
+        kw["baseline"] = choose_baseline(None, cache.training_rig, s.calib.stereo_baseline(args.cam))[0]
         what = f"cache {args.cache}"
     return _Slice(images, args.start, stop), poses[args.start:stop], K, kw, what, stop
 
