@@ -40,7 +40,7 @@ from typing import Sequence as Seq
 import numpy as np
 
 from depth.engine.ranges import check_ranges
-from pipeline.errors import InputError
+from depth.errors import InputError
 
 log = logging.getLogger(__name__)
 

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.errors import InputError
+from depth.errors import InputError
 from pipeline.kitti import Sequence, open_sequence
 
 log = logging.getLogger(__name__)

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.errors import InputError
+from depth.errors import InputError
 
 # Godard's evaluation: focal length of the KITTI 2015 images by image width; baseline 0.54 m.
 KITTI2015_FOCAL = {1242: 721.5377, 1241: 718.856, 1224: 707.0493, 1226: 708.2046, 1238: 718.3351}

@@ -31,7 +31,7 @@ from depth.metrics import GODARD_EIGEN_K, METRIC_NAMES, evaluate_depth, mean_met
 from depth.rig import choose_baseline, disparity_to_depth, training_rig
 from depth.train import DepthTrainConfig
 from pipeline.depth_data import StereoDataConfig, StereoPairDataset, rig_meta
-from pipeline.errors import InputError
+from depth.errors import InputError
 from pipeline.kitti import IMAGE_EXTS, open_sequence, read_odometry_calib
 
 log = logging.getLogger(__name__)

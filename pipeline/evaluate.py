@@ -38,7 +38,7 @@ from pathlib import Path
 import numpy as np
 
 from depth.engine.atomic import atomic_write_text
-from pipeline.errors import InputError
+from depth.errors import InputError
 from vo import devkit
 from vo.pose_io import read_kitti_poses, read_poses
 

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.errors import InputError
+from depth.errors import InputError
 from pipeline.kitti import IMAGE_EXTS, Calib, Sequence, open_sequence, read_odometry_calib
 
 log = logging.getLogger(__name__)

@@ -44,7 +44,7 @@ from pathlib import Path
 import numpy as np
 
 from depth.rig import fx_over_width, pair_baseline, scale_projection, stereo_partner
-from pipeline.errors import InputError
+from depth.errors import InputError
 from vo.pose_io import read_kitti_poses, read_times
 
 log = logging.getLogger(__name__)

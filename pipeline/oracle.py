@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from depth.rig import depth_to_disparity, stereo_partner
-from pipeline.errors import InputError
+from depth.errors import InputError
 from pipeline.kitti import SequenceStream, open_sequence
 
 

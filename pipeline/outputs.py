@@ -11,7 +11,7 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-from pipeline.errors import InputError
+from depth.errors import InputError
 
 
 def _dir_problem(p: Path, me: str = "it") -> str | None:

@@ -24,7 +24,7 @@ from depth.engine.atomic import atomic_write_text
 from depth.engine.config import save_config
 from depth.engine.ranges import check_ranges
 from pipeline.cloud.config import CloudConfig
-from pipeline.errors import InputError
+from depth.errors import InputError
 
 log = logging.getLogger(__name__)
 

@@ -26,7 +26,7 @@ import numpy as np
 
 from depth.engine.atomic import atomic_write_text
 from depth.engine.ranges import check_value
-from pipeline.errors import InputError
+from depth.errors import InputError
 
 log = logging.getLogger(__name__)
 

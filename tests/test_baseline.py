@@ -9,7 +9,7 @@ import pytest
 
 import _corridor as C
 from pipeline.baseline import BaselineConfig, gt_range_scale, run_baseline
-from pipeline.errors import InputError
+from depth.errors import InputError
 from vo.geometry import matrix_to_euler
 
 K = C.intrinsics(320, 96)

@@ -9,7 +9,7 @@ from depth.rig import disparity_to_depth, scale_intrinsics
 from pipeline.cloud.backproject import backproject, backproject_world, edge_score, keep_mask, pixel_rays, working_frame
 from pipeline.cloud.build import prefetch, write_ply_xyzrgb
 from pipeline.cloud.voxel_grid import VoxelAccumulator, morton_keys, reduce_by_key
-from pipeline.errors import InputError
+from depth.errors import InputError
 
 W, H = 128, 64
 K = np.array([[64.0, 0.0, 63.5], [0.0, 64.0, 20.0], [0.0, 0.0, 1.0]])

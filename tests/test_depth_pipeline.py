@@ -17,7 +17,7 @@ from depth.train import DepthTrainConfig, train
 from pipeline.cli import main as advo
 from pipeline.depth_data import StereoDataConfig, StereoPairDataset, open_sequences, rig_meta
 from pipeline.depth_gt import kitti2015_depth, project_velodyne
-from pipeline.errors import InputError
+from depth.errors import InputError
 from pipeline.kitti import open_sequence, read_raw_calib
 
 

@@ -303,7 +303,7 @@ def test_read_only_output_folder_is_refused_before_work(world, tmp_path, capsys)
 
 # --------------------------------------------------------------------------------- the mechanisms
 def test_output_checks(tmp_path):
-    from pipeline.errors import InputError
+    from depth.errors import InputError
     from pipeline.outputs import check_writable_dir, check_writable_file
 
     afile = tmp_path / "afile"

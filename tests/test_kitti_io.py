@@ -7,7 +7,7 @@ import cv2
 import numpy as np
 import pytest
 
-from pipeline.errors import InputError
+from depth.errors import InputError
 from pipeline.kitti import Calib, open_sequence, read_raw_calib
 
 SHARED = Path(__file__).resolve().parents[1].parent / "shared"

@@ -9,7 +9,7 @@ import cv2
 import numpy as np
 import pytest
 
-from pipeline.errors import InputError
+from depth.errors import InputError
 from pipeline.synth import SynthConfig, main
 from pipeline.synth.calib import ODOMETRY_P, ODOMETRY_SIZE, ODOMETRY_TR, RAW_CAM, RAW_SIZE, make_rig
 

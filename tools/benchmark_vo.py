@@ -67,7 +67,7 @@ def parse_args(argv=None) -> argparse.Namespace:
 def main(argv=None) -> int:
     args = parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(message)s")
-    from pipeline.errors import InputError
+    from depth.errors import InputError
 
     command = sys.argv if argv is None else ["benchmark_vo.py", *argv]
     try:

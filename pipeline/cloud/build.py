@@ -19,7 +19,7 @@ from depth.rig import disparity_to_depth, fx_over_width
 from pipeline.cloud.backproject import backproject_world, keep_mask, pixel_rays, working_frame
 from pipeline.cloud.config import CloudConfig
 from pipeline.cloud.voxel_grid import VoxelAccumulator
-from pipeline.errors import InputError
+from depth.errors import InputError
 
 log = logging.getLogger(__name__)
 

@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from pipeline.cloud.config import CloudConfig
-from pipeline.errors import InputError
+from depth.errors import InputError
 from pipeline.kitti import CameraImages
 
 log = logging.getLogger(__name__)

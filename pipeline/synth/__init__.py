@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.errors import InputError
+from depth.errors import InputError
 
 log = logging.getLogger(__name__)
 

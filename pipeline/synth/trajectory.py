@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.errors import InputError
+from depth.errors import InputError
 
 CAMERA_HEIGHT = 1.65  # metres of camera 0 above the road (KITTI)
 POSE_FMT = "%.12e"

@@ -36,7 +36,7 @@ import cv2
 import numpy as np
 
 from depth.engine.atomic import atomic_write_text
-from pipeline.errors import InputError
+from depth.errors import InputError
 from pipeline.synth.calib import RAW_DATE, StereoRig, odometry_calib_text, raw_calib_texts, raw_T_cam0_imu
 
 DEPTH_SCALE = 256.0

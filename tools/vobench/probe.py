@@ -16,7 +16,7 @@ from .tables import error_cell
 
 def load_run(work: Path) -> tuple[Profile, dict]:
     """(the run's profile, its benchmark.json); `InputError` unless ``work`` is a finished synthetic run."""
-    from pipeline.errors import InputError
+    from depth.errors import InputError
 
     path = work / STATE_FILE
     if not path.is_file():
@@ -32,7 +32,7 @@ def load_run(work: Path) -> tuple[Profile, dict]:
 def run_probe(work: Path, row_key: str, epochs: int, lr_step: int, device: str) -> dict:
     """Retrain ``row_key`` for ``epochs`` into WORK/probe/ROW-eN/, run it, evaluate; the result is also
     written to WORK/probe/ROW-eN.json. Finished training and runs are kept."""
-    from pipeline.errors import InputError
+    from depth.errors import InputError
     from pipeline.evaluate import EvalConfig, evaluate, to_json
     from pipeline.vo_stage import run_main, train_main
 

@@ -23,7 +23,7 @@ class State:
     units of every step that ran (skipped steps keep the timings of the invocation that ran them)."""
 
     def __init__(self, work: Path, settings: dict, resume: bool):
-        from pipeline.errors import InputError
+        from depth.errors import InputError
 
         self.path = work / STATE_FILE
         if self.path.is_file():
