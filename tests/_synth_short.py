@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-SHARED = Path(__file__).resolve().parents[1].parent / "shared"
+from _paths import SHARED  # noqa: E402
 SEQ, FRAMES, SIZE = "04", 12, (320, 96)
 
 

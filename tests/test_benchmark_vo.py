@@ -7,13 +7,11 @@ import importlib
 import math
 import re
 import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
 
-REPO = Path(__file__).resolve().parents[1]
-SHARED = REPO.parent / "shared"
+from _paths import REPO, SHARED  # noqa: E402
 
 
 @pytest.fixture(scope="module")

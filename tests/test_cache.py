@@ -21,7 +21,7 @@ from depth.errors import InputError
 from pipeline.cache import CacheConfig, DisparityCache, LiveDisparity, main
 from pipeline.cache.frames import prepare_image
 
-SHARED = Path(__file__).resolve().parents[1].parent / "shared"
+from _paths import SHARED  # noqa: E402
 CALIB = SHARED / "kitti" / "real" / "sequences" / "00" / "calib.txt"
 TESTS = Path(__file__).resolve().parent
 

@@ -1,6 +1,5 @@
 """The vectorised devkit against the paper's table, hand-worked poses and a loop port of the C++ code."""
 import math
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -9,7 +8,7 @@ from depth.errors import InputError
 from vo import devkit
 from vo.pose_io import read_kitti_poses
 
-SHARED = Path(__file__).resolve().parents[1].parent / "shared"
+from _paths import SHARED  # noqa: E402
 POSES = SHARED / "kitti" / "poses"
 F32 = np.float32
 

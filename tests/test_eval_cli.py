@@ -5,7 +5,6 @@ import os
 import shutil
 import subprocess
 import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -15,8 +14,7 @@ from pipeline.evaluate import EvalConfig, load_prediction, main as eval_main
 from vo import devkit
 from vo.pose_io import read_indexed_poses, read_kitti_poses
 
-REPO = Path(__file__).resolve().parents[1]
-SHARED = REPO.parent / "shared"
+from _paths import REPO, SHARED  # noqa: E402
 GT = SHARED / "kitti" / "poses"
 PRED = SHARED / "kitti" / "predictions"
 FIELDS = {"segments", "t_err_pct", "r_err_deg_per_m", "r_err_deg_per_100m", "ate_m", "rpe_t_m", "rpe_r_deg"}

@@ -1,5 +1,4 @@
 """Pose geometry: hand-worked rotations, round trips, Eq. 1/Eq. 3 against real KITTI ground truth."""
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -7,7 +6,7 @@ import torch
 
 from vo import geometry as G
 
-SHARED = Path(__file__).resolve().parents[1].parent / "shared"
+from _paths import SHARED  # noqa: E402
 
 
 def test_euler_single_axis_hand_worked():

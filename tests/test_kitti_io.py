@@ -1,7 +1,6 @@
 """KITTI I/O on real data: six real frames of odometry sequence 00 and the real raw calibration of 2011_09_26."""
 import logging
 import shutil
-from pathlib import Path
 
 import cv2
 import numpy as np
@@ -10,7 +9,7 @@ import pytest
 from depth.errors import InputError
 from pipeline.kitti import Calib, open_sequence, read_raw_calib
 
-SHARED = Path(__file__).resolve().parents[1].parent / "shared"
+from _paths import SHARED  # noqa: E402
 REAL = SHARED / "kitti" / "real"
 RAW_CALIB = SHARED / "kitti" / "raw_calib" / "2011_09_26"
 DRIVE = "2011_09_26_drive_0001_sync"

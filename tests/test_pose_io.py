@@ -1,5 +1,4 @@
 """KITTI / indexed / TUM pose files: round trips, real files, and every kind of bad input."""
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -8,7 +7,7 @@ from depth.errors import InputError
 from vo.pose_io import (ROTATION_TOL, matrix_to_quaternion, read_indexed_poses, read_kitti_poses, read_poses,
                         read_times, write_kitti_poses, write_tum)
 
-SHARED = Path(__file__).resolve().parents[1].parent / "shared"
+from _paths import SHARED  # noqa: E402
 KITTI = SHARED / "kitti"
 
 

@@ -1,5 +1,4 @@
 """Motion skill (vo.skill): exact on hand-built drives, 0 for the constant predictor, real KITTI 09 as truth."""
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -8,7 +7,7 @@ from vo import geometry as G
 from vo.pose_io import read_kitti_poses
 from vo.skill import frame_motions, mean_motion, motion_skill, pooled_skill
 
-SHARED = Path(__file__).resolve().parents[1].parent / "shared"
+from _paths import SHARED  # noqa: E402
 
 
 def drive(steps_m, yaws_rad) -> np.ndarray:

@@ -1,5 +1,4 @@
 """AD-VO targets (Eq. 1 per pair of a triple), skip-ordering pairs, the loss and the triple dataset."""
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -11,7 +10,7 @@ from vo.loss import pose_loss
 from vo.sources import ArraySequence
 from vo.targets import PAIRS_SKIP_ORDERING, triple_pairs, triple_targets
 
-SHARED = Path(__file__).resolve().parents[1].parent / "shared"
+from _paths import SHARED  # noqa: E402
 
 
 def _pose(yaw, position, roll=0.0):

@@ -1,7 +1,6 @@
 """AD-VO training: a small model overfits a short rendered drive (beats constant velocity by far), exact resume,
 batch order, and batched inference that matches pairwise prediction."""
 import json
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -19,7 +18,7 @@ from vo.network import VONetConfig
 from vo.sources import ArraySequence
 from vo.train import DataConfig, OptimConfig, VOTrainConfig, epoch_batches, train
 
-SHARED = Path(__file__).resolve().parents[1].parent / "shared"
+from _paths import SHARED  # noqa: E402
 SIZE = (64, 24)
 SMALL_NET = VONetConfig(input="disparity", attention=True, input_size=SIZE, feature_channels=(8, 16, 32, 32),
                         attention_channels=(8, 8, 8), head_channels=32, head_hidden=64, head_pool=(1, 3))
