@@ -38,12 +38,23 @@ def test_shapes_and_attention_range():
     torch.testing.assert_close(t2, trans[:, 1])
 
 
-def test_order_of_frames_matters():
-    net = _net()
-    x = torch.rand(1, 2, 1, 24, 64) * 0.3
-    forward, _ = net(x, [(0, 1)])
-    backward, _ = net(x, [(1, 0)])
-    assert not torch.allclose(forward, backward)
+def test_pairs_decode_the_named_frames_in_their_order():
+    """net(x, pairs) reads pair (i, j) as decode(code of frame i, code of frame j), per sample, in that
+    order: checked against the explicit encode/decode of the chosen frames (a swapped or mixed-up index
+    gives other numbers), and the two orders of one pair are two different motions."""
+    net = _net().eval()
+    x = torch.rand(2, 3, 1, 24, 64) * 0.3
+    pairs = [(0, 1), (1, 2), (2, 0)]
+    with torch.no_grad():
+        euler, trans = net(x, pairs)
+        for b in range(2):
+            codes = net.encode(x[b])
+            for p, (i, j) in enumerate(pairs):
+                e, t = net.decode(codes[i:i + 1], codes[j:j + 1])
+                torch.testing.assert_close(euler[b, p], e[0])
+                torch.testing.assert_close(trans[b, p], t[0])
+        swapped, _ = net(x, [(1, 0)])
+    assert (swapped[:, 0] - euler[:, 0]).abs().max() > 1e-6
 
 
 def test_gradient_reaches_both_heads_and_both_blocks():
