@@ -346,15 +346,11 @@ def test_identity_and_manifest_record_the_training_rig(tmp_path):
 
 
 def test_training_rig_is_read_from_a_real_checkpoint(tmp_path):
-    from depth.engine.checkpoint import save_checkpoint
-    from depth.engine.config import to_dict
-    from depth.networks.model import DepthNetConfig, build_model
+    from _ckpts import depth_checkpoint
 
     data = make_kitti(tmp_path / "kitti", {"00": 2})
-    conf = DepthNetConfig(encoder="lite")
-    ckpt = save_checkpoint(tmp_path / "depth.pt", {"kind": "depth", "model_config": to_dict(conf), "input_size": [32, 16],
-                                                   "model": build_model(conf).state_dict(),
-                                                   "meta": {"baseline_m": 0.3, "fx_over_width": 0.9}})
+
+    ckpt = depth_checkpoint(tmp_path / "depth.pt", (32, 16), meta={"baseline_m": 0.3, "fx_over_width": 0.9})
     path = main(conf_for(tmp_path, data, ckpt=str(ckpt), post_process=False, batch_size=2))
     assert DisparityCache(path).training_rig == {"baseline_m": 0.3, "fx_over_width": 0.9}
 

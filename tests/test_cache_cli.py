@@ -12,11 +12,11 @@ import numpy as np
 import pytest
 import torch
 
+from _ckpts import depth_checkpoint
+
 from depth.engine.checkpoint import save_checkpoint
-from depth.engine.config import to_dict
 from depth.engine.precision import resolve_precision
 from depth.inference import DisparityPredictor
-from depth.networks.model import DepthNetConfig, build_model
 from pipeline import cli
 from pipeline.cache import DisparityCache, LiveDisparity
 from test_cache import make_kitti, tree_bytes
@@ -26,12 +26,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def tiny_checkpoint(path: Path, seed: int = 0, input_size=(64, 32)) -> Path:
     """An untrained "lite" DepthNet saved in the depth trainer's inference format."""
-    torch.manual_seed(seed)
-    conf = DepthNetConfig(encoder="lite")
-    model = build_model(conf)
-    return save_checkpoint(path, {"kind": "depth", "config": {"note": "untrained test network"},
-                                  "model_config": to_dict(conf), "input_size": list(input_size),
-                                  "model": model.state_dict(), "meta": {}})
+    return depth_checkpoint(path, tuple(input_size), seed=seed)
 
 
 @pytest.fixture(scope="module")

@@ -614,18 +614,13 @@ def test_synthetic_road_points_lie_at_the_road_height(synth_seq, tmp_path):
 def test_cli_export_ply_with_a_depth_checkpoint_and_bad_input(tmp_path, capsys):
     """`advo export-ply --checkpoint` runs an (untrained, tiny) depth network on the frames used."""
     import open3d as o3d
-    import torch
 
-    from depth.engine.checkpoint import save_checkpoint
-    from depth.engine.config import to_dict
-    from depth.networks import DepthNetConfig, build_model
     from pipeline.cli import main as advo
 
     make_sequence(tmp_path / "kitti", n=3, with_depth=False)
-    torch.manual_seed(0)
-    conf = DepthNetConfig(encoder="lite")
-    ckpt = save_checkpoint(tmp_path / "depth.pt", {"kind": "depth", "config": {}, "model_config": to_dict(conf),
-                                                    "input_size": [64, 32], "model": build_model(conf).state_dict(), "meta": {}})
+    from _ckpts import depth_checkpoint
+
+    ckpt = depth_checkpoint(tmp_path / "depth.pt", (64, 32))
     out = tmp_path / "out" / "cloud.ply"
     base = ["-q", "export-ply", "--data", str(tmp_path / "kitti"), "--seq", "00", "--out", str(out)]
     assert advo(base + ["--checkpoint", str(ckpt), "--poses", "gt", "--device", "cpu", "--max-depth", "1000"]) == 0

@@ -16,11 +16,10 @@ import numpy as np
 import pytest
 import torch
 
+from _ckpts import depth_checkpoint, vo_checkpoint
 from depth.engine.checkpoint import save_checkpoint
-from depth.engine.config import to_dict
-from depth.networks.model import DepthNetConfig, build_model
 from pipeline.cli import main as cli
-from vo.network import VONetConfig, build_net
+from vo.network import VONetConfig
 from vo.pose_io import read_kitti_poses
 
 SIZE = (64, 32)
@@ -29,12 +28,8 @@ SIZE = (64, 32)
 @pytest.fixture(scope="module")
 def ckpts(tmp_path_factory):
     d = tmp_path_factory.mktemp("ckpts")
-    torch.manual_seed(0)
-    conf = DepthNetConfig(encoder="lite")
-    depth = save_checkpoint(d / "depth.pt", {"kind": "depth", "model_config": to_dict(conf), "input_size": list(SIZE),
-                                             "model": build_model(conf).state_dict(), "meta": {}})
-    net_conf = VONetConfig(input="disparity", attention=True, input_size=SIZE)
-    vo = save_checkpoint(d / "vo.pt", {"kind": "vo", "net": to_dict(net_conf), "model": build_net(net_conf).state_dict()})
+    depth = depth_checkpoint(d / "depth.pt", SIZE)
+    vo = vo_checkpoint(d / "vo.pt", VONetConfig(input="disparity", attention=True, input_size=SIZE))
     return depth, vo
 
 
