@@ -411,3 +411,14 @@ def test_a_version_2_cache_is_refused_with_one_line(tmp_path):
             call()
         assert "\n" not in str(err.value)
     assert tree_bytes(path) == snapshot
+
+
+def test_a_rerun_that_fails_keeps_the_config_of_the_last_complete_run(tmp_path):
+    data = make_kitti(tmp_path / "kitti", {"00": 4, "01": 3})
+    placeholder_ckpt(tmp_path / "fake.pt")
+    path = fill(conf_for(tmp_path, data, seqs=("00",)))
+    saved = (path / "config.yaml").read_bytes()
+    (data / "sequences" / "01" / "image_2" / "000002.png").write_bytes(b"truncated")  # found while filling 01
+    with pytest.raises(InputError, match="000002.png"):
+        fill(conf_for(tmp_path, data, seqs=("00", "01")))
+    assert (path / "config.yaml").read_bytes() == saved

@@ -7,7 +7,7 @@
                             size, post-processing, dtype, precision, unit, the training rig the
                             disparities encode (``training_rig``: baseline_m, fx_over_width, from the
                             checkpoint's meta; null for an old checkpoint), creation time (written first)
-        config.yaml         resolved CacheConfig of the latest run
+        config.yaml         resolved CacheConfig of the latest complete run (written last)
         <seq>/
             image_2.npy     float16 (N, H, W) C-order NPY: np.load(mmap_mode="r") reads single frames
             image_3.npy     only with --cams 2 3

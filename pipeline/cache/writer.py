@@ -121,9 +121,6 @@ def _run(conf: CacheConfig, predictor: Predictor | None, device: torch.device, i
     if info.is_main:
         if not (cache_dir / L.IDENTITY_FILE).is_file():
             L.write_json(cache_dir / L.IDENTITY_FILE, {**identity, "created": _now()})
-        save_config(replace(conf, cams=cams, seqs=tuple(s.name for s in sequences), post_process=post_process,
-                            precision=precision),
-                    cache_dir / "config.yaml")
     predict = predictor.predict  # DisparityPredictor sets eval mode, precision and channels_last itself
     for plan in plans:
         if plan.cams_todo:
@@ -131,6 +128,10 @@ def _run(conf: CacheConfig, predictor: Predictor | None, device: torch.device, i
         elif info.is_main:
             shutil.rmtree(cache_dir / plan.name / L.PARTIAL_DIR, ignore_errors=True)  # left by a kill after completion
     dist.barrier()
+    if info.is_main:  # last: a run that fails leaves the config of the last complete one
+        save_config(replace(conf, cams=cams, seqs=tuple(s.name for s in sequences), post_process=post_process,
+                            precision=precision),
+                    cache_dir / "config.yaml")
     log.info("disparity cache complete: %s", cache_dir)
     return cache_dir
 
