@@ -14,6 +14,7 @@ Arms (``--arms``, each a change against ``godard``, Godard's recipe with the `li
     fullres     + Monodepth2's full-resolution appearance/consistency (`LossConfig.full_resolution`)
     resnet18    the ResNet-18 encoder instead of lite
     lr2e-4      learning rate 2e-4 instead of 1e-4
+    resnet18-fullres  both the ResNet-18 encoder and the full-resolution loss
 
 Each arm trains for ``--minutes`` of wall time (the lr schedule is laid out for ``--epochs`` of
 ``--steps`` steps and is cut by the budget), at ``--precision`` (auto: bf16 on AMX CPUs), and is
@@ -37,7 +38,7 @@ HERE = Path(__file__).resolve().parent
 SHARED = HERE.parent.parent / "shared"
 TRAIN_TRAJ = tuple(f"{n:02d}" for n in range(8))
 TEST_TRAJ = ("08", "09", "10")
-ARMS = ("godard", "fullres", "resnet18", "lr2e-4")
+ARMS = ("godard", "fullres", "resnet18", "lr2e-4", "resnet18-fullres")
 
 
 class BudgetReached(Exception):
@@ -85,6 +86,8 @@ def arm_config(arm: str, base):
         return dataclasses.replace(base, loss=LossConfig(full_resolution=True))
     if arm == "resnet18":
         return dataclasses.replace(base, model=DepthNetConfig(encoder="resnet18"))
+    if arm == "resnet18-fullres":
+        return dataclasses.replace(base, model=DepthNetConfig(encoder="resnet18"), loss=LossConfig(full_resolution=True))
     if arm == "lr2e-4":
         return dataclasses.replace(base, lr=2e-4)
     raise SystemExit(f"unknown arm {arm!r} (choose from {', '.join(ARMS)})")
