@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import argparse
 
-from pipeline.commands.common import add_precision
+from pipeline.commands.common import add_precision, add_sequences
 
 HELP = "run the depth network over KITTI frames and cache the disparities (resumable, sharded)"
 DESCRIPTION = """\
@@ -17,7 +17,7 @@ it stopped. Sharded: `torchrun --nproc_per_node N $(which advo) cache ...` split
 N processes (GPUs, or CPU processes with gloo); the result is the same bytes as one process.
 
 example:
-  advo cache --ckpt runs/depth/model.pt --data data/kitti --seqs 00 01 02 08 09 10 --out cache
+  advo cache --ckpt runs/depth/model.pt --data data/kitti --seq 00 01 02 08 09 10 --out cache
   torchrun --nproc_per_node 4 $(which advo) cache --ckpt runs/depth/model.pt --data data/kitti --out cache
 """
 
@@ -35,7 +35,7 @@ def _size(text: str) -> tuple[int, int]:
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--ckpt", help="depth checkpoint (from `advo depth train`)")
     parser.add_argument("--data", help="KITTI root (odometry layout ROOT/sequences/NN, or raw layout)")
-    parser.add_argument("--seqs", nargs="+", metavar="SEQ", help="sequences (default: all in ROOT/sequences)")
+    add_sequences(parser, "seqs", "sequences (default: all in ROOT/sequences)")
     parser.add_argument("--out", help="parent folder of the cache (default: cache)")
     parser.add_argument("--cams", nargs="+", type=int, choices=(2, 3), help="cameras (default: 2)")
     parser.add_argument("--size", type=_size, metavar="WxH", help="stored size (default: the network's input size)")

@@ -25,3 +25,11 @@ def check_device(name: str | None) -> None:
         from depth.engine.device import resolve_device  # imports torch: only when a device is named
 
         resolve_device(name)
+
+
+def add_sequences(parser: argparse.ArgumentParser, dest: str, help: str, required: bool = False) -> None:
+    """``--seq NAME [NAME ...]``: the one spelling of "which sequences" for commands that take several;
+    ``--seqs`` and ``--sequences`` (the spellings of earlier releases) stay as hidden aliases."""
+    parser.add_argument("--seq", dest=dest, nargs="+", metavar="SEQ", required=required, help=help)
+    for alias in ("--seqs", "--sequences"):
+        parser.add_argument(alias, dest=dest, nargs="+", help=argparse.SUPPRESS)

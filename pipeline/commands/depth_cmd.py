@@ -3,16 +3,16 @@ from __future__ import annotations
 
 import argparse
 
-from pipeline.commands.common import add_precision
+from pipeline.commands.common import add_precision, add_sequences
 
 HELP = "train, run and evaluate the stereo-trained disparity network (stage one)"
 DESCRIPTION = """Stage one: Godard et al.'s left-right-consistency disparity network.
 
-  advo depth train --data SYNTH_ROOT --sequences 00 01 --encoder lite --size 320 96 --epochs 10 --out runs/depth
+  advo depth train --data SYNTH_ROOT --seq 00 01 --encoder lite --size 320 96 --epochs 10 --out runs/depth
   torchrun --nproc_per_node 4 -m pipeline.cli depth train --config depth.yaml --out runs/depth   # multi-GPU
   advo depth train --out runs/depth --resume
   advo depth predict --ckpt runs/depth/model.pt --input ../shared/kitti/real/sequences/00 --out pred/
-  advo depth eval --ckpt runs/depth/model.pt --data SYNTH_ROOT --sequences 08 09 10 --garg-crop
+  advo depth eval --ckpt runs/depth/model.pt --data SYNTH_ROOT --seq 08 09 10 --garg-crop
 
 Config: defaults in code <- --config YAML <- the flags below <- --set key=value (dotted keys, e.g.
 --set train.loss.lr_weight=0.5); the resolved config is saved next to the outputs.
@@ -39,7 +39,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     t.add_argument("--out", required=True, help="run folder")
     t.add_argument("--resume", action="store_true", help="continue OUT/checkpoints/last.pt with the run's config")
     t.add_argument("--data", help="data root (data.root)")
-    t.add_argument("--sequences", nargs="+", help="sequence / drive names (data.sequences); default: all")
+    add_sequences(t, "sequences", "sequence / drive names (data.sequences); default: all")
     t.add_argument("--cams", nargs=2, type=int, metavar=("LEFT", "RIGHT"), help="stereo cameras (default 2 3)")
     t.add_argument("--encoder", choices=["vgg", "resnet18", "resnet50", "lite"], help="train.model.encoder (default vgg)")
     t.add_argument("--encoder-weights", metavar="FILE", help="state dict for the encoder (e.g. torchvision ImageNet ResNet)")
@@ -78,7 +78,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                        "with the raw calibration, or KITTI 2015 disparities. Metric depth, no median scaling by default.")
     e.add_argument("--ckpt", required=True)
     e.add_argument("--data", required=True, help="synthetic world / KITTI root or sequence folder, or a KITTI 2015 folder")
-    e.add_argument("--sequences", nargs="+")
+    add_sequences(e, "sequences", "sequences to evaluate (default: the one at --data, or every one under it)")
     e.add_argument("--gt", choices=["auto", "synthetic", "velodyne", "kitti2015"])
     e.add_argument("--cam", type=int)
     e.add_argument("--stride", type=int)

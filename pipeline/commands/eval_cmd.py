@@ -3,6 +3,8 @@ from __future__ import annotations
 
 import argparse
 
+from pipeline.commands.common import add_sequences
+
 HELP = "evaluate trajectories against KITTI ground truth (devkit t_err/r_err, ATE, RPE)"
 DESCRIPTION = """\
 Evaluate predicted trajectories against ground truth exactly as the KITTI odometry devkit
@@ -20,7 +22,7 @@ Bad input (wrong column count, NaN, not a rotation, wrong length, missing file) 
 line naming the file and line; nothing is written then.
 
 example:
-  advo eval --gt ../shared/kitti/poses --pred runs/advo/poses --seqs 08 09 10 --json eval.json
+  advo eval --gt ../shared/kitti/poses --pred runs/advo/poses --seq 08 09 10 --json eval.json
   advo eval --gt ../shared/kitti/poses --pred results/method_a results/method_b --fill-gaps --plots plots
   advo eval --gt ../shared/kitti/poses/09.txt --pred runs/advo/poses/09.txt
 """
@@ -30,8 +32,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--gt", metavar="FILE_OR_DIR", help="ground-truth pose file or directory of NN.txt")
     parser.add_argument("--pred", metavar="FILE_OR_DIR", nargs="+", action="extend",
                         help="prediction file(s) or directory(ies); repeat or list several to compare")
-    parser.add_argument("--seqs", nargs="+", metavar="SEQ",
-                        help="sequences to evaluate (default: every NN.txt of the first --pred directory)")
+    add_sequences(parser, "seqs", "sequences to evaluate (default: every NN.txt of the first --pred directory)")
     parser.add_argument("--json", metavar="OUT", help="write the metrics as JSON")
     parser.add_argument("--plots", metavar="DIR", help="write trajectory and error plots (PNG) into DIR")
     parser.add_argument("--align", choices=("se3", "sim3"), default=None,

@@ -3,18 +3,18 @@ from __future__ import annotations
 
 import argparse
 
-from pipeline.commands.common import add_precision
+from pipeline.commands.common import add_precision, add_sequences
 
 HELP = "train AD-VO (and its ablations) on disparity/RGB/flow, run it into KITTI/TUM trajectories"
 DESCRIPTION = """Stage three: AD-VO, frame-to-frame odometry from attentive disparity maps (Lee et al.).
 
   advo vo train --config ad-vo --cache CACHE_DIR --data KITTI_ROOT --out runs/ad-vo
-  advo vo train --config ad-vo --oracle SYNTH_ROOT --sequences 00 01 --epochs 5 --lr 1e-4 --out runs/oracle
+  advo vo train --config ad-vo --oracle SYNTH_ROOT --seq 00 01 --epochs 5 --lr 1e-4 --out runs/oracle
   advo vo train --config rgb-vo --data SYNTH_ROOT --out runs/rgb-vo
   torchrun --nproc_per_node 4 -m pipeline.cli vo train --config ad-vo --cache C --data R --out runs/ad-vo
   advo vo train --out runs/ad-vo --resume
   advo vo run --ckpt runs/ad-vo/model.pt --cache CACHE_DIR --seq 08 09 10 --out runs/ad-vo/poses --attention att/
-  advo eval --gt KITTI_ROOT/poses --pred runs/ad-vo/poses --seqs 08 09 10
+  advo eval --gt KITTI_ROOT/poses --pred runs/ad-vo/poses --seq 08 09 10
 
 Configs: a shipped variant name (`advo vo variants`) or a YAML file; defaults in code <- --config <- the
 flags below <- --set key=value (dotted keys, YAML values). The resolved config is saved as OUT/config.yaml.
@@ -42,7 +42,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     t.add_argument("--config", metavar="NAME_OR_YAML", help="shipped variant (ad-vo, d-vo-so, d-vo-noso, rgb-vo, flow-vo) or a YAML file")
     t.add_argument("--resume", action="store_true", help="continue OUT/checkpoints/last.pt (config and inputs from OUT unless given)")
     t.add_argument("--poses", metavar="DIR", help="folder of NN.txt ground-truth poses")
-    t.add_argument("--sequences", nargs="+", metavar="SEQ", help="training sequences (data.train; default 00-07)")
+    add_sequences(t, "sequences", "training sequences (data.train; default 00-07)")
     t.add_argument("--epochs", type=int)
     t.add_argument("--batch-size", type=int)
     t.add_argument("--lr", type=float)
@@ -59,7 +59,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                        "OUT/SEQ.txt (12 values per frame, for advo eval / the devkit), OUT/SEQ_tum.txt (TUM, for evo) "
                        "and OUT/SEQ_run.json (frames per second). The input kind comes from the checkpoint.")
     r.add_argument("--ckpt", required=True, help="VO checkpoint (OUT/model.pt or a checkpoints/*.pt)")
-    r.add_argument("--seq", nargs="+", required=True, metavar="SEQ", help="sequence name(s)")
+    add_sequences(r, "seq", "sequence name(s)", required=True)
     r.add_argument("--out", required=True, help="output folder")
     r.add_argument("--attention", metavar="DIR", help="write attention overlays DIR/SEQ/%%06d.png (AD-VO nets)")
     r.add_argument("--batch-size", type=int, default=32, help="frames per forward pass (default 32)")

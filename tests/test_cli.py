@@ -1,0 +1,36 @@
+"""The `advo` parser: one spelling per idea, the old ones kept as hidden aliases."""
+import pytest
+
+from pipeline.cli import build_parser
+
+
+@pytest.mark.parametrize("argv, dest", [
+    (["cache", "--ckpt", "c.pt", "--data", "d"], "seqs"),
+    (["depth", "train", "--out", "o"], "sequences"),
+    (["depth", "eval", "--ckpt", "c.pt", "--data", "d"], "sequences"),
+    (["vo", "train", "--out", "o"], "sequences"),
+    (["eval", "--gt", "g", "--pred", "p"], "seqs"),
+])
+def test_seq_and_its_old_spellings_name_the_same_sequences(argv, dest):
+    parser = build_parser()
+    got = {flag: getattr(parser.parse_args([*argv, flag, "08", "09"]), dest) for flag in ("--seq", "--seqs", "--sequences")}
+    assert got == {"--seq": ["08", "09"], "--seqs": ["08", "09"], "--sequences": ["08", "09"]}
+    assert getattr(parser.parse_args(argv), dest) is None
+
+
+def test_old_spellings_are_hidden_from_help(capsys):
+    with pytest.raises(SystemExit):
+        build_parser().parse_args(["cache", "--help"])
+    out = capsys.readouterr().out
+    assert "--seq SEQ" in out and "--seqs" not in out and "--sequences" not in out and "--amp" not in out
+
+
+@pytest.mark.parametrize("argv, want", [
+    (["vo", "train", "--out", "o", "--no-amp"], "fp32"),
+    (["depth", "train", "--out", "o", "--no-amp"], "fp32"),
+    (["cache", "--amp"], "fp16"),
+    (["vo", "run", "--ckpt", "c", "--seq", "09", "--out", "o", "--amp"], "fp16"),
+    (["run", "--input", "i", "--precision", "bf16"], "bf16"),
+])
+def test_old_amp_flags_are_precision_aliases(argv, want):
+    assert build_parser().parse_args(argv).precision == want
