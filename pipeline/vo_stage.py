@@ -2,9 +2,9 @@
 
 - `train_main(conf, out_dir, inputs, resume)`: triples of the ``conf.data.train`` sequences (frames from
   `VOInputs`, poses from the data root or a poses folder) -> `vo.train.train` -> ``OUT/model.pt``.
-- `run_main(ckpt, seq, out_dir, inputs, ...)`: every consecutive pair of one sequence -> Eq. 3 trajectory
-  -> ``OUT/SEQ.txt`` (KITTI, 12 values per frame), ``OUT/SEQ_tum.txt`` (TUM), ``OUT/SEQ_run.json``
-  (frames, seconds, frames per second) and, with ``attention_dir``, one coloured overlay per frame.
+- `main(VORunConfig) -> OUT`: every consecutive pair of each sequence -> Eq. 3 trajectory -> ``OUT/SEQ.txt``
+  (KITTI, 12 values per frame), ``OUT/SEQ_tum.txt`` (TUM), ``OUT/SEQ_run.json`` (frames, seconds, frames
+  per second), ``OUT/vo_run_config.yaml`` and, with ``attention``, one coloured overlay per frame.
 
 Where frames come from (`VOInputs`), by the net's input kind:
 - disparity: ``cache`` (a disparity cache of ``advo cache``) or ``oracle`` (exact depth of a synthetic
@@ -19,13 +19,13 @@ import json
 import logging
 import os
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 
 from depth.engine.atomic import atomic_write_text
-from depth.engine.ranges import check_value
+from depth.engine.ranges import check_ranges, check_value
 from depth.errors import InputError
 
 log = logging.getLogger(__name__)
@@ -173,38 +173,82 @@ def _timestamps(name: str, n: int, inputs: VOInputs) -> np.ndarray:
     return np.arange(n, dtype=np.float64) / KITTI_RATE_HZ
 
 
-def run_main(ckpt, seq: str, out_dir, inputs: VOInputs, attention_dir=None, batch_size: int = 32,
-             device: str = "auto", num_workers: int = 0, progress: bool = True, precision: str = "auto") -> Path:
-    """Trajectory of sequence ``seq`` by a trained VO checkpoint; returns ``OUT/SEQ.txt``."""
+@dataclass(frozen=True)
+class VORunConfig:
+    """``advo vo run``: trajectories of ``seqs`` by the VO checkpoint ``ckpt``, written under ``out``.
+
+    ``attention``: a folder for attention overlays (``ATTENTION/SEQ/%06d.png``, AD-VO nets only)."""
+
+    ckpt: str = ""
+    seqs: tuple[str, ...] = ()
+    out: str = ""
+    inputs: VOInputs = field(default_factory=VOInputs)
+    attention: str | None = None
+    batch_size: int = 32
+    num_workers: int = 0
+    device: str = "auto"
+    precision: str = "auto"  # auto | fp32 | bf16 | fp16 (depth.engine.precision); saved resolved
+    progress: bool = True
+
+    def __post_init__(self) -> None:
+        check_ranges(self, {"batch_size": ">=1", "num_workers": ">=0"})
+        object.__setattr__(self, "seqs", tuple(seq_name(s) for s in self.seqs))
+
+
+def main(conf: VORunConfig) -> Path:
+    """Every sequence of ``conf.seqs`` -> ``OUT/SEQ.txt`` (KITTI), ``OUT/SEQ_tum.txt``, ``OUT/SEQ_run.json``;
+    the resolved config goes to ``OUT/vo_run_config.yaml`` once all are written. Returns ``OUT``."""
+    from depth.engine.config import save_config
     from vo.inference import PosePredictor
+
+    if not conf.ckpt or not conf.seqs or not conf.out:
+        raise InputError("vo run: a checkpoint, at least one sequence and an output folder are needed")
+    predictor = PosePredictor.from_checkpoint(conf.ckpt, conf.device, precision=conf.precision)
+    if conf.attention is not None and not predictor.has_attention:
+        raise InputError(f"{conf.ckpt}: this {predictor.config.input} net has no attention block (--attention needs an AD-VO checkpoint)")
+    conf = replace(conf, precision=predictor.precision.name)
+    out = Path(conf.out)
+    for seq in conf.seqs:
+        _run_sequence(predictor, conf, seq, out)
+    save_config(conf, out / "vo_run_config.yaml")  # not config.yaml: OUT may be the training run's folder
+    return out
+
+
+def _run_sequence(predictor, conf: VORunConfig, seq: str, out: Path) -> Path:
     from vo.pose_io import write_kitti_poses, write_tum
 
-    check_value("batch_size", batch_size, ">=1")
-    check_value("num_workers", num_workers, ">=0")
-    seq = seq_name(seq)
-    predictor = PosePredictor.from_checkpoint(ckpt, device, precision=precision)
-    frames = open_frames(predictor.input_kind, seq, inputs, predictor.input_size)
+    frames = open_frames(predictor.input_kind, seq, conf.inputs, predictor.input_size)
     if len(frames) < 2:
         raise InputError(f"sequence {seq}: {len(frames)} frame(s), need at least 2")
     writer = None
-    if attention_dir is not None:
-        if not predictor.has_attention:
-            raise InputError(f"{ckpt}: this {predictor.config.input} net has no attention block (--attention needs an AD-VO checkpoint)")
+    if conf.attention is not None:
         from pipeline.vo_attention import AttentionWriter
 
-        writer = AttentionWriter(attention_dir, predictor.input_kind)
+        writer = AttentionWriter(Path(conf.attention) / seq, predictor.input_kind)
     started = time.perf_counter()
-    poses = predictor.run_sequence(frames, batch_size, num_workers, on_attention=writer, progress=progress)
+    poses = predictor.run_sequence(frames, conf.batch_size, conf.num_workers, on_attention=writer, progress=conf.progress)
     seconds = time.perf_counter() - started
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    path = write_kitti_poses(out_dir / f"{seq}.txt", poses)
-    write_tum(out_dir / f"{seq}_tum.txt", poses, _timestamps(seq, len(poses), inputs))
+    out.mkdir(parents=True, exist_ok=True)
+    path = write_kitti_poses(out / f"{seq}.txt", poses)
+    write_tum(out / f"{seq}_tum.txt", poses, _timestamps(seq, len(poses), conf.inputs))
     stats = {"sequence": seq, "frames": len(poses), "seconds": round(seconds, 4), "fps": round(len(poses) / seconds, 2),
-             "batch_size": batch_size, "device": str(predictor.device), "precision": predictor.precision.name,
-             "input": predictor.input_kind,
-             "attention_maps": writer is not None, "checkpoint": str(ckpt)}
-    atomic_write_text(out_dir / f"{seq}_run.json", json.dumps(stats, indent=2) + "\n")
+             "batch_size": conf.batch_size, "device": str(predictor.device), "precision": predictor.precision.name,
+             "input": predictor.input_kind, "attention_maps": writer is not None, "checkpoint": str(conf.ckpt)}
+    atomic_write_text(out / f"{seq}_run.json", json.dumps(stats, indent=2) + "\n")
     log.info("vo run %s: %d frames in %.2f s (%.1f frames/s, batch %d, %s)%s", seq, len(poses), seconds, stats["fps"],
-             batch_size, predictor.device, " incl. attention overlays" if writer else "")
+             conf.batch_size, predictor.device, " incl. attention overlays" if writer else "")
     return path
+
+
+def run_main(ckpt, seq: str, out_dir, inputs: VOInputs, attention_dir=None, batch_size: int = 32,
+             device: str = "auto", num_workers: int = 0, progress: bool = True, precision: str = "auto") -> Path:
+    """One sequence through `main` (the signature of earlier releases); returns ``OUT/SEQ.txt``.
+    ``attention_dir`` is the sequence's own overlay folder."""
+    attention = None if attention_dir is None else str(Path(attention_dir).parent)
+    seq = seq_name(seq)
+    if attention_dir is not None and Path(attention_dir).name != seq:
+        raise InputError(f"{attention_dir}: the overlay folder of sequence {seq} must be named {seq}")
+    out = main(VORunConfig(ckpt=str(ckpt), seqs=(seq,), out=str(out_dir), inputs=inputs, attention=attention,
+                           batch_size=batch_size, num_workers=num_workers, device=device, precision=precision,
+                           progress=progress))
+    return out / f"{seq}.txt"

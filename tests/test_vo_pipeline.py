@@ -142,6 +142,9 @@ def test_vo_train_resume_and_run_end_to_end(root, tmp_path, capsys, threads):
     np.testing.assert_allclose(tum[:, 1:4], est[:, :3, 3], atol=1e-9)
     stats = json.loads((out / "09_run.json").read_text())
     assert stats["frames"] == 8 and stats["fps"] > 0 and stats["attention_maps"]
+    saved = yaml.safe_load((out / "vo_run_config.yaml").read_text())  # the resolved config, precision included
+    assert saved["seqs"] == ["09"] and saved["batch_size"] == 3 and saved["precision"] in ("fp32", "bf16")
+    assert saved["inputs"]["oracle"] == str(r) and saved["attention"] == str(att)
     pngs = sorted((att / "09").glob("*.png"))
     assert [p.name for p in pngs] == [f"{k:06d}.png" for k in range(8)]
     assert cv2.imread(str(pngs[0])).shape == (24, 64, 3)

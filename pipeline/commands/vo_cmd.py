@@ -118,11 +118,12 @@ def _run(args) -> int:
     check_writable_dir(args.out)
     if args.attention:
         check_writable_dir(args.attention, "--attention folder")
-    for seq in args.seq:
-        attention = Path(args.attention) / seq if args.attention else None
-        print(vo_stage.run_main(args.ckpt, seq, args.out, _inputs(args), attention, args.batch_size,
-                                args.device or "auto", args.workers or 0,
-                                precision=args.precision or "auto"))
+    conf = vo_stage.VORunConfig(ckpt=args.ckpt, seqs=tuple(args.seq), out=args.out, inputs=_inputs(args),
+                                attention=args.attention, batch_size=args.batch_size, num_workers=args.workers or 0,
+                                device=args.device or "auto", precision=args.precision or "auto")
+    out = vo_stage.main(conf)
+    for seq in conf.seqs:
+        print(out / f"{seq}.txt")
     return 0
 
 
