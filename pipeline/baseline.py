@@ -496,7 +496,7 @@ def main(conf: BaselineConfig) -> Path:
     if not conf.data:
         raise InputError("no --data given (a KITTI root or sequence folder)")
     seq = open_sequence(conf.data, conf.seq)
-    cam = conf.cam if conf.cam is not None else (2 if seq.has_camera(2) else 0)
+    cam = seq.camera(conf.cam)
     if not seq.has_camera(cam):
         raise InputError(f"{seq.path}: no images for camera {cam} (image_{cam})")
     K = seq.calib.K(cam)

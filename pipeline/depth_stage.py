@@ -145,7 +145,7 @@ def open_frames(conf: DepthPredictConfig) -> FrameSource:
 
         return FrameSource([f.stem for f in files], load_file, fx_w, baseline, f"{len(files)} image(s) in {path}")
     seq = open_sequence(path, conf.seq)
-    cam = conf.cam if conf.cam is not None else (2 if seq.has_camera(2) else 0)
+    cam = seq.camera(conf.cam)
     if not seq.has_camera(cam):
         raise InputError(f"{seq.path}: no images for camera {cam}")
     count = len(seq) if conf.max_frames is None else min(len(seq), conf.max_frames)

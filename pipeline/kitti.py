@@ -285,6 +285,13 @@ class Sequence:
         """True when the sequence has a non-empty image folder for camera ``cam``."""
         return cam in self._exts
 
+    def camera(self, cam: int | None = None) -> int:
+        """``cam`` when given, else the default: colour camera 2, or grey camera 0 (promoted to RGB when
+        read) for sequences without colour images, such as KITTI's ``image_0``-only odometry download."""
+        if cam is not None:
+            return int(cam)
+        return 2 if self.has_camera(2) else 0
+
     def _index(self, i: int) -> int:
         n = len(self._stems)
         if not -n <= i < n:

@@ -96,7 +96,7 @@ def main(conf: RunConfig) -> Path:
                      calib_file=conf.calib, work_dir=out, max_frames=conf.max_frames)
     if len(seq) < 2:
         raise InputError(f"{conf.input}: {len(seq)} frame(s); the trajectory needs at least 2")
-    cam = conf.cam if conf.cam is not None else (2 if seq.has_camera(2) else 0)
+    cam = seq.camera(conf.cam)
     if not seq.has_camera(cam):
         raise InputError(f"{seq.path}: no images of camera {cam} (image_{cam} or image_0{cam}/data)")
     own = seq.calib.stereo_baseline(cam) if seq.calib.has_stereo_partner(cam) else None

@@ -97,7 +97,7 @@ def resolve_inputs(conf: ExportConfig):
     seq = open_sequence(conf.data, conf.seq)
     if len(seq) == 0:
         raise InputError(f"{seq.path}: no frames")
-    cam = conf.cam if conf.cam is not None else (2 if seq.has_camera(2) else 0)
+    cam = seq.camera(conf.cam)
     if not seq.has_camera(cam):
         raise InputError(f"{seq.path}: no images for camera {cam} (image_{cam})")
     poses, have = load_trajectory(conf.poses, seq)
