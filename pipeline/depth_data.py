@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from depth.errors import InputError
-from pipeline.kitti import Sequence, open_sequence
+from pipeline.kitti import Sequence, open_sequence, sequence_names
 
 log = logging.getLogger(__name__)
 
@@ -33,14 +33,6 @@ class StereoDataConfig:
             raise InputError(f"data.cams: need two different cameras, got {list(self.cams)}")
         if self.stride < 1 or (self.max_frames is not None and self.max_frames < 1):
             raise InputError("data.stride and data.max_frames must be >= 1")
-
-
-def sequence_names(root: Path) -> list[str]:
-    """Every sequence under an odometry root (``sequences/*``) or raw root (``DATE/DATE_drive_*``)."""
-    if (root / "sequences").is_dir():
-        return sorted(d.name for d in (root / "sequences").iterdir() if d.is_dir())
-    drives = sorted(d.name for date in root.iterdir() if date.is_dir() for d in date.iterdir() if d.is_dir() and "_drive_" in d.name)
-    return drives
 
 
 def open_sequences(conf: StereoDataConfig) -> list[Sequence]:

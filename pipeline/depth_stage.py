@@ -32,7 +32,7 @@ from depth.rig import choose_baseline, disparity_to_depth, training_rig
 from depth.train import DepthTrainConfig
 from pipeline.depth_data import StereoDataConfig, StereoPairDataset, rig_meta
 from depth.errors import InputError
-from pipeline.kitti import IMAGE_EXTS, open_sequence, read_odometry_calib
+from pipeline.kitti import IMAGE_EXTS, open_sequence, read_odometry_calib, sequence_names
 
 log = logging.getLogger(__name__)
 
@@ -280,7 +280,6 @@ class EvalSet:
 
 def eval_sets(conf: DepthEvalConfig) -> list[EvalSet]:
     """Resolve ``conf.data`` into image sets with ground truth (InputError when none is available)."""
-    from pipeline.depth_data import sequence_names
     from pipeline.depth_gt import KITTI2015_BASELINE, kitti2015_depth, kitti2015_frames, velodyne_depth
 
     root = Path(conf.data)

@@ -497,6 +497,17 @@ def _is_raw_drive(p: Path) -> bool:
     return bool(_RAW_DRIVE.match(p.name)) or any((p / f"image_0{c}" / "data").is_dir() for c in CAMERAS)
 
 
+def sequence_names(root: str | os.PathLike) -> list[str]:
+    """Every sequence under a root, for `open_sequence(root, name)`: an odometry root's ``sequences/*``,
+    or a raw root's drives (``DATE/DATE_drive_*``); [] for anything else."""
+    root = Path(root)
+    if (root / "sequences").is_dir():
+        return sorted(d.name for d in (root / "sequences").iterdir() if d.is_dir())
+    if not root.is_dir():
+        return []
+    return sorted(d.name for date in root.iterdir() if date.is_dir() for d in date.iterdir() if d.is_dir() and "_drive_" in d.name)
+
+
 def open_sequence(path_or_root: str | os.PathLike, seq: str | int | None = None) -> Sequence:
     """Open a KITTI sequence, detecting the layout.
 

@@ -163,3 +163,18 @@ def test_help_has_an_example(capsys):
         cli.main(["cache", "--help"])
     text = capsys.readouterr().out
     assert "advo cache --ckpt" in text and "torchrun --nproc_per_node" in text
+
+
+def test_cache_of_a_raw_root_without_seq_takes_every_drive(tmp_path, capsys):
+    """The one sequence lister (`pipeline.kitti.sequence_names`) knows raw roots, so `advo cache` does too."""
+    root = tmp_path / "raw"
+    for drive in ("1", "2"):
+        assert cli.main(["-q", "synth", "--out", str(root), "--seq", drive, "--procedural", "--frames", "3",
+                         "--size", "64x32", "--layout", "raw"]) == 0
+    ckpt = depth_checkpoint(tmp_path / "d.pt")
+    capsys.readouterr()
+    assert cli.main(["-q", "cache", "--ckpt", str(ckpt), "--data", str(root), "--out", str(tmp_path / "c"),
+                     "--workers", "0", "--device", "cpu"]) == 0
+    cache = DisparityCache(Path(capsys.readouterr().out.strip().splitlines()[-1]))
+    assert cache.sequences == ["2011_09_26_drive_0001_sync", "2011_09_26_drive_0002_sync"]
+    assert len(cache.sequence("2011_09_26_drive_0002_sync")) == 3

@@ -137,16 +137,16 @@ def _run(conf: CacheConfig, predictor: Predictor | None, device: torch.device, i
 
 
 def _open_sequences(conf: CacheConfig, cams: tuple[int, ...]) -> list[Any]:
-    from pipeline.kitti import open_sequence
+    from pipeline.kitti import open_sequence, sequence_names
 
     root = Path(conf.data)
     if not root.exists():
         raise InputError(f"{root}: data root not found")
     names = list(conf.seqs)
     if not names:
-        names = sorted(p.name for p in (root / "sequences").glob("*") if p.is_dir())
+        names = sequence_names(root)  # odometry sequences/* or raw DATE/DATE_drive_*
         if not names:
-            raise InputError(f"{root}: no sequences/* folders; name the sequences with --seqs")
+            raise InputError(f"{root}: no sequences/* folders or raw drives; name the sequences with --seq")
     return _check_sequences([open_sequence(root, name) for name in names], cams, root)
 
 
