@@ -34,3 +34,16 @@ def test_old_spellings_are_hidden_from_help(capsys):
 ])
 def test_old_amp_flags_are_precision_aliases(argv, want):
     assert build_parser().parse_args(argv).precision == want
+
+
+@pytest.mark.parametrize("argv", [["synth", "--out", "o", "--seq", "1"], ["cache"], ["depth", "train", "--out", "o"]])
+def test_one_size_parser_takes_wxh_and_w_h(argv, capsys):
+    parser = build_parser()
+    assert parser.parse_args([*argv, "--size", "320x96"]).size == (320, 96)
+    assert parser.parse_args([*argv, "--size", "320", "96"]).size == (320, 96)
+    for bad in (["320"], ["0x96"], ["320x96x2"], ["wide"]):
+        with pytest.raises(SystemExit) as exc:
+            parser.parse_args([*argv, "--size", *bad])
+        assert exc.value.code == 2
+        err = capsys.readouterr().err.strip()
+        assert err.count("\n") == 0 and "--size" in err and "error" in err

@@ -296,7 +296,7 @@ def _cli(argv, capsys) -> tuple[int, str]:
     (["--trajectory", "{short}", "--frames", "5"], "has 3 poses; --start 0 --frames 5 needs 5"),
     (["--trajectory", "{short}", "--start", "3"], "has 3 poses; --start 3 leaves no frame"),
     (["--procedural", "--size", "640x"], "--size '640x': expected WIDTHxHEIGHT"),
-    (["--procedural", "--size", "0x10"], "--size 0x10"),
+    (["--procedural", "--size", "0x10"], "--size '0x10': width and height must be >= 1"),
     (["--procedural", "--frames", "0"], "--frames 0"),
     ([], "exactly one of --trajectory FILE or --procedural"),
 ])
@@ -311,7 +311,8 @@ def test_bad_input_is_one_line_and_writes_nothing(tmp_path, capsys, extra, messa
     argv = ["synth", "--out", str(out), "--seq", "00"] + [a.format(**files) for a in extra]
     rc, err = _cli(argv, capsys)
     assert rc == 2
-    assert err.startswith("advo: error: ") and err.count("\n") == 1, err
+    # a bad --size is a usage error of the subcommand (`advo synth: error: ...`), the rest input errors
+    assert err.startswith(("advo: error: ", "advo synth: error: ")) and err.count("\n") == 1, err
     assert message in err
     assert not out.exists()
 

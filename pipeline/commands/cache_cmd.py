@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import argparse
 
-from pipeline.commands.common import add_precision, add_sequences
+from pipeline.commands.common import add_precision, add_sequences, add_size
 
 HELP = "run the depth network over KITTI frames and cache the disparities (resumable, sharded)"
 DESCRIPTION = """\
@@ -22,23 +22,13 @@ example:
 """
 
 
-def _size(text: str) -> tuple[int, int]:
-    try:
-        width, height = (int(v) for v in text.lower().split("x"))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected WxH such as 512x256, got {text!r}") from None
-    if width < 1 or height < 1:
-        raise argparse.ArgumentTypeError(f"size must be positive, got {text!r}")
-    return width, height
-
-
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--ckpt", help="depth checkpoint (from `advo depth train`)")
     parser.add_argument("--data", help="KITTI root (odometry layout ROOT/sequences/NN, or raw layout)")
     add_sequences(parser, "seqs", "sequences (default: all in ROOT/sequences)")
     parser.add_argument("--out", help="parent folder of the cache (default: cache)")
     parser.add_argument("--cams", nargs="+", type=int, choices=(2, 3), help="cameras (default: 2)")
-    parser.add_argument("--size", type=_size, metavar="WxH", help="stored size (default: the network's input size)")
+    add_size(parser, "stored size (default: the network's input size)")
     parser.add_argument("--no-post-process", dest="post_process", action="store_const", const=False,
                         default=None, help="skip the flip-and-blend post-processing (2x faster)")
     parser.add_argument("--batch-size", type=int, help="frames per batch = per resume/shard chunk (default: 8)")

@@ -27,6 +27,22 @@ def check_device(name: str | None) -> None:
         resolve_device(name)
 
 
+def add_size(parser: argparse.ArgumentParser, help: str) -> None:
+    """``--size WxH`` (also ``--size W H``), parsed by `pipeline.sizes.parse_size` into a (W, H) tuple."""
+
+    class _Size(argparse.Action):
+        def __call__(self, parser, namespace, values, option_string=None):
+            from depth.errors import InputError
+            from pipeline.sizes import parse_size
+
+            try:
+                setattr(namespace, self.dest, parse_size(values))
+            except InputError as exc:
+                parser.error(str(exc))
+
+    parser.add_argument("--size", nargs="+", action=_Size, metavar="WxH", help=help)
+
+
 def add_sequences(parser: argparse.ArgumentParser, dest: str, help: str, required: bool = False) -> None:
     """``--seq NAME [NAME ...]``: the one spelling of "which sequences" for commands that take several;
     ``--seqs`` and ``--sequences`` (the spellings of earlier releases) stay as hidden aliases."""

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import argparse
 
-from pipeline.commands.common import add_precision, add_sequences
+from pipeline.commands.common import add_precision, add_sequences, add_size
 
 HELP = "train, run and evaluate the stereo-trained disparity network (stage one)"
 DESCRIPTION = """Stage one: Godard et al.'s left-right-consistency disparity network.
@@ -43,7 +43,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     t.add_argument("--cams", nargs=2, type=int, metavar=("LEFT", "RIGHT"), help="stereo cameras (default 2 3)")
     t.add_argument("--encoder", choices=["vgg", "resnet18", "resnet50", "lite"], help="train.model.encoder (default vgg)")
     t.add_argument("--encoder-weights", metavar="FILE", help="state dict for the encoder (e.g. torchvision ImageNet ResNet)")
-    t.add_argument("--size", nargs=2, type=int, metavar=("W", "H"), help="training size (default 512 256)")
+    add_size(t, "training size, WxH or W H (default 512x256)")
     t.add_argument("--epochs", type=int)
     t.add_argument("--batch-size", type=int)
     t.add_argument("--lr", type=float)

@@ -1,6 +1,8 @@
 """`advo synth`: render a synthetic KITTI-format stereo sequence with exact depth."""
 from __future__ import annotations
 
+from pipeline.commands.common import add_size
+
 HELP = "render a synthetic KITTI-format stereo sequence (images, exact depth, poses, calib)"
 DESCRIPTION = """Render a street world built around a drive, in KITTI's odometry (or raw) layout:
 image_2/, image_3/ (cameras 2 and 3 as in KITTI's calib.txt), depth_2/, depth_3/ (exact depth,
@@ -22,7 +24,7 @@ def add_arguments(p) -> None:
                      help="a built-in KITTI-like drive (straights, turns, stops, 0-15 m/s at 10 Hz)")
     p.add_argument("--start", type=int, metavar="K", help="first frame of the trajectory to render (default 0)")
     p.add_argument("--frames", type=int, metavar="N", help="frames to render (default: to the end; procedural: 200)")
-    p.add_argument("--size", metavar="WxH", help="image size (default 640x192)")
+    add_size(p, "image size (default 640x192)")
     p.add_argument("--seed", type=int, metavar="S", help="world seed (default 0)")
     p.add_argument("--layout", choices=("odometry", "raw"), help="KITTI odometry layout (default) or raw layout")
     p.add_argument("--rebase", action="store_true", default=None, help="write poses relative to the first rendered frame")
@@ -34,13 +36,13 @@ def add_arguments(p) -> None:
 
 def run(args) -> int:
     from depth.engine.config import resolve_config
-    from pipeline.synth import SynthConfig, main, parse_size
+    from pipeline.synth import SynthConfig, main
 
     overrides = {
         "out": args.out, "seq": args.seq, "trajectory": args.trajectory, "procedural": args.procedural,
         "start": args.start, "frames": args.frames, "seed": args.seed, "layout": args.layout,
         "rebase": args.rebase, "workers": args.workers, "overwrite": args.overwrite,
-        "size": list(parse_size(args.size)) if args.size else None,
+        "size": list(args.size) if args.size else None,
     }
     conf = resolve_config(SynthConfig, args.config, overrides)
     if args.trajectory:  # the command line picks the source: drop the other one a config file may set

@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import logging
 import os
-import re
 import time
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -25,6 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from depth.errors import InputError
+from pipeline.sizes import parse_size  # noqa: F401  (re-exported: `pipeline.synth.parse_size`)
 
 log = logging.getLogger(__name__)
 
@@ -54,14 +54,6 @@ class SynthConfig:
     workers: int = 0
     frame_dt: float = 0.1
     overwrite: bool = False  # replace a sequence this root holds from other settings (else refused)
-
-
-def parse_size(text: str) -> tuple[int, int]:
-    """'640x192' -> (640, 192); anything else is an `InputError`."""
-    m = re.fullmatch(r"\s*(\d+)\s*[xX]\s*(\d+)\s*", str(text))
-    if not m:
-        raise InputError(f"--size {text!r}: expected WIDTHxHEIGHT, e.g. 640x192")
-    return int(m.group(1)), int(m.group(2))
 
 
 def validate(conf: SynthConfig) -> SynthConfig:
