@@ -285,7 +285,10 @@ def test_overwrite_with_fewer_frames_removes_stale_frames(tmp_path):
 def _cli(argv, capsys) -> tuple[int, str]:
     from pipeline.cli import main as cli
 
-    rc = cli(argv)
+    try:
+        rc = cli(argv)
+    except SystemExit as exc:  # usage errors exit from the parser
+        rc = exc.code
     return rc, capsys.readouterr().err
 
 
