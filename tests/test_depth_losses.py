@@ -113,29 +113,6 @@ def test_total_loss_is_lowest_at_the_true_disparity():
         assert float(loss_at(wrong)[0]) > float(best) + 0.05
 
 
-def test_batched_views_equal_godards_per_view_terms():
-    """`scale_loss` runs both views as one batch; the reference here is Godard's per-view sum written
-    out with the component losses, on random images and disparities (values and gradients)."""
-    from depth.losses import LossConfig
-    from depth.losses.total import scale_loss
-    from depth.warp import reconstruct_left, reconstruct_right
-
-    g = torch.Generator().manual_seed(4)
-    left, right = torch.rand(2, 3, 12, 20, generator=g), torch.rand(2, 3, 12, 20, generator=g)
-    disp = (0.02 + 0.1 * torch.rand(2, 2, 12, 20, generator=g)).requires_grad_()
-    conf = LossConfig()
-    got = scale_loss(left, right, disp, 1, conf)
-    dl, dr = disp[:, 0:1], disp[:, 1:2]
-    want = {"appearance": appearance_loss(reconstruct_left(right, dl), left) + appearance_loss(reconstruct_right(left, dr), right),
-            "smoothness": conf.smoothness_weight / 2 * (smoothness_loss(dl, left) + smoothness_loss(dr, right)),
-            "consistency": lr_consistency_loss(dl, dr)}
-    for key in want:
-        torch.testing.assert_close(got[key], want[key], rtol=1e-5, atol=1e-7, msg=key)
-    grad_got = torch.autograd.grad(sum(got.values()), disp)[0]
-    grad_want = torch.autograd.grad(sum(want.values()), disp)[0]
-    torch.testing.assert_close(grad_got, grad_want, rtol=1e-4, atol=1e-7)
-
-
 def test_full_resolution_option_scores_every_scale_on_the_input_images():
     """A constant disparity upsamples to itself, so with ``full_resolution`` every scale's appearance and
     consistency terms equal scale 0's exactly; Godard's per-scale losses on area-resized images do not."""

@@ -22,8 +22,9 @@ import torch
 import torch.nn.functional as F
 
 from depth.losses.appearance import appearance_loss
+from depth.losses.consistency import lr_consistency_loss
 from depth.losses.smoothness import smoothness_loss
-from depth.warp import shift_horizontally
+from depth.warp import reconstruct_left, reconstruct_right
 
 
 @dataclass(frozen=True)
@@ -58,23 +59,16 @@ def photometric_terms(left: torch.Tensor, right: torch.Tensor, disp: torch.Tenso
     """{"appearance", "consistency"} (weighted) of both views; images and disp (B, 2, H, W) of one size."""
     _check(left, right, disp)
     disp_l, disp_r = disp[:, 0:1], disp[:, 1:2]
-    # Both views in one batch and the disparities warped with the images, one sampler call: the left
-    # view and d_r are read from the right side at x - d_l, the right view and d_l from the left side at
-    # x + d_r. Each term is a mean over two equal halves, so 2 x the batched mean is the sum of the
-    # per-view means of Godard's formulation (see `appearance_loss`, `lr_consistency_loss`).
-    sources = torch.cat([torch.cat([right, disp_r], 1), torch.cat([left, disp_l], 1)])
-    warped = shift_horizontally(sources, torch.cat([-disp_l, disp_r]))
-    images, disps = warped[:, :3], warped[:, 3:]
-    appearance = 2 * appearance_loss(images, torch.cat([left, right]), conf.alpha_ssim)
-    consistency = 2 * (disps - torch.cat([disp_l, disp_r])).abs().mean()
-    return {"appearance": appearance, "consistency": conf.lr_weight * consistency}
+    left_est = reconstruct_left(right, disp_l)
+    right_est = reconstruct_right(left, disp_r)
+    appearance = appearance_loss(left_est, left, conf.alpha_ssim) + appearance_loss(right_est, right, conf.alpha_ssim)
+    return {"appearance": appearance, "consistency": conf.lr_weight * lr_consistency_loss(disp_l, disp_r)}
 
 
 def smoothness_term(left: torch.Tensor, right: torch.Tensor, disp: torch.Tensor, scale: int, conf: LossConfig) -> torch.Tensor:
     """Edge-aware smoothness of both views, weighted by smoothness_weight / 2**scale; shapes as `scale_loss`."""
     _check(left, right, disp)
-    # both views as one batch of twice the size: 2 x the mean is the sum of the two views' means
-    smooth = 2 * smoothness_loss(torch.cat([disp[:, 0:1], disp[:, 1:2]]), torch.cat([left, right]))
+    smooth = smoothness_loss(disp[:, 0:1], left) + smoothness_loss(disp[:, 1:2], right)
     return conf.smoothness_weight / 2**scale * smooth
 
 
