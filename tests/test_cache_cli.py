@@ -88,7 +88,8 @@ def test_torchrun_two_cpu_processes_give_the_same_bytes(setup, capsys):
     proc = subprocess.run([sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2",
                            "-m", "pipeline.cli", "cache", *common, "--out", str(tmp / "two")],
                           cwd=ROOT, capture_output=True, text=True, timeout=240)
-    assert proc.returncode == 0, proc.stderr[-3000:]
+    # both ranks' own messages first (torchrun's summary names only the rank that failed last)
+    assert proc.returncode == 0, "\n".join(ln for ln in proc.stderr.splitlines() if "advo" in ln)[-2000:] + proc.stderr[-1500:]
     lines = proc.stdout.strip().splitlines()
     assert len(lines) == 1, proc.stdout  # only rank 0 prints
     two = Path(lines[0])
