@@ -8,21 +8,7 @@ from depth.engine.checkpoint import load_checkpoint
 from depth.errors import InputError
 from depth.networks import DepthNetConfig
 from depth.train import DepthTrainConfig, make_scheduler, step_generator, train
-
-
-class ShiftedTextures(torch.utils.data.Dataset):
-    """Random textures and their copies shifted by ``shift`` pixels: a stereo pair of a fronto-parallel plane."""
-
-    def __init__(self, n=4, h=32, w=64, shift=4):
-        g = torch.Generator().manual_seed(7)
-        self.left = torch.rand(n, 3, h, w, generator=g)
-        self.right = torch.cat([self.left[..., shift:], self.left[..., -1:].expand(-1, -1, -1, shift)], -1)
-
-    def __len__(self):
-        return len(self.left)
-
-    def __getitem__(self, i):
-        return {"left": self.left[i], "right": self.right[i]}
+from _stereo import ShiftedTextures
 
 
 def tiny_conf(**kw):

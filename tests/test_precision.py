@@ -8,6 +8,7 @@ import pytest
 import torch
 
 import _vo_world as world
+from _stereo import ShiftedTextures
 from _synth_short import SEQ, synth_short
 from depth.engine.checkpoint import load_checkpoint
 from depth.engine.precision import PRECISIONS, Precision, cpu_flags, cpu_has_fast_bf16, resolve_precision
@@ -151,28 +152,13 @@ def test_rgb_and_flow_nets_agree_in_bf16_and_fp32(kind):
 
 
 # ------------------------------------------------------------------------------------ training in bf16
-class _ShiftedTextures(torch.utils.data.Dataset):
-    """Random textures and their copies shifted left by 3 pixels: a fronto-parallel plane's stereo pair."""
-
-    def __init__(self, n=8, h=32, w=64, shift=3):
-        g = torch.Generator().manual_seed(11)
-        self.left = torch.rand(n, 3, h, w, generator=g)
-        self.right = torch.cat([self.left[..., shift:], self.left[..., -1:].expand(-1, -1, -1, shift)], -1)
-
-    def __len__(self):
-        return len(self.left)
-
-    def __getitem__(self, i):
-        return {"left": self.left[i], "right": self.right[i]}
-
-
 @needs_mkldnn
 def test_a_short_bf16_depth_run_lowers_the_loss_like_fp32_and_records_bf16(tmp_path):
     base = DepthTrainConfig(model=DepthNetConfig(encoder="lite"), width=64, height=32, epochs=4, batch_size=4,
                             lr=1e-3, num_workers=0, device="cpu", seed=5)
     histories = {}
     for p in ("fp32", "bf16"):
-        model = train_depth(dataclasses.replace(base, precision=p), _ShiftedTextures(), tmp_path / p)
+        model = train_depth(dataclasses.replace(base, precision=p), ShiftedTextures(n=8, shift=3, seed=11), tmp_path / p)
         state = load_checkpoint(model, kind="depth")
         assert state["config"]["precision"] == p
         histories[p] = [r["total"] for r in state["history"]]
