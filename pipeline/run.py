@@ -28,9 +28,6 @@ from depth.errors import InputError
 
 log = logging.getLogger(__name__)
 
-# What CloudConfig.check does not refuse yet (NaN passes its comparisons); shared with `advo export-ply`.
-CLOUD_RANGES = {"cloud.max_depth": ">0", "cloud.voxel_size": ">=0", "cloud.mesh_voxel": ">0"}
-
 
 @dataclass(frozen=True)
 class RunConfig:
@@ -59,7 +56,7 @@ class RunConfig:
     plot: bool = True
 
     def __post_init__(self) -> None:
-        check_ranges(self, {"max_frames": ">=1", "batch_size": ">=1", "baseline": ">0"} | CLOUD_RANGES)
+        check_ranges(self, {"max_frames": ">=1", "batch_size": ">=1", "baseline": ">0"})
         self.cloud.check()  # a bad cloud setting fails here, not after depth and VO have run
 
 

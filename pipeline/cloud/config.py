@@ -3,6 +3,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from depth.engine.ranges import check_ranges
 from depth.errors import InputError
 
 
@@ -34,7 +35,9 @@ class CloudConfig:
     device: str = "CPU:0"  # Open3D device for the TSDF ("CUDA:0" with a CUDA build of Open3D)
 
     def check(self) -> "CloudConfig":
-        """Raise InputError on settings that cannot work; returns self."""
+        """Raise InputError on settings that cannot work; returns self. Keys are named as in the stage
+        configs that hold this one (``cloud.*``); NaN and infinity fail like any bad value."""
+        check_ranges(self, {"max_depth": ">0", "voxel_size": ">=0", "mesh_voxel": ">0"}, "cloud.")
         if self.stride < 1:
             raise InputError(f"stride must be >= 1, got {self.stride}")
         if not 0 <= self.min_depth < self.max_depth:

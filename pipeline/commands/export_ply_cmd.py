@@ -61,12 +61,10 @@ def run(args: argparse.Namespace) -> int:
         "cloud.max_depth": args.max_depth, "cloud.voxel_size": args.voxel, "cloud.max_width": args.max_width,
         "cloud.mesh": args.mesh,
     })
-    from depth.engine.ranges import check_ranges
     from pipeline.commands.common import check_device
     from pipeline.outputs import check_writable_file
-    from pipeline.run import CLOUD_RANGES
 
-    check_ranges(conf, CLOUD_RANGES)
+    conf.cloud.check()
     check_device(conf.device)
     check_writable_file(conf.out, "point cloud")
     print(main(conf))
