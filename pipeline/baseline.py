@@ -510,15 +510,11 @@ def main(conf: BaselineConfig) -> Path:
         if conf.oracle:
             depths = _Frames(seq, cam, "depth")
         else:
-            from depth.rig import choose_baseline, fx_over_width
+            from depth.rig import fx_over_width
             from pipeline.cache import DisparityCache
 
             cache = DisparityCache(conf.cache)
-            own = seq.calib.stereo_baseline(cam) if seq.calib.has_stereo_partner(cam) else None
-            B, _ = choose_baseline(conf.baseline, cache.training_rig, own)  # the rig rule of depth.rig
-            if B is None or not B > 0:
-                raise InputError(f"stereo baseline unknown or not positive ({B}): the cache records no training rig "
-                                 "and the calibration has no positive stereo pair (pass --baseline METRES)")
+            B, _ = seq.calib.disparity_baseline(cam, conf.baseline, cache.training_rig, str(cache.path))
             depths = _CachedDepth(cache.sequence(seq.name, cam), fx_over_width(K, W), B)
     elif seq.poses is None:
         raise InputError(f"{seq.path}: sequence {seq.name} has no ground-truth poses for --scale gt; use --scale disparity")

@@ -43,7 +43,7 @@ from pathlib import Path
 
 import numpy as np
 
-from depth.rig import fx_over_width, pair_baseline, scale_projection, stereo_partner
+from depth.rig import choose_baseline, fx_over_width, pair_baseline, scale_projection, stereo_partner
 from depth.errors import InputError
 from vo.pose_io import read_kitti_poses, read_times
 
@@ -124,6 +124,21 @@ class Calib:
     def stereo_baseline(self, cam: int = 2) -> float:
         """Metres between ``cam`` and its stereo partner (0 <-> 1, 2 <-> 3), positive either way round."""
         return abs(self.baseline(cam, stereo_partner(cam)))
+
+    def disparity_baseline(self, cam: int, explicit: float | None, trained: dict | None,
+                           rig_source: str) -> tuple[float, str]:
+        """The baseline the depth net's disparities of camera ``cam`` encode, and where it came from:
+        `depth.rig.choose_baseline` over ``explicit`` (``--baseline``), ``trained`` (the training rig of
+        ``rig_source``, a checkpoint or cache) and this calibration's stereo pair. InputError when none
+        is known."""
+        own = self.stereo_baseline(cam) if self.has_stereo_partner(cam) else None
+        baseline, source = choose_baseline(explicit, trained, own)
+        if baseline is None:
+            raise InputError(f"{rig_source}: records no training rig and {self.source or 'the input calibration'} has no "
+                             f"stereo partner of camera {cam} (camera {stereo_partner(cam)}) with a positive baseline: "
+                             "pass --baseline METRES, the baseline the depth net was trained with (it gives the "
+                             "disparity its metric scale)")
+        return baseline, source
 
     def fx_over_width(self, cam: int = 2) -> float:
         """``fx / W`` of camera ``cam`` (unchanged by resizing; `depth.rig.disparity_to_depth`)."""

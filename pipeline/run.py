@@ -78,7 +78,7 @@ def main(conf: RunConfig) -> Path:
     out = Path(conf.out)
     # Both checkpoints are checked before anything is written: a broken one must not cost the depth stage.
     from depth.engine.checkpoint import check_finite, load_checkpoint
-    from depth.rig import choose_baseline, stereo_partner, training_rig
+    from depth.rig import training_rig
     from vo.inference import PosePredictor
 
     depth_ckpt = Path(conf.depth_ckpt) if conf.depth_ckpt else shipped("depth.pt")
@@ -96,12 +96,7 @@ def main(conf: RunConfig) -> Path:
     cam = seq.camera(conf.cam)
     if not seq.has_camera(cam):
         raise InputError(f"{seq.path}: no images of camera {cam} (image_{cam} or image_0{cam}/data)")
-    own = seq.calib.stereo_baseline(cam) if seq.calib.has_stereo_partner(cam) else None
-    baseline, baseline_from = choose_baseline(conf.baseline, trained, own)
-    if baseline is None:
-        raise InputError(f"{depth_ckpt}: records no training rig and {seq.calib.source or seq.path} has no stereo partner "
-                         f"of camera {cam} (camera {stereo_partner(cam)}): pass --baseline METRES, the baseline the depth "
-                         "net was trained with (it gives the disparity its metric scale)")
+    baseline, baseline_from = seq.calib.disparity_baseline(cam, conf.baseline, trained, str(depth_ckpt))
     log.info("metric scale: stereo baseline %.4f m (%s)", baseline, baseline_from)
     vo_ckpt = Path(conf.vo_ckpt) if conf.vo_ckpt else shipped("vo.pt")
     conf = replace(conf, depth_ckpt=str(depth_ckpt), vo_ckpt=str(vo_ckpt), cam=cam, precision=precision.name)

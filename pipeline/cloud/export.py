@@ -108,8 +108,6 @@ def resolve_inputs(conf: ExportConfig):
     if conf.exact_depth:
         kwargs["depths"] = _ExactDepth(seq, cam)
     else:
-        from depth.rig import choose_baseline
-
         if conf.cache is not None:
             from pipeline.cache import DisparityCache
 
@@ -120,12 +118,8 @@ def resolve_inputs(conf: ExportConfig):
 
             source = LiveDisparity(conf.checkpoint, conf.data, cam=cam, device=conf.device)
             disp = LiveSequence(source, seq, cam)
-        own = seq.calib.stereo_baseline(cam) if seq.calib.has_stereo_partner(cam) else None
-        baseline, _ = choose_baseline(conf.baseline, source.training_rig, own)
-        if baseline is None or not baseline > 0:
-            raise InputError(f"stereo baseline unknown or not positive ({baseline}): the depth source records no "
-                             "training rig and the calibration has no positive stereo pair (pass --baseline METRES)")
-        kwargs["baseline"] = baseline
+        kwargs["baseline"], _ = seq.calib.disparity_baseline(cam, conf.baseline, source.training_rig,
+                                                             str(conf.cache or conf.checkpoint))
         if len(disp) != len(seq):
             raise InputError(f"{conf.cache or conf.checkpoint}: {len(disp)} disparity maps but sequence {seq.name} has {len(seq)} frames")
         kwargs["disparities"] = disp
