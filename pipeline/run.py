@@ -157,13 +157,10 @@ RUN_OUTPUTS = ("trajectory.txt", "trajectory_tum.txt", "trajectory.png", "metric
 
 def _staging_dir(out: Path) -> Path:
     """``OUT/.run.<pid>.tmp/``, after removing the staging folders of runs killed mid-write."""
-    from depth.engine.atomic import pid_alive
+    from depth.engine.atomic import remove_stale_temps, temp_prefix
 
-    for old in out.glob(".run.*.tmp"):
-        pid = old.name.split(".")[2]
-        if pid.isdigit() and not pid_alive(int(pid)):
-            shutil.rmtree(old, ignore_errors=True)
-    stage = out / f".run.{os.getpid()}.tmp"
+    remove_stale_temps(out / "run")
+    stage = out / f"{temp_prefix(out / 'run')}tmp"
     shutil.rmtree(stage, ignore_errors=True)
     stage.mkdir(parents=True)
     return stage

@@ -118,6 +118,17 @@ def test_temporaries_of_killed_writers_are_removed_by_the_next_write(tmp_path, t
     assert sorted(p.name for p in tmp_path.iterdir()) == sorted([target, live.name, other.name])
 
 
+def test_staging_folders_of_killed_writers_are_removed_and_live_ones_kept(tmp_path):
+    from depth.engine.atomic import remove_stale_temps
+
+    dead, live = tmp_path / f".run.{_dead_pid()}.tmp", tmp_path / f".run.{os.getpid()}.tmp"
+    for folder in (dead, live):
+        folder.mkdir()
+        (folder / "trajectory.txt").write_text("partial")
+    assert remove_stale_temps(tmp_path / "run") == [dead]
+    assert not dead.exists() and (live / "trajectory.txt").is_file()
+
+
 def test_checkpoint_round_trip_and_refusals(tmp_path):
     model = torch.nn.Linear(3, 2)
     path = save_checkpoint(tmp_path / "a.pt", {"kind": "depth", "model": model.state_dict(), "epoch": 4})

@@ -6,6 +6,7 @@ or the new one.
 from __future__ import annotations
 
 import os
+import shutil
 import tempfile
 from contextlib import contextmanager
 from pathlib import Path
@@ -19,14 +20,18 @@ def temp_prefix(path: Path) -> str:
 
 
 def remove_stale_temps(path: str | os.PathLike) -> list[Path]:
-    """Delete the temporary files of ``path`` (``.<name>.<pid>.*.tmp*``) whose writer process is gone
-    (a kill -9 skips every cleanup); returns what was removed. Files of live processes are kept."""
+    """Delete the temporaries of ``path`` (``.<name>.<pid>.*.tmp*``: files, or staging folders) whose
+    writer process is gone (a kill -9 skips every cleanup); returns what was removed. Those of live
+    processes are kept."""
     path = Path(path)
     removed = []
     for tmp in path.parent.glob(f".{path.name}.*.tmp*"):
         pid = tmp.name[len(path.name) + 2:].split(".", 1)[0]
         if pid.isdigit() and not pid_alive(int(pid)):
-            tmp.unlink(missing_ok=True)
+            if tmp.is_dir() and not tmp.is_symlink():
+                shutil.rmtree(tmp, ignore_errors=True)
+            else:
+                tmp.unlink(missing_ok=True)
             removed.append(tmp)
     return removed
 
