@@ -37,6 +37,7 @@ class DisparityPredictor:
         self.input_size = (int(input_size[0]), int(input_size[1]))
         self.post_process = post_process
         self.meta = dict(meta or {})  # e.g. {"baseline_m": ..., "fx_over_width": ...} of the training rig
+        self.config: dict | None = None  # {"model", "train"} configs of the checkpoint (from_checkpoint)
 
     @classmethod
     def from_checkpoint(cls, path: str | Path, device: str | torch.device = "auto", post_process: bool = True,
@@ -53,7 +54,9 @@ class DisparityPredictor:
             if isinstance(exc, InputError):
                 raise
             raise InputError(f"{path}: depth checkpoint does not match the network ({str(exc).strip().splitlines()[0][:160]})") from None
-        return cls(model, (width, height), device, post_process, state.get("meta"), precision)
+        predictor = cls(model, (width, height), device, post_process, state.get("meta"), precision)
+        predictor.config = {"model": state.get("model_config"), "train": state.get("config")}
+        return predictor
 
     def predict(self, images: torch.Tensor) -> torch.Tensor:
         """images: (B, 3, H, W) float RGB in [0, 1] -> (B, 1, h, w) disparity, fraction of width, at input_size."""

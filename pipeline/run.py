@@ -77,17 +77,17 @@ def main(conf: RunConfig) -> Path:
     precision = resolve_precision(conf.precision, device)
     out = Path(conf.out)
     # Both checkpoints are checked before anything is written: a broken one must not cost the depth stage.
-    from depth.engine.checkpoint import check_finite, load_checkpoint
+    from depth.inference import DisparityPredictor
     from depth.rig import training_rig
     from vo.inference import PosePredictor
 
     depth_ckpt = Path(conf.depth_ckpt) if conf.depth_ckpt else shipped("depth.pt")
-    depth_state = load_checkpoint(depth_ckpt, kind="depth")
-    check_finite(depth_state.get("model", {}), depth_ckpt)
+    # loaded once (finite weights checked) and handed to the cache stage
+    depth_net = DisparityPredictor.from_checkpoint(depth_ckpt, device, conf.post_process, precision)
     # The rig (depth.rig): the disparity encodes the depth net's TRAINING baseline, so metric depth is
     # (fx / W of this input's camera) * (--baseline, else the checkpoint's training rig, else the input's
     # own stereo pair) / disparity. Image folders and videos get that baseline as their virtual camera 3.
-    trained = training_rig(depth_state.get("meta"))
+    trained = training_rig(depth_net.meta)
     seq = open_input(conf.input, seq=conf.seq, intrinsics=conf.intrinsics,
                      baseline=conf.baseline if conf.baseline is not None else (trained or {}).get("baseline_m"),
                      calib_file=conf.calib, work_dir=out, max_frames=conf.max_frames)
@@ -114,7 +114,7 @@ def main(conf: RunConfig) -> Path:
     cache_conf = CacheConfig(ckpt=str(depth_ckpt), data=str(seq.path), seqs=(seq.name,), out=str(out / "cache"),
                              cams=(cam,), post_process=conf.post_process, batch_size=conf.batch_size, device=conf.device,
                              precision=precision.name, workers=1)
-    cache_dir = cache_main(cache_conf, sequences=[seq], on_changed_input="recompute")  # the run owns OUT/cache
+    cache_dir = cache_main(cache_conf, predictor=depth_net, sequences=[seq], on_changed_input="recompute")  # the run owns OUT/cache
     disparity = DisparityCache(cache_dir).sequence(seq.name, cam=cam)
     _timed(timings, "depth_s", t0)
 

@@ -60,8 +60,9 @@ def main(conf: CacheConfig, predictor: Predictor | None = None, sequences: list 
          on_changed_input: str = "refuse") -> Path:
     """Fill ``conf.out/disp-<sha12>-<W>x<H>[-pp]-<precision>`` and return that folder.
 
-    ``predictor`` (optional) replaces the network loaded from ``conf.ckpt`` (tests, benchmarks); the
-    checkpoint file still names the cache. ``sequences`` (optional) are already opened
+    ``predictor`` (optional) replaces the network loaded from ``conf.ckpt`` (tests, benchmarks, and
+    `advo run`, which has loaded it already); the checkpoint file still names the cache. ``sequences``
+    (optional) are already opened
     `pipeline.kitti.Sequence` objects (image folders, decoded videos: `advo run`) used instead of
     ``conf.data``/``conf.seqs``. ``on_changed_input``: what to do with a cached sequence whose input
     fingerprint differs from the input's ("refuse": InputError; "recompute": compute it again, as
