@@ -73,7 +73,7 @@ class DepthTrainConfig:
     deterministic: bool = False  # deterministic kernels (exact resume on CPU)
     device: str = "auto"  # auto | cpu | cuda | cuda:N
     precision: str = "auto"  # auto | fp32 | bf16 | fp16 (`depth.engine.precision`); saved resolved
-    channels_last: bool = True  # where the precision policy measures it faster (CUDA; bf16 on CPU)
+    channels_last: bool = True  # NHWC for the net and its inputs, every precision (`depth.engine.precision`)
     num_workers: int = 2
     cpu_threads: int = 0  # 0: torch's default
     tensorboard: bool = False

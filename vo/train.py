@@ -17,7 +17,7 @@ Adam lr 1e-5 halved every 5 epochs, 30 epochs. The infrastructure is the depth s
   skips the batches already done and continues bit for bit (CPU, ``deterministic: true``).
 - Precision (`depth.engine.precision`): ``precision: auto`` is bf16 autocast on CPUs with AMX/AVX512-BF16,
   fp16 AMP (+ GradScaler) on CUDA, else fp32; saved resolved, so a resume keeps it. The loss, weights
-  and optimiser state stay float32; channels_last where the policy measures it faster.
+  and optimiser state stay float32; channels_last (NHWC) unless the config turns it off.
 - DDP under torchrun: every rank takes its slice of each global batch (batch_size per rank, the last
   incomplete global batch dropped so ranks stay in step); rank 0 validates and writes.
 """
@@ -96,7 +96,7 @@ class VOTrainConfig:
     deterministic: bool = False
     device: str = "auto"
     precision: str = "auto"  # auto | fp32 | bf16 | fp16 (`depth.engine.precision`); saved resolved
-    channels_last: bool = True  # where the precision policy measures it faster (CUDA; bf16 on CPU)
+    channels_last: bool = True  # NHWC for the net and its inputs, every precision (`depth.engine.precision`)
     cpu_threads: int = 0  # 0 = torch's default
     checkpoint_every: int = 0  # steps; 0 = after every epoch only
     log_every: int = 50
