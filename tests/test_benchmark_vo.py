@@ -6,28 +6,19 @@ from __future__ import annotations
 import importlib
 import math
 import re
-import sys
 
 import numpy as np
 import pytest
 
-from _paths import REPO, SHARED  # noqa: E402
+from _paths import SHARED
+from _tools import vobench_on_path
 
 
 @pytest.fixture(scope="module")
 def vobench():
     """tools/vobench with its modules; tools/ is not installed, so it is on sys.path for this file only."""
-    saved = list(sys.path)
-    sys.path.insert(0, str(REPO / "tools"))
-    try:
-        package = importlib.import_module("vobench")
-        for module in ("evaluation", "paper", "profiles", "projection", "rows", "runs", "sequences", "tables"):
-            importlib.import_module(f"vobench.{module}")
+    with vobench_on_path(("evaluation", "paper", "profiles", "projection", "rows", "runs", "sequences", "tables"), "benchmark_vo") as package:
         yield package
-    finally:
-        sys.path[:] = saved
-        for name in [n for n in sys.modules if n.split(".")[0] in ("vobench", "benchmark_vo")]:
-            del sys.modules[name]
 
 
 @pytest.fixture(scope="module")

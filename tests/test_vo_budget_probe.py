@@ -5,29 +5,19 @@ from __future__ import annotations
 
 import importlib
 import json
-import sys
 from dataclasses import asdict
 from pathlib import Path
 
 import pytest
 
-REPO = Path(__file__).resolve().parents[1]
+from _tools import vobench_on_path
 
 
 @pytest.fixture(scope="module")
 def vobench():
     """tools/vobench with its modules; tools/ is not installed, so it is on sys.path for this file only."""
-    saved = list(sys.path)
-    sys.path.insert(0, str(REPO / "tools"))
-    try:
-        package = importlib.import_module("vobench")
-        for module in ("probe", "profiles", "state"):
-            importlib.import_module(f"vobench.{module}")
+    with vobench_on_path(("probe", "profiles", "state"), "vo_budget_probe") as package:
         yield package
-    finally:
-        sys.path[:] = saved
-        for name in [n for n in sys.modules if n.split(".")[0] in ("vobench", "vo_budget_probe")]:
-            del sys.modules[name]
 
 
 @pytest.fixture(scope="module")
