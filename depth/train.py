@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import json
 import logging
+import math
 import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -51,6 +52,8 @@ from depth.networks.model import DepthNetConfig, build_model
 
 log = logging.getLogger(__name__)
 
+LR_SCHEDULES = ("step", "cosine")
+
 CHECKPOINT_KIND = "depth"
 
 
@@ -68,6 +71,8 @@ class DepthTrainConfig:
     lr: float = 1e-4
     lr_decay_at: tuple[float, ...] = (0.6, 0.8)  # fractions of all steps where lr is multiplied by lr_decay
     lr_decay: float = 0.5
+    lr_schedule: str = "step"  # step: Godard's decays at lr_decay_at | cosine: linear warm-up, then cosine to 0
+    warmup_fraction: float = 0.05  # cosine only: fraction of all steps of linear warm-up from 0
     max_steps_per_epoch: int | None = None  # cap for quick runs (None: the whole dataset each epoch)
     seed: int = 0
     deterministic: bool = False  # deterministic kernels (exact resume on CPU)
@@ -84,7 +89,8 @@ class DepthTrainConfig:
                   ("batch_size", self.batch_size >= 1), ("lr", self.lr > 0), ("lr_decay", self.lr_decay > 0),
                   ("lr_decay_at", all(0 < f < 1 for f in self.lr_decay_at)), ("num_workers", self.num_workers >= 0),
                   ("max_steps_per_epoch", self.max_steps_per_epoch is None or self.max_steps_per_epoch >= 1),
-                  ("log_every", self.log_every >= 1), ("precision", self.precision in PRECISIONS)]
+                  ("log_every", self.log_every >= 1), ("precision", self.precision in PRECISIONS),
+                  ("lr_schedule", self.lr_schedule in LR_SCHEDULES), ("warmup_fraction", 0 <= self.warmup_fraction < 1)]
         for name, ok in checks:
             if not ok:
                 raise InputError(f"train.{name}: invalid value {getattr(self, name)!r}")
@@ -94,8 +100,25 @@ def make_optimizer(model: torch.nn.Module, conf: DepthTrainConfig) -> torch.opti
     return torch.optim.Adam(model.parameters(), lr=conf.lr)
 
 
-def make_scheduler(optimizer: torch.optim.Optimizer, total_steps: int, conf: DepthTrainConfig) -> torch.optim.lr_scheduler.MultiStepLR:
-    """Godard's schedule, stepped every iteration: lr * lr_decay at each fraction of ``total_steps``."""
+class WarmupCosine:
+    """lr factor at a step: linear from 0 to 1 over ``warmup`` steps, then half a cosine down to 0 at ``total``."""
+
+    def __init__(self, warmup: int, total: int) -> None:
+        self.warmup, self.total = warmup, max(total, 1)
+
+    def __call__(self, step: int) -> float:
+        if step < self.warmup:
+            return (step + 1) / self.warmup
+        progress = min((step - self.warmup) / max(self.total - self.warmup, 1), 1.0)
+        return 0.5 * (1.0 + math.cos(math.pi * progress))
+
+
+def make_scheduler(optimizer: torch.optim.Optimizer, total_steps: int, conf: DepthTrainConfig) -> torch.optim.lr_scheduler.LRScheduler:
+    """Stepped every iteration. step (Godard's): lr * lr_decay at each fraction of ``total_steps``;
+    cosine: linear warm-up over ``warmup_fraction`` of the steps, then cosine annealing to 0 at the end
+    (a short budget spends more of its steps at a high rate than with late step decays)."""
+    if conf.lr_schedule == "cosine":
+        return torch.optim.lr_scheduler.LambdaLR(optimizer, WarmupCosine(int(conf.warmup_fraction * total_steps), total_steps))
     milestones = sorted({int(f * total_steps) for f in conf.lr_decay_at})
     return torch.optim.lr_scheduler.MultiStepLR(optimizer, milestones=milestones, gamma=conf.lr_decay)
 

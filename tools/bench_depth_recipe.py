@@ -8,13 +8,18 @@ The world (rendered once into WORK/world, reused by later runs):
 - test: one slice along each of 08, 09, 10 (seeds no training slice has);
 - unseen styles: ``--unseen`` procedural drives with seeds far from the training ones.
 
-Arms (``--arms``, each a change against ``godard``, Godard's recipe with the `lite` encoder):
+Arms (``--arms``): ``+``-joined changes against Godard's recipe with the `lite` encoder (Godard's
+losses at 4 scales, Adam 1e-4 with step decays, batch 8, starting disparity 0.03):
 
-    godard      Godard's losses at 4 scales, lite encoder, Adam, batch 8
-    fullres     + Monodepth2's full-resolution appearance/consistency (`LossConfig.full_resolution`)
-    resnet18    the ResNet-18 encoder instead of lite
-    lr2e-4      learning rate 2e-4 instead of 1e-4
-    resnet18-fullres  both the ResNet-18 encoder and the full-resolution loss
+    lite | resnet18 | resnet50 | vgg   the encoder
+    fullres     Monodepth2's full-resolution appearance/consistency (`LossConfig.full_resolution`)
+    lrX         learning rate X (e.g. lr3e-4)
+    cosine      linear warm-up + cosine annealing instead of Godard's step decays
+    initX       the decoder heads' starting disparity (e.g. init0.15, Godard's code)
+    bsN         batch size N
+
+e.g. ``resnet18+fullres+lr3e-4+cosine``. Old names: godard = lite, fullres = lite+fullres,
+resnet18-fullres = resnet18+fullres, lr2e-4 = lite+lr2e-4.
 
 Each arm trains for ``--minutes`` of wall time (the lr schedule is laid out for ``--epochs`` of
 ``--steps`` steps and is cut by the budget), at ``--precision`` (auto: bf16 on AMX CPUs), and is
@@ -38,7 +43,6 @@ HERE = Path(__file__).resolve().parent
 SHARED = HERE.parent.parent / "shared"
 TRAIN_TRAJ = tuple(f"{n:02d}" for n in range(8))
 TEST_TRAJ = ("08", "09", "10")
-ARMS = ("godard", "fullres", "resnet18", "lr2e-4", "resnet18-fullres")
 
 
 class BudgetReached(Exception):
@@ -46,14 +50,16 @@ class BudgetReached(Exception):
 
 
 def synth(root: Path, seq: str, frames: int, size: str, seed: int, trajectory: str | None = None, start: int = 0) -> None:
-    """Render one sequence unless all its frames are there (same settings: the same bytes)."""
-    folder = root / "sequences" / seq / "image_3"
-    if folder.is_dir() and len(list(folder.glob("*.png"))) >= frames:
-        return
+    """Render one sequence unless it was rendered with these settings (same settings: the same bytes)."""
     cmd = [str(Path(sys.executable).parent / "advo"), "-q", "synth", "--out", str(root), "--seq", seq,
            "--frames", str(frames), "--size", size, "--seed", str(seed), "--overwrite"]
     cmd += ["--trajectory", str(SHARED / "kitti" / "poses" / f"{trajectory}.txt"), "--start", str(start)] if trajectory else ["--procedural"]
+    stamp = root / "sequences" / f".{seq}.bench"  # what rendered it: a world of other --slices/--frames is re-rendered
+    settings = " ".join(cmd[3:])
+    if stamp.is_file() and stamp.read_text() == settings and (root / "sequences" / seq / "image_3").is_dir():
+        return
     subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL)
+    stamp.write_text(settings)
 
 
 def render_world(root: Path, slices: int, frames: int, unseen: int, size: str) -> dict[str, list[str]]:
@@ -76,21 +82,42 @@ def render_world(root: Path, slices: int, frames: int, unseen: int, size: str) -
     return names
 
 
-def arm_config(arm: str, base):
-    from depth.losses import LossConfig
-    from depth.networks import DepthNetConfig
+ENCODERS = ("lite", "resnet18", "resnet50", "vgg")
+ALIASES = {"godard": "lite", "fullres": "lite+fullres", "resnet18": "resnet18", "lr2e-4": "lite+lr2e-4",
+           "resnet18-fullres": "resnet18+fullres"}
 
-    if arm == "godard":
-        return base
-    if arm == "fullres":
-        return dataclasses.replace(base, loss=LossConfig(full_resolution=True))
-    if arm == "resnet18":
-        return dataclasses.replace(base, model=DepthNetConfig(encoder="resnet18"))
-    if arm == "resnet18-fullres":
-        return dataclasses.replace(base, model=DepthNetConfig(encoder="resnet18"), loss=LossConfig(full_resolution=True))
-    if arm == "lr2e-4":
-        return dataclasses.replace(base, lr=2e-4)
-    raise SystemExit(f"unknown arm {arm!r} (choose from {', '.join(ARMS)})")
+
+def arm_config(arm: str, base):
+    """The config of an arm: ``+``-joined changes against ``base`` (Godard's recipe, lite encoder).
+
+    Tokens: an encoder name (lite, resnet18, resnet50, vgg); ``fullres`` (Monodepth2's full-resolution
+    loss); ``lrX`` (learning rate X); ``cosine`` (warm-up + cosine schedule instead of Godard's step
+    decays); ``initX`` (decoder heads' starting disparity X, fraction of width); ``bsN`` (batch size).
+    """
+    from depth.losses import LossConfig
+
+    spec = ALIASES.get(arm, arm)
+    model, loss, train = {}, {}, {}
+    for token in spec.split("+"):
+        try:
+            if token in ENCODERS:
+                model["encoder"] = token
+            elif token == "fullres":
+                loss["full_resolution"] = True
+            elif token == "cosine":
+                train["lr_schedule"] = "cosine"
+            elif token.startswith("lr"):
+                train["lr"] = float(token[2:])
+            elif token.startswith("init"):
+                model["init_disparity"] = float(token[4:])
+            elif token.startswith("bs"):
+                train["batch_size"] = int(token[2:])
+            else:
+                raise ValueError
+        except ValueError:
+            raise SystemExit(f"arm {arm!r}: unknown change {token!r} (see --help)") from None
+    return dataclasses.replace(base, model=dataclasses.replace(base.model, **model),
+                               loss=dataclasses.replace(base.loss, **loss) if loss else LossConfig(), **train)
 
 
 def train_arm(arm: str, conf, data, meta: dict, run_dir: Path, minutes: float) -> tuple[Path, dict]:
@@ -134,7 +161,7 @@ def evaluate(ckpt: Path, world: Path, seqs: list[str], out: Path) -> dict:
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--work", default="bench-out/depth-recipe")
-    parser.add_argument("--arms", nargs="+", default=["godard", "fullres"], choices=ARMS)
+    parser.add_argument("--arms", nargs="+", default=["godard", "fullres"], help="arms, e.g. resnet18+fullres+lr3e-4 (see above)")
     parser.add_argument("--minutes", type=float, default=10.0, help="wall-clock training budget per arm")
     parser.add_argument("--slices", type=int, default=2, help="training slices per trajectory 00-07")
     parser.add_argument("--frames", type=int, default=60, help="frames per slice")
@@ -149,19 +176,19 @@ def main() -> int:
     from depth.train import DepthTrainConfig
     from pipeline.depth_data import StereoDataConfig, StereoPairDataset, rig_meta
 
+    width, height = (int(v) for v in args.size.split("x"))
+    base = DepthTrainConfig(model=DepthNetConfig(encoder="lite"), width=width, height=height, epochs=args.epochs,
+                            max_steps_per_epoch=args.steps, batch_size=8, num_workers=1, device="cpu", precision=args.precision)
+    confs = {arm: arm_config(arm, base) for arm in args.arms}  # every arm's spelling checked before any work
     work = Path(args.work)
     world = work / "world"
     t0 = time.perf_counter()
     names = render_world(world, args.slices, args.frames, args.unseen, args.size)
     render_s = time.perf_counter() - t0
-    width, height = (int(v) for v in args.size.split("x"))
     data = StereoPairDataset.from_config(StereoDataConfig(root=str(world), sequences=tuple(names["train"])), (width, height))
     meta = rig_meta(data.sequences) | {"sequences": names["train"]}
-    base = DepthTrainConfig(model=DepthNetConfig(encoder="lite"), width=width, height=height, epochs=args.epochs,
-                            max_steps_per_epoch=args.steps, batch_size=8, num_workers=1, device="cpu", precision=args.precision)
     rows = []
-    for arm in args.arms:
-        conf = arm_config(arm, base)
+    for arm, conf in confs.items():
         print(f"arm {arm}: training for {args.minutes:g} min on {len(data)} pairs", flush=True)
         ckpt, summary = train_arm(arm, conf, data, meta, work / arm, args.minutes)
         summary["test_08_10"] = evaluate(ckpt, world, names["test"], work / arm / "eval_test")

@@ -5,7 +5,8 @@ levels.
 Upsampling goes to the exact size of the skip it meets (not a blind x2), so inputs whose size is not
 a multiple of the encoder's stride work too.
 
-The disparity heads' biases start at ``INIT_DISPARITY`` (0.03 of the width, a typical KITTI value).
+The disparity heads' biases start at ``init_disparity`` (default ``INIT_DISPARITY``, 0.03 of the width, a
+typical KITTI value; Godard's code starts at 0.15, half of ``max_disparity``).
 With Godard's zero bias every scale starts at 0.15 of the width, beyond nearly all scene points; at
 small training sizes the finest scale then tends to stay stuck there (seen on the test world: coarse
 scales converged, scale 0 stayed at ~0.18 while the truth was 0.008..0.08).
@@ -37,7 +38,8 @@ class DisparityDecoder(nn.Module):
     with h_0 = H and level s the size of f_s; values in (0, max_disparity) as fractions of width.
     """
 
-    def __init__(self, enc_channels: tuple[int, ...], dec_channels: tuple[int, ...], num_scales: int = 4, max_disparity: float = 0.3) -> None:
+    def __init__(self, enc_channels: tuple[int, ...], dec_channels: tuple[int, ...], num_scales: int = 4, max_disparity: float = 0.3,
+                 init_disparity: float = INIT_DISPARITY) -> None:
         super().__init__()
         levels = len(enc_channels)
         if len(dec_channels) != levels or not 1 <= num_scales <= levels:
@@ -54,7 +56,7 @@ class DisparityDecoder(nn.Module):
             self.upconvs.append(conv_elu(below, dec_channels[level], 3))
             self.iconvs.append(conv_elu(dec_channels[level] + skip + coarser_disp, dec_channels[level], 3))
             self.disp_heads.append(nn.Conv2d(dec_channels[level], 2, 3, 1, 1) if level < num_scales else nn.Identity())
-        init = min(INIT_DISPARITY, max_disparity / 2)
+        init = min(init_disparity, max_disparity / 2)
         for head in self.disp_heads[:num_scales]:
             nn.init.constant_(head.bias, math.log(init / (max_disparity - init)))  # sigmoid^-1(init / max)
 

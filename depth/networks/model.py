@@ -14,7 +14,7 @@ import torch
 from torch import nn
 
 from depth.errors import InputError
-from depth.networks.decoder import DisparityDecoder
+from depth.networks.decoder import INIT_DISPARITY, DisparityDecoder
 from depth.networks.encoders import ENCODERS, build_encoder
 
 log = logging.getLogger(__name__)
@@ -25,6 +25,7 @@ class DepthNetConfig:
     encoder: str = "vgg"  # vgg | resnet18 | resnet50 | lite
     num_scales: int = 4
     max_disparity: float = 0.3  # fraction of image width (Godard: 0.3 * sigmoid)
+    init_disparity: float = INIT_DISPARITY  # the heads' starting disparity, fraction of width (a typical KITTI value)
     encoder_weights: str | None = None  # optional state-dict file for the encoder (e.g. torchvision ImageNet ResNet)
 
     def __post_init__(self) -> None:
@@ -34,6 +35,8 @@ class DepthNetConfig:
             raise InputError(f"model.num_scales: must be in 1..5, got {self.num_scales}")
         if not 0 < self.max_disparity <= 1:
             raise InputError(f"model.max_disparity: must be in (0, 1], got {self.max_disparity}")
+        if not 0 < self.init_disparity < self.max_disparity:
+            raise InputError(f"model.init_disparity: must be in (0, max_disparity {self.max_disparity}), got {self.init_disparity}")
 
 
 class DepthNet(nn.Module):
@@ -44,7 +47,7 @@ class DepthNet(nn.Module):
         self.conf = conf
         self.encoder = build_encoder(conf.encoder)
         self.decoder = DisparityDecoder(tuple(self.encoder.channels), tuple(self.encoder.decoder_channels),
-                                        conf.num_scales, conf.max_disparity)
+                                        conf.num_scales, conf.max_disparity, conf.init_disparity)
 
     def forward(self, image: torch.Tensor) -> list[torch.Tensor]:
         if image.ndim != 4 or image.shape[1] != 3:
