@@ -4,6 +4,7 @@
 
 Writes under ``out``: ``trajectory.txt`` (KITTI 12 columns, one row per frame), ``trajectory_tum.txt``,
 ``trajectory.png`` (x-z, with ground truth when the sequence has poses), ``cloud.ply`` (binary, coloured),
+``cloud.png`` (a top view and a perspective view of the cloud, `pipeline.cloud.picture`),
 ``metrics.json`` (``advo eval --json`` schema) when there is ground truth, ``run_config.yaml`` and the
 disparity cache under ``cache/`` (reused by a later run with the same depth checkpoint and the same input; a
 sequence cached from another input, by its fingerprint, is recomputed).
@@ -133,7 +134,7 @@ def main(conf: RunConfig) -> Path:
             written.append(_write_metrics(stage, seq, poses))
         if conf.write_cloud:
             t0 = time.perf_counter()
-            written.append(_write_cloud(stage, seq, cam, poses, disparity, conf.cloud, baseline))
+            written += _write_cloud(stage, seq, cam, poses, disparity, conf.cloud, baseline, conf.plot)
             _timed(timings, "cloud_s", t0)
         finals = [out / p.name for p in written] + [out / "run_config.yaml", out / "summary.json"]
         summary = {"input": str(conf.input), "frames": len(seq), "precision": precision.name, "device": str(device),
@@ -151,7 +152,7 @@ def main(conf: RunConfig) -> Path:
 
 
 # Every file `advo run` writes at the top of OUT (the cache and decoded frames live in subfolders).
-RUN_OUTPUTS = ("trajectory.txt", "trajectory_tum.txt", "trajectory.png", "metrics.json", "cloud.ply", "mesh.ply",
+RUN_OUTPUTS = ("trajectory.txt", "trajectory_tum.txt", "trajectory.png", "metrics.json", "cloud.ply", "cloud.png", "mesh.ply",
                "run_config.yaml", "summary.json")
 
 
@@ -211,7 +212,9 @@ def _write_metrics(out: Path, seq, poses: np.ndarray) -> Path:
     return path
 
 
-def _write_cloud(out: Path, seq, cam: int, poses: np.ndarray, disparity, conf: CloudConfig, baseline: float) -> Path:
+def _write_cloud(out: Path, seq, cam: int, poses: np.ndarray, disparity, conf: CloudConfig, baseline: float,
+                 picture: bool) -> list[Path]:
+    """cloud.ply (+ mesh.ply) and, with ``picture``, cloud.png; returns the paths written."""
     from pipeline.cloud.build import build_cloud, write_cloud
     from pipeline.kitti import CameraImages
 
@@ -220,5 +223,12 @@ def _write_cloud(out: Path, seq, cam: int, poses: np.ndarray, disparity, conf: C
     result = build_cloud(CameraImages(seq, cam), poses, calib.K(cam), disparities=disparity,
                          baseline=baseline, T_cam_cam0=calib.T_cam_cam0(cam), conf=conf)
     mesh_path = out / "mesh.ply" if conf.mesh else None
-    return write_cloud(result, out / "cloud.ply", mesh_path)
+    written = [write_cloud(result, out / "cloud.ply", mesh_path)] + ([mesh_path] if result.mesh is not None else [])
+    if picture:
+        from pipeline.cloud.picture import save_cloud_picture
+
+        # poses are T_w_cam0, so their translations are the camera-0 centres in the cloud's world frame
+        written.append(save_cloud_picture(out / "cloud.png", np.asarray(result.cloud.points), np.asarray(result.cloud.colors),
+                                          poses[:, :3, 3], title=f"advo run: {seq.name}"))
+    return written
 

@@ -50,6 +50,20 @@ def test_user_supplied_encoder_weights_load(tmp_path):
 def test_bad_model_config_is_an_input_error():
     with pytest.raises(InputError, match="encoder"):
         DepthNetConfig(encoder="vgg19")
+    with pytest.raises(InputError, match="init_disparity"):
+        DepthNetConfig(init_disparity=0.3)  # must lie below max_disparity (sigmoid^-1 of 1 is infinite)
+
+
+@pytest.mark.parametrize("init", [0.03, 0.15])
+def test_heads_start_at_the_configured_disparity(init):
+    torch.manual_seed(0)
+    net = DepthNet(DepthNetConfig(encoder="lite", init_disparity=init)).eval()
+    with torch.no_grad():
+        for head in net.decoder.disp_heads[:4]:
+            head.weight.zero_()  # only the bias is left: 0.3 * sigmoid(bias) must be the starting disparity
+        out = net(torch.rand(1, 3, 32, 64))
+    for o in out:
+        assert torch.allclose(o, torch.full_like(o, init), atol=1e-6)
 
 
 def test_predictor_rebuilds_from_checkpoint(tmp_path):

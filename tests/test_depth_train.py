@@ -29,6 +29,28 @@ def test_godard_schedule_halves_at_three_and_four_fifths():
     assert lrs == pytest.approx([1e-4] * 6 + [5e-5] * 2 + [2.5e-5] * 2)
 
 
+def test_cosine_schedule_warms_up_then_anneals_to_zero():
+    opt = torch.optim.Adam([torch.zeros(1, requires_grad=True)], lr=1e-4)
+    sched = make_scheduler(opt, 10, DepthTrainConfig(lr_schedule="cosine", warmup_fraction=0.2))
+    lrs = []
+    for _ in range(10):
+        lrs.append(opt.param_groups[0]["lr"])
+        opt.step()
+        sched.step()
+    # warm-up over 2 steps (1/2, 2/2), then 0.5 * (1 + cos(pi * k / 8)) for k = 0..7: cos(pi/2) = 0 at k = 4,
+    # cos(7 pi / 8) = -0.92388 at k = 7
+    assert lrs[:3] == pytest.approx([0.5e-4, 1e-4, 1e-4])
+    assert lrs[6] == pytest.approx(0.5e-4)
+    assert lrs[9] == pytest.approx(1e-4 * 0.5 * (1 - 0.9238795))
+    assert all(a >= b for a, b in zip(lrs[1:], lrs[2:]))
+    resumed_opt = torch.optim.Adam([torch.zeros(1, requires_grad=True)], lr=1e-4)
+    resumed = make_scheduler(resumed_opt, 10, DepthTrainConfig(lr_schedule="cosine", warmup_fraction=0.2))
+    resumed.load_state_dict(sched.state_dict())  # a resume rebuilds the schedule from the config, then its state
+    assert resumed.get_last_lr() == sched.get_last_lr()
+    with pytest.raises(InputError, match="lr_schedule"):
+        DepthTrainConfig(lr_schedule="linear")
+
+
 def test_augmentation_rng_is_a_function_of_seed_epoch_step_rank():
     a = torch.rand(4, generator=step_generator(0, 1, 2, 0))
     assert torch.equal(a, torch.rand(4, generator=step_generator(0, 1, 2, 0)))

@@ -27,7 +27,7 @@ WEIGHTS = REPO / "pipeline" / "weights"
 # Results a successful earlier run of each subcommand left in its output folder (plus notes.txt): a
 # failing run must leave them as they were. ("export-ply" and "eval" write files named by the flags.)
 RESULTS = {
-    "run": ["trajectory.txt", "trajectory_tum.txt", "trajectory.png", "cloud.ply", "metrics.json", "summary.json",
+    "run": ["trajectory.txt", "trajectory_tum.txt", "trajectory.png", "cloud.ply", "cloud.png", "metrics.json", "summary.json",
             "run_config.yaml"],
     "demo": ["trajectory.txt", "cloud.ply", "metrics.json", "run_config.yaml"],
     "synth": ["poses/00.txt", "sequences/00/times.txt"],

@@ -58,6 +58,8 @@ def _check_outputs(out: Path, frames: int, with_metrics: bool) -> None:
     assert cv2.imread(str(out / "trajectory.png")) is not None
     cloud = o3d.io.read_point_cloud(str(out / "cloud.ply"))
     assert len(cloud.points) > 0 and cloud.has_colors()
+    picture = cv2.imread(str(out / "cloud.png"))
+    assert picture is not None and picture.shape == (700, 1600, 3)
     assert (out / "metrics.json").exists() == with_metrics
     assert (out / "run_config.yaml").is_file()
 

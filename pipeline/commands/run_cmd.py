@@ -9,7 +9,8 @@ HELP = "run the full pipeline: RGB frames -> depth -> AD-VO trajectory, plots, m
 DESCRIPTION = """\
 Run depth (cached on disk under --out, reused when present), AD-VO and integration on one input, and
 write trajectory.txt (KITTI 12 columns), trajectory_tum.txt, trajectory.png (x-z, with ground truth
-when the input has poses), cloud.ply (binary, coloured) and, with ground truth, metrics.json in
+when the input has poses), cloud.ply (binary, coloured), cloud.png (top and perspective views of
+the cloud) and, with ground truth, metrics.json in
 `advo eval --json`'s schema.
 
 Inputs: a KITTI odometry sequence (ROOT --seq NN, or ROOT/sequences/NN), a KITTI raw drive folder,
@@ -65,5 +66,5 @@ def run(args: argparse.Namespace) -> int:
     check_device(conf.device)
     check_writable_dir(conf.out)
     out = main(conf)
-    print(f"wrote {out}/ (trajectory.txt, trajectory_tum.txt, trajectory.png{', cloud.ply' if conf.write_cloud else ''})")
+    print(f"wrote {out}/ (trajectory.txt, trajectory_tum.txt, trajectory.png{', cloud.ply, cloud.png' if conf.write_cloud else ''})")
     return 0
