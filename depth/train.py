@@ -27,7 +27,6 @@ from __future__ import annotations
 
 import json
 import logging
-import math
 import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -46,13 +45,13 @@ from depth.engine.config import to_dict
 from depth.engine.determinism import seed_everything, set_deterministic, worker_seed_fn
 from depth.engine.device import resolve_device, set_cpu_threads
 from depth.engine.precision import PRECISIONS, Precision, resolve_precision
+from depth.engine.schedules import LR_SCHEDULES, WarmupCosine
 from depth.errors import InputError
 from depth.losses.total import LossConfig, monodepth_loss
 from depth.networks.model import DepthNetConfig, build_model
 
 log = logging.getLogger(__name__)
 
-LR_SCHEDULES = ("step", "cosine")
 
 CHECKPOINT_KIND = "depth"
 
@@ -98,19 +97,6 @@ class DepthTrainConfig:
 
 def make_optimizer(model: torch.nn.Module, conf: DepthTrainConfig) -> torch.optim.Optimizer:
     return torch.optim.Adam(model.parameters(), lr=conf.lr)
-
-
-class WarmupCosine:
-    """lr factor at a step: linear from 0 to 1 over ``warmup`` steps, then half a cosine down to 0 at ``total``."""
-
-    def __init__(self, warmup: int, total: int) -> None:
-        self.warmup, self.total = warmup, max(total, 1)
-
-    def __call__(self, step: int) -> float:
-        if step < self.warmup:
-            return (step + 1) / self.warmup
-        progress = min((step - self.warmup) / max(self.total - self.warmup, 1), 1.0)
-        return 0.5 * (1.0 + math.cos(math.pi * progress))
 
 
 def make_scheduler(optimizer: torch.optim.Optimizer, total_steps: int, conf: DepthTrainConfig) -> torch.optim.lr_scheduler.LRScheduler:

@@ -75,7 +75,9 @@ def test_run_on_a_kitti_odometry_sequence_writes_every_output(ckpts, world, tmp_
     # The cache is reused by a second run (same checkpoint -> same cache folder, nothing recomputed).
     cache_dirs = list((out / "cache").iterdir())
     stamp = (cache_dirs[0] / "00" / "manifest.json").stat().st_mtime_ns
-    assert _run(ckpts, "--input", str(world), "--seq", "00", "--out", str(out), "--no-cloud") == 0
+    assert _run(ckpts, "--input", str(world), "--seq", "00", "--out", str(out), "--no-cloud", "--no-plot") == 0
+    # the rerun's outputs replace the first run's: no cloud and no pictures are left from it
+    assert not {"cloud.ply", "cloud.png", "trajectory.png"} & {p.name for p in out.iterdir()}
     assert list((out / "cache").iterdir()) == cache_dirs
     assert (cache_dirs[0] / "00" / "manifest.json").stat().st_mtime_ns == stamp
 

@@ -89,10 +89,19 @@ def _triples(n=12, skip_ordering=True):
     return TripleDataset(ArraySequence(disparity), poses, skip_ordering, SIZE)
 
 
+RECIPES = {
+    "paper": {},
+    # target normalisation + AdamW + a per-step warm-up/cosine schedule: the scheduler state moves every step
+    "normalised-cosine": {"normalise_targets": True,
+                          "optim": OptimConfig(lr=3e-3, optimizer="adamw", weight_decay=1e-4, schedule="cosine", warmup_fraction=0.2)},
+}
+
+
+@pytest.mark.parametrize("recipe", sorted(RECIPES))
 @pytest.mark.parametrize("stop_after", [5, 3])  # mid-epoch, and exactly at an epoch's end
-def test_resume_equals_uninterrupted(tmp_path, deterministic, stop_after):
+def test_resume_equals_uninterrupted(tmp_path, deterministic, stop_after, recipe):
     data = _triples()  # 10 triples, batches of 4: 3 steps per epoch, 9 in all
-    conf = _conf()
+    conf = _conf(**RECIPES[recipe])
     full = train(conf, data, tmp_path / "full")
     part = train(conf, data, tmp_path / "part", max_steps=stop_after)
     assert part == tmp_path / "part" / "checkpoints" / "last.pt"

@@ -73,6 +73,24 @@ class TripleDataset(Dataset):
         return {"x": torch.stack(maps), "euler": torch.from_numpy(self.euler[t]), "trans": torch.from_numpy(self.trans[t]), "index": t}
 
 
+def dataset_targets(dataset: Dataset) -> tuple[np.ndarray, np.ndarray]:
+    """The targets of a `TripleDataset`, or of a ConcatDataset / Subset of them, without reading frames.
+
+    Returns (euler (N, P, 3), trans (N, P, 3)) in dataset order; TypeError for other datasets.
+    """
+    from torch.utils.data import ConcatDataset, Subset
+
+    if isinstance(dataset, TripleDataset):
+        return dataset.euler, dataset.trans
+    if isinstance(dataset, ConcatDataset):
+        parts = [dataset_targets(d) for d in dataset.datasets]
+        return np.concatenate([e for e, _ in parts]), np.concatenate([t for _, t in parts])
+    if isinstance(dataset, Subset):
+        euler, trans = dataset_targets(dataset.dataset)
+        return euler[list(dataset.indices)], trans[list(dataset.indices)]
+    raise TypeError(f"cannot read the targets of a {type(dataset).__name__} without loading its frames")
+
+
 class FrameDataset(Dataset):
     """Every frame of a `FrameSequence` as (C, H, W) at ``size``: the inference stream of siamese nets."""
 

@@ -72,6 +72,11 @@ class VONetConfig:
     head_hidden: int = 256
     input_offset: float | None = None
     input_scale: float | None = None
+    # Output de-normalisation (TartanVO-style target scaling; None = the paper's raw outputs): the heads
+    # regress (target - mean) / std per component, (rx, ry, rz, tx, ty, tz), and the net returns
+    # raw * std + mean, so the loss, the targets and every consumer stay in radians and metres.
+    target_mean: tuple[float, ...] | None = None
+    target_std: tuple[float, ...] | None = None
 
     def __post_init__(self) -> None:
         if self.input not in INPUT_CHANNELS:
@@ -80,6 +85,11 @@ class VONetConfig:
             raise InputError(f"net.input_size: expected [W, H] of at least 8 pixels, got {list(self.input_size)}")
         if len(self.feature_channels) != 4 or len(self.attention_channels) != 3 or len(self.head_pool) != 2:
             raise InputError("net: feature_channels needs 4 widths, attention_channels 3, head_pool 2")
+        if (self.target_mean is None) != (self.target_std is None):
+            raise InputError("net: target_mean and target_std go together (both set or both null)")
+        if self.target_std is not None and (len(self.target_mean) != 6 or len(self.target_std) != 6
+                                            or not all(float(v) > 0 for v in self.target_std)):
+            raise InputError(f"net: target_mean/target_std need 6 values each (rx ry rz tx ty tz), std > 0; got {self.target_mean} / {self.target_std}")
 
     @property
     def normalisation(self) -> tuple[float, float]:
@@ -164,6 +174,10 @@ class VONet(nn.Module):
         args = (config.head_channels, config.head_pool, config.head_hidden)
         self.translation = PoseHead(width, args[0], (2, 2), args[1], args[2], hidden_layers=1)
         self.rotation = PoseHead(width, args[0], (2, 2, 1), args[1], args[2], hidden_layers=2)
+        self.scaled_outputs = config.target_std is not None
+        if self.scaled_outputs:  # not persistent: the values live in the config, so old state dicts still load
+            self.register_buffer("target_mean", torch.tensor(config.target_mean, dtype=torch.float32), persistent=False)
+            self.register_buffer("target_std", torch.tensor(config.target_std, dtype=torch.float32), persistent=False)
         for m in self.modules():
             if isinstance(m, nn.Conv2d):
                 nn.init.kaiming_normal_(m.weight, nonlinearity="relu")
@@ -197,7 +211,11 @@ class VONet(nn.Module):
             if z_b is not None:
                 raise ValueError("VONet.decode: a flow net reads one code per pair")
             z = z_a
-        return self.rotation(z), self.translation(z)
+        euler, trans = self.rotation(z), self.translation(z)
+        if self.scaled_outputs:
+            euler = euler.float() * self.target_std[:3] + self.target_mean[:3]
+            trans = trans.float() * self.target_std[3:] + self.target_mean[3:]
+        return euler, trans
 
     def forward(self, x: torch.Tensor, pairs: Sequence[tuple[int, int]] | None = None) -> tuple[torch.Tensor, torch.Tensor]:
         if x.ndim != 5:

@@ -37,3 +37,17 @@ def triple_targets(poses: np.ndarray, pairs) -> tuple[np.ndarray, np.ndarray]:
     for p, (i, j) in enumerate(pairs):
         euler[:, p], trans[:, p] = pose_targets(poses[i : i + n], poses[j : j + n])
     return euler.astype(np.float32), trans.astype(np.float32)
+
+
+def target_statistics(euler: np.ndarray, trans: np.ndarray) -> tuple[tuple[float, ...], tuple[float, ...]]:
+    """Per-component mean and std of training targets, (rx, ry, rz, tx, ty, tz), pooled over pairs.
+
+    euler, trans: (N, P, 3) (`triple_targets` rows of every training sequence, concatenated). A component
+    that never varies (std 0, e.g. a flat world's roll) gets std 1 so it is left unscaled.
+    """
+    both = np.concatenate([np.asarray(euler, np.float64).reshape(-1, 3), np.asarray(trans, np.float64).reshape(-1, 3)], axis=1)
+    if both.shape[0] == 0:
+        raise ValueError("target_statistics: no targets")
+    mean, std = both.mean(0), both.std(0)
+    std = np.where(std > 1e-12, std, 1.0)
+    return tuple(float(v) for v in mean), tuple(float(v) for v in std)

@@ -42,6 +42,7 @@ from depth.engine.determinism import seed_everything, set_deterministic, worker_
 from depth.engine.device import resolve_device, set_cpu_threads
 from depth.engine.precision import PRECISIONS, Precision, resolve_precision
 from depth.engine.ranges import check_ranges
+from depth.engine.schedules import LR_SCHEDULES, WarmupCosine
 from depth.engine.distributed import all_reduce_mean, barrier, init_distributed, unwrap, wrap_ddp
 from depth.errors import InputError
 from vo.loss import pose_loss
@@ -53,6 +54,7 @@ log = logging.getLogger(__name__)
 KITTI_TRAIN = ("00", "01", "02", "03", "04", "05", "06", "07")
 KITTI_TEST = ("08", "09", "10")
 CHECKPOINT_KIND = "vo"
+OPTIMIZERS = ("adam", "adamw")
 # Keys that may differ between a checkpoint and the config that resumes it (they change neither the
 # model nor the optimisation path).
 RESUME_MAY_CHANGE = ("epochs", "log_every", "checkpoint_every", "device", "cpu_threads", "data.num_workers")
@@ -65,6 +67,9 @@ class OptimConfig:
     lr_gamma: float = 0.5
     weight_decay: float = 0.0
     grad_clip: float = 0.0  # max gradient norm; 0 = off
+    optimizer: str = "adam"  # adam (the paper's) | adamw (decoupled weight decay)
+    schedule: str = "step"  # step: x lr_gamma every lr_step_epochs (the paper's) | cosine: warm-up, cosine to 0, per step
+    warmup_fraction: float = 0.05  # cosine only: fraction of all steps of linear warm-up from 0
 
 
 @dataclass(frozen=True)
@@ -87,6 +92,9 @@ class VOTrainConfig:
     variant: str = "ad-vo"
     net: VONetConfig = field(default_factory=VONetConfig)
     skip_ordering: bool = True
+    # TartanVO-style: set net.target_mean/target_std from the training targets before training (the net
+    # then regresses unit-scale values and returns radians and metres; the loss is unchanged).
+    normalise_targets: bool = False
     alpha: float = 350.0
     epochs: int = 30
     batch_size: int = 8  # triples per step (per rank under DDP)
@@ -106,6 +114,9 @@ class VOTrainConfig:
             raise InputError(f"epochs and batch_size must be >= 1, got {self.epochs} and {self.batch_size}")
         if self.optim.lr <= 0 or self.optim.lr_step_epochs < 1 or not 0 < self.optim.lr_gamma <= 1:
             raise InputError(f"optim: need lr > 0, lr_step_epochs >= 1, 0 < lr_gamma <= 1, got {self.optim}")
+        if self.optim.optimizer not in OPTIMIZERS or self.optim.schedule not in LR_SCHEDULES or not 0 <= self.optim.warmup_fraction < 1:
+            raise InputError(f"optim: optimizer one of {', '.join(OPTIMIZERS)}, schedule one of {', '.join(LR_SCHEDULES)}, "
+                             f"0 <= warmup_fraction < 1; got {self.optim.optimizer!r}, {self.optim.schedule!r}, {self.optim.warmup_fraction}")
         if self.precision not in PRECISIONS:
             raise InputError(f"precision {self.precision!r}: choose one of {', '.join(PRECISIONS)}")
         check_ranges(self, {"checkpoint_every": ">=0", "log_every": ">=0", "cpu_threads": ">=0"})  # 0: off
@@ -121,11 +132,15 @@ class Position:
 
 
 def build_optimizer(model: torch.nn.Module, conf: OptimConfig) -> torch.optim.Optimizer:
-    return torch.optim.Adam(model.parameters(), lr=conf.lr, weight_decay=conf.weight_decay)
+    kind = torch.optim.AdamW if conf.optimizer == "adamw" else torch.optim.Adam
+    return kind(model.parameters(), lr=conf.lr, weight_decay=conf.weight_decay)
 
 
-def build_scheduler(optimizer: torch.optim.Optimizer, conf: OptimConfig):
-    """Learning rate times lr_gamma every lr_step_epochs epochs (stepped once per epoch)."""
+def build_scheduler(optimizer: torch.optim.Optimizer, conf: OptimConfig, total_steps: int = 1):
+    """step: lr times lr_gamma every lr_step_epochs epochs (stepped once per epoch); cosine: linear
+    warm-up over warmup_fraction of ``total_steps``, then cosine annealing to 0 (stepped once per step)."""
+    if conf.schedule == "cosine":
+        return torch.optim.lr_scheduler.LambdaLR(optimizer, WarmupCosine(int(conf.warmup_fraction * total_steps), total_steps))
     return torch.optim.lr_scheduler.StepLR(optimizer, step_size=conf.lr_step_epochs, gamma=conf.lr_gamma)
 
 
@@ -156,6 +171,23 @@ def _check_dataset(dataset: Dataset, conf: VOTrainConfig, what: str) -> None:
     w, h = conf.net.input_size
     if x.ndim != 4 or x.shape[1] != conf.net.in_channels or tuple(x.shape[-2:]) != (h, w):
         raise ValueError(f"{what} set yields x {tuple(x.shape)}; net wants (K, {conf.net.in_channels}, {h}, {w}) {conf.net.input} inputs")
+
+
+def with_target_statistics(conf: VOTrainConfig, train_set: Dataset) -> VOTrainConfig:
+    """``conf`` with net.target_mean/std of ``train_set``'s targets when ``normalise_targets`` asks for them
+    (and the config does not fix them already); a resume recomputes the same values from the same data."""
+    if not conf.normalise_targets or conf.net.target_std is not None:
+        return conf
+    from vo.dataset import dataset_targets
+    from vo.targets import target_statistics
+
+    try:
+        euler, trans = dataset_targets(train_set)
+    except TypeError as exc:
+        raise InputError(f"normalise_targets: {exc}") from None
+    mean, std = target_statistics(euler, trans)
+    log.info("target normalisation: mean %s, std %s", [round(v, 5) for v in mean], [round(v, 5) for v in std])
+    return replace(conf, net=replace(conf.net, target_mean=mean, target_std=std))
 
 
 def model_pairs(net_conf: VONetConfig, skip_ordering: bool):
@@ -201,6 +233,13 @@ def evaluate(model: VONet, dataset: Dataset, conf: VOTrainConfig, device: torch.
         n += b
     model.train()
     return {key: value / max(n, 1) for key, value in sums.items()}
+
+
+def _step_scheduler(scheduler) -> None:
+    with warnings.catch_warnings():
+        # Legitimate here: an epoch whose batches were all done before a resume, or AMP skipping steps.
+        warnings.filterwarnings("ignore", message=re.escape("Detected call of `lr_scheduler.step()` before `optimizer.step()`"))
+        scheduler.step()
 
 
 def _check_finite(loss: float, pos: Position) -> None:
@@ -328,12 +367,15 @@ def train(conf: VOTrainConfig, train_set: Dataset, out_dir, val_set: Dataset | N
         set_deterministic(True)
     seed_everything(conf.seed + dist_info.rank)
     _check_dataset(train_set, conf, "training")
+    conf = with_target_statistics(conf, train_set)
     if val_set is not None:
         _check_dataset(val_set, conf, "validation")
 
     model = precision.to_memory_format(build_net(conf.net).to(device))
     optimizer = build_optimizer(model, conf.optim)
-    scheduler = build_scheduler(optimizer, conf.optim)
+    steps_per_epoch = len(epoch_batches(len(train_set), conf.batch_size, conf.seed, 0, dist_info.rank, dist_info.world_size))
+    scheduler = build_scheduler(optimizer, conf.optim, steps_per_epoch * conf.epochs)
+    per_step = conf.optim.schedule == "cosine"
     scaler = precision.grad_scaler()
     pos, metrics = Position(), {"best_val_loss": math.inf}
     if resume:
@@ -368,6 +410,8 @@ def train(conf: VOTrainConfig, train_set: Dataset, out_dir, val_set: Dataset | N
                    disable=None if dist_info.is_main else True, leave=False)
         for batch in bar:
             parts = train_step(ddp_model, batch, pairs, optimizer, scaler, conf, device, precision)
+            if per_step:
+                _step_scheduler(scheduler)
             pos.batch += 1
             pos.step += 1
             for key, value in parts.items():
@@ -377,7 +421,7 @@ def train(conf: VOTrainConfig, train_set: Dataset, out_dir, val_set: Dataset | N
                 values = {k: float(all_reduce_mean(v.float())) for k, v in parts.items()}
                 _check_finite(values["loss"], pos)
                 bar.set_postfix(loss=f"{values['loss']:.4g}")
-                metrics_log.write(step=pos.step, epoch=pos.epoch, lr=lr, **values)
+                metrics_log.write(step=pos.step, epoch=pos.epoch, lr=optimizer.param_groups[0]["lr"], **values)
             stop = max_steps is not None and pos.step >= max_steps
             if stop or (conf.checkpoint_every and pos.step % conf.checkpoint_every == 0):
                 _check_finite(float(all_reduce_mean(sums["loss"])), pos)  # never checkpoint NaN weights
@@ -387,10 +431,8 @@ def train(conf: VOTrainConfig, train_set: Dataset, out_dir, val_set: Dataset | N
                 log.info("stopped after %d steps (max_steps); resume from %s", pos.step, last)
                 return last
         bar.close()
-        with warnings.catch_warnings():
-            # Legitimate here: an epoch whose batches were all done before a resume, or AMP skipping steps.
-            warnings.filterwarnings("ignore", message=re.escape("Detected call of `lr_scheduler.step()` before `optimizer.step()`"))
-            scheduler.step()
+        if not per_step:
+            _step_scheduler(scheduler)
         pos.epoch, pos.batch = pos.epoch + 1, 0
         record = {"epoch": pos.epoch, "lr": lr, "seconds": round(time.perf_counter() - started, 3),
                   **({f"train_{k}": float(all_reduce_mean(v)) / count for k, v in sums.items()} if count else {})}

@@ -45,6 +45,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--voxel", type=float, metavar="M", help="cloud voxel size in metres (default 0.1)")
     parser.add_argument("--mesh", action="store_const", const=True, default=None, help="also write a TSDF mesh (mesh.ply)")
     parser.add_argument("--no-cloud", action="store_true", help="skip the point cloud")
+    parser.add_argument("--no-plot", action="store_true", help="skip the pictures (trajectory.png, cloud.png)")
     parser.add_argument("--config", metavar="YAML", help="RunConfig YAML; flags override it")
 
 
@@ -58,7 +59,7 @@ def run(args: argparse.Namespace) -> int:
         "calib": args.calib, "max_frames": args.max_frames, "device": args.device, "batch_size": args.batch_size,
         "precision": args.precision,
         "cloud.stride": args.cloud_stride, "cloud.max_depth": args.max_depth, "cloud.voxel_size": args.voxel,
-        "cloud.mesh": args.mesh, "write_cloud": False if args.no_cloud else None,
+        "cloud.mesh": args.mesh, "write_cloud": False if args.no_cloud else None, "plot": False if args.no_plot else None,
     })
     from pipeline.commands.common import check_device
     from pipeline.outputs import check_writable_dir
@@ -66,5 +67,7 @@ def run(args: argparse.Namespace) -> int:
     check_device(conf.device)
     check_writable_dir(conf.out)
     out = main(conf)
-    print(f"wrote {out}/ (trajectory.txt, trajectory_tum.txt, trajectory.png{', cloud.ply, cloud.png' if conf.write_cloud else ''})")
+    names = ["trajectory.txt", "trajectory_tum.txt"] + (["trajectory.png"] if conf.plot else [])
+    names += (["cloud.ply"] + (["cloud.png"] if conf.plot else [])) if conf.write_cloud else []
+    print(f"wrote {out}/ ({', '.join(names)})")
     return 0
