@@ -20,6 +20,9 @@ Configs: a shipped variant name (`advo vo variants`) or a YAML file; defaults in
 flags below <- --set key=value (dotted keys, YAML values). The resolved config is saved as OUT/config.yaml.
 Inputs by the net's kind: disparity from --cache (advo cache) or --oracle (a synthetic root's exact depth);
 rgb and flow from the images under --data. Ground-truth poses: --poses DIR, else those of --data / --oracle.
+Recipe options beyond the paper's (off in the shipped configs): --set normalise_targets=true (heads regress
+targets scaled by their training mean/std), --set optim.optimizer=adamw, --set optim.schedule=cosine
+(per-step warm-up + cosine, optim.warmup_fraction).
 """
 
 
