@@ -489,7 +489,7 @@ def main(conf: BaselineConfig) -> Path:
 
     from depth.engine.atomic import atomic_write_text
     from depth.engine.config import save_config
-    from pipeline.kitti import open_sequence
+    from pipeline.data.kitti import open_sequence
     from vo.pose_io import write_kitti_poses, write_tum
 
     conf.check()

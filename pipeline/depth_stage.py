@@ -1,7 +1,7 @@
 """Stage one as a tool of its own: train, predict with and evaluate the disparity network.
 
 - `train_main(DepthTrainStageConfig, out_dir, resume)`: stereo pairs from KITTI / the synthetic world
-  (`pipeline.depth_data`) -> `depth.train.train` -> ``out_dir/model.pt`` (+ checkpoints, history,
+  (`pipeline.data.stereo_pairs`) -> `depth.train.train` -> ``out_dir/model.pt`` (+ checkpoints, history,
   ``config.yaml``).
 - `predict_main(DepthPredictConfig)`: a sequence or image files -> per frame ``disparity/STEM.npy``
   (float32 PIXELS at the input resolution), ``preview/STEM.png`` (coloured) and, when the
@@ -30,9 +30,10 @@ from depth.engine.ranges import check_ranges
 from depth.metrics import GODARD_EIGEN_K, METRIC_NAMES, evaluate_depth, mean_metrics
 from depth.rig import choose_baseline, disparity_to_depth, training_rig
 from depth.train import DepthTrainConfig
-from pipeline.depth_data import StereoDataConfig, StereoPairDataset, rig_meta
+from pipeline.data.stereo_pairs import StereoDataConfig, StereoPairDataset, rig_meta
 from depth.errors import InputError
-from pipeline.kitti import IMAGE_EXTS, open_sequence, read_odometry_calib, sequence_names
+from pipeline.data.calib import read_odometry_calib
+from pipeline.data.kitti import IMAGE_EXTS, open_sequence, sequence_names
 
 log = logging.getLogger(__name__)
 
@@ -280,7 +281,7 @@ class EvalSet:
 
 def eval_sets(conf: DepthEvalConfig) -> list[EvalSet]:
     """Resolve ``conf.data`` into image sets with ground truth (InputError when none is available)."""
-    from pipeline.depth_gt import KITTI2015_BASELINE, kitti2015_depth, kitti2015_frames, velodyne_depth
+    from pipeline.data.depth_gt import KITTI2015_BASELINE, kitti2015_depth, kitti2015_frames, velodyne_depth
 
     root = Path(conf.data)
     if not conf.data or not root.exists():

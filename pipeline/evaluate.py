@@ -211,7 +211,7 @@ def evaluate(conf: EvalConfig) -> Evaluation:
             raise InputError(f"{p}: {what} names a directory, expected a file")
         if what == "--plots" and p.exists() and not p.is_dir():
             raise InputError(f"{p}: {what} names a file, expected a directory")
-        from pipeline.outputs import check_writable_dir, check_writable_file
+        from pipeline.data.outputs import check_writable_dir, check_writable_file
 
         (check_writable_file if what == "--json" else check_writable_dir)(p, f"{what} output")
     seqs, gt_files, methods = _resolve(conf)

@@ -23,7 +23,7 @@ import numpy as np
 
 from depth.rig import depth_to_disparity, stereo_partner
 from depth.errors import InputError
-from pipeline.kitti import SequenceStream, open_sequence
+from pipeline.data.kitti import SequenceStream, open_sequence
 
 
 def resize_disparity(disp: np.ndarray, size: tuple[int, int]) -> np.ndarray:

@@ -31,7 +31,7 @@ log = logging.getLogger(__name__)
 
 @dataclass(frozen=True)
 class RunConfig:
-    """``input``: KITTI sequence/drive, image folder or video (see `pipeline.inputs`); ``seq`` picks a
+    """``input``: KITTI sequence/drive, image folder or video (see `pipeline.data.inputs`); ``seq`` picks a
     sequence under a KITTI root. Image folders/videos need ``intrinsics`` (fx fy cx cy, pixels of the
     given images) or ``calib``; ``baseline`` (metres) overrides the depth checkpoint's training rig, which
     sets the metric scale (the rule of `depth.rig`); it is needed only for a checkpoint without that record.
@@ -68,7 +68,7 @@ def main(conf: RunConfig) -> Path:
     """Run every stage on ``conf.input``; returns the output folder."""
     from depth.engine.device import resolve_device
     from depth.engine.precision import resolve_precision
-    from pipeline.inputs import open_input
+    from pipeline.data.inputs import open_input
     from pipeline.weights import shipped
 
     if not conf.input:
@@ -213,7 +213,7 @@ def _write_metrics(out: Path, seq, poses: np.ndarray) -> Path:
 
 def _write_cloud(out: Path, seq, cam: int, poses: np.ndarray, disparity, conf: CloudConfig, baseline: float) -> Path:
     from pipeline.cloud.build import build_cloud, write_cloud
-    from pipeline.kitti import CameraImages
+    from pipeline.data.kitti import CameraImages
 
     calib = seq.calib
     # ``baseline``: the one the disparity encodes, chosen in `main` by the rule of depth.rig.

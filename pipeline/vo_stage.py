@@ -73,7 +73,7 @@ def open_frames(kind: str, name: str, inputs: VOInputs, size: tuple[int, int]):
         raise InputError("a disparity net needs --cache CACHE_DIR (advo cache) or --oracle SYNTH_ROOT")
     if not inputs.data:
         raise InputError(f"an {kind} net reads images: give --data ROOT (KITTI layout)")
-    from pipeline.kitti import open_sequence
+    from pipeline.data.kitti import open_sequence
     from pipeline.vo_inputs import FlowPairs, RGBFrames
 
     seq = open_sequence(inputs.data, name)
@@ -91,7 +91,7 @@ def load_poses(name: str, inputs: VOInputs) -> np.ndarray:
     root = inputs.root()
     if not root:
         raise InputError(f"sequence {name}: no ground-truth poses (give --data ROOT or --poses DIR)")
-    from pipeline.kitti import open_sequence
+    from pipeline.data.kitti import open_sequence
 
     seq = open_sequence(root, name)
     if seq.poses is None:
@@ -164,7 +164,7 @@ def train_main(conf, out_dir, inputs: VOInputs, resume: bool = False, max_steps:
 def _timestamps(name: str, n: int, inputs: VOInputs) -> np.ndarray:
     root = inputs.root()
     if root:
-        from pipeline.kitti import open_sequence
+        from pipeline.data.kitti import open_sequence
 
         seq = open_sequence(root, name)
         if seq.timestamps is not None and len(seq.timestamps) == n:

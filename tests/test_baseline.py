@@ -123,7 +123,7 @@ def test_synthetic_world_gt_and_exact_depth_scale(tmp_path_factory):
     """12 rendered frames of the synthetic world along KITTI 04 (camera 2, real trajectory)."""
     from _synth_short import synth_short
 
-    from pipeline.kitti import open_sequence
+    from pipeline.data.kitti import open_sequence
 
     s = open_sequence(synth_short(tmp_path_factory), "04")
     images, depths = [s.image(i) for i in range(len(s))], [s.depth(i) for i in range(len(s))]

@@ -167,7 +167,7 @@ def test_help_has_an_example(capsys):
 
 
 def test_cache_of_a_raw_root_without_seq_takes_every_drive(tmp_path, capsys):
-    """The one sequence lister (`pipeline.kitti.sequence_names`) knows raw roots, so `advo cache` does too."""
+    """The one sequence lister (`pipeline.data.kitti.sequence_names`) knows raw roots, so `advo cache` does too."""
     root = tmp_path / "raw"
     for drive in ("1", "2"):
         assert cli.main(["-q", "synth", "--out", str(root), "--seq", drive, "--procedural", "--frames", "3",

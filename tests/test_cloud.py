@@ -592,7 +592,7 @@ def test_synthetic_road_points_lie_at_the_road_height(synth_seq, tmp_path):
     import open3d as o3d
 
     from pipeline.cloud.export import ExportConfig, main
-    from pipeline.kitti import open_sequence
+    from pipeline.data.kitti import open_sequence
 
     out = main(ExportConfig(data=str(synth_seq), seq="04", poses="gt", exact_depth=True, out=str(tmp_path / "c.ply"),
                             cloud=CloudConfig(stride=1, voxel_size=0.05)))

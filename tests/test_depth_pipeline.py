@@ -15,10 +15,11 @@ from depth.metrics import evaluate_depth
 from depth.networks import DepthNetConfig, build_model
 from depth.train import DepthTrainConfig, train
 from pipeline.cli import main as advo
-from pipeline.depth_data import StereoDataConfig, StereoPairDataset, open_sequences, rig_meta
-from pipeline.depth_gt import kitti2015_depth, project_velodyne
+from pipeline.data.stereo_pairs import StereoDataConfig, StereoPairDataset, open_sequences, rig_meta
+from pipeline.data.depth_gt import kitti2015_depth, project_velodyne
 from depth.errors import InputError
-from pipeline.kitti import open_sequence, read_raw_calib
+from pipeline.data.calib import read_raw_calib
+from pipeline.data.kitti import open_sequence
 
 
 @pytest.fixture(scope="module")

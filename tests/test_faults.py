@@ -304,7 +304,7 @@ def test_read_only_output_folder_is_refused_before_work(world, tmp_path, capsys)
 # --------------------------------------------------------------------------------- the mechanisms
 def test_output_checks(tmp_path):
     from depth.errors import InputError
-    from pipeline.outputs import check_writable_dir, check_writable_file
+    from pipeline.data.outputs import check_writable_dir, check_writable_file
 
     afile = tmp_path / "afile"
     afile.write_text("x")
@@ -394,7 +394,7 @@ def test_checkpoint_loaders_refuse_non_finite_weights(world):
 
 def test_sequence_refuses_a_frame_of_another_size(world):
     from depth.errors import InputError
-    from pipeline.kitti import open_sequence
+    from pipeline.data.kitti import open_sequence
 
     seq = open_sequence(world["sizes"], "00")
     assert seq.image(1).shape == (32, 64, 3)

@@ -47,7 +47,7 @@ def test_stereo_partner_rule_and_pair_baseline():
 
 
 def test_scaled_calib_keeps_the_stereo_baseline():
-    from pipeline.kitti import Calib
+    from pipeline.data.calib import Calib
 
     c = Calib(P={2: P2, 3: P3}, sizes={2: (1241, 376), 3: (1241, 376)})
     assert c.stereo_baseline(2) == c.stereo_baseline(3) == pytest.approx((45.38225 + 337.2877) / 718.856, abs=1e-12)

@@ -83,7 +83,7 @@ def test_calib_scaling(layout):
 
 
 def test_written_calib_scales_back_to_kitti(kitti_root):
-    from pipeline.kitti import open_sequence
+    from pipeline.data.kitti import open_sequence
 
     seq = open_sequence(kitti_root, "08")
     rig = make_rig("odometry", SIZE)
@@ -126,7 +126,7 @@ def test_odometry_layout_and_contract(kitti_root, shared_dir):
 def test_loaders_read_the_output(kitti_root):
     import pykitti
 
-    from pipeline.kitti import open_sequence
+    from pipeline.data.kitti import open_sequence
     from vo.pose_io import read_kitti_poses
 
     ds = pykitti.odometry(str(kitti_root), "08")
@@ -149,7 +149,7 @@ def test_loaders_read_the_output(kitti_root):
 def test_raw_layout_reads_as_kitti_raw(tmp_path):
     import pykitti
 
-    from pipeline.kitti import open_sequence
+    from pipeline.data.kitti import open_sequence
     from vo.pose_io import read_kitti_poses
 
     main(SynthConfig(out=str(tmp_path), seq="7", procedural=True, frames=4, size=(96, 32), seed=2, layout="raw", workers=1))
@@ -193,7 +193,7 @@ def test_slice_and_rebase(shared_dir):
 # ------------------------------------------------------------------------------ exact geometry of it
 def _stereo_mae(root: Path, seq: str, i: int) -> tuple[float, float, float]:
     """Warp image_3 into image_2 with disparity fx*B/depth_2: (MAE warped, MAE unwarped, valid share)."""
-    from pipeline.kitti import open_sequence
+    from pipeline.data.kitti import open_sequence
 
     s = open_sequence(root, seq)
     I2, I3 = s.image(i, 2).astype(np.float32), s.image(i, 3).astype(np.float32)
@@ -211,7 +211,7 @@ def _stereo_mae(root: Path, seq: str, i: int) -> tuple[float, float, float]:
 
 def _temporal_mae(root: Path, seq: str, i: int) -> tuple[float, float, float]:
     """Warp frame i+1 into frame i (camera 2) through depth_2 of frame i and the pose change."""
-    from pipeline.kitti import open_sequence
+    from pipeline.data.kitti import open_sequence
 
     s = open_sequence(root, seq)
     K = s.calib.K(2)

@@ -11,7 +11,7 @@ import yaml
 import _vo_world as world
 from depth.engine.checkpoint import save_checkpoint
 from pipeline.cli import main as advo
-from pipeline.kitti import open_sequence
+from pipeline.data.kitti import open_sequence
 from pipeline.oracle import OracleDisparity, resize_disparity
 from pipeline.vo_inputs import FlowPairs, RGBFrames
 from vo.pose_io import read_kitti_poses

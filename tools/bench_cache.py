@@ -38,7 +38,7 @@ from depth.inference import DisparityPredictor  # noqa: E402
 from depth.networks.model import DepthNetConfig, build_model  # noqa: E402
 from pipeline.cache import CacheConfig, DisparityCache, main  # noqa: E402
 from pipeline.cache.frames import FrameDataset, collate_frames  # noqa: E402
-from pipeline.kitti import open_sequence  # noqa: E402
+from pipeline.data.kitti import open_sequence  # noqa: E402
 
 
 def make_sequence(root: Path, frames: int) -> Path:

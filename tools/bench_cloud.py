@@ -88,8 +88,8 @@ class NoisyDepth:
 
 def _open(data: str, seq_name: str | None, cam: int):
     from pipeline.cloud.export import _ExactDepth, _intrinsics
-    from pipeline.kitti import CameraImages as _Images
-    from pipeline.kitti import open_sequence
+    from pipeline.data.kitti import CameraImages as _Images
+    from pipeline.data.kitti import open_sequence
 
     seq = open_sequence(data, seq_name)
     return seq, _Images(seq, cam), _ExactDepth(seq, cam), _intrinsics(seq, cam)

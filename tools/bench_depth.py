@@ -109,7 +109,7 @@ def main() -> int:
     from depth.inference import DisparityPredictor
     from depth.networks import DepthNetConfig
     from depth.train import DepthTrainConfig, train
-    from pipeline.depth_data import StereoDataConfig, StereoPairDataset, rig_meta
+    from pipeline.data.stereo_pairs import StereoDataConfig, StereoPairDataset, rig_meta
     from pipeline.depth_stage import NOT_COMPARABLE, DepthEvalConfig, eval_main
 
     if args.threads:

@@ -174,7 +174,7 @@ def main() -> int:
 
     from depth.networks import DepthNetConfig
     from depth.train import DepthTrainConfig
-    from pipeline.depth_data import StereoDataConfig, StereoPairDataset, rig_meta
+    from pipeline.data.stereo_pairs import StereoDataConfig, StereoPairDataset, rig_meta
 
     width, height = (int(v) for v in args.size.split("x"))
     base = DepthTrainConfig(model=DepthNetConfig(encoder="lite"), width=width, height=height, epochs=args.epochs,

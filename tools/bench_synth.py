@@ -122,7 +122,7 @@ def run_isolated(trajectory: Path, seq: str, start: int, frames: int, size: str,
 
 def main() -> int:
     if len(sys.argv) == 3 and sys.argv[1] == "--_one":
-        from pipeline.synth import parse_size
+        from pipeline.data.sizes import parse_size
 
         traj, seq, start, frames, size, workers, out = json.loads(sys.argv[2])
         print(json.dumps(run_once(Path(traj), seq, start, frames, parse_size(size), workers, Path(out))))
@@ -139,7 +139,7 @@ def main() -> int:
     ap.add_argument("--out", help="keep the rendered data here (default: a temporary folder, removed)")
     ap.add_argument("--json", help="also write the results as JSON")
     args = ap.parse_args()
-    from pipeline.synth import parse_size
+    from pipeline.data.sizes import parse_size
 
     tmp = Path(args.out) if args.out else Path(tempfile.mkdtemp(prefix="bench_synth_"))
     results = []

@@ -127,7 +127,7 @@ def main(argv=None) -> int:
     logging.basicConfig(level=logging.INFO, format="%(message)s")
     import torch
 
-    from pipeline.synth import parse_size
+    from pipeline.data.sizes import parse_size
 
     if args.threads:
         torch.set_num_threads(args.threads)

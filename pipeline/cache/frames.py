@@ -35,7 +35,7 @@ def prepare_image(image: np.ndarray, input_size: tuple[int, int], where: str = "
 
 
 class FrameDataset(torch.utils.data.Dataset):
-    """Frames of one camera of a `pipeline.kitti.Sequence`, resized for the network.
+    """Frames of one camera of a `pipeline.data.kitti.Sequence`, resized for the network.
 
     Item: ``(index, float32 (3, H_in, W_in) tensor)``, or ``(index, str)`` with a one-line error when the
     frame cannot be read (so the message reaches the CLI as one line, not as a worker traceback).

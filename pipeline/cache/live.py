@@ -112,7 +112,7 @@ class LiveDisparity:
         return disp.numpy().astype(np.float32, copy=False)
 
     def sequence(self, name: str, cam: int | None = None) -> LiveSequence:
-        from pipeline.kitti import open_sequence
+        from pipeline.data.kitti import open_sequence
 
         cam = self.cam if cam is None else int(cam)
         seq = open_sequence(self.data_root, name)

@@ -44,7 +44,7 @@ log = logging.getLogger(__name__)
 
 @dataclass
 class _SeqPlan:
-    seq: Any                     # pipeline.kitti.Sequence
+    seq: Any                     # pipeline.data.kitti.Sequence
     name: str
     frames: int
     cams_done: tuple[int, ...]   # already complete (from an existing manifest)
@@ -63,7 +63,7 @@ def main(conf: CacheConfig, predictor: Predictor | None = None, sequences: list 
     ``predictor`` (optional) replaces the network loaded from ``conf.ckpt`` (tests, benchmarks, and
     `advo run`, which has loaded it already); the checkpoint file still names the cache. ``sequences``
     (optional) are already opened
-    `pipeline.kitti.Sequence` objects (image folders, decoded videos: `advo run`) used instead of
+    `pipeline.data.kitti.Sequence` objects (image folders, decoded videos: `advo run`) used instead of
     ``conf.data``/``conf.seqs``. ``on_changed_input``: what to do with a cached sequence whose input
     fingerprint differs from the input's ("refuse": InputError; "recompute": compute it again, as
     `advo run` does with its own cache). Under torchrun each rank calls this; all return the path.
@@ -138,7 +138,7 @@ def _run(conf: CacheConfig, predictor: Predictor | None, device: torch.device, i
 
 
 def _open_sequences(conf: CacheConfig, cams: tuple[int, ...]) -> list[Any]:
-    from pipeline.kitti import open_sequence, sequence_names
+    from pipeline.data.kitti import open_sequence, sequence_names
 
     root = Path(conf.data)
     if not root.exists():

@@ -18,7 +18,7 @@ import numpy as np
 
 from pipeline.cloud.config import CloudConfig
 from depth.errors import InputError
-from pipeline.kitti import CameraImages
+from pipeline.data.kitti import CameraImages
 
 log = logging.getLogger(__name__)
 
@@ -87,7 +87,7 @@ def _intrinsics(seq, cam: int) -> np.ndarray:
 def resolve_inputs(conf: ExportConfig):
     """Open everything `main` needs, failing early with one-line InputErrors. Returns a dict of
     build_cloud keyword arguments plus ``frames`` and ``seq``."""
-    from pipeline.kitti import open_sequence
+    from pipeline.data.kitti import open_sequence
 
     sources = [conf.cache is not None, conf.checkpoint is not None, bool(conf.exact_depth)]
     if sum(sources) != 1:

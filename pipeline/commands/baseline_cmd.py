@@ -52,7 +52,7 @@ def run(args: argparse.Namespace) -> int:
         "data": args.data, "seq": args.seq, "out": args.out, "scale": args.scale, "cache": args.cache,
         "oracle": args.oracle, "cam": args.cam, "baseline": args.baseline, "tracker.max_width": args.max_width,
     })
-    from pipeline.outputs import check_writable_dir
+    from pipeline.data.outputs import check_writable_dir
 
     check_writable_dir(conf.out)
     print(main(conf))

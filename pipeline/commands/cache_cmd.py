@@ -51,7 +51,7 @@ def run(args: argparse.Namespace) -> int:
         "workers": args.workers, "device": args.device, "threads": args.threads, "precision": args.precision,
     })
     from pipeline.commands.common import check_device
-    from pipeline.outputs import check_writable_dir
+    from pipeline.data.outputs import check_writable_dir
 
     check_device(conf.device)
     check_writable_dir(conf.out, "cache folder")

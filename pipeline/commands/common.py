@@ -28,12 +28,12 @@ def check_device(name: str | None) -> None:
 
 
 def add_size(parser: argparse.ArgumentParser, help: str) -> None:
-    """``--size WxH`` (also ``--size W H``), parsed by `pipeline.sizes.parse_size` into a (W, H) tuple."""
+    """``--size WxH`` (also ``--size W H``), parsed by `pipeline.data.sizes.parse_size` into a (W, H) tuple."""
 
     class _Size(argparse.Action):
         def __call__(self, parser, namespace, values, option_string=None):
             from depth.errors import InputError
-            from pipeline.sizes import parse_size
+            from pipeline.data.sizes import parse_size
 
             try:
                 setattr(namespace, self.dest, parse_size(values))

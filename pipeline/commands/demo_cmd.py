@@ -38,7 +38,7 @@ def run(args: argparse.Namespace) -> int:
     conf = resolve_config(DemoConfig, None, {"out": args.out, "frames": args.frames, "seed": args.seed, "device": args.device,
                                                "precision": args.precision})
     from pipeline.commands.common import check_device
-    from pipeline.outputs import check_writable_dir
+    from pipeline.data.outputs import check_writable_dir
 
     check_device(conf.device)
     check_writable_dir(conf.out)

@@ -105,7 +105,7 @@ def run(args: argparse.Namespace) -> int:
     from depth.engine.config import resolve_config
     from pipeline import depth_stage
     from pipeline.commands.common import check_device
-    from pipeline.outputs import check_writable_dir
+    from pipeline.data.outputs import check_writable_dir
 
     if args.depth_command == "train":
         flags = {"data.root": args.data, "data.sequences": args.sequences, "data.cams": args.cams,

@@ -62,7 +62,7 @@ def run(args: argparse.Namespace) -> int:
         "cloud.mesh": args.mesh,
     })
     from pipeline.commands.common import check_device
-    from pipeline.outputs import check_writable_file
+    from pipeline.data.outputs import check_writable_file
 
     conf.cloud.check()
     check_device(conf.device)

@@ -60,7 +60,7 @@ def run(args: argparse.Namespace) -> int:
         "cloud.mesh": args.mesh, "write_cloud": False if args.no_cloud else None,
     })
     from pipeline.commands.common import check_device
-    from pipeline.outputs import check_writable_dir
+    from pipeline.data.outputs import check_writable_dir
 
     check_device(conf.device)
     check_writable_dir(conf.out)

@@ -49,7 +49,7 @@ def run(args) -> int:
         conf = conf.__class__(**{**conf.__dict__, "procedural": False})
     elif args.procedural:
         conf = conf.__class__(**{**conf.__dict__, "trajectory": None})
-    from pipeline.outputs import check_writable_dir
+    from pipeline.data.outputs import check_writable_dir
 
     check_writable_dir(conf.out)
     out = main(conf)

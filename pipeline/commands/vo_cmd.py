@@ -97,7 +97,7 @@ def _train(args) -> int:
              "data.num_workers": args.workers}
     conf = resolve_config(VOTrainConfig, config, flags | _overrides(args.overrides))
     from pipeline.commands.common import check_device
-    from pipeline.outputs import check_writable_dir
+    from pipeline.data.outputs import check_writable_dir
 
     check_device(conf.device)
     check_writable_dir(args.out, "run folder")
@@ -112,7 +112,7 @@ def _run(args) -> int:
 
     from pipeline import vo_stage
     from pipeline.commands.common import check_device
-    from pipeline.outputs import check_writable_dir
+    from pipeline.data.outputs import check_writable_dir
 
     check_device(args.device)
     check_writable_dir(args.out)

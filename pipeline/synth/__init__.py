@@ -24,7 +24,6 @@ from pathlib import Path
 import numpy as np
 
 from depth.errors import InputError
-from pipeline.sizes import parse_size  # noqa: F401  (re-exported: `pipeline.synth.parse_size`)
 
 log = logging.getLogger(__name__)
 

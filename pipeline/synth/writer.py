@@ -18,7 +18,7 @@ Raw (``--layout raw``; DATE = 2011_09_26, the calibration template's day, drive 
 
 The OXTS records hold the IMU pose of every frame (``T_w_imu = T_w_cam0 @ T_cam0_imu``, with the
 first source frame's IMU axes as east-north-up), as latitude/longitude by the inverse of pykitti's
-Mercator formula, so pykitti.raw (and `pipeline.kitti`) recover the poses.
+Mercator formula, so pykitti.raw (and `pipeline.data.kitti`) recover the poses.
 
 Every file is written to a temporary name and renamed, so a reader never sees half a PNG. Frame
 files of an earlier, longer run beyond the new frame count are removed.

@@ -73,6 +73,6 @@ def build_cache(state: State, work: Path, data: Path, names: list[str], depth_ck
 
 def frames_of(data: Path, names: list[str]) -> int:
     """Frames of the sequences ``names`` in ``data``."""
-    from pipeline.kitti import open_sequence
+    from pipeline.data.kitti import open_sequence
 
     return sum(len(open_sequence(data, n)) for n in names)

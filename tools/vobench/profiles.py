@@ -61,7 +61,7 @@ PROFILES = {
 
 def resolve_profile(args) -> Profile:
     """``args.profile`` with the override flags of `tools/benchmark_vo.py` that are set (0: None)."""
-    from pipeline.synth import parse_size
+    from pipeline.data.sizes import parse_size
 
     prof = PROFILES[args.profile]
     changes = {}

@@ -1,6 +1,6 @@
-"""What `advo run` accepts, opened as one `pipeline.kitti.Sequence`.
+"""What `advo run` accepts, opened as one `pipeline.data.kitti.Sequence`.
 
-- a KITTI odometry sequence or raw drive (any form `pipeline.kitti.open_sequence` takes);
+- a KITTI odometry sequence or raw drive (any form `pipeline.data.kitti.open_sequence` takes);
 - a folder of images (PNG/JPEG, sorted by name) with the camera's intrinsics and the stereo baseline the
   depth net was trained with (metric scale comes from that baseline; `advo run` passes the depth
   checkpoint's training rig unless ``--baseline`` overrides it, see `depth.rig`), or a KITTI-style ``calib.txt``;
@@ -19,7 +19,8 @@ from pathlib import Path
 import numpy as np
 
 from depth.errors import InputError
-from pipeline.kitti import IMAGE_EXTS, Calib, Sequence, open_sequence, read_odometry_calib
+from pipeline.data.calib import Calib, read_odometry_calib
+from pipeline.data.kitti import IMAGE_EXTS, Sequence, open_sequence
 
 log = logging.getLogger(__name__)
 

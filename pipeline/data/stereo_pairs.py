@@ -1,6 +1,6 @@
 """Stereo pairs for training the depth network, from KITTI sequences on disk.
 
-`StereoPairDataset` reads rectified left/right frames of one or more `pipeline.kitti.Sequence`s
+`StereoPairDataset` reads rectified left/right frames of one or more `pipeline.data.kitti.Sequence`s
 (odometry layout ``image_2/image_3``, raw layout ``image_02/image_03``, or the synthetic world, which
 is written in the odometry layout), resizes them to the training size with area interpolation and
 returns the `depth.train` Dataset contract: ``{"left": (3, H, W), "right": (3, H, W)}`` float32 RGB
@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from depth.errors import InputError
-from pipeline.kitti import Sequence, open_sequence, sequence_names
+from pipeline.data.kitti import Sequence, open_sequence, sequence_names
 
 log = logging.getLogger(__name__)
 
