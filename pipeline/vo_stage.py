@@ -6,12 +6,7 @@
   (KITTI, 12 values per frame), ``OUT/SEQ_tum.txt`` (TUM), ``OUT/SEQ_run.json`` (frames, seconds, frames
   per second), ``OUT/vo_run_config.yaml`` and, with ``attention``, one coloured overlay per frame.
 
-Where frames come from (`VOInputs`), by the net's input kind:
-- disparity: ``cache`` (a disparity cache of ``advo cache``) or ``oracle`` (exact depth of a synthetic
-  root, `pipeline.oracle`);
-- rgb, flow: the images of camera ``cam`` under ``data`` (`pipeline.vo_inputs`).
-Poses (training only): ``poses/NN.txt`` under ``poses`` if given, else the sequence's own (``data``, else
-``oracle``). Timestamps for TUM: the sequence's ``times.txt`` when a root is known, else 10 Hz.
+Where frames, poses and timestamps come from: `pipeline.sources.vo_inputs` (`VOInputs`).
 """
 from __future__ import annotations
 
@@ -27,24 +22,11 @@ import numpy as np
 from depth.engine.atomic import atomic_write_text
 from depth.engine.ranges import check_ranges, check_value
 from depth.errors import InputError
+from pipeline.sources.vo_inputs import VOInputs, load_poses, open_frames, timestamps
 
 log = logging.getLogger(__name__)
 
 INPUTS_FILE = "inputs.json"
-KITTI_RATE_HZ = 10.0
-
-
-@dataclass(frozen=True)
-class VOInputs:
-    data: str | None = None  # KITTI-layout root (images for rgb/flow nets; poses, times)
-    cache: str | None = None  # disparity cache folder (advo cache)
-    oracle: str | None = None  # synthetic-world root: disparity from exact depth
-    poses: str | None = None  # folder of NN.txt ground-truth poses (overrides the roots' poses)
-    cam: int = 2
-
-    def root(self) -> str | None:
-        """The KITTI-layout root that holds images, poses and times (data, else oracle)."""
-        return self.data or self.oracle
 
 
 def is_main_process() -> bool:
@@ -55,48 +37,6 @@ def seq_name(name) -> str:
     """KITTI's two-digit form of a numeric sequence name ("9" -> "09"); other names unchanged."""
     name = str(name)
     return name.zfill(2) if name.isdigit() else name
-
-
-def open_frames(kind: str, name: str, inputs: VOInputs, size: tuple[int, int]):
-    """The `vo.sources` sequence of ``name`` that a net of input ``kind`` reads."""
-    if kind == "disparity":
-        if inputs.cache and inputs.oracle:
-            raise InputError("give either --cache or --oracle for a disparity net, not both")
-        if inputs.cache:
-            from pipeline.cache import DisparityCache
-
-            return DisparityCache(inputs.cache).sequence(name, inputs.cam)
-        if inputs.oracle:
-            from pipeline.oracle import OracleDisparity
-
-            return OracleDisparity(inputs.oracle, size, inputs.cam).sequence(name)
-        raise InputError("a disparity net needs --cache CACHE_DIR (advo cache) or --oracle SYNTH_ROOT")
-    if not inputs.data:
-        raise InputError(f"an {kind} net reads images: give --data ROOT (KITTI layout)")
-    from pipeline.data.kitti import open_sequence
-    from pipeline.vo_inputs import FlowPairs, RGBFrames
-
-    seq = open_sequence(inputs.data, name)
-    if not seq.has_camera(inputs.cam):
-        raise InputError(f"{seq.path}: no images of camera {inputs.cam}")
-    return RGBFrames(seq, size, inputs.cam) if kind == "rgb" else FlowPairs(seq, size, inputs.cam)
-
-
-def load_poses(name: str, inputs: VOInputs) -> np.ndarray:
-    """(N, 4, 4) ground-truth T_w_cam0 of sequence ``name``."""
-    if inputs.poses:
-        from vo.pose_io import read_kitti_poses
-
-        return read_kitti_poses(Path(inputs.poses) / f"{name}.txt")
-    root = inputs.root()
-    if not root:
-        raise InputError(f"sequence {name}: no ground-truth poses (give --data ROOT or --poses DIR)")
-    from pipeline.data.kitti import open_sequence
-
-    seq = open_sequence(root, name)
-    if seq.poses is None:
-        raise InputError(f"{seq.path}: no ground-truth poses for sequence {name} (give --poses DIR)")
-    return seq.poses
 
 
 def build_triples(conf, names, inputs: VOInputs):
@@ -161,18 +101,6 @@ def train_main(conf, out_dir, inputs: VOInputs, resume: bool = False, max_steps:
         distributed.shutdown()
 
 
-def _timestamps(name: str, n: int, inputs: VOInputs) -> np.ndarray:
-    root = inputs.root()
-    if root:
-        from pipeline.data.kitti import open_sequence
-
-        seq = open_sequence(root, name)
-        if seq.timestamps is not None and len(seq.timestamps) == n:
-            return np.asarray(seq.timestamps, dtype=np.float64)
-    log.info("sequence %s: no times.txt, TUM timestamps at %g Hz", name, KITTI_RATE_HZ)
-    return np.arange(n, dtype=np.float64) / KITTI_RATE_HZ
-
-
 @dataclass(frozen=True)
 class VORunConfig:
     """``advo vo run``: trajectories of ``seqs`` by the VO checkpoint ``ckpt``, written under ``out``.
@@ -230,7 +158,7 @@ def _run_sequence(predictor, conf: VORunConfig, seq: str, out: Path) -> Path:
     seconds = time.perf_counter() - started
     out.mkdir(parents=True, exist_ok=True)
     path = write_kitti_poses(out / f"{seq}.txt", poses)
-    write_tum(out / f"{seq}_tum.txt", poses, _timestamps(seq, len(poses), conf.inputs))
+    write_tum(out / f"{seq}_tum.txt", poses, timestamps(seq, len(poses), conf.inputs))
     stats = {"sequence": seq, "frames": len(poses), "seconds": round(seconds, 4), "fps": round(len(poses) / seconds, 2),
              "batch_size": conf.batch_size, "device": str(predictor.device), "precision": predictor.precision.name,
              "input": predictor.input_kind, "attention_maps": writer is not None, "checkpoint": str(conf.ckpt)}

@@ -18,7 +18,8 @@ import pytest
 import torch
 
 from depth.errors import InputError
-from pipeline.cache import CacheConfig, DisparityCache, LiveDisparity, main
+from pipeline.cache import CacheConfig, DisparityCache, main
+from pipeline.sources.live import LiveDisparity
 from pipeline.cache.frames import prepare_image
 
 from _paths import SHARED  # noqa: E402

@@ -18,7 +18,8 @@ from depth.engine.checkpoint import save_checkpoint
 from depth.engine.precision import resolve_precision
 from depth.inference import DisparityPredictor
 from pipeline import cli
-from pipeline.cache import DisparityCache, LiveDisparity
+from pipeline.cache import DisparityCache
+from pipeline.sources.live import LiveDisparity
 from test_cache import make_kitti, tree_bytes
 
 ROOT = Path(__file__).resolve().parents[1]

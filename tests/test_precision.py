@@ -121,7 +121,7 @@ def test_depth_nets_agree_in_bf16_and_fp32_on_a_synthetic_frame(synth_root, enco
 
 @needs_mkldnn
 def test_shipped_ad_vo_motions_agree_in_bf16_and_fp32_on_exact_disparity(synth_root):
-    from pipeline.oracle import OracleDisparity
+    from pipeline.sources.oracle import OracleDisparity
     from pipeline.weights import shipped
 
     seq = OracleDisparity(synth_root).sequence(SEQ)

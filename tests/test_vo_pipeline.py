@@ -12,8 +12,8 @@ import _vo_world as world
 from depth.engine.checkpoint import save_checkpoint
 from pipeline.cli import main as advo
 from pipeline.data.kitti import open_sequence
-from pipeline.oracle import OracleDisparity, resize_disparity
-from pipeline.vo_inputs import FlowPairs, RGBFrames
+from pipeline.sources.oracle import OracleDisparity, resize_disparity
+from pipeline.sources.images import FlowPairs, RGBFrames
 from vo.pose_io import read_kitti_poses
 
 TINY = {"net": {"input_size": [64, 24], "feature_channels": [4, 8, 8, 8], "attention_channels": [4, 4, 4],

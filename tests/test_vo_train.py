@@ -60,7 +60,7 @@ def rendered_drive(tmp_path_factory):
 
 def test_small_model_overfits_a_short_rendered_drive(rendered_drive, tmp_path, deterministic):
     from pipeline.data.kitti import open_sequence
-    from pipeline.oracle import OracleDisparity
+    from pipeline.sources.oracle import OracleDisparity
 
     oracle = OracleDisparity(rendered_drive, size=SIZE).sequence("10")
     seq = ArraySequence(np.stack([oracle[i] for i in range(len(oracle))]))  # decoded once, not per step

@@ -93,7 +93,8 @@ def cache(work: Path, data: Path, names: list[str], depth_ckpt: Path) -> Path:
 
 def train_vo(work: Path, data: Path, cache_dir: Path, names: list[str], size: tuple[int, int], epochs: int, lr: float) -> Path:
     from depth.engine.config import resolve_config
-    from pipeline.vo_stage import VOInputs, train_main
+    from pipeline.sources.vo_inputs import VOInputs
+    from pipeline.vo_stage import train_main
     from vo.train import VOTrainConfig
     from vo.variants import config_path
 

@@ -1,18 +1,18 @@
-"""Stage two: the disparity cache (``advo cache``) and the disparity sources AD-VO reads.
+"""Stage two: the disparity cache (``advo cache``), its on-disk format, its writer and its reader.
 
 - `CacheConfig`, `main(conf) -> Path` (`writer`): fill ``OUT/disp-<sha12>-<W>x<H>[-pp]-<precision>``,
   resumable after a kill at any moment, sharded over torchrun ranks.
 - `DisparityCache(path).sequence("08")[i] -> float32 (H, W)` (`reader`): memory-mapped float16 NPY.
-- `LiveDisparity(ckpt, data_root).sequence("08")[i]` (`live`): the same interface, computed on demand.
-- On-disk layout and the format version: `layout`.
+- On-disk layout and the format version: `layout`; frames through the network: `frames`, `model`
+  (shared with the live source, `pipeline.sources.live.LiveDisparity`, which gives the same values).
 
-`DisparityCache` needs only numpy; the torch-backed names are imported on first use.
+`DisparityCache` needs only numpy; `main` (the writer, torch-backed) is imported on first use.
 """
 from pipeline.cache.config import CacheConfig
 from pipeline.cache.layout import FORMAT_VERSION
 from pipeline.cache.reader import CachedSequence, DisparityCache
 
-__all__ = ["CacheConfig", "DisparityCache", "CachedSequence", "LiveDisparity", "main", "FORMAT_VERSION"]
+__all__ = ["CacheConfig", "DisparityCache", "CachedSequence", "main", "FORMAT_VERSION"]
 
 
 def __getattr__(name):
@@ -20,8 +20,4 @@ def __getattr__(name):
         from pipeline.cache.writer import main
 
         return main
-    if name in ("LiveDisparity", "LiveSequence"):
-        from pipeline.cache import live
-
-        return getattr(live, name)
     raise AttributeError(f"module 'pipeline.cache' has no attribute {name!r}")

@@ -114,7 +114,7 @@ def resolve_inputs(conf: ExportConfig):
             source = DisparityCache(conf.cache)
             disp = source.sequence(seq.name, cam)
         else:
-            from pipeline.cache import LiveDisparity, LiveSequence
+            from pipeline.sources.live import LiveDisparity, LiveSequence
 
             source = LiveDisparity(conf.checkpoint, conf.data, cam=cam, device=conf.device)
             disp = LiveSequence(source, seq, cam)

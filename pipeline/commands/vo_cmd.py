@@ -76,7 +76,7 @@ def _overrides(pairs: list[str]) -> dict:
 
 
 def _inputs(args):
-    from pipeline.vo_stage import VOInputs
+    from pipeline.sources.vo_inputs import VOInputs
 
     return VOInputs(data=args.data, cache=args.cache, oracle=args.oracle, poses=getattr(args, "poses", None), cam=args.cam)
 

@@ -169,23 +169,6 @@ class CameraImages:
         return self.seq.image(i, self.cam)
 
 
-class SequenceStream:
-    """Base of the per-frame streams the VO nets read from one camera of a `Sequence` (oracle disparity,
-    RGB, optical flow): ``len()``, ``name`` and ``shape`` (H, W) of the maps at ``size`` = (W, H)
-    (None: the camera's calibrated image size)."""
-
-    def __init__(self, seq: Sequence, size: tuple[int, int] | None, cam: int):
-        self.kitti, self.cam, self.name = seq, cam, seq.name
-        self.size = tuple(size) if size is not None else tuple(seq.calib.image_size(cam))
-
-    def __len__(self) -> int:
-        return len(self.kitti)
-
-    @property
-    def shape(self) -> tuple[int, int]:
-        return self.size[1], self.size[0]
-
-
 def _frames(seq_dir: Path, image_dirs: dict[int, Path]) -> tuple[list[str], dict[int, str], dict[int, Path]]:
     """Frame stems from the fullest camera folder; per-camera extension and first image."""
     if not image_dirs:

@@ -43,7 +43,7 @@ def learned_rows(kitti: bool) -> list[Row]:
 
 def vo_inputs(row: Row, data: Path, cache_dir: Path):
     """Where a learned row reads its frames: the cache, the oracle (exact depth) or the images."""
-    from pipeline.vo_stage import VOInputs
+    from pipeline.sources.vo_inputs import VOInputs
 
     if row.source == "oracle":
         return VOInputs(oracle=str(data))

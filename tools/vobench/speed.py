@@ -87,7 +87,8 @@ def measure_speed(work: Path, data: Path, depth_ckpt: Path, cache_dir: Path, adv
     from depth.engine.atomic import atomic_write_text
     from depth.engine.device import resolve_device
     from depth.inference import DisparityPredictor
-    from pipeline.cache import DisparityCache, LiveDisparity
+    from pipeline.cache import DisparityCache
+    from pipeline.sources.live import LiveDisparity
     from vo.inference import PosePredictor
     from vo.sources import ArraySequence
 

@@ -16,7 +16,7 @@ from collections import OrderedDict
 
 import numpy as np
 
-from pipeline.data.kitti import SequenceStream
+from pipeline.sources.stream import SequenceStream
 
 FARNEBACK = {"pyr_scale": 0.5, "levels": 4, "winsize": 15, "iterations": 3, "poly_n": 5, "poly_sigma": 1.2, "flags": 0}
 

@@ -23,7 +23,8 @@ import numpy as np
 
 from depth.rig import depth_to_disparity, stereo_partner
 from depth.errors import InputError
-from pipeline.data.kitti import SequenceStream, open_sequence
+from pipeline.data.kitti import open_sequence
+from pipeline.sources.stream import SequenceStream
 
 
 def resize_disparity(disp: np.ndarray, size: tuple[int, int]) -> np.ndarray:

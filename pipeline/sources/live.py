@@ -3,9 +3,9 @@
     source = LiveDisparity("depth.pt", "data/kitti", size=(512, 256))
     seq = source.sequence("09"); len(seq); seq.shape; seq[i] -> float32 (H, W)
 
-Frames go through the same `disparity_batch` as ``advo cache`` (same resize, same network call,
-same float16 rounding unless ``round_fp16=False``), so the live source and a cache built from the
-same checkpoint give the same values. A small LRU keeps the last frames: VO reads frame i twice
+Frames go through the same `pipeline.cache.frames.disparity_batch` as ``advo cache`` (same resize,
+same network call, same float16 rounding unless ``round_fp16=False``), so the live source and a cache
+built from the same checkpoint give the same values. A small LRU keeps the last frames: VO reads frame i twice
 (pairs (i-1, i) and (i, i+1)).
 """
 from __future__ import annotations
