@@ -8,7 +8,9 @@ import numpy as np
 import pytest
 
 import _corridor as C
-from pipeline.baseline import BaselineConfig, gt_range_scale, run_baseline
+from pipeline.classical.config import ClassicalVOConfig
+from pipeline.classical.odometry import classical_vo
+from pipeline.classical.scale import gt_range_scale
 from depth.errors import InputError
 from vo.geometry import matrix_to_euler
 
@@ -51,7 +53,7 @@ def test_gt_range_scale_hand_worked():
 
 
 def test_sample_depth_is_exact_on_a_plane_and_refuses_depth_edges():
-    from pipeline.baseline import sample_depth
+    from pipeline.classical.scale import sample_depth
 
     W, H = 64, 32
     v, u = np.mgrid[0:H, 0:W].astype(float)
@@ -74,7 +76,7 @@ def test_refine_forward_recovers_a_known_motion_from_a_sideways_start():
     the refinement (prior at the previous step's heading, here the true one) returns the true motion."""
     import cv2
 
-    from pipeline.baseline import heading_angles, refine_forward
+    from pipeline.classical.two_view import heading_angles, refine_forward
     from vo.geometry import euler_to_matrix
 
     rng = np.random.default_rng(0)
@@ -96,7 +98,7 @@ def test_refine_forward_recovers_a_known_motion_from_a_sideways_start():
 
 def test_gt_scale_trajectory_error_is_small(steady):
     poses, images, _ = steady
-    est, stats = run_baseline(images, K, BaselineConfig(scale="gt"), gt_poses=poses, progress=False)
+    est, stats = classical_vo(images, K, ClassicalVOConfig(scale="gt"), gt_poses=poses, progress=False)
     assert est.shape == (N, 4, 4) and stats["failed"] == 0 and stats["ok"] == N - 1
     np.testing.assert_allclose(est[0], np.eye(4), atol=1e-12)
     path = steps(poses).sum()
@@ -108,14 +110,14 @@ def test_gt_scale_trajectory_error_is_small(steady):
 
 def test_disparity_scale_from_exact_depth_recovers_metric_steps(varying):
     poses, images, depths = varying
-    conf = BaselineConfig(scale="disparity", oracle=True)
-    est, stats = run_baseline(images, K, conf, depths=depths, progress=False)  # no ground truth given
+    conf = ClassicalVOConfig(scale="disparity", oracle=True)
+    est, stats = classical_vo(images, K, conf, depths=depths, progress=False)  # no ground truth given
     assert stats["failed"] == 0 and stats["scale_held"] == 0
     ratio = steps(est) / steps(poses)
     assert abs(ratio.sum() / len(ratio) - 1) < 0.03 and np.abs(ratio - 1).max() < 0.08
     assert yaw_error_deg(est, poses) < 0.5
     # the GT-range factor cannot follow the speed changes: its steps are all equal
-    est_gt, _ = run_baseline(images, K, BaselineConfig(scale="gt"), gt_poses=poses, progress=False)
+    est_gt, _ = classical_vo(images, K, ClassicalVOConfig(scale="gt"), gt_poses=poses, progress=False)
     assert np.abs(steps(est_gt) / steps(poses) - 1).max() > 0.3
 
 
@@ -128,11 +130,11 @@ def test_synthetic_world_gt_and_exact_depth_scale(tmp_path_factory):
     s = open_sequence(synth_short(tmp_path_factory), "04")
     images, depths = [s.image(i) for i in range(len(s))], [s.depth(i) for i in range(len(s))]
     K2, T = s.calib.K(2), s.calib.T_cam_cam0(2)
-    est, stats = run_baseline(images, K2, BaselineConfig(scale="gt"), T_cam_cam0=T, gt_poses=s.poses, progress=False)
+    est, stats = classical_vo(images, K2, ClassicalVOConfig(scale="gt"), T_cam_cam0=T, gt_poses=s.poses, progress=False)
     assert stats["failed"] == 0
     assert np.linalg.norm(est[:, :3, 3] - s.poses[:, :3, 3], axis=1).max() < 0.03 * steps(s.poses).sum()
     assert yaw_error_deg(est, s.poses) < 0.5
-    est, stats = run_baseline(images, K2, BaselineConfig(scale="disparity", oracle=True), T_cam_cam0=T, depths=depths,
+    est, stats = classical_vo(images, K2, ClassicalVOConfig(scale="disparity", oracle=True), T_cam_cam0=T, depths=depths,
                               progress=False)
     ratio = steps(est) / steps(s.poses)
     assert stats["scale_held"] == 0 and abs(ratio.mean() - 1) < 0.04
@@ -142,7 +144,7 @@ def test_failed_and_static_frames_keep_one_row_per_frame(steady):
     poses, images, depths = steady
     blank = np.full_like(images[0], 128)  # nothing to track: the pair into and out of it fails
     imgs = images[:5] + [blank] + images[5:8] + [images[7]]  # and a repeated frame: standing still
-    est, stats = run_baseline(imgs, K, BaselineConfig(scale="gt"), gt_poses=poses[:10], progress=False)
+    est, stats = classical_vo(imgs, K, ClassicalVOConfig(scale="gt"), gt_poses=poses[:10], progress=False)
     assert est.shape == (10, 4, 4)
     assert stats["failed"] >= 1 and stats["static"] == 1
     rel = np.linalg.inv(est[:-1]) @ est[1:]
@@ -155,7 +157,7 @@ def test_camera_two_motion_becomes_camera_zero_poses(steady):
     T_c2c0 = np.eye(4)
     T_c2c0[0, 3] = 0.06
     images = [C.render(T @ np.linalg.inv(T_c2c0), K, ss=2)[0] for T in poses[:6]]
-    est, _ = run_baseline(images, K, BaselineConfig(scale="gt"), T_cam_cam0=T_c2c0, gt_poses=poses[:6], progress=False)
+    est, _ = classical_vo(images, K, ClassicalVOConfig(scale="gt"), T_cam_cam0=T_c2c0, gt_poses=poses[:6], progress=False)
     assert np.linalg.norm(est[:, :3, 3] - poses[:6, :3, 3], axis=1).max() < 0.1
     np.testing.assert_allclose(est[0], np.eye(4), atol=1e-12)
 
@@ -163,17 +165,17 @@ def test_camera_two_motion_becomes_camera_zero_poses(steady):
 @pytest.mark.parametrize(
     "conf, kw, message",
     [
-        (BaselineConfig(scale="gt"), {}, "needs ground-truth poses"),
-        (BaselineConfig(scale="disparity"), {}, "exactly one of --cache DIR or --oracle"),
-        (BaselineConfig(scale="disparity", oracle=True), {}, "one depth map per frame"),
-        (BaselineConfig(scale="metric"), {}, "scale must be"),
-        (BaselineConfig(scale="gt"), dict(gt_poses=np.tile(np.eye(4), (3, 1, 1))), "3 poses for 4 frames"),
+        (ClassicalVOConfig(scale="gt"), {}, "needs ground-truth poses"),
+        (ClassicalVOConfig(scale="disparity"), {}, "exactly one of --cache DIR or --oracle"),
+        (ClassicalVOConfig(scale="disparity", oracle=True), {}, "one depth map per frame"),
+        (ClassicalVOConfig(scale="metric"), {}, "scale must be"),
+        (ClassicalVOConfig(scale="gt"), dict(gt_poses=np.tile(np.eye(4), (3, 1, 1))), "3 poses for 4 frames"),
     ],
 )
 def test_bad_inputs_are_one_line_input_errors(steady, conf, kw, message):
     _, images, _ = steady
     with pytest.raises(InputError, match=message) as info:
-        run_baseline(images[:4], K, conf, progress=False, **kw)
+        classical_vo(images[:4], K, conf, progress=False, **kw)
     assert "\n" not in str(info.value)
 
 
@@ -255,7 +257,7 @@ def test_cli_cache_scale_matches_the_same_depth_in_memory(tmp_path, steady):
     depth = np.full((32, 64), (K[0, 0] / 320) * 0.54 / float(np.float16(0.05)), np.float32)  # the cache is float16
     T_c2c0 = np.eye(4)
     T_c2c0[0, 3] = 0.06
-    want, _ = run_baseline(images[:6], K, BaselineConfig(scale="disparity", oracle=True), T_cam_cam0=T_c2c0,
+    want, _ = classical_vo(images[:6], K, ClassicalVOConfig(scale="disparity", oracle=True), T_cam_cam0=T_c2c0,
                            depths=[depth] * 6, progress=False)
     np.testing.assert_allclose(read_kitti_poses(tmp_path / "o" / "00.txt"), want, atol=1e-6)
 

@@ -339,7 +339,7 @@ def test_resolve_device_refuses_devices_that_do_not_exist(name):
 def test_range_checks_hold_for_library_users_too():
     from depth.engine.ranges import check_value
     from depth.errors import InputError
-    from pipeline.baseline import BaselineConfig, TrackerConfig
+    from pipeline.classical.config import ClassicalVOConfig, TrackerConfig
     from pipeline.cache import CacheConfig
     from pipeline.demo import DemoConfig
     from pipeline.depth_stage import DepthEvalConfig, DepthPredictConfig
@@ -355,7 +355,7 @@ def test_range_checks_hold_for_library_users_too():
                        (lambda: DataConfig(num_workers=-2), "data.num_workers = -2"),
                        (lambda: VOTrainConfig(cpu_threads=-1), "cpu_threads = -1"),
                        (lambda: TrackerConfig(max_width=-1), "tracker.max_width = -1"),
-                       (lambda: BaselineConfig(baseline=float("nan")), "baseline = nan")]:
+                       (lambda: ClassicalVOConfig(baseline=float("nan")), "baseline = nan")]:
         with pytest.raises(InputError, match="must be a number") as info:
             make()
         assert str(info.value).startswith(text)

@@ -64,7 +64,7 @@ class CachedSequence:
     def _finite(self, frames: np.ndarray, index) -> np.ndarray:
         """``frames`` (read with ``index``) unless one holds NaN/inf: then `InputError` naming file and frame.
 
-        Every consumer (VO, point clouds, the baseline's scale) reads through here, so a damaged cache
+        Every consumer (VO, point clouds, the classical VO's disparity scale) reads through here, so a damaged cache
         stops with one line instead of a traceback, a dropped frame or a silently held motion.
         """
         if np.isfinite(frames).all():  # numpy: one thread, like `_widen`

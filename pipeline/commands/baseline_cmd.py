@@ -41,14 +41,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--baseline", type=float, metavar="M", help="stereo baseline the cached disparities "
                         "encode (default: the cache's training rig, else the calibration's stereo pair)")
     parser.add_argument("--max-width", type=int, metavar="PX", help="track on images at most this wide (default: full size)")
-    parser.add_argument("--config", metavar="YAML", help="BaselineConfig YAML (keys as in OUT/NN_baseline.yaml); flags override it")
+    parser.add_argument("--config", metavar="YAML", help="ClassicalVOConfig YAML (keys as in OUT/NN_baseline.yaml); flags override it")
 
 
 def run(args: argparse.Namespace) -> int:
     from depth.engine.config import resolve_config
-    from pipeline.baseline import BaselineConfig, main
+    from pipeline.classical.config import ClassicalVOConfig
+    from pipeline.stages.classical_vo import main
 
-    conf = resolve_config(BaselineConfig, args.config, {
+    conf = resolve_config(ClassicalVOConfig, args.config, {
         "data": args.data, "seq": args.seq, "out": args.out, "scale": args.scale, "cache": args.cache,
         "oracle": args.oracle, "cam": args.cam, "baseline": args.baseline, "tracker.max_width": args.max_width,
     })

@@ -13,8 +13,8 @@ from .state import State, clock
 
 def run_baselines(state: State, work: Path, data: Path, cache_dir: Path, tests: list[str]) -> None:
     """`advo baseline` of the classical rows on ``tests`` -> WORK/runs/ROW/SEQ.txt."""
-    from pipeline.baseline import BaselineConfig
-    from pipeline.baseline import main as baseline_main
+    from pipeline.classical.config import ClassicalVOConfig
+    from pipeline.stages.classical_vo import main as classical_main
 
     for row in (r for r in ROWS if r.kind == "baseline"):
         out = work / "runs" / row.key
@@ -22,8 +22,8 @@ def run_baselines(state: State, work: Path, data: Path, cache_dir: Path, tests: 
             if (out / f"{seq}.txt").is_file() and (out / f"{seq}_baseline.json").is_file():
                 continue
             t0 = clock()
-            baseline_main(BaselineConfig(data=str(data), seq=seq, out=str(out), scale=row.variant,
-                                         cache=str(cache_dir) if row.variant == "disparity" else None))
+            classical_main(ClassicalVOConfig(data=str(data), seq=seq, out=str(out), scale=row.variant,
+                                             cache=str(cache_dir) if row.variant == "disparity" else None))
             stats = json.loads((out / f"{seq}_baseline.json").read_text())
             state.record(f"baseline:{row.key}:{seq}", t0, frames=int(stats["frames"]))
 

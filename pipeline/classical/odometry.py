@@ -1,0 +1,113 @@
+"""The whole classical VO: frames -> steps -> scaled, chained poses of camera 0 (`classical_vo`)."""
+from __future__ import annotations
+
+import logging
+from typing import Sequence as Seq
+
+import numpy as np
+
+from depth.errors import InputError
+from pipeline.classical.config import ClassicalVOConfig
+from pipeline.classical.scale import gt_range_scale, step_scale
+from pipeline.classical.tracking import Tracker, to_gray
+from pipeline.classical.two_view import Step, heading_angles, two_view
+
+log = logging.getLogger(__name__)
+
+
+def estimate_steps(images: Seq[np.ndarray], K: np.ndarray, conf: ClassicalVOConfig, progress: bool = True) -> list[Step]:
+    """N frames (H, W, 3) uint8 RGB or (H, W) grey, intrinsics K (3, 3) -> N-1 Steps (failed ones hold
+    the previous motion, status "failed")."""
+    from tqdm import tqdm
+
+    from depth.rig import map_pixels, scale_intrinsics
+
+    tracker = Tracker(conf.tracker)
+    steps: list[Step] = []
+    last = Step(np.eye(3), np.zeros(3), "static")
+    Kt = None
+    for i in tqdm(range(len(images)), desc="baseline", unit="frame", disable=None if progress else True):
+        image = np.asarray(images[i])
+        gray = to_gray(image, conf.tracker.max_width)
+        if Kt is None:
+            full, small = (image.shape[1], image.shape[0]), (gray.shape[1], gray.shape[0])
+            Kt = scale_intrinsics(K, full, small)
+        p0, p1 = tracker.step(gray)
+        if i == 0:
+            continue
+        step = two_view(p0, p1, Kt, conf, heading_angles(last.t) if last.status == "ok" else (0.0, 0.0))
+        if step is None:
+            step = Step(last.R, last.t, "failed")
+        else:
+            if small != full:  # pixels back to full size for the depth lookup
+                step.pixels = map_pixels(step.pixels, small, full)
+            last = step
+        steps.append(step)
+    return steps
+
+
+def chain(steps: list[Step], scales: np.ndarray) -> np.ndarray:
+    """Steps and per-step scales (N-1,) -> (N, 4, 4) poses of the tracked camera in its first frame."""
+    from vo.geometry import integrate
+
+    R = np.stack([s.R for s in steps]) if steps else np.zeros((0, 3, 3))
+    t = np.stack([s.t for s in steps]) * scales[:, None] if steps else np.zeros((0, 3))
+    return integrate(R, t)
+
+
+def to_cam0(poses_cam: np.ndarray, T_cam_cam0: np.ndarray) -> np.ndarray:
+    """Poses of camera c relative to its first frame (N, 4, 4) -> T_w_cam0 (world = first camera-0 frame):
+    T_w_cam0(i) = inv(T_cam_cam0) @ T_c0_ci @ T_cam_cam0."""
+    return np.linalg.inv(T_cam_cam0) @ poses_cam @ T_cam_cam0
+
+
+def classical_vo(images, K: np.ndarray, conf: ClassicalVOConfig, *, T_cam_cam0: np.ndarray | None = None,
+                 gt_poses: np.ndarray | None = None, depths=None, progress: bool = True) -> tuple[np.ndarray, dict]:
+    """The pure core. images: N frames of camera c; K (3, 3) at their size; T_cam_cam0 (4, 4) of camera c
+    (identity: camera 0). scale "gt" needs gt_poses (N, 4, 4) T_w_cam0; "disparity" needs depths: N
+    metric depth maps (h, w) metres, 0 = none (any h, w; len() and [i]).
+    Returns (T_w_cam0 (N, 4, 4), stats dict)."""
+    conf.check()
+    n = len(images)
+    if n < 2:
+        raise InputError(f"classical VO needs at least 2 frames, got {n}")
+    T_cc0 = np.eye(4) if T_cam_cam0 is None else np.asarray(T_cam_cam0, dtype=np.float64)
+    if conf.scale == "gt":
+        if gt_poses is None:
+            raise InputError("scale 'gt' needs ground-truth poses (the sequence has none)")
+        gt_poses = np.asarray(gt_poses, dtype=np.float64)
+        if gt_poses.shape != (n, 4, 4):
+            raise InputError(f"ground truth has {len(gt_poses)} poses for {n} frames")
+    elif depths is None or len(depths) != n:
+        raise InputError(f"scale 'disparity' needs one depth map per frame ({n}), got {None if depths is None else len(depths)}")
+    steps = estimate_steps(images, K, conf, progress)
+    status = [s.status for s in steps]
+    stats = {"frames": n, "ok": status.count("ok"), "static": status.count("static"), "failed": status.count("failed")}
+    if conf.scale == "gt":
+        unit = chain(steps, np.ones(len(steps)))
+        gt_cam = T_cc0 @ np.linalg.inv(gt_poses[0]) @ gt_poses @ np.linalg.inv(T_cc0)  # camera c in its first frame
+        s = gt_range_scale(unit[:, :3, 3], gt_cam[:, :3, 3])
+        scales = np.full(len(steps), s)
+        stats["scale_factor"] = s
+    else:
+        image_size = (np.asarray(images[0]).shape[1], np.asarray(images[0]).shape[0])
+        scales = np.zeros(len(steps))
+        held, last = 0, None
+        for k, step in enumerate(steps):
+            sc = step_scale(step, np.asarray(depths[k], dtype=np.float32), image_size, conf) if step.status == "ok" else None
+            if sc is None and step.status != "static":
+                held += 1
+                sc = last if last is not None else 1.0
+            elif sc is not None:
+                last = sc
+            scales[k] = 0.0 if step.status == "static" else sc
+        if last is None:
+            log.warning("no step had enough points with depth for a metric scale: unit steps")
+        stats["scale_held"] = held
+        stats["scale_median"] = float(np.median(scales[scales > 0])) if (scales > 0).any() else None
+    if stats["failed"]:
+        log.warning("%d of %d frame pairs failed (too few inliers): their motion was held from the previous pair",
+                    stats["failed"], n - 1)
+    if stats.get("scale_held"):
+        log.warning("%d of %d steps had too few points with depth: their scale was held", stats["scale_held"], n - 1)
+    return to_cam0(chain(steps, scales), T_cc0), stats

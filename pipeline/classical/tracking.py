@@ -1,0 +1,65 @@
+"""Shi-Tomasi corners tracked by pyramidal Lucas-Kanade, forward and backward (step 1 of the method)."""
+from __future__ import annotations
+
+import numpy as np
+
+from pipeline.classical.config import TrackerConfig
+
+
+def to_gray(image: np.ndarray, max_width: int):
+    """(H, W, 3) RGB or (H, W) grey -> (h, w) grey, shrunk (area) to at most ``max_width`` wide (0: full size)."""
+    import cv2
+
+    g = cv2.cvtColor(image, cv2.COLOR_RGB2GRAY) if image.ndim == 3 else image
+    if max_width and g.shape[1] > max_width:
+        g = cv2.resize(g, (max_width, round(g.shape[0] * max_width / g.shape[1])), interpolation=cv2.INTER_AREA)
+    return g
+
+
+class Tracker:
+    """Keeps a set of corners alive from frame to frame. ``step(gray) -> (p_prev (M, 2), p_cur (M, 2))``
+    float32 pixel coordinates of the tracks that survived from the previous frame (empty at the first)."""
+
+    def __init__(self, conf: TrackerConfig):
+        self.conf = conf
+        self.prev = None
+        self.points = np.empty((0, 2), np.float32)
+
+    def _detect(self, gray: np.ndarray, existing: np.ndarray) -> np.ndarray:
+        import cv2
+
+        c = self.conf
+        h, w = gray.shape
+        mind = max(2.0, c.min_distance * w)
+        b = max(1, round(c.border * w))
+        mask = np.zeros_like(gray)
+        mask[b:h - b, b:w - b] = 255
+        for x, y in existing:
+            cv2.circle(mask, (int(round(x)), int(round(y))), int(mind), 0, -1)
+        found = cv2.goodFeaturesToTrack(gray, maxCorners=c.max_features, qualityLevel=c.quality, minDistance=mind,
+                                        mask=mask, blockSize=7)
+        return np.empty((0, 2), np.float32) if found is None else found.reshape(-1, 2).astype(np.float32)
+
+    def step(self, gray: np.ndarray):
+        import cv2
+
+        c = self.conf
+        empty = np.empty((0, 2), np.float32)
+        if self.prev is None or len(self.points) == 0:
+            p0 = p1 = empty
+        else:
+            lk = dict(winSize=(c.lk_window, c.lk_window), maxLevel=c.lk_levels,
+                      criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 0.01))
+            fwd, st1, _ = cv2.calcOpticalFlowPyrLK(self.prev, gray, self.points.reshape(-1, 1, 2), None, **lk)
+            bwd, st2, _ = cv2.calcOpticalFlowPyrLK(gray, self.prev, fwd, None, **lk)
+            fwd, bwd = fwd.reshape(-1, 2), bwd.reshape(-1, 2)
+            h, w = gray.shape
+            b = c.border * w
+            ok = (st1.ravel() == 1) & (st2.ravel() == 1) & (np.linalg.norm(bwd - self.points, axis=1) < c.fb_max_error)
+            ok &= (fwd[:, 0] >= b) & (fwd[:, 0] <= w - 1 - b) & (fwd[:, 1] >= b) & (fwd[:, 1] <= h - 1 - b)
+            p0, p1 = self.points[ok], fwd[ok]
+        keep = p1
+        if len(keep) < c.min_tracks:
+            keep = np.concatenate([keep, self._detect(gray, keep)])
+        self.prev, self.points = gray, keep.astype(np.float32)
+        return p0, p1

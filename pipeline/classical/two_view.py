@@ -1,0 +1,148 @@
+"""One frame pair: essential matrix with RANSAC, recoverPose, the forward-prior refinement, triangulation."""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from pipeline.classical.config import RANSAC_METHODS, ClassicalVOConfig
+
+
+@dataclass
+class Step:
+    """Motion of frame i+1 relative to frame i (paper Eq. 1 form): R_ji (3, 3), unit T_ji (3,), the
+    status ("ok", "static", "failed") and, for the disparity scale, the inlier pixels in frame i (M, 2)
+    with their depths triangulated at unit baseline (M,)."""
+
+    R: np.ndarray
+    t: np.ndarray
+    status: str
+    pixels: np.ndarray = field(default_factory=lambda: np.empty((0, 2)))
+    depths: np.ndarray = field(default_factory=lambda: np.empty(0))
+
+
+def _skew(t: np.ndarray) -> np.ndarray:
+    return np.array([[0.0, -t[2], t[1]], [t[2], 0.0, -t[0]], [-t[1], t[0], 0.0]])
+
+
+def _motion(x: np.ndarray, sign: float):
+    """5 parameters (rotation vector of R_ji, angles a, b of the heading) -> (R, t) mapping frame-i
+    coordinates to frame-(i+1) ones; the heading T_ji = sign * (sin a cos b, sin b, cos a cos b)."""
+    import cv2
+
+    R_ji = cv2.Rodrigues(x[:3].reshape(3, 1))[0]
+    a, b = x[3], x[4]
+    T_ji = sign * np.array([np.sin(a) * np.cos(b), np.sin(b), np.cos(a) * np.cos(b)])
+    return R_ji.T, -R_ji.T @ T_ji
+
+
+def _sampson_px(R, t, x0, x1, fx):
+    """Sampson distances (M,) in pixels of normalised homogeneous points x0, x1 (M, 3) under E = [t]x R."""
+    E = _skew(t) @ R
+    Ex0, Etx1 = x0 @ E.T, x1 @ E
+    num = (x1 * Ex0).sum(1)
+    den = np.sqrt(Ex0[:, 0] ** 2 + Ex0[:, 1] ** 2 + Etx1[:, 0] ** 2 + Etx1[:, 1] ** 2) + 1e-15
+    return fx * num / den
+
+
+def refine_forward(p0, p1, K, R, t, huber_px: float, prior_deg: float, prior_heading=(0.0, 0.0), iters: int = 20):
+    """Refine (R, t) (frame i -> i+1, |t| = 1) on tracks p0 -> p1 (M, 2) by Levenberg-Marquardt: the
+    squared Huber-robust Sampson errors (pixels) plus a prior on the heading: its two angles to the
+    optical axis (a: towards x, b: towards y, radians) stay near ``prior_heading`` (the previous
+    step's, so the camera's mounting pitch and the slow change of heading in turns pass); a deviation
+    of ``prior_deg`` costs as much as one pixel of error on one track.
+
+    Why: with tracks good to ~0.15 px, a turn seen by a narrow camera is explained equally well by the
+    true motion and by one with a large sideways translation and extra yaw (the rotation-translation
+    ambiguity); both pass RANSAC. A car's heading changes slowly, so the prior picks the steady one,
+    and costs little where the data decide (on 300 synthetic frames along KITTI 09 at 320x96 the
+    rotation error drops from 0.22 to 0.04 deg/m). Two starts: the RANSAC motion and the same rotation with the
+    prior's heading; the lower total cost wins."""
+    import cv2
+
+    Ki = np.linalg.inv(K)
+    x0 = np.c_[p0, np.ones(len(p0))] @ Ki.T
+    x1 = np.c_[p1, np.ones(len(p1))] @ Ki.T
+    T_ji = -R.T @ t.ravel()
+    sign = 1.0 if T_ji[2] >= 0 else -1.0
+    h = sign * T_ji / np.linalg.norm(T_ji)
+    w_prior = 1.0 / np.radians(prior_deg)
+    centre = np.asarray(prior_heading, dtype=np.float64)
+
+    def residuals(x):
+        r = _sampson_px(*_motion(x, sign), x0, x1, K[0, 0])
+        a = np.abs(r)
+        w = np.where(a <= huber_px, 1.0, np.sqrt(huber_px / np.maximum(a, 1e-12)))  # IRLS-style Huber
+        return np.concatenate([r * w, w_prior * (x[3:5] - centre)])
+
+    def solve(x):
+        lam = 1e-3
+        r = residuals(x)
+        cost = r @ r
+        for _ in range(iters):
+            J = np.empty((len(r), 5))
+            for j in range(5):
+                dx = np.zeros(5)
+                dx[j] = 1e-6
+                J[:, j] = (residuals(x + dx) - r) / 1e-6
+            A, g = J.T @ J, J.T @ r
+            while lam < 1e8:
+                step = np.linalg.solve(A + lam * np.diag(np.diag(A) + 1e-12), -g)
+                r_new = residuals(x + step)
+                if r_new @ r_new < cost:
+                    x, r, cost, lam = x + step, r_new, r_new @ r_new, lam * 0.3
+                    break
+                lam *= 10
+            else:
+                break
+            if np.abs(step).max() < 1e-9:
+                break
+        return x, cost
+
+    rvec = cv2.Rodrigues(R.T)[0].ravel()
+    starts = [np.r_[rvec, np.arctan2(h[0], h[2]), np.arcsin(np.clip(h[1], -1, 1))], np.r_[rvec, centre]]
+    x, _ = min((solve(x) for x in starts), key=lambda xc: xc[1])
+    R2, t2 = _motion(x, sign)
+    return R2, t2.reshape(3, 1)
+
+
+def heading_angles(T_ji: np.ndarray) -> tuple[float, float]:
+    """Unit heading (3,) -> its angles to the optical axis (towards x, towards y), radians."""
+    sign = 1.0 if T_ji[2] >= 0 else -1.0
+    h = sign * T_ji / max(np.linalg.norm(T_ji), 1e-12)
+    return float(np.arctan2(h[0], h[2])), float(np.arcsin(np.clip(h[1], -1, 1)))
+
+
+def two_view(p0: np.ndarray, p1: np.ndarray, K: np.ndarray, conf: ClassicalVOConfig, prior_heading=(0.0, 0.0)) -> Step | None:
+    """Tracks of frame i (p0) and i+1 (p1), (M, 2) px, intrinsics K (3, 3) -> Step, or None if it failed.
+    ``prior_heading``: the previous step's `heading_angles` (the forward prior's centre)."""
+    import cv2
+
+    if len(p0) < max(5, conf.min_inliers):
+        return None
+    if np.median(np.linalg.norm(p1 - p0, axis=1)) < conf.min_flow:
+        return Step(np.eye(3), np.zeros(3), "static")
+    method = getattr(cv2, RANSAC_METHODS[conf.ransac_method])
+    E, mask = cv2.findEssentialMat(p0, p1, K, method=method, prob=conf.ransac_prob, threshold=conf.ransac_threshold)
+    if E is None or E.shape != (3, 3):  # several solutions stack to (3k, 3): degenerate, take none
+        if E is None or E.shape[0] % 3:
+            return None
+        E = E[:3]
+    n, R, t, mask = cv2.recoverPose(E, p0, p1, K, mask=mask)
+    if n < conf.min_inliers:
+        return None
+    inl = mask.ravel() > 0
+    if conf.forward_prior_deg > 0:
+        R, t = refine_forward(p0[inl], p1[inl], K, R, t, conf.ransac_threshold, conf.forward_prior_deg, prior_heading)
+    # [R|t] maps frame-i coordinates to frame-(i+1) ones; the pose of i+1 in frame i is its inverse
+    R_ji, T_ji = R.T, (-R.T @ t).ravel()
+    P0 = K @ np.hstack([np.eye(3), np.zeros((3, 1))])
+    P1 = K @ np.hstack([R, t])
+    X = cv2.triangulatePoints(P0, P1, p0[inl].T.astype(np.float64), p1[inl].T.astype(np.float64))
+    X = X[:3] / X[3]
+    # triangulation angle between the two rays to each point
+    c1 = T_ji.reshape(3, 1)
+    r0, r1 = X, X - c1
+    cosang = (r0 * r1).sum(0) / (np.linalg.norm(r0, axis=0) * np.linalg.norm(r1, axis=0) + 1e-12)
+    ok = (X[2] > 0) & (np.degrees(np.arccos(np.clip(cosang, -1, 1))) >= conf.min_parallax_deg)
+    return Step(R_ji, T_ji, "ok", p0[inl][ok].astype(np.float64), X[2][ok])

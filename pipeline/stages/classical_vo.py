@@ -1,0 +1,98 @@
+"""``advo baseline``: the classical VO (`pipeline.classical`) on a KITTI-layout sequence on disk.
+
+Writes ``OUT/<seq>.txt`` (KITTI rows), ``OUT/<seq>_tum.txt``, ``OUT/<seq>_baseline.yaml`` (config) and
+``OUT/<seq>_baseline.json`` (counts). Scale "disparity" reads depth from a disparity cache (metres by
+`depth.rig` with the stereo baseline the disparities encode) or the synthetic world's exact depth.
+"""
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+import numpy as np
+
+from depth.errors import InputError
+from pipeline.classical.config import ClassicalVOConfig
+from pipeline.classical.odometry import classical_vo
+
+log = logging.getLogger(__name__)
+
+
+class _Frames:
+    def __init__(self, seq, cam: int, what: str = "image"):
+        self.seq, self.cam, self.what = seq, cam, what
+
+    def __len__(self) -> int:
+        return len(self.seq)
+
+    def __getitem__(self, i: int):
+        if self.what == "image":
+            return self.seq.image(i, self.cam)
+        d = self.seq.depth(i, self.cam)
+        if d is None:
+            raise InputError(f"{self.seq.path}: no exact depth for frame {i} (depth_{self.cam}/); --oracle needs the synthetic world")
+        return d
+
+
+class _CachedDepth:
+    """Disparity fraction of width -> metres, frame by frame."""
+
+    def __init__(self, disp, fx_over_w: float, baseline: float):
+        self.disp, self.fx_over_w, self.baseline = disp, fx_over_w, baseline
+
+    def __len__(self) -> int:
+        return len(self.disp)
+
+    def __getitem__(self, i: int) -> np.ndarray:
+        from depth.rig import disparity_to_depth
+
+        return disparity_to_depth(self.disp[i], self.fx_over_w, self.baseline)
+
+
+def main(conf: ClassicalVOConfig) -> Path:
+    """Run on a sequence on disk; writes OUT/<seq>.txt (KITTI rows), OUT/<seq>_tum.txt,
+    OUT/<seq>_baseline.yaml (config) and OUT/<seq>_baseline.json (counts); returns the KITTI file."""
+    import json
+
+    from depth.engine.atomic import atomic_write_text
+    from depth.engine.config import save_config
+    from pipeline.data.kitti import open_sequence
+    from vo.pose_io import write_kitti_poses, write_tum
+
+    conf.check()
+    if not conf.data:
+        raise InputError("no --data given (a KITTI root or sequence folder)")
+    seq = open_sequence(conf.data, conf.seq)
+    cam = seq.camera(conf.cam)
+    if not seq.has_camera(cam):
+        raise InputError(f"{seq.path}: no images for camera {cam} (image_{cam})")
+    K = seq.calib.K(cam)
+    H, W = seq.image(0, cam).shape[:2]
+    if seq.calib.image_size(cam) != (W, H):
+        from depth.rig import scale_intrinsics
+
+        K = scale_intrinsics(K, seq.calib.image_size(cam), (W, H))
+    depths = None
+    if conf.scale == "disparity":
+        if conf.oracle:
+            depths = _Frames(seq, cam, "depth")
+        else:
+            from depth.rig import fx_over_width
+            from pipeline.cache import DisparityCache
+
+            cache = DisparityCache(conf.cache)
+            B, _ = seq.calib.disparity_baseline(cam, conf.baseline, cache.training_rig, str(cache.path))
+            depths = _CachedDepth(cache.sequence(seq.name, cam), fx_over_width(K, W), B)
+    elif seq.poses is None:
+        raise InputError(f"{seq.path}: sequence {seq.name} has no ground-truth poses for --scale gt; use --scale disparity")
+    poses, stats = classical_vo(_Frames(seq, cam), K, conf, T_cam_cam0=seq.calib.T_cam_cam0(cam),
+                                gt_poses=seq.poses, depths=depths)
+    out = Path(conf.out)
+    path = write_kitti_poses(out / f"{seq.name}.txt", poses)
+    times = seq.timestamps if seq.timestamps is not None and len(seq.timestamps) == len(poses) else 0.1 * np.arange(len(poses))
+    write_tum(out / f"{seq.name}_tum.txt", poses, times)
+    save_config(conf, out / f"{seq.name}_baseline.yaml")
+    atomic_write_text(out / f"{seq.name}_baseline.json", json.dumps(stats, indent=2) + "\n")
+    log.info("%s: %d frames, %d ok, %d static, %d failed -> %s", seq.name, stats["frames"], stats["ok"], stats["static"],
+             stats["failed"], path)
+    return path
