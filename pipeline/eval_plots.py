@@ -74,7 +74,7 @@ def plot_errors(path: Path, title: str, errors: dict[str, devkit.SegmentErrors])
 
 
 def save_plots(ev, out_dir: Path) -> list[Path]:
-    """All plots of an `pipeline.evaluate.Evaluation` into ``out_dir``; returns the files written."""
+    """All plots of an `pipeline.stages.evaluate.Evaluation` into ``out_dir``; returns the files written."""
     out_dir.mkdir(parents=True, exist_ok=True)
     written = []
     for s in ev.seqs:

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from pipeline.cli import main as cli
-from pipeline.evaluate import EvalConfig, load_prediction, main as eval_main
+from pipeline.stages.evaluate import EvalConfig, load_prediction, main as eval_main
 from vo import devkit
 from vo.pose_io import read_indexed_poses, read_kitti_poses
 
@@ -81,7 +81,7 @@ def test_method_a_gaps_refused_by_default(tmp_path, capsys):
 
 def test_method_a_fill_gaps_warns_and_holds(tmp_path, capsys, caplog):
     out = tmp_path / "e.json"
-    with caplog.at_level(logging.WARNING, logger="pipeline.evaluate"):
+    with caplog.at_level(logging.WARNING, logger="pipeline.stages.evaluate"):
         rc, stdout, _ = _run(capsys, "--gt", GT, "--pred", PRED / "method_a", "--fill-gaps", "--json", out)
     assert rc == 0
     warnings = [r.getMessage() for r in caplog.records if r.levelno == logging.WARNING]

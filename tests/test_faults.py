@@ -341,9 +341,10 @@ def test_range_checks_hold_for_library_users_too():
     from depth.errors import InputError
     from pipeline.classical.config import ClassicalVOConfig, TrackerConfig
     from pipeline.cache import CacheConfig
-    from pipeline.demo import DemoConfig
-    from pipeline.depth_stage import DepthEvalConfig, DepthPredictConfig
-    from pipeline.run import RunConfig
+    from pipeline.stages.demo import DemoConfig
+    from pipeline.stages.depth_eval import DepthEvalConfig
+    from pipeline.stages.depth_predict import DepthPredictConfig
+    from pipeline.stages.run import RunConfig
     from vo.train import DataConfig, VOTrainConfig
 
     for make, text in [(lambda: CacheConfig(batch_size=0), "batch_size = 0"),

@@ -110,7 +110,8 @@ def main() -> int:
     from depth.networks import DepthNetConfig
     from depth.train import DepthTrainConfig, train
     from pipeline.data.stereo_pairs import StereoDataConfig, StereoPairDataset, rig_meta
-    from pipeline.depth_stage import NOT_COMPARABLE, DepthEvalConfig, eval_main
+    from pipeline.stages.depth_eval import NOT_COMPARABLE, DepthEvalConfig
+    from pipeline.stages.depth_eval import main as eval_main
 
     if args.threads:
         torch.set_num_threads(args.threads)

@@ -189,8 +189,8 @@ def bench_stages(device, root: Path, work: Path, frames: int) -> dict:
     """The cache and `advo run` (shipped weights, cloud on) in fp32 and bf16, alternating."""
     from pipeline.cache import CacheConfig
     from pipeline.cache import main as cache_main
-    from pipeline.run import RunConfig
-    from pipeline.run import main as run_main
+    from pipeline.stages.run import RunConfig
+    from pipeline.stages.run import main as run_main
     from pipeline.weights import shipped
 
     out: dict = {"frames": frames, "input": str(root / "sequences" / "09")}

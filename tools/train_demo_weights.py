@@ -69,7 +69,8 @@ def synthesize(work: Path, size: tuple[int, int], frames: int, slices: int) -> t
 
 def train_depth(work: Path, data: Path, names: list[str], size: tuple[int, int], epochs: int, steps: int, lr: float) -> Path:
     from depth.engine.config import resolve_config
-    from pipeline.depth_stage import DepthTrainStageConfig, train_main
+    from pipeline.stages.depth_train import DepthTrainStageConfig
+    from pipeline.stages.depth_train import main as train_main
 
     out = work / "depth"
     conf = resolve_config(DepthTrainStageConfig, None, {
@@ -94,7 +95,7 @@ def cache(work: Path, data: Path, names: list[str], depth_ckpt: Path) -> Path:
 def train_vo(work: Path, data: Path, cache_dir: Path, names: list[str], size: tuple[int, int], epochs: int, lr: float) -> Path:
     from depth.engine.config import resolve_config
     from pipeline.sources.vo_inputs import VOInputs
-    from pipeline.vo_stage import train_main
+    from pipeline.stages.vo_train import main as train_main
     from vo.train import VOTrainConfig
     from vo.variants import config_path
 

@@ -27,6 +27,11 @@ class DistInfo:
         return self.world_size > 1
 
 
+def is_main_process() -> bool:
+    """Whether this is rank 0 by torchrun's ``RANK`` (one process: True); also before the process group exists."""
+    return int(os.environ.get("RANK", 0)) == 0
+
+
 def init_distributed(device: torch.device) -> DistInfo:
     """Join the torchrun process group if launched by torchrun; else a single-process `DistInfo`."""
     world_size = int(os.environ.get("WORLD_SIZE", 1))

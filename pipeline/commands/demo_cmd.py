@@ -32,7 +32,7 @@ def run(args: argparse.Namespace) -> int:
     import time
 
     from depth.engine.config import resolve_config
-    from pipeline.demo import DemoConfig, main
+    from pipeline.stages.demo import DemoConfig, main
 
     t0 = time.perf_counter()
     conf = resolve_config(DemoConfig, None, {"out": args.out, "frames": args.frames, "seed": args.seed, "device": args.device,

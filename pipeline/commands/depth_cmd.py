@@ -103,11 +103,13 @@ def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from depth.engine.config import resolve_config
-    from pipeline import depth_stage
     from pipeline.commands.common import check_device
     from pipeline.data.outputs import check_writable_dir
 
     if args.depth_command == "train":
+        from depth.engine.distributed import is_main_process
+        from pipeline.stages import depth_train
+
         flags = {"data.root": args.data, "data.sequences": args.sequences, "data.cams": args.cams,
                  "train.model.encoder": args.encoder, "train.model.encoder_weights": args.encoder_weights,
                  "train.width": args.size[0] if args.size else None, "train.height": args.size[1] if args.size else None,
@@ -118,30 +120,34 @@ def run(args: argparse.Namespace) -> int:
         config = args.config
         if args.resume and config is None and (Path(args.out) / "config.yaml").is_file():
             config = Path(args.out) / "config.yaml"  # the run's own config
-        conf = resolve_config(depth_stage.DepthTrainStageConfig, config, flags | _overrides(args.overrides))
+        conf = resolve_config(depth_train.DepthTrainStageConfig, config, flags | _overrides(args.overrides))
         check_device(conf.train.device)
         check_writable_dir(args.out, "run folder")
-        model = depth_stage.train_main(conf, args.out, resume=args.resume)
-        if depth_stage.is_main_process():
+        model = depth_train.main(conf, args.out, resume=args.resume)
+        if is_main_process():
             print(model)
         return 0
     if args.depth_command == "predict":
+        from pipeline.stages import depth_predict
+
         flags = {"ckpt": args.ckpt, "input": args.input, "out": args.out, "seq": args.seq, "cam": args.cam,
                  "calib": args.calib, "baseline": args.baseline, "batch_size": args.batch_size,
                  "max_frames": args.max_frames, "post_process": args.post_process, "previews": args.previews,
                  "device": args.device, "precision": args.precision}
-        conf = resolve_config(depth_stage.DepthPredictConfig, args.config, flags | _overrides(args.overrides))
+        conf = resolve_config(depth_predict.DepthPredictConfig, args.config, flags | _overrides(args.overrides))
         check_device(conf.device)
         check_writable_dir(conf.out)
-        print(depth_stage.predict_main(conf))
+        print(depth_predict.main(conf))
         return 0
+    from pipeline.stages import depth_eval
+
     flags = {"ckpt": args.ckpt, "data": args.data, "sequences": args.sequences, "gt": args.gt, "cam": args.cam,
              "stride": args.stride, "max_frames": args.max_frames, "caps": args.caps, "garg_crop": args.garg_crop,
              "median_scaling": args.median_scaling, "post_process": args.post_process, "baseline": args.baseline,
              "batch_size": args.batch_size, "out": args.out, "device": args.device, "precision": args.precision}
-    conf = resolve_config(depth_stage.DepthEvalConfig, args.config, flags | _overrides(args.overrides))
+    conf = resolve_config(depth_eval.DepthEvalConfig, args.config, flags | _overrides(args.overrides))
     check_device(conf.device)
     if conf.out:
         check_writable_dir(conf.out)
-    print(depth_stage.format_report(depth_stage.eval_main(conf)))
+    print(depth_eval.format_report(depth_eval.main(conf)))
     return 0

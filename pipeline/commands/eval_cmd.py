@@ -45,7 +45,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from depth.engine.config import resolve_config
-    from pipeline.evaluate import EvalConfig, evaluate, format_table, write_outputs
+    from pipeline.stages.evaluate import EvalConfig, evaluate, format_table, write_outputs
 
     conf = resolve_config(EvalConfig, args.config, {
         "gt": args.gt, "pred": tuple(args.pred) if args.pred else None, "seqs": args.seqs,

@@ -49,7 +49,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from depth.engine.config import resolve_config
-    from pipeline.run import RunConfig, main
+    from pipeline.stages.run import RunConfig, main
 
     conf = resolve_config(RunConfig, args.config, {
         "input": args.input, "seq": args.seq, "out": args.out, "depth_ckpt": args.depth_ckpt, "vo_ckpt": args.vo_ckpt,

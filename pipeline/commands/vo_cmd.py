@@ -85,7 +85,7 @@ def _train(args) -> int:
     from pathlib import Path
 
     from depth.engine.config import resolve_config
-    from pipeline import vo_stage
+    from pipeline.stages import vo_train
     from vo.train import VOTrainConfig
     from vo.variants import config_path
 
@@ -101,8 +101,10 @@ def _train(args) -> int:
 
     check_device(conf.device)
     check_writable_dir(args.out, "run folder")
-    path = vo_stage.train_main(conf, args.out, _inputs(args), resume=args.resume, max_steps=args.max_steps)
-    if vo_stage.is_main_process():
+    path = vo_train.main(conf, args.out, _inputs(args), resume=args.resume, max_steps=args.max_steps)
+    from depth.engine.distributed import is_main_process
+
+    if is_main_process():
         print(path)
     return 0
 
@@ -110,7 +112,6 @@ def _train(args) -> int:
 def _run(args) -> int:
     from pathlib import Path
 
-    from pipeline import vo_stage
     from pipeline.commands.common import check_device
     from pipeline.data.outputs import check_writable_dir
 
@@ -118,10 +119,12 @@ def _run(args) -> int:
     check_writable_dir(args.out)
     if args.attention:
         check_writable_dir(args.attention, "--attention folder")
-    conf = vo_stage.VORunConfig(ckpt=args.ckpt, seqs=tuple(args.seq), out=args.out, inputs=_inputs(args),
-                                attention=args.attention, batch_size=args.batch_size, num_workers=args.workers or 0,
-                                device=args.device or "auto", precision=args.precision or "auto")
-    out = vo_stage.main(conf)
+    from pipeline.stages import vo_run
+
+    conf = vo_run.VORunConfig(ckpt=args.ckpt, seqs=tuple(args.seq), out=args.out, inputs=_inputs(args),
+                              attention=args.attention, batch_size=args.batch_size, num_workers=args.workers or 0,
+                              device=args.device or "auto", precision=args.precision or "auto")
+    out = vo_run.main(conf)
     for seq in conf.seqs:
         print(out / f"{seq}.txt")
     return 0

@@ -1,4 +1,13 @@
-"""The stages over files on disk, one module each, each with a typed ``main(conf) -> Path``.
+"""The stages over files on disk, one module each, each with a typed ``main(conf)`` that returns what it wrote.
 
+- `run`: ``advo run``, the whole pipeline (RGB -> cached disparity -> AD-VO -> trajectory, cloud).
+- `demo`: ``advo demo``, `run` on a synthesized drive with the shipped weights.
+- `depth_train`, `depth_predict`, `depth_eval`: ``advo depth train | predict | eval``.
+- `vo_train`, `vo_run`: ``advo vo train | run``.
+- `evaluate`: ``advo eval``, the KITTI odometry devkit metrics.
 - `classical_vo`: ``advo baseline``, the classical VO of `pipeline.classical` on a sequence.
+
+The training stages take the run folder as a second argument (``main(conf, out_dir, ...)``): it is not a
+key of the config they save. The stages of ``advo synth``, ``advo cache`` and ``advo export-ply`` live in
+their own packages (`pipeline.synth.main`, `pipeline.cache.main`, `pipeline.cloud.export.main`).
 """

@@ -33,7 +33,8 @@ def synthesize(state: State, data: Path, plan: list[tuple[str, str, int, int, in
 def train_depth(state: State, work: Path, data: Path, names: list[str], prof: Profile, device: str) -> Path:
     """The profile's depth net trained on sequences ``names`` -> WORK/depth/model.pt."""
     from depth.engine.config import resolve_config
-    from pipeline.depth_stage import DepthTrainStageConfig, train_main
+    from pipeline.stages.depth_train import DepthTrainStageConfig
+    from pipeline.stages.depth_train import main as train_main
 
     out = work / "depth"
     if (out / "model.pt").is_file():

@@ -33,8 +33,9 @@ def run_probe(work: Path, row_key: str, epochs: int, lr_step: int, device: str) 
     """Retrain ``row_key`` for ``epochs`` into WORK/probe/ROW-eN/, run it, evaluate; the result is also
     written to WORK/probe/ROW-eN.json. Finished training and runs are kept."""
     from depth.errors import InputError
-    from pipeline.evaluate import EvalConfig, evaluate, to_json
-    from pipeline.vo_stage import run_main, train_main
+    from pipeline.stages.evaluate import EvalConfig, evaluate, to_json
+    from pipeline.stages.vo_run import run_main
+    from pipeline.stages.vo_train import main as train_main
 
     prof, state = load_run(work)
     rows = {r.key: r for r in learned_rows(kitti=False)}

@@ -38,7 +38,7 @@ def training_epochs(out: Path) -> list[dict]:
 def train_vo_rows(state: State, work: Path, data: Path, cache_dir: Path, names: list[str], tests: list[str],
                   prof: Profile, device: str, kitti: bool) -> dict[str, Path]:
     """`advo vo train` of every learned row on ``names`` -> WORK/vo/ROW/model.pt; returns row key -> model."""
-    from pipeline.vo_stage import train_main
+    from pipeline.stages.vo_train import main as train_main
 
     models = {}
     for row in learned_rows(kitti):
@@ -62,7 +62,7 @@ def train_vo_rows(state: State, work: Path, data: Path, cache_dir: Path, names: 
 def run_vo_rows(state: State, work: Path, data: Path, cache_dir: Path, models: dict[str, Path], tests: list[str],
                 device: str, kitti: bool) -> None:
     """`advo vo run` of every learned row on ``tests`` -> WORK/runs/ROW/SEQ.txt."""
-    from pipeline.vo_stage import run_main
+    from pipeline.stages.vo_run import run_main
 
     for row in learned_rows(kitti):
         out = work / "runs" / row.key
@@ -87,7 +87,7 @@ def skill_train_names(train_names: list[str], kitti: bool) -> list[str]:
 def run_vo_rows_on_train(state: State, work: Path, data: Path, cache_dir: Path, models: dict[str, Path],
                          names: list[str], device: str, kitti: bool) -> None:
     """`advo vo run` of every learned row on training sequences ``names`` -> WORK/runs-train/ROW/NAME.txt."""
-    from pipeline.vo_stage import run_main
+    from pipeline.stages.vo_run import run_main
 
     for row in learned_rows(kitti):
         out = work / "runs-train" / row.key

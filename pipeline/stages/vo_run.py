@@ -1,7 +1,5 @@
-"""Stage three from files: AD-VO training and trajectory inference (``advo vo train | run``).
+"""``advo vo run``: trajectories of a trained AD-VO net (stage three, inference).
 
-- `train_main(conf, out_dir, inputs, resume)`: triples of the ``conf.data.train`` sequences (frames from
-  `VOInputs`, poses from the data root or a poses folder) -> `vo.train.train` -> ``OUT/model.pt``.
 - `main(VORunConfig) -> OUT`: every consecutive pair of each sequence -> Eq. 3 trajectory -> ``OUT/SEQ.txt``
   (KITTI, 12 values per frame), ``OUT/SEQ_tum.txt`` (TUM), ``OUT/SEQ_run.json`` (frames, seconds, frames
   per second), ``OUT/vo_run_config.yaml`` and, with ``attention``, one coloured overlay per frame.
@@ -12,93 +10,22 @@ from __future__ import annotations
 
 import json
 import logging
-import os
 import time
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
-import numpy as np
-
 from depth.engine.atomic import atomic_write_text
-from depth.engine.ranges import check_ranges, check_value
+from depth.engine.ranges import check_ranges
 from depth.errors import InputError
-from pipeline.sources.vo_inputs import VOInputs, load_poses, open_frames, timestamps
+from pipeline.sources.vo_inputs import VOInputs, open_frames, timestamps
 
 log = logging.getLogger(__name__)
-
-INPUTS_FILE = "inputs.json"
-
-
-def is_main_process() -> bool:
-    return int(os.environ.get("RANK", 0)) == 0
 
 
 def seq_name(name) -> str:
     """KITTI's two-digit form of a numeric sequence name ("9" -> "09"); other names unchanged."""
     name = str(name)
     return name.zfill(2) if name.isdigit() else name
-
-
-def build_triples(conf, names, inputs: VOInputs):
-    """ConcatDataset of one `vo.dataset.TripleDataset` per sequence of ``names``."""
-    from torch.utils.data import ConcatDataset
-
-    from vo.dataset import TripleDataset
-
-    size = tuple(conf.net.input_size)
-    parts = []
-    for name in names:
-        frames = open_frames(conf.net.input, name, inputs, size)
-        poses = load_poses(name, inputs)
-        if len(poses) != len(frames):
-            raise InputError(f"sequence {name}: {len(frames)} frames but {len(poses)} ground-truth poses")
-        parts.append(TripleDataset(frames, poses, conf.skip_ordering, size, name))
-    return ConcatDataset(parts)
-
-
-def _merge_inputs(out_dir: Path, inputs: VOInputs, resume: bool) -> VOInputs:
-    """On resume, inputs not given again come from the run's ``inputs.json``."""
-    path = out_dir / INPUTS_FILE
-    if not (resume and path.is_file()):
-        return inputs
-    try:
-        saved = json.loads(path.read_text())
-    except json.JSONDecodeError:
-        raise InputError(f"{path}: not valid JSON") from None
-    defaults = asdict(VOInputs())
-    return VOInputs(**{k: v if v != defaults[k] else saved.get(k, v) for k, v in asdict(inputs).items()})
-
-
-def _absolute(inputs: VOInputs) -> VOInputs:
-    """Paths made absolute, so that ``inputs.json`` still works from another working directory."""
-    paths = {k: str(Path(v).resolve()) for k in ("data", "cache", "oracle", "poses") if (v := getattr(inputs, k))}
-    return VOInputs(**{**asdict(inputs), **paths})
-
-
-def train_main(conf, out_dir, inputs: VOInputs, resume: bool = False, max_steps: int | None = None) -> Path:
-    """Train the variant ``conf`` (`vo.train.VOTrainConfig`); returns ``OUT/model.pt``. Refuses to overwrite a run."""
-    from depth.engine import distributed
-    from vo.train import train
-
-    check_value("max_steps", max_steps, ">=1")
-    out_dir = Path(out_dir)
-    last = out_dir / "checkpoints" / "last.pt"
-    if resume and not last.is_file():
-        raise InputError(f"{last}: nothing to resume")
-    if not resume and last.exists():
-        raise InputError(f"{out_dir}: already holds a training run (use --resume to continue it, or another --out)")
-    inputs = _absolute(_merge_inputs(out_dir, inputs, resume))
-    train_set = build_triples(conf, conf.data.train, inputs)
-    val_set = build_triples(conf, conf.data.val, inputs) if conf.data.val else None
-    log.info("vo train %s: %d triples from %s%s", conf.variant, len(train_set), ", ".join(conf.data.train),
-             f"; validation {len(val_set)} triples from {', '.join(conf.data.val)}" if val_set else "")
-    if is_main_process():  # the process group does not exist yet
-        out_dir.mkdir(parents=True, exist_ok=True)
-        atomic_write_text(out_dir / INPUTS_FILE, json.dumps(asdict(inputs), indent=2) + "\n")
-    try:
-        return train(conf, train_set, out_dir, val_set=val_set, resume=resume, max_steps=max_steps)
-    finally:
-        distributed.shutdown()
 
 
 @dataclass(frozen=True)

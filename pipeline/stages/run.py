@@ -201,7 +201,7 @@ def _plot_xz(path: Path, seq, poses: np.ndarray) -> Path:
 
 
 def _write_metrics(out: Path, seq, poses: np.ndarray) -> Path:
-    from pipeline.evaluate import metrics_json
+    from pipeline.stages.evaluate import metrics_json
     from vo import devkit
 
     gt = np.linalg.inv(seq.poses[0]) @ seq.poses  # the estimate starts at the identity

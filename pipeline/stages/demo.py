@@ -1,7 +1,7 @@
 """`advo demo`: the whole pipeline on the embedded default, with no arguments and no downloads.
 
 Synthesizes a procedural drive (a seed no shipped weight was trained on) in KITTI's odometry layout,
-runs `pipeline.run` on it with the shipped synthetic-world weights, and prints the devkit table against
+runs `pipeline.stages.run` on it with the shipped synthetic-world weights, and prints the devkit table against
 the drive's exact ground truth. Everything goes under ``out`` (default ``./advo-demo``).
 """
 from __future__ import annotations
@@ -34,9 +34,9 @@ def main(conf: DemoConfig) -> tuple[Path, str]:
     from depth.engine.checkpoint import load_checkpoint
     from depth.engine.device import resolve_device
     from depth.engine.precision import resolve_precision
-    from pipeline.evaluate import EvalConfig, evaluate, format_table
-    from pipeline.run import RunConfig
-    from pipeline.run import main as run_main
+    from pipeline.stages.evaluate import EvalConfig, evaluate, format_table
+    from pipeline.stages.run import RunConfig
+    from pipeline.stages.run import main as run_main
     from pipeline.synth import SynthConfig
     from pipeline.synth import main as synth_main
     from pipeline.weights import shipped
