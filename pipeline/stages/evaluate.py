@@ -24,7 +24,7 @@ Outputs: `format_table` (per-sequence table for one method; the paper's side-by-
 ``t_err [%] / r_err [deg/m]`` pair per method, for several), the JSON of ``--json``
 (``{"sequences": {seq: metrics}, "avg": {...}, "std": {...}}``; several methods:
 ``{"methods": {name: that}}``; NaN, e.g. for a sequence shorter than 100 m, is written as null), and
-the plots of ``--plots`` (`pipeline.eval_plots`).
+the plots of ``--plots`` (`pipeline.plots.odometry`).
 """
 from __future__ import annotations
 
@@ -297,7 +297,7 @@ def write_outputs(ev: Evaluation) -> Path | None:
     """Plots (if asked) and the JSON (if asked, atomically); returns the JSON path or None."""
     conf = ev.conf
     if conf.plots:
-        from pipeline.eval_plots import save_plots
+        from pipeline.plots.odometry import save_plots
 
         save_plots(ev, Path(conf.plots))
     if conf.json:

@@ -192,7 +192,7 @@ def _write_trajectory(out: Path, seq, poses: np.ndarray, plot: bool) -> list[Pat
 
 
 def _plot_xz(path: Path, seq, poses: np.ndarray) -> Path:
-    from pipeline.eval_plots import plot_trajectory
+    from pipeline.plots.odometry import plot_trajectory
 
     if seq.poses is not None:
         gt = np.linalg.inv(seq.poses[0]) @ seq.poses  # the estimate starts at the identity

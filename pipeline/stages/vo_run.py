@@ -77,7 +77,7 @@ def _run_sequence(predictor, conf: VORunConfig, seq: str, out: Path) -> Path:
         raise InputError(f"sequence {seq}: {len(frames)} frame(s), need at least 2")
     writer = None
     if conf.attention is not None:
-        from pipeline.vo_attention import AttentionWriter
+        from pipeline.plots.attention import AttentionWriter
 
         writer = AttentionWriter(Path(conf.attention) / seq, predictor.input_kind)
     started = time.perf_counter()
