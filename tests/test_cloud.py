@@ -456,7 +456,7 @@ def make_sequence(root, n=4, with_depth=True, gt=True):
 
 
 def export(tmp_path, **kw):
-    from pipeline.cloud.export import ExportConfig, main
+    from pipeline.stages.export_ply import ExportConfig, main
 
     base = dict(data=str(tmp_path / "kitti"), seq="00", out=str(tmp_path / "out" / "cloud.ply"),
                 cloud=CloudConfig(stride=1, voxel_size=0.05, max_depth=30.0))
@@ -490,7 +490,7 @@ def test_export_trajectory_file_and_indexed_gaps(tmp_path):
     # indexed form with frames 1 and 2 missing: only frames 0 and 3 are used
     rows = [f"{i} " + " ".join(f"{v:.12e}" for v in poses[i, :3].ravel()) for i in (0, 3)]
     (tmp_path / "idx.txt").write_text("\n".join(rows) + "\n")
-    from pipeline.cloud.export import ExportConfig, resolve_inputs
+    from pipeline.stages.export_ply import ExportConfig, resolve_inputs
 
     conf = ExportConfig(data=str(tmp_path / "kitti"), seq="00", poses=str(tmp_path / "idx.txt"), exact_depth=True,
                         cloud=CloudConfig(stride=1))
@@ -591,7 +591,7 @@ def test_synthetic_road_points_lie_at_the_road_height(synth_seq, tmp_path):
     ahead of some frame) lie 1.65 m below the camera that drove over them (KITTI camera height)."""
     import open3d as o3d
 
-    from pipeline.cloud.export import ExportConfig, main
+    from pipeline.stages.export_ply import ExportConfig, main
     from pipeline.data.kitti import open_sequence
 
     out = main(ExportConfig(data=str(synth_seq), seq="04", poses="gt", exact_depth=True, out=str(tmp_path / "c.ply"),

@@ -87,7 +87,7 @@ class NoisyDepth:
 
 
 def _open(data: str, seq_name: str | None, cam: int):
-    from pipeline.cloud.export import _ExactDepth, _intrinsics
+    from pipeline.stages.export_ply import _ExactDepth, _intrinsics
     from pipeline.data.kitti import CameraImages as _Images
     from pipeline.data.kitti import open_sequence
 
@@ -197,7 +197,7 @@ def main(argv=None) -> int:
 
 def _inputs(args, s, images, depths, K):
     """build_cloud's (images, poses, K, keyword arguments, description) for --noise / --cache."""
-    from pipeline.cloud.export import load_trajectory
+    from pipeline.stages.export_ply import load_trajectory
 
     stop = len(s) if args.frames is None else min(len(s), args.start + args.frames)
     poses, _ = load_trajectory(args.poses, s)

@@ -4,7 +4,8 @@
     result = build_cloud(images, poses, K, disparities=disp, baseline=0.54, T_cam_cam0=calib.T_cam_cam0(2))
     write_cloud(result, "out/cloud.ply")
 
-`pipeline.cloud.export.main` builds the cloud from files on disk (what `advo export-ply` runs).
+Arrays in, a cloud out: nothing here reads KITTI files. `pipeline.stages.export_ply.main` builds the cloud
+from files on disk (what `advo export-ply` runs).
 """
 from pipeline.cloud.build import CloudResult, build_cloud, write_cloud
 from pipeline.cloud.config import CloudConfig

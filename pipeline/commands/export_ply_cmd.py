@@ -52,7 +52,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from depth.engine.config import resolve_config
-    from pipeline.cloud.export import ExportConfig, main
+    from pipeline.stages.export_ply import ExportConfig, main
 
     conf = resolve_config(ExportConfig, args.config, {
         "data": args.data, "seq": args.seq, "poses": args.poses, "cache": args.cache,

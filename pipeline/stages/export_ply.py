@@ -1,4 +1,4 @@
-"""Build ``cloud.ply`` from artifacts on disk: a KITTI-layout sequence, a depth source, a trajectory.
+"""``advo export-ply``: ``cloud.ply`` from artifacts on disk: a KITTI-layout sequence, a depth source, a trajectory.
 
     conf = ExportConfig(data="data/synth", seq="09", poses="gt", exact_depth=True, out="out/cloud.ply")
     main(conf)  # -> Path("out/cloud.ply"); its resolved config goes to out/cloud.yaml
