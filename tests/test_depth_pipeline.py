@@ -97,6 +97,42 @@ def test_predict_on_real_kitti_frames_at_full_resolution(tiny_run, shared_dir, t
     assert (out / "preview" / "000000.png").stat().st_size > 1000 and (out / "config.yaml").exists()
 
 
+def test_predict_reads_every_input_advo_run_reads_and_one_image(tiny_run, world_root, tmp_path):
+    """One resolver (`pipeline.data.inputs.open_input`): one image, a folder of images with or without
+    --calib, and a video (decoded into OUT/frames/); depth only where a calibration is known."""
+    import shutil
+
+    import cv2
+
+    seq = world_root / "sequences" / "00"
+    images = tmp_path / "images"
+    images.mkdir()
+    src = sorted((seq / "image_2").glob("*.png"))
+    for i, p in enumerate(src):
+        shutil.copy(p, images / f"f{i}.png")
+    video = tmp_path / "drive.avi"
+    writer = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"), 10, (128, 64))
+    for p in src:
+        writer.write(cv2.imread(str(p)))
+    writer.release()
+
+    def predict(name, source, *extra):
+        out = tmp_path / name
+        assert advo(["-q", "depth", "predict", "--ckpt", str(tiny_run / "model.pt"), "--input", str(source), "--out", str(out),
+                     "--device", "cpu", *extra]) == 0
+        return out, json.loads((out / "summary.json").read_text())
+
+    out, summary = predict("one", images / "f1.png")
+    assert [p.name for p in (out / "disparity").iterdir()] == ["f1.npy"] and not (out / "depth").exists()
+    assert summary["frames"] == 1 and summary["depth"] is None and summary["input"] == f"1 image(s) in {images / 'f1.png'}"
+    out, summary = predict("folder", images, "--calib", str(seq / "calib.txt"))
+    assert sorted(p.name for p in (out / "depth").iterdir()) == [f"f{i}.npy" for i in range(len(src))]
+    assert summary["depth"]["fx_over_width"] == pytest.approx(world.FX_OVER_W)
+    out, summary = predict("video", video, "--max-frames", "3")
+    assert len(list((out / "frames").glob("*.png"))) == 3 and len(list((out / "disparity").iterdir())) == 3
+    assert not (out / "depth").exists()
+
+
 def test_eval_on_the_exact_world_reports_metrics(tiny_run, world_root, tmp_path, capsys):
     assert advo(["depth", "eval", "--ckpt", str(tiny_run / "model.pt"), "--data", str(world_root), "--sequences", "00",
                  "--device", "cpu", "--garg-crop", "--out", str(tmp_path / "ev")]) == 0

@@ -207,6 +207,7 @@ def test_run_on_real_kitti_frames_uses_the_grey_left_camera(ckpts, shared_dir, t
     (lambda d: d / "missing", [], "no such file or directory"),
     (lambda d: (d / "empty").mkdir() or d / "empty", [], "not a KITTI odometry or raw sequence"),
     (lambda d: _one_image_folder(d), [], "needs --intrinsics"),
+    (lambda d: _one_image_folder(d) / "a.png", ["--intrinsics", "1", "1", "0", "0", "--baseline", "0.5"], "1 frame(s)"),
     (lambda d: _file(d / "x.mp4", b"not a video"), ["--intrinsics", "1", "1", "0", "0", "--baseline", "0.5"],
      "cannot open video"),
 ])

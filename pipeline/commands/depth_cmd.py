@@ -56,15 +56,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     _add_common(t)
 
     p = sub.add_parser("predict", help="disparity (pixels, .npy), depth (.npy) and coloured previews per frame",
-                       description="Predict every frame of a KITTI sequence/raw drive, a folder of images or one image. "
+                       description="Predict every frame of a KITTI sequence/raw drive, a folder of images, one image or a video "
+                       "(decoded once into OUT/frames/). "
                        "Writes OUT/disparity/*.npy (float32 pixels at input resolution), OUT/preview/*.png and, with a "
                        "calibration, OUT/depth/*.npy (metres = fx * baseline / disparity).")
     p.add_argument("--ckpt", required=True, help="depth checkpoint (model.pt or checkpoints/last.pt)")
-    p.add_argument("--input", required=True, help="sequence folder, KITTI root (+ --seq), image folder or image")
+    p.add_argument("--input", required=True, help="sequence folder, KITTI root (+ --seq), image folder, image or video file")
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--seq", help="sequence under a KITTI root")
     p.add_argument("--cam", type=int, help="camera (default 2, or 0 for grey-only sequences)")
-    p.add_argument("--calib", help="KITTI calib.txt for plain images (enables depth/)")
+    p.add_argument("--calib", help="KITTI calib.txt for plain images and videos (enables depth/)")
     p.add_argument("--baseline", type=float, help="stereo baseline in metres for depth (default: the training rig's)")
     p.add_argument("--batch-size", type=int)
     p.add_argument("--max-frames", type=int)

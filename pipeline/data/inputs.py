@@ -1,14 +1,16 @@
-"""What `advo run` accepts, opened as one `pipeline.data.kitti.Sequence`.
+"""What ``--input`` accepts (``advo run``, ``advo depth predict``), opened as one `pipeline.data.kitti.Sequence`.
 
 - a KITTI odometry sequence or raw drive (any form `pipeline.data.kitti.open_sequence` takes);
-- a folder of images (PNG/JPEG, sorted by name) with the camera's intrinsics and the stereo baseline the
-  depth net was trained with (metric scale comes from that baseline; `advo run` passes the depth
-  checkpoint's training rig unless ``--baseline`` overrides it, see `depth.rig`), or a KITTI-style ``calib.txt``;
+- a folder of images (PNG/JPEG, sorted by name), or one image file;
 - a video file: its frames are decoded once with OpenCV into ``WORK_DIR/frames/`` (reused when complete)
-  and then read like an image folder.
+  and then read like a folder of images.
 
-Image folders and videos become a one-camera sequence (camera 2) with a calibration whose P3 places
-a virtual right camera ``baseline`` metres to the right, so every consumer reads ``calib.baseline()``.
+Images and videos become a one-camera sequence (camera 2). Their calibration: a KITTI-style ``calib.txt``
+(``calib_file``), or the camera's intrinsics with the stereo baseline the depth net was trained with
+(metric scale comes from that baseline; `advo run` passes the depth checkpoint's training rig unless
+``--baseline`` overrides it, see `depth.rig`): then P3 places a virtual right camera ``baseline`` metres
+to the right, so every consumer reads ``calib.baseline()``. With ``need_calib=False`` (``advo depth
+predict``, whose disparities need no camera) images may also come without one: an empty `Calib`.
 """
 from __future__ import annotations
 
@@ -41,44 +43,60 @@ def calib_from_intrinsics(fx: float, fy: float, cx: float, cy: float, baseline_m
 
 def open_input(path: str | os.PathLike, *, seq: str | None = None, intrinsics: tuple[float, float, float, float] | None = None,
                baseline: float | None = None, calib_file: str | os.PathLike | None = None,
-               work_dir: str | os.PathLike | None = None, max_frames: int | None = None) -> Sequence:
-    """Open any supported input as a `Sequence` (see the module docstring)."""
+               work_dir: str | os.PathLike | None = None, max_frames: int | None = None,
+               need_calib: bool = True) -> Sequence:
+    """Open any supported input as a `Sequence` (see the module docstring). ``max_frames`` limits the
+    frames decoded from a video; ``work_dir`` holds them (``WORK_DIR/frames/``)."""
+    if not str(path):
+        raise InputError("--input: no such file or directory")
     p = Path(path)
     if not p.exists():
         raise InputError(f"{p}: no such file or directory")
     if p.is_file():
-        if p.suffix.lower() not in VIDEO_EXTS:
-            raise InputError(f"{p}: not a video file (known: {', '.join(VIDEO_EXTS)}) nor a folder")
+        suffix = p.suffix.lower()
+        if suffix in IMAGE_EXTS:
+            return _images([p], p.stem, p, intrinsics, baseline, calib_file, need_calib)
+        if suffix not in VIDEO_EXTS:
+            raise InputError(f"{p}: not a video file (known: {', '.join(VIDEO_EXTS)}), an image "
+                             f"({', '.join(IMAGE_EXTS)}) nor a folder")
         if work_dir is None:
             raise InputError(f"{p}: a video input needs a work folder for its decoded frames")
         frames_dir = decode_video(p, Path(work_dir) / "frames", max_frames=max_frames)
-        return _image_folder(frames_dir, p.stem, intrinsics, baseline, calib_file)
-    images = [f for f in p.iterdir() if f.suffix.lower() in IMAGE_EXTS] if p.is_dir() else []
+        return _images(_image_files(frames_dir), p.stem, frames_dir, intrinsics, baseline, calib_file, need_calib)
+    images = _image_files(p) if p.is_dir() else []
     if images and not (p / "calib.txt").exists():
-        return _image_folder(p, p.name, intrinsics, baseline, calib_file)
+        return _images(images, p.name, p, intrinsics, baseline, calib_file, need_calib)
     return open_sequence(p, seq)
 
 
-def _image_folder(folder: Path, name: str, intrinsics, baseline, calib_file) -> Sequence:
-    import cv2
+def _image_files(folder: Path) -> list[Path]:
+    return sorted(f for f in folder.iterdir() if f.suffix.lower() in IMAGE_EXTS)
 
-    files = sorted(f for f in folder.iterdir() if f.suffix.lower() in IMAGE_EXTS)
+
+def _images(files: list[Path], name: str, where: Path, intrinsics, baseline, calib_file, need_calib: bool) -> Sequence:
+    """Image files of one folder as a one-camera (2) sequence; ``where`` names the input in messages."""
     if not files:
-        raise InputError(f"{folder}: no images (empty sequence)")
-    first = cv2.imread(str(files[0]), cv2.IMREAD_UNCHANGED)
-    if first is None:
-        raise InputError(f"{files[0]}: cannot read image")
-    size = (first.shape[1], first.shape[0])
-    if calib_file is not None:
-        calib = read_odometry_calib(calib_file, {c: size for c in range(4)})
-    elif intrinsics is not None and baseline is not None:
-        calib = calib_from_intrinsics(*intrinsics, baseline, size)
-    else:
-        raise InputError(f"{folder}: a folder of images needs --intrinsics FX FY CX CY (or --calib FILE) and a stereo "
-                         "baseline: --baseline METRES, or a depth checkpoint that records its training rig")
+        raise InputError(f"{where}: no images (empty sequence)")
     exts = {f.suffix for f in files}
     if len(exts) > 1:
-        raise InputError(f"{folder}: mixed image types {sorted(exts)}; use one")
+        raise InputError(f"{where}: mixed image types {sorted(exts)}; use one")
+    folder = files[0].parent
+    if calib_file is not None or (intrinsics is not None and baseline is not None):
+        import cv2
+
+        first = cv2.imread(str(files[0]), cv2.IMREAD_UNCHANGED)
+        if first is None:
+            raise InputError(f"{files[0]}: cannot read image")
+        size = (first.shape[1], first.shape[0])
+        if calib_file is not None:
+            calib = read_odometry_calib(calib_file, {c: size for c in range(4)})
+        else:
+            calib = calib_from_intrinsics(*intrinsics, baseline, size)
+    elif need_calib:
+        raise InputError(f"{where}: a folder of images needs --intrinsics FX FY CX CY (or --calib FILE) and a stereo "
+                         "baseline: --baseline METRES, or a depth checkpoint that records its training rig")
+    else:
+        calib = Calib(P={}, sizes={}, source=f"{where} (no calibration)")
     return Sequence(name, "images", folder, {2: folder}, {}, calib, None, None, [f.stem for f in files], {2: files[0].suffix})
 
 

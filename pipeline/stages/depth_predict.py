@@ -1,4 +1,4 @@
-"""``advo depth predict``: the disparity network over a sequence or image files.
+"""``advo depth predict``: the disparity network over any ``--input`` (`pipeline.data.inputs`).
 
 `main(DepthPredictConfig)`: per frame ``disparity/STEM.npy`` (float32 PIXELS at the input resolution),
 ``preview/STEM.png`` (coloured) and, when the calibration is known, ``depth/STEM.npy`` (float32 metres,
@@ -23,8 +23,6 @@ from depth.engine.config import save_config
 from depth.engine.ranges import check_ranges
 from depth.errors import InputError
 from depth.rig import choose_baseline, disparity_to_depth, training_rig
-from pipeline.data.calib import read_odometry_calib
-from pipeline.data.kitti import IMAGE_EXTS, open_sequence
 
 log = logging.getLogger(__name__)
 
@@ -32,7 +30,7 @@ log = logging.getLogger(__name__)
 @dataclass(frozen=True)
 class DepthPredictConfig:
     ckpt: str = ""
-    input: str = ""  # a KITTI sequence / raw drive folder, an odometry root (+ seq), a folder of images or one image
+    input: str = ""  # a KITTI sequence / raw drive folder, an odometry root (+ seq), a folder of images, one image or a video
     out: str = ""
     seq: str | None = None  # sequence name under an odometry / raw root
     cam: int | None = None  # camera of a sequence; default 2, or 0 where only the grey cameras exist
@@ -61,46 +59,22 @@ class FrameSource:
 
 
 def open_frames(conf: DepthPredictConfig) -> FrameSource:
-    """Resolve ``conf.input`` (see `DepthPredictConfig`) without writing anything."""
-    import cv2
+    """Resolve ``conf.input`` with `pipeline.data.inputs.open_input` (a video is decoded into ``OUT/frames/``)."""
+    from pipeline.data.inputs import open_input
 
-    path = Path(conf.input)
-    if not conf.input or not path.exists():
-        raise InputError(f"{conf.input or '--input'}: no such file or directory")
-    files: list[Path] = []
-    if path.is_file():
-        if path.suffix.lower() not in IMAGE_EXTS:
-            raise InputError(f"{path}: not an image ({', '.join(IMAGE_EXTS)}) nor a sequence folder")
-        files = [path]
-    elif not (path / "calib.txt").exists() and conf.seq is None:
-        files = sorted(f for f in path.iterdir() if f.suffix.lower() in IMAGE_EXTS)
-    if files:
-        files = files[: conf.max_frames]
-        fx_w = baseline = None
-        if conf.calib:
-            first = cv2.imread(str(files[0]))
-            if first is None:
-                raise InputError(f"{files[0]}: cannot read image")
-            size = (first.shape[1], first.shape[0])
-            calib = read_odometry_calib(conf.calib, {c: size for c in range(4)})
-            fx_w, baseline = calib.fx_over_width(2), calib.stereo_baseline(2)
-
-        def load_file(i: int) -> np.ndarray:
-            image = cv2.imread(str(files[i]), cv2.IMREAD_COLOR)
-            if image is None:
-                raise InputError(f"{files[i]}: cannot read image")
-            return cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
-
-        return FrameSource([f.stem for f in files], load_file, fx_w, baseline, f"{len(files)} image(s) in {path}")
-    seq = open_sequence(path, conf.seq)
+    seq = open_input(conf.input, seq=conf.seq, calib_file=conf.calib, work_dir=conf.out, max_frames=conf.max_frames,
+                     need_calib=False)
     cam = seq.camera(conf.cam)
     if not seq.has_camera(cam):
         raise InputError(f"{seq.path}: no images for camera {cam}")
     count = len(seq) if conf.max_frames is None else min(len(seq), conf.max_frames)
     names = [seq.image_path(i, cam).stem for i in range(count)]
-    fx_w = seq.calib.fx_over_width(cam)
-    return FrameSource(names, lambda i: seq.image(i, cam), fx_w, seq.calib.stereo_baseline(cam),
-                       f"sequence {seq.name} camera {cam} ({count} frames)")
+    calibrated = cam in seq.calib.P  # images without --calib have no camera: disparity only
+    fx_w = seq.calib.fx_over_width(cam) if calibrated else None
+    baseline = seq.calib.stereo_baseline(cam) if calibrated else None
+    what = (f"{count} image(s) in {Path(conf.input)}" if seq.layout == "images"
+            else f"sequence {seq.name} camera {cam} ({count} frames)")
+    return FrameSource(names, lambda i: seq.image(i, cam), fx_w, baseline, what)
 
 
 def predict_batches(predictor, load, count: int, batch_size: int) -> Iterator[tuple[int, list[np.ndarray], np.ndarray]]:
