@@ -40,6 +40,10 @@ def test_real_sequence_00_full_resolution():
     with pytest.raises(InputError, match="no image folder for camera 2"):
         seq.image(0, cam=2)
     assert seq.depth(0, cam=0) is None
+    # the one default-camera rule: colour 2, else grey 0; a named camera without images is refused
+    assert seq.camera() == 0 and seq.camera(1) == 1
+    with pytest.raises(InputError, match=r"sequences/00: no images of camera 3 \(image_3/\)"):
+        seq.camera(3)
 
 
 def test_real_sequence_00_calibration_poses_times():
@@ -122,7 +126,7 @@ def _odometry(tmp_path, n=3, size=(64, 32), depth=True):
 def test_colour_order_and_depth(tmp_path):
     root, seq_dir = _odometry(tmp_path)
     seq = open_sequence(root, "07")
-    assert len(seq) == 3 and seq.calib.image_size(2) == (64, 32)
+    assert len(seq) == 3 and seq.calib.image_size(2) == (64, 32) and seq.camera() == 2 and seq.camera(3) == 3
     bgr = cv2.imread(str(seq_dir / "image_2/000001.png"))
     np.testing.assert_array_equal(seq.image(1, 2), bgr[..., ::-1])
     d = seq.depth(0, 2)

@@ -99,11 +99,14 @@ class Sequence:
         return cam in self._exts
 
     def camera(self, cam: int | None = None) -> int:
-        """``cam`` when given, else the default: colour camera 2, or grey camera 0 (promoted to RGB when
-        read) for sequences without colour images, such as KITTI's ``image_0``-only odometry download."""
-        if cam is not None:
-            return int(cam)
-        return 2 if self.has_camera(2) else 0
+        """The camera a stage reads: ``cam`` when given, else the default: colour camera 2, or grey camera 0
+        (promoted to RGB when read) for sequences without colour images, such as KITTI's ``image_0``-only
+        odometry download. `InputError` when the sequence has no images of that camera."""
+        cam = (2 if self.has_camera(2) else 0) if cam is None else int(cam)
+        if not self.has_camera(cam):
+            folder = {"odometry": f"image_{cam}/", "raw": f"image_0{cam}/data/"}.get(self.layout, "images and videos are camera 2")
+            raise InputError(f"{self.path}: no images of camera {cam} ({folder})")
+        return cam
 
     def _index(self, i: int) -> int:
         n = len(self._stems)

@@ -64,8 +64,6 @@ def main(conf: ClassicalVOConfig) -> Path:
         raise InputError("no --data given (a KITTI root or sequence folder)")
     seq = open_sequence(conf.data, conf.seq)
     cam = seq.camera(conf.cam)
-    if not seq.has_camera(cam):
-        raise InputError(f"{seq.path}: no images for camera {cam} (image_{cam})")
     K = seq.calib.K(cam)
     H, W = seq.image(0, cam).shape[:2]
     if seq.calib.image_size(cam) != (W, H):

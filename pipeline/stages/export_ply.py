@@ -98,8 +98,6 @@ def resolve_inputs(conf: ExportConfig):
     if len(seq) == 0:
         raise InputError(f"{seq.path}: no frames")
     cam = seq.camera(conf.cam)
-    if not seq.has_camera(cam):
-        raise InputError(f"{seq.path}: no images for camera {cam} (image_{cam})")
     poses, have = load_trajectory(conf.poses, seq)
     stride = conf.cloud.stride
     frames = [i for i in have if i % stride == 0] or have[:1]

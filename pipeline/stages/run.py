@@ -94,8 +94,6 @@ def main(conf: RunConfig) -> Path:
     if len(seq) < 2:
         raise InputError(f"{conf.input}: {len(seq)} frame(s); the trajectory needs at least 2")
     cam = seq.camera(conf.cam)
-    if not seq.has_camera(cam):
-        raise InputError(f"{seq.path}: no images of camera {cam} (image_{cam} or image_0{cam}/data)")
     baseline, baseline_from = seq.calib.disparity_baseline(cam, conf.baseline, trained, str(depth_ckpt))
     log.info("metric scale: stereo baseline %.4f m (%s)", baseline, baseline_from)
     vo_ckpt = Path(conf.vo_ckpt) if conf.vo_ckpt else shipped("vo.pt")
