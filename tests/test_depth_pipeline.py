@@ -144,6 +144,19 @@ def test_eval_on_the_exact_world_reports_metrics(tiny_run, world_root, tmp_path,
     assert 0 < report["caps"]["80"]["abs_rel"] and 0 <= report["caps"]["80"]["a1"] <= 1
 
 
+def test_eval_stage_main_returns_the_metrics_file(tiny_run, world_root, tmp_path):
+    from dataclasses import replace
+
+    from pipeline.stages.depth_eval import DepthEvalConfig, evaluate, main
+
+    conf = DepthEvalConfig(ckpt=str(tiny_run / "model.pt"), data=str(world_root), sequences=("00",), device="cpu")
+    with pytest.raises(InputError, match="no output folder"):
+        main(conf)
+    path = main(replace(conf, out=str(tmp_path / "ev")))
+    assert path == tmp_path / "ev" / "metrics.json" and (tmp_path / "ev" / "config.yaml").is_file()
+    assert json.loads(path.read_text()) == evaluate(conf)  # the report in memory is the file's
+
+
 def test_cli_resume_reads_the_runs_own_config(tiny_run, capsys):
     # The saved config.yaml round-trips to the checkpoint's config; the finished run has nothing left to do.
     before = torch.load(tiny_run / "model.pt", weights_only=True)["model"]

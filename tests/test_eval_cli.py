@@ -5,12 +5,14 @@ import os
 import shutil
 import subprocess
 import sys
+from dataclasses import replace
 
 import numpy as np
 import pytest
 
+from depth.errors import InputError
 from pipeline.cli import main as cli
-from pipeline.stages.evaluate import EvalConfig, load_prediction, main as eval_main
+from pipeline.stages.evaluate import EvalConfig, evaluate, load_prediction, main as eval_main, to_json
 from vo import devkit
 from vo.pose_io import read_indexed_poses, read_kitti_poses
 
@@ -122,11 +124,16 @@ def test_side_by_side_table_and_plots(tmp_path, capsys):
     assert all((plots / n).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" for n in names)
 
 
-def test_stage_main_returns(tmp_path):
-    doc = eval_main(EvalConfig(gt=str(GT), pred=(str(PRED / "method_b"),), seqs=("10",)))
+def test_stage_main_returns_what_it_wrote(tmp_path):
+    conf = EvalConfig(gt=str(GT), pred=(str(PRED / "method_b"),), seqs=("10",))
+    doc = to_json(evaluate(conf))  # in memory, nothing written
     assert set(doc["sequences"]) == {"10"}
-    path = eval_main(EvalConfig(gt=str(GT), pred=(str(PRED / "method_b"),), json=str(tmp_path / "x.json")))
-    assert path == tmp_path / "x.json" and path.exists()
+    with pytest.raises(InputError, match="nothing to write"):
+        eval_main(conf)
+    path = eval_main(replace(conf, json=str(tmp_path / "x.json")))
+    assert path == tmp_path / "x.json" and json.loads(path.read_text()) == doc
+    assert eval_main(replace(conf, plots=str(tmp_path / "plots"))) == tmp_path / "plots"
+    assert sorted(p.name for p in (tmp_path / "plots").iterdir()) == ["10_errors.png", "10_trajectory.png"]
 
 
 # ------------------------------------------------------------------------------------------ bad input

@@ -111,7 +111,7 @@ def main() -> int:
     from depth.train import DepthTrainConfig, train
     from pipeline.data.stereo_pairs import StereoDataConfig, StereoPairDataset, rig_meta
     from pipeline.stages.depth_eval import NOT_COMPARABLE, DepthEvalConfig
-    from pipeline.stages.depth_eval import main as eval_main
+    from pipeline.stages.depth_eval import evaluate as eval_main
 
     if args.threads:
         torch.set_num_threads(args.threads)

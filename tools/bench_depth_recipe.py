@@ -152,7 +152,7 @@ def train_arm(arm: str, conf, data, meta: dict, run_dir: Path, minutes: float) -
 
 
 def evaluate(ckpt: Path, world: Path, seqs: list[str], out: Path) -> dict:
-    from pipeline.stages.depth_eval import DepthEvalConfig, main as eval_main
+    from pipeline.stages.depth_eval import DepthEvalConfig, evaluate as eval_main
 
     report = eval_main(DepthEvalConfig(ckpt=str(ckpt), data=str(world), sequences=tuple(seqs), device="cpu", out=str(out)))
     return report["caps"]["80"]

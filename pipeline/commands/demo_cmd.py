@@ -32,7 +32,7 @@ def run(args: argparse.Namespace) -> int:
     import time
 
     from depth.engine.config import resolve_config
-    from pipeline.stages.demo import DemoConfig, main
+    from pipeline.stages.demo import DemoConfig, main, table
 
     t0 = time.perf_counter()
     conf = resolve_config(DemoConfig, None, {"out": args.out, "frames": args.frames, "seed": args.seed, "device": args.device,
@@ -42,8 +42,8 @@ def run(args: argparse.Namespace) -> int:
 
     check_device(conf.device)
     check_writable_dir(conf.out)
-    out, table = main(conf)
-    print(table)
+    out = main(conf)
+    print(table(conf))
     print(f"advo demo: done in {time.perf_counter() - t0:.0f} s; outputs in {out}/ "
           "(trajectory.txt, trajectory.png, cloud.ply, metrics.json). Synthetic-world weights and data: not KITTI numbers.")
     return 0

@@ -150,5 +150,5 @@ def run(args: argparse.Namespace) -> int:
     check_device(conf.device)
     if conf.out:
         check_writable_dir(conf.out)
-    print(depth_eval.format_report(depth_eval.main(conf)))
+    print(depth_eval.format_report(depth_eval.evaluate(conf)))
     return 0

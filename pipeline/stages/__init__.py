@@ -1,4 +1,4 @@
-"""The stages over files on disk, one module each, each with a typed ``main(conf)`` that returns what it wrote.
+"""The stages over files on disk, one module each, each with a typed ``main(conf) -> Path`` of what it wrote.
 
 - `run`: ``advo run``, the whole pipeline (RGB -> cached disparity -> AD-VO -> trajectory, cloud).
 - `demo`: ``advo demo``, `run` on a synthesized drive with the shipped weights.

@@ -29,12 +29,11 @@ class DemoConfig:
         check_ranges(self, {"frames": ">=2"})  # a trajectory needs two frames
 
 
-def main(conf: DemoConfig) -> tuple[Path, str]:
-    """Run the demo; returns (output folder, devkit table text)."""
+def main(conf: DemoConfig) -> Path:
+    """Run the demo; returns the output folder (`table` gives its devkit table)."""
     from depth.engine.checkpoint import load_checkpoint
     from depth.engine.device import resolve_device
     from depth.engine.precision import resolve_precision
-    from pipeline.stages.evaluate import EvalConfig, evaluate, format_table
     from pipeline.stages.run import RunConfig
     from pipeline.stages.run import main as run_main
     from pipeline.synth import SynthConfig
@@ -50,5 +49,12 @@ def main(conf: DemoConfig) -> tuple[Path, str]:
         synth_main(SynthConfig(out=str(data), seq="00", procedural=True, frames=conf.frames, size=size, seed=conf.seed))
     run_main(RunConfig(input=str(data), seq="00", out=str(out), depth_ckpt=str(depth_ckpt), vo_ckpt=str(vo_ckpt),
                        device=conf.device, precision=conf.precision))
-    ev = evaluate(EvalConfig(gt=str(data / "poses" / "00.txt"), pred=(str(out / "trajectory.txt"),)))
-    return out, format_table(ev)
+    return out
+
+
+def table(conf: DemoConfig) -> str:
+    """The devkit table of the demo's trajectory against the drive's exact ground truth (after `main`)."""
+    from pipeline.stages.evaluate import EvalConfig, evaluate, format_table
+
+    out = Path(conf.out)
+    return format_table(evaluate(EvalConfig(gt=str(out / "data" / "poses" / "00.txt"), pred=(str(out / "trajectory.txt"),))))

@@ -1,7 +1,8 @@
 """``advo depth eval``: Eigen/Godard depth metrics of the disparity network.
 
-`main(DepthEvalConfig)`: against the synthetic world's exact depth, projected KITTI velodyne scans or
-KITTI 2015 disparities (`pipeline.data.depth_gt`) -> the report, and ``metrics.json`` with ``out``.
+`main(DepthEvalConfig) -> OUT/metrics.json`: against the synthetic world's exact depth, projected KITTI
+velodyne scans or KITTI 2015 disparities (`pipeline.data.depth_gt`); `evaluate` returns the same report
+(and writes it only with ``out``: ``advo depth eval`` without ``--out`` prints it).
 Depth = (fx / W) * baseline / disparity with the baseline of `depth.rig.choose_baseline` (``baseline``,
 else the checkpoint's training rig, else each data set's own calibration).
 """
@@ -148,8 +149,17 @@ def evaluate_set(predictor, s: EvalSet, conf: DepthEvalConfig, baseline: float |
     return per_cap
 
 
-def main(conf: DepthEvalConfig) -> dict:
-    """Evaluate and return {"caps": {"80": metrics, ...}, "sequences": {...}, ...}; writes metrics.json if ``out``."""
+def main(conf: DepthEvalConfig) -> Path:
+    """The stage: `evaluate` into ``conf.out`` (required); returns ``OUT/metrics.json`` (the report; ``json.load`` reads it back)."""
+    if not conf.out:
+        raise InputError("depth eval: no output folder (out) for metrics.json; evaluate(conf) returns the report")
+    evaluate(conf)
+    return Path(conf.out) / "metrics.json"
+
+
+def evaluate(conf: DepthEvalConfig) -> dict:
+    """Evaluate and return {"caps": {"80": metrics, ...}, "sequences": {...}, ...}; with ``out`` also writes
+    ``OUT/metrics.json`` (this report) and ``OUT/config.yaml``."""
     from depth.inference import DisparityPredictor
 
     predictor = DisparityPredictor.from_checkpoint(conf.ckpt, device=conf.device, post_process=conf.post_process,

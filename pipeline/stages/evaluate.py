@@ -3,6 +3,7 @@
     conf = EvalConfig(gt="../shared/kitti/poses", pred=("runs/advo/poses",), seqs=("08", "09", "10"),
                       json="eval.json", plots="eval_plots")
     main(conf)  # -> Path("eval.json")
+    to_json(evaluate(conf))  # the same document, in memory, nothing written
 
 Inputs
 - ``gt`` and each ``pred`` is a pose file or a directory of ``NN.txt`` files. Directories are matched
@@ -307,9 +308,12 @@ def write_outputs(ev: Evaluation) -> Path | None:
     return None
 
 
-def main(conf: EvalConfig) -> Path | dict:
-    """Evaluate, write what ``conf`` asks for; returns the JSON path if written, else the JSON dict."""
+def main(conf: EvalConfig) -> Path:
+    """Evaluate and write what ``conf`` asks for; returns the JSON file (``json``), else the plots folder.
+    The metrics without files: ``to_json(evaluate(conf))`` (the same document the JSON file holds)."""
+    if conf.json is None and conf.plots is None:
+        raise InputError("eval: nothing to write (give json FILE or plots DIR); to_json(evaluate(conf)) returns the metrics")
     ev = evaluate(conf)
     path = write_outputs(ev)
     log.info("%s", format_table(ev))
-    return path if path is not None else to_json(ev)
+    return path if path is not None else Path(conf.plots)
