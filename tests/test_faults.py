@@ -304,7 +304,7 @@ def test_read_only_output_folder_is_refused_before_work(world, tmp_path, capsys)
 # --------------------------------------------------------------------------------- the mechanisms
 def test_output_checks(tmp_path):
     from depth.errors import InputError
-    from pipeline.outputs import check_writable_dir, check_writable_file
+    from pipeline.data.outputs import check_writable_dir, check_writable_file
 
     afile = tmp_path / "afile"
     afile.write_text("x")
@@ -339,11 +339,12 @@ def test_resolve_device_refuses_devices_that_do_not_exist(name):
 def test_range_checks_hold_for_library_users_too():
     from depth.engine.ranges import check_value
     from depth.errors import InputError
-    from pipeline.baseline import BaselineConfig, TrackerConfig
+    from pipeline.classical.config import ClassicalVOConfig, TrackerConfig
     from pipeline.cache import CacheConfig
-    from pipeline.demo import DemoConfig
-    from pipeline.depth_stage import DepthEvalConfig, DepthPredictConfig
-    from pipeline.run import RunConfig
+    from pipeline.stages.demo import DemoConfig
+    from pipeline.stages.depth_eval import DepthEvalConfig
+    from pipeline.stages.depth_predict import DepthPredictConfig
+    from pipeline.stages.run import RunConfig
     from vo.train import DataConfig, VOTrainConfig
 
     for make, text in [(lambda: CacheConfig(batch_size=0), "batch_size = 0"),
@@ -355,7 +356,7 @@ def test_range_checks_hold_for_library_users_too():
                        (lambda: DataConfig(num_workers=-2), "data.num_workers = -2"),
                        (lambda: VOTrainConfig(cpu_threads=-1), "cpu_threads = -1"),
                        (lambda: TrackerConfig(max_width=-1), "tracker.max_width = -1"),
-                       (lambda: BaselineConfig(baseline=float("nan")), "baseline = nan")]:
+                       (lambda: ClassicalVOConfig(baseline=float("nan")), "baseline = nan")]:
         with pytest.raises(InputError, match="must be a number") as info:
             make()
         assert str(info.value).startswith(text)
@@ -394,7 +395,7 @@ def test_checkpoint_loaders_refuse_non_finite_weights(world):
 
 def test_sequence_refuses_a_frame_of_another_size(world):
     from depth.errors import InputError
-    from pipeline.kitti import open_sequence
+    from pipeline.data.kitti import open_sequence
 
     seq = open_sequence(world["sizes"], "00")
     assert seq.image(1).shape == (32, 64, 3)

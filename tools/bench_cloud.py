@@ -87,9 +87,9 @@ class NoisyDepth:
 
 
 def _open(data: str, seq_name: str | None, cam: int):
-    from pipeline.cloud.export import _ExactDepth, _intrinsics
-    from pipeline.kitti import CameraImages as _Images
-    from pipeline.kitti import open_sequence
+    from pipeline.stages.export_ply import _ExactDepth, _intrinsics
+    from pipeline.data.kitti import CameraImages as _Images
+    from pipeline.data.kitti import open_sequence
 
     seq = open_sequence(data, seq_name)
     return seq, _Images(seq, cam), _ExactDepth(seq, cam), _intrinsics(seq, cam)
@@ -197,7 +197,7 @@ def main(argv=None) -> int:
 
 def _inputs(args, s, images, depths, K):
     """build_cloud's (images, poses, K, keyword arguments, description) for --noise / --cache."""
-    from pipeline.cloud.export import load_trajectory
+    from pipeline.stages.export_ply import load_trajectory
 
     stop = len(s) if args.frames is None else min(len(s), args.start + args.frames)
     poses, _ = load_trajectory(args.poses, s)

@@ -109,8 +109,9 @@ def main() -> int:
     from depth.inference import DisparityPredictor
     from depth.networks import DepthNetConfig
     from depth.train import DepthTrainConfig, train
-    from pipeline.depth_data import StereoDataConfig, StereoPairDataset, rig_meta
-    from pipeline.depth_stage import NOT_COMPARABLE, DepthEvalConfig, eval_main
+    from pipeline.data.stereo_pairs import StereoDataConfig, StereoPairDataset, rig_meta
+    from pipeline.stages.depth_eval import NOT_COMPARABLE, DepthEvalConfig
+    from pipeline.stages.depth_eval import evaluate as eval_main
 
     if args.threads:
         torch.set_num_threads(args.threads)

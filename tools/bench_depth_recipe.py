@@ -152,7 +152,7 @@ def train_arm(arm: str, conf, data, meta: dict, run_dir: Path, minutes: float) -
 
 
 def evaluate(ckpt: Path, world: Path, seqs: list[str], out: Path) -> dict:
-    from pipeline.depth_stage import DepthEvalConfig, eval_main
+    from pipeline.stages.depth_eval import DepthEvalConfig, evaluate as eval_main
 
     report = eval_main(DepthEvalConfig(ckpt=str(ckpt), data=str(world), sequences=tuple(seqs), device="cpu", out=str(out)))
     return report["caps"]["80"]
@@ -174,7 +174,7 @@ def main() -> int:
 
     from depth.networks import DepthNetConfig
     from depth.train import DepthTrainConfig
-    from pipeline.depth_data import StereoDataConfig, StereoPairDataset, rig_meta
+    from pipeline.data.stereo_pairs import StereoDataConfig, StereoPairDataset, rig_meta
 
     width, height = (int(v) for v in args.size.split("x"))
     base = DepthTrainConfig(model=DepthNetConfig(encoder="lite"), width=width, height=height, epochs=args.epochs,

@@ -69,7 +69,8 @@ def synthesize(work: Path, size: tuple[int, int], frames: int, slices: int) -> t
 
 def train_depth(work: Path, data: Path, names: list[str], size: tuple[int, int], epochs: int, steps: int, lr: float) -> Path:
     from depth.engine.config import resolve_config
-    from pipeline.depth_stage import DepthTrainStageConfig, train_main
+    from pipeline.stages.depth_train import DepthTrainStageConfig
+    from pipeline.stages.depth_train import main as train_main
 
     out = work / "depth"
     conf = resolve_config(DepthTrainStageConfig, None, {
@@ -93,7 +94,8 @@ def cache(work: Path, data: Path, names: list[str], depth_ckpt: Path) -> Path:
 
 def train_vo(work: Path, data: Path, cache_dir: Path, names: list[str], size: tuple[int, int], epochs: int, lr: float) -> Path:
     from depth.engine.config import resolve_config
-    from pipeline.vo_stage import VOInputs, train_main
+    from pipeline.sources.vo_inputs import VOInputs
+    from pipeline.stages.vo_train import main as train_main
     from vo.train import VOTrainConfig
     from vo.variants import config_path
 
@@ -127,7 +129,7 @@ def main(argv=None) -> int:
     logging.basicConfig(level=logging.INFO, format="%(message)s")
     import torch
 
-    from pipeline.synth import parse_size
+    from pipeline.data.sizes import parse_size
 
     if args.threads:
         torch.set_num_threads(args.threads)

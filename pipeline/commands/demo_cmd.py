@@ -32,18 +32,18 @@ def run(args: argparse.Namespace) -> int:
     import time
 
     from depth.engine.config import resolve_config
-    from pipeline.demo import DemoConfig, main
+    from pipeline.stages.demo import DemoConfig, main, table
 
     t0 = time.perf_counter()
     conf = resolve_config(DemoConfig, None, {"out": args.out, "frames": args.frames, "seed": args.seed, "device": args.device,
                                                "precision": args.precision})
     from pipeline.commands.common import check_device
-    from pipeline.outputs import check_writable_dir
+    from pipeline.data.outputs import check_writable_dir
 
     check_device(conf.device)
     check_writable_dir(conf.out)
-    out, table = main(conf)
-    print(table)
+    out = main(conf)
+    print(table(conf))
     print(f"advo demo: done in {time.perf_counter() - t0:.0f} s; outputs in {out}/ "
           "(trajectory.txt, trajectory.png, cloud.ply, metrics.json). Synthetic-world weights and data: not KITTI numbers.")
     return 0

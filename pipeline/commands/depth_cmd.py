@@ -56,15 +56,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     _add_common(t)
 
     p = sub.add_parser("predict", help="disparity (pixels, .npy), depth (.npy) and coloured previews per frame",
-                       description="Predict every frame of a KITTI sequence/raw drive, a folder of images or one image. "
+                       description="Predict every frame of a KITTI sequence/raw drive, a folder of images, one image or a video "
+                       "(decoded once into OUT/frames/). "
                        "Writes OUT/disparity/*.npy (float32 pixels at input resolution), OUT/preview/*.png and, with a "
                        "calibration, OUT/depth/*.npy (metres = fx * baseline / disparity).")
     p.add_argument("--ckpt", required=True, help="depth checkpoint (model.pt or checkpoints/last.pt)")
-    p.add_argument("--input", required=True, help="sequence folder, KITTI root (+ --seq), image folder or image")
+    p.add_argument("--input", required=True, help="sequence folder, KITTI root (+ --seq), image folder, image or video file")
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--seq", help="sequence under a KITTI root")
     p.add_argument("--cam", type=int, help="camera (default 2, or 0 for grey-only sequences)")
-    p.add_argument("--calib", help="KITTI calib.txt for plain images (enables depth/)")
+    p.add_argument("--calib", help="KITTI calib.txt for plain images and videos (enables depth/)")
     p.add_argument("--baseline", type=float, help="stereo baseline in metres for depth (default: the training rig's)")
     p.add_argument("--batch-size", type=int)
     p.add_argument("--max-frames", type=int)
@@ -103,11 +104,13 @@ def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from depth.engine.config import resolve_config
-    from pipeline import depth_stage
     from pipeline.commands.common import check_device
-    from pipeline.outputs import check_writable_dir
+    from pipeline.data.outputs import check_writable_dir
 
     if args.depth_command == "train":
+        from depth.engine.distributed import is_main_process
+        from pipeline.stages import depth_train
+
         flags = {"data.root": args.data, "data.sequences": args.sequences, "data.cams": args.cams,
                  "train.model.encoder": args.encoder, "train.model.encoder_weights": args.encoder_weights,
                  "train.width": args.size[0] if args.size else None, "train.height": args.size[1] if args.size else None,
@@ -118,30 +121,34 @@ def run(args: argparse.Namespace) -> int:
         config = args.config
         if args.resume and config is None and (Path(args.out) / "config.yaml").is_file():
             config = Path(args.out) / "config.yaml"  # the run's own config
-        conf = resolve_config(depth_stage.DepthTrainStageConfig, config, flags | _overrides(args.overrides))
+        conf = resolve_config(depth_train.DepthTrainStageConfig, config, flags | _overrides(args.overrides))
         check_device(conf.train.device)
         check_writable_dir(args.out, "run folder")
-        model = depth_stage.train_main(conf, args.out, resume=args.resume)
-        if depth_stage.is_main_process():
+        model = depth_train.main(conf, args.out, resume=args.resume)
+        if is_main_process():
             print(model)
         return 0
     if args.depth_command == "predict":
+        from pipeline.stages import depth_predict
+
         flags = {"ckpt": args.ckpt, "input": args.input, "out": args.out, "seq": args.seq, "cam": args.cam,
                  "calib": args.calib, "baseline": args.baseline, "batch_size": args.batch_size,
                  "max_frames": args.max_frames, "post_process": args.post_process, "previews": args.previews,
                  "device": args.device, "precision": args.precision}
-        conf = resolve_config(depth_stage.DepthPredictConfig, args.config, flags | _overrides(args.overrides))
+        conf = resolve_config(depth_predict.DepthPredictConfig, args.config, flags | _overrides(args.overrides))
         check_device(conf.device)
         check_writable_dir(conf.out)
-        print(depth_stage.predict_main(conf))
+        print(depth_predict.main(conf))
         return 0
+    from pipeline.stages import depth_eval
+
     flags = {"ckpt": args.ckpt, "data": args.data, "sequences": args.sequences, "gt": args.gt, "cam": args.cam,
              "stride": args.stride, "max_frames": args.max_frames, "caps": args.caps, "garg_crop": args.garg_crop,
              "median_scaling": args.median_scaling, "post_process": args.post_process, "baseline": args.baseline,
              "batch_size": args.batch_size, "out": args.out, "device": args.device, "precision": args.precision}
-    conf = resolve_config(depth_stage.DepthEvalConfig, args.config, flags | _overrides(args.overrides))
+    conf = resolve_config(depth_eval.DepthEvalConfig, args.config, flags | _overrides(args.overrides))
     check_device(conf.device)
     if conf.out:
         check_writable_dir(conf.out)
-    print(depth_stage.format_report(depth_stage.eval_main(conf)))
+    print(depth_eval.format_report(depth_eval.evaluate(conf)))
     return 0

@@ -52,7 +52,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from depth.engine.config import resolve_config
-    from pipeline.cloud.export import ExportConfig, main
+    from pipeline.stages.export_ply import ExportConfig, main
 
     conf = resolve_config(ExportConfig, args.config, {
         "data": args.data, "seq": args.seq, "poses": args.poses, "cache": args.cache,
@@ -62,7 +62,7 @@ def run(args: argparse.Namespace) -> int:
         "cloud.mesh": args.mesh,
     })
     from pipeline.commands.common import check_device
-    from pipeline.outputs import check_writable_file
+    from pipeline.data.outputs import check_writable_file
 
     conf.cloud.check()
     check_device(conf.device)

@@ -51,7 +51,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from depth.engine.config import resolve_config
-    from pipeline.run import RunConfig, main
+    from pipeline.stages.run import RunConfig, main
 
     conf = resolve_config(RunConfig, args.config, {
         "input": args.input, "seq": args.seq, "out": args.out, "depth_ckpt": args.depth_ckpt, "vo_ckpt": args.vo_ckpt,
@@ -62,7 +62,7 @@ def run(args: argparse.Namespace) -> int:
         "cloud.mesh": args.mesh, "write_cloud": False if args.no_cloud else None, "plot": False if args.no_plot else None,
     })
     from pipeline.commands.common import check_device
-    from pipeline.outputs import check_writable_dir
+    from pipeline.data.outputs import check_writable_dir
 
     check_device(conf.device)
     check_writable_dir(conf.out)

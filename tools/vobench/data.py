@@ -33,7 +33,8 @@ def synthesize(state: State, data: Path, plan: list[tuple[str, str, int, int, in
 def train_depth(state: State, work: Path, data: Path, names: list[str], prof: Profile, device: str) -> Path:
     """The profile's depth net trained on sequences ``names`` -> WORK/depth/model.pt."""
     from depth.engine.config import resolve_config
-    from pipeline.depth_stage import DepthTrainStageConfig, train_main
+    from pipeline.stages.depth_train import DepthTrainStageConfig
+    from pipeline.stages.depth_train import main as train_main
 
     out = work / "depth"
     if (out / "model.pt").is_file():
@@ -73,6 +74,6 @@ def build_cache(state: State, work: Path, data: Path, names: list[str], depth_ck
 
 def frames_of(data: Path, names: list[str]) -> int:
     """Frames of the sequences ``names`` in ``data``."""
-    from pipeline.kitti import open_sequence
+    from pipeline.data.kitti import open_sequence
 
     return sum(len(open_sequence(data, n)) for n in names)

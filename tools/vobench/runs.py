@@ -13,8 +13,8 @@ from .state import State, clock
 
 def run_baselines(state: State, work: Path, data: Path, cache_dir: Path, tests: list[str]) -> None:
     """`advo baseline` of the classical rows on ``tests`` -> WORK/runs/ROW/SEQ.txt."""
-    from pipeline.baseline import BaselineConfig
-    from pipeline.baseline import main as baseline_main
+    from pipeline.classical.config import ClassicalVOConfig
+    from pipeline.stages.classical_vo import main as classical_main
 
     for row in (r for r in ROWS if r.kind == "baseline"):
         out = work / "runs" / row.key
@@ -22,8 +22,8 @@ def run_baselines(state: State, work: Path, data: Path, cache_dir: Path, tests: 
             if (out / f"{seq}.txt").is_file() and (out / f"{seq}_baseline.json").is_file():
                 continue
             t0 = clock()
-            baseline_main(BaselineConfig(data=str(data), seq=seq, out=str(out), scale=row.variant,
-                                         cache=str(cache_dir) if row.variant == "disparity" else None))
+            classical_main(ClassicalVOConfig(data=str(data), seq=seq, out=str(out), scale=row.variant,
+                                             cache=str(cache_dir) if row.variant == "disparity" else None))
             stats = json.loads((out / f"{seq}_baseline.json").read_text())
             state.record(f"baseline:{row.key}:{seq}", t0, frames=int(stats["frames"]))
 
@@ -38,7 +38,7 @@ def training_epochs(out: Path) -> list[dict]:
 def train_vo_rows(state: State, work: Path, data: Path, cache_dir: Path, names: list[str], tests: list[str],
                   prof: Profile, device: str, kitti: bool) -> dict[str, Path]:
     """`advo vo train` of every learned row on ``names`` -> WORK/vo/ROW/model.pt; returns row key -> model."""
-    from pipeline.vo_stage import train_main
+    from pipeline.stages.vo_train import main as train_main
 
     models = {}
     for row in learned_rows(kitti):
@@ -62,7 +62,7 @@ def train_vo_rows(state: State, work: Path, data: Path, cache_dir: Path, names: 
 def run_vo_rows(state: State, work: Path, data: Path, cache_dir: Path, models: dict[str, Path], tests: list[str],
                 device: str, kitti: bool) -> None:
     """`advo vo run` of every learned row on ``tests`` -> WORK/runs/ROW/SEQ.txt."""
-    from pipeline.vo_stage import run_main
+    from pipeline.stages.vo_run import run_main
 
     for row in learned_rows(kitti):
         out = work / "runs" / row.key
@@ -87,7 +87,7 @@ def skill_train_names(train_names: list[str], kitti: bool) -> list[str]:
 def run_vo_rows_on_train(state: State, work: Path, data: Path, cache_dir: Path, models: dict[str, Path],
                          names: list[str], device: str, kitti: bool) -> None:
     """`advo vo run` of every learned row on training sequences ``names`` -> WORK/runs-train/ROW/NAME.txt."""
-    from pipeline.vo_stage import run_main
+    from pipeline.stages.vo_run import run_main
 
     for row in learned_rows(kitti):
         out = work / "runs-train" / row.key

@@ -3,6 +3,7 @@
     conf = EvalConfig(gt="../shared/kitti/poses", pred=("runs/advo/poses",), seqs=("08", "09", "10"),
                       json="eval.json", plots="eval_plots")
     main(conf)  # -> Path("eval.json")
+    to_json(evaluate(conf))  # the same document, in memory, nothing written
 
 Inputs
 - ``gt`` and each ``pred`` is a pose file or a directory of ``NN.txt`` files. Directories are matched
@@ -24,7 +25,7 @@ Outputs: `format_table` (per-sequence table for one method; the paper's side-by-
 ``t_err [%] / r_err [deg/m]`` pair per method, for several), the JSON of ``--json``
 (``{"sequences": {seq: metrics}, "avg": {...}, "std": {...}}``; several methods:
 ``{"methods": {name: that}}``; NaN, e.g. for a sequence shorter than 100 m, is written as null), and
-the plots of ``--plots`` (`pipeline.eval_plots`).
+the plots of ``--plots`` (`pipeline.plots.odometry`).
 """
 from __future__ import annotations
 
@@ -211,7 +212,7 @@ def evaluate(conf: EvalConfig) -> Evaluation:
             raise InputError(f"{p}: {what} names a directory, expected a file")
         if what == "--plots" and p.exists() and not p.is_dir():
             raise InputError(f"{p}: {what} names a file, expected a directory")
-        from pipeline.outputs import check_writable_dir, check_writable_file
+        from pipeline.data.outputs import check_writable_dir, check_writable_file
 
         (check_writable_file if what == "--json" else check_writable_dir)(p, f"{what} output")
     seqs, gt_files, methods = _resolve(conf)
@@ -297,7 +298,7 @@ def write_outputs(ev: Evaluation) -> Path | None:
     """Plots (if asked) and the JSON (if asked, atomically); returns the JSON path or None."""
     conf = ev.conf
     if conf.plots:
-        from pipeline.eval_plots import save_plots
+        from pipeline.plots.odometry import save_plots
 
         save_plots(ev, Path(conf.plots))
     if conf.json:
@@ -307,9 +308,12 @@ def write_outputs(ev: Evaluation) -> Path | None:
     return None
 
 
-def main(conf: EvalConfig) -> Path | dict:
-    """Evaluate, write what ``conf`` asks for; returns the JSON path if written, else the JSON dict."""
+def main(conf: EvalConfig) -> Path:
+    """Evaluate and write what ``conf`` asks for; returns the JSON file (``json``), else the plots folder.
+    The metrics without files: ``to_json(evaluate(conf))`` (the same document the JSON file holds)."""
+    if conf.json is None and conf.plots is None:
+        raise InputError("eval: nothing to write (give json FILE or plots DIR); to_json(evaluate(conf)) returns the metrics")
     ev = evaluate(conf)
     path = write_outputs(ev)
     log.info("%s", format_table(ev))
-    return path if path is not None else to_json(ev)
+    return path if path is not None else Path(conf.plots)

@@ -1,7 +1,7 @@
 """`advo demo`: the whole pipeline on the embedded default, with no arguments and no downloads.
 
 Synthesizes a procedural drive (a seed no shipped weight was trained on) in KITTI's odometry layout,
-runs `pipeline.run` on it with the shipped synthetic-world weights, and prints the devkit table against
+runs `pipeline.stages.run` on it with the shipped synthetic-world weights, and prints the devkit table against
 the drive's exact ground truth. Everything goes under ``out`` (default ``./advo-demo``).
 """
 from __future__ import annotations
@@ -29,14 +29,13 @@ class DemoConfig:
         check_ranges(self, {"frames": ">=2"})  # a trajectory needs two frames
 
 
-def main(conf: DemoConfig) -> tuple[Path, str]:
-    """Run the demo; returns (output folder, devkit table text)."""
+def main(conf: DemoConfig) -> Path:
+    """Run the demo; returns the output folder (`table` gives its devkit table)."""
     from depth.engine.checkpoint import load_checkpoint
     from depth.engine.device import resolve_device
     from depth.engine.precision import resolve_precision
-    from pipeline.evaluate import EvalConfig, evaluate, format_table
-    from pipeline.run import RunConfig
-    from pipeline.run import main as run_main
+    from pipeline.stages.run import RunConfig
+    from pipeline.stages.run import main as run_main
     from pipeline.synth import SynthConfig
     from pipeline.synth import main as synth_main
     from pipeline.weights import shipped
@@ -50,5 +49,12 @@ def main(conf: DemoConfig) -> tuple[Path, str]:
         synth_main(SynthConfig(out=str(data), seq="00", procedural=True, frames=conf.frames, size=size, seed=conf.seed))
     run_main(RunConfig(input=str(data), seq="00", out=str(out), depth_ckpt=str(depth_ckpt), vo_ckpt=str(vo_ckpt),
                        device=conf.device, precision=conf.precision))
-    ev = evaluate(EvalConfig(gt=str(data / "poses" / "00.txt"), pred=(str(out / "trajectory.txt"),)))
-    return out, format_table(ev)
+    return out
+
+
+def table(conf: DemoConfig) -> str:
+    """The devkit table of the demo's trajectory against the drive's exact ground truth (after `main`)."""
+    from pipeline.stages.evaluate import EvalConfig, evaluate, format_table
+
+    out = Path(conf.out)
+    return format_table(evaluate(EvalConfig(gt=str(out / "data" / "poses" / "00.txt"), pred=(str(out / "trajectory.txt"),))))

@@ -1,4 +1,4 @@
-"""Build ``cloud.ply`` from artifacts on disk: a KITTI-layout sequence, a depth source, a trajectory.
+"""``advo export-ply``: ``cloud.ply`` from artifacts on disk: a KITTI-layout sequence, a depth source, a trajectory.
 
     conf = ExportConfig(data="data/synth", seq="09", poses="gt", exact_depth=True, out="out/cloud.ply")
     main(conf)  # -> Path("out/cloud.ply"); its resolved config goes to out/cloud.yaml
@@ -18,7 +18,7 @@ import numpy as np
 
 from pipeline.cloud.config import CloudConfig
 from depth.errors import InputError
-from pipeline.kitti import CameraImages
+from pipeline.data.kitti import CameraImages
 
 log = logging.getLogger(__name__)
 
@@ -87,7 +87,7 @@ def _intrinsics(seq, cam: int) -> np.ndarray:
 def resolve_inputs(conf: ExportConfig):
     """Open everything `main` needs, failing early with one-line InputErrors. Returns a dict of
     build_cloud keyword arguments plus ``frames`` and ``seq``."""
-    from pipeline.kitti import open_sequence
+    from pipeline.data.kitti import open_sequence
 
     sources = [conf.cache is not None, conf.checkpoint is not None, bool(conf.exact_depth)]
     if sum(sources) != 1:
@@ -98,8 +98,6 @@ def resolve_inputs(conf: ExportConfig):
     if len(seq) == 0:
         raise InputError(f"{seq.path}: no frames")
     cam = seq.camera(conf.cam)
-    if not seq.has_camera(cam):
-        raise InputError(f"{seq.path}: no images for camera {cam} (image_{cam})")
     poses, have = load_trajectory(conf.poses, seq)
     stride = conf.cloud.stride
     frames = [i for i in have if i % stride == 0] or have[:1]
@@ -114,7 +112,7 @@ def resolve_inputs(conf: ExportConfig):
             source = DisparityCache(conf.cache)
             disp = source.sequence(seq.name, cam)
         else:
-            from pipeline.cache import LiveDisparity, LiveSequence
+            from pipeline.sources.live import LiveDisparity, LiveSequence
 
             source = LiveDisparity(conf.checkpoint, conf.data, cam=cam, device=conf.device)
             disp = LiveSequence(source, seq, cam)

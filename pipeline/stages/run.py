@@ -32,7 +32,7 @@ log = logging.getLogger(__name__)
 
 @dataclass(frozen=True)
 class RunConfig:
-    """``input``: KITTI sequence/drive, image folder or video (see `pipeline.inputs`); ``seq`` picks a
+    """``input``: KITTI sequence/drive, image folder or video (see `pipeline.data.inputs`); ``seq`` picks a
     sequence under a KITTI root. Image folders/videos need ``intrinsics`` (fx fy cx cy, pixels of the
     given images) or ``calib``; ``baseline`` (metres) overrides the depth checkpoint's training rig, which
     sets the metric scale (the rule of `depth.rig`); it is needed only for a checkpoint without that record.
@@ -69,7 +69,7 @@ def main(conf: RunConfig) -> Path:
     """Run every stage on ``conf.input``; returns the output folder."""
     from depth.engine.device import resolve_device
     from depth.engine.precision import resolve_precision
-    from pipeline.inputs import open_input
+    from pipeline.data.inputs import open_input
     from pipeline.weights import shipped
 
     if not conf.input:
@@ -95,8 +95,6 @@ def main(conf: RunConfig) -> Path:
     if len(seq) < 2:
         raise InputError(f"{conf.input}: {len(seq)} frame(s); the trajectory needs at least 2")
     cam = seq.camera(conf.cam)
-    if not seq.has_camera(cam):
-        raise InputError(f"{seq.path}: no images of camera {cam} (image_{cam} or image_0{cam}/data)")
     baseline, baseline_from = seq.calib.disparity_baseline(cam, conf.baseline, trained, str(depth_ckpt))
     log.info("metric scale: stereo baseline %.4f m (%s)", baseline, baseline_from)
     vo_ckpt = Path(conf.vo_ckpt) if conf.vo_ckpt else shipped("vo.pt")
@@ -193,7 +191,7 @@ def _write_trajectory(out: Path, seq, poses: np.ndarray, plot: bool) -> list[Pat
 
 
 def _plot_xz(path: Path, seq, poses: np.ndarray) -> Path:
-    from pipeline.eval_plots import plot_trajectory
+    from pipeline.plots.odometry import plot_trajectory
 
     if seq.poses is not None:
         gt = np.linalg.inv(seq.poses[0]) @ seq.poses  # the estimate starts at the identity
@@ -202,7 +200,7 @@ def _plot_xz(path: Path, seq, poses: np.ndarray) -> Path:
 
 
 def _write_metrics(out: Path, seq, poses: np.ndarray) -> Path:
-    from pipeline.evaluate import metrics_json
+    from pipeline.stages.evaluate import metrics_json
     from vo import devkit
 
     gt = np.linalg.inv(seq.poses[0]) @ seq.poses  # the estimate starts at the identity
@@ -216,7 +214,7 @@ def _write_cloud(out: Path, seq, cam: int, poses: np.ndarray, disparity, conf: C
                  picture: bool) -> list[Path]:
     """cloud.ply (+ mesh.ply) and, with ``picture``, cloud.png; returns the paths written."""
     from pipeline.cloud.build import build_cloud, write_cloud
-    from pipeline.kitti import CameraImages
+    from pipeline.data.kitti import CameraImages
 
     calib = seq.calib
     # ``baseline``: the one the disparity encodes, chosen in `main` by the rule of depth.rig.
