@@ -2,7 +2,7 @@
 
 Dataset contract: ``len(ds)`` samples; ``ds[i] -> {"left": (3, H, W), "right": (3, H, W)}`` float32
 RGB in [0, 1] of a rectified stereo pair, already at the training size (``conf.height``,
-``conf.width``). `pipeline.depth_data.StereoPairDataset` is the implementation over KITTI layouts
+``conf.width``). `pipeline.data.stereo_pairs.StereoPairDataset` is the implementation over KITTI layouts
 and the synthetic world; any other object honouring the contract works.
 
 `train(conf, dataset, out_dir)` writes::
