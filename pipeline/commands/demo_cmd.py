@@ -10,7 +10,7 @@ DESCRIPTION = """\
 Synthesize a short procedural drive in KITTI's layout (never seen in training), run depth -> cache ->
 AD-VO -> integration -> point cloud with the weights shipped in the package, and print the KITTI
 devkit table against the drive's exact ground truth. Writes DIR/trajectory.txt, trajectory_tum.txt,
-trajectory.png, cloud.ply, metrics.json (and the synthetic data under DIR/data).
+trajectory.png, cloud.ply, cloud.png, metrics.json (and the synthetic data under DIR/data).
 
 The shipped weights are trained on advo's synthetic world only (tools/train_demo_weights.py): the
 numbers are synthetic-world numbers, not KITTI numbers.
@@ -45,5 +45,5 @@ def run(args: argparse.Namespace) -> int:
     out = main(conf)
     print(table(conf))
     print(f"advo demo: done in {time.perf_counter() - t0:.0f} s; outputs in {out}/ "
-          "(trajectory.txt, trajectory.png, cloud.ply, metrics.json). Synthetic-world weights and data: not KITTI numbers.")
+          "(trajectory.txt, trajectory.png, cloud.ply, cloud.png, metrics.json). Synthetic-world weights and data: not KITTI numbers.")
     return 0
