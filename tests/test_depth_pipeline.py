@@ -7,6 +7,7 @@ import sys
 import numpy as np
 import pytest
 import torch
+import yaml
 
 import _depth_world as world
 from depth.augment import AugmentConfig
@@ -35,7 +36,8 @@ def tiny_run(world_root, tmp_path_factory):
     """A lite model trained for a few steps through the CLI (shared by the predict/eval tests)."""
     out = tmp_path_factory.mktemp("depth_run") / "run"
     rc = advo(["-q", "depth", "train", "--data", str(world_root), "--encoder", "lite", "--size", "64", "32",
-               "--epochs", "1", "--batch-size", "2", "--workers", "0", "--device", "cpu", "--out", str(out)])
+               "--epochs", "1", "--batch-size", "2", "--workers", "0", "--device", "cpu", "--out", str(out),
+               "--lr-schedule", "cosine", "--full-resolution-loss"])
     assert rc == 0
     return out
 
@@ -159,6 +161,8 @@ def test_eval_stage_main_returns_the_metrics_file(tiny_run, world_root, tmp_path
 
 def test_cli_resume_reads_the_runs_own_config(tiny_run, capsys):
     # The saved config.yaml round-trips to the checkpoint's config; the finished run has nothing left to do.
+    saved = yaml.safe_load((tiny_run / "config.yaml").read_text())
+    assert saved["train"]["lr_schedule"] == "cosine" and saved["train"]["loss"]["full_resolution"] is True  # the flags
     before = torch.load(tiny_run / "model.pt", weights_only=True)["model"]
     assert advo(["-q", "depth", "train", "--out", str(tiny_run), "--resume"]) == 0
     after = torch.load(tiny_run / "model.pt", weights_only=True)["model"]

@@ -47,6 +47,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     t.add_argument("--epochs", type=int)
     t.add_argument("--batch-size", type=int)
     t.add_argument("--lr", type=float)
+    t.add_argument("--lr-schedule", choices=["step", "cosine"],
+                   help="step: Godard's halvings at 60 %% and 80 %% of the steps (default); cosine: warm-up, then cosine to 0")
+    t.add_argument("--full-resolution-loss", dest="full_resolution", action="store_true", default=None,
+                   help="Monodepth2's full-resolution photometric loss for every scale (train.loss.full_resolution)")
     t.add_argument("--max-steps-per-epoch", type=int)
     t.add_argument("--workers", type=int, help="DataLoader workers")
     t.add_argument("--seed", type=int)
@@ -115,6 +119,7 @@ def run(args: argparse.Namespace) -> int:
                  "train.model.encoder": args.encoder, "train.model.encoder_weights": args.encoder_weights,
                  "train.width": args.size[0] if args.size else None, "train.height": args.size[1] if args.size else None,
                  "train.epochs": args.epochs, "train.batch_size": args.batch_size, "train.lr": args.lr,
+                 "train.lr_schedule": args.lr_schedule, "train.loss.full_resolution": args.full_resolution,
                  "train.max_steps_per_epoch": args.max_steps_per_epoch, "train.num_workers": args.workers,
                  "train.seed": args.seed, "train.deterministic": args.deterministic, "train.tensorboard": args.tensorboard,
                  "train.precision": args.precision, "train.device": args.device}
