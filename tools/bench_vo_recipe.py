@@ -1,0 +1,187 @@
+#!/usr/bin/env python
+"""AD-VO recipe ablation on a validation split of 00-07: does the net learn to read motion?
+
+The world (rendered once into WORK/world, reused): ``--slices`` slices of ``--frames`` frames along
+each real KITTI trajectory 00-07, each slice with its own world seed. Slice ``--val-slice`` of every
+trajectory is held out for validation (8 slices); the others train. 08-10 are not used: recipes are
+chosen here, on 00-07, and only then measured on 08-10 by `tools/benchmark_vo.py`.
+
+Every arm trains `ad-vo` (attention, skip-ordering, alpha-weighted MSE on Eq. 1 targets) on the exact
+(oracle) disparity of the world for the same number of optimiser steps (``--steps`` of ``--batch``),
+so the arms differ only in the recipe. Arms (``--arms``), ``+``-joined changes against ``mini``, the
+benchmark's mini recipe (Adam 5e-4, halved once after half the steps):
+
+    norm        target normalisation (`VOTrainConfig.normalise_targets`, TartanVO-style)
+    cosine      per-step warm-up + cosine schedule instead of the step halving
+    adamw       AdamW with weight decay 1e-4 instead of Adam
+    lrX         learning rate X
+
+Reported per arm, on the validation slices: motion skill (`vo/skill.py`: 1 - MSE / MSE of the
+training-mean motion) of forward motion and yaw, their RMSE, and the mean per-frame translation and
+rotation errors; also the training-slice skill (memorisation shows as train >> validation).
+Synthetic-world numbers, not KITTI numbers. Example (about 3 x 6 minutes on 2 cores):
+
+    .venv/bin/python tools/bench_vo_recipe.py --work bench-out/vo-recipe --arms mini norm norm+cosine+adamw
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+import time
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE))
+from bench_depth_recipe import SHARED, TRAIN_TRAJ, synth  # noqa: E402  (one renderer for the recipe benchmarks)
+
+
+def render_world(root: Path, slices: int, frames: int, size: str) -> list[tuple[str, str, int]]:
+    """Render the slices; returns (sequence name, trajectory, slice index) of each."""
+    lengths = {t: sum(1 for _ in open(SHARED / "kitti" / "poses" / f"{t}.txt")) for t in TRAIN_TRAJ}
+    names = []
+    for k, traj in enumerate(TRAIN_TRAJ):
+        for j in range(slices):
+            seq = f"{20 + k * slices + j:02d}"
+            start = int((j + 0.5) * (lengths[traj] - frames) / slices)
+            synth(root, seq, frames, size, seed=300 + k * slices + j, trajectory=traj, start=start)
+            names.append((seq, traj, j))
+    return names
+
+
+def arm_config(arm: str, base):
+    """``base`` (VOTrainConfig of the mini recipe) with the arm's ``+``-joined changes."""
+    from vo.train import OptimConfig  # noqa: F401  (the type of base.optim)
+
+    optim, top = {}, {}
+    for token in arm.split("+"):
+        if token == "mini":
+            continue
+        if token == "norm":
+            top["normalise_targets"] = True
+        elif token == "cosine":
+            optim["schedule"] = "cosine"
+        elif token == "adamw":
+            optim.update(optimizer="adamw", weight_decay=1e-4)
+        elif token.startswith("lr"):
+            try:
+                optim["lr"] = float(token[2:])
+            except ValueError:
+                raise SystemExit(f"arm {arm!r}: bad learning rate {token!r}") from None
+        else:
+            raise SystemExit(f"arm {arm!r}: unknown change {token!r} (see --help)")
+    return dataclasses.replace(base, optim=dataclasses.replace(base.optim, **optim), **top)
+
+
+def poses_of(world: Path, seq: str):
+    from vo.pose_io import read_kitti_poses
+
+    return read_kitti_poses(world / "poses" / f"{seq}.txt")
+
+
+def skill_of(ckpt: Path, world: Path, seqs: list[str], reference: dict, size: tuple[int, int]) -> dict:
+    """Pooled motion skill and per-frame errors of the net on ``seqs`` (exact disparity)."""
+    import numpy as np
+
+    from pipeline.sources.oracle import OracleDisparity
+    from vo.inference import PosePredictor
+    from vo.skill import frame_motions, motion_skill, pooled_skill
+
+    predictor = PosePredictor.from_checkpoint(ckpt, device="cpu")
+    oracle = OracleDisparity(world, size)
+    per_seq, counts, t_err, r_err = [], [], [], []
+    for seq in seqs:
+        gt = poses_of(world, seq)
+        gt = np.linalg.inv(gt[0]) @ gt
+        pred = predictor.run_sequence(oracle.sequence(seq), batch_size=32)
+        per_seq.append(motion_skill(pred, gt, reference))
+        counts.append(len(gt) - 1)
+        (pe, pt), (ge, gt_t) = frame_motions(pred), frame_motions(gt)
+        t_err.append(np.linalg.norm(pt - gt_t, axis=1))
+        r_err.append(np.degrees(np.linalg.norm(pe - ge, axis=1)))
+    out = {f"{k}_skill": round(v, 4) for k, v in pooled_skill(per_seq, counts).items()}
+    out["trans_err_m"] = round(float(np.concatenate(t_err).mean()), 4)
+    out["rot_err_deg"] = round(float(np.concatenate(r_err).mean()), 4)
+    return out
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--work", default="bench-out/vo-recipe")
+    parser.add_argument("--arms", nargs="+", default=["mini", "norm"], help="arms, e.g. norm+cosine+adamw (see above)")
+    parser.add_argument("--slices", type=int, default=4, help="slices per trajectory 00-07")
+    parser.add_argument("--frames", type=int, default=120, help="frames per slice")
+    parser.add_argument("--val-slice", type=int, default=2, help="which slice of every trajectory validates")
+    parser.add_argument("--size", default="320x96")
+    parser.add_argument("--steps", type=int, default=1200, help="optimiser steps per arm")
+    parser.add_argument("--batch", type=int, default=8)
+    parser.add_argument("--precision", default="auto")
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args()
+
+    from torch.utils.data import ConcatDataset
+
+    from depth.engine.config import resolve_config
+    from pipeline.sources.oracle import OracleDisparity
+    from vo.dataset import TripleDataset
+    from vo.skill import mean_motion
+    from vo.train import DataConfig, train
+    from vo.train import VOTrainConfig
+    from vo.variants import config_path
+
+    width, height = (int(v) for v in args.size.split("x"))
+    size = (width, height)
+    base = resolve_config(VOTrainConfig, config_path("ad-vo"), {})
+    base = dataclasses.replace(base, net=dataclasses.replace(base.net, input_size=size), batch_size=args.batch,
+                               optim=dataclasses.replace(base.optim, lr=5e-4, lr_gamma=0.5),
+                               precision=args.precision, device="cpu", seed=args.seed, log_every=50,
+                               data=DataConfig(train=(), test=(), num_workers=1))
+    confs = {arm: arm_config(arm, base) for arm in args.arms}  # every arm's spelling checked before any work
+    work = Path(args.work)
+    world = work / "world"
+    t0 = time.perf_counter()
+    slices = render_world(world, args.slices, args.frames, args.size)
+    render_s = time.perf_counter() - t0
+    train_seqs = [s for s, _, j in slices if j != args.val_slice]
+    val_seqs = [s for s, _, j in slices if j == args.val_slice]
+    oracle = OracleDisparity(world, size)
+    train_set = ConcatDataset([TripleDataset(oracle.sequence(s), poses_of(world, s), True, size, s) for s in train_seqs])
+    per_epoch = -(-len(train_set) // args.batch)
+    epochs = max(1, round(args.steps / per_epoch))
+    reference = mean_motion([poses_of(world, s) for s in train_seqs])
+    rows = []
+    for arm, conf in confs.items():
+        # the mini recipe's halving after half the steps: lr_step_epochs = epochs / 2
+        conf = dataclasses.replace(conf, epochs=epochs, optim=dataclasses.replace(conf.optim, lr_step_epochs=max(1, epochs // 2)))
+        out = work / arm
+        done = out / "arm.json"
+        if done.is_file():
+            rows.append(json.loads(done.read_text()))
+            continue
+        print(f"arm {arm}: {epochs} epochs x {per_epoch} steps on {len(train_set)} triples", flush=True)
+        start = time.perf_counter()
+        resume = (out / "checkpoints" / "last.pt").is_file()
+        ckpt = train(conf, train_set, out, resume=resume)
+        row = {"arm": arm, "steps": epochs * per_epoch, "train_seconds": round(time.perf_counter() - start, 1),
+               "validation": skill_of(ckpt, world, val_seqs, reference, size),
+               "training": skill_of(ckpt, world, train_seqs[:: max(1, len(train_seqs) // 8)], reference, size)}
+        done.write_text(json.dumps(row, indent=2) + "\n")
+        rows.append(row)
+        v = row["validation"]
+        print(f"  {arm}: val forward skill {v['forward_skill']:.3f}, yaw skill {v['yaw_skill']:.3f}, "
+              f"trans err {v['trans_err_m']:.3f} m, rot err {v['rot_err_deg']:.3f} deg", flush=True)
+    result = {"command": " ".join([Path(sys.argv[0]).name, *sys.argv[1:]]), "render_seconds": round(render_s, 1),
+              "train": train_seqs, "validation": val_seqs, "triples": len(train_set), "arms": rows}
+    (work / "recipe.json").write_text(json.dumps(result, indent=2) + "\n")
+    print("| arm | steps | train s | val forward skill | val yaw skill | val lateral skill | val trans err [m] | val rot err [deg] | train forward / yaw skill |")
+    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- |")
+    for r in rows:
+        v, t = r["validation"], r["training"]
+        print(f"| {r['arm']} | {r['steps']} | {r['train_seconds']} | {v['forward_skill']:.3f} | {v['yaw_skill']:.3f} | "
+              f"{v['lateral_skill']:.3f} | {v['trans_err_m']:.3f} | {v['rot_err_deg']:.3f} | {t['forward_skill']:.3f} / {t['yaw_skill']:.3f} |")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
