@@ -40,8 +40,8 @@ from tqdm import tqdm
 from depth.augment import AugmentConfig, augment_pair
 from depth.engine import distributed as dist
 from depth.engine.atomic import atomic_write_text
-from depth.engine.checkpoint import load_checkpoint, rng_state, save_checkpoint, set_rng_state
-from depth.engine.config import to_dict
+from depth.engine.checkpoint import load_checkpoint, rng_state, save_checkpoint, set_rng_state, training_checkpoint
+from depth.engine.config import config_differences, to_dict
 from depth.engine.determinism import seed_everything, set_deterministic, worker_seed_fn
 from depth.engine.device import resolve_device, set_cpu_threads
 from depth.engine.precision import PRECISIONS, Precision, resolve_precision
@@ -225,8 +225,8 @@ def restore(path: Path, model, optimizer, scheduler, scaler, conf: DepthTrainCon
     state = load_checkpoint(path, kind=CHECKPOINT_KIND)
     if "optimizer" not in state:
         raise InputError(f"{path}: holds no training state (an exported model?), cannot resume from it")
-    if state["config"] != to_dict(conf):
-        changed = sorted(k for k in set(state["config"]) | set(to_dict(conf)) if state["config"].get(k) != to_dict(conf).get(k))
+    changed = config_differences(state["config"], to_dict(conf))
+    if changed:
         raise InputError(f"{path}: was trained with another config (differs in {', '.join(changed)}); resume with the run's own config")
     dist.unwrap(model).load_state_dict(state["model"])
     optimizer.load_state_dict(state["optimizer"])
@@ -245,9 +245,7 @@ def train(conf: DepthTrainConfig, dataset: Dataset, out_dir: str | Path, resume:
     on_epoch_end(epoch_index, metrics): called on every rank after the epoch's checkpoint is written.
     """
     out_dir = Path(out_dir)
-    ckpt_path = out_dir / "checkpoints" / "last.pt"
-    if resume and not ckpt_path.is_file():
-        raise InputError(f"{ckpt_path}: no checkpoint to resume from")
+    ckpt_path = training_checkpoint(out_dir, resume)
     if len(dataset) == 0:
         raise InputError("dataset: no stereo pairs to train on")
     check_sample(dataset[0], conf)

@@ -160,3 +160,26 @@ def test_rng_state_survives_a_weights_only_round_trip(tmp_path):
 def test_load_yaml_missing_file(tmp_path):
     with pytest.raises(InputError, match="config file not found"):
         load_yaml(tmp_path / "none.yaml")
+
+
+def test_config_differences_name_dotted_keys_and_skip_the_allowed_ones():
+    from depth.engine.config import config_differences
+
+    old = {"epochs": 3, "optim": {"lr": 1e-3, "gamma": 0.5}, "data": {"num_workers": 2}}
+    new = {"epochs": 5, "optim": {"lr": 2e-3, "gamma": 0.5}, "data": {"num_workers": 0}, "seed": 1}
+    assert config_differences(old, new) == ["data.num_workers", "epochs", "optim.lr", "seed"]
+    assert config_differences(old, new, ("epochs", "data")) == ["optim.lr", "seed"]  # "data" covers data.*
+    assert config_differences(old, old) == []
+
+
+def test_training_checkpoint_is_one_rule_for_fresh_runs_and_resumes(tmp_path):
+    from depth.engine.checkpoint import training_checkpoint
+
+    with pytest.raises(InputError, match="nothing to resume"):
+        training_checkpoint(tmp_path / "run", resume=True)
+    assert training_checkpoint(tmp_path / "run", resume=False) == tmp_path / "run" / "checkpoints" / "last.pt"
+    (tmp_path / "run" / "checkpoints").mkdir(parents=True)
+    (tmp_path / "run" / "checkpoints" / "last.pt").write_bytes(b"x")
+    with pytest.raises(InputError, match="already holds a training run"):
+        training_checkpoint(tmp_path / "run", resume=False)
+    assert training_checkpoint(tmp_path / "run", resume=True).is_file()

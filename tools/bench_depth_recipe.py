@@ -55,7 +55,7 @@ def synth(root: Path, seq: str, frames: int, size: str, seed: int, trajectory: s
            "--frames", str(frames), "--size", size, "--seed", str(seed), "--overwrite"]
     cmd += ["--trajectory", str(SHARED / "kitti" / "poses" / f"{trajectory}.txt"), "--start", str(start)] if trajectory else ["--procedural"]
     stamp = root / "sequences" / f".{seq}.bench"  # what rendered it: a world of other --slices/--frames is re-rendered
-    settings = " ".join(cmd[3:])
+    settings = " ".join(cmd[5:])  # without "-q synth --out ROOT": a world moved or linked elsewhere is still itself
     if stamp.is_file() and stamp.read_text() == settings and (root / "sequences" / seq / "image_3").is_dir():
         return
     subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL)

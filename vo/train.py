@@ -36,8 +36,8 @@ import torch
 from torch.utils.data import DataLoader, Dataset
 
 from depth.engine.atomic import atomic_write_text
-from depth.engine.checkpoint import load_checkpoint, rng_state, save_checkpoint, set_rng_state
-from depth.engine.config import save_config, to_dict
+from depth.engine.checkpoint import load_checkpoint, rng_state, save_checkpoint, set_rng_state, training_checkpoint
+from depth.engine.config import config_differences, save_config, to_dict
 from depth.engine.determinism import seed_everything, set_deterministic, worker_seed_fn
 from depth.engine.device import resolve_device, set_cpu_threads
 from depth.engine.precision import PRECISIONS, Precision, resolve_precision
@@ -266,22 +266,18 @@ def model_state(model, conf: VOTrainConfig, pos: Position, metrics: dict) -> dic
             "model": unwrap(model).state_dict(), "epoch": pos.epoch, "step": pos.step, "metrics": metrics}
 
 
-def _flatten(d: dict, prefix: str = "") -> dict:
-    out = {}
-    for key, value in d.items():
-        if isinstance(value, dict):
-            out.update(_flatten(value, f"{prefix}{key}."))
-        else:
-            out[f"{prefix}{key}"] = value
-    return out
-
-
 def check_resume_config(state: dict, conf: VOTrainConfig, path) -> None:
     """A resumed run must train what the checkpoint trained: only `RESUME_MAY_CHANGE` keys may differ."""
-    old, new = _flatten(state["config"]), _flatten(to_dict(conf))
-    diff = sorted(k for k in set(old) | set(new) if k not in RESUME_MAY_CHANGE and old.get(k) != new.get(k))
+    diff = config_differences(state["config"], to_dict(conf), RESUME_MAY_CHANGE)
     if diff:
-        shown = ", ".join(f"{k}: {old.get(k)!r} in the checkpoint, {new.get(k)!r} now" for k in diff[:3])
+        old, new = state["config"], to_dict(conf)
+
+        def value(d: dict, key: str):
+            for part in key.split("."):
+                d = d.get(part) if isinstance(d, dict) else None
+            return d
+
+        shown = ", ".join(f"{k}: {value(old, k)!r} in the checkpoint, {value(new, k)!r} now" for k in diff[:3])
         raise InputError(f"{path}: cannot resume with another config ({shown})")
     if conf.epochs <= state["epoch"] and state["batch_in_epoch"] == 0:
         log.info("%s already finished %d epochs (config asks for %d)", path, state["epoch"], conf.epochs)
@@ -357,7 +353,8 @@ def train(conf: VOTrainConfig, train_set: Dataset, out_dir, val_set: Dataset | N
     from tqdm import tqdm
 
     out_dir = Path(out_dir)
-    last, best, final = out_dir / "checkpoints" / "last.pt", out_dir / "checkpoints" / "best.pt", out_dir / "model.pt"
+    last = training_checkpoint(out_dir, resume)
+    best, final = out_dir / "checkpoints" / "best.pt", out_dir / "model.pt"
     device = resolve_device(conf.device)
     precision = resolve_precision(conf.precision, device, conf.channels_last)
     conf = replace(conf, precision=precision.name)  # saved resolved: a resume must keep the precision

@@ -56,6 +56,18 @@ def load_checkpoint(path: str | os.PathLike, kind: str | None = None, map_locati
     return state
 
 
+def training_checkpoint(out_dir: str | os.PathLike, resume: bool) -> Path:
+    """``OUT/checkpoints/last.pt`` of a training run, checked against ``resume`` (the one rule of every
+    trainer): resuming needs it; a fresh run refuses a folder that holds one rather than overwrite it."""
+    out_dir = Path(out_dir)
+    last = out_dir / "checkpoints" / "last.pt"
+    if resume and not last.is_file():
+        raise InputError(f"{last}: nothing to resume (no checkpoint of an earlier run)")
+    if not resume and last.exists():
+        raise InputError(f"{out_dir}: already holds a training run (use --resume to continue it, or another --out)")
+    return last
+
+
 def check_finite(state_dict: dict[str, Any], path: str | os.PathLike) -> None:
     """Refuse weights with NaN or infinity (a diverged run): `InputError` naming ``path`` and the first such tensor.
 

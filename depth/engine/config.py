@@ -40,6 +40,21 @@ def to_dict(conf: Any) -> dict:
     return plain(conf)
 
 
+def config_differences(old: dict, new: dict, may_change: tuple[str, ...] = ()) -> list[str]:
+    """Dotted keys whose values differ between two `to_dict` configs, except those in ``may_change``
+    (a key there also covers everything under it): what a resume compares."""
+    def flat(d: dict, prefix: str = "") -> dict:
+        out = {}
+        for key, value in d.items():
+            out.update(flat(value, f"{prefix}{key}.") if isinstance(value, dict) else {f"{prefix}{key}": value})
+        return out
+
+    a, b = flat(old), flat(new)
+    allowed = tuple(may_change)
+    return sorted(k for k in set(a) | set(b)
+                  if a.get(k) != b.get(k) and not any(k == m or k.startswith(m + ".") for m in allowed))
+
+
 def from_dict(cls: type[C], data: dict, source: str = "config") -> C:
     """Build ``cls`` from ``data``; keys not in ``cls`` raise `InputError` naming ``source``."""
     if not isinstance(data, dict):

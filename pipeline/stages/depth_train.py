@@ -10,7 +10,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
-from depth.engine.config import load_yaml, save_config, to_dict
+from depth.engine.checkpoint import training_checkpoint
+from depth.engine.config import config_differences, load_yaml, save_config, to_dict
 from depth.errors import InputError
 from depth.train import DepthTrainConfig
 from pipeline.data.stereo_pairs import StereoDataConfig, StereoPairDataset, rig_meta
@@ -33,16 +34,16 @@ def main(conf: DepthTrainStageConfig, out_dir: str | Path, resume: bool = False)
     precision = resolve_precision(conf.train.precision, resolve_device(conf.train.device), conf.train.channels_last)
     conf = replace(conf, train=replace(conf.train, precision=precision.name))
     out_dir = Path(out_dir)
-    if not resume and (out_dir / "checkpoints" / "last.pt").exists():
-        raise InputError(f"{out_dir}: already holds a training run (use --resume to continue it, or another --out)")
+    training_checkpoint(out_dir, resume)  # checked before the data is opened; the trainer keeps the same rule
     dataset = StereoPairDataset.from_config(conf.data, (conf.train.width, conf.train.height))
     if len(dataset) == 0:
         raise InputError(f"{conf.data.root}: no stereo pairs selected")
     meta = rig_meta(dataset.sequences, conf.data.cams) | {"sequences": [s.name for s in dataset.sequences]}
     saved = out_dir / "config.yaml"
     if resume and saved.is_file():
-        if load_yaml(saved) != to_dict(conf):  # data and training config alike; never rewrite the run's config
-            raise InputError(f"{saved}: resuming with another config than the run's own; drop the changed flags")
+        changed = config_differences(load_yaml(saved), to_dict(conf))  # data and training config alike
+        if changed:  # never rewrite the run's config
+            raise InputError(f"{saved}: resuming with another config than the run's own (differs in {', '.join(changed[:4])}); drop the changed flags")
     elif distributed.is_main_process():
         save_config(conf, saved)
     try:

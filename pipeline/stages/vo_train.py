@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from depth.engine.atomic import atomic_write_text
+from depth.engine.checkpoint import training_checkpoint
 from depth.engine.ranges import check_value
 from depth.errors import InputError
 from pipeline.sources.vo_inputs import VOInputs, load_poses, open_frames
@@ -69,11 +70,7 @@ def main(conf: VOTrainConfig, out_dir: str | Path, inputs: VOInputs, resume: boo
 
     check_value("max_steps", max_steps, ">=1")
     out_dir = Path(out_dir)
-    last = out_dir / "checkpoints" / "last.pt"
-    if resume and not last.is_file():
-        raise InputError(f"{last}: nothing to resume")
-    if not resume and last.exists():
-        raise InputError(f"{out_dir}: already holds a training run (use --resume to continue it, or another --out)")
+    training_checkpoint(out_dir, resume)  # checked before the data is opened; the trainer keeps the same rule
     inputs = _absolute(_merge_inputs(out_dir, inputs, resume))
     train_set = build_triples(conf, conf.data.train, inputs)
     val_set = build_triples(conf, conf.data.val, inputs) if conf.data.val else None
