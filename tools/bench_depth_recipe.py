@@ -170,6 +170,7 @@ def main() -> int:
     parser.add_argument("--epochs", type=int, default=30, help="schedule length in epochs (the budget cuts it)")
     parser.add_argument("--steps", type=int, default=50, help="steps per epoch (the budget is checked per epoch)")
     parser.add_argument("--precision", default="auto")
+    parser.add_argument("--seed", type=int, default=0, help="training seed (initial weights, batch order, augmentation)")
     args = parser.parse_args()
 
     from depth.networks import DepthNetConfig
@@ -178,7 +179,8 @@ def main() -> int:
 
     width, height = (int(v) for v in args.size.split("x"))
     base = DepthTrainConfig(model=DepthNetConfig(encoder="lite"), width=width, height=height, epochs=args.epochs,
-                            max_steps_per_epoch=args.steps, batch_size=8, num_workers=1, device="cpu", precision=args.precision)
+                            max_steps_per_epoch=args.steps, batch_size=8, num_workers=1, device="cpu", precision=args.precision,
+                            seed=args.seed)
     confs = {arm: arm_config(arm, base) for arm in args.arms}  # every arm's spelling checked before any work
     work = Path(args.work)
     world = work / "world"
