@@ -50,3 +50,38 @@ def test_vo_arms_change_what_they_name(tools_module):
     assert bench.arm_config("mini", base) == base
     with pytest.raises(SystemExit, match="unknown change"):
         bench.arm_config("norm+bn", base)
+
+
+def test_demo_weights_export_in_float16_halves_the_file_and_predicts_alike(tools_module, tmp_path):
+    import torch
+
+    from _ckpts import depth_checkpoint, vo_checkpoint
+    from depth.inference import DisparityPredictor
+    from vo.inference import PosePredictor
+    from vo.network import VONetConfig
+
+    script = tools_module("train_demo_weights")
+    depth = depth_checkpoint(tmp_path / "depth.pt", encoder="lite")
+    vo = vo_checkpoint(tmp_path / "vo.pt", VONetConfig(input_size=(64, 32)))
+    from depth.engine.config import resolve_config
+    from pipeline.stages.depth_train import DepthTrainStageConfig
+
+    parsed = script.parse_overrides(["train.lr_schedule=cosine", "train.lr=3e-4", "train.loss.full_resolution=true"], "--depth-set")
+    conf = resolve_config(DepthTrainStageConfig, None, parsed)  # YAML 1.1 reads 3e-4 as text; the config coerces it
+    assert (conf.train.lr_schedule, conf.train.lr, conf.train.loss.full_resolution) == ("cosine", 3e-4, True)
+    with pytest.raises(SystemExit, match="KEY=VALUE"):
+        script.parse_overrides(["train.lr"], "--depth-set")
+    sizes = {}
+    for dtype in ("float32", "float16"):
+        script.export(depth, vo, tmp_path / dtype, {"what": "test"}, dtype)
+        sizes[dtype] = sum((tmp_path / dtype / name).stat().st_size for name in ("depth.pt", "vo.pt"))
+    assert sizes["float16"] < 0.6 * sizes["float32"]
+    image = torch.rand(1, 3, 32, 64)
+    full = DisparityPredictor.from_checkpoint(tmp_path / "float32" / "depth.pt", device="cpu", precision="fp32").predict(image)
+    half = DisparityPredictor.from_checkpoint(tmp_path / "float16" / "depth.pt", device="cpu", precision="fp32").predict(image)
+    torch.testing.assert_close(half, full, rtol=1e-2, atol=1e-4)  # weights rounded to fp16, maths in fp32
+    a = PosePredictor.from_checkpoint(tmp_path / "float16" / "vo.pt", device="cpu", precision="fp32")
+    b = PosePredictor.from_checkpoint(tmp_path / "float32" / "vo.pt", device="cpu", precision="fp32")
+    x = torch.rand(2, 1, 32, 64) * 0.1
+    for ours, theirs in zip(a.predict_pairs(x[:1], x[1:]), b.predict_pairs(x[:1], x[1:])):
+        torch.testing.assert_close(ours, theirs, rtol=2e-2, atol=1e-4)

@@ -41,7 +41,27 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--vo-lr", type=float, default=5e-4)
     p.add_argument("--export", default=str(REPO / "pipeline" / "weights"), help="where depth.pt/vo.pt go")
     p.add_argument("--threads", type=int, default=0, help="torch CPU threads (0: default)")
+    p.add_argument("--depth-set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override of the depth stage config (advo depth train's keys, e.g. train.model.encoder=resnet18, "
+                        "train.lr_schedule=cosine, train.loss.full_resolution=true); repeatable")
+    p.add_argument("--vo-set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override of the AD-VO config (e.g. normalise_targets=true, optim.schedule=cosine); repeatable")
+    p.add_argument("--export-dtype", choices=["float32", "float16"], default="float32",
+                   help="dtype of the exported weights (float16 halves the files; inference runs in float32 or bf16 either way)")
     return p.parse_args(argv)
+
+
+def parse_overrides(pairs: list[str], flag: str) -> dict:
+    """["a.b=1", ...] -> {"a.b": 1, ...} with YAML values (true, 3e-4, [1, 2])."""
+    import yaml
+
+    out = {}
+    for pair in pairs:
+        key, sep, value = pair.partition("=")
+        if not sep or not key:
+            raise SystemExit(f"{flag} {pair!r}: expected KEY=VALUE")
+        out[key.strip()] = yaml.safe_load(value)
+    return out
 
 
 def synthesize(work: Path, size: tuple[int, int], frames: int, slices: int) -> tuple[Path, list[str]]:
@@ -67,7 +87,8 @@ def synthesize(work: Path, size: tuple[int, int], frames: int, slices: int) -> t
     return data, names
 
 
-def train_depth(work: Path, data: Path, names: list[str], size: tuple[int, int], epochs: int, steps: int, lr: float) -> Path:
+def train_depth(work: Path, data: Path, names: list[str], size: tuple[int, int], epochs: int, steps: int, lr: float,
+                overrides: dict | None = None) -> Path:
     from depth.engine.config import resolve_config
     from pipeline.stages.depth_train import DepthTrainStageConfig
     from pipeline.stages.depth_train import main as train_main
@@ -77,7 +98,7 @@ def train_depth(work: Path, data: Path, names: list[str], size: tuple[int, int],
         "data.root": str(data), "data.sequences": tuple(names),
         "train.model.encoder": "lite", "train.width": size[0], "train.height": size[1],
         "train.epochs": epochs, "train.lr": lr, "train.num_workers": 1, "train.max_steps_per_epoch": steps or None,
-    })
+    } | dict(overrides or {}))
     if (out / "model.pt").exists() and not (out / "checkpoints" / "last.pt").exists():
         return out / "model.pt"
     resume = (out / "checkpoints" / "last.pt").exists()
@@ -92,7 +113,8 @@ def cache(work: Path, data: Path, names: list[str], depth_ckpt: Path) -> Path:
                                   batch_size=16, workers=1))
 
 
-def train_vo(work: Path, data: Path, cache_dir: Path, names: list[str], size: tuple[int, int], epochs: int, lr: float) -> Path:
+def train_vo(work: Path, data: Path, cache_dir: Path, names: list[str], size: tuple[int, int], epochs: int, lr: float,
+             overrides: dict | None = None) -> Path:
     from depth.engine.config import resolve_config
     from pipeline.sources.vo_inputs import VOInputs
     from pipeline.stages.vo_train import main as train_main
@@ -103,14 +125,14 @@ def train_vo(work: Path, data: Path, cache_dir: Path, names: list[str], size: tu
     conf = resolve_config(VOTrainConfig, config_path("ad-vo"), {
         "net.input_size": size, "epochs": epochs, "optim.lr": lr, "optim.lr_step_epochs": max(1, epochs // 3),
         "data.train": tuple(names), "data.test": (),
-    })
+    } | dict(overrides or {}))
     resume = (out / "checkpoints" / "last.pt").exists()
     if (out / "model.pt").exists() and not resume:
         return out / "model.pt"
     return train_main(conf, out, VOInputs(cache=str(cache_dir), data=str(data)), resume=resume)
 
 
-def export(depth_ckpt: Path, vo_ckpt: Path, dest: Path, record: dict) -> None:
+def export(depth_ckpt: Path, vo_ckpt: Path, dest: Path, record: dict, dtype: str = "float32") -> None:
     import torch
 
     from depth.engine.checkpoint import load_checkpoint, save_checkpoint
@@ -119,7 +141,7 @@ def export(depth_ckpt: Path, vo_ckpt: Path, dest: Path, record: dict) -> None:
     for src, kind, name in ((depth_ckpt, "depth", "depth.pt"), (vo_ckpt, "vo", "vo.pt")):
         state = load_checkpoint(src, kind=kind)
         slim = {k: v for k, v in state.items() if k not in ("optimizer", "scheduler", "scaler", "rng", "format", "version")}
-        slim["model"] = {k: v.to(torch.float32) if v.is_floating_point() else v for k, v in slim["model"].items()}
+        slim["model"] = {k: v.to(getattr(torch, dtype)) if v.is_floating_point() else v for k, v in slim["model"].items()}
         save_checkpoint(dest / name, slim)
     (dest / "weights.json").write_text(json.dumps(record, indent=2) + "\n")
 
@@ -140,25 +162,28 @@ def main(argv=None) -> int:
     data, names = synthesize(work, size, args.frames, args.slices)
     timings["synth_s"] = round(time.perf_counter() - t0, 1)
     t0 = time.perf_counter()
-    depth_ckpt = train_depth(work, data, names, size, args.depth_epochs, args.depth_steps, args.depth_lr)
+    depth_overrides, vo_overrides = parse_overrides(args.depth_set, "--depth-set"), parse_overrides(args.vo_set, "--vo-set")
+    depth_ckpt = train_depth(work, data, names, size, args.depth_epochs, args.depth_steps, args.depth_lr, depth_overrides)
     timings["depth_train_s"] = round(time.perf_counter() - t0, 1)
     t0 = time.perf_counter()
     cache_dir = cache(work, data, names, depth_ckpt)
     timings["cache_s"] = round(time.perf_counter() - t0, 1)
     t0 = time.perf_counter()
-    vo_ckpt = train_vo(work, data, cache_dir, names, size, args.vo_epochs, args.vo_lr)
+    vo_ckpt = train_vo(work, data, cache_dir, names, size, args.vo_epochs, args.vo_lr, vo_overrides)
     timings["vo_train_s"] = round(time.perf_counter() - t0, 1)
     record = {
         "what": "advo demo weights, trained on advo's SYNTHETIC world only (not KITTI images)",
         "command": "tools/train_demo_weights.py " + " ".join(sys.argv[1:] if argv is None else argv),
         "training_data": f"synthetic renders along real KITTI ground-truth trajectories {', '.join(TRAIN_SEQS)} "
                          f"({args.slices} slices x {args.frames} frames each, {args.size})",
-        "depth": {"encoder": "lite", "epochs": args.depth_epochs, "steps_per_epoch": args.depth_steps, "batch": 8,
-                  "lr": args.depth_lr, "size": list(size)},
-        "vo": {"variant": "ad-vo", "epochs": args.vo_epochs, "lr": args.vo_lr, "size": list(size)},
+        "depth": {"encoder": depth_overrides.get("train.model.encoder", "lite"), "epochs": args.depth_epochs,
+                  "steps_per_epoch": args.depth_steps, "batch": 8, "lr": args.depth_lr, "size": list(size),
+                  "overrides": depth_overrides},
+        "vo": {"variant": "ad-vo", "epochs": args.vo_epochs, "lr": args.vo_lr, "size": list(size), "overrides": vo_overrides},
+        "export_dtype": args.export_dtype,
         "timings": timings, "torch": torch.__version__,
     }
-    export(depth_ckpt, vo_ckpt, Path(args.export), record)
+    export(depth_ckpt, vo_ckpt, Path(args.export), record, args.export_dtype)
     print(json.dumps(record, indent=2))
     return 0
 
