@@ -4,7 +4,10 @@
     model_pt = train(conf, ConcatDataset([...]), "runs/ad-vo", val_set=..., resume=False)
 
 Paper defaults: loss alpha * L_R + L_T with alpha = 350 over the pairs 21, 32 (+ 31 with skip-ordering),
-Adam lr 1e-5 halved every 5 epochs, 30 epochs. The infrastructure is the depth stage's (`depth.engine`):
+Adam lr 1e-5 halved every 5 epochs, 30 epochs. Options beyond the paper, off by default: ``normalise_targets``
+(TartanVO-style: `VONetConfig.target_mean/std` from the training targets, so the heads regress unit-scale
+values; the net still returns radians and metres, so the loss is the paper's), ``optim.optimizer: adamw``
+and ``optim.schedule: cosine`` (warm-up + cosine, stepped every optimiser step). The infrastructure is the depth stage's (`depth.engine`):
 
 - ``OUT/checkpoints/last.pt`` (every ``checkpoint_every`` steps and after every epoch; ``resume``
   reads it) is an atomic checkpoint of kind "vo" with the model, optimiser, scheduler, AMP scaler, RNG
