@@ -151,6 +151,15 @@ def train_arm(arm: str, conf, data, meta: dict, run_dir: Path, minutes: float) -
     return ckpt, summary
 
 
+def write_report(work: Path, result: dict, header: list[str], cells) -> None:
+    """WORK/recipe.json, then a markdown table of ``result["arms"]`` with ``cells(arm) -> list[str]``."""
+    (work / "recipe.json").write_text(json.dumps(result, indent=2) + "\n")
+    print("| " + " | ".join(header) + " |")
+    print("|" + " --- |" * len(header))
+    for row in result["arms"]:
+        print("| " + " | ".join(cells(row)) + " |")
+
+
 def evaluate(ckpt: Path, world: Path, seqs: list[str], out: Path) -> dict:
     from pipeline.stages.depth_eval import DepthEvalConfig, evaluate as eval_main
 
@@ -201,13 +210,11 @@ def main() -> int:
               f"unseen abs rel {u['abs_rel']:.3f} d1 {u['a1']:.3f}", flush=True)
     result = {"command": " ".join([Path(sys.argv[0]).name, *sys.argv[1:]]), "render_seconds": round(render_s, 1),
               "world": names, "pairs": len(data), "arms": rows}
-    (work / "recipe.json").write_text(json.dumps(result, indent=2) + "\n")
-    print("| arm | steps in budget | images/s | 08-10 abs rel | sq rel | RMSE | d<1.25 | unseen abs rel | unseen d<1.25 |")
-    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- |")
-    for r in rows:
-        t, u = r["test_08_10"], r["unseen"]
-        print(f"| {r['arm']} | {r['steps']} | {r['images_per_s']} | {t['abs_rel']:.3f} | {t['sq_rel']:.3f} | {t['rmse']:.2f} | "
-              f"{t['a1']:.3f} | {u['abs_rel']:.3f} | {u['a1']:.3f} |")
+    write_report(work, result, ["arm", "steps in budget", "images/s", "08-10 abs rel", "sq rel", "RMSE", "d<1.25",
+                                "unseen abs rel", "unseen d<1.25"],
+                 lambda r: [r["arm"], str(r["steps"]), str(r["images_per_s"]), *(f"{r['test_08_10'][k]:.3f}" for k in ("abs_rel", "sq_rel")),
+                            f"{r['test_08_10']['rmse']:.2f}", f"{r['test_08_10']['a1']:.3f}", f"{r['unseen']['abs_rel']:.3f}",
+                            f"{r['unseen']['a1']:.3f}"])
     return 0
 
 

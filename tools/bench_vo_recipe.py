@@ -34,7 +34,7 @@ from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
-from bench_depth_recipe import SHARED, TRAIN_TRAJ, synth  # noqa: E402  (one renderer for the recipe benchmarks)
+from bench_depth_recipe import SHARED, TRAIN_TRAJ, synth, write_report  # noqa: E402  (one renderer for the recipe benchmarks)
 
 
 def render_world(root: Path, slices: int, frames: int, size: str) -> list[tuple[str, str, int]]:
@@ -52,8 +52,6 @@ def render_world(root: Path, slices: int, frames: int, size: str) -> list[tuple[
 
 def arm_config(arm: str, base):
     """``base`` (VOTrainConfig of the mini recipe) with the arm's ``+``-joined changes."""
-    from vo.train import OptimConfig  # noqa: F401  (the type of base.optim)
-
     optim, top = {}, {}
     for token in arm.split("+"):
         if token == "mini":
@@ -126,8 +124,7 @@ def main() -> int:
     from pipeline.sources.oracle import OracleDisparity
     from vo.dataset import TripleDataset
     from vo.skill import mean_motion
-    from vo.train import DataConfig, train
-    from vo.train import VOTrainConfig
+    from vo.train import DataConfig, VOTrainConfig, train
     from vo.variants import config_path
 
     width, height = (int(v) for v in args.size.split("x"))
@@ -173,13 +170,11 @@ def main() -> int:
               f"trans err {v['trans_err_m']:.3f} m, rot err {v['rot_err_deg']:.3f} deg", flush=True)
     result = {"command": " ".join([Path(sys.argv[0]).name, *sys.argv[1:]]), "render_seconds": round(render_s, 1),
               "train": train_seqs, "validation": val_seqs, "triples": len(train_set), "arms": rows}
-    (work / "recipe.json").write_text(json.dumps(result, indent=2) + "\n")
-    print("| arm | steps | train s | val forward skill | val yaw skill | val lateral skill | val trans err [m] | val rot err [deg] | train forward / yaw skill |")
-    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- |")
-    for r in rows:
-        v, t = r["validation"], r["training"]
-        print(f"| {r['arm']} | {r['steps']} | {r['train_seconds']} | {v['forward_skill']:.3f} | {v['yaw_skill']:.3f} | "
-              f"{v['lateral_skill']:.3f} | {v['trans_err_m']:.3f} | {v['rot_err_deg']:.3f} | {t['forward_skill']:.3f} / {t['yaw_skill']:.3f} |")
+    write_report(work, result, ["arm", "steps", "train s", "val forward skill", "val yaw skill", "val lateral skill",
+                                "val trans err [m]", "val rot err [deg]", "train forward / yaw skill"],
+                 lambda r: [r["arm"], str(r["steps"]), str(r["train_seconds"]),
+                            *(f"{r['validation'][k]:.3f}" for k in ("forward_skill", "yaw_skill", "lateral_skill", "trans_err_m", "rot_err_deg")),
+                            f"{r['training']['forward_skill']:.3f} / {r['training']['yaw_skill']:.3f}"])
     return 0
 
 
