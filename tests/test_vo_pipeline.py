@@ -118,8 +118,9 @@ def test_vo_train_resume_and_run_end_to_end(root, tmp_path, capsys, threads):
     cfg = _config(tmp_path, "ad-vo", epochs=2)
     assert advo(["vo", "train", "--config", cfg, "--oracle", str(r), "--out", str(run), "--device", "cpu", "--max-steps", "1"]) == 0
     assert capsys.readouterr().out.strip().endswith("checkpoints/last.pt")
-    assert json.loads((run / "inputs.json").read_text())["oracle"] == str(Path(r).resolve())
-    assert yaml.safe_load((run / "config.yaml").read_text())["net"]["attention"] is True
+    saved = yaml.safe_load((run / "config.yaml").read_text())  # the stage config: training settings and inputs
+    assert saved["inputs"]["oracle"] == str(Path(r).resolve()) and saved["out"] == str(run)
+    assert saved["train"]["net"]["attention"] is True and saved["train"]["precision"] != "auto"  # saved resolved
     # --resume takes the run's config and inputs (nothing else given) and finishes both epochs.
     assert advo(["vo", "train", "--out", str(run), "--resume", "--device", "cpu"]) == 0
     assert capsys.readouterr().out.strip() == str(run / "model.pt")
@@ -240,3 +241,25 @@ def test_torchrun_two_cpu_ranks_equal_one_process_with_the_global_batch(root, tm
     assert a["step"] == b["step"] == 4
     for key in a["model"]:
         torch.testing.assert_close(a["model"][key], b["model"][key], rtol=1e-4, atol=1e-6)
+
+
+def test_saved_run_config_reads_both_run_layouts(tmp_path):
+    """A run of this release keeps training config and inputs in one config.yaml; one of earlier releases
+    kept the training config alone beside inputs.json. A resume reads either."""
+    from depth.engine.config import save_config
+    from depth.errors import InputError
+    from pipeline.sources.vo_inputs import VOInputs
+    from pipeline.stages.vo_train import VOTrainStageConfig, saved_run_config
+    from vo.train import VOTrainConfig
+
+    train = VOTrainConfig(epochs=3, batch_size=4)
+    inputs = VOInputs(oracle="/data/world", cam=3)
+    new, old = tmp_path / "new", tmp_path / "old"
+    save_config(VOTrainStageConfig(train=train, inputs=inputs, out=str(new)), new / "config.yaml")
+    save_config(train, old / "config.yaml")
+    (old / "inputs.json").write_text(json.dumps({"oracle": "/data/world", "cam": 3}))
+    assert saved_run_config(new) == (train, inputs) == saved_run_config(old)
+    assert saved_run_config(tmp_path / "none") is None
+    (old / "inputs.json").write_text("{oops")
+    with pytest.raises(InputError, match="inputs.json: not valid JSON"):
+        saved_run_config(old)

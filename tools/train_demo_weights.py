@@ -98,11 +98,11 @@ def train_depth(work: Path, data: Path, names: list[str], size: tuple[int, int],
         "data.root": str(data), "data.sequences": tuple(names),
         "train.model.encoder": "lite", "train.width": size[0], "train.height": size[1],
         "train.epochs": epochs, "train.lr": lr, "train.num_workers": 1, "train.max_steps_per_epoch": steps or None,
+        "out": str(out), "resume": (out / "checkpoints" / "last.pt").exists(),
     } | dict(overrides or {}))
-    if (out / "model.pt").exists() and not (out / "checkpoints" / "last.pt").exists():
+    if (out / "model.pt").exists() and not conf.resume:
         return out / "model.pt"
-    resume = (out / "checkpoints" / "last.pt").exists()
-    return train_main(conf, out, resume=resume)
+    return train_main(conf)
 
 
 def cache(work: Path, data: Path, names: list[str], depth_ckpt: Path) -> Path:
@@ -117,6 +117,7 @@ def train_vo(work: Path, data: Path, cache_dir: Path, names: list[str], size: tu
              overrides: dict | None = None) -> Path:
     from depth.engine.config import resolve_config
     from pipeline.sources.vo_inputs import VOInputs
+    from pipeline.stages.vo_train import VOTrainStageConfig
     from pipeline.stages.vo_train import main as train_main
     from vo.train import VOTrainConfig
     from vo.variants import config_path
@@ -129,7 +130,8 @@ def train_vo(work: Path, data: Path, cache_dir: Path, names: list[str], size: tu
     resume = (out / "checkpoints" / "last.pt").exists()
     if (out / "model.pt").exists() and not resume:
         return out / "model.pt"
-    return train_main(conf, out, VOInputs(cache=str(cache_dir), data=str(data)), resume=resume)
+    return train_main(VOTrainStageConfig(train=conf, inputs=VOInputs(cache=str(cache_dir), data=str(data)), out=str(out),
+                                         resume=resume))
 
 
 def export(depth_ckpt: Path, vo_ckpt: Path, dest: Path, record: dict, dtype: str = "float32") -> None:

@@ -14,7 +14,7 @@ and ``optim.schedule: cosine`` (warm-up + cosine, stepped every optimiser step).
   states, position (epoch, batch within the epoch, step) and the full config. ``OUT/model.pt`` (end of
   training) and ``OUT/checkpoints/best.pt`` (lowest validation loss, when there is a validation set)
   hold the net alone. All carry ``state["net"]``, from which inference rebuilds the net.
-  ``OUT/config.yaml`` is the resolved config, ``OUT/metrics.jsonl`` the log (a resumed run first drops
+  ``OUT/config.yaml`` is the resolved config (unless the caller saves its own), ``OUT/metrics.jsonl`` the log (a resumed run first drops
   the lines a killed run wrote after its last checkpoint, then appends).
 - Exact resume: the batch order of epoch e is a permutation seeded by (seed, e), so a resumed run
   skips the batches already done and continues bit for bit (CPU, ``deterministic: true``).
@@ -32,6 +32,7 @@ import math
 import re
 import time
 import warnings
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -345,13 +346,15 @@ def _record_epoch(record: dict, metrics: dict, metrics_log: _MetricsLog, conf: V
 
 
 def train(conf: VOTrainConfig, train_set: Dataset, out_dir, val_set: Dataset | None = None, resume: bool = False,
-          max_steps: int | None = None) -> Path:
+          max_steps: int | None = None, write_config: Callable[[VOTrainConfig], object] | None = None) -> Path:
     """Train (or, with ``resume``, continue ``OUT/checkpoints/last.pt``); returns the path of ``OUT/model.pt``.
 
     train_set / val_set: datasets of triples (`vo.dataset.TripleDataset` contract) at the net's input
     size with ``conf.skip_ordering``'s pairs. ``max_steps`` stops early, right after a checkpoint, once
     that many optimiser steps are done in total (an interruption on purpose, for tests and smoke runs);
-    it then returns the path of ``checkpoints/last.pt``.
+    it then returns the path of ``checkpoints/last.pt``. ``write_config``: called with the resolved
+    config (precision, target statistics) instead of saving it as ``OUT/config.yaml``, for a caller that
+    saves it inside a config of its own (`advo vo train`'s stage config).
     """
     from tqdm import tqdm
 
@@ -391,7 +394,10 @@ def train(conf: VOTrainConfig, train_set: Dataset, out_dir, val_set: Dataset | N
         metrics_log.rewind(pos)
     if dist_info.is_main:
         out_dir.mkdir(parents=True, exist_ok=True)
-        save_config(conf, out_dir / "config.yaml")
+        if write_config is None:
+            save_config(conf, out_dir / "config.yaml")
+        else:
+            write_config(conf)
 
     def save(path: Path, full: bool = True) -> None:
         if dist_info.is_main:

@@ -122,14 +122,14 @@ def run(args: argparse.Namespace) -> int:
                  "train.lr_schedule": args.lr_schedule, "train.loss.full_resolution": args.full_resolution,
                  "train.max_steps_per_epoch": args.max_steps_per_epoch, "train.num_workers": args.workers,
                  "train.seed": args.seed, "train.deterministic": args.deterministic, "train.tensorboard": args.tensorboard,
-                 "train.precision": args.precision, "train.device": args.device}
+                 "train.precision": args.precision, "train.device": args.device, "out": args.out, "resume": args.resume}
         config = args.config
         if args.resume and config is None and (Path(args.out) / "config.yaml").is_file():
             config = Path(args.out) / "config.yaml"  # the run's own config
         conf = resolve_config(depth_train.DepthTrainStageConfig, config, flags | _overrides(args.overrides))
         check_device(conf.train.device)
         check_writable_dir(args.out, "run folder")
-        model = depth_train.main(conf, args.out, resume=args.resume)
+        model = depth_train.main(conf)
         if is_main_process():
             print(model)
         return 0

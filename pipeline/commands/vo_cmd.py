@@ -17,7 +17,8 @@ DESCRIPTION = """Stage three: AD-VO, frame-to-frame odometry from attentive disp
   advo eval --gt KITTI_ROOT/poses --pred runs/ad-vo/poses --seq 08 09 10
 
 Configs: a shipped variant name (`advo vo variants`) or a YAML file; defaults in code <- --config <- the
-flags below <- --set key=value (dotted keys, YAML values). The resolved config is saved as OUT/config.yaml.
+flags below <- --set key=value (dotted keys, YAML values). The resolved config is saved in OUT/config.yaml
+(under `train`, beside the `inputs`); --resume starts from it.
 Inputs by the net's kind: disparity from --cache (advo cache) or --oracle (a synthetic root's exact depth);
 rgb and flow from the images under --data. Ground-truth poses: --poses DIR, else those of --data / --oracle.
 Recipe options beyond the paper's (off in the shipped configs): --set normalise_targets=true (heads regress
@@ -39,8 +40,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     sub = parser.add_subparsers(dest="vo_command", metavar="ACTION", required=True)
     t = sub.add_parser("train", help="train a variant on triples (t, t+1, t+2) with Eq. 1 targets",
                        description="Train an AD-VO variant. Writes OUT/model.pt (the net), OUT/checkpoints/last.pt "
-                       "(full state, every epoch and every checkpoint_every steps), OUT/config.yaml, OUT/inputs.json "
-                       "and OUT/metrics.jsonl.")
+                       "(full state, every epoch and every checkpoint_every steps), OUT/config.yaml (the training config "
+                       "under `train`, the inputs under `inputs`) and OUT/metrics.jsonl.")
     t.add_argument("--out", required=True, help="run folder")
     t.add_argument("--config", metavar="NAME_OR_YAML", help="shipped variant (ad-vo, d-vo-so, d-vo-noso, rgb-vo, flow-vo) or a YAML file")
     t.add_argument("--resume", action="store_true", help="continue OUT/checkpoints/last.pt (config and inputs from OUT unless given)")
@@ -87,24 +88,31 @@ def _inputs(args):
 def _train(args) -> int:
     from pathlib import Path
 
-    from depth.engine.config import resolve_config
+    from depth.engine.config import resolve_config, to_dict
     from pipeline.stages import vo_train
     from vo.train import VOTrainConfig
     from vo.variants import config_path
 
     config = config_path(args.config) if args.config else None
-    if args.resume and config is None and (Path(args.out) / "config.yaml").is_file():
-        config = Path(args.out) / "config.yaml"  # the run's own config
+    saved = vo_train.saved_run_config(args.out) if args.resume and config is None else None
     flags = {"data.train": args.sequences, "epochs": args.epochs, "batch_size": args.batch_size, "optim.lr": args.lr,
              "seed": args.seed, "deterministic": args.deterministic, "precision": args.precision, "device": args.device,
              "data.num_workers": args.workers}
-    conf = resolve_config(VOTrainConfig, config, flags | _overrides(args.overrides))
+    if saved is not None:  # the run's own config, under the flags given again
+        from depth.engine.config import apply_overrides, from_dict
+
+        data = apply_overrides(to_dict(saved[0]), flags | _overrides(args.overrides))
+        train_conf = from_dict(VOTrainConfig, data, str(Path(args.out) / vo_train.CONFIG_FILE))
+    else:
+        train_conf = resolve_config(VOTrainConfig, config, flags | _overrides(args.overrides))
     from pipeline.commands.common import check_device
     from pipeline.data.outputs import check_writable_dir
 
-    check_device(conf.device)
+    check_device(train_conf.device)
     check_writable_dir(args.out, "run folder")
-    path = vo_train.main(conf, args.out, _inputs(args), resume=args.resume, max_steps=args.max_steps)
+    conf = vo_train.VOTrainStageConfig(train=train_conf, inputs=_inputs(args), out=args.out, resume=args.resume,
+                                       max_steps=args.max_steps)
+    path = vo_train.main(conf)
     from depth.engine.distributed import is_main_process
 
     if is_main_process():

@@ -93,17 +93,3 @@ def _run_sequence(predictor, conf: VORunConfig, seq: str, out: Path) -> Path:
     log.info("vo run %s: %d frames in %.2f s (%.1f frames/s, batch %d, %s)%s", seq, len(poses), seconds, stats["fps"],
              conf.batch_size, predictor.device, " incl. attention overlays" if writer else "")
     return path
-
-
-def run_main(ckpt, seq: str, out_dir, inputs: VOInputs, attention_dir=None, batch_size: int = 32,
-             device: str = "auto", num_workers: int = 0, progress: bool = True, precision: str = "auto") -> Path:
-    """One sequence through `main` (the signature of earlier releases); returns ``OUT/SEQ.txt``.
-    ``attention_dir`` is the sequence's own overlay folder."""
-    attention = None if attention_dir is None else str(Path(attention_dir).parent)
-    seq = seq_name(seq)
-    if attention_dir is not None and Path(attention_dir).name != seq:
-        raise InputError(f"{attention_dir}: the overlay folder of sequence {seq} must be named {seq}")
-    out = main(VORunConfig(ckpt=str(ckpt), seqs=(seq,), out=str(out_dir), inputs=inputs, attention=attention,
-                           batch_size=batch_size, num_workers=num_workers, device=device, precision=precision,
-                           progress=progress))
-    return out / f"{seq}.txt"

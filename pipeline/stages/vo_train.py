@@ -1,29 +1,63 @@
 """``advo vo train``: an AD-VO variant trained on triples of KITTI-layout sequences.
 
-`main(conf, out_dir, inputs, resume)`: triples of the ``conf.data.train`` sequences (frames and poses
-from `pipeline.sources.vo_inputs`) -> `vo.train.train` -> ``OUT/model.pt``. ``OUT/inputs.json`` records
-the inputs (absolute paths), so a ``--resume`` needs only the flags that change.
+`main(VOTrainStageConfig) -> OUT/model.pt`: triples of the ``train.data.train`` sequences (frames and
+poses from ``inputs``, `pipeline.sources.vo_inputs`) -> `vo.train.train` -> ``OUT/model.pt``.
+``OUT/config.yaml`` is this config, resolved (input paths absolute), so a ``--resume`` needs only the
+flags that change: inputs not given again come from it. Runs of earlier releases (``OUT/config.yaml`` of
+the training settings alone beside ``OUT/inputs.json``) resume the same way.
 """
 from __future__ import annotations
 
 import json
 import logging
-from dataclasses import asdict
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
-from typing import TYPE_CHECKING
 
-from depth.engine.atomic import atomic_write_text
 from depth.engine.checkpoint import training_checkpoint
-from depth.engine.ranges import check_value
+from depth.engine.config import from_dict, load_yaml, save_config
+from depth.engine.ranges import check_ranges
 from depth.errors import InputError
 from pipeline.sources.vo_inputs import VOInputs, load_poses, open_frames
-
-if TYPE_CHECKING:
-    from vo.train import VOTrainConfig
+from vo.train import VOTrainConfig
 
 log = logging.getLogger(__name__)
 
-INPUTS_FILE = "inputs.json"
+CONFIG_FILE = "config.yaml"
+LEGACY_INPUTS_FILE = "inputs.json"  # earlier releases kept the inputs apart from the config
+
+
+@dataclass(frozen=True)
+class VOTrainStageConfig:
+    """``train``: the variant's config (`vo.train.VOTrainConfig`, the keys of ``--config`` / ``--set``);
+    ``inputs``: where frames and poses come from; ``out``: the run folder; ``resume``: continue
+    ``OUT/checkpoints/last.pt``; ``max_steps``: stop after this many optimiser steps in total."""
+
+    train: VOTrainConfig = field(default_factory=VOTrainConfig)
+    inputs: VOInputs = field(default_factory=VOInputs)
+    out: str = ""
+    resume: bool = False
+    max_steps: int | None = None
+
+    def __post_init__(self) -> None:
+        check_ranges(self, {"max_steps": ">=1"})
+
+
+def saved_run_config(out_dir: str | Path) -> tuple[VOTrainConfig, VOInputs] | None:
+    """The training config and inputs a run in ``out_dir`` was started with (either layout), or None."""
+    path = Path(out_dir) / CONFIG_FILE
+    if not path.is_file():
+        return None
+    data = load_yaml(path)
+    if isinstance(data, dict) and "train" in data and "inputs" in data:
+        stage = from_dict(VOTrainStageConfig, data, str(path))
+        return stage.train, stage.inputs
+    inputs, legacy = VOInputs(), Path(out_dir) / LEGACY_INPUTS_FILE
+    if legacy.is_file():
+        try:
+            inputs = from_dict(VOInputs, json.loads(legacy.read_text()), str(legacy))
+        except json.JSONDecodeError:
+            raise InputError(f"{legacy}: not valid JSON") from None
+    return from_dict(VOTrainConfig, data, str(path)), inputs
 
 
 def build_triples(conf, names, inputs: VOInputs):
@@ -43,17 +77,12 @@ def build_triples(conf, names, inputs: VOInputs):
     return ConcatDataset(parts)
 
 
-def _merge_inputs(out_dir: Path, inputs: VOInputs, resume: bool) -> VOInputs:
-    """On resume, inputs not given again come from the run's ``inputs.json``."""
-    path = out_dir / INPUTS_FILE
-    if not (resume and path.is_file()):
+def _merge_inputs(saved: VOInputs | None, inputs: VOInputs) -> VOInputs:
+    """Inputs left at their defaults come from the run's saved ones (on resume)."""
+    if saved is None:
         return inputs
-    try:
-        saved = json.loads(path.read_text())
-    except json.JSONDecodeError:
-        raise InputError(f"{path}: not valid JSON") from None
     defaults = asdict(VOInputs())
-    return VOInputs(**{k: v if v != defaults[k] else saved.get(k, v) for k, v in asdict(inputs).items()})
+    return VOInputs(**{k: v if v != defaults[k] else getattr(saved, k) for k, v in asdict(inputs).items()})
 
 
 def _absolute(inputs: VOInputs) -> VOInputs:
@@ -62,24 +91,29 @@ def _absolute(inputs: VOInputs) -> VOInputs:
     return VOInputs(**{**asdict(inputs), **paths})
 
 
-def main(conf: VOTrainConfig, out_dir: str | Path, inputs: VOInputs, resume: bool = False,
-         max_steps: int | None = None) -> Path:
-    """Train the variant ``conf``; returns ``OUT/model.pt``. Refuses to overwrite a run."""
+def main(conf: VOTrainStageConfig) -> Path:
+    """Train the variant ``conf.train``; returns ``OUT/model.pt``. Refuses to overwrite a run."""
     from depth.engine import distributed
     from vo.train import train
 
-    check_value("max_steps", max_steps, ">=1")
-    out_dir = Path(out_dir)
-    training_checkpoint(out_dir, resume)  # checked before the data is opened; the trainer keeps the same rule
-    inputs = _absolute(_merge_inputs(out_dir, inputs, resume))
-    train_set = build_triples(conf, conf.data.train, inputs)
-    val_set = build_triples(conf, conf.data.val, inputs) if conf.data.val else None
-    log.info("vo train %s: %d triples from %s%s", conf.variant, len(train_set), ", ".join(conf.data.train),
-             f"; validation {len(val_set)} triples from {', '.join(conf.data.val)}" if val_set else "")
-    if distributed.is_main_process():  # the process group does not exist yet
-        out_dir.mkdir(parents=True, exist_ok=True)
-        atomic_write_text(out_dir / INPUTS_FILE, json.dumps(asdict(inputs), indent=2) + "\n")
+    if not conf.out:
+        raise InputError("vo train: a run folder (out) is needed")
+    out_dir = Path(conf.out)
+    training_checkpoint(out_dir, conf.resume)  # checked before the data is opened; the trainer keeps the same rule
+    saved = saved_run_config(out_dir) if conf.resume else None
+    conf = replace(conf, inputs=_absolute(_merge_inputs(saved[1] if saved else None, conf.inputs)))
+    train_conf = conf.train
+    train_set = build_triples(train_conf, train_conf.data.train, conf.inputs)
+    val_set = build_triples(train_conf, train_conf.data.val, conf.inputs) if train_conf.data.val else None
+    log.info("vo train %s: %d triples from %s%s", train_conf.variant, len(train_set), ", ".join(train_conf.data.train),
+             f"; validation {len(val_set)} triples from {', '.join(train_conf.data.val)}" if val_set else "")
+    # Written by the trainer's main process once precision and target statistics are resolved. The
+    # trainer compares the training settings with the checkpoint's; inputs may move between resumes.
+    def write_config(resolved: VOTrainConfig) -> None:
+        save_config(replace(conf, train=resolved), out_dir / CONFIG_FILE)
+
     try:
-        return train(conf, train_set, out_dir, val_set=val_set, resume=resume, max_steps=max_steps)
+        return train(train_conf, train_set, out_dir, val_set=val_set, resume=conf.resume, max_steps=conf.max_steps,
+                     write_config=write_config)
     finally:
         distributed.shutdown()

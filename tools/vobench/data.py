@@ -44,9 +44,10 @@ def train_depth(state: State, work: Path, data: Path, names: list[str], prof: Pr
         "train.model.encoder": prof.depth_encoder, "train.width": prof.size[0], "train.height": prof.size[1],
         "train.epochs": prof.depth_epochs, "train.lr": prof.depth_lr, "train.batch_size": prof.depth_batch,
         "train.max_steps_per_epoch": prof.depth_steps, "train.num_workers": prof.workers, "train.device": device,
+        "out": str(out), "resume": (out / "checkpoints" / "last.pt").is_file(),
     })
     t0 = clock()
-    model = train_main(conf, out, resume=(out / "checkpoints" / "last.pt").is_file())
+    model = train_main(conf)
     history = [json.loads(line) for line in (out / "history.jsonl").read_text().splitlines() if line.strip()]
     # images seen = steps x batch (the last batch of an epoch may be short: close enough for rates)
     state.record("depth", t0, steps=history[-1]["step"], images=history[-1]["step"] * prof.depth_batch,

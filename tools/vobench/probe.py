@@ -34,7 +34,9 @@ def run_probe(work: Path, row_key: str, epochs: int, lr_step: int, device: str) 
     written to WORK/probe/ROW-eN.json. Finished training and runs are kept."""
     from depth.errors import InputError
     from pipeline.stages.evaluate import EvalConfig, evaluate, to_json
-    from pipeline.stages.vo_run import run_main
+    from pipeline.stages.vo_run import VORunConfig
+    from pipeline.stages.vo_run import main as run_main
+    from pipeline.stages.vo_train import VOTrainStageConfig
     from pipeline.stages.vo_train import main as train_main
 
     prof, state = load_run(work)
@@ -52,13 +54,14 @@ def run_probe(work: Path, row_key: str, epochs: int, lr_step: int, device: str) 
     out = work / "probe" / key
     if not (out / "model.pt").is_file():
         conf = vo_train_conf(row, prof, train_names, tests, device, epochs=epochs, lr_step=lr_step)
-        train_main(conf, out, vo_inputs(row, data, cache_dir), resume=(out / "checkpoints" / "last.pt").is_file())
+        train_main(VOTrainStageConfig(train=conf, inputs=vo_inputs(row, data, cache_dir), out=str(out),
+                                      resume=(out / "checkpoints" / "last.pt").is_file()))
     runs, runs_train = work / "probe" / "runs" / key, work / "probe" / "runs-train" / key
     for folder, names in ((runs, tests), (runs_train, skill_names)):
-        for name in names:
-            if not (folder / f"{name}.txt").is_file():
-                run_main(out / "model.pt", name, folder, vo_inputs(row, data, cache_dir), batch_size=32,
-                         device=device, progress=False)
+        todo = tuple(name for name in names if not (folder / f"{name}.txt").is_file())
+        if todo:
+            run_main(VORunConfig(ckpt=str(out / "model.pt"), seqs=todo, out=str(folder), inputs=vo_inputs(row, data, cache_dir),
+                                 batch_size=32, device=device, progress=False))
 
     benchmark_label, probe_label = f"{row_key} ({prof.vo_epochs} epochs, the benchmark)", f"{row_key} ({epochs} epochs)"
     compared = {benchmark_label: work / "runs" / row_key, probe_label: runs, "constant": work / "runs" / "constant"}

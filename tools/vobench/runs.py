@@ -38,6 +38,7 @@ def training_epochs(out: Path) -> list[dict]:
 def train_vo_rows(state: State, work: Path, data: Path, cache_dir: Path, names: list[str], tests: list[str],
                   prof: Profile, device: str, kitti: bool) -> dict[str, Path]:
     """`advo vo train` of every learned row on ``names`` -> WORK/vo/ROW/model.pt; returns row key -> model."""
+    from pipeline.stages.vo_train import VOTrainStageConfig
     from pipeline.stages.vo_train import main as train_main
 
     models = {}
@@ -48,7 +49,8 @@ def train_vo_rows(state: State, work: Path, data: Path, cache_dir: Path, names: 
             continue
         conf = vo_train_conf(row, prof, names, tests, device)
         t0 = clock()
-        train_main(conf, out, vo_inputs(row, data, cache_dir), resume=(out / "checkpoints" / "last.pt").is_file())
+        train_main(VOTrainStageConfig(train=conf, inputs=vo_inputs(row, data, cache_dir), out=str(out),
+                                      resume=(out / "checkpoints" / "last.pt").is_file()))
         epochs = training_epochs(out)
         triples = frames_of(data, names) - 2 * len(names)
         state.record(f"vo-train:{row.key}", t0, epochs=len(epochs), triples=triples * len(epochs),
@@ -62,7 +64,8 @@ def train_vo_rows(state: State, work: Path, data: Path, cache_dir: Path, names: 
 def run_vo_rows(state: State, work: Path, data: Path, cache_dir: Path, models: dict[str, Path], tests: list[str],
                 device: str, kitti: bool) -> None:
     """`advo vo run` of every learned row on ``tests`` -> WORK/runs/ROW/SEQ.txt."""
-    from pipeline.stages.vo_run import run_main
+    from pipeline.stages.vo_run import VORunConfig
+    from pipeline.stages.vo_run import main as run_main
 
     for row in learned_rows(kitti):
         out = work / "runs" / row.key
@@ -70,8 +73,8 @@ def run_vo_rows(state: State, work: Path, data: Path, cache_dir: Path, models: d
             if (out / f"{seq}.txt").is_file() and (out / f"{seq}_run.json").is_file():
                 continue
             t0 = clock()
-            run_main(models[row.key], seq, out, vo_inputs(row, data, cache_dir), batch_size=32, device=device,
-                     progress=False)
+            run_main(VORunConfig(ckpt=str(models[row.key]), seqs=(seq,), out=str(out), inputs=vo_inputs(row, data, cache_dir),
+                                 batch_size=32, device=device, progress=False))
             frames = json.loads((out / f"{seq}_run.json").read_text())["frames"]
             state.record(f"vo-run:{row.key}:{seq}", t0, frames=int(frames))
 
@@ -87,7 +90,8 @@ def skill_train_names(train_names: list[str], kitti: bool) -> list[str]:
 def run_vo_rows_on_train(state: State, work: Path, data: Path, cache_dir: Path, models: dict[str, Path],
                          names: list[str], device: str, kitti: bool) -> None:
     """`advo vo run` of every learned row on training sequences ``names`` -> WORK/runs-train/ROW/NAME.txt."""
-    from pipeline.stages.vo_run import run_main
+    from pipeline.stages.vo_run import VORunConfig
+    from pipeline.stages.vo_run import main as run_main
 
     for row in learned_rows(kitti):
         out = work / "runs-train" / row.key
@@ -95,9 +99,8 @@ def run_vo_rows_on_train(state: State, work: Path, data: Path, cache_dir: Path, 
         if not todo:
             continue
         t0 = clock()
-        for name in todo:
-            run_main(models[row.key], name, out, vo_inputs(row, data, cache_dir), batch_size=32, device=device,
-                     progress=False)
+        run_main(VORunConfig(ckpt=str(models[row.key]), seqs=tuple(todo), out=str(out), inputs=vo_inputs(row, data, cache_dir),
+                             batch_size=32, device=device, progress=False))
         state.record(f"vo-run-train:{row.key}", t0, frames=frames_of(data, todo) if not kitti else None)
 
 
