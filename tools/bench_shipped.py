@@ -1,0 +1,153 @@
+#!/usr/bin/env python3
+"""The shipped weights tried as a new user would: `advo run` defaults on drives they never saw.
+
+    .venv/bin/python tools/bench_shipped.py --work bench-out/shipped [--depth-ckpt D --vo-ckpt V]
+
+Drives (rendered once into WORK/world by `advo synth`, at --size, default 640x192):
+- the first --frames frames along each of KITTI 08, 09, 10 (the real ground-truth trajectories, the
+  world's default seed 0: no training slice has it), and
+- --unseen procedural drives of seeds 9000+ (street geometry, styles and colours no training run saw).
+
+Per drive: `advo run` with its defaults (the given or shipped checkpoints, cloud included), the classical
+baseline handed the ground-truth scale (`advo baseline --scale gt`), and the depth net's error on the
+drive's exact depth (`advo depth eval`: 80 m cap, no median scaling, Godard's post-processing as
+`advo run` uses it). All trajectories are scored by the KITTI devkit (`advo eval`). Writes
+WORK/report.json and prints a markdown table. Synthetic-world numbers, not KITTI numbers.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import shutil
+import sys
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+SHARED = REPO.parent / "shared"
+KITTI_DRIVES = ("08", "09", "10")
+
+
+def render(world: Path, frames: int, size: tuple[int, int], unseen: int) -> dict[str, list[str]]:
+    """Render the drives (kept when already complete); returns {"kitti": [...], "unseen": [...]}."""
+    from pipeline.synth import SynthConfig
+    from pipeline.synth import main as synth_main
+
+    names: dict[str, list[str]] = {"kitti": [], "unseen": []}
+    jobs = [("kitti", seq, dict(trajectory=str(SHARED / "kitti" / "poses" / f"{seq}.txt"), seed=0)) for seq in KITTI_DRIVES]
+    jobs += [("unseen", f"{90 + j}", dict(procedural=True, seed=9000 + j)) for j in range(unseen)]
+    for group, seq, how in jobs:
+        names[group].append(seq)
+        left = world / "sequences" / seq / "image_2"
+        if left.is_dir() and len(list(left.glob("*.png"))) == frames and (world / "poses" / f"{seq}.txt").is_file():
+            continue
+        synth_main(SynthConfig(out=str(world), seq=seq, frames=frames, size=size, overwrite=True, **how))
+    return names
+
+
+def run_drive(world: Path, seq: str, out: Path, depth_ckpt: str | None, vo_ckpt: str | None) -> dict:
+    """`advo run` defaults on one drive -> its summary, with the wall time of the whole call."""
+    from pipeline.stages.run import RunConfig
+    from pipeline.stages.run import main as run_main
+
+    timing = out.parent / f"{seq}_wall.json"
+    if not (out / "summary.json").is_file() or not timing.is_file():
+        t0 = time.perf_counter()
+        run_main(RunConfig(input=str(world), seq=seq, out=str(out), depth_ckpt=depth_ckpt, vo_ckpt=vo_ckpt))
+        timing.write_text(json.dumps({"wall_s": round(time.perf_counter() - t0, 2)}))
+    summary = json.loads((out / "summary.json").read_text())
+    wall = json.loads(timing.read_text())["wall_s"]
+    return summary | {"wall_s": wall, "frames_per_s": round(summary["frames"] / wall, 1)}
+
+
+def classical_drive(world: Path, seq: str, out: Path) -> Path:
+    from pipeline.classical.config import ClassicalVOConfig
+    from pipeline.stages.classical_vo import main as classical_main
+
+    path = out / f"{seq}.txt"
+    if not path.is_file():
+        classical_main(ClassicalVOConfig(data=str(world), seq=seq, out=str(out), scale="gt"))
+    return path
+
+
+def depth_error(world: Path, seqs: list[str], ckpt: str, out: Path) -> dict:
+    from pipeline.stages.depth_eval import DepthEvalConfig, evaluate
+
+    return evaluate(DepthEvalConfig(ckpt=ckpt, data=str(world), sequences=tuple(seqs), caps=(80.0,), out=str(out)))
+
+
+def devkit(gt: Path, preds: dict[str, Path], seqs: list[str]) -> dict[str, dict[str, dict[str, float]]]:
+    """{method: {seq: {t_err_pct, r_err_deg_per_m}}} by `advo eval` (devkit segments)."""
+    from pipeline.stages.evaluate import EvalConfig, evaluate
+
+    ev = evaluate(EvalConfig(gt=str(gt), pred=tuple(str(p) for p in preds.values()), seqs=tuple(seqs)))
+    return {name: {s: {"t_err_pct": round(r.t_err_pct, 3), "r_err_deg_per_m": round(r.r_err_deg_per_m, 5)}
+                   for s, r in m.sequences.items()}
+            for name, m in zip(preds, ev.methods)}
+
+
+def mean(values) -> float:
+    values = list(values)
+    return round(sum(values) / len(values), 4) if values else float("nan")
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--work", default="bench-out/shipped", help="working folder (world, runs, report.json)")
+    p.add_argument("--depth-ckpt", help="depth checkpoint (default: the shipped pipeline/weights/depth.pt)")
+    p.add_argument("--vo-ckpt", help="VO checkpoint (default: the shipped pipeline/weights/vo.pt)")
+    p.add_argument("--frames", type=int, default=300, help="frames per drive (default 300)")
+    p.add_argument("--size", default="640x192", help="render size WxH (default 640x192)")
+    p.add_argument("--unseen", type=int, default=2, help="procedural drives of unseen seeds (default 2)")
+    p.add_argument("--label", default="", help="name of this run in the report (e.g. the weights' commit)")
+    args = p.parse_args(argv)
+    logging.basicConfig(level=logging.WARNING, format="%(message)s")
+    from pipeline.data.sizes import parse_size
+    from pipeline.weights import shipped
+
+    size = parse_size(args.size)
+    work = Path(args.work)
+    world = work / "world"
+    t0 = time.perf_counter()
+    names = render(world, args.frames, size, args.unseen)
+    render_s = time.perf_counter() - t0
+    depth_ckpt = args.depth_ckpt or str(shipped("depth.pt"))
+    tag = args.label or "run"
+    runs, classical, pred_advo = work / tag / "runs", work / "classical", work / tag / "advo"
+    summaries = {}
+    pred_advo.mkdir(parents=True, exist_ok=True)
+    for seq in names["kitti"] + names["unseen"]:
+        summaries[seq] = run_drive(world, seq, runs / seq, args.depth_ckpt, args.vo_ckpt)
+        shutil.copyfile(runs / seq / "trajectory.txt", pred_advo / f"{seq}.txt")
+        classical_drive(world, seq, classical)
+    seqs = names["kitti"] + names["unseen"]
+    scores = devkit(world / "poses", {"advo run": pred_advo, "classical (GT scale)": classical}, seqs)
+    depth = {group: depth_error(world, names[group], depth_ckpt, work / tag / f"depth_{group}") for group in names if names[group]}
+    report = {"command": "bench_shipped.py " + " ".join(sys.argv[1:] if argv is None else argv),
+              "depth_ckpt": depth_ckpt, "vo_ckpt": args.vo_ckpt or str(shipped("vo.pt")), "size": list(size),
+              "frames": args.frames, "drives": names, "render_seconds": round(render_s, 1), "trajectories": scores,
+              "fps": {s: summaries[s]["frames_per_s"] for s in seqs},
+              "precision": sorted({summaries[s]["precision"] for s in seqs}),
+              "depth": {g: {"abs_rel": round(d["caps"]["80"]["abs_rel"], 4), "a1": round(d["caps"]["80"]["a1"], 4),
+                            "report": d} for g, d in depth.items()}}
+    for group in names:
+        for method, rows in scores.items():
+            report.setdefault("averages", {}).setdefault(group, {})[method] = {
+                "t_err_pct": mean(rows[s]["t_err_pct"] for s in names[group]),
+                "r_err_deg_per_m": mean(rows[s]["r_err_deg_per_m"] for s in names[group])}
+    (work / tag).mkdir(parents=True, exist_ok=True)
+    (work / tag / "report.json").write_text(json.dumps(report, indent=2) + "\n")
+    print("| drive | advo run t_err % | r_err deg/m | classical (GT scale) t_err % | r_err deg/m | frames/s |")
+    print("| --- | --- | --- | --- | --- | --- |")
+    for s in seqs:
+        a, c = scores["advo run"][s], scores["classical (GT scale)"][s]
+        print(f"| {s} | {a['t_err_pct']:.2f} | {a['r_err_deg_per_m']:.4f} | {c['t_err_pct']:.2f} | {c['r_err_deg_per_m']:.4f} "
+              f"| {report['fps'][s]} |")
+    print(json.dumps({"averages": report["averages"],
+                      "depth": {g: {k: d[k] for k in ("abs_rel", "a1")} for g, d in report["depth"].items()}}, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
