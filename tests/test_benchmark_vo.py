@@ -139,6 +139,23 @@ def test_profiles_resolve_overrides(vobench, script):
     assert re.fullmatch(r"[a-z]+", prof.name)
 
 
+def test_vo_set_reaches_every_learned_row_and_survives_the_saved_settings(vobench, script):
+    args = script.parse_args(["--profile", "smoke", "--vo-set", "normalise_targets=true", "--vo-set", "optim.schedule=cosine"])
+    prof = vobench.profiles.resolve_profile(args)
+    assert prof.vo_overrides == (("normalise_targets", True), ("optim.schedule", "cosine"))
+    for row in vobench.rows.learned_rows(kitti=False):
+        conf = vobench.rows.vo_train_conf(row, prof, ["00"], ["08"], "cpu")
+        assert conf.normalise_targets is True and conf.optim.schedule == "cosine", row.key
+    plain = vobench.rows.vo_train_conf(row, vobench.profiles.PROFILES["smoke"], ["00"], ["08"], "cpu")
+    assert plain.normalise_targets is False and plain.optim.schedule == "step"
+    # benchmark.json keeps the settings as JSON; a resume compares them and rebuilds the profile.
+    import json
+
+    saved = json.loads(json.dumps(vobench.profiles.profile_settings(prof, None)))
+    assert saved == vobench.profiles.profile_settings(prof, None)
+    assert vobench.profiles.profile_from_settings(saved) == prof
+
+
 def test_constant_row_integrates_the_training_mean_motion(vobench, tmp_path):
     from vo.pose_io import read_kitti_poses, write_kitti_poses
     from vo.skill import frame_motions

@@ -61,6 +61,9 @@ def parse_args(argv=None) -> argparse.Namespace:
     o.add_argument("--vo-epochs", type=int, default=None)
     o.add_argument("--vo-lr", type=float, default=None)
     o.add_argument("--vo-lr-step", type=int, default=None)
+    o.add_argument("--vo-set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override of every learned row's VO config alike (advo vo train --set keys, e.g. "
+                        "normalise_targets=true, optim.schedule=cosine); repeatable")
     return p.parse_args(argv)
 
 

@@ -1,6 +1,7 @@
 """The benchmark's budgets (smoke / mini / full), their flag overrides and the work they plan."""
 from __future__ import annotations
 
+import json
 import math
 from dataclasses import asdict, dataclass, fields, replace
 
@@ -33,6 +34,8 @@ class Profile:
     workers: int  # DataLoader workers of the training stages
     speed_seconds: float  # timing window per speed measurement
     e2e_frames: int  # frames of the end-to-end speed run
+    # (dotted VOTrainConfig key, value) pairs applied to every learned row alike (--vo-set), e.g. a recipe
+    vo_overrides: tuple[tuple[str, object], ...] = ()
 
 
 PROFILES = {
@@ -76,19 +79,29 @@ def resolve_profile(args) -> Profile:
         changes["depth_steps"] = args.depth_steps or None
     if args.test_frames is not None:
         changes["test_frames"] = tuple(n or None for n in args.test_frames)
+    if getattr(args, "vo_set", None):
+        from depth.engine.config import parse_set_overrides
+
+        changes["vo_overrides"] = tuple(sorted(parse_set_overrides(args.vo_set).items()))
     return replace(prof, **changes)
 
 
 def profile_settings(prof: Profile, kitti: str | None) -> dict:
-    """The settings WORK/benchmark.json keeps of a run (JSON: tuples as lists)."""
-    return {"profile": prof.name, **{k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(prof).items()},
-            "kitti": kitti}
+    """The settings WORK/benchmark.json keeps of a run (JSON: tuples as lists, as they read back)."""
+    settings = {"profile": prof.name, **asdict(prof), "kitti": kitti}
+    return json.loads(json.dumps(settings))
 
 
 def profile_from_settings(settings: dict) -> Profile:
-    """The `Profile` of a run's saved `profile_settings` (lists back to tuples)."""
-    return Profile(**{f.name: tuple(settings[f.name]) if isinstance(settings[f.name], list) else settings[f.name]
-                      for f in fields(Profile)})
+    """The `Profile` of a run's saved `profile_settings` (lists back to tuples; keys of later releases
+    missing from an older run take their defaults)."""
+    values = {}
+    for f in fields(Profile):
+        value = settings.get(f.name, f.default)
+        if f.name == "vo_overrides":
+            value = tuple(tuple(pair) for pair in value)
+        values[f.name] = tuple(value) if isinstance(value, list) else value
+    return Profile(**values)
 
 
 def train_plan(prof: Profile, lengths: dict[str, int]) -> list[tuple[str, str, int, int, int]]:

@@ -64,4 +64,4 @@ def vo_train_conf(row: Row, prof: Profile, names: list[str], tests: list[str], d
         "net.input_size": prof.size, "epochs": epochs or prof.vo_epochs, "batch_size": prof.vo_batch,
         "optim.lr": prof.vo_lr, "optim.lr_step_epochs": lr_step or prof.vo_lr_step,
         "data.train": tuple(names), "data.test": tuple(tests), "data.num_workers": prof.workers, "device": device,
-    })
+    } | dict(prof.vo_overrides))
