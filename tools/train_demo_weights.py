@@ -6,9 +6,13 @@
 Steps (each a stage `main`, so this is also a worked example of the Python API):
 1. `advo synth`: slices of the real KITTI ground-truth trajectories 00-07 (../shared/kitti/poses),
    rendered at --size. The demo drives a procedural route with another seed, never trained on.
-2. `advo depth train`: the `lite` Monodepth net on those stereo pairs (self-supervised: no depth used).
+2. `advo depth train`: the Monodepth net on those stereo pairs (self-supervised: no depth used), with the
+   recipe BENCHMARKS.md measured (issue 15): ResNet-18 encoder, the photometric loss at full resolution,
+   Adam 3e-4 with warm-up + cosine (`DEPTH_RECIPE`).
 3. `advo cache`: its disparities of every left frame.
-4. `advo vo train`: AD-VO (ad-vo.yaml: attention, skip-ordering) on the cached disparities.
+4. `advo vo train`: AD-VO (ad-vo.yaml: attention, skip-ordering) on the cached disparities, with the
+   recipe the AD-VO probe measured (issue 16): targets normalised by their training statistics,
+   warm-up + cosine learning rate (`VO_RECIPE`).
 5. Export: model weights only (no optimiser state) to pipeline/weights/{depth,vo}.pt + weights.json.
 
 Everything resumes: rerun the same command after an interruption. These are synthetic-world weights:
@@ -26,6 +30,9 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 SHARED = REPO.parent / "shared"
 TRAIN_SEQS = ("00", "01", "02", "03", "04", "05", "06", "07")
+# The recipes on top of the stage defaults; --depth-set / --vo-set override them key by key.
+DEPTH_RECIPE = {"train.model.encoder": "resnet18", "train.loss.full_resolution": True, "train.lr_schedule": "cosine"}
+VO_RECIPE = {"normalise_targets": True, "optim.schedule": "cosine"}
 
 
 def parse_args(argv=None) -> argparse.Namespace:
@@ -33,11 +40,11 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--work", default="/tmp/advo-weights", help="working folder (data, cache, runs)")
     p.add_argument("--size", default="320x96", help="render, depth and VO size WxH (default 320x96)")
     p.add_argument("--frames", type=int, default=150, help="frames per trajectory slice (default 150)")
-    p.add_argument("--slices", type=int, default=2, help="slices per KITTI trajectory 00-07 (default 2)")
-    p.add_argument("--depth-epochs", type=int, default=15)
-    p.add_argument("--depth-steps", type=int, default=100, help="steps per depth epoch (batches of 8; 0 = all)")
-    p.add_argument("--depth-lr", type=float, default=2e-4)
-    p.add_argument("--vo-epochs", type=int, default=15)
+    p.add_argument("--slices", type=int, default=4, help="slices per KITTI trajectory 00-07 (default 4)")
+    p.add_argument("--depth-epochs", type=int, default=16)
+    p.add_argument("--depth-steps", type=int, default=200, help="steps per depth epoch (batches of 8; 0 = all)")
+    p.add_argument("--depth-lr", type=float, default=3e-4)
+    p.add_argument("--vo-epochs", type=int, default=24)
     p.add_argument("--vo-lr", type=float, default=5e-4)
     p.add_argument("--export", default=str(REPO / "pipeline" / "weights"), help="where depth.pt/vo.pt go")
     p.add_argument("--threads", type=int, default=0, help="torch CPU threads (0: default)")
@@ -46,7 +53,7 @@ def parse_args(argv=None) -> argparse.Namespace:
                         "train.lr_schedule=cosine, train.loss.full_resolution=true); repeatable")
     p.add_argument("--vo-set", action="append", default=[], metavar="KEY=VALUE",
                    help="override of the AD-VO config (e.g. normalise_targets=true, optim.schedule=cosine); repeatable")
-    p.add_argument("--export-dtype", choices=["float32", "float16"], default="float32",
+    p.add_argument("--export-dtype", choices=["float32", "float16"], default="float16",
                    help="dtype of the exported weights (float16 halves the files; inference runs in float32 or bf16 either way)")
     return p.parse_args(argv)
 
@@ -164,7 +171,8 @@ def main(argv=None) -> int:
     data, names = synthesize(work, size, args.frames, args.slices)
     timings["synth_s"] = round(time.perf_counter() - t0, 1)
     t0 = time.perf_counter()
-    depth_overrides, vo_overrides = parse_overrides(args.depth_set, "--depth-set"), parse_overrides(args.vo_set, "--vo-set")
+    depth_overrides = DEPTH_RECIPE | parse_overrides(args.depth_set, "--depth-set")
+    vo_overrides = VO_RECIPE | parse_overrides(args.vo_set, "--vo-set")
     depth_ckpt = train_depth(work, data, names, size, args.depth_epochs, args.depth_steps, args.depth_lr, depth_overrides)
     timings["depth_train_s"] = round(time.perf_counter() - t0, 1)
     t0 = time.perf_counter()
