@@ -37,6 +37,11 @@ def test_depth_arms_change_what_they_name(tools_module):
     assert bench.arm_config("resnet18-fullres", base) == bench.arm_config("resnet18+fullres", base)
     with pytest.raises(SystemExit, match="unknown change 'fulres'"):
         bench.arm_config("resnet18+fulres", base)
+    # pairsN narrows the data, not the training config
+    assert bench.arm_config("resnet18+pairs60", base) == bench.arm_config("resnet18", base)
+    assert (bench.arm_pairs("resnet18+pairs60+cosine"), bench.arm_pairs("resnet18+cosine")) == (60, None)
+    with pytest.raises(SystemExit, match="unknown change 'pairsX'"):
+        bench.arm_config("resnet18+pairsX", base)
 
 
 def test_vo_arms_change_what_they_name(tools_module):

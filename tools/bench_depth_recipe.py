@@ -62,7 +62,7 @@ def synth(root: Path, seq: str, frames: int, size: str, seed: int, trajectory: s
     stamp.write_text(settings)
 
 
-def render_world(root: Path, slices: int, frames: int, unseen: int, size: str) -> dict[str, list[str]]:
+def render_world(root: Path, slices: int, frames: int, unseen: int, size: str, test_frames: int | None = None) -> dict[str, list[str]]:
     """Render the training, test and unseen-style sequences; returns their names."""
     lengths = {t: sum(1 for _ in open(SHARED / "kitti" / "poses" / f"{t}.txt")) for t in TRAIN_TRAJ + TEST_TRAJ}
     names: dict[str, list[str]] = {"train": [], "test": [], "unseen": []}
@@ -73,11 +73,11 @@ def render_world(root: Path, slices: int, frames: int, unseen: int, size: str) -
             synth(root, seq, frames, size, seed=100 + k * slices + j, trajectory=traj, start=start)
             names["train"].append(seq)
     for traj in TEST_TRAJ:
-        synth(root, traj, frames, size, seed=500 + int(traj), trajectory=traj, start=lengths[traj] // 3)
+        synth(root, traj, test_frames or frames, size, seed=500 + int(traj), trajectory=traj, start=lengths[traj] // 3)
         names["test"].append(traj)
     for j in range(unseen):
         seq = f"{90 + j:02d}"
-        synth(root, seq, frames, size, seed=9000 + j)
+        synth(root, seq, test_frames or frames, size, seed=9000 + j)
         names["unseen"].append(seq)
     return names
 
@@ -92,7 +92,9 @@ def arm_config(arm: str, base):
 
     Tokens: an encoder name (lite, resnet18, resnet50, vgg); ``fullres`` (Monodepth2's full-resolution
     loss); ``lrX`` (learning rate X); ``cosine`` (warm-up + cosine schedule instead of Godard's step
-    decays); ``initX`` (decoder heads' starting disparity X, fraction of width); ``bsN`` (batch size).
+    decays); ``initX`` (decoder heads' starting disparity X, fraction of width); ``bsN`` (batch size);
+    ``pairsN`` (train on the first N pairs of each training slice only: fewer distinct frames, same
+    steps; read by `arm_pairs`).
     """
     from depth.losses import LossConfig
 
@@ -112,12 +114,20 @@ def arm_config(arm: str, base):
                 model["init_disparity"] = float(token[4:])
             elif token.startswith("bs"):
                 train["batch_size"] = int(token[2:])
+            elif token.startswith("pairs"):
+                int(token[5:])  # the data's setting (arm_pairs), checked here with the others
             else:
                 raise ValueError
         except ValueError:
             raise SystemExit(f"arm {arm!r}: unknown change {token!r} (see --help)") from None
     return dataclasses.replace(base, model=dataclasses.replace(base.model, **model),
                                loss=dataclasses.replace(base.loss, **loss) if loss else LossConfig(), **train)
+
+
+def arm_pairs(arm: str) -> int | None:
+    """The ``pairsN`` of an arm (pairs per training slice), or None: every pair."""
+    tokens = [t for t in ALIASES.get(arm, arm).split("+") if t.startswith("pairs")]
+    return int(tokens[-1][5:]) if tokens else None
 
 
 def train_arm(arm: str, conf, data, meta: dict, run_dir: Path, minutes: float) -> tuple[Path, dict]:
@@ -173,7 +183,8 @@ def main() -> int:
     parser.add_argument("--arms", nargs="+", default=["godard", "fullres"], help="arms, e.g. resnet18+fullres+lr3e-4 (see above)")
     parser.add_argument("--minutes", type=float, default=10.0, help="wall-clock training budget per arm")
     parser.add_argument("--slices", type=int, default=2, help="training slices per trajectory 00-07")
-    parser.add_argument("--frames", type=int, default=60, help="frames per slice")
+    parser.add_argument("--frames", type=int, default=60, help="frames per training slice")
+    parser.add_argument("--test-frames", type=int, default=None, help="frames per test / unseen drive (default: --frames)")
     parser.add_argument("--unseen", type=int, default=2, help="procedural drives of unseen seeds")
     parser.add_argument("--size", default="320x96")
     parser.add_argument("--epochs", type=int, default=30, help="schedule length in epochs (the budget cuts it)")
@@ -194,14 +205,17 @@ def main() -> int:
     work = Path(args.work)
     world = work / "world"
     t0 = time.perf_counter()
-    names = render_world(world, args.slices, args.frames, args.unseen, args.size)
+    names = render_world(world, args.slices, args.frames, args.unseen, args.size, args.test_frames)
     render_s = time.perf_counter() - t0
-    data = StereoPairDataset.from_config(StereoDataConfig(root=str(world), sequences=tuple(names["train"])), (width, height))
-    meta = rig_meta(data.sequences) | {"sequences": names["train"]}
-    rows = []
+    rows, pairs = [], {}
     for arm, conf in confs.items():
+        data = StereoPairDataset.from_config(StereoDataConfig(root=str(world), sequences=tuple(names["train"]),
+                                                              max_frames=arm_pairs(arm)), (width, height))
+        meta = rig_meta(data.sequences) | {"sequences": names["train"]}
+        pairs[arm] = len(data)
         print(f"arm {arm}: training for {args.minutes:g} min on {len(data)} pairs", flush=True)
         ckpt, summary = train_arm(arm, conf, data, meta, work / arm, args.minutes)
+        summary["pairs"] = len(data)
         summary["test_08_10"] = evaluate(ckpt, world, names["test"], work / arm / "eval_test")
         summary["unseen"] = evaluate(ckpt, world, names["unseen"], work / arm / "eval_unseen")
         rows.append(summary)
@@ -209,10 +223,10 @@ def main() -> int:
         print(f"  {arm}: {summary['steps']} steps; 08-10 abs rel {t['abs_rel']:.3f} d1 {t['a1']:.3f}; "
               f"unseen abs rel {u['abs_rel']:.3f} d1 {u['a1']:.3f}", flush=True)
     result = {"command": " ".join([Path(sys.argv[0]).name, *sys.argv[1:]]), "render_seconds": round(render_s, 1),
-              "world": names, "pairs": len(data), "arms": rows}
-    write_report(work, result, ["arm", "steps in budget", "images/s", "08-10 abs rel", "sq rel", "RMSE", "d<1.25",
+              "world": names, "pairs": pairs, "arms": rows}
+    write_report(work, result, ["arm", "pairs", "steps in budget", "images/s", "08-10 abs rel", "sq rel", "RMSE", "d<1.25",
                                 "unseen abs rel", "unseen d<1.25"],
-                 lambda r: [r["arm"], str(r["steps"]), str(r["images_per_s"]), *(f"{r['test_08_10'][k]:.3f}" for k in ("abs_rel", "sq_rel")),
+                 lambda r: [r["arm"], str(r.get("pairs", "")), str(r["steps"]), str(r["images_per_s"]), *(f"{r['test_08_10'][k]:.3f}" for k in ("abs_rel", "sq_rel")),
                             f"{r['test_08_10']['rmse']:.2f}", f"{r['test_08_10']['a1']:.3f}", f"{r['unseen']['abs_rel']:.3f}",
                             f"{r['unseen']['a1']:.3f}"])
     return 0
