@@ -1,6 +1,6 @@
 """Weights shipped with the package (trained on the synthetic world only; see README "Shipped weights").
 
-`depth.pt` (Monodepth `lite` encoder) and `vo.pt` (AD-VO) are produced by `tools/train_demo_weights.py`;
+`depth.pt` (Monodepth, ResNet-18 encoder, float16) and `vo.pt` (AD-VO) are produced by `tools/train_demo_weights.py`;
 `weights.json` records how. They are for the demo and for trying the pipeline, not for real KITTI.
 """
 from __future__ import annotations
