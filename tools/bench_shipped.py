@@ -24,25 +24,19 @@ import sys
 import time
 from pathlib import Path
 
-REPO = Path(__file__).resolve().parents[1]
-SHARED = REPO.parent / "shared"
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_depth_recipe import synth  # noqa: E402  (one renderer for the benchmarks, stamped with its settings)
+
 KITTI_DRIVES = ("08", "09", "10")
 
 
-def render(world: Path, frames: int, size: tuple[int, int], unseen: int) -> dict[str, list[str]]:
-    """Render the drives (kept when already complete); returns {"kitti": [...], "unseen": [...]}."""
-    from pipeline.synth import SynthConfig
-    from pipeline.synth import main as synth_main
-
-    names: dict[str, list[str]] = {"kitti": [], "unseen": []}
-    jobs = [("kitti", seq, dict(trajectory=str(SHARED / "kitti" / "poses" / f"{seq}.txt"), seed=0)) for seq in KITTI_DRIVES]
-    jobs += [("unseen", f"{90 + j}", dict(procedural=True, seed=9000 + j)) for j in range(unseen)]
-    for group, seq, how in jobs:
-        names[group].append(seq)
-        left = world / "sequences" / seq / "image_2"
-        if left.is_dir() and len(list(left.glob("*.png"))) == frames and (world / "poses" / f"{seq}.txt").is_file():
-            continue
-        synth_main(SynthConfig(out=str(world), seq=seq, frames=frames, size=size, overwrite=True, **how))
+def render(world: Path, frames: int, size: str, unseen: int) -> dict[str, list[str]]:
+    """Render the drives (kept when rendered with the same settings); returns {"kitti": [...], "unseen": [...]}."""
+    names: dict[str, list[str]] = {"kitti": list(KITTI_DRIVES), "unseen": [f"{90 + j}" for j in range(unseen)]}
+    for seq in names["kitti"]:
+        synth(world, seq, frames, size, seed=0, trajectory=seq)
+    for j, seq in enumerate(names["unseen"]):
+        synth(world, seq, frames, size, seed=9000 + j)
     return names
 
 
@@ -110,7 +104,7 @@ def main(argv=None) -> int:
     work = Path(args.work)
     world = work / "world"
     t0 = time.perf_counter()
-    names = render(world, args.frames, size, args.unseen)
+    names = render(world, args.frames, f"{size[0]}x{size[1]}", args.unseen)
     render_s = time.perf_counter() - t0
     depth_ckpt = args.depth_ckpt or str(shipped("depth.pt"))
     tag = args.label or "run"

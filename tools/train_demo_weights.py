@@ -59,16 +59,14 @@ def parse_args(argv=None) -> argparse.Namespace:
 
 
 def parse_overrides(pairs: list[str], flag: str) -> dict:
-    """["a.b=1", ...] -> {"a.b": 1, ...} with YAML values (true, 3e-4, [1, 2])."""
-    import yaml
+    """["a.b=1", ...] -> {"a.b": 1, ...} with YAML values (true, 3e-4, [1, 2]); a bad item ends the script."""
+    from depth.engine.config import parse_set_overrides
+    from depth.errors import InputError
 
-    out = {}
-    for pair in pairs:
-        key, sep, value = pair.partition("=")
-        if not sep or not key:
-            raise SystemExit(f"{flag} {pair!r}: expected KEY=VALUE")
-        out[key.strip()] = yaml.safe_load(value)
-    return out
+    try:
+        return parse_set_overrides(pairs, flag)
+    except InputError as err:
+        raise SystemExit(str(err)) from None
 
 
 def synthesize(work: Path, size: tuple[int, int], frames: int, slices: int) -> tuple[Path, list[str]]:

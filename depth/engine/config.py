@@ -135,17 +135,18 @@ def apply_overrides(data: dict, overrides: dict[str, Any]) -> dict:
     return data
 
 
-def parse_set_overrides(pairs: list[str]) -> dict[str, Any]:
-    """Command-line ``--set KEY=VALUE`` items -> {dotted key: YAML-parsed value} for `resolve_config`."""
+def parse_set_overrides(pairs: list[str], flag: str = "--set") -> dict[str, Any]:
+    """Command-line ``KEY=VALUE`` items -> {dotted key: YAML-parsed value} for `resolve_config`;
+    ``flag`` names the option in the error."""
     out: dict[str, Any] = {}
     for item in pairs:
         key, sep, value = item.partition("=")
         if not sep or not key.strip():
-            raise InputError(f"--set {item!r}: expected KEY=VALUE")
+            raise InputError(f"{flag} {item!r}: expected KEY=VALUE")
         try:
             out[key.strip()] = yaml.safe_load(value)
         except yaml.YAMLError:
-            raise InputError(f"--set {item!r}: value is not valid YAML") from None
+            raise InputError(f"{flag} {item!r}: value is not valid YAML") from None
     return out
 
 

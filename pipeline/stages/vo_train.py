@@ -86,7 +86,7 @@ def _merge_inputs(saved: VOInputs | None, inputs: VOInputs) -> VOInputs:
 
 
 def _absolute(inputs: VOInputs) -> VOInputs:
-    """Paths made absolute, so that ``inputs.json`` still works from another working directory."""
+    """Paths made absolute, so that the saved config still works from another working directory."""
     paths = {k: str(Path(v).resolve()) for k in ("data", "cache", "oracle", "poses") if (v := getattr(inputs, k))}
     return VOInputs(**{**asdict(inputs), **paths})
 
