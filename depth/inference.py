@@ -8,7 +8,8 @@
 Images are resized (bilinear, antialiased) to the network's input size. With ``post_process`` the
 batch is run together with its mirror image and blended with Godard's edge ramps (twice the compute).
 ``precision`` (`depth.engine.precision`; ``auto``: bf16 on AMX CPUs, fp16 on CUDA) is the autocast of
-the network; the returned disparity is float32 either way.
+the network; the returned disparity is float32 either way. The predictor runs a copy of the net with its
+BatchNorms folded into the convolutions (`depth.networks.fold`: the same function, fewer memory passes).
 """
 from __future__ import annotations
 
@@ -22,6 +23,7 @@ from depth.engine.config import from_dict
 from depth.engine.device import resolve_device
 from depth.engine.precision import Precision, resolve_precision
 from depth.errors import InputError
+from depth.networks.fold import fold_batchnorm
 from depth.networks.model import DepthNet, DepthNetConfig, build_model
 from depth.postprocess import post_process as blend_with_mirror
 
@@ -33,7 +35,8 @@ class DisparityPredictor:
                  post_process: bool = True, meta: dict | None = None, precision: str | Precision = "auto") -> None:
         self.device = resolve_device(device) if isinstance(device, str) else device
         self.precision = precision if isinstance(precision, Precision) else resolve_precision(precision, self.device)
-        self.model = self.precision.to_memory_format(model.to(self.device).eval())
+        # a folded copy: the caller's model (e.g. one still training) keeps its BatchNorms
+        self.model = self.precision.to_memory_format(fold_batchnorm(model.eval()).to(self.device))
         self.input_size = (int(input_size[0]), int(input_size[1]))
         self.post_process = post_process
         self.meta = dict(meta or {})  # e.g. {"baseline_m": ..., "fx_over_width": ...} of the training rig

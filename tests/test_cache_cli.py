@@ -180,3 +180,11 @@ def test_cache_of_a_raw_root_without_seq_takes_every_drive(tmp_path, capsys):
     cache = DisparityCache(Path(capsys.readouterr().out.strip().splitlines()[-1]))
     assert cache.sequences == ["2011_09_26_drive_0001_sync", "2011_09_26_drive_0002_sync"]
     assert len(cache.sequence("2011_09_26_drive_0002_sync")) == 3
+
+
+def test_cache_and_run_default_to_the_same_post_processing():
+    """The VO is trained on `advo cache`'s disparity and run on `advo run`'s: one default for both."""
+    from pipeline.cache import CacheConfig
+    from pipeline.stages.run import RunConfig
+
+    assert CacheConfig().post_process is RunConfig().post_process is True

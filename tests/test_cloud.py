@@ -623,7 +623,9 @@ def test_cli_export_ply_with_a_depth_checkpoint_and_bad_input(tmp_path, capsys):
     ckpt = depth_checkpoint(tmp_path / "depth.pt", (64, 32))
     out = tmp_path / "out" / "cloud.ply"
     base = ["-q", "export-ply", "--data", str(tmp_path / "kitti"), "--seq", "00", "--out", str(out)]
-    assert advo(base + ["--checkpoint", str(ckpt), "--poses", "gt", "--device", "cpu", "--max-depth", "1000"]) == 0
+    # an untrained net's depth scatters: keep every voxel (the flag reaches the config)
+    assert advo(base + ["--checkpoint", str(ckpt), "--poses", "gt", "--device", "cpu", "--max-depth", "1000",
+                        "--min-voxel-neighbors", "0"]) == 0
     assert capsys.readouterr().out.strip() == str(out)
     cloud = o3d.io.read_point_cloud(str(out))
     assert cloud.has_colors() and len(cloud.points) > 100
@@ -633,3 +635,57 @@ def test_cli_export_ply_with_a_depth_checkpoint_and_bad_input(tmp_path, capsys):
     err = capsys.readouterr().err.strip()
     assert err.startswith("advo: error:") and "missing.txt" in err and "\n" not in err
     assert out.read_bytes() == before
+
+
+def test_occupied_neighbours_hand_worked_and_against_brute_force():
+    from pipeline.cloud.isolated import occupied_neighbours
+
+    plane = np.array([(x, y, 5) for x in range(3) for y in range(3)] + [(10, 10, 10)])
+    counts = dict(zip(map(tuple, plane), occupied_neighbours(plane)))
+    assert counts[(1, 1, 5)] == 8 and counts[(0, 0, 5)] == 3 and counts[(0, 1, 5)] == 5 and counts[(10, 10, 10)] == 0
+    rng = np.random.default_rng(0)
+    idx = np.unique(rng.integers(-3, 4, (150, 3)), axis=0)
+    rng.shuffle(idx)
+    occupied = set(map(tuple, idx))
+    brute = [sum((x + a, y + b, z + c) in occupied for a in (-1, 0, 1) for b in (-1, 0, 1) for c in (-1, 0, 1)) - 1
+             for x, y, z in idx]
+    np.testing.assert_array_equal(occupied_neighbours(idx), brute)
+    for cap in (1, 2, 5):  # the capped count stops early but is exact below the cap
+        np.testing.assert_array_equal(occupied_neighbours(idx, up_to=cap), np.minimum(brute, cap))
+    assert occupied_neighbours(np.zeros((0, 3), np.int64)).shape == (0,)
+    with pytest.raises(ValueError, match="distinct"):
+        occupied_neighbours(np.array([[1, 2, 3], [1, 2, 3]]))
+
+
+def test_morton_index_inverts_morton_keys_and_the_grid_reports_its_voxels():
+    from pipeline.cloud.voxel_grid import morton_index
+
+    idx = np.random.default_rng(1).integers(0, 1 << 21, (1000, 3))
+    np.testing.assert_array_equal(morton_index(morton_keys(idx)), idx)
+    acc = VoxelAccumulator(0.5)
+    acc.add(np.array([[0.1, 0.1, 0.1], [0.2, 0.2, 0.2], [1.1, 0.1, -0.4]]), np.zeros((3, 3), np.uint8))
+    xyz, _ = acc.points()
+    index = acc.voxel_index()
+    # the voxel of every mean, up to the grid's constant shift
+    np.testing.assert_array_equal(index - index[0], np.floor(xyz / 0.5).astype(np.int64) - np.floor(xyz[0] / 0.5).astype(np.int64))
+
+
+def test_isolated_voxel_filter_removes_a_lone_point_and_keeps_the_surface():
+    d, img = render(POSES[0])
+    spiky = d.copy()
+    spiky[40, 64] = 3.0  # one pixel far in front of the road: a voxel with no neighbour
+    # within 6 m the pixels of this small camera lie closer than a voxel: the surface is a connected sheet
+    base = CloudConfig(stride=1, voxel_size=0.2, max_depth=6.0, outlier_neighbors=0, min_voxel_neighbors=0, edge_threshold=0.0)
+    kept = build_cloud([img], POSES[:1], K, depths=[spiky], conf=base, progress=False)
+    assert not on_surface(np.asarray(kept.cloud.points), 0.2).all()
+    import dataclasses
+
+    filtered = build_cloud([img], POSES[:1], K, depths=[spiky], conf=dataclasses.replace(base, min_voxel_neighbors=2), progress=False)
+    xyz = np.asarray(filtered.cloud.points)
+    assert on_surface(xyz, 0.2).all() and len(xyz) > 0.9 * len(kept.cloud.points)
+    assert len(filtered.cloud.colors) == len(xyz)
+    with pytest.raises(InputError, match="min_voxel_neighbors"):
+        CloudConfig(min_voxel_neighbors=27).check()
+    every_point = build_cloud([img], POSES[:1], K, depths=[spiky], progress=False,
+                              conf=dataclasses.replace(base, voxel_size=0.0, min_voxel_neighbors=2))
+    assert every_point.stats["points"] == every_point.stats["raw_points"]  # no grid: nothing to count, nothing dropped

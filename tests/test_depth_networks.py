@@ -98,3 +98,34 @@ def test_predictor_rejects_foreign_files(tmp_path):
     save_checkpoint(tmp_path / "bad.pt", {"kind": "depth", "model_config": {"encoder": "lite"}, "input_size": [64, 32], "model": {}})
     with pytest.raises(InputError, match="does not match"):
         DisparityPredictor.from_checkpoint(tmp_path / "bad.pt")
+
+
+@pytest.mark.parametrize("encoder", ["resnet18", "resnet50", "lite"])
+def test_batchnorm_folding_is_the_same_function(encoder):
+    """fold_batchnorm: every BatchNorm of the ResNets folds away, outputs agree in float32, the original is
+    untouched; a net in training mode is refused (its BatchNorm would use batch statistics)."""
+    from torch import nn
+
+    from depth.networks.fold import fold_batchnorm
+
+    torch.manual_seed(0)
+    net = build_model(DepthNetConfig(encoder=encoder), load_encoder_weights=False)
+    for m in net.modules():  # statistics and affine maps far from the identity, so folding has work to do
+        if isinstance(m, nn.BatchNorm2d):
+            m.running_mean.uniform_(-0.5, 0.5)
+            m.running_var.uniform_(0.5, 2.0)
+            m.weight.data.uniform_(0.5, 1.5)
+            m.bias.data.uniform_(-0.2, 0.2)
+    with pytest.raises(ValueError, match="eval mode"):
+        fold_batchnorm(net)
+    net.eval()
+    before = {k: v.clone() for k, v in net.state_dict().items()}
+    folded = fold_batchnorm(net)
+    assert not any(isinstance(m, nn.BatchNorm2d) for m in folded.modules())
+    bns = sum(isinstance(m, nn.BatchNorm2d) for m in net.modules())
+    assert bns == {"resnet18": 20, "resnet50": 53, "lite": 0}[encoder]  # torchvision's counts
+    x = torch.rand(2, 3, 64, 128)
+    with torch.no_grad():
+        for ours, theirs in zip(folded(x), net(x)):
+            torch.testing.assert_close(ours, theirs, rtol=1e-4, atol=1e-5)
+    assert all(torch.equal(v, net.state_dict()[k]) for k, v in before.items())

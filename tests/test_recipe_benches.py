@@ -90,3 +90,24 @@ def test_demo_weights_export_in_float16_halves_the_file_and_predicts_alike(tools
     x = torch.rand(2, 1, 32, 64) * 0.1
     for ours, theirs in zip(a.predict_pairs(x[:1], x[1:]), b.predict_pairs(x[:1], x[1:])):
         torch.testing.assert_close(ours, theirs, rtol=2e-2, atol=1e-4)
+
+
+@pytest.mark.parametrize("slices", [4, 8])
+def test_validation_windows_miss_every_training_slice(tools_module, slices):
+    """bench_shipped's validation windows of 00-07 share no frame with train_demo_weights' slices, and turn."""
+    import numpy as np
+
+    from _paths import SHARED
+    from vo.pose_io import read_kitti_poses
+
+    train = tools_module("train_demo_weights")
+    bench = tools_module("bench_shipped")
+    frames = 300
+    for seq, (traj, start) in bench.VAL_WINDOWS.items():
+        assert traj in train.TRAIN_SEQS and seq not in ("08", "09", "10")
+        poses = read_kitti_poses(SHARED / "kitti" / "poses" / f"{traj}.txt")
+        assert start + frames <= len(poses)
+        for first in train.slice_starts(len(poses), 150, slices):
+            assert first + 150 <= start or start + frames <= first, (seq, traj, first)
+        yaw = np.unwrap(np.arctan2(poses[start:start + frames, 0, 2], poses[start:start + frames, 2, 2]))
+        assert np.degrees(np.abs(np.diff(yaw)).sum()) > 90  # windows with turns: rotation is what they test

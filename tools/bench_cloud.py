@@ -161,7 +161,8 @@ def main(argv=None) -> int:
     ap.add_argument("--frames", type=int)
     ap.add_argument("--stride", type=int, default=2)
     ap.add_argument("--voxel", type=float, default=0.1, help="voxel of the measured cloud (reference: half)")
-    ap.add_argument("--outlier-neighbors", type=int, default=20, help="statistical outlier removal's k (0: off; default 20)")
+    ap.add_argument("--outlier-neighbors", type=int, default=0, help="statistical outlier removal's k (0: off, the default)")
+    ap.add_argument("--min-voxel-neighbors", type=int, default=1, help="isolated-voxel filter: occupied neighbours a voxel needs (0: off; default 1)")
     ap.add_argument("--time", type=int, metavar="N", help="time the stage N times (min) instead of measuring accuracy")
     ap.add_argument("--against", metavar="REV", help="--time: also time pipeline/cloud of git revision REV")
     args = ap.parse_args(argv)
@@ -176,10 +177,13 @@ def main(argv=None) -> int:
     from pipeline.cloud.accuracy import cloud_distance
 
     t0 = time.perf_counter()
-    conf = CloudConfig(stride=args.stride, voxel_size=args.voxel, outlier_neighbors=args.outlier_neighbors)
+    conf = CloudConfig(stride=args.stride, voxel_size=args.voxel, outlier_neighbors=args.outlier_neighbors,
+                       min_voxel_neighbors=args.min_voxel_neighbors)
     if args.time is not None:
         return _time_main(args, conf)
-    ref = exact_cloud(args.data, args.seq, dataclasses.replace(conf, voxel_size=args.voxel / 2), args.start, args.frames, args.cam)
+    # the reference keeps the default filters whatever the measured cloud uses: one yardstick for every setting
+    ref_conf = dataclasses.replace(conf, voxel_size=args.voxel / 2, outlier_neighbors=20, min_voxel_neighbors=0)
+    ref = exact_cloud(args.data, args.seq, ref_conf, args.start, args.frames, args.cam)
     s, images, depths, K = _open(args.data, args.seq, args.cam)
     stop = len(s) if args.frames is None else min(len(s), args.start + args.frames)
     if args.cloud:

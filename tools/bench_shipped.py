@@ -8,6 +8,12 @@ Drives (rendered once into WORK/world by `advo synth`, at --size, default 640x19
   world's default seed 0: no training slice has it), and
 - --unseen procedural drives of seeds 9000+ (street geometry, styles and colours no training run saw).
 
+``--split val`` instead drives the validation windows of 00-07 (`VAL_WINDOWS`: 300-frame stretches with
+turns that no training slice of `tools/train_demo_weights.py` covers, at 4 or 8 slices per trajectory)
+and --unseen procedural drives of seeds 8000+ (neither the test's nor the demo's):
+choose recipes and defaults there, and report 08-10 (``--split test``, the default) only for what was chosen.
+``--run-set KEY=VALUE`` overrides `advo run`'s config (e.g. ``post_process=false``) for an A/B of a default.
+
 Per drive: `advo run` with its defaults (the given or shipped checkpoints, cloud included), the classical
 baseline handed the ground-truth scale (`advo baseline --scale gt`), and the depth net's error on the
 drive's exact depth (`advo depth eval`: 80 m cap, no median scaling, Godard's post-processing as
@@ -28,10 +34,21 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_depth_recipe import synth  # noqa: E402  (one renderer for the benchmarks, stamped with its settings)
 
 KITTI_DRIVES = ("08", "09", "10")
+# Validation windows (sequence name -> trajectory, first frame): 300 frames each, 180-285 degrees of turning,
+# outside every training slice of train_demo_weights at --slices 4 and 8 (checked in tests/test_bench_shipped.py).
+VAL_WINDOWS = {"40": ("00", 1022), "41": ("00", 3217), "42": ("02", 1052), "43": ("02", 3308)}
+VAL_PROCEDURAL_SEED = 8000  # --split val's procedural drives 80, 81, ...: seeds 8000+
 
 
-def render(world: Path, frames: int, size: str, unseen: int) -> dict[str, list[str]]:
+def render(world: Path, frames: int, size: str, unseen: int, split: str = "test") -> dict[str, list[str]]:
     """Render the drives (kept when rendered with the same settings); returns {"kitti": [...], "unseen": [...]}."""
+    if split == "val":
+        for seq, (traj, start) in VAL_WINDOWS.items():
+            synth(world, seq, frames, size, seed=0, trajectory=traj, start=start)
+        names = {"kitti": list(VAL_WINDOWS), "unseen": [f"{80 + j}" for j in range(unseen)]}
+        for j, seq in enumerate(names["unseen"]):
+            synth(world, seq, frames, size, seed=VAL_PROCEDURAL_SEED + j)  # nor the test's 9000+, nor the demo's
+        return names
     names: dict[str, list[str]] = {"kitti": list(KITTI_DRIVES), "unseen": [f"{90 + j}" for j in range(unseen)]}
     for seq in names["kitti"]:
         synth(world, seq, frames, size, seed=0, trajectory=seq)
@@ -40,15 +57,20 @@ def render(world: Path, frames: int, size: str, unseen: int) -> dict[str, list[s
     return names
 
 
-def run_drive(world: Path, seq: str, out: Path, depth_ckpt: str | None, vo_ckpt: str | None) -> dict:
-    """`advo run` defaults on one drive -> its summary, with the wall time of the whole call."""
+def run_drive(world: Path, seq: str, out: Path, depth_ckpt: str | None, vo_ckpt: str | None,
+              overrides: dict | None = None) -> dict:
+    """`advo run` defaults (+ ``overrides`` of RunConfig keys) on one drive -> its summary, with the wall
+    time of the whole call."""
+    from depth.engine.config import resolve_config
     from pipeline.stages.run import RunConfig
     from pipeline.stages.run import main as run_main
 
     timing = out.parent / f"{seq}_wall.json"
     if not (out / "summary.json").is_file() or not timing.is_file():
+        conf = resolve_config(RunConfig, None, dict(overrides or {}) | {
+            "input": str(world), "seq": seq, "out": str(out), "depth_ckpt": depth_ckpt, "vo_ckpt": vo_ckpt})
         t0 = time.perf_counter()
-        run_main(RunConfig(input=str(world), seq=seq, out=str(out), depth_ckpt=depth_ckpt, vo_ckpt=vo_ckpt))
+        run_main(conf)
         timing.write_text(json.dumps({"wall_s": round(time.perf_counter() - t0, 2)}))
     summary = json.loads((out / "summary.json").read_text())
     wall = json.loads(timing.read_text())["wall_s"]
@@ -65,10 +87,11 @@ def classical_drive(world: Path, seq: str, out: Path) -> Path:
     return path
 
 
-def depth_error(world: Path, seqs: list[str], ckpt: str, out: Path) -> dict:
+def depth_error(world: Path, seqs: list[str], ckpt: str, out: Path, post_process: bool = True) -> dict:
     from pipeline.stages.depth_eval import DepthEvalConfig, evaluate
 
-    return evaluate(DepthEvalConfig(ckpt=ckpt, data=str(world), sequences=tuple(seqs), caps=(80.0,), out=str(out)))
+    return evaluate(DepthEvalConfig(ckpt=ckpt, data=str(world), sequences=tuple(seqs), caps=(80.0,), out=str(out),
+                                    post_process=post_process))
 
 
 def devkit(gt: Path, preds: dict[str, Path], seqs: list[str]) -> dict[str, dict[str, dict[str, float]]]:
@@ -95,37 +118,50 @@ def main(argv=None) -> int:
     p.add_argument("--size", default="640x192", help="render size WxH (default 640x192)")
     p.add_argument("--unseen", type=int, default=2, help="procedural drives of unseen seeds (default 2)")
     p.add_argument("--label", default="", help="name of this run in the report (e.g. the weights' commit)")
+    p.add_argument("--split", choices=("test", "val"), default="test",
+                   help="test: 08-10 + unseen procedural drives (default); val: the validation windows of 00-07")
+    p.add_argument("--run-set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override of advo run's config (e.g. post_process=false, cloud.stride=4); repeatable")
     args = p.parse_args(argv)
     logging.basicConfig(level=logging.WARNING, format="%(message)s")
+    from depth.engine.config import parse_set_overrides
+    from depth.errors import InputError
     from pipeline.data.sizes import parse_size
     from pipeline.weights import shipped
 
+    try:
+        run_overrides = parse_set_overrides(args.run_set, "--run-set")
+    except InputError as err:
+        raise SystemExit(str(err)) from None
     size = parse_size(args.size)
     work = Path(args.work)
-    world = work / "world"
+    world = work / ("world" if args.split == "test" else "world-val")
     t0 = time.perf_counter()
-    names = render(world, args.frames, f"{size[0]}x{size[1]}", args.unseen)
+    names = render(world, args.frames, f"{size[0]}x{size[1]}", args.unseen, args.split)
     render_s = time.perf_counter() - t0
     depth_ckpt = args.depth_ckpt or str(shipped("depth.pt"))
     tag = args.label or "run"
-    runs, classical, pred_advo = work / tag / "runs", work / "classical", work / tag / "advo"
+    runs, pred_advo = work / tag / "runs", work / tag / "advo"
+    classical = work / ("classical" if args.split == "test" else "classical-val")
     summaries = {}
     pred_advo.mkdir(parents=True, exist_ok=True)
     for seq in names["kitti"] + names["unseen"]:
-        summaries[seq] = run_drive(world, seq, runs / seq, args.depth_ckpt, args.vo_ckpt)
+        summaries[seq] = run_drive(world, seq, runs / seq, args.depth_ckpt, args.vo_ckpt, run_overrides)
         shutil.copyfile(runs / seq / "trajectory.txt", pred_advo / f"{seq}.txt")
         classical_drive(world, seq, classical)
     seqs = names["kitti"] + names["unseen"]
     scores = devkit(world / "poses", {"advo run": pred_advo, "classical (GT scale)": classical}, seqs)
-    depth = {group: depth_error(world, names[group], depth_ckpt, work / tag / f"depth_{group}") for group in names if names[group]}
+    post_process = bool(run_overrides.get("post_process", True))
+    depth = {group: depth_error(world, names[group], depth_ckpt, work / tag / f"depth_{group}", post_process)
+             for group in names if names[group]}
     report = {"command": "bench_shipped.py " + " ".join(sys.argv[1:] if argv is None else argv),
               "depth_ckpt": depth_ckpt, "vo_ckpt": args.vo_ckpt or str(shipped("vo.pt")), "size": list(size),
-              "frames": args.frames, "drives": names, "render_seconds": round(render_s, 1), "trajectories": scores,
+              "frames": args.frames, "split": args.split, "run_overrides": run_overrides, "drives": names, "render_seconds": round(render_s, 1), "trajectories": scores,
               "fps": {s: summaries[s]["frames_per_s"] for s in seqs},
               "precision": sorted({summaries[s]["precision"] for s in seqs}),
               "depth": {g: {"abs_rel": round(d["caps"]["80"]["abs_rel"], 4), "a1": round(d["caps"]["80"]["a1"], 4),
                             "report": d} for g, d in depth.items()}}
-    for group in names:
+    for group in (g for g in names if names[g]):
         for method, rows in scores.items():
             report.setdefault("averages", {}).setdefault(group, {})[method] = {
                 "t_err_pct": mean(rows[s]["t_err_pct"] for s in names[group]),

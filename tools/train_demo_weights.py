@@ -5,11 +5,13 @@
 
 Steps (each a stage `main`, so this is also a worked example of the Python API):
 1. `advo synth`: slices of the real KITTI ground-truth trajectories 00-07 (../shared/kitti/poses),
-   rendered at --size. The demo drives a procedural route with another seed, never trained on.
+   rendered at --size: --slices per trajectory for the depth net, --vo-slices (other start frames, a
+   world of their own) for AD-VO. The demo drives a procedural route with another seed, never trained on.
 2. `advo depth train`: the Monodepth net on those stereo pairs (self-supervised: no depth used), with the
    recipe BENCHMARKS.md measured (issue 15): ResNet-18 encoder, the photometric loss at full resolution,
    Adam 3e-4 with warm-up + cosine (`DEPTH_RECIPE`).
-3. `advo cache`: its disparities of every left frame.
+3. `advo cache`: its disparities of every left frame of the AD-VO slices, post-processed as `advo run`
+   does by default, so the VO learns from what it will be given.
 4. `advo vo train`: AD-VO (ad-vo.yaml: attention, skip-ordering) on the cached disparities, with the
    recipe the AD-VO probe measured (issue 16): targets normalised by their training statistics,
    warm-up + cosine learning rate (`VO_RECIPE`).
@@ -40,11 +42,14 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--work", default="/tmp/advo-weights", help="working folder (data, cache, runs)")
     p.add_argument("--size", default="320x96", help="render, depth and VO size WxH (default 320x96)")
     p.add_argument("--frames", type=int, default=150, help="frames per trajectory slice (default 150)")
-    p.add_argument("--slices", type=int, default=4, help="slices per KITTI trajectory 00-07 (default 4)")
+    p.add_argument("--slices", type=int, default=4, help="slices per KITTI trajectory 00-07 for the depth net (default 4)")
+    p.add_argument("--vo-slices", type=int, default=8,
+                   help="slices per trajectory for AD-VO (default 8: twice the distinct frames of the depth data "
+                        "measured better on bench_shipped's validation windows; another count renders its own slices)")
     p.add_argument("--depth-epochs", type=int, default=16)
     p.add_argument("--depth-steps", type=int, default=200, help="steps per depth epoch (batches of 8; 0 = all)")
     p.add_argument("--depth-lr", type=float, default=3e-4)
-    p.add_argument("--vo-epochs", type=int, default=24)
+    p.add_argument("--vo-epochs", type=int, default=12, help="AD-VO epochs (default 12: 14,208 steps over 8 slices)")
     p.add_argument("--vo-lr", type=float, default=5e-4)
     p.add_argument("--export", default=str(REPO / "pipeline" / "weights"), help="where depth.pt/vo.pt go")
     p.add_argument("--threads", type=int, default=0, help="torch CPU threads (0: default)")
@@ -69,19 +74,22 @@ def parse_overrides(pairs: list[str], flag: str) -> dict:
         raise SystemExit(str(err)) from None
 
 
-def synthesize(work: Path, size: tuple[int, int], frames: int, slices: int) -> tuple[Path, list[str]]:
-    """Slices of each training trajectory, spread along it; one synthetic sequence per slice."""
+def slice_starts(n: int, frames: int, slices: int) -> list[int]:
+    """First frames of ``slices`` slices of ``frames`` frames spread evenly along a trajectory of ``n``."""
+    return [int((n - frames) * (s + 0.5) / slices) for s in range(slices)]
+
+
+def synthesize(data: Path, size: tuple[int, int], frames: int, slices: int) -> tuple[Path, list[str]]:
+    """Slices of each training trajectory, spread along it; one synthetic sequence per slice, under ``data``."""
     from pipeline.synth import SynthConfig
     from pipeline.synth import main as synth_main
     from vo.pose_io import read_kitti_poses
 
-    data = work / "data"
     names = []
     for k, seq in enumerate(TRAIN_SEQS):
         traj = SHARED / "kitti" / "poses" / f"{seq}.txt"
         n = len(read_kitti_poses(traj))
-        for s in range(slices):
-            start = int((n - frames) * (s + 0.5) / slices)
+        for s, start in enumerate(slice_starts(n, frames, slices)):
             name = f"{k * slices + s:02d}"
             names.append(name)
             # Complete when every frame of both cameras is there (synth writes the poses first).
@@ -114,8 +122,11 @@ def cache(work: Path, data: Path, names: list[str], depth_ckpt: Path) -> Path:
     from pipeline.cache import CacheConfig
     from pipeline.cache import main as cache_main
 
+    from pipeline.stages.run import RunConfig
+
+    # the VO learns from the disparity `advo run` will hand it: the same post-processing setting
     return cache_main(CacheConfig(ckpt=str(depth_ckpt), data=str(data), seqs=tuple(names), out=str(work / "cache"),
-                                  batch_size=16, workers=1))
+                                  batch_size=16, workers=1, post_process=RunConfig().post_process))
 
 
 def train_vo(work: Path, data: Path, cache_dir: Path, names: list[str], size: tuple[int, int], epochs: int, lr: float,
@@ -159,6 +170,7 @@ def main(argv=None) -> int:
     import torch
 
     from pipeline.data.sizes import parse_size
+    from pipeline.stages.run import RunConfig
 
     if args.threads:
         torch.set_num_threads(args.threads)
@@ -166,7 +178,10 @@ def main(argv=None) -> int:
     work = Path(args.work)
     timings = {}
     t0 = time.perf_counter()
-    data, names = synthesize(work, size, args.frames, args.slices)
+    data, names = synthesize(work / "data", size, args.frames, args.slices)
+    vo_data, vo_names = data, names
+    if args.vo_slices != args.slices:  # other slices: other start frames, so a second world of its own
+        vo_data, vo_names = synthesize(work / f"data-vo-{args.vo_slices}", size, args.frames, args.vo_slices)
     timings["synth_s"] = round(time.perf_counter() - t0, 1)
     t0 = time.perf_counter()
     depth_overrides = DEPTH_RECIPE | parse_overrides(args.depth_set, "--depth-set")
@@ -174,20 +189,21 @@ def main(argv=None) -> int:
     depth_ckpt = train_depth(work, data, names, size, args.depth_epochs, args.depth_steps, args.depth_lr, depth_overrides)
     timings["depth_train_s"] = round(time.perf_counter() - t0, 1)
     t0 = time.perf_counter()
-    cache_dir = cache(work, data, names, depth_ckpt)
+    cache_dir = cache(work, vo_data, vo_names, depth_ckpt)
     timings["cache_s"] = round(time.perf_counter() - t0, 1)
     t0 = time.perf_counter()
-    vo_ckpt = train_vo(work, data, cache_dir, names, size, args.vo_epochs, args.vo_lr, vo_overrides)
+    vo_ckpt = train_vo(work, vo_data, cache_dir, vo_names, size, args.vo_epochs, args.vo_lr, vo_overrides)
     timings["vo_train_s"] = round(time.perf_counter() - t0, 1)
     record = {
         "what": "advo demo weights, trained on advo's SYNTHETIC world only (not KITTI images)",
         "command": "tools/train_demo_weights.py " + " ".join(sys.argv[1:] if argv is None else argv),
         "training_data": f"synthetic renders along real KITTI ground-truth trajectories {', '.join(TRAIN_SEQS)} "
-                         f"({args.slices} slices x {args.frames} frames each, {args.size})",
+                         f"(depth: {args.slices} slices x {args.frames} frames each; AD-VO: {args.vo_slices} slices; {args.size})",
         "depth": {"encoder": depth_overrides.get("train.model.encoder", "lite"), "epochs": args.depth_epochs,
                   "steps_per_epoch": args.depth_steps, "batch": 8, "lr": args.depth_lr, "size": list(size),
                   "overrides": depth_overrides},
-        "vo": {"variant": "ad-vo", "epochs": args.vo_epochs, "lr": args.vo_lr, "size": list(size), "overrides": vo_overrides},
+        "vo": {"variant": "ad-vo", "epochs": args.vo_epochs, "lr": args.vo_lr, "size": list(size), "slices": args.vo_slices,
+               "overrides": vo_overrides, "cache_post_process": RunConfig().post_process},
         "export_dtype": args.export_dtype,
         "timings": timings, "torch": torch.__version__,
     }

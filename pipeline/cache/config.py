@@ -21,7 +21,7 @@ class CacheConfig:
     out: str = "cache"                  # parent folder; the cache goes in OUT/disp-<sha12>-<W>x<H>[-pp]-<precision>
     cams: tuple[int, ...] = (2,)        # 2 = left colour camera, 3 = right
     size: tuple[int, int] | None = None  # stored (W, H); None = network size
-    post_process: bool = True           # Godard's flip-and-blend post-processing
+    post_process: bool = True           # Godard's flip-and-blend (2x the net); as `advo run`, which feeds the VO
     batch_size: int = 8
     workers: int = 2                    # image-decoding DataLoader workers (0 = decode in the main process)
     device: str = "auto"

@@ -127,9 +127,14 @@ def build_cloud(
         frame_data.close()  # stop the reader thread now, not when the generator is collected
 
     xyz, rgb = acc.points()
-    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(xyz))
     voxels = len(xyz)
-    if conf.outlier_neighbors > 0 and voxels > conf.outlier_neighbors:
+    if conf.min_voxel_neighbors > 0 and conf.voxel_size > 0 and voxels:
+        from pipeline.cloud.isolated import occupied_neighbours
+
+        keep = occupied_neighbours(acc.voxel_index(), up_to=conf.min_voxel_neighbors) >= conf.min_voxel_neighbors
+        xyz, rgb = xyz[keep], rgb[keep]
+    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(xyz))
+    if conf.outlier_neighbors > 0 and len(xyz) > conf.outlier_neighbors:
         # colours are attached after: open3d then copies points only; the voxels' Morton order keeps
         # its k-NN queries cache-friendly (the outlier removal is most of this stage's time)
         cloud, kept = cloud.remove_statistical_outlier(nb_neighbors=conf.outlier_neighbors, std_ratio=conf.outlier_std)

@@ -26,8 +26,13 @@ class CloudConfig:
     edge_threshold: float = 30.0  # |grad Z| * fx / Z above this = depth edge, dropped; <= 0 disables
     max_width: int = 640  # work at the depth map's size, shrunk to at most this width (0 = no limit)
     voxel_size: float = 0.10  # metres; the accumulated cloud keeps one averaged point per voxel
-    outlier_neighbors: int = 20  # statistical outlier removal: neighbours considered (0 disables)
+    # statistical outlier removal (Open3D, k-NN): neighbours considered (0 disables). Off by default: the
+    # isolated-voxel filter below measured more accurate at equal completeness in a third of the time
+    outlier_neighbors: int = 0
     outlier_std: float = 2.0  # ... points farther than mean + outlier_std * std of neighbour distances go
+    # isolated-voxel filter (`pipeline.cloud.isolated`): voxels with fewer occupied cells than this among
+    # their 26 neighbours go (0 disables; no grid, no filter with voxel_size 0); before the statistical filter
+    min_voxel_neighbors: int = 1
     mesh: bool = False  # also build a TSDF mesh (Open3D tensor VoxelBlockGrid)
     mesh_voxel: float = 0.10  # metres, TSDF voxel size
     mesh_trunc_voxels: float = 4.0  # TSDF truncation in voxels
@@ -48,4 +53,6 @@ class CloudConfig:
             raise InputError(f"voxel sizes must be positive, got {self.voxel_size}, {self.mesh_voxel}")
         if self.max_width < 0 or self.outlier_neighbors < 0 or self.outlier_std <= 0:
             raise InputError("max_width, outlier_neighbors must be >= 0 and outlier_std > 0")
+        if not 0 <= self.min_voxel_neighbors <= 26:
+            raise InputError(f"cloud.min_voxel_neighbors must lie in 0..26 (a voxel has 26 neighbours), got {self.min_voxel_neighbors}")
         return self

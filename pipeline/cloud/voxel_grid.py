@@ -28,6 +28,20 @@ def _spread_bits(x: np.ndarray) -> np.ndarray:
     return x
 
 
+def _compact_bits(x: np.ndarray) -> np.ndarray:
+    """The inverse of `_spread_bits`: (M,) int64 with bit 3 i -> bit i (the other bits ignored)."""
+    x = x & _SPREAD[-1][1]
+    masks = [m for _, m in _SPREAD[:-1]][::-1] + [(1 << _BITS) - 1]  # each step's mask, undone in reverse
+    for (shift, _), mask in zip(_SPREAD[::-1], masks):
+        x = (x ^ (x >> shift)) & mask
+    return x
+
+
+def morton_index(keys: np.ndarray) -> np.ndarray:
+    """The inverse of `morton_keys`: (M,) int64 codes -> (M, 3) int64 voxel indices."""
+    return np.stack([_compact_bits(keys >> axis) for axis in range(3)], axis=1)
+
+
 def morton_keys(idx: np.ndarray) -> np.ndarray:
     """Voxel indices (M, 3) int64, each in [0, 2^21) -> (M,) int64 Morton codes (bits z y x z y x ...)."""
     return _spread_bits(idx[:, 0]) | (_spread_bits(idx[:, 1]) << 1) | (_spread_bits(idx[:, 2]) << 2)
@@ -130,6 +144,14 @@ class VoxelAccumulator:
         count = np.concatenate([g[3], np.ones(len(keys))])
         self._grid = reduce_by_key(np.concatenate([g[0], keys]), np.concatenate([g[1], xyz]),
                                    np.concatenate([g[2], rgb]), count)
+
+    def voxel_index(self) -> np.ndarray:
+        """(V, 3) int64 integer indices of the voxels, in the order of `points` (shifted by a constant;
+        distinct). With ``voxel_size <= 0`` there is no grid: ValueError."""
+        if self.voxel_size <= 0:
+            raise ValueError("VoxelAccumulator.voxel_index: no voxel grid with voxel_size <= 0")
+        self._merge()
+        return morton_index(self._grid[0])
 
     def points(self) -> tuple[np.ndarray, np.ndarray]:
         """(points (V, 3) float64 voxel means, colours (V, 3) float64 in [0, 1]), in Morton order of the voxels."""

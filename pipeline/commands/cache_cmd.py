@@ -29,8 +29,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", help="parent folder of the cache (default: cache)")
     parser.add_argument("--cams", nargs="+", type=int, choices=(2, 3), help="cameras (default: 2)")
     add_size(parser, "stored size (default: the network's input size)")
-    parser.add_argument("--no-post-process", dest="post_process", action="store_const", const=False,
-                        default=None, help="skip the flip-and-blend post-processing (2x faster)")
+    parser.add_argument("--post-process", action=argparse.BooleanOptionalAction, default=None,
+                        help="Godard's flip-and-blend post-processing (the net twice per frame; default: on, as "
+                             "`advo run` feeds the VO: train the VO on what it will be given)")
     parser.add_argument("--batch-size", type=int, help="frames per batch = per resume/shard chunk (default: 8)")
     parser.add_argument("--workers", type=int, help="image-decoding workers (default: 2)")
     parser.add_argument("--device", help="auto | cpu | cuda | cuda:N (default: auto)")

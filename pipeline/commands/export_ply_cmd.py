@@ -8,7 +8,7 @@ DESCRIPTION = """\
 Back-project the depth of every k-th frame (--stride), drop pixels without depth (sky), farther
 than --max-depth, at the image border or on depth edges, colour them from the RGB frame, move them
 into the world frame with the trajectory (KITTI T_w_cam0 rows; camera 2's offset from camera 0 is
-applied), keep one averaged point per --voxel, remove statistical outliers and write a binary PLY
+applied), keep one averaged point per --voxel, drop isolated voxels and write a binary PLY
 with colours. --mesh also writes OUT_mesh.ply, a TSDF mesh (Open3D VoxelBlockGrid). The resolved
 settings go to OUT with the suffix .yaml.
 
@@ -45,6 +45,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--max-depth", type=float, metavar="M", help="drop points farther than M metres (default: 40)")
     parser.add_argument("--voxel", type=float, metavar="M", help="voxel size of the cloud in metres (default: 0.1)")
     parser.add_argument("--max-width", type=int, metavar="PX", help="work at most this wide (default: 640)")
+    parser.add_argument("--min-voxel-neighbors", type=int, metavar="N",
+                        help="drop voxels with fewer than N occupied voxels among their 26 neighbours (0: off; default 1)")
+    parser.add_argument("--outlier-neighbors", type=int, metavar="K",
+                        help="also remove statistical outliers over K nearest neighbours (Open3D; 0: off, the default)")
     parser.add_argument("--mesh", action="store_const", const=True, default=None, help="also write OUT_mesh.ply (TSDF)")
     parser.add_argument("--device", help="torch device for --checkpoint: auto | cpu | cuda (default: auto)")
     parser.add_argument("--config", metavar="YAML", help="ExportConfig YAML (keys as in OUT.yaml); flags override it")
@@ -59,7 +63,8 @@ def run(args: argparse.Namespace) -> int:
         "checkpoint": args.checkpoint, "exact_depth": args.exact_depth, "out": args.out, "cam": args.cam,
         "baseline": args.baseline, "device": args.device, "cloud.stride": args.stride,
         "cloud.max_depth": args.max_depth, "cloud.voxel_size": args.voxel, "cloud.max_width": args.max_width,
-        "cloud.mesh": args.mesh,
+        "cloud.mesh": args.mesh, "cloud.min_voxel_neighbors": args.min_voxel_neighbors,
+        "cloud.outlier_neighbors": args.outlier_neighbors,
     })
     from pipeline.commands.common import check_device
     from pipeline.data.outputs import check_writable_file

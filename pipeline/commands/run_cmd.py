@@ -40,9 +40,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--device", metavar="DEV", help="auto (default), cpu, cuda, cuda:N")
     parser.add_argument("--batch-size", type=int, metavar="N", help="frames per inference batch (default 16)")
     add_precision(parser)
+    parser.add_argument("--post-process", action=argparse.BooleanOptionalAction, default=None,
+                        help="Godard's flip-and-blend of the disparity (default: on; the depth net runs twice per frame: "
+                             "--no-post-process is ~1.4x faster for 1-2 points of t_err, see BENCHMARKS.md)")
     parser.add_argument("--cloud-stride", type=int, metavar="K", help="use every K-th frame for the cloud (default 3)")
     parser.add_argument("--max-depth", type=float, metavar="M", help="drop cloud points farther than M metres (default 40)")
     parser.add_argument("--voxel", type=float, metavar="M", help="cloud voxel size in metres (default 0.1)")
+    parser.add_argument("--min-voxel-neighbors", type=int, metavar="N",
+                        help="drop cloud voxels with fewer than N occupied voxels among their 26 neighbours (0: off; default 1)")
+    parser.add_argument("--outlier-neighbors", type=int, metavar="K",
+                        help="also remove statistical outliers over K nearest neighbours (Open3D; 0: off, the default)")
     parser.add_argument("--mesh", action="store_const", const=True, default=None, help="also write a TSDF mesh (mesh.ply)")
     parser.add_argument("--no-cloud", action="store_true", help="skip the point cloud")
     parser.add_argument("--no-plot", action="store_true", help="skip the pictures (trajectory.png, cloud.png)")
@@ -57,8 +64,9 @@ def run(args: argparse.Namespace) -> int:
         "input": args.input, "seq": args.seq, "out": args.out, "depth_ckpt": args.depth_ckpt, "vo_ckpt": args.vo_ckpt,
         "intrinsics": tuple(args.intrinsics) if args.intrinsics else None, "baseline": args.baseline,
         "calib": args.calib, "max_frames": args.max_frames, "device": args.device, "batch_size": args.batch_size,
-        "precision": args.precision,
-        "cloud.stride": args.cloud_stride, "cloud.max_depth": args.max_depth, "cloud.voxel_size": args.voxel,
+        "precision": args.precision, "post_process": args.post_process,
+        "cloud.outlier_neighbors": args.outlier_neighbors,
+        "cloud.min_voxel_neighbors": args.min_voxel_neighbors, "cloud.stride": args.cloud_stride, "cloud.max_depth": args.max_depth, "cloud.voxel_size": args.voxel,
         "cloud.mesh": args.mesh, "write_cloud": False if args.no_cloud else None, "plot": False if args.no_plot else None,
     })
     from pipeline.commands.common import check_device

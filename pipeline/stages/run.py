@@ -51,6 +51,8 @@ class RunConfig:
     device: str = "auto"
     precision: str = "auto"  # auto | fp32 | bf16 | fp16 (depth.engine.precision); saved resolved
     batch_size: int = 16
+    # Godard's flip-and-blend, as in the cache the shipped AD-VO is trained on: the depth net twice per
+    # frame, measured 1-2 points of t_err better on the validation windows (BENCHMARKS.md); off is ~1.4x faster
     post_process: bool = True
     cloud: CloudConfig = field(default_factory=lambda: CloudConfig(stride=3))
     write_cloud: bool = True

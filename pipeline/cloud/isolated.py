@@ -1,0 +1,56 @@
+"""Isolated voxels: how many of its 26 neighbours each occupied voxel has (a radius filter on the grid).
+
+    counts = occupied_neighbours(voxel_index)              # (V, 3) int64 -> (V,) int64 in 0..26
+    keep = occupied_neighbours(voxel_index, up_to=1) >= 1  # the same test, stopping at the first neighbour
+
+A voxelised cloud holds one point per occupied voxel, so "points within one voxel's reach" is "occupied
+cells of the 3x3x3 block around it". Surfaces seen by the camera occupy sheets of voxels (a voxel of a
+plane has 8 occupied neighbours, of a thin pole 2); a voxel with none is a stray depth value. Counting is
+one binary search per neighbour offset over the sorted linear keys of the voxels: no k-d tree, no k-NN.
+With ``up_to``, a voxel leaves the search once it has that many neighbours; the face neighbours come
+first, so most surface voxels are done after one or two offsets and the filter costs a few full searches.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+# face neighbours first (most likely occupied on a surface), then edges, then corners
+_OFFSETS = sorted(((dx, dy, dz) for dx in (-1, 0, 1) for dy in (-1, 0, 1) for dz in (-1, 0, 1) if (dx, dy, dz) != (0, 0, 0)),
+                  key=lambda d: (abs(d[0]) + abs(d[1]) + abs(d[2]), d))
+
+
+def occupied_neighbours(index: np.ndarray, up_to: int | None = None) -> np.ndarray:
+    """index (V, 3) int64 voxel indices, all distinct -> (V,) int64: occupied cells among the 26 around
+    each, or with ``up_to`` that count capped at ``up_to`` (min(count, up_to), found faster)."""
+    index = np.asarray(index, dtype=np.int64)
+    if index.ndim != 2 or index.shape[1] != 3:
+        raise ValueError(f"occupied_neighbours: expected voxel indices (V, 3), got {index.shape}")
+    cap = 26 if up_to is None else int(up_to)
+    if not 0 <= cap <= 26:
+        raise ValueError(f"occupied_neighbours: up_to must lie in 0..26, got {up_to}")
+    v = len(index)
+    if v == 0 or cap == 0:
+        return np.zeros(v, np.int64)
+    rel = index - index.min(0) + 1  # >= 1, so every neighbour's coordinate stays >= 0
+    span = rel.max(0) + 2
+    if float(span[0]) * float(span[1]) * float(span[2]) >= 2.0 ** 62:
+        raise ValueError("occupied_neighbours: the grid is too large for 64-bit linear keys")
+    keys = (rel[:, 0] * span[1] + rel[:, 1]) * span[2] + rel[:, 2]
+    order = np.argsort(keys)
+    sorted_keys = keys[order]
+    if v > 1 and not (sorted_keys[1:] > sorted_keys[:-1]).all():
+        raise ValueError("occupied_neighbours: voxel indices must be distinct")
+    counts = np.zeros(v, np.int64)  # in sorted order
+    active = np.arange(v)  # sorted positions still below the cap: their shifted keys stay sorted
+    for dx, dy, dz in _OFFSETS:
+        shifted = sorted_keys[active] + (dx * span[1] + dy) * span[2] + dz
+        at = np.searchsorted(sorted_keys, shifted)
+        np.minimum(at, v - 1, out=at)
+        counts[active] += sorted_keys[at] == shifted
+        if cap < 26:
+            active = active[counts[active] < cap]
+            if not len(active):
+                break
+    out = np.empty(v, np.int64)
+    out[order] = counts
+    return out
