@@ -47,3 +47,20 @@ def test_one_size_parser_takes_wxh_and_w_h(argv, capsys):
         assert exc.value.code == 2
         err = capsys.readouterr().err.strip()
         assert err.count("\n") == 0 and "--size" in err and "error" in err
+
+
+def test_run_flags_reach_the_config(monkeypatch, tmp_path):
+    """`advo run`'s post-processing and cloud-filter flags land in RunConfig; unset flags keep the defaults."""
+    import pipeline.stages.run as run_stage
+    from pipeline.commands import run_cmd
+
+    seen = []
+    monkeypatch.setattr(run_stage, "main", lambda conf: seen.append(conf) or tmp_path)
+    parser = build_parser()
+    base = ["run", "--input", "i", "--out", str(tmp_path / "o"), "--device", "cpu"]
+    for extra in ([], ["--no-post-process", "--min-voxel-neighbors", "3", "--outlier-neighbors", "8"], ["--post-process"]):
+        run_cmd.run(parser.parse_args(base + extra))
+    default, fast, on = seen
+    assert (default.post_process, default.cloud.min_voxel_neighbors, default.cloud.outlier_neighbors) == (True, 1, 0)
+    assert (fast.post_process, fast.cloud.min_voxel_neighbors, fast.cloud.outlier_neighbors) == (False, 3, 8)
+    assert on.post_process is True

@@ -128,7 +128,7 @@ def build_cloud(
 
     xyz, rgb = acc.points()
     voxels = len(xyz)
-    if conf.min_voxel_neighbors > 0 and conf.voxel_size > 0 and voxels:
+    if conf.min_voxel_neighbors > 0 and conf.voxel_size > 0 and voxels:  # no grid (voxel_size 0): nothing to count
         from pipeline.cloud.isolated import occupied_neighbours
 
         keep = occupied_neighbours(acc.voxel_index(), up_to=conf.min_voxel_neighbors) >= conf.min_voxel_neighbors
@@ -136,7 +136,7 @@ def build_cloud(
     cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(xyz))
     if conf.outlier_neighbors > 0 and len(xyz) > conf.outlier_neighbors:
         # colours are attached after: open3d then copies points only; the voxels' Morton order keeps
-        # its k-NN queries cache-friendly (the outlier removal is most of this stage's time)
+        # its k-NN queries cache-friendly (this filter, off by default, costs more than the rest of the stage)
         cloud, kept = cloud.remove_statistical_outlier(nb_neighbors=conf.outlier_neighbors, std_ratio=conf.outlier_std)
         rgb = rgb[np.asarray(kept, dtype=np.int64)]
     cloud.colors = o3d.utility.Vector3dVector(np.clip(rgb, 0, 1))
