@@ -32,10 +32,11 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_depth_recipe import synth  # noqa: E402  (one renderer for the benchmarks, stamped with its settings)
+from train_demo_weights import parse_overrides  # noqa: E402  (KEY=VALUE items, a bad one ends the script)
 
 KITTI_DRIVES = ("08", "09", "10")
 # Validation windows (sequence name -> trajectory, first frame): 300 frames each, 180-285 degrees of turning,
-# outside every training slice of train_demo_weights at --slices 4 and 8 (checked in tests/test_bench_shipped.py).
+# outside every training slice of train_demo_weights at --slices 4 and 8 (checked in tests/test_recipe_benches.py).
 VAL_WINDOWS = {"40": ("00", 1022), "41": ("00", 3217), "42": ("02", 1052), "43": ("02", 3308)}
 VAL_PROCEDURAL_SEED = 8000  # --split val's procedural drives 80, 81, ...: seeds 8000+
 
@@ -57,18 +58,16 @@ def render(world: Path, frames: int, size: str, unseen: int, split: str = "test"
     return names
 
 
-def run_drive(world: Path, seq: str, out: Path, depth_ckpt: str | None, vo_ckpt: str | None,
-              overrides: dict | None = None) -> dict:
-    """`advo run` defaults (+ ``overrides`` of RunConfig keys) on one drive -> its summary, with the wall
-    time of the whole call."""
-    from depth.engine.config import resolve_config
-    from pipeline.stages.run import RunConfig
+def run_drive(world: Path, seq: str, out: Path, depth_ckpt: str | None, vo_ckpt: str | None, base) -> dict:
+    """`advo run` with the RunConfig ``base`` (its defaults, or those changed by --run-set) on one drive ->
+    its summary, with the wall time of the whole call."""
+    import dataclasses
+
     from pipeline.stages.run import main as run_main
 
     timing = out.parent / f"{seq}_wall.json"
     if not (out / "summary.json").is_file() or not timing.is_file():
-        conf = resolve_config(RunConfig, None, dict(overrides or {}) | {
-            "input": str(world), "seq": seq, "out": str(out), "depth_ckpt": depth_ckpt, "vo_ckpt": vo_ckpt})
+        conf = dataclasses.replace(base, input=str(world), seq=seq, out=str(out), depth_ckpt=depth_ckpt, vo_ckpt=vo_ckpt)
         t0 = time.perf_counter()
         run_main(conf)
         timing.write_text(json.dumps({"wall_s": round(time.perf_counter() - t0, 2)}))
@@ -87,7 +86,7 @@ def classical_drive(world: Path, seq: str, out: Path) -> Path:
     return path
 
 
-def depth_error(world: Path, seqs: list[str], ckpt: str, out: Path, post_process: bool = True) -> dict:
+def depth_error(world: Path, seqs: list[str], ckpt: str, out: Path, post_process: bool) -> dict:
     from pipeline.stages.depth_eval import DepthEvalConfig, evaluate
 
     return evaluate(DepthEvalConfig(ckpt=ckpt, data=str(world), sequences=tuple(seqs), caps=(80.0,), out=str(out),
@@ -124,15 +123,17 @@ def main(argv=None) -> int:
                    help="override of advo run's config (e.g. post_process=false, cloud.stride=4); repeatable")
     args = p.parse_args(argv)
     logging.basicConfig(level=logging.WARNING, format="%(message)s")
-    from depth.engine.config import parse_set_overrides
+    from depth.engine.config import resolve_config
     from depth.errors import InputError
     from pipeline.data.sizes import parse_size
+    from pipeline.stages.run import RunConfig
     from pipeline.weights import shipped
 
-    try:
-        run_overrides = parse_set_overrides(args.run_set, "--run-set")
+    run_overrides = parse_overrides(args.run_set, "--run-set")
+    try:  # a misspelt or bad key stops here, before any rendering
+        run_base = resolve_config(RunConfig, None, run_overrides)
     except InputError as err:
-        raise SystemExit(str(err)) from None
+        raise SystemExit(f"--run-set: {err}") from None
     size = parse_size(args.size)
     work = Path(args.work)
     world = work / ("world" if args.split == "test" else "world-val")
@@ -146,13 +147,12 @@ def main(argv=None) -> int:
     summaries = {}
     pred_advo.mkdir(parents=True, exist_ok=True)
     for seq in names["kitti"] + names["unseen"]:
-        summaries[seq] = run_drive(world, seq, runs / seq, args.depth_ckpt, args.vo_ckpt, run_overrides)
+        summaries[seq] = run_drive(world, seq, runs / seq, args.depth_ckpt, args.vo_ckpt, run_base)
         shutil.copyfile(runs / seq / "trajectory.txt", pred_advo / f"{seq}.txt")
         classical_drive(world, seq, classical)
     seqs = names["kitti"] + names["unseen"]
     scores = devkit(world / "poses", {"advo run": pred_advo, "classical (GT scale)": classical}, seqs)
-    post_process = bool(run_overrides.get("post_process", True))
-    depth = {group: depth_error(world, names[group], depth_ckpt, work / tag / f"depth_{group}", post_process)
+    depth = {group: depth_error(world, names[group], depth_ckpt, work / tag / f"depth_{group}", run_base.post_process)
              for group in names if names[group]}
     report = {"command": "bench_shipped.py " + " ".join(sys.argv[1:] if argv is None else argv),
               "depth_ckpt": depth_ckpt, "vo_ckpt": args.vo_ckpt or str(shipped("vo.pt")), "size": list(size),

@@ -27,7 +27,8 @@ class CloudConfig:
     max_width: int = 640  # work at the depth map's size, shrunk to at most this width (0 = no limit)
     voxel_size: float = 0.10  # metres; the accumulated cloud keeps one averaged point per voxel
     # statistical outlier removal (Open3D, k-NN): neighbours considered (0 disables). Off by default: the
-    # isolated-voxel filter below measured more accurate at equal completeness in a third of the time
+    # isolated-voxel filter below measured more accurate at about equal completeness, in about half the
+    # wall time (BENCHMARKS.md)
     outlier_neighbors: int = 0
     outlier_std: float = 2.0  # ... points farther than mean + outlier_std * std of neighbour distances go
     # isolated-voxel filter (`pipeline.cloud.isolated`): voxels with fewer occupied cells than this among
