@@ -58,9 +58,11 @@ def test_run_flags_reach_the_config(monkeypatch, tmp_path):
     monkeypatch.setattr(run_stage, "main", lambda conf: seen.append(conf) or tmp_path)
     parser = build_parser()
     base = ["run", "--input", "i", "--out", str(tmp_path / "o"), "--device", "cpu"]
-    for extra in ([], ["--no-post-process", "--min-voxel-neighbors", "3", "--outlier-neighbors", "8"], ["--post-process"]):
+    for extra in ([], ["--no-post-process", "--min-voxel-neighbors", "3", "--outlier-neighbors", "8", "--no-vo-symmetric"],
+                  ["--post-process", "--vo-symmetric"]):
         run_cmd.run(parser.parse_args(base + extra))
     default, fast, on = seen
     assert (default.post_process, default.cloud.min_voxel_neighbors, default.cloud.outlier_neighbors) == (True, 1, 0)
+    assert default.vo_symmetric is None  # as the VO checkpoint was trained
     assert (fast.post_process, fast.cloud.min_voxel_neighbors, fast.cloud.outlier_neighbors) == (False, 3, 8)
-    assert on.post_process is True
+    assert on.post_process is True and on.vo_symmetric is True and fast.vo_symmetric is False

@@ -92,9 +92,9 @@ def test_demo_weights_export_in_float16_halves_the_file_and_predicts_alike(tools
         torch.testing.assert_close(ours, theirs, rtol=2e-2, atol=1e-4)
 
 
-@pytest.mark.parametrize("slices", [4, 8])
+@pytest.mark.parametrize("slices", [4, 8, 16])
 def test_validation_windows_miss_every_training_slice(tools_module, slices):
-    """bench_shipped's validation windows of 00-07 share no frame with train_demo_weights' slices, and turn."""
+    """bench_shipped's validation windows of 00-07 share no frame with the slices train_demo_weights keeps, and turn."""
     import numpy as np
 
     from _paths import SHARED
@@ -102,12 +102,20 @@ def test_validation_windows_miss_every_training_slice(tools_module, slices):
 
     train = tools_module("train_demo_weights")
     bench = tools_module("bench_shipped")
-    frames = 300
+    frames = train.VALIDATION_FRAMES
+    assert bench.VAL_WINDOWS == train.VALIDATION_WINDOWS
+    left_out = 0
     for seq, (traj, start) in bench.VAL_WINDOWS.items():
         assert traj in train.TRAIN_SEQS and seq not in ("08", "09", "10")
         poses = read_kitti_poses(SHARED / "kitti" / "poses" / f"{traj}.txt")
         assert start + frames <= len(poses)
         for first in train.slice_starts(len(poses), 150, slices):
-            assert first + 150 <= start or start + frames <= first, (seq, traj, first)
+            overlaps = not (first + 150 <= start or start + frames <= first)
+            if overlaps:
+                assert train.held_out(traj, first, 150), (seq, traj, first)
+                left_out += 1
         yaw = np.unwrap(np.arctan2(poses[start:start + frames, 0, 2], poses[start:start + frames, 2, 2]))
         assert np.degrees(np.abs(np.diff(yaw)).sum()) > 90  # windows with turns: rotation is what they test
+    # the shipped slice counts lose nothing; 16 slices lose the two on each side of every window
+    assert left_out == (0 if slices <= 8 else 8)
+    assert not train.held_out("01", 0, 10_000) and train.held_out("00", 1321, 150) and not train.held_out("00", 1322, 150)

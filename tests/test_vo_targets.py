@@ -136,3 +136,56 @@ def test_pair_inputs_give_one_map_per_trained_pair():
     assert [(int(m[0, 0, 0]), int(m[1, 0, 0])) for m in item["x"]] == [(1, 2), (2, 3), (1, 3)]
     with pytest.raises(ValueError, match="input size"):
         TripleDataset(_Pairs(), poses, size=(32, 8))[0]
+
+
+def test_inverted_motion_is_the_pair_read_backwards():
+    """invert_motion of Eq. 1's (i -> j) target equals the target of (j -> i) computed from the poses."""
+    from vo.geometry import invert_motion, pose_targets
+
+    poses = np.loadtxt(SHARED / "kitti" / "poses" / "00.txt")[100:140:3].reshape(-1, 3, 4)
+    T = np.tile(np.eye(4), (len(poses), 1, 1))
+    T[:, :3] = poses
+    forward_e, forward_t = pose_targets(T[:-1], T[1:])
+    backward_e, backward_t = pose_targets(T[1:], T[:-1])
+    inv_e, inv_t = invert_motion(forward_e, forward_t)
+    # 1e-7: KITTI's printed rotations are orthonormal to ~1e-6 (Eq. 1 inverts them, invert_motion transposes)
+    np.testing.assert_allclose(inv_e, backward_e, atol=1e-7)
+    np.testing.assert_allclose(inv_t, backward_t, atol=1e-7)
+    assert np.abs(forward_t[:, 2]).min() > 0.3  # a moving car: the inversion is not the identity
+    te, tt = invert_motion(torch.from_numpy(forward_e), torch.from_numpy(forward_t))
+    np.testing.assert_allclose(te.numpy(), inv_e, atol=1e-12)
+    np.testing.assert_allclose(tt.numpy(), inv_t, atol=1e-12)
+    # The hand triple: frame 2 is 1 m ahead of frame 1, so frame 1 is 1 m behind frame 2 (turned 0.1 rad back).
+    e, t = triple_targets(_hand_triple(), PAIRS_SKIP_ORDERING)
+    be, bt = invert_motion(e[0, 0].astype(np.float64), t[0, 0].astype(np.float64))
+    np.testing.assert_allclose(be, [0.0, -0.1, 0.0], atol=1e-6)
+    np.testing.assert_allclose(bt, [np.sin(0.1), 0.0, -np.cos(0.1)], atol=1e-6)  # R2^T (0 - p1), p1 = (0, 0, 1)
+
+
+def test_time_reversal_adds_the_backward_pairs_and_averages_both_directions():
+    from vo.geometry import pose_targets
+    from vo.network import VONetConfig
+    from vo.train import VOTrainConfig, backward_targets, model_pairs, pair_loss
+
+    net = VONetConfig()
+    assert model_pairs(net, True, True) == ((0, 1), (1, 2), (0, 2), (1, 0), (2, 1), (2, 0))
+    assert model_pairs(net, False, True) == ((0, 1), (1, 2), (1, 0), (2, 1))
+    assert model_pairs(VONetConfig(input="flow"), True, True) is None
+    triple = _hand_triple()
+    e, t = (torch.from_numpy(a) for a in triple_targets(triple, PAIRS_SKIP_ORDERING))  # (1, 3, 3): one triple
+    both_e, both_t = backward_targets(e, t)
+    assert both_e.shape == (1, 6, 3) and both_e.dtype == torch.float32
+    for p, (i, j) in enumerate(model_pairs(net, True, True)):
+        ref_e, ref_t = pose_targets(triple[i], triple[j])
+        np.testing.assert_allclose(both_e[0, p].numpy(), ref_e, atol=1e-6)
+        np.testing.assert_allclose(both_t[0, p].numpy(), ref_t, atol=1e-6)
+    conf = VOTrainConfig(time_reversal=True)
+    loss, parts = pair_loss(both_e, both_t, e, t, conf)
+    assert loss.item() == pytest.approx(0.0, abs=1e-9)  # the true motions both ways: no loss
+    zeros = torch.zeros_like(both_e)
+    loss, parts = pair_loss(zeros, zeros, e, t, conf)
+    fwd, _ = pose_loss(zeros[:, :3], zeros[:, :3], e, t)
+    bwd, _ = pose_loss(zeros[:, 3:], zeros[:, 3:], both_e[:, 3:], both_t[:, 3:])
+    assert loss.item() == pytest.approx((fwd.item() + bwd.item()) / 2)
+    with pytest.raises(Exception, match="time_reversal"):
+        VOTrainConfig(time_reversal=True, net=VONetConfig(input="flow"))

@@ -92,6 +92,7 @@ def _triples(n=12, skip_ordering=True):
 RECIPES = {
     "paper": {},
     # target normalisation + AdamW + a per-step warm-up/cosine schedule: the scheduler state moves every step
+    "time-reversal": {"time_reversal": True},
     "normalised-cosine": {"normalise_targets": True,
                           "optim": OptimConfig(lr=3e-3, optimizer="adamw", weight_decay=1e-4, schedule="cosine", warmup_fraction=0.2)},
 }
@@ -198,3 +199,49 @@ def test_resume_drops_log_lines_written_after_the_last_checkpoint(tmp_path, dete
     for a, b in zip(full, part):
         if "step" in a:
             assert a["loss"] == pytest.approx(b["loss"], rel=1e-6)
+
+
+def test_symmetric_reading_averages_forward_and_inverted_backward(deterministic):
+    """A time-symmetric predictor returns (F(a, b) + F(b, a)^-1) / 2 of the plain one, pair by pair and
+    along a sequence, and reads a pair backwards as nearly the inverse of reading it forwards."""
+    from vo.geometry import invert_motion
+    from vo.network import VONet
+
+    torch.manual_seed(0)
+    net = VONet(SMALL_NET)
+    plain = PosePredictor(net, device="cpu", precision="fp32")
+    symmetric = PosePredictor(net, device="cpu", precision="fp32", symmetric=True)
+    assert not plain.symmetric and symmetric.symmetric
+    assert PosePredictor(VONet(replace_net(time_symmetric=True)), device="cpu").symmetric  # from the net's config
+    disparity, _ = world.sequence(6, SIZE, seed=2)
+    frames = torch.stack([torch.from_numpy(d)[None] for d in disparity])
+    a, b = frames[:-1], frames[1:]
+    fe, ft = plain.predict_pairs(a, b)
+    be, bt = plain.predict_pairs(b, a)
+    ie, it = invert_motion(be.double(), bt.double())
+    se, st = symmetric.predict_pairs(a, b)
+    np.testing.assert_allclose(se.numpy(), ((fe.double() + ie) / 2).numpy(), atol=1e-6)
+    np.testing.assert_allclose(st.numpy(), ((ft.double() + it) / 2).numpy(), atol=1e-6)
+    assert (se - fe).abs().max() > 1e-4  # an untrained net does not read both ways alike
+    poses = symmetric.run_sequence(ArraySequence(disparity), batch_size=4)
+    np.testing.assert_allclose(poses, integrate_euler(se.double().numpy(), st.double().numpy()), atol=1e-5)
+    re, rt = symmetric.predict_pairs(b, a)
+    ire, irt = invert_motion(re.double(), rt.double())
+    np.testing.assert_allclose(ire.numpy(), se.double().numpy(), atol=0.05 * float(se.abs().max()) + 1e-6)
+
+
+def replace_net(**kw) -> VONetConfig:
+    from dataclasses import replace
+
+    return replace(SMALL_NET, **kw)
+
+
+def test_time_reversal_training_marks_the_net_symmetric(tmp_path, deterministic):
+    conf = _conf(time_reversal=True, normalise_targets=True, epochs=1)
+    model = train(conf, _triples(), tmp_path / "run")
+    state = load_checkpoint(model, kind="vo")
+    assert state["net"]["time_symmetric"] and state["config"]["time_reversal"]
+    # the statistics cover both directions: forward speed averages out
+    assert abs(state["net"]["target_mean"][5]) < 0.05 * state["net"]["target_std"][5]
+    assert PosePredictor.from_checkpoint(model, device="cpu").symmetric
+    assert not PosePredictor.from_checkpoint(model, device="cpu", symmetric=False).symmetric

@@ -32,12 +32,12 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_depth_recipe import synth  # noqa: E402  (one renderer for the benchmarks, stamped with its settings)
-from train_demo_weights import parse_overrides  # noqa: E402  (KEY=VALUE items, a bad one ends the script)
+from train_demo_weights import VALIDATION_WINDOWS, parse_overrides  # noqa: E402  (KEY=VALUE items, a bad one ends the script)
 
 KITTI_DRIVES = ("08", "09", "10")
 # Validation windows (sequence name -> trajectory, first frame): 300 frames each, 180-285 degrees of turning,
-# outside every training slice of train_demo_weights at --slices 4 and 8 (checked in tests/test_recipe_benches.py).
-VAL_WINDOWS = {"40": ("00", 1022), "41": ("00", 3217), "42": ("02", 1052), "43": ("02", 3308)}
+# owned by the training recipe, which never renders a slice touching one (tests/test_recipe_benches.py).
+VAL_WINDOWS = VALIDATION_WINDOWS
 VAL_PROCEDURAL_SEED = 8000  # --split val's procedural drives 80, 81, ...: seeds 8000+
 
 

@@ -13,8 +13,9 @@ Steps (each a stage `main`, so this is also a worked example of the Python API):
 3. `advo cache`: its disparities of every left frame of the AD-VO slices, post-processed as `advo run`
    does by default, so the VO learns from what it will be given.
 4. `advo vo train`: AD-VO (ad-vo.yaml: attention, skip-ordering) on the cached disparities, with the
-   recipe the AD-VO probe measured (issue 16): targets normalised by their training statistics,
-   warm-up + cosine learning rate (`VO_RECIPE`).
+   recipe the AD-VO probe and the validation windows measured (issues 16, 17): targets normalised by their
+   training statistics, warm-up + cosine learning rate, time reversal (every pair also trained
+   backwards; the net then reads pairs both ways) (`VO_RECIPE`).
 5. Export: model weights only (no optimiser state) to pipeline/weights/{depth,vo}.pt + weights.json.
 
 Everything resumes: rerun the same command after an interruption. These are synthetic-world weights:
@@ -34,7 +35,11 @@ SHARED = REPO.parent / "shared"
 TRAIN_SEQS = ("00", "01", "02", "03", "04", "05", "06", "07")
 # The recipes on top of the stage defaults; --depth-set / --vo-set override them key by key.
 DEPTH_RECIPE = {"train.model.encoder": "resnet18", "train.loss.full_resolution": True, "train.lr_schedule": "cosine"}
-VO_RECIPE = {"normalise_targets": True, "optim.schedule": "cosine"}
+VO_RECIPE = {"normalise_targets": True, "optim.schedule": "cosine", "time_reversal": True}
+# Stretches of 00-07 kept out of training (sequence name -> trajectory, first frame; VALIDATION_FRAMES each):
+# bench_shipped's validation windows, on which recipes are chosen. A slice touching one is not rendered.
+VALIDATION_WINDOWS = {"40": ("00", 1022), "41": ("00", 3217), "42": ("02", 1052), "43": ("02", 3308)}
+VALIDATION_FRAMES = 300
 
 
 def parse_args(argv=None) -> argparse.Namespace:
@@ -43,13 +48,14 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--size", default="320x96", help="render, depth and VO size WxH (default 320x96)")
     p.add_argument("--frames", type=int, default=150, help="frames per trajectory slice (default 150)")
     p.add_argument("--slices", type=int, default=4, help="slices per KITTI trajectory 00-07 for the depth net (default 4)")
-    p.add_argument("--vo-slices", type=int, default=8,
-                   help="slices per trajectory for AD-VO (default 8: twice the distinct frames of the depth data "
-                        "measured better on bench_shipped's validation windows; another count renders its own slices)")
+    p.add_argument("--vo-slices", type=int, default=16,
+                   help="slices per trajectory for AD-VO (default 16: more distinct frames at equal steps measured better on "
+                        "bench_shipped's validation windows, 8 over 4 and 16 over 8; slices touching a window are left out; "
+                        "a count other than --slices renders its own slices)")
     p.add_argument("--depth-epochs", type=int, default=16)
     p.add_argument("--depth-steps", type=int, default=200, help="steps per depth epoch (batches of 8; 0 = all)")
     p.add_argument("--depth-lr", type=float, default=3e-4)
-    p.add_argument("--vo-epochs", type=int, default=12, help="AD-VO epochs (default 12: 14,208 steps over 8 slices)")
+    p.add_argument("--vo-epochs", type=int, default=6, help="AD-VO epochs (default 6: 13,320 steps over the 120 slices of 16)")
     p.add_argument("--vo-lr", type=float, default=5e-4)
     p.add_argument("--export", default=str(REPO / "pipeline" / "weights"), help="where depth.pt/vo.pt go")
     p.add_argument("--threads", type=int, default=0, help="torch CPU threads (0: default)")
@@ -79,8 +85,18 @@ def slice_starts(n: int, frames: int, slices: int) -> list[int]:
     return [int((n - frames) * (s + 0.5) / slices) for s in range(slices)]
 
 
+def held_out(traj: str, start: int, frames: int) -> bool:
+    """Whether frames [start, start + frames) of trajectory ``traj`` touch a validation window."""
+    return any(t == traj and start < first + VALIDATION_FRAMES and first < start + frames
+               for t, first in VALIDATION_WINDOWS.values())
+
+
 def synthesize(data: Path, size: tuple[int, int], frames: int, slices: int) -> tuple[Path, list[str]]:
-    """Slices of each training trajectory, spread along it; one synthetic sequence per slice, under ``data``."""
+    """Slices of each training trajectory, spread along it; one synthetic sequence per slice, under ``data``.
+
+    Slices that touch a validation window (`VALIDATION_WINDOWS`) are left out (logged); at 4 and 8
+    slices none does. Names and seeds keep the slice's place, so leaving one out changes no other.
+    """
     from pipeline.synth import SynthConfig
     from pipeline.synth import main as synth_main
     from vo.pose_io import read_kitti_poses
@@ -91,6 +107,9 @@ def synthesize(data: Path, size: tuple[int, int], frames: int, slices: int) -> t
         n = len(read_kitti_poses(traj))
         for s, start in enumerate(slice_starts(n, frames, slices)):
             name = f"{k * slices + s:02d}"
+            if held_out(seq, start, frames):
+                logging.getLogger(__name__).info("slice %s (trajectory %s from frame %d) touches a validation window: left out", name, seq, start)
+                continue
             names.append(name)
             # Complete when every frame of both cameras is there (synth writes the poses first).
             if all(len(list((data / "sequences" / name / f"image_{c}").glob("*.png"))) == frames for c in (2, 3)):
@@ -198,12 +217,13 @@ def main(argv=None) -> int:
         "what": "advo demo weights, trained on advo's SYNTHETIC world only (not KITTI images)",
         "command": "tools/train_demo_weights.py " + " ".join(sys.argv[1:] if argv is None else argv),
         "training_data": f"synthetic renders along real KITTI ground-truth trajectories {', '.join(TRAIN_SEQS)} "
-                         f"(depth: {args.slices} slices x {args.frames} frames each; AD-VO: {args.vo_slices} slices; {args.size})",
+                         f"(depth: {len(names)} slices x {args.frames} frames; AD-VO: {len(vo_names)} slices of --vo-slices "
+                         f"{args.vo_slices} per trajectory, those touching a validation window left out; {args.size})",
         "depth": {"encoder": depth_overrides.get("train.model.encoder", "lite"), "epochs": args.depth_epochs,
                   "steps_per_epoch": args.depth_steps, "batch": 8, "lr": args.depth_lr, "size": list(size),
                   "overrides": depth_overrides},
         "vo": {"variant": "ad-vo", "epochs": args.vo_epochs, "lr": args.vo_lr, "size": list(size), "slices": args.vo_slices,
-               "overrides": vo_overrides, "cache_post_process": RunConfig().post_process},
+               "sequences": len(vo_names), "overrides": vo_overrides, "cache_post_process": RunConfig().post_process},
         "export_dtype": args.export_dtype,
         "timings": timings, "torch": torch.__version__,
     }

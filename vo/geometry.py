@@ -150,6 +150,15 @@ def pose_targets(T_w_i, T_w_j):
     return matrix_to_euler(R_ji), T_ji
 
 
+def invert_motion(euler_ji, T_ji):
+    """The motion read the other way: (euler (..., 3), translation (..., 3)) of frame j relative to i ->
+    those of frame i relative to j, R_ij = R_ji^T, T_ij = -R_ji^T T_ji (numpy or torch)."""
+    _check_last(euler_ji, 3, "invert_motion euler_ji")
+    _check_last(T_ji, 3, "invert_motion T_ji")
+    R_ij = euler_to_matrix(euler_ji).swapaxes(-1, -2)  # Euler matrices are orthonormal: the transpose is the inverse
+    return matrix_to_euler(R_ij), -(R_ij @ T_ji[..., None])[..., 0]
+
+
 def integrate_euler(euler_ji, T_ji):
     """Integrate network outputs (Euler angles (N, 3), translations (N, 3)) into (N + 1, 4, 4) poses."""
     return integrate(euler_to_matrix(euler_ji), T_ji)

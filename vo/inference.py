@@ -6,6 +6,10 @@
 Siamese nets (disparity, rgb) encode each frame once and decode every consecutive pair from the cached
 codes, so a sequence costs N encodings, not 2 (N - 1). Flow nets read one pair map per consecutive pair
 (`vo.sources.PairSequence`). Frames are resized to the net's input size (`vo.dataset.frame_tensor`).
+
+Time-symmetric nets (trained with time reversal, ``net.time_symmetric``) decode every pair both ways
+and return the mean of the forward reading and the inverse of the backward one: an error that reads
+alike both ways (a bias of the scene, not of the motion) cancels. It costs one more decode per pair.
 """
 from __future__ import annotations
 
@@ -20,7 +24,7 @@ from depth.engine.checkpoint import check_finite, load_checkpoint
 from depth.engine.device import resolve_device
 from depth.engine.precision import Precision, resolve_precision
 from vo.dataset import FrameDataset, PairDataset, frame_tensor
-from vo.geometry import integrate_euler
+from vo.geometry import integrate_euler, invert_motion
 from vo.network import VONet, VONetConfig, build_net
 from vo.sources import is_pair_sequence
 from vo.train import CHECKPOINT_KIND
@@ -35,7 +39,12 @@ AttentionCallback = Callable[[int, torch.Tensor, torch.Tensor], None]
 class PosePredictor:
     """A trained VO net on a device, in eval mode, with its config (`VONetConfig`)."""
 
-    def __init__(self, net: VONet, device="auto", channels_last: bool = True, precision: str | Precision = "auto"):
+    def __init__(self, net: VONet, device="auto", channels_last: bool = True, precision: str | Precision = "auto",
+                 symmetric: bool | None = None):
+        # symmetric: read pairs both ways (see the module docstring); None = as the net was trained
+        self.symmetric = net.config.time_symmetric if symmetric is None else bool(symmetric)
+        if self.symmetric and not net.config.siamese:
+            raise ValueError("PosePredictor: symmetric reading needs a per-frame (siamese) net")
         self.device = resolve_device(device) if isinstance(device, str) else device
         # `depth.engine.precision`: auto = bf16 on AMX CPUs, fp16 on CUDA; outputs are float32/64 either way
         self.precision = precision if isinstance(precision, Precision) else resolve_precision(precision, self.device, channels_last)
@@ -43,13 +52,13 @@ class PosePredictor:
         self.config: VONetConfig = net.config
 
     @classmethod
-    def from_checkpoint(cls, path, device="auto", precision: str | Precision = "auto") -> "PosePredictor":
+    def from_checkpoint(cls, path, device="auto", precision: str | Precision = "auto", symmetric: bool | None = None) -> "PosePredictor":
         """Rebuild the net from the checkpoint alone (its ``net`` config and weights; weights_only load)."""
         state = load_checkpoint(path, kind=CHECKPOINT_KIND)
         net = build_net(state["net"])
         net.load_state_dict(state["model"])
         check_finite(state["model"], path)
-        return cls(net, device, precision=precision)
+        return cls(net, device, precision=precision, symmetric=symmetric)
 
     @property
     def input_kind(self) -> str:
@@ -74,8 +83,18 @@ class PosePredictor:
         with self.precision.autocast():
             za = self.net.encode(self._prepare(a))
             zb = None if b is None else self.net.encode(self._prepare(b))
-            euler, trans = self.net.decode(za, zb)
+            euler, trans = self._decode(za, zb)
         return euler.float().cpu(), trans.float().cpu()
+
+    def _decode(self, za: torch.Tensor, zb: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor]:
+        """Codes -> (euler, trans) float32 of b relative to a; symmetric: averaged with the inverse of (b, a)."""
+        euler, trans = self.net.decode(za, zb)
+        if not self.symmetric:
+            return euler, trans
+        back_euler, back_trans = self.net.decode(zb, za)
+        with torch.autocast(self.device.type, enabled=False):  # geometry in float64, not in bf16 matmuls
+            inv_euler, inv_trans = invert_motion(back_euler.double(), back_trans.double())
+            return ((euler.double() + inv_euler) / 2).float(), ((trans.double() + inv_trans) / 2).float()
 
     def _prepare(self, x: torch.Tensor) -> torch.Tensor:
         if x.ndim != 4:
@@ -117,7 +136,7 @@ class PosePredictor:
                     start += len(x)
                     continue
                 with self.precision.autocast():
-                    euler, trans = self.net.decode(codes[:-1], codes[1:])
+                    euler, trans = self._decode(codes[:-1], codes[1:])
             eulers.append(euler.double().cpu())
             transes.append(trans.double().cpu())
             start += len(x)

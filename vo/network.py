@@ -77,6 +77,9 @@ class VONetConfig:
     # raw * std + mean, so the loss, the targets and every consumer stay in radians and metres.
     target_mean: tuple[float, ...] | None = None
     target_std: tuple[float, ...] | None = None
+    # Nets trained with time reversal (`vo.train.VOTrainConfig.time_reversal`) read every pair both ways at
+    # inference and average the forward reading with the inverse of the backward one (`vo.inference`).
+    time_symmetric: bool = False
 
     def __post_init__(self) -> None:
         if self.input not in INPUT_CHANNELS:
@@ -90,6 +93,8 @@ class VONetConfig:
         if self.target_std is not None and (len(self.target_mean) != 6 or len(self.target_std) != 6
                                             or not all(float(v) > 0 for v in self.target_std)):
             raise InputError(f"net: target_mean/target_std need 6 values each (rx ry rz tx ty tz), std > 0; got {self.target_mean} / {self.target_std}")
+        if self.time_symmetric and not self.siamese:
+            raise InputError("net.time_symmetric: needs per-frame inputs (disparity, rgb); a flow map has one direction")
 
     @property
     def normalisation(self) -> tuple[float, float]:

@@ -7,7 +7,9 @@ Paper defaults: loss alpha * L_R + L_T with alpha = 350 over the pairs 21, 32 (+
 Adam lr 1e-5 halved every 5 epochs, 30 epochs. Options beyond the paper, off by default: ``normalise_targets``
 (TartanVO-style: `VONetConfig.target_mean/std` from the training targets, so the heads regress unit-scale
 values; the net still returns radians and metres, so the loss is the paper's), ``optim.optimizer: adamw``
-and ``optim.schedule: cosine`` (warm-up + cosine, stepped every optimiser step). The infrastructure is the depth stage's (`depth.engine`):
+and ``optim.schedule: cosine`` (warm-up + cosine, stepped every optimiser step), ``time_reversal`` (every
+pair also trained backwards against the inverse motion; the net then reads pairs both ways at inference,
+`vo.inference`). The infrastructure is the depth stage's (`depth.engine`):
 
 - ``OUT/checkpoints/last.pt`` (every ``checkpoint_every`` steps and after every epoch; ``resume``
   reads it) is an atomic checkpoint of kind "vo" with the model, optimiser, scheduler, AMP scaler, RNG
@@ -36,6 +38,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
+import numpy as np
 import torch
 from torch.utils.data import DataLoader, Dataset
 
@@ -99,6 +102,10 @@ class VOTrainConfig:
     # TartanVO-style: set net.target_mean/target_std from the training targets before training (the net
     # then regresses unit-scale values and returns radians and metres; the loss is unchanged).
     normalise_targets: bool = False
+    # Time reversal: every trained pair (i, j) is also read backwards, (j, i), with the inverse motion as its
+    # target, at no extra encoding (the frames' codes are shared); the loss is the mean of both directions,
+    # and the net is marked net.time_symmetric so inference averages both readings (siamese nets only).
+    time_reversal: bool = False
     alpha: float = 350.0
     epochs: int = 30
     batch_size: int = 8  # triples per step (per rank under DDP)
@@ -124,6 +131,8 @@ class VOTrainConfig:
         if self.precision not in PRECISIONS:
             raise InputError(f"precision {self.precision!r}: choose one of {', '.join(PRECISIONS)}")
         check_ranges(self, {"checkpoint_every": ">=0", "log_every": ">=0", "cpu_threads": ">=0"})  # 0: off
+        if self.time_reversal and not self.net.siamese:
+            raise InputError(f"time_reversal: needs per-frame inputs (disparity, rgb), not {self.net.input}")
 
 
 @dataclass
@@ -189,14 +198,47 @@ def with_target_statistics(conf: VOTrainConfig, train_set: Dataset) -> VOTrainCo
         euler, trans = dataset_targets(train_set)
     except TypeError as exc:
         raise InputError(f"normalise_targets: {exc}") from None
+    if conf.time_reversal:  # the heads also regress the backward readings
+        euler, trans = backward_targets(euler, trans, with_forward=True)
     mean, std = target_statistics(euler, trans)
     log.info("target normalisation: mean %s, std %s", [round(v, 5) for v in mean], [round(v, 5) for v in std])
     return replace(conf, net=replace(conf.net, target_mean=mean, target_std=std))
 
 
-def model_pairs(net_conf: VONetConfig, skip_ordering: bool):
-    """The ``pairs`` argument of `VONet.forward`: frame index pairs for siamese nets, None for flow nets."""
-    return triple_pairs(skip_ordering) if net_conf.siamese else None
+def model_pairs(net_conf: VONetConfig, skip_ordering: bool, time_reversal: bool = False):
+    """The ``pairs`` argument of `VONet.forward`: frame index pairs for siamese nets (with time reversal,
+    each pair (i, j) followed, after all of them, by (j, i)), None for flow nets."""
+    if not net_conf.siamese:
+        return None
+    pairs = triple_pairs(skip_ordering)
+    return pairs + tuple((j, i) for i, j in pairs) if time_reversal else pairs
+
+
+def backward_targets(euler: torch.Tensor, trans: torch.Tensor, with_forward: bool = True):
+    """Targets (..., P, 3) of pairs (i, j) -> those of (j, i), the inverse motions (`vo.geometry.invert_motion`),
+    appended after the forward ones along P when ``with_forward`` (..., 2P, 3); numpy or torch, dtype kept."""
+    from vo.geometry import invert_motion
+
+    is_torch = isinstance(euler, torch.Tensor)
+    e64 = euler.double() if is_torch else euler.astype("float64")
+    t64 = trans.double() if is_torch else trans.astype("float64")
+    back_e, back_t = invert_motion(e64, t64)
+    back_e = back_e.to(euler.dtype) if is_torch else back_e.astype(euler.dtype)
+    back_t = back_t.to(trans.dtype) if is_torch else back_t.astype(trans.dtype)
+    if not with_forward:
+        return back_e, back_t
+    cat = torch.cat if is_torch else np.concatenate
+    return cat([euler, back_e], -2), cat([trans, back_t], -2)
+
+
+def pair_loss(pred_euler, pred_trans, euler, trans, conf: VOTrainConfig):
+    """`vo.loss.pose_loss` over the trained pairs; with time reversal the targets gain the backward pairs
+    and the loss (and its parts) is the mean of both directions, so it stays on the forward-only scale."""
+    if not conf.time_reversal:
+        return pose_loss(pred_euler, pred_trans, euler, trans, conf.alpha)
+    euler, trans = backward_targets(euler, trans)
+    loss, parts = pose_loss(pred_euler, pred_trans, euler, trans, conf.alpha)
+    return loss / 2, {k: v / 2 for k, v in parts.items()}
 
 
 def train_step(model, batch: dict, pairs, optimizer, scaler, conf: VOTrainConfig, device: torch.device,
@@ -207,7 +249,7 @@ def train_step(model, batch: dict, pairs, optimizer, scaler, conf: VOTrainConfig
     optimizer.zero_grad(set_to_none=True)
     with precision.autocast():
         pred_euler, pred_trans = model(x, pairs)
-    loss, parts = pose_loss(pred_euler, pred_trans, euler, trans, conf.alpha)
+    loss, parts = pair_loss(pred_euler, pred_trans, euler, trans, conf)
     scaler.scale(loss).backward()
     if conf.optim.grad_clip > 0:
         scaler.unscale_(optimizer)
@@ -223,14 +265,14 @@ def evaluate(model: VONet, dataset: Dataset, conf: VOTrainConfig, device: torch.
     """Mean loss (and its parts) over ``dataset``, weighted by batch size (``precision``: the run's)."""
     precision = precision or resolve_precision(conf.precision, device, conf.channels_last)
     model.eval()
-    pairs = model_pairs(conf.net, conf.skip_ordering)
+    pairs = model_pairs(conf.net, conf.skip_ordering, conf.time_reversal)
     loader = DataLoader(dataset, batch_size=conf.batch_size, shuffle=False, num_workers=conf.data.num_workers)
     sums = {"loss": 0.0, "rot": 0.0, "trans": 0.0}
     n = 0
     for batch in loader:
         with precision.autocast():
             pred_euler, pred_trans = model(batch["x"].to(device), pairs)
-        loss, parts = pose_loss(pred_euler, pred_trans, batch["euler"].to(device), batch["trans"].to(device), conf.alpha)
+        loss, parts = pair_loss(pred_euler, pred_trans, batch["euler"].to(device), batch["trans"].to(device), conf)
         b = len(batch["x"])
         for key, value in (("loss", loss), *parts.items()):
             sums[key] += float(value) * b
@@ -371,6 +413,8 @@ def train(conf: VOTrainConfig, train_set: Dataset, out_dir, val_set: Dataset | N
     seed_everything(conf.seed + dist_info.rank)
     _check_dataset(train_set, conf, "training")
     conf = with_target_statistics(conf, train_set)
+    if conf.time_reversal:
+        conf = replace(conf, net=replace(conf.net, time_symmetric=True))
     if val_set is not None:
         _check_dataset(val_set, conf, "validation")
 
@@ -388,7 +432,7 @@ def train(conf: VOTrainConfig, train_set: Dataset, out_dir, val_set: Dataset | N
         metrics = dict(state.get("metrics") or metrics)
         log.info("resumed %s at epoch %d, batch %d, step %d", last, pos.epoch, pos.batch, pos.step)
     ddp_model = wrap_ddp(model, device)
-    pairs = model_pairs(conf.net, conf.skip_ordering)
+    pairs = model_pairs(conf.net, conf.skip_ordering, conf.time_reversal)
     metrics_log = _MetricsLog(out_dir / "metrics.jsonl", dist_info.is_main)
     if resume:
         metrics_log.rewind(pos)

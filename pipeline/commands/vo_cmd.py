@@ -67,6 +67,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     r.add_argument("--out", required=True, help="output folder")
     r.add_argument("--attention", metavar="DIR", help="write attention overlays DIR/SEQ/%%06d.png (AD-VO nets)")
     r.add_argument("--batch-size", type=int, default=32, help="frames per forward pass (default 32)")
+    r.add_argument("--symmetric", action=argparse.BooleanOptionalAction, default=None,
+                   help="read each pair both ways and average (default: as the checkpoint was trained; see time_reversal)")
     add_precision(r, legacy="--amp")
     _add_inputs(r)
 
@@ -134,7 +136,7 @@ def _run(args) -> int:
 
     conf = vo_run.VORunConfig(ckpt=args.ckpt, seqs=tuple(args.seq), out=args.out, inputs=_inputs(args),
                               attention=args.attention, batch_size=args.batch_size, num_workers=args.workers or 0,
-                              device=args.device or "auto", precision=args.precision or "auto")
+                              device=args.device or "auto", precision=args.precision or "auto", symmetric=args.symmetric)
     out = vo_run.main(conf)
     for seq in conf.seqs:
         print(out / f"{seq}.txt")

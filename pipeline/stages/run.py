@@ -54,6 +54,9 @@ class RunConfig:
     # Godard's flip-and-blend, as in the cache the shipped AD-VO is trained on: the depth net twice per
     # frame, measured 1-2 points of t_err better on the validation windows (BENCHMARKS.md); off is ~1.4x faster
     post_process: bool = True
+    # read each frame pair both ways and average (time-symmetric AD-VO nets, `vo.inference`); None: as the
+    # VO checkpoint was trained (net.time_symmetric)
+    vo_symmetric: bool | None = None
     cloud: CloudConfig = field(default_factory=lambda: CloudConfig(stride=3))
     write_cloud: bool = True
     plot: bool = True
@@ -100,8 +103,9 @@ def main(conf: RunConfig) -> Path:
     baseline, baseline_from = seq.calib.disparity_baseline(cam, conf.baseline, trained, str(depth_ckpt))
     log.info("metric scale: stereo baseline %.4f m (%s)", baseline, baseline_from)
     vo_ckpt = Path(conf.vo_ckpt) if conf.vo_ckpt else shipped("vo.pt")
-    conf = replace(conf, depth_ckpt=str(depth_ckpt), vo_ckpt=str(vo_ckpt), cam=cam, precision=precision.name)
-    predictor = PosePredictor.from_checkpoint(vo_ckpt, device=device, precision=precision)
+    predictor = PosePredictor.from_checkpoint(vo_ckpt, device=device, precision=precision, symmetric=conf.vo_symmetric)
+    conf = replace(conf, depth_ckpt=str(depth_ckpt), vo_ckpt=str(vo_ckpt), cam=cam, precision=precision.name,
+                   vo_symmetric=predictor.symmetric)  # saved resolved
     if predictor.input_kind != "disparity":
         raise InputError(f"{vo_ckpt}: a {predictor.input_kind!r}-input VO checkpoint; `advo run` needs a disparity-input (AD-VO / D-VO) one")
     out.mkdir(parents=True, exist_ok=True)
