@@ -15,6 +15,7 @@ import cv2
 import numpy as np
 import pytest
 import torch
+import yaml
 
 from _ckpts import depth_checkpoint, vo_checkpoint
 from depth.engine.checkpoint import save_checkpoint
@@ -90,6 +91,12 @@ def test_run_records_the_resolved_precision_and_fp32_gets_its_own_cache(ckpts, w
     assert _run(ckpts, "--input", str(world), "--seq", "00", "--out", str(out), "--no-cloud") == 0
     assert json.loads((out / "summary.json").read_text())["precision"] == auto
     assert f"precision: {auto}" in (out / "run_config.yaml").read_text()
+    # a net trained without time reversal reads pairs forwards unless told; the choice is saved resolved
+    assert yaml.safe_load((out / "run_config.yaml").read_text())["vo_symmetric"] is False
+    forwards = read_kitti_poses(out / "trajectory.txt")
+    assert _run(ckpts, "--input", str(world), "--seq", "00", "--out", str(out), "--no-cloud", "--vo-symmetric") == 0
+    assert yaml.safe_load((out / "run_config.yaml").read_text())["vo_symmetric"] is True
+    assert np.abs(read_kitti_poses(out / "trajectory.txt") - forwards).max() > 1e-6
     assert _run(ckpts, "--input", str(world), "--seq", "00", "--out", str(out), "--no-cloud", "--precision", "fp32") == 0
     assert json.loads((out / "summary.json").read_text())["precision"] == "fp32"
     names = sorted(p.name.rsplit("-", 1)[1] for p in (out / "cache").iterdir())

@@ -146,6 +146,7 @@ def test_vo_train_resume_and_run_end_to_end(root, tmp_path, capsys, threads):
     saved = yaml.safe_load((out / "vo_run_config.yaml").read_text())  # the resolved config, precision included
     assert saved["seqs"] == ["09"] and saved["batch_size"] == 3 and saved["precision"] in ("fp32", "bf16")
     assert saved["inputs"]["oracle"] == str(r) and saved["attention"] == str(att)
+    assert saved["symmetric"] is False  # resolved from the checkpoint (trained without time reversal)
     pngs = sorted((att / "09").glob("*.png"))
     assert [p.name for p in pngs] == [f"{k:06d}.png" for k in range(8)]
     assert cv2.imread(str(pngs[0])).shape == (24, 64, 3)
