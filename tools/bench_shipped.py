@@ -9,7 +9,7 @@ Drives (rendered once into WORK/world by `advo synth`, at --size, default 640x19
 - --unseen procedural drives of seeds 9000+ (street geometry, styles and colours no training run saw).
 
 ``--split val`` instead drives the validation windows of 00-07 (`VAL_WINDOWS`: 300-frame stretches with
-turns that no training slice of `tools/train_demo_weights.py` covers, at 4 or 8 slices per trajectory)
+turns, defined by `tools/train_demo_weights.py`, which renders no training slice touching one)
 and --unseen procedural drives of seeds 8000+ (neither the test's nor the demo's):
 choose recipes and defaults there, and report 08-10 (``--split test``, the default) only for what was chosen.
 ``--run-set KEY=VALUE`` overrides `advo run`'s config (e.g. ``post_process=false``) for an A/B of a default.

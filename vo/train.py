@@ -52,6 +52,7 @@ from depth.engine.ranges import check_ranges
 from depth.engine.schedules import LR_SCHEDULES, WarmupCosine
 from depth.engine.distributed import all_reduce_mean, barrier, init_distributed, unwrap, wrap_ddp
 from depth.errors import InputError
+from vo.geometry import invert_motion
 from vo.loss import pose_loss
 from vo.network import VONet, VONetConfig, build_net
 from vo.targets import triple_pairs
@@ -199,7 +200,7 @@ def with_target_statistics(conf: VOTrainConfig, train_set: Dataset) -> VOTrainCo
     except TypeError as exc:
         raise InputError(f"normalise_targets: {exc}") from None
     if conf.time_reversal:  # the heads also regress the backward readings
-        euler, trans = backward_targets(euler, trans, with_forward=True)
+        euler, trans = backward_targets(euler, trans)
     mean, std = target_statistics(euler, trans)
     log.info("target normalisation: mean %s, std %s", [round(v, 5) for v in mean], [round(v, 5) for v in std])
     return replace(conf, net=replace(conf.net, target_mean=mean, target_std=std))
@@ -214,21 +215,14 @@ def model_pairs(net_conf: VONetConfig, skip_ordering: bool, time_reversal: bool 
     return pairs + tuple((j, i) for i, j in pairs) if time_reversal else pairs
 
 
-def backward_targets(euler: torch.Tensor, trans: torch.Tensor, with_forward: bool = True):
-    """Targets (..., P, 3) of pairs (i, j) -> those of (j, i), the inverse motions (`vo.geometry.invert_motion`),
-    appended after the forward ones along P when ``with_forward`` (..., 2P, 3); numpy or torch, dtype kept."""
-    from vo.geometry import invert_motion
-
-    is_torch = isinstance(euler, torch.Tensor)
-    e64 = euler.double() if is_torch else euler.astype("float64")
-    t64 = trans.double() if is_torch else trans.astype("float64")
-    back_e, back_t = invert_motion(e64, t64)
-    back_e = back_e.to(euler.dtype) if is_torch else back_e.astype(euler.dtype)
-    back_t = back_t.to(trans.dtype) if is_torch else back_t.astype(trans.dtype)
-    if not with_forward:
-        return back_e, back_t
-    cat = torch.cat if is_torch else np.concatenate
-    return cat([euler, back_e], -2), cat([trans, back_t], -2)
+def backward_targets(euler, trans):
+    """Targets (..., P, 3) of pairs (i, j) -> (..., 2P, 3): them, then those of (j, i), the inverse motions
+    (`vo.geometry.invert_motion`, computed in float64); numpy or torch, dtype kept."""
+    if isinstance(euler, torch.Tensor):
+        back_e, back_t = invert_motion(euler.double(), trans.double())
+        return torch.cat([euler, back_e.to(euler.dtype)], -2), torch.cat([trans, back_t.to(trans.dtype)], -2)
+    back_e, back_t = invert_motion(euler.astype(np.float64), trans.astype(np.float64))
+    return np.concatenate([euler, back_e.astype(euler.dtype)], -2), np.concatenate([trans, back_t.astype(trans.dtype)], -2)
 
 
 def pair_loss(pred_euler, pred_trans, euler, trans, conf: VOTrainConfig):

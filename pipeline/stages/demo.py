@@ -12,7 +12,7 @@ from pathlib import Path
 
 log = logging.getLogger(__name__)
 
-DEMO_SEED = 20261213  # not among the training seeds of tools/train_demo_weights.py (100..163)
+DEMO_SEED = 20261213  # not among the training seeds of tools/train_demo_weights.py (100..227)
 
 
 @dataclass(frozen=True)
