@@ -156,6 +156,18 @@ def test_vo_set_reaches_every_learned_row_and_survives_the_saved_settings(vobenc
     assert vobench.profiles.profile_from_settings(saved) == prof
 
 
+def test_time_reversal_reaches_the_per_frame_rows_and_the_flow_row_trains_forwards(vobench, script):
+    args = script.parse_args(["--profile", "smoke", "--vo-set", "time_reversal=true"])
+    prof = vobench.profiles.resolve_profile(args)
+    reversed_rows = {row.key: vobench.rows.vo_train_conf(row, prof, ["00"], ["08"], "cpu").time_reversal
+                     for row in vobench.rows.learned_rows(kitti=False)}
+    assert reversed_rows.pop("flow-vo") is False
+    assert reversed_rows and all(reversed_rows.values()), reversed_rows
+    note = vobench.rows.reversal_note(prof, kitti=False)
+    assert "Flow-VO" in note and "forwards only" in note
+    assert vobench.rows.reversal_note(vobench.profiles.PROFILES["smoke"], kitti=False) is None
+
+
 def test_constant_row_integrates_the_training_mean_motion(vobench, tmp_path):
     from vo.pose_io import read_kitti_poses, write_kitti_poses
     from vo.skill import frame_motions

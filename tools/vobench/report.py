@@ -11,7 +11,7 @@ from .evaluation import check_ordering
 from .paper import PAPER_KEYS, paper_methods
 from .profiles import Profile, train_plan, workload
 from .projection import cpu_share, project_profiles, sum_steps
-from .rows import LABELS, ROWS
+from .rows import LABELS, ROWS, reversal_note
 from .sequences import kitti_lengths
 from .state import State, machine_info
 from .tables import format_g, format_scaled, format_seconds, format_skill, format_table
@@ -74,7 +74,9 @@ def _budget(prof: Profile, tests: list[tuple[str, int]], kitti: str | None, leng
             f"- depth: {prof.depth_encoder}, {prof.depth_epochs} epoch(s) x {prof.depth_steps or 'all'} steps of "
             f"{prof.depth_batch}, Adam {prof.depth_lr:g} (Godard's loss and augmentation)",
             f"- VO rows: {prof.vo_epochs} epoch(s) over {measured['triples_per_epoch']} triples, batch {prof.vo_batch}, "
-            f"Adam {prof.vo_lr:g} halved every {prof.vo_lr_step} epoch(s), alpha 350 (every learned row the same)", ""]
+            + (f"Adam {prof.vo_lr:g} halved every {prof.vo_lr_step} epoch(s)" if not prof.vo_overrides else
+               f"Adam {prof.vo_lr:g} with " + ", ".join(f"{k}={v}" for k, v in prof.vo_overrides))
+            + ", alpha 350 (every learned row the same)"] + [f"- {n}" for n in [reversal_note(prof, bool(kitti))] if n] + [""]
 
 
 def _results(methods: dict, order: dict, tests: list[tuple[str, int]]) -> list[str]:

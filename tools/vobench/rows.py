@@ -60,8 +60,31 @@ def vo_train_conf(row: Row, prof: Profile, names: list[str], tests: list[str], d
     from vo.train import VOTrainConfig
     from vo.variants import config_path
 
+    overrides = dict(prof.vo_overrides)
+    if not per_frame_input(row):
+        # Time reversal needs each frame's own input; a flow row's input is the pair itself (the flow of the
+        # reversed pair is another image), so that row trains forwards only (`reversal_note` says so).
+        overrides.pop("time_reversal", None)
     return resolve_config(VOTrainConfig, config_path(row.variant), {
         "net.input_size": prof.size, "epochs": epochs or prof.vo_epochs, "batch_size": prof.vo_batch,
         "optim.lr": prof.vo_lr, "optim.lr_step_epochs": lr_step or prof.vo_lr_step,
         "data.train": tuple(names), "data.test": tuple(tests), "data.num_workers": prof.workers, "device": device,
-    } | dict(prof.vo_overrides))
+    } | overrides)
+
+
+def per_frame_input(row: Row) -> bool:
+    """Whether a learned row's net reads each frame on its own (siamese), so pairs can also be read backwards."""
+    from depth.engine.config import resolve_config
+    from vo.train import VOTrainConfig
+    from vo.variants import config_path
+
+    return resolve_config(VOTrainConfig, config_path(row.variant)).net.siamese
+
+
+def reversal_note(prof: Profile, kitti: bool) -> str | None:
+    """The rows that train without `--vo-set time_reversal=true` although it was asked for (or None)."""
+    if not dict(prof.vo_overrides).get("time_reversal"):
+        return None
+    left = [r.label.split(" (")[0] for r in learned_rows(kitti) if not per_frame_input(r)]
+    return (f"time reversal applies to the per-frame rows only: {', '.join(left)} reads the flow of each pair, "
+            "so it trains forwards only") if left else None
