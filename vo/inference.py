@@ -9,7 +9,7 @@ codes, so a sequence costs N encodings, not 2 (N - 1). Flow nets read one pair m
 
 Time-symmetric nets (trained with time reversal, ``net.time_symmetric``) decode every pair both ways
 and return the mean of the forward reading and the inverse of the backward one: an error that reads
-alike both ways (a bias of the scene, not of the motion) cancels. It costs one more decode per pair.
+alike both ways (a bias of the scene, not of the motion) cancels. It doubles the (small) decode batch, not the encodings.
 """
 from __future__ import annotations
 
@@ -88,10 +88,12 @@ class PosePredictor:
 
     def _decode(self, za: torch.Tensor, zb: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor]:
         """Codes -> (euler, trans) float32 of b relative to a; symmetric: averaged with the inverse of (b, a)."""
-        euler, trans = self.net.decode(za, zb)
         if not self.symmetric:
-            return euler, trans
-        back_euler, back_trans = self.net.decode(zb, za)
+            return self.net.decode(za, zb)
+        # both readings in one decode of 2B pairs: (a, b) then (b, a)
+        both_euler, both_trans = self.net.decode(torch.cat([za, zb]), torch.cat([zb, za]))
+        euler, back_euler = both_euler.chunk(2)
+        trans, back_trans = both_trans.chunk(2)
         with torch.autocast(self.device.type, enabled=False):  # geometry in float64, not in bf16 matmuls
             inv_euler, inv_trans = invert_motion(back_euler.double(), back_trans.double())
             return ((euler.double() + inv_euler) / 2).float(), ((trans.double() + inv_trans) / 2).float()
