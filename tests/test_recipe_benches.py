@@ -103,9 +103,9 @@ def test_validation_windows_miss_every_training_slice(tools_module, slices):
     train = tools_module("train_demo_weights")
     bench = tools_module("bench_shipped")
     frames = train.VALIDATION_FRAMES
-    assert bench.VAL_WINDOWS == train.VALIDATION_WINDOWS
+    assert bench.VALIDATION_WINDOWS is train.VALIDATION_WINDOWS  # one definition, imported
     left_out = 0
-    for seq, (traj, start) in bench.VAL_WINDOWS.items():
+    for seq, (traj, start) in train.VALIDATION_WINDOWS.items():
         assert traj in train.TRAIN_SEQS and seq not in ("08", "09", "10")
         poses = read_kitti_poses(SHARED / "kitti" / "poses" / f"{traj}.txt")
         assert start + frames <= len(poses)

@@ -8,7 +8,7 @@ Drives (rendered once into WORK/world by `advo synth`, at --size, default 640x19
   world's default seed 0: no training slice has it), and
 - --unseen procedural drives of seeds 9000+ (street geometry, styles and colours no training run saw).
 
-``--split val`` instead drives the validation windows of 00-07 (`VAL_WINDOWS`: 300-frame stretches with
+``--split val`` instead drives the validation windows of 00-07 (`VALIDATION_WINDOWS`: 300-frame stretches with
 turns, defined by `tools/train_demo_weights.py`, which renders no training slice touching one)
 and --unseen procedural drives of seeds 8000+ (neither the test's nor the demo's):
 choose recipes and defaults there, and report 08-10 (``--split test``, the default) only for what was chosen.
@@ -35,18 +35,17 @@ from bench_depth_recipe import synth  # noqa: E402  (one renderer for the benchm
 from train_demo_weights import VALIDATION_WINDOWS, parse_overrides  # noqa: E402  (KEY=VALUE items, a bad one ends the script)
 
 KITTI_DRIVES = ("08", "09", "10")
-# Validation windows (sequence name -> trajectory, first frame): 300 frames each, 180-285 degrees of turning,
-# owned by the training recipe, which never renders a slice touching one (tests/test_recipe_benches.py).
-VAL_WINDOWS = VALIDATION_WINDOWS
+# VALIDATION_WINDOWS (sequence name -> trajectory, first frame; 300 frames each, 180-285 degrees of turning)
+# is owned by the training recipe, which never renders a slice touching one (tests/test_recipe_benches.py).
 VAL_PROCEDURAL_SEED = 8000  # --split val's procedural drives 80, 81, ...: seeds 8000+
 
 
 def render(world: Path, frames: int, size: str, unseen: int, split: str = "test") -> dict[str, list[str]]:
     """Render the drives (kept when rendered with the same settings); returns {"kitti": [...], "unseen": [...]}."""
     if split == "val":
-        for seq, (traj, start) in VAL_WINDOWS.items():
+        for seq, (traj, start) in VALIDATION_WINDOWS.items():
             synth(world, seq, frames, size, seed=0, trajectory=traj, start=start)
-        names = {"kitti": list(VAL_WINDOWS), "unseen": [f"{80 + j}" for j in range(unseen)]}
+        names = {"kitti": list(VALIDATION_WINDOWS), "unseen": [f"{80 + j}" for j in range(unseen)]}
         for j, seq in enumerate(names["unseen"]):
             synth(world, seq, frames, size, seed=VAL_PROCEDURAL_SEED + j)  # nor the test's 9000+, nor the demo's
         return names
