@@ -84,5 +84,9 @@ def test_cosine_schedule_moves_every_step(tmp_path):
     logged = [r["lr"] for r in lines if "step" in r]
     factor = WarmupCosine(int(0.25 * 6), 6)  # after step k the scheduler has stepped k times
     assert logged == pytest.approx([1e-3 * factor(k) for k in range(1, 7)], abs=1e-8)  # the log keeps 8 decimals
+    # each epoch's record: the lr of its first step and the lr it leaves to the next
+    epochs = [r for r in lines if "seconds" in r]
+    assert [r["lr"] for r in epochs] == pytest.approx([1e-3 * factor(k) for k in (0, 3)], abs=1e-8)
+    assert [r["lr_end"] for r in epochs] == pytest.approx([1e-3 * factor(k) for k in (3, 6)], abs=1e-8)
     with pytest.raises(InputError, match="schedule"):
         VOTrainConfig(optim=OptimConfig(schedule="linear"))

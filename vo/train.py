@@ -376,8 +376,9 @@ def _record_epoch(record: dict, metrics: dict, metrics_log: _MetricsLog, conf: V
     if improved:
         metrics["best_val_loss"] = record["val_loss"]
     metrics_log.write(**record)
-    log.info("vo epoch %d/%d: train loss %.5g%s (%.1f s, lr %.3g)", record["epoch"], conf.epochs, record.get("train_loss", math.nan),
-             f", val loss {record['val_loss']:.5g}" if "val_loss" in record else "", record["seconds"], record["lr"])
+    lr = f"{record['lr']:.3g}" + (f" -> {record['lr_end']:.3g}" if "lr_end" in record else "")
+    log.info("vo epoch %d/%d: train loss %.5g%s (%.1f s, lr %s)", record["epoch"], conf.epochs, record.get("train_loss", math.nan),
+             f", val loss {record['val_loss']:.5g}" if "val_loss" in record else "", record["seconds"], lr)
     return improved
 
 
@@ -478,7 +479,9 @@ def train(conf: VOTrainConfig, train_set: Dataset, out_dir, val_set: Dataset | N
         if not per_step:
             _step_scheduler(scheduler)
         pos.epoch, pos.batch = pos.epoch + 1, 0
-        record = {"epoch": pos.epoch, "lr": lr, "seconds": round(time.perf_counter() - started, 3),
+        # lr: the epoch's first step's; a per-step schedule also records where the epoch left it
+        record = {"epoch": pos.epoch, "lr": lr, **({"lr_end": optimizer.param_groups[0]["lr"]} if per_step else {}),
+                  "seconds": round(time.perf_counter() - started, 3),
                   **({f"train_{k}": float(all_reduce_mean(v)) / count for k, v in sums.items()} if count else {})}
         if count:
             _check_finite(record["train_loss"], pos)
