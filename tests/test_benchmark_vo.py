@@ -4,6 +4,7 @@ lengths, projections."""
 from __future__ import annotations
 
 import importlib
+import json
 import math
 import re
 
@@ -17,7 +18,7 @@ from _tools import vobench_on_path
 @pytest.fixture(scope="module")
 def vobench():
     """tools/vobench with its modules; tools/ is not installed, so it is on sys.path for this file only."""
-    with vobench_on_path(("evaluation", "paper", "profiles", "projection", "rows", "runs", "sequences", "tables"), "benchmark_vo") as package:
+    with vobench_on_path(("evaluation", "paper", "profiles", "projection", "rows", "runs", "seeds", "sequences", "tables"), "benchmark_vo") as package:
         yield package
 
 
@@ -149,8 +150,6 @@ def test_vo_set_reaches_every_learned_row_and_survives_the_saved_settings(vobenc
     plain = vobench.rows.vo_train_conf(row, vobench.profiles.PROFILES["smoke"], ["00"], ["08"], "cpu")
     assert plain.normalise_targets is False and plain.optim.schedule == "step"
     # benchmark.json keeps the settings as JSON; a resume compares them and rebuilds the profile.
-    import json
-
     saved = json.loads(json.dumps(vobench.profiles.profile_settings(prof, None)))
     assert saved == vobench.profiles.profile_settings(prof, None)
     assert vobench.profiles.profile_from_settings(saved) == prof
@@ -207,3 +206,34 @@ def test_scale_to_gt_path_fixes_a_global_scale_error_only(vobench):
     lines = vobench.tables.format_scaled({"methods": {"ad-vo": {"sequences": {"08": {"t_err_pct": 7.0}}, "avg": {"t_err_pct": 7.0}}},
                                           "factors": {"ad-vo": {"08": 0.6667}}}, ["08"])
     assert lines[-1] == "| **AD-VO** (disparity, SO, attention) | 7.00 | 7.00 | 0.667 |"
+
+
+def _report(t_errs: dict[str, float], seed: int) -> dict:
+    return {"profile": {"vo_overrides": [["seed", seed]]},
+            "table": {k: {"avg": {"t_err_pct": v, "r_err_deg_per_m": v / 100}} for k, v in t_errs.items()}}
+
+
+def test_seeds_combine_mean_std_and_ordering_beyond_the_spread(vobench):
+    seeds = vobench.seeds
+    runs = [_report({"ad-vo": 10.0, "d-vo-so": 20.0, "d-vo-noso": 21.0}, 0),
+            _report({"ad-vo": 12.0, "d-vo-so": 24.0, "d-vo-noso": 29.0}, 1)]
+    stats = seeds.row_statistics(runs)
+    assert stats["ad-vo"][:2] == pytest.approx((11.0, 2 ** 0.5))  # sample std of 10, 12
+    assert stats["d-vo-so"][:2] == pytest.approx((22.0, 8 ** 0.5))
+    order = seeds.ordering_beyond_spread(stats)
+    # 11 + 1.41 < 22 - 2.83: holds; d-vo-so 22 +- 2.83 against d-vo-noso 25 +- 5.66 overlap: not stated
+    assert order == {"ad-vo < d-vo-so": True, "d-vo-so < d-vo-noso": None}
+    reversed_runs = [_report({"ad-vo": 30.0, "d-vo-so": 20.0}, 0), _report({"ad-vo": 31.0, "d-vo-so": 21.0}, 1)]
+    assert seeds.ordering_beyond_spread(seeds.row_statistics(reversed_runs)) == {
+        "ad-vo < d-vo-so": False, "d-vo-so < d-vo-noso": None}  # d-vo-noso missing: nothing stated
+    text = seeds.combined_markdown(runs, ["w0", "w1"])
+    assert "11.00 +- 1.41" in text and "seed=0; seed=1" in text and "within the spread" in text
+
+
+def test_seeds_combine_refuses_missing_reports(vobench, script, tmp_path, capsys):
+    (tmp_path / "w0").mkdir()
+    (tmp_path / "w0" / "report.json").write_text(json.dumps(_report({"ad-vo": 1.0}, 0)))
+    assert script.main(["--combine", str(tmp_path / "w0"), str(tmp_path / "w1")]) == 2
+    err = capsys.readouterr().err
+    assert "w1/report.json" in err and err.count("\n") == 1
+    assert script.main(["--combine", str(tmp_path / "w0")]) == 2  # one run is no spread

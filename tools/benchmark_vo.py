@@ -27,6 +27,15 @@ Steps (each a stage `main`, as in tools/train_demo_weights.py; each skipped when
 Profiles (`vobench.profiles.PROFILES`): ``smoke`` checks the script end-to-end in a few minutes (numbers meaningless);
 ``mini`` fits in an hour on 2 CPU cores; ``full`` is for a GPU (whole sequences, 640x192, Godard's vgg,
 the paper's VO schedule). Flags after --profile override single settings (saved with the run).
+
+Seeds: the VO rows of one world, depth net and cache, retrained with other seeds, then combined into
+mean +- std per row (the ordering is stated only beyond that spread). A seed's folder links the first
+run's data, depth, cache and classical runs, so only the VO rows train (about half the mini hour):
+
+    mkdir -p W1/runs && for d in data depth cache; do ln -s $PWD/W0/$d W1/$d; done
+    for r in classical-gt classical-disp; do ln -s $PWD/W0/runs/$r W1/runs/$r; done
+    .venv/bin/python tools/benchmark_vo.py --profile mini --resume --work W1 --vo-set seed=1 ...
+    .venv/bin/python tools/benchmark_vo.py --combine W0 W1 W2 --work W-seeds
 """
 from __future__ import annotations
 
@@ -50,6 +59,9 @@ def parse_args(argv=None) -> argparse.Namespace:
                    help="real KITTI odometry root (sequences/00..10 with image_2, image_3; poses/00..10.txt): no synth, no oracle row")
     p.add_argument("--device", default="auto", help="auto | cpu | cuda | cuda:N")
     p.add_argument("--threads", type=int, default=0, help="torch CPU threads (0: torch's default)")
+    p.add_argument("--combine", nargs="+", default=None, metavar="WORK",
+                   help="no run: combine the reports of finished runs (e.g. one per --vo-set seed=K) into "
+                        "mean +- std per row and the ordering check beyond the spread; writes --work/seeds.md if given")
     o = p.add_argument_group("overrides of the profile's settings")
     o.add_argument("--size", default=None, help="WxH")
     o.add_argument("--train-frames", type=int, default=None, help="frames per training slice (0: whole trajectories)")
@@ -73,6 +85,8 @@ def main(argv=None) -> int:
     from depth.errors import InputError
 
     command = sys.argv if argv is None else ["benchmark_vo.py", *argv]
+    if args.combine:
+        return combine(args.combine, args.work)
     try:
         report = run_benchmark(resolve_profile(args), args.work, args.kitti, args.device, args.resume, args.threads, command)
     except InputError as err:
@@ -80,6 +94,23 @@ def main(argv=None) -> int:
         return 2
     print(report.read_text())
     print(f"wrote {report} and {report.parent / 'report.json'}")
+    return 0
+
+
+def combine(works: list[str], out: str | None) -> int:
+    """--combine: the seeds table of finished runs, printed (and written to OUT/seeds.md)."""
+    from depth.errors import InputError
+    from vobench.seeds import combined_markdown, load_reports
+
+    try:
+        text = combined_markdown(load_reports(works), works)
+    except InputError as err:
+        print(f"benchmark_vo: error: {err}", file=sys.stderr)
+        return 2
+    print(text)
+    if out:
+        Path(out).mkdir(parents=True, exist_ok=True)
+        (Path(out) / "seeds.md").write_text(text)
     return 0
 
 
