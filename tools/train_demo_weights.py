@@ -50,7 +50,7 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--slices", type=int, default=4, help="slices per KITTI trajectory 00-07 for the depth net (default 4)")
     p.add_argument("--vo-slices", type=int, default=16,
                    help="slices per trajectory for AD-VO (default 16: more distinct frames at equal steps measured better on "
-                        "bench_shipped's validation windows, 8 over 4 and 16 over 8; slices touching a window are left out; "
+                        "bench_shipped's validation windows, 8 over 4 and 16 over 8, not 32 over 16 at 3 epochs; slices touching a window are left out; "
                         "a count other than --slices renders its own slices)")
     p.add_argument("--depth-epochs", type=int, default=16)
     p.add_argument("--depth-steps", type=int, default=200, help="steps per depth epoch (batches of 8; 0 = all)")
