@@ -90,3 +90,30 @@ def test_cosine_schedule_moves_every_step(tmp_path):
     assert [r["lr_end"] for r in epochs] == pytest.approx([1e-3 * factor(k) for k in (3, 6)], abs=1e-8)
     with pytest.raises(InputError, match="schedule"):
         VOTrainConfig(optim=OptimConfig(schedule="linear"))
+
+
+def test_constant_loss_is_the_loss_of_predicting_each_pair_slot_mean():
+    from vo.loss import pose_loss
+    from vo.train import backward_targets, constant_loss
+
+    euler = np.array([[[0.01, 0.0, 0.0], [0.03, 0.0, 0.0]], [[0.03, 0.0, 0.0], [0.05, 0.0, 0.0]]])
+    trans = np.array([[[0.0, 0.0, 1.0], [0.0, 0.0, 2.0]], [[0.0, 0.0, 3.0], [0.0, 0.0, 4.0]]])
+    # slot means: euler x 0.02 / 0.04, forward 2 / 3; every deviation is +-0.01 rad and +-1 m
+    conf = VOTrainConfig(alpha=100.0)
+    assert constant_loss(euler, trans, conf) == pytest.approx(100 * (1e-4 + 1e-4) + (1 + 1))
+    rev = VOTrainConfig(alpha=100.0, time_reversal=True)
+    be, bt = backward_targets(torch.tensor(euler), torch.tensor(trans))
+    mean_e, mean_t = be.mean(0, keepdim=True).expand_as(be), bt.mean(0, keepdim=True).expand_as(bt)
+    assert constant_loss(euler, trans, rev) == pytest.approx(float(pose_loss(mean_e, mean_t, be, bt, 100.0)[0]) / 2)
+
+
+def test_a_run_that_does_not_learn_is_warned_about(tmp_path, caplog):
+    """lr 1e-9: the net stays at its start (normalised outputs near 0 = the targets' mean), so from the
+    second epoch its loss sits at the constant predictor's and the trainer says so."""
+    data = _triples()
+    conf = VOTrainConfig(net=SMALL_NET, epochs=2, batch_size=4, data=DataConfig(num_workers=0), normalise_targets=True,
+                         optim=OptimConfig(lr=1e-9), cpu_threads=1)
+    with caplog.at_level("WARNING", logger="vo.train"):
+        train(conf, data, tmp_path / "run")
+    flat = [r.getMessage() for r in caplog.records if "not reading its frames" in r.getMessage()]
+    assert len(flat) == 1 and flat[0].startswith("vo epoch 2:"), flat

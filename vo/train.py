@@ -206,6 +206,22 @@ def with_target_statistics(conf: VOTrainConfig, train_set: Dataset) -> VOTrainCo
     return replace(conf, net=replace(conf.net, target_mean=mean, target_std=std))
 
 
+def constant_loss(euler, trans, conf: VOTrainConfig) -> float:
+    """The training loss of a net that ignores its input and predicts, for each pair slot (consecutive,
+    skip, and with time reversal their backward readings), that slot's mean motion: the best a net that
+    does not read its frames can do, so a run that does not learn stays there. euler, trans: (N, P, 3)."""
+    euler, trans = torch.as_tensor(np.asarray(euler), dtype=torch.float64), torch.as_tensor(np.asarray(trans), dtype=torch.float64)
+    if conf.time_reversal:
+        euler, trans = backward_targets(euler, trans)
+    mean_e, mean_t = euler.mean(0, keepdim=True).expand_as(euler), trans.mean(0, keepdim=True).expand_as(trans)
+    loss, _ = pose_loss(mean_e, mean_t, euler, trans, conf.alpha)
+    return float(loss) / (2 if conf.time_reversal else 1)
+
+
+# An epoch whose training loss stays above this fraction of `constant_loss` has not left the start.
+FLAT_LOSS_FRACTION = 0.95
+
+
 def model_pairs(net_conf: VONetConfig, skip_ordering: bool, time_reversal: bool = False):
     """The ``pairs`` argument of `VONet.forward`: frame index pairs for siamese nets (with time reversal,
     each pair (i, j) followed, after all of them, by (j, i)), None for flow nets."""
@@ -369,6 +385,17 @@ def _epoch_loader(train_set: Dataset, conf: VOTrainConfig, pos: Position, dist_i
                       worker_init_fn=worker_seed_fn(conf.seed + pos.epoch), pin_memory=device.type == "cuda")
 
 
+def _reference_loss(train_set: Dataset, conf: VOTrainConfig) -> float | None:
+    """`constant_loss` of the training targets, or None for a dataset that does not expose them."""
+    from vo.dataset import dataset_targets
+
+    try:
+        euler, trans = dataset_targets(train_set)
+    except TypeError:
+        return None
+    return constant_loss(euler, trans, conf) if len(euler) else None
+
+
 def _record_epoch(record: dict, metrics: dict, metrics_log: _MetricsLog, conf: VOTrainConfig) -> bool:
     """Log an epoch's summary into ``metrics`` and metrics.jsonl; True when the validation loss improved."""
     metrics["last"] = record
@@ -410,6 +437,7 @@ def train(conf: VOTrainConfig, train_set: Dataset, out_dir, val_set: Dataset | N
     conf = with_target_statistics(conf, train_set)
     if conf.time_reversal:
         conf = replace(conf, net=replace(conf.net, time_symmetric=True))
+    reference_loss = _reference_loss(train_set, conf)
     if val_set is not None:
         _check_dataset(val_set, conf, "validation")
 
@@ -488,6 +516,12 @@ def train(conf: VOTrainConfig, train_set: Dataset, out_dir, val_set: Dataset | N
         if val_set is not None and dist_info.is_main:
             record.update({f"val_{k}": v for k, v in evaluate(model, val_set, conf, device, precision).items()})
         improved = _record_epoch(record, metrics, metrics_log, conf)
+        # the first epoch's mean carries the start's high losses: judged from the second (or a run's only) one
+        if reference_loss and pos.epoch >= min(2, conf.epochs) and record.get("train_loss", 0.0) > FLAT_LOSS_FRACTION * reference_loss:
+            log.warning("vo epoch %d: training loss %.4g is %.0f %% of the loss of predicting each pair's mean motion "
+                        "whatever the input (%.4g): the net is not reading its frames; retrain with another seed, "
+                        "a lower optim.lr or a longer warm-up", pos.epoch, record["train_loss"],
+                        100 * record["train_loss"] / reference_loss, reference_loss)
         save(last)
         if improved:
             save(best, full=False)
