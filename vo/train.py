@@ -211,11 +211,11 @@ def constant_loss(euler, trans, conf: VOTrainConfig) -> float:
     skip, and with time reversal their backward readings), that slot's mean motion: the best a net that
     does not read its frames can do, so a run that does not learn stays there. euler, trans: (N, P, 3)."""
     euler, trans = torch.as_tensor(np.asarray(euler), dtype=torch.float64), torch.as_tensor(np.asarray(trans), dtype=torch.float64)
-    if conf.time_reversal:
-        euler, trans = backward_targets(euler, trans)
-    mean_e, mean_t = euler.mean(0, keepdim=True).expand_as(euler), trans.mean(0, keepdim=True).expand_as(trans)
-    loss, _ = pose_loss(mean_e, mean_t, euler, trans, conf.alpha)
-    return float(loss) / (2 if conf.time_reversal else 1)
+    # the slots the heads are trained on: with time reversal the backward readings too (`pair_loss` adds them)
+    slot_e, slot_t = backward_targets(euler, trans) if conf.time_reversal else (euler, trans)
+    mean_e, mean_t = slot_e.mean(0, keepdim=True).expand_as(slot_e), slot_t.mean(0, keepdim=True).expand_as(slot_t)
+    loss, _ = pair_loss(mean_e, mean_t, euler, trans, conf)
+    return float(loss)
 
 
 # An epoch whose training loss stays above this fraction of `constant_loss` has not left the start.

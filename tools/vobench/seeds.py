@@ -6,7 +6,7 @@ D-VO (SO)'s mean minus its std, and so on (`ordering_beyond_spread`).
 from __future__ import annotations
 
 import json
-import math
+import statistics
 from pathlib import Path
 
 from .rows import LABELS
@@ -32,9 +32,7 @@ def load_reports(works: list[str | Path]) -> list[dict]:
 
 def mean_std(values: list[float]) -> tuple[float, float]:
     """Mean and sample standard deviation (n - 1; 0 for one value)."""
-    n = len(values)
-    mean = sum(values) / n
-    return mean, (math.sqrt(sum((v - mean) ** 2 for v in values) / (n - 1)) if n > 1 else 0.0)
+    return statistics.fmean(values), (statistics.stdev(values) if len(values) > 1 else 0.0)
 
 
 def row_statistics(reports: list[dict], metric: str = "t_err_pct") -> dict[str, tuple[float, float, int]]:
