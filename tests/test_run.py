@@ -6,6 +6,7 @@ errors), not accuracy; accuracy lives in the benchmarks (BENCHMARKS.md).
 from __future__ import annotations
 
 import json
+import logging
 import shutil
 import subprocess
 import sys
@@ -101,6 +102,26 @@ def test_run_records_the_resolved_precision_and_fp32_gets_its_own_cache(ckpts, w
     assert json.loads((out / "summary.json").read_text())["precision"] == "fp32"
     names = sorted(p.name.rsplit("-", 1)[1] for p in (out / "cache").iterdir())
     assert names == sorted({auto, "fp32"})
+
+
+def test_run_warns_when_the_vo_net_was_trained_on_other_disparities(ckpts, world, tmp_path, caplog):
+    depth, vo = ckpts
+    state = torch.load(vo, weights_only=True)
+    # as `advo vo train` records it from its cache (pipeline.cache.provenance): post-processed disparities
+    depth_model = torch.load(depth, weights_only=True)["config"]["model"]
+    state["inputs"] = {"kind": "disparity-cache", "cache": "disp-x", "checkpoint_sha256": "0" * 64, "depth_model": depth_model,
+                       "post_process": True, "output_size": list(SIZE), "precision": "bf16"}
+    stamped = save_checkpoint(tmp_path / "vo-pp.pt", state)
+    out = tmp_path / "run"
+    for extra, expected in (([], []), (["--no-post-process"], ["drop --no-post-process"])):
+        caplog.clear()
+        with caplog.at_level(logging.WARNING, logger="pipeline.stages.run"):
+            assert cli(["run", "--depth-ckpt", str(depth), "--vo-ckpt", str(stamped), "--input", str(world), "--seq", "00",
+                        "--out", str(out), "--no-cloud", "--no-plot", *extra]) == 0
+        warned = [r.getMessage() for r in caplog.records if r.name == "pipeline.stages.run" and r.levelno == logging.WARNING]
+        assert len(warned) == len(expected) and all(e in w for e, w in zip(expected, warned)), warned
+        recorded = json.loads((out / "summary.json").read_text())["vo_input_mismatches"]
+        assert len(recorded) == len(expected) and all(e in r for e, r in zip(expected, recorded))
 
 
 def test_run_on_a_raw_drive(ckpts, tmp_path):

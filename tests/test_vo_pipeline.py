@@ -1,5 +1,6 @@
 """AD-VO from files: oracle disparity, RGB/flow inputs, `advo vo train | run` end to end, bad input."""
 import json
+import logging
 from pathlib import Path
 
 import cv2
@@ -201,22 +202,40 @@ def test_bad_inputs_exit_2_with_one_line(root, tmp_path, capsys, threads):
     assert "--data" in _error(capsys, ["vo", "train", "--config", "rgb-vo", "--oracle", str(r), "--out", str(tmp_path / "r4")])
 
 
-def test_runs_on_a_disparity_cache_written_by_advo_cache(root, tmp_path, capsys, threads):
+def test_runs_on_a_disparity_cache_written_by_advo_cache(root, tmp_path, capsys, caplog, threads):
     from test_cache_cli import tiny_checkpoint  # an untrained depth net in the depth stage's format
 
     r, _, _ = root
-    cache = tmp_path / "cache"
-    assert advo(["cache", "--ckpt", str(tiny_checkpoint(tmp_path / "depth.pt")), "--data", str(r), "--seqs", "09",
-                 "--out", str(cache), "--device", "cpu", "--workers", "0"]) == 0
+    depth = tiny_checkpoint(tmp_path / "depth.pt")
+    cache, raw_cache = tmp_path / "cache", tmp_path / "raw-cache"
+    for out, pp in ((cache, "--post-process"), (raw_cache, "--no-post-process")):
+        assert advo(["cache", "--ckpt", str(depth), "--data", str(r), "--seqs", "09", pp,
+                     "--out", str(out), "--device", "cpu", "--workers", "0"]) == 0
     run = tmp_path / "run"
     assert advo(["vo", "train", "--config", _config(tmp_path, "ad-vo", epochs=1), "--cache", str(cache), "--data", str(r),
                  "--out", str(run), "--device", "cpu"]) == 0
     capsys.readouterr()
-    assert advo(["vo", "run", "--ckpt", str(run / "model.pt"), "--cache", str(cache), "--seq", "09", "--out", str(tmp_path / "p"),
-                 "--device", "cpu"]) == 0
+    # The checkpoint says how its disparities were made: this cache's folder, post-processing, depth net.
+    inputs = torch.load(run / "model.pt", weights_only=True)["inputs"]
+    identity = json.loads(next(cache.glob("disp-*/cache.json")).read_text())
+    assert inputs["kind"] == "disparity-cache" and inputs["post_process"] is True
+    assert inputs["cache"] == next(cache.glob("disp-*")).name and inputs["checkpoint_sha256"] == identity["checkpoint_sha256"]
+    assert inputs["depth_model"] == identity["depth_config"]["model"]
+    caplog.clear()
+    with caplog.at_level(logging.WARNING, logger="pipeline.stages.vo_run"):
+        assert advo(["vo", "run", "--ckpt", str(run / "model.pt"), "--cache", str(cache), "--seq", "09", "--out", str(tmp_path / "p"),
+                     "--device", "cpu"]) == 0
+    assert not [rec for rec in caplog.records if rec.name == "pipeline.stages.vo_run" and rec.levelno >= logging.WARNING]  # same making: quiet
     assert read_kitti_poses(tmp_path / "p" / "09.txt").shape == (8, 4, 4)
     tum = np.loadtxt(tmp_path / "p" / "09_tum.txt")
     np.testing.assert_allclose(tum[:, 0], np.arange(8) * 0.1, atol=1e-9)  # no root given: 10 Hz
+    # Disparities without Godard's post-processing: the run goes on and says what differs.
+    caplog.clear()
+    with caplog.at_level(logging.WARNING, logger="pipeline.stages.vo_run"):
+        assert advo(["vo", "run", "--ckpt", str(run / "model.pt"), "--cache", str(raw_cache), "--seq", "09",
+                     "--out", str(tmp_path / "p2"), "--device", "cpu"]) == 0
+    warned = [rec.getMessage() for rec in caplog.records if rec.name == "pipeline.stages.vo_run" and rec.levelno == logging.WARNING]
+    assert len(warned) == 1 and "trained on post-processed disparities" in warned[0] and "drop --no-post-process" in warned[0]
 
 
 def test_torchrun_two_cpu_ranks_equal_one_process_with_the_global_batch(root, tmp_path, threads):

@@ -169,7 +169,10 @@ def train_vo(work: Path, data: Path, cache_dir: Path, names: list[str], size: tu
                                          resume=resume))
 
 
-def export(depth_ckpt: Path, vo_ckpt: Path, dest: Path, record: dict, dtype: str = "float32") -> None:
+def export(depth_ckpt: Path, vo_ckpt: Path, dest: Path, record: dict, dtype: str = "float32",
+           vo_inputs: dict | None = None) -> None:
+    """Weights only, cast to ``dtype``; ``vo_inputs`` (how its disparities were made) stamped into a VO
+    checkpoint that does not record it (runs trained before `advo vo train` stored it)."""
     import torch
 
     from depth.engine.checkpoint import load_checkpoint, save_checkpoint
@@ -179,6 +182,8 @@ def export(depth_ckpt: Path, vo_ckpt: Path, dest: Path, record: dict, dtype: str
         state = load_checkpoint(src, kind=kind)
         slim = {k: v for k, v in state.items() if k not in ("optimizer", "scheduler", "scaler", "rng", "format", "version")}
         slim["model"] = {k: v.to(getattr(torch, dtype)) if v.is_floating_point() else v for k, v in slim["model"].items()}
+        if kind == "vo" and vo_inputs and not slim.get("inputs"):
+            slim["inputs"] = dict(vo_inputs)
         save_checkpoint(dest / name, slim)
     (dest / "weights.json").write_text(json.dumps(record, indent=2) + "\n")
 
@@ -227,7 +232,11 @@ def main(argv=None) -> int:
         "export_dtype": args.export_dtype,
         "timings": timings, "torch": torch.__version__,
     }
-    export(depth_ckpt, vo_ckpt, Path(args.export), record, args.export_dtype)
+    from pipeline.cache import DisparityCache
+    from pipeline.cache.provenance import training_inputs
+
+    vo_inputs = training_inputs(DisparityCache(cache_dir).identity, Path(cache_dir).name)
+    export(depth_ckpt, vo_ckpt, Path(args.export), record, args.export_dtype, vo_inputs)
     print(json.dumps(record, indent=2))
     return 0
 

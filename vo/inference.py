@@ -40,7 +40,7 @@ class PosePredictor:
     """A trained VO net on a device, in eval mode, with its config (`VONetConfig`)."""
 
     def __init__(self, net: VONet, device="auto", channels_last: bool = True, precision: str | Precision = "auto",
-                 symmetric: bool | None = None):
+                 symmetric: bool | None = None, trained_on: dict | None = None):
         # symmetric: read pairs both ways (see the module docstring); None = as the net was trained
         self.symmetric = net.config.time_symmetric if symmetric is None else bool(symmetric)
         if self.symmetric and not net.config.siamese:
@@ -50,6 +50,8 @@ class PosePredictor:
         self.precision = precision if isinstance(precision, Precision) else resolve_precision(precision, self.device, channels_last)
         self.net = self.precision.to_memory_format(net.to(self.device).eval())
         self.config: VONetConfig = net.config
+        # how the training frames were made (the checkpoint's "inputs", `vo.train.train`), None if unrecorded
+        self.trained_on: dict | None = dict(trained_on) if trained_on else None
 
     @classmethod
     def from_checkpoint(cls, path, device="auto", precision: str | Precision = "auto", symmetric: bool | None = None) -> "PosePredictor":
@@ -58,7 +60,7 @@ class PosePredictor:
         net = build_net(state["net"])
         net.load_state_dict(state["model"])
         check_finite(state["model"], path)
-        return cls(net, device, precision=precision, symmetric=symmetric)
+        return cls(net, device, precision=precision, symmetric=symmetric, trained_on=state.get("inputs"))
 
     @property
     def input_kind(self) -> str:

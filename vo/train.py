@@ -15,7 +15,9 @@ pair also trained backwards against the inverse motion; the net then reads pairs
   reads it) is an atomic checkpoint of kind "vo" with the model, optimiser, scheduler, AMP scaler, RNG
   states, position (epoch, batch within the epoch, step) and the full config. ``OUT/model.pt`` (end of
   training) and ``OUT/checkpoints/best.pt`` (lowest validation loss, when there is a validation set)
-  hold the net alone. All carry ``state["net"]``, from which inference rebuilds the net.
+  hold the net alone. All carry ``state["net"]``, from which inference rebuilds the net, and, when the
+  caller describes them (``inputs=``), ``state["inputs"]``: how the frames were made (e.g. which depth
+  net and settings produced the disparities), for whoever feeds the net later to compare.
   ``OUT/config.yaml`` is the resolved config (unless the caller saves its own), ``OUT/metrics.jsonl`` the log (a resumed run first drops
   the lines a killed run wrote after its last checkpoint, then appends).
 - Exact resume: the batch order of epoch e is a permutation seeded by (seed, e), so a resumed run
@@ -304,10 +306,11 @@ def _check_finite(loss: float, pos: Position) -> None:
         raise FloatingPointError(f"non-finite training loss {loss} at step {pos.step} (lower optim.lr or set optim.grad_clip)")
 
 
-def checkpoint_state(model, optimizer, scheduler, scaler, conf: VOTrainConfig, pos: Position, metrics: dict) -> dict:
+def checkpoint_state(model, optimizer, scheduler, scaler, conf: VOTrainConfig, pos: Position, metrics: dict,
+                     inputs: dict | None = None) -> dict:
     """Full training state (``checkpoints/last.pt``)."""
     return {
-        **model_state(model, conf, pos, metrics),
+        **model_state(model, conf, pos, metrics, inputs),
         "optimizer": optimizer.state_dict(),
         "scheduler": scheduler.state_dict(),
         "scaler": scaler.state_dict(),
@@ -316,10 +319,13 @@ def checkpoint_state(model, optimizer, scheduler, scaler, conf: VOTrainConfig, p
     }
 
 
-def model_state(model, conf: VOTrainConfig, pos: Position, metrics: dict) -> dict:
-    """The net alone with what rebuilds it (``model.pt``, ``checkpoints/best.pt``)."""
-    return {"kind": CHECKPOINT_KIND, "config": to_dict(conf), "net": to_dict(conf.net),
-            "model": unwrap(model).state_dict(), "epoch": pos.epoch, "step": pos.step, "metrics": metrics}
+def model_state(model, conf: VOTrainConfig, pos: Position, metrics: dict, inputs: dict | None = None) -> dict:
+    """The net alone with what rebuilds it (``model.pt``, ``checkpoints/best.pt``); ``inputs`` as given to `train`."""
+    state = {"kind": CHECKPOINT_KIND, "config": to_dict(conf), "net": to_dict(conf.net),
+             "model": unwrap(model).state_dict(), "epoch": pos.epoch, "step": pos.step, "metrics": metrics}
+    if inputs is not None:
+        state["inputs"] = dict(inputs)
+    return state
 
 
 def check_resume_config(state: dict, conf: VOTrainConfig, path) -> None:
@@ -410,7 +416,8 @@ def _record_epoch(record: dict, metrics: dict, metrics_log: _MetricsLog, conf: V
 
 
 def train(conf: VOTrainConfig, train_set: Dataset, out_dir, val_set: Dataset | None = None, resume: bool = False,
-          max_steps: int | None = None, write_config: Callable[[VOTrainConfig], object] | None = None) -> Path:
+          max_steps: int | None = None, write_config: Callable[[VOTrainConfig], object] | None = None,
+          inputs: dict | None = None) -> Path:
     """Train (or, with ``resume``, continue ``OUT/checkpoints/last.pt``); returns the path of ``OUT/model.pt``.
 
     train_set / val_set: datasets of triples (`vo.dataset.TripleDataset` contract) at the net's input
@@ -418,7 +425,8 @@ def train(conf: VOTrainConfig, train_set: Dataset, out_dir, val_set: Dataset | N
     that many optimiser steps are done in total (an interruption on purpose, for tests and smoke runs);
     it then returns the path of ``checkpoints/last.pt``. ``write_config``: called with the resolved
     config (precision, target statistics) instead of saving it as ``OUT/config.yaml``, for a caller that
-    saves it inside a config of its own (`advo vo train`'s stage config).
+    saves it inside a config of its own (`advo vo train`'s stage config). ``inputs``: a JSON-able
+    description of how the frames were made, stored in every checkpoint as ``state["inputs"]``.
     """
     from tqdm import tqdm
 
@@ -468,7 +476,8 @@ def train(conf: VOTrainConfig, train_set: Dataset, out_dir, val_set: Dataset | N
 
     def save(path: Path, full: bool = True) -> None:
         if dist_info.is_main:
-            state = checkpoint_state(model, optimizer, scheduler, scaler, conf, pos, metrics) if full else model_state(model, conf, pos, metrics)
+            state = (checkpoint_state(model, optimizer, scheduler, scaler, conf, pos, metrics, inputs) if full
+                     else model_state(model, conf, pos, metrics, inputs))
             save_checkpoint(path, state)
         barrier()
 

@@ -114,13 +114,18 @@ def main(conf: RunConfig) -> Path:
     # Stage 1+2: disparity of every frame, cached on disk under the output (reused when present).
     from pipeline.cache import CacheConfig, DisparityCache
     from pipeline.cache import main as cache_main
+    from pipeline.cache.provenance import mismatches
 
     t0 = time.perf_counter()
     cache_conf = CacheConfig(ckpt=str(depth_ckpt), data=str(seq.path), seqs=(seq.name,), out=str(out / "cache"),
                              cams=(cam,), post_process=conf.post_process, batch_size=conf.batch_size, device=conf.device,
                              precision=precision.name, workers=1)
     cache_dir = cache_main(cache_conf, predictor=depth_net, sequences=[seq], on_changed_input="recompute")  # the run owns OUT/cache
-    disparity = DisparityCache(cache_dir).sequence(seq.name, cam=cam)
+    run_cache = DisparityCache(cache_dir)
+    input_mismatches = mismatches(predictor.trained_on, run_cache.identity)  # also kept in summary.json
+    for problem in input_mismatches:
+        log.warning("%s: %s; expect a less accurate trajectory", vo_ckpt, problem)
+    disparity = run_cache.sequence(seq.name, cam=cam)
     _timed(timings, "depth_s", t0)
 
     # Stage 3: AD-VO over consecutive pairs, integrated from the identity (paper Eq. 3).
@@ -144,7 +149,8 @@ def main(conf: RunConfig) -> Path:
         summary = {"input": str(conf.input), "frames": len(seq), "precision": precision.name, "device": str(device),
                    "baseline_m": baseline, "baseline_from": baseline_from,
                    "path_length_m": float(_path_length(poses)),
-                   "timings": timings, "outputs": [str(p) for p in finals[:-2]], "cache": str(cache_dir)}
+                   "timings": timings, "outputs": [str(p) for p in finals[:-2]], "cache": str(cache_dir),
+                   "vo_input_mismatches": input_mismatches}
         save_config(conf, stage / "run_config.yaml")
         atomic_write_text(stage / "summary.json", json.dumps(summary, indent=2) + "\n")
         _publish(stage, out)

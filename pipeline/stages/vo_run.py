@@ -63,6 +63,12 @@ def main(conf: VORunConfig) -> Path:
     if conf.attention is not None and not predictor.has_attention:
         raise InputError(f"{conf.ckpt}: this {predictor.config.input} net has no attention block (--attention needs an AD-VO checkpoint)")
     conf = replace(conf, precision=predictor.precision.name, symmetric=predictor.symmetric)
+    if predictor.input_kind == "disparity" and conf.inputs.cache:
+        from pipeline.cache import DisparityCache
+        from pipeline.cache.provenance import mismatches
+
+        for problem in mismatches(predictor.trained_on, DisparityCache(conf.inputs.cache).identity):
+            log.warning("%s: %s; expect a less accurate trajectory", conf.ckpt, problem)
     out = Path(conf.out)
     for seq in conf.seqs:
         _run_sequence(predictor, conf, seq, out)

@@ -91,6 +91,21 @@ def _absolute(inputs: VOInputs) -> VOInputs:
     return VOInputs(**{**asdict(inputs), **paths})
 
 
+def training_inputs_record(conf: VOTrainConfig, inputs: VOInputs) -> dict | None:
+    """How a disparity net's frames are made, stored in its checkpoints so that `advo run` can compare
+    (`pipeline.cache.provenance`); None for image nets."""
+    from pipeline.cache import provenance
+
+    if conf.net.input != "disparity":
+        return None
+    if inputs.cache:
+        from pipeline.cache import DisparityCache
+
+        cache = DisparityCache(inputs.cache)
+        return provenance.training_inputs(cache.identity, cache.path.name)
+    return {"kind": provenance.ORACLE_KIND}
+
+
 def main(conf: VOTrainStageConfig) -> Path:
     """Train the variant ``conf.train``; returns ``OUT/model.pt``. Refuses to overwrite a run."""
     from depth.engine import distributed
@@ -114,6 +129,6 @@ def main(conf: VOTrainStageConfig) -> Path:
 
     try:
         return train(train_conf, train_set, out_dir, val_set=val_set, resume=conf.resume, max_steps=conf.max_steps,
-                     write_config=write_config)
+                     write_config=write_config, inputs=training_inputs_record(train_conf, conf.inputs))
     finally:
         distributed.shutdown()
