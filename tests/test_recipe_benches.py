@@ -77,9 +77,16 @@ def test_demo_weights_export_in_float16_halves_the_file_and_predicts_alike(tools
     with pytest.raises(SystemExit, match="KEY=VALUE"):
         script.parse_overrides(["train.lr"], "--depth-set")
     sizes = {}
+    made = {"kind": "disparity-cache", "cache": "disp-x", "post_process": True}
     for dtype in ("float32", "float16"):
-        script.export(depth, vo, tmp_path / dtype, {"what": "test"}, dtype)
+        script.export(depth, vo, tmp_path / dtype, {"what": "test"}, dtype, vo_inputs=made)
         sizes[dtype] = sum((tmp_path / dtype / name).stat().st_size for name in ("depth.pt", "vo.pt"))
+    # how the disparities were made is stamped into a VO checkpoint that lacks it, and only there
+    assert torch.load(tmp_path / "float16" / "vo.pt", weights_only=True)["inputs"] == made
+    assert "inputs" not in torch.load(tmp_path / "float16" / "depth.pt", weights_only=True)
+    assert PosePredictor.from_checkpoint(tmp_path / "float16" / "vo.pt", device="cpu").trained_on == made
+    script.export(depth, tmp_path / "float16" / "vo.pt", tmp_path / "again", {"what": "test"}, vo_inputs={"kind": "other"})
+    assert torch.load(tmp_path / "again" / "vo.pt", weights_only=True)["inputs"] == made  # a recorded one is kept
     assert sizes["float16"] < 0.6 * sizes["float32"]
     image = torch.rand(1, 3, 32, 64)
     full = DisparityPredictor.from_checkpoint(tmp_path / "float32" / "depth.pt", device="cpu", precision="fp32").predict(image)
@@ -92,7 +99,7 @@ def test_demo_weights_export_in_float16_halves_the_file_and_predicts_alike(tools
         torch.testing.assert_close(ours, theirs, rtol=2e-2, atol=1e-4)
 
 
-@pytest.mark.parametrize("slices", [4, 8, 16])
+@pytest.mark.parametrize("slices", [4, 8, 16, 32])
 def test_validation_windows_miss_every_training_slice(tools_module, slices):
     """bench_shipped's validation windows of 00-07 share no frame with the slices train_demo_weights keeps, and turn."""
     import numpy as np
@@ -116,6 +123,6 @@ def test_validation_windows_miss_every_training_slice(tools_module, slices):
                 left_out += 1
         yaw = np.unwrap(np.arctan2(poses[start:start + frames, 0, 2], poses[start:start + frames, 2, 2]))
         assert np.degrees(np.abs(np.diff(yaw)).sum()) > 90  # windows with turns: rotation is what they test
-    # the shipped slice counts lose nothing; 16 slices lose the two on each side of every window
-    assert left_out == (0 if slices <= 8 else 8)
+    # 4 and 8 slices lose nothing; 16 lose the two on each side of every window, 32 (the shipped VO's) four
+    assert left_out == {4: 0, 8: 0, 16: 8, 32: 16}[slices]
     assert not train.held_out("01", 0, 10_000) and train.held_out("00", 1321, 150) and not train.held_out("00", 1322, 150)

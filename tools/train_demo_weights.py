@@ -48,14 +48,15 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--size", default="320x96", help="render, depth and VO size WxH (default 320x96)")
     p.add_argument("--frames", type=int, default=150, help="frames per trajectory slice (default 150)")
     p.add_argument("--slices", type=int, default=4, help="slices per KITTI trajectory 00-07 for the depth net (default 4)")
-    p.add_argument("--vo-slices", type=int, default=16,
-                   help="slices per trajectory for AD-VO (default 16: more distinct frames at equal steps measured better on "
-                        "bench_shipped's validation windows, 8 over 4 and 16 over 8, not 32 over 16 at 3 epochs; slices touching a window are left out; "
+    p.add_argument("--vo-slices", type=int, default=32,
+                   help="slices per trajectory for AD-VO (default 32: more distinct frames measured better on bench_shipped's "
+                        "validation windows, 8 over 4 and 16 over 8 at equal steps; 32 over 16 only with the steps doubled "
+                        "(32 x 3 lost to 16 x 6, 32 x 6 won); slices touching a window are left out; "
                         "a count other than --slices renders its own slices)")
     p.add_argument("--depth-epochs", type=int, default=16)
     p.add_argument("--depth-steps", type=int, default=200, help="steps per depth epoch (batches of 8; 0 = all)")
     p.add_argument("--depth-lr", type=float, default=3e-4)
-    p.add_argument("--vo-epochs", type=int, default=6, help="AD-VO epochs (default 6: 13,320 steps over the 120 slices of 16)")
+    p.add_argument("--vo-epochs", type=int, default=6, help="AD-VO epochs (default 6: 26,640 steps over the 240 slices of 32 kept)")
     p.add_argument("--vo-lr", type=float, default=5e-4)
     p.add_argument("--export", default=str(REPO / "pipeline" / "weights"), help="where depth.pt/vo.pt go")
     p.add_argument("--threads", type=int, default=0, help="torch CPU threads (0: default)")
