@@ -9,6 +9,7 @@ without any error being raised.
 """
 from __future__ import annotations
 
+import logging
 from typing import Any
 
 KIND = "disparity-cache"
@@ -48,6 +49,14 @@ def mismatches(trained: dict[str, Any] | None, identity: dict[str, Any]) -> list
         out.append(f"the VO net was trained on {_size(trained['output_size'])} disparities, this run's are "
                    f"{_size(used['output_size'])} (resized to the net's input)")
     return out
+
+
+def warn_mismatches(trained: dict[str, Any] | None, identity: dict[str, Any], ckpt, log: logging.Logger) -> list[str]:
+    """`mismatches`, each logged on ``log`` (the caller's) as a warning naming the VO checkpoint ``ckpt``."""
+    found = mismatches(trained, identity)
+    for problem in found:
+        log.warning("%s: %s; expect a less accurate trajectory", ckpt, problem)
+    return found
 
 
 def _size(wh) -> str:

@@ -114,7 +114,7 @@ def main(conf: RunConfig) -> Path:
     # Stage 1+2: disparity of every frame, cached on disk under the output (reused when present).
     from pipeline.cache import CacheConfig, DisparityCache
     from pipeline.cache import main as cache_main
-    from pipeline.cache.provenance import mismatches
+    from pipeline.cache.provenance import warn_mismatches
 
     t0 = time.perf_counter()
     cache_conf = CacheConfig(ckpt=str(depth_ckpt), data=str(seq.path), seqs=(seq.name,), out=str(out / "cache"),
@@ -122,9 +122,7 @@ def main(conf: RunConfig) -> Path:
                              precision=precision.name, workers=1)
     cache_dir = cache_main(cache_conf, predictor=depth_net, sequences=[seq], on_changed_input="recompute")  # the run owns OUT/cache
     run_cache = DisparityCache(cache_dir)
-    input_mismatches = mismatches(predictor.trained_on, run_cache.identity)  # also kept in summary.json
-    for problem in input_mismatches:
-        log.warning("%s: %s; expect a less accurate trajectory", vo_ckpt, problem)
+    input_mismatches = warn_mismatches(predictor.trained_on, run_cache.identity, vo_ckpt, log)  # also kept in summary.json
     disparity = run_cache.sequence(seq.name, cam=cam)
     _timed(timings, "depth_s", t0)
 

@@ -65,10 +65,9 @@ def main(conf: VORunConfig) -> Path:
     conf = replace(conf, precision=predictor.precision.name, symmetric=predictor.symmetric)
     if predictor.input_kind == "disparity" and conf.inputs.cache:
         from pipeline.cache import DisparityCache
-        from pipeline.cache.provenance import mismatches
+        from pipeline.cache.provenance import warn_mismatches
 
-        for problem in mismatches(predictor.trained_on, DisparityCache(conf.inputs.cache).identity):
-            log.warning("%s: %s; expect a less accurate trajectory", conf.ckpt, problem)
+        warn_mismatches(predictor.trained_on, DisparityCache(conf.inputs.cache).identity, conf.ckpt, log)
     out = Path(conf.out)
     for seq in conf.seqs:
         _run_sequence(predictor, conf, seq, out)
