@@ -126,3 +126,19 @@ def test_validation_windows_miss_every_training_slice(tools_module, slices):
     # 4 and 8 slices lose nothing; 16 lose the two on each side of every window, 32 (the shipped VO's) four
     assert left_out == {4: 0, 8: 0, 16: 8, 32: 16}[slices]
     assert not train.held_out("01", 0, 10_000) and train.held_out("00", 1321, 150) and not train.held_out("00", 1322, 150)
+
+
+def test_every_script_spreads_its_slices_by_one_rule(tools_module):
+    """The recipe scripts and the benchmark's mini profile all start their slices where `slice_starts` says."""
+    from dataclasses import replace
+
+    slices_mod = tools_module("world_slices")
+    assert slices_mod.slice_starts(1000, 100, 3) == [150, 450, 750]  # (1000 - 100) * (s + 0.5) / 3
+    train = tools_module("train_demo_weights")
+    assert train.slice_starts is slices_mod.slice_starts
+    profiles = tools_module("vobench.profiles")
+    prof = replace(profiles.PROFILES["mini"], train_frames=150, train_slices=4)
+    plan = profiles.train_plan(prof, {seq: 1101 + 10 * k for k, seq in enumerate(profiles.TRAIN_SEQS)})
+    for k, seq in enumerate(profiles.TRAIN_SEQS):
+        starts = [start for _, traj, start, _, _ in plan if traj == seq]
+        assert starts == slices_mod.slice_starts(1101 + 10 * k, 150, 4)

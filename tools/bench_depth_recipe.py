@@ -39,6 +39,8 @@ import sys
 import time
 from pathlib import Path
 
+from world_slices import slice_starts  # tools/ is on sys.path (this script's folder)
+
 HERE = Path(__file__).resolve().parent
 SHARED = HERE.parent.parent / "shared"
 TRAIN_TRAJ = tuple(f"{n:02d}" for n in range(8))
@@ -67,9 +69,8 @@ def render_world(root: Path, slices: int, frames: int, unseen: int, size: str, t
     lengths = {t: sum(1 for _ in open(SHARED / "kitti" / "poses" / f"{t}.txt")) for t in TRAIN_TRAJ + TEST_TRAJ}
     names: dict[str, list[str]] = {"train": [], "test": [], "unseen": []}
     for k, traj in enumerate(TRAIN_TRAJ):
-        for j in range(slices):
+        for j, start in enumerate(slice_starts(lengths[traj], frames, slices)):
             seq = f"{20 + k * slices + j:02d}"
-            start = int((j + 0.5) * (lengths[traj] - frames) / slices)
             synth(root, seq, frames, size, seed=100 + k * slices + j, trajectory=traj, start=start)
             names["train"].append(seq)
     for traj in TEST_TRAJ:

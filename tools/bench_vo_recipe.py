@@ -35,6 +35,7 @@ from pathlib import Path
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 from bench_depth_recipe import SHARED, TRAIN_TRAJ, synth, write_report  # noqa: E402  (one renderer for the recipe benchmarks)
+from world_slices import slice_starts  # noqa: E402
 
 
 def render_world(root: Path, slices: int, frames: int, size: str) -> list[tuple[str, str, int]]:
@@ -42,9 +43,8 @@ def render_world(root: Path, slices: int, frames: int, size: str) -> list[tuple[
     lengths = {t: sum(1 for _ in open(SHARED / "kitti" / "poses" / f"{t}.txt")) for t in TRAIN_TRAJ}
     names = []
     for k, traj in enumerate(TRAIN_TRAJ):
-        for j in range(slices):
+        for j, start in enumerate(slice_starts(lengths[traj], frames, slices)):
             seq = f"{20 + k * slices + j:02d}"
-            start = int((j + 0.5) * (lengths[traj] - frames) / slices)
             synth(root, seq, frames, size, seed=300 + k * slices + j, trajectory=traj, start=start)
             names.append((seq, traj, j))
     return names

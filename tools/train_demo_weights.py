@@ -30,6 +30,9 @@ import sys
 import time
 from pathlib import Path
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from world_slices import slice_starts  # noqa: E402  (the slice rule the benchmarks share)
+
 REPO = Path(__file__).resolve().parents[1]
 SHARED = REPO.parent / "shared"
 TRAIN_SEQS = ("00", "01", "02", "03", "04", "05", "06", "07")
@@ -79,11 +82,6 @@ def parse_overrides(pairs: list[str], flag: str) -> dict:
         return parse_set_overrides(pairs, flag)
     except InputError as err:
         raise SystemExit(str(err)) from None
-
-
-def slice_starts(n: int, frames: int, slices: int) -> list[int]:
-    """First frames of ``slices`` slices of ``frames`` frames spread evenly along a trajectory of ``n``."""
-    return [int((n - frames) * (s + 0.5) / slices) for s in range(slices)]
 
 
 def held_out(traj: str, start: int, frames: int) -> bool:

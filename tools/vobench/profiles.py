@@ -5,6 +5,8 @@ import json
 import math
 from dataclasses import asdict, dataclass, fields, replace
 
+from world_slices import slice_starts  # tools/ is on sys.path (the scripts put it there)
+
 from .sequences import TEST_SEQS, TRAIN_SEQS
 
 
@@ -112,8 +114,7 @@ def train_plan(prof: Profile, lengths: dict[str, int]) -> list[tuple[str, str, i
         if prof.train_frames is None or prof.train_frames >= n:
             plan.append((seq, seq, 0, n, 100 + k))  # whole trajectory, named as KITTI names it
             continue
-        for s in range(prof.train_slices):
-            start = int((n - prof.train_frames) * (s + 0.5) / prof.train_slices)  # spread along the drive
+        for s, start in enumerate(slice_starts(n, prof.train_frames, prof.train_slices)):
             plan.append((f"1{k:02d}{s}", seq, start, prof.train_frames, 100 + k * prof.train_slices + s))
     return plan
 
