@@ -7,6 +7,8 @@ import importlib
 import json
 import math
 import re
+from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -237,3 +239,51 @@ def test_seeds_combine_refuses_missing_reports(vobench, script, tmp_path, capsys
     err = capsys.readouterr().err
     assert "w1/report.json" in err and err.count("\n") == 1
     assert script.main(["--combine", str(tmp_path / "w0")]) == 2  # one run is no spread
+
+
+def test_seed_folders_link_the_shared_steps_and_change_only_the_seed(vobench, tmp_path):
+    seeds = vobench.seeds
+    prof = vobench.profiles.PROFILES["smoke"]
+    assert seeds.base_seed(prof) == 0
+    recipe = seeds.with_seed(replace(prof, vo_overrides=(("normalise_targets", True), ("seed", 4))), 5)
+    assert dict(recipe.vo_overrides) == {"normalise_targets": True, "seed": 5}
+    assert seeds.base_seed(recipe) == 5
+    work = tmp_path / "w"
+    for name in ("data", "depth", "cache", "runs/classical-gt", "runs/classical-disp", "runs/ad-vo"):
+        (work / name).mkdir(parents=True)
+    (work / "cache" / "marker").write_text("x")
+    out = seeds.seed_work(work, 1)
+    assert out == work / "seeds" / "seed-1"
+    assert (out / "cache" / "marker").read_text() == "x"  # the link reaches the run's cache
+    assert not (out / "cache").resolve().is_relative_to(out) and (out / "runs" / "classical-gt").is_symlink()
+    assert not (out / "runs" / "ad-vo").exists()  # a learned row retrains
+    assert not str((out / "depth").readlink()).startswith("/")  # relative: the run's folder can move
+    assert seeds.seed_work(work, 1) == out  # made once; again is a no-op
+    (out / "depth").unlink()
+    (out / "depth").mkdir()
+    with pytest.raises(Exception, match="expected a link"):
+        seeds.seed_work(work, 1)
+
+
+def test_seeds_flag_runs_each_extra_seed_in_its_folder_then_combines(vobench, script, tmp_path, monkeypatch, capsys):
+    calls = []
+
+    def fake_run(prof, work, kitti, device, resume, threads, command):
+        work = tmp_path / "w" if work is None else Path(work)
+        seed = vobench.seeds.base_seed(prof)
+        calls.append((work, seed, resume))
+        work.mkdir(parents=True, exist_ok=True)
+        for name in ("data", "depth", "cache", "runs/classical-gt"):
+            (work / name).mkdir(parents=True, exist_ok=True)
+        (work / "report.json").write_text(json.dumps(_report({"ad-vo": 10.0 + seed, "d-vo-so": 20.0}, seed)))
+        (work / "report.md").write_text(f"report of seed {seed}\n")
+        return work / "report.md"
+
+    monkeypatch.setattr(script, "run_benchmark", fake_run)
+    work = tmp_path / "w"
+    assert script.main(["--profile", "smoke", "--work", str(work), "--seeds", "3", "--vo-set", "seed=2"]) == 0
+    assert calls == [(work, 2, False), (work / "seeds" / "seed-3", 3, True), (work / "seeds" / "seed-4", 4, True)]
+    text = (work / "seeds.md").read_text()
+    assert "13.00 +- 1.00" in text and "seed=2; seed=3; seed=4" in text  # ad-vo 12, 13, 14
+    assert script.main(["--profile", "smoke", "--work", str(work), "--seeds", "0"]) == 2
+    assert "--seeds must be >= 1" in capsys.readouterr().err

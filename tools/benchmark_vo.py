@@ -28,14 +28,15 @@ Profiles (`vobench.profiles.PROFILES`): ``smoke`` checks the script end-to-end i
 ``mini`` fits in an hour on 2 CPU cores; ``full`` is for a GPU (whole sequences, 640x192, Godard's vgg,
 the paper's VO schedule). Flags after --profile override single settings (saved with the run).
 
-Seeds: the VO rows of one world, depth net and cache, retrained with other seeds, then combined into
-mean +- std per row (the ordering is stated only beyond that spread). A seed's folder links the first
-run's data, depth, cache and classical runs, so only the VO rows train (about half the mini hour):
+Seeds: ``--seeds N`` retrains the VO rows of one world, depth net and cache with N seeds and combines
+them into mean +- std per row (WORK/seeds.md; the ordering is stated only beyond that spread). Each
+extra seed gets WORK/seeds/seed-K, which links the first run's data, depth, cache and classical runs,
+so only the VO rows train (about half the mini hour each); ``--resume`` continues every seed:
 
-    mkdir -p W1/runs && for d in data depth cache; do ln -s $PWD/W0/$d W1/$d; done
-    for r in classical-gt classical-disp; do ln -s $PWD/W0/runs/$r W1/runs/$r; done
-    .venv/bin/python tools/benchmark_vo.py --profile mini --resume --work W1 --vo-set seed=1 ...
-    .venv/bin/python tools/benchmark_vo.py --combine W0 W1 W2 --work W-seeds
+    .venv/bin/python tools/benchmark_vo.py --profile mini --seeds 3 --vo-set normalise_targets=true ...
+
+Runs made apart (e.g. with ``--vo-set seed=K`` in folders of their own) combine with
+``--combine W0 W1 W2 --work W-seeds``.
 """
 from __future__ import annotations
 
@@ -59,6 +60,11 @@ def parse_args(argv=None) -> argparse.Namespace:
                    help="real KITTI odometry root (sequences/00..10 with image_2, image_3; poses/00..10.txt): no synth, no oracle row")
     p.add_argument("--device", default="auto", help="auto | cpu | cuda | cuda:N")
     p.add_argument("--threads", type=int, default=0, help="torch CPU threads (0: torch's default)")
+    p.add_argument("--seeds", type=int, default=1, metavar="N",
+                   help="train the learned rows with N seeds (the profile's seed, then +1, +2, ...) on the same world, "
+                        "depth net, cache and classical rows: one folder per extra seed under WORK/seeds/, then WORK/seeds.md "
+                        "with mean +- std per row and the ordering beyond the spread. Each extra seed retrains only the "
+                        "VO rows: about half the mini hour on 2 cores (default 1)")
     p.add_argument("--combine", nargs="+", default=None, metavar="WORK",
                    help="no run: combine the reports of finished runs (e.g. one per --vo-set seed=K) into "
                         "mean +- std per row and the ordering check beyond the spread; writes --work/seeds.md if given")
@@ -87,14 +93,29 @@ def main(argv=None) -> int:
     command = sys.argv if argv is None else ["benchmark_vo.py", *argv]
     if args.combine:
         return combine(args.combine, args.work)
+    if args.seeds < 1:
+        print(f"benchmark_vo: error: --seeds must be >= 1, got {args.seeds}", file=sys.stderr)
+        return 2
     try:
-        report = run_benchmark(resolve_profile(args), args.work, args.kitti, args.device, args.resume, args.threads, command)
+        prof = resolve_profile(args)
+        report = run_benchmark(prof, args.work, args.kitti, args.device, args.resume, args.threads, command)
+        print(report.read_text())
+        print(f"wrote {report} and {report.parent / 'report.json'}")
+        if args.seeds == 1:
+            return 0
+        from vobench.seeds import base_seed, seed_work, with_seed
+
+        work, first = report.parent, base_seed(prof)
+        works = [work]
+        for seed in range(first + 1, first + args.seeds):
+            print(f"seed {seed} ({seed - first + 1} of {args.seeds}): the learned rows retrain on the run's world, depth net and cache", flush=True)
+            # Every seed folder resumes: the shared steps are found done through its links.
+            works.append(run_benchmark(with_seed(prof, seed), seed_work(work, seed), args.kitti, args.device, True,
+                                       args.threads, command).parent)
     except InputError as err:
         print(f"benchmark_vo: error: {err}", file=sys.stderr)
         return 2
-    print(report.read_text())
-    print(f"wrote {report} and {report.parent / 'report.json'}")
-    return 0
+    return combine([str(w) for w in works], str(work))
 
 
 def combine(works: list[str], out: str | None) -> int:

@@ -69,3 +69,43 @@ def combined_markdown(reports: list[dict], works: list[str]) -> str:
     for pair, holds in ordering_beyond_spread(t).items():
         lines.append(f"- {pair}: " + {True: "holds", False: "reversed", None: "within the spread (not stated)"}[holds])
     return "\n".join(lines) + "\n"
+
+
+# What every seed of one run shares: the world, the depth net and its cache (WORK/<name>), and the rows
+# that train no VO net (WORK/runs/<row>). Only the learned rows retrain with each seed.
+SHARED_FOLDERS = ("data", "depth", "cache")
+SHARED_RUNS = ("classical-gt", "classical-disp")
+
+
+def base_seed(prof) -> int:
+    """The VO seed of a profile: its ``--vo-set seed=K`` override, else VOTrainConfig's default."""
+    from vo.train import VOTrainConfig
+
+    return int(dict(prof.vo_overrides).get("seed", VOTrainConfig.seed))
+
+
+def with_seed(prof, seed: int):
+    """``prof`` whose learned rows train with ``seed`` (its other --vo-set overrides kept)."""
+    from dataclasses import replace
+
+    return replace(prof, vo_overrides=tuple(sorted({**dict(prof.vo_overrides), "seed": int(seed)}.items())))
+
+
+def seed_work(work: Path, seed: int) -> Path:
+    """WORK/seeds/seed-K for another seed of the run in ``work``: relative links to the run's shared folders
+    and classical rows (so WORK can move), made once; returns the folder."""
+    from depth.errors import InputError
+
+    out = work / "seeds" / f"seed-{seed}"
+    (out / "runs").mkdir(parents=True, exist_ok=True)
+    links = [(out / name, Path("..", "..", name), work / name) for name in SHARED_FOLDERS]
+    links += [(out / "runs" / row, Path("..", "..", "..", "runs", row), work / "runs" / row) for row in SHARED_RUNS]
+    for link, target, source in links:
+        if not source.exists():
+            continue  # e.g. WORK/data on real KITTI (the data is --kitti's root)
+        if link.is_symlink() and link.resolve() == source.resolve():
+            continue
+        if link.exists() or link.is_symlink():
+            raise InputError(f"{link}: expected a link to {source} (delete {out} to start this seed over)")
+        link.symlink_to(target, target_is_directory=True)
+    return out
