@@ -142,3 +142,25 @@ def test_every_script_spreads_its_slices_by_one_rule(tools_module):
     for k, seq in enumerate(profiles.TRAIN_SEQS):
         starts = [start for _, traj, start, _, _ in plan if traj == seq]
         assert starts == slices_mod.slice_starts(1101 + 10 * k, 150, 4)
+
+
+def test_skip_fusion_keeps_motions_the_skip_pairs_agree_with(tools_module):
+    """probe_skip_fusion.fuse: skip motions that are exactly c_t c_{t+1} give c back (any weight), a skip
+    reading that disagrees pulls the fused motion towards it by the weight."""
+    import numpy as np
+
+    from vo.geometry import euler_to_matrix, to_homogeneous
+
+    probe = tools_module("probe_skip_fusion")
+    rng = np.random.default_rng(0)
+    c = to_homogeneous(euler_to_matrix(rng.normal(0, 0.02, (6, 3))), rng.normal(0, 1, (6, 3)))
+    s = c[:-1] @ c[1:]
+    for w in (0.5, 1.0):
+        np.testing.assert_allclose(probe.fuse(c, s, w), c, atol=1e-9)
+    poses = probe.chain(c)
+    np.testing.assert_allclose(np.linalg.inv(poses[2]) @ poses[4], c[2] @ c[3], atol=1e-9)
+    pure = to_homogeneous(np.repeat(np.eye(3)[None], 4, 0), np.tile([0.0, 0.0, 1.0], (4, 1)))
+    far = pure[:-1] @ pure[1:]
+    far[0, 2, 3] = 3.0  # the first skip pair reads 3 m for 2 m: both its estimates read 2 m for 1 m
+    fused = probe.fuse(pure, far, 1.0)
+    np.testing.assert_allclose(fused[:2, 2, 3], [(1 + 2) / 2, (1 + 2 + 1) / 3])
