@@ -55,6 +55,11 @@ def test_vo_arms_change_what_they_name(tools_module):
     assert bench.arm_config("mini", base) == base
     with pytest.raises(SystemExit, match="unknown change"):
         bench.arm_config("norm+bn", base)
+    conf = bench.arm_config("tr+alpha3500+cosine+wu0.2", base)
+    assert conf.time_reversal and conf.alpha == 3500 and (conf.optim.schedule, conf.optim.warmup_fraction) == ("cosine", 0.2)
+    assert conf.optim.lr == base.optim.lr and not conf.normalise_targets  # nothing else moves
+    with pytest.raises(SystemExit, match="bad number"):
+        bench.arm_config("alphaX", base)
 
 
 def test_demo_weights_export_in_float16_halves_the_file_and_predicts_alike(tools_module, tmp_path):

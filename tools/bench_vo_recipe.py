@@ -15,6 +15,9 @@ benchmark's mini recipe (Adam 5e-4, halved once after half the steps):
     cosine      per-step warm-up + cosine schedule instead of the step halving
     adamw       AdamW with weight decay 1e-4 instead of Adam
     lrX         learning rate X
+    tr          time reversal (`VOTrainConfig.time_reversal`: every pair also read backwards)
+    alphaX      loss weight X of the rotation part instead of the paper's 350
+    wuX         warm-up fraction X of the cosine schedule (with cosine)
 
 Reported per arm, on the validation slices: motion skill (`vo/skill.py`: 1 - MSE / MSE of the
 training-mean motion) of forward motion and yaw, their RMSE, and the mean per-frame translation and
@@ -62,11 +65,18 @@ def arm_config(arm: str, base):
             optim["schedule"] = "cosine"
         elif token == "adamw":
             optim.update(optimizer="adamw", weight_decay=1e-4)
-        elif token.startswith("lr"):
+        elif token == "tr":
+            top["time_reversal"] = True
+        elif token.startswith(("lr", "alpha", "wu")):
+            key = next(k for k in ("lr", "alpha", "wu") if token.startswith(k))
             try:
-                optim["lr"] = float(token[2:])
+                value = float(token[len(key):])
             except ValueError:
-                raise SystemExit(f"arm {arm!r}: bad learning rate {token!r}") from None
+                raise SystemExit(f"arm {arm!r}: bad number in {token!r}") from None
+            if key == "alpha":
+                top["alpha"] = value
+            else:
+                optim["lr" if key == "lr" else "warmup_fraction"] = value
         else:
             raise SystemExit(f"arm {arm!r}: unknown change {token!r} (see --help)")
     return dataclasses.replace(base, optim=dataclasses.replace(base.optim, **optim), **top)
@@ -88,7 +98,7 @@ def skill_of(ckpt: Path, world: Path, seqs: list[str], reference: dict, size: tu
 
     predictor = PosePredictor.from_checkpoint(ckpt, device="cpu")
     oracle = OracleDisparity(world, size)
-    per_seq, counts, t_err, r_err = [], [], [], []
+    per_seq, counts, t_err, r_err, yaw_pred, yaw_true = [], [], [], [], [], []
     for seq in seqs:
         gt = poses_of(world, seq)
         gt = np.linalg.inv(gt[0]) @ gt
@@ -98,9 +108,14 @@ def skill_of(ckpt: Path, world: Path, seqs: list[str], reference: dict, size: tu
         (pe, pt), (ge, gt_t) = frame_motions(pred), frame_motions(gt)
         t_err.append(np.linalg.norm(pt - gt_t, axis=1))
         r_err.append(np.degrees(np.linalg.norm(pe - ge, axis=1)))
+        yaw_pred.append(pe[:, 1])
+        yaw_true.append(ge[:, 1])
     out = {f"{k}_skill": round(v, 4) for k, v in pooled_skill(per_seq, counts).items()}
     out["trans_err_m"] = round(float(np.concatenate(t_err).mean()), 4)
     out["rot_err_deg"] = round(float(np.concatenate(r_err).mean()), 4)
+    # least-squares slope of predicted on true yaw through 0: 1 reads turns in full, < 1 under-reads them
+    yp, yt = np.concatenate(yaw_pred), np.concatenate(yaw_true)
+    out["yaw_gain"] = round(float((yp * yt).sum() / max((yt * yt).sum(), 1e-12)), 4)
     return out
 
 
@@ -167,13 +182,14 @@ def main() -> int:
         rows.append(row)
         v = row["validation"]
         print(f"  {arm}: val forward skill {v['forward_skill']:.3f}, yaw skill {v['yaw_skill']:.3f}, "
-              f"trans err {v['trans_err_m']:.3f} m, rot err {v['rot_err_deg']:.3f} deg", flush=True)
+              f"trans err {v['trans_err_m']:.3f} m, rot err {v['rot_err_deg']:.3f} deg, yaw gain {v['yaw_gain']:.3f}", flush=True)
     result = {"command": " ".join([Path(sys.argv[0]).name, *sys.argv[1:]]), "render_seconds": round(render_s, 1),
               "train": train_seqs, "validation": val_seqs, "triples": len(train_set), "arms": rows}
     write_report(work, result, ["arm", "steps", "train s", "val forward skill", "val yaw skill", "val lateral skill",
-                                "val trans err [m]", "val rot err [deg]", "train forward / yaw skill"],
+                                "val trans err [m]", "val rot err [deg]", "val yaw gain", "train forward / yaw skill"],
                  lambda r: [r["arm"], str(r["steps"]), str(r["train_seconds"]),
                             *(f"{r['validation'][k]:.3f}" for k in ("forward_skill", "yaw_skill", "lateral_skill", "trans_err_m", "rot_err_deg")),
+                            f"{r['validation']['yaw_gain']:.3f}" if "yaw_gain" in r["validation"] else "-",
                             f"{r['training']['forward_skill']:.3f} / {r['training']['yaw_skill']:.3f}"])
     return 0
 
