@@ -124,6 +124,40 @@ def test_bad_net_configs_are_input_errors():
         VONetConfig(input="depth")
     with pytest.raises(InputError, match="input_size"):
         VONetConfig(input_size=(4, 4))
+    with pytest.raises(InputError, match="net.norm"):
+        VONetConfig(norm="group")  # per-sample statistics would normalise the disparity's scale away
+
+
+def test_batch_norm_follows_every_hidden_conv_and_keeps_the_layer_table():
+    plain, normed = _net(), _net(norm="batch")
+    convs = lambda net: [m for m in net.modules() if isinstance(m, nn.Conv2d)]  # noqa: E731
+    bns = [m for m in normed.modules() if isinstance(m, nn.BatchNorm2d)]
+    assert len(convs(plain)) == len(convs(normed)) == 4 + 4 + 2 + 3  # features, attention, T, R
+    assert len(bns) == len(convs(normed)) - 1  # all but the attention's sigmoid conv
+    for seq in (normed.features, normed.attention, normed.translation.convs, normed.rotation.convs):
+        layers = list(seq)
+        for k, m in enumerate(layers):
+            if isinstance(m, nn.Conv2d) and not isinstance(layers[k + 1], nn.Sigmoid):
+                assert m.bias is None and isinstance(layers[k + 1], nn.BatchNorm2d) and isinstance(layers[k + 2], nn.ReLU)
+    assert _layers(normed.translation) == 4 and _layers(normed.rotation) == 6
+    # norm none is the layout older checkpoints were saved in: same keys, biases on every conv
+    assert all(m.bias is not None for m in convs(plain)) and "features.2.weight" in plain.state_dict()
+    assert not any("running_mean" in k for k in plain.state_dict())
+
+
+def test_batch_norm_net_uses_batch_statistics_in_training_and_running_ones_in_eval():
+    net = _net(norm="batch", attention=False)
+    x = torch.rand(4, 3, 1, 24, 64) * 0.3
+    pairs = ((0, 1), (1, 2), (0, 2))
+    net.train()
+    net(x, pairs)  # updates the running statistics
+    first = next(m for m in net.modules() if isinstance(m, nn.BatchNorm2d))
+    assert int(first.num_batches_tracked) == 1 and float(first.running_var.mean()) != 1.0
+    net.eval()
+    with torch.no_grad():
+        alone = net(x[:1], pairs)[1]
+        batched = net(x, pairs)[1][:1]
+    torch.testing.assert_close(alone, batched)  # eval: a sample's output does not depend on its batch
 
 
 @pytest.mark.parametrize("name", VARIANTS)

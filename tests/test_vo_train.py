@@ -1,5 +1,6 @@
 """AD-VO training: a small model overfits a short rendered drive (beats constant velocity by far), exact resume,
 batch order, and batched inference that matches pairwise prediction."""
+import dataclasses
 import json
 
 import numpy as np
@@ -93,6 +94,8 @@ RECIPES = {
     "paper": {},
     # target normalisation + AdamW + a per-step warm-up/cosine schedule: the scheduler state moves every step
     "time-reversal": {"time_reversal": True},
+    # BatchNorm's running statistics are model state that must resume exactly too
+    "batch-norm": {"net": dataclasses.replace(SMALL_NET, norm="batch"), "time_reversal": True},
     "normalised-cosine": {"normalise_targets": True,
                           "optim": OptimConfig(lr=3e-3, optimizer="adamw", weight_decay=1e-4, schedule="cosine", warmup_fraction=0.2)},
 }

@@ -22,6 +22,12 @@ The paper gives no layer sizes; ours (defaults of `VONetConfig`, input W x H = 3
     rotation block        R1 conv3x3/2, R2 conv3x3/2, R3 conv3x3/1 (128->128, ReLU), avg-pool 2 x 6,
                           R4 fc 1536->256 ReLU, R5 fc 256->256 ReLU, R6 fc 256->3            (6 layers)
 
+``norm: batch`` puts a BatchNorm after every hidden conv (F1-F4, A1-A3, T1-T2, R1-R3; conv bias off),
+as DeepVO's CNN does: the paper gives no layer details, and normalised blocks cannot shrink their
+activations towards the zero-motion solution that short runs can collapse into (BENCHMARKS.md). Batch
+statistics, not per-sample ones (GroupNorm would normalise away the disparity's magnitude, i.e. the
+scale). ``norm: none`` (the default) is the layer table above.
+
 Output layers are linear (regression): translation in metres, Euler angles (rx, ry, rz) in radians in
 the convention of `vo.geometry`. The adaptive pool makes the heads independent of the input size; the
 disparity default has 1.68 M parameters (1.66 M without attention). With ``attention: false`` the attention block
@@ -49,6 +55,7 @@ INPUT_CHANNELS = {"disparity": 1, "rgb": 3, "flow": 2}
 # (offset, scale) per input kind: x' = (x - offset) * scale brings each input to roughly unit range.
 DEFAULT_NORMALISATION = {"disparity": (0.0, 10.0), "rgb": (0.5, 4.0), "flow": (0.0, 10.0)}
 
+NORMS = ("none", "batch")
 FEATURE_KERNELS = (7, 5, 3, 3)
 FEATURE_STRIDES = (2, 2, 2, 1)
 
@@ -70,6 +77,7 @@ class VONetConfig:
     head_channels: int = 128
     head_pool: tuple[int, int] = (2, 6)
     head_hidden: int = 256
+    norm: str = "none"  # none | batch: BatchNorm after every hidden conv (see the module docstring)
     input_offset: float | None = None
     input_scale: float | None = None
     # Output de-normalisation (TartanVO-style target scaling; None = the paper's raw outputs): the heads
@@ -84,6 +92,8 @@ class VONetConfig:
     def __post_init__(self) -> None:
         if self.input not in INPUT_CHANNELS:
             raise InputError(f"net.input: {self.input!r} is not one of {', '.join(INPUT_CHANNELS)}")
+        if self.norm not in NORMS:
+            raise InputError(f"net.norm: {self.norm!r} is not one of {', '.join(NORMS)}")
         if len(self.input_size) != 2 or min(self.input_size) < 8:
             raise InputError(f"net.input_size: expected [W, H] of at least 8 pixels, got {list(self.input_size)}")
         if len(self.feature_channels) != 4 or len(self.attention_channels) != 3 or len(self.head_pool) != 2:
@@ -113,14 +123,19 @@ class VONetConfig:
         return self.input != "flow"
 
 
-def _conv(c_in: int, c_out: int, kernel: int, stride: int) -> nn.Conv2d:
-    return nn.Conv2d(c_in, c_out, kernel, stride=stride, padding=kernel // 2)
+def _conv(c_in: int, c_out: int, kernel: int, stride: int, bias: bool = True) -> nn.Conv2d:
+    return nn.Conv2d(c_in, c_out, kernel, stride=stride, padding=kernel // 2, bias=bias)
 
 
-def _conv_stack(c_in: int, widths: Sequence[int], kernels: Sequence[int], strides: Sequence[int]) -> list[nn.Module]:
+def _conv_stack(c_in: int, widths: Sequence[int], kernels: Sequence[int], strides: Sequence[int],
+                norm: str = "none") -> list[nn.Module]:
+    """conv -> [BatchNorm] -> ReLU per layer (a BatchNorm's shift replaces the conv's bias)."""
     layers: list[nn.Module] = []
     for width, kernel, stride in zip(widths, kernels, strides):
-        layers += [_conv(c_in, width, kernel, stride), nn.ReLU(inplace=True)]
+        layers.append(_conv(c_in, width, kernel, stride, bias=norm == "none"))
+        if norm == "batch":
+            layers.append(nn.BatchNorm2d(width))
+        layers.append(nn.ReLU(inplace=True))
         c_in = width
     return layers
 
@@ -131,9 +146,10 @@ class PoseHead(nn.Module):
     (B, c_in, h, w) -> (B, 3). Layer count = len(strides) + hidden_layers + 1.
     """
 
-    def __init__(self, c_in: int, width: int, strides: Sequence[int], pool: tuple[int, int], hidden: int, hidden_layers: int):
+    def __init__(self, c_in: int, width: int, strides: Sequence[int], pool: tuple[int, int], hidden: int, hidden_layers: int,
+                 norm: str = "none"):
         super().__init__()
-        convs = _conv_stack(c_in, [width] * len(strides), [3] * len(strides), strides)
+        convs = _conv_stack(c_in, [width] * len(strides), [3] * len(strides), strides, norm)
         self.convs = nn.Sequential(*convs)
         self.pool = nn.AdaptiveAvgPool2d(tuple(pool))
         fcs: list[nn.Module] = []
@@ -169,16 +185,16 @@ class VONet(nn.Module):
         offset, scale = config.normalisation
         self.register_buffer("input_offset", torch.tensor(offset))
         self.register_buffer("input_scale", torch.tensor(scale))
-        self.features = nn.Sequential(*_conv_stack(c_in, config.feature_channels, FEATURE_KERNELS, FEATURE_STRIDES))
+        self.features = nn.Sequential(*_conv_stack(c_in, config.feature_channels, FEATURE_KERNELS, FEATURE_STRIDES, config.norm))
         if config.attention:
-            hidden = _conv_stack(c_in, config.attention_channels, FEATURE_KERNELS[:3], FEATURE_STRIDES[:3])
+            hidden = _conv_stack(c_in, config.attention_channels, FEATURE_KERNELS[:3], FEATURE_STRIDES[:3], config.norm)
             self.attention = nn.Sequential(*hidden, _conv(config.attention_channels[-1], 1, 3, 1), nn.Sigmoid())
         else:
             self.attention = None
         width = config.feature_channels[-1] * (2 if config.siamese else 1)
         args = (config.head_channels, config.head_pool, config.head_hidden)
-        self.translation = PoseHead(width, args[0], (2, 2), args[1], args[2], hidden_layers=1)
-        self.rotation = PoseHead(width, args[0], (2, 2, 1), args[1], args[2], hidden_layers=2)
+        self.translation = PoseHead(width, args[0], (2, 2), args[1], args[2], hidden_layers=1, norm=config.norm)
+        self.rotation = PoseHead(width, args[0], (2, 2, 1), args[1], args[2], hidden_layers=2, norm=config.norm)
         self.scaled_outputs = config.target_std is not None
         if self.scaled_outputs:  # not persistent: the values live in the config, so old state dicts still load
             self.register_buffer("target_mean", torch.tensor(config.target_mean, dtype=torch.float32), persistent=False)
@@ -186,7 +202,8 @@ class VONet(nn.Module):
         for m in self.modules():
             if isinstance(m, nn.Conv2d):
                 nn.init.kaiming_normal_(m.weight, nonlinearity="relu")
-                nn.init.zeros_(m.bias)
+                if m.bias is not None:
+                    nn.init.zeros_(m.bias)
 
     def _check_input(self, x: torch.Tensor) -> None:
         if x.ndim != 4 or x.shape[1] != self.config.in_channels:
