@@ -528,9 +528,9 @@ def train(conf: VOTrainConfig, train_set: Dataset, out_dir, val_set: Dataset | N
         # the first epoch's mean carries the start's high losses: judged from the second (or a run's only) one
         if reference_loss and pos.epoch >= min(2, conf.epochs) and record.get("train_loss", 0.0) > FLAT_LOSS_FRACTION * reference_loss:
             log.warning("vo epoch %d: training loss %.4g is %.0f %% of the loss of predicting each pair's mean motion "
-                        "whatever the input (%.4g): the net is not reading its frames; retrain with another seed, "
-                        "a longer warm-up (with optim.schedule=cosine, optim.warmup_fraction=0.2 trained a collapsed run: BENCHMARKS.md) "
-                        "or a lower optim.lr", pos.epoch, record["train_loss"],
+                        "whatever the input (%.4g): the net is not reading its frames; retrain with another seed or with "
+                        "BatchNorm in the conv blocks (net.norm=batch trained the collapsed runs of the mini benchmark, "
+                        "a longer warm-up did not: BENCHMARKS.md)", pos.epoch, record["train_loss"],
                         100 * record["train_loss"] / reference_loss, reference_loss)
         save(last)
         if improved:
