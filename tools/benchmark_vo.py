@@ -33,7 +33,7 @@ them into mean +- std per row (WORK/seeds.md; the ordering is stated only beyond
 extra seed gets WORK/seeds/seed-K, which links the first run's data, depth, cache and classical runs,
 so only the VO rows train (about half the mini hour each); ``--resume`` continues every seed:
 
-    .venv/bin/python tools/benchmark_vo.py --profile mini --seeds 3 --vo-set normalise_targets=true \
+    .venv/bin/python tools/benchmark_vo.py --profile mini --seeds 3 --vo-set normalise_targets=true \\
         --vo-set optim.schedule=cosine --vo-set time_reversal=true --vo-set net.norm=batch
 
 (those four --vo-set pairs are the recipe BENCHMARKS.md measured best on this profile).
