@@ -530,7 +530,7 @@ def train(conf: VOTrainConfig, train_set: Dataset, out_dir, val_set: Dataset | N
             log.warning("vo epoch %d: training loss %.4g is %.0f %% of the loss of predicting each pair's mean motion "
                         "whatever the input (%.4g): the net is not reading its frames; retrain with another seed or with "
                         "BatchNorm in the conv blocks (net.norm=batch trained the collapsed runs of the mini benchmark, "
-                        "a longer warm-up did not: BENCHMARKS.md)", pos.epoch, record["train_loss"],
+                        "a longer warm-up only moved the collapse to another seed: BENCHMARKS.md)", pos.epoch, record["train_loss"],
                         100 * record["train_loss"] / reference_loss, reference_loss)
         save(last)
         if improved:
