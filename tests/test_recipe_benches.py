@@ -54,10 +54,11 @@ def test_vo_arms_change_what_they_name(tools_module):
     assert conf.optim.weight_decay == 1e-4
     assert bench.arm_config("mini", base) == base
     with pytest.raises(SystemExit, match="unknown change"):
-        bench.arm_config("norm+bn", base)
+        bench.arm_config("norm+gn", base)
     conf = bench.arm_config("tr+alpha3500+cosine+wu0.2", base)
     assert conf.time_reversal and conf.alpha == 3500 and (conf.optim.schedule, conf.optim.warmup_fraction) == ("cosine", 0.2)
     assert conf.optim.lr == base.optim.lr and not conf.normalise_targets  # nothing else moves
+    assert bench.arm_config("bn", base).net.norm == "batch" and conf.net == base.net
     with pytest.raises(SystemExit, match="bad number"):
         bench.arm_config("alphaX", base)
 

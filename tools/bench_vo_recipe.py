@@ -18,6 +18,7 @@ benchmark's mini recipe (Adam 5e-4, halved once after half the steps):
     tr          time reversal (`VOTrainConfig.time_reversal`: every pair also read backwards)
     alphaX      loss weight X of the rotation part instead of the paper's 350
     wuX         warm-up fraction X of the cosine schedule (with cosine)
+    bn          BatchNorm after every hidden conv (`VONetConfig.norm: batch`)
 
 Reported per arm, on the validation slices: motion skill (`vo/skill.py`: 1 - MSE / MSE of the
 training-mean motion) of forward motion and yaw, their RMSE, and the mean per-frame translation and
@@ -67,6 +68,8 @@ def arm_config(arm: str, base):
             optim.update(optimizer="adamw", weight_decay=1e-4)
         elif token == "tr":
             top["time_reversal"] = True
+        elif token == "bn":
+            top["net"] = dataclasses.replace(base.net, norm="batch")
         elif token.startswith(("lr", "alpha", "wu")):
             key = next(k for k in ("lr", "alpha", "wu") if token.startswith(k))
             try:
