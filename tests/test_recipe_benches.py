@@ -155,7 +155,7 @@ def test_skip_fusion_keeps_motions_the_skip_pairs_agree_with(tools_module):
     reading that disagrees pulls the fused motion towards it by the weight."""
     import numpy as np
 
-    from vo.geometry import euler_to_matrix, to_homogeneous
+    from vo.geometry import euler_to_matrix, integrate, to_homogeneous
 
     probe = tools_module("probe_skip_fusion")
     rng = np.random.default_rng(0)
@@ -163,7 +163,7 @@ def test_skip_fusion_keeps_motions_the_skip_pairs_agree_with(tools_module):
     s = c[:-1] @ c[1:]
     for w in (0.5, 1.0):
         np.testing.assert_allclose(probe.fuse(c, s, w), c, atol=1e-9)
-    poses = probe.chain(c)
+    poses = integrate(c[:, :3, :3], c[:, :3, 3])  # how the probe chains motions into poses (Eq. 3)
     np.testing.assert_allclose(np.linalg.inv(poses[2]) @ poses[4], c[2] @ c[3], atol=1e-9)
     pure = to_homogeneous(np.repeat(np.eye(3)[None], 4, 0), np.tile([0.0, 0.0, 1.0], (4, 1)))
     far = pure[:-1] @ pure[1:]

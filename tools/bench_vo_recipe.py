@@ -54,6 +54,10 @@ def render_world(root: Path, slices: int, frames: int, size: str) -> list[tuple[
     return names
 
 
+# prefix of a numeric arm token -> (VOTrainConfig level, field) it sets
+NUMBER_TOKENS = {"lr": ("optim", "lr"), "alpha": ("top", "alpha"), "wu": ("optim", "warmup_fraction")}
+
+
 def arm_config(arm: str, base):
     """``base`` (VOTrainConfig of the mini recipe) with the arm's ``+``-joined changes."""
     optim, top = {}, {}
@@ -70,16 +74,13 @@ def arm_config(arm: str, base):
             top["time_reversal"] = True
         elif token == "bn":
             top["net"] = dataclasses.replace(base.net, norm="batch")
-        elif token.startswith(("lr", "alpha", "wu")):
-            key = next(k for k in ("lr", "alpha", "wu") if token.startswith(k))
+        elif token.startswith(tuple(NUMBER_TOKENS)):
+            prefix = next(k for k in NUMBER_TOKENS if token.startswith(k))
+            where, field = NUMBER_TOKENS[prefix]
             try:
-                value = float(token[len(key):])
+                (top if where == "top" else optim)[field] = float(token[len(prefix):])
             except ValueError:
                 raise SystemExit(f"arm {arm!r}: bad number in {token!r}") from None
-            if key == "alpha":
-                top["alpha"] = value
-            else:
-                optim["lr" if key == "lr" else "warmup_fraction"] = value
         else:
             raise SystemExit(f"arm {arm!r}: unknown change {token!r} (see --help)")
     return dataclasses.replace(base, optim=dataclasses.replace(base.optim, **optim), **top)

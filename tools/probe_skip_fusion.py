@@ -37,17 +37,6 @@ def fuse(c, s, weight: float):
     return to_homogeneous(euler_to_matrix(euler / total[:, None]), trans / total[:, None])
 
 
-def chain(motions):
-    """(N-1, 4, 4) motions -> (N, 4, 4) poses from the identity (paper Eq. 3)."""
-    import numpy as np
-
-    poses = np.zeros((len(motions) + 1, 4, 4))
-    poses[0] = np.eye(4)
-    for k, m in enumerate(motions):
-        poses[k + 1] = poses[k] @ m
-    return poses
-
-
 def read_pairs(predictor, frames, step: int):
     """Motions (N - step, 4, 4) of frame t + step relative to t, read by the net in batches."""
     import numpy as np
@@ -80,7 +69,7 @@ def main(argv=None) -> int:
     from pipeline.cache import DisparityCache
     from vo.dataset import FrameDataset
     from vo.devkit import evaluate_sequence, summarize
-    from vo.geometry import matrix_to_euler
+    from vo.geometry import integrate, matrix_to_euler
     from vo.inference import PosePredictor
     from vo.pose_io import read_kitti_poses
 
@@ -101,7 +90,7 @@ def main(argv=None) -> int:
         gt = read_kitti_poses(args.gt / f"{run.name}.txt")
         variants = {"consecutive": c, **{f"fused w={w:g}": fuse(c, s, w) for w in args.weights}}
         for label, motions in variants.items():
-            results.setdefault(label, {})[run.name] = evaluate_sequence(gt, chain(motions))
+            results.setdefault(label, {})[run.name] = evaluate_sequence(gt, integrate(motions[:, :3, :3], motions[:, :3, 3]))
         gt1, gt2 = np.linalg.inv(gt[:-1]) @ gt[1:], np.linalg.inv(gt[:-2]) @ gt[2:]
         yaw = lambda m: float(np.degrees(matrix_to_euler(m[:, :3, :3])[:, 1].sum()))  # noqa: E731
         errors = "  ".join(f"{label} {r[run.name].t_err_pct:.2f} % / {r[run.name].r_err_deg_per_m:.4f}" for label, r in results.items())
