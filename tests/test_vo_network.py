@@ -6,7 +6,7 @@ from torch import nn
 
 from depth.engine.config import resolve_config
 from depth.errors import InputError
-from vo.network import VONet, VONetConfig, build_net
+from vo.network import VONet, VONetConfig, build_net, freeze_batchnorm
 from vo.train import VOTrainConfig, model_pairs
 from vo.variants import VARIANTS, config_path
 
@@ -158,6 +158,22 @@ def test_batch_norm_net_uses_batch_statistics_in_training_and_running_ones_in_ev
         alone = net(x[:1], pairs)[1]
         batched = net(x, pairs)[1][:1]
     torch.testing.assert_close(alone, batched)  # eval: a sample's output does not depend on its batch
+
+
+def test_freeze_batchnorm_switches_only_the_norms_and_stops_their_statistics():
+    net = _net(norm="batch", attention=False).train()
+    x = torch.rand(4, 3, 1, 24, 64) * 0.3
+    pairs = ((0, 1), (1, 2))
+    assert freeze_batchnorm(net) is net
+    norms = [m for m in net.modules() if isinstance(m, nn.BatchNorm2d)]
+    assert norms and not any(m.training for m in norms)
+    assert net.training and net.features.training  # the containers stay in train mode
+    before = [m.running_var.clone() for m in norms]
+    net(x, pairs)
+    assert all(torch.equal(a, m.running_var) and int(m.num_batches_tracked) == 0 for a, m in zip(before, norms))
+    freeze_batchnorm(net, frozen=False)
+    net(x, pairs)
+    assert all(m.training and int(m.num_batches_tracked) == 1 for m in norms)
 
 
 @pytest.mark.parametrize("name", VARIANTS)

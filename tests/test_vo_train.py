@@ -96,6 +96,8 @@ RECIPES = {
     "time-reversal": {"time_reversal": True},
     # BatchNorm's running statistics are model state that must resume exactly too
     "batch-norm": {"net": dataclasses.replace(SMALL_NET, norm="batch"), "time_reversal": True},
+    # the statistics freeze from step 6 of 9: a resume at step 3 or 5 must freeze at the same step
+    "batch-norm-frozen": {"net": dataclasses.replace(SMALL_NET, norm="batch"), "norm_freeze_fraction": 1 / 3},
     "normalised-cosine": {"normalise_targets": True,
                           "optim": OptimConfig(lr=3e-3, optimizer="adamw", weight_decay=1e-4, schedule="cosine", warmup_fraction=0.2)},
 }
@@ -120,6 +122,41 @@ def test_resume_equals_uninterrupted(tmp_path, deterministic, stop_after, recipe
     last_b = load_checkpoint(tmp_path / "part" / "checkpoints" / "last.pt", kind="vo")
     assert last_a["scheduler"] == last_b["scheduler"]
     assert torch.equal(last_a["optimizer"]["state"][0]["exp_avg_sq"], last_b["optimizer"]["state"][0]["exp_avg_sq"])
+
+
+def test_norm_freeze_keeps_the_running_statistics_of_its_step_and_trains_on(tmp_path, deterministic):
+    data = _triples()  # 3 steps per epoch, 9 in all; a fraction of 1/3 freezes from step 6
+    conf = _conf(net=dataclasses.replace(SMALL_NET, norm="batch"), norm_freeze_fraction=1 / 3)
+    at_freeze = load_checkpoint(train(conf, data, tmp_path / "run", max_steps=6), kind="vo")["model"]
+    final = load_checkpoint(train(conf, data, tmp_path / "run", resume=True), kind="vo")["model"]
+    stats = [k for k in final if k.endswith(("running_mean", "running_var", "num_batches_tracked"))]
+    assert stats and all(torch.equal(at_freeze[k], final[k]) for k in stats)
+    assert int(final["features.1.num_batches_tracked"]) == 6
+    # the weights (BatchNorm's affine ones included) still learned in the frozen steps
+    assert not torch.equal(at_freeze["features.0.weight"], final["features.0.weight"])
+    assert not torch.equal(at_freeze["features.1.weight"], final["features.1.weight"])
+    # unfrozen, the statistics keep moving to the end
+    free = load_checkpoint(train(_conf(net=conf.net), data, tmp_path / "free"), kind="vo")["model"]
+    assert int(free["features.1.num_batches_tracked"]) == 9
+
+
+def test_a_run_forks_into_a_frozen_statistics_twin_before_it_would_have_frozen(tmp_path, deterministic):
+    data = _triples()  # 9 steps: a fraction of 1/3 freezes from step 6, 2/3 from step 3
+    net = dataclasses.replace(SMALL_NET, norm="batch")
+    train(_conf(net=net), data, tmp_path / "fork", max_steps=6)  # trained without any freeze so far
+    with pytest.raises(InputError, match="norm_freeze_fraction"):  # would have frozen from step 3: another path
+        train(_conf(net=net, norm_freeze_fraction=2 / 3), data, tmp_path / "fork", resume=True)
+    forked = train(_conf(net=net, norm_freeze_fraction=1 / 3), data, tmp_path / "fork", resume=True)
+    straight = train(_conf(net=net, norm_freeze_fraction=1 / 3), data, tmp_path / "straight")
+    a, b = load_checkpoint(forked, kind="vo")["model"], load_checkpoint(straight, kind="vo")["model"]
+    assert all(torch.equal(a[k], b[k]) for k in a)
+
+
+def test_norm_freeze_needs_batch_norm_and_a_fraction_below_one():
+    with pytest.raises(InputError, match="net.norm=batch"):
+        _conf(norm_freeze_fraction=0.2)
+    with pytest.raises(InputError, match="norm_freeze_fraction"):
+        _conf(net=dataclasses.replace(SMALL_NET, norm="batch"), norm_freeze_fraction=1.0)
 
 
 def test_resume_refuses_another_config(tmp_path, deterministic):

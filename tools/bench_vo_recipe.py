@@ -19,6 +19,8 @@ benchmark's mini recipe (Adam 5e-4, halved once after half the steps):
     alphaX      loss weight X of the rotation part instead of the paper's 350
     wuX         warm-up fraction X of the cosine schedule (with cosine)
     bn          BatchNorm after every hidden conv (`VONetConfig.norm: batch`)
+    freezeX     with bn: the final fraction X of the steps with BatchNorm's statistics frozen
+                (`VOTrainConfig.norm_freeze_fraction`)
 
 Reported per arm, on the validation slices: motion skill (`vo/skill.py`: 1 - MSE / MSE of the
 training-mean motion) of forward motion and yaw, their RMSE, and the mean per-frame translation and
@@ -55,7 +57,8 @@ def render_world(root: Path, slices: int, frames: int, size: str) -> list[tuple[
 
 
 # prefix of a numeric arm token -> (VOTrainConfig level, field) it sets
-NUMBER_TOKENS = {"lr": ("optim", "lr"), "alpha": ("top", "alpha"), "wu": ("optim", "warmup_fraction")}
+NUMBER_TOKENS = {"lr": ("optim", "lr"), "alpha": ("top", "alpha"), "wu": ("optim", "warmup_fraction"),
+                 "freeze": ("top", "norm_freeze_fraction")}
 
 
 def arm_config(arm: str, base):

@@ -56,7 +56,7 @@ from depth.engine.distributed import all_reduce_mean, barrier, init_distributed,
 from depth.errors import InputError
 from vo.geometry import invert_motion
 from vo.loss import pose_loss
-from vo.network import VONet, VONetConfig, build_net
+from vo.network import VONet, VONetConfig, build_net, freeze_batchnorm
 from vo.targets import triple_pairs
 
 log = logging.getLogger(__name__)
@@ -109,6 +109,10 @@ class VOTrainConfig:
     # target, at no extra encoding (the frames' codes are shared); the loss is the mean of both directions,
     # and the net is marked net.time_symmetric so inference averages both readings (siamese nets only).
     time_reversal: bool = False
+    # BatchNorm nets (net.norm=batch) only: the final fraction of all steps trained with BatchNorm in eval
+    # mode (running statistics frozen), so the weights settle on the statistics inference normalises with
+    # instead of on each batch's own (which, over 8 triples of 3 correlated frames, they come to lean on).
+    norm_freeze_fraction: float = 0.0
     alpha: float = 350.0
     epochs: int = 30
     batch_size: int = 8  # triples per step (per rank under DDP)
@@ -134,6 +138,10 @@ class VOTrainConfig:
         if self.precision not in PRECISIONS:
             raise InputError(f"precision {self.precision!r}: choose one of {', '.join(PRECISIONS)}")
         check_ranges(self, {"checkpoint_every": ">=0", "log_every": ">=0", "cpu_threads": ">=0"})  # 0: off
+        if not 0 <= self.norm_freeze_fraction < 1:
+            raise InputError(f"norm_freeze_fraction: need 0 <= fraction < 1, got {self.norm_freeze_fraction}")
+        if self.norm_freeze_fraction and self.net.norm != "batch":
+            raise InputError(f"norm_freeze_fraction: freezes BatchNorm statistics; needs net.norm=batch, not {self.net.norm!r}")
         if self.time_reversal and not self.net.siamese:
             raise InputError(f"time_reversal: needs per-frame inputs (disparity, rgb), not {self.net.input}")
 
@@ -328,9 +336,20 @@ def model_state(model, conf: VOTrainConfig, pos: Position, metrics: dict, inputs
     return state
 
 
-def check_resume_config(state: dict, conf: VOTrainConfig, path) -> None:
-    """A resumed run must train what the checkpoint trained: only `RESUME_MAY_CHANGE` keys may differ."""
+def freeze_start(fraction: float, total_steps: int) -> int | None:
+    """The step from which BatchNorm's statistics are frozen (`VOTrainConfig.norm_freeze_fraction`), or None."""
+    return round((1 - fraction) * total_steps) if fraction else None
+
+
+def check_resume_config(state: dict, conf: VOTrainConfig, path, total_steps: int | None = None) -> None:
+    """A resumed run must train what the checkpoint trained: only `RESUME_MAY_CHANGE` keys may differ, and
+    ``norm_freeze_fraction`` while neither its old nor its new value has frozen anything yet (the path up
+    to the checkpoint is then the same: a run can be forked at a checkpoint into frozen-statistics twins)."""
     diff = config_differences(state["config"], to_dict(conf), RESUME_MAY_CHANGE)
+    if "norm_freeze_fraction" in diff and total_steps is not None:
+        starts = [freeze_start(f, total_steps) for f in (state["config"].get("norm_freeze_fraction") or 0.0, conf.norm_freeze_fraction)]
+        if all(start is None or start >= state["step"] for start in starts):
+            diff.remove("norm_freeze_fraction")
     if diff:
         old, new = state["config"], to_dict(conf)
 
@@ -452,13 +471,15 @@ def train(conf: VOTrainConfig, train_set: Dataset, out_dir, val_set: Dataset | N
     model = precision.to_memory_format(build_net(conf.net).to(device))
     optimizer = build_optimizer(model, conf.optim)
     steps_per_epoch = len(epoch_batches(len(train_set), conf.batch_size, conf.seed, 0, dist_info.rank, dist_info.world_size))
-    scheduler = build_scheduler(optimizer, conf.optim, steps_per_epoch * conf.epochs)
+    total_steps = steps_per_epoch * conf.epochs
+    scheduler = build_scheduler(optimizer, conf.optim, total_steps)
     per_step = conf.optim.schedule == "cosine"
+    freeze_step = freeze_start(conf.norm_freeze_fraction, total_steps)
     scaler = precision.grad_scaler()
     pos, metrics = Position(), {"best_val_loss": math.inf}
     if resume:
         state = load_checkpoint(last, kind=CHECKPOINT_KIND, map_location=device)
-        check_resume_config(state, conf, last)
+        check_resume_config(state, conf, last, total_steps)
         pos = restore(state, model, optimizer, scheduler, scaler)
         metrics = dict(state.get("metrics") or metrics)
         log.info("resumed %s at epoch %d, batch %d, step %d", last, pos.epoch, pos.batch, pos.step)
@@ -491,6 +512,8 @@ def train(conf: VOTrainConfig, train_set: Dataset, out_dir, val_set: Dataset | N
         bar = tqdm(loader, total=len(loader), desc=f"vo epoch {pos.epoch + 1}/{conf.epochs}",
                    disable=None if dist_info.is_main else True, leave=False)
         for batch in bar:
+            if freeze_step is not None:  # per step: evaluate() and a resume put the net back in train mode
+                freeze_batchnorm(model, pos.step >= freeze_step)
             parts = train_step(ddp_model, batch, pairs, optimizer, scaler, conf, device, precision)
             if per_step:
                 _step_scheduler(scheduler)
