@@ -126,7 +126,7 @@ def test_resume_equals_uninterrupted(tmp_path, deterministic, stop_after, recipe
 
 def test_norm_freeze_keeps_the_running_statistics_of_its_step_and_trains_on(tmp_path, deterministic):
     data = _triples()  # 3 steps per epoch, 9 in all; a fraction of 1/3 freezes from step 6
-    conf = _conf(net=dataclasses.replace(SMALL_NET, norm="batch"), norm_freeze_fraction=1 / 3)
+    conf = _conf(net=dataclasses.replace(SMALL_NET, norm="batch"), norm_freeze_fraction=1 / 3, norm_statistics="running")
     at_freeze = load_checkpoint(train(conf, data, tmp_path / "run", max_steps=6), kind="vo")["model"]
     final = load_checkpoint(train(conf, data, tmp_path / "run", resume=True), kind="vo")["model"]
     stats = [k for k in final if k.endswith(("running_mean", "running_var", "num_batches_tracked"))]
@@ -136,8 +136,49 @@ def test_norm_freeze_keeps_the_running_statistics_of_its_step_and_trains_on(tmp_
     assert not torch.equal(at_freeze["features.0.weight"], final["features.0.weight"])
     assert not torch.equal(at_freeze["features.1.weight"], final["features.1.weight"])
     # unfrozen, the statistics keep moving to the end
-    free = load_checkpoint(train(_conf(net=conf.net), data, tmp_path / "free"), kind="vo")["model"]
+    free = load_checkpoint(train(_conf(net=conf.net, norm_statistics="running"), data, tmp_path / "free"), kind="vo")["model"]
     assert int(free["features.1.num_batches_tracked"]) == 9
+    # median statistics: settled when the freeze begins (after step 6), then frozen with the weights training on
+    median = load_checkpoint(train(dataclasses.replace(conf, norm_statistics="median"), data, tmp_path / "median"), kind="vo")["model"]
+    assert not torch.equal(median["features.1.running_var"], final["features.1.running_var"])
+    assert int(median["features.1.num_batches_tracked"]) == 6
+
+
+def test_median_statistics_are_settled_on_the_final_weights_from_training_batches(tmp_path, deterministic):
+    from torch.utils.data import default_collate
+
+    from vo.bn_statistics import set_median_statistics
+    from vo.network import build_net
+    from vo.train import MEDIAN_BATCHES, model_pairs
+
+    data = _triples()
+    net_conf = dataclasses.replace(SMALL_NET, norm="batch")
+    out = train(_conf(net=net_conf, precision="fp32"), data, tmp_path / "run")  # norm_statistics: median, the default
+    model, last = load_checkpoint(out, kind="vo"), load_checkpoint(tmp_path / "run" / "checkpoints" / "last.pt", kind="vo")
+    weights = [k for k in model["model"] if not k.endswith(("running_mean", "running_var"))]
+    assert all(torch.equal(model["model"][k], last["model"][k]) for k in weights)  # only the statistics differ
+    assert not torch.equal(model["model"]["features.1.running_var"], last["model"]["features.1.running_var"])
+    # independently: the final weights (last.pt, exponential-average statistics), the batches of the epoch after the last
+    net = build_net(model["net"])
+    net.load_state_dict(last["model"])
+    order = epoch_batches(len(data), 4, 0, 3)[:MEDIAN_BATCHES]
+    pairs = model_pairs(net.config, True)
+    set_median_statistics(net, (default_collate([data[i] for i in b]) for b in order), lambda n, b: n(b["x"], pairs))
+    for key, value in net.state_dict().items():
+        torch.testing.assert_close(value, model["model"][key], rtol=1e-4, atol=1e-5, msg=lambda m, key=key: f"{key}: {m}")
+    # running: the model is the last training state's
+    run = load_checkpoint(train(_conf(net=net_conf, norm_statistics="running", precision="fp32"), data, tmp_path / "ema"), kind="vo")
+    assert torch.equal(run["model"]["features.1.running_var"], last["model"]["features.1.running_var"])
+
+
+def test_norm_statistics_may_change_on_resume_until_a_freeze_has_begun(tmp_path, deterministic):
+    data = _triples()
+    net = dataclasses.replace(SMALL_NET, norm="batch")
+    train(_conf(net=net, norm_statistics="running"), data, tmp_path / "a", max_steps=5)
+    train(_conf(net=net), data, tmp_path / "a", resume=True)  # settled at the end: nothing settled yet at step 5
+    train(_conf(net=net, norm_freeze_fraction=1 / 3, norm_statistics="running"), data, tmp_path / "b", max_steps=7)
+    with pytest.raises(InputError, match="norm_statistics"):  # frozen (with the running ones) since step 6
+        train(_conf(net=net, norm_freeze_fraction=1 / 3), data, tmp_path / "b", resume=True)
 
 
 def test_a_run_forks_into_a_frozen_statistics_twin_before_it_would_have_frozen(tmp_path, deterministic):
@@ -157,6 +198,8 @@ def test_norm_freeze_needs_batch_norm_and_a_fraction_below_one():
         _conf(norm_freeze_fraction=0.2)
     with pytest.raises(InputError, match="norm_freeze_fraction"):
         _conf(net=dataclasses.replace(SMALL_NET, norm="batch"), norm_freeze_fraction=1.0)
+    with pytest.raises(InputError, match="norm_statistics"):
+        _conf(norm_statistics="mean")
 
 
 def test_resume_refuses_another_config(tmp_path, deterministic):

@@ -21,6 +21,8 @@ benchmark's mini recipe (Adam 5e-4, halved once after half the steps):
     bn          BatchNorm after every hidden conv (`VONetConfig.norm: batch`)
     freezeX     with bn: the final fraction X of the steps with BatchNorm's statistics frozen
                 (`VOTrainConfig.norm_freeze_fraction`)
+    ema         with bn: infer with PyTorch's running (exponential-average) statistics instead of the
+                median batch's (`VOTrainConfig.norm_statistics`)
 
 Reported per arm, on the validation slices: motion skill (`vo/skill.py`: 1 - MSE / MSE of the
 training-mean motion) of forward motion and yaw, their RMSE, and the mean per-frame translation and
@@ -77,6 +79,8 @@ def arm_config(arm: str, base):
             top["time_reversal"] = True
         elif token == "bn":
             top["net"] = dataclasses.replace(base.net, norm="batch")
+        elif token == "ema":
+            top["norm_statistics"] = "running"
         elif token.startswith(tuple(NUMBER_TOKENS)):
             prefix = next(k for k in NUMBER_TOKENS if token.startswith(k))
             where, field = NUMBER_TOKENS[prefix]
@@ -95,21 +99,22 @@ def poses_of(world: Path, seq: str):
     return read_kitti_poses(world / "poses" / f"{seq}.txt")
 
 
-def skill_of(ckpt: Path, world: Path, seqs: list[str], reference: dict, size: tuple[int, int]) -> dict:
-    """Pooled motion skill and per-frame errors of the net on ``seqs`` (exact disparity)."""
+def skill_of(model, world: Path, seqs: list[str], reference: dict, size: tuple[int, int], batch_size: int = 32) -> dict:
+    """Pooled motion skill and per-frame errors on ``seqs`` (exact disparity) of ``model``: a checkpoint
+    path or a `vo.inference.PosePredictor` (frames read ``batch_size`` at a time)."""
     import numpy as np
 
     from pipeline.sources.oracle import OracleDisparity
     from vo.inference import PosePredictor
     from vo.skill import frame_motions, motion_skill, pooled_skill
 
-    predictor = PosePredictor.from_checkpoint(ckpt, device="cpu")
+    predictor = model if isinstance(model, PosePredictor) else PosePredictor.from_checkpoint(model, device="cpu")
     oracle = OracleDisparity(world, size)
     per_seq, counts, t_err, r_err, yaw_pred, yaw_true = [], [], [], [], [], []
     for seq in seqs:
         gt = poses_of(world, seq)
         gt = np.linalg.inv(gt[0]) @ gt
-        pred = predictor.run_sequence(oracle.sequence(seq), batch_size=32)
+        pred = predictor.run_sequence(oracle.sequence(seq), batch_size=batch_size)
         per_seq.append(motion_skill(pred, gt, reference))
         counts.append(len(gt) - 1)
         (pe, pt), (ge, gt_t) = frame_motions(pred), frame_motions(gt)

@@ -42,7 +42,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from torch.utils.data import DataLoader, Dataset
+from torch.utils.data import DataLoader, Dataset, default_collate
 
 from depth.engine.atomic import atomic_write_text
 from depth.engine.checkpoint import load_checkpoint, rng_state, save_checkpoint, set_rng_state, training_checkpoint
@@ -54,6 +54,7 @@ from depth.engine.ranges import check_ranges
 from depth.engine.schedules import LR_SCHEDULES, WarmupCosine
 from depth.engine.distributed import all_reduce_mean, barrier, init_distributed, unwrap, wrap_ddp
 from depth.errors import InputError
+from vo.bn_statistics import set_median_statistics
 from vo.geometry import invert_motion
 from vo.loss import pose_loss
 from vo.network import VONet, VONetConfig, build_net, freeze_batchnorm
@@ -65,6 +66,8 @@ KITTI_TRAIN = ("00", "01", "02", "03", "04", "05", "06", "07")
 KITTI_TEST = ("08", "09", "10")
 CHECKPOINT_KIND = "vo"
 OPTIMIZERS = ("adam", "adamw")
+NORM_STATISTICS = ("median", "running")
+MEDIAN_BATCHES = 200  # training batches the median BatchNorm statistics are taken over
 # Keys that may differ between a checkpoint and the config that resumes it (they change neither the
 # model nor the optimisation path).
 RESUME_MAY_CHANGE = ("epochs", "log_every", "checkpoint_every", "device", "cpu_threads", "data.num_workers")
@@ -113,6 +116,11 @@ class VOTrainConfig:
     # mode (running statistics frozen), so the weights settle on the statistics inference normalises with
     # instead of on each batch's own (which, over 8 triples of 3 correlated frames, they come to lean on).
     norm_freeze_fraction: float = 0.0
+    # BatchNorm nets only: the statistics inference normalises with, set once the weights are final (or when
+    # the freeze above begins): median = per-channel medians of the batch statistics of MEDIAN_BATCHES training
+    # batches (`vo.bn_statistics`: robust to the rare batches a near object dominates) | running = PyTorch's
+    # exponential average of them.
+    norm_statistics: str = "median"
     alpha: float = 350.0
     epochs: int = 30
     batch_size: int = 8  # triples per step (per rank under DDP)
@@ -142,6 +150,8 @@ class VOTrainConfig:
             raise InputError(f"norm_freeze_fraction: need 0 <= fraction < 1, got {self.norm_freeze_fraction}")
         if self.norm_freeze_fraction and self.net.norm != "batch":
             raise InputError(f"norm_freeze_fraction: freezes BatchNorm statistics; needs net.norm=batch, not {self.net.norm!r}")
+        if self.norm_statistics not in NORM_STATISTICS:
+            raise InputError(f"norm_statistics: {self.norm_statistics!r} is not one of {', '.join(NORM_STATISTICS)}")
         if self.time_reversal and not self.net.siamese:
             raise InputError(f"time_reversal: needs per-frame inputs (disparity, rgb), not {self.net.input}")
 
@@ -336,6 +346,24 @@ def model_state(model, conf: VOTrainConfig, pos: Position, metrics: dict, inputs
     return state
 
 
+def settle_norm_statistics(model, train_set: Dataset, conf: VOTrainConfig, pairs, device: torch.device,
+                           precision: Precision) -> None:
+    """``norm_statistics: median`` of a BatchNorm net: its inference statistics from the median of those of
+    MEDIAN_BATCHES training batches (`vo.bn_statistics`), in an order of their own (the permutation of the
+    epoch after the last), the same on every rank; otherwise nothing."""
+    if conf.net.norm != "batch" or conf.norm_statistics != "median":
+        return
+    order = epoch_batches(len(train_set), conf.batch_size, conf.seed, conf.epochs)[:MEDIAN_BATCHES]
+
+    def forward(net, batch):
+        with precision.autocast():
+            net(batch["x"].to(device), pairs)
+
+    started = time.perf_counter()
+    n = set_median_statistics(unwrap(model), (default_collate([train_set[i] for i in b]) for b in order), forward)
+    log.info("BatchNorm statistics: medians over %d training batches (%.1f s)", n, time.perf_counter() - started)
+
+
 def freeze_start(fraction: float, total_steps: int) -> int | None:
     """The step from which BatchNorm's statistics are frozen (`VOTrainConfig.norm_freeze_fraction`), or None."""
     return round((1 - fraction) * total_steps) if fraction else None
@@ -343,13 +371,15 @@ def freeze_start(fraction: float, total_steps: int) -> int | None:
 
 def check_resume_config(state: dict, conf: VOTrainConfig, path, total_steps: int | None = None) -> None:
     """A resumed run must train what the checkpoint trained: only `RESUME_MAY_CHANGE` keys may differ, and
-    ``norm_freeze_fraction`` while neither its old nor its new value has frozen anything yet (the path up
-    to the checkpoint is then the same: a run can be forked at a checkpoint into frozen-statistics twins)."""
+    ``norm_freeze_fraction`` / ``norm_statistics`` while neither the old nor the new freeze has begun (the
+    path up to the checkpoint is then the same, and the statistics are settled later: a run can be forked
+    at a checkpoint into twins that freeze, or settle their statistics, differently)."""
     diff = config_differences(state["config"], to_dict(conf), RESUME_MAY_CHANGE)
-    if "norm_freeze_fraction" in diff and total_steps is not None:
+    settled_later = [k for k in ("norm_freeze_fraction", "norm_statistics") if k in diff]
+    if settled_later and total_steps is not None:
         starts = [freeze_start(f, total_steps) for f in (state["config"].get("norm_freeze_fraction") or 0.0, conf.norm_freeze_fraction)]
         if all(start is None or start >= state["step"] for start in starts):
-            diff.remove("norm_freeze_fraction")
+            diff = [k for k in diff if k not in settled_later]
     if diff:
         old, new = state["config"], to_dict(conf)
 
@@ -513,6 +543,8 @@ def train(conf: VOTrainConfig, train_set: Dataset, out_dir, val_set: Dataset | N
                    disable=None if dist_info.is_main else True, leave=False)
         for batch in bar:
             if freeze_step is not None:  # per step: evaluate() and a resume put the net back in train mode
+                if pos.step == freeze_step:
+                    settle_norm_statistics(model, train_set, conf, pairs, device, precision)
                 freeze_batchnorm(model, pos.step >= freeze_step)
             parts = train_step(ddp_model, batch, pairs, optimizer, scaler, conf, device, precision)
             if per_step:
@@ -558,5 +590,7 @@ def train(conf: VOTrainConfig, train_set: Dataset, out_dir, val_set: Dataset | N
         save(last)
         if improved:
             save(best, full=False)
+    if freeze_step is None:  # with a freeze, the statistics were settled when it began
+        settle_norm_statistics(model, train_set, conf, pairs, device, precision)
     save(final, full=False)
     return final
