@@ -255,6 +255,21 @@ def test_validation_set_gives_best_checkpoint_and_val_loss(tmp_path, determinist
     assert best["metrics"]["best_val_loss"] == pytest.approx(min(x["val_loss"] for x in epochs), rel=1e-6)  # log rounds
 
 
+def test_a_batch_norm_net_is_validated_and_kept_best_with_the_statistics_it_will_infer_with(tmp_path, deterministic):
+    from vo.network import build_net
+    from vo.train import evaluate
+
+    data = _triples()
+    conf = _conf(net=dataclasses.replace(SMALL_NET, norm="batch"), epochs=2, precision="fp32")
+    train(conf, data, tmp_path / "run", val_set=data)
+    best = load_checkpoint(tmp_path / "run" / "checkpoints" / "best.pt", kind="vo")
+    last = load_checkpoint(tmp_path / "run" / "checkpoints" / "last.pt", kind="vo")
+    assert not torch.equal(best["model"]["features.1.running_var"], last["model"]["features.1.running_var"])
+    net = build_net(best["net"])
+    net.load_state_dict(best["model"])
+    assert evaluate(net, data, conf, torch.device("cpu"))["loss"] == pytest.approx(best["metrics"]["best_val_loss"], rel=1e-5)
+
+
 def test_sequence_names_keep_kittis_two_digits():
     from depth.engine.config import resolve_config
 

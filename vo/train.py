@@ -364,6 +364,18 @@ def settle_norm_statistics(model, train_set: Dataset, conf: VOTrainConfig, pairs
     log.info("BatchNorm statistics: medians over %d training batches (%.1f s)", n, time.perf_counter() - started)
 
 
+def settled_copy(model, train_set: Dataset, conf: VOTrainConfig, pairs, device: torch.device, precision: Precision):
+    """``model`` itself, or for ``norm_statistics: median`` a copy with its statistics settled (the model
+    keeps training on its own)."""
+    if conf.net.norm != "batch" or conf.norm_statistics != "median":
+        return model
+    import copy
+
+    judged = copy.deepcopy(unwrap(model))
+    settle_norm_statistics(judged, train_set, conf, pairs, device, precision)
+    return judged
+
+
 def freeze_start(fraction: float, total_steps: int) -> int | None:
     """The step from which BatchNorm's statistics are frozen (`VOTrainConfig.norm_freeze_fraction`), or None."""
     return round((1 - fraction) * total_steps) if fraction else None
@@ -525,10 +537,10 @@ def train(conf: VOTrainConfig, train_set: Dataset, out_dir, val_set: Dataset | N
         else:
             write_config(conf)
 
-    def save(path: Path, full: bool = True) -> None:
+    def save(path: Path, full: bool = True, net=None) -> None:
         if dist_info.is_main:
             state = (checkpoint_state(model, optimizer, scheduler, scaler, conf, pos, metrics, inputs) if full
-                     else model_state(model, conf, pos, metrics, inputs))
+                     else model_state(net or model, conf, pos, metrics, inputs))
             save_checkpoint(path, state)
         barrier()
 
@@ -577,8 +589,11 @@ def train(conf: VOTrainConfig, train_set: Dataset, out_dir, val_set: Dataset | N
                   **({f"train_{k}": float(all_reduce_mean(v)) / count for k, v in sums.items()} if count else {})}
         if count:
             _check_finite(record["train_loss"], pos)
+        judged = model  # what validation scores and best.pt keeps: the net as inference will read it
         if val_set is not None and dist_info.is_main:
-            record.update({f"val_{k}": v for k, v in evaluate(model, val_set, conf, device, precision).items()})
+            if freeze_step is None or pos.step <= freeze_step:  # not yet settled: median statistics on a copy
+                judged = settled_copy(model, train_set, conf, pairs, device, precision)
+            record.update({f"val_{k}": v for k, v in evaluate(judged, val_set, conf, device, precision).items()})
         improved = _record_epoch(record, metrics, metrics_log, conf)
         # the first epoch's mean carries the start's high losses: judged from the second (or a run's only) one
         if reference_loss and pos.epoch >= min(2, conf.epochs) and record.get("train_loss", 0.0) > FLAT_LOSS_FRACTION * reference_loss:
@@ -589,7 +604,7 @@ def train(conf: VOTrainConfig, train_set: Dataset, out_dir, val_set: Dataset | N
                         100 * record["train_loss"] / reference_loss, reference_loss)
         save(last)
         if improved:
-            save(best, full=False)
+            save(best, full=False, net=judged)
     if freeze_step is None:  # with a freeze, the statistics were settled when it began
         settle_norm_statistics(model, train_set, conf, pairs, device, precision)
     save(final, full=False)
