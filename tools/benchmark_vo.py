@@ -36,7 +36,8 @@ so only the VO rows train (about half the mini hour each); ``--resume`` continue
     .venv/bin/python tools/benchmark_vo.py --profile mini --seeds 3 --vo-set normalise_targets=true \\
         --vo-set optim.schedule=cosine --vo-set time_reversal=true --vo-set net.norm=batch
 
-(those four --vo-set pairs are the recipe BENCHMARKS.md measured best on this profile).
+(those four --vo-set pairs are the recipe BENCHMARKS.md measured best on this profile; its BatchNorm nets
+infer with the median training batch's statistics, `norm_statistics: median`, the trainer's default).
 
 Runs made apart (e.g. with ``--vo-set seed=K`` in folders of their own) combine with
 ``--combine W0 W1 W2 --work W-seeds``.
