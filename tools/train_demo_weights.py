@@ -15,7 +15,9 @@ Steps (each a stage `main`, so this is also a worked example of the Python API):
 4. `advo vo train`: AD-VO (ad-vo.yaml: attention, skip-ordering) on the cached disparities, with the
    recipe the AD-VO probe and the validation windows measured (issues 16, 17): targets normalised by their
    training statistics, warm-up + cosine learning rate, time reversal (every pair also trained
-   backwards; the net then reads pairs both ways) (`VO_RECIPE`).
+   backwards; the net then reads pairs both ways), BatchNorm after every hidden conv, read with PyTorch's
+   running statistics (on the depth net's disparity they measured 0.3 points better on the validation
+   windows than the median batch's, the trainer's default for exact disparity) (`VO_RECIPE`).
 5. Export: model weights only (no optimiser state) to pipeline/weights/{depth,vo}.pt + weights.json.
 
 Everything resumes: rerun the same command after an interruption. These are synthetic-world weights:
@@ -38,7 +40,8 @@ SHARED = REPO.parent / "shared"
 TRAIN_SEQS = ("00", "01", "02", "03", "04", "05", "06", "07")
 # The recipes on top of the stage defaults; --depth-set / --vo-set override them key by key.
 DEPTH_RECIPE = {"train.model.encoder": "resnet18", "train.loss.full_resolution": True, "train.lr_schedule": "cosine"}
-VO_RECIPE = {"normalise_targets": True, "optim.schedule": "cosine", "time_reversal": True}
+VO_RECIPE = {"normalise_targets": True, "optim.schedule": "cosine", "time_reversal": True,
+             "net.norm": "batch", "norm_statistics": "running"}
 # Stretches of 00-07 kept out of training (sequence name -> trajectory, first frame; VALIDATION_FRAMES each):
 # bench_shipped's validation windows, on which recipes are chosen. A slice touching one is not rendered.
 VALIDATION_WINDOWS = {"40": ("00", 1022), "41": ("00", 3217), "42": ("02", 1052), "43": ("02", 3308)}
