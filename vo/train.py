@@ -113,8 +113,8 @@ class VOTrainConfig:
     # and the net is marked net.time_symmetric so inference averages both readings (siamese nets only).
     time_reversal: bool = False
     # BatchNorm nets (net.norm=batch) only: the final fraction of all steps trained with BatchNorm in eval
-    # mode (running statistics frozen), so the weights settle on the statistics inference normalises with
-    # instead of on each batch's own (which, over 8 triples of 3 correlated frames, they come to lean on).
+    # mode (its statistics, settled by norm_statistics when the freeze begins, then frozen), so the weights
+    # settle on the statistics inference normalises with instead of on each batch's own.
     norm_freeze_fraction: float = 0.0
     # BatchNorm nets only: the statistics inference normalises with, set once the weights are final (or when
     # the freeze above begins): median = per-channel medians of the batch statistics of MEDIAN_BATCHES training
