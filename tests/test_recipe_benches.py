@@ -1,5 +1,6 @@
 """The recipe benchmarks' arm grammar: every token changes the one config field it names, the base stays
 untouched, and a misspelt arm stops before any work."""
+import dataclasses
 import importlib
 import sys
 
@@ -63,39 +64,9 @@ def test_vo_arms_change_what_they_name(tools_module):
         bench.arm_config("alphaX", base)
     conf = bench.arm_config("bn+ema+freeze0.2", base)
     assert (conf.net.norm, conf.norm_statistics, conf.norm_freeze_fraction) == ("batch", "running", 0.2)
-    assert bench.arm_config("bn+turn2", base) == bench.arm_config("bn", base)  # turns change the data, not the config
+    assert bench.arm_config("bn+turn2", base) == dataclasses.replace(bench.arm_config("bn", base), turn_copies=2)
     with pytest.raises(SystemExit, match="bad number"):
         bench.arm_config("turnX", base)
-
-
-def test_turn_arms_repeat_the_triples_with_the_largest_yaw(tools_module):
-    import numpy as np
-    from torch.utils.data import ConcatDataset
-
-    from vo.dataset import TripleDataset, dataset_targets
-    from vo.geometry import euler_to_matrix, to_homogeneous
-    from vo.sources import ArraySequence
-
-    bench = tools_module("bench_vo_recipe")
-    # straight, then turning ever faster from frame 6 on (0.02, 0.04, ... rad/frame); a second drive turns 1.5x
-    # as fast, so no two triples share a largest |yaw|
-    n = 12
-    rate = np.where(np.arange(n) >= 6, 0.02 * (np.arange(n) - 5), 0.0)
-    seq = ArraySequence(np.zeros((n, 4, 8), np.float32))
-
-    def drive(gain):
-        yaw = np.cumsum(gain * rate)
-        return to_homogeneous(euler_to_matrix(np.stack([np.zeros(n), yaw, np.zeros(n)], 1)),
-                              np.stack([np.zeros(n), np.zeros(n), np.arange(n) * 1.0], 1))
-
-    data = ConcatDataset([TripleDataset(seq, drive(1.0), True, (8, 4)), TripleDataset(seq, drive(1.5), True, (8, 4))])
-    assert bench.with_turns_repeated(data, 0) is data
-    more = bench.with_turns_repeated(data, 2)
-    extra = len(more) - len(data)
-    assert extra == 2 * int(np.ceil(bench.TURN_QUANTILE * len(data)))
-    largest = np.abs(dataset_targets(data)[0][:, :, 1]).max(1)
-    repeated = np.abs(dataset_targets(more)[0][len(data):, :, 1]).max(1)
-    assert repeated.min() >= np.quantile(largest, 1 - bench.TURN_QUANTILE) and repeated.min() > 0
 
 
 def test_demo_weights_export_in_float16_halves_the_file_and_predicts_alike(tools_module, tmp_path):

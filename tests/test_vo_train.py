@@ -193,6 +193,14 @@ def test_a_run_forks_into_a_frozen_statistics_twin_before_it_would_have_frozen(t
     assert all(torch.equal(a[k], b[k]) for k in a)
 
 
+def test_turn_copies_train_on_the_turning_triples_again(tmp_path, deterministic):
+    data = _triples()  # 10 triples: 3 steps of 4 per epoch; 3 copies of the top 2 make 16 triples, 4 steps
+    assert load_checkpoint(train(_conf(), data, tmp_path / "plain"), kind="vo")["step"] == 9
+    assert load_checkpoint(train(_conf(turn_copies=3), data, tmp_path / "turns"), kind="vo")["step"] == 12
+    with pytest.raises(InputError, match="turn_copies"):
+        _conf(turn_copies=-1)
+
+
 def test_norm_freeze_needs_batch_norm_and_a_fraction_below_one():
     with pytest.raises(InputError, match="net.norm=batch"):
         _conf(norm_freeze_fraction=0.2)

@@ -23,8 +23,8 @@ benchmark's mini recipe (Adam 5e-4, halved once after half the steps):
                 (`VOTrainConfig.norm_freeze_fraction`)
     ema         with bn: infer with PyTorch's running (exponential-average) statistics instead of the
                 median batch's (`VOTrainConfig.norm_statistics`)
-    turnK       the training triples whose largest |yaw| is in the top TURN_QUANTILE share appended K more
-                times (data-level oversampling of turns; epochs re-counted for about the same steps)
+    turnK       the 20 % of training triples with the largest |yaw| appended K more times
+                (`VOTrainConfig.turn_copies`; the arm's epochs re-counted for about the same steps)
 
 Reported per arm, on the validation slices: motion skill (`vo/skill.py`: 1 - MSE / MSE of the
 training-mean motion) of forward motion and yaw, their RMSE, and the mean per-frame translation and
@@ -65,34 +65,6 @@ NUMBER_TOKENS = {"lr": ("optim", "lr"), "alpha": ("top", "alpha"), "wu": ("optim
                  "freeze": ("top", "norm_freeze_fraction")}
 
 
-TURN_QUANTILE = 0.2  # turnK: the share of training triples (largest |yaw|) that is repeated
-
-
-def turn_copies(arm: str) -> int:
-    """K of an arm's ``turnK`` token (0 without one)."""
-    tokens = [t for t in arm.split("+") if t.startswith("turn")]
-    if not tokens:
-        return 0
-    try:
-        return int(tokens[-1][4:])
-    except ValueError:
-        raise SystemExit(f"arm {arm!r}: bad number in {tokens[-1]!r}") from None
-
-
-def with_turns_repeated(train_set, copies: int):
-    """``train_set`` (a ConcatDataset of TripleDatasets) with its turning triples appended ``copies`` times."""
-    import numpy as np
-    from torch.utils.data import ConcatDataset, Subset
-
-    from vo.dataset import dataset_targets
-
-    if not copies:
-        return train_set
-    yaw = np.abs(dataset_targets(train_set)[0][:, :, 1]).max(axis=1)
-    turning = np.flatnonzero(yaw >= np.quantile(yaw, 1 - TURN_QUANTILE)).tolist()
-    return ConcatDataset([train_set] + [Subset(train_set, turning)] * copies)
-
-
 def arm_config(arm: str, base):
     """``base`` (VOTrainConfig of the mini recipe) with the arm's ``+``-joined changes."""
     optim, top = {}, {}
@@ -112,7 +84,10 @@ def arm_config(arm: str, base):
         elif token == "ema":
             top["norm_statistics"] = "running"
         elif token.startswith("turn"):
-            turn_copies(arm)  # the data, not the config: checked here, applied by with_turns_repeated
+            try:
+                top["turn_copies"] = int(token[len("turn"):])
+            except ValueError:
+                raise SystemExit(f"arm {arm!r}: bad number in {token!r}") from None
         elif token.startswith(tuple(NUMBER_TOKENS)):
             prefix = next(k for k in NUMBER_TOKENS if token.startswith(k))
             where, field = NUMBER_TOKENS[prefix]
@@ -181,7 +156,7 @@ def main() -> int:
 
     from depth.engine.config import resolve_config
     from pipeline.sources.oracle import OracleDisparity
-    from vo.dataset import TripleDataset
+    from vo.dataset import TripleDataset, with_turns_repeated
     from vo.skill import mean_motion
     from vo.train import DataConfig, VOTrainConfig, train
     from vo.variants import config_path
@@ -208,7 +183,7 @@ def main() -> int:
     reference = mean_motion([poses_of(world, s) for s in train_seqs])
     rows = []
     for arm, conf in confs.items():
-        arm_set = with_turns_repeated(train_set, turn_copies(arm))
+        arm_set = with_turns_repeated(train_set, conf.turn_copies)  # what train() will train on
         arm_epochs = epochs if arm_set is train_set else max(1, round(args.steps / -(-len(arm_set) // args.batch)))
         # the mini recipe's halving after half the steps: lr_step_epochs = epochs / 2
         conf = dataclasses.replace(conf, epochs=arm_epochs, optim=dataclasses.replace(conf.optim, lr_step_epochs=max(1, arm_epochs // 2)))
@@ -221,7 +196,7 @@ def main() -> int:
         print(f"arm {arm}: {arm_epochs} epochs x {arm_per_epoch} steps on {len(arm_set)} triples", flush=True)
         start = time.perf_counter()
         resume = (out / "checkpoints" / "last.pt").is_file()
-        ckpt = train(conf, arm_set, out, resume=resume)
+        ckpt = train(conf, train_set, out, resume=resume)
         row = {"arm": arm, "steps": arm_epochs * arm_per_epoch, "train_seconds": round(time.perf_counter() - start, 1),
                "validation": skill_of(ckpt, world, val_seqs, reference, size),
                "training": skill_of(ckpt, world, train_seqs[:: max(1, len(train_seqs) // 8)], reference, size)}

@@ -73,6 +73,24 @@ class TripleDataset(Dataset):
         return {"x": torch.stack(maps), "euler": torch.from_numpy(self.euler[t]), "trans": torch.from_numpy(self.trans[t]), "index": t}
 
 
+TURN_SHARE = 0.2  # `with_turns_repeated`: the share of triples, largest |yaw| first, that is repeated
+
+
+def with_turns_repeated(dataset: Dataset, copies: int, share: float = TURN_SHARE) -> Dataset:
+    """``dataset`` (a `TripleDataset` or a ConcatDataset / Subset of them) with its turning triples appended
+    ``copies`` more times: those whose largest |yaw| over the pairs is in the top ``share`` (ties included).
+    Oversampling of turns, which nets trained on mostly straight driving under-read; 0 copies: ``dataset``."""
+    from torch.utils.data import ConcatDataset, Subset
+
+    if copies < 0 or not 0 < share <= 1:
+        raise ValueError(f"with_turns_repeated: need copies >= 0 and 0 < share <= 1, got {copies}, {share}")
+    if not copies:
+        return dataset
+    yaw = np.abs(dataset_targets(dataset)[0][:, :, 1]).max(axis=1)  # Euler (rx, ry, rz): ry is the yaw
+    turning = np.flatnonzero(yaw >= np.quantile(yaw, 1 - share)).tolist()
+    return ConcatDataset([dataset] + [Subset(dataset, turning)] * copies)
+
+
 def dataset_targets(dataset: Dataset) -> tuple[np.ndarray, np.ndarray]:
     """The targets of a `TripleDataset`, or of a ConcatDataset / Subset of them, without reading frames.
 

@@ -1,0 +1,45 @@
+"""`vo.dataset.with_turns_repeated`: the turning triples of a drive (from its targets, frames unread) appended
+again, and the trainer's ``turn_copies`` training on them."""
+import numpy as np
+import pytest
+from torch.utils.data import ConcatDataset
+
+from vo.dataset import TURN_SHARE, TripleDataset, dataset_targets, with_turns_repeated
+from vo.geometry import euler_to_matrix, to_homogeneous
+from vo.sources import ArraySequence
+
+N = 12
+# straight, then turning ever faster from frame 6 on (0.02, 0.04, ... rad/frame)
+RATE = np.where(np.arange(N) >= 6, 0.02 * (np.arange(N) - 5), 0.0)
+
+
+def _drive(gain: float) -> np.ndarray:
+    yaw = np.cumsum(gain * RATE)
+    return to_homogeneous(euler_to_matrix(np.stack([np.zeros(N), yaw, np.zeros(N)], 1)),
+                          np.stack([np.zeros(N), np.zeros(N), np.arange(N) * 1.0], 1))
+
+
+def _data():
+    seq = ArraySequence(np.zeros((N, 4, 8), np.float32))
+    # the second drive turns 1.5x as fast: no two triples share a largest |yaw|
+    return ConcatDataset([TripleDataset(seq, _drive(1.0), True, (8, 4)), TripleDataset(seq, _drive(1.5), True, (8, 4))])
+
+
+def test_the_triples_with_the_largest_yaw_are_appended_copies_times():
+    data = _data()  # 20 triples: the top 20 % are 4
+    assert with_turns_repeated(data, 0) is data
+    more = with_turns_repeated(data, 2)
+    assert len(more) - len(data) == 2 * int(np.ceil(TURN_SHARE * len(data)))
+    largest = np.abs(dataset_targets(data)[0][:, :, 1]).max(1)
+    repeated = np.abs(dataset_targets(more)[0][len(data):, :, 1]).max(1)
+    top4 = np.sort(largest)[-4:]
+    np.testing.assert_allclose(np.sort(repeated), np.sort(np.concatenate([top4, top4])))
+    assert repeated.min() > 0.1  # the fastest turns only: none of the straight triples
+    assert more[len(data)]["index"] == data[int(np.argmax(largest >= top4[0]))]["index"]  # items, not just targets
+
+
+def test_bad_arguments_are_refused():
+    with pytest.raises(ValueError, match="copies"):
+        with_turns_repeated(_data(), -1)
+    with pytest.raises(ValueError, match="share"):
+        with_turns_repeated(_data(), 1, share=0.0)
