@@ -6,7 +6,8 @@ from torch import nn
 
 from depth.engine.config import resolve_config
 from depth.errors import InputError
-from vo.network import VONet, VONetConfig, build_net, freeze_batchnorm
+from vo.bn_statistics import freeze_batchnorm
+from vo.network import VONet, VONetConfig, build_net
 from vo.train import VOTrainConfig, model_pairs
 from vo.variants import VARIANTS, config_path
 

@@ -178,13 +178,12 @@ def main() -> int:
     val_seqs = [s for s, _, j in slices if j == args.val_slice]
     oracle = OracleDisparity(world, size)
     train_set = ConcatDataset([TripleDataset(oracle.sequence(s), poses_of(world, s), True, size, s) for s in train_seqs])
-    per_epoch = -(-len(train_set) // args.batch)
-    epochs = max(1, round(args.steps / per_epoch))
     reference = mean_motion([poses_of(world, s) for s in train_seqs])
     rows = []
     for arm, conf in confs.items():
         arm_set = with_turns_repeated(train_set, conf.turn_copies)  # what train() will train on
-        arm_epochs = epochs if arm_set is train_set else max(1, round(args.steps / -(-len(arm_set) // args.batch)))
+        arm_per_epoch = -(-len(arm_set) // args.batch)
+        arm_epochs = max(1, round(args.steps / arm_per_epoch))
         # the mini recipe's halving after half the steps: lr_step_epochs = epochs / 2
         conf = dataclasses.replace(conf, epochs=arm_epochs, optim=dataclasses.replace(conf.optim, lr_step_epochs=max(1, arm_epochs // 2)))
         out = work / arm
@@ -192,7 +191,6 @@ def main() -> int:
         if done.is_file():
             rows.append(json.loads(done.read_text()))
             continue
-        arm_per_epoch = -(-len(arm_set) // args.batch)
         print(f"arm {arm}: {arm_epochs} epochs x {arm_per_epoch} steps on {len(arm_set)} triples", flush=True)
         start = time.perf_counter()
         resume = (out / "checkpoints" / "last.pt").is_file()

@@ -36,10 +36,11 @@ GROUPS = {"all": ("",), "features": ("features.",), "attention": ("attention.",)
 
 def batch_norms(net, group: str):
     """The BatchNorm modules of ``group`` (a GROUPS key or a module name) as (name, module)."""
-    import torch
+    from vo.bn_statistics import batch_norms as all_batch_norms
 
     prefixes = GROUPS.get(group)
-    norms = [(n, m) for n, m in net.named_modules() if isinstance(m, torch.nn.modules.batchnorm._BatchNorm)]
+    members = set(all_batch_norms(net))
+    norms = [(n, m) for n, m in net.named_modules() if m in members]
     chosen = [(n, m) for n, m in norms if (n.startswith(prefixes) if prefixes else n == group)]
     if not chosen:
         raise SystemExit(f"--modes: no BatchNorm in {group!r} (groups: {', '.join(GROUPS)}; layers: {', '.join(n for n, _ in norms)})")
@@ -122,14 +123,16 @@ def main() -> int:
     state = torch.load(ckpt, weights_only=True, map_location="cpu")
     size = tuple(state["net"]["input_size"])
     reference = mean_motion([poses_of(world, s) for s in split["train"]])
+    train_set = None  # built once, for the modes that re-estimate statistics on training batches
     rows = []
     for mode in args.modes:
         predictor = PosePredictor.from_checkpoint(ckpt, device="cpu")
         if not batch_norms(predictor.net, "all"):
             raise SystemExit(f"{ckpt}: no BatchNorm in this net (trained without net.norm=batch)")
         if mode in ("recalibrated", "median"):
-            oracle = OracleDisparity(world, size)
-            train_set = ConcatDataset([TripleDataset(oracle.sequence(s), poses_of(world, s), True, size, s) for s in split["train"]])
+            if train_set is None:
+                oracle = OracleDisparity(world, size)
+                train_set = ConcatDataset([TripleDataset(oracle.sequence(s), poses_of(world, s), True, size, s) for s in split["train"]])
             pairs = model_pairs(predictor.net.config, True, bool(predictor.net.config.time_symmetric))
             recalibrate(predictor.net, train_set, args.recal_batches, pairs, median=mode == "median")
         elif mode.startswith("batch:"):

@@ -24,6 +24,14 @@ def batch_norms(net: nn.Module) -> list[nn.modules.batchnorm._BatchNorm]:
     return [m for m in net.modules() if isinstance(m, nn.modules.batchnorm._BatchNorm)]
 
 
+def freeze_batchnorm(net: nn.Module, frozen: bool = True) -> nn.Module:
+    """Put every BatchNorm of ``net`` in eval mode (``frozen``: normalise with, and no longer update, the
+    running statistics) or back in train mode; the rest of the net keeps its mode. Returns ``net``."""
+    for m in batch_norms(net):
+        m.train(not frozen)
+    return net
+
+
 @torch.no_grad()
 def set_median_statistics(net: nn.Module, batches: Iterable, forward: Callable[[nn.Module, object], object]) -> int:
     """Running mean / var of every BatchNorm of ``net`` := per-channel medians over ``batches``.

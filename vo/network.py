@@ -260,15 +260,6 @@ class VONet(nn.Module):
         return euler.unflatten(0, (b, p)), trans.unflatten(0, (b, p))
 
 
-def freeze_batchnorm(net: nn.Module, frozen: bool = True) -> nn.Module:
-    """Put every BatchNorm of ``net`` in eval mode (``frozen``: normalise with, and no longer update, the
-    running statistics) or back in train mode; the rest of the net keeps its mode. Returns ``net``."""
-    for m in net.modules():
-        if isinstance(m, nn.modules.batchnorm._BatchNorm):
-            m.train(not frozen)
-    return net
-
-
 def build_net(config: VONetConfig | dict) -> VONet:
     """A `VONet` from a config or its dict form (as stored in a checkpoint)."""
     if isinstance(config, dict):

@@ -54,11 +54,11 @@ from depth.engine.ranges import check_ranges
 from depth.engine.schedules import LR_SCHEDULES, WarmupCosine
 from depth.engine.distributed import all_reduce_mean, barrier, init_distributed, unwrap, wrap_ddp
 from depth.errors import InputError
-from vo.bn_statistics import set_median_statistics
+from vo.bn_statistics import freeze_batchnorm, set_median_statistics
 from vo.geometry import invert_motion
 from vo.loss import pose_loss
 from vo.dataset import with_turns_repeated
-from vo.network import VONet, VONetConfig, build_net, freeze_batchnorm
+from vo.network import VONet, VONetConfig, build_net
 from vo.targets import triple_pairs
 
 log = logging.getLogger(__name__)
@@ -350,12 +350,16 @@ def model_state(model, conf: VOTrainConfig, pos: Position, metrics: dict, inputs
     return state
 
 
+def _settles_median(conf: VOTrainConfig) -> bool:
+    return conf.net.norm == "batch" and conf.norm_statistics == "median"
+
+
 def settle_norm_statistics(model, train_set: Dataset, conf: VOTrainConfig, pairs, device: torch.device,
                            precision: Precision) -> None:
     """``norm_statistics: median`` of a BatchNorm net: its inference statistics from the median of those of
     MEDIAN_BATCHES training batches (`vo.bn_statistics`), in an order of their own (the permutation of the
     epoch after the last), the same on every rank; otherwise nothing."""
-    if conf.net.norm != "batch" or conf.norm_statistics != "median":
+    if not _settles_median(conf):
         return
     order = epoch_batches(len(train_set), conf.batch_size, conf.seed, conf.epochs)[:MEDIAN_BATCHES]
 
@@ -371,7 +375,7 @@ def settle_norm_statistics(model, train_set: Dataset, conf: VOTrainConfig, pairs
 def settled_copy(model, train_set: Dataset, conf: VOTrainConfig, pairs, device: torch.device, precision: Precision):
     """``model`` itself, or for ``norm_statistics: median`` a copy with its statistics settled (the model
     keeps training on its own)."""
-    if conf.net.norm != "batch" or conf.norm_statistics != "median":
+    if not _settles_median(conf):
         return model
     import copy
 
