@@ -9,7 +9,8 @@ Images are resized (bilinear, antialiased) to the network's input size. With ``p
 batch is run together with its mirror image and blended with Godard's edge ramps (twice the compute).
 ``precision`` (`depth.engine.precision`; ``auto``: bf16 on AMX CPUs, fp16 on CUDA) is the autocast of
 the network; the returned disparity is float32 either way. The predictor runs a copy of the net with its
-BatchNorms folded into the convolutions (`depth.networks.fold`: the same function, fewer memory passes).
+BatchNorms folded into the convolutions (`depth.networks.fold`: the same function, fewer memory passes),
+in bf16 cast to bfloat16 as a whole instead of autocast (`Precision.inference_copy`: faster on the CPU).
 """
 from __future__ import annotations
 
@@ -36,7 +37,8 @@ class DisparityPredictor:
         self.device = resolve_device(device) if isinstance(device, str) else device
         self.precision = precision if isinstance(precision, Precision) else resolve_precision(precision, self.device)
         # a folded copy: the caller's model (e.g. one still training) keeps its BatchNorms
-        self.model = self.precision.to_memory_format(fold_batchnorm(model.eval()).to(self.device))
+        # bf16: the copy runs cast to bf16 as a whole, without autocast (`Precision.inference_copy`)
+        self.model = self.precision.inference_copy(fold_batchnorm(model.eval()).to(self.device))
         self.input_size = (int(input_size[0]), int(input_size[1]))
         self.post_process = post_process
         self.meta = dict(meta or {})  # e.g. {"baseline_m": ..., "fx_over_width": ...} of the training rig
@@ -72,8 +74,8 @@ class DisparityPredictor:
                 x = F.interpolate(x, size=(height, width), mode="bilinear", align_corners=False, antialias=True)
             if self.post_process:
                 x = torch.cat([x, x.flip(-1)], 0)
-            with self.precision.autocast():
-                disp = self.model(self.precision.to_memory_format(x))[0][:, 0:1]
+            with self.precision.inference_autocast():
+                disp = self.model(self.precision.inference_input(x))[0][:, 0:1]
             disp = disp.float().contiguous()
             if self.post_process:
                 plain, mirrored = disp.chunk(2, 0)

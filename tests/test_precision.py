@@ -82,6 +82,28 @@ def test_policy_details_channels_last_and_loss_scaling():
         assert (torch.ones(2, 2) @ torch.ones(2, 2)).dtype == torch.float32
 
 
+
+def test_inference_copies_run_bf16_as_a_whole_and_leave_the_callers_net_alone():
+    """bf16 inference casts the predictor's (folded) copy to bfloat16 without autocast; fp32 and fp16 keep
+    their dtype (fp16 keeps autocast). The caller's net stays float32 with its BatchNorms."""
+    bf16, fp32, fp16 = Precision("bf16", "cpu"), Precision("fp32", "cpu"), Precision("fp16", "cuda")
+    assert bf16.inference_dtype == torch.bfloat16 and fp32.inference_dtype is None and fp16.inference_dtype is None
+    x = bf16.inference_input(torch.zeros(2, 3, 8, 8))
+    assert x.dtype == torch.bfloat16 and x.is_contiguous(memory_format=torch.channels_last)
+    assert fp32.inference_input(torch.zeros(2, 3, 8, 8)).dtype == torch.float32
+    with bf16.inference_autocast():  # no autocast around a whole-bf16 net: float32 ops stay float32
+        assert (torch.ones(2, 2) @ torch.ones(2, 2)).dtype == torch.float32
+    assert isinstance(fp16.inference_autocast(), torch.autocast)  # fp16 nets stay float32 inside autocast
+    torch.manual_seed(0)
+    net = DepthNet(DepthNetConfig(encoder="resnet18"))
+    predictor = DisparityPredictor(net, (64, 32), "cpu", post_process=False, precision=bf16)
+    assert {p.dtype for p in predictor.model.parameters()} == {torch.bfloat16}
+    assert {p.dtype for p in net.parameters()} == {torch.float32} and any(isinstance(m, torch.nn.BatchNorm2d) for m in net.modules())
+    disp = predictor.predict(torch.rand(1, 3, 32, 64))
+    assert disp.dtype == torch.float32 and disp.shape == (1, 1, 32, 64) and torch.isfinite(disp).all()
+    plain = DisparityPredictor(net, (64, 32), "cpu", post_process=False, precision=fp32)
+    assert {p.dtype for p in plain.model.parameters()} == {torch.float32}
+
 def test_the_cli_offers_the_policys_names():
     from pipeline.commands.common import PRECISIONS as CLI_NAMES
 

@@ -68,7 +68,7 @@ def model_gflops(model, width: int, height: int) -> float:
 
     counter = FlopCounterMode(display=False)
     with torch.inference_mode(), counter:
-        model(torch.rand(1, 3, height, width))
+        model(torch.rand(1, 3, height, width, dtype=next(model.parameters()).dtype))  # a bf16 predictor's copy is bf16
     return counter.get_total_flops() / 1e9
 
 

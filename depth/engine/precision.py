@@ -79,6 +79,31 @@ class Precision:
             return module_or_tensor
         return module_or_tensor.to(memory_format=torch.channels_last)
 
+    @property
+    def inference_dtype(self) -> torch.dtype | None:
+        """The dtype an inference-only copy of a net may be cast to as a whole (weights and activations),
+        or None where inference keeps autocast: bf16 only. bf16 has float32's exponent range, so the
+        whole-net cast cannot overflow; and on the CPU it skips autocast's per-call cast of every weight
+        and its float32 fallbacks (the shipped depth net: 1.3-1.4x, BENCHMARKS.md). fp16 keeps autocast
+        (its 5-bit exponent needs autocast's float32 ops)."""
+        return torch.bfloat16 if self.name == "bf16" else None
+
+    def inference_copy(self, model: torch.nn.Module) -> torch.nn.Module:
+        """``model`` in this precision's inference form: channels_last where used, cast to
+        `inference_dtype` where there is one. Casting copies nothing when the dtype already holds, so
+        callers pass a copy they own (the folded net of a predictor)."""
+        model = self.to_memory_format(model)
+        return model.to(self.inference_dtype) if self.inference_dtype is not None else model
+
+    def inference_input(self, x: torch.Tensor) -> torch.Tensor:
+        """A float input for a net made by `inference_copy`: its dtype and memory format."""
+        x = self.to_memory_format(x)
+        return x.to(self.inference_dtype) if self.inference_dtype is not None else x
+
+    def inference_autocast(self):
+        """The autocast around a net made by `inference_copy`: none when it runs in `inference_dtype`."""
+        return contextlib.nullcontext() if self.inference_dtype is not None else self.autocast()
+
     def grad_scaler(self) -> torch.amp.GradScaler:
         """Loss scaler: active for fp16 on CUDA, the identity otherwise."""
         return torch.amp.GradScaler("cuda", enabled=self.grad_scaling)
