@@ -90,6 +90,33 @@ def _configure_logging(verbose: int, quiet: bool) -> None:
     logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s" if verbose > 1 else "%(message)s")
 
 
+HUGEPAGE_ENV = "NUMPY_MADVISE_HUGEPAGE"
+
+
+def disable_numpy_hugepage_advice() -> bool:
+    """Turn numpy's transparent-huge-page advice off for this process and the workers it starts, unless
+    the environment sets ``NUMPY_MADVISE_HUGEPAGE`` (the user's choice wins); returns whether it is off.
+
+    numpy advises the kernel to back every array of 4 MiB or more with huge pages. Where the kernel's
+    THP defrag policy is ``madvise`` (a common default), a page fault in such an array may compact
+    memory before it returns: on the development machine the cloud stage's wall time swung between 1.9
+    and 5.1 s for the same 300 frames, all of it system time in page faults (0.15-3.0 s); with the
+    advice off, 0.35-0.5 s of system time and 1.9-2.3 s of wall time (BENCHMARKS.md). Same arrays,
+    smaller pages. Process state, so the CLI sets it, never the library.
+    """
+    if os.environ.get(HUGEPAGE_ENV, "").strip():
+        return os.environ[HUGEPAGE_ENV].strip() == "0"
+    os.environ[HUGEPAGE_ENV] = "0"  # numpy reads it at import: processes started later
+    import numpy as np
+
+    multiarray = getattr(np, "_core", None) or np.core  # numpy 2 / numpy 1
+    setter = getattr(getattr(multiarray, "multiarray", None), "_set_madvise_hugepage", None)
+    if setter is None:
+        return False
+    setter(False)  # this process: numpy may be imported already
+    return True
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args, extra = parser.parse_known_args(argv)
@@ -100,6 +127,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     _configure_logging(args.verbose, args.quiet)
     from depth.errors import InputError  # light: no torch
+    disable_numpy_hugepage_advice()  # process state: the CLI's to set, never the library's
 
     try:
         return int(args._run(args) or 0)

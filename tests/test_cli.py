@@ -1,4 +1,5 @@
 """The `advo` parser: one spelling per idea, the old ones kept as hidden aliases."""
+import os
 import pytest
 
 from pipeline.cli import build_parser
@@ -66,3 +67,22 @@ def test_run_flags_reach_the_config(monkeypatch, tmp_path):
     assert default.vo_symmetric is None  # as the VO checkpoint was trained
     assert (fast.post_process, fast.cloud.min_voxel_neighbors, fast.cloud.outlier_neighbors) == (False, 3, 8)
     assert on.post_process is True and on.vo_symmetric is True and fast.vo_symmetric is False
+
+
+def test_the_cli_turns_numpys_huge_page_advice_off_unless_the_environment_says(monkeypatch):
+    import numpy as np
+
+    from pipeline.cli import HUGEPAGE_ENV as ENV, disable_numpy_hugepage_advice
+
+    multiarray = getattr(np, "_core", np).multiarray
+    if not hasattr(multiarray, "_get_madvise_hugepage"):
+        pytest.skip("this numpy has no huge-page advice to set")
+    before = multiarray._set_madvise_hugepage(True)
+    try:
+        monkeypatch.setenv(ENV, "1")  # the user's choice wins
+        assert disable_numpy_hugepage_advice() is False and multiarray._get_madvise_hugepage() is True
+        monkeypatch.delenv(ENV)
+        assert disable_numpy_hugepage_advice() is True and multiarray._get_madvise_hugepage() is False
+        assert os.environ[ENV] == "0"  # processes started later (DataLoader workers) inherit it
+    finally:
+        multiarray._set_madvise_hugepage(before)

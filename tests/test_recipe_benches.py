@@ -67,6 +67,13 @@ def test_vo_arms_change_what_they_name(tools_module):
     assert bench.arm_config("bn+turn2", base) == dataclasses.replace(bench.arm_config("bn", base), turn_copies=2)
     with pytest.raises(SystemExit, match="bad number"):
         bench.arm_config("turnX", base)
+    conf = bench.arm_config("bn+size160x48+x3", base)
+    assert (conf.net.norm, conf.net.input_size) == ("batch", (160, 48)) and conf.optim == base.optim
+    assert bench.steps_factor("bn+size160x48+x3") == 3.0 and bench.steps_factor("bn") == 1.0
+    with pytest.raises(SystemExit, match="bad size"):
+        bench.arm_config("size160", base)
+    with pytest.raises(SystemExit, match="bad number"):
+        bench.arm_config("bn+xx", base)
 
 
 def test_demo_weights_export_in_float16_halves_the_file_and_predicts_alike(tools_module, tmp_path):

@@ -166,6 +166,9 @@ def main(argv=None) -> int:
     ap.add_argument("--time", type=int, metavar="N", help="time the stage N times (min) instead of measuring accuracy")
     ap.add_argument("--against", metavar="REV", help="--time: also time pipeline/cloud of git revision REV")
     args = ap.parse_args(argv)
+    from pipeline.cli import disable_numpy_hugepage_advice
+
+    disable_numpy_hugepage_advice()  # as the advo command does: timings of what users run
     if args.time is not None and args.cloud:
         ap.error("--time builds the cloud: give --noise or --cache, not --cloud")
 

@@ -9,7 +9,7 @@ included where the policy uses it), alternating the two so that drifting machine
    augmentation and Adam) for every encoder at 320x96 and 640x192, with GFLOP/frame (FlopCounterMode)
    and the fraction of the same-precision matmul peak reached;
 3. AD-VO inference frames/s (`PosePredictor.run_sequence`, batch 32) and training steps/s (8 triples with
-   skip-ordering), default net at 320x96;
+   skip-ordering), the shipped net's architecture (BatchNorm, time-symmetric) and recipe's pairs, fresh weights;
 4. the cache stage (`advo cache` with the shipped depth net) and `advo run` end to end (shipped weights,
    point cloud on) over a synthetic drive along real KITTI 09 at 640x192: wall frames/s and the
    trajectory's devkit t_err / r_err in both precisions.
@@ -136,22 +136,27 @@ def bench_vo(device, seconds: float) -> dict:
     import numpy as np
     import torch
 
-    from depth.engine.precision import resolve_precision
+    from depth.engine.checkpoint import load_checkpoint
+    from pipeline.weights import shipped
     from vo.inference import PosePredictor
-    from vo.network import VONet, VONetConfig
+    from vo.network import VONet, build_net
     from vo.sources import ArraySequence
-    from vo.targets import triple_pairs
-    from vo.train import VOTrainConfig, train_step
+    from vo.train import VOTrainConfig, model_pairs, train_step
 
-    conf_net = VONetConfig(input_size=(320, 96))
+    # the shipped net's architecture (BatchNorm, time-symmetric) with fresh weights, its recipe's pairs
+    shipped_state = load_checkpoint(shipped("vo.pt"), kind="vo")
+    conf_net = build_net(shipped_state["net"]).config
+    recipe = shipped_state.get("config", {})
     torch.manual_seed(0)
     init = VONet(conf_net).state_dict()
     frames = 200
-    seq = ArraySequence(np.random.default_rng(0).uniform(0, 0.2, (frames, 96, 320)).astype(np.float32))
-    batch = {"x": torch.rand(8, 3, 1, 96, 320) * 0.2, "euler": torch.zeros(8, 3, 3), "trans": torch.zeros(8, 3, 3)}
-    pairs = triple_pairs(True)
+    w, h = conf_net.input_size
+    seq = ArraySequence(np.random.default_rng(0).uniform(0, 0.2, (frames, h, w)).astype(np.float32))
+    batch = {"x": torch.rand(8, 3, 1, h, w) * 0.2, "euler": torch.zeros(8, 3, 3), "trans": torch.zeros(8, 3, 3)}
+    pairs = model_pairs(conf_net, recipe.get("skip_ordering", True), recipe.get("time_reversal", False))
     net = VONet(conf_net)
-    out = {"net": "ad-vo 320x96", "gflop_per_frame_encode": forward_gflops(lambda: net.encode(torch.rand(1, 1, 96, 320)))}
+    out = {"net": f"shipped ad-vo architecture {w}x{h} (norm {conf_net.norm}, {len(pairs)} pairs per triple)",
+           "gflop_per_frame_encode": forward_gflops(lambda: net.encode(torch.rand(1, 1, h, w)))}
     out["gflop_per_train_step_forward"] = forward_gflops(lambda: net(batch["x"], pairs))
     for mode in NET_MODES:
         precision = net_precision(mode, device)
@@ -163,13 +168,14 @@ def bench_vo(device, seconds: float) -> dict:
         model.load_state_dict(init)
         model = precision.to_memory_format(model.to(device).train())
         opt = torch.optim.Adam(model.parameters(), lr=1e-5)
-        conf = VOTrainConfig(net=conf_net, device=str(device), precision=precision.name, channels_last=precision.channels_last)
+        conf = VOTrainConfig(net=conf_net, device=str(device), precision=precision.name, channels_last=precision.channels_last,
+                             time_reversal=recipe.get("time_reversal", False))
         scaler = precision.grad_scaler()
         step = lambda: train_step(model, batch, pairs, opt, scaler, conf, device, precision)  # noqa: E731
         out[f"train_steps_per_s_{mode}"] = 1 / timed_calls(step, seconds)
     out["infer_speedup"] = out["infer_fps_bf16"] / out["infer_fps_fp32-nchw"]
     out["train_speedup"] = out["train_steps_per_s_bf16"] / out["train_steps_per_s_fp32-nchw"]
-    print(f"  AD-VO 320x96: inference {out['infer_fps_fp32-nchw']:.0f} / {out['infer_fps_fp32']:.0f} / {out['infer_fps_bf16']:.0f} fps "
+    print(f"  AD-VO {w}x{h}: inference {out['infer_fps_fp32-nchw']:.0f} / {out['infer_fps_fp32']:.0f} / {out['infer_fps_bf16']:.0f} fps "
           f"(x{out['infer_speedup']:.2f}); training {out['train_steps_per_s_fp32-nchw']:.2f} / {out['train_steps_per_s_fp32']:.2f} / "
           f"{out['train_steps_per_s_bf16']:.2f} steps/s (x{out['train_speedup']:.2f}) [fp32 NCHW / fp32 / bf16]", flush=True)
     return out
@@ -229,6 +235,9 @@ def main() -> int:
     parser.add_argument("--skip-stages", action="store_true", help="nets only (no cache / advo run)")
     parser.add_argument("--stages-only", action="store_true", help="the cache and advo run only (no per-net rows)")
     args = parser.parse_args()
+    from pipeline.cli import disable_numpy_hugepage_advice
+
+    disable_numpy_hugepage_advice()  # as the advo command does: timings of what users run
 
     import torch
 

@@ -121,6 +121,9 @@ def main(argv=None) -> int:
     p.add_argument("--run-set", action="append", default=[], metavar="KEY=VALUE",
                    help="override of advo run's config (e.g. post_process=false, cloud.stride=4); repeatable")
     args = p.parse_args(argv)
+    from pipeline.cli import disable_numpy_hugepage_advice
+
+    disable_numpy_hugepage_advice()  # as the advo command does: timings of what users run
     logging.basicConfig(level=logging.WARNING, format="%(message)s")
     from depth.engine.config import resolve_config
     from depth.errors import InputError

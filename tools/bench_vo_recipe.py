@@ -25,6 +25,8 @@ benchmark's mini recipe (Adam 5e-4, halved once after half the steps):
                 median batch's (`VOTrainConfig.norm_statistics`)
     turnK       the 20 % of training triples with the largest |yaw| appended K more times
                 (`VOTrainConfig.turn_copies`; the arm's epochs re-counted for about the same steps)
+    sizeWxH     the net reads (and is scored on) the exact disparity at W x H instead of ``--size``
+    xK          K times ``--steps`` for this arm (e.g. a smaller input at equal training time)
 
 Reported per arm, on the validation slices: motion skill (`vo/skill.py`: 1 - MSE / MSE of the
 training-mean motion) of forward motion and yaw, their RMSE, and the mean per-frame translation and
@@ -67,7 +69,7 @@ NUMBER_TOKENS = {"lr": ("optim", "lr"), "alpha": ("top", "alpha"), "wu": ("optim
 
 def arm_config(arm: str, base):
     """``base`` (VOTrainConfig of the mini recipe) with the arm's ``+``-joined changes."""
-    optim, top = {}, {}
+    optim, top, net = {}, {}, {}
     for token in arm.split("+"):
         if token == "mini":
             continue
@@ -80,7 +82,15 @@ def arm_config(arm: str, base):
         elif token == "tr":
             top["time_reversal"] = True
         elif token == "bn":
-            top["net"] = dataclasses.replace(base.net, norm="batch")
+            net["norm"] = "batch"
+        elif token.startswith("size"):
+            try:
+                w, h = (int(v) for v in token[len("size"):].split("x"))
+            except ValueError:
+                raise SystemExit(f"arm {arm!r}: bad size in {token!r} (e.g. size160x48)") from None
+            net["input_size"] = (w, h)
+        elif token.startswith("x"):
+            steps_factor(token)  # the steps, not the config (checked here, read by `steps_factor`)
         elif token == "ema":
             top["norm_statistics"] = "running"
         elif token.startswith("turn"):
@@ -97,7 +107,21 @@ def arm_config(arm: str, base):
                 raise SystemExit(f"arm {arm!r}: bad number in {token!r}") from None
         else:
             raise SystemExit(f"arm {arm!r}: unknown change {token!r} (see --help)")
-    return dataclasses.replace(base, optim=dataclasses.replace(base.optim, **optim), **top)
+    return dataclasses.replace(base, optim=dataclasses.replace(base.optim, **optim), net=dataclasses.replace(base.net, **net), **top)
+
+
+def steps_factor(arm: str) -> float:
+    """The product of the arm's ``xK`` tokens (1 without any): its steps are ``--steps`` times this."""
+    factor = 1.0
+    for token in arm.split("+"):
+        if token.startswith("x"):
+            try:
+                factor *= float(token[1:])
+            except ValueError:
+                raise SystemExit(f"arm {arm!r}: bad number in {token!r}") from None
+            if factor <= 0:
+                raise SystemExit(f"arm {arm!r}: {token!r} must be positive")
+    return factor
 
 
 def poses_of(world: Path, seq: str):
@@ -176,14 +200,24 @@ def main() -> int:
     render_s = time.perf_counter() - t0
     train_seqs = [s for s, _, j in slices if j != args.val_slice]
     val_seqs = [s for s, _, j in slices if j == args.val_slice]
-    oracle = OracleDisparity(world, size)
-    train_set = ConcatDataset([TripleDataset(oracle.sequence(s), poses_of(world, s), True, size, s) for s in train_seqs])
+    sets: dict = {}
+
+    def train_set_at(arm_size: tuple[int, int]):
+        """The training triples on the exact disparity at ``arm_size`` (one set per size)."""
+        if arm_size not in sets:
+            oracle = OracleDisparity(world, arm_size)
+            sets[arm_size] = ConcatDataset([TripleDataset(oracle.sequence(s), poses_of(world, s), True, arm_size, s) for s in train_seqs])
+        return sets[arm_size]
+
+    train_set = train_set_at(size)
     reference = mean_motion([poses_of(world, s) for s in train_seqs])
     rows = []
     for arm, conf in confs.items():
+        arm_size = tuple(conf.net.input_size)
+        train_set = train_set_at(arm_size)
         arm_set = with_turns_repeated(train_set, conf.turn_copies)  # what train() will train on
         arm_per_epoch = -(-len(arm_set) // args.batch)
-        arm_epochs = max(1, round(args.steps / arm_per_epoch))
+        arm_epochs = max(1, round(args.steps * steps_factor(arm) / arm_per_epoch))
         # the mini recipe's halving after half the steps: lr_step_epochs = epochs / 2
         conf = dataclasses.replace(conf, epochs=arm_epochs, optim=dataclasses.replace(conf.optim, lr_step_epochs=max(1, arm_epochs // 2)))
         out = work / arm
@@ -196,8 +230,9 @@ def main() -> int:
         resume = (out / "checkpoints" / "last.pt").is_file()
         ckpt = train(conf, train_set, out, resume=resume)
         row = {"arm": arm, "steps": arm_epochs * arm_per_epoch, "train_seconds": round(time.perf_counter() - start, 1),
-               "validation": skill_of(ckpt, world, val_seqs, reference, size),
-               "training": skill_of(ckpt, world, train_seqs[:: max(1, len(train_seqs) // 8)], reference, size)}
+               "size": f"{arm_size[0]}x{arm_size[1]}",
+               "validation": skill_of(ckpt, world, val_seqs, reference, arm_size),
+               "training": skill_of(ckpt, world, train_seqs[:: max(1, len(train_seqs) // 8)], reference, arm_size)}
         done.write_text(json.dumps(row, indent=2) + "\n")
         rows.append(row)
         v = row["validation"]

@@ -119,7 +119,7 @@ def main(conf: RunConfig) -> Path:
     t0 = time.perf_counter()
     cache_conf = CacheConfig(ckpt=str(depth_ckpt), data=str(seq.path), seqs=(seq.name,), out=str(out / "cache"),
                              cams=(cam,), post_process=conf.post_process, batch_size=conf.batch_size, device=conf.device,
-                             precision=precision.name, workers=1)
+                             precision=precision.name, workers=_decode_workers())
     cache_dir = cache_main(cache_conf, predictor=depth_net, sequences=[seq], on_changed_input="recompute")  # the run owns OUT/cache
     run_cache = DisparityCache(cache_dir)
     input_mismatches = warn_mismatches(predictor.trained_on, run_cache.identity, vo_ckpt, log)  # also kept in summary.json
@@ -183,6 +183,13 @@ def _publish(stage: Path, out: Path) -> None:
         (out / name).unlink(missing_ok=True)
     for name in sorted(staged - {"summary.json"}) + ["summary.json"]:
         os.replace(stage / name, out / name)
+
+
+def _decode_workers() -> int:
+    """Image-decoding workers for the run's cache: one where a core is left beside the net's threads;
+    none on two cores or fewer, where a worker process only contends with them (measured on 2 cores:
+    the depth stage 6.7-6.8 s without one, 6.9-7.6 s with one, 300 frames at 640x192)."""
+    return 1 if (os.cpu_count() or 1) > 2 else 0
 
 
 def _path_length(poses: np.ndarray) -> float:
