@@ -351,3 +351,17 @@ def test_time_reversal_training_marks_the_net_symmetric(tmp_path, deterministic)
     assert abs(state["net"]["target_mean"][5]) < 0.05 * state["net"]["target_std"][5]
     assert PosePredictor.from_checkpoint(model, device="cpu").symmetric
     assert not PosePredictor.from_checkpoint(model, device="cpu", symmetric=False).symmetric
+
+
+def test_data_workers_default_to_none_on_two_cores_and_two_beyond(monkeypatch):
+    import os
+
+    from vo.train import DataConfig, default_workers
+
+    monkeypatch.setattr(os, "cpu_count", lambda: 2)
+    assert default_workers() == 0 and DataConfig().num_workers == 0
+    monkeypatch.setattr(os, "cpu_count", lambda: 16)
+    assert default_workers() == 2 and DataConfig().num_workers == 2
+    monkeypatch.setattr(os, "cpu_count", lambda: None)  # unknown: as few cores as can be
+    assert DataConfig().num_workers == 0
+    assert DataConfig(num_workers=3).num_workers == 3  # an explicit choice stays
