@@ -27,6 +27,7 @@ benchmark's mini recipe (Adam 5e-4, halved once after half the steps):
                 (`VOTrainConfig.turn_copies`; the arm's epochs re-counted for about the same steps)
     sizeWxH     the net reads (and is scored on) the exact disparity at W x H instead of ``--size``
     xK          K times ``--steps`` for this arm (e.g. a smaller input at equal training time)
+    bsN         batches of N triples instead of ``--batch`` (with x0.5 for bs16: the same triples seen)
 
 Reported per arm, on the validation slices: motion skill (`vo/skill.py`: 1 - MSE / MSE of the
 training-mean motion) of forward motion and yaw, their RMSE, and the mean per-frame translation and
@@ -89,6 +90,11 @@ def arm_config(arm: str, base):
             except ValueError:
                 raise SystemExit(f"arm {arm!r}: bad size in {token!r} (e.g. size160x48)") from None
             net["input_size"] = (w, h)
+        elif token.startswith("bs"):
+            try:
+                top["batch_size"] = int(token[len("bs"):])
+            except ValueError:
+                raise SystemExit(f"arm {arm!r}: bad number in {token!r}") from None
         elif token.startswith("x"):
             steps_factor(token)  # the steps, not the config (checked here, read by `steps_factor`)
         elif token == "ema":
@@ -216,7 +222,7 @@ def main() -> int:
         arm_size = tuple(conf.net.input_size)
         train_set = train_set_at(arm_size)
         arm_set = with_turns_repeated(train_set, conf.turn_copies)  # what train() will train on
-        arm_per_epoch = -(-len(arm_set) // args.batch)
+        arm_per_epoch = -(-len(arm_set) // conf.batch_size)
         arm_epochs = max(1, round(args.steps * steps_factor(arm) / arm_per_epoch))
         # the mini recipe's halving after half the steps: lr_step_epochs = epochs / 2
         conf = dataclasses.replace(conf, epochs=arm_epochs, optim=dataclasses.replace(conf.optim, lr_step_epochs=max(1, arm_epochs // 2)))
