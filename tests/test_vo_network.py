@@ -198,3 +198,24 @@ def test_each_shipped_config_loads_and_builds(name):
 def test_unknown_config_name_is_an_input_error():
     with pytest.raises(InputError, match="shipped variant"):
         config_path("advo-typo")
+
+
+def test_sqrt_input_transform_reads_the_square_root_of_disparity():
+    """A sqrt net encodes x as a plain net with the same weights and normalisation encodes sqrt(x)."""
+    torch.manual_seed(0)
+    root = VONet(VONetConfig(input_size=(64, 32), input_transform="sqrt", input_scale=3.0)).eval()
+    plain = VONet(VONetConfig(input_size=(64, 32), input_scale=3.0)).eval()
+    plain.load_state_dict(root.state_dict())
+    x = torch.rand(2, 1, 32, 64) * 0.3
+    x[0, 0, :4] = 0  # sky: no disparity
+    with torch.no_grad():
+        assert torch.allclose(root.encode(x), plain.encode(x.sqrt()), atol=1e-6)
+        assert not torch.allclose(root.encode(x), plain.encode(x), atol=1e-3)
+    assert VONetConfig(input_transform="sqrt").normalisation == (0.0, 3.0)
+    assert VONetConfig().normalisation == (0.0, 10.0) and VONetConfig().input_transform == "none"
+    with pytest.raises(InputError, match="input_transform"):
+        VONetConfig(input_transform="log")
+    with pytest.raises(InputError, match="sqrt is for disparity"):
+        VONetConfig(input="rgb", input_transform="sqrt")
+    old = {k: v for k, v in VONetConfig().__dict__.items() if k != "input_transform"}  # a checkpoint before the key
+    assert build_net(old).config.input_transform == "none"

@@ -25,6 +25,7 @@ benchmark's mini recipe (Adam 5e-4, halved once after half the steps):
                 median batch's (`VOTrainConfig.norm_statistics`)
     turnK       the 20 % of training triples with the largest |yaw| appended K more times
                 (`VOTrainConfig.turn_copies`; the arm's epochs re-counted for about the same steps)
+    sqrt        the net reads sqrt(disparity) (`VONetConfig.input_transform`)
     sizeWxH     the net reads (and is scored on) the exact disparity at W x H instead of ``--size``
     xK          K times ``--steps`` for this arm (e.g. a smaller input at equal training time)
     bsN         batches of N triples instead of ``--batch`` (with x0.5 for bs16: the same triples seen)
@@ -84,6 +85,8 @@ def arm_config(arm: str, base):
             top["time_reversal"] = True
         elif token == "bn":
             net["norm"] = "batch"
+        elif token == "sqrt":
+            net["input_transform"] = "sqrt"
         elif token.startswith("size"):
             try:
                 w, h = (int(v) for v in token[len("size"):].split("x"))

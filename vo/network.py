@@ -54,6 +54,9 @@ from depth.errors import InputError
 INPUT_CHANNELS = {"disparity": 1, "rgb": 3, "flow": 2}
 # (offset, scale) per input kind: x' = (x - offset) * scale brings each input to roughly unit range.
 DEFAULT_NORMALISATION = {"disparity": (0.0, 10.0), "rgb": (0.5, 4.0), "flow": (0.0, 10.0)}
+# input_transform "sqrt" (disparity only): sqrt(d) of typical disparities 0.01..0.3 lies in 0.1..0.55
+SQRT_NORMALISATION = (0.0, 3.0)
+INPUT_TRANSFORMS = ("none", "sqrt")
 
 NORMS = ("none", "batch")
 FEATURE_KERNELS = (7, 5, 3, 3)
@@ -80,6 +83,9 @@ class VONetConfig:
     norm: str = "none"  # none | batch: BatchNorm after every hidden conv (see the module docstring)
     input_offset: float | None = None
     input_scale: float | None = None
+    # none | sqrt (disparity input only): the net reads sqrt(disparity), which compresses the 30:1 range
+    # between near and far surfaces to 5.5:1 (near objects dominate the batch statistics otherwise)
+    input_transform: str = "none"
     # Output de-normalisation (TartanVO-style target scaling; None = the paper's raw outputs): the heads
     # regress (target - mean) / std per component, (rx, ry, rz, tx, ty, tz), and the net returns
     # raw * std + mean, so the loss, the targets and every consumer stay in radians and metres.
@@ -94,6 +100,10 @@ class VONetConfig:
             raise InputError(f"net.input: {self.input!r} is not one of {', '.join(INPUT_CHANNELS)}")
         if self.norm not in NORMS:
             raise InputError(f"net.norm: {self.norm!r} is not one of {', '.join(NORMS)}")
+        if self.input_transform not in INPUT_TRANSFORMS:
+            raise InputError(f"net.input_transform: {self.input_transform!r} is not one of {', '.join(INPUT_TRANSFORMS)}")
+        if self.input_transform == "sqrt" and self.input != "disparity":
+            raise InputError(f"net.input_transform: sqrt is for disparity input, not {self.input}")
         if len(self.input_size) != 2 or min(self.input_size) < 8:
             raise InputError(f"net.input_size: expected [W, H] of at least 8 pixels, got {list(self.input_size)}")
         if len(self.feature_channels) != 4 or len(self.attention_channels) != 3 or len(self.head_pool) != 2:
@@ -108,8 +118,9 @@ class VONetConfig:
 
     @property
     def normalisation(self) -> tuple[float, float]:
-        """(offset, scale) of x' = (x - offset) * scale: the given values, else the kind's default."""
-        offset, scale = DEFAULT_NORMALISATION[self.input]
+        """(offset, scale) of x' = (x - offset) * scale (after `input_transform`): the given values, else
+        the kind's default."""
+        offset, scale = SQRT_NORMALISATION if self.input_transform == "sqrt" else DEFAULT_NORMALISATION[self.input]
         return (offset if self.input_offset is None else float(self.input_offset),
                 scale if self.input_scale is None else float(self.input_scale))
 
@@ -215,6 +226,8 @@ class VONet(nn.Module):
         Without an attention block the returned attention is None.
         """
         self._check_input(x)
+        if self.config.input_transform == "sqrt":
+            x = x.clamp_min(0).sqrt()  # the sky's 0 stays 0
         x = (x - self.input_offset.to(x.dtype)) * self.input_scale.to(x.dtype)
         feats = self.features(x)
         att = None
