@@ -299,3 +299,16 @@ def test_a_rerun_replaces_the_outputs_together_and_a_failed_one_keeps_them(ckpts
     assert _run(ckpts, "--input", str(frames), "--intrinsics", "90", "90", "48", "16", "--baseline", "0.54",
                 "--out", str(out), "--no-cloud") == 2
     assert {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()} == snapshot
+
+
+def test_the_runs_cache_decodes_in_a_worker_only_where_a_core_is_free(monkeypatch):
+    import os
+
+    from pipeline.stages import run
+
+    monkeypatch.setattr(os, "cpu_count", lambda: 2)
+    assert run._decode_workers() == 0
+    monkeypatch.setattr(os, "cpu_count", lambda: 8)
+    assert run._decode_workers() == 1
+    monkeypatch.setattr(os, "cpu_count", lambda: None)
+    assert run._decode_workers() == 0
