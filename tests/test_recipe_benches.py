@@ -185,3 +185,20 @@ def test_skip_fusion_keeps_motions_the_skip_pairs_agree_with(tools_module):
     far[0, 2, 3] = 3.0  # the first skip pair reads 3 m for 2 m: both its estimates read 2 m for 1 m
     fused = probe.fuse(pure, far, 1.0)
     np.testing.assert_allclose(fused[:2, 2, 3], [(1 + 2) / 2, (1 + 2 + 1) / 3])
+
+
+def test_vo_probe_seed_summary_pairs_arms_by_seed(tools_module):
+    bench = tools_module("bench_vo_recipe")
+    val = lambda f, y, t, r: {"forward_skill": f, "yaw_skill": y, "trans_err_m": t, "rot_err_deg": r}  # noqa: E731
+    rows = [{"arm": "a", "seed": 0, "validation": val(0.5, 0.6, 0.30, 0.3)},
+            {"arm": "a", "seed": 1, "validation": val(0.7, 0.8, 0.20, 0.3)},
+            {"arm": "b", "seed": 0, "validation": val(0.6, 0.6, 0.28, 0.3)},
+            {"arm": "b", "seed": 1, "validation": val(0.6, 0.9, 0.24, 0.3)}]
+    a, b = bench.seed_summary(rows, ["a", "b"])
+    assert a["seeds"] == [0, 1] and a["forward_skill"] == pytest.approx([0.6, 0.1 * 2 ** 0.5])
+    assert "forward_skill_diff" not in a  # the first arm is the reference
+    # b - a per seed: forward +0.1, -0.1; yaw 0, +0.1; trans -0.02, +0.04
+    assert b["forward_skill_diff"] == pytest.approx([0.0, 0.1 * 2 ** 0.5, 1])
+    assert b["yaw_skill_diff"] == pytest.approx([0.05, 0.05 * 2 ** 0.5, 1])
+    assert b["trans_err_m_diff"] == pytest.approx([0.01, 0.03 * 2 ** 0.5, 1])
+    assert bench.seed_summary(rows[:1], ["a"])[0]["forward_skill"] == [0.5, 0.0]

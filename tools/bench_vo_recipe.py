@@ -33,6 +33,10 @@ benchmark's mini recipe (Adam 5e-4, halved once after half the steps):
 Reported per arm, on the validation slices: motion skill (`vo/skill.py`: 1 - MSE / MSE of the
 training-mean motion) of forward motion and yaw, their RMSE, and the mean per-frame translation and
 rotation errors; also the training-slice skill (memorisation shows as train >> validation).
+With ``--seeds N`` every arm trains at seeds ``--seed`` .. ``--seed`` + N - 1 (the first in WORK/ARM, the
+others in WORK/seedK/ARM) and the report adds, per arm, the mean +- std over the seeds and the paired
+difference against the first arm (the seed spread of one arm is as large as most recipe changes: judge
+those by the paired differences over at least 5 seeds; BENCHMARKS.md).
 Synthetic-world numbers, not KITTI numbers. Example (about 3 x 6 minutes on 2 cores):
 
     .venv/bin/python tools/bench_vo_recipe.py --work bench-out/vo-recipe --arms mini norm norm+cosine+adamw
@@ -133,6 +137,34 @@ def steps_factor(arm: str) -> float:
     return factor
 
 
+SUMMARY_KEYS = ("forward_skill", "yaw_skill", "trans_err_m", "rot_err_deg")
+
+
+def seed_summary(rows: list[dict], arms: list[str], keys=SUMMARY_KEYS) -> list[dict]:
+    """Per arm (in ``arms`` order): [mean, std] over its seeds of each validation key, and for every arm
+    after the first ``KEY_diff`` = [mean, std, seeds where it is > 0] of its difference from the first arm
+    at the same seed. ``rows``: the probe's rows, each with "arm", "seed" and "validation". Sample std
+    (0 for one seed)."""
+    import statistics
+
+    def spread(values: list[float]) -> list[float]:
+        return [statistics.fmean(values), statistics.stdev(values) if len(values) > 1 else 0.0]
+
+    by = {(r["arm"], r["seed"]): r["validation"] for r in rows}
+    seeds = sorted({r["seed"] for r in rows})
+    out = []
+    for arm in arms:
+        have = [s for s in seeds if (arm, s) in by]
+        entry: dict = {"arm": arm, "seeds": have}
+        for key in keys:
+            entry[key] = spread([by[(arm, s)][key] for s in have])
+            paired = [by[(arm, s)][key] - by[(arms[0], s)][key] for s in have if (arms[0], s) in by]
+            if arm != arms[0] and paired:
+                entry[f"{key}_diff"] = spread(paired) + [sum(d > 0 for d in paired)]
+        out.append(entry)
+    return out
+
+
 def poses_of(world: Path, seq: str):
     from vo.pose_io import read_kitti_poses
 
@@ -183,7 +215,10 @@ def main() -> int:
     parser.add_argument("--batch", type=int, default=8)
     parser.add_argument("--precision", default="auto")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--seeds", type=int, default=1, help="train every arm at this many seeds from --seed on")
     args = parser.parse_args()
+    if args.seeds < 1:
+        parser.error("--seeds must be >= 1")
 
     from torch.utils.data import ConcatDataset
 
@@ -221,7 +256,9 @@ def main() -> int:
     train_set = train_set_at(size)
     reference = mean_motion([poses_of(world, s) for s in train_seqs])
     rows = []
-    for arm, conf in confs.items():
+    runs = [(seed, arm, dataclasses.replace(conf, seed=seed)) for seed in range(args.seed, args.seed + args.seeds)
+            for arm, conf in confs.items()]
+    for seed, arm, conf in runs:
         arm_size = tuple(conf.net.input_size)
         train_set = train_set_at(arm_size)
         arm_set = with_turns_repeated(train_set, conf.turn_copies)  # what train() will train on
@@ -229,16 +266,16 @@ def main() -> int:
         arm_epochs = max(1, round(args.steps * steps_factor(arm) / arm_per_epoch))
         # the mini recipe's halving after half the steps: lr_step_epochs = epochs / 2
         conf = dataclasses.replace(conf, epochs=arm_epochs, optim=dataclasses.replace(conf.optim, lr_step_epochs=max(1, arm_epochs // 2)))
-        out = work / arm
+        out = work / arm if seed == args.seed else work / f"seed{seed}" / arm
         done = out / "arm.json"
         if done.is_file():
-            rows.append(json.loads(done.read_text()))
+            rows.append({"seed": seed, **json.loads(done.read_text())})  # arm.json of older runs has no seed
             continue
-        print(f"arm {arm}: {arm_epochs} epochs x {arm_per_epoch} steps on {len(arm_set)} triples", flush=True)
+        print(f"arm {arm} (seed {seed}): {arm_epochs} epochs x {arm_per_epoch} steps on {len(arm_set)} triples", flush=True)
         start = time.perf_counter()
         resume = (out / "checkpoints" / "last.pt").is_file()
         ckpt = train(conf, train_set, out, resume=resume)
-        row = {"arm": arm, "steps": arm_epochs * arm_per_epoch, "train_seconds": round(time.perf_counter() - start, 1),
+        row = {"arm": arm, "seed": seed, "steps": arm_epochs * arm_per_epoch, "train_seconds": round(time.perf_counter() - start, 1),
                "size": f"{arm_size[0]}x{arm_size[1]}",
                "validation": skill_of(ckpt, world, val_seqs, reference, arm_size),
                "training": skill_of(ckpt, world, train_seqs[:: max(1, len(train_seqs) // 8)], reference, arm_size)}
@@ -249,12 +286,23 @@ def main() -> int:
               f"trans err {v['trans_err_m']:.3f} m, rot err {v['rot_err_deg']:.3f} deg, yaw gain {v['yaw_gain']:.3f}", flush=True)
     result = {"command": " ".join([Path(sys.argv[0]).name, *sys.argv[1:]]), "render_seconds": round(render_s, 1),
               "train": train_seqs, "validation": val_seqs, "triples": len(train_set), "arms": rows}
-    write_report(work, result, ["arm", "steps", "train s", "val forward skill", "val yaw skill", "val lateral skill",
+    if args.seeds > 1:
+        result["summary"] = seed_summary(rows, list(confs))
+    write_report(work, result, ["arm", "seed", "steps", "train s", "val forward skill", "val yaw skill", "val lateral skill",
                                 "val trans err [m]", "val rot err [deg]", "val yaw gain", "train forward / yaw skill"],
-                 lambda r: [r["arm"], str(r["steps"]), str(r["train_seconds"]),
+                 lambda r: [r["arm"], str(r["seed"]), str(r["steps"]), str(r["train_seconds"]),
                             *(f"{r['validation'][k]:.3f}" for k in ("forward_skill", "yaw_skill", "lateral_skill", "trans_err_m", "rot_err_deg")),
                             f"{r['validation']['yaw_gain']:.3f}" if "yaw_gain" in r["validation"] else "-",
                             f"{r['training']['forward_skill']:.3f} / {r['training']['yaw_skill']:.3f}"])
+    if args.seeds > 1:
+        print(f"\nover seeds {args.seed}..{args.seed + args.seeds - 1}: mean +- std; paired difference from {next(iter(confs))} "
+              "(mean +- std, seeds where > 0)")
+        print("| arm | " + " | ".join(SUMMARY_KEYS) + " |")
+        print("|" + " --- |" * (len(SUMMARY_KEYS) + 1))
+        for e in result["summary"]:
+            cells = [f"{e[k][0]:.3f} +- {e[k][1]:.3f}" + (f" ({e[k + '_diff'][0]:+.3f} +- {e[k + '_diff'][1]:.3f}, {e[k + '_diff'][2]}/{len(e['seeds'])})"
+                                                        if k + "_diff" in e else "") for k in SUMMARY_KEYS]
+            print(f"| {e['arm']} | " + " | ".join(cells) + " |")
     return 0
 
 
