@@ -82,7 +82,6 @@ def test_policy_details_channels_last_and_loss_scaling():
         assert (torch.ones(2, 2) @ torch.ones(2, 2)).dtype == torch.float32
 
 
-
 def test_inference_copies_run_bf16_as_a_whole_and_leave_the_callers_net_alone():
     """bf16 inference casts the predictor's (folded) copy to bfloat16 without autocast; fp32 and fp16 keep
     their dtype (fp16 keeps autocast). The caller's net stays float32 with its BatchNorms."""
@@ -103,6 +102,7 @@ def test_inference_copies_run_bf16_as_a_whole_and_leave_the_callers_net_alone():
     assert disp.dtype == torch.float32 and disp.shape == (1, 1, 32, 64) and torch.isfinite(disp).all()
     plain = DisparityPredictor(net, (64, 32), "cpu", post_process=False, precision=fp32)
     assert {p.dtype for p in plain.model.parameters()} == {torch.float32}
+
 
 def test_the_cli_offers_the_policys_names():
     from pipeline.commands.common import PRECISIONS as CLI_NAMES

@@ -73,6 +73,14 @@ NUMBER_TOKENS = {"lr": ("optim", "lr"), "alpha": ("top", "alpha"), "wu": ("optim
                  "freeze": ("top", "norm_freeze_fraction")}
 
 
+def _whole_number(arm: str, token: str, prefix: str) -> int:
+    """The integer after ``prefix`` in an arm's ``token`` (SystemExit naming the arm when there is none)."""
+    try:
+        return int(token[len(prefix):])
+    except ValueError:
+        raise SystemExit(f"arm {arm!r}: bad number in {token!r}") from None
+
+
 def arm_config(arm: str, base):
     """``base`` (VOTrainConfig of the mini recipe) with the arm's ``+``-joined changes."""
     optim, top, net = {}, {}, {}
@@ -98,19 +106,13 @@ def arm_config(arm: str, base):
                 raise SystemExit(f"arm {arm!r}: bad size in {token!r} (e.g. size160x48)") from None
             net["input_size"] = (w, h)
         elif token.startswith("bs"):
-            try:
-                top["batch_size"] = int(token[len("bs"):])
-            except ValueError:
-                raise SystemExit(f"arm {arm!r}: bad number in {token!r}") from None
+            top["batch_size"] = _whole_number(arm, token, "bs")
         elif token.startswith("x"):
             steps_factor(token)  # the steps, not the config (checked here, read by `steps_factor`)
         elif token == "ema":
             top["norm_statistics"] = "running"
         elif token.startswith("turn"):
-            try:
-                top["turn_copies"] = int(token[len("turn"):])
-            except ValueError:
-                raise SystemExit(f"arm {arm!r}: bad number in {token!r}") from None
+            top["turn_copies"] = _whole_number(arm, token, "turn")
         elif token.startswith(tuple(NUMBER_TOKENS)):
             prefix = next(k for k in NUMBER_TOKENS if token.startswith(k))
             where, field = NUMBER_TOKENS[prefix]
@@ -253,7 +255,7 @@ def main() -> int:
             sets[arm_size] = ConcatDataset([TripleDataset(oracle.sequence(s), poses_of(world, s), True, arm_size, s) for s in train_seqs])
         return sets[arm_size]
 
-    train_set = train_set_at(size)
+    base_set = train_set_at(size)
     reference = mean_motion([poses_of(world, s) for s in train_seqs])
     rows = []
     runs = [(seed, arm, dataclasses.replace(conf, seed=seed)) for seed in range(args.seed, args.seed + args.seeds)
@@ -285,7 +287,7 @@ def main() -> int:
         print(f"  {arm}: val forward skill {v['forward_skill']:.3f}, yaw skill {v['yaw_skill']:.3f}, "
               f"trans err {v['trans_err_m']:.3f} m, rot err {v['rot_err_deg']:.3f} deg, yaw gain {v['yaw_gain']:.3f}", flush=True)
     result = {"command": " ".join([Path(sys.argv[0]).name, *sys.argv[1:]]), "render_seconds": round(render_s, 1),
-              "train": train_seqs, "validation": val_seqs, "triples": len(train_set), "arms": rows}
+              "train": train_seqs, "validation": val_seqs, "triples": len(base_set), "arms": rows}
     if args.seeds > 1:
         result["summary"] = seed_summary(rows, list(confs))
     write_report(work, result, ["arm", "seed", "steps", "train s", "val forward skill", "val yaw skill", "val lateral skill",
