@@ -193,6 +193,9 @@ def main() -> int:
     parser.add_argument("--precision", default="auto")
     parser.add_argument("--seed", type=int, default=0, help="training seed (initial weights, batch order, augmentation)")
     args = parser.parse_args()
+    from pipeline.cli import disable_numpy_hugepage_advice
+
+    disable_numpy_hugepage_advice()  # as the advo command does (page-fault compaction in large arrays)
 
     from depth.networks import DepthNetConfig
     from depth.train import DepthTrainConfig

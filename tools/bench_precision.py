@@ -14,6 +14,11 @@ included where the policy uses it), alternating the two so that drifting machine
    point cloud on) over a synthetic drive along real KITTI 09 at 640x192: wall frames/s and the
    trajectory's devkit t_err / r_err in both precisions.
 
+Where bf16 is not fast (a CPU without AMX-BF16/AVX512-BF16: torch emulates it, a matmul ~50x slower
+than fp32 on an AVX2 EPYC, BENCHMARKS.md) the bf16 rows would take hours and tell nothing `advo` uses:
+``--bf16 auto`` (the default) then times fp32 only (NCHW against channels_last, which `auto` runs), and
+records the emulated bf16 matmul rate from a small product; ``--bf16 on`` times it anyway.
+
 Synthetic-world numbers; not KITTI numbers. Example (about 10 minutes on 2 idle cores):
     .venv/bin/python tools/bench_precision.py --out bench-out/precision
 """
@@ -60,6 +65,17 @@ def timed_calls(fn, min_seconds: float, min_calls: int = 3, warmup: int = 1) -> 
     return statistics.median(times)
 
 
+def bf16_is_fast(device) -> bool:
+    """Whether bf16 has a fast path here: CUDA with bf16 support, or a CPU with AMX-BF16/AVX512-BF16."""
+    import torch
+
+    from depth.engine.precision import cpu_has_fast_bf16
+
+    if device.type == "cuda":
+        return torch.cuda.is_bf16_supported()
+    return cpu_has_fast_bf16()
+
+
 def matmul_peak(dtype, device, n: int = 2048, repeats: int = 10) -> float:
     """Best-of matmul GFLOP/s in ``dtype`` (2 n^3 FLOPs per product)."""
     import torch
@@ -87,7 +103,25 @@ def forward_gflops(fn) -> float:
     return counter.get_total_flops() / 1e9
 
 
-def bench_depth(device, seconds: float, encoders, sizes) -> list[dict]:
+def speedups(row: dict, key: str, modes) -> None:
+    """``row``'s ratios against the fp32 NCHW baseline for ``key`` (e.g. "infer_fps"): "infer_speedup"
+    (bf16, where measured) and "infer_channels_last_speedup" (fp32 channels_last)."""
+    stem = key.split("_")[0]
+    base = row[f"{key}_fp32-nchw"]
+    row[f"{stem}_channels_last_speedup"] = row[f"{key}_fp32"] / base
+    row[f"{stem}_speedup"] = row[f"{key}_bf16"] / base if "bf16" in modes else None
+
+
+def slash(row: dict, key: str, modes, fmt: str) -> str:
+    """``row[key_mode]`` for every mode of NET_MODES, "-" for one not measured."""
+    return " / ".join(format(row[f"{key}_{m}"], fmt) if m in modes else "-" for m in NET_MODES)
+
+
+def times(value) -> str:
+    return "-" if value is None else f"x{value:.2f}"
+
+
+def bench_depth(device, seconds: float, encoders, sizes, modes=NET_MODES) -> list[dict]:
     import torch
 
     from depth.engine.precision import resolve_precision
@@ -105,7 +139,7 @@ def bench_depth(device, seconds: float, encoders, sizes) -> list[dict]:
             row = {"encoder": encoder, "size": f"{width}x{height}"}
             net = build_model(DepthNetConfig(encoder=encoder))
             row["gflop_per_frame"] = forward_gflops(lambda: net(images[:1]))
-            for mode in NET_MODES:
+            for mode in modes:
                 precision = net_precision(mode, device)
                 net = build_model(DepthNetConfig(encoder=encoder))
                 net.load_state_dict(init)
@@ -122,17 +156,16 @@ def bench_depth(device, seconds: float, encoders, sizes) -> list[dict]:
                 gen = torch.Generator().manual_seed(0)
                 step = lambda: train_step(model, left.to(device), right.to(device), opt, scaler, conf, precision, gen)  # noqa: E731
                 row[f"train_steps_per_s_{mode}"] = 1 / timed_calls(step, seconds, min_calls=2)
-            row["infer_speedup"] = row["infer_fps_bf16"] / row["infer_fps_fp32-nchw"]
-            row["train_speedup"] = row["train_steps_per_s_bf16"] / row["train_steps_per_s_fp32-nchw"]
-            print(f"  depth {encoder:8s} {width}x{height}: inference {row['infer_fps_fp32-nchw']:6.1f} / {row['infer_fps_fp32']:6.1f} / "
-                  f"{row['infer_fps_bf16']:6.1f} fps (x{row['infer_speedup']:.2f}); training {row['train_steps_per_s_fp32-nchw']:5.2f} / "
-                  f"{row['train_steps_per_s_fp32']:5.2f} / {row['train_steps_per_s_bf16']:5.2f} steps/s (x{row['train_speedup']:.2f}) "
-                  "[fp32 NCHW / fp32 / bf16]", flush=True)
+            speedups(row, "infer_fps", modes)
+            speedups(row, "train_steps_per_s", modes)
+            print(f"  depth {encoder:8s} {width}x{height}: inference {slash(row, 'infer_fps', modes, '6.1f')} fps "
+                  f"({times(row['infer_speedup'])}); training {slash(row, 'train_steps_per_s', modes, '5.2f')} steps/s "
+                  f"({times(row['train_speedup'])}) [fp32 NCHW / fp32 / bf16]", flush=True)
             rows.append(row)
     return rows
 
 
-def bench_vo(device, seconds: float) -> dict:
+def bench_vo(device, seconds: float, modes=NET_MODES) -> dict:
     import numpy as np
     import torch
 
@@ -158,7 +191,7 @@ def bench_vo(device, seconds: float) -> dict:
     out = {"net": f"shipped ad-vo architecture {w}x{h} (norm {conf_net.norm}, {len(pairs)} pairs per triple)",
            "gflop_per_frame_encode": forward_gflops(lambda: net.encode(torch.rand(1, 1, h, w)))}
     out["gflop_per_train_step_forward"] = forward_gflops(lambda: net(batch["x"], pairs))
-    for mode in NET_MODES:
+    for mode in modes:
         precision = net_precision(mode, device)
         net = VONet(conf_net)
         net.load_state_dict(init)
@@ -173,11 +206,11 @@ def bench_vo(device, seconds: float) -> dict:
         scaler = precision.grad_scaler()
         step = lambda: train_step(model, batch, pairs, opt, scaler, conf, device, precision)  # noqa: E731
         out[f"train_steps_per_s_{mode}"] = 1 / timed_calls(step, seconds)
-    out["infer_speedup"] = out["infer_fps_bf16"] / out["infer_fps_fp32-nchw"]
-    out["train_speedup"] = out["train_steps_per_s_bf16"] / out["train_steps_per_s_fp32-nchw"]
-    print(f"  AD-VO {w}x{h}: inference {out['infer_fps_fp32-nchw']:.0f} / {out['infer_fps_fp32']:.0f} / {out['infer_fps_bf16']:.0f} fps "
-          f"(x{out['infer_speedup']:.2f}); training {out['train_steps_per_s_fp32-nchw']:.2f} / {out['train_steps_per_s_fp32']:.2f} / "
-          f"{out['train_steps_per_s_bf16']:.2f} steps/s (x{out['train_speedup']:.2f}) [fp32 NCHW / fp32 / bf16]", flush=True)
+    speedups(out, "infer_fps", modes)
+    speedups(out, "train_steps_per_s", modes)
+    print(f"  AD-VO {w}x{h}: inference {slash(out, 'infer_fps', modes, '.0f')} fps ({times(out['infer_speedup'])}); "
+          f"training {slash(out, 'train_steps_per_s', modes, '.2f')} steps/s ({times(out['train_speedup'])}) "
+          "[fp32 NCHW / fp32 / bf16]", flush=True)
     return out
 
 
@@ -191,7 +224,7 @@ def render_drive(root: Path, frames: int, size: tuple[int, int]) -> Path:
     return root
 
 
-def bench_stages(device, root: Path, work: Path, frames: int) -> dict:
+def bench_stages(device, root: Path, work: Path, frames: int, modes=MODES) -> dict:
     """The cache and `advo run` (shipped weights, cloud on) in fp32 and bf16, alternating."""
     from pipeline.cache import CacheConfig
     from pipeline.cache import main as cache_main
@@ -200,14 +233,14 @@ def bench_stages(device, root: Path, work: Path, frames: int) -> dict:
     from pipeline.weights import shipped
 
     out: dict = {"frames": frames, "input": str(root / "sequences" / "09")}
-    for mode in MODES:
+    for mode in modes:
         cache_out = work / f"cache_{mode}"
         shutil.rmtree(cache_out, ignore_errors=True)
         t = time.perf_counter()
         cache_main(CacheConfig(ckpt=str(shipped("depth.pt")), data=str(root), seqs=("09",), out=str(cache_out),
                                device=str(device), precision=mode, workers=1, batch_size=16))
         out[f"cache_fps_{mode}"] = frames / (time.perf_counter() - t)
-    for mode in MODES:
+    for mode in modes:
         run_out = work / f"run_{mode}"
         shutil.rmtree(run_out, ignore_errors=True)
         t = time.perf_counter()
@@ -218,6 +251,11 @@ def bench_stages(device, root: Path, work: Path, frames: int) -> dict:
         out[f"run_timings_{mode}"] = summary["timings"]
         seq_metrics = metrics["sequences"]["09"] if "sequences" in metrics else metrics
         out[f"run_metrics_{mode}"] = seq_metrics
+    if "bf16" not in modes:
+        out["cache_speedup"] = out["run_speedup"] = None
+        print(f"  cache 640x192: {out['cache_fps_fp32']:.1f} frames/s; advo run end to end: {out['run_fps_fp32']:.1f} frames/s "
+              "(fp32 only)", flush=True)
+        return out
     out["cache_speedup"] = out["cache_fps_bf16"] / out["cache_fps_fp32"]
     out["run_speedup"] = out["run_fps_bf16"] / out["run_fps_fp32"]
     print(f"  cache 640x192: {out['cache_fps_fp32']:.1f} -> {out['cache_fps_bf16']:.1f} frames/s (x{out['cache_speedup']:.2f}); "
@@ -234,6 +272,8 @@ def main() -> int:
     parser.add_argument("--encoders", nargs="+", default=list(ENCODERS), choices=ENCODERS)
     parser.add_argument("--skip-stages", action="store_true", help="nets only (no cache / advo run)")
     parser.add_argument("--stages-only", action="store_true", help="the cache and advo run only (no per-net rows)")
+    parser.add_argument("--bf16", choices=("auto", "on", "off"), default="auto",
+                        help="time bf16 too: auto = only where it is fast (AMX/AVX512-BF16 CPU, or CUDA); on = always")
     args = parser.parse_args()
     from pipeline.cli import disable_numpy_hugepage_advice
 
@@ -253,26 +293,35 @@ def main() -> int:
                           "loadavg_before": [round(v, 2) for v in load0]},
               "command": " ".join([Path(sys.argv[0]).name, *sys.argv[1:]])}
     started = time.perf_counter()
-    peaks = {mode: matmul_peak(torch.float32 if mode == "fp32" else torch.bfloat16, device) for mode in MODES}
+    with_bf16 = args.bf16 == "on" or (args.bf16 == "auto" and bf16_is_fast(device))
+    net_modes = NET_MODES if with_bf16 else tuple(m for m in NET_MODES if m != "bf16")
+    stage_modes = MODES if with_bf16 else ("fp32",)
+    result["modes"] = list(net_modes)
+    peaks = {"fp32": matmul_peak(torch.float32, device),
+             # emulated bf16: a small product, enough for its rate (2048^2 would take minutes)
+             "bf16": matmul_peak(torch.bfloat16, device) if with_bf16 else matmul_peak(torch.bfloat16, device, n=512, repeats=2)}
     result["matmul_peak_gflops"] = peaks
     print(f"matmul peak: fp32 {peaks['fp32']:.0f}, bf16 {peaks['bf16']:.0f} GFLOP/s (x{peaks['bf16'] / peaks['fp32']:.2f})", flush=True)
+    if not with_bf16:
+        print(f"bf16 has no fast path on this {device.type} (its matmul runs at x{peaks['bf16'] / peaks['fp32']:.2f} of fp32): "
+              "fp32 rows only (--bf16 on times it anyway)", flush=True)
 
-    result["depth"] = [] if args.stages_only else bench_depth(device, args.seconds, args.encoders, SIZES)
+    result["depth"] = [] if args.stages_only else bench_depth(device, args.seconds, args.encoders, SIZES, net_modes)
     peaks["fp32-nchw"] = peaks["fp32"]
     for row in result["depth"]:
-        for mode in NET_MODES:
+        for mode in net_modes:
             row[f"infer_peak_fraction_{mode}"] = row[f"infer_fps_{mode}"] * row["gflop_per_frame"] / peaks[mode]
             # a training step is about 3 forward passes of work (forward, backward of activations and weights)
             row[f"train_peak_fraction_{mode}"] = row[f"train_steps_per_s_{mode}"] * 8 * 3 * row["gflop_per_frame"] / peaks[mode]
     if not args.stages_only:
-        vo = bench_vo(device, args.seconds)
-        for mode in NET_MODES:
+        vo = bench_vo(device, args.seconds, net_modes)
+        for mode in net_modes:
             vo[f"infer_peak_fraction_{mode}"] = vo[f"infer_fps_{mode}"] * vo["gflop_per_frame_encode"] / peaks[mode]
             vo[f"train_peak_fraction_{mode}"] = vo[f"train_steps_per_s_{mode}"] * 3 * vo["gflop_per_train_step_forward"] / peaks[mode]
         result["vo"] = vo
     if not args.skip_stages:
         root = render_drive(out / "world", args.frames, (640, 192))
-        result["stages"] = bench_stages(device, root, out, args.frames)
+        result["stages"] = bench_stages(device, root, out, args.frames, stage_modes)
     result["seconds"] = round(time.perf_counter() - started, 1)
     result["machine"]["loadavg_after"] = [round(v, 2) for v in os.getloadavg()]
     (out / "bench_precision.json").write_text(json.dumps(result, indent=2) + "\n")
@@ -282,25 +331,31 @@ def main() -> int:
 
 
 def markdown(r: dict) -> str:
-    """The tables of BENCHMARKS.md from a result dict."""
-    lines = ["| net | size | inference fps: fp32 NCHW / fp32 / bf16 | x | % of peak (bf16) | training steps/s: fp32 NCHW / fp32 / bf16 | x | % of peak (bf16) |",
-             "| --- | --- | --- | --- | --- | --- | --- | --- |"]
+    """The tables of BENCHMARKS.md from a result dict ("-" where a mode was not timed: bf16 without a fast path)."""
+    modes = r.get("modes", NET_MODES)  # results written before --bf16 timed every mode
+    top = "bf16" if "bf16" in modes else "fp32"  # the fastest mode timed: its share of the peak
+    lines = [f"| net | size | inference fps: fp32 NCHW / fp32 / bf16 | x bf16 | x channels_last | % of peak ({top}) | "
+             f"training steps/s: fp32 NCHW / fp32 / bf16 | x bf16 | x channels_last | % of peak ({top}) |",
+             "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
     rows = [(f"depth {row['encoder']}", row['size'], row) for row in r["depth"]]
     if r.get("vo"):
         rows.append(("AD-VO", "320x96", r["vo"]))
+    ratio = lambda v: "-" if v is None else f"{v:.2f}"  # noqa: E731
     for name, size, row in rows:
-        fps = " / ".join(f"{row[f'infer_fps_{m}']:.1f}" for m in NET_MODES)
-        sps = " / ".join(f"{row[f'train_steps_per_s_{m}']:.2f}" for m in NET_MODES)
-        lines.append(f"| {name} | {size} | {fps} | {row['infer_speedup']:.2f} | {100 * row['infer_peak_fraction_bf16']:.0f} | "
-                     f"{sps} | {row['train_speedup']:.2f} | {100 * row['train_peak_fraction_bf16']:.0f} |")
+        lines.append(f"| {name} | {size} | {slash(row, 'infer_fps', modes, '.1f')} | {ratio(row.get('infer_speedup'))} | "
+                     f"{ratio(row.get('infer_channels_last_speedup'))} | {100 * row[f'infer_peak_fraction_{top}']:.0f} | "
+                     f"{slash(row, 'train_steps_per_s', modes, '.2f')} | {ratio(row.get('train_speedup'))} | "
+                     f"{ratio(row.get('train_channels_last_speedup'))} | {100 * row[f'train_peak_fraction_{top}']:.0f} |")
     if "stages" in r:
         s = r["stages"]
+        value = lambda key, fmt: format(s[key], fmt) if key in s else "-"  # noqa: E731
         lines += ["", "| stage (640x192, shipped weights) | fp32 | bf16 | x |", "| --- | --- | --- | --- |",
-                  f"| cache, frames/s | {s['cache_fps_fp32']:.1f} | {s['cache_fps_bf16']:.1f} | {s['cache_speedup']:.2f} |",
-                  f"| advo run end to end (cloud on), frames/s | {s['run_fps_fp32']:.1f} | {s['run_fps_bf16']:.1f} | {s['run_speedup']:.2f} |"]
-        m32, m16 = s["run_metrics_fp32"], s["run_metrics_bf16"]
+                  f"| cache, frames/s | {value('cache_fps_fp32', '.1f')} | {value('cache_fps_bf16', '.1f')} | {ratio(s.get('cache_speedup'))} |",
+                  f"| advo run end to end (cloud on), frames/s | {value('run_fps_fp32', '.1f')} | {value('run_fps_bf16', '.1f')} | "
+                  f"{ratio(s.get('run_speedup'))} |"]
+        m32, m16 = s["run_metrics_fp32"], s.get("run_metrics_bf16", {})
         for key in ("t_err_pct", "r_err_deg_per_m", "ate_m"):
-            fmt = lambda v: "-" if v is None else f"{v:.4g}"  # noqa: E731  (None: too short for the devkit's segments)
+            fmt = lambda v: "-" if v is None else f"{v:.4g}"  # noqa: E731  (None: not timed, or too short for the devkit's segments)
             lines.append(f"| advo run {key} | {fmt(m32.get(key))} | {fmt(m16.get(key))} | |")
     return "\n".join(lines)
 

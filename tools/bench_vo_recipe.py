@@ -221,6 +221,9 @@ def main() -> int:
     args = parser.parse_args()
     if args.seeds < 1:
         parser.error("--seeds must be >= 1")
+    from pipeline.cli import disable_numpy_hugepage_advice
+
+    disable_numpy_hugepage_advice()  # as the advo command does (page-fault compaction in large arrays)
 
     from torch.utils.data import ConcatDataset
 

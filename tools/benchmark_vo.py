@@ -91,6 +91,9 @@ def parse_args(argv=None) -> argparse.Namespace:
 
 def main(argv=None) -> int:
     args = parse_args(argv)
+    from pipeline.cli import disable_numpy_hugepage_advice
+
+    disable_numpy_hugepage_advice()  # as the advo command does (page-fault compaction in large arrays)
     logging.basicConfig(level=logging.INFO, format="%(message)s")
     from depth.errors import InputError
 

@@ -192,6 +192,10 @@ def export(depth_ckpt: Path, vo_ckpt: Path, dest: Path, record: dict, dtype: str
 
 def main(argv=None) -> int:
     args = parse_args(argv)
+    from pipeline.cli import disable_numpy_hugepage_advice
+
+    # as the advo command does: with numpy's huge-page advice the cache stage spent half its time in the kernel
+    disable_numpy_hugepage_advice()
     logging.basicConfig(level=logging.INFO, format="%(message)s")
     import torch
 
