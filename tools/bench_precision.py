@@ -14,7 +14,7 @@ included where the policy uses it), alternating the two so that drifting machine
    point cloud on) over a synthetic drive along real KITTI 09 at 640x192: wall frames/s and the
    trajectory's devkit t_err / r_err in both precisions.
 
-Where bf16 is not fast (a CPU without AMX-BF16/AVX512-BF16: torch emulates it, a matmul ~100x slower
+Where bf16 is not fast (a CPU without AMX-BF16/AVX512-BF16: torch emulates it, a matmul 50-130x slower
 than fp32 on an AVX2 EPYC, BENCHMARKS.md) the bf16 rows would take hours and tell nothing `advo` uses:
 ``--bf16 auto`` (the default) then times fp32 only (NCHW against channels_last, which `auto` runs), and
 records the emulated bf16 matmul rate from a small product; ``--bf16 on`` times it anyway.

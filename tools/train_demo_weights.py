@@ -194,8 +194,7 @@ def main(argv=None) -> int:
     args = parse_args(argv)
     from pipeline.cli import disable_numpy_hugepage_advice
 
-    # as the advo command does: with numpy's huge-page advice the cache stage spent half its time in the kernel
-    disable_numpy_hugepage_advice()
+    disable_numpy_hugepage_advice()  # as the advo command does (page-fault compaction in large arrays)
     logging.basicConfig(level=logging.INFO, format="%(message)s")
     import torch
 
