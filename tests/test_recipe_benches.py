@@ -202,3 +202,15 @@ def test_vo_probe_seed_summary_pairs_arms_by_seed(tools_module):
     assert b["yaw_skill_diff"] == pytest.approx([0.05, 0.05 * 2 ** 0.5, 1])
     assert b["trans_err_m_diff"] == pytest.approx([0.01, 0.03 * 2 ** 0.5, 1])
     assert bench.seed_summary(rows[:1], ["a"])[0]["forward_skill"] == [0.5, 0.0]
+
+
+def test_train_demo_weights_bad_input_is_one_line_and_exit_2(tmp_path):
+    import subprocess
+
+    work = tmp_path / "work"
+    proc = subprocess.run([sys.executable, str(REPO / "tools" / "train_demo_weights.py"), "--work", str(work), "--size", "nonsense"],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2
+    assert "Traceback" not in proc.stderr
+    assert proc.stderr.strip().splitlines()[-1] == "train_demo_weights.py: --size 'nonsense': expected WIDTHxHEIGHT, e.g. 640x192"
+    assert not work.exists()  # nothing written before the input was checked

@@ -203,6 +203,14 @@ def main(argv=None) -> int:
 
     if args.threads:
         torch.set_num_threads(args.threads)
+    from depth.engine.device import resolve_device
+    from depth.engine.precision import resolve_precision
+
+    if resolve_precision("auto", resolve_device("auto")).name == "fp32":
+        # weights.json's timings are bf16 on an AMX CPU: say up front that this machine is slower
+        logging.getLogger(__name__).warning(
+            "this CPU has no fast bf16 (AMX/AVX512-BF16): training runs in fp32, several times slower than the "
+            "timings in weights.json (a 2-core AVX2 EPYC: AD-VO 3.0 against 9.7 steps/s, BENCHMARKS.md)")
     size = parse_size(args.size)
     work = Path(args.work)
     timings = {}
@@ -247,4 +255,10 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    from depth.errors import InputError
+
+    try:
+        sys.exit(main())
+    except InputError as err:  # bad input (size, override, data): one line and exit 2, as the advo command does
+        print(f"train_demo_weights.py: {err}", file=sys.stderr)
+        sys.exit(2)
