@@ -11,7 +11,7 @@ import _vo_world as world
 from _stereo import ShiftedTextures
 from _synth_short import SEQ, synth_short
 from depth.engine.checkpoint import load_checkpoint
-from depth.engine.precision import PRECISIONS, Precision, cpu_flags, cpu_has_fast_bf16, resolve_precision
+from depth.engine.precision import PRECISIONS, Precision, cpu_flags, cpu_has_fast_bf16, has_fast_bf16, resolve_precision
 from depth.errors import InputError
 from depth.inference import DisparityPredictor
 from depth.networks import DepthNet, DepthNetConfig
@@ -42,6 +42,7 @@ def synth_root(tmp_path_factory):
 def test_auto_is_bf16_exactly_on_cpus_that_report_the_flags(flags, want):
     assert resolve_precision("auto", CPU, flags=flags).name == want
     assert cpu_has_fast_bf16(flags) == (want == "bf16")
+    assert has_fast_bf16(CPU, flags) == (want == "bf16")
 
 
 def test_auto_on_cuda_is_fp16_amp_and_explicit_choices_are_kept():

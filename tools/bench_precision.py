@@ -65,17 +65,6 @@ def timed_calls(fn, min_seconds: float, min_calls: int = 3, warmup: int = 1) -> 
     return statistics.median(times)
 
 
-def bf16_is_fast(device) -> bool:
-    """Whether bf16 has a fast path here: CUDA with bf16 support, or a CPU with AMX-BF16/AVX512-BF16."""
-    import torch
-
-    from depth.engine.precision import cpu_has_fast_bf16
-
-    if device.type == "cuda":
-        return torch.cuda.is_bf16_supported()
-    return cpu_has_fast_bf16()
-
-
 def matmul_peak(dtype, device, n: int = 2048, repeats: int = 10) -> float:
     """Best-of matmul GFLOP/s in ``dtype`` (2 n^3 FLOPs per product)."""
     import torch
@@ -117,8 +106,9 @@ def slash(row: dict, key: str, modes, fmt: str) -> str:
     return " / ".join(format(row[f"{key}_{m}"], fmt) if m in modes else "-" for m in NET_MODES)
 
 
-def times(value) -> str:
-    return "-" if value is None else f"x{value:.2f}"
+def ratio(value, prefix: str = "") -> str:
+    """A speed-up to two decimals after ``prefix``, "-" where it was not measured (None)."""
+    return "-" if value is None else f"{prefix}{value:.2f}"
 
 
 def bench_depth(device, seconds: float, encoders, sizes, modes=NET_MODES) -> list[dict]:
@@ -159,8 +149,8 @@ def bench_depth(device, seconds: float, encoders, sizes, modes=NET_MODES) -> lis
             speedups(row, "infer_fps", modes)
             speedups(row, "train_steps_per_s", modes)
             print(f"  depth {encoder:8s} {width}x{height}: inference {slash(row, 'infer_fps', modes, '6.1f')} fps "
-                  f"({times(row['infer_speedup'])}); training {slash(row, 'train_steps_per_s', modes, '5.2f')} steps/s "
-                  f"({times(row['train_speedup'])}) [fp32 NCHW / fp32 / bf16]", flush=True)
+                  f"({ratio(row['infer_speedup'], 'x')}); training {slash(row, 'train_steps_per_s', modes, '5.2f')} steps/s "
+                  f"({ratio(row['train_speedup'], 'x')}) [fp32 NCHW / fp32 / bf16]", flush=True)
             rows.append(row)
     return rows
 
@@ -208,8 +198,8 @@ def bench_vo(device, seconds: float, modes=NET_MODES) -> dict:
         out[f"train_steps_per_s_{mode}"] = 1 / timed_calls(step, seconds)
     speedups(out, "infer_fps", modes)
     speedups(out, "train_steps_per_s", modes)
-    print(f"  AD-VO {w}x{h}: inference {slash(out, 'infer_fps', modes, '.0f')} fps ({times(out['infer_speedup'])}); "
-          f"training {slash(out, 'train_steps_per_s', modes, '.2f')} steps/s ({times(out['train_speedup'])}) "
+    print(f"  AD-VO {w}x{h}: inference {slash(out, 'infer_fps', modes, '.0f')} fps ({ratio(out['infer_speedup'], 'x')}); "
+          f"training {slash(out, 'train_steps_per_s', modes, '.2f')} steps/s ({ratio(out['train_speedup'], 'x')}) "
           "[fp32 NCHW / fp32 / bf16]", flush=True)
     return out
 
@@ -282,7 +272,7 @@ def main() -> int:
     import torch
 
     from depth.engine.device import resolve_device
-    from depth.engine.precision import cpu_has_fast_bf16
+    from depth.engine.precision import cpu_has_fast_bf16, has_fast_bf16
 
     device = resolve_device(args.device)
     out = Path(args.out)
@@ -293,7 +283,7 @@ def main() -> int:
                           "loadavg_before": [round(v, 2) for v in load0]},
               "command": " ".join([Path(sys.argv[0]).name, *sys.argv[1:]])}
     started = time.perf_counter()
-    with_bf16 = args.bf16 == "on" or (args.bf16 == "auto" and bf16_is_fast(device))
+    with_bf16 = args.bf16 == "on" or (args.bf16 == "auto" and has_fast_bf16(device))
     net_modes = NET_MODES if with_bf16 else tuple(m for m in NET_MODES if m != "bf16")
     stage_modes = MODES if with_bf16 else ("fp32",)
     result["modes"] = list(net_modes)
@@ -340,7 +330,6 @@ def markdown(r: dict) -> str:
     rows = [(f"depth {row['encoder']}", row['size'], row) for row in r["depth"]]
     if r.get("vo"):
         rows.append(("AD-VO", "320x96", r["vo"]))
-    ratio = lambda v: "-" if v is None else f"{v:.2f}"  # noqa: E731
     for name, size, row in rows:
         lines.append(f"| {name} | {size} | {slash(row, 'infer_fps', modes, '.1f')} | {ratio(row.get('infer_speedup'))} | "
                      f"{ratio(row.get('infer_channels_last_speedup'))} | {100 * row[f'infer_peak_fraction_{top}']:.0f} | "

@@ -129,6 +129,15 @@ def cpu_has_fast_bf16(flags: set[str] | None = None) -> bool:
     return bool(flags & set(CPU_BF16_FLAGS)) and torch.backends.mkldnn.is_available()
 
 
+def has_fast_bf16(device: torch.device | str, flags: set[str] | None = None) -> bool:
+    """Whether bf16 runs natively on ``device``: a CUDA GPU that supports it, or a CPU with AMX-BF16 or
+    AVX512-BF16 (``flags`` as in `cpu_has_fast_bf16`); elsewhere torch emulates it."""
+    device = torch.device(device)
+    if device.type == "cuda":
+        return torch.cuda.is_bf16_supported()
+    return device.type == "cpu" and cpu_has_fast_bf16(flags)
+
+
 def resolve_precision(name: str, device: torch.device | str, channels_last: bool = True,
                       flags: set[str] | None = None) -> Precision:
     """``name`` in `PRECISIONS` on ``device`` -> a `Precision`; InputError for a choice the device cannot run.
@@ -141,14 +150,14 @@ def resolve_precision(name: str, device: torch.device | str, channels_last: bool
     if name == "auto":
         if device.type == "cuda":
             name = "fp16"
-        elif device.type == "cpu" and cpu_has_fast_bf16(flags):
+        elif has_fast_bf16(device, flags):  # a CPU here: CUDA took fp16 above
             name = "bf16"
         else:
             name = "fp32"
     if name == "fp16" and device.type != "cuda":
         raise InputError(f"precision fp16 needs a CUDA device (this one is {device.type}); use bf16 or fp32")
-    if name == "bf16" and device.type == "cuda" and not torch.cuda.is_bf16_supported():
+    if name == "bf16" and device.type == "cuda" and not has_fast_bf16(device):
         raise InputError("precision bf16: this GPU does not support bfloat16; use fp16 or fp32")
-    if name == "bf16" and device.type == "cpu" and not cpu_has_fast_bf16(flags):
+    if name == "bf16" and device.type == "cpu" and not has_fast_bf16(device, flags):
         log.warning("precision bf16 on a CPU without AMX-BF16/AVX512-BF16: emulated, likely slower than fp32")
     return Precision(name, device.type, channels_last)
