@@ -214,3 +214,36 @@ def test_train_demo_weights_bad_input_is_one_line_and_exit_2(tmp_path):
     assert "Traceback" not in proc.stderr
     assert proc.stderr.strip().splitlines()[-1] == "train_demo_weights.py: --size 'nonsense': expected WIDTHxHEIGHT, e.g. 640x192"
     assert not work.exists()  # nothing written before the input was checked
+
+
+def test_bench_shipped_hard_frames_on_a_rendered_drive(tools_module, tmp_path_factory, tmp_path):
+    """bench_shipped's per-frame table: the facing depth is the rendered depth's, and a trajectory whose
+    turns are read at half their size scores a yaw gain of 0.5 (every condition partitions the frames)."""
+    import cv2
+    import numpy as np
+
+    from _synth_short import FRAMES, SEQ, synth_short
+    from vo import geometry as G
+    from vo.pose_io import read_kitti_poses, write_kitti_poses
+    from vo.skill import frame_motions
+
+    bench = tools_module("bench_shipped")
+    world = synth_short(tmp_path_factory)
+    near = bench.facing_depth(world, SEQ, FRAMES)
+    raw = cv2.imread(str(world / "sequences" / SEQ / "depth_2" / "000003.png"), cv2.IMREAD_UNCHANGED) / 256.0
+    centre = raw[24:72, 80:240]
+    assert near.shape == (FRAMES,) and near[3] == pytest.approx(np.median(centre[centre > 0]))
+    gt = read_kitti_poses(world / "poses" / f"{SEQ}.txt")
+    euler, trans = frame_motions(gt)
+    euler[:, 1] *= 0.5  # the "net": turns at half their size, everything else exact
+    write_kitti_poses(tmp_path / f"{SEQ}.txt", G.integrate_euler(euler, trans))  # relative motions: the start is free
+    rows = bench.hard_frames(world, [SEQ], tmp_path)
+    assert rows["all"]["frames"] == FRAMES - 1
+    assert rows["all"]["yaw_gain"] == pytest.approx(0.5, abs=1e-3)
+    assert rows["all"]["forward_rmse_m"] == pytest.approx(0.0, abs=1e-3)
+    assert rows["turning"]["frames"] == rows["turning, facing < 10 m"]["frames"] + rows["turning, facing >= 10 m"]["frames"]
+    counts = bench.condition_counts(world)  # the training-world census: the same conditions, no prediction
+    assert counts == {"frames": FRAMES - 1, "turning": rows["turning"]["frames"],
+                      "turning, facing < 10 m": rows["turning, facing < 10 m"]["frames"]}
+    with pytest.raises(SystemExit, match="no sequences"):
+        bench.condition_counts(tmp_path)

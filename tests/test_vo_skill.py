@@ -5,7 +5,7 @@ import pytest
 
 from vo import geometry as G
 from vo.pose_io import read_kitti_poses
-from vo.skill import frame_motions, mean_motion, motion_skill, pooled_skill
+from vo.skill import frame_motions, masked_errors, mean_motion, motion_skill, pooled_skill
 
 from _paths import SHARED  # noqa: E402
 
@@ -73,3 +73,27 @@ def test_mean_motion_of_real_kitti_and_errors():
         motion_skill(poses[:10], poses[:11], ref)
     with pytest.raises(ValueError, match="N >= 2"):
         frame_motions(poses[:1])
+
+
+def test_masked_errors_on_a_hand_built_turn():
+    # 10 straight frames at 1 m, then 10 turning frames (0.05 rad each) at 0.5 m; the "net" reads the turn
+    # at 60 % of its size and 0.3 m per turning frame, the straight frames exactly.
+    steps, yaws = np.r_[np.ones(10), np.full(10, 0.5)], np.r_[np.zeros(10), np.full(10, 0.05)]
+    est_steps, est_yaws = np.r_[np.ones(10), np.full(10, 0.3)], np.r_[np.zeros(10), np.full(10, 0.03)]
+    gt_e, gt_t = frame_motions(drive(steps, yaws))
+    pr_e, pr_t = frame_motions(drive(est_steps, est_yaws))
+    turning = np.abs(gt_e[:, 1]) > 0.01
+    assert turning.sum() == 10
+    out = masked_errors(pr_e, pr_t, gt_e, gt_t, turning)
+    assert out["frames"] == 10
+    assert out["yaw_gain"] == pytest.approx(0.6)
+    assert out["yaw_rmse_deg"] == pytest.approx(np.degrees(0.02))
+    assert out["yaw_bias_deg"] == pytest.approx(-np.degrees(0.02))
+    assert out["forward_pred_m"] == pytest.approx(0.3) and out["forward_gt_m"] == pytest.approx(0.5)
+    assert out["forward_rmse_m"] == pytest.approx(0.2)
+    straight = masked_errors(pr_e, pr_t, gt_e, gt_t, ~turning)
+    assert straight["yaw_rmse_deg"] == pytest.approx(0.0, abs=1e-9) and np.isnan(straight["yaw_gain"])  # no true yaw
+    none = masked_errors(pr_e, pr_t, gt_e, gt_t, np.zeros(20, bool))
+    assert none["frames"] == 0 and np.isnan(none["forward_rmse_m"])
+    with pytest.raises(ValueError, match="bool mask"):
+        masked_errors(pr_e, pr_t, gt_e, gt_t, turning.astype(int))

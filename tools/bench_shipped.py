@@ -17,8 +17,9 @@ choose recipes and defaults there, and report 08-10 (``--split test``, the defau
 Per drive: `advo run` with its defaults (the given or shipped checkpoints, cloud included), the classical
 baseline handed the ground-truth scale (`advo baseline --scale gt`), and the depth net's error on the
 drive's exact depth (`advo depth eval`: 80 m cap, no median scaling, Godard's post-processing as
-`advo run` uses it). All trajectories are scored by the KITTI devkit (`advo eval`). Writes
-WORK/report.json and prints a markdown table. Synthetic-world numbers, not KITTI numbers.
+`advo run` uses it). All trajectories are scored by the KITTI devkit (`advo eval`); `advo run`'s per-frame
+motions also by condition (hard frames: all, turning, turning while a near surface fills the view). Writes
+WORK/LABEL/report.json and prints markdown tables. Synthetic-world numbers, not KITTI numbers.
 """
 from __future__ import annotations
 
@@ -30,6 +31,8 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
+
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_depth_recipe import synth  # noqa: E402  (one renderer for the benchmarks, stamped with its settings)
 from train_demo_weights import VALIDATION_WINDOWS, parse_overrides  # noqa: E402  (KEY=VALUE items, a bad one ends the script)
@@ -38,6 +41,12 @@ KITTI_DRIVES = ("08", "09", "10")
 # VALIDATION_WINDOWS (sequence name -> trajectory, first frame; 300 frames each, 180-285 degrees of turning)
 # is owned by the training recipe, which never renders a slice touching one (tests/test_recipe_benches.py).
 VAL_PROCEDURAL_SEED = 8000  # --split val's procedural drives 80, 81, ...: seeds 8000+
+# Per-frame conditions of the hard-frames table: a sharp turn (10 deg/s at 10 Hz: an intersection or a
+# tight bend, not a lane change) and a turn while a surface fills the view (the median exact depth of the
+# central half of the left frame below 10 m: a facade across the corner, where a disparity-only net has
+# little to read; BENCHMARKS.md, the fourth retraining's look at 08).
+TURN_DEG_PER_FRAME = 1.0
+NEAR_M = 10.0
 
 
 def render(world: Path, frames: int, size: str, unseen: int, split: str = "test") -> dict[str, list[str]]:
@@ -92,6 +101,64 @@ def depth_error(world: Path, seqs: list[str], ckpt: str, out: Path, post_process
                                     post_process=post_process))
 
 
+def facing_depth(world: Path, seq: str, frames: int) -> np.ndarray:
+    """(frames,) median exact depth [m] of the central half of each left frame (80 m where none is known)."""
+    from pipeline.data.kitti import open_sequence
+
+    sequence = open_sequence(world, seq)
+    out = np.full(frames, 80.0)
+    for i in range(frames):
+        depth = sequence.depth(i, cam=2)
+        if depth is None:
+            continue
+        h, w = depth.shape
+        centre = depth[h // 4: 3 * h // 4, w // 4: 3 * w // 4]
+        if (centre > 0).any():
+            out[i] = float(np.median(centre[centre > 0]))
+    return out
+
+
+def hard_frames(world: Path, seqs: list[str], pred: Path) -> dict[str, dict[str, float]]:
+    """Per-frame motion errors of the trajectories in ``pred`` (one SEQ.txt each) pooled over ``seqs``, for
+    all frames, the turning ones and those turning while facing a near surface (`vo.skill.masked_errors`)."""
+    from vo.pose_io import read_kitti_poses
+    from vo.skill import frame_motions, masked_errors
+
+    parts = []
+    for seq in seqs:
+        gt = read_kitti_poses(world / "poses" / f"{seq}.txt")
+        est = read_kitti_poses(pred / f"{seq}.txt")
+        n = min(len(gt), len(est))
+        (ge, gt_t), (pe, pt) = frame_motions(gt[:n]), frame_motions(est[:n])
+        parts.append((pe, pt, ge, gt_t, facing_depth(world, seq, n - 1)))
+    pe, pt, ge, gt_t, near = (np.concatenate(a) for a in zip(*parts))
+    turning = np.abs(np.degrees(ge[:, 1])) >= TURN_DEG_PER_FRAME
+    conditions = {"all": np.ones(len(turning), bool), "turning": turning,
+                  "turning, facing < 10 m": turning & (near < NEAR_M), "turning, facing >= 10 m": turning & (near >= NEAR_M)}
+    return {name: {k: (round(v, 4) if isinstance(v, float) else v) for k, v in masked_errors(pe, pt, ge, gt_t, m).items()}
+            for name, m in conditions.items()}
+
+
+def condition_counts(world: Path) -> dict[str, int]:
+    """How many frames of every sequence of a rendered world (e.g. a training world) meet the hard-frames
+    conditions: {"frames", "turning", "turning, facing < 10 m"}."""
+    from pipeline.data.kitti import sequence_names
+    from vo.pose_io import read_kitti_poses
+    from vo.skill import frame_motions
+
+    counts = {"frames": 0, "turning": 0, "turning, facing < 10 m": 0}
+    if not sequence_names(world):
+        raise SystemExit(f"{world}: no sequences (expected WORLD/sequences/SEQ and WORLD/poses/SEQ.txt)")
+    for seq in sequence_names(world):
+        euler, _ = frame_motions(read_kitti_poses(world / "poses" / f"{seq}.txt"))
+        turning = np.abs(np.degrees(euler[:, 1])) >= TURN_DEG_PER_FRAME
+        near = facing_depth(world, seq, len(turning)) < NEAR_M
+        counts["frames"] += len(turning)
+        counts["turning"] += int(turning.sum())
+        counts["turning, facing < 10 m"] += int((turning & near).sum())
+    return counts
+
+
 def devkit(gt: Path, preds: dict[str, Path], seqs: list[str]) -> dict[str, dict[str, dict[str, float]]]:
     """{method: {seq: {t_err_pct, r_err_deg_per_m}}} by `advo eval` (devkit segments)."""
     from pipeline.stages.evaluate import EvalConfig, evaluate
@@ -120,7 +187,14 @@ def main(argv=None) -> int:
                    help="test: 08-10 + unseen procedural drives (default); val: the validation windows of 00-07")
     p.add_argument("--run-set", action="append", default=[], metavar="KEY=VALUE",
                    help="override of advo run's config (e.g. post_process=false, cloud.stride=4); repeatable")
+    p.add_argument("--conditions-of", metavar="WORLD",
+                   help="only count the frames of every sequence of WORLD (e.g. a training world) that meet the "
+                        "hard-frames conditions, print them and exit")
     args = p.parse_args(argv)
+    if args.conditions_of:
+        counts = condition_counts(Path(args.conditions_of))
+        print(json.dumps(counts | {"fractions": {k: round(v / max(counts["frames"], 1), 4) for k, v in counts.items() if k != "frames"}}))
+        return 0
     from pipeline.cli import disable_numpy_hugepage_advice
 
     disable_numpy_hugepage_advice()  # as the advo command does: timings of what users run
@@ -168,6 +242,7 @@ def main(argv=None) -> int:
             report.setdefault("averages", {}).setdefault(group, {})[method] = {
                 "t_err_pct": mean(rows[s]["t_err_pct"] for s in names[group]),
                 "r_err_deg_per_m": mean(rows[s]["r_err_deg_per_m"] for s in names[group])}
+    report["hard_frames"] = {group: hard_frames(world, names[group], pred_advo) for group in names if names[group]}
     (work / tag).mkdir(parents=True, exist_ok=True)
     (work / tag / "report.json").write_text(json.dumps(report, indent=2) + "\n")
     print("| drive | advo run t_err % | r_err deg/m | classical (GT scale) t_err % | r_err deg/m | frames/s |")
@@ -176,6 +251,12 @@ def main(argv=None) -> int:
         a, c = scores["advo run"][s], scores["classical (GT scale)"][s]
         print(f"| {s} | {a['t_err_pct']:.2f} | {a['r_err_deg_per_m']:.4f} | {c['t_err_pct']:.2f} | {c['r_err_deg_per_m']:.4f} "
               f"| {report['fps'][s]} |")
+    print("\n| frames (advo run, per frame) | group | n | yaw gain | yaw rmse deg | forward m: est / true | forward rmse m |")
+    print("| --- | --- | --- | --- | --- | --- | --- |")
+    for group, rows in report["hard_frames"].items():
+        for name, e in rows.items():
+            print(f"| {name} | {group} | {e['frames']} | {e['yaw_gain']:.2f} | {e['yaw_rmse_deg']:.2f} "
+                  f"| {e['forward_pred_m']:.2f} / {e['forward_gt_m']:.2f} | {e['forward_rmse_m']:.2f} |")
     print(json.dumps({"averages": report["averages"],
                       "depth": {g: {k: d[k] for k in ("abs_rel", "a1")} for g, d in report["depth"].items()}}, indent=2))
     return 0

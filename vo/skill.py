@@ -78,3 +78,35 @@ def pooled_skill(per_sequence: list[dict[str, dict[str, float]]], counts: list[i
         ref = sum(s[name]["reference_rmse"] ** 2 * n for s, n in zip(per_sequence, counts))
         out[name] = 1.0 - mse / ref if ref > 0 else float("nan")
     return out
+
+
+def masked_errors(pred_euler: np.ndarray, pred_trans: np.ndarray, gt_euler: np.ndarray, gt_trans: np.ndarray,
+                  mask: np.ndarray) -> dict[str, float]:
+    """Errors of the frame-to-frame motions where ``mask`` holds, e.g. only the frames of a sharp turn.
+
+    pred_euler, pred_trans, gt_euler, gt_trans: (M, 3) (rad, m; `frame_motions` of several drives may be
+    concatenated); mask: (M,) bool. Returns {"frames", "yaw_gain", "yaw_rmse_deg", "yaw_bias_deg",
+    "forward_pred_m", "forward_gt_m", "forward_rmse_m"} (nan but "frames" when the mask selects nothing).
+    yaw_gain is the least-squares slope of predicted on true yaw through 0: 1 reads turns at their size,
+    below 1 under-reads them (what a net that regresses towards its zero-mean yaw prior does).
+    """
+    arrays = [np.asarray(a, dtype=np.float64) for a in (pred_euler, pred_trans, gt_euler, gt_trans)]
+    mask = np.asarray(mask)
+    m = len(mask)
+    if mask.ndim != 1 or mask.dtype != bool or any(a.shape != (m, 3) for a in arrays):
+        raise ValueError(f"masked_errors: expected four (M, 3) arrays and an (M,) bool mask, got "
+                         f"{[a.shape for a in arrays]} and {mask.shape} {mask.dtype}")
+    pe, pt, ge, gt = (a[mask] for a in arrays)
+    n = int(mask.sum())
+    if n == 0:
+        nan = float("nan")
+        return {"frames": 0, "yaw_gain": nan, "yaw_rmse_deg": nan, "yaw_bias_deg": nan,
+                "forward_pred_m": nan, "forward_gt_m": nan, "forward_rmse_m": nan}
+    (_, yaw_k), (_, fwd_k) = COMPONENTS["yaw"], COMPONENTS["forward"]
+    yp, yg, fp, fg = pe[:, yaw_k], ge[:, yaw_k], pt[:, fwd_k], gt[:, fwd_k]
+    denom = float(np.sum(yg ** 2))
+    return {"frames": n, "yaw_gain": float(np.sum(yp * yg) / denom) if denom > 0 else float("nan"),
+            "yaw_rmse_deg": float(np.degrees(np.sqrt(np.mean((yp - yg) ** 2)))),
+            "yaw_bias_deg": float(np.degrees(np.mean(yp - yg))),
+            "forward_pred_m": float(fp.mean()), "forward_gt_m": float(fg.mean()),
+            "forward_rmse_m": float(np.sqrt(np.mean((fp - fg) ** 2)))}
