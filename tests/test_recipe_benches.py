@@ -219,6 +219,8 @@ def test_train_demo_weights_bad_input_is_one_line_and_exit_2(tmp_path):
 def test_bench_shipped_hard_frames_on_a_rendered_drive(tools_module, tmp_path_factory, tmp_path):
     """bench_shipped's per-frame table: the facing depth is the rendered depth's, and a trajectory whose
     turns are read at half their size scores a yaw gain of 0.5 (every condition partitions the frames)."""
+    import json
+
     import cv2
     import numpy as np
 
@@ -242,6 +244,7 @@ def test_bench_shipped_hard_frames_on_a_rendered_drive(tools_module, tmp_path_fa
     assert rows["all"]["yaw_gain"] == pytest.approx(0.5, abs=1e-3)
     assert rows["all"]["forward_rmse_m"] == pytest.approx(0.0, abs=1e-3)
     assert rows["turning"]["frames"] == rows["turning, facing < 10 m"]["frames"] + rows["turning, facing >= 10 m"]["frames"]
+    json.dumps(rows, allow_nan=False)  # a condition no frame meets is null, not NaN: report.json stays strict JSON
     counts = bench.condition_counts(world)  # the training-world census: the same conditions, no prediction
     assert counts == {"frames": FRAMES - 1, "turning": rows["turning"]["frames"],
                       "turning, facing < 10 m": rows["turning, facing < 10 m"]["frames"]}

@@ -135,7 +135,9 @@ def hard_frames(world: Path, seqs: list[str], pred: Path) -> dict[str, dict[str,
     turning = np.abs(np.degrees(ge[:, 1])) >= TURN_DEG_PER_FRAME
     conditions = {"all": np.ones(len(turning), bool), "turning": turning,
                   "turning, facing < 10 m": turning & (near < NEAR_M), "turning, facing >= 10 m": turning & (near >= NEAR_M)}
-    return {name: {k: (round(v, 4) if isinstance(v, float) else v) for k, v in masked_errors(pe, pt, ge, gt_t, m).items()}
+    # nan (no such frame) becomes null: report.json stays strict JSON
+    return {name: {k: ((None if v != v else round(v, 4)) if isinstance(v, float) else v)
+                   for k, v in masked_errors(pe, pt, ge, gt_t, m).items()}
             for name, m in conditions.items()}
 
 
@@ -255,8 +257,9 @@ def main(argv=None) -> int:
     print("| --- | --- | --- | --- | --- | --- | --- |")
     for group, rows in report["hard_frames"].items():
         for name, e in rows.items():
-            print(f"| {name} | {group} | {e['frames']} | {e['yaw_gain']:.2f} | {e['yaw_rmse_deg']:.2f} "
-                  f"| {e['forward_pred_m']:.2f} / {e['forward_gt_m']:.2f} | {e['forward_rmse_m']:.2f} |")
+            f = {k: ("-" if v is None else f"{v:.2f}") for k, v in e.items() if k != "frames"}  # None: no such frame
+            print(f"| {name} | {group} | {e['frames']} | {f['yaw_gain']} | {f['yaw_rmse_deg']} "
+                  f"| {f['forward_pred_m']} / {f['forward_gt_m']} | {f['forward_rmse_m']} |")
     print(json.dumps({"averages": report["averages"],
                       "depth": {g: {k: d[k] for k in ("abs_rel", "a1")} for g, d in report["depth"].items()}}, indent=2))
     return 0
