@@ -17,8 +17,9 @@ choose recipes and defaults there, and report 08-10 (``--split test``, the defau
 Per drive: `advo run` with its defaults (the given or shipped checkpoints, cloud included), the classical
 baseline handed the ground-truth scale (`advo baseline --scale gt`), and the depth net's error on the
 drive's exact depth (`advo depth eval`: 80 m cap, no median scaling, Godard's post-processing as
-`advo run` uses it). All trajectories are scored by the KITTI devkit (`advo eval`); `advo run`'s per-frame
-motions also by condition (hard frames: all, turning, turning while a near surface fills the view). Writes
+`advo run` uses it). All trajectories are scored by the KITTI devkit (`advo eval`); `advo run`'s and the
+baseline's per-frame motions also by condition (hard frames: all, turning, turning while a near surface
+fills the view). Writes
 WORK/LABEL/report.json and prints markdown tables. Synthetic-world numbers, not KITTI numbers.
 """
 from __future__ import annotations
@@ -244,7 +245,9 @@ def main(argv=None) -> int:
             report.setdefault("averages", {}).setdefault(group, {})[method] = {
                 "t_err_pct": mean(rows[s]["t_err_pct"] for s in names[group]),
                 "r_err_deg_per_m": mean(rows[s]["r_err_deg_per_m"] for s in names[group])}
-    report["hard_frames"] = {group: hard_frames(world, names[group], pred_advo) for group in names if names[group]}
+    # the classical baseline's too: it reads RGB texture, so it tells whether a frame was readable at all
+    report["hard_frames"] = {method: {group: hard_frames(world, names[group], where) for group in names if names[group]}
+                             for method, where in (("advo run", pred_advo), ("classical (GT scale)", classical))}
     (work / tag).mkdir(parents=True, exist_ok=True)
     (work / tag / "report.json").write_text(json.dumps(report, indent=2) + "\n")
     print("| drive | advo run t_err % | r_err deg/m | classical (GT scale) t_err % | r_err deg/m | frames/s |")
@@ -253,13 +256,14 @@ def main(argv=None) -> int:
         a, c = scores["advo run"][s], scores["classical (GT scale)"][s]
         print(f"| {s} | {a['t_err_pct']:.2f} | {a['r_err_deg_per_m']:.4f} | {c['t_err_pct']:.2f} | {c['r_err_deg_per_m']:.4f} "
               f"| {report['fps'][s]} |")
-    print("\n| frames (advo run, per frame) | group | n | yaw gain | yaw rmse deg | forward m: est / true | forward rmse m |")
-    print("| --- | --- | --- | --- | --- | --- | --- |")
-    for group, rows in report["hard_frames"].items():
-        for name, e in rows.items():
-            f = {k: ("-" if v is None else f"{v:.2f}") for k, v in e.items() if k != "frames"}  # None: no such frame
-            print(f"| {name} | {group} | {e['frames']} | {f['yaw_gain']} | {f['yaw_rmse_deg']} "
-                  f"| {f['forward_pred_m']} / {f['forward_gt_m']} | {f['forward_rmse_m']} |")
+    print("\n| frames (per frame) | method | group | n | yaw gain | yaw rmse deg | forward m: est / true | forward rmse m |")
+    print("| --- | --- | --- | --- | --- | --- | --- | --- |")
+    for method, groups in report["hard_frames"].items():
+        for group, rows in groups.items():
+            for name, e in rows.items():
+                f = {k: ("-" if v is None else f"{v:.2f}") for k, v in e.items() if k != "frames"}  # None: no such frame
+                print(f"| {name} | {method} | {group} | {e['frames']} | {f['yaw_gain']} | {f['yaw_rmse_deg']} "
+                      f"| {f['forward_pred_m']} / {f['forward_gt_m']} | {f['forward_rmse_m']} |")
     print(json.dumps({"averages": report["averages"],
                       "depth": {g: {k: d[k] for k in ("abs_rel", "a1")} for g, d in report["depth"].items()}}, indent=2))
     return 0
