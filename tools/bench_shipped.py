@@ -25,6 +25,7 @@ WORK/LABEL/report.json and prints markdown tables. Synthetic-world numbers, not 
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import logging
 import shutil
@@ -102,8 +103,10 @@ def depth_error(world: Path, seqs: list[str], ckpt: str, out: Path, post_process
                                     post_process=post_process))
 
 
+@functools.lru_cache(maxsize=None)  # main scores two methods on the same drives: read their depth once
 def facing_depth(world: Path, seq: str, frames: int) -> np.ndarray:
-    """(frames,) median exact depth [m] of the central half of each left frame (80 m where none is known)."""
+    """(frames,) median exact depth [m] of the central half of each left frame (80 m where none is known);
+    read-only, as it is shared between calls."""
     from pipeline.data.kitti import open_sequence
 
     sequence = open_sequence(world, seq)
@@ -116,7 +119,19 @@ def facing_depth(world: Path, seq: str, frames: int) -> np.ndarray:
         centre = depth[h // 4: 3 * h // 4, w // 4: 3 * w // 4]
         if (centre > 0).any():
             out[i] = float(np.median(centre[centre > 0]))
+    out.setflags(write=False)
     return out
+
+
+NEAR_TURN = f"turning, facing < {NEAR_M:g} m"
+
+
+def frame_conditions(gt_euler: np.ndarray, near_depth: np.ndarray) -> dict[str, np.ndarray]:
+    """The hard-frames conditions of M frame-to-frame motions: {name: (M,) bool}, from their true Euler
+    angles (M, 3) and the facing depth (M,) of each pair's first frame."""
+    turning = np.abs(np.degrees(gt_euler[:, 1])) >= TURN_DEG_PER_FRAME
+    return {"all": np.ones(len(turning), bool), "turning": turning,
+            NEAR_TURN: turning & (near_depth < NEAR_M), f"turning, facing >= {NEAR_M:g} m": turning & (near_depth >= NEAR_M)}
 
 
 def hard_frames(world: Path, seqs: list[str], pred: Path) -> dict[str, dict[str, float]]:
@@ -133,9 +148,7 @@ def hard_frames(world: Path, seqs: list[str], pred: Path) -> dict[str, dict[str,
         (ge, gt_t), (pe, pt) = frame_motions(gt[:n]), frame_motions(est[:n])
         parts.append((pe, pt, ge, gt_t, facing_depth(world, seq, n - 1)))
     pe, pt, ge, gt_t, near = (np.concatenate(a) for a in zip(*parts))
-    turning = np.abs(np.degrees(ge[:, 1])) >= TURN_DEG_PER_FRAME
-    conditions = {"all": np.ones(len(turning), bool), "turning": turning,
-                  "turning, facing < 10 m": turning & (near < NEAR_M), "turning, facing >= 10 m": turning & (near >= NEAR_M)}
+    conditions = frame_conditions(ge, near)
     # nan (no such frame) becomes null: report.json stays strict JSON
     return {name: {k: ((None if v != v else round(v, 4)) if isinstance(v, float) else v)
                    for k, v in masked_errors(pe, pt, ge, gt_t, m).items()}
@@ -149,16 +162,16 @@ def condition_counts(world: Path) -> dict[str, int]:
     from vo.pose_io import read_kitti_poses
     from vo.skill import frame_motions
 
-    counts = {"frames": 0, "turning": 0, "turning, facing < 10 m": 0}
-    if not sequence_names(world):
+    seqs = sequence_names(world)
+    if not seqs:
         raise SystemExit(f"{world}: no sequences (expected WORLD/sequences/SEQ and WORLD/poses/SEQ.txt)")
-    for seq in sequence_names(world):
+    counts = {"frames": 0, "turning": 0, NEAR_TURN: 0}
+    for seq in seqs:
         euler, _ = frame_motions(read_kitti_poses(world / "poses" / f"{seq}.txt"))
-        turning = np.abs(np.degrees(euler[:, 1])) >= TURN_DEG_PER_FRAME
-        near = facing_depth(world, seq, len(turning)) < NEAR_M
-        counts["frames"] += len(turning)
-        counts["turning"] += int(turning.sum())
-        counts["turning, facing < 10 m"] += int((turning & near).sum())
+        masks = frame_conditions(euler, facing_depth(world, seq, len(euler)))
+        counts["frames"] += len(euler)
+        for name in ("turning", NEAR_TURN):
+            counts[name] += int(masks[name].sum())
     return counts
 
 
