@@ -250,3 +250,32 @@ def test_bench_shipped_hard_frames_on_a_rendered_drive(tools_module, tmp_path_fa
                       "turning, facing < 10 m": rows["turning, facing < 10 m"]["frames"]}
     with pytest.raises(SystemExit, match="no sequences"):
         bench.condition_counts(tmp_path)
+
+
+def test_bench_shipped_evaluates_a_depth_net_once_per_checkpoint_and_world(tools_module, tmp_path, monkeypatch):
+    """A second bench run with the same depth checkpoint bytes, drives and post-processing reuses the saved
+    depth report; other bytes, another rendering of a drive or the raw output are evaluated anew."""
+    import pipeline.stages.depth_eval as depth_eval
+
+    bench = tools_module("bench_shipped")
+    calls = []
+
+    def fake_evaluate(conf):
+        calls.append((conf.ckpt, conf.sequences, conf.post_process))
+        return {"caps": {"80": {"abs_rel": 0.1 * len(calls)}}}
+
+    monkeypatch.setattr(depth_eval, "evaluate", fake_evaluate)
+    world, ckpt = tmp_path / "world", tmp_path / "depth.pt"
+    (world / "sequences").mkdir(parents=True)
+    (world / "sequences" / ".40.bench").write_text("--seq 40 --frames 300")
+    ckpt.write_bytes(b"weights A")
+    first = bench.depth_error(world, ["40"], str(ckpt), tmp_path / "work", True)
+    assert bench.depth_error(world, ["40"], str(ckpt), tmp_path / "work", True) == first and len(calls) == 1
+    bench.depth_error(world, ["40"], str(ckpt), tmp_path / "work", False)
+    assert len(calls) == 2
+    ckpt.write_bytes(b"weights B")
+    bench.depth_error(world, ["40"], str(ckpt), tmp_path / "work", True)
+    assert len(calls) == 3
+    (world / "sequences" / ".40.bench").write_text("--seq 40 --frames 200")
+    second = bench.depth_error(world, ["40"], str(ckpt), tmp_path / "work", True)
+    assert len(calls) == 4 and second["caps"]["80"]["abs_rel"] == pytest.approx(0.4)

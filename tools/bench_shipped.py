@@ -96,11 +96,28 @@ def classical_drive(world: Path, seq: str, out: Path) -> Path:
     return path
 
 
-def depth_error(world: Path, seqs: list[str], ckpt: str, out: Path, post_process: bool) -> dict:
+def depth_error(world: Path, seqs: list[str], ckpt: str, out_root: Path, post_process: bool) -> dict:
+    """`advo depth eval` of ``ckpt`` on ``seqs`` of ``world``, kept under OUT_ROOT/depth-eval/ by what it
+    depends on (the checkpoint's bytes, the drives' render settings, the post-processing): an A/B of VO
+    checkpoints with one depth net evaluates it once, and another depth net or world is evaluated anew."""
+    import hashlib
+
+    from depth.engine.atomic import atomic_write_text
     from pipeline.stages.depth_eval import DepthEvalConfig, evaluate
 
-    return evaluate(DepthEvalConfig(ckpt=ckpt, data=str(world), sequences=tuple(seqs), caps=(80.0,), out=str(out),
-                                    post_process=post_process))
+    key = hashlib.sha256(Path(ckpt).read_bytes())
+    for seq in seqs:  # bench_depth_recipe.synth's stamps: what rendered each drive
+        stamp = world / "sequences" / f".{seq}.bench"
+        key.update(f"{seq}:{stamp.read_text() if stamp.is_file() else '?'};".encode())
+    key.update(b"pp" if post_process else b"raw")
+    out = out_root / "depth-eval" / key.hexdigest()[:16]
+    saved = out / "report.json"
+    if saved.is_file():
+        return json.loads(saved.read_text())
+    report = evaluate(DepthEvalConfig(ckpt=ckpt, data=str(world), sequences=tuple(seqs), caps=(80.0,), out=str(out),
+                                      post_process=post_process))
+    atomic_write_text(saved, json.dumps(report, indent=2) + "\n")
+    return report
 
 
 @functools.lru_cache(maxsize=None)  # main scores two methods on the same drives: read their depth once
@@ -244,7 +261,7 @@ def main(argv=None) -> int:
         classical_drive(world, seq, classical)
     seqs = names["kitti"] + names["unseen"]
     scores = devkit(world / "poses", {"advo run": pred_advo, "classical (GT scale)": classical}, seqs)
-    depth = {group: depth_error(world, names[group], depth_ckpt, work / tag / f"depth_{group}", run_base.post_process)
+    depth = {group: depth_error(world, names[group], depth_ckpt, work, run_base.post_process)
              for group in names if names[group]}
     report = {"command": "bench_shipped.py " + " ".join(sys.argv[1:] if argv is None else argv),
               "depth_ckpt": depth_ckpt, "vo_ckpt": args.vo_ckpt or str(shipped("vo.pt")), "size": list(size),
