@@ -69,7 +69,9 @@ def test_small_model_overfits_a_short_rendered_drive(rendered_drive, tmp_path, d
     triples = TripleDataset(seq, poses, skip_ordering=True, size=SIZE, name="10")
     # 10 passes over the 18 triples per epoch, 20 epochs: 900 steps of 4 triples; lr x0.1 for the last 5.
     # (12 epochs are not always enough: with some seeds the rotation block sits on a plateau for a while.)
-    conf = _conf(epochs=20, optim=OptimConfig(lr=3e-3, lr_step_epochs=15, lr_gamma=0.1), log_every=0)
+    # fp32: bf16 autocast (what `auto` picks on AMX or AVX512-BF16 CPUs) rounds differently per ISA, and on an
+    # AVX512-BF16 EPYC this seed sat on the constant-motion plateau for 11 of the 20 epochs; the test is about the net
+    conf = _conf(epochs=20, optim=OptimConfig(lr=3e-3, lr_step_epochs=15, lr_gamma=0.1), log_every=0, precision="fp32")
     model = train(conf, ConcatDataset([triples] * 10), tmp_path / "run")
     assert model == tmp_path / "run" / "model.pt"
     est = PosePredictor.from_checkpoint(model, device="cpu").run_sequence(seq)
