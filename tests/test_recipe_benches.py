@@ -260,14 +260,20 @@ def test_bench_shipped_evaluates_a_depth_net_once_per_checkpoint_and_world(tools
     bench = tools_module("bench_shipped")
     calls = []
 
-    def fake_evaluate(conf):
+    def fake_evaluate(conf):  # writes OUT/metrics.json as `evaluate` does
+        import json
+        from pathlib import Path
+
         calls.append((conf.ckpt, conf.sequences, conf.post_process))
-        return {"caps": {"80": {"abs_rel": 0.1 * len(calls)}}}
+        report = {"caps": {"80": {"abs_rel": 0.1 * len(calls)}}}
+        Path(conf.out).mkdir(parents=True, exist_ok=True)
+        (Path(conf.out) / "metrics.json").write_text(json.dumps(report))
+        return report
 
     monkeypatch.setattr(depth_eval, "evaluate", fake_evaluate)
     world, ckpt = tmp_path / "world", tmp_path / "depth.pt"
     (world / "sequences").mkdir(parents=True)
-    (world / "sequences" / ".40.bench").write_text("--seq 40 --frames 300")
+    bench.render_stamp(world, "40").write_text("--seq 40 --frames 300")
     ckpt.write_bytes(b"weights A")
     first = bench.depth_error(world, ["40"], str(ckpt), tmp_path / "work", True)
     assert bench.depth_error(world, ["40"], str(ckpt), tmp_path / "work", True) == first and len(calls) == 1
@@ -276,6 +282,6 @@ def test_bench_shipped_evaluates_a_depth_net_once_per_checkpoint_and_world(tools
     ckpt.write_bytes(b"weights B")
     bench.depth_error(world, ["40"], str(ckpt), tmp_path / "work", True)
     assert len(calls) == 3
-    (world / "sequences" / ".40.bench").write_text("--seq 40 --frames 200")
+    bench.render_stamp(world, "40").write_text("--seq 40 --frames 200")
     second = bench.depth_error(world, ["40"], str(ckpt), tmp_path / "work", True)
     assert len(calls) == 4 and second["caps"]["80"]["abs_rel"] == pytest.approx(0.4)

@@ -51,12 +51,17 @@ class BudgetReached(Exception):
     pass
 
 
+def render_stamp(root: Path, seq: str) -> Path:
+    """The file in which `synth` records the settings that rendered ROOT's sequence ``seq``."""
+    return root / "sequences" / f".{seq}.bench"
+
+
 def synth(root: Path, seq: str, frames: int, size: str, seed: int, trajectory: str | None = None, start: int = 0) -> None:
     """Render one sequence unless it was rendered with these settings (same settings: the same bytes)."""
     cmd = [str(Path(sys.executable).parent / "advo"), "-q", "synth", "--out", str(root), "--seq", seq,
            "--frames", str(frames), "--size", size, "--seed", str(seed), "--overwrite"]
     cmd += ["--trajectory", str(SHARED / "kitti" / "poses" / f"{trajectory}.txt"), "--start", str(start)] if trajectory else ["--procedural"]
-    stamp = root / "sequences" / f".{seq}.bench"  # what rendered it: a world of other --slices/--frames is re-rendered
+    stamp = render_stamp(root, seq)  # what rendered it: a world of other --slices/--frames is re-rendered
     settings = " ".join(cmd[5:])  # without "-q synth --out ROOT": a world moved or linked elsewhere is still itself
     if stamp.is_file() and stamp.read_text() == settings and (root / "sequences" / seq / "image_3").is_dir():
         return

@@ -36,7 +36,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_depth_recipe import synth  # noqa: E402  (one renderer for the benchmarks, stamped with its settings)
+from bench_depth_recipe import render_stamp, synth  # noqa: E402  (one renderer for the benchmarks, stamped with its settings)
 from train_demo_weights import VALIDATION_WINDOWS, parse_overrides  # noqa: E402  (KEY=VALUE items, a bad one ends the script)
 
 KITTI_DRIVES = ("08", "09", "10")
@@ -102,22 +102,20 @@ def depth_error(world: Path, seqs: list[str], ckpt: str, out_root: Path, post_pr
     checkpoints with one depth net evaluates it once, and another depth net or world is evaluated anew."""
     import hashlib
 
-    from depth.engine.atomic import atomic_write_text
+    from pipeline.cache.model import checkpoint_sha
     from pipeline.stages.depth_eval import DepthEvalConfig, evaluate
 
-    key = hashlib.sha256(Path(ckpt).read_bytes())
-    for seq in seqs:  # bench_depth_recipe.synth's stamps: what rendered each drive
-        stamp = world / "sequences" / f".{seq}.bench"
+    key = hashlib.sha256(checkpoint_sha(ckpt).encode())
+    for seq in seqs:  # what rendered each drive
+        stamp = render_stamp(world, seq)
         key.update(f"{seq}:{stamp.read_text() if stamp.is_file() else '?'};".encode())
     key.update(b"pp" if post_process else b"raw")
     out = out_root / "depth-eval" / key.hexdigest()[:16]
-    saved = out / "report.json"
+    saved = out / "metrics.json"  # the report `evaluate` writes (atomically) beside its config
     if saved.is_file():
         return json.loads(saved.read_text())
-    report = evaluate(DepthEvalConfig(ckpt=ckpt, data=str(world), sequences=tuple(seqs), caps=(80.0,), out=str(out),
-                                      post_process=post_process))
-    atomic_write_text(saved, json.dumps(report, indent=2) + "\n")
-    return report
+    return evaluate(DepthEvalConfig(ckpt=ckpt, data=str(world), sequences=tuple(seqs), caps=(80.0,), out=str(out),
+                                    post_process=post_process))
 
 
 @functools.lru_cache(maxsize=None)  # main scores two methods on the same drives: read their depth once
