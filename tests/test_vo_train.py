@@ -203,6 +203,20 @@ def test_turn_copies_train_on_the_turning_triples_again(tmp_path, deterministic)
         _conf(turn_copies=-1)
 
 
+def test_near_turn_copies_train_on_the_near_turning_triples_again(tmp_path, deterministic):
+    from vo.dataset import with_near_turns_repeated
+
+    disparity, poses = world.sequence(12, SIZE, seed=3)
+    data = TripleDataset(ArraySequence(disparity), poses, True, SIZE)  # 10 triples, 3 steps of 4 per epoch
+    sharpest = int(np.abs(data.euler[:, :, 1]).max(1).argmax())
+    disparity[sharpest] *= 10  # the sharpest turn now faces the nearest surface: the one near turn
+    assert len(with_near_turns_repeated(data, 1)) == len(data) + 1
+    steps = 3 * -(-(len(data) + 4) // 4)  # 4 copies: 14 triples, 4 steps an epoch
+    assert load_checkpoint(train(_conf(near_turn_copies=4), data, tmp_path / "near"), kind="vo")["step"] == steps
+    with pytest.raises(InputError, match="near_turn_copies"):
+        _conf(near_turn_copies=-1)
+
+
 def test_norm_freeze_needs_batch_norm_and_a_fraction_below_one():
     with pytest.raises(InputError, match="net.norm=batch"):
         _conf(norm_freeze_fraction=0.2)

@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 from torch.utils.data import ConcatDataset
 
-from vo.dataset import TURN_SHARE, TripleDataset, dataset_targets, with_turns_repeated
+from vo.dataset import (TURN_SHARE, TripleDataset, dataset_facing_disparity, dataset_targets, facing_disparity,
+                        with_near_turns_repeated, with_turns_repeated)
 from vo.geometry import euler_to_matrix, to_homogeneous
 from vo.sources import ArraySequence
 
@@ -43,3 +44,38 @@ def test_bad_arguments_are_refused():
         with_turns_repeated(_data(), -1)
     with pytest.raises(ValueError, match="share"):
         with_turns_repeated(_data(), 1, share=0.0)
+
+
+def _near_data():
+    """The 10 triples of `_drive(1.0)` on frames whose central disparity is the frame's index (0..11) / 100,
+    its border 1.0 (which the central-half median must ignore)."""
+    frames = np.ones((N, 8, 16), np.float32)
+    for i in range(N):
+        frames[i, 2:6, 4:12] = i / 100
+    return TripleDataset(ArraySequence(frames), _drive(1.0), True, (16, 8))
+
+
+def test_facing_disparity_is_the_median_of_the_central_half():
+    frame = np.zeros((8, 16), np.float32)
+    frame[2:6, 4:12] = np.arange(32).reshape(4, 8)  # the centre's 32 values: median 15.5
+    assert facing_disparity(frame) == 15.5
+    assert facing_disparity(frame[None]) == 15.5
+    np.testing.assert_allclose(dataset_facing_disparity(_near_data()), np.arange(N - 2) / 100)
+    with pytest.raises(ValueError, match="facing_disparity"):
+        facing_disparity(np.zeros(5))
+
+
+def test_near_turns_are_the_turning_triples_facing_the_nearest_surfaces():
+    data = _near_data()  # triples t = 0..9 turn ever faster from t = 4 on and face ever nearer surfaces
+    assert with_near_turns_repeated(data, 0) is data
+    # top half by |yaw|: t = 5..9; top 30 % by facing disparity: t = 7..9 -> both: 7, 8, 9
+    more = with_near_turns_repeated(data, 2, turn_share=0.5, near_share=0.3)
+    assert [more[k]["index"] for k in range(len(data), len(more))] == [7, 8, 9, 7, 8, 9]
+    # nearness alone is not enough: the nearest triple that does not turn is never repeated
+    straight = TripleDataset(data.frames, _drive(0.0), True, (16, 8))
+    assert len(with_near_turns_repeated(ConcatDataset([straight, data]), 1, turn_share=0.25, near_share=0.5)) == 20 + 5
+    with pytest.raises(ValueError, match="near_share"):
+        with_near_turns_repeated(data, 1, near_share=0.0)
+    with pytest.raises(ValueError, match="copies"):
+        with_near_turns_repeated(data, -1)
+

@@ -91,6 +91,60 @@ def with_turns_repeated(dataset: Dataset, copies: int, share: float = TURN_SHARE
     return ConcatDataset([dataset] + [Subset(dataset, turning)] * copies)
 
 
+NEAR_SHARE = 0.05  # `with_near_turns_repeated`: the share of triples, nearest facing surface first, that counts as near
+
+
+def facing_disparity(frame: np.ndarray) -> float:
+    """The median disparity of the central half (rows and columns) of one per-frame map (H, W) or
+    (C, H, W), its first channel: how near the surface the camera faces is, from the net's own input
+    (no depth ground truth; larger = nearer)."""
+    x = np.asarray(frame, dtype=np.float32)
+    x = x[0] if x.ndim == 3 else x
+    if x.ndim != 2:
+        raise ValueError(f"facing_disparity: expected (H, W) or (C, H, W), got {np.shape(frame)}")
+    h, w = x.shape
+    return float(np.median(x[h // 4: 3 * h // 4, w // 4: 3 * w // 4]))
+
+
+def dataset_facing_disparity(dataset: Dataset) -> np.ndarray:
+    """(N,) `facing_disparity` of the first frame of every triple of a `TripleDataset` (or a ConcatDataset /
+    Subset of them) in dataset order, at the maps' stored size; reads one frame per triple. Per-frame
+    sequences only (disparity): pair maps (flow) have no facing surface, TypeError."""
+    from torch.utils.data import ConcatDataset, Subset
+
+    if isinstance(dataset, TripleDataset):
+        if dataset.pairwise:
+            raise TypeError(f"sequence {dataset.name}: pair maps (flow) have no facing disparity")
+        return np.array([facing_disparity(dataset.frames[t]) for t in range(len(dataset))], dtype=np.float64)
+    if isinstance(dataset, ConcatDataset):
+        return np.concatenate([dataset_facing_disparity(d) for d in dataset.datasets])
+    if isinstance(dataset, Subset):
+        return dataset_facing_disparity(dataset.dataset)[list(dataset.indices)]
+    raise TypeError(f"cannot read the frames of a {type(dataset).__name__}")
+
+
+def with_near_turns_repeated(dataset: Dataset, copies: int, turn_share: float = TURN_SHARE,
+                             near_share: float = NEAR_SHARE) -> Dataset:
+    """``dataset`` with its triples that turn while facing a near surface appended ``copies`` more times:
+    those in the top ``turn_share`` by largest |yaw| over the pairs (as `with_turns_repeated`) and in the top
+    ``near_share`` by `facing_disparity` of the first frame (ties included). A flat surface across the view
+    changes little in disparity as the camera turns, so nets trained on disparity under-read these rare
+    turns (BENCHMARKS.md, the hard-frames table); 0 copies: ``dataset``, no frame read."""
+    from torch.utils.data import ConcatDataset, Subset
+
+    if copies < 0 or not 0 < turn_share <= 1 or not 0 < near_share <= 1:
+        raise ValueError(f"with_near_turns_repeated: need copies >= 0, 0 < turn_share <= 1 and 0 < near_share <= 1, "
+                         f"got {copies}, {turn_share}, {near_share}")
+    if not copies:
+        return dataset
+    yaw = np.abs(dataset_targets(dataset)[0][:, :, 1]).max(axis=1)
+    near = dataset_facing_disparity(dataset)
+    chosen = (yaw >= np.quantile(yaw, 1 - turn_share)) & (near >= np.quantile(near, 1 - near_share))
+    if not chosen.any():
+        return dataset
+    return ConcatDataset([dataset] + [Subset(dataset, np.flatnonzero(chosen).tolist())] * copies)
+
+
 def dataset_targets(dataset: Dataset) -> tuple[np.ndarray, np.ndarray]:
     """The targets of a `TripleDataset`, or of a ConcatDataset / Subset of them, without reading frames.
 

@@ -58,7 +58,7 @@ from depth.errors import InputError
 from vo.bn_statistics import freeze_batchnorm, set_median_statistics
 from vo.geometry import invert_motion
 from vo.loss import pose_loss
-from vo.dataset import with_turns_repeated
+from vo.dataset import with_near_turns_repeated, with_turns_repeated
 from vo.network import VONet, VONetConfig, build_net
 from vo.targets import triple_pairs
 
@@ -133,6 +133,10 @@ class VOTrainConfig:
     # Oversampling of turns: the TURN_SHARE of training triples with the largest |yaw| appended this many more
     # times to the training set (`vo.dataset.with_turns_repeated`; the epochs grow with it); 0 = off.
     turn_copies: int = 0
+    # Oversampling of turns in front of a near surface (`vo.dataset.with_near_turns_repeated`: the triples both
+    # in the TURN_SHARE of largest |yaw| and in the NEAR_SHARE whose first disparity map is nearest at its centre)
+    # appended this many more times; 0 = off. Applied after turn_copies, to the set it made.
+    near_turn_copies: int = 0
     alpha: float = 350.0
     epochs: int = 30
     batch_size: int = 8  # triples per step (per rank under DDP)
@@ -157,7 +161,8 @@ class VOTrainConfig:
                              f"0 <= warmup_fraction < 1; got {self.optim.optimizer!r}, {self.optim.schedule!r}, {self.optim.warmup_fraction}")
         if self.precision not in PRECISIONS:
             raise InputError(f"precision {self.precision!r}: choose one of {', '.join(PRECISIONS)}")
-        check_ranges(self, {"checkpoint_every": ">=0", "log_every": ">=0", "cpu_threads": ">=0", "turn_copies": ">=0"})  # 0: off
+        check_ranges(self, {"checkpoint_every": ">=0", "log_every": ">=0", "cpu_threads": ">=0", "turn_copies": ">=0",
+                           "near_turn_copies": ">=0"})  # 0: off
         if not 0 <= self.norm_freeze_fraction < 1:
             raise InputError(f"norm_freeze_fraction: need 0 <= fraction < 1, got {self.norm_freeze_fraction}")
         if self.norm_freeze_fraction and self.net.norm != "batch":
@@ -519,7 +524,12 @@ def train(conf: VOTrainConfig, train_set: Dataset, out_dir, val_set: Dataset | N
         set_deterministic(True)
     seed_everything(conf.seed + dist_info.rank)
     _check_dataset(train_set, conf, "training")
-    train_set = with_turns_repeated(train_set, conf.turn_copies)
+    for copies, repeat, what in ((conf.turn_copies, with_turns_repeated, "turning"),
+                                 (conf.near_turn_copies, with_near_turns_repeated, "near turning")):
+        before = len(train_set)
+        train_set = repeat(train_set, copies)
+        if copies:
+            log.info("%s triples x %d more: %d -> %d training triples", what, copies, before, len(train_set))
     conf = with_target_statistics(conf, train_set)
     if conf.time_reversal:
         conf = replace(conf, net=replace(conf.net, time_symmetric=True))
