@@ -79,3 +79,22 @@ def test_near_turns_are_the_turning_triples_facing_the_nearest_surfaces():
     with pytest.raises(ValueError, match="copies"):
         with_near_turns_repeated(data, -1)
 
+
+
+def test_facing_disparity_follows_subsets_and_refuses_pair_maps():
+    from torch.utils.data import Subset
+
+    data = _near_data()
+    np.testing.assert_allclose(dataset_facing_disparity(Subset(data, [9, 2, 5])), [0.09, 0.02, 0.05])
+
+    class Flow:  # a pair sequence (flow): pair(i, j) maps, nothing faces a surface
+        shape = (8, 16)
+
+        def __len__(self):
+            return N
+
+        def pair(self, i, j):
+            return np.zeros((2, 8, 16), np.float32)
+
+    with pytest.raises(TypeError, match="pair maps"):
+        dataset_facing_disparity(TripleDataset(Flow(), _drive(1.0), True, (16, 8)))
