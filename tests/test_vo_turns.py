@@ -80,7 +80,6 @@ def test_near_turns_are_the_turning_triples_facing_the_nearest_surfaces():
         with_near_turns_repeated(data, -1)
 
 
-
 def test_facing_disparity_follows_subsets_and_refuses_pair_maps():
     from torch.utils.data import Subset
 

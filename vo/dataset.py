@@ -86,9 +86,18 @@ def with_turns_repeated(dataset: Dataset, copies: int, share: float = TURN_SHARE
         raise ValueError(f"with_turns_repeated: need copies >= 0 and 0 < share <= 1, got {copies}, {share}")
     if not copies:
         return dataset
-    yaw = np.abs(dataset_targets(dataset)[0][:, :, 1]).max(axis=1)  # Euler (rx, ry, rz): ry is the yaw
-    turning = np.flatnonzero(yaw >= np.quantile(yaw, 1 - share)).tolist()
+    turning = np.flatnonzero(_top_share(_largest_yaw(dataset), share)).tolist()
     return ConcatDataset([dataset] + [Subset(dataset, turning)] * copies)
+
+
+def _largest_yaw(dataset: Dataset) -> np.ndarray:
+    """(N,) largest |yaw| over each triple's pairs; Euler (rx, ry, rz): ry is the yaw."""
+    return np.abs(dataset_targets(dataset)[0][:, :, 1]).max(axis=1)
+
+
+def _top_share(values: np.ndarray, share: float) -> np.ndarray:
+    """(N,) bool: ``values`` in their top ``share`` (ties included)."""
+    return values >= np.quantile(values, 1 - share)
 
 
 NEAR_SHARE = 0.05  # `with_near_turns_repeated`: the share of triples, nearest facing surface first, that counts as near
@@ -110,17 +119,12 @@ def dataset_facing_disparity(dataset: Dataset) -> np.ndarray:
     """(N,) `facing_disparity` of the first frame of every triple of a `TripleDataset` (or a ConcatDataset /
     Subset of them) in dataset order, at the maps' stored size; reads one frame per triple. Per-frame
     sequences only (disparity): pair maps (flow) have no facing surface, TypeError."""
-    from torch.utils.data import ConcatDataset, Subset
+    def read(triples: TripleDataset) -> tuple[np.ndarray]:
+        if triples.pairwise:
+            raise TypeError(f"sequence {triples.name}: pair maps (flow) have no facing disparity")
+        return (np.array([facing_disparity(triples.frames[t]) for t in range(len(triples))], dtype=np.float64),)
 
-    if isinstance(dataset, TripleDataset):
-        if dataset.pairwise:
-            raise TypeError(f"sequence {dataset.name}: pair maps (flow) have no facing disparity")
-        return np.array([facing_disparity(dataset.frames[t]) for t in range(len(dataset))], dtype=np.float64)
-    if isinstance(dataset, ConcatDataset):
-        return np.concatenate([dataset_facing_disparity(d) for d in dataset.datasets])
-    if isinstance(dataset, Subset):
-        return dataset_facing_disparity(dataset.dataset)[list(dataset.indices)]
-    raise TypeError(f"cannot read the frames of a {type(dataset).__name__}")
+    return _per_triple(dataset, read, "read the frames of")[0]
 
 
 def with_near_turns_repeated(dataset: Dataset, copies: int, turn_share: float = TURN_SHARE,
@@ -137,9 +141,7 @@ def with_near_turns_repeated(dataset: Dataset, copies: int, turn_share: float = 
                          f"got {copies}, {turn_share}, {near_share}")
     if not copies:
         return dataset
-    yaw = np.abs(dataset_targets(dataset)[0][:, :, 1]).max(axis=1)
-    near = dataset_facing_disparity(dataset)
-    chosen = (yaw >= np.quantile(yaw, 1 - turn_share)) & (near >= np.quantile(near, 1 - near_share))
+    chosen = _top_share(_largest_yaw(dataset), turn_share) & _top_share(dataset_facing_disparity(dataset), near_share)
     if not chosen.any():
         return dataset
     return ConcatDataset([dataset] + [Subset(dataset, np.flatnonzero(chosen).tolist())] * copies)
@@ -150,17 +152,22 @@ def dataset_targets(dataset: Dataset) -> tuple[np.ndarray, np.ndarray]:
 
     Returns (euler (N, P, 3), trans (N, P, 3)) in dataset order; TypeError for other datasets.
     """
+    return _per_triple(dataset, lambda triples: (triples.euler, triples.trans), "read the targets of", " without loading its frames")
+
+
+def _per_triple(dataset: Dataset, read, what: str, why: str = "") -> tuple[np.ndarray, ...]:
+    """Per-triple arrays of a `TripleDataset` (``read(triples)``: a tuple of arrays of len(triples) rows), or
+    of a ConcatDataset / Subset of them, in dataset order; TypeError "cannot {what} a {type}{why}" otherwise."""
     from torch.utils.data import ConcatDataset, Subset
 
     if isinstance(dataset, TripleDataset):
-        return dataset.euler, dataset.trans
+        return read(dataset)
     if isinstance(dataset, ConcatDataset):
-        parts = [dataset_targets(d) for d in dataset.datasets]
-        return np.concatenate([e for e, _ in parts]), np.concatenate([t for _, t in parts])
+        parts = [_per_triple(d, read, what, why) for d in dataset.datasets]
+        return tuple(np.concatenate(arrays) for arrays in zip(*parts))
     if isinstance(dataset, Subset):
-        euler, trans = dataset_targets(dataset.dataset)
-        return euler[list(dataset.indices)], trans[list(dataset.indices)]
-    raise TypeError(f"cannot read the targets of a {type(dataset).__name__} without loading its frames")
+        return tuple(a[list(dataset.indices)] for a in _per_triple(dataset.dataset, read, what, why))
+    raise TypeError(f"cannot {what} a {type(dataset).__name__}{why}")
 
 
 class FrameDataset(Dataset):
