@@ -285,3 +285,31 @@ def test_bench_shipped_evaluates_a_depth_net_once_per_checkpoint_and_world(tools
     bench.render_stamp(world, "40").write_text("--seq 40 --frames 200")
     second = bench.depth_error(world, ["40"], str(ckpt), tmp_path / "work", True)
     assert len(calls) == 4 and second["caps"]["80"]["abs_rel"] == pytest.approx(0.4)
+
+
+def test_rotation_swap_takes_each_half_from_the_trajectory_it_names(tools_module):
+    """probe_rotation_swap.swap_rotations: the ground truth's rotations with the ground truth's translations
+    give the ground truth back; rotations of a trajectory that turns a constant extra 1 degree per frame with
+    the truth's translations give exactly that turning trajectory's headings, and its translations give the
+    truth's step lengths."""
+    import numpy as np
+
+    from vo.geometry import euler_to_matrix, integrate, to_homogeneous
+
+    probe = tools_module("probe_rotation_swap")
+    rng = np.random.default_rng(1)
+    euler = np.zeros((8, 3))
+    euler[:, 1] = rng.normal(0, 0.02, 8)
+    true = to_homogeneous(euler_to_matrix(euler), np.tile([0.1, 0.0, 1.0], (8, 1)))
+    turned = euler.copy()
+    turned[:, 1] += np.radians(1.0)
+    wrong = to_homogeneous(euler_to_matrix(turned), np.tile([0.0, 0.0, 2.0], (8, 1)))
+    gt, other = integrate(true[:, :3, :3], true[:, :3, 3]), integrate(wrong[:, :3, :3], wrong[:, :3, 3])
+    np.testing.assert_allclose(probe.swap_rotations(gt, gt), gt, atol=1e-12)
+    hybrid = probe.swap_rotations(other, gt)
+    np.testing.assert_allclose(hybrid[:, :3, :3], other[:, :3, :3], atol=1e-9)
+    steps = np.linalg.norm(np.diff(hybrid[:, :3, 3], axis=0), axis=1)
+    np.testing.assert_allclose(steps, np.linalg.norm([0.1, 0.0, 1.0]), atol=1e-9)
+    assert not np.allclose(hybrid, gt, atol=1e-3)
+    with pytest.raises(ValueError):
+        probe.swap_rotations(gt[:-1], gt)

@@ -1,0 +1,83 @@
+#!/usr/bin/env python3
+"""Which half of a trajectory errs, its rotations or its translations? Devkit errors of two finished
+trajectories of the same drives and of the two hybrids made by swapping their frame-to-frame rotations.
+
+    .venv/bin/python tools/probe_rotation_swap.py --gt bench-out/shipped/world-val/poses \\
+        --a bench-out/shipped/shipped-32bn/advo --b bench-out/shipped/classical-val
+
+For every NAME.txt in both A and B (KITTI pose files) with GT/NAME.txt, the motions m_t = P_{t-1}^-1 P_t
+of each are split into rotation and translation (the translation stays in the frame of t-1), and the
+hybrids "R of A, t of B" and "R of B, t of A" are chained again. A hybrid with A's translations and B's
+rotations that beats A says B's rotations are better than A's: e.g. whether the classical baseline's
+essential-matrix rotations would help AD-VO. Printed: t_err / r_err per drive and pooled per group (names
+below 80: windows of KITTI trajectories; 80 and up: procedural drives). Synthetic-world numbers, not KITTI
+numbers. Needs no GPU and no model: seconds on a CPU.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+
+def motions(poses):
+    """(N, 4, 4) poses -> (N-1, 4, 4) motions of frame t relative to frame t-1."""
+    import numpy as np
+
+    return np.linalg.inv(poses[:-1]) @ poses[1:]
+
+
+def swap_rotations(rotations_from, translations_from):
+    """Poses (N, 4, 4) chained from the motions' rotations of one trajectory and translations of another,
+    both (N, 4, 4) with the same first pose, which the result keeps."""
+    from vo.geometry import integrate
+
+    if rotations_from.shape != translations_from.shape:
+        raise ValueError(f"the trajectories differ in shape: {rotations_from.shape} vs {translations_from.shape}")
+    start = translations_from[0]
+    return integrate(motions(rotations_from)[:, :3, :3], motions(translations_from)[:, :3, 3], start[:3, :3], start[:3, 3])
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter,
+                                epilog=__doc__.split("\n\n", 1)[1])
+    p.add_argument("--gt", required=True, type=Path, help="folder of NAME.txt ground-truth poses")
+    p.add_argument("--a", required=True, type=Path, help="folder of NAME.txt poses of trajectory A (e.g. AD-VO)")
+    p.add_argument("--b", required=True, type=Path, help="folder of NAME.txt poses of trajectory B (e.g. classical)")
+    args = p.parse_args(argv)
+
+    from vo.devkit import evaluate_sequence, summarize
+    from depth.errors import InputError
+    from vo.pose_io import read_kitti_poses
+
+    names = sorted(f.stem for f in args.a.glob("*.txt") if (args.b / f.name).is_file() and (args.gt / f.name).is_file())
+    if not names:
+        print(f"probe_rotation_swap: error: no NAME.txt in all of {args.a}, {args.b} and {args.gt}", file=sys.stderr)
+        return 2
+    results: dict[str, dict] = {}
+    for name in names:
+        try:
+            gt, a, b = (read_kitti_poses(d / f"{name}.txt") for d in (args.gt, args.a, args.b))
+        except InputError as e:
+            print(f"probe_rotation_swap: error: {e}", file=sys.stderr)
+            return 2
+        if not len(gt) == len(a) == len(b):
+            print(f"probe_rotation_swap: error: {name}.txt: {len(gt)} / {len(a)} / {len(b)} poses in gt / a / b",
+                  file=sys.stderr)
+            return 2
+        variants = {"A": a, "B": b, "R of B, t of A": swap_rotations(b, a), "R of A, t of B": swap_rotations(a, b)}
+        for label, poses in variants.items():
+            results.setdefault(label, {})[name] = evaluate_sequence(gt, poses)
+        row = "  ".join(f"{label}: {r[name].t_err_pct:.2f} % / {r[name].r_err_deg_per_m:.4f}" for label, r in results.items())
+        print(f"{name}: {row}", flush=True)
+    for group, keep in (("KITTI windows", lambda n: int(n) < 80), ("procedural", lambda n: int(n) >= 80)):
+        for label, per_name in results.items():
+            chosen = [r for n, r in per_name.items() if n.isdigit() and keep(n)]
+            if chosen:
+                avg = summarize(chosen)["avg"]
+                print(f"{group}, {label}: {avg['t_err_pct']:.2f} % / {avg['r_err_deg_per_m']:.4f} deg/m")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
