@@ -24,10 +24,13 @@ import numpy as np
 from depth.engine.atomic import atomic_write_text
 from depth.engine.config import save_config
 from depth.engine.ranges import check_ranges
+from pipeline.classical.fallback import RotationFallbackConfig
 from pipeline.cloud.config import CloudConfig
 from depth.errors import InputError
 
 log = logging.getLogger(__name__)
+
+ROTATION_FALLBACKS = ("none", "classical")
 
 
 @dataclass(frozen=True)
@@ -57,6 +60,10 @@ class RunConfig:
     # read each frame pair both ways and average (time-symmetric AD-VO nets, `vo.inference`); None: as the
     # VO checkpoint was trained (net.time_symmetric)
     vo_symmetric: bool | None = None
+    # "classical": in turns in front of a near surface, where a disparity-only net reads the least, take the
+    # rotation of the classical two-view estimate (pipeline.classical.fallback; AD-VO's translation is kept)
+    rotation_fallback: str = "none"  # none | classical
+    fallback: RotationFallbackConfig = field(default_factory=RotationFallbackConfig)
     cloud: CloudConfig = field(default_factory=lambda: CloudConfig(stride=3))
     write_cloud: bool = True
     plot: bool = True
@@ -64,6 +71,8 @@ class RunConfig:
     def __post_init__(self) -> None:
         check_ranges(self, {"max_frames": ">=1", "batch_size": ">=1", "baseline": ">0"})
         self.cloud.check()  # a bad cloud setting fails here, not after depth and VO have run
+        if self.rotation_fallback not in ROTATION_FALLBACKS:
+            raise InputError(f"rotation_fallback must be one of {', '.join(ROTATION_FALLBACKS)}, got {self.rotation_fallback!r}")
 
 
 def _timed(timings: dict, key: str, start: float) -> None:
@@ -130,6 +139,11 @@ def main(conf: RunConfig) -> Path:
     t0 = time.perf_counter()
     poses = predictor.run_sequence(disparity, batch_size=conf.batch_size, progress=True)
     _timed(timings, "vo_s", t0)
+    fallback_pairs = None
+    if conf.rotation_fallback == "classical":
+        t0 = time.perf_counter()
+        poses, fallback_pairs = _classical_rotation_fallback(seq, cam, poses, disparity, baseline, conf.fallback)
+        _timed(timings, "fallback_s", t0)
 
     # The outputs are written into a staging folder and published together at the end: a run that
     # fails leaves the previous run's outputs untouched, and one that succeeds never leaves another
@@ -149,6 +163,8 @@ def main(conf: RunConfig) -> Path:
                    "path_length_m": float(_path_length(poses)),
                    "timings": timings, "outputs": [str(p) for p in finals[:-2]], "cache": str(cache_dir),
                    "vo_input_mismatches": input_mismatches}
+        if fallback_pairs is not None:
+            summary["rotation_fallback_pairs"] = fallback_pairs
         save_config(conf, stage / "run_config.yaml")
         atomic_write_text(stage / "summary.json", json.dumps(summary, indent=2) + "\n")
         _publish(stage, out)
@@ -194,6 +210,26 @@ def _decode_workers() -> int:
 
 def _path_length(poses: np.ndarray) -> float:
     return float(np.linalg.norm(np.diff(poses[:, :3, 3], axis=0), axis=1).sum())
+
+
+def _classical_rotation_fallback(seq, cam: int, poses: np.ndarray, disparity, baseline: float,
+                                 conf: RotationFallbackConfig) -> tuple[np.ndarray, int]:
+    """AD-VO's poses with the classical two-view rotation in near-facade turns (`pipeline.classical.fallback`);
+    returns the poses and how many pairs took the classical rotation."""
+    from pipeline.classical.config import ClassicalVOConfig
+    from pipeline.classical.fallback import facing_depth, fallback_mask, motions, with_rotations
+    from pipeline.classical.odometry import chain, estimate_steps, to_cam0
+    from pipeline.data.kitti import CameraImages
+
+    calib = seq.calib
+    steps = estimate_steps(CameraImages(seq, cam), calib.K(cam), ClassicalVOConfig(), progress=True)
+    classical = to_cam0(chain(steps, np.ones(len(steps))), calib.T_cam_cam0(cam))  # unit steps: only R is used
+    fx_w = calib.fx_over_width(cam)
+    facing = np.array([facing_depth(disparity[t], fx_w, baseline) for t in range(len(disparity))])
+    mask = fallback_mask(facing, motions(classical), conf)
+    log.info("rotation fallback: %d of %d pairs took the classical rotation (facing < %.1f m, |yaw| >= %.2f deg)",
+             int(mask.sum()), len(mask), conf.near_m, conf.min_yaw_deg)
+    return with_rotations(poses, classical, mask), int(mask.sum())
 
 
 def _write_trajectory(out: Path, seq, poses: np.ndarray, plot: bool) -> list[Path]:

@@ -1,0 +1,79 @@
+"""The classical rotation fallback of ``advo run --rotation-fallback classical``: two-view rotations where a
+disparity-only net reads the least.
+
+A net that sees only disparity has little to read while the camera turns in front of a near surface: a
+frontal plane's disparity barely changes as it turns, and flat ground's not at all. Feature tracks on that
+surface have the most parallax, and the essential matrix reads the turn well there. On the validation windows
+of 00-07 the shipped AD-VO reads those frames at 0.72 of their yaw (rmse 1.02 deg/frame) and this module's
+classical two-view estimate at 1.05 (rmse 0.17); everywhere else AD-VO's trajectories are better
+(BENCHMARKS.md). So a pair (t-1, t) takes the classical rotation only when both hold:
+
+- the surface camera ``cam`` faces at t-1 is nearer than ``near_m``: the median metric depth of the central
+  half of its disparity map (`facing_depth`), and
+- the classical estimate turns by at least ``min_yaw_deg`` in yaw.
+
+The pair keeps AD-VO's translation (the metric scale). The defaults are the shipped training set's own
+quantiles, not values fitted to a test drive: 11 m is the 95th percentile of facing disparity there (0.028
+of the width at the world's f*B/W of 0.311), and 0.42 deg/frame is the 80th percentile of |yaw|. These are
+the thresholds ``near_turn_copies`` uses to pick its triples.
+
+Pure: arrays in, arrays out.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from depth.engine.ranges import check_ranges
+
+
+@dataclass(frozen=True)
+class RotationFallbackConfig:
+    near_m: float = 11.0  # the faced surface must be nearer than this (metres, median of the central half)
+    min_yaw_deg: float = 0.42  # and the classical estimate must turn at least this much per frame
+
+    def __post_init__(self) -> None:
+        check_ranges(self, {"near_m": ">0", "min_yaw_deg": ">=0"}, "fallback.")
+
+
+def facing_depth(disparity: np.ndarray, fx_over_width: float, baseline_m: float) -> float:
+    """Metric depth (m) of the surface a camera faces: from one disparity map (H, W) or (C, H, W) as a fraction
+    of width, its central half's median (`vo.dataset.facing_disparity`); inf where that is not positive (sky)."""
+    from vo.dataset import facing_disparity
+
+    median = facing_disparity(disparity)
+    return fx_over_width * baseline_m / median if median > 0 else float("inf")
+
+
+def motions(poses: np.ndarray) -> np.ndarray:
+    """(N, 4, 4) poses -> (N-1, 4, 4) motions of frame t relative to frame t-1."""
+    poses = np.asarray(poses, dtype=np.float64)
+    return np.linalg.inv(poses[:-1]) @ poses[1:]
+
+
+def fallback_mask(facing_m: np.ndarray, classical: np.ndarray, conf: RotationFallbackConfig) -> np.ndarray:
+    """facing_m (N,) facing depth of every frame, classical (N-1, 4, 4) classical motions -> (N-1,) bool:
+    which pairs take the classical rotation."""
+    from vo.geometry import matrix_to_euler
+
+    facing_m, classical = np.asarray(facing_m, dtype=np.float64), np.asarray(classical, dtype=np.float64)
+    if facing_m.ndim != 1 or classical.shape != (len(facing_m) - 1, 4, 4):
+        raise ValueError(f"fallback_mask: expected facing (N,) and motions (N-1, 4, 4), got {facing_m.shape} and {classical.shape}")
+    yaw_deg = np.degrees(np.abs(matrix_to_euler(classical[:, :3, :3])[:, 1]))
+    return (facing_m[:-1] < conf.near_m) & (yaw_deg >= conf.min_yaw_deg)
+
+
+def with_rotations(poses: np.ndarray, classical_poses: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """Poses (N, 4, 4) chained again from the motions of ``poses``, where ``mask`` (N-1,) holds with the
+    rotation of ``classical_poses``' motion instead. The first pose and every translation step are kept."""
+    from vo.geometry import integrate
+
+    poses, classical_poses = np.asarray(poses, dtype=np.float64), np.asarray(classical_poses, dtype=np.float64)
+    mask = np.asarray(mask, dtype=bool)
+    if poses.shape != classical_poses.shape or poses.ndim != 3 or mask.shape != (len(poses) - 1,):
+        raise ValueError(f"with_rotations: expected two (N, 4, 4) trajectories and an (N-1,) mask, got "
+                         f"{poses.shape}, {classical_poses.shape} and {mask.shape}")
+    own, other = motions(poses), motions(classical_poses)
+    R = np.where(mask[:, None, None], other[:, :3, :3], own[:, :3, :3])
+    return integrate(R, own[:, :3, 3], poses[0, :3, :3], poses[0, :3, 3])

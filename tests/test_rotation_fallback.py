@@ -1,0 +1,118 @@
+"""The classical rotation fallback (`pipeline.classical.fallback`, `advo run --rotation-fallback classical`):
+the gate on hand-worked frames, the re-chaining against analytic trajectories, and the run's plumbing
+against `advo baseline`'s own rotations."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import yaml
+
+from depth.errors import InputError
+from pipeline.classical.fallback import RotationFallbackConfig, facing_depth, fallback_mask, motions, with_rotations
+from vo.geometry import euler_to_matrix, integrate, to_homogeneous
+
+
+def _turning(yaw_deg, step=(0.0, 0.0, 1.0)):
+    """Poses (N+1, 4, 4) of a drive that turns yaw_deg[k] and moves ``step`` (in its own frame) at pair k."""
+    euler = np.zeros((len(yaw_deg), 3))
+    euler[:, 1] = np.radians(yaw_deg)
+    m = to_homogeneous(euler_to_matrix(euler), np.tile(step, (len(yaw_deg), 1)))
+    return integrate(m[:, :3, :3], m[:, :3, 3])
+
+
+def test_facing_depth_reads_the_central_half_in_metres():
+    d = np.full((8, 16), 0.001, dtype=np.float32)  # a far border ...
+    d[2:6, 4:12] = 0.0311  # ... around a central half at 0.311 / 0.0311 = 10 m
+    assert facing_depth(d, 0.311, 1.0) == pytest.approx(10.0, rel=1e-5)
+    assert facing_depth(d, 0.311, 0.5) == pytest.approx(5.0, rel=1e-5)  # metric depth scales with the baseline
+    assert facing_depth(d[None], 0.311, 1.0) == pytest.approx(10.0, rel=1e-5)  # a (C, H, W) map: its first channel
+    assert facing_depth(np.zeros((8, 16)), 0.311, 1.0) == float("inf")  # sky: nothing faced
+
+
+def test_the_gate_needs_a_near_surface_and_a_classical_turn():
+    classical = motions(_turning([1.0, 1.0, 0.1, -2.0]))
+    facing = np.array([5.0, 20.0, 5.0, 8.0, 3.0])  # frame t-1 of pair t-1 -> t decides
+    mask = fallback_mask(facing, classical, RotationFallbackConfig(near_m=11.0, min_yaw_deg=0.42))
+    np.testing.assert_array_equal(mask, [True, False, False, True])  # far / too little turn / a right turn counts
+    assert not fallback_mask(facing, classical, RotationFallbackConfig(near_m=1.0)).any()
+    with pytest.raises(ValueError):
+        fallback_mask(facing[:-1], classical, RotationFallbackConfig())
+
+
+def test_with_rotations_swaps_only_the_masked_rotations():
+    truth = _turning([0.0, 3.0, 3.0, 0.0], step=(0.1, 0.0, 1.0))
+    under_read = _turning([0.0, 1.0, 1.0, 0.0], step=(0.1, 0.0, 1.0))  # the turn read at a third, steps right
+    np.testing.assert_allclose(with_rotations(under_read, truth, np.zeros(4, bool)), under_read, atol=1e-12)
+    np.testing.assert_allclose(with_rotations(under_read, truth, np.array([False, True, True, False])), truth, atol=1e-9)
+    half = with_rotations(under_read, truth, np.array([False, True, False, False]))
+    heading = np.degrees(np.arctan2(half[-1, 0, 2], half[-1, 2, 2]))
+    assert heading == pytest.approx(3.0 + 1.0, abs=1e-9)  # the first turn read right, the second as before
+    start = to_homogeneous(euler_to_matrix(np.array([[0.0, 0.5, 0.0]])), np.array([[1.0, 2.0, 3.0]]))[0]
+    moved = start @ under_read  # the first pose is kept, whatever it is
+    np.testing.assert_allclose(with_rotations(moved, start @ truth, np.ones(4, bool)), start @ truth, atol=1e-9)
+    with pytest.raises(ValueError):
+        with_rotations(under_read, truth, np.zeros(3, bool))
+
+
+def test_a_bad_fallback_setting_fails_where_the_config_is_built():
+    from pipeline.stages.run import RunConfig
+
+    with pytest.raises(InputError, match="rotation_fallback"):
+        RunConfig(input="x", rotation_fallback="orb")
+    with pytest.raises(InputError, match="near_m"):
+        RotationFallbackConfig(near_m=0.0)
+
+
+@pytest.fixture(scope="module")
+def drive(tmp_path_factory):
+    from _ckpts import depth_checkpoint, vo_checkpoint
+    from pipeline.cli import main as cli
+    from vo.network import VONetConfig
+
+    d = tmp_path_factory.mktemp("fallback")
+    size = (96, 32)
+    depth = depth_checkpoint(d / "depth.pt", size)
+    vo = vo_checkpoint(d / "vo.pt", VONetConfig(input="disparity", attention=True, input_size=size))
+    assert cli(["synth", "--out", str(d / "world"), "--seq", "00", "--procedural", "--frames", "10", "--size", "192x64",
+                "--seed", "3"]) == 0
+    return d, depth, vo
+
+
+def _run(drive, out, *extra):
+    from pipeline.cli import main as cli
+
+    d, depth, vo = drive
+    assert cli(["run", "--input", str(d / "world"), "--seq", "00", "--out", str(out), "--depth-ckpt", str(depth),
+                "--vo-ckpt", str(vo), "--no-cloud", "--no-plot", *extra]) == 0
+    from vo.pose_io import read_kitti_poses
+
+    return read_kitti_poses(out / "trajectory.txt"), json.loads((out / "summary.json").read_text())
+
+
+def test_run_takes_the_baselines_rotations_where_the_gate_opens(drive, tmp_path):
+    from pipeline.cli import main as cli
+    from vo.pose_io import read_kitti_poses
+
+    d, _, _ = drive
+    plain, summary = _run(drive, tmp_path / "plain")
+    assert "rotation_fallback_pairs" not in summary
+    closed = tmp_path / "closed.yaml"
+    closed.write_text(yaml.safe_dump({"rotation_fallback": "classical", "fallback": {"near_m": 1e-6}}))
+    shut, summary = _run(drive, tmp_path / "shut", "--config", str(closed))
+    assert summary["rotation_fallback_pairs"] == 0
+    np.testing.assert_allclose(shut, plain, atol=1e-9)  # a gate that never opens changes nothing
+    wide = tmp_path / "wide.yaml"
+    wide.write_text(yaml.safe_dump({"rotation_fallback": "classical", "fallback": {"near_m": 1e9, "min_yaw_deg": 0.0}}))
+    every, summary = _run(drive, tmp_path / "every", "--config", str(wide))
+    assert summary["rotation_fallback_pairs"] == len(plain) - 1
+    assert cli(["baseline", "--data", str(d / "world"), "--seq", "00", "--out", str(tmp_path / "bl"), "--scale", "gt"]) == 0
+    classical = read_kitti_poses(tmp_path / "bl" / "00.txt")
+    np.testing.assert_allclose(motions(every)[:, :3, :3], motions(classical)[:, :3, :3], atol=1e-6)
+    np.testing.assert_allclose(np.linalg.norm(motions(every)[:, :3, 3], axis=1),
+                               np.linalg.norm(motions(plain)[:, :3, 3], axis=1), atol=1e-6)  # AD-VO's steps kept
+    from pipeline.stages.run import RunConfig  # the resolved setting is saved next to the output
+    saved = yaml.safe_load((tmp_path / "every" / "run_config.yaml").read_text())
+    assert saved["rotation_fallback"] == "classical" and saved["fallback"]["near_m"] == 1e9
+    assert RunConfig().rotation_fallback == "none"
