@@ -44,7 +44,7 @@ def test_the_gate_needs_a_near_surface_and_a_classical_turn():
 def test_with_rotations_swaps_only_the_masked_rotations():
     truth = _turning([0.0, 3.0, 3.0, 0.0], step=(0.1, 0.0, 1.0))
     under_read = _turning([0.0, 1.0, 1.0, 0.0], step=(0.1, 0.0, 1.0))  # the turn read at a third, steps right
-    np.testing.assert_allclose(with_rotations(under_read, truth, np.zeros(4, bool)), under_read, atol=1e-12)
+    np.testing.assert_array_equal(with_rotations(under_read, truth, np.zeros(4, bool)), under_read)
     np.testing.assert_allclose(with_rotations(under_read, truth, np.array([False, True, True, False])), truth, atol=1e-9)
     half = with_rotations(under_read, truth, np.array([False, True, False, False]))
     heading = np.degrees(np.arctan2(half[-1, 0, 2], half[-1, 2, 2]))
@@ -102,7 +102,7 @@ def test_run_takes_the_baselines_rotations_where_the_gate_opens(drive, tmp_path)
     closed.write_text(yaml.safe_dump({"rotation_fallback": "classical", "fallback": {"near_m": 1e-6}}))
     shut, summary = _run(drive, tmp_path / "shut", "--config", str(closed))
     assert summary["rotation_fallback_pairs"] == 0
-    np.testing.assert_allclose(shut, plain, atol=1e-9)  # a gate that never opens changes nothing
+    np.testing.assert_array_equal(shut, plain)  # a gate that never opens changes nothing
     wide = tmp_path / "wide.yaml"
     wide.write_text(yaml.safe_dump({"rotation_fallback": "classical", "fallback": {"near_m": 1e9, "min_yaw_deg": 0.0}}))
     every, summary = _run(drive, tmp_path / "every", "--config", str(wide))

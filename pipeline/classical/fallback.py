@@ -66,7 +66,8 @@ def fallback_mask(facing_m: np.ndarray, classical: np.ndarray, conf: RotationFal
 
 def with_rotations(poses: np.ndarray, classical_poses: np.ndarray, mask: np.ndarray) -> np.ndarray:
     """Poses (N, 4, 4) chained again from the motions of ``poses``, where ``mask`` (N-1,) holds with the
-    rotation of ``classical_poses``' motion instead. The first pose and every translation step are kept."""
+    rotation of ``classical_poses``' motion instead. The first pose and every translation step are kept; with no
+    pair masked, ``poses`` is returned unchanged."""
     from vo.geometry import integrate
 
     poses, classical_poses = np.asarray(poses, dtype=np.float64), np.asarray(classical_poses, dtype=np.float64)
@@ -74,6 +75,8 @@ def with_rotations(poses: np.ndarray, classical_poses: np.ndarray, mask: np.ndar
     if poses.shape != classical_poses.shape or poses.ndim != 3 or mask.shape != (len(poses) - 1,):
         raise ValueError(f"with_rotations: expected two (N, 4, 4) trajectories and an (N-1,) mask, got "
                          f"{poses.shape}, {classical_poses.shape} and {mask.shape}")
+    if not mask.any():
+        return poses.copy()  # nothing swapped: the trajectory as it was, not re-chained
     own, other = motions(poses), motions(classical_poses)
     R = np.where(mask[:, None, None], other[:, :3, :3], own[:, :3, :3])
     return integrate(R, own[:, :3, 3], poses[0, :3, :3], poses[0, :3, 3])

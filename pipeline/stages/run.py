@@ -7,7 +7,9 @@ Writes under ``out``: ``trajectory.txt`` (KITTI 12 columns, one row per frame), 
 ``cloud.png`` (a top view and a perspective view of the cloud, `pipeline.cloud.picture`),
 ``metrics.json`` (``advo eval --json`` schema) when there is ground truth, ``run_config.yaml`` and the
 disparity cache under ``cache/`` (reused by a later run with the same depth checkpoint and the same input; a
-sequence cached from another input, by its fingerprint, is recomputed).
+sequence cached from another input, by its fingerprint, is recomputed). With ``rotation_fallback="classical"``
+the pairs that turn in front of a near surface take the classical two-view rotation
+(`pipeline.classical.fallback`), and ``summary.json`` counts them.
 """
 from __future__ import annotations
 
