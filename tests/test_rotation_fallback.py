@@ -10,7 +10,8 @@ import pytest
 import yaml
 
 from depth.errors import InputError
-from pipeline.classical.fallback import RotationFallbackConfig, facing_depth, fallback_mask, motions, with_rotations
+from pipeline.classical.fallback import (RotationFallbackConfig, facing_depth, fallback_mask, motions, tracked_spans,
+                                         with_rotations)
 from vo.geometry import euler_to_matrix, integrate, to_homogeneous
 
 
@@ -44,16 +45,36 @@ def test_the_gate_needs_a_near_surface_and_a_classical_turn():
 def test_with_rotations_swaps_only_the_masked_rotations():
     truth = _turning([0.0, 3.0, 3.0, 0.0], step=(0.1, 0.0, 1.0))
     under_read = _turning([0.0, 1.0, 1.0, 0.0], step=(0.1, 0.0, 1.0))  # the turn read at a third, steps right
-    np.testing.assert_array_equal(with_rotations(under_read, truth, np.zeros(4, bool)), under_read)
-    np.testing.assert_allclose(with_rotations(under_read, truth, np.array([False, True, True, False])), truth, atol=1e-9)
-    half = with_rotations(under_read, truth, np.array([False, True, False, False]))
+    true_motions = motions(truth)
+    np.testing.assert_array_equal(with_rotations(under_read, true_motions, np.zeros(4, bool)), under_read)
+    np.testing.assert_allclose(with_rotations(under_read, true_motions, np.array([False, True, True, False])), truth, atol=1e-9)
+    half = with_rotations(under_read, true_motions, np.array([False, True, False, False]))
     heading = np.degrees(np.arctan2(half[-1, 0, 2], half[-1, 2, 2]))
     assert heading == pytest.approx(3.0 + 1.0, abs=1e-9)  # the first turn read right, the second as before
     start = to_homogeneous(euler_to_matrix(np.array([[0.0, 0.5, 0.0]])), np.array([[1.0, 2.0, 3.0]]))[0]
     moved = start @ under_read  # the first pose is kept, whatever it is
-    np.testing.assert_allclose(with_rotations(moved, start @ truth, np.ones(4, bool)), start @ truth, atol=1e-9)
+    np.testing.assert_allclose(with_rotations(moved, true_motions, np.ones(4, bool)), start @ truth, atol=1e-9)
     with pytest.raises(ValueError):
-        with_rotations(under_read, truth, np.zeros(3, bool))
+        with_rotations(under_read, true_motions, np.zeros(3, bool))
+    with pytest.raises(ValueError):
+        with_rotations(under_read, truth, np.zeros(4, bool))  # poses where motions belong
+
+
+def test_the_tracker_runs_only_around_the_pairs_that_face_a_near_surface():
+    far, near = 50.0, 5.0
+    facing = np.array([far] * 10 + [near] * 2 + [far] * 3 + [near] + [far] * 8)  # 24 frames, 23 pairs
+    # pairs (10, 11), (11, 12) and (15, 16) need a classical motion; 3 frames of warm-up before each
+    assert tracked_spans(facing, 11.0, warmup=3) == [(7, 17)]  # 12 + 3 warm-up reaches back into the first span
+    assert tracked_spans(facing, 11.0, warmup=1) == [(9, 13), (14, 17)]
+    assert tracked_spans(facing, 1.0) == []  # nothing near: no tracking at all
+    assert tracked_spans(np.full(5, near), 11.0) == [(0, 5)]  # near everywhere: every frame, clipped at 0
+    last = np.array([far] * 5 + [near, far])  # the last pair's first frame is near
+    assert tracked_spans(last, 11.0, warmup=0) == [(5, 7)]
+    for a, b in tracked_spans(facing, 11.0, warmup=2):  # every needed pair lies inside a span
+        assert 0 <= a < b <= len(facing)
+    needed = np.flatnonzero(facing[:-1] < 11.0)
+    spans = tracked_spans(facing, 11.0, warmup=2)
+    assert all(any(a <= k and k + 1 < b for a, b in spans) for k in needed)
 
 
 def test_a_bad_fallback_setting_fails_where_the_config_is_built():

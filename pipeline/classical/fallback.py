@@ -64,19 +64,34 @@ def fallback_mask(facing_m: np.ndarray, classical: np.ndarray, conf: RotationFal
     return (facing_m[:-1] < conf.near_m) & (yaw_deg >= conf.min_yaw_deg)
 
 
-def with_rotations(poses: np.ndarray, classical_poses: np.ndarray, mask: np.ndarray) -> np.ndarray:
-    """Poses (N, 4, 4) chained again from the motions of ``poses``, where ``mask`` (N-1,) holds with the
-    rotation of ``classical_poses``' motion instead. The first pose and every translation step are kept; with no
+def tracked_spans(facing_m: np.ndarray, near_m: float, warmup: int = 3) -> list[tuple[int, int]]:
+    """Frame spans ``[a, b)`` the classical tracker must run over so that every pair (t-1, t) whose frame t-1
+    faces a surface nearer than ``near_m`` has a classical motion, each span starting ``warmup`` frames early
+    (the tracker's tracks and heading prior settle); overlapping or touching spans are merged. facing_m (N,)."""
+    facing_m = np.asarray(facing_m, dtype=np.float64)
+    spans: list[tuple[int, int]] = []
+    for k in np.flatnonzero(facing_m[:-1] < near_m):  # pair k = frames (k, k+1)
+        a, b = max(0, int(k) - warmup), int(k) + 2
+        if spans and a <= spans[-1][1]:
+            spans[-1] = (spans[-1][0], max(spans[-1][1], b))
+        else:
+            spans.append((a, b))
+    return spans
+
+
+def with_rotations(poses: np.ndarray, classical: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """Poses (N, 4, 4) chained again from their own motions, where ``mask`` (N-1,) holds with the rotation of
+    the classical motion (N-1, 4, 4) instead. The first pose and every translation step are kept; with no
     pair masked, ``poses`` is returned unchanged."""
     from vo.geometry import integrate
 
-    poses, classical_poses = np.asarray(poses, dtype=np.float64), np.asarray(classical_poses, dtype=np.float64)
+    poses, classical = np.asarray(poses, dtype=np.float64), np.asarray(classical, dtype=np.float64)
     mask = np.asarray(mask, dtype=bool)
-    if poses.shape != classical_poses.shape or poses.ndim != 3 or mask.shape != (len(poses) - 1,):
-        raise ValueError(f"with_rotations: expected two (N, 4, 4) trajectories and an (N-1,) mask, got "
-                         f"{poses.shape}, {classical_poses.shape} and {mask.shape}")
+    if poses.ndim != 3 or classical.shape != (len(poses) - 1, 4, 4) or mask.shape != (len(poses) - 1,):
+        raise ValueError(f"with_rotations: expected (N, 4, 4) poses, (N-1, 4, 4) motions and an (N-1,) mask, got "
+                         f"{poses.shape}, {classical.shape} and {mask.shape}")
     if not mask.any():
         return poses.copy()  # nothing swapped: the trajectory as it was, not re-chained
-    own, other = motions(poses), motions(classical_poses)
-    R = np.where(mask[:, None, None], other[:, :3, :3], own[:, :3, :3])
+    own = motions(poses)
+    R = np.where(mask[:, None, None], classical[:, :3, :3], own[:, :3, :3])
     return integrate(R, own[:, :3, 3], poses[0, :3, :3], poses[0, :3, 3])

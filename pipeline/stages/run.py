@@ -217,21 +217,45 @@ def _path_length(poses: np.ndarray) -> float:
 def _classical_rotation_fallback(seq, cam: int, poses: np.ndarray, disparity, baseline: float,
                                  conf: RotationFallbackConfig) -> tuple[np.ndarray, int]:
     """AD-VO's poses with the classical two-view rotation in near-facade turns (`pipeline.classical.fallback`);
-    returns the poses and how many pairs took the classical rotation."""
+    returns the poses and how many pairs took the classical rotation. The tracker runs only over the spans
+    that face a near surface (most drives have none), each from a few frames before."""
     from pipeline.classical.config import ClassicalVOConfig
-    from pipeline.classical.fallback import facing_depth, fallback_mask, motions, with_rotations
-    from pipeline.classical.odometry import chain, estimate_steps, to_cam0
+    from pipeline.classical.fallback import facing_depth, fallback_mask, tracked_spans, with_rotations
+    from pipeline.classical.odometry import estimate_steps
     from pipeline.data.kitti import CameraImages
+    from vo.geometry import to_homogeneous
 
     calib = seq.calib
-    steps = estimate_steps(CameraImages(seq, cam), calib.K(cam), ClassicalVOConfig(), progress=True)
-    classical = to_cam0(chain(steps, np.ones(len(steps))), calib.T_cam_cam0(cam))  # unit steps: only R is used
     fx_w = calib.fx_over_width(cam)
     facing = np.array([facing_depth(disparity[t], fx_w, baseline) for t in range(len(disparity))])
-    mask = fallback_mask(facing, motions(classical), conf)
-    log.info("rotation fallback: %d of %d pairs took the classical rotation (facing < %.1f m, |yaw| >= %.2f deg)",
-             int(mask.sum()), len(mask), conf.near_m, conf.min_yaw_deg)
+    spans = tracked_spans(facing, conf.near_m)
+    images, K, classical_conf = CameraImages(seq, cam), calib.K(cam), ClassicalVOConfig()
+    T_cam_cam0 = calib.T_cam_cam0(cam)
+    classical = np.tile(np.eye(4), (len(poses) - 1, 1, 1))  # identity where not tracked: no yaw, never gated
+    for a, b in spans:
+        steps = estimate_steps(_FrameSpan(images, a, b), K, classical_conf, progress=False)
+        m_cam = to_homogeneous(np.stack([s.R for s in steps]), np.stack([s.t for s in steps]))
+        classical[a:b - 1] = np.linalg.inv(T_cam_cam0) @ m_cam @ T_cam_cam0  # camera c's motion as camera 0's
+    mask = fallback_mask(facing, classical, conf)
+    log.info("rotation fallback: tracked %d of %d frames in %d span(s); %d pairs took the classical rotation "
+             "(facing < %.1f m, |yaw| >= %.2f deg)", sum(b - a for a, b in spans), len(poses), len(spans),
+             int(mask.sum()), conf.near_m, conf.min_yaw_deg)
     return with_rotations(poses, classical, mask), int(mask.sum())
+
+
+class _FrameSpan:
+    """Frames ``[a, b)`` of a lazy frame list, itself a lazy list."""
+
+    def __init__(self, frames, a: int, b: int):
+        self.frames, self.a, self.b = frames, a, b
+
+    def __len__(self) -> int:
+        return self.b - self.a
+
+    def __getitem__(self, i: int):
+        if not 0 <= i < len(self):
+            raise IndexError(i)
+        return self.frames[self.a + i]
 
 
 def _write_trajectory(out: Path, seq, poses: np.ndarray, plot: bool) -> list[Path]:
