@@ -137,3 +137,31 @@ def test_run_takes_the_baselines_rotations_where_the_gate_opens(drive, tmp_path)
     saved = yaml.safe_load((tmp_path / "every" / "run_config.yaml").read_text())
     assert saved["rotation_fallback"] == "classical" and saved["fallback"]["near_m"] == 1e9
     assert RunConfig().rotation_fallback == "none"
+
+
+def test_a_pair_the_tracker_failed_on_keeps_the_nets_rotation(monkeypatch):
+    """The run's fallback over a fake drive that faces a wall 5 m away throughout: the classical tracker
+    (stubbed) turns 2 degrees per pair but fails on pair 1, whose held motion must not be used."""
+    from types import SimpleNamespace
+
+    import pipeline.classical.odometry as odometry
+    from pipeline.classical.two_view import Step
+    from pipeline.stages import run
+
+    turn = euler_to_matrix(np.array([0.0, np.radians(2.0), 0.0]))
+    statuses = ["ok", "failed", "ok", "ok"]
+
+    def fake_steps(images, K, conf, progress=True):
+        assert len(images) == 5  # one span: every frame faces the wall
+        return [Step(turn, np.array([0.0, 0.0, 1.0]), status) for status in statuses]
+
+    monkeypatch.setattr(odometry, "estimate_steps", fake_steps)
+    calib = SimpleNamespace(fx_over_width=lambda cam: 0.311, K=lambda cam: np.eye(3), T_cam_cam0=lambda cam: np.eye(4))
+    seq = SimpleNamespace(calib=calib, __len__=lambda: 5)
+    straight = _turning([0.0] * 4)
+    walls = [np.full((8, 16), 0.311 / 5.0, dtype=np.float32)] * 5
+    poses, swapped = run._classical_rotation_fallback(seq, 2, straight, walls, 1.0, RotationFallbackConfig())
+    assert swapped == 3
+    yaw = np.degrees(np.arctan2(motions(poses)[:, 0, 2], motions(poses)[:, 2, 2]))
+    np.testing.assert_allclose(yaw, [2.0, 0.0, 2.0, 2.0], atol=1e-9)
+    np.testing.assert_allclose(motions(poses)[:, :3, 3], motions(straight)[:, :3, 3], atol=1e-9)  # AD-VO's steps

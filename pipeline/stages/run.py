@@ -218,7 +218,8 @@ def _classical_rotation_fallback(seq, cam: int, poses: np.ndarray, disparity, ba
                                  conf: RotationFallbackConfig) -> tuple[np.ndarray, int]:
     """AD-VO's poses with the classical two-view rotation in near-facade turns (`pipeline.classical.fallback`);
     returns the poses and how many pairs took the classical rotation. The tracker runs only over the spans
-    that face a near surface (most drives have none), each from a few frames before."""
+    that face a near surface (most drives have none), each from a few frames before; a pair the tracker
+    failed on (too few inliers) keeps AD-VO's rotation."""
     from pipeline.classical.config import ClassicalVOConfig
     from pipeline.classical.fallback import facing_depth, fallback_mask, tracked_spans, with_rotations
     from pipeline.classical.odometry import estimate_steps
@@ -235,6 +236,7 @@ def _classical_rotation_fallback(seq, cam: int, poses: np.ndarray, disparity, ba
     for a, b in spans:
         steps = estimate_steps(_FrameSpan(images, a, b), K, classical_conf, progress=False)
         m_cam = to_homogeneous(np.stack([s.R for s in steps]), np.stack([s.t for s in steps]))
+        m_cam[[s.status != "ok" for s in steps]] = np.eye(4)  # a failed pair holds a stale motion: not used
         classical[a:b - 1] = np.linalg.inv(T_cam_cam0) @ m_cam @ T_cam_cam0  # camera c's motion as camera 0's
     mask = fallback_mask(facing, classical, conf)
     log.info("rotation fallback: tracked %d of %d frames in %d span(s); %d pairs took the classical rotation "
