@@ -117,7 +117,7 @@ def test_run_takes_the_baselines_rotations_where_the_gate_opens(drive, tmp_path)
     from vo.pose_io import read_kitti_poses
 
     d, _, _ = drive
-    plain, summary = _run(drive, tmp_path / "plain")
+    plain, summary = _run(drive, tmp_path / "plain", "--rotation-fallback", "none")
     assert "rotation_fallback_pairs" not in summary
     closed = tmp_path / "closed.yaml"
     closed.write_text(yaml.safe_dump({"rotation_fallback": "classical", "fallback": {"near_m": 1e-6}}))
@@ -136,7 +136,7 @@ def test_run_takes_the_baselines_rotations_where_the_gate_opens(drive, tmp_path)
     from pipeline.stages.run import RunConfig  # the resolved setting is saved next to the output
     saved = yaml.safe_load((tmp_path / "every" / "run_config.yaml").read_text())
     assert saved["rotation_fallback"] == "classical" and saved["fallback"]["near_m"] == 1e9
-    assert RunConfig().rotation_fallback == "none"
+    assert RunConfig().rotation_fallback == "classical"  # the default, measured on the validation windows
 
 
 def test_a_pair_the_tracker_failed_on_keeps_the_nets_rotation(monkeypatch):

@@ -8,8 +8,8 @@ Writes under ``out``: ``trajectory.txt`` (KITTI 12 columns, one row per frame), 
 ``metrics.json`` (``advo eval --json`` schema) when there is ground truth, ``run_config.yaml`` and the
 disparity cache under ``cache/`` (reused by a later run with the same depth checkpoint and the same input; a
 sequence cached from another input, by its fingerprint, is recomputed). With ``rotation_fallback="classical"``
-the pairs that turn in front of a near surface take the classical two-view rotation
-(`pipeline.classical.fallback`), and ``summary.json`` counts them.
+(the default) the pairs that turn in front of a near surface take the classical two-view rotation
+(`pipeline.classical.fallback`), and ``summary.json`` counts them; ``"none"`` keeps AD-VO's alone.
 """
 from __future__ import annotations
 
@@ -32,7 +32,7 @@ from depth.errors import InputError
 
 log = logging.getLogger(__name__)
 
-ROTATION_FALLBACKS = ("none", "classical")
+ROTATION_FALLBACKS = ("classical", "none")
 
 
 @dataclass(frozen=True)
@@ -63,8 +63,10 @@ class RunConfig:
     # VO checkpoint was trained (net.time_symmetric)
     vo_symmetric: bool | None = None
     # "classical": in turns in front of a near surface, where a disparity-only net reads the least, take the
-    # rotation of the classical two-view estimate (pipeline.classical.fallback; AD-VO's translation is kept)
-    rotation_fallback: str = "none"  # none | classical
+    # rotation of the classical two-view estimate (pipeline.classical.fallback; AD-VO's translation is kept).
+    # Measured better on the validation windows, and free on drives that face no near surface (BENCHMARKS.md);
+    # "none" is AD-VO alone.
+    rotation_fallback: str = "classical"  # classical | none
     fallback: RotationFallbackConfig = field(default_factory=RotationFallbackConfig)
     cloud: CloudConfig = field(default_factory=lambda: CloudConfig(stride=3))
     write_cloud: bool = True
