@@ -20,22 +20,17 @@ import sys
 from pathlib import Path
 
 
-def motions(poses):
-    """(N, 4, 4) poses -> (N-1, 4, 4) motions of frame t relative to frame t-1."""
-    import numpy as np
-
-    return np.linalg.inv(poses[:-1]) @ poses[1:]
-
-
 def swap_rotations(rotations_from, translations_from):
     """Poses (N, 4, 4) chained from the motions' rotations of one trajectory and translations of another,
-    both (N, 4, 4) with the same first pose, which the result keeps."""
-    from vo.geometry import integrate
+    both (N, 4, 4); the result starts at the second's first pose (`pipeline.classical.fallback.with_rotations`
+    with every pair swapped)."""
+    import numpy as np
+
+    from pipeline.classical.fallback import motions, with_rotations
 
     if rotations_from.shape != translations_from.shape:
         raise ValueError(f"the trajectories differ in shape: {rotations_from.shape} vs {translations_from.shape}")
-    start = translations_from[0]
-    return integrate(motions(rotations_from)[:, :3, :3], motions(translations_from)[:, :3, 3], start[:3, :3], start[:3, 3])
+    return with_rotations(translations_from, motions(rotations_from), np.ones(len(rotations_from) - 1, bool))
 
 
 def main(argv=None) -> int:
