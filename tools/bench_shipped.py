@@ -14,7 +14,8 @@ and --unseen procedural drives of seeds 8000+ (neither the test's nor the demo's
 choose recipes and defaults there, and report 08-10 (``--split test``, the default) only for what was chosen.
 ``--run-set KEY=VALUE`` overrides `advo run`'s config (e.g. ``post_process=false``) for an A/B of a default.
 
-Per drive: `advo run` with its defaults (the given or shipped checkpoints, cloud included), the classical
+Per drive: `advo run` with its defaults (the given or shipped checkpoints, cloud included, the classical
+rotation fallback too: ``--run-set rotation_fallback=none`` is AD-VO alone), the classical
 baseline handed the ground-truth scale (`advo baseline --scale gt`), and the depth net's error on the
 drive's exact depth (`advo depth eval`: 80 m cap, no median scaling, Godard's post-processing as
 `advo run` uses it). All trajectories are scored by the KITTI devkit (`advo eval`); `advo run`'s and the
