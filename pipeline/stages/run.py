@@ -222,6 +222,8 @@ def _classical_rotation_fallback(seq, cam: int, poses: np.ndarray, disparity, ba
     returns the poses and how many pairs took the classical rotation. The tracker runs only over the spans
     that face a near surface (most drives have none), each from a few frames before; a pair the tracker
     failed on (too few inliers) keeps AD-VO's rotation."""
+    from tqdm import tqdm
+
     from pipeline.classical.config import ClassicalVOConfig
     from pipeline.classical.fallback import facing_depth, fallback_mask, tracked_spans, with_rotations
     from pipeline.classical.odometry import estimate_steps
@@ -235,11 +237,13 @@ def _classical_rotation_fallback(seq, cam: int, poses: np.ndarray, disparity, ba
     images, K, classical_conf = CameraImages(seq, cam), calib.K(cam), ClassicalVOConfig()
     T_cam_cam0 = calib.T_cam_cam0(cam)
     classical = np.tile(np.eye(4), (len(poses) - 1, 1, 1))  # identity where not tracked: no yaw, never gated
-    for a, b in spans:
-        steps = estimate_steps(_FrameSpan(images, a, b), K, classical_conf, progress=False)
-        m_cam = to_homogeneous(np.stack([s.R for s in steps]), np.stack([s.t for s in steps]))
-        m_cam[[s.status != "ok" for s in steps]] = np.eye(4)  # a failed pair holds a stale motion: not used
-        classical[a:b - 1] = np.linalg.inv(T_cam_cam0) @ m_cam @ T_cam_cam0  # camera c's motion as camera 0's
+    with tqdm(total=sum(b - a for a, b in spans), desc="rotation fallback", unit="frame", disable=None if spans else True) as bar:
+        for a, b in spans:
+            steps = estimate_steps(_FrameSpan(images, a, b), K, classical_conf, progress=False)
+            m_cam = to_homogeneous(np.stack([s.R for s in steps]), np.stack([s.t for s in steps]))
+            m_cam[[s.status != "ok" for s in steps]] = np.eye(4)  # a failed pair holds a stale motion: not used
+            classical[a:b - 1] = np.linalg.inv(T_cam_cam0) @ m_cam @ T_cam_cam0  # camera c's motion as camera 0's
+            bar.update(b - a)
     mask = fallback_mask(facing, classical, conf)
     log.info("rotation fallback: tracked %d of %d frames in %d span(s); %d pairs took the classical rotation "
              "(facing < %.1f m, |yaw| >= %.2f deg)", sum(b - a for a, b in spans), len(poses), len(spans),
