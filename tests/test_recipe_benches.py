@@ -71,6 +71,7 @@ def test_vo_arms_change_what_they_name(tools_module):
     assert (conf.net.norm, conf.net.input_size) == ("batch", (160, 48)) and conf.optim == base.optim
     assert bench.steps_factor("bn+size160x48+x3") == 3.0 and bench.steps_factor("bn") == 1.0
     assert bench.arm_config("bn+sqrt", base).net.input_transform == "sqrt"
+    assert bench.arm_config("bn+skipw0.25", base) == dataclasses.replace(bench.arm_config("bn", base), skip_pair_weight=0.25)
     assert bench.arm_config("bn+bs16+x0.5", base).batch_size == 16 and bench.steps_factor("bs16+x0.5") == 0.5
     with pytest.raises(SystemExit, match="bad size"):
         bench.arm_config("size160", base)

@@ -4,6 +4,8 @@ import numpy as np
 import pytest
 import torch
 
+from depth.errors import InputError
+
 from vo.dataset import TripleDataset
 from vo.geometry import euler_to_matrix, integrate_euler
 from vo.loss import pose_loss
@@ -93,6 +95,31 @@ def test_loss_is_alpha_weighted_sum_over_pairs_of_squared_errors():
     assert total.item() == pytest.approx(350 * 0.005 + 2.5)
     with pytest.raises(ValueError, match="B, P, 3"):
         pose_loss(pe, pt, e[:, :2], t)
+    # A weight per pair: the skip pair 31 at a quarter, the rest as before.
+    total, parts = pose_loss(pe, pt, e, t, alpha=350.0, pair_weights=torch.tensor([1.0, 1.0, 0.25]))
+    assert parts["rot"].item() == pytest.approx(0.01 / 2) and parts["trans"].item() == pytest.approx(5 / 2 / 4)
+    assert total.item() == pytest.approx(350 * 0.005 + 2.5 / 4)
+    with pytest.raises(ValueError, match="pair_weights"):
+        pose_loss(pe, pt, e, t, pair_weights=torch.ones(2))
+
+
+def test_skip_pair_weight_scales_the_skip_pair_in_both_directions():
+    from vo.train import VOTrainConfig, pair_loss, pair_weights
+
+    assert pair_weights(VOTrainConfig()) is None  # the paper's unweighted sum
+    assert pair_weights(VOTrainConfig(skip_ordering=False, skip_pair_weight=0.25)) is None  # no skip pair to weigh
+    assert pair_weights(VOTrainConfig(skip_pair_weight=0.25)).tolist() == [1.0, 1.0, 0.25]
+    assert pair_weights(VOTrainConfig(skip_pair_weight=0.25, time_reversal=True)).tolist() == [1, 1, 0.25, 1, 1, 0.25]
+    # Time reversal: the backward slots (pair (j, i)) of an error-free forward reading of a straight drive.
+    e = torch.zeros(1, 3, 3)
+    t = torch.tensor([[[0.0, 0.0, 1.0], [0.0, 0.0, 1.0], [0.0, 0.0, 2.0]]])
+    pred_t = torch.cat([t, -t], 1)
+    pred_t[0, 5, 2] = -1.0  # the backward skip pair read at -1 m for -2 m: squared error 1
+    for weight in (1.0, 0.25):
+        loss, parts = pair_loss(torch.zeros(1, 6, 3), pred_t, e, t, VOTrainConfig(time_reversal=True, skip_pair_weight=weight))
+        assert parts["trans"].item() == pytest.approx(weight * 1.0 / 2)  # the mean of both directions
+    with pytest.raises(InputError, match="skip_pair_weight"):
+        VOTrainConfig(skip_pair_weight=-1.0)
 
 
 def test_triple_dataset_items_resize_and_check_lengths():

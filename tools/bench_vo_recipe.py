@@ -26,6 +26,7 @@ benchmark's mini recipe (Adam 5e-4, halved once after half the steps):
     turnK       the 20 % of training triples with the largest |yaw| appended K more times
                 (`VOTrainConfig.turn_copies`; the arm's epochs re-counted for about the same steps)
     sqrt        the net reads sqrt(disparity) (`VONetConfig.input_transform`)
+    skipwX      weight X on skip-ordering's (0, 2) pair in the loss (`VOTrainConfig.skip_pair_weight`)
     sizeWxH     the net reads (and is scored on) the exact disparity at W x H instead of ``--size``
     xK          K times ``--steps`` for this arm (e.g. a smaller input at equal training time)
     bsN         batches of N triples instead of ``--batch`` (with x0.5 for bs16: the same triples seen)
@@ -70,7 +71,7 @@ def render_world(root: Path, slices: int, frames: int, size: str) -> list[tuple[
 
 # prefix of a numeric arm token -> (VOTrainConfig level, field) it sets
 NUMBER_TOKENS = {"lr": ("optim", "lr"), "alpha": ("top", "alpha"), "wu": ("optim", "warmup_fraction"),
-                 "freeze": ("top", "norm_freeze_fraction")}
+                 "freeze": ("top", "norm_freeze_fraction"), "skipw": ("top", "skip_pair_weight")}
 
 
 def _whole_number(arm: str, token: str, prefix: str) -> int:

@@ -137,6 +137,10 @@ class VOTrainConfig:
     # in the TURN_SHARE of largest |yaw| and in the NEAR_SHARE whose first disparity map is nearest at its centre)
     # appended this many more times; 0 = off. Applied after turn_copies, to the set it made.
     near_turn_copies: int = 0
+    # Skip-ordering's (0, 2) pair moves twice as far as the consecutive ones, so its squared errors weigh about
+    # four times as much in the paper's unweighted sum; this weight scales its terms (both directions with time
+    # reversal). 1.0 = the paper's sum.
+    skip_pair_weight: float = 1.0
     alpha: float = 350.0
     epochs: int = 30
     batch_size: int = 8  # triples per step (per rank under DDP)
@@ -162,7 +166,7 @@ class VOTrainConfig:
         if self.precision not in PRECISIONS:
             raise InputError(f"precision {self.precision!r}: choose one of {', '.join(PRECISIONS)}")
         check_ranges(self, {"checkpoint_every": ">=0", "log_every": ">=0", "cpu_threads": ">=0", "turn_copies": ">=0",
-                           "near_turn_copies": ">=0"})  # 0: off
+                           "near_turn_copies": ">=0", "skip_pair_weight": ">=0"})  # 0: off
         if not 0 <= self.norm_freeze_fraction < 1:
             raise InputError(f"norm_freeze_fraction: need 0 <= fraction < 1, got {self.norm_freeze_fraction}")
         if self.norm_freeze_fraction and self.net.norm != "batch":
@@ -278,13 +282,23 @@ def backward_targets(euler, trans):
     return np.concatenate([euler, back_e.astype(euler.dtype)], -2), np.concatenate([trans, back_t.astype(trans.dtype)], -2)
 
 
+def pair_weights(conf: VOTrainConfig) -> torch.Tensor | None:
+    """(P,) loss weight of every trained slot (with time reversal the backward slots repeat the forward ones'),
+    or None when every weight is 1: ``skip_pair_weight`` on skip-ordering's (0, 2) pair."""
+    if conf.skip_pair_weight == 1.0 or not conf.skip_ordering:
+        return None
+    forward = torch.tensor([conf.skip_pair_weight if pair == (0, 2) else 1.0 for pair in triple_pairs(True)])
+    return torch.cat([forward, forward]) if conf.time_reversal else forward
+
+
 def pair_loss(pred_euler, pred_trans, euler, trans, conf: VOTrainConfig):
     """`vo.loss.pose_loss` over the trained pairs; with time reversal the targets gain the backward pairs
     and the loss (and its parts) is the mean of both directions, so it stays on the forward-only scale."""
+    weights = pair_weights(conf)
     if not conf.time_reversal:
-        return pose_loss(pred_euler, pred_trans, euler, trans, conf.alpha)
+        return pose_loss(pred_euler, pred_trans, euler, trans, conf.alpha, weights)
     euler, trans = backward_targets(euler, trans)
-    loss, parts = pose_loss(pred_euler, pred_trans, euler, trans, conf.alpha)
+    loss, parts = pose_loss(pred_euler, pred_trans, euler, trans, conf.alpha, weights)
     return loss / 2, {k: v / 2 for k, v in parts.items()}
 
 
