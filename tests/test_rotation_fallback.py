@@ -10,9 +10,8 @@ import pytest
 import yaml
 
 from depth.errors import InputError
-from pipeline.classical.fallback import (RotationFallbackConfig, facing_depth, fallback_mask, motions, tracked_spans,
-                                         with_rotations)
-from vo.geometry import euler_to_matrix, integrate, to_homogeneous
+from pipeline.classical.fallback import RotationFallbackConfig, facing_depth, fallback_mask, tracked_spans, with_rotations
+from vo.geometry import euler_to_matrix, integrate, relative_poses, to_homogeneous
 
 
 def _turning(yaw_deg, step=(0.0, 0.0, 1.0)):
@@ -33,7 +32,7 @@ def test_facing_depth_reads_the_central_half_in_metres():
 
 
 def test_the_gate_needs_a_near_surface_and_a_classical_turn():
-    classical = motions(_turning([1.0, 1.0, 0.1, -2.0]))
+    classical = relative_poses(_turning([1.0, 1.0, 0.1, -2.0]))
     facing = np.array([5.0, 20.0, 5.0, 8.0, 3.0])  # frame t-1 of pair t-1 -> t decides
     mask = fallback_mask(facing, classical, RotationFallbackConfig(near_m=11.0, min_yaw_deg=0.42))
     np.testing.assert_array_equal(mask, [True, False, False, True])  # far / too little turn / a right turn counts
@@ -45,7 +44,7 @@ def test_the_gate_needs_a_near_surface_and_a_classical_turn():
 def test_with_rotations_swaps_only_the_masked_rotations():
     truth = _turning([0.0, 3.0, 3.0, 0.0], step=(0.1, 0.0, 1.0))
     under_read = _turning([0.0, 1.0, 1.0, 0.0], step=(0.1, 0.0, 1.0))  # the turn read at a third, steps right
-    true_motions = motions(truth)
+    true_motions = relative_poses(truth)
     np.testing.assert_array_equal(with_rotations(under_read, true_motions, np.zeros(4, bool)), under_read)
     np.testing.assert_allclose(with_rotations(under_read, true_motions, np.array([False, True, True, False])), truth, atol=1e-9)
     half = with_rotations(under_read, true_motions, np.array([False, True, False, False]))
@@ -130,9 +129,9 @@ def test_run_takes_the_baselines_rotations_where_the_gate_opens(drive, tmp_path)
     assert summary["rotation_fallback_pairs"] == len(plain) - 1
     assert cli(["baseline", "--data", str(d / "world"), "--seq", "00", "--out", str(tmp_path / "bl"), "--scale", "gt"]) == 0
     classical = read_kitti_poses(tmp_path / "bl" / "00.txt")
-    np.testing.assert_allclose(motions(every)[:, :3, :3], motions(classical)[:, :3, :3], atol=1e-6)
-    np.testing.assert_allclose(np.linalg.norm(motions(every)[:, :3, 3], axis=1),
-                               np.linalg.norm(motions(plain)[:, :3, 3], axis=1), atol=1e-6)  # AD-VO's steps kept
+    np.testing.assert_allclose(relative_poses(every)[:, :3, :3], relative_poses(classical)[:, :3, :3], atol=1e-6)
+    np.testing.assert_allclose(np.linalg.norm(relative_poses(every)[:, :3, 3], axis=1),
+                               np.linalg.norm(relative_poses(plain)[:, :3, 3], axis=1), atol=1e-6)  # AD-VO's steps kept
     from pipeline.stages.run import RunConfig  # the resolved setting is saved next to the output
     saved = yaml.safe_load((tmp_path / "every" / "run_config.yaml").read_text())
     assert saved["rotation_fallback"] == "classical" and saved["fallback"]["near_m"] == 1e9
@@ -162,6 +161,6 @@ def test_a_pair_the_tracker_failed_on_keeps_the_nets_rotation(monkeypatch):
     walls = [np.full((8, 16), 0.311 / 5.0, dtype=np.float32)] * 5
     poses, swapped = run._classical_rotation_fallback(seq, 2, straight, walls, 1.0, RotationFallbackConfig())
     assert swapped == 3
-    yaw = np.degrees(np.arctan2(motions(poses)[:, 0, 2], motions(poses)[:, 2, 2]))
+    yaw = np.degrees(np.arctan2(relative_poses(poses)[:, 0, 2], relative_poses(poses)[:, 2, 2]))
     np.testing.assert_allclose(yaw, [2.0, 0.0, 2.0, 2.0], atol=1e-9)
-    np.testing.assert_allclose(motions(poses)[:, :3, 3], motions(straight)[:, :3, 3], atol=1e-9)  # AD-VO's steps
+    np.testing.assert_allclose(relative_poses(poses)[:, :3, 3], relative_poses(straight)[:, :3, 3], atol=1e-9)  # AD-VO's steps

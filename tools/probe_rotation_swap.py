@@ -26,11 +26,12 @@ def swap_rotations(rotations_from, translations_from):
     with every pair swapped)."""
     import numpy as np
 
-    from pipeline.classical.fallback import motions, with_rotations
+    from pipeline.classical.fallback import with_rotations
+    from vo.geometry import relative_poses
 
     if rotations_from.shape != translations_from.shape:
         raise ValueError(f"the trajectories differ in shape: {rotations_from.shape} vs {translations_from.shape}")
-    return with_rotations(translations_from, motions(rotations_from), np.ones(len(rotations_from) - 1, bool))
+    return with_rotations(translations_from, relative_poses(rotations_from), np.ones(len(rotations_from) - 1, bool))
 
 
 def main(argv=None) -> int:

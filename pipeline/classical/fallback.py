@@ -46,12 +46,6 @@ def facing_depth(disparity: np.ndarray, fx_over_width: float, baseline_m: float)
     return fx_over_width * baseline_m / median if median > 0 else float("inf")
 
 
-def motions(poses: np.ndarray) -> np.ndarray:
-    """(N, 4, 4) poses -> (N-1, 4, 4) motions of frame t relative to frame t-1."""
-    poses = np.asarray(poses, dtype=np.float64)
-    return np.linalg.inv(poses[:-1]) @ poses[1:]
-
-
 def fallback_mask(facing_m: np.ndarray, classical: np.ndarray, conf: RotationFallbackConfig) -> np.ndarray:
     """facing_m (N,) facing depth of every frame, classical (N-1, 4, 4) classical motions -> (N-1,) bool:
     which pairs take the classical rotation."""
@@ -83,7 +77,7 @@ def with_rotations(poses: np.ndarray, classical: np.ndarray, mask: np.ndarray) -
     """Poses (N, 4, 4) chained again from their own motions, where ``mask`` (N-1,) holds with the rotation of
     the classical motion (N-1, 4, 4) instead. The first pose and every translation step are kept; with no
     pair masked, ``poses`` is returned unchanged."""
-    from vo.geometry import integrate
+    from vo.geometry import integrate, relative_poses
 
     poses, classical = np.asarray(poses, dtype=np.float64), np.asarray(classical, dtype=np.float64)
     mask = np.asarray(mask, dtype=bool)
@@ -92,6 +86,6 @@ def with_rotations(poses: np.ndarray, classical: np.ndarray, mask: np.ndarray) -
                          f"{poses.shape}, {classical.shape} and {mask.shape}")
     if not mask.any():
         return poses.copy()  # nothing swapped: the trajectory as it was, not re-chained
-    own = motions(poses)
+    own = relative_poses(poses)
     R = np.where(mask[:, None, None], classical[:, :3, :3], own[:, :3, :3])
     return integrate(R, own[:, :3, 3], poses[0, :3, :3], poses[0, :3, 3])
