@@ -49,19 +49,6 @@ if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
 
-class _Slice:
-    """frames[start:stop] of a lazy sequence (len and [i])."""
-
-    def __init__(self, seq, start: int, stop: int):
-        self.seq, self.start, self.stop = seq, start, stop
-
-    def __len__(self) -> int:
-        return self.stop - self.start
-
-    def __getitem__(self, i: int):
-        return self.seq[self.start + i]
-
-
 class NoisyDepth:
     """Exact depth made to look like a network's: disparity blurred over ``blur`` px (edges smear into
     the background, as Monodepth's do) and multiplied by (1 + N(0, sigma)) per frame-wide smooth field."""
@@ -99,11 +86,12 @@ def exact_cloud(data: str, seq: str | None = None, conf=None, start: int = 0, fr
     """The reference: exact depth + ground-truth poses of frames start..start+frames (CloudConfig ``conf``;
     default: every 2nd frame, 0.05 m voxels)."""
     from pipeline.cloud import CloudConfig, build_cloud
+    from pipeline.data.kitti import FrameSpan
 
     conf = conf or CloudConfig(voxel_size=0.05)
     s, images, depths, K = _open(data, seq, cam)
     stop = len(s) if frames is None else min(len(s), start + frames)
-    return build_cloud(_Slice(images, start, stop), s.poses[start:stop], K, depths=_Slice(depths, start, stop),
+    return build_cloud(FrameSpan(images, start, stop), s.poses[start:stop], K, depths=FrameSpan(depths, start, stop),
                        T_cam_cam0=s.calib.T_cam_cam0(cam), conf=conf, progress=False).cloud
 
 
@@ -204,13 +192,14 @@ def main(argv=None) -> int:
 
 def _inputs(args, s, images, depths, K):
     """build_cloud's (images, poses, K, keyword arguments, description) for --noise / --cache."""
+    from pipeline.data.kitti import FrameSpan
     from pipeline.stages.export_ply import load_trajectory
 
     stop = len(s) if args.frames is None else min(len(s), args.start + args.frames)
     poses, _ = load_trajectory(args.poses, s)
     kw = dict(T_cam_cam0=s.calib.T_cam_cam0(args.cam))
     if args.noise is not None:
-        kw["depths"] = _Slice(NoisyDepth(depths, args.noise, args.blur), args.start, stop)
+        kw["depths"] = FrameSpan(NoisyDepth(depths, args.noise, args.blur), args.start, stop)
         what = f"exact depth, disparity blur {args.blur} px, noise {args.noise:.0%}"
     else:
         from pipeline.cache import DisparityCache
@@ -218,11 +207,11 @@ def _inputs(args, s, images, depths, K):
         from depth.rig import choose_baseline
 
         cache = DisparityCache(args.cache)
-        kw["disparities"] = _Slice(cache.sequence(s.name, args.cam), args.start, stop)
+        kw["disparities"] = FrameSpan(cache.sequence(s.name, args.cam), args.start, stop)
         # the rule of depth.rig: the cache's training rig, else the sequence's own stereo pair
         kw["baseline"] = choose_baseline(None, cache.training_rig, s.calib.stereo_baseline(args.cam))[0]
         what = f"cache {args.cache}"
-    return _Slice(images, args.start, stop), poses[args.start:stop], K, kw, what, stop
+    return FrameSpan(images, args.start, stop), poses[args.start:stop], K, kw, what, stop
 
 
 def _time_main(args, conf) -> int:

@@ -172,6 +172,22 @@ class CameraImages:
         return self.seq.image(i, self.cam)
 
 
+class FrameSpan:
+    """Frames ``[start, stop)`` of any lazy frame list (``len()`` and ``[i]``), itself a lazy list: a stretch of a
+    drive handed to a consumer that reads from its frame 0 (the classical tracker, a cloud of a sub-range)."""
+
+    def __init__(self, frames, start: int, stop: int):
+        self.frames, self.start, self.stop = frames, start, stop
+
+    def __len__(self) -> int:
+        return self.stop - self.start
+
+    def __getitem__(self, i: int):
+        if not 0 <= i < len(self):
+            raise IndexError(i)
+        return self.frames[self.start + i]
+
+
 def _frames(seq_dir: Path, image_dirs: dict[int, Path]) -> tuple[list[str], dict[int, str], dict[int, Path]]:
     """Frame stems from the fullest camera folder; per-camera extension and first image."""
     if not image_dirs:

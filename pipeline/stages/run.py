@@ -227,7 +227,7 @@ def _classical_rotation_fallback(seq, cam: int, poses: np.ndarray, disparity, ba
     from pipeline.classical.config import ClassicalVOConfig
     from pipeline.classical.fallback import facing_depth, fallback_mask, tracked_spans, with_rotations
     from pipeline.classical.odometry import estimate_steps
-    from pipeline.data.kitti import CameraImages
+    from pipeline.data.kitti import CameraImages, FrameSpan
     from vo.geometry import to_homogeneous
 
     calib = seq.calib
@@ -239,7 +239,7 @@ def _classical_rotation_fallback(seq, cam: int, poses: np.ndarray, disparity, ba
     classical = np.tile(np.eye(4), (len(poses) - 1, 1, 1))  # identity where not tracked: no yaw, never gated
     with tqdm(total=sum(b - a for a, b in spans), desc="rotation fallback", unit="frame", disable=None if spans else True) as bar:
         for a, b in spans:
-            steps = estimate_steps(_FrameSpan(images, a, b), K, classical_conf, progress=False)
+            steps = estimate_steps(FrameSpan(images, a, b), K, classical_conf, progress=False)
             m_cam = to_homogeneous(np.stack([s.R for s in steps]), np.stack([s.t for s in steps]))
             m_cam[[s.status != "ok" for s in steps]] = np.eye(4)  # a failed pair holds a stale motion: not used
             classical[a:b - 1] = np.linalg.inv(T_cam_cam0) @ m_cam @ T_cam_cam0  # camera c's motion as camera 0's
@@ -249,21 +249,6 @@ def _classical_rotation_fallback(seq, cam: int, poses: np.ndarray, disparity, ba
              "(facing < %.1f m, |yaw| >= %.2f deg)", sum(b - a for a, b in spans), len(poses), len(spans),
              int(mask.sum()), conf.near_m, conf.min_yaw_deg)
     return with_rotations(poses, classical, mask), int(mask.sum())
-
-
-class _FrameSpan:
-    """Frames ``[a, b)`` of a lazy frame list, itself a lazy list."""
-
-    def __init__(self, frames, a: int, b: int):
-        self.frames, self.a, self.b = frames, a, b
-
-    def __len__(self) -> int:
-        return self.b - self.a
-
-    def __getitem__(self, i: int):
-        if not 0 <= i < len(self):
-            raise IndexError(i)
-        return self.frames[self.a + i]
 
 
 def _write_trajectory(out: Path, seq, poses: np.ndarray, plot: bool) -> list[Path]:
