@@ -42,7 +42,8 @@ def main(argv=None) -> int:
     p.add_argument("--b", required=True, type=Path, help="folder of NAME.txt poses of trajectory B (e.g. classical)")
     args = p.parse_args(argv)
 
-    from vo.devkit import evaluate_sequence, summarize
+    from probe_skip_fusion import print_group_averages  # tools/ is on sys.path when a script runs
+    from vo.devkit import evaluate_sequence
     from depth.errors import InputError
     from vo.pose_io import read_kitti_poses
 
@@ -66,12 +67,7 @@ def main(argv=None) -> int:
             results.setdefault(label, {})[name] = evaluate_sequence(gt, poses)
         row = "  ".join(f"{label}: {r[name].t_err_pct:.2f} % / {r[name].r_err_deg_per_m:.4f}" for label, r in results.items())
         print(f"{name}: {row}", flush=True)
-    for group, keep in (("KITTI windows", lambda n: int(n) < 80), ("procedural", lambda n: int(n) >= 80)):
-        for label, per_name in results.items():
-            chosen = [r for n, r in per_name.items() if n.isdigit() and keep(n)]
-            if chosen:
-                avg = summarize(chosen)["avg"]
-                print(f"{group}, {label}: {avg['t_err_pct']:.2f} % / {avg['r_err_deg_per_m']:.4f} deg/m")
+    print_group_averages(results)
     return 0
 
 

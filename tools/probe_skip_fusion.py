@@ -68,7 +68,7 @@ def main(argv=None) -> int:
 
     from pipeline.cache import DisparityCache
     from vo.dataset import FrameDataset
-    from vo.devkit import evaluate_sequence, summarize
+    from vo.devkit import evaluate_sequence
     from vo.geometry import integrate, matrix_to_euler
     from vo.inference import PosePredictor
     from vo.pose_io import read_kitti_poses
@@ -97,13 +97,21 @@ def main(argv=None) -> int:
         print(f"{run.name}: {errors}  | yaw sum c {yaw(c):.1f}, s/2 {yaw(s) / 2:.1f}, gt {yaw(gt1):.1f} deg;"
               f" forward c {c[:, 2, 3].mean():.3f}, s/2 {s[:, 2, 3].mean() / 2:.3f}, gt {gt1[:, 2, 3].mean():.3f} m"
               f" (gt s/2 {gt2[:, 2, 3].mean() / 2:.3f})", flush=True)
+    print_group_averages(results)
+    return 0
+
+
+def print_group_averages(results: dict[str, dict[str, object]]) -> None:
+    """Print the devkit average of each variant ({label: {drive name: SequenceResult}}) per group of
+    bench_shipped's drives: names below 80 are windows of KITTI trajectories, 80 and up procedural drives."""
+    from vo.devkit import summarize
+
     for group, keep in (("KITTI windows", lambda n: int(n) < 80), ("procedural", lambda n: int(n) >= 80)):
-        for label, per_run in results.items():
-            chosen = [r for name, r in per_run.items() if name.isdigit() and keep(name)]
+        for label, per_drive in results.items():
+            chosen = [r for name, r in per_drive.items() if name.isdigit() and keep(name)]
             if chosen:
                 avg = summarize(chosen)["avg"]
                 print(f"{group}, {label}: {avg['t_err_pct']:.2f} % / {avg['r_err_deg_per_m']:.4f} deg/m")
-    return 0
 
 
 if __name__ == "__main__":
