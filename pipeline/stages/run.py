@@ -226,7 +226,7 @@ def _classical_rotation_fallback(seq, cam: int, poses: np.ndarray, disparity, ba
 
     from pipeline.classical.config import ClassicalVOConfig
     from pipeline.classical.fallback import facing_depth, fallback_mask, tracked_spans, with_rotations
-    from pipeline.classical.odometry import estimate_steps
+    from pipeline.classical.odometry import estimate_steps, to_cam0
     from pipeline.data.kitti import CameraImages, FrameSpan
     from vo.geometry import to_homogeneous
 
@@ -236,17 +236,18 @@ def _classical_rotation_fallback(seq, cam: int, poses: np.ndarray, disparity, ba
     spans = tracked_spans(facing, conf.near_m)
     images, K, classical_conf = CameraImages(seq, cam), calib.K(cam), ClassicalVOConfig()
     T_cam_cam0 = calib.T_cam_cam0(cam)
+    tracked = sum(b - a for a, b in spans)
     classical = np.tile(np.eye(4), (len(poses) - 1, 1, 1))  # identity where not tracked: no yaw, never gated
-    with tqdm(total=sum(b - a for a, b in spans), desc="rotation fallback", unit="frame", disable=None if spans else True) as bar:
+    with tqdm(total=tracked, desc="rotation fallback", unit="frame", disable=None if spans else True) as bar:
         for a, b in spans:
             steps = estimate_steps(FrameSpan(images, a, b), K, classical_conf, progress=False)
             m_cam = to_homogeneous(np.stack([s.R for s in steps]), np.stack([s.t for s in steps]))
             m_cam[[s.status != "ok" for s in steps]] = np.eye(4)  # a failed pair holds a stale motion: not used
-            classical[a:b - 1] = np.linalg.inv(T_cam_cam0) @ m_cam @ T_cam_cam0  # camera c's motion as camera 0's
+            classical[a:b - 1] = to_cam0(m_cam, T_cam_cam0)  # camera c's motions as camera 0's
             bar.update(b - a)
     mask = fallback_mask(facing, classical, conf)
     log.info("rotation fallback: tracked %d of %d frames in %d span(s); %d pairs took the classical rotation "
-             "(facing < %.1f m, |yaw| >= %.2f deg)", sum(b - a for a, b in spans), len(poses), len(spans),
+             "(facing < %.1f m, |yaw| >= %.2f deg)", tracked, len(poses), len(spans),
              int(mask.sum()), conf.near_m, conf.min_yaw_deg)
     return with_rotations(poses, classical, mask), int(mask.sum())
 
