@@ -133,6 +133,9 @@ def test_validation_windows_miss_every_training_slice(tools_module, slices):
     bench = tools_module("bench_shipped")
     frames = train.VALIDATION_FRAMES
     assert bench.VALIDATION_WINDOWS is train.VALIDATION_WINDOWS  # one definition, imported
+    hard = bench.hard_windows()  # --split hard: the same windows (narrow streets), under names of their own
+    assert sorted(hard.values()) == sorted(train.VALIDATION_WINDOWS.values())
+    assert not set(hard) & (set(train.VALIDATION_WINDOWS) | {"08", "09", "10"})
     left_out = 0
     for seq, (traj, start) in train.VALIDATION_WINDOWS.items():
         assert traj in train.TRAIN_SEQS and seq not in ("08", "09", "10")

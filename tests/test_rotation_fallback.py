@@ -164,3 +164,56 @@ def test_a_pair_the_tracker_failed_on_keeps_the_nets_rotation(monkeypatch):
     yaw = np.degrees(np.arctan2(relative_poses(poses)[:, 0, 2], relative_poses(poses)[:, 2, 2]))
     np.testing.assert_allclose(yaw, [2.0, 0.0, 2.0, 2.0], atol=1e-9)
     np.testing.assert_allclose(relative_poses(poses)[:, :3, 3], relative_poses(straight)[:, :3, 3], atol=1e-9)  # AD-VO's steps
+
+
+def test_a_gated_pair_can_take_the_classical_step_or_its_direction():
+    truth = _turning([0.0, 3.0, 3.0, 0.0], step=(0.1, 0.0, 1.0))
+    backing = _turning([0.0, 1.0, 1.0, 0.0], step=(0.0, 0.0, -0.5))  # a net that reads the creep as backing off
+    true_motions = relative_poses(truth)
+    mask = np.array([False, True, True, False])
+    swapped = relative_poses(with_rotations(backing, true_motions, mask, "classical"))
+    np.testing.assert_allclose(swapped[mask], true_motions[mask], atol=1e-9)  # the classical motion, whole
+    np.testing.assert_allclose(swapped[~mask], relative_poses(backing)[~mask], atol=1e-9)
+    direction = relative_poses(with_rotations(backing, true_motions, mask, "direction"))
+    want = np.array([0.1, 0.0, 1.0]) / np.hypot(0.1, 1.0) * 0.5  # the true direction at the net's 0.5 m
+    np.testing.assert_allclose(direction[mask, :3, 3], [want, want], atol=1e-9)
+    np.testing.assert_allclose(direction[mask, :3, :3], true_motions[mask, :3, :3], atol=1e-9)
+    with pytest.raises(ValueError, match="translation"):
+        with_rotations(backing, true_motions, mask, "gt")
+    with pytest.raises(InputError, match="fallback.translation"):
+        RotationFallbackConfig(translation="gt")
+
+
+def test_the_classical_step_takes_its_length_from_the_cached_depth(monkeypatch):
+    """``translation="classical"``: a gated pair's step is the tracker's unit step times the median ratio of
+    the cached metric depth to its unit-baseline depths at the tracked pixels (here 5 m against 6.25: 0.8 m);
+    a pair whose points have no depth keeps the net's step length along the classical direction; a failed
+    pair keeps the net's motion."""
+    from types import SimpleNamespace
+
+    import pipeline.classical.odometry as odometry
+    from pipeline.classical.two_view import Step
+    from pipeline.stages import run
+
+    turn = euler_to_matrix(np.array([0.0, np.radians(2.0), 0.0]))
+    pixels = np.array([[9.0 + i % 6, 1.0 + i % 6] for i in range(40)])  # in the right half of a 16 x 8 frame
+    steps = [Step(turn, np.array([0.0, 0.0, 1.0]), "ok", pixels, np.full(40, 6.25)),
+             Step(turn, np.array([0.0, 0.0, 1.0]), "failed"),
+             Step(turn, np.array([0.6, 0.0, 0.8]), "ok", pixels, np.full(40, 6.25)),
+             Step(turn, np.array([0.6, 0.0, 0.8]), "ok", pixels, np.full(40, 6.25))]
+    monkeypatch.setattr(odometry, "estimate_steps", lambda images, K, conf, progress=True: steps)
+    calib = SimpleNamespace(fx_over_width=lambda cam: 0.311, K=lambda cam: np.eye(3), T_cam_cam0=lambda cam: np.eye(4),
+                            image_size=lambda cam: (16, 8))
+    seq = SimpleNamespace(calib=calib, __len__=lambda: 5)
+    straight = _turning([0.0] * 4, step=(0.0, 0.0, 1.5))
+    walls = [np.full((8, 16), 0.311 / 5.0, dtype=np.float32)] * 5  # a wall 5 m away
+    walls[3] = np.where(np.arange(16) < 8, walls[0], 0.0).astype(np.float32)  # frame 3: sky on the right half
+    poses, swapped = run._classical_rotation_fallback(seq, 2, straight, walls, 1.0,
+                                                      RotationFallbackConfig(translation="classical"))
+    assert swapped == 3
+    steps_out = relative_poses(poses)[:, :3, 3]
+    np.testing.assert_allclose(steps_out[0], [0.0, 0.0, 0.8], atol=1e-6)  # 5 m / 6.25 at unit baseline
+    np.testing.assert_allclose(steps_out[1], [0.0, 0.0, 1.5], atol=1e-9)  # failed: the net's motion
+    np.testing.assert_allclose(steps_out[2], [0.48, 0.0, 0.64], atol=1e-6)
+    np.testing.assert_allclose(np.linalg.norm(steps_out[3]), 1.5, atol=1e-6)  # too few points with depth
+    np.testing.assert_allclose(steps_out[3] / 1.5, [0.6, 0.0, 0.8], atol=1e-6)

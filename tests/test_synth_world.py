@@ -201,3 +201,65 @@ def test_scene_stays_bounded_on_a_kitti_length_drive(textures):
     assert max(sizes) <= 80 and min(sizes) > 5
     mesh = world.mesh(world.active(tr.poses[4000, :3, 3], float(path.frame_s[4000])))
     assert 1000 < len(mesh) < 400_000
+
+
+def _turning_frames_facing_near(session: Session, near_m: float = 10.0) -> tuple[int, int]:
+    """(turning frames, of those the ones facing a surface nearer than ``near_m``) of a session's drive: a
+    turn is >= 1 deg/frame of yaw; the faced surface is the median exact depth of the central half of the
+    left frame (tools/bench_shipped.py's hard-frames conditions)."""
+    from vo.skill import frame_motions
+
+    euler, _ = frame_motions(session.traj.poses)
+    turning = np.flatnonzero(np.abs(np.degrees(euler[:, 1])) >= 1.0)
+    near = 0
+    for i in turning:
+        _, depth = session.render(int(i))
+        h, w = depth.shape[1:]
+        centre = depth[0, h // 4: 3 * h // 4, w // 4: 3 * w // 4]
+        near += bool((centre > 0).any() and np.median(centre[centre > 0]) < near_m)
+    return len(turning), near
+
+
+def test_narrow_streets_face_the_corner_facades_and_keep_the_car_clear(shared_dir, tmp_path):
+    """``streets="narrow"`` (old-town streets): the seed's lane width and curb, one lane each way, no parking
+    lane, fronts NARROW_SETBACK behind 1.8-2.2 m sidewalks. Along validation window 40 (KITTI 00 from 1022,
+    87 turning frames) the drawn world never faces a facade nearer than 10 m in a turn, the narrow one does in
+    about 20 turning frames; and the car's volume stays empty along the drive."""
+    from pipeline.synth.world import NARROW_SETBACK
+
+    def session(streets):
+        return Session(SynthConfig(out=str(tmp_path), seq="40", trajectory=str(shared_dir / "kitti/poses/00.txt"),
+                                   start=1022, frames=300, size=(96, 32), streets=streets))
+
+    drawn, narrow = session("drawn"), session("narrow")
+    a, b = drawn.world.street, narrow.world.street
+    assert (b.lane_w, b.curb_h) == (a.lane_w, a.curb_h)
+    assert (b.n_left, b.n_right, b.park_left, b.park_right) == (1, 0, False, False)
+    assert 1.8 <= b.walk_left <= 2.2 and 1.8 <= b.walk_right <= 2.2
+    setbacks = [lot["setback"] for lots in narrow.world._lots.values() for lot in lots]
+    assert setbacks and NARROW_SETBACK[0] <= min(setbacks) and max(setbacks) <= NARROW_SETBACK[1]
+    assert not any(narrow.world._cars.values())  # no parking lane, no parked car
+    turning, near_drawn = _turning_frames_facing_near(drawn)
+    _, near_narrow = _turning_frames_facing_near(narrow)
+    assert turning >= 80 and near_drawn == 0 and near_narrow >= 10, (near_drawn, near_narrow)
+    assert _assert_clear(narrow, range(0, 300, 20)) == 15
+
+
+def test_a_street_profile_is_checked_and_an_older_render_is_the_drawn_one(tmp_path, capsys):
+    from pipeline.cli import main as cli
+    from pipeline.synth import validate
+    from depth.errors import InputError
+
+    with pytest.raises(InputError, match="--streets 'wide': expected one of drawn, narrow"):
+        validate(SynthConfig(procedural=True, streets="wide"))
+    root = tmp_path / "w"
+    base = ["synth", "--out", str(root), "--seq", "00", "--procedural", "--size", "64x32", "--frames", "2"]
+    assert cli(base) == 0
+    saved = root / "sequences" / "00" / "synth_config.yaml"
+    text = saved.read_text()
+    assert "streets: drawn" in text
+    saved.write_text("".join(line + "\n" for line in text.splitlines() if not line.startswith("streets:")))
+    assert cli(base) == 0  # rendered before the setting existed: the drawn streets, the same settings
+    capsys.readouterr()
+    assert cli([*base, "--streets", "narrow"]) == 2
+    assert "streets 'drawn' -> 'narrow'" in capsys.readouterr().err

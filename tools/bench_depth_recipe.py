@@ -56,11 +56,14 @@ def render_stamp(root: Path, seq: str) -> Path:
     return root / "sequences" / f".{seq}.bench"
 
 
-def synth(root: Path, seq: str, frames: int, size: str, seed: int, trajectory: str | None = None, start: int = 0) -> None:
+def synth(root: Path, seq: str, frames: int, size: str, seed: int, trajectory: str | None = None, start: int = 0,
+          streets: str = "drawn") -> None:
     """Render one sequence unless it was rendered with these settings (same settings: the same bytes)."""
     cmd = [str(Path(sys.executable).parent / "advo"), "-q", "synth", "--out", str(root), "--seq", seq,
            "--frames", str(frames), "--size", size, "--seed", str(seed), "--overwrite"]
     cmd += ["--trajectory", str(SHARED / "kitti" / "poses" / f"{trajectory}.txt"), "--start", str(start)] if trajectory else ["--procedural"]
+    if streets != "drawn":  # (the default stays off the command, so earlier stamps still match)
+        cmd += ["--streets", streets]
     stamp = render_stamp(root, seq)  # what rendered it: a world of other --slices/--frames is re-rendered
     settings = " ".join(cmd[5:])  # without "-q synth --out ROOT": a world moved or linked elsewhere is still itself
     if stamp.is_file() and stamp.read_text() == settings and (root / "sequences" / seq / "image_3").is_dir():

@@ -12,6 +12,10 @@ Drives (rendered once into WORK/world by `advo synth`, at --size, default 640x19
 turns, defined by `tools/train_demo_weights.py`, which renders no training slice touching one)
 and --unseen procedural drives of seeds 8000+ (neither the test's nor the demo's):
 choose recipes and defaults there, and report 08-10 (``--split test``, the default) only for what was chosen.
+``--split hard`` drives the same windows through narrow old-town streets (`advo synth --streets narrow`: one lane
+each way, facades a few metres from the road) as sequences 44-47, and --unseen narrow procedural drives of seeds
+8100+: the validation drives where turns face a near facade, the frames a disparity-only net reads least and
+the shipped training set holds few of (0.5 %), which the default world's windows hold a dozen of.
 ``--run-set KEY=VALUE`` overrides `advo run`'s config (e.g. ``post_process=false``) for an A/B of a default.
 
 Per drive: `advo run` with its defaults (the given or shipped checkpoints, cloud included, the classical
@@ -44,6 +48,12 @@ KITTI_DRIVES = ("08", "09", "10")
 # VALIDATION_WINDOWS (sequence name -> trajectory, first frame; 300 frames each, 180-285 degrees of turning)
 # is owned by the training recipe, which never renders a slice touching one (tests/test_recipe_benches.py).
 VAL_PROCEDURAL_SEED = 8000  # --split val's procedural drives 80, 81, ...: seeds 8000+
+HARD_PROCEDURAL_SEED = 8100  # --split hard's narrow procedural drives 84, 85, ...: seeds 8100+
+
+
+def hard_windows() -> dict[str, tuple[str, int]]:
+    """--split hard's drives: the validation windows 40-43 as sequences 44-47 (rendered with narrow streets)."""
+    return {f"{int(name) + len(VALIDATION_WINDOWS)}": window for name, window in VALIDATION_WINDOWS.items()}
 # Per-frame conditions of the hard-frames table: a sharp turn (10 deg/s at 10 Hz: an intersection or a
 # tight bend, not a lane change) and a turn while a surface fills the view (the median exact depth of the
 # central half of the left frame below 10 m: a facade across the corner, where a disparity-only net has
@@ -54,12 +64,15 @@ NEAR_M = 10.0
 
 def render(world: Path, frames: int, size: str, unseen: int, split: str = "test") -> dict[str, list[str]]:
     """Render the drives (kept when rendered with the same settings); returns {"kitti": [...], "unseen": [...]}."""
-    if split == "val":
-        for seq, (traj, start) in VALIDATION_WINDOWS.items():
-            synth(world, seq, frames, size, seed=0, trajectory=traj, start=start)
-        names = {"kitti": list(VALIDATION_WINDOWS), "unseen": [f"{80 + j}" for j in range(unseen)]}
-        for j, seq in enumerate(names["unseen"]):
-            synth(world, seq, frames, size, seed=VAL_PROCEDURAL_SEED + j)  # nor the test's 9000+, nor the demo's
+    if split in ("val", "hard"):
+        streets = "narrow" if split == "hard" else "drawn"
+        windows = hard_windows() if split == "hard" else VALIDATION_WINDOWS
+        for seq, (traj, start) in windows.items():
+            synth(world, seq, frames, size, seed=0, trajectory=traj, start=start, streets=streets)
+        first, seed = (84, HARD_PROCEDURAL_SEED) if split == "hard" else (80, VAL_PROCEDURAL_SEED)
+        names = {"kitti": list(windows), "unseen": [f"{first + j}" for j in range(unseen)]}
+        for j, seq in enumerate(names["unseen"]):  # nor the test's 9000+, nor the demo's
+            synth(world, seq, frames, size, seed=seed + j, streets=streets)
         return names
     names: dict[str, list[str]] = {"kitti": list(KITTI_DRIVES), "unseen": [f"{90 + j}" for j in range(unseen)]}
     for seq in names["kitti"]:
@@ -215,8 +228,9 @@ def main(argv=None) -> int:
     p.add_argument("--size", default="640x192", help="render size WxH (default 640x192)")
     p.add_argument("--unseen", type=int, default=2, help="procedural drives of unseen seeds (default 2)")
     p.add_argument("--label", default="", help="name of this run in the report (e.g. the weights' commit)")
-    p.add_argument("--split", choices=("test", "val"), default="test",
-                   help="test: 08-10 + unseen procedural drives (default); val: the validation windows of 00-07")
+    p.add_argument("--split", choices=("test", "val", "hard"), default="test",
+                   help="test: 08-10 + unseen procedural drives (default); val: the validation windows of 00-07; "
+                        "hard: the same windows through narrow streets (turns facing near facades)")
     p.add_argument("--run-set", action="append", default=[], metavar="KEY=VALUE",
                    help="override of advo run's config (e.g. post_process=false, cloud.stride=4); repeatable")
     p.add_argument("--conditions-of", metavar="WORLD",
@@ -244,14 +258,15 @@ def main(argv=None) -> int:
         raise SystemExit(f"--run-set: {err}") from None
     size = parse_size(args.size)
     work = Path(args.work)
-    world = work / ("world" if args.split == "test" else "world-val")
+    suffix = "" if args.split == "test" else f"-{args.split}"
+    world = work / f"world{suffix}"
     t0 = time.perf_counter()
     names = render(world, args.frames, f"{size[0]}x{size[1]}", args.unseen, args.split)
     render_s = time.perf_counter() - t0
     depth_ckpt = args.depth_ckpt or str(shipped("depth.pt"))
     tag = args.label or "run"
     runs, pred_advo = work / tag / "runs", work / tag / "advo"
-    classical = work / ("classical" if args.split == "test" else "classical-val")
+    classical = work / f"classical{suffix}"
     summaries = {}
     pred_advo.mkdir(parents=True, exist_ok=True)
     for seq in names["kitti"] + names["unseen"]:

@@ -12,7 +12,10 @@ classical two-view estimate at 1.05 (rmse 0.17); everywhere else AD-VO's traject
   half of its disparity map (`facing_depth`), and
 - the classical estimate turns by at least ``min_yaw_deg`` in yaw.
 
-The pair keeps AD-VO's translation (the metric scale). The defaults are the shipped training set's own
+The pair keeps AD-VO's translation (the metric scale) by default. ``translation`` (`FALLBACK_TRANSLATIONS`)
+can also take the classical step there: its direction at AD-VO's step length ("direction"), or at the metric
+length the run's own disparity gives its tracked points ("classical", `pipeline.classical.scale.step_scale`;
+AD-VO's length where too few points have depth). The defaults are the shipped training set's own
 quantiles, not values fitted to a test drive: 11 m is the 95th percentile of facing disparity there (0.028
 of the width at the world's f*B/W of 0.311), and 0.42 deg/frame is the 80th percentile of |yaw|. These are
 the thresholds ``near_turn_copies`` uses to pick its triples.
@@ -28,13 +31,21 @@ import numpy as np
 from depth.engine.ranges import check_ranges
 
 
+FALLBACK_TRANSLATIONS = ("advo", "direction", "classical")  # what a gated pair's step is (module docstring)
+
+
 @dataclass(frozen=True)
 class RotationFallbackConfig:
     near_m: float = 11.0  # the faced surface must be nearer than this (metres, median of the central half)
     min_yaw_deg: float = 0.42  # and the classical estimate must turn at least this much per frame
+    translation: str = "advo"  # a gated pair's step: AD-VO's (advo), the classical direction at AD-VO's length, or classical
 
     def __post_init__(self) -> None:
         check_ranges(self, {"near_m": ">0", "min_yaw_deg": ">=0"}, "fallback.")
+        if self.translation not in FALLBACK_TRANSLATIONS:
+            from depth.errors import InputError
+
+            raise InputError(f"fallback.translation must be one of {', '.join(FALLBACK_TRANSLATIONS)}, got {self.translation!r}")
 
 
 def facing_depth(disparity: np.ndarray, fx_over_width: float, baseline_m: float) -> float:
@@ -73,10 +84,12 @@ def tracked_spans(facing_m: np.ndarray, near_m: float, warmup: int = 3) -> list[
     return spans
 
 
-def with_rotations(poses: np.ndarray, classical: np.ndarray, mask: np.ndarray) -> np.ndarray:
+def with_rotations(poses: np.ndarray, classical: np.ndarray, mask: np.ndarray, translation: str = "advo") -> np.ndarray:
     """Poses (N, 4, 4) chained again from their own motions, where ``mask`` (N-1,) holds with the rotation of
-    the classical motion (N-1, 4, 4) instead. The first pose and every translation step are kept; with no
-    pair masked, ``poses`` is returned unchanged."""
+    the classical motion (N-1, 4, 4) instead, and with its step as ``translation`` says (`FALLBACK_TRANSLATIONS`):
+    "advo" keeps the poses' own step, "direction" takes the classical step's direction at the own step's length,
+    "classical" the classical step as it is (metric: scaled by the caller). The first pose and every unmasked
+    motion are kept; with no pair masked, ``poses`` is returned unchanged."""
     from vo.geometry import integrate, relative_poses
 
     poses, classical = np.asarray(poses, dtype=np.float64), np.asarray(classical, dtype=np.float64)
@@ -84,8 +97,17 @@ def with_rotations(poses: np.ndarray, classical: np.ndarray, mask: np.ndarray) -
     if poses.ndim != 3 or classical.shape != (len(poses) - 1, 4, 4) or mask.shape != (len(poses) - 1,):
         raise ValueError(f"with_rotations: expected (N, 4, 4) poses, (N-1, 4, 4) motions and an (N-1,) mask, got "
                          f"{poses.shape}, {classical.shape} and {mask.shape}")
+    if translation not in FALLBACK_TRANSLATIONS:
+        raise ValueError(f"with_rotations: translation must be one of {FALLBACK_TRANSLATIONS}, got {translation!r}")
     if not mask.any():
         return poses.copy()  # nothing swapped: the trajectory as it was, not re-chained
     own = relative_poses(poses)
     R = np.where(mask[:, None, None], classical[:, :3, :3], own[:, :3, :3])
-    return integrate(R, own[:, :3, 3], poses[0, :3, :3], poses[0, :3, 3])
+    t = own[:, :3, 3].copy()
+    if translation != "advo":
+        step = classical[mask, :3, 3]
+        if translation == "direction":
+            length = np.linalg.norm(step, axis=1, keepdims=True)
+            step = step / np.maximum(length, 1e-12) * np.linalg.norm(t[mask], axis=1, keepdims=True)
+        t[mask] = step
+    return integrate(R, t, poses[0, :3, :3], poses[0, :3, 3])

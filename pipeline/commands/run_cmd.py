@@ -49,9 +49,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--rotation-fallback", choices=("classical", "none"), default=None,
                         help="classical (default): in turns in front of a near surface (nearer than fallback.near_m = "
                              "11 m, turning >= fallback.min_yaw_deg = 0.42 deg/frame), where a disparity-only net "
-                             "reads least, take the classical two-view rotation and keep AD-VO's translation; the "
-                             "classical tracker runs only over the frames that face a near surface. none: AD-VO alone "
-                             "(BENCHMARKS.md)")
+                             "reads least, take the classical two-view rotation and keep AD-VO's translation (fallback."
+                             "translation in a --config file: direction or classical take the classical step there "
+                             "too); the classical tracker runs only over the frames that face a near surface. "
+                             "none: AD-VO alone (BENCHMARKS.md)")
     parser.add_argument("--cloud-stride", type=int, metavar="K", help="use every K-th frame for the cloud (default 3)")
     parser.add_argument("--max-depth", type=float, metavar="M", help="drop cloud points farther than M metres (default 40)")
     parser.add_argument("--voxel", type=float, metavar="M", help="cloud voxel size in metres (default 0.1)")

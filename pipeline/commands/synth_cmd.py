@@ -11,6 +11,7 @@ uint16 = metres * 256, 0 = sky), calib.txt, times.txt and poses/NN.txt (T_w_cam0
 examples:
   advo synth --out data --seq 08 --trajectory ../shared/kitti/poses/08.txt --start 0 --frames 100
   advo synth --out data --seq 00 --procedural --frames 300 --seed 3
+  advo synth --out data --seq 44 --trajectory ../shared/kitti/poses/00.txt --start 1022 --frames 300 --streets narrow
   advo synth --out raw --seq 1 --procedural --frames 50 --layout raw
 """
 
@@ -27,6 +28,9 @@ def add_arguments(p) -> None:
     add_size(p, "image size (default 640x192)")
     p.add_argument("--seed", type=int, metavar="S", help="world seed (default 0)")
     p.add_argument("--layout", choices=("odometry", "raw"), help="KITTI odometry layout (default) or raw layout")
+    p.add_argument("--streets", choices=("drawn", "narrow"),
+                   help="street profile: drawn per seed (default), or narrow old-town streets (one lane each way, "
+                        "no parking, facades a few metres from the road: turns that face a near facade)")
     p.add_argument("--rebase", action="store_true", default=None, help="write poses relative to the first rendered frame")
     p.add_argument("--workers", type=int, metavar="W", help="render processes (default: automatic)")
     p.add_argument("--overwrite", action="store_true", default=None,
@@ -40,7 +44,7 @@ def run(args) -> int:
 
     overrides = {
         "out": args.out, "seq": args.seq, "trajectory": args.trajectory, "procedural": args.procedural,
-        "start": args.start, "frames": args.frames, "seed": args.seed, "layout": args.layout,
+        "start": args.start, "frames": args.frames, "seed": args.seed, "layout": args.layout, "streets": args.streets,
         "rebase": args.rebase, "workers": args.workers, "overwrite": args.overwrite,
         "size": list(args.size) if args.size else None,
     }

@@ -221,12 +221,15 @@ def _classical_rotation_fallback(seq, cam: int, poses: np.ndarray, disparity, ba
     """AD-VO's poses with the classical two-view rotation in near-facade turns (`pipeline.classical.fallback`);
     returns the poses and how many pairs took the classical rotation. The tracker runs only over the spans
     that face a near surface (most drives have none), each from a few frames before; a pair the tracker
-    failed on (too few inliers) keeps AD-VO's rotation."""
+    failed on (too few inliers) keeps AD-VO's rotation. With ``conf.translation == "classical"`` a gated
+    pair's step is the classical one at the metric length the cached disparity gives its tracked points
+    (AD-VO's length where too few have depth)."""
     from tqdm import tqdm
 
     from pipeline.classical.config import ClassicalVOConfig
     from pipeline.classical.fallback import facing_depth, fallback_mask, tracked_spans, with_rotations
     from pipeline.classical.odometry import estimate_steps, to_cam0
+    from pipeline.classical.scale import step_scale
     from pipeline.data.kitti import CameraImages, FrameSpan
     from vo.geometry import to_homogeneous
 
@@ -238,10 +241,22 @@ def _classical_rotation_fallback(seq, cam: int, poses: np.ndarray, disparity, ba
     T_cam_cam0 = calib.T_cam_cam0(cam)
     tracked = sum(b - a for a, b in spans)
     classical = np.tile(np.eye(4), (len(poses) - 1, 1, 1))  # identity where not tracked: no yaw, never gated
+    advo_length = np.linalg.norm(np.diff(poses[:, :3, 3], axis=0), axis=1)  # |step| of each pair (a rotation keeps it)
     with tqdm(total=tracked, desc="rotation fallback", unit="frame", disable=None if spans else True) as bar:
         for a, b in spans:
-            steps = estimate_steps(FrameSpan(images, a, b), K, classical_conf, progress=False)
-            m_cam = to_homogeneous(np.stack([s.R for s in steps]), np.stack([s.t for s in steps]))
+            span = FrameSpan(images, a, b)
+            steps = estimate_steps(span, K, classical_conf, progress=False)
+            lengths = np.ones(len(steps))  # unit steps: "advo" and "direction" need only the direction
+            if conf.translation == "classical":
+                image_size = calib.image_size(cam)  # the tracked pixels' frame
+                for j, step in enumerate(steps):
+                    metric = None
+                    if step.status == "ok":
+                        disp = np.asarray(disparity[a + j], dtype=np.float32)
+                        depth = np.where(disp > 0, fx_w * baseline / np.maximum(disp, 1e-12), 0.0).astype(np.float32)
+                        metric = step_scale(step, depth.reshape(depth.shape[-2:]), image_size, classical_conf)
+                    lengths[j] = metric if metric is not None else advo_length[a + j]
+            m_cam = to_homogeneous(np.stack([s.R for s in steps]), np.stack([s.t for s in steps]) * lengths[:, None])
             m_cam[[s.status != "ok" for s in steps]] = np.eye(4)  # a failed pair holds a stale motion: not used
             classical[a:b - 1] = to_cam0(m_cam, T_cam_cam0)  # camera c's motions as camera 0's
             bar.update(b - a)
@@ -249,7 +264,7 @@ def _classical_rotation_fallback(seq, cam: int, poses: np.ndarray, disparity, ba
     log.info("rotation fallback: tracked %d of %d frames in %d span(s); %d pairs took the classical rotation "
              "(facing < %.1f m, |yaw| >= %.2f deg)", tracked, len(poses), len(spans),
              int(mask.sum()), conf.near_m, conf.min_yaw_deg)
-    return with_rotations(poses, classical, mask), int(mask.sum())
+    return with_rotations(poses, classical, mask, conf.translation), int(mask.sum())
 
 
 def _write_trajectory(out: Path, seq, poses: np.ndarray, plot: bool) -> list[Path]:

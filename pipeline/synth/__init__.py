@@ -52,6 +52,7 @@ class SynthConfig:
     rebase: bool = False
     workers: int = 0
     frame_dt: float = 0.1
+    streets: str = "drawn"  # street profile (pipeline.synth.world.STREETS): drawn per seed, or "narrow" old-town streets
     overwrite: bool = False  # replace a sequence this root holds from other settings (else refused)
 
 
@@ -71,6 +72,10 @@ def validate(conf: SynthConfig) -> SynthConfig:
         raise InputError(f"--size {W}x{H}: width must be 16..8192 and height 8..8192 pixels")
     if conf.layout not in ("odometry", "raw"):
         raise InputError(f"--layout {conf.layout!r}: expected odometry or raw")
+    from pipeline.synth.world import STREETS
+
+    if conf.streets not in STREETS:
+        raise InputError(f"--streets {conf.streets!r}: expected one of {', '.join(STREETS)}")
     if conf.start < 0:
         raise InputError(f"--start {conf.start}: must be >= 0")
     if conf.frames is not None and conf.frames < 1:
@@ -111,7 +116,7 @@ class Session:
         self.rig = make_rig(conf.layout, conf.size)
         self.path = RoadPath(self.traj.source_poses)
         self.textures = build_textures(key)
-        self.world = World(self.path, key, self.textures)
+        self.world = World(self.path, key, self.textures, streets=conf.streets)
         self.renderer = Renderer(self.rig, self.textures, draw_lighting(np.random.default_rng(key + [31])),
                                  self.world.street.lines(), threads=render_threads)
         self.layout = make_layout(conf.layout, Path(conf.out), conf.seq)
@@ -180,7 +185,8 @@ def _check_existing(layout, conf: SynthConfig) -> None:
         return
     if not saved.is_file():
         raise InputError(f"{folder}: holds a sequence advo synth did not write; use another --out or --seq")
-    old, new = load_yaml(saved), to_dict(conf)
+    defaults = to_dict(SynthConfig())  # a setting added since that render was at its default then
+    old, new = {k: v for k, v in defaults.items() if k not in ("out", "seq")} | load_yaml(saved), to_dict(conf)
     changed = sorted(k for k in set(old) | set(new) if k not in _NOT_OUTPUT and old.get(k) != new.get(k))
     if changed:
         shown = ", ".join(f"{k} {old.get(k)!r} -> {new.get(k)!r}" for k in changed[:3])

@@ -4,7 +4,9 @@ Layout (per sequence, from the seed): one street cross-section (lanes of 3.0-3.6
 right-most lane, 0-1 lanes to its right, 1-3 to its left, parking lanes, curbs of 11-15 cm,
 sidewalks of 1.8-4 m), then along both sides lots of 8-28 m: building blocks (a front and a second
 row, 2-7 floors, set back 0.3-4 m behind the sidewalk, eight seeded facade styles with tints) and
-gaps; parked cars in the parking lanes; trees and street lights on the sidewalks; a ground height
+gaps; ``streets="narrow"`` (`STREETS`) builds old-town streets instead: one lane each way, no parking
+lanes, sidewalks of 1.8-2.2 m and fronts 0.3-0.8 m behind them, so a turn faces the corner's facade
+from a few metres, as KITTI 08's first turn does; parked cars in the parking lanes; trees and street lights on the sidewalks; a ground height
 field everywhere around. Object descriptors for the whole drive are drawn once (numbers only); the
 triangles are built per chunk on demand.
 
@@ -89,6 +91,20 @@ class Street:
         return tuple(sorted(out))
 
 
+STREETS = ("drawn", "narrow")  # World's street profiles: the drawn cross-section, or old-town streets
+NARROW_SETBACK = (0.3, 0.8)  # metres: where "narrow" puts the building fronts behind the sidewalk
+
+
+def narrow_street(street: Street, rng: np.random.Generator) -> Street:
+    """``street`` as an old-town street: its lane width and curb, one lane each way, no parking lanes,
+    sidewalks of 1.8-2.2 m. With fronts `NARROW_SETBACK` behind them the facades stand 3.6-4.8 m right
+    of the car's lane centre (6.6-8.4 m left), so in a left turn of 6-12 m radius the camera faces the
+    corner's facade at 7-12 m (the chord to the outer facade, sqrt(2 r d + d^2))."""
+    return Street(lane_w=street.lane_w, n_left=1, n_right=0, park_left=False, park_right=False,
+                  walk_left=float(rng.uniform(1.8, 2.2)), walk_right=float(rng.uniform(1.8, 2.2)),
+                  curb_h=street.curb_h)
+
+
 def draw_street(rng: np.random.Generator) -> Street:
     return Street(
         lane_w=float(rng.uniform(3.0, 3.6)),
@@ -111,14 +127,21 @@ CAR_COLOURS = [(0.75, 0.76, 0.78), (0.12, 0.12, 0.13), (0.9, 0.9, 0.88), (0.55, 
 
 
 class World:
-    """The world along ``path`` for ``seed_seq`` (e.g. ``[seed, seq]``), textured by ``textures``."""
+    """The world along ``path`` for ``seed_seq`` (e.g. ``[seed, seq]``), textured by ``textures``, with
+    the street profile ``streets`` (`STREETS`)."""
 
-    def __init__(self, path: RoadPath, seed_seq: list[int], textures: TextureSet, cache_size: int = 96):
+    def __init__(self, path: RoadPath, seed_seq: list[int], textures: TextureSet, cache_size: int = 96,
+                 streets: str = "drawn"):
+        if streets not in STREETS:
+            raise ValueError(f"streets must be one of {', '.join(STREETS)}, got {streets!r}")
         self.path = path
         self.tx = textures
         self.seed = list(seed_seq)
+        self.streets = streets
         rng = np.random.default_rng(self.seed + [11])
         self.street = draw_street(rng)
+        if streets == "narrow":  # drawn after the default profile, so its lane width and curb are the seed's
+            self.street = narrow_street(self.street, rng)
         self.n_chunks = int(math.ceil((len(path) - 1) / CHUNK))
         self._lots = {c: [] for c in range(self.n_chunks)}
         self._cars = {c: [] for c in range(self.n_chunks)}
@@ -141,13 +164,14 @@ class World:
         st, M = self.street, len(self.path)
         walk = st.walk_right if side > 0 else st.walk_left
         park = st.park_right if side > 0 else st.park_left
+        setback = NARROW_SETBACK if self.streets == "narrow" else (0.3, 4.0)
         density = rng.uniform(0.65, 0.95)  # share of lots with a building
         k = int(rng.integers(0, 10))
         while k < M - 2:
             if rng.random() < density:
                 width = int(rng.uniform(8, 28))
                 lot = dict(ka=k, kb=min(k + width, M - 1), side=side,
-                           setback=float(rng.uniform(0.3, 4.0)), depth=float(rng.uniform(8, 16)),
+                           setback=float(rng.uniform(*setback)), depth=float(rng.uniform(8, 16)),
                            floors=int(rng.integers(2, 8)), parapet=float(rng.uniform(0.2, 1.0)),
                            style=int(rng.integers(len(self.tx.facade_ids))), tint=rng.uniform(0.9, 1.1, 3),
                            u0=float(rng.uniform(0, 100)), back=None)
