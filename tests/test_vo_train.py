@@ -381,3 +381,32 @@ def test_data_workers_default_to_none_on_two_cores_and_two_beyond(monkeypatch):
     monkeypatch.setattr(os, "cpu_count", lambda: None)  # unknown: as few cores as can be
     assert DataConfig().num_workers == 0
     assert DataConfig(num_workers=3).num_workers == 3  # an explicit choice stays
+
+
+def test_a_fine_tune_starts_from_the_init_weights_and_keeps_their_target_statistics(tmp_path, deterministic):
+    """``init``: training starts from the checkpoint's weights (an epoch at a negligible rate stays on them, a
+    fresh start does not); the init's target statistics are kept, not recomputed from the new data; an init of
+    another architecture, or none at the path, is refused."""
+    from vo.train import with_target_statistics
+
+    conf = _conf(normalise_targets=True, time_reversal=True, epochs=1)
+    first = train(conf, _triples(), tmp_path / "first")
+    start = load_checkpoint(first, kind="vo")
+    slow = dataclasses.replace(conf, optim=OptimConfig(lr=1e-9), init=str(first))
+    tuned = load_checkpoint(train(slow, _triples(), tmp_path / "tuned"), kind="vo")
+    fresh = load_checkpoint(train(dataclasses.replace(slow, init=""), _triples(), tmp_path / "fresh"), kind="vo")
+    weights = [k for k, v in start["model"].items() if v.is_floating_point() and "running" not in k]
+    for key in weights:
+        torch.testing.assert_close(tuned["model"][key], start["model"][key], atol=1e-6, rtol=0)
+    assert any(not torch.allclose(fresh["model"][k], start["model"][k], atol=1e-3) for k in weights)
+    disparity, poses = world.sequence(12, SIZE, seed=5)
+    other = TripleDataset(ArraySequence(disparity), poses, True, SIZE)
+    own = with_target_statistics(dataclasses.replace(conf, time_reversal=False), other).net.target_std
+    assert tuple(own) != tuple(start["net"]["target_std"])  # the new data alone would give other statistics
+    on_other = load_checkpoint(train(slow, other, tmp_path / "other"), kind="vo")
+    assert on_other["net"]["target_std"] == start["net"]["target_std"] and on_other["net"]["time_symmetric"]
+    wider = dataclasses.replace(conf, net=dataclasses.replace(SMALL_NET, head_channels=16), init=str(first))
+    with pytest.raises(InputError, match="another architecture.*head_channels"):
+        train(wider, _triples(), tmp_path / "wider")
+    with pytest.raises(InputError, match="no such checkpoint"):
+        train(dataclasses.replace(conf, init=str(tmp_path / "missing.pt")), _triples(), tmp_path / "missing")

@@ -93,8 +93,10 @@ def held_out(traj: str, start: int, frames: int) -> bool:
                for t, first in VALIDATION_WINDOWS.values())
 
 
-def synthesize(data: Path, size: tuple[int, int], frames: int, slices: int) -> tuple[Path, list[str]]:
-    """Slices of each training trajectory, spread along it; one synthetic sequence per slice, under ``data``.
+def synthesize(data: Path, size: tuple[int, int], frames: int, slices: int, streets: str = "drawn",
+               first: int = 0, seed: int = 100) -> tuple[Path, list[str]]:
+    """Slices of each training trajectory, spread along it; one synthetic sequence per slice, under ``data``,
+    named ``first`` + its place and seeded ``seed`` + its place, with the street profile ``streets``.
 
     Slices that touch a validation window (`VALIDATION_WINDOWS`) are left out (logged); at 4 and 8
     slices none does. Names and seeds keep the slice's place, so leaving one out changes no other.
@@ -108,7 +110,7 @@ def synthesize(data: Path, size: tuple[int, int], frames: int, slices: int) -> t
         traj = SHARED / "kitti" / "poses" / f"{seq}.txt"
         n = len(read_kitti_poses(traj))
         for s, start in enumerate(slice_starts(n, frames, slices)):
-            name = f"{k * slices + s:02d}"
+            name = f"{first + k * slices + s:02d}"
             if held_out(seq, start, frames):
                 logging.getLogger(__name__).info("slice %s (trajectory %s from frame %d) touches a validation window: left out", name, seq, start)
                 continue
@@ -117,7 +119,7 @@ def synthesize(data: Path, size: tuple[int, int], frames: int, slices: int) -> t
             if all(len(list((data / "sequences" / name / f"image_{c}").glob("*.png"))) == frames for c in (2, 3)):
                 continue
             synth_main(SynthConfig(out=str(data), seq=name, trajectory=str(traj), start=start, frames=frames,
-                                   size=size, seed=100 + k * slices + s, rebase=True))
+                                   size=size, seed=seed + k * slices + s, rebase=True, streets=streets))
     return data, names
 
 

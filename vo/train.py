@@ -141,6 +141,10 @@ class VOTrainConfig:
     # four times as much in the paper's unweighted sum; this weight scales its terms (both directions with time
     # reversal). 1.0 = the paper's sum.
     skip_pair_weight: float = 1.0
+    # Fine-tuning: a VO checkpoint (model.pt or an exported vo.pt) whose weights start the net instead of a fresh
+    # initialisation; its net config (architecture, target statistics, time symmetry) is taken whole, so the net
+    # config given here must describe the same architecture. "" = train from scratch.
+    init: str = ""
     alpha: float = 350.0
     epochs: int = 30
     batch_size: int = 8  # triples per step (per rank under DDP)
@@ -226,6 +230,31 @@ def _check_dataset(dataset: Dataset, conf: VOTrainConfig, what: str) -> None:
     w, h = conf.net.input_size
     if x.ndim != 4 or x.shape[1] != conf.net.in_channels or tuple(x.shape[-2:]) != (h, w):
         raise ValueError(f"{what} set yields x {tuple(x.shape)}; net wants (K, {conf.net.in_channels}, {h}, {w}) {conf.net.input} inputs")
+
+
+INIT_MAY_DIFFER = ("target_mean", "target_std", "time_symmetric")  # net keys an init checkpoint brings with it
+
+
+def initial_weights(conf: VOTrainConfig) -> tuple[VOTrainConfig, dict | None]:
+    """``conf.init`` read (weights only): ``conf`` with the checkpoint's net config and its weights, or
+    ``(conf, None)`` without one. An init whose architecture differs from ``conf.net`` is an `InputError`
+    naming the keys."""
+    if not conf.init:
+        return conf, None
+    path = Path(conf.init)
+    if not path.is_file():
+        raise InputError(f"init {path}: no such checkpoint")
+    state = load_checkpoint(path, kind=CHECKPOINT_KIND, map_location="cpu")
+    from depth.engine.config import from_dict
+
+    if not isinstance(state.get("net"), dict) or "model" not in state:
+        raise InputError(f"init {path}: holds no VO net (expected a model.pt or an exported vo.pt)")
+    net = from_dict(VONetConfig, state["net"], f"{path}: net config")
+    mine, theirs = to_dict(conf.net), to_dict(net)
+    differ = sorted(k for k in set(mine) | set(theirs) if k not in INIT_MAY_DIFFER and mine.get(k) != theirs.get(k))
+    if differ:
+        raise InputError(f"init {path}: another architecture than net ({', '.join(f'{k} {theirs.get(k)!r} != {mine.get(k)!r}' for k in differ[:3])})")
+    return replace(conf, net=net), state["model"]
 
 
 def with_target_statistics(conf: VOTrainConfig, train_set: Dataset) -> VOTrainConfig:
@@ -544,6 +573,7 @@ def train(conf: VOTrainConfig, train_set: Dataset, out_dir, val_set: Dataset | N
         train_set = repeat(train_set, copies)
         if copies:
             log.info("%s triples x %d more: %d -> %d training triples", what, copies, before, len(train_set))
+    conf, init_weights = initial_weights(conf)  # a fine-tune keeps the init's target statistics
     conf = with_target_statistics(conf, train_set)
     if conf.time_reversal:
         conf = replace(conf, net=replace(conf.net, time_symmetric=True))
@@ -551,7 +581,11 @@ def train(conf: VOTrainConfig, train_set: Dataset, out_dir, val_set: Dataset | N
     if val_set is not None:
         _check_dataset(val_set, conf, "validation")
 
-    model = precision.to_memory_format(build_net(conf.net).to(device))
+    model = build_net(conf.net)
+    if init_weights is not None:
+        model.load_state_dict(init_weights)  # (a float16 export is cast to the net's float32)
+        log.info("fine-tuning from %s", conf.init)
+    model = precision.to_memory_format(model.to(device))
     optimizer = build_optimizer(model, conf.optim)
     steps_per_epoch = len(epoch_batches(len(train_set), conf.batch_size, conf.seed, 0, dist_info.rank, dist_info.world_size))
     total_steps = steps_per_epoch * conf.epochs
