@@ -317,3 +317,16 @@ def test_rotation_swap_takes_each_half_from_the_trajectory_it_names(tools_module
     assert not np.allclose(hybrid, gt, atol=1e-3)
     with pytest.raises(ValueError):
         probe.swap_rotations(gt[:-1], gt)
+
+
+def test_the_fine_tuning_slices_are_narrow_streets_of_their_own_names_and_seeds(tools_module, tmp_path):
+    """train_demo_weights --vo-finetune-slices: its slices are rendered with narrow streets under names and seeds
+    of their own (after the other slices'), and the stage trains on every other AD-VO slice and all of them."""
+    import yaml
+
+    script = tools_module("train_demo_weights")
+    data, names = script.synthesize(tmp_path / "w", (32, 16), 3, 1, streets="narrow", first=300, seed=script.NARROW_SEED)
+    assert names == [f"{300 + k}" for k in range(len(script.TRAIN_SEQS))]
+    saved = yaml.safe_load((data / "sequences" / "301" / "synth_config.yaml").read_text())
+    assert (saved["streets"], saved["seed"], saved["frames"]) == ("narrow", script.NARROW_SEED + 1, 3)
+    assert script.finetune_names(["02", "00", "01", "03", "10"], ["300", "301"]) == ["00", "02", "10", "300", "301"]

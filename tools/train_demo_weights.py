@@ -18,6 +18,9 @@ Steps (each a stage `main`, so this is also a worked example of the Python API):
    backwards; the net then reads pairs both ways), BatchNorm after every hidden conv, read with PyTorch's
    running statistics (on the depth net's disparity they measured 0.3 points better on the validation
    windows than the median batch's, the trainer's default for exact disparity) (`VO_RECIPE`).
+4b. With --vo-finetune-slices N (off by default): N narrow-street slices per trajectory (`advo synth --streets
+   narrow`: turns that face a near facade, 0.5 % of the AD-VO slices' frames) rendered and cached beside the
+   AD-VO slices, then the trained net fine-tuned (`VOTrainConfig.init`) on them and every other AD-VO slice.
 5. Export: model weights only (no optimiser state) to pipeline/weights/{depth,vo}.pt + weights.json.
 
 Everything resumes: rerun the same command after an interruption. These are synthetic-world weights:
@@ -46,6 +49,7 @@ VO_RECIPE = {"normalise_targets": True, "optim.schedule": "cosine", "time_revers
 # bench_shipped's validation windows, on which recipes are chosen. A slice touching one is not rendered.
 VALIDATION_WINDOWS = {"40": ("00", 1022), "41": ("00", 3217), "42": ("02", 1052), "43": ("02", 3308)}
 VALIDATION_FRAMES = 300
+NARROW_SEED = 1000  # --vo-finetune-slices' narrow-street slices: seeds 1000+ (the other slices' are 100+)
 
 
 def parse_args(argv=None) -> argparse.Namespace:
@@ -64,6 +68,12 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--depth-lr", type=float, default=3e-4)
     p.add_argument("--vo-epochs", type=int, default=6, help="AD-VO epochs (default 6: 26,640 steps over the 240 slices of 32 kept)")
     p.add_argument("--vo-lr", type=float, default=5e-4)
+    p.add_argument("--vo-finetune-slices", type=int, default=0,
+                   help="a fine-tuning stage after AD-VO's training (default 0: none): this many narrow-street slices per "
+                        "trajectory (turns facing a near facade), then --vo-finetune-epochs over them and every other "
+                        "AD-VO slice from the trained net, at --vo-finetune-lr (warm-up + cosine, as the main run)")
+    p.add_argument("--vo-finetune-epochs", type=int, default=1)
+    p.add_argument("--vo-finetune-lr", type=float, default=1e-4)
     p.add_argument("--export", default=str(REPO / "pipeline" / "weights"), help="where depth.pt/vo.pt go")
     p.add_argument("--threads", type=int, default=0, help="torch CPU threads (0: default)")
     p.add_argument("--depth-set", action="append", default=[], metavar="KEY=VALUE",
@@ -152,8 +162,13 @@ def cache(work: Path, data: Path, names: list[str], depth_ckpt: Path) -> Path:
                                   batch_size=16, workers=1, post_process=RunConfig().post_process))
 
 
+def finetune_names(vo_names: list[str], narrow: list[str]) -> list[str]:
+    """The fine-tuning stage's slices: every other AD-VO slice (by name) and the narrow-street ones."""
+    return sorted(vo_names)[::2] + list(narrow)
+
+
 def train_vo(work: Path, data: Path, cache_dir: Path, names: list[str], size: tuple[int, int], epochs: int, lr: float,
-             overrides: dict | None = None) -> Path:
+             overrides: dict | None = None, out_name: str = "vo") -> Path:
     from depth.engine.config import resolve_config
     from pipeline.sources.vo_inputs import VOInputs
     from pipeline.stages.vo_train import VOTrainStageConfig
@@ -161,7 +176,7 @@ def train_vo(work: Path, data: Path, cache_dir: Path, names: list[str], size: tu
     from vo.train import VOTrainConfig
     from vo.variants import config_path
 
-    out = work / "vo"
+    out = work / out_name
     conf = resolve_config(VOTrainConfig, config_path("ad-vo"), {
         "net.input_size": size, "epochs": epochs, "optim.lr": lr, "optim.lr_step_epochs": max(1, epochs // 3),
         "data.train": tuple(names), "data.test": (),
@@ -233,6 +248,20 @@ def main(argv=None) -> int:
     t0 = time.perf_counter()
     vo_ckpt = train_vo(work, vo_data, cache_dir, vo_names, size, args.vo_epochs, args.vo_lr, vo_overrides)
     timings["vo_train_s"] = round(time.perf_counter() - t0, 1)
+    finetune = None
+    if args.vo_finetune_slices:
+        t0 = time.perf_counter()
+        _, narrow = synthesize(vo_data, size, args.frames, args.vo_finetune_slices, streets="narrow",
+                               first=max(args.slices, args.vo_slices) * len(TRAIN_SEQS), seed=NARROW_SEED)
+        names_ft = finetune_names(vo_names, narrow)
+        cache_dir = cache(work, vo_data, names_ft, depth_ckpt)
+        timings["vo_finetune_data_s"] = round(time.perf_counter() - t0, 1)
+        t0 = time.perf_counter()
+        vo_ckpt = train_vo(work, vo_data, cache_dir, names_ft, size, args.vo_finetune_epochs, args.vo_finetune_lr,
+                           vo_overrides | {"init": str(vo_ckpt)}, out_name="vo-finetune")
+        timings["vo_finetune_s"] = round(time.perf_counter() - t0, 1)
+        finetune = {"narrow_slices": len(narrow), "slices": len(names_ft), "epochs": args.vo_finetune_epochs,
+                    "lr": args.vo_finetune_lr, "streets": "narrow"}
     record = {
         "what": "advo demo weights, trained on advo's SYNTHETIC world only (not KITTI images)",
         "command": "tools/train_demo_weights.py " + " ".join(sys.argv[1:] if argv is None else argv),
@@ -243,7 +272,8 @@ def main(argv=None) -> int:
                   "steps_per_epoch": args.depth_steps, "batch": 8, "lr": args.depth_lr, "size": list(size),
                   "overrides": depth_overrides},
         "vo": {"variant": "ad-vo", "epochs": args.vo_epochs, "lr": args.vo_lr, "size": list(size), "slices": args.vo_slices,
-               "sequences": len(vo_names), "overrides": vo_overrides, "cache_post_process": RunConfig().post_process},
+               "sequences": len(vo_names), "overrides": vo_overrides, "cache_post_process": RunConfig().post_process,
+               "finetune": finetune},
         "export_dtype": args.export_dtype,
         "timings": timings, "torch": torch.__version__,
     }
