@@ -226,6 +226,7 @@ def _classical_rotation_fallback(seq, cam: int, poses: np.ndarray, disparity, ba
     (AD-VO's length where too few have depth)."""
     from tqdm import tqdm
 
+    from depth.rig import disparity_to_depth
     from pipeline.classical.config import ClassicalVOConfig
     from pipeline.classical.fallback import facing_depth, fallback_mask, tracked_spans, with_rotations
     from pipeline.classical.odometry import estimate_steps, to_cam0
@@ -252,8 +253,7 @@ def _classical_rotation_fallback(seq, cam: int, poses: np.ndarray, disparity, ba
                 for j, step in enumerate(steps):
                     metric = None
                     if step.status == "ok":
-                        disp = np.asarray(disparity[a + j], dtype=np.float32)
-                        depth = np.where(disp > 0, fx_w * baseline / np.maximum(disp, 1e-12), 0.0).astype(np.float32)
+                        depth = disparity_to_depth(disparity[a + j], fx_w, baseline)  # 0 = none (sky)
                         metric = step_scale(step, depth.reshape(depth.shape[-2:]), image_size, classical_conf)
                     lengths[j] = metric if metric is not None else advo_length[a + j]
             m_cam = to_homogeneous(np.stack([s.R for s in steps]), np.stack([s.t for s in steps]) * lengths[:, None])
