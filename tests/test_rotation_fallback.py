@@ -10,7 +10,7 @@ import pytest
 import yaml
 
 from depth.errors import InputError
-from pipeline.classical.fallback import RotationFallbackConfig, facing_depth, fallback_mask, tracked_spans, with_rotations
+from pipeline.classical.fallback import RotationFallbackConfig, facing_depth, fallback_mask, tracked_spans, with_classical_motions
 from vo.geometry import euler_to_matrix, integrate, relative_poses, to_homogeneous
 
 
@@ -45,18 +45,18 @@ def test_with_rotations_swaps_only_the_masked_rotations():
     truth = _turning([0.0, 3.0, 3.0, 0.0], step=(0.1, 0.0, 1.0))
     under_read = _turning([0.0, 1.0, 1.0, 0.0], step=(0.1, 0.0, 1.0))  # the turn read at a third, steps right
     true_motions = relative_poses(truth)
-    np.testing.assert_array_equal(with_rotations(under_read, true_motions, np.zeros(4, bool)), under_read)
-    np.testing.assert_allclose(with_rotations(under_read, true_motions, np.array([False, True, True, False])), truth, atol=1e-9)
-    half = with_rotations(under_read, true_motions, np.array([False, True, False, False]))
+    np.testing.assert_array_equal(with_classical_motions(under_read, true_motions, np.zeros(4, bool)), under_read)
+    np.testing.assert_allclose(with_classical_motions(under_read, true_motions, np.array([False, True, True, False])), truth, atol=1e-9)
+    half = with_classical_motions(under_read, true_motions, np.array([False, True, False, False]))
     heading = np.degrees(np.arctan2(half[-1, 0, 2], half[-1, 2, 2]))
     assert heading == pytest.approx(3.0 + 1.0, abs=1e-9)  # the first turn read right, the second as before
     start = to_homogeneous(euler_to_matrix(np.array([[0.0, 0.5, 0.0]])), np.array([[1.0, 2.0, 3.0]]))[0]
     moved = start @ under_read  # the first pose is kept, whatever it is
-    np.testing.assert_allclose(with_rotations(moved, true_motions, np.ones(4, bool)), start @ truth, atol=1e-9)
+    np.testing.assert_allclose(with_classical_motions(moved, true_motions, np.ones(4, bool)), start @ truth, atol=1e-9)
     with pytest.raises(ValueError):
-        with_rotations(under_read, true_motions, np.zeros(3, bool))
+        with_classical_motions(under_read, true_motions, np.zeros(3, bool))
     with pytest.raises(ValueError):
-        with_rotations(under_read, truth, np.zeros(4, bool))  # poses where motions belong
+        with_classical_motions(under_read, truth, np.zeros(4, bool))  # poses where motions belong
 
 
 def test_the_tracker_runs_only_around_the_pairs_that_face_a_near_surface():
@@ -171,15 +171,15 @@ def test_a_gated_pair_can_take_the_classical_step_or_its_direction():
     backing = _turning([0.0, 1.0, 1.0, 0.0], step=(0.0, 0.0, -0.5))  # a net that reads the creep as backing off
     true_motions = relative_poses(truth)
     mask = np.array([False, True, True, False])
-    swapped = relative_poses(with_rotations(backing, true_motions, mask, "classical"))
+    swapped = relative_poses(with_classical_motions(backing, true_motions, mask, "classical"))
     np.testing.assert_allclose(swapped[mask], true_motions[mask], atol=1e-9)  # the classical motion, whole
     np.testing.assert_allclose(swapped[~mask], relative_poses(backing)[~mask], atol=1e-9)
-    direction = relative_poses(with_rotations(backing, true_motions, mask, "direction"))
+    direction = relative_poses(with_classical_motions(backing, true_motions, mask, "direction"))
     want = np.array([0.1, 0.0, 1.0]) / np.hypot(0.1, 1.0) * 0.5  # the true direction at the net's 0.5 m
     np.testing.assert_allclose(direction[mask, :3, 3], [want, want], atol=1e-9)
     np.testing.assert_allclose(direction[mask, :3, :3], true_motions[mask, :3, :3], atol=1e-9)
     with pytest.raises(ValueError, match="translation"):
-        with_rotations(backing, true_motions, mask, "gt")
+        with_classical_motions(backing, true_motions, mask, "gt")
     with pytest.raises(InputError, match="fallback.translation"):
         RotationFallbackConfig(translation="gt")
 

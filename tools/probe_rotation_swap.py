@@ -22,16 +22,16 @@ from pathlib import Path
 
 def swap_rotations(rotations_from, translations_from):
     """Poses (N, 4, 4) chained from the motions' rotations of one trajectory and translations of another,
-    both (N, 4, 4); the result starts at the second's first pose (`pipeline.classical.fallback.with_rotations`
+    both (N, 4, 4); the result starts at the second's first pose (`pipeline.classical.fallback.with_classical_motions`
     with every pair swapped)."""
     import numpy as np
 
-    from pipeline.classical.fallback import with_rotations
+    from pipeline.classical.fallback import with_classical_motions
     from vo.geometry import relative_poses
 
     if rotations_from.shape != translations_from.shape:
         raise ValueError(f"the trajectories differ in shape: {rotations_from.shape} vs {translations_from.shape}")
-    return with_rotations(translations_from, relative_poses(rotations_from), np.ones(len(rotations_from) - 1, bool))
+    return with_classical_motions(translations_from, relative_poses(rotations_from), np.ones(len(rotations_from) - 1, bool))
 
 
 def main(argv=None) -> int:

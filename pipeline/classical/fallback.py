@@ -84,7 +84,7 @@ def tracked_spans(facing_m: np.ndarray, near_m: float, warmup: int = 3) -> list[
     return spans
 
 
-def with_rotations(poses: np.ndarray, classical: np.ndarray, mask: np.ndarray, translation: str = "advo") -> np.ndarray:
+def with_classical_motions(poses: np.ndarray, classical: np.ndarray, mask: np.ndarray, translation: str = "advo") -> np.ndarray:
     """Poses (N, 4, 4) chained again from their own motions, where ``mask`` (N-1,) holds with the rotation of
     the classical motion (N-1, 4, 4) instead, and with its step as ``translation`` says (`FALLBACK_TRANSLATIONS`):
     "advo" keeps the poses' own step, "direction" takes the classical step's direction at the own step's length,
@@ -95,10 +95,10 @@ def with_rotations(poses: np.ndarray, classical: np.ndarray, mask: np.ndarray, t
     poses, classical = np.asarray(poses, dtype=np.float64), np.asarray(classical, dtype=np.float64)
     mask = np.asarray(mask, dtype=bool)
     if poses.ndim != 3 or classical.shape != (len(poses) - 1, 4, 4) or mask.shape != (len(poses) - 1,):
-        raise ValueError(f"with_rotations: expected (N, 4, 4) poses, (N-1, 4, 4) motions and an (N-1,) mask, got "
+        raise ValueError(f"with_classical_motions: expected (N, 4, 4) poses, (N-1, 4, 4) motions and an (N-1,) mask, got "
                          f"{poses.shape}, {classical.shape} and {mask.shape}")
     if translation not in FALLBACK_TRANSLATIONS:
-        raise ValueError(f"with_rotations: translation must be one of {FALLBACK_TRANSLATIONS}, got {translation!r}")
+        raise ValueError(f"with_classical_motions: translation must be one of {FALLBACK_TRANSLATIONS}, got {translation!r}")
     if not mask.any():
         return poses.copy()  # nothing swapped: the trajectory as it was, not re-chained
     own = relative_poses(poses)

@@ -228,7 +228,7 @@ def _classical_rotation_fallback(seq, cam: int, poses: np.ndarray, disparity, ba
 
     from depth.rig import disparity_to_depth
     from pipeline.classical.config import ClassicalVOConfig
-    from pipeline.classical.fallback import facing_depth, fallback_mask, tracked_spans, with_rotations
+    from pipeline.classical.fallback import facing_depth, fallback_mask, tracked_spans, with_classical_motions
     from pipeline.classical.odometry import estimate_steps, to_cam0
     from pipeline.classical.scale import step_scale
     from pipeline.data.kitti import CameraImages, FrameSpan
@@ -264,7 +264,7 @@ def _classical_rotation_fallback(seq, cam: int, poses: np.ndarray, disparity, ba
     log.info("rotation fallback: tracked %d of %d frames in %d span(s); %d pairs took the classical rotation "
              "(facing < %.1f m, |yaw| >= %.2f deg)", tracked, len(poses), len(spans),
              int(mask.sum()), conf.near_m, conf.min_yaw_deg)
-    return with_rotations(poses, classical, mask, conf.translation), int(mask.sum())
+    return with_classical_motions(poses, classical, mask, conf.translation), int(mask.sum())
 
 
 def _write_trajectory(out: Path, seq, poses: np.ndarray, plot: bool) -> list[Path]:
