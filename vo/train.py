@@ -251,7 +251,7 @@ def initial_weights(conf: VOTrainConfig) -> tuple[VOTrainConfig, dict | None]:
         raise InputError(f"init {path}: holds no VO net (expected a model.pt or an exported vo.pt)")
     net = from_dict(VONetConfig, state["net"], f"{path}: net config")
     mine, theirs = to_dict(conf.net), to_dict(net)
-    differ = sorted(k for k in set(mine) | set(theirs) if k not in INIT_MAY_DIFFER and mine.get(k) != theirs.get(k))
+    differ = config_differences(theirs, mine, INIT_MAY_DIFFER)  # (a net config is flat: its keys are top-level)
     if differ:
         raise InputError(f"init {path}: another architecture than net ({', '.join(f'{k} {theirs.get(k)!r} != {mine.get(k)!r}' for k in differ[:3])})")
     return replace(conf, net=net), state["model"]

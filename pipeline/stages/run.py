@@ -242,14 +242,15 @@ def _classical_rotation_fallback(seq, cam: int, poses: np.ndarray, disparity, ba
     T_cam_cam0 = calib.T_cam_cam0(cam)
     tracked = sum(b - a for a, b in spans)
     classical = np.tile(np.eye(4), (len(poses) - 1, 1, 1))  # identity where not tracked: no yaw, never gated
-    advo_length = np.linalg.norm(np.diff(poses[:, :3, 3], axis=0), axis=1)  # |step| of each pair (a rotation keeps it)
+    if conf.translation == "classical":  # what the metric step length needs, once for every span
+        advo_length = np.linalg.norm(np.diff(poses[:, :3, 3], axis=0), axis=1)  # |step| of each pair (a rotation keeps it)
+        image_size = calib.image_size(cam)  # the tracked pixels' frame
     with tqdm(total=tracked, desc="rotation fallback", unit="frame", disable=None if spans else True) as bar:
         for a, b in spans:
             span = FrameSpan(images, a, b)
             steps = estimate_steps(span, K, classical_conf, progress=False)
             lengths = np.ones(len(steps))  # unit steps: "advo" and "direction" need only the direction
             if conf.translation == "classical":
-                image_size = calib.image_size(cam)  # the tracked pixels' frame
                 for j, step in enumerate(steps):
                     metric = None
                     if step.status == "ok":
