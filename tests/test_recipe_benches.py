@@ -220,6 +220,19 @@ def test_train_demo_weights_bad_input_is_one_line_and_exit_2(tmp_path):
     assert not work.exists()  # nothing written before the input was checked
 
 
+def test_train_demo_weights_refuses_two_counts_of_the_same_narrow_slices(tmp_path):
+    import subprocess
+
+    work = tmp_path / "work"
+    proc = subprocess.run([sys.executable, str(REPO / "tools" / "train_demo_weights.py"), "--work", str(work),
+                           "--vo-narrow-slices", "2", "--vo-finetune-slices", "3"], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2
+    assert "Traceback" not in proc.stderr
+    assert proc.stderr.strip().splitlines()[-1] == ("train_demo_weights.py: --vo-narrow-slices 2 and --vo-finetune-slices 3: "
+                                                   "give them the same count (they render the same slices)")
+    assert not work.exists()
+
+
 def test_bench_shipped_hard_frames_on_a_rendered_drive(tools_module, tmp_path_factory, tmp_path):
     """bench_shipped's per-frame table: the facing depth is the rendered depth's, and a trajectory whose
     turns are read at half their size scores a yaw gain of 0.5 (every condition partitions the frames)."""

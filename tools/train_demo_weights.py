@@ -18,6 +18,8 @@ Steps (each a stage `main`, so this is also a worked example of the Python API):
    backwards; the net then reads pairs both ways), BatchNorm after every hidden conv, read with PyTorch's
    running statistics (on the depth net's disparity they measured 0.3 points better on the validation
    windows than the median batch's, the trainer's default for exact disparity) (`VO_RECIPE`).
+4a. With --vo-narrow-slices N (off by default): N narrow-street slices per trajectory rendered and cached
+   beside the AD-VO slices and trained on with them from the start (the same recipe and epochs).
 4b. With --vo-finetune-slices N (off by default): N narrow-street slices per trajectory (`advo synth --streets
    narrow`: turns that face a near facade, 0.5 % of the AD-VO slices' frames) rendered and cached beside the
    AD-VO slices, then the trained net fine-tuned (`VOTrainConfig.init`) on them and every other AD-VO slice.
@@ -68,6 +70,9 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--depth-lr", type=float, default=3e-4)
     p.add_argument("--vo-epochs", type=int, default=6, help="AD-VO epochs (default 6: 26,640 steps over the 240 slices of 32 kept)")
     p.add_argument("--vo-lr", type=float, default=5e-4)
+    p.add_argument("--vo-narrow-slices", type=int, default=0,
+                   help="narrow-street slices per trajectory mixed into AD-VO's training from the start (default 0: none; "
+                        "the same slices, names and seeds as --vo-finetune-slices' at the same count)")
     p.add_argument("--vo-finetune-slices", type=int, default=0,
                    help="a fine-tuning stage after AD-VO's training (default 0: none): this many narrow-street slices per "
                         "trajectory (turns facing a near facade), then --vo-finetune-epochs over them and every other "
@@ -228,6 +233,12 @@ def main(argv=None) -> int:
         logging.getLogger(__name__).warning(
             "this CPU has no fast bf16 (AMX/AVX512-BF16): training runs in fp32, several times slower than the "
             "timings in weights.json (a 2-core AVX2 EPYC: AD-VO 3.0 against 9.7 steps/s, BENCHMARKS.md)")
+    if args.vo_narrow_slices and args.vo_finetune_slices and args.vo_narrow_slices != args.vo_finetune_slices:
+        # both render narrow slices under the same names: other counts would put other frames under them
+        from depth.errors import InputError
+
+        raise InputError(f"--vo-narrow-slices {args.vo_narrow_slices} and --vo-finetune-slices {args.vo_finetune_slices}: "
+                         "give them the same count (they render the same slices)")
     size = parse_size(args.size)
     work = Path(args.work)
     timings = {}
@@ -236,6 +247,12 @@ def main(argv=None) -> int:
     vo_data, vo_names = data, names
     if args.vo_slices != args.slices:  # other slices: other start frames, so a second world of its own
         vo_data, vo_names = synthesize(work / f"data-vo-{args.vo_slices}", size, args.frames, args.vo_slices)
+    narrow_first = max(args.slices, args.vo_slices) * len(TRAIN_SEQS)  # names after every drawn slice's
+    drawn_names = vo_names
+    if args.vo_narrow_slices:
+        _, mixed = synthesize(vo_data, size, args.frames, args.vo_narrow_slices, streets="narrow",
+                              first=narrow_first, seed=NARROW_SEED)
+        vo_names = vo_names + mixed
     timings["synth_s"] = round(time.perf_counter() - t0, 1)
     t0 = time.perf_counter()
     depth_overrides = DEPTH_RECIPE | parse_overrides(args.depth_set, "--depth-set")
@@ -252,8 +269,8 @@ def main(argv=None) -> int:
     if args.vo_finetune_slices:
         t0 = time.perf_counter()
         _, narrow = synthesize(vo_data, size, args.frames, args.vo_finetune_slices, streets="narrow",
-                               first=max(args.slices, args.vo_slices) * len(TRAIN_SEQS), seed=NARROW_SEED)
-        names_ft = finetune_names(vo_names, narrow)
+                               first=narrow_first, seed=NARROW_SEED)
+        names_ft = finetune_names(drawn_names, narrow)
         cache_dir = cache(work, vo_data, names_ft, depth_ckpt)
         timings["vo_finetune_data_s"] = round(time.perf_counter() - t0, 1)
         t0 = time.perf_counter()
@@ -266,13 +283,14 @@ def main(argv=None) -> int:
         "what": "advo demo weights, trained on advo's SYNTHETIC world only (not KITTI images)",
         "command": "tools/train_demo_weights.py " + " ".join(sys.argv[1:] if argv is None else argv),
         "training_data": f"synthetic renders along real KITTI ground-truth trajectories {', '.join(TRAIN_SEQS)} "
-                         f"(depth: {len(names)} slices x {args.frames} frames; AD-VO: {len(vo_names)} slices of --vo-slices "
-                         f"{args.vo_slices} per trajectory, those touching a validation window left out; {args.size})",
+                         f"(depth: {len(names)} slices x {args.frames} frames; AD-VO: {len(drawn_names)} slices of --vo-slices "
+                         f"{args.vo_slices} per trajectory, those touching a validation window left out, "
+                         f"plus {len(vo_names) - len(drawn_names)} narrow-street slices; {args.size})",
         "depth": {"encoder": depth_overrides.get("train.model.encoder", "lite"), "epochs": args.depth_epochs,
                   "steps_per_epoch": args.depth_steps, "batch": 8, "lr": args.depth_lr, "size": list(size),
                   "overrides": depth_overrides},
         "vo": {"variant": "ad-vo", "epochs": args.vo_epochs, "lr": args.vo_lr, "size": list(size), "slices": args.vo_slices,
-               "sequences": len(vo_names), "overrides": vo_overrides, "cache_post_process": RunConfig().post_process,
+               "sequences": len(vo_names), "narrow_slices": args.vo_narrow_slices, "overrides": vo_overrides, "cache_post_process": RunConfig().post_process,
                "finetune": finetune},
         "export_dtype": args.export_dtype,
         "timings": timings, "torch": torch.__version__,
