@@ -69,7 +69,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--depth-steps", type=int, default=200, help="steps per depth epoch (batches of 8; 0 = all)")
     p.add_argument("--depth-lr", type=float, default=3e-4)
     p.add_argument("--vo-epochs", type=int, default=6, help="AD-VO epochs (default 6: 26,640 steps over the 240 slices of 32 kept)")
-    p.add_argument("--vo-lr", type=float, default=5e-4)
+    p.add_argument("--vo-lr", type=float, default=1e-3,
+                   help="AD-VO peak learning rate (default 1e-3: chosen over 5e-4 on the validation and hard windows, BENCHMARKS.md)")
     p.add_argument("--vo-narrow-slices", type=int, default=0,
                    help="narrow-street slices per trajectory mixed into AD-VO's training from the start (default 0: none; "
                         "the same slices, names and seeds as --vo-finetune-slices' at the same count)")
