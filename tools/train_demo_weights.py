@@ -14,7 +14,7 @@ Steps (each a stage `main`, so this is also a worked example of the Python API):
    does by default, so the VO learns from what it will be given.
 4. `advo vo train`: AD-VO (ad-vo.yaml: attention, skip-ordering) on the cached disparities, with the
    recipe the AD-VO probe and the validation windows measured (issues 16, 17): targets normalised by their
-   training statistics, warm-up + cosine learning rate, time reversal (every pair also trained
+   training statistics, warm-up + cosine learning rate at a peak of Adam 1e-3 (--vo-lr), time reversal (every pair also trained
    backwards; the net then reads pairs both ways), BatchNorm after every hidden conv, read with PyTorch's
    running statistics (on the depth net's disparity they measured 0.3 points better on the validation
    windows than the median batch's, the trainer's default for exact disparity) (`VO_RECIPE`).
