@@ -51,7 +51,7 @@ VO_RECIPE = {"normalise_targets": True, "optim.schedule": "cosine", "time_revers
 # bench_shipped's validation windows, on which recipes are chosen. A slice touching one is not rendered.
 VALIDATION_WINDOWS = {"40": ("00", 1022), "41": ("00", 3217), "42": ("02", 1052), "43": ("02", 3308)}
 VALIDATION_FRAMES = 300
-NARROW_SEED = 1000  # --vo-finetune-slices' narrow-street slices: seeds 1000+ (the other slices' are 100+)
+NARROW_SEED = 1000  # the narrow-street slices of --vo-narrow-slices and --vo-finetune-slices: seeds 1000+ (the other slices' are 100+)
 
 
 def parse_args(argv=None) -> argparse.Namespace:
