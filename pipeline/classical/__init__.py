@@ -34,5 +34,6 @@ Pure: arrays in, poses out; nothing here reads files or imports another room of 
 maths from `depth.rig`, chaining from `vo.geometry`). Modules: `config` (`ClassicalVOConfig`,
 `TrackerConfig`), `tracking` (`Tracker`), `two_view` (one frame pair: `two_view`, `refine_forward`),
 `scale` (`step_scale`, `gt_range_scale`, `sample_depth`), `odometry` (`classical_vo`, the whole
-method), `fallback` (the two-view rotations `advo run --rotation-fallback classical` takes in near-facade turns). The stage over files on disk is `pipeline.stages.classical_vo`.
+method), `fallback` (the two-view rotations `advo run --rotation-fallback classical` takes in near-facade turns),
+`pnp` (metric motions from tracks with depth: PnP, or PnP's errors joined to the epipolar ones; ``fallback.source``). The stage over files on disk is `pipeline.stages.classical_vo`.
 """

@@ -15,7 +15,12 @@ classical two-view estimate at 1.05 (rmse 0.17); everywhere else AD-VO's traject
 The pair keeps AD-VO's translation (the metric scale) by default. ``translation`` (`FALLBACK_TRANSLATIONS`)
 can also take the classical step there: its direction at AD-VO's step length ("direction"), or at the metric
 length the run's own disparity gives its tracked points ("classical", `pipeline.classical.scale.step_scale`;
-AD-VO's length where too few points have depth). The defaults are the shipped training set's own
+AD-VO's length where too few points have depth). ``source`` says where the classical motion comes from:
+the essential matrix of the tracks ("essential", the default), or PnP on the tracks of frame t-1 lifted by the
+run's cached depth ("pnp", `pipeline.classical.pnp`: metric, and free of the essential matrix's ambiguity in
+front of one flat surface, but only as good as the depth), or the essential matrix's epipolar errors refined
+together with PnP's reprojection errors at ``depth_weight`` ("joint"). Their steps are metric and used as they
+are under "classical". The defaults are the shipped training set's own
 quantiles, not values fitted to a test drive: 11 m is the 95th percentile of facing disparity there (0.028
 of the width at the world's f*B/W of 0.311), and 0.42 deg/frame is the 80th percentile of |yaw|. These are
 the thresholds ``near_turn_copies`` uses to pick its triples.
@@ -32,6 +37,7 @@ from depth.engine.ranges import check_ranges
 
 
 FALLBACK_TRANSLATIONS = ("advo", "direction", "classical")  # what a gated pair's step is (module docstring)
+FALLBACK_SOURCES = ("essential", "pnp", "joint")  # where the classical motion comes from (module docstring)
 
 
 @dataclass(frozen=True)
@@ -39,13 +45,18 @@ class RotationFallbackConfig:
     near_m: float = 11.0  # the faced surface must be nearer than this (metres, median of the central half)
     min_yaw_deg: float = 0.42  # and the classical estimate must turn at least this much per frame
     translation: str = "advo"  # a gated pair's step: AD-VO's (advo), the classical direction at AD-VO's length, or classical
+    source: str = "essential"  # the classical motion: the essential matrix, PnP on the cached depth (pnp), or both (joint)
+    pnp_threshold_px: float = 1.0  # PnP's RANSAC reprojection threshold (px at the tracked size)
+    depth_weight: float = 0.1  # "joint": weight of the reprojection errors (depth-borne) beside the epipolar ones
 
     def __post_init__(self) -> None:
-        check_ranges(self, {"near_m": ">0", "min_yaw_deg": ">=0"}, "fallback.")
-        if self.translation not in FALLBACK_TRANSLATIONS:
-            from depth.errors import InputError
+        from depth.errors import InputError
 
+        check_ranges(self, {"near_m": ">0", "min_yaw_deg": ">=0", "pnp_threshold_px": ">0", "depth_weight": ">0"}, "fallback.")
+        if self.translation not in FALLBACK_TRANSLATIONS:
             raise InputError(f"fallback.translation must be one of {', '.join(FALLBACK_TRANSLATIONS)}, got {self.translation!r}")
+        if self.source not in FALLBACK_SOURCES:
+            raise InputError(f"fallback.source must be one of {', '.join(FALLBACK_SOURCES)}, got {self.source!r}")
 
 
 def facing_depth(disparity: np.ndarray, fx_over_width: float, baseline_m: float) -> float:

@@ -36,7 +36,40 @@ def _motion(x: np.ndarray, sign: float):
     return R_ji.T, -R_ji.T @ T_ji
 
 
-def _sampson_px(R, t, x0, x1, fx):
+def levenberg_marquardt(residuals, x: np.ndarray, iters: int = 20) -> tuple[np.ndarray, float]:
+    """Minimise |residuals(x)|^2 from ``x`` (P,) by Levenberg-Marquardt with a forward-difference Jacobian;
+    returns (x, cost). Small problems only (P of a few): the Jacobian costs P + 1 residual evaluations."""
+    lam = 1e-3
+    r = residuals(x)
+    cost = r @ r
+    for _ in range(iters):
+        J = np.empty((len(r), len(x)))
+        for j in range(len(x)):
+            dx = np.zeros(len(x))
+            dx[j] = 1e-6
+            J[:, j] = (residuals(x + dx) - r) / 1e-6
+        A, g = J.T @ J, J.T @ r
+        while lam < 1e8:
+            step = np.linalg.solve(A + lam * np.diag(np.diag(A) + 1e-12), -g)
+            r_new = residuals(x + step)
+            if r_new @ r_new < cost:
+                x, r, cost, lam = x + step, r_new, r_new @ r_new, lam * 0.3
+                break
+            lam *= 10
+        else:
+            break
+        if np.abs(step).max() < 1e-9:
+            break
+    return x, cost
+
+
+def huber_weights(r: np.ndarray, k: float) -> np.ndarray:
+    """IRLS-style Huber weights of residuals r: 1 within k, sqrt(k / |r|) beyond (the weighted square grows linearly)."""
+    a = np.abs(r)
+    return np.where(a <= k, 1.0, np.sqrt(k / np.maximum(a, 1e-12)))
+
+
+def sampson_px(R, t, x0, x1, fx):
     """Sampson distances (M,) in pixels of normalised homogeneous points x0, x1 (M, 3) under E = [t]x R."""
     E = _skew(t) @ R
     Ex0, Etx1 = x0 @ E.T, x1 @ E
@@ -70,38 +103,12 @@ def refine_forward(p0, p1, K, R, t, huber_px: float, prior_deg: float, prior_hea
     centre = np.asarray(prior_heading, dtype=np.float64)
 
     def residuals(x):
-        r = _sampson_px(*_motion(x, sign), x0, x1, K[0, 0])
-        a = np.abs(r)
-        w = np.where(a <= huber_px, 1.0, np.sqrt(huber_px / np.maximum(a, 1e-12)))  # IRLS-style Huber
-        return np.concatenate([r * w, w_prior * (x[3:5] - centre)])
-
-    def solve(x):
-        lam = 1e-3
-        r = residuals(x)
-        cost = r @ r
-        for _ in range(iters):
-            J = np.empty((len(r), 5))
-            for j in range(5):
-                dx = np.zeros(5)
-                dx[j] = 1e-6
-                J[:, j] = (residuals(x + dx) - r) / 1e-6
-            A, g = J.T @ J, J.T @ r
-            while lam < 1e8:
-                step = np.linalg.solve(A + lam * np.diag(np.diag(A) + 1e-12), -g)
-                r_new = residuals(x + step)
-                if r_new @ r_new < cost:
-                    x, r, cost, lam = x + step, r_new, r_new @ r_new, lam * 0.3
-                    break
-                lam *= 10
-            else:
-                break
-            if np.abs(step).max() < 1e-9:
-                break
-        return x, cost
+        r = sampson_px(*_motion(x, sign), x0, x1, K[0, 0])
+        return np.concatenate([r * huber_weights(r, huber_px), w_prior * (x[3:5] - centre)])
 
     rvec = cv2.Rodrigues(R.T)[0].ravel()
     starts = [np.r_[rvec, np.arctan2(h[0], h[2]), np.arcsin(np.clip(h[1], -1, 1))], np.r_[rvec, centre]]
-    x, _ = min((solve(x) for x in starts), key=lambda xc: xc[1])
+    x, _ = min((levenberg_marquardt(residuals, x, iters) for x in starts), key=lambda xc: xc[1])
     R2, t2 = _motion(x, sign)
     return R2, t2.reshape(3, 1)
 

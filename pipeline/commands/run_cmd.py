@@ -51,7 +51,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "11 m, turning >= fallback.min_yaw_deg = 0.42 deg/frame), where a disparity-only net "
                              "reads least, take the classical two-view rotation and keep AD-VO's translation (fallback."
                              "translation in a --config file: direction or classical take the classical step there "
-                             "too); the classical tracker runs only over the frames that face a near surface. "
+                             "too; fallback.source: pnp or joint use the cached depth, off by default); the classical tracker runs only over the frames that face a near surface. "
                              "none: AD-VO alone (BENCHMARKS.md)")
     parser.add_argument("--cloud-stride", type=int, metavar="K", help="use every K-th frame for the cloud (default 3)")
     parser.add_argument("--max-depth", type=float, metavar="M", help="drop cloud points farther than M metres (default 40)")

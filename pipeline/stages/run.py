@@ -223,13 +223,15 @@ def _classical_rotation_fallback(seq, cam: int, poses: np.ndarray, disparity, ba
     that face a near surface (most drives have none), each from a few frames before; a pair the tracker
     failed on (too few inliers) keeps AD-VO's rotation. With ``conf.translation == "classical"`` a gated
     pair's step is the classical one at the metric length the cached disparity gives its tracked points
-    (AD-VO's length where too few have depth)."""
+    (AD-VO's length where too few have depth); with ``conf.source`` "pnp" or "joint" the classical motions use
+    the cached depth (`pipeline.classical.pnp`) and are metric as they come."""
     from tqdm import tqdm
 
     from depth.rig import disparity_to_depth
     from pipeline.classical.config import ClassicalVOConfig
     from pipeline.classical.fallback import facing_depth, fallback_mask, tracked_spans, with_classical_motions
     from pipeline.classical.odometry import estimate_steps, to_cam0
+    from pipeline.classical.pnp import pnp_steps
     from pipeline.classical.scale import step_scale
     from pipeline.data.kitti import CameraImages, FrameSpan
     from vo.geometry import to_homogeneous
@@ -242,15 +244,21 @@ def _classical_rotation_fallback(seq, cam: int, poses: np.ndarray, disparity, ba
     T_cam_cam0 = calib.T_cam_cam0(cam)
     tracked = sum(b - a for a, b in spans)
     classical = np.tile(np.eye(4), (len(poses) - 1, 1, 1))  # identity where not tracked: no yaw, never gated
-    if conf.translation == "classical":  # what the metric step length needs, once for every span
+    if conf.translation == "classical" and conf.source == "essential":  # what the metric step length needs, once
         advo_length = np.linalg.norm(np.diff(poses[:, :3, 3], axis=0), axis=1)  # |step| of each pair (a rotation keeps it)
         image_size = calib.image_size(cam)  # the tracked pixels' frame
     with tqdm(total=tracked, desc="rotation fallback", unit="frame", disable=None if spans else True) as bar:
         for a, b in spans:
             span = FrameSpan(images, a, b)
-            steps = estimate_steps(span, K, classical_conf, progress=False)
-            lengths = np.ones(len(steps))  # unit steps: "advo" and "direction" need only the direction
-            if conf.translation == "classical":
+            if conf.source != "essential":  # metric steps from the cached depth of each pair's first frame
+                depths = [disparity_to_depth(disparity[t], fx_w, baseline).reshape(disparity[t].shape[-2:])
+                          for t in range(a, b)]
+                steps = pnp_steps(span, depths, K, classical_conf, conf.pnp_threshold_px, conf.source, conf.depth_weight)
+                lengths = np.ones(len(steps))  # already metric: "classical" takes them as they are
+            else:
+                steps = estimate_steps(span, K, classical_conf, progress=False)
+                lengths = np.ones(len(steps))  # unit steps: "advo" and "direction" need only the direction
+            if conf.translation == "classical" and conf.source == "essential":
                 for j, step in enumerate(steps):
                     metric = None
                     if step.status == "ok":
