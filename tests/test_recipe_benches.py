@@ -343,3 +343,27 @@ def test_the_fine_tuning_slices_are_narrow_streets_of_their_own_names_and_seeds(
     saved = yaml.safe_load((data / "sequences" / "301" / "synth_config.yaml").read_text())
     assert (saved["streets"], saved["seed"], saved["frames"]) == ("narrow", script.NARROW_SEED + 1, 3)
     assert script.finetune_names(["02", "00", "01", "03", "10"], ["300", "301"]) == ["00", "02", "10", "300", "301"]
+
+
+def test_fallback_gate_probe_opens_where_each_gate_says_and_refuses_a_missing_run(tools_module, tmp_path, capsys):
+    """probe_fallback_gates.gate_mask on hand-worked facing depths and yaws; a drive without a finished run is
+    one line on stderr and exit 2."""
+    import numpy as np
+
+    from vo.geometry import euler_to_matrix, to_homogeneous
+
+    probe = tools_module("probe_fallback_gates")
+    yaw_deg = np.array([0.1, 0.5, 1.0, 0.5, 0.0])
+    euler = np.zeros((5, 3))
+    euler[:, 1] = np.radians(yaw_deg) * np.array([1, -1, 1, 1, 1])  # a right turn counts as much as a left one
+    motions = to_homogeneous(euler_to_matrix(euler), np.zeros((5, 3)))
+    facing = np.array([5.0, 15.0, 9.0, 30.0, 8.0, 8.0])  # frame t-1 of pair t-1
+    np.testing.assert_array_equal(probe.gate_mask(facing, motions, 11.0, 0.42), [False, False, True, False, False])
+    np.testing.assert_array_equal(probe.gate_mask(facing, motions, 20.0, 0.42), [False, True, True, False, False])
+    np.testing.assert_array_equal(probe.gate_mask(facing, motions, None, 0.42), [False, True, True, True, False])
+    assert probe.gate_mask(facing, motions, None, 0.0).all()
+    (tmp_path / "world" / "poses").mkdir(parents=True)
+    (tmp_path / "world" / "poses" / "44.txt").write_text("1 0 0 0 0 1 0 0 0 0 1 0\n" * 3)
+    assert probe.main(["--world", str(tmp_path / "world"), "--runs", str(tmp_path / "runs"), "--seqs", "44"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("probe_fallback_gates: error: 44:") and "trajectory.txt" in err[0]
