@@ -217,3 +217,29 @@ def test_the_classical_step_takes_its_length_from_the_cached_depth(monkeypatch):
     np.testing.assert_allclose(steps_out[2], [0.48, 0.0, 0.64], atol=1e-6)
     np.testing.assert_allclose(np.linalg.norm(steps_out[3]), 1.5, atol=1e-6)  # too few points with depth
     np.testing.assert_allclose(steps_out[3] / 1.5, [0.6, 0.0, 0.8], atol=1e-6)
+
+
+def test_run_takes_the_depth_aided_source_from_its_config_file(drive, tmp_path, capsys):
+    """``fallback.source`` through `advo run --config`: "joint" with a gate open on every pair runs over the
+    drive's own cached depth and counts its pairs (a pair it fails on keeps AD-VO's motion), and the resolved
+    source is saved beside the output; an unknown source is one line and exit 2, nothing written."""
+    from pipeline.cli import main as cli
+
+    d, depth, vo = drive
+    plain, _ = _run(drive, tmp_path / "plain", "--rotation-fallback", "none")
+    joint = tmp_path / "joint.yaml"
+    joint.write_text(yaml.safe_dump({"fallback": {"source": "joint", "near_m": 1e9, "min_yaw_deg": 0.0,
+                                                  "translation": "classical"}}))
+    poses, summary = _run(drive, tmp_path / "joint", "--config", str(joint))
+    assert 1 <= summary["rotation_fallback_pairs"] <= len(plain) - 1  # all 9 here; an ISA's other bf16 depth may fail a few
+    assert np.isfinite(poses).all() and poses.shape == plain.shape and not np.allclose(poses, plain)
+    saved = yaml.safe_load((tmp_path / "joint" / "run_config.yaml").read_text())
+    assert saved["fallback"]["source"] == "joint" and saved["fallback"]["depth_weight"] == 0.1
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(yaml.safe_dump({"fallback": {"source": "lidar"}}))
+    capsys.readouterr()
+    assert cli(["run", "--input", str(d / "world"), "--seq", "00", "--out", str(tmp_path / "bad"), "--depth-ckpt", str(depth),
+                "--vo-ckpt", str(vo), "--config", str(bad), "--no-cloud", "--no-plot"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "fallback.source" in err[0]
+    assert not (tmp_path / "bad" / "trajectory.txt").exists()
