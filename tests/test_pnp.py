@@ -26,6 +26,17 @@ def _facade(depth_m: float = 8.0):
     return np.c_[u.ravel(), v.ravel()], np.full((48, 160), depth_m)
 
 
+def test_levenberg_marquardt_fits_a_known_curve_and_huber_weighs_by_hand():
+    from pipeline.classical.least_squares import huber_weights, levenberg_marquardt
+
+    x = np.linspace(0.0, 2.0, 30)
+    y = 3.0 * np.exp(-1.5 * x) + 0.5
+    fit, cost = levenberg_marquardt(lambda p: p[0] * np.exp(-p[1] * x) + p[2] - y, np.array([1.0, 0.5, 0.0]), iters=50)
+    np.testing.assert_allclose(fit, [3.0, 1.5, 0.5], atol=1e-5)
+    assert cost < 1e-10
+    np.testing.assert_allclose(huber_weights(np.array([0.2, -0.5, 2.0, -8.0]), 0.5), [1.0, 1.0, 0.5, 0.25])
+
+
 def test_lift_inverts_the_projection():
     pixels, _ = _facade()
     X = lift(pixels, np.full(len(pixels), 8.0), K)

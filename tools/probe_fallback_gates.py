@@ -15,7 +15,8 @@ step, and for "joint" also its metric step) in the pairs it opens:
 - near < 11 m, |yaw| >= 0.42 deg: `advo run`'s gate (`RotationFallbackConfig`'s defaults);
 - near < 20 m, |yaw| >= 0.42 deg; |yaw| >= 0.42 deg at any depth; every pair.
 
-The first row, the essential matrix under the default gate, reproduces `advo run`'s default offline (its tracker
+``--oracle`` adds the ground truth's motions under each gate: what a perfect reading of those pairs would give.
+The essential matrix under the default gate reproduces `advo run`'s default offline (its tracker
 over every frame instead of the near spans: within a few hundredths of a point). Printed: t_err per drive
 (pairs swapped) and the mean over the drives. Synthetic-world numbers, not KITTI numbers. CPU: about a minute
 a drive at 640x192 (the joint refinement's least squares).
@@ -85,6 +86,9 @@ def main(argv=None) -> int:
     p.add_argument("--world", required=True, type=Path, help="the rendered world (WORLD/poses/NAME.txt, WORLD/sequences/NAME)")
     p.add_argument("--runs", required=True, type=Path, help="folder of finished AD-VO-alone runs, one per drive (RUNS/NAME)")
     p.add_argument("--seqs", required=True, help="comma-separated drive names, e.g. 44,45,46,47")
+    p.add_argument("--oracle", action="store_true",
+                   help="also swap in the ground truth's motions under each gate (essential matrix's gate): a diagnostic of "
+                        "what a perfect reading of those pairs would give these drives, not a method")
     args = p.parse_args(argv)
 
     import numpy as np
@@ -92,6 +96,7 @@ def main(argv=None) -> int:
     from depth.errors import InputError
     from pipeline.classical.fallback import with_classical_motions
     from vo.devkit import evaluate_sequence
+    from vo.geometry import relative_poses
     from vo.pose_io import read_kitti_poses
 
     rows: dict[str, list[tuple[float, int]]] = {}
@@ -108,7 +113,14 @@ def main(argv=None) -> int:
             return 2
         gt = np.linalg.inv(gt[0]) @ gt  # the runs start at the identity
         rows.setdefault("AD-VO alone", []).append((evaluate_sequence(gt, alone).t_err_pct, 0))
+        truth = relative_poses(gt)
         for gate, (near_m, min_yaw) in GATES.items():
+            if args.oracle:  # the gate of the essential matrix's yaws, the ground truth's motions swapped in
+                mask = gate_mask(motions["facing"], motions["essential"], near_m, min_yaw) & motions["essential_ok"]
+                for step in ("advo", "classical"):
+                    label = f"ground truth (diagnostic), {'its own step' if step == 'classical' else 'AD-VO step'}, {gate}"
+                    rows.setdefault(label, []).append((evaluate_sequence(gt, with_classical_motions(alone, truth, mask, step)).t_err_pct,
+                                                       int(mask.sum())))
             for source in ("essential", "joint"):
                 mask = gate_mask(motions["facing"], motions[source], near_m, min_yaw) & motions[f"{source}_ok"]
                 for step in ("advo", "classical") if source == "joint" else ("advo",):

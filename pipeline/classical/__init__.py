@@ -35,5 +35,6 @@ maths from `depth.rig`, chaining from `vo.geometry`). Modules: `config` (`Classi
 `TrackerConfig`), `tracking` (`Tracker`), `two_view` (one frame pair: `two_view`, `refine_forward`),
 `scale` (`step_scale`, `gt_range_scale`, `sample_depth`), `odometry` (`classical_vo`, the whole
 method), `fallback` (the two-view rotations `advo run --rotation-fallback classical` takes in near-facade turns),
-`pnp` (metric motions from tracks with depth: PnP, or PnP's errors joined to the epipolar ones; ``fallback.source``). The stage over files on disk is `pipeline.stages.classical_vo`.
+`pnp` (metric motions from tracks with depth: PnP, or PnP's errors joined to the epipolar ones; ``fallback.source``),
+`least_squares` (the small Levenberg-Marquardt and Huber weights both refinements use). The stage over files on disk is `pipeline.stages.classical_vo`.
 """

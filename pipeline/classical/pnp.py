@@ -26,7 +26,8 @@ import numpy as np
 
 from pipeline.classical.config import ClassicalVOConfig
 from pipeline.classical.scale import sample_depth
-from pipeline.classical.two_view import Step, heading_angles, huber_weights, levenberg_marquardt, sampson_px, two_view
+from pipeline.classical.least_squares import huber_weights, levenberg_marquardt
+from pipeline.classical.two_view import Step, heading_angles, sampson_px, two_view
 
 PNP_METHODS = ("pnp", "joint")  # `pnp_steps`' method: PnP alone, or refined with the epipolar errors
 

@@ -6,6 +6,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from pipeline.classical.config import RANSAC_METHODS, ClassicalVOConfig
+from pipeline.classical.least_squares import huber_weights, levenberg_marquardt
 
 
 @dataclass
@@ -34,39 +35,6 @@ def _motion(x: np.ndarray, sign: float):
     a, b = x[3], x[4]
     T_ji = sign * np.array([np.sin(a) * np.cos(b), np.sin(b), np.cos(a) * np.cos(b)])
     return R_ji.T, -R_ji.T @ T_ji
-
-
-def levenberg_marquardt(residuals, x: np.ndarray, iters: int = 20) -> tuple[np.ndarray, float]:
-    """Minimise |residuals(x)|^2 from ``x`` (P,) by Levenberg-Marquardt with a forward-difference Jacobian;
-    returns (x, cost). Small problems only (P of a few): the Jacobian costs P + 1 residual evaluations."""
-    lam = 1e-3
-    r = residuals(x)
-    cost = r @ r
-    for _ in range(iters):
-        J = np.empty((len(r), len(x)))
-        for j in range(len(x)):
-            dx = np.zeros(len(x))
-            dx[j] = 1e-6
-            J[:, j] = (residuals(x + dx) - r) / 1e-6
-        A, g = J.T @ J, J.T @ r
-        while lam < 1e8:
-            step = np.linalg.solve(A + lam * np.diag(np.diag(A) + 1e-12), -g)
-            r_new = residuals(x + step)
-            if r_new @ r_new < cost:
-                x, r, cost, lam = x + step, r_new, r_new @ r_new, lam * 0.3
-                break
-            lam *= 10
-        else:
-            break
-        if np.abs(step).max() < 1e-9:
-            break
-    return x, cost
-
-
-def huber_weights(r: np.ndarray, k: float) -> np.ndarray:
-    """IRLS-style Huber weights of residuals r: 1 within k, sqrt(k / |r|) beyond (the weighted square grows linearly)."""
-    a = np.abs(r)
-    return np.where(a <= k, 1.0, np.sqrt(k / np.maximum(a, 1e-12)))
 
 
 def sampson_px(R, t, x0, x1, fx):

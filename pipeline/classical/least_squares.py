@@ -1,0 +1,38 @@
+"""Small robust least squares: Levenberg-Marquardt over a handful of parameters and IRLS-style Huber weights
+(the two-view refinement and the joint PnP refinement share them)."""
+from __future__ import annotations
+
+import numpy as np
+
+
+def levenberg_marquardt(residuals, x: np.ndarray, iters: int = 20) -> tuple[np.ndarray, float]:
+    """Minimise |residuals(x)|^2 from ``x`` (P,) by Levenberg-Marquardt with a forward-difference Jacobian;
+    returns (x, cost). Small problems only (P of a few): the Jacobian costs P + 1 residual evaluations."""
+    lam = 1e-3
+    r = residuals(x)
+    cost = r @ r
+    for _ in range(iters):
+        J = np.empty((len(r), len(x)))
+        for j in range(len(x)):
+            dx = np.zeros(len(x))
+            dx[j] = 1e-6
+            J[:, j] = (residuals(x + dx) - r) / 1e-6
+        A, g = J.T @ J, J.T @ r
+        while lam < 1e8:
+            step = np.linalg.solve(A + lam * np.diag(np.diag(A) + 1e-12), -g)
+            r_new = residuals(x + step)
+            if r_new @ r_new < cost:
+                x, r, cost, lam = x + step, r_new, r_new @ r_new, lam * 0.3
+                break
+            lam *= 10
+        else:
+            break
+        if np.abs(step).max() < 1e-9:
+            break
+    return x, cost
+
+
+def huber_weights(r: np.ndarray, k: float) -> np.ndarray:
+    """IRLS-style Huber weights of residuals r: 1 within k, sqrt(k / |r|) beyond (the weighted square grows linearly)."""
+    a = np.abs(r)
+    return np.where(a <= k, 1.0, np.sqrt(k / np.maximum(a, 1e-12)))
