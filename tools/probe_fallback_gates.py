@@ -71,13 +71,16 @@ def classical_motions(world: Path, name: str, run: Path) -> dict:
 
 
 def gate_mask(facing, motions, near_m: float | None, min_yaw_deg: float):
-    """facing (N,) metres, motions (N-1, 4, 4) -> (N-1,) bool: the pairs a gate opens on."""
+    """facing (N,) metres, motions (N-1, 4, 4) -> (N-1,) bool: the pairs a gate opens on, by `advo run`'s own
+    `fallback_mask` (near_m None: any depth, sky included)."""
     import numpy as np
 
-    from vo.geometry import matrix_to_euler
+    from pipeline.classical.fallback import RotationFallbackConfig, fallback_mask
 
-    turning = np.degrees(np.abs(matrix_to_euler(motions[:, :3, :3])[:, 1])) >= min_yaw_deg
-    return turning if near_m is None else turning & (np.asarray(facing)[:-1] < near_m)
+    facing = np.asarray(facing, dtype=np.float64)
+    if near_m is None:  # every frame "faces" something nearer than any bound
+        facing, near_m = np.zeros_like(facing), 1.0
+    return fallback_mask(facing, motions, RotationFallbackConfig(near_m=near_m, min_yaw_deg=min_yaw_deg))
 
 
 def main(argv=None) -> int:
@@ -113,18 +116,16 @@ def main(argv=None) -> int:
             return 2
         gt = np.linalg.inv(gt[0]) @ gt  # the runs start at the identity
         rows.setdefault("AD-VO alone", []).append((evaluate_sequence(gt, alone).t_err_pct, 0))
-        truth = relative_poses(gt)
+        readings = [("essential", motions["essential"], motions["essential"], motions["essential_ok"], ("advo",)),
+                    ("joint", motions["joint"], motions["joint"], motions["joint_ok"], ("advo", "classical"))]
+        if args.oracle:  # the essential matrix's gate, the ground truth's motions swapped in
+            readings.insert(0, ("ground truth (diagnostic)", relative_poses(gt), motions["essential"],
+                                motions["essential_ok"], ("advo", "classical")))
         for gate, (near_m, min_yaw) in GATES.items():
-            if args.oracle:  # the gate of the essential matrix's yaws, the ground truth's motions swapped in
-                mask = gate_mask(motions["facing"], motions["essential"], near_m, min_yaw) & motions["essential_ok"]
-                for step in ("advo", "classical"):
-                    label = f"ground truth (diagnostic), {'its own step' if step == 'classical' else 'AD-VO step'}, {gate}"
-                    rows.setdefault(label, []).append((evaluate_sequence(gt, with_classical_motions(alone, truth, mask, step)).t_err_pct,
-                                                       int(mask.sum())))
-            for source in ("essential", "joint"):
-                mask = gate_mask(motions["facing"], motions[source], near_m, min_yaw) & motions[f"{source}_ok"]
-                for step in ("advo", "classical") if source == "joint" else ("advo",):
-                    poses = with_classical_motions(alone, motions[source], mask, step)
+            for source, swapped, gated_by, ok, steps in readings:
+                mask = gate_mask(motions["facing"], gated_by, near_m, min_yaw) & ok
+                for step in steps:
+                    poses = with_classical_motions(alone, swapped, mask, step)
                     label = f"{source}, {'its own step' if step == 'classical' else 'AD-VO step'}, {gate}"
                     rows.setdefault(label, []).append((evaluate_sequence(gt, poses).t_err_pct, int(mask.sum())))
         print(f"{name}: done", file=sys.stderr, flush=True)

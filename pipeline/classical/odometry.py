@@ -9,7 +9,7 @@ import numpy as np
 from depth.errors import InputError
 from pipeline.classical.config import ClassicalVOConfig
 from pipeline.classical.scale import gt_range_scale, step_scale
-from pipeline.classical.tracking import Tracker, to_gray
+from pipeline.classical.tracking import tracked_pairs
 from pipeline.classical.two_view import Step, heading_angles, two_view
 
 log = logging.getLogger(__name__)
@@ -18,23 +18,11 @@ log = logging.getLogger(__name__)
 def estimate_steps(images: Seq[np.ndarray], K: np.ndarray, conf: ClassicalVOConfig, progress: bool = True) -> list[Step]:
     """N frames (H, W, 3) uint8 RGB or (H, W) grey, intrinsics K (3, 3) -> N-1 Steps (failed ones hold
     the previous motion, status "failed")."""
-    from tqdm import tqdm
+    from depth.rig import map_pixels
 
-    from depth.rig import map_pixels, scale_intrinsics
-
-    tracker = Tracker(conf.tracker)
     steps: list[Step] = []
     last = Step(np.eye(3), np.zeros(3), "static")
-    Kt = None
-    for i in tqdm(range(len(images)), desc="baseline", unit="frame", disable=None if progress else True):
-        image = np.asarray(images[i])
-        gray = to_gray(image, conf.tracker.max_width)
-        if Kt is None:
-            full, small = (image.shape[1], image.shape[0]), (gray.shape[1], gray.shape[0])
-            Kt = scale_intrinsics(K, full, small)
-        p0, p1 = tracker.step(gray)
-        if i == 0:
-            continue
+    for _, p0, p1, Kt, small, full in tracked_pairs(images, K, conf.tracker, progress, desc="baseline"):
         step = two_view(p0, p1, Kt, conf, heading_angles(last.t) if last.status == "ok" else (0.0, 0.0))
         if step is None:
             step = Step(last.R, last.t, "failed")

@@ -41,26 +41,22 @@ def lift(pixels: np.ndarray, depth: np.ndarray, K: np.ndarray) -> np.ndarray:
     return rays * depth[:, None]
 
 
-def pnp_step(p0: np.ndarray, p1: np.ndarray, depth0: np.ndarray, image_size: tuple[int, int], K: np.ndarray,
-             conf: ClassicalVOConfig, threshold_px: float = 1.0) -> Step | None:
-    """Tracks of frame i (p0) and i+1 (p1), (M, 2) px in an image of ``image_size`` (W, H) with intrinsics K
-    (3, 3) at that size; depth0 (h, w) metres of frame i at any size (0 = none) -> the metric Step, or None
-    where fewer than ``conf.min_inliers`` tracks have depth in [min_depth, max_depth] or agree with one motion
-    to within ``threshold_px`` of reprojection error. The motion is cv2.solvePnPRansac's, refined by
-    Levenberg-Marquardt on its inliers."""
-    import cv2
-
-    p0, p1 = np.asarray(p0, dtype=np.float64), np.asarray(p1, dtype=np.float64)
-    if p0.shape != p1.shape or p0.ndim != 2 or p0.shape[1] != 2:
-        raise ValueError(f"pnp_step: expected two (M, 2) track arrays, got {p0.shape} and {p1.shape}")
-    need = max(6, conf.min_inliers)
-    if len(p0) < need:
-        return None
+def _points_with_depth(p0: np.ndarray, p1: np.ndarray, depth0: np.ndarray, image_size, K: np.ndarray,
+                       conf: ClassicalVOConfig):
+    """The tracks whose frame-i depth lies in [min_depth, max_depth]: their pixels (L, 2) and depths (L,) in
+    frame i, their points (L, 3) and their pixels (L, 2) in frame i+1."""
     D = sample_depth(depth0, p0, image_size, conf.max_depth_spread)
     ok = (D >= conf.min_depth) & (D <= conf.max_depth)
-    if ok.sum() < need:
+    return p0[ok], D[ok], lift(p0[ok], D[ok], K), p1[ok]
+
+
+def _pnp(pixels, depths, X, uv, K, conf: ClassicalVOConfig, threshold_px: float) -> Step | None:
+    """`pnp_step` on tracks that already have their points (`_points_with_depth`)."""
+    import cv2
+
+    need = max(6, conf.min_inliers)
+    if len(X) < need:
         return None
-    X, uv = lift(p0[ok], D[ok], K), p1[ok]
     found, rvec, tvec, inliers = cv2.solvePnPRansac(X, uv, K, None, reprojectionError=threshold_px,
                                                     confidence=conf.ransac_prob, iterationsCount=200,
                                                     flags=cv2.SOLVEPNP_EPNP)
@@ -72,7 +68,25 @@ def pnp_step(p0: np.ndarray, p1: np.ndarray, depth0: np.ndarray, image_size: tup
     R_ji, T_ji = R.T, (-R.T @ tvec).ravel()
     if not (np.isfinite(R_ji).all() and np.isfinite(T_ji).all()):
         return None
-    return Step(R_ji, T_ji, "ok", p0[ok][inl], D[ok][inl])
+    return Step(R_ji, T_ji, "ok", pixels[inl], depths[inl])
+
+
+def _tracks(p0, p1, caller: str) -> tuple[np.ndarray, np.ndarray]:
+    p0, p1 = np.asarray(p0, dtype=np.float64), np.asarray(p1, dtype=np.float64)
+    if p0.shape != p1.shape or p0.ndim != 2 or p0.shape[1] != 2:
+        raise ValueError(f"{caller}: expected two (M, 2) track arrays, got {p0.shape} and {p1.shape}")
+    return p0, p1
+
+
+def pnp_step(p0: np.ndarray, p1: np.ndarray, depth0: np.ndarray, image_size: tuple[int, int], K: np.ndarray,
+             conf: ClassicalVOConfig, threshold_px: float = 1.0) -> Step | None:
+    """Tracks of frame i (p0) and i+1 (p1), (M, 2) px in an image of ``image_size`` (W, H) with intrinsics K
+    (3, 3) at that size; depth0 (h, w) metres of frame i at any size (0 = none) -> the metric Step, or None
+    where fewer than ``conf.min_inliers`` tracks have depth in [min_depth, max_depth] or agree with one motion
+    to within ``threshold_px`` of reprojection error. The motion is cv2.solvePnPRansac's, refined by
+    Levenberg-Marquardt on its inliers."""
+    p0, p1 = _tracks(p0, p1, "pnp_step")
+    return _pnp(*_points_with_depth(p0, p1, depth0, image_size, K, conf), K, conf, threshold_px)
 
 
 def joint_refine(p0: np.ndarray, p1: np.ndarray, X: np.ndarray, uv: np.ndarray, K: np.ndarray, R: np.ndarray,
@@ -105,14 +119,12 @@ def joint_step(p0: np.ndarray, p1: np.ndarray, depth0: np.ndarray, image_size: t
     """`pnp_step`'s inputs -> the metric Step of `joint_refine` over every track and every track with depth,
     started from PnP's motion and from the essential matrix's (`two_view`, its unit step at PnP's length), the
     lower cost kept; None where either estimate fails (a standing camera: the identity, "static")."""
-    p0, p1 = np.asarray(p0, dtype=np.float64), np.asarray(p1, dtype=np.float64)
-    pnp = pnp_step(p0, p1, depth0, image_size, K, conf, threshold_px)
+    p0, p1 = _tracks(p0, p1, "joint_step")
+    pixels, depths, X, uv = _points_with_depth(p0, p1, depth0, image_size, K, conf)
+    pnp = _pnp(pixels, depths, X, uv, K, conf, threshold_px)
     essential = two_view(p0, p1, K, conf, prior_heading) if pnp is not None else None
     if essential is None or essential.status != "ok":
         return essential if essential is not None and essential.status == "static" else None
-    D = sample_depth(depth0, p0, image_size, conf.max_depth_spread)
-    ok = (D >= conf.min_depth) & (D <= conf.max_depth)
-    X, uv = lift(p0[ok], D[ok], K), p1[ok]
     length = np.linalg.norm(pnp.t)
     best = None
     for R_ji, T_ji in ((pnp.R, pnp.t), (essential.R, essential.t * length)):  # [R|t] = [R_ji^T | -R_ji^T T_ji]
@@ -133,26 +145,15 @@ def pnp_steps(images: Seq[np.ndarray], depths: Seq[np.ndarray], K: np.ndarray, c
     size, 0 = none), intrinsics K (3, 3) at the frames' size -> N-1 metric Steps, by `pnp_step` (``method``
     "pnp") or `joint_step` ("joint", the previous step's heading as the essential matrix's prior); a pair that
     failed holds the identity with status "failed" (its caller keeps its own motion there)."""
-    from depth.rig import scale_intrinsics
-    from pipeline.classical.tracking import Tracker, to_gray
+    from pipeline.classical.tracking import tracked_pairs
 
     if len(depths) != len(images):
         raise ValueError(f"pnp_steps: {len(images)} frames but {len(depths)} depth maps")
     if method not in PNP_METHODS:
         raise ValueError(f"pnp_steps: method must be one of {PNP_METHODS}, got {method!r}")
-    tracker = Tracker(conf.tracker)
     steps: list[Step] = []
     last = None  # the last good step: the heading prior of the next
-    Kt = small = None
-    for i in range(len(images)):
-        image = np.asarray(images[i])
-        gray = to_gray(image, conf.tracker.max_width)
-        if Kt is None:
-            small = (gray.shape[1], gray.shape[0])
-            Kt = scale_intrinsics(K, (image.shape[1], image.shape[0]), small)
-        p0, p1 = tracker.step(gray)
-        if i == 0:
-            continue
+    for i, p0, p1, Kt, small, _ in tracked_pairs(images, K, conf.tracker):
         if method == "joint":
             prior = heading_angles(last.t) if last is not None else (0.0, 0.0)
             step = joint_step(p0, p1, np.asarray(depths[i - 1]), small, Kt, conf, prior, threshold_px, depth_weight)

@@ -63,3 +63,24 @@ class Tracker:
             keep = np.concatenate([keep, self._detect(gray, keep)])
         self.prev, self.points = gray, keep.astype(np.float32)
         return p0, p1
+
+
+def tracked_pairs(images, K: np.ndarray, conf: TrackerConfig, progress: bool = False, desc: str = "tracking"):
+    """N frames (H, W, 3) RGB or (H, W) grey of one camera and their intrinsics K (3, 3) -> for each pair
+    (i-1, i), i >= 1: (i, p0, p1, Kt, small, full): its tracks (M, 2) px in the tracked images, the intrinsics at
+    their size, that size and the frames' own (W, H). One tracker over all frames (a progress bar if ``progress``)."""
+    from tqdm import tqdm
+
+    from depth.rig import scale_intrinsics
+
+    tracker = Tracker(conf)
+    Kt = small = full = None
+    for i in tqdm(range(len(images)), desc=desc, unit="frame", disable=None if progress else True):
+        image = np.asarray(images[i])
+        gray = to_gray(image, conf.max_width)
+        if Kt is None:
+            full, small = (image.shape[1], image.shape[0]), (gray.shape[1], gray.shape[0])
+            Kt = scale_intrinsics(K, full, small)
+        p0, p1 = tracker.step(gray)
+        if i > 0:
+            yield i, p0, p1, Kt, small, full

@@ -244,7 +244,8 @@ def _classical_rotation_fallback(seq, cam: int, poses: np.ndarray, disparity, ba
     T_cam_cam0 = calib.T_cam_cam0(cam)
     tracked = sum(b - a for a, b in spans)
     classical = np.tile(np.eye(4), (len(poses) - 1, 1, 1))  # identity where not tracked: no yaw, never gated
-    if conf.translation == "classical" and conf.source == "essential":  # what the metric step length needs, once
+    scale_unit_steps = conf.translation == "classical" and conf.source == "essential"  # only unit steps need a length
+    if scale_unit_steps:  # what the metric step length needs, once for every span
         advo_length = np.linalg.norm(np.diff(poses[:, :3, 3], axis=0), axis=1)  # |step| of each pair (a rotation keeps it)
         image_size = calib.image_size(cam)  # the tracked pixels' frame
     with tqdm(total=tracked, desc="rotation fallback", unit="frame", disable=None if spans else True) as bar:
@@ -254,11 +255,11 @@ def _classical_rotation_fallback(seq, cam: int, poses: np.ndarray, disparity, ba
                 depths = [disparity_to_depth(disparity[t], fx_w, baseline).reshape(disparity[t].shape[-2:])
                           for t in range(a, b)]
                 steps = pnp_steps(span, depths, K, classical_conf, conf.pnp_threshold_px, conf.source, conf.depth_weight)
-                lengths = np.ones(len(steps))  # already metric: "classical" takes them as they are
             else:
                 steps = estimate_steps(span, K, classical_conf, progress=False)
-                lengths = np.ones(len(steps))  # unit steps: "advo" and "direction" need only the direction
-            if conf.translation == "classical" and conf.source == "essential":
+            # metric steps are taken as they are; unit ones need only their direction unless scaled below
+            lengths = np.ones(len(steps))
+            if scale_unit_steps:
                 for j, step in enumerate(steps):
                     metric = None
                     if step.status == "ok":
