@@ -60,13 +60,14 @@ def test_run_flags_reach_the_config(monkeypatch, tmp_path):
     parser = build_parser()
     base = ["run", "--input", "i", "--out", str(tmp_path / "o"), "--device", "cpu"]
     for extra in ([], ["--no-post-process", "--min-voxel-neighbors", "3", "--outlier-neighbors", "8", "--no-vo-symmetric"],
-                  ["--post-process", "--vo-symmetric"]):
+                  ["--post-process", "--vo-symmetric", "--vo-mirror"]):
         run_cmd.run(parser.parse_args(base + extra))
     default, fast, on = seen
     assert (default.post_process, default.cloud.min_voxel_neighbors, default.cloud.outlier_neighbors) == (True, 1, 0)
     assert default.vo_symmetric is None  # as the VO checkpoint was trained
     assert (fast.post_process, fast.cloud.min_voxel_neighbors, fast.cloud.outlier_neighbors) == (False, 3, 8)
     assert on.post_process is True and on.vo_symmetric is True and fast.vo_symmetric is False
+    assert on.vo_mirror is True and default.vo_mirror is None and fast.vo_mirror is None  # None: as the checkpoint was trained
 
 
 def test_the_cli_turns_numpys_huge_page_advice_off_unless_the_environment_says(monkeypatch):

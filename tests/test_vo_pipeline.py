@@ -148,6 +148,12 @@ def test_vo_train_resume_and_run_end_to_end(root, tmp_path, capsys, threads):
     assert saved["seqs"] == ["09"] and saved["batch_size"] == 3 and saved["precision"] in ("fp32", "bf16")
     assert saved["inputs"]["oracle"] == str(r) and saved["attention"] == str(att)
     assert saved["symmetric"] is False  # resolved from the checkpoint (trained without time reversal)
+    assert saved["mirror"] is False
+    mirrored = tmp_path / "mirrored"
+    assert advo(["vo", "run", "--ckpt", str(run / "model.pt"), "--oracle", str(r), "--seq", "09", "--out", str(mirrored),
+                 "--mirror", "--device", "cpu"]) == 0
+    assert yaml.safe_load((mirrored / "vo_run_config.yaml").read_text())["mirror"] is True
+    assert np.abs(read_kitti_poses(mirrored / "09.txt") - est).max() > 1e-6  # the flipped frames are read too
     pngs = sorted((att / "09").glob("*.png"))
     assert [p.name for p in pngs] == [f"{k:06d}.png" for k in range(8)]
     assert cv2.imread(str(pngs[0])).shape == (24, 64, 3)
@@ -164,6 +170,11 @@ def test_each_input_kind_trains_and_runs_from_files(root, tmp_path, capsys, thre
     capsys.readouterr()
     assert advo(["vo", "run", "--ckpt", str(run / "model.pt"), *source, "--seq", "09", "--out", str(tmp_path / "p"), "--device", "cpu"]) == 0
     assert read_kitti_poses(tmp_path / "p" / "09.txt").shape == (8, 4, 4)
+    if variant == "flow-vo":  # a flow map of the flipped pair is not the flipped flow map: refused, one line
+        err = _error(capsys, ["vo", "run", "--ckpt", str(run / "model.pt"), *source, "--seq", "09", "--out",
+                              str(tmp_path / "m"), "--device", "cpu", "--mirror"])
+        assert "mirror reading needs a per-frame" in err and "model.pt" in err
+        assert not (tmp_path / "m").exists()
 
 
 def _error(capsys, argv):

@@ -189,6 +189,31 @@ def test_inverted_motion_is_the_pair_read_backwards():
     np.testing.assert_allclose(bt, [np.sin(0.1), 0.0, -np.cos(0.1)], atol=1e-6)  # R2^T (0 - p1), p1 = (0, 0, 1)
 
 
+def test_mirrored_motion_is_the_motion_of_the_mirrored_trajectory():
+    """mirror_motion of Eq. 1's targets equals the targets of the trajectory mirrored left-right
+    (M T M with M = diag(-1, 1, 1, 1)); a left turn with a step to the right becomes a right turn with a
+    step to the left; the map is its own inverse."""
+    from vo.geometry import mirror_motion, pose_targets
+
+    poses = np.loadtxt(SHARED / "kitti" / "poses" / "00.txt")[100:400:5].reshape(-1, 3, 4)
+    T = np.tile(np.eye(4), (len(poses), 1, 1))
+    T[:, :3] = poses
+    M = np.diag([-1.0, 1.0, 1.0, 1.0])
+    e, t = pose_targets(T[:-1], T[1:])
+    mirrored_e, mirrored_t = pose_targets(M @ T[:-1] @ M, M @ T[1:] @ M)
+    me, mt = mirror_motion(e, t)
+    np.testing.assert_allclose(me, mirrored_e, atol=1e-9)
+    np.testing.assert_allclose(mt, mirrored_t, atol=1e-9)
+    assert np.abs(e[:, 1]).max() > 0.02 and np.abs(t[:, 0]).max() > 0.01  # the slice turns and slips sideways
+    np.testing.assert_array_equal(np.concatenate(mirror_motion(me, mt)), np.concatenate([e, t]))
+    he, ht = mirror_motion(torch.tensor([0.01, 0.1, -0.02]), torch.tensor([0.2, -0.05, 1.0]))
+    np.testing.assert_allclose(he.numpy(), [0.01, -0.1, 0.02], atol=1e-7)
+    np.testing.assert_allclose(ht.numpy(), [-0.2, -0.05, 1.0], atol=1e-7)
+    # and as matrices: the mirrored angles' rotation is M R M
+    R = euler_to_matrix(e)
+    np.testing.assert_allclose(euler_to_matrix(me), M[:3, :3] @ R @ M[:3, :3], atol=1e-12)
+
+
 def test_time_reversal_adds_the_backward_pairs_and_averages_both_directions():
     from vo.geometry import pose_targets
     from vo.network import VONetConfig

@@ -100,6 +100,8 @@ RECIPES = {
     "batch-norm": {"net": dataclasses.replace(SMALL_NET, norm="batch"), "time_reversal": True},
     # the statistics freeze from step 6 of 9: a resume at step 3 or 5 must freeze at the same step
     "batch-norm-frozen": {"net": dataclasses.replace(SMALL_NET, norm="batch"), "norm_freeze_fraction": 1 / 3},
+    # the draws of which triples are flipped must repeat after a resume
+    "mirror-augment": {"mirror_augment": True, "time_reversal": True},
     "normalised-cosine": {"normalise_targets": True,
                           "optim": OptimConfig(lr=3e-3, optimizer="adamw", weight_decay=1e-4, schedule="cosine", warmup_fraction=0.2)},
 }
@@ -352,6 +354,39 @@ def test_symmetric_reading_averages_forward_and_inverted_backward(deterministic)
     np.testing.assert_allclose(ire.numpy(), se.double().numpy(), atol=0.05 * float(se.abs().max()) + 1e-6)
 
 
+def test_mirror_reading_averages_with_the_flipped_frames_mirrored_reading(deterministic):
+    """A mirror predictor returns (F(a, b) + mirror(F(flip a, flip b))) / 2 of the plain one, pair by pair
+    and along a sequence whose batches split pairs, with time-symmetric reading too; its reading of the
+    flipped frames is exactly the mirror image of its reading of the frames; a flow net is refused."""
+    from vo.geometry import mirror_motion
+    from vo.network import VONet
+
+    torch.manual_seed(0)
+    net = VONet(SMALL_NET)
+    disparity, _ = world.sequence(6, SIZE, seed=2)
+    frames = torch.stack([torch.from_numpy(d)[None] for d in disparity])
+    a, b = frames[:-1], frames[1:]
+    for symmetric in (False, True):
+        plain = PosePredictor(net, device="cpu", precision="fp32", symmetric=symmetric)
+        mirror = PosePredictor(net, device="cpu", precision="fp32", symmetric=symmetric, mirror=True)
+        assert mirror.mirror and not plain.mirror
+        fe, ft = plain.predict_pairs(a, b)
+        me, mt = mirror_motion(*plain.predict_pairs(a.flip(-1), b.flip(-1)))
+        se, st = mirror.predict_pairs(a, b)
+        tol_e, tol_t = 1e-4 * float(fe.abs().max()), 1e-4 * float(ft.abs().max())  # an untrained net's outputs are small
+        np.testing.assert_allclose(se.numpy(), ((fe.double() + me.double()) / 2).numpy(), atol=tol_e)
+        np.testing.assert_allclose(st.numpy(), ((ft.double() + mt.double()) / 2).numpy(), atol=tol_t)
+        assert (se - fe).abs().max() > 100 * tol_e  # an untrained net does not read the mirrored world alike
+        ee, et = mirror_motion(*mirror.predict_pairs(a.flip(-1), b.flip(-1)))
+        np.testing.assert_allclose(ee.numpy(), se.numpy(), atol=tol_e)
+        np.testing.assert_allclose(et.numpy(), st.numpy(), atol=tol_t)
+        ue, ut = mirror.relative_motions(ArraySequence(disparity), batch_size=4)  # pairs across batches
+        np.testing.assert_allclose(ue, se.double().numpy(), atol=tol_e)
+        np.testing.assert_allclose(ut, st.double().numpy(), atol=tol_t)
+    with pytest.raises(ValueError, match="mirror reading needs a per-frame"):
+        PosePredictor(VONet(replace_net(input="flow")), device="cpu", mirror=True)
+
+
 def replace_net(**kw) -> VONetConfig:
     from dataclasses import replace
 
@@ -367,6 +402,44 @@ def test_time_reversal_training_marks_the_net_symmetric(tmp_path, deterministic)
     assert abs(state["net"]["target_mean"][5]) < 0.05 * state["net"]["target_std"][5]
     assert PosePredictor.from_checkpoint(model, device="cpu").symmetric
     assert not PosePredictor.from_checkpoint(model, device="cpu", symmetric=False).symmetric
+
+
+def test_mirrored_batch_flips_the_chosen_triples_and_mirrors_their_targets():
+    from vo.train import mirror_draw, mirrored_batch
+
+    x = torch.arange(2 * 3 * 1 * 2 * 3, dtype=torch.float32).view(2, 3, 1, 2, 3)  # (B, 3 frames, C, H, W)
+    euler = torch.tensor([[[0.1, 0.2, 0.3]] * 3, [[0.4, 0.5, 0.6]] * 3])  # (B, P, 3)
+    trans = torch.tensor([[[1.0, 2.0, 3.0]] * 3, [[4.0, 5.0, 6.0]] * 3])
+    out = mirrored_batch({"x": x, "euler": euler, "trans": trans, "name": "kept"}, torch.tensor([True, False]))
+    assert out["name"] == "kept"
+    assert out["x"][0, 1, 0, 0].tolist() == [8.0, 7.0, 6.0]  # triple 0, frame 1 (values 6..11), row 0 right to left
+    assert torch.equal(out["x"][1], x[1])
+    assert out["euler"][0, 2].tolist() == pytest.approx([0.1, -0.2, -0.3]) and torch.equal(out["euler"][1], euler[1])
+    assert out["trans"][0, 0].tolist() == [-1.0, 2.0, 3.0] and torch.equal(out["trans"][1], trans[1])
+    with pytest.raises(ValueError, match="mask"):
+        mirrored_batch({"x": x, "euler": euler, "trans": trans}, torch.tensor([True]))
+    # about a principal point at pixel 0.75 of 3 (axis 1.25 / 3): columns 0, 1, 2 read 1.5, 0.5, -0.5 (the edge, 0)
+    off = mirrored_batch({"x": x, "euler": euler, "trans": trans}, torch.tensor([True, False]), 1.25 / 3)
+    assert off["x"][0, 1, 0, 0].tolist() == pytest.approx([7.5, 6.5, 6.0]) and torch.equal(off["x"][1], x[1])
+    draws = torch.stack([mirror_draw(0, step, 0, 8) for step in range(200)])
+    assert torch.equal(draws[7], mirror_draw(0, 7, 0, 8))  # a function of (seed, step, rank)
+    assert not torch.equal(draws, torch.stack([mirror_draw(1, step, 0, 8) for step in range(200)]))  # and of the seed
+    assert 0.45 < draws.float().mean() < 0.55
+
+
+def test_mirror_augmentation_marks_the_net_mirror_symmetric_and_centres_the_turns(tmp_path, deterministic):
+    conf = _conf(mirror_augment=True, normalise_targets=True, epochs=1)
+    model = train(conf, _triples(), tmp_path / "run")
+    state = load_checkpoint(model, kind="vo")
+    assert state["net"]["mirror_symmetric"] and state["config"]["mirror_augment"]
+    mean, std = state["net"]["target_mean"], state["net"]["target_std"]
+    assert all(abs(mean[k]) < 1e-9 * (1 + std[k]) for k in (1, 2, 3))  # yaw, roll, sideways: mirrored half the time
+    assert PosePredictor.from_checkpoint(model, device="cpu").mirror
+    assert not PosePredictor.from_checkpoint(model, device="cpu", mirror=False).mirror
+    with pytest.raises(InputError, match="mirror_augment"):
+        _conf(mirror_augment=True, net=dataclasses.replace(SMALL_NET, input="flow"))
+    with pytest.raises(InputError, match="mirror_axis"):
+        _conf(mirror_augment=True, mirror_axis=0.9)
 
 
 def test_data_workers_default_to_none_on_two_cores_and_two_beyond(monkeypatch):

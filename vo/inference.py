@@ -10,6 +10,13 @@ codes, so a sequence costs N encodings, not 2 (N - 1). Flow nets read one pair m
 Time-symmetric nets (trained with time reversal, ``net.time_symmetric``) decode every pair both ways
 and return the mean of the forward reading and the inverse of the backward one: an error that reads
 alike both ways (a bias of the scene, not of the motion) cancels. It doubles the (small) decode batch, not the encodings.
+
+Mirror reading (siamese nets trained with mirror augmentation, ``net.mirror_symmetric``, or ``mirror=True``)
+also reads every pair flipped left-right and averages the motion with the mirror image of that reading
+(`vo.geometry.mirror_motion`): the flipped frames show the world mirrored, whose motion is the true one
+with yaw, roll and sideways translation reversed. A left-right bias of the net (a turn read too small one
+way) cancels. It doubles the encodings and decodes. A net trained without mirrored frames reads them
+poorly (BENCHMARKS.md), so it is off for those unless asked for.
 """
 from __future__ import annotations
 
@@ -23,8 +30,10 @@ from torch.utils.data import DataLoader
 from depth.engine.checkpoint import check_finite, load_checkpoint
 from depth.engine.device import resolve_device
 from depth.engine.precision import Precision, resolve_precision
+from depth.errors import InputError
 from vo.dataset import FrameDataset, PairDataset, frame_tensor
-from vo.geometry import integrate_euler, invert_motion
+from vo.geometry import integrate_euler, invert_motion, mirror_motion
+from vo.mirror import mirror_frames
 from vo.network import VONet, VONetConfig, build_net
 from vo.sources import is_pair_sequence
 from vo.train import CHECKPOINT_KIND
@@ -40,11 +49,20 @@ class PosePredictor:
     """A trained VO net on a device, in eval mode, with its config (`VONetConfig`)."""
 
     def __init__(self, net: VONet, device="auto", channels_last: bool = True, precision: str | Precision = "auto",
-                 symmetric: bool | None = None, trained_on: dict | None = None):
+                 symmetric: bool | None = None, trained_on: dict | None = None, mirror: bool | None = None,
+                 mirror_axis: float = 0.5):
         # symmetric: read pairs both ways (see the module docstring); None = as the net was trained
         self.symmetric = net.config.time_symmetric if symmetric is None else bool(symmetric)
         if self.symmetric and not net.config.siamese:
-            raise ValueError("PosePredictor: symmetric reading needs a per-frame (siamese) net")
+            raise InputError("PosePredictor: symmetric reading needs a per-frame (siamese) net, not a flow net")
+        # mirror: also read the pairs flipped left-right (see the module docstring); None = as the net was trained
+        self.mirror = net.config.mirror_symmetric if mirror is None else bool(mirror)
+        if self.mirror and not net.config.siamese:
+            raise InputError("PosePredictor: mirror reading needs a per-frame (siamese) net, not a flow net")
+        # the column frames are mirrored about: the principal point's, as a fraction of the width (`vo.mirror`)
+        self.mirror_axis = float(mirror_axis)
+        if not 0.25 <= self.mirror_axis <= 0.75:
+            raise InputError(f"PosePredictor: mirror_axis {mirror_axis} is not within the middle half of the width")
         self.device = resolve_device(device) if isinstance(device, str) else device
         # `depth.engine.precision`: auto = bf16 on AMX CPUs, fp16 on CUDA; outputs are float32/64 either way
         self.precision = precision if isinstance(precision, Precision) else resolve_precision(precision, self.device, channels_last)
@@ -54,13 +72,18 @@ class PosePredictor:
         self.trained_on: dict | None = dict(trained_on) if trained_on else None
 
     @classmethod
-    def from_checkpoint(cls, path, device="auto", precision: str | Precision = "auto", symmetric: bool | None = None) -> "PosePredictor":
+    def from_checkpoint(cls, path, device="auto", precision: str | Precision = "auto", symmetric: bool | None = None,
+                        mirror: bool | None = None, mirror_axis: float = 0.5) -> "PosePredictor":
         """Rebuild the net from the checkpoint alone (its ``net`` config and weights; weights_only load)."""
         state = load_checkpoint(path, kind=CHECKPOINT_KIND)
         net = build_net(state["net"])
         net.load_state_dict(state["model"])
         check_finite(state["model"], path)
-        return cls(net, device, precision=precision, symmetric=symmetric, trained_on=state.get("inputs"))
+        try:
+            return cls(net, device, precision=precision, symmetric=symmetric, trained_on=state.get("inputs"), mirror=mirror,
+                       mirror_axis=mirror_axis)
+        except InputError as exc:  # a reading this checkpoint's net cannot do: name the file
+            raise InputError(f"{path}: {exc}") from None
 
     @property
     def input_kind(self) -> str:
@@ -83,12 +106,33 @@ class PosePredictor:
         Flow nets take the pair maps as ``a`` and no ``b``. Inputs are in physical units (see `vo.network`).
         """
         with self.precision.autocast():
-            za = self.net.encode(self._prepare(a))
-            zb = None if b is None else self.net.encode(self._prepare(b))
+            za = self._encode(self._prepare(a))[0]
+            zb = None if b is None else self._encode(self._prepare(b))[0]
             euler, trans = self._decode(za, zb)
         return euler.float().cpu(), trans.float().cpu()
 
+    def _encode(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """(B, C, H, W) frames -> (codes, attention of x); mirror: the flipped frames' codes appended on
+        the channel axis, so that slicing and concatenating codes along the batch keeps working."""
+        if not self.mirror:
+            return self.net.encode(x, return_attention=True)
+        z, att = self.net.encode(torch.cat([x, mirror_frames(x, self.mirror_axis)]), return_attention=True)
+        z, z_flipped = z.chunk(2)
+        return torch.cat([z, z_flipped], dim=1), None if att is None else att.chunk(2)[0]
+
     def _decode(self, za: torch.Tensor, zb: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor]:
+        """Codes -> (euler, trans) float32 of b relative to a; mirror: averaged with the mirror image of
+        the flipped frames' reading."""
+        if not self.mirror:
+            return self._decode_pair(za, zb)
+        euler, trans = self._decode_pair(torch.cat(za.chunk(2, dim=1)), torch.cat(zb.chunk(2, dim=1)))
+        euler, flipped_euler = euler.chunk(2)
+        trans, flipped_trans = trans.chunk(2)
+        with torch.autocast(self.device.type, enabled=False):
+            back_euler, back_trans = mirror_motion(flipped_euler.double(), flipped_trans.double())
+            return ((euler.double() + back_euler) / 2).float(), ((trans.double() + back_trans) / 2).float()
+
+    def _decode_pair(self, za: torch.Tensor, zb: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor]:
         """Codes -> (euler, trans) float32 of b relative to a; symmetric: averaged with the inverse of (b, a)."""
         if not self.symmetric:
             return self.net.decode(za, zb)
@@ -126,7 +170,7 @@ class PosePredictor:
         eulers, transes, prev, start = [], [], None, 0
         for x in tqdm(loader, desc="vo", disable=not progress or None, leave=False):
             with self.precision.autocast():
-                z, att = self.net.encode(x.to(self.device, non_blocking=True), return_attention=True)
+                z, att = self._encode(x.to(self.device, non_blocking=True))
             if on_attention is not None and att is not None:
                 for k in range(len(x)):
                     on_attention(start + k, x[k], att[k].float().cpu())

@@ -94,6 +94,9 @@ class VONetConfig:
     # Nets trained with time reversal (`vo.train.VOTrainConfig.time_reversal`) read every pair both ways at
     # inference and average the forward reading with the inverse of the backward one (`vo.inference`).
     time_symmetric: bool = False
+    # Nets trained with mirror augmentation (`vo.train.VOTrainConfig.mirror_augment`) also read every pair
+    # flipped left-right at inference and average with the mirror image of that reading (`vo.inference`).
+    mirror_symmetric: bool = False
 
     def __post_init__(self) -> None:
         if self.input not in INPUT_CHANNELS:
@@ -115,6 +118,8 @@ class VONetConfig:
             raise InputError(f"net: target_mean/target_std need 6 values each (rx ry rz tx ty tz), std > 0; got {self.target_mean} / {self.target_std}")
         if self.time_symmetric and not self.siamese:
             raise InputError("net.time_symmetric: needs per-frame inputs (disparity, rgb); a flow map has one direction")
+        if self.mirror_symmetric and not self.siamese:
+            raise InputError("net.mirror_symmetric: needs per-frame inputs (disparity, rgb); a flipped pair's flow map is not the flipped map")
 
     @property
     def normalisation(self) -> tuple[float, float]:

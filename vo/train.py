@@ -56,8 +56,9 @@ from depth.engine.schedules import LR_SCHEDULES, WarmupCosine
 from depth.engine.distributed import all_reduce_mean, barrier, init_distributed, unwrap, wrap_ddp
 from depth.errors import InputError
 from vo.bn_statistics import freeze_batchnorm, set_median_statistics
-from vo.geometry import invert_motion
+from vo.geometry import invert_motion, mirror_motion
 from vo.loss import pose_loss
+from vo.mirror import mirror_frames
 from vo.dataset import with_near_turns_repeated, with_turns_repeated
 from vo.network import VONet, VONetConfig, build_net
 from vo.targets import triple_pairs
@@ -121,6 +122,14 @@ class VOTrainConfig:
     # target, at no extra encoding (the frames' codes are shared); the loss is the mean of both directions,
     # and the net is marked net.time_symmetric so inference averages both readings (siamese nets only).
     time_reversal: bool = False
+    # Mirror augmentation: each training triple is flipped left-right with probability 1/2 (drawn per step
+    # from the seed, so a resume repeats it), its targets mirrored (`vo.geometry.mirror_motion`: yaw, roll
+    # and sideways step reversed); the net is marked net.mirror_symmetric so inference also reads every
+    # pair flipped and averages (siamese nets only). Target statistics then cover the mirrored targets too.
+    mirror_augment: bool = False
+    # The column the frames are mirrored about, as a fraction of the width: the training cameras' principal
+    # point, (cx + 0.5) / W (`vo.mirror`; KITTI's cameras 0.490-0.491, the image centre 0.5 is a plain flip).
+    mirror_axis: float = 0.5
     # BatchNorm nets (net.norm=batch) only: the final fraction of all steps trained with BatchNorm in eval
     # mode (its statistics, settled by norm_statistics when the freeze begins, then frozen), so the weights
     # settle on the statistics inference normalises with instead of on each batch's own.
@@ -179,6 +188,10 @@ class VOTrainConfig:
             raise InputError(f"norm_statistics: {self.norm_statistics!r} is not one of {', '.join(NORM_STATISTICS)}")
         if self.time_reversal and not self.net.siamese:
             raise InputError(f"time_reversal: needs per-frame inputs (disparity, rgb), not {self.net.input}")
+        if self.mirror_augment and not self.net.siamese:
+            raise InputError(f"mirror_augment: needs per-frame inputs (disparity, rgb), not {self.net.input}")
+        if not 0.25 <= self.mirror_axis <= 0.75:
+            raise InputError(f"mirror_axis: {self.mirror_axis} is not within the middle half of the width (0.25..0.75)")
 
 
 @dataclass
@@ -232,7 +245,7 @@ def _check_dataset(dataset: Dataset, conf: VOTrainConfig, what: str) -> None:
         raise ValueError(f"{what} set yields x {tuple(x.shape)}; net wants (K, {conf.net.in_channels}, {h}, {w}) {conf.net.input} inputs")
 
 
-INIT_MAY_DIFFER = ("target_mean", "target_std", "time_symmetric")  # net keys an init checkpoint brings with it
+INIT_MAY_DIFFER = ("target_mean", "target_std", "time_symmetric", "mirror_symmetric")  # net keys an init checkpoint brings with it
 
 
 def initial_weights(conf: VOTrainConfig) -> tuple[VOTrainConfig, dict | None]:
@@ -269,6 +282,9 @@ def with_target_statistics(conf: VOTrainConfig, train_set: Dataset) -> VOTrainCo
         euler, trans = dataset_targets(train_set)
     except TypeError as exc:
         raise InputError(f"normalise_targets: {exc}") from None
+    if conf.mirror_augment:  # half the triples are read mirrored
+        mirrored_e, mirrored_t = mirror_motion(euler, trans)
+        euler, trans = np.concatenate([euler, mirrored_e]), np.concatenate([trans, mirrored_t])
     if conf.time_reversal:  # the heads also regress the backward readings
         euler, trans = backward_targets(euler, trans)
     mean, std = target_statistics(euler, trans)
@@ -329,6 +345,27 @@ def pair_loss(pred_euler, pred_trans, euler, trans, conf: VOTrainConfig):
     euler, trans = backward_targets(euler, trans)
     loss, parts = pose_loss(pred_euler, pred_trans, euler, trans, conf.alpha, weights)
     return loss / 2, {k: v / 2 for k, v in parts.items()}
+
+
+def mirror_draw(seed: int, step: int, rank: int, n: int) -> torch.Tensor:
+    """(n,) bool: which of a step's n triples are mirrored; a function of (seed, step, rank) alone, so a
+    resumed run draws what the uninterrupted one did."""
+    generator = torch.Generator().manual_seed((seed * 1_000_003 + step) * 64 + rank)
+    return torch.rand(n, generator=generator) < 0.5
+
+
+def mirrored_batch(batch: dict, flip: torch.Tensor, axis: float = 0.5) -> dict:
+    """``batch`` with the triples where ``flip`` (B,) is True mirrored left-right: their frames ``x``
+    (B, 3, C, H, W) mirrored about the column at ``axis`` of the width (`vo.mirror.mirror_frames`) and their
+    targets ``euler``/``trans`` (B, P, 3) mirrored (`vo.geometry.mirror_motion`)."""
+    x, euler, trans = batch["x"], batch["euler"], batch["trans"]
+    if flip.shape != (len(x),):
+        raise ValueError(f"mirrored_batch: expected a ({len(x)},) mask, got {tuple(flip.shape)}")
+    mirrored_e, mirrored_t = mirror_motion(euler, trans)
+    pick = flip.view(-1, *([1] * (x.ndim - 1)))
+    target_pick = flip.view(-1, *([1] * (euler.ndim - 1)))
+    return {**batch, "x": torch.where(pick, mirror_frames(x, axis), x), "euler": torch.where(target_pick, mirrored_e, euler),
+            "trans": torch.where(target_pick, mirrored_t, trans)}
 
 
 def train_step(model, batch: dict, pairs, optimizer, scaler, conf: VOTrainConfig, device: torch.device,
@@ -577,6 +614,8 @@ def train(conf: VOTrainConfig, train_set: Dataset, out_dir, val_set: Dataset | N
     conf = with_target_statistics(conf, train_set)
     if conf.time_reversal:
         conf = replace(conf, net=replace(conf.net, time_symmetric=True))
+    if conf.mirror_augment:
+        conf = replace(conf, net=replace(conf.net, mirror_symmetric=True))
     reference_loss = _reference_loss(train_set, conf)
     if val_set is not None:
         _check_dataset(val_set, conf, "validation")
@@ -633,6 +672,8 @@ def train(conf: VOTrainConfig, train_set: Dataset, out_dir, val_set: Dataset | N
                 if pos.step == freeze_step:
                     settle_norm_statistics(model, train_set, conf, pairs, device, precision)
                 freeze_batchnorm(model, pos.step >= freeze_step)
+            if conf.mirror_augment:
+                batch = mirrored_batch(batch, mirror_draw(conf.seed, pos.step, dist_info.rank, len(batch["x"])), conf.mirror_axis)
             parts = train_step(ddp_model, batch, pairs, optimizer, scaler, conf, device, precision)
             if per_step:
                 _step_scheduler(scheduler)

@@ -46,6 +46,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--vo-symmetric", action=argparse.BooleanOptionalAction, default=None,
                         help="read each frame pair both ways and average the motions (default: as the VO checkpoint "
                              "was trained: nets trained with time reversal do, at one more pose decode per pair)")
+    parser.add_argument("--vo-mirror", action=argparse.BooleanOptionalAction, default=None,
+                        help="also read each frame pair flipped left-right and average with the mirror image of that "
+                             "motion (default: as the VO checkpoint was trained: nets trained with mirror augmentation "
+                             "do, at twice the VO net's compute; BENCHMARKS.md)")
     parser.add_argument("--rotation-fallback", choices=("classical", "none"), default=None,
                         help="classical (default): in turns in front of a near surface (nearer than fallback.near_m = "
                              "11 m, turning >= fallback.min_yaw_deg = 0.42 deg/frame), where a disparity-only net "
@@ -75,7 +79,7 @@ def run(args: argparse.Namespace) -> int:
         "intrinsics": tuple(args.intrinsics) if args.intrinsics else None, "baseline": args.baseline,
         "calib": args.calib, "max_frames": args.max_frames, "device": args.device, "batch_size": args.batch_size,
         "precision": args.precision, "post_process": args.post_process,
-        "vo_symmetric": args.vo_symmetric, "rotation_fallback": args.rotation_fallback, "cloud.outlier_neighbors": args.outlier_neighbors,
+        "vo_symmetric": args.vo_symmetric, "vo_mirror": args.vo_mirror, "rotation_fallback": args.rotation_fallback, "cloud.outlier_neighbors": args.outlier_neighbors,
         "cloud.min_voxel_neighbors": args.min_voxel_neighbors, "cloud.stride": args.cloud_stride, "cloud.max_depth": args.max_depth, "cloud.voxel_size": args.voxel,
         "cloud.mesh": args.mesh, "write_cloud": False if args.no_cloud else None, "plot": False if args.no_plot else None,
     })

@@ -69,6 +69,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     r.add_argument("--batch-size", type=int, default=32, help="frames per forward pass (default 32)")
     r.add_argument("--symmetric", action=argparse.BooleanOptionalAction, default=None,
                    help="read each pair both ways and average (default: as the checkpoint was trained; see time_reversal)")
+    r.add_argument("--mirror", action=argparse.BooleanOptionalAction, default=None,
+                   help="also read each pair flipped left-right and average with its mirror image (default: as the "
+                        "checkpoint was trained; see mirror_augment; twice the VO compute; per-frame nets only)")
     add_precision(r, legacy="--amp")
     _add_inputs(r)
 
@@ -136,7 +139,8 @@ def _run(args) -> int:
 
     conf = vo_run.VORunConfig(ckpt=args.ckpt, seqs=tuple(args.seq), out=args.out, inputs=_inputs(args),
                               attention=args.attention, batch_size=args.batch_size, num_workers=args.workers or 0,
-                              device=args.device or "auto", precision=args.precision or "auto", symmetric=args.symmetric)
+                              device=args.device or "auto", precision=args.precision or "auto", symmetric=args.symmetric,
+                              mirror=args.mirror)
     out = vo_run.main(conf)
     for seq in conf.seqs:
         print(out / f"{seq}.txt")

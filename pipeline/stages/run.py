@@ -62,6 +62,9 @@ class RunConfig:
     # read each frame pair both ways and average (time-symmetric AD-VO nets, `vo.inference`); None: as the
     # VO checkpoint was trained (net.time_symmetric)
     vo_symmetric: bool | None = None
+    # also read each pair flipped left-right and average with the mirrored reading (`vo.inference`); None: as
+    # the VO checkpoint was trained (net.mirror_symmetric)
+    vo_mirror: bool | None = None
     # "classical": in turns in front of a near surface, where a disparity-only net reads the least, take the
     # rotation of the classical two-view estimate (pipeline.classical.fallback; AD-VO's translation is kept).
     # Measured better on the validation windows, and free on drives that face no near surface (BENCHMARKS.md);
@@ -99,6 +102,7 @@ def main(conf: RunConfig) -> Path:
     from depth.inference import DisparityPredictor
     from depth.rig import training_rig
     from vo.inference import PosePredictor
+    from vo.mirror import principal_axis
 
     depth_ckpt = Path(conf.depth_ckpt) if conf.depth_ckpt else shipped("depth.pt")
     # loaded once (finite weights checked) and handed to the cache stage
@@ -116,9 +120,12 @@ def main(conf: RunConfig) -> Path:
     baseline, baseline_from = seq.calib.disparity_baseline(cam, conf.baseline, trained, str(depth_ckpt))
     log.info("metric scale: stereo baseline %.4f m (%s)", baseline, baseline_from)
     vo_ckpt = Path(conf.vo_ckpt) if conf.vo_ckpt else shipped("vo.pt")
-    predictor = PosePredictor.from_checkpoint(vo_ckpt, device=device, precision=precision, symmetric=conf.vo_symmetric)
+    # flipped frames are mirrored about this camera's principal point (`vo.mirror`)
+    mirror_axis = principal_axis(float(seq.calib.K(cam)[0, 2]), seq.calib.image_size(cam)[0])
+    predictor = PosePredictor.from_checkpoint(vo_ckpt, device=device, precision=precision, symmetric=conf.vo_symmetric,
+                                             mirror=conf.vo_mirror, mirror_axis=mirror_axis)
     conf = replace(conf, depth_ckpt=str(depth_ckpt), vo_ckpt=str(vo_ckpt), cam=cam, precision=precision.name,
-                   vo_symmetric=predictor.symmetric)  # saved resolved
+                   vo_symmetric=predictor.symmetric, vo_mirror=predictor.mirror)  # saved resolved
     if predictor.input_kind != "disparity":
         raise InputError(f"{vo_ckpt}: a {predictor.input_kind!r}-input VO checkpoint; `advo run` needs a disparity-input (AD-VO / D-VO) one")
     out.mkdir(parents=True, exist_ok=True)

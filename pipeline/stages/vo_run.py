@@ -44,6 +44,7 @@ class VORunConfig:
     device: str = "auto"
     precision: str = "auto"  # auto | fp32 | bf16 | fp16 (depth.engine.precision); saved resolved
     symmetric: bool | None = None  # read pairs both ways (`vo.inference`); None: as the net was trained; saved resolved
+    mirror: bool | None = None  # also read the pairs flipped left-right (`vo.inference`); None: as the net was trained; saved resolved
     progress: bool = True
 
     def __post_init__(self) -> None:
@@ -59,10 +60,11 @@ def main(conf: VORunConfig) -> Path:
 
     if not conf.ckpt or not conf.seqs or not conf.out:
         raise InputError("vo run: a checkpoint, at least one sequence and an output folder are needed")
-    predictor = PosePredictor.from_checkpoint(conf.ckpt, conf.device, precision=conf.precision, symmetric=conf.symmetric)
+    predictor = PosePredictor.from_checkpoint(conf.ckpt, conf.device, precision=conf.precision, symmetric=conf.symmetric,
+                                              mirror=conf.mirror)
     if conf.attention is not None and not predictor.has_attention:
         raise InputError(f"{conf.ckpt}: this {predictor.config.input} net has no attention block (--attention needs an AD-VO checkpoint)")
-    conf = replace(conf, precision=predictor.precision.name, symmetric=predictor.symmetric)
+    conf = replace(conf, precision=predictor.precision.name, symmetric=predictor.symmetric, mirror=predictor.mirror)
     if predictor.input_kind == "disparity" and conf.inputs.cache:
         from pipeline.cache import DisparityCache
         from pipeline.cache.provenance import warn_mismatches

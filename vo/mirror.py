@@ -1,0 +1,37 @@
+"""Frames mirrored left-right about the camera's principal point, the image side of `vo.geometry.mirror_motion`.
+
+A plain flip (``x.flip(-1)``) mirrors about the image centre. It shows the mirrored world only to a camera
+whose principal point lies at the centre. KITTI's lies 1 % of the width left of it (cx = 607 of 1241 px),
+so a plain flip is the mirrored world seen by a camera yawed by about 2 degrees (twice the offset over fx):
+every forward step gains a sideways part of 3.5 % of its length, which the mirrored motion does not have.
+Mirroring about the principal point's column removes that. ``axis`` is the column as a fraction of the
+width, ``(cx + 0.5) / W`` for a pixel-index cx (`principal_axis`); 0.5 is the centre and a plain flip.
+"""
+from __future__ import annotations
+
+import torch
+
+
+def principal_axis(cx: float, width: int) -> float:
+    """The principal point's column as a fraction of the width: pixel-index cx (pixel centres at integers)."""
+    if width < 1 or not 0 <= cx + 0.5 <= width:
+        raise ValueError(f"principal_axis: cx {cx} lies outside an image {width} pixels wide")
+    return (float(cx) + 0.5) / width
+
+
+def mirror_frames(x: torch.Tensor, axis: float = 0.5) -> torch.Tensor:
+    """(..., W) -> (..., W): each row mirrored about the column at ``axis`` x W (fraction of the width).
+
+    Output column u reads input position 2 axis W - 1 - u, linearly interpolated; positions past an edge
+    read the edge column (a few columns at KITTI's offset). axis 0.5 is exactly ``x.flip(-1)``.
+    """
+    width = x.shape[-1]
+    if not 0.25 <= axis <= 0.75:
+        raise ValueError(f"mirror_frames: axis {axis} is not within the middle half of the width")
+    if axis == 0.5:
+        return x.flip(-1)
+    src = (2 * axis * width - 1 - torch.arange(width, dtype=torch.float64, device=x.device)).clamp(0, width - 1)
+    lo = src.floor().long()
+    hi = (lo + 1).clamp(max=width - 1)
+    w = (src - lo).to(x.dtype)
+    return x[..., lo] * (1 - w) + x[..., hi] * w
