@@ -98,6 +98,10 @@ def test_run_records_the_resolved_precision_and_fp32_gets_its_own_cache(ckpts, w
     assert _run(ckpts, "--input", str(world), "--seq", "00", "--out", str(out), "--no-cloud", "--vo-symmetric") == 0
     assert yaml.safe_load((out / "run_config.yaml").read_text())["vo_symmetric"] is True
     assert np.abs(read_kitti_poses(out / "trajectory.txt") - forwards).max() > 1e-6
+    assert yaml.safe_load((out / "run_config.yaml").read_text())["vo_mirror"] is False  # as trained: without mirrors
+    assert _run(ckpts, "--input", str(world), "--seq", "00", "--out", str(out), "--no-cloud", "--vo-mirror") == 0
+    assert yaml.safe_load((out / "run_config.yaml").read_text())["vo_mirror"] is True
+    assert np.abs(read_kitti_poses(out / "trajectory.txt") - forwards).max() > 1e-6
     assert _run(ckpts, "--input", str(world), "--seq", "00", "--out", str(out), "--no-cloud", "--precision", "fp32") == 0
     assert json.loads((out / "summary.json").read_text())["precision"] == "fp32"
     names = sorted(p.name.rsplit("-", 1)[1] for p in (out / "cache").iterdir())

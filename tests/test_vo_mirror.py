@@ -19,8 +19,7 @@ def test_the_centre_axis_is_a_plain_flip_and_another_axis_keeps_its_column():
     for bad in (0.2, 0.8):
         with pytest.raises(ValueError, match="middle half"):
             mirror_frames(x, bad)
-    with pytest.raises(ValueError, match="outside"):
-        principal_axis(700.0, 640)
+    assert principal_axis(700.0, 640) > 1  # computed; mirror_frames and PosePredictor refuse such an axis
 
 
 def test_mirroring_a_planes_disparity_about_the_principal_point_gives_the_mirrored_planes():

@@ -385,6 +385,18 @@ def test_mirror_reading_averages_with_the_flipped_frames_mirrored_reading(determ
         np.testing.assert_allclose(ut, st.double().numpy(), atol=tol_t)
     with pytest.raises(ValueError, match="mirror reading needs a per-frame"):
         PosePredictor(VONet(replace_net(input="flow")), device="cpu", mirror=True)
+    # about an off-centre principal point: the flipped reading is of the frames mirrored about it
+    from vo.mirror import mirror_frames
+    off = PosePredictor(net, device="cpu", precision="fp32", mirror=True, mirror_axis=0.47)
+    plain = PosePredictor(net, device="cpu", precision="fp32")
+    fe, ft = plain.predict_pairs(a, b)
+    me, mt = mirror_motion(*plain.predict_pairs(mirror_frames(a, 0.47), mirror_frames(b, 0.47)))
+    oe, ot = off.predict_pairs(a, b)
+    np.testing.assert_allclose(oe.numpy(), ((fe.double() + me.double()) / 2).numpy(), atol=1e-4 * float(fe.abs().max()))
+    np.testing.assert_allclose(ot.numpy(), ((ft.double() + mt.double()) / 2).numpy(), atol=1e-4 * float(ft.abs().max()))
+    with pytest.raises(InputError, match="middle half"):
+        PosePredictor(net, device="cpu", mirror=True, mirror_axis=0.9)
+    assert not PosePredictor(net, device="cpu", mirror_axis=0.9).mirror  # unused without a mirror reading: not checked
 
 
 def replace_net(**kw) -> VONetConfig:

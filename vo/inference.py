@@ -61,8 +61,9 @@ class PosePredictor:
             raise InputError("PosePredictor: mirror reading needs a per-frame (siamese) net, not a flow net")
         # the column frames are mirrored about: the principal point's, as a fraction of the width (`vo.mirror`)
         self.mirror_axis = float(mirror_axis)
-        if not 0.25 <= self.mirror_axis <= 0.75:
-            raise InputError(f"PosePredictor: mirror_axis {mirror_axis} is not within the middle half of the width")
+        if self.mirror and not 0.25 <= self.mirror_axis <= 0.75:  # checked only where a mirror reading uses it
+            raise InputError(f"PosePredictor: mirror reading about column {mirror_axis:.3f} of the width (the principal "
+                             "point's): not within the middle half, so most of a mirrored frame would be its edge")
         self.device = resolve_device(device) if isinstance(device, str) else device
         # `depth.engine.precision`: auto = bf16 on AMX CPUs, fp16 on CUDA; outputs are float32/64 either way
         self.precision = precision if isinstance(precision, Precision) else resolve_precision(precision, self.device, channels_last)

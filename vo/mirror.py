@@ -14,8 +14,8 @@ import torch
 
 def principal_axis(cx: float, width: int) -> float:
     """The principal point's column as a fraction of the width: pixel-index cx (pixel centres at integers)."""
-    if width < 1 or not 0 <= cx + 0.5 <= width:
-        raise ValueError(f"principal_axis: cx {cx} lies outside an image {width} pixels wide")
+    if width < 1:
+        raise ValueError(f"principal_axis: width {width} < 1")
     return (float(cx) + 0.5) / width
 
 

@@ -71,7 +71,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                    help="read each pair both ways and average (default: as the checkpoint was trained; see time_reversal)")
     r.add_argument("--mirror", action=argparse.BooleanOptionalAction, default=None,
                    help="also read each pair flipped left-right and average with its mirror image (default: as the "
-                        "checkpoint was trained; see mirror_augment; twice the VO compute; per-frame nets only)")
+                        "checkpoint was trained; see mirror_augment; twice the VO compute; per-frame nets only). "
+                        "Mirrors about the image centre: this command reads no calib (advo run mirrors about the "
+                        "camera's principal point)")
     add_precision(r, legacy="--amp")
     _add_inputs(r)
 

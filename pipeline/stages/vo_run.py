@@ -44,7 +44,9 @@ class VORunConfig:
     device: str = "auto"
     precision: str = "auto"  # auto | fp32 | bf16 | fp16 (depth.engine.precision); saved resolved
     symmetric: bool | None = None  # read pairs both ways (`vo.inference`); None: as the net was trained; saved resolved
-    mirror: bool | None = None  # also read the pairs flipped left-right (`vo.inference`); None: as the net was trained; saved resolved
+    # also read the pairs flipped left-right (`vo.inference`), about the image centre (no calib is read here);
+    # None: as the net was trained; saved resolved
+    mirror: bool | None = None
     progress: bool = True
 
     def __post_init__(self) -> None:
