@@ -33,7 +33,7 @@ from depth.engine.precision import Precision, resolve_precision
 from depth.errors import InputError
 from vo.dataset import FrameDataset, PairDataset, frame_tensor
 from vo.geometry import integrate_euler, invert_motion, mirror_motion
-from vo.mirror import mirror_frames
+from vo.mirror import check_axis, mirror_frames
 from vo.network import VONet, VONetConfig, build_net
 from vo.sources import is_pair_sequence
 from vo.train import CHECKPOINT_KIND
@@ -51,19 +51,17 @@ class PosePredictor:
     def __init__(self, net: VONet, device="auto", channels_last: bool = True, precision: str | Precision = "auto",
                  symmetric: bool | None = None, trained_on: dict | None = None, mirror: bool | None = None,
                  mirror_axis: float = 0.5):
-        # symmetric: read pairs both ways (see the module docstring); None = as the net was trained
+        # symmetric: read pairs both ways; mirror: also read them flipped left-right (see the module docstring);
+        # None = as the net was trained
         self.symmetric = net.config.time_symmetric if symmetric is None else bool(symmetric)
-        if self.symmetric and not net.config.siamese:
-            raise InputError("PosePredictor: symmetric reading needs a per-frame (siamese) net, not a flow net")
-        # mirror: also read the pairs flipped left-right (see the module docstring); None = as the net was trained
         self.mirror = net.config.mirror_symmetric if mirror is None else bool(mirror)
-        if self.mirror and not net.config.siamese:
-            raise InputError("PosePredictor: mirror reading needs a per-frame (siamese) net, not a flow net")
-        # the column frames are mirrored about: the principal point's, as a fraction of the width (`vo.mirror`)
-        self.mirror_axis = float(mirror_axis)
-        if self.mirror and not 0.25 <= self.mirror_axis <= 0.75:  # checked only where a mirror reading uses it
-            raise InputError(f"PosePredictor: mirror reading about column {mirror_axis:.3f} of the width (the principal "
-                             "point's): not within the middle half, so most of a mirrored frame would be its edge")
+        for reading, on in (("symmetric", self.symmetric), ("mirror", self.mirror)):
+            if on and not net.config.siamese:
+                raise InputError(f"PosePredictor: {reading} reading needs a per-frame (siamese) net, not a flow net")
+        # the column frames are mirrored about: the principal point's, as a fraction of the width (`vo.mirror`);
+        # checked only where a mirror reading uses it
+        self.mirror_axis = (check_axis(mirror_axis, "PosePredictor: mirror axis (principal point / width)") if self.mirror
+                            else float(mirror_axis))
         self.device = resolve_device(device) if isinstance(device, str) else device
         # `depth.engine.precision`: auto = bf16 on AMX CPUs, fp16 on CUDA; outputs are float32/64 either way
         self.precision = precision if isinstance(precision, Precision) else resolve_precision(precision, self.device, channels_last)

@@ -11,12 +11,23 @@ from __future__ import annotations
 
 import torch
 
+from depth.errors import InputError
+
 
 def principal_axis(cx: float, width: int) -> float:
     """The principal point's column as a fraction of the width: pixel-index cx (pixel centres at integers)."""
     if width < 1:
         raise ValueError(f"principal_axis: width {width} < 1")
     return (float(cx) + 0.5) / width
+
+
+def check_axis(axis: float, what: str) -> float:
+    """``axis`` as a float, or an `InputError` (``what`` names it) when it lies outside the middle half of
+    the width (0.25..0.75): most of a frame mirrored about such a column would be its edge."""
+    if not 0.25 <= float(axis) <= 0.75:
+        raise InputError(f"{what} {float(axis):.3f}: not within the middle half of the width (0.25..0.75), "
+                         "so most of a mirrored frame would be its edge")
+    return float(axis)
 
 
 def mirror_frames(x: torch.Tensor, axis: float = 0.5) -> torch.Tensor:
@@ -26,8 +37,7 @@ def mirror_frames(x: torch.Tensor, axis: float = 0.5) -> torch.Tensor:
     read the edge column (a few columns at KITTI's offset). axis 0.5 is exactly ``x.flip(-1)``.
     """
     width = x.shape[-1]
-    if not 0.25 <= axis <= 0.75:
-        raise ValueError(f"mirror_frames: axis {axis} is not within the middle half of the width")
+    check_axis(axis, "mirror_frames: axis")
     if axis == 0.5:
         return x.flip(-1)
     src = (2 * axis * width - 1 - torch.arange(width, dtype=torch.float64, device=x.device)).clamp(0, width - 1)

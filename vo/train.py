@@ -58,7 +58,7 @@ from depth.errors import InputError
 from vo.bn_statistics import freeze_batchnorm, set_median_statistics
 from vo.geometry import invert_motion, mirror_motion
 from vo.loss import pose_loss
-from vo.mirror import mirror_frames
+from vo.mirror import check_axis, mirror_frames
 from vo.dataset import with_near_turns_repeated, with_turns_repeated
 from vo.network import VONet, VONetConfig, build_net
 from vo.targets import triple_pairs
@@ -190,8 +190,7 @@ class VOTrainConfig:
             raise InputError(f"time_reversal: needs per-frame inputs (disparity, rgb), not {self.net.input}")
         if self.mirror_augment and not self.net.siamese:
             raise InputError(f"mirror_augment: needs per-frame inputs (disparity, rgb), not {self.net.input}")
-        if not 0.25 <= self.mirror_axis <= 0.75:
-            raise InputError(f"mirror_axis: {self.mirror_axis} is not within the middle half of the width (0.25..0.75)")
+        check_axis(self.mirror_axis, "mirror_axis")
 
 
 @dataclass
