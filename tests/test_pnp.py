@@ -166,8 +166,8 @@ def test_the_run_takes_pnps_metric_motion_in_gated_pairs(monkeypatch):
     backing = integrate(np.tile(np.eye(3), (4, 1, 1)), np.tile([0.0, 0.0, -0.2], (4, 1)))  # the net reads a step back
     walls = [np.full((8, 16), 0.311 / 5.0, dtype=np.float32)] * 5
     conf = RotationFallbackConfig(source="pnp", translation="classical", pnp_threshold_px=2.0)
-    poses, swapped = run._classical_rotation_fallback(seq, 2, backing, walls, 1.0, conf)
-    assert swapped == 3 and seen["frames"] == 5 and seen["threshold"] == 2.0
+    poses, swapped, blended = run._classical_rotation_fallback(seq, 2, backing, walls, 1.0, conf)
+    assert swapped == 3 and blended == 0 and seen["frames"] == 5 and seen["threshold"] == 2.0
     np.testing.assert_allclose(seen["depths"], [5.0] * 5, rtol=1e-6)  # metres, from the cached disparity
     motions = relative_poses(poses)
     np.testing.assert_allclose(motions[:, :3, 3], [[0.05, 0.0, 0.3], [0.0, 0.0, -0.2], [0.0, 0.0, 0.25], [0.0, 0.0, 0.25]],

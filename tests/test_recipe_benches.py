@@ -330,6 +330,12 @@ def test_rotation_swap_takes_each_half_from_the_trajectory_it_names(tools_module
     assert not np.allclose(hybrid, gt, atol=1e-3)
     with pytest.raises(ValueError):
         probe.swap_rotations(gt[:-1], gt)
+    # blended halfway toward the turning trajectory: half its extra degree per frame, the truth's steps
+    half = probe.blend_toward(gt, other, 0.5)
+    heading = lambda poses: np.degrees(np.arctan2(poses[-1, 0, 2], poses[-1, 2, 2]))
+    assert heading(half) == pytest.approx(heading(gt) + 0.5 * 8, abs=1e-6)
+    np.testing.assert_allclose(np.linalg.norm(np.diff(half[:, :3, 3], axis=0), axis=1), np.linalg.norm([0.1, 0.0, 1.0]), atol=1e-9)
+    np.testing.assert_allclose(probe.blend_toward(gt, other, 1.0), probe.swap_rotations(other, gt), atol=1e-9)
 
 
 def test_the_fine_tuning_slices_are_narrow_streets_of_their_own_names_and_seeds(tools_module, tmp_path):

@@ -10,7 +10,8 @@ import pytest
 import yaml
 
 from depth.errors import InputError
-from pipeline.classical.fallback import RotationFallbackConfig, facing_depth, fallback_mask, tracked_spans, with_classical_motions
+from pipeline.classical.fallback import (RotationFallbackConfig, blend_rotations, facing_depth, fallback_mask, tracked_spans,
+                                        with_classical_motions)
 from vo.geometry import euler_to_matrix, integrate, relative_poses, to_homogeneous
 
 
@@ -57,6 +58,38 @@ def test_with_rotations_swaps_only_the_masked_rotations():
         with_classical_motions(under_read, true_motions, np.zeros(3, bool))
     with pytest.raises(ValueError):
         with_classical_motions(under_read, truth, np.zeros(4, bool))  # poses where motions belong
+
+
+def test_a_blend_moves_along_the_geodesic():
+    yaw = lambda deg: euler_to_matrix(np.array([[0.0, np.radians(deg), 0.0]]))  # (1, 3, 3)
+    np.testing.assert_allclose(blend_rotations(yaw(0.0), yaw(4.0), 0.5), yaw(2.0), atol=1e-12)  # hand-worked: half the turn
+    np.testing.assert_allclose(blend_rotations(yaw(1.0), yaw(-3.0), 0.25), yaw(0.0), atol=1e-12)
+    rng = np.random.default_rng(0)
+    A = euler_to_matrix(rng.normal(0.0, 0.05, (6, 3)))
+    B = euler_to_matrix(rng.normal(0.0, 0.05, (6, 3)))
+    np.testing.assert_allclose(blend_rotations(A, B, 0.0), A, atol=1e-12)
+    np.testing.assert_allclose(blend_rotations(A, B, 1.0), B, atol=1e-12)
+    mid = blend_rotations(A, B, 0.5)
+    half = np.transpose(A, (0, 2, 1)) @ mid  # the same relative rotation twice is A's way to B
+    np.testing.assert_allclose(half @ half, np.transpose(A, (0, 2, 1)) @ B, atol=1e-12)
+    np.testing.assert_allclose(np.transpose(mid, (0, 2, 1)) @ mid, np.tile(np.eye(3), (6, 1, 1)), atol=1e-12)
+    with pytest.raises(ValueError):
+        blend_rotations(A, B[:3], 0.5)
+
+
+def test_blended_pairs_turn_part_of_the_way_and_gated_ones_the_whole_way():
+    truth = _turning([0.0, 4.0, 4.0, 2.0], step=(0.1, 0.0, 1.0))
+    net = _turning([0.0, 2.0, 0.0, 0.0], step=(0.1, 0.0, 1.0))
+    classical = relative_poses(truth)
+    gate = np.array([False, False, True, False])
+    read = np.array([True, True, True, False])  # the last pair: the tracker failed
+    out = relative_poses(with_classical_motions(net, classical, gate, "advo", read, 0.5))
+    yaw = np.degrees(np.arctan2(out[:, 0, 2], out[:, 2, 2]))
+    np.testing.assert_allclose(yaw, [0.0, 3.0, 4.0, 0.0], atol=1e-9)  # halfway / whole (gated) / kept (not read)
+    np.testing.assert_allclose(out[:, :3, 3], relative_poses(net)[:, :3, 3], atol=1e-12)  # the net's steps
+    np.testing.assert_array_equal(with_classical_motions(net, classical, np.zeros(4, bool), "advo", read, 0.0), net)
+    with pytest.raises(InputError, match="fallback.blend"):
+        RotationFallbackConfig(blend=1.5)
 
 
 def test_the_tracker_runs_only_around_the_pairs_that_face_a_near_surface():
@@ -119,10 +152,10 @@ def test_run_takes_the_baselines_rotations_where_the_gate_opens(drive, tmp_path)
     plain, summary = _run(drive, tmp_path / "plain", "--rotation-fallback", "none")
     assert "rotation_fallback_pairs" not in summary
     closed = tmp_path / "closed.yaml"
-    closed.write_text(yaml.safe_dump({"rotation_fallback": "classical", "fallback": {"near_m": 1e-6}}))
+    closed.write_text(yaml.safe_dump({"rotation_fallback": "classical", "fallback": {"near_m": 1e-6, "blend": 0.0}}))
     shut, summary = _run(drive, tmp_path / "shut", "--config", str(closed))
-    assert summary["rotation_fallback_pairs"] == 0
-    np.testing.assert_array_equal(shut, plain)  # a gate that never opens changes nothing
+    assert summary["rotation_fallback_pairs"] == 0 and summary["rotation_blended_pairs"] == 0
+    np.testing.assert_array_equal(shut, plain)  # a gate that never opens changes nothing without a blend
     wide = tmp_path / "wide.yaml"
     wide.write_text(yaml.safe_dump({"rotation_fallback": "classical", "fallback": {"near_m": 1e9, "min_yaw_deg": 0.0}}))
     every, summary = _run(drive, tmp_path / "every", "--config", str(wide))
@@ -132,10 +165,19 @@ def test_run_takes_the_baselines_rotations_where_the_gate_opens(drive, tmp_path)
     np.testing.assert_allclose(relative_poses(every)[:, :3, :3], relative_poses(classical)[:, :3, :3], atol=1e-6)
     np.testing.assert_allclose(np.linalg.norm(relative_poses(every)[:, :3, 3], axis=1),
                                np.linalg.norm(relative_poses(plain)[:, :3, 3], axis=1), atol=1e-6)  # AD-VO's steps kept
+    # the gate shut, the default blend: each rotation halfway between the net's and the baseline's (flag beats file)
+    halfway, summary = _run(drive, tmp_path / "half", "--config", str(closed), "--rotation-blend", "0.5")
+    assert summary["rotation_fallback_pairs"] == 0 and summary["rotation_blended_pairs"] == len(plain) - 1
+    R_net, R_half = relative_poses(plain)[:, :3, :3], relative_poses(halfway)[:, :3, :3]
+    step = np.transpose(R_net, (0, 2, 1)) @ R_half
+    np.testing.assert_allclose(step @ step, np.transpose(R_net, (0, 2, 1)) @ relative_poses(classical)[:, :3, :3], atol=1e-6)
+    np.testing.assert_allclose(np.linalg.norm(relative_poses(halfway)[:, :3, 3], axis=1),
+                               np.linalg.norm(relative_poses(plain)[:, :3, 3], axis=1), atol=1e-6)
     from pipeline.stages.run import RunConfig  # the resolved setting is saved next to the output
     saved = yaml.safe_load((tmp_path / "every" / "run_config.yaml").read_text())
     assert saved["rotation_fallback"] == "classical" and saved["fallback"]["near_m"] == 1e9
     assert RunConfig().rotation_fallback == "classical"  # the default, measured on the validation windows
+    assert RunConfig().fallback.blend == 0.5
 
 
 def test_a_pair_the_tracker_failed_on_keeps_the_nets_rotation(monkeypatch):
@@ -159,8 +201,8 @@ def test_a_pair_the_tracker_failed_on_keeps_the_nets_rotation(monkeypatch):
     seq = SimpleNamespace(calib=calib, __len__=lambda: 5)
     straight = _turning([0.0] * 4)
     walls = [np.full((8, 16), 0.311 / 5.0, dtype=np.float32)] * 5
-    poses, swapped = run._classical_rotation_fallback(seq, 2, straight, walls, 1.0, RotationFallbackConfig())
-    assert swapped == 3
+    poses, swapped, blended = run._classical_rotation_fallback(seq, 2, straight, walls, 1.0, RotationFallbackConfig())
+    assert swapped == 3 and blended == 0  # every read pair is gated; the failed one is neither
     yaw = np.degrees(np.arctan2(relative_poses(poses)[:, 0, 2], relative_poses(poses)[:, 2, 2]))
     np.testing.assert_allclose(yaw, [2.0, 0.0, 2.0, 2.0], atol=1e-9)
     np.testing.assert_allclose(relative_poses(poses)[:, :3, 3], relative_poses(straight)[:, :3, 3], atol=1e-9)  # AD-VO's steps
@@ -208,8 +250,8 @@ def test_the_classical_step_takes_its_length_from_the_cached_depth(monkeypatch):
     straight = _turning([0.0] * 4, step=(0.0, 0.0, 1.5))
     walls = [np.full((8, 16), 0.311 / 5.0, dtype=np.float32)] * 5  # a wall 5 m away
     walls[3] = np.where(np.arange(16) < 8, walls[0], 0.0).astype(np.float32)  # frame 3: sky on the right half
-    poses, swapped = run._classical_rotation_fallback(seq, 2, straight, walls, 1.0,
-                                                      RotationFallbackConfig(translation="classical"))
+    poses, swapped, _ = run._classical_rotation_fallback(seq, 2, straight, walls, 1.0,
+                                                         RotationFallbackConfig(translation="classical"))
     assert swapped == 3
     steps_out = relative_poses(poses)[:, :3, 3]
     np.testing.assert_allclose(steps_out[0], [0.0, 0.0, 0.8], atol=1e-6)  # 5 m / 6.25 at unit baseline
@@ -243,3 +285,47 @@ def test_run_takes_the_depth_aided_source_from_its_config_file(drive, tmp_path, 
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "fallback.source" in err[0]
     assert not (tmp_path / "bad" / "trajectory.txt").exists()
+
+
+def test_the_background_tracker_hands_on_its_error_and_stops_with_a_failed_run(drive, tmp_path, monkeypatch, capsys):
+    """With a blend the tracker reads every frame in a worker thread beside the depth net: its error is the run's
+    (one line, exit 2, nothing written), and a run that fails elsewhere leaves no worker behind."""
+    import threading
+
+    import pipeline.classical.odometry as odometry
+    from pipeline.cli import main as cli
+    from vo.inference import PosePredictor
+
+    d, depth, vo = drive
+    args = ["run", "--input", str(d / "world"), "--seq", "00", "--depth-ckpt", str(depth), "--vo-ckpt", str(vo),
+            "--no-cloud", "--no-plot"]
+
+    def broken(images, K, conf, progress=True):
+        raise InputError("frame 3: the tracker's test failure")
+
+    monkeypatch.setattr(odometry, "estimate_steps", broken)
+    capsys.readouterr()
+    assert cli(args + ["--out", str(tmp_path / "a")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "the tracker's test failure" in err[0]
+    assert not (tmp_path / "a" / "trajectory.txt").exists()
+    monkeypatch.undo()
+
+    def endless(images, K, conf, progress=True):  # a tracker that would read frames until told to stop
+        import time
+
+        while True:
+            images[0]
+            time.sleep(0.005)
+
+    seen = []
+
+    def failing_vo(self, *a, **k):
+        seen.extend(t.name for t in threading.enumerate())
+        raise InputError("vo: the test's failure")
+
+    monkeypatch.setattr(odometry, "estimate_steps", endless)
+    monkeypatch.setattr(PosePredictor, "run_sequence", failing_vo)
+    assert cli(args + ["--out", str(tmp_path / "b")]) == 2
+    assert "advo-classical-tracking" in seen  # it ran beside the depth stage ...
+    assert not any(t.name == "advo-classical-tracking" for t in threading.enumerate())  # ... and was stopped

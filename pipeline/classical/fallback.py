@@ -12,6 +12,12 @@ classical two-view estimate at 1.05 (rmse 0.17); everywhere else AD-VO's traject
   half of its disparity map (`facing_depth`), and
 - the classical estimate turns by at least ``min_yaw_deg`` in yaw.
 
+Every other pair the tracker reads takes AD-VO's rotation moved ``blend`` of the way (geodesic) toward the
+classical one (`blend_rotations`; default 0.5, so the tracker runs over every frame). Two readings of one turn
+with partly independent errors, averaged: on the validation and hard windows of 00-07 halfway lowered the mean
+t_err of each of six trained nets' trajectories (BENCHMARKS.md, *Rotations blended*); 0 touches only the gated
+pairs and tracks only the spans that face a near surface.
+
 The pair keeps AD-VO's translation (the metric scale) by default. ``translation`` (`FALLBACK_TRANSLATIONS`)
 can also take the classical step there: its direction at AD-VO's step length ("direction"), or at the metric
 length the run's own disparity gives its tracked points ("classical", `pipeline.classical.scale.step_scale`;
@@ -48,11 +54,16 @@ class RotationFallbackConfig:
     source: str = "essential"  # the classical motion: the essential matrix, PnP on the cached depth (pnp), or both (joint)
     pnp_threshold_px: float = 1.0  # PnP's RANSAC reprojection threshold (px at the tracked size)
     depth_weight: float = 0.1  # "joint": weight of the reprojection errors (depth-borne) beside the epipolar ones
+    # every other pair read by the tracker: AD-VO's rotation moved this far toward the classical one (geodesic);
+    # 0 = only the gated pairs (the tracker then runs only over the near spans)
+    blend: float = 0.5
 
     def __post_init__(self) -> None:
         from depth.errors import InputError
 
         check_ranges(self, {"near_m": ">0", "min_yaw_deg": ">=0", "pnp_threshold_px": ">0", "depth_weight": ">0"}, "fallback.")
+        if not 0.0 <= self.blend <= 1.0:
+            raise InputError(f"fallback.blend must lie in [0, 1], got {self.blend}")
         if self.translation not in FALLBACK_TRANSLATIONS:
             raise InputError(f"fallback.translation must be one of {', '.join(FALLBACK_TRANSLATIONS)}, got {self.translation!r}")
         if self.source not in FALLBACK_SOURCES:
@@ -95,12 +106,30 @@ def tracked_spans(facing_m: np.ndarray, near_m: float, warmup: int = 3) -> list[
     return spans
 
 
-def with_classical_motions(poses: np.ndarray, classical: np.ndarray, mask: np.ndarray, translation: str = "advo") -> np.ndarray:
+def blend_rotations(R_from: np.ndarray, R_to: np.ndarray, weight: float) -> np.ndarray:
+    """Rotations (N, 3, 3) moved ``weight`` of the way along the geodesic to R_to (N, 3, 3):
+    R_from @ exp(weight * log(R_from^T R_to)); 0 gives R_from, 1 R_to, 0.5 the midpoint."""
+    import cv2
+
+    R_from, R_to = np.asarray(R_from, dtype=np.float64), np.asarray(R_to, dtype=np.float64)
+    if R_from.shape != R_to.shape or R_from.shape[1:] != (3, 3):
+        raise ValueError(f"blend_rotations: expected two (N, 3, 3) stacks, got {R_from.shape} and {R_to.shape}")
+    out = np.empty_like(R_from)
+    for k, (A, B) in enumerate(zip(R_from, R_to)):
+        log_AB = cv2.Rodrigues(A.T @ B)[0]
+        out[k] = A @ cv2.Rodrigues(weight * log_AB)[0]
+    return out
+
+
+def with_classical_motions(poses: np.ndarray, classical: np.ndarray, mask: np.ndarray, translation: str = "advo",
+                           blend_mask: np.ndarray | None = None, blend: float = 0.0) -> np.ndarray:
     """Poses (N, 4, 4) chained again from their own motions, where ``mask`` (N-1,) holds with the rotation of
     the classical motion (N-1, 4, 4) instead, and with its step as ``translation`` says (`FALLBACK_TRANSLATIONS`):
     "advo" keeps the poses' own step, "direction" takes the classical step's direction at the own step's length,
-    "classical" the classical step as it is (metric: scaled by the caller). The first pose and every unmasked
-    motion are kept; with no pair masked, ``poses`` is returned unchanged."""
+    "classical" the classical step as it is (metric: scaled by the caller). Where ``blend_mask`` (N-1,) holds and
+    ``mask`` does not, the own rotation is moved ``blend`` of the way toward the classical one (`blend_rotations`)
+    and the own step kept. The first pose and every other motion are kept; with nothing to change, ``poses``
+    is returned unchanged."""
     from vo.geometry import integrate, relative_poses
 
     poses, classical = np.asarray(poses, dtype=np.float64), np.asarray(classical, dtype=np.float64)
@@ -110,10 +139,15 @@ def with_classical_motions(poses: np.ndarray, classical: np.ndarray, mask: np.nd
                          f"{poses.shape}, {classical.shape} and {mask.shape}")
     if translation not in FALLBACK_TRANSLATIONS:
         raise ValueError(f"with_classical_motions: translation must be one of {FALLBACK_TRANSLATIONS}, got {translation!r}")
-    if not mask.any():
-        return poses.copy()  # nothing swapped: the trajectory as it was, not re-chained
+    blend_mask = np.zeros_like(mask) if blend_mask is None else np.asarray(blend_mask, dtype=bool) & ~mask
+    if blend_mask.shape != mask.shape:
+        raise ValueError(f"with_classical_motions: expected an (N-1,) blend mask, got {blend_mask.shape}")
+    if not mask.any() and not (blend > 0 and blend_mask.any()):
+        return poses.copy()  # nothing changed: the trajectory as it was, not re-chained
     own = relative_poses(poses)
     R = np.where(mask[:, None, None], classical[:, :3, :3], own[:, :3, :3])
+    if blend > 0 and blend_mask.any():
+        R[blend_mask] = blend_rotations(own[blend_mask, :3, :3], classical[blend_mask, :3, :3], blend)
     t = own[:, :3, 3].copy()
     if translation != "advo":
         step = classical[mask, :3, 3]

@@ -55,8 +55,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "11 m, turning >= fallback.min_yaw_deg = 0.42 deg/frame), where a disparity-only net "
                              "reads least, take the classical two-view rotation and keep AD-VO's translation (fallback."
                              "translation in a --config file: direction or classical take the classical step there "
-                             "too; fallback.source: pnp or joint use the cached depth, off by default); the classical tracker runs only over the frames that face a near surface. "
+                             "too; fallback.source: pnp or joint use the cached depth, off by default), and move "
+                             "every other pair's rotation --rotation-blend of the way toward the classical one. "
                              "none: AD-VO alone (BENCHMARKS.md)")
+    parser.add_argument("--rotation-blend", type=float, metavar="W", default=None,
+                        help="with --rotation-fallback classical: every pair the classical tracker reads, outside the "
+                             "near-surface turns, takes AD-VO's rotation moved W of the way (geodesic) toward the "
+                             "classical one (default 0.5, chosen on the validation windows; the tracker then runs over "
+                             "every frame). 0: only the near-surface turns, tracked alone (faster)")
     parser.add_argument("--cloud-stride", type=int, metavar="K", help="use every K-th frame for the cloud (default 3)")
     parser.add_argument("--max-depth", type=float, metavar="M", help="drop cloud points farther than M metres (default 40)")
     parser.add_argument("--voxel", type=float, metavar="M", help="cloud voxel size in metres (default 0.1)")
@@ -79,7 +85,7 @@ def run(args: argparse.Namespace) -> int:
         "intrinsics": tuple(args.intrinsics) if args.intrinsics else None, "baseline": args.baseline,
         "calib": args.calib, "max_frames": args.max_frames, "device": args.device, "batch_size": args.batch_size,
         "precision": args.precision, "post_process": args.post_process,
-        "vo_symmetric": args.vo_symmetric, "vo_mirror": args.vo_mirror, "rotation_fallback": args.rotation_fallback, "cloud.outlier_neighbors": args.outlier_neighbors,
+        "vo_symmetric": args.vo_symmetric, "vo_mirror": args.vo_mirror, "rotation_fallback": args.rotation_fallback, "fallback.blend": args.rotation_blend, "cloud.outlier_neighbors": args.outlier_neighbors,
         "cloud.min_voxel_neighbors": args.min_voxel_neighbors, "cloud.stride": args.cloud_stride, "cloud.max_depth": args.max_depth, "cloud.voxel_size": args.voxel,
         "cloud.mesh": args.mesh, "write_cloud": False if args.no_cloud else None, "plot": False if args.no_plot else None,
     })

@@ -8,8 +8,9 @@ Writes under ``out``: ``trajectory.txt`` (KITTI 12 columns, one row per frame), 
 ``metrics.json`` (``advo eval --json`` schema) when there is ground truth, ``run_config.yaml`` and the
 disparity cache under ``cache/`` (reused by a later run with the same depth checkpoint and the same input; a
 sequence cached from another input, by its fingerprint, is recomputed). With ``rotation_fallback="classical"``
-(the default) the pairs that turn in front of a near surface take the classical two-view rotation
-(`pipeline.classical.fallback`), and ``summary.json`` counts them; ``"none"`` keeps AD-VO's alone.
+(the default) the pairs that turn in front of a near surface take the classical two-view rotation and every
+other pair's rotation is blended halfway toward it (`pipeline.classical.fallback`), and ``summary.json`` counts
+both; ``"none"`` keeps AD-VO's alone.
 """
 from __future__ import annotations
 
@@ -18,6 +19,7 @@ import logging
 import os
 import shutil
 import time
+from contextlib import contextmanager
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -66,9 +68,9 @@ class RunConfig:
     # the VO checkpoint was trained (net.mirror_symmetric)
     vo_mirror: bool | None = None
     # "classical": in turns in front of a near surface, where a disparity-only net reads the least, take the
-    # rotation of the classical two-view estimate (pipeline.classical.fallback; AD-VO's translation is kept).
-    # Measured better on the validation windows, and free on drives that face no near surface (BENCHMARKS.md);
-    # "none" is AD-VO alone.
+    # rotation of the classical two-view estimate, and blend every other pair's rotation fallback.blend of the
+    # way toward it (pipeline.classical.fallback; AD-VO's translation is kept). Measured better on the
+    # validation windows (BENCHMARKS.md); "none" is AD-VO alone.
     rotation_fallback: str = "classical"  # classical | none
     fallback: RotationFallbackConfig = field(default_factory=RotationFallbackConfig)
     cloud: CloudConfig = field(default_factory=lambda: CloudConfig(stride=3))
@@ -129,32 +131,38 @@ def main(conf: RunConfig) -> Path:
     if predictor.input_kind != "disparity":
         raise InputError(f"{vo_ckpt}: a {predictor.input_kind!r}-input VO checkpoint; `advo run` needs a disparity-input (AD-VO / D-VO) one")
     out.mkdir(parents=True, exist_ok=True)
-    timings: dict[str, float] = {}
+    # The classical tracker needs only the frames when it reads every one of them (a blend, the essential
+    # matrix): it runs in a worker thread beside the depth net and AD-VO.
+    with _background_tracking(conf, seq, cam) as tracking:
+        timings: dict[str, float] = {}
+        # Stage 1+2: disparity of every frame, cached on disk under the output (reused when present).
+        from pipeline.cache import CacheConfig, DisparityCache
+        from pipeline.cache import main as cache_main
+        from pipeline.cache.provenance import warn_mismatches
 
-    # Stage 1+2: disparity of every frame, cached on disk under the output (reused when present).
-    from pipeline.cache import CacheConfig, DisparityCache
-    from pipeline.cache import main as cache_main
-    from pipeline.cache.provenance import warn_mismatches
-
-    t0 = time.perf_counter()
-    cache_conf = CacheConfig(ckpt=str(depth_ckpt), data=str(seq.path), seqs=(seq.name,), out=str(out / "cache"),
-                             cams=(cam,), post_process=conf.post_process, batch_size=conf.batch_size, device=conf.device,
-                             precision=precision.name, workers=_decode_workers())
-    cache_dir = cache_main(cache_conf, predictor=depth_net, sequences=[seq], on_changed_input="recompute")  # the run owns OUT/cache
-    run_cache = DisparityCache(cache_dir)
-    input_mismatches = warn_mismatches(predictor.trained_on, run_cache.identity, vo_ckpt, log)  # also kept in summary.json
-    disparity = run_cache.sequence(seq.name, cam=cam)
-    _timed(timings, "depth_s", t0)
-
-    # Stage 3: AD-VO over consecutive pairs, integrated from the identity (paper Eq. 3).
-    t0 = time.perf_counter()
-    poses = predictor.run_sequence(disparity, batch_size=conf.batch_size, progress=True)
-    _timed(timings, "vo_s", t0)
-    fallback_pairs = None
-    if conf.rotation_fallback == "classical":
         t0 = time.perf_counter()
-        poses, fallback_pairs = _classical_rotation_fallback(seq, cam, poses, disparity, baseline, conf.fallback)
-        _timed(timings, "fallback_s", t0)
+        cache_conf = CacheConfig(ckpt=str(depth_ckpt), data=str(seq.path), seqs=(seq.name,), out=str(out / "cache"),
+                                 cams=(cam,), post_process=conf.post_process, batch_size=conf.batch_size, device=conf.device,
+                                 precision=precision.name, workers=_decode_workers())
+        cache_dir = cache_main(cache_conf, predictor=depth_net, sequences=[seq], on_changed_input="recompute")  # the run owns OUT/cache
+        run_cache = DisparityCache(cache_dir)
+        input_mismatches = warn_mismatches(predictor.trained_on, run_cache.identity, vo_ckpt, log)  # also kept in summary.json
+        disparity = run_cache.sequence(seq.name, cam=cam)
+        _timed(timings, "depth_s", t0)
+
+        # Stage 3: AD-VO over consecutive pairs, integrated from the identity (paper Eq. 3).
+        t0 = time.perf_counter()
+        poses = predictor.run_sequence(disparity, batch_size=conf.batch_size, progress=True)
+        _timed(timings, "vo_s", t0)
+        fallback_pairs = blended_pairs = None
+        if conf.rotation_fallback == "classical":
+            t0 = time.perf_counter()
+            steps = tracking.steps() if tracking is not None else None  # waits for the worker thread
+            poses, fallback_pairs, blended_pairs = _classical_rotation_fallback(seq, cam, poses, disparity, baseline, conf.fallback,
+                                                                                steps)
+            _timed(timings, "fallback_s", t0)  # beyond the depth and VO stages: the wait for the tracker included
+            if tracking is not None:
+                timings["tracking_s"] = tracking.seconds  # the worker's own time, beside the depth net
 
     # The outputs are written into a staging folder and published together at the end: a run that
     # fails leaves the previous run's outputs untouched, and one that succeeds never leaves another
@@ -176,6 +184,7 @@ def main(conf: RunConfig) -> Path:
                    "vo_input_mismatches": input_mismatches}
         if fallback_pairs is not None:
             summary["rotation_fallback_pairs"] = fallback_pairs
+            summary["rotation_blended_pairs"] = blended_pairs
         save_config(conf, stage / "run_config.yaml")
         atomic_write_text(stage / "summary.json", json.dumps(summary, indent=2) + "\n")
         _publish(stage, out)
@@ -223,15 +232,89 @@ def _path_length(poses: np.ndarray) -> float:
     return float(np.linalg.norm(np.diff(poses[:, :3, 3], axis=0), axis=1).sum())
 
 
+class _Cancelled(Exception):
+    pass
+
+
+class _CancellableFrames:
+    """A lazy frame list that raises `_Cancelled` once ``stop`` is set: a worker thread over it ends at its next frame."""
+
+    def __init__(self, frames, stop):
+        self.frames, self.stop = frames, stop
+
+    def __len__(self) -> int:
+        return len(self.frames)
+
+    def __getitem__(self, i: int):
+        if self.stop.is_set():
+            raise _Cancelled
+        return self.frames[i]
+
+
+@contextmanager
+def _background_tracking(conf: RunConfig, seq, cam: int):
+    """A `_BackgroundTracking` of the drive when the run's fallback reads every pair with the essential matrix
+    (a blend), else None; stopped on leaving, so a failed stage leaves no worker behind."""
+    tracking = _BackgroundTracking(seq, cam) if conf.rotation_fallback == "classical" and conf.fallback.blend > 0 \
+        and conf.fallback.source == "essential" else None
+    try:
+        yield tracking
+    finally:
+        if tracking is not None:
+            tracking.cancel()
+
+
+class _BackgroundTracking:
+    """The classical two-view steps (`pipeline.classical.odometry.estimate_steps`, the defaults of
+    `ClassicalVOConfig`) of every pair of camera ``cam``, computed in a worker thread from the moment it is made.
+    OpenCV's tracking and RANSAC release the GIL, so it runs beside the depth net; `steps` waits for it (and
+    raises what it raised), `cancel` stops it at its next frame."""
+
+    def __init__(self, seq, cam: int):
+        import threading
+
+        from pipeline.classical.config import ClassicalVOConfig
+        from pipeline.classical.odometry import estimate_steps
+        from pipeline.data.kitti import CameraImages
+
+        self.stop, self.seconds, self._result, self._error = threading.Event(), 0.0, None, None
+        frames, K = _CancellableFrames(CameraImages(seq, cam), self.stop), seq.calib.K(cam)
+
+        def work():
+            t0 = time.perf_counter()
+            try:
+                self._result = estimate_steps(frames, K, ClassicalVOConfig(), progress=False)
+            except _Cancelled:
+                pass
+            except BaseException as e:  # handed to the caller of steps()
+                self._error = e
+            self.seconds = round(time.perf_counter() - t0, 3)
+
+        self._thread = threading.Thread(target=work, name="advo-classical-tracking", daemon=True)
+        self._thread.start()
+
+    def steps(self) -> list:
+        self._thread.join()
+        if self._error is not None:
+            raise self._error
+        return self._result
+
+    def cancel(self) -> None:
+        self.stop.set()
+        self._thread.join()
+
+
 def _classical_rotation_fallback(seq, cam: int, poses: np.ndarray, disparity, baseline: float,
-                                 conf: RotationFallbackConfig) -> tuple[np.ndarray, int]:
-    """AD-VO's poses with the classical two-view rotation in near-facade turns (`pipeline.classical.fallback`);
-    returns the poses and how many pairs took the classical rotation. The tracker runs only over the spans
-    that face a near surface (most drives have none), each from a few frames before; a pair the tracker
-    failed on (too few inliers) keeps AD-VO's rotation. With ``conf.translation == "classical"`` a gated
+                                 conf: RotationFallbackConfig, all_steps: list | None = None) -> tuple[np.ndarray, int, int]:
+    """AD-VO's poses with the classical two-view rotation in near-facade turns (`pipeline.classical.fallback`)
+    and every other pair's rotation blended ``conf.blend`` of the way toward the classical one; returns the poses,
+    how many pairs took the classical rotation and how many were blended. With ``conf.blend`` 0 the tracker runs
+    only over the spans that face a near surface (most drives have none), each from a few frames before, else over
+    every frame; a pair the tracker failed on (too few inliers) keeps AD-VO's rotation. With ``conf.translation == "classical"`` a gated
     pair's step is the classical one at the metric length the cached disparity gives its tracked points
     (AD-VO's length where too few have depth); with ``conf.source`` "pnp" or "joint" the classical motions use
-    the cached depth (`pipeline.classical.pnp`) and are metric as they come."""
+    the cached depth (`pipeline.classical.pnp`) and are metric as they come. ``all_steps``: the essential-matrix
+    steps of every pair, already computed (`_BackgroundTracking`), used for a span over the whole drive."""
     from tqdm import tqdm
 
     from depth.rig import disparity_to_depth
@@ -246,19 +329,22 @@ def _classical_rotation_fallback(seq, cam: int, poses: np.ndarray, disparity, ba
     calib = seq.calib
     fx_w = calib.fx_over_width(cam)
     facing = np.array([facing_depth(disparity[t], fx_w, baseline) for t in range(len(disparity))])
-    spans = tracked_spans(facing, conf.near_m)
+    spans = [(0, len(poses))] if conf.blend > 0 else tracked_spans(facing, conf.near_m)
     images, K, classical_conf = CameraImages(seq, cam), calib.K(cam), ClassicalVOConfig()
     T_cam_cam0 = calib.T_cam_cam0(cam)
     tracked = sum(b - a for a, b in spans)
     classical = np.tile(np.eye(4), (len(poses) - 1, 1, 1))  # identity where not tracked: no yaw, never gated
+    read = np.zeros(len(poses) - 1, bool)  # pairs the tracker read (status ok): the ones a blend may use
     scale_unit_steps = conf.translation == "classical" and conf.source == "essential"  # only unit steps need a length
     if scale_unit_steps:  # what the metric step length needs, once for every span
         advo_length = np.linalg.norm(np.diff(poses[:, :3, 3], axis=0), axis=1)  # |step| of each pair (a rotation keeps it)
         image_size = calib.image_size(cam)  # the tracked pixels' frame
-    with tqdm(total=tracked, desc="rotation fallback", unit="frame", disable=None if spans else True) as bar:
+    with tqdm(total=tracked, desc="classical rotations", unit="frame", disable=None if spans else True) as bar:
         for a, b in spans:
             span = FrameSpan(images, a, b)
-            if conf.source != "essential":  # metric steps from the cached depth of each pair's first frame
+            if all_steps is not None and conf.source == "essential" and (a, b) == (0, len(poses)):
+                steps = all_steps
+            elif conf.source != "essential":  # metric steps from the cached depth of each pair's first frame
                 depths = [disparity_to_depth(disparity[t], fx_w, baseline).reshape(disparity[t].shape[-2:])
                           for t in range(a, b)]
                 steps = pnp_steps(span, depths, K, classical_conf, conf.pnp_threshold_px, conf.source, conf.depth_weight)
@@ -274,14 +360,18 @@ def _classical_rotation_fallback(seq, cam: int, poses: np.ndarray, disparity, ba
                         metric = step_scale(step, depth.reshape(depth.shape[-2:]), image_size, classical_conf)
                     lengths[j] = metric if metric is not None else advo_length[a + j]
             m_cam = to_homogeneous(np.stack([s.R for s in steps]), np.stack([s.t for s in steps]) * lengths[:, None])
-            m_cam[[s.status != "ok" for s in steps]] = np.eye(4)  # a failed pair holds a stale motion: not used
+            ok = np.array([s.status == "ok" for s in steps])
+            m_cam[~ok] = np.eye(4)  # a failed pair holds a stale motion: not used
+            read[a:b - 1] = ok
             classical[a:b - 1] = to_cam0(m_cam, T_cam_cam0)  # camera c's motions as camera 0's
             bar.update(b - a)
     mask = fallback_mask(facing, classical, conf)
+    blended = read & ~mask if conf.blend > 0 else np.zeros_like(mask)
     log.info("rotation fallback: tracked %d of %d frames in %d span(s); %d pairs took the classical rotation "
-             "(facing < %.1f m, |yaw| >= %.2f deg)", tracked, len(poses), len(spans),
-             int(mask.sum()), conf.near_m, conf.min_yaw_deg)
-    return with_classical_motions(poses, classical, mask, conf.translation), int(mask.sum())
+             "(facing < %.1f m, |yaw| >= %.2f deg), %d were blended %.2f of the way toward it", tracked, len(poses),
+             len(spans), int(mask.sum()), conf.near_m, conf.min_yaw_deg, int(blended.sum()), conf.blend)
+    poses = with_classical_motions(poses, classical, mask, conf.translation, blended, conf.blend)
+    return poses, int(mask.sum()), int(blended.sum())
 
 
 def _write_trajectory(out: Path, seq, poses: np.ndarray, plot: bool) -> list[Path]:
