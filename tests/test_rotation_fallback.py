@@ -329,3 +329,44 @@ def test_the_background_tracker_hands_on_its_error_and_stops_with_a_failed_run(d
     assert cli(args + ["--out", str(tmp_path / "b")]) == 2
     assert "advo-classical-tracking" in seen  # it ran beside the depth stage ...
     assert not any(t.name == "advo-classical-tracking" for t in threading.enumerate())  # ... and was stopped
+
+
+def test_background_steps_are_the_trackers_own_and_stop_when_cancelled(monkeypatch):
+    """`BackgroundSteps` hands back exactly what `estimate_steps` returns for the same frames, raises the worker's
+    error in the caller, and a cancelled worker ends at its next frame read."""
+    import threading
+    import time
+
+    import pipeline.classical.odometry as odometry
+    from pipeline.classical.background import BackgroundSteps, CancellableFrames
+    from pipeline.classical.config import ClassicalVOConfig
+
+    frames = [np.full((4, 4, 3), i, np.uint8) for i in range(6)]
+    monkeypatch.setattr(odometry, "estimate_steps", lambda images, K, conf, progress=True: [int(images[i][0, 0, 0]) for i in range(len(images))])
+    assert BackgroundSteps(frames, np.eye(3), ClassicalVOConfig()).steps() == [0, 1, 2, 3, 4, 5]
+
+    def broken(images, K, conf, progress=True):
+        raise ValueError("frame 2 is broken")
+
+    monkeypatch.setattr(odometry, "estimate_steps", broken)
+    with pytest.raises(ValueError, match="frame 2 is broken"):
+        BackgroundSteps(frames, np.eye(3), ClassicalVOConfig()).steps()
+
+    reads = []
+
+    def endless(images, K, conf, progress=True):
+        while True:
+            reads.append(images[0])
+            time.sleep(0.002)
+
+    monkeypatch.setattr(odometry, "estimate_steps", endless)
+    job = BackgroundSteps(frames, np.eye(3), ClassicalVOConfig(), name="test-endless")
+    while not reads:
+        time.sleep(0.002)
+    job.cancel()
+    assert not job._thread.is_alive() and not any(t.name == "test-endless" for t in threading.enumerate())
+    with pytest.raises(RuntimeError, match="cancelled"):
+        job.steps()
+    stop = threading.Event()
+    lazy = CancellableFrames(frames, stop)
+    assert len(lazy) == 6 and lazy[3] is frames[3]

@@ -12,7 +12,7 @@ classical two-view estimate at 1.05 (rmse 0.17); everywhere else AD-VO's traject
   half of its disparity map (`facing_depth`), and
 - the classical estimate turns by at least ``min_yaw_deg`` in yaw.
 
-Every other pair the tracker reads takes AD-VO's rotation moved ``blend`` of the way (geodesic) toward the
+Every pair outside those turns that the tracker reads takes AD-VO's rotation moved ``blend`` of the way (geodesic) toward the
 classical one (`blend_rotations`; default 0.5, so the tracker runs over every frame). Two readings of one turn
 with partly independent errors, averaged: on the validation and hard windows of 00-07 halfway lowered the mean
 t_err of each of six trained nets' trajectories (BENCHMARKS.md, *Rotations blended*); 0 touches only the gated
@@ -54,8 +54,8 @@ class RotationFallbackConfig:
     source: str = "essential"  # the classical motion: the essential matrix, PnP on the cached depth (pnp), or both (joint)
     pnp_threshold_px: float = 1.0  # PnP's RANSAC reprojection threshold (px at the tracked size)
     depth_weight: float = 0.1  # "joint": weight of the reprojection errors (depth-borne) beside the epipolar ones
-    # every other pair read by the tracker: AD-VO's rotation moved this far toward the classical one (geodesic);
-    # 0 = only the gated pairs (the tracker then runs only over the near spans)
+    # each pair the tracker reads outside the gated ones: AD-VO's rotation moved this far toward the classical
+    # one (geodesic); 0 = only the gated pairs (the tracker then runs only over the near spans)
     blend: float = 0.5
 
     def __post_init__(self) -> None:

@@ -56,7 +56,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "reads least, take the classical two-view rotation and keep AD-VO's translation (fallback."
                              "translation in a --config file: direction or classical take the classical step there "
                              "too; fallback.source: pnp or joint use the cached depth, off by default), and move "
-                             "every other pair's rotation --rotation-blend of the way toward the classical one. "
+                             "the rotation of every pair outside those turns --rotation-blend of the way toward the classical one. "
                              "none: AD-VO alone (BENCHMARKS.md)")
     parser.add_argument("--rotation-blend", type=float, metavar="W", default=None,
                         help="with --rotation-fallback classical: every pair the classical tracker reads, outside the "

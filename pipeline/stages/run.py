@@ -68,9 +68,9 @@ class RunConfig:
     # the VO checkpoint was trained (net.mirror_symmetric)
     vo_mirror: bool | None = None
     # "classical": in turns in front of a near surface, where a disparity-only net reads the least, take the
-    # rotation of the classical two-view estimate, and blend every other pair's rotation fallback.blend of the
-    # way toward it (pipeline.classical.fallback; AD-VO's translation is kept). Measured better on the
-    # validation windows (BENCHMARKS.md); "none" is AD-VO alone.
+    # rotation of the classical two-view estimate, and move the rotation of every pair outside them
+    # fallback.blend of the way toward it (pipeline.classical.fallback; AD-VO's translation is kept). Measured
+    # better on the validation windows (BENCHMARKS.md); "none" is AD-VO alone.
     rotation_fallback: str = "classical"  # classical | none
     fallback: RotationFallbackConfig = field(default_factory=RotationFallbackConfig)
     cloud: CloudConfig = field(default_factory=lambda: CloudConfig(stride=3))
@@ -232,31 +232,16 @@ def _path_length(poses: np.ndarray) -> float:
     return float(np.linalg.norm(np.diff(poses[:, :3, 3], axis=0), axis=1).sum())
 
 
-class _Cancelled(Exception):
-    pass
-
-
-class _CancellableFrames:
-    """A lazy frame list that raises `_Cancelled` once ``stop`` is set: a worker thread over it ends at its next frame."""
-
-    def __init__(self, frames, stop):
-        self.frames, self.stop = frames, stop
-
-    def __len__(self) -> int:
-        return len(self.frames)
-
-    def __getitem__(self, i: int):
-        if self.stop.is_set():
-            raise _Cancelled
-        return self.frames[i]
-
-
 @contextmanager
 def _background_tracking(conf: RunConfig, seq, cam: int):
-    """A `_BackgroundTracking` of the drive when the run's fallback reads every pair with the essential matrix
-    (a blend), else None; stopped on leaving, so a failed stage leaves no worker behind."""
-    tracking = _BackgroundTracking(seq, cam) if conf.rotation_fallback == "classical" and conf.fallback.blend > 0 \
-        and conf.fallback.source == "essential" else None
+    """`pipeline.classical.background.BackgroundSteps` of camera ``cam`` when the run's fallback reads every pair
+    with the essential matrix (a blend), else None; stopped on leaving, so a failed stage leaves no worker behind."""
+    from pipeline.classical.background import BackgroundSteps
+    from pipeline.classical.config import ClassicalVOConfig
+    from pipeline.data.kitti import CameraImages
+
+    wanted = conf.rotation_fallback == "classical" and conf.fallback.blend > 0 and conf.fallback.source == "essential"
+    tracking = BackgroundSteps(CameraImages(seq, cam), seq.calib.K(cam), ClassicalVOConfig()) if wanted else None
     try:
         yield tracking
     finally:
@@ -264,57 +249,17 @@ def _background_tracking(conf: RunConfig, seq, cam: int):
             tracking.cancel()
 
 
-class _BackgroundTracking:
-    """The classical two-view steps (`pipeline.classical.odometry.estimate_steps`, the defaults of
-    `ClassicalVOConfig`) of every pair of camera ``cam``, computed in a worker thread from the moment it is made.
-    OpenCV's tracking and RANSAC release the GIL, so it runs beside the depth net; `steps` waits for it (and
-    raises what it raised), `cancel` stops it at its next frame."""
-
-    def __init__(self, seq, cam: int):
-        import threading
-
-        from pipeline.classical.config import ClassicalVOConfig
-        from pipeline.classical.odometry import estimate_steps
-        from pipeline.data.kitti import CameraImages
-
-        self.stop, self.seconds, self._result, self._error = threading.Event(), 0.0, None, None
-        frames, K = _CancellableFrames(CameraImages(seq, cam), self.stop), seq.calib.K(cam)
-
-        def work():
-            t0 = time.perf_counter()
-            try:
-                self._result = estimate_steps(frames, K, ClassicalVOConfig(), progress=False)
-            except _Cancelled:
-                pass
-            except BaseException as e:  # handed to the caller of steps()
-                self._error = e
-            self.seconds = round(time.perf_counter() - t0, 3)
-
-        self._thread = threading.Thread(target=work, name="advo-classical-tracking", daemon=True)
-        self._thread.start()
-
-    def steps(self) -> list:
-        self._thread.join()
-        if self._error is not None:
-            raise self._error
-        return self._result
-
-    def cancel(self) -> None:
-        self.stop.set()
-        self._thread.join()
-
-
 def _classical_rotation_fallback(seq, cam: int, poses: np.ndarray, disparity, baseline: float,
                                  conf: RotationFallbackConfig, all_steps: list | None = None) -> tuple[np.ndarray, int, int]:
     """AD-VO's poses with the classical two-view rotation in near-facade turns (`pipeline.classical.fallback`)
-    and every other pair's rotation blended ``conf.blend`` of the way toward the classical one; returns the poses,
-    how many pairs took the classical rotation and how many were blended. With ``conf.blend`` 0 the tracker runs
+    and the rotation of every other read pair blended ``conf.blend`` of the way toward the classical one; returns
+    the poses, how many pairs took the classical rotation and how many were blended. With ``conf.blend`` 0 the tracker runs
     only over the spans that face a near surface (most drives have none), each from a few frames before, else over
     every frame; a pair the tracker failed on (too few inliers) keeps AD-VO's rotation. With ``conf.translation == "classical"`` a gated
     pair's step is the classical one at the metric length the cached disparity gives its tracked points
     (AD-VO's length where too few have depth); with ``conf.source`` "pnp" or "joint" the classical motions use
     the cached depth (`pipeline.classical.pnp`) and are metric as they come. ``all_steps``: the essential-matrix
-    steps of every pair, already computed (`_BackgroundTracking`), used for a span over the whole drive."""
+    steps of every pair, already computed (`BackgroundSteps`), used for a span over the whole drive."""
     from tqdm import tqdm
 
     from depth.rig import disparity_to_depth

@@ -1,0 +1,73 @@
+"""The classical two-view steps of a whole drive, computed in a worker thread while the caller does other work.
+
+`advo run` blends every pair's rotation toward the classical one (`pipeline.classical.fallback`), so the tracker
+reads every frame. It needs only the RGB frames, not the disparity, so it can start before the depth net runs.
+OpenCV's tracking and RANSAC release the GIL, so the thread runs beside the net on cores the net leaves idle.
+"""
+from __future__ import annotations
+
+import threading
+import time
+
+import numpy as np
+
+from pipeline.classical.config import ClassicalVOConfig
+
+
+class _Cancelled(Exception):
+    pass
+
+
+class CancellableFrames:
+    """A lazy frame list (``len()`` and ``[i]``) that raises on any read once ``stop`` (a threading.Event) is set:
+    a worker reading it ends at its next frame."""
+
+    def __init__(self, frames, stop: threading.Event):
+        self.frames, self.stop = frames, stop
+
+    def __len__(self) -> int:
+        return len(self.frames)
+
+    def __getitem__(self, i: int):
+        if self.stop.is_set():
+            raise _Cancelled
+        return self.frames[i]
+
+
+class BackgroundSteps:
+    """`pipeline.classical.odometry.estimate_steps` of ``frames`` (N lazy frames of one camera) with intrinsics
+    K (3, 3), started in a worker thread when made. `steps` waits for the N-1 Steps (and raises what the worker
+    raised), `cancel` stops the worker at its next frame and waits for it; ``seconds`` is the worker's own time."""
+
+    def __init__(self, frames, K: np.ndarray, conf: ClassicalVOConfig, name: str = "advo-classical-tracking"):
+        self.stop = threading.Event()
+        self.seconds = 0.0
+        self._result: list | None = None
+        self._error: BaseException | None = None
+        self._thread = threading.Thread(target=self._work, args=(CancellableFrames(frames, self.stop), K, conf),
+                                        name=name, daemon=True)
+        self._thread.start()
+
+    def _work(self, frames, K, conf) -> None:
+        from pipeline.classical.odometry import estimate_steps  # looked up at run time (tests replace it)
+
+        t0 = time.perf_counter()
+        try:
+            self._result = estimate_steps(frames, K, conf, progress=False)
+        except _Cancelled:
+            pass
+        except BaseException as e:  # handed to the caller of steps()
+            self._error = e
+        self.seconds = round(time.perf_counter() - t0, 3)
+
+    def steps(self) -> list:
+        self._thread.join()
+        if self._error is not None:
+            raise self._error
+        if self._result is None:
+            raise RuntimeError("BackgroundSteps: cancelled before it finished")
+        return self._result
+
+    def cancel(self) -> None:
+        self.stop.set()
+        self._thread.join()
