@@ -87,6 +87,28 @@ def tree_bytes(folder: Path) -> dict[str, bytes]:
 
 
 # ----------------------------------------------------------------------------------------------- tests
+def test_decoding_workers_can_be_spawned(tmp_path, monkeypatch):
+    """``worker_start="spawn"`` (advo run beside its tracker thread: fork copies only the calling thread) reaches the
+    DataLoader and writes the same bytes as the default start."""
+    import torch
+
+    data = make_kitti(tmp_path / "kitti", {"00": 5})
+    placeholder_ckpt(tmp_path / "fake.pt")
+    forked = fill(conf_for(tmp_path, data, workers=1)) / "00"
+    seen = []
+    original = torch.utils.data.DataLoader.__init__
+
+    def recording(self, *a, **k):
+        seen.append(k.get("multiprocessing_context"))
+        original(self, *a, **k)
+
+    monkeypatch.setattr(torch.utils.data.DataLoader, "__init__", recording)
+    spawned = main(conf_for(tmp_path, data, workers=1, out=str(tmp_path / "spawned")), predictor=FakePredictor(),
+                   worker_start="spawn") / "00"
+    assert seen == ["spawn"]
+    assert (spawned / "image_2.npy").read_bytes() == (forked / "image_2.npy").read_bytes()
+
+
 def test_write_and_read_back(tmp_path):
     data = make_kitti(tmp_path / "kitti", {"00": 7, "01": 4})
     placeholder_ckpt(tmp_path / "fake.pt")

@@ -37,6 +37,58 @@ def test_levenberg_marquardt_fits_a_known_curve_and_huber_weighs_by_hand():
     np.testing.assert_allclose(huber_weights(np.array([0.2, -0.5, 2.0, -8.0]), 0.5), [1.0, 1.0, 0.5, 0.25])
 
 
+def test_levenberg_marquardt_batched_jacobian_takes_the_same_steps():
+    """``batched=True`` evaluates the Jacobian's shifted points in one (B, P) call: the same fit, to rounding."""
+    from pipeline.classical.least_squares import levenberg_marquardt
+
+    x = np.linspace(0.0, 2.0, 30)
+    y = 3.0 * np.exp(-1.5 * x) + 0.5
+
+    def residuals(p):  # (P,) -> (M,), (B, P) -> (B, M)
+        p = np.asarray(p)
+        return p[..., :1] * np.exp(-p[..., 1:2] * x) + p[..., 2:3] - y
+
+    start = np.array([1.0, 0.5, 0.0])
+    plain, plain_cost = levenberg_marquardt(residuals, start, iters=3)  # stopped early: the path, not only the optimum
+    batched, batched_cost = levenberg_marquardt(residuals, start, iters=3, batched=True)
+    np.testing.assert_allclose(batched, plain, rtol=0, atol=1e-7)  # numpy's SIMD exp differs in the last bits by layout
+    assert batched_cost == pytest.approx(plain_cost, rel=1e-7) and plain_cost > 1e-3
+
+
+def test_rotation_matrices_match_cv2_rodrigues_over_a_batch():
+    import cv2
+
+    from pipeline.classical.two_view import rotation_matrices
+
+    rng = np.random.default_rng(3)
+    rvecs = np.vstack([np.zeros(3), [1e-13, 0, 0], [1e-7, -2e-7, 3e-8], [0, 0.01, 0], [0, 0, np.pi - 1e-3],
+                       rng.normal(size=(6, 3))])
+    want = np.stack([cv2.Rodrigues(r.reshape(3, 1))[0] for r in rvecs])
+    got = rotation_matrices(rvecs)
+    np.testing.assert_allclose(got, want, rtol=0, atol=1e-14)
+    np.testing.assert_allclose(rotation_matrices(rvecs[4]), want[4], rtol=0, atol=1e-14)  # one vector, (3, 3)
+    np.testing.assert_allclose(got @ np.swapaxes(got, -1, -2), np.broadcast_to(np.eye(3), got.shape), atol=1e-14)
+
+
+def test_sampson_px_is_zero_on_exact_tracks_and_batches_row_by_row():
+    from pipeline.classical.two_view import rotation_matrices, sampson_px
+
+    rng = np.random.default_rng(4)
+    X = np.column_stack([rng.uniform(-5, 5, 40), rng.uniform(-2, 1.5, 40), rng.uniform(4, 30, 40)])
+    R = euler_to_matrix(np.array([0.01, -0.03, 0.002])).T
+    t = np.array([0.05, -0.01, -0.9])  # frame i -> i+1 coordinates
+    x0 = X / X[:, 2:]
+    X1 = X @ R.T + t
+    x1 = X1 / X1[:, 2:]
+    assert np.abs(sampson_px(R, t, x0, x1, 300.0)).max() < 1e-10  # the epipolar constraint holds exactly
+    Rs = rotation_matrices(rng.normal(scale=0.05, size=(5, 3)))
+    ts = rng.normal(size=(5, 3))
+    batch = sampson_px(Rs, ts, x0, x1, 300.0)  # five wrong motions at once
+    assert batch.shape == (5, 40) and np.abs(batch).max() > 1.0
+    np.testing.assert_allclose(batch, np.stack([sampson_px(Rk, tk, x0, x1, 300.0) for Rk, tk in zip(Rs, ts)]),
+                               rtol=1e-12, atol=1e-12)
+
+
 def test_lift_inverts_the_projection():
     pixels, _ = _facade()
     X = lift(pixels, np.full(len(pixels), 8.0), K)

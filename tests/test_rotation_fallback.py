@@ -208,6 +208,40 @@ def test_a_pair_the_tracker_failed_on_keeps_the_nets_rotation(monkeypatch):
     np.testing.assert_allclose(relative_poses(poses)[:, :3, 3], relative_poses(straight)[:, :3, 3], atol=1e-9)  # AD-VO's steps
 
 
+def test_one_drive_mixes_gated_blended_and_failed_pairs(monkeypatch):
+    """A fake drive that faces a wall 5 m away in frames 0-1 and open road 50 m away after: the tracker (stubbed)
+    turns 2 degrees per pair and fails on pair 3, the net reads straight. Pairs 0-1 take the classical 2 degrees
+    whole, pair 2 is blended halfway (1 degree), pair 3 keeps the net's 0. With no yaw threshold a failed pair in
+    front of the wall is still not gated (its held motion is never used)."""
+    from types import SimpleNamespace
+
+    import pipeline.classical.odometry as odometry
+    from pipeline.classical.two_view import Step
+    from pipeline.stages import run
+
+    turn = euler_to_matrix(np.array([0.0, np.radians(2.0), 0.0]))
+    statuses = ["ok", "ok", "ok", "failed"]
+    monkeypatch.setattr(odometry, "estimate_steps", lambda images, K, conf, progress=True:  # spans start at frame 0
+                        [Step(turn, np.array([0.0, 0.0, 1.0]), statuses[j]) for j in range(len(images) - 1)])
+    calib = SimpleNamespace(fx_over_width=lambda cam: 0.311, K=lambda cam: np.eye(3), T_cam_cam0=lambda cam: np.eye(4))
+    seq = SimpleNamespace(calib=calib, __len__=lambda: 5)
+    straight = _turning([0.0] * 4)
+    disparity = [np.full((8, 16), 0.311 / (5.0 if t < 2 else 50.0), dtype=np.float32) for t in range(5)]
+
+    def yaws(poses):
+        m = relative_poses(poses)
+        return np.degrees(np.arctan2(m[:, 0, 2], m[:, 2, 2]))
+
+    poses, swapped, blended = run._classical_rotation_fallback(seq, 2, straight, disparity, 1.0, RotationFallbackConfig())
+    assert (swapped, blended) == (2, 1)
+    np.testing.assert_allclose(yaws(poses), [2.0, 2.0, 1.0, 0.0], atol=1e-9)
+    statuses[:] = ["ok", "failed", "ok", "ok"]
+    poses, swapped, blended = run._classical_rotation_fallback(seq, 2, straight, disparity, 1.0,
+                                                               RotationFallbackConfig(min_yaw_deg=0.0, blend=0.0))
+    assert (swapped, blended) == (1, 0)  # pair 1 faces the wall but failed: neither gated nor blended
+    np.testing.assert_allclose(yaws(poses), [2.0, 0.0, 0.0, 0.0], atol=1e-9)
+
+
 def test_a_gated_pair_can_take_the_classical_step_or_its_direction():
     truth = _turning([0.0, 3.0, 3.0, 0.0], step=(0.1, 0.0, 1.0))
     backing = _turning([0.0, 1.0, 1.0, 0.0], step=(0.0, 0.0, -0.5))  # a net that reads the creep as backing off
@@ -277,6 +311,13 @@ def test_run_takes_the_depth_aided_source_from_its_config_file(drive, tmp_path, 
     assert np.isfinite(poses).all() and poses.shape == plain.shape and not np.allclose(poses, plain)
     saved = yaml.safe_load((tmp_path / "joint" / "run_config.yaml").read_text())
     assert saved["fallback"]["source"] == "joint" and saved["fallback"]["depth_weight"] == 0.1
+    for extra, words in ((["--rotation-blend", "1.5"], "fallback.blend"), (["--rotation-blend", "nan"], "fallback.blend"),
+                         (["--rotation-blend", "0.5", "--rotation-fallback", "none"], "--rotation-fallback classical")):
+        capsys.readouterr()
+        assert cli(["run", "--input", str(d / "world"), "--seq", "00", "--out", str(tmp_path / "bad"), "--depth-ckpt",
+                    str(depth), "--vo-ckpt", str(vo), "--no-cloud", "--no-plot", *extra]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and words in err[0], (extra, err)
     bad = tmp_path / "bad.yaml"
     bad.write_text(yaml.safe_dump({"fallback": {"source": "lidar"}}))
     capsys.readouterr()
@@ -370,3 +411,14 @@ def test_background_steps_are_the_trackers_own_and_stop_when_cancelled(monkeypat
     stop = threading.Event()
     lazy = CancellableFrames(frames, stop)
     assert len(lazy) == 6 and lazy[3] is frames[3]
+    stop.set()
+    with pytest.raises(Exception) as cancelled:
+        lazy[3]
+    assert type(cancelled.value).__name__ == "_Cancelled" and len(lazy) == 6
+
+    monkeypatch.setattr(odometry, "estimate_steps", broken)
+    failed = BackgroundSteps(frames, np.eye(3), ClassicalVOConfig())
+    failed._thread.join()
+    with pytest.raises(ValueError, match="frame 2 is broken"):
+        failed.raise_if_failed()  # without waiting: the error is already there
+    BackgroundSteps(frames, np.eye(3), ClassicalVOConfig()).cancel()

@@ -57,7 +57,7 @@ def main(argv=None) -> int:
     p.add_argument("--a", required=True, type=Path, help="folder of NAME.txt poses of trajectory A (e.g. AD-VO)")
     p.add_argument("--b", required=True, type=Path, help="folder of NAME.txt poses of trajectory B (e.g. classical)")
     p.add_argument("--blend", type=float, nargs="*", default=[], metavar="W",
-                   help="also A's rotations blended W of the way toward B's (0 < W < 1), e.g. --blend 0.25 0.5 0.75")
+                   help="also A's rotations blended W of the way toward B's (W in [0, 1]), e.g. --blend 0.25 0.5 0.75")
     args = p.parse_args(argv)
     if any(not 0.0 <= w <= 1.0 for w in args.blend):
         print(f"probe_rotation_swap: error: --blend weights must lie in [0, 1], got {args.blend}", file=sys.stderr)

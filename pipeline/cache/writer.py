@@ -57,7 +57,7 @@ CHANGED_INPUT = ("refuse", "recompute")
 
 
 def main(conf: CacheConfig, predictor: Predictor | None = None, sequences: list | None = None,
-         on_changed_input: str = "refuse") -> Path:
+         on_changed_input: str = "refuse", worker_start: str | None = None) -> Path:
     """Fill ``conf.out/disp-<sha12>-<W>x<H>[-pp]-<precision>`` and return that folder.
 
     ``predictor`` (optional) replaces the network loaded from ``conf.ckpt`` (tests, benchmarks, and
@@ -66,7 +66,10 @@ def main(conf: CacheConfig, predictor: Predictor | None = None, sequences: list 
     `pipeline.data.kitti.Sequence` objects (image folders, decoded videos: `advo run`) used instead of
     ``conf.data``/``conf.seqs``. ``on_changed_input``: what to do with a cached sequence whose input
     fingerprint differs from the input's ("refuse": InputError; "recompute": compute it again, as
-    `advo run` does with its own cache). Under torchrun each rank calls this; all return the path.
+    `advo run` does with its own cache). ``worker_start``: how the decoding workers start (None: the platform's
+    default, fork on Linux; "spawn" where the caller runs another thread, as `advo run`'s tracker: fork copies only
+    the calling thread, and a lock another thread holds inside OpenCV would stay locked in the child forever).
+    Under torchrun each rank calls this; all return the path.
     """
     if on_changed_input not in CHANGED_INPUT:
         raise ValueError(f"on_changed_input must be one of {CHANGED_INPUT}, got {on_changed_input!r}")
@@ -76,7 +79,7 @@ def main(conf: CacheConfig, predictor: Predictor | None = None, sequences: list 
     owns_group = not (torch.distributed.is_available() and torch.distributed.is_initialized())
     info = dist.init_distributed(device)
     try:
-        return _run(conf, predictor, device, info, sequences, on_changed_input)
+        return _run(conf, predictor, device, info, sequences, on_changed_input, worker_start)
     finally:
         if owns_group:
             dist.shutdown()
@@ -96,7 +99,7 @@ def _check_conf(conf: CacheConfig, need_data: bool = True) -> None:
 
 
 def _run(conf: CacheConfig, predictor: Predictor | None, device: torch.device, info: dist.DistInfo,
-         sequences: list | None = None, on_changed_input: str = "refuse") -> Path:
+         sequences: list | None = None, on_changed_input: str = "refuse", worker_start: str | None = None) -> Path:
     cams = tuple(dict.fromkeys(conf.cams))
     sequences = _open_sequences(conf, cams) if sequences is None else _check_sequences(sequences, cams, conf.data or "cache")
     sha = checkpoint_sha(conf.ckpt)
@@ -125,7 +128,7 @@ def _run(conf: CacheConfig, predictor: Predictor | None, device: torch.device, i
     predict = predictor.predict  # DisparityPredictor sets eval mode, precision and channels_last itself
     for plan in plans:
         if plan.cams_todo:
-            _fill_sequence(conf, plan, cache_dir, identity, predict, device, info)
+            _fill_sequence(conf, plan, cache_dir, identity, predict, device, info, worker_start)
         elif info.is_main:
             shutil.rmtree(cache_dir / plan.name / L.PARTIAL_DIR, ignore_errors=True)  # left by a kill after completion
     dist.barrier()
@@ -233,7 +236,7 @@ def _plan(cache_dir: Path, identity: dict, sequences: list, cams: tuple[int, ...
 
 
 def _fill_sequence(conf: CacheConfig, plan: _SeqPlan, cache_dir: Path, identity: dict, predict,
-                   device: torch.device, info: dist.DistInfo) -> None:
+                   device: torch.device, info: dist.DistInfo, worker_start: str | None = None) -> None:
     seq_dir = cache_dir / plan.name
     partial = seq_dir / L.PARTIAL_DIR
     height, width = identity["output_size"][1], identity["output_size"][0]
@@ -263,7 +266,8 @@ def _fill_sequence(conf: CacheConfig, plan: _SeqPlan, cache_dir: Path, identity:
         loader = torch.utils.data.DataLoader(
             FrameDataset(plan.seq, cam, identity["input_size"]),
             batch_sampler=[list(range(*chunk_range(int(k), chunk, plan.frames))) for k in mine],
-            num_workers=conf.workers, collate_fn=collate_frames, pin_memory=device.type == "cuda")
+            num_workers=conf.workers, collate_fn=collate_frames, pin_memory=device.type == "cuda",
+            multiprocessing_context=worker_start if conf.workers > 0 else None)
         from tqdm import tqdm
 
         bar = tqdm(total=sum(chunk_range(int(k), chunk, plan.frames)[1] - chunk_range(int(k), chunk, plan.frames)[0]

@@ -37,7 +37,8 @@ class CancellableFrames:
 class BackgroundSteps:
     """`pipeline.classical.odometry.estimate_steps` of ``frames`` (N lazy frames of one camera) with intrinsics
     K (3, 3), started in a worker thread when made. `steps` waits for the N-1 Steps (and raises what the worker
-    raised), `cancel` stops the worker at its next frame and waits for it; ``seconds`` is the worker's own time."""
+    raised), `raise_if_failed` raises a failure already seen without waiting, `cancel` stops the worker at its next
+    frame and waits for it; ``seconds`` is the worker's own time."""
 
     def __init__(self, frames, K: np.ndarray, conf: ClassicalVOConfig, name: str = "advo-classical-tracking"):
         self.stop = threading.Event()
@@ -67,6 +68,11 @@ class BackgroundSteps:
         if self._result is None:
             raise RuntimeError("BackgroundSteps: cancelled before it finished")
         return self._result
+
+    def raise_if_failed(self) -> None:
+        """Raise the worker's error now if it has already failed; never waits (a run need not finish a stage first)."""
+        if self._error is not None:
+            raise self._error
 
     def cancel(self) -> None:
         self.stop.set()

@@ -5,8 +5,8 @@ A net that sees only disparity has little to read while the camera turns in fron
 frontal plane's disparity barely changes as it turns, and flat ground's not at all. Feature tracks on that
 surface have the most parallax, and the essential matrix reads the turn well there. On the validation windows
 of 00-07 the shipped AD-VO reads those frames at 0.72 of their yaw (rmse 1.02 deg/frame) and this module's
-classical two-view estimate at 1.05 (rmse 0.17); everywhere else AD-VO's trajectories are better
-(BENCHMARKS.md). So a pair (t-1, t) takes the classical rotation only when both hold:
+classical two-view estimate at 1.05 (rmse 0.17); elsewhere the classical rotation alone makes AD-VO's
+trajectories worse (BENCHMARKS.md). So a pair (t-1, t) takes the classical rotation whole only when both hold:
 
 - the surface camera ``cam`` faces at t-1 is nearer than ``near_m``: the median metric depth of the central
   half of its disparity map (`facing_depth`), and
@@ -16,7 +16,8 @@ Every pair outside those turns that the tracker reads takes AD-VO's rotation mov
 classical one (`blend_rotations`; default 0.5, so the tracker runs over every frame). Two readings of one turn
 with partly independent errors, averaged: on the validation and hard windows of 00-07 halfway lowered the mean
 t_err of each of six trained nets' trajectories (BENCHMARKS.md, *Rotations blended*); 0 touches only the gated
-pairs and tracks only the spans that face a near surface.
+pairs and tracks only the spans that face a near surface. The blend was measured with ``source`` "essential";
+with "pnp" or "joint" it moves toward their rotations, over the whole drive, unmeasured.
 
 The pair keeps AD-VO's translation (the metric scale) by default. ``translation`` (`FALLBACK_TRANSLATIONS`)
 can also take the classical step there: its direction at AD-VO's step length ("direction"), or at the metric
@@ -139,9 +140,12 @@ def with_classical_motions(poses: np.ndarray, classical: np.ndarray, mask: np.nd
                          f"{poses.shape}, {classical.shape} and {mask.shape}")
     if translation not in FALLBACK_TRANSLATIONS:
         raise ValueError(f"with_classical_motions: translation must be one of {FALLBACK_TRANSLATIONS}, got {translation!r}")
-    blend_mask = np.zeros_like(mask) if blend_mask is None else np.asarray(blend_mask, dtype=bool) & ~mask
-    if blend_mask.shape != mask.shape:
+    blend_mask = np.zeros_like(mask) if blend_mask is None else np.asarray(blend_mask, dtype=bool)
+    if blend_mask.shape != mask.shape:  # before combining: a (1,) mask would broadcast to every pair
         raise ValueError(f"with_classical_motions: expected an (N-1,) blend mask, got {blend_mask.shape}")
+    if not 0.0 <= blend <= 1.0:
+        raise ValueError(f"with_classical_motions: blend must lie in [0, 1], got {blend}")
+    blend_mask = blend_mask & ~mask
     if not mask.any() and not (blend > 0 and blend_mask.any()):
         return poses.copy()  # nothing changed: the trajectory as it was, not re-chained
     own = relative_poses(poses)

@@ -5,18 +5,22 @@ from __future__ import annotations
 import numpy as np
 
 
-def levenberg_marquardt(residuals, x: np.ndarray, iters: int = 20) -> tuple[np.ndarray, float]:
+def levenberg_marquardt(residuals, x: np.ndarray, iters: int = 20, batched: bool = False) -> tuple[np.ndarray, float]:
     """Minimise |residuals(x)|^2 from ``x`` (P,) by Levenberg-Marquardt with a forward-difference Jacobian;
-    returns (x, cost). Small problems only (P of a few): the Jacobian costs P + 1 residual evaluations."""
+    returns (x, cost). Small problems only (P of a few): the Jacobian costs P residual evaluations, or one
+    call if ``batched`` (``residuals`` then also takes (B, P) -> (B, M), row by row as the (P,) -> (M,) form)."""
     lam = 1e-3
     r = residuals(x)
     cost = r @ r
     for _ in range(iters):
-        J = np.empty((len(r), len(x)))
-        for j in range(len(x)):
-            dx = np.zeros(len(x))
-            dx[j] = 1e-6
-            J[:, j] = (residuals(x + dx) - r) / 1e-6
+        if batched:  # the P shifted points in one call: the small arrays' per-call overhead dominates
+            J = ((residuals(x + 1e-6 * np.eye(len(x))) - r) / 1e-6).T
+        else:
+            J = np.empty((len(r), len(x)))
+            for j in range(len(x)):
+                dx = np.zeros(len(x))
+                dx[j] = 1e-6
+                J[:, j] = (residuals(x + dx) - r) / 1e-6
         A, g = J.T @ J, J.T @ r
         while lam < 1e8:
             step = np.linalg.solve(A + lam * np.diag(np.diag(A) + 1e-12), -g)

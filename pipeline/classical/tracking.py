@@ -34,8 +34,8 @@ class Tracker:
         b = max(1, round(c.border * w))
         mask = np.zeros_like(gray)
         mask[b:h - b, b:w - b] = 255
-        for x, y in existing:
-            cv2.circle(mask, (int(round(x)), int(round(y))), int(mind), 0, -1)
+        for x, y in np.rint(existing).astype(int).tolist():  # rint rounds halves to even, as round() did
+            cv2.circle(mask, (x, y), int(mind), 0, -1)
         found = cv2.goodFeaturesToTrack(gray, maxCorners=c.max_features, qualityLevel=c.quality, minDistance=mind,
                                         mask=mask, blockSize=7)
         return np.empty((0, 2), np.float32) if found is None else found.reshape(-1, 2).astype(np.float32)

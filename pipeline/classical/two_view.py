@@ -23,26 +23,44 @@ class Step:
 
 
 def _skew(t: np.ndarray) -> np.ndarray:
-    return np.array([[0.0, -t[2], t[1]], [t[2], 0.0, -t[0]], [-t[1], t[0], 0.0]])
+    """(..., 3) -> (..., 3, 3) cross-product matrices."""
+    t = np.asarray(t, dtype=np.float64)
+    S = np.zeros(t.shape + (3,))
+    S[..., 0, 1], S[..., 0, 2], S[..., 1, 2] = -t[..., 2], t[..., 1], -t[..., 0]
+    S[..., 1, 0], S[..., 2, 0], S[..., 2, 1] = t[..., 2], -t[..., 1], t[..., 0]
+    return S
+
+
+def rotation_matrices(rvec: np.ndarray) -> np.ndarray:
+    """Rotation vectors (..., 3) -> rotation matrices (..., 3, 3), as cv2.Rodrigues but over a batch (the
+    refinement's Jacobian evaluates its shifted points in one call): I + A [r]x + B [r]x^2 with
+    A = sin(theta) / theta and B = (1 - cos(theta)) / theta^2 = 2 sin^2(theta / 2) / theta^2 (no cancellation)."""
+    rvec = np.asarray(rvec, dtype=np.float64)
+    theta = np.linalg.norm(rvec, axis=-1)[..., None, None]
+    safe = np.where(theta < 1e-12, 1.0, theta)
+    A = np.where(theta < 1e-12, 1.0, np.sin(safe) / safe)
+    B = np.where(theta < 1e-12, 0.5, 2.0 * (np.sin(safe / 2) / safe) ** 2)
+    S = _skew(rvec)
+    return np.eye(3) + A * S + B * (S @ S)
 
 
 def _motion(x: np.ndarray, sign: float):
-    """5 parameters (rotation vector of R_ji, angles a, b of the heading) -> (R, t) mapping frame-i
-    coordinates to frame-(i+1) ones; the heading T_ji = sign * (sin a cos b, sin b, cos a cos b)."""
-    import cv2
-
-    R_ji = cv2.Rodrigues(x[:3].reshape(3, 1))[0]
-    a, b = x[3], x[4]
-    T_ji = sign * np.array([np.sin(a) * np.cos(b), np.sin(b), np.cos(a) * np.cos(b)])
-    return R_ji.T, -R_ji.T @ T_ji
+    """5 parameters (..., 5) (rotation vector of R_ji, angles a, b of the heading) -> (R (..., 3, 3), t (..., 3))
+    mapping frame-i coordinates to frame-(i+1) ones; the heading T_ji = sign * (sin a cos b, sin b, cos a cos b)."""
+    R_ji = rotation_matrices(x[..., :3])
+    a, b = x[..., 3], x[..., 4]
+    T_ji = sign * np.stack([np.sin(a) * np.cos(b), np.sin(b), np.cos(a) * np.cos(b)], -1)
+    R = np.swapaxes(R_ji, -1, -2)
+    return R, -(R @ T_ji[..., None])[..., 0]
 
 
 def sampson_px(R, t, x0, x1, fx):
-    """Sampson distances (M,) in pixels of normalised homogeneous points x0, x1 (M, 3) under E = [t]x R."""
+    """Sampson distances (..., M) in pixels of normalised homogeneous points x0, x1 (M, 3) under E = [t]x R,
+    R (..., 3, 3) and t (..., 3) (a batch of motions broadcasts)."""
     E = _skew(t) @ R
-    Ex0, Etx1 = x0 @ E.T, x1 @ E
-    num = (x1 * Ex0).sum(1)
-    den = np.sqrt(Ex0[:, 0] ** 2 + Ex0[:, 1] ** 2 + Etx1[:, 0] ** 2 + Etx1[:, 1] ** 2) + 1e-15
+    Ex0, Etx1 = x0 @ np.swapaxes(E, -1, -2), x1 @ E
+    num = (x1 * Ex0).sum(-1)
+    den = np.sqrt(Ex0[..., 0] ** 2 + Ex0[..., 1] ** 2 + Etx1[..., 0] ** 2 + Etx1[..., 1] ** 2) + 1e-15
     return fx * num / den
 
 
@@ -70,13 +88,13 @@ def refine_forward(p0, p1, K, R, t, huber_px: float, prior_deg: float, prior_hea
     w_prior = 1.0 / np.radians(prior_deg)
     centre = np.asarray(prior_heading, dtype=np.float64)
 
-    def residuals(x):
+    def residuals(x):  # (5,) -> (M + 2,), or (B, 5) -> (B, M + 2)
         r = sampson_px(*_motion(x, sign), x0, x1, K[0, 0])
-        return np.concatenate([r * huber_weights(r, huber_px), w_prior * (x[3:5] - centre)])
+        return np.concatenate([r * huber_weights(r, huber_px), w_prior * (x[..., 3:5] - centre)], axis=-1)
 
     rvec = cv2.Rodrigues(R.T)[0].ravel()
     starts = [np.r_[rvec, np.arctan2(h[0], h[2]), np.arcsin(np.clip(h[1], -1, 1))], np.r_[rvec, centre]]
-    x, _ = min((levenberg_marquardt(residuals, x, iters) for x in starts), key=lambda xc: xc[1])
+    x, _ = min((levenberg_marquardt(residuals, x, iters, batched=True) for x in starts), key=lambda xc: xc[1])
     R2, t2 = _motion(x, sign)
     return R2, t2.reshape(3, 1)
 

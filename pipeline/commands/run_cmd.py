@@ -62,7 +62,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="with --rotation-fallback classical: every pair the classical tracker reads, outside the "
                              "near-surface turns, takes AD-VO's rotation moved W of the way (geodesic) toward the "
                              "classical one (default 0.5, chosen on the validation windows; the tracker then runs over "
-                             "every frame). 0: only the near-surface turns, tracked alone (faster)")
+                             "every frame; W in [0, 1]). 0: only the near-surface turns, tracked alone (faster)")
     parser.add_argument("--cloud-stride", type=int, metavar="K", help="use every K-th frame for the cloud (default 3)")
     parser.add_argument("--max-depth", type=float, metavar="M", help="drop cloud points farther than M metres (default 40)")
     parser.add_argument("--voxel", type=float, metavar="M", help="cloud voxel size in metres (default 0.1)")
@@ -89,9 +89,12 @@ def run(args: argparse.Namespace) -> int:
         "cloud.min_voxel_neighbors": args.min_voxel_neighbors, "cloud.stride": args.cloud_stride, "cloud.max_depth": args.max_depth, "cloud.voxel_size": args.voxel,
         "cloud.mesh": args.mesh, "write_cloud": False if args.no_cloud else None, "plot": False if args.no_plot else None,
     })
+    from depth.errors import InputError
     from pipeline.commands.common import check_device
     from pipeline.data.outputs import check_writable_dir
 
+    if args.rotation_blend is not None and conf.rotation_fallback == "none":  # said, and it would do nothing
+        raise InputError("--rotation-blend needs --rotation-fallback classical (the blend moves toward the classical rotations)")
     check_device(conf.device)
     check_writable_dir(conf.out)
     out = main(conf)

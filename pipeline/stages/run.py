@@ -28,11 +28,14 @@ import numpy as np
 from depth.engine.atomic import atomic_write_text
 from depth.engine.config import save_config
 from depth.engine.ranges import check_ranges
+from pipeline.classical.config import ClassicalVOConfig
 from pipeline.classical.fallback import RotationFallbackConfig
 from pipeline.cloud.config import CloudConfig
 from depth.errors import InputError
 
 log = logging.getLogger(__name__)
+# the fallback's classical VO (`advo baseline`'s defaults): one for the worker thread and the inline path alike
+FALLBACK_CLASSICAL = ClassicalVOConfig()
 
 ROTATION_FALLBACKS = ("classical", "none")
 
@@ -144,11 +147,14 @@ def main(conf: RunConfig) -> Path:
         cache_conf = CacheConfig(ckpt=str(depth_ckpt), data=str(seq.path), seqs=(seq.name,), out=str(out / "cache"),
                                  cams=(cam,), post_process=conf.post_process, batch_size=conf.batch_size, device=conf.device,
                                  precision=precision.name, workers=_decode_workers())
-        cache_dir = cache_main(cache_conf, predictor=depth_net, sequences=[seq], on_changed_input="recompute")  # the run owns OUT/cache
+        cache_dir = cache_main(cache_conf, predictor=depth_net, sequences=[seq], on_changed_input="recompute",  # the run owns OUT/cache
+                               worker_start="spawn" if tracking is not None else None)  # no fork beside the tracker's thread
         run_cache = DisparityCache(cache_dir)
         input_mismatches = warn_mismatches(predictor.trained_on, run_cache.identity, vo_ckpt, log)  # also kept in summary.json
         disparity = run_cache.sequence(seq.name, cam=cam)
         _timed(timings, "depth_s", t0)
+        if tracking is not None:
+            tracking.raise_if_failed()  # a tracker that already failed ends the run before AD-VO
 
         # Stage 3: AD-VO over consecutive pairs, integrated from the identity (paper Eq. 3).
         t0 = time.perf_counter()
@@ -237,11 +243,10 @@ def _background_tracking(conf: RunConfig, seq, cam: int):
     """`pipeline.classical.background.BackgroundSteps` of camera ``cam`` when the run's fallback reads every pair
     with the essential matrix (a blend), else None; stopped on leaving, so a failed stage leaves no worker behind."""
     from pipeline.classical.background import BackgroundSteps
-    from pipeline.classical.config import ClassicalVOConfig
     from pipeline.data.kitti import CameraImages
 
     wanted = conf.rotation_fallback == "classical" and conf.fallback.blend > 0 and conf.fallback.source == "essential"
-    tracking = BackgroundSteps(CameraImages(seq, cam), seq.calib.K(cam), ClassicalVOConfig()) if wanted else None
+    tracking = BackgroundSteps(CameraImages(seq, cam), seq.calib.K(cam), FALLBACK_CLASSICAL) if wanted else None
     try:
         yield tracking
     finally:
@@ -263,7 +268,6 @@ def _classical_rotation_fallback(seq, cam: int, poses: np.ndarray, disparity, ba
     from tqdm import tqdm
 
     from depth.rig import disparity_to_depth
-    from pipeline.classical.config import ClassicalVOConfig
     from pipeline.classical.fallback import facing_depth, fallback_mask, tracked_spans, with_classical_motions
     from pipeline.classical.odometry import estimate_steps, to_cam0
     from pipeline.classical.pnp import pnp_steps
@@ -275,48 +279,67 @@ def _classical_rotation_fallback(seq, cam: int, poses: np.ndarray, disparity, ba
     fx_w = calib.fx_over_width(cam)
     facing = np.array([facing_depth(disparity[t], fx_w, baseline) for t in range(len(disparity))])
     spans = [(0, len(poses))] if conf.blend > 0 else tracked_spans(facing, conf.near_m)
-    images, K, classical_conf = CameraImages(seq, cam), calib.K(cam), ClassicalVOConfig()
+    images, K = CameraImages(seq, cam), calib.K(cam)
     T_cam_cam0 = calib.T_cam_cam0(cam)
     tracked = sum(b - a for a, b in spans)
     classical = np.tile(np.eye(4), (len(poses) - 1, 1, 1))  # identity where not tracked: no yaw, never gated
     read = np.zeros(len(poses) - 1, bool)  # pairs the tracker read (status ok): the ones a blend may use
-    scale_unit_steps = conf.translation == "classical" and conf.source == "essential"  # only unit steps need a length
-    if scale_unit_steps:  # what the metric step length needs, once for every span
-        advo_length = np.linalg.norm(np.diff(poses[:, :3, 3], axis=0), axis=1)  # |step| of each pair (a rotation keeps it)
-        image_size = calib.image_size(cam)  # the tracked pixels' frame
+    unit_steps: dict[int, object] = {}  # pair -> its unit-length essential-matrix Step, for the metric length below
     with tqdm(total=tracked, desc="classical rotations", unit="frame", disable=None if spans else True) as bar:
         for a, b in spans:
             span = FrameSpan(images, a, b)
             if all_steps is not None and conf.source == "essential" and (a, b) == (0, len(poses)):
+                if len(all_steps) != b - a - 1:
+                    raise RuntimeError(f"rotation fallback: {len(all_steps)} precomputed steps for {b - a} frames")
                 steps = all_steps
             elif conf.source != "essential":  # metric steps from the cached depth of each pair's first frame
-                depths = [disparity_to_depth(disparity[t], fx_w, baseline).reshape(disparity[t].shape[-2:])
-                          for t in range(a, b)]
-                steps = pnp_steps(span, depths, K, classical_conf, conf.pnp_threshold_px, conf.source, conf.depth_weight)
+                steps = pnp_steps(span, _DepthMaps(disparity, a, b, fx_w, baseline), K, FALLBACK_CLASSICAL,
+                                  conf.pnp_threshold_px, conf.source, conf.depth_weight)
             else:
-                steps = estimate_steps(span, K, classical_conf, progress=False)
-            # metric steps are taken as they are; unit ones need only their direction unless scaled below
-            lengths = np.ones(len(steps))
-            if scale_unit_steps:
-                for j, step in enumerate(steps):
-                    metric = None
-                    if step.status == "ok":
-                        depth = disparity_to_depth(disparity[a + j], fx_w, baseline)  # 0 = none (sky)
-                        metric = step_scale(step, depth.reshape(depth.shape[-2:]), image_size, classical_conf)
-                    lengths[j] = metric if metric is not None else advo_length[a + j]
-            m_cam = to_homogeneous(np.stack([s.R for s in steps]), np.stack([s.t for s in steps]) * lengths[:, None])
+                steps = estimate_steps(span, K, FALLBACK_CLASSICAL, progress=False)
+            m_cam = to_homogeneous(np.stack([s.R for s in steps]), np.stack([s.t for s in steps]))
             ok = np.array([s.status == "ok" for s in steps])
             m_cam[~ok] = np.eye(4)  # a failed pair holds a stale motion: not used
             read[a:b - 1] = ok
             classical[a:b - 1] = to_cam0(m_cam, T_cam_cam0)  # camera c's motions as camera 0's
+            if conf.source == "essential":
+                unit_steps.update((a + j, step) for j, step in enumerate(steps) if step.status == "ok")
             bar.update(b - a)
-    mask = fallback_mask(facing, classical, conf)
+    mask = fallback_mask(facing, classical, conf) & read  # from the rotations alone (the step lengths do not enter)
+    if conf.translation == "classical" and conf.source == "essential":  # unit steps: the gated ones need a length
+        advo_length = np.linalg.norm(np.diff(poses[:, :3, 3], axis=0), axis=1)  # |step| of each pair (a rotation keeps it)
+        image_size = calib.image_size(cam)  # the tracked pixels' frame
+        for k in np.flatnonzero(mask):
+            depth = disparity_to_depth(disparity[k], fx_w, baseline)  # 0 = none (sky)
+            metric = step_scale(unit_steps[k], depth.reshape(depth.shape[-2:]), image_size, FALLBACK_CLASSICAL)
+            step = unit_steps[k]
+            length = metric if metric is not None else advo_length[k]
+            classical[k] = to_cam0(to_homogeneous(step.R[None], step.t[None] * length), T_cam_cam0)[0]
     blended = read & ~mask if conf.blend > 0 else np.zeros_like(mask)
     log.info("rotation fallback: tracked %d of %d frames in %d span(s); %d pairs took the classical rotation "
              "(facing < %.1f m, |yaw| >= %.2f deg), %d were blended %.2f of the way toward it", tracked, len(poses),
              len(spans), int(mask.sum()), conf.near_m, conf.min_yaw_deg, int(blended.sum()), conf.blend)
     poses = with_classical_motions(poses, classical, mask, conf.translation, blended, conf.blend)
     return poses, int(mask.sum()), int(blended.sum())
+
+
+class _DepthMaps:
+    """Frames [a, b) of a disparity sequence as metric depth maps (h, w), converted when read: PnP over a whole
+    drive needs one map at a time, not all of them in memory."""
+
+    def __init__(self, disparity, a: int, b: int, fx_over_width: float, baseline: float):
+        self.disparity, self.a, self.b, self.fx_over_width, self.baseline = disparity, a, b, fx_over_width, baseline
+
+    def __len__(self) -> int:
+        return self.b - self.a
+
+    def __getitem__(self, i: int) -> np.ndarray:
+        from depth.rig import disparity_to_depth
+
+        if not 0 <= i < len(self):
+            raise IndexError(i)
+        d = self.disparity[self.a + i]
+        return disparity_to_depth(d, self.fx_over_width, self.baseline).reshape(d.shape[-2:])
 
 
 def _write_trajectory(out: Path, seq, poses: np.ndarray, plot: bool) -> list[Path]:
