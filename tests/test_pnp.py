@@ -37,41 +37,55 @@ def test_levenberg_marquardt_fits_a_known_curve_and_huber_weighs_by_hand():
     np.testing.assert_allclose(huber_weights(np.array([0.2, -0.5, 2.0, -8.0]), 0.5), [1.0, 1.0, 0.5, 0.25])
 
 
-def test_levenberg_marquardt_batched_jacobian_takes_the_same_steps():
-    """``batched=True`` evaluates the Jacobian's shifted points in one (B, P) call: the same fit, to rounding."""
+def test_levenberg_marquardt_with_an_analytic_jacobian_fits_the_same_curve():
     from pipeline.classical.least_squares import levenberg_marquardt
 
     x = np.linspace(0.0, 2.0, 30)
     y = 3.0 * np.exp(-1.5 * x) + 0.5
-
-    def residuals(p):  # (P,) -> (M,), (B, P) -> (B, M)
-        p = np.asarray(p)
-        return p[..., :1] * np.exp(-p[..., 1:2] * x) + p[..., 2:3] - y
-
-    start = np.array([1.0, 0.5, 0.0])
-    plain, plain_cost = levenberg_marquardt(residuals, start, iters=3)  # stopped early: the path, not only the optimum
-    batched, batched_cost = levenberg_marquardt(residuals, start, iters=3, batched=True)
-    np.testing.assert_allclose(batched, plain, rtol=0, atol=1e-7)  # numpy's SIMD exp differs in the last bits by layout
-    assert batched_cost == pytest.approx(plain_cost, rel=1e-7) and plain_cost > 1e-3
+    residuals = lambda p: p[0] * np.exp(-p[1] * x) + p[2] - y
+    jacobian = lambda p: np.column_stack([np.exp(-p[1] * x), -p[0] * x * np.exp(-p[1] * x), np.ones_like(x)])
+    fit, cost = levenberg_marquardt(residuals, np.array([1.0, 0.5, 0.0]), iters=50, jacobian=jacobian)
+    np.testing.assert_allclose(fit, [3.0, 1.5, 0.5], atol=1e-7)
+    assert cost < 1e-14
+    calls = []
+    levenberg_marquardt(lambda p: calls.append(1) or residuals(p), np.array([1.0, 0.5, 0.0]), iters=3, jacobian=jacobian)
+    assert len(calls) <= 3 * 2 + 1  # no residual evaluations for a Jacobian: the start and each step's trials
 
 
-def test_rotation_matrices_match_cv2_rodrigues_over_a_batch():
-    import cv2
+def test_the_heading_refinements_analytic_jacobian_matches_differences():
+    """dE/dx (Rodrigues' own Jacobian, the heading's derivative) and the Sampson errors' derivative through it,
+    against central differences of `sampson_px` over `_motion`'s parameters, for both heading signs."""
+    from pipeline.classical.two_view import _essential_and_derivatives, _motion, _skew, sampson_px, sampson_px_jacobian
 
-    from pipeline.classical.two_view import rotation_matrices
+    rng = np.random.default_rng(5)
+    x0 = np.c_[rng.normal(size=(60, 2)) * 0.3, np.ones(60)]
+    x1 = x0 + np.c_[rng.normal(size=(60, 2)) * 0.01, np.zeros(60)]
+    x = np.array([0.05, -0.1, 0.02, 0.1, -0.05])
+    for sign in (1.0, -1.0):
+        E, dE = _essential_and_derivatives(x, sign)
+        R, t = _motion(x, sign)
+        np.testing.assert_allclose(E, _skew(t) @ R, atol=1e-15)
+        r, J = sampson_px_jacobian(E, dE, x0, x1, 300.0)
+        np.testing.assert_allclose(r, sampson_px(R, t, x0, x1, 300.0), atol=1e-12)
+        h = 1e-6 * np.eye(5)
+        numeric = np.stack([(sampson_px(*_motion(x + h[k], sign), x0, x1, 300.0)
+                             - sampson_px(*_motion(x - h[k], sign), x0, x1, 300.0)) / 2e-6 for k in range(5)], 1)
+        assert np.abs(numeric).max() > 10.0
+        np.testing.assert_allclose(J, numeric, rtol=0, atol=1e-6)
 
-    rng = np.random.default_rng(3)
-    rvecs = np.vstack([np.zeros(3), [1e-13, 0, 0], [1e-7, -2e-7, 3e-8], [0, 0.01, 0], [0, 0, np.pi - 1e-3],
-                       rng.normal(size=(6, 3))])
-    want = np.stack([cv2.Rodrigues(r.reshape(3, 1))[0] for r in rvecs])
-    got = rotation_matrices(rvecs)
-    np.testing.assert_allclose(got, want, rtol=0, atol=1e-14)
-    np.testing.assert_allclose(rotation_matrices(rvecs[4]), want[4], rtol=0, atol=1e-14)  # one vector, (3, 3)
-    np.testing.assert_allclose(got @ np.swapaxes(got, -1, -2), np.broadcast_to(np.eye(3), got.shape), atol=1e-14)
+
+def test_huber_slope_is_the_derivative_of_the_robust_residual():
+    from pipeline.classical.least_squares import huber_slope, huber_weights
+
+    r = np.array([-3.1, -0.7, -0.3, 0.1, 0.45, 0.6, 2.2])
+    h = 1e-7
+    numeric = ((r + h) * huber_weights(r + h, 0.5) - (r - h) * huber_weights(r - h, 0.5)) / (2 * h)
+    np.testing.assert_allclose(huber_slope(r, 0.5), numeric, atol=1e-7)
+    np.testing.assert_allclose(huber_slope(np.array([0.2, 2.0, -8.0]), 0.5), [1.0, 0.25, 0.125])
 
 
 def test_sampson_px_is_zero_on_exact_tracks_and_batches_row_by_row():
-    from pipeline.classical.two_view import rotation_matrices, sampson_px
+    from pipeline.classical.two_view import sampson_px
 
     rng = np.random.default_rng(4)
     X = np.column_stack([rng.uniform(-5, 5, 40), rng.uniform(-2, 1.5, 40), rng.uniform(4, 30, 40)])
@@ -81,7 +95,7 @@ def test_sampson_px_is_zero_on_exact_tracks_and_batches_row_by_row():
     X1 = X @ R.T + t
     x1 = X1 / X1[:, 2:]
     assert np.abs(sampson_px(R, t, x0, x1, 300.0)).max() < 1e-10  # the epipolar constraint holds exactly
-    Rs = rotation_matrices(rng.normal(scale=0.05, size=(5, 3)))
+    Rs = np.stack([euler_to_matrix(e) for e in rng.normal(scale=0.05, size=(5, 3))])
     ts = rng.normal(size=(5, 3))
     batch = sampson_px(Rs, ts, x0, x1, 300.0)  # five wrong motions at once
     assert batch.shape == (5, 40) and np.abs(batch).max() > 1.0

@@ -5,16 +5,15 @@ from __future__ import annotations
 import numpy as np
 
 
-def levenberg_marquardt(residuals, x: np.ndarray, iters: int = 20, batched: bool = False) -> tuple[np.ndarray, float]:
-    """Minimise |residuals(x)|^2 from ``x`` (P,) by Levenberg-Marquardt with a forward-difference Jacobian;
-    returns (x, cost). Small problems only (P of a few): the Jacobian costs P residual evaluations, or one
-    call if ``batched`` (``residuals`` then also takes (B, P) -> (B, M), row by row as the (P,) -> (M,) form)."""
+def levenberg_marquardt(residuals, x: np.ndarray, iters: int = 20, jacobian=None) -> tuple[np.ndarray, float]:
+    """Minimise |residuals(x)|^2 from ``x`` (P,) by Levenberg-Marquardt; returns (x, cost). ``jacobian(x)``
+    -> (M, P) if given, else forward differences (P more residual evaluations per step: small P only)."""
     lam = 1e-3
     r = residuals(x)
     cost = r @ r
     for _ in range(iters):
-        if batched:  # the P shifted points in one call: the small arrays' per-call overhead dominates
-            J = ((residuals(x + 1e-6 * np.eye(len(x))) - r) / 1e-6).T
+        if jacobian is not None:
+            J = jacobian(x)
         else:
             J = np.empty((len(r), len(x)))
             for j in range(len(x)):
@@ -40,3 +39,9 @@ def huber_weights(r: np.ndarray, k: float) -> np.ndarray:
     """IRLS-style Huber weights of residuals r: 1 within k, sqrt(k / |r|) beyond (the weighted square grows linearly)."""
     a = np.abs(r)
     return np.where(a <= k, 1.0, np.sqrt(k / np.maximum(a, 1e-12)))
+
+
+def huber_slope(r: np.ndarray, k: float) -> np.ndarray:
+    """d(r * huber_weights(r, k)) / dr: 1 within k, sqrt(k / |r|) / 2 beyond (the robust residual sign(r) sqrt(k |r|))."""
+    a = np.abs(r)
+    return np.where(a <= k, 1.0, 0.5 * np.sqrt(k / np.maximum(a, 1e-12)))

@@ -6,7 +6,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from pipeline.classical.config import RANSAC_METHODS, ClassicalVOConfig
-from pipeline.classical.least_squares import huber_weights, levenberg_marquardt
+from pipeline.classical.least_squares import huber_slope, huber_weights, levenberg_marquardt
 
 
 @dataclass
@@ -31,27 +31,15 @@ def _skew(t: np.ndarray) -> np.ndarray:
     return S
 
 
-def rotation_matrices(rvec: np.ndarray) -> np.ndarray:
-    """Rotation vectors (..., 3) -> rotation matrices (..., 3, 3), as cv2.Rodrigues but over a batch (the
-    refinement's Jacobian evaluates its shifted points in one call): I + A [r]x + B [r]x^2 with
-    A = sin(theta) / theta and B = (1 - cos(theta)) / theta^2 = 2 sin^2(theta / 2) / theta^2 (no cancellation)."""
-    rvec = np.asarray(rvec, dtype=np.float64)
-    theta = np.linalg.norm(rvec, axis=-1)[..., None, None]
-    safe = np.where(theta < 1e-12, 1.0, theta)
-    A = np.where(theta < 1e-12, 1.0, np.sin(safe) / safe)
-    B = np.where(theta < 1e-12, 0.5, 2.0 * (np.sin(safe / 2) / safe) ** 2)
-    S = _skew(rvec)
-    return np.eye(3) + A * S + B * (S @ S)
-
-
 def _motion(x: np.ndarray, sign: float):
-    """5 parameters (..., 5) (rotation vector of R_ji, angles a, b of the heading) -> (R (..., 3, 3), t (..., 3))
-    mapping frame-i coordinates to frame-(i+1) ones; the heading T_ji = sign * (sin a cos b, sin b, cos a cos b)."""
-    R_ji = rotation_matrices(x[..., :3])
-    a, b = x[..., 3], x[..., 4]
-    T_ji = sign * np.stack([np.sin(a) * np.cos(b), np.sin(b), np.cos(a) * np.cos(b)], -1)
-    R = np.swapaxes(R_ji, -1, -2)
-    return R, -(R @ T_ji[..., None])[..., 0]
+    """5 parameters (rotation vector of R_ji, angles a, b of the heading) -> (R, t) mapping frame-i
+    coordinates to frame-(i+1) ones; the heading T_ji = sign * (sin a cos b, sin b, cos a cos b)."""
+    import cv2
+
+    R_ji = cv2.Rodrigues(x[:3].reshape(3, 1))[0]
+    a, b = x[3], x[4]
+    T_ji = sign * np.array([np.sin(a) * np.cos(b), np.sin(b), np.cos(a) * np.cos(b)])
+    return R_ji.T, -R_ji.T @ T_ji
 
 
 def sampson_px(R, t, x0, x1, fx):
@@ -62,6 +50,38 @@ def sampson_px(R, t, x0, x1, fx):
     num = (x1 * Ex0).sum(-1)
     den = np.sqrt(Ex0[..., 0] ** 2 + Ex0[..., 1] ** 2 + Etx1[..., 0] ** 2 + Etx1[..., 1] ** 2) + 1e-15
     return fx * num / den
+
+
+def _essential_and_derivatives(x: np.ndarray, sign: float) -> tuple[np.ndarray, np.ndarray]:
+    """`_motion`'s 5 parameters (5,) -> its essential matrix E = [t]x R = -R_ji^T [T_ji]x (3, 3) and dE/dx (5, 3, 3):
+    the rotation's part from cv2.Rodrigues' own Jacobian, the heading's from dT/da and dT/db."""
+    import cv2
+
+    R_ji, dR = cv2.Rodrigues(x[:3].reshape(3, 1))  # dR (3, 9): d vec(R_ji) / d rvec, row-major
+    a, b = x[3], x[4]
+    T = sign * np.array([np.sin(a) * np.cos(b), np.sin(b), np.cos(a) * np.cos(b)])
+    dT_da = sign * np.array([np.cos(a) * np.cos(b), 0.0, -np.sin(a) * np.cos(b)])
+    dT_db = sign * np.array([-np.sin(a) * np.sin(b), np.cos(b), -np.cos(a) * np.sin(b)])
+    S = _skew(T)
+    dE = np.empty((5, 3, 3))
+    dE[:3] = -np.swapaxes(dR.reshape(3, 3, 3), -1, -2) @ S
+    dE[3], dE[4] = -R_ji.T @ _skew(dT_da), -R_ji.T @ _skew(dT_db)
+    return -R_ji.T @ S, dE
+
+
+def sampson_px_jacobian(E: np.ndarray, dE: np.ndarray, x0: np.ndarray, x1: np.ndarray, fx: float) -> tuple[np.ndarray, np.ndarray]:
+    """`sampson_px` under one essential matrix E (3, 3) and its derivative along P parameters whose dE/dx is dE
+    (P, 3, 3): (r (M,), dr/dx (M, P)). r = fx n / d with n = x1^T E x0 and d = |((E x0)_0, (E x0)_1, (E^T x1)_0,
+    (E^T x1)_1)|; along a parameter with derivative D: dn = x1^T D x0, dd = (E x0 . D x0 + E^T x1 . D^T x1)_{0,1} / d."""
+    M, P = len(x0), len(dE)
+    a, b = x0 @ E.T, x1 @ E
+    n = (x1 * a).sum(1)
+    d = np.sqrt(a[:, 0] ** 2 + a[:, 1] ** 2 + b[:, 0] ** 2 + b[:, 1] ** 2) + 1e-15
+    Da = (x0 @ dE.transpose(2, 0, 1).reshape(3, 3 * P)).reshape(M, P, 3)  # D x0 per parameter, one product
+    Db = (x1 @ dE.transpose(1, 0, 2).reshape(3, 3 * P)).reshape(M, P, 3)  # D^T x1
+    dn = (x1[:, None, :] * Da).sum(-1)
+    dd = (a[:, None, 0] * Da[..., 0] + a[:, None, 1] * Da[..., 1] + b[:, None, 0] * Db[..., 0] + b[:, None, 1] * Db[..., 1]) / d[:, None]
+    return fx * n / d, fx * (dn / d[:, None] - (n / d ** 2)[:, None] * dd)
 
 
 def refine_forward(p0, p1, K, R, t, huber_px: float, prior_deg: float, prior_heading=(0.0, 0.0), iters: int = 20):
@@ -88,13 +108,20 @@ def refine_forward(p0, p1, K, R, t, huber_px: float, prior_deg: float, prior_hea
     w_prior = 1.0 / np.radians(prior_deg)
     centre = np.asarray(prior_heading, dtype=np.float64)
 
-    def residuals(x):  # (5,) -> (M + 2,), or (B, 5) -> (B, M + 2)
+    def residuals(x):  # (5,) -> (M + 2,)
         r = sampson_px(*_motion(x, sign), x0, x1, K[0, 0])
-        return np.concatenate([r * huber_weights(r, huber_px), w_prior * (x[..., 3:5] - centre)], axis=-1)
+        return np.concatenate([r * huber_weights(r, huber_px), w_prior * (x[3:5] - centre)])
+
+    prior_rows = np.zeros((2, 5))
+    prior_rows[0, 3] = prior_rows[1, 4] = w_prior
+
+    def jacobian(x):  # (M + 2, 5), analytic: a fifth of forward differences' cost
+        r, dr_dx = sampson_px_jacobian(*_essential_and_derivatives(x, sign), x0, x1, K[0, 0])
+        return np.vstack([huber_slope(r, huber_px)[:, None] * dr_dx, prior_rows])
 
     rvec = cv2.Rodrigues(R.T)[0].ravel()
     starts = [np.r_[rvec, np.arctan2(h[0], h[2]), np.arcsin(np.clip(h[1], -1, 1))], np.r_[rvec, centre]]
-    x, _ = min((levenberg_marquardt(residuals, x, iters, batched=True) for x in starts), key=lambda xc: xc[1])
+    x, _ = min((levenberg_marquardt(residuals, x, iters, jacobian) for x in starts), key=lambda xc: xc[1])
     R2, t2 = _motion(x, sign)
     return R2, t2.reshape(3, 1)
 
