@@ -115,7 +115,7 @@ def refine_forward(p0, p1, K, R, t, huber_px: float, prior_deg: float, prior_hea
     prior_rows = np.zeros((2, 5))
     prior_rows[0, 3] = prior_rows[1, 4] = w_prior
 
-    def jacobian(x):  # (M + 2, 5), analytic: a fifth of forward differences' cost
+    def jacobian(x):  # (M + 2, 5), analytic: one pass where forward differences took five residual evaluations
         r, dr_dx = sampson_px_jacobian(*_essential_and_derivatives(x, sign), x0, x1, K[0, 0])
         return np.vstack([huber_slope(r, huber_px)[:, None] * dr_dx, prior_rows])
 
