@@ -233,6 +233,29 @@ def test_train_demo_weights_refuses_two_counts_of_the_same_narrow_slices(tmp_pat
     assert not work.exists()
 
 
+def test_bench_shipped_world_seed_renders_the_kitti_drives_only_at_that_seed(tools_module, tmp_path, monkeypatch):
+    """--world-seed N: the validation/hard windows and 08-10 are rendered at seed N, the procedural drives keep their
+    own seeds, and a seed among the training slices' (100+) is refused."""
+    bench = tools_module("bench_shipped")
+    calls = []
+    monkeypatch.setattr(bench, "synth", lambda root, seq, frames, size, seed, trajectory=None, start=0, streets="drawn":
+                        calls.append((seq, seed, trajectory)))
+    names = bench.render(tmp_path, 10, "64x32", 2, "hard", world_seed=7)
+    windows = {seq: seed for seq, seed, traj in calls if traj is not None}
+    assert sorted(windows) == sorted(names["kitti"]) and set(windows.values()) == {7}
+    assert [seed for _, seed, traj in calls if traj is None] == [bench.HARD_PROCEDURAL_SEED, bench.HARD_PROCEDURAL_SEED + 1]
+    calls.clear()
+    bench.render(tmp_path, 10, "64x32", 0, "test", world_seed=3)
+    assert calls == [("08", 3, "08"), ("09", 3, "09"), ("10", 3, "10")]
+    calls.clear()
+    bench.render(tmp_path, 10, "64x32", 0, "val")
+    assert {seed for _, seed, _ in calls} == {0}  # the default: the seed every choice was made on
+    with pytest.raises(ValueError, match="world_seed"):
+        bench.render(tmp_path, 10, "64x32", 0, "val", world_seed=100)
+    with pytest.raises(SystemExit):
+        bench.main(["--world-seed", "100", "--work", str(tmp_path)])
+
+
 def test_bench_shipped_hard_frames_on_a_rendered_drive(tools_module, tmp_path_factory, tmp_path):
     """bench_shipped's per-frame table: the facing depth is the rendered depth's, and a trajectory whose
     turns are read at half their size scores a yaw gain of 0.5 (every condition partitions the frames)."""

@@ -16,6 +16,8 @@ choose recipes and defaults there, and report 08-10 (``--split test``, the defau
 each way, facades a few metres from the road) as sequences 44-47, and --unseen narrow procedural drives of seeds
 8100+: the validation drives where turns face a near facade, the frames a disparity-only net reads least and
 the shipped training set holds few of (0.5 %), which the default world's windows hold a dozen of.
+``--world-seed N`` renders the KITTI windows and drives with other scenery (world seed N, not 0, under
+WORK/world[-SPLIT]-sN, the runs under WORK/LABEL-sN): a replication set for a choice made at seed 0.
 ``--run-set KEY=VALUE`` overrides `advo run`'s config (e.g. ``post_process=false``) for an A/B of a default.
 
 Per drive: `advo run` with its defaults (the given or shipped checkpoints, cloud included, the classical
@@ -49,6 +51,7 @@ KITTI_DRIVES = ("08", "09", "10")
 # is owned by the training recipe, which never renders a slice touching one (tests/test_recipe_benches.py).
 VAL_PROCEDURAL_SEED = 8000  # --split val's procedural drives 80, 81, ...: seeds 8000+
 HARD_PROCEDURAL_SEED = 8100  # --split hard's narrow procedural drives 84, 85, ...: seeds 8100+
+MAX_WORLD_SEED = 100  # --world-seed stays below the training slices' seeds (train_demo_weights: 100+, narrow 1000+)
 
 
 def hard_windows() -> dict[str, tuple[str, int]]:
@@ -62,13 +65,18 @@ TURN_DEG_PER_FRAME = 1.0
 NEAR_M = 10.0
 
 
-def render(world: Path, frames: int, size: str, unseen: int, split: str = "test") -> dict[str, list[str]]:
-    """Render the drives (kept when rendered with the same settings); returns {"kitti": [...], "unseen": [...]}."""
+def render(world: Path, frames: int, size: str, unseen: int, split: str = "test", world_seed: int = 0) -> dict[str, list[str]]:
+    """Render the drives (kept when rendered with the same settings); returns {"kitti": [...], "unseen": [...]}.
+    ``world_seed``: the world's seed along the KITTI trajectories (0, the default, is the one every recipe and option
+    was chosen on; another renders the same windows and drives with other scenery: a replication set); the procedural
+    drives keep their own seeds."""
+    if not 0 <= world_seed < MAX_WORLD_SEED:
+        raise ValueError(f"world_seed must lie in [0, {MAX_WORLD_SEED}): the training slices' seeds start there")
     if split in ("val", "hard"):
         streets = "narrow" if split == "hard" else "drawn"
         windows = hard_windows() if split == "hard" else VALIDATION_WINDOWS
         for seq, (traj, start) in windows.items():
-            synth(world, seq, frames, size, seed=0, trajectory=traj, start=start, streets=streets)
+            synth(world, seq, frames, size, seed=world_seed, trajectory=traj, start=start, streets=streets)
         first, seed = (84, HARD_PROCEDURAL_SEED) if split == "hard" else (80, VAL_PROCEDURAL_SEED)
         names = {"kitti": list(windows), "unseen": [f"{first + j}" for j in range(unseen)]}
         for j, seq in enumerate(names["unseen"]):  # nor the test's 9000+, nor the demo's
@@ -76,7 +84,7 @@ def render(world: Path, frames: int, size: str, unseen: int, split: str = "test"
         return names
     names: dict[str, list[str]] = {"kitti": list(KITTI_DRIVES), "unseen": [f"{90 + j}" for j in range(unseen)]}
     for seq in names["kitti"]:
-        synth(world, seq, frames, size, seed=0, trajectory=seq)
+        synth(world, seq, frames, size, seed=world_seed, trajectory=seq)
     for j, seq in enumerate(names["unseen"]):
         synth(world, seq, frames, size, seed=9000 + j)
     return names
@@ -231,12 +239,18 @@ def main(argv=None) -> int:
     p.add_argument("--split", choices=("test", "val", "hard"), default="test",
                    help="test: 08-10 + unseen procedural drives (default); val: the validation windows of 00-07; "
                         "hard: the same windows through narrow streets (turns facing near facades)")
+    p.add_argument("--world-seed", type=int, default=0, metavar="N",
+                   help="render the KITTI windows/drives at world seed N (0-99; default 0, the seed every recipe and "
+                        "option was chosen on): the same trajectories with other scenery, a replication set; its world "
+                        "and baseline folders get the suffix -sN")
     p.add_argument("--run-set", action="append", default=[], metavar="KEY=VALUE",
                    help="override of advo run's config (e.g. post_process=false, cloud.stride=4); repeatable")
     p.add_argument("--conditions-of", metavar="WORLD",
                    help="only count the frames of every sequence of WORLD (e.g. a training world) that meet the "
                         "hard-frames conditions, print them and exit")
     args = p.parse_args(argv)
+    if not 0 <= args.world_seed < MAX_WORLD_SEED:
+        p.error(f"--world-seed must lie in 0-{MAX_WORLD_SEED - 1} (the training slices' seeds start at {MAX_WORLD_SEED})")
     if args.conditions_of:
         counts = condition_counts(Path(args.conditions_of))
         print(json.dumps(counts | {"fractions": {k: round(v / max(counts["frames"], 1), 4) for k, v in counts.items() if k != "frames"}}))
@@ -258,13 +272,13 @@ def main(argv=None) -> int:
         raise SystemExit(f"--run-set: {err}") from None
     size = parse_size(args.size)
     work = Path(args.work)
-    suffix = "" if args.split == "test" else f"-{args.split}"
+    suffix = ("" if args.split == "test" else f"-{args.split}") + (f"-s{args.world_seed}" if args.world_seed else "")
     world = work / f"world{suffix}"
     t0 = time.perf_counter()
-    names = render(world, args.frames, f"{size[0]}x{size[1]}", args.unseen, args.split)
+    names = render(world, args.frames, f"{size[0]}x{size[1]}", args.unseen, args.split, args.world_seed)
     render_s = time.perf_counter() - t0
     depth_ckpt = args.depth_ckpt or str(shipped("depth.pt"))
-    tag = args.label or "run"
+    tag = (args.label or "run") + (f"-s{args.world_seed}" if args.world_seed else "")  # never another seed's runs
     runs, pred_advo = work / tag / "runs", work / tag / "advo"
     classical = work / f"classical{suffix}"
     summaries = {}
@@ -279,7 +293,7 @@ def main(argv=None) -> int:
              for group in names if names[group]}
     report = {"command": "bench_shipped.py " + " ".join(sys.argv[1:] if argv is None else argv),
               "depth_ckpt": depth_ckpt, "vo_ckpt": args.vo_ckpt or str(shipped("vo.pt")), "size": list(size),
-              "frames": args.frames, "split": args.split, "run_overrides": run_overrides, "drives": names, "render_seconds": round(render_s, 1), "trajectories": scores,
+              "frames": args.frames, "split": args.split, "world_seed": args.world_seed, "run_overrides": run_overrides, "drives": names, "render_seconds": round(render_s, 1), "trajectories": scores,
               "fps": {s: summaries[s]["frames_per_s"] for s in seqs},
               "precision": sorted({summaries[s]["precision"] for s in seqs}),
               "depth": {g: {"abs_rel": round(d["caps"]["80"]["abs_rel"], 4), "a1": round(d["caps"]["80"]["a1"], 4),
