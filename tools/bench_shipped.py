@@ -65,13 +65,17 @@ TURN_DEG_PER_FRAME = 1.0
 NEAR_M = 10.0
 
 
+def check_world_seed(world_seed: int) -> None:
+    if not 0 <= world_seed < MAX_WORLD_SEED:
+        raise ValueError(f"world_seed must lie in 0-{MAX_WORLD_SEED - 1}: the training slices' seeds start at {MAX_WORLD_SEED}")
+
+
 def render(world: Path, frames: int, size: str, unseen: int, split: str = "test", world_seed: int = 0) -> dict[str, list[str]]:
     """Render the drives (kept when rendered with the same settings); returns {"kitti": [...], "unseen": [...]}.
     ``world_seed``: the world's seed along the KITTI trajectories (0, the default, is the one every recipe and option
     was chosen on; another renders the same windows and drives with other scenery: a replication set); the procedural
     drives keep their own seeds."""
-    if not 0 <= world_seed < MAX_WORLD_SEED:
-        raise ValueError(f"world_seed must lie in [0, {MAX_WORLD_SEED}): the training slices' seeds start there")
+    check_world_seed(world_seed)
     if split in ("val", "hard"):
         streets = "narrow" if split == "hard" else "drawn"
         windows = hard_windows() if split == "hard" else VALIDATION_WINDOWS
@@ -249,8 +253,10 @@ def main(argv=None) -> int:
                    help="only count the frames of every sequence of WORLD (e.g. a training world) that meet the "
                         "hard-frames conditions, print them and exit")
     args = p.parse_args(argv)
-    if not 0 <= args.world_seed < MAX_WORLD_SEED:
-        p.error(f"--world-seed must lie in 0-{MAX_WORLD_SEED - 1} (the training slices' seeds start at {MAX_WORLD_SEED})")
+    try:
+        check_world_seed(args.world_seed)
+    except ValueError as err:
+        p.error(f"--world-seed: {err}")
     if args.conditions_of:
         counts = condition_counts(Path(args.conditions_of))
         print(json.dumps(counts | {"fractions": {k: round(v / max(counts["frames"], 1), 4) for k, v in counts.items() if k != "frames"}}))
@@ -272,13 +278,14 @@ def main(argv=None) -> int:
         raise SystemExit(f"--run-set: {err}") from None
     size = parse_size(args.size)
     work = Path(args.work)
-    suffix = ("" if args.split == "test" else f"-{args.split}") + (f"-s{args.world_seed}" if args.world_seed else "")
+    seed_suffix = f"-s{args.world_seed}" if args.world_seed else ""  # never another seed's world, baseline or runs
+    suffix = ("" if args.split == "test" else f"-{args.split}") + seed_suffix
     world = work / f"world{suffix}"
     t0 = time.perf_counter()
     names = render(world, args.frames, f"{size[0]}x{size[1]}", args.unseen, args.split, args.world_seed)
     render_s = time.perf_counter() - t0
     depth_ckpt = args.depth_ckpt or str(shipped("depth.pt"))
-    tag = (args.label or "run") + (f"-s{args.world_seed}" if args.world_seed else "")  # never another seed's runs
+    tag = (args.label or "run") + seed_suffix
     runs, pred_advo = work / tag / "runs", work / tag / "advo"
     classical = work / f"classical{suffix}"
     summaries = {}

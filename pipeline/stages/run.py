@@ -267,7 +267,6 @@ def _classical_rotation_fallback(seq, cam: int, poses: np.ndarray, disparity, ba
     steps of every pair, already computed (`BackgroundSteps`), used for a span over the whole drive."""
     from tqdm import tqdm
 
-    from depth.rig import disparity_to_depth
     from pipeline.classical.fallback import facing_depth, fallback_mask, tracked_spans, with_classical_motions
     from pipeline.classical.odometry import estimate_steps, to_cam0
     from pipeline.classical.pnp import pnp_steps
@@ -309,10 +308,10 @@ def _classical_rotation_fallback(seq, cam: int, poses: np.ndarray, disparity, ba
     if conf.translation == "classical" and conf.source == "essential":  # unit steps: the gated ones need a length
         advo_length = np.linalg.norm(np.diff(poses[:, :3, 3], axis=0), axis=1)  # |step| of each pair (a rotation keeps it)
         image_size = calib.image_size(cam)  # the tracked pixels' frame
+        depths = _DepthMaps(disparity, 0, len(disparity), fx_w, baseline)  # 0 = none (sky)
         for k in np.flatnonzero(mask):
-            depth = disparity_to_depth(disparity[k], fx_w, baseline)  # 0 = none (sky)
-            metric = step_scale(unit_steps[k], depth.reshape(depth.shape[-2:]), image_size, FALLBACK_CLASSICAL)
             step = unit_steps[k]
+            metric = step_scale(step, depths[k], image_size, FALLBACK_CLASSICAL)
             length = metric if metric is not None else advo_length[k]
             classical[k] = to_cam0(to_homogeneous(step.R[None], step.t[None] * length), T_cam_cam0)[0]
     blended = read & ~mask if conf.blend > 0 else np.zeros_like(mask)
