@@ -54,8 +54,9 @@ def test_levenberg_marquardt_with_an_analytic_jacobian_fits_the_same_curve():
 
 def test_the_heading_refinements_analytic_jacobian_matches_differences():
     """dE/dx (Rodrigues' own Jacobian, the heading's derivative) and the Sampson errors' derivative through it,
-    against central differences of `sampson_px` over `_motion`'s parameters, for both heading signs."""
-    from pipeline.classical.two_view import _essential_and_derivatives, _motion, _skew, sampson_px, sampson_px_jacobian
+    against central differences of `sampson_px` over `_motion`'s parameters, for both heading signs; `SampsonTerms`'
+    linear map against the direct formula."""
+    from pipeline.classical.two_view import SampsonTerms, _essential_and_derivatives, _motion, _skew, sampson_px
 
     rng = np.random.default_rng(5)
     x0 = np.c_[rng.normal(size=(60, 2)) * 0.3, np.ones(60)]
@@ -65,8 +66,11 @@ def test_the_heading_refinements_analytic_jacobian_matches_differences():
         E, dE = _essential_and_derivatives(x, sign)
         R, t = _motion(x, sign)
         np.testing.assert_allclose(E, _skew(t) @ R, atol=1e-15)
-        r, J = sampson_px_jacobian(E, dE, x0, x1, 300.0)
-        np.testing.assert_allclose(r, sampson_px(R, t, x0, x1, 300.0), atol=1e-12)
+        np.testing.assert_allclose(_essential_and_derivatives(x, sign, derivatives=False), E, atol=0)
+        terms = SampsonTerms(x0, x1, 300.0)
+        r, J = terms.residuals_and_jacobian(E, dE)
+        np.testing.assert_allclose(r, sampson_px(R, t, x0, x1, 300.0), atol=1e-12)  # the direct formula
+        np.testing.assert_allclose(terms.residuals(E), r, atol=1e-12)
         h = 1e-6 * np.eye(5)
         numeric = np.stack([(sampson_px(*_motion(x + h[k], sign), x0, x1, 300.0)
                              - sampson_px(*_motion(x - h[k], sign), x0, x1, 300.0)) / 2e-6 for k in range(5)], 1)
@@ -232,7 +236,7 @@ def test_the_run_takes_pnps_metric_motion_in_gated_pairs(monkeypatch):
     backing = integrate(np.tile(np.eye(3), (4, 1, 1)), np.tile([0.0, 0.0, -0.2], (4, 1)))  # the net reads a step back
     walls = [np.full((8, 16), 0.311 / 5.0, dtype=np.float32)] * 5
     conf = RotationFallbackConfig(source="pnp", translation="classical", pnp_threshold_px=2.0)
-    poses, swapped, blended = run._classical_rotation_fallback(seq, 2, backing, walls, 1.0, conf)
+    poses, swapped, blended, _ = run._classical_rotation_fallback(seq, 2, backing, walls, 1.0, conf)
     assert swapped == 3 and blended == 0 and seen["frames"] == 5 and seen["threshold"] == 2.0
     np.testing.assert_allclose(seen["depths"], [5.0] * 5, rtol=1e-6)  # metres, from the cached disparity
     motions = relative_poses(poses)
@@ -241,8 +245,10 @@ def test_the_run_takes_pnps_metric_motion_in_gated_pairs(monkeypatch):
     np.testing.assert_allclose(motions[1, :3, :3], np.eye(3), atol=1e-12)  # the failed pair: the net's own
     np.testing.assert_allclose(motions[[0, 2, 3], :3, :3], np.stack([turn] * 3), atol=1e-9)
     kept = relative_poses(run._classical_rotation_fallback(seq, 2, backing, walls, 1.0,
-                                                           RotationFallbackConfig(source="pnp"))[0])
+                                                           RotationFallbackConfig(source="pnp", length_blend=0.0))[0])
     np.testing.assert_allclose(kept[:, :3, 3], relative_poses(backing)[:, :3, 3], atol=1e-9)  # translation="advo": the net's steps
+    halfway = relative_poses(run._classical_rotation_fallback(seq, 2, backing, walls, 1.0, RotationFallbackConfig(source="pnp"))[0])
+    np.testing.assert_allclose(halfway[[2, 3], :3, 3], [[0.0, 0.0, -0.225]] * 2, atol=1e-9)  # lengths halfway to PnP's 0.25
 
 
 @pytest.fixture(scope="module")

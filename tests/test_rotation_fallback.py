@@ -10,8 +10,8 @@ import pytest
 import yaml
 
 from depth.errors import InputError
-from pipeline.classical.fallback import (RotationFallbackConfig, blend_rotations, facing_depth, fallback_mask, tracked_spans,
-                                        with_classical_motions)
+from pipeline.classical.fallback import (RotationFallbackConfig, blend_lengths, blend_rotations, facing_depth, fallback_mask,
+                                        rotation_gap_deg, tracked_spans, with_classical_motions)
 from vo.geometry import euler_to_matrix, integrate, relative_poses, to_homogeneous
 
 
@@ -92,6 +92,47 @@ def test_blended_pairs_turn_part_of_the_way_and_gated_ones_the_whole_way():
         RotationFallbackConfig(blend=1.5)
 
 
+def test_a_length_blend_moves_the_step_lengths_and_keeps_their_directions():
+    steps = np.array([[0.0, 0.0, 1.0], [0.6, 0.0, 0.8], [0.0, 0.0, 2.0], [0.0, 0.0, 0.0]])
+    lengths = np.array([3.0, 2.0, np.nan, 1.0])
+    out = blend_lengths(steps, lengths, 0.5)  # hand-worked: lengths 2 and 1.5, the unknown and the standing step kept
+    np.testing.assert_allclose(out, [[0.0, 0.0, 2.0], [0.9, 0.0, 1.2], [0.0, 0.0, 2.0], [0.0, 0.0, 0.0]], atol=1e-12)
+    np.testing.assert_allclose(blend_lengths(steps, lengths, 0.0), steps, atol=1e-12)
+    np.testing.assert_allclose(np.linalg.norm(blend_lengths(steps, lengths, 1.0)[:2], axis=1), [3.0, 2.0], atol=1e-12)
+    with pytest.raises(ValueError):
+        blend_lengths(steps, lengths[:3], 0.5)
+    with pytest.raises(InputError, match="fallback.length_blend"):
+        RotationFallbackConfig(length_blend=float("nan"))
+
+
+def test_with_classical_motions_blends_the_lengths_of_every_own_step():
+    truth = _turning([0.0, 2.0, 0.0], step=(0.0, 0.0, 1.0))
+    classical = relative_poses(_turning([0.0, 2.0, 0.0], step=(0.0, 0.0, 3.0)))  # metric steps of length 3
+    lengths = np.array([3.0, 3.0, np.nan])  # the last pair: too few points with depth
+    gate = np.array([False, True, False])
+    out = relative_poses(with_classical_motions(truth, classical, gate, "advo", None, 0.0, lengths, 0.5))
+    np.testing.assert_allclose(np.linalg.norm(out[:, :3, 3], axis=1), [2.0, 2.0, 1.0], atol=1e-12)  # a gated pair too
+    whole = relative_poses(with_classical_motions(truth, classical, gate, "classical", None, 0.0, lengths, 0.5))
+    np.testing.assert_allclose(np.linalg.norm(whole[:, :3, 3], axis=1), [2.0, 3.0, 1.0], atol=1e-12)  # its step comes whole
+    np.testing.assert_array_equal(with_classical_motions(truth, classical, np.zeros(3, bool), "advo", None, 0.0,
+                                                         np.full(3, np.nan), 0.5), truth)  # nothing to blend: unchanged
+    with pytest.raises(ValueError):
+        with_classical_motions(truth, classical, gate, "advo", None, 0.0, lengths[:2], 0.5)
+
+
+def test_rotation_gap_is_the_angle_between_two_readings():
+    yaw = lambda deg: euler_to_matrix(np.array([[0.0, np.radians(deg), 0.0]]))
+    np.testing.assert_allclose(rotation_gap_deg(yaw(1.0), yaw(-2.5)), [3.5], atol=1e-9)
+    rng = np.random.default_rng(1)
+    A = euler_to_matrix(rng.normal(0.0, 0.1, (5, 3)))
+    np.testing.assert_allclose(rotation_gap_deg(A, A), np.zeros(5), atol=1e-5)
+    axis_angle = np.array([[0.0, 0.0, np.radians(7.0)]])  # a roll of 7 degrees on top of A[0]
+    B = A[:1] @ euler_to_matrix(axis_angle)
+    np.testing.assert_allclose(rotation_gap_deg(A[:1], B), [7.0], atol=1e-9)
+    with pytest.raises(ValueError):
+        rotation_gap_deg(A, A[:2])
+
+
 def test_the_tracker_runs_only_around_the_pairs_that_face_a_near_surface():
     far, near = 50.0, 5.0
     facing = np.array([far] * 10 + [near] * 2 + [far] * 3 + [near] + [far] * 8)  # 24 frames, 23 pairs
@@ -152,12 +193,13 @@ def test_run_takes_the_baselines_rotations_where_the_gate_opens(drive, tmp_path)
     plain, summary = _run(drive, tmp_path / "plain", "--rotation-fallback", "none")
     assert "rotation_fallback_pairs" not in summary
     closed = tmp_path / "closed.yaml"
-    closed.write_text(yaml.safe_dump({"rotation_fallback": "classical", "fallback": {"near_m": 1e-6, "blend": 0.0}}))
+    closed.write_text(yaml.safe_dump({"rotation_fallback": "classical", "fallback": {"near_m": 1e-6, "blend": 0.0, "length_blend": 0.0}}))
     shut, summary = _run(drive, tmp_path / "shut", "--config", str(closed))
     assert summary["rotation_fallback_pairs"] == 0 and summary["rotation_blended_pairs"] == 0
+    assert summary["length_blended_pairs"] == 0
     np.testing.assert_array_equal(shut, plain)  # a gate that never opens changes nothing without a blend
     wide = tmp_path / "wide.yaml"
-    wide.write_text(yaml.safe_dump({"rotation_fallback": "classical", "fallback": {"near_m": 1e9, "min_yaw_deg": 0.0}}))
+    wide.write_text(yaml.safe_dump({"rotation_fallback": "classical", "fallback": {"near_m": 1e9, "min_yaw_deg": 0.0, "length_blend": 0.0}}))
     every, summary = _run(drive, tmp_path / "every", "--config", str(wide))
     assert summary["rotation_fallback_pairs"] == len(plain) - 1
     assert cli(["baseline", "--data", str(d / "world"), "--seq", "00", "--out", str(tmp_path / "bl"), "--scale", "gt"]) == 0
@@ -177,7 +219,37 @@ def test_run_takes_the_baselines_rotations_where_the_gate_opens(drive, tmp_path)
     saved = yaml.safe_load((tmp_path / "every" / "run_config.yaml").read_text())
     assert saved["rotation_fallback"] == "classical" and saved["fallback"]["near_m"] == 1e9
     assert RunConfig().rotation_fallback == "classical"  # the default, measured on the validation windows
-    assert RunConfig().fallback.blend == 0.5
+    assert RunConfig().fallback.blend == 0.5 and RunConfig().fallback.length_blend == 0.5
+
+
+def test_run_blends_step_lengths_toward_the_baselines_metric_ones(drive, tmp_path):
+    """The gate shut and no rotation blend: ``--length-blend 1`` gives AD-VO's rotations and directions of travel at
+    the step lengths of `advo baseline --scale disparity` on the run's own cache (the same tracker and the same
+    points against the same depth), and the default 0.5 their mean with AD-VO's lengths."""
+    from pipeline.cli import main as cli
+    from vo.pose_io import read_kitti_poses
+
+    d, _, _ = drive
+    plain, _ = _run(drive, tmp_path / "plain", "--rotation-fallback", "none")
+    closed = tmp_path / "closed.yaml"
+    closed.write_text(yaml.safe_dump({"fallback": {"near_m": 1e-6, "blend": 0.0}}))
+    whole, summary = _run(drive, tmp_path / "whole", "--config", str(closed), "--length-blend", "1")
+    assert summary["rotation_blended_pairs"] == 0 and summary["length_blended_pairs"] == len(plain) - 1
+    cache = json.loads((tmp_path / "whole" / "summary.json").read_text())["cache"]
+    assert cli(["baseline", "--data", str(d / "world"), "--seq", "00", "--out", str(tmp_path / "bl"), "--scale", "disparity",
+                "--cache", cache]) == 0
+    baseline = json.loads((tmp_path / "bl" / "00_baseline.json").read_text())
+    assert baseline["scale_held"] == 0  # every step has its own metric length to compare with
+    metric = np.linalg.norm(relative_poses(read_kitti_poses(tmp_path / "bl" / "00.txt"))[:, :3, 3], axis=1)
+    own = np.linalg.norm(relative_poses(plain)[:, :3, 3], axis=1)
+    assert np.abs(metric - own).max() > 1e-3  # the two readings differ, so the blend can be seen
+    m_plain, m_whole = relative_poses(plain), relative_poses(whole)
+    np.testing.assert_allclose(np.linalg.norm(m_whole[:, :3, 3], axis=1), metric, rtol=1e-6)
+    np.testing.assert_allclose(m_whole[:, :3, :3], m_plain[:, :3, :3], atol=1e-9)  # AD-VO's rotations ...
+    unit = lambda m: m[:, :3, 3] / np.linalg.norm(m[:, :3, 3], axis=1, keepdims=True)
+    np.testing.assert_allclose(unit(m_whole), unit(m_plain), atol=1e-6)  # ... and directions of travel
+    half, summary = _run(drive, tmp_path / "half", "--config", str(closed))
+    np.testing.assert_allclose(np.linalg.norm(relative_poses(half)[:, :3, 3], axis=1), (own + metric) / 2, rtol=1e-6)
 
 
 def test_a_pair_the_tracker_failed_on_keeps_the_nets_rotation(monkeypatch):
@@ -197,11 +269,12 @@ def test_a_pair_the_tracker_failed_on_keeps_the_nets_rotation(monkeypatch):
         return [Step(turn, np.array([0.0, 0.0, 1.0]), status) for status in statuses]
 
     monkeypatch.setattr(odometry, "estimate_steps", fake_steps)
-    calib = SimpleNamespace(fx_over_width=lambda cam: 0.311, K=lambda cam: np.eye(3), T_cam_cam0=lambda cam: np.eye(4))
+    calib = SimpleNamespace(fx_over_width=lambda cam: 0.311, K=lambda cam: np.eye(3), T_cam_cam0=lambda cam: np.eye(4),
+                            image_size=lambda cam: (16, 8))
     seq = SimpleNamespace(calib=calib, __len__=lambda: 5)
     straight = _turning([0.0] * 4)
     walls = [np.full((8, 16), 0.311 / 5.0, dtype=np.float32)] * 5
-    poses, swapped, blended = run._classical_rotation_fallback(seq, 2, straight, walls, 1.0, RotationFallbackConfig())
+    poses, swapped, blended, _ = run._classical_rotation_fallback(seq, 2, straight, walls, 1.0, RotationFallbackConfig())
     assert swapped == 3 and blended == 0  # every read pair is gated; the failed one is neither
     yaw = np.degrees(np.arctan2(relative_poses(poses)[:, 0, 2], relative_poses(poses)[:, 2, 2]))
     np.testing.assert_allclose(yaw, [2.0, 0.0, 2.0, 2.0], atol=1e-9)
@@ -223,7 +296,8 @@ def test_one_drive_mixes_gated_blended_and_failed_pairs(monkeypatch):
     statuses = ["ok", "ok", "ok", "failed"]
     monkeypatch.setattr(odometry, "estimate_steps", lambda images, K, conf, progress=True:  # spans start at frame 0
                         [Step(turn, np.array([0.0, 0.0, 1.0]), statuses[j]) for j in range(len(images) - 1)])
-    calib = SimpleNamespace(fx_over_width=lambda cam: 0.311, K=lambda cam: np.eye(3), T_cam_cam0=lambda cam: np.eye(4))
+    calib = SimpleNamespace(fx_over_width=lambda cam: 0.311, K=lambda cam: np.eye(3), T_cam_cam0=lambda cam: np.eye(4),
+                            image_size=lambda cam: (16, 8))
     seq = SimpleNamespace(calib=calib, __len__=lambda: 5)
     straight = _turning([0.0] * 4)
     disparity = [np.full((8, 16), 0.311 / (5.0 if t < 2 else 50.0), dtype=np.float32) for t in range(5)]
@@ -232,14 +306,20 @@ def test_one_drive_mixes_gated_blended_and_failed_pairs(monkeypatch):
         m = relative_poses(poses)
         return np.degrees(np.arctan2(m[:, 0, 2], m[:, 2, 2]))
 
-    poses, swapped, blended = run._classical_rotation_fallback(seq, 2, straight, disparity, 1.0, RotationFallbackConfig())
+    poses, swapped, blended, _ = run._classical_rotation_fallback(seq, 2, straight, disparity, 1.0, RotationFallbackConfig())
     assert (swapped, blended) == (2, 1)
     np.testing.assert_allclose(yaws(poses), [2.0, 2.0, 1.0, 0.0], atol=1e-9)
     statuses[:] = ["ok", "failed", "ok", "ok"]
-    poses, swapped, blended = run._classical_rotation_fallback(seq, 2, straight, disparity, 1.0,
+    poses, swapped, blended, _ = run._classical_rotation_fallback(seq, 2, straight, disparity, 1.0,
                                                                RotationFallbackConfig(min_yaw_deg=0.0, blend=0.0))
     assert (swapped, blended) == (1, 0)  # pair 1 faces the wall but failed: neither gated nor blended
     np.testing.assert_allclose(yaws(poses), [2.0, 0.0, 0.0, 0.0], atol=1e-9)
+    statuses[:] = ["ok", "ok", "ok", "ok"]
+    for cap, expected in ((1.9, [2.0, 2.0, 0.0, 0.0]), (2.1, [2.0, 2.0, 1.0, 1.0])):  # the readings differ by 2 degrees
+        poses, swapped, blended, _ = run._classical_rotation_fallback(seq, 2, straight, disparity, 1.0,
+                                                                      RotationFallbackConfig(blend_cap_deg=cap))
+        assert (swapped, blended) == (2, 0 if cap < 2 else 2)
+        np.testing.assert_allclose(yaws(poses), expected, atol=1e-9)
 
 
 def test_a_gated_pair_can_take_the_classical_step_or_its_direction():
@@ -284,7 +364,7 @@ def test_the_classical_step_takes_its_length_from_the_cached_depth(monkeypatch):
     straight = _turning([0.0] * 4, step=(0.0, 0.0, 1.5))
     walls = [np.full((8, 16), 0.311 / 5.0, dtype=np.float32)] * 5  # a wall 5 m away
     walls[3] = np.where(np.arange(16) < 8, walls[0], 0.0).astype(np.float32)  # frame 3: sky on the right half
-    poses, swapped, _ = run._classical_rotation_fallback(seq, 2, straight, walls, 1.0,
+    poses, swapped, _, _ = run._classical_rotation_fallback(seq, 2, straight, walls, 1.0,
                                                          RotationFallbackConfig(translation="classical"))
     assert swapped == 3
     steps_out = relative_poses(poses)[:, :3, 3]
@@ -312,7 +392,9 @@ def test_run_takes_the_depth_aided_source_from_its_config_file(drive, tmp_path, 
     saved = yaml.safe_load((tmp_path / "joint" / "run_config.yaml").read_text())
     assert saved["fallback"]["source"] == "joint" and saved["fallback"]["depth_weight"] == 0.1
     for extra, words in ((["--rotation-blend", "1.5"], "fallback.blend"), (["--rotation-blend", "nan"], "fallback.blend"),
-                         (["--rotation-blend", "0.5", "--rotation-fallback", "none"], "--rotation-fallback classical")):
+                         (["--rotation-blend", "0.5", "--rotation-fallback", "none"], "--rotation-fallback classical"),
+                         (["--length-blend", "-0.1"], "fallback.length_blend"), (["--length-blend", "nan"], "fallback.length_blend"),
+                         (["--length-blend", "0.5", "--rotation-fallback", "none"], "--rotation-fallback classical")):
         capsys.readouterr()
         assert cli(["run", "--input", str(d / "world"), "--seq", "00", "--out", str(tmp_path / "bad"), "--depth-ckpt",
                     str(depth), "--vo-ckpt", str(vo), "--no-cloud", "--no-plot", *extra]) == 2

@@ -17,9 +17,17 @@ classical one (`blend_rotations`; default 0.5, so the tracker runs over every fr
 with partly independent errors, averaged: on the validation and hard windows of 00-07 halfway lowered the mean
 t_err of each of six trained nets' trajectories (BENCHMARKS.md, *Rotations blended*); 0 touches only the gated
 pairs and tracks only the spans that face a near surface. The blend was measured with ``source`` "essential";
-with "pnp" or "joint" it moves toward their rotations, over the whole drive, unmeasured.
+with "pnp" or "joint" it moves toward their rotations, over the whole drive, unmeasured. ``blend_cap_deg`` leaves a
+pair unblended where the two readings differ by more than that (off by default: measured no better).
 
-The pair keeps AD-VO's translation (the metric scale) by default. ``translation`` (`FALLBACK_TRANSLATIONS`)
+The step length has two readings too: AD-VO's, and the metric length of the tracker's own step, the median
+over its triangulated points of the run's cached depth against their depth at unit baseline
+(`pipeline.classical.scale.step_scale`, as ``advo baseline --scale disparity`` scales its steps). On the
+validation windows of 00-07 the second errs by half as much (rmse 0.04-0.09 against 0.11-0.16 m/frame) and the
+two errors hardly correlate, so every read pair's length is moved ``length_blend`` of the way toward it
+(default 0.5; AD-VO's direction of travel kept, and AD-VO's length where too few points have depth).
+
+A gated pair keeps AD-VO's direction of travel by default. ``translation`` (`FALLBACK_TRANSLATIONS`)
 can also take the classical step there: its direction at AD-VO's step length ("direction"), or at the metric
 length the run's own disparity gives its tracked points ("classical", `pipeline.classical.scale.step_scale`;
 AD-VO's length where too few points have depth). ``source`` says where the classical motion comes from:
@@ -58,17 +66,31 @@ class RotationFallbackConfig:
     # each pair the tracker reads outside the gated ones: AD-VO's rotation moved this far toward the classical
     # one (geodesic); 0 = only the gated pairs (the tracker then runs only over the near spans)
     blend: float = 0.5
+    # no blend where AD-VO's and the classical rotation of a pair differ by more than this (degrees; None: every
+    # read pair is blended): two readings that far apart are not one turn with small independent errors
+    blend_cap_deg: float | None = None
+    # each read pair's step length (AD-VO's direction kept) moved this far toward the metric length the tracker's
+    # triangulated points give against the run's cached depth (`pipeline.classical.scale.step_scale`); 0 = AD-VO's
+    length_blend: float = 0.5
 
     def __post_init__(self) -> None:
         from depth.errors import InputError
 
-        check_ranges(self, {"near_m": ">0", "min_yaw_deg": ">=0", "pnp_threshold_px": ">0", "depth_weight": ">0"}, "fallback.")
-        if not 0.0 <= self.blend <= 1.0:
-            raise InputError(f"fallback.blend must lie in [0, 1], got {self.blend}")
+        check_ranges(self, {"near_m": ">0", "min_yaw_deg": ">=0", "pnp_threshold_px": ">0", "depth_weight": ">0",
+                            "blend_cap_deg": ">0"}, "fallback.")
+        for key in ("blend", "length_blend"):
+            if not 0.0 <= getattr(self, key) <= 1.0:  # also refuses NaN
+                raise InputError(f"fallback.{key} must lie in [0, 1], got {getattr(self, key)}")
         if self.translation not in FALLBACK_TRANSLATIONS:
             raise InputError(f"fallback.translation must be one of {', '.join(FALLBACK_TRANSLATIONS)}, got {self.translation!r}")
         if self.source not in FALLBACK_SOURCES:
             raise InputError(f"fallback.source must be one of {', '.join(FALLBACK_SOURCES)}, got {self.source!r}")
+
+
+    @property
+    def tracks_every_pair(self) -> bool:
+        """Whether the tracker must read every pair (a rotation or length blend), not only the near spans."""
+        return self.blend > 0 or self.length_blend > 0
 
 
 def facing_depth(disparity: np.ndarray, fx_over_width: float, baseline_m: float) -> float:
@@ -122,15 +144,41 @@ def blend_rotations(R_from: np.ndarray, R_to: np.ndarray, weight: float) -> np.n
     return out
 
 
+def rotation_gap_deg(R_a: np.ndarray, R_b: np.ndarray) -> np.ndarray:
+    """Angles (N,) in degrees of the rotations R_a^T R_b between two stacks (N, 3, 3): how far apart two readings
+    of the same N turns are."""
+    R_a, R_b = np.asarray(R_a, dtype=np.float64), np.asarray(R_b, dtype=np.float64)
+    if R_a.shape != R_b.shape or R_a.shape[1:] != (3, 3):
+        raise ValueError(f"rotation_gap_deg: expected two (N, 3, 3) stacks, got {R_a.shape} and {R_b.shape}")
+    cos = (np.einsum("nij,nij->n", R_a, R_b) - 1.0) / 2.0  # trace(R_a^T R_b) = sum of the entrywise product
+    return np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
+
+
+def blend_lengths(steps: np.ndarray, lengths: np.ndarray, weight: float) -> np.ndarray:
+    """Steps (N, 3) with their lengths moved ``weight`` of the way toward ``lengths`` (N,), their directions kept;
+    a step whose length is NaN there, or which does not move, is kept as it is."""
+    steps, lengths = np.asarray(steps, dtype=np.float64), np.asarray(lengths, dtype=np.float64)
+    if steps.ndim != 2 or steps.shape[1] != 3 or lengths.shape != (len(steps),):
+        raise ValueError(f"blend_lengths: expected (N, 3) steps and (N,) lengths, got {steps.shape} and {lengths.shape}")
+    own = np.linalg.norm(steps, axis=1)
+    use = np.isfinite(lengths) & (own > 1e-12)
+    out = steps.copy()
+    out[use] *= ((1.0 - weight) + weight * lengths[use] / own[use])[:, None]
+    return out
+
+
 def with_classical_motions(poses: np.ndarray, classical: np.ndarray, mask: np.ndarray, translation: str = "advo",
-                           blend_mask: np.ndarray | None = None, blend: float = 0.0) -> np.ndarray:
+                           blend_mask: np.ndarray | None = None, blend: float = 0.0, lengths: np.ndarray | None = None,
+                           length_blend: float = 0.0) -> np.ndarray:
     """Poses (N, 4, 4) chained again from their own motions, where ``mask`` (N-1,) holds with the rotation of
     the classical motion (N-1, 4, 4) instead, and with its step as ``translation`` says (`FALLBACK_TRANSLATIONS`):
     "advo" keeps the poses' own step, "direction" takes the classical step's direction at the own step's length,
     "classical" the classical step as it is (metric: scaled by the caller). Where ``blend_mask`` (N-1,) holds and
     ``mask`` does not, the own rotation is moved ``blend`` of the way toward the classical one (`blend_rotations`)
-    and the own step kept. The first pose and every other motion are kept; with nothing to change, ``poses``
-    is returned unchanged."""
+    and the own step kept. Where ``lengths`` (N-1,) metric step lengths, NaN = none) is finite, a step of the own
+    length (every pair but the gated ones under "classical") has its length moved ``length_blend`` of the way toward
+    it (`blend_lengths`). The first pose and every other motion are kept; with nothing to change, ``poses`` is
+    returned unchanged."""
     from vo.geometry import integrate, relative_poses
 
     poses, classical = np.asarray(poses, dtype=np.float64), np.asarray(classical, dtype=np.float64)
@@ -143,10 +191,15 @@ def with_classical_motions(poses: np.ndarray, classical: np.ndarray, mask: np.nd
     blend_mask = np.zeros_like(mask) if blend_mask is None else np.asarray(blend_mask, dtype=bool)
     if blend_mask.shape != mask.shape:  # before combining: a (1,) mask would broadcast to every pair
         raise ValueError(f"with_classical_motions: expected an (N-1,) blend mask, got {blend_mask.shape}")
-    if not 0.0 <= blend <= 1.0:
-        raise ValueError(f"with_classical_motions: blend must lie in [0, 1], got {blend}")
+    lengths = np.full(len(mask), np.nan) if lengths is None else np.asarray(lengths, dtype=np.float64)
+    if lengths.shape != mask.shape:
+        raise ValueError(f"with_classical_motions: expected (N-1,) lengths, got {lengths.shape}")
+    if not (0.0 <= blend <= 1.0 and 0.0 <= length_blend <= 1.0):
+        raise ValueError(f"with_classical_motions: blend and length_blend must lie in [0, 1], got {blend}, {length_blend}")
     blend_mask = blend_mask & ~mask
-    if not mask.any() and not (blend > 0 and blend_mask.any()):
+    lengths = np.where(mask, np.nan, lengths) if translation == "classical" else lengths  # those steps come whole
+    relength = length_blend > 0 and bool(np.isfinite(lengths).any())
+    if not mask.any() and not (blend > 0 and blend_mask.any()) and not relength:
         return poses.copy()  # nothing changed: the trajectory as it was, not re-chained
     own = relative_poses(poses)
     R = np.where(mask[:, None, None], classical[:, :3, :3], own[:, :3, :3])
@@ -159,4 +212,6 @@ def with_classical_motions(poses: np.ndarray, classical: np.ndarray, mask: np.nd
             length = np.linalg.norm(step, axis=1, keepdims=True)
             step = step / np.maximum(length, 1e-12) * np.linalg.norm(t[mask], axis=1, keepdims=True)
         t[mask] = step
+    if relength:
+        t = blend_lengths(t, lengths, length_blend)
     return integrate(R, t, poses[0, :3, :3], poses[0, :3, 3])

@@ -5,9 +5,10 @@ from __future__ import annotations
 import numpy as np
 
 
-def levenberg_marquardt(residuals, x: np.ndarray, iters: int = 20, jacobian=None) -> tuple[np.ndarray, float]:
+def levenberg_marquardt(residuals, x: np.ndarray, iters: int = 20, jacobian=None, xtol: float = 1e-9) -> tuple[np.ndarray, float]:
     """Minimise |residuals(x)|^2 from ``x`` (P,) by Levenberg-Marquardt; returns (x, cost). ``jacobian(x)``
-    -> (M, P) if given, else forward differences (P more residual evaluations per step: small P only)."""
+    -> (M, P) if given, else forward differences (P more residual evaluations per step: small P only). Stops
+    after ``iters`` steps, or once a step moves no parameter by more than ``xtol``."""
     lam = 1e-3
     r = residuals(x)
     cost = r @ r
@@ -30,7 +31,7 @@ def levenberg_marquardt(residuals, x: np.ndarray, iters: int = 20, jacobian=None
             lam *= 10
         else:
             break
-        if np.abs(step).max() < 1e-9:
+        if np.abs(step).max() < xtol:
             break
     return x, cost
 

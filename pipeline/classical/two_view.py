@@ -52,36 +52,58 @@ def sampson_px(R, t, x0, x1, fx):
     return fx * num / den
 
 
-def _essential_and_derivatives(x: np.ndarray, sign: float) -> tuple[np.ndarray, np.ndarray]:
+def _essential_and_derivatives(x: np.ndarray, sign: float, derivatives: bool = True):
     """`_motion`'s 5 parameters (5,) -> its essential matrix E = [t]x R = -R_ji^T [T_ji]x (3, 3) and dE/dx (5, 3, 3):
-    the rotation's part from cv2.Rodrigues' own Jacobian, the heading's from dT/da and dT/db."""
+    the rotation's part from cv2.Rodrigues' own Jacobian, the heading's from dT/da and dT/db; E alone without
+    ``derivatives``."""
     import cv2
 
     R_ji, dR = cv2.Rodrigues(x[:3].reshape(3, 1))  # dR (3, 9): d vec(R_ji) / d rvec, row-major
     a, b = x[3], x[4]
     T = sign * np.array([np.sin(a) * np.cos(b), np.sin(b), np.cos(a) * np.cos(b)])
+    S = _skew(T)
+    if not derivatives:
+        return -R_ji.T @ S
     dT_da = sign * np.array([np.cos(a) * np.cos(b), 0.0, -np.sin(a) * np.cos(b)])
     dT_db = sign * np.array([-np.sin(a) * np.sin(b), np.cos(b), -np.cos(a) * np.sin(b)])
-    S = _skew(T)
     dE = np.empty((5, 3, 3))
     dE[:3] = -np.swapaxes(dR.reshape(3, 3, 3), -1, -2) @ S
     dE[3], dE[4] = -R_ji.T @ _skew(dT_da), -R_ji.T @ _skew(dT_db)
     return -R_ji.T @ S, dE
 
 
-def sampson_px_jacobian(E: np.ndarray, dE: np.ndarray, x0: np.ndarray, x1: np.ndarray, fx: float) -> tuple[np.ndarray, np.ndarray]:
-    """`sampson_px` under one essential matrix E (3, 3) and its derivative along P parameters whose dE/dx is dE
-    (P, 3, 3): (r (M,), dr/dx (M, P)). r = fx n / d with n = x1^T E x0 and d = |((E x0)_0, (E x0)_1, (E^T x1)_0,
-    (E^T x1)_1)|; along a parameter with derivative D: dn = x1^T D x0, dd = (E x0 . D x0 + E^T x1 . D^T x1)_{0,1} / d."""
-    M, P = len(x0), len(dE)
-    a, b = x0 @ E.T, x1 @ E
-    n = (x1 * a).sum(1)
-    d = np.sqrt(a[:, 0] ** 2 + a[:, 1] ** 2 + b[:, 0] ** 2 + b[:, 1] ** 2) + 1e-15
-    Da = (x0 @ dE.transpose(2, 0, 1).reshape(3, 3 * P)).reshape(M, P, 3)  # D x0 per parameter, one product
-    Db = (x1 @ dE.transpose(1, 0, 2).reshape(3, 3 * P)).reshape(M, P, 3)  # D^T x1
-    dn = (x1[:, None, :] * Da).sum(-1)
-    dd = (a[:, None, 0] * Da[..., 0] + a[:, None, 1] * Da[..., 1] + b[:, None, 0] * Db[..., 0] + b[:, None, 1] * Db[..., 1]) / d[:, None]
-    return fx * n / d, fx * (dn / d[:, None] - (n / d ** 2)[:, None] * dd)
+class SampsonTerms:
+    """`sampson_px` of fixed tracks x0, x1 (M, 3) (normalised homogeneous) under essential matrices that vary, with
+    their derivatives. The Sampson error's numerator x1^T E x0 and the four entries of its denominator ((E x0)_0,
+    (E x0)_1, (E^T x1)_0, (E^T x1)_1) are linear in vec(E): one (5M, 9) matrix, made once, maps E and its
+    derivatives to all of them in one product (a refinement evaluates them dozens of times per pair)."""
+
+    def __init__(self, x0: np.ndarray, x1: np.ndarray, fx: float):
+        x0, x1 = np.asarray(x0, dtype=np.float64), np.asarray(x1, dtype=np.float64)
+        if x0.shape != x1.shape or x0.ndim != 2 or x0.shape[1] != 3:
+            raise ValueError(f"SampsonTerms: expected two (M, 3) point sets, got {x0.shape} and {x1.shape}")
+        M = len(x0)
+        Q = np.zeros((M, 5, 3, 3))
+        Q[:, 0] = x1[:, :, None] * x0[:, None, :]  # n = sum_ij x1_i E_ij x0_j
+        Q[:, 1, 0, :], Q[:, 2, 1, :] = x0, x0  # (E x0)_0, (E x0)_1
+        Q[:, 3, :, 0], Q[:, 4, :, 1] = x1, x1  # (E^T x1)_0, (E^T x1)_1
+        self.Q, self.M, self.fx = Q.reshape(5 * M, 9), M, float(fx)
+
+    def residuals(self, E: np.ndarray) -> np.ndarray:
+        """E (3, 3) -> Sampson distances (M,) in pixels."""
+        v = (self.Q @ E.reshape(9)).reshape(self.M, 5)
+        d = np.sqrt((v[:, 1:] ** 2).sum(1)) + 1e-15
+        return self.fx * v[:, 0] / d
+
+    def residuals_and_jacobian(self, E: np.ndarray, dE: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """E (3, 3) and dE/dx (P, 3, 3) -> (r (M,), dr/dx (M, P)): r = fx n / d, dr = fx (dn / d - n dd / d^2), with
+        dd = (v . dv) / d over the denominator's four entries v."""
+        V = (self.Q @ np.concatenate([E.reshape(1, 9), dE.reshape(-1, 9)]).T).reshape(self.M, 5, -1)
+        v, dv = V[:, :, 0], V[:, :, 1:]
+        d = np.sqrt((v[:, 1:] ** 2).sum(1)) + 1e-15
+        n = v[:, 0]
+        dd = np.einsum("mk,mkp->mp", v[:, 1:], dv[:, 1:]) / d[:, None]
+        return self.fx * n / d, self.fx * (dv[:, 0] / d[:, None] - (n / d ** 2)[:, None] * dd)
 
 
 def refine_forward(p0, p1, K, R, t, huber_px: float, prior_deg: float, prior_heading=(0.0, 0.0), iters: int = 20):
@@ -108,20 +130,24 @@ def refine_forward(p0, p1, K, R, t, huber_px: float, prior_deg: float, prior_hea
     w_prior = 1.0 / np.radians(prior_deg)
     centre = np.asarray(prior_heading, dtype=np.float64)
 
+    terms = SampsonTerms(x0, x1, K[0, 0])
+
     def residuals(x):  # (5,) -> (M + 2,)
-        r = sampson_px(*_motion(x, sign), x0, x1, K[0, 0])
+        r = terms.residuals(_essential_and_derivatives(x, sign, derivatives=False))
         return np.concatenate([r * huber_weights(r, huber_px), w_prior * (x[3:5] - centre)])
 
     prior_rows = np.zeros((2, 5))
     prior_rows[0, 3] = prior_rows[1, 4] = w_prior
 
     def jacobian(x):  # (M + 2, 5), analytic: one pass where forward differences took five residual evaluations
-        r, dr_dx = sampson_px_jacobian(*_essential_and_derivatives(x, sign), x0, x1, K[0, 0])
+        r, dr_dx = terms.residuals_and_jacobian(*_essential_and_derivatives(x, sign))
         return np.vstack([huber_slope(r, huber_px)[:, None] * dr_dx, prior_rows])
 
     rvec = cv2.Rodrigues(R.T)[0].ravel()
     starts = [np.r_[rvec, np.arctan2(h[0], h[2]), np.arcsin(np.clip(h[1], -1, 1))], np.r_[rvec, centre]]
-    x, _ = min((levenberg_marquardt(residuals, x, iters, jacobian) for x in starts), key=lambda xc: xc[1])
+    # xtol 1e-7 rad (6e-6 deg) lies far below what ~0.15 px tracks resolve: a third fewer evaluations than 1e-9,
+    # the same steps within 1e-8 (299 pairs of validation window 41)
+    x, _ = min((levenberg_marquardt(residuals, x, iters, jacobian, xtol=1e-7) for x in starts), key=lambda xc: xc[1])
     R2, t2 = _motion(x, sign)
     return R2, t2.reshape(3, 1)
 

@@ -62,7 +62,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="with --rotation-fallback classical: every pair the classical tracker reads, outside the "
                              "near-surface turns, takes AD-VO's rotation moved W of the way (geodesic) toward the "
                              "classical one (default 0.5, chosen on the validation windows; the tracker then runs over "
-                             "every frame; W in [0, 1]). 0: only the near-surface turns, tracked alone (faster)")
+                             "every frame; W in [0, 1]). With --length-blend 0 too: only the near-surface turns, "
+                             "tracked alone (faster)")
+    parser.add_argument("--length-blend", type=float, metavar="W", default=None,
+                        help="with --rotation-fallback classical: every pair the classical tracker reads keeps AD-VO's "
+                             "direction of travel, its step length moved W of the way toward the metric length of the "
+                             "tracker's triangulated points against the cached depth (default 0.5, chosen on the "
+                             "validation windows; pairs with too few such points keep AD-VO's length; W in [0, 1])")
     parser.add_argument("--cloud-stride", type=int, metavar="K", help="use every K-th frame for the cloud (default 3)")
     parser.add_argument("--max-depth", type=float, metavar="M", help="drop cloud points farther than M metres (default 40)")
     parser.add_argument("--voxel", type=float, metavar="M", help="cloud voxel size in metres (default 0.1)")
@@ -85,7 +91,8 @@ def run(args: argparse.Namespace) -> int:
         "intrinsics": tuple(args.intrinsics) if args.intrinsics else None, "baseline": args.baseline,
         "calib": args.calib, "max_frames": args.max_frames, "device": args.device, "batch_size": args.batch_size,
         "precision": args.precision, "post_process": args.post_process,
-        "vo_symmetric": args.vo_symmetric, "vo_mirror": args.vo_mirror, "rotation_fallback": args.rotation_fallback, "fallback.blend": args.rotation_blend, "cloud.outlier_neighbors": args.outlier_neighbors,
+        "vo_symmetric": args.vo_symmetric, "vo_mirror": args.vo_mirror, "rotation_fallback": args.rotation_fallback, "fallback.blend": args.rotation_blend,
+        "fallback.length_blend": args.length_blend, "cloud.outlier_neighbors": args.outlier_neighbors,
         "cloud.min_voxel_neighbors": args.min_voxel_neighbors, "cloud.stride": args.cloud_stride, "cloud.max_depth": args.max_depth, "cloud.voxel_size": args.voxel,
         "cloud.mesh": args.mesh, "write_cloud": False if args.no_cloud else None, "plot": False if args.no_plot else None,
     })
@@ -93,8 +100,9 @@ def run(args: argparse.Namespace) -> int:
     from pipeline.commands.common import check_device
     from pipeline.data.outputs import check_writable_dir
 
-    if args.rotation_blend is not None and conf.rotation_fallback == "none":  # said, and it would do nothing
-        raise InputError("--rotation-blend needs --rotation-fallback classical (the blend moves toward the classical rotations)")
+    for flag, value in (("--rotation-blend", args.rotation_blend), ("--length-blend", args.length_blend)):
+        if value is not None and conf.rotation_fallback == "none":  # said, and it would do nothing
+            raise InputError(f"{flag} needs --rotation-fallback classical (the blend moves toward the classical motions)")
     check_device(conf.device)
     check_writable_dir(conf.out)
     out = main(conf)

@@ -8,9 +8,9 @@ Writes under ``out``: ``trajectory.txt`` (KITTI 12 columns, one row per frame), 
 ``metrics.json`` (``advo eval --json`` schema) when there is ground truth, ``run_config.yaml`` and the
 disparity cache under ``cache/`` (reused by a later run with the same depth checkpoint and the same input; a
 sequence cached from another input, by its fingerprint, is recomputed). With ``rotation_fallback="classical"``
-(the default) the pairs that turn in front of a near surface take the classical two-view rotation and every
-other pair's rotation is blended halfway toward it (`pipeline.classical.fallback`), and ``summary.json`` counts
-both; ``"none"`` keeps AD-VO's alone.
+(the default) the pairs that turn in front of a near surface take the classical two-view rotation, every
+other pair's rotation is blended halfway toward it, and every pair's step length halfway toward the tracker's
+metric one (`pipeline.classical.fallback`); ``summary.json`` counts all three; ``"none"`` keeps AD-VO's alone.
 """
 from __future__ import annotations
 
@@ -72,8 +72,9 @@ class RunConfig:
     vo_mirror: bool | None = None
     # "classical": in turns in front of a near surface, where a disparity-only net reads the least, take the
     # rotation of the classical two-view estimate, and move the rotation of every pair outside them
-    # fallback.blend of the way toward it (pipeline.classical.fallback; AD-VO's translation is kept). Measured
-    # better on the validation windows (BENCHMARKS.md); "none" is AD-VO alone.
+    # fallback.blend of the way toward it, and move every pair's step length fallback.length_blend of the way toward
+    # the tracker's metric one (pipeline.classical.fallback; AD-VO's direction of travel is kept). Measured better
+    # on the validation windows (BENCHMARKS.md); "none" is AD-VO alone.
     rotation_fallback: str = "classical"  # classical | none
     fallback: RotationFallbackConfig = field(default_factory=RotationFallbackConfig)
     cloud: CloudConfig = field(default_factory=lambda: CloudConfig(stride=3))
@@ -160,11 +161,11 @@ def main(conf: RunConfig) -> Path:
         t0 = time.perf_counter()
         poses = predictor.run_sequence(disparity, batch_size=conf.batch_size, progress=True)
         _timed(timings, "vo_s", t0)
-        fallback_pairs = blended_pairs = None
+        fallback_pairs = blended_pairs = relength_pairs = None
         if conf.rotation_fallback == "classical":
             t0 = time.perf_counter()
             steps = tracking.steps() if tracking is not None else None  # waits for the worker thread
-            poses, fallback_pairs, blended_pairs = _classical_rotation_fallback(seq, cam, poses, disparity, baseline, conf.fallback,
+            poses, fallback_pairs, blended_pairs, relength_pairs = _classical_rotation_fallback(seq, cam, poses, disparity, baseline, conf.fallback,
                                                                                 steps)
             _timed(timings, "fallback_s", t0)  # beyond the depth and VO stages: the wait for the tracker included
             if tracking is not None:
@@ -191,6 +192,7 @@ def main(conf: RunConfig) -> Path:
         if fallback_pairs is not None:
             summary["rotation_fallback_pairs"] = fallback_pairs
             summary["rotation_blended_pairs"] = blended_pairs
+            summary["length_blended_pairs"] = relength_pairs
         save_config(conf, stage / "run_config.yaml")
         atomic_write_text(stage / "summary.json", json.dumps(summary, indent=2) + "\n")
         _publish(stage, out)
@@ -245,7 +247,7 @@ def _background_tracking(conf: RunConfig, seq, cam: int):
     from pipeline.classical.background import BackgroundSteps
     from pipeline.data.kitti import CameraImages
 
-    wanted = conf.rotation_fallback == "classical" and conf.fallback.blend > 0 and conf.fallback.source == "essential"
+    wanted = conf.rotation_fallback == "classical" and conf.fallback.tracks_every_pair and conf.fallback.source == "essential"
     tracking = BackgroundSteps(CameraImages(seq, cam), seq.calib.K(cam), FALLBACK_CLASSICAL) if wanted else None
     try:
         yield tracking
@@ -255,29 +257,32 @@ def _background_tracking(conf: RunConfig, seq, cam: int):
 
 
 def _classical_rotation_fallback(seq, cam: int, poses: np.ndarray, disparity, baseline: float,
-                                 conf: RotationFallbackConfig, all_steps: list | None = None) -> tuple[np.ndarray, int, int]:
-    """AD-VO's poses with the classical two-view rotation in near-facade turns (`pipeline.classical.fallback`)
-    and the rotation of every other read pair blended ``conf.blend`` of the way toward the classical one; returns
-    the poses, how many pairs took the classical rotation and how many were blended. With ``conf.blend`` 0 the tracker runs
-    only over the spans that face a near surface (most drives have none), each from a few frames before, else over
-    every frame; a pair the tracker failed on (too few inliers) keeps AD-VO's rotation. With ``conf.translation == "classical"`` a gated
-    pair's step is the classical one at the metric length the cached disparity gives its tracked points
-    (AD-VO's length where too few have depth); with ``conf.source`` "pnp" or "joint" the classical motions use
-    the cached depth (`pipeline.classical.pnp`) and are metric as they come. ``all_steps``: the essential-matrix
-    steps of every pair, already computed (`BackgroundSteps`), used for a span over the whole drive."""
+                                 conf: RotationFallbackConfig, all_steps: list | None = None) -> tuple[np.ndarray, int, int, int]:
+    """AD-VO's poses with the classical two-view rotation in near-facade turns (`pipeline.classical.fallback`),
+    the rotation of every other read pair blended ``conf.blend`` of the way toward the classical one, and the step
+    length of every read pair with enough tracked points on the cached depth blended ``conf.length_blend`` of the
+    way toward that metric length (`pipeline.classical.scale.step_scale`); returns the poses and how many pairs took
+    the classical rotation, how many had their rotation blended and how many their length. With both blends 0 the
+    tracker runs only over the spans that face a near surface (most drives have none), each from a few frames before,
+    else over every frame; a pair the tracker failed on (too few inliers) keeps AD-VO's motion. With
+    ``conf.translation == "classical"`` a gated pair's step is the classical one at that metric length (AD-VO's
+    length where too few points have depth); with ``conf.source`` "pnp" or "joint" the classical motions use the
+    cached depth (`pipeline.classical.pnp`) and are metric as they come. ``all_steps``: the essential-matrix steps
+    of every pair, already computed (`BackgroundSteps`), used for a span over the whole drive."""
     from tqdm import tqdm
 
-    from pipeline.classical.fallback import facing_depth, fallback_mask, tracked_spans, with_classical_motions
+    from pipeline.classical.fallback import (facing_depth, fallback_mask, rotation_gap_deg, tracked_spans,
+                                             with_classical_motions)
     from pipeline.classical.odometry import estimate_steps, to_cam0
     from pipeline.classical.pnp import pnp_steps
     from pipeline.classical.scale import step_scale
     from pipeline.data.kitti import CameraImages, FrameSpan
-    from vo.geometry import to_homogeneous
+    from vo.geometry import relative_poses, to_homogeneous
 
     calib = seq.calib
     fx_w = calib.fx_over_width(cam)
     facing = np.array([facing_depth(disparity[t], fx_w, baseline) for t in range(len(disparity))])
-    spans = [(0, len(poses))] if conf.blend > 0 else tracked_spans(facing, conf.near_m)
+    spans = [(0, len(poses))] if conf.tracks_every_pair else tracked_spans(facing, conf.near_m)
     images, K = CameraImages(seq, cam), calib.K(cam)
     T_cam_cam0 = calib.T_cam_cam0(cam)
     tracked = sum(b - a for a, b in spans)
@@ -305,21 +310,41 @@ def _classical_rotation_fallback(seq, cam: int, poses: np.ndarray, disparity, ba
                 unit_steps.update((a + j, step) for j, step in enumerate(steps) if step.status == "ok")
             bar.update(b - a)
     mask = fallback_mask(facing, classical, conf) & read  # from the rotations alone (the step lengths do not enter)
-    if conf.translation == "classical" and conf.source == "essential":  # unit steps: the gated ones need a length
-        advo_length = np.linalg.norm(np.diff(poses[:, :3, 3], axis=0), axis=1)  # |step| of each pair (a rotation keeps it)
+    # metric step lengths (NaN = none) of the pairs that need one: the gated ones under "classical", every read one
+    # for the length blend. PnP's steps are metric as they come; the essential matrix's are unit steps of camera
+    # ``cam``, scaled by the median over their triangulated points of the cached depth against the unit-baseline
+    # depth, then taken to camera 0 like every motion here (a turn moves camera 0 a little more or less than ``cam``).
+    wanted = mask & (conf.translation == "classical") | (read if conf.length_blend > 0 else np.zeros_like(read))
+    lengths = np.full(len(read), np.nan)
+    if conf.source != "essential":
+        lengths[wanted] = np.linalg.norm(classical[wanted, :3, 3], axis=1)
+    else:
         image_size = calib.image_size(cam)  # the tracked pixels' frame
         depths = _DepthMaps(disparity, 0, len(disparity), fx_w, baseline)  # 0 = none (sky)
-        for k in np.flatnonzero(mask):
+        metric_motions = {}
+        for k in np.flatnonzero(wanted):
             step = unit_steps[k]
-            metric = step_scale(step, depths[k], image_size, FALLBACK_CLASSICAL)
-            length = metric if metric is not None else advo_length[k]
-            classical[k] = to_cam0(to_homogeneous(step.R[None], step.t[None] * length), T_cam_cam0)[0]
+            scale = step_scale(step, depths[k], image_size, FALLBACK_CLASSICAL)
+            if scale is not None:
+                metric_motions[k] = to_cam0(to_homogeneous(step.R[None], step.t[None] * scale), T_cam_cam0)[0]
+                lengths[k] = np.linalg.norm(metric_motions[k][:3, 3])
+        if conf.translation == "classical":  # a gated pair's classical step, at AD-VO's length where it has none
+            advo_length = np.linalg.norm(np.diff(poses[:, :3, 3], axis=0), axis=1)  # |step| of each pair (a rotation keeps it)
+            for k in np.flatnonzero(mask):
+                step = unit_steps[k]
+                classical[k] = metric_motions.get(k, to_cam0(to_homogeneous(step.R[None], step.t[None] * advo_length[k]),
+                                                             T_cam_cam0)[0])
     blended = read & ~mask if conf.blend > 0 else np.zeros_like(mask)
+    if conf.blend_cap_deg is not None and blended.any():  # readings too far apart are left as AD-VO's
+        blended &= rotation_gap_deg(relative_poses(poses)[:, :3, :3], classical[:, :3, :3]) <= conf.blend_cap_deg
+    relength = np.isfinite(lengths) & ~(mask & (conf.translation == "classical")) if conf.length_blend > 0 else np.zeros_like(mask)
     log.info("rotation fallback: tracked %d of %d frames in %d span(s); %d pairs took the classical rotation "
-             "(facing < %.1f m, |yaw| >= %.2f deg), %d were blended %.2f of the way toward it", tracked, len(poses),
-             len(spans), int(mask.sum()), conf.near_m, conf.min_yaw_deg, int(blended.sum()), conf.blend)
-    poses = with_classical_motions(poses, classical, mask, conf.translation, blended, conf.blend)
-    return poses, int(mask.sum()), int(blended.sum())
+             "(facing < %.1f m, |yaw| >= %.2f deg), %d were blended %.2f of the way toward it; %d step lengths were "
+             "blended %.2f of the way toward the metric classical one", tracked, len(poses), len(spans), int(mask.sum()),
+             conf.near_m, conf.min_yaw_deg, int(blended.sum()), conf.blend, int(relength.sum()), conf.length_blend)
+    poses = with_classical_motions(poses, classical, mask, conf.translation, blended, conf.blend,
+                                   np.where(relength, lengths, np.nan), conf.length_blend)
+    return poses, int(mask.sum()), int(blended.sum()), int(relength.sum())
 
 
 class _DepthMaps:
