@@ -236,7 +236,7 @@ def test_the_run_takes_pnps_metric_motion_in_gated_pairs(monkeypatch):
     backing = integrate(np.tile(np.eye(3), (4, 1, 1)), np.tile([0.0, 0.0, -0.2], (4, 1)))  # the net reads a step back
     walls = [np.full((8, 16), 0.311 / 5.0, dtype=np.float32)] * 5
     conf = RotationFallbackConfig(source="pnp", translation="classical", pnp_threshold_px=2.0)
-    poses, swapped, blended, _ = run._classical_rotation_fallback(seq, 2, backing, walls, 1.0, conf)
+    poses, swapped, blended, _ = run.apply_classical_fallback(seq, 2, backing, walls, 1.0, conf)
     assert swapped == 3 and blended == 0 and seen["frames"] == 5 and seen["threshold"] == 2.0
     np.testing.assert_allclose(seen["depths"], [5.0] * 5, rtol=1e-6)  # metres, from the cached disparity
     motions = relative_poses(poses)
@@ -244,10 +244,10 @@ def test_the_run_takes_pnps_metric_motion_in_gated_pairs(monkeypatch):
                                atol=1e-9)
     np.testing.assert_allclose(motions[1, :3, :3], np.eye(3), atol=1e-12)  # the failed pair: the net's own
     np.testing.assert_allclose(motions[[0, 2, 3], :3, :3], np.stack([turn] * 3), atol=1e-9)
-    kept = relative_poses(run._classical_rotation_fallback(seq, 2, backing, walls, 1.0,
+    kept = relative_poses(run.apply_classical_fallback(seq, 2, backing, walls, 1.0,
                                                            RotationFallbackConfig(source="pnp", length_blend=0.0))[0])
     np.testing.assert_allclose(kept[:, :3, 3], relative_poses(backing)[:, :3, 3], atol=1e-9)  # translation="advo": the net's steps
-    halfway = relative_poses(run._classical_rotation_fallback(seq, 2, backing, walls, 1.0, RotationFallbackConfig(source="pnp"))[0])
+    halfway = relative_poses(run.apply_classical_fallback(seq, 2, backing, walls, 1.0, RotationFallbackConfig(source="pnp"))[0])
     np.testing.assert_allclose(halfway[[2, 3], :3, 3], [[0.0, 0.0, -0.225]] * 2, atol=1e-9)  # lengths halfway to PnP's 0.25
 
 

@@ -274,7 +274,7 @@ def test_a_pair_the_tracker_failed_on_keeps_the_nets_rotation(monkeypatch):
     seq = SimpleNamespace(calib=calib, __len__=lambda: 5)
     straight = _turning([0.0] * 4)
     walls = [np.full((8, 16), 0.311 / 5.0, dtype=np.float32)] * 5
-    poses, swapped, blended, _ = run._classical_rotation_fallback(seq, 2, straight, walls, 1.0, RotationFallbackConfig())
+    poses, swapped, blended, _ = run.apply_classical_fallback(seq, 2, straight, walls, 1.0, RotationFallbackConfig())
     assert swapped == 3 and blended == 0  # every read pair is gated; the failed one is neither
     yaw = np.degrees(np.arctan2(relative_poses(poses)[:, 0, 2], relative_poses(poses)[:, 2, 2]))
     np.testing.assert_allclose(yaw, [2.0, 0.0, 2.0, 2.0], atol=1e-9)
@@ -306,17 +306,17 @@ def test_one_drive_mixes_gated_blended_and_failed_pairs(monkeypatch):
         m = relative_poses(poses)
         return np.degrees(np.arctan2(m[:, 0, 2], m[:, 2, 2]))
 
-    poses, swapped, blended, _ = run._classical_rotation_fallback(seq, 2, straight, disparity, 1.0, RotationFallbackConfig())
+    poses, swapped, blended, _ = run.apply_classical_fallback(seq, 2, straight, disparity, 1.0, RotationFallbackConfig())
     assert (swapped, blended) == (2, 1)
     np.testing.assert_allclose(yaws(poses), [2.0, 2.0, 1.0, 0.0], atol=1e-9)
     statuses[:] = ["ok", "failed", "ok", "ok"]
-    poses, swapped, blended, _ = run._classical_rotation_fallback(seq, 2, straight, disparity, 1.0,
+    poses, swapped, blended, _ = run.apply_classical_fallback(seq, 2, straight, disparity, 1.0,
                                                                RotationFallbackConfig(min_yaw_deg=0.0, blend=0.0))
     assert (swapped, blended) == (1, 0)  # pair 1 faces the wall but failed: neither gated nor blended
     np.testing.assert_allclose(yaws(poses), [2.0, 0.0, 0.0, 0.0], atol=1e-9)
     statuses[:] = ["ok", "ok", "ok", "ok"]
     for cap, expected in ((1.9, [2.0, 2.0, 0.0, 0.0]), (2.1, [2.0, 2.0, 1.0, 1.0])):  # the readings differ by 2 degrees
-        poses, swapped, blended, _ = run._classical_rotation_fallback(seq, 2, straight, disparity, 1.0,
+        poses, swapped, blended, _ = run.apply_classical_fallback(seq, 2, straight, disparity, 1.0,
                                                                       RotationFallbackConfig(blend_cap_deg=cap))
         assert (swapped, blended) == (2, 0 if cap < 2 else 2)
         np.testing.assert_allclose(yaws(poses), expected, atol=1e-9)
@@ -364,7 +364,7 @@ def test_the_classical_step_takes_its_length_from_the_cached_depth(monkeypatch):
     straight = _turning([0.0] * 4, step=(0.0, 0.0, 1.5))
     walls = [np.full((8, 16), 0.311 / 5.0, dtype=np.float32)] * 5  # a wall 5 m away
     walls[3] = np.where(np.arange(16) < 8, walls[0], 0.0).astype(np.float32)  # frame 3: sky on the right half
-    poses, swapped, _, _ = run._classical_rotation_fallback(seq, 2, straight, walls, 1.0,
+    poses, swapped, _, _ = run.apply_classical_fallback(seq, 2, straight, walls, 1.0,
                                                          RotationFallbackConfig(translation="classical"))
     assert swapped == 3
     steps_out = relative_poses(poses)[:, :3, 3]
@@ -504,3 +504,44 @@ def test_background_steps_are_the_trackers_own_and_stop_when_cancelled(monkeypat
     with pytest.raises(ValueError, match="frame 2 is broken"):
         failed.raise_if_failed()  # without waiting: the error is already there
     BackgroundSteps(frames, np.eye(3), ClassicalVOConfig()).cancel()
+
+
+def test_the_variant_probe_reproduces_a_run_and_changes_only_what_its_variant_names(drive, tmp_path, capsys):
+    """tools/probe_fallback_variants.py on a finished run: the run's own settings give its trajectory back, a variant
+    with both blends off gives `advo run --rotation-blend 0 --length-blend 0` (whose tracker starts on the near
+    spans; here every frame faces near, so the same pairs); a bad variant is one line and exit 2."""
+    import importlib
+    import sys
+
+    from _paths import REPO
+
+    sys.path.insert(0, str(REPO / "tools"))
+    try:
+        probe = importlib.import_module("probe_fallback_variants")
+    finally:
+        sys.path.remove(str(REPO / "tools"))
+        sys.modules.pop("probe_fallback_variants", None)
+    d, _, _ = drive
+    _run(drive, tmp_path / "runs" / "00")
+    off, _ = _run(drive, tmp_path / "off", "--rotation-blend", "0", "--length-blend", "0")
+    alone, _ = _run(drive, tmp_path / "alone", "--rotation-fallback", "none")
+    gt, trajectories, stored = probe.drive_variants(d / "world", tmp_path / "runs" / "00", "00",
+                                                    [("off", {"blend": 0.0, "length_blend": 0.0})])
+    assert list(trajectories) == ["AD-VO alone", "as run", "off"] and gt.shape == stored.shape
+    np.testing.assert_allclose(trajectories["as run"], stored, atol=1e-6)  # the run's path, offline
+    np.testing.assert_allclose(trajectories["AD-VO alone"], alone, atol=1e-6)
+    np.testing.assert_allclose(trajectories["off"], off, atol=1e-6)
+    assert np.abs(trajectories["off"] - stored).max() > 1e-4  # the variant changed something
+    capsys.readouterr()
+    assert probe.main(["--world", str(d / "world"), "--runs", str(tmp_path / "runs"), "--seqs", "00",
+                       "--variant", "off:blend=0,length_blend=0"]) == 0
+    out, err = capsys.readouterr()
+    assert "largest pose difference" in err and [line.split("|")[1].strip() for line in out.splitlines()[2:]] == \
+        ["AD-VO alone", "as run", "off"]
+    assert probe.parse_variant("a:blend=0.25,translation=direction") == ("a", {"blend": 0.25, "translation": "direction"})
+    for bad, words in (("nocolon", "NAME:KEY=VALUE"), ("x:blend", "not KEY=VALUE"), ("x:speed=1", "unknown fallback key"),
+                       ("x:blend=2", "fallback.blend")):
+        capsys.readouterr()
+        assert probe.main(["--world", str(d / "world"), "--runs", str(tmp_path / "runs"), "--seqs", "00", "--variant", bad]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and words in err[0], (bad, err)

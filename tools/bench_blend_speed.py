@@ -1,7 +1,8 @@
 #!/usr/bin/env python3
-"""What the rotation blend costs `advo run`: the same drive run end to end (fresh output folder each time, so the
-depth stage runs too) with ``fallback.blend`` 0 (the tracker only over near spans), with the blend's tracker run
-after the VO stage in the main thread, and with it in its worker thread beside the depth net (the default).
+"""What the rotation and length blends cost `advo run`: the same drive run end to end (fresh output folder each time,
+so the depth stage runs too) with ``fallback.blend`` and ``fallback.length_blend`` 0 (the tracker only over near
+spans), with the blends' tracker run after the VO stage in the main thread, and with it in its worker thread beside
+the depth net (the default).
 Interleaved A B C A B C ... in one process, so a drifting machine's speed hits all three alike.
 
     .venv/bin/python tools/bench_blend_speed.py --input bench-out/shipped/world-val --seq 41 --rounds 2
@@ -56,14 +57,15 @@ def main(argv=None) -> int:
 
     disable_numpy_hugepage_advice()
     logging.basicConfig(level=logging.WARNING)
-    variants = {"no blend (near spans only)": (0.0, False), "blend 0.5, tracker after VO": (0.5, False),
-                "blend 0.5, tracker beside depth (default)": (0.5, True)}
+    blends = RotationFallbackConfig()  # the defaults: both blends on
+    variants = {"no blends (near spans only)": (RotationFallbackConfig(blend=0.0, length_blend=0.0), False),
+                "blends, tracker after VO": (blends, False), "blends, tracker beside depth (default)": (blends, True)}
     walls: dict[str, list[float]] = {k: [] for k in variants}
     frames = None
     for r in range(args.rounds):
-        for name, (blend, background) in variants.items():
+        for name, (fallback, background) in variants.items():
             with tempfile.TemporaryDirectory() as tmp:
-                conf = RunConfig(input=args.input, seq=args.seq, out=tmp, fallback=RotationFallbackConfig(blend=blend))
+                conf = RunConfig(input=args.input, seq=args.seq, out=tmp, fallback=fallback)
                 t0 = time.perf_counter()
                 if background:
                     run_module.main(conf)
@@ -79,7 +81,7 @@ def main(argv=None) -> int:
     for name, w in walls.items():
         med = statistics.median(w)
         results[name] = {"wall_s": [round(x, 2) for x in w], "median_s": round(med, 2), "frames_per_s": round(frames / med, 1),
-                         "ratio_to_no_blend": round(med / base, 3)}
+                         "ratio_to_no_blends": round(med / base, 3)}
         print(f"{name}: median {med:.1f} s, {frames / med:.1f} frames/s, {med / base:.2f}x the first")
     if args.out:
         args.out.write_text(json.dumps({"input": args.input, "seq": args.seq, "frames": frames, "results": results}, indent=1) + "\n")

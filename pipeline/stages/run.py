@@ -165,8 +165,8 @@ def main(conf: RunConfig) -> Path:
         if conf.rotation_fallback == "classical":
             t0 = time.perf_counter()
             steps = tracking.steps() if tracking is not None else None  # waits for the worker thread
-            poses, fallback_pairs, blended_pairs, relength_pairs = _classical_rotation_fallback(seq, cam, poses, disparity, baseline, conf.fallback,
-                                                                                steps)
+            poses, fallback_pairs, blended_pairs, relength_pairs = apply_classical_fallback(
+                seq, cam, poses, disparity, baseline, conf.fallback, steps)
             _timed(timings, "fallback_s", t0)  # beyond the depth and VO stages: the wait for the tracker included
             if tracking is not None:
                 timings["tracking_s"] = tracking.seconds  # the worker's own time, beside the depth net
@@ -256,8 +256,8 @@ def _background_tracking(conf: RunConfig, seq, cam: int):
             tracking.cancel()
 
 
-def _classical_rotation_fallback(seq, cam: int, poses: np.ndarray, disparity, baseline: float,
-                                 conf: RotationFallbackConfig, all_steps: list | None = None) -> tuple[np.ndarray, int, int, int]:
+def apply_classical_fallback(seq, cam: int, poses: np.ndarray, disparity, baseline: float, conf: RotationFallbackConfig,
+                             all_steps: list | None = None) -> tuple[np.ndarray, int, int, int]:
     """AD-VO's poses with the classical two-view rotation in near-facade turns (`pipeline.classical.fallback`),
     the rotation of every other read pair blended ``conf.blend`` of the way toward the classical one, and the step
     length of every read pair with enough tracked points on the cached depth blended ``conf.length_blend`` of the
@@ -314,7 +314,8 @@ def _classical_rotation_fallback(seq, cam: int, poses: np.ndarray, disparity, ba
     # for the length blend. PnP's steps are metric as they come; the essential matrix's are unit steps of camera
     # ``cam``, scaled by the median over their triangulated points of the cached depth against the unit-baseline
     # depth, then taken to camera 0 like every motion here (a turn moves camera 0 a little more or less than ``cam``).
-    wanted = mask & (conf.translation == "classical") | (read if conf.length_blend > 0 else np.zeros_like(read))
+    whole_steps = mask & (conf.translation == "classical")  # gated pairs whose classical step comes whole
+    wanted = whole_steps | (read if conf.length_blend > 0 else np.zeros_like(read))
     lengths = np.full(len(read), np.nan)
     if conf.source != "essential":
         lengths[wanted] = np.linalg.norm(classical[wanted, :3, 3], axis=1)
@@ -337,7 +338,7 @@ def _classical_rotation_fallback(seq, cam: int, poses: np.ndarray, disparity, ba
     blended = read & ~mask if conf.blend > 0 else np.zeros_like(mask)
     if conf.blend_cap_deg is not None and blended.any():  # readings too far apart are left as AD-VO's
         blended &= rotation_gap_deg(relative_poses(poses)[:, :3, :3], classical[:, :3, :3]) <= conf.blend_cap_deg
-    relength = np.isfinite(lengths) & ~(mask & (conf.translation == "classical")) if conf.length_blend > 0 else np.zeros_like(mask)
+    relength = np.isfinite(lengths) & ~whole_steps if conf.length_blend > 0 else np.zeros_like(mask)
     log.info("rotation fallback: tracked %d of %d frames in %d span(s); %d pairs took the classical rotation "
              "(facing < %.1f m, |yaw| >= %.2f deg), %d were blended %.2f of the way toward it; %d step lengths were "
              "blended %.2f of the way toward the metric classical one", tracked, len(poses), len(spans), int(mask.sum()),

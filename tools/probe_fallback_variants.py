@@ -1,0 +1,136 @@
+#!/usr/bin/env python3
+"""`advo run`'s classical fallback under other settings, offline: the devkit errors of finished runs' drives with
+the fallback's settings (`RotationFallbackConfig`) changed, through the run's own code path.
+
+    .venv/bin/python tools/probe_fallback_variants.py --world bench-out/shipped/world-val \\
+        --runs bench-out/shipped/val-lenblend/runs --seqs 40,41,42,43 \\
+        --variant no-length-blend:length_blend=0 --variant direction:translation=direction,length_blend=0
+
+RUNS/NAME holds a finished `advo run` of drive NAME of WORLD (e.g. bench_shipped's WORK/LABEL/runs): its disparity
+cache, run_config.yaml (the VO checkpoint, precision and fallback settings) and summary.json (the metric baseline).
+Per drive, AD-VO reads the cached disparity once and the classical tracker reads every frame once; then each
+variant is `pipeline.stages.run.apply_classical_fallback` with the run's fallback settings changed by its
+KEY=VALUE items (``NAME:KEY=VALUE,KEY=VALUE``; keys of `RotationFallbackConfig`). The run's own settings are the
+first row ("as run"), and its trajectory must come back (the largest pose difference is printed): the check that
+the offline path is the run's. Only the tracker's pairs over the whole drive are used (a variant with both blends
+at 0 gates from the same pairs instead of the near spans' fresh start: within a few hundredths of a point).
+Printed: t_err per drive and the mean. Synthetic-world numbers, not KITTI numbers. CPU: about 15 s a drive at
+640x192 (the tracker), then milliseconds per variant.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+
+def parse_variant(text: str) -> tuple[str, dict]:
+    """``"NAME:KEY=VALUE,KEY=VALUE"`` -> (NAME, {KEY: YAML value}); ValueError naming the item when malformed."""
+    import yaml
+
+    name, sep, items = text.partition(":")
+    if not sep or not name.strip() or not items.strip():
+        raise ValueError(f"--variant {text!r}: expected NAME:KEY=VALUE[,KEY=VALUE]")
+    values = {}
+    for item in items.split(","):
+        key, eq, value = item.partition("=")
+        if not eq or not key.strip():
+            raise ValueError(f"--variant {text!r}: {item!r} is not KEY=VALUE")
+        values[key.strip()] = yaml.safe_load(value)
+    return name.strip(), values
+
+
+def variant_config(base, values: dict):
+    """`RotationFallbackConfig` ``base`` with ``values`` set (its own checks run); ValueError for an unknown key."""
+    from dataclasses import fields
+
+    known = {f.name for f in fields(base)}
+    unknown = sorted(set(values) - known)
+    if unknown:
+        raise ValueError(f"unknown fallback key(s) {', '.join(unknown)} (known: {', '.join(sorted(known))})")
+    return replace(base, **values)
+
+
+def drive_variants(world: Path, run: Path, name: str, variants: list[tuple[str, dict]]):
+    """One finished run ``run`` of drive ``name`` of ``world`` -> (ground truth from the identity (N, 4, 4),
+    {"AD-VO alone", "as run", each variant's name: poses (N, 4, 4)}, the run's own trajectory (N, 4, 4))."""
+    import json
+
+    import numpy as np
+
+    from depth.engine.config import from_dict, load_yaml
+    from depth.errors import InputError
+    from pipeline.cache import DisparityCache
+    from pipeline.classical.odometry import estimate_steps
+    from pipeline.data.inputs import open_input
+    from pipeline.data.kitti import CameraImages
+    from pipeline.stages.run import FALLBACK_CLASSICAL, RunConfig, apply_classical_fallback
+    from vo.inference import PosePredictor
+    from vo.mirror import principal_axis
+    from vo.pose_io import read_kitti_poses
+
+    conf = from_dict(RunConfig, load_yaml(run / "run_config.yaml"), str(run / "run_config.yaml"))
+    if conf.rotation_fallback != "classical":
+        raise InputError(f"{run}: ran with rotation_fallback {conf.rotation_fallback!r}; the check against its "
+                         "trajectory needs 'classical'")
+    summary = json.loads((run / "summary.json").read_text())
+    stored = read_kitti_poses(run / "trajectory.txt")
+    configs = [("as run", conf.fallback)] + [(n, variant_config(conf.fallback, v)) for n, v in variants]
+    seq = open_input(str(world), seq=name, baseline=summary["baseline_m"])
+    if seq.poses is None:
+        raise InputError(f"{world}: drive {name} has no ground-truth poses")
+    disparity = DisparityCache(Path(summary["cache"])).sequence(name, cam=conf.cam)
+    K = seq.calib.K(conf.cam)
+    predictor = PosePredictor.from_checkpoint(conf.vo_ckpt, device=conf.device, precision=conf.precision,
+                                             symmetric=conf.vo_symmetric, mirror=conf.vo_mirror,  # as the run read
+                                             mirror_axis=principal_axis(float(K[0, 2]), seq.calib.image_size(conf.cam)[0]))
+    alone = predictor.run_sequence(disparity, batch_size=conf.batch_size)
+    steps = estimate_steps(CameraImages(seq, conf.cam), K, FALLBACK_CLASSICAL, progress=False)
+    out = {"AD-VO alone": alone}
+    for label, fallback in configs:
+        out[label] = apply_classical_fallback(seq, conf.cam, alone, disparity, summary["baseline_m"], fallback, steps)[0]
+    return np.linalg.inv(seq.poses[0]) @ seq.poses, out, stored  # the runs start at the identity
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter,
+                                epilog=__doc__.split("\n\n", 1)[1])
+    p.add_argument("--world", required=True, type=Path, help="the rendered world the runs drove (WORLD/sequences/NAME)")
+    p.add_argument("--runs", required=True, type=Path, help="folder of finished advo runs, one per drive (RUNS/NAME)")
+    p.add_argument("--seqs", required=True, help="comma-separated drive names, e.g. 40,41,42,43")
+    p.add_argument("--variant", action="append", default=[], metavar="NAME:KEY=VALUE[,KEY=VALUE]",
+                   help="a fallback setting to try (repeatable), e.g. no-length-blend:length_blend=0")
+    args = p.parse_args(argv)
+    try:
+        variants = [parse_variant(v) for v in args.variant]
+    except ValueError as e:
+        print(f"probe_fallback_variants: error: {e}", file=sys.stderr)
+        return 2
+
+    import numpy as np
+
+    from depth.errors import InputError
+    from vo.devkit import evaluate_sequence
+
+    names = [s for s in args.seqs.split(",") if s]
+    rows: dict[str, list[float]] = {}
+    for name in names:
+        try:
+            gt, trajectories, stored = drive_variants(args.world, args.runs / name, name, variants)
+        except (InputError, ValueError, FileNotFoundError, KeyError) as e:
+            print(f"probe_fallback_variants: error: {name}: {e}", file=sys.stderr)
+            return 2
+        print(f"{name}: largest pose difference to the run's trajectory {np.abs(trajectories['as run'] - stored).max():.1e}",
+              file=sys.stderr, flush=True)
+        for label, poses in trajectories.items():
+            rows.setdefault(label, []).append(evaluate_sequence(gt, poses).t_err_pct)
+    print("| variant (t_err %) | " + " | ".join(names) + " | mean |")
+    print("| --- |" + " --- |" * (len(names) + 1))
+    for label, values in rows.items():
+        print(f"| {label} | " + " | ".join(f"{t:.2f}" for t in values) + f" | {np.mean(values):.3f} |")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
