@@ -534,10 +534,21 @@ def test_the_variant_probe_reproduces_a_run_and_changes_only_what_its_variant_na
     assert np.abs(trajectories["off"] - stored).max() > 1e-4  # the variant changed something
     capsys.readouterr()
     assert probe.main(["--world", str(d / "world"), "--runs", str(tmp_path / "runs"), "--seqs", "00",
-                       "--variant", "off:blend=0,length_blend=0"]) == 0
+                       "--variant", "off:blend=0,length_blend=0", "--oracle"]) == 0
     out, err = capsys.readouterr()
     assert "largest pose difference" in err and [line.split("|")[1].strip() for line in out.splitlines()[2:]] == \
-        ["AD-VO alone", "as run", "off"]
+        ["AD-VO alone", "as run", "off"] + [f"as run, {part} (diagnostic)" for part in probe.with_true_parts(stored, gt)]
+    parts = probe.with_true_parts(stored, gt)  # each part of the truth put in; all of it gives the truth back
+    np.testing.assert_allclose(probe.with_true_parts(parts["true rotations"], gt)["true translations"], gt, atol=1e-9)
+    m_rot, m_len = relative_poses(parts["true rotations"]), relative_poses(parts["true step lengths"])
+    np.testing.assert_allclose(m_rot[:, :3, :3], relative_poses(gt)[:, :3, :3], atol=1e-9)
+    np.testing.assert_allclose(m_rot[:, :3, 3], relative_poses(stored)[:, :3, 3], atol=1e-9)
+    np.testing.assert_allclose(np.linalg.norm(m_len[:, :3, 3], axis=1), np.linalg.norm(relative_poses(gt)[:, :3, 3], axis=1),
+                               atol=1e-9)
+    t_dir, t_gt = relative_poses(parts["true directions of travel"])[:, :3, 3], relative_poses(gt)[:, :3, 3]
+    np.testing.assert_allclose(np.linalg.norm(t_dir, axis=1), np.linalg.norm(relative_poses(stored)[:, :3, 3], axis=1), atol=1e-9)
+    np.testing.assert_allclose(t_dir / np.linalg.norm(t_dir, axis=1, keepdims=True),
+                               t_gt / np.linalg.norm(t_gt, axis=1, keepdims=True), atol=1e-9)
     assert probe.parse_variant("a:blend=0.25,translation=direction") == ("a", {"blend": 0.25, "translation": "direction"})
     for bad, words in (("nocolon", "NAME:KEY=VALUE"), ("x:blend", "not KEY=VALUE"), ("x:speed=1", "unknown fallback key"),
                        ("x:blend=2", "fallback.blend")):

@@ -14,8 +14,10 @@ KEY=VALUE items (``NAME:KEY=VALUE,KEY=VALUE``; keys of `RotationFallbackConfig`)
 first row ("as run"), and its trajectory must come back (the largest pose difference is printed): the check that
 the offline path is the run's. Only the tracker's pairs over the whole drive are used (a variant with both blends
 at 0 gates from the same pairs instead of the near spans' fresh start: within a few hundredths of a point).
-Printed: t_err per drive and the mean. Synthetic-world numbers, not KITTI numbers. CPU: about 15 s a drive at
-640x192 (the tracker), then milliseconds per variant.
+``--oracle`` adds diagnostics, not methods: the run's trajectory re-chained with parts of the ground truth's motions
+(its rotations, its step lengths, its directions of travel, its whole translations; the rest the run's own), which
+say which part of the motion limits the trajectory. Printed: t_err per drive and the mean. Synthetic-world numbers,
+not KITTI numbers. CPU: about 15 s a drive at 640x192 (the tracker), then milliseconds per variant.
 """
 from __future__ import annotations
 
@@ -93,6 +95,22 @@ def drive_variants(world: Path, run: Path, name: str, variants: list[tuple[str, 
     return np.linalg.inv(seq.poses[0]) @ seq.poses, out, stored  # the runs start at the identity
 
 
+def with_true_parts(poses, gt):
+    """Poses (N, 4, 4) re-chained with parts of the ground truth's (N, 4, 4) motions: {"true rotations", "true step
+    lengths", "true directions of travel", "true translations": (N, 4, 4)}, the other parts the poses' own."""
+    import numpy as np
+
+    from vo.geometry import integrate, relative_poses
+
+    own, true = relative_poses(poses), relative_poses(gt)
+    R, t, R_gt, t_gt = own[:, :3, :3], own[:, :3, 3], true[:, :3, :3], true[:, :3, 3]
+    length, length_gt = (np.linalg.norm(x, axis=1, keepdims=True) for x in (t, t_gt))
+    unit, unit_gt = t / np.maximum(length, 1e-12), t_gt / np.maximum(length_gt, 1e-12)
+    start = (poses[0, :3, :3], poses[0, :3, 3])
+    return {"true rotations": integrate(R_gt, t, *start), "true step lengths": integrate(R, unit * length_gt, *start),
+            "true directions of travel": integrate(R, unit_gt * length, *start), "true translations": integrate(R, t_gt, *start)}
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter,
                                 epilog=__doc__.split("\n\n", 1)[1])
@@ -101,6 +119,9 @@ def main(argv=None) -> int:
     p.add_argument("--seqs", required=True, help="comma-separated drive names, e.g. 40,41,42,43")
     p.add_argument("--variant", action="append", default=[], metavar="NAME:KEY=VALUE[,KEY=VALUE]",
                    help="a fallback setting to try (repeatable), e.g. no-length-blend:length_blend=0")
+    p.add_argument("--oracle", action="store_true",
+                   help="also the run's trajectory with the ground truth's rotations, step lengths, directions or "
+                        "translations (diagnostics of what limits it, not methods)")
     args = p.parse_args(argv)
     try:
         variants = [parse_variant(v) for v in args.variant]
@@ -123,6 +144,9 @@ def main(argv=None) -> int:
             return 2
         print(f"{name}: largest pose difference to the run's trajectory {np.abs(trajectories['as run'] - stored).max():.1e}",
               file=sys.stderr, flush=True)
+        if args.oracle:
+            trajectories |= {f"as run, {part} (diagnostic)": poses
+                             for part, poses in with_true_parts(trajectories["as run"], gt).items()}
         for label, poses in trajectories.items():
             rows.setdefault(label, []).append(evaluate_sequence(gt, poses).t_err_pct)
     print("| variant (t_err %) | " + " | ".join(names) + " | mean |")
