@@ -247,8 +247,13 @@ def test_the_run_takes_pnps_metric_motion_in_gated_pairs(monkeypatch):
     kept = relative_poses(run.apply_classical_fallback(seq, 2, backing, walls, 1.0,
                                                            RotationFallbackConfig(source="pnp", length_blend=0.0))[0])
     np.testing.assert_allclose(kept[:, :3, 3], relative_poses(backing)[:, :3, 3], atol=1e-9)  # translation="advo": the net's steps
-    halfway = relative_poses(run.apply_classical_fallback(seq, 2, backing, walls, 1.0, RotationFallbackConfig(source="pnp"))[0])
-    np.testing.assert_allclose(halfway[[2, 3], :3, 3], [[0.0, 0.0, -0.225]] * 2, atol=1e-9)  # lengths halfway to PnP's 0.25
+    poses, swapped, blended, relengthed = run.apply_classical_fallback(seq, 2, backing, walls, 1.0, RotationFallbackConfig(source="pnp"))
+    halfway = relative_poses(poses)
+    assert (swapped, relengthed) == (3, 3)  # the failed pair is neither
+    # lengths halfway to PnP's (0.3041, -, 0.25, 0.25) along the net's direction, which PnP does not get a say in:
+    # the two readings disagree here on the sign of the step, and only the rotation and the length are blended
+    np.testing.assert_allclose(halfway[:, :3, 3], [[0.0, 0.0, -(0.2 + np.hypot(0.05, 0.3)) / 2], [0.0, 0.0, -0.2],
+                                                   [0.0, 0.0, -0.225], [0.0, 0.0, -0.225]], atol=1e-9)
 
 
 @pytest.fixture(scope="module")

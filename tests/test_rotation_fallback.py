@@ -274,8 +274,9 @@ def test_a_pair_the_tracker_failed_on_keeps_the_nets_rotation(monkeypatch):
     seq = SimpleNamespace(calib=calib, __len__=lambda: 5)
     straight = _turning([0.0] * 4)
     walls = [np.full((8, 16), 0.311 / 5.0, dtype=np.float32)] * 5
-    poses, swapped, blended, _ = run.apply_classical_fallback(seq, 2, straight, walls, 1.0, RotationFallbackConfig())
+    poses, swapped, blended, relengthed = run.apply_classical_fallback(seq, 2, straight, walls, 1.0, RotationFallbackConfig())
     assert swapped == 3 and blended == 0  # every read pair is gated; the failed one is neither
+    assert relengthed == 0  # the stub's steps have no triangulated points: no metric length, AD-VO's kept
     yaw = np.degrees(np.arctan2(relative_poses(poses)[:, 0, 2], relative_poses(poses)[:, 2, 2]))
     np.testing.assert_allclose(yaw, [2.0, 0.0, 2.0, 2.0], atol=1e-9)
     np.testing.assert_allclose(relative_poses(poses)[:, :3, 3], relative_poses(straight)[:, :3, 3], atol=1e-9)  # AD-VO's steps
@@ -373,6 +374,50 @@ def test_the_classical_step_takes_its_length_from_the_cached_depth(monkeypatch):
     np.testing.assert_allclose(steps_out[2], [0.48, 0.0, 0.64], atol=1e-6)
     np.testing.assert_allclose(np.linalg.norm(steps_out[3]), 1.5, atol=1e-6)  # too few points with depth
     np.testing.assert_allclose(steps_out[3] / 1.5, [0.6, 0.0, 0.8], atol=1e-6)
+    # the gate shut, the length blend alone: the net's direction at the mean of its 1.5 and the metric 0.8 m, the
+    # failed pair and the one without depth at the net's length
+    shut = RotationFallbackConfig(near_m=1e-6, blend=0.0)
+    poses, swapped, blended, relengthed = run.apply_classical_fallback(seq, 2, straight, walls, 1.0, shut)
+    assert (swapped, blended, relengthed) == (0, 0, 2)
+    np.testing.assert_allclose(relative_poses(poses)[:, :3, 3], [[0.0, 0.0, 1.15], [0.0, 0.0, 1.5], [0.0, 0.0, 1.15],
+                                                                 [0.0, 0.0, 1.5]], atol=1e-6)
+    # camera 2 sits 6 cm beside camera 0: the metric step is camera 0's, whose turn moves it a little differently
+    T_cam_cam0 = np.eye(4)
+    T_cam_cam0[0, 3] = 0.06
+    calib.T_cam_cam0 = lambda cam: T_cam_cam0
+    def metric_cam0(direction):  # camera 2's metric step (0.8 m along its unit step) seen as camera 0's
+        m_cam = np.eye(4)
+        m_cam[:3, :3], m_cam[:3, 3] = turn, 0.8 * np.asarray(direction)
+        return np.linalg.norm((np.linalg.inv(T_cam_cam0) @ m_cam @ T_cam_cam0)[:3, 3])
+
+    expected = [(1.5 + metric_cam0([0.0, 0.0, 1.0])) / 2, 1.5, (1.5 + metric_cam0([0.6, 0.0, 0.8])) / 2, 1.5]
+    assert abs(expected[0] - 1.15) > 5e-4 and abs(expected[2] - 1.15) > 5e-5  # the lever arm shows
+    poses = run.apply_classical_fallback(seq, 2, straight, walls, 1.0, shut)[0]
+    np.testing.assert_allclose(np.linalg.norm(relative_poses(poses)[:, :3, 3], axis=1), expected, atol=1e-6)
+
+
+def test_the_tracker_reads_every_frame_only_for_a_blend(monkeypatch):
+    """Either blend needs the classical motion of every pair, so the worker thread starts; with both at 0 (or the
+    fallback off, or PnP, which needs the cached depth) it does not."""
+    from types import SimpleNamespace
+
+    from pipeline.classical import background
+    from pipeline.stages import run
+    from pipeline.stages.run import RunConfig
+
+    started = []
+    monkeypatch.setattr(background, "BackgroundSteps", lambda frames, K, conf: started.append(1) or SimpleNamespace(cancel=lambda: None))
+    seq = SimpleNamespace(calib=SimpleNamespace(K=lambda cam: np.eye(3)))
+    cases = [({}, True), ({"blend": 0.0}, True), ({"length_blend": 0.0}, True), ({"blend": 0.0, "length_blend": 0.0}, False),
+             ({"source": "pnp"}, False)]
+    for fallback, wanted in cases:
+        conf = RunConfig(input="x", fallback=RotationFallbackConfig(**fallback))
+        assert conf.fallback.tracks_every_pair == (fallback.get("blend", 0.5) > 0 or fallback.get("length_blend", 0.5) > 0)
+        with run._background_tracking(conf, seq, 2) as tracking:
+            assert (tracking is not None) == wanted, fallback
+    with run._background_tracking(RunConfig(input="x", rotation_fallback="none"), seq, 2) as tracking:
+        assert tracking is None
+    assert len(started) == 3
 
 
 def test_run_takes_the_depth_aided_source_from_its_config_file(drive, tmp_path, capsys):
@@ -550,7 +595,7 @@ def test_the_variant_probe_reproduces_a_run_and_changes_only_what_its_variant_na
     np.testing.assert_allclose(t_dir / np.linalg.norm(t_dir, axis=1, keepdims=True),
                                t_gt / np.linalg.norm(t_gt, axis=1, keepdims=True), atol=1e-9)
     assert probe.parse_variant("a:blend=0.25,translation=direction") == ("a", {"blend": 0.25, "translation": "direction"})
-    for bad, words in (("nocolon", "NAME:KEY=VALUE"), ("x:blend", "not KEY=VALUE"), ("x:speed=1", "unknown fallback key"),
+    for bad, words in (("nocolon", "NAME:KEY=VALUE"), ("x:blend", "not KEY=VALUE"), ("x:speed=1", "unknown key"), ("x:blend=abc", "expected float"),
                        ("x:blend=2", "fallback.blend")):
         capsys.readouterr()
         assert probe.main(["--world", str(d / "world"), "--runs", str(tmp_path / "runs"), "--seqs", "00", "--variant", bad]) == 2

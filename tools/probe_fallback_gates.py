@@ -16,8 +16,9 @@ step, and for "joint" also its metric step) in the pairs it opens:
 - near < 20 m, |yaw| >= 0.42 deg; |yaw| >= 0.42 deg at any depth; every pair.
 
 ``--oracle`` adds the ground truth's motions under each gate: what a perfect reading of those pairs would give.
-The essential matrix under the default gate reproduces `advo run`'s default offline (its tracker
-over every frame instead of the near spans: within a few hundredths of a point). Printed: t_err per drive
+The essential matrix under the default gate reproduces `advo run --rotation-blend 0 --length-blend 0` offline (its
+tracker over every frame instead of the near spans: within a few hundredths of a point); `advo run`'s defaults also
+blend every pair, which this probe does not (tools/probe_fallback_variants.py tries those settings). Printed: t_err per drive
 (pairs swapped) and the mean over the drives. Synthetic-world numbers, not KITTI numbers. CPU: about a minute
 a drive at 640x192 (the joint refinement's least squares).
 """

@@ -12,18 +12,18 @@ Per drive, AD-VO reads the cached disparity once and the classical tracker reads
 variant is `pipeline.stages.run.apply_classical_fallback` with the run's fallback settings changed by its
 KEY=VALUE items (``NAME:KEY=VALUE,KEY=VALUE``; keys of `RotationFallbackConfig`). The run's own settings are the
 first row ("as run"), and its trajectory must come back (the largest pose difference is printed): the check that
-the offline path is the run's. Only the tracker's pairs over the whole drive are used (a variant with both blends
-at 0 gates from the same pairs instead of the near spans' fresh start: within a few hundredths of a point).
+the offline path is the run's. The tracker's pass over the whole drive is shared by every variant that blends; one
+with both blends at 0 tracks the near spans afresh, and one with ``source`` pnp or joint runs PnP, as the run would
+(seconds, not milliseconds).
 ``--oracle`` adds diagnostics, not methods: the run's trajectory re-chained with parts of the ground truth's motions
 (its rotations, its step lengths, its directions of travel, its whole translations; the rest the run's own), which
 say which part of the motion limits the trajectory. Printed: t_err per drive and the mean. Synthetic-world numbers,
-not KITTI numbers. CPU: about 15 s a drive at 640x192 (the tracker), then milliseconds per variant.
+not KITTI numbers. CPU: about 15 s a drive at 640x192 (the tracker), then milliseconds per blending variant.
 """
 from __future__ import annotations
 
 import argparse
 import sys
-from dataclasses import replace
 from pathlib import Path
 
 
@@ -43,20 +43,18 @@ def parse_variant(text: str) -> tuple[str, dict]:
     return name.strip(), values
 
 
-def variant_config(base, values: dict):
-    """`RotationFallbackConfig` ``base`` with ``values`` set (its own checks run); ValueError for an unknown key."""
-    from dataclasses import fields
+def variant_config(base, values: dict, name: str = "variant"):
+    """`RotationFallbackConfig` ``base`` with ``values`` set, checked as a --config file's keys are (types, ranges,
+    unknown keys): `depth.errors.InputError` naming the variant otherwise."""
+    from depth.engine.config import from_dict, to_dict
 
-    known = {f.name for f in fields(base)}
-    unknown = sorted(set(values) - known)
-    if unknown:
-        raise ValueError(f"unknown fallback key(s) {', '.join(unknown)} (known: {', '.join(sorted(known))})")
-    return replace(base, **values)
+    return from_dict(type(base), {**to_dict(base), **values}, f"--variant {name}")
 
 
-def drive_variants(world: Path, run: Path, name: str, variants: list[tuple[str, dict]]):
+def drive_variants(world: Path, run: Path, name: str, variants: list[tuple[str, dict]], vo_ckpt: Path | None = None):
     """One finished run ``run`` of drive ``name`` of ``world`` -> (ground truth from the identity (N, 4, 4),
-    {"AD-VO alone", "as run", each variant's name: poses (N, 4, 4)}, the run's own trajectory (N, 4, 4))."""
+    {"AD-VO alone", "as run", each variant's name: poses (N, 4, 4)}, the run's own trajectory (N, 4, 4)).
+    ``vo_ckpt``: the same VO checkpoint at another path (the run's recorded one has moved)."""
     import json
 
     import numpy as np
@@ -78,13 +76,13 @@ def drive_variants(world: Path, run: Path, name: str, variants: list[tuple[str, 
                          "trajectory needs 'classical'")
     summary = json.loads((run / "summary.json").read_text())
     stored = read_kitti_poses(run / "trajectory.txt")
-    configs = [("as run", conf.fallback)] + [(n, variant_config(conf.fallback, v)) for n, v in variants]
+    configs = [("as run", conf.fallback)] + [(n, variant_config(conf.fallback, v, n)) for n, v in variants]
     seq = open_input(str(world), seq=name, baseline=summary["baseline_m"])
     if seq.poses is None:
         raise InputError(f"{world}: drive {name} has no ground-truth poses")
     disparity = DisparityCache(Path(summary["cache"])).sequence(name, cam=conf.cam)
     K = seq.calib.K(conf.cam)
-    predictor = PosePredictor.from_checkpoint(conf.vo_ckpt, device=conf.device, precision=conf.precision,
+    predictor = PosePredictor.from_checkpoint(vo_ckpt or conf.vo_ckpt, device=conf.device, precision=conf.precision,
                                              symmetric=conf.vo_symmetric, mirror=conf.vo_mirror,  # as the run read
                                              mirror_axis=principal_axis(float(K[0, 2]), seq.calib.image_size(conf.cam)[0]))
     alone = predictor.run_sequence(disparity, batch_size=conf.batch_size)
@@ -119,6 +117,8 @@ def main(argv=None) -> int:
     p.add_argument("--seqs", required=True, help="comma-separated drive names, e.g. 40,41,42,43")
     p.add_argument("--variant", action="append", default=[], metavar="NAME:KEY=VALUE[,KEY=VALUE]",
                    help="a fallback setting to try (repeatable), e.g. no-length-blend:length_blend=0")
+    p.add_argument("--vo-ckpt", type=Path, help="the runs' VO checkpoint at another path (default: the path each run "
+                                                 "recorded); the check against the run's trajectory tells a wrong one")
     p.add_argument("--oracle", action="store_true",
                    help="also the run's trajectory with the ground truth's rotations, step lengths, directions or "
                         "translations (diagnostics of what limits it, not methods)")
@@ -138,7 +138,7 @@ def main(argv=None) -> int:
     rows: dict[str, list[float]] = {}
     for name in names:
         try:
-            gt, trajectories, stored = drive_variants(args.world, args.runs / name, name, variants)
+            gt, trajectories, stored = drive_variants(args.world, args.runs / name, name, variants, args.vo_ckpt)
         except (InputError, ValueError, FileNotFoundError, KeyError) as e:
             print(f"probe_fallback_variants: error: {name}: {e}", file=sys.stderr)
             return 2

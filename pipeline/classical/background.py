@@ -1,7 +1,7 @@
 """The classical two-view steps of a whole drive, computed in a worker thread while the caller does other work.
 
-`advo run` blends every pair's rotation toward the classical one (`pipeline.classical.fallback`), so the tracker
-reads every frame. It needs only the RGB frames, not the disparity, so it can start before the depth net runs.
+`advo run` blends every pair's rotation and step length toward the classical ones (`pipeline.classical.fallback`),
+so the tracker reads every frame. It needs only the RGB frames, not the disparity, so it can start before the depth net runs.
 OpenCV's tracking and RANSAC release the GIL, so the thread runs beside the net on cores the net leaves idle.
 """
 from __future__ import annotations

@@ -13,10 +13,10 @@ trajectories worse (BENCHMARKS.md). So a pair (t-1, t) takes the classical rotat
 - the classical estimate turns by at least ``min_yaw_deg`` in yaw.
 
 Every pair outside those turns that the tracker reads takes AD-VO's rotation moved ``blend`` of the way (geodesic) toward the
-classical one (`blend_rotations`; default 0.5, so the tracker runs over every frame). Two readings of one turn
-with partly independent errors, averaged: on the validation and hard windows of 00-07 halfway lowered the mean
-t_err of each of six trained nets' trajectories (BENCHMARKS.md, *Rotations blended*); 0 touches only the gated
-pairs and tracks only the spans that face a near surface. The blend was measured with ``source`` "essential";
+classical one (`blend_rotations`; default 0.5). Two readings of one turn with partly independent errors,
+averaged: on the validation and hard windows of 00-07 halfway lowered the mean t_err of each of six trained nets'
+trajectories (BENCHMARKS.md, *Rotations blended*); 0 touches only the gated pairs. The blend was measured with
+``source`` "essential";
 with "pnp" or "joint" it moves toward their rotations, over the whole drive, unmeasured. ``blend_cap_deg`` leaves a
 pair unblended where the two readings differ by more than that (off by default: measured no better).
 
@@ -25,7 +25,9 @@ over its triangulated points of the run's cached depth against their depth at un
 (`pipeline.classical.scale.step_scale`, as ``advo baseline --scale disparity`` scales its steps). On the
 validation windows of 00-07 the second errs by half as much (rmse 0.04-0.09 against 0.11-0.16 m/frame) and the
 two errors hardly correlate, so every read pair's length is moved ``length_blend`` of the way toward it
-(default 0.5; AD-VO's direction of travel kept, and AD-VO's length where too few points have depth).
+(default 0.5; AD-VO's direction of travel kept, and AD-VO's length where too few points have depth; BENCHMARKS.md,
+*Step lengths blended*). With "pnp" or "joint" the lengths move toward theirs, unmeasured. Either blend needs the
+tracker over every frame; with both at 0 it runs only over the spans that face a near surface.
 
 A gated pair keeps AD-VO's direction of travel by default. ``translation`` (`FALLBACK_TRANSLATIONS`)
 can also take the classical step there: its direction at AD-VO's step length ("direction"), or at the metric
@@ -64,7 +66,7 @@ class RotationFallbackConfig:
     pnp_threshold_px: float = 1.0  # PnP's RANSAC reprojection threshold (px at the tracked size)
     depth_weight: float = 0.1  # "joint": weight of the reprojection errors (depth-borne) beside the epipolar ones
     # each pair the tracker reads outside the gated ones: AD-VO's rotation moved this far toward the classical
-    # one (geodesic); 0 = only the gated pairs (the tracker then runs only over the near spans)
+    # one (geodesic); 0 = only the gated pairs (with length_blend 0 too, the tracker runs only over the near spans)
     blend: float = 0.5
     # no blend where AD-VO's and the classical rotation of a pair differ by more than this (degrees; None: every
     # read pair is blended): two readings that far apart are not one turn with small independent errors
@@ -85,7 +87,6 @@ class RotationFallbackConfig:
             raise InputError(f"fallback.translation must be one of {', '.join(FALLBACK_TRANSLATIONS)}, got {self.translation!r}")
         if self.source not in FALLBACK_SOURCES:
             raise InputError(f"fallback.source must be one of {', '.join(FALLBACK_SOURCES)}, got {self.source!r}")
-
 
     @property
     def tracks_every_pair(self) -> bool:
@@ -175,7 +176,7 @@ def with_classical_motions(poses: np.ndarray, classical: np.ndarray, mask: np.nd
     "advo" keeps the poses' own step, "direction" takes the classical step's direction at the own step's length,
     "classical" the classical step as it is (metric: scaled by the caller). Where ``blend_mask`` (N-1,) holds and
     ``mask`` does not, the own rotation is moved ``blend`` of the way toward the classical one (`blend_rotations`)
-    and the own step kept. Where ``lengths`` (N-1,) metric step lengths, NaN = none) is finite, a step of the own
+    and the own step kept. Where ``lengths`` ((N-1,) metric step lengths, NaN = none) is finite, a step of the own
     length (every pair but the gated ones under "classical") has its length moved ``length_blend`` of the way toward
     it (`blend_lengths`). The first pose and every other motion are kept; with nothing to change, ``poses`` is
     returned unchanged."""

@@ -53,22 +53,24 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--rotation-fallback", choices=("classical", "none"), default=None,
                         help="classical (default): in turns in front of a near surface (nearer than fallback.near_m = "
                              "11 m, turning >= fallback.min_yaw_deg = 0.42 deg/frame), where a disparity-only net "
-                             "reads least, take the classical two-view rotation and keep AD-VO's translation (fallback."
-                             "translation in a --config file: direction or classical take the classical step there "
-                             "too; fallback.source: pnp or joint use the cached depth, off by default), and move "
-                             "the rotation of every pair outside those turns --rotation-blend of the way toward the classical one. "
-                             "none: AD-VO alone (BENCHMARKS.md)")
+                             "reads least, take the classical two-view rotation and keep AD-VO's direction of travel "
+                             "(fallback.translation in a --config file: direction or classical take the classical step "
+                             "there too; fallback.source: pnp or joint use the cached depth, off by default); move "
+                             "the rotation of every pair outside those turns --rotation-blend of the way toward the "
+                             "classical one, and every pair's step length --length-blend of the way toward the "
+                             "tracker's metric one. none: AD-VO alone (BENCHMARKS.md)")
     parser.add_argument("--rotation-blend", type=float, metavar="W", default=None,
                         help="with --rotation-fallback classical: every pair the classical tracker reads, outside the "
                              "near-surface turns, takes AD-VO's rotation moved W of the way (geodesic) toward the "
                              "classical one (default 0.5, chosen on the validation windows; the tracker then runs over "
-                             "every frame; W in [0, 1]). With --length-blend 0 too: only the near-surface turns, "
-                             "tracked alone (faster)")
+                             "every frame; W in [0, 1]). 0: AD-VO's rotations outside those turns; with "
+                             "--length-blend 0 too, only the near-surface turns are tracked (the fast mode)")
     parser.add_argument("--length-blend", type=float, metavar="W", default=None,
                         help="with --rotation-fallback classical: every pair the classical tracker reads keeps AD-VO's "
                              "direction of travel, its step length moved W of the way toward the metric length of the "
                              "tracker's triangulated points against the cached depth (default 0.5, chosen on the "
-                             "validation windows; pairs with too few such points keep AD-VO's length; W in [0, 1])")
+                             "validation windows; pairs with too few such points keep AD-VO's length; W in [0, 1]). "
+                             "0: AD-VO's lengths")
     parser.add_argument("--cloud-stride", type=int, metavar="K", help="use every K-th frame for the cloud (default 3)")
     parser.add_argument("--max-depth", type=float, metavar="M", help="drop cloud points farther than M metres (default 40)")
     parser.add_argument("--voxel", type=float, metavar="M", help="cloud voxel size in metres (default 0.1)")

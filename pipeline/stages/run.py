@@ -275,7 +275,6 @@ def apply_classical_fallback(seq, cam: int, poses: np.ndarray, disparity, baseli
                                              with_classical_motions)
     from pipeline.classical.odometry import estimate_steps, to_cam0
     from pipeline.classical.pnp import pnp_steps
-    from pipeline.classical.scale import step_scale
     from pipeline.data.kitti import CameraImages, FrameSpan
     from vo.geometry import relative_poses, to_homogeneous
 
@@ -310,35 +309,24 @@ def apply_classical_fallback(seq, cam: int, poses: np.ndarray, disparity, baseli
                 unit_steps.update((a + j, step) for j, step in enumerate(steps) if step.status == "ok")
             bar.update(b - a)
     mask = fallback_mask(facing, classical, conf) & read  # from the rotations alone (the step lengths do not enter)
-    # metric step lengths (NaN = none) of the pairs that need one: the gated ones under "classical", every read one
-    # for the length blend. PnP's steps are metric as they come; the essential matrix's are unit steps of camera
-    # ``cam``, scaled by the median over their triangulated points of the cached depth against the unit-baseline
-    # depth, then taken to camera 0 like every motion here (a turn moves camera 0 a little more or less than ``cam``).
+    own_length = np.linalg.norm(np.diff(poses[:, :3, 3], axis=0), axis=1)  # AD-VO's |step| per pair (a rotation keeps it)
     whole_steps = mask & (conf.translation == "classical")  # gated pairs whose classical step comes whole
     wanted = whole_steps | (read if conf.length_blend > 0 else np.zeros_like(read))
-    lengths = np.full(len(read), np.nan)
-    if conf.source != "essential":
-        lengths[wanted] = np.linalg.norm(classical[wanted, :3, 3], axis=1)
+    if conf.source != "essential":  # PnP's steps are metric as they come
+        lengths = np.where(wanted, np.linalg.norm(classical[:, :3, 3], axis=1), np.nan)
     else:
-        image_size = calib.image_size(cam)  # the tracked pixels' frame
-        depths = _DepthMaps(disparity, 0, len(disparity), fx_w, baseline)  # 0 = none (sky)
-        metric_motions = {}
-        for k in np.flatnonzero(wanted):
-            step = unit_steps[k]
-            scale = step_scale(step, depths[k], image_size, FALLBACK_CLASSICAL)
-            if scale is not None:
-                metric_motions[k] = to_cam0(to_homogeneous(step.R[None], step.t[None] * scale), T_cam_cam0)[0]
-                lengths[k] = np.linalg.norm(metric_motions[k][:3, 3])
-        if conf.translation == "classical":  # a gated pair's classical step, at AD-VO's length where it has none
-            advo_length = np.linalg.norm(np.diff(poses[:, :3, 3], axis=0), axis=1)  # |step| of each pair (a rotation keeps it)
-            for k in np.flatnonzero(mask):
-                step = unit_steps[k]
-                classical[k] = metric_motions.get(k, to_cam0(to_homogeneous(step.R[None], step.t[None] * advo_length[k]),
-                                                             T_cam_cam0)[0])
+        metric = _metric_motions(unit_steps, np.flatnonzero(wanted), _DepthMaps(disparity, 0, len(disparity), fx_w, baseline),
+                                 calib.image_size(cam), T_cam_cam0)
+        lengths = np.full(len(read), np.nan)
+        for k, motion in metric.items():
+            lengths[k] = np.linalg.norm(motion[:3, 3])
+        for k in np.flatnonzero(whole_steps):  # the classical step, at AD-VO's length where it has no metric one
+            classical[k] = metric[k] if k in metric else _cam0_motion(unit_steps[k], own_length[k], T_cam_cam0)
     blended = read & ~mask if conf.blend > 0 else np.zeros_like(mask)
     if conf.blend_cap_deg is not None and blended.any():  # readings too far apart are left as AD-VO's
         blended &= rotation_gap_deg(relative_poses(poses)[:, :3, :3], classical[:, :3, :3]) <= conf.blend_cap_deg
-    relength = np.isfinite(lengths) & ~whole_steps if conf.length_blend > 0 else np.zeros_like(mask)
+    # a standing step has no direction to keep (blend_lengths leaves it): not counted
+    relength = np.isfinite(lengths) & ~whole_steps & (own_length > 1e-12) if conf.length_blend > 0 else np.zeros_like(mask)
     log.info("rotation fallback: tracked %d of %d frames in %d span(s); %d pairs took the classical rotation "
              "(facing < %.1f m, |yaw| >= %.2f deg), %d were blended %.2f of the way toward it; %d step lengths were "
              "blended %.2f of the way toward the metric classical one", tracked, len(poses), len(spans), int(mask.sum()),
@@ -346,6 +334,29 @@ def apply_classical_fallback(seq, cam: int, poses: np.ndarray, disparity, baseli
     poses = with_classical_motions(poses, classical, mask, conf.translation, blended, conf.blend,
                                    np.where(relength, lengths, np.nan), conf.length_blend)
     return poses, int(mask.sum()), int(blended.sum()), int(relength.sum())
+
+
+def _cam0_motion(step, length: float, T_cam_cam0: np.ndarray) -> np.ndarray:
+    """A unit essential-matrix `Step` of camera c at ``length`` -> camera 0's motion (4, 4) (a turn moves camera 0 a
+    little more or less than camera c)."""
+    from pipeline.classical.odometry import to_cam0
+    from vo.geometry import to_homogeneous
+
+    return to_cam0(to_homogeneous(step.R[None], step.t[None] * length), T_cam_cam0)[0]
+
+
+def _metric_motions(unit_steps: dict, pairs, depths, image_size, T_cam_cam0: np.ndarray) -> dict[int, np.ndarray]:
+    """The metric camera-0 motions (4, 4) of those ``pairs`` whose unit `Step` (``unit_steps[k]``) has enough
+    triangulated points on ``depths[k]`` (the depth map of the pair's first frame): the length is the median ratio
+    of the measured to the unit-baseline depth (`pipeline.classical.scale.step_scale`); pairs without are left out."""
+    from pipeline.classical.scale import step_scale
+
+    out = {}
+    for k in pairs:
+        scale = step_scale(unit_steps[k], depths[k], image_size, FALLBACK_CLASSICAL)
+        if scale is not None:
+            out[int(k)] = _cam0_motion(unit_steps[k], scale, T_cam_cam0)
+    return out
 
 
 class _DepthMaps:
