@@ -40,23 +40,30 @@ class Tracker:
                                         mask=mask, blockSize=7)
         return np.empty((0, 2), np.float32) if found is None else found.reshape(-1, 2).astype(np.float32)
 
-    def step(self, gray: np.ndarray):
+    def _follow(self, gray: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The current points followed from the previous frame into ``gray``: (ok (M,) bool, their positions (M, 2)):
+        tracked both ways within ``fb_max_error`` px and landing off the border."""
         import cv2
 
+        c = self.conf
+        lk = dict(winSize=(c.lk_window, c.lk_window), maxLevel=c.lk_levels,
+                  criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 0.01))
+        fwd, st1, _ = cv2.calcOpticalFlowPyrLK(self.prev, gray, self.points.reshape(-1, 1, 2), None, **lk)
+        bwd, st2, _ = cv2.calcOpticalFlowPyrLK(gray, self.prev, fwd, None, **lk)
+        fwd, bwd = fwd.reshape(-1, 2), bwd.reshape(-1, 2)
+        h, w = gray.shape
+        b = c.border * w
+        ok = (st1.ravel() == 1) & (st2.ravel() == 1) & (np.linalg.norm(bwd - self.points, axis=1) < c.fb_max_error)
+        ok &= (fwd[:, 0] >= b) & (fwd[:, 0] <= w - 1 - b) & (fwd[:, 1] >= b) & (fwd[:, 1] <= h - 1 - b)
+        return ok, fwd
+
+    def step(self, gray: np.ndarray):
         c = self.conf
         empty = np.empty((0, 2), np.float32)
         if self.prev is None or len(self.points) == 0:
             p0 = p1 = empty
         else:
-            lk = dict(winSize=(c.lk_window, c.lk_window), maxLevel=c.lk_levels,
-                      criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 0.01))
-            fwd, st1, _ = cv2.calcOpticalFlowPyrLK(self.prev, gray, self.points.reshape(-1, 1, 2), None, **lk)
-            bwd, st2, _ = cv2.calcOpticalFlowPyrLK(gray, self.prev, fwd, None, **lk)
-            fwd, bwd = fwd.reshape(-1, 2), bwd.reshape(-1, 2)
-            h, w = gray.shape
-            b = c.border * w
-            ok = (st1.ravel() == 1) & (st2.ravel() == 1) & (np.linalg.norm(bwd - self.points, axis=1) < c.fb_max_error)
-            ok &= (fwd[:, 0] >= b) & (fwd[:, 0] <= w - 1 - b) & (fwd[:, 1] >= b) & (fwd[:, 1] <= h - 1 - b)
+            ok, fwd = self._follow(gray)
             p0, p1 = self.points[ok], fwd[ok]
         keep = p1
         if len(keep) < c.min_tracks:

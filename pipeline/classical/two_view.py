@@ -126,7 +126,6 @@ def refine_forward(p0, p1, K, R, t, huber_px: float, prior_deg: float, prior_hea
     x1 = np.c_[p1, np.ones(len(p1))] @ Ki.T
     T_ji = -R.T @ t.ravel()
     sign = 1.0 if T_ji[2] >= 0 else -1.0
-    h = sign * T_ji / np.linalg.norm(T_ji)
     w_prior = 1.0 / np.radians(prior_deg)
     centre = np.asarray(prior_heading, dtype=np.float64)
 
@@ -144,7 +143,7 @@ def refine_forward(p0, p1, K, R, t, huber_px: float, prior_deg: float, prior_hea
         return np.vstack([huber_slope(r, huber_px)[:, None] * dr_dx, prior_rows])
 
     rvec = cv2.Rodrigues(R.T)[0].ravel()
-    starts = [np.r_[rvec, np.arctan2(h[0], h[2]), np.arcsin(np.clip(h[1], -1, 1))], np.r_[rvec, centre]]
+    starts = [np.r_[rvec, heading_angles(T_ji)], np.r_[rvec, centre]]
     # xtol 1e-7 rad (6e-6 deg) lies far below what ~0.15 px tracks resolve: a third fewer evaluations than 1e-9,
     # the same steps within 1e-8 (299 pairs of validation window 41)
     x, _ = min((levenberg_marquardt(residuals, x, iters, jacobian, xtol=1e-7) for x in starts), key=lambda xc: xc[1])

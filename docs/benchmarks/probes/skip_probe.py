@@ -23,14 +23,7 @@ class IdTracker(Tracker):
         if self.prev is None or len(self.points) == 0:
             p0 = p1 = np.empty((0, 2), np.float32); kept_ids = np.empty(0, int)
         else:
-            lk = dict(winSize=(c.lk_window, c.lk_window), maxLevel=c.lk_levels,
-                      criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 0.01))
-            fwd, st1, _ = cv2.calcOpticalFlowPyrLK(self.prev, gray, self.points.reshape(-1, 1, 2), None, **lk)
-            bwd, st2, _ = cv2.calcOpticalFlowPyrLK(gray, self.prev, fwd, None, **lk)
-            fwd, bwd = fwd.reshape(-1, 2), bwd.reshape(-1, 2)
-            h, w = gray.shape; b = c.border * w
-            ok = (st1.ravel() == 1) & (st2.ravel() == 1) & (np.linalg.norm(bwd - self.points, axis=1) < c.fb_max_error)
-            ok &= (fwd[:, 0] >= b) & (fwd[:, 0] <= w - 1 - b) & (fwd[:, 1] >= b) & (fwd[:, 1] <= h - 1 - b)
+            ok, fwd = self._follow(gray)  # the library tracker's own forward-backward step
             p0, p1, kept_ids = self.points[ok], fwd[ok], self.ids[ok]
         keep, ids = p1, kept_ids
         if len(keep) < c.min_tracks:
