@@ -11,6 +11,7 @@ import yaml
 
 from depth.errors import InputError
 from pipeline.classical.fallback import (RotationFallbackConfig, blend_lengths, blend_rotations, facing_depth, fallback_mask,
+                                        opposed_steps,
                                         rotation_gap_deg, tracked_spans, with_classical_motions)
 from vo.geometry import euler_to_matrix, integrate, relative_poses, to_homogeneous
 
@@ -103,6 +104,17 @@ def test_a_length_blend_moves_the_step_lengths_and_keeps_their_directions():
         blend_lengths(steps, lengths[:3], 0.5)
     with pytest.raises(InputError, match="fallback.length_blend"):
         RotationFallbackConfig(length_blend=float("nan"))
+
+
+def test_a_length_far_from_the_metric_one_takes_it_whole():
+    steps = np.array([[0.0, 0.0, 1.2], [0.0, 0.0, 0.5], [0.0, 0.0, 0.2], [0.0, 0.0, 0.9]])
+    lengths = np.array([0.5, 0.6, 0.5, np.nan])
+    # hand-worked at factor 2: 1.2 is 2.4x 0.5 (whole: 0.5), 0.5 against 0.6 blended (0.55), 0.2 is 0.4x (whole), no length
+    np.testing.assert_allclose(blend_lengths(steps, lengths, 0.5, outlier_ratio=2.0)[:, 2], [0.5, 0.55, 0.5, 0.9], atol=1e-12)
+    np.testing.assert_allclose(blend_lengths(steps, lengths, 0.5)[:, 2], [0.85, 0.55, 0.35, 0.9], atol=1e-12)
+    for bad in (1.0, 0.5, float("nan")):
+        with pytest.raises(InputError, match="length_outlier_ratio"):
+            RotationFallbackConfig(length_outlier_ratio=bad)
 
 
 def test_with_classical_motions_blends_the_lengths_of_every_own_step():
@@ -339,6 +351,74 @@ def test_a_gated_pair_can_take_the_classical_step_or_its_direction():
         with_classical_motions(backing, true_motions, mask, "gt")
     with pytest.raises(InputError, match="fallback.translation"):
         RotationFallbackConfig(translation="gt")
+
+
+def test_opposed_steps_are_the_pairs_that_point_more_than_90_degrees_apart():
+    own = np.array([[0.0, 0.0, -0.2], [0.0, 0.0, 0.5], [1.0, 0.0, 0.0], [0.0, 0.0, 0.0], [0.3, 0.0, -0.1]])
+    classical = np.array([[0.1, 0.0, 1.0], [0.0, 0.0, 1.0], [0.0, 0.0, 1.0], [0.0, 0.0, 1.0], [-0.2, 0.0, 1.0]])
+    # hand-worked dot products: -0.2, 0.5, 0 (exactly 90 degrees: not opposed), standing, -0.06 - 0.1
+    np.testing.assert_array_equal(opposed_steps(own, classical), [True, False, False, False, True])
+    np.testing.assert_array_equal(opposed_steps(own, np.zeros_like(own)), np.zeros(5, bool))  # no classical step
+    with pytest.raises(ValueError, match="opposed_steps"):
+        opposed_steps(own, classical[:4])
+
+
+def test_an_opposed_step_takes_the_trackers_direction_or_step():
+    truth = _turning([0.0, 2.0, 2.0, 0.0], step=(0.1, 0.0, 1.0))
+    net = integrate(relative_poses(truth)[:, :3, :3], np.array([[0.1, 0, 1], [0, 0, -0.5], [0, 0, -0.5], [0.1, 0, 1.0]]))
+    classical = relative_poses(truth)
+    opposed = np.array([False, True, True, False])
+    gate = np.array([False, False, True, False])
+    unit = np.array([0.1, 0.0, 1.0]) / np.hypot(0.1, 1.0)
+    out = relative_poses(with_classical_motions(net, classical, np.zeros(4, bool), opposed=opposed,
+                                                opposed_translation="direction"))
+    np.testing.assert_allclose(out[1:3, :3, 3], [unit * 0.5, unit * 0.5], atol=1e-9)  # the tracker's way, the net's 0.5 m
+    np.testing.assert_allclose(out[[0, 3]], relative_poses(net)[[0, 3]], atol=1e-9)
+    whole = relative_poses(with_classical_motions(net, classical, gate, "advo", opposed=opposed, opposed_translation="classical"))
+    np.testing.assert_allclose(whole[1:3, :3, 3], classical[1:3, :3, 3], atol=1e-9)  # gated under "advo" too
+    # a gated pair under "direction" is taken as the gate says; the length blend comes after the direction
+    lengths = np.array([np.nan, 1.5, 1.5, np.nan])
+    mixed = relative_poses(with_classical_motions(net, classical, gate, "direction", None, 0.0, lengths, 0.5,
+                                                  opposed, "classical"))
+    np.testing.assert_allclose(mixed[1, :3, 3], classical[1, :3, 3], atol=1e-9)  # whole: no length blend
+    np.testing.assert_allclose(mixed[2, :3, 3], unit * 1.0, atol=1e-9)  # the gate's direction, (0.5 + 1.5) / 2 m
+    np.testing.assert_array_equal(with_classical_motions(net, classical, np.zeros(4, bool), opposed=np.zeros(4, bool),
+                                                         opposed_translation="direction"), net)
+    with pytest.raises(ValueError, match="opposed mask"):
+        with_classical_motions(net, classical, gate, opposed=opposed[:3], opposed_translation="direction")
+    with pytest.raises(ValueError, match="opposed_translation"):
+        with_classical_motions(net, classical, gate, opposed=opposed, opposed_translation="gt")
+    with pytest.raises(InputError, match="fallback.opposed"):
+        RotationFallbackConfig(opposed="forward")
+
+
+def test_the_run_takes_the_trackers_direction_where_the_net_reads_a_step_backwards(monkeypatch):
+    """A fake drive along open road (never gated): the tracker (stubbed) reads every pair as a straight unit step
+    forward and fails on pair 3; the net reads pairs 1 and 3 backwards. With ``opposed="direction"`` pair 1 steps
+    forward at the net's length; pair 3 (not read) and the default keep the net's steps."""
+    from types import SimpleNamespace
+
+    import pipeline.classical.odometry as odometry
+    from pipeline.classical.two_view import Step
+    from pipeline.stages import run
+
+    statuses = ["ok", "ok", "ok", "failed"]
+    monkeypatch.setattr(odometry, "estimate_steps", lambda images, K, conf, progress=True:
+                        [Step(np.eye(3), np.array([0.0, 0.0, 1.0]), statuses[j]) for j in range(len(images) - 1)])
+    calib = SimpleNamespace(fx_over_width=lambda cam: 0.311, K=lambda cam: np.eye(3), T_cam_cam0=lambda cam: np.eye(4),
+                            image_size=lambda cam: (16, 8))
+    seq = SimpleNamespace(calib=calib, __len__=lambda: 5)
+    steps = np.array([[0.0, 0.0, 1.0], [0.0, 0.0, -0.4], [0.0, 0.0, 1.0], [0.0, 0.0, -0.4]])
+    net = integrate(np.tile(np.eye(3), (4, 1, 1)), steps)
+    road = [np.full((8, 16), 0.311 / 50.0, dtype=np.float32)] * 5
+    conf = RotationFallbackConfig(blend=0.0, length_blend=0.0, opposed="direction")
+    poses, swapped, blended, _ = run.apply_classical_fallback(seq, 2, net, road, 1.0, conf)
+    assert (swapped, blended) == (0, 0)
+    want = steps.copy()
+    want[1] = [0.0, 0.0, 0.4]
+    np.testing.assert_allclose(relative_poses(poses)[:, :3, 3], want, atol=1e-9)
+    poses, *_ = run.apply_classical_fallback(seq, 2, net, road, 1.0, RotationFallbackConfig(blend=0.0, length_blend=0.0))
+    np.testing.assert_allclose(relative_poses(poses)[:, :3, 3], steps, atol=1e-9)  # the default: the net's
 
 
 def test_the_classical_step_takes_its_length_from_the_cached_depth(monkeypatch):

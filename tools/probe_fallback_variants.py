@@ -12,8 +12,9 @@ Per drive, AD-VO reads the cached disparity once and the classical tracker reads
 variant is `pipeline.stages.run.apply_classical_fallback` with the run's fallback settings changed by its
 KEY=VALUE items (``NAME:KEY=VALUE,KEY=VALUE``; keys of `RotationFallbackConfig`). The run's own settings are the
 first row ("as run"), and its trajectory must come back (the largest pose difference is printed): the check that
-the offline path is the run's. The tracker's pass over the whole drive is shared by every variant that blends; one
-with both blends at 0 tracks the near spans afresh, and one with ``source`` pnp or joint runs PnP, as the run would
+the offline path is the run's. The tracker's pass over the whole drive is shared by every variant that reads every
+pair; one with both blends at 0 (and ``opposed`` off) tracks the near spans afresh, and one with ``source`` pnp or
+joint runs PnP, as the run would
 (seconds, not milliseconds).
 ``--oracle`` adds diagnostics, not methods: the run's trajectory re-chained with parts of the ground truth's motions
 (its rotations, its step lengths, its directions of travel, its whole translations; the rest the run's own), which

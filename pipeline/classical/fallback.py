@@ -29,6 +29,11 @@ two errors hardly correlate, so every read pair's length is moved ``length_blend
 *Step lengths blended*). With "pnp" or "joint" the lengths move toward theirs, unmeasured. Either blend needs the
 tracker over every frame; with both at 0 it runs only over the spans that face a near surface.
 
+Two options are off by default, measured on the validation windows and not adopted (BENCHMARKS.md, *Steps read
+backwards*): ``opposed`` gives a read pair whose AD-VO step points more than 90 degrees from the tracker's
+direction of travel (whose sign cheirality fixes) the tracker's direction or step (`opposed_steps`), and
+``length_outlier_ratio`` gives a pair whose two lengths differ by more than that factor the metric length whole.
+
 A gated pair keeps AD-VO's direction of travel by default. ``translation`` (`FALLBACK_TRANSLATIONS`)
 can also take the classical step there: its direction at AD-VO's step length ("direction"), or at the metric
 length the run's own disparity gives its tracked points ("classical", `pipeline.classical.scale.step_scale`;
@@ -74,24 +79,35 @@ class RotationFallbackConfig:
     # each read pair's step length (AD-VO's direction kept) moved this far toward the metric length the tracker's
     # triangulated points give against the run's cached depth (`pipeline.classical.scale.step_scale`); 0 = AD-VO's
     length_blend: float = 0.5
+    # a read pair whose AD-VO step points more than 90 degrees from the tracker's direction of travel (AD-VO reading
+    # a creep as backing off): its step as FALLBACK_TRANSLATIONS says ("advo" = kept as AD-VO's)
+    opposed: str = "advo"
+    # a read pair whose AD-VO length and metric length differ by more than this factor (either way) takes the metric
+    # length whole instead of the blend (None: every pair blended by length_blend)
+    length_outlier_ratio: float | None = None
 
     def __post_init__(self) -> None:
         from depth.errors import InputError
 
         check_ranges(self, {"near_m": ">0", "min_yaw_deg": ">=0", "pnp_threshold_px": ">0", "depth_weight": ">0",
                             "blend_cap_deg": ">0"}, "fallback.")
+        if self.length_outlier_ratio is not None and not self.length_outlier_ratio > 1.0:  # also refuses NaN
+            raise InputError(f"fallback.length_outlier_ratio must be > 1, got {self.length_outlier_ratio}")
         for key in ("blend", "length_blend"):
             if not 0.0 <= getattr(self, key) <= 1.0:  # also refuses NaN
                 raise InputError(f"fallback.{key} must lie in [0, 1], got {getattr(self, key)}")
         if self.translation not in FALLBACK_TRANSLATIONS:
             raise InputError(f"fallback.translation must be one of {', '.join(FALLBACK_TRANSLATIONS)}, got {self.translation!r}")
+        if self.opposed not in FALLBACK_TRANSLATIONS:
+            raise InputError(f"fallback.opposed must be one of {', '.join(FALLBACK_TRANSLATIONS)}, got {self.opposed!r}")
         if self.source not in FALLBACK_SOURCES:
             raise InputError(f"fallback.source must be one of {', '.join(FALLBACK_SOURCES)}, got {self.source!r}")
 
     @property
     def tracks_every_pair(self) -> bool:
-        """Whether the tracker must read every pair (a rotation or length blend), not only the near spans."""
-        return self.blend > 0 or self.length_blend > 0
+        """Whether the tracker must read every pair (a rotation or length blend, or the opposed steps' check), not only
+        the near spans."""
+        return self.blend > 0 or self.length_blend > 0 or self.opposed != "advo"
 
 
 def facing_depth(disparity: np.ndarray, fx_over_width: float, baseline_m: float) -> float:
@@ -155,22 +171,45 @@ def rotation_gap_deg(R_a: np.ndarray, R_b: np.ndarray) -> np.ndarray:
     return np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
 
 
-def blend_lengths(steps: np.ndarray, lengths: np.ndarray, weight: float) -> np.ndarray:
+def blend_lengths(steps: np.ndarray, lengths: np.ndarray, weight: float, outlier_ratio: float | None = None) -> np.ndarray:
     """Steps (N, 3) with their lengths moved ``weight`` of the way toward ``lengths`` (N,), their directions kept;
-    a step whose length is NaN there, or which does not move, is kept as it is."""
+    a step whose length is NaN there, or which does not move, is kept as it is. With ``outlier_ratio``, a step longer
+    or shorter than its length there by more than that factor takes that length whole."""
     steps, lengths = np.asarray(steps, dtype=np.float64), np.asarray(lengths, dtype=np.float64)
     if steps.ndim != 2 or steps.shape[1] != 3 or lengths.shape != (len(steps),):
         raise ValueError(f"blend_lengths: expected (N, 3) steps and (N,) lengths, got {steps.shape} and {lengths.shape}")
     own = np.linalg.norm(steps, axis=1)
     use = np.isfinite(lengths) & (own > 1e-12)
     out = steps.copy()
-    out[use] *= ((1.0 - weight) + weight * lengths[use] / own[use])[:, None]
+    ratio = lengths[use] / own[use]
+    w = np.full(len(ratio), float(weight))
+    if outlier_ratio is not None:
+        w[(ratio > outlier_ratio) | (ratio < 1.0 / outlier_ratio)] = 1.0
+    out[use] *= ((1.0 - w) + w * ratio)[:, None]
     return out
+
+
+def opposed_steps(own: np.ndarray, classical: np.ndarray) -> np.ndarray:
+    """Steps own (N, 3) and classical (N, 3) -> (N,) bool: where they point more than 90 degrees apart (neither
+    standing still)."""
+    own, classical = np.asarray(own, dtype=np.float64), np.asarray(classical, dtype=np.float64)
+    if own.shape != classical.shape or own.ndim != 2 or own.shape[1] != 3:
+        raise ValueError(f"opposed_steps: expected two (N, 3) step stacks, got {own.shape} and {classical.shape}")
+    moving = (np.linalg.norm(own, axis=1) > 1e-12) & (np.linalg.norm(classical, axis=1) > 1e-12)
+    return moving & ((own * classical).sum(1) < 0)
+
+
+def step_sources(mask: np.ndarray, translation: str, opposed: np.ndarray, opposed_translation: str) -> np.ndarray:
+    """Which step each pair takes, (N-1,) of `FALLBACK_TRANSLATIONS`: the gated pairs (``mask``) as ``translation``
+    says, the ``opposed`` pairs whose step would stay AD-VO's as ``opposed_translation`` says, every other "advo"."""
+    step_as = np.where(mask, translation, "advo")
+    return np.where(opposed & (step_as == "advo"), opposed_translation, step_as)
 
 
 def with_classical_motions(poses: np.ndarray, classical: np.ndarray, mask: np.ndarray, translation: str = "advo",
                            blend_mask: np.ndarray | None = None, blend: float = 0.0, lengths: np.ndarray | None = None,
-                           length_blend: float = 0.0) -> np.ndarray:
+                           length_blend: float = 0.0, opposed: np.ndarray | None = None,
+                           opposed_translation: str = "advo", length_outlier_ratio: float | None = None) -> np.ndarray:
     """Poses (N, 4, 4) chained again from their own motions, where ``mask`` (N-1,) holds with the rotation of
     the classical motion (N-1, 4, 4) instead, and with its step as ``translation`` says (`FALLBACK_TRANSLATIONS`):
     "advo" keeps the poses' own step, "direction" takes the classical step's direction at the own step's length,
@@ -178,8 +217,10 @@ def with_classical_motions(poses: np.ndarray, classical: np.ndarray, mask: np.nd
     ``mask`` does not, the own rotation is moved ``blend`` of the way toward the classical one (`blend_rotations`)
     and the own step kept. Where ``lengths`` ((N-1,) metric step lengths, NaN = none) is finite, a step of the own
     length (every pair but the gated ones under "classical") has its length moved ``length_blend`` of the way toward
-    it (`blend_lengths`). The first pose and every other motion are kept; with nothing to change, ``poses`` is
-    returned unchanged."""
+    it (`blend_lengths`). Where ``opposed`` (N-1,) holds, a step that would stay the own one (outside the gated pairs,
+    or inside them under "advo") is as ``opposed_translation`` says instead, in the same three ways.
+    ``length_outlier_ratio``: as `blend_lengths`' ``outlier_ratio``. The first pose
+    and every other motion are kept; with nothing to change, ``poses`` is returned unchanged."""
     from vo.geometry import integrate, relative_poses
 
     poses, classical = np.asarray(poses, dtype=np.float64), np.asarray(classical, dtype=np.float64)
@@ -187,8 +228,9 @@ def with_classical_motions(poses: np.ndarray, classical: np.ndarray, mask: np.nd
     if poses.ndim != 3 or classical.shape != (len(poses) - 1, 4, 4) or mask.shape != (len(poses) - 1,):
         raise ValueError(f"with_classical_motions: expected (N, 4, 4) poses, (N-1, 4, 4) motions and an (N-1,) mask, got "
                          f"{poses.shape}, {classical.shape} and {mask.shape}")
-    if translation not in FALLBACK_TRANSLATIONS:
-        raise ValueError(f"with_classical_motions: translation must be one of {FALLBACK_TRANSLATIONS}, got {translation!r}")
+    for name, value in (("translation", translation), ("opposed_translation", opposed_translation)):
+        if value not in FALLBACK_TRANSLATIONS:
+            raise ValueError(f"with_classical_motions: {name} must be one of {FALLBACK_TRANSLATIONS}, got {value!r}")
     blend_mask = np.zeros_like(mask) if blend_mask is None else np.asarray(blend_mask, dtype=bool)
     if blend_mask.shape != mask.shape:  # before combining: a (1,) mask would broadcast to every pair
         raise ValueError(f"with_classical_motions: expected an (N-1,) blend mask, got {blend_mask.shape}")
@@ -197,22 +239,26 @@ def with_classical_motions(poses: np.ndarray, classical: np.ndarray, mask: np.nd
         raise ValueError(f"with_classical_motions: expected (N-1,) lengths, got {lengths.shape}")
     if not (0.0 <= blend <= 1.0 and 0.0 <= length_blend <= 1.0):
         raise ValueError(f"with_classical_motions: blend and length_blend must lie in [0, 1], got {blend}, {length_blend}")
+    opposed = np.zeros_like(mask) if opposed is None else np.asarray(opposed, dtype=bool)
+    if opposed.shape != mask.shape:
+        raise ValueError(f"with_classical_motions: expected an (N-1,) opposed mask, got {opposed.shape}")
     blend_mask = blend_mask & ~mask
-    lengths = np.where(mask, np.nan, lengths) if translation == "classical" else lengths  # those steps come whole
+    step_as = step_sources(mask, translation, opposed, opposed_translation)
+    lengths = np.where(step_as == "classical", np.nan, lengths)  # those steps come whole
     relength = length_blend > 0 and bool(np.isfinite(lengths).any())
-    if not mask.any() and not (blend > 0 and blend_mask.any()) and not relength:
+    if not mask.any() and not (blend > 0 and blend_mask.any()) and not relength and not (step_as != "advo").any():
         return poses.copy()  # nothing changed: the trajectory as it was, not re-chained
     own = relative_poses(poses)
     R = np.where(mask[:, None, None], classical[:, :3, :3], own[:, :3, :3])
     if blend > 0 and blend_mask.any():
         R[blend_mask] = blend_rotations(own[blend_mask, :3, :3], classical[blend_mask, :3, :3], blend)
     t = own[:, :3, 3].copy()
-    if translation != "advo":
-        step = classical[mask, :3, 3]
-        if translation == "direction":
-            length = np.linalg.norm(step, axis=1, keepdims=True)
-            step = step / np.maximum(length, 1e-12) * np.linalg.norm(t[mask], axis=1, keepdims=True)
-        t[mask] = step
+    whole, direction = step_as == "classical", step_as == "direction"
+    t[whole] = classical[whole, :3, 3]
+    if direction.any():
+        step = classical[direction, :3, 3]
+        t[direction] = step / np.maximum(np.linalg.norm(step, axis=1, keepdims=True), 1e-12) * \
+            np.linalg.norm(t[direction], axis=1, keepdims=True)
     if relength:
-        t = blend_lengths(t, lengths, length_blend)
+        t = blend_lengths(t, lengths, length_blend, length_outlier_ratio)
     return integrate(R, t, poses[0, :3, :3], poses[0, :3, 3])

@@ -271,8 +271,8 @@ def apply_classical_fallback(seq, cam: int, poses: np.ndarray, disparity, baseli
     of every pair, already computed (`BackgroundSteps`), used for a span over the whole drive."""
     from tqdm import tqdm
 
-    from pipeline.classical.fallback import (facing_depth, fallback_mask, rotation_gap_deg, tracked_spans,
-                                             with_classical_motions)
+    from pipeline.classical.fallback import (facing_depth, fallback_mask, opposed_steps, rotation_gap_deg,
+                                             step_sources, tracked_spans, with_classical_motions)
     from pipeline.classical.odometry import estimate_steps, to_cam0
     from pipeline.classical.pnp import pnp_steps
     from pipeline.data.kitti import CameraImages, FrameSpan
@@ -309,8 +309,11 @@ def apply_classical_fallback(seq, cam: int, poses: np.ndarray, disparity, baseli
                 unit_steps.update((a + j, step) for j, step in enumerate(steps) if step.status == "ok")
             bar.update(b - a)
     mask = fallback_mask(facing, classical, conf) & read  # from the rotations alone (the step lengths do not enter)
-    own_length = np.linalg.norm(np.diff(poses[:, :3, 3], axis=0), axis=1)  # AD-VO's |step| per pair (a rotation keeps it)
-    whole_steps = mask & (conf.translation == "classical")  # gated pairs whose classical step comes whole
+    own = relative_poses(poses)
+    own_length = np.linalg.norm(own[:, :3, 3], axis=1)  # AD-VO's |step| per pair (a rotation keeps it)
+    # read pairs whose AD-VO step points against the tracker's direction of travel (its sign set by cheirality)
+    opposed = opposed_steps(own[:, :3, 3], classical[:, :3, 3]) & read if conf.opposed != "advo" else np.zeros_like(read)
+    whole_steps = step_sources(mask, conf.translation, opposed, conf.opposed) == "classical"  # classical steps whole
     wanted = whole_steps | (read if conf.length_blend > 0 else np.zeros_like(read))
     if conf.source != "essential":  # PnP's steps are metric as they come
         lengths = np.where(wanted, np.linalg.norm(classical[:, :3, 3], axis=1), np.nan)
@@ -324,15 +327,19 @@ def apply_classical_fallback(seq, cam: int, poses: np.ndarray, disparity, baseli
             classical[k] = metric[k] if k in metric else _cam0_motion(unit_steps[k], own_length[k], T_cam_cam0)
     blended = read & ~mask if conf.blend > 0 else np.zeros_like(mask)
     if conf.blend_cap_deg is not None and blended.any():  # readings too far apart are left as AD-VO's
-        blended &= rotation_gap_deg(relative_poses(poses)[:, :3, :3], classical[:, :3, :3]) <= conf.blend_cap_deg
+        blended &= rotation_gap_deg(own[:, :3, :3], classical[:, :3, :3]) <= conf.blend_cap_deg
     # a standing step has no direction to keep (blend_lengths leaves it): not counted
     relength = np.isfinite(lengths) & ~whole_steps & (own_length > 1e-12) if conf.length_blend > 0 else np.zeros_like(mask)
     log.info("rotation fallback: tracked %d of %d frames in %d span(s); %d pairs took the classical rotation "
              "(facing < %.1f m, |yaw| >= %.2f deg), %d were blended %.2f of the way toward it; %d step lengths were "
              "blended %.2f of the way toward the metric classical one", tracked, len(poses), len(spans), int(mask.sum()),
              conf.near_m, conf.min_yaw_deg, int(blended.sum()), conf.blend, int(relength.sum()), conf.length_blend)
+    if opposed.any():
+        log.info("rotation fallback: %d read pairs stepped against the tracker's direction of travel; their steps: %s",
+                 int(opposed.sum()), conf.opposed)
     poses = with_classical_motions(poses, classical, mask, conf.translation, blended, conf.blend,
-                                   np.where(relength, lengths, np.nan), conf.length_blend)
+                                   np.where(relength, lengths, np.nan), conf.length_blend, opposed, conf.opposed,
+                                   conf.length_outlier_ratio)
     return poses, int(mask.sum()), int(blended.sum()), int(relength.sum())
 
 
