@@ -96,6 +96,33 @@ def test_refine_forward_recovers_a_known_motion_from_a_sideways_start():
     assert angle < 0.01 and np.degrees(np.arccos(np.clip(heading @ T_ji, -1, 1))) < 0.1
 
 
+def test_a_coupled_heading_prior_follows_the_sideways_swing_of_a_turn():
+    """Exact tracks of a turn's onset: the previous step went straight (yaw 0, heading 0), this one yaws 1.5 deg and,
+    as a camera ahead of the rear axle does, heads 2 x 1.5 deg sideways. The prior at the previous heading pulls the
+    heading back and the rotation-translation ambiguity turns that into extra yaw; coupled with k = 2 the prior's
+    centre is the true heading, and the refinement returns the true motion."""
+    import cv2
+
+    from pipeline.classical.two_view import refine_forward, yaw_angle
+    from vo.geometry import euler_to_matrix
+
+    rng = np.random.default_rng(1)
+    X = np.column_stack([rng.uniform(-8, 8, 300), rng.uniform(-2, 1.6, 300), rng.uniform(4, 40, 300)])
+    yaw = np.radians(1.5)
+    R_ji = euler_to_matrix(np.array([0.0, yaw, 0.0]))
+    T_ji = np.array([np.sin(2 * yaw), 0.0, np.cos(2 * yaw)])
+    R, t = R_ji.T, -R_ji.T @ T_ji
+    proj = lambda P: (P @ K.T)[:, :2] / P[:, 2:]
+    p0, p1 = proj(X), proj(X @ R.T + t)
+    assert yaw_angle(R_ji) == pytest.approx(yaw, abs=1e-9)  # a pure yaw: the rotation vector's y entry
+    errors = {}
+    for k in (0.0, 2.0):
+        R2, _ = refine_forward(p0, p1, K, R, t.reshape(3, 1), huber_px=0.5, prior_deg=1.0, prior_heading=(0.0, 0.0),
+                               coupling=k, prior_yaw=0.0)
+        errors[k] = np.degrees(np.linalg.norm(cv2.Rodrigues(R2 @ R.T)[0]))
+    assert errors[2.0] < 1e-4 and errors[0.0] > 20 * errors[2.0]
+
+
 def test_gt_scale_trajectory_error_is_small(steady):
     poses, images, _ = steady
     est, stats = classical_vo(images, K, ClassicalVOConfig(scale="gt"), gt_poses=poses, progress=False)

@@ -197,6 +197,15 @@ def _run(drive, out, *extra):
     return read_kitti_poses(out / "trajectory.txt"), json.loads((out / "summary.json").read_text())
 
 
+def _as_the_runs_tracker(folder):
+    """An `advo baseline --config` file with the tracker settings `advo run`'s fallback uses (its heading coupling)."""
+    from pipeline.stages.run import RunConfig
+
+    path = folder / "tracker.yaml"
+    path.write_text(yaml.safe_dump({"heading_coupling": RunConfig().fallback.heading_coupling}))
+    return path
+
+
 def test_run_takes_the_baselines_rotations_where_the_gate_opens(drive, tmp_path):
     from pipeline.cli import main as cli
     from vo.pose_io import read_kitti_poses
@@ -214,7 +223,8 @@ def test_run_takes_the_baselines_rotations_where_the_gate_opens(drive, tmp_path)
     wide.write_text(yaml.safe_dump({"rotation_fallback": "classical", "fallback": {"near_m": 1e9, "min_yaw_deg": 0.0, "length_blend": 0.0}}))
     every, summary = _run(drive, tmp_path / "every", "--config", str(wide))
     assert summary["rotation_fallback_pairs"] == len(plain) - 1
-    assert cli(["baseline", "--data", str(d / "world"), "--seq", "00", "--out", str(tmp_path / "bl"), "--scale", "gt"]) == 0
+    assert cli(["baseline", "--data", str(d / "world"), "--seq", "00", "--out", str(tmp_path / "bl"), "--scale", "gt",
+                "--config", str(_as_the_runs_tracker(tmp_path))]) == 0
     classical = read_kitti_poses(tmp_path / "bl" / "00.txt")
     np.testing.assert_allclose(relative_poses(every)[:, :3, :3], relative_poses(classical)[:, :3, :3], atol=1e-6)
     np.testing.assert_allclose(np.linalg.norm(relative_poses(every)[:, :3, 3], axis=1),
@@ -248,7 +258,8 @@ def test_run_blends_step_lengths_toward_the_baselines_metric_ones(drive, tmp_pat
     whole, summary = _run(drive, tmp_path / "whole", "--config", str(closed), "--length-blend", "1")
     assert summary["rotation_blended_pairs"] == 0 and summary["length_blended_pairs"] == len(plain) - 1
     cache = json.loads((tmp_path / "whole" / "summary.json").read_text())["cache"]
-    assert cli(["baseline", "--data", str(d / "world"), "--seq", "00", "--out", str(tmp_path / "bl"), "--scale", "disparity",
+    assert cli(["baseline", "--data", str(d / "world"), "--seq", "00", "--out", str(tmp_path / "bl"), "--config",
+                str(_as_the_runs_tracker(tmp_path)), "--scale", "disparity",
                 "--cache", cache]) == 0
     baseline = json.loads((tmp_path / "bl" / "00_baseline.json").read_text())
     assert baseline["scale_held"] == 0  # every step has its own metric length to compare with
@@ -403,8 +414,13 @@ def test_the_run_takes_the_trackers_direction_where_the_net_reads_a_step_backwar
     from pipeline.stages import run
 
     statuses = ["ok", "ok", "ok", "failed"]
-    monkeypatch.setattr(odometry, "estimate_steps", lambda images, K, conf, progress=True:
-                        [Step(np.eye(3), np.array([0.0, 0.0, 1.0]), statuses[j]) for j in range(len(images) - 1)])
+    couplings = []
+
+    def fake_steps(images, K, conf, progress=True):
+        couplings.append(conf.heading_coupling)  # the tracker the fallback's settings make
+        return [Step(np.eye(3), np.array([0.0, 0.0, 1.0]), statuses[j]) for j in range(len(images) - 1)]
+
+    monkeypatch.setattr(odometry, "estimate_steps", fake_steps)
     calib = SimpleNamespace(fx_over_width=lambda cam: 0.311, K=lambda cam: np.eye(3), T_cam_cam0=lambda cam: np.eye(4),
                             image_size=lambda cam: (16, 8))
     seq = SimpleNamespace(calib=calib, __len__=lambda: 5)
@@ -417,8 +433,14 @@ def test_the_run_takes_the_trackers_direction_where_the_net_reads_a_step_backwar
     want = steps.copy()
     want[1] = [0.0, 0.0, 0.4]
     np.testing.assert_allclose(relative_poses(poses)[:, :3, 3], want, atol=1e-9)
-    poses, *_ = run.apply_classical_fallback(seq, 2, net, road, 1.0, RotationFallbackConfig(blend=0.0, length_blend=0.0))
+    poses, *_ = run.apply_classical_fallback(seq, 2, net, road, 1.0, RotationFallbackConfig(length_outlier_ratio=None,
+                                                                                            heading_coupling=0.25))
     np.testing.assert_allclose(relative_poses(poses)[:, :3, 3], steps, atol=1e-9)  # the default: the net's
+    assert couplings == [1.0, 0.25]  # RotationFallbackConfig's default coupling, then the one asked for
+    assert run.fallback_tracker(RotationFallbackConfig(heading_coupling=0.5)) == \
+        run.FALLBACK_CLASSICAL.__class__(heading_coupling=0.5)  # advo baseline's settings otherwise
+    with pytest.raises(InputError, match="heading_coupling"):
+        RotationFallbackConfig(heading_coupling=-1.0)
 
 
 def test_the_classical_step_takes_its_length_from_the_cached_depth(monkeypatch):

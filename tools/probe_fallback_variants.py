@@ -13,7 +13,7 @@ variant is `pipeline.stages.run.apply_classical_fallback` with the run's fallbac
 KEY=VALUE items (``NAME:KEY=VALUE,KEY=VALUE``; keys of `RotationFallbackConfig`). The run's own settings are the
 first row ("as run"), and its trajectory must come back (the largest pose difference is printed): the check that
 the offline path is the run's. The tracker's pass over the whole drive is shared by every variant that reads every
-pair; one with both blends at 0 (and ``opposed`` off) tracks the near spans afresh, and one with ``source`` pnp or
+pair with the same tracker settings (``heading_coupling``); one with both blends at 0 (and ``opposed`` off) tracks the near spans afresh, and one with ``source`` pnp or
 joint runs PnP, as the run would
 (seconds, not milliseconds).
 ``--oracle`` adds diagnostics, not methods: the run's trajectory re-chained with parts of the ground truth's motions
@@ -66,7 +66,7 @@ def drive_variants(world: Path, run: Path, name: str, variants: list[tuple[str, 
     from pipeline.classical.odometry import estimate_steps
     from pipeline.data.inputs import open_input
     from pipeline.data.kitti import CameraImages
-    from pipeline.stages.run import FALLBACK_CLASSICAL, RunConfig, apply_classical_fallback
+    from pipeline.stages.run import RunConfig, apply_classical_fallback, fallback_tracker
     from vo.inference import PosePredictor
     from vo.mirror import principal_axis
     from vo.pose_io import read_kitti_poses
@@ -87,10 +87,14 @@ def drive_variants(world: Path, run: Path, name: str, variants: list[tuple[str, 
                                              symmetric=conf.vo_symmetric, mirror=conf.vo_mirror,  # as the run read
                                              mirror_axis=principal_axis(float(K[0, 2]), seq.calib.image_size(conf.cam)[0]))
     alone = predictor.run_sequence(disparity, batch_size=conf.batch_size)
-    steps = estimate_steps(CameraImages(seq, conf.cam), K, FALLBACK_CLASSICAL, progress=False)
+    steps = {}  # the tracker's pass over the whole drive, once per tracker setting
     out = {"AD-VO alone": alone}
     for label, fallback in configs:
-        out[label] = apply_classical_fallback(seq, conf.cam, alone, disparity, summary["baseline_m"], fallback, steps)[0]
+        tracker = fallback_tracker(fallback)
+        if tracker not in steps:
+            steps[tracker] = estimate_steps(CameraImages(seq, conf.cam), K, tracker, progress=False)
+        out[label] = apply_classical_fallback(seq, conf.cam, alone, disparity, summary["baseline_m"], fallback,
+                                              steps[tracker])[0]
     return np.linalg.inv(seq.poses[0]) @ seq.poses, out, stored  # the runs start at the identity
 
 

@@ -48,6 +48,7 @@ class ClassicalVOConfig:
     min_inliers: int = 20  # fewer after recoverPose: the frame failed, its motion is held
     forward_prior_deg: float = 1.0  # heading prior of the refinement: a change of heading from the previous
     # step's by this many degrees costs as much as 1 px of Sampson error on one track (0 = off)
+    heading_coupling: float = 0.0  # the prior's sideways heading follows the yaw: a_prev + k (yaw - yaw_prev) (`refine_forward`)
     min_flow: float = 0.3  # px median track motion below which the camera is taken as standing still
     min_depth: float = 1.0  # metres, depth range used for the disparity scale
     max_depth: float = 40.0
@@ -57,7 +58,7 @@ class ClassicalVOConfig:
     tracker: TrackerConfig = field(default_factory=TrackerConfig)
 
     def __post_init__(self) -> None:
-        check_ranges(self, {"baseline": ">0", "min_inliers": ">=1", "min_scale_points": ">=1"})
+        check_ranges(self, {"baseline": ">0", "min_inliers": ">=1", "min_scale_points": ">=1", "heading_coupling": ">=0"})
 
     def check(self) -> "ClassicalVOConfig":
         if self.scale not in ("gt", "disparity"):

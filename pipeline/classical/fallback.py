@@ -29,6 +29,12 @@ two errors hardly correlate, so every read pair's length is moved ``length_blend
 *Step lengths blended*). With "pnp" or "joint" the lengths move toward theirs, unmeasured. Either blend needs the
 tracker over every frame; with both at 0 it runs only over the spans that face a near surface.
 
+The tracker's heading prior (`pipeline.classical.two_view.refine_forward`) is coupled to the yaw here
+(``heading_coupling`` 1; `advo baseline` keeps 0): a camera ahead of the rear axle swings sideways as the car yaws,
+so a prior fixed at the previous step's heading over-reads turns through the rotation-translation ambiguity (3 % on
+exact tracks of a validation window). Coupled, the validation and hard means at two world seeds all fall
+(BENCHMARKS.md, *The tracker's heading prior follows the yaw*).
+
 Two options are off by default, measured on the validation windows and not adopted (BENCHMARKS.md, *Steps read
 backwards*): ``opposed`` gives a read pair whose AD-VO step points more than 90 degrees from the tracker's
 direction of travel (whose sign cheirality fixes) the tracker's direction or step (`opposed_steps`), and
@@ -85,12 +91,15 @@ class RotationFallbackConfig:
     # a read pair whose AD-VO length and metric length differ by more than this factor (either way) takes the metric
     # length whole instead of the blend (None: every pair blended by length_blend)
     length_outlier_ratio: float | None = None
+    # the tracker's heading prior: its sideways centre moves k times the change of yaw from the previous step
+    # (`ClassicalVOConfig.heading_coupling`; 0 = the previous step's heading, as `advo baseline` by default)
+    heading_coupling: float = 1.0
 
     def __post_init__(self) -> None:
         from depth.errors import InputError
 
         check_ranges(self, {"near_m": ">0", "min_yaw_deg": ">=0", "pnp_threshold_px": ">0", "depth_weight": ">0",
-                            "blend_cap_deg": ">0"}, "fallback.")
+                            "blend_cap_deg": ">0", "heading_coupling": ">=0"}, "fallback.")
         if self.length_outlier_ratio is not None and not self.length_outlier_ratio > 1.0:  # also refuses NaN
             raise InputError(f"fallback.length_outlier_ratio must be > 1, got {self.length_outlier_ratio}")
         for key in ("blend", "length_blend"):

@@ -10,7 +10,7 @@ from depth.errors import InputError
 from pipeline.classical.config import ClassicalVOConfig
 from pipeline.classical.scale import gt_range_scale, step_scale
 from pipeline.classical.tracking import tracked_pairs
-from pipeline.classical.two_view import Step, heading_angles, two_view
+from pipeline.classical.two_view import Step, heading_angles, two_view, yaw_angle
 
 log = logging.getLogger(__name__)
 
@@ -23,7 +23,8 @@ def estimate_steps(images: Seq[np.ndarray], K: np.ndarray, conf: ClassicalVOConf
     steps: list[Step] = []
     last = Step(np.eye(3), np.zeros(3), "static")
     for _, p0, p1, Kt, small, full in tracked_pairs(images, K, conf.tracker, progress, desc="baseline"):
-        step = two_view(p0, p1, Kt, conf, heading_angles(last.t) if last.status == "ok" else (0.0, 0.0))
+        ok = last.status == "ok"
+        step = two_view(p0, p1, Kt, conf, heading_angles(last.t) if ok else (0.0, 0.0), yaw_angle(last.R) if ok else 0.0)
         if step is None:
             step = Step(last.R, last.t, "failed")
         else:

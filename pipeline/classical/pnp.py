@@ -27,7 +27,7 @@ import numpy as np
 from pipeline.classical.config import ClassicalVOConfig
 from pipeline.classical.scale import sample_depth
 from pipeline.classical.least_squares import huber_weights, levenberg_marquardt
-from pipeline.classical.two_view import Step, heading_angles, sampson_px, two_view
+from pipeline.classical.two_view import Step, heading_angles, sampson_px, two_view, yaw_angle
 
 PNP_METHODS = ("pnp", "joint")  # `pnp_steps`' method: PnP alone, or refined with the epipolar errors
 
@@ -115,14 +115,14 @@ def joint_refine(p0: np.ndarray, p1: np.ndarray, X: np.ndarray, uv: np.ndarray, 
 
 def joint_step(p0: np.ndarray, p1: np.ndarray, depth0: np.ndarray, image_size: tuple[int, int], K: np.ndarray,
                conf: ClassicalVOConfig, prior_heading=(0.0, 0.0), threshold_px: float = 1.0,
-               depth_weight: float = 0.1, reprojection_huber_px: float = 2.0) -> Step | None:
+               depth_weight: float = 0.1, reprojection_huber_px: float = 2.0, prior_yaw: float = 0.0) -> Step | None:
     """`pnp_step`'s inputs -> the metric Step of `joint_refine` over every track and every track with depth,
     started from PnP's motion and from the essential matrix's (`two_view`, its unit step at PnP's length), the
     lower cost kept; None where either estimate fails (a standing camera: the identity, "static")."""
     p0, p1 = _tracks(p0, p1, "joint_step")
     pixels, depths, X, uv = _points_with_depth(p0, p1, depth0, image_size, K, conf)
     pnp = _pnp(pixels, depths, X, uv, K, conf, threshold_px)
-    essential = two_view(p0, p1, K, conf, prior_heading) if pnp is not None else None
+    essential = two_view(p0, p1, K, conf, prior_heading, prior_yaw) if pnp is not None else None
     if essential is None or essential.status != "ok":
         return essential if essential is not None and essential.status == "static" else None
     length = np.linalg.norm(pnp.t)
@@ -156,7 +156,8 @@ def pnp_steps(images: Seq[np.ndarray], depths: Seq[np.ndarray], K: np.ndarray, c
     for i, p0, p1, Kt, small, _ in tracked_pairs(images, K, conf.tracker):
         if method == "joint":
             prior = heading_angles(last.t) if last is not None else (0.0, 0.0)
-            step = joint_step(p0, p1, np.asarray(depths[i - 1]), small, Kt, conf, prior, threshold_px, depth_weight)
+            step = joint_step(p0, p1, np.asarray(depths[i - 1]), small, Kt, conf, prior, threshold_px, depth_weight,
+                              prior_yaw=yaw_angle(last.R) if last is not None else 0.0)
         else:
             step = pnp_step(p0, p1, np.asarray(depths[i - 1]), small, Kt, conf, threshold_px)
         if step is not None and step.status == "ok":

@@ -106,7 +106,8 @@ class SampsonTerms:
         return self.fx * n / d, self.fx * (dv[:, 0] / d[:, None] - (n / d ** 2)[:, None] * dd)
 
 
-def refine_forward(p0, p1, K, R, t, huber_px: float, prior_deg: float, prior_heading=(0.0, 0.0), iters: int = 20):
+def refine_forward(p0, p1, K, R, t, huber_px: float, prior_deg: float, prior_heading=(0.0, 0.0), iters: int = 20,
+                   coupling: float = 0.0, prior_yaw: float = 0.0):
     """Refine (R, t) (frame i -> i+1, |t| = 1) on tracks p0 -> p1 (M, 2) by Levenberg-Marquardt: the
     squared Huber-robust Sampson errors (pixels) plus a prior on the heading: its two angles to the
     optical axis (a: towards x, b: towards y, radians) stay near ``prior_heading`` (the previous
@@ -118,7 +119,12 @@ def refine_forward(p0, p1, K, R, t, huber_px: float, prior_deg: float, prior_hea
     ambiguity); both pass RANSAC. A car's heading changes slowly, so the prior picks the steady one,
     and costs little where the data decide (on 300 synthetic frames along KITTI 09 at 320x96 the
     rotation error drops from 0.22 to 0.04 deg/m). Two starts: the RANSAC motion and the same rotation with the
-    prior's heading; the lower total cost wins."""
+    prior's heading; the lower total cost wins.
+
+    ``coupling`` k moves the sideways angle's centre with the yaw: a_centre = a_prev + k (yaw - ``prior_yaw``), the
+    previous step's yaw (the y entry of its rotation vector, radians). A car's camera, ahead of the rear axle, swings
+    sideways as the car yaws, so in a turn's onset and end the heading changes with the yaw, not as it did a step
+    before (k = 0: the centre stays the previous step's heading)."""
     import cv2
 
     Ki = np.linalg.inv(K)
@@ -131,19 +137,23 @@ def refine_forward(p0, p1, K, R, t, huber_px: float, prior_deg: float, prior_hea
 
     terms = SampsonTerms(x0, x1, K[0, 0])
 
+    def prior_centre(x):  # (5,) -> (2,): the heading the prior pulls toward
+        return centre + np.array([coupling * (x[1] - prior_yaw), 0.0])
+
     def residuals(x):  # (5,) -> (M + 2,)
         r = terms.residuals(_essential_and_derivatives(x, sign, derivatives=False))
-        return np.concatenate([r * huber_weights(r, huber_px), w_prior * (x[3:5] - centre)])
+        return np.concatenate([r * huber_weights(r, huber_px), w_prior * (x[3:5] - prior_centre(x))])
 
     prior_rows = np.zeros((2, 5))
     prior_rows[0, 3] = prior_rows[1, 4] = w_prior
+    prior_rows[0, 1] = -w_prior * coupling
 
     def jacobian(x):  # (M + 2, 5), analytic: one pass where forward differences took five residual evaluations
         r, dr_dx = terms.residuals_and_jacobian(*_essential_and_derivatives(x, sign))
         return np.vstack([huber_slope(r, huber_px)[:, None] * dr_dx, prior_rows])
 
     rvec = cv2.Rodrigues(R.T)[0].ravel()
-    starts = [np.r_[rvec, heading_angles(T_ji)], np.r_[rvec, centre]]
+    starts = [np.r_[rvec, heading_angles(T_ji)], np.r_[rvec, prior_centre(np.r_[rvec, 0.0, 0.0])]]
     # xtol 1e-7 rad (6e-6 deg) lies far below what ~0.15 px tracks resolve: a third fewer evaluations than 1e-9,
     # the same steps within 1e-8 (299 pairs of validation window 41)
     x, _ = min((levenberg_marquardt(residuals, x, iters, jacobian, xtol=1e-7) for x in starts), key=lambda xc: xc[1])
@@ -158,9 +168,19 @@ def heading_angles(T_ji: np.ndarray) -> tuple[float, float]:
     return float(np.arctan2(h[0], h[2])), float(np.arcsin(np.clip(h[1], -1, 1)))
 
 
-def two_view(p0: np.ndarray, p1: np.ndarray, K: np.ndarray, conf: ClassicalVOConfig, prior_heading=(0.0, 0.0)) -> Step | None:
+def yaw_angle(R_ji: np.ndarray) -> float:
+    """A step's rotation R_ji (3, 3) -> the y entry of its rotation vector (radians): the yaw `refine_forward`'s
+    parameters hold."""
+    import cv2
+
+    return float(cv2.Rodrigues(np.asarray(R_ji, dtype=np.float64))[0][1, 0])
+
+
+def two_view(p0: np.ndarray, p1: np.ndarray, K: np.ndarray, conf: ClassicalVOConfig, prior_heading=(0.0, 0.0),
+             prior_yaw: float = 0.0) -> Step | None:
     """Tracks of frame i (p0) and i+1 (p1), (M, 2) px, intrinsics K (3, 3) -> Step, or None if it failed.
-    ``prior_heading``: the previous step's `heading_angles` (the forward prior's centre)."""
+    ``prior_heading``: the previous step's `heading_angles` (the forward prior's centre); ``prior_yaw``: its
+    `yaw_angle` (for ``conf.heading_coupling``)."""
     import cv2
 
     if len(p0) < max(5, conf.min_inliers):
@@ -178,7 +198,8 @@ def two_view(p0: np.ndarray, p1: np.ndarray, K: np.ndarray, conf: ClassicalVOCon
         return None
     inl = mask.ravel() > 0
     if conf.forward_prior_deg > 0:
-        R, t = refine_forward(p0[inl], p1[inl], K, R, t, conf.ransac_threshold, conf.forward_prior_deg, prior_heading)
+        R, t = refine_forward(p0[inl], p1[inl], K, R, t, conf.ransac_threshold, conf.forward_prior_deg, prior_heading,
+                              coupling=conf.heading_coupling, prior_yaw=prior_yaw)
     # [R|t] maps frame-i coordinates to frame-(i+1) ones; the pose of i+1 in frame i is its inverse
     R_ji, T_ji = R.T, (-R.T @ t).ravel()
     P0 = K @ np.hstack([np.eye(3), np.zeros((3, 1))])

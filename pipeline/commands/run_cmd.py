@@ -58,7 +58,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "there too; fallback.source: pnp or joint use the cached depth, off by default); move "
                              "the rotation of every pair outside those turns --rotation-blend of the way toward the "
                              "classical one, and every pair's step length --length-blend of the way toward the "
-                             "tracker's metric one. none: AD-VO alone (BENCHMARKS.md)")
+                             "tracker's metric one (the tracker's heading prior follows the yaw: "
+                             "fallback.heading_coupling, 1). none: AD-VO alone (BENCHMARKS.md)")
     parser.add_argument("--rotation-blend", type=float, metavar="W", default=None,
                         help="with --rotation-fallback classical: every pair the classical tracker reads, outside the "
                              "near-surface turns, takes AD-VO's rotation moved W of the way (geodesic) toward the "

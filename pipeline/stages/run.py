@@ -37,6 +37,12 @@ log = logging.getLogger(__name__)
 # the fallback's classical VO (`advo baseline`'s defaults): one for the worker thread and the inline path alike
 FALLBACK_CLASSICAL = ClassicalVOConfig()
 
+
+def fallback_tracker(conf: RotationFallbackConfig) -> ClassicalVOConfig:
+    """The classical tracker's settings under the fallback's ``conf``: `advo baseline`'s, with its heading prior
+    coupled to the yaw by ``conf.heading_coupling``."""
+    return replace(FALLBACK_CLASSICAL, heading_coupling=conf.heading_coupling)
+
 ROTATION_FALLBACKS = ("classical", "none")
 
 
@@ -248,7 +254,7 @@ def _background_tracking(conf: RunConfig, seq, cam: int):
     from pipeline.data.kitti import CameraImages
 
     wanted = conf.rotation_fallback == "classical" and conf.fallback.tracks_every_pair and conf.fallback.source == "essential"
-    tracking = BackgroundSteps(CameraImages(seq, cam), seq.calib.K(cam), FALLBACK_CLASSICAL) if wanted else None
+    tracking = BackgroundSteps(CameraImages(seq, cam), seq.calib.K(cam), fallback_tracker(conf.fallback)) if wanted else None
     try:
         yield tracking
     finally:
@@ -283,6 +289,7 @@ def apply_classical_fallback(seq, cam: int, poses: np.ndarray, disparity, baseli
     facing = np.array([facing_depth(disparity[t], fx_w, baseline) for t in range(len(disparity))])
     spans = [(0, len(poses))] if conf.tracks_every_pair else tracked_spans(facing, conf.near_m)
     images, K = CameraImages(seq, cam), calib.K(cam)
+    tracker = fallback_tracker(conf)
     T_cam_cam0 = calib.T_cam_cam0(cam)
     tracked = sum(b - a for a, b in spans)
     classical = np.tile(np.eye(4), (len(poses) - 1, 1, 1))  # identity where not tracked: no yaw, never gated
@@ -296,10 +303,10 @@ def apply_classical_fallback(seq, cam: int, poses: np.ndarray, disparity, baseli
                     raise RuntimeError(f"rotation fallback: {len(all_steps)} precomputed steps for {b - a} frames")
                 steps = all_steps
             elif conf.source != "essential":  # metric steps from the cached depth of each pair's first frame
-                steps = pnp_steps(span, _DepthMaps(disparity, a, b, fx_w, baseline), K, FALLBACK_CLASSICAL,
+                steps = pnp_steps(span, _DepthMaps(disparity, a, b, fx_w, baseline), K, tracker,
                                   conf.pnp_threshold_px, conf.source, conf.depth_weight)
             else:
-                steps = estimate_steps(span, K, FALLBACK_CLASSICAL, progress=False)
+                steps = estimate_steps(span, K, tracker, progress=False)
             m_cam = to_homogeneous(np.stack([s.R for s in steps]), np.stack([s.t for s in steps]))
             ok = np.array([s.status == "ok" for s in steps])
             m_cam[~ok] = np.eye(4)  # a failed pair holds a stale motion: not used
