@@ -96,31 +96,62 @@ def test_refine_forward_recovers_a_known_motion_from_a_sideways_start():
     assert angle < 0.01 and np.degrees(np.arccos(np.clip(heading @ T_ji, -1, 1))) < 0.1
 
 
+def _swinging_turn(yaw_deg: float, swing: float, rng):
+    """Exact tracks (p0, p1) of 300 points of one step that yaws ``yaw_deg`` and heads ``swing`` times that sideways
+    (a camera ahead of the rear axle), with its (R_ji, T_ji)."""
+    from vo.geometry import euler_to_matrix
+
+    X = np.column_stack([rng.uniform(-8, 8, 300), rng.uniform(-2, 1.6, 300), rng.uniform(4, 40, 300)])
+    yaw = np.radians(yaw_deg)
+    R_ji = euler_to_matrix(np.array([0.0, yaw, 0.0]))
+    T_ji = np.array([np.sin(swing * yaw), 0.0, np.cos(swing * yaw)])
+    R, t = R_ji.T, -R_ji.T @ T_ji  # frame i -> frame i+1
+    proj = lambda P: (P @ K.T)[:, :2] / P[:, 2:]
+    return proj(X), proj(X @ R.T + t), R_ji, T_ji
+
+
 def test_a_coupled_heading_prior_follows_the_sideways_swing_of_a_turn():
     """Exact tracks of a turn's onset: the previous step went straight (yaw 0, heading 0), this one yaws 1.5 deg and,
     as a camera ahead of the rear axle does, heads 2 x 1.5 deg sideways. The prior at the previous heading pulls the
     heading back and the rotation-translation ambiguity turns that into extra yaw; coupled with k = 2 the prior's
-    centre is the true heading, and the refinement returns the true motion."""
+    centre is the true heading, and the refinement, started from a wrong sideways motion, returns the true one."""
     import cv2
 
     from pipeline.classical.two_view import refine_forward, yaw_angle
     from vo.geometry import euler_to_matrix
 
-    rng = np.random.default_rng(1)
-    X = np.column_stack([rng.uniform(-8, 8, 300), rng.uniform(-2, 1.6, 300), rng.uniform(4, 40, 300)])
-    yaw = np.radians(1.5)
-    R_ji = euler_to_matrix(np.array([0.0, yaw, 0.0]))
-    T_ji = np.array([np.sin(2 * yaw), 0.0, np.cos(2 * yaw)])
-    R, t = R_ji.T, -R_ji.T @ T_ji
-    proj = lambda P: (P @ K.T)[:, :2] / P[:, 2:]
-    p0, p1 = proj(X), proj(X @ R.T + t)
-    assert yaw_angle(R_ji) == pytest.approx(yaw, abs=1e-9)  # a pure yaw: the rotation vector's y entry
+    p0, p1, R_ji, T_ji = _swinging_turn(1.5, 2.0, np.random.default_rng(1))
+    assert yaw_angle(R_ji) == pytest.approx(np.radians(1.5), abs=1e-9)  # a pure yaw: the rotation vector's y entry
+    R_bad = euler_to_matrix(np.array([0.0, np.radians(2.5), 0.0])).T  # a degree of extra yaw
+    t_bad = -R_bad @ np.array([0.1, 0.0, 0.995])  # and more sideways heading
     errors = {}
     for k in (0.0, 2.0):
-        R2, _ = refine_forward(p0, p1, K, R, t.reshape(3, 1), huber_px=0.5, prior_deg=1.0, prior_heading=(0.0, 0.0),
-                               coupling=k, prior_yaw=0.0)
-        errors[k] = np.degrees(np.linalg.norm(cv2.Rodrigues(R2 @ R.T)[0]))
-    assert errors[2.0] < 1e-4 and errors[0.0] > 20 * errors[2.0]
+        R2, _ = refine_forward(p0, p1, K, R_bad, t_bad.reshape(3, 1), huber_px=0.5, prior_deg=1.0,
+                               prior_heading=(0.0, 0.0), coupling=k, prior_yaw=0.0)
+        errors[k] = np.degrees(np.linalg.norm(cv2.Rodrigues(R2 @ R_ji)[0]))  # R2 = R_ji^T when right
+    assert errors[2.0] < 1e-4 and errors[0.0] > 1e-2
+
+
+def test_the_tracker_couples_each_step_to_the_previous_steps_yaw(monkeypatch):
+    """Two steps of a swinging turn (yaw 1 then 2 deg, heading twice the yaw) through `estimate_steps` with exact
+    tracks: with k = 2 the second step's prior centre, the previous heading plus 2 x the change of yaw, is its true
+    heading, so both steps come back exact (a sign slip in the previous yaw would centre it at 8 deg)."""
+    import dataclasses
+
+    import pipeline.classical.odometry as odometry
+    from pipeline.classical.two_view import yaw_angle
+
+    rng = np.random.default_rng(2)
+    pairs = [_swinging_turn(1.0, 2.0, rng), _swinging_turn(2.0, 2.0, rng)]
+    monkeypatch.setattr(odometry, "tracked_pairs", lambda images, K_, conf, progress, desc:
+                        [(i + 1, p0, p1, K, (320, 96), (320, 96)) for i, (p0, p1, _, _) in enumerate(pairs)])
+    conf = dataclasses.replace(ClassicalVOConfig(), heading_coupling=2.0)
+    steps = odometry.estimate_steps([None] * 3, K, conf, progress=False)
+    for step, (_, _, R_ji, T_ji) in zip(steps, pairs):
+        assert step.status == "ok"
+        assert abs(yaw_angle(step.R) - yaw_angle(R_ji)) < 1e-6 and np.allclose(step.t, T_ji, atol=1e-5)
+    uncoupled = odometry.estimate_steps([None] * 3, K, ClassicalVOConfig(), progress=False)
+    assert abs(yaw_angle(uncoupled[0].R) - yaw_angle(pairs[0][2])) > 1e-4  # the previous heading's pull
 
 
 def test_gt_scale_trajectory_error_is_small(steady):

@@ -78,6 +78,25 @@ def test_the_heading_refinements_analytic_jacobian_matches_differences():
         np.testing.assert_allclose(J, numeric, rtol=0, atol=1e-6)
 
 
+def test_the_whole_refinement_cost_has_its_analytic_jacobian_with_the_coupled_prior():
+    """`forward_cost`'s Jacobian, the prior's rows with a coupling to the yaw included, against central differences of
+    its residuals (Huber weights on, a prior centre off the parameters)."""
+    from pipeline.classical.two_view import SampsonTerms, forward_cost
+
+    rng = np.random.default_rng(6)
+    x0 = np.c_[rng.normal(size=(60, 2)) * 0.3, np.ones(60)]
+    x1 = x0 + np.c_[rng.normal(size=(60, 2)) * 0.01, np.zeros(60)]
+    x = np.array([0.01, 0.03, -0.01, 0.06, -0.02])
+    for coupling in (0.0, 1.5):
+        residuals, jacobian, centre = forward_cost(SampsonTerms(x0, x1, 300.0), 1.0, 0.5, 57.3, np.array([0.02, 0.01]),
+                                                   coupling, prior_yaw=0.01)
+        np.testing.assert_allclose(centre(x), [0.02 + coupling * (0.03 - 0.01), 0.01], atol=1e-15)  # hand-worked
+        h = 1e-6 * np.eye(5)
+        numeric = np.stack([(residuals(x + h[k]) - residuals(x - h[k])) / 2e-6 for k in range(5)], 1)
+        np.testing.assert_allclose(jacobian(x), numeric, rtol=0, atol=1e-5)
+        assert abs(jacobian(x)[-2, 1] + 57.3 * coupling) < 1e-12  # the coupled row: d(prior)/d(yaw)
+
+
 def test_huber_slope_is_the_derivative_of_the_robust_residual():
     from pipeline.classical.least_squares import huber_slope, huber_weights
 

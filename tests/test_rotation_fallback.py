@@ -115,6 +115,8 @@ def test_a_length_far_from_the_metric_one_takes_it_whole():
     for bad in (1.0, 0.5, float("nan")):
         with pytest.raises(InputError, match="length_outlier_ratio"):
             RotationFallbackConfig(length_outlier_ratio=bad)
+    with pytest.raises(InputError, match="needs fallback.length_blend"):
+        RotationFallbackConfig(length_outlier_ratio=2.0, length_blend=0.0)  # it would do nothing
 
 
 def test_with_classical_motions_blends_the_lengths_of_every_own_step():
@@ -128,6 +130,9 @@ def test_with_classical_motions_blends_the_lengths_of_every_own_step():
     np.testing.assert_allclose(np.linalg.norm(whole[:, :3, 3], axis=1), [2.0, 3.0, 1.0], atol=1e-12)  # its step comes whole
     np.testing.assert_array_equal(with_classical_motions(truth, classical, np.zeros(3, bool), "advo", None, 0.0,
                                                          np.full(3, np.nan), 0.5), truth)  # nothing to blend: unchanged
+    far = relative_poses(with_classical_motions(truth, classical, gate, "advo", None, 0.0, np.array([3.0, 1.5, np.nan]),
+                                                0.5, length_outlier_ratio=2.0))
+    np.testing.assert_allclose(np.linalg.norm(far[:, :3, 3], axis=1), [3.0, 1.25, 1.0], atol=1e-12)  # 3x: whole; 1.5x: blended
     with pytest.raises(ValueError):
         with_classical_motions(truth, classical, gate, "advo", None, 0.0, lengths[:2], 0.5)
 
@@ -433,9 +438,8 @@ def test_the_run_takes_the_trackers_direction_where_the_net_reads_a_step_backwar
     want = steps.copy()
     want[1] = [0.0, 0.0, 0.4]
     np.testing.assert_allclose(relative_poses(poses)[:, :3, 3], want, atol=1e-9)
-    poses, *_ = run.apply_classical_fallback(seq, 2, net, road, 1.0, RotationFallbackConfig(length_outlier_ratio=None,
-                                                                                            heading_coupling=0.25))
-    np.testing.assert_allclose(relative_poses(poses)[:, :3, 3], steps, atol=1e-9)  # the default: the net's
+    poses, *_ = run.apply_classical_fallback(seq, 2, net, road, 1.0, RotationFallbackConfig(heading_coupling=0.25))
+    np.testing.assert_allclose(relative_poses(poses)[:, :3, 3], steps, atol=1e-9)  # opposed off (the default): the net's
     assert couplings == [1.0, 0.25]  # RotationFallbackConfig's default coupling, then the one asked for
     assert run.fallback_tracker(RotationFallbackConfig(heading_coupling=0.5)) == \
         run.FALLBACK_CLASSICAL.__class__(heading_coupling=0.5)  # advo baseline's settings otherwise
@@ -508,18 +512,20 @@ def test_the_tracker_reads_every_frame_only_for_a_blend(monkeypatch):
     from pipeline.stages.run import RunConfig
 
     started = []
-    monkeypatch.setattr(background, "BackgroundSteps", lambda frames, K, conf: started.append(1) or SimpleNamespace(cancel=lambda: None))
+    monkeypatch.setattr(background, "BackgroundSteps", lambda frames, K, conf: started.append(conf.heading_coupling)
+                        or SimpleNamespace(cancel=lambda: None))
     seq = SimpleNamespace(calib=SimpleNamespace(K=lambda cam: np.eye(3)))
     cases = [({}, True), ({"blend": 0.0}, True), ({"length_blend": 0.0}, True), ({"blend": 0.0, "length_blend": 0.0}, False),
-             ({"source": "pnp"}, False)]
+             ({"blend": 0.0, "length_blend": 0.0, "opposed": "direction"}, True), ({"source": "pnp"}, False)]
     for fallback, wanted in cases:
         conf = RunConfig(input="x", fallback=RotationFallbackConfig(**fallback))
-        assert conf.fallback.tracks_every_pair == (fallback.get("blend", 0.5) > 0 or fallback.get("length_blend", 0.5) > 0)
+        assert conf.fallback.tracks_every_pair == (fallback.get("blend", 0.5) > 0 or fallback.get("length_blend", 0.5) > 0
+                                                   or fallback.get("opposed", "advo") != "advo")
         with run._background_tracking(conf, seq, 2) as tracking:
             assert (tracking is not None) == wanted, fallback
     with run._background_tracking(RunConfig(input="x", rotation_fallback="none"), seq, 2) as tracking:
         assert tracking is None
-    assert len(started) == 3
+    assert started == [1.0] * 4  # the worker tracks with the fallback's coupled heading prior
 
 
 def test_run_takes_the_depth_aided_source_from_its_config_file(drive, tmp_path, capsys):

@@ -17,7 +17,8 @@ step, and for "joint" also its metric step) in the pairs it opens:
 
 ``--oracle`` adds the ground truth's motions under each gate: what a perfect reading of those pairs would give.
 The essential matrix under the default gate reproduces `advo run --rotation-blend 0 --length-blend 0` offline (its
-tracker over every frame instead of the near spans: within a few hundredths of a point); `advo run`'s defaults also
+tracker, heading coupling included, over every frame instead of the near spans: within a few hundredths of a point
+when it was written, before the coupling); `advo run`'s defaults also
 blend every pair, which this probe does not (tools/probe_fallback_variants.py tries those settings). Printed: t_err per drive
 (pairs swapped) and the mean over the drives. Synthetic-world numbers, not KITTI numbers. CPU: about a minute
 a drive at 640x192 (the joint refinement's least squares).
@@ -45,11 +46,11 @@ def classical_motions(world: Path, name: str, run: Path) -> dict:
 
     from depth.rig import disparity_to_depth
     from pipeline.cache.reader import DisparityCache
-    from pipeline.classical.config import ClassicalVOConfig
-    from pipeline.classical.fallback import facing_depth
+    from pipeline.classical.fallback import RotationFallbackConfig, facing_depth
     from pipeline.classical.odometry import estimate_steps, to_cam0
     from pipeline.classical.pnp import pnp_steps
     from pipeline.data.kitti import CameraImages, open_sequence
+    from pipeline.stages.run import fallback_tracker
     from vo.geometry import to_homogeneous
 
     seq, cam = open_sequence(world, name), 2
@@ -58,7 +59,7 @@ def classical_motions(world: Path, name: str, run: Path) -> dict:
         raise FileNotFoundError(f"{run / 'cache'}: no disparity cache (run advo run there first)")
     disparity = DisparityCache(caches[0]).sequence(name, cam)
     baseline = json.loads((run / "summary.json").read_text())["baseline_m"]
-    fx_w, K, conf = seq.calib.fx_over_width(cam), seq.calib.K(cam), ClassicalVOConfig()
+    fx_w, K, conf = seq.calib.fx_over_width(cam), seq.calib.K(cam), fallback_tracker(RotationFallbackConfig())  # advo run's
     depths = [disparity_to_depth(disparity[t], fx_w, baseline).reshape(disparity[t].shape[-2:]) for t in range(len(disparity))]
     images = CameraImages(seq, cam)
     out = {"facing": np.array([facing_depth(disparity[t], fx_w, baseline) for t in range(len(disparity))])}

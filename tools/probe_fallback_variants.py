@@ -16,6 +16,8 @@ the offline path is the run's. The tracker's pass over the whole drive is shared
 pair with the same tracker settings (``heading_coupling``); one with both blends at 0 (and ``opposed`` off) tracks the near spans afresh, and one with ``source`` pnp or
 joint runs PnP, as the run would
 (seconds, not milliseconds).
+A run made before `fallback.heading_coupling` existed (its run_config.yaml without the key) loads with today's
+coupling, so its "as run" row differs from its trajectory; ``--variant k0:heading_coupling=0`` is that run's setting.
 ``--oracle`` adds diagnostics, not methods: the run's trajectory re-chained with parts of the ground truth's motions
 (its rotations, its step lengths, its directions of travel, its whole translations; the rest the run's own), which
 say which part of the motion limits the trajectory. Printed: t_err per drive and the mean. Synthetic-world numbers,
@@ -87,14 +89,14 @@ def drive_variants(world: Path, run: Path, name: str, variants: list[tuple[str, 
                                              symmetric=conf.vo_symmetric, mirror=conf.vo_mirror,  # as the run read
                                              mirror_axis=principal_axis(float(K[0, 2]), seq.calib.image_size(conf.cam)[0]))
     alone = predictor.run_sequence(disparity, batch_size=conf.batch_size)
-    steps = {}  # the tracker's pass over the whole drive, once per tracker setting
+    steps = {}  # the tracker's pass over the whole drive, once per tracker setting that uses one
     out = {"AD-VO alone": alone}
     for label, fallback in configs:
-        tracker = fallback_tracker(fallback)
-        if tracker not in steps:
+        tracker, whole = fallback_tracker(fallback), fallback.tracks_every_pair and fallback.source == "essential"
+        if whole and tracker not in steps:
             steps[tracker] = estimate_steps(CameraImages(seq, conf.cam), K, tracker, progress=False)
         out[label] = apply_classical_fallback(seq, conf.cam, alone, disparity, summary["baseline_m"], fallback,
-                                              steps[tracker])[0]
+                                              steps[tracker] if whole else None)[0]
     return np.linalg.inv(seq.poses[0]) @ seq.poses, out, stored  # the runs start at the identity
 
 

@@ -27,7 +27,8 @@ validation windows of 00-07 the second errs by half as much (rmse 0.04-0.09 agai
 two errors hardly correlate, so every read pair's length is moved ``length_blend`` of the way toward it
 (default 0.5; AD-VO's direction of travel kept, and AD-VO's length where too few points have depth; BENCHMARKS.md,
 *Step lengths blended*). With "pnp" or "joint" the lengths move toward theirs, unmeasured. Either blend needs the
-tracker over every frame; with both at 0 it runs only over the spans that face a near surface.
+tracker over every frame (so does ``opposed``, below); with both at 0 and ``opposed`` off it runs only over the
+spans that face a near surface.
 
 The tracker's heading prior (`pipeline.classical.two_view.refine_forward`) is coupled to the yaw here
 (``heading_coupling`` 1; `advo baseline` keeps 0): a camera ahead of the rear axle swings sideways as the car yaws,
@@ -35,8 +36,8 @@ so a prior fixed at the previous step's heading over-reads turns through the rot
 exact tracks of a validation window). Coupled, the validation and hard means at two world seeds all fall
 (BENCHMARKS.md, *The tracker's heading prior follows the yaw*).
 
-Two options are off by default, measured on the validation windows and not adopted (BENCHMARKS.md, *Steps read
-backwards*): ``opposed`` gives a read pair whose AD-VO step points more than 90 degrees from the tracker's
+Two options are off by default, measured on the validation windows (with the uncoupled tracker of then) and not
+adopted (BENCHMARKS.md, *Steps read backwards*): ``opposed`` gives a read pair whose AD-VO step points more than 90 degrees from the tracker's
 direction of travel (whose sign cheirality fixes) the tracker's direction or step (`opposed_steps`), and
 ``length_outlier_ratio`` gives a pair whose two lengths differ by more than that factor the metric length whole.
 
@@ -102,13 +103,14 @@ class RotationFallbackConfig:
                             "blend_cap_deg": ">0", "heading_coupling": ">=0"}, "fallback.")
         if self.length_outlier_ratio is not None and not self.length_outlier_ratio > 1.0:  # also refuses NaN
             raise InputError(f"fallback.length_outlier_ratio must be > 1, got {self.length_outlier_ratio}")
+        if self.length_outlier_ratio is not None and self.length_blend == 0:  # it would silently do nothing
+            raise InputError("fallback.length_outlier_ratio needs fallback.length_blend > 0 (it changes the length blend)")
         for key in ("blend", "length_blend"):
             if not 0.0 <= getattr(self, key) <= 1.0:  # also refuses NaN
                 raise InputError(f"fallback.{key} must lie in [0, 1], got {getattr(self, key)}")
-        if self.translation not in FALLBACK_TRANSLATIONS:
-            raise InputError(f"fallback.translation must be one of {', '.join(FALLBACK_TRANSLATIONS)}, got {self.translation!r}")
-        if self.opposed not in FALLBACK_TRANSLATIONS:
-            raise InputError(f"fallback.opposed must be one of {', '.join(FALLBACK_TRANSLATIONS)}, got {self.opposed!r}")
+        for key in ("translation", "opposed"):
+            if getattr(self, key) not in FALLBACK_TRANSLATIONS:
+                raise InputError(f"fallback.{key} must be one of {', '.join(FALLBACK_TRANSLATIONS)}, got {getattr(self, key)!r}")
         if self.source not in FALLBACK_SOURCES:
             raise InputError(f"fallback.source must be one of {', '.join(FALLBACK_SOURCES)}, got {self.source!r}")
 

@@ -106,6 +106,32 @@ class SampsonTerms:
         return self.fx * n / d, self.fx * (dv[:, 0] / d[:, None] - (n / d ** 2)[:, None] * dd)
 
 
+def forward_cost(terms: SampsonTerms, sign: float, huber_px: float, w_prior: float, centre: np.ndarray,
+                 coupling: float = 0.0, prior_yaw: float = 0.0):
+    """`refine_forward`'s least squares over `_motion`'s 5 parameters x: (residuals(x) -> (M + 2,), jacobian(x) ->
+    (M + 2, 5), prior_centre(x) -> (2,)). The residuals are the Huber-weighted Sampson errors of ``terms`` and the
+    two heading angles' deviations from the prior's centre, ``centre`` (2,) moved by ``coupling`` times the yaw
+    x[1] less ``prior_yaw``, times ``w_prior``; the Jacobian is analytic (one pass where forward differences took
+    five residual evaluations)."""
+
+    def prior_centre(x):
+        return centre + np.array([coupling * (x[1] - prior_yaw), 0.0])
+
+    def residuals(x):
+        r = terms.residuals(_essential_and_derivatives(x, sign, derivatives=False))
+        return np.concatenate([r * huber_weights(r, huber_px), w_prior * (x[3:5] - prior_centre(x))])
+
+    prior_rows = np.zeros((2, 5))
+    prior_rows[0, 3] = prior_rows[1, 4] = w_prior
+    prior_rows[0, 1] = -w_prior * coupling
+
+    def jacobian(x):
+        r, dr_dx = terms.residuals_and_jacobian(*_essential_and_derivatives(x, sign))
+        return np.vstack([huber_slope(r, huber_px)[:, None] * dr_dx, prior_rows])
+
+    return residuals, jacobian, prior_centre
+
+
 def refine_forward(p0, p1, K, R, t, huber_px: float, prior_deg: float, prior_heading=(0.0, 0.0), iters: int = 20,
                    coupling: float = 0.0, prior_yaw: float = 0.0):
     """Refine (R, t) (frame i -> i+1, |t| = 1) on tracks p0 -> p1 (M, 2) by Levenberg-Marquardt: the
@@ -124,7 +150,10 @@ def refine_forward(p0, p1, K, R, t, huber_px: float, prior_deg: float, prior_hea
     ``coupling`` k moves the sideways angle's centre with the yaw: a_centre = a_prev + k (yaw - ``prior_yaw``), the
     previous step's yaw (the y entry of its rotation vector, radians). A car's camera, ahead of the rear axle, swings
     sideways as the car yaws, so in a turn's onset and end the heading changes with the yaw, not as it did a step
-    before (k = 0: the centre stays the previous step's heading)."""
+    before (k = 0: the centre stays the previous step's heading). The swing's share grows as the car slows (about
+    1/2 + L/d for a lever L and a step d), so one k is a compromise. Reversing, the swing turns the other way; a step
+    read backwards is coupled all the same (leaving those uncoupled was measured worse: the tracker's rare backward
+    readings are mostly wrong, BENCHMARKS.md)."""
     import cv2
 
     Ki = np.linalg.inv(K)
@@ -135,23 +164,8 @@ def refine_forward(p0, p1, K, R, t, huber_px: float, prior_deg: float, prior_hea
     w_prior = 1.0 / np.radians(prior_deg)
     centre = np.asarray(prior_heading, dtype=np.float64)
 
-    terms = SampsonTerms(x0, x1, K[0, 0])
-
-    def prior_centre(x):  # (5,) -> (2,): the heading the prior pulls toward
-        return centre + np.array([coupling * (x[1] - prior_yaw), 0.0])
-
-    def residuals(x):  # (5,) -> (M + 2,)
-        r = terms.residuals(_essential_and_derivatives(x, sign, derivatives=False))
-        return np.concatenate([r * huber_weights(r, huber_px), w_prior * (x[3:5] - prior_centre(x))])
-
-    prior_rows = np.zeros((2, 5))
-    prior_rows[0, 3] = prior_rows[1, 4] = w_prior
-    prior_rows[0, 1] = -w_prior * coupling
-
-    def jacobian(x):  # (M + 2, 5), analytic: one pass where forward differences took five residual evaluations
-        r, dr_dx = terms.residuals_and_jacobian(*_essential_and_derivatives(x, sign))
-        return np.vstack([huber_slope(r, huber_px)[:, None] * dr_dx, prior_rows])
-
+    residuals, jacobian, prior_centre = forward_cost(SampsonTerms(x0, x1, K[0, 0]), sign, huber_px, w_prior, centre,
+                                                    coupling, prior_yaw)
     rvec = cv2.Rodrigues(R.T)[0].ravel()
     starts = [np.r_[rvec, heading_angles(T_ji)], np.r_[rvec, prior_centre(np.r_[rvec, 0.0, 0.0])]]
     # xtol 1e-7 rad (6e-6 deg) lies far below what ~0.15 px tracks resolve: a third fewer evaluations than 1e-9,

@@ -65,7 +65,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "near-surface turns, takes AD-VO's rotation moved W of the way (geodesic) toward the "
                              "classical one (default 0.5, chosen on the validation windows; the tracker then runs over "
                              "every frame; W in [0, 1]). 0: AD-VO's rotations outside those turns; with "
-                             "--length-blend 0 too, only the near-surface turns are tracked (the fast mode)")
+                             "--length-blend 0 too (and fallback.opposed off, its default), only the near-surface turns are tracked "
+                             "(the fast mode)")
     parser.add_argument("--length-blend", type=float, metavar="W", default=None,
                         help="with --rotation-fallback classical: every pair the classical tracker reads keeps AD-VO's "
                              "direction of travel, its step length moved W of the way toward the metric length of the "

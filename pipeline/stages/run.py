@@ -34,7 +34,8 @@ from pipeline.cloud.config import CloudConfig
 from depth.errors import InputError
 
 log = logging.getLogger(__name__)
-# the fallback's classical VO (`advo baseline`'s defaults): one for the worker thread and the inline path alike
+# `advo baseline`'s classical VO defaults: the base of the fallback's tracker (`fallback_tracker`), which the worker
+# thread and the inline path share
 FALLBACK_CLASSICAL = ClassicalVOConfig()
 
 
@@ -249,7 +250,7 @@ def _path_length(poses: np.ndarray) -> float:
 @contextmanager
 def _background_tracking(conf: RunConfig, seq, cam: int):
     """`pipeline.classical.background.BackgroundSteps` of camera ``cam`` when the run's fallback reads every pair
-    with the essential matrix (a blend), else None; stopped on leaving, so a failed stage leaves no worker behind."""
+    with the essential matrix (a blend, or the opposed steps' check), else None; stopped on leaving, so a failed stage leaves no worker behind."""
     from pipeline.classical.background import BackgroundSteps
     from pipeline.data.kitti import CameraImages
 
@@ -269,12 +270,14 @@ def apply_classical_fallback(seq, cam: int, poses: np.ndarray, disparity, baseli
     length of every read pair with enough tracked points on the cached depth blended ``conf.length_blend`` of the
     way toward that metric length (`pipeline.classical.scale.step_scale`); returns the poses and how many pairs took
     the classical rotation, how many had their rotation blended and how many their length. With both blends 0 the
-    tracker runs only over the spans that face a near surface (most drives have none), each from a few frames before,
+    tracker runs only over the spans that face a near surface (most drives have none), each from a few frames before
+    (unless ``conf.opposed`` asks for every pair),
     else over every frame; a pair the tracker failed on (too few inliers) keeps AD-VO's motion. With
     ``conf.translation == "classical"`` a gated pair's step is the classical one at that metric length (AD-VO's
     length where too few points have depth); with ``conf.source`` "pnp" or "joint" the classical motions use the
     cached depth (`pipeline.classical.pnp`) and are metric as they come. ``all_steps``: the essential-matrix steps
-    of every pair, already computed (`BackgroundSteps`), used for a span over the whole drive."""
+    of every pair, already computed by the tracker `fallback_tracker(conf)` gives (`BackgroundSteps`), used for a
+    span over the whole drive."""
     from tqdm import tqdm
 
     from pipeline.classical.fallback import (facing_depth, fallback_mask, opposed_steps, rotation_gap_deg,
