@@ -113,12 +113,16 @@ def run_drive(world: Path, seq: str, out: Path, depth_ckpt: str | None, vo_ckpt:
 
 
 def classical_drive(world: Path, seq: str, out: Path) -> Path:
+    """`advo baseline --scale gt` on drive ``seq`` of ``world`` into ``out``; a finished one is reused only if the
+    config it saved is today's (a changed default reruns it)."""
+    from depth.engine.config import load_yaml, to_dict
     from pipeline.classical.config import ClassicalVOConfig
     from pipeline.stages.classical_vo import main as classical_main
 
-    path = out / f"{seq}.txt"
-    if not path.is_file():
-        classical_main(ClassicalVOConfig(data=str(world), seq=seq, out=str(out), scale="gt"))
+    conf = ClassicalVOConfig(data=str(world), seq=seq, out=str(out), scale="gt")
+    path, saved = out / f"{seq}.txt", out / f"{seq}_baseline.yaml"
+    if not (path.is_file() and saved.is_file() and load_yaml(saved) == to_dict(conf)):
+        classical_main(conf)
     return path
 
 

@@ -48,7 +48,9 @@ class ClassicalVOConfig:
     min_inliers: int = 20  # fewer after recoverPose: the frame failed, its motion is held
     forward_prior_deg: float = 1.0  # heading prior of the refinement: a change of heading from the previous
     # step's by this many degrees costs as much as 1 px of Sampson error on one track (0 = off)
-    heading_coupling: float = 0.0  # the prior's sideways heading follows the yaw: a_prev + k (yaw - yaw_prev) (`refine_forward`)
+    # the prior's sideways centre follows the yaw: a_prev + k (yaw - yaw_prev) (`refine_forward`; 0 = the previous
+    # step's heading, as before 2026-12-21; 1 measured better on the validation and hard windows, BENCHMARKS.md)
+    heading_coupling: float = 1.0
     min_flow: float = 0.3  # px median track motion below which the camera is taken as standing still
     min_depth: float = 1.0  # metres, depth range used for the disparity scale
     max_depth: float = 40.0

@@ -30,8 +30,8 @@ two errors hardly correlate, so every read pair's length is moved ``length_blend
 tracker over every frame (so does ``opposed``, below); with both at 0 and ``opposed`` off it runs only over the
 spans that face a near surface.
 
-The tracker's heading prior (`pipeline.classical.two_view.refine_forward`) is coupled to the yaw here
-(``heading_coupling`` 1; `advo baseline` keeps 0): a camera ahead of the rear axle swings sideways as the car yaws,
+The tracker's heading prior (`pipeline.classical.two_view.refine_forward`) is coupled to the yaw
+(``heading_coupling`` 1, as in `advo baseline`): a camera ahead of the rear axle swings sideways as the car yaws,
 so a prior fixed at the previous step's heading over-reads turns through the rotation-translation ambiguity (3 % on
 exact tracks of a validation window). Coupled, the validation and hard means at two world seeds all fall
 (BENCHMARKS.md, *The tracker's heading prior follows the yaw*).
@@ -93,7 +93,7 @@ class RotationFallbackConfig:
     # length whole instead of the blend (None: every pair blended by length_blend)
     length_outlier_ratio: float | None = None
     # the tracker's heading prior: its sideways centre moves k times the change of yaw from the previous step
-    # (`ClassicalVOConfig.heading_coupling`; 0 = the previous step's heading, as `advo baseline` by default)
+    # (`ClassicalVOConfig.heading_coupling`, `advo baseline`'s default too; 0 = the previous step's heading)
     heading_coupling: float = 1.0
 
     def __post_init__(self) -> None:
