@@ -329,7 +329,7 @@ def apply_classical_fallback(seq, cam: int, poses: np.ndarray, disparity, baseli
         lengths = np.where(wanted, np.linalg.norm(classical[:, :3, 3], axis=1), np.nan)
     else:
         metric = _metric_motions(unit_steps, np.flatnonzero(wanted), _DepthMaps(disparity, 0, len(disparity), fx_w, baseline),
-                                 calib.image_size(cam), T_cam_cam0)
+                                 calib.image_size(cam), T_cam_cam0, tracker)
         lengths = np.full(len(read), np.nan)
         for k, motion in metric.items():
             lengths[k] = np.linalg.norm(motion[:3, 3])
@@ -362,15 +362,17 @@ def _cam0_motion(step, length: float, T_cam_cam0: np.ndarray) -> np.ndarray:
     return to_cam0(to_homogeneous(step.R[None], step.t[None] * length), T_cam_cam0)[0]
 
 
-def _metric_motions(unit_steps: dict, pairs, depths, image_size, T_cam_cam0: np.ndarray) -> dict[int, np.ndarray]:
+def _metric_motions(unit_steps: dict, pairs, depths, image_size, T_cam_cam0: np.ndarray,
+                    tracker: ClassicalVOConfig) -> dict[int, np.ndarray]:
     """The metric camera-0 motions (4, 4) of those ``pairs`` whose unit `Step` (``unit_steps[k]``) has enough
     triangulated points on ``depths[k]`` (the depth map of the pair's first frame): the length is the median ratio
-    of the measured to the unit-baseline depth (`pipeline.classical.scale.step_scale`); pairs without are left out."""
+    of the measured to the unit-baseline depth (`pipeline.classical.scale.step_scale`, with the depth range and
+    point counts of ``tracker``, the settings that made the steps); pairs without are left out."""
     from pipeline.classical.scale import step_scale
 
     out = {}
     for k in pairs:
-        scale = step_scale(unit_steps[k], depths[k], image_size, FALLBACK_CLASSICAL)
+        scale = step_scale(unit_steps[k], depths[k], image_size, tracker)
         if scale is not None:
             out[int(k)] = _cam0_motion(unit_steps[k], scale, T_cam_cam0)
     return out
