@@ -5,6 +5,7 @@ from pathlib import Path
 from setuptools import find_packages, setup
 
 HERE = Path(__file__).parent
+TOPS = ("pipeline", "depth", "vo")
 VERSION = re.search(r'__version__ = "([^"]+)"', (HERE / "pipeline" / "__init__.py").read_text()).group(1)
 
 setup(
@@ -15,8 +16,12 @@ setup(
     long_description_content_type="text/markdown",
     license="MIT",
     python_requires=">=3.11",
-    packages=find_packages(include=["pipeline", "pipeline.*", "depth", "depth.*", "vo", "vo.*"]),
-    package_data={"vo": ["configs/*.yaml"], "pipeline": ["weights/*.pt", "weights/*.json"]},
+    # One namespace: the repository's folders pipeline/, depth/ and vo/ install as advo.pipeline, advo.depth
+    # and advo.vo (`advo` itself is a namespace package), so nothing else lands at the top of site-packages.
+    packages=[f"advo.{name}" for name in find_packages(include=[f"{top}{tail}" for top in TOPS for tail in ("", ".*")])],
+    package_dir={f"advo.{top}": top for top in TOPS},
+    package_data={"advo.vo": ["configs/*.yaml"], "advo.depth": ["configs/*.yaml"],
+                  "advo.pipeline": ["weights/*.pt", "weights/*.json"]},
     include_package_data=True,
     install_requires=[
         "torch>=2.1,<3",
@@ -30,5 +35,5 @@ setup(
         "pyyaml>=6.0",
     ],
     extras_require={"dev": ["pytest>=7.0", "pytest-timeout>=2.1"], "tensorboard": ["tensorboard>=2.10"]},
-    entry_points={"console_scripts": ["advo = pipeline.cli:main"]},
+    entry_points={"console_scripts": ["advo = advo.pipeline.cli:main"]},
 )

@@ -1,5 +1,5 @@
 """Stage one: Godard-style self-supervised stereo disparity network (pure learning package).
 
-`depth.engine` holds the training engine (checkpoints, determinism, devices, DDP, configs) that the
+`advo.depth.engine` holds the training engine (checkpoints, determinism, devices, DDP, configs) that the
 AD-VO stage (`vo`) shares. Nothing here imports `pipeline`.
 """

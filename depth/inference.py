@@ -7,9 +7,9 @@
 
 Images are resized (bilinear, antialiased) to the network's input size. With ``post_process`` the
 batch is run together with its mirror image and blended with Godard's edge ramps (twice the compute).
-``precision`` (`depth.engine.precision`; ``auto``: bf16 on AMX CPUs, fp16 on CUDA) is the autocast of
+``precision`` (`advo.depth.engine.precision`; ``auto``: bf16 on AMX CPUs, fp16 on CUDA) is the autocast of
 the network; the returned disparity is float32 either way. The predictor runs a copy of the net with its
-BatchNorms folded into the convolutions (`depth.networks.fold`: the same function, fewer memory passes),
+BatchNorms folded into the convolutions (`advo.depth.networks.fold`: the same function, fewer memory passes),
 in bf16 cast to bfloat16 as a whole instead of autocast (`Precision.inference_copy`: faster on the CPU).
 """
 from __future__ import annotations
@@ -19,14 +19,14 @@ from pathlib import Path
 import torch
 import torch.nn.functional as F
 
-from depth.engine.checkpoint import check_finite, load_checkpoint
-from depth.engine.config import from_dict
-from depth.engine.device import resolve_device
-from depth.engine.precision import Precision, resolve_precision
-from depth.errors import InputError
-from depth.networks.fold import fold_batchnorm
-from depth.networks.model import DepthNet, DepthNetConfig, build_model
-from depth.postprocess import post_process as blend_with_mirror
+from advo.depth.engine.checkpoint import check_finite, load_checkpoint
+from advo.depth.engine.config import from_dict
+from advo.depth.engine.device import resolve_device
+from advo.depth.engine.precision import Precision, resolve_precision
+from advo.depth.errors import InputError
+from advo.depth.networks.fold import fold_batchnorm
+from advo.depth.networks.model import DepthNet, DepthNetConfig, build_model
+from advo.depth.postprocess import post_process as blend_with_mirror
 
 
 class DisparityPredictor:

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from depth.rig import disparity_to_depth  # noqa: F401  (re-exported: disparity -> metres lives in depth.rig)
+from advo.depth.rig import disparity_to_depth  # noqa: F401  (re-exported: disparity -> metres lives in depth.rig)
 
 METRIC_NAMES = ("abs_rel", "sq_rel", "rmse", "rmse_log", "a1", "a2", "a3")
 

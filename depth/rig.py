@@ -31,7 +31,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from depth.errors import InputError
+from advo.depth.errors import InputError
 
 __all__ = ["STEREO_PARTNER", "stereo_partner", "pair_baseline", "fx_over_width", "disparity_to_depth",
            "depth_to_disparity", "training_rig", "choose_baseline", "scale_intrinsics", "scale_projection",

@@ -2,7 +2,7 @@
 
 Dataset contract: ``len(ds)`` samples; ``ds[i] -> {"left": (3, H, W), "right": (3, H, W)}`` float32
 RGB in [0, 1] of a rectified stereo pair, already at the training size (``conf.height``,
-``conf.width``). `pipeline.data.stereo_pairs.StereoPairDataset` is the implementation over KITTI layouts
+``conf.width``). `advo.pipeline.data.stereo_pairs.StereoPairDataset` is the implementation over KITTI layouts
 and the synthetic world; any other object honouring the contract works.
 
 `train(conf, dataset, out_dir)` writes::
@@ -18,7 +18,7 @@ checkpoint, so on CPU with ``deterministic: true`` an interrupted run resumed wi
 ends bit-identical to an uninterrupted one. Multi-GPU (or multi-process CPU) through torchrun: each
 rank gets a `DistributedSampler` shard; gradients are averaged by DDP; rank 0 writes the files.
 
-Precision (`depth.engine.precision`): ``conf.precision`` is resolved once (``auto``: bf16 autocast on
+Precision (`advo.depth.engine.precision`): ``conf.precision`` is resolved once (``auto``: bf16 autocast on
 CPUs with AMX/AVX512-BF16, fp16 AMP on CUDA, else fp32) and the resolved name is what the checkpoint
 and config record, so a resume that would run another precision is refused. Weights, optimiser state
 and the loss stay float32.
@@ -37,18 +37,18 @@ import torch
 from torch.utils.data import DataLoader, Dataset, DistributedSampler
 from tqdm import tqdm
 
-from depth.augment import AugmentConfig, augment_pair
-from depth.engine import distributed as dist
-from depth.engine.atomic import atomic_write_text
-from depth.engine.checkpoint import load_checkpoint, rng_state, save_checkpoint, set_rng_state, training_checkpoint
-from depth.engine.config import config_differences, to_dict
-from depth.engine.determinism import seed_everything, set_deterministic, worker_seed_fn
-from depth.engine.device import resolve_device, set_cpu_threads
-from depth.engine.precision import PRECISIONS, Precision, resolve_precision
-from depth.engine.schedules import LR_SCHEDULES, WarmupCosine
-from depth.errors import InputError
-from depth.losses.total import LossConfig, monodepth_loss
-from depth.networks.model import DepthNetConfig, build_model
+from advo.depth.augment import AugmentConfig, augment_pair
+from advo.depth.engine import distributed as dist
+from advo.depth.engine.atomic import atomic_write_text
+from advo.depth.engine.checkpoint import load_checkpoint, rng_state, save_checkpoint, set_rng_state, training_checkpoint
+from advo.depth.engine.config import config_differences, to_dict
+from advo.depth.engine.determinism import seed_everything, set_deterministic, worker_seed_fn
+from advo.depth.engine.device import resolve_device, set_cpu_threads
+from advo.depth.engine.precision import PRECISIONS, Precision, resolve_precision
+from advo.depth.engine.schedules import LR_SCHEDULES, WarmupCosine
+from advo.depth.errors import InputError
+from advo.depth.losses.total import LossConfig, monodepth_loss
+from advo.depth.networks.model import DepthNetConfig, build_model
 
 log = logging.getLogger(__name__)
 
@@ -76,8 +76,8 @@ class DepthTrainConfig:
     seed: int = 0
     deterministic: bool = False  # deterministic kernels (exact resume on CPU)
     device: str = "auto"  # auto | cpu | cuda | cuda:N
-    precision: str = "auto"  # auto | fp32 | bf16 | fp16 (`depth.engine.precision`); saved resolved
-    channels_last: bool = True  # NHWC for the net and its inputs, every precision (`depth.engine.precision`)
+    precision: str = "auto"  # auto | fp32 | bf16 | fp16 (`advo.depth.engine.precision`); saved resolved
+    channels_last: bool = True  # NHWC for the net and its inputs, every precision (`advo.depth.engine.precision`)
     num_workers: int = 2
     cpu_threads: int = 0  # 0: torch's default
     tensorboard: bool = False
@@ -202,7 +202,7 @@ def open_writer(conf: DepthTrainConfig, out_dir: Path, info: dist.DistInfo):
 
 def checkpoint_state(model, optimizer, scheduler, scaler, conf: DepthTrainConfig, epoch: int, step: int,
                      history: list[dict], meta: dict) -> dict[str, Any]:
-    """The checkpoint dict (see `depth.engine.checkpoint`); ``model_config`` and ``input_size`` let
+    """The checkpoint dict (see `advo.depth.engine.checkpoint`); ``model_config`` and ``input_size`` let
     inference rebuild the network from the file alone."""
     return {
         "kind": CHECKPOINT_KIND, "config": to_dict(conf), "model_config": to_dict(conf.model),

@@ -13,7 +13,7 @@ import os
 import re
 import sys
 
-from pipeline import __version__
+from advo.pipeline import __version__
 
 # name -> module under pipeline.commands; order is the order shown in --help.
 COMMANDS: dict[str, str] = {
@@ -66,7 +66,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("-q", "--quiet", action="store_true", help="only warnings and errors")
     sub = parser.add_subparsers(dest="command", metavar="SUB", parser_class=_Parser)
     for name, module_name in COMMANDS.items():
-        module = importlib.import_module(f"pipeline.commands.{module_name}")
+        module = importlib.import_module(f"advo.pipeline.commands.{module_name}")
         p = sub.add_parser(name, help=module.HELP, description=getattr(module, "DESCRIPTION", module.HELP),
                            formatter_class=argparse.RawDescriptionHelpFormatter)
         module.add_arguments(p)
@@ -126,7 +126,7 @@ def main(argv: list[str] | None = None) -> int:
         parser.print_help()
         return 2
     _configure_logging(args.verbose, args.quiet)
-    from depth.errors import InputError  # light: no torch
+    from advo.depth.errors import InputError  # light: no torch
     disable_numpy_hugepage_advice()  # process state: the CLI's to set, never the library's
 
     try:

@@ -6,14 +6,14 @@ from pathlib import Path
 
 import torch
 
-from depth.engine.checkpoint import save_checkpoint
+from advo.depth.engine.checkpoint import save_checkpoint
 
 
 def depth_checkpoint(path: Path, size: tuple[int, int] = (64, 32), encoder: str = "lite", meta: dict | None = None,
                      seed: int | None = 0) -> Path:
     """A fresh DepthNet at input ``size`` (W, H); ``seed`` None keeps the global RNG as it is."""
-    from depth.networks import DepthNetConfig, build_model
-    from depth.train import DepthTrainConfig, model_state
+    from advo.depth.networks import DepthNetConfig, build_model
+    from advo.depth.train import DepthTrainConfig, model_state
 
     if seed is not None:
         torch.manual_seed(seed)
@@ -22,9 +22,9 @@ def depth_checkpoint(path: Path, size: tuple[int, int] = (64, 32), encoder: str 
 
 
 def vo_checkpoint(path: Path, net_conf, seed: int | None = 0) -> Path:
-    """A fresh VONet of ``net_conf`` (`vo.network.VONetConfig`)."""
-    from vo.network import build_net
-    from vo.train import Position, VOTrainConfig, model_state
+    """A fresh VONet of ``net_conf`` (`advo.vo.network.VONetConfig`)."""
+    from advo.vo.network import build_net
+    from advo.vo.train import Position, VOTrainConfig, model_state
 
     if seed is not None:
         torch.manual_seed(seed)

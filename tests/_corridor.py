@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from vo.geometry import euler_to_matrix
+from advo.vo.geometry import euler_to_matrix
 
 HEIGHT, LEFT, RIGHT, TOP = 1.65, -4.0, 4.5, -4.0
 _TABLE = np.random.default_rng(42).uniform(0, 1, (256, 256))

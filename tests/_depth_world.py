@@ -4,7 +4,7 @@ A textured ground plane (camera 1.65 m above it) up to a textured wall at ``WALL
 of row y is ``fx * h / (y - cy)`` on the ground and ``WALL`` above, so disparity is exact and known.
 The texture is value noise defined on the surfaces (a function of the surface point, scaled so that
 its cells are a few pixels wide in the left image), so the right image is the same surface seen from
-0.54 m to the right, with sub-pixel shifts, not a shifted copy. Each frame draws the texture anew. Independent of `pipeline.synth`, so these tests do not depend on it.
+0.54 m to the right, with sub-pixel shifts, not a shifted copy. Each frame draws the texture anew. Independent of `advo.pipeline.synth`, so these tests do not depend on it.
 """
 from __future__ import annotations
 

@@ -13,7 +13,7 @@ SEQ, FRAMES, SIZE = "04", 12, (320, 96)
 
 
 def synth_short(tmp_path_factory) -> Path:
-    from pipeline.synth import SynthConfig, main
+    from advo.pipeline.synth import SynthConfig, main
 
     root = tmp_path_factory.getbasetemp() / f"synth{SEQ}_{SIZE[0]}x{SIZE[1]}_{FRAMES}"
     if not (root / "sequences" / SEQ / "depth_2" / f"{FRAMES - 1:06d}.png").is_file():  # the last file written

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from vo.geometry import euler_to_matrix
+from advo.vo.geometry import euler_to_matrix
 
 CAM_HEIGHT = 1.65
 BASELINE = 0.54

@@ -8,11 +8,11 @@ import numpy as np
 import pytest
 
 import _corridor as C
-from pipeline.classical.config import ClassicalVOConfig
-from pipeline.classical.odometry import classical_vo
-from pipeline.classical.scale import gt_range_scale
-from depth.errors import InputError
-from vo.geometry import matrix_to_euler
+from advo.pipeline.classical.config import ClassicalVOConfig
+from advo.pipeline.classical.odometry import classical_vo
+from advo.pipeline.classical.scale import gt_range_scale
+from advo.depth.errors import InputError
+from advo.vo.geometry import matrix_to_euler
 
 K = C.intrinsics(320, 96)
 N = 12
@@ -53,7 +53,7 @@ def test_gt_range_scale_hand_worked():
 
 
 def test_sample_depth_is_exact_on_a_plane_and_refuses_depth_edges():
-    from pipeline.classical.scale import sample_depth
+    from advo.pipeline.classical.scale import sample_depth
 
     W, H = 64, 32
     v, u = np.mgrid[0:H, 0:W].astype(float)
@@ -76,8 +76,8 @@ def test_refine_forward_recovers_a_known_motion_from_a_sideways_start():
     the refinement (prior at the previous step's heading, here the true one) returns the true motion."""
     import cv2
 
-    from pipeline.classical.two_view import heading_angles, refine_forward
-    from vo.geometry import euler_to_matrix
+    from advo.pipeline.classical.two_view import heading_angles, refine_forward
+    from advo.vo.geometry import euler_to_matrix
 
     rng = np.random.default_rng(0)
     X = np.column_stack([rng.uniform(-8, 8, 300), rng.uniform(-2, 1.6, 300), rng.uniform(4, 40, 300)])
@@ -99,7 +99,7 @@ def test_refine_forward_recovers_a_known_motion_from_a_sideways_start():
 def _swinging_turn(yaw_deg: float, swing: float, rng):
     """Exact tracks (p0, p1) of 300 points of one step that yaws ``yaw_deg`` and heads ``swing`` times that sideways
     (a camera ahead of the rear axle), with its (R_ji, T_ji)."""
-    from vo.geometry import euler_to_matrix
+    from advo.vo.geometry import euler_to_matrix
 
     X = np.column_stack([rng.uniform(-8, 8, 300), rng.uniform(-2, 1.6, 300), rng.uniform(4, 40, 300)])
     yaw = np.radians(yaw_deg)
@@ -117,8 +117,8 @@ def test_a_coupled_heading_prior_follows_the_sideways_swing_of_a_turn():
     centre is the true heading, and the refinement, started from a wrong sideways motion, returns the true one."""
     import cv2
 
-    from pipeline.classical.two_view import refine_forward, yaw_angle
-    from vo.geometry import euler_to_matrix
+    from advo.pipeline.classical.two_view import refine_forward, yaw_angle
+    from advo.vo.geometry import euler_to_matrix
 
     p0, p1, R_ji, T_ji = _swinging_turn(1.5, 2.0, np.random.default_rng(1))
     assert yaw_angle(R_ji) == pytest.approx(np.radians(1.5), abs=1e-9)  # a pure yaw: the rotation vector's y entry
@@ -138,8 +138,8 @@ def test_the_tracker_couples_each_step_to_the_previous_steps_yaw(monkeypatch):
     heading, so both steps come back exact (a sign slip in the previous yaw would centre it at 8 deg)."""
     import dataclasses
 
-    import pipeline.classical.odometry as odometry
-    from pipeline.classical.two_view import yaw_angle
+    import advo.pipeline.classical.odometry as odometry
+    from advo.pipeline.classical.two_view import yaw_angle
 
     rng = np.random.default_rng(2)
     pairs = [_swinging_turn(1.0, 2.0, rng), _swinging_turn(2.0, 2.0, rng)]
@@ -183,7 +183,7 @@ def test_synthetic_world_gt_and_exact_depth_scale(tmp_path_factory):
     """12 rendered frames of the synthetic world along KITTI 04 (camera 2, real trajectory)."""
     from _synth_short import synth_short
 
-    from pipeline.data.kitti import open_sequence
+    from advo.pipeline.data.kitti import open_sequence
 
     s = open_sequence(synth_short(tmp_path_factory), "04")
     images, depths = [s.image(i) for i in range(len(s))], [s.depth(i) for i in range(len(s))]
@@ -242,7 +242,7 @@ def write_sequence(root, poses, images, depths=None, gt=True):
     """KITTI odometry layout: image_2 rendered at camera-2 poses, calib.txt as KITTI (P2 = +6 cm)."""
     import cv2
 
-    from vo.pose_io import write_kitti_poses
+    from advo.vo.pose_io import write_kitti_poses
 
     seq = root / "sequences" / "00"
     (seq / "image_2").mkdir(parents=True)
@@ -265,13 +265,13 @@ def write_sequence(root, poses, images, depths=None, gt=True):
 
 
 def advo(*args):
-    from pipeline.cli import main
+    from advo.pipeline.cli import main
 
     return main(["-q", *args])
 
 
 def test_cli_writes_kitti_and_tum_one_row_per_frame(tmp_path, varying, capsys):
-    from vo.pose_io import read_kitti_poses
+    from advo.vo.pose_io import read_kitti_poses
 
     poses, images, depths = varying
     # camera-2 images of the camera-0 poses (render moves 6 cm right); depth of camera 2
@@ -294,9 +294,9 @@ def test_cli_writes_kitti_and_tum_one_row_per_frame(tmp_path, varying, capsys):
 
 def test_cli_cache_scale_matches_the_same_depth_in_memory(tmp_path, steady):
     """--cache converts disparity (fraction of width) to metres with fx/W and the calibration's baseline."""
-    from pipeline.cache import CacheConfig
-    from pipeline.cache import main as fill_cache
-    from vo.pose_io import read_kitti_poses
+    from advo.pipeline.cache import CacheConfig
+    from advo.pipeline.cache import main as fill_cache
+    from advo.vo.pose_io import read_kitti_poses
 
     poses, images, _ = steady
     data = write_sequence(tmp_path / "kitti", poses[:6], images[:6])

@@ -77,7 +77,7 @@ def test_ordering_check(vobench):
 
 
 def _path_length(seq: str, frames: int) -> float:
-    from vo.pose_io import read_kitti_poses
+    from advo.vo.pose_io import read_kitti_poses
 
     p = read_kitti_poses(SHARED / "kitti" / "poses" / f"{seq}.txt")[:frames, :3, 3]
     return float(np.linalg.norm(np.diff(p, axis=0), axis=1).sum())
@@ -170,8 +170,8 @@ def test_time_reversal_reaches_the_per_frame_rows_and_the_flow_row_trains_forwar
 
 
 def test_constant_row_integrates_the_training_mean_motion(vobench, tmp_path):
-    from vo.pose_io import read_kitti_poses, write_kitti_poses
-    from vo.skill import frame_motions
+    from advo.vo.pose_io import read_kitti_poses, write_kitti_poses
+    from advo.vo.skill import frame_motions
 
     gt_dir = tmp_path / "poses"
     gt_dir.mkdir()
@@ -190,7 +190,7 @@ def test_constant_row_integrates_the_training_mean_motion(vobench, tmp_path):
 
 
 def test_scale_to_gt_path_fixes_a_global_scale_error_only(vobench):
-    from vo.geometry import integrate_euler
+    from advo.vo.geometry import integrate_euler
 
     rng = np.random.default_rng(0)
     euler = rng.normal(0.0, 0.01, (40, 3))

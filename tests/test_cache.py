@@ -17,10 +17,10 @@ import numpy as np
 import pytest
 import torch
 
-from depth.errors import InputError
-from pipeline.cache import CacheConfig, DisparityCache, main
-from pipeline.sources.live import LiveDisparity
-from pipeline.cache.frames import prepare_image
+from advo.depth.errors import InputError
+from advo.pipeline.cache import CacheConfig, DisparityCache, main
+from advo.pipeline.sources.live import LiveDisparity
+from advo.pipeline.cache.frames import prepare_image
 
 from _paths import SHARED  # noqa: E402
 CALIB = SHARED / "kitti" / "real" / "sequences" / "00" / "calib.txt"
@@ -234,7 +234,7 @@ SCRIPT = """
 import sys
 sys.path.insert(0, {tests!r})
 from test_cache import FakePredictor
-from pipeline.cache import CacheConfig, main
+from advo.pipeline.cache import CacheConfig, main
 conf = CacheConfig(ckpt={ckpt!r}, data={data!r}, out={out!r}, batch_size=2, workers=1, sync_seconds=0)
 print(main(conf, predictor=FakePredictor(delay=float(sys.argv[1]))))
 """

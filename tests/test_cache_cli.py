@@ -14,12 +14,12 @@ import torch
 
 from _ckpts import depth_checkpoint
 
-from depth.engine.checkpoint import save_checkpoint
-from depth.engine.precision import resolve_precision
-from depth.inference import DisparityPredictor
-from pipeline import cli
-from pipeline.cache import DisparityCache
-from pipeline.sources.live import LiveDisparity
+from advo.depth.engine.checkpoint import save_checkpoint
+from advo.depth.engine.precision import resolve_precision
+from advo.depth.inference import DisparityPredictor
+from advo.pipeline import cli
+from advo.pipeline.cache import DisparityCache
+from advo.pipeline.sources.live import LiveDisparity
 from test_cache import make_kitti, tree_bytes
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -87,7 +87,7 @@ def test_torchrun_two_cpu_processes_give_the_same_bytes(setup, capsys):
     torch.set_num_threads(2)  # --threads 1 above set it for this process; the conftest default again
 
     proc = subprocess.run([sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2",
-                           "-m", "pipeline.cli", "cache", *common, "--out", str(tmp / "two")],
+                           "-m", "advo.pipeline.cli", "cache", *common, "--out", str(tmp / "two")],
                           cwd=ROOT, capture_output=True, text=True, timeout=240)
     # both ranks' own messages first (torchrun's summary names only the rank that failed last)
     assert proc.returncode == 0, "\n".join(ln for ln in proc.stderr.splitlines() if "advo" in ln)[-2000:] + proc.stderr[-1500:]
@@ -117,7 +117,7 @@ class _CrashAfter:
 
 def test_real_network_resume_is_byte_identical(setup):
     tmp, data, ckpt = setup
-    from pipeline.cache import CacheConfig, main
+    from advo.pipeline.cache import CacheConfig, main
 
     def conf(out):
         return CacheConfig(ckpt=str(ckpt), data=str(data), seqs=("00",), out=str(tmp / out), batch_size=2,
@@ -168,7 +168,7 @@ def test_help_has_an_example(capsys):
 
 
 def test_cache_of_a_raw_root_without_seq_takes_every_drive(tmp_path, capsys):
-    """The one sequence lister (`pipeline.data.kitti.sequence_names`) knows raw roots, so `advo cache` does too."""
+    """The one sequence lister (`advo.pipeline.data.kitti.sequence_names`) knows raw roots, so `advo cache` does too."""
     root = tmp_path / "raw"
     for drive in ("1", "2"):
         assert cli.main(["-q", "synth", "--out", str(root), "--seq", drive, "--procedural", "--frames", "3",
@@ -184,7 +184,7 @@ def test_cache_of_a_raw_root_without_seq_takes_every_drive(tmp_path, capsys):
 
 def test_cache_and_run_default_to_the_same_post_processing():
     """The VO is trained on `advo cache`'s disparity and run on `advo run`'s: one default for both."""
-    from pipeline.cache import CacheConfig
-    from pipeline.stages.run import RunConfig
+    from advo.pipeline.cache import CacheConfig
+    from advo.pipeline.stages.run import RunConfig
 
     assert CacheConfig().post_process is RunConfig().post_process is True

@@ -2,7 +2,7 @@
 import os
 import pytest
 
-from pipeline.cli import build_parser
+from advo.pipeline.cli import build_parser
 
 
 @pytest.mark.parametrize("argv, dest", [
@@ -52,8 +52,8 @@ def test_one_size_parser_takes_wxh_and_w_h(argv, capsys):
 
 def test_run_flags_reach_the_config(monkeypatch, tmp_path):
     """`advo run`'s post-processing and cloud-filter flags land in RunConfig; unset flags keep the defaults."""
-    import pipeline.stages.run as run_stage
-    from pipeline.commands import run_cmd
+    import advo.pipeline.stages.run as run_stage
+    from advo.pipeline.commands import run_cmd
 
     seen = []
     monkeypatch.setattr(run_stage, "main", lambda conf: seen.append(conf) or tmp_path)
@@ -73,7 +73,7 @@ def test_run_flags_reach_the_config(monkeypatch, tmp_path):
 def test_the_cli_turns_numpys_huge_page_advice_off_unless_the_environment_says(monkeypatch):
     import numpy as np
 
-    from pipeline.cli import HUGEPAGE_ENV as ENV, disable_numpy_hugepage_advice
+    from advo.pipeline.cli import HUGEPAGE_ENV as ENV, disable_numpy_hugepage_advice
 
     multiarray = getattr(np, "_core", np).multiarray
     if not hasattr(multiarray, "_get_madvise_hugepage"):

@@ -4,12 +4,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from pipeline.cloud import CloudConfig, build_cloud, write_cloud
-from depth.rig import disparity_to_depth, scale_intrinsics
-from pipeline.cloud.backproject import backproject, backproject_world, edge_score, keep_mask, pixel_rays, working_frame
-from pipeline.cloud.build import prefetch, write_ply_xyzrgb
-from pipeline.cloud.voxel_grid import VoxelAccumulator, morton_keys, reduce_by_key
-from depth.errors import InputError
+from advo.pipeline.cloud import CloudConfig, build_cloud, write_cloud
+from advo.depth.rig import disparity_to_depth, scale_intrinsics
+from advo.pipeline.cloud.backproject import backproject, backproject_world, edge_score, keep_mask, pixel_rays, working_frame
+from advo.pipeline.cloud.build import prefetch, write_ply_xyzrgb
+from advo.pipeline.cloud.voxel_grid import VoxelAccumulator, morton_keys, reduce_by_key
+from advo.depth.errors import InputError
 
 W, H = 128, 64
 K = np.array([[64.0, 0.0, 63.5], [0.0, 64.0, 20.0], [0.0, 0.0, 1.0]])
@@ -431,7 +431,7 @@ def make_sequence(root, n=4, with_depth=True, gt=True):
     KITTI: P2[0,3] = fx * 0.06), depth_2 (uint16 metres*256), calib.txt, times.txt, poses/00.txt."""
     import cv2
 
-    from vo.pose_io import write_kitti_poses
+    from advo.vo.pose_io import write_kitti_poses
 
     seq = root / "sequences" / "00"
     (seq / "image_2").mkdir(parents=True)
@@ -456,7 +456,7 @@ def make_sequence(root, n=4, with_depth=True, gt=True):
 
 
 def export(tmp_path, **kw):
-    from pipeline.stages.export_ply import ExportConfig, main
+    from advo.pipeline.stages.export_ply import ExportConfig, main
 
     base = dict(data=str(tmp_path / "kitti"), seq="00", out=str(tmp_path / "out" / "cloud.ply"),
                 cloud=CloudConfig(stride=1, voxel_size=0.05, max_depth=30.0))
@@ -479,7 +479,7 @@ def test_export_exact_depth_with_ground_truth_lies_on_the_surfaces(tmp_path):
 
 
 def test_export_trajectory_file_and_indexed_gaps(tmp_path):
-    from vo.pose_io import write_kitti_poses
+    from advo.vo.pose_io import write_kitti_poses
 
     _, poses = make_sequence(tmp_path / "kitti", gt=False)
     write_kitti_poses(tmp_path / "traj.txt", poses)
@@ -490,7 +490,7 @@ def test_export_trajectory_file_and_indexed_gaps(tmp_path):
     # indexed form with frames 1 and 2 missing: only frames 0 and 3 are used
     rows = [f"{i} " + " ".join(f"{v:.12e}" for v in poses[i, :3].ravel()) for i in (0, 3)]
     (tmp_path / "idx.txt").write_text("\n".join(rows) + "\n")
-    from pipeline.stages.export_ply import ExportConfig, resolve_inputs
+    from advo.pipeline.stages.export_ply import ExportConfig, resolve_inputs
 
     conf = ExportConfig(data=str(tmp_path / "kitti"), seq="00", poses=str(tmp_path / "idx.txt"), exact_depth=True,
                         cloud=CloudConfig(stride=1))
@@ -511,8 +511,8 @@ class ConstantDisparity:
 
 
 def test_export_from_a_disparity_cache_uses_fx_over_w_and_the_baseline(tmp_path):
-    from pipeline.cache import CacheConfig
-    from pipeline.cache import main as fill_cache
+    from advo.pipeline.cache import CacheConfig
+    from advo.pipeline.cache import main as fill_cache
 
     make_sequence(tmp_path / "kitti", n=2, with_depth=False)
     (tmp_path / "fake.pt").write_bytes(b"fake checkpoint")
@@ -543,7 +543,7 @@ def test_export_from_a_disparity_cache_uses_fx_over_w_and_the_baseline(tmp_path)
     ],
 )
 def test_export_bad_inputs_are_one_line_errors_and_write_nothing(tmp_path, kw, message):
-    from vo.pose_io import write_kitti_poses
+    from advo.vo.pose_io import write_kitti_poses
 
     _, poses = make_sequence(tmp_path / "kitti")
     write_kitti_poses(tmp_path / "short.txt", poses[:3])
@@ -566,7 +566,7 @@ def test_export_bad_inputs_are_one_line_errors_and_write_nothing(tmp_path, kw, m
 
 
 def test_cloud_distance_measures_a_known_offset():
-    from pipeline.cloud.accuracy import cloud_distance
+    from advo.pipeline.cloud.accuracy import cloud_distance
 
     rng = np.random.default_rng(3)
     ref = np.column_stack([rng.uniform(-5, 5, 4000), np.full(4000, HEIGHT), rng.uniform(2, 20, 4000)])
@@ -591,8 +591,8 @@ def test_synthetic_road_points_lie_at_the_road_height(synth_seq, tmp_path):
     ahead of some frame) lie 1.65 m below the camera that drove over them (KITTI camera height)."""
     import open3d as o3d
 
-    from pipeline.stages.export_ply import ExportConfig, main
-    from pipeline.data.kitti import open_sequence
+    from advo.pipeline.stages.export_ply import ExportConfig, main
+    from advo.pipeline.data.kitti import open_sequence
 
     out = main(ExportConfig(data=str(synth_seq), seq="04", poses="gt", exact_depth=True, out=str(tmp_path / "c.ply"),
                             cloud=CloudConfig(stride=1, voxel_size=0.05)))
@@ -615,7 +615,7 @@ def test_cli_export_ply_with_a_depth_checkpoint_and_bad_input(tmp_path, capsys):
     """`advo export-ply --checkpoint` runs an (untrained, tiny) depth network on the frames used."""
     import open3d as o3d
 
-    from pipeline.cli import main as advo
+    from advo.pipeline.cli import main as advo
 
     make_sequence(tmp_path / "kitti", n=3, with_depth=False)
     from _ckpts import depth_checkpoint
@@ -638,7 +638,7 @@ def test_cli_export_ply_with_a_depth_checkpoint_and_bad_input(tmp_path, capsys):
 
 
 def test_occupied_neighbours_hand_worked_and_against_brute_force():
-    from pipeline.cloud.isolated import occupied_neighbours
+    from advo.pipeline.cloud.isolated import occupied_neighbours
 
     plane = np.array([(x, y, 5) for x in range(3) for y in range(3)] + [(10, 10, 10)])
     counts = dict(zip(map(tuple, plane), occupied_neighbours(plane)))
@@ -658,7 +658,7 @@ def test_occupied_neighbours_hand_worked_and_against_brute_force():
 
 
 def test_morton_index_inverts_morton_keys_and_the_grid_reports_its_voxels():
-    from pipeline.cloud.voxel_grid import morton_index
+    from advo.pipeline.cloud.voxel_grid import morton_index
 
     idx = np.random.default_rng(1).integers(0, 1 << 21, (1000, 3))
     np.testing.assert_array_equal(morton_index(morton_keys(idx)), idx)

@@ -3,7 +3,7 @@ import cv2
 import numpy as np
 import pytest
 
-from pipeline.cloud.picture import BACKGROUND, look_at, perspective_view, project, save_cloud_picture, splat, top_view
+from advo.pipeline.cloud.picture import BACKGROUND, look_at, perspective_view, project, save_cloud_picture, splat, top_view
 
 RED, GREEN, BLUE = (1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0)
 

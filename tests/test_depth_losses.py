@@ -5,12 +5,12 @@ import numpy as np
 import pytest
 import torch
 
-from depth.augment import AugmentConfig, augment_pair, flip_and_swap, photometric
-from depth.losses import appearance_loss, lr_consistency_loss, monodepth_loss, smoothness_loss, ssim_map
-from depth.losses.ssim import C1, C2, ssim_dissimilarity
-from depth.metrics import depth_errors, disparity_to_depth, evaluate_depth, garg_crop_mask, mean_metrics
-from depth.postprocess import edge_masks, post_process
-from depth.warp import reconstruct_left, reconstruct_right, shift_horizontally
+from advo.depth.augment import AugmentConfig, augment_pair, flip_and_swap, photometric
+from advo.depth.losses import appearance_loss, lr_consistency_loss, monodepth_loss, smoothness_loss, ssim_map
+from advo.depth.losses.ssim import C1, C2, ssim_dissimilarity
+from advo.depth.metrics import depth_errors, disparity_to_depth, evaluate_depth, garg_crop_mask, mean_metrics
+from advo.depth.postprocess import edge_masks, post_process
+from advo.depth.warp import reconstruct_left, reconstruct_right, shift_horizontally
 
 
 def texture(h=16, w=32, c=3, seed=0):
@@ -116,7 +116,7 @@ def test_total_loss_is_lowest_at_the_true_disparity():
 def test_full_resolution_option_scores_every_scale_on_the_input_images():
     """A constant disparity upsamples to itself, so with ``full_resolution`` every scale's appearance and
     consistency terms equal scale 0's exactly; Godard's per-scale losses on area-resized images do not."""
-    from depth.losses import LossConfig
+    from advo.depth.losses import LossConfig
 
     left = texture(32, 64, seed=5)
     right = torch.cat([left[..., 3:], left[..., -1:].expand(-1, -1, -1, 3)], -1)
@@ -179,7 +179,7 @@ def test_depth_metrics_by_hand():
 
 
 def test_box_mean_is_godards_avg_pool():
-    from depth.losses.ssim import box_mean3
+    from advo.depth.losses.ssim import box_mean3
 
     t = texture(9, 11, 4, seed=5)
     torch.testing.assert_close(box_mean3(t), torch.nn.functional.avg_pool2d(t, 3, 1), rtol=0, atol=1e-6)

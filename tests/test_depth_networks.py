@@ -2,12 +2,12 @@
 import pytest
 import torch
 
-from depth.engine.checkpoint import save_checkpoint
-from depth.engine.config import to_dict
-from depth.errors import InputError
-from depth.inference import DisparityPredictor
-from depth.networks import DepthNet, DepthNetConfig, build_model
-from depth.networks.encoders import ResNetEncoder
+from advo.depth.engine.checkpoint import save_checkpoint
+from advo.depth.engine.config import to_dict
+from advo.depth.errors import InputError
+from advo.depth.inference import DisparityPredictor
+from advo.depth.networks import DepthNet, DepthNetConfig, build_model
+from advo.depth.networks.encoders import ResNetEncoder
 
 
 @pytest.mark.parametrize("encoder", ["vgg", "resnet18", "lite"])
@@ -106,7 +106,7 @@ def test_batchnorm_folding_is_the_same_function(encoder):
     untouched; a net in training mode is refused (its BatchNorm would use batch statistics)."""
     from torch import nn
 
-    from depth.networks.fold import fold_batchnorm
+    from advo.depth.networks.fold import fold_batchnorm
 
     torch.manual_seed(0)
     net = build_model(DepthNetConfig(encoder=encoder), load_encoder_weights=False)

@@ -10,17 +10,17 @@ import torch
 import yaml
 
 import _depth_world as world
-from depth.augment import AugmentConfig
-from depth.inference import DisparityPredictor
-from depth.metrics import evaluate_depth
-from depth.networks import DepthNetConfig, build_model
-from depth.train import DepthTrainConfig, train
-from pipeline.cli import main as advo
-from pipeline.data.stereo_pairs import StereoDataConfig, StereoPairDataset, open_sequences, rig_meta
-from pipeline.data.depth_gt import kitti2015_depth, project_velodyne
-from depth.errors import InputError
-from pipeline.data.calib import read_raw_calib
-from pipeline.data.kitti import open_sequence
+from advo.depth.augment import AugmentConfig
+from advo.depth.inference import DisparityPredictor
+from advo.depth.metrics import evaluate_depth
+from advo.depth.networks import DepthNetConfig, build_model
+from advo.depth.train import DepthTrainConfig, train
+from advo.pipeline.cli import main as advo
+from advo.pipeline.data.stereo_pairs import StereoDataConfig, StereoPairDataset, open_sequences, rig_meta
+from advo.pipeline.data.depth_gt import kitti2015_depth, project_velodyne
+from advo.depth.errors import InputError
+from advo.pipeline.data.calib import read_raw_calib
+from advo.pipeline.data.kitti import open_sequence
 
 
 @pytest.fixture(scope="module")
@@ -100,7 +100,7 @@ def test_predict_on_real_kitti_frames_at_full_resolution(tiny_run, shared_dir, t
 
 
 def test_predict_reads_every_input_advo_run_reads_and_one_image(tiny_run, world_root, tmp_path):
-    """One resolver (`pipeline.data.inputs.open_input`): one image, a folder of images with or without
+    """One resolver (`advo.pipeline.data.inputs.open_input`): one image, a folder of images with or without
     --calib, and a video (decoded into OUT/frames/); depth only where a calibration is known."""
     import shutil
 
@@ -149,7 +149,7 @@ def test_eval_on_the_exact_world_reports_metrics(tiny_run, world_root, tmp_path,
 def test_eval_stage_main_returns_the_metrics_file(tiny_run, world_root, tmp_path):
     from dataclasses import replace
 
-    from pipeline.stages.depth_eval import DepthEvalConfig, evaluate, main
+    from advo.pipeline.stages.depth_eval import DepthEvalConfig, evaluate, main
 
     conf = DepthEvalConfig(ckpt=str(tiny_run / "model.pt"), data=str(world_root), sequences=("00",), device="cpu")
     with pytest.raises(InputError, match="no output folder"):
@@ -224,7 +224,7 @@ def test_ddp_on_two_cpu_processes_matches_one_process_with_the_double_batch(worl
               "--epochs", "1", "--workers", "0", "--device", "cpu", "--deterministic", "--set", "train.augment.flip_p=0",
               "--set", "train.augment.photometric_p=0",
               "--precision", "fp32"]  # DDP's arithmetic, not bf16's batch-size-dependent rounding, is under test
-    cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2", "-m", "pipeline.cli", "-q",
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2", "-m", "advo.pipeline.cli", "-q",
            *common, "--batch-size", "1", "--out", str(tmp_path / "ddp")]
     env = {**__import__("os").environ, "OMP_NUM_THREADS": "1"}
     done = subprocess.run(cmd, capture_output=True, text=True, timeout=240, env=env)
@@ -245,8 +245,8 @@ def test_synthetic_world_pairs_agree_with_the_warp_convention(tmp_path_factory):
     disparity, reconstructs the left view from the right one far better than any constant disparity."""
     from _synth_short import SEQ, synth_short
 
-    from depth.losses import appearance_loss
-    from depth.warp import reconstruct_left
+    from advo.depth.losses import appearance_loss
+    from advo.depth.warp import reconstruct_left
 
     root = synth_short(tmp_path_factory)
     seq = open_sequence(root, SEQ)

@@ -4,10 +4,10 @@ import dataclasses
 import pytest
 import torch
 
-from depth.engine.checkpoint import load_checkpoint
-from depth.errors import InputError
-from depth.networks import DepthNetConfig
-from depth.train import DepthTrainConfig, make_scheduler, step_generator, train
+from advo.depth.engine.checkpoint import load_checkpoint
+from advo.depth.errors import InputError
+from advo.depth.networks import DepthNetConfig
+from advo.depth.train import DepthTrainConfig, make_scheduler, step_generator, train
 from _stereo import ShiftedTextures
 
 

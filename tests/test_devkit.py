@@ -4,9 +4,9 @@ import math
 import numpy as np
 import pytest
 
-from depth.errors import InputError
-from vo import devkit
-from vo.pose_io import read_kitti_poses
+from advo.depth.errors import InputError
+from advo.vo import devkit
+from advo.vo.pose_io import read_kitti_poses
 
 from _paths import SHARED  # noqa: E402
 POSES = SHARED / "kitti" / "poses"

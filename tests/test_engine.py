@@ -10,10 +10,10 @@ import numpy as np
 import pytest
 import torch
 
-from depth.engine.atomic import atomic_open, atomic_write_text
-from depth.engine.checkpoint import load_checkpoint, rng_state, save_checkpoint, set_rng_state
-from depth.engine.config import parse_set_overrides, resolve_config, save_config, load_yaml
-from depth.errors import InputError
+from advo.depth.engine.atomic import atomic_open, atomic_write_text
+from advo.depth.engine.checkpoint import load_checkpoint, rng_state, save_checkpoint, set_rng_state
+from advo.depth.engine.config import parse_set_overrides, resolve_config, save_config, load_yaml
+from advo.depth.errors import InputError
 
 
 @dataclass(frozen=True)
@@ -109,7 +109,7 @@ def test_temporaries_of_killed_writers_are_removed_by_the_next_write(tmp_path, t
     if target.endswith(".ply"):
         import numpy as np
 
-        from pipeline.cloud.build import _write_open3d, write_ply_xyzrgb
+        from advo.pipeline.cloud.build import _write_open3d, write_ply_xyzrgb
 
         _write_open3d(path, lambda name: write_ply_xyzrgb(name, np.zeros((1, 3)), np.ones((1, 3))))
     else:
@@ -119,7 +119,7 @@ def test_temporaries_of_killed_writers_are_removed_by_the_next_write(tmp_path, t
 
 
 def test_staging_folders_of_killed_writers_are_removed_and_live_ones_kept(tmp_path):
-    from depth.engine.atomic import remove_stale_temps
+    from advo.depth.engine.atomic import remove_stale_temps
 
     dead, live = tmp_path / f".run.{_dead_pid()}.tmp", tmp_path / f".run.{os.getpid()}.tmp"
     for folder in (dead, live):
@@ -163,7 +163,7 @@ def test_load_yaml_missing_file(tmp_path):
 
 
 def test_config_differences_name_dotted_keys_and_skip_the_allowed_ones():
-    from depth.engine.config import config_differences
+    from advo.depth.engine.config import config_differences
 
     old = {"epochs": 3, "optim": {"lr": 1e-3, "gamma": 0.5}, "data": {"num_workers": 2}}
     new = {"epochs": 5, "optim": {"lr": 2e-3, "gamma": 0.5}, "data": {"num_workers": 0}, "seed": 1}
@@ -173,7 +173,7 @@ def test_config_differences_name_dotted_keys_and_skip_the_allowed_ones():
 
 
 def test_training_checkpoint_is_one_rule_for_fresh_runs_and_resumes(tmp_path):
-    from depth.engine.checkpoint import training_checkpoint
+    from advo.depth.engine.checkpoint import training_checkpoint
 
     with pytest.raises(InputError, match="nothing to resume"):
         training_checkpoint(tmp_path / "run", resume=True)

@@ -10,11 +10,11 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from depth.errors import InputError
-from pipeline.cli import main as cli
-from pipeline.stages.evaluate import EvalConfig, evaluate, load_prediction, main as eval_main, to_json
-from vo import devkit
-from vo.pose_io import read_indexed_poses, read_kitti_poses
+from advo.depth.errors import InputError
+from advo.pipeline.cli import main as cli
+from advo.pipeline.stages.evaluate import EvalConfig, evaluate, load_prediction, main as eval_main, to_json
+from advo.vo import devkit
+from advo.vo.pose_io import read_indexed_poses, read_kitti_poses
 
 from _paths import REPO, SHARED  # noqa: E402
 GT = SHARED / "kitti" / "poses"
@@ -83,7 +83,7 @@ def test_method_a_gaps_refused_by_default(tmp_path, capsys):
 
 def test_method_a_fill_gaps_warns_and_holds(tmp_path, capsys, caplog):
     out = tmp_path / "e.json"
-    with caplog.at_level(logging.WARNING, logger="pipeline.stages.evaluate"):
+    with caplog.at_level(logging.WARNING, logger="advo.pipeline.stages.evaluate"):
         rc, stdout, _ = _run(capsys, "--gt", GT, "--pred", PRED / "method_a", "--fill-gaps", "--json", out)
     assert rc == 0
     warnings = [r.getMessage() for r in caplog.records if r.levelno == logging.WARNING]

@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 import torch
 
-from pipeline import cli
+from advo.pipeline import cli
 
 REPO = Path(__file__).resolve().parents[1]
 WEIGHTS = REPO / "pipeline" / "weights"
@@ -303,8 +303,8 @@ def test_read_only_output_folder_is_refused_before_work(world, tmp_path, capsys)
 
 # --------------------------------------------------------------------------------- the mechanisms
 def test_output_checks(tmp_path):
-    from depth.errors import InputError
-    from pipeline.data.outputs import check_writable_dir, check_writable_file
+    from advo.depth.errors import InputError
+    from advo.pipeline.data.outputs import check_writable_dir, check_writable_file
 
     afile = tmp_path / "afile"
     afile.write_text("x")
@@ -325,8 +325,8 @@ def test_output_checks(tmp_path):
 
 @pytest.mark.parametrize("name", ["bogus", "tpu", "cuda", "cuda:7", "cpu:x"])
 def test_resolve_device_refuses_devices_that_do_not_exist(name):
-    from depth.engine.device import resolve_device
-    from depth.errors import InputError
+    from advo.depth.engine.device import resolve_device
+    from advo.depth.errors import InputError
 
     if name == "cuda" and torch.cuda.is_available():
         pytest.skip("CUDA is available here")
@@ -337,15 +337,15 @@ def test_resolve_device_refuses_devices_that_do_not_exist(name):
 
 
 def test_range_checks_hold_for_library_users_too():
-    from depth.engine.ranges import check_value
-    from depth.errors import InputError
-    from pipeline.classical.config import ClassicalVOConfig, TrackerConfig
-    from pipeline.cache import CacheConfig
-    from pipeline.stages.demo import DemoConfig
-    from pipeline.stages.depth_eval import DepthEvalConfig
-    from pipeline.stages.depth_predict import DepthPredictConfig
-    from pipeline.stages.run import RunConfig
-    from vo.train import DataConfig, VOTrainConfig
+    from advo.depth.engine.ranges import check_value
+    from advo.depth.errors import InputError
+    from advo.pipeline.classical.config import ClassicalVOConfig, TrackerConfig
+    from advo.pipeline.cache import CacheConfig
+    from advo.pipeline.stages.demo import DemoConfig
+    from advo.pipeline.stages.depth_eval import DepthEvalConfig
+    from advo.pipeline.stages.depth_predict import DepthPredictConfig
+    from advo.pipeline.stages.run import RunConfig
+    from advo.vo.train import DataConfig, VOTrainConfig
 
     for make, text in [(lambda: CacheConfig(batch_size=0), "batch_size = 0"),
                        (lambda: CacheConfig(workers=-1), "workers = -1"),
@@ -369,8 +369,8 @@ def test_range_checks_hold_for_library_users_too():
 
 
 def test_cached_sequence_refuses_non_finite_frames_on_every_read_path(world):
-    from depth.errors import InputError
-    from pipeline.cache import DisparityCache
+    from advo.depth.errors import InputError
+    from advo.pipeline.cache import DisparityCache
 
     seq = DisparityCache(world["nancache"]).sequence("00")
     good = DisparityCache(world["cache"]).sequence("00")
@@ -382,9 +382,9 @@ def test_cached_sequence_refuses_non_finite_frames_on_every_read_path(world):
 
 
 def test_checkpoint_loaders_refuse_non_finite_weights(world):
-    from depth.errors import InputError
-    from depth.inference import DisparityPredictor
-    from vo.inference import PosePredictor
+    from advo.depth.errors import InputError
+    from advo.depth.inference import DisparityPredictor
+    from advo.vo.inference import PosePredictor
 
     with pytest.raises(InputError, match=f"{world['nan_depth']}: weights are not finite: .+ has 1 NaN"):
         DisparityPredictor.from_checkpoint(world["nan_depth"], device="cpu")
@@ -394,8 +394,8 @@ def test_checkpoint_loaders_refuse_non_finite_weights(world):
 
 
 def test_sequence_refuses_a_frame_of_another_size(world):
-    from depth.errors import InputError
-    from pipeline.data.kitti import open_sequence
+    from advo.depth.errors import InputError
+    from advo.pipeline.data.kitti import open_sequence
 
     seq = open_sequence(world["sizes"], "00")
     assert seq.image(1).shape == (32, 64, 3)
@@ -404,7 +404,7 @@ def test_sequence_refuses_a_frame_of_another_size(world):
 
 
 def test_worker_exception_message_is_unwrapped():
-    from depth.errors import InputError
+    from advo.depth.errors import InputError
 
     class Faulty(torch.utils.data.Dataset):
         def __len__(self):
@@ -424,7 +424,7 @@ def test_os_failure_mid_run_is_one_line_with_status_1(tmp_path, capsys, monkeypa
     """Not pre-checkable (a full disk): one line naming the file, exit status 1, no traceback."""
     import errno
 
-    import pipeline.commands.synth_cmd as synth_cmd
+    import advo.pipeline.commands.synth_cmd as synth_cmd
 
     def full_disk(args):
         raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(tmp_path / "out" / "000001.png"))

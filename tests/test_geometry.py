@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import torch
 
-from vo import geometry as G
+from advo.vo import geometry as G
 
 from _paths import SHARED  # noqa: E402
 

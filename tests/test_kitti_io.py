@@ -6,9 +6,9 @@ import cv2
 import numpy as np
 import pytest
 
-from depth.errors import InputError
-from pipeline.data.calib import Calib, read_raw_calib
-from pipeline.data.kitti import open_sequence
+from advo.depth.errors import InputError
+from advo.pipeline.data.calib import Calib, read_raw_calib
+from advo.pipeline.data.kitti import open_sequence
 
 from _paths import SHARED  # noqa: E402
 REAL = SHARED / "kitti" / "real"
@@ -230,7 +230,7 @@ def test_raw_calibration_real_files():
 
 def test_raw_drive_with_tiny_images(tmp_path, caplog):
     root, date, drive = _raw(tmp_path, depth=True)
-    with caplog.at_level(logging.WARNING, logger="pipeline.data.kitti"):
+    with caplog.at_level(logging.WARNING, logger="advo.pipeline.data.kitti"):
         seq = open_sequence(drive)
     assert "intrinsics rescaled" in caplog.text
     assert seq.name == DRIVE and seq.layout == "raw" and len(seq) == 108

@@ -34,7 +34,7 @@ def imported_modules(path: Path) -> list[tuple[int, str]]:
 
 
 def room_of(module: str) -> str | None:
-    """``pipeline.data.kitti`` -> "data", ``pipeline.cli`` -> "cli"; None for the package face and others."""
+    """``advo.pipeline.data.kitti`` -> "data", ``advo.pipeline.cli`` -> "cli"; None for the package face and others."""
     parts = module.split(".")
     return parts[1] if parts[0] == "pipeline" and len(parts) > 1 else None
 

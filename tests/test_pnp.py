@@ -1,15 +1,15 @@
-"""PnP on tracks with depth (`pipeline.classical.pnp`, ``fallback.source="pnp"``): hand-built scenes whose
+"""PnP on tracks with depth (`advo.pipeline.classical.pnp`, ``fallback.source="pnp"``): hand-built scenes whose
 motion is known, against the analytic projection, and the run's plumbing of the option."""
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from depth.errors import InputError
-from pipeline.classical.config import ClassicalVOConfig
-from pipeline.classical.fallback import RotationFallbackConfig
-from pipeline.classical.pnp import joint_step, lift, pnp_step, pnp_steps
-from vo.geometry import euler_to_matrix
+from advo.depth.errors import InputError
+from advo.pipeline.classical.config import ClassicalVOConfig
+from advo.pipeline.classical.fallback import RotationFallbackConfig
+from advo.pipeline.classical.pnp import joint_step, lift, pnp_step, pnp_steps
+from advo.vo.geometry import euler_to_matrix
 
 K = np.array([[300.0, 0.0, 320.0], [0.0, 300.0, 96.0], [0.0, 0.0, 1.0]])  # a 640 x 192 camera
 SIZE = (640, 192)
@@ -27,7 +27,7 @@ def _facade(depth_m: float = 8.0):
 
 
 def test_levenberg_marquardt_fits_a_known_curve_and_huber_weighs_by_hand():
-    from pipeline.classical.least_squares import huber_weights, levenberg_marquardt
+    from advo.pipeline.classical.least_squares import huber_weights, levenberg_marquardt
 
     x = np.linspace(0.0, 2.0, 30)
     y = 3.0 * np.exp(-1.5 * x) + 0.5
@@ -38,7 +38,7 @@ def test_levenberg_marquardt_fits_a_known_curve_and_huber_weighs_by_hand():
 
 
 def test_levenberg_marquardt_with_an_analytic_jacobian_fits_the_same_curve():
-    from pipeline.classical.least_squares import levenberg_marquardt
+    from advo.pipeline.classical.least_squares import levenberg_marquardt
 
     x = np.linspace(0.0, 2.0, 30)
     y = 3.0 * np.exp(-1.5 * x) + 0.5
@@ -56,7 +56,7 @@ def test_the_heading_refinements_analytic_jacobian_matches_differences():
     """dE/dx (Rodrigues' own Jacobian, the heading's derivative) and the Sampson errors' derivative through it,
     against central differences of `sampson_px` over `_motion`'s parameters, for both heading signs; `SampsonTerms`'
     linear map against the direct formula."""
-    from pipeline.classical.two_view import SampsonTerms, _essential_and_derivatives, _motion, _skew, sampson_px
+    from advo.pipeline.classical.two_view import SampsonTerms, _essential_and_derivatives, _motion, _skew, sampson_px
 
     rng = np.random.default_rng(5)
     x0 = np.c_[rng.normal(size=(60, 2)) * 0.3, np.ones(60)]
@@ -81,7 +81,7 @@ def test_the_heading_refinements_analytic_jacobian_matches_differences():
 def test_the_whole_refinement_cost_has_its_analytic_jacobian_with_the_coupled_prior():
     """`forward_cost`'s Jacobian, the prior's rows with a coupling to the yaw included, against central differences of
     its residuals (Huber weights on, a prior centre off the parameters)."""
-    from pipeline.classical.two_view import SampsonTerms, forward_cost
+    from advo.pipeline.classical.two_view import SampsonTerms, forward_cost
 
     rng = np.random.default_rng(6)
     x0 = np.c_[rng.normal(size=(60, 2)) * 0.3, np.ones(60)]
@@ -98,7 +98,7 @@ def test_the_whole_refinement_cost_has_its_analytic_jacobian_with_the_coupled_pr
 
 
 def test_huber_slope_is_the_derivative_of_the_robust_residual():
-    from pipeline.classical.least_squares import huber_slope, huber_weights
+    from advo.pipeline.classical.least_squares import huber_slope, huber_weights
 
     r = np.array([-3.1, -0.7, -0.3, 0.1, 0.45, 0.6, 2.2])
     h = 1e-7
@@ -108,7 +108,7 @@ def test_huber_slope_is_the_derivative_of_the_robust_residual():
 
 
 def test_sampson_px_is_zero_on_exact_tracks_and_batches_row_by_row():
-    from pipeline.classical.two_view import sampson_px
+    from advo.pipeline.classical.two_view import sampson_px
 
     rng = np.random.default_rng(4)
     X = np.column_stack([rng.uniform(-5, 5, 40), rng.uniform(-2, 1.5, 40), rng.uniform(4, 30, 40)])
@@ -235,10 +235,10 @@ def test_the_run_takes_pnps_metric_motion_in_gated_pairs(monkeypatch):
     ``translation="classical"`` its metric step as it is; a pair PnP failed on keeps the net's motion."""
     from types import SimpleNamespace
 
-    import pipeline.classical.pnp as pnp
-    from pipeline.classical.two_view import Step
-    from pipeline.stages import run
-    from vo.geometry import integrate, relative_poses
+    import advo.pipeline.classical.pnp as pnp
+    from advo.pipeline.classical.two_view import Step
+    from advo.pipeline.stages import run
+    from advo.vo.geometry import integrate, relative_poses
 
     turn = euler_to_matrix(np.array([0.0, np.radians(2.0), 0.0]))
     seen = {}
@@ -277,7 +277,7 @@ def test_the_run_takes_pnps_metric_motion_in_gated_pairs(monkeypatch):
 
 @pytest.fixture(scope="module")
 def world(tmp_path_factory):
-    from pipeline.cli import main as cli
+    from advo.pipeline.cli import main as cli
 
     root = tmp_path_factory.mktemp("pnp") / "world"
     assert cli(["synth", "--out", str(root), "--seq", "00", "--procedural", "--frames", "12", "--size", "384x128",
@@ -293,9 +293,9 @@ def test_pnp_steps_on_the_worlds_exact_depth_follow_the_ground_truth(world, meth
     tracks agree to 1 px); the epipolar errors hold the joint estimate to 0.1 and 3."""
     import cv2
 
-    from pipeline.classical.odometry import to_cam0
-    from pipeline.data.kitti import CameraImages, open_sequence
-    from vo.geometry import relative_poses, to_homogeneous
+    from advo.pipeline.classical.odometry import to_cam0
+    from advo.pipeline.data.kitti import CameraImages, open_sequence
+    from advo.vo.geometry import relative_poses, to_homogeneous
 
     seq = open_sequence(world, "00")
     depth_dir = world / "sequences" / "00" / "depth_2"

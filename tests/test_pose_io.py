@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from depth.errors import InputError
-from vo.pose_io import (ROTATION_TOL, matrix_to_quaternion, read_indexed_poses, read_kitti_poses, read_poses,
+from advo.depth.errors import InputError
+from advo.vo.pose_io import (ROTATION_TOL, matrix_to_quaternion, read_indexed_poses, read_kitti_poses, read_poses,
                         read_times, write_kitti_poses, write_tum)
 
 from _paths import SHARED  # noqa: E402

@@ -1,4 +1,4 @@
-"""The precision policy (`depth.engine.precision`): resolution, bf16 against fp32 for every net, training
+"""The precision policy (`advo.depth.engine.precision`): resolution, bf16 against fp32 for every net, training
 in bf16, what runs record, and caches of different precision kept apart."""
 import dataclasses
 import json
@@ -10,19 +10,19 @@ import torch
 import _vo_world as world
 from _stereo import ShiftedTextures
 from _synth_short import SEQ, synth_short
-from depth.engine.checkpoint import load_checkpoint
-from depth.engine.precision import PRECISIONS, Precision, cpu_flags, cpu_has_fast_bf16, has_fast_bf16, resolve_precision
-from depth.errors import InputError
-from depth.inference import DisparityPredictor
-from depth.networks import DepthNet, DepthNetConfig
-from depth.train import DepthTrainConfig
-from depth.train import train as train_depth
-from vo.dataset import TripleDataset
-from vo.inference import PosePredictor
-from vo.network import VONet, VONetConfig
-from vo.sources import ArraySequence
-from vo.train import DataConfig, OptimConfig, VOTrainConfig
-from vo.train import train as train_vo
+from advo.depth.engine.checkpoint import load_checkpoint
+from advo.depth.engine.precision import PRECISIONS, Precision, cpu_flags, cpu_has_fast_bf16, has_fast_bf16, resolve_precision
+from advo.depth.errors import InputError
+from advo.depth.inference import DisparityPredictor
+from advo.depth.networks import DepthNet, DepthNetConfig
+from advo.depth.train import DepthTrainConfig
+from advo.depth.train import train as train_depth
+from advo.vo.dataset import TripleDataset
+from advo.vo.inference import PosePredictor
+from advo.vo.network import VONet, VONetConfig
+from advo.vo.sources import ArraySequence
+from advo.vo.train import DataConfig, OptimConfig, VOTrainConfig
+from advo.vo.train import train as train_vo
 
 CPU = torch.device("cpu")
 AMX = {"fpu", "avx512f", "amx_bf16", "amx_tile"}
@@ -106,7 +106,7 @@ def test_inference_copies_run_bf16_as_a_whole_and_leave_the_callers_net_alone():
 
 
 def test_the_cli_offers_the_policys_names():
-    from pipeline.commands.common import PRECISIONS as CLI_NAMES
+    from advo.pipeline.commands.common import PRECISIONS as CLI_NAMES
 
     assert CLI_NAMES == PRECISIONS
 
@@ -126,7 +126,7 @@ def test_depth_nets_agree_in_bf16_and_fp32_on_a_synthetic_frame(synth_root, enco
     """bf16 changes the bits (autocast is on) but not the disparity: median relative difference under 2 %,
     99th percentile under 4 % (bf16 keeps 8 significant bits, 0.4 % per rounding, over tens of layers;
     measured here: shipped lite net 0.3 % / 1.1 %, random-init nets up to 1.1 % / 1.4 %)."""
-    from pipeline.weights import shipped
+    from advo.pipeline.weights import shipped
 
     images = _frames(synth_root)
     if encoder == "shipped":
@@ -144,8 +144,8 @@ def test_depth_nets_agree_in_bf16_and_fp32_on_a_synthetic_frame(synth_root, enco
 
 @needs_mkldnn
 def test_shipped_ad_vo_motions_agree_in_bf16_and_fp32_on_exact_disparity(synth_root):
-    from pipeline.sources.oracle import OracleDisparity
-    from pipeline.weights import shipped
+    from advo.pipeline.sources.oracle import OracleDisparity
+    from advo.pipeline.weights import shipped
 
     seq = OracleDisparity(synth_root).sequence(SEQ)
     runs = {p: PosePredictor.from_checkpoint(shipped("vo.pt"), "cpu", precision=p).relative_motions(seq, batch_size=4)
@@ -230,9 +230,9 @@ def test_auto_is_saved_resolved_and_a_resume_in_another_precision_is_refused(tmp
 
 @needs_mkldnn
 def test_caches_of_different_precision_never_mix(synth_root, tmp_path):
-    from pipeline.cache import CacheConfig, DisparityCache
-    from pipeline.cache import main as cache_main
-    from pipeline.weights import shipped
+    from advo.pipeline.cache import CacheConfig, DisparityCache
+    from advo.pipeline.cache import main as cache_main
+    from advo.pipeline.weights import shipped
 
     dirs = {p: cache_main(CacheConfig(ckpt=str(shipped("depth.pt")), data=str(synth_root), seqs=(SEQ,), out=str(tmp_path),
                                       workers=0, batch_size=6, precision=p)) for p in ("fp32", "bf16")}

@@ -1,5 +1,5 @@
-"""`pipeline.cache.provenance`: the training-input record of a VO checkpoint against a run's cache identity."""
-from pipeline.cache.provenance import ORACLE_KIND, mismatches, training_inputs
+"""`advo.pipeline.cache.provenance`: the training-input record of a VO checkpoint against a run's cache identity."""
+from advo.pipeline.cache.provenance import ORACLE_KIND, mismatches, training_inputs
 
 RESNET = {"encoder": "resnet18", "num_scales": 4, "max_disparity": 0.3}
 

@@ -26,8 +26,8 @@ def tools_module():
 
 
 def test_depth_arms_change_what_they_name(tools_module):
-    from depth.networks import DepthNetConfig
-    from depth.train import DepthTrainConfig
+    from advo.depth.networks import DepthNetConfig
+    from advo.depth.train import DepthTrainConfig
 
     bench = tools_module("bench_depth_recipe")
     base = DepthTrainConfig(model=DepthNetConfig(encoder="lite"), lr=1e-4)
@@ -46,7 +46,7 @@ def test_depth_arms_change_what_they_name(tools_module):
 
 
 def test_vo_arms_change_what_they_name(tools_module):
-    from vo.train import OptimConfig, VOTrainConfig
+    from advo.vo.train import OptimConfig, VOTrainConfig
 
     bench = tools_module("bench_vo_recipe")
     base = VOTrainConfig(optim=OptimConfig(lr=5e-4))
@@ -83,15 +83,15 @@ def test_demo_weights_export_in_float16_halves_the_file_and_predicts_alike(tools
     import torch
 
     from _ckpts import depth_checkpoint, vo_checkpoint
-    from depth.inference import DisparityPredictor
-    from vo.inference import PosePredictor
-    from vo.network import VONetConfig
+    from advo.depth.inference import DisparityPredictor
+    from advo.vo.inference import PosePredictor
+    from advo.vo.network import VONetConfig
 
     script = tools_module("train_demo_weights")
     depth = depth_checkpoint(tmp_path / "depth.pt", encoder="lite")
     vo = vo_checkpoint(tmp_path / "vo.pt", VONetConfig(input_size=(64, 32)))
-    from depth.engine.config import resolve_config
-    from pipeline.stages.depth_train import DepthTrainStageConfig
+    from advo.depth.engine.config import resolve_config
+    from advo.pipeline.stages.depth_train import DepthTrainStageConfig
 
     parsed = script.parse_overrides(["train.lr_schedule=cosine", "train.lr=3e-4", "train.loss.full_resolution=true"], "--depth-set")
     conf = resolve_config(DepthTrainStageConfig, None, parsed)  # YAML 1.1 reads 3e-4 as text; the config coerces it
@@ -127,7 +127,7 @@ def test_validation_windows_miss_every_training_slice(tools_module, slices):
     import numpy as np
 
     from _paths import SHARED
-    from vo.pose_io import read_kitti_poses
+    from advo.vo.pose_io import read_kitti_poses
 
     train = tools_module("train_demo_weights")
     bench = tools_module("bench_shipped")
@@ -174,7 +174,7 @@ def test_skip_fusion_keeps_motions_the_skip_pairs_agree_with(tools_module):
     reading that disagrees pulls the fused motion towards it by the weight."""
     import numpy as np
 
-    from vo.geometry import euler_to_matrix, integrate, to_homogeneous
+    from advo.vo.geometry import euler_to_matrix, integrate, to_homogeneous
 
     probe = tools_module("probe_skip_fusion")
     rng = np.random.default_rng(0)
@@ -265,9 +265,9 @@ def test_bench_shipped_hard_frames_on_a_rendered_drive(tools_module, tmp_path_fa
     import numpy as np
 
     from _synth_short import FRAMES, SEQ, synth_short
-    from vo import geometry as G
-    from vo.pose_io import read_kitti_poses, write_kitti_poses
-    from vo.skill import frame_motions
+    from advo.vo import geometry as G
+    from advo.vo.pose_io import read_kitti_poses, write_kitti_poses
+    from advo.vo.skill import frame_motions
 
     bench = tools_module("bench_shipped")
     world = synth_short(tmp_path_factory)
@@ -295,7 +295,7 @@ def test_bench_shipped_hard_frames_on_a_rendered_drive(tools_module, tmp_path_fa
 def test_bench_shipped_evaluates_a_depth_net_once_per_checkpoint_and_world(tools_module, tmp_path, monkeypatch):
     """A second bench run with the same depth checkpoint bytes, drives and post-processing reuses the saved
     depth report; other bytes, another rendering of a drive or the raw output are evaluated anew."""
-    import pipeline.stages.depth_eval as depth_eval
+    import advo.pipeline.stages.depth_eval as depth_eval
 
     bench = tools_module("bench_shipped")
     calls = []
@@ -334,7 +334,7 @@ def test_rotation_swap_takes_each_half_from_the_trajectory_it_names(tools_module
     truth's step lengths."""
     import numpy as np
 
-    from vo.geometry import euler_to_matrix, integrate, to_homogeneous
+    from advo.vo.geometry import euler_to_matrix, integrate, to_homogeneous
 
     probe = tools_module("probe_rotation_swap")
     rng = np.random.default_rng(1)
@@ -379,7 +379,7 @@ def test_fallback_gate_probe_opens_where_each_gate_says_and_refuses_a_missing_ru
     one line on stderr and exit 2."""
     import numpy as np
 
-    from vo.geometry import euler_to_matrix, to_homogeneous
+    from advo.vo.geometry import euler_to_matrix, to_homogeneous
 
     probe = tools_module("probe_fallback_gates")
     yaw_deg = np.array([0.1, 0.5, 1.0, 0.5, 0.0])

@@ -1,4 +1,4 @@
-"""`depth.rig`: disparity <-> depth, the stereo partner rule and baselines, resized intrinsics, the rig rule.
+"""`advo.depth.rig`: disparity <-> depth, the stereo partner rule and baselines, resized intrinsics, the rig rule.
 
 References are independent of the module: hand-worked numbers, KITTI's calib.txt numbers, and what
 OpenCV's and torch's resizes actually do to a known image (a linear ramp, which bilinear resampling
@@ -12,8 +12,8 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from depth.errors import InputError
-from depth.rig import (STEREO_PARTNER, choose_baseline, depth_to_disparity, disparity_to_depth, fx_over_width,
+from advo.depth.errors import InputError
+from advo.depth.rig import (STEREO_PARTNER, choose_baseline, depth_to_disparity, disparity_to_depth, fx_over_width,
                        map_pixels, pair_baseline, scale_intrinsics, scale_projection, stereo_partner, training_rig)
 
 # KITTI odometry sequence 00, calib.txt
@@ -47,7 +47,7 @@ def test_stereo_partner_rule_and_pair_baseline():
 
 
 def test_scaled_calib_keeps_the_stereo_baseline():
-    from pipeline.data.calib import Calib
+    from advo.pipeline.data.calib import Calib
 
     c = Calib(P={2: P2, 3: P3}, sizes={2: (1241, 376), 3: (1241, 376)})
     assert c.stereo_baseline(2) == c.stereo_baseline(3) == pytest.approx((45.38225 + 337.2877) / 718.856, abs=1e-12)

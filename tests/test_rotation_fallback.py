@@ -1,4 +1,4 @@
-"""The classical rotation fallback (`pipeline.classical.fallback`, `advo run --rotation-fallback classical`):
+"""The classical rotation fallback (`advo.pipeline.classical.fallback`, `advo run --rotation-fallback classical`):
 the gate on hand-worked frames, the re-chaining against analytic trajectories, and the run's plumbing
 against `advo baseline`'s own rotations."""
 from __future__ import annotations
@@ -9,11 +9,11 @@ import numpy as np
 import pytest
 import yaml
 
-from depth.errors import InputError
-from pipeline.classical.fallback import (RotationFallbackConfig, blend_lengths, blend_rotations, facing_depth, fallback_mask,
+from advo.depth.errors import InputError
+from advo.pipeline.classical.fallback import (RotationFallbackConfig, blend_lengths, blend_rotations, facing_depth, fallback_mask,
                                         opposed_steps,
                                         rotation_gap_deg, tracked_spans, with_classical_motions)
-from vo.geometry import euler_to_matrix, integrate, relative_poses, to_homogeneous
+from advo.vo.geometry import euler_to_matrix, integrate, relative_poses, to_homogeneous
 
 
 def _turning(yaw_deg, step=(0.0, 0.0, 1.0)):
@@ -168,7 +168,7 @@ def test_the_tracker_runs_only_around_the_pairs_that_face_a_near_surface():
 
 
 def test_a_bad_fallback_setting_fails_where_the_config_is_built():
-    from pipeline.stages.run import RunConfig
+    from advo.pipeline.stages.run import RunConfig
 
     with pytest.raises(InputError, match="rotation_fallback"):
         RunConfig(input="x", rotation_fallback="orb")
@@ -179,8 +179,8 @@ def test_a_bad_fallback_setting_fails_where_the_config_is_built():
 @pytest.fixture(scope="module")
 def drive(tmp_path_factory):
     from _ckpts import depth_checkpoint, vo_checkpoint
-    from pipeline.cli import main as cli
-    from vo.network import VONetConfig
+    from advo.pipeline.cli import main as cli
+    from advo.vo.network import VONetConfig
 
     d = tmp_path_factory.mktemp("fallback")
     size = (96, 32)
@@ -192,19 +192,19 @@ def drive(tmp_path_factory):
 
 
 def _run(drive, out, *extra):
-    from pipeline.cli import main as cli
+    from advo.pipeline.cli import main as cli
 
     d, depth, vo = drive
     assert cli(["run", "--input", str(d / "world"), "--seq", "00", "--out", str(out), "--depth-ckpt", str(depth),
                 "--vo-ckpt", str(vo), "--no-cloud", "--no-plot", *extra]) == 0
-    from vo.pose_io import read_kitti_poses
+    from advo.vo.pose_io import read_kitti_poses
 
     return read_kitti_poses(out / "trajectory.txt"), json.loads((out / "summary.json").read_text())
 
 
 def _as_the_runs_tracker(folder):
     """An `advo baseline --config` file with the tracker settings `advo run`'s fallback uses (its heading coupling)."""
-    from pipeline.stages.run import RunConfig
+    from advo.pipeline.stages.run import RunConfig
 
     path = folder / "tracker.yaml"
     path.write_text(yaml.safe_dump({"heading_coupling": RunConfig().fallback.heading_coupling}))
@@ -212,8 +212,8 @@ def _as_the_runs_tracker(folder):
 
 
 def test_run_takes_the_baselines_rotations_where_the_gate_opens(drive, tmp_path):
-    from pipeline.cli import main as cli
-    from vo.pose_io import read_kitti_poses
+    from advo.pipeline.cli import main as cli
+    from advo.vo.pose_io import read_kitti_poses
 
     d, _, _ = drive
     plain, summary = _run(drive, tmp_path / "plain", "--rotation-fallback", "none")
@@ -242,7 +242,7 @@ def test_run_takes_the_baselines_rotations_where_the_gate_opens(drive, tmp_path)
     np.testing.assert_allclose(step @ step, np.transpose(R_net, (0, 2, 1)) @ relative_poses(classical)[:, :3, :3], atol=1e-6)
     np.testing.assert_allclose(np.linalg.norm(relative_poses(halfway)[:, :3, 3], axis=1),
                                np.linalg.norm(relative_poses(plain)[:, :3, 3], axis=1), atol=1e-6)
-    from pipeline.stages.run import RunConfig  # the resolved setting is saved next to the output
+    from advo.pipeline.stages.run import RunConfig  # the resolved setting is saved next to the output
     saved = yaml.safe_load((tmp_path / "every" / "run_config.yaml").read_text())
     assert saved["rotation_fallback"] == "classical" and saved["fallback"]["near_m"] == 1e9
     assert RunConfig().rotation_fallback == "classical"  # the default, measured on the validation windows
@@ -253,8 +253,8 @@ def test_run_blends_step_lengths_toward_the_baselines_metric_ones(drive, tmp_pat
     """The gate shut and no rotation blend: ``--length-blend 1`` gives AD-VO's rotations and directions of travel at
     the step lengths of `advo baseline --scale disparity` on the run's own cache (the same tracker and the same
     points against the same depth), and the default 0.5 their mean with AD-VO's lengths."""
-    from pipeline.cli import main as cli
-    from vo.pose_io import read_kitti_poses
+    from advo.pipeline.cli import main as cli
+    from advo.vo.pose_io import read_kitti_poses
 
     d, _, _ = drive
     plain, _ = _run(drive, tmp_path / "plain", "--rotation-fallback", "none")
@@ -285,9 +285,9 @@ def test_a_pair_the_tracker_failed_on_keeps_the_nets_rotation(monkeypatch):
     (stubbed) turns 2 degrees per pair but fails on pair 1, whose held motion must not be used."""
     from types import SimpleNamespace
 
-    import pipeline.classical.odometry as odometry
-    from pipeline.classical.two_view import Step
-    from pipeline.stages import run
+    import advo.pipeline.classical.odometry as odometry
+    from advo.pipeline.classical.two_view import Step
+    from advo.pipeline.stages import run
 
     turn = euler_to_matrix(np.array([0.0, np.radians(2.0), 0.0]))
     statuses = ["ok", "failed", "ok", "ok"]
@@ -317,9 +317,9 @@ def test_one_drive_mixes_gated_blended_and_failed_pairs(monkeypatch):
     front of the wall is still not gated (its held motion is never used)."""
     from types import SimpleNamespace
 
-    import pipeline.classical.odometry as odometry
-    from pipeline.classical.two_view import Step
-    from pipeline.stages import run
+    import advo.pipeline.classical.odometry as odometry
+    from advo.pipeline.classical.two_view import Step
+    from advo.pipeline.stages import run
 
     turn = euler_to_matrix(np.array([0.0, np.radians(2.0), 0.0]))
     statuses = ["ok", "ok", "ok", "failed"]
@@ -414,9 +414,9 @@ def test_the_run_takes_the_trackers_direction_where_the_net_reads_a_step_backwar
     forward at the net's length; pair 3 (not read) and the default keep the net's steps."""
     from types import SimpleNamespace
 
-    import pipeline.classical.odometry as odometry
-    from pipeline.classical.two_view import Step
-    from pipeline.stages import run
+    import advo.pipeline.classical.odometry as odometry
+    from advo.pipeline.classical.two_view import Step
+    from advo.pipeline.stages import run
 
     statuses = ["ok", "ok", "ok", "failed"]
     couplings = []
@@ -454,9 +454,9 @@ def test_the_classical_step_takes_its_length_from_the_cached_depth(monkeypatch):
     pair keeps the net's motion."""
     from types import SimpleNamespace
 
-    import pipeline.classical.odometry as odometry
-    from pipeline.classical.two_view import Step
-    from pipeline.stages import run
+    import advo.pipeline.classical.odometry as odometry
+    from advo.pipeline.classical.two_view import Step
+    from advo.pipeline.stages import run
 
     turn = euler_to_matrix(np.array([0.0, np.radians(2.0), 0.0]))
     pixels = np.array([[9.0 + i % 6, 1.0 + i % 6] for i in range(40)])  # in the right half of a 16 x 8 frame
@@ -507,9 +507,9 @@ def test_the_tracker_reads_every_frame_only_for_a_blend(monkeypatch):
     fallback off, or PnP, which needs the cached depth) it does not."""
     from types import SimpleNamespace
 
-    from pipeline.classical import background
-    from pipeline.stages import run
-    from pipeline.stages.run import RunConfig
+    from advo.pipeline.classical import background
+    from advo.pipeline.stages import run
+    from advo.pipeline.stages.run import RunConfig
 
     started = []
     monkeypatch.setattr(background, "BackgroundSteps", lambda frames, K, conf: started.append(conf.heading_coupling)
@@ -532,7 +532,7 @@ def test_run_takes_the_depth_aided_source_from_its_config_file(drive, tmp_path, 
     """``fallback.source`` through `advo run --config`: "joint" with a gate open on every pair runs over the
     drive's own cached depth and counts its pairs (a pair it fails on keeps AD-VO's motion), and the resolved
     source is saved beside the output; an unknown source is one line and exit 2, nothing written."""
-    from pipeline.cli import main as cli
+    from advo.pipeline.cli import main as cli
 
     d, depth, vo = drive
     plain, _ = _run(drive, tmp_path / "plain", "--rotation-fallback", "none")
@@ -568,9 +568,9 @@ def test_the_background_tracker_hands_on_its_error_and_stops_with_a_failed_run(d
     (one line, exit 2, nothing written), and a run that fails elsewhere leaves no worker behind."""
     import threading
 
-    import pipeline.classical.odometry as odometry
-    from pipeline.cli import main as cli
-    from vo.inference import PosePredictor
+    import advo.pipeline.classical.odometry as odometry
+    from advo.pipeline.cli import main as cli
+    from advo.vo.inference import PosePredictor
 
     d, depth, vo = drive
     args = ["run", "--input", str(d / "world"), "--seq", "00", "--depth-ckpt", str(depth), "--vo-ckpt", str(vo),
@@ -613,9 +613,9 @@ def test_background_steps_are_the_trackers_own_and_stop_when_cancelled(monkeypat
     import threading
     import time
 
-    import pipeline.classical.odometry as odometry
-    from pipeline.classical.background import BackgroundSteps, CancellableFrames
-    from pipeline.classical.config import ClassicalVOConfig
+    import advo.pipeline.classical.odometry as odometry
+    from advo.pipeline.classical.background import BackgroundSteps, CancellableFrames
+    from advo.pipeline.classical.config import ClassicalVOConfig
 
     frames = [np.full((4, 4, 3), i, np.uint8) for i in range(6)]
     monkeypatch.setattr(odometry, "estimate_steps", lambda images, K, conf, progress=True: [int(images[i][0, 0, 0]) for i in range(len(images))])

@@ -19,10 +19,10 @@ import torch
 import yaml
 
 from _ckpts import depth_checkpoint, vo_checkpoint
-from depth.engine.checkpoint import save_checkpoint
-from pipeline.cli import main as cli
-from vo.network import VONetConfig
-from vo.pose_io import read_kitti_poses
+from advo.depth.engine.checkpoint import save_checkpoint
+from advo.pipeline.cli import main as cli
+from advo.vo.network import VONetConfig
+from advo.vo.pose_io import read_kitti_poses
 
 SIZE = (64, 32)
 
@@ -85,7 +85,7 @@ def test_run_on_a_kitti_odometry_sequence_writes_every_output(ckpts, world, tmp_
 
 
 def test_run_records_the_resolved_precision_and_fp32_gets_its_own_cache(ckpts, world, tmp_path):
-    from depth.engine.precision import resolve_precision
+    from advo.depth.engine.precision import resolve_precision
 
     out = tmp_path / "run"
     auto = resolve_precision("auto", "cpu").name  # bf16 on AMX / AVX512-BF16 CPUs, else fp32
@@ -119,10 +119,10 @@ def test_run_warns_when_the_vo_net_was_trained_on_other_disparities(ckpts, world
     out = tmp_path / "run"
     for extra, expected in (([], []), (["--no-post-process"], ["drop --no-post-process"])):
         caplog.clear()
-        with caplog.at_level(logging.WARNING, logger="pipeline.stages.run"):
+        with caplog.at_level(logging.WARNING, logger="advo.pipeline.stages.run"):
             assert cli(["run", "--depth-ckpt", str(depth), "--vo-ckpt", str(stamped), "--input", str(world), "--seq", "00",
                         "--out", str(out), "--no-cloud", "--no-plot", *extra]) == 0
-        warned = [r.getMessage() for r in caplog.records if r.name == "pipeline.stages.run" and r.levelno == logging.WARNING]
+        warned = [r.getMessage() for r in caplog.records if r.name == "advo.pipeline.stages.run" and r.levelno == logging.WARNING]
         assert len(warned) == len(expected) and all(e in w for e, w in zip(expected, warned)), warned
         recorded = json.loads((out / "summary.json").read_text())["vo_input_mismatches"]
         assert len(recorded) == len(expected) and all(e in r for e, r in zip(expected, recorded))
@@ -308,7 +308,7 @@ def test_a_rerun_replaces_the_outputs_together_and_a_failed_one_keeps_them(ckpts
 def test_the_runs_cache_decodes_in_a_worker_only_where_a_core_is_free(monkeypatch):
     import os
 
-    from pipeline.stages import run
+    from advo.pipeline.stages import run
 
     monkeypatch.setattr(os, "cpu_count", lambda: 2)
     assert run._decode_workers() == 0

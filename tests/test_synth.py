@@ -9,9 +9,9 @@ import cv2
 import numpy as np
 import pytest
 
-from depth.errors import InputError
-from pipeline.synth import SynthConfig, main
-from pipeline.synth.calib import ODOMETRY_P, ODOMETRY_SIZE, ODOMETRY_TR, RAW_CAM, RAW_SIZE, make_rig
+from advo.depth.errors import InputError
+from advo.pipeline.synth import SynthConfig, main
+from advo.pipeline.synth.calib import ODOMETRY_P, ODOMETRY_SIZE, ODOMETRY_TR, RAW_CAM, RAW_SIZE, make_rig
 
 SIZE = (128, 48)
 POSES_08 = "kitti/poses/08.txt"
@@ -83,7 +83,7 @@ def test_calib_scaling(layout):
 
 
 def test_written_calib_scales_back_to_kitti(kitti_root):
-    from pipeline.data.kitti import open_sequence
+    from advo.pipeline.data.kitti import open_sequence
 
     seq = open_sequence(kitti_root, "08")
     rig = make_rig("odometry", SIZE)
@@ -126,8 +126,8 @@ def test_odometry_layout_and_contract(kitti_root, shared_dir):
 def test_loaders_read_the_output(kitti_root):
     import pykitti
 
-    from pipeline.data.kitti import open_sequence
-    from vo.pose_io import read_kitti_poses
+    from advo.pipeline.data.kitti import open_sequence
+    from advo.vo.pose_io import read_kitti_poses
 
     ds = pykitti.odometry(str(kitti_root), "08")
     assert len(ds) == 6 and ds.get_cam2(0).size == SIZE and ds.get_cam3(5).size == SIZE
@@ -149,8 +149,8 @@ def test_loaders_read_the_output(kitti_root):
 def test_raw_layout_reads_as_kitti_raw(tmp_path):
     import pykitti
 
-    from pipeline.data.kitti import open_sequence
-    from vo.pose_io import read_kitti_poses
+    from advo.pipeline.data.kitti import open_sequence
+    from advo.vo.pose_io import read_kitti_poses
 
     main(SynthConfig(out=str(tmp_path), seq="7", procedural=True, frames=4, size=(96, 32), seed=2, layout="raw", workers=1))
     drive = tmp_path / "2011_09_26" / "2011_09_26_drive_0007_sync"
@@ -177,7 +177,7 @@ def test_raw_layout_reads_as_kitti_raw(tmp_path):
 
 
 def test_slice_and_rebase(shared_dir):
-    from pipeline.synth.trajectory import from_kitti_file
+    from advo.pipeline.synth.trajectory import from_kitti_file
 
     path = shared_dir / POSES_08
     rows = [line.strip() for line in path.read_text().splitlines() if line.strip()]
@@ -193,7 +193,7 @@ def test_slice_and_rebase(shared_dir):
 # ------------------------------------------------------------------------------ exact geometry of it
 def _stereo_mae(root: Path, seq: str, i: int) -> tuple[float, float, float]:
     """Warp image_3 into image_2 with disparity fx*B/depth_2: (MAE warped, MAE unwarped, valid share)."""
-    from pipeline.data.kitti import open_sequence
+    from advo.pipeline.data.kitti import open_sequence
 
     s = open_sequence(root, seq)
     I2, I3 = s.image(i, 2).astype(np.float32), s.image(i, 3).astype(np.float32)
@@ -211,7 +211,7 @@ def _stereo_mae(root: Path, seq: str, i: int) -> tuple[float, float, float]:
 
 def _temporal_mae(root: Path, seq: str, i: int) -> tuple[float, float, float]:
     """Warp frame i+1 into frame i (camera 2) through depth_2 of frame i and the pose change."""
-    from pipeline.data.kitti import open_sequence
+    from advo.pipeline.data.kitti import open_sequence
 
     s = open_sequence(root, seq)
     K = s.calib.K(2)
@@ -283,7 +283,7 @@ def test_overwrite_with_fewer_frames_removes_stale_frames(tmp_path):
 
 
 def _cli(argv, capsys) -> tuple[int, str]:
-    from pipeline.cli import main as cli
+    from advo.pipeline.cli import main as cli
 
     try:
         rc = cli(argv)
@@ -321,7 +321,7 @@ def test_bad_input_is_one_line_and_writes_nothing(tmp_path, capsys, extra, messa
 
 
 def test_a_sequence_rendered_with_other_settings_is_not_replaced_silently(tmp_path, capsys):
-    from pipeline.cli import main as cli
+    from advo.pipeline.cli import main as cli
 
     root = tmp_path / "w"
     base = ["synth", "--out", str(root), "--seq", "00", "--procedural", "--size", "64x32", "--seed", "1"]

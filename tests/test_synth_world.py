@@ -5,14 +5,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from pipeline.synth import Session, SynthConfig
-from pipeline.synth.calib import make_rig
-from pipeline.synth.mesh import UV_PERIOD, MeshBuilder
-from pipeline.synth.path import RoadPath
-from pipeline.synth.render import Renderer, draw_lighting
-from pipeline.synth.textures import LEVELS, PAD, S, build_textures, sample
-from pipeline.synth.trajectory import CAMERA_HEIGHT, generate_drive, procedural
-from pipeline.synth.world import World
+from advo.pipeline.synth import Session, SynthConfig
+from advo.pipeline.synth.calib import make_rig
+from advo.pipeline.synth.mesh import UV_PERIOD, MeshBuilder
+from advo.pipeline.synth.path import RoadPath
+from advo.pipeline.synth.render import Renderer, draw_lighting
+from advo.pipeline.synth.textures import LEVELS, PAD, S, build_textures, sample
+from advo.pipeline.synth.trajectory import CAMERA_HEIGHT, generate_drive, procedural
+from advo.pipeline.synth.world import World
 
 
 @pytest.fixture(scope="module")
@@ -207,7 +207,7 @@ def _turning_frames_facing_near(session: Session, near_m: float = 10.0) -> tuple
     """(turning frames, of those the ones facing a surface nearer than ``near_m``) of a session's drive: a
     turn is >= 1 deg/frame of yaw; the faced surface is the median exact depth of the central half of the
     left frame (tools/bench_shipped.py's hard-frames conditions)."""
-    from vo.skill import frame_motions
+    from advo.vo.skill import frame_motions
 
     euler, _ = frame_motions(session.traj.poses)
     turning = np.flatnonzero(np.abs(np.degrees(euler[:, 1])) >= 1.0)
@@ -225,7 +225,7 @@ def test_narrow_streets_face_the_corner_facades_and_keep_the_car_clear(shared_di
     lane, fronts NARROW_SETBACK behind 1.8-2.2 m sidewalks. Along validation window 40 (KITTI 00 from 1022,
     87 turning frames) the drawn world never faces a facade nearer than 10 m in a turn, the narrow one does in
     about 20 turning frames; and the car's volume stays empty along the drive."""
-    from pipeline.synth.world import NARROW_SETBACK
+    from advo.pipeline.synth.world import NARROW_SETBACK
 
     def session(streets):
         return Session(SynthConfig(out=str(tmp_path), seq="40", trajectory=str(shared_dir / "kitti/poses/00.txt"),
@@ -246,9 +246,9 @@ def test_narrow_streets_face_the_corner_facades_and_keep_the_car_clear(shared_di
 
 
 def test_a_street_profile_is_checked_and_an_older_render_is_the_drawn_one(tmp_path, capsys):
-    from pipeline.cli import main as cli
-    from pipeline.synth import validate
-    from depth.errors import InputError
+    from advo.pipeline.cli import main as cli
+    from advo.pipeline.synth import validate
+    from advo.depth.errors import InputError
 
     with pytest.raises(InputError, match="--streets 'wide': expected one of drawn, narrow"):
         validate(SynthConfig(procedural=True, streets="wide"))

@@ -1,10 +1,10 @@
-"""`vo.bn_statistics`: BatchNorm inference statistics from the median batch, checked against hand-worked
+"""`advo.vo.bn_statistics`: BatchNorm inference statistics from the median batch, checked against hand-worked
 batches, a deeper layer's train-mode input, and an outlier batch that moves the mean but not the median."""
 import torch
 from torch import nn
 import torch.nn.functional as F
 
-from vo.bn_statistics import set_median_statistics
+from advo.vo.bn_statistics import set_median_statistics
 
 
 def _run(net, batch):

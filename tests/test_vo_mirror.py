@@ -1,10 +1,10 @@
-"""vo.mirror: frames mirrored about the principal point (hand-worked rows, and the analytic disparity of a plane
+"""advo.vo.mirror: frames mirrored about the principal point (hand-worked rows, and the analytic disparity of a plane
 against that of the mirrored plane)."""
 import numpy as np
 import pytest
 import torch
 
-from vo.mirror import mirror_frames, principal_axis
+from advo.vo.mirror import mirror_frames, principal_axis
 
 
 def test_the_centre_axis_is_a_plain_flip_and_another_axis_keeps_its_column():

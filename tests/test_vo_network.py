@@ -4,12 +4,12 @@ import pytest
 import torch
 from torch import nn
 
-from depth.engine.config import resolve_config
-from depth.errors import InputError
-from vo.bn_statistics import freeze_batchnorm
-from vo.network import VONet, VONetConfig, build_net
-from vo.train import VOTrainConfig, model_pairs
-from vo.variants import VARIANTS, config_path
+from advo.depth.engine.config import resolve_config
+from advo.depth.errors import InputError
+from advo.vo.bn_statistics import freeze_batchnorm
+from advo.vo.network import VONet, VONetConfig, build_net
+from advo.vo.train import VOTrainConfig, model_pairs
+from advo.vo.variants import VARIANTS, config_path
 
 TINY = dict(input_size=(64, 24), feature_channels=(4, 8, 8, 8), attention_channels=(4, 4, 4), head_channels=8,
             head_hidden=16, head_pool=(1, 3))

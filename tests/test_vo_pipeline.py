@@ -10,12 +10,12 @@ import torch
 import yaml
 
 import _vo_world as world
-from depth.engine.checkpoint import save_checkpoint
-from pipeline.cli import main as advo
-from pipeline.data.kitti import open_sequence
-from pipeline.sources.oracle import OracleDisparity, resize_disparity
-from pipeline.sources.images import FlowPairs, RGBFrames
-from vo.pose_io import read_kitti_poses
+from advo.depth.engine.checkpoint import save_checkpoint
+from advo.pipeline.cli import main as advo
+from advo.pipeline.data.kitti import open_sequence
+from advo.pipeline.sources.oracle import OracleDisparity, resize_disparity
+from advo.pipeline.sources.images import FlowPairs, RGBFrames
+from advo.vo.pose_io import read_kitti_poses
 
 TINY = {"net": {"input_size": [64, 24], "feature_channels": [4, 8, 8, 8], "attention_channels": [4, 4, 4],
                 "head_channels": 8, "head_hidden": 16, "head_pool": [1, 3]},
@@ -75,7 +75,7 @@ def test_oracle_needs_exact_depth(tmp_path):
 
     poses, _ = world.write_odometry(tmp_path, "09", 3, (32, 16))
     shutil.rmtree(tmp_path / "sequences" / "09" / "depth_2")
-    from depth.errors import InputError
+    from advo.depth.errors import InputError
 
     with pytest.raises(InputError, match="no exact depth"):
         OracleDisparity(tmp_path).sequence("09")
@@ -233,19 +233,19 @@ def test_runs_on_a_disparity_cache_written_by_advo_cache(root, tmp_path, capsys,
     assert inputs["cache"] == next(cache.glob("disp-*")).name and inputs["checkpoint_sha256"] == identity["checkpoint_sha256"]
     assert inputs["depth_model"] == identity["depth_config"]["model"]
     caplog.clear()
-    with caplog.at_level(logging.WARNING, logger="pipeline.stages.vo_run"):
+    with caplog.at_level(logging.WARNING, logger="advo.pipeline.stages.vo_run"):
         assert advo(["vo", "run", "--ckpt", str(run / "model.pt"), "--cache", str(cache), "--seq", "09", "--out", str(tmp_path / "p"),
                      "--device", "cpu"]) == 0
-    assert not [rec for rec in caplog.records if rec.name == "pipeline.stages.vo_run" and rec.levelno >= logging.WARNING]  # same making: quiet
+    assert not [rec for rec in caplog.records if rec.name == "advo.pipeline.stages.vo_run" and rec.levelno >= logging.WARNING]  # same making: quiet
     assert read_kitti_poses(tmp_path / "p" / "09.txt").shape == (8, 4, 4)
     tum = np.loadtxt(tmp_path / "p" / "09_tum.txt")
     np.testing.assert_allclose(tum[:, 0], np.arange(8) * 0.1, atol=1e-9)  # no root given: 10 Hz
     # Disparities without Godard's post-processing: the run goes on and says what differs.
     caplog.clear()
-    with caplog.at_level(logging.WARNING, logger="pipeline.stages.vo_run"):
+    with caplog.at_level(logging.WARNING, logger="advo.pipeline.stages.vo_run"):
         assert advo(["vo", "run", "--ckpt", str(run / "model.pt"), "--cache", str(raw_cache), "--seq", "09",
                      "--out", str(tmp_path / "p2"), "--device", "cpu"]) == 0
-    warned = [rec.getMessage() for rec in caplog.records if rec.name == "pipeline.stages.vo_run" and rec.levelno == logging.WARNING]
+    warned = [rec.getMessage() for rec in caplog.records if rec.name == "advo.pipeline.stages.vo_run" and rec.levelno == logging.WARNING]
     assert len(warned) == 1 and "trained on post-processed disparities" in warned[0] and "drop --no-post-process" in warned[0]
 
 
@@ -255,7 +255,7 @@ def test_torchrun_two_cpu_ranks_equal_one_process_with_the_global_batch(root, tm
     import subprocess
     import sys
 
-    from depth.engine.checkpoint import load_checkpoint
+    from advo.depth.engine.checkpoint import load_checkpoint
 
     r, _, _ = root
     def argv(out, batch):
@@ -265,7 +265,7 @@ def test_torchrun_two_cpu_ranks_equal_one_process_with_the_global_batch(root, tm
     assert advo(argv(tmp_path / "one", 4)) == 0  # 8 triples: 2 steps per epoch either way
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     done = subprocess.run([sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2",
-                           "-m", "pipeline.cli", *argv(tmp_path / "two", 2)], env=env, capture_output=True, text=True, timeout=240)
+                           "-m", "advo.pipeline.cli", *argv(tmp_path / "two", 2)], env=env, capture_output=True, text=True, timeout=240)
     assert done.returncode == 0, done.stderr[-2000:]
     a = load_checkpoint(tmp_path / "one" / "model.pt", kind="vo")
     b = load_checkpoint(tmp_path / "two" / "model.pt", kind="vo")
@@ -277,11 +277,11 @@ def test_torchrun_two_cpu_ranks_equal_one_process_with_the_global_batch(root, tm
 def test_saved_run_config_reads_both_run_layouts(tmp_path):
     """A run of this release keeps training config and inputs in one config.yaml; one of earlier releases
     kept the training config alone beside inputs.json. A resume reads either."""
-    from depth.engine.config import save_config
-    from depth.errors import InputError
-    from pipeline.sources.vo_inputs import VOInputs
-    from pipeline.stages.vo_train import VOTrainStageConfig, saved_run_config
-    from vo.train import VOTrainConfig
+    from advo.depth.engine.config import save_config
+    from advo.depth.errors import InputError
+    from advo.pipeline.sources.vo_inputs import VOInputs
+    from advo.pipeline.stages.vo_train import VOTrainStageConfig, saved_run_config
+    from advo.vo.train import VOTrainConfig
 
     train = VOTrainConfig(epochs=3, batch_size=4)
     inputs = VOInputs(oracle="/data/world", cam=3)

@@ -8,14 +8,14 @@ import torch
 from torch.utils.data import ConcatDataset, Subset
 
 import _vo_world as world
-from depth.engine.checkpoint import load_checkpoint
-from depth.engine.schedules import WarmupCosine
-from depth.errors import InputError
-from vo.dataset import TripleDataset, dataset_targets
-from vo.network import VONet, VONetConfig
-from vo.sources import ArraySequence
-from vo.targets import target_statistics
-from vo.train import DataConfig, OptimConfig, VOTrainConfig, train
+from advo.depth.engine.checkpoint import load_checkpoint
+from advo.depth.engine.schedules import WarmupCosine
+from advo.depth.errors import InputError
+from advo.vo.dataset import TripleDataset, dataset_targets
+from advo.vo.network import VONet, VONetConfig
+from advo.vo.sources import ArraySequence
+from advo.vo.targets import target_statistics
+from advo.vo.train import DataConfig, OptimConfig, VOTrainConfig, train
 
 SIZE = (64, 24)
 SMALL_NET = VONetConfig(input="disparity", attention=True, input_size=SIZE, feature_channels=(8, 16, 32, 32),
@@ -93,8 +93,8 @@ def test_cosine_schedule_moves_every_step(tmp_path):
 
 
 def test_constant_loss_is_the_loss_of_predicting_each_pair_slot_mean():
-    from vo.loss import pose_loss
-    from vo.train import backward_targets, constant_loss
+    from advo.vo.loss import pose_loss
+    from advo.vo.train import backward_targets, constant_loss
 
     euler = np.array([[[0.01, 0.0, 0.0], [0.03, 0.0, 0.0]], [[0.03, 0.0, 0.0], [0.05, 0.0, 0.0]]])
     trans = np.array([[[0.0, 0.0, 1.0], [0.0, 0.0, 2.0]], [[0.0, 0.0, 3.0], [0.0, 0.0, 4.0]]])
@@ -113,7 +113,7 @@ def test_a_run_that_does_not_learn_is_warned_about(tmp_path, caplog):
     data = _triples()
     conf = VOTrainConfig(net=SMALL_NET, epochs=2, batch_size=4, data=DataConfig(num_workers=0), normalise_targets=True,
                          optim=OptimConfig(lr=1e-9), cpu_threads=1)
-    with caplog.at_level("WARNING", logger="vo.train"):
+    with caplog.at_level("WARNING", logger="advo.vo.train"):
         train(conf, data, tmp_path / "run")
     flat = [r.getMessage() for r in caplog.records if "not reading its frames" in r.getMessage()]
     assert len(flat) == 1 and flat[0].startswith("vo epoch 2:"), flat

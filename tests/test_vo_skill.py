@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
-from vo import geometry as G
-from vo.pose_io import read_kitti_poses
-from vo.skill import frame_motions, masked_errors, mean_motion, motion_skill, pooled_skill
+from advo.vo import geometry as G
+from advo.vo.pose_io import read_kitti_poses
+from advo.vo.skill import frame_motions, masked_errors, mean_motion, motion_skill, pooled_skill
 
 from _paths import SHARED  # noqa: E402
 

@@ -4,13 +4,13 @@ import numpy as np
 import pytest
 import torch
 
-from depth.errors import InputError
+from advo.depth.errors import InputError
 
-from vo.dataset import TripleDataset
-from vo.geometry import euler_to_matrix, integrate_euler
-from vo.loss import pose_loss
-from vo.sources import ArraySequence
-from vo.targets import PAIRS_SKIP_ORDERING, triple_pairs, triple_targets
+from advo.vo.dataset import TripleDataset
+from advo.vo.geometry import euler_to_matrix, integrate_euler
+from advo.vo.loss import pose_loss
+from advo.vo.sources import ArraySequence
+from advo.vo.targets import PAIRS_SKIP_ORDERING, triple_pairs, triple_targets
 
 from _paths import SHARED  # noqa: E402
 
@@ -104,7 +104,7 @@ def test_loss_is_alpha_weighted_sum_over_pairs_of_squared_errors():
 
 
 def test_skip_pair_weight_scales_the_skip_pair_in_both_directions():
-    from vo.train import VOTrainConfig, pair_loss, pair_weights
+    from advo.vo.train import VOTrainConfig, pair_loss, pair_weights
 
     assert pair_weights(VOTrainConfig()) is None  # the paper's unweighted sum
     assert pair_weights(VOTrainConfig(skip_ordering=False, skip_pair_weight=0.25)) is None  # no skip pair to weigh
@@ -167,7 +167,7 @@ def test_pair_inputs_give_one_map_per_trained_pair():
 
 def test_inverted_motion_is_the_pair_read_backwards():
     """invert_motion of Eq. 1's (i -> j) target equals the target of (j -> i) computed from the poses."""
-    from vo.geometry import invert_motion, pose_targets
+    from advo.vo.geometry import invert_motion, pose_targets
 
     poses = np.loadtxt(SHARED / "kitti" / "poses" / "00.txt")[100:140:3].reshape(-1, 3, 4)
     T = np.tile(np.eye(4), (len(poses), 1, 1))
@@ -193,7 +193,7 @@ def test_mirrored_motion_is_the_motion_of_the_mirrored_trajectory():
     """mirror_motion of Eq. 1's targets equals the targets of the trajectory mirrored left-right
     (M T M with M = diag(-1, 1, 1, 1)); a left turn with a step to the right becomes a right turn with a
     step to the left; the map is its own inverse."""
-    from vo.geometry import mirror_motion, pose_targets
+    from advo.vo.geometry import mirror_motion, pose_targets
 
     poses = np.loadtxt(SHARED / "kitti" / "poses" / "00.txt")[100:400:5].reshape(-1, 3, 4)
     T = np.tile(np.eye(4), (len(poses), 1, 1))
@@ -215,9 +215,9 @@ def test_mirrored_motion_is_the_motion_of_the_mirrored_trajectory():
 
 
 def test_time_reversal_adds_the_backward_pairs_and_averages_both_directions():
-    from vo.geometry import pose_targets
-    from vo.network import VONetConfig
-    from vo.train import VOTrainConfig, backward_targets, model_pairs, pair_loss
+    from advo.vo.geometry import pose_targets
+    from advo.vo.network import VONetConfig
+    from advo.vo.train import VOTrainConfig, backward_targets, model_pairs, pair_loss
 
     net = VONetConfig()
     assert model_pairs(net, True, True) == ((0, 1), (1, 2), (0, 2), (1, 0), (2, 1), (2, 0))

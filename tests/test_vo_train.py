@@ -9,15 +9,15 @@ import torch
 from torch.utils.data import ConcatDataset
 
 import _vo_world as world
-from depth.engine.checkpoint import load_checkpoint
-from depth.errors import InputError
-from vo.dataset import TripleDataset
-from vo.devkit import ate
-from vo.geometry import integrate_euler, matrix_to_euler, relative_poses
-from vo.inference import PosePredictor
-from vo.network import VONetConfig
-from vo.sources import ArraySequence
-from vo.train import DataConfig, OptimConfig, VOTrainConfig, epoch_batches, train
+from advo.depth.engine.checkpoint import load_checkpoint
+from advo.depth.errors import InputError
+from advo.vo.dataset import TripleDataset
+from advo.vo.devkit import ate
+from advo.vo.geometry import integrate_euler, matrix_to_euler, relative_poses
+from advo.vo.inference import PosePredictor
+from advo.vo.network import VONetConfig
+from advo.vo.sources import ArraySequence
+from advo.vo.train import DataConfig, OptimConfig, VOTrainConfig, epoch_batches, train
 
 from _paths import SHARED  # noqa: E402
 SIZE = (64, 24)
@@ -51,7 +51,7 @@ def constant_velocity(gt: np.ndarray) -> np.ndarray:
 def rendered_drive(tmp_path_factory):
     """20 frames of the synthetic street world (`advo synth`, 128x40) along real KITTI 10 from frame 835:
     a turn with changing speed, where a constant-velocity guess is 0.57 m off (ATE)."""
-    from pipeline.synth import SynthConfig, main
+    from advo.pipeline.synth import SynthConfig, main
 
     root = tmp_path_factory.mktemp("synth")
     main(SynthConfig(out=str(root), seq="10", trajectory=str(SHARED / "kitti" / "poses" / "10.txt"), start=835,
@@ -60,8 +60,8 @@ def rendered_drive(tmp_path_factory):
 
 
 def test_small_model_overfits_a_short_rendered_drive(rendered_drive, tmp_path, deterministic):
-    from pipeline.data.kitti import open_sequence
-    from pipeline.sources.oracle import OracleDisparity
+    from advo.pipeline.data.kitti import open_sequence
+    from advo.pipeline.sources.oracle import OracleDisparity
 
     oracle = OracleDisparity(rendered_drive, size=SIZE).sequence("10")
     seq = ArraySequence(np.stack([oracle[i] for i in range(len(oracle))]))  # decoded once, not per step
@@ -151,9 +151,9 @@ def test_norm_freeze_keeps_the_running_statistics_of_its_step_and_trains_on(tmp_
 def test_median_statistics_are_settled_on_the_final_weights_from_training_batches(tmp_path, deterministic):
     from torch.utils.data import default_collate
 
-    from vo.bn_statistics import set_median_statistics
-    from vo.network import build_net
-    from vo.train import MEDIAN_BATCHES, model_pairs
+    from advo.vo.bn_statistics import set_median_statistics
+    from advo.vo.network import build_net
+    from advo.vo.train import MEDIAN_BATCHES, model_pairs
 
     data = _triples()
     net_conf = dataclasses.replace(SMALL_NET, norm="batch")
@@ -206,7 +206,7 @@ def test_turn_copies_train_on_the_turning_triples_again(tmp_path, deterministic)
 
 
 def test_near_turn_copies_train_on_the_near_turning_triples_again(tmp_path, deterministic):
-    from vo.dataset import with_near_turns_repeated
+    from advo.vo.dataset import with_near_turns_repeated
 
     disparity, poses = world.sequence(12, SIZE, seed=3)
     data = TripleDataset(ArraySequence(disparity), poses, True, SIZE)  # 10 triples, 3 steps of 4 per epoch
@@ -256,7 +256,7 @@ def test_epoch_batches_are_seeded_permutations_and_shard_evenly():
 
 def test_batched_inference_matches_pairwise_prediction(deterministic):
     torch.manual_seed(0)
-    from vo.network import VONet
+    from advo.vo.network import VONet
 
     predictor = PosePredictor(VONet(SMALL_NET), device="cpu")
     disparity, _ = world.sequence(7, (96, 36))  # not the net's size: frames are resized
@@ -282,8 +282,8 @@ def test_validation_set_gives_best_checkpoint_and_val_loss(tmp_path, determinist
 
 
 def test_a_batch_norm_net_is_validated_and_kept_best_with_the_statistics_it_will_infer_with(tmp_path, deterministic):
-    from vo.network import build_net
-    from vo.train import evaluate
+    from advo.vo.network import build_net
+    from advo.vo.train import evaluate
 
     data = _triples()
     conf = _conf(net=dataclasses.replace(SMALL_NET, norm="batch"), epochs=2, precision="fp32")
@@ -297,7 +297,7 @@ def test_a_batch_norm_net_is_validated_and_kept_best_with_the_statistics_it_will
 
 
 def test_sequence_names_keep_kittis_two_digits():
-    from depth.engine.config import resolve_config
+    from advo.depth.engine.config import resolve_config
 
     conf = resolve_config(VOTrainConfig, None, {"data.train": [0, 7, "2011_09_26_drive_0001_sync"], "data.val": [9]})
     assert conf.data.train == ("00", "07", "2011_09_26_drive_0001_sync") and conf.data.val == ("09",)
@@ -328,8 +328,8 @@ def test_resume_drops_log_lines_written_after_the_last_checkpoint(tmp_path, dete
 def test_symmetric_reading_averages_forward_and_inverted_backward(deterministic):
     """A time-symmetric predictor returns (F(a, b) + F(b, a)^-1) / 2 of the plain one, pair by pair and
     along a sequence, and reads a pair backwards as nearly the inverse of reading it forwards."""
-    from vo.geometry import invert_motion
-    from vo.network import VONet
+    from advo.vo.geometry import invert_motion
+    from advo.vo.network import VONet
 
     torch.manual_seed(0)
     net = VONet(SMALL_NET)
@@ -358,8 +358,8 @@ def test_mirror_reading_averages_with_the_flipped_frames_mirrored_reading(determ
     """A mirror predictor returns (F(a, b) + mirror(F(flip a, flip b))) / 2 of the plain one, pair by pair
     and along a sequence whose batches split pairs, with time-symmetric reading too; its reading of the
     flipped frames is exactly the mirror image of its reading of the frames; a flow net is refused."""
-    from vo.geometry import mirror_motion
-    from vo.network import VONet
+    from advo.vo.geometry import mirror_motion
+    from advo.vo.network import VONet
 
     torch.manual_seed(0)
     net = VONet(SMALL_NET)
@@ -386,7 +386,7 @@ def test_mirror_reading_averages_with_the_flipped_frames_mirrored_reading(determ
     with pytest.raises(ValueError, match="mirror reading needs a per-frame"):
         PosePredictor(VONet(replace_net(input="flow")), device="cpu", mirror=True)
     # about an off-centre principal point: the flipped reading is of the frames mirrored about it
-    from vo.mirror import mirror_frames
+    from advo.vo.mirror import mirror_frames
     off = PosePredictor(net, device="cpu", precision="fp32", mirror=True, mirror_axis=0.47)
     plain = PosePredictor(net, device="cpu", precision="fp32")
     fe, ft = plain.predict_pairs(a, b)
@@ -417,7 +417,7 @@ def test_time_reversal_training_marks_the_net_symmetric(tmp_path, deterministic)
 
 
 def test_mirrored_batch_flips_the_chosen_triples_and_mirrors_their_targets():
-    from vo.train import mirror_draw, mirrored_batch
+    from advo.vo.train import mirror_draw, mirrored_batch
 
     x = torch.arange(2 * 3 * 1 * 2 * 3, dtype=torch.float32).view(2, 3, 1, 2, 3)  # (B, 3 frames, C, H, W)
     euler = torch.tensor([[[0.1, 0.2, 0.3]] * 3, [[0.4, 0.5, 0.6]] * 3])  # (B, P, 3)
@@ -457,7 +457,7 @@ def test_mirror_augmentation_marks_the_net_mirror_symmetric_and_centres_the_turn
 def test_data_workers_default_to_none_on_two_cores_and_two_beyond(monkeypatch):
     import os
 
-    from vo.train import DataConfig, default_workers
+    from advo.vo.train import DataConfig, default_workers
 
     monkeypatch.setattr(os, "cpu_count", lambda: 2)
     assert default_workers() == 0 and DataConfig().num_workers == 0
@@ -472,7 +472,7 @@ def test_a_fine_tune_starts_from_the_init_weights_and_keeps_their_target_statist
     """``init``: training starts from the checkpoint's weights (an epoch at a negligible rate stays on them, a
     fresh start does not); the init's target statistics are kept, not recomputed from the new data; an init of
     another architecture, or none at the path, is refused."""
-    from vo.train import with_target_statistics
+    from advo.vo.train import with_target_statistics
 
     conf = _conf(normalise_targets=True, time_reversal=True, epochs=1)
     first = train(conf, _triples(), tmp_path / "first")

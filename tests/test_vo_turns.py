@@ -1,13 +1,13 @@
-"""`vo.dataset.with_turns_repeated`: the turning triples of a drive (from its targets, frames unread) appended
+"""`advo.vo.dataset.with_turns_repeated`: the turning triples of a drive (from its targets, frames unread) appended
 again, and the trainer's ``turn_copies`` training on them."""
 import numpy as np
 import pytest
 from torch.utils.data import ConcatDataset
 
-from vo.dataset import (TURN_SHARE, TripleDataset, dataset_facing_disparity, dataset_targets, facing_disparity,
+from advo.vo.dataset import (TURN_SHARE, TripleDataset, dataset_facing_disparity, dataset_targets, facing_disparity,
                         with_near_turns_repeated, with_turns_repeated)
-from vo.geometry import euler_to_matrix, to_homogeneous
-from vo.sources import ArraySequence
+from advo.vo.geometry import euler_to_matrix, to_homogeneous
+from advo.vo.sources import ArraySequence
 
 N = 12
 # straight, then turning ever faster from frame 6 on (0.02, 0.04, ... rad/frame)

@@ -50,10 +50,10 @@ def main(argv=None) -> int:
 
     import logging
 
-    from pipeline.cli import disable_numpy_hugepage_advice
-    from pipeline.classical.fallback import RotationFallbackConfig
-    from pipeline.stages import run as run_module
-    from pipeline.stages.run import RunConfig
+    from advo.pipeline.cli import disable_numpy_hugepage_advice
+    from advo.pipeline.classical.fallback import RotationFallbackConfig
+    from advo.pipeline.stages import run as run_module
+    from advo.pipeline.stages.run import RunConfig
 
     disable_numpy_hugepage_advice()
     logging.basicConfig(level=logging.WARNING)

@@ -5,7 +5,7 @@ Builds an odometry-layout sequence from the real KITTI frames in ../shared (1241
 
 1. image decoding + resize to the network size through the cache's DataLoader (frames/s),
 2. pure network inference on preloaded batches (frames/s; ``predict``, with post-processing if asked),
-3. the full `pipeline.cache.main` (frames/s, from start to the manifest) — close to (2) when caching
+3. the full `advo.pipeline.cache.main` (frames/s, from start to the manifest) — close to (2) when caching
    is inference-bound,
 4. random-access reads `DisparityCache(...).sequence(...)[i]` in a shuffled order over a cache of
    ``--read-frames`` frames at the stored size (frames/s, from the page cache), and the bytes per frame.
@@ -31,14 +31,14 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 SHARED = ROOT.parent / "shared" / "kitti" / "real" / "sequences" / "00"
 
-from depth.engine.checkpoint import save_checkpoint  # noqa: E402
-from depth.engine.config import to_dict  # noqa: E402
-from depth.engine.device import resolve_device, set_cpu_threads  # noqa: E402
-from depth.inference import DisparityPredictor  # noqa: E402
-from depth.networks.model import DepthNetConfig, build_model  # noqa: E402
-from pipeline.cache import CacheConfig, DisparityCache, main  # noqa: E402
-from pipeline.cache.frames import FrameDataset, collate_frames  # noqa: E402
-from pipeline.data.kitti import open_sequence  # noqa: E402
+from advo.depth.engine.checkpoint import save_checkpoint  # noqa: E402
+from advo.depth.engine.config import to_dict  # noqa: E402
+from advo.depth.engine.device import resolve_device, set_cpu_threads  # noqa: E402
+from advo.depth.inference import DisparityPredictor  # noqa: E402
+from advo.depth.networks.model import DepthNetConfig, build_model  # noqa: E402
+from advo.pipeline.cache import CacheConfig, DisparityCache, main  # noqa: E402
+from advo.pipeline.cache.frames import FrameDataset, collate_frames  # noqa: E402
+from advo.pipeline.data.kitti import open_sequence  # noqa: E402
 
 
 def make_sequence(root: Path, frames: int) -> Path:

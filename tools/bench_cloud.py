@@ -13,7 +13,7 @@ with it:
 - ``completeness``: the same p2s the other way round (reference to cloud): holes show up there.
 Each as median / mean / 90th percentile in metres.
 
-    from pipeline.cloud.accuracy import cloud_distance      # the metric (library)
+    from advo.pipeline.cloud.accuracy import cloud_distance      # the metric (library)
     from tools.bench_cloud import exact_cloud                 # the reference of a synthetic sequence
     ref = exact_cloud("data/synth", "09")
     print(cloud_distance(my_cloud, ref))
@@ -74,9 +74,9 @@ class NoisyDepth:
 
 
 def _open(data: str, seq_name: str | None, cam: int):
-    from pipeline.stages.export_ply import _ExactDepth, _intrinsics
-    from pipeline.data.kitti import CameraImages as _Images
-    from pipeline.data.kitti import open_sequence
+    from advo.pipeline.stages.export_ply import _ExactDepth, _intrinsics
+    from advo.pipeline.data.kitti import CameraImages as _Images
+    from advo.pipeline.data.kitti import open_sequence
 
     seq = open_sequence(data, seq_name)
     return seq, _Images(seq, cam), _ExactDepth(seq, cam), _intrinsics(seq, cam)
@@ -85,8 +85,8 @@ def _open(data: str, seq_name: str | None, cam: int):
 def exact_cloud(data: str, seq: str | None = None, conf=None, start: int = 0, frames: int | None = None, cam: int = 2):
     """The reference: exact depth + ground-truth poses of frames start..start+frames (CloudConfig ``conf``;
     default: every 2nd frame, 0.05 m voxels)."""
-    from pipeline.cloud import CloudConfig, build_cloud
-    from pipeline.data.kitti import FrameSpan
+    from advo.pipeline.cloud import CloudConfig, build_cloud
+    from advo.pipeline.data.kitti import FrameSpan
 
     conf = conf or CloudConfig(voxel_size=0.05)
     s, images, depths, K = _open(data, seq, cam)
@@ -97,7 +97,7 @@ def exact_cloud(data: str, seq: str | None = None, conf=None, start: int = 0, fr
 
 def cloud_at_revision(rev: str, into: Path):
     """pipeline/cloud as of git revision ``rev``, importable as its own package (a copy under ``into``
-    with its ``pipeline.cloud`` imports renamed): returns (build_cloud, write_cloud, CloudConfig)."""
+    with its ``advo.pipeline.cloud`` imports renamed): returns (build_cloud, write_cloud, CloudConfig)."""
     name = "cloud_" + "".join(c if c.isalnum() else "_" for c in rev)
     files = subprocess.run(["git", "ls-tree", "--name-only", f"{rev}:pipeline/cloud"], cwd=ROOT,
                            check=True, capture_output=True, text=True).stdout.split()
@@ -105,7 +105,7 @@ def cloud_at_revision(rev: str, into: Path):
     for f in (f for f in files if f.endswith(".py")):
         src = subprocess.run(["git", "show", f"{rev}:pipeline/cloud/{f}"], cwd=ROOT, check=True,
                              capture_output=True, text=True).stdout
-        (into / name / f).write_text(src.replace("pipeline.cloud", name))
+        (into / name / f).write_text(src.replace("advo.pipeline.cloud", name))
     sys.path.insert(0, str(into))
     build = importlib.import_module(f"{name}.build")
     return build.build_cloud, build.write_cloud, importlib.import_module(f"{name}.config").CloudConfig
@@ -154,7 +154,7 @@ def main(argv=None) -> int:
     ap.add_argument("--time", type=int, metavar="N", help="time the stage N times (min) instead of measuring accuracy")
     ap.add_argument("--against", metavar="REV", help="--time: also time pipeline/cloud of git revision REV")
     args = ap.parse_args(argv)
-    from pipeline.cli import disable_numpy_hugepage_advice
+    from advo.pipeline.cli import disable_numpy_hugepage_advice
 
     disable_numpy_hugepage_advice()  # as the advo command does: timings of what users run
     if args.time is not None and args.cloud:
@@ -164,8 +164,8 @@ def main(argv=None) -> int:
 
     import open3d as o3d
 
-    from pipeline.cloud import CloudConfig, build_cloud
-    from pipeline.cloud.accuracy import cloud_distance
+    from advo.pipeline.cloud import CloudConfig, build_cloud
+    from advo.pipeline.cloud.accuracy import cloud_distance
 
     t0 = time.perf_counter()
     conf = CloudConfig(stride=args.stride, voxel_size=args.voxel, outlier_neighbors=args.outlier_neighbors,
@@ -192,8 +192,8 @@ def main(argv=None) -> int:
 
 def _inputs(args, s, images, depths, K):
     """build_cloud's (images, poses, K, keyword arguments, description) for --noise / --cache."""
-    from pipeline.data.kitti import FrameSpan
-    from pipeline.stages.export_ply import load_trajectory
+    from advo.pipeline.data.kitti import FrameSpan
+    from advo.pipeline.stages.export_ply import load_trajectory
 
     stop = len(s) if args.frames is None else min(len(s), args.start + args.frames)
     poses, _ = load_trajectory(args.poses, s)
@@ -202,9 +202,9 @@ def _inputs(args, s, images, depths, K):
         kw["depths"] = FrameSpan(NoisyDepth(depths, args.noise, args.blur), args.start, stop)
         what = f"exact depth, disparity blur {args.blur} px, noise {args.noise:.0%}"
     else:
-        from pipeline.cache import DisparityCache
+        from advo.pipeline.cache import DisparityCache
 
-        from depth.rig import choose_baseline
+        from advo.depth.rig import choose_baseline
 
         cache = DisparityCache(args.cache)
         kw["disparities"] = FrameSpan(cache.sequence(s.name, args.cam), args.start, stop)
@@ -219,8 +219,8 @@ def _time_main(args, conf) -> int:
 
     import open3d  # noqa: F401  (imported once, outside the timings: ~0.5 s)
 
-    from pipeline.cloud import build_cloud, write_cloud
-    from pipeline.cloud.config import CloudConfig
+    from advo.pipeline.cloud import build_cloud, write_cloud
+    from advo.pipeline.cloud.config import CloudConfig
 
     s, images, depths, K = _open(args.data, args.seq, args.cam)
     images, poses, K, kw, what, stop = _inputs(args, s, images, depths, K)

@@ -106,12 +106,12 @@ def main() -> int:
 
     import torch
 
-    from depth.inference import DisparityPredictor
-    from depth.networks import DepthNetConfig
-    from depth.train import DepthTrainConfig, train
-    from pipeline.data.stereo_pairs import StereoDataConfig, StereoPairDataset, rig_meta
-    from pipeline.stages.depth_eval import NOT_COMPARABLE, DepthEvalConfig
-    from pipeline.stages.depth_eval import evaluate as eval_main
+    from advo.depth.inference import DisparityPredictor
+    from advo.depth.networks import DepthNetConfig
+    from advo.depth.train import DepthTrainConfig, train
+    from advo.pipeline.data.stereo_pairs import StereoDataConfig, StereoPairDataset, rig_meta
+    from advo.pipeline.stages.depth_eval import NOT_COMPARABLE, DepthEvalConfig
+    from advo.pipeline.stages.depth_eval import evaluate as eval_main
 
     if args.threads:
         torch.set_num_threads(args.threads)

@@ -105,7 +105,7 @@ def arm_config(arm: str, base):
     ``pairsN`` (train on the first N pairs of each training slice only: fewer distinct frames, same
     steps; read by `arm_pairs`).
     """
-    from depth.losses import LossConfig
+    from advo.depth.losses import LossConfig
 
     spec = ALIASES.get(arm, arm)
     model, loss, train = {}, {}, {}
@@ -143,7 +143,7 @@ def train_arm(arm: str, conf, data, meta: dict, run_dir: Path, minutes: float) -
     """Train (or reuse a finished) arm within the budget; returns (checkpoint, training summary)."""
     import torch
 
-    from depth.train import train
+    from advo.depth.train import train
 
     done = run_dir / "arm.json"
     if done.is_file():
@@ -180,7 +180,7 @@ def write_report(work: Path, result: dict, header: list[str], cells) -> None:
 
 
 def evaluate(ckpt: Path, world: Path, seqs: list[str], out: Path) -> dict:
-    from pipeline.stages.depth_eval import DepthEvalConfig, evaluate as eval_main
+    from advo.pipeline.stages.depth_eval import DepthEvalConfig, evaluate as eval_main
 
     report = eval_main(DepthEvalConfig(ckpt=str(ckpt), data=str(world), sequences=tuple(seqs), device="cpu", out=str(out)))
     return report["caps"]["80"]
@@ -201,13 +201,13 @@ def main() -> int:
     parser.add_argument("--precision", default="auto")
     parser.add_argument("--seed", type=int, default=0, help="training seed (initial weights, batch order, augmentation)")
     args = parser.parse_args()
-    from pipeline.cli import disable_numpy_hugepage_advice
+    from advo.pipeline.cli import disable_numpy_hugepage_advice
 
     disable_numpy_hugepage_advice()  # as the advo command does (page-fault compaction in large arrays)
 
-    from depth.networks import DepthNetConfig
-    from depth.train import DepthTrainConfig
-    from pipeline.data.stereo_pairs import StereoDataConfig, StereoPairDataset, rig_meta
+    from advo.depth.networks import DepthNetConfig
+    from advo.depth.train import DepthTrainConfig
+    from advo.pipeline.data.stereo_pairs import StereoDataConfig, StereoPairDataset, rig_meta
 
     width, height = (int(v) for v in args.size.split("x"))
     base = DepthTrainConfig(model=DepthNetConfig(encoder="lite"), width=width, height=height, epochs=args.epochs,

@@ -1,5 +1,5 @@
 #!/usr/bin/env python
-"""Benchmark: the vectorised devkit (`vo.devkit`) on all 11 KITTI ground-truth sequences (00-10).
+"""Benchmark: the vectorised devkit (`advo.vo.devkit`) on all 11 KITTI ground-truth sequences (00-10).
 
 Each ground truth is evaluated against a perturbed copy (frame-to-frame motions re-integrated with
 rotation noise and a 1 % scale drift, fixed seed). Loading and perturbing are excluded from the
@@ -23,8 +23,8 @@ from pathlib import Path
 
 import numpy as np
 
-from vo import devkit
-from vo.pose_io import read_kitti_poses
+from advo.vo import devkit
+from advo.vo.pose_io import read_kitti_poses
 
 DEFAULT_POSES = Path(__file__).resolve().parents[1].parent / "shared" / "kitti" / "poses"
 

@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # GPU benchmark of stage one (never run by CI; at most 8 minutes): CUDA training steps/s in fp16 AMP,
 # bf16 autocast and fp32, fp16/bf16-vs-fp32 loss agreement from identical weights, inference frames/s
-# per precision at 640x192 and 512x256 (all through `depth.engine.precision`, as the trainers use it).
+# per precision at 640x192 and 512x256 (all through `advo.depth.engine.precision`, as the trainers use it).
 # Usage: bash tools/bench_gpu.sh [OUT_JSON]   (writes bench-out/bench_gpu.json by default)
 # BENCH_GPU_DRY=1 runs the same code on the CPU at toy sizes, to check the script without a GPU.
 set -euo pipefail
@@ -13,10 +13,10 @@ mkdir -p "$(dirname "$OUT")"
 timeout 480 "$PY" - "$OUT" <<'PYEOF'
 import json, os, sys, time
 import torch
-from depth.engine.precision import Precision
-from depth.losses.total import monodepth_loss
-from depth.networks import DepthNet, DepthNetConfig
-from depth.inference import DisparityPredictor
+from advo.depth.engine.precision import Precision
+from advo.depth.losses.total import monodepth_loss
+from advo.depth.networks import DepthNet, DepthNetConfig
+from advo.depth.inference import DisparityPredictor
 
 DRY = os.environ.get("BENCH_GPU_DRY") == "1"
 if not DRY:

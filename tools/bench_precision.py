@@ -1,7 +1,7 @@
 #!/usr/bin/env python
 """fp32 against bf16 autocast, measured in one run, for every net and stage of advo (CPU or CUDA).
 
-Measures, each in fp32 and in bf16 (the `--precision` policy of `depth.engine.precision`, channels_last
+Measures, each in fp32 and in bf16 (the `--precision` policy of `advo.depth.engine.precision`, channels_last
 included where the policy uses it), alternating the two so that drifting machine load hits both alike:
 
 1. the machine's matmul peak (2048^2 torch.mm, best of 10) in fp32 and in bf16;
@@ -46,7 +46,7 @@ NET_MODES = ("fp32-nchw", "fp32", "bf16")
 
 
 def net_precision(mode: str, device):
-    from depth.engine.precision import Precision, resolve_precision
+    from advo.depth.engine.precision import Precision, resolve_precision
 
     if mode == "fp32-nchw":
         return Precision("fp32", device.type, channels_last=False)
@@ -114,10 +114,10 @@ def ratio(value, prefix: str = "") -> str:
 def bench_depth(device, seconds: float, encoders, sizes, modes=NET_MODES) -> list[dict]:
     import torch
 
-    from depth.engine.precision import resolve_precision
-    from depth.inference import DisparityPredictor
-    from depth.networks import DepthNetConfig, build_model
-    from depth.train import DepthTrainConfig, train_step
+    from advo.depth.engine.precision import resolve_precision
+    from advo.depth.inference import DisparityPredictor
+    from advo.depth.networks import DepthNetConfig, build_model
+    from advo.depth.train import DepthTrainConfig, train_step
 
     rows = []
     for encoder in encoders:
@@ -159,12 +159,12 @@ def bench_vo(device, seconds: float, modes=NET_MODES) -> dict:
     import numpy as np
     import torch
 
-    from depth.engine.checkpoint import load_checkpoint
-    from pipeline.weights import shipped
-    from vo.inference import PosePredictor
-    from vo.network import VONet, build_net
-    from vo.sources import ArraySequence
-    from vo.train import VOTrainConfig, model_pairs, train_step
+    from advo.depth.engine.checkpoint import load_checkpoint
+    from advo.pipeline.weights import shipped
+    from advo.vo.inference import PosePredictor
+    from advo.vo.network import VONet, build_net
+    from advo.vo.sources import ArraySequence
+    from advo.vo.train import VOTrainConfig, model_pairs, train_step
 
     # the shipped net's architecture (BatchNorm, time-symmetric) with fresh weights, its recipe's pairs
     shipped_state = load_checkpoint(shipped("vo.pt"), kind="vo")
@@ -216,11 +216,11 @@ def render_drive(root: Path, frames: int, size: tuple[int, int]) -> Path:
 
 def bench_stages(device, root: Path, work: Path, frames: int, modes=MODES) -> dict:
     """The cache and `advo run` (shipped weights, cloud on) in fp32 and bf16, alternating."""
-    from pipeline.cache import CacheConfig
-    from pipeline.cache import main as cache_main
-    from pipeline.stages.run import RunConfig
-    from pipeline.stages.run import main as run_main
-    from pipeline.weights import shipped
+    from advo.pipeline.cache import CacheConfig
+    from advo.pipeline.cache import main as cache_main
+    from advo.pipeline.stages.run import RunConfig
+    from advo.pipeline.stages.run import main as run_main
+    from advo.pipeline.weights import shipped
 
     out: dict = {"frames": frames, "input": str(root / "sequences" / "09")}
     for mode in modes:
@@ -265,14 +265,14 @@ def main() -> int:
     parser.add_argument("--bf16", choices=("auto", "on", "off"), default="auto",
                         help="time bf16 too: auto = only where it is fast (AMX/AVX512-BF16 CPU, or CUDA); on = always")
     args = parser.parse_args()
-    from pipeline.cli import disable_numpy_hugepage_advice
+    from advo.pipeline.cli import disable_numpy_hugepage_advice
 
     disable_numpy_hugepage_advice()  # as the advo command does: timings of what users run
 
     import torch
 
-    from depth.engine.device import resolve_device
-    from depth.engine.precision import cpu_has_fast_bf16, has_fast_bf16
+    from advo.depth.engine.device import resolve_device
+    from advo.depth.engine.precision import cpu_has_fast_bf16, has_fast_bf16
 
     device = resolve_device(args.device)
     out = Path(args.out)

@@ -99,7 +99,7 @@ def run_drive(world: Path, seq: str, out: Path, depth_ckpt: str | None, vo_ckpt:
     its summary, with the wall time of the whole call."""
     import dataclasses
 
-    from pipeline.stages.run import main as run_main
+    from advo.pipeline.stages.run import main as run_main
 
     timing = out.parent / f"{seq}_wall.json"
     if not (out / "summary.json").is_file() or not timing.is_file():
@@ -115,9 +115,9 @@ def run_drive(world: Path, seq: str, out: Path, depth_ckpt: str | None, vo_ckpt:
 def classical_drive(world: Path, seq: str, out: Path) -> Path:
     """`advo baseline --scale gt` on drive ``seq`` of ``world`` into ``out``; a finished one is reused only if the
     config it saved is today's (a changed default reruns it)."""
-    from depth.engine.config import load_yaml, to_dict
-    from pipeline.classical.config import ClassicalVOConfig
-    from pipeline.stages.classical_vo import main as classical_main
+    from advo.depth.engine.config import load_yaml, to_dict
+    from advo.pipeline.classical.config import ClassicalVOConfig
+    from advo.pipeline.stages.classical_vo import main as classical_main
 
     conf = ClassicalVOConfig(data=str(world), seq=seq, out=str(out), scale="gt")
     path, saved = out / f"{seq}.txt", out / f"{seq}_baseline.yaml"
@@ -132,8 +132,8 @@ def depth_error(world: Path, seqs: list[str], ckpt: str, out_root: Path, post_pr
     checkpoints with one depth net evaluates it once, and another depth net or world is evaluated anew."""
     import hashlib
 
-    from pipeline.cache.model import checkpoint_sha
-    from pipeline.stages.depth_eval import DepthEvalConfig, evaluate
+    from advo.pipeline.cache.model import checkpoint_sha
+    from advo.pipeline.stages.depth_eval import DepthEvalConfig, evaluate
 
     key = hashlib.sha256(checkpoint_sha(ckpt).encode())
     for seq in seqs:  # what rendered each drive
@@ -152,7 +152,7 @@ def depth_error(world: Path, seqs: list[str], ckpt: str, out_root: Path, post_pr
 def facing_depth(world: Path, seq: str, frames: int) -> np.ndarray:
     """(frames,) median exact depth [m] of the central half of each left frame (80 m where none is known);
     read-only, as it is shared between calls."""
-    from pipeline.data.kitti import open_sequence
+    from advo.pipeline.data.kitti import open_sequence
 
     sequence = open_sequence(world, seq)
     out = np.full(frames, 80.0)
@@ -181,9 +181,9 @@ def frame_conditions(gt_euler: np.ndarray, near_depth: np.ndarray) -> dict[str, 
 
 def hard_frames(world: Path, seqs: list[str], pred: Path) -> dict[str, dict[str, float]]:
     """Per-frame motion errors of the trajectories in ``pred`` (one SEQ.txt each) pooled over ``seqs``, for
-    all frames, the turning ones and those turning while facing a near surface (`vo.skill.masked_errors`)."""
-    from vo.pose_io import read_kitti_poses
-    from vo.skill import frame_motions, masked_errors
+    all frames, the turning ones and those turning while facing a near surface (`advo.vo.skill.masked_errors`)."""
+    from advo.vo.pose_io import read_kitti_poses
+    from advo.vo.skill import frame_motions, masked_errors
 
     parts = []
     for seq in seqs:
@@ -203,9 +203,9 @@ def hard_frames(world: Path, seqs: list[str], pred: Path) -> dict[str, dict[str,
 def condition_counts(world: Path) -> dict[str, int]:
     """How many frames of every sequence of a rendered world (e.g. a training world) meet the hard-frames
     conditions: {"frames", "turning", "turning, facing < 10 m"}."""
-    from pipeline.data.kitti import sequence_names
-    from vo.pose_io import read_kitti_poses
-    from vo.skill import frame_motions
+    from advo.pipeline.data.kitti import sequence_names
+    from advo.vo.pose_io import read_kitti_poses
+    from advo.vo.skill import frame_motions
 
     seqs = sequence_names(world)
     if not seqs:
@@ -222,7 +222,7 @@ def condition_counts(world: Path) -> dict[str, int]:
 
 def devkit(gt: Path, preds: dict[str, Path], seqs: list[str]) -> dict[str, dict[str, dict[str, float]]]:
     """{method: {seq: {t_err_pct, r_err_deg_per_m}}} by `advo eval` (devkit segments)."""
-    from pipeline.stages.evaluate import EvalConfig, evaluate
+    from advo.pipeline.stages.evaluate import EvalConfig, evaluate
 
     ev = evaluate(EvalConfig(gt=str(gt), pred=tuple(str(p) for p in preds.values()), seqs=tuple(seqs)))
     return {name: {s: {"t_err_pct": round(r.t_err_pct, 3), "r_err_deg_per_m": round(r.r_err_deg_per_m, 5)}
@@ -265,15 +265,15 @@ def main(argv=None) -> int:
         counts = condition_counts(Path(args.conditions_of))
         print(json.dumps(counts | {"fractions": {k: round(v / max(counts["frames"], 1), 4) for k, v in counts.items() if k != "frames"}}))
         return 0
-    from pipeline.cli import disable_numpy_hugepage_advice
+    from advo.pipeline.cli import disable_numpy_hugepage_advice
 
     disable_numpy_hugepage_advice()  # as the advo command does: timings of what users run
     logging.basicConfig(level=logging.WARNING, format="%(message)s")
-    from depth.engine.config import resolve_config
-    from depth.errors import InputError
-    from pipeline.data.sizes import parse_size
-    from pipeline.stages.run import RunConfig
-    from pipeline.weights import shipped
+    from advo.depth.engine.config import resolve_config
+    from advo.depth.errors import InputError
+    from advo.pipeline.data.sizes import parse_size
+    from advo.pipeline.stages.run import RunConfig
+    from advo.pipeline.weights import shipped
 
     run_overrides = parse_overrides(args.run_set, "--run-set")
     try:  # a misspelt or bad key stops here, before any rendering

@@ -77,7 +77,7 @@ def run_once(trajectory: Path, seq: str, start: int, frames: int, size: tuple[in
              out: Path) -> dict:
     import logging
 
-    from pipeline.synth import SynthConfig, main
+    from advo.pipeline.synth import SynthConfig, main
 
     logging.basicConfig(level=logging.WARNING)
     conf = SynthConfig(out=str(out), seq=seq, trajectory=str(trajectory), start=start, frames=frames,
@@ -122,7 +122,7 @@ def run_isolated(trajectory: Path, seq: str, start: int, frames: int, size: str,
 
 def main() -> int:
     if len(sys.argv) == 3 and sys.argv[1] == "--_one":
-        from pipeline.data.sizes import parse_size
+        from advo.pipeline.data.sizes import parse_size
 
         traj, seq, start, frames, size, workers, out = json.loads(sys.argv[2])
         print(json.dumps(run_once(Path(traj), seq, start, frames, parse_size(size), workers, Path(out))))
@@ -139,7 +139,7 @@ def main() -> int:
     ap.add_argument("--out", help="keep the rendered data here (default: a temporary folder, removed)")
     ap.add_argument("--json", help="also write the results as JSON")
     args = ap.parse_args()
-    from pipeline.data.sizes import parse_size
+    from advo.pipeline.data.sizes import parse_size
 
     tmp = Path(args.out) if args.out else Path(tempfile.mkdtemp(prefix="bench_synth_"))
     results = []
@@ -156,7 +156,7 @@ def main() -> int:
         main_run["fps_idle_estimate"] = round(min(main_run["cores"], 2) / max(marginal, 1e-9), 1)
         results.append(main_run)
         if args.long:
-            from vo.pose_io import read_kitti_poses
+            from advo.vo.pose_io import read_kitti_poses
 
             n = len(read_kitti_poses(args.long_trajectory))
             parse_size(args.long_size)

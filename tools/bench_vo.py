@@ -26,11 +26,11 @@ def _time(fn, repeat: int = 3) -> float:
 
 
 def main() -> None:
-    from depth.engine.device import resolve_device
-    from vo.inference import PosePredictor
-    from vo.loss import pose_loss
-    from vo.network import VONet, VONetConfig, count_parameters
-    from vo.sources import ArraySequence
+    from advo.depth.engine.device import resolve_device
+    from advo.vo.inference import PosePredictor
+    from advo.vo.loss import pose_loss
+    from advo.vo.network import VONet, VONetConfig, count_parameters
+    from advo.vo.sources import ArraySequence
 
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--size", nargs=2, type=int, default=[320, 96], metavar=("W", "H"))

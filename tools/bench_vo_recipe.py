@@ -169,19 +169,19 @@ def seed_summary(rows: list[dict], arms: list[str], keys=SUMMARY_KEYS) -> list[d
 
 
 def poses_of(world: Path, seq: str):
-    from vo.pose_io import read_kitti_poses
+    from advo.vo.pose_io import read_kitti_poses
 
     return read_kitti_poses(world / "poses" / f"{seq}.txt")
 
 
 def skill_of(model, world: Path, seqs: list[str], reference: dict, size: tuple[int, int], batch_size: int = 32) -> dict:
     """Pooled motion skill and per-frame errors on ``seqs`` (exact disparity) of ``model``: a checkpoint
-    path or a `vo.inference.PosePredictor` (frames read ``batch_size`` at a time)."""
+    path or a `advo.vo.inference.PosePredictor` (frames read ``batch_size`` at a time)."""
     import numpy as np
 
-    from pipeline.sources.oracle import OracleDisparity
-    from vo.inference import PosePredictor
-    from vo.skill import frame_motions, motion_skill, pooled_skill
+    from advo.pipeline.sources.oracle import OracleDisparity
+    from advo.vo.inference import PosePredictor
+    from advo.vo.skill import frame_motions, motion_skill, pooled_skill
 
     predictor = model if isinstance(model, PosePredictor) else PosePredictor.from_checkpoint(model, device="cpu")
     oracle = OracleDisparity(world, size)
@@ -222,18 +222,18 @@ def main() -> int:
     args = parser.parse_args()
     if args.seeds < 1:
         parser.error("--seeds must be >= 1")
-    from pipeline.cli import disable_numpy_hugepage_advice
+    from advo.pipeline.cli import disable_numpy_hugepage_advice
 
     disable_numpy_hugepage_advice()  # as the advo command does (page-fault compaction in large arrays)
 
     from torch.utils.data import ConcatDataset
 
-    from depth.engine.config import resolve_config
-    from pipeline.sources.oracle import OracleDisparity
-    from vo.dataset import TripleDataset, with_turns_repeated
-    from vo.skill import mean_motion
-    from vo.train import DataConfig, VOTrainConfig, train
-    from vo.variants import config_path
+    from advo.depth.engine.config import resolve_config
+    from advo.pipeline.sources.oracle import OracleDisparity
+    from advo.vo.dataset import TripleDataset, with_turns_repeated
+    from advo.vo.skill import mean_motion
+    from advo.vo.train import DataConfig, VOTrainConfig, train
+    from advo.vo.variants import config_path
 
     width, height = (int(v) for v in args.size.split("x"))
     size = (width, height)

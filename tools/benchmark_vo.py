@@ -91,11 +91,11 @@ def parse_args(argv=None) -> argparse.Namespace:
 
 def main(argv=None) -> int:
     args = parse_args(argv)
-    from pipeline.cli import disable_numpy_hugepage_advice
+    from advo.pipeline.cli import disable_numpy_hugepage_advice
 
     disable_numpy_hugepage_advice()  # as the advo command does (page-fault compaction in large arrays)
     logging.basicConfig(level=logging.INFO, format="%(message)s")
-    from depth.errors import InputError
+    from advo.depth.errors import InputError
 
     command = sys.argv if argv is None else ["benchmark_vo.py", *argv]
     if args.combine:
@@ -127,7 +127,7 @@ def main(argv=None) -> int:
 
 def combine(works: list[str], out: str | None) -> int:
     """--combine: the seeds table of finished runs, printed (and written to OUT/seeds.md)."""
-    from depth.errors import InputError
+    from advo.depth.errors import InputError
     from vobench.seeds import combined_markdown, load_reports
 
     try:

@@ -9,7 +9,7 @@ Modes (one row each; every other layer as trained, the net otherwise in eval mod
     running          the running statistics of training (what `advo run` uses: eval mode)
     recalibrated     statistics re-estimated over ``--recal-batches`` shuffled training batches with the
                      final weights (a cumulative average instead of the trainer's momentum 0.1)
-    median           per-channel medians of those batches' statistics (`vo.bn_statistics`, what the
+    median           per-channel medians of those batches' statistics (`advo.vo.bn_statistics`, what the
                      trainer's ``norm_statistics: median`` sets at the end of training)
     batch:GROUP      the BatchNorms of GROUP (all, features, attention, heads, or a layer name such as
                      features.1) normalise by the statistics of each inference batch instead: ``--batch``
@@ -36,7 +36,7 @@ GROUPS = {"all": ("",), "features": ("features.",), "attention": ("attention.",)
 
 def batch_norms(net, group: str):
     """The BatchNorm modules of ``group`` (a GROUPS key or a module name) as (name, module)."""
-    from vo.bn_statistics import batch_norms as all_batch_norms
+    from advo.vo.bn_statistics import batch_norms as all_batch_norms
 
     prefixes = GROUPS.get(group)
     members = set(all_batch_norms(net))
@@ -70,7 +70,7 @@ def recalibrate(net, train_set, batches: int, pairs, median: bool = False) -> No
     import torch
 
     if median:
-        from vo.bn_statistics import set_median_statistics
+        from advo.vo.bn_statistics import set_median_statistics
 
         def forward(net, batch):
             with torch.autocast("cpu", dtype=torch.bfloat16):
@@ -106,11 +106,11 @@ def main() -> int:
     import torch
     from torch.utils.data import ConcatDataset
 
-    from pipeline.sources.oracle import OracleDisparity
-    from vo.dataset import TripleDataset
-    from vo.inference import PosePredictor
-    from vo.skill import mean_motion
-    from vo.train import model_pairs
+    from advo.pipeline.sources.oracle import OracleDisparity
+    from advo.vo.dataset import TripleDataset
+    from advo.vo.inference import PosePredictor
+    from advo.vo.skill import mean_motion
+    from advo.vo.train import model_pairs
 
     work = Path(args.work)
     recipe, ckpt = work / "recipe.json", work / args.arm / "model.pt"

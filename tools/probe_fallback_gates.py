@@ -1,6 +1,6 @@
 #!/usr/bin/env python3
 """Which pairs should take a classical motion, and which one? Devkit errors of AD-VO's trajectories with the
-motions of the essential matrix or of the joint refinement (`pipeline.classical.pnp`) swapped in under several gates.
+motions of the essential matrix or of the joint refinement (`advo.pipeline.classical.pnp`) swapped in under several gates.
 
     .venv/bin/python tools/probe_fallback_gates.py --world bench-out/shipped/world-hard \\
         --runs bench-out/shipped/hard-lr1e3-alone/runs --seqs 44,45,46,47
@@ -44,14 +44,14 @@ def classical_motions(world: Path, name: str, run: Path) -> dict:
     (N-1,) bool each, and the facing depth of every frame (N,)."""
     import numpy as np
 
-    from depth.rig import disparity_to_depth
-    from pipeline.cache.reader import DisparityCache
-    from pipeline.classical.fallback import RotationFallbackConfig, facing_depth
-    from pipeline.classical.odometry import estimate_steps, to_cam0
-    from pipeline.classical.pnp import pnp_steps
-    from pipeline.data.kitti import CameraImages, open_sequence
-    from pipeline.stages.run import fallback_tracker
-    from vo.geometry import to_homogeneous
+    from advo.depth.rig import disparity_to_depth
+    from advo.pipeline.cache.reader import DisparityCache
+    from advo.pipeline.classical.fallback import RotationFallbackConfig, facing_depth
+    from advo.pipeline.classical.odometry import estimate_steps, to_cam0
+    from advo.pipeline.classical.pnp import pnp_steps
+    from advo.pipeline.data.kitti import CameraImages, open_sequence
+    from advo.pipeline.stages.run import fallback_tracker
+    from advo.vo.geometry import to_homogeneous
 
     seq, cam = open_sequence(world, name), 2
     caches = sorted((run / "cache").glob("disp-*"))
@@ -77,7 +77,7 @@ def gate_mask(facing, motions, near_m: float | None, min_yaw_deg: float):
     `fallback_mask` (near_m None: any depth, sky included)."""
     import numpy as np
 
-    from pipeline.classical.fallback import RotationFallbackConfig, fallback_mask
+    from advo.pipeline.classical.fallback import RotationFallbackConfig, fallback_mask
 
     facing = np.asarray(facing, dtype=np.float64)
     if near_m is None:  # every frame "faces" something nearer than any bound
@@ -98,11 +98,11 @@ def main(argv=None) -> int:
 
     import numpy as np
 
-    from depth.errors import InputError
-    from pipeline.classical.fallback import with_classical_motions
-    from vo.devkit import evaluate_sequence
-    from vo.geometry import relative_poses
-    from vo.pose_io import read_kitti_poses
+    from advo.depth.errors import InputError
+    from advo.pipeline.classical.fallback import with_classical_motions
+    from advo.vo.devkit import evaluate_sequence
+    from advo.vo.geometry import relative_poses
+    from advo.vo.pose_io import read_kitti_poses
 
     rows: dict[str, list[tuple[float, int]]] = {}
     for name in [s for s in args.seqs.split(",") if s]:

@@ -9,7 +9,7 @@ the fallback's settings (`RotationFallbackConfig`) changed, through the run's ow
 RUNS/NAME holds a finished `advo run` of drive NAME of WORLD (e.g. bench_shipped's WORK/LABEL/runs): its disparity
 cache, run_config.yaml (the VO checkpoint, precision and fallback settings) and summary.json (the metric baseline).
 Per drive, AD-VO reads the cached disparity once and the classical tracker reads every frame once; then each
-variant is `pipeline.stages.run.apply_classical_fallback` with the run's fallback settings changed by its
+variant is `advo.pipeline.stages.run.apply_classical_fallback` with the run's fallback settings changed by its
 KEY=VALUE items (``NAME:KEY=VALUE,KEY=VALUE``; keys of `RotationFallbackConfig`). The run's own settings are the
 first row ("as run"), and its trajectory must come back (the largest pose difference is printed): the check that
 the offline path is the run's. The tracker's pass over the whole drive is shared by every variant that reads every
@@ -48,8 +48,8 @@ def parse_variant(text: str) -> tuple[str, dict]:
 
 def variant_config(base, values: dict, name: str = "variant"):
     """`RotationFallbackConfig` ``base`` with ``values`` set, checked as a --config file's keys are (types, ranges,
-    unknown keys): `depth.errors.InputError` naming the variant otherwise."""
-    from depth.engine.config import from_dict, to_dict
+    unknown keys): `advo.depth.errors.InputError` naming the variant otherwise."""
+    from advo.depth.engine.config import from_dict, to_dict
 
     return from_dict(type(base), {**to_dict(base), **values}, f"--variant {name}")
 
@@ -62,16 +62,16 @@ def drive_variants(world: Path, run: Path, name: str, variants: list[tuple[str, 
 
     import numpy as np
 
-    from depth.engine.config import from_dict, load_yaml
-    from depth.errors import InputError
-    from pipeline.cache import DisparityCache
-    from pipeline.classical.odometry import estimate_steps
-    from pipeline.data.inputs import open_input
-    from pipeline.data.kitti import CameraImages
-    from pipeline.stages.run import RunConfig, apply_classical_fallback, fallback_tracker
-    from vo.inference import PosePredictor
-    from vo.mirror import principal_axis
-    from vo.pose_io import read_kitti_poses
+    from advo.depth.engine.config import from_dict, load_yaml
+    from advo.depth.errors import InputError
+    from advo.pipeline.cache import DisparityCache
+    from advo.pipeline.classical.odometry import estimate_steps
+    from advo.pipeline.data.inputs import open_input
+    from advo.pipeline.data.kitti import CameraImages
+    from advo.pipeline.stages.run import RunConfig, apply_classical_fallback, fallback_tracker
+    from advo.vo.inference import PosePredictor
+    from advo.vo.mirror import principal_axis
+    from advo.vo.pose_io import read_kitti_poses
 
     conf = from_dict(RunConfig, load_yaml(run / "run_config.yaml"), str(run / "run_config.yaml"))
     if conf.rotation_fallback != "classical":
@@ -105,7 +105,7 @@ def with_true_parts(poses, gt):
     lengths", "true directions of travel", "true translations": (N, 4, 4)}, the other parts the poses' own."""
     import numpy as np
 
-    from vo.geometry import integrate, relative_poses
+    from advo.vo.geometry import integrate, relative_poses
 
     own, true = relative_poses(poses), relative_poses(gt)
     R, t, R_gt, t_gt = own[:, :3, :3], own[:, :3, 3], true[:, :3, :3], true[:, :3, 3]
@@ -138,8 +138,8 @@ def main(argv=None) -> int:
 
     import numpy as np
 
-    from depth.errors import InputError
-    from vo.devkit import evaluate_sequence
+    from advo.depth.errors import InputError
+    from advo.vo.devkit import evaluate_sequence
 
     names = [s for s in args.seqs.split(",") if s]
     rows: dict[str, list[float]] = {}

@@ -24,12 +24,12 @@ from pathlib import Path
 
 def swap_rotations(rotations_from, translations_from):
     """Poses (N, 4, 4) chained from the motions' rotations of one trajectory and translations of another,
-    both (N, 4, 4); the result starts at the second's first pose (`pipeline.classical.fallback.with_classical_motions`
+    both (N, 4, 4); the result starts at the second's first pose (`advo.pipeline.classical.fallback.with_classical_motions`
     with every pair swapped)."""
     import numpy as np
 
-    from pipeline.classical.fallback import with_classical_motions
-    from vo.geometry import relative_poses
+    from advo.pipeline.classical.fallback import with_classical_motions
+    from advo.vo.geometry import relative_poses
 
     if rotations_from.shape != translations_from.shape:
         raise ValueError(f"the trajectories differ in shape: {rotations_from.shape} vs {translations_from.shape}")
@@ -38,11 +38,11 @@ def swap_rotations(rotations_from, translations_from):
 
 def blend_toward(a, b, weight: float):
     """Poses (N, 4, 4) of A with every motion's rotation moved ``weight`` of the way toward B's (N, 4, 4), A's
-    translations kept (`pipeline.classical.fallback.with_classical_motions` with every pair blended)."""
+    translations kept (`advo.pipeline.classical.fallback.with_classical_motions` with every pair blended)."""
     import numpy as np
 
-    from pipeline.classical.fallback import with_classical_motions
-    from vo.geometry import relative_poses
+    from advo.pipeline.classical.fallback import with_classical_motions
+    from advo.vo.geometry import relative_poses
 
     if a.shape != b.shape:
         raise ValueError(f"the trajectories differ in shape: {a.shape} vs {b.shape}")
@@ -64,9 +64,9 @@ def main(argv=None) -> int:
         return 2
 
     from probe_skip_fusion import print_group_averages  # tools/ is on sys.path when a script runs
-    from vo.devkit import evaluate_sequence
-    from depth.errors import InputError
-    from vo.pose_io import read_kitti_poses
+    from advo.vo.devkit import evaluate_sequence
+    from advo.depth.errors import InputError
+    from advo.vo.pose_io import read_kitti_poses
 
     names = sorted(f.stem for f in args.a.glob("*.txt") if (args.b / f.name).is_file() and (args.gt / f.name).is_file())
     if not names:

@@ -24,7 +24,7 @@ def fuse(c, s, weight: float):
     """(N-1, 4, 4) consecutive and (N-2, 4, 4) skip motions -> (N-1, 4, 4) fused consecutive motions."""
     import numpy as np
 
-    from vo.geometry import euler_to_matrix, matrix_to_euler, to_homogeneous
+    from advo.vo.geometry import euler_to_matrix, matrix_to_euler, to_homogeneous
 
     n = len(c)
     euler, trans, total = matrix_to_euler(c[:, :3, :3]), c[:, :3, 3].copy(), np.ones(n)
@@ -42,7 +42,7 @@ def read_pairs(predictor, frames, step: int):
     import numpy as np
     import torch
 
-    from vo.geometry import euler_to_matrix, to_homogeneous
+    from advo.vo.geometry import euler_to_matrix, to_homogeneous
 
     eulers, transes = [], []
     with torch.inference_mode():
@@ -66,12 +66,12 @@ def main(argv=None) -> int:
     import numpy as np
     import torch
 
-    from pipeline.cache import DisparityCache
-    from vo.dataset import FrameDataset
-    from vo.devkit import evaluate_sequence
-    from vo.geometry import integrate, matrix_to_euler
-    from vo.inference import PosePredictor
-    from vo.pose_io import read_kitti_poses
+    from advo.pipeline.cache import DisparityCache
+    from advo.vo.dataset import FrameDataset
+    from advo.vo.devkit import evaluate_sequence
+    from advo.vo.geometry import integrate, matrix_to_euler
+    from advo.vo.inference import PosePredictor
+    from advo.vo.pose_io import read_kitti_poses
 
     if args.threads:
         torch.set_num_threads(args.threads)
@@ -104,7 +104,7 @@ def main(argv=None) -> int:
 def print_group_averages(results: dict[str, dict[str, object]]) -> None:
     """Print the devkit average of each variant ({label: {drive name: SequenceResult}}) per group of
     bench_shipped's drives: names below 80 are windows of KITTI trajectories, 80 and up procedural drives."""
-    from vo.devkit import summarize
+    from advo.vo.devkit import summarize
 
     for group, keep in (("KITTI windows", lambda n: int(n) < 80), ("procedural", lambda n: int(n) >= 80)):
         for label, per_drive in results.items():

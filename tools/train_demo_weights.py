@@ -94,8 +94,8 @@ def parse_args(argv=None) -> argparse.Namespace:
 
 def parse_overrides(pairs: list[str], flag: str) -> dict:
     """["a.b=1", ...] -> {"a.b": 1, ...} with YAML values (true, 3e-4, [1, 2]); a bad item ends the script."""
-    from depth.engine.config import parse_set_overrides
-    from depth.errors import InputError
+    from advo.depth.engine.config import parse_set_overrides
+    from advo.depth.errors import InputError
 
     try:
         return parse_set_overrides(pairs, flag)
@@ -117,9 +117,9 @@ def synthesize(data: Path, size: tuple[int, int], frames: int, slices: int, stre
     Slices that touch a validation window (`VALIDATION_WINDOWS`) are left out (logged); at 4 and 8
     slices none does. Names and seeds keep the slice's place, so leaving one out changes no other.
     """
-    from pipeline.synth import SynthConfig
-    from pipeline.synth import main as synth_main
-    from vo.pose_io import read_kitti_poses
+    from advo.pipeline.synth import SynthConfig
+    from advo.pipeline.synth import main as synth_main
+    from advo.vo.pose_io import read_kitti_poses
 
     names = []
     for k, seq in enumerate(TRAIN_SEQS):
@@ -141,9 +141,9 @@ def synthesize(data: Path, size: tuple[int, int], frames: int, slices: int, stre
 
 def train_depth(work: Path, data: Path, names: list[str], size: tuple[int, int], epochs: int, steps: int, lr: float,
                 overrides: dict | None = None) -> Path:
-    from depth.engine.config import resolve_config
-    from pipeline.stages.depth_train import DepthTrainStageConfig
-    from pipeline.stages.depth_train import main as train_main
+    from advo.depth.engine.config import resolve_config
+    from advo.pipeline.stages.depth_train import DepthTrainStageConfig
+    from advo.pipeline.stages.depth_train import main as train_main
 
     out = work / "depth"
     conf = resolve_config(DepthTrainStageConfig, None, {
@@ -158,10 +158,10 @@ def train_depth(work: Path, data: Path, names: list[str], size: tuple[int, int],
 
 
 def cache(work: Path, data: Path, names: list[str], depth_ckpt: Path) -> Path:
-    from pipeline.cache import CacheConfig
-    from pipeline.cache import main as cache_main
+    from advo.pipeline.cache import CacheConfig
+    from advo.pipeline.cache import main as cache_main
 
-    from pipeline.stages.run import RunConfig
+    from advo.pipeline.stages.run import RunConfig
 
     # the VO learns from the disparity `advo run` will hand it: the same post-processing setting
     return cache_main(CacheConfig(ckpt=str(depth_ckpt), data=str(data), seqs=tuple(names), out=str(work / "cache"),
@@ -175,12 +175,12 @@ def finetune_names(vo_names: list[str], narrow: list[str]) -> list[str]:
 
 def train_vo(work: Path, data: Path, cache_dir: Path, names: list[str], size: tuple[int, int], epochs: int, lr: float,
              overrides: dict | None = None, out_name: str = "vo") -> Path:
-    from depth.engine.config import resolve_config
-    from pipeline.sources.vo_inputs import VOInputs
-    from pipeline.stages.vo_train import VOTrainStageConfig
-    from pipeline.stages.vo_train import main as train_main
-    from vo.train import VOTrainConfig
-    from vo.variants import config_path
+    from advo.depth.engine.config import resolve_config
+    from advo.pipeline.sources.vo_inputs import VOInputs
+    from advo.pipeline.stages.vo_train import VOTrainStageConfig
+    from advo.pipeline.stages.vo_train import main as train_main
+    from advo.vo.train import VOTrainConfig
+    from advo.vo.variants import config_path
 
     out = work / out_name
     conf = resolve_config(VOTrainConfig, config_path("ad-vo"), {
@@ -200,7 +200,7 @@ def export(depth_ckpt: Path, vo_ckpt: Path, dest: Path, record: dict, dtype: str
     checkpoint that does not record it (runs trained before `advo vo train` stored it)."""
     import torch
 
-    from depth.engine.checkpoint import load_checkpoint, save_checkpoint
+    from advo.depth.engine.checkpoint import load_checkpoint, save_checkpoint
 
     dest.mkdir(parents=True, exist_ok=True)
     for src, kind, name in ((depth_ckpt, "depth", "depth.pt"), (vo_ckpt, "vo", "vo.pt")):
@@ -215,19 +215,19 @@ def export(depth_ckpt: Path, vo_ckpt: Path, dest: Path, record: dict, dtype: str
 
 def main(argv=None) -> int:
     args = parse_args(argv)
-    from pipeline.cli import disable_numpy_hugepage_advice
+    from advo.pipeline.cli import disable_numpy_hugepage_advice
 
     disable_numpy_hugepage_advice()  # as the advo command does (page-fault compaction in large arrays)
     logging.basicConfig(level=logging.INFO, format="%(message)s")
     import torch
 
-    from pipeline.data.sizes import parse_size
-    from pipeline.stages.run import RunConfig
+    from advo.pipeline.data.sizes import parse_size
+    from advo.pipeline.stages.run import RunConfig
 
     if args.threads:
         torch.set_num_threads(args.threads)
-    from depth.engine.device import resolve_device
-    from depth.engine.precision import resolve_precision
+    from advo.depth.engine.device import resolve_device
+    from advo.depth.engine.precision import resolve_precision
 
     if resolve_precision("auto", resolve_device("auto")).name == "fp32":
         # weights.json's timings are bf16 on an AMX CPU: say up front that this machine is slower
@@ -236,7 +236,7 @@ def main(argv=None) -> int:
             "timings in weights.json (a 2-core AVX2 EPYC: AD-VO 3.0 against 9.7 steps/s, BENCHMARKS.md)")
     if args.vo_narrow_slices and args.vo_finetune_slices and args.vo_narrow_slices != args.vo_finetune_slices:
         # both render narrow slices under the same names: other counts would put other frames under them
-        from depth.errors import InputError
+        from advo.depth.errors import InputError
 
         raise InputError(f"--vo-narrow-slices {args.vo_narrow_slices} and --vo-finetune-slices {args.vo_finetune_slices}: "
                          "give them the same count (they render the same slices)")
@@ -296,8 +296,8 @@ def main(argv=None) -> int:
         "export_dtype": args.export_dtype,
         "timings": timings, "torch": torch.__version__,
     }
-    from pipeline.cache import DisparityCache
-    from pipeline.cache.provenance import training_inputs
+    from advo.pipeline.cache import DisparityCache
+    from advo.pipeline.cache.provenance import training_inputs
 
     vo_inputs = training_inputs(DisparityCache(cache_dir).identity, Path(cache_dir).name)
     export(depth_ckpt, vo_ckpt, Path(args.export), record, args.export_dtype, vo_inputs)
@@ -306,7 +306,7 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    from depth.errors import InputError
+    from advo.depth.errors import InputError
 
     try:
         sys.exit(main())

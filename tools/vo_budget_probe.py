@@ -29,7 +29,7 @@ def main(argv=None) -> int:
     p.add_argument("--lr-step", type=int, default=2, help="halve the learning rate every N epochs (default: %(default)s)")
     p.add_argument("--device", default="auto", help="auto | cpu | cuda (default: %(default)s)")
     args = p.parse_args(argv)
-    from depth.errors import InputError
+    from advo.depth.errors import InputError
 
     logging.basicConfig(level=logging.INFO, format="%(message)s")  # the stages' progress lines
     try:

@@ -19,8 +19,8 @@ import torch
 import torch.nn.functional as F
 from torch.utils.data import Dataset
 
-from vo.sources import is_pair_sequence
-from vo.targets import triple_pairs, triple_targets
+from advo.vo.sources import is_pair_sequence
+from advo.vo.targets import triple_pairs, triple_targets
 
 
 def frame_tensor(frame: np.ndarray, size: tuple[int, int] | None = None, resizable: bool = True, what: str = "frame") -> torch.Tensor:
@@ -40,7 +40,7 @@ def frame_tensor(frame: np.ndarray, size: tuple[int, int] | None = None, resizab
 class TripleDataset(Dataset):
     """Triples (t, t+1, t+2) of one sequence with Eq. 1 targets; see the module docstring.
 
-    frames: a `vo.sources.FrameSequence` (disparity, RGB) or `PairSequence` (flow) of N frames;
+    frames: a `advo.vo.sources.FrameSequence` (disparity, RGB) or `PairSequence` (flow) of N frames;
     poses: (N, 4, 4) T_w_cam0 (KITTI's poses file); the targets are the motions of these poses.
     """
 

@@ -5,7 +5,7 @@
 
 Siamese nets (disparity, rgb) encode each frame once and decode every consecutive pair from the cached
 codes, so a sequence costs N encodings, not 2 (N - 1). Flow nets read one pair map per consecutive pair
-(`vo.sources.PairSequence`). Frames are resized to the net's input size (`vo.dataset.frame_tensor`).
+(`advo.vo.sources.PairSequence`). Frames are resized to the net's input size (`advo.vo.dataset.frame_tensor`).
 
 Time-symmetric nets (trained with time reversal, ``net.time_symmetric``) decode every pair both ways
 and return the mean of the forward reading and the inverse of the backward one: an error that reads
@@ -13,7 +13,7 @@ alike both ways (a bias of the scene, not of the motion) cancels. It doubles the
 
 Mirror reading (siamese nets trained with mirror augmentation, ``net.mirror_symmetric``, or ``mirror=True``)
 also reads every pair flipped left-right and averages the motion with the mirror image of that reading
-(`vo.geometry.mirror_motion`): the flipped frames show the world mirrored, whose motion is the true one
+(`advo.vo.geometry.mirror_motion`): the flipped frames show the world mirrored, whose motion is the true one
 with yaw, roll and sideways translation reversed. A left-right bias of the net (a turn read too small one
 way) cancels. It doubles the encodings and decodes. A net trained without mirrored frames reads them
 poorly (BENCHMARKS.md), so it is off for those unless asked for.
@@ -27,16 +27,16 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader
 
-from depth.engine.checkpoint import check_finite, load_checkpoint
-from depth.engine.device import resolve_device
-from depth.engine.precision import Precision, resolve_precision
-from depth.errors import InputError
-from vo.dataset import FrameDataset, PairDataset, frame_tensor
-from vo.geometry import integrate_euler, invert_motion, mirror_motion
-from vo.mirror import check_axis, mirror_frames
-from vo.network import VONet, VONetConfig, build_net
-from vo.sources import is_pair_sequence
-from vo.train import CHECKPOINT_KIND
+from advo.depth.engine.checkpoint import check_finite, load_checkpoint
+from advo.depth.engine.device import resolve_device
+from advo.depth.engine.precision import Precision, resolve_precision
+from advo.depth.errors import InputError
+from advo.vo.dataset import FrameDataset, PairDataset, frame_tensor
+from advo.vo.geometry import integrate_euler, invert_motion, mirror_motion
+from advo.vo.mirror import check_axis, mirror_frames
+from advo.vo.network import VONet, VONetConfig, build_net
+from advo.vo.sources import is_pair_sequence
+from advo.vo.train import CHECKPOINT_KIND
 
 log = logging.getLogger(__name__)
 
@@ -58,16 +58,16 @@ class PosePredictor:
         for reading, on in (("symmetric", self.symmetric), ("mirror", self.mirror)):
             if on and not net.config.siamese:
                 raise InputError(f"PosePredictor: {reading} reading needs a per-frame (siamese) net, not a flow net")
-        # the column frames are mirrored about: the principal point's, as a fraction of the width (`vo.mirror`);
+        # the column frames are mirrored about: the principal point's, as a fraction of the width (`advo.vo.mirror`);
         # checked only where a mirror reading uses it
         self.mirror_axis = (check_axis(mirror_axis, "PosePredictor: mirror axis (principal point / width)") if self.mirror
                             else float(mirror_axis))
         self.device = resolve_device(device) if isinstance(device, str) else device
-        # `depth.engine.precision`: auto = bf16 on AMX CPUs, fp16 on CUDA; outputs are float32/64 either way
+        # `advo.depth.engine.precision`: auto = bf16 on AMX CPUs, fp16 on CUDA; outputs are float32/64 either way
         self.precision = precision if isinstance(precision, Precision) else resolve_precision(precision, self.device, channels_last)
         self.net = self.precision.to_memory_format(net.to(self.device).eval())
         self.config: VONetConfig = net.config
-        # how the training frames were made (the checkpoint's "inputs", `vo.train.train`), None if unrecorded
+        # how the training frames were made (the checkpoint's "inputs", `advo.vo.train.train`), None if unrecorded
         self.trained_on: dict | None = dict(trained_on) if trained_on else None
 
     @classmethod
@@ -102,7 +102,7 @@ class PosePredictor:
     def predict_pairs(self, a: torch.Tensor, b: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
         """Motion of frame b relative to frame a: (B, C, H, W) inputs -> (euler (B, 3), trans (B, 3)) on CPU.
 
-        Flow nets take the pair maps as ``a`` and no ``b``. Inputs are in physical units (see `vo.network`).
+        Flow nets take the pair maps as ``a`` and no ``b``. Inputs are in physical units (see `advo.vo.network`).
         """
         with self.precision.autocast():
             za = self._encode(self._prepare(a))[0]

@@ -1,4 +1,4 @@
-"""Frames mirrored left-right about the camera's principal point, the image side of `vo.geometry.mirror_motion`.
+"""Frames mirrored left-right about the camera's principal point, the image side of `advo.vo.geometry.mirror_motion`.
 
 A plain flip (``x.flip(-1)``) mirrors about the image centre. It shows the mirrored world only to a camera
 whose principal point lies at the centre. KITTI's lies 1 % of the width left of it (cx = 607 of 1241 px),
@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import torch
 
-from depth.errors import InputError
+from advo.depth.errors import InputError
 
 
 def principal_axis(cx: float, width: int) -> float:

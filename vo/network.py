@@ -29,7 +29,7 @@ statistics, not per-sample ones (GroupNorm would normalise away the disparity's 
 scale). ``norm: none`` (the default) is the layer table above.
 
 Output layers are linear (regression): translation in metres, Euler angles (rx, ry, rz) in radians in
-the convention of `vo.geometry`. The adaptive pool makes the heads independent of the input size; the
+the convention of `advo.vo.geometry`. The adaptive pool makes the heads independent of the input size; the
 disparity default has 1.68 M parameters (1.66 M without attention). With ``attention: false`` the attention block
 is not built and P = F4 (the paper's D-VO / RGB-VO rows).
 
@@ -49,7 +49,7 @@ from typing import Sequence
 import torch
 from torch import nn
 
-from depth.errors import InputError
+from advo.depth.errors import InputError
 
 INPUT_CHANNELS = {"disparity": 1, "rgb": 3, "flow": 2}
 # (offset, scale) per input kind: x' = (x - offset) * scale brings each input to roughly unit range.
@@ -91,11 +91,11 @@ class VONetConfig:
     # raw * std + mean, so the loss, the targets and every consumer stay in radians and metres.
     target_mean: tuple[float, ...] | None = None
     target_std: tuple[float, ...] | None = None
-    # Nets trained with time reversal (`vo.train.VOTrainConfig.time_reversal`) read every pair both ways at
-    # inference and average the forward reading with the inverse of the backward one (`vo.inference`).
+    # Nets trained with time reversal (`advo.vo.train.VOTrainConfig.time_reversal`) read every pair both ways at
+    # inference and average the forward reading with the inverse of the backward one (`advo.vo.inference`).
     time_symmetric: bool = False
-    # Nets trained with mirror augmentation (`vo.train.VOTrainConfig.mirror_augment`) also read every pair
-    # flipped left-right at inference and average with the mirror image of that reading (`vo.inference`).
+    # Nets trained with mirror augmentation (`advo.vo.train.VOTrainConfig.mirror_augment`) also read every pair
+    # flipped left-right at inference and average with the mirror image of that reading (`advo.vo.inference`).
     mirror_symmetric: bool = False
 
     def __post_init__(self) -> None:
@@ -281,7 +281,7 @@ class VONet(nn.Module):
 def build_net(config: VONetConfig | dict) -> VONet:
     """A `VONet` from a config or its dict form (as stored in a checkpoint)."""
     if isinstance(config, dict):
-        from depth.engine.config import from_dict
+        from advo.depth.engine.config import from_dict
 
         config = from_dict(VONetConfig, config, "checkpoint net config")
     return VONet(config)

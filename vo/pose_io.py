@@ -26,8 +26,8 @@ from pathlib import Path
 
 import numpy as np
 
-from depth.engine.atomic import atomic_open
-from depth.errors import InputError
+from advo.depth.engine.atomic import atomic_open
+from advo.depth.errors import InputError
 
 ROTATION_TOL = 1e-3
 

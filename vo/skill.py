@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from vo.geometry import pose_targets
+from advo.vo.geometry import pose_targets
 
 # Components of a frame-to-frame motion (vo.geometry's Euler convention; camera x right, y down, z forward).
 COMPONENTS = {"forward": ("trans", 2), "lateral": ("trans", 0), "yaw": ("euler", 1)}

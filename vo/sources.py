@@ -1,7 +1,7 @@
 """What AD-VO reads: per-frame maps (disparity, RGB) or per-pair maps (optical flow), by protocol.
 
-Implementations live in `pipeline` (files): `pipeline.cache.DisparityCache`, `pipeline.sources.oracle.OracleDisparity`
-(exact depth of the synthetic world), `pipeline.sources.images` (RGB frames, Farneback flow). `ArraySequence`
+Implementations live in `pipeline` (files): `advo.pipeline.cache.DisparityCache`, `advo.pipeline.sources.oracle.OracleDisparity`
+(exact depth of the synthetic world), `advo.pipeline.sources.images` (RGB frames, Farneback flow). `ArraySequence`
 here wraps an in-memory array (tests, notebooks).
 
 Contract

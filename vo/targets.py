@@ -3,13 +3,13 @@
 Frame indices inside a triple are 0, 1, 2 (the paper's frames 1, 2, 3). The pairs, in this order:
 ``(0, 1)`` = "21", ``(1, 2)`` = "32" and, with skip-ordering (SO), ``(0, 2)`` = "31". The target of the
 pair (i, j) is the motion of frame j relative to frame i: Euler angles (rx, ry, rz) of R_ji and the
-translation T_ji = R_i1^-1 (P_j1 - P_i1), both from `vo.geometry.pose_targets` (its Euler convention).
+translation T_ji = R_i1^-1 (P_j1 - P_i1), both from `advo.vo.geometry.pose_targets` (its Euler convention).
 """
 from __future__ import annotations
 
 import numpy as np
 
-from vo.geometry import pose_targets
+from advo.vo.geometry import pose_targets
 
 PAIRS_CONSECUTIVE: tuple[tuple[int, int], ...] = ((0, 1), (1, 2))
 PAIRS_SKIP_ORDERING: tuple[tuple[int, int], ...] = ((0, 1), (1, 2), (0, 2))

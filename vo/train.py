@@ -1,4 +1,4 @@
-"""AD-VO training over a Dataset of triples (`vo.dataset.TripleDataset`): the loop, checkpoints, resume.
+"""AD-VO training over a Dataset of triples (`advo.vo.dataset.TripleDataset`): the loop, checkpoints, resume.
 
     conf = resolve_config(VOTrainConfig, config_path("ad-vo"), {"optim.lr": 1e-4})
     model_pt = train(conf, ConcatDataset([...]), "runs/ad-vo", val_set=..., resume=False)
@@ -9,7 +9,7 @@ Adam lr 1e-5 halved every 5 epochs, 30 epochs. Options beyond the paper, off by 
 values; the net still returns radians and metres, so the loss is the paper's), ``optim.optimizer: adamw``
 and ``optim.schedule: cosine`` (warm-up + cosine, stepped every optimiser step), ``time_reversal`` (every
 pair also trained backwards against the inverse motion; the net then reads pairs both ways at inference,
-`vo.inference`). The infrastructure is the depth stage's (`depth.engine`):
+`advo.vo.inference`). The infrastructure is the depth stage's (`advo.depth.engine`):
 
 - ``OUT/checkpoints/last.pt`` (every ``checkpoint_every`` steps and after every epoch; ``resume``
   reads it) is an atomic checkpoint of kind "vo" with the model, optimiser, scheduler, AMP scaler, RNG
@@ -22,7 +22,7 @@ pair also trained backwards against the inverse motion; the net then reads pairs
   the lines a killed run wrote after its last checkpoint, then appends).
 - Exact resume: the batch order of epoch e is a permutation seeded by (seed, e), so a resumed run
   skips the batches already done and continues bit for bit (CPU, ``deterministic: true``).
-- Precision (`depth.engine.precision`): ``precision: auto`` is bf16 autocast on CPUs with AMX/AVX512-BF16,
+- Precision (`advo.depth.engine.precision`): ``precision: auto`` is bf16 autocast on CPUs with AMX/AVX512-BF16,
   fp16 AMP (+ GradScaler) on CUDA, else fp32; saved resolved, so a resume keeps it. The loss, weights
   and optimiser state stay float32; channels_last (NHWC) unless the config turns it off.
 - DDP under torchrun: every rank takes its slice of each global batch (batch_size per rank, the last
@@ -45,23 +45,23 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader, Dataset, default_collate
 
-from depth.engine.atomic import atomic_write_text
-from depth.engine.checkpoint import load_checkpoint, rng_state, save_checkpoint, set_rng_state, training_checkpoint
-from depth.engine.config import config_differences, save_config, to_dict
-from depth.engine.determinism import seed_everything, set_deterministic, worker_seed_fn
-from depth.engine.device import resolve_device, set_cpu_threads
-from depth.engine.precision import PRECISIONS, Precision, resolve_precision
-from depth.engine.ranges import check_ranges
-from depth.engine.schedules import LR_SCHEDULES, WarmupCosine
-from depth.engine.distributed import all_reduce_mean, barrier, init_distributed, unwrap, wrap_ddp
-from depth.errors import InputError
-from vo.bn_statistics import freeze_batchnorm, set_median_statistics
-from vo.geometry import invert_motion, mirror_motion
-from vo.loss import pose_loss
-from vo.mirror import check_axis, mirror_frames
-from vo.dataset import with_near_turns_repeated, with_turns_repeated
-from vo.network import VONet, VONetConfig, build_net
-from vo.targets import triple_pairs
+from advo.depth.engine.atomic import atomic_write_text
+from advo.depth.engine.checkpoint import load_checkpoint, rng_state, save_checkpoint, set_rng_state, training_checkpoint
+from advo.depth.engine.config import config_differences, save_config, to_dict
+from advo.depth.engine.determinism import seed_everything, set_deterministic, worker_seed_fn
+from advo.depth.engine.device import resolve_device, set_cpu_threads
+from advo.depth.engine.precision import PRECISIONS, Precision, resolve_precision
+from advo.depth.engine.ranges import check_ranges
+from advo.depth.engine.schedules import LR_SCHEDULES, WarmupCosine
+from advo.depth.engine.distributed import all_reduce_mean, barrier, init_distributed, unwrap, wrap_ddp
+from advo.depth.errors import InputError
+from advo.vo.bn_statistics import freeze_batchnorm, set_median_statistics
+from advo.vo.geometry import invert_motion, mirror_motion
+from advo.vo.loss import pose_loss
+from advo.vo.mirror import check_axis, mirror_frames
+from advo.vo.dataset import with_near_turns_repeated, with_turns_repeated
+from advo.vo.network import VONet, VONetConfig, build_net
+from advo.vo.targets import triple_pairs
 
 log = logging.getLogger(__name__)
 
@@ -123,12 +123,12 @@ class VOTrainConfig:
     # and the net is marked net.time_symmetric so inference averages both readings (siamese nets only).
     time_reversal: bool = False
     # Mirror augmentation: each training triple is flipped left-right with probability 1/2 (drawn per step
-    # from the seed, so a resume repeats it), its targets mirrored (`vo.geometry.mirror_motion`: yaw, roll
+    # from the seed, so a resume repeats it), its targets mirrored (`advo.vo.geometry.mirror_motion`: yaw, roll
     # and sideways step reversed); the net is marked net.mirror_symmetric so inference also reads every
     # pair flipped and averages (siamese nets only). Target statistics then cover the mirrored targets too.
     mirror_augment: bool = False
     # The column the frames are mirrored about, as a fraction of the width: the training cameras' principal
-    # point, (cx + 0.5) / W (`vo.mirror`; KITTI's cameras 0.490-0.491, the image centre 0.5 is a plain flip).
+    # point, (cx + 0.5) / W (`advo.vo.mirror`; KITTI's cameras 0.490-0.491, the image centre 0.5 is a plain flip).
     mirror_axis: float = 0.5
     # BatchNorm nets (net.norm=batch) only: the final fraction of all steps trained with BatchNorm in eval
     # mode (its statistics, settled by norm_statistics when the freeze begins, then frozen), so the weights
@@ -136,13 +136,13 @@ class VOTrainConfig:
     norm_freeze_fraction: float = 0.0
     # BatchNorm nets only: the statistics inference normalises with, set once the weights are final (or when
     # the freeze above begins): median = per-channel medians of the batch statistics of MEDIAN_BATCHES training
-    # batches (`vo.bn_statistics`: robust to the rare batches a near object dominates) | running = PyTorch's
+    # batches (`advo.vo.bn_statistics`: robust to the rare batches a near object dominates) | running = PyTorch's
     # exponential average of them.
     norm_statistics: str = "median"
     # Oversampling of turns: the TURN_SHARE of training triples with the largest |yaw| appended this many more
-    # times to the training set (`vo.dataset.with_turns_repeated`; the epochs grow with it); 0 = off.
+    # times to the training set (`advo.vo.dataset.with_turns_repeated`; the epochs grow with it); 0 = off.
     turn_copies: int = 0
-    # Oversampling of turns in front of a near surface (`vo.dataset.with_near_turns_repeated`: the triples both
+    # Oversampling of turns in front of a near surface (`advo.vo.dataset.with_near_turns_repeated`: the triples both
     # in the TURN_SHARE of largest |yaw| and in the NEAR_SHARE whose first disparity map is nearest at its centre)
     # appended this many more times; 0 = off. Applied after turn_copies, to the set it made.
     near_turn_copies: int = 0
@@ -162,8 +162,8 @@ class VOTrainConfig:
     seed: int = 0
     deterministic: bool = False
     device: str = "auto"
-    precision: str = "auto"  # auto | fp32 | bf16 | fp16 (`depth.engine.precision`); saved resolved
-    channels_last: bool = True  # NHWC for the net and its inputs, every precision (`depth.engine.precision`)
+    precision: str = "auto"  # auto | fp32 | bf16 | fp16 (`advo.depth.engine.precision`); saved resolved
+    channels_last: bool = True  # NHWC for the net and its inputs, every precision (`advo.depth.engine.precision`)
     cpu_threads: int = 0  # 0 = torch's default
     checkpoint_every: int = 0  # steps; 0 = after every epoch only
     log_every: int = 50
@@ -257,7 +257,7 @@ def initial_weights(conf: VOTrainConfig) -> tuple[VOTrainConfig, dict | None]:
     if not path.is_file():
         raise InputError(f"init {path}: no such checkpoint")
     state = load_checkpoint(path, kind=CHECKPOINT_KIND, map_location="cpu")
-    from depth.engine.config import from_dict
+    from advo.depth.engine.config import from_dict
 
     if not isinstance(state.get("net"), dict) or "model" not in state:
         raise InputError(f"init {path}: holds no VO net (expected a model.pt or an exported vo.pt)")
@@ -274,8 +274,8 @@ def with_target_statistics(conf: VOTrainConfig, train_set: Dataset) -> VOTrainCo
     (and the config does not fix them already); a resume recomputes the same values from the same data."""
     if not conf.normalise_targets or conf.net.target_std is not None:
         return conf
-    from vo.dataset import dataset_targets
-    from vo.targets import target_statistics
+    from advo.vo.dataset import dataset_targets
+    from advo.vo.targets import target_statistics
 
     try:
         euler, trans = dataset_targets(train_set)
@@ -318,7 +318,7 @@ def model_pairs(net_conf: VONetConfig, skip_ordering: bool, time_reversal: bool 
 
 def backward_targets(euler, trans):
     """Targets (..., P, 3) of pairs (i, j) -> (..., 2P, 3): them, then those of (j, i), the inverse motions
-    (`vo.geometry.invert_motion`, computed in float64); numpy or torch, dtype kept."""
+    (`advo.vo.geometry.invert_motion`, computed in float64); numpy or torch, dtype kept."""
     if isinstance(euler, torch.Tensor):
         back_e, back_t = invert_motion(euler.double(), trans.double())
         return torch.cat([euler, back_e.to(euler.dtype)], -2), torch.cat([trans, back_t.to(trans.dtype)], -2)
@@ -336,7 +336,7 @@ def pair_weights(conf: VOTrainConfig) -> torch.Tensor | None:
 
 
 def pair_loss(pred_euler, pred_trans, euler, trans, conf: VOTrainConfig):
-    """`vo.loss.pose_loss` over the trained pairs; with time reversal the targets gain the backward pairs
+    """`advo.vo.loss.pose_loss` over the trained pairs; with time reversal the targets gain the backward pairs
     and the loss (and its parts) is the mean of both directions, so it stays on the forward-only scale."""
     weights = pair_weights(conf)
     if not conf.time_reversal:
@@ -355,8 +355,8 @@ def mirror_draw(seed: int, step: int, rank: int, n: int) -> torch.Tensor:
 
 def mirrored_batch(batch: dict, flip: torch.Tensor, axis: float = 0.5) -> dict:
     """``batch`` with the triples where ``flip`` (B,) is True mirrored left-right: their frames ``x``
-    (B, 3, C, H, W) mirrored about the column at ``axis`` of the width (`vo.mirror.mirror_frames`) and their
-    targets ``euler``/``trans`` (B, P, 3) mirrored (`vo.geometry.mirror_motion`)."""
+    (B, 3, C, H, W) mirrored about the column at ``axis`` of the width (`advo.vo.mirror.mirror_frames`) and their
+    targets ``euler``/``trans`` (B, P, 3) mirrored (`advo.vo.geometry.mirror_motion`)."""
     x, euler, trans = batch["x"], batch["euler"], batch["trans"]
     if flip.shape != (len(x),):
         raise ValueError(f"mirrored_batch: expected a ({len(x)},) mask, got {tuple(flip.shape)}")
@@ -449,7 +449,7 @@ def _settles_median(conf: VOTrainConfig) -> bool:
 def settle_norm_statistics(model, train_set: Dataset, conf: VOTrainConfig, pairs, device: torch.device,
                            precision: Precision) -> None:
     """``norm_statistics: median`` of a BatchNorm net: its inference statistics from the median of those of
-    MEDIAN_BATCHES training batches (`vo.bn_statistics`), in an order of their own (the permutation of the
+    MEDIAN_BATCHES training batches (`advo.vo.bn_statistics`), in an order of their own (the permutation of the
     epoch after the last), the same on every rank; otherwise nothing."""
     if not _settles_median(conf):
         return
@@ -554,7 +554,7 @@ def _epoch_loader(train_set: Dataset, conf: VOTrainConfig, pos: Position, dist_i
 
 def _reference_loss(train_set: Dataset, conf: VOTrainConfig) -> float | None:
     """`constant_loss` of the training targets, or None for a dataset that does not expose them."""
-    from vo.dataset import dataset_targets
+    from advo.vo.dataset import dataset_targets
 
     try:
         euler, trans = dataset_targets(train_set)
@@ -581,7 +581,7 @@ def train(conf: VOTrainConfig, train_set: Dataset, out_dir, val_set: Dataset | N
           inputs: dict | None = None) -> Path:
     """Train (or, with ``resume``, continue ``OUT/checkpoints/last.pt``); returns the path of ``OUT/model.pt``.
 
-    train_set / val_set: datasets of triples (`vo.dataset.TripleDataset` contract) at the net's input
+    train_set / val_set: datasets of triples (`advo.vo.dataset.TripleDataset` contract) at the net's input
     size with ``conf.skip_ordering``'s pairs. ``max_steps`` stops early, right after a checkpoint, once
     that many optimiser steps are done in total (an interruption on purpose, for tests and smoke runs);
     it then returns the path of ``checkpoints/last.pt``. ``write_config``: called with the resolved

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from depth.errors import InputError
+from advo.depth.errors import InputError
 
 CONFIG_DIR = Path(__file__).resolve().parent / "configs"
 VARIANTS = ("rgb-vo", "d-vo-noso", "d-vo-so", "ad-vo", "flow-vo")

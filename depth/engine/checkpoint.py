@@ -18,8 +18,8 @@ from typing import Any
 import numpy as np
 import torch
 
-from depth.engine.atomic import atomic_open
-from depth.errors import InputError
+from advo.depth.engine.atomic import atomic_open
+from advo.depth.errors import InputError
 
 CHECKPOINT_FORMAT = "advo-ckpt"
 CHECKPOINT_VERSION = 1

@@ -17,8 +17,8 @@ from typing import Any, TypeVar
 
 import yaml
 
-from depth.engine.atomic import atomic_write_text
-from depth.errors import InputError
+from advo.depth.engine.atomic import atomic_write_text
+from advo.depth.errors import InputError
 
 C = TypeVar("C")
 

@@ -1,4 +1,4 @@
-"""Device choice and CPU threads, one place for every stage (precision: `depth.engine.precision`)."""
+"""Device choice and CPU threads, one place for every stage (precision: `advo.depth.engine.precision`)."""
 from __future__ import annotations
 
 import os
@@ -12,7 +12,7 @@ def resolve_device(name: str = "auto") -> torch.device:
         if torch.cuda.is_available():
             return torch.device("cuda", int(os.environ.get("LOCAL_RANK", 0)))
         return torch.device("cpu")
-    from depth.errors import InputError
+    from advo.depth.errors import InputError
 
     try:
         device = torch.device(name)

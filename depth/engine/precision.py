@@ -29,7 +29,7 @@ from pathlib import Path
 
 import torch
 
-from depth.errors import InputError
+from advo.depth.errors import InputError
 
 log = logging.getLogger(__name__)
 

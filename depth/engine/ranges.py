@@ -12,7 +12,7 @@ from __future__ import annotations
 import math
 from typing import Any
 
-from depth.errors import InputError
+from advo.depth.errors import InputError
 
 # rule -> (test, text)
 _RULES = {

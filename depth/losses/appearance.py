@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import torch
 
-from depth.losses.ssim import ssim_dissimilarity
+from advo.depth.losses.ssim import ssim_dissimilarity
 
 
 def appearance_loss(estimate: torch.Tensor, target: torch.Tensor, alpha: float = 0.85) -> torch.Tensor:

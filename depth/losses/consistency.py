@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import torch
 
-from depth.warp import reconstruct_left, reconstruct_right
+from advo.depth.warp import reconstruct_left, reconstruct_right
 
 
 def lr_consistency_loss(disp_left: torch.Tensor, disp_right: torch.Tensor) -> torch.Tensor:

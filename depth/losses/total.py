@@ -21,10 +21,10 @@ from dataclasses import dataclass
 import torch
 import torch.nn.functional as F
 
-from depth.losses.appearance import appearance_loss
-from depth.losses.consistency import lr_consistency_loss
-from depth.losses.smoothness import smoothness_loss
-from depth.warp import reconstruct_left, reconstruct_right
+from advo.depth.losses.appearance import appearance_loss
+from advo.depth.losses.consistency import lr_consistency_loss
+from advo.depth.losses.smoothness import smoothness_loss
+from advo.depth.warp import reconstruct_left, reconstruct_right
 
 
 @dataclass(frozen=True)

@@ -19,7 +19,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from depth.networks.encoders import conv_elu
+from advo.depth.networks.encoders import conv_elu
 
 
 INIT_DISPARITY = 0.03

@@ -13,9 +13,9 @@ from pathlib import Path
 import torch
 from torch import nn
 
-from depth.errors import InputError
-from depth.networks.decoder import INIT_DISPARITY, DisparityDecoder
-from depth.networks.encoders import ENCODERS, build_encoder
+from advo.depth.errors import InputError
+from advo.depth.networks.decoder import INIT_DISPARITY, DisparityDecoder
+from advo.depth.networks.encoders import ENCODERS, build_encoder
 
 log = logging.getLogger(__name__)
 

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from depth.engine.ranges import check_ranges
+from advo.depth.engine.ranges import check_ranges
 
 
 @dataclass(frozen=True)

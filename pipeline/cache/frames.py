@@ -17,7 +17,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from depth.errors import InputError
+from advo.depth.errors import InputError
 
 Predict = Callable[[torch.Tensor], torch.Tensor]  # (B,3,H,W) float in [0,1] -> (B,1,h,w) fraction of width
 
@@ -35,7 +35,7 @@ def prepare_image(image: np.ndarray, input_size: tuple[int, int], where: str = "
 
 
 class FrameDataset(torch.utils.data.Dataset):
-    """Frames of one camera of a `pipeline.data.kitti.Sequence`, resized for the network.
+    """Frames of one camera of a `advo.pipeline.data.kitti.Sequence`, resized for the network.
 
     Item: ``(index, float32 (3, H_in, W_in) tensor)``, or ``(index, str)`` with a one-line error when the
     frame cannot be read (so the message reaches the CLI as one line, not as a worker traceback).

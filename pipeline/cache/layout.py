@@ -34,8 +34,8 @@ import os
 from pathlib import Path
 from typing import Any
 
-from depth.engine.atomic import atomic_write_text
-from depth.errors import InputError
+from advo.depth.engine.atomic import atomic_write_text
+from advo.depth.errors import InputError
 
 FORMAT = "advo-disparity-cache"
 FORMAT_VERSION = 3  # 3: training rig in the identity, input fingerprint in the manifest; 2: precision (was: amp)

@@ -6,12 +6,12 @@ from typing import Any, Protocol
 
 import torch
 
-from depth.engine.checkpoint import file_sha256
-from depth.errors import InputError
+from advo.depth.engine.checkpoint import file_sha256
+from advo.depth.errors import InputError
 
 
 class Predictor(Protocol):
-    """What the cache needs of `depth.inference.DisparityPredictor` (tests inject a fake one).
+    """What the cache needs of `advo.depth.inference.DisparityPredictor` (tests inject a fake one).
 
     ``input_size``: (W, H) the network runs at; ``predict``: float (B, 3, H, W) RGB in [0, 1] ->
     (B, 1, h, w) disparity as a fraction of width. Optional ``config`` (dict, the depth config) and
@@ -19,7 +19,7 @@ class Predictor(Protocol):
     """
 
     input_size: tuple[int, int]
-    # optional ``precision`` (`depth.engine.precision.Precision`): what the cache records; else the config's
+    # optional ``precision`` (`advo.depth.engine.precision.Precision`): what the cache records; else the config's
 
     def predict(self, images: torch.Tensor) -> torch.Tensor: ...
 
@@ -34,7 +34,7 @@ def checkpoint_sha(path: str | Path) -> str:
 
 def load_predictor(ckpt: str | Path, device: torch.device, post_process: bool, precision: str = "auto") -> Predictor:
     """`DisparityPredictor.from_checkpoint`; a file that is not a depth checkpoint raises InputError."""
-    from depth.inference import DisparityPredictor
+    from advo.depth.inference import DisparityPredictor
 
     return DisparityPredictor.from_checkpoint(ckpt, device=device, post_process=post_process, precision=precision)
 
@@ -44,7 +44,7 @@ def predictor_precision(predictor: Predictor, precision: str, device: torch.devi
     own = getattr(predictor, "precision", None)
     if own is not None:
         return own.name
-    from depth.engine.precision import resolve_precision
+    from advo.depth.engine.precision import resolve_precision
 
     return resolve_precision(precision, device, channels_last).name
 
@@ -54,7 +54,7 @@ def depth_config(predictor: Predictor, ckpt: str | Path) -> dict[str, Any]:
     ``model_config`` (the network) and ``config`` (how it was trained); {} for a placeholder file."""
     config = getattr(predictor, "config", None)
     if config is None:
-        from depth.engine.checkpoint import load_checkpoint
+        from advo.depth.engine.checkpoint import load_checkpoint
 
         try:
             state = load_checkpoint(ckpt, kind="depth")
@@ -62,20 +62,20 @@ def depth_config(predictor: Predictor, ckpt: str | Path) -> dict[str, Any]:
             return {}  # an injected predictor (tests) named by a file that is not a checkpoint
         config = {"model": state.get("model_config"), "train": state.get("config")}
     if not isinstance(config, dict):
-        from depth.engine.config import to_dict
+        from advo.depth.engine.config import to_dict
 
         config = to_dict(config)
     return config
 
 
 def training_rig(predictor: Predictor, ckpt: str | Path) -> dict[str, Any] | None:
-    """The training rig the disparities encode (`depth.rig.training_rig` of the checkpoint's ``meta``):
+    """The training rig the disparities encode (`advo.depth.rig.training_rig` of the checkpoint's ``meta``):
     ``predictor.meta`` if it has one, else the checkpoint's; None when neither records it."""
-    from depth.rig import training_rig as rig_of
+    from advo.depth.rig import training_rig as rig_of
 
     meta = getattr(predictor, "meta", None)
     if meta is None:
-        from depth.engine.checkpoint import load_checkpoint
+        from advo.depth.engine.checkpoint import load_checkpoint
 
         try:
             meta = load_checkpoint(ckpt, kind="depth").get("meta")

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from depth.engine.atomic import atomic_write_bytes
+from advo.depth.engine.atomic import atomic_write_bytes
 
 
 def n_chunks(frames: int, chunk: int) -> int:

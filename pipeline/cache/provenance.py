@@ -1,7 +1,7 @@
 """What a disparity VO net was trained on, and whether a run feeds it disparities made the same way.
 
 `training_inputs(identity)` is the record `advo vo train` stores in the VO checkpoint (``state["inputs"]``,
-`vo.train.train`) from the cache it trained on; `mismatches(trained, identity)` compares that record with
+`advo.vo.train.train`) from the cache it trained on; `mismatches(trained, identity)` compares that record with
 the cache a run (``advo run``) is about to feed the net, in sentences for the log. A VO net reads motion
 from the disparity maps it saw in training: Godard's post-processing smooths edges and halves the
 left-border artefact, another depth architecture gives other maps, so either change costs accuracy
@@ -13,7 +13,7 @@ import logging
 from typing import Any
 
 KIND = "disparity-cache"
-ORACLE_KIND = "oracle-disparity"  # exact disparity of the synthetic world (`pipeline.sources.oracle`)
+ORACLE_KIND = "oracle-disparity"  # exact disparity of the synthetic world (`advo.pipeline.sources.oracle`)
 
 
 def training_inputs(identity: dict[str, Any], name: str = "") -> dict[str, Any]:

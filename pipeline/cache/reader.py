@@ -11,8 +11,8 @@ from typing import Any
 
 import numpy as np
 
-from depth.errors import InputError
-from pipeline.cache import layout as L
+from advo.depth.errors import InputError
+from advo.pipeline.cache import layout as L
 
 
 class CachedSequence:
@@ -125,7 +125,7 @@ class DisparityCache:
     @property
     def training_rig(self) -> dict[str, Any] | None:
         """``{"baseline_m", "fx_over_width"}`` of the rig the depth net was trained on (the baseline its
-        disparities encode, `depth.rig`), or None when the checkpoint did not record it."""
+        disparities encode, `advo.depth.rig`), or None when the checkpoint did not record it."""
         rig = self.identity.get("training_rig")
         return dict(rig) if isinstance(rig, dict) else None
 

@@ -4,7 +4,7 @@ Order of work, so that bad input never changes anything on disk and a kill at an
 
 1. Check everything first (sequences, cameras, every frame file, the checkpoint, an existing cache's
    identity and manifests, and each manifest's input fingerprint against the frames on disk: see
-   `pipeline.cache.layout`). Any problem: InputError, nothing written. A sequence whose input changed
+   `advo.pipeline.cache.layout`). Any problem: InputError, nothing written. A sequence whose input changed
    is refused (``on_changed_input="refuse"``, `advo cache`) or recomputed (``"recompute"``, `advo run`).
 2. Rank 0 writes ``cache.json`` (once) and ``config.yaml``, and per sequence ``.partial/layout.json``
    and the preallocated ``image_<cam>.npy`` files (created under a temporary name, then renamed).
@@ -29,15 +29,15 @@ from typing import Any
 import numpy as np
 import torch
 
-from depth.engine import distributed as dist
-from depth.engine.config import save_config
-from depth.engine.device import resolve_device, set_cpu_threads
-from depth.errors import InputError
-from pipeline.cache import layout as L
-from pipeline.cache.config import CacheConfig
-from pipeline.cache.frames import FrameDataset, collate_frames, disparity_batch
-from pipeline.cache.model import Predictor, checkpoint_sha, depth_config, load_predictor, predictor_precision, training_rig
-from pipeline.cache.progress import RankProgress, chunk_range, load_done, n_chunks
+from advo.depth.engine import distributed as dist
+from advo.depth.engine.config import save_config
+from advo.depth.engine.device import resolve_device, set_cpu_threads
+from advo.depth.errors import InputError
+from advo.pipeline.cache import layout as L
+from advo.pipeline.cache.config import CacheConfig
+from advo.pipeline.cache.frames import FrameDataset, collate_frames, disparity_batch
+from advo.pipeline.cache.model import Predictor, checkpoint_sha, depth_config, load_predictor, predictor_precision, training_rig
+from advo.pipeline.cache.progress import RankProgress, chunk_range, load_done, n_chunks
 
 log = logging.getLogger(__name__)
 
@@ -63,7 +63,7 @@ def main(conf: CacheConfig, predictor: Predictor | None = None, sequences: list 
     ``predictor`` (optional) replaces the network loaded from ``conf.ckpt`` (tests, benchmarks, and
     `advo run`, which has loaded it already); the checkpoint file still names the cache. ``sequences``
     (optional) are already opened
-    `pipeline.data.kitti.Sequence` objects (image folders, decoded videos: `advo run`) used instead of
+    `advo.pipeline.data.kitti.Sequence` objects (image folders, decoded videos: `advo run`) used instead of
     ``conf.data``/``conf.seqs``. ``on_changed_input``: what to do with a cached sequence whose input
     fingerprint differs from the input's ("refuse": InputError; "recompute": compute it again, as
     `advo run` does with its own cache). ``worker_start``: how the decoding workers start (None: the platform's
@@ -104,7 +104,7 @@ def _run(conf: CacheConfig, predictor: Predictor | None, device: torch.device, i
     sequences = _open_sequences(conf, cams) if sequences is None else _check_sequences(sequences, cams, conf.data or "cache")
     sha = checkpoint_sha(conf.ckpt)
     if predictor is None:
-        from depth.engine.precision import resolve_precision
+        from advo.depth.engine.precision import resolve_precision
 
         precision = resolve_precision(conf.precision, device, conf.channels_last)
         predictor = load_predictor(conf.ckpt, device, conf.post_process, precision)
@@ -141,7 +141,7 @@ def _run(conf: CacheConfig, predictor: Predictor | None, device: torch.device, i
 
 
 def _open_sequences(conf: CacheConfig, cams: tuple[int, ...]) -> list[Any]:
-    from pipeline.data.kitti import open_sequence, sequence_names
+    from advo.pipeline.data.kitti import open_sequence, sequence_names
 
     root = Path(conf.data)
     if not root.exists():

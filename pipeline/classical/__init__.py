@@ -31,10 +31,10 @@ Results are poses of camera 0 (KITTI convention, T_w_cam0, world = first camera-
 of camera ``cam`` is conjugated by the calibration's extrinsic T_cam_cam0 after scaling.
 
 Pure: arrays in, poses out; nothing here reads files or imports another room of `pipeline` (camera
-maths from `depth.rig`, chaining from `vo.geometry`). Modules: `config` (`ClassicalVOConfig`,
+maths from `advo.depth.rig`, chaining from `advo.vo.geometry`). Modules: `config` (`ClassicalVOConfig`,
 `TrackerConfig`), `tracking` (`Tracker`), `two_view` (one frame pair: `two_view`, `refine_forward`),
 `scale` (`step_scale`, `gt_range_scale`, `sample_depth`), `odometry` (`classical_vo`, the whole
 method), `fallback` (the two-view rotations `advo run --rotation-fallback classical` takes in near-facade turns),
 `pnp` (metric motions from tracks with depth: PnP, or PnP's errors joined to the epipolar ones; ``fallback.source``),
-`least_squares` (the small Levenberg-Marquardt and Huber weights both refinements use). The stage over files on disk is `pipeline.stages.classical_vo`.
+`least_squares` (the small Levenberg-Marquardt and Huber weights both refinements use). The stage over files on disk is `advo.pipeline.stages.classical_vo`.
 """

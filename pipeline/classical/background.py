@@ -1,6 +1,6 @@
 """The classical two-view steps of a whole drive, computed in a worker thread while the caller does other work.
 
-`advo run` blends every pair's rotation and step length toward the classical ones (`pipeline.classical.fallback`),
+`advo run` blends every pair's rotation and step length toward the classical ones (`advo.pipeline.classical.fallback`),
 so the tracker reads every frame. It needs only the RGB frames, not the disparity, so it can start before the depth net runs.
 OpenCV's tracking and RANSAC release the GIL, so the thread runs beside the net on cores the net leaves idle.
 """
@@ -11,7 +11,7 @@ import time
 
 import numpy as np
 
-from pipeline.classical.config import ClassicalVOConfig
+from advo.pipeline.classical.config import ClassicalVOConfig
 
 
 class _Cancelled(Exception):
@@ -35,7 +35,7 @@ class CancellableFrames:
 
 
 class BackgroundSteps:
-    """`pipeline.classical.odometry.estimate_steps` of ``frames`` (N lazy frames of one camera) with intrinsics
+    """`advo.pipeline.classical.odometry.estimate_steps` of ``frames`` (N lazy frames of one camera) with intrinsics
     K (3, 3), started in a worker thread when made. `steps` waits for the N-1 Steps (and raises what the worker
     raised), `raise_if_failed` raises a failure already seen without waiting, `cancel` stops the worker at its next
     frame and waits for it; ``seconds`` is the worker's own time."""
@@ -50,7 +50,7 @@ class BackgroundSteps:
         self._thread.start()
 
     def _work(self, frames, K, conf) -> None:
-        from pipeline.classical.odometry import estimate_steps  # looked up at run time (tests replace it)
+        from advo.pipeline.classical.odometry import estimate_steps  # looked up at run time (tests replace it)
 
         t0 = time.perf_counter()
         try:

@@ -1,4 +1,4 @@
-"""Settings of the classical VO (`pipeline.classical`): one frozen config, ``advo baseline``'s.
+"""Settings of the classical VO (`advo.pipeline.classical`): one frozen config, ``advo baseline``'s.
 
 `ClassicalVOConfig` holds the method's settings and the files it runs on (``data``, ``seq``, ``out``,
 ``cache``, ``oracle``): the keys of ``OUT/<seq>_baseline.yaml`` and of ``advo baseline --config``.
@@ -8,8 +8,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from depth.engine.ranges import check_ranges
-from depth.errors import InputError
+from advo.depth.engine.ranges import check_ranges
+from advo.depth.errors import InputError
 
 # cv2 constants by name (cv2 is imported only when the method runs)
 RANSAC_METHODS = {"ransac": "RANSAC", "usac_accurate": "USAC_ACCURATE", "usac_magsac": "USAC_MAGSAC", "lmeds": "LMEDS"}

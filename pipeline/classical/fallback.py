@@ -22,7 +22,7 @@ pair unblended where the two readings differ by more than that (off by default: 
 
 The step length has two readings too: AD-VO's, and the metric length of the tracker's own step, the median
 over its triangulated points of the run's cached depth against their depth at unit baseline
-(`pipeline.classical.scale.step_scale`, as ``advo baseline --scale disparity`` scales its steps). On the
+(`advo.pipeline.classical.scale.step_scale`, as ``advo baseline --scale disparity`` scales its steps). On the
 validation windows of 00-07 the second errs by half as much (rmse 0.04-0.09 against 0.11-0.16 m/frame) and the
 two errors hardly correlate, so every read pair's length is moved ``length_blend`` of the way toward it
 (default 0.5; AD-VO's direction of travel kept, and AD-VO's length where too few points have depth; BENCHMARKS.md,
@@ -30,7 +30,7 @@ two errors hardly correlate, so every read pair's length is moved ``length_blend
 tracker over every frame (so does ``opposed``, below); with both at 0 and ``opposed`` off it runs only over the
 spans that face a near surface.
 
-The tracker's heading prior (`pipeline.classical.two_view.refine_forward`) is coupled to the yaw
+The tracker's heading prior (`advo.pipeline.classical.two_view.refine_forward`) is coupled to the yaw
 (``heading_coupling`` 1, as in `advo baseline`): a camera ahead of the rear axle swings sideways as the car yaws,
 so a prior fixed at the previous step's heading over-reads turns through the rotation-translation ambiguity (3 % on
 exact tracks of a validation window). Coupled, the validation and hard means at two world seeds all fall
@@ -43,10 +43,10 @@ direction of travel (whose sign cheirality fixes) the tracker's direction or ste
 
 A gated pair keeps AD-VO's direction of travel by default. ``translation`` (`FALLBACK_TRANSLATIONS`)
 can also take the classical step there: its direction at AD-VO's step length ("direction"), or at the metric
-length the run's own disparity gives its tracked points ("classical", `pipeline.classical.scale.step_scale`;
+length the run's own disparity gives its tracked points ("classical", `advo.pipeline.classical.scale.step_scale`;
 AD-VO's length where too few points have depth). ``source`` says where the classical motion comes from:
 the essential matrix of the tracks ("essential", the default), or PnP on the tracks of frame t-1 lifted by the
-run's cached depth ("pnp", `pipeline.classical.pnp`: metric, and free of the essential matrix's ambiguity in
+run's cached depth ("pnp", `advo.pipeline.classical.pnp`: metric, and free of the essential matrix's ambiguity in
 front of one flat surface, but only as good as the depth), or the essential matrix's epipolar errors refined
 together with PnP's reprojection errors at ``depth_weight`` ("joint"). Their steps are metric and used as they
 are under "classical". The defaults are the shipped training set's own
@@ -62,7 +62,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from depth.engine.ranges import check_ranges
+from advo.depth.engine.ranges import check_ranges
 
 
 FALLBACK_TRANSLATIONS = ("advo", "direction", "classical")  # what a gated pair's step is (module docstring)
@@ -84,7 +84,7 @@ class RotationFallbackConfig:
     # read pair is blended): two readings that far apart are not one turn with small independent errors
     blend_cap_deg: float | None = None
     # each read pair's step length (AD-VO's direction kept) moved this far toward the metric length the tracker's
-    # triangulated points give against the run's cached depth (`pipeline.classical.scale.step_scale`); 0 = AD-VO's
+    # triangulated points give against the run's cached depth (`advo.pipeline.classical.scale.step_scale`); 0 = AD-VO's
     length_blend: float = 0.5
     # a read pair whose AD-VO step points more than 90 degrees from the tracker's direction of travel (AD-VO reading
     # a creep as backing off): its step as FALLBACK_TRANSLATIONS says ("advo" = kept as AD-VO's)
@@ -97,7 +97,7 @@ class RotationFallbackConfig:
     heading_coupling: float = 1.0
 
     def __post_init__(self) -> None:
-        from depth.errors import InputError
+        from advo.depth.errors import InputError
 
         check_ranges(self, {"near_m": ">0", "min_yaw_deg": ">=0", "pnp_threshold_px": ">0", "depth_weight": ">0",
                             "blend_cap_deg": ">0", "heading_coupling": ">=0"}, "fallback.")
@@ -123,8 +123,8 @@ class RotationFallbackConfig:
 
 def facing_depth(disparity: np.ndarray, fx_over_width: float, baseline_m: float) -> float:
     """Metric depth (m) of the surface a camera faces: from one disparity map (H, W) or (C, H, W) as a fraction
-    of width, its central half's median (`vo.dataset.facing_disparity`); inf where that is not positive (sky)."""
-    from vo.dataset import facing_disparity
+    of width, its central half's median (`advo.vo.dataset.facing_disparity`); inf where that is not positive (sky)."""
+    from advo.vo.dataset import facing_disparity
 
     median = facing_disparity(disparity)
     return fx_over_width * baseline_m / median if median > 0 else float("inf")
@@ -133,7 +133,7 @@ def facing_depth(disparity: np.ndarray, fx_over_width: float, baseline_m: float)
 def fallback_mask(facing_m: np.ndarray, classical: np.ndarray, conf: RotationFallbackConfig) -> np.ndarray:
     """facing_m (N,) facing depth of every frame, classical (N-1, 4, 4) classical motions -> (N-1,) bool:
     which pairs take the classical rotation."""
-    from vo.geometry import matrix_to_euler
+    from advo.vo.geometry import matrix_to_euler
 
     facing_m, classical = np.asarray(facing_m, dtype=np.float64), np.asarray(classical, dtype=np.float64)
     if facing_m.ndim != 1 or classical.shape != (len(facing_m) - 1, 4, 4):
@@ -232,7 +232,7 @@ def with_classical_motions(poses: np.ndarray, classical: np.ndarray, mask: np.nd
     or inside them under "advo") is as ``opposed_translation`` says instead, in the same three ways.
     ``length_outlier_ratio``: as `blend_lengths`' ``outlier_ratio``. The first pose
     and every other motion are kept; with nothing to change, ``poses`` is returned unchanged."""
-    from vo.geometry import integrate, relative_poses
+    from advo.vo.geometry import integrate, relative_poses
 
     poses, classical = np.asarray(poses, dtype=np.float64), np.asarray(classical, dtype=np.float64)
     mask = np.asarray(mask, dtype=bool)

@@ -6,11 +6,11 @@ from typing import Sequence as Seq
 
 import numpy as np
 
-from depth.errors import InputError
-from pipeline.classical.config import ClassicalVOConfig
-from pipeline.classical.scale import gt_range_scale, step_scale
-from pipeline.classical.tracking import tracked_pairs
-from pipeline.classical.two_view import Step, heading_angles, two_view, yaw_angle
+from advo.depth.errors import InputError
+from advo.pipeline.classical.config import ClassicalVOConfig
+from advo.pipeline.classical.scale import gt_range_scale, step_scale
+from advo.pipeline.classical.tracking import tracked_pairs
+from advo.pipeline.classical.two_view import Step, heading_angles, two_view, yaw_angle
 
 log = logging.getLogger(__name__)
 
@@ -18,7 +18,7 @@ log = logging.getLogger(__name__)
 def estimate_steps(images: Seq[np.ndarray], K: np.ndarray, conf: ClassicalVOConfig, progress: bool = True) -> list[Step]:
     """N frames (H, W, 3) uint8 RGB or (H, W) grey, intrinsics K (3, 3) -> N-1 Steps (failed ones hold
     the previous motion, status "failed")."""
-    from depth.rig import map_pixels
+    from advo.depth.rig import map_pixels
 
     steps: list[Step] = []
     last = Step(np.eye(3), np.zeros(3), "static")
@@ -37,7 +37,7 @@ def estimate_steps(images: Seq[np.ndarray], K: np.ndarray, conf: ClassicalVOConf
 
 def chain(steps: list[Step], scales: np.ndarray) -> np.ndarray:
     """Steps and per-step scales (N-1,) -> (N, 4, 4) poses of the tracked camera in its first frame."""
-    from vo.geometry import integrate
+    from advo.vo.geometry import integrate
 
     R = np.stack([s.R for s in steps]) if steps else np.zeros((0, 3, 3))
     t = np.stack([s.t for s in steps]) * scales[:, None] if steps else np.zeros((0, 3))

@@ -24,10 +24,10 @@ from typing import Sequence as Seq
 
 import numpy as np
 
-from pipeline.classical.config import ClassicalVOConfig
-from pipeline.classical.scale import sample_depth
-from pipeline.classical.least_squares import huber_weights, levenberg_marquardt
-from pipeline.classical.two_view import Step, heading_angles, sampson_px, two_view, yaw_angle
+from advo.pipeline.classical.config import ClassicalVOConfig
+from advo.pipeline.classical.scale import sample_depth
+from advo.pipeline.classical.least_squares import huber_weights, levenberg_marquardt
+from advo.pipeline.classical.two_view import Step, heading_angles, sampson_px, two_view, yaw_angle
 
 PNP_METHODS = ("pnp", "joint")  # `pnp_steps`' method: PnP alone, or refined with the epipolar errors
 
@@ -145,7 +145,7 @@ def pnp_steps(images: Seq[np.ndarray], depths: Seq[np.ndarray], K: np.ndarray, c
     size, 0 = none), intrinsics K (3, 3) at the frames' size -> N-1 metric Steps, by `pnp_step` (``method``
     "pnp") or `joint_step` ("joint", the previous step's heading as the essential matrix's prior); a pair that
     failed holds the identity with status "failed" (its caller keeps its own motion there)."""
-    from pipeline.classical.tracking import tracked_pairs
+    from advo.pipeline.classical.tracking import tracked_pairs
 
     if len(depths) != len(images):
         raise ValueError(f"pnp_steps: {len(images)} frames but {len(depths)} depth maps")

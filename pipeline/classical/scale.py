@@ -5,8 +5,8 @@ import logging
 
 import numpy as np
 
-from pipeline.classical.config import ClassicalVOConfig
-from pipeline.classical.two_view import Step
+from advo.pipeline.classical.config import ClassicalVOConfig
+from advo.pipeline.classical.two_view import Step
 
 log = logging.getLogger(__name__)
 
@@ -18,7 +18,7 @@ def sample_depth(depth: np.ndarray, pixels: np.ndarray, image_size: tuple[int, i
     a point whose four neighbours do not all have depth gets 0, and so does one on a depth edge: the
     four depths differ by more than ``max_spread`` relative (> 0 to enable; corners tracked on an object's
     outline would otherwise read the background's depth)."""
-    from depth.rig import map_pixels
+    from advo.depth.rig import map_pixels
 
     h, w = depth.shape
     uv = map_pixels(pixels, image_size, (w, h))

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from pipeline.classical.config import TrackerConfig
+from advo.pipeline.classical.config import TrackerConfig
 
 
 def to_gray(image: np.ndarray, max_width: int):
@@ -78,7 +78,7 @@ def tracked_pairs(images, K: np.ndarray, conf: TrackerConfig, progress: bool = F
     their size, that size and the frames' own (W, H). One tracker over all frames (a progress bar if ``progress``)."""
     from tqdm import tqdm
 
-    from depth.rig import scale_intrinsics
+    from advo.depth.rig import scale_intrinsics
 
     tracker = Tracker(conf)
     Kt = small = full = None

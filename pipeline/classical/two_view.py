@@ -5,8 +5,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from pipeline.classical.config import RANSAC_METHODS, ClassicalVOConfig
-from pipeline.classical.least_squares import huber_slope, huber_weights, levenberg_marquardt
+from advo.pipeline.classical.config import RANSAC_METHODS, ClassicalVOConfig
+from advo.pipeline.classical.least_squares import huber_slope, huber_weights, levenberg_marquardt
 
 
 @dataclass

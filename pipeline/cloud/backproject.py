@@ -2,15 +2,15 @@
 
 Camera frame as in KITTI: x right, y down, z forward. A pixel (u, v) with depth Z (metres along z) is
 the point Z * K^-1 (u, v, 1). Pixel centres are at integer coordinates (OpenCV's convention, the one
-KITTI's projection matrices use). Disparity -> depth and resized intrinsics: `depth.rig`.
+KITTI's projection matrices use). Disparity -> depth and resized intrinsics: `advo.depth.rig`.
 """
 from __future__ import annotations
 
 import cv2
 import numpy as np
 
-from depth.rig import scale_intrinsics
-from pipeline.cloud.config import CloudConfig
+from advo.depth.rig import scale_intrinsics
+from advo.pipeline.cloud.config import CloudConfig
 
 
 def resize_depth(depth: np.ndarray, size: tuple[int, int]) -> np.ndarray:

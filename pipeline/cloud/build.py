@@ -15,11 +15,11 @@ from typing import Any, Callable, Iterable, Iterator, Sequence
 
 import numpy as np
 
-from depth.rig import disparity_to_depth, fx_over_width
-from pipeline.cloud.backproject import backproject_world, keep_mask, pixel_rays, working_frame
-from pipeline.cloud.config import CloudConfig
-from pipeline.cloud.voxel_grid import VoxelAccumulator
-from depth.errors import InputError
+from advo.depth.rig import disparity_to_depth, fx_over_width
+from advo.pipeline.cloud.backproject import backproject_world, keep_mask, pixel_rays, working_frame
+from advo.pipeline.cloud.config import CloudConfig
+from advo.pipeline.cloud.voxel_grid import VoxelAccumulator
+from advo.depth.errors import InputError
 
 log = logging.getLogger(__name__)
 
@@ -94,7 +94,7 @@ def build_cloud(
     acc = VoxelAccumulator(conf.voxel_size)
     mesher = None
     if conf.mesh:
-        from pipeline.cloud.tsdf import TSDFMesher
+        from advo.pipeline.cloud.tsdf import TSDFMesher
 
         mesher = TSDFMesher(conf.mesh_voxel, conf.mesh_trunc_voxels, conf.max_depth, conf.device, conf.mesh_min_weight)
     raw = 0
@@ -129,7 +129,7 @@ def build_cloud(
     xyz, rgb = acc.points()
     voxels = len(xyz)
     if conf.min_voxel_neighbors > 0 and conf.voxel_size > 0 and voxels:  # no grid (voxel_size 0): nothing to count
-        from pipeline.cloud.isolated import occupied_neighbours
+        from advo.pipeline.cloud.isolated import occupied_neighbours
 
         keep = occupied_neighbours(acc.voxel_index(), up_to=conf.min_voxel_neighbors) >= conf.min_voxel_neighbors
         xyz, rgb = xyz[keep], rgb[keep]
@@ -173,7 +173,7 @@ def prefetch(frames: Iterable[int], read: Callable[[int], Any], ahead: int = 3) 
 
 def _write_open3d(path: Path, writer) -> Path:
     """Open3D writes by file name (format from the suffix): write a hidden .ply next to it, then rename."""
-    from depth.engine.atomic import remove_stale_temps, temp_prefix
+    from advo.depth.engine.atomic import remove_stale_temps, temp_prefix
 
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)

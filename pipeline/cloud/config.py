@@ -3,8 +3,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from depth.engine.ranges import check_ranges
-from depth.errors import InputError
+from advo.depth.engine.ranges import check_ranges
+from advo.depth.errors import InputError
 
 
 @dataclass(frozen=True)
@@ -31,7 +31,7 @@ class CloudConfig:
     # wall time (BENCHMARKS.md)
     outlier_neighbors: int = 0
     outlier_std: float = 2.0  # ... points farther than mean + outlier_std * std of neighbour distances go
-    # isolated-voxel filter (`pipeline.cloud.isolated`): voxels with fewer occupied cells than this among
+    # isolated-voxel filter (`advo.pipeline.cloud.isolated`): voxels with fewer occupied cells than this among
     # their 26 neighbours go (0 disables; no grid, no filter with voxel_size 0); before the statistical filter
     min_voxel_neighbors: int = 1
     mesh: bool = False  # also build a TSDF mesh (Open3D tensor VoxelBlockGrid)

@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from depth.engine.atomic import atomic_open
+from advo.depth.engine.atomic import atomic_open
 
 BACKGROUND = np.array([0.08, 0.08, 0.1])
 

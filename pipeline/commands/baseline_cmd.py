@@ -45,15 +45,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from depth.engine.config import resolve_config
-    from pipeline.classical.config import ClassicalVOConfig
-    from pipeline.stages.classical_vo import main
+    from advo.depth.engine.config import resolve_config
+    from advo.pipeline.classical.config import ClassicalVOConfig
+    from advo.pipeline.stages.classical_vo import main
 
     conf = resolve_config(ClassicalVOConfig, args.config, {
         "data": args.data, "seq": args.seq, "out": args.out, "scale": args.scale, "cache": args.cache,
         "oracle": args.oracle, "cam": args.cam, "baseline": args.baseline, "tracker.max_width": args.max_width,
     })
-    from pipeline.data.outputs import check_writable_dir
+    from advo.pipeline.data.outputs import check_writable_dir
 
     check_writable_dir(conf.out)
     print(main(conf))

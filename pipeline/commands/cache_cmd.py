@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import argparse
 
-from pipeline.commands.common import add_precision, add_sequences, add_size
+from advo.pipeline.commands.common import add_precision, add_sequences, add_size
 
 HELP = "run the depth network over KITTI frames and cache the disparities (resumable, sharded)"
 DESCRIPTION = """\
@@ -43,16 +43,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     import os
 
-    from depth.engine.config import resolve_config
-    from pipeline.cache import CacheConfig, main
+    from advo.depth.engine.config import resolve_config
+    from advo.pipeline.cache import CacheConfig, main
 
     conf = resolve_config(CacheConfig, args.config, {
         "ckpt": args.ckpt, "data": args.data, "seqs": args.seqs, "out": args.out, "cams": args.cams,
         "size": args.size, "post_process": args.post_process, "batch_size": args.batch_size,
         "workers": args.workers, "device": args.device, "threads": args.threads, "precision": args.precision,
     })
-    from pipeline.commands.common import check_device
-    from pipeline.data.outputs import check_writable_dir
+    from advo.pipeline.commands.common import check_device
+    from advo.pipeline.data.outputs import check_writable_dir
 
     check_device(conf.device)
     check_writable_dir(conf.out, "cache folder")

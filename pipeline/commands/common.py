@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import argparse
 
-# The same names as `depth.engine.precision.PRECISIONS` (a test keeps them equal); not imported
+# The same names as `advo.depth.engine.precision.PRECISIONS` (a test keeps them equal); not imported
 # from there because that module imports torch.
 PRECISIONS = ("auto", "fp32", "bf16", "fp16")
 PRECISION_HELP = ("auto (default): bf16 autocast on CPUs with AMX/AVX512-BF16, fp16 AMP on CUDA, else fp32; "
@@ -22,18 +22,18 @@ def add_precision(parser: argparse.ArgumentParser, legacy: str | None = None) ->
 def check_device(name: str | None) -> None:
     """Resolve ``--device`` before any work: a device that does not exist is one line, not a late failure."""
     if name and name != "auto":
-        from depth.engine.device import resolve_device  # imports torch: only when a device is named
+        from advo.depth.engine.device import resolve_device  # imports torch: only when a device is named
 
         resolve_device(name)
 
 
 def add_size(parser: argparse.ArgumentParser, help: str) -> None:
-    """``--size WxH`` (also ``--size W H``), parsed by `pipeline.data.sizes.parse_size` into a (W, H) tuple."""
+    """``--size WxH`` (also ``--size W H``), parsed by `advo.pipeline.data.sizes.parse_size` into a (W, H) tuple."""
 
     class _Size(argparse.Action):
         def __call__(self, parser, namespace, values, option_string=None):
-            from depth.errors import InputError
-            from pipeline.data.sizes import parse_size
+            from advo.depth.errors import InputError
+            from advo.pipeline.data.sizes import parse_size
 
             try:
                 setattr(namespace, self.dest, parse_size(values))

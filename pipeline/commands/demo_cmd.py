@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import argparse
 
-from pipeline.commands.common import add_precision
+from advo.pipeline.commands.common import add_precision
 
 HELP = "run the whole pipeline on a synthesized drive with the shipped weights (no arguments needed)"
 DESCRIPTION = """\
@@ -31,14 +31,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     import time
 
-    from depth.engine.config import resolve_config
-    from pipeline.stages.demo import DemoConfig, main, table
+    from advo.depth.engine.config import resolve_config
+    from advo.pipeline.stages.demo import DemoConfig, main, table
 
     t0 = time.perf_counter()
     conf = resolve_config(DemoConfig, None, {"out": args.out, "frames": args.frames, "seed": args.seed, "device": args.device,
                                                "precision": args.precision})
-    from pipeline.commands.common import check_device
-    from pipeline.data.outputs import check_writable_dir
+    from advo.pipeline.commands.common import check_device
+    from advo.pipeline.data.outputs import check_writable_dir
 
     check_device(conf.device)
     check_writable_dir(conf.out)

@@ -3,13 +3,13 @@ from __future__ import annotations
 
 import argparse
 
-from pipeline.commands.common import add_precision, add_sequences, add_size
+from advo.pipeline.commands.common import add_precision, add_sequences, add_size
 
 HELP = "train, run and evaluate the stereo-trained disparity network (stage one)"
 DESCRIPTION = """Stage one: Godard et al.'s left-right-consistency disparity network.
 
   advo depth train --data SYNTH_ROOT --seq 00 01 --encoder lite --size 320 96 --epochs 10 --out runs/depth
-  torchrun --nproc_per_node 4 -m pipeline.cli depth train --config depth.yaml --out runs/depth   # multi-GPU
+  torchrun --nproc_per_node 4 -m advo.pipeline.cli depth train --config depth.yaml --out runs/depth   # multi-GPU
   advo depth train --out runs/depth --resume
   advo depth predict --ckpt runs/depth/model.pt --input ../shared/kitti/real/sequences/00 --out pred/
   advo depth eval --ckpt runs/depth/model.pt --data SYNTH_ROOT --seq 08 09 10 --garg-crop
@@ -99,7 +99,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _overrides(pairs: list[str]) -> dict:
-    from depth.engine.config import parse_set_overrides
+    from advo.depth.engine.config import parse_set_overrides
 
     return parse_set_overrides(pairs)
 
@@ -107,13 +107,13 @@ def _overrides(pairs: list[str]) -> dict:
 def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
-    from depth.engine.config import resolve_config
-    from pipeline.commands.common import check_device
-    from pipeline.data.outputs import check_writable_dir
+    from advo.depth.engine.config import resolve_config
+    from advo.pipeline.commands.common import check_device
+    from advo.pipeline.data.outputs import check_writable_dir
 
     if args.depth_command == "train":
-        from depth.engine.distributed import is_main_process
-        from pipeline.stages import depth_train
+        from advo.depth.engine.distributed import is_main_process
+        from advo.pipeline.stages import depth_train
 
         flags = {"data.root": args.data, "data.sequences": args.sequences, "data.cams": args.cams,
                  "train.model.encoder": args.encoder, "train.model.encoder_weights": args.encoder_weights,
@@ -134,7 +134,7 @@ def run(args: argparse.Namespace) -> int:
             print(model)
         return 0
     if args.depth_command == "predict":
-        from pipeline.stages import depth_predict
+        from advo.pipeline.stages import depth_predict
 
         flags = {"ckpt": args.ckpt, "input": args.input, "out": args.out, "seq": args.seq, "cam": args.cam,
                  "calib": args.calib, "baseline": args.baseline, "batch_size": args.batch_size,
@@ -145,7 +145,7 @@ def run(args: argparse.Namespace) -> int:
         check_writable_dir(conf.out)
         print(depth_predict.main(conf))
         return 0
-    from pipeline.stages import depth_eval
+    from advo.pipeline.stages import depth_eval
 
     flags = {"ckpt": args.ckpt, "data": args.data, "sequences": args.sequences, "gt": args.gt, "cam": args.cam,
              "stride": args.stride, "max_frames": args.max_frames, "caps": args.caps, "garg_crop": args.garg_crop,

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import argparse
 
-from pipeline.commands.common import add_sequences
+from advo.pipeline.commands.common import add_sequences
 
 HELP = "evaluate trajectories against KITTI ground truth (devkit t_err/r_err, ATE, RPE)"
 DESCRIPTION = """\
@@ -44,8 +44,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from depth.engine.config import resolve_config
-    from pipeline.stages.evaluate import EvalConfig, evaluate, format_table, write_outputs
+    from advo.depth.engine.config import resolve_config
+    from advo.pipeline.stages.evaluate import EvalConfig, evaluate, format_table, write_outputs
 
     conf = resolve_config(EvalConfig, args.config, {
         "gt": args.gt, "pred": tuple(args.pred) if args.pred else None, "seqs": args.seqs,

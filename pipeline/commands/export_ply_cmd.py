@@ -55,8 +55,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from depth.engine.config import resolve_config
-    from pipeline.stages.export_ply import ExportConfig, main
+    from advo.depth.engine.config import resolve_config
+    from advo.pipeline.stages.export_ply import ExportConfig, main
 
     conf = resolve_config(ExportConfig, args.config, {
         "data": args.data, "seq": args.seq, "poses": args.poses, "cache": args.cache,
@@ -66,8 +66,8 @@ def run(args: argparse.Namespace) -> int:
         "cloud.mesh": args.mesh, "cloud.min_voxel_neighbors": args.min_voxel_neighbors,
         "cloud.outlier_neighbors": args.outlier_neighbors,
     })
-    from pipeline.commands.common import check_device
-    from pipeline.data.outputs import check_writable_file
+    from advo.pipeline.commands.common import check_device
+    from advo.pipeline.data.outputs import check_writable_file
 
     conf.cloud.check()
     check_device(conf.device)

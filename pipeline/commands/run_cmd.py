@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import argparse
 
-from pipeline.commands.common import add_precision
+from advo.pipeline.commands.common import add_precision
 
 HELP = "run the full pipeline: RGB frames -> depth -> AD-VO trajectory, plots, metrics, point cloud"
 DESCRIPTION = """\
@@ -87,8 +87,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from depth.engine.config import resolve_config
-    from pipeline.stages.run import RunConfig, main
+    from advo.depth.engine.config import resolve_config
+    from advo.pipeline.stages.run import RunConfig, main
 
     conf = resolve_config(RunConfig, args.config, {
         "input": args.input, "seq": args.seq, "out": args.out, "depth_ckpt": args.depth_ckpt, "vo_ckpt": args.vo_ckpt,
@@ -100,9 +100,9 @@ def run(args: argparse.Namespace) -> int:
         "cloud.min_voxel_neighbors": args.min_voxel_neighbors, "cloud.stride": args.cloud_stride, "cloud.max_depth": args.max_depth, "cloud.voxel_size": args.voxel,
         "cloud.mesh": args.mesh, "write_cloud": False if args.no_cloud else None, "plot": False if args.no_plot else None,
     })
-    from depth.errors import InputError
-    from pipeline.commands.common import check_device
-    from pipeline.data.outputs import check_writable_dir
+    from advo.depth.errors import InputError
+    from advo.pipeline.commands.common import check_device
+    from advo.pipeline.data.outputs import check_writable_dir
 
     for flag, value in (("--rotation-blend", args.rotation_blend), ("--length-blend", args.length_blend)):
         if value is not None and conf.rotation_fallback == "none":  # said, and it would do nothing

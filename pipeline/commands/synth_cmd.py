@@ -1,7 +1,7 @@
 """`advo synth`: render a synthetic KITTI-format stereo sequence with exact depth."""
 from __future__ import annotations
 
-from pipeline.commands.common import add_size
+from advo.pipeline.commands.common import add_size
 
 HELP = "render a synthetic KITTI-format stereo sequence (images, exact depth, poses, calib)"
 DESCRIPTION = """Render a street world built around a drive, in KITTI's odometry (or raw) layout:
@@ -39,8 +39,8 @@ def add_arguments(p) -> None:
 
 
 def run(args) -> int:
-    from depth.engine.config import resolve_config
-    from pipeline.synth import SynthConfig, main
+    from advo.depth.engine.config import resolve_config
+    from advo.pipeline.synth import SynthConfig, main
 
     overrides = {
         "out": args.out, "seq": args.seq, "trajectory": args.trajectory, "procedural": args.procedural,
@@ -53,7 +53,7 @@ def run(args) -> int:
         conf = conf.__class__(**{**conf.__dict__, "procedural": False})
     elif args.procedural:
         conf = conf.__class__(**{**conf.__dict__, "trajectory": None})
-    from pipeline.data.outputs import check_writable_dir
+    from advo.pipeline.data.outputs import check_writable_dir
 
     check_writable_dir(conf.out)
     out = main(conf)

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import argparse
 
-from pipeline.commands.common import add_precision, add_sequences
+from advo.pipeline.commands.common import add_precision, add_sequences
 
 HELP = "train AD-VO (and its ablations) on disparity/RGB/flow, run it into KITTI/TUM trajectories"
 DESCRIPTION = """Stage three: AD-VO, frame-to-frame odometry from attentive disparity maps (Lee et al.).
@@ -11,7 +11,7 @@ DESCRIPTION = """Stage three: AD-VO, frame-to-frame odometry from attentive disp
   advo vo train --config ad-vo --cache CACHE_DIR --data KITTI_ROOT --out runs/ad-vo
   advo vo train --config ad-vo --oracle SYNTH_ROOT --seq 00 01 --epochs 5 --lr 1e-4 --out runs/oracle
   advo vo train --config rgb-vo --data SYNTH_ROOT --out runs/rgb-vo
-  torchrun --nproc_per_node 4 -m pipeline.cli vo train --config ad-vo --cache C --data R --out runs/ad-vo
+  torchrun --nproc_per_node 4 -m advo.pipeline.cli vo train --config ad-vo --cache C --data R --out runs/ad-vo
   advo vo train --out runs/ad-vo --resume
   advo vo run --ckpt runs/ad-vo/model.pt --cache CACHE_DIR --seq 08 09 10 --out runs/ad-vo/poses --attention att/
   advo eval --gt KITTI_ROOT/poses --pred runs/ad-vo/poses --seq 08 09 10
@@ -81,13 +81,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _overrides(pairs: list[str]) -> dict:
-    from depth.engine.config import parse_set_overrides
+    from advo.depth.engine.config import parse_set_overrides
 
     return parse_set_overrides(pairs)
 
 
 def _inputs(args):
-    from pipeline.sources.vo_inputs import VOInputs
+    from advo.pipeline.sources.vo_inputs import VOInputs
 
     return VOInputs(data=args.data, cache=args.cache, oracle=args.oracle, poses=getattr(args, "poses", None), cam=args.cam)
 
@@ -95,10 +95,10 @@ def _inputs(args):
 def _train(args) -> int:
     from pathlib import Path
 
-    from depth.engine.config import resolve_config, to_dict
-    from pipeline.stages import vo_train
-    from vo.train import VOTrainConfig
-    from vo.variants import config_path
+    from advo.depth.engine.config import resolve_config, to_dict
+    from advo.pipeline.stages import vo_train
+    from advo.vo.train import VOTrainConfig
+    from advo.vo.variants import config_path
 
     config = config_path(args.config) if args.config else None
     saved = vo_train.saved_run_config(args.out) if args.resume and config is None else None
@@ -106,21 +106,21 @@ def _train(args) -> int:
              "seed": args.seed, "deterministic": args.deterministic, "precision": args.precision, "device": args.device,
              "data.num_workers": args.workers}
     if saved is not None:  # the run's own config, under the flags given again
-        from depth.engine.config import apply_overrides, from_dict
+        from advo.depth.engine.config import apply_overrides, from_dict
 
         data = apply_overrides(to_dict(saved[0]), flags | _overrides(args.overrides))
         train_conf = from_dict(VOTrainConfig, data, str(Path(args.out) / vo_train.CONFIG_FILE))
     else:
         train_conf = resolve_config(VOTrainConfig, config, flags | _overrides(args.overrides))
-    from pipeline.commands.common import check_device
-    from pipeline.data.outputs import check_writable_dir
+    from advo.pipeline.commands.common import check_device
+    from advo.pipeline.data.outputs import check_writable_dir
 
     check_device(train_conf.device)
     check_writable_dir(args.out, "run folder")
     conf = vo_train.VOTrainStageConfig(train=train_conf, inputs=_inputs(args), out=args.out, resume=args.resume,
                                        max_steps=args.max_steps)
     path = vo_train.main(conf)
-    from depth.engine.distributed import is_main_process
+    from advo.depth.engine.distributed import is_main_process
 
     if is_main_process():
         print(path)
@@ -130,14 +130,14 @@ def _train(args) -> int:
 def _run(args) -> int:
     from pathlib import Path
 
-    from pipeline.commands.common import check_device
-    from pipeline.data.outputs import check_writable_dir
+    from advo.pipeline.commands.common import check_device
+    from advo.pipeline.data.outputs import check_writable_dir
 
     check_device(args.device)
     check_writable_dir(args.out)
     if args.attention:
         check_writable_dir(args.attention, "--attention folder")
-    from pipeline.stages import vo_run
+    from advo.pipeline.stages import vo_run
 
     conf = vo_run.VORunConfig(ckpt=args.ckpt, seqs=tuple(args.seq), out=args.out, inputs=_inputs(args),
                               attention=args.attention, batch_size=args.batch_size, num_workers=args.workers or 0,
@@ -150,7 +150,7 @@ def _run(args) -> int:
 
 
 def _variants() -> int:
-    from vo.variants import CONFIG_DIR, VARIANTS
+    from advo.vo.variants import CONFIG_DIR, VARIANTS
 
     import yaml
 

@@ -10,7 +10,7 @@ Conventions
   coordinates, for images of size ``Calib.image_size(cam)``. ``T_cam_cam0(cam)`` and ``baseline`` use
   the x offsets ``P[cam][0,3] / P[cam][0,0]`` (pykitti's and the devkit's rectified convention; the
   sub-millimetre y/z entries of ``P[:,3]`` are ignored). Stereo partners, baselines and resized
-  intrinsics follow `depth.rig` (the one place for those rules).
+  intrinsics follow `advo.depth.rig` (the one place for those rules).
 
 Calibration files are parsed with pykitti's rules (``KEY: numbers`` per line, non-numeric values only
 for ``calib_time``), plus line-level validation that pykitti does not do: a malformed line, a missing
@@ -24,8 +24,8 @@ from pathlib import Path
 
 import numpy as np
 
-from depth.errors import InputError
-from depth.rig import choose_baseline, fx_over_width, pair_baseline, scale_projection, stereo_partner
+from advo.depth.errors import InputError
+from advo.depth.rig import choose_baseline, fx_over_width, pair_baseline, scale_projection, stereo_partner
 
 CAMERAS = (0, 1, 2, 3)
 _TEXT_KEYS = {"calib_time"}  # the only non-numeric values in KITTI calibration files
@@ -92,7 +92,7 @@ class Calib:
         return pair_baseline(self._p(left), self._p(right))
 
     def has_stereo_partner(self, cam: int) -> bool:
-        """Whether the calibration holds ``cam``'s stereo partner (`depth.rig.stereo_partner`)."""
+        """Whether the calibration holds ``cam``'s stereo partner (`advo.depth.rig.stereo_partner`)."""
         return cam in self.P and stereo_partner(cam) in self.P
 
     def stereo_baseline(self, cam: int = 2) -> float:
@@ -102,7 +102,7 @@ class Calib:
     def disparity_baseline(self, cam: int, explicit: float | None, trained: dict | None,
                            rig_source: str) -> tuple[float, str]:
         """The baseline the depth net's disparities of camera ``cam`` encode, and where it came from:
-        `depth.rig.choose_baseline` over ``explicit`` (``--baseline``), ``trained`` (the training rig of
+        `advo.depth.rig.choose_baseline` over ``explicit`` (``--baseline``), ``trained`` (the training rig of
         ``rig_source``, a checkpoint or cache) and this calibration's stereo pair. InputError when none
         is known."""
         own = self.stereo_baseline(cam) if self.has_stereo_partner(cam) else None
@@ -115,7 +115,7 @@ class Calib:
         return baseline, source
 
     def fx_over_width(self, cam: int = 2) -> float:
-        """``fx / W`` of camera ``cam`` (unchanged by resizing; `depth.rig.disparity_to_depth`)."""
+        """``fx / W`` of camera ``cam`` (unchanged by resizing; `advo.depth.rig.disparity_to_depth`)."""
         return fx_over_width(self._p(cam), self.sizes[cam][0])
 
     def T_cam_cam0(self, cam: int) -> np.ndarray:
@@ -126,7 +126,7 @@ class Calib:
         return T
 
     def scaled(self, W: int, H: int) -> "Calib":
-        """The same cameras for images resized to (W, H): every P mapped by `depth.rig.scale_projection`
+        """The same cameras for images resized to (W, H): every P mapped by `advo.depth.rig.scale_projection`
         (pixel centres kept: ``cx' = (cx + 0.5) * W/W0 - 0.5``). ``fx / W``, the camera offsets and the
         baseline do not change.
         """

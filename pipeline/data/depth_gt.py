@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from depth.errors import InputError
+from advo.depth.errors import InputError
 
 # Godard's evaluation: focal length of the KITTI 2015 images by image width; baseline 0.54 m.
 KITTI2015_FOCAL = {1242: 721.5377, 1241: 718.856, 1224: 707.0493, 1226: 708.2046, 1238: 718.3351}
@@ -82,7 +82,7 @@ def kitti2015_depth(disp_png: str | Path) -> tuple[np.ndarray, float]:
     width = raw.shape[1]
     if width not in KITTI2015_FOCAL:
         raise InputError(f"{disp_png}: image width {width} is not a KITTI 2015 width ({', '.join(map(str, KITTI2015_FOCAL))})")
-    from depth.rig import disparity_to_depth
+    from advo.depth.rig import disparity_to_depth
 
     disp = raw.astype(np.float32) / 256.0  # pixels
     fx = KITTI2015_FOCAL[width]

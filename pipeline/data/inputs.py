@@ -1,6 +1,6 @@
-"""What ``--input`` accepts (``advo run``, ``advo depth predict``), opened as one `pipeline.data.kitti.Sequence`.
+"""What ``--input`` accepts (``advo run``, ``advo depth predict``), opened as one `advo.pipeline.data.kitti.Sequence`.
 
-- a KITTI odometry sequence or raw drive (any form `pipeline.data.kitti.open_sequence` takes);
+- a KITTI odometry sequence or raw drive (any form `advo.pipeline.data.kitti.open_sequence` takes);
 - a folder of images (PNG/JPEG, sorted by name), or one image file;
 - a video file: its frames are decoded once with OpenCV into ``WORK_DIR/frames/`` (reused when complete)
   and then read like a folder of images.
@@ -8,7 +8,7 @@
 Images and videos become a one-camera sequence (camera 2). Their calibration: a KITTI-style ``calib.txt``
 (``calib_file``), or the camera's intrinsics with the stereo baseline the depth net was trained with
 (metric scale comes from that baseline; `advo run` passes the depth checkpoint's training rig unless
-``--baseline`` overrides it, see `depth.rig`): then P3 places a virtual right camera ``baseline`` metres
+``--baseline`` overrides it, see `advo.depth.rig`): then P3 places a virtual right camera ``baseline`` metres
 to the right, so every consumer reads ``calib.baseline()``. With ``need_calib=False`` (``advo depth
 predict``, whose disparities need no camera) images may also come without one: an empty `Calib`.
 """
@@ -20,9 +20,9 @@ from pathlib import Path
 
 import numpy as np
 
-from depth.errors import InputError
-from pipeline.data.calib import Calib, read_odometry_calib
-from pipeline.data.kitti import IMAGE_EXTS, Sequence, open_sequence
+from advo.depth.errors import InputError
+from advo.pipeline.data.calib import Calib, read_odometry_calib
+from advo.pipeline.data.kitti import IMAGE_EXTS, Sequence, open_sequence
 
 log = logging.getLogger(__name__)
 

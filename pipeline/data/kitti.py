@@ -15,7 +15,7 @@ Layouts (auto-detected by `open_sequence`):
 Conventions
 - Camera numbers are 0..3 in both layouts. Frames are the image files of the camera folder holding
   the most images (file stems, sorted); other cameras use the same stems.
-- The calibration is a `pipeline.data.calib.Calib` (its conventions are there).
+- The calibration is a `advo.pipeline.data.calib.Calib` (its conventions are there).
 - Image sizes come from the image files (header only). The raw calibration also states a rectified
   size (``S_rect_0X``); if the images on disk have another size (a resized copy of KITTI), the
   intrinsics are rescaled to the images and a warning is logged.
@@ -34,10 +34,10 @@ from pathlib import Path
 
 import numpy as np
 
-from depth.errors import InputError
-from depth.rig import scale_projection
-from pipeline.data.calib import CAMERAS, Calib, read_calib_file, read_odometry_calib, read_raw_calib
-from vo.pose_io import read_kitti_poses, read_times
+from advo.depth.errors import InputError
+from advo.depth.rig import scale_projection
+from advo.pipeline.data.calib import CAMERAS, Calib, read_calib_file, read_odometry_calib, read_raw_calib
+from advo.vo.pose_io import read_kitti_poses, read_times
 
 log = logging.getLogger(__name__)
 

@@ -4,14 +4,14 @@ Every command calls `check_writable_dir` / `check_writable_file` on the paths it
 after its config is resolved, so an ``--out`` that is an existing regular file, lies under a file, or
 is in a folder the user cannot write fails in one line (`InputError`) before anything is computed or
 written. What cannot be known in advance (a full disk, permissions changed mid-run) is not checked
-here; the atomic writes of `depth.engine.atomic` keep a file either old or complete then.
+here; the atomic writes of `advo.depth.engine.atomic` keep a file either old or complete then.
 """
 from __future__ import annotations
 
 import os
 from pathlib import Path
 
-from depth.errors import InputError
+from advo.depth.errors import InputError
 
 
 def _dir_problem(p: Path, me: str = "it") -> str | None:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import re
 
-from depth.errors import InputError
+from advo.depth.errors import InputError
 
 
 def parse_size(text: str | list[str] | tuple[str, ...]) -> tuple[int, int]:

@@ -1,9 +1,9 @@
 """Stereo pairs for training the depth network, from KITTI sequences on disk.
 
-`StereoPairDataset` reads rectified left/right frames of one or more `pipeline.data.kitti.Sequence`s
+`StereoPairDataset` reads rectified left/right frames of one or more `advo.pipeline.data.kitti.Sequence`s
 (odometry layout ``image_2/image_3``, raw layout ``image_02/image_03``, or the synthetic world, which
 is written in the odometry layout), resizes them to the training size with area interpolation and
-returns the `depth.train` Dataset contract: ``{"left": (3, H, W), "right": (3, H, W)}`` float32 RGB
+returns the `advo.depth.train` Dataset contract: ``{"left": (3, H, W), "right": (3, H, W)}`` float32 RGB
 in [0, 1]. Resizing keeps disparity as a fraction of width, so the labels-free loss is unaffected.
 """
 from __future__ import annotations
@@ -14,8 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
-from depth.errors import InputError
-from pipeline.data.kitti import Sequence, open_sequence, sequence_names
+from advo.depth.errors import InputError
+from advo.pipeline.data.kitti import Sequence, open_sequence, sequence_names
 
 log = logging.getLogger(__name__)
 
@@ -60,7 +60,7 @@ def open_sequences(conf: StereoDataConfig) -> list[Sequence]:
 
 def rig_meta(sequences: list[Sequence], cams: tuple[int, int] = (2, 3)) -> dict[str, float]:
     """The training rig as the checkpoint records it: mean stereo baseline (m) and fx / W (read back by
-    `depth.rig.training_rig`)."""
+    `advo.depth.rig.training_rig`)."""
     baselines = np.array([s.calib.baseline(*cams) for s in sequences])
     fx_over_w = np.array([s.calib.fx_over_width(cams[0]) for s in sequences])
     if baselines.max() > 1.05 * baselines.min():

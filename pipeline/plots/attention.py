@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from depth.engine.atomic import atomic_write_bytes
+from advo.depth.engine.atomic import atomic_write_bytes
 
 DISPARITY_RANGE = 0.3  # fraction of width shown as white
 
@@ -45,7 +45,7 @@ def overlay(x: np.ndarray, attention: np.ndarray, kind: str) -> np.ndarray:
 
 
 class AttentionWriter:
-    """The ``on_attention`` callback of `vo.inference.PosePredictor.run_sequence`: writes DIR/%06d.png."""
+    """The ``on_attention`` callback of `advo.vo.inference.PosePredictor.run_sequence`: writes DIR/%06d.png."""
 
     def __init__(self, out_dir: str | os.PathLike, kind: str):
         self.out_dir, self.kind = Path(out_dir), kind

@@ -4,7 +4,7 @@ Per sequence ``SEQ``:
 - ``SEQ_trajectory.png``: x-z plane (bird's eye, the KITTI camera's y axis points down) of the
   ground truth and every method, start marked, like AD-VO's Fig. 3;
 - ``SEQ_errors.png``: translation error [%] and rotation error [deg/m] against sub-sequence length
-  [m] and against speed [km/h], with the devkit's bins (`vo.devkit.errors_by_length`,
+  [m] and against speed [km/h], with the devkit's bins (`advo.vo.devkit.errors_by_length`,
   `errors_by_speed`; a bin needs at least 3 sub-sequences).
 With several sequences also ``all_errors.png``, the same over the pooled sub-sequences.
 """
@@ -14,8 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
-from depth.engine.atomic import atomic_open
-from vo import devkit
+from advo.depth.engine.atomic import atomic_open
+from advo.vo import devkit
 
 _GT_STYLE = dict(color="black", lw=1.5, label="ground truth")
 
@@ -74,7 +74,7 @@ def plot_errors(path: Path, title: str, errors: dict[str, devkit.SegmentErrors])
 
 
 def save_plots(ev, out_dir: Path) -> list[Path]:
-    """All plots of an `pipeline.stages.evaluate.Evaluation` into ``out_dir``; returns the files written."""
+    """All plots of an `advo.pipeline.stages.evaluate.Evaluation` into ``out_dir``; returns the files written."""
     out_dir.mkdir(parents=True, exist_ok=True)
     written = []
     for s in ev.seqs:

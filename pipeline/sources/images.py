@@ -1,8 +1,8 @@
-"""The non-disparity inputs of the AD-VO ablations, read from KITTI-layout images (`pipeline.data.kitti`).
+"""The non-disparity inputs of the AD-VO ablations, read from KITTI-layout images (`advo.pipeline.data.kitti`).
 
-- `RGBFrames(seq, size)`: a `vo.sources.FrameSequence`, ``frames[i]`` -> float32 (3, H, W) RGB in [0, 1]
+- `RGBFrames(seq, size)`: a `advo.vo.sources.FrameSequence`, ``frames[i]`` -> float32 (3, H, W) RGB in [0, 1]
   at ``size`` = (W, H) (OpenCV area resize), for the RGB-VO row.
-- `FlowPairs(seq, size)`: a `vo.sources.PairSequence`, ``flows.pair(i, j)`` -> float32 (2, H, W): dense
+- `FlowPairs(seq, size)`: a `advo.vo.sources.PairSequence`, ``flows.pair(i, j)`` -> float32 (2, H, W): dense
   optical flow from frame i to frame j (OpenCV Farneback on the grey images at ``size``), both
   components divided by the width W, computed on the fly - the P-CNN / Flowdometry-style input.
 
@@ -16,7 +16,7 @@ from collections import OrderedDict
 
 import numpy as np
 
-from pipeline.sources.stream import SequenceStream
+from advo.pipeline.sources.stream import SequenceStream
 
 FARNEBACK = {"pyr_scale": 0.5, "levels": 4, "winsize": 15, "iterations": 3, "poly_n": 5, "poly_sigma": 1.2, "flags": 0}
 
@@ -31,7 +31,7 @@ def _resized(image: np.ndarray, size: tuple[int, int]) -> np.ndarray:
 
 
 class RGBFrames(SequenceStream):
-    """Camera ``cam`` of a `pipeline.data.kitti.Sequence` as float32 (3, H, W) in [0, 1] at ``size``."""
+    """Camera ``cam`` of a `advo.pipeline.data.kitti.Sequence` as float32 (3, H, W) in [0, 1] at ``size``."""
 
     def __init__(self, seq, size: tuple[int, int], cam: int = 2):
         super().__init__(seq, size, cam)
@@ -42,7 +42,7 @@ class RGBFrames(SequenceStream):
 
 
 class FlowPairs(SequenceStream):
-    """Farneback flow of frame pairs of a `pipeline.data.kitti.Sequence` at ``size``: (2, H, W) / W."""
+    """Farneback flow of frame pairs of a `advo.pipeline.data.kitti.Sequence` at ``size``: (2, H, W) / W."""
 
     def __init__(self, seq, size: tuple[int, int], cam: int = 2, keep: int = 4):
         super().__init__(seq, size, cam)

@@ -3,7 +3,7 @@
     source = LiveDisparity("depth.pt", "data/kitti", size=(512, 256))
     seq = source.sequence("09"); len(seq); seq.shape; seq[i] -> float32 (H, W)
 
-Frames go through the same `pipeline.cache.frames.disparity_batch` as ``advo cache`` (same resize,
+Frames go through the same `advo.pipeline.cache.frames.disparity_batch` as ``advo cache`` (same resize,
 same network call, same float16 rounding unless ``round_fp16=False``), so the live source and a cache
 built from the same checkpoint give the same values. A small LRU keeps the last frames: VO reads frame i twice
 (pairs (i-1, i) and (i, i+1)).
@@ -17,10 +17,10 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from depth.engine.device import resolve_device
-from depth.errors import InputError
-from pipeline.cache.frames import disparity_batch, prepare_image
-from pipeline.cache.model import Predictor, load_predictor
+from advo.depth.engine.device import resolve_device
+from advo.depth.errors import InputError
+from advo.pipeline.cache.frames import disparity_batch, prepare_image
+from advo.pipeline.cache.model import Predictor, load_predictor
 
 
 class LiveSequence:
@@ -89,7 +89,7 @@ class LiveDisparity:
                  channels_last: bool = True, precision: str = "auto"):
         self.device = resolve_device(device)
         if isinstance(model, (str, os.PathLike)):
-            from depth.engine.precision import resolve_precision
+            from advo.depth.engine.precision import resolve_precision
 
             model = load_predictor(model, self.device, post_process, resolve_precision(precision, self.device, channels_last))
         self.predictor = model
@@ -100,8 +100,8 @@ class LiveDisparity:
 
     @property
     def training_rig(self) -> dict | None:
-        """The rig the network was trained on (`depth.rig.training_rig` of its checkpoint's meta), or None."""
-        from depth.rig import training_rig
+        """The rig the network was trained on (`advo.depth.rig.training_rig` of its checkpoint's meta), or None."""
+        from advo.depth.rig import training_rig
 
         return training_rig(getattr(self.predictor, "meta", None))
 
@@ -112,7 +112,7 @@ class LiveDisparity:
         return disp.numpy().astype(np.float32, copy=False)
 
     def sequence(self, name: str, cam: int | None = None) -> LiveSequence:
-        from pipeline.data.kitti import open_sequence
+        from advo.pipeline.data.kitti import open_sequence
 
         cam = self.cam if cam is None else int(cam)
         seq = open_sequence(self.data_root, name)

@@ -1,10 +1,10 @@
-"""Oracle disparity: the synthetic world's exact depth as a `vo.sources.DisparitySource` (upper bound).
+"""Oracle disparity: the synthetic world's exact depth as a `advo.vo.sources.DisparitySource` (upper bound).
 
     source = OracleDisparity("synth-root", size=(320, 96))
     seq = source.sequence("09")            # len(seq), seq.shape == (96, 320)
     d = seq[0]                             # float32 (96, 320), disparity as a fraction of image width
 
-disparity_frac = (fx / W) * B / depth (`depth.rig.depth_to_disparity`) with fx, W of the camera's
+disparity_frac = (fx / W) * B / depth (`advo.depth.rig.depth_to_disparity`) with fx, W of the camera's
 calibration and B the baseline of the camera and its stereo partner (`Calib.stereo_baseline`: 2-3 for
 the colour cameras), 0 where the depth is 0 (sky, no surface).
 
@@ -21,10 +21,10 @@ from pathlib import Path
 
 import numpy as np
 
-from depth.rig import depth_to_disparity, stereo_partner
-from depth.errors import InputError
-from pipeline.data.kitti import open_sequence
-from pipeline.sources.stream import SequenceStream
+from advo.depth.rig import depth_to_disparity, stereo_partner
+from advo.depth.errors import InputError
+from advo.pipeline.data.kitti import open_sequence
+from advo.pipeline.sources.stream import SequenceStream
 
 
 def resize_disparity(disp: np.ndarray, size: tuple[int, int]) -> np.ndarray:
@@ -44,7 +44,7 @@ def resize_disparity(disp: np.ndarray, size: tuple[int, int]) -> np.ndarray:
 
 
 class OracleSequence(SequenceStream):
-    """`vo.sources.FrameSequence` of one sequence: ``seq[i]`` -> float32 (H, W) exact disparity."""
+    """`advo.vo.sources.FrameSequence` of one sequence: ``seq[i]`` -> float32 (H, W) exact disparity."""
 
     def __init__(self, seq, size: tuple[int, int] | None, cam: int):
         super().__init__(seq, size, cam)

@@ -1,7 +1,7 @@
 """The base of the per-frame streams the VO nets read from one camera of a KITTI-layout sequence."""
 from __future__ import annotations
 
-from pipeline.data.kitti import Sequence
+from advo.pipeline.data.kitti import Sequence
 
 
 class SequenceStream:

@@ -1,9 +1,9 @@
 """Where the VO nets' inputs come from: `VOInputs` and the source a net of each input kind reads.
 
 By the net's input kind (`open_frames`):
-- disparity: ``cache`` (a disparity cache of ``advo cache``, `pipeline.cache.DisparityCache`) or
-  ``oracle`` (exact depth of a synthetic root, `pipeline.sources.oracle`);
-- rgb, flow: the images of camera ``cam`` under ``data`` (`pipeline.sources.images`).
+- disparity: ``cache`` (a disparity cache of ``advo cache``, `advo.pipeline.cache.DisparityCache`) or
+  ``oracle`` (exact depth of a synthetic root, `advo.pipeline.sources.oracle`);
+- rgb, flow: the images of camera ``cam`` under ``data`` (`advo.pipeline.sources.images`).
 Poses (training only, `load_poses`): ``poses/NN.txt`` under ``poses`` if given, else the sequence's own
 (``data``, else ``oracle``). Timestamps for TUM (`timestamps`): the sequence's ``times.txt`` when a root
 is known, else 10 Hz.
@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from depth.errors import InputError
+from advo.depth.errors import InputError
 
 log = logging.getLogger(__name__)
 
@@ -37,23 +37,23 @@ class VOInputs:
 
 
 def open_frames(kind: str, name: str, inputs: VOInputs, size: tuple[int, int]):
-    """The `vo.sources` sequence of ``name`` that a net of input ``kind`` reads."""
+    """The `advo.vo.sources` sequence of ``name`` that a net of input ``kind`` reads."""
     if kind == "disparity":
         if inputs.cache and inputs.oracle:
             raise InputError("give either --cache or --oracle for a disparity net, not both")
         if inputs.cache:
-            from pipeline.cache import DisparityCache
+            from advo.pipeline.cache import DisparityCache
 
             return DisparityCache(inputs.cache).sequence(name, inputs.cam)
         if inputs.oracle:
-            from pipeline.sources.oracle import OracleDisparity
+            from advo.pipeline.sources.oracle import OracleDisparity
 
             return OracleDisparity(inputs.oracle, size, inputs.cam).sequence(name)
         raise InputError("a disparity net needs --cache CACHE_DIR (advo cache) or --oracle SYNTH_ROOT")
     if not inputs.data:
         raise InputError(f"an {kind} net reads images: give --data ROOT (KITTI layout)")
-    from pipeline.data.kitti import open_sequence
-    from pipeline.sources.images import FlowPairs, RGBFrames
+    from advo.pipeline.data.kitti import open_sequence
+    from advo.pipeline.sources.images import FlowPairs, RGBFrames
 
     seq = open_sequence(inputs.data, name)
     if not seq.has_camera(inputs.cam):
@@ -64,13 +64,13 @@ def open_frames(kind: str, name: str, inputs: VOInputs, size: tuple[int, int]):
 def load_poses(name: str, inputs: VOInputs) -> np.ndarray:
     """(N, 4, 4) ground-truth T_w_cam0 of sequence ``name``."""
     if inputs.poses:
-        from vo.pose_io import read_kitti_poses
+        from advo.vo.pose_io import read_kitti_poses
 
         return read_kitti_poses(Path(inputs.poses) / f"{name}.txt")
     root = inputs.root()
     if not root:
         raise InputError(f"sequence {name}: no ground-truth poses (give --data ROOT or --poses DIR)")
-    from pipeline.data.kitti import open_sequence
+    from advo.pipeline.data.kitti import open_sequence
 
     seq = open_sequence(root, name)
     if seq.poses is None:
@@ -82,7 +82,7 @@ def timestamps(name: str, n: int, inputs: VOInputs) -> np.ndarray:
     """(n,) seconds of sequence ``name`` for TUM files: its ``times.txt`` when it has one of n rows, else 10 Hz."""
     root = inputs.root()
     if root:
-        from pipeline.data.kitti import open_sequence
+        from advo.pipeline.data.kitti import open_sequence
 
         seq = open_sequence(root, name)
         if seq.timestamps is not None and len(seq.timestamps) == n:

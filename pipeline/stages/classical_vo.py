@@ -1,8 +1,8 @@
-"""``advo baseline``: the classical VO (`pipeline.classical`) on a KITTI-layout sequence on disk.
+"""``advo baseline``: the classical VO (`advo.pipeline.classical`) on a KITTI-layout sequence on disk.
 
 Writes ``OUT/<seq>.txt`` (KITTI rows), ``OUT/<seq>_tum.txt``, ``OUT/<seq>_baseline.yaml`` (config) and
 ``OUT/<seq>_baseline.json`` (counts). Scale "disparity" reads depth from a disparity cache (metres by
-`depth.rig` with the stereo baseline the disparities encode) or the synthetic world's exact depth.
+`advo.depth.rig` with the stereo baseline the disparities encode) or the synthetic world's exact depth.
 """
 from __future__ import annotations
 
@@ -11,9 +11,9 @@ from pathlib import Path
 
 import numpy as np
 
-from depth.errors import InputError
-from pipeline.classical.config import ClassicalVOConfig
-from pipeline.classical.odometry import classical_vo
+from advo.depth.errors import InputError
+from advo.pipeline.classical.config import ClassicalVOConfig
+from advo.pipeline.classical.odometry import classical_vo
 
 log = logging.getLogger(__name__)
 
@@ -44,7 +44,7 @@ class _CachedDepth:
         return len(self.disp)
 
     def __getitem__(self, i: int) -> np.ndarray:
-        from depth.rig import disparity_to_depth
+        from advo.depth.rig import disparity_to_depth
 
         return disparity_to_depth(self.disp[i], self.fx_over_w, self.baseline)
 
@@ -54,10 +54,10 @@ def main(conf: ClassicalVOConfig) -> Path:
     OUT/<seq>_baseline.yaml (config) and OUT/<seq>_baseline.json (counts); returns the KITTI file."""
     import json
 
-    from depth.engine.atomic import atomic_write_text
-    from depth.engine.config import save_config
-    from pipeline.data.kitti import open_sequence
-    from vo.pose_io import write_kitti_poses, write_tum
+    from advo.depth.engine.atomic import atomic_write_text
+    from advo.depth.engine.config import save_config
+    from advo.pipeline.data.kitti import open_sequence
+    from advo.vo.pose_io import write_kitti_poses, write_tum
 
     conf.check()
     if not conf.data:
@@ -67,7 +67,7 @@ def main(conf: ClassicalVOConfig) -> Path:
     K = seq.calib.K(cam)
     H, W = seq.image(0, cam).shape[:2]
     if seq.calib.image_size(cam) != (W, H):
-        from depth.rig import scale_intrinsics
+        from advo.depth.rig import scale_intrinsics
 
         K = scale_intrinsics(K, seq.calib.image_size(cam), (W, H))
     depths = None
@@ -75,8 +75,8 @@ def main(conf: ClassicalVOConfig) -> Path:
         if conf.oracle:
             depths = _Frames(seq, cam, "depth")
         else:
-            from depth.rig import fx_over_width
-            from pipeline.cache import DisparityCache
+            from advo.depth.rig import fx_over_width
+            from advo.pipeline.cache import DisparityCache
 
             cache = DisparityCache(conf.cache)
             B, _ = seq.calib.disparity_baseline(cam, conf.baseline, cache.training_rig, str(cache.path))

@@ -1,7 +1,7 @@
 """`advo demo`: the whole pipeline on the embedded default, with no arguments and no downloads.
 
 Synthesizes a procedural drive (a seed no shipped weight was trained on) in KITTI's odometry layout,
-runs `pipeline.stages.run` on it with the shipped synthetic-world weights, and prints the devkit table against
+runs `advo.pipeline.stages.run` on it with the shipped synthetic-world weights, and prints the devkit table against
 the drive's exact ground truth. Everything goes under ``out`` (default ``./advo-demo``).
 """
 from __future__ import annotations
@@ -24,21 +24,21 @@ class DemoConfig:
     precision: str = "auto"  # auto | fp32 | bf16 | fp16 (depth.engine.precision)
 
     def __post_init__(self) -> None:
-        from depth.engine.ranges import check_ranges
+        from advo.depth.engine.ranges import check_ranges
 
         check_ranges(self, {"frames": ">=2"})  # a trajectory needs two frames
 
 
 def main(conf: DemoConfig) -> Path:
     """Run the demo; returns the output folder (`table` gives its devkit table)."""
-    from depth.engine.checkpoint import load_checkpoint
-    from depth.engine.device import resolve_device
-    from depth.engine.precision import resolve_precision
-    from pipeline.stages.run import RunConfig
-    from pipeline.stages.run import main as run_main
-    from pipeline.synth import SynthConfig
-    from pipeline.synth import main as synth_main
-    from pipeline.weights import shipped
+    from advo.depth.engine.checkpoint import load_checkpoint
+    from advo.depth.engine.device import resolve_device
+    from advo.depth.engine.precision import resolve_precision
+    from advo.pipeline.stages.run import RunConfig
+    from advo.pipeline.stages.run import main as run_main
+    from advo.pipeline.synth import SynthConfig
+    from advo.pipeline.synth import main as synth_main
+    from advo.pipeline.weights import shipped
 
     resolve_precision(conf.precision, resolve_device(conf.device))  # a bad --device fails before synthesising
     out = Path(conf.out)
@@ -54,7 +54,7 @@ def main(conf: DemoConfig) -> Path:
 
 def table(conf: DemoConfig) -> str:
     """The devkit table of the demo's trajectory against the drive's exact ground truth (after `main`)."""
-    from pipeline.stages.evaluate import EvalConfig, evaluate, format_table
+    from advo.pipeline.stages.evaluate import EvalConfig, evaluate, format_table
 
     out = Path(conf.out)
     return format_table(evaluate(EvalConfig(gt=str(out / "data" / "poses" / "00.txt"), pred=(str(out / "trajectory.txt"),))))

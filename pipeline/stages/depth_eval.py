@@ -1,9 +1,9 @@
 """``advo depth eval``: Eigen/Godard depth metrics of the disparity network.
 
 `main(DepthEvalConfig) -> OUT/metrics.json`: against the synthetic world's exact depth, projected KITTI
-velodyne scans or KITTI 2015 disparities (`pipeline.data.depth_gt`); `evaluate` returns the same report
+velodyne scans or KITTI 2015 disparities (`advo.pipeline.data.depth_gt`); `evaluate` returns the same report
 (and writes it only with ``out``: ``advo depth eval`` without ``--out`` prints it).
-Depth = (fx / W) * baseline / disparity with the baseline of `depth.rig.choose_baseline` (``baseline``,
+Depth = (fx / W) * baseline / disparity with the baseline of `advo.depth.rig.choose_baseline` (``baseline``,
 else the checkpoint's training rig, else each data set's own calibration).
 """
 from __future__ import annotations
@@ -14,14 +14,14 @@ from pathlib import Path
 
 import numpy as np
 
-from depth.engine.atomic import atomic_write_text
-from depth.engine.config import save_config
-from depth.engine.ranges import check_ranges
-from depth.errors import InputError
-from depth.metrics import GODARD_EIGEN_K, METRIC_NAMES, evaluate_depth, mean_metrics
-from depth.rig import choose_baseline, disparity_to_depth, training_rig
-from pipeline.data.kitti import open_sequence, sequence_names
-from pipeline.stages.depth_predict import predict_batches
+from advo.depth.engine.atomic import atomic_write_text
+from advo.depth.engine.config import save_config
+from advo.depth.engine.ranges import check_ranges
+from advo.depth.errors import InputError
+from advo.depth.metrics import GODARD_EIGEN_K, METRIC_NAMES, evaluate_depth, mean_metrics
+from advo.depth.rig import choose_baseline, disparity_to_depth, training_rig
+from advo.pipeline.data.kitti import open_sequence, sequence_names
+from advo.pipeline.stages.depth_predict import predict_batches
 
 NOT_COMPARABLE = ("synthetic-world numbers are NOT comparable with Godard et al.'s KITTI Eigen-split result "
                   "(K-only, 80 m cap, Garg crop: abs rel 0.148, sq rel 1.344, RMSE 5.927, RMSE log 0.247, d<1.25 0.803)")
@@ -71,7 +71,7 @@ class EvalSet:
 
 def eval_sets(conf: DepthEvalConfig) -> list[EvalSet]:
     """Resolve ``conf.data`` into image sets with ground truth (InputError when none is available)."""
-    from pipeline.data.depth_gt import KITTI2015_BASELINE, kitti2015_depth, kitti2015_frames, velodyne_depth
+    from advo.pipeline.data.depth_gt import KITTI2015_BASELINE, kitti2015_depth, kitti2015_frames, velodyne_depth
 
     root = Path(conf.data)
     if not conf.data or not root.exists():
@@ -160,7 +160,7 @@ def main(conf: DepthEvalConfig) -> Path:
 def evaluate(conf: DepthEvalConfig) -> dict:
     """Evaluate and return {"caps": {"80": metrics, ...}, "sequences": {...}, ...}; with ``out`` also writes
     ``OUT/metrics.json`` (this report) and ``OUT/config.yaml``."""
-    from depth.inference import DisparityPredictor
+    from advo.depth.inference import DisparityPredictor
 
     predictor = DisparityPredictor.from_checkpoint(conf.ckpt, device=conf.device, post_process=conf.post_process,
                                                    precision=conf.precision)

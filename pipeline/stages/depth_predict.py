@@ -1,12 +1,12 @@
-"""``advo depth predict``: the disparity network over any ``--input`` (`pipeline.data.inputs`).
+"""``advo depth predict``: the disparity network over any ``--input`` (`advo.pipeline.data.inputs`).
 
 `main(DepthPredictConfig)`: per frame ``disparity/STEM.npy`` (float32 PIXELS at the input resolution),
 ``preview/STEM.png`` (coloured) and, when the calibration is known, ``depth/STEM.npy`` (float32 metres,
 depth = fx * baseline / disparity), then ``summary.json`` and ``config.yaml``.
 
-Baseline of depth = fx * baseline / disparity: `depth.rig.choose_baseline`: ``baseline`` when given, else
+Baseline of depth = fx * baseline / disparity: `advo.depth.rig.choose_baseline`: ``baseline`` when given, else
 the training rig's (stored in the checkpoint: the network's disparities are those that rig would see),
-else the input's calib (the camera and its stereo partner, `depth.rig.stereo_partner`).
+else the input's calib (the camera and its stereo partner, `advo.depth.rig.stereo_partner`).
 """
 from __future__ import annotations
 
@@ -18,11 +18,11 @@ from typing import Iterator
 
 import numpy as np
 
-from depth.engine.atomic import atomic_open, atomic_write_text
-from depth.engine.config import save_config
-from depth.engine.ranges import check_ranges
-from depth.errors import InputError
-from depth.rig import choose_baseline, disparity_to_depth, training_rig
+from advo.depth.engine.atomic import atomic_open, atomic_write_text
+from advo.depth.engine.config import save_config
+from advo.depth.engine.ranges import check_ranges
+from advo.depth.errors import InputError
+from advo.depth.rig import choose_baseline, disparity_to_depth, training_rig
 
 log = logging.getLogger(__name__)
 
@@ -59,8 +59,8 @@ class FrameSource:
 
 
 def open_frames(conf: DepthPredictConfig) -> FrameSource:
-    """Resolve ``conf.input`` with `pipeline.data.inputs.open_input` (a video is decoded into ``OUT/frames/``)."""
-    from pipeline.data.inputs import open_input
+    """Resolve ``conf.input`` with `advo.pipeline.data.inputs.open_input` (a video is decoded into ``OUT/frames/``)."""
+    from advo.pipeline.data.inputs import open_input
 
     seq = open_input(conf.input, seq=conf.seq, calib_file=conf.calib, work_dir=conf.out, max_frames=conf.max_frames,
                      need_calib=False)
@@ -117,7 +117,7 @@ def main(conf: DepthPredictConfig) -> Path:
     """Write disparity (pixels), previews and depth for every frame; returns the output folder."""
     from tqdm import tqdm
 
-    from depth.inference import DisparityPredictor
+    from advo.depth.inference import DisparityPredictor
 
     if not conf.out:
         raise InputError("--out: no output folder given")

@@ -1,7 +1,7 @@
 """``advo depth train``: the disparity network trained on stereo pairs of KITTI / the synthetic world.
 
-`main(DepthTrainStageConfig) -> OUT/model.pt`: stereo pairs (`pipeline.data.stereo_pairs`) ->
-`depth.train.train` -> ``OUT/model.pt`` (+ checkpoints, history, ``OUT/config.yaml``: this config,
+`main(DepthTrainStageConfig) -> OUT/model.pt`: stereo pairs (`advo.pipeline.data.stereo_pairs`) ->
+`advo.depth.train.train` -> ``OUT/model.pt`` (+ checkpoints, history, ``OUT/config.yaml``: this config,
 resolved). A resume compares the data and training settings with the run's own; only where the run is
 (``out``) and ``resume`` itself may differ.
 """
@@ -10,11 +10,11 @@ from __future__ import annotations
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
-from depth.engine.checkpoint import training_checkpoint
-from depth.engine.config import config_differences, load_yaml, save_config, to_dict
-from depth.errors import InputError
-from depth.train import DepthTrainConfig
-from pipeline.data.stereo_pairs import StereoDataConfig, StereoPairDataset, rig_meta
+from advo.depth.engine.checkpoint import training_checkpoint
+from advo.depth.engine.config import config_differences, load_yaml, save_config, to_dict
+from advo.depth.errors import InputError
+from advo.depth.train import DepthTrainConfig
+from advo.pipeline.data.stereo_pairs import StereoDataConfig, StereoPairDataset, rig_meta
 
 
 @dataclass(frozen=True)
@@ -33,10 +33,10 @@ RUN_KEYS = ("out", "resume")  # where and how a run starts, not what it trains: 
 
 def main(conf: DepthTrainStageConfig) -> Path:
     """Train the network on ``conf.data``; returns ``OUT/model.pt``. Refuses to overwrite a run."""
-    from depth.engine import distributed
-    from depth.engine.device import resolve_device
-    from depth.engine.precision import resolve_precision
-    from depth.train import train
+    from advo.depth.engine import distributed
+    from advo.depth.engine.device import resolve_device
+    from advo.depth.engine.precision import resolve_precision
+    from advo.depth.train import train
 
     # The saved config records the precision that runs (auto -> bf16 here), so a resume keeps it.
     precision = resolve_precision(conf.train.precision, resolve_device(conf.train.device), conf.train.channels_last)

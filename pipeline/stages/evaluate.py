@@ -25,7 +25,7 @@ Outputs: `format_table` (per-sequence table for one method; the paper's side-by-
 ``t_err [%] / r_err [deg/m]`` pair per method, for several), the JSON of ``--json``
 (``{"sequences": {seq: metrics}, "avg": {...}, "std": {...}}``; several methods:
 ``{"methods": {name: that}}``; NaN, e.g. for a sequence shorter than 100 m, is written as null), and
-the plots of ``--plots`` (`pipeline.plots.odometry`).
+the plots of ``--plots`` (`advo.pipeline.plots.odometry`).
 """
 from __future__ import annotations
 
@@ -38,10 +38,10 @@ from pathlib import Path
 
 import numpy as np
 
-from depth.engine.atomic import atomic_write_text
-from depth.errors import InputError
-from vo import devkit
-from vo.pose_io import read_kitti_poses, read_poses
+from advo.depth.engine.atomic import atomic_write_text
+from advo.depth.errors import InputError
+from advo.vo import devkit
+from advo.vo.pose_io import read_kitti_poses, read_poses
 
 log = logging.getLogger(__name__)
 
@@ -212,7 +212,7 @@ def evaluate(conf: EvalConfig) -> Evaluation:
             raise InputError(f"{p}: {what} names a directory, expected a file")
         if what == "--plots" and p.exists() and not p.is_dir():
             raise InputError(f"{p}: {what} names a file, expected a directory")
-        from pipeline.data.outputs import check_writable_dir, check_writable_file
+        from advo.pipeline.data.outputs import check_writable_dir, check_writable_file
 
         (check_writable_file if what == "--json" else check_writable_dir)(p, f"{what} output")
     seqs, gt_files, methods = _resolve(conf)
@@ -298,7 +298,7 @@ def write_outputs(ev: Evaluation) -> Path | None:
     """Plots (if asked) and the JSON (if asked, atomically); returns the JSON path or None."""
     conf = ev.conf
     if conf.plots:
-        from pipeline.plots.odometry import save_plots
+        from advo.pipeline.plots.odometry import save_plots
 
         save_plots(ev, Path(conf.plots))
     if conf.json:

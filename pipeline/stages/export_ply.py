@@ -16,9 +16,9 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.cloud.config import CloudConfig
-from depth.errors import InputError
-from pipeline.data.kitti import CameraImages
+from advo.pipeline.cloud.config import CloudConfig
+from advo.depth.errors import InputError
+from advo.pipeline.data.kitti import CameraImages
 
 log = logging.getLogger(__name__)
 
@@ -50,7 +50,7 @@ class _ExactDepth(CameraImages):
 def load_trajectory(spec: str, seq) -> tuple[np.ndarray, list[int]]:
     """``spec`` (a file or "gt") -> (poses (N, 4, 4) T_w_cam0 with NaN rows for frames it lacks,
     frame indices it has). N = len(seq); a 12-column file must have exactly one row per frame."""
-    from vo.pose_io import read_poses
+    from advo.vo.pose_io import read_poses
 
     n = len(seq)
     if not spec:
@@ -73,7 +73,7 @@ def load_trajectory(spec: str, seq) -> tuple[np.ndarray, list[int]]:
 
 def _intrinsics(seq, cam: int) -> np.ndarray:
     """K of camera ``cam`` at the size of its image files."""
-    from depth.rig import scale_intrinsics
+    from advo.depth.rig import scale_intrinsics
 
     calib = seq.calib
     K = calib.K(cam)
@@ -87,7 +87,7 @@ def _intrinsics(seq, cam: int) -> np.ndarray:
 def resolve_inputs(conf: ExportConfig):
     """Open everything `main` needs, failing early with one-line InputErrors. Returns a dict of
     build_cloud keyword arguments plus ``frames`` and ``seq``."""
-    from pipeline.data.kitti import open_sequence
+    from advo.pipeline.data.kitti import open_sequence
 
     sources = [conf.cache is not None, conf.checkpoint is not None, bool(conf.exact_depth)]
     if sum(sources) != 1:
@@ -107,12 +107,12 @@ def resolve_inputs(conf: ExportConfig):
         kwargs["depths"] = _ExactDepth(seq, cam)
     else:
         if conf.cache is not None:
-            from pipeline.cache import DisparityCache
+            from advo.pipeline.cache import DisparityCache
 
             source = DisparityCache(conf.cache)
             disp = source.sequence(seq.name, cam)
         else:
-            from pipeline.sources.live import LiveDisparity, LiveSequence
+            from advo.pipeline.sources.live import LiveDisparity, LiveSequence
 
             source = LiveDisparity(conf.checkpoint, conf.data, cam=cam, device=conf.device)
             disp = LiveSequence(source, seq, cam)
@@ -126,8 +126,8 @@ def resolve_inputs(conf: ExportConfig):
 
 def main(conf: ExportConfig) -> Path:
     """Write the cloud (and ``<stem>_mesh.ply`` with ``cloud.mesh``) and ``<stem>.yaml``; returns the PLY path."""
-    from depth.engine.config import save_config
-    from pipeline.cloud.build import build_cloud, write_cloud
+    from advo.depth.engine.config import save_config
+    from advo.pipeline.cloud.build import build_cloud, write_cloud
 
     conf.cloud.check()
     out = Path(conf.out)

@@ -4,13 +4,13 @@
 
 Writes under ``out``: ``trajectory.txt`` (KITTI 12 columns, one row per frame), ``trajectory_tum.txt``,
 ``trajectory.png`` (x-z, with ground truth when the sequence has poses), ``cloud.ply`` (binary, coloured),
-``cloud.png`` (a top view and a perspective view of the cloud, `pipeline.cloud.picture`),
+``cloud.png`` (a top view and a perspective view of the cloud, `advo.pipeline.cloud.picture`),
 ``metrics.json`` (``advo eval --json`` schema) when there is ground truth, ``run_config.yaml`` and the
 disparity cache under ``cache/`` (reused by a later run with the same depth checkpoint and the same input; a
 sequence cached from another input, by its fingerprint, is recomputed). With ``rotation_fallback="classical"``
 (the default) the pairs that turn in front of a near surface take the classical two-view rotation, every
 other pair's rotation is blended halfway toward it, and every pair's step length halfway toward the tracker's
-metric one (`pipeline.classical.fallback`); ``summary.json`` counts all three; ``"none"`` keeps AD-VO's alone.
+metric one (`advo.pipeline.classical.fallback`); ``summary.json`` counts all three; ``"none"`` keeps AD-VO's alone.
 """
 from __future__ import annotations
 
@@ -25,13 +25,13 @@ from pathlib import Path
 
 import numpy as np
 
-from depth.engine.atomic import atomic_write_text
-from depth.engine.config import save_config
-from depth.engine.ranges import check_ranges
-from pipeline.classical.config import ClassicalVOConfig
-from pipeline.classical.fallback import RotationFallbackConfig
-from pipeline.cloud.config import CloudConfig
-from depth.errors import InputError
+from advo.depth.engine.atomic import atomic_write_text
+from advo.depth.engine.config import save_config
+from advo.depth.engine.ranges import check_ranges
+from advo.pipeline.classical.config import ClassicalVOConfig
+from advo.pipeline.classical.fallback import RotationFallbackConfig
+from advo.pipeline.cloud.config import CloudConfig
+from advo.depth.errors import InputError
 
 log = logging.getLogger(__name__)
 # `advo baseline`'s classical VO defaults: the base of the fallback's tracker (`fallback_tracker`), which the worker
@@ -49,10 +49,10 @@ ROTATION_FALLBACKS = ("classical", "none")
 
 @dataclass(frozen=True)
 class RunConfig:
-    """``input``: KITTI sequence/drive, image folder or video (see `pipeline.data.inputs`); ``seq`` picks a
+    """``input``: KITTI sequence/drive, image folder or video (see `advo.pipeline.data.inputs`); ``seq`` picks a
     sequence under a KITTI root. Image folders/videos need ``intrinsics`` (fx fy cx cy, pixels of the
     given images) or ``calib``; ``baseline`` (metres) overrides the depth checkpoint's training rig, which
-    sets the metric scale (the rule of `depth.rig`); it is needed only for a checkpoint without that record.
+    sets the metric scale (the rule of `advo.depth.rig`); it is needed only for a checkpoint without that record.
     ``depth_ckpt``/``vo_ckpt`` default to the shipped synthetic-world weights."""
 
     input: str = ""
@@ -71,10 +71,10 @@ class RunConfig:
     # Godard's flip-and-blend, as in the cache the shipped AD-VO is trained on: the depth net twice per
     # frame, measured 1-2 points of t_err better on the validation windows (BENCHMARKS.md); off is ~1.4x faster
     post_process: bool = True
-    # read each frame pair both ways and average (time-symmetric AD-VO nets, `vo.inference`); None: as the
+    # read each frame pair both ways and average (time-symmetric AD-VO nets, `advo.vo.inference`); None: as the
     # VO checkpoint was trained (net.time_symmetric)
     vo_symmetric: bool | None = None
-    # also read each pair flipped left-right and average with the mirrored reading (`vo.inference`); None: as
+    # also read each pair flipped left-right and average with the mirrored reading (`advo.vo.inference`); None: as
     # the VO checkpoint was trained (net.mirror_symmetric)
     vo_mirror: bool | None = None
     # "classical": in turns in front of a near surface, where a disparity-only net reads the least, take the
@@ -101,10 +101,10 @@ def _timed(timings: dict, key: str, start: float) -> None:
 
 def main(conf: RunConfig) -> Path:
     """Run every stage on ``conf.input``; returns the output folder."""
-    from depth.engine.device import resolve_device
-    from depth.engine.precision import resolve_precision
-    from pipeline.data.inputs import open_input
-    from pipeline.weights import shipped
+    from advo.depth.engine.device import resolve_device
+    from advo.depth.engine.precision import resolve_precision
+    from advo.pipeline.data.inputs import open_input
+    from advo.pipeline.weights import shipped
 
     if not conf.input:
         raise InputError("run: no input given")
@@ -112,10 +112,10 @@ def main(conf: RunConfig) -> Path:
     precision = resolve_precision(conf.precision, device)
     out = Path(conf.out)
     # Both checkpoints are checked before anything is written: a broken one must not cost the depth stage.
-    from depth.inference import DisparityPredictor
-    from depth.rig import training_rig
-    from vo.inference import PosePredictor
-    from vo.mirror import principal_axis
+    from advo.depth.inference import DisparityPredictor
+    from advo.depth.rig import training_rig
+    from advo.vo.inference import PosePredictor
+    from advo.vo.mirror import principal_axis
 
     depth_ckpt = Path(conf.depth_ckpt) if conf.depth_ckpt else shipped("depth.pt")
     # loaded once (finite weights checked) and handed to the cache stage
@@ -133,7 +133,7 @@ def main(conf: RunConfig) -> Path:
     baseline, baseline_from = seq.calib.disparity_baseline(cam, conf.baseline, trained, str(depth_ckpt))
     log.info("metric scale: stereo baseline %.4f m (%s)", baseline, baseline_from)
     vo_ckpt = Path(conf.vo_ckpt) if conf.vo_ckpt else shipped("vo.pt")
-    # flipped frames are mirrored about this camera's principal point (`vo.mirror`)
+    # flipped frames are mirrored about this camera's principal point (`advo.vo.mirror`)
     mirror_axis = principal_axis(float(seq.calib.K(cam)[0, 2]), seq.calib.image_size(cam)[0])
     predictor = PosePredictor.from_checkpoint(vo_ckpt, device=device, precision=precision, symmetric=conf.vo_symmetric,
                                              mirror=conf.vo_mirror, mirror_axis=mirror_axis)
@@ -147,9 +147,9 @@ def main(conf: RunConfig) -> Path:
     with _background_tracking(conf, seq, cam) as tracking:
         timings: dict[str, float] = {}
         # Stage 1+2: disparity of every frame, cached on disk under the output (reused when present).
-        from pipeline.cache import CacheConfig, DisparityCache
-        from pipeline.cache import main as cache_main
-        from pipeline.cache.provenance import warn_mismatches
+        from advo.pipeline.cache import CacheConfig, DisparityCache
+        from advo.pipeline.cache import main as cache_main
+        from advo.pipeline.cache.provenance import warn_mismatches
 
         t0 = time.perf_counter()
         cache_conf = CacheConfig(ckpt=str(depth_ckpt), data=str(seq.path), seqs=(seq.name,), out=str(out / "cache"),
@@ -217,7 +217,7 @@ RUN_OUTPUTS = ("trajectory.txt", "trajectory_tum.txt", "trajectory.png", "metric
 
 def _staging_dir(out: Path) -> Path:
     """``OUT/.run.<pid>.tmp/``, after removing the staging folders of runs killed mid-write."""
-    from depth.engine.atomic import remove_stale_temps, temp_prefix
+    from advo.depth.engine.atomic import remove_stale_temps, temp_prefix
 
     remove_stale_temps(out / "run")
     stage = out / f"{temp_prefix(out / 'run')}tmp"
@@ -249,10 +249,10 @@ def _path_length(poses: np.ndarray) -> float:
 
 @contextmanager
 def _background_tracking(conf: RunConfig, seq, cam: int):
-    """`pipeline.classical.background.BackgroundSteps` of camera ``cam`` when the run's fallback reads every pair
+    """`advo.pipeline.classical.background.BackgroundSteps` of camera ``cam`` when the run's fallback reads every pair
     with the essential matrix (a blend, or the opposed steps' check), else None; stopped on leaving, so a failed stage leaves no worker behind."""
-    from pipeline.classical.background import BackgroundSteps
-    from pipeline.data.kitti import CameraImages
+    from advo.pipeline.classical.background import BackgroundSteps
+    from advo.pipeline.data.kitti import CameraImages
 
     wanted = conf.rotation_fallback == "classical" and conf.fallback.tracks_every_pair and conf.fallback.source == "essential"
     tracking = BackgroundSteps(CameraImages(seq, cam), seq.calib.K(cam), fallback_tracker(conf.fallback)) if wanted else None
@@ -265,27 +265,27 @@ def _background_tracking(conf: RunConfig, seq, cam: int):
 
 def apply_classical_fallback(seq, cam: int, poses: np.ndarray, disparity, baseline: float, conf: RotationFallbackConfig,
                              all_steps: list | None = None) -> tuple[np.ndarray, int, int, int]:
-    """AD-VO's poses with the classical two-view rotation in near-facade turns (`pipeline.classical.fallback`),
+    """AD-VO's poses with the classical two-view rotation in near-facade turns (`advo.pipeline.classical.fallback`),
     the rotation of every other read pair blended ``conf.blend`` of the way toward the classical one, and the step
     length of every read pair with enough tracked points on the cached depth blended ``conf.length_blend`` of the
-    way toward that metric length (`pipeline.classical.scale.step_scale`); returns the poses and how many pairs took
+    way toward that metric length (`advo.pipeline.classical.scale.step_scale`); returns the poses and how many pairs took
     the classical rotation, how many had their rotation blended and how many their length. With both blends 0 the
     tracker runs only over the spans that face a near surface (most drives have none), each from a few frames before
     (unless ``conf.opposed`` asks for every pair),
     else over every frame; a pair the tracker failed on (too few inliers) keeps AD-VO's motion. With
     ``conf.translation == "classical"`` a gated pair's step is the classical one at that metric length (AD-VO's
     length where too few points have depth); with ``conf.source`` "pnp" or "joint" the classical motions use the
-    cached depth (`pipeline.classical.pnp`) and are metric as they come. ``all_steps``: the essential-matrix steps
+    cached depth (`advo.pipeline.classical.pnp`) and are metric as they come. ``all_steps``: the essential-matrix steps
     of every pair, already computed by the tracker `fallback_tracker(conf)` gives (`BackgroundSteps`), used for a
     span over the whole drive."""
     from tqdm import tqdm
 
-    from pipeline.classical.fallback import (facing_depth, fallback_mask, opposed_steps, rotation_gap_deg,
+    from advo.pipeline.classical.fallback import (facing_depth, fallback_mask, opposed_steps, rotation_gap_deg,
                                              step_sources, tracked_spans, with_classical_motions)
-    from pipeline.classical.odometry import estimate_steps, to_cam0
-    from pipeline.classical.pnp import pnp_steps
-    from pipeline.data.kitti import CameraImages, FrameSpan
-    from vo.geometry import relative_poses, to_homogeneous
+    from advo.pipeline.classical.odometry import estimate_steps, to_cam0
+    from advo.pipeline.classical.pnp import pnp_steps
+    from advo.pipeline.data.kitti import CameraImages, FrameSpan
+    from advo.vo.geometry import relative_poses, to_homogeneous
 
     calib = seq.calib
     fx_w = calib.fx_over_width(cam)
@@ -356,8 +356,8 @@ def apply_classical_fallback(seq, cam: int, poses: np.ndarray, disparity, baseli
 def _cam0_motion(step, length: float, T_cam_cam0: np.ndarray) -> np.ndarray:
     """A unit essential-matrix `Step` of camera c at ``length`` -> camera 0's motion (4, 4) (a turn moves camera 0 a
     little more or less than camera c)."""
-    from pipeline.classical.odometry import to_cam0
-    from vo.geometry import to_homogeneous
+    from advo.pipeline.classical.odometry import to_cam0
+    from advo.vo.geometry import to_homogeneous
 
     return to_cam0(to_homogeneous(step.R[None], step.t[None] * length), T_cam_cam0)[0]
 
@@ -366,9 +366,9 @@ def _metric_motions(unit_steps: dict, pairs, depths, image_size, T_cam_cam0: np.
                     tracker: ClassicalVOConfig) -> dict[int, np.ndarray]:
     """The metric camera-0 motions (4, 4) of those ``pairs`` whose unit `Step` (``unit_steps[k]``) has enough
     triangulated points on ``depths[k]`` (the depth map of the pair's first frame): the length is the median ratio
-    of the measured to the unit-baseline depth (`pipeline.classical.scale.step_scale`, with the depth range and
+    of the measured to the unit-baseline depth (`advo.pipeline.classical.scale.step_scale`, with the depth range and
     point counts of ``tracker``, the settings that made the steps); pairs without are left out."""
-    from pipeline.classical.scale import step_scale
+    from advo.pipeline.classical.scale import step_scale
 
     out = {}
     for k in pairs:
@@ -389,7 +389,7 @@ class _DepthMaps:
         return self.b - self.a
 
     def __getitem__(self, i: int) -> np.ndarray:
-        from depth.rig import disparity_to_depth
+        from advo.depth.rig import disparity_to_depth
 
         if not 0 <= i < len(self):
             raise IndexError(i)
@@ -398,7 +398,7 @@ class _DepthMaps:
 
 
 def _write_trajectory(out: Path, seq, poses: np.ndarray, plot: bool) -> list[Path]:
-    from vo.pose_io import write_kitti_poses, write_tum
+    from advo.vo.pose_io import write_kitti_poses, write_tum
 
     written = [write_kitti_poses(out / "trajectory.txt", poses)]
     stamps = seq.timestamps if seq.timestamps is not None else np.arange(len(poses)) * 0.1  # KITTI's 10 Hz
@@ -409,7 +409,7 @@ def _write_trajectory(out: Path, seq, poses: np.ndarray, plot: bool) -> list[Pat
 
 
 def _plot_xz(path: Path, seq, poses: np.ndarray) -> Path:
-    from pipeline.plots.odometry import plot_trajectory
+    from advo.pipeline.plots.odometry import plot_trajectory
 
     if seq.poses is not None:
         gt = np.linalg.inv(seq.poses[0]) @ seq.poses  # the estimate starts at the identity
@@ -418,8 +418,8 @@ def _plot_xz(path: Path, seq, poses: np.ndarray) -> Path:
 
 
 def _write_metrics(out: Path, seq, poses: np.ndarray) -> Path:
-    from pipeline.stages.evaluate import metrics_json
-    from vo import devkit
+    from advo.pipeline.stages.evaluate import metrics_json
+    from advo.vo import devkit
 
     gt = np.linalg.inv(seq.poses[0]) @ seq.poses  # the estimate starts at the identity
     doc = metrics_json({seq.name: devkit.evaluate_sequence(gt, poses)})
@@ -431,8 +431,8 @@ def _write_metrics(out: Path, seq, poses: np.ndarray) -> Path:
 def _write_cloud(out: Path, seq, cam: int, poses: np.ndarray, disparity, conf: CloudConfig, baseline: float,
                  picture: bool) -> list[Path]:
     """cloud.ply (+ mesh.ply) and, with ``picture``, cloud.png; returns the paths written."""
-    from pipeline.cloud.build import build_cloud, write_cloud
-    from pipeline.data.kitti import CameraImages
+    from advo.pipeline.cloud.build import build_cloud, write_cloud
+    from advo.pipeline.data.kitti import CameraImages
 
     calib = seq.calib
     # ``baseline``: the one the disparity encodes, chosen in `main` by the rule of depth.rig.
@@ -441,7 +441,7 @@ def _write_cloud(out: Path, seq, cam: int, poses: np.ndarray, disparity, conf: C
     mesh_path = out / "mesh.ply" if conf.mesh else None
     written = [write_cloud(result, out / "cloud.ply", mesh_path)] + ([mesh_path] if result.mesh is not None else [])
     if picture:
-        from pipeline.cloud.picture import save_cloud_picture
+        from advo.pipeline.cloud.picture import save_cloud_picture
 
         # poses are T_w_cam0, so their translations are the camera-0 centres in the cloud's world frame
         written.append(save_cloud_picture(out / "cloud.png", np.asarray(result.cloud.points), np.asarray(result.cloud.colors),

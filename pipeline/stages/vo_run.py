@@ -4,7 +4,7 @@
   (KITTI, 12 values per frame), ``OUT/SEQ_tum.txt`` (TUM), ``OUT/SEQ_run.json`` (frames, seconds, frames
   per second), ``OUT/vo_run_config.yaml`` and, with ``attention``, one coloured overlay per frame.
 
-Where frames, poses and timestamps come from: `pipeline.sources.vo_inputs` (`VOInputs`).
+Where frames, poses and timestamps come from: `advo.pipeline.sources.vo_inputs` (`VOInputs`).
 """
 from __future__ import annotations
 
@@ -14,10 +14,10 @@ import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
-from depth.engine.atomic import atomic_write_text
-from depth.engine.ranges import check_ranges
-from depth.errors import InputError
-from pipeline.sources.vo_inputs import VOInputs, open_frames, timestamps
+from advo.depth.engine.atomic import atomic_write_text
+from advo.depth.engine.ranges import check_ranges
+from advo.depth.errors import InputError
+from advo.pipeline.sources.vo_inputs import VOInputs, open_frames, timestamps
 
 log = logging.getLogger(__name__)
 
@@ -43,8 +43,8 @@ class VORunConfig:
     num_workers: int = 0
     device: str = "auto"
     precision: str = "auto"  # auto | fp32 | bf16 | fp16 (depth.engine.precision); saved resolved
-    symmetric: bool | None = None  # read pairs both ways (`vo.inference`); None: as the net was trained; saved resolved
-    # also read the pairs flipped left-right (`vo.inference`), about the image centre (no calib is read here);
+    symmetric: bool | None = None  # read pairs both ways (`advo.vo.inference`); None: as the net was trained; saved resolved
+    # also read the pairs flipped left-right (`advo.vo.inference`), about the image centre (no calib is read here);
     # None: as the net was trained; saved resolved
     mirror: bool | None = None
     progress: bool = True
@@ -57,8 +57,8 @@ class VORunConfig:
 def main(conf: VORunConfig) -> Path:
     """Every sequence of ``conf.seqs`` -> ``OUT/SEQ.txt`` (KITTI), ``OUT/SEQ_tum.txt``, ``OUT/SEQ_run.json``;
     the resolved config goes to ``OUT/vo_run_config.yaml`` once all are written. Returns ``OUT``."""
-    from depth.engine.config import save_config
-    from vo.inference import PosePredictor
+    from advo.depth.engine.config import save_config
+    from advo.vo.inference import PosePredictor
 
     if not conf.ckpt or not conf.seqs or not conf.out:
         raise InputError("vo run: a checkpoint, at least one sequence and an output folder are needed")
@@ -68,8 +68,8 @@ def main(conf: VORunConfig) -> Path:
         raise InputError(f"{conf.ckpt}: this {predictor.config.input} net has no attention block (--attention needs an AD-VO checkpoint)")
     conf = replace(conf, precision=predictor.precision.name, symmetric=predictor.symmetric, mirror=predictor.mirror)
     if predictor.input_kind == "disparity" and conf.inputs.cache:
-        from pipeline.cache import DisparityCache
-        from pipeline.cache.provenance import warn_mismatches
+        from advo.pipeline.cache import DisparityCache
+        from advo.pipeline.cache.provenance import warn_mismatches
 
         warn_mismatches(predictor.trained_on, DisparityCache(conf.inputs.cache).identity, conf.ckpt, log)
     out = Path(conf.out)
@@ -80,14 +80,14 @@ def main(conf: VORunConfig) -> Path:
 
 
 def _run_sequence(predictor, conf: VORunConfig, seq: str, out: Path) -> Path:
-    from vo.pose_io import write_kitti_poses, write_tum
+    from advo.vo.pose_io import write_kitti_poses, write_tum
 
     frames = open_frames(predictor.input_kind, seq, conf.inputs, predictor.input_size)
     if len(frames) < 2:
         raise InputError(f"sequence {seq}: {len(frames)} frame(s), need at least 2")
     writer = None
     if conf.attention is not None:
-        from pipeline.plots.attention import AttentionWriter
+        from advo.pipeline.plots.attention import AttentionWriter
 
         writer = AttentionWriter(Path(conf.attention) / seq, predictor.input_kind)
     started = time.perf_counter()

@@ -1,7 +1,7 @@
 """``advo vo train``: an AD-VO variant trained on triples of KITTI-layout sequences.
 
 `main(VOTrainStageConfig) -> OUT/model.pt`: triples of the ``train.data.train`` sequences (frames and
-poses from ``inputs``, `pipeline.sources.vo_inputs`) -> `vo.train.train` -> ``OUT/model.pt``.
+poses from ``inputs``, `advo.pipeline.sources.vo_inputs`) -> `advo.vo.train.train` -> ``OUT/model.pt``.
 ``OUT/config.yaml`` is this config, resolved (input paths absolute), so a ``--resume`` needs only the
 flags that change: inputs not given again come from it. Runs of earlier releases (``OUT/config.yaml`` of
 the training settings alone beside ``OUT/inputs.json``) resume the same way.
@@ -13,12 +13,12 @@ import logging
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
-from depth.engine.checkpoint import training_checkpoint
-from depth.engine.config import from_dict, load_yaml, save_config
-from depth.engine.ranges import check_ranges
-from depth.errors import InputError
-from pipeline.sources.vo_inputs import VOInputs, load_poses, open_frames
-from vo.train import VOTrainConfig
+from advo.depth.engine.checkpoint import training_checkpoint
+from advo.depth.engine.config import from_dict, load_yaml, save_config
+from advo.depth.engine.ranges import check_ranges
+from advo.depth.errors import InputError
+from advo.pipeline.sources.vo_inputs import VOInputs, load_poses, open_frames
+from advo.vo.train import VOTrainConfig
 
 log = logging.getLogger(__name__)
 
@@ -28,7 +28,7 @@ LEGACY_INPUTS_FILE = "inputs.json"  # earlier releases kept the inputs apart fro
 
 @dataclass(frozen=True)
 class VOTrainStageConfig:
-    """``train``: the variant's config (`vo.train.VOTrainConfig`, the keys of ``--config`` / ``--set``);
+    """``train``: the variant's config (`advo.vo.train.VOTrainConfig`, the keys of ``--config`` / ``--set``);
     ``inputs``: where frames and poses come from; ``out``: the run folder; ``resume``: continue
     ``OUT/checkpoints/last.pt``; ``max_steps``: stop after this many optimiser steps in total."""
 
@@ -61,10 +61,10 @@ def saved_run_config(out_dir: str | Path) -> tuple[VOTrainConfig, VOInputs] | No
 
 
 def build_triples(conf, names, inputs: VOInputs):
-    """ConcatDataset of one `vo.dataset.TripleDataset` per sequence of ``names``."""
+    """ConcatDataset of one `advo.vo.dataset.TripleDataset` per sequence of ``names``."""
     from torch.utils.data import ConcatDataset
 
-    from vo.dataset import TripleDataset
+    from advo.vo.dataset import TripleDataset
 
     size = tuple(conf.net.input_size)
     parts = []
@@ -93,13 +93,13 @@ def _absolute(inputs: VOInputs) -> VOInputs:
 
 def training_inputs_record(conf: VOTrainConfig, inputs: VOInputs) -> dict | None:
     """How a disparity net's frames are made, stored in its checkpoints so that `advo run` can compare
-    (`pipeline.cache.provenance`); None for image nets."""
-    from pipeline.cache import provenance
+    (`advo.pipeline.cache.provenance`); None for image nets."""
+    from advo.pipeline.cache import provenance
 
     if conf.net.input != "disparity":
         return None
     if inputs.cache:
-        from pipeline.cache import DisparityCache
+        from advo.pipeline.cache import DisparityCache
 
         cache = DisparityCache(inputs.cache)
         return provenance.training_inputs(cache.identity, cache.path.name)
@@ -108,8 +108,8 @@ def training_inputs_record(conf: VOTrainConfig, inputs: VOInputs) -> dict | None
 
 def main(conf: VOTrainStageConfig) -> Path:
     """Train the variant ``conf.train``; returns ``OUT/model.pt``. Refuses to overwrite a run."""
-    from depth.engine import distributed
-    from vo.train import train
+    from advo.depth.engine import distributed
+    from advo.vo.train import train
 
     if not conf.out:
         raise InputError("vo train: a run folder (out) is needed")

@@ -1,11 +1,11 @@
 """The synthetic KITTI-format world: stereo sequences with exact depth along real or procedural drives.
 
-    from pipeline.synth import SynthConfig, main
+    from advo.pipeline.synth import SynthConfig, main
     seq_dir = main(SynthConfig(out="data", seq="08", trajectory="../shared/kitti/poses/08.txt",
                                start=0, frames=100, size=(640, 192)))
 
 writes ``data/sequences/08/{image_2,image_3,depth_2,depth_3}/000000.png ...``, ``calib.txt``,
-``times.txt``, ``synth_config.yaml`` and ``data/poses/08.txt`` (see `pipeline.synth.writer` for both
+``times.txt``, ``synth_config.yaml`` and ``data/poses/08.txt`` (see `advo.pipeline.synth.writer` for both
 layouts) and returns the sequence folder.
 
 Pieces: `trajectory` (a KITTI file slice or a procedural drive) -> `path` (the road centreline) ->
@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from depth.errors import InputError
+from advo.depth.errors import InputError
 
 log = logging.getLogger(__name__)
 
@@ -72,7 +72,7 @@ def validate(conf: SynthConfig) -> SynthConfig:
         raise InputError(f"--size {W}x{H}: width must be 16..8192 and height 8..8192 pixels")
     if conf.layout not in ("odometry", "raw"):
         raise InputError(f"--layout {conf.layout!r}: expected odometry or raw")
-    from pipeline.synth.world import STREETS
+    from advo.pipeline.synth.world import STREETS
 
     if conf.streets not in STREETS:
         raise InputError(f"--streets {conf.streets!r}: expected one of {', '.join(STREETS)}")
@@ -90,7 +90,7 @@ def validate(conf: SynthConfig) -> SynthConfig:
 
 
 def load_trajectory(conf: SynthConfig):
-    from pipeline.synth import trajectory as tr
+    from advo.pipeline.synth import trajectory as tr
 
     if conf.procedural:
         frames = conf.frames if conf.frames is not None else PROCEDURAL_FRAMES
@@ -103,12 +103,12 @@ class Session:
     """Everything needed to render frames of one configuration (built identically in every worker)."""
 
     def __init__(self, conf: SynthConfig, traj=None, render_threads: int = 0, write_threads: int = 1):
-        from pipeline.synth.calib import make_rig
-        from pipeline.synth.path import RoadPath
-        from pipeline.synth.render import Renderer, draw_lighting
-        from pipeline.synth.textures import build_textures
-        from pipeline.synth.world import World
-        from pipeline.synth.writer import FrameWriter, make_layout
+        from advo.pipeline.synth.calib import make_rig
+        from advo.pipeline.synth.path import RoadPath
+        from advo.pipeline.synth.render import Renderer, draw_lighting
+        from advo.pipeline.synth.textures import build_textures
+        from advo.pipeline.synth.world import World
+        from advo.pipeline.synth.writer import FrameWriter, make_layout
 
         self.conf = conf
         self.traj = traj if traj is not None else load_trajectory(conf)
@@ -159,7 +159,7 @@ def _worker_init(conf: SynthConfig) -> None:
 def _worker_run(block: tuple[int, int]) -> int:
     n = _SESSION.render_range(*block)
     _SESSION.writer.close()  # every frame of the block is on disk when the block is reported
-    from pipeline.synth.writer import FrameWriter
+    from advo.pipeline.synth.writer import FrameWriter
 
     _SESSION.writer = FrameWriter(_SESSION.layout, threads=1)
     return n
@@ -178,7 +178,7 @@ _NOT_OUTPUT = ("workers", "overwrite")
 def _check_existing(layout, conf: SynthConfig) -> None:
     """Refuse to replace a sequence rendered with other settings, or one advo synth did not write (real
     KITTI frames, say), unless ``conf.overwrite``; the same settings again rewrite the same bytes."""
-    from depth.engine.config import load_yaml, to_dict
+    from advo.depth.engine.config import load_yaml, to_dict
 
     folder, saved = layout.sequence_dir(), layout.config_path()
     if conf.overwrite or not folder.is_dir() or not any(folder.iterdir()):
@@ -198,9 +198,9 @@ def main(conf: SynthConfig) -> Path:
     """Render the sequence of ``conf``; returns the sequence folder. Bad input -> `InputError`."""
     from tqdm import tqdm
 
-    from depth.engine.config import save_config
-    from pipeline.synth.calib import make_rig
-    from pipeline.synth.writer import make_layout
+    from advo.depth.engine.config import save_config
+    from advo.pipeline.synth.calib import make_rig
+    from advo.pipeline.synth.writer import make_layout
 
     conf = validate(conf)
     traj = load_trajectory(conf)

@@ -10,7 +10,7 @@ Scaling to an output size (W, H) multiplies rows 0 and 1 of every projection by 
 ``H/H0`` (plain scaling, no half-pixel shift), so ``fx/W`` and the baseline do not change. This DEFINES
 the synthetic camera at its size (images are rendered with it and the written calibration describes
 them exactly); it is not an image resize. Resizing images (``Calib.scaled``, the pipeline's resizes)
-follows `depth.rig`'s pixel-centre convention, so scaling the written calibration back to KITTI's size
+follows `advo.depth.rig`'s pixel-centre convention, so scaling the written calibration back to KITTI's size
 gives KITTI's fx exactly and its principal point moved by ``(W0/W - 1) / 2`` pixels.
 
 KITTI's rectified projections hold sub-millimetre y/z offsets in ``P[:,3]`` that every consumer

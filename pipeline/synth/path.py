@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from pipeline.synth.trajectory import CAMERA_HEIGHT
+from advo.pipeline.synth.trajectory import CAMERA_HEIGHT
 
 STEP = 1.0  # metres between samples
 EXTEND = 160.0  # straight road beyond both ends of the drive (what the first/last frame sees)

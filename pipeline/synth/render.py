@@ -19,9 +19,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from pipeline.synth.calib import StereoRig
-from pipeline.synth.mesh import KIND_ROAD, Mesh
-from pipeline.synth.textures import TextureSet, fnoise, remap, sample_params, texture_params
+from advo.pipeline.synth.calib import StereoRig
+from advo.pipeline.synth.mesh import KIND_ROAD, Mesh
+from advo.pipeline.synth.textures import TextureSet, fnoise, remap, sample_params, texture_params
 
 DASH, DASH_ON = 9.6, 3.2  # metres: period and length of dashed lane lines (the period divides UV_PERIOD)
 CLOUD_S = 128

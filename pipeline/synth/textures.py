@@ -327,7 +327,7 @@ def sample(ts: TextureSet, tex: np.ndarray, u: np.ndarray, v: np.ndarray, footpr
 
 def sample_params(ts: TextureSet, inv_texel, amp, bx, by, u, v, footprint) -> tuple[np.ndarray, np.ndarray]:
     """Trilinear texture samples from per-pixel texture parameters (`texture_params` columns), u/v in
-    metres (float32, small: see `pipeline.synth.mesh.UV_PERIOD`) and the pixel footprint in metres.
+    metres (float32, small: see `advo.pipeline.synth.mesh.UV_PERIOD`) and the pixel footprint in metres.
 
     Returns ``(rgb (N,3), gain (N,))``: the texture colour and the macro brightness factor that
     multiplies it (kept apart so the caller can fold it into its lighting)."""

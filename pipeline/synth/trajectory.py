@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from depth.errors import InputError
+from advo.depth.errors import InputError
 
 CAMERA_HEIGHT = 1.65  # metres of camera 0 above the road (KITTI)
 POSE_FMT = "%.12e"
@@ -79,7 +79,7 @@ def rebased_lines(poses: np.ndarray) -> list[str]:
 def from_kitti_file(path: str | os.PathLike, start: int = 0, frames: int | None = None,
                     rebase: bool = False) -> Trajectory:
     """Frames ``start .. start+frames-1`` of a KITTI pose file (12 values per line)."""
-    from vo.pose_io import read_kitti_poses  # validates: file:line on any malformed row
+    from advo.vo.pose_io import read_kitti_poses  # validates: file:line on any malformed row
 
     path = Path(path)
     poses = read_kitti_poses(path)

@@ -11,7 +11,7 @@ field everywhere around. Object descriptors for the whole drive are drawn once (
 triangles are built per chunk on demand.
 
 Scenes are local in time (`World.active`): a frame sees the chunks of its stretch of the drive
-(`pipeline.synth.path.window`, some hundreds of metres either way), within `VIEW` metres. KITTI's
+(`advo.pipeline.synth.path.window`, some hundreds of metres either way), within `VIEW` metres. KITTI's
 ground-truth heights drift by metres between two visits of one street, so one static world could
 not put the road 1.65 m under both; a street re-driven much later is built anew for that visit.
 Within a window the world is one and the same (a loop of a few hundred metres comes back to the
@@ -39,9 +39,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from pipeline.synth.mesh import KIND_ROAD, Mesh, MeshBuilder, icosphere, planar_uv
-from pipeline.synth.path import BUCKET, MERGE_GAP, PASS_WINDOW, SAME_SCENE, RoadPath
-from pipeline.synth.textures import TextureSet
+from advo.pipeline.synth.mesh import KIND_ROAD, Mesh, MeshBuilder, icosphere, planar_uv
+from advo.pipeline.synth.path import BUCKET, MERGE_GAP, PASS_WINDOW, SAME_SCENE, RoadPath
+from advo.pipeline.synth.textures import TextureSet
 
 CHUNK = 32  # path samples (metres) per chunk
 ROAD_STRIPS = 1  # lateral pieces of the road surface (more did not speed up Embree here)

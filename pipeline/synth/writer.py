@@ -18,7 +18,7 @@ Raw (``--layout raw``; DATE = 2011_09_26, the calibration template's day, drive 
 
 The OXTS records hold the IMU pose of every frame (``T_w_imu = T_w_cam0 @ T_cam0_imu``, with the
 first source frame's IMU axes as east-north-up), as latitude/longitude by the inverse of pykitti's
-Mercator formula, so pykitti.raw (and `pipeline.data.kitti`) recover the poses.
+Mercator formula, so pykitti.raw (and `advo.pipeline.data.kitti`) recover the poses.
 
 Every file is written to a temporary name and renamed, so a reader never sees half a PNG. Frame
 files of an earlier, longer run beyond the new frame count are removed.
@@ -35,9 +35,9 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from depth.engine.atomic import atomic_write_text
-from depth.errors import InputError
-from pipeline.synth.calib import RAW_DATE, StereoRig, odometry_calib_text, raw_calib_texts, raw_T_cam0_imu
+from advo.depth.engine.atomic import atomic_write_text
+from advo.depth.errors import InputError
+from advo.pipeline.synth.calib import RAW_DATE, StereoRig, odometry_calib_text, raw_calib_texts, raw_T_cam0_imu
 
 DEPTH_SCALE = 256.0
 # zlib level 1 with the SUB filter: as fast as OpenCV's default here, and depth PNGs half the size
@@ -246,7 +246,7 @@ def oxts_records(poses: np.ndarray, times: np.ndarray) -> list[str]:
     The world of ``poses`` becomes east-north-up through the IMU axes of the frame whose camera pose
     is the identity (the source's first frame): ``T_enu_imu = T_imu_cam0 @ T_w_cam0 @ T_cam0_imu``.
     """
-    from vo.geometry import matrix_to_euler
+    from advo.vo.geometry import matrix_to_euler
 
     T_cam0_imu = raw_T_cam0_imu()
     T = np.linalg.inv(T_cam0_imu) @ poses @ T_cam0_imu

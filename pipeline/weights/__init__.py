@@ -7,7 +7,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from depth.errors import InputError
+from advo.depth.errors import InputError
 
 WEIGHTS_DIR = Path(__file__).resolve().parent
 

@@ -18,8 +18,8 @@ def _complete_sequence(seq_dir: Path, frames: int) -> bool:
 
 def synthesize(state: State, data: Path, plan: list[tuple[str, str, int, int, int]], size, workers: int) -> None:
     """Render every (name, KITTI trajectory, start, frames, seed) of ``plan`` into ``data``."""
-    from pipeline.synth import SynthConfig
-    from pipeline.synth import main as synth_main
+    from advo.pipeline.synth import SynthConfig
+    from advo.pipeline.synth import main as synth_main
 
     for name, traj, start, frames, seed in plan:
         if _complete_sequence(data / "sequences" / name, frames) and (data / "poses" / f"{name}.txt").is_file():
@@ -32,9 +32,9 @@ def synthesize(state: State, data: Path, plan: list[tuple[str, str, int, int, in
 
 def train_depth(state: State, work: Path, data: Path, names: list[str], prof: Profile, device: str) -> Path:
     """The profile's depth net trained on sequences ``names`` -> WORK/depth/model.pt."""
-    from depth.engine.config import resolve_config
-    from pipeline.stages.depth_train import DepthTrainStageConfig
-    from pipeline.stages.depth_train import main as train_main
+    from advo.depth.engine.config import resolve_config
+    from advo.pipeline.stages.depth_train import DepthTrainStageConfig
+    from advo.pipeline.stages.depth_train import main as train_main
 
     out = work / "depth"
     if (out / "model.pt").is_file():
@@ -59,8 +59,8 @@ def train_depth(state: State, work: Path, data: Path, names: list[str], prof: Pr
 
 def build_cache(state: State, work: Path, data: Path, names: list[str], depth_ckpt: Path, prof: Profile, device: str) -> Path:
     """The depth net's disparity of every left frame of ``names`` -> WORK/cache/...; returns its folder."""
-    from pipeline.cache import CacheConfig
-    from pipeline.cache import main as cache_main
+    from advo.pipeline.cache import CacheConfig
+    from advo.pipeline.cache import main as cache_main
 
     recorded = state.data.get("cache_dir")
     if recorded and (Path(recorded) / "config.yaml").is_file() and "cache" in state.steps:
@@ -75,6 +75,6 @@ def build_cache(state: State, work: Path, data: Path, names: list[str], depth_ck
 
 def frames_of(data: Path, names: list[str]) -> int:
     """Frames of the sequences ``names`` in ``data``."""
-    from pipeline.data.kitti import open_sequence
+    from advo.pipeline.data.kitti import open_sequence
 
     return sum(len(open_sequence(data, n)) for n in names)

@@ -43,8 +43,8 @@ def check_ordering(methods: dict[str, dict], keys=ORDERING, seqs=TEST_SEQS) -> d
 
 def evaluate_rows(state: State, work: Path, gt_dir: Path, tests: list[str], kitti: bool):
     """`advo eval` of every row against ``gt_dir`` (always redone: cheap), with WORK/eval/ (JSON, plots, the
-    paper's Fig. 3); returns the methods' JSON (`pipeline.stages.evaluate.to_json`)."""
-    from pipeline.stages.evaluate import EvalConfig, evaluate, to_json, write_outputs
+    paper's Fig. 3); returns the methods' JSON (`advo.pipeline.stages.evaluate.to_json`)."""
+    from advo.pipeline.stages.evaluate import EvalConfig, evaluate, to_json, write_outputs
 
     rows = rows_for(kitti)
     t0 = clock()
@@ -74,8 +74,8 @@ def evaluate_scaled(work: Path, gt_dir: Path, tests: list[str], kitti: bool) -> 
     """Every row's 08-10 runs with its scale taken from the GT path length of each sequence
     (WORK/runs-scaled/ROW/SEQ.txt, always redone), evaluated: does a row lose to another only by scale?
     Returns {"methods": {key: method_json}, "factors": {key: {seq: factor}}, "ordering": check_ordering}."""
-    from pipeline.stages.evaluate import EvalConfig, evaluate, to_json
-    from vo.pose_io import read_kitti_poses, write_kitti_poses
+    from advo.pipeline.stages.evaluate import EvalConfig, evaluate, to_json
+    from advo.vo.pose_io import read_kitti_poses, write_kitti_poses
 
     rows = [r for r in rows_for(kitti) if (work / "runs" / r.key).is_dir()]
     gt = {seq: read_kitti_poses(gt_dir / f"{seq}.txt") for seq in tests}

@@ -19,7 +19,7 @@ PAPER_KEYS = {"ad-vo": "**AD-VO** (disparity, SO, attention)", "d-vo-so": "D-VO 
 
 
 def paper_methods() -> dict[str, dict]:
-    """`PAPER` in `pipeline.stages.evaluate.method_json`'s schema (sequences / avg / std)."""
+    """`PAPER` in `advo.pipeline.stages.evaluate.method_json`'s schema (sequences / avg / std)."""
     out = {}
     for name, (*per_seq, avg, std) in PAPER.items():
         out[name] = {"sequences": {s: {"t_err_pct": t, "r_err_deg_per_m": r} for s, (t, r) in zip(TEST_SEQS, per_seq)},

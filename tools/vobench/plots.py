@@ -11,7 +11,7 @@ def plot_fig3(ev, path: Path) -> Path:
     import numpy as np
     from matplotlib.figure import Figure
 
-    from depth.engine.atomic import atomic_open
+    from advo.depth.engine.atomic import atomic_open
 
     fig = Figure(figsize=(6 * len(ev.seqs), 6.5), dpi=100)
     axes = fig.subplots(1, len(ev.seqs), squeeze=False)[0]

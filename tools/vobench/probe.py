@@ -16,7 +16,7 @@ from .tables import error_cell
 
 def load_run(work: Path) -> tuple[Profile, dict]:
     """(the run's profile, its benchmark.json); `InputError` unless ``work`` is a finished synthetic run."""
-    from depth.errors import InputError
+    from advo.depth.errors import InputError
 
     path = work / STATE_FILE
     if not path.is_file():
@@ -32,12 +32,12 @@ def load_run(work: Path) -> tuple[Profile, dict]:
 def run_probe(work: Path, row_key: str, epochs: int, lr_step: int, device: str) -> dict:
     """Retrain ``row_key`` for ``epochs`` into WORK/probe/ROW-eN/, run it, evaluate; the result is also
     written to WORK/probe/ROW-eN.json. Finished training and runs are kept."""
-    from depth.errors import InputError
-    from pipeline.stages.evaluate import EvalConfig, evaluate, to_json
-    from pipeline.stages.vo_run import VORunConfig
-    from pipeline.stages.vo_run import main as run_main
-    from pipeline.stages.vo_train import VOTrainStageConfig
-    from pipeline.stages.vo_train import main as train_main
+    from advo.depth.errors import InputError
+    from advo.pipeline.stages.evaluate import EvalConfig, evaluate, to_json
+    from advo.pipeline.stages.vo_run import VORunConfig
+    from advo.pipeline.stages.vo_run import main as run_main
+    from advo.pipeline.stages.vo_train import VOTrainStageConfig
+    from advo.pipeline.stages.vo_train import main as train_main
 
     prof, state = load_run(work)
     rows = {r.key: r for r in learned_rows(kitti=False)}

@@ -66,7 +66,7 @@ PROFILES = {
 
 def resolve_profile(args) -> Profile:
     """``args.profile`` with the override flags of `tools/benchmark_vo.py` that are set (0: None)."""
-    from pipeline.data.sizes import parse_size
+    from advo.pipeline.data.sizes import parse_size
 
     prof = PROFILES[args.profile]
     changes = {}
@@ -82,7 +82,7 @@ def resolve_profile(args) -> Profile:
     if args.test_frames is not None:
         changes["test_frames"] = tuple(n or None for n in args.test_frames)
     if getattr(args, "vo_set", None):
-        from depth.engine.config import parse_set_overrides
+        from advo.depth.engine.config import parse_set_overrides
 
         changes["vo_overrides"] = tuple(sorted(parse_set_overrides(args.vo_set).items()))
     return replace(prof, **changes)

@@ -21,7 +21,7 @@ def write_report(work: Path, state: State, prof: Profile, methods: dict, speed: 
                  tests: list[tuple[str, int]], kitti: str | None, skills: dict | None = None,
                  scaled: dict | None = None) -> Path:
     """Write both files; ``command``: the run's command line as the report shows it. Returns report.md."""
-    from depth.engine.atomic import atomic_write_text
+    from advo.depth.engine.atomic import atomic_write_text
 
     lengths = kitti_lengths()
     steps = state.steps

@@ -43,7 +43,7 @@ def learned_rows(kitti: bool) -> list[Row]:
 
 def vo_inputs(row: Row, data: Path, cache_dir: Path):
     """Where a learned row reads its frames: the cache, the oracle (exact depth) or the images."""
-    from pipeline.sources.vo_inputs import VOInputs
+    from advo.pipeline.sources.vo_inputs import VOInputs
 
     if row.source == "oracle":
         return VOInputs(oracle=str(data))
@@ -56,9 +56,9 @@ def vo_train_conf(row: Row, prof: Profile, names: list[str], tests: list[str], d
                   epochs: int | None = None, lr_step: int | None = None):
     """The `VOTrainConfig` of a learned row: its shipped variant with the profile's schedule (``epochs``,
     ``lr_step``: override the profile's, for the budget probe)."""
-    from depth.engine.config import resolve_config
-    from vo.train import VOTrainConfig
-    from vo.variants import config_path
+    from advo.depth.engine.config import resolve_config
+    from advo.vo.train import VOTrainConfig
+    from advo.vo.variants import config_path
 
     overrides = dict(prof.vo_overrides)
     if not per_frame_input(row):
@@ -74,9 +74,9 @@ def vo_train_conf(row: Row, prof: Profile, names: list[str], tests: list[str], d
 
 def per_frame_input(row: Row) -> bool:
     """Whether a learned row's net reads each frame on its own (siamese), so pairs can also be read backwards."""
-    from depth.engine.config import resolve_config
-    from vo.train import VOTrainConfig
-    from vo.variants import config_path
+    from advo.depth.engine.config import resolve_config
+    from advo.vo.train import VOTrainConfig
+    from advo.vo.variants import config_path
 
     return resolve_config(VOTrainConfig, config_path(row.variant)).net.siamese
 

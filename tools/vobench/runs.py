@@ -13,8 +13,8 @@ from .state import State, clock
 
 def run_baselines(state: State, work: Path, data: Path, cache_dir: Path, tests: list[str]) -> None:
     """`advo baseline` of the classical rows on ``tests`` -> WORK/runs/ROW/SEQ.txt."""
-    from pipeline.classical.config import ClassicalVOConfig
-    from pipeline.stages.classical_vo import main as classical_main
+    from advo.pipeline.classical.config import ClassicalVOConfig
+    from advo.pipeline.stages.classical_vo import main as classical_main
 
     for row in (r for r in ROWS if r.kind == "baseline"):
         out = work / "runs" / row.key
@@ -38,8 +38,8 @@ def training_epochs(out: Path) -> list[dict]:
 def train_vo_rows(state: State, work: Path, data: Path, cache_dir: Path, names: list[str], tests: list[str],
                   prof: Profile, device: str, kitti: bool) -> dict[str, Path]:
     """`advo vo train` of every learned row on ``names`` -> WORK/vo/ROW/model.pt; returns row key -> model."""
-    from pipeline.stages.vo_train import VOTrainStageConfig
-    from pipeline.stages.vo_train import main as train_main
+    from advo.pipeline.stages.vo_train import VOTrainStageConfig
+    from advo.pipeline.stages.vo_train import main as train_main
 
     models = {}
     for row in learned_rows(kitti):
@@ -64,8 +64,8 @@ def train_vo_rows(state: State, work: Path, data: Path, cache_dir: Path, names: 
 def run_vo_rows(state: State, work: Path, data: Path, cache_dir: Path, models: dict[str, Path], tests: list[str],
                 device: str, kitti: bool) -> None:
     """`advo vo run` of every learned row on ``tests`` -> WORK/runs/ROW/SEQ.txt."""
-    from pipeline.stages.vo_run import VORunConfig
-    from pipeline.stages.vo_run import main as run_main
+    from advo.pipeline.stages.vo_run import VORunConfig
+    from advo.pipeline.stages.vo_run import main as run_main
 
     for row in learned_rows(kitti):
         out = work / "runs" / row.key
@@ -90,8 +90,8 @@ def skill_train_names(train_names: list[str], kitti: bool) -> list[str]:
 def run_vo_rows_on_train(state: State, work: Path, data: Path, cache_dir: Path, models: dict[str, Path],
                          names: list[str], device: str, kitti: bool) -> None:
     """`advo vo run` of every learned row on training sequences ``names`` -> WORK/runs-train/ROW/NAME.txt."""
-    from pipeline.stages.vo_run import VORunConfig
-    from pipeline.stages.vo_run import main as run_main
+    from advo.pipeline.stages.vo_run import VORunConfig
+    from advo.pipeline.stages.vo_run import main as run_main
 
     for row in learned_rows(kitti):
         out = work / "runs-train" / row.key
@@ -109,9 +109,9 @@ def run_constant(work: Path, gt_dir: Path, train_names: list[str], tests: list[t
     (paper Eq. 3) over each test sequence's length. Cheap and deterministic: always rewritten."""
     import numpy as np
 
-    from vo.geometry import integrate_euler
-    from vo.pose_io import read_kitti_poses, write_kitti_poses
-    from vo.skill import mean_motion
+    from advo.vo.geometry import integrate_euler
+    from advo.vo.pose_io import read_kitti_poses, write_kitti_poses
+    from advo.vo.skill import mean_motion
 
     ref = mean_motion([read_kitti_poses(gt_dir / f"{n}.txt") for n in train_names])
     out = work / "runs" / "constant"

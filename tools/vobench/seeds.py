@@ -16,7 +16,7 @@ ORDER = ("ad-vo", "d-vo-so", "d-vo-noso")  # the paper's claim: t_err increases 
 
 def load_reports(works: list[str | Path]) -> list[dict]:
     """Each WORK/report.json (a one-line error naming the file when one is missing or unreadable)."""
-    from depth.errors import InputError
+    from advo.depth.errors import InputError
 
     reports = []
     for work in works:
@@ -79,7 +79,7 @@ SHARED_RUNS = ("classical-gt", "classical-disp")
 
 def base_seed(prof) -> int:
     """The VO seed of a profile: its ``--vo-set seed=K`` override, else VOTrainConfig's default."""
-    from vo.train import VOTrainConfig
+    from advo.vo.train import VOTrainConfig
 
     return int(dict(prof.vo_overrides).get("seed", VOTrainConfig.seed))
 
@@ -94,7 +94,7 @@ def with_seed(prof, seed: int):
 def seed_work(work: Path, seed: int) -> Path:
     """WORK/seeds/seed-K for another seed of the run in ``work``: relative links to the run's shared folders
     and classical rows (so WORK can move), made once; returns the folder."""
-    from depth.errors import InputError
+    from advo.depth.errors import InputError
 
     out = work / "seeds" / f"seed-{seed}"
     (out / "runs").mkdir(parents=True, exist_ok=True)

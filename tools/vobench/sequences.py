@@ -20,7 +20,7 @@ def kitti_lengths() -> dict[str, int]:
 
 def check_kitti(root: Path) -> None:
     """Raise `InputError` unless ``root`` holds the odometry layout with colour images and poses of 00-10."""
-    from depth.errors import InputError
+    from advo.depth.errors import InputError
 
     for s in TRAIN_SEQS + TEST_SEQS:
         for need in (root / "sequences" / s / "image_2", root / "sequences" / s / "image_3",

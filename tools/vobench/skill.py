@@ -1,4 +1,4 @@
-"""Motion skill of runs (`vo.skill`): per-frame motion against always predicting the training mean."""
+"""Motion skill of runs (`advo.vo.skill`): per-frame motion against always predicting the training mean."""
 from __future__ import annotations
 
 from pathlib import Path
@@ -8,20 +8,20 @@ from .rows import rows_for
 
 def gt_and_reference(gt_dir: Path, train_names: list[str], tests: list[str]) -> tuple[dict, dict]:
     """(name -> GT poses of ``train_names`` and ``tests``, the constant predictor: mean training motion)."""
-    from vo.pose_io import read_kitti_poses
-    from vo.skill import mean_motion
+    from advo.vo.pose_io import read_kitti_poses
+    from advo.vo.skill import mean_motion
 
     gt = {n: read_kitti_poses(gt_dir / f"{n}.txt") for n in {*train_names, *tests}}
     return gt, mean_motion([gt[n] for n in train_names])
 
 
 def split_skill(folder: Path, names: list[str], gt: dict, ref: dict) -> dict | None:
-    """`vo.skill` of the runs ``folder/NAME.txt`` for ``names`` against ``gt`` (name -> poses) and the
+    """`advo.vo.skill` of the runs ``folder/NAME.txt`` for ``names`` against ``gt`` (name -> poses) and the
     constant predictor ``ref``, pooled over the sequences; None when none of the runs exists."""
     import numpy as np
 
-    from vo.pose_io import read_kitti_poses
-    from vo.skill import motion_skill, pooled_skill
+    from advo.vo.pose_io import read_kitti_poses
+    from advo.vo.skill import motion_skill, pooled_skill
 
     found = [n for n in names if (folder / f"{n}.txt").is_file()]
     if not found:
@@ -42,7 +42,7 @@ def split_skill(folder: Path, names: list[str], gt: dict, ref: dict) -> dict | N
 
 def motion_skills(work: Path, gt_dir: Path, train_names: list[str], skill_names: list[str], tests: list[str],
                   kitti: bool) -> dict:
-    """Per row: `vo.skill` of forward motion and yaw on the test sequences (pooled) and, for learned rows,
+    """Per row: `advo.vo.skill` of forward motion and yaw on the test sequences (pooled) and, for learned rows,
     on the training sequences ``skill_names``; the reference is the mean motion of all training poses."""
     gt, ref = gt_and_reference(gt_dir, train_names, tests)
     out = {"reference": {k: v.tolist() for k, v in ref.items()}, "rows": {}}

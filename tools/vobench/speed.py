@@ -59,7 +59,7 @@ def gflops_of(fn) -> float:
 
 
 class _FirstFrames:
-    """The first ``n`` frames of a `vo.sources.FrameSequence` (the end-to-end speed run)."""
+    """The first ``n`` frames of a `advo.vo.sources.FrameSequence` (the end-to-end speed run)."""
 
     def __init__(self, seq, n: int):
         self.seq, self.n = seq, min(n, len(seq))
@@ -84,13 +84,13 @@ def measure_speed(work: Path, data: Path, depth_ckpt: Path, cache_dir: Path, adv
     import numpy as np
     import torch
 
-    from depth.engine.atomic import atomic_write_text
-    from depth.engine.device import resolve_device
-    from depth.inference import DisparityPredictor
-    from pipeline.cache import DisparityCache
-    from pipeline.sources.live import LiveDisparity
-    from vo.inference import PosePredictor
-    from vo.sources import ArraySequence
+    from advo.depth.engine.atomic import atomic_write_text
+    from advo.depth.engine.device import resolve_device
+    from advo.depth.inference import DisparityPredictor
+    from advo.pipeline.cache import DisparityCache
+    from advo.pipeline.sources.live import LiveDisparity
+    from advo.vo.inference import PosePredictor
+    from advo.vo.sources import ArraySequence
 
     path = work / "speed.json"
     if path.is_file():

@@ -23,7 +23,7 @@ class State:
     units of every step that ran (skipped steps keep the timings of the invocation that ran them)."""
 
     def __init__(self, work: Path, settings: dict, resume: bool):
-        from depth.errors import InputError
+        from advo.depth.errors import InputError
 
         self.path = work / STATE_FILE
         if self.path.is_file():
@@ -58,7 +58,7 @@ class State:
         self.save()
 
     def save(self) -> None:
-        from depth.engine.atomic import atomic_write_text
+        from advo.depth.engine.atomic import atomic_write_text
 
         atomic_write_text(self.path, json.dumps(self.data, indent=2) + "\n")
 

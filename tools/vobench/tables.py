@@ -13,7 +13,7 @@ def as_float(x) -> float:
 
 
 def error_cell(m: dict | None, t_fmt: str, r_fmt: str) -> str:
-    """``t_err / r_err`` of ``m`` (`pipeline.stages.evaluate` keys), "-" where missing or NaN."""
+    """``t_err / r_err`` of ``m`` (`advo.pipeline.stages.evaluate` keys), "-" where missing or NaN."""
     if not m:
         return "-"
     t, r = as_float(m.get("t_err_pct")), as_float(m.get("r_err_deg_per_m"))
@@ -24,7 +24,7 @@ def error_cell(m: dict | None, t_fmt: str, r_fmt: str) -> str:
 
 def format_table(methods: dict[str, dict], seqs=TEST_SEQS, exact: bool = False) -> str:
     """Markdown table in the paper's layout: one row per method, cells ``t_err [%] / r_err [deg/m]`` for
-    each sequence, avg and std. ``methods``: label -> `pipeline.stages.evaluate.method_json` schema; missing or
+    each sequence, avg and std. ``methods``: label -> `advo.pipeline.stages.evaluate.method_json` schema; missing or
     NaN values (e.g. a sequence shorter than 100 m) print as "-". ``exact``: numbers as given (``g``)."""
     lines = ["| method | " + " | ".join(seqs) + " | avg | std |", "|---|" + "---|" * (len(seqs) + 2)]
     for label, m in methods.items():

@@ -3,18 +3,18 @@ import sys, pickle, json
 from pathlib import Path
 import numpy as np
 sys.path.insert(0, ".")
-import pipeline.classical.two_view as tv
-from pipeline.classical.least_squares import huber_slope, huber_weights
-from pipeline.data.inputs import open_input
-from pipeline.cache import DisparityCache
-from pipeline.classical.fallback import RotationFallbackConfig, blend_rotations
-from pipeline.classical.odometry import estimate_steps
-from pipeline.data.kitti import CameraImages
-from pipeline.stages.run import FALLBACK_CLASSICAL, apply_classical_fallback
-from vo.inference import PosePredictor
-from vo.devkit import evaluate_sequence
-from vo.geometry import relative_poses, matrix_to_euler
-import pipeline.classical.fallback as fb
+import advo.pipeline.classical.two_view as tv
+from advo.pipeline.classical.least_squares import huber_slope, huber_weights
+from advo.pipeline.data.inputs import open_input
+from advo.pipeline.cache import DisparityCache
+from advo.pipeline.classical.fallback import RotationFallbackConfig, blend_rotations
+from advo.pipeline.classical.odometry import estimate_steps
+from advo.pipeline.data.kitti import CameraImages
+from advo.pipeline.stages.run import FALLBACK_CLASSICAL, apply_classical_fallback
+from advo.vo.inference import PosePredictor
+from advo.vo.devkit import evaluate_sequence
+from advo.vo.geometry import relative_poses, matrix_to_euler
+import advo.pipeline.classical.fallback as fb
 
 orig = tv.refine_forward
 COV = []
@@ -88,7 +88,7 @@ for variant in ("fixed0.5", "invvar"):
                 bm = np.asarray(blend_mask, bool) & ~np.asarray(mask, bool) if blend_mask is not None else None
                 blend.ws = np.nan_to_num(_w[bm], nan=0.0) if bm is not None else []
                 return orig_wcm(poses, classical, mask, translation, blend_mask, blend_w, lengths, length_blend)
-            import pipeline.stages.run as runmod
+            import advo.pipeline.stages.run as runmod
             fb.with_classical_motions = wcm
             p = apply_classical_fallback(seq, 2, raw, disp, B, RotationFallbackConfig(), steps)[0]
             fb.with_classical_motions = orig_wcm; fb.blend_rotations = orig_blend

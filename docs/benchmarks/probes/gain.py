@@ -2,11 +2,11 @@
 import sys, dataclasses
 from pathlib import Path
 import numpy as np
-from pipeline.classical.odometry import estimate_steps, to_cam0
-from pipeline.data.inputs import open_input
-from pipeline.data.kitti import CameraImages
-from pipeline.stages.run import FALLBACK_CLASSICAL
-from vo.geometry import relative_poses, to_homogeneous, matrix_to_euler
+from advo.pipeline.classical.odometry import estimate_steps, to_cam0
+from advo.pipeline.data.inputs import open_input
+from advo.pipeline.data.kitti import CameraImages
+from advo.pipeline.stages.run import FALLBACK_CLASSICAL
+from advo.vo.geometry import relative_poses, to_homogeneous, matrix_to_euler
 
 world, seqs = sys.argv[1], sys.argv[2].split(",")
 variants = {"default": FALLBACK_CLASSICAL}

@@ -4,15 +4,15 @@ from dataclasses import replace
 from pathlib import Path
 import numpy as np
 sys.path.insert(0, ".")
-from pipeline.data.inputs import open_input
-from pipeline.cache import DisparityCache
-from pipeline.classical.fallback import RotationFallbackConfig
-from pipeline.classical.odometry import estimate_steps
-from pipeline.data.kitti import CameraImages
-from pipeline.stages.run import FALLBACK_CLASSICAL, apply_classical_fallback
-from vo.inference import PosePredictor
-from vo.devkit import evaluate_sequence
-from vo.pose_io import read_kitti_poses
+from advo.pipeline.data.inputs import open_input
+from advo.pipeline.cache import DisparityCache
+from advo.pipeline.classical.fallback import RotationFallbackConfig
+from advo.pipeline.classical.odometry import estimate_steps
+from advo.pipeline.data.kitti import CameraImages
+from advo.pipeline.stages.run import FALLBACK_CLASSICAL, apply_classical_fallback
+from advo.vo.inference import PosePredictor
+from advo.vo.devkit import evaluate_sequence
+from advo.vo.pose_io import read_kitti_poses
 
 W = Path("bench-out/shipped"); P = Path("bench-out/probe")
 SPLITS = {"val": ("world-val", "val-blend-fast", ["40", "41", "42", "43"]),

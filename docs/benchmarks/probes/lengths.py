@@ -2,13 +2,13 @@ import sys, pickle
 from pathlib import Path
 import numpy as np
 sys.path.insert(0, ".")
-from pipeline.data.inputs import open_input
-from pipeline.cache import DisparityCache
-from pipeline.classical.fallback import RotationFallbackConfig
-from pipeline.classical.scale import step_scale
-from pipeline.stages.run import FALLBACK_CLASSICAL, apply_classical_fallback, _DepthMaps
-from vo.devkit import evaluate_sequence
-from vo.geometry import relative_poses, integrate
+from advo.pipeline.data.inputs import open_input
+from advo.pipeline.cache import DisparityCache
+from advo.pipeline.classical.fallback import RotationFallbackConfig
+from advo.pipeline.classical.scale import step_scale
+from advo.pipeline.stages.run import FALLBACK_CLASSICAL, apply_classical_fallback, _DepthMaps
+from advo.vo.devkit import evaluate_sequence
+from advo.vo.geometry import relative_poses, integrate
 def median_filter(x, size, mode=None):
     h = size // 2; xp = np.pad(x, h, mode="edge")
     return np.median(np.lib.stride_tricks.sliding_window_view(xp, size), axis=1)

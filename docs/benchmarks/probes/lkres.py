@@ -1,11 +1,11 @@
 """Diagnostic: LK track residuals against the exact flow (depth + GT), per pair."""
 import sys
 import cv2, numpy as np
-from pipeline.data.inputs import open_input
-from pipeline.data.kitti import CameraImages
-from pipeline.classical.tracking import tracked_pairs
-from pipeline.stages.run import FALLBACK_CLASSICAL
-from vo.geometry import relative_poses, matrix_to_euler
+from advo.pipeline.data.inputs import open_input
+from advo.pipeline.data.kitti import CameraImages
+from advo.pipeline.classical.tracking import tracked_pairs
+from advo.pipeline.stages.run import FALLBACK_CLASSICAL
+from advo.vo.geometry import relative_poses, matrix_to_euler
 
 world, name = sys.argv[1], sys.argv[2]
 seq = open_input(world, seq=name)
@@ -41,7 +41,7 @@ for r in A[::10]:
 
 # --- second part: two_view on the same tracked points with the real, exact and noisy-exact end points
 import dataclasses
-from pipeline.classical.two_view import two_view, heading_angles
+from advo.pipeline.classical.two_view import two_view, heading_angles
 rng = np.random.default_rng(0)
 res = {}
 for prior in (1.0, 0.0):

@@ -3,9 +3,9 @@ file's (one residual call per Jacobian column), on the same 299 pairs of tracks,
 import importlib.util, sys, time, glob
 import numpy as np, cv2
 sys.path.insert(0, "/work/main")
-from pipeline.classical.config import ClassicalVOConfig, RANSAC_METHODS
-from pipeline.classical.tracking import tracked_pairs
-from pipeline.classical import two_view as new
+from advo.pipeline.classical.config import ClassicalVOConfig, RANSAC_METHODS
+from advo.pipeline.classical.tracking import tracked_pairs
+from advo.pipeline.classical import two_view as new
 spec = importlib.util.spec_from_file_location("old_two_view", "/work/main/bench-out/probe/two_view_before.py")
 old = importlib.util.module_from_spec(spec); sys.modules["old_two_view"] = old; spec.loader.exec_module(old)
 root, seq = sys.argv[1], sys.argv[2]

@@ -2,12 +2,12 @@ import sys, pickle
 from pathlib import Path
 import numpy as np
 sys.path.insert(0, ".")
-from pipeline.data.inputs import open_input
-from pipeline.cache import DisparityCache
-from pipeline.classical.fallback import RotationFallbackConfig
-from pipeline.stages.run import apply_classical_fallback
-from vo.devkit import evaluate_sequence
-from vo.geometry import relative_poses, integrate
+from advo.pipeline.data.inputs import open_input
+from advo.pipeline.cache import DisparityCache
+from advo.pipeline.classical.fallback import RotationFallbackConfig
+from advo.pipeline.stages.run import apply_classical_fallback
+from advo.vo.devkit import evaluate_sequence
+from advo.vo.geometry import relative_poses, integrate
 W = Path("bench-out/shipped"); P = Path("bench-out/probe")
 SPLITS = {"val": ("world-val", "val-blend-fast", ["40", "41", "42", "43"]),
           "hard": ("world-hard", "hard-blend-fast", ["44", "45", "46", "47"])}

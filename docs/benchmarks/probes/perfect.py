@@ -1,11 +1,11 @@
 """Diagnostic: two_view on perfect tracks (exact depth + GT poses) -> is the yaw gain 1?"""
 import sys
 import cv2, numpy as np
-from pipeline.data.inputs import open_input
-from pipeline.stages.run import FALLBACK_CLASSICAL
-from pipeline.classical.two_view import two_view, heading_angles
+from advo.pipeline.data.inputs import open_input
+from advo.pipeline.stages.run import FALLBACK_CLASSICAL
+from advo.pipeline.classical.two_view import two_view, heading_angles
 import dataclasses
-from vo.geometry import relative_poses, matrix_to_euler
+from advo.vo.geometry import relative_poses, matrix_to_euler
 
 world, name = sys.argv[1], sys.argv[2]
 noise = float(sys.argv[3]) if len(sys.argv) > 3 else 0.0

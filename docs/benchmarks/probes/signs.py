@@ -3,15 +3,15 @@ import json, sys
 from pathlib import Path
 import numpy as np
 sys.path.insert(0, "tools")
-from depth.engine.config import from_dict, load_yaml
-from pipeline.cache import DisparityCache
-from pipeline.classical.odometry import estimate_steps, to_cam0
-from pipeline.data.inputs import open_input
-from pipeline.data.kitti import CameraImages
-from pipeline.stages.run import FALLBACK_CLASSICAL, RunConfig
-from vo.inference import PosePredictor
-from vo.mirror import principal_axis
-from vo.geometry import relative_poses, to_homogeneous
+from advo.depth.engine.config import from_dict, load_yaml
+from advo.pipeline.cache import DisparityCache
+from advo.pipeline.classical.odometry import estimate_steps, to_cam0
+from advo.pipeline.data.inputs import open_input
+from advo.pipeline.data.kitti import CameraImages
+from advo.pipeline.stages.run import FALLBACK_CLASSICAL, RunConfig
+from advo.vo.inference import PosePredictor
+from advo.vo.mirror import principal_axis
+from advo.vo.geometry import relative_poses, to_homogeneous
 
 world, runs, seqs = Path(sys.argv[1]), Path(sys.argv[2]), sys.argv[3].split(",")
 out = {}

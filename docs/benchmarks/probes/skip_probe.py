@@ -4,15 +4,15 @@ from pathlib import Path
 import numpy as np
 sys.path.insert(0, ".")
 import cv2
-from pipeline.classical.tracking import Tracker, to_gray
-from pipeline.classical.two_view import two_view, heading_angles, Step
-from pipeline.data.inputs import open_input
-from pipeline.cache import DisparityCache
-from pipeline.classical.fallback import RotationFallbackConfig
-from pipeline.data.kitti import CameraImages
-from pipeline.stages.run import FALLBACK_CLASSICAL, apply_classical_fallback
-from vo.devkit import evaluate_sequence
-from vo.geometry import relative_poses, matrix_to_euler, euler_to_matrix
+from advo.pipeline.classical.tracking import Tracker, to_gray
+from advo.pipeline.classical.two_view import two_view, heading_angles, Step
+from advo.pipeline.data.inputs import open_input
+from advo.pipeline.cache import DisparityCache
+from advo.pipeline.classical.fallback import RotationFallbackConfig
+from advo.pipeline.data.kitti import CameraImages
+from advo.pipeline.stages.run import FALLBACK_CLASSICAL, apply_classical_fallback
+from advo.vo.devkit import evaluate_sequence
+from advo.vo.geometry import relative_poses, matrix_to_euler, euler_to_matrix
 
 class IdTracker(Tracker):
     """Tracker with track ids: step -> (ids of p1, p0, p1)."""

@@ -4,17 +4,17 @@ from pathlib import Path
 import numpy as np
 sys.path.insert(0, ".")
 import cv2
-import pipeline.classical.two_view as tv
-import pipeline.classical.odometry as od
-import pipeline.stages.run as runmod
-from pipeline.classical.scale import sample_depth
-from pipeline.data.inputs import open_input
-from pipeline.cache import DisparityCache
-from pipeline.classical.fallback import RotationFallbackConfig
-from pipeline.classical.odometry import estimate_steps
-from pipeline.data.kitti import CameraImages
-from pipeline.stages.run import FALLBACK_CLASSICAL, apply_classical_fallback
-from vo.devkit import evaluate_sequence
+import advo.pipeline.classical.two_view as tv
+import advo.pipeline.classical.odometry as od
+import advo.pipeline.stages.run as runmod
+from advo.pipeline.classical.scale import sample_depth
+from advo.pipeline.data.inputs import open_input
+from advo.pipeline.cache import DisparityCache
+from advo.pipeline.classical.fallback import RotationFallbackConfig
+from advo.pipeline.classical.odometry import estimate_steps
+from advo.pipeline.data.kitti import CameraImages
+from advo.pipeline.stages.run import FALLBACK_CLASSICAL, apply_classical_fallback
+from advo.vo.devkit import evaluate_sequence
 
 orig_two_view = tv.two_view
 def two_view_both(p0, p1, K, conf, prior_heading=(0.0, 0.0)):
