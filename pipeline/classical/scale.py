@@ -1,4 +1,5 @@
-"""Metric scale of the unit steps: per step from depth at the tracked pixels, or one factor from the GT range."""
+"""Metric scale of the unit steps: per step from depth at the tracked pixels or from the road plane and the camera's
+height, or one factor from the GT range."""
 from __future__ import annotations
 
 import logging
@@ -6,6 +7,7 @@ import logging
 import numpy as np
 
 from advo.pipeline.classical.config import ClassicalVOConfig
+from advo.pipeline.classical.ground import GroundConfig, back_project, fit_road_plane
 from advo.pipeline.classical.two_view import Step
 
 log = logging.getLogger(__name__)
@@ -55,3 +57,35 @@ def gt_range_scale(est_positions: np.ndarray, gt_positions: np.ndarray) -> float
         log.warning("the estimated trajectory does not move; scale factor 1")
         return 1.0
     return float(np.linalg.norm(e_gt) / np.linalg.norm(e_est))
+
+
+def ground_heights(steps: list[Step], K: np.ndarray, conf: GroundConfig) -> tuple[np.ndarray, np.ndarray]:
+    """S steps and the intrinsics K (3, 3) at their pixels' size -> (heights (S,), confidences (S,)): the distance of
+    each pair's road plane from camera i in units of its step (`ground.fit_road_plane`; nan, confidence 0, where the
+    step did not succeed or the plane is not seen)."""
+    heights, confidences = np.full(len(steps), np.nan), np.zeros(len(steps))
+    for k, step in enumerate(steps):
+        if step.status != "ok" or len(step.pixels) < conf.min_inliers:
+            continue
+        plane = fit_road_plane(back_project(step.pixels, step.depths, K), conf)
+        if plane is not None:
+            heights[k], confidences[k] = plane.distance, plane.confidence
+    return heights, confidences
+
+
+def ground_step_lengths(heights: np.ndarray, camera_height: float, window: int) -> np.ndarray | None:
+    """Per-pair road-plane distances at unit step (S,) (nan: no plane) and the camera's height (metres) -> metric step
+    lengths (S,): camera_height / height, each the median over the ``window`` pairs around it that saw the road (the
+    true height is constant, so the median only removes a pair's noise; a speed change within the window shifts it
+    little). A pair with none in its window takes the nearest pair's that saw one; None if no pair did."""
+    heights = np.asarray(heights, dtype=np.float64)
+    seen = np.flatnonzero(np.isfinite(heights) & (heights > 0))
+    if len(seen) == 0:
+        return None
+    raw = camera_height / heights[seen]
+    half = window // 2
+    out = np.empty(len(heights))
+    for k in range(len(heights)):
+        near = np.abs(seen - k) <= half
+        out[k] = np.median(raw[near]) if near.any() else raw[np.argmin(np.abs(seen - k))]
+    return out
