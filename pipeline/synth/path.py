@@ -9,8 +9,8 @@ of a looping drive clear: KITTI drives cross and re-drive their own streets.
 Road height: `CAMERA_HEIGHT` below the camera, except where that cannot hold for one static road:
 at least that far below every camera over a sample, shared by passes that meet (nearest partner
 within `MERGE` m), at most `MAX_GRADE` steep; all of which only ever lowers the road, so a camera
-is sometimes higher above it (`RoadPath.height_gap`: 1.65-1.9 m for nearly all KITTI frames; the
-first ~130 frames of 08, where the ground truth climbs 15 m in 30 m with a level camera, up to 12 m).
+is sometimes higher above it (`RoadPath.height_gap`, e.g. where a KITTI ground truth climbs steeply
+with a level camera).
 
 World axes are KITTI's: y points down, so the road at a sample is ``camera position + CAMERA_HEIGHT``
 in y, and "up" is -y.
