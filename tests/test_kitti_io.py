@@ -152,7 +152,7 @@ def _replace_line(path, k, new):
     (lambda s, r: _replace_line(s / "calib.txt", 3, "P3: 7.1 0 1"), "calib.txt:4: P3 has 3 values, expected 12"),
     (lambda s, r: _replace_line(s / "calib.txt", 1, "P1: " + "x " * 12), "calib.txt:2: P1 has a value that is not a number"),
     (lambda s, r: _replace_line(s / "calib.txt", 3, "Q3: 1 2"), "calib.txt: missing P3"),
-    (lambda s, r: _replace_line(s / "calib.txt", 0, "P0: " + "0 " * 12), "projection of camera 0 has fx=0"),
+    (lambda s, r: _replace_line(s / "calib.txt", 0, "P0: " + "0 " * 12), "P0: focal lengths fx=0 fy=0 must be positive"),
     (lambda s, r: [shutil.rmtree(s / f"image_{c}") for c in (2, 3)], "no image folder"),
     (lambda s, r: [p.unlink() for c in (2, 3) for p in (s / f"image_{c}").iterdir()], "no images (empty sequence)"),
     (lambda s, r: (s / "times.txt").write_text("0\n0.1\n"), "times.txt: 2 times for 3 frames"),

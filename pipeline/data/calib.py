@@ -30,7 +30,33 @@ from advo.depth.rig import choose_baseline, fx_over_width, pair_baseline, scale_
 CAMERAS = (0, 1, 2, 3)
 _TEXT_KEYS = {"calib_time"}  # the only non-numeric values in KITTI calibration files
 
-__all__ = ["CAMERAS", "Calib", "read_calib_file", "read_odometry_calib", "read_raw_calib"]
+__all__ = ["CAMERAS", "Calib", "check_intrinsics", "read_calib_file", "read_odometry_calib", "read_raw_calib"]
+
+
+def check_intrinsics(values, size: tuple[int, int] | None, source: str) -> tuple[float, float, float, float]:
+    """The one check of a pinhole camera, wherever it comes from (a flag, a config, a calibration file).
+
+    ``values``: (fx, fy, cx, cy) in pixels of images of ``size`` (W, H) (None: size unknown, the principal
+    point is not checked). Exactly four finite numbers, fx > 0, fy > 0, 0 <= cx < W and 0 <= cy < H, else a
+    one-line `InputError` that starts with ``source``. Returns the four values as floats.
+    """
+    try:
+        vals = [float(v) for v in values]
+    except (TypeError, ValueError):
+        raise InputError(f"{source}: intrinsics must be four numbers FX FY CX CY, got {values!r}") from None
+    if len(vals) != 4:
+        raise InputError(f"{source}: intrinsics must be exactly four numbers FX FY CX CY, got {len(vals)}: {values!r}")
+    fx, fy, cx, cy = vals
+    if not np.isfinite(vals).all():
+        raise InputError(f"{source}: intrinsics fx={fx:g} fy={fy:g} cx={cx:g} cy={cy:g} must be finite")
+    if not (fx > 0 and fy > 0):
+        raise InputError(f"{source}: focal lengths fx={fx:g} fy={fy:g} must be positive")
+    if size is not None:
+        W, H = size
+        if not (0 <= cx < W and 0 <= cy < H):
+            raise InputError(f"{source}: principal point cx={cx:g} cy={cy:g} lies outside the {W}x{H} image "
+                             f"(need 0 <= cx < {W}, 0 <= cy < {H}; pixels of the given images)")
+    return fx, fy, cx, cy
 
 
 def _readonly(a: np.ndarray) -> np.ndarray:
@@ -174,14 +200,18 @@ def read_calib_file(path: str | os.PathLike, required: dict[str, int]) -> dict[s
     return data
 
 
-def read_odometry_calib(path: str | os.PathLike, sizes: dict[int, tuple[int, int]]) -> Calib:
-    """Odometry ``calib.txt`` (``P0..P3`` and optional ``Tr``) -> `Calib` for images of ``sizes``."""
+def read_odometry_calib(path: str | os.PathLike, sizes: dict[int, tuple[int, int]], for_these_images: bool = False) -> Calib:
+    """Odometry ``calib.txt`` (``P0..P3`` and optional ``Tr``) -> `Calib` for images of ``sizes``.
+
+    Every projection passes `check_intrinsics`; its principal point is checked against ``sizes`` only
+    ``for_these_images`` (a ``--calib`` file given for a folder or video): a sequence's own calib.txt
+    states no size, and copies of KITTI resized on disk keep the original one."""
     path = Path(path)
     data = read_calib_file(path, {f"P{c}": 12 for c in CAMERAS})
     if "Tr" in data and data["Tr"].size != 12:
         raise InputError(f"{path}: Tr has {data['Tr'].size} values, expected 12")
     P = {c: data[f"P{c}"].reshape(3, 4) for c in CAMERAS}
-    _check_projections(path, P)
+    _check_projections(path, P, sizes if for_these_images else None, "P{}")
     T = None
     if "Tr" in data:
         T = np.vstack([data["Tr"].reshape(3, 4), [0.0, 0.0, 0.0, 1.0]])
@@ -198,13 +228,13 @@ def read_raw_calib(date_dir: str | os.PathLike) -> Calib:
     req = {f"P_rect_0{c}": 12 for c in CAMERAS} | {f"S_rect_0{c}": 2 for c in CAMERAS} | {"R_rect_00": 9}
     data = read_calib_file(c2c, req)
     P = {c: data[f"P_rect_0{c}"].reshape(3, 4) for c in CAMERAS}
-    _check_projections(c2c, P)
     sizes = {}
     for c in CAMERAS:
         w, h = data[f"S_rect_0{c}"]
         if w <= 0 or h <= 0 or w != int(w) or h != int(h):
             raise InputError(f"{c2c}: S_rect_0{c} = {w:g} {h:g} is not an image size")
         sizes[c] = (int(w), int(h))
+    _check_projections(c2c, P, sizes, "P_rect_0{}")
     T = None
     v2c = date_dir / "calib_velo_to_cam.txt"
     if v2c.exists():
@@ -218,7 +248,10 @@ def read_raw_calib(date_dir: str | os.PathLike) -> Calib:
     return Calib(P=P, sizes=sizes, T_cam0_velo=T, source=str(c2c))
 
 
-def _check_projections(path: Path, P: dict[int, np.ndarray]) -> None:
+def _check_projections(path: Path, P: dict[int, np.ndarray], sizes: dict[int, tuple[int, int]] | None, key: str) -> None:
+    """Every projection is a camera (`check_intrinsics`, principal point inside ``sizes[c]`` when known)."""
     for c, p in P.items():
-        if not (p[0, 0] > 0 and p[1, 1] > 0 and p[2, 2] != 0):
-            raise InputError(f"{path}: projection of camera {c} has fx={p[0, 0]:g}, fy={p[1, 1]:g}: not a camera")
+        size = sizes.get(c) if sizes else None
+        check_intrinsics((p[0, 0], p[1, 1], p[0, 2], p[1, 2]), size, f"{path}: {key.format(c)}")
+        if p[2, 2] == 0:
+            raise InputError(f"{path}: {key.format(c)} has a zero in row 3, column 3: not a camera projection")

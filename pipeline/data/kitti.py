@@ -14,7 +14,7 @@ Layouts (auto-detected by `open_sequence`):
 
 Conventions
 - Camera numbers are 0..3 in both layouts. Frames are the image files of the camera folder holding
-  the most images (file stems, sorted); other cameras use the same stems.
+  the most images (file stems, in `advo.pipeline.data.frames.list_frames` order); other cameras use the same stems.
 - The calibration is a `advo.pipeline.data.calib.Calib` (its conventions are there).
 - Image sizes come from the image files (header only). The raw calibration also states a rectified
   size (``S_rect_0X``); if the images on disk have another size (a resized copy of KITTI), the
@@ -37,11 +37,11 @@ import numpy as np
 from advo.depth.errors import InputError
 from advo.depth.rig import scale_projection
 from advo.pipeline.data.calib import CAMERAS, Calib, read_calib_file, read_odometry_calib, read_raw_calib
+from advo.pipeline.data.frames import IMAGE_EXTS, list_frames
 from advo.vo.pose_io import read_kitti_poses, read_times
 
 log = logging.getLogger(__name__)
 
-IMAGE_EXTS = (".png", ".jpg", ".jpeg")
 _RAW_DRIVE = re.compile(r"^(\d{4}_\d{2}_\d{2})_drive_(\d{4})_(sync|extract)$")
 _DATE = re.compile(r"^\d{4}_\d{2}_\d{2}$")
 
@@ -49,14 +49,7 @@ __all__ = ["CameraImages", "Sequence", "open_sequence", "sequence_names"]
 
 
 # ------------------------------------------------------------------------------------------ sequences
-def _list_images(folder: Path) -> list[Path]:
-    if not folder.is_dir():
-        return []
-    files = [p for p in folder.iterdir() if p.suffix.lower() in IMAGE_EXTS and p.is_file()]
-    return sorted(files)
-
-
-def _image_size(path: Path) -> tuple[int, int]:
+def image_size(path: Path) -> tuple[int, int]:
     from PIL import Image, UnidentifiedImageError
 
     try:
@@ -89,6 +82,17 @@ class Sequence:
 
     def __len__(self) -> int:
         return len(self._stems)
+
+    def head(self, n: int | None) -> "Sequence":
+        """The first ``n`` frames as a sequence of their own (poses and times cut alike); ``self`` when
+        ``n`` is None or not below the length (``--max-frames``)."""
+        if n is None or n >= len(self):
+            return self
+        if n < 1:
+            raise InputError(f"{self.path}: cannot keep {n} frames")
+        cut = (lambda a: None if a is None else a[:n])
+        return Sequence(self.name, self.layout, self.path, self._image_dirs, self._depth_dirs, self.calib,
+                        cut(self.poses), cut(self.timestamps), self._stems[:n], self._exts)
 
     def __repr__(self) -> str:
         cams = [c for c in CAMERAS if self.has_camera(c)]
@@ -192,7 +196,7 @@ def _frames(seq_dir: Path, image_dirs: dict[int, Path]) -> tuple[list[str], dict
     """Frame stems from the fullest camera folder; per-camera extension and first image."""
     if not image_dirs:
         raise InputError(f"{seq_dir}: no image folder (expected image_0..image_3 or image_00..image_03/data)")
-    listed = {c: _list_images(d) for c, d in image_dirs.items()}
+    listed = {c: list_frames(d) for c, d in image_dirs.items()}
     listed = {c: f for c, f in listed.items() if f}
     if not listed:
         raise InputError(f"{next(iter(image_dirs.values()))}: no images (empty sequence)")
@@ -204,7 +208,7 @@ def _frames(seq_dir: Path, image_dirs: dict[int, Path]) -> tuple[list[str], dict
 
 
 def _sizes(first: dict[int, Path]) -> dict[int, tuple[int, int]]:
-    sizes = {c: _image_size(p) for c, p in first.items()}
+    sizes = {c: image_size(p) for c, p in first.items()}
     ref = sizes.get(2) or next(iter(sizes.values()))
     return {c: sizes.get(c, ref) for c in CAMERAS}  # KITTI's rectified cameras share one size
 

@@ -65,7 +65,7 @@ def open_frames(conf: DepthPredictConfig) -> FrameSource:
     seq = open_input(conf.input, seq=conf.seq, calib_file=conf.calib, work_dir=conf.out, max_frames=conf.max_frames,
                      need_calib=False)
     cam = seq.camera(conf.cam)
-    count = len(seq) if conf.max_frames is None else min(len(seq), conf.max_frames)
+    count = len(seq)  # open_input kept at most max_frames
     names = [seq.image_path(i, cam).stem for i in range(count)]
     calibrated = cam in seq.calib.P  # images without --calib have no camera: disparity only
     fx_w = seq.calib.fx_over_width(cam) if calibrated else None
