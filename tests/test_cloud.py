@@ -65,7 +65,7 @@ def on_surface(xyz, tol):
     return ground | board
 
 
-EXACT = CloudConfig(stride=1, voxel_size=0.0, outlier_neighbors=0, max_width=0, border=0.0, edge_threshold=0.0, max_depth=60.0)
+EXACT = CloudConfig(stride=1, voxel_size=0.0, max_width=0, border=0.0, edge_threshold=0.0, max_depth=60.0)
 POSES = np.stack([pose(), pose(x=0.3, z=2.0, yaw=0.1), pose(x=0.5, z=4.0, yaw=-0.05)])
 
 
@@ -151,7 +151,7 @@ def test_low_resolution_depth_works_at_its_own_size():
     xyz = np.asarray(res.cloud.points)
     assert 0.5 * (W // 2) * (H // 2) < len(xyz) <= (W // 2) * (H // 2)
     assert on_surface(xyz, 1e-4).all()
-    shrunk = CloudConfig(stride=1, voxel_size=0.0, outlier_neighbors=0, max_width=W // 2, border=0.0, max_depth=60.0)
+    shrunk = CloudConfig(stride=1, voxel_size=0.0, max_width=W // 2, border=0.0, max_depth=60.0)
     xyz = np.asarray(build_cloud([img], POSES[:1], K, depths=[d], conf=shrunk, progress=False).cloud.points)
     assert len(xyz) > 0.4 * (W // 2) * (H // 2)
     assert on_surface(xyz, 1e-3).mean() > 0.99
@@ -178,8 +178,8 @@ def test_filters_far_border_sky_and_depth_edges():
     d2, img2 = render(POSES[0], K=K2, size=(2 * W, 2 * H))
     inv = cv2.blur(np.where(d2 > 0, 1 / np.maximum(d2, 1e-9), 0).astype(np.float32), (5, 5))
     blurred = np.where(inv > 0, 1 / np.maximum(inv, 1e-9), 0).astype(np.float32)
-    loose = CloudConfig(stride=1, voxel_size=0.0, outlier_neighbors=0, max_width=0, border=0.0, edge_threshold=0.0)
-    tight = CloudConfig(stride=1, voxel_size=0.0, outlier_neighbors=0, max_width=0, border=0.0, edge_threshold=30.0)
+    loose = CloudConfig(stride=1, voxel_size=0.0, max_width=0, border=0.0, edge_threshold=0.0)
+    tight = CloudConfig(stride=1, voxel_size=0.0, max_width=0, border=0.0, edge_threshold=30.0)
     xa = np.asarray(build_cloud([img2], POSES[:1], K2, depths=[blurred], conf=loose, progress=False).cloud.points)
     xb = np.asarray(build_cloud([img2], POSES[:1], K2, depths=[blurred], conf=tight, progress=False).cloud.points)
     off_a, off_b = (~on_surface(xa, 0.3)).mean(), (~on_surface(xb, 0.3)).mean()
@@ -293,17 +293,15 @@ def _sorted_rows(*arrays):
 
 def test_build_cloud_equals_a_per_pixel_reference_on_random_frames():
     """Random depth, colours, intrinsics (with skew) and poses, several points per voxel, frames
-    shrunk by max_width: the same voxel means and colours as the loop; with outlier removal the same
-    survivors as open3d's on the reference cloud (the Morton order of the voxels changes nothing)."""
-    import open3d as o3d
-
+    shrunk by max_width: the same voxel means and colours as the loop (the Morton order of the voxels
+    changes nothing)."""
     rng = np.random.default_rng(7)
     Kr = np.array([[30.0, 0.5, 23.5], [0.0, 28.0, 11.0], [0.0, 0.0, 1.0]])
     images = [rng.integers(0, 256, (24, 48, 3), dtype=np.uint8) for _ in range(3)]
     depths = [rng.uniform(1.0, 6.0, (24, 48)).astype(np.float32) for _ in range(3)]
     depths[1][:3] = 0  # some pixels without depth
     poses = np.stack([pose(), pose(x=0.4, z=1.0, yaw=0.2), pose(x=-0.3, z=2.0, yaw=-0.4)])
-    conf = CloudConfig(stride=1, voxel_size=1.0, outlier_neighbors=0, border=0.05, edge_threshold=0.0, max_width=32)
+    conf = CloudConfig(stride=1, voxel_size=1.0, border=0.05, edge_threshold=0.0, max_width=32)
     res = build_cloud(images, poses, Kr, depths=depths, conf=conf, progress=False)
     xyz, rgb = np.asarray(res.cloud.points), np.asarray(res.cloud.colors)
     ref_xyz, ref_rgb = _reference_cloud(images, depths, poses, Kr, conf)
@@ -312,14 +310,6 @@ def test_build_cloud_equals_a_per_pixel_reference_on_random_frames():
     ref_xyz, ref_rgb = _sorted_rows(ref_xyz, ref_rgb)
     np.testing.assert_allclose(xyz, ref_xyz, atol=1e-9)
     np.testing.assert_allclose(rgb, ref_rgb, atol=1e-12)
-
-    sor = CloudConfig(stride=1, voxel_size=1.0, outlier_neighbors=8, outlier_std=1.0, border=0.05, edge_threshold=0.0, max_width=32)
-    kept = build_cloud(images, poses, Kr, depths=depths, conf=sor, progress=False).cloud
-    _, ref = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(ref_xyz)).remove_statistical_outlier(8, 1.0)
-    assert 0 < len(kept.points) < len(ref_xyz)
-    got = _sorted_rows(np.asarray(kept.points), np.asarray(kept.colors))  # colours stay with their points
-    for a, b in zip(got, _sorted_rows(ref_xyz[ref], ref_rgb[ref])):
-        np.testing.assert_allclose(a, b, atol=1e-9)
 
 
 def test_ply_writer_matches_open3d_byte_for_byte(tmp_path):
@@ -334,7 +324,9 @@ def test_ply_writer_matches_open3d_byte_for_byte(tmp_path):
     assert o3d.io.write_point_cloud(str(tmp_path / "o3d.ply"), cloud, write_ascii=False, compressed=False)
     assert write_ply_xyzrgb(str(tmp_path / "ours.ply"), np.asarray(cloud.points), np.asarray(cloud.colors))
     assert (tmp_path / "ours.ply").read_bytes() == (tmp_path / "o3d.ply").read_bytes()
-    assert not write_ply_xyzrgb(str(tmp_path / "empty.ply"), np.empty((0, 3)), np.empty((0, 3)))
+    assert write_ply_xyzrgb(str(tmp_path / "empty.ply"), np.empty((0, 3)), np.empty((0, 3)))  # a valid PLY of no vertex
+    assert len(o3d.io.read_point_cloud(str(tmp_path / "empty.ply")).points) == 0
+    assert (tmp_path / "empty.ply").read_bytes().startswith(b"ply\nformat binary_little_endian 1.0\n")
 
 
 def test_prefetch_keeps_order_reads_ahead_boundedly_and_raises_at_the_frame():
@@ -360,15 +352,15 @@ def test_prefetch_keeps_order_reads_ahead_boundedly_and_raises_at_the_frame():
 
 
 def test_voxel_downsampling_bounds_the_cloud_and_outliers_go():
-    """Many frames of the same view cost no more points than one; a lone far point is removed."""
+    """Many frames of the same view cost no more points than one; a lone far point (an isolated voxel) is removed."""
     d, img = render(POSES[0])
-    conf = CloudConfig(stride=1, voxel_size=0.2, outlier_neighbors=0)
+    conf = CloudConfig(stride=1, voxel_size=0.2)
     one = build_cloud([img], POSES[:1], K, depths=[d], conf=conf, progress=False)
     many = build_cloud([img] * 6, np.repeat(POSES[:1], 6, 0), K, depths=[d] * 6, conf=conf, progress=False)
     assert len(many.cloud.points) == len(one.cloud.points) and many.stats["raw_points"] == 6 * one.stats["raw_points"]
     spiky = d.copy()
     spiky[40, 64] = 3.0  # one pixel far in front of the road
-    conf = CloudConfig(stride=1, voxel_size=0.05, outlier_neighbors=10, outlier_std=1.0, edge_threshold=0.0)
+    conf = CloudConfig(stride=1, voxel_size=0.05, min_voxel_neighbors=1, edge_threshold=0.0)
     xyz = np.asarray(build_cloud([img], POSES[:1], K, depths=[spiky], conf=conf, progress=False).cloud.points)
     assert on_surface(xyz, 0.05).all()
 
@@ -518,7 +510,7 @@ def test_export_from_a_disparity_cache_uses_fx_over_w_and_the_baseline(tmp_path)
     (tmp_path / "fake.pt").write_bytes(b"fake checkpoint")
     cache = fill_cache(CacheConfig(ckpt=str(tmp_path / "fake.pt"), data=str(tmp_path / "kitti"), out=str(tmp_path / "cache"),
                                    workers=0, batch_size=2), predictor=ConstantDisparity())
-    cfg = CloudConfig(stride=2, voxel_size=0.0, outlier_neighbors=0, border=0.0, edge_threshold=0.0)
+    cfg = CloudConfig(stride=2, voxel_size=0.0, border=0.0, edge_threshold=0.0)
     out = export(tmp_path, poses="gt", cache=str(cache), cloud=cfg)
     import open3d as o3d
 
@@ -675,7 +667,7 @@ def test_isolated_voxel_filter_removes_a_lone_point_and_keeps_the_surface():
     spiky = d.copy()
     spiky[40, 64] = 3.0  # one pixel far in front of the road: a voxel with no neighbour
     # within 6 m the pixels of this small camera lie closer than a voxel: the surface is a connected sheet
-    base = CloudConfig(stride=1, voxel_size=0.2, max_depth=6.0, outlier_neighbors=0, min_voxel_neighbors=0, edge_threshold=0.0)
+    base = CloudConfig(stride=1, voxel_size=0.2, max_depth=6.0, min_voxel_neighbors=0, edge_threshold=0.0)
     kept = build_cloud([img], POSES[:1], K, depths=[spiky], conf=base, progress=False)
     assert not on_surface(np.asarray(kept.cloud.points), 0.2).all()
     import dataclasses
@@ -689,3 +681,70 @@ def test_isolated_voxel_filter_removes_a_lone_point_and_keeps_the_surface():
     every_point = build_cloud([img], POSES[:1], K, depths=[spiky], progress=False,
                               conf=dataclasses.replace(base, voxel_size=0.0, min_voxel_neighbors=2))
     assert every_point.stats["points"] == every_point.stats["raw_points"]  # no grid: nothing to count, nothing dropped
+
+
+# ------------------------------------------------------------- settings checked against the input first
+def test_voxel_too_fine_for_the_reach_is_refused_by_hand_worked_bound():
+    # the grid holds 2^20 voxels on each side of its first point: 1e-6 m reaches 1.05 m, the default
+    # max_depth of 40 m needs 80 m (two points of the first frame), so at least 80 / 2^20 = 7.6e-05 m
+    with pytest.raises(InputError, match=r"cloud.voxel_size = 1e-06 m is too fine for a cloud reaching 80 m: .* at least 7.7e-05 m"):
+        CloudConfig(voxel_size=1e-6).check()
+    assert CloudConfig(voxel_size=1e-4).check() and CloudConfig(voxel_size=0.0).check()  # 0: no grid, no limit
+    conf = CloudConfig(voxel_size=1e-4, max_depth=10.0)
+    conf.check_reach(104.0)
+    with pytest.raises(InputError, match="reaching 105"):
+        conf.check_reach(105.0)  # 2^20 * 1e-4 = 104.86 m
+
+
+def test_build_cloud_checks_the_reach_of_the_trajectory_before_any_frame():
+    d, img = render(POSES[0])
+
+    class Unread(list):
+        def __getitem__(self, i):
+            raise AssertionError("a frame was read before the settings were checked")
+
+    far = np.stack([pose(), pose(z=200.0)])
+    with pytest.raises(InputError, match="too fine for a cloud reaching 202"):
+        build_cloud(Unread([img] * 2), far, K, depths=Unread([d] * 2), conf=CloudConfig(stride=1, voxel_size=1e-4, max_depth=1.0),
+                    progress=False)
+
+
+@pytest.mark.parametrize("max_width, border, size, ok", [
+    (1, 0.02, (320, 96), False),   # 1x1 working frame
+    (12, 0.02, (320, 96), False),  # 12x4: no pixel inside the 1 px border
+    (40, 0.02, (320, 96), True),   # 40x12 - 2 px = 38x10
+    (0, 0.0, (4, 4), True),
+    (0, 0.02, (5, 5), False),      # 5x5 - 2 px border = 3x3
+])
+def test_max_width_is_checked_against_the_depth_maps(max_width, border, size, ok):
+    conf = CloudConfig(max_width=max_width, border=border)
+    if ok:
+        assert conf.check_input(size) is conf
+    else:
+        with pytest.raises(InputError, match=f"cloud: depth maps of {size[0]}x{size[1]} pixels"):
+            conf.check_input(size)
+
+
+def test_an_empty_cloud_says_it_is_empty_and_writes_a_valid_ply(tmp_path, caplog):
+    import logging
+
+    d, img = render(POSES[0])
+    conf = CloudConfig(stride=1, min_depth=0.5, max_depth=0.6)  # nothing of the scene is that near
+    with caplog.at_level(logging.WARNING):
+        res = build_cloud([img], POSES[:1], K, depths=[d], conf=conf, progress=False)
+        path = write_cloud(res, tmp_path / "cloud.ply")
+    assert res.stats["points"] == 0 and res.stats["raw_points"] == 0
+    lines = [r.getMessage() for r in caplog.records]
+    assert any(line.startswith("the cloud is empty: no pixel of the 1 frames used has a depth in (cloud.min_depth 0.5 m, "
+                               "cloud.max_depth 0.6 m]") for line in lines), lines
+    assert not any("could not write" in line for line in lines)
+    import open3d as o3d
+
+    assert len(o3d.io.read_point_cloud(str(path)).points) == 0
+
+
+def test_open3d_is_quiet():
+    from advo.pipeline.cloud.open3d_quiet import open3d
+
+    mod = open3d()
+    assert mod.utility.get_verbosity_level() == mod.utility.VerbosityLevel.Error

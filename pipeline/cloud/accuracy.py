@@ -20,8 +20,9 @@ def _stats(d: np.ndarray) -> dict:
 
 
 def _p2s(points: np.ndarray, ref_points: np.ndarray, ref_normals: np.ndarray, gap: float) -> np.ndarray:
-    import open3d.core as o3c
+    from advo.pipeline.cloud.open3d_quiet import open3d
 
+    o3c = open3d().core
     nns = o3c.nns.NearestNeighborSearch(o3c.Tensor(ref_points.astype(np.float64)))
     nns.knn_index()
     idx, _ = nns.knn_search(o3c.Tensor(points.astype(np.float64)), 1)
@@ -35,7 +36,9 @@ def _p2s(points: np.ndarray, ref_points: np.ndarray, ref_normals: np.ndarray, ga
 def cloud_distance(cloud, reference, gap: float = 0.5, normal_radius: float = 0.3) -> dict:
     """open3d PointClouds (or (M, 3) arrays) -> {"p2s", "p2p", "completeness": {median_m, mean_m, p90_m},
     "points", "reference_points"}; distances in metres, ``cloud`` measured against ``reference``."""
-    import open3d as o3d
+    from advo.pipeline.cloud.open3d_quiet import open3d
+
+    o3d = open3d()
 
     def as_pcd(x):
         if isinstance(x, o3d.geometry.PointCloud):

@@ -63,9 +63,11 @@ def build_cloud(
     frames: explicit frame indices (default: range(0, N, conf.stride)).
     Only the frames used are read, one at a time, so lazy sequences keep memory bounded.
     """
-    import open3d as o3d
     from tqdm import tqdm
 
+    from advo.pipeline.cloud.open3d_quiet import open3d
+
+    o3d = open3d()
     conf.check()
     if (disparities is None) == (depths is None):
         raise InputError("build_cloud: give exactly one of disparities or depths")
@@ -90,6 +92,8 @@ def build_cloud(
         raise InputError(f"build_cloud: frame indices must lie in 0..{n - 1}")
     if not np.isfinite(poses[frames]).all():  # rows of frames not used may be NaN (a trajectory with gaps)
         raise InputError("build_cloud: poses of the frames used contain NaN or inf")
+    centres = poses[frames, :3, 3]
+    conf.check_reach(2 * conf.max_depth + float(np.linalg.norm(centres - centres[0], axis=1).max()))  # before any frame
 
     acc = VoxelAccumulator(conf.voxel_size)
     mesher = None
@@ -134,19 +138,27 @@ def build_cloud(
         keep = occupied_neighbours(acc.voxel_index(), up_to=conf.min_voxel_neighbors) >= conf.min_voxel_neighbors
         xyz, rgb = xyz[keep], rgb[keep]
     cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(xyz))
-    if conf.outlier_neighbors > 0 and len(xyz) > conf.outlier_neighbors:
-        # colours are attached after: open3d then copies points only; the voxels' Morton order keeps
-        # its k-NN queries cache-friendly (this filter, off by default, costs more than the rest of the stage)
-        cloud, kept = cloud.remove_statistical_outlier(nb_neighbors=conf.outlier_neighbors, std_ratio=conf.outlier_std)
-        rgb = rgb[np.asarray(kept, dtype=np.int64)]
     cloud.colors = o3d.utility.Vector3dVector(np.clip(rgb, 0, 1))
     stats = {"frames": len(frames), "raw_points": raw, "voxels": voxels, "points": len(cloud.points)}
     mesh = None
     if mesher is not None:
         mesh = mesher.mesh()
         stats["mesh_vertices"], stats["mesh_triangles"] = len(mesh.vertices), len(mesh.triangles)
-    log.info("cloud: %(frames)d frames, %(raw_points)d points back-projected, %(voxels)d voxels, %(points)d after outlier removal", stats)
+    log.info("cloud: %(frames)d frames, %(raw_points)d points back-projected, %(voxels)d voxels, %(points)d kept", stats)
+    if not stats["points"]:
+        log.warning(empty_cloud_message(conf, stats))
     return CloudResult(cloud=cloud, mesh=mesh, frames=frames, stats=stats)
+
+
+def empty_cloud_message(conf: CloudConfig, stats: dict) -> str:
+    """One line: which filter left the cloud empty, and the settings to change."""
+    if stats["raw_points"] == 0:
+        return (f"the cloud is empty: no pixel of the {stats['frames']} frames used has a depth in "
+                f"(cloud.min_depth {conf.min_depth:g} m, cloud.max_depth {conf.max_depth:g} m] away from the border "
+                f"({conf.border:g} of the width) and depth edges (cloud.edge_threshold {conf.edge_threshold:g}); "
+                "widen those settings")
+    return (f"the cloud is empty: all {stats['voxels']} voxels were isolated (fewer than cloud.min_voxel_neighbors = "
+            f"{conf.min_voxel_neighbors} occupied neighbours); lower it or use a coarser cloud.voxel_size")
 
 
 def prefetch(frames: Iterable[int], read: Callable[[int], Any], ahead: int = 3) -> Iterator[Any]:
@@ -198,11 +210,9 @@ _PLY_HEADER = ("ply\nformat binary_little_endian 1.0\ncomment Created by Open3D\
 def write_ply_xyzrgb(path: str, xyz: np.ndarray, rgb: np.ndarray) -> bool:
     """Points (N, 3) float64 and colours (N, 3) in [0, 1] -> binary PLY at ``path``, byte for byte what
     open3d.io.write_point_cloud writes for such a cloud (same header; colours round(clip(c) * 255)), in
-    one buffered write instead of open3d's per-value rply calls. False (nothing written) when N = 0, as
-    open3d."""
+    one buffered write instead of open3d's per-value rply calls. N = 0 writes a valid PLY of no vertex
+    (open3d writes nothing then). Returns True."""
     n = len(xyz)
-    if n == 0:
-        return False
     rows = np.empty(n, dtype=[("xyz", "<f8", (3,)), ("rgb", "u1", (3,))])  # packed: 27 bytes a vertex
     rows["xyz"] = xyz
     rows["rgb"] = np.floor(np.clip(rgb, 0.0, 1.0) * 255.0 + 0.5)  # open3d rounds half away from zero
@@ -215,13 +225,14 @@ def write_ply_xyzrgb(path: str, xyz: np.ndarray, rgb: np.ndarray) -> bool:
 def write_cloud(result: CloudResult, path: str | os.PathLike, mesh_path: str | os.PathLike | None = None) -> Path:
     """Write ``result.cloud`` as binary PLY with colours at ``path`` (atomically); the mesh, if any, at
     ``mesh_path`` (default: ``<stem>_mesh.ply`` beside it). Returns ``path``."""
-    import open3d as o3d
+    from advo.pipeline.cloud.open3d_quiet import open3d
 
+    o3d = open3d()
     path = Path(path)
     cloud = result.cloud
     if len(cloud.points) == 0:
-        log.warning("%s: the cloud is empty (no pixel passed the filters)", path)
-    if cloud.has_colors() and not cloud.has_normals():  # what build_cloud makes: the fast writer
+        log.warning("%s: the cloud is empty: written as a PLY of no point", path)
+    if len(cloud.points) == 0 or (cloud.has_colors() and not cloud.has_normals()):  # build_cloud's: the fast writer
         xyz, rgb = np.asarray(cloud.points), np.asarray(cloud.colors)
         _write_open3d(path, lambda p: write_ply_xyzrgb(p, xyz, rgb))
     else:

@@ -6,6 +6,9 @@ from dataclasses import dataclass
 from advo.depth.engine.ranges import check_ranges
 from advo.depth.errors import InputError
 
+MAX_VOXELS_FROM_START = 1 << 20  # voxel indices per axis on each side of the first point (voxel_grid's 21-bit keys)
+MIN_WORK_PIXELS = 4  # pixels a side a working frame keeps inside its border: fewer make no cloud, only gradient errors
+
 
 @dataclass(frozen=True)
 class CloudConfig:
@@ -26,13 +29,8 @@ class CloudConfig:
     edge_threshold: float = 30.0  # |grad Z| * fx / Z above this = depth edge, dropped; <= 0 disables
     max_width: int = 640  # work at the depth map's size, shrunk to at most this width (0 = no limit)
     voxel_size: float = 0.10  # metres; the accumulated cloud keeps one averaged point per voxel
-    # statistical outlier removal (Open3D, k-NN): neighbours considered (0 disables). Off by default: the
-    # isolated-voxel filter below measured more accurate at about equal completeness, in about half the
-    # wall time (BENCHMARKS.md)
-    outlier_neighbors: int = 0
-    outlier_std: float = 2.0  # ... points farther than mean + outlier_std * std of neighbour distances go
     # isolated-voxel filter (`advo.pipeline.cloud.isolated`): voxels with fewer occupied cells than this among
-    # their 26 neighbours go (0 disables; no grid, no filter with voxel_size 0); before the statistical filter
+    # their 26 neighbours go (0 disables; no grid, no filter with voxel_size 0)
     min_voxel_neighbors: int = 1
     mesh: bool = False  # also build a TSDF mesh (Open3D tensor VoxelBlockGrid)
     mesh_voxel: float = 0.10  # metres, TSDF voxel size
@@ -52,8 +50,44 @@ class CloudConfig:
             raise InputError(f"border must be a fraction in [0, 0.5), got {self.border}")
         if self.voxel_size < 0 or self.mesh_voxel <= 0:
             raise InputError(f"voxel sizes must be positive, got {self.voxel_size}, {self.mesh_voxel}")
-        if self.max_width < 0 or self.outlier_neighbors < 0 or self.outlier_std <= 0:
-            raise InputError("max_width, outlier_neighbors must be >= 0 and outlier_std > 0")
+        if self.max_width < 0:
+            raise InputError(f"cloud.max_width must be >= 0 (0: no limit), got {self.max_width}")
         if not 0 <= self.min_voxel_neighbors <= 26:
             raise InputError(f"cloud.min_voxel_neighbors must lie in 0..26 (a voxel has 26 neighbours), got {self.min_voxel_neighbors}")
+        self.check_reach(2 * self.max_depth)  # two points of the first frame already lie that far apart
         return self
+
+    def check_reach(self, reach_m: float) -> "CloudConfig":
+        """The voxel grid spans points ``reach_m`` metres from the first one (`VoxelAccumulator`'s index
+        range); InputError naming ``cloud.voxel_size`` when it does not. Returns self."""
+        if self.voxel_size > 0 and reach_m >= MAX_VOXELS_FROM_START * self.voxel_size:
+            raise InputError(f"cloud.voxel_size = {self.voxel_size:g} m is too fine for a cloud reaching {reach_m:.4g} m: "
+                             f"the grid holds {MAX_VOXELS_FROM_START} voxels from its first point; use at least "
+                             f"{_ceil_sig(reach_m / MAX_VOXELS_FROM_START)} m (or 0 for no grid)")
+        return self
+
+    def check_input(self, depth_size: tuple[int, int]) -> "CloudConfig":
+        """Settings that cannot work on depth maps of ``depth_size`` (w, h): the working frame
+        (at most ``max_width`` wide, `advo.pipeline.cloud.backproject.working_frame`) must keep at least
+        `MIN_WORK_PIXELS` pixels a side inside its border. InputError before any work; returns self."""
+        w, h = int(depth_size[0]), int(depth_size[1])
+        if w < 1 or h < 1:
+            raise InputError(f"cloud: depth maps of {w}x{h} pixels")
+        ww = min(w, self.max_width) if self.max_width else w
+        wh = max(1, round(h * ww / w))
+        b = max(1, round(self.border * ww)) if self.border > 0 else 0
+        if min(ww, wh) - 2 * b < MIN_WORK_PIXELS:
+            limit = f"cloud.max_width = {self.max_width} shrinks them to {ww}x{wh}" if ww < w else f"they are {w}x{h}"
+            raise InputError(f"cloud: depth maps of {w}x{h} pixels, {limit}: fewer than {MIN_WORK_PIXELS} pixels a side "
+                             f"are left inside the border of {b} px; raise cloud.max_width (0: no limit) or lower cloud.border")
+        return self
+
+
+def _ceil_sig(x: float) -> str:
+    """``x`` rounded up to two significant digits, as text."""
+    import math
+
+    if x <= 0:
+        return "0"
+    e = math.floor(math.log10(x)) - 1
+    return f"{math.ceil(x / 10**e) * 10**e:.2g}"

@@ -13,8 +13,10 @@ class TSDFMesher:
 
     def __init__(self, voxel_size: float, trunc_voxels: float = 4.0, max_depth: float = 40.0, device: str = "CPU:0",
                  min_weight: float = 1.0):
-        import open3d as o3d
-        import open3d.core as o3c
+        from advo.pipeline.cloud.open3d_quiet import open3d
+
+        o3d = open3d()
+        o3c = o3d.core
 
         self._o3d, self._o3c = o3d, o3c
         self.device = o3c.Device(device)

@@ -6,8 +6,8 @@ often the grid was merged (open3d's repeated voxel_down_sample would weight earl
 Memory grows with the number of occupied voxels, not with the number of frames.
 
 Voxels are keyed by the Morton (Z-order) code of their integer index, so the grid comes out sorted
-along a space-filling curve: neighbouring voxels lie close in memory, which makes the k-NN queries of
-the outlier removal that follows about 20 % cheaper than in row-major order.
+along a space-filling curve: neighbouring voxels lie close in memory. The keys hold 2^20 voxels on each
+side of the first point (`advo.pipeline.cloud.config.CloudConfig.check_reach` refuses a finer grid first).
 """
 from __future__ import annotations
 

@@ -47,8 +47,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--max-width", type=int, metavar="PX", help="work at most this wide (default: 640)")
     parser.add_argument("--min-voxel-neighbors", type=int, metavar="N",
                         help="drop voxels with fewer than N occupied voxels among their 26 neighbours (0: off; default 1)")
-    parser.add_argument("--outlier-neighbors", type=int, metavar="K",
-                        help="also remove statistical outliers over K nearest neighbours (Open3D; 0: off, the default)")
     parser.add_argument("--mesh", action="store_const", const=True, default=None, help="also write OUT_mesh.ply (TSDF)")
     parser.add_argument("--device", help="torch device for --checkpoint: auto | cpu | cuda (default: auto)")
     parser.add_argument("--config", metavar="YAML", help="ExportConfig YAML (keys as in OUT.yaml); flags override it")
@@ -64,7 +62,6 @@ def run(args: argparse.Namespace) -> int:
         "baseline": args.baseline, "device": args.device, "cloud.stride": args.stride,
         "cloud.max_depth": args.max_depth, "cloud.voxel_size": args.voxel, "cloud.max_width": args.max_width,
         "cloud.mesh": args.mesh, "cloud.min_voxel_neighbors": args.min_voxel_neighbors,
-        "cloud.outlier_neighbors": args.outlier_neighbors,
     })
     from advo.pipeline.commands.common import check_device
     from advo.pipeline.data.outputs import check_writable_file

@@ -124,6 +124,16 @@ def resolve_inputs(conf: ExportConfig):
     return seq, frames, kwargs
 
 
+def _depth_size(kwargs: dict) -> tuple[int, int]:
+    """(w, h) of the depth maps `build_cloud` will read: a disparity source's shape, or the images' (exact depth)."""
+    maps = kwargs.get("disparities")
+    if maps is not None and hasattr(maps, "shape"):
+        h, w = maps.shape
+        return w, h
+    h, w = kwargs["images"][0].shape[:2]
+    return w, h
+
+
 def main(conf: ExportConfig) -> Path:
     """Write the cloud (and ``<stem>_mesh.ply`` with ``cloud.mesh``) and ``<stem>.yaml``; returns the PLY path."""
     from advo.depth.engine.config import save_config
@@ -134,6 +144,7 @@ def main(conf: ExportConfig) -> Path:
     if out.suffix.lower() != ".ply":
         raise InputError(f"{out}: the output must be a .ply file")
     seq, frames, kwargs = resolve_inputs(conf)
+    conf.cloud.check_input(_depth_size(kwargs))  # settings that cannot work on these maps: before any frame is read
     log.info("cloud of %s: %d of %d frames, camera %s", seq.name, len(frames), len(seq), conf.cam if conf.cam is not None else "auto")
     result = build_cloud(conf=conf.cloud, frames=frames, **kwargs)
     write_cloud(result, out)
