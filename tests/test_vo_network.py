@@ -6,9 +6,9 @@ from torch import nn
 
 from advo.depth.engine.config import resolve_config
 from advo.depth.errors import InputError
-from advo.vo.bn_statistics import freeze_batchnorm
 from advo.vo.network import VONet, VONetConfig, build_net
-from advo.vo.train import VOTrainConfig, model_pairs
+from advo.vo.objective import model_pairs
+from advo.vo.train_config import VOTrainConfig
 from advo.vo.variants import VARIANTS, config_path
 
 TINY = dict(input_size=(64, 24), feature_channels=(4, 8, 8, 8), attention_channels=(4, 4, 4), head_channels=8,
@@ -161,22 +161,6 @@ def test_batch_norm_net_uses_batch_statistics_in_training_and_running_ones_in_ev
     torch.testing.assert_close(alone, batched)  # eval: a sample's output does not depend on its batch
 
 
-def test_freeze_batchnorm_switches_only_the_norms_and_stops_their_statistics():
-    net = _net(norm="batch", attention=False).train()
-    x = torch.rand(4, 3, 1, 24, 64) * 0.3
-    pairs = ((0, 1), (1, 2))
-    assert freeze_batchnorm(net) is net
-    norms = [m for m in net.modules() if isinstance(m, nn.BatchNorm2d)]
-    assert norms and not any(m.training for m in norms)
-    assert net.training and net.features.training  # the containers stay in train mode
-    before = [m.running_var.clone() for m in norms]
-    net(x, pairs)
-    assert all(torch.equal(a, m.running_var) and int(m.num_batches_tracked) == 0 for a, m in zip(before, norms))
-    freeze_batchnorm(net, frozen=False)
-    net(x, pairs)
-    assert all(m.training and int(m.num_batches_tracked) == 1 for m in norms)
-
-
 @pytest.mark.parametrize("name", VARIANTS)
 def test_each_shipped_config_loads_and_builds(name):
     conf = resolve_config(VOTrainConfig, config_path(name))
@@ -200,22 +184,23 @@ def test_unknown_config_name_is_an_input_error():
         config_path("advo-typo")
 
 
-def test_sqrt_input_transform_reads_the_square_root_of_disparity():
-    """A sqrt net encodes x as a plain net with the same weights and normalisation encodes sqrt(x)."""
+def test_a_net_config_with_retired_keys_loads_at_todays_behaviour_only():
+    """Checkpoints of nets built while since-removed options existed carry their keys: at today's
+    behaviour they are dropped (same net, same outputs); any other value is a one-line InputError."""
     torch.manual_seed(0)
-    root = VONet(VONetConfig(input_size=(64, 32), input_transform="sqrt", input_scale=3.0)).eval()
-    plain = VONet(VONetConfig(input_size=(64, 32), input_scale=3.0)).eval()
-    plain.load_state_dict(root.state_dict())
-    x = torch.rand(2, 1, 32, 64) * 0.3
-    x[0, 0, :4] = 0  # sky: no disparity
+    conf = VONetConfig(**TINY)
+    net = VONet(conf).eval()
+    from advo.depth.engine.config import to_dict
+
+    old = {**to_dict(conf), "input_transform": "none", "mirror_symmetric": False}
+    rebuilt = build_net(old, "old.pt: net config")
+    rebuilt.load_state_dict(net.state_dict())
+    x = torch.rand(2, 3, 1, 24, 64) * 0.3
     with torch.no_grad():
-        assert torch.allclose(root.encode(x), plain.encode(x.sqrt()), atol=1e-6)
-        assert not torch.allclose(root.encode(x), plain.encode(x), atol=1e-3)
-    assert VONetConfig(input_transform="sqrt").normalisation == (0.0, 3.0)
-    assert VONetConfig().normalisation == (0.0, 10.0) and VONetConfig().input_transform == "none"
-    with pytest.raises(InputError, match="input_transform"):
-        VONetConfig(input_transform="log")
-    with pytest.raises(InputError, match="sqrt is for disparity"):
-        VONetConfig(input="rgb", input_transform="sqrt")
-    old = {k: v for k, v in VONetConfig().__dict__.items() if k != "input_transform"}  # a checkpoint before the key
-    assert build_net(old).config.input_transform == "none"
+        assert torch.equal(rebuilt(x, ((0, 1), (1, 2)))[1], net(x, ((0, 1), (1, 2)))[1])
+    for key, value in (("input_transform", "sqrt"), ("mirror_symmetric", True)):
+        with pytest.raises(InputError, match=f"^old.pt: net config: {key}: .* no longer has") as err:
+            build_net({**to_dict(conf), key: value}, "old.pt: net config")
+        assert "\n" not in str(err.value)
+    with pytest.raises(InputError, match="unknown key"):  # a key that never existed stays an error
+        build_net({**to_dict(conf), "input_transfrom": "none"})

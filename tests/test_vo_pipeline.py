@@ -148,12 +148,6 @@ def test_vo_train_resume_and_run_end_to_end(root, tmp_path, capsys, threads):
     assert saved["seqs"] == ["09"] and saved["batch_size"] == 3 and saved["precision"] in ("fp32", "bf16")
     assert saved["inputs"]["oracle"] == str(r) and saved["attention"] == str(att)
     assert saved["symmetric"] is False  # resolved from the checkpoint (trained without time reversal)
-    assert saved["mirror"] is False
-    mirrored = tmp_path / "mirrored"
-    assert advo(["vo", "run", "--ckpt", str(run / "model.pt"), "--oracle", str(r), "--seq", "09", "--out", str(mirrored),
-                 "--mirror", "--device", "cpu"]) == 0
-    assert yaml.safe_load((mirrored / "vo_run_config.yaml").read_text())["mirror"] is True
-    assert np.abs(read_kitti_poses(mirrored / "09.txt") - est).max() > 1e-6  # the flipped frames are read too
     pngs = sorted((att / "09").glob("*.png"))
     assert [p.name for p in pngs] == [f"{k:06d}.png" for k in range(8)]
     assert cv2.imread(str(pngs[0])).shape == (24, 64, 3)
@@ -170,10 +164,10 @@ def test_each_input_kind_trains_and_runs_from_files(root, tmp_path, capsys, thre
     capsys.readouterr()
     assert advo(["vo", "run", "--ckpt", str(run / "model.pt"), *source, "--seq", "09", "--out", str(tmp_path / "p"), "--device", "cpu"]) == 0
     assert read_kitti_poses(tmp_path / "p" / "09.txt").shape == (8, 4, 4)
-    if variant == "flow-vo":  # a flow map of the flipped pair is not the flipped flow map: refused, one line
+    if variant == "flow-vo":  # a flow map has one direction: reading it both ways is refused, one line
         err = _error(capsys, ["vo", "run", "--ckpt", str(run / "model.pt"), *source, "--seq", "09", "--out",
-                              str(tmp_path / "m"), "--device", "cpu", "--mirror"])
-        assert "mirror reading needs a per-frame" in err and "model.pt" in err
+                              str(tmp_path / "m"), "--device", "cpu", "--symmetric"])
+        assert "symmetric reading needs a per-frame" in err and "model.pt" in err
         assert not (tmp_path / "m").exists()
 
 
@@ -281,7 +275,7 @@ def test_saved_run_config_reads_both_run_layouts(tmp_path):
     from advo.depth.errors import InputError
     from advo.pipeline.sources.vo_inputs import VOInputs
     from advo.pipeline.stages.vo_train import VOTrainStageConfig, saved_run_config
-    from advo.vo.train import VOTrainConfig
+    from advo.vo.train_config import VOTrainConfig
 
     train = VOTrainConfig(epochs=3, batch_size=4)
     inputs = VOInputs(oracle="/data/world", cam=3)
@@ -294,3 +288,31 @@ def test_saved_run_config_reads_both_run_layouts(tmp_path):
     (old / "inputs.json").write_text("{oops")
     with pytest.raises(InputError, match="inputs.json: not valid JSON"):
         saved_run_config(old)
+
+
+def test_saved_run_config_of_a_run_with_retired_keys_resumes_at_todays_behaviour_only(tmp_path):
+    """A run started while since-removed options existed saved their keys in config.yaml: off (or without
+    effect: norm_statistics on a net without BatchNorm) they are dropped; on, the resume is refused."""
+    from advo.depth.engine.config import save_config, to_dict
+    from advo.depth.errors import InputError
+    from advo.pipeline.sources.vo_inputs import VOInputs
+    from advo.pipeline.stages.vo_train import VOTrainStageConfig, saved_run_config
+    from advo.vo.train_config import VOTrainConfig
+
+    train = VOTrainConfig(epochs=3, batch_size=4)
+    inputs = VOInputs(oracle="/data/world")
+    stage = to_dict(VOTrainStageConfig(train=train, inputs=inputs, out=str(tmp_path / "run")))
+    stage["train"].update(turn_copies=0, norm_statistics="median", mirror_augment=False, mirror_axis=0.49)
+    stage["train"]["net"]["input_transform"] = "none"
+    (tmp_path / "run").mkdir()
+    (tmp_path / "run" / "config.yaml").write_text(yaml.safe_dump(stage))
+    assert saved_run_config(tmp_path / "run") == (train, inputs)
+    stage["train"]["turn_copies"] = 2
+    (tmp_path / "run" / "config.yaml").write_text(yaml.safe_dump(stage))
+    with pytest.raises(InputError, match=r"config.yaml: train: turn_copies: 2 is an option advo no longer has \(only 0"):
+        saved_run_config(tmp_path / "run")
+    save_config(train, tmp_path / "legacy" / "config.yaml")  # the earlier layout, training config alone
+    legacy = {**to_dict(train), "skip_pair_weight": 0.25}
+    (tmp_path / "legacy" / "config.yaml").write_text(yaml.safe_dump(legacy))
+    with pytest.raises(InputError, match="skip_pair_weight"):
+        saved_run_config(tmp_path / "legacy")

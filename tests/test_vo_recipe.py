@@ -15,7 +15,8 @@ from advo.vo.dataset import TripleDataset, dataset_targets
 from advo.vo.network import VONet, VONetConfig
 from advo.vo.sources import ArraySequence
 from advo.vo.targets import target_statistics
-from advo.vo.train import DataConfig, OptimConfig, VOTrainConfig, train
+from advo.vo.train import train
+from advo.vo.train_config import DataConfig, OptimConfig, VOTrainConfig
 
 SIZE = (64, 24)
 SMALL_NET = VONetConfig(input="disparity", attention=True, input_size=SIZE, feature_channels=(8, 16, 32, 32),
@@ -94,7 +95,7 @@ def test_cosine_schedule_moves_every_step(tmp_path):
 
 def test_constant_loss_is_the_loss_of_predicting_each_pair_slot_mean():
     from advo.vo.loss import pose_loss
-    from advo.vo.train import backward_targets, constant_loss
+    from advo.vo.objective import backward_targets, constant_loss
 
     euler = np.array([[[0.01, 0.0, 0.0], [0.03, 0.0, 0.0]], [[0.03, 0.0, 0.0], [0.05, 0.0, 0.0]]])
     trans = np.array([[[0.0, 0.0, 1.0], [0.0, 0.0, 2.0]], [[0.0, 0.0, 3.0], [0.0, 0.0, 4.0]]])

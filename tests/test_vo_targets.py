@@ -95,31 +95,6 @@ def test_loss_is_alpha_weighted_sum_over_pairs_of_squared_errors():
     assert total.item() == pytest.approx(350 * 0.005 + 2.5)
     with pytest.raises(ValueError, match="B, P, 3"):
         pose_loss(pe, pt, e[:, :2], t)
-    # A weight per pair: the skip pair 31 at a quarter, the rest as before.
-    total, parts = pose_loss(pe, pt, e, t, alpha=350.0, pair_weights=torch.tensor([1.0, 1.0, 0.25]))
-    assert parts["rot"].item() == pytest.approx(0.01 / 2) and parts["trans"].item() == pytest.approx(5 / 2 / 4)
-    assert total.item() == pytest.approx(350 * 0.005 + 2.5 / 4)
-    with pytest.raises(ValueError, match="pair_weights"):
-        pose_loss(pe, pt, e, t, pair_weights=torch.ones(2))
-
-
-def test_skip_pair_weight_scales_the_skip_pair_in_both_directions():
-    from advo.vo.train import VOTrainConfig, pair_loss, pair_weights
-
-    assert pair_weights(VOTrainConfig()) is None  # the paper's unweighted sum
-    assert pair_weights(VOTrainConfig(skip_ordering=False, skip_pair_weight=0.25)) is None  # no skip pair to weigh
-    assert pair_weights(VOTrainConfig(skip_pair_weight=0.25)).tolist() == [1.0, 1.0, 0.25]
-    assert pair_weights(VOTrainConfig(skip_pair_weight=0.25, time_reversal=True)).tolist() == [1, 1, 0.25, 1, 1, 0.25]
-    # Time reversal: the backward slots (pair (j, i)) of an error-free forward reading of a straight drive.
-    e = torch.zeros(1, 3, 3)
-    t = torch.tensor([[[0.0, 0.0, 1.0], [0.0, 0.0, 1.0], [0.0, 0.0, 2.0]]])
-    pred_t = torch.cat([t, -t], 1)
-    pred_t[0, 5, 2] = -1.0  # the backward skip pair read at -1 m for -2 m: squared error 1
-    for weight in (1.0, 0.25):
-        loss, parts = pair_loss(torch.zeros(1, 6, 3), pred_t, e, t, VOTrainConfig(time_reversal=True, skip_pair_weight=weight))
-        assert parts["trans"].item() == pytest.approx(weight * 1.0 / 2)  # the mean of both directions
-    with pytest.raises(InputError, match="skip_pair_weight"):
-        VOTrainConfig(skip_pair_weight=-1.0)
 
 
 def test_triple_dataset_items_resize_and_check_lengths():
@@ -189,35 +164,11 @@ def test_inverted_motion_is_the_pair_read_backwards():
     np.testing.assert_allclose(bt, [np.sin(0.1), 0.0, -np.cos(0.1)], atol=1e-6)  # R2^T (0 - p1), p1 = (0, 0, 1)
 
 
-def test_mirrored_motion_is_the_motion_of_the_mirrored_trajectory():
-    """mirror_motion of Eq. 1's targets equals the targets of the trajectory mirrored left-right
-    (M T M with M = diag(-1, 1, 1, 1)); a left turn with a step to the right becomes a right turn with a
-    step to the left; the map is its own inverse."""
-    from advo.vo.geometry import mirror_motion, pose_targets
-
-    poses = np.loadtxt(SHARED / "kitti" / "poses" / "00.txt")[100:400:5].reshape(-1, 3, 4)
-    T = np.tile(np.eye(4), (len(poses), 1, 1))
-    T[:, :3] = poses
-    M = np.diag([-1.0, 1.0, 1.0, 1.0])
-    e, t = pose_targets(T[:-1], T[1:])
-    mirrored_e, mirrored_t = pose_targets(M @ T[:-1] @ M, M @ T[1:] @ M)
-    me, mt = mirror_motion(e, t)
-    np.testing.assert_allclose(me, mirrored_e, atol=1e-9)
-    np.testing.assert_allclose(mt, mirrored_t, atol=1e-9)
-    assert np.abs(e[:, 1]).max() > 0.02 and np.abs(t[:, 0]).max() > 0.01  # the slice turns and slips sideways
-    np.testing.assert_array_equal(np.concatenate(mirror_motion(me, mt)), np.concatenate([e, t]))
-    he, ht = mirror_motion(torch.tensor([0.01, 0.1, -0.02]), torch.tensor([0.2, -0.05, 1.0]))
-    np.testing.assert_allclose(he.numpy(), [0.01, -0.1, 0.02], atol=1e-7)
-    np.testing.assert_allclose(ht.numpy(), [-0.2, -0.05, 1.0], atol=1e-7)
-    # and as matrices: the mirrored angles' rotation is M R M
-    R = euler_to_matrix(e)
-    np.testing.assert_allclose(euler_to_matrix(me), M[:3, :3] @ R @ M[:3, :3], atol=1e-12)
-
-
 def test_time_reversal_adds_the_backward_pairs_and_averages_both_directions():
     from advo.vo.geometry import pose_targets
     from advo.vo.network import VONetConfig
-    from advo.vo.train import VOTrainConfig, backward_targets, model_pairs, pair_loss
+    from advo.vo.objective import backward_targets, model_pairs, pair_loss
+    from advo.vo.train_config import VOTrainConfig
 
     net = VONetConfig()
     assert model_pairs(net, True, True) == ((0, 1), (1, 2), (0, 2), (1, 0), (2, 1), (2, 0))

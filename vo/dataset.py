@@ -73,36 +73,6 @@ class TripleDataset(Dataset):
         return {"x": torch.stack(maps), "euler": torch.from_numpy(self.euler[t]), "trans": torch.from_numpy(self.trans[t]), "index": t}
 
 
-TURN_SHARE = 0.2  # `with_turns_repeated`: the share of triples, largest |yaw| first, that is repeated
-
-
-def with_turns_repeated(dataset: Dataset, copies: int, share: float = TURN_SHARE) -> Dataset:
-    """``dataset`` (a `TripleDataset` or a ConcatDataset / Subset of them) with its turning triples appended
-    ``copies`` more times: those whose largest |yaw| over the pairs is in the top ``share`` (ties included).
-    Oversampling of turns, which nets trained on mostly straight driving under-read; 0 copies: ``dataset``."""
-    from torch.utils.data import ConcatDataset, Subset
-
-    if copies < 0 or not 0 < share <= 1:
-        raise ValueError(f"with_turns_repeated: need copies >= 0 and 0 < share <= 1, got {copies}, {share}")
-    if not copies:
-        return dataset
-    turning = np.flatnonzero(_top_share(_largest_yaw(dataset), share)).tolist()
-    return ConcatDataset([dataset] + [Subset(dataset, turning)] * copies)
-
-
-def _largest_yaw(dataset: Dataset) -> np.ndarray:
-    """(N,) largest |yaw| over each triple's pairs; Euler (rx, ry, rz): ry is the yaw."""
-    return np.abs(dataset_targets(dataset)[0][:, :, 1]).max(axis=1)
-
-
-def _top_share(values: np.ndarray, share: float) -> np.ndarray:
-    """(N,) bool: ``values`` in their top ``share`` (ties included)."""
-    return values >= np.quantile(values, 1 - share)
-
-
-NEAR_SHARE = 0.05  # `with_near_turns_repeated`: the share of triples, nearest facing surface first, that counts as near
-
-
 def facing_disparity(frame: np.ndarray) -> float:
     """The median disparity of the central half (rows and columns) of one per-frame map (H, W) or
     (C, H, W), its first channel: how near the surface the camera faces is, from the net's own input
@@ -113,38 +83,6 @@ def facing_disparity(frame: np.ndarray) -> float:
         raise ValueError(f"facing_disparity: expected (H, W) or (C, H, W), got {np.shape(frame)}")
     h, w = x.shape
     return float(np.median(x[h // 4: 3 * h // 4, w // 4: 3 * w // 4]))
-
-
-def dataset_facing_disparity(dataset: Dataset) -> np.ndarray:
-    """(N,) `facing_disparity` of the first frame of every triple of a `TripleDataset` (or a ConcatDataset /
-    Subset of them) in dataset order, at the maps' stored size; reads one frame per triple. Per-frame
-    sequences only (disparity): pair maps (flow) have no facing surface, TypeError."""
-    def read(triples: TripleDataset) -> tuple[np.ndarray]:
-        if triples.pairwise:
-            raise TypeError(f"sequence {triples.name}: pair maps (flow) have no facing disparity")
-        return (np.array([facing_disparity(triples.frames[t]) for t in range(len(triples))], dtype=np.float64),)
-
-    return _per_triple(dataset, read, "read the frames of")[0]
-
-
-def with_near_turns_repeated(dataset: Dataset, copies: int, turn_share: float = TURN_SHARE,
-                             near_share: float = NEAR_SHARE) -> Dataset:
-    """``dataset`` with its triples that turn while facing a near surface appended ``copies`` more times:
-    those in the top ``turn_share`` by largest |yaw| over the pairs (as `with_turns_repeated`) and in the top
-    ``near_share`` by `facing_disparity` of the first frame (ties included). A flat surface across the view
-    changes little in disparity as the camera turns, so nets trained on disparity under-read these rare
-    turns (BENCHMARKS.md, the hard-frames table); 0 copies: ``dataset``, no frame read."""
-    from torch.utils.data import ConcatDataset, Subset
-
-    if copies < 0 or not 0 < turn_share <= 1 or not 0 < near_share <= 1:
-        raise ValueError(f"with_near_turns_repeated: need copies >= 0, 0 < turn_share <= 1 and 0 < near_share <= 1, "
-                         f"got {copies}, {turn_share}, {near_share}")
-    if not copies:
-        return dataset
-    chosen = _top_share(_largest_yaw(dataset), turn_share) & _top_share(dataset_facing_disparity(dataset), near_share)
-    if not chosen.any():
-        return dataset
-    return ConcatDataset([dataset] + [Subset(dataset, np.flatnonzero(chosen).tolist())] * copies)
 
 
 def dataset_targets(dataset: Dataset) -> tuple[np.ndarray, np.ndarray]:

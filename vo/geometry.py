@@ -27,10 +27,6 @@ def _is_torch(x) -> bool:
     return torch is not None and isinstance(x, torch.Tensor)
 
 
-def _copy(x):
-    return x.clone() if _is_torch(x) else np.array(x, copy=True)
-
-
 def _stack(rows, like):
     if _is_torch(like):
         return torch.stack([torch.stack(r, dim=-1) for r in rows], dim=-2)
@@ -161,22 +157,6 @@ def invert_motion(euler_ji, T_ji):
     _check_last(T_ji, 3, "invert_motion T_ji")
     R_ij = euler_to_matrix(euler_ji).swapaxes(-1, -2)  # Euler matrices are orthonormal: the transpose is the inverse
     return matrix_to_euler(R_ij), -(R_ij @ T_ji[..., None])[..., 0]
-
-
-def mirror_motion(euler_ji, T_ji):
-    """The motion seen in the world mirrored left-right (x -> -x), i.e. by a camera reading the same
-    frames flipped horizontally: R' = M R M, T' = M T with M = diag(-1, 1, 1).
-
-    Conjugating by M keeps a rotation about x and reverses those about y and z, so with R = Rz Ry Rx
-    (any order, in fact) the angles map (rx, ry, rz) -> (rx, -ry, -rz) and T (tx, ty, tz) -> (-tx, ty, tz).
-    Numpy or torch, shapes (..., 3) each; the map is its own inverse.
-    """
-    _check_last(euler_ji, 3, "mirror_motion euler_ji")
-    _check_last(T_ji, 3, "mirror_motion T_ji")
-    flip_euler, flip_trans = _copy(euler_ji), _copy(T_ji)
-    flip_euler[..., 1:] = -flip_euler[..., 1:]
-    flip_trans[..., 0] = -flip_trans[..., 0]
-    return flip_euler, flip_trans
 
 
 def integrate_euler(euler_ji, T_ji):

@@ -11,12 +11,6 @@ Time-symmetric nets (trained with time reversal, ``net.time_symmetric``) decode 
 and return the mean of the forward reading and the inverse of the backward one: an error that reads
 alike both ways (a bias of the scene, not of the motion) cancels. It doubles the (small) decode batch, not the encodings.
 
-Mirror reading (siamese nets trained with mirror augmentation, ``net.mirror_symmetric``, or ``mirror=True``)
-also reads every pair flipped left-right and averages the motion with the mirror image of that reading
-(`advo.vo.geometry.mirror_motion`): the flipped frames show the world mirrored, whose motion is the true one
-with yaw, roll and sideways translation reversed. A left-right bias of the net (a turn read too small one
-way) cancels. It doubles the encodings and decodes. A net trained without mirrored frames reads them
-poorly (BENCHMARKS.md), so it is off for those unless asked for.
 """
 from __future__ import annotations
 
@@ -32,11 +26,10 @@ from advo.depth.engine.device import resolve_device
 from advo.depth.engine.precision import Precision, resolve_precision
 from advo.depth.errors import InputError
 from advo.vo.dataset import FrameDataset, PairDataset, frame_tensor
-from advo.vo.geometry import integrate_euler, invert_motion, mirror_motion
-from advo.vo.mirror import check_axis, mirror_frames
+from advo.vo.geometry import integrate_euler, invert_motion
 from advo.vo.network import VONet, VONetConfig, build_net
 from advo.vo.sources import is_pair_sequence
-from advo.vo.train import CHECKPOINT_KIND
+from advo.vo.train_config import CHECKPOINT_KIND
 
 log = logging.getLogger(__name__)
 
@@ -49,19 +42,12 @@ class PosePredictor:
     """A trained VO net on a device, in eval mode, with its config (`VONetConfig`)."""
 
     def __init__(self, net: VONet, device="auto", channels_last: bool = True, precision: str | Precision = "auto",
-                 symmetric: bool | None = None, trained_on: dict | None = None, mirror: bool | None = None,
-                 mirror_axis: float = 0.5):
-        # symmetric: read pairs both ways; mirror: also read them flipped left-right (see the module docstring);
-        # None = as the net was trained
+                 symmetric: bool | None = None, trained_on: dict | None = None, **retired):
+        # symmetric: read pairs both ways (see the module docstring); None = as the net was trained
+        _refuse_mirror(retired)
         self.symmetric = net.config.time_symmetric if symmetric is None else bool(symmetric)
-        self.mirror = net.config.mirror_symmetric if mirror is None else bool(mirror)
-        for reading, on in (("symmetric", self.symmetric), ("mirror", self.mirror)):
-            if on and not net.config.siamese:
-                raise InputError(f"PosePredictor: {reading} reading needs a per-frame (siamese) net, not a flow net")
-        # the column frames are mirrored about: the principal point's, as a fraction of the width (`advo.vo.mirror`);
-        # checked only where a mirror reading uses it
-        self.mirror_axis = (check_axis(mirror_axis, "PosePredictor: mirror axis (principal point / width)") if self.mirror
-                            else float(mirror_axis))
+        if self.symmetric and not net.config.siamese:
+            raise InputError("PosePredictor: symmetric reading needs a per-frame (siamese) net, not a flow net")
         self.device = resolve_device(device) if isinstance(device, str) else device
         # `advo.depth.engine.precision`: auto = bf16 on AMX CPUs, fp16 on CUDA; outputs are float32/64 either way
         self.precision = precision if isinstance(precision, Precision) else resolve_precision(precision, self.device, channels_last)
@@ -72,15 +58,15 @@ class PosePredictor:
 
     @classmethod
     def from_checkpoint(cls, path, device="auto", precision: str | Precision = "auto", symmetric: bool | None = None,
-                        mirror: bool | None = None, mirror_axis: float = 0.5) -> "PosePredictor":
+                        **retired) -> "PosePredictor":
         """Rebuild the net from the checkpoint alone (its ``net`` config and weights; weights_only load)."""
+        _refuse_mirror(retired)
         state = load_checkpoint(path, kind=CHECKPOINT_KIND)
-        net = build_net(state["net"])
+        net = build_net(state["net"], f"{path}: net config")
         net.load_state_dict(state["model"])
         check_finite(state["model"], path)
         try:
-            return cls(net, device, precision=precision, symmetric=symmetric, trained_on=state.get("inputs"), mirror=mirror,
-                       mirror_axis=mirror_axis)
+            return cls(net, device, precision=precision, symmetric=symmetric, trained_on=state.get("inputs"))
         except InputError as exc:  # a reading this checkpoint's net cannot do: name the file
             raise InputError(f"{path}: {exc}") from None
 
@@ -105,33 +91,12 @@ class PosePredictor:
         Flow nets take the pair maps as ``a`` and no ``b``. Inputs are in physical units (see `advo.vo.network`).
         """
         with self.precision.autocast():
-            za = self._encode(self._prepare(a))[0]
-            zb = None if b is None else self._encode(self._prepare(b))[0]
+            za = self.net.encode(self._prepare(a))
+            zb = None if b is None else self.net.encode(self._prepare(b))
             euler, trans = self._decode(za, zb)
         return euler.float().cpu(), trans.float().cpu()
 
-    def _encode(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
-        """(B, C, H, W) frames -> (codes, attention of x); mirror: the flipped frames' codes appended on
-        the channel axis, so that slicing and concatenating codes along the batch keeps working."""
-        if not self.mirror:
-            return self.net.encode(x, return_attention=True)
-        z, att = self.net.encode(torch.cat([x, mirror_frames(x, self.mirror_axis)]), return_attention=True)
-        z, z_flipped = z.chunk(2)
-        return torch.cat([z, z_flipped], dim=1), None if att is None else att.chunk(2)[0]
-
     def _decode(self, za: torch.Tensor, zb: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor]:
-        """Codes -> (euler, trans) float32 of b relative to a; mirror: averaged with the mirror image of
-        the flipped frames' reading."""
-        if not self.mirror:
-            return self._decode_pair(za, zb)
-        euler, trans = self._decode_pair(torch.cat(za.chunk(2, dim=1)), torch.cat(zb.chunk(2, dim=1)))
-        euler, flipped_euler = euler.chunk(2)
-        trans, flipped_trans = trans.chunk(2)
-        with torch.autocast(self.device.type, enabled=False):
-            back_euler, back_trans = mirror_motion(flipped_euler.double(), flipped_trans.double())
-            return ((euler.double() + back_euler) / 2).float(), ((trans.double() + back_trans) / 2).float()
-
-    def _decode_pair(self, za: torch.Tensor, zb: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor]:
         """Codes -> (euler, trans) float32 of b relative to a; symmetric: averaged with the inverse of (b, a)."""
         if not self.symmetric:
             return self.net.decode(za, zb)
@@ -169,7 +134,7 @@ class PosePredictor:
         eulers, transes, prev, start = [], [], None, 0
         for x in tqdm(loader, desc="vo", disable=not progress or None, leave=False):
             with self.precision.autocast():
-                z, att = self._encode(x.to(self.device, non_blocking=True))
+                z, att = self.net.encode(x.to(self.device, non_blocking=True), return_attention=True)
             if on_attention is not None and att is not None:
                 for k in range(len(x)):
                     on_attention(start + k, x[k], att[k].float().cpu())
@@ -194,3 +159,13 @@ class PosePredictor:
         """Trajectory of ``seq``: (N, 4, 4) float64 poses, the first the identity (Eq. 3 from R_11 = I, P_11 = 0)."""
         euler, trans = self.relative_motions(seq, batch_size, num_workers, on_attention, progress)
         return integrate_euler(euler, trans)
+
+
+def _refuse_mirror(retired: dict) -> None:
+    """Callers written while the mirror reading existed may still pass ``mirror=None/False`` and a
+    ``mirror_axis``: accepted while they do nothing; anything else is a TypeError / InputError."""
+    unknown = set(retired) - {"mirror", "mirror_axis"}
+    if unknown:
+        raise TypeError(f"PosePredictor: unexpected argument(s) {', '.join(sorted(unknown))}")
+    if retired.get("mirror"):
+        raise InputError("PosePredictor: the mirror reading is an option advo no longer has")

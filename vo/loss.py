@@ -10,21 +10,14 @@ import torch
 
 
 def pose_loss(pred_euler: torch.Tensor, pred_trans: torch.Tensor, euler: torch.Tensor, trans: torch.Tensor,
-              alpha: float = 350.0, pair_weights: torch.Tensor | None = None) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+              alpha: float = 350.0) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
     """All inputs (B, P, 3) -> (total loss, {"rot": L_R, "trans": L_T} detached).
 
-    ``pair_weights`` (P,) scales each pair's terms before the sum over pairs (None: all 1, the paper's).
     Computed in float32 whatever the autocast dtype of the predictions.
     """
     for name, t in (("pred_euler", pred_euler), ("pred_trans", pred_trans), ("euler", euler), ("trans", trans)):
         if t.ndim != 3 or t.shape[-1] != 3 or t.shape != pred_euler.shape:
             raise ValueError(f"pose_loss: {name} must be (B, P, 3) like pred_euler {tuple(pred_euler.shape)}, got {tuple(t.shape)}")
-    rot = ((pred_euler.float() - euler.float()) ** 2).sum(-1).mean(0)  # (P,)
-    tra = ((pred_trans.float() - trans.float()) ** 2).sum(-1).mean(0)
-    if pair_weights is not None:
-        if tuple(pair_weights.shape) != (pred_euler.shape[1],):
-            raise ValueError(f"pose_loss: pair_weights must be ({pred_euler.shape[1]},), got {tuple(pair_weights.shape)}")
-        w = pair_weights.to(device=rot.device, dtype=rot.dtype)
-        rot, tra = rot * w, tra * w
-    rot, tra = rot.sum(), tra.sum()
+    rot = ((pred_euler.float() - euler.float()) ** 2).sum(-1).mean(0).sum()  # summed over the P pairs
+    tra = ((pred_trans.float() - trans.float()) ** 2).sum(-1).mean(0).sum()
     return alpha * rot + tra, {"rot": rot.detach(), "trans": tra.detach()}

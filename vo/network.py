@@ -24,14 +24,13 @@ The paper gives no layer sizes; ours (defaults of `VONetConfig`, input W x H = 3
 
 ``norm: batch`` puts a BatchNorm after every hidden conv (F1-F4, A1-A3, T1-T2, R1-R3; conv bias off),
 as DeepVO's CNN does: the paper gives no layer details, and normalised blocks cannot shrink their
-activations towards the zero-motion solution that short runs can collapse into (BENCHMARKS.md). Batch
-statistics, not per-sample ones (GroupNorm would normalise away the disparity's magnitude, i.e. the
-scale). ``norm: none`` (the default) is the layer table above.
+activations towards the zero-motion solution that short runs can collapse into. Batch statistics, not
+per-sample ones (GroupNorm would normalise away the disparity's magnitude, i.e. the scale); inference
+normalises with PyTorch's running statistics. ``norm: none`` (the default) is the layer table above.
 
 Output layers are linear (regression): translation in metres, Euler angles (rx, ry, rz) in radians in
-the convention of `advo.vo.geometry`. The adaptive pool makes the heads independent of the input size; the
-disparity default has 1.68 M parameters (1.66 M without attention). With ``attention: false`` the attention block
-is not built and P = F4 (the paper's D-VO / RGB-VO rows).
+the convention of `advo.vo.geometry`. The adaptive pool makes the heads independent of the input size. With
+``attention: false`` the attention block is not built and P = F4 (the paper's D-VO / RGB-VO rows).
 
 Input kinds (``VONetConfig.input``), all given to the net in physical units and normalised inside:
 - ``disparity``: 1 channel, disparity as a fraction of image width (0..0.3); offset 0, scale 10.
@@ -54,9 +53,6 @@ from advo.depth.errors import InputError
 INPUT_CHANNELS = {"disparity": 1, "rgb": 3, "flow": 2}
 # (offset, scale) per input kind: x' = (x - offset) * scale brings each input to roughly unit range.
 DEFAULT_NORMALISATION = {"disparity": (0.0, 10.0), "rgb": (0.5, 4.0), "flow": (0.0, 10.0)}
-# input_transform "sqrt" (disparity only): sqrt(d) of typical disparities 0.01..0.3 lies in 0.1..0.55
-SQRT_NORMALISATION = (0.0, 3.0)
-INPUT_TRANSFORMS = ("none", "sqrt")
 
 NORMS = ("none", "batch")
 FEATURE_KERNELS = (7, 5, 3, 3)
@@ -83,30 +79,20 @@ class VONetConfig:
     norm: str = "none"  # none | batch: BatchNorm after every hidden conv (see the module docstring)
     input_offset: float | None = None
     input_scale: float | None = None
-    # none | sqrt (disparity input only): the net reads sqrt(disparity), which compresses the 30:1 range
-    # between near and far surfaces to 5.5:1 (near objects dominate the batch statistics otherwise)
-    input_transform: str = "none"
     # Output de-normalisation (TartanVO-style target scaling; None = the paper's raw outputs): the heads
     # regress (target - mean) / std per component, (rx, ry, rz, tx, ty, tz), and the net returns
     # raw * std + mean, so the loss, the targets and every consumer stay in radians and metres.
     target_mean: tuple[float, ...] | None = None
     target_std: tuple[float, ...] | None = None
-    # Nets trained with time reversal (`advo.vo.train.VOTrainConfig.time_reversal`) read every pair both ways at
-    # inference and average the forward reading with the inverse of the backward one (`advo.vo.inference`).
+    # Nets trained with time reversal (`advo.vo.train_config.VOTrainConfig.time_reversal`) read every pair both ways
+    # at inference and average the forward reading with the inverse of the backward one (`advo.vo.inference`).
     time_symmetric: bool = False
-    # Nets trained with mirror augmentation (`advo.vo.train.VOTrainConfig.mirror_augment`) also read every pair
-    # flipped left-right at inference and average with the mirror image of that reading (`advo.vo.inference`).
-    mirror_symmetric: bool = False
 
     def __post_init__(self) -> None:
         if self.input not in INPUT_CHANNELS:
             raise InputError(f"net.input: {self.input!r} is not one of {', '.join(INPUT_CHANNELS)}")
         if self.norm not in NORMS:
             raise InputError(f"net.norm: {self.norm!r} is not one of {', '.join(NORMS)}")
-        if self.input_transform not in INPUT_TRANSFORMS:
-            raise InputError(f"net.input_transform: {self.input_transform!r} is not one of {', '.join(INPUT_TRANSFORMS)}")
-        if self.input_transform == "sqrt" and self.input != "disparity":
-            raise InputError(f"net.input_transform: sqrt is for disparity input, not {self.input}")
         if len(self.input_size) != 2 or min(self.input_size) < 8:
             raise InputError(f"net.input_size: expected [W, H] of at least 8 pixels, got {list(self.input_size)}")
         if len(self.feature_channels) != 4 or len(self.attention_channels) != 3 or len(self.head_pool) != 2:
@@ -118,14 +104,11 @@ class VONetConfig:
             raise InputError(f"net: target_mean/target_std need 6 values each (rx ry rz tx ty tz), std > 0; got {self.target_mean} / {self.target_std}")
         if self.time_symmetric and not self.siamese:
             raise InputError("net.time_symmetric: needs per-frame inputs (disparity, rgb); a flow map has one direction")
-        if self.mirror_symmetric and not self.siamese:
-            raise InputError("net.mirror_symmetric: needs per-frame inputs (disparity, rgb); a flipped pair's flow map is not the flipped map")
 
     @property
     def normalisation(self) -> tuple[float, float]:
-        """(offset, scale) of x' = (x - offset) * scale (after `input_transform`): the given values, else
-        the kind's default."""
-        offset, scale = SQRT_NORMALISATION if self.input_transform == "sqrt" else DEFAULT_NORMALISATION[self.input]
+        """(offset, scale) of x' = (x - offset) * scale: the given values, else the kind's default."""
+        offset, scale = DEFAULT_NORMALISATION[self.input]
         return (offset if self.input_offset is None else float(self.input_offset),
                 scale if self.input_scale is None else float(self.input_scale))
 
@@ -231,8 +214,6 @@ class VONet(nn.Module):
         Without an attention block the returned attention is None.
         """
         self._check_input(x)
-        if self.config.input_transform == "sqrt":
-            x = x.clamp_min(0).sqrt()  # the sky's 0 stays 0
         x = (x - self.input_offset.to(x.dtype)) * self.input_scale.to(x.dtype)
         feats = self.features(x)
         att = None
@@ -278,12 +259,14 @@ class VONet(nn.Module):
         return euler.unflatten(0, (b, p)), trans.unflatten(0, (b, p))
 
 
-def build_net(config: VONetConfig | dict) -> VONet:
-    """A `VONet` from a config or its dict form (as stored in a checkpoint)."""
+def build_net(config: VONetConfig | dict, source: str = "checkpoint net config") -> VONet:
+    """A `VONet` from a config or its dict form (as stored in a checkpoint; retired keys at the value of
+    today's behaviour are dropped, others refused: `advo.vo.retired`). ``source`` names the dict in errors."""
     if isinstance(config, dict):
         from advo.depth.engine.config import from_dict
+        from advo.vo.retired import RETIRED_NET, without_retired
 
-        config = from_dict(VONetConfig, config, "checkpoint net config")
+        config = from_dict(VONetConfig, without_retired(config, RETIRED_NET, source), source)
     return VONet(config)
 
 

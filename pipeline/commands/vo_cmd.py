@@ -69,11 +69,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     r.add_argument("--batch-size", type=int, default=32, help="frames per forward pass (default 32)")
     r.add_argument("--symmetric", action=argparse.BooleanOptionalAction, default=None,
                    help="read each pair both ways and average (default: as the checkpoint was trained; see time_reversal)")
-    r.add_argument("--mirror", action=argparse.BooleanOptionalAction, default=None,
-                   help="also read each pair flipped left-right and average with its mirror image (default: as the "
-                        "checkpoint was trained; see mirror_augment; twice the VO compute; per-frame nets only). "
-                        "Mirrors about the image centre: this command reads no calib (advo run mirrors about the "
-                        "camera's principal point)")
     add_precision(r, legacy="--amp")
     _add_inputs(r)
 
@@ -97,7 +92,7 @@ def _train(args) -> int:
 
     from advo.depth.engine.config import resolve_config, to_dict
     from advo.pipeline.stages import vo_train
-    from advo.vo.train import VOTrainConfig
+    from advo.vo.train_config import VOTrainConfig
     from advo.vo.variants import config_path
 
     config = config_path(args.config) if args.config else None
@@ -141,8 +136,7 @@ def _run(args) -> int:
 
     conf = vo_run.VORunConfig(ckpt=args.ckpt, seqs=tuple(args.seq), out=args.out, inputs=_inputs(args),
                               attention=args.attention, batch_size=args.batch_size, num_workers=args.workers or 0,
-                              device=args.device or "auto", precision=args.precision or "auto", symmetric=args.symmetric,
-                              mirror=args.mirror)
+                              device=args.device or "auto", precision=args.precision or "auto", symmetric=args.symmetric)
     out = vo_run.main(conf)
     for seq in conf.seqs:
         print(out / f"{seq}.txt")

@@ -44,9 +44,6 @@ class VORunConfig:
     device: str = "auto"
     precision: str = "auto"  # auto | fp32 | bf16 | fp16 (depth.engine.precision); saved resolved
     symmetric: bool | None = None  # read pairs both ways (`advo.vo.inference`); None: as the net was trained; saved resolved
-    # also read the pairs flipped left-right (`advo.vo.inference`), about the image centre (no calib is read here);
-    # None: as the net was trained; saved resolved
-    mirror: bool | None = None
     progress: bool = True
 
     def __post_init__(self) -> None:
@@ -62,11 +59,10 @@ def main(conf: VORunConfig) -> Path:
 
     if not conf.ckpt or not conf.seqs or not conf.out:
         raise InputError("vo run: a checkpoint, at least one sequence and an output folder are needed")
-    predictor = PosePredictor.from_checkpoint(conf.ckpt, conf.device, precision=conf.precision, symmetric=conf.symmetric,
-                                              mirror=conf.mirror)
+    predictor = PosePredictor.from_checkpoint(conf.ckpt, conf.device, precision=conf.precision, symmetric=conf.symmetric)
     if conf.attention is not None and not predictor.has_attention:
         raise InputError(f"{conf.ckpt}: this {predictor.config.input} net has no attention block (--attention needs an AD-VO checkpoint)")
-    conf = replace(conf, precision=predictor.precision.name, symmetric=predictor.symmetric, mirror=predictor.mirror)
+    conf = replace(conf, precision=predictor.precision.name, symmetric=predictor.symmetric)
     if predictor.input_kind == "disparity" and conf.inputs.cache:
         from advo.pipeline.cache import DisparityCache
         from advo.pipeline.cache.provenance import warn_mismatches

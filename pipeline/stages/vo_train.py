@@ -18,7 +18,8 @@ from advo.depth.engine.config import from_dict, load_yaml, save_config
 from advo.depth.engine.ranges import check_ranges
 from advo.depth.errors import InputError
 from advo.pipeline.sources.vo_inputs import VOInputs, load_poses, open_frames
-from advo.vo.train import VOTrainConfig
+from advo.vo.retired import train_without_retired
+from advo.vo.train_config import VOTrainConfig
 
 log = logging.getLogger(__name__)
 
@@ -28,7 +29,7 @@ LEGACY_INPUTS_FILE = "inputs.json"  # earlier releases kept the inputs apart fro
 
 @dataclass(frozen=True)
 class VOTrainStageConfig:
-    """``train``: the variant's config (`advo.vo.train.VOTrainConfig`, the keys of ``--config`` / ``--set``);
+    """``train``: the variant's config (`advo.vo.train_config.VOTrainConfig`, the keys of ``--config`` / ``--set``);
     ``inputs``: where frames and poses come from; ``out``: the run folder; ``resume``: continue
     ``OUT/checkpoints/last.pt``; ``max_steps``: stop after this many optimiser steps in total."""
 
@@ -49,6 +50,8 @@ def saved_run_config(out_dir: str | Path) -> tuple[VOTrainConfig, VOInputs] | No
         return None
     data = load_yaml(path)
     if isinstance(data, dict) and "train" in data and "inputs" in data:
+        if isinstance(data["train"], dict):  # a run started while since-removed options existed
+            data = {**data, "train": train_without_retired(data["train"], f"{path}: train")}
         stage = from_dict(VOTrainStageConfig, data, str(path))
         return stage.train, stage.inputs
     inputs, legacy = VOInputs(), Path(out_dir) / LEGACY_INPUTS_FILE
@@ -57,7 +60,7 @@ def saved_run_config(out_dir: str | Path) -> tuple[VOTrainConfig, VOInputs] | No
             inputs = from_dict(VOInputs, json.loads(legacy.read_text()), str(legacy))
         except json.JSONDecodeError:
             raise InputError(f"{legacy}: not valid JSON") from None
-    return from_dict(VOTrainConfig, data, str(path)), inputs
+    return from_dict(VOTrainConfig, train_without_retired(data, str(path)), str(path)), inputs
 
 
 def build_triples(conf, names, inputs: VOInputs):
