@@ -2,18 +2,35 @@
 
 Subcommands are registered by module name and imported on demand; nothing heavy (torch, open3d, cv2)
 is imported before a subcommand actually runs. Known errors (`InputError`, missing files) become one
-line on stderr and exit status 2.
+line on stderr and exit status 2. Ctrl-C at any moment, from the first statement of this module on, is
+one line (``advo: interrupted``) and exit status 130: before `main` runs there is nothing to clean up, so
+the process ends at once; inside it the interrupt unwinds (staging folders are removed), also when it
+lands in the import of a compiled extension, which turns it into an ImportError.
 """
 from __future__ import annotations
 
-import argparse
-import importlib
-import logging
 import os
-import re
+import signal
 import sys
 
-from advo.pipeline import __version__
+INTERRUPTED = "advo: interrupted"
+
+
+def _interrupted_before_main(signum, frame) -> None:  # nothing is written yet: end at once, quietly
+    os.write(2, f"{INTERRUPTED}\n".encode())
+    os._exit(130)
+
+
+if os.path.basename(sys.argv[0]) in ("advo", "cli.py"):  # the console script or -m: not a library import
+    signal.signal(signal.SIGINT, _interrupted_before_main)
+
+import argparse  # noqa: E402  (after the handler: an interrupt in these imports is one line too)
+import importlib  # noqa: E402
+import logging  # noqa: E402
+import re  # noqa: E402
+
+from advo.pipeline import __version__  # noqa: E402
+from advo.pipeline.commands.common import GIVEN, typed_dests  # noqa: E402
 
 # name -> module under pipeline.commands; order is the order shown in --help.
 COMMANDS: dict[str, str] = {
@@ -99,10 +116,9 @@ def disable_numpy_hugepage_advice() -> bool:
 
     numpy advises the kernel to back every array of 4 MiB or more with huge pages. Where the kernel's
     THP defrag policy is ``madvise`` (a common default), a page fault in such an array may compact
-    memory before it returns: on the development machine the cloud stage's wall time swung between 1.9
-    and 5.1 s for the same 300 frames, all of it system time in page faults (0.15-3.0 s); with the
-    advice off, 0.35-0.5 s of system time and 1.9-2.3 s of wall time (BENCHMARKS.md). Same arrays,
-    smaller pages. Process state, so the CLI sets it, never the library.
+    memory before it returns, which makes the cloud stage's wall time swing widely from run to run
+    (measurements: docs/experiments.md). Same arrays, smaller pages. Process state, so the CLI sets it,
+    never the library.
     """
     if os.environ.get(HUGEPAGE_ENV, "").strip():
         return os.environ[HUGEPAGE_ENV].strip() == "0"
@@ -117,7 +133,36 @@ def disable_numpy_hugepage_advice() -> bool:
     return True
 
 
+def _caused_by_interrupt(exc: BaseException) -> bool:
+    """Whether ``exc`` is, or was raised while handling, a KeyboardInterrupt (an ImportError of a compiled
+    module interrupted mid-initialisation is one)."""
+    seen = set()
+    while exc is not None and id(exc) not in seen:
+        if isinstance(exc, KeyboardInterrupt):
+            return True
+        seen.add(id(exc))
+        exc = exc.__cause__ or exc.__context__
+    return False
+
+
 def main(argv: list[str] | None = None) -> int:
+    try:
+        if signal.getsignal(signal.SIGINT) is _interrupted_before_main:
+            signal.signal(signal.SIGINT, signal.default_int_handler)  # from here an interrupt unwinds
+        return _main(argv)
+    except KeyboardInterrupt:
+        print(INTERRUPTED, file=sys.stderr)
+        return 130
+    except SystemExit:
+        raise
+    except BaseException as exc:
+        if _caused_by_interrupt(exc):
+            print(INTERRUPTED, file=sys.stderr)
+            return 130
+        raise
+
+
+def _main(argv: list[str] | None) -> int:
     parser = build_parser()
     args, extra = parser.parse_known_args(argv)
     if extra:  # argparse would report these from the top parser; name the subcommand they were given to
@@ -125,6 +170,7 @@ def main(argv: list[str] | None = None) -> int:
     if not getattr(args, "_run", None):
         parser.print_help()
         return 2
+    setattr(args, GIVEN, typed_dests(parser, argv))  # flags over a config only when typed (commands.common.flag)
     _configure_logging(args.verbose, args.quiet)
     from advo.depth.errors import InputError  # light: no torch
     disable_numpy_hugepage_advice()  # process state: the CLI's to set, never the library's
@@ -137,9 +183,6 @@ def main(argv: list[str] | None = None) -> int:
     except FileNotFoundError as exc:
         print(f"advo: error: {exc.filename or _one_line(exc)}: no such file or directory", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
-        print("advo: interrupted", file=sys.stderr)
-        return 130
     except BrokenPipeError:
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 1

@@ -107,11 +107,24 @@ def _coerce(hint, value, where: str):
 
 
 def load_yaml(path: str | os.PathLike) -> dict:
+    """The one reader of config files: a YAML mapping, or a one-line `InputError` naming ``path`` (missing,
+    a folder, unreadable, not UTF-8 text, a binary file, not YAML, not a mapping)."""
     path = Path(path)
     if not path.is_file():
-        raise InputError(f"{path}: config file not found")
+        raise InputError(f"{path}: config file not found" + (" (it is a folder)" if path.is_dir() else ""))
     try:
-        data = yaml.safe_load(path.read_text()) or {}
+        raw = path.read_bytes()
+    except OSError as exc:
+        raise InputError(f"{path}: cannot read the config file ({exc.strerror or exc})") from None
+    if b"\0" in raw:
+        raise InputError(f"{path}: a binary file, not a YAML config")
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        line = raw[: exc.start].count(b"\n") + 1
+        raise InputError(f"{path} line {line}: not UTF-8 text (byte 0x{raw[exc.start]:02x}); save the config as UTF-8") from None
+    try:
+        data = yaml.safe_load(text) or {}
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         line = f" line {mark.line + 1}" if mark else ""

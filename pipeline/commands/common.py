@@ -1,7 +1,60 @@
-"""Flags shared by several subcommands (standard library only: `--help` stays instant)."""
+"""Flags shared by several subcommands (standard library only: `--help` stays instant).
+
+Flags over a config file: a command resolves its config with
+``resolve_config(Cls, args.config, {"out": flag(args, "out"), ...})``; `flag` gives a flag's value only when
+the user typed it (`advo.pipeline.cli.main` records which flags were typed), else None, which
+`resolve_config` reads as "not given". So a config file's ``out:`` is not beaten by an argparse default,
+and the defaults live in one place, the config dataclass.
+"""
 from __future__ import annotations
 
 import argparse
+from typing import Any
+
+GIVEN = "_given"  # attribute of the parsed arguments: the dests the user typed (set by advo.pipeline.cli.main)
+_SAME = object()
+
+
+def given(args: argparse.Namespace, dest: str) -> bool:
+    """Whether the flag stored at ``dest`` was typed on the command line. For arguments that did not come
+    through `advo.pipeline.cli.main` (a test's hand-made Namespace), any value but None counts as typed."""
+    typed = getattr(args, GIVEN, None)
+    if typed is None:
+        return getattr(args, dest, None) is not None
+    return dest in typed
+
+
+def flag(args: argparse.Namespace, dest: str, value: Any = _SAME) -> Any:
+    """The override for `advo.depth.engine.config.resolve_config` of the flag at ``dest``: ``value`` (default:
+    ``args.<dest>``) when the user typed the flag, else None ("not given": the config file's value, or the
+    config's default, stands)."""
+    if not given(args, dest):
+        return None
+    return getattr(args, dest) if value is _SAME else value
+
+
+def typed_dests(parser: argparse.ArgumentParser, argv: list[str] | None) -> frozenset[str]:
+    """The dests of every flag typed in ``argv`` (subcommands included): ``argv`` parsed once more with
+    every default replaced by a marker; what still holds the marker was not typed."""
+    unset = object()
+    saved = []
+
+    def clear(p: argparse.ArgumentParser) -> None:
+        for action in p._actions:
+            if isinstance(action, argparse._SubParsersAction):
+                for sub in {id(s): s for s in action.choices.values()}.values():
+                    clear(sub)
+            elif action.dest != argparse.SUPPRESS and action.default is not argparse.SUPPRESS:
+                saved.append((action, action.default))
+                action.default = unset
+
+    clear(parser)
+    try:
+        namespace, _ = parser.parse_known_args(argv)
+    finally:
+        for action, default in saved:
+            action.default = default
+    return frozenset(k for k, v in vars(namespace).items() if v is not unset)
 
 # The same names as `advo.depth.engine.precision.PRECISIONS` (a test keeps them equal); not imported
 # from there because that module imports torch.

@@ -104,6 +104,10 @@ def open_input(path: str | os.PathLike, *, seq: str | None = None, intrinsics: t
                 given = "--intrinsics" if intrinsics is not None else f"--calib {calib_file}"
                 raise InputError(f"{sequence.path}: a KITTI sequence brings its own calibration "
                                  f"({sequence.calib.source or 'calib.txt'}); {given} applies to image folders and videos only")
+    if work_dir is not None and p.is_dir():  # a folder's frames: outputs there would become frames
+        from advo.pipeline.data.outputs import check_outside_inputs
+
+        check_outside_inputs(work_dir, sequence.image_folders())
     sequence = sequence.head(max_frames)
     _warn(sequence)
     return sequence

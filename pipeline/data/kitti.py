@@ -98,6 +98,10 @@ class Sequence:
         cams = [c for c in CAMERAS if self.has_camera(c)]
         return f"Sequence({self.name!r}, {self.layout}, {len(self)} frames, cameras {cams})"
 
+    def image_folders(self) -> list[Path]:
+        """The folders holding the sequence's frames, one per camera."""
+        return list(self._image_dirs.values())
+
     def has_camera(self, cam: int) -> bool:
         """True when the sequence has a non-empty image folder for camera ``cam``."""
         return cam in self._exts

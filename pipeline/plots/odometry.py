@@ -33,21 +33,35 @@ def _save(fig, path: Path) -> Path:
     return path
 
 
-def plot_trajectory(path: Path, seq: str, gt: np.ndarray, preds: dict[str, np.ndarray]) -> Path:
-    """x-z trajectories of ``gt`` (N,4,4) and each prediction (N,4,4) -> PNG at ``path``."""
+def plot_trajectory(path: Path, seq: str, gt: np.ndarray | None, preds: dict[str, np.ndarray]) -> Path:
+    """x-z trajectories of ``gt`` (N,4,4) and each prediction (N,4,4) -> PNG at ``path``.
+
+    ``gt=None`` (an input without ground truth) plots the predictions alone, each labelled by its name,
+    and says so in the title; nothing is labelled "ground truth" then.
+    """
+    if gt is None and not preds:
+        raise ValueError("plot_trajectory: nothing to plot (no ground truth, no prediction)")
     fig = _figure(6, 6)
     ax = fig.add_subplot(1, 1, 1)
-    ax.plot(gt[:, 0, 3], gt[:, 2, 3], **_GT_STYLE)
+    if gt is not None:
+        ax.plot(gt[:, 0, 3], gt[:, 2, 3], **_GT_STYLE)
     for name, p in preds.items():
         ax.plot(p[:, 0, 3], p[:, 2, 3], lw=1.2, label=name)
-    ax.plot(gt[0, 0, 3], gt[0, 2, 3], "ks", ms=6, label="start")
+    start = gt if gt is not None else next(iter(preds.values()))
+    ax.plot(start[0, 0, 3], start[0, 2, 3], "ks", ms=6, label="start")
     ax.set_xlabel("x [m]")
     ax.set_ylabel("z [m]")
-    ax.set_title(f"sequence {seq}")
+    ax.set_title(f"sequence {seq}" + ("" if gt is not None else " (no ground truth)"))
     ax.set_aspect("equal", adjustable="datalim")
     ax.grid(alpha=0.3)
     ax.legend(loc="best", fontsize=8)
     return _save(fig, path)
+
+
+def plot_estimate(path: Path, seq: str, poses: np.ndarray, label: str = "advo (estimate)") -> Path:
+    """An estimate (N,4,4) alone, labelled as the estimate: the trajectory picture of an input without
+    ground truth."""
+    return plot_trajectory(path, seq, None, {label: poses})
 
 
 def plot_errors(path: Path, title: str, errors: dict[str, devkit.SegmentErrors]) -> Path:
