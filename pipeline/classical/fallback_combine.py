@@ -1,0 +1,95 @@
+"""The pure combine of the classical fallback: AD-VO's relative motions with the classical tracker's.
+
+Arrays in, motions and counts out; nothing here tracks, reads depth or chains poses (`advo.pipeline.classical.fallback`
+does). A pair the tracker read (status "ok") takes the classical rotation whole where the gate opens
+(`fallback_mask`), else AD-VO's rotation moved ``blend`` of the way toward it (`blend_rotations`); its step keeps
+AD-VO's direction of travel, its length moved ``length_blend`` of the way toward the metric one where there is one
+(`blend_lengths`). Every other pair keeps AD-VO's motion.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from advo.pipeline.classical.fallback_config import RotationFallbackConfig
+
+STATUSES = ("ok", "failed", "static", "untracked")  # what the tracker made of a pair ("untracked": outside its spans)
+
+
+def fallback_mask(facing_m: np.ndarray, classical: np.ndarray, conf: RotationFallbackConfig) -> np.ndarray:
+    """facing_m (N,) facing depth of every frame (metres), classical (N-1, 4, 4) classical motions -> (N-1,) bool:
+    the pairs (t-1, t) whose frame t-1 faces a surface nearer than ``conf.near_m`` and whose classical rotation
+    turns at least ``conf.min_yaw_deg`` in yaw."""
+    from advo.vo.geometry import matrix_to_euler
+
+    facing_m, classical = np.asarray(facing_m, dtype=np.float64), np.asarray(classical, dtype=np.float64)
+    if facing_m.ndim != 1 or classical.shape != (len(facing_m) - 1, 4, 4):
+        raise ValueError(f"fallback_mask: expected facing (N,) and motions (N-1, 4, 4), got {facing_m.shape} and {classical.shape}")
+    yaw_deg = np.degrees(np.abs(matrix_to_euler(classical[:, :3, :3])[:, 1]))
+    return (facing_m[:-1] < conf.near_m) & (yaw_deg >= conf.min_yaw_deg)
+
+
+def blend_rotations(R_from: np.ndarray, R_to: np.ndarray, weight: float) -> np.ndarray:
+    """Rotations (N, 3, 3) moved ``weight`` of the way along the geodesic to R_to (N, 3, 3):
+    R_from @ exp(weight * log(R_from^T R_to)); 0 gives R_from, 1 R_to, 0.5 the midpoint."""
+    import cv2
+
+    R_from, R_to = np.asarray(R_from, dtype=np.float64), np.asarray(R_to, dtype=np.float64)
+    if R_from.shape != R_to.shape or R_from.shape[1:] != (3, 3):
+        raise ValueError(f"blend_rotations: expected two (N, 3, 3) stacks, got {R_from.shape} and {R_to.shape}")
+    out = np.empty_like(R_from)
+    for k, (A, B) in enumerate(zip(R_from, R_to)):
+        log_AB = cv2.Rodrigues(A.T @ B)[0]
+        out[k] = A @ cv2.Rodrigues(weight * log_AB)[0]
+    return out
+
+
+def blend_lengths(steps: np.ndarray, lengths: np.ndarray, weight: float) -> np.ndarray:
+    """Steps (N, 3) with their lengths moved ``weight`` of the way toward ``lengths`` (N,), their directions kept;
+    a step whose length is NaN there, or which does not move, is kept as it is."""
+    steps, lengths = np.asarray(steps, dtype=np.float64), np.asarray(lengths, dtype=np.float64)
+    if steps.ndim != 2 or steps.shape[1] != 3 or lengths.shape != (len(steps),):
+        raise ValueError(f"blend_lengths: expected (N, 3) steps and (N,) lengths, got {steps.shape} and {lengths.shape}")
+    own = np.linalg.norm(steps, axis=1)
+    use = np.isfinite(lengths) & (own > 1e-12)
+    out = steps.copy()
+    out[use] *= ((1.0 - weight) + weight * (lengths[use] / own[use]))[:, None]
+    return out
+
+
+def combine_motions(advo: np.ndarray, classical: np.ndarray, status: np.ndarray, lengths: np.ndarray,
+                    facing_m: np.ndarray, conf: RotationFallbackConfig) -> tuple[np.ndarray, dict[str, int]]:
+    """AD-VO's relative motions with the tracker's.
+
+    advo (N-1, 4, 4): AD-VO's motion of each pair (t-1, t); classical (N-1, 4, 4): the tracker's (only those with
+    status "ok" are read); status (N-1,) of `STATUSES`; lengths (N-1,): the metric step length of each pair (NaN:
+    none); facing_m (N,): the facing depth of every frame. Returns the combined motions (N-1, 4, 4) and the counts
+    ``rotation_fallback_pairs`` (classical rotation whole), ``rotation_blended_pairs``, ``length_blended_pairs``,
+    ``tracked_pairs``, ``tracker_failed_pairs``, ``tracker_static_pairs`` (standing still: nothing to read).
+    """
+    advo, classical = np.asarray(advo, dtype=np.float64), np.asarray(classical, dtype=np.float64)
+    status, lengths = np.asarray(status), np.asarray(lengths, dtype=np.float64)
+    n = len(advo)
+    if advo.shape != (n, 4, 4) or classical.shape != (n, 4, 4) or status.shape != (n,) or lengths.shape != (n,):
+        raise ValueError(f"combine_motions: expected (N-1, 4, 4) motions twice and (N-1,) status and lengths, got "
+                         f"{advo.shape}, {classical.shape}, {status.shape} and {lengths.shape}")
+    if not np.isin(status, STATUSES).all():
+        raise ValueError(f"combine_motions: status must be one of {STATUSES}, got {sorted(set(status.tolist()) - set(STATUSES))}")
+    read = status == "ok"
+    classical = np.where(read[:, None, None], classical, np.eye(4))  # an unread pair's motion is never used
+    gated = fallback_mask(facing_m, classical, conf) & read
+    blended = read & ~gated if conf.blend > 0 else np.zeros(n, bool)
+    own_length = np.linalg.norm(advo[:, :3, 3], axis=1)
+    # a standing step has no direction to keep (blend_lengths leaves it): not counted
+    relength = read & np.isfinite(lengths) & (own_length > 1e-12) if conf.length_blend > 0 else np.zeros(n, bool)
+    R = np.where(gated[:, None, None], classical[:, :3, :3], advo[:, :3, :3])
+    if blended.any():
+        R[blended] = blend_rotations(advo[blended, :3, :3], classical[blended, :3, :3], conf.blend)
+    t = advo[:, :3, 3].copy()
+    if relength.any():
+        t = blend_lengths(t, np.where(relength, lengths, np.nan), conf.length_blend)
+    out = np.tile(np.eye(4), (n, 1, 1))
+    out[:, :3, :3], out[:, :3, 3] = R, t
+    counts = {"rotation_fallback_pairs": int(gated.sum()), "rotation_blended_pairs": int(blended.sum()),
+              "length_blended_pairs": int(relength.sum()), "tracked_pairs": int((status != "untracked").sum()),
+              "tracker_failed_pairs": int((status == "failed").sum()), "tracker_static_pairs": int((status == "static").sum())}
+    return out, counts

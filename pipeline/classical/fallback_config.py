@@ -1,0 +1,41 @@
+"""Settings of the classical fallback of `advo run` (`advo.pipeline.classical.fallback`): one frozen config.
+
+The gate (``near_m``, ``min_yaw_deg``) says which pairs take the classical rotation whole; ``blend`` and
+``length_blend`` say how far every other read pair's rotation and step length move toward the tracker's. The
+tracker's own settings are `advo baseline`'s (`RotationFallbackConfig.tracker`), derived here and nowhere else.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from advo.depth.engine.ranges import check_ranges
+from advo.depth.errors import InputError
+from advo.pipeline.classical.config import ClassicalVOConfig
+
+
+@dataclass(frozen=True)
+class RotationFallbackConfig:
+    near_m: float = 11.0  # the faced surface must be nearer than this (metres, median of the central half)
+    min_yaw_deg: float = 0.42  # and the classical estimate must turn at least this much per frame
+    # each pair the tracker reads outside the gated ones: AD-VO's rotation moved this far toward the classical
+    # one (geodesic); 0 = only the gated pairs
+    blend: float = 0.5
+    # each read pair's step length (AD-VO's direction kept) moved this far toward the metric length of the
+    # tracker's triangulated points on the run's cached depth; 0 = AD-VO's lengths
+    length_blend: float = 0.5
+
+    def __post_init__(self) -> None:
+        check_ranges(self, {"near_m": ">0", "min_yaw_deg": ">=0"}, "fallback.")
+        for key in ("blend", "length_blend"):
+            if not 0.0 <= getattr(self, key) <= 1.0:  # also refuses NaN
+                raise InputError(f"fallback.{key} must lie in [0, 1], got {getattr(self, key)}")
+
+    @property
+    def tracks_every_pair(self) -> bool:
+        """Whether the tracker must read every pair (a rotation or length blend), not only the near spans."""
+        return self.blend > 0 or self.length_blend > 0
+
+    @property
+    def tracker(self) -> ClassicalVOConfig:
+        """The classical tracker's settings: `advo baseline`'s defaults (its heading prior coupled to the yaw)."""
+        return ClassicalVOConfig()

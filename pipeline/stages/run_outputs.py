@@ -1,0 +1,123 @@
+"""What `advo run` writes at the top of its output folder, and how it publishes it.
+
+The outputs are written into a staging folder ``OUT/.run.<pid>.tmp/`` and moved over together at the end
+(`publish_run`): a run that fails leaves the previous run's outputs untouched, and one that succeeds never leaves
+another run's metrics.json or cloud.ply beside its trajectory. summary.json is moved last: it marks a complete set.
+"""
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import time
+from pathlib import Path
+
+import numpy as np
+
+from advo.depth.engine.atomic import atomic_write_text, remove_stale_temps, temp_prefix
+from advo.depth.engine.config import save_config
+from advo.pipeline.cloud.config import CloudConfig
+
+# Every file `advo run` writes at the top of OUT (the cache and decoded frames live in subfolders).
+RUN_OUTPUTS = ("trajectory.txt", "trajectory_tum.txt", "trajectory.png", "metrics.json", "cloud.ply", "cloud.png", "mesh.ply",
+               "run_config.yaml", "summary.json")
+
+
+def publish_run(out: Path, seq, cam: int, poses: np.ndarray, disparity, baseline: float, conf, summary: dict) -> list[Path]:
+    """Write every output of a run of ``conf`` (a `RunConfig`) on ``seq`` into a staging folder, then move them into
+    ``out``; ``summary`` (a dict, its ``timings`` completed here) becomes summary.json. poses (N, 4, 4) T_w_cam0;
+    disparity: the N maps of camera ``cam``. Returns the published paths."""
+    stage = staging_dir(out)
+    try:
+        written = write_trajectory(stage, seq, poses, conf.plot)
+        if seq.poses is not None:
+            written.append(write_metrics(stage, seq, poses))
+        if conf.write_cloud:
+            t0 = time.perf_counter()
+            written += write_cloud(stage, seq, cam, poses, disparity, conf.cloud, baseline, conf.plot)
+            summary["timings"]["cloud_s"] = round(time.perf_counter() - t0, 3)
+        finals = [out / p.name for p in written] + [out / "run_config.yaml", out / "summary.json"]
+        summary["outputs"] = [str(p) for p in finals[:-2]]
+        save_config(conf, stage / "run_config.yaml")
+        atomic_write_text(stage / "summary.json", json.dumps(summary, indent=2) + "\n")
+        publish(stage, out)
+    finally:
+        shutil.rmtree(stage, ignore_errors=True)
+    return finals
+
+
+def staging_dir(out: Path) -> Path:
+    """``OUT/.run.<pid>.tmp/``, after removing the staging folders of runs killed mid-write."""
+    remove_stale_temps(out / "run")
+    stage = out / f"{temp_prefix(out / 'run')}tmp"
+    shutil.rmtree(stage, ignore_errors=True)
+    stage.mkdir(parents=True)
+    return stage
+
+
+def publish(stage: Path, out: Path) -> None:
+    """Drop OUT's outputs of an earlier run that this run does not write, move the staged ones over
+    (renames within one file system), summary.json last."""
+    staged = {name for name in RUN_OUTPUTS if (stage / name).exists()}
+    for name in set(RUN_OUTPUTS) - staged:
+        (out / name).unlink(missing_ok=True)
+    for name in sorted(staged - {"summary.json"}) + ["summary.json"]:
+        os.replace(stage / name, out / name)
+
+
+def path_length(poses: np.ndarray) -> float:
+    """Length (m) of the path through the positions of poses (N, 4, 4)."""
+    return float(np.linalg.norm(np.diff(poses[:, :3, 3], axis=0), axis=1).sum())
+
+
+def write_trajectory(out: Path, seq, poses: np.ndarray, plot: bool) -> list[Path]:
+    """trajectory.txt (KITTI), trajectory_tum.txt and, with ``plot``, trajectory.png."""
+    from advo.vo.pose_io import write_kitti_poses, write_tum
+
+    written = [write_kitti_poses(out / "trajectory.txt", poses)]
+    stamps = seq.timestamps if seq.timestamps is not None else np.arange(len(poses)) * 0.1  # KITTI's 10 Hz
+    written.append(write_tum(out / "trajectory_tum.txt", poses, stamps))
+    if plot:
+        written.append(plot_xz(out / "trajectory.png", seq, poses))
+    return written
+
+
+def plot_xz(path: Path, seq, poses: np.ndarray) -> Path:
+    from advo.pipeline.plots.odometry import plot_trajectory
+
+    if seq.poses is not None:
+        gt = np.linalg.inv(seq.poses[0]) @ seq.poses  # the estimate starts at the identity
+        return plot_trajectory(path, seq.name, gt, {"advo": poses})
+    return plot_trajectory(path, seq.name, poses, {})
+
+
+def write_metrics(out: Path, seq, poses: np.ndarray) -> Path:
+    """metrics.json in `advo eval --json`'s schema, against the sequence's ground truth."""
+    from advo.pipeline.stages.evaluate import metrics_json
+    from advo.vo import devkit
+
+    gt = np.linalg.inv(seq.poses[0]) @ seq.poses  # the estimate starts at the identity
+    doc = metrics_json({seq.name: devkit.evaluate_sequence(gt, poses)})
+    path = out / "metrics.json"
+    atomic_write_text(path, json.dumps(doc, indent=2, allow_nan=False) + "\n")
+    return path
+
+
+def write_cloud(out: Path, seq, cam: int, poses: np.ndarray, disparity, conf: CloudConfig, baseline: float,
+                picture: bool) -> list[Path]:
+    """cloud.ply (+ mesh.ply) and, with ``picture``, cloud.png; returns the paths written. ``baseline``: the one the
+    disparity encodes (the rule of `advo.depth.rig`)."""
+    from advo.pipeline.cloud.build import build_cloud, write_cloud as write_ply
+    from advo.pipeline.cloud.picture import save_cloud_picture
+    from advo.pipeline.data.kitti import CameraImages
+
+    calib = seq.calib
+    result = build_cloud(CameraImages(seq, cam), poses, calib.K(cam), disparities=disparity,
+                         baseline=baseline, T_cam_cam0=calib.T_cam_cam0(cam), conf=conf)
+    mesh_path = out / "mesh.ply" if conf.mesh else None
+    written = [write_ply(result, out / "cloud.ply", mesh_path)] + ([mesh_path] if result.mesh is not None else [])
+    if picture:
+        # poses are T_w_cam0, so their translations are the camera-0 centres in the cloud's world frame
+        written.append(save_cloud_picture(out / "cloud.png", np.asarray(result.cloud.points), np.asarray(result.cloud.colors),
+                                          poses[:, :3, 3], title=f"advo run: {seq.name}"))
+    return written
