@@ -54,6 +54,8 @@ log = logging.getLogger(__name__)
 
 
 CHECKPOINT_KIND = "depth"
+# The recipe of the shipped depth weights (package data): a `DepthTrainConfig` YAML for `resolve_config`.
+SHIPPED_CONFIG = Path(__file__).resolve().parent / "configs" / "shipped.yaml"
 
 
 @dataclass(frozen=True)

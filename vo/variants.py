@@ -7,6 +7,9 @@
     ad-vo       disparity  on         on             AD-VO (the method)
     flow-vo     flow       off        on             optical-flow input (the P-CNN / Flowdometry role)
 
+Beside them, ``shipped``: the recipe of the shipped weights (`pipeline/weights/vo.pt`), AD-VO with the
+options beyond the paper that it was trained with (``vo/configs/shipped.yaml``).
+
 Light module (no torch), so the CLI can list the variants before anything heavy is imported.
 """
 from __future__ import annotations
@@ -17,13 +20,14 @@ from advo.depth.errors import InputError
 
 CONFIG_DIR = Path(__file__).resolve().parent / "configs"
 VARIANTS = ("rgb-vo", "d-vo-noso", "d-vo-so", "ad-vo", "flow-vo")
+SHIPPED = "shipped"  # the shipped weights' recipe
 
 
 def config_path(name_or_path: str) -> Path:
-    """A shipped variant's YAML by name (``ad-vo``), or a user's YAML file by path."""
-    if name_or_path in VARIANTS:
+    """A shipped config's YAML by name (a variant such as ``ad-vo``, or ``shipped``), or a user's YAML file by path."""
+    if name_or_path in VARIANTS or name_or_path == SHIPPED:
         return CONFIG_DIR / f"{name_or_path}.yaml"
     path = Path(name_or_path)
     if path.is_file():
         return path
-    raise InputError(f"{name_or_path}: neither a config file nor a shipped variant ({', '.join(VARIANTS)})")
+    raise InputError(f"{name_or_path}: neither a config file nor a shipped variant ({', '.join(VARIANTS)}) or {SHIPPED!r}")

@@ -21,9 +21,10 @@ flags below <- --set key=value (dotted keys, YAML values). The resolved config i
 (under `train`, beside the `inputs`); --resume starts from it.
 Inputs by the net's kind: disparity from --cache (advo cache) or --oracle (a synthetic root's exact depth);
 rgb and flow from the images under --data. Ground-truth poses: --poses DIR, else those of --data / --oracle.
-Recipe options beyond the paper's (off in the shipped configs): --set normalise_targets=true (heads regress
-targets scaled by their training mean/std), --set optim.optimizer=adamw, --set optim.schedule=cosine
-(per-step warm-up + cosine, optim.warmup_fraction).
+Options beyond the paper's (off in the paper configs): --set normalise_targets=true (heads regress targets
+scaled by their training mean/std), --set time_reversal=true (every pair also trained backwards; the net then
+reads pairs both ways), --set net.norm=batch, --set optim.schedule=cosine (per-step warm-up + cosine).
+--config shipped is the recipe of the shipped weights: AD-VO with all four.
 """
 
 
@@ -43,7 +44,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                        "(full state, every epoch and every checkpoint_every steps), OUT/config.yaml (the training config "
                        "under `train`, the inputs under `inputs`) and OUT/metrics.jsonl.")
     t.add_argument("--out", required=True, help="run folder")
-    t.add_argument("--config", metavar="NAME_OR_YAML", help="shipped variant (ad-vo, d-vo-so, d-vo-noso, rgb-vo, flow-vo) or a YAML file")
+    t.add_argument("--config", metavar="NAME_OR_YAML", help="shipped variant (ad-vo, d-vo-so, d-vo-noso, rgb-vo, flow-vo), shipped (the shipped weights' recipe) or a YAML file")
     t.add_argument("--resume", action="store_true", help="continue OUT/checkpoints/last.pt (config and inputs from OUT unless given)")
     t.add_argument("--poses", metavar="DIR", help="folder of NN.txt ground-truth poses")
     add_sequences(t, "sequences", "training sequences (data.train; default 00-07)")
