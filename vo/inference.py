@@ -42,9 +42,8 @@ class PosePredictor:
     """A trained VO net on a device, in eval mode, with its config (`VONetConfig`)."""
 
     def __init__(self, net: VONet, device="auto", channels_last: bool = True, precision: str | Precision = "auto",
-                 symmetric: bool | None = None, trained_on: dict | None = None, **retired):
+                 symmetric: bool | None = None, trained_on: dict | None = None):
         # symmetric: read pairs both ways (see the module docstring); None = as the net was trained
-        _refuse_mirror(retired)
         self.symmetric = net.config.time_symmetric if symmetric is None else bool(symmetric)
         if self.symmetric and not net.config.siamese:
             raise InputError("PosePredictor: symmetric reading needs a per-frame (siamese) net, not a flow net")
@@ -57,10 +56,8 @@ class PosePredictor:
         self.trained_on: dict | None = dict(trained_on) if trained_on else None
 
     @classmethod
-    def from_checkpoint(cls, path, device="auto", precision: str | Precision = "auto", symmetric: bool | None = None,
-                        **retired) -> "PosePredictor":
+    def from_checkpoint(cls, path, device="auto", precision: str | Precision = "auto", symmetric: bool | None = None) -> "PosePredictor":
         """Rebuild the net from the checkpoint alone (its ``net`` config and weights; weights_only load)."""
-        _refuse_mirror(retired)
         state = load_checkpoint(path, kind=CHECKPOINT_KIND)
         net = build_net(state["net"], f"{path}: net config")
         net.load_state_dict(state["model"])
@@ -160,12 +157,3 @@ class PosePredictor:
         euler, trans = self.relative_motions(seq, batch_size, num_workers, on_attention, progress)
         return integrate_euler(euler, trans)
 
-
-def _refuse_mirror(retired: dict) -> None:
-    """Callers written while the mirror reading existed may still pass ``mirror=None/False`` and a
-    ``mirror_axis``: accepted while they do nothing; anything else is a TypeError / InputError."""
-    unknown = set(retired) - {"mirror", "mirror_axis"}
-    if unknown:
-        raise TypeError(f"PosePredictor: unexpected argument(s) {', '.join(sorted(unknown))}")
-    if retired.get("mirror"):
-        raise InputError("PosePredictor: the mirror reading is an option advo no longer has")
