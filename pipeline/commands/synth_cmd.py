@@ -13,6 +13,10 @@ examples:
   advo synth --out data --seq 00 --procedural --frames 300 --seed 3
   advo synth --out data --seq 44 --trajectory ../shared/kitti/poses/00.txt --start 1022 --frames 300 --streets narrow
   advo synth --out raw --seq 1 --procedural --frames 50 --layout raw
+  advo synth --out data --seq 20 --trajectory ../shared/kitti/poses/00.txt --frames 300 --family open-road --seed 1
+
+The camera height a drive was rendered with is the top-level key camera_height_m of the sequence's
+synth_config.yaml (beside camera_pitch_deg and focal_scale; the focal length is in calib.txt).
 """
 
 
@@ -31,6 +35,16 @@ def add_arguments(p) -> None:
     p.add_argument("--streets", choices=("drawn", "narrow"),
                    help="street profile: drawn per seed (default), or narrow old-town streets (one lane each way, "
                         "no parking, facades a few metres from the road: turns that face a near facade)")
+    p.add_argument("--family", choices=("streets", "suburban", "open-road", "city"),
+                   help="scene family: streets (default; town streets, KITTI's camera), suburban (houses behind "
+                        "lawns and hedges), open-road (fields, woods, guard rails), city (tall facades, shops, "
+                        "many cars); all but streets also draw the camera (height, pitch, focal length) and "
+                        "its response (exposure, gamma, white balance, vignetting, noise, blur) per drive")
+    p.add_argument("--grey", action="store_true", default=None,
+                   help="grey frames of cameras 0 and 1 (image_0/, image_1/, depth_0/, depth_1/) as KITTI's grey "
+                        "cameras, instead of colour cameras 2 and 3")
+    p.add_argument("--camera-height", type=float, metavar="M",
+                   help="camera height over the road in metres (default: the family's; streets: 1.65)")
     p.add_argument("--rebase", action="store_true", default=None, help="write poses relative to the first rendered frame")
     p.add_argument("--workers", type=int, metavar="W", help="render processes (default: automatic)")
     p.add_argument("--overwrite", action="store_true", default=None,
@@ -45,7 +59,8 @@ def run(args) -> int:
     overrides = {
         "out": args.out, "seq": args.seq, "trajectory": args.trajectory, "procedural": args.procedural,
         "start": args.start, "frames": args.frames, "seed": args.seed, "layout": args.layout, "streets": args.streets,
-        "rebase": args.rebase, "workers": args.workers, "overwrite": args.overwrite,
+        "rebase": args.rebase, "workers": args.workers, "overwrite": args.overwrite, "family": args.family,
+        "grey": args.grey, "camera_height_m": args.camera_height,
         "size": list(args.size) if args.size else None,
     }
     conf = resolve_config(SynthConfig, args.config, overrides)

@@ -52,8 +52,13 @@ class SynthConfig:
     rebase: bool = False
     workers: int = 0
     frame_dt: float = 0.1
-    streets: str = "drawn"  # street profile (pipeline.synth.world.STREETS): drawn per seed, or "narrow" old-town streets
+    streets: str = "drawn"  # street profile of the streets family (synth.street.STREETS): drawn per seed, or "narrow"
     overwrite: bool = False  # replace a sequence this root holds from other settings (else refused)
+    family: str = "streets"  # scene family (synth.families.FAMILIES): streets, suburban, open-road, city
+    grey: bool = False  # render grey cameras 0 and 1 (image_0/, image_1/) instead of colour cameras 2 and 3
+    camera_height_m: float | None = None  # metres over the road (None: the family's draw; streets: KITTI's 1.65)
+    camera_pitch_deg: float | None = None  # nose up positive (None: the family's draw; streets: 0)
+    focal_scale: float | None = None  # fx, fy as a multiple of KITTI's (None: the family's draw; streets: 1)
 
 
 def validate(conf: SynthConfig) -> SynthConfig:
@@ -72,10 +77,19 @@ def validate(conf: SynthConfig) -> SynthConfig:
         raise InputError(f"--size {W}x{H}: width must be 16..8192 and height 8..8192 pixels")
     if conf.layout not in ("odometry", "raw"):
         raise InputError(f"--layout {conf.layout!r}: expected odometry or raw")
-    from advo.pipeline.synth.world import STREETS
+    from advo.pipeline.synth.families import FAMILIES
+    from advo.pipeline.synth.street import STREETS
 
     if conf.streets not in STREETS:
         raise InputError(f"--streets {conf.streets!r}: expected one of {', '.join(STREETS)}")
+    if conf.family not in FAMILIES:
+        raise InputError(f"--family {conf.family!r}: expected one of {', '.join(FAMILIES)}")
+    if conf.streets != "drawn" and conf.family != "streets":
+        raise InputError(f"--streets {conf.streets}: a profile of the streets family, not of --family {conf.family}")
+    for key, lo, hi in (("camera_height_m", 0.3, 5.0), ("camera_pitch_deg", -15.0, 15.0), ("focal_scale", 0.25, 4.0)):
+        v = getattr(conf, key)
+        if v is not None and not (isinstance(v, (int, float)) and lo <= v <= hi):
+            raise InputError(f"{key} {v!r}: expected a number in [{lo}, {hi}]")
     if conf.start < 0:
         raise InputError(f"--start {conf.start}: must be >= 0")
     if conf.frames is not None and conf.frames < 1:
@@ -86,51 +100,92 @@ def validate(conf: SynthConfig) -> SynthConfig:
         raise InputError(f"--workers {conf.workers}: must be >= 0")
     if conf.trajectory and not Path(conf.trajectory).is_file():
         raise InputError(f"{conf.trajectory}: no such trajectory file")
-    return replace(conf, seq=seq, size=(W, H))
+    return with_camera(replace(conf, seq=seq, size=(W, H)))
+
+
+def with_camera(conf: SynthConfig) -> SynthConfig:
+    """``conf`` with the camera settings it leaves open drawn by its family (seeded by seed and seq)."""
+    from advo.pipeline.synth.camera import draw_camera
+    from advo.pipeline.synth.families import family, family_key
+
+    key = [int(conf.seed), int(conf.seq), 40, family_key(conf.family)]
+    cam = draw_camera(np.random.default_rng(key), family(conf.family).camera)
+    pick = lambda given, drawn: float(drawn if given is None else given)  # noqa: E731
+    return replace(conf, camera_height_m=pick(conf.camera_height_m, cam.height_m),
+                   camera_pitch_deg=pick(conf.camera_pitch_deg, cam.pitch_deg),
+                   focal_scale=pick(conf.focal_scale, cam.focal_scale))
 
 
 def load_trajectory(conf: SynthConfig):
+    """The drive of a validated ``conf``, its cameras tilted by ``camera_pitch_deg``."""
     from advo.pipeline.synth import trajectory as tr
 
     if conf.procedural:
         frames = conf.frames if conf.frames is not None else PROCEDURAL_FRAMES
-        return tr.procedural(frames, conf.start, seed=conf.seed, seq=int(conf.seq), dt=conf.frame_dt,
+        traj = tr.procedural(frames, conf.start, seed=conf.seed, seq=int(conf.seq), dt=conf.frame_dt,
                              rebase=conf.rebase)
-    return tr.from_kitti_file(conf.trajectory, conf.start, conf.frames, rebase=conf.rebase)
+    else:
+        traj = tr.from_kitti_file(conf.trajectory, conf.start, conf.frames, rebase=conf.rebase)
+    return tr.pitched(traj, conf.camera_pitch_deg or 0.0, rebase=conf.rebase)
+
+
+def make_rig_of(conf: SynthConfig):
+    from advo.pipeline.synth.calib import make_rig
+
+    return make_rig(conf.layout, conf.size, conf.focal_scale or 1.0)
+
+
+def cams_of(conf: SynthConfig) -> tuple[int, int]:
+    """The cameras a configuration renders: grey 0 and 1, or colour 2 and 3."""
+    return (0, 1) if conf.grey else (2, 3)
 
 
 class Session:
     """Everything needed to render frames of one configuration (built identically in every worker)."""
 
     def __init__(self, conf: SynthConfig, traj=None, render_threads: int = 0, write_threads: int = 1):
-        from advo.pipeline.synth.calib import make_rig
+        from advo.pipeline.synth.appearance import draw_appearance
+        from advo.pipeline.synth.families import family, family_key
+        from advo.pipeline.synth.materials import pick_designs
         from advo.pipeline.synth.path import RoadPath
         from advo.pipeline.synth.render import Renderer, draw_lighting
         from advo.pipeline.synth.textures import build_textures
         from advo.pipeline.synth.world import World
         from advo.pipeline.synth.writer import FrameWriter, make_layout
 
-        self.conf = conf
+        self.conf = conf = with_camera(conf)
         self.traj = traj if traj is not None else load_trajectory(conf)
         key = [int(conf.seed), int(conf.seq)]
-        self.rig = make_rig(conf.layout, conf.size)
-        self.path = RoadPath(self.traj.source_poses)
-        self.textures = build_textures(key)
-        self.world = World(self.path, key, self.textures, streets=conf.streets)
+        self.key = key
+        fam = family(conf.family)
+        self.cams = cams_of(conf)
+        self.rig = make_rig_of(conf)
+        self.path = RoadPath(self.traj.source_poses, conf.camera_height_m)
+        fk = family_key(fam.name)
+        designs = pick_designs(np.random.default_rng(key + [41, fk]), fam.materials) if fam.materials else None
+        self.textures = build_textures(key, designs=designs)
+        self.world = World(self.path, key, self.textures, streets=conf.streets, family=fam)
+        self.appearance = draw_appearance(np.random.default_rng(key + [42, fk]), fam.appearance, conf.size[0])
         self.renderer = Renderer(self.rig, self.textures, draw_lighting(np.random.default_rng(key + [31])),
                                  self.world.street.lines(), threads=render_threads)
-        self.layout = make_layout(conf.layout, Path(conf.out), conf.seq)
+        self.layout = make_layout(conf.layout, Path(conf.out), conf.seq, self.cams)
         self.writer = FrameWriter(self.layout, threads=write_threads)
         self._keys = None
 
     def render(self, i: int) -> tuple[np.ndarray, np.ndarray]:
-        """Frame ``i`` of the selection -> (rgb (2,H,W,3) uint8, depth (2,H,W) float32)."""
+        """Frame ``i`` of the selection -> (images (2,H,W,3) uint8 RGB, or (2,H,W) grey, and depth
+        (2,H,W) float32) of the configuration's two cameras, through the drive's camera response."""
+        from advo.pipeline.synth.appearance import apply, to_grey
+
         T = self.traj.poses[i]
         keys = self.world.active(T[:3, 3], float(self.path.frame_s[self.traj.first + i]))
         if keys != self._keys:
             self.renderer.set_scene(list(keys), self.world.meshes(keys))
             self._keys = keys
-        return self.renderer.render(T)
+        rgb, depth = self.renderer.render(T, self.cams)
+        if not self.appearance.neutral:  # noise seeded per frame: the same bytes whatever the worker split
+            rgb = apply(rgb, self.appearance, np.random.default_rng(self.key + [43, self.traj.first + i]))
+        return (to_grey(rgb) if self.conf.grey else rgb), depth
 
     def render_range(self, a: int, b: int, progress=None) -> int:
         for i in range(a, b):
@@ -185,7 +240,8 @@ def _check_existing(layout, conf: SynthConfig) -> None:
         return
     if not saved.is_file():
         raise InputError(f"{folder}: holds a sequence advo synth did not write; use another --out or --seq")
-    defaults = to_dict(SynthConfig())  # a setting added since that render was at its default then
+    # a setting added since that render was at its default then (the camera: KITTI's)
+    defaults = to_dict(SynthConfig()) | {"camera_height_m": 1.65, "camera_pitch_deg": 0.0, "focal_scale": 1.0}
     old, new = {k: v for k, v in defaults.items() if k not in ("out", "seq")} | load_yaml(saved), to_dict(conf)
     changed = sorted(k for k in set(old) | set(new) if k not in _NOT_OUTPUT and old.get(k) != new.get(k))
     if changed:
@@ -199,15 +255,14 @@ def main(conf: SynthConfig) -> Path:
     from tqdm import tqdm
 
     from advo.depth.engine.config import save_config
-    from advo.pipeline.synth.calib import make_rig
     from advo.pipeline.synth.writer import make_layout
 
     conf = validate(conf)
     traj = load_trajectory(conf)
     conf = replace(conf, frames=len(traj))
     n = len(traj)
-    layout = make_layout(conf.layout, Path(conf.out), conf.seq)
-    rig = make_rig(conf.layout, conf.size)
+    layout = make_layout(conf.layout, Path(conf.out), conf.seq, cams_of(conf))
+    rig = make_rig_of(conf)
     layout.check(rig)  # everything is validated before the first file is touched
     _check_existing(layout, conf)
     times = np.arange(n) * conf.frame_dt

@@ -7,7 +7,8 @@ Two templates (the numbers of KITTI's own files, so the output reads like KITTI)
   ``calib_velo_to_cam.txt``, ``calib_imu_to_velo.txt``.
 
 Scaling to an output size (W, H) multiplies rows 0 and 1 of every projection by ``W/W0`` and
-``H/H0`` (plain scaling, no half-pixel shift), so ``fx/W`` and the baseline do not change. This DEFINES
+``H/H0`` (plain scaling, no half-pixel shift), so ``fx/W`` and the baseline do not change; a focal
+scale (scene families' cameras) then multiplies fx and fy. This DEFINES
 the synthetic camera at its size (images are rendered with it and the written calibration describes
 them exactly); it is not an image resize. Resizing images (``Calib.scaled``, the pipeline's resizes)
 follows `advo.depth.rig`'s pixel-centre convention, so scaling the written calibration back to KITTI's size
@@ -93,11 +94,15 @@ def _rounded(values, fmt: str) -> np.ndarray:
     return np.array([float(fmt % float(v)) for v in np.ravel(values)], dtype=np.float64)
 
 
-def _rectified(P_template: np.ndarray, scale: tuple[float, float]) -> np.ndarray:
-    """Scale rows 0/1 and keep only the x offset of column 3 (exact rectification, see module doc)."""
+def _rectified(P_template: np.ndarray, scale: tuple[float, float], focal_scale: float = 1.0) -> np.ndarray:
+    """Scale rows 0/1 (and fx, fy by ``focal_scale``) and keep only the x offset of column 3 (exact
+    rectification, see module doc)."""
     P = np.diag([scale[0], scale[1], 1.0]) @ P_template.reshape(3, 4)
     tx = P_template[3] / P_template[0]
     K = P[:, :3]
+    if focal_scale != 1.0:
+        K[0, 0] *= focal_scale
+        K[1, 1] *= focal_scale
     return np.concatenate([K, (K @ np.array([tx, 0.0, 0.0]))[:, None]], axis=1)
 
 
@@ -134,8 +139,9 @@ class StereoRig:
         return T
 
 
-def make_rig(layout: str, size: tuple[int, int]) -> StereoRig:
-    """The rig of ``layout`` ("odometry" or "raw") for images of ``size`` = (W, H)."""
+def make_rig(layout: str, size: tuple[int, int], focal_scale: float = 1.0) -> StereoRig:
+    """The rig of ``layout`` ("odometry" or "raw") for images of ``size`` = (W, H); ``focal_scale``
+    multiplies the template's focal lengths (a camera with another field of view, same baseline)."""
     W, H = size
     if layout == "odometry":
         W0, H0 = ODOMETRY_SIZE
@@ -147,7 +153,7 @@ def make_rig(layout: str, size: tuple[int, int]) -> StereoRig:
         fmt = RAW_FMT
     else:
         raise ValueError(f"unknown layout {layout!r}")
-    P = {c: _rounded(_rectified(p, (W / W0, H / H0)), fmt).reshape(3, 4) for c, p in templates.items()}
+    P = {c: _rounded(_rectified(p, (W / W0, H / H0), focal_scale), fmt).reshape(3, 4) for c, p in templates.items()}
     K = P[0][:, :3].copy()
     for c, p in P.items():  # one shared K: the rounded copies agree because they come from one K
         if not np.array_equal(p[:, :3], K):

@@ -6,13 +6,13 @@ road (or within a lateral band) of some part of the drive?" (optionally: of the 
 of ``s``, crossing or parallel, with the point inside a car's volume there), which keeps every pass
 of a looping drive clear: KITTI drives cross and re-drive their own streets.
 
-Road height: `CAMERA_HEIGHT` below the camera, except where that cannot hold for one static road:
-at least that far below every camera over a sample, shared by passes that meet (nearest partner
-within `MERGE` m), at most `MAX_GRADE` steep; all of which only ever lowers the road, so a camera
-is sometimes higher above it (`RoadPath.height_gap`, e.g. where a KITTI ground truth climbs steeply
-with a level camera).
+Road height: the camera height (`CAMERA_HEIGHT`, or a scene family's) below the camera, except
+where that cannot hold for one static road: at least that far below every camera over a sample,
+shared by passes that meet (nearest partner within `MERGE` m), at most `MAX_GRADE` steep; all of
+which only ever lowers the road, so a camera is sometimes higher above it (`RoadPath.height_gap`,
+e.g. where a KITTI ground truth climbs steeply with a level camera).
 
-World axes are KITTI's: y points down, so the road at a sample is ``camera position + CAMERA_HEIGHT``
+World axes are KITTI's: y points down, so the road at a sample is ``camera position + camera height``
 in y, and "up" is -y.
 """
 from __future__ import annotations
@@ -52,9 +52,10 @@ class RoadPath:
     Arrays: ``s`` (M,), ``p`` (M,3) road centre points (world, on the road surface), ``t`` (M,3)
     horizontal unit tangents, ``r`` (M,3) horizontal unit right vectors, ``kappa`` (M,) signed
     curvature (1/m, positive = turning right), ``frame_s`` (N,) arc length of every source frame.
+    ``camera_height``: metres of the camera over the road (the road lies that far below it).
     """
 
-    def __init__(self, poses: np.ndarray):
+    def __init__(self, poses: np.ndarray, camera_height: float = CAMERA_HEIGHT):
         if poses.ndim != 3 or poses.shape[1:] != (4, 4) or len(poses) < 1:
             raise ValueError(f"poses must be (N,4,4), got {poses.shape}")
         cam = poses[:, :3, 3]
@@ -77,16 +78,17 @@ class RoadPath:
         before, after = s < 0, s > total
         p[before] = fp[0] + s[before, None] * fwd0
         p[after] = fp[-1] + (s[after, None] - total) * fwd1
-        road_y = p[:, 1] + CAMERA_HEIGHT
+        self.camera_height = float(camera_height)
+        road_y = p[:, 1] + camera_height
         p = _gauss(p, SMOOTH / STEP)
-        # Height: at least CAMERA_HEIGHT below every camera over the sample (stops where the ground
+        # Height: at least camera_height below every camera over the sample (stops where the ground
         # truth drifts vertically), one height per place where passes meet (KITTI's ground truth
         # differs by up to 7 m between visits of one street), at most MAX_GRADE steep (08 starts with
         # a 15 m "climb" in 30 m with a level camera, a GPS altitude artefact). All of it only ever
-        # lowers the road, so a camera is never less than CAMERA_HEIGHT above it, sometimes more.
+        # lowers the road, so a camera is never less than camera_height above it, sometimes more.
         near = np.clip(np.round((frame_s - s[0]) / STEP).astype(np.int64), 0, len(s) - 1)
         for off in (-1, 0, 1):
-            np.maximum.at(road_y, np.clip(near + off, 0, len(s) - 1), cam[:, 1] + CAMERA_HEIGHT)
+            np.maximum.at(road_y, np.clip(near + off, 0, len(s) - 1), cam[:, 1] + camera_height)
         p[:, 1] = _reconciled(road_y, p[:, [0, 2]], s)
         self.height_gap = p[near, 1] - cam[:, 1]  # (N,) camera height above the road at each frame
         p[:, 1] += BIAS_M * (s - s[0]) / max(s[-1] - s[0], 1e-9)
@@ -157,7 +159,7 @@ class RoadPath:
                 hit &= (c < max_cos) if mode == "crossing" else (c >= max_cos)
             if above_road:
                 dy = self.p[cand, 1][None, :] - points[b, 1, None]  # > 0: the point is above the road
-                hit &= (dy > 0.05) & (dy < CAMERA_HEIGHT + 2.0)
+                hit &= (dy > 0.05) & (dy < self.camera_height + 2.0)
             out[b] = hit.any(axis=1)
         return out
 

@@ -53,10 +53,10 @@ def draw_trees(rng: np.random.Generator, M: int, side: int, spacing: tuple[float
     return trees
 
 
-def draw_poles(rng: np.random.Generator, M: int, side: int) -> list:
+def draw_poles(rng: np.random.Generator, M: int, side: int, spacing: tuple[float, float] = (25, 40)) -> list:
     """Street lights along samples ``0..M-1`` on ``side``, evenly spaced."""
     poles = []
-    spacing = rng.uniform(25, 40)
+    spacing = rng.uniform(*spacing)
     s = rng.uniform(0, spacing)
     while s < M - 2:
         poles.append(dict(k=int(s), side=side, height=float(rng.uniform(6.0, 8.0))))

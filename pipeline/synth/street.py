@@ -1,9 +1,10 @@
 """The street: its cross-section (lanes, parking lanes, curbs, sidewalks) and the surfaces built from it.
 
-A `Street` is drawn once per sequence from the seed: lanes of 3.0-3.6 m with the car in the
-right-most lane, 0-1 lanes to its right and 1-3 to its left, parking lanes, curbs of 11-15 cm and
-sidewalks of 1.8-4 m (`draw_street`). `narrow_street` turns it into an old-town street: one lane
-each way, no parking lanes, narrow sidewalks, so a turn faces the corner's facade from a few metres.
+A `Street` is drawn once per sequence from the seed (`draw_street`): by default lanes of 3.0-3.6 m
+with the car in the right-most lane, 0-1 lanes to its right and 1-3 to its left, parking lanes,
+curbs of 11-15 cm and sidewalks of 1.8-4 m; scene families draw from other `StreetSpec` ranges.
+`narrow_street` turns it into an old-town street: one lane each way, no parking lanes, narrow
+sidewalks, so a turn faces the corner's facade from a few metres.
 
 Lateral offsets ``l`` are metres right of the path (negative: left); ``left``/``right`` are the road's
 outer edges including parking lanes. `road_mesh` and `sidewalk_mesh` build one chunk's surfaces
@@ -75,17 +76,30 @@ def narrow_street(street: Street, rng: np.random.Generator) -> Street:
                   curb_h=street.curb_h)
 
 
-def draw_street(rng: np.random.Generator) -> Street:
-    """The seed's street cross-section."""
+@dataclass(frozen=True)
+class StreetSpec:
+    """Ranges a scene family draws its street cross-section from (metres; probabilities in [0, 1])."""
+
+    lane_w: tuple[float, float] = (3.0, 3.6)
+    n_left: tuple[tuple[int, ...], tuple[float, ...]] = ((1, 2, 3), (0.6, 0.28, 0.12))  # (choices, probabilities)
+    n_right: tuple[tuple[int, ...], tuple[float, ...]] = ((0, 1), (0.75, 0.25))
+    park_left: float = 0.5
+    park_right: float = 0.7
+    walk: tuple[float, float] = (1.8, 4.0)
+    curb_h: tuple[float, float] = (0.11, 0.15)
+
+
+def draw_street(rng: np.random.Generator, spec: StreetSpec = StreetSpec()) -> Street:
+    """A street cross-section drawn from the ranges of ``spec`` (default: the drawn streets')."""
     return Street(
-        lane_w=float(rng.uniform(3.0, 3.6)),
-        n_left=int(rng.choice([1, 2, 3], p=[0.6, 0.28, 0.12])),
-        n_right=int(rng.choice([0, 1], p=[0.75, 0.25])),
-        park_left=bool(rng.random() < 0.5),
-        park_right=bool(rng.random() < 0.7),
-        walk_left=float(rng.uniform(1.8, 4.0)),
-        walk_right=float(rng.uniform(1.8, 4.0)),
-        curb_h=float(rng.uniform(0.11, 0.15)),
+        lane_w=float(rng.uniform(*spec.lane_w)),
+        n_left=int(rng.choice(spec.n_left[0], p=spec.n_left[1])),
+        n_right=int(rng.choice(spec.n_right[0], p=spec.n_right[1])),
+        park_left=bool(rng.random() < spec.park_left),
+        park_right=bool(rng.random() < spec.park_right),
+        walk_left=float(rng.uniform(*spec.walk)),
+        walk_right=float(rng.uniform(*spec.walk)),
+        curb_h=float(rng.uniform(*spec.curb_h)),
     )
 
 

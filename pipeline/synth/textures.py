@@ -231,14 +231,16 @@ class TextureSet:
         return len(self.texel_m)
 
 
-def build_textures(seed_seq: list[int], n_facades: int = 8) -> TextureSet:
-    """Deterministic textures for ``seed_seq`` (e.g. ``[seed, seq]``)."""
+def build_textures(seed_seq: list[int], n_facades: int = 8, designs: dict | None = None) -> TextureSet:
+    """Deterministic textures for ``seed_seq`` (e.g. ``[seed, seq]``); ``designs`` (material name ->
+    generator) replaces the generators of some materials (see `advo.pipeline.synth.materials`)."""
+    designs = {**DESIGNS, **(designs or {})}
     images, texel, amp, index, facade_ids = [], [], [], {}, []
     for k, (name, (tm, ma)) in enumerate(MATERIALS.items()):
         count = n_facades if name == "facade" else 1
         for j in range(count):
             rng = np.random.default_rng(list(seed_seq) + [7, k, j])
-            img = DESIGNS[name](rng).astype(np.float32)
+            img = designs[name](rng).astype(np.float32)
             if img.shape != (S, S, 3):
                 raise AssertionError(f"texture {name}: shape {img.shape}")
             if name == "facade":

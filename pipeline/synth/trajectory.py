@@ -107,6 +107,20 @@ def procedural(frames: int, start: int = 0, seed: int = 0, seq: int = 0, dt: flo
     return Trajectory(source="procedural", source_poses=poses, first=start, lines=tuple(lines))
 
 
+def pitched(traj: Trajectory, pitch_deg: float, rebase: bool = False) -> Trajectory:
+    """``traj`` with every camera tilted by ``pitch_deg`` about its x axis (nose up positive; see
+    `advo.pipeline.synth.camera.pitch_matrix`); the rows to write are the tilted poses (printed and
+    parsed back, re-based when asked). A pitch of 0 returns ``traj`` itself."""
+    if pitch_deg == 0:
+        return traj
+    from advo.pipeline.synth.camera import pitch_matrix
+
+    poses = _parse_rows(_format_rows(traj.source_poses @ pitch_matrix(pitch_deg)))
+    sel = poses[traj.first:traj.first + len(traj)]
+    lines = rebased_lines(sel) if rebase else _format_rows(sel)
+    return Trajectory(source=traj.source, source_poses=poses, first=traj.first, lines=tuple(lines))
+
+
 # ------------------------------------------------------------------------------ procedural generator
 _DS = 0.1  # metres per step of the geometric plan
 A_ACC, A_DEC, A_LAT = 1.3, 2.2, 2.0  # m/s^2: gentle, like KITTI's drives

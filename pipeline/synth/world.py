@@ -1,8 +1,10 @@
 """The world along the drive: street, buildings and props laid out once, built in chunks, seen in windows.
 
-Layout (per sequence, from the seed): one street cross-section (`advo.pipeline.synth.street`), then
-along both sides lots of buildings (`advo.pipeline.synth.buildings`), parked cars, trees and street
-lights (`advo.pipeline.synth.props`) and a ground height field everywhere around. Object descriptors
+Layout (per sequence, from the seed, in the ranges of its scene family, `advo.pipeline.synth.families`):
+one street cross-section (`advo.pipeline.synth.street`), then along both sides lots of buildings
+(`advo.pipeline.synth.buildings`), parked cars, trees and street lights (`advo.pipeline.synth.props`),
+what a family adds beside the road (`advo.pipeline.synth.landscape`: hedges, guard rails,
+embankments, woods) and a ground height field everywhere around. Object descriptors
 for the whole drive are drawn once (numbers only); the triangles are built per chunk on demand.
 
 Scenes are local in time (`World.active`): a frame sees the chunks of its stretch of the drive
@@ -30,10 +32,15 @@ from __future__ import annotations
 
 import math
 from collections import OrderedDict
+from dataclasses import replace
 
 import numpy as np
 
-from advo.pipeline.synth.buildings import SETBACK, buildings_mesh, draw_lots, lot_reach
+from advo.pipeline.synth.buildings import buildings_mesh, draw_lots, draw_shops, lot_reach
+from advo.pipeline.synth.families import STREETS as STREETS_FAMILY
+from advo.pipeline.synth.families import Family
+from advo.pipeline.synth.landscape import (draw_embankments, draw_garden_trees, draw_hedges, draw_rails, draw_woods,
+                                           embankments_mesh, hedges_mesh, rails_mesh)
 from advo.pipeline.synth.mesh import Mesh, MeshBuilder
 from advo.pipeline.synth.path import BUCKET, PASS_WINDOW, SAME_SCENE, RoadPath
 from advo.pipeline.synth.props import cars_mesh, draw_cars, draw_poles, draw_trees, poles_mesh, trees_mesh
@@ -50,28 +57,32 @@ GROUND_REACH = 170.0  # ground tiles exist this far from the path
 REVISIT_REACH = 8.0  # metres: a later pass this close to, and parallel with, an earlier one re-drives its street
 
 class World:
-    """The world along ``path`` for ``seed_seq`` (e.g. ``[seed, seq]``), textured by ``textures``, with
-    the street profile ``streets`` (`STREETS`)."""
+    """The world along ``path`` for ``seed_seq`` (e.g. ``[seed, seq]``), textured by ``textures``, of the
+    scene ``family`` (`advo.pipeline.synth.families`; default: streets) with, for streets, the street
+    profile ``streets`` (`STREETS`)."""
 
     def __init__(self, path: RoadPath, seed_seq: list[int], textures: TextureSet, cache_size: int = 96,
-                 streets: str = "drawn"):
+                 streets: str = "drawn", family: Family = STREETS_FAMILY):
         if streets not in STREETS:
             raise ValueError(f"streets must be one of {', '.join(STREETS)}, got {streets!r}")
+        if streets != "drawn" and family.street is not None:
+            raise ValueError(f"streets {streets!r} is a profile of the streets family, not of {family.name!r}")
         self.path = path
         self.tx = textures
         self.seed = list(seed_seq)
         self.streets = streets
+        self.family = family
         rng = np.random.default_rng(self.seed + [11])
-        self.street = draw_street(rng)
+        self.street = draw_street(rng) if family.street is None else draw_street(rng, family.street)
         if streets == "narrow":  # drawn after the default profile, so its lane width and curb are the seed's
             self.street = narrow_street(self.street, rng)
         self.n_chunks = int(math.ceil((len(path) - 1) / CHUNK))
-        self._lots = {c: [] for c in range(self.n_chunks)}
-        self._cars = {c: [] for c in range(self.n_chunks)}
-        self._trees = {c: [] for c in range(self.n_chunks)}
-        self._poles = {c: [] for c in range(self.n_chunks)}
+        self._lots, self._cars, self._trees, self._poles, self._hedges, self._rails, self._banks = (
+            {c: [] for c in range(self.n_chunks)} for _ in range(7))
         for side in (-1, 1):
-            self._draw_side(np.random.default_rng(self.seed + [12, side + 1]), side)
+            lots = self._draw_side(np.random.default_rng(self.seed + [12, side + 1]), side)
+            if family.extras:  # a generator of their own: the draws above stay those of the streets
+                self._draw_extras(np.random.default_rng(self.seed + [13, side + 1]), side, lots)
         self._clamp_road()
         self._tiles: dict = {}
         self._rev_k0, self._rev = 0, np.zeros(0, dtype=bool)
@@ -83,22 +94,41 @@ class World:
     def _chunk_of(self, k: int) -> int:
         return min(max(k // CHUNK, 0), self.n_chunks - 1)
 
-    def _draw_side(self, rng: np.random.Generator, side: int) -> None:
-        """Lots, parked cars, trees and poles of ``side``, in that order from one generator."""
-        st, M = self.street, len(self.path)
+    def _add(self, table: dict, objs: list, key: str = "k") -> None:
+        for o in objs:
+            table[self._chunk_of(o[key])].append(o)
+
+    def _draw_side(self, rng: np.random.Generator, side: int) -> list:
+        """Lots, parked cars, trees and poles of ``side``, in that order from one generator; returns the lots."""
+        st, M, fam = self.street, len(self.path), self.family
         walk = st.walk_right if side > 0 else st.walk_left
         park = st.park_right if side > 0 else st.park_left
-        setback = NARROW_SETBACK if self.streets == "narrow" else SETBACK
-        for lot in draw_lots(rng, M, side, setback, len(self.tx.facade_ids)):
-            self._lots[self._chunk_of(lot["ka"])].append(lot)
+        style = replace(fam.lots, setback=NARROW_SETBACK) if self.streets == "narrow" else fam.lots
+        lots = draw_lots(rng, M, side, style, len(self.tx.facade_ids))
+        self._add(self._lots, lots, "ka")
         if park:
-            for car in draw_cars(rng, M, side):
-                self._cars[self._chunk_of(car["k"])].append(car)
-        if walk >= 1.8 and rng.random() < 0.75:
-            for tree in draw_trees(rng, M, side):
-                self._trees[self._chunk_of(tree["k"])].append(tree)
-        for pole in draw_poles(rng, M, side):
-            self._poles[self._chunk_of(pole["k"])].append(pole)
+            self._add(self._cars, draw_cars(rng, M, side, fam.car_occupancy))
+        if walk >= 1.8 and rng.random() < fam.tree_p:
+            self._add(self._trees, draw_trees(rng, M, side, fam.tree_spacing))
+        self._add(self._poles, draw_poles(rng, M, side, fam.pole_spacing))
+        return lots
+
+    def _draw_extras(self, rng: np.random.Generator, side: int, lots: list) -> None:
+        """The family's shop fronts, hedges, guard rails, embankments, woods and garden trees of ``side``."""
+        fam, M = self.family, len(self.path)
+        walk = self.street.walk_right if side > 0 else self.street.walk_left
+        if fam.shop_share:
+            draw_shops(rng, lots, fam.shop_share)
+        if fam.hedge_share:
+            self._add(self._hedges, draw_hedges(rng, lots, fam.hedge_share))
+        if fam.rail_share:
+            self._add(self._rails, draw_rails(rng, M, side, fam.rail_share))
+        if fam.bank_share:
+            self._add(self._banks, draw_embankments(rng, M, side, fam.bank_share))
+        if any(fam.woods):
+            self._add(self._trees, draw_woods(rng, M, side, walk, fam.woods))
+        if fam.garden_trees:
+            self._add(self._trees, draw_garden_trees(rng, M, side, walk, fam.garden_trees))
 
     def _clamp_road(self) -> None:
         """Inner road edges at tight turns: at most 85% of the turn radius, so the strip never folds."""
@@ -178,7 +208,7 @@ class World:
             st = self.street
             k0, k1 = c * CHUNK, min((c + 1) * CHUNK, len(self.path) - 1)
             pts = self.path.p[k0:k1 + 1][:, [0, 2]]
-            reach = max(st.left + st.walk_left, st.right + st.walk_right) + 4.0  # sidewalks, trees, cars
+            reach = max(st.left + st.walk_left, st.right + st.walk_right) + 4.0 + self.family.reach  # sidewalks, trees, cars
             for lot in self._lots[c]:  # + 30: lots run up to 28 m past their first sample
                 reach = max(reach, lot_reach(st, lot) + 30.0)
             self._chunk_box[c] = (pts.min(axis=0) - reach, pts.max(axis=0) + reach)
@@ -248,6 +278,10 @@ class World:
         cars_mesh(self, b, self._cars[c])
         trees_mesh(self, b, self._trees[c])
         poles_mesh(self, b, self._poles[c])
+        if self.family.extras:
+            hedges_mesh(self, b, self._hedges[c])
+            rails_mesh(self, b, self._rails[c])
+            embankments_mesh(self, b, self._banks[c])
         return b.build()
 
     # ------------------------------------------------------------------------------- ground tiles

@@ -4,6 +4,7 @@ Odometry (``--layout odometry``)::
 
     ROOT/sequences/NN/image_2/%06d.png, image_3/%06d.png     colour cameras 2 and 3 (RGB PNG)
     ROOT/sequences/NN/depth_2/%06d.png, depth_3/%06d.png     exact depth: uint16 = metres * 256, 0 = none
+    (grey renders: image_0/, image_1/ grey PNG and depth_0/, depth_1/, as KITTI's cameras 0 and 1)
     ROOT/sequences/NN/calib.txt, times.txt                   as KITTI (P0..P3, Tr; seconds)
     ROOT/sequences/NN/synth_config.yaml                      the resolved `SynthConfig`
     ROOT/poses/NN.txt                                        T_w_cam0 rows of the rendered frames
@@ -118,12 +119,15 @@ class FrameWriter:
         self._limit = 4 * max(1, threads)
 
     def write(self, i: int, rgb: np.ndarray, depth: np.ndarray) -> None:
-        """Frame ``i``: ``rgb`` (2,H,W,3) uint8 RGB of cameras 2 and 3, ``depth`` (2,H,W) float32 metres."""
-        if rgb.ndim != 4 or rgb.shape[0] != 2 or rgb.shape[-1] != 3 or depth.shape != rgb.shape[:3]:
-            raise ValueError(f"expected rgb (2,H,W,3) and depth (2,H,W), got {rgb.shape} and {depth.shape}")
+        """Frame ``i`` of the layout's two cameras: ``rgb`` (2,H,W,3) uint8 RGB (or (2,H,W) uint8 grey),
+        ``depth`` (2,H,W) float32 metres."""
+        grey = rgb.ndim == 3
+        if rgb.shape[0] != 2 or (not grey and (rgb.ndim != 4 or rgb.shape[-1] != 3)) or depth.shape != rgb.shape[:3]:
+            raise ValueError(f"expected rgb (2,H,W,3) or grey (2,H,W) and depth (2,H,W), got {rgb.shape} and {depth.shape}")
         jobs = []
-        for c, cam in enumerate((2, 3)):
-            jobs.append((self.layout.image_path(i, cam), np.ascontiguousarray(rgb[c][..., ::-1])))
+        for c, cam in enumerate(self.layout.cams):
+            img = rgb[c] if grey else rgb[c][..., ::-1]
+            jobs.append((self.layout.image_path(i, cam), np.ascontiguousarray(img)))
             jobs.append((self.layout.depth_path(i, cam), depth_png(depth[c])))
         for path, img in jobs:
             self._pending.append(self._pool.submit(_encode, path, img))
@@ -138,7 +142,10 @@ class FrameWriter:
 
 
 class Layout:
-    """Paths and metadata of one layout; `prepare` writes everything but the frames."""
+    """Paths and metadata of one layout; `prepare` writes everything but the frames. ``cams``: the two
+    cameras written, (2, 3) colour as by default or (0, 1) grey as KITTI's cameras 0 and 1."""
+
+    cams: tuple[int, int] = (2, 3)
 
     def sequence_dir(self) -> Path:  # pragma: no cover - interface
         raise NotImplementedError
@@ -151,7 +158,8 @@ class Layout:
 
 
 class OdometryLayout(Layout):
-    def __init__(self, root: Path, seq: str):
+    def __init__(self, root: Path, seq: str, cams: tuple[int, int] = (2, 3)):
+        self.cams = tuple(cams)
         self.root, self.seq = Path(root), seq
         self.dir = self.root / "sequences" / seq
 
@@ -169,7 +177,7 @@ class OdometryLayout(Layout):
 
     def prepare(self, rig: StereoRig, pose_lines, times: np.ndarray, poses: np.ndarray) -> None:
         n = len(pose_lines)
-        for cam in (2, 3):
+        for cam in self.cams:
             for kind in ("image", "depth"):
                 folder = self.dir / f"{kind}_{cam}"
                 folder.mkdir(parents=True, exist_ok=True)
@@ -183,7 +191,8 @@ class OdometryLayout(Layout):
 
 
 class RawLayout(Layout):
-    def __init__(self, root: Path, seq: str):
+    def __init__(self, root: Path, seq: str, cams: tuple[int, int] = (2, 3)):
+        self.cams = tuple(cams)
         self.root = Path(root)
         drive = int(seq)
         self.date_dir = self.root / RAW_DATE
@@ -203,7 +212,7 @@ class RawLayout(Layout):
         for name, text in raw_calib_texts(rig).items():
             path = self.date_dir / name
             if path.exists() and path.read_text() != text:
-                raise InputError(f"{path}: holds another calibration (a drive of another --size?); the drives "
+                raise InputError(f"{path}: holds another calibration (a drive of another --size or camera?); the drives "
                                  f"of one day share it: use the same --size or another --out")
 
     def prepare(self, rig: StereoRig, pose_lines, times: np.ndarray, poses: np.ndarray) -> None:
@@ -211,7 +220,7 @@ class RawLayout(Layout):
         for name, text in raw_calib_texts(rig).items():
             atomic_write_text(self.date_dir / name, text)
         stamps = "".join(_raw_stamp(t) + "\n" for t in times)
-        for cam in (2, 3):
+        for cam in self.cams:
             for kind in ("image", "depth"):
                 folder = self.dir / f"{kind}_0{cam}" / "data"
                 folder.mkdir(parents=True, exist_ok=True)
@@ -230,8 +239,8 @@ class RawLayout(Layout):
         return self.dir / "synth_config.yaml"
 
 
-def make_layout(kind: str, root: Path, seq: str) -> Layout:
-    return OdometryLayout(root, seq) if kind == "odometry" else RawLayout(root, seq)
+def make_layout(kind: str, root: Path, seq: str, cams: tuple[int, int] = (2, 3)) -> Layout:
+    return OdometryLayout(root, seq, cams) if kind == "odometry" else RawLayout(root, seq, cams)
 
 
 def _raw_stamp(seconds: float) -> str:
