@@ -77,6 +77,33 @@ def _nan_checkpoint(src: Path, dst: Path) -> Path:
     return dst
 
 
+def _input_faults(root: Path, frames: Path) -> dict[str, Path]:
+    """Inputs read wrongly before: a plain image folder, folders of ambiguous names, a video, bad configs."""
+    imgs = root / "imgs"
+    shutil.copytree(frames, imgs)
+    mixed = root / "mixed"
+    shutil.copytree(frames, mixed)
+    shutil.copy(frames / "000001.png", mixed / "img_9.png")
+    dupes = root / "dupes"
+    shutil.copytree(frames, dupes)
+    shutil.copy(frames / "000001.png", dupes / "1.png")
+    video = root / "drive.avi"
+    first = cv2.imread(str(frames / "000000.png"))
+    writer = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"), 10.0, (first.shape[1], first.shape[0]))
+    for png in sorted(frames.glob("*.png")):
+        writer.write(cv2.imread(str(png)))
+    writer.release()
+    configs = {"binary_cfg": b"\x89PNG\r\n\x1a\n\x00\x00\x00\rIHDR\x00", "latin_cfg": "out: caf\xe9\n".encode("latin-1"),
+               "short_intrinsics_cfg": b"intrinsics: [40.0, 40.0, 32.0]\n"}
+    paths = {}
+    for name, content in configs.items():
+        paths[name] = root / f"{name}.yaml"
+        paths[name].write_bytes(content)
+    bad_calib = root / "bad_calib.txt"  # a principal point left of the image
+    bad_calib.write_text("".join(f"P{c}: 40 0 -24 {-20.0 * (c % 2)} 0 40 16 0 0 0 1 0\n" for c in range(4)))
+    return {"imgs": imgs, "mixed": mixed, "dupes": dupes, "video": video, "bad_calib": bad_calib, **paths}
+
+
 @pytest.fixture(scope="module")
 def world(tmp_path_factory) -> dict[str, Path]:
     root = tmp_path_factory.mktemp("faults")
@@ -91,7 +118,9 @@ def world(tmp_path_factory) -> dict[str, Path]:
     frames[2, 5, 7] = np.nan
     frames.flush()
     del frames
+    inputs = _input_faults(root, data / "sequences" / "00" / "image_2")
     return {
+        **inputs,
         "data": data, "cache": root / "cache", "nancache": nancache,
         "truncated": _copy_with(data, root / "truncated", _truncate),
         "zero": _copy_with(data, root / "zero", _zero_bytes),
@@ -209,11 +238,11 @@ CASES = [
     ("export-ply-device", "export-ply", EXPORT + " --device bogus", "device 'bogus'", []),
     ("run-device-tpu", "run", RUN + " --device tpu", "device 'tpu'", ["cache"]),
     # 4. zero or negative counts, non-finite sizes
-    ("run-batch-size-0", "run", RUN + " --batch-size 0", "batch_size = 0", ["cache"]),
+    ("run-batch-size-0", "run", RUN + " --set batch_size=0", "batch_size = 0", ["cache"]),
     ("run-max-frames-0", "run", RUN + " --max-frames 0", "max_frames = 0", ["cache"]),
-    ("run-cloud-stride-0", "run", RUN + " --cloud-stride 0", "stride must be >= 1", ["cache"]),
-    ("run-voxel-negative", "run", RUN + " --voxel -1", "voxel", ["cache"]),
-    ("run-voxel-nan", "run", RUN + " --voxel nan", "cloud.voxel_size = nan", ["cache"]),
+    ("run-cloud-stride-0", "run", RUN + " --set cloud.stride=0", "stride must be >= 1", ["cache"]),
+    ("run-voxel-negative", "run", RUN + " --set cloud.voxel_size=-1", "voxel", ["cache"]),
+    ("run-voxel-nan", "run", RUN + " --set cloud.voxel_size=.nan", "cloud.voxel_size = nan", ["cache"]),
     ("synth-frames-0", "synth", SYNTH.replace("--frames 2", "--frames 0"), "--frames 0", []),
     ("demo-frames-0", "demo", "demo --out {out} --frames 0", "frames = 0", ["data"]),
     ("cache-batch-size-0", "cache", CACHE + " --batch-size 0", "batch_size = 0", []),
@@ -252,6 +281,36 @@ CASES = [
     ("run-frame-size", "run", RUN.replace("{data}", "{sizes}"), "frame is 48x24", []),
     ("baseline-frame-size", "baseline", BASELINE.replace("{data}", "{sizes}"), "frame is 48x24", []),
     ("depth-predict-frame-size", "depth predict", PREDICT.replace("{data}", "{sizes}"), "frame is 48x24", []),
+    # 7. inputs read as the user meant them (issue 45): ambiguous names, cameras, configs, cloud settings
+    ("run-mixed-frame-names", "run", "run --input {mixed} --intrinsics 40 40 32 16 --out {out}",
+     "frame names of 2 patterns: #.png (4: 000000.png, 000001.png, ...); img_#.png (1: img_9.png)", ["cache"]),
+    ("run-duplicate-frame-numbers", "run", "run --input {dupes} --intrinsics 40 40 32 16 --out {out}",
+     "000001.png and 1.png carry the same frame number", ["cache"]),
+    ("depth-predict-mixed-frame-names", "depth predict", PREDICT.replace("{data}/sequences/00", "{mixed}"),
+     "frame names of 2 patterns", []),
+    ("run-principal-point-outside", "run", "run --input {imgs} --intrinsics 185 183.5 1e9 47.3 --out {out}",
+     "principal point cx=1e+09 cy=47.3 lies outside the 64x32 image", ["cache"]),
+    ("run-principal-point-negative", "run", "run --input {imgs} --intrinsics 40 40 -3 16 --out {out}",
+     "principal point cx=-3", ["cache"]),
+    ("run-focal-nan", "run", "run --input {imgs} --intrinsics nan 40 32 16 --out {out}", "must be finite", ["cache"]),
+    ("run-intrinsics-and-calib", "run", "run --input {imgs} --intrinsics 40 40 32 16 --calib {data}/sequences/00/calib.txt "
+     "--out {out}", "--intrinsics and --calib", ["cache"]),
+    ("run-intrinsics-on-kitti", "run", RUN + " --intrinsics 40 40 32 16", "brings its own calibration", ["cache"]),
+    ("run-calib-principal-point", "run", "run --input {imgs} --calib {bad_calib} --out {out}",
+     "bad_calib.txt: P0: principal point cx=-24", ["cache"]),
+    ("run-config-intrinsics-length", "run", "run --input {imgs} --config {short_intrinsics_cfg} --out {out}",
+     "exactly four numbers FX FY CX CY, got 3", ["cache"]),
+    ("run-config-binary", "run", RUN + " --config {binary_cfg}", "a binary file, not a YAML config", ["cache"]),
+    ("run-config-latin-1", "run", RUN + " --config {latin_cfg}", "line 1: not UTF-8 text", ["cache"]),
+    ("baseline-config-binary", "baseline", BASELINE + " --config {binary_cfg}", "a binary file, not a YAML config", []),
+    ("export-ply-config-latin-1", "export-ply", EXPORT + " --config {latin_cfg}", "not UTF-8 text", []),
+    ("run-voxel-too-fine", "run", RUN + " --set cloud.voxel_size=1.0e-6", "cloud.voxel_size = 1e-06 m is too fine", ["cache"]),
+    ("export-ply-max-width-1", "export-ply", EXPORT + " --max-width 1", "cloud.max_width = 1 shrinks them to 1x1", []),
+    ("export-ply-voxel-too-fine", "export-ply", EXPORT + " --voxel 1e-6", "too fine", []),
+    ("run-video-without-camera", "run", "run --input {video} --out {out}", "drive.avi: images and videos need --intrinsics",
+     ["cache", "frames"]),
+    ("depth-predict-out-in-frames", "depth predict", "depth predict --ckpt {depth} --input {imgs} --out {imgs}/pred",
+     "lies inside the input image folder", []),
     # 10. usage errors: one line and a hint
     ("usage-unknown-flag", "synth", SYNTH + " --bogus", "advo synth: error: unrecognized arguments: --bogus", []),
     ("usage-bad-int", "depth train", "depth train --out {out} --epochs abc", "advo depth train: error: argument --epochs", []),
@@ -432,3 +491,90 @@ def test_os_failure_mid_run_is_one_line_with_status_1(tmp_path, capsys, monkeypa
     monkeypatch.setattr(synth_cmd, "run", full_disk)
     rc, err = _advo(capsys, SYNTH.format(out=tmp_path / "out").split())
     assert rc == 1 and err == f"advo: error: {tmp_path / 'out' / '000001.png'}: {os.strerror(errno.ENOSPC)}\n"
+
+
+# ------------------------------------------------------------------- issue 45: CLI behaviours beyond exit 2
+def _console(args: list[str], cwd: Path) -> subprocess.Popen:
+    return subprocess.Popen([str(REPO / ".venv" / "bin" / "advo"), "-q", *args], cwd=cwd, text=True,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+
+
+def _wait_for_mapping(proc: subprocess.Popen, needle: str, timeout: float = 120.0) -> bool:
+    """Poll the process's memory map until a library path containing ``needle`` is mapped (its import began)."""
+    import time
+
+    end = time.monotonic() + timeout
+    while time.monotonic() < end and proc.poll() is None:
+        try:
+            if needle in Path(f"/proc/{proc.pid}/maps").read_text():
+                return True
+        except OSError:
+            return False
+        time.sleep(0.005)
+    return False
+
+
+@pytest.mark.skipif(not Path("/proc/self/maps").exists(), reason="needs /proc to see the import of open3d")
+def test_ctrl_c_during_the_import_of_open3d_is_one_line(world, tmp_path):
+    import signal
+
+    proc = _console(["export-ply", "--data", str(world["data"]), "--seq", "00", "--exact-depth", "--poses", "gt",
+                     "--out", str(tmp_path / "x.ply")], tmp_path)
+    assert _wait_for_mapping(proc, "open3d"), proc.communicate()
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=120)
+    assert "Traceback" not in err and "MemoryManager" not in err, err
+    if proc.returncode == 130:  # else the import and the export had already finished (exit 0)
+        assert err == "advo: interrupted\n", err
+    else:
+        assert proc.returncode == 0, err
+    assert not list(tmp_path.glob(".x.ply.*"))  # no staging file left behind
+
+
+@pytest.mark.parametrize("delay", [0.3, 1.0])
+def test_ctrl_c_at_any_moment_after_start_is_one_line(world, tmp_path, delay):
+    import signal
+    import time
+
+    proc = _console(["export-ply", "--data", str(world["data"]), "--seq", "00", "--exact-depth", "--poses", "gt",
+                     "--out", str(tmp_path / "x.ply")], tmp_path)
+    time.sleep(delay)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=120)
+    assert "Traceback" not in err, err
+    assert proc.returncode in (0, 130) and (proc.returncode == 0 or err == "advo: interrupted\n"), (proc.returncode, err)
+
+
+def test_an_empty_cloud_is_said_to_be_empty(world, tmp_path, capsys, caplog):
+    import logging
+
+    out = tmp_path / "x.ply"
+    with caplog.at_level(logging.WARNING):
+        rc, err = _advo(capsys, EXPORT.format(out=tmp_path, **world).split() + ["--max-depth", "0.6"])
+    assert rc == 0, err
+    said = " ".join(r.getMessage() for r in caplog.records)
+    assert "the cloud is empty: no pixel" in said and "could not write" not in said + err
+    assert out.read_bytes().startswith(b"ply\n") and b"element vertex 0\n" in out.read_bytes()
+
+
+def test_a_users_file_in_the_decoded_frames_survives_and_a_replaced_video_is_read_again(world, tmp_path, capsys):
+    out = tmp_path / "pred"
+    argv = f"depth predict --ckpt {world['depth']} --input {{video}} --out {out} --no-previews --device cpu".split()
+    video = tmp_path / "drive.avi"
+    shutil.copy(world["video"], video)
+    rc, err = _advo(capsys, [a.format(video=video) for a in argv])
+    assert rc == 0, err
+    (out / "frames" / "mine.png").write_bytes(b"a user's picture")
+    (out / "frames" / "notes.txt").write_text("mine\n")
+    first = np.load(out / "disparity" / "000000.npy")
+    frames = sorted(world["imgs"].glob("*.png"))[::-1]  # the same video reversed, at the same path
+    img = cv2.imread(str(frames[0]))
+    writer = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"), 10.0, (img.shape[1], img.shape[0]))
+    for png in frames:
+        writer.write(cv2.imread(str(png)))
+    writer.release()
+    rc, err = _advo(capsys, [a.format(video=video) for a in argv])
+    assert rc == 0, err
+    assert (out / "frames" / "mine.png").read_bytes() == b"a user's picture"
+    assert (out / "frames" / "notes.txt").read_text() == "mine\n"
+    np.testing.assert_array_equal(np.load(out / "disparity" / "000003.npy"), first)  # the old first frame is now last

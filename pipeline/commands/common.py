@@ -33,9 +33,14 @@ def flag(args: argparse.Namespace, dest: str, value: Any = _SAME) -> Any:
     return getattr(args, dest) if value is _SAME else value
 
 
+class _Unset(list):
+    """The marker of `typed_dests` for list-valued flags (``action="append"`` copies and appends to it)."""
+
+
 def typed_dests(parser: argparse.ArgumentParser, argv: list[str] | None) -> frozenset[str]:
     """The dests of every flag typed in ``argv`` (subcommands included): ``argv`` parsed once more with
-    every default replaced by a marker; what still holds the marker was not typed."""
+    every default replaced by a marker; what still holds the marker was not typed. Counting flags
+    (``-v``) are not tracked."""
     unset = object()
     saved = []
 
@@ -44,9 +49,11 @@ def typed_dests(parser: argparse.ArgumentParser, argv: list[str] | None) -> froz
             if isinstance(action, argparse._SubParsersAction):
                 for sub in {id(s): s for s in action.choices.values()}.values():
                     clear(sub)
-            elif action.dest != argparse.SUPPRESS and action.default is not argparse.SUPPRESS:
+            elif (action.dest != argparse.SUPPRESS and action.default is not argparse.SUPPRESS
+                  and not isinstance(action, argparse._CountAction)):
                 saved.append((action, action.default))
-                action.default = unset
+                action.default = _Unset() if isinstance(action, (argparse._AppendAction, argparse._AppendConstAction,
+                                                                 argparse._ExtendAction)) else unset
 
     clear(parser)
     try:
@@ -54,7 +61,8 @@ def typed_dests(parser: argparse.ArgumentParser, argv: list[str] | None) -> froz
     finally:
         for action, default in saved:
             action.default = default
-    return frozenset(k for k, v in vars(namespace).items() if v is not unset)
+    return frozenset(k for k, v in vars(namespace).items() if not (v is unset or (type(v) is _Unset and not v)))
+
 
 # The same names as `advo.depth.engine.precision.PRECISIONS` (a test keeps them equal); not imported
 # from there because that module imports torch.
