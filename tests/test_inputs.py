@@ -224,3 +224,72 @@ def test_a_video_without_a_camera_is_refused_before_decoding(tmp_path):
     with pytest.raises(InputError, match=f"^{video}: images and videos need --intrinsics"):
         open_input(video, work_dir=tmp_path / "out")
     assert not (tmp_path / "out").exists()
+
+
+# ------------------------------------------------------------------------------ weak-input warnings
+def _folder_of(tmp_path, frames, name="w", ext=".png"):
+    folder = tmp_path / name
+    folder.mkdir()
+    for i, f in enumerate(frames):
+        cv2.imwrite(str(folder / f"{i:06d}{ext}"), f)
+    return folder
+
+
+def _warnings_of(folder, caplog, **kw):
+    import logging
+
+    caplog.clear()
+    with caplog.at_level(logging.WARNING, logger="advo.pipeline.data.inputs"):
+        open_input(folder, **kw)
+    return [r.getMessage() for r in caplog.records if r.levelno == logging.WARNING]
+
+
+def test_good_frames_give_no_warning(tmp_path, caplog):
+    assert _warnings_of(_folder_of(tmp_path, [_photo(i) for i in range(3)]), caplog, **CAMERA) == []
+
+
+def test_noise_blank_tiny_and_12_bit_frames_are_warned_about_in_one_line_each(tmp_path, caplog):
+    rng = np.random.default_rng(0)
+    noise = _folder_of(tmp_path, [rng.integers(0, 256, (32, 48, 3), dtype=np.uint8) for _ in range(3)], "noise")
+    (line,) = _warnings_of(noise, caplog, **CAMERA)
+    assert line.startswith(f"{noise}/000000.png: the frame looks like noise (neighbouring pixels correlate ")
+    assert abs(float(line.split("correlate ")[1].split(",")[0])) < 0.1
+    blank = _folder_of(tmp_path, [np.full((32, 48, 3), 90, np.uint8)] * 3, "blank")
+    (line,) = _warnings_of(blank, caplog, **CAMERA)
+    assert "nearly uniform (grey-level spread 0.0 of 255)" in line
+    tiny = _folder_of(tmp_path, [_photo(i, 16, 16) for i in range(3)], "tiny")
+    (line,) = _warnings_of(tiny, caplog, intrinsics=(20, 20, 8, 8), baseline=0.5)
+    assert line == (f"{tiny}: frames are 16x16, under 32 px a side: the depth net and the tracker see too little detail; "
+                    "the trajectory may be poor")
+    twelve = [(_photo(i).astype(np.uint16) * 16) for i in range(3)]  # 0..4080: 12-bit data in 16-bit PNGs
+    dark = _folder_of(tmp_path, twelve, "dark")
+    lines = _warnings_of(dark, caplog, **CAMERA)
+    assert any(f"{dark}/000000.png: a 16-bit image whose values stay below 4096" in w and "brightest pixel is 15 of 255" in w
+               for w in lines), lines
+    assert all("\n" not in w for w in lines)
+
+
+def test_neighbour_correlation_by_hand():
+    from advo.pipeline.data.quality import neighbour_correlation
+
+    ramp = np.tile(np.arange(8.0), (4, 1))  # a gradient: neighbours move together
+    assert neighbour_correlation(ramp) == pytest.approx(1.0)
+    checker = (np.indices((4, 8)).sum(0) % 2) * 255.0  # every neighbour opposite
+    assert neighbour_correlation(checker) == pytest.approx(-1.0)
+
+
+def test_a_truncated_video_is_warned_about(tmp_path, caplog):
+    import logging
+
+    video = _video(tmp_path / "v.avi", [_photo(i) for i in range(12)])
+    data = video.read_bytes()
+    video.write_bytes(data[: len(data) // 2])  # the header still states 12 frames
+    with caplog.at_level(logging.WARNING, logger="advo.pipeline.data.video"):
+        files = decode_video(video, tmp_path / "frames")
+    assert 0 < len(files) < 12
+    (line,) = [r.getMessage() for r in caplog.records]
+    assert line.startswith(f"{video}: decoded {len(files)} of the 12 frames its container states")
+    caplog.clear()
+    with caplog.at_level(logging.WARNING, logger="advo.pipeline.data.video"):
+        decode_video(video, tmp_path / "frames")  # reused: said again
+    assert len(caplog.records) == 1
