@@ -10,7 +10,6 @@ codes, so a sequence costs N encodings, not 2 (N - 1). Flow nets read one pair m
 Time-symmetric nets (trained with time reversal, ``net.time_symmetric``) decode every pair both ways
 and return the mean of the forward reading and the inverse of the backward one: an error that reads
 alike both ways (a bias of the scene, not of the motion) cancels. It doubles the (small) decode batch, not the encodings.
-
 """
 from __future__ import annotations
 

@@ -73,7 +73,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_precision(r, legacy="--amp")
     _add_inputs(r)
 
-    sub.add_parser("variants", help="list the shipped configs (one per row of the paper's Table 2)")
+    sub.add_parser("variants", help="list the shipped configs (one per row of the paper's Table 2, then the shipped weights' recipe)")
 
 
 def _overrides(pairs: list[str]) -> dict:
@@ -145,11 +145,11 @@ def _run(args) -> int:
 
 
 def _variants() -> int:
-    from advo.vo.variants import CONFIG_DIR, VARIANTS
+    from advo.vo.variants import CONFIG_DIR, SHIPPED, VARIANTS
 
     import yaml
 
-    for name in VARIANTS:
+    for name in (*VARIANTS, SHIPPED):
         data = yaml.safe_load((CONFIG_DIR / f"{name}.yaml").read_text())
         net = data.get("net", {})
         print(f"{name:10s} input={net.get('input'):9s} attention={str(net.get('attention')).lower():5s} "

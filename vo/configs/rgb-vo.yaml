@@ -1,6 +1,6 @@
 # RGB-VO: RGB input, skip-ordering, no attention.
 # Paper defaults (../shared/ADVO.md): alpha 350, Adam lr 1e-5 halved every 5 epochs, 30 epochs,
-# train on 00-07, test on 08-10. Every other key keeps its default in vo/train.py (VOTrainConfig).
+# train on 00-07, test on 08-10. Every other key keeps its default in vo/train_config.py (VOTrainConfig).
 # For tiny synthetic runs a higher learning rate (e.g. --set optim.lr=1e-4) converges much faster.
 variant: rgb-vo
 net:
