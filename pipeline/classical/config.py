@@ -49,7 +49,7 @@ class ClassicalVOConfig:
     forward_prior_deg: float = 1.0  # heading prior of the refinement: a change of heading from the previous
     # step's by this many degrees costs as much as 1 px of Sampson error on one track (0 = off)
     # the prior's sideways centre follows the yaw: a_prev + k (yaw - yaw_prev) (`refine_forward`; 0 = the previous
-    # step's heading, as before 2026-12-21; 1 measured better on the validation and hard windows, BENCHMARKS.md)
+    # step's heading): a camera ahead of the rear axle swings sideways as the car yaws. Also `advo run`'s tracker
     heading_coupling: float = 1.0
     min_flow: float = 0.3  # px median track motion below which the camera is taken as standing still
     min_depth: float = 1.0  # metres, depth range used for the disparity scale
