@@ -34,7 +34,8 @@ Pure: arrays in, poses out; nothing here reads files or imports another room of 
 maths from `advo.depth.rig`, chaining from `advo.vo.geometry`). Modules: `config` (`ClassicalVOConfig`,
 `TrackerConfig`), `tracking` (`Tracker`), `two_view` (one frame pair: `two_view`, `refine_forward`),
 `scale` (`step_scale`, `gt_range_scale`, `sample_depth`), `odometry` (`classical_vo`, the whole
-method), `fallback` (the two-view rotations `advo run --rotation-fallback classical` takes in near-facade turns),
-`pnp` (metric motions from tracks with depth: PnP, or PnP's errors joined to the epipolar ones; ``fallback.source``),
-`least_squares` (the small Levenberg-Marquardt and Huber weights both refinements use). The stage over files on disk is `advo.pipeline.stages.classical_vo`.
+method), `fallback` (`advo run --rotation-fallback classical`: AD-VO's motions combined with the tracker's; its
+config in `fallback_config`, what it tracks in `fallback_tracking`, the pure combine in `fallback_combine`),
+`background` (the tracker in a worker thread), `least_squares` (the small Levenberg-Marquardt and Huber weights the
+refinement uses). The stage over files on disk is `advo.pipeline.stages.classical_vo`.
 """
