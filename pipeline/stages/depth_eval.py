@@ -5,6 +5,8 @@ velodyne scans or KITTI 2015 disparities (`advo.pipeline.data.depth_gt`); `evalu
 (and writes it only with ``out``: ``advo depth eval`` without ``--out`` prints it).
 Depth = (fx / W) * baseline / disparity with the baseline of `advo.depth.rig.choose_baseline` (``baseline``,
 else the checkpoint's training rig, else each data set's own calibration).
+Beside the capped metrics, abs rel by distance band (``bands``: edges in metres, default 0-10, 10-20, 20-40,
+40-80 m; `advo.depth.metrics.abs_rel_by_band`, pooled over pixels) for every set and for all of them together.
 """
 from __future__ import annotations
 
@@ -18,7 +20,8 @@ from advo.depth.engine.atomic import atomic_write_text
 from advo.depth.engine.config import save_config
 from advo.depth.engine.ranges import check_ranges
 from advo.depth.errors import InputError
-from advo.depth.metrics import GODARD_EIGEN_K, METRIC_NAMES, evaluate_depth, mean_metrics
+from advo.depth.metrics import (DEPTH_BANDS, GODARD_EIGEN_K, METRIC_NAMES, abs_rel_by_band, band_names, evaluate_depth,
+                                mean_metrics, pool_bands, valid_pairs)
 from advo.depth.rig import choose_baseline, disparity_to_depth, training_rig
 from advo.pipeline.data.kitti import open_sequence, sequence_names
 from advo.pipeline.stages.depth_predict import predict_batches
@@ -38,6 +41,7 @@ class DepthEvalConfig:
     stride: int = 1
     max_frames: int | None = None  # per sequence
     caps: tuple[float, ...] = (80.0, 50.0)  # max depth of the evaluated ground truth, metres
+    bands: tuple[float, ...] = DEPTH_BANDS  # edges of the abs-rel distance bands, metres
     min_depth: float = 1e-3
     garg_crop: bool = False
     median_scaling: bool = False  # off: stereo training gives metric depth
@@ -53,6 +57,12 @@ class DepthEvalConfig:
             raise InputError(f"gt: unknown ground truth {self.gt!r} (choose from {', '.join(GT_SOURCES)})")
         if not self.caps or any(c <= self.min_depth for c in self.caps):
             raise InputError(f"caps: need max depths above min_depth {self.min_depth}, got {list(self.caps)}")
+        try:
+            band_names(self.bands)
+        except ValueError as err:
+            raise InputError(f"bands: {err}") from None
+        if self.bands[0] < 0:
+            raise InputError(f"bands: edges must not be negative, got {list(self.bands)}")
         check_ranges(self, {"stride": ">=1", "max_frames": ">=1", "batch_size": ">=1", "baseline": ">0"})
 
 
@@ -129,11 +139,13 @@ def _read_rgb(path: Path) -> np.ndarray:
     return cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
 
 
-def evaluate_set(predictor, s: EvalSet, conf: DepthEvalConfig, baseline: float | None) -> dict[float, list[dict]]:
-    """Per-image metrics of one set for every cap; images without valid ground truth are skipped."""
+def evaluate_set(predictor, s: EvalSet, conf: DepthEvalConfig, baseline: float | None) -> tuple[dict[float, list[dict]], list[dict]]:
+    """Per-image metrics of one set for every cap, and per-image `abs_rel_by_band` results; images without
+    valid ground truth are skipped."""
     from tqdm import tqdm
 
     per_cap: dict[float, list[dict]] = {cap: [] for cap in conf.caps}
+    bands: list[dict] = []
     b = baseline if baseline is not None else s.baseline_m
     for start, _, disp_frac in tqdm(predict_batches(predictor, s.image, s.count, conf.batch_size),
                                     total=-(-s.count // conf.batch_size), desc=f"eval {s.name}", disable=None):
@@ -146,7 +158,10 @@ def evaluate_set(predictor, s: EvalSet, conf: DepthEvalConfig, baseline: float |
                 m = evaluate_depth(gt, pred, cap, conf.min_depth, conf.garg_crop, conf.median_scaling)
                 if m is not None:
                     per_cap[cap].append(m)
-    return per_cap
+            pairs = valid_pairs(gt, pred, conf.bands[-1], max(conf.min_depth, conf.bands[0]), conf.garg_crop, conf.median_scaling)
+            if pairs is not None:
+                bands.append(abs_rel_by_band(*pairs, conf.bands))
+    return per_cap, bands
 
 
 def main(conf: DepthEvalConfig) -> Path:
@@ -168,10 +183,13 @@ def evaluate(conf: DepthEvalConfig) -> dict:
     sets = eval_sets(conf)
     baseline, baseline_source = choose_baseline(conf.baseline, training_rig(predictor.meta), None)
     pooled: dict[float, list[dict]] = {cap: [] for cap in conf.caps}
-    per_set = {}
+    pooled_bands: list[dict] = []
+    per_set, per_set_bands = {}, {}
     for s in sets:
-        result = evaluate_set(predictor, s, conf, baseline)
+        result, bands = evaluate_set(predictor, s, conf, baseline)
         per_set[s.name] = {f"{cap:g}": mean_metrics(v) if v else None for cap, v in result.items()}
+        per_set_bands[s.name] = pool_bands(bands) if bands else None
+        pooled_bands += bands
         for cap, v in result.items():
             pooled[cap] += v
     if not any(pooled.values()):
@@ -179,7 +197,8 @@ def evaluate(conf: DepthEvalConfig) -> dict:
     report = {
         "caps": {f"{cap:g}": mean_metrics(v) for cap, v in pooled.items() if v},
         "frames": {f"{cap:g}": len(v) for cap, v in pooled.items()},
-        "sequences": per_set, "ground_truth": sorted({s.gt_source for s in sets}),
+        "sequences": per_set, "bands": pool_bands(pooled_bands) if pooled_bands else None,
+        "sequence_bands": per_set_bands, "ground_truth": sorted({s.gt_source for s in sets}),
         "garg_crop": conf.garg_crop, "median_scaling": conf.median_scaling, "post_process": conf.post_process,
         "baseline_m": baseline if baseline is not None else "per data set", "baseline_from": baseline_source if baseline is not None else "data calibration",
         "anchor_godard_eigen_k_80m_garg": GODARD_EIGEN_K,
@@ -197,6 +216,9 @@ def format_report(report: dict) -> str:
     """A small text table of the pooled metrics per cap, with the comparability note."""
     head = "cap    " + "  ".join(f"{n:>8}" for n in METRIC_NAMES)
     rows = [head] + [f"{cap + ' m':<7}" + "  ".join(f"{m[n]:8.4f}" for n in METRIC_NAMES) for cap, m in report["caps"].items()]
+    if report.get("bands"):
+        rows.append("abs rel by band: " + ", ".join(f"{name} m {'-' if b['abs_rel'] is None else format(b['abs_rel'], '.4f')}"
+                                                    for name, b in report["bands"].items()))
     rows.append(f"({', '.join(f'{c} m: {n} frames' for c, n in report['frames'].items())}; ground truth: {', '.join(report['ground_truth'])}; "
                 f"garg crop {'on' if report['garg_crop'] else 'off'}, median scaling {'on' if report['median_scaling'] else 'off'})")
     rows.append("note: " + report["note"])
