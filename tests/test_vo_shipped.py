@@ -6,6 +6,7 @@ import pytest
 import torch
 
 from _paths import REPO
+from _tools import tools_module  # noqa: F401  (the fixture)
 from advo.depth.engine.checkpoint import load_checkpoint
 from advo.depth.engine.config import config_differences, from_dict, resolve_config, to_dict
 from advo.depth.train import SHIPPED_CONFIG, DepthTrainConfig
@@ -59,3 +60,19 @@ def test_the_depth_recipe_resolves_to_the_shipped_checkpoints_config():
     conf = resolve_config(DepthTrainConfig, SHIPPED_CONFIG)
     assert config_differences(shipped, to_dict(conf)) == ["precision"]  # saved resolved (auto -> bf16)
     assert (conf.model.encoder, conf.lr_schedule, conf.loss.full_resolution) == ("resnet18", "cosine", True)
+
+
+def test_train_demo_weights_reads_the_recipes_under_its_flags_then_the_set_overrides(tools_module):
+    from dataclasses import replace
+
+    script = tools_module("train_demo_weights")
+    args = script.parse_args([])
+    assert script.depth_recipe(args, None) == resolve_config(DepthTrainConfig, SHIPPED_CONFIG)
+    assert script.vo_recipe(args, None, ["00", "01"]) == resolve_config(VOTrainConfig, config_path(SHIPPED), {"data.train": ["00", "01"]})
+    args = script.parse_args(["--vo-epochs", "2", "--vo-lr", "5e-4", "--vo-set", "optim.lr=2e-4", "--depth-steps", "0",
+                              "--depth-epochs", "3", "--depth-set", "epochs=4", "--depth-set", "model.encoder=lite"])
+    vo = script.vo_recipe(args, (64, 32), ["00"])
+    assert (vo.epochs, vo.optim.lr, vo.net.input_size, vo.data.train) == (2, 2e-4, (64, 32), ("00",))  # --vo-set last
+    recipe = resolve_config(DepthTrainConfig, SHIPPED_CONFIG)
+    assert script.depth_recipe(args, (64, 32)) == replace(recipe, epochs=4, width=64, height=32, max_steps_per_epoch=None,
+                                                          model=replace(recipe.model, encoder="lite"))
