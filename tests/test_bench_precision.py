@@ -1,20 +1,13 @@
 """bench_precision's ratios and tables, hand-worked: a machine without a fast bf16 path times fp32 only,
 and its tables say "-" for what was not timed instead of failing or inventing a number."""
-import importlib
-import sys
-
 import pytest
 
-from _paths import REPO
+from _tools import tools_module  # noqa: F401  (the fixture)
 
 
 @pytest.fixture
-def bench():
-    saved = list(sys.path)
-    sys.path.insert(0, str(REPO / "tools"))
-    yield importlib.import_module("bench_precision")
-    sys.path[:] = saved
-    sys.modules.pop("bench_precision", None)
+def bench(tools_module):  # noqa: F811
+    return tools_module("bench_precision")
 
 
 def fp32_row(bench, **extra):

@@ -3,7 +3,6 @@ the ordering check, the paper's numbers against ../shared/ADVO.md, the mini budg
 lengths, projections."""
 from __future__ import annotations
 
-import importlib
 import json
 import math
 import re
@@ -14,20 +13,30 @@ import numpy as np
 import pytest
 
 from _paths import SHARED
-from _tools import vobench_on_path
+from _tools import tools_on_path
+
+VOBENCH_MODULES = ("evaluation", "paper", "profiles", "projection", "rows", "runs", "seeds", "sequences", "tables")
 
 
 @pytest.fixture(scope="module")
-def vobench():
-    """tools/vobench with its modules; tools/ is not installed, so it is on sys.path for this file only."""
-    with vobench_on_path(("evaluation", "paper", "profiles", "projection", "rows", "runs", "seeds", "sequences", "tables"), "benchmark_vo") as package:
-        yield package
+def loaded():
+    """tools/benchmark_vo.py and its package tools/vobench, loaded once for this file (`_tools.tools_on_path`)."""
+    with tools_on_path() as load:
+        for module in VOBENCH_MODULES:
+            load(f"vobench.{module}")
+        yield load("vobench"), load("benchmark_vo")
 
 
 @pytest.fixture(scope="module")
-def script(vobench):
-    """tools/benchmark_vo.py as a module (its flags), imported while `vobench` has tools/ on sys.path."""
-    return importlib.import_module("benchmark_vo")
+def vobench(loaded):
+    """The `vobench` package with its modules imported."""
+    return loaded[0]
+
+
+@pytest.fixture(scope="module")
+def script(loaded):
+    """tools/benchmark_vo.py as a module (its flags)."""
+    return loaded[1]
 
 
 def test_paper_numbers_are_advo_md_table(vobench):

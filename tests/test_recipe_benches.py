@@ -1,28 +1,11 @@
 """The recipe benchmarks' arm grammar: every token changes the one config field it names, the base stays
 untouched, and a misspelt arm stops before any work."""
-import dataclasses
-import importlib
 import sys
 
 import pytest
 
 from _paths import REPO
-
-
-@pytest.fixture
-def tools_module():
-    saved = list(sys.path)
-    sys.path.insert(0, str(REPO / "tools"))
-    loaded = []
-
-    def load(name):
-        loaded.append(name)
-        return importlib.import_module(name)
-
-    yield load
-    sys.path[:] = saved
-    for name in ["bench_depth_recipe", "bench_vo_recipe", *loaded]:
-        sys.modules.pop(name, None)
+from _tools import tools_module  # noqa: F401  (the fixture)
 
 
 def test_depth_arms_change_what_they_name(tools_module):
@@ -62,16 +45,12 @@ def test_vo_arms_change_what_they_name(tools_module):
     assert bench.arm_config("bn", base).net.norm == "batch" and conf.net == base.net
     with pytest.raises(SystemExit, match="bad number"):
         bench.arm_config("alphaX", base)
-    conf = bench.arm_config("bn+ema+freeze0.2", base)
-    assert (conf.net.norm, conf.norm_statistics, conf.norm_freeze_fraction) == ("batch", "running", 0.2)
-    assert bench.arm_config("bn+turn2", base) == dataclasses.replace(bench.arm_config("bn", base), turn_copies=2)
-    with pytest.raises(SystemExit, match="bad number"):
-        bench.arm_config("turnX", base)
+    for removed in ("bn+turn2", "bn+sqrt", "bn+skipw0.25", "bn+freeze0.2"):  # options no longer in the code
+        with pytest.raises(SystemExit, match="unknown change"):
+            bench.arm_config(removed, base)
     conf = bench.arm_config("bn+size160x48+x3", base)
     assert (conf.net.norm, conf.net.input_size) == ("batch", (160, 48)) and conf.optim == base.optim
     assert bench.steps_factor("bn+size160x48+x3") == 3.0 and bench.steps_factor("bn") == 1.0
-    assert bench.arm_config("bn+sqrt", base).net.input_transform == "sqrt"
-    assert bench.arm_config("bn+skipw0.25", base) == dataclasses.replace(bench.arm_config("bn", base), skip_pair_weight=0.25)
     assert bench.arm_config("bn+bs16+x0.5", base).batch_size == 16 and bench.steps_factor("bs16+x0.5") == 0.5
     with pytest.raises(SystemExit, match="bad size"):
         bench.arm_config("size160", base)
@@ -169,29 +148,7 @@ def test_every_script_spreads_its_slices_by_one_rule(tools_module):
         assert starts == slices_mod.slice_starts(1101 + 10 * k, 150, 4)
 
 
-def test_skip_fusion_keeps_motions_the_skip_pairs_agree_with(tools_module):
-    """probe_skip_fusion.fuse: skip motions that are exactly c_t c_{t+1} give c back (any weight), a skip
-    reading that disagrees pulls the fused motion towards it by the weight."""
-    import numpy as np
-
-    from advo.vo.geometry import euler_to_matrix, integrate, to_homogeneous
-
-    probe = tools_module("probe_skip_fusion")
-    rng = np.random.default_rng(0)
-    c = to_homogeneous(euler_to_matrix(rng.normal(0, 0.02, (6, 3))), rng.normal(0, 1, (6, 3)))
-    s = c[:-1] @ c[1:]
-    for w in (0.5, 1.0):
-        np.testing.assert_allclose(probe.fuse(c, s, w), c, atol=1e-9)
-    poses = integrate(c[:, :3, :3], c[:, :3, 3])  # how the probe chains motions into poses (Eq. 3)
-    np.testing.assert_allclose(np.linalg.inv(poses[2]) @ poses[4], c[2] @ c[3], atol=1e-9)
-    pure = to_homogeneous(np.repeat(np.eye(3)[None], 4, 0), np.tile([0.0, 0.0, 1.0], (4, 1)))
-    far = pure[:-1] @ pure[1:]
-    far[0, 2, 3] = 3.0  # the first skip pair reads 3 m for 2 m: both its estimates read 2 m for 1 m
-    fused = probe.fuse(pure, far, 1.0)
-    np.testing.assert_allclose(fused[:2, 2, 3], [(1 + 2) / 2, (1 + 2 + 1) / 3])
-
-
-def test_vo_probe_seed_summary_pairs_arms_by_seed(tools_module):
+def test_vo_recipe_seed_summary_pairs_arms_by_seed(tools_module):
     bench = tools_module("bench_vo_recipe")
     val = lambda f, y, t, r: {"forward_skill": f, "yaw_skill": y, "trans_err_m": t, "rot_err_deg": r}  # noqa: E731
     rows = [{"arm": "a", "seed": 0, "validation": val(0.5, 0.6, 0.30, 0.3)},
@@ -218,19 +175,6 @@ def test_train_demo_weights_bad_input_is_one_line_and_exit_2(tmp_path):
     assert "Traceback" not in proc.stderr
     assert proc.stderr.strip().splitlines()[-1] == "train_demo_weights.py: --size 'nonsense': expected WIDTHxHEIGHT, e.g. 640x192"
     assert not work.exists()  # nothing written before the input was checked
-
-
-def test_train_demo_weights_refuses_two_counts_of_the_same_narrow_slices(tmp_path):
-    import subprocess
-
-    work = tmp_path / "work"
-    proc = subprocess.run([sys.executable, str(REPO / "tools" / "train_demo_weights.py"), "--work", str(work),
-                           "--vo-narrow-slices", "2", "--vo-finetune-slices", "3"], capture_output=True, text=True, timeout=120)
-    assert proc.returncode == 2
-    assert "Traceback" not in proc.stderr
-    assert proc.stderr.strip().splitlines()[-1] == ("train_demo_weights.py: --vo-narrow-slices 2 and --vo-finetune-slices 3: "
-                                                   "give them the same count (they render the same slices)")
-    assert not work.exists()
 
 
 def test_bench_shipped_world_seed_renders_the_kitti_drives_only_at_that_seed(tools_module, tmp_path, monkeypatch):
@@ -327,72 +271,43 @@ def test_bench_shipped_evaluates_a_depth_net_once_per_checkpoint_and_world(tools
     assert len(calls) == 4 and second["caps"]["80"]["abs_rel"] == pytest.approx(0.4)
 
 
-def test_rotation_swap_takes_each_half_from_the_trajectory_it_names(tools_module):
-    """probe_rotation_swap.swap_rotations: the ground truth's rotations with the ground truth's translations
-    give the ground truth back; rotations of a trajectory that turns a constant extra 1 degree per frame with
-    the truth's translations give exactly that turning trajectory's headings, and its translations give the
-    truth's step lengths."""
-    import numpy as np
+def test_bench_shipped_reuses_a_run_only_for_the_config_and_checkpoints_it_would_run_now(tools_module, tmp_path):
+    """A finished `advo run` is reused while its saved (resolved) run_config.yaml is what bench_shipped asks for:
+    a value it asks the run to resolve (None, "auto") matches what the run saved; any other difference, a key
+    only one side has, or other checkpoint bytes rerun it."""
+    import dataclasses
+    import json
 
-    from advo.vo.geometry import euler_to_matrix, integrate, to_homogeneous
-
-    probe = tools_module("probe_rotation_swap")
-    rng = np.random.default_rng(1)
-    euler = np.zeros((8, 3))
-    euler[:, 1] = rng.normal(0, 0.02, 8)
-    true = to_homogeneous(euler_to_matrix(euler), np.tile([0.1, 0.0, 1.0], (8, 1)))
-    turned = euler.copy()
-    turned[:, 1] += np.radians(1.0)
-    wrong = to_homogeneous(euler_to_matrix(turned), np.tile([0.0, 0.0, 2.0], (8, 1)))
-    gt, other = integrate(true[:, :3, :3], true[:, :3, 3]), integrate(wrong[:, :3, :3], wrong[:, :3, 3])
-    np.testing.assert_allclose(probe.swap_rotations(gt, gt), gt, atol=1e-12)
-    hybrid = probe.swap_rotations(other, gt)
-    np.testing.assert_allclose(hybrid[:, :3, :3], other[:, :3, :3], atol=1e-9)
-    steps = np.linalg.norm(np.diff(hybrid[:, :3, 3], axis=0), axis=1)
-    np.testing.assert_allclose(steps, np.linalg.norm([0.1, 0.0, 1.0]), atol=1e-9)
-    assert not np.allclose(hybrid, gt, atol=1e-3)
-    with pytest.raises(ValueError):
-        probe.swap_rotations(gt[:-1], gt)
-    # blended halfway toward the turning trajectory: half its extra degree per frame, the truth's steps
-    half = probe.blend_toward(gt, other, 0.5)
-    heading = lambda poses: np.degrees(np.arctan2(poses[-1, 0, 2], poses[-1, 2, 2]))
-    assert heading(half) == pytest.approx(heading(gt) + 0.5 * 8, abs=1e-6)
-    np.testing.assert_allclose(np.linalg.norm(np.diff(half[:, :3, 3], axis=0), axis=1), np.linalg.norm([0.1, 0.0, 1.0]), atol=1e-9)
-    np.testing.assert_allclose(probe.blend_toward(gt, other, 1.0), probe.swap_rotations(other, gt), atol=1e-9)
-
-
-def test_the_fine_tuning_slices_are_narrow_streets_of_their_own_names_and_seeds(tools_module, tmp_path):
-    """train_demo_weights --vo-finetune-slices: its slices are rendered with narrow streets under names and seeds
-    of their own (after the other slices'), and the stage trains on every other AD-VO slice and all of them."""
     import yaml
 
-    script = tools_module("train_demo_weights")
-    data, names = script.synthesize(tmp_path / "w", (32, 16), 3, 1, streets="narrow", first=300, seed=script.NARROW_SEED)
-    assert names == [f"{300 + k}" for k in range(len(script.TRAIN_SEQS))]
-    saved = yaml.safe_load((data / "sequences" / "301" / "synth_config.yaml").read_text())
-    assert (saved["streets"], saved["seed"], saved["frames"]) == ("narrow", script.NARROW_SEED + 1, 3)
-    assert script.finetune_names(["02", "00", "01", "03", "10"], ["300", "301"]) == ["00", "02", "10", "300", "301"]
+    from advo.depth.engine.config import save_config, to_dict
+    from advo.pipeline.stages.run import RunConfig
+
+    bench = tools_module("bench_shipped")
+    out, timing = tmp_path / "runs" / "40", tmp_path / "runs" / "40_wall.json"
+    out.mkdir(parents=True)
+    wanted = RunConfig(input="world", seq="40", out=str(out))
+    assert wanted.depth_ckpt is None and wanted.precision == "auto"  # what the run resolves and saves resolved
+    save_config(dataclasses.replace(wanted, depth_ckpt="/shipped/depth.pt", precision="fp32"), out / "run_config.yaml")
+    (out / "summary.json").write_text("{}")
+    shas = {"depth": "a", "vo": "b"}
+    timing.write_text(json.dumps({"wall_s": 1.0, "checkpoints": shas}))
+    assert bench.finished_run(out, timing, wanted, shas)
+    assert not bench.finished_run(out, timing, dataclasses.replace(wanted, post_process=not wanted.post_process), shas)
+    assert not bench.finished_run(out, timing, dataclasses.replace(wanted, precision="bf16"), shas)
+    assert not bench.finished_run(out, timing, wanted, {"depth": "a", "vo": "c"})  # another vo.pt, same path
+    saved = to_dict(dataclasses.replace(wanted, precision="fp32")) | {"removed_option": 1}
+    (out / "run_config.yaml").write_text(yaml.safe_dump(saved))
+    assert not bench.finished_run(out, timing, wanted, shas)
+    (out / "summary.json").unlink()
+    assert not bench.finished_run(out, timing, wanted, shas)
 
 
-def test_fallback_gate_probe_opens_where_each_gate_says_and_refuses_a_missing_run(tools_module, tmp_path, capsys):
-    """probe_fallback_gates.gate_mask on hand-worked facing depths and yaws; a drive without a finished run is
-    one line on stderr and exit 2."""
-    import numpy as np
-
-    from advo.vo.geometry import euler_to_matrix, to_homogeneous
-
-    probe = tools_module("probe_fallback_gates")
-    yaw_deg = np.array([0.1, 0.5, 1.0, 0.5, 0.0])
-    euler = np.zeros((5, 3))
-    euler[:, 1] = np.radians(yaw_deg) * np.array([1, -1, 1, 1, 1])  # a right turn counts as much as a left one
-    motions = to_homogeneous(euler_to_matrix(euler), np.zeros((5, 3)))
-    facing = np.array([5.0, 15.0, 9.0, 30.0, 8.0, 8.0])  # frame t-1 of pair t-1
-    np.testing.assert_array_equal(probe.gate_mask(facing, motions, 11.0, 0.42), [False, False, True, False, False])
-    np.testing.assert_array_equal(probe.gate_mask(facing, motions, 20.0, 0.42), [False, True, True, False, False])
-    np.testing.assert_array_equal(probe.gate_mask(facing, motions, None, 0.42), [False, True, True, True, False])
-    assert probe.gate_mask(facing, motions, None, 0.0).all()
-    (tmp_path / "world" / "poses").mkdir(parents=True)
-    (tmp_path / "world" / "poses" / "44.txt").write_text("1 0 0 0 0 1 0 0 0 0 1 0\n" * 3)
-    assert probe.main(["--world", str(tmp_path / "world"), "--runs", str(tmp_path / "runs"), "--seqs", "44"]) == 2
-    err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and err[0].startswith("probe_fallback_gates: error: 44:") and "trajectory.txt" in err[0]
+def test_bench_shipped_headline_sets_the_hybrid_beside_both_classical_baselines(tools_module):
+    bench = tools_module("bench_shipped")
+    row = lambda t, r: {"08": {"t_err_pct": t, "r_err_deg_per_m": r}}  # noqa: E731
+    scores = {"advo run": row(9.934, 0.01), bench.CLASSICAL_DISPARITY: row(10.5, 0.02), bench.CLASSICAL_GT: row(11.71, 0.03)}
+    lines = bench.headline(scores, ["08"], {"08": 7.5}).splitlines()
+    assert "advo run t_err %" in lines[0] and "classical (disparity scale) t_err %" in lines[0] and "classical (GT scale)" in lines[0]
+    assert lines[2] == "| 08 | 9.93 | 0.0100 | 10.50 | 0.0200 | 11.71 | 0.0300 | 7.5 |"
+    assert lines[1].count("---") == 8

@@ -36,7 +36,8 @@ from advo.depth.engine.config import to_dict  # noqa: E402
 from advo.depth.engine.device import resolve_device, set_cpu_threads  # noqa: E402
 from advo.depth.inference import DisparityPredictor  # noqa: E402
 from advo.depth.networks.model import DepthNetConfig, build_model  # noqa: E402
-from advo.pipeline.cache import CacheConfig, DisparityCache, main  # noqa: E402
+from advo.pipeline.cache import CacheConfig, DisparityCache  # noqa: E402
+from advo.pipeline.cache import main as cache_main  # noqa: E402
 from advo.pipeline.cache.frames import FrameDataset, collate_frames  # noqa: E402
 from advo.pipeline.data.kitti import open_sequence  # noqa: E402
 
@@ -107,7 +108,7 @@ def bench_reads(tmp: Path, size, frames: int, ckpt: Path) -> tuple[float, float,
     rng = np.random.default_rng(0)
     for i in range(frames):
         cv2.imwrite(str(seq_dir / "image_2" / f"{i:06d}.png"), rng.integers(0, 256, (8, 16, 3), dtype=np.uint8))
-    out = main(CacheConfig(ckpt=str(ckpt), data=str(tmp / "reads_data"), out=str(tmp / "reads_cache"),
+    out = cache_main(CacheConfig(ckpt=str(ckpt), data=str(tmp / "reads_data"), out=str(tmp / "reads_cache"),
                            size=tuple(size), batch_size=64, workers=0, device="cpu"), predictor=_Synthetic())
     seq = DisparityCache(out).sequence("00")
     assert seq.shape == (size[1], size[0])
@@ -125,7 +126,7 @@ def bench_reads(tmp: Path, size, frames: int, ckpt: Path) -> tuple[float, float,
     return single, triplets, json.loads((out / "00" / "manifest.json").read_text())["bytes_per_frame"]
 
 
-def main_cli() -> None:
+def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--ckpt", help="depth checkpoint (default: an untrained --encoder network)")
     parser.add_argument("--encoder", default="lite", help="vgg | resnet18 | resnet50 | lite (untrained)")
@@ -138,7 +139,7 @@ def main_cli() -> None:
     parser.add_argument("--post-process", action="store_true", help="flip-and-blend (2x network work)")
     parser.add_argument("--read-frames", type=int, default=2000)
     parser.add_argument("--repeats", type=int, default=3, help="interleaved repeats; the best of each is shown")
-    args = parser.parse_args()
+    args = parser.parse_args(argv)
 
     device = resolve_device(args.device)
     set_cpu_threads(args.threads)
@@ -157,7 +158,7 @@ def main_cli() -> None:
             decode = max(decode, bench_decode(data, size, args.batch_size, args.workers))
             infer = max(infer, bench_inference(predictor, size, args.batch_size, device, iters))
             start = time.perf_counter()
-            main(CacheConfig(ckpt=str(ckpt), data=str(data), out=str(tmp / f"cache{repeat}"),
+            cache_main(CacheConfig(ckpt=str(ckpt), data=str(data), out=str(tmp / f"cache{repeat}"),
                              batch_size=args.batch_size, workers=args.workers, device=str(device),
                              threads=args.threads, post_process=args.post_process))
             full = max(full, args.frames / (time.perf_counter() - start))
@@ -176,4 +177,4 @@ def main_cli() -> None:
 
 
 if __name__ == "__main__":
-    main_cli()
+    main()

@@ -82,17 +82,36 @@ def _open(data: str, seq_name: str | None, cam: int):
     return seq, _Images(seq, cam), _ExactDepth(seq, cam), _intrinsics(seq, cam)
 
 
-def exact_cloud(data: str, seq: str | None = None, conf=None, start: int = 0, frames: int | None = None, cam: int = 2):
+# the reference's statistical outlier removal (Open3D): k neighbours, points beyond mean + std_ratio * std go
+REFERENCE_OUTLIER_NEIGHBORS, REFERENCE_OUTLIER_STD = 20, 2.0
+
+
+def exact_cloud(data: str, seq: str | None = None, conf=None, start: int = 0, frames: int | None = None, cam: int = 2,
+                outlier_neighbors: int = 0):
     """The reference: exact depth + ground-truth poses of frames start..start+frames (CloudConfig ``conf``;
-    default: every 2nd frame, 0.05 m voxels)."""
+    default: every 2nd frame, 0.05 m voxels), then Open3D's statistical outlier removal with
+    ``outlier_neighbors`` neighbours (0: none)."""
     from advo.pipeline.cloud import CloudConfig, build_cloud
     from advo.pipeline.data.kitti import FrameSpan
 
     conf = conf or CloudConfig(voxel_size=0.05)
     s, images, depths, K = _open(data, seq, cam)
     stop = len(s) if frames is None else min(len(s), start + frames)
-    return build_cloud(FrameSpan(images, start, stop), s.poses[start:stop], K, depths=FrameSpan(depths, start, stop),
-                       T_cam_cam0=s.calib.T_cam_cam0(cam), conf=conf, progress=False).cloud
+    cloud = build_cloud(FrameSpan(images, start, stop), s.poses[start:stop], K, depths=FrameSpan(depths, start, stop),
+                        T_cam_cam0=s.calib.T_cam_cam0(cam), conf=conf, progress=False).cloud
+    if outlier_neighbors > 0 and len(cloud.points) > outlier_neighbors:
+        cloud, _ = cloud.remove_statistical_outlier(nb_neighbors=outlier_neighbors, std_ratio=REFERENCE_OUTLIER_STD)
+    return cloud
+
+
+def renamed_source(src: str, name: str) -> str:
+    """A `pipeline/cloud` module's source with its imports of its own package pointed at package ``name`` and
+    the other rooms at the installed ``advo.*`` (sources from before the one namespace import ``pipeline.*``,
+    ``depth.*`` and ``vo.*`` at the top level)."""
+    import re
+
+    src = re.sub(r"\b(?:advo\.)?pipeline\.cloud\b", name, src)
+    return re.sub(r"^(\s*(?:from|import)\s+)(pipeline|depth|vo)\b", r"\1advo.\2", src, flags=re.M)
 
 
 def cloud_at_revision(rev: str, into: Path):
@@ -105,7 +124,7 @@ def cloud_at_revision(rev: str, into: Path):
     for f in (f for f in files if f.endswith(".py")):
         src = subprocess.run(["git", "show", f"{rev}:pipeline/cloud/{f}"], cwd=ROOT, check=True,
                              capture_output=True, text=True).stdout
-        (into / name / f).write_text(src.replace("advo.pipeline.cloud", name))
+        (into / name / f).write_text(renamed_source(src, name))
     sys.path.insert(0, str(into))
     build = importlib.import_module(f"{name}.build")
     return build.build_cloud, build.write_cloud, importlib.import_module(f"{name}.config").CloudConfig
@@ -149,7 +168,6 @@ def main(argv=None) -> int:
     ap.add_argument("--frames", type=int)
     ap.add_argument("--stride", type=int, default=2)
     ap.add_argument("--voxel", type=float, default=0.1, help="voxel of the measured cloud (reference: half)")
-    ap.add_argument("--outlier-neighbors", type=int, default=0, help="statistical outlier removal's k (0: off, the default)")
     ap.add_argument("--min-voxel-neighbors", type=int, default=1, help="isolated-voxel filter: occupied neighbours a voxel needs (0: off; default 1)")
     ap.add_argument("--time", type=int, metavar="N", help="time the stage N times (min) instead of measuring accuracy")
     ap.add_argument("--against", metavar="REV", help="--time: also time pipeline/cloud of git revision REV")
@@ -168,13 +186,12 @@ def main(argv=None) -> int:
     from advo.pipeline.cloud.accuracy import cloud_distance
 
     t0 = time.perf_counter()
-    conf = CloudConfig(stride=args.stride, voxel_size=args.voxel, outlier_neighbors=args.outlier_neighbors,
-                       min_voxel_neighbors=args.min_voxel_neighbors)
+    conf = CloudConfig(stride=args.stride, voxel_size=args.voxel, min_voxel_neighbors=args.min_voxel_neighbors)
     if args.time is not None:
         return _time_main(args, conf)
-    # the reference keeps the default filters whatever the measured cloud uses: one yardstick for every setting
-    ref_conf = dataclasses.replace(conf, voxel_size=args.voxel / 2, outlier_neighbors=20, min_voxel_neighbors=0)
-    ref = exact_cloud(args.data, args.seq, ref_conf, args.start, args.frames, args.cam)
+    # the reference has its own filters whatever the measured cloud uses: one yardstick for every setting
+    ref_conf = dataclasses.replace(conf, voxel_size=args.voxel / 2, min_voxel_neighbors=0)
+    ref = exact_cloud(args.data, args.seq, ref_conf, args.start, args.frames, args.cam, REFERENCE_OUTLIER_NEIGHBORS)
     s, images, depths, K = _open(args.data, args.seq, args.cam)
     stop = len(s) if args.frames is None else min(len(s), args.start + args.frames)
     if args.cloud:
@@ -217,7 +234,7 @@ def _inputs(args, s, images, depths, K):
 def _time_main(args, conf) -> int:
     import dataclasses
 
-    import open3d  # noqa: F401  (imported once, outside the timings: ~0.5 s)
+    import open3d  # noqa: F401  (imported once, outside the timings)
 
     from advo.pipeline.cloud import build_cloud, write_cloud
     from advo.pipeline.cloud.config import CloudConfig

@@ -88,7 +88,7 @@ def inference_fps(predictor, width: int, height: int, batch: int, seconds: float
     return {"median": batch / statistics.median(times), "best": batch / min(times)}
 
 
-def main() -> int:
+def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--out", default="bench-out/depth")
     parser.add_argument("--world", help="existing synthetic world root (skips rendering)")
@@ -102,7 +102,7 @@ def main() -> int:
     parser.add_argument("--train-seconds", type=float, default=120.0)
     parser.add_argument("--threads", type=int, default=0, help="torch threads (0: default)")
     parser.add_argument("--ckpt", help="evaluate and time this checkpoint instead of training (training rate from its history)")
-    args = parser.parse_args()
+    args = parser.parse_args(argv)
 
     import torch
 

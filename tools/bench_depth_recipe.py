@@ -57,13 +57,16 @@ def render_stamp(root: Path, seq: str) -> Path:
 
 
 def synth(root: Path, seq: str, frames: int, size: str, seed: int, trajectory: str | None = None, start: int = 0,
-          streets: str = "drawn") -> None:
-    """Render one sequence unless it was rendered with these settings (same settings: the same bytes)."""
+          streets: str = "drawn", family: str = "streets") -> None:
+    """Render one sequence unless it was rendered with these settings (same settings: the same bytes);
+    ``streets``, ``family``: `advo synth --streets/--family`."""
     cmd = [str(Path(sys.executable).parent / "advo"), "-q", "synth", "--out", str(root), "--seq", seq,
            "--frames", str(frames), "--size", size, "--seed", str(seed), "--overwrite"]
     cmd += ["--trajectory", str(SHARED / "kitti" / "poses" / f"{trajectory}.txt"), "--start", str(start)] if trajectory else ["--procedural"]
-    if streets != "drawn":  # (the default stays off the command, so earlier stamps still match)
+    if streets != "drawn":  # (the defaults stay off the command, so earlier stamps still match)
         cmd += ["--streets", streets]
+    if family != "streets":
+        cmd += ["--family", family]
     stamp = render_stamp(root, seq)  # what rendered it: a world of other --slices/--frames is re-rendered
     settings = " ".join(cmd[5:])  # without "-q synth --out ROOT": a world moved or linked elsewhere is still itself
     if stamp.is_file() and stamp.read_text() == settings and (root / "sequences" / seq / "image_3").is_dir():
@@ -186,7 +189,7 @@ def evaluate(ckpt: Path, world: Path, seqs: list[str], out: Path) -> dict:
     return report["caps"]["80"]
 
 
-def main() -> int:
+def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--work", default="bench-out/depth-recipe")
     parser.add_argument("--arms", nargs="+", default=["godard", "fullres"], help="arms, e.g. resnet18+fullres+lr3e-4 (see above)")
@@ -200,7 +203,7 @@ def main() -> int:
     parser.add_argument("--steps", type=int, default=50, help="steps per epoch (the budget is checked per epoch)")
     parser.add_argument("--precision", default="auto")
     parser.add_argument("--seed", type=int, default=0, help="training seed (initial weights, batch order, augmentation)")
-    args = parser.parse_args()
+    args = parser.parse_args(argv)
     from advo.pipeline.cli import disable_numpy_hugepage_advice
 
     disable_numpy_hugepage_advice()  # as the advo command does (page-fault compaction in large arrays)

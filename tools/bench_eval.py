@@ -84,12 +84,12 @@ def best_of(fn, repeats: int) -> float:
     return min(times)
 
 
-def main() -> None:
+def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--poses", type=Path, default=DEFAULT_POSES, help="folder with 00.txt .. 10.txt")
     ap.add_argument("--repeats", type=int, default=7)
     ap.add_argument("--loop-repeats", type=int, default=3)
-    args = ap.parse_args()
+    args = ap.parse_args(argv)
 
     gts = [read_kitti_poses(args.poses / f"{s:02d}.txt") for s in range(11)]
     preds = [perturb(g, seed) for seed, g in enumerate(gts)]

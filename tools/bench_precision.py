@@ -253,7 +253,7 @@ def bench_stages(device, root: Path, work: Path, frames: int, modes=MODES) -> di
     return out
 
 
-def main() -> int:
+def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--out", default="bench-out/precision", help="work folder and bench_precision.json")
     parser.add_argument("--device", default="auto", help="auto | cpu | cuda")
@@ -264,7 +264,7 @@ def main() -> int:
     parser.add_argument("--stages-only", action="store_true", help="the cache and advo run only (no per-net rows)")
     parser.add_argument("--bf16", choices=("auto", "on", "off"), default="auto",
                         help="time bf16 too: auto = only where it is fast (AMX/AVX512-BF16 CPU, or CUDA); on = always")
-    args = parser.parse_args()
+    args = parser.parse_args(argv)
     from advo.pipeline.cli import disable_numpy_hugepage_advice
 
     disable_numpy_hugepage_advice()  # as the advo command does: timings of what users run

@@ -21,13 +21,16 @@ WORK/world[-SPLIT]-sN, the runs under WORK/LABEL-sN): a replication set for a ch
 ``--run-set KEY=VALUE`` overrides `advo run`'s config (e.g. ``post_process=false``) for an A/B of a default.
 
 Per drive: `advo run` with its defaults (the given or shipped checkpoints, cloud included, the classical
-rotation fallback too: ``--run-set rotation_fallback=none`` is AD-VO alone), the classical
-baseline handed the ground-truth scale (`advo baseline --scale gt`), and the depth net's error on the
-drive's exact depth (`advo depth eval`: 80 m cap, no median scaling, Godard's post-processing as
+rotation fallback too: ``--run-set rotation_fallback=none`` is AD-VO alone), the classical baseline twice:
+with the metric scale of the run's cached depth (`advo baseline --scale disparity --cache`: no ground truth,
+the stronger variant) and handed the ground-truth scale (`advo baseline --scale gt`), and the depth net's error
+on the drive's exact depth (`advo depth eval`: 80 m cap, no median scaling, Godard's post-processing as
 `advo run` uses it). All trajectories are scored by the KITTI devkit (`advo eval`); `advo run`'s and the
-baseline's per-frame motions also by condition (hard frames: all, turning, turning while a near surface
-fills the view). Writes
-WORK/LABEL/report.json and prints markdown tables. Synthetic-world numbers, not KITTI numbers.
+baselines' per-frame motions also by condition (hard frames: all, turning, turning while a near surface
+fills the view). A finished run is reused only while its saved ``run_config.yaml`` is what it would run now
+and its checkpoints are the same bytes; a baseline only while its saved config is today's and the cache
+it read was not rewritten. Writes WORK/LABEL/report.json and prints markdown tables. Synthetic-world numbers,
+not KITTI numbers.
 """
 from __future__ import annotations
 
@@ -94,34 +97,67 @@ def render(world: Path, frames: int, size: str, unseen: int, split: str = "test"
     return names
 
 
-def run_drive(world: Path, seq: str, out: Path, depth_ckpt: str | None, vo_ckpt: str | None, base) -> dict:
+def checkpoint_bytes(depth_ckpt: str | None, vo_ckpt: str | None) -> dict[str, str]:
+    """{"depth", "vo"}: the sha256 of the checkpoints a run reads (the shipped ones where None)."""
+    from advo.pipeline.cache.model import checkpoint_sha
+    from advo.pipeline.weights import shipped
+
+    return {"depth": checkpoint_sha(depth_ckpt or shipped("depth.pt")), "vo": checkpoint_sha(vo_ckpt or shipped("vo.pt"))}
+
+
+def same_config(saved, wanted) -> bool:
+    """Whether a run's saved (resolved) config is the one ``wanted`` asks for: every key equal, where a wanted
+    None or "auto" (a checkpoint, camera or precision the run resolves) matches whatever the run resolved it to;
+    a key only one side has (an option added or removed since) is a difference."""
+    if isinstance(wanted, dict):
+        return isinstance(saved, dict) and saved.keys() == wanted.keys() and all(
+            same_config(saved[k], wanted[k]) for k in wanted)
+    return wanted is None or wanted == "auto" or saved == wanted
+
+
+def finished_run(out: Path, timing: Path, conf, checkpoints: dict[str, str]) -> bool:
+    """Whether the `advo run` in ``out`` can be reused for RunConfig ``conf``: its summary and wall time are
+    there, the ``run_config.yaml`` it saved is ``conf`` (`same_config`) and it read the same checkpoint bytes."""
+    from advo.depth.engine.config import load_yaml, to_dict
+
+    saved = out / "run_config.yaml"
+    if not ((out / "summary.json").is_file() and timing.is_file() and saved.is_file()):
+        return False
+    return same_config(load_yaml(saved), to_dict(conf)) and json.loads(timing.read_text()).get("checkpoints") == checkpoints
+
+
+def run_drive(world: Path, seq: str, out: Path, depth_ckpt: str | None, vo_ckpt: str | None, base) -> tuple[dict, bool]:
     """`advo run` with the RunConfig ``base`` (its defaults, or those changed by --run-set) on one drive ->
-    its summary, with the wall time of the whole call."""
+    (its summary with the wall time of the whole call, whether it ran now rather than being reused)."""
     import dataclasses
 
     from advo.pipeline.stages.run import main as run_main
 
     timing = out.parent / f"{seq}_wall.json"
-    if not (out / "summary.json").is_file() or not timing.is_file():
-        conf = dataclasses.replace(base, input=str(world), seq=seq, out=str(out), depth_ckpt=depth_ckpt, vo_ckpt=vo_ckpt)
+    conf = dataclasses.replace(base, input=str(world), seq=seq, out=str(out), depth_ckpt=depth_ckpt, vo_ckpt=vo_ckpt)
+    checkpoints = checkpoint_bytes(depth_ckpt, vo_ckpt)
+    ran = not finished_run(out, timing, conf, checkpoints)
+    if ran:
         t0 = time.perf_counter()
         run_main(conf)
-        timing.write_text(json.dumps({"wall_s": round(time.perf_counter() - t0, 2)}))
+        timing.write_text(json.dumps({"wall_s": round(time.perf_counter() - t0, 2), "checkpoints": checkpoints}))
     summary = json.loads((out / "summary.json").read_text())
     wall = json.loads(timing.read_text())["wall_s"]
-    return summary | {"wall_s": wall, "frames_per_s": round(summary["frames"] / wall, 1)}
+    return summary | {"wall_s": wall, "frames_per_s": round(summary["frames"] / wall, 1)}, ran
 
 
-def classical_drive(world: Path, seq: str, out: Path) -> Path:
-    """`advo baseline --scale gt` on drive ``seq`` of ``world`` into ``out``; a finished one is reused only if the
-    config it saved is today's (a changed default reruns it)."""
+def classical_drive(world: Path, seq: str, out: Path, cache: str | None = None, rerun: bool = False) -> Path:
+    """`advo baseline` on drive ``seq`` of ``world`` into ``out``: ``--scale gt``, or ``--scale disparity`` from the
+    disparity cache ``cache``. A finished one is reused only if the config it saved is today's (a changed default
+    reruns it) and not ``rerun`` (the cache it read was rewritten)."""
     from advo.depth.engine.config import load_yaml, to_dict
     from advo.pipeline.classical.config import ClassicalVOConfig
     from advo.pipeline.stages.classical_vo import main as classical_main
 
-    conf = ClassicalVOConfig(data=str(world), seq=seq, out=str(out), scale="gt")
+    scale = "gt" if cache is None else "disparity"
+    conf = ClassicalVOConfig(data=str(world), seq=seq, out=str(out), scale=scale, cache=cache)
     path, saved = out / f"{seq}.txt", out / f"{seq}_baseline.yaml"
-    if not (path.is_file() and saved.is_file() and load_yaml(saved) == to_dict(conf)):
+    if rerun or not (path.is_file() and saved.is_file() and load_yaml(saved) == to_dict(conf)):
         classical_main(conf)
     return path
 
@@ -230,6 +266,20 @@ def devkit(gt: Path, preds: dict[str, Path], seqs: list[str]) -> dict[str, dict[
             for name, m in zip(preds, ev.methods)}
 
 
+CLASSICAL_DISPARITY, CLASSICAL_GT = "classical (disparity scale)", "classical (GT scale)"
+
+
+def headline(scores: dict[str, dict[str, dict[str, float]]], seqs: list[str], fps: dict[str, float]) -> str:
+    """The markdown table per drive: `advo run` against both classical baselines (t_err %, r_err deg/m), frames/s."""
+    methods = ("advo run", CLASSICAL_DISPARITY, CLASSICAL_GT)
+    lines = ["| drive | " + " | ".join(f"{m} t_err % | r_err deg/m" for m in methods) + " | frames/s |",
+             "| --- |" + " --- | --- |" * len(methods) + " --- |"]
+    for s in seqs:
+        cells = [f"{scores[m][s]['t_err_pct']:.2f} | {scores[m][s]['r_err_deg_per_m']:.4f}" for m in methods]
+        lines.append(f"| {s} | " + " | ".join(cells) + f" | {fps[s]} |")
+    return "\n".join(lines)
+
+
 def mean(values) -> float:
     values = list(values)
     return round(sum(values) / len(values), 4) if values else float("nan")
@@ -292,14 +342,18 @@ def main(argv=None) -> int:
     tag = (args.label or "run") + seed_suffix
     runs, pred_advo = work / tag / "runs", work / tag / "advo"
     classical = work / f"classical{suffix}"
+    # the disparity-scale baseline reads the run's own cache (the same depth net's disparities)
+    classical_disparity = work / tag / "classical-disparity"
     summaries = {}
     pred_advo.mkdir(parents=True, exist_ok=True)
     for seq in names["kitti"] + names["unseen"]:
-        summaries[seq] = run_drive(world, seq, runs / seq, args.depth_ckpt, args.vo_ckpt, run_base)
+        summaries[seq], ran = run_drive(world, seq, runs / seq, args.depth_ckpt, args.vo_ckpt, run_base)
         shutil.copyfile(runs / seq / "trajectory.txt", pred_advo / f"{seq}.txt")
+        classical_drive(world, seq, classical_disparity, cache=summaries[seq]["cache"], rerun=ran)
         classical_drive(world, seq, classical)
     seqs = names["kitti"] + names["unseen"]
-    scores = devkit(world / "poses", {"advo run": pred_advo, "classical (GT scale)": classical}, seqs)
+    methods = {"advo run": pred_advo, CLASSICAL_DISPARITY: classical_disparity, CLASSICAL_GT: classical}
+    scores = devkit(world / "poses", methods, seqs)
     depth = {group: depth_error(world, names[group], depth_ckpt, work, run_base.post_process)
              for group in names if names[group]}
     report = {"command": "bench_shipped.py " + " ".join(sys.argv[1:] if argv is None else argv),
@@ -316,15 +370,10 @@ def main(argv=None) -> int:
                 "r_err_deg_per_m": mean(rows[s]["r_err_deg_per_m"] for s in names[group])}
     # the classical baseline's too: it reads RGB texture, so it tells whether a frame was readable at all
     report["hard_frames"] = {method: {group: hard_frames(world, names[group], where) for group in names if names[group]}
-                             for method, where in (("advo run", pred_advo), ("classical (GT scale)", classical))}
+                             for method, where in methods.items()}
     (work / tag).mkdir(parents=True, exist_ok=True)
     (work / tag / "report.json").write_text(json.dumps(report, indent=2) + "\n")
-    print("| drive | advo run t_err % | r_err deg/m | classical (GT scale) t_err % | r_err deg/m | frames/s |")
-    print("| --- | --- | --- | --- | --- | --- |")
-    for s in seqs:
-        a, c = scores["advo run"][s], scores["classical (GT scale)"][s]
-        print(f"| {s} | {a['t_err_pct']:.2f} | {a['r_err_deg_per_m']:.4f} | {c['t_err_pct']:.2f} | {c['r_err_deg_per_m']:.4f} "
-              f"| {report['fps'][s]} |")
+    print(headline(scores, seqs, report["fps"]))
     print("\n| frames (per frame) | method | group | n | yaw gain | yaw rmse deg | forward m: est / true | forward rmse m |")
     print("| --- | --- | --- | --- | --- | --- | --- | --- |")
     for method, groups in report["hard_frames"].items():

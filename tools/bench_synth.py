@@ -120,11 +120,12 @@ def run_isolated(trajectory: Path, seq: str, start: int, frames: int, size: str,
     return json.loads(res.stdout.strip().splitlines()[-1])
 
 
-def main() -> int:
-    if len(sys.argv) == 3 and sys.argv[1] == "--_one":
+def main(argv=None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    if len(argv) == 2 and argv[0] == "--_one":
         from advo.pipeline.data.sizes import parse_size
 
-        traj, seq, start, frames, size, workers, out = json.loads(sys.argv[2])
+        traj, seq, start, frames, size, workers, out = json.loads(argv[1])
         print(json.dumps(run_once(Path(traj), seq, start, frames, parse_size(size), workers, Path(out))))
         return 0
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
@@ -138,7 +139,7 @@ def main() -> int:
     ap.add_argument("--long-size", default="160x48")
     ap.add_argument("--out", help="keep the rendered data here (default: a temporary folder, removed)")
     ap.add_argument("--json", help="also write the results as JSON")
-    args = ap.parse_args()
+    args = ap.parse_args(argv)
     from advo.pipeline.data.sizes import parse_size
 
     tmp = Path(args.out) if args.out else Path(tempfile.mkdtemp(prefix="bench_synth_"))

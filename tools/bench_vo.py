@@ -25,7 +25,7 @@ def _time(fn, repeat: int = 3) -> float:
     return best
 
 
-def main() -> None:
+def main(argv=None) -> None:
     from advo.depth.engine.device import resolve_device
     from advo.vo.inference import PosePredictor
     from advo.vo.loss import pose_loss
@@ -37,7 +37,7 @@ def main() -> None:
     p.add_argument("--frames", type=int, default=200)
     p.add_argument("--threads", type=int, default=0)
     p.add_argument("--device", default="auto")
-    args = p.parse_args()
+    args = p.parse_args(argv)
     if args.threads:
         torch.set_num_threads(args.threads)
     device = resolve_device(args.device)

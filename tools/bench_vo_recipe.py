@@ -19,14 +19,8 @@ benchmark's mini recipe (Adam 5e-4, halved once after half the steps):
     alphaX      loss weight X of the rotation part instead of the paper's 350
     wuX         warm-up fraction X of the cosine schedule (with cosine)
     bn          BatchNorm after every hidden conv (`VONetConfig.norm: batch`)
-    freezeX     with bn: the final fraction X of the steps with BatchNorm's statistics frozen
-                (`VOTrainConfig.norm_freeze_fraction`)
     ema         with bn: infer with PyTorch's running (exponential-average) statistics instead of the
                 median batch's (`VOTrainConfig.norm_statistics`)
-    turnK       the 20 % of training triples with the largest |yaw| appended K more times
-                (`VOTrainConfig.turn_copies`; the arm's epochs re-counted for about the same steps)
-    sqrt        the net reads sqrt(disparity) (`VONetConfig.input_transform`)
-    skipwX      weight X on skip-ordering's (0, 2) pair in the loss (`VOTrainConfig.skip_pair_weight`)
     sizeWxH     the net reads (and is scored on) the exact disparity at W x H instead of ``--size``
     xK          K times ``--steps`` for this arm (e.g. a smaller input at equal training time)
     bsN         batches of N triples instead of ``--batch`` (with x0.5 for bs16: the same triples seen)
@@ -37,8 +31,8 @@ rotation errors; also the training-slice skill (memorisation shows as train >> v
 With ``--seeds N`` every arm trains at seeds ``--seed`` .. ``--seed`` + N - 1 (the first in WORK/ARM, the
 others in WORK/seedK/ARM) and the report adds, per arm, the mean +- std over the seeds and the paired
 difference against the first arm (the seed spread of one arm is as large as most recipe changes: judge
-those by the paired differences over at least 5 seeds; BENCHMARKS.md).
-Synthetic-world numbers, not KITTI numbers. Example (about 3 x 6 minutes on 2 cores):
+those by the paired differences over several seeds).
+Synthetic-world numbers, not KITTI numbers. Example:
 
     .venv/bin/python tools/bench_vo_recipe.py --work bench-out/vo-recipe --arms mini norm norm+cosine+adamw
 """
@@ -70,8 +64,7 @@ def render_world(root: Path, slices: int, frames: int, size: str) -> list[tuple[
 
 
 # prefix of a numeric arm token -> (VOTrainConfig level, field) it sets
-NUMBER_TOKENS = {"lr": ("optim", "lr"), "alpha": ("top", "alpha"), "wu": ("optim", "warmup_fraction"),
-                 "freeze": ("top", "norm_freeze_fraction"), "skipw": ("top", "skip_pair_weight")}
+NUMBER_TOKENS = {"lr": ("optim", "lr"), "alpha": ("top", "alpha"), "wu": ("optim", "warmup_fraction")}
 
 
 def _whole_number(arm: str, token: str, prefix: str) -> int:
@@ -98,8 +91,6 @@ def arm_config(arm: str, base):
             top["time_reversal"] = True
         elif token == "bn":
             net["norm"] = "batch"
-        elif token == "sqrt":
-            net["input_transform"] = "sqrt"
         elif token.startswith("size"):
             try:
                 w, h = (int(v) for v in token[len("size"):].split("x"))
@@ -112,8 +103,6 @@ def arm_config(arm: str, base):
             steps_factor(token)  # the steps, not the config (checked here, read by `steps_factor`)
         elif token == "ema":
             top["norm_statistics"] = "running"
-        elif token.startswith("turn"):
-            top["turn_copies"] = _whole_number(arm, token, "turn")
         elif token.startswith(tuple(NUMBER_TOKENS)):
             prefix = next(k for k in NUMBER_TOKENS if token.startswith(k))
             where, field = NUMBER_TOKENS[prefix]
@@ -146,7 +135,7 @@ SUMMARY_KEYS = ("forward_skill", "yaw_skill", "trans_err_m", "rot_err_deg")
 def seed_summary(rows: list[dict], arms: list[str], keys=SUMMARY_KEYS) -> list[dict]:
     """Per arm (in ``arms`` order): [mean, std] over its seeds of each validation key, and for every arm
     after the first ``KEY_diff`` = [mean, std, seeds where it is > 0] of its difference from the first arm
-    at the same seed. ``rows``: the probe's rows, each with "arm", "seed" and "validation". Sample std
+    at the same seed. ``rows``: the benchmark's rows, each with "arm", "seed" and "validation". Sample std
     (0 for one seed)."""
     import statistics
 
@@ -206,7 +195,7 @@ def skill_of(model, world: Path, seqs: list[str], reference: dict, size: tuple[i
     return out
 
 
-def main() -> int:
+def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--work", default="bench-out/vo-recipe")
     parser.add_argument("--arms", nargs="+", default=["mini", "norm"], help="arms, e.g. norm+cosine+adamw (see above)")
@@ -219,7 +208,7 @@ def main() -> int:
     parser.add_argument("--precision", default="auto")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--seeds", type=int, default=1, help="train every arm at this many seeds from --seed on")
-    args = parser.parse_args()
+    args = parser.parse_args(argv)
     if args.seeds < 1:
         parser.error("--seeds must be >= 1")
     from advo.pipeline.cli import disable_numpy_hugepage_advice
@@ -230,7 +219,7 @@ def main() -> int:
 
     from advo.depth.engine.config import resolve_config
     from advo.pipeline.sources.oracle import OracleDisparity
-    from advo.vo.dataset import TripleDataset, with_turns_repeated
+    from advo.vo.dataset import TripleDataset
     from advo.vo.skill import mean_motion
     from advo.vo.train import DataConfig, VOTrainConfig, train
     from advo.vo.variants import config_path
@@ -267,8 +256,7 @@ def main() -> int:
     for seed, arm, conf in runs:
         arm_size = tuple(conf.net.input_size)
         train_set = train_set_at(arm_size)
-        arm_set = with_turns_repeated(train_set, conf.turn_copies)  # what train() will train on
-        arm_per_epoch = -(-len(arm_set) // conf.batch_size)
+        arm_per_epoch = -(-len(train_set) // conf.batch_size)
         arm_epochs = max(1, round(args.steps * steps_factor(arm) / arm_per_epoch))
         # the mini recipe's halving after half the steps: lr_step_epochs = epochs / 2
         conf = dataclasses.replace(conf, epochs=arm_epochs, optim=dataclasses.replace(conf.optim, lr_step_epochs=max(1, arm_epochs // 2)))
@@ -277,7 +265,7 @@ def main() -> int:
         if done.is_file():
             rows.append({"seed": seed, **json.loads(done.read_text())})  # arm.json of older runs has no seed
             continue
-        print(f"arm {arm} (seed {seed}): {arm_epochs} epochs x {arm_per_epoch} steps on {len(arm_set)} triples", flush=True)
+        print(f"arm {arm} (seed {seed}): {arm_epochs} epochs x {arm_per_epoch} steps on {len(train_set)} triples", flush=True)
         start = time.perf_counter()
         resume = (out / "checkpoints" / "last.pt").is_file()
         ckpt = train(conf, train_set, out, resume=resume)

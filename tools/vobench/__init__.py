@@ -1,4 +1,4 @@
-"""The AD-VO benchmark behind `tools/benchmark_vo.py` and `tools/vo_budget_probe.py` (not installed:
+"""The AD-VO benchmark behind `tools/benchmark_vo.py` (not installed:
 the scripts put tools/ on sys.path). One concept per module:
 
 - `sequences`: the KITTI split (00-07 train, 08-10 test), their lengths, the real-KITTI layout check
@@ -14,5 +14,4 @@ the scripts put tools/ on sys.path). One concept per module:
 - `projection`: wall time of another profile from a run's step timings
 - `tables`, `plots`, `report`: WORK/report.md and WORK/report.json
 - `benchmark`: one whole run, step after step
-- `probe`: one learned row retrained for more epochs
 """

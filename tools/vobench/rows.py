@@ -52,10 +52,8 @@ def vo_inputs(row: Row, data: Path, cache_dir: Path):
     return VOInputs(cache=str(cache_dir), data=str(data))
 
 
-def vo_train_conf(row: Row, prof: Profile, names: list[str], tests: list[str], device: str,
-                  epochs: int | None = None, lr_step: int | None = None):
-    """The `VOTrainConfig` of a learned row: its shipped variant with the profile's schedule (``epochs``,
-    ``lr_step``: override the profile's, for the budget probe)."""
+def vo_train_conf(row: Row, prof: Profile, names: list[str], tests: list[str], device: str):
+    """The `VOTrainConfig` of a learned row: its shipped variant with the profile's schedule."""
     from advo.depth.engine.config import resolve_config
     from advo.vo.train import VOTrainConfig
     from advo.vo.variants import config_path
@@ -66,8 +64,8 @@ def vo_train_conf(row: Row, prof: Profile, names: list[str], tests: list[str], d
         # reversed pair is another image), so that row trains forwards only (`reversal_note` says so).
         overrides.pop("time_reversal", None)
     return resolve_config(VOTrainConfig, config_path(row.variant), {
-        "net.input_size": prof.size, "epochs": epochs or prof.vo_epochs, "batch_size": prof.vo_batch,
-        "optim.lr": prof.vo_lr, "optim.lr_step_epochs": lr_step or prof.vo_lr_step,
+        "net.input_size": prof.size, "epochs": prof.vo_epochs, "batch_size": prof.vo_batch,
+        "optim.lr": prof.vo_lr, "optim.lr_step_epochs": prof.vo_lr_step,
         "data.train": tuple(names), "data.test": tuple(tests), "data.num_workers": prof.workers, "device": device,
     } | overrides)
 
