@@ -45,7 +45,7 @@ def test_vo_arms_change_what_they_name(tools_module):
     assert bench.arm_config("bn", base).net.norm == "batch" and conf.net == base.net
     with pytest.raises(SystemExit, match="bad number"):
         bench.arm_config("alphaX", base)
-    for removed in ("bn+turn2", "bn+sqrt", "bn+skipw0.25", "bn+freeze0.2"):  # options no longer in the code
+    for removed in ("bn+turn2", "bn+sqrt", "bn+skipw0.25", "bn+freeze0.2", "bn+ema"):  # options no longer in the code
         with pytest.raises(SystemExit, match="unknown change"):
             bench.arm_config(removed, base)
     conf = bench.arm_config("bn+size160x48+x3", base)

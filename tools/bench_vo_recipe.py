@@ -19,8 +19,6 @@ benchmark's mini recipe (Adam 5e-4, halved once after half the steps):
     alphaX      loss weight X of the rotation part instead of the paper's 350
     wuX         warm-up fraction X of the cosine schedule (with cosine)
     bn          BatchNorm after every hidden conv (`VONetConfig.norm: batch`)
-    ema         with bn: infer with PyTorch's running (exponential-average) statistics instead of the
-                median batch's (`VOTrainConfig.norm_statistics`)
     sizeWxH     the net reads (and is scored on) the exact disparity at W x H instead of ``--size``
     xK          K times ``--steps`` for this arm (e.g. a smaller input at equal training time)
     bsN         batches of N triples instead of ``--batch`` (with x0.5 for bs16: the same triples seen)
@@ -101,8 +99,6 @@ def arm_config(arm: str, base):
             top["batch_size"] = _whole_number(arm, token, "bs")
         elif token.startswith("x"):
             steps_factor(token)  # the steps, not the config (checked here, read by `steps_factor`)
-        elif token == "ema":
-            top["norm_statistics"] = "running"
         elif token.startswith(tuple(NUMBER_TOKENS)):
             prefix = next(k for k in NUMBER_TOKENS if token.startswith(k))
             where, field = NUMBER_TOKENS[prefix]
