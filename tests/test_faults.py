@@ -578,3 +578,14 @@ def test_a_users_file_in_the_decoded_frames_survives_and_a_replaced_video_is_rea
     assert (out / "frames" / "mine.png").read_bytes() == b"a user's picture"
     assert (out / "frames" / "notes.txt").read_text() == "mine\n"
     np.testing.assert_array_equal(np.load(out / "disparity" / "000003.npy"), first)  # the old first frame is now last
+
+
+def test_out_equal_to_the_input_folder_is_refused_and_the_frames_stay(world, tmp_path, capsys):
+    folder = tmp_path / "frames"
+    shutil.copytree(world["imgs"], folder)
+    before = _snapshot(tmp_path)
+    for argv in (f"run --input {folder} --intrinsics 40 40 32 16 --out {folder}",
+                 f"depth predict --ckpt {world['depth']} --input {folder} --out {folder}"):
+        rc, err = _advo(capsys, argv.split())
+        _check_one_line(rc, err, f"{folder}: --out is the input image folder {folder}")
+        assert _snapshot(tmp_path) == before

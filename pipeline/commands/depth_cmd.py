@@ -72,7 +72,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     p.add_argument("--calib", help="KITTI calib.txt for plain images and videos (enables depth/)")
     p.add_argument("--baseline", type=float, help="stereo baseline in metres for depth (default: the training rig's)")
     p.add_argument("--batch-size", type=int)
-    p.add_argument("--max-frames", type=int)
+    p.add_argument("--max-frames", type=int, metavar="N", help="only the first N frames of the input (a video decodes only those)")
     p.add_argument("--no-post-process", dest="post_process", action="store_false", default=None,
                    help="skip Godard's mirror blending (half the compute)")
     p.add_argument("--no-previews", dest="previews", action="store_false", default=None)
