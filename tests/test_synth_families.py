@@ -181,3 +181,21 @@ def test_appearance_ops_are_identities_at_neutral_and_hand_worked_elsewhere():
     assert b.sum() == pytest.approx(3.0, rel=1e-3) and b[5, 5, 0] == pytest.approx(1 / (2 * math.pi), rel=0.05)
     noisy = ap.sensor_noise(np.zeros((200, 200, 3), np.float32), 0.02, np.random.default_rng(1))
     assert noisy.std() == pytest.approx(0.02, rel=0.05)
+
+
+@pytest.mark.parametrize("fam", ["suburban", "open-road", "city"])
+def test_the_car_never_drives_through_a_familys_objects(shared_dir, tmp_path, fam):
+    """Along KITTI 00's first turns and crossings (re-driven streets: frames 0-900) hedges, shop fronts,
+    guard rails, embankments and woods keep out of the car's volume, like the streets' objects."""
+    from advo.pipeline.synth import Session
+
+    from _synth_clear import assert_clear
+
+    s = Session(SynthConfig(out=str(tmp_path), seq="00", trajectory=str(shared_dir / "kitti/poses/00.txt"), frames=900,
+                            size=(32, 16), family=fam, seed=1))
+    extras = s.world._hedges if fam == "suburban" else s.world._rails if fam == "open-road" else s.world._lots
+    assert any(extras.values())
+    heading = np.unwrap(np.arctan2(s.traj.poses[:, 0, 2], s.traj.poses[:, 2, 2]))
+    turning = np.flatnonzero(np.abs(np.gradient(heading)) > 0.02)[::20]
+    assert len(turning) >= 5
+    assert assert_clear(s, list(turning[:8]) + list(range(0, 900, 100))) >= 12

@@ -13,6 +13,7 @@ from advo.pipeline.synth.render import Renderer, draw_lighting
 from advo.pipeline.synth.textures import LEVELS, PAD, S, build_textures, sample
 from advo.pipeline.synth.trajectory import CAMERA_HEIGHT, generate_drive, procedural
 from advo.pipeline.synth.world import World
+from _synth_clear import assert_clear as _assert_clear, car_rays as _car_rays  # noqa: E402
 
 
 @pytest.fixture(scope="module")
@@ -63,41 +64,6 @@ def test_depth_is_optical_axis_z_and_follows_the_calibration(textures):
     for c in range(2):
         np.testing.assert_allclose(depth[c, rows, W // 2], want, rtol=1e-5)
         assert (depth[c, : int(K[1, 2]) - 1] == 0).all()  # above the horizon: sky, no depth
-
-
-def _car_rays(T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Rays filling the car's volume (camera-0 frame: 1.8 m wide, from 0.4 m above the road to 0.3 m
-    above the camera, 3 m behind to 1.5 m ahead of it) on a 10 cm grid along each of its three axes,
-    each exactly as long as the box: a hit with t < 1 is something inside. In the world frame."""
-    lo = np.array([-0.9, -0.3, -3.0])
-    hi = np.array([0.9, CAMERA_HEIGHT - 0.4, 1.5])
-    axes = [np.linspace(lo[a], hi[a], int(round((hi[a] - lo[a]) / 0.1)) + 1) for a in range(3)]
-    o, d = [], []
-    for a in range(3):
-        b, c = [x for x in range(3) if x != a]
-        B, C = np.meshgrid(axes[b], axes[c], indexing="ij")
-        start = np.zeros((B.size, 3))
-        start[:, a], start[:, b], start[:, c] = lo[a], B.ravel(), C.ravel()
-        step = np.zeros(3)
-        step[a] = hi[a] - lo[a]
-        o.append(start)
-        d.append(np.broadcast_to(step, start.shape))
-    o, d = np.concatenate(o), np.concatenate(d)
-    R, t = T[:3, :3], T[:3, 3]
-    return o @ R.T + t, d @ R.T
-
-
-def _assert_clear(session: Session, frames) -> int:
-    checked = 0
-    for i in frames:
-        T = session.traj.poses[i]
-        keys = session.world.active(T[:3, 3], float(session.path.frame_s[session.traj.first + i]))
-        session.renderer.set_mesh(session.world.mesh(keys))
-        o, d = _car_rays(T)
-        t = session.renderer.cast(np.concatenate([o, d], 1).astype(np.float32))["t_hit"]
-        assert (t > 1.0).all(), f"frame {i}: geometry inside the car's volume"
-        checked += 1
-    return checked
 
 
 def test_the_car_never_drives_through_anything(shared_dir, tmp_path):

@@ -8,10 +8,12 @@ writes ``data/sequences/08/{image_2,image_3,depth_2,depth_3}/000000.png ...``, `
 ``times.txt``, ``synth_config.yaml`` and ``data/poses/08.txt`` (see `advo.pipeline.synth.writer` for both
 layouts) and returns the sequence folder.
 
-Pieces: `trajectory` (a KITTI file slice or a procedural drive) -> `path` (the road centreline) ->
-`world` (street layout, chunked triangle meshes) + `textures` (seeded world-fixed materials) ->
-`render` (Embree ray casting, shading, z-depth) -> `writer` (KITTI layouts). Everything is seeded
-from ``(seed, seq)``: the same configuration gives byte-identical files, whatever the worker count.
+Pieces: `families` (the scene family: what lines the road, in which ranges) and `camera` (its
+height, pitch, focal length) -> `trajectory` (a KITTI file slice or a procedural drive) -> `path` (the
+road centreline) -> `world` (layout, chunked triangle meshes: `street`, `buildings`, `props`,
+`landscape`) + `textures`/`materials` (seeded world-fixed materials) -> `render` (Embree ray casting,
+shading, z-depth) -> `appearance` (the camera's response) -> `writer` (KITTI layouts). Everything is
+seeded from ``(seed, seq)``: the same configuration gives byte-identical files, whatever the worker count.
 """
 from __future__ import annotations
 
@@ -38,7 +40,10 @@ class SynthConfig:
     """What `advo synth` renders. ``trajectory`` (a KITTI pose file) or ``procedural`` selects the drive;
     ``start``/``frames`` take a slice (frames=None: to the end, or `PROCEDURAL_FRAMES`); ``size`` is (W, H);
     ``rebase`` writes poses relative to the first written frame; ``workers``: render processes
-    (0 = automatic); ``frame_dt``: seconds between frames (times.txt and raw timestamps)."""
+    (0 = automatic); ``frame_dt``: seconds between frames (times.txt and raw timestamps); ``family``:
+    the scene family (`advo.pipeline.synth.families`); ``grey``: KITTI's grey cameras 0/1 instead of
+    colour cameras 2/3; ``camera_*``/``focal_scale``: the camera (None: drawn by the family), written
+    resolved to ``synth_config.yaml``."""
 
     out: str = "advo-synth"
     seq: str = "00"
