@@ -1,5 +1,5 @@
 #!/usr/bin/env python
-"""Accuracy of a point cloud against the exact one on the synthetic world (issue 7).
+"""Accuracy of a point cloud against the exact one on the synthetic world.
 
 The reference is the cloud of the synthetic world's exact depth (depth_2/) under the ground-truth
 poses. A cloud from predicted / noisy depth (or any PLY, e.g. the one `advo run` wrote) is compared

@@ -24,7 +24,7 @@ resnet18-fullres = resnet18+fullres, lr2e-4 = lite+lr2e-4.
 Each arm trains for ``--minutes`` of wall time (the lr schedule is laid out for ``--epochs`` of
 ``--steps`` steps and is cut by the budget), at ``--precision`` (auto: bf16 on AMX CPUs), and is
 evaluated at 80 m without median scaling on the test and unseen drives. Synthetic-world numbers, not
-KITTI numbers. Example (about 3 x 12 minutes on 2 cores):
+KITTI numbers. Example:
 
     .venv/bin/python tools/bench_depth_recipe.py --work bench-out/depth-recipe --minutes 10 --arms godard fullres resnet18
 """

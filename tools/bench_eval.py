@@ -5,9 +5,9 @@ Each ground truth is evaluated against a perturbed copy (frame-to-frame motions 
 rotation noise and a 1 % scale drift, fixed seed). Loading and perturbing are excluded from the
 timings. Reported: the minimum over ``--repeats`` calls of
 - ``devkit``: `sequence_errors` + the pooled `mean_errors` for all 11 sequences (what the C++
-  ``evaluate_odometry`` computes; it takes about 0.1 s),
+  ``evaluate_odometry`` computes),
 - ``full``: `evaluate_sequence` (devkit + ATE + RPE) for all 11 and `summarize`,
-- ``loop``: a plain Python loop port of the C++ code, as in kitti-odom-eval (about 0.9 s),
+- ``loop``: a plain Python loop port of the C++ code, as in kitti-odom-eval,
 and the loop/devkit ratio.
 
     .venv/bin/python tools/bench_eval.py [--poses ../shared/kitti/poses] [--repeats 7]

@@ -14,12 +14,12 @@ included where the policy uses it), alternating the two so that drifting machine
    point cloud on) over a synthetic drive along real KITTI 09 at 640x192: wall frames/s and the
    trajectory's devkit t_err / r_err in both precisions.
 
-Where bf16 is not fast (a CPU without AMX-BF16/AVX512-BF16: torch emulates it, a matmul 50-130x slower
-than fp32 on an AVX2 EPYC, BENCHMARKS.md) the bf16 rows would take hours and tell nothing `advo` uses:
+Where bf16 is not fast (a CPU without AMX-BF16/AVX512-BF16: torch emulates it, far slower than fp32) the
+bf16 rows would take hours and tell nothing `advo` uses:
 ``--bf16 auto`` (the default) then times fp32 only (NCHW against channels_last, which `auto` runs), and
 records the emulated bf16 matmul rate from a small product; ``--bf16 on`` times it anyway.
 
-Synthetic-world numbers; not KITTI numbers. Example (about 10 minutes on 2 idle cores):
+Synthetic-world numbers; not KITTI numbers. Example:
     .venv/bin/python tools/bench_precision.py --out bench-out/precision
 """
 from __future__ import annotations
@@ -321,7 +321,7 @@ def main(argv=None) -> int:
 
 
 def markdown(r: dict) -> str:
-    """The tables of BENCHMARKS.md from a result dict ("-" where a mode was not timed: bf16 without a fast path)."""
+    """The markdown tables from a result dict ("-" where a mode was not timed: bf16 without a fast path)."""
     modes = r.get("modes", NET_MODES)  # results written before --bf16 timed every mode
     top = "bf16" if "bf16" in modes else "fp32"  # the fastest mode timed: its share of the peak
     lines = [f"| net | size | inference fps: fp32 NCHW / fp32 / bf16 | x bf16 | x channels_last | % of peak ({top}) | "

@@ -15,7 +15,7 @@ choose recipes and defaults there, and report 08-10 (``--split test``, the defau
 ``--split hard`` drives the same windows through narrow old-town streets (`advo synth --streets narrow`: one lane
 each way, facades a few metres from the road) as sequences 44-47, and --unseen narrow procedural drives of seeds
 8100+: the validation drives where turns face a near facade, the frames a disparity-only net reads least and
-the shipped training set holds few of (0.5 %), which the default world's windows hold a dozen of.
+the shipped training set holds few of.
 ``--world-seed N`` renders the KITTI windows and drives with other scenery (world seed N, not 0, under
 WORK/world[-SPLIT]-sN, the runs under WORK/LABEL-sN): a replication set for a choice made at seed 0.
 ``--run-set KEY=VALUE`` overrides `advo run`'s config (e.g. ``post_process=false``) for an A/B of a default.
@@ -63,7 +63,7 @@ def hard_windows() -> dict[str, tuple[str, int]]:
 # Per-frame conditions of the hard-frames table: a sharp turn (10 deg/s at 10 Hz: an intersection or a
 # tight bend, not a lane change) and a turn while a surface fills the view (the median exact depth of the
 # central half of the left frame below 10 m: a facade across the corner, where a disparity-only net has
-# little to read; BENCHMARKS.md, the fourth retraining's look at 08).
+# little to read).
 TURN_DEG_PER_FRAME = 1.0
 NEAR_M = 10.0
 

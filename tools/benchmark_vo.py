@@ -2,7 +2,7 @@
 """The paper's Tables 1-2 on advo's synthetic KITTI-trajectory world (or on real KITTI with --kitti).
 
     nice -n 10 .venv/bin/python tools/benchmark_vo.py --profile smoke --work /tmp/advo-bench-smoke
-    .venv/bin/python tools/benchmark_vo.py --profile mini --work bench-out/vo-mini          # ~1 h, 2 CPU cores
+    .venv/bin/python tools/benchmark_vo.py --profile mini --work bench-out/vo-mini          # 2 CPU cores
     .venv/bin/python tools/benchmark_vo.py --profile full --work /data/advo-bench           # a GPU
     .venv/bin/python tools/benchmark_vo.py --profile full --kitti /data/kitti/odometry --work /data/advo-kitti
 
@@ -36,8 +36,7 @@ so only the VO rows train (about half the mini hour each); ``--resume`` continue
     .venv/bin/python tools/benchmark_vo.py --profile mini --seeds 3 --vo-set normalise_targets=true \\
         --vo-set optim.schedule=cosine --vo-set time_reversal=true --vo-set net.norm=batch
 
-(those four --vo-set pairs are the recipe BENCHMARKS.md measured best on this profile; its BatchNorm nets
-infer with the median training batch's statistics, `norm_statistics: median`, the trainer's default).
+(those four --vo-set pairs are the recipe measured best on this profile; docs/experiments.md).
 
 Runs made apart (e.g. with ``--vo-set seed=K`` in folders of their own) combine with
 ``--combine W0 W1 W2 --work W-seeds``.

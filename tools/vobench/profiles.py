@@ -52,7 +52,7 @@ PROFILES = {
     # steps of 8, every VO row 2 epochs (1776 steps of 8) at lr 5e-4 halved after the first. VO training
     # is most of the hour. The step budget is fixed by the hour; it is spent on 3x more distinct frames
     # rather than 3x more epochs over 2 slices per trajectory, because with 2400 frames the VO nets
-    # memorised their training streets (training loss down, no skill on 08-10; BENCHMARKS.md).
+    # memorised their training streets (training loss down, no skill on 08-10).
     "mini": Profile("mini", (320, 96), train_frames=150, train_slices=6, test_frames=(930, 800, 980),
                     depth_encoder="lite", depth_epochs=5, depth_steps=200, depth_lr=2e-4, depth_batch=8,
                     vo_epochs=2, vo_lr=5e-4, vo_lr_step=1, vo_batch=8, workers=1, speed_seconds=6.0, e2e_frames=80),
