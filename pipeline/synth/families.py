@@ -71,12 +71,13 @@ SUBURBAN = Family(
     "suburban",
     street=StreetSpec(lane_w=(2.9, 3.4), n_left=((1,), (1.0,)), n_right=((0,), (1.0,)), park_left=0.3, park_right=0.5,
                       walk=(1.5, 2.5), curb_h=(0.08, 0.15)),
-    lots=LotStyle(density=(0.7, 0.95), width=(14, 30), gap=(4, 16), setback=(6.0, 15.0), depth=(8, 13),
+    lots=LotStyle(density=(0.5, 0.75), width=(10, 18), gap=(4, 10), setback=(6.0, 15.0), depth=(8, 13),
                   floors=(1, 3), back_p=0.15, back_gap=(4, 12), back_depth=(6, 10), back_floors=(1, 3)),
     car_occupancy=(0.05, 0.35), tree_p=0.8, tree_spacing=(9, 20), pole_spacing=(30, 45),
     hedge_share=0.6, garden_trees=(8.0, 25.0), reach=20.0,
     camera=CameraSpec(), appearance=AppearanceSpec(),
-    materials={"ground": ("lawn", "ground"), "asphalt": ("asphalt", "worn_asphalt"), "sidewalk": ("sidewalk", "pavers")},
+    materials={"ground": ("lawn", "ground"), "asphalt": ("asphalt", "worn_asphalt"), "sidewalk": ("sidewalk", "pavers"),
+               "facade": ("house",)},
 )
 
 OPEN_ROAD = Family(
@@ -87,7 +88,8 @@ OPEN_ROAD = Family(
                   floors=(1, 3), back_p=0.3, back_gap=(3, 10), back_depth=(8, 15), back_floors=(1, 2)),
     tree_p=0.0, pole_spacing=(45, 70), rail_share=0.35, bank_share=0.3, woods=(0.3, 0.3), reach=90.0,
     camera=CameraSpec(), appearance=AppearanceSpec(),
-    materials={"ground": ("field", "meadow", "ground"), "asphalt": ("asphalt", "worn_asphalt"), "sidewalk": ("gravel",)},
+    materials={"ground": ("field", "meadow", "ground"), "asphalt": ("asphalt", "worn_asphalt"), "sidewalk": ("gravel",),
+               "facade": ("house", "facade")},
 )
 
 CITY = Family(

@@ -1,5 +1,5 @@
-"""More texture generators per material, for the scene families: lawns, meadows, fields, gravel
-shoulders, paving stones and worn asphalt.
+"""More texture generators per material, for the scene families: house walls, lawns, meadows, fields,
+gravel shoulders, paving stones and worn asphalt.
 
 Each generator ``f(rng) -> (S,S,3) float32`` in [0, 1] is periodic like those of
 `advo.pipeline.synth.textures` (same size, texel size and macro modulation as the material it
@@ -64,7 +64,7 @@ def pavers(rng):
     g = rng.uniform(0.45, 0.62) + stone + 0.03 * fnoise(rng, 1.0)
     g = np.where(eu | ev, g * 0.6, g)
     colour = [(1.0, 1.0, 1.0), (1.12, 0.88, 0.75), (0.95, 0.97, 1.0)][int(rng.integers(3))]
-    return _rgb(g, colour)
+    return _rgb(g, colour).astype(np.float32)
 
 
 def worn_asphalt(rng):
@@ -75,7 +75,45 @@ def worn_asphalt(rng):
     return np.clip(img * (1 + (light - 1) * (1 - patch)) - 0.04 * patch, 0, 1).astype(np.float32)
 
 
-DESIGNS = {"lawn": lawn, "meadow": meadow, "field": field, "gravel": gravel, "pavers": pavers,
+HOUSE_COLOURS = [(0.92, 0.9, 0.84), (0.86, 0.8, 0.66), (0.7, 0.76, 0.8), (0.78, 0.62, 0.5), (0.62, 0.68, 0.56),
+                 (0.9, 0.86, 0.7), (0.55, 0.33, 0.26)]
+
+
+def house(rng):
+    """A house wall, 10.24 m square like `textures.facade` (3 floors of 3.41 m): siding boards, plaster
+    or brick, 3-4 window bays of white-framed windows, some with shutters."""
+    texel = tx.MATERIALS["facade"][0]
+    iu, iv = np.meshgrid(np.arange(S), np.arange(S))
+    u, v = iu * texel, iv * texel
+    colour = np.array(HOUSE_COLOURS[int(rng.integers(len(HOUSE_COLOURS)))], np.float32) * rng.uniform(0.9, 1.1, 3)
+    g = 1 + 0.04 * fnoise(rng, 1.6) + 0.03 * fnoise(rng, 0.3, fmin=30)
+    kind = int(rng.integers(3))  # siding, plaster, brick
+    if kind == 0:
+        board = rng.uniform(0.15, 0.25)
+        g = g * (0.82 + 0.18 * (np.mod(v, board) / board))
+    elif kind == 2:
+        row = np.floor(v / 0.075).astype(int)
+        brick = (row * 131 + np.floor((u + (row % 2) * 0.12) / 0.24).astype(int)) % 509
+        g = g * (1 + rng.normal(0, 0.07, 509).astype(np.float32)[brick])
+        g = np.where((np.mod(v, 0.075) < texel) | (np.mod(u + (row % 2) * 0.12, 0.24) < texel), g * 0.75, g)
+    wall = colour * g[..., None]
+    bays, fh = int(rng.choice([3, 4])), S * texel / 3
+    bw = S * texel / bays
+    ww, wh, sill = rng.uniform(0.9, 1.4), rng.uniform(1.1, 1.5), rng.uniform(0.8, 1.0)
+    fu, fv = np.mod(u, bw) - (bw - ww) / 2, np.mod(v, fh) - sill
+    inside = (fu >= 0) & (fu < ww) & (fv >= 0) & (fv < wh)
+    frame = inside & ((fu < 0.07) | (fu > ww - 0.07) | (fv < 0.07) | (fv > wh - 0.07) | (np.abs(fu - ww / 2) < 0.03))
+    glass = np.array([0.2, 0.24, 0.3], np.float32) * (0.7 + 0.4 * fv / wh)[..., None] * (1 + 0.1 * fnoise(rng, 1.2))[..., None]
+    img = np.where(inside[..., None], glass, wall)
+    img = np.where(frame[..., None], np.float32(0.9) * g[..., None], img)
+    if rng.random() < 0.4:  # shutters beside the windows
+        tint = np.array([[0.2, 0.3, 0.2], [0.35, 0.2, 0.15], [0.25, 0.3, 0.4]][int(rng.integers(3))], np.float32)
+        shutter = (fv >= 0) & (fv < wh) & (((fu < 0) & (fu > -0.45)) | ((fu >= ww) & (fu < ww + 0.45)))
+        img = np.where(shutter[..., None], tint * g[..., None], img)
+    return np.clip(img, 0, 1).astype(np.float32)
+
+
+DESIGNS = {"house": house, "lawn": lawn, "meadow": meadow, "field": field, "gravel": gravel, "pavers": pavers,
            "worn_asphalt": worn_asphalt}
 
 
