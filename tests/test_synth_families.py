@@ -199,3 +199,10 @@ def test_the_car_never_drives_through_a_familys_objects(shared_dir, tmp_path, fa
     turning = np.flatnonzero(np.abs(np.gradient(heading)) > 0.02)[::20]
     assert len(turning) >= 5
     assert assert_clear(s, list(turning[:8]) + list(range(0, 900, 100))) >= 12
+
+
+def test_camera_response_is_the_same_whatever_the_worker_split(tmp_path):
+    """Sensor noise is seeded per frame: two render processes (blocks of 8 frames) write the bytes one does."""
+    one = _frames(_render(tmp_path / "one", "city", frames=17), n=17)
+    conf = SynthConfig(out=str(tmp_path / "two"), seq="05", procedural=True, frames=17, size=SIZE, family="city", workers=2)
+    np.testing.assert_array_equal(_frames(main(conf), n=17), one)
