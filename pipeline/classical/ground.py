@@ -1,25 +1,24 @@
-"""The road plane of one frame pair, from the tracker's triangulated points: its distance from the camera.
+"""The road plane of one frame pair, by the homography that carries the road's pixels from frame i onto frame i+1.
 
-A car's camera rides at a known, constant height H over the road. The tracker's inlier points of a pair, triangulated
-at unit baseline (`two_view.Step`: pixels of frame i and their depths), lie on the road wherever they see it, so a
-plane fitted to the road's points sits at a distance ``h_unit`` from the camera in units of the step: the step is
-H / h_unit metres long (the baseline's ``--scale ground``; `scale.ground_step_lengths`).
+A car's camera rides at a known, constant height H over the road. Given the pair's rotation and unit translation
+(the tracker's two-view step), a plane n . X = d of frame i (n unit, X in camera coordinates, x right, y down)
+maps pixel x of frame i to K (R + t m^T) K^-1 x in frame i+1, with m = n / d. The m whose homography best carries
+the road region of frame i onto frame i+1 (photometrically, every pixel of it, Huber-robust) gives the road's
+distance d = 1 / |m| in units of the step, so the step is H / d metres long (`scale.ground_step_lengths`). Every
+pixel of the road votes, not just the few corners a tracker keeps on asphalt.
 
-The road is found, not assumed (a parked car's hood, a wall across the road or a hill crest must not pass for it):
+1. The road region: the pixels whose rays point at least ``min_depression_deg`` below the optical axis and at
+   most ``max_lateral`` times their height below the camera to either side (``|x| <= max_lateral * y``: a
+   trapezoid over the lane ahead; both ratios hold at any scale, so no metric depth is needed).
+2. A coarse search over level planes (d log-spaced over ``search_range``), then Gauss-Newton over the three entries
+   of m with Huber weights (``huber`` grey levels): a parked car or a vehicle ahead in the region is down-weighted.
+3. The plane stands only where it is the road: its normal within ``max_tilt_deg`` of the camera's down axis (a small
+   pitch, roll or grade passes, a wall across the road does not), at least ``min_share`` of the region's pixels
+   that stay in view within ``huber`` of their match, and the road explaining the motion: its cost at most ``max_cost_ratio`` times
+   that of a plane at infinity (the rotation alone; a textureless region or a crest's sky fails it). Otherwise the
+   pair reports no plane (None) and its step length falls back.
 
-1. The road region: rays at least ``min_depression_deg`` below the optical axis and at most ``max_lateral`` camera
-   heights to either side per unit of height below the camera (``|x| <= max_lateral * y``: a trapezoid over the
-   lanes ahead; both ratios hold at any scale, so no metric depth is needed to choose the points).
-2. RANSAC over planes through three of those points whose normal lies within ``max_tilt_deg`` of the camera's
-   down axis (a small pitch or roll passes, a wall does not); a point is an inlier within ``inlier_tol`` of the
-   plane's distance (a relative tolerance: the unit-step scene has no metres). The plane with the most inliers is
-   refitted to them by weighted total least squares (weights 1 / depth^2: a far point's triangulated depth is the
-   noisier), twice.
-3. The plane stands only with ``min_inliers`` inliers that are at least ``min_share`` of the region's points and a
-   refitted normal still within the tilt bound; otherwise the pair reports no plane (None) and its step length falls
-   back (`scale.ground_step_lengths`).
-
-Pure: arrays in, a `RoadPlane` or None out; deterministic (its own seeded generator per call).
+Pure: arrays in, a `RoadPlane` or None out; deterministic.
 """
 from __future__ import annotations
 
@@ -30,116 +29,197 @@ import numpy as np
 from advo.depth.engine.ranges import check_ranges
 from advo.depth.errors import InputError
 
-KITTI_CAMERA_HEIGHT = 1.65  # metres of KITTI's cameras over the road: the default where an input does not say
-
 
 @dataclass(frozen=True)
 class GroundConfig:
     """Settings of the road-plane scale (``advo baseline --scale ground``; keys ``ground.*``)."""
 
-    camera_height: float | None = None  # metres of the tracked camera over the road (None: the input's own, else 1.65)
+    camera_height: float | None = None  # metres of the tracked camera over the road (None: the stage reads the input's own)
     camera_height_source: str | None = None  # where camera_height came from (the stage fills it in)
-    min_depression_deg: float = 3.0  # road points lie at least this far below the optical axis
-    max_lateral: float = 2.0  # and at most this many times their height below the camera to either side
-    max_tilt_deg: float = 10.0  # the plane's normal within this of the camera's down axis (pitch, roll, grade)
-    inlier_tol: float = 0.03  # inlier within this fraction of the plane's distance
-    min_inliers: int = 15
-    min_share: float = 0.5  # inliers / road-region points
-    iterations: int = 300  # RANSAC samples
+    min_depression_deg: float = 3.0  # the road region starts this far below the optical axis
+    max_lateral: float = 1.5  # and reaches this many times the camera's height to either side (the lane ahead)
+    blur_px: float = 1.0  # Gaussian sigma of the images before matching
+    huber: float = 4.0  # grey levels (0-255): residuals beyond it are down-weighted
+    search_range: tuple[float, float] = (0.4, 30.0)  # road distances in step units the coarse search spans
+    search_steps: int = 24
+    stride: int = 2  # every stride-th pixel of the region in each direction is matched
+    iterations: int = 15  # Gauss-Newton
+    max_tilt_deg: float = 10.0  # the plane's normal within this of the camera's down axis
+    min_share: float = 0.5  # share of the region's pixels in view in frame i+1 within `huber` of their match
+    max_cost_ratio: float = 0.8  # the plane's cost over that of a plane at infinity
     window: int = 9  # running median of the per-pair step lengths over this many pairs (1: none)
-    seed: int = 0
 
     def __post_init__(self) -> None:
-        check_ranges(self, {"min_inliers": ">=1", "iterations": ">=1", "window": ">=1", "max_lateral": ">0",
-                            "inlier_tol": ">0", "max_tilt_deg": ">0"}, "ground.")
+        check_ranges(self, {"max_lateral": ">0", "blur_px": ">=0", "huber": ">0", "search_steps": ">=2", "stride": ">=1",
+                            "iterations": ">=1", "max_tilt_deg": ">0", "max_cost_ratio": ">0", "window": ">=1"},
+                     "ground.")
         if self.camera_height is not None and not (np.isfinite(self.camera_height) and self.camera_height > 0):
-            raise InputError(f"camera height (--camera-height, ground.camera_height) must be a finite number of metres > 0, "
-                             f"got {self.camera_height}")
+            raise InputError(f"camera height (--camera-height, ground.camera_height) must be a finite number of metres "
+                             f"> 0, got {self.camera_height}")
         if not 0 < self.min_share <= 1:
             raise InputError(f"ground.min_share must lie in (0, 1], got {self.min_share}")
+        lo, hi = self.search_range
+        if not 0 < lo < hi:
+            raise InputError(f"ground.search_range must be two distances 0 < near < far, got {self.search_range}")
 
 
 @dataclass(frozen=True)
 class RoadPlane:
-    """A plane n . X = distance in the camera's frame (x right, y down, z forward): ``normal`` (3,) unit, pointing
-    from the camera towards the road (near +y); ``distance`` > 0 in the points' units; ``inliers`` count, ``share`` of
-    the road region's points, ``confidence`` in (0, 1] (the share, lowered where inliers are few)."""
+    """A plane n . X = distance in frame i's camera coordinates: ``normal`` (3,) unit, towards the road (near +y);
+    ``distance`` > 0 in units of the step; ``share`` of the region's pixels matched within ``huber``; ``cost_ratio``
+    of its cost over a plane at infinity's; ``confidence`` in (0, 1]."""
 
     normal: np.ndarray
     distance: float
-    inliers: int
     share: float
+    cost_ratio: float
     confidence: float
 
 
-def back_project(pixels: np.ndarray, depths: np.ndarray, K: np.ndarray) -> np.ndarray:
-    """Pixels (M, 2) and their depths along z (M,), intrinsics K (3, 3) at the pixels' size -> points (M, 3)."""
-    pixels, depths = np.asarray(pixels, dtype=np.float64), np.asarray(depths, dtype=np.float64)
-    if pixels.ndim != 2 or pixels.shape[1] != 2 or depths.shape != (len(pixels),):
-        raise ValueError(f"back_project: expected pixels (M, 2) and depths (M,), got {pixels.shape} and {depths.shape}")
-    rays = np.c_[pixels, np.ones(len(pixels))] @ np.linalg.inv(K).T
-    return rays * depths[:, None]
+def road_region(K: np.ndarray, size: tuple[int, int], conf: GroundConfig) -> np.ndarray:
+    """Intrinsics K (3, 3) of images of ``size`` (W, H) -> the road region's pixel coordinates (M, 2), every
+    ``stride``-th row and column, 2 px clear of the border."""
+    W, H = size
+    v, u = np.mgrid[2:H - 2:conf.stride, 2:W - 2:conf.stride].astype(np.float64)
+    rays = np.stack([u, v, np.ones_like(u)], -1) @ np.linalg.inv(K).T
+    x, y = rays[..., 0], rays[..., 1]
+    inside = (y >= np.tan(np.radians(conf.min_depression_deg))) & (np.abs(x) <= conf.max_lateral * y)
+    return np.stack([u[inside], v[inside]], -1)
 
 
-def road_region(X: np.ndarray, conf: GroundConfig) -> np.ndarray:
-    """Points (M, 3) -> (M,) bool: those in front whose rays point into the road's trapezoid (scale-free)."""
-    y, z = X[:, 1], X[:, 2]
-    below = y > np.tan(np.radians(conf.min_depression_deg)) * z
-    return (z > 0) & below & (np.abs(X[:, 0]) <= conf.max_lateral * y)
+class _Matcher:
+    """Frame i's road pixels against frame i+1 under plane homographies: ``cost(m)`` and ``normal_equations(m)``."""
+
+    def __init__(self, I0: np.ndarray, I1: np.ndarray, K: np.ndarray, R: np.ndarray, t: np.ndarray,
+                 pixels: np.ndarray, huber: float):
+        import cv2
+
+        self.I1 = I1
+        self.gx = cv2.Sobel(I1, cv2.CV_32F, 1, 0, ksize=3) / 8
+        self.gy = cv2.Sobel(I1, cv2.CV_32F, 0, 1, ksize=3) / 8
+        self.q = np.c_[pixels, np.ones(len(pixels))] @ np.linalg.inv(K).T  # rays of frame i (M, 3)
+        self.a = self.q @ (K @ R).T  # the rotation's part of the homography (M, 3)
+        self.b = K @ np.asarray(t, dtype=np.float64).ravel()  # the translation's (3,)
+        self.ref = cv2.remap(I0, *self._maps(pixels), cv2.INTER_LINEAR).ravel().astype(np.float64)
+        self.huber = huber
+
+    @staticmethod
+    def _maps(w: np.ndarray):
+        return w[:, 0].astype(np.float32).reshape(1, -1), w[:, 1].astype(np.float32).reshape(1, -1)
+
+    def _warp(self, m: np.ndarray):
+        p = self.a + np.outer(self.q @ m, self.b)
+        ok = p[:, 2] > 1e-9
+        w = p[:, :2] / np.where(ok, p[:, 2], 1.0)[:, None]
+        return p, w, ok
+
+    def residuals(self, m: np.ndarray):
+        """-> (residuals (M,) grey levels, 0 where the match leaves frame i+1; valid (M,) bool; warp data)."""
+        import cv2
+
+        p, w, ok = self._warp(m)
+        H, W = self.I1.shape
+        ok &= (w[:, 0] >= 0) & (w[:, 0] <= W - 1) & (w[:, 1] >= 0) & (w[:, 1] <= H - 1)
+        maps = self._maps(np.where(ok[:, None], w, 0.0))
+        r = cv2.remap(self.I1, *maps, cv2.INTER_LINEAR).ravel() - self.ref
+        return np.where(ok, r, 0.0), ok, (p, w, maps)
+
+    def _weights(self, r: np.ndarray, ok: np.ndarray, tukey: float | None) -> np.ndarray:
+        """Huber's weights, or Tukey's biweight of width ``tukey`` (grey levels: 0 beyond it)."""
+        a = np.abs(r)
+        if tukey is not None:
+            return np.where(a < tukey, (1 - (a / tukey) ** 2) ** 2, 0.0) * ok
+        return np.where(a <= self.huber, 1.0, self.huber / np.maximum(a, 1e-12)) * ok
+
+    def cost(self, m: np.ndarray) -> float:
+        """Mean Huber cost over the pixels that stay in frame i+1 (inf if fewer than half do)."""
+        r, ok, _ = self.residuals(m)
+        if ok.sum() < 0.5 * len(ok):
+            return np.inf
+        a = np.abs(r[ok])
+        return float(np.where(a <= self.huber, 0.5 * a ** 2, self.huber * (a - 0.5 * self.huber)).mean())
+
+    def normal_equations(self, m: np.ndarray, tukey: float | None = None):
+        """-> (J^T W J (3, 3), J^T W r (3,), residuals (M,), valid (M,)) of the robustly weighted Gauss-Newton step
+        (Huber's weights, or Tukey's of width ``tukey``)."""
+        import cv2
+
+        r, ok, (p, w, maps) = self.residuals(m)
+        gx = cv2.remap(self.gx, *maps, cv2.INTER_LINEAR).ravel()
+        gy = cv2.remap(self.gy, *maps, cv2.INTER_LINEAR).ravel()
+        z = np.where(ok, p[:, 2], 1.0)
+        # d(pixel)/dm = (b_xy - w b_z) / z  (x)  q^T: the image gradient along it, times the ray
+        s = (gx * (self.b[0] - w[:, 0] * self.b[2]) + gy * (self.b[1] - w[:, 1] * self.b[2])) / z
+        J = s[:, None] * self.q
+        wt = self._weights(r, ok, tukey)
+        return (J * wt[:, None]).T @ J, (J * wt[:, None]).T @ r, r, ok
 
 
-def _planes_through(A: np.ndarray, B: np.ndarray, C: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Triples of points (I, 3) each -> (unit normals (I, 3) oriented to +y, distances (I,)); a (nearly) collinear or
-    repeated triple: distance 0 (no plane)."""
-    n = np.cross(B - A, C - A)
-    norm = np.linalg.norm(n, axis=1)
-    flat = norm <= 1e-6 * np.linalg.norm(B - A, axis=1) * np.linalg.norm(C - A, axis=1)  # (nearly) collinear
-    n = n / np.maximum(norm, 1e-300)[:, None]
-    n *= np.where(n[:, 1] < 0, -1.0, 1.0)[:, None]
-    d = np.where(flat, 0.0, (n * A).sum(1))
-    return n, d
-
-
-def _refit(X: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, float]:
-    """Weighted total least squares plane through points (M, 3) with weights (M,) -> (unit normal (3,) to +y, distance)."""
-    c = (w[:, None] * X).sum(0) / w.sum()
-    D = (X - c) * np.sqrt(w)[:, None]
-    n = np.linalg.svd(D, full_matrices=False)[2][-1]
-    n = -n if n[1] < 0 else n
-    return n, float(n @ c)
-
-
-def fit_road_plane(X: np.ndarray, conf: GroundConfig) -> RoadPlane | None:
-    """The road's plane through points (M, 3) of one frame (camera frame, any scale), or None where it is not seen:
-    too few points in the road region, no near-horizontal plane holding enough of them, or a refitted normal out of
-    the tilt bound."""
-    X = np.asarray(X, dtype=np.float64)
-    if X.ndim != 2 or X.shape[1] != 3:
-        raise ValueError(f"fit_road_plane: expected points (M, 3), got {X.shape}")
-    P = X[road_region(X, conf)]
-    if len(P) < conf.min_inliers:
-        return None
-    cos_tilt = np.cos(np.radians(conf.max_tilt_deg))
-    rng = np.random.default_rng(conf.seed)
-    idx = rng.integers(0, len(P), (conf.iterations, 3))  # a repeated point makes a degenerate plane, dropped below
-    n, d = _planes_through(P[idx[:, 0]], P[idx[:, 1]], P[idx[:, 2]])
-    good = (d > 0) & (n[:, 1] >= cos_tilt)
-    if not good.any():
-        return None
-    n, d = n[good], d[good]
-    inl = np.abs(P @ n.T - d) < conf.inlier_tol * d  # (M, I)
-    best = int(np.argmax(inl.sum(0)))
-    mask = inl[:, best]
-    weights = 1.0 / P[:, 2] ** 2
-    normal, distance = n[best], d[best]
-    for _ in range(2):
-        if mask.sum() < 3:
+def _gauss_newton(match: _Matcher, m: np.ndarray, iterations: int, tukey: float | None) -> np.ndarray | None:
+    """Robust Gauss-Newton over the plane's m (3,) from ``m``; None where the match leaves frame i+1 or degenerates."""
+    for _ in range(iterations):
+        A, g, _, ok = match.normal_equations(m, tukey)
+        if ok.sum() < 0.5 * len(ok):
             return None
-        normal, distance = _refit(P[mask], weights[mask])
-        if distance <= 0:
+        try:
+            dm = -np.linalg.solve(A + 1e-9 * np.trace(A) * np.eye(3), g)
+        except np.linalg.LinAlgError:
             return None
-        mask = np.abs(P @ normal - distance) < conf.inlier_tol * distance
-    count, share = int(mask.sum()), float(mask.mean())
-    if count < conf.min_inliers or share < conf.min_share or normal[1] < cos_tilt:
+        m = m + dm
+        if np.linalg.norm(dm) < 1e-6 * np.linalg.norm(m):
+            break
+    return m
+
+
+def fit_road_plane(I0: np.ndarray, I1: np.ndarray, K: np.ndarray, R: np.ndarray, t: np.ndarray,
+                   conf: GroundConfig) -> RoadPlane | None:
+    """Grey frames i and i+1 (H, W) (any dtype), intrinsics K (3, 3) at their size and the pair's motion: [R | t]
+    (3, 3), (3,) maps frame-i coordinates to frame-(i+1) ones, |t| = 1 -> the road's plane in frame i in units of the
+    step, or None where the road is not seen (see the module's checks)."""
+    import cv2
+
+    I0, I1 = (np.asarray(I, dtype=np.float32) for I in (I0, I1))
+    if I0.ndim != 2 or I0.shape != I1.shape:
+        raise ValueError(f"fit_road_plane: expected two grey images (H, W) of one size, got {I0.shape} and {I1.shape}")
+    if conf.blur_px > 0:
+        I0, I1 = (cv2.GaussianBlur(I, (0, 0), conf.blur_px) for I in (I0, I1))
+    pixels = road_region(K, (I0.shape[1], I0.shape[0]), conf)
+    if len(pixels) < 100:
         return None
-    return RoadPlane(normal, distance, count, share, share * min(1.0, count / (2.0 * conf.min_inliers)))
+    match = _Matcher(I0, I1, K, R, t, pixels, conf.huber)
+    lo, hi = conf.search_range
+    candidates = [np.array([0.0, 1.0 / d, 0.0]) for d in np.geomspace(lo, hi, conf.search_steps)]
+    m = _gauss_newton(match, min(candidates, key=match.cost), conf.iterations, None)
+    if m is not None:  # Huber's fit converged: Tukey's, whose weights reach 0, then drops what does not match
+        r, ok, _ = match.residuals(m)
+        mad = 1.4826 * float(np.median(np.abs(r[ok]))) if ok.any() else 0.0
+        m = _gauss_newton(match, m, conf.iterations, 4.685 * max(mad, 0.25 * conf.huber))
+    if m is None:
+        return None
+    norm = float(np.linalg.norm(m))
+    if not np.isfinite(norm) or norm <= 0:
+        return None
+    normal, distance = m / norm, 1.0 / norm
+    cost, cost_inf = match.cost(m), match.cost(np.zeros(3))
+    r, ok, _ = match.residuals(m)
+    share = float((np.abs(r[ok]) <= conf.huber).mean()) if ok.any() else 0.0
+    ratio = cost / cost_inf if cost_inf > 0 else np.inf
+    if normal[1] < np.cos(np.radians(conf.max_tilt_deg)) or share < conf.min_share or not ratio <= conf.max_cost_ratio:
+        return None
+    return RoadPlane(normal, distance, share, ratio, share * (1.0 - ratio))
+
+
+def road_distance(I0: np.ndarray, I1: np.ndarray, K: np.ndarray, R: np.ndarray, t: np.ndarray,
+                  conf: GroundConfig) -> tuple[float, float] | None:
+    """`fit_road_plane` both ways, frame i onto i+1 and i+1 onto i (the inverse motion): -> (the camera's distance
+    from the road in units of the step, confidence), or None where neither way sees the road. The two ways' step
+    lengths (1 / distance) are averaged: matched forward, the nearest road leaves the next frame and the far road is
+    matched onto a sharper view of itself, backward the reverse, and their small opposite biases cancel. One way
+    alone stands in where the other sees no plane."""
+    R = np.asarray(R, dtype=np.float64)
+    t = np.asarray(t, dtype=np.float64).ravel()
+    planes = [fit_road_plane(I0, I1, K, R, t, conf), fit_road_plane(I1, I0, K, R.T, -R.T @ t, conf)]
+    seen = [p for p in planes if p is not None]
+    if not seen:
+        return None
+    return len(seen) / sum(1.0 / p.distance for p in seen), min(p.confidence for p in seen)

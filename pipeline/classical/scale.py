@@ -7,7 +7,7 @@ import logging
 import numpy as np
 
 from advo.pipeline.classical.config import ClassicalVOConfig
-from advo.pipeline.classical.ground import GroundConfig, back_project, fit_road_plane
+from advo.pipeline.classical.ground import GroundConfig, road_distance
 from advo.pipeline.classical.two_view import Step
 
 log = logging.getLogger(__name__)
@@ -59,17 +59,25 @@ def gt_range_scale(est_positions: np.ndarray, gt_positions: np.ndarray) -> float
     return float(np.linalg.norm(e_gt) / np.linalg.norm(e_est))
 
 
-def ground_heights(steps: list[Step], K: np.ndarray, conf: GroundConfig) -> tuple[np.ndarray, np.ndarray]:
-    """S steps and the intrinsics K (3, 3) at their pixels' size -> (heights (S,), confidences (S,)): the distance of
-    each pair's road plane from camera i in units of its step (`ground.fit_road_plane`; nan, confidence 0, where the
-    step did not succeed or the plane is not seen)."""
+def ground_heights(images, steps: list[Step], K: np.ndarray, conf: GroundConfig) -> tuple[np.ndarray, np.ndarray]:
+    """N frames (H, W, 3) RGB or (H, W) grey (len() and [i]), their N-1 steps and the intrinsics K (3, 3) at the
+    frames' size -> (heights (N-1,), confidences (N-1,)): the distance of each pair's road plane from camera i in
+    units of its step (`ground.road_distance`; nan, confidence 0, where the step did not succeed or the plane is not
+    seen). Each frame is read once."""
+    from advo.pipeline.classical.tracking import to_gray
+
     heights, confidences = np.full(len(steps), np.nan), np.zeros(len(steps))
+    prev = None
     for k, step in enumerate(steps):
-        if step.status != "ok" or len(step.pixels) < conf.min_inliers:
+        if step.status != "ok":
+            prev = None
             continue
-        plane = fit_road_plane(back_project(step.pixels, step.depths, K), conf)
-        if plane is not None:
-            heights[k], confidences[k] = plane.distance, plane.confidence
+        I0 = prev if prev is not None else to_gray(np.asarray(images[k]), 0)
+        I1 = prev = to_gray(np.asarray(images[k + 1]), 0)
+        R = step.R.T  # [R | t] maps frame-i coordinates to frame-(i+1) ones (`two_view.Step` holds its inverse)
+        found = road_distance(I0, I1, K, R, -R @ step.t, conf)
+        if found is not None:
+            heights[k], confidences[k] = found
     return heights, confidences
 
 
@@ -89,3 +97,26 @@ def ground_step_lengths(heights: np.ndarray, camera_height: float, window: int) 
         near = np.abs(seen - k) <= half
         out[k] = np.median(raw[near]) if near.any() else raw[np.argmin(np.abs(seen - k))]
     return out
+
+
+def ground_scales(images, steps: list[Step], K: np.ndarray, conf: GroundConfig) -> tuple[np.ndarray, dict]:
+    """``advo baseline --scale ground``: N frames, their N-1 steps, the intrinsics K (3, 3) at the frames' size ->
+    (metric lengths of the unit steps (N-1,), 0 for standing ones; stats: the camera height and its source, how many
+    pairs saw the road, the median length). Unit lengths, with a warning, if no pair saw the road."""
+    from advo.depth.errors import InputError
+
+    if conf.camera_height is None:
+        raise InputError("scale 'ground' needs the camera's height over the road (ground.camera_height)")
+    heights, confidence = ground_heights(images, steps, K, conf)
+    lengths = ground_step_lengths(heights, conf.camera_height, conf.window)
+    if lengths is None:
+        log.warning("no frame pair saw the road plane: unit steps")
+        lengths = np.ones(len(steps))
+    moving = np.array([s.status != "static" for s in steps], dtype=bool)
+    scales = np.where(moving, lengths, 0.0)
+    seen = int(np.isfinite(heights).sum())
+    stats = {"camera_height_m": conf.camera_height, "camera_height_source": conf.camera_height_source,
+             "road_seen": seen, "road_not_seen": int(moving.sum()) - seen,
+             "road_confidence_median": float(np.median(confidence[moving])) if moving.any() else None,
+             "scale_median": float(np.median(scales[moving])) if moving.any() else None}
+    return scales, stats
