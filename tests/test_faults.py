@@ -307,7 +307,7 @@ CASES = [
     ("run-voxel-too-fine", "run", RUN + " --set cloud.voxel_size=1.0e-6", "cloud.voxel_size = 1e-06 m is too fine", ["cache"]),
     ("export-ply-max-width-1", "export-ply", EXPORT + " --max-width 1", "cloud.max_width = 1 shrinks them to 1x1", []),
     ("export-ply-voxel-too-fine", "export-ply", EXPORT + " --voxel 1e-6", "too fine", []),
-    ("run-video-without-camera", "run", "run --input {video} --out {out}", "drive.avi: images and videos need --intrinsics",
+    ("run-video-without-camera", "run", "run --input {video} --out {out}", "drive.avi: a video needs --intrinsics",
      ["cache", "frames"]),
     ("depth-predict-out-in-frames", "depth predict", "depth predict --ckpt {depth} --input {imgs} --out {imgs}/pred",
      "lies inside the input image folder", []),

@@ -221,7 +221,7 @@ def test_the_frame_cache_reuses_and_never_removes_a_users_file(tmp_path):
 
 def test_a_video_without_a_camera_is_refused_before_decoding(tmp_path):
     video = _video(tmp_path / "v.avi", [_photo(i) for i in range(3)])
-    with pytest.raises(InputError, match=f"^{video}: images and videos need --intrinsics"):
+    with pytest.raises(InputError, match=f"^{video}: a video needs --intrinsics"):
         open_input(video, work_dir=tmp_path / "out")
     assert not (tmp_path / "out").exists()
 

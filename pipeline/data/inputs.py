@@ -59,7 +59,8 @@ def _camera_options(intrinsics, calib_file) -> None:
 
 
 def _no_camera_message(where: Path) -> str:
-    return (f"{where}: images and videos need --intrinsics FX FY CX CY (or --calib FILE) and a stereo "
+    kind = "a video" if where.suffix.lower() in VIDEO_EXTS else "a folder of images"
+    return (f"{where}: {kind} needs --intrinsics FX FY CX CY (or --calib FILE) and a stereo "
             "baseline: --baseline METRES, or a depth checkpoint that records its training rig")
 
 
