@@ -1,0 +1,115 @@
+"""tools/bench_transfer.py: the protocol's arithmetic (seed spread, pooling, the rule) on hand-worked values,
+its rendering choices, and main end to end with the measuring stubbed (the real drives are a benchmark)."""
+import json
+
+import numpy as np
+import pytest
+
+from _tools import tools_module  # noqa: F401  (the fixture)
+
+
+def test_default_held_out_is_the_first_family_the_recipe_does_not_render(tools_module):
+    bench = tools_module("bench_transfer")
+    assert bench.default_held_out(["streets", "narrow", "open-road"], ("streets",)) == "narrow"
+    assert bench.default_held_out(["open-road", "streets"], ("streets",)) == "open-road"
+    assert bench.default_held_out(["streets"], ("streets",)) is None
+    assert bench.default_held_out(["streets", "city"]) == "city"  # the shipped recipe renders streets only
+
+
+def test_summarise_mean_over_drives_spread_over_seeds(tools_module):
+    bench = tools_module("bench_transfer")
+    s = bench.summarise({0: [1.0, 3.0], 1: [5.0, None, 7.0]})  # seed means 2 and 6
+    assert (s["mean"], s["spread"], s["min"], s["max"], s["drives"]) == (4.0, 2.0, 1.0, 7.0, 4)
+    assert s["seed_means"] == {0: 2.0, 1: 6.0}
+    three = bench.summarise({0: [1.0], 1: [4.0], 2: [2.0]})
+    assert three["spread"] == 1.5  # half of the highest less the lowest seed mean
+    assert bench.summarise({0: [None], 1: []})["mean"] is None
+
+
+DRIVES = {"streets": {0: {"40": {"t_err_pct": 1.0}, "41": {"t_err_pct": 3.0}}, 1: {"40": {"t_err_pct": 5.0}, "41": {"t_err_pct": 7.0}}},
+          "open-road": {0: {"40": {"t_err_pct": 10.0}}, 1: {"40": {"t_err_pct": 14.0}}}}
+
+
+def test_aggregate_pools_the_own_families_seed_by_seed(tools_module):
+    bench = tools_module("bench_transfer")
+    one = bench.aggregate(DRIVES, ["streets"], metrics=("t_err_pct",))
+    assert one["own families"] == one["streets"] and one["streets"]["t_err_pct"]["mean"] == 4.0
+    assert (one["open-road"]["t_err_pct"]["mean"], one["open-road"]["t_err_pct"]["spread"]) == (12.0, 2.0)
+    both = bench.aggregate(DRIVES, ["streets", "open-road"], metrics=("t_err_pct",))["own families"]["t_err_pct"]
+    # seed 0: (1 + 3 + 10) / 3, seed 1: (5 + 7 + 14) / 3
+    assert both["mean"] == pytest.approx(40 / 6) and both["spread"] == pytest.approx((26 / 3 - 14 / 3) / 2)
+
+
+def summary(own, own_spread, road, road_spread):
+    def s(mean, spread):
+        return {"t_err_pct": {"mean": mean, "spread": spread}}
+    return {"summary": {"streets": s(own, own_spread), "open-road": s(road, road_spread), "own families": s(own, own_spread)}}
+
+
+def test_the_rule_needs_a_gain_beyond_the_spread_and_no_family_worse_beyond_its_own(tools_module):
+    bench = tools_module("bench_transfer")
+    ref = summary(4.0, 1.0, 12.0, 2.0)
+    v = bench.verdict(ref, summary(2.5, 0.5, 13.5, 1.0))  # gain 1.5 > 1.0; open-road +1.5 <= 2.0
+    assert v["adopt"] and v["gain"] == 1.5 and v["spread"] == 1.0 and v["worse"] == []
+    assert not bench.verdict(ref, summary(3.5, 0.5, 12.0, 2.0))["adopt"]  # gain 0.5 within the spread
+    v = bench.verdict(ref, summary(2.0, 0.5, 14.5, 1.0))  # open-road +2.5 beyond its spread 2.0
+    assert not v["adopt"] and v["worse"] == ["open-road"]
+    assert not bench.verdict(ref, summary(2.5, 1.6, 12.0, 2.0))["adopt"]  # the larger spread counts (the candidate's)
+
+
+def test_render_family_drives_the_validation_windows_in_the_family(tools_module, tmp_path, monkeypatch):
+    bench = tools_module("bench_transfer")
+    calls = []
+    monkeypatch.setattr(bench, "synth", lambda *a, **k: calls.append((a, k)))
+    assert bench.render_family(tmp_path, "narrow", 150, "320x96", 1) == list(bench.train_demo_weights.VALIDATION_WINDOWS)
+    assert [(a[1], k["trajectory"], k["start"]) for a, k in calls] == [
+        (seq, traj, start) for seq, (traj, start) in bench.train_demo_weights.VALIDATION_WINDOWS.items()]
+    assert {(k["family"], k["streets"], k["seed"]) for _, k in calls} == {("streets", "narrow", 1)}
+    calls.clear()
+    bench.render_family(tmp_path, "open-road", 150, "320x96", 0)
+    assert {(k["family"], k["streets"]) for _, k in calls} == {("open-road", "drawn")}
+
+
+def test_path_ratio_against_the_true_path(tools_module, tmp_path):
+    bench = tools_module("bench_transfer")
+    (tmp_path / "poses").mkdir()
+    rows = [np.hstack([np.eye(3), [[0.0], [0.0], [z]]]).ravel() for z in (0.0, 1.0, 3.0)]  # 3 m along z
+    np.savetxt(tmp_path / "poses" / "40.txt", rows)
+    assert bench.path_ratio(tmp_path, "40", 1.5) == pytest.approx(0.5)
+
+
+def test_bad_arguments_stop_before_any_work(tools_module):
+    bench = tools_module("bench_transfer")
+    for argv in (["--world-seeds", "0"], ["--world-seeds", "0", "0"], ["--world-seeds", "0", "100"],
+                 ["--families", "streets", "--held-out", "city"], ["--families", "mars"], ["--frames", "1"]):
+        with pytest.raises(SystemExit):
+            bench.parse_args(argv)
+
+
+def test_main_writes_the_report_and_applies_the_rule(tools_module, tmp_path, monkeypatch, capsys):
+    bench = tools_module("bench_transfer")
+    errors = {"shipped": {"streets": 4.0, "open-road": 12.0}, "better": {"streets": 2.0, "open-road": 12.5}}
+
+    def measure(world, out, classical, seqs, args, run_base, ground):
+        family, seed = world.name.rsplit("-s", 1)
+        base = errors[args.label][family] + (1.0 if seed == "1" else 0.0)  # seed 1 reads 1 % worse: spread 0.5
+        return {seq: {"t_err_pct": base + i, "path_ratio": 1.0, "depth_20-40": 0.2} for i, seq in enumerate(seqs)}
+
+    monkeypatch.setattr(bench, "render_family", lambda world, family, frames, size, seed: ["40", "41"])
+    monkeypatch.setattr(bench, "measure_world", measure)
+    common = ["--work", str(tmp_path), "--families", "streets", "open-road", "--frames", "10"]
+    assert bench.main(common) == 0
+    ref = json.loads((tmp_path / "shipped" / "transfer.json").read_text())
+    assert ref["held_out"] == "open-road" and ref["families"] == ["streets", "open-road"]
+    own = ref["summary"]["own families"]["t_err_pct"]
+    assert own["mean"] == pytest.approx(5.0) and own["spread"] == pytest.approx(0.5)  # streets only: 4, 5 | 5, 6
+    assert ref["summary"]["open-road"]["t_err_pct"]["mean"] == pytest.approx(13.0)
+    table = (tmp_path / "shipped" / "transfer.md").read_text()
+    assert "| open-road (held out) | 4 |" in table and "Rule: a change is adopted only where" in table
+    assert "5.00 ± 0.50 [4.00, 6.00]" in table
+    capsys.readouterr()
+    assert bench.main(common + ["--label", "better", "--compare", str(tmp_path / "shipped" / "transfer.json")]) == 0
+    printed = capsys.readouterr().out
+    assert "own-family gain 2.000 against spread 0.500" in printed and "-> ADOPT" in printed
+    verdict = json.loads((tmp_path / "better" / "transfer.json").read_text())["verdict"]
+    assert verdict["adopt"] and verdict["worse"] == []
