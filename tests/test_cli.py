@@ -51,7 +51,7 @@ def test_one_size_parser_takes_wxh_and_w_h(argv, capsys):
 
 
 def test_run_flags_reach_the_config(monkeypatch, tmp_path):
-    """`advo run`'s post-processing and cloud-filter flags land in RunConfig; unset flags keep the defaults."""
+    """`advo run`'s flags and --set keys land in RunConfig; unset ones keep the defaults; a flag beats --set."""
     import advo.pipeline.stages.run as run_stage
     from advo.pipeline.commands import run_cmd
 
@@ -59,15 +59,34 @@ def test_run_flags_reach_the_config(monkeypatch, tmp_path):
     monkeypatch.setattr(run_stage, "main", lambda conf: seen.append(conf) or tmp_path)
     parser = build_parser()
     base = ["run", "--input", "i", "--out", str(tmp_path / "o"), "--device", "cpu"]
-    for extra in ([], ["--no-post-process", "--min-voxel-neighbors", "3", "--outlier-neighbors", "8", "--no-vo-symmetric"],
-                  ["--post-process", "--vo-symmetric", "--vo-mirror"]):
+    for extra in (["--depth-ckpt", "d.pt", "--vo-ckpt", "v.pt", "--seq", "09"], ["--no-post-process", "--set", "cloud.min_voxel_neighbors=3", "--set", "vo_symmetric=false",
+                       "--rotation-blend", "0", "--length-blend", "0", "--set", "fallback.blend=0.7"],
+                  ["--post-process", "--set", "vo_symmetric=true", "--set", "batch_size=4", "--mesh",
+                   "--rotation-fallback", "none"]):
         run_cmd.run(parser.parse_args(base + extra))
     default, fast, on = seen
-    assert (default.post_process, default.cloud.min_voxel_neighbors, default.cloud.outlier_neighbors) == (True, 1, 0)
-    assert default.vo_symmetric is None  # as the VO checkpoint was trained
-    assert (fast.post_process, fast.cloud.min_voxel_neighbors, fast.cloud.outlier_neighbors) == (False, 3, 8)
-    assert on.post_process is True and on.vo_symmetric is True and fast.vo_symmetric is False
-    assert on.vo_mirror is True and default.vo_mirror is None and fast.vo_mirror is None  # None: as the checkpoint was trained
+    assert (default.input, default.out, default.depth_ckpt, default.vo_ckpt, default.seq) == ("i", str(tmp_path / "o"), "d.pt",
+                                                                                             "v.pt", "09")
+    assert fast.depth_ckpt is None and fast.vo_ckpt is None  # the shipped weights
+    assert (default.post_process, default.cloud.min_voxel_neighbors, default.vo_symmetric) == (True, 1, None)
+    assert (default.fallback.blend, default.fallback.length_blend, default.rotation_fallback) == (0.5, 0.5, "classical")
+    assert (fast.post_process, fast.cloud.min_voxel_neighbors, fast.vo_symmetric) == (False, 3, False)
+    assert (fast.fallback.blend, fast.fallback.length_blend) == (0.0, 0.0)  # the flag beats --set
+    assert (on.post_process, on.vo_symmetric, on.batch_size, on.cloud.mesh, on.rotation_fallback) == (True, True, 4, True, "none")
+
+
+def test_run_help_lists_at_most_20_options_and_the_retired_ones_are_gone(capsys):
+    with pytest.raises(SystemExit):
+        build_parser().parse_args(["run", "--help"])
+    out = capsys.readouterr().out
+    options = [line.split()[0].rstrip(",") for line in out.splitlines() if line.startswith("  -")]
+    assert "--input" in options and "--set" in options and "--rotation-fallback" in options and "--mesh" in options
+    assert len([o for o in options if o != "-h"]) <= 20, options
+    for retired in ("--vo-mirror", "--cloud-stride", "--outlier-neighbors"):
+        assert retired not in out
+        with pytest.raises(SystemExit) as exc:
+            build_parser().parse_args(["run", "--input", "i", retired, "1"])
+        assert exc.value.code == 2
 
 
 def test_the_cli_turns_numpys_huge_page_advice_off_unless_the_environment_says(monkeypatch):

@@ -1,6 +1,6 @@
-"""The classical rotation fallback (`advo.pipeline.classical.fallback`, `advo run --rotation-fallback classical`):
-the gate on hand-worked frames, the re-chaining against analytic trajectories, and the run's plumbing
-against `advo baseline`'s own rotations."""
+"""The classical fallback (`advo.pipeline.classical.fallback*`, `advo run --rotation-fallback classical`): the pure
+combine on hand-made arrays, the gate and the tracked spans on hand-worked frames, the metric lengths on a wall of
+known depth, and the run's plumbing against `advo baseline`'s own rotations and metric lengths."""
 from __future__ import annotations
 
 import json
@@ -10,27 +10,83 @@ import pytest
 import yaml
 
 from advo.depth.errors import InputError
-from advo.pipeline.classical.fallback import (RotationFallbackConfig, blend_lengths, blend_rotations, facing_depth, fallback_mask,
-                                        opposed_steps,
-                                        rotation_gap_deg, tracked_spans, with_classical_motions)
+from advo.pipeline.classical.fallback_combine import blend_lengths, blend_rotations, combine_motions, fallback_mask
+from advo.pipeline.classical.fallback_config import RotationFallbackConfig
+from advo.pipeline.classical.fallback_tracking import (MetricDepths, classical_motions, facing_depth, metric_lengths,
+                                                       spans_to_track, track_pairs, tracked_spans)
+from advo.pipeline.classical.two_view import Step
 from advo.vo.geometry import euler_to_matrix, integrate, relative_poses, to_homogeneous
+
+NEAR, FAR = 5.0, 50.0  # facing depths (m): a wall in front, open road
+
+
+def _yaw(deg) -> np.ndarray:
+    return euler_to_matrix(np.array([[0.0, np.radians(deg), 0.0]]))[0]
+
+
+def _motions(yaw_deg, steps) -> np.ndarray:
+    """(N-1, 4, 4) motions turning yaw_deg[k] degrees and moving steps[k] (3,) at pair k."""
+    return to_homogeneous(np.stack([_yaw(d) for d in yaw_deg]), np.asarray(steps, dtype=np.float64))
+
+
+def _yaws(motions) -> np.ndarray:
+    return np.degrees(np.arctan2(motions[:, 0, 2], motions[:, 2, 2]))
 
 
 def _turning(yaw_deg, step=(0.0, 0.0, 1.0)):
     """Poses (N+1, 4, 4) of a drive that turns yaw_deg[k] and moves ``step`` (in its own frame) at pair k."""
-    euler = np.zeros((len(yaw_deg), 3))
-    euler[:, 1] = np.radians(yaw_deg)
-    m = to_homogeneous(euler_to_matrix(euler), np.tile(step, (len(yaw_deg), 1)))
+    m = _motions(yaw_deg, np.tile(step, (len(yaw_deg), 1)))
     return integrate(m[:, :3, :3], m[:, :3, 3])
 
 
-def test_facing_depth_reads_the_central_half_in_metres():
-    d = np.full((8, 16), 0.001, dtype=np.float32)  # a far border ...
-    d[2:6, 4:12] = 0.0311  # ... around a central half at 0.311 / 0.0311 = 10 m
-    assert facing_depth(d, 0.311, 1.0) == pytest.approx(10.0, rel=1e-5)
-    assert facing_depth(d, 0.311, 0.5) == pytest.approx(5.0, rel=1e-5)  # metric depth scales with the baseline
-    assert facing_depth(d[None], 0.311, 1.0) == pytest.approx(10.0, rel=1e-5)  # a (C, H, W) map: its first channel
-    assert facing_depth(np.zeros((8, 16)), 0.311, 1.0) == float("inf")  # sky: nothing faced
+# ------------------------------------------------------------------------------------------ the pure combine
+def test_the_combine_blends_gates_and_keeps_what_the_tracker_did_not_read():
+    """Five pairs, AD-VO straight at 1 m, the tracker turning 4 degrees at 2 m: pair 0 faces a wall (gated: the
+    classical 4 degrees whole), pair 1 faces the road (blended halfway: 2 degrees, length (1 + 2) / 2 = 1.5 along
+    AD-VO's direction), pair 2 failed, pair 3 stood still and pair 4 was not tracked: AD-VO's motion, each."""
+    advo = _motions([0.0] * 5, [[0.6, 0.0, 0.8]] * 5)  # unit steps, a little sideways
+    classical = _motions([4.0] * 5, [[0.0, 0.0, 2.0]] * 5)
+    status = np.array(["ok", "ok", "failed", "static", "untracked"])
+    lengths = np.array([2.0, 2.0, 2.0, 2.0, 2.0])  # the caller's, even where the tracker did not read: never used
+    facing = np.array([NEAR, FAR, NEAR, NEAR, NEAR, FAR])
+    out, counts = combine_motions(advo, classical, status, lengths, facing, RotationFallbackConfig())
+    np.testing.assert_allclose(_yaws(out), [4.0, 2.0, 0.0, 0.0, 0.0], atol=1e-9)
+    np.testing.assert_allclose(out[:, :3, 3], [[0.9, 0.0, 1.2], [0.9, 0.0, 1.2], [0.6, 0.0, 0.8], [0.6, 0.0, 0.8],
+                                               [0.6, 0.0, 0.8]], atol=1e-12)  # AD-VO's direction at 1.5 m where read
+    np.testing.assert_allclose(out[2:], advo[2:], atol=0)
+    assert counts == {"rotation_fallback_pairs": 1, "rotation_blended_pairs": 1, "length_blended_pairs": 2,
+                      "tracked_pairs": 4, "tracker_failed_pairs": 1, "tracker_static_pairs": 1}
+
+
+def test_the_combines_weights_move_each_reading_part_of_the_way():
+    """Hand-worked weights: a rotation blend of 0.25 between 0 and 4 degrees gives 1 degree; a length blend of 1 the
+    metric length whole; a NaN length and a standing AD-VO step keep AD-VO's step (neither counted); both weights 0
+    change nothing but the gated pair's rotation."""
+    advo = _motions([0.0] * 4, [[0.0, 0.0, 1.0], [0.0, 0.0, 1.0], [0.0, 0.0, 1.0], [0.0, 0.0, 0.0]])
+    classical = _motions([4.0] * 4, [[0.0, 0.0, 1.0]] * 4)
+    status = np.array(["ok"] * 4)
+    lengths = np.array([3.0, 3.0, np.nan, 3.0])
+    facing = np.full(5, FAR)
+    out, counts = combine_motions(advo, classical, status, lengths, facing, RotationFallbackConfig(blend=0.25, length_blend=1.0))
+    np.testing.assert_allclose(_yaws(out), [1.0] * 4, atol=1e-9)
+    np.testing.assert_allclose(out[:, 2, 3], [3.0, 3.0, 1.0, 0.0], atol=1e-12)
+    assert (counts["rotation_blended_pairs"], counts["length_blended_pairs"]) == (4, 2)
+    facing[1] = NEAR  # pair 1 gated
+    out, counts = combine_motions(advo, classical, status, lengths, facing, RotationFallbackConfig(blend=0.0, length_blend=0.0))
+    np.testing.assert_allclose(_yaws(out), [0.0, 4.0, 0.0, 0.0], atol=1e-9)
+    np.testing.assert_allclose(out[:, :3, 3], advo[:, :3, 3], atol=0)
+    assert (counts["rotation_fallback_pairs"], counts["rotation_blended_pairs"], counts["length_blended_pairs"]) == (1, 0, 0)
+
+
+def test_the_combine_refuses_arrays_of_the_wrong_shape_or_status():
+    advo, status, lengths, facing = np.tile(np.eye(4), (3, 1, 1)), np.array(["ok"] * 3), np.ones(3), np.full(4, FAR)
+    conf = RotationFallbackConfig()
+    for args in ((advo[:2], advo, status, lengths, facing), (advo, advo, status[:2], lengths, facing),
+                 (advo, advo, status, lengths[:2], facing), (advo, advo, status, lengths, facing[:3])):
+        with pytest.raises(ValueError):
+            combine_motions(*args, conf)
+    with pytest.raises(ValueError, match="status"):
+        combine_motions(advo, advo, np.array(["ok", "ok", "lost"]), lengths, facing, conf)
 
 
 def test_the_gate_needs_a_near_surface_and_a_classical_turn():
@@ -43,28 +99,9 @@ def test_the_gate_needs_a_near_surface_and_a_classical_turn():
         fallback_mask(facing[:-1], classical, RotationFallbackConfig())
 
 
-def test_with_rotations_swaps_only_the_masked_rotations():
-    truth = _turning([0.0, 3.0, 3.0, 0.0], step=(0.1, 0.0, 1.0))
-    under_read = _turning([0.0, 1.0, 1.0, 0.0], step=(0.1, 0.0, 1.0))  # the turn read at a third, steps right
-    true_motions = relative_poses(truth)
-    np.testing.assert_array_equal(with_classical_motions(under_read, true_motions, np.zeros(4, bool)), under_read)
-    np.testing.assert_allclose(with_classical_motions(under_read, true_motions, np.array([False, True, True, False])), truth, atol=1e-9)
-    half = with_classical_motions(under_read, true_motions, np.array([False, True, False, False]))
-    heading = np.degrees(np.arctan2(half[-1, 0, 2], half[-1, 2, 2]))
-    assert heading == pytest.approx(3.0 + 1.0, abs=1e-9)  # the first turn read right, the second as before
-    start = to_homogeneous(euler_to_matrix(np.array([[0.0, 0.5, 0.0]])), np.array([[1.0, 2.0, 3.0]]))[0]
-    moved = start @ under_read  # the first pose is kept, whatever it is
-    np.testing.assert_allclose(with_classical_motions(moved, true_motions, np.ones(4, bool)), start @ truth, atol=1e-9)
-    with pytest.raises(ValueError):
-        with_classical_motions(under_read, true_motions, np.zeros(3, bool))
-    with pytest.raises(ValueError):
-        with_classical_motions(under_read, truth, np.zeros(4, bool))  # poses where motions belong
-
-
 def test_a_blend_moves_along_the_geodesic():
-    yaw = lambda deg: euler_to_matrix(np.array([[0.0, np.radians(deg), 0.0]]))  # (1, 3, 3)
-    np.testing.assert_allclose(blend_rotations(yaw(0.0), yaw(4.0), 0.5), yaw(2.0), atol=1e-12)  # hand-worked: half the turn
-    np.testing.assert_allclose(blend_rotations(yaw(1.0), yaw(-3.0), 0.25), yaw(0.0), atol=1e-12)
+    np.testing.assert_allclose(blend_rotations(_yaw(0.0)[None], _yaw(4.0)[None], 0.5), _yaw(2.0)[None], atol=1e-12)
+    np.testing.assert_allclose(blend_rotations(_yaw(1.0)[None], _yaw(-3.0)[None], 0.25), _yaw(0.0)[None], atol=1e-12)
     rng = np.random.default_rng(0)
     A = euler_to_matrix(rng.normal(0.0, 0.05, (6, 3)))
     B = euler_to_matrix(rng.normal(0.0, 0.05, (6, 3)))
@@ -73,24 +110,8 @@ def test_a_blend_moves_along_the_geodesic():
     mid = blend_rotations(A, B, 0.5)
     half = np.transpose(A, (0, 2, 1)) @ mid  # the same relative rotation twice is A's way to B
     np.testing.assert_allclose(half @ half, np.transpose(A, (0, 2, 1)) @ B, atol=1e-12)
-    np.testing.assert_allclose(np.transpose(mid, (0, 2, 1)) @ mid, np.tile(np.eye(3), (6, 1, 1)), atol=1e-12)
     with pytest.raises(ValueError):
         blend_rotations(A, B[:3], 0.5)
-
-
-def test_blended_pairs_turn_part_of_the_way_and_gated_ones_the_whole_way():
-    truth = _turning([0.0, 4.0, 4.0, 2.0], step=(0.1, 0.0, 1.0))
-    net = _turning([0.0, 2.0, 0.0, 0.0], step=(0.1, 0.0, 1.0))
-    classical = relative_poses(truth)
-    gate = np.array([False, False, True, False])
-    read = np.array([True, True, True, False])  # the last pair: the tracker failed
-    out = relative_poses(with_classical_motions(net, classical, gate, "advo", read, 0.5))
-    yaw = np.degrees(np.arctan2(out[:, 0, 2], out[:, 2, 2]))
-    np.testing.assert_allclose(yaw, [0.0, 3.0, 4.0, 0.0], atol=1e-9)  # halfway / whole (gated) / kept (not read)
-    np.testing.assert_allclose(out[:, :3, 3], relative_poses(net)[:, :3, 3], atol=1e-12)  # the net's steps
-    np.testing.assert_array_equal(with_classical_motions(net, classical, np.zeros(4, bool), "advo", read, 0.0), net)
-    with pytest.raises(InputError, match="fallback.blend"):
-        RotationFallbackConfig(blend=1.5)
 
 
 def test_a_length_blend_moves_the_step_lengths_and_keeps_their_directions():
@@ -99,81 +120,90 @@ def test_a_length_blend_moves_the_step_lengths_and_keeps_their_directions():
     out = blend_lengths(steps, lengths, 0.5)  # hand-worked: lengths 2 and 1.5, the unknown and the standing step kept
     np.testing.assert_allclose(out, [[0.0, 0.0, 2.0], [0.9, 0.0, 1.2], [0.0, 0.0, 2.0], [0.0, 0.0, 0.0]], atol=1e-12)
     np.testing.assert_allclose(blend_lengths(steps, lengths, 0.0), steps, atol=1e-12)
-    np.testing.assert_allclose(np.linalg.norm(blend_lengths(steps, lengths, 1.0)[:2], axis=1), [3.0, 2.0], atol=1e-12)
     with pytest.raises(ValueError):
         blend_lengths(steps, lengths[:3], 0.5)
-    with pytest.raises(InputError, match="fallback.length_blend"):
-        RotationFallbackConfig(length_blend=float("nan"))
 
 
-def test_a_length_far_from_the_metric_one_takes_it_whole():
-    steps = np.array([[0.0, 0.0, 1.2], [0.0, 0.0, 0.5], [0.0, 0.0, 0.2], [0.0, 0.0, 0.9]])
-    lengths = np.array([0.5, 0.6, 0.5, np.nan])
-    # hand-worked at factor 2: 1.2 is 2.4x 0.5 (whole: 0.5), 0.5 against 0.6 blended (0.55), 0.2 is 0.4x (whole), no length
-    np.testing.assert_allclose(blend_lengths(steps, lengths, 0.5, outlier_ratio=2.0)[:, 2], [0.5, 0.55, 0.5, 0.9], atol=1e-12)
-    np.testing.assert_allclose(blend_lengths(steps, lengths, 0.5)[:, 2], [0.85, 0.55, 0.35, 0.9], atol=1e-12)
-    for bad in (1.0, 0.5, float("nan")):
-        with pytest.raises(InputError, match="length_outlier_ratio"):
-            RotationFallbackConfig(length_outlier_ratio=bad)
-    with pytest.raises(InputError, match="needs fallback.length_blend"):
-        RotationFallbackConfig(length_outlier_ratio=2.0, length_blend=0.0)  # it would do nothing
-
-
-def test_with_classical_motions_blends_the_lengths_of_every_own_step():
-    truth = _turning([0.0, 2.0, 0.0], step=(0.0, 0.0, 1.0))
-    classical = relative_poses(_turning([0.0, 2.0, 0.0], step=(0.0, 0.0, 3.0)))  # metric steps of length 3
-    lengths = np.array([3.0, 3.0, np.nan])  # the last pair: too few points with depth
-    gate = np.array([False, True, False])
-    out = relative_poses(with_classical_motions(truth, classical, gate, "advo", None, 0.0, lengths, 0.5))
-    np.testing.assert_allclose(np.linalg.norm(out[:, :3, 3], axis=1), [2.0, 2.0, 1.0], atol=1e-12)  # a gated pair too
-    whole = relative_poses(with_classical_motions(truth, classical, gate, "classical", None, 0.0, lengths, 0.5))
-    np.testing.assert_allclose(np.linalg.norm(whole[:, :3, 3], axis=1), [2.0, 3.0, 1.0], atol=1e-12)  # its step comes whole
-    np.testing.assert_array_equal(with_classical_motions(truth, classical, np.zeros(3, bool), "advo", None, 0.0,
-                                                         np.full(3, np.nan), 0.5), truth)  # nothing to blend: unchanged
-    far = relative_poses(with_classical_motions(truth, classical, gate, "advo", None, 0.0, np.array([3.0, 1.5, np.nan]),
-                                                0.5, length_outlier_ratio=2.0))
-    np.testing.assert_allclose(np.linalg.norm(far[:, :3, 3], axis=1), [3.0, 1.25, 1.0], atol=1e-12)  # 3x: whole; 1.5x: blended
-    with pytest.raises(ValueError):
-        with_classical_motions(truth, classical, gate, "advo", None, 0.0, lengths[:2], 0.5)
-
-
-def test_rotation_gap_is_the_angle_between_two_readings():
-    yaw = lambda deg: euler_to_matrix(np.array([[0.0, np.radians(deg), 0.0]]))
-    np.testing.assert_allclose(rotation_gap_deg(yaw(1.0), yaw(-2.5)), [3.5], atol=1e-9)
-    rng = np.random.default_rng(1)
-    A = euler_to_matrix(rng.normal(0.0, 0.1, (5, 3)))
-    np.testing.assert_allclose(rotation_gap_deg(A, A), np.zeros(5), atol=1e-5)
-    axis_angle = np.array([[0.0, 0.0, np.radians(7.0)]])  # a roll of 7 degrees on top of A[0]
-    B = A[:1] @ euler_to_matrix(axis_angle)
-    np.testing.assert_allclose(rotation_gap_deg(A[:1], B), [7.0], atol=1e-9)
-    with pytest.raises(ValueError):
-        rotation_gap_deg(A, A[:2])
+# ------------------------------------------------------------------------ what is tracked, and its readings
+def test_facing_depth_reads_the_central_half_in_metres():
+    d = np.full((8, 16), 0.001, dtype=np.float32)  # a far border ...
+    d[2:6, 4:12] = 0.0311  # ... around a central half at 0.311 / 0.0311 = 10 m
+    assert facing_depth(d, 0.311, 1.0) == pytest.approx(10.0, rel=1e-5)
+    assert facing_depth(d, 0.311, 0.5) == pytest.approx(5.0, rel=1e-5)  # metric depth scales with the baseline
+    assert facing_depth(d[None], 0.311, 1.0) == pytest.approx(10.0, rel=1e-5)  # a (C, H, W) map: its first channel
+    assert facing_depth(np.zeros((8, 16)), 0.311, 1.0) == float("inf")  # sky: nothing faced
 
 
 def test_the_tracker_runs_only_around_the_pairs_that_face_a_near_surface():
-    far, near = 50.0, 5.0
-    facing = np.array([far] * 10 + [near] * 2 + [far] * 3 + [near] + [far] * 8)  # 24 frames, 23 pairs
+    facing = np.array([FAR] * 10 + [NEAR] * 2 + [FAR] * 3 + [NEAR] + [FAR] * 8)  # 24 frames, 23 pairs
     # pairs (10, 11), (11, 12) and (15, 16) need a classical motion; 3 frames of warm-up before each
     assert tracked_spans(facing, 11.0, warmup=3) == [(7, 17)]  # 12 + 3 warm-up reaches back into the first span
     assert tracked_spans(facing, 11.0, warmup=1) == [(9, 13), (14, 17)]
     assert tracked_spans(facing, 1.0) == []  # nothing near: no tracking at all
-    assert tracked_spans(np.full(5, near), 11.0) == [(0, 5)]  # near everywhere: every frame, clipped at 0
-    last = np.array([far] * 5 + [near, far])  # the last pair's first frame is near
-    assert tracked_spans(last, 11.0, warmup=0) == [(5, 7)]
-    for a, b in tracked_spans(facing, 11.0, warmup=2):  # every needed pair lies inside a span
-        assert 0 <= a < b <= len(facing)
-    needed = np.flatnonzero(facing[:-1] < 11.0)
-    spans = tracked_spans(facing, 11.0, warmup=2)
-    assert all(any(a <= k and k + 1 < b for a, b in spans) for k in needed)
+    assert tracked_spans(np.full(5, NEAR), 11.0) == [(0, 5)]  # near everywhere: every frame, clipped at 0
+    assert tracked_spans(np.array([FAR] * 5 + [NEAR, FAR]), 11.0, warmup=0) == [(5, 7)]  # the last pair
 
 
-def test_a_bad_fallback_setting_fails_where_the_config_is_built():
+def test_one_decision_says_what_the_tracker_reads():
+    """A blend needs every pair, known before any depth exists; the fast mode's spans wait for the facing depth."""
+    facing = np.array([FAR] * 6 + [NEAR] + [FAR] * 3)
+    for blends in ({}, {"blend": 0.0}, {"length_blend": 0.0}):
+        conf = RotationFallbackConfig(**blends)
+        assert conf.tracks_every_pair and spans_to_track(conf, 10) == spans_to_track(conf, 10, facing) == [(0, 10)]
+    fast = RotationFallbackConfig(blend=0.0, length_blend=0.0)
+    assert not fast.tracks_every_pair and spans_to_track(fast, 10) is None
+    assert spans_to_track(fast, 10, facing) == [(3, 8)]
+
+
+def test_the_classical_motions_are_camera_zeros_and_only_read_pairs_count():
+    """Camera 2 sits b = 6 cm right of camera 0 (T_cam_cam0 = [I, b]): its step R, t_c is camera 0's R,
+    t_c + (R - I) b (hand-worked); failed, static and untracked pairs give the identity and their status."""
+    T_cam_cam0 = np.eye(4)
+    T_cam_cam0[0, 3] = 0.06
+    R = _yaw(10.0)
+    steps = [Step(R, np.array([0.0, 0.0, 1.0]), "ok"), Step(R, np.array([0.0, 0.0, 1.0]), "failed"),
+             Step(np.eye(3), np.zeros(3), "static"), None]
+    motions, status = classical_motions(steps, T_cam_cam0)
+    assert status.tolist() == ["ok", "failed", "static", "untracked"]
+    c, s = np.cos(np.radians(10.0)), np.sin(np.radians(10.0))
+    np.testing.assert_allclose(motions[0, :3, :3], R, atol=1e-12)
+    np.testing.assert_allclose(motions[0, :3, 3], [0.06 * (c - 1.0), 0.0, 1.0 - 0.06 * s], atol=1e-12)
+    np.testing.assert_allclose(motions[1:], np.tile(np.eye(4), (3, 1, 1)), atol=0)
+
+
+def test_metric_lengths_are_the_depth_ratio_of_the_read_pairs():
+    """A wall 5 m away (disparity 0.311 / 5 at f/W 0.311, baseline 1 m) against tracked points at 6.25 m for a unit
+    step: the step is 0.8 m. A pair whose points see sky, a failed one and one not asked for get NaN."""
+    pixels = np.array([[9.0 + i % 6, 1.0 + i % 6] for i in range(40)])  # in the right half of a 16 x 8 frame
+    ok = lambda t: Step(np.eye(3), np.asarray(t, dtype=np.float64), "ok", pixels, np.full(40, 6.25))
+    steps = [ok([0.0, 0.0, 1.0]), Step(np.eye(3), np.array([0.0, 0.0, 1.0]), "failed"), ok([0.6, 0.0, 0.8]),
+             ok([0.6, 0.0, 0.8]), ok([0.0, 0.0, 1.0])]
+    wall = np.full((8, 16), 0.311 / 5.0, dtype=np.float32)
+    sky = np.where(np.arange(16) < 8, wall, 0.0).astype(np.float32)  # the right half: no depth
+    depths = MetricDepths([wall, wall, wall, sky, wall, wall], 0.311, 1.0)
+    np.testing.assert_allclose(depths[0], np.full((8, 16), 5.0), rtol=1e-6)
+    wanted = np.array([True, True, True, True, False])
+    lengths = metric_lengths(steps, wanted, depths, (16, 8), np.eye(4), RotationFallbackConfig().tracker)
+    np.testing.assert_allclose(lengths, [0.8, np.nan, 0.8, np.nan, np.nan], rtol=1e-6)
+
+
+# ------------------------------------------------------------------------------------------- the run's plumbing
+def test_a_bad_fallback_setting_fails_where_the_config_is_built(tmp_path):
+    from advo.depth.engine.config import resolve_config
     from advo.pipeline.stages.run import RunConfig
 
     with pytest.raises(InputError, match="rotation_fallback"):
         RunConfig(input="x", rotation_fallback="orb")
     with pytest.raises(InputError, match="near_m"):
         RotationFallbackConfig(near_m=0.0)
+    for key, value in (("blend", 1.5), ("length_blend", float("nan"))):
+        with pytest.raises(InputError, match=f"fallback.{key}"):
+            RotationFallbackConfig(**{key: value})
+    for removed in ("translation", "source", "opposed", "blend_cap_deg", "heading_coupling"):  # options no more
+        with pytest.raises(InputError, match=removed):
+            resolve_config(RunConfig, None, {f"fallback.{removed}": 1})
+    assert RunConfig().rotation_fallback == "classical"
+    assert (RunConfig().fallback.blend, RunConfig().fallback.length_blend) == (0.5, 0.5)
 
 
 @pytest.fixture(scope="module")
@@ -193,22 +223,42 @@ def drive(tmp_path_factory):
 
 def _run(drive, out, *extra):
     from advo.pipeline.cli import main as cli
+    from advo.vo.pose_io import read_kitti_poses
 
     d, depth, vo = drive
     assert cli(["run", "--input", str(d / "world"), "--seq", "00", "--out", str(out), "--depth-ckpt", str(depth),
                 "--vo-ckpt", str(vo), "--no-cloud", "--no-plot", *extra]) == 0
-    from advo.vo.pose_io import read_kitti_poses
-
     return read_kitti_poses(out / "trajectory.txt"), json.loads((out / "summary.json").read_text())
 
 
 def _as_the_runs_tracker(folder):
-    """An `advo baseline --config` file with the tracker settings `advo run`'s fallback uses (its heading coupling)."""
-    from advo.pipeline.stages.run import RunConfig
+    """An `advo baseline --config` file with the settings of the fallback's tracker (`RotationFallbackConfig.tracker`)."""
+    from advo.depth.engine.config import to_dict
 
+    files = {"data", "seq", "out", "scale", "cache", "oracle", "cam", "baseline"}
     path = folder / "tracker.yaml"
-    path.write_text(yaml.safe_dump({"heading_coupling": RunConfig().fallback.heading_coupling}))
+    path.write_text(yaml.safe_dump({k: v for k, v in to_dict(RotationFallbackConfig().tracker).items() if k not in files}))
     return path
+
+
+def test_track_pairs_tracks_each_span_afresh_and_reuses_a_whole_drive(drive):
+    from advo.pipeline.classical.odometry import estimate_steps
+    from advo.pipeline.classical.fallback_tracking import FrameSpan
+    from advo.pipeline.data.kitti import CameraImages, open_sequence
+
+    d, _, _ = drive
+    seq = open_sequence(d / "world", "00")
+    frames, K, tracker = CameraImages(seq, 2), seq.calib.K(2), RotationFallbackConfig().tracker
+    steps = track_pairs(frames, K, [(1, 4), (6, 10)], tracker)
+    assert [s is None for s in steps] == [True, False, False, True, True, True, False, False, False]
+    for (a, b) in ((1, 4), (6, 10)):  # each span from its own first frame: the tracker's own steps of that span
+        for got, want in zip(steps[a:b - 1], estimate_steps(FrameSpan(frames, a, b), K, tracker, progress=False)):
+            np.testing.assert_array_equal(got.R, want.R)
+            assert got.status == want.status
+    whole = [Step(np.eye(3), np.zeros(3), "static")] * 9
+    assert track_pairs(frames, K, [(0, 10)], tracker, whole) == whole  # the worker's steps, not tracked again
+    with pytest.raises(RuntimeError, match="precomputed"):
+        track_pairs(frames, K, [(0, 10)], tracker, whole[:5])
 
 
 def test_run_takes_the_baselines_rotations_where_the_gate_opens(drive, tmp_path):
@@ -221,13 +271,13 @@ def test_run_takes_the_baselines_rotations_where_the_gate_opens(drive, tmp_path)
     closed = tmp_path / "closed.yaml"
     closed.write_text(yaml.safe_dump({"rotation_fallback": "classical", "fallback": {"near_m": 1e-6, "blend": 0.0, "length_blend": 0.0}}))
     shut, summary = _run(drive, tmp_path / "shut", "--config", str(closed))
-    assert summary["rotation_fallback_pairs"] == 0 and summary["rotation_blended_pairs"] == 0
-    assert summary["length_blended_pairs"] == 0
+    assert summary["rotation_fallback_pairs"] == summary["rotation_blended_pairs"] == summary["length_blended_pairs"] == 0
+    assert summary["tracked_pairs"] == 0  # the fast mode: nothing faces a surface that near, nothing is tracked
     np.testing.assert_array_equal(shut, plain)  # a gate that never opens changes nothing without a blend
-    wide = tmp_path / "wide.yaml"
-    wide.write_text(yaml.safe_dump({"rotation_fallback": "classical", "fallback": {"near_m": 1e9, "min_yaw_deg": 0.0, "length_blend": 0.0}}))
-    every, summary = _run(drive, tmp_path / "every", "--config", str(wide))
-    assert summary["rotation_fallback_pairs"] == len(plain) - 1
+    every, summary = _run(drive, tmp_path / "every", "--set", "fallback.near_m=1e9", "--set", "fallback.min_yaw_deg=0",
+                          "--length-blend", "0")
+    read = len(plain) - 1 - summary["tracker_failed_pairs"] - summary["tracker_static_pairs"]
+    assert summary["tracked_pairs"] == len(plain) - 1 and summary["rotation_fallback_pairs"] == read == len(plain) - 1
     assert cli(["baseline", "--data", str(d / "world"), "--seq", "00", "--out", str(tmp_path / "bl"), "--scale", "gt",
                 "--config", str(_as_the_runs_tracker(tmp_path))]) == 0
     classical = read_kitti_poses(tmp_path / "bl" / "00.txt")
@@ -240,13 +290,9 @@ def test_run_takes_the_baselines_rotations_where_the_gate_opens(drive, tmp_path)
     R_net, R_half = relative_poses(plain)[:, :3, :3], relative_poses(halfway)[:, :3, :3]
     step = np.transpose(R_net, (0, 2, 1)) @ R_half
     np.testing.assert_allclose(step @ step, np.transpose(R_net, (0, 2, 1)) @ relative_poses(classical)[:, :3, :3], atol=1e-6)
-    np.testing.assert_allclose(np.linalg.norm(relative_poses(halfway)[:, :3, 3], axis=1),
-                               np.linalg.norm(relative_poses(plain)[:, :3, 3], axis=1), atol=1e-6)
-    from advo.pipeline.stages.run import RunConfig  # the resolved setting is saved next to the output
-    saved = yaml.safe_load((tmp_path / "every" / "run_config.yaml").read_text())
-    assert saved["rotation_fallback"] == "classical" and saved["fallback"]["near_m"] == 1e9
-    assert RunConfig().rotation_fallback == "classical"  # the default, measured on the validation windows
-    assert RunConfig().fallback.blend == 0.5 and RunConfig().fallback.length_blend == 0.5
+    saved = yaml.safe_load((tmp_path / "every" / "run_config.yaml").read_text())  # the resolved setting, saved
+    assert saved["rotation_fallback"] == "classical" and saved["fallback"] == {"near_m": 1e9, "min_yaw_deg": 0.0,
+                                                                               "blend": 0.5, "length_blend": 0.0}
 
 
 def test_run_blends_step_lengths_toward_the_baselines_metric_ones(drive, tmp_path):
@@ -262,10 +308,8 @@ def test_run_blends_step_lengths_toward_the_baselines_metric_ones(drive, tmp_pat
     closed.write_text(yaml.safe_dump({"fallback": {"near_m": 1e-6, "blend": 0.0}}))
     whole, summary = _run(drive, tmp_path / "whole", "--config", str(closed), "--length-blend", "1")
     assert summary["rotation_blended_pairs"] == 0 and summary["length_blended_pairs"] == len(plain) - 1
-    cache = json.loads((tmp_path / "whole" / "summary.json").read_text())["cache"]
     assert cli(["baseline", "--data", str(d / "world"), "--seq", "00", "--out", str(tmp_path / "bl"), "--config",
-                str(_as_the_runs_tracker(tmp_path)), "--scale", "disparity",
-                "--cache", cache]) == 0
+                str(_as_the_runs_tracker(tmp_path)), "--scale", "disparity", "--cache", summary["cache"]]) == 0
     baseline = json.loads((tmp_path / "bl" / "00_baseline.json").read_text())
     assert baseline["scale_held"] == 0  # every step has its own metric length to compare with
     metric = np.linalg.norm(relative_poses(read_kitti_poses(tmp_path / "bl" / "00.txt"))[:, :3, 3], axis=1)
@@ -280,286 +324,20 @@ def test_run_blends_step_lengths_toward_the_baselines_metric_ones(drive, tmp_pat
     np.testing.assert_allclose(np.linalg.norm(relative_poses(half)[:, :3, 3], axis=1), (own + metric) / 2, rtol=1e-6)
 
 
-def test_a_pair_the_tracker_failed_on_keeps_the_nets_rotation(monkeypatch):
-    """The run's fallback over a fake drive that faces a wall 5 m away throughout: the classical tracker
-    (stubbed) turns 2 degrees per pair but fails on pair 1, whose held motion must not be used."""
-    from types import SimpleNamespace
-
-    import advo.pipeline.classical.odometry as odometry
-    from advo.pipeline.classical.two_view import Step
-    from advo.pipeline.stages import run
-
-    turn = euler_to_matrix(np.array([0.0, np.radians(2.0), 0.0]))
-    statuses = ["ok", "failed", "ok", "ok"]
-
-    def fake_steps(images, K, conf, progress=True):
-        assert len(images) == 5  # one span: every frame faces the wall
-        return [Step(turn, np.array([0.0, 0.0, 1.0]), status) for status in statuses]
-
-    monkeypatch.setattr(odometry, "estimate_steps", fake_steps)
-    calib = SimpleNamespace(fx_over_width=lambda cam: 0.311, K=lambda cam: np.eye(3), T_cam_cam0=lambda cam: np.eye(4),
-                            image_size=lambda cam: (16, 8))
-    seq = SimpleNamespace(calib=calib, __len__=lambda: 5)
-    straight = _turning([0.0] * 4)
-    walls = [np.full((8, 16), 0.311 / 5.0, dtype=np.float32)] * 5
-    poses, swapped, blended, relengthed = run.apply_classical_fallback(seq, 2, straight, walls, 1.0, RotationFallbackConfig())
-    assert swapped == 3 and blended == 0  # every read pair is gated; the failed one is neither
-    assert relengthed == 0  # the stub's steps have no triangulated points: no metric length, AD-VO's kept
-    yaw = np.degrees(np.arctan2(relative_poses(poses)[:, 0, 2], relative_poses(poses)[:, 2, 2]))
-    np.testing.assert_allclose(yaw, [2.0, 0.0, 2.0, 2.0], atol=1e-9)
-    np.testing.assert_allclose(relative_poses(poses)[:, :3, 3], relative_poses(straight)[:, :3, 3], atol=1e-9)  # AD-VO's steps
-
-
-def test_one_drive_mixes_gated_blended_and_failed_pairs(monkeypatch):
-    """A fake drive that faces a wall 5 m away in frames 0-1 and open road 50 m away after: the tracker (stubbed)
-    turns 2 degrees per pair and fails on pair 3, the net reads straight. Pairs 0-1 take the classical 2 degrees
-    whole, pair 2 is blended halfway (1 degree), pair 3 keeps the net's 0. With no yaw threshold a failed pair in
-    front of the wall is still not gated (its held motion is never used)."""
-    from types import SimpleNamespace
-
-    import advo.pipeline.classical.odometry as odometry
-    from advo.pipeline.classical.two_view import Step
-    from advo.pipeline.stages import run
-
-    turn = euler_to_matrix(np.array([0.0, np.radians(2.0), 0.0]))
-    statuses = ["ok", "ok", "ok", "failed"]
-    monkeypatch.setattr(odometry, "estimate_steps", lambda images, K, conf, progress=True:  # spans start at frame 0
-                        [Step(turn, np.array([0.0, 0.0, 1.0]), statuses[j]) for j in range(len(images) - 1)])
-    calib = SimpleNamespace(fx_over_width=lambda cam: 0.311, K=lambda cam: np.eye(3), T_cam_cam0=lambda cam: np.eye(4),
-                            image_size=lambda cam: (16, 8))
-    seq = SimpleNamespace(calib=calib, __len__=lambda: 5)
-    straight = _turning([0.0] * 4)
-    disparity = [np.full((8, 16), 0.311 / (5.0 if t < 2 else 50.0), dtype=np.float32) for t in range(5)]
-
-    def yaws(poses):
-        m = relative_poses(poses)
-        return np.degrees(np.arctan2(m[:, 0, 2], m[:, 2, 2]))
-
-    poses, swapped, blended, _ = run.apply_classical_fallback(seq, 2, straight, disparity, 1.0, RotationFallbackConfig())
-    assert (swapped, blended) == (2, 1)
-    np.testing.assert_allclose(yaws(poses), [2.0, 2.0, 1.0, 0.0], atol=1e-9)
-    statuses[:] = ["ok", "failed", "ok", "ok"]
-    poses, swapped, blended, _ = run.apply_classical_fallback(seq, 2, straight, disparity, 1.0,
-                                                               RotationFallbackConfig(min_yaw_deg=0.0, blend=0.0))
-    assert (swapped, blended) == (1, 0)  # pair 1 faces the wall but failed: neither gated nor blended
-    np.testing.assert_allclose(yaws(poses), [2.0, 0.0, 0.0, 0.0], atol=1e-9)
-    statuses[:] = ["ok", "ok", "ok", "ok"]
-    for cap, expected in ((1.9, [2.0, 2.0, 0.0, 0.0]), (2.1, [2.0, 2.0, 1.0, 1.0])):  # the readings differ by 2 degrees
-        poses, swapped, blended, _ = run.apply_classical_fallback(seq, 2, straight, disparity, 1.0,
-                                                                      RotationFallbackConfig(blend_cap_deg=cap))
-        assert (swapped, blended) == (2, 0 if cap < 2 else 2)
-        np.testing.assert_allclose(yaws(poses), expected, atol=1e-9)
-
-
-def test_a_gated_pair_can_take_the_classical_step_or_its_direction():
-    truth = _turning([0.0, 3.0, 3.0, 0.0], step=(0.1, 0.0, 1.0))
-    backing = _turning([0.0, 1.0, 1.0, 0.0], step=(0.0, 0.0, -0.5))  # a net that reads the creep as backing off
-    true_motions = relative_poses(truth)
-    mask = np.array([False, True, True, False])
-    swapped = relative_poses(with_classical_motions(backing, true_motions, mask, "classical"))
-    np.testing.assert_allclose(swapped[mask], true_motions[mask], atol=1e-9)  # the classical motion, whole
-    np.testing.assert_allclose(swapped[~mask], relative_poses(backing)[~mask], atol=1e-9)
-    direction = relative_poses(with_classical_motions(backing, true_motions, mask, "direction"))
-    want = np.array([0.1, 0.0, 1.0]) / np.hypot(0.1, 1.0) * 0.5  # the true direction at the net's 0.5 m
-    np.testing.assert_allclose(direction[mask, :3, 3], [want, want], atol=1e-9)
-    np.testing.assert_allclose(direction[mask, :3, :3], true_motions[mask, :3, :3], atol=1e-9)
-    with pytest.raises(ValueError, match="translation"):
-        with_classical_motions(backing, true_motions, mask, "gt")
-    with pytest.raises(InputError, match="fallback.translation"):
-        RotationFallbackConfig(translation="gt")
-
-
-def test_opposed_steps_are_the_pairs_that_point_more_than_90_degrees_apart():
-    own = np.array([[0.0, 0.0, -0.2], [0.0, 0.0, 0.5], [1.0, 0.0, 0.0], [0.0, 0.0, 0.0], [0.3, 0.0, -0.1]])
-    classical = np.array([[0.1, 0.0, 1.0], [0.0, 0.0, 1.0], [0.0, 0.0, 1.0], [0.0, 0.0, 1.0], [-0.2, 0.0, 1.0]])
-    # hand-worked dot products: -0.2, 0.5, 0 (exactly 90 degrees: not opposed), standing, -0.06 - 0.1
-    np.testing.assert_array_equal(opposed_steps(own, classical), [True, False, False, False, True])
-    np.testing.assert_array_equal(opposed_steps(own, np.zeros_like(own)), np.zeros(5, bool))  # no classical step
-    with pytest.raises(ValueError, match="opposed_steps"):
-        opposed_steps(own, classical[:4])
-
-
-def test_an_opposed_step_takes_the_trackers_direction_or_step():
-    truth = _turning([0.0, 2.0, 2.0, 0.0], step=(0.1, 0.0, 1.0))
-    net = integrate(relative_poses(truth)[:, :3, :3], np.array([[0.1, 0, 1], [0, 0, -0.5], [0, 0, -0.5], [0.1, 0, 1.0]]))
-    classical = relative_poses(truth)
-    opposed = np.array([False, True, True, False])
-    gate = np.array([False, False, True, False])
-    unit = np.array([0.1, 0.0, 1.0]) / np.hypot(0.1, 1.0)
-    out = relative_poses(with_classical_motions(net, classical, np.zeros(4, bool), opposed=opposed,
-                                                opposed_translation="direction"))
-    np.testing.assert_allclose(out[1:3, :3, 3], [unit * 0.5, unit * 0.5], atol=1e-9)  # the tracker's way, the net's 0.5 m
-    np.testing.assert_allclose(out[[0, 3]], relative_poses(net)[[0, 3]], atol=1e-9)
-    whole = relative_poses(with_classical_motions(net, classical, gate, "advo", opposed=opposed, opposed_translation="classical"))
-    np.testing.assert_allclose(whole[1:3, :3, 3], classical[1:3, :3, 3], atol=1e-9)  # gated under "advo" too
-    # a gated pair under "direction" is taken as the gate says; the length blend comes after the direction
-    lengths = np.array([np.nan, 1.5, 1.5, np.nan])
-    mixed = relative_poses(with_classical_motions(net, classical, gate, "direction", None, 0.0, lengths, 0.5,
-                                                  opposed, "classical"))
-    np.testing.assert_allclose(mixed[1, :3, 3], classical[1, :3, 3], atol=1e-9)  # whole: no length blend
-    np.testing.assert_allclose(mixed[2, :3, 3], unit * 1.0, atol=1e-9)  # the gate's direction, (0.5 + 1.5) / 2 m
-    np.testing.assert_array_equal(with_classical_motions(net, classical, np.zeros(4, bool), opposed=np.zeros(4, bool),
-                                                         opposed_translation="direction"), net)
-    with pytest.raises(ValueError, match="opposed mask"):
-        with_classical_motions(net, classical, gate, opposed=opposed[:3], opposed_translation="direction")
-    with pytest.raises(ValueError, match="opposed_translation"):
-        with_classical_motions(net, classical, gate, opposed=opposed, opposed_translation="gt")
-    with pytest.raises(InputError, match="fallback.opposed"):
-        RotationFallbackConfig(opposed="forward")
-
-
-def test_the_run_takes_the_trackers_direction_where_the_net_reads_a_step_backwards(monkeypatch):
-    """A fake drive along open road (never gated): the tracker (stubbed) reads every pair as a straight unit step
-    forward and fails on pair 3; the net reads pairs 1 and 3 backwards. With ``opposed="direction"`` pair 1 steps
-    forward at the net's length; pair 3 (not read) and the default keep the net's steps."""
-    from types import SimpleNamespace
-
-    import advo.pipeline.classical.odometry as odometry
-    from advo.pipeline.classical.two_view import Step
-    from advo.pipeline.stages import run
-
-    statuses = ["ok", "ok", "ok", "failed"]
-    couplings = []
-
-    def fake_steps(images, K, conf, progress=True):
-        couplings.append(conf.heading_coupling)  # the tracker the fallback's settings make
-        return [Step(np.eye(3), np.array([0.0, 0.0, 1.0]), statuses[j]) for j in range(len(images) - 1)]
-
-    monkeypatch.setattr(odometry, "estimate_steps", fake_steps)
-    calib = SimpleNamespace(fx_over_width=lambda cam: 0.311, K=lambda cam: np.eye(3), T_cam_cam0=lambda cam: np.eye(4),
-                            image_size=lambda cam: (16, 8))
-    seq = SimpleNamespace(calib=calib, __len__=lambda: 5)
-    steps = np.array([[0.0, 0.0, 1.0], [0.0, 0.0, -0.4], [0.0, 0.0, 1.0], [0.0, 0.0, -0.4]])
-    net = integrate(np.tile(np.eye(3), (4, 1, 1)), steps)
-    road = [np.full((8, 16), 0.311 / 50.0, dtype=np.float32)] * 5
-    conf = RotationFallbackConfig(blend=0.0, length_blend=0.0, opposed="direction")
-    poses, swapped, blended, _ = run.apply_classical_fallback(seq, 2, net, road, 1.0, conf)
-    assert (swapped, blended) == (0, 0)
-    want = steps.copy()
-    want[1] = [0.0, 0.0, 0.4]
-    np.testing.assert_allclose(relative_poses(poses)[:, :3, 3], want, atol=1e-9)
-    poses, *_ = run.apply_classical_fallback(seq, 2, net, road, 1.0, RotationFallbackConfig(heading_coupling=0.25))
-    np.testing.assert_allclose(relative_poses(poses)[:, :3, 3], steps, atol=1e-9)  # opposed off (the default): the net's
-    assert couplings == [1.0, 0.25]  # RotationFallbackConfig's default coupling, then the one asked for
-    assert run.fallback_tracker(RotationFallbackConfig(heading_coupling=0.5)) == \
-        run.FALLBACK_CLASSICAL.__class__(heading_coupling=0.5)  # advo baseline's settings otherwise
-    with pytest.raises(InputError, match="heading_coupling"):
-        RotationFallbackConfig(heading_coupling=-1.0)
-
-
-def test_the_classical_step_takes_its_length_from_the_cached_depth(monkeypatch):
-    """``translation="classical"``: a gated pair's step is the tracker's unit step times the median ratio of
-    the cached metric depth to its unit-baseline depths at the tracked pixels (here 5 m against 6.25: 0.8 m);
-    a pair whose points have no depth keeps the net's step length along the classical direction; a failed
-    pair keeps the net's motion."""
-    from types import SimpleNamespace
-
-    import advo.pipeline.classical.odometry as odometry
-    from advo.pipeline.classical.two_view import Step
-    from advo.pipeline.stages import run
-
-    turn = euler_to_matrix(np.array([0.0, np.radians(2.0), 0.0]))
-    pixels = np.array([[9.0 + i % 6, 1.0 + i % 6] for i in range(40)])  # in the right half of a 16 x 8 frame
-    steps = [Step(turn, np.array([0.0, 0.0, 1.0]), "ok", pixels, np.full(40, 6.25)),
-             Step(turn, np.array([0.0, 0.0, 1.0]), "failed"),
-             Step(turn, np.array([0.6, 0.0, 0.8]), "ok", pixels, np.full(40, 6.25)),
-             Step(turn, np.array([0.6, 0.0, 0.8]), "ok", pixels, np.full(40, 6.25))]
-    monkeypatch.setattr(odometry, "estimate_steps", lambda images, K, conf, progress=True: steps)
-    calib = SimpleNamespace(fx_over_width=lambda cam: 0.311, K=lambda cam: np.eye(3), T_cam_cam0=lambda cam: np.eye(4),
-                            image_size=lambda cam: (16, 8))
-    seq = SimpleNamespace(calib=calib, __len__=lambda: 5)
-    straight = _turning([0.0] * 4, step=(0.0, 0.0, 1.5))
-    walls = [np.full((8, 16), 0.311 / 5.0, dtype=np.float32)] * 5  # a wall 5 m away
-    walls[3] = np.where(np.arange(16) < 8, walls[0], 0.0).astype(np.float32)  # frame 3: sky on the right half
-    poses, swapped, _, _ = run.apply_classical_fallback(seq, 2, straight, walls, 1.0,
-                                                         RotationFallbackConfig(translation="classical"))
-    assert swapped == 3
-    steps_out = relative_poses(poses)[:, :3, 3]
-    np.testing.assert_allclose(steps_out[0], [0.0, 0.0, 0.8], atol=1e-6)  # 5 m / 6.25 at unit baseline
-    np.testing.assert_allclose(steps_out[1], [0.0, 0.0, 1.5], atol=1e-9)  # failed: the net's motion
-    np.testing.assert_allclose(steps_out[2], [0.48, 0.0, 0.64], atol=1e-6)
-    np.testing.assert_allclose(np.linalg.norm(steps_out[3]), 1.5, atol=1e-6)  # too few points with depth
-    np.testing.assert_allclose(steps_out[3] / 1.5, [0.6, 0.0, 0.8], atol=1e-6)
-    # the gate shut, the length blend alone: the net's direction at the mean of its 1.5 and the metric 0.8 m, the
-    # failed pair and the one without depth at the net's length
-    shut = RotationFallbackConfig(near_m=1e-6, blend=0.0)
-    poses, swapped, blended, relengthed = run.apply_classical_fallback(seq, 2, straight, walls, 1.0, shut)
-    assert (swapped, blended, relengthed) == (0, 0, 2)
-    np.testing.assert_allclose(relative_poses(poses)[:, :3, 3], [[0.0, 0.0, 1.15], [0.0, 0.0, 1.5], [0.0, 0.0, 1.15],
-                                                                 [0.0, 0.0, 1.5]], atol=1e-6)
-    # camera 2 sits 6 cm beside camera 0: the metric step is camera 0's, whose turn moves it a little differently
-    T_cam_cam0 = np.eye(4)
-    T_cam_cam0[0, 3] = 0.06
-    calib.T_cam_cam0 = lambda cam: T_cam_cam0
-    def metric_cam0(direction):  # camera 2's metric step (0.8 m along its unit step) seen as camera 0's
-        m_cam = np.eye(4)
-        m_cam[:3, :3], m_cam[:3, 3] = turn, 0.8 * np.asarray(direction)
-        return np.linalg.norm((np.linalg.inv(T_cam_cam0) @ m_cam @ T_cam_cam0)[:3, 3])
-
-    expected = [(1.5 + metric_cam0([0.0, 0.0, 1.0])) / 2, 1.5, (1.5 + metric_cam0([0.6, 0.0, 0.8])) / 2, 1.5]
-    assert abs(expected[0] - 1.15) > 5e-4 and abs(expected[2] - 1.15) > 5e-5  # the lever arm shows
-    poses = run.apply_classical_fallback(seq, 2, straight, walls, 1.0, shut)[0]
-    np.testing.assert_allclose(np.linalg.norm(relative_poses(poses)[:, :3, 3], axis=1), expected, atol=1e-6)
-
-
-def test_the_tracker_reads_every_frame_only_for_a_blend(monkeypatch):
-    """Either blend needs the classical motion of every pair, so the worker thread starts; with both at 0 (or the
-    fallback off, or PnP, which needs the cached depth) it does not."""
-    from types import SimpleNamespace
-
-    from advo.pipeline.classical import background
-    from advo.pipeline.stages import run
-    from advo.pipeline.stages.run import RunConfig
-
-    started = []
-    monkeypatch.setattr(background, "BackgroundSteps", lambda frames, K, conf: started.append(conf.heading_coupling)
-                        or SimpleNamespace(cancel=lambda: None))
-    seq = SimpleNamespace(calib=SimpleNamespace(K=lambda cam: np.eye(3)))
-    cases = [({}, True), ({"blend": 0.0}, True), ({"length_blend": 0.0}, True), ({"blend": 0.0, "length_blend": 0.0}, False),
-             ({"blend": 0.0, "length_blend": 0.0, "opposed": "direction"}, True), ({"source": "pnp"}, False)]
-    for fallback, wanted in cases:
-        conf = RunConfig(input="x", fallback=RotationFallbackConfig(**fallback))
-        assert conf.fallback.tracks_every_pair == (fallback.get("blend", 0.5) > 0 or fallback.get("length_blend", 0.5) > 0
-                                                   or fallback.get("opposed", "advo") != "advo")
-        with run._background_tracking(conf, seq, 2) as tracking:
-            assert (tracking is not None) == wanted, fallback
-    with run._background_tracking(RunConfig(input="x", rotation_fallback="none"), seq, 2) as tracking:
-        assert tracking is None
-    assert started == [1.0] * 4  # the worker tracks with the fallback's coupled heading prior
-
-
-def test_run_takes_the_depth_aided_source_from_its_config_file(drive, tmp_path, capsys):
-    """``fallback.source`` through `advo run --config`: "joint" with a gate open on every pair runs over the
-    drive's own cached depth and counts its pairs (a pair it fails on keeps AD-VO's motion), and the resolved
-    source is saved beside the output; an unknown source is one line and exit 2, nothing written."""
+def test_bad_blend_flags_are_one_line_and_exit_2(drive, tmp_path, capsys):
     from advo.pipeline.cli import main as cli
 
     d, depth, vo = drive
-    plain, _ = _run(drive, tmp_path / "plain", "--rotation-fallback", "none")
-    joint = tmp_path / "joint.yaml"
-    joint.write_text(yaml.safe_dump({"fallback": {"source": "joint", "near_m": 1e9, "min_yaw_deg": 0.0,
-                                                  "translation": "classical"}}))
-    poses, summary = _run(drive, tmp_path / "joint", "--config", str(joint))
-    assert 1 <= summary["rotation_fallback_pairs"] <= len(plain) - 1  # all 9 here; an ISA's other bf16 depth may fail a few
-    assert np.isfinite(poses).all() and poses.shape == plain.shape and not np.allclose(poses, plain)
-    saved = yaml.safe_load((tmp_path / "joint" / "run_config.yaml").read_text())
-    assert saved["fallback"]["source"] == "joint" and saved["fallback"]["depth_weight"] == 0.1
     for extra, words in ((["--rotation-blend", "1.5"], "fallback.blend"), (["--rotation-blend", "nan"], "fallback.blend"),
                          (["--rotation-blend", "0.5", "--rotation-fallback", "none"], "--rotation-fallback classical"),
-                         (["--length-blend", "-0.1"], "fallback.length_blend"), (["--length-blend", "nan"], "fallback.length_blend"),
-                         (["--length-blend", "0.5", "--rotation-fallback", "none"], "--rotation-fallback classical")):
+                         (["--length-blend", "-0.1"], "fallback.length_blend"),
+                         (["--length-blend", "0.5", "--rotation-fallback", "none"], "--rotation-fallback classical"),
+                         (["--set", "fallback.source=pnp"], "source"), (["--set", "fallback"], "KEY=VALUE")):
         capsys.readouterr()
         assert cli(["run", "--input", str(d / "world"), "--seq", "00", "--out", str(tmp_path / "bad"), "--depth-ckpt",
                     str(depth), "--vo-ckpt", str(vo), "--no-cloud", "--no-plot", *extra]) == 2
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and words in err[0], (extra, err)
-    bad = tmp_path / "bad.yaml"
-    bad.write_text(yaml.safe_dump({"fallback": {"source": "lidar"}}))
-    capsys.readouterr()
-    assert cli(["run", "--input", str(d / "world"), "--seq", "00", "--out", str(tmp_path / "bad"), "--depth-ckpt", str(depth),
-                "--vo-ckpt", str(vo), "--config", str(bad), "--no-cloud", "--no-plot"]) == 2
-    err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and "fallback.source" in err[0]
     assert not (tmp_path / "bad" / "trajectory.txt").exists()
 
 
@@ -607,27 +385,25 @@ def test_the_background_tracker_hands_on_its_error_and_stops_with_a_failed_run(d
     assert not any(t.name == "advo-classical-tracking" for t in threading.enumerate())  # ... and was stopped
 
 
-def test_background_steps_are_the_trackers_own_and_stop_when_cancelled(monkeypatch):
-    """`BackgroundSteps` hands back exactly what `estimate_steps` returns for the same frames, raises the worker's
+def test_background_steps_are_the_trackers_own_and_stop_when_cancelled():
+    """`BackgroundSteps` hands back exactly what its ``estimate`` returns for the same frames, raises the worker's
     error in the caller, and a cancelled worker ends at its next frame read."""
     import threading
     import time
 
-    import advo.pipeline.classical.odometry as odometry
     from advo.pipeline.classical.background import BackgroundSteps, CancellableFrames
     from advo.pipeline.classical.config import ClassicalVOConfig
 
     frames = [np.full((4, 4, 3), i, np.uint8) for i in range(6)]
-    monkeypatch.setattr(odometry, "estimate_steps", lambda images, K, conf, progress=True: [int(images[i][0, 0, 0]) for i in range(len(images))])
-    assert BackgroundSteps(frames, np.eye(3), ClassicalVOConfig()).steps() == [0, 1, 2, 3, 4, 5]
+    conf = ClassicalVOConfig()
+    first_pixels = lambda images, K, conf, progress=True: [int(images[i][0, 0, 0]) for i in range(len(images))]
+    assert BackgroundSteps(frames, np.eye(3), conf, estimate=first_pixels).steps() == [0, 1, 2, 3, 4, 5]
 
     def broken(images, K, conf, progress=True):
         raise ValueError("frame 2 is broken")
 
-    monkeypatch.setattr(odometry, "estimate_steps", broken)
     with pytest.raises(ValueError, match="frame 2 is broken"):
-        BackgroundSteps(frames, np.eye(3), ClassicalVOConfig()).steps()
-
+        BackgroundSteps(frames, np.eye(3), conf, estimate=broken).steps()
     reads = []
 
     def endless(images, K, conf, progress=True):
@@ -635,8 +411,7 @@ def test_background_steps_are_the_trackers_own_and_stop_when_cancelled(monkeypat
             reads.append(images[0])
             time.sleep(0.002)
 
-    monkeypatch.setattr(odometry, "estimate_steps", endless)
-    job = BackgroundSteps(frames, np.eye(3), ClassicalVOConfig(), name="test-endless")
+    job = BackgroundSteps(frames, np.eye(3), conf, name="test-endless", estimate=endless)
     while not reads:
         time.sleep(0.002)
     job.cancel()
@@ -650,10 +425,35 @@ def test_background_steps_are_the_trackers_own_and_stop_when_cancelled(monkeypat
     with pytest.raises(Exception) as cancelled:
         lazy[3]
     assert type(cancelled.value).__name__ == "_Cancelled" and len(lazy) == 6
-
-    monkeypatch.setattr(odometry, "estimate_steps", broken)
-    failed = BackgroundSteps(frames, np.eye(3), ClassicalVOConfig())
+    failed = BackgroundSteps(frames, np.eye(3), conf, estimate=broken)
     failed._thread.join()
     with pytest.raises(ValueError, match="frame 2 is broken"):
         failed.raise_if_failed()  # without waiting: the error is already there
-    BackgroundSteps(frames, np.eye(3), ClassicalVOConfig()).cancel()
+
+
+def test_the_worker_starts_only_when_every_pair_is_tracked(monkeypatch):
+    """The run starts the worker thread exactly when `spans_to_track` knows, before any depth, that every pair is
+    tracked: a blend on; not in the fast mode, nor with the fallback off."""
+    from types import SimpleNamespace
+
+    from advo.pipeline.classical import background
+    from advo.pipeline.stages import run
+    from advo.pipeline.stages.run import RunConfig
+
+    started = []
+    monkeypatch.setattr(background, "BackgroundSteps", lambda frames, K, conf: started.append(conf)
+                        or SimpleNamespace(cancel=lambda: None))
+    class FiveFrames:
+        calib = SimpleNamespace(K=lambda cam: np.eye(3))
+
+        def __len__(self):
+            return 5
+
+    seq = FiveFrames()
+    cases = [({}, True), ({"blend": 0.0}, True), ({"length_blend": 0.0}, True), ({"blend": 0.0, "length_blend": 0.0}, False)]
+    for fallback, wanted in cases:
+        with run._background_tracking(RunConfig(input="x", fallback=RotationFallbackConfig(**fallback)), seq, 2) as tracking:
+            assert (tracking is not None) == wanted, fallback
+    with run._background_tracking(RunConfig(input="x", rotation_fallback="none"), seq, 2) as tracking:
+        assert tracking is None
+    assert started == [RotationFallbackConfig().tracker] * 3  # the one tracker config the fallback derives

@@ -45,7 +45,7 @@ def world(tmp_path_factory):
 
 def _run(ckpts, *args) -> int:
     depth, vo = ckpts
-    return cli(["run", "--depth-ckpt", str(depth), "--vo-ckpt", str(vo), "--cloud-stride", "2", *args])
+    return cli(["run", "--depth-ckpt", str(depth), "--vo-ckpt", str(vo), "--set", "cloud.stride=2", *args])
 
 
 def _check_outputs(out: Path, frames: int, with_metrics: bool) -> None:
@@ -95,12 +95,8 @@ def test_run_records_the_resolved_precision_and_fp32_gets_its_own_cache(ckpts, w
     # a net trained without time reversal reads pairs forwards unless told; the choice is saved resolved
     assert yaml.safe_load((out / "run_config.yaml").read_text())["vo_symmetric"] is False
     forwards = read_kitti_poses(out / "trajectory.txt")
-    assert _run(ckpts, "--input", str(world), "--seq", "00", "--out", str(out), "--no-cloud", "--vo-symmetric") == 0
+    assert _run(ckpts, "--input", str(world), "--seq", "00", "--out", str(out), "--no-cloud", "--set", "vo_symmetric=true") == 0
     assert yaml.safe_load((out / "run_config.yaml").read_text())["vo_symmetric"] is True
-    assert np.abs(read_kitti_poses(out / "trajectory.txt") - forwards).max() > 1e-6
-    assert yaml.safe_load((out / "run_config.yaml").read_text())["vo_mirror"] is False  # as trained: without mirrors
-    assert _run(ckpts, "--input", str(world), "--seq", "00", "--out", str(out), "--no-cloud", "--vo-mirror") == 0
-    assert yaml.safe_load((out / "run_config.yaml").read_text())["vo_mirror"] is True
     assert np.abs(read_kitti_poses(out / "trajectory.txt") - forwards).max() > 1e-6
     assert _run(ckpts, "--input", str(world), "--seq", "00", "--out", str(out), "--no-cloud", "--precision", "fp32") == 0
     assert json.loads((out / "summary.json").read_text())["precision"] == "fp32"
@@ -184,7 +180,7 @@ def test_run_on_an_image_folder_takes_the_baseline_from_the_checkpoint(ckpts, wo
     images = _image_folder(world, tmp_path / "images")
     depth = _rig_ckpt(ckpts, tmp_path / "rig.pt", 0.54)
     # frame 0 only (its pose is the identity, camera 2 at camera 0), no voxel averaging: points = depth x rays
-    cloud = ["--cloud-stride", "100", "--voxel", "0", "--max-depth", "1000"]
+    cloud = ["--set", "cloud.stride=100", "--set", "cloud.voxel_size=0", "--set", "cloud.max_depth=1000"]
     runs = {}
     for name, extra in [("meta", []), ("flag", ["--baseline", "0.54"]), ("double", ["--baseline", "1.08"])]:
         out = tmp_path / name
@@ -268,7 +264,7 @@ def _one_image_folder(d: Path) -> Path:
 
 
 def test_run_and_demo_help_do_not_import_torch():
-    code = ("import sys; from pipeline.cli import main\n"
+    code = ("import sys; from advo.pipeline.cli import main\n"
             "for sub in ('run', 'demo'):\n"
             "    try: main([sub, '--help'])\n"
             "    except SystemExit: pass\n"
@@ -280,8 +276,11 @@ def test_run_and_demo_help_do_not_import_torch():
 
 def test_a_rerun_replaces_the_outputs_together_and_a_failed_one_keeps_them(ckpts, world, tmp_path, capsys):
     out = tmp_path / "run"
+    out.mkdir()
+    (out / "mesh.ply").write_text("the user's own mesh")  # a name advo could write, but no run here wrote it
     assert _run(ckpts, "--input", str(world), "--seq", "00", "--out", str(out)) == 0
     assert {"metrics.json", "cloud.ply", "trajectory.txt"} <= {p.name for p in out.iterdir()}
+    assert (out / "mesh.ply").read_text() == "the user's own mesh"
     # Another input without ground truth and without a cloud: the earlier run's metrics and cloud must go.
     frames = tmp_path / "frames"
     frames.mkdir()

@@ -1,7 +1,7 @@
 """The classical two-view steps of a whole drive, computed in a worker thread while the caller does other work.
 
-`advo run` blends every pair's rotation and step length toward the classical ones (`advo.pipeline.classical.fallback`),
-so the tracker reads every frame. It needs only the RGB frames, not the disparity, so it can start before the depth net runs.
+When `advo run`'s fallback blends every pair (`advo.pipeline.classical.fallback`), the tracker reads every frame. It
+needs only the RGB frames, not the disparity, so it can start before the depth net runs.
 OpenCV's tracking and RANSAC release the GIL, so the thread runs beside the net on cores the net leaves idle.
 """
 from __future__ import annotations
@@ -35,26 +35,28 @@ class CancellableFrames:
 
 
 class BackgroundSteps:
-    """`advo.pipeline.classical.odometry.estimate_steps` of ``frames`` (N lazy frames of one camera) with intrinsics
-    K (3, 3), started in a worker thread when made. `steps` waits for the N-1 Steps (and raises what the worker
-    raised), `raise_if_failed` raises a failure already seen without waiting, `cancel` stops the worker at its next
-    frame and waits for it; ``seconds`` is the worker's own time."""
+    """``estimate(frames, K, conf, progress=False)`` (default: `advo.pipeline.classical.odometry.estimate_steps`) of
+    ``frames`` (N lazy frames of one camera) with intrinsics K (3, 3), started in a worker thread when made.
+    `steps` waits for the N-1 Steps (and raises what the worker raised), `raise_if_failed` raises a failure already
+    seen without waiting, `cancel` stops the worker at its next frame and waits for it; ``seconds`` is the worker's
+    own time."""
 
-    def __init__(self, frames, K: np.ndarray, conf: ClassicalVOConfig, name: str = "advo-classical-tracking"):
+    def __init__(self, frames, K: np.ndarray, conf: ClassicalVOConfig, name: str = "advo-classical-tracking",
+                 estimate=None):
         self.stop = threading.Event()
         self.seconds = 0.0
         self._result: list | None = None
         self._error: BaseException | None = None
-        self._thread = threading.Thread(target=self._work, args=(CancellableFrames(frames, self.stop), K, conf),
+        self._thread = threading.Thread(target=self._work, args=(CancellableFrames(frames, self.stop), K, conf, estimate),
                                         name=name, daemon=True)
         self._thread.start()
 
-    def _work(self, frames, K, conf) -> None:
-        from advo.pipeline.classical.odometry import estimate_steps  # looked up at run time (tests replace it)
+    def _work(self, frames, K, conf, estimate) -> None:
+        from advo.pipeline.classical import odometry
 
         t0 = time.perf_counter()
         try:
-            self._result = estimate_steps(frames, K, conf, progress=False)
+            self._result = (estimate or odometry.estimate_steps)(frames, K, conf, progress=False)
         except _Cancelled:
             pass
         except BaseException as e:  # handed to the caller of steps()

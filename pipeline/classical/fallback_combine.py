@@ -8,9 +8,11 @@ AD-VO's direction of travel, its length moved ``length_blend`` of the way toward
 """
 from __future__ import annotations
 
+import cv2
 import numpy as np
 
 from advo.pipeline.classical.fallback_config import RotationFallbackConfig
+from advo.vo.geometry import matrix_to_euler
 
 STATUSES = ("ok", "failed", "static", "untracked")  # what the tracker made of a pair ("untracked": outside its spans)
 
@@ -19,8 +21,6 @@ def fallback_mask(facing_m: np.ndarray, classical: np.ndarray, conf: RotationFal
     """facing_m (N,) facing depth of every frame (metres), classical (N-1, 4, 4) classical motions -> (N-1,) bool:
     the pairs (t-1, t) whose frame t-1 faces a surface nearer than ``conf.near_m`` and whose classical rotation
     turns at least ``conf.min_yaw_deg`` in yaw."""
-    from advo.vo.geometry import matrix_to_euler
-
     facing_m, classical = np.asarray(facing_m, dtype=np.float64), np.asarray(classical, dtype=np.float64)
     if facing_m.ndim != 1 or classical.shape != (len(facing_m) - 1, 4, 4):
         raise ValueError(f"fallback_mask: expected facing (N,) and motions (N-1, 4, 4), got {facing_m.shape} and {classical.shape}")
@@ -31,8 +31,6 @@ def fallback_mask(facing_m: np.ndarray, classical: np.ndarray, conf: RotationFal
 def blend_rotations(R_from: np.ndarray, R_to: np.ndarray, weight: float) -> np.ndarray:
     """Rotations (N, 3, 3) moved ``weight`` of the way along the geodesic to R_to (N, 3, 3):
     R_from @ exp(weight * log(R_from^T R_to)); 0 gives R_from, 1 R_to, 0.5 the midpoint."""
-    import cv2
-
     R_from, R_to = np.asarray(R_from, dtype=np.float64), np.asarray(R_to, dtype=np.float64)
     if R_from.shape != R_to.shape or R_from.shape[1:] != (3, 3):
         raise ValueError(f"blend_rotations: expected two (N, 3, 3) stacks, got {R_from.shape} and {R_to.shape}")

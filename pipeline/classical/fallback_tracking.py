@@ -10,20 +10,22 @@ disparity`` scales its steps).
 from __future__ import annotations
 
 import numpy as np
+from tqdm import tqdm
 
+from advo.depth.rig import disparity_to_depth
+from advo.pipeline.classical import odometry  # odometry.estimate_steps looked up when called (tests replace it)
 from advo.pipeline.classical.config import ClassicalVOConfig
 from advo.pipeline.classical.fallback_config import RotationFallbackConfig
 from advo.pipeline.classical.odometry import to_cam0
 from advo.pipeline.classical.scale import step_scale
 from advo.pipeline.classical.two_view import Step
+from advo.vo.dataset import facing_disparity
 from advo.vo.geometry import to_homogeneous
 
 
 def facing_depth(disparity: np.ndarray, fx_over_width: float, baseline_m: float) -> float:
     """Metric depth (m) of the surface a camera faces: from one disparity map (H, W) or (C, H, W) as a fraction
     of width, its central half's median (`advo.vo.dataset.facing_disparity`); inf where that is not positive (sky)."""
-    from advo.vo.dataset import facing_disparity
-
     median = facing_disparity(disparity)
     return fx_over_width * baseline_m / median if median > 0 else float("inf")
 
@@ -72,10 +74,6 @@ def track_pairs(frames, K: np.ndarray, spans: list[tuple[int, int]], tracker: Cl
     (each span tracked afresh from its first frame, `advo.pipeline.classical.odometry.estimate_steps`), None outside.
     ``whole_drive``: the N-1 steps of the whole drive with the same ``tracker``, already computed (a worker
     thread's); used for a span over the whole drive."""
-    from tqdm import tqdm
-
-    from advo.pipeline.classical import odometry  # looked up at call time (tests replace estimate_steps)
-
     n = len(frames)
     steps: list[Step | None] = [None] * max(n - 1, 0)
     with tqdm(total=sum(b - a for a, b in spans), desc="classical rotations", unit="frame",
@@ -113,8 +111,6 @@ class MetricDepths:
         return len(self.disparity)
 
     def __getitem__(self, i: int) -> np.ndarray:
-        from advo.depth.rig import disparity_to_depth
-
         d = self.disparity[i]
         return disparity_to_depth(d, self.fx_over_width, self.baseline).reshape(d.shape[-2:])
 

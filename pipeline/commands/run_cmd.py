@@ -69,10 +69,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from advo.depth.engine.config import parse_set_overrides, resolve_config
+    from advo.pipeline.commands.common import flag
     from advo.pipeline.stages.run import RunConfig, main
 
     flags = {
-        "input": args.input, "seq": args.seq, "out": args.out, "depth_ckpt": args.depth_ckpt, "vo_ckpt": args.vo_ckpt,
+        "input": args.input, "seq": args.seq, "out": flag(args, "out"),  # a config's out: beats the flag's default
+        "depth_ckpt": args.depth_ckpt, "vo_ckpt": args.vo_ckpt,
         "intrinsics": tuple(args.intrinsics) if args.intrinsics else None, "baseline": args.baseline,
         "calib": args.calib, "max_frames": args.max_frames, "device": args.device, "precision": args.precision,
         "post_process": args.post_process, "rotation_fallback": args.rotation_fallback,

@@ -20,11 +20,25 @@ from contextlib import contextmanager
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
+from advo.depth.engine.device import resolve_device
+from advo.depth.engine.precision import resolve_precision
 from advo.depth.engine.ranges import check_ranges
 from advo.depth.errors import InputError
+from advo.depth.inference import DisparityPredictor
+from advo.depth.rig import training_rig
+from advo.pipeline.cache import CacheConfig, DisparityCache
+from advo.pipeline.cache import main as cache_main
+from advo.pipeline.cache.provenance import warn_mismatches
+from advo.pipeline.classical import background
+from advo.pipeline.classical.fallback import classical_fallback
 from advo.pipeline.classical.fallback_config import RotationFallbackConfig
 from advo.pipeline.classical.fallback_tracking import spans_to_track
 from advo.pipeline.cloud.config import CloudConfig
+from advo.pipeline.data.inputs import open_input
+from advo.pipeline.data.kitti import CameraImages
+from advo.pipeline.stages.run_outputs import path_length, publish_run
+from advo.pipeline.weights import shipped
+from advo.vo.inference import PosePredictor
 
 log = logging.getLogger(__name__)
 
@@ -78,20 +92,6 @@ def _timed(timings: dict, key: str, start: float) -> None:
 
 def main(conf: RunConfig) -> Path:
     """Run every stage on ``conf.input``; returns the output folder."""
-    from advo.depth.engine.device import resolve_device
-    from advo.depth.engine.precision import resolve_precision
-    from advo.depth.inference import DisparityPredictor
-    from advo.depth.rig import training_rig
-    from advo.pipeline.cache import CacheConfig, DisparityCache
-    from advo.pipeline.cache import main as cache_main
-    from advo.pipeline.cache.provenance import warn_mismatches
-    from advo.pipeline.classical.fallback import classical_fallback
-    from advo.pipeline.data.inputs import open_input
-    from advo.pipeline.data.kitti import CameraImages
-    from advo.pipeline.stages.run_outputs import path_length, publish_run
-    from advo.pipeline.weights import shipped
-    from advo.vo.inference import PosePredictor
-
     if not conf.input:
         raise InputError("run: no input given")
     device = resolve_device(conf.device)  # a bad --device or --precision fails before any work
@@ -170,14 +170,13 @@ def _decode_workers() -> int:
 
 @contextmanager
 def _background_tracking(conf: RunConfig, seq, cam: int):
-    """`advo.pipeline.classical.background.BackgroundSteps` of camera ``cam`` over the whole drive when the fallback
-    tracks every pair (known before the depth: `spans_to_track`), else None; stopped on leaving, so a failed stage
-    leaves no worker behind."""
-    from advo.pipeline.classical.background import BackgroundSteps
-    from advo.pipeline.data.kitti import CameraImages
-
+    """`advo.pipeline.classical.background.BackgroundSteps` (looked up when called) of camera ``cam`` over the whole
+    drive when the fallback tracks every pair (known before the depth: `spans_to_track`), else None; stopped on
+    leaving, so a failed stage leaves no worker behind."""
     early = spans_to_track(conf.fallback, len(seq)) if conf.rotation_fallback == "classical" else None
-    tracking = BackgroundSteps(CameraImages(seq, cam), seq.calib.K(cam), conf.fallback.tracker) if early is not None else None
+    tracking = None
+    if early is not None:
+        tracking = background.BackgroundSteps(CameraImages(seq, cam), seq.calib.K(cam), conf.fallback.tracker)
     try:
         yield tracking
     finally:

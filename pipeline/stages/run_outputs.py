@@ -1,13 +1,13 @@
 """What `advo run` writes at the top of its output folder, and how it publishes it.
 
 The outputs are written into a staging folder ``OUT/.run.<pid>.tmp/`` and moved over together at the end
-(`publish_run`): a run that fails leaves the previous run's outputs untouched, and one that succeeds never leaves
-another run's metrics.json or cloud.ply beside its trajectory. summary.json is moved last: it marks a complete set.
+(`publish_run`, `advo.pipeline.data.outputs.publish_outputs`): a run that fails leaves the previous run's outputs
+untouched, and one that succeeds never leaves another run's metrics.json or cloud.ply beside its trajectory (a file
+no run wrote is kept). summary.json is moved last: it marks a complete set.
 """
 from __future__ import annotations
 
 import json
-import os
 import shutil
 import time
 from pathlib import Path
@@ -16,7 +16,16 @@ import numpy as np
 
 from advo.depth.engine.atomic import atomic_write_text, remove_stale_temps, temp_prefix
 from advo.depth.engine.config import save_config
+from advo.pipeline.cloud.build import build_cloud
+from advo.pipeline.cloud.build import write_cloud as write_ply
 from advo.pipeline.cloud.config import CloudConfig
+from advo.pipeline.cloud.picture import save_cloud_picture
+from advo.pipeline.data.kitti import CameraImages
+from advo.pipeline.data.outputs import publish_outputs
+from advo.pipeline.plots.odometry import plot_trajectory
+from advo.pipeline.stages.evaluate import metrics_json
+from advo.vo import devkit
+from advo.vo.pose_io import write_kitti_poses, write_tum
 
 # Every file `advo run` writes at the top of OUT (the cache and decoded frames live in subfolders).
 RUN_OUTPUTS = ("trajectory.txt", "trajectory_tum.txt", "trajectory.png", "metrics.json", "cloud.ply", "cloud.png", "mesh.ply",
@@ -40,7 +49,7 @@ def publish_run(out: Path, seq, cam: int, poses: np.ndarray, disparity, baseline
         summary["outputs"] = [str(p) for p in finals[:-2]]
         save_config(conf, stage / "run_config.yaml")
         atomic_write_text(stage / "summary.json", json.dumps(summary, indent=2) + "\n")
-        publish(stage, out)
+        publish_outputs(stage, out, RUN_OUTPUTS)  # summary.json last; only the previous run's files removed
     finally:
         shutil.rmtree(stage, ignore_errors=True)
     return finals
@@ -55,16 +64,6 @@ def staging_dir(out: Path) -> Path:
     return stage
 
 
-def publish(stage: Path, out: Path) -> None:
-    """Drop OUT's outputs of an earlier run that this run does not write, move the staged ones over
-    (renames within one file system), summary.json last."""
-    staged = {name for name in RUN_OUTPUTS if (stage / name).exists()}
-    for name in set(RUN_OUTPUTS) - staged:
-        (out / name).unlink(missing_ok=True)
-    for name in sorted(staged - {"summary.json"}) + ["summary.json"]:
-        os.replace(stage / name, out / name)
-
-
 def path_length(poses: np.ndarray) -> float:
     """Length (m) of the path through the positions of poses (N, 4, 4)."""
     return float(np.linalg.norm(np.diff(poses[:, :3, 3], axis=0), axis=1).sum())
@@ -72,8 +71,6 @@ def path_length(poses: np.ndarray) -> float:
 
 def write_trajectory(out: Path, seq, poses: np.ndarray, plot: bool) -> list[Path]:
     """trajectory.txt (KITTI), trajectory_tum.txt and, with ``plot``, trajectory.png."""
-    from advo.vo.pose_io import write_kitti_poses, write_tum
-
     written = [write_kitti_poses(out / "trajectory.txt", poses)]
     stamps = seq.timestamps if seq.timestamps is not None else np.arange(len(poses)) * 0.1  # KITTI's 10 Hz
     written.append(write_tum(out / "trajectory_tum.txt", poses, stamps))
@@ -83,8 +80,6 @@ def write_trajectory(out: Path, seq, poses: np.ndarray, plot: bool) -> list[Path
 
 
 def plot_xz(path: Path, seq, poses: np.ndarray) -> Path:
-    from advo.pipeline.plots.odometry import plot_trajectory
-
     if seq.poses is not None:
         gt = np.linalg.inv(seq.poses[0]) @ seq.poses  # the estimate starts at the identity
         return plot_trajectory(path, seq.name, gt, {"advo": poses})
@@ -93,9 +88,6 @@ def plot_xz(path: Path, seq, poses: np.ndarray) -> Path:
 
 def write_metrics(out: Path, seq, poses: np.ndarray) -> Path:
     """metrics.json in `advo eval --json`'s schema, against the sequence's ground truth."""
-    from advo.pipeline.stages.evaluate import metrics_json
-    from advo.vo import devkit
-
     gt = np.linalg.inv(seq.poses[0]) @ seq.poses  # the estimate starts at the identity
     doc = metrics_json({seq.name: devkit.evaluate_sequence(gt, poses)})
     path = out / "metrics.json"
@@ -107,10 +99,6 @@ def write_cloud(out: Path, seq, cam: int, poses: np.ndarray, disparity, conf: Cl
                 picture: bool) -> list[Path]:
     """cloud.ply (+ mesh.ply) and, with ``picture``, cloud.png; returns the paths written. ``baseline``: the one the
     disparity encodes (the rule of `advo.depth.rig`)."""
-    from advo.pipeline.cloud.build import build_cloud, write_cloud as write_ply
-    from advo.pipeline.cloud.picture import save_cloud_picture
-    from advo.pipeline.data.kitti import CameraImages
-
     calib = seq.calib
     result = build_cloud(CameraImages(seq, cam), poses, calib.K(cam), disparities=disparity,
                          baseline=baseline, T_cam_cam0=calib.T_cam_cam0(cam), conf=conf)
