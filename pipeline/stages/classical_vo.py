@@ -2,7 +2,9 @@
 
 Writes ``OUT/<seq>.txt`` (KITTI rows), ``OUT/<seq>_tum.txt``, ``OUT/<seq>_baseline.yaml`` (config) and
 ``OUT/<seq>_baseline.json`` (counts). Scale "disparity" reads depth from a disparity cache (metres by
-`advo.depth.rig` with the stereo baseline the disparities encode) or the synthetic world's exact depth.
+`advo.depth.rig` with the stereo baseline the disparities encode) or the synthetic world's exact depth; scale
+"ground" the camera's height over the road (`advo.pipeline.data.camera_height`: given, the input's own or KITTI's),
+recorded with its source in both the saved config and the counts.
 """
 from __future__ import annotations
 
@@ -49,6 +51,22 @@ class _CachedDepth:
         return disparity_to_depth(self.disp[i], self.fx_over_w, self.baseline)
 
 
+def with_camera_height(conf: ClassicalVOConfig, sequence_dir) -> ClassicalVOConfig:
+    """``conf`` with ``ground.camera_height`` and ``ground.camera_height_source`` resolved for the sequence in
+    ``sequence_dir`` (a height already given keeps the source it came with, if one was recorded)."""
+    import dataclasses
+
+    from advo.pipeline.data.camera_height import camera_height
+
+    given = conf.ground.camera_height
+    height, source = camera_height(sequence_dir, given)
+    if given is not None and conf.ground.camera_height_source:
+        source = conf.ground.camera_height_source
+    log.info("camera height %.3f m (%s)", height, source)
+    return dataclasses.replace(conf, ground=dataclasses.replace(conf.ground, camera_height=height,
+                                                                camera_height_source=source))
+
+
 def main(conf: ClassicalVOConfig) -> Path:
     """Run on a sequence on disk; writes OUT/<seq>.txt (KITTI rows), OUT/<seq>_tum.txt,
     OUT/<seq>_baseline.yaml (config) and OUT/<seq>_baseline.json (counts); returns the KITTI file."""
@@ -71,7 +89,9 @@ def main(conf: ClassicalVOConfig) -> Path:
 
         K = scale_intrinsics(K, seq.calib.image_size(cam), (W, H))
     depths = None
-    if conf.scale == "disparity":
+    if conf.scale == "ground":
+        conf = with_camera_height(conf, seq.path)
+    elif conf.scale == "disparity":
         if conf.oracle:
             depths = _Frames(seq, cam, "depth")
         else:
