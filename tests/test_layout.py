@@ -16,19 +16,25 @@ ALLOWED = {
     "sources": {"cache", "data"},
     "stages": {"data", "synth", "cache", "sources", "classical", "cloud", "plots", "weights"},
     "commands": {"stages", "data", "synth", "cache", "sources", "classical"},  # stages and their configs
-    "cli": set(),
+    "cli": {"commands"},  # the entry point loads the subcommand modules (the drawing's first arrow)
 }
 
 
+def _in_repo(module: str) -> str:
+    """``advo.pipeline.data`` -> ``pipeline.data``: the one namespace's modules by their repository folder."""
+    return module[len("advo."):] if module.startswith("advo.") else module
+
+
 def imported_modules(path: Path) -> list[tuple[int, str]]:
-    """(line, module) of every absolute import in ``path``, at any depth."""
+    """(line, module) of every absolute import in ``path``, at any depth (``advo.`` dropped: repository folders)."""
     found = []
     for node in ast.walk(ast.parse(path.read_text(), str(path))):
         if isinstance(node, ast.Import):
-            found += [(node.lineno, a.name) for a in node.names]
+            found += [(node.lineno, _in_repo(a.name)) for a in node.names]
         elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
-            found.append((node.lineno, node.module))
-            if node.module == "pipeline":  # `from pipeline import stages` names a room
+            module = _in_repo(node.module)
+            found.append((node.lineno, module))
+            if module == "pipeline":  # `from advo.pipeline import stages` names a room
                 found += [(node.lineno, f"pipeline.{a.name}") for a in node.names if not a.name.startswith("_")]
     return found
 
