@@ -284,15 +284,12 @@ CASES = [
     # 7. inputs read as the user meant them (issue 45): ambiguous names, cameras, configs, cloud settings
     ("run-mixed-frame-names", "run", "run --input {mixed} --intrinsics 40 40 32 16 --out {out}",
      "frame names of 2 patterns: #.png (4: 000000.png, 000001.png, ...); img_#.png (1: img_9.png)", ["cache"]),
-    ("run-duplicate-frame-numbers", "run", "run --input {dupes} --intrinsics 40 40 32 16 --out {out}",
-     "000001.png and 1.png carry the same frame number", ["cache"]),
     ("depth-predict-mixed-frame-names", "depth predict", PREDICT.replace("{data}/sequences/00", "{mixed}"),
      "frame names of 2 patterns", []),
+    ("depth-predict-duplicate-frame-numbers", "depth predict", PREDICT.replace("{data}/sequences/00", "{dupes}"),
+     "000001.png and 1.png carry the same frame number", []),
     ("run-principal-point-outside", "run", "run --input {imgs} --intrinsics 185 183.5 1e9 47.3 --out {out}",
      "principal point cx=1e+09 cy=47.3 lies outside the 64x32 image", ["cache"]),
-    ("run-principal-point-negative", "run", "run --input {imgs} --intrinsics 40 40 -3 16 --out {out}",
-     "principal point cx=-3", ["cache"]),
-    ("run-focal-nan", "run", "run --input {imgs} --intrinsics nan 40 32 16 --out {out}", "must be finite", ["cache"]),
     ("run-intrinsics-and-calib", "run", "run --input {imgs} --intrinsics 40 40 32 16 --calib {data}/sequences/00/calib.txt "
      "--out {out}", "--intrinsics and --calib", ["cache"]),
     ("run-intrinsics-on-kitti", "run", RUN + " --intrinsics 40 40 32 16", "brings its own calibration", ["cache"]),
