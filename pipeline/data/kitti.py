@@ -37,7 +37,7 @@ import numpy as np
 from advo.depth.errors import InputError
 from advo.depth.rig import scale_projection
 from advo.pipeline.data.calib import CAMERAS, Calib, read_calib_file, read_odometry_calib, read_raw_calib
-from advo.pipeline.data.frames import IMAGE_EXTS, list_frames
+from advo.pipeline.data.frames import IMAGE_EXTS, list_frames  # noqa: F401  (IMAGE_EXTS: re-exported)
 from advo.vo.pose_io import read_kitti_poses, read_times
 
 log = logging.getLogger(__name__)
