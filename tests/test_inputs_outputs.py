@@ -140,3 +140,21 @@ def test_estimate_alone_is_not_labelled_ground_truth(tmp_path, monkeypatch):
     labels.clear()
     odometry.plot_trajectory(tmp_path / "g.png", "09", poses, {"advo": poses})
     assert labels == ["ground truth", "advo", "start"]
+
+
+def test_a_store_true_flag_left_out_does_not_beat_the_config(tmp_path):
+    from advo.depth.engine.config import resolve_config
+    from advo.pipeline import cli
+    from advo.pipeline.commands.common import flag, typed_dests
+    from advo.pipeline.stages.depth_train import DepthTrainStageConfig
+
+    parser = cli.build_parser()
+    config = tmp_path / "train.yaml"
+    config.write_text("resume: true\n")
+    for argv, expect in ((["depth", "train", "--out", "o", "--config", str(config)], True),
+                         (["depth", "train", "--out", "o"], False),
+                         (["depth", "train", "--out", "o", "--resume"], True)):
+        args, _ = parser.parse_known_args(argv)
+        args._given = typed_dests(parser, argv)
+        conf = resolve_config(DepthTrainStageConfig, args.config, {"out": args.out, "resume": flag(args, "resume")})
+        assert conf.resume is expect, argv

@@ -108,7 +108,7 @@ def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from advo.depth.engine.config import resolve_config
-    from advo.pipeline.commands.common import check_device
+    from advo.pipeline.commands.common import check_device, flag
     from advo.pipeline.data.outputs import check_writable_dir
 
     if args.depth_command == "train":
@@ -122,7 +122,8 @@ def run(args: argparse.Namespace) -> int:
                  "train.lr_schedule": args.lr_schedule, "train.loss.full_resolution": args.full_resolution,
                  "train.max_steps_per_epoch": args.max_steps_per_epoch, "train.num_workers": args.workers,
                  "train.seed": args.seed, "train.deterministic": args.deterministic, "train.tensorboard": args.tensorboard,
-                 "train.precision": args.precision, "train.device": args.device, "out": args.out, "resume": args.resume}
+                 "train.precision": args.precision, "train.device": args.device, "out": args.out,
+                 "resume": flag(args, "resume")}  # a store_true's False must not beat a config's resume: true
         config = args.config
         if args.resume and config is None and (Path(args.out) / "config.yaml").is_file():
             config = Path(args.out) / "config.yaml"  # the run's own config
