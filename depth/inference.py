@@ -11,6 +11,11 @@ batch is run together with its mirror image and blended with Godard's edge ramps
 the network; the returned disparity is float32 either way. The predictor runs a copy of the net with its
 BatchNorms folded into the convolutions (`advo.depth.networks.fold`: the same function, fewer memory passes),
 in bf16 cast to bfloat16 as a whole instead of autocast (`Precision.inference_copy`: faster on the CPU).
+
+``precision="int8"`` (CPU with VNNI/AMX-INT8 and onnxruntime; `advo.depth.quantize`) runs the folded net
+quantized to int8. It is calibrated on ``calibration`` (N, 3, h, w) frames at the input size when given,
+else on the first batch ``predict`` receives (with its mirror images under ``post_process``), once: the
+same drive read in the same batches gives the same values.
 """
 from __future__ import annotations
 
@@ -33,9 +38,13 @@ class DisparityPredictor:
     """A trained `DepthNet` in eval mode on a device, with its input size."""
 
     def __init__(self, model: DepthNet, input_size: tuple[int, int], device: str | torch.device = "auto",
-                 post_process: bool = True, meta: dict | None = None, precision: str | Precision = "auto") -> None:
+                 post_process: bool = True, meta: dict | None = None, precision: str | Precision = "auto",
+                 calibration: torch.Tensor | None = None) -> None:
         self.device = resolve_device(device) if isinstance(device, str) else device
-        self.precision = precision if isinstance(precision, Precision) else resolve_precision(precision, self.device)
+        if isinstance(precision, Precision):
+            self.precision = precision
+        else:
+            self.precision = resolve_precision(precision, self.device, inference=True)
         # a folded copy: the caller's model (e.g. one still training) keeps its BatchNorms
         # bf16: the copy runs cast to bf16 as a whole, without autocast (`Precision.inference_copy`)
         self.model = self.precision.inference_copy(fold_batchnorm(model.eval()).to(self.device))
@@ -43,10 +52,22 @@ class DisparityPredictor:
         self.post_process = post_process
         self.meta = dict(meta or {})  # e.g. {"baseline_m": ..., "fx_over_width": ...} of the training rig
         self.config: dict | None = None  # {"model", "train"} configs of the checkpoint (from_checkpoint)
+        self.int8 = None  # the quantized net (`advo.depth.quantize.Int8Net`) of precision int8, once calibrated
+        if self.precision.name == "int8" and calibration is not None:
+            self.calibrate(calibration)
+
+    def calibrate(self, images: torch.Tensor) -> None:
+        """precision int8: quantize the net on ``images`` (N, 3, h, w) in [0, 1] at `input_size`."""
+        from advo.depth.quantize import quantize_depth_net
+
+        width, height = self.input_size
+        if images.ndim != 4 or tuple(images.shape[1:]) != (3, height, width):
+            raise ValueError(f"calibration: expected images (N,3,{height},{width}), got {tuple(images.shape)}")
+        self.int8 = quantize_depth_net(self.model, images.float().cpu())
 
     @classmethod
     def from_checkpoint(cls, path: str | Path, device: str | torch.device = "auto", post_process: bool = True,
-                        precision: str | Precision = "auto") -> "DisparityPredictor":
+                        precision: str | Precision = "auto", calibration: torch.Tensor | None = None) -> "DisparityPredictor":
         """Rebuild the network from a "depth" checkpoint alone (full training state or exported model)."""
         state = load_checkpoint(path, kind="depth")
         try:
@@ -59,7 +80,7 @@ class DisparityPredictor:
             if isinstance(exc, InputError):
                 raise
             raise InputError(f"{path}: depth checkpoint does not match the network ({str(exc).strip().splitlines()[0][:160]})") from None
-        predictor = cls(model, (width, height), device, post_process, state.get("meta"), precision)
+        predictor = cls(model, (width, height), device, post_process, state.get("meta"), precision, calibration)
         predictor.config = {"model": state.get("model_config"), "train": state.get("config")}
         return predictor
 
@@ -74,8 +95,13 @@ class DisparityPredictor:
                 x = F.interpolate(x, size=(height, width), mode="bilinear", align_corners=False, antialias=True)
             if self.post_process:
                 x = torch.cat([x, x.flip(-1)], 0)
-            with self.precision.inference_autocast():
-                disp = self.model(self.precision.inference_input(x))[0][:, 0:1]
+            if self.precision.name == "int8":
+                if self.int8 is None:
+                    self.calibrate(x)
+                disp = self.int8(x).to(self.device)
+            else:
+                with self.precision.inference_autocast():
+                    disp = self.model(self.precision.inference_input(x))[0][:, 0:1]
             disp = disp.float().contiguous()
             if self.post_process:
                 plain, mirrored = disp.chunk(2, 0)

@@ -54,8 +54,10 @@ def test_auto_on_cuda_is_fp16_amp_and_explicit_choices_are_kept():
 def test_bad_choices_are_one_line_input_errors():
     with pytest.raises(InputError, match="fp16 needs a CUDA device"):
         resolve_precision("fp16", CPU)
-    with pytest.raises(InputError, match="choose one of auto, fp32, bf16, fp16"):
-        resolve_precision("int8", CPU)
+    with pytest.raises(InputError, match="choose one of auto, fp32, bf16, fp16$"):
+        resolve_precision("int4", CPU)
+    with pytest.raises(InputError, match="choose one of auto, fp32, bf16, fp16, int8$"):
+        resolve_precision("int4", CPU, inference=True)
     with pytest.raises(InputError, match="precision"):
         VOTrainConfig(precision="half")
     with pytest.raises(InputError, match="precision"):

@@ -12,6 +12,10 @@ Names (the ``--precision`` flag and the ``precision`` config key of every stage)
 - ``bf16``: bfloat16 autocast. On CPUs with AMX-BF16 or AVX512-BF16 oneDNN runs convolutions and
   matmuls 3-5x faster than fp32 (measured in BENCHMARKS.md); elsewhere torch emulates it (slow).
 - ``fp16``: float16 autocast with loss scaling; CUDA only (the CPU has no fast fp16 path).
+- ``int8``: inference only (``resolve_precision(..., inference=True)``; the depth net's
+  `advo.depth.inference.DisparityPredictor`): post-training static quantization run by ONNX Runtime
+  (`advo.depth.quantize`). Needs a CPU with int8 dot products (AVX512-VNNI, AVX-VNNI or AMX-INT8) and
+  the onnxruntime package; refused with a one-line InputError elsewhere. ``auto`` never picks it.
 - ``auto``: CUDA -> fp16 AMP (what advo always did on GPUs); a CPU whose flags include
   ``amx_bf16`` or ``avx512_bf16`` -> bf16; any other CPU -> fp32.
 
@@ -23,6 +27,7 @@ in bf16 and in fp32 alike (BENCHMARKS.md: fp32 depth nets up to 1.8x faster, 3 o
 from __future__ import annotations
 
 import contextlib
+import importlib.util
 import logging
 from dataclasses import dataclass
 from pathlib import Path
@@ -33,15 +38,18 @@ from advo.depth.errors import InputError
 
 log = logging.getLogger(__name__)
 
-PRECISIONS = ("auto", "fp32", "bf16", "fp16")
-RESOLVED = ("fp32", "bf16", "fp16")
+PRECISIONS = ("auto", "fp32", "bf16", "fp16")   # every net, training and inference
+INFERENCE_PRECISIONS = PRECISIONS + ("int8",)     # the depth net's inference also takes int8
+RESOLVED = ("fp32", "bf16", "fp16", "int8")
 CPU_BF16_FLAGS = ("amx_bf16", "avx512_bf16")
-_DTYPES = {"fp32": None, "bf16": torch.bfloat16, "fp16": torch.float16}
+CPU_INT8_FLAGS = ("avx512_vnni", "avx_vnni", "amx_int8")
+_DTYPES = {"fp32": None, "bf16": torch.bfloat16, "fp16": torch.float16, "int8": None}
 
 
 @dataclass(frozen=True)
 class Precision:
-    """A resolved precision on one device type: ``name`` in ("fp32", "bf16", "fp16")."""
+    """A resolved precision on one device type: ``name`` in `RESOLVED` (int8: the float parts of an int8
+    net, and the predictor's choice of `advo.depth.quantize`, run as fp32)."""
 
     name: str = "fp32"
     device_type: str = "cpu"
@@ -138,15 +146,37 @@ def has_fast_bf16(device: torch.device | str, flags: set[str] | None = None) -> 
     return device.type == "cpu" and cpu_has_fast_bf16(flags)
 
 
+def int8_unavailable(device: torch.device | str, flags: set[str] | None = None) -> str | None:
+    """None when int8 inference runs natively on ``device``; else why not (one line): not a CPU, a CPU
+    without int8 dot products (``flags`` default: this machine's), or no onnxruntime package."""
+    device = torch.device(device)
+    if device.type != "cpu":
+        return f"runs on the CPU only (this device is {device.type})"
+    flags = cpu_flags() if flags is None else set(flags)
+    if not flags & set(CPU_INT8_FLAGS):
+        return "this CPU has no int8 dot products (AVX512-VNNI, AVX-VNNI or AMX-INT8)"
+    if importlib.util.find_spec("onnxruntime") is None:
+        return "needs the onnxruntime package (pip install onnxruntime)"
+    return None
+
+
 def resolve_precision(name: str, device: torch.device | str, channels_last: bool = True,
-                      flags: set[str] | None = None) -> Precision:
+                      flags: set[str] | None = None, inference: bool = False) -> Precision:
     """``name`` in `PRECISIONS` on ``device`` -> a `Precision`; InputError for a choice the device cannot run.
 
-    ``flags``: the CPU flags to decide ``auto`` by (default: read from /proc/cpuinfo).
+    ``flags``: the CPU flags to decide ``auto`` by (default: read from /proc/cpuinfo). ``inference``: the
+    caller only infers with the depth net, so ``int8`` is a choice too (`INFERENCE_PRECISIONS`).
     """
     device = torch.device(device)
-    if name not in PRECISIONS:
-        raise InputError(f"precision {name!r}: choose one of {', '.join(PRECISIONS)}")
+    names = INFERENCE_PRECISIONS if inference else PRECISIONS
+    if name == "int8" and not inference:
+        raise InputError("precision int8 is for depth inference only; training takes auto, fp32, bf16 or fp16")
+    if name not in names:
+        raise InputError(f"precision {name!r}: choose one of {', '.join(names)}")
+    if name == "int8":
+        reason = int8_unavailable(device, flags)
+        if reason is not None:
+            raise InputError(f"precision int8: {reason}; use bf16 or fp32")
     if name == "auto":
         if device.type == "cuda":
             name = "fp16"

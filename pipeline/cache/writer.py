@@ -106,7 +106,7 @@ def _run(conf: CacheConfig, predictor: Predictor | None, device: torch.device, i
     if predictor is None:
         from advo.depth.engine.precision import resolve_precision
 
-        precision = resolve_precision(conf.precision, device, conf.channels_last)
+        precision = resolve_precision(conf.precision, device, conf.channels_last, inference=True)
         predictor = load_predictor(conf.ckpt, device, conf.post_process, precision)
     input_size = tuple(int(v) for v in predictor.input_size)
     out_size = tuple(int(v) for v in (conf.size or input_size))
