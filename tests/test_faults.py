@@ -243,6 +243,7 @@ CASES = [
     ("run-cloud-stride-0", "run", RUN + " --set cloud.stride=0", "stride must be >= 1", ["cache"]),
     ("run-voxel-negative", "run", RUN + " --set cloud.voxel_size=-1", "voxel", ["cache"]),
     ("run-voxel-nan", "run", RUN + " --set cloud.voxel_size=.nan", "cloud.voxel_size = nan", ["cache"]),
+    ("run-max-width-1", "run", RUN + " --set cloud.max_width=1", "cloud.max_width = 1 shrinks them", ["cache"]),
     ("synth-frames-0", "synth", SYNTH.replace("--frames 2", "--frames 0"), "--frames 0", []),
     ("demo-frames-0", "demo", "demo --out {out} --frames 0", "frames = 0", ["data"]),
     ("cache-batch-size-0", "cache", CACHE + " --batch-size 0", "batch_size = 0", []),

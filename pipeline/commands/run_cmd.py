@@ -40,7 +40,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="pinhole intrinsics in pixels of the input images (image folders and videos)")
     parser.add_argument("--baseline", type=float, metavar="METRES", help="override the stereo baseline the depth net was trained with (default: from the depth checkpoint)")
     parser.add_argument("--calib", metavar="FILE", help="KITTI-style calib.txt instead of --intrinsics")
-    parser.add_argument("--max-frames", type=int, metavar="N", help="use only the first N frames of a video")
+    parser.add_argument("--max-frames", type=int, metavar="N", help="use only the first N frames of the input")
     parser.add_argument("--device", metavar="DEV", help="auto (default), cpu, cuda, cuda:N")
     add_precision(parser)
     parser.add_argument("--post-process", action=argparse.BooleanOptionalAction, default=None,
@@ -88,9 +88,9 @@ def run(args: argparse.Namespace) -> int:
     from advo.pipeline.commands.common import check_device
     from advo.pipeline.data.outputs import check_writable_dir
 
-    for flag, value in (("--rotation-blend", args.rotation_blend), ("--length-blend", args.length_blend)):
+    for name, value in (("--rotation-blend", args.rotation_blend), ("--length-blend", args.length_blend)):
         if value is not None and conf.rotation_fallback == "none":  # said, and it would do nothing
-            raise InputError(f"{flag} needs --rotation-fallback classical (the blend moves toward the classical motions)")
+            raise InputError(f"{name} needs --rotation-fallback classical (the blend moves toward the classical motions)")
     check_device(conf.device)
     check_writable_dir(conf.out)
     out = main(conf)

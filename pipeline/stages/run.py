@@ -103,6 +103,8 @@ def main(conf: RunConfig) -> Path:
     depth_ckpt = Path(conf.depth_ckpt) if conf.depth_ckpt else shipped("depth.pt")
     # loaded once (finite weights checked) and handed to the cache stage
     depth_net = DisparityPredictor.from_checkpoint(depth_ckpt, device, conf.post_process, precision)
+    if conf.write_cloud:  # cloud settings that cannot work at the net's size fail before any frame is read
+        conf.cloud.check_input(depth_net.input_size)
     # The rig (depth.rig): the disparity encodes the depth net's TRAINING baseline, so metric depth is
     # (fx / W of this input's camera) * (--baseline, else the checkpoint's training rig, else the input's
     # own stereo pair) / disparity. Image folders and videos get that baseline as their virtual camera 3.

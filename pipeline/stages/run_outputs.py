@@ -22,7 +22,7 @@ from advo.pipeline.cloud.config import CloudConfig
 from advo.pipeline.cloud.picture import save_cloud_picture
 from advo.pipeline.data.kitti import CameraImages
 from advo.pipeline.data.outputs import publish_outputs
-from advo.pipeline.plots.odometry import plot_trajectory
+from advo.pipeline.plots.odometry import plot_estimate, plot_trajectory
 from advo.pipeline.stages.evaluate import metrics_json
 from advo.vo import devkit
 from advo.vo.pose_io import write_kitti_poses, write_tum
@@ -83,7 +83,7 @@ def plot_xz(path: Path, seq, poses: np.ndarray) -> Path:
     if seq.poses is not None:
         gt = np.linalg.inv(seq.poses[0]) @ seq.poses  # the estimate starts at the identity
         return plot_trajectory(path, seq.name, gt, {"advo": poses})
-    return plot_trajectory(path, seq.name, poses, {})
+    return plot_estimate(path, seq.name, poses)  # no ground truth: the estimate alone, labelled as such
 
 
 def write_metrics(out: Path, seq, poses: np.ndarray) -> Path:
