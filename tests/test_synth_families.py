@@ -206,3 +206,14 @@ def test_camera_response_is_the_same_whatever_the_worker_split(tmp_path):
     one = _frames(_render(tmp_path / "one", "city", frames=17), n=17)
     conf = SynthConfig(out=str(tmp_path / "two"), seq="05", procedural=True, frames=17, size=SIZE, family="city", workers=2)
     np.testing.assert_array_equal(_frames(main(conf), n=17), one)
+
+
+def test_shadows_change_the_light_and_nothing_else(tmp_path, renders):
+    """--shadows under a sunny sky (seed 0 of sequence 05): darker pixels only, the same depth."""
+    seq = _render(tmp_path / "sh", "suburban", shadows=True)
+    lit, shaded = renders["suburban"][0].astype(int), _frames(seq).astype(int)
+    assert (shaded <= lit + 1).all() and (shaded < lit - 10).any()  # (+1: the response's rounding)
+    plain = _render(tmp_path / "plain", "suburban")
+    for cam in (2, 3):
+        a, b = (cv2.imread(str(d / f"depth_{cam}" / "000002.png"), cv2.IMREAD_UNCHANGED) for d in (seq, plain))
+        np.testing.assert_array_equal(a, b)

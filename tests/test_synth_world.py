@@ -229,3 +229,39 @@ def test_a_street_profile_is_checked_and_an_older_render_is_the_drawn_one(tmp_pa
     capsys.readouterr()
     assert cli([*base, "--streets", "narrow"]) == 2
     assert "streets 'drawn' -> 'narrow'" in capsys.readouterr().err
+
+
+def test_sun_shadows_fall_where_a_panel_hides_the_sun(textures):
+    """A floor 1.65 m under the camera and a panel 4 m above the camera over x in [-1, 1], z in [10, 12],
+    with the sun overhead: floor points under the panel get only the sky's light (the render with the
+    sun off), every other floor point is lit exactly as without shadows."""
+    from dataclasses import replace
+
+    from advo.pipeline.synth.render import Renderer, draw_lighting
+
+    rig = make_rig("odometry", (160, 64))
+    light = replace(draw_lighting(np.random.default_rng(0)), sun_dir=np.array([0.0, -1.0, 0.0], np.float32))
+    b = MeshBuilder()
+    _quad(b, -50, 50, CAMERA_HEIGHT, CAMERA_HEIGHT, 0.5, 60.0)
+    _quad(b, -1.0, 1.0, -4.0, -4.0, 10.0, 12.0)  # out of view (above the top image row)
+    mesh = b.build()
+    renders = {}
+    for name, shadows, lt in (("shadow", True, light), ("plain", False, light),
+                              ("no sun", False, replace(light, sun=np.zeros(3, np.float32)))):
+        r = Renderer(rig, textures, lt, lines=(), shadows=shadows)
+        r.set_mesh(mesh)
+        renders[name] = r.render(np.eye(4))
+    depth = renders["plain"][1][0]
+    np.testing.assert_array_equal(renders["shadow"][1][0], depth)
+    K = rig.K
+    v, u = np.mgrid[0:64, 0:160]
+    floor = depth > 0
+    z = np.where(floor, depth, 1.0)
+    x = (u - K[0, 2]) / K[0, 0] * z - rig.tx[2]  # camera 2 sits at x = -tx[2] in camera 0
+    under = floor & (np.abs(x) < 0.95) & (z > 10.05) & (z < 11.95)
+    clear = floor & ~((np.abs(x) < 1.05) & (z > 9.95) & (z < 12.05))
+    assert under.sum() > 20 and not (renders["plain"][1][0][:5] > 0).any()  # the panel itself is not in view
+    shadow, plain, dark = (renders[k][0][0].astype(int) for k in ("shadow", "plain", "no sun"))
+    np.testing.assert_array_equal(shadow[clear], plain[clear])
+    assert np.abs(shadow[under] - dark[under]).max() <= 1  # float rounding of light - sun vs. light without sun
+    assert (plain[under].mean(axis=1) > dark[under].mean(axis=1) + 10).all()  # the sun mattered there

@@ -43,6 +43,8 @@ def add_arguments(p) -> None:
     p.add_argument("--grey", action="store_true", default=None,
                    help="grey frames of cameras 0 and 1 (image_0/, image_1/, depth_0/, depth_1/) as KITTI's grey "
                         "cameras, instead of colour cameras 2 and 3")
+    p.add_argument("--shadows", action="store_true", default=None,
+                   help="sun shadows (one more ray per sunlit pixel, so slower; none under an overcast sky)")
     p.add_argument("--camera-height", type=float, metavar="M",
                    help="camera height over the road in metres (default: the family's; streets: 1.65)")
     p.add_argument("--rebase", action="store_true", default=None, help="write poses relative to the first rendered frame")
@@ -60,7 +62,7 @@ def run(args) -> int:
         "out": args.out, "seq": args.seq, "trajectory": args.trajectory, "procedural": args.procedural,
         "start": args.start, "frames": args.frames, "seed": args.seed, "layout": args.layout, "streets": args.streets,
         "rebase": args.rebase, "workers": args.workers, "overwrite": args.overwrite, "family": args.family,
-        "grey": args.grey, "camera_height_m": args.camera_height,
+        "grey": args.grey, "camera_height_m": args.camera_height, "shadows": args.shadows,
         "size": list(args.size) if args.size else None,
     }
     conf = resolve_config(SynthConfig, args.config, overrides)

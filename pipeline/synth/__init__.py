@@ -33,6 +33,7 @@ __all__ = ["SynthConfig", "main", "Session"]
 
 PROCEDURAL_FRAMES = 200  # frames of a procedural drive when --frames is not given
 AUTO_SINGLE = 40  # fewer frames than this render in-process (worker start-up would cost more)
+SHADOW_SUN = 0.5  # with shadows on, the sun casts them when brighter than this (not under overcast skies)
 
 
 @dataclass(frozen=True)
@@ -64,6 +65,7 @@ class SynthConfig:
     camera_height_m: float | None = None  # metres over the road (None: the family's draw; streets: KITTI's 1.65)
     camera_pitch_deg: float | None = None  # nose up positive (None: the family's draw; streets: 0)
     focal_scale: float | None = None  # fx, fy as a multiple of KITTI's (None: the family's draw; streets: 1)
+    shadows: bool = False  # sun shadows (one more ray per sunlit pixel: slower); none under an overcast sky
 
 
 def validate(conf: SynthConfig) -> SynthConfig:
@@ -171,8 +173,10 @@ class Session:
         self.textures = build_textures(key, designs=designs)
         self.world = World(self.path, key, self.textures, streets=conf.streets, family=fam)
         self.appearance = draw_appearance(np.random.default_rng(key + [42, fk]), fam.appearance, conf.size[0])
-        self.renderer = Renderer(self.rig, self.textures, draw_lighting(np.random.default_rng(key + [31])),
-                                 self.world.street.lines(), threads=render_threads)
+        light = draw_lighting(np.random.default_rng(key + [31]))
+        shadows = conf.shadows and float(light.sun.max()) > SHADOW_SUN  # an overcast sky casts no sharp shadows
+        self.renderer = Renderer(self.rig, self.textures, light, self.world.street.lines(), threads=render_threads,
+                                 shadows=shadows)
         self.layout = make_layout(conf.layout, Path(conf.out), conf.seq, self.cams)
         self.writer = FrameWriter(self.layout, threads=write_threads)
         self._keys = None

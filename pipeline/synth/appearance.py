@@ -3,7 +3,7 @@
 Ops on float images (H,W,3) or (C,H,W,3) in [0, 1], each the identity at its neutral setting:
 `exposure` (gain, 1), `gamma` (1), `white_balance` (per-channel gains, (1, 1, 1)), `vignetting`
 (darkening towards the corners, 0), `blur` (Gaussian sigma in pixels, 0) and `sensor_noise`
-(Gaussian sigma, 0); `to_grey` makes KITTI-like grey frames (ITU-R BT.601 luma). `Appearance` holds one
+(Gaussian sigma of luminance noise, 0); `to_grey` makes KITTI-like grey frames (ITU-R BT.601 luma). `Appearance` holds one
 drive's settings (drawn by `draw_appearance` from an `AppearanceSpec`); `apply` runs them in a
 camera's order (optics: vignetting and blur; sensor: exposure and noise; processing: white balance
 and gamma) on uint8 frames and leaves frames untouched when every setting is neutral.
@@ -85,9 +85,11 @@ def blur(img: np.ndarray, sigma: float) -> np.ndarray:
 
 
 def sensor_noise(img: np.ndarray, sigma: float, rng: np.random.Generator) -> np.ndarray:
+    """``img`` (..., 3) plus Gaussian noise of ``sigma`` per pixel, the same in its three channels (the
+    luminance noise that dominates after demosaicing); sigma 0 returns it unchanged."""
     if sigma <= 0:
         return img
-    return img + rng.normal(0.0, sigma, img.shape).astype(np.float32)
+    return img + rng.standard_normal(img.shape[:-1] + (1,), dtype=np.float32) * np.float32(sigma)
 
 
 def to_grey(rgb: np.ndarray) -> np.ndarray:

@@ -14,7 +14,7 @@ give one world. `FAMILIES` holds them by name:
 - ``city``: wide streets of tall facades (5-12 floors, more behind), shop fronts on the ground floors,
   parking lanes full of cars.
 
-Every family but ``streets`` also draws a camera per drive (`advo.pipeline.synth.camera`: height
+Every family but ``streets`` draws a camera per drive (`advo.pipeline.synth.camera`: height
 1.4-1.9 m, a small pitch, focal length as a share of the image width) and a camera response
 (`advo.pipeline.synth.appearance`: exposure, gamma, white balance, vignetting, noise, blur), and
 picks its textures among several generators per material (`advo.pipeline.synth.materials`).

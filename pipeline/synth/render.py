@@ -64,14 +64,18 @@ def draw_lighting(rng: np.random.Generator) -> Lighting:
 
 
 class Renderer:
-    """Renders cameras 2 and 3 of ``rig`` in the current mesh (`set_mesh`)."""
+    """Renders cameras of ``rig`` (2 and 3 unless told) in the current mesh (`set_mesh`); with
+    ``shadows``, a hit point that something hides from the sun gets no sunlight (one occlusion ray
+    per pixel whose surface faces the sun)."""
 
-    def __init__(self, rig: StereoRig, textures: TextureSet, lighting: Lighting, lines: tuple, threads: int = 0):
+    def __init__(self, rig: StereoRig, textures: TextureSet, lighting: Lighting, lines: tuple, threads: int = 0,
+                 shadows: bool = False):
         import open3d as o3d  # heavy: only when rendering
 
         self._o3d = o3d
         self.rig, self.tx, self.light, self.lines = rig, textures, lighting, tuple(lines)
         self.threads = int(threads)
+        self.shadows = bool(shadows)
         W, H = rig.size
         v, u = np.mgrid[0:H, 0:W]
         pix = np.stack([u.ravel(), v.ravel(), np.ones(W * H)], axis=1).astype(np.float64)
@@ -81,6 +85,7 @@ class Renderer:
         self._table_cache: OrderedDict = OrderedDict()
         self._scene = None
         self._lit, self._light2 = np.zeros((1, LIT), np.float32), np.zeros((2, 3), np.float32)
+        self._sun2, self._sunlit2 = np.zeros((2, 3), np.float32), np.zeros(2, bool)
 
     def set_mesh(self, mesh: Mesh) -> None:
         """Build the ray-casting scene (Embree BVH) of ``mesh`` and its per-triangle shading tables."""
@@ -105,6 +110,7 @@ class Renderer:
         verts = np.concatenate([m.verts for m in meshes]) if meshes else np.zeros((0, 3), np.float32)
         if not len(verts):
             self._scene, self._lit, self._light2 = None, np.zeros((1, LIT), np.float32), np.zeros((2, 3), np.float32)
+            self._sun2, self._sunlit2 = np.zeros((2, 3), np.float32), np.zeros(2, bool)
             return
         scene = o3d.t.geometry.RaycastingScene()
         tris = np.arange(len(verts), dtype=np.uint32).reshape(-1, 3)
@@ -112,14 +118,16 @@ class Renderer:
         self._scene = scene
         self._lit = np.concatenate([t[0] for t in tables])
         self._light2 = np.concatenate([t[1] for t in tables])
+        self._sun2 = np.concatenate([t[2] for t in tables])
+        self._sunlit2 = self._sun2.max(axis=1) > 0
 
-    def _tables(self, mesh: Mesh) -> tuple[np.ndarray, np.ndarray]:
-        """Per triangle: (T, LIT) = kind, texture parameters (4), uv (6), unit normal (3); and
-        (2T, 3) = light x tint of its front side (row 2t) and back side (row 2t+1)."""
+    def _tables(self, mesh: Mesh) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Per triangle: (T, LIT) = kind, texture parameters (4), uv (6), unit normal (3); (2T, 3) =
+        light x tint of its front side (row 2t) and back side (row 2t+1); (2T, 3) = the sun's part of it."""
         L = self.light
         V = mesh.verts.reshape(-1, 3, 3).astype(np.float64)
         if not len(V):
-            return np.zeros((0, LIT), np.float32), np.zeros((0, 3), np.float32)
+            return np.zeros((0, LIT), np.float32), np.zeros((0, 3), np.float32), np.zeros((0, 3), np.float32)
         n = np.cross(V[:, 1] - V[:, 0], V[:, 2] - V[:, 0])
         n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-20)
         lit = np.empty((len(n), LIT), np.float32)
@@ -128,13 +136,14 @@ class Renderer:
         lit[:, 5:11] = mesh.attr[:, 5:11]
         lit[:, 11:14] = n
         tint = mesh.attr[:, 2:5].astype(np.float64)
-        light = np.empty((len(n), 2, 3), np.float32)
+        light, sun = np.empty((len(n), 2, 3), np.float32), np.empty((len(n), 2, 3), np.float32)
         for side in (0, 1):
             ns = n * (1.0 - 2.0 * side)
             diffuse = np.maximum(ns @ L.sun_dir.astype(np.float64), 0.0)
             hemi = 0.75 - 0.25 * ns[:, 1]  # y is down: an upward face sees the whole sky
             light[:, side] = tint * (L.ambient[None, :] * hemi[:, None] + L.sun[None, :] * diffuse[:, None])
-        return lit, light.reshape(-1, 3)
+            sun[:, side] = tint * L.sun[None, :] * diffuse[:, None]
+        return lit, light.reshape(-1, 3), sun.reshape(-1, 3)
 
     def cast(self, rays: np.ndarray) -> dict:
         """Raw hits of rays (R,6) float32 (origin, direction) in the current scene, as numpy arrays."""
@@ -172,7 +181,7 @@ class Renderer:
         ok = np.isfinite(z)
         zf = np.where(ok, z, np.float32(1.0))
         prim = np.where(ok, hit["primitive_ids"], 0).astype(np.int64)
-        img = self._shade(zf, prim, hit["primitive_uvs"], rays, dnorm)
+        img = self._shade(zf, prim, hit["primitive_uvs"], rays, dnorm, ok)
         m = np.flatnonzero(~ok)
         if len(m):
             img[m] = self._sky(np.take(rays, m, axis=0)[:, 3:], np.take(dnorm, m))
@@ -182,8 +191,8 @@ class Renderer:
         np.clip(img, 0, 255, out=img)
         return img.astype(np.uint8).reshape(n_cam, H, W, 3), depth
 
-    def _shade(self, z, prim, bary, rays, dnorm) -> np.ndarray:
-        """(N,3) float32 colours of every ray (values for misses are overwritten by the sky)."""
+    def _shade(self, z, prim, bary, rays, dnorm, ok=None) -> np.ndarray:
+        """(N,3) float32 colours of every ray (values for misses, not ``ok``, are overwritten by the sky)."""
         f32 = np.float32
         L = self.light
         A = np.take(self._lit, prim, axis=0)
@@ -205,12 +214,36 @@ class Renderer:
         side = prim * 2 + (nd >= 0)
         fog = np.exp(dist * f32(-1.0 / L.fog_m))
         light = np.take(self._light2, side, axis=0)
+        if self.shadows:
+            light -= self._in_shadow(z, rays, side, ok)[:, None] * np.take(self._sun2, side, axis=0)
         gain *= fog
         light *= gain[:, None]
         col *= light
         fog -= f32(1.0)
         col -= L.horizon[None, :] * fog[:, None]
         return col
+
+    def _in_shadow(self, z, rays, side, ok) -> np.ndarray:
+        """(N,) float32 1 where the hit point of a ray whose visible side faces the sun is hidden from
+        it: an occlusion ray towards the sun from just off the surface (2 cm back along the view ray,
+        so on the side the camera sees, and 2 cm towards the sun)."""
+        out = np.zeros(len(z), np.float32)
+        lit = np.take(self._sunlit2, side)
+        if ok is not None:
+            lit &= ok
+        m = np.flatnonzero(lit)
+        if not len(m) or self._scene is None:
+            return out
+        r = np.take(rays, m, axis=0)
+        sun = self.light.sun_dir.astype(np.float32)
+        sr = np.empty_like(r)
+        sr[:, :3] = r[:, 3:]
+        sr[:, :3] *= (np.take(z, m) - np.float32(0.02))[:, None]
+        sr[:, :3] += r[:, :3] + np.float32(0.02) * sun
+        sr[:, 3:] = sun
+        hid = self._scene.test_occlusions(self._o3d.core.Tensor.from_numpy(sr), nthreads=self.threads)
+        out[m] = hid.numpy()
+        return out
 
     def _markings(self, col, s, l, fp_l, fp_s) -> np.ndarray:
         cover = np.zeros(len(s), np.float32)
