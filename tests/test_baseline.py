@@ -16,6 +16,7 @@ from advo.vo.geometry import matrix_to_euler
 
 K = C.intrinsics(320, 96)
 N = 12
+HEIGHT_M = C.HEIGHT  # the corridor's camera over its road
 
 
 def _render(poses):
@@ -198,6 +199,25 @@ def test_synthetic_world_gt_and_exact_depth_scale(tmp_path_factory):
     assert stats["scale_held"] == 0 and abs(ratio.mean() - 1) < 0.04
 
 
+def test_ground_scale_from_the_road_recovers_metric_steps(steady):
+    """The corridor's road lies 1.65 m below the camera: with that height and no ground truth or depth, each step's
+    length comes from the road plane (the corridor's fine texture aliases at 320x96, so a few per cent per pair)."""
+    import dataclasses
+
+    poses, images, _ = steady
+    conf = ClassicalVOConfig(scale="ground")
+    conf = dataclasses.replace(conf, ground=dataclasses.replace(conf.ground, camera_height=HEIGHT_M, window=1))
+    est, stats = classical_vo(images, K, conf, progress=False)
+    ratio = steps(est) / steps(poses)
+    assert stats["road_seen"] == N - 1 and stats["camera_height_m"] == HEIGHT_M
+    assert abs(ratio.mean() - 1) < 0.05 and np.abs(ratio - 1).max() < 0.08
+    # twice the height, twice the steps
+    double = dataclasses.replace(conf, ground=dataclasses.replace(conf.ground, camera_height=2 * HEIGHT_M))
+    np.testing.assert_allclose(steps(classical_vo(images, K, double, progress=False)[0]), 2 * steps(est), rtol=1e-9)
+    with pytest.raises(InputError, match="camera's height"):  # the pure core is given no height
+        classical_vo(images[:3], K, ClassicalVOConfig(scale="ground"), progress=False)
+
+
 def test_failed_and_static_frames_keep_one_row_per_frame(steady):
     poses, images, depths = steady
     blank = np.full_like(images[0], 128)  # nothing to track: the pair into and out of it fails
@@ -327,6 +347,7 @@ def test_cli_cache_scale_matches_the_same_depth_in_memory(tmp_path, steady):
         (["--scale", "gt"], False, "no ground-truth poses"),
         (["--scale", "disparity", "--oracle"], True, "no exact depth"),
         (["--scale", "gt", "--oracle"], True, "only apply to --scale disparity"),
+        (["--scale", "ground", "--oracle"], True, "only apply to --scale disparity"),
     ],
 )
 def test_cli_bad_inputs_exit_2_with_one_line(tmp_path, steady, capsys, extra, gt, message):
@@ -338,11 +359,48 @@ def test_cli_bad_inputs_exit_2_with_one_line(tmp_path, steady, capsys, extra, gt
     assert not (tmp_path / "out").exists()
 
 
+def test_cli_ground_scale_records_the_camera_height_and_its_source(tmp_path, steady, capsys):
+    import yaml
+
+    poses, images, _ = steady
+    data = write_sequence(tmp_path / "kitti", poses[:5], images[:5])
+    seq_dir = data / "sequences" / "00"
+    out = tmp_path / "out"
+    for extra, height, source in ((["--camera-height", "1.7"], 1.7, "--camera-height"),
+                                  ([], 1.65, "KITTI rig default")):
+        assert advo("baseline", "--data", str(data), "--seq", "00", "--out", str(out), "--scale", "ground", *extra) == 0
+        saved = yaml.safe_load((out / "00_baseline.yaml").read_text())["ground"]
+        counts = json.loads((out / "00_baseline.json").read_text())
+        assert (saved["camera_height"], saved["camera_height_source"]) == (height, source)
+        assert (counts["camera_height_m"], counts["camera_height_source"]) == (height, source)
+    (seq_dir / "synth_config.yaml").write_text("seed: 0\ncamera_height_m: 1.8\n")  # the synthetic world's own
+    assert advo("baseline", "--data", str(data), "--seq", "00", "--out", str(out), "--scale", "ground") == 0
+    saved = yaml.safe_load((out / "00_baseline.yaml").read_text())["ground"]
+    assert saved["camera_height"] == 1.8 and saved["camera_height_source"].endswith("synth_config.yaml camera_height_m")
+    capsys.readouterr()
+    (seq_dir / "synth_config.yaml").write_text("camera_height_m: -1\n")
+    assert advo("baseline", "--data", str(data), "--seq", "00", "--out", str(tmp_path / "o2"), "--scale", "ground") == 2
+    err = capsys.readouterr().err.strip()
+    assert "synth_config.yaml" in err and "camera height" in err and "\n" not in err
+
+
+@pytest.mark.parametrize("bad", ["0", "-1.65", "nan", "inf"])
+def test_cli_bad_camera_height_is_a_usage_error(tmp_path, steady, capsys, bad):
+    poses, images, _ = steady
+    data = write_sequence(tmp_path / "kitti", poses[:3], images[:3])
+    out = tmp_path / "out"
+    assert advo("baseline", "--data", str(data), "--seq", "00", "--out", str(out), "--scale", "ground",
+                f"--camera-height={bad}") == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("advo: error:") and "camera height" in err and "\n" not in err
+    assert not out.exists()
+
+
 def test_help_is_instant_and_has_examples(capsys):
     import subprocess
     import sys
 
-    code = ("import sys, pipeline.commands.baseline_cmd, pipeline.commands.export_ply_cmd\n"
+    code = ("import sys, advo.pipeline.commands.baseline_cmd, advo.pipeline.commands.export_ply_cmd\n"
             "heavy = [m for m in ('cv2', 'open3d', 'torch', 'numpy') if m in sys.modules]\n"
             "print(','.join(heavy))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip()

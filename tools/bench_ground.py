@@ -9,7 +9,7 @@ per window: `advo baseline --scale ground` (the road plane and the camera's heig
 no ground truth, no depth net), ``--scale disparity`` (the shipped depth net's disparities, cached by `advo cache`)
 and ``--scale gt`` (one factor from the ground truth's position range, `bench_shipped.classical_drive`). Each is
 scored by the KITTI devkit (`advo eval`: t_err, r_err) and by its path length over the truth's. 08-10 are never
-driven here. Writes WORK/report.json and prints a markdown table. Synthetic-world numbers, not KITTI numbers.
+driven here. Writes WORK/report-SPLITS.json and prints a markdown table. Synthetic-world numbers, not KITTI numbers.
 """
 from __future__ import annotations
 
@@ -65,7 +65,7 @@ def baseline(world: Path, seq: str, out: Path, scale: str, cache: str | None = N
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--work", default="bench-out/ground", help="working folder (worlds, baselines, report.json)")
+    p.add_argument("--work", default="bench-out/ground", help="working folder (worlds, baselines, reports)")
     p.add_argument("--split", nargs="+", choices=("val", "hard"), default=["val", "hard"])
     p.add_argument("--scales", nargs="+", choices=SCALES, default=list(SCALES))
     p.add_argument("--frames", type=int, default=300, help="frames per window (default 300)")
@@ -115,7 +115,8 @@ def main(argv=None) -> int:
                     cells.append(f"{r['t_err_pct']:.2f} / {r['r_err_deg_per_m']:.4f} / {r['path_ratio']:.3f}")
             print(f"| {seq} | " + " | ".join(cells) + " |")
     work.mkdir(parents=True, exist_ok=True)
-    (work / "report.json").write_text(json.dumps(report, indent=2) + "\n")
+    name = "report-" + "-".join(args.split) + (f"-s{args.world_seed}" if args.world_seed else "") + ".json"
+    (work / name).write_text(json.dumps(report, indent=2) + "\n")
     return 0
 
 

@@ -26,6 +26,10 @@ Per frame pair (i, i+1) of one camera:
   (``oracle``), divided by the triangulated depth gives one ratio per point; the step's scale is the
   median ratio (points with depth in [min_depth, max_depth] and at least ``min_parallax_deg`` of
   triangulation angle; fewer than ``min_scale_points``: the previous scale is held, and counted).
+- ``scale="ground"`` (no ground truth, no depth net): the camera's known height over the road
+  (``ground.camera_height``) over the road plane's distance in units of the step, the plane whose
+  homography carries the road ahead of frame i onto frame i+1 (`ground`); a running median over a few
+  pairs, and pairs that see no road plane take their neighbours' (`scale.ground_step_lengths`).
 
 Results are poses of camera 0 (KITTI convention, T_w_cam0, world = first camera-0 frame): the motion
 of camera ``cam`` is conjugated by the calibration's extrinsic T_cam_cam0 after scaling.
@@ -33,7 +37,8 @@ of camera ``cam`` is conjugated by the calibration's extrinsic T_cam_cam0 after 
 Pure: arrays in, poses out; nothing here reads files or imports another room of `pipeline` (camera
 maths from `advo.depth.rig`, chaining from `advo.vo.geometry`). Modules: `config` (`ClassicalVOConfig`,
 `TrackerConfig`), `tracking` (`Tracker`), `two_view` (one frame pair: `two_view`, `refine_forward`),
-`scale` (`step_scale`, `gt_range_scale`, `sample_depth`), `odometry` (`classical_vo`, the whole
+`scale` (`step_scale`, `gt_range_scale`, `sample_depth`, `ground_scales`), `ground` (the road plane of one frame pair:
+`fit_road_plane`, `road_distance`), `odometry` (`classical_vo`, the whole
 method), `fallback` (`advo run --rotation-fallback classical`: AD-VO's motions combined with the tracker's; its
 config in `fallback_config`, what it tracks in `fallback_tracking`, the pure combine in `fallback_combine`),
 `background` (the tracker in a worker thread), `least_squares` (the small Levenberg-Marquardt and Huber weights the

@@ -10,6 +10,7 @@ from dataclasses import dataclass, field
 
 from advo.depth.engine.ranges import check_ranges
 from advo.depth.errors import InputError
+from advo.pipeline.classical.ground import GroundConfig
 
 # cv2 constants by name (cv2 is imported only when the method runs)
 RANSAC_METHODS = {"ransac": "RANSAC", "usac_accurate": "USAC_ACCURATE", "usac_magsac": "USAC_MAGSAC", "lmeds": "LMEDS"}
@@ -37,7 +38,7 @@ class ClassicalVOConfig:
     data: str = ""  # KITTI root (odometry or raw layout) or a sequence folder; the synthetic world too
     seq: str | None = None
     out: str = "baseline"  # folder: OUT/<seq>.txt (KITTI), OUT/<seq>_tum.txt, OUT/<seq>_baseline.yaml/json
-    scale: str = "gt"  # "gt" (global factor from the GT position range) or "disparity"
+    scale: str = "gt"  # "gt" (global factor from the GT position range), "disparity" or "ground" (the road plane)
     cache: str | None = None  # disparity cache (scale="disparity")
     oracle: bool = False  # the synthetic world's exact depth (scale="disparity")
     cam: int | None = None  # camera (None: 2 when present, else 0)
@@ -58,16 +59,17 @@ class ClassicalVOConfig:
     min_scale_points: int = 10
     max_depth_spread: float = 0.05  # a point votes only where the depth around it varies less (relative)
     tracker: TrackerConfig = field(default_factory=TrackerConfig)
+    ground: GroundConfig = field(default_factory=GroundConfig)  # scale="ground": the road plane and the camera height
 
     def __post_init__(self) -> None:
         check_ranges(self, {"baseline": ">0", "min_inliers": ">=1", "min_scale_points": ">=1", "heading_coupling": ">=0"})
 
     def check(self) -> "ClassicalVOConfig":
-        if self.scale not in ("gt", "disparity"):
-            raise InputError(f"scale must be 'gt' or 'disparity', got {self.scale!r}")
+        if self.scale not in ("gt", "disparity", "ground"):
+            raise InputError(f"scale must be 'gt', 'disparity' or 'ground', got {self.scale!r}")
         if self.scale == "disparity" and (self.cache is None) == (not self.oracle):
             raise InputError("scale 'disparity' needs exactly one of --cache DIR or --oracle")
-        if self.scale == "gt" and (self.cache is not None or self.oracle):
+        if self.scale != "disparity" and (self.cache is not None or self.oracle):
             raise InputError("--cache/--oracle only apply to --scale disparity")
         if self.ransac_method not in RANSAC_METHODS:
             raise InputError(f"ransac_method must be one of {', '.join(RANSAC_METHODS)}, got {self.ransac_method!r}")

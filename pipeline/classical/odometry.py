@@ -8,7 +8,7 @@ import numpy as np
 
 from advo.depth.errors import InputError
 from advo.pipeline.classical.config import ClassicalVOConfig
-from advo.pipeline.classical.scale import gt_range_scale, step_scale
+from advo.pipeline.classical.scale import ground_scales, gt_range_scale, step_scale
 from advo.pipeline.classical.tracking import tracked_pairs
 from advo.pipeline.classical.two_view import Step, heading_angles, two_view, yaw_angle
 
@@ -54,7 +54,8 @@ def classical_vo(images, K: np.ndarray, conf: ClassicalVOConfig, *, T_cam_cam0: 
                  gt_poses: np.ndarray | None = None, depths=None, progress: bool = True) -> tuple[np.ndarray, dict]:
     """The pure core. images: N frames of camera c; K (3, 3) at their size; T_cam_cam0 (4, 4) of camera c
     (identity: camera 0). scale "gt" needs gt_poses (N, 4, 4) T_w_cam0; "disparity" needs depths: N
-    metric depth maps (h, w) metres, 0 = none (any h, w; len() and [i]).
+    metric depth maps (h, w) metres, 0 = none (any h, w; len() and [i]); "ground" needs
+    ``conf.ground.camera_height`` (the road plane, `scale.ground_scales`).
     Returns (T_w_cam0 (N, 4, 4), stats dict)."""
     conf.check()
     n = len(images)
@@ -67,8 +68,10 @@ def classical_vo(images, K: np.ndarray, conf: ClassicalVOConfig, *, T_cam_cam0: 
         gt_poses = np.asarray(gt_poses, dtype=np.float64)
         if gt_poses.shape != (n, 4, 4):
             raise InputError(f"ground truth has {len(gt_poses)} poses for {n} frames")
-    elif depths is None or len(depths) != n:
+    elif conf.scale == "disparity" and (depths is None or len(depths) != n):
         raise InputError(f"scale 'disparity' needs one depth map per frame ({n}), got {None if depths is None else len(depths)}")
+    elif conf.scale == "ground" and conf.ground.camera_height is None:
+        raise InputError("scale 'ground' needs the camera's height over the road (--camera-height, ground.camera_height)")
     steps = estimate_steps(images, K, conf, progress)
     status = [s.status for s in steps]
     stats = {"frames": n, "ok": status.count("ok"), "static": status.count("static"), "failed": status.count("failed")}
@@ -78,6 +81,9 @@ def classical_vo(images, K: np.ndarray, conf: ClassicalVOConfig, *, T_cam_cam0: 
         s = gt_range_scale(unit[:, :3, 3], gt_cam[:, :3, 3])
         scales = np.full(len(steps), s)
         stats["scale_factor"] = s
+    elif conf.scale == "ground":
+        scales, ground_stats = ground_scales(images, steps, K, conf.ground)
+        stats.update(ground_stats)
     else:
         image_size = (np.asarray(images[0]).shape[1], np.asarray(images[0]).shape[0])
         scales = np.zeros(len(steps))
