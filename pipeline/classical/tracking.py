@@ -1,4 +1,9 @@
-"""Shi-Tomasi corners tracked by pyramidal Lucas-Kanade, forward and backward (step 1 of the method)."""
+"""Shi-Tomasi corners tracked by pyramidal Lucas-Kanade, forward and backward (step 1 of the method).
+
+Lucas-Kanade's cost is per tracked point (its pyramids are a small part; OpenCV's Python binding takes images, not
+prebuilt pyramids), so the backward check reads only the points tracked forward, and the corner mask is laid down
+by one dilation instead of a disc per existing point.
+"""
 from __future__ import annotations
 
 import numpy as np
@@ -16,6 +21,28 @@ def to_gray(image: np.ndarray, max_width: int):
     return g
 
 
+def corner_mask(shape: tuple[int, int], border: int, existing: np.ndarray, radius: int) -> np.ndarray:
+    """uint8 (h, w) mask of where new corners may go: 255 inside a ``border``-pixel frame, 0 within ``radius`` px
+    of any ``existing`` (M, 2) point (rounded, halves to even): the filled discs `cv2.circle` draws, laid down at once
+    by one dilation of the points with that disc."""
+    import cv2
+
+    h, w = shape
+    mask = np.zeros((h, w), np.uint8)
+    mask[border:h - border, border:w - border] = 255
+    xy = np.rint(existing).astype(int).reshape(-1, 2)
+    inside = (xy[:, 0] >= 0) & (xy[:, 0] < w) & (xy[:, 1] >= 0) & (xy[:, 1] < h)
+    if inside.any():
+        seeds = np.zeros((h, w), np.uint8)
+        seeds[xy[inside, 1], xy[inside, 0]] = 1
+        disc = np.zeros((2 * radius + 1, 2 * radius + 1), np.uint8)
+        cv2.circle(disc, (radius, radius), radius, 1, -1)  # point-symmetric, so dilation lays it centred on each seed
+        mask[cv2.dilate(seeds, disc, borderType=cv2.BORDER_CONSTANT, borderValue=0) > 0] = 0
+    for x, y in xy[~inside].tolist():  # off the image: only the part of the disc that reaches in
+        cv2.circle(mask, (x, y), radius, 0, -1)
+    return mask
+
+
 class Tracker:
     """Keeps a set of corners alive from frame to frame. ``step(gray) -> (p_prev (M, 2), p_cur (M, 2))``
     float32 pixel coordinates of the tracks that survived from the previous frame (empty at the first)."""
@@ -29,31 +56,30 @@ class Tracker:
         import cv2
 
         c = self.conf
-        h, w = gray.shape
+        w = gray.shape[1]
         mind = max(2.0, c.min_distance * w)
-        b = max(1, round(c.border * w))
-        mask = np.zeros_like(gray)
-        mask[b:h - b, b:w - b] = 255
-        for x, y in np.rint(existing).astype(int).tolist():  # rint rounds halves to even, as round() did
-            cv2.circle(mask, (x, y), int(mind), 0, -1)
+        mask = corner_mask(gray.shape, max(1, round(c.border * w)), existing, int(mind))
         found = cv2.goodFeaturesToTrack(gray, maxCorners=c.max_features, qualityLevel=c.quality, minDistance=mind,
                                         mask=mask, blockSize=7)
         return np.empty((0, 2), np.float32) if found is None else found.reshape(-1, 2).astype(np.float32)
 
     def _follow(self, gray: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """The current points followed from the previous frame into ``gray``: (ok (M,) bool, their positions (M, 2)):
-        tracked both ways within ``fb_max_error`` px and landing off the border."""
+        """The current points followed from the previous frame into ``gray``: (ok (M,) bool, their positions
+        (M, 2)): tracked both ways within ``fb_max_error`` px and landing off the border. Only the points tracked
+        forward are tracked back (Lucas-Kanade tracks each point on its own, so the others' tracks are unchanged)."""
         import cv2
 
         c = self.conf
         lk = dict(winSize=(c.lk_window, c.lk_window), maxLevel=c.lk_levels,
                   criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 0.01))
         fwd, st1, _ = cv2.calcOpticalFlowPyrLK(self.prev, gray, self.points.reshape(-1, 1, 2), None, **lk)
-        bwd, st2, _ = cv2.calcOpticalFlowPyrLK(gray, self.prev, fwd, None, **lk)
-        fwd, bwd = fwd.reshape(-1, 2), bwd.reshape(-1, 2)
+        fwd = fwd.reshape(-1, 2)
+        ok = st1.ravel() == 1
+        if ok.any():
+            bwd, st2, _ = cv2.calcOpticalFlowPyrLK(gray, self.prev, fwd[ok].reshape(-1, 1, 2), None, **lk)
+            ok[ok] = (st2.ravel() == 1) & (np.linalg.norm(bwd.reshape(-1, 2) - self.points[ok], axis=1) < c.fb_max_error)
         h, w = gray.shape
         b = c.border * w
-        ok = (st1.ravel() == 1) & (st2.ravel() == 1) & (np.linalg.norm(bwd - self.points, axis=1) < c.fb_max_error)
         ok &= (fwd[:, 0] >= b) & (fwd[:, 0] <= w - 1 - b) & (fwd[:, 1] >= b) & (fwd[:, 1] <= h - 1 - b)
         return ok, fwd
 

@@ -1,0 +1,57 @@
+"""The tracker's cheaper forms give the same tracks as the plain ones (`advo.pipeline.classical.tracking`)."""
+import cv2
+import numpy as np
+
+from advo.pipeline.classical.config import TrackerConfig
+from advo.pipeline.classical.tracking import Tracker, corner_mask
+
+
+def _circles(shape, border, points, radius):
+    """The mask as one cv2.circle per point draws it (the form corner_mask replaces)."""
+    h, w = shape
+    mask = np.zeros((h, w), np.uint8)
+    mask[border:h - border, border:w - border] = 255
+    for x, y in np.rint(points).astype(int).tolist():
+        cv2.circle(mask, (x, y), radius, 0, -1)
+    return mask
+
+
+def test_corner_mask_is_the_union_of_cv2_circles_including_points_off_the_image():
+    rng = np.random.default_rng(3)
+    for radius in (2, 6, 11):
+        pts = np.c_[rng.uniform(-15, 140, 80), rng.uniform(-15, 80, 80)].astype(np.float32)
+        pts[0] = (10.5, 20.5)  # a half: rounded to even, as np.rint does
+        got = corner_mask((64, 128), 2, pts, radius)
+        assert np.array_equal(got, _circles((64, 128), 2, pts, radius))
+        assert got[20, 10] == 0 and got.dtype == np.uint8
+
+
+def test_corner_mask_without_points_is_the_border_frame():
+    got = corner_mask((8, 10), 2, np.empty((0, 2), np.float32), 3)
+    assert got.sum() == 255 * 4 * 6 and got[2, 2] == 255 and got[1, 2] == 0
+
+
+def _textured(seed, shift):
+    rng = np.random.default_rng(seed)
+    base = cv2.GaussianBlur((rng.random((64, 128)) * 255).astype(np.uint8), (5, 5), 1.5)
+    return np.roll(base, shift, axis=1)
+
+
+def test_follow_checks_back_only_the_forward_tracks_and_keeps_the_plain_result():
+    conf = TrackerConfig(fb_max_error=0.5)
+    a, b = _textured(0, 0), _textured(0, 3)
+    b[:, 60:] = _textured(1, 0)[:, 60:]  # half the image changes: some tracks fail either way
+    t = Tracker(conf)
+    t.step(a)
+    ok, fwd = t._follow(b)
+    lk = dict(winSize=(conf.lk_window, conf.lk_window), maxLevel=conf.lk_levels,
+              criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 0.01))
+    f, s1, _ = cv2.calcOpticalFlowPyrLK(a, b, t.points.reshape(-1, 1, 2), None, **lk)
+    r, s2, _ = cv2.calcOpticalFlowPyrLK(b, a, f, None, **lk)
+    f, r = f.reshape(-1, 2), r.reshape(-1, 2)
+    plain = (s1.ravel() == 1) & (s2.ravel() == 1) & (np.linalg.norm(r - t.points, axis=1) < conf.fb_max_error)
+    bd = conf.border * 128
+    plain &= (f[:, 0] >= bd) & (f[:, 0] <= 127 - bd) & (f[:, 1] >= bd) & (f[:, 1] <= 63 - bd)
+    assert np.array_equal(ok, plain) and np.array_equal(fwd, f)
+    assert 0 < ok.sum() < len(ok)  # the case has tracks that pass and tracks that fail
+    assert abs(np.median(fwd[ok, 0] - t.points[ok, 0]) - 3) < 0.05  # the left half moved 3 px right
