@@ -24,7 +24,8 @@ def _render(root, fam, seed=0, frames=3, **kw):
 
 
 def _frames(seq_dir, cam=2, n=3):
-    return np.stack([cv2.imread(str(seq_dir / f"image_{cam}" / f"{i:06d}.png"), cv2.IMREAD_UNCHANGED) for i in range(n)])
+    return np.stack([cv2.imread(str(seq_dir / f"image_{cam}" / f"{i:06d}.png"), cv2.IMREAD_UNCHANGED)
+                     for i in range(n)])
 
 
 def _config(seq_dir) -> dict:
@@ -70,7 +71,8 @@ def _straight_drive(path, n=30):
     return path
 
 
-@pytest.mark.parametrize("fam,given", [("suburban", {}), ("open-road", {"camera_height_m": 1.43, "camera_pitch_deg": 1.2}),
+@pytest.mark.parametrize("fam,given", [("suburban", {}),
+                                       ("open-road", {"camera_height_m": 1.43, "camera_pitch_deg": 1.2}),
                                        ("city", {"camera_pitch_deg": -2.0})])
 def test_recorded_camera_is_the_rendered_one(tmp_path, fam, given):
     """A flat straight road: at column cx, row v the road's depth is h / (cos(p) y - sin(p)),
@@ -84,8 +86,8 @@ def test_recorded_camera_is_the_rendered_one(tmp_path, fam, given):
     for key, value in given.items():
         assert conf[key] == value
     assert 1.4 <= h <= 1.9 and abs(conf["camera_pitch_deg"]) <= 2.0
-    P2 = np.array(next(line for line in (seq / "calib.txt").read_text().splitlines() if line.startswith("P2:")).split()[1:],
-                  dtype=float).reshape(3, 4)
+    line = next(row for row in (seq / "calib.txt").read_text().splitlines() if row.startswith("P2:"))
+    P2 = np.array(line.split()[1:], dtype=float).reshape(3, 4)
     fx, fy, cx, cy = P2[0, 0], P2[1, 1], P2[0, 2], P2[1, 2]
     assert fx / W == pytest.approx(718.856 / 1241 * conf["focal_scale"], rel=1e-6)
     depth = cv2.imread(str(seq / "depth_2" / "000000.png"), cv2.IMREAD_UNCHANGED).astype(float) / 256.0
@@ -204,7 +206,8 @@ def test_the_car_never_drives_through_a_familys_objects(shared_dir, tmp_path, fa
 def test_camera_response_is_the_same_whatever_the_worker_split(tmp_path):
     """Sensor noise is seeded per frame: two render processes (blocks of 8 frames) write the bytes one does."""
     one = _frames(_render(tmp_path / "one", "city", frames=17), n=17)
-    conf = SynthConfig(out=str(tmp_path / "two"), seq="05", procedural=True, frames=17, size=SIZE, family="city", workers=2)
+    conf = SynthConfig(out=str(tmp_path / "two"), seq="05", procedural=True, frames=17, size=SIZE, family="city",
+                       workers=2)
     np.testing.assert_array_equal(_frames(main(conf), n=17), one)
 
 

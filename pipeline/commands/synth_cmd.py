@@ -33,8 +33,9 @@ def add_arguments(p) -> None:
     p.add_argument("--seed", type=int, metavar="S", help="world seed (default 0)")
     p.add_argument("--layout", choices=("odometry", "raw"), help="KITTI odometry layout (default) or raw layout")
     p.add_argument("--streets", choices=("drawn", "narrow"),
-                   help="street profile of the streets family: drawn per seed (default), or narrow old-town streets (one lane each way, "
-                        "no parking, facades a few metres from the road: turns that face a near facade)")
+                   help="street profile of the streets family: drawn per seed (default), or narrow old-town streets "
+                        "(one lane each way, no parking, facades a few metres from the road: turns that face a near "
+                        "facade)")
     p.add_argument("--family", choices=("streets", "suburban", "open-road", "city"),
                    help="scene family: streets (default; town streets, KITTI's camera), suburban (houses behind "
                         "lawns and hedges), open-road (fields, woods, guard rails), city (tall facades, shops, "

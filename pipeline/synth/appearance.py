@@ -3,8 +3,8 @@
 Ops on float images (H,W,3) or (C,H,W,3) in [0, 1], each the identity at its neutral setting:
 `exposure` (gain, 1), `gamma` (1), `white_balance` (per-channel gains, (1, 1, 1)), `vignetting`
 (darkening towards the corners, 0), `blur` (Gaussian sigma in pixels, 0) and `sensor_noise`
-(Gaussian sigma of luminance noise, 0); `to_grey` makes KITTI-like grey frames (ITU-R BT.601 luma). `Appearance` holds one
-drive's settings (drawn by `draw_appearance` from an `AppearanceSpec`); `apply` runs them in a
+(Gaussian sigma of luminance noise, 0); `to_grey` makes KITTI-like grey frames (ITU-R BT.601
+luma). `Appearance` holds one drive's settings (drawn by `draw_appearance` from an `AppearanceSpec`); `apply` runs them in a
 camera's order (optics: vignetting and blur; sensor: exposure and noise; processing: white balance
 and gamma) on uint8 frames and leaves frames untouched when every setting is neutral.
 """

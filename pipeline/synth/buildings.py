@@ -90,7 +90,8 @@ def _blocks(world, lots: list) -> tuple[list, list]:
         if len(ks) < 3 or any(world.revisit(k) for k in ks[::4]):
             continue
         front = ((st.right + st.walk_right) if side > 0 else (st.left + st.walk_left)) + lot["setback"]
-        rows = [(front, lot["depth"], lot["floors"], lot["parapet"], lot["style"], lot["tint"], lot["u0"], lot.get("shop"))]
+        rows = [(front, lot["depth"], lot["floors"], lot["parapet"], lot["style"], lot["tint"], lot["u0"],
+                 lot.get("shop"))]
         back = lot["back"]
         if back is not None:
             rows.append((front + lot["depth"] + back["gap"], back["depth"], back["floors"], 0.5,

@@ -40,8 +40,9 @@ def prism(world, b: MeshBuilder, ks: np.ndarray, l0: float, l1: float, lo: float
     faces = (((l0, hi), (l1, hi), (l0, l1)), ((l0, lo), (l0, hi), (lo, hi)), ((l1, lo), (l1, hi), (lo, hi)))
     for (p0, p1, (v0, v1)) in faces:
         A, B = corner[p0], corner[p1]
-        b.quads(A[a], A[c], B[c], B[a], np.stack([s[a], np.full(n - 1, v0)], 1), np.stack([s[c], np.full(n - 1, v0)], 1),
-                np.stack([s[c], np.full(n - 1, v1)], 1), np.stack([s[a], np.full(n - 1, v1)], 1), tex, tint=tint)
+        w0, w1 = np.full(n - 1, v0), np.full(n - 1, v1)
+        b.quads(A[a], A[c], B[c], B[a], np.stack([s[a], w0], 1), np.stack([s[c], w0], 1), np.stack([s[c], w1], 1),
+                np.stack([s[a], w1], 1), tex, tint=tint)
     for e in (0, n - 1):
         b.quads(corner[(l0, lo)][e], corner[(l1, lo)][e], corner[(l1, hi)][e], corner[(l0, hi)][e],
                 (l0, lo), (l1, lo), (l1, hi), (l0, hi), tex, tint=tint)

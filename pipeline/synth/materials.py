@@ -103,7 +103,8 @@ def house(rng):
     fu, fv = np.mod(u, bw) - (bw - ww) / 2, np.mod(v, fh) - sill
     inside = (fu >= 0) & (fu < ww) & (fv >= 0) & (fv < wh)
     frame = inside & ((fu < 0.07) | (fu > ww - 0.07) | (fv < 0.07) | (fv > wh - 0.07) | (np.abs(fu - ww / 2) < 0.03))
-    glass = np.array([0.2, 0.24, 0.3], np.float32) * (0.7 + 0.4 * fv / wh)[..., None] * (1 + 0.1 * fnoise(rng, 1.2))[..., None]
+    shade = (0.7 + 0.4 * fv / wh) * (1 + 0.1 * fnoise(rng, 1.2))
+    glass = np.array([0.2, 0.24, 0.3], np.float32) * shade[..., None]
     img = np.where(inside[..., None], glass, wall)
     img = np.where(frame[..., None], np.float32(0.9) * g[..., None], img)
     if rng.random() < 0.4:  # shutters beside the windows

@@ -208,7 +208,8 @@ class World:
             st = self.street
             k0, k1 = c * CHUNK, min((c + 1) * CHUNK, len(self.path) - 1)
             pts = self.path.p[k0:k1 + 1][:, [0, 2]]
-            reach = max(st.left + st.walk_left, st.right + st.walk_right) + 4.0 + self.family.reach  # sidewalks, trees, cars
+            # sidewalks, trees, cars; and what a family stands further out
+            reach = max(st.left + st.walk_left, st.right + st.walk_right) + 4.0 + self.family.reach
             for lot in self._lots[c]:  # + 30: lots run up to 28 m past their first sample
                 reach = max(reach, lot_reach(st, lot) + 30.0)
             self._chunk_box[c] = (pts.min(axis=0) - reach, pts.max(axis=0) + reach)
