@@ -220,3 +220,23 @@ def test_shadows_change_the_light_and_nothing_else(tmp_path, renders):
     for cam in (2, 3):
         a, b = (cv2.imread(str(d / f"depth_{cam}" / "000002.png"), cv2.IMREAD_UNCHANGED) for d in (seq, plain))
         np.testing.assert_array_equal(a, b)
+
+
+def test_pitched_poses_rebase_to_the_first_pitched_camera(tmp_path):
+    """With a pitch, the written rows are the tilted cameras: re-based, the first is the identity and
+    the others are the motion between tilted cameras, inv(T0 R) T_i R (R the pitch rotation)."""
+    from advo.pipeline.synth.camera import pitch_matrix
+    from advo.vo.pose_io import read_kitti_poses
+
+    traj = _straight_drive(tmp_path / "straight.txt")
+    lines = traj.read_text().splitlines()
+    lines[5] = "0.9950041653 0 0.0998334166 0.3 0 1 0 0 -0.0998334166 0 0.9950041653 5.0"  # a yawed frame
+    traj.write_text("\n".join(lines) + "\n")
+    conf = SynthConfig(out=str(tmp_path / "out"), seq="03", trajectory=str(traj), start=2, frames=4, size=SIZE,
+                       family="city", camera_pitch_deg=1.5, rebase=True, workers=1)
+    main(conf)
+    written = read_kitti_poses(tmp_path / "out" / "poses" / "03.txt")
+    src, R = read_kitti_poses(traj)[2:6], pitch_matrix(1.5)
+    want = np.linalg.inv(src[0] @ R) @ src @ R
+    np.testing.assert_allclose(written, want, atol=1e-9)
+    np.testing.assert_array_equal(written[0], np.eye(4))
