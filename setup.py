@@ -33,8 +33,7 @@ setup(
         "tqdm>=4.60",
         "matplotlib>=3.6",
         "pyyaml>=6.0",
-        "onnxruntime>=1.17",  # precision int8 of the depth net (advo.depth.quantize)
-        "onnx>=1.15",  # onnxruntime.quantization reads and writes the models with it
+        "openvino>=2024.0",  # precision int8 of the depth net (advo.depth.quantize)
     ],
     extras_require={"dev": ["pytest>=7.0", "pytest-timeout>=2.1"], "tensorboard": ["tensorboard>=2.10"]},
     entry_points={"console_scripts": ["advo = advo.pipeline.cli:main"]},

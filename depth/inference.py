@@ -12,7 +12,7 @@ the network; the returned disparity is float32 either way. The predictor runs a 
 BatchNorms folded into the convolutions (`advo.depth.networks.fold`: the same function, fewer memory passes),
 in bf16 cast to bfloat16 as a whole instead of autocast (`Precision.inference_copy`: faster on the CPU).
 
-``precision="int8"`` (CPU with VNNI/AMX-INT8 and onnxruntime; `advo.depth.quantize`) runs the folded net
+``precision="int8"`` (CPU with VNNI/AMX-INT8 and openvino; `advo.depth.quantize`) runs the folded net
 quantized to int8. It is calibrated on ``calibration`` (N, 3, h, w) frames at the input size when given,
 else on the first batch ``predict`` receives (with its mirror images under ``post_process``), once: the
 same drive read in the same batches gives the same values.
@@ -52,7 +52,7 @@ class DisparityPredictor:
         self.post_process = post_process
         self.meta = dict(meta or {})  # e.g. {"baseline_m": ..., "fx_over_width": ...} of the training rig
         self.config: dict | None = None  # {"model", "train"} configs of the checkpoint (from_checkpoint)
-        self.int8 = None  # the quantized net (`advo.depth.quantize.Int8Net`) of precision int8, once calibrated
+        self.int8 = None  # the quantized net (`advo.depth.quantize.CompiledNet`) of precision int8, once calibrated
         if self.precision.name == "int8" and calibration is not None:
             self.calibrate(calibration)
 

@@ -4,9 +4,11 @@
 Arms (each the shipped depth net unless --ckpt, at its input size, no post-processing while timed):
 
 - ``fp32``, ``bf16``: `DisparityPredictor` in that precision (folded BatchNorms, channels_last; bf16 cast whole);
-- ``int8``: `DisparityPredictor(precision="int8")`: `advo.depth.quantize`, ONNX Runtime, calibrated on --calib;
-- ``ort-fp32``: the same exported ONNX net unquantized in ONNX Runtime (what the runtime alone gives);
-- ``openvino-int8``: the int8 ONNX model compiled by OpenVINO, when the openvino package is installed.
+- ``int8``: `DisparityPredictor(precision="int8")`: `advo.depth.quantize` (OpenVINO), calibrated on --calib;
+- ``openvino-fp32``: the same net unquantized in OpenVINO (what the runtime alone gives);
+- ``ort-int8``, ``ort-fp32``: ONNX Runtime's own static quantization of the net exported to ONNX (QDQ, per-channel
+  int8 weights, uint8 activations, min-max on --calib), and the export unquantized; when onnxruntime and onnx
+  are installed (not advo dependencies: the comparison that chose the runtime).
 
 Speed: rounds of one batch per arm, the arms in turn within a round, so drifting load hits all alike; per
 round each arm's frames/s over fp32's; the median ratio and its spread (25th-75th percentile) over rounds.
@@ -41,7 +43,7 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--batch", type=int, default=8, help="frames per timed batch (default 8)")
     p.add_argument("--rounds", type=int, default=15, help="timing rounds (default 15)")
     p.add_argument("--threads", type=int, default=2, help="torch and ONNX Runtime threads (default 2)")
-    p.add_argument("--arms", nargs="+", default=["fp32", "bf16", "int8", "ort-fp32", "openvino-int8"])
+    p.add_argument("--arms", nargs="+", default=["fp32", "bf16", "int8", "openvino-fp32", "ort-int8", "ort-fp32"])
     p.add_argument("--pp-arms", nargs="*", default=["fp32", "int8"], help="arms whose accuracy is also measured with post-processing")
     p.add_argument("--out", help="JSON report file")
     return p.parse_args(argv)
@@ -70,36 +72,64 @@ def load_frames(folder: str, count: int, size: tuple[int, int]):
     return seq, index, torch.stack([prepare_image(seq.image(i, 2), size) for i in index])
 
 
-def build_arms(args, calibration):
-    """name -> callable (B, 3, h, w) -> (B, 1, h, w) disparity, no post-processing."""
+def onnx_arms(model, calibration, threads: int) -> dict:
+    """ONNX Runtime's arms: "ort-int8" (its quantize_static on ``calibration``) and "ort-fp32"; {} without it."""
+    try:
+        import onnxruntime as ort
+        from onnxruntime.quantization import CalibrationMethod, QuantFormat, QuantType, quantize_static
+        from onnxruntime.quantization.shape_inference import quant_pre_process
+    except ImportError:
+        print("onnxruntime/onnx not installed: arms ort-int8 and ort-fp32 left out")
+        return {}
+    import tempfile
+
+    import numpy as np
     import torch
 
+    from advo.depth.quantize import LeftDisparity
+
+    class Frames:  # onnxruntime's CalibrationDataReader
+        def __init__(self):
+            self.batches = iter([{"image": calibration[i:i + 4].numpy()} for i in range(0, len(calibration), 4)])
+
+        def get_next(self):
+            return next(self.batches, None)
+
+    options = ort.SessionOptions()
+    options.intra_op_num_threads, options.inter_op_num_threads, options.log_severity_level = threads, 1, 3
+    with tempfile.TemporaryDirectory() as tmp:
+        fp32, pre, int8 = (str(Path(tmp) / f) for f in ("fp32.onnx", "pre.onnx", "int8.onnx"))
+        net = LeftDisparity(model).eval()
+        torch.onnx.export(net, (calibration[:1],), fp32, input_names=["image"], output_names=["disparity"],
+                          dynamic_axes={"image": {0: "b"}, "disparity": {0: "b"}}, opset_version=17, dynamo=False)
+        quant_pre_process(fp32, pre, skip_symbolic_shape=True)
+        quantize_static(pre, int8, Frames(), quant_format=QuantFormat.QDQ, per_channel=True, activation_type=QuantType.QUInt8,
+                        weight_type=QuantType.QInt8, calibrate_method=CalibrationMethod.MinMax)
+        sessions = {name: ort.InferenceSession(path, options, providers=["CPUExecutionProvider"])
+                    for name, path in (("ort-int8", int8), ("ort-fp32", fp32))}
+    return {name: (lambda x, s=s: torch.from_numpy(s.run(None, {"image": np.ascontiguousarray(x.numpy())})[0]))
+            for name, s in sessions.items()}
+
+
+def build_arms(args, calibration):
+    """name -> callable (B, 3, h, w) -> (B, 1, h, w) disparity, no post-processing; and the predictors."""
+    import copy
+
     from advo.depth.inference import DisparityPredictor
-    from advo.depth.quantize import Int8Net, export_onnx
+    from advo.depth.quantize import CompiledNet
 
     arms, predictors = {}, {}
     for name in ("fp32", "bf16", "int8"):
-        if name in args.arms or name in args.pp_arms:
+        if name in args.arms or name in args.pp_arms or name == "fp32":
             predictors[name] = DisparityPredictor.from_checkpoint(args.ckpt, "cpu", post_process=False, precision=name,
                                                                   calibration=calibration if name == "int8" else None)
             arms[name] = predictors[name].predict
-    size = tuple(calibration.shape[-2:])
-    if "ort-fp32" in args.arms:
-        arms["ort-fp32"] = Int8Net(export_onnx(predictors["fp32"].model, size), size, args.threads)
-    if "openvino-int8" in args.arms:
-        try:
-            import openvino as ov
-        except ImportError:
-            print("openvino not installed: arm openvino-int8 left out")
-        else:
-            import tempfile
-
-            with tempfile.TemporaryDirectory() as tmp:
-                path = Path(tmp) / "int8.onnx"
-                path.write_bytes(predictors["int8"].int8.model_bytes)
-                compiled = ov.Core().compile_model(str(path), "CPU", {"INFERENCE_NUM_THREADS": args.threads})
-            arms["openvino-int8"] = lambda x: torch.from_numpy(compiled(x.numpy())[0])
-    return {k: v for k, v in arms.items() if k in args.arms}, predictors
+    folded = copy.deepcopy(predictors["fp32"].model)
+    if "openvino-fp32" in args.arms:
+        arms["openvino-fp32"] = CompiledNet(folded, tuple(calibration.shape[-2:]), args.threads)
+    if {"ort-int8", "ort-fp32"} & set(args.arms):
+        arms.update(onnx_arms(folded, calibration, args.threads))
+    return {k: v for k, v in arms.items() if k in args.arms or k == "fp32"}, predictors
 
 
 def time_arms(arms: dict, batch, rounds: int) -> dict:

@@ -13,9 +13,9 @@ Names (the ``--precision`` flag and the ``precision`` config key of every stage)
   matmuls 3-5x faster than fp32 (measured in BENCHMARKS.md); elsewhere torch emulates it (slow).
 - ``fp16``: float16 autocast with loss scaling; CUDA only (the CPU has no fast fp16 path).
 - ``int8``: inference only (``resolve_precision(..., inference=True)``; the depth net's
-  `advo.depth.inference.DisparityPredictor`): post-training static quantization run by ONNX Runtime
+  `advo.depth.inference.DisparityPredictor`): post-training static quantization run by OpenVINO
   (`advo.depth.quantize`). Needs a CPU with int8 dot products (AVX512-VNNI, AVX-VNNI or AMX-INT8) and
-  the onnxruntime package; refused with a one-line InputError elsewhere. ``auto`` never picks it.
+  the openvino package; refused with a one-line InputError elsewhere. ``auto`` never picks it.
 - ``auto``: CUDA -> fp16 AMP (what advo always did on GPUs); a CPU whose flags include
   ``amx_bf16`` or ``avx512_bf16`` -> bf16; any other CPU -> fp32.
 
@@ -148,15 +148,15 @@ def has_fast_bf16(device: torch.device | str, flags: set[str] | None = None) -> 
 
 def int8_unavailable(device: torch.device | str, flags: set[str] | None = None) -> str | None:
     """None when int8 inference runs natively on ``device``; else why not (one line): not a CPU, a CPU
-    without int8 dot products (``flags`` default: this machine's), or no onnxruntime package."""
+    without int8 dot products (``flags`` default: this machine's), or no openvino package."""
     device = torch.device(device)
     if device.type != "cpu":
         return f"runs on the CPU only (this device is {device.type})"
     flags = cpu_flags() if flags is None else set(flags)
     if not flags & set(CPU_INT8_FLAGS):
         return "this CPU has no int8 dot products (AVX512-VNNI, AVX-VNNI or AMX-INT8)"
-    if importlib.util.find_spec("onnxruntime") is None:
-        return "needs the onnxruntime package (pip install onnxruntime)"
+    if importlib.util.find_spec("openvino") is None:
+        return "needs the openvino package (pip install openvino)"
     return None
 
 
