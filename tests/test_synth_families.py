@@ -159,6 +159,8 @@ def test_family_layouts_are_in_their_ranges():
     assert max(far) > 30 and max(far) <= 80 + 2 + 2  # woods reach 80 m beyond the shoulder (+ jitter + shoulder)
     city, streets = worlds["city"], worlds["streets"]
     assert sum(map(len, city._cars.values())) > sum(map(len, streets._cars.values()))
+    heights = {n: [c["height"] for v in worlds[n]._cars.values() for c in v] for n in ("city", "streets")}
+    assert max(heights["streets"]) <= 1.6 and 1.85 <= max(heights["city"]) <= 2.3  # vans in the city only
 
 
 def test_appearance_ops_are_identities_at_neutral_and_hand_worked_elsewhere():

@@ -33,7 +33,8 @@ from advo.pipeline.synth.street import StreetSpec
 class Family:
     """One scene family. ``street``/``lots``: ranges of the cross-section and the buildings;
     ``car_occupancy``: share of a parking lane filled (drawn per side); ``tree_p``, ``tree_spacing``:
-    chance of street trees on a side and their spacing (m); ``pole_spacing`` (m); ``hedge_share``,
+    chance of street trees on a side and their spacing (m); ``pole_spacing`` (m); ``van_share``: share
+    of parked cars that are vans or SUVs; ``hedge_share``,
     ``shop_share``: share of lots with a hedge / a shop front; ``rail_share``, ``bank_share``: share
     of the drive with guard rails / embankments per side; ``woods``: chances (tree line, wood) of a
     stretch; ``garden_trees``: spacing range (m) of trees on lawns, or None; ``reach``: metres beyond
@@ -48,6 +49,7 @@ class Family:
     tree_spacing: tuple[float, float] = (7, 15)
     pole_spacing: tuple[float, float] = (25, 40)
     hedge_share: float = 0.0
+    van_share: float = 0.0
     shop_share: float = 0.0
     rail_share: float = 0.0
     bank_share: float = 0.0
@@ -61,7 +63,7 @@ class Family:
     @property
     def extras(self) -> bool:
         """Whether the family draws anything beyond the streets' lots, cars, trees and poles."""
-        return bool(self.hedge_share or self.shop_share or self.rail_share or self.bank_share
+        return bool(self.hedge_share or self.van_share or self.shop_share or self.rail_share or self.bank_share
                     or any(self.woods) or self.garden_trees)
 
 
@@ -74,7 +76,7 @@ SUBURBAN = Family(
     lots=LotStyle(density=(0.5, 0.75), width=(10, 18), gap=(4, 10), setback=(6.0, 15.0), depth=(8, 13),
                   floors=(1, 3), back_p=0.15, back_gap=(4, 12), back_depth=(6, 10), back_floors=(1, 3)),
     car_occupancy=(0.05, 0.35), tree_p=0.8, tree_spacing=(9, 20), pole_spacing=(30, 45),
-    hedge_share=0.6, garden_trees=(8.0, 25.0), reach=20.0,
+    hedge_share=0.6, van_share=0.2, garden_trees=(8.0, 25.0), reach=20.0,
     camera=CameraSpec(), appearance=AppearanceSpec(),
     materials={"ground": ("lawn", "ground"), "asphalt": ("asphalt", "worn_asphalt"), "sidewalk": ("sidewalk", "pavers"),
                "facade": ("house",)},
@@ -99,6 +101,7 @@ CITY = Family(
     lots=LotStyle(density=(0.92, 1.0), width=(10, 30), gap=(1, 4), setback=(0.0, 0.5), depth=(12, 20),
                   floors=(5, 13), back_p=0.8, back_gap=(2, 8), back_depth=(12, 24), back_floors=(6, 17)),
     car_occupancy=(0.75, 0.95), tree_p=0.3, tree_spacing=(10, 20), pole_spacing=(20, 30), shop_share=0.7,
+    van_share=0.15,
     camera=CameraSpec(), appearance=AppearanceSpec(),
     materials={"asphalt": ("asphalt", "worn_asphalt"), "sidewalk": ("sidewalk", "pavers")},
 )

@@ -3,7 +3,7 @@
 Each kind has a ``draw_*`` function (numbers only, for the whole drive, from the side's generator)
 and a ``*_mesh`` function that builds the objects of one chunk that keep clear of every pass
 (`advo.pipeline.synth.world.World.accepted`). Sizes are those of real objects: cars 3.8-4.9 m long,
-1.7-1.9 m wide, 1.35-1.6 m high; trees with 2.8-4.5 m trunks and 1.5-2.8 m crowns; poles 6-8 m.
+1.7-1.9 m wide, 1.35-1.6 m high (vans and SUVs up to 2.3 m); trees with 2.8-4.5 m trunks and 1.5-2.8 m crowns; poles 6-8 m.
 """
 from __future__ import annotations
 
@@ -37,6 +37,14 @@ def draw_cars(rng: np.random.Generator, M: int, side: int, occupancy: tuple[floa
                 shift=float(rng.uniform(-0.15, 0.15)), u0=float(rng.uniform(0, 50))))
         k += int(math.ceil(length + rng.uniform(0.8, 5.0)))
     return cars
+
+
+def draw_vans(rng: np.random.Generator, cars: list, share: float) -> None:
+    """Make about ``share`` of ``cars`` vans or tall SUVs, in place: same footprint, 1.85-2.3 m high,
+    a cabin over most of their length."""
+    for car in cars:
+        if rng.random() < share:
+            car.update(height=float(rng.uniform(1.85, 2.3)), cabin=float(rng.uniform(0.72, 0.9)))
 
 
 def draw_trees(rng: np.random.Generator, M: int, side: int, spacing: tuple[float, float] = (7, 15),

@@ -43,7 +43,7 @@ from advo.pipeline.synth.landscape import (draw_embankments, draw_garden_trees, 
                                            embankments_mesh, hedges_mesh, rails_mesh)
 from advo.pipeline.synth.mesh import Mesh, MeshBuilder
 from advo.pipeline.synth.path import BUCKET, PASS_WINDOW, SAME_SCENE, RoadPath
-from advo.pipeline.synth.props import cars_mesh, draw_cars, draw_poles, draw_trees, poles_mesh, trees_mesh
+from advo.pipeline.synth.props import cars_mesh, draw_cars, draw_poles, draw_trees, draw_vans, poles_mesh, trees_mesh
 from advo.pipeline.synth.street import (GROUND_DROP, HARD, NARROW_SETBACK, STREETS, draw_street, narrow_street,
                                         road_mesh, sidewalk_mesh)
 from advo.pipeline.synth.textures import TextureSet
@@ -80,9 +80,9 @@ class World:
         self._lots, self._cars, self._trees, self._poles, self._hedges, self._rails, self._banks = (
             {c: [] for c in range(self.n_chunks)} for _ in range(7))
         for side in (-1, 1):
-            lots = self._draw_side(np.random.default_rng(self.seed + [12, side + 1]), side)
+            lots, cars = self._draw_side(np.random.default_rng(self.seed + [12, side + 1]), side)
             if family.extras:  # a generator of their own: the draws above stay those of the streets
-                self._draw_extras(np.random.default_rng(self.seed + [13, side + 1]), side, lots)
+                self._draw_extras(np.random.default_rng(self.seed + [13, side + 1]), side, lots, cars)
         self._clamp_road()
         self._tiles: dict = {}
         self._rev_k0, self._rev = 0, np.zeros(0, dtype=bool)
@@ -98,25 +98,29 @@ class World:
         for o in objs:
             table[self._chunk_of(o[key])].append(o)
 
-    def _draw_side(self, rng: np.random.Generator, side: int) -> list:
-        """Lots, parked cars, trees and poles of ``side``, in that order from one generator; returns the lots."""
+    def _draw_side(self, rng: np.random.Generator, side: int) -> tuple[list, list]:
+        """Lots, parked cars, trees and poles of ``side``, in that order from one generator; returns the
+        lots and the cars."""
         st, M, fam = self.street, len(self.path), self.family
         walk = st.walk_right if side > 0 else st.walk_left
         park = st.park_right if side > 0 else st.park_left
         style = replace(fam.lots, setback=NARROW_SETBACK) if self.streets == "narrow" else fam.lots
-        lots = draw_lots(rng, M, side, style, len(self.tx.facade_ids))
+        lots, cars = draw_lots(rng, M, side, style, len(self.tx.facade_ids)), []
         self._add(self._lots, lots, "ka")
         if park:
-            self._add(self._cars, draw_cars(rng, M, side, fam.car_occupancy))
+            cars = draw_cars(rng, M, side, fam.car_occupancy)
+            self._add(self._cars, cars)
         if walk >= 1.8 and rng.random() < fam.tree_p:
             self._add(self._trees, draw_trees(rng, M, side, fam.tree_spacing))
         self._add(self._poles, draw_poles(rng, M, side, fam.pole_spacing))
-        return lots
+        return lots, cars
 
-    def _draw_extras(self, rng: np.random.Generator, side: int, lots: list) -> None:
-        """The family's shop fronts, hedges, guard rails, embankments, woods and garden trees of ``side``."""
+    def _draw_extras(self, rng: np.random.Generator, side: int, lots: list, cars: list) -> None:
+        """The family's vans, shop fronts, hedges, guard rails, embankments, woods and garden trees of ``side``."""
         fam, M = self.family, len(self.path)
         walk = self.street.walk_right if side > 0 else self.street.walk_left
+        if fam.van_share:
+            draw_vans(rng, cars, fam.van_share)
         if fam.shop_share:
             draw_shops(rng, lots, fam.shop_share)
         if fam.hedge_share:
