@@ -74,10 +74,13 @@ def load_frames(folder: str, count: int, size: tuple[int, int]):
 
 def onnx_arms(model, calibration, threads: int) -> dict:
     """ONNX Runtime's arms: "ort-int8" (its quantize_static on ``calibration``) and "ort-fp32"; {} without it."""
-    try:
-        import onnxruntime as ort
-        from onnxruntime.quantization import CalibrationMethod, QuantFormat, QuantType, quantize_static
-        from onnxruntime.quantization.shape_inference import quant_pre_process
+    import importlib
+
+    try:  # optional packages, not advo's dependencies: imported by name so that their absence only drops the arms
+        ort = importlib.import_module("onnxruntime")
+        q = importlib.import_module("onnxruntime.quantization")
+        quant_pre_process = importlib.import_module("onnxruntime.quantization.shape_inference").quant_pre_process
+        importlib.import_module("onnx")
     except ImportError:
         print("onnxruntime/onnx not installed: arms ort-int8 and ort-fp32 left out")
         return {}
@@ -103,8 +106,8 @@ def onnx_arms(model, calibration, threads: int) -> dict:
         torch.onnx.export(net, (calibration[:1],), fp32, input_names=["image"], output_names=["disparity"],
                           dynamic_axes={"image": {0: "b"}, "disparity": {0: "b"}}, opset_version=17, dynamo=False)
         quant_pre_process(fp32, pre, skip_symbolic_shape=True)
-        quantize_static(pre, int8, Frames(), quant_format=QuantFormat.QDQ, per_channel=True, activation_type=QuantType.QUInt8,
-                        weight_type=QuantType.QInt8, calibrate_method=CalibrationMethod.MinMax)
+        q.quantize_static(pre, int8, Frames(), quant_format=q.QuantFormat.QDQ, per_channel=True, activation_type=q.QuantType.QUInt8,
+                          weight_type=q.QuantType.QInt8, calibrate_method=q.CalibrationMethod.MinMax)
         sessions = {name: ort.InferenceSession(path, options, providers=["CPUExecutionProvider"])
                     for name, path in (("ort-int8", int8), ("ort-fp32", fp32))}
     return {name: (lambda x, s=s: torch.from_numpy(s.run(None, {"image": np.ascontiguousarray(x.numpy())})[0]))
@@ -118,9 +121,14 @@ def build_arms(args, calibration):
     from advo.depth.inference import DisparityPredictor
     from advo.depth.quantize import CompiledNet
 
+    from advo.depth.engine.precision import int8_unavailable
+
     arms, predictors = {}, {}
+    reason = int8_unavailable("cpu")
+    if reason is not None:
+        print(f"int8 left out: {reason}")
     for name in ("fp32", "bf16", "int8"):
-        if name in args.arms or name in args.pp_arms or name == "fp32":
+        if (name in args.arms or name in args.pp_arms or name == "fp32") and not (name == "int8" and reason):
             predictors[name] = DisparityPredictor.from_checkpoint(args.ckpt, "cpu", post_process=False, precision=name,
                                                                   calibration=calibration if name == "int8" else None)
             arms[name] = predictors[name].predict
@@ -202,7 +210,7 @@ def main(argv=None) -> int:
     for name in ["fp32"] + [a for a in arms if a != "fp32"]:
         acc[name], disp = accuracy(seq, index, frames, arms[name], rig, reference)
         reference = disp if name == "fp32" else reference
-    for name in args.pp_arms:  # Godard's post-processing: the same predictor, flip-and-blend on
+    for name in [a for a in args.pp_arms if a in predictors]:  # Godard's post-processing: the same predictor, flip-and-blend on
         predictors[name].post_process = True
         acc[f"{name}+pp"], _ = accuracy(seq, index, frames, predictors[name].predict, rig, reference)
         predictors[name].post_process = False
