@@ -748,3 +748,37 @@ def test_open3d_is_quiet():
 
     mod = open3d()
     assert mod.utility.get_verbosity_level() == mod.utility.VerbosityLevel.Error
+
+
+def test_voxel_grid_holds_48_bytes_a_voxel_and_merges_in_place_as_one_merge():
+    """uint8 colours: key 8 + coordinate sums 24 + integer colour sums 12 + count 4 bytes a voxel; merging in many
+    small batches (sums in place, new voxels inserted) gives the one-merge result, colours exactly."""
+    rng = np.random.default_rng(5)
+    pts = rng.uniform(-2, 2, (3000, 3))
+    cols = rng.integers(0, 256, (3000, 3)).astype(np.uint8)
+    one, many = VoxelAccumulator(1.0, pending_limit=10 ** 6), VoxelAccumulator(1.0, pending_limit=37)
+    one.add(pts, cols)
+    for k in range(0, 3000, 100):
+        many.add(pts[k:k + 100], cols[k:k + 100])
+    (p1, c1), (p2, c2) = one.points(), many.points()
+    assert len(one) == len(many) == 64  # 4 x 4 x 4 cells of 1 m over 4 m, all occupied
+    assert one.nbytes == many.nbytes == 48 * 64
+    np.testing.assert_allclose(p2, p1, atol=1e-12)
+    np.testing.assert_array_equal(c2, c1)  # integer sums: no rounding order
+    keys = np.floor(pts).astype(int)
+    first = np.all(keys == keys[0], axis=1)
+    got = np.flatnonzero(np.all(np.floor(p1).astype(int) == keys[0], axis=1))
+    np.testing.assert_array_equal(c1[got[0]] * 255 * first.sum(), cols[first].sum(0).astype(float))
+
+
+def test_voxel_grid_colour_sums_widen_before_they_overflow_and_float_colours_join_exactly():
+    acc = VoxelAccumulator(1.0, pending_limit=1)
+    acc.add([[0.5, 0.5, 0.5]], np.full((1, 3), 255, np.uint8))
+    acc._sums[3][0] = np.iinfo(np.uint32).max - 100  # as if 16.8 million white points had landed here
+    acc.add([[0.5, 0.5, 0.5]], np.array([[255, 0, 0]], np.uint8))
+    assert acc._sums[3].dtype == np.uint64 and int(acc._sums[3][0]) == np.iinfo(np.uint32).max - 100 + 255
+    mixed = VoxelAccumulator(1.0, pending_limit=1)
+    mixed.add([[0.5, 0.5, 0.5]], np.array([[255, 0, 51]], np.uint8))
+    mixed.add([[0.7, 0.5, 0.5]], [[0.0, 1.0, 0.4]])  # a float colour: the grid's sums move to [0, 1] units
+    np.testing.assert_allclose(mixed.points()[1], [[0.5, 0.5, 0.3]], atol=1e-12)
+    np.testing.assert_allclose(mixed.points()[0], [[0.6, 0.5, 0.5]], atol=1e-12)

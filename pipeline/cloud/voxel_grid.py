@@ -73,29 +73,39 @@ def reduce_by_key(keys: np.ndarray, xyz: np.ndarray, rgb: np.ndarray, count: np.
 class VoxelAccumulator:
     """Add (M, 3) points with (M, 3) colours frame by frame; read back one averaged point per voxel.
 
-    New points are kept raw (key, xyz, uint8 colour: 35 bytes a point) and reduced into the grid in one
-    sort once ``pending_limit`` of them wait: one merge for a few hundred frames (reducing every frame
-    on its own cost about twice as much in all), memory bounded by the grid plus ``pending_limit`` points.
-    ``voxel_size <= 0`` keeps every point (no down-sampling; memory grows with the frames).
+    The grid is kept as columns sorted by key: the key (int64), the three coordinate sums (float64), the three
+    colour sums (uint32 sums of uint8 colours, exact; float64 once a float colour was added) and the count
+    (uint32): 48 bytes a voxel with uint8 colours. New points are kept raw (key, xyz, uint8 colour: 35 bytes a
+    point) until ``pending_limit`` of them wait; then they are reduced among themselves and merged into the grid
+    in place (sums of voxels already there) and by insertion (new voxels), one column at a time, so a merge needs
+    one column's worth of room beyond the grid. ``voxel_size <= 0`` keeps every point (no down-sampling; memory
+    grows with the frames).
     """
 
-    def __init__(self, voxel_size: float, pending_limit: int = 4_000_000):
+    def __init__(self, voxel_size: float, pending_limit: int = 1_000_000):
         self.voxel_size = float(voxel_size)
         self.pending_limit = int(pending_limit)
-        self._grid = self._empty()  # (keys, xyz sums, rgb sums in [0, 1] units, counts)
+        self._keys = np.empty(0, np.int64)
+        self._sums: list[np.ndarray] = [np.empty(0) for _ in range(3)] + [np.empty(0, np.uint32) for _ in range(3)]
+        self._count = np.empty(0, np.uint32)
         self._pending: list[tuple] = []  # (keys, xyz, rgb) of single points
         self._pending_len = 0
         self._origin: np.ndarray | None = None  # voxel indices are relative to the first point's voxel
 
-    @staticmethod
-    def _empty():
-        return (np.empty(0, np.int64), np.empty((0, 3)), np.empty((0, 3)), np.empty(0))
-
     def __len__(self) -> int:
         self._merge()
-        return len(self._grid[0])
+        return len(self._keys)
 
-    def _keys(self, xyz: np.ndarray) -> np.ndarray:
+    @property
+    def nbytes(self) -> int:
+        """Bytes the merged grid holds (its columns), pending points not counted."""
+        return self._keys.nbytes + self._count.nbytes + sum(c.nbytes for c in self._sums)
+
+    @property
+    def _float_colours(self) -> bool:
+        return self._sums[3].dtype == np.float64
+
+    def _keys_of(self, xyz: np.ndarray) -> np.ndarray:
         idx = np.floor(xyz / self.voxel_size).astype(np.int64)
         if self._origin is None:
             self._origin = idx[0].copy()
@@ -115,35 +125,52 @@ class VoxelAccumulator:
             return
         rgb = np.array(rgb, dtype=np.uint8 if np.asarray(rgb).dtype == np.uint8 else np.float64)
         if self.voxel_size <= 0:
-            keys = np.arange(self._pending_len, self._pending_len + len(xyz), dtype=np.int64) + len(self._grid[0])
+            keys = np.arange(self._pending_len, self._pending_len + len(xyz), dtype=np.int64) + len(self._keys)
         else:
-            keys = self._keys(xyz)
+            keys = self._keys_of(xyz)
         self._pending.append((keys, xyz, rgb))
         self._pending_len += len(xyz)
         if self._pending_len >= self.pending_limit:
             self._merge()
 
+    def _use_float_colours(self) -> None:
+        """Colour sums from uint8 units to float64 in [0, 1] units (a float colour was added)."""
+        if not self._float_colours:
+            self._sums[3:] = [c / 255.0 for c in self._sums[3:]]
+
     def _merge(self) -> None:
         if not self._pending:
             return
+        float_rgb = self._float_colours or any(p[2].dtype != np.uint8 for p in self._pending)
+        if float_rgb:
+            self._use_float_colours()
         keys, xyz = (np.concatenate([p[i] for p in self._pending]) for i in range(2))
-        # colours to [0, 1] before summing (mean of c / 255, not sum(c) / (255 n)), as before this grid
-        # kept raw points: the same floats up to summation order, so the PLY's round(mean * 255) bytes
-        # agree with earlier clouds but for the rare mean that sits exactly on a half
-        rgb = np.concatenate([p[2] / 255.0 if p[2].dtype == np.uint8 else p[2] for p in self._pending])
+        # uint8 colours are summed as integers (exact); float ones in [0, 1] units, uint8 ones among them as c / 255
+        rgb = np.concatenate([p[2] / 255.0 if float_rgb and p[2].dtype == np.uint8 else p[2] for p in self._pending])
         self._pending, self._pending_len = [], 0
-        if self.voxel_size <= 0:  # every point is its own voxel, in the order added
-            g = self._grid
-            self._grid = (np.concatenate([g[0], keys]), np.concatenate([g[1], xyz]),
-                          np.concatenate([g[2], rgb]), np.concatenate([g[3], np.ones(len(keys))]))
-            return
-        g = self._grid
-        if len(g[0]) == 0:
-            self._grid = reduce_by_key(keys, xyz, rgb)
-            return
-        count = np.concatenate([g[3], np.ones(len(keys))])
-        self._grid = reduce_by_key(np.concatenate([g[0], keys]), np.concatenate([g[1], xyz]),
-                                   np.concatenate([g[2], rgb]), count)
+        keys, xs, cs, counts = reduce_by_key(keys, xyz, rgb)
+        del xyz, rgb
+        self._insert(keys, xs, cs if float_rgb else np.rint(cs).astype(np.uint64), counts.astype(np.uint32))
+
+    def _insert(self, keys: np.ndarray, xs: np.ndarray, cs: np.ndarray, counts: np.ndarray) -> None:
+        """Add reduced sums of distinct sorted keys (P,) (xs, cs (P, 3), counts (P,)) into the grid."""
+        at = np.searchsorted(self._keys, keys)
+        hit = at < len(self._keys)
+        hit[hit] = self._keys[at[hit]] == keys[hit]
+        new, at_hit, at_new = ~hit, at[hit], at[~hit]
+        columns = [xs[:, 0], xs[:, 1], xs[:, 2], cs[:, 0], cs[:, 1], cs[:, 2]]
+        if not self._float_colours and len(self._keys):  # uint32 colour sums: widen only where they would overflow
+            top = max(int(c.max()) for c in self._sums[3:]) + int(cs.max(initial=0))
+            if top > np.iinfo(np.uint32).max:
+                self._sums[3:] = [c.astype(np.uint64) for c in self._sums[3:]]
+        for j, col in enumerate(columns):
+            grid = self._sums[j]
+            col = col.astype(grid.dtype)
+            grid[at_hit] += col[hit]
+            self._sums[j] = np.insert(grid, at_new, col[new]) if new.any() else grid
+        self._count[at_hit] += counts[hit]
+        self._count = np.insert(self._count, at_new, counts[new]) if new.any() else self._count
+        self._keys = np.insert(self._keys, at_new, keys[new]) if new.any() else self._keys
 
     def voxel_index(self) -> np.ndarray:
         """(V, 3) int64 integer indices of the voxels, in the order of `points` (shifted by a constant;
@@ -151,10 +178,17 @@ class VoxelAccumulator:
         if self.voxel_size <= 0:
             raise ValueError("VoxelAccumulator.voxel_index: no voxel grid with voxel_size <= 0")
         self._merge()
-        return morton_index(self._grid[0])
+        return morton_index(self._keys)
 
     def points(self) -> tuple[np.ndarray, np.ndarray]:
         """(points (V, 3) float64 voxel means, colours (V, 3) float64 in [0, 1]), in Morton order of the voxels."""
         self._merge()
-        _, xs, cs, n = self._grid
-        return xs / n[:, None], cs / n[:, None]
+        n = self._count.astype(np.float64)
+        xyz = np.empty((len(n), 3))
+        rgb = np.empty((len(n), 3))
+        for j in range(3):
+            np.divide(self._sums[j], n, out=xyz[:, j])
+            np.divide(self._sums[3 + j], n, out=rgb[:, j])
+        if not self._float_colours:
+            rgb /= 255.0  # integer sums of uint8 colours: the mean in [0, 1] units
+        return xyz, rgb
