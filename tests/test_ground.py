@@ -124,3 +124,64 @@ def test_step_lengths_are_running_medians_of_the_pairs_that_saw_the_road():
 def test_a_bad_camera_height_is_an_input_error(bad):
     with pytest.raises(InputError, match="camera height"):
         GroundConfig(camera_height=bad)
+
+
+# ------------------------------------------------------------------------------ advo run's scale source
+def _drive(zs=(0.0, 0.8, 1.8)):
+    """Rendered frames along z and their steps as the tracker holds them (`two_view.Step`: the inverse motion)."""
+    poses = [pose([0.0, 0.0, z]) for z in zs]
+    steps = []
+    for T0, T1 in zip(poses, poses[1:]):
+        R, t, _ = motion(T0, T1)
+        steps.append(Step(R.T, -R.T @ t, "ok"))
+    return [render(T) for T in poses], steps
+
+
+def test_ground_lengths_of_the_pairs_asked_for():
+    from advo.pipeline.classical.fallback_tracking import ground_lengths
+
+    frames, steps = _drive((0.0, 0.8, 1.8, 2.4))
+    steps[2] = None  # untracked
+    conf = GroundConfig(camera_height=HEIGHT, window=1)
+    lengths, confidence = ground_lengths(frames, steps, np.array([True, False, True]), K, np.eye(4), conf)
+    assert lengths[0] == pytest.approx(0.8, rel=0.01) and confidence[0] > 0.5
+    assert np.isnan(lengths[1:]).all() and (confidence[1:] == 0).all()
+    T = np.eye(4)
+    T[0, 3] = -0.06  # camera 2 beside camera 0: a straight step is as long for both
+    assert ground_lengths(frames, steps, np.array([True, False, False]), K, T, conf)[0][0] == pytest.approx(lengths[0])
+
+
+def test_choose_lengths_and_their_ratio_hand_worked():
+    from advo.pipeline.classical.fallback_tracking import choose_lengths, scale_ratio
+
+    depth, road = np.array([1.0, np.nan, 2.0, np.nan]), np.array([1.2, 1.5, np.nan, np.nan])
+    confidence = np.array([0.5, 0.9, 0.0, 0.0])
+    np.testing.assert_array_equal(choose_lengths(depth, road, confidence, "depth"), depth)
+    np.testing.assert_array_equal(choose_lengths(depth, road, confidence, "ground"), road)
+    np.testing.assert_allclose(choose_lengths(depth, road, confidence, "combined"), [1.1, 1.5, 2.0, np.nan])
+    assert scale_ratio(np.array([1.0, 2.0, np.nan]), np.array([1.1, 1.8, 3.0])) == pytest.approx(1.0)
+    assert scale_ratio(depth[2:], road[2:]) is None
+
+
+def test_the_runs_scale_source_and_its_report():
+    from advo.pipeline.classical import fallback
+    from advo.pipeline.classical.fallback_config import RotationFallbackConfig
+
+    frames, steps = _drive()
+    depth = np.array([0.9, 1.1])  # the depth net's lengths, 1.125 and 1.1 times short of the road's
+    wanted = np.array([True, True])
+    assert fallback._scale_source(depth, frames, steps, wanted, K, np.eye(4), RotationFallbackConfig()) == (depth, {})
+    ground = GroundConfig(camera_height=HEIGHT, camera_height_source="test", window=1)
+    lengths, report = fallback._scale_source(depth, frames, steps, wanted, K, np.eye(4),
+                                             RotationFallbackConfig(scale_source="ground", ground=ground))
+    np.testing.assert_allclose(lengths, [0.8, 1.0], rtol=0.01)
+    assert report["road_seen_pairs"] == 2 and report["camera_height_source"] == "test"
+    assert report["ground_to_depth_scale_median"] == pytest.approx(np.median(lengths / depth))
+    kept, report = fallback._scale_source(depth, frames, steps, wanted, K, np.eye(4),
+                                          RotationFallbackConfig(ground=ground))  # depth's lengths, the road on pair 0
+    np.testing.assert_array_equal(kept, depth)
+    assert report["road_seen_pairs"] == 1 and report["ground_to_depth_scale_median"] == pytest.approx(lengths[0] / 0.9)
+    with pytest.raises(InputError, match="scale_source"):
+        RotationFallbackConfig(scale_source="road")
+    with pytest.raises(InputError, match="camera's height"):
+        fallback._scale_source(depth, frames, steps, wanted, K, np.eye(4), RotationFallbackConfig(scale_source="combined"))

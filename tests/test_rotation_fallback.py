@@ -291,8 +291,11 @@ def test_run_takes_the_baselines_rotations_where_the_gate_opens(drive, tmp_path)
     step = np.transpose(R_net, (0, 2, 1)) @ R_half
     np.testing.assert_allclose(step @ step, np.transpose(R_net, (0, 2, 1)) @ relative_poses(classical)[:, :3, :3], atol=1e-6)
     saved = yaml.safe_load((tmp_path / "every" / "run_config.yaml").read_text())  # the resolved setting, saved
+    ground = saved["fallback"].pop("ground")  # the road scale's settings, its camera height resolved from the input
+    assert ground["camera_height"] > 0 and ground["camera_height_source"]
     assert saved["rotation_fallback"] == "classical" and saved["fallback"] == {"near_m": 1e9, "min_yaw_deg": 0.0,
-                                                                               "blend": 0.5, "length_blend": 0.0}
+                                                                               "blend": 0.5, "length_blend": 0.0,
+                                                                               "scale_source": "depth"}
 
 
 def test_run_blends_step_lengths_toward_the_baselines_metric_ones(drive, tmp_path):

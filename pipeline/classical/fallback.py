@@ -7,7 +7,10 @@ have the most parallax, so the essential matrix reads the turn well there. So a 
 rotation whole where the surface its camera faces at t-1 is nearer than ``near_m`` and the classical estimate turns
 by at least ``min_yaw_deg``; every other pair the tracker reads has AD-VO's rotation moved ``blend`` of the way
 toward the classical one and its step length ``length_blend`` of the way toward the tracker's metric one (AD-VO's
-direction of travel kept): two readings with partly independent errors, averaged. A pair the tracker failed on, or
+direction of travel kept): two readings with partly independent errors, averaged. The metric length is the
+tracker's points on the cached depth, the road plane's (the camera's height over the road, as ``advo baseline
+--scale ground``) or the two weighed by the road's confidence (``scale_source``); the summary reports the median
+ratio of the road's lengths to the depth's either way. A pair the tracker failed on, or
 where it stood still, keeps AD-VO's motion. The results behind these choices: docs/experiments.md.
 
 The steps: the facing depth of every frame, the pairs to track (`fallback_tracking.spans_to_track`), their
@@ -20,22 +23,48 @@ import logging
 
 import numpy as np
 
+from advo.depth.errors import InputError
 from advo.pipeline.classical.fallback_combine import combine_motions
 from advo.pipeline.classical.fallback_config import RotationFallbackConfig
-from advo.pipeline.classical.fallback_tracking import (MetricDepths, classical_motions, facing_depth, metric_lengths,
-                                                       spans_to_track, track_pairs)
+from advo.pipeline.classical.fallback_tracking import (MetricDepths, choose_lengths, classical_motions, facing_depth,
+                                                       ground_lengths, metric_lengths, scale_ratio, spans_to_track,
+                                                       track_pairs)
 from advo.pipeline.classical.two_view import Step
 from advo.vo.geometry import integrate, relative_poses
 
 __all__ = ["RotationFallbackConfig", "classical_fallback"]
 
 log = logging.getLogger(__name__)
+RATIO_EVERY = 10  # with the depth's lengths blended, every this-many-th read pair also gets the road's, for the summary
+
+
+def _scale_source(depth: np.ndarray, frames, steps: list[Step | None], wanted: np.ndarray, K: np.ndarray,
+                  T_cam_cam0: np.ndarray, conf: RotationFallbackConfig) -> tuple[np.ndarray, dict]:
+    """The metric lengths (N-1,) the length blend moves toward, by ``conf.scale_source``, and what the summary reports:
+    the camera height, its source and the median ratio of the road's lengths over the depth's (from every
+    `RATIO_EVERY`-th read pair where the depth's are used; from every read pair otherwise). Nothing is computed when
+    no length is blended, or, with the depth's lengths, without a camera height."""
+    g = conf.ground
+    if not wanted.any() or (conf.scale_source == "depth" and g.camera_height is None):
+        return depth, {}
+    if g.camera_height is None:
+        raise InputError(f"fallback.scale_source {conf.scale_source!r} needs the camera's height (fallback.ground.camera_height)")
+    pairs = wanted.copy()
+    if conf.scale_source == "depth":
+        read = np.flatnonzero(wanted)
+        pairs[:] = False
+        pairs[read[::RATIO_EVERY]] = True
+    road, confidence = ground_lengths(frames, steps, pairs, K, T_cam_cam0, g)
+    return choose_lengths(depth, road, confidence, conf.scale_source), {
+        "scale_source": conf.scale_source, "camera_height_m": g.camera_height, "camera_height_source": g.camera_height_source,
+        "road_seen_pairs": int((confidence > 0).sum()), "ground_to_depth_scale_median": scale_ratio(depth, road)}
 
 
 def classical_fallback(poses: np.ndarray, frames, disparity, *, K: np.ndarray, T_cam_cam0: np.ndarray,
                        image_size: tuple[int, int], fx_over_width: float, baseline: float, conf: RotationFallbackConfig,
-                       whole_drive: list[Step] | None = None) -> tuple[np.ndarray, dict[str, int]]:
-    """AD-VO's poses (N, 4, 4) T_w_cam0 with the classical fallback, and its counts (`combine_motions`).
+                       whole_drive: list[Step] | None = None) -> tuple[np.ndarray, dict]:
+    """AD-VO's poses (N, 4, 4) T_w_cam0 with the classical fallback, and its counts (`combine_motions`) with the scale
+    source's report (`_scale_source`).
 
     frames: the N lazy frames of the camera c the disparity belongs to, with intrinsics K (3, 3), extrinsic
     T_cam_cam0 (4, 4) and size image_size (W, H); disparity: N lazy maps (fraction of width) of that camera, whose
@@ -53,7 +82,9 @@ def classical_fallback(poses: np.ndarray, frames, disparity, *, K: np.ndarray, T
     wanted = status == "ok" if conf.length_blend > 0 else np.zeros(n - 1, bool)
     lengths = metric_lengths(steps, wanted, MetricDepths(disparity, fx_over_width, baseline), image_size, T_cam_cam0,
                              conf.tracker)
+    lengths, scales = _scale_source(lengths, frames, steps, wanted, K, T_cam_cam0, conf)
     motions, counts = combine_motions(relative_poses(poses), classical, status, lengths, facing, conf)
+    counts.update(scales)
     log.info("rotation fallback: tracked %d of %d frames in %d span(s) (%d pairs failed, %d stood still); %d pairs "
              "took the classical rotation (facing < %.1f m, |yaw| >= %.2f deg), %d were blended %.2f of the way toward "
              "it; %d step lengths were blended %.2f of the way toward the metric classical one",

@@ -6,11 +6,14 @@ tracker's own settings are `advo baseline`'s (`RotationFallbackConfig.tracker`),
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from advo.depth.engine.ranges import check_ranges
 from advo.depth.errors import InputError
 from advo.pipeline.classical.config import ClassicalVOConfig
+from advo.pipeline.classical.ground import GroundConfig
+
+SCALE_SOURCES = ("depth", "ground", "combined")
 
 
 @dataclass(frozen=True)
@@ -23,9 +26,16 @@ class RotationFallbackConfig:
     # each read pair's step length (AD-VO's direction kept) moved this far toward the metric length of the
     # tracker's triangulated points on the run's cached depth; 0 = AD-VO's lengths
     length_blend: float = 0.5
+    # the metric length the blend moves toward: "depth" (the tracker's points on the cached depth), "ground" (the
+    # road plane and the camera's height, `advo.pipeline.classical.ground`), "combined" (the two weighted by the road
+    # plane's confidence; depth where it sees none)
+    scale_source: str = "depth"
+    ground: GroundConfig = field(default_factory=GroundConfig)  # the road plane; camera_height None: the input's own
 
     def __post_init__(self) -> None:
         check_ranges(self, {"near_m": ">0", "min_yaw_deg": ">=0"}, "fallback.")
+        if self.scale_source not in SCALE_SOURCES:
+            raise InputError(f"fallback.scale_source must be one of {', '.join(SCALE_SOURCES)}, got {self.scale_source!r}")
         for key in ("blend", "length_blend"):
             if not 0.0 <= getattr(self, key) <= 1.0:  # also refuses NaN
                 raise InputError(f"fallback.{key} must lie in [0, 1], got {getattr(self, key)}")

@@ -5,7 +5,8 @@
 only the spans around the pairs that face a near surface (`tracked_spans`). `track_pairs` tracks them,
 `classical_motions` turns the steps into camera 0's motions and statuses, `metric_lengths` gives the read pairs their
 metric step length from the cached depth (`advo.pipeline.classical.scale.step_scale`, as ``advo baseline --scale
-disparity`` scales its steps).
+disparity`` scales its steps), `ground_lengths` from the road plane and the camera's height (as ``--scale ground``),
+`choose_lengths` picks or weighs the two (``fallback.scale_source``) and `scale_ratio` compares them.
 """
 from __future__ import annotations
 
@@ -17,7 +18,8 @@ from advo.pipeline.classical import odometry  # odometry.estimate_steps looked u
 from advo.pipeline.classical.config import ClassicalVOConfig
 from advo.pipeline.classical.fallback_config import RotationFallbackConfig
 from advo.pipeline.classical.odometry import to_cam0
-from advo.pipeline.classical.scale import step_scale
+from advo.pipeline.classical.ground import GroundConfig
+from advo.pipeline.classical.scale import ground_heights, ground_step_lengths, step_scale
 from advo.pipeline.classical.two_view import Step
 from advo.vo.dataset import facing_disparity
 from advo.vo.geometry import to_homogeneous
@@ -132,3 +134,42 @@ def metric_lengths(steps: list[Step | None], pairs: np.ndarray, depths, image_si
         if scale is not None:
             out[k] = np.linalg.norm(cam0_motion(steps[k], scale, T_cam_cam0)[:3, 3])
     return out
+
+
+def ground_lengths(frames, steps: list[Step | None], pairs: np.ndarray, K: np.ndarray, T_cam_cam0: np.ndarray,
+                   conf: GroundConfig) -> tuple[np.ndarray, np.ndarray]:
+    """(camera 0's metric step lengths (N-1,), the road plane's confidences (N-1,)) of the pairs where ``pairs``
+    (N-1,) bool holds and their step is "ok", from the road plane and ``conf.camera_height`` (`scale.ground_heights`,
+    each the running median of `scale.ground_step_lengths` over the pairs around it that saw the road); NaN and 0
+    elsewhere. frames: the N lazy frames the steps were tracked on, K (3, 3) at their size."""
+    todo = [s if s is not None and use and s.status == "ok" else Step(np.eye(3), np.zeros(3), "untracked")
+            for s, use in zip(steps, pairs)]
+    heights, confidence = ground_heights(frames, todo, K, conf)
+    out = np.full(len(steps), np.nan)
+    along = ground_step_lengths(heights, conf.camera_height, conf.window)
+    if along is not None:
+        for k in np.flatnonzero(confidence > 0):  # only pairs that saw the road themselves
+            out[k] = np.linalg.norm(cam0_motion(steps[k], along[k], T_cam_cam0)[:3, 3])
+    return out, confidence
+
+
+def choose_lengths(depth: np.ndarray, ground: np.ndarray, confidence: np.ndarray, source: str) -> np.ndarray:
+    """Metric step lengths (N-1,) from the depth's (N-1,) and the road's (N-1,) (NaN: none) by ``source``
+    (`fallback_config.SCALE_SOURCES`): "depth", "ground", or "combined": the road's weighted by its confidence (N-1,)
+    in [0, 1], the depth's by the rest, each alone where the other has none."""
+    depth, ground = np.asarray(depth, dtype=np.float64), np.asarray(ground, dtype=np.float64)
+    if source == "depth":
+        return depth.copy()
+    if source == "ground":
+        return ground.copy()
+    w = np.where(np.isfinite(ground), np.clip(confidence, 0.0, 1.0), 0.0)
+    w = np.where(np.isfinite(depth), w, np.where(np.isfinite(ground), 1.0, 0.0))
+    out = w * np.nan_to_num(ground) + (1 - w) * np.nan_to_num(depth)
+    return np.where(np.isfinite(depth) | np.isfinite(ground), out, np.nan)
+
+
+def scale_ratio(depth: np.ndarray, ground: np.ndarray) -> float | None:
+    """Median of the road's over the depth's metric step length over the pairs that have both (None: no such pair):
+    far from 1 where the depth net's scale disagrees with the road."""
+    both = np.isfinite(depth) & np.isfinite(ground) & (depth > 0)
+    return float(np.median(ground[both] / depth[both])) if both.any() else None

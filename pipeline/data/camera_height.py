@@ -26,11 +26,11 @@ def check_height(value, where: str) -> float:
     return float(value)
 
 
-def camera_height(sequence_dir: str | Path, given: float | None = None) -> tuple[float, str]:
-    """-> (metres, source): ``given`` ("--camera-height"), the synthetic world's rendered height
-    ("SEQ/synth_config.yaml camera_height_m"), or KITTI's 1.65 m ("KITTI rig default")."""
+def camera_height(sequence_dir: str | Path, given: float | None = None, given_source: str | None = None) -> tuple[float, str]:
+    """-> (metres, source): ``given`` (with ``given_source``, else "--camera-height"), the synthetic world's rendered
+    height ("SEQ/synth_config.yaml camera_height_m"), or KITTI's 1.65 m ("KITTI rig default")."""
     if given is not None:
-        return check_height(given, "--camera-height"), "--camera-height"
+        return check_height(given, "--camera-height"), given_source or "--camera-height"
     path = Path(sequence_dir) / SYNTH_CONFIG
     if path.is_file():
         import yaml

@@ -58,10 +58,7 @@ def with_camera_height(conf: ClassicalVOConfig, sequence_dir) -> ClassicalVOConf
 
     from advo.pipeline.data.camera_height import camera_height
 
-    given = conf.ground.camera_height
-    height, source = camera_height(sequence_dir, given)
-    if given is not None and conf.ground.camera_height_source:
-        source = conf.ground.camera_height_source
+    height, source = camera_height(sequence_dir, conf.ground.camera_height, conf.ground.camera_height_source)
     log.info("camera height %.3f m (%s)", height, source)
     return dataclasses.replace(conf, ground=dataclasses.replace(conf.ground, camera_height=height,
                                                                 camera_height_source=source))

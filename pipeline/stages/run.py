@@ -36,6 +36,7 @@ from advo.pipeline.classical.fallback import classical_fallback
 from advo.pipeline.classical.fallback_config import RotationFallbackConfig
 from advo.pipeline.classical.fallback_tracking import spans_to_track
 from advo.pipeline.cloud.config import CloudConfig
+from advo.pipeline.data.camera_height import camera_height
 from advo.pipeline.data.inputs import open_input
 from advo.pipeline.data.kitti import CameraImages
 from advo.pipeline.stages.run_outputs import path_length, publish_run
@@ -115,6 +116,11 @@ def main(conf: RunConfig) -> Path:
     if len(seq) < 2:
         raise InputError(f"{conf.input}: {len(seq)} frame(s); the trajectory needs at least 2")
     cam = seq.camera(conf.cam)
+    if conf.rotation_fallback == "classical":  # the road scale's height, recorded in run_config.yaml and summary.json
+        g = conf.fallback.ground
+        height, source = camera_height(getattr(seq, "path", conf.input), g.camera_height, g.camera_height_source)
+        conf = replace(conf, fallback=replace(conf.fallback, ground=replace(g, camera_height=height,
+                                                                           camera_height_source=source)))
     baseline, baseline_from = seq.calib.disparity_baseline(cam, conf.baseline, trained, str(depth_ckpt))
     log.info("metric scale: stereo baseline %.4f m (%s)", baseline, baseline_from)
     vo_ckpt = Path(conf.vo_ckpt) if conf.vo_ckpt else shipped("vo.pt")
