@@ -185,3 +185,15 @@ def test_the_runs_scale_source_and_its_report():
         RotationFallbackConfig(scale_source="road")
     with pytest.raises(InputError, match="camera's height"):
         fallback._scale_source(depth, frames, steps, wanted, K, np.eye(4), RotationFallbackConfig(scale_source="combined"))
+
+
+def test_the_matcher_reads_more_points_than_remap_takes_in_one_row():
+    """cv2.remap takes fewer than 2^15 columns: a full-size KITTI road region at stride 1 holds more points. On a
+    linear ramp bilinear reading is exact, so every one of 40000 points reads its own value."""
+    from advo.pipeline.classical.ground import _Matcher
+
+    v, u = np.mgrid[0:64, 0:96].astype(np.float32)
+    ramp = 2.0 * u + 3.0 * v
+    pts = np.random.default_rng(0).uniform([0, 0], [95, 63], (40000, 2))
+    match = _Matcher(ramp, ramp, K, np.eye(3), np.array([0.0, 0.0, -1.0]), pts, 4.0)
+    np.testing.assert_allclose(match.ref, 2.0 * pts[:, 0] + 3.0 * pts[:, 1], atol=1e-2)

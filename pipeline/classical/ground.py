@@ -87,6 +87,9 @@ def road_region(K: np.ndarray, size: tuple[int, int], conf: GroundConfig) -> np.
     return np.stack([u[inside], v[inside]], -1)
 
 
+_ROW = 1024
+
+
 class _Matcher:
     """Frame i's road pixels against frame i+1 under plane homographies: ``cost(m)`` and ``normal_equations(m)``."""
 
@@ -100,12 +103,21 @@ class _Matcher:
         self.q = np.c_[pixels, np.ones(len(pixels))] @ np.linalg.inv(K).T  # rays of frame i (M, 3)
         self.a = self.q @ (K @ R).T  # the rotation's part of the homography (M, 3)
         self.b = K @ np.asarray(t, dtype=np.float64).ravel()  # the translation's (3,)
-        self.ref = cv2.remap(I0, *self._maps(pixels), cv2.INTER_LINEAR).ravel().astype(np.float64)
+        self.ref = self._sample(I0, self._maps(pixels)).astype(np.float64)
         self.huber = huber
 
     @staticmethod
     def _maps(w: np.ndarray):
-        return w[:, 0].astype(np.float32).reshape(1, -1), w[:, 1].astype(np.float32).reshape(1, -1)
+        """Points (M, 2) -> cv2.remap's two maps, rows of `_ROW` (remap takes fewer than 2^15 columns)."""
+        pad = np.zeros(((-len(w)) % _ROW, 2))
+        w = np.concatenate([w, pad]).astype(np.float32)
+        return w[:, 0].reshape(-1, _ROW), w[:, 1].reshape(-1, _ROW)
+
+    def _sample(self, image: np.ndarray, maps) -> np.ndarray:
+        """``image`` read bilinearly at the maps' points -> (M,)."""
+        import cv2
+
+        return cv2.remap(image, *maps, cv2.INTER_LINEAR).ravel()[:len(self.q)]
 
     def _warp(self, m: np.ndarray):
         p = self.a + np.outer(self.q @ m, self.b)
@@ -115,13 +127,11 @@ class _Matcher:
 
     def residuals(self, m: np.ndarray):
         """-> (residuals (M,) grey levels, 0 where the match leaves frame i+1; valid (M,) bool; warp data)."""
-        import cv2
-
         p, w, ok = self._warp(m)
         H, W = self.I1.shape
         ok &= (w[:, 0] >= 0) & (w[:, 0] <= W - 1) & (w[:, 1] >= 0) & (w[:, 1] <= H - 1)
         maps = self._maps(np.where(ok[:, None], w, 0.0))
-        r = cv2.remap(self.I1, *maps, cv2.INTER_LINEAR).ravel() - self.ref
+        r = self._sample(self.I1, maps) - self.ref
         return np.where(ok, r, 0.0), ok, (p, w, maps)
 
     def _weights(self, r: np.ndarray, ok: np.ndarray, tukey: float | None) -> np.ndarray:
@@ -142,11 +152,8 @@ class _Matcher:
     def normal_equations(self, m: np.ndarray, tukey: float | None = None):
         """-> (J^T W J (3, 3), J^T W r (3,), residuals (M,), valid (M,)) of the robustly weighted Gauss-Newton step
         (Huber's weights, or Tukey's of width ``tukey``)."""
-        import cv2
-
         r, ok, (p, w, maps) = self.residuals(m)
-        gx = cv2.remap(self.gx, *maps, cv2.INTER_LINEAR).ravel()
-        gy = cv2.remap(self.gy, *maps, cv2.INTER_LINEAR).ravel()
+        gx, gy = self._sample(self.gx, maps), self._sample(self.gy, maps)
         z = np.where(ok, p[:, 2], 1.0)
         # d(pixel)/dm = (b_xy - w b_z) / z  (x)  q^T: the image gradient along it, times the ray
         s = (gx * (self.b[0] - w[:, 0] * self.b[2]) + gy * (self.b[1] - w[:, 1] * self.b[2])) / z
