@@ -104,7 +104,7 @@ def fake_quantized(model: nn.Module, ranges: dict[str, tuple[float, float]]) -> 
 
 
 class CompiledNet:
-    """A fake-quantized net compiled by OpenVINO for the CPU: ``net(x (B, 3, H, W) float) -> (B, 1, H, W)
+    """A depth net (fake-quantized: int8; else float32) compiled by OpenVINO for the CPU: ``net(x (B, 3, H, W) float) -> (B, 1, H, W)
     float32``, at ``size`` (H, W) only, any batch."""
 
     def __init__(self, model: nn.Module, size: tuple[int, int], threads: int | None = None) -> None:
