@@ -782,3 +782,33 @@ def test_voxel_grid_colour_sums_widen_before_they_overflow_and_float_colours_joi
     mixed.add([[0.7, 0.5, 0.5]], [[0.0, 1.0, 0.4]])  # a float colour: the grid's sums move to [0, 1] units
     np.testing.assert_allclose(mixed.points()[1], [[0.5, 0.5, 0.3]], atol=1e-12)
     np.testing.assert_allclose(mixed.points()[0], [[0.6, 0.5, 0.5]], atol=1e-12)
+
+
+def test_grid_neighbours_from_morton_keys_equal_occupied_neighbours_in_chunks_and_at_the_key_edge():
+    from advo.pipeline.cloud.isolated import grid_neighbours, occupied_neighbours
+    from advo.pipeline.cloud.voxel_grid import morton_index
+
+    rng = np.random.default_rng(4)
+    for lo in (0, (1 << 21) - 12):  # the last corner of the 21-bit keys: no neighbour beyond it
+        idx = np.unique(rng.integers(0, 12, (900, 3)) + lo, axis=0)
+        keys = np.sort(morton_keys(idx))
+        for cap in (None, 1, 4):
+            np.testing.assert_array_equal(grid_neighbours(keys, up_to=cap, chunk=97),
+                                          occupied_neighbours(morton_index(keys), up_to=cap))
+    alone = morton_keys(np.array([[5, 5, 5], [5, 5, 6], [9, 9, 9]]))
+    assert (alone[0] < alone[1] < alone[2]).all()  # (5, 5, 5) < (5, 5, 6) < (9, 9, 9) in Morton order
+    np.testing.assert_array_equal(grid_neighbours(alone), [1, 1, 0])  # two face neighbours, one stray
+
+
+def test_means_with_a_mask_and_release_give_the_points_and_free_the_sums():
+    rng = np.random.default_rng(6)
+    acc = VoxelAccumulator(0.5)
+    acc.add(rng.uniform(0, 3, (400, 3)), rng.integers(0, 256, (400, 3)).astype(np.uint8))
+    xyz, rgb = acc.points()
+    keep = rng.random(len(acc)) < 0.5
+    before = acc.nbytes
+    np.testing.assert_array_equal(acc.means("xyz", keep, release=True), xyz[keep])
+    assert acc.nbytes == before - 24 * len(keep)
+    np.testing.assert_array_equal(acc.means("rgb", keep, release=True), rgb[keep])
+    with pytest.raises(ValueError, match="released"):
+        acc.means("xyz")

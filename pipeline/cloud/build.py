@@ -102,43 +102,50 @@ def build_cloud(
 
         mesher = TSDFMesher(conf.mesh_voxel, conf.mesh_trunc_voxels, conf.max_depth, conf.device, conf.mesh_min_weight)
     raw = 0
-    rays, rays_of = None, None
+    rays_cache: dict = {}  # frames of a sequence share one size: their rays are made once
 
     def read(i: int):
-        return np.asarray(images[i]), np.asarray(maps[i], dtype=np.float32)
+        """Frame i read and back-projected (in the reader thread, beside the accumulation of earlier frames):
+        (world points (M, 3), their colours (M, 3) uint8, and for the mesher the working frame)."""
+        image, m = np.asarray(images[i]), np.asarray(maps[i], dtype=np.float32)
+        if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
+            raise InputError(f"build_cloud: frame {i}: expected an RGB uint8 image (H, W, 3), got {image.dtype} {image.shape}")
+        if m.ndim == 3 and m.shape[0] == 1:
+            m = m[0]
+        if m.ndim != 2:
+            raise InputError(f"build_cloud: frame {i}: expected a (h, w) map, got {m.shape}")
+        depth = disparity_to_depth(m, fx_over_width(K, image.shape[1]), baseline) if disparities is not None else m
+        T_w_cam = poses[i] @ cam0_from_cam
+        img_s, depth_s, K_s = working_frame(image, depth, K, conf.max_width)
+        mask = keep_mask(depth_s, K_s[0, 0], conf)
+        key = (depth_s.shape, K_s.tobytes())
+        if key not in rays_cache:
+            rays_cache.clear()
+            rays_cache[key] = pixel_rays(K_s, depth_s.shape)
+        xyz = backproject_world(depth_s, rays_cache[key], mask, T_w_cam)
+        return xyz, img_s[mask], (img_s, depth_s, K_s, mask, T_w_cam) if mesher is not None else None
 
     frame_data = prefetch(frames, read)
     try:
-        for i, (image, m) in zip(tqdm(frames, desc="cloud", unit="frame", disable=None if progress else True), frame_data):
-            if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
-                raise InputError(f"build_cloud: frame {i}: expected an RGB uint8 image (H, W, 3), got {image.dtype} {image.shape}")
-            if m.ndim == 3 and m.shape[0] == 1:
-                m = m[0]
-            if m.ndim != 2:
-                raise InputError(f"build_cloud: frame {i}: expected a (h, w) map, got {m.shape}")
-            depth = disparity_to_depth(m, fx_over_width(K, image.shape[1]), baseline) if disparities is not None else m
-            T_w_cam = poses[i] @ cam0_from_cam
-            img_s, depth_s, K_s = working_frame(image, depth, K, conf.max_width)
-            mask = keep_mask(depth_s, K_s[0, 0], conf)
-            if rays_of != (depth_s.shape, K_s.tobytes()):  # frames of a sequence share one size: rays once
-                rays, rays_of = pixel_rays(K_s, depth_s.shape), (depth_s.shape, K_s.tobytes())
-            xyz = backproject_world(depth_s, rays, mask, T_w_cam)
+        for _, (xyz, rgb, working) in zip(tqdm(frames, desc="cloud", unit="frame", disable=None if progress else True),
+                                          frame_data):
             raw += len(xyz)
-            acc.add(xyz, img_s[mask])
-            if mesher is not None:
+            acc.add(xyz, rgb)  # in frame order, as the sums' rounding depends on it
+            if working is not None:
+                img_s, depth_s, K_s, mask, T_w_cam = working
                 mesher.integrate(np.where(mask, depth_s, 0), img_s, K_s, T_w_cam)
     finally:
         frame_data.close()  # stop the reader thread now, not when the generator is collected
-
-    xyz, rgb = acc.points()
-    voxels = len(xyz)
+    voxels, keep = len(acc), None
     if conf.min_voxel_neighbors > 0 and conf.voxel_size > 0 and voxels:  # no grid (voxel_size 0): nothing to count
-        from advo.pipeline.cloud.isolated import occupied_neighbours
+        from advo.pipeline.cloud.isolated import grid_neighbours
 
-        keep = occupied_neighbours(acc.voxel_index(), up_to=conf.min_voxel_neighbors) >= conf.min_voxel_neighbors
-        xyz, rgb = xyz[keep], rgb[keep]
-    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(xyz))
-    cloud.colors = o3d.utility.Vector3dVector(np.clip(rgb, 0, 1))
+        keep = grid_neighbours(acc.keys(), up_to=conf.min_voxel_neighbors) >= conf.min_voxel_neighbors
+    # the two halves taken out one after the other, each freeing its sums: the cloud's peak stays near the grid's
+    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(acc.means("xyz", keep, release=True)))
+    rgb = acc.means("rgb", keep, release=True)
+    cloud.colors = o3d.utility.Vector3dVector(np.clip(rgb, 0, 1, out=rgb))
+    del acc, rgb
     stats = {"frames": len(frames), "raw_points": raw, "voxels": voxels, "points": len(cloud.points)}
     mesh = None
     if mesher is not None:

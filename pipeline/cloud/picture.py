@@ -150,13 +150,14 @@ def save_cloud_picture(path: str | Path, xyz: np.ndarray, rgb: np.ndarray, posit
     """
     from matplotlib.figure import Figure
 
-    xyz = np.asarray(xyz, np.float32)  # float32: half the memory traffic, centimetres at kilometres
-    rgb = np.clip(np.asarray(rgb, np.float32), 0.0, 1.0)
+    xyz, rgb = np.asarray(xyz), np.asarray(rgb)
     positions = np.asarray(positions, np.float64).reshape(-1, 3)
     _check(xyz, rgb)
-    if len(xyz) > max_points:
+    if len(xyz) > max_points:  # subsampled before any copy: a long drive's cloud is not copied whole
         keep = np.sort(np.random.default_rng(seed).choice(len(xyz), max_points, replace=False))
         xyz, rgb = xyz[keep], rgb[keep]
+    xyz = np.asarray(xyz, np.float32)  # float32: half the memory traffic, centimetres at kilometres
+    rgb = np.clip(np.asarray(rgb, np.float32), 0.0, 1.0)
     x0, x1, z0, z1 = _extent(xyz)
     if len(positions):  # the whole camera path stays in the picture
         x0, x1 = min(x0, positions[:, 0].min() - 2), max(x1, positions[:, 0].max() + 2)

@@ -88,6 +88,7 @@ class VoxelAccumulator:
         self._keys = np.empty(0, np.int64)
         self._sums: list[np.ndarray] = [np.empty(0) for _ in range(3)] + [np.empty(0, np.uint32) for _ in range(3)]
         self._count = np.empty(0, np.uint32)
+        self._float_colours = False  # colour sums in uint8 units (integers) until a float colour arrives
         self._pending: list[tuple] = []  # (keys, xyz, rgb) of single points
         self._pending_len = 0
         self._origin: np.ndarray | None = None  # voxel indices are relative to the first point's voxel
@@ -99,11 +100,8 @@ class VoxelAccumulator:
     @property
     def nbytes(self) -> int:
         """Bytes the merged grid holds (its columns), pending points not counted."""
-        return self._keys.nbytes + self._count.nbytes + sum(c.nbytes for c in self._sums)
+        return self._keys.nbytes + self._count.nbytes + sum(c.nbytes for c in self._sums if c is not None)
 
-    @property
-    def _float_colours(self) -> bool:
-        return self._sums[3].dtype == np.float64
 
     def _keys_of(self, xyz: np.ndarray) -> np.ndarray:
         idx = np.floor(xyz / self.voxel_size).astype(np.int64)
@@ -137,6 +135,7 @@ class VoxelAccumulator:
         """Colour sums from uint8 units to float64 in [0, 1] units (a float colour was added)."""
         if not self._float_colours:
             self._sums[3:] = [c / 255.0 for c in self._sums[3:]]
+            self._float_colours = True
 
     def _merge(self) -> None:
         if not self._pending:
@@ -180,15 +179,33 @@ class VoxelAccumulator:
         self._merge()
         return morton_index(self._keys)
 
+    def keys(self) -> np.ndarray:
+        """(V,) int64 Morton keys of the voxels, sorted: the order of `points`."""
+        self._merge()
+        return self._keys
+
+    def means(self, what: str, keep: np.ndarray | None = None, release: bool = False) -> np.ndarray:
+        """(K, 3) float64 means of the voxels where ``keep`` (V,) bool holds (all without it): ``what`` "xyz"
+        (points) or "rgb" (colours in [0, 1]); the values of `points`. ``release`` frees those sums column by
+        column as the means are made (the grid cannot give them again), so a cloud taken out in its two halves
+        needs about one half's room beside the grid."""
+        if what not in ("xyz", "rgb"):
+            raise ValueError(f"VoxelAccumulator.means: what must be 'xyz' or 'rgb', got {what!r}")
+        self._merge()
+        first = 0 if what == "xyz" else 3
+        if any(c is None for c in self._sums[first:first + 3]):
+            raise ValueError(f"VoxelAccumulator.means: the {what} sums were released")
+        n = self._count.astype(np.float64) if keep is None else self._count[keep].astype(np.float64)
+        out = np.empty((len(n), 3))
+        for j in range(3):
+            col = self._sums[first + j]
+            np.divide(col if keep is None else col[keep], n, out=out[:, j])
+            if release:
+                self._sums[first + j] = None
+        if what == "rgb" and not self._float_colours:
+            out /= 255.0  # integer sums of uint8 colours: the mean in [0, 1] units
+        return out
+
     def points(self) -> tuple[np.ndarray, np.ndarray]:
         """(points (V, 3) float64 voxel means, colours (V, 3) float64 in [0, 1]), in Morton order of the voxels."""
-        self._merge()
-        n = self._count.astype(np.float64)
-        xyz = np.empty((len(n), 3))
-        rgb = np.empty((len(n), 3))
-        for j in range(3):
-            np.divide(self._sums[j], n, out=xyz[:, j])
-            np.divide(self._sums[3 + j], n, out=rgb[:, j])
-        if not self._float_colours:
-            rgb /= 255.0  # integer sums of uint8 colours: the mean in [0, 1] units
-        return xyz, rgb
+        return self.means("xyz"), self.means("rgb")
