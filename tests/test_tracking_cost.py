@@ -55,3 +55,60 @@ def test_follow_checks_back_only_the_forward_tracks_and_keeps_the_plain_result()
     assert np.array_equal(ok, plain) and np.array_equal(fwd, f)
     assert 0 < ok.sum() < len(ok)  # the case has tracks that pass and tracks that fail
     assert abs(np.median(fwd[ok, 0] - t.points[ok, 0]) - 3) < 0.05  # the left half moved 3 px right
+
+
+class _Worker:
+    def __init__(self, running):
+        self.running = running
+
+
+class _Net:
+    input_size = (64, 32)
+
+    def __init__(self):
+        self.seen = []
+
+    def predict(self, images):
+        import torch
+
+        self.seen.append(torch.get_num_threads())
+        return images * 2
+
+
+def test_shared_cores_gives_the_net_one_thread_fewer_while_the_tracker_runs_and_restores():
+    import torch
+
+    from advo.pipeline.classical.background import SharedCores
+
+    found = torch.get_num_threads()
+    net, worker = _Net(), _Worker(True)
+    shared = SharedCores(net, worker, cores=3)
+    assert shared.input_size == (64, 32)  # attributes read through
+    assert shared.predict(torch.ones(1)).item() == 2
+    worker.running = False
+    shared.predict(torch.ones(1))
+    assert net.seen == [2, 3]
+    shared.restore()
+    assert torch.get_num_threads() == found
+    assert SharedCores(net, _Worker(True), cores=1).threads() == 1 and SharedCores(net, None, cores=2).threads() == 2
+
+
+def test_background_steps_with_one_opencv_thread_equal_the_inline_steps_and_the_count_comes_back():
+    from advo.pipeline.classical import odometry
+    from advo.pipeline.classical.background import BackgroundSteps, opencv_threads
+    from advo.pipeline.classical.config import ClassicalVOConfig
+
+    rng = np.random.default_rng(2)
+    world = cv2.GaussianBlur((rng.random((96, 400)) * 255).astype(np.uint8), (5, 5), 1.2)
+    frames = [np.ascontiguousarray(world[16:80, 8 * k:8 * k + 128]) for k in range(6)]  # a sideways pan
+    K = np.array([[100.0, 0, 64], [0, 100.0, 32], [0, 0, 1]])
+    conf = ClassicalVOConfig()
+    inline = odometry.estimate_steps(frames, K, conf, progress=False)
+    found = cv2.getNumThreads()
+    with opencv_threads():
+        worker = BackgroundSteps(frames, K, conf)
+        steps = worker.steps()
+    assert cv2.getNumThreads() == found
+    assert len(steps) == 5 and [s.status for s in steps] == [s.status for s in inline]
+    assert all(np.array_equal(a.R, b.R) and np.array_equal(a.t, b.t) for a, b in zip(steps, inline))
+    assert any(s.status == "ok" for s in steps)  # the case tracks something

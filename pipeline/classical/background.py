@@ -3,11 +3,15 @@
 When `advo run`'s fallback blends every pair (`advo.pipeline.classical.fallback`), the tracker reads every frame. It
 needs only the RGB frames, not the disparity, so it can start before the depth net runs.
 OpenCV's tracking and RANSAC release the GIL, so the thread runs beside the net on cores the net leaves idle.
+The worker tracks with one OpenCV thread, and `SharedCores` gives the net one intra-op thread fewer than the cores
+while the worker runs (all of them again once it is done): a thread per core, none spinning on a core another
+needs. Neither changes a result (the tracks and the net's outputs do not depend on the thread counts).
 """
 from __future__ import annotations
 
 import threading
 import time
+from contextlib import contextmanager
 
 import numpy as np
 
@@ -54,6 +58,9 @@ class BackgroundSteps:
     def _work(self, frames, K, conf, estimate) -> None:
         from advo.pipeline.classical import odometry
 
+        import cv2
+
+        cv2.setNumThreads(1)  # process-wide; the caller's `opencv_threads` restores it
         t0 = time.perf_counter()
         try:
             self._result = (estimate or odometry.estimate_steps)(frames, K, conf, progress=False)
@@ -71,6 +78,10 @@ class BackgroundSteps:
             raise RuntimeError("BackgroundSteps: cancelled before it finished")
         return self._result
 
+    @property
+    def running(self) -> bool:
+        return self._thread.is_alive()
+
     def raise_if_failed(self) -> None:
         """Raise the worker's error now if it has already failed; never waits (a run need not finish a stage first)."""
         if self._error is not None:
@@ -79,3 +90,48 @@ class BackgroundSteps:
     def cancel(self) -> None:
         self.stop.set()
         self._thread.join()
+
+
+class SharedCores:
+    """A depth predictor (anything with ``predict``; other attributes read through) whose ``predict`` runs with
+    torch's intra-op threads at ``cores - 1`` (at least 1) while ``worker`` (a `BackgroundSteps`) runs, and at
+    ``cores`` after; ``restore`` puts back the count found when made."""
+
+    def __init__(self, predictor, worker: BackgroundSteps | None, cores: int | None = None):
+        import torch
+
+        self._predictor, self._worker = predictor, worker
+        self._found = torch.get_num_threads()
+        self._cores = int(cores or self._found)
+
+    def __getattr__(self, name):
+        return getattr(self._predictor, name)
+
+    def threads(self) -> int:
+        """The intra-op threads for the next batch."""
+        beside = self._worker is not None and self._worker.running
+        return max(1, self._cores - 1) if beside else self._cores
+
+    def predict(self, images):
+        import torch
+
+        if torch.get_num_threads() != self.threads():
+            torch.set_num_threads(self.threads())
+        return self._predictor.predict(images)
+
+    def restore(self) -> None:
+        import torch
+
+        torch.set_num_threads(self._found)
+
+
+@contextmanager
+def opencv_threads():
+    """Restore OpenCV's thread count on leaving (the worker sets it process-wide)."""
+    import cv2
+
+    found = cv2.getNumThreads()
+    try:
+        yield
+    finally:
+        cv2.setNumThreads(found)

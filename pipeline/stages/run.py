@@ -139,8 +139,12 @@ def main(conf: RunConfig) -> Path:
         cache_conf = CacheConfig(ckpt=str(depth_ckpt), data=str(seq.path), seqs=(seq.name,), out=str(out / "cache"),
                                  cams=(cam,), post_process=conf.post_process, batch_size=conf.batch_size, device=conf.device,
                                  precision=precision.name, workers=_decode_workers())
-        cache_dir = cache_main(cache_conf, predictor=depth_net, sequences=[seq], on_changed_input="recompute",  # the run owns OUT/cache
-                               worker_start="spawn" if tracking is not None else None)  # no fork beside the tracker's thread
+        shared = background.SharedCores(depth_net, tracking)  # one net thread fewer while the tracker runs
+        try:
+            cache_dir = cache_main(cache_conf, predictor=shared, sequences=[seq], on_changed_input="recompute",  # the run owns OUT/cache
+                                   worker_start="spawn" if tracking is not None else None)  # no fork beside the tracker's thread
+        finally:
+            shared.restore()
         run_cache = DisparityCache(cache_dir)
         input_mismatches = warn_mismatches(predictor.trained_on, run_cache.identity, vo_ckpt, log)  # also kept in summary.json
         disparity = run_cache.sequence(seq.name, cam=cam)
@@ -185,10 +189,11 @@ def _background_tracking(conf: RunConfig, seq, cam: int):
     leaving, so a failed stage leaves no worker behind."""
     early = spans_to_track(conf.fallback, len(seq)) if conf.rotation_fallback == "classical" else None
     tracking = None
-    if early is not None:
-        tracking = background.BackgroundSteps(CameraImages(seq, cam), seq.calib.K(cam), conf.fallback.tracker)
-    try:
-        yield tracking
-    finally:
-        if tracking is not None:
-            tracking.cancel()
+    with background.opencv_threads():  # the worker tracks with one OpenCV thread
+        if early is not None:
+            tracking = background.BackgroundSteps(CameraImages(seq, cam), seq.calib.K(cam), conf.fallback.tracker)
+        try:
+            yield tracking
+        finally:
+            if tracking is not None:
+                tracking.cancel()

@@ -1,0 +1,29 @@
+"""tools/bench_realtime.py's pure parts: the CPU's flags read from /proc/cpuinfo text, frames per second."""
+import importlib.util
+import math
+from pathlib import Path
+
+_spec = importlib.util.spec_from_file_location("bench_realtime", Path(__file__).resolve().parents[1] / "tools" / "bench_realtime.py")
+bench = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(bench)
+
+CPUINFO = """processor\t: 0
+model name\t: AMD EPYC 9R14
+flags\t\t: fpu sse avx2 avx512f avx512_vnni avx512_bf16 avx_vnni
+processor\t: 1
+model name\t: AMD EPYC 9R14
+flags\t\t: fpu sse avx2 avx512f avx512_vnni avx512_bf16 avx_vnni
+"""
+
+
+def test_cpu_flags_names_the_arithmetic_the_cpu_has_and_counts_processors():
+    got = bench.cpu_flags(CPUINFO)
+    assert got == {"model": "AMD EPYC 9R14", "flags": ["avx2", "avx512f", "avx512_vnni", "avx512_bf16", "avx_vnni"],
+                   "cores": 2}
+    assert "amx_int8" not in got["flags"]  # no AMX listed, none reported
+    assert bench.cpu_flags("flags : avx2 amx_bf16 amx_int8\n")["flags"] == ["avx2", "amx_bf16", "amx_int8"]
+
+
+def test_frames_per_second():
+    assert bench.frames_per_second(300, 12.0) == 25.0
+    assert math.isnan(bench.frames_per_second(300, 0.0))

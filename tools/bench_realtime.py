@@ -1,0 +1,137 @@
+#!/usr/bin/env python3
+"""`advo run` with its defaults (blends on, cloud on), end to end on one drive: per-stage seconds, frames/s, process
+CPU seconds, peak resident memory and the CPU's arithmetic flags, in one JSON line per run.
+
+    .venv/bin/python tools/bench_realtime.py --input /tmp/h9/val --seq 40 --frames 300
+    .venv/bin/python tools/bench_realtime.py --input /tmp/h9/val --seq 40 --frames 300 --cv2-threads 1
+
+Each run starts in a fresh process with a fresh output folder (the depth stage runs, nothing is cached), so the peak
+memory is the run's own. ``--frames`` caps the drive (``advo run --max-frames``); a drive rendered with
+``advo synth --size 640x192`` gives the issue's case. Wall seconds on a shared machine are noise; CPU seconds and
+the peak are far steadier. Needs no GPU.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+FLAGS = ("avx2", "avx512f", "avx512_vnni", "avx512_bf16", "amx_bf16", "amx_int8", "avx_vnni")
+
+
+def cpu_flags(cpuinfo: str) -> dict:
+    """/proc/cpuinfo text -> {"model": its first model name, "flags": those of FLAGS it lists, "cores": processors}."""
+    model, flags, cores = "", set(), 0
+    for line in cpuinfo.splitlines():
+        key, _, value = line.partition(":")
+        key = key.strip()
+        if key == "processor":
+            cores += 1
+        elif key == "model name" and not model:
+            model = value.strip()
+        elif key == "flags" and not flags:
+            flags = set(value.split())
+    return {"model": model, "flags": [f for f in FLAGS if f in flags], "cores": cores}
+
+
+def frames_per_second(frames: int, seconds: float) -> float:
+    return round(frames / seconds, 2) if seconds > 0 else float("nan")
+
+
+def _vm(key: str) -> float:
+    """This process's /proc/self/status entry ``key`` (VmRSS, VmHWM) in MB."""
+    for line in Path("/proc/self/status").read_text().splitlines():
+        if line.startswith(key + ":"):
+            return round(int(line.split()[1]) / 1024, 1)
+    return float("nan")
+
+
+def _metered(owner, name: str, stage: str, meter: dict):
+    """Replace ``owner.name`` by a wrapper that adds the process CPU seconds of each call to ``meter[stage]`` and
+    records the peak resident memory after it (``meter[stage + "_peak_mb"]``)."""
+    import time
+
+    inner = getattr(owner, name)
+
+    def wrapped(*a, **k):
+        c0 = time.process_time()
+        try:
+            return inner(*a, **k)
+        finally:
+            meter[stage + "_cpu_s"] = round(meter.get(stage + "_cpu_s", 0.0) + time.process_time() - c0, 2)
+            meter[stage + "_peak_mb"] = _vm("VmHWM")
+
+    setattr(owner, name, wrapped)
+
+
+def _child(args) -> int:
+    """One run in this process: prints the JSON line."""
+    import resource
+    import time
+
+    import cv2
+    import torch
+
+    from advo.pipeline.stages import run, run_outputs
+    from advo.pipeline.stages.run import RunConfig, main
+
+    meter: dict = {}  # depth's CPU includes the tracker's thread beside it
+    _metered(run, "cache_main", "depth_and_tracking", meter)
+    _metered(run.PosePredictor, "run_sequence", "vo", meter)
+    _metered(run, "classical_fallback", "fallback", meter)
+    _metered(run_outputs, "write_cloud", "cloud", meter)
+
+    if args.cv2_threads is not None:
+        cv2.setNumThreads(args.cv2_threads)
+    if args.torch_threads is not None:
+        torch.set_num_threads(args.torch_threads)
+    out = Path(args.out)
+    t0, c0 = time.perf_counter(), time.process_time()
+    main(RunConfig(input=args.input, seq=args.seq, out=str(out), max_frames=args.frames))
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+    summary = json.loads((out / "summary.json").read_text())
+    usage = resource.getrusage(resource.RUSAGE_SELF)
+    row = {"frames": summary["frames"], "wall_s": round(wall, 2), "cpu_s": round(cpu, 2),
+           "frames_per_s": frames_per_second(summary["frames"], wall), "peak_rss_mb": round(usage.ru_maxrss / 1024, 1),
+           "timings": summary["timings"], "stage_cpu_and_peak": meter, "torch_threads": torch.get_num_threads(), "cv2_threads": cv2.getNumThreads(),
+           "precision": summary["precision"], "trajectory": str(out / "trajectory.txt")}
+    print("BENCH " + json.dumps(row), flush=True)
+    return 0
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--input", required=True, help="KITTI-layout root or sequence folder (advo run's input)")
+    p.add_argument("--seq", default=None)
+    p.add_argument("--frames", type=int, default=300)
+    p.add_argument("--runs", type=int, default=1)
+    p.add_argument("--cv2-threads", type=int, default=None, help="cv2.setNumThreads before the run (default: OpenCV's)")
+    p.add_argument("--torch-threads", type=int, default=None, help="torch.set_num_threads (default: torch's)")
+    p.add_argument("--keep", default=None, metavar="DIR", help="write the (last) run's outputs here and keep them")
+    p.add_argument("--out", default=None, help=argparse.SUPPRESS)  # the child's output folder
+    p.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
+    args = p.parse_args(argv)
+    if args.child:
+        return _child(args)
+    print(json.dumps({"cpu": cpu_flags(Path("/proc/cpuinfo").read_text()) if Path("/proc/cpuinfo").exists() else {}}))
+    for k in range(args.runs):
+        with tempfile.TemporaryDirectory(prefix="bench-realtime-") as tmp:
+            out = args.keep or tmp
+            cmd = [sys.executable, __file__, "--child", "--input", args.input, "--frames", str(args.frames), "--out", out]
+            cmd += ["--seq", args.seq] if args.seq else []
+            cmd += ["--cv2-threads", str(args.cv2_threads)] if args.cv2_threads is not None else []
+            cmd += ["--torch-threads", str(args.torch_threads)] if args.torch_threads is not None else []
+            done = subprocess.run(cmd, capture_output=True, text=True)
+            rows = [line[6:] for line in done.stdout.splitlines() if line.startswith("BENCH ")]
+            if done.returncode or not rows:
+                print(done.stderr[-2000:], file=sys.stderr)
+                return done.returncode or 1
+            print(rows[-1], flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
