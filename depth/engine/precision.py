@@ -48,8 +48,8 @@ _DTYPES = {"fp32": None, "bf16": torch.bfloat16, "fp16": torch.float16, "int8": 
 
 @dataclass(frozen=True)
 class Precision:
-    """A resolved precision on one device type: ``name`` in `RESOLVED` (int8: the float parts of an int8
-    net, and the predictor's choice of `advo.depth.quantize`, run as fp32)."""
+    """A resolved precision on one device type: ``name`` in `RESOLVED`. int8 is inference only: the depth
+    predictor runs its net through `advo.depth.quantize`; autocast and memory format behave as fp32."""
 
     name: str = "fp32"
     device_type: str = "cpu"
