@@ -250,6 +250,7 @@ CASES = [
     ("cache-workers-negative", "cache", CACHE + " --workers -1", "workers = -1", []),
     ("cache-threads-negative", "cache", CACHE + " --threads -1", "threads = -1", []),
     ("depth-train-epochs-0", "depth train", TRAIN.replace("--epochs 1", "--epochs 0"), "epochs", []),
+    ("depth-train-int8", "depth train", TRAIN + " --precision int8", "invalid value 'int8'", []),
     ("depth-train-batch-size-0", "depth train", TRAIN.replace("--batch-size 2", "--batch-size 0"), "batch_size", []),
     ("depth-train-workers-negative", "depth train", TRAIN + " --workers -1", "num_workers", []),
     ("depth-predict-max-frames-0", "depth predict", PREDICT + " --max-frames 0", "max_frames = 0", []),

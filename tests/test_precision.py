@@ -11,7 +11,7 @@ import _vo_world as world
 from _stereo import ShiftedTextures
 from _synth_short import SEQ, synth_short
 from advo.depth.engine.checkpoint import load_checkpoint
-from advo.depth.engine.precision import PRECISIONS, Precision, cpu_flags, cpu_has_fast_bf16, has_fast_bf16, resolve_precision
+from advo.depth.engine.precision import INFERENCE_PRECISIONS, PRECISIONS, Precision, cpu_flags, cpu_has_fast_bf16, has_fast_bf16, resolve_precision
 from advo.depth.errors import InputError
 from advo.depth.inference import DisparityPredictor
 from advo.depth.networks import DepthNet, DepthNetConfig
@@ -110,7 +110,7 @@ def test_inference_copies_run_bf16_as_a_whole_and_leave_the_callers_net_alone():
 def test_the_cli_offers_the_policys_names():
     from advo.pipeline.commands.common import PRECISIONS as CLI_NAMES
 
-    assert CLI_NAMES == PRECISIONS
+    assert CLI_NAMES == INFERENCE_PRECISIONS
 
 
 # ------------------------------------------------------------------------- bf16 against fp32, per net

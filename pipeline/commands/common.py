@@ -64,11 +64,12 @@ def typed_dests(parser: argparse.ArgumentParser, argv: list[str] | None) -> froz
     return frozenset(k for k, v in vars(namespace).items() if not (v is unset or (type(v) is _Unset and not v)))
 
 
-# The same names as `advo.depth.engine.precision.PRECISIONS` (a test keeps them equal); not imported
+# The same names as `advo.depth.engine.precision.INFERENCE_PRECISIONS` (a test keeps them equal); not imported
 # from there because that module imports torch.
-PRECISIONS = ("auto", "fp32", "bf16", "fp16")
+PRECISIONS = ("auto", "fp32", "bf16", "fp16", "int8")
 PRECISION_HELP = ("auto (default): bf16 autocast on CPUs with AMX/AVX512-BF16, fp16 AMP on CUDA, else fp32; "
-                  "fp16 needs CUDA. Weights and losses stay float32")
+                  "fp16 needs CUDA; int8: the depth net's inference quantized (OpenVINO, CPUs with VNNI or AMX), "
+                  "calibrated on the first batch, not for training. Weights and losses stay float32")
 
 
 def add_precision(parser: argparse.ArgumentParser, legacy: str | None = None) -> None:

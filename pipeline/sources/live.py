@@ -91,7 +91,7 @@ class LiveDisparity:
         if isinstance(model, (str, os.PathLike)):
             from advo.depth.engine.precision import resolve_precision
 
-            model = load_predictor(model, self.device, post_process, resolve_precision(precision, self.device, channels_last))
+            model = load_predictor(model, self.device, post_process, resolve_precision(precision, self.device, channels_last, inference=True))
         self.predictor = model
         self.input_size = tuple(int(v) for v in model.input_size)
         self.size = tuple(int(v) for v in (size or self.input_size))

@@ -98,7 +98,7 @@ def main(conf: RunConfig) -> Path:
     if not conf.input:
         raise InputError("run: no input given")
     device = resolve_device(conf.device)  # a bad --device or --precision fails before any work
-    precision = resolve_precision(conf.precision, device)
+    precision = resolve_precision(conf.precision, device, inference=True)  # int8: the depth net; AD-VO stays float
     out = Path(conf.out)
     # Both checkpoints are checked before anything is written: a broken one must not cost the depth stage.
     depth_ckpt = Path(conf.depth_ckpt) if conf.depth_ckpt else shipped("depth.pt")
