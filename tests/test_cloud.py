@@ -812,3 +812,11 @@ def test_means_with_a_mask_and_release_give_the_points_and_free_the_sums():
     np.testing.assert_array_equal(acc.means("rgb", keep, release=True), rgb[keep])
     with pytest.raises(ValueError, match="released"):
         acc.means("xyz")
+    small = VoxelAccumulator(0.5)
+    small.add(rng.uniform(0, 3, (400, 3)), rng.integers(0, 256, (400, 3)).astype(np.uint8))
+    xyz, rgb = small.points()
+    keep = rng.random(len(small)) < 0.3
+    small.compress(keep)
+    assert len(small) == keep.sum() and small.nbytes == 48 * keep.sum()
+    np.testing.assert_array_equal(small.means("xyz"), xyz[keep])
+    np.testing.assert_array_equal(small.means("rgb"), rgb[keep])

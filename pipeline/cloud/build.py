@@ -141,11 +141,14 @@ def build_cloud(
         from advo.pipeline.cloud.isolated import grid_neighbours
 
         keep = grid_neighbours(acc.keys(), up_to=conf.min_voxel_neighbors) >= conf.min_voxel_neighbors
+    if keep is not None:
+        acc.compress(keep)  # one column at a time
     # the two halves taken out one after the other, each freeing its sums: the cloud's peak stays near the grid's
-    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(acc.means("xyz", keep, release=True)))
-    rgb = acc.means("rgb", keep, release=True)
+    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(acc.means("xyz", release=True)))
+    rgb = acc.means("rgb", release=True)
+    del acc  # the keys and counts too, before open3d copies the colours
     cloud.colors = o3d.utility.Vector3dVector(np.clip(rgb, 0, 1, out=rgb))
-    del acc, rgb
+    del rgb
     stats = {"frames": len(frames), "raw_points": raw, "voxels": voxels, "points": len(cloud.points)}
     mesh = None
     if mesher is not None:

@@ -184,6 +184,16 @@ class VoxelAccumulator:
         self._merge()
         return self._keys
 
+    def compress(self, keep: np.ndarray) -> None:
+        """Keep only the voxels where ``keep`` (V,) bool holds, one column at a time (the grid shrinks in place of
+        being copied whole)."""
+        self._merge()
+        keep = np.asarray(keep, dtype=bool)
+        if keep.shape != self._keys.shape:
+            raise ValueError(f"VoxelAccumulator.compress: expected a mask of shape {self._keys.shape}, got {keep.shape}")
+        self._keys, self._count = self._keys[keep], self._count[keep]
+        self._sums = [None if c is None else c[keep] for c in self._sums]
+
     def means(self, what: str, keep: np.ndarray | None = None, release: bool = False) -> np.ndarray:
         """(K, 3) float64 means of the voxels where ``keep`` (V,) bool holds (all without it): ``what`` "xyz"
         (points) or "rgb" (colours in [0, 1]); the values of `points`. ``release`` frees those sums column by
