@@ -324,6 +324,8 @@ def test_ply_writer_matches_open3d_byte_for_byte(tmp_path):
     assert o3d.io.write_point_cloud(str(tmp_path / "o3d.ply"), cloud, write_ascii=False, compressed=False)
     assert write_ply_xyzrgb(str(tmp_path / "ours.ply"), np.asarray(cloud.points), np.asarray(cloud.colors))
     assert (tmp_path / "ours.ply").read_bytes() == (tmp_path / "o3d.ply").read_bytes()
+    assert write_ply_xyzrgb(str(tmp_path / "chunked.ply"), np.asarray(cloud.points), np.asarray(cloud.colors), chunk=77)
+    assert (tmp_path / "chunked.ply").read_bytes() == (tmp_path / "o3d.ply").read_bytes()  # 1000 rows in 13 chunks
     assert write_ply_xyzrgb(str(tmp_path / "empty.ply"), np.empty((0, 3)), np.empty((0, 3)))  # a valid PLY of no vertex
     assert len(o3d.io.read_point_cloud(str(tmp_path / "empty.ply")).points) == 0
     assert (tmp_path / "empty.ply").read_bytes().startswith(b"ply\nformat binary_little_endian 1.0\n")

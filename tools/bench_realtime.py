@@ -82,6 +82,7 @@ def _child(args) -> int:
     _metered(run, "cache_main", "depth_and_tracking", meter)
     _metered(run.PosePredictor, "run_sequence", "vo", meter)
     _metered(run, "classical_fallback", "fallback", meter)
+    _metered(run_outputs, "build_cloud", "cloud_build", meter)  # inside write_cloud: the build alone
     _metered(run_outputs, "write_cloud", "cloud", meter)
 
     if args.cv2_threads is not None:

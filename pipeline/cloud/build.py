@@ -217,18 +217,20 @@ _PLY_HEADER = ("ply\nformat binary_little_endian 1.0\ncomment Created by Open3D\
                "property uchar red\nproperty uchar green\nproperty uchar blue\nend_header\n")
 
 
-def write_ply_xyzrgb(path: str, xyz: np.ndarray, rgb: np.ndarray) -> bool:
+def write_ply_xyzrgb(path: str, xyz: np.ndarray, rgb: np.ndarray, chunk: int = 1 << 20) -> bool:
     """Points (N, 3) float64 and colours (N, 3) in [0, 1] -> binary PLY at ``path``, byte for byte what
     open3d.io.write_point_cloud writes for such a cloud (same header; colours round(clip(c) * 255)), in
     one buffered write instead of open3d's per-value rply calls. N = 0 writes a valid PLY of no vertex
     (open3d writes nothing then). Returns True."""
     n = len(xyz)
-    rows = np.empty(n, dtype=[("xyz", "<f8", (3,)), ("rgb", "u1", (3,))])  # packed: 27 bytes a vertex
-    rows["xyz"] = xyz
-    rows["rgb"] = np.floor(np.clip(rgb, 0.0, 1.0) * 255.0 + 0.5)  # open3d rounds half away from zero
     with open(path, "wb") as f:
         f.write(_PLY_HEADER.format(n=n).encode("ascii"))
-        rows.tofile(f)
+        for a in range(0, n, chunk):  # in chunks: a long drive's cloud is not copied whole
+            b = min(n, a + chunk)
+            rows = np.empty(b - a, dtype=[("xyz", "<f8", (3,)), ("rgb", "u1", (3,))])  # packed: 27 bytes a vertex
+            rows["xyz"] = xyz[a:b]
+            rows["rgb"] = np.floor(np.clip(rgb[a:b], 0.0, 1.0) * 255.0 + 0.5)  # open3d rounds half away from zero
+            rows.tofile(f)
     return True
 
 
