@@ -3,7 +3,7 @@
 CPU seconds, peak resident memory and the CPU's arithmetic flags, in one JSON line per run.
 
     .venv/bin/python tools/bench_realtime.py --input /tmp/h9/val --seq 40 --frames 300
-    .venv/bin/python tools/bench_realtime.py --input /tmp/h9/val --seq 40 --frames 300 --cv2-threads 1
+    .venv/bin/python tools/bench_realtime.py --input /tmp/h9/val --seq 40 --frames 300 --schedule plain
 
 Each run starts in a fresh process with a fresh output folder (the depth stage runs, nothing is cached), so the peak
 memory is the run's own. ``--frames`` caps the drive (``advo run --max-frames``); a drive rendered with
@@ -85,6 +85,11 @@ def _child(args) -> int:
     _metered(run_outputs, "build_cloud", "cloud_build", meter)  # inside write_cloud: the build alone
     _metered(run_outputs, "write_cloud", "cloud", meter)
 
+    if args.schedule == "plain":  # the net on every core and the tracker on OpenCV's default threads beside it
+        from advo.pipeline.classical import background
+
+        background.TRACKER_OPENCV_THREADS = 0
+        background.SharedCores.threads = lambda self: self._cores
     if args.cv2_threads is not None:
         cv2.setNumThreads(args.cv2_threads)
     if args.torch_threads is not None:
@@ -111,6 +116,9 @@ def main(argv=None) -> int:
     p.add_argument("--runs", type=int, default=1)
     p.add_argument("--cv2-threads", type=int, default=None, help="cv2.setNumThreads before the run (default: OpenCV's)")
     p.add_argument("--torch-threads", type=int, default=None, help="torch.set_num_threads (default: torch's)")
+    p.add_argument("--schedule", choices=("shared", "plain"), default="shared",
+                   help="shared: advo run's (the net one thread fewer while the tracker runs, the tracker on one "
+                        "OpenCV thread); plain: the net on every core, OpenCV's default threads beside it")
     p.add_argument("--keep", default=None, metavar="DIR", help="write the (last) run's outputs here and keep them")
     p.add_argument("--out", default=None, help=argparse.SUPPRESS)  # the child's output folder
     p.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
@@ -123,6 +131,7 @@ def main(argv=None) -> int:
             out = args.keep or tmp
             cmd = [sys.executable, __file__, "--child", "--input", args.input, "--frames", str(args.frames), "--out", out]
             cmd += ["--seq", args.seq] if args.seq else []
+            cmd += ["--schedule", args.schedule]
             cmd += ["--cv2-threads", str(args.cv2_threads)] if args.cv2_threads is not None else []
             cmd += ["--torch-threads", str(args.torch_threads)] if args.torch_threads is not None else []
             done = subprocess.run(cmd, capture_output=True, text=True)

@@ -18,6 +18,9 @@ import numpy as np
 from advo.pipeline.classical.config import ClassicalVOConfig
 
 
+TRACKER_OPENCV_THREADS = 1  # the worker's OpenCV threads (0: leave OpenCV's count as found)
+
+
 class _Cancelled(Exception):
     pass
 
@@ -60,7 +63,8 @@ class BackgroundSteps:
 
         import cv2
 
-        cv2.setNumThreads(1)  # process-wide; the caller's `opencv_threads` restores it
+        if TRACKER_OPENCV_THREADS:
+            cv2.setNumThreads(TRACKER_OPENCV_THREADS)  # process-wide; the caller's `opencv_threads` restores it
         t0 = time.perf_counter()
         try:
             self._result = (estimate or odometry.estimate_steps)(frames, K, conf, progress=False)
