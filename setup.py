@@ -36,5 +36,5 @@ setup(
         "openvino>=2024.0",  # precision int8 of the depth net (advo.depth.quantize)
     ],
     extras_require={"dev": ["pytest>=7.0", "pytest-timeout>=2.1"], "tensorboard": ["tensorboard>=2.10"]},
-    entry_points={"console_scripts": ["advo = advo.pipeline.cli:main"]},
+    entry_points={"console_scripts": ["advo = advo.pipeline.cli:console"]},
 )

@@ -162,6 +162,18 @@ def main(argv: list[str] | None = None) -> int:
         raise
 
 
+def console() -> int:
+    """The ``advo`` console script: `main`, and after an interrupt an immediate exit with status 130. Finalising the
+    interpreter then would run extensions' exit hooks (Open3D prints its memory statistics and can turn the status
+    into 1); staged outputs were already removed while the interrupt unwound."""
+    status = main()
+    if status == 130:
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(130)
+    return status
+
+
 def _main(argv: list[str] | None) -> int:
     parser = build_parser()
     args, extra = parser.parse_known_args(argv)
@@ -193,4 +205,4 @@ def _main(argv: list[str] | None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(console())

@@ -530,7 +530,7 @@ def test_ctrl_c_during_the_import_of_open3d_is_one_line(world, tmp_path):
     assert not list(tmp_path.glob(".x.ply.*"))  # no staging file left behind
 
 
-@pytest.mark.parametrize("delay", [0.3, 1.0])
+@pytest.mark.parametrize("delay", [0.3, 0.4, 1.0])
 def test_ctrl_c_at_any_moment_after_start_is_one_line(world, tmp_path, delay):
     import signal
     import time
@@ -539,8 +539,8 @@ def test_ctrl_c_at_any_moment_after_start_is_one_line(world, tmp_path, delay):
                      "--out", str(tmp_path / "x.ply")], tmp_path)
     time.sleep(delay)
     proc.send_signal(signal.SIGINT)
-    _, err = proc.communicate(timeout=120)
-    assert "Traceback" not in err, err
+    out, err = proc.communicate(timeout=120)
+    assert "Traceback" not in err and "Memory Statistics" not in out + err, (out, err)  # no extension's exit hooks
     assert proc.returncode in (0, 130) and (proc.returncode == 0 or err == "advo: interrupted\n"), (proc.returncode, err)
 
 
