@@ -2,8 +2,9 @@
 """`advo run` with its defaults (blends on, cloud on), end to end on one drive: per-stage seconds, frames/s, process
 CPU seconds, peak resident memory and the CPU's arithmetic flags, in one JSON line per run.
 
-    .venv/bin/python tools/bench_realtime.py --input /tmp/h9/val --seq 40 --frames 300
-    .venv/bin/python tools/bench_realtime.py --input /tmp/h9/val --seq 40 --frames 300 --schedule plain
+    .venv/bin/advo synth --out bench-out/rt --seq 40 --trajectory ../shared/kitti/poses/00.txt --start 1022 --frames 300
+    .venv/bin/python tools/bench_realtime.py --input bench-out/rt --seq 40 --frames 300 --runs 3
+    .venv/bin/python tools/bench_realtime.py --input bench-out/rt --seq 40 --frames 300 --runs 3 --schedule plain
 
 Each run starts in a fresh process with a fresh output folder (the depth stage runs, nothing is cached), so the peak
 memory is the run's own. ``--frames`` caps the drive (``advo run --max-frames``); a drive rendered with
