@@ -10,7 +10,7 @@ Names (the ``--precision`` flag and the ``precision`` config key of every stage)
 
 - ``fp32``: no autocast.
 - ``bf16``: bfloat16 autocast. On CPUs with AMX-BF16 or AVX512-BF16 oneDNN runs convolutions and
-  matmuls 3-5x faster than fp32 (measured in BENCHMARKS.md); elsewhere torch emulates it (slow).
+  matmuls several times faster than fp32 (BENCHMARKS.md); elsewhere torch emulates it (slow).
 - ``fp16``: float16 autocast with loss scaling; CUDA only (the CPU has no fast fp16 path).
 - ``int8``: inference only (``resolve_precision(..., inference=True)``; the depth net's
   `advo.depth.inference.DisparityPredictor`): post-training static quantization run by OpenVINO
@@ -22,7 +22,7 @@ Names (the ``--precision`` flag and the ``precision`` config key of every stage)
 Master weights, optimiser state and losses stay float32 whatever the precision: autocast only
 changes the dtype of the ops inside it. channels_last (NHWC) is used for every precision unless the
 caller turns it off: on CUDA as before, and on the CPU oneDNN's convolutions are mostly faster in it,
-in bf16 and in fp32 alike (BENCHMARKS.md: fp32 depth nets up to 1.8x faster, 3 of 18 rows 6-12 % slower).
+in bf16 and in fp32 alike (BENCHMARKS.md).
 """
 from __future__ import annotations
 
@@ -92,7 +92,7 @@ class Precision:
         """The dtype an inference-only copy of a net may be cast to as a whole (weights and activations),
         or None where inference keeps autocast: bf16 only. bf16 has float32's exponent range, so the
         whole-net cast cannot overflow; and on the CPU it skips autocast's per-call cast of every weight
-        and its float32 fallbacks (the shipped depth net: 1.3-1.4x, BENCHMARKS.md). fp16 keeps autocast
+        and its float32 fallbacks. fp16 keeps autocast
         (its 5-bit exponent needs autocast's float32 ops)."""
         return torch.bfloat16 if self.name == "bf16" else None
 

@@ -7,8 +7,7 @@ Per frame pair (i, i+1) of one camera:
    detected away from the surviving ones.
 2. Median flow below ``min_flow`` px: the camera stands still (identity motion, no RANSAC on noise).
 3. Essential matrix with RANSAC (cv2.findEssentialMat, 5-point; by default OpenCV's USAC_ACCURATE,
-   RANSAC with local optimisation: about 5x smaller rotation error than plain RANSAC on our synthetic
-   street at 320x96), pose by cv2.recoverPose (the cheirality check picks R, t), refined on the
+   RANSAC with local optimisation, which reads rotations far better than plain RANSAC), pose by cv2.recoverPose (the cheirality check picks R, t), refined on the
    inliers with a forward-motion prior (`refine_forward`: resolves the rotation-translation ambiguity
    of turns); fewer than ``min_inliers`` inliers = a failed frame: the last
    motion is held (one row per frame always) and counted.

@@ -152,8 +152,8 @@ def refine_forward(p0, p1, K, R, t, huber_px: float, prior_deg: float, prior_hea
     sideways as the car yaws, so in a turn's onset and end the heading changes with the yaw, not as it did a step
     before (k = 0: the centre stays the previous step's heading). The swing's share grows as the car slows (about
     1/2 + L/d for a lever L and a step d), so one k is a compromise. Reversing, the swing turns the other way; a step
-    read backwards is coupled all the same (leaving those uncoupled was measured worse: the tracker's rare backward
-    readings are mostly wrong, BENCHMARKS.md)."""
+    read backwards is coupled all the same (the tracker's rare backward readings are mostly wrong, so they get no
+    special case)."""
     import cv2
 
     Ki = np.linalg.inv(K)
