@@ -12,8 +12,9 @@ import yaml
 from advo.depth.errors import InputError
 from advo.pipeline.classical.fallback_combine import blend_lengths, blend_rotations, combine_motions, fallback_mask
 from advo.pipeline.classical.fallback_config import RotationFallbackConfig
-from advo.pipeline.classical.fallback_tracking import (MetricDepths, classical_motions, facing_depth, metric_lengths,
+from advo.pipeline.classical.fallback_tracking import (classical_motions, facing_depth, metric_lengths,
                                                        spans_to_track, track_pairs, tracked_spans)
+from advo.pipeline.classical.scale import MetricDepths
 from advo.pipeline.classical.two_view import Step
 from advo.vo.geometry import euler_to_matrix, integrate, relative_poses, to_homogeneous
 

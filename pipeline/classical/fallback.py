@@ -26,9 +26,10 @@ import numpy as np
 from advo.depth.errors import InputError
 from advo.pipeline.classical.fallback_combine import combine_motions
 from advo.pipeline.classical.fallback_config import RotationFallbackConfig
-from advo.pipeline.classical.fallback_tracking import (MetricDepths, choose_lengths, classical_motions, facing_depth,
+from advo.pipeline.classical.fallback_tracking import (choose_lengths, classical_motions, facing_depth,
                                                        ground_lengths, metric_lengths, scale_ratio, spans_to_track,
                                                        track_pairs)
+from advo.pipeline.classical.scale import MetricDepths
 from advo.pipeline.classical.two_view import Step
 from advo.vo.geometry import integrate, relative_poses
 

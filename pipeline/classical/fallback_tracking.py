@@ -13,7 +13,6 @@ from __future__ import annotations
 import numpy as np
 from tqdm import tqdm
 
-from advo.depth.rig import disparity_to_depth
 from advo.pipeline.classical import odometry  # odometry.estimate_steps looked up when called (tests replace it)
 from advo.pipeline.classical.config import ClassicalVOConfig
 from advo.pipeline.classical.fallback_config import RotationFallbackConfig
@@ -101,20 +100,6 @@ def classical_motions(steps: list[Step | None], T_cam_cam0: np.ndarray) -> tuple
     if len(ok):
         m_cam[ok] = to_homogeneous(np.stack([steps[k].R for k in ok]), np.stack([steps[k].t for k in ok]))
     return to_cam0(m_cam, T_cam_cam0), status.astype(str)
-
-
-class MetricDepths:
-    """A disparity sequence (N lazy maps, fraction of width) as metric depth maps (h, w), converted when read."""
-
-    def __init__(self, disparity, fx_over_width: float, baseline: float):
-        self.disparity, self.fx_over_width, self.baseline = disparity, fx_over_width, baseline
-
-    def __len__(self) -> int:
-        return len(self.disparity)
-
-    def __getitem__(self, i: int) -> np.ndarray:
-        d = self.disparity[i]
-        return disparity_to_depth(d, self.fx_over_width, self.baseline).reshape(d.shape[-2:])
 
 
 def cam0_motion(step: Step, length: float, T_cam_cam0: np.ndarray) -> np.ndarray:

@@ -6,6 +6,7 @@ import logging
 
 import numpy as np
 
+from advo.depth.rig import disparity_to_depth
 from advo.pipeline.classical.config import ClassicalVOConfig
 from advo.pipeline.classical.ground import GroundConfig, road_distance
 from advo.pipeline.classical.two_view import Step
@@ -120,3 +121,17 @@ def ground_scales(images, steps: list[Step], K: np.ndarray, conf: GroundConfig) 
              "road_confidence_median": float(np.median(confidence[moving])) if moving.any() else None,
              "scale_median": float(np.median(scales[moving])) if moving.any() else None}
     return scales, stats
+
+
+class MetricDepths:
+    """A disparity sequence (N lazy maps, fraction of width) as metric depth maps (h, w), converted when read."""
+
+    def __init__(self, disparity, fx_over_width: float, baseline: float):
+        self.disparity, self.fx_over_width, self.baseline = disparity, fx_over_width, baseline
+
+    def __len__(self) -> int:
+        return len(self.disparity)
+
+    def __getitem__(self, i: int) -> np.ndarray:
+        d = self.disparity[i]
+        return disparity_to_depth(d, self.fx_over_width, self.baseline).reshape(d.shape[-2:])

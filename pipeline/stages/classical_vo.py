@@ -16,6 +16,7 @@ import numpy as np
 from advo.depth.errors import InputError
 from advo.pipeline.classical.config import ClassicalVOConfig
 from advo.pipeline.classical.odometry import classical_vo
+from advo.pipeline.classical.scale import MetricDepths
 
 log = logging.getLogger(__name__)
 
@@ -34,21 +35,6 @@ class _Frames:
         if d is None:
             raise InputError(f"{self.seq.path}: no exact depth for frame {i} (depth_{self.cam}/); --oracle needs the synthetic world")
         return d
-
-
-class _CachedDepth:
-    """Disparity fraction of width -> metres, frame by frame."""
-
-    def __init__(self, disp, fx_over_w: float, baseline: float):
-        self.disp, self.fx_over_w, self.baseline = disp, fx_over_w, baseline
-
-    def __len__(self) -> int:
-        return len(self.disp)
-
-    def __getitem__(self, i: int) -> np.ndarray:
-        from advo.depth.rig import disparity_to_depth
-
-        return disparity_to_depth(self.disp[i], self.fx_over_w, self.baseline)
 
 
 def with_camera_height(conf: ClassicalVOConfig, sequence_dir) -> ClassicalVOConfig:
@@ -97,7 +83,7 @@ def main(conf: ClassicalVOConfig) -> Path:
 
             cache = DisparityCache(conf.cache)
             B, _ = seq.calib.disparity_baseline(cam, conf.baseline, cache.training_rig, str(cache.path))
-            depths = _CachedDepth(cache.sequence(seq.name, cam), fx_over_width(K, W), B)
+            depths = MetricDepths(cache.sequence(seq.name, cam), fx_over_width(K, W), B)
     elif seq.poses is None:
         raise InputError(f"{seq.path}: sequence {seq.name} has no ground-truth poses for --scale gt; use --scale disparity")
     poses, stats = classical_vo(_Frames(seq, cam), K, conf, T_cam_cam0=seq.calib.T_cam_cam0(cam),
