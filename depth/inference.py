@@ -53,7 +53,9 @@ class DisparityPredictor:
         self.meta = dict(meta or {})  # e.g. {"baseline_m": ..., "fx_over_width": ...} of the training rig
         self.config: dict | None = None  # {"model", "train"} configs of the checkpoint (from_checkpoint)
         self.int8 = None  # the quantized net (`advo.depth.quantize.CompiledNet`) of precision int8, once calibrated
-        if self.precision.name == "int8" and calibration is not None:
+        if calibration is not None:
+            if self.precision.name != "int8":
+                raise InputError(f"calibration frames are for precision int8, not {self.precision.name}")
             self.calibrate(calibration)
 
     def calibrate(self, images: torch.Tensor) -> None:
@@ -62,7 +64,7 @@ class DisparityPredictor:
 
         width, height = self.input_size
         if images.ndim != 4 or tuple(images.shape[1:]) != (3, height, width):
-            raise ValueError(f"calibration: expected images (N,3,{height},{width}), got {tuple(images.shape)}")
+            raise InputError(f"calibration: expected images (N,3,{height},{width}), got {tuple(images.shape)}")
         self.int8 = quantize_depth_net(self.model, images.float().cpu())
 
     @classmethod

@@ -21,7 +21,8 @@ def _interrupted_before_main(signum, frame) -> None:  # nothing is written yet: 
     os._exit(130)
 
 
-if os.path.basename(sys.argv[0]) in ("advo", "cli.py"):  # the console script or -m: not a library import
+# the console script or -m, not a library import; an inherited SIG_IGN (a job started with &) stays ignored
+if os.path.basename(sys.argv[0]) in ("advo", "cli.py") and signal.getsignal(signal.SIGINT) is signal.default_int_handler:
     signal.signal(signal.SIGINT, _interrupted_before_main)
 
 import argparse  # noqa: E402  (after the handler: an interrupt in these imports is one line too)

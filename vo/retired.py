@@ -37,7 +37,7 @@ RETIRED_TRAIN: dict[str, Rule] = {
     "norm_statistics": _norm_statistics,
     "turn_copies": 0,
     "near_turn_copies": 0,
-    "skip_pair_weight": 1.0,
+    "skip_pair_weight": lambda value, conf: value == 1.0 or not conf.get("skip_ordering", True),  # unused without it
     "init": "",
 }
 

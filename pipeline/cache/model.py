@@ -46,7 +46,7 @@ def predictor_precision(predictor: Predictor, precision: str, device: torch.devi
         return own.name
     from advo.depth.engine.precision import resolve_precision
 
-    return resolve_precision(precision, device, channels_last).name
+    return resolve_precision(precision, device, channels_last, inference=True).name
 
 
 def depth_config(predictor: Predictor, ckpt: str | Path) -> dict[str, Any]:

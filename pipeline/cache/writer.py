@@ -125,6 +125,10 @@ def _run(conf: CacheConfig, predictor: Predictor | None, device: torch.device, i
     if info.is_main:
         if not (cache_dir / L.IDENTITY_FILE).is_file():
             L.write_json(cache_dir / L.IDENTITY_FILE, {**identity, "created": _now()})
+    if precision == "int8" and getattr(predictor, "int8", False) is None and any(p.cams_todo for p in plans):
+        from advo.pipeline.cache.calibration import calibrate_int8
+
+        calibrate_int8(predictor, sequences, cams, input_size)  # the same frames on every rank and every resume
     predict = predictor.predict  # DisparityPredictor sets eval mode, precision and channels_last itself
     for plan in plans:
         if plan.cams_todo:

@@ -58,6 +58,8 @@ class GroundConfig:
                              f"> 0, got {self.camera_height}")
         if not 0 < self.min_share <= 1:
             raise InputError(f"ground.min_share must lie in (0, 1], got {self.min_share}")
+        if len(self.search_range) != 2:
+            raise InputError(f"ground.search_range must be two distances 0 < near < far, got {self.search_range}")
         lo, hi = self.search_range
         if not 0 < lo < hi:
             raise InputError(f"ground.search_range must be two distances 0 < near < far, got {self.search_range}")

@@ -61,8 +61,11 @@ def run(args: argparse.Namespace) -> int:
         "oracle": args.oracle, "cam": args.cam, "baseline": args.baseline, "tracker.max_width": args.max_width,
         "ground.camera_height": args.camera_height,
     })
+    from advo.depth.errors import InputError
     from advo.pipeline.data.outputs import check_writable_dir
 
+    if args.camera_height is not None and conf.scale != "ground":  # said, and it would do nothing
+        raise InputError(f"--camera-height applies to --scale ground, not --scale {conf.scale}")
     check_writable_dir(conf.out)
     print(main(conf))
     return 0

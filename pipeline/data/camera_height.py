@@ -30,7 +30,7 @@ def camera_height(sequence_dir: str | Path, given: float | None = None, given_so
     """-> (metres, source): ``given`` (with ``given_source``, else "--camera-height"), the synthetic world's rendered
     height ("SEQ/synth_config.yaml camera_height_m"), or KITTI's 1.65 m ("KITTI rig default")."""
     if given is not None:
-        return check_height(given, "--camera-height"), given_source or "--camera-height"
+        return check_height(given, given_source or "--camera-height"), given_source or "--camera-height"
     path = Path(sequence_dir) / SYNTH_CONFIG
     if path.is_file():
         import yaml
@@ -39,6 +39,8 @@ def camera_height(sequence_dir: str | Path, given: float | None = None, given_so
             saved = yaml.safe_load(path.read_text())
         except yaml.YAMLError as err:
             raise InputError(f"{path}: not YAML ({str(err).splitlines()[0]})") from None
+        except (OSError, UnicodeDecodeError) as err:
+            raise InputError(f"{path}: cannot read it ({err.__class__.__name__})") from None
         if isinstance(saved, dict) and SYNTH_KEY in saved:
             return check_height(saved[SYNTH_KEY], f"{path} {SYNTH_KEY}"), f"{path} {SYNTH_KEY}"
     return KITTI_CAMERA_HEIGHT, "KITTI rig default"

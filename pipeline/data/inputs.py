@@ -96,8 +96,11 @@ def open_input(path: str | os.PathLike, *, seq: str | None = None, intrinsics: t
                              f"({', '.join(IMAGE_EXTS)}) nor a folder")
         sequence = _images(files, p.stem, p, intrinsics, baseline, calib_file, need_calib)
     else:
-        images = list_frames(p)
-        if images and not (p / "calib.txt").exists():
+        # a KITTI sequence or drive folder is read as one, whatever stray pictures lie beside its camera folders
+        kitti = (p / "calib.txt").exists() or (p / "sequences").is_dir() or any(
+            (p / f"image_{c}").is_dir() or (p / f"image_0{c}").is_dir() for c in range(4))
+        images = [] if kitti else list_frames(p)
+        if images:
             sequence = _images(images, p.name, p, intrinsics, baseline, calib_file, need_calib)
         else:
             sequence = open_sequence(p, seq)

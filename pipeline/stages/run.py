@@ -118,7 +118,14 @@ def main(conf: RunConfig) -> Path:
     cam = seq.camera(conf.cam)
     if conf.rotation_fallback == "classical":  # the road scale's height, recorded in run_config.yaml and summary.json
         g = conf.fallback.ground
-        height, source = camera_height(getattr(seq, "path", conf.input), g.camera_height, g.camera_height_source)
+        try:
+            height, source = camera_height(getattr(seq, "path", conf.input), g.camera_height,
+                                           g.camera_height_source or "fallback.ground.camera_height")
+        except InputError as exc:
+            if conf.fallback.scale_source != "depth":
+                raise
+            height, source = None, None  # only the summary's road/depth ratio needs it: that one is left out
+            log.warning("%s; summary.json gets no road-to-depth scale ratio", exc)
         conf = replace(conf, fallback=replace(conf.fallback, ground=replace(g, camera_height=height,
                                                                            camera_height_source=source)))
     baseline, baseline_from = seq.calib.disparity_baseline(cam, conf.baseline, trained, str(depth_ckpt))

@@ -1,0 +1,42 @@
+"""The int8 depth net's calibration frames: a fixed sample spread over every sequence and camera of a cache.
+
+Quantized on whatever batch came first, the net's activation ranges would depend on where a run starts (a dark
+tunnel at frame 0 clips every later frame), on which rank it runs, and on where a resumed run picks up. The same
+sequences and cameras always give the same frames here, on every rank.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import torch
+
+from advo.depth.errors import InputError
+from advo.pipeline.cache.frames import FrameDataset
+
+CALIBRATION_FRAMES = 32  # about this many in all, at least one per sequence and camera
+
+
+def calibration_frames(lengths: list[int], total: int = CALIBRATION_FRAMES) -> list[list[int]]:
+    """Frame indices per (sequence, camera) stream of ``lengths`` frames: evenly spaced, first and last included,
+    ``ceil(total / streams)`` per stream (fewer in a shorter stream)."""
+    per = max(1, math.ceil(total / max(1, len(lengths))))
+    return [sorted({int(round(v)) for v in np.linspace(0, n - 1, min(per, n))}) if n else [] for n in lengths]
+
+
+def calibrate_int8(predictor, sequences: list, cams: tuple[int, ...], input_size: tuple[int, int]) -> None:
+    """Quantize ``predictor`` (precision int8, not yet calibrated) on `calibration_frames` of ``sequences`` x ``cams``,
+    mirrored too when it post-processes (the net then also reads the flipped frames)."""
+    streams = [(seq, cam) for seq in sequences for cam in cams]
+    images = []
+    for (seq, cam), frames in zip(streams, calibration_frames([len(seq) for seq, _ in streams])):
+        data = FrameDataset(seq, cam, input_size)
+        for i in frames:
+            _, image = data[i]
+            if isinstance(image, str):
+                raise InputError(image)
+            images.append(image)
+    x = torch.stack(images)
+    if getattr(predictor, "post_process", False):
+        x = torch.cat([x, x.flip(-1)], 0)
+    predictor.calibrate(x)
