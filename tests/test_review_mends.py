@@ -106,3 +106,22 @@ def test_skip_pair_weight_was_unused_without_skip_ordering_so_any_value_loads():
     assert kept == {"skip_ordering": False, "lr": 1}
     with pytest.raises(InputError, match="skip_pair_weight"):
         without_retired({"skip_ordering": True, "skip_pair_weight": 0.5}, RETIRED_TRAIN, "old.pt")
+
+
+def test_a_summary_listing_another_folders_files_claims_none_of_this_one(tmp_path):
+    import json
+
+    from advo.pipeline.data.outputs import previous_outputs
+
+    out, other = tmp_path / "out", tmp_path / "elsewhere"
+    out.mkdir()
+    (out / "summary.json").write_text(json.dumps({"outputs": [str(other / "metrics.json"), str(out / "trajectory.txt")]}))
+    assert previous_outputs(out) == {"trajectory.txt", "run_config.yaml", "summary.json"}  # not metrics.json
+
+
+def test_a_frame_count_estimate_off_by_one_is_no_truncation_but_a_missing_half_is():
+    from advo.pipeline.data.video import short_video_warning
+
+    assert short_video_warning("v.mp4", 299, 300, None) is None  # containers often state duration x rate
+    assert "decoded 150 of the 300 frames" in short_video_warning("v.mp4", 150, 300, None)
+    assert short_video_warning("v.mp4", 40, 300, 40) is None  # --max-frames asked for 40

@@ -97,7 +97,9 @@ def previous_outputs(out: str | os.PathLike, summary: str = "summary.json",
     listed = doc.get("outputs") if isinstance(doc, dict) else None
     if not isinstance(listed, list) or not all(isinstance(p, str) for p in listed):
         return set()
-    return {Path(p).name for p in listed} | set(also)
+    here = out.resolve()
+    # only entries in ``out`` itself: a summary copied from another folder does not make same-named files advo's
+    return {Path(p).name for p in listed if Path(p).parent == Path(".") or Path(p).parent.resolve() == here} | set(also)
 
 
 def publish_outputs(stage: str | os.PathLike, out: str | os.PathLike, names, last: str = "summary.json") -> list[Path]:

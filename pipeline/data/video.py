@@ -65,7 +65,8 @@ def short_video_warning(video: Path, decoded: int, stated: int | None, max_frame
     """One line when the container states more frames than could be decoded (a truncated or damaged
     file), else None."""
     wanted = stated if max_frames is None or stated is None else min(stated, max_frames)
-    if wanted and decoded < wanted:
+    # many containers state an estimate (duration x rate), off by a frame or two for a healthy file
+    if wanted and decoded < wanted - max(2, wanted // 100):
         return (f"{video}: decoded {decoded} of the {stated} frames its container states: the file may be truncated "
                 "or damaged; the trajectory covers the decoded frames only")
     return None
