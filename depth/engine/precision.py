@@ -156,7 +156,7 @@ def int8_unavailable(device: torch.device | str, flags: set[str] | None = None) 
     if not flags & set(CPU_INT8_FLAGS):
         return "this CPU has no int8 dot products (AVX512-VNNI, AVX-VNNI or AMX-INT8)"
     if importlib.util.find_spec("openvino") is None:
-        return "needs the openvino package (pip install openvino)"
+        return 'needs the openvino package (pip install "advo[int8]")'
     return None
 
 
