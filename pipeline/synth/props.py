@@ -118,17 +118,10 @@ def cars_mesh(world, b: MeshBuilder, cars: list) -> None:
 
 def trees_mesh(world, b: MeshBuilder, trees: list) -> None:
     """Trunks (boxes) and knobbly icosphere crowns of the clear ``trees``."""
-    st, P = world.street, world.path
-    objs, probes = [], []
-    for tree in trees:
-        k, side = tree["k"], tree["side"]
-        base = P.at(k, side * ((st.right if side > 0 else st.left) + tree["off"]))
-        objs.append(dict(tree, base=base))
-        probes.append(base[None])
-    trees = world.accepted(objs, probes, st.left, st.right, 0.3)
+    trees = _clear_beside_kerb(world, trees, lambda tree: tree["off"], 0.3)
     if not trees:
         return
-    up = UP
+    P, up = world.path, UP
     bark, leaves = world.tx.index["bark"], world.tx.index["leaves"]
     C, X, Hf = [], [], []
     crowns, tints = [], []
@@ -149,17 +142,10 @@ def trees_mesh(world, b: MeshBuilder, trees: list) -> None:
 
 def poles_mesh(world, b: MeshBuilder, poles: list) -> None:
     """Street lights (mast, arm, lamp head) of the clear ``poles``."""
-    st, P = world.street, world.path
-    objs, probes = [], []
-    for pole in poles:
-        k, side = pole["k"], pole["side"]
-        base = P.at(k, side * ((st.right if side > 0 else st.left) + 0.35))
-        objs.append(dict(pole, base=base))
-        probes.append(base[None])
-    poles = world.accepted(objs, probes, st.left, st.right, 0.2)
+    poles = _clear_beside_kerb(world, poles, lambda pole: 0.35, 0.2)
     if not poles:
         return
-    up = UP
+    P, up = world.path, UP
     metal = world.tx.index["metal"]
     C, X, Hf, N = [], [], [], []
     for pole in poles:
@@ -172,3 +158,12 @@ def poles_mesh(world, b: MeshBuilder, poles: list) -> None:
             C.append(pc), X.append(axes), Hf.append(half), N.append(tn)
     n = len(C)
     b.boxes(np.array(C), np.array(X), np.array(Hf), np.full((n, 6), metal), np.array(N), np.zeros((n, 2)))
+
+
+def _clear_beside_kerb(world, items: list, offset, margin: float) -> list:
+    """``items`` (dicts with ``k``, ``side``) based ``offset(item)`` metres beyond their side's kerb, as dicts with
+    ``base`` (3,), keeping those clear of every pass of the drive (``world.accepted`` at ``margin``)."""
+    st, P = world.street, world.path
+    objs = [dict(item, base=P.at(item["k"], item["side"] * ((st.right if item["side"] > 0 else st.left) + offset(item))))
+            for item in items]
+    return world.accepted(objs, [o["base"][None] for o in objs], st.left, st.right, margin)
