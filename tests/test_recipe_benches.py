@@ -33,9 +33,8 @@ def test_vo_arms_change_what_they_name(tools_module):
 
     bench = tools_module("bench_vo_recipe")
     base = VOTrainConfig(optim=OptimConfig(lr=5e-4))
-    conf = bench.arm_config("norm+cosine+adamw+lr1e-3", base)
-    assert conf.normalise_targets and (conf.optim.schedule, conf.optim.optimizer, conf.optim.lr) == ("cosine", "adamw", 1e-3)
-    assert conf.optim.weight_decay == 1e-4
+    conf = bench.arm_config("norm+cosine+lr1e-3", base)
+    assert conf.normalise_targets and (conf.optim.schedule, conf.optim.lr) == ("cosine", 1e-3)
     assert bench.arm_config("mini", base) == base
     with pytest.raises(SystemExit, match="unknown change"):
         bench.arm_config("norm+gn", base)

@@ -77,7 +77,7 @@ def test_training_with_normalised_targets_records_the_training_statistics(tmp_pa
 
 def test_cosine_schedule_moves_every_step(tmp_path):
     data = _triples()  # 10 triples, batches of 4: 3 steps per epoch
-    optim = OptimConfig(lr=1e-3, schedule="cosine", warmup_fraction=0.25, optimizer="adamw")
+    optim = OptimConfig(lr=1e-3, schedule="cosine", warmup_fraction=0.25)
     conf = VOTrainConfig(net=SMALL_NET, epochs=2, batch_size=4, data=DataConfig(num_workers=0), optim=optim,
                          cpu_threads=1, log_every=1)
     train(conf, data, tmp_path / "run")

@@ -11,6 +11,7 @@ from advo.depth.engine.checkpoint import load_checkpoint
 from advo.depth.engine.config import config_differences, from_dict, resolve_config, to_dict
 from advo.depth.train import SHIPPED_CONFIG, DepthTrainConfig
 from advo.vo.inference import PosePredictor
+from advo.depth.errors import InputError
 from advo.vo.retired import RETIRED_NET, RETIRED_TRAIN, train_without_retired
 from advo.vo.train_config import VOTrainConfig
 from advo.vo.variants import SHIPPED, config_path
@@ -26,10 +27,17 @@ def vo_state():
 def test_the_shipped_vo_checkpoint_carries_retired_keys_and_loads(vo_state):
     assert vo_state["net"]["input_transform"] == "none" and "input_transform" in RETIRED_NET
     assert {k for k in vo_state["config"] if k in RETIRED_TRAIN} == {"norm_freeze_fraction", "norm_statistics", "turn_copies"}
+    assert vo_state["config"]["optim"]["optimizer"] == "adam"  # retired with AdamW: Adam is all that is left
     conf = from_dict(VOTrainConfig, train_without_retired(vo_state["config"], "vo.pt"), "vo.pt")
     assert conf.net.norm == "batch" and conf.time_reversal and conf.net.time_symmetric
     predictor = PosePredictor.from_checkpoint(WEIGHTS / "vo.pt", device="cpu", precision="fp32")
     assert predictor.symmetric and predictor.input_size == (320, 96)
+
+
+def test_a_config_that_trained_with_adamw_is_refused_in_one_line(vo_state):
+    conf = {**vo_state["config"], "optim": {**vo_state["config"]["optim"], "optimizer": "adamw"}}
+    with pytest.raises(InputError, match=r"old\.pt: config: optim: optimizer: 'adamw' is an option advo no longer has"):
+        train_without_retired(conf, "old.pt: config")
 
 
 def test_the_shipped_vo_net_reads_seeded_frames_as_before():

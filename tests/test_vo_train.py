@@ -98,9 +98,9 @@ RECIPES = {
     "time-reversal": {"time_reversal": True},
     # BatchNorm's running statistics are model state that must resume exactly too
     "batch-norm": {"net": dataclasses.replace(SMALL_NET, norm="batch"), "time_reversal": True},
-    # target normalisation + AdamW + a per-step warm-up/cosine schedule: the scheduler state moves every step
+    # target normalisation + weight decay + a per-step warm-up/cosine schedule: the scheduler state moves every step
     "normalised-cosine": {"normalise_targets": True,
-                          "optim": OptimConfig(lr=3e-3, optimizer="adamw", weight_decay=1e-4, schedule="cosine", warmup_fraction=0.2)},
+                          "optim": OptimConfig(lr=3e-3, weight_decay=1e-4, schedule="cosine", warmup_fraction=0.2)},
     # the options of vo/configs/shipped.yaml together
     "shipped": {"net": dataclasses.replace(SMALL_NET, norm="batch"), "time_reversal": True, "normalise_targets": True,
                 "optim": OptimConfig(lr=1e-3, schedule="cosine")},

@@ -13,7 +13,6 @@ benchmark's mini recipe (Adam 5e-4, halved once after half the steps):
 
     norm        target normalisation (`VOTrainConfig.normalise_targets`, TartanVO-style)
     cosine      per-step warm-up + cosine schedule instead of the step halving
-    adamw       AdamW with weight decay 1e-4 instead of Adam
     lrX         learning rate X
     tr          time reversal (`VOTrainConfig.time_reversal`: every pair also read backwards)
     alphaX      loss weight X of the rotation part instead of the paper's 350
@@ -83,8 +82,6 @@ def arm_config(arm: str, base):
             top["normalise_targets"] = True
         elif token == "cosine":
             optim["schedule"] = "cosine"
-        elif token == "adamw":
-            optim.update(optimizer="adamw", weight_decay=1e-4)
         elif token == "tr":
             top["time_reversal"] = True
         elif token == "bn":
@@ -194,7 +191,7 @@ def skill_of(model, world: Path, seqs: list[str], reference: dict, size: tuple[i
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--work", default="bench-out/vo-recipe")
-    parser.add_argument("--arms", nargs="+", default=["mini", "norm"], help="arms, e.g. norm+cosine+adamw (see above)")
+    parser.add_argument("--arms", nargs="+", default=["mini", "norm"], help="arms, e.g. norm+cosine+lr1e-3 (see above)")
     parser.add_argument("--slices", type=int, default=4, help="slices per trajectory 00-07")
     parser.add_argument("--frames", type=int, default=120, help="frames per slice")
     parser.add_argument("--val-slice", type=int, default=2, help="which slice of every trajectory validates")

@@ -41,6 +41,10 @@ RETIRED_TRAIN: dict[str, Rule] = {
     "init": "",
 }
 
+RETIRED_OPTIM: dict[str, Rule] = {
+    "optimizer": "adam",
+}
+
 
 def _allowed(rule: Rule, value, conf: dict) -> bool:
     return rule(value, conf) if callable(rule) else value == rule
@@ -58,8 +62,9 @@ def without_retired(conf: dict, retired: dict[str, Rule], source: str) -> dict:
 
 def train_without_retired(conf: dict, source: str) -> dict:
     """A `VOTrainConfig` dict (e.g. a checkpoint's ``state["config"]``) without the retired keys of its
-    own level and of its ``net``."""
+    own level, of its ``net`` and of its ``optim``."""
     out = without_retired(conf, RETIRED_TRAIN, source)
-    if isinstance(out.get("net"), dict):
-        out["net"] = without_retired(out["net"], RETIRED_NET, f"{source}: net")
+    for key, retired in (("net", RETIRED_NET), ("optim", RETIRED_OPTIM)):
+        if isinstance(out.get(key), dict):
+            out[key] = without_retired(out[key], retired, f"{source}: {key}")
     return out

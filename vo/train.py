@@ -51,8 +51,7 @@ log = logging.getLogger(__name__)
 
 
 def build_optimizer(model: torch.nn.Module, conf: OptimConfig) -> torch.optim.Optimizer:
-    kind = torch.optim.AdamW if conf.optimizer == "adamw" else torch.optim.Adam
-    return kind(model.parameters(), lr=conf.lr, weight_decay=conf.weight_decay)
+    return torch.optim.Adam(model.parameters(), lr=conf.lr, weight_decay=conf.weight_decay)
 
 
 def build_scheduler(optimizer: torch.optim.Optimizer, conf: OptimConfig, total_steps: int = 1):

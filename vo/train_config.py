@@ -5,7 +5,7 @@
 Paper defaults (../shared/ADVO.md): loss alpha * L_R + L_T with alpha = 350 over the pairs 21, 32 (+ 31 with
 skip-ordering), Adam lr 1e-5 halved every 5 epochs, 30 epochs, train on 00-07. Options beyond the paper, off
 by default (the shipped weights' recipe turns them on: ``vo/configs/shipped.yaml``): ``normalise_targets``,
-``time_reversal``, ``optim.optimizer: adamw``, ``optim.schedule: cosine``, ``net.norm: batch``.
+``time_reversal``, ``optim.schedule: cosine``, ``net.norm: batch``.
 """
 from __future__ import annotations
 
@@ -21,7 +21,6 @@ from advo.vo.network import VONetConfig
 KITTI_TRAIN = ("00", "01", "02", "03", "04", "05", "06", "07")
 KITTI_TEST = ("08", "09", "10")
 CHECKPOINT_KIND = "vo"
-OPTIMIZERS = ("adam", "adamw")
 
 
 @dataclass(frozen=True)
@@ -31,7 +30,6 @@ class OptimConfig:
     lr_gamma: float = 0.5
     weight_decay: float = 0.0
     grad_clip: float = 0.0  # max gradient norm; 0 = off
-    optimizer: str = "adam"  # adam (the paper's) | adamw (decoupled weight decay)
     schedule: str = "step"  # step: x lr_gamma every lr_step_epochs (the paper's) | cosine: warm-up, cosine to 0, per step
     warmup_fraction: float = 0.05  # cosine only: fraction of all steps of linear warm-up from 0
 
@@ -88,9 +86,9 @@ class VOTrainConfig:
             raise InputError(f"epochs and batch_size must be >= 1, got {self.epochs} and {self.batch_size}")
         if self.optim.lr <= 0 or self.optim.lr_step_epochs < 1 or not 0 < self.optim.lr_gamma <= 1:
             raise InputError(f"optim: need lr > 0, lr_step_epochs >= 1, 0 < lr_gamma <= 1, got {self.optim}")
-        if self.optim.optimizer not in OPTIMIZERS or self.optim.schedule not in LR_SCHEDULES or not 0 <= self.optim.warmup_fraction < 1:
-            raise InputError(f"optim: optimizer one of {', '.join(OPTIMIZERS)}, schedule one of {', '.join(LR_SCHEDULES)}, "
-                             f"0 <= warmup_fraction < 1; got {self.optim.optimizer!r}, {self.optim.schedule!r}, {self.optim.warmup_fraction}")
+        if self.optim.schedule not in LR_SCHEDULES or not 0 <= self.optim.warmup_fraction < 1:
+            raise InputError(f"optim: schedule one of {', '.join(LR_SCHEDULES)}, 0 <= warmup_fraction < 1; "
+                             f"got {self.optim.schedule!r}, {self.optim.warmup_fraction}")
         if self.precision not in PRECISIONS:
             raise InputError(f"precision {self.precision!r}: choose one of {', '.join(PRECISIONS)}")
         check_ranges(self, {"checkpoint_every": ">=0", "log_every": ">=0", "cpu_threads": ">=0"})  # 0: off
