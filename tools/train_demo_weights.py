@@ -38,6 +38,9 @@ TRAIN_SEQS = ("00", "01", "02", "03", "04", "05", "06", "07")
 # bench_shipped's validation windows, on which recipes are chosen. A slice touching one is not rendered.
 VALIDATION_WINDOWS = {"40": ("00", 1022), "41": ("00", 3217), "42": ("02", 1052), "43": ("02", 3308)}
 VALIDATION_FRAMES = 300
+# Scene families of the training renders (`advo synth --family`), one per slice in turn; the transfer
+# protocol (bench_transfer.py) holds out the first family not listed.
+TRAIN_FAMILIES = ("streets",)
 
 
 def parse_args(argv=None) -> argparse.Namespace:
@@ -48,6 +51,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--slices", type=int, default=4, help="slices per KITTI trajectory 00-07 for the depth net (default 4)")
     p.add_argument("--vo-slices", type=int, default=32,
                    help="slices per trajectory for AD-VO (default 32; a count other than --slices renders its own slices)")
+    p.add_argument("--families", nargs="+", default=list(TRAIN_FAMILIES), metavar="FAMILY",
+                   help="scene families of the renders, one per slice in turn (default: %(default)s)")
     p.add_argument("--depth-epochs", type=int, help="depth epochs (default: the recipe's)")
     p.add_argument("--depth-steps", type=int, help="steps per depth epoch (default: the recipe's; 0 = all)")
     p.add_argument("--depth-lr", type=float, help="depth learning rate (default: the recipe's)")
@@ -115,9 +120,10 @@ def held_out(traj: str, start: int, frames: int) -> bool:
                for t, first in VALIDATION_WINDOWS.values())
 
 
-def synthesize(data: Path, size: tuple[int, int], frames: int, slices: int, seed: int = 100) -> tuple[Path, list[str]]:
+def synthesize(data: Path, size: tuple[int, int], frames: int, slices: int, seed: int = 100,
+               families: tuple[str, ...] = TRAIN_FAMILIES) -> tuple[Path, list[str]]:
     """Slices of each training trajectory, spread along it; one synthetic sequence per slice, under ``data``,
-    named by its place and seeded ``seed`` + its place.
+    named by its place, seeded ``seed`` + its place and rendered in ``families[place % len(families)]``.
 
     Slices that touch a validation window (`VALIDATION_WINDOWS`) are left out (logged); at 4 and 8
     slices none does. Names and seeds keep the slice's place, so leaving one out changes no other.
@@ -131,7 +137,8 @@ def synthesize(data: Path, size: tuple[int, int], frames: int, slices: int, seed
         traj = SHARED / "kitti" / "poses" / f"{seq}.txt"
         n = len(read_kitti_poses(traj))
         for s, start in enumerate(slice_starts(n, frames, slices)):
-            name = f"{k * slices + s:02d}"
+            place = k * slices + s
+            name = f"{place:02d}"
             if held_out(seq, start, frames):
                 logging.getLogger(__name__).info("slice %s (trajectory %s from frame %d) touches a validation window: left out", name, seq, start)
                 continue
@@ -140,7 +147,7 @@ def synthesize(data: Path, size: tuple[int, int], frames: int, slices: int, seed
             if all(len(list((data / "sequences" / name / f"image_{c}").glob("*.png"))) == frames for c in (2, 3)):
                 continue
             synth_main(SynthConfig(out=str(data), seq=name, trajectory=str(traj), start=start, frames=frames,
-                                   size=size, seed=seed + k * slices + s, rebase=True))
+                                   size=size, seed=seed + place, rebase=True, family=families[place % len(families)]))
     return data, names
 
 
@@ -226,10 +233,13 @@ def main(argv=None) -> int:
     work = Path(args.work)
     timings = {}
     t0 = time.perf_counter()
-    data, names = synthesize(work / "data", size, args.frames, args.slices)
+    families = tuple(args.families)
+    suffix = "" if families == ("streets",) else "-" + "-".join(families)  # the shipped renders keep their folders
+    data, names = synthesize(work / f"data{suffix}", size, args.frames, args.slices, families=families)
     vo_data, vo_names = data, names
     if args.vo_slices != args.slices:  # other slices: other start frames, so a second world of its own
-        vo_data, vo_names = synthesize(work / f"data-vo-{args.vo_slices}", size, args.frames, args.vo_slices)
+        vo_data, vo_names = synthesize(work / f"data-vo-{args.vo_slices}{suffix}", size, args.frames, args.vo_slices,
+                                       families=families)
     timings["synth_s"] = round(time.perf_counter() - t0, 1)
     t0 = time.perf_counter()
     depth_ckpt = train_depth(work, data, names, depth_conf)
@@ -245,6 +255,7 @@ def main(argv=None) -> int:
         "what": "advo demo weights, trained on advo's SYNTHETIC world only (not KITTI images)",
         "command": "tools/train_demo_weights.py " + " ".join(sys.argv[1:] if argv is None else argv),
         "training_data": f"synthetic renders along real KITTI ground-truth trajectories {', '.join(TRAIN_SEQS)} "
+                         f"in the scene families {', '.join(families)} (one per slice in turn) "
                          f"(depth: {len(names)} slices x {args.frames} frames; AD-VO: {len(vo_names)} slices of --vo-slices "
                          f"{args.vo_slices} per trajectory, those touching a validation window left out; {size[0]}x{size[1]})",
         "depth": {"recipe": "depth/configs/shipped.yaml", "overrides": parse_overrides(args.depth_set, "--depth-set"),
