@@ -90,7 +90,7 @@ def test_main_writes_the_report_and_applies_the_rule(tools_module, tmp_path, mon
     bench = tools_module("bench_transfer")
     errors = {"shipped": {"streets": 4.0, "open-road": 12.0}, "better": {"streets": 2.0, "open-road": 12.5}}
 
-    def measure(world, out, classical, seqs, args, run_base, ground):
+    def measure(world, out, classical, seqs, args, run_base):
         family, seed = world.name.rsplit("-s", 1)
         base = errors[args.label][family] + (1.0 if seed == "1" else 0.0)  # seed 1 reads 1 % worse: spread 0.5
         return {seq: {"t_err_pct": base + i, "path_ratio": 1.0, "depth_20-40": 0.2} for i, seq in enumerate(seqs)}
@@ -113,3 +113,64 @@ def test_main_writes_the_report_and_applies_the_rule(tools_module, tmp_path, mon
     assert "own-family gain 2.000 against spread 0.500" in printed and "-> ADOPT" in printed
     verdict = json.loads((tmp_path / "better" / "transfer.json").read_text())["verdict"]
     assert verdict["adopt"] and verdict["worse"] == []
+
+
+def test_only_depth_measures_the_depth_net_alone_and_keeps_the_full_report(tools_module, tmp_path, monkeypatch, capsys):
+    bench = tools_module("bench_transfer")
+    (tmp_path / "shipped").mkdir()
+    (tmp_path / "shipped" / "transfer.json").write_text("{}")  # a full report of the label: left alone
+    monkeypatch.setattr(bench, "render_family", lambda world, family, frames, size, seed: ["40"])
+    monkeypatch.setattr(bench, "measure_world", lambda *a: pytest.fail("--only depth ran a drive"))
+    rel = {"streets": 0.1, "open-road": 0.3}
+
+    def depth_rows(world, seqs, args, post_process):
+        family, seed = world.name.rsplit("-s", 1)
+        return {seq: {"depth_abs_rel": rel[family] + 0.02 * int(seed), "depth_0-10": 0.05} for seq in seqs}
+
+    monkeypatch.setattr(bench, "depth_rows", depth_rows)
+    common = ["--work", str(tmp_path), "--families", "streets", "open-road", "--frames", "10", "--only", "depth"]
+    assert bench.main(common) == 0
+    assert (tmp_path / "shipped" / "transfer.json").read_text() == "{}"
+    report = json.loads((tmp_path / "shipped" / "transfer-depth.json").read_text())
+    s = report["summary"]
+    assert s["streets"]["depth_abs_rel"]["mean"] == pytest.approx(0.11) and s["streets"]["depth_abs_rel"]["spread"] == pytest.approx(0.01)
+    assert s["open-road"]["t_err_pct"]["mean"] is None
+    table = (tmp_path / "shipped" / "transfer-depth.md").read_text()
+    assert "| streets | 2 | 0.110 ± 0.010" in table and "t_err" not in table
+    rel["open-road"] = 0.2  # the held-out family improves by 0.1, the own one not at all: no gain beyond the spread
+    capsys.readouterr()
+    assert bench.main(common + ["--label", "new", "--compare", str(tmp_path / "shipped" / "transfer-depth.json")]) == 0
+    assert "depth_abs_rel own-family gain 0.000 against spread 0.010" in capsys.readouterr().out
+    with pytest.raises(SystemExit):  # a run's metric cannot decide a depth-only report
+        bench.parse_args(common + ["--metric", "t_err_pct"])
+
+
+def test_a_ground_baseline_is_reused_only_at_the_drives_own_camera_height(tools_module, tmp_path, monkeypatch):
+    from types import SimpleNamespace
+
+    import advo.pipeline.data.kitti as kitti
+    import advo.pipeline.stages.classical_vo as stage
+    from advo.depth.engine.config import save_config
+
+    shipped = tools_module("bench_shipped")
+    seq_dir = tmp_path / "world" / "sequences" / "40"
+    seq_dir.mkdir(parents=True)
+    (seq_dir / "synth_config.yaml").write_text("camera_height_m: 1.5\n")
+    monkeypatch.setattr(kitti, "open_sequence", lambda data, seq=None: SimpleNamespace(path=seq_dir))
+    ran = []
+
+    def baseline(conf):  # what the stage saves: the config with the height it resolved
+        conf = stage.with_camera_height(conf, seq_dir)
+        ran.append(conf.ground.camera_height)
+        save_config(conf, tmp_path / "out" / "40_baseline.yaml")
+        (tmp_path / "out" / "40.txt").write_text("")
+
+    monkeypatch.setattr(stage, "main", baseline)
+    for _ in range(2):
+        shipped.classical_drive(tmp_path / "world", "40", tmp_path / "out", scale="ground")
+    assert ran == [1.5]  # the second call reused the first
+    (seq_dir / "synth_config.yaml").write_text("camera_height_m: 1.6\n")  # re-rendered at another height
+    shipped.classical_drive(tmp_path / "world", "40", tmp_path / "out", scale="ground")
+    assert ran == [1.5, 1.6]
+    shipped.classical_drive(tmp_path / "world", "40", tmp_path / "out")  # the GT scale is another config
+    assert len(ran) == 3

@@ -7,7 +7,7 @@ On the validation windows of 00-07 (``--split val``: `bench_shipped.VALIDATION_W
 `bench_shipped.render` at --size, world seed --world-seed) and the same windows through narrow streets (``hard``),
 per window: `advo baseline --scale ground` (the road plane and the camera's height, `advo.pipeline.classical.ground`;
 no ground truth, no depth net), ``--scale disparity`` (the shipped depth net's disparities, cached by `advo cache`)
-and ``--scale gt`` (one factor from the ground truth's position range, `bench_shipped.classical_drive`). Each is
+and ``--scale gt`` (one factor from the ground truth's position range), each by `bench_shipped.classical_drive`. Each is
 scored by the KITTI devkit (`advo eval`: t_err, r_err) and by its path length over the truth's. 08-10 are never
 driven here. Writes WORK/report-SPLITS.json and prints a markdown table. Synthetic-world numbers, not KITTI numbers.
 """
@@ -47,22 +47,6 @@ def disparity_cache(world: Path, seqs: list[str], out: Path) -> str:
     return subprocess.run(cmd, check=True, capture_output=True, text=True).stdout.strip().splitlines()[-1]
 
 
-def baseline(world: Path, seq: str, out: Path, scale: str, cache: str | None = None) -> Path:
-    """`advo baseline --scale ground|disparity` on drive ``seq`` into ``out`` (reused if the config it saved is
-    today's, with the camera height resolved as the stage resolves it)."""
-    from advo.depth.engine.config import load_yaml, to_dict
-    from advo.pipeline.classical.config import ClassicalVOConfig
-    from advo.pipeline.data.kitti import open_sequence
-    from advo.pipeline.stages.classical_vo import main as classical_main, with_camera_height
-
-    conf = ClassicalVOConfig(data=str(world), seq=seq, out=str(out), scale=scale, cache=cache)
-    wanted = with_camera_height(conf, open_sequence(world, seq).path) if scale == "ground" else conf
-    path, saved = out / f"{seq}.txt", out / f"{seq}_baseline.yaml"
-    if not (path.is_file() and saved.is_file() and load_yaml(saved) == to_dict(wanted)):
-        classical_main(conf)
-    return path
-
-
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--work", default="bench-out/ground", help="working folder (worlds, baselines, reports)")
@@ -83,13 +67,9 @@ def main(argv=None) -> int:
         for scale in args.scales:
             t0 = time.perf_counter()
             out = work / f"classical-{scale}{suffix}"
-            if scale == "gt":
-                for seq in seqs:
-                    classical_drive(world, seq, out)
-            else:
-                cache = disparity_cache(world, seqs, work / "cache") if scale == "disparity" else None
-                for seq in seqs:
-                    baseline(world, seq, out, scale, cache)
+            cache = disparity_cache(world, seqs, work / "cache") if scale == "disparity" else None
+            for seq in seqs:
+                classical_drive(world, seq, out, cache=cache, scale=scale)
             folders[scale], seconds[scale] = out, round(time.perf_counter() - t0, 1)
         scores = devkit(world / "poses", folders, seqs)
         rows = {scale: {seq: scores[scale][seq] | {"path_ratio": round(path_ratio(world / "poses" / f"{seq}.txt",

@@ -146,18 +146,23 @@ def run_drive(world: Path, seq: str, out: Path, depth_ckpt: str | None, vo_ckpt:
     return summary | {"wall_s": wall, "frames_per_s": round(summary["frames"] / wall, 1)}, ran
 
 
-def classical_drive(world: Path, seq: str, out: Path, cache: str | None = None, rerun: bool = False) -> Path:
-    """`advo baseline` on drive ``seq`` of ``world`` into ``out``: ``--scale gt``, or ``--scale disparity`` from the
-    disparity cache ``cache``. A finished one is reused only if the config it saved is today's (a changed default
-    reruns it) and not ``rerun`` (the cache it read was rewritten)."""
+def classical_drive(world: Path, seq: str, out: Path, cache: str | None = None, rerun: bool = False,
+                    scale: str | None = None) -> Path:
+    """`advo baseline` on drive ``seq`` of ``world`` into ``out``: ``--scale gt``, ``--scale disparity`` from the
+    disparity cache ``cache`` (the default ``scale`` where one is given), or ``scale="ground"`` (the road plane, with
+    the drive's own camera height). A finished one is reused only if the config it saved is the one that would run
+    now (a changed default reruns it; for ``ground`` with the camera height resolved as the stage resolves it) and
+    not ``rerun`` (the cache it read was rewritten)."""
     from advo.depth.engine.config import load_yaml, to_dict
     from advo.pipeline.classical.config import ClassicalVOConfig
-    from advo.pipeline.stages.classical_vo import main as classical_main
+    from advo.pipeline.data.kitti import open_sequence
+    from advo.pipeline.stages.classical_vo import main as classical_main, with_camera_height
 
-    scale = "gt" if cache is None else "disparity"
-    conf = ClassicalVOConfig(data=str(world), seq=seq, out=str(out), scale=scale, cache=cache)
+    scale = scale or ("gt" if cache is None else "disparity")
+    conf = ClassicalVOConfig(data=str(world), seq=seq, out=str(out), scale=scale, cache=cache).check()
+    wanted = with_camera_height(conf, open_sequence(world, seq).path) if scale == "ground" else conf
     path, saved = out / f"{seq}.txt", out / f"{seq}_baseline.yaml"
-    if rerun or not (path.is_file() and saved.is_file() and load_yaml(saved) == to_dict(conf)):
+    if rerun or not (path.is_file() and saved.is_file() and load_yaml(saved) == to_dict(wanted)):
         classical_main(conf)
     return path
 

@@ -4,6 +4,8 @@
     .venv/bin/python tools/bench_transfer.py --work bench-out/transfer [--families streets open-road]
         [--world-seeds 0 1] [--frames 300] [--held-out FAMILY] [--depth-ckpt D --vo-ckpt V] [--label L]
     .venv/bin/python tools/bench_transfer.py --work bench-out/transfer --label candidate ... --compare REFERENCE_REPORT
+    .venv/bin/python tools/bench_transfer.py --work bench-out/transfer --only depth --depth-ckpt D --label candidate
+        [--compare REFERENCE_REPORT]
 
 Drives: the validation windows of 00-07 (`train_demo_weights.VALIDATION_WINDOWS`, which no training slice
 touches), each rendered (`advo synth`, at --size) in every family of --families at every world seed of
@@ -16,7 +18,10 @@ Per drive (`bench_shipped`'s code paths: the same run, baseline, devkit and dept
 with its defaults (or --run-set) scored by the KITTI devkit (t_err %, r_err deg/m), its estimated over the true
 path length, the depth net's abs rel on the drive's exact depth (80 m cap) and by distance band (0-10, 10-20,
 20-40, 40-80 m: `advo depth eval`), and the classical baseline with the ground-truth scale, with the scale of the
-run's cached disparity and, where `advo baseline` has it, with the road-plane scale (``--scale ground``).
+run's cached disparity and with the road-plane scale (``--scale ground``, the drive's own camera height; like the
+GT-scale one it reads no weights, so it is kept under WORK/classical for every label). ``--only depth`` measures
+the depth net alone (the renders and its abs rel by band: no runs, no baselines; the rule on depth_abs_rel), into
+WORK/LABEL/transfer-depth.json and .md, so a retrained depth net is judged in minutes.
 Per family and for the own families together: every metric's mean over the drives, its seed spread (half the
 difference between the highest and lowest world seed's mean) and its min/max over drives.
 
@@ -54,6 +59,9 @@ FAMILIES = {"streets": ("streets", "drawn"), "narrow": ("streets", "narrow"), "s
 # the families the training recipe renders (the shipped weights: drawn streets only)
 TRAINING_FAMILIES = tuple(getattr(train_demo_weights, "TRAIN_FAMILIES", ("streets",)))
 CLASSICAL_GROUND = "classical (ground scale)"
+# what only the runs and baselines measure (not --only depth)
+RUN_METRICS = ("t_err_pct", "r_err_deg_per_m", "path_ratio", "path_error_pct", "classical_gt_t_err_pct",
+               "classical_disparity_t_err_pct", "classical_ground_t_err_pct")
 METRICS = ("t_err_pct", "r_err_deg_per_m", "path_ratio", "path_error_pct", "depth_abs_rel", "depth_0-10",
            "depth_10-20", "depth_20-40", "depth_40-80", "classical_gt_t_err_pct", "classical_disparity_t_err_pct",
            "classical_ground_t_err_pct")
@@ -114,23 +122,6 @@ def verdict(reference: dict, candidate: dict, metric: str = "t_err_pct") -> dict
     return {"metric": metric, "adopt": gain > spread(own) and not worse, "gain": gain, "spread": spread(own), "worse": worse}
 
 
-def ground_scale_available() -> bool:
-    """Whether `advo baseline` has the road-plane scale (``--scale ground``) and `bench_shipped.classical_drive`
-    can ask for it (a ``scale`` argument)."""
-    import inspect
-
-    from advo.depth.errors import InputError
-    from advo.pipeline.classical.config import ClassicalVOConfig
-
-    if "scale" not in inspect.signature(classical_drive).parameters:
-        return False
-    try:
-        ClassicalVOConfig(data=".", seq="00", out=".", scale="ground")
-    except (InputError, TypeError, ValueError):
-        return False
-    return True
-
-
 def path_ratio(world: Path, seq: str, estimated_m: float) -> float:
     """The estimated over the true path length of drive ``seq`` (its ground-truth poses in WORLD/poses)."""
     from advo.pipeline.stages.run_outputs import path_length
@@ -148,40 +139,45 @@ def render_family(world: Path, family: str, frames: int, size: str, world_seed: 
     return list(train_demo_weights.VALIDATION_WINDOWS)
 
 
-def measure_world(world: Path, out: Path, classical: Path, seqs: list[str], args, run_base, ground: bool) -> dict[str, dict]:
-    """Every drive of one rendered world -> {seq: {metric: value}} (`METRICS`); runs under OUT, the
-    weights-independent GT-scale baseline under CLASSICAL."""
+def depth_rows(world: Path, seqs: list[str], args, post_process: bool) -> dict[str, dict]:
+    """The depth net's error on every drive of one rendered world -> {seq: {depth metric: value}} (abs rel at the
+    80 m cap and by distance band; `bench_shipped.depth_error`, kept under WORK/depth-eval by what it depends on)."""
     from advo.pipeline.weights import shipped
 
+    depth = depth_error(world, seqs, args.depth_ckpt or str(shipped("depth.pt")), Path(args.work), post_process)
+    rows = {}
+    for seq in seqs:
+        bands = (depth.get("sequence_bands") or {}).get(seq) or {}
+        rows[seq] = {"depth_abs_rel": finite(depth["sequences"][seq]["80"]["abs_rel"])}
+        rows[seq] |= {f"depth_{name}": finite(b["abs_rel"]) for name, b in bands.items()}
+    return rows
+
+
+def measure_world(world: Path, out: Path, classical: Path, seqs: list[str], args, run_base) -> dict[str, dict]:
+    """Every drive of one rendered world -> {seq: {metric: value}} (`METRICS`); runs under OUT, the
+    weights-independent baselines (GT scale, road-plane scale) under CLASSICAL."""
     runs, pred = out / "runs", out / "advo"
     pred.mkdir(parents=True, exist_ok=True)
-    methods = {"advo run": pred, CLASSICAL_DISPARITY: out / "classical-disparity", CLASSICAL_GT: classical}
-    if ground:
-        methods[CLASSICAL_GROUND] = classical / "ground"
+    methods = {"advo run": pred, CLASSICAL_DISPARITY: out / "classical-disparity", CLASSICAL_GT: classical,
+               CLASSICAL_GROUND: classical / "ground"}
     summaries = {}
     for seq in seqs:
         summaries[seq], ran = run_drive(world, seq, runs / seq, args.depth_ckpt, args.vo_ckpt, run_base)
         shutil.copyfile(runs / seq / "trajectory.txt", pred / f"{seq}.txt")
         classical_drive(world, seq, methods[CLASSICAL_DISPARITY], cache=summaries[seq]["cache"], rerun=ran)
         classical_drive(world, seq, classical)
-        if ground:
-            classical_drive(world, seq, methods[CLASSICAL_GROUND], scale="ground")
+        classical_drive(world, seq, methods[CLASSICAL_GROUND], scale="ground")
     scores = devkit(world / "poses", methods, seqs)
-    depth = depth_error(world, seqs, args.depth_ckpt or str(shipped("depth.pt")), out.parent.parent, run_base.post_process)
+    depth = depth_rows(world, seqs, args, run_base.post_process)
     rows = {}
     for seq in seqs:
         ratio = path_ratio(world, seq, summaries[seq]["path_length_m"])
-        bands = (depth.get("sequence_bands") or {}).get(seq) or {}
-        row = {"t_err_pct": finite(scores["advo run"][seq]["t_err_pct"]),
-               "r_err_deg_per_m": finite(scores["advo run"][seq]["r_err_deg_per_m"]),
-               "path_ratio": ratio, "path_error_pct": 100 * abs(ratio - 1),
-               "depth_abs_rel": finite(depth["sequences"][seq]["80"]["abs_rel"]),
-               "classical_gt_t_err_pct": finite(scores[CLASSICAL_GT][seq]["t_err_pct"]),
-               "classical_disparity_t_err_pct": finite(scores[CLASSICAL_DISPARITY][seq]["t_err_pct"])}
-        row |= {f"depth_{name}": finite(b["abs_rel"]) for name, b in bands.items()}
-        if ground:
-            row["classical_ground_t_err_pct"] = finite(scores[CLASSICAL_GROUND][seq]["t_err_pct"])
-        rows[seq] = row
+        rows[seq] = {"t_err_pct": finite(scores["advo run"][seq]["t_err_pct"]),
+                     "r_err_deg_per_m": finite(scores["advo run"][seq]["r_err_deg_per_m"]),
+                     "path_ratio": ratio, "path_error_pct": 100 * abs(ratio - 1),
+                     "classical_gt_t_err_pct": finite(scores[CLASSICAL_GT][seq]["t_err_pct"]),
+                     "classical_disparity_t_err_pct": finite(scores[CLASSICAL_DISPARITY][seq]["t_err_pct"]),
+                     "classical_ground_t_err_pct": finite(scores[CLASSICAL_GROUND][seq]["t_err_pct"])} | depth[seq]
     return rows
 
 
@@ -206,7 +202,7 @@ def markdown(report: dict) -> str:
     lines = ["| family | drives | " + " | ".join(c[0] for c in columns) + " |", "| --- | --- |" + " --- |" * len(columns)]
     for fam, s in report["summary"].items():
         name = f"{fam} (held out)" if fam == report["held_out"] else fam
-        lines.append(f"| {name} | {s['t_err_pct']['drives']} | " + " | ".join(cell(s[c[1]], c[2]) for c in columns) + " |")
+        lines.append(f"| {name} | {max(s[c[1]]['drives'] for c in columns) if columns else 0} | " + " | ".join(cell(s[c[1]], c[2]) for c in columns) + " |")
     lines += ["", "| family | world seed | drive | " + " | ".join(c[0] for c in columns) + " |",
               "| --- | --- | --- |" + " --- |" * len(columns)]
     for fam, seeds in report["drives"].items():
@@ -237,8 +233,11 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--label", default="shipped", help="name of the weights/defaults measured (runs in WORK/LABEL)")
     p.add_argument("--run-set", action="append", default=[], metavar="KEY=VALUE",
                    help="override of advo run's config (e.g. post_process=false); repeatable")
+    p.add_argument("--only", choices=("depth",), help="depth: only the renders and the depth net's error (abs rel, by "
+                   "band) of --depth-ckpt, no runs and no baselines (decide with --metric depth_abs_rel)")
     p.add_argument("--compare", metavar="REPORT", help="a reference transfer.json: apply the rule to this run against it")
-    p.add_argument("--metric", default="t_err_pct", choices=METRICS, help="the metric the rule decides on (default t_err_pct)")
+    p.add_argument("--metric", choices=METRICS, help="the metric the rule decides on (default t_err_pct; "
+                   "with --only depth, depth_abs_rel)")
     args = p.parse_args(argv)
     if args.held_out is not None and args.held_out not in args.families:
         p.error(f"--held-out {args.held_out}: not one of --families {' '.join(args.families)}")
@@ -251,6 +250,9 @@ def parse_args(argv=None) -> argparse.Namespace:
             p.error(f"--world-seeds: {err}")
     if args.frames < 2:
         p.error("--frames: at least 2")
+    args.metric = args.metric or ("depth_abs_rel" if args.only == "depth" else "t_err_pct")
+    if args.only == "depth" and args.metric in RUN_METRICS:
+        p.error(f"--metric {args.metric}: --only depth measures {', '.join(m for m in METRICS if m not in RUN_METRICS)}")
     return args
 
 
@@ -273,27 +275,34 @@ def main(argv=None) -> int:
     reference = json.loads(Path(args.compare).read_text()) if args.compare else None
     size = "x".join(map(str, parse_size(args.size)))
     held_out = args.held_out or default_held_out(args.families)
-    work, ground = Path(args.work), ground_scale_available()
+    work = Path(args.work)
     drives: dict[str, dict[int, dict]] = {}
     for family in args.families:
         for seed in args.world_seeds:
             world = work / "worlds" / f"{family}-s{seed}"
             seqs = render_family(world, family, args.frames, size, seed)
+            if args.only == "depth":
+                drives.setdefault(family, {})[seed] = depth_rows(world, seqs, args, run_base.post_process)
+                continue
             out = work / args.label / f"{family}-s{seed}"
             drives.setdefault(family, {})[seed] = measure_world(world, out, work / "classical" / f"{family}-s{seed}",
-                                                                seqs, args, run_base, ground)
+                                                                seqs, args, run_base)
     own = [f for f in args.families if f != held_out]
     report = {"command": "bench_transfer.py " + " ".join(sys.argv[1:] if argv is None else argv),
               "label": args.label, "depth_ckpt": args.depth_ckpt, "vo_ckpt": args.vo_ckpt, "size": size,
               "frames": args.frames, "families": args.families, "held_out": held_out,
               "training_families": list(TRAINING_FAMILIES), "world_seeds": args.world_seeds,
-              "run_overrides": run_overrides, "rule": RULE, "drives": drives, "summary": aggregate(drives, own)}
+              "run_overrides": run_overrides, "only": args.only, "rule": RULE, "drives": drives, "summary": aggregate(drives, own)}
     if reference is not None:
-        report["verdict"] = verdict(reference, report, args.metric)
+        try:
+            report["verdict"] = verdict(reference, report, args.metric)
+        except (KeyError, TypeError) as err:  # e.g. a reference without that metric
+            raise SystemExit(f"--compare {args.compare}: no {args.metric} to compare ({err.__class__.__name__}: {err})") from None
+    name = "transfer-depth" if args.only == "depth" else "transfer"  # a depth-only report never replaces a full one
     (work / args.label).mkdir(parents=True, exist_ok=True)
-    (work / args.label / "transfer.json").write_text(json.dumps(report, indent=2) + "\n")
+    (work / args.label / f"{name}.json").write_text(json.dumps(report, indent=2) + "\n")
     table = markdown(report)
-    (work / args.label / "transfer.md").write_text(table + "\n")
+    (work / args.label / f"{name}.md").write_text(table + "\n")
     print(table)
     if reference is not None:
         v = report["verdict"]
