@@ -197,3 +197,39 @@ def test_the_matcher_reads_more_points_than_remap_takes_in_one_row():
     pts = np.random.default_rng(0).uniform([0, 0], [95, 63], (40000, 2))
     match = _Matcher(ramp, ramp, K, np.eye(3), np.array([0.0, 0.0, -1.0]), pts, 4.0)
     np.testing.assert_allclose(match.ref, 2.0 * pts[:, 0] + 3.0 * pts[:, 1], atol=1e-2)
+
+
+def test_real_kitti_frames_road_step_is_the_stereo_step():
+    """Six real KITTI frames (sequence 00, grey camera 0, full size): the road plane's step 0 -> 1, at KITTI's 1.65 m
+    and the tracker's own motion, is the step KITTI's calibrated stereo pair measures (frame 0's SGBM depth, PnP onto
+    frame 1's tracks): both about 0.67 m. The ground-truth pose says 0.86 m; over these frames its steps disagree
+    with the images' (the stereo and the road agree with each other, and the stereo road lies 1.65-1.7 m below)."""
+    import cv2
+
+    from _paths import SHARED
+    from advo.pipeline.classical.config import ClassicalVOConfig
+    from advo.pipeline.classical.odometry import estimate_steps
+    from advo.pipeline.classical.ground import road_distance
+    from advo.pipeline.data.kitti import open_sequence
+
+    seq = open_sequence(SHARED / "kitti" / "real", "00")
+    K0, (L, R1, I1) = seq.calib.K(0), (seq.image(i, cam)[..., 0] for i, cam in ((0, 0), (0, 1), (1, 0)))
+    f, baseline = K0[0, 0], seq.calib.baseline(0, 1)
+    sgbm = cv2.StereoSGBM_create(0, 128, 7, P1=8 * 49, P2=32 * 49, uniquenessRatio=10, speckleWindowSize=100,
+                                 speckleRange=2, mode=cv2.STEREO_SGBM_MODE_HH)
+    disp = sgbm.compute(L, R1).astype(np.float32) / 16
+    corners = cv2.goodFeaturesToTrack(L, 3000, 0.01, 8)
+    tracked, status, _ = cv2.calcOpticalFlowPyrLK(L, I1, corners, None, winSize=(21, 21), maxLevel=3)
+    back, status_back, _ = cv2.calcOpticalFlowPyrLK(I1, L, tracked, None, winSize=(21, 21), maxLevel=3)
+    p0, p1 = corners[:, 0], tracked[:, 0]
+    d = disp[p0[:, 1].round().astype(int), p0[:, 0].round().astype(int)]
+    good = (status.ravel() == 1) & (status_back.ravel() == 1) & (np.linalg.norm(back[:, 0] - p0, axis=1) < 0.5) & (d > 3)
+    X = np.c_[p0[good], np.ones(good.sum())] @ np.linalg.inv(K0).T * (f * baseline / d[good])[:, None]
+    _, _, t_pnp, _ = cv2.solvePnPRansac(X, p1[good], K0, None, reprojectionError=1.0, iterationsCount=500)
+    stereo_step = float(np.linalg.norm(t_pnp))
+
+    step = estimate_steps([seq.image(0, 0), seq.image(1, 0)], K0, ClassicalVOConfig(), progress=False)[0]
+    R = step.R.T  # `two_view.Step` holds the inverse motion
+    distance, _ = road_distance(L, I1, K0, R, -R @ step.t, GroundConfig())
+    assert 0.6 < stereo_step < 0.75
+    assert 1.65 / distance == pytest.approx(stereo_step, rel=0.03)
