@@ -233,3 +233,11 @@ def test_real_kitti_frames_road_step_is_the_stereo_step():
     distance, _ = road_distance(L, I1, K0, R, -R @ step.t, GroundConfig())
     assert 0.6 < stereo_step < 0.75
     assert 1.65 / distance == pytest.approx(stereo_step, rel=0.03)
+
+
+@pytest.mark.parametrize("key, bad", [("min_depression_deg", -1.0), ("min_depression_deg", 90.0),
+                                      ("min_depression_deg", float("nan")), ("window", 4)])
+def test_the_road_region_must_start_below_the_horizon_and_the_window_be_odd(key, bad):
+    with pytest.raises(InputError, match=f"ground.{key}"):
+        GroundConfig(**{key: bad})
+    GroundConfig(min_depression_deg=0.0, window=1)  # the horizon's row on, and no running median: fine

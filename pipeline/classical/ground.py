@@ -47,7 +47,7 @@ class GroundConfig:
     max_tilt_deg: float = 10.0  # the plane's normal within this of the camera's down axis
     min_share: float = 0.5  # share of the region's pixels in view in frame i+1 within `huber` of their match
     max_cost_ratio: float = 0.8  # the plane's cost over that of a plane at infinity
-    window: int = 9  # running median of the per-pair step lengths over this many pairs (1: none)
+    window: int = 9  # running median of the per-pair step lengths over this many pairs, odd (1: none)
 
     def __post_init__(self) -> None:
         check_ranges(self, {"max_lateral": ">0", "blur_px": ">=0", "huber": ">0", "search_steps": ">=2", "stride": ">=1",
@@ -56,6 +56,11 @@ class GroundConfig:
         if self.camera_height is not None and not (np.isfinite(self.camera_height) and self.camera_height > 0):
             raise InputError(f"camera height (--camera-height, ground.camera_height) must be a finite number of metres "
                              f"> 0, got {self.camera_height}")
+        depression = self.min_depression_deg
+        if not (isinstance(depression, (int, float)) and 0 <= depression < 90):  # also NaN; at 90 the region is empty
+            raise InputError(f"ground.min_depression_deg must lie in [0, 90) degrees, got {self.min_depression_deg}")
+        if self.window % 2 == 0:  # the running median is centred on its pair: an even count has no centre
+            raise InputError(f"ground.window must be odd, got {self.window}")
         if not 0 < self.min_share <= 1:
             raise InputError(f"ground.min_share must lie in (0, 1], got {self.min_share}")
         if len(self.search_range) != 2:
