@@ -28,7 +28,7 @@ class RotationFallbackConfig:
     length_blend: float = 0.5
     # the metric length the blend moves toward: "depth" (the tracker's points on the cached depth), "ground" (the
     # road plane and the camera's height, `advo.pipeline.classical.ground`), "combined" (the two weighted by the road
-    # plane's confidence; depth where it sees none)
+    # plane's confidence; depth where it sees none); depth is the transfer protocol's choice (docs/experiments.md)
     scale_source: str = "depth"
     ground: GroundConfig = field(default_factory=GroundConfig)  # the road plane; camera_height None: the input's own
 
