@@ -182,7 +182,7 @@ def test_the_runs_scale_source_and_its_report():
     np.testing.assert_array_equal(kept, depth)
     assert report["road_seen_pairs"] == 1 and report["ground_to_depth_scale_median"] == pytest.approx(lengths[0] / 0.9)
     with pytest.raises(InputError, match="scale_source"):
-        RotationFallbackConfig(scale_source="road")
+        RotationFallbackConfig(scale_source="lidar")
     with pytest.raises(InputError, match="camera's height"):
         fallback._scale_source(depth, frames, steps, wanted, K, np.eye(4), RotationFallbackConfig(scale_source="combined"))
 
@@ -241,3 +241,33 @@ def test_the_road_region_must_start_below_the_horizon_and_the_window_be_odd(key,
     with pytest.raises(InputError, match=f"ground.{key}"):
         GroundConfig(**{key: bad})
     GroundConfig(min_depression_deg=0.0, window=1)  # the horizon's row on, and no running median: fine
+
+
+def test_road_calibration_hand_worked():
+    from advo.pipeline.classical.fallback_combine import road_calibration
+
+    own = np.array([1.0, 1.0, 2.0, 1.0, 1.0, 1.0])
+    road = np.array([1.2, np.nan, 2.6, 1.3, 1.2, np.nan])  # ratios 1.2, -, 1.3, 1.3, 1.2
+    # a window wider than the drive: one factor, the median of the four ratios
+    np.testing.assert_allclose(road_calibration(own, road, 99, 1), 1.25)
+    # window 3 (one pair either side) with at least 2 ratios in it, else the drive's median 1.25
+    np.testing.assert_allclose(road_calibration(own, road, 3, 2), [1.25, 1.25, 1.3, 1.3, 1.25, 1.25])
+    np.testing.assert_allclose(road_calibration(own, road, 3, 1), [1.2, 1.25, 1.3, 1.3, 1.25, 1.2])
+    # fewer road pairs than min_pairs: the scale is left alone
+    np.testing.assert_array_equal(road_calibration(own, road, 99, 5), np.ones(6))
+    with pytest.raises(ValueError, match="road_calibration"):
+        road_calibration(own, road[:3], 3, 1)
+
+
+def test_the_road_source_carries_the_trajectory_onto_the_road():
+    """A drive whose AD-VO steps are 0.8 times the road's (a net whose scale is off): with scale_source road
+    the chained trajectory's length is the road's; with depth it keeps the net's."""
+    from advo.pipeline.classical import fallback
+    from advo.pipeline.classical.fallback_combine import road_calibration
+
+    frames, steps = _drive((0.0, 0.8, 1.8, 2.4))
+    ground = GroundConfig(camera_height=HEIGHT, camera_height_source="test", window=1)
+    road, confidence = fallback.ground_lengths(frames, steps, np.ones(3, bool), K, np.eye(4), ground)
+    assert (confidence > 0).all()
+    own = 0.8 * road
+    np.testing.assert_allclose(own * road_calibration(own, road, 301, 3), road, rtol=1e-12)

@@ -24,7 +24,7 @@ import logging
 import numpy as np
 
 from advo.depth.errors import InputError
-from advo.pipeline.classical.fallback_combine import combine_motions
+from advo.pipeline.classical.fallback_combine import combine_motions, road_calibration
 from advo.pipeline.classical.fallback_config import RotationFallbackConfig
 from advo.pipeline.classical.fallback_tracking import (choose_lengths, classical_motions, facing_depth,
                                                        ground_lengths, metric_lengths, scale_ratio, spans_to_track,
@@ -37,6 +37,10 @@ __all__ = ["RotationFallbackConfig", "classical_fallback"]
 
 log = logging.getLogger(__name__)
 RATIO_EVERY = 10  # with the depth's lengths blended, every this-many-th read pair also gets the road's, for the summary
+# scale_source "road": the trajectory's scale follows the road over this many pairs (30 s of a 10 Hz drive: a net's
+# scale error changes with the scene), from at least this many pairs that saw it
+CALIBRATION_PAIRS = 301
+CALIBRATION_MIN_PAIRS = 15
 
 
 def _scale_source(depth: np.ndarray, frames, steps: list[Step | None], wanted: np.ndarray, K: np.ndarray,
@@ -51,6 +55,11 @@ def _scale_source(depth: np.ndarray, frames, steps: list[Step | None], wanted: n
     if g.camera_height is None:
         raise InputError(f"fallback.scale_source {conf.scale_source!r} needs the camera's height (fallback.ground.camera_height)")
     pairs = wanted.copy()
+    if conf.scale_source == "road":
+        road, confidence = ground_lengths(frames, steps, wanted, K, T_cam_cam0, g)
+        return depth, {"scale_source": "road", "camera_height_m": g.camera_height, "camera_height_source": g.camera_height_source,
+                       "road_seen_pairs": int((confidence > 0).sum()), "ground_to_depth_scale_median": scale_ratio(depth, road),
+                       "road_lengths": road}
     if conf.scale_source == "depth":
         read = np.flatnonzero(wanted)
         pairs[:] = False
@@ -85,6 +94,12 @@ def classical_fallback(poses: np.ndarray, frames, disparity, *, K: np.ndarray, T
                              conf.tracker)
     lengths, scales = _scale_source(lengths, frames, steps, wanted, K, T_cam_cam0, conf)
     motions, counts = combine_motions(relative_poses(poses), classical, status, lengths, facing, conf)
+    road = scales.pop("road_lengths", None)
+    if road is not None:  # scale_source "road": the combined steps' scale carried onto the road's
+        factors = road_calibration(np.linalg.norm(motions[:, :3, 3], axis=1), road, CALIBRATION_PAIRS, CALIBRATION_MIN_PAIRS)
+        motions[:, :3, 3] *= factors[:, None]
+        scales["road_calibration_median"] = float(np.median(factors))
+        scales["road_calibrated_pairs"] = int((factors != 1.0).sum())
     counts.update(scales)
     log.info("rotation fallback: tracked %d of %d frames in %d span(s) (%d pairs failed, %d stood still); %d pairs "
              "took the classical rotation (facing < %.1f m, |yaw| >= %.2f deg), %d were blended %.2f of the way toward "
@@ -92,7 +107,8 @@ def classical_fallback(poses: np.ndarray, frames, disparity, *, K: np.ndarray, T
              sum(b - a for a, b in spans), n, len(spans), counts["tracker_failed_pairs"], counts["tracker_static_pairs"],
              counts["rotation_fallback_pairs"], conf.near_m, conf.min_yaw_deg, counts["rotation_blended_pairs"],
              conf.blend, counts["length_blended_pairs"], conf.length_blend)
-    changed = counts["rotation_fallback_pairs"] + counts["rotation_blended_pairs"] + counts["length_blended_pairs"]
+    changed = (counts["rotation_fallback_pairs"] + counts["rotation_blended_pairs"] + counts["length_blended_pairs"]
+               + counts.get("road_calibrated_pairs", 0))
     if not changed:
         return poses.copy(), counts  # nothing changed: AD-VO's trajectory, not re-chained
     return integrate(motions[:, :3, :3], motions[:, :3, 3], poses[0, :3, :3], poses[0, :3, 3]), counts

@@ -54,6 +54,28 @@ def blend_lengths(steps: np.ndarray, lengths: np.ndarray, weight: float) -> np.n
     return out
 
 
+def road_calibration(own: np.ndarray, road: np.ndarray, window: int, min_pairs: int) -> np.ndarray:
+    """Scale factors (N,) that carry the step lengths ``own`` (N,) onto the road's ``road`` (N,) (NaN: the road was not
+    seen): each the median of road / own over the pairs within ``window`` // 2 of it that have both; the drive's
+    median where fewer than ``min_pairs`` lie that near; 1 everywhere where the drive has fewer. A net's scale
+    error changes with the scene, slowly, while the road's single-pair noise does not: the factors move the
+    trajectory's scale onto the road and keep its own step-to-step shape."""
+    own, road = np.asarray(own, dtype=np.float64), np.asarray(road, dtype=np.float64)
+    if own.ndim != 1 or road.shape != own.shape or window < 1 or min_pairs < 1:
+        raise ValueError(f"road_calibration: expected two (N,) arrays, window and min_pairs >= 1, got {own.shape}, "
+                         f"{road.shape}, {window}, {min_pairs}")
+    both = np.flatnonzero(np.isfinite(own) & np.isfinite(road) & (own > 1e-12) & (road > 0))
+    if len(both) < min_pairs:
+        return np.ones(len(own))
+    ratio = road[both] / own[both]
+    whole = float(np.median(ratio))
+    out = np.empty(len(own))
+    for k in range(len(own)):
+        near = np.abs(both - k) <= window // 2
+        out[k] = np.median(ratio[near]) if near.sum() >= min_pairs else whole
+    return out
+
+
 def combine_motions(advo: np.ndarray, classical: np.ndarray, status: np.ndarray, lengths: np.ndarray,
                     facing_m: np.ndarray, conf: RotationFallbackConfig) -> tuple[np.ndarray, dict[str, int]]:
     """AD-VO's relative motions with the tracker's.

@@ -13,7 +13,7 @@ from advo.depth.errors import InputError
 from advo.pipeline.classical.config import ClassicalVOConfig
 from advo.pipeline.classical.ground import GroundConfig
 
-SCALE_SOURCES = ("depth", "ground", "combined")
+SCALE_SOURCES = ("depth", "ground", "combined", "road")
 
 
 @dataclass(frozen=True)
@@ -28,7 +28,9 @@ class RotationFallbackConfig:
     length_blend: float = 0.5
     # the metric length the blend moves toward: "depth" (the tracker's points on the cached depth), "ground" (the
     # road plane and the camera's height, `advo.pipeline.classical.ground`), "combined" (the two weighted by the road
-    # plane's confidence; depth where it sees none); depth is the transfer protocol's choice (docs/experiments.md)
+    # plane's confidence; depth where it sees none), "road" (depth's, then the whole trajectory's scale carried onto
+    # the road plane's by a running median of their ratio: `fallback_combine.road_calibration`); depth is the
+    # transfer protocol's choice (docs/experiments.md)
     scale_source: str = "depth"
     ground: GroundConfig = field(default_factory=GroundConfig)  # the road plane; camera_height None: the input's own
 
