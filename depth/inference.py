@@ -59,7 +59,8 @@ class DisparityPredictor:
             self.calibrate(calibration)
 
     def calibrate(self, images: torch.Tensor) -> None:
-        """precision int8: quantize the net on ``images`` (N, 3, h, w) in [0, 1] at `input_size`."""
+        """precision int8: quantize the net on ``images`` (N, 3, h, w) in [0, 1] at `input_size` (inside
+        `advo.depth.quantize.stored_in`: its ranges and converted net kept in that store)."""
         from advo.depth.quantize import quantize_depth_net
 
         width, height = self.input_size

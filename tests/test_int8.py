@@ -34,6 +34,7 @@ def _frames(root) -> torch.Tensor:
 @pytest.fixture(scope="module")
 def shipped_pair(synth_root):
     """fp32 and int8 predictors of the shipped net; int8 calibrated on the first half of the frames."""
+    pytest.importorskip("openvino")
     from advo.pipeline.weights import shipped
 
     frames = _frames(synth_root)
@@ -68,6 +69,7 @@ def test_int8_resizes_like_fp32_and_calibrates_once(shipped_pair):
 def test_int8_without_calibration_frames_calibrates_on_its_first_batch_once():
     """Post-processing on: the first batch and its mirrors are the calibration; later batches reuse it, so the
     same batch again gives the same values."""
+    pytest.importorskip("openvino")
     torch.manual_seed(0)
     net = DepthNet(DepthNetConfig(encoder="lite")).eval()
     frames = torch.rand(2, 3, 32, 64)
@@ -108,14 +110,16 @@ def test_int8_is_refused_in_one_line_where_it_cannot_run(monkeypatch):
             resolve_precision(*args, **kwargs)
         assert "\n" not in str(err.value) and "int8" in str(err.value)
 
-    assert resolve_precision("int8", CPU, flags=VNNI, inference=True).name == "int8"
-    refused("no int8 dot products", "int8", CPU, flags=PLAIN, inference=True)
-    refused("CPU only", "int8", torch.device("cuda"), inference=True)
-    refused("inference only", "int8", CPU, flags=VNNI)  # training configs resolve without inference=True
-    assert int8_unavailable(CPU, VNNI) is None and int8_unavailable(CPU, PLAIN) is not None
     import importlib.util
 
     real = importlib.util.find_spec
+    with monkeypatch.context() as m:  # as where openvino is installed, whether or not it is here
+        m.setattr(importlib.util, "find_spec", lambda name, *a: object() if name == "openvino" else real(name, *a))
+        assert resolve_precision("int8", CPU, flags=VNNI, inference=True).name == "int8"
+        refused("no int8 dot products", "int8", CPU, flags=PLAIN, inference=True)
+        refused("CPU only", "int8", torch.device("cuda"), inference=True)
+        refused("inference only", "int8", CPU, flags=VNNI)  # training configs resolve without inference=True
+        assert int8_unavailable(CPU, VNNI) is None and int8_unavailable(CPU, PLAIN) is not None
     monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "openvino" else real(name, *a))
     refused("openvino", "int8", CPU, flags=VNNI, inference=True)
 
@@ -140,7 +144,9 @@ def test_the_cache_identity_carries_int8(shipped_pair, synth_root, tmp_path, mon
     from advo.pipeline.cache import writer
     from advo.pipeline.weights import shipped
 
-    _, int8, frames = shipped_pair
+    _, _, frames = shipped_pair
+    monkeypatch.setenv("ADVO_CACHE_DIR", str(tmp_path / "user-cache"))  # the int8 store: never the user's own
+    int8 = DisparityPredictor.from_checkpoint(shipped("depth.pt"), "cpu", post_process=False, precision=INT8)
     asked = []
     monkeypatch.setattr(writer, "load_predictor", lambda ckpt, device, pp, precision: asked.append(precision) or int8)
     import advo.depth.engine.precision as policy
@@ -153,7 +159,13 @@ def test_the_cache_identity_carries_int8(shipped_pair, synth_root, tmp_path, mon
                                     workers=0, batch_size=6, post_process=False, precision="int8"))
     assert [p.name for p in asked] == ["int8"]
     assert folder.name.endswith("-320x96-int8")
-    assert json.loads((folder / SEQ / "manifest.json").read_text())["precision"] == "int8"
+    manifest = json.loads((folder / SEQ / "manifest.json").read_text())
+    assert manifest["precision"] == "int8"
+    # calibrated on this drive's sample (int8 was uncalibrated): what made it is in the manifest and the store
+    made = manifest["int8"]
+    assert made["calibration_frames"] == len(frames) and len(made["calibration_sha256"]) == 64  # a short drive: all
+    stored = sorted(p.name.split("-")[0] for p in (tmp_path / "user-cache" / "int8").iterdir())
+    assert stored == ["net", "ranges"]
     assert json.loads((folder / "cache.json").read_text())["precision"] == "int8"
     disp = DisparityCache(folder).sequence(SEQ)[:]
     want = int8.predict(frames)[:, 0].numpy()

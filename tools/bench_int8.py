@@ -119,7 +119,7 @@ def build_arms(args, calibration):
     import copy
 
     from advo.depth.inference import DisparityPredictor
-    from advo.depth.quantize import CompiledNet
+    from advo.depth.quantize import CompiledNet, convert
 
     from advo.depth.engine.precision import int8_unavailable
 
@@ -134,7 +134,8 @@ def build_arms(args, calibration):
             arms[name] = predictors[name].predict
     folded = copy.deepcopy(predictors["fp32"].model)
     if "openvino-fp32" in args.arms:
-        arms["openvino-fp32"] = CompiledNet(folded, tuple(calibration.shape[-2:]), args.threads)
+        size = tuple(calibration.shape[-2:])
+        arms["openvino-fp32"] = CompiledNet(convert(folded, size), size, args.threads)
     if {"ort-int8", "ort-fp32"} & set(args.arms):
         arms.update(onnx_arms(folded, calibration, args.threads))
     return {k: v for k, v in arms.items() if k in args.arms or k == "fp32"}, predictors

@@ -13,6 +13,7 @@ import torch
 
 from advo.depth.errors import InputError
 from advo.pipeline.cache.frames import FrameDataset
+from advo.pipeline.cache.int8_store import Int8Store
 
 CALIBRATION_FRAMES = 32  # about this many in all, at least one per sequence and camera
 
@@ -24,9 +25,11 @@ def calibration_frames(lengths: list[int], total: int = CALIBRATION_FRAMES) -> l
     return [sorted({int(round(v)) for v in np.linspace(0, n - 1, min(per, n))}) if n else [] for n in lengths]
 
 
-def calibrate_int8(predictor, sequences: list, cams: tuple[int, ...], input_size: tuple[int, int]) -> None:
+def calibrate_int8(predictor, sequences: list, cams: tuple[int, ...], input_size: tuple[int, int],
+                   store: Int8Store | None | str = "default") -> None:
     """Quantize ``predictor`` (precision int8, not yet calibrated) on `calibration_frames` of ``sequences`` x ``cams``,
-    mirrored too when it post-processes (the net then also reads the flipped frames)."""
+    mirrored too when it post-processes (the net then also reads the flipped frames). ``store``: where its ranges
+    and converted graph are kept between runs ("default": `Int8Store.default`; None: nowhere)."""
     streams = [(seq, cam) for seq in sequences for cam in cams]
     images = []
     for (seq, cam), frames in zip(streams, calibration_frames([len(seq) for seq, _ in streams])):
@@ -39,4 +42,7 @@ def calibrate_int8(predictor, sequences: list, cams: tuple[int, ...], input_size
     x = torch.stack(images)
     if getattr(predictor, "post_process", False):
         x = torch.cat([x, x.flip(-1)], 0)
-    predictor.calibrate(x)
+    from advo.depth.quantize import stored_in
+
+    with stored_in(Int8Store.default() if store == "default" else store):
+        predictor.calibrate(x)

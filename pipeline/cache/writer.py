@@ -129,6 +129,7 @@ def _run(conf: CacheConfig, predictor: Predictor | None, device: torch.device, i
         from advo.pipeline.cache.calibration import calibrate_int8
 
         calibrate_int8(predictor, sequences, cams, input_size)  # the same frames on every rank and every resume
+        identity["int8"] = getattr(predictor.int8, "provenance", {})  # the manifests record what calibrated the net
     predict = predictor.predict  # DisparityPredictor sets eval mode, precision and channels_last itself
     for plan in plans:
         if plan.cams_todo:
@@ -367,6 +368,7 @@ def _finish_sequence(partial: Path, seq_dir: Path, plan: _SeqPlan, identity: dic
         "bytes_per_frame": shape[0] * shape[1] * np.dtype(L.DTYPE).itemsize,
         "chunk": chunk, "source": str(getattr(plan.seq, "path", "")),
         "input_fingerprint": {str(c): plan.fingerprints[str(c)] for c in cams},
+        **({"int8": identity["int8"]} if "int8" in identity else {}),
         "created": _now(),
     }
     L.write_json(seq_dir / L.MANIFEST_FILE, manifest)
