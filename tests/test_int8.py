@@ -163,7 +163,9 @@ def test_the_cache_identity_carries_int8(shipped_pair, synth_root, tmp_path, mon
     assert manifest["precision"] == "int8"
     # calibrated on this drive's sample (int8 was uncalibrated): what made it is in the manifest and the store
     made = manifest["int8"]
-    assert made["calibration_frames"] == len(frames) and len(made["calibration_sha256"]) == 64  # a short drive: all
+    from advo.pipeline.cache.calibration import CALIBRATION_FRAMES
+
+    assert made["calibration_frames"] == min(len(frames), CALIBRATION_FRAMES) and len(made["calibration_sha256"]) == 64
     stored = sorted(p.name.split("-")[0] for p in (tmp_path / "user-cache" / "int8").iterdir())
     assert stored == ["net", "ranges"]
     assert json.loads((folder / "cache.json").read_text())["precision"] == "int8"

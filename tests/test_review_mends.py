@@ -50,7 +50,7 @@ def test_int8_calibration_reads_the_same_frames_of_every_stream_and_their_mirror
     calibrate_int8(b, seqs, (2, 3), (8, 4))  # another rank, or a resumed run
     assert torch.equal(a.images, b.images)
     n = a.images.shape[0] // 2
-    assert n == 8 + 8 + 4 + 4  # 4 streams, ceil(32 / 4) = 8 frames each asked; the 4-frame sequence has 4
+    assert n == 2 + 2 + 2 + 2  # 4 streams, ceil(8 / 4) = 2 frames each asked: the first and the last
     assert torch.equal(a.images[n:], a.images[:n].flip(-1))  # post-processing reads the mirrored frames too
     levels = sorted({round(float(x.max()) * 255) for x in a.images[:n]})
     assert levels[0] == 20 and levels[-1] == 39  # camera 2's frame 0 and camera 3's frame 9 are in

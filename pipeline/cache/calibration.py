@@ -15,7 +15,7 @@ from advo.depth.errors import InputError
 from advo.pipeline.cache.frames import FrameDataset
 from advo.pipeline.cache.int8_store import Int8Store
 
-CALIBRATION_FRAMES = 32  # about this many in all, at least one per sequence and camera
+CALIBRATION_FRAMES = 8  # about this many in all, at least one per sequence and camera (docs/experiments.md)
 
 
 def calibration_frames(lengths: list[int], total: int = CALIBRATION_FRAMES) -> list[list[int]]:
