@@ -43,7 +43,8 @@ def test_aggregate_pools_the_own_families_seed_by_seed(tools_module):
 def summary(own, own_spread, road, road_spread):
     def s(mean, spread):
         return {"t_err_pct": {"mean": mean, "spread": spread}}
-    return {"summary": {"streets": s(own, own_spread), "open-road": s(road, road_spread), "own families": s(own, own_spread)}}
+    return {"summary": {"streets": s(own, own_spread), "open-road": s(road, road_spread), "own families": s(own, own_spread)},
+            "held_out": "open-road"}
 
 
 def test_the_rule_needs_a_gain_beyond_the_spread_and_no_family_worse_beyond_its_own(tools_module):
@@ -55,6 +56,11 @@ def test_the_rule_needs_a_gain_beyond_the_spread_and_no_family_worse_beyond_its_
     v = bench.verdict(ref, summary(2.0, 0.5, 14.5, 1.0))  # open-road +2.5 beyond its spread 2.0
     assert not v["adopt"] and v["worse"] == ["open-road"]
     assert not bench.verdict(ref, summary(2.5, 1.6, 12.0, 2.0))["adopt"]  # the larger spread counts (the candidate's)
+    # a transfer gain: the held-out family better beyond its spread, the own family no worse beyond its own
+    v = bench.verdict(ref, summary(4.5, 1.0, 9.0, 2.0))
+    assert v["adopt"] and v["held_out_gain"] == 3.0 and v["held_out_spread"] == 2.0
+    assert not bench.verdict(ref, summary(5.5, 1.0, 9.0, 2.0))["adopt"]  # the own family worse beyond its spread
+    assert not bench.verdict(ref, summary(4.0, 1.0, 10.5, 2.0))["adopt"]  # held-out gain 1.5 within its spread
 
 
 def test_render_family_drives_the_validation_windows_in_the_family(tools_module, tmp_path, monkeypatch):

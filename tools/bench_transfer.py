@@ -31,9 +31,9 @@ evaluation's key), so an interrupted run resumes and a changed default reruns. W
 WORK/LABEL/transfer.json and WORK/LABEL/transfer.md, and prints the table with the rule.
 Synthetic-world numbers, not KITTI numbers.
 
-Rule: a change is adopted only where the mean over all own-family validation drives improves by more than the
-seed spread, and no family's mean (the held-out one's included) worsens by more than its spread; the spread is
-the larger of the two reports'. 08-10 are never used to choose: they are the release test, run once for the
+Rule: a change is adopted only where the mean over all own-family validation drives, or the held-out family's mean,
+improves by more than its seed spread, and no family's mean (the held-out one's included) worsens by more than its
+spread; the spread is the larger of the two reports'. 08-10 are never used to choose: they are the release test, run once for the
 record when the weights are final.
 """
 from __future__ import annotations
@@ -108,8 +108,9 @@ def aggregate(drives: dict[str, dict[int, dict[str, dict]]], families: list[str]
 
 
 def verdict(reference: dict, candidate: dict, metric: str = "t_err_pct") -> dict:
-    """The rule (`RULE`) for a metric where lower is better, over two reports' ``summary`` (`aggregate`):
-    {"adopt", "gain", "spread", "worse": [families whose mean rose by more than their spread]}."""
+    """The rule (`RULE`) for a metric where lower is better, over two reports' ``summary`` (`aggregate`) and the
+    candidate's ``held_out`` family: {"adopt", "gain", "spread" (the own families'), "held_out_gain",
+    "held_out_spread", "worse": [families whose mean rose by more than their spread]}."""
     ref, cand = reference["summary"], candidate["summary"]
 
     def spread(name):
@@ -119,7 +120,13 @@ def verdict(reference: dict, candidate: dict, metric: str = "t_err_pct") -> dict
     gain = ref[own][metric]["mean"] - cand[own][metric]["mean"]
     worse = [f for f in ref if f != own and f in cand and ref[f][metric]["mean"] is not None
              and cand[f][metric]["mean"] is not None and cand[f][metric]["mean"] - ref[f][metric]["mean"] > spread(f)]
-    return {"metric": metric, "adopt": gain > spread(own) and not worse, "gain": gain, "spread": spread(own), "worse": worse}
+    held = candidate.get("held_out")
+    held_gain = (ref[held][metric]["mean"] - cand[held][metric]["mean"]
+                 if held in ref and held in cand and None not in (ref[held][metric]["mean"], cand[held][metric]["mean"]) else None)
+    held_spread = spread(held) if held_gain is not None else None
+    better = gain > spread(own) or (held_gain is not None and held_gain > held_spread)
+    return {"metric": metric, "adopt": better and not worse, "gain": gain, "spread": spread(own),
+            "held_out_gain": held_gain, "held_out_spread": held_spread, "worse": worse}
 
 
 def path_ratio(world: Path, seq: str, estimated_m: float) -> float:
@@ -306,7 +313,9 @@ def main(argv=None) -> int:
     print(table)
     if reference is not None:
         v = report["verdict"]
-        print(f"\nagainst {args.compare}: {v['metric']} own-family gain {v['gain']:.3f} against spread {v['spread']:.3f}; "
+        held = "" if v["held_out_gain"] is None else (f"; held-out gain {v['held_out_gain']:.3f} against spread "
+                                                      f"{v['held_out_spread']:.3f}")
+        print(f"\nagainst {args.compare}: {v['metric']} own-family gain {v['gain']:.3f} against spread {v['spread']:.3f}{held}; "
               f"worse beyond spread: {', '.join(v['worse']) or 'none'} -> {'ADOPT' if v['adopt'] else 'do not adopt'}")
     return 0
 
