@@ -151,16 +151,11 @@ def test_ground_lengths_of_the_pairs_asked_for():
     assert ground_lengths(frames, steps, np.array([True, False, False]), K, T, conf)[0][0] == pytest.approx(lengths[0])
 
 
-def test_choose_lengths_and_their_ratio_hand_worked():
-    from advo.pipeline.classical.fallback_tracking import choose_lengths, scale_ratio
+def test_the_scale_ratio_hand_worked():
+    from advo.pipeline.classical.fallback_tracking import scale_ratio
 
-    depth, road = np.array([1.0, np.nan, 2.0, np.nan]), np.array([1.2, 1.5, np.nan, np.nan])
-    confidence = np.array([0.5, 0.9, 0.0, 0.0])
-    np.testing.assert_array_equal(choose_lengths(depth, road, confidence, "depth"), depth)
-    np.testing.assert_array_equal(choose_lengths(depth, road, confidence, "ground"), road)
-    np.testing.assert_allclose(choose_lengths(depth, road, confidence, "combined"), [1.1, 1.5, 2.0, np.nan])
     assert scale_ratio(np.array([1.0, 2.0, np.nan]), np.array([1.1, 1.8, 3.0])) == pytest.approx(1.0)
-    assert scale_ratio(depth[2:], road[2:]) is None
+    assert scale_ratio(np.array([2.0, np.nan]), np.array([np.nan, np.nan])) is None
 
 
 def test_the_runs_scale_source_and_its_report():
@@ -173,18 +168,22 @@ def test_the_runs_scale_source_and_its_report():
     assert fallback._scale_source(depth, frames, steps, wanted, K, np.eye(4), RotationFallbackConfig()) == (depth, {})
     ground = GroundConfig(camera_height=HEIGHT, camera_height_source="test", window=1)
     lengths, report = fallback._scale_source(depth, frames, steps, wanted, K, np.eye(4),
-                                             RotationFallbackConfig(scale_source="ground", ground=ground))
-    np.testing.assert_allclose(lengths, [0.8, 1.0], rtol=0.01)
+                                             RotationFallbackConfig(scale_source="road", ground=ground))
+    np.testing.assert_array_equal(lengths, depth)  # the blend moves toward the depth's; the road rescales after it
+    road = report["road_lengths"]
+    np.testing.assert_allclose(road, [0.8, 1.0], rtol=0.01)
     assert report["road_seen_pairs"] == 2 and report["camera_height_source"] == "test"
-    assert report["ground_to_depth_scale_median"] == pytest.approx(np.median(lengths / depth))
+    assert report["ground_to_depth_scale_median"] == pytest.approx(np.median(road / depth))
     kept, report = fallback._scale_source(depth, frames, steps, wanted, K, np.eye(4),
                                           RotationFallbackConfig(ground=ground))  # depth's lengths, the road on pair 0
     np.testing.assert_array_equal(kept, depth)
-    assert report["road_seen_pairs"] == 1 and report["ground_to_depth_scale_median"] == pytest.approx(lengths[0] / 0.9)
-    with pytest.raises(InputError, match="scale_source"):
-        RotationFallbackConfig(scale_source="lidar")
+    assert "road_lengths" not in report
+    assert report["road_seen_pairs"] == 1 and report["ground_to_depth_scale_median"] == pytest.approx(road[0] / 0.9)
+    for retired in ("ground", "combined", "lidar"):
+        with pytest.raises(InputError, match="scale_source"):
+            RotationFallbackConfig(scale_source=retired)
     with pytest.raises(InputError, match="camera's height"):
-        fallback._scale_source(depth, frames, steps, wanted, K, np.eye(4), RotationFallbackConfig(scale_source="combined"))
+        fallback._scale_source(depth, frames, steps, wanted, K, np.eye(4), RotationFallbackConfig(scale_source="road"))
 
 
 def test_the_matcher_reads_more_points_than_remap_takes_in_one_row():

@@ -6,10 +6,11 @@ plane's disparity barely changes as it turns, and flat ground's not at all, whil
 have the most parallax, so the essential matrix reads the turn well there. So a pair (t-1, t) takes the classical
 rotation whole where the surface its camera faces at t-1 is nearer than ``near_m`` and the classical estimate turns
 by at least ``min_yaw_deg``; every other pair the tracker reads has AD-VO's rotation moved ``blend`` of the way
-toward the classical one and its step length ``length_blend`` of the way toward the tracker's metric one (AD-VO's
-direction of travel kept): two readings with partly independent errors, averaged. The metric length is the
-tracker's points on the cached depth, the road plane's (the camera's height over the road, as ``advo baseline
---scale ground``) or the two weighed by the road's confidence (``scale_source``); the summary reports the median
+toward the classical one and its step length ``length_blend`` of the way toward the tracker's metric one on the
+cached depth (AD-VO's direction of travel kept): two readings with partly independent errors, averaged. With
+``scale_source`` "road" the whole trajectory's scale then follows the road plane's (the camera's height over the
+road, as ``advo baseline --scale ground``): a depth net's scale error is slow and bound to the scene, the road's
+noise is per pair, so a running median of their ratio carries one onto the other. The summary reports the median
 ratio of the road's lengths to the depth's either way. A pair the tracker failed on, or
 where it stood still, keeps AD-VO's motion. The results behind these choices: docs/experiments.md.
 
@@ -26,7 +27,7 @@ import numpy as np
 from advo.depth.errors import InputError
 from advo.pipeline.classical.fallback_combine import combine_motions, road_calibration
 from advo.pipeline.classical.fallback_config import RotationFallbackConfig
-from advo.pipeline.classical.fallback_tracking import (choose_lengths, classical_motions, facing_depth,
+from advo.pipeline.classical.fallback_tracking import (classical_motions, facing_depth,
                                                        ground_lengths, metric_lengths, scale_ratio, spans_to_track,
                                                        track_pairs)
 from advo.pipeline.classical.scale import MetricDepths
@@ -45,29 +46,27 @@ CALIBRATION_MIN_PAIRS = 15
 
 def _scale_source(depth: np.ndarray, frames, steps: list[Step | None], wanted: np.ndarray, K: np.ndarray,
                   T_cam_cam0: np.ndarray, conf: RotationFallbackConfig) -> tuple[np.ndarray, dict]:
-    """The metric lengths (N-1,) the length blend moves toward, by ``conf.scale_source``, and what the summary reports:
-    the camera height, its source and the median ratio of the road's lengths over the depth's (from every
-    `RATIO_EVERY`-th read pair where the depth's are used; from every read pair otherwise). Nothing is computed when
-    no length is blended, or, with the depth's lengths, without a camera height."""
+    """The metric lengths (N-1,) the length blend moves toward (the depth's, either source) and what the summary
+    reports: the camera height, its source, the median ratio of the road's lengths over the depth's (from every
+    `RATIO_EVERY`-th read pair with ``depth``, from every read pair with ``road``) and, with ``road``, the road's
+    lengths themselves (``road_lengths``, for `road_calibration`). Nothing is computed when no length is blended,
+    or, with ``depth``, without a camera height."""
     g = conf.ground
     if not wanted.any() or (conf.scale_source == "depth" and g.camera_height is None):
         return depth, {}
     if g.camera_height is None:
         raise InputError(f"fallback.scale_source {conf.scale_source!r} needs the camera's height (fallback.ground.camera_height)")
     pairs = wanted.copy()
-    if conf.scale_source == "road":
-        road, confidence = ground_lengths(frames, steps, wanted, K, T_cam_cam0, g)
-        return depth, {"scale_source": "road", "camera_height_m": g.camera_height, "camera_height_source": g.camera_height_source,
-                       "road_seen_pairs": int((confidence > 0).sum()), "ground_to_depth_scale_median": scale_ratio(depth, road),
-                       "road_lengths": road}
-    if conf.scale_source == "depth":
+    if conf.scale_source == "depth":  # the road only for the summary's ratio: a sample of the pairs
         read = np.flatnonzero(wanted)
         pairs[:] = False
         pairs[read[::RATIO_EVERY]] = True
     road, confidence = ground_lengths(frames, steps, pairs, K, T_cam_cam0, g)
-    return choose_lengths(depth, road, confidence, conf.scale_source), {
-        "scale_source": conf.scale_source, "camera_height_m": g.camera_height, "camera_height_source": g.camera_height_source,
-        "road_seen_pairs": int((confidence > 0).sum()), "ground_to_depth_scale_median": scale_ratio(depth, road)}
+    report = {"scale_source": conf.scale_source, "camera_height_m": g.camera_height, "camera_height_source": g.camera_height_source,
+              "road_seen_pairs": int((confidence > 0).sum()), "ground_to_depth_scale_median": scale_ratio(depth, road)}
+    if conf.scale_source == "road":
+        report["road_lengths"] = road
+    return depth, report
 
 
 def classical_fallback(poses: np.ndarray, frames, disparity, *, K: np.ndarray, T_cam_cam0: np.ndarray,

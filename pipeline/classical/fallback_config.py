@@ -13,7 +13,7 @@ from advo.depth.errors import InputError
 from advo.pipeline.classical.config import ClassicalVOConfig
 from advo.pipeline.classical.ground import GroundConfig
 
-SCALE_SOURCES = ("depth", "ground", "combined", "road")
+SCALE_SOURCES = ("depth", "road")
 
 
 @dataclass(frozen=True)
@@ -26,11 +26,9 @@ class RotationFallbackConfig:
     # each read pair's step length (AD-VO's direction kept) moved this far toward the metric length of the
     # tracker's triangulated points on the run's cached depth; 0 = AD-VO's lengths
     length_blend: float = 0.5
-    # the metric length the blend moves toward: "depth" (the tracker's points on the cached depth), "ground" (the
-    # road plane and the camera's height, `advo.pipeline.classical.ground`), "combined" (the two weighted by the road
-    # plane's confidence; depth where it sees none), "road" (depth's, then the whole trajectory's scale carried onto
-    # the road plane's by a running median of their ratio: `fallback_combine.road_calibration`); depth is the
-    # transfer protocol's choice (docs/experiments.md)
+    # the trajectory's metric scale: "depth" (the cached depth's; the blend moves each read step's length toward
+    # the tracker's points on it) or "road" (that, then the whole trajectory's scale carried onto the road plane's
+    # and the camera's height by a running median of their ratio: `fallback_combine.road_calibration`)
     scale_source: str = "depth"
     ground: GroundConfig = field(default_factory=GroundConfig)  # the road plane; camera_height None: the input's own
 

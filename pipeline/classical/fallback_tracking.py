@@ -6,7 +6,7 @@ only the spans around the pairs that face a near surface (`tracked_spans`). `tra
 `classical_motions` turns the steps into camera 0's motions and statuses, `metric_lengths` gives the read pairs their
 metric step length from the cached depth (`advo.pipeline.classical.scale.step_scale`, as ``advo baseline --scale
 disparity`` scales its steps), `ground_lengths` from the road plane and the camera's height (as ``--scale ground``),
-`choose_lengths` picks or weighs the two (``fallback.scale_source``) and `scale_ratio` compares them.
+`scale_ratio` compares the two.
 """
 from __future__ import annotations
 
@@ -136,21 +136,6 @@ def ground_lengths(frames, steps: list[Step | None], pairs: np.ndarray, K: np.nd
         for k in np.flatnonzero(confidence > 0):  # only pairs that saw the road themselves
             out[k] = np.linalg.norm(cam0_motion(steps[k], along[k], T_cam_cam0)[:3, 3])
     return out, confidence
-
-
-def choose_lengths(depth: np.ndarray, ground: np.ndarray, confidence: np.ndarray, source: str) -> np.ndarray:
-    """Metric step lengths (N-1,) from the depth's (N-1,) and the road's (N-1,) (NaN: none) by ``source``
-    (`fallback_config.SCALE_SOURCES`): "depth", "ground", or "combined": the road's weighted by its confidence (N-1,)
-    in [0, 1], the depth's by the rest, each alone where the other has none."""
-    depth, ground = np.asarray(depth, dtype=np.float64), np.asarray(ground, dtype=np.float64)
-    if source == "depth":
-        return depth.copy()
-    if source == "ground":
-        return ground.copy()
-    w = np.where(np.isfinite(ground), np.clip(confidence, 0.0, 1.0), 0.0)
-    w = np.where(np.isfinite(depth), w, np.where(np.isfinite(ground), 1.0, 0.0))
-    out = w * np.nan_to_num(ground) + (1 - w) * np.nan_to_num(depth)
-    return np.where(np.isfinite(depth) | np.isfinite(ground), out, np.nan)
 
 
 def scale_ratio(depth: np.ndarray, ground: np.ndarray) -> float | None:

@@ -177,7 +177,8 @@ def main(conf: RunConfig) -> Path:
                "baseline_m": baseline, "baseline_from": baseline_from, "path_length_m": path_length(poses),
                "timings": timings, "outputs": [], "cache": str(cache_dir), "vo_input_mismatches": input_mismatches,
                **counts}
-    finals = publish_run(out, seq, cam, poses, disparity, baseline, conf, summary)
+    # the cloud at the trajectory's scale: with the road's, the cached depth's times the median factor applied
+    finals = publish_run(out, seq, cam, poses, disparity, baseline * counts.get("road_calibration_median", 1.0), conf, summary)
     log.info("advo run: %d frames, %.1f m estimated path; wrote %s", len(seq), summary["path_length_m"],
              ", ".join(p.name for p in finals))
     return out
