@@ -165,17 +165,18 @@ def test_the_runs_scale_source_and_its_report():
     frames, steps = _drive()
     depth = np.array([0.9, 1.1])  # the depth net's lengths, 1.125 and 1.1 times short of the road's
     wanted = np.array([True, True])
-    assert fallback._scale_source(depth, frames, steps, wanted, K, np.eye(4), RotationFallbackConfig()) == (depth, {})
+    assert RotationFallbackConfig().scale_source == "road"  # the default (docs/experiments.md)
+    own_scale = RotationFallbackConfig(scale_source="depth")
+    assert fallback._scale_source(depth, frames, steps, wanted, K, np.eye(4), own_scale) == (depth, {})
     ground = GroundConfig(camera_height=HEIGHT, camera_height_source="test", window=1)
-    lengths, report = fallback._scale_source(depth, frames, steps, wanted, K, np.eye(4),
-                                             RotationFallbackConfig(scale_source="road", ground=ground))
+    lengths, report = fallback._scale_source(depth, frames, steps, wanted, K, np.eye(4), RotationFallbackConfig(ground=ground))
     np.testing.assert_array_equal(lengths, depth)  # the blend moves toward the depth's; the road rescales after it
     road = report["road_lengths"]
     np.testing.assert_allclose(road, [0.8, 1.0], rtol=0.01)
     assert report["road_seen_pairs"] == 2 and report["camera_height_source"] == "test"
     assert report["ground_to_depth_scale_median"] == pytest.approx(np.median(road / depth))
-    kept, report = fallback._scale_source(depth, frames, steps, wanted, K, np.eye(4),
-                                          RotationFallbackConfig(ground=ground))  # depth's lengths, the road on pair 0
+    kept, report = fallback._scale_source(depth, frames, steps, wanted, K, np.eye(4),  # the road on pair 0 only
+                                          RotationFallbackConfig(scale_source="depth", ground=ground))
     np.testing.assert_array_equal(kept, depth)
     assert "road_lengths" not in report
     assert report["road_seen_pairs"] == 1 and report["ground_to_depth_scale_median"] == pytest.approx(road[0] / 0.9)
@@ -183,7 +184,7 @@ def test_the_runs_scale_source_and_its_report():
         with pytest.raises(InputError, match="scale_source"):
             RotationFallbackConfig(scale_source=retired)
     with pytest.raises(InputError, match="camera's height"):
-        fallback._scale_source(depth, frames, steps, wanted, K, np.eye(4), RotationFallbackConfig(scale_source="road"))
+        fallback._scale_source(depth, frames, steps, wanted, K, np.eye(4), RotationFallbackConfig())
 
 
 def test_the_matcher_reads_more_points_than_remap_takes_in_one_row():

@@ -296,7 +296,7 @@ def test_run_takes_the_baselines_rotations_where_the_gate_opens(drive, tmp_path)
     assert ground["camera_height"] > 0 and ground["camera_height_source"]
     assert saved["rotation_fallback"] == "classical" and saved["fallback"] == {"near_m": 1e9, "min_yaw_deg": 0.0,
                                                                                "blend": 0.5, "length_blend": 0.0,
-                                                                               "scale_source": "depth"}
+                                                                               "scale_source": "road"}
 
 
 def test_run_blends_step_lengths_toward_the_baselines_metric_ones(drive, tmp_path):
