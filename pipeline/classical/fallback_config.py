@@ -28,7 +28,8 @@ class RotationFallbackConfig:
     length_blend: float = 0.5
     # the trajectory's metric scale: "depth" (the cached depth's; the blend moves each read step's length toward
     # the tracker's points on it) or "road" (that, then the whole trajectory's scale carried onto the road plane's
-    # and the camera's height by a running median of their ratio: `fallback_combine.road_calibration`)
+    # and the camera's height by a running median of their ratio: `fallback_combine.road_calibration`); road is the
+    # transfer protocol's choice (docs/experiments.md)
     scale_source: str = "road"
     ground: GroundConfig = field(default_factory=GroundConfig)  # the road plane; camera_height None: the input's own
 
