@@ -206,8 +206,15 @@ def model_from_bytes(data: bytes):
     n = int.from_bytes(data[:8], "little")
     if len(data) < 8 + n:
         raise ValueError(f"an int8 model of {len(data)} bytes, its graph alone says {n}")
-    weights = np.frombuffer(data, np.uint8, offset=8 + n).copy()
-    return ov.Core().read_model(model=data[8:8 + n], weights=ov.Tensor(weights))
+    # Read from files into memory the model owns: a model read from a weights Tensor keeps pointing into that
+    # tensor's buffer, which Python frees on return (a use-after-free that crashed the process at random later).
+    core = ov.Core()
+    core.set_property({"ENABLE_MMAP": False})
+    with tempfile.TemporaryDirectory() as tmp:
+        xml = Path(tmp) / "net.xml"
+        xml.write_bytes(data[8:8 + n])
+        xml.with_suffix(".bin").write_bytes(data[8 + n:])
+        return core.read_model(str(xml))
 
 
 def tensor_sha256(*tensors: torch.Tensor) -> str:
