@@ -206,8 +206,8 @@ def model_from_bytes(data: bytes):
     n = int.from_bytes(data[:8], "little")
     if len(data) < 8 + n:
         raise ValueError(f"an int8 model of {len(data)} bytes, its graph alone says {n}")
-    # Read from files into memory the model owns: a model read from a weights Tensor keeps pointing into that
-    # tensor's buffer, which Python frees on return (a use-after-free that crashed the process at random later).
+    # Read from files into memory the model owns: OpenVINO documents that a model read from a weights Tensor keeps
+    # pointing into that tensor's buffer, which Python would free on return.
     core = ov.Core()
     core.set_property({"ENABLE_MMAP": False})
     with tempfile.TemporaryDirectory() as tmp:
