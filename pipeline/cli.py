@@ -166,8 +166,13 @@ def main(argv: list[str] | None = None) -> int:
 def console() -> int:
     """The ``advo`` console script: `main`, and after an interrupt an immediate exit with status 130. Finalising the
     interpreter then would run extensions' exit hooks (Open3D prints its memory statistics and can turn the status
-    into 1); staged outputs were already removed while the interrupt unwound."""
+    into 1); staged outputs were already removed while the interrupt unwound. After a finished command an
+    interrupt is ignored: the outputs are written and only the interpreter's exit is left."""
     status = main()
+    if signal.getsignal(signal.SIGINT) is signal.default_int_handler:
+        # the work is done: Python resets that handler to the default action as it finalises, and an
+        # interrupt in the extensions' exit code after it would kill the process by the signal (no message)
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
     if status == 130:
         sys.stdout.flush()
         sys.stderr.flush()

@@ -530,6 +530,35 @@ def test_ctrl_c_during_the_import_of_open3d_is_one_line(world, tmp_path):
     assert not list(tmp_path.glob(".x.ply.*"))  # no staging file left behind
 
 
+def _sigint_disposition(pid: int) -> str | None:
+    try:
+        fields = dict(line.split(":\t", 1) for line in Path(f"/proc/{pid}/status").read_text().splitlines())
+    except (OSError, ValueError):
+        return None
+    bit = 1 << (2 - 1)  # SIGINT's bit in the masks
+    return "caught" if int(fields["SigCgt"], 16) & bit else "ignored" if int(fields["SigIgn"], 16) & bit else "default"
+
+
+@pytest.mark.skipif(not Path("/proc/self/status").exists(), reason="needs /proc to read the signal dispositions")
+def test_ctrl_c_is_never_left_to_kill_the_process_once_the_console_script_has_started(world, tmp_path):
+    """Python resets its SIGINT handler to the default action as it finalises; an interrupt in the extensions'
+    exit code after that (Open3D's, torch's: a fraction of a second) killed the process by the signal with
+    no message. Sampled every millisecond: once caught, SIGINT is never again left to its default action."""
+    import time
+
+    proc = _console(["export-ply", "--data", str(world["data"]), "--seq", "00", "--exact-depth", "--poses", "gt",
+                     "--out", str(tmp_path / "x.ply")], tmp_path)
+    seen = []
+    while proc.poll() is None:
+        state = _sigint_disposition(proc.pid)
+        if state and (not seen or seen[-1] != state):
+            seen.append(state)
+        time.sleep(0.001)
+    _, err = proc.communicate()
+    assert proc.returncode == 0, err
+    assert "caught" in seen and "default" not in seen[seen.index("caught"):], seen
+
+
 @pytest.mark.parametrize("delay", [0.3, 0.4, 1.0])
 def test_ctrl_c_at_any_moment_after_start_is_one_line(world, tmp_path, delay):
     import signal
