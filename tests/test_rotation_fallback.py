@@ -10,7 +10,8 @@ import pytest
 import yaml
 
 from advo.depth.errors import InputError
-from advo.pipeline.classical.fallback_combine import blend_lengths, blend_rotations, combine_motions, fallback_mask
+from advo.pipeline.classical.fallback_combine import (blend_lengths, blend_rotations, combine_motions, fallback_mask,
+                                                      redirect_steps)
 from advo.pipeline.classical.fallback_config import RotationFallbackConfig
 from advo.pipeline.classical.fallback_tracking import (classical_motions, facing_depth, metric_lengths,
                                                        spans_to_track, track_pairs, tracked_spans)
@@ -44,19 +45,58 @@ def _turning(yaw_deg, step=(0.0, 0.0, 1.0)):
 def test_the_combine_blends_gates_and_keeps_what_the_tracker_did_not_read():
     """Five pairs, AD-VO straight at 1 m, the tracker turning 4 degrees at 2 m: pair 0 faces a wall (gated: the
     classical 4 degrees whole), pair 1 faces the road (blended halfway: 2 degrees, length (1 + 2) / 2 = 1.5 along
-    AD-VO's direction), pair 2 failed, pair 3 stood still and pair 4 was not tracked: AD-VO's motion, each."""
-    advo = _motions([0.0] * 5, [[0.6, 0.0, 0.8]] * 5)  # unit steps, a little sideways
+    AD-VO's direction, which the direction gate is opened to keep), pair 2 failed, pair 3 stood still and pair 4
+    was not tracked: AD-VO's motion, each."""
+    advo = _motions([0.0] * 5, [[0.6, 0.0, 0.8]] * 5)  # unit steps, sideways
     classical = _motions([4.0] * 5, [[0.0, 0.0, 2.0]] * 5)
     status = np.array(["ok", "ok", "failed", "static", "untracked"])
     lengths = np.array([2.0, 2.0, 2.0, 2.0, 2.0])  # the caller's, even where the tracker did not read: never used
     facing = np.array([NEAR, FAR, NEAR, NEAR, NEAR, FAR])
-    out, counts = combine_motions(advo, classical, status, lengths, facing, RotationFallbackConfig())
+    out, counts = combine_motions(advo, classical, status, lengths, facing, RotationFallbackConfig(max_direction_deg=180.0))
     np.testing.assert_allclose(_yaws(out), [4.0, 2.0, 0.0, 0.0, 0.0], atol=1e-9)
     np.testing.assert_allclose(out[:, :3, 3], [[0.9, 0.0, 1.2], [0.9, 0.0, 1.2], [0.6, 0.0, 0.8], [0.6, 0.0, 0.8],
                                                [0.6, 0.0, 0.8]], atol=1e-12)  # AD-VO's direction at 1.5 m where read
     np.testing.assert_allclose(out[2:], advo[2:], atol=0)
-    assert counts == {"rotation_fallback_pairs": 1, "rotation_blended_pairs": 1, "length_blended_pairs": 2,
+    assert counts == {"rotation_fallback_pairs": 1, "rotation_blended_pairs": 1, "redirected_pairs": 0, "length_blended_pairs": 2,
                       "tracked_pairs": 4, "tracker_failed_pairs": 1, "tracker_static_pairs": 1}
+
+
+def test_a_step_far_off_the_trackers_direction_takes_it_with_its_own_length():
+    """The tracker straight ahead at every pair. AD-VO's steps: 36.87 degrees sideways (0.6, 0, 0.8), 5.71 degrees
+    (0.1, 0, 1.0), backwards (0, 0, -2), and the sideways one again on a pair the tracker failed on. With the gate at
+    10 degrees the first and third turn onto the tracker's direction (1 m and 2 m ahead), the second and the
+    unread one keep AD-VO's; then the length blend (0.5 toward 3 m) scales each read step along what it became."""
+    advo = _motions([0.0] * 4, [[0.6, 0.0, 0.8], [0.1, 0.0, 1.0], [0.0, 0.0, -2.0], [0.6, 0.0, 0.8]])
+    classical = _motions([0.0] * 4, [[0.0, 0.0, 1.0]] * 4)
+    status = np.array(["ok", "ok", "ok", "failed"])
+    lengths = np.full(4, 3.0)
+    out, counts = combine_motions(advo, classical, status, lengths, np.full(5, FAR), RotationFallbackConfig())
+    near = np.hypot(0.1, 1.0)
+    np.testing.assert_allclose(out[:, :3, 3], [[0.0, 0.0, 2.0], [0.1 * (0.5 + 1.5 / near), 0.0, 0.5 + 1.5 / near],
+                                               [0.0, 0.0, 2.5], [0.6, 0.0, 0.8]], atol=1e-12)
+    assert counts["redirected_pairs"] == 2 and counts["length_blended_pairs"] == 3
+    kept, _ = combine_motions(advo, classical, status, lengths, np.full(5, FAR), RotationFallbackConfig(max_direction_deg=180.0))
+    assert kept[2, 2, 3] < 0  # the gate opened: the backward step stays backward
+
+
+def test_redirect_steps_on_hand_worked_vectors():
+    """The boundary is strict (a step exactly at the limit stays); a NaN or zero direction and a standing step are
+    left alone; the turned step keeps its length."""
+    steps = np.array([[1.0, 0.0, 0.0], [1.0, 1.0, 0.0], [0.0, 3.0, 0.0], [0.0, 3.0, 0.0], [0.0, 0.0, 0.0]])
+    dirs = np.array([[0.0, 1.0, 0.0], [0.0, 2.0, 0.0], [np.nan] * 3, [0.0, 0.0, 0.0], [1.0, 0.0, 0.0]])
+    out, turned = redirect_steps(steps, dirs, 45.0 + 1e-9)
+    np.testing.assert_allclose(out, [[0.0, 1.0, 0.0], [1.0, 1.0, 0.0], [0.0, 3.0, 0.0], [0.0, 3.0, 0.0], [0.0, 0.0, 0.0]], atol=1e-12)
+    assert turned.tolist() == [True, False, False, False, False]
+    out, turned = redirect_steps(steps, dirs, 44.0)
+    np.testing.assert_allclose(out[1], [0.0, np.sqrt(2.0), 0.0], atol=1e-12)
+    with pytest.raises(ValueError):
+        redirect_steps(steps, dirs[:, :2], 10.0)
+
+
+@pytest.mark.parametrize("bad", [0.0, -5.0, 180.5, float("nan")])
+def test_a_bad_direction_gate_is_a_one_line_error(bad):
+    with pytest.raises(InputError, match="fallback.max_direction_deg must lie in"):
+        RotationFallbackConfig(max_direction_deg=bad)
 
 
 def test_the_combines_weights_move_each_reading_part_of_the_way():
@@ -276,7 +316,7 @@ def test_run_takes_the_baselines_rotations_where_the_gate_opens(drive, tmp_path)
     assert summary["tracked_pairs"] == 0  # the fast mode: nothing faces a surface that near, nothing is tracked
     np.testing.assert_array_equal(shut, plain)  # a gate that never opens changes nothing without a blend
     every, summary = _run(drive, tmp_path / "every", "--set", "fallback.near_m=1e9", "--set", "fallback.min_yaw_deg=0",
-                          "--length-blend", "0")
+                          "--set", "fallback.max_direction_deg=0.000001", "--length-blend", "0")
     read = len(plain) - 1 - summary["tracker_failed_pairs"] - summary["tracker_static_pairs"]
     assert summary["tracked_pairs"] == len(plain) - 1 and summary["rotation_fallback_pairs"] == read == len(plain) - 1
     assert cli(["baseline", "--data", str(d / "world"), "--seq", "00", "--out", str(tmp_path / "bl"), "--scale", "gt",
@@ -284,7 +324,12 @@ def test_run_takes_the_baselines_rotations_where_the_gate_opens(drive, tmp_path)
     classical = read_kitti_poses(tmp_path / "bl" / "00.txt")
     np.testing.assert_allclose(relative_poses(every)[:, :3, :3], relative_poses(classical)[:, :3, :3], atol=1e-6)
     np.testing.assert_allclose(np.linalg.norm(relative_poses(every)[:, :3, 3], axis=1),
-                               np.linalg.norm(relative_poses(plain)[:, :3, 3], axis=1), atol=1e-6)  # AD-VO's steps kept
+                               np.linalg.norm(relative_poses(plain)[:, :3, 3], axis=1), atol=1e-6)  # AD-VO's lengths kept
+    unit = lambda m: m[:, :3, 3] / np.linalg.norm(m[:, :3, 3], axis=1, keepdims=True)
+    assert summary["redirected_pairs"] == read  # the direction gate shut tight: every read step the tracker's way
+    # the combine reads the tracker's unit step carried to camera 0; the baseline's metric one differs in direction by
+    # the lever arm of camera c's offset through the turn, (R - I) t / length: below 1e-4 on this drive
+    np.testing.assert_allclose(unit(relative_poses(every)), unit(relative_poses(classical)), atol=1e-4)
     # the gate shut, the default blend: each rotation halfway between the net's and the baseline's (flag beats file)
     halfway, summary = _run(drive, tmp_path / "half", "--config", str(closed), "--rotation-blend", "0.5")
     assert summary["rotation_fallback_pairs"] == 0 and summary["rotation_blended_pairs"] == len(plain) - 1
@@ -296,11 +341,11 @@ def test_run_takes_the_baselines_rotations_where_the_gate_opens(drive, tmp_path)
     assert ground["camera_height"] > 0 and ground["camera_height_source"]
     assert saved["rotation_fallback"] == "classical" and saved["fallback"] == {"near_m": 1e9, "min_yaw_deg": 0.0,
                                                                                "blend": 0.5, "length_blend": 0.0,
-                                                                               "scale_source": "road"}
+                                                                               "max_direction_deg": 1e-6, "scale_source": "road"}
 
 
 def test_run_blends_step_lengths_toward_the_baselines_metric_ones(drive, tmp_path):
-    """The gate shut and no rotation blend: ``--length-blend 1`` gives AD-VO's rotations and directions of travel at
+    """The gates shut and no rotation blend: ``--length-blend 1`` gives AD-VO's rotations and directions of travel at
     the step lengths of `advo baseline --scale disparity` on the run's own cache (the same tracker and the same
     points against the same depth), and the default 0.5 their mean with AD-VO's lengths."""
     from advo.pipeline.cli import main as cli
@@ -309,7 +354,7 @@ def test_run_blends_step_lengths_toward_the_baselines_metric_ones(drive, tmp_pat
     d, _, _ = drive
     plain, _ = _run(drive, tmp_path / "plain", "--rotation-fallback", "none")
     closed = tmp_path / "closed.yaml"
-    closed.write_text(yaml.safe_dump({"fallback": {"near_m": 1e-6, "blend": 0.0}}))
+    closed.write_text(yaml.safe_dump({"fallback": {"near_m": 1e-6, "blend": 0.0, "max_direction_deg": 180.0}}))
     whole, summary = _run(drive, tmp_path / "whole", "--config", str(closed), "--length-blend", "1")
     assert summary["rotation_blended_pairs"] == 0 and summary["length_blended_pairs"] == len(plain) - 1
     assert cli(["baseline", "--data", str(d / "world"), "--seq", "00", "--out", str(tmp_path / "bl"), "--config",

@@ -7,7 +7,9 @@ have the most parallax, so the essential matrix reads the turn well there. So a 
 rotation whole where the surface its camera faces at t-1 is nearer than ``near_m`` and the classical estimate turns
 by at least ``min_yaw_deg``; every other pair the tracker reads has AD-VO's rotation moved ``blend`` of the way
 toward the classical one and its step length ``length_blend`` of the way toward the tracker's metric one on the
-cached depth (AD-VO's direction of travel kept): two readings with partly independent errors, averaged. With
+cached depth: two readings with partly independent errors, averaged. AD-VO's direction of travel is kept unless it
+lies more than ``max_direction_deg`` from the tracker's: out of its training domain the net errs in direction by
+large angles (even backwards), which the epipolar geometry and its cheirality do not. With
 ``scale_source`` "road" the whole trajectory's scale then follows the road plane's (the camera's height over the
 road, as ``advo baseline --scale ground``): a depth net's scale error is slow and bound to the scene, the road's
 noise is per pair, so a running median of their ratio carries one onto the other. The summary reports the median
@@ -102,11 +104,13 @@ def classical_fallback(poses: np.ndarray, frames, disparity, *, K: np.ndarray, T
     counts.update(scales)
     log.info("rotation fallback: tracked %d of %d frames in %d span(s) (%d pairs failed, %d stood still); %d pairs "
              "took the classical rotation (facing < %.1f m, |yaw| >= %.2f deg), %d were blended %.2f of the way toward "
-             "it; %d step lengths were blended %.2f of the way toward the metric classical one",
+             "it; %d took the tracker's direction (AD-VO's > %.0f deg off); %d step lengths were blended %.2f of the way "
+             "toward the metric classical one",
              sum(b - a for a, b in spans), n, len(spans), counts["tracker_failed_pairs"], counts["tracker_static_pairs"],
              counts["rotation_fallback_pairs"], conf.near_m, conf.min_yaw_deg, counts["rotation_blended_pairs"],
-             conf.blend, counts["length_blended_pairs"], conf.length_blend)
-    changed = (counts["rotation_fallback_pairs"] + counts["rotation_blended_pairs"] + counts["length_blended_pairs"]
+             conf.blend, counts["redirected_pairs"], conf.max_direction_deg, counts["length_blended_pairs"], conf.length_blend)
+    changed = (counts["rotation_fallback_pairs"] + counts["rotation_blended_pairs"] + counts["redirected_pairs"]
+               + counts["length_blended_pairs"]
                + counts.get("road_calibrated_pairs", 0))
     if not changed:
         return poses.copy(), counts  # nothing changed: AD-VO's trajectory, not re-chained

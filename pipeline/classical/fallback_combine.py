@@ -4,7 +4,8 @@ Arrays in, motions and counts out; nothing here tracks, reads depth or chains po
 does). A pair the tracker read (status "ok") takes the classical rotation whole where the gate opens
 (`fallback_mask`), else AD-VO's rotation moved ``blend`` of the way toward it (`blend_rotations`); its step keeps
 AD-VO's direction of travel, its length moved ``length_blend`` of the way toward the metric one where there is one
-(`blend_lengths`). Every other pair keeps AD-VO's motion.
+(`blend_lengths`), and its direction is the tracker's where AD-VO's lies more than ``max_direction_deg`` from it
+(`redirect_steps`). Every other pair keeps AD-VO's motion.
 """
 from __future__ import annotations
 
@@ -54,6 +55,22 @@ def blend_lengths(steps: np.ndarray, lengths: np.ndarray, weight: float) -> np.n
     return out
 
 
+def redirect_steps(steps: np.ndarray, directions: np.ndarray, max_deg: float) -> tuple[np.ndarray, np.ndarray]:
+    """Steps (N, 3) whose direction lies more than ``max_deg`` from ``directions`` (N, 3) (NaN rows: none) turned onto
+    them, their lengths kept; and the (N,) mask of those turned. A step that does not move is kept."""
+    steps, directions = np.asarray(steps, dtype=np.float64), np.asarray(directions, dtype=np.float64)
+    if steps.ndim != 2 or steps.shape[1] != 3 or directions.shape != steps.shape:
+        raise ValueError(f"redirect_steps: expected two (N, 3) arrays, got {steps.shape} and {directions.shape}")
+    own, ref = np.linalg.norm(steps, axis=1), np.linalg.norm(directions, axis=1)
+    use = (own > 1e-12) & np.isfinite(ref) & (ref > 1e-12)
+    cos = np.full(len(steps), 1.0)
+    cos[use] = np.einsum("ij,ij->i", steps[use], directions[use]) / (own[use] * ref[use])
+    turn = use & (cos < np.cos(np.radians(max_deg)))
+    out = steps.copy()
+    out[turn] = directions[turn] * (own[turn] / ref[turn])[:, None]
+    return out, turn
+
+
 def road_calibration(own: np.ndarray, road: np.ndarray, window: int, min_pairs: int) -> np.ndarray:
     """Scale factors (N,) that carry the step lengths ``own`` (N,) onto the road's ``road`` (N,) (NaN: the road was not
     seen): each the median of road / own over the pairs within ``window`` // 2 of it that have both; the drive's
@@ -83,7 +100,8 @@ def combine_motions(advo: np.ndarray, classical: np.ndarray, status: np.ndarray,
     advo (N-1, 4, 4): AD-VO's motion of each pair (t-1, t); classical (N-1, 4, 4): the tracker's (only those with
     status "ok" are read); status (N-1,) of `STATUSES`; lengths (N-1,): the metric step length of each pair (NaN:
     none); facing_m (N,): the facing depth of every frame. Returns the combined motions (N-1, 4, 4) and the counts
-    ``rotation_fallback_pairs`` (classical rotation whole), ``rotation_blended_pairs``, ``length_blended_pairs``,
+    ``rotation_fallback_pairs`` (classical rotation whole), ``rotation_blended_pairs``, ``redirected_pairs`` (the
+    tracker's direction of travel), ``length_blended_pairs``,
     ``tracked_pairs``, ``tracker_failed_pairs``, ``tracker_static_pairs`` (standing still: nothing to read).
     """
     advo, classical = np.asarray(advo, dtype=np.float64), np.asarray(classical, dtype=np.float64)
@@ -104,12 +122,13 @@ def combine_motions(advo: np.ndarray, classical: np.ndarray, status: np.ndarray,
     R = np.where(gated[:, None, None], classical[:, :3, :3], advo[:, :3, :3])
     if blended.any():
         R[blended] = blend_rotations(advo[blended, :3, :3], classical[blended, :3, :3], conf.blend)
-    t = advo[:, :3, 3].copy()
+    t, redirected = redirect_steps(advo[:, :3, 3], np.where(read[:, None], classical[:, :3, 3], np.nan), conf.max_direction_deg)
     if relength.any():
         t = blend_lengths(t, np.where(relength, lengths, np.nan), conf.length_blend)
     out = np.tile(np.eye(4), (n, 1, 1))
     out[:, :3, :3], out[:, :3, 3] = R, t
     counts = {"rotation_fallback_pairs": int(gated.sum()), "rotation_blended_pairs": int(blended.sum()),
+              "redirected_pairs": int(redirected.sum()),
               "length_blended_pairs": int(relength.sum()), "tracked_pairs": int((status != "untracked").sum()),
               "tracker_failed_pairs": int((status == "failed").sum()), "tracker_static_pairs": int((status == "static").sum())}
     return out, counts

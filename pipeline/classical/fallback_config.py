@@ -1,7 +1,8 @@
 """Settings of the classical fallback of `advo run` (`advo.pipeline.classical.fallback`): one frozen config.
 
 The gate (``near_m``, ``min_yaw_deg``) says which pairs take the classical rotation whole; ``blend`` and
-``length_blend`` say how far every other read pair's rotation and step length move toward the tracker's. The
+``length_blend`` say how far every other read pair's rotation and step length move toward the tracker's;
+``max_direction_deg`` which read pairs take the tracker's direction of travel. The
 tracker's own settings are `advo baseline`'s (`RotationFallbackConfig.tracker`), derived here and nowhere else.
 """
 from __future__ import annotations
@@ -26,6 +27,10 @@ class RotationFallbackConfig:
     # each read pair's step length (AD-VO's direction kept) moved this far toward the metric length of the
     # tracker's triangulated points on the run's cached depth; 0 = AD-VO's lengths
     length_blend: float = 0.5
+    # each read pair whose AD-VO direction of travel lies more than this far from the tracker's takes the tracker's
+    # (AD-VO's length kept): a net out of its domain errs in direction by large angles, even backwards, while the
+    # epipolar direction and its cheirality hold; 180 = AD-VO's directions always
+    max_direction_deg: float = 10.0
     # the trajectory's metric scale: "depth" (the cached depth's; the blend moves each read step's length toward
     # the tracker's points on it) or "road" (that, then the whole trajectory's scale carried onto the road plane's
     # and the camera's height by a running median of their ratio: `fallback_combine.road_calibration`); road is the
@@ -37,6 +42,8 @@ class RotationFallbackConfig:
         check_ranges(self, {"near_m": ">0", "min_yaw_deg": ">=0"}, "fallback.")
         if self.scale_source not in SCALE_SOURCES:
             raise InputError(f"fallback.scale_source must be one of {', '.join(SCALE_SOURCES)}, got {self.scale_source!r}")
+        if not 0.0 < self.max_direction_deg <= 180.0:  # also refuses NaN
+            raise InputError(f"fallback.max_direction_deg must lie in (0, 180], got {self.max_direction_deg}")
         for key in ("blend", "length_blend"):
             if not 0.0 <= getattr(self, key) <= 1.0:  # also refuses NaN
                 raise InputError(f"fallback.{key} must lie in [0, 1], got {getattr(self, key)}")

@@ -50,13 +50,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="classical (default): combine AD-VO with the classical two-view tracker: in turns in front "
                              "of a near surface (fallback.near_m, fallback.min_yaw_deg), where a disparity-only net reads "
                              "least, take the classical rotation, and blend every other pair the tracker reads by "
-                             "--rotation-blend and --length-blend. none: AD-VO alone (the paper's method)")
+                             "--rotation-blend and --length-blend; a step whose direction lies far from the tracker's "
+                             "(fallback.max_direction_deg) takes the tracker's. none: AD-VO alone (the paper's method)")
     parser.add_argument("--rotation-blend", type=float, metavar="W", default=None,
                         help="every pair the tracker reads, outside those turns, takes AD-VO's rotation moved W of the "
                              "way (geodesic) toward the classical one (default 0.5; W in [0, 1]). With --length-blend 0 "
                              "too, the tracker runs only over the near-surface turns (the fast mode)")
     parser.add_argument("--length-blend", type=float, metavar="W", default=None,
-                        help="every pair the tracker reads keeps AD-VO's direction of travel, its step length moved W of "
+                        help="every pair the tracker reads has its step length moved W of "
                              "the way toward the metric length of the tracker's points on the cached depth (default 0.5; "
                              "W in [0, 1]; pairs with too few such points keep AD-VO's length)")
     parser.add_argument("--mesh", action="store_const", const=True, default=None, help="also write a TSDF mesh (mesh.ply)")

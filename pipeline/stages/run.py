@@ -9,8 +9,8 @@ Writes under ``out`` (`advo.pipeline.stages.run_outputs`): ``trajectory.txt`` (K
 ``cache/`` (reused by a later run with the same depth checkpoint and the same input; a sequence cached from another
 input, by its fingerprint, is recomputed). With ``rotation_fallback="classical"`` (the default) AD-VO's motions are
 combined with the classical tracker's (`advo.pipeline.classical.fallback`), and ``summary.json`` counts what the
-fallback did (``rotation_fallback_pairs``, ``rotation_blended_pairs``, ``length_blended_pairs``, ``tracked_pairs``,
-``tracker_failed_pairs``, ``tracker_static_pairs``: `advo.pipeline.classical.fallback_combine.combine_motions`);
+fallback did (``rotation_fallback_pairs``, ``rotation_blended_pairs``, ``redirected_pairs``, ``length_blended_pairs``,
+``tracked_pairs``, ``tracker_failed_pairs``, ``tracker_static_pairs``: `advo.pipeline.classical.fallback_combine.combine_motions`);
 ``"none"`` keeps AD-VO's alone (the paper's method).
 """
 from __future__ import annotations
