@@ -119,6 +119,25 @@ def test_path_queries():
     assert rev[(q.s > s_turn + 80) & (q.s < s_turn + 150)].all()  # the way back re-drives it
 
 
+def test_the_road_lies_the_camera_height_below_the_camera_on_a_hill_and_never_less():
+    """A drive climbing a 9 % grade at 1.1 m per frame: the road lies the camera's height below every camera (to
+    the 1 cm ordering bias), not a sample's step of the grade lower (the camera then rode 10 cm high over the
+    road, and the road-plane scale read its steps 6 % short). A car standing while its ground truth drifts up
+    10 cm: the road is at least the camera's height below each of those cameras."""
+    n = 150
+    climb = np.tile(np.eye(4), (n, 1, 1))
+    climb[:, 2, 3] = 1.1 * np.arange(n)
+    climb[:, 1, 3] = -0.09 * climb[:, 2, 3]  # y down: climbing
+    gap = RoadPath(climb).height_gap
+    assert np.all(np.abs(gap - CAMERA_HEIGHT) < 0.011), (gap.min(), gap.max())
+    drift = np.tile(np.eye(4), (n, 1, 1))
+    drift[:, 2, 3] = np.concatenate([np.arange(50.0), np.full(50, 50.0), 50.0 + np.arange(1.0, 51.0)])
+    drift[50:100, 1, 3] = -np.linspace(0.0, 0.1, 50)  # standing, the ground truth climbs 10 cm
+    drift[100:, 1, 3] = -0.1
+    gap = RoadPath(drift).height_gap
+    assert gap.min() >= CAMERA_HEIGHT - 1e-9 and gap[99] == pytest.approx(CAMERA_HEIGHT + 0.1, abs=0.011)  # the highest one
+
+
 def test_procedural_drive_is_kitti_like():
     P = generate_drive(1500, np.random.default_rng(3))
     np.testing.assert_allclose(P[0], np.eye(4), atol=1e-12)

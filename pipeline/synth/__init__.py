@@ -34,6 +34,9 @@ __all__ = ["SynthConfig", "main", "Session"]
 PROCEDURAL_FRAMES = 200  # frames of a procedural drive when --frames is not given
 AUTO_SINGLE = 40  # fewer frames than this render in-process (worker start-up would cost more)
 SHADOW_SUN = 0.5  # with shadows on, the sun casts them when brighter than this (not under overcast skies)
+# bumped when the same settings render another world, so stamped renders (tools/) are made again;
+# 2: the road on a grade lies the camera's height below it, not a few cm lower (2026-12-24)
+WORLD_REVISION = 2
 
 
 @dataclass(frozen=True)

@@ -6,7 +6,7 @@ road (or within a lateral band) of some part of the drive?" (optionally: of the 
 of ``s``, crossing or parallel, with the point inside a car's volume there), which keeps every pass
 of a looping drive clear: KITTI drives cross and re-drive their own streets.
 
-Road height: the camera height (`CAMERA_HEIGHT`, or a scene family's) below the camera, except
+Road height: the camera height (`CAMERA_HEIGHT`, or a scene family's) below the camera (on a grade too), except
 where that cannot hold for one static road: at least that far below every camera over a sample,
 shared by passes that meet (nearest partner within `MERGE` m), at most `MAX_GRADE` steep; all of
 which only ever lowers the road, so a camera is sometimes higher above it (`RoadPath.height_gap`,
@@ -86,11 +86,16 @@ class RoadPath:
         # differs by up to 7 m between visits of one street), at most MAX_GRADE steep (08 starts with
         # a 15 m "climb" in 30 m with a level camera, a GPS altitude artefact). All of it only ever
         # lowers the road, so a camera is never less than camera_height above it, sometimes more.
-        near = np.clip(np.round((frame_s - s[0]) / STEP).astype(np.int64), 0, len(s) - 1)
-        for off in (-1, 0, 1):
-            np.maximum.at(road_y, np.clip(near + off, 0, len(s) - 1), cam[:, 1] + camera_height)
-        p[:, 1] = _reconciled(road_y, p[:, [0, 2]], s)
-        self.height_gap = p[near, 1] - cam[:, 1]  # (N,) camera height above the road at each frame
+        # where a camera would ride less than camera_height over the road between two samples (several heights at
+        # one place), both samples are lowered by that much; on a grade the road stays exactly that far below
+        # (lowering to a neighbouring sample's camera would sink it by grade x STEP, a few cm on a hill)
+        after_k = np.clip(np.searchsorted(s, frame_s, side="right"), 1, len(s) - 1)
+        short = np.maximum(cam[:, 1] + camera_height - np.interp(frame_s, s, road_y), 0.0)
+        lower = np.zeros(len(s))
+        np.maximum.at(lower, after_k - 1, short)
+        np.maximum.at(lower, after_k, short)
+        p[:, 1] = _reconciled(road_y + lower, p[:, [0, 2]], s)
+        self.height_gap = np.interp(frame_s, s, p[:, 1]) - cam[:, 1]  # (N,) camera height above the road at each frame
         p[:, 1] += BIAS_M * (s - s[0]) / max(s[-1] - s[0], 1e-9)
         t = np.gradient(p, axis=0)
         t[:, 1] = 0.0
