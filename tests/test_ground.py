@@ -158,33 +158,46 @@ def test_the_scale_ratio_hand_worked():
     assert scale_ratio(np.array([2.0, np.nan]), np.array([np.nan, np.nan])) is None
 
 
-def test_the_runs_scale_source_and_its_report():
+def test_the_pairs_whose_road_the_run_reads():
+    """Of the read pairs: every ROAD_EVERY-th with the road's scale, every RATIO_EVERY-th with the depth's (the
+    summary's ratio), none with the depth's and no camera height; hand-worked on eight pairs, one of them unread."""
+    from advo.pipeline.classical import fallback
+    from advo.pipeline.classical.fallback_config import RotationFallbackConfig
+
+    assert (fallback.ROAD_EVERY, fallback.RATIO_EVERY) == (3, 10)
+    wanted = np.array([True, False, True, True, True, True, True, True])  # read pairs 0, 2, 3, 4, 5, 6, 7
+    ground = GroundConfig(camera_height=HEIGHT)
+    assert np.flatnonzero(fallback.road_pairs(wanted, RotationFallbackConfig(ground=ground))).tolist() == [0, 4, 7]
+    depth = RotationFallbackConfig(scale_source="depth", ground=ground)
+    assert np.flatnonzero(fallback.road_pairs(wanted, depth)).tolist() == [0]
+    assert not fallback.road_pairs(wanted, RotationFallbackConfig(scale_source="depth")).any()
+
+
+def test_the_runs_road_and_its_report(monkeypatch):
     from advo.pipeline.classical import fallback
     from advo.pipeline.classical.fallback_config import RotationFallbackConfig
 
     frames, steps = _drive()
     depth = np.array([0.9, 1.1])  # the depth net's lengths, 1.125 and 1.1 times short of the road's
-    wanted = np.array([True, True])
     assert RotationFallbackConfig().scale_source == "road"  # the default (docs/experiments.md)
-    own_scale = RotationFallbackConfig(scale_source="depth")
-    assert fallback._scale_source(depth, frames, steps, wanted, K, np.eye(4), own_scale) == (depth, {})
     ground = GroundConfig(camera_height=HEIGHT, camera_height_source="test", window=1)
-    lengths, report = fallback._scale_source(depth, frames, steps, wanted, K, np.eye(4), RotationFallbackConfig(ground=ground))
-    np.testing.assert_array_equal(lengths, depth)  # the blend moves toward the depth's; the road rescales after it
-    road = report["road_lengths"]
-    np.testing.assert_allclose(road, [0.8, 1.0], rtol=0.01)
+    conf = RotationFallbackConfig(ground=ground)
+    lengths, confidence = fallback.read_road(frames, steps, K, np.eye(4), conf)  # every third read pair: pair 0
+    assert lengths[0] == pytest.approx(0.8, rel=0.01) and np.isnan(lengths[1]) and confidence[1] == 0
+    monkeypatch.setattr(fallback, "ROAD_EVERY", 1)
+    road = fallback.read_road(frames, steps, K, np.eye(4), conf)
+    np.testing.assert_allclose(road[0], [0.8, 1.0], rtol=0.01)
+    report = fallback._road_report(depth, road, conf)
     assert report["road_seen_pairs"] == 2 and report["camera_height_source"] == "test"
-    assert report["ground_to_depth_scale_median"] == pytest.approx(np.median(road / depth))
-    kept, report = fallback._scale_source(depth, frames, steps, wanted, K, np.eye(4),  # the road on pair 0 only
-                                          RotationFallbackConfig(scale_source="depth", ground=ground))
-    np.testing.assert_array_equal(kept, depth)
-    assert "road_lengths" not in report
-    assert report["road_seen_pairs"] == 1 and report["ground_to_depth_scale_median"] == pytest.approx(road[0] / 0.9)
+    assert report["ground_to_depth_scale_median"] == pytest.approx(np.median(road[0] / depth))
+    assert fallback._road_report(depth, road, RotationFallbackConfig(scale_source="depth")) == {}  # no height: no road
+    steps[0] = Step(steps[0].R, steps[0].t, "failed")  # a pair the tracker failed on is never read
+    assert np.isnan(fallback.read_road(frames, steps, K, np.eye(4), conf)[0][0])
     for retired in ("ground", "combined", "lidar"):
         with pytest.raises(InputError, match="scale_source"):
             RotationFallbackConfig(scale_source=retired)
     with pytest.raises(InputError, match="camera's height"):
-        fallback._scale_source(depth, frames, steps, wanted, K, np.eye(4), RotationFallbackConfig())
+        fallback.read_road(frames, steps, K, np.eye(4), RotationFallbackConfig())
 
 
 def test_the_matcher_reads_more_points_than_remap_takes_in_one_row():

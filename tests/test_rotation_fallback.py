@@ -482,18 +482,19 @@ def test_background_steps_are_the_trackers_own_and_stop_when_cancelled():
 
 def test_the_worker_starts_only_when_every_pair_is_tracked(monkeypatch):
     """The run starts the worker thread exactly when `spans_to_track` knows, before any depth, that every pair is
-    tracked: a blend on; not in the fast mode, nor with the fallback off."""
+    tracked: a blend on; not in the fast mode, nor with the fallback off. The road is read in the worker too exactly
+    when the length blend is on (the pairs it reads)."""
     from types import SimpleNamespace
 
     from advo.pipeline.classical import background
     from advo.pipeline.stages import run
     from advo.pipeline.stages.run import RunConfig
 
-    started = []
-    monkeypatch.setattr(background, "BackgroundSteps", lambda frames, K, conf: started.append(conf)
-                        or SimpleNamespace(cancel=lambda: None))
+    started, roads = [], []
+    monkeypatch.setattr(background, "BackgroundSteps", lambda frames, K, conf, then: started.append(conf)
+                        or roads.append(then is not None) or SimpleNamespace(cancel=lambda: None))
     class FiveFrames:
-        calib = SimpleNamespace(K=lambda cam: np.eye(3))
+        calib = SimpleNamespace(K=lambda cam: np.eye(3), T_cam_cam0=lambda cam: np.eye(4))
 
         def __len__(self):
             return 5
@@ -506,3 +507,18 @@ def test_the_worker_starts_only_when_every_pair_is_tracked(monkeypatch):
     with run._background_tracking(RunConfig(input="x", rotation_fallback="none"), seq, 2) as tracking:
         assert tracking is None
     assert started == [RotationFallbackConfig().tracker] * 3  # the one tracker config the fallback derives
+    assert roads == [True, True, False]
+
+
+def test_the_road_read_in_the_worker_is_the_road_read_after_it(drive, tmp_path, monkeypatch):
+    """The run reads the road in the tracker's worker thread, beside the depth net; without that pass the fallback
+    reads it itself, on the same steps: the same trajectory and the same report."""
+    from advo.pipeline.classical import background
+
+    beside, summary = _run(drive, tmp_path / "beside")
+    made = background.BackgroundSteps
+    monkeypatch.setattr(background, "BackgroundSteps", lambda *a, then=None, **kw: made(*a, **kw))
+    after, again = _run(drive, tmp_path / "after")
+    np.testing.assert_array_equal(beside, after)
+    keys = ("road_seen_pairs", "ground_to_depth_scale_median", "camera_height_m", "length_blended_pairs")
+    assert summary["road_seen_pairs"] > 0 and {k: summary[k] for k in keys} == {k: again[k] for k in keys}

@@ -46,19 +46,21 @@ class BackgroundSteps:
     ``frames`` (N lazy frames of one camera) with intrinsics K (3, 3), started in a worker thread when made.
     `steps` waits for the N-1 Steps (and raises what the worker raised), `raise_if_failed` raises a failure already
     seen without waiting, `cancel` stops the worker at its next frame and waits for it; ``seconds`` is the worker's
-    own time."""
+    own time. ``then(frames, steps)``, when given, runs in the worker after the steps (the road's pass), its result
+    in `then_result`."""
 
     def __init__(self, frames, K: np.ndarray, conf: ClassicalVOConfig, name: str = "advo-classical-tracking",
-                 estimate=None):
+                 estimate=None, then=None):
         self.stop = threading.Event()
         self.seconds = 0.0
         self._result: list | None = None
+        self.then_result = None
         self._error: BaseException | None = None
-        self._thread = threading.Thread(target=self._work, args=(CancellableFrames(frames, self.stop), K, conf, estimate),
+        self._thread = threading.Thread(target=self._work, args=(CancellableFrames(frames, self.stop), K, conf, estimate, then),
                                         name=name, daemon=True)
         self._thread.start()
 
-    def _work(self, frames, K, conf, estimate) -> None:
+    def _work(self, frames, K, conf, estimate, then) -> None:
         from advo.pipeline.classical import odometry
 
         import cv2
@@ -67,7 +69,10 @@ class BackgroundSteps:
             cv2.setNumThreads(TRACKER_OPENCV_THREADS)  # process-wide; the caller's `opencv_threads` restores it
         t0 = time.perf_counter()
         try:
-            self._result = (estimate or odometry.estimate_steps)(frames, K, conf, progress=False)
+            result = (estimate or odometry.estimate_steps)(frames, K, conf, progress=False)
+            if then is not None:
+                self.then_result = then(frames, result)
+            self._result = result
         except _Cancelled:
             pass
         except BaseException as e:  # handed to the caller of steps()

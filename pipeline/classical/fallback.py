@@ -44,43 +44,55 @@ RATIO_EVERY = 10  # with the depth's lengths blended, every this-many-th read pa
 # scale error changes with the scene), from at least this many pairs that saw it
 CALIBRATION_PAIRS = 301
 CALIBRATION_MIN_PAIRS = 15
+# and the road is read on every this-many-th read pair: the calibration is a median of a slow ratio, which a third
+# of the pairs carry as well as all of them, at a third of the road's cost (two plane fits per pair)
+ROAD_EVERY = 3
 
 
-def _scale_source(depth: np.ndarray, frames, steps: list[Step | None], wanted: np.ndarray, K: np.ndarray,
-                  T_cam_cam0: np.ndarray, conf: RotationFallbackConfig) -> tuple[np.ndarray, dict]:
-    """The metric lengths (N-1,) the length blend moves toward (the depth's, either source) and what the summary
-    reports: the camera height, its source, the median ratio of the road's lengths over the depth's (from every
-    `RATIO_EVERY`-th read pair with ``depth``, from every read pair with ``road``) and, with ``road``, the road's
-    lengths themselves (``road_lengths``, for `road_calibration`). Nothing is computed when no length is blended,
-    or, with ``depth``, without a camera height."""
-    g = conf.ground
-    if not wanted.any() or (conf.scale_source == "depth" and g.camera_height is None):
-        return depth, {}
-    if g.camera_height is None:
+def road_pairs(wanted: np.ndarray, conf: RotationFallbackConfig) -> np.ndarray:
+    """(N-1,) bool: the pairs whose road the run reads, of the read pairs ``wanted`` (N-1,) that the length blend
+    moves: every `ROAD_EVERY`-th with ``scale_source`` "road", every `RATIO_EVERY`-th with "depth" (the summary's
+    ratio only); none without a camera height with "depth"."""
+    pairs = np.zeros(len(wanted), bool)
+    if conf.scale_source == "depth" and conf.ground.camera_height is None:
+        return pairs
+    pairs[np.flatnonzero(wanted)[::ROAD_EVERY if conf.scale_source == "road" else RATIO_EVERY]] = True
+    return pairs
+
+
+def read_road(frames, steps: list[Step | None], K: np.ndarray, T_cam_cam0: np.ndarray,
+              conf: RotationFallbackConfig) -> tuple[np.ndarray, np.ndarray]:
+    """The road's metric step lengths and confidences (N-1,) on `road_pairs` of the pairs whose step is "ok" (NaN and
+    0 elsewhere; `fallback_tracking.ground_lengths`). The same from the run's worker thread (on the whole drive's
+    steps, beside the depth net) as here."""
+    if conf.ground.camera_height is None and conf.scale_source != "depth":
         raise InputError(f"fallback.scale_source {conf.scale_source!r} needs the camera's height (fallback.ground.camera_height)")
-    pairs = wanted.copy()
-    if conf.scale_source == "depth":  # the road only for the summary's ratio: a sample of the pairs
-        read = np.flatnonzero(wanted)
-        pairs[:] = False
-        pairs[read[::RATIO_EVERY]] = True
-    road, confidence = ground_lengths(frames, steps, pairs, K, T_cam_cam0, g)
-    report = {"scale_source": conf.scale_source, "camera_height_m": g.camera_height, "camera_height_source": g.camera_height_source,
-              "road_seen_pairs": int((confidence > 0).sum()), "ground_to_depth_scale_median": scale_ratio(depth, road)}
-    if conf.scale_source == "road":
-        report["road_lengths"] = road
-    return depth, report
+    wanted = np.array([s is not None and s.status == "ok" for s in steps]) if conf.length_blend > 0 else np.zeros(len(steps), bool)
+    return ground_lengths(frames, steps, road_pairs(wanted, conf), K, T_cam_cam0, conf.ground)
+
+
+def _road_report(depth: np.ndarray, road: tuple[np.ndarray, np.ndarray], conf: RotationFallbackConfig) -> dict:
+    """What the summary reports of the road: the camera height, its source, the pairs that saw the road and the
+    median ratio of the road's lengths over the depth's; nothing with ``depth`` and no camera height (no road read)."""
+    lengths, confidence = road
+    g = conf.ground
+    if conf.scale_source == "depth" and g.camera_height is None:
+        return {}
+    return {"scale_source": conf.scale_source, "camera_height_m": g.camera_height, "camera_height_source": g.camera_height_source,
+            "road_seen_pairs": int((confidence > 0).sum()), "ground_to_depth_scale_median": scale_ratio(depth, lengths)}
 
 
 def classical_fallback(poses: np.ndarray, frames, disparity, *, K: np.ndarray, T_cam_cam0: np.ndarray,
                        image_size: tuple[int, int], fx_over_width: float, baseline: float, conf: RotationFallbackConfig,
-                       whole_drive: list[Step] | None = None) -> tuple[np.ndarray, dict]:
-    """AD-VO's poses (N, 4, 4) T_w_cam0 with the classical fallback, and its counts (`combine_motions`) with the scale
-    source's report (`_scale_source`).
+                       whole_drive: list[Step] | None = None,
+                       road: tuple[np.ndarray, np.ndarray] | None = None) -> tuple[np.ndarray, dict]:
+    """AD-VO's poses (N, 4, 4) T_w_cam0 with the classical fallback, and its counts (`combine_motions`) with the road's
+    report (`_road_report`).
 
     frames: the N lazy frames of the camera c the disparity belongs to, with intrinsics K (3, 3), extrinsic
     T_cam_cam0 (4, 4) and size image_size (W, H); disparity: N lazy maps (fraction of width) of that camera, whose
     metric depth is fx_over_width * baseline / disparity. ``whole_drive``: the tracker's N-1 steps over every frame
-    (with ``conf.tracker``), when already computed.
+    (with ``conf.tracker``), when already computed; ``road``: `read_road` of those steps, when already read.
     """
     poses = np.asarray(poses, dtype=np.float64)
     n = len(poses)
@@ -93,11 +105,12 @@ def classical_fallback(poses: np.ndarray, frames, disparity, *, K: np.ndarray, T
     wanted = status == "ok" if conf.length_blend > 0 else np.zeros(n - 1, bool)
     lengths = metric_lengths(steps, wanted, MetricDepths(disparity, fx_over_width, baseline), image_size, T_cam_cam0,
                              conf.tracker)
-    lengths, scales = _scale_source(lengths, frames, steps, wanted, K, T_cam_cam0, conf)
+    if road is None or whole_drive is None:  # read here unless the worker read it on these very steps
+        road = read_road(frames, steps, K, T_cam_cam0, conf) if wanted.any() else (np.full(n - 1, np.nan), np.zeros(n - 1))
+    scales = _road_report(lengths, road, conf) if wanted.any() else {}
     motions, counts = combine_motions(relative_poses(poses), classical, status, lengths, facing, conf)
-    road = scales.pop("road_lengths", None)
-    if road is not None:  # scale_source "road": the combined steps' scale carried onto the road's
-        factors = road_calibration(np.linalg.norm(motions[:, :3, 3], axis=1), road, CALIBRATION_PAIRS, CALIBRATION_MIN_PAIRS)
+    if conf.scale_source == "road" and wanted.any():  # the combined steps' scale carried onto the road's
+        factors = road_calibration(np.linalg.norm(motions[:, :3, 3], axis=1), road[0], CALIBRATION_PAIRS, CALIBRATION_MIN_PAIRS)
         motions[:, :3, 3] *= factors[:, None]
         scales["road_calibration_median"] = float(np.median(factors))
         scales["road_calibrated_pairs"] = int((factors != 1.0).sum())

@@ -19,6 +19,7 @@ import logging
 import os
 import time
 from contextlib import contextmanager
+from functools import partial
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -32,7 +33,7 @@ from advo.pipeline.cache import CacheConfig, DisparityCache
 from advo.pipeline.cache import main as cache_main
 from advo.pipeline.cache.provenance import warn_mismatches
 from advo.pipeline.classical import background
-from advo.pipeline.classical.fallback import classical_fallback
+from advo.pipeline.classical.fallback import classical_fallback, read_road
 from advo.pipeline.classical.fallback_config import RotationFallbackConfig
 from advo.pipeline.classical.fallback_tracking import spans_to_track
 from advo.pipeline.cloud.config import CloudConfig
@@ -168,7 +169,8 @@ def main(conf: RunConfig) -> Path:
             whole_drive = tracking.steps() if tracking is not None else None  # waits for the worker thread
             poses, counts = classical_fallback(poses, frames, disparity, K=calib.K(cam), T_cam_cam0=calib.T_cam_cam0(cam),
                                                image_size=calib.image_size(cam), fx_over_width=calib.fx_over_width(cam),
-                                               baseline=baseline, conf=conf.fallback, whole_drive=whole_drive)
+                                               baseline=baseline, conf=conf.fallback, whole_drive=whole_drive,
+                                               road=tracking.then_result if tracking is not None else None)
             _timed(timings, "fallback_s", t0)  # beyond the depth and VO stages: the wait for the tracker included
             if tracking is not None:
                 timings["tracking_s"] = tracking.seconds  # the worker's own time, beside the depth net
@@ -198,8 +200,10 @@ def _background_tracking(conf: RunConfig, seq, cam: int):
     early = spans_to_track(conf.fallback, len(seq)) if conf.rotation_fallback == "classical" else None
     tracking = None
     with background.opencv_threads():  # the worker tracks with one OpenCV thread
-        if early is not None:
-            tracking = background.BackgroundSteps(CameraImages(seq, cam), seq.calib.K(cam), conf.fallback.tracker)
+        if early is not None:  # the road read in the worker too, on the steps it tracked (beside the depth net)
+            road = partial(read_road, K=seq.calib.K(cam), T_cam_cam0=seq.calib.T_cam_cam0(cam), conf=conf.fallback)
+            tracking = background.BackgroundSteps(CameraImages(seq, cam), seq.calib.K(cam), conf.fallback.tracker,
+                                                  then=road if conf.fallback.length_blend > 0 else None)
         try:
             yield tracking
         finally:
