@@ -4,10 +4,7 @@
   right view the mirrored left one, which is again a valid rectified pair;
 - photometric (probability ``photometric_p``; Godard draws ONE coin for the whole group): gamma
   ``x ** g``, brightness ``* b`` and per-channel colour ``* c`` with the same g, b, c for both views,
-  then clip to [0, 1];
-- grey input (probability ``grey_p``, per sample): the net sees the pair's left view as its luma
-  (ITU-R BT.601, replicated over the three channels, as grey cameras like KITTI's 0/1 reach it), while the
-  loss still compares the colour views: the net learns depth that does not need colour.
+  then clip to [0, 1].
 
 Random numbers come from an explicit CPU `torch.Generator`, so the trainer can make them a function of
 (seed, epoch, step, rank) and a resumed run draws exactly what an uninterrupted one would.
@@ -26,12 +23,11 @@ class AugmentConfig:
     gamma: tuple[float, float] = (0.8, 1.2)
     brightness: tuple[float, float] = (0.5, 2.0)
     color: tuple[float, float] = (0.8, 1.2)
-    grey_p: float = 0.0
 
     def __post_init__(self) -> None:
         from advo.depth.errors import InputError
 
-        for key in ("flip_p", "photometric_p", "grey_p"):
+        for key in ("flip_p", "photometric_p"):
             if not 0.0 <= getattr(self, key) <= 1.0:  # also refuses NaN
                 raise InputError(f"augment.{key} must lie in [0, 1], got {getattr(self, key)}")
 
@@ -52,22 +48,6 @@ def photometric(image: torch.Tensor, gamma: torch.Tensor, brightness: torch.Tens
     b = brightness.view(-1, 1, 1, 1)
     c = color.view(-1, 3, 1, 1)
     return torch.clamp(image.clamp_min(0) ** g * b * c, 0, 1)
-
-
-def grey_where(image: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
-    """Where ``mask`` (B,) holds, ``image`` (B, 3, H, W) as its BT.601 luma in all three channels; else as it is."""
-    from kornia.color import rgb_to_grayscale
-
-    if image.ndim != 4 or image.shape[1] != 3 or mask.shape != (image.shape[0],):
-        raise ValueError(f"expected image (B,3,H,W) and mask (B,), got {tuple(image.shape)} and {tuple(mask.shape)}")
-    if not bool(mask.any()):
-        return image
-    return torch.where(mask.view(-1, 1, 1, 1).to(image.device), rgb_to_grayscale(image).expand_as(image), image)
-
-
-def grey_mask(batch: int, conf: AugmentConfig, generator: torch.Generator) -> torch.Tensor:
-    """(batch,) bool: which samples' net input is grey (drawn after `augment_pair`'s draws, so those stay as they were)."""
-    return torch.rand(batch, generator=generator) < conf.grey_p
 
 
 def uniform(low_high: tuple[float, float], shape: tuple[int, ...], generator: torch.Generator) -> torch.Tensor:

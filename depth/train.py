@@ -37,7 +37,7 @@ import torch
 from torch.utils.data import DataLoader, Dataset, DistributedSampler
 from tqdm import tqdm
 
-from advo.depth.augment import AugmentConfig, augment_pair, grey_mask, grey_where
+from advo.depth.augment import AugmentConfig, augment_pair
 from advo.depth.engine import distributed as dist
 from advo.depth.engine.atomic import atomic_write_text
 from advo.depth.engine.checkpoint import load_checkpoint, rng_state, save_checkpoint, set_rng_state, training_checkpoint
@@ -150,9 +150,8 @@ def train_step(model: torch.nn.Module, left: torch.Tensor, right: torch.Tensor, 
     Only the network runs under autocast; the loss (warps, SSIM) is float32 (`monodepth_loss`).
     """
     left, right = augment_pair(left, right, conf.augment, generator)
-    seen = grey_where(left, grey_mask(left.shape[0], conf.augment, generator))  # the net's input; the loss keeps colour
     with precision.autocast():
-        disps = model(precision.to_memory_format(seen))
+        disps = model(precision.to_memory_format(left))
     loss, parts = monodepth_loss(left, right, disps, conf.loss)
     optimizer.zero_grad(set_to_none=True)
     scaler.scale(loss).backward()

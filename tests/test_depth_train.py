@@ -99,40 +99,7 @@ def test_dataset_contract_is_checked(tmp_path):
         dataclasses.replace(tiny_conf(), epochs=0)
 
 
-def test_grey_input_reaches_the_net_while_the_loss_keeps_colour(monkeypatch):
-    """grey_p = 1: the net is handed each left view's BT.601 luma in all three channels (hand-worked on pure red,
-    green and blue pixels); the loss still gets the colour views. grey_p = 0 hands the net the colour view."""
-    import advo.depth.train as train_mod
-    from advo.depth.augment import AugmentConfig, grey_where
-    from advo.depth.engine.precision import Precision
-
-    left = torch.zeros(2, 3, 32, 64)
-    left[:, 0, :, :20], left[:, 1, :, 20:40], left[:, 2, :, 40:] = 1.0, 1.0, 1.0
-    right = left.roll(1, dims=-1)
-    seen, judged = [], []
-    real_loss = train_mod.monodepth_loss
-
-    def spy_loss(l, r, disps, conf):
-        judged.append(l.clone())
-        return real_loss(l, r, disps, conf)
-
-    monkeypatch.setattr(train_mod, "monodepth_loss", spy_loss)
-    for grey_p in (1.0, 0.0):
-        conf = tiny_conf(augment=AugmentConfig(flip_p=0.0, photometric_p=0.0, grey_p=grey_p))
-        model = train_mod.build_model(conf.model)
-        model.register_forward_pre_hook(lambda m, args: seen.append(args[0].detach().clone()))
-        opt = torch.optim.Adam(model.parameters(), 1e-4)
-        scaler = torch.amp.GradScaler("cpu", enabled=False)
-        train_mod.train_step(model, left, right, opt, scaler, conf, Precision("fp32", "cpu", channels_last=False),
-                             torch.Generator().manual_seed(0))
-    grey, colour = seen
-    assert torch.equal(judged[0], left) and torch.equal(judged[1], left)  # the loss: colour both times
-    torch.testing.assert_close(grey[0, :, 0, [0, 30, 50]], torch.tensor([[0.299, 0.587, 0.114]] * 3), atol=1e-6, rtol=0)
-    assert torch.equal(colour, left)
-    assert torch.equal(grey_where(left, torch.tensor([False, False])), left)
-
-
-@pytest.mark.parametrize("key", ["flip_p", "photometric_p", "grey_p"])
+@pytest.mark.parametrize("key", ["flip_p", "photometric_p"])
 def test_an_augmentation_probability_outside_0_1_is_one_line(key):
     from advo.depth.augment import AugmentConfig
 
