@@ -522,3 +522,28 @@ def test_the_road_read_in_the_worker_is_the_road_read_after_it(drive, tmp_path, 
     np.testing.assert_array_equal(beside, after)
     keys = ("road_seen_pairs", "ground_to_depth_scale_median", "camera_height_m", "length_blended_pairs")
     assert summary["road_seen_pairs"] > 0 and {k: summary[k] for k in keys} == {k: again[k] for k in keys}
+
+
+def test_the_clouds_maps_take_each_frames_factor_lazily():
+    """`run.ScaledMaps`: map i times factors[i] (the disparity a depth factor 1 / f gives), read only when asked, the
+    map itself where the factor is 1; counts must agree."""
+    from advo.pipeline.stages.run import ScaledMaps
+
+    reads = []
+
+    class Maps:
+        def __len__(self):
+            return 3
+
+        def __getitem__(self, i):
+            reads.append(i)
+            return np.full((2, 2), 0.1 * (i + 1), dtype=np.float32)
+
+    scaled = ScaledMaps(Maps(), 1.0 / np.array([2.0, 1.0, 0.5]))
+    assert len(scaled) == 3 and reads == []
+    np.testing.assert_allclose(scaled[0], 0.05, rtol=1e-6)
+    np.testing.assert_allclose(scaled[2], 0.6, rtol=1e-6)
+    middle = scaled[1]
+    assert middle.dtype == np.float32 and middle[0, 0] == np.float32(0.2) and reads == [0, 2, 1]
+    with pytest.raises(ValueError, match="3 maps and 2 factors"):
+        ScaledMaps(Maps(), np.ones(2))

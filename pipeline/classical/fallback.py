@@ -85,9 +85,10 @@ def _road_report(depth: np.ndarray, road: tuple[np.ndarray, np.ndarray], conf: R
 def classical_fallback(poses: np.ndarray, frames, disparity, *, K: np.ndarray, T_cam_cam0: np.ndarray,
                        image_size: tuple[int, int], fx_over_width: float, baseline: float, conf: RotationFallbackConfig,
                        whole_drive: list[Step] | None = None,
-                       road: tuple[np.ndarray, np.ndarray] | None = None) -> tuple[np.ndarray, dict]:
-    """AD-VO's poses (N, 4, 4) T_w_cam0 with the classical fallback, and its counts (`combine_motions`) with the road's
-    report (`_road_report`).
+                       road: tuple[np.ndarray, np.ndarray] | None = None) -> tuple[np.ndarray, dict, np.ndarray]:
+    """AD-VO's poses (N, 4, 4) T_w_cam0 with the classical fallback, its counts (`combine_motions`) with the road's
+    report (`_road_report`), and the factor (N,) each frame's depth takes to match the trajectory's scale (the road
+    calibration's at the frame's pair onward, the last frame its last pair's; ones without the road's scale).
 
     frames: the N lazy frames of the camera c the disparity belongs to, with intrinsics K (3, 3), extrinsic
     T_cam_cam0 (4, 4) and size image_size (W, H); disparity: N lazy maps (fraction of width) of that camera, whose
@@ -109,9 +110,11 @@ def classical_fallback(poses: np.ndarray, frames, disparity, *, K: np.ndarray, T
         road = read_road(frames, steps, K, T_cam_cam0, conf) if wanted.any() else (np.full(n - 1, np.nan), np.zeros(n - 1))
     scales = _road_report(lengths, road, conf) if wanted.any() else {}
     motions, counts = combine_motions(relative_poses(poses), classical, status, lengths, facing, conf)
+    depth_scale = np.ones(n)
     if conf.scale_source == "road" and wanted.any():  # the combined steps' scale carried onto the road's
         factors = road_calibration(np.linalg.norm(motions[:, :3, 3], axis=1), road[0], CALIBRATION_PAIRS, CALIBRATION_MIN_PAIRS)
         motions[:, :3, 3] *= factors[:, None]
+        depth_scale[:-1], depth_scale[-1] = factors, factors[-1]
         scales["road_calibration_median"] = float(np.median(factors))
         scales["road_calibrated_pairs"] = int((factors != 1.0).sum())
     counts.update(scales)
@@ -126,5 +129,5 @@ def classical_fallback(poses: np.ndarray, frames, disparity, *, K: np.ndarray, T
                + counts["length_blended_pairs"]
                + counts.get("road_calibrated_pairs", 0))
     if not changed:
-        return poses.copy(), counts  # nothing changed: AD-VO's trajectory, not re-chained
-    return integrate(motions[:, :3, :3], motions[:, :3, 3], poses[0, :3, :3], poses[0, :3, 3]), counts
+        return poses.copy(), counts, depth_scale  # nothing changed: AD-VO's trajectory, not re-chained
+    return integrate(motions[:, :3, :3], motions[:, :3, 3], poses[0, :3, :3], poses[0, :3, 3]), counts, depth_scale

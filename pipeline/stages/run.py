@@ -19,9 +19,11 @@ import logging
 import os
 import time
 from contextlib import contextmanager
-from functools import partial
 from dataclasses import dataclass, field, replace
+from functools import partial
 from pathlib import Path
+
+import numpy as np
 
 from advo.depth.engine.device import resolve_device
 from advo.depth.engine.precision import resolve_precision
@@ -141,6 +143,7 @@ def main(conf: RunConfig) -> Path:
     frames, calib = CameraImages(seq, cam), seq.calib
     timings: dict[str, float] = {}
     counts: dict[str, int] = {}
+    depth_scale = None
     with _background_tracking(conf, seq, cam) as tracking:
         # Stage 1+2: disparity of every frame, cached on disk under the output (reused when present).
         t0 = time.perf_counter()
@@ -167,7 +170,7 @@ def main(conf: RunConfig) -> Path:
         if conf.rotation_fallback == "classical":
             t0 = time.perf_counter()
             whole_drive = tracking.steps() if tracking is not None else None  # waits for the worker thread
-            poses, counts = classical_fallback(poses, frames, disparity, K=calib.K(cam), T_cam_cam0=calib.T_cam_cam0(cam),
+            poses, counts, depth_scale = classical_fallback(poses, frames, disparity, K=calib.K(cam), T_cam_cam0=calib.T_cam_cam0(cam),
                                                image_size=calib.image_size(cam), fx_over_width=calib.fx_over_width(cam),
                                                baseline=baseline, conf=conf.fallback, whole_drive=whole_drive,
                                                road=tracking.then_result if tracking is not None else None)
@@ -179,11 +182,29 @@ def main(conf: RunConfig) -> Path:
                "baseline_m": baseline, "baseline_from": baseline_from, "path_length_m": path_length(poses),
                "timings": timings, "outputs": [], "cache": str(cache_dir), "vo_input_mismatches": input_mismatches,
                **counts}
-    # the cloud at the trajectory's scale: with the road's, the cached depth's times the median factor applied
-    finals = publish_run(out, seq, cam, poses, disparity, baseline * counts.get("road_calibration_median", 1.0), conf, summary)
+    # the cloud at the trajectory's scale: with the road's, each frame's depth times the factor its steps took
+    if depth_scale is not None:
+        disparity = ScaledMaps(disparity, 1.0 / depth_scale)
+    finals = publish_run(out, seq, cam, poses, disparity, baseline, conf, summary)
     log.info("advo run: %d frames, %.1f m estimated path; wrote %s", len(seq), summary["path_length_m"],
              ", ".join(p.name for p in finals))
     return out
+
+
+class ScaledMaps:
+    """N lazy maps (``len()`` and ``[i]``), map i times ``factors[i]``: disparity over a depth factor."""
+
+    def __init__(self, maps, factors: np.ndarray):
+        if len(factors) != len(maps):
+            raise ValueError(f"ScaledMaps: {len(maps)} maps and {len(factors)} factors")
+        self.maps, self.factors = maps, np.asarray(factors, dtype=np.float64)
+
+    def __len__(self) -> int:
+        return len(self.maps)
+
+    def __getitem__(self, i: int):
+        m = self.maps[i]
+        return m * m.dtype.type(self.factors[i]) if self.factors[i] != 1.0 else m
 
 
 def _decode_workers() -> int:
