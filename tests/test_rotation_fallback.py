@@ -284,7 +284,7 @@ def _as_the_runs_tracker(folder):
 
 def test_track_pairs_tracks_each_span_afresh_and_reuses_a_whole_drive(drive):
     from advo.pipeline.classical.odometry import estimate_steps
-    from advo.pipeline.data.kitti import FrameSpan
+    from advo.pipeline.classical.fallback_tracking import FrameSpan
     from advo.pipeline.data.kitti import CameraImages, open_sequence
 
     d, _, _ = drive

@@ -20,7 +20,6 @@ from advo.pipeline.classical.odometry import to_cam0
 from advo.pipeline.classical.ground import GroundConfig
 from advo.pipeline.classical.scale import ground_heights, ground_step_lengths, step_scale
 from advo.pipeline.classical.two_view import Step
-from advo.pipeline.data.kitti import FrameSpan
 from advo.vo.dataset import facing_disparity
 from advo.vo.geometry import to_homogeneous
 
@@ -53,6 +52,21 @@ def spans_to_track(conf: RotationFallbackConfig, n_frames: int, facing_m: np.nda
     if conf.tracks_every_pair:
         return [(0, n_frames)]
     return None if facing_m is None else tracked_spans(facing_m, conf.near_m)
+
+
+class FrameSpan:
+    """Frames ``[start, stop)`` of a lazy frame list (``len()`` and ``[i]``), itself a lazy list read from its frame 0."""
+
+    def __init__(self, frames, start: int, stop: int):
+        self.frames, self.start, self.stop = frames, start, stop
+
+    def __len__(self) -> int:
+        return self.stop - self.start
+
+    def __getitem__(self, i: int):
+        if not 0 <= i < len(self):
+            raise IndexError(i)
+        return self.frames[self.start + i]
 
 
 def track_pairs(frames, K: np.ndarray, spans: list[tuple[int, int]], tracker: ClassicalVOConfig,
