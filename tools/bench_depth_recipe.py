@@ -70,9 +70,9 @@ def synth(root: Path, seq: str, frames: int, size: str, seed: int, trajectory: s
     stamp = render_stamp(root, seq)  # what rendered it: a world of other --slices/--frames is re-rendered
     from advo.pipeline.synth import WORLD_REVISION
 
-    settings = " ".join(cmd[5:])  # without "-q synth --out ROOT": a world moved or linked elsewhere is still itself
-    if WORLD_REVISION > 1:  # (revision 1's stamps had none)
-        settings += f" --world-revision {WORLD_REVISION}"
+    # without "-q synth --out ROOT": a world moved or linked elsewhere is still itself; the revision: one rendered
+    # by older world code is made again
+    settings = " ".join(cmd[5:]) + f" --world-revision {WORLD_REVISION}"
     if stamp.is_file() and stamp.read_text() == settings and (root / "sequences" / seq / "image_3").is_dir():
         return
     subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL)

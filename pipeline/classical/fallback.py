@@ -106,18 +106,19 @@ def classical_fallback(poses: np.ndarray, frames, disparity, *, K: np.ndarray, T
     wanted = status == "ok" if conf.length_blend > 0 else np.zeros(n - 1, bool)
     lengths = metric_lengths(steps, wanted, MetricDepths(disparity, fx_over_width, baseline), image_size, T_cam_cam0,
                              conf.tracker)
-    if road is None or whole_drive is None:  # read here unless the worker read it on these very steps
-        road = read_road(frames, steps, K, T_cam_cam0, conf) if wanted.any() else (np.full(n - 1, np.nan), np.zeros(n - 1))
-    scales = _road_report(lengths, road, conf) if wanted.any() else {}
     motions, counts = combine_motions(relative_poses(poses), classical, status, lengths, facing, conf)
     depth_scale = np.ones(n)
-    if conf.scale_source == "road" and wanted.any():  # the combined steps' scale carried onto the road's
-        factors = road_calibration(np.linalg.norm(motions[:, :3, 3], axis=1), road[0], CALIBRATION_PAIRS, CALIBRATION_MIN_PAIRS)
-        motions[:, :3, 3] *= factors[:, None]
-        depth_scale[:-1], depth_scale[-1] = factors, factors[-1]
-        scales["road_calibration_median"] = float(np.median(factors))
-        scales["road_calibrated_pairs"] = int((factors != 1.0).sum())
-    counts.update(scales)
+    if wanted.any():  # the road is read on the pairs the length blend reads
+        if road is None or whole_drive is None:  # read here unless the worker read it on these very steps
+            road = read_road(frames, steps, K, T_cam_cam0, conf)
+        counts.update(_road_report(lengths, road, conf))
+        if conf.scale_source == "road":  # the combined steps' scale carried onto the road's
+            factors = road_calibration(np.linalg.norm(motions[:, :3, 3], axis=1), road[0], CALIBRATION_PAIRS,
+                                       CALIBRATION_MIN_PAIRS)
+            motions[:, :3, 3] *= factors[:, None]
+            depth_scale[:-1], depth_scale[-1] = factors, factors[-1]
+            counts["road_calibration_median"] = float(np.median(factors))
+            counts["road_calibrated_pairs"] = int((factors != 1.0).sum())
     log.info("rotation fallback: tracked %d of %d frames in %d span(s) (%d pairs failed, %d stood still); %d pairs "
              "took the classical rotation (facing < %.1f m, |yaw| >= %.2f deg), %d were blended %.2f of the way toward "
              "it; %d took the tracker's direction (AD-VO's > %.0f deg off); %d step lengths were blended %.2f of the way "
