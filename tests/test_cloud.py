@@ -352,6 +352,31 @@ def test_prefetch_keeps_order_reads_ahead_boundedly_and_raises_at_the_frame():
     assert got == [0, 20, 40] and reads[:4] == [0, 2, 4, 6]
     assert list(prefetch(range(5), lambda i: -i)) == [0, -1, -2, -3, -4]
 
+    def slow_first(i):  # with two readers the later frames finish first: they still come in frame order
+        import time
+
+        time.sleep(0.05 if i == 0 else 0.0)
+        with lock:
+            reads.append(threading.current_thread().name)
+        return i
+
+    reads.clear()
+    assert list(prefetch(range(8), slow_first, ahead=4, readers=2)) == list(range(8))
+    assert len(set(reads)) == 2  # both readers read
+
+
+def test_two_readers_build_the_same_cloud_as_one():
+    """Frames read by two threads still accumulate in frame order (the sums' rounding depends on it), and the
+    neighbour count splits its voxels between them: the same points, colours and order."""
+    frames = [render(P) for P in POSES[:4]]
+    args = ([img for _, img in frames], POSES[:4], K)
+    conf = CloudConfig(stride=1, voxel_size=0.05, min_voxel_neighbors=2)
+    one = build_cloud(*args, depths=[d for d, _ in frames], conf=conf, progress=False)
+    two = build_cloud(*args, depths=[d for d, _ in frames], conf=conf, progress=False, readers=2)
+    assert len(one.cloud.points) > 100
+    np.testing.assert_array_equal(np.asarray(one.cloud.points), np.asarray(two.cloud.points))
+    np.testing.assert_array_equal(np.asarray(one.cloud.colors), np.asarray(two.cloud.colors))
+
 
 def test_voxel_downsampling_bounds_the_cloud_and_outliers_go():
     """Many frames of the same view cost no more points than one; a lone far point (an isolated voxel) is removed."""
@@ -795,8 +820,10 @@ def test_grid_neighbours_from_morton_keys_equal_occupied_neighbours_in_chunks_an
         idx = np.unique(rng.integers(0, 12, (900, 3)) + lo, axis=0)
         keys = np.sort(morton_keys(idx))
         for cap in (None, 1, 4):
-            np.testing.assert_array_equal(grid_neighbours(keys, up_to=cap, chunk=97),
-                                          occupied_neighbours(morton_index(keys), up_to=cap))
+            want = occupied_neighbours(morton_index(keys), up_to=cap)
+            for threads in (1, 2, 3):  # each thread its own chunks, written into its own slice
+                np.testing.assert_array_equal(grid_neighbours(keys, up_to=cap, chunk=97, threads=threads), want)
+            np.testing.assert_array_equal(grid_neighbours(keys, up_to=cap, threads=2), want)  # two halves
     alone = morton_keys(np.array([[5, 5, 5], [5, 5, 6], [9, 9, 9]]))
     assert (alone[0] < alone[1] < alone[2]).all()  # (5, 5, 5) < (5, 5, 6) < (9, 9, 9) in Morton order
     np.testing.assert_array_equal(grid_neighbours(alone), [1, 1, 0])  # two face neighbours, one stray

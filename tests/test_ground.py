@@ -167,10 +167,10 @@ def test_the_pairs_whose_road_the_run_reads():
     assert (fallback.ROAD_EVERY, fallback.RATIO_EVERY) == (3, 10)
     wanted = np.array([True, False, True, True, True, True, True, True])  # read pairs 0, 2, 3, 4, 5, 6, 7
     ground = GroundConfig(camera_height=HEIGHT)
-    assert np.flatnonzero(fallback.road_pairs(wanted, RotationFallbackConfig(ground=ground))).tolist() == [0, 4, 7]
+    assert np.flatnonzero(list(fallback.road_pairs(wanted, RotationFallbackConfig(ground=ground)))).tolist() == [0, 4, 7]
     depth = RotationFallbackConfig(scale_source="depth", ground=ground)
-    assert np.flatnonzero(fallback.road_pairs(wanted, depth)).tolist() == [0]
-    assert not fallback.road_pairs(wanted, RotationFallbackConfig(scale_source="depth")).any()
+    assert np.flatnonzero(list(fallback.road_pairs(wanted, depth))).tolist() == [0]
+    assert not any(fallback.road_pairs(wanted, RotationFallbackConfig(scale_source="depth")))
 
 
 def test_the_runs_road_and_its_report(monkeypatch):

@@ -406,7 +406,7 @@ def test_the_background_tracker_hands_on_its_error_and_stops_with_a_failed_run(d
     def broken(images, K, conf, progress=True):
         raise InputError("frame 3: the tracker's test failure")
 
-    monkeypatch.setattr(odometry, "estimate_steps", broken)
+    monkeypatch.setattr(odometry, "iter_steps", broken)
     capsys.readouterr()
     assert cli(args + ["--out", str(tmp_path / "a")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
@@ -427,7 +427,7 @@ def test_the_background_tracker_hands_on_its_error_and_stops_with_a_failed_run(d
         seen.extend(t.name for t in threading.enumerate())
         raise InputError("vo: the test's failure")
 
-    monkeypatch.setattr(odometry, "estimate_steps", endless)
+    monkeypatch.setattr(odometry, "iter_steps", endless)
     monkeypatch.setattr(PosePredictor, "run_sequence", failing_vo)
     assert cli(args + ["--out", str(tmp_path / "b")]) == 2
     assert "advo-classical-tracking" in seen  # it ran beside the depth stage ...
@@ -478,6 +478,53 @@ def test_background_steps_are_the_trackers_own_and_stop_when_cancelled():
     failed._thread.join()
     with pytest.raises(ValueError, match="frame 2 is broken"):
         failed.raise_if_failed()  # without waiting: the error is already there
+
+
+def test_the_workers_then_reads_each_step_as_it_is_made():
+    """``then`` runs in a thread of its own on the steps as the tracker yields them (the road beside the tracking, not
+    after it): the tracker's second step waits here until ``then`` has read the first. Its result and its error reach
+    the caller; an error in it stops the tracker."""
+    import threading
+
+    from advo.pipeline.classical.background import BackgroundSteps
+    from advo.pipeline.classical.config import ClassicalVOConfig
+
+    frames = [np.full((4, 4, 3), i, np.uint8) for i in range(4)]
+    conf = ClassicalVOConfig()
+    first_read = threading.Event()
+
+    def tracker(images, K, conf, progress=True):
+        yield 10
+        assert first_read.wait(10), "then did not get the first step before the tracker went on"
+        yield 11
+        yield 12
+
+    def then(images, steps):
+        got = []
+        for s in steps:
+            got.append(s)
+            first_read.set()
+        return got
+
+    job = BackgroundSteps(frames, np.eye(3), conf, estimate=tracker, then=then)
+    assert job.steps() == [10, 11, 12] and job.then_result == [10, 11, 12]
+    reads = []
+
+    def long_tracker(images, K, conf, progress=True):
+        import time
+
+        for i in range(2_000):
+            reads.append(images[i % 4])  # a stopped worker raises at its next frame read
+            time.sleep(0.001)
+            yield i
+
+    def broken(images, steps):
+        next(steps)
+        raise ValueError("the road's test failure")
+
+    with pytest.raises(ValueError, match="the road's test failure"):
+        BackgroundSteps(frames, np.eye(3), conf, estimate=long_tracker, then=broken).steps()
+    assert len(reads) < 2_000
 
 
 def test_the_worker_starts_only_when_every_pair_is_tracked(monkeypatch):

@@ -97,7 +97,7 @@ def _child(args) -> int:
         torch.set_num_threads(args.torch_threads)
     out = Path(args.out)
     t0, c0 = time.perf_counter(), time.process_time()
-    main(RunConfig(input=args.input, seq=args.seq, out=str(out), max_frames=args.frames))
+    main(RunConfig(input=args.input, seq=args.seq, out=str(out), max_frames=args.frames, precision=args.precision))
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     summary = json.loads((out / "summary.json").read_text())
     usage = resource.getrusage(resource.RUSAGE_SELF)
@@ -120,6 +120,7 @@ def main(argv=None) -> int:
     p.add_argument("--schedule", choices=("shared", "plain"), default="shared",
                    help="shared: advo run's (the net one thread fewer while the tracker runs, the tracker on one "
                         "OpenCV thread); plain: the net on every core, OpenCV's default threads beside it")
+    p.add_argument("--precision", default="auto", help="advo run --precision (default: auto)")
     p.add_argument("--keep", default=None, metavar="DIR", help="write the (last) run's outputs here and keep them")
     p.add_argument("--out", default=None, help=argparse.SUPPRESS)  # the child's output folder
     p.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
@@ -132,7 +133,7 @@ def main(argv=None) -> int:
             out = args.keep or tmp
             cmd = [sys.executable, __file__, "--child", "--input", args.input, "--frames", str(args.frames), "--out", out]
             cmd += ["--seq", args.seq] if args.seq else []
-            cmd += ["--schedule", args.schedule]
+            cmd += ["--schedule", args.schedule, "--precision", args.precision]
             cmd += ["--cv2-threads", str(args.cv2_threads)] if args.cv2_threads is not None else []
             cmd += ["--torch-threads", str(args.torch_threads)] if args.torch_threads is not None else []
             done = subprocess.run(cmd, capture_output=True, text=True)

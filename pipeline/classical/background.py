@@ -9,6 +9,7 @@ needs. Neither changes a result (the tracks and the net's outputs do not depend 
 """
 from __future__ import annotations
 
+import queue
 import threading
 import time
 from contextlib import contextmanager
@@ -41,13 +42,30 @@ class CancellableFrames:
         return self.frames[i]
 
 
+class _Handed:
+    """Steps handed from the tracking thread to the ``then`` thread: iterating waits for each one, ends at `END`,
+    and raises `_Cancelled` at `STOPPED` (the tracker failed or was stopped: the consumer ends too)."""
+
+    END, STOPPED = object(), object()
+
+    def __init__(self):
+        self.queue: queue.SimpleQueue = queue.SimpleQueue()
+
+    def __iter__(self):
+        while (item := self.queue.get()) is not self.END:
+            if item is self.STOPPED:
+                raise _Cancelled
+            yield item
+
+
 class BackgroundSteps:
-    """``estimate(frames, K, conf, progress=False)`` (default: `advo.pipeline.classical.odometry.estimate_steps`) of
-    ``frames`` (N lazy frames of one camera) with intrinsics K (3, 3), started in a worker thread when made.
-    `steps` waits for the N-1 Steps (and raises what the worker raised), `raise_if_failed` raises a failure already
-    seen without waiting, `cancel` stops the worker at its next frame and waits for it; ``seconds`` is the worker's
-    own time. ``then(frames, steps)``, when given, runs in the worker after the steps (the road's pass), its result
-    in `then_result`."""
+    """``estimate(frames, K, conf, progress=False)`` (default: `advo.pipeline.classical.odometry.iter_steps`; any
+    iterable of the steps) of ``frames`` (N lazy frames of one camera) with intrinsics K (3, 3), started in a worker
+    thread when made. `steps` waits for the N-1 Steps (and raises what the worker raised), `raise_if_failed` raises a
+    failure already seen without waiting, `cancel` stops the worker at its next frame and waits for it; ``seconds`` is
+    the worker's own time. ``then(frames, steps)``, when given, runs in a second thread on the steps as they are made
+    (an iterator: the road's pass, a pair as soon as its step is there, so the two use both cores once the depth net
+    is done), its result in `then_result`; the worker waits for it and raises what it raised."""
 
     def __init__(self, frames, K: np.ndarray, conf: ClassicalVOConfig, name: str = "advo-classical-tracking",
                  estimate=None, then=None):
@@ -56,11 +74,11 @@ class BackgroundSteps:
         self._result: list | None = None
         self.then_result = None
         self._error: BaseException | None = None
-        self._thread = threading.Thread(target=self._work, args=(CancellableFrames(frames, self.stop), K, conf, estimate, then),
+        self._thread = threading.Thread(target=self._work, args=(CancellableFrames(frames, self.stop), K, conf, estimate, then, name),
                                         name=name, daemon=True)
         self._thread.start()
 
-    def _work(self, frames, K, conf, estimate, then) -> None:
+    def _work(self, frames, K, conf, estimate, then, name) -> None:
         from advo.pipeline.classical import odometry
 
         import cv2
@@ -68,15 +86,41 @@ class BackgroundSteps:
         if TRACKER_OPENCV_THREADS:
             cv2.setNumThreads(TRACKER_OPENCV_THREADS)  # process-wide; the caller's `opencv_threads` restores it
         t0 = time.perf_counter()
+        handed, consumer, failed = (_Handed(), None, []) if then is not None else (None, None, None)
         try:
-            result = (estimate or odometry.estimate_steps)(frames, K, conf, progress=False)
-            if then is not None:
-                self.then_result = then(frames, result)
+            if handed is not None:
+                def consume():
+                    try:
+                        self.then_result = then(frames, iter(handed))
+                    except _Cancelled:
+                        pass
+                    except BaseException as e:  # handed to the worker, then to the caller
+                        failed.append(e)
+                        self.stop.set()  # the tracker ends at its next frame: its steps are of no use now
+                consumer = threading.Thread(target=consume, name=name + "-then", daemon=True)
+                consumer.start()
+            result = []
+            for step in (estimate or odometry.iter_steps)(frames, K, conf, progress=False):
+                result.append(step)
+                if handed is not None:
+                    handed.queue.put(step)
+            if handed is not None:
+                handed.queue.put(handed.END)
+                consumer.join()
+                if failed:
+                    raise failed[0]
+                if self.stop.is_set():
+                    raise _Cancelled
             self._result = result
         except _Cancelled:
-            pass
+            if failed:
+                self._error = failed[0]
         except BaseException as e:  # handed to the caller of steps()
             self._error = e
+        finally:
+            if consumer is not None:
+                handed.queue.put(handed.STOPPED)  # unread after END; else the consumer ends at it
+                consumer.join()
         self.seconds = round(time.perf_counter() - t0, 3)
 
     def steps(self) -> list:

@@ -22,7 +22,9 @@ and the poses chained again from AD-VO's first pose.
 """
 from __future__ import annotations
 
+import itertools
 import logging
+from typing import Iterable, Iterator
 
 import numpy as np
 
@@ -49,25 +51,27 @@ CALIBRATION_MIN_PAIRS = 15
 ROAD_EVERY = 3
 
 
-def road_pairs(wanted: np.ndarray, conf: RotationFallbackConfig) -> np.ndarray:
-    """(N-1,) bool: the pairs whose road the run reads, of the read pairs ``wanted`` (N-1,) that the length blend
-    moves: every `ROAD_EVERY`-th with ``scale_source`` "road", every `RATIO_EVERY`-th with "depth" (the summary's
-    ratio only); none without a camera height with "depth"."""
-    pairs = np.zeros(len(wanted), bool)
-    if conf.scale_source == "depth" and conf.ground.camera_height is None:
-        return pairs
-    pairs[np.flatnonzero(wanted)[::ROAD_EVERY if conf.scale_source == "road" else RATIO_EVERY]] = True
-    return pairs
+def road_pairs(wanted: Iterable[bool], conf: RotationFallbackConfig) -> Iterator[bool]:
+    """Of the read pairs that the length blend moves (``wanted``, one bool per pair, as they come), those whose road the
+    run reads: every `ROAD_EVERY`-th with ``scale_source`` "road", every `RATIO_EVERY`-th with "depth" (the summary's
+    ratio only); none without a camera height with "depth". One bool per pair, each as soon as its own is known."""
+    every = ROAD_EVERY if conf.scale_source == "road" else RATIO_EVERY
+    reads = not (conf.scale_source == "depth" and conf.ground.camera_height is None)
+    seen = 0
+    for w in wanted:
+        yield bool(reads and w and seen % every == 0)
+        seen += bool(w)
 
 
-def read_road(frames, steps: list[Step | None], K: np.ndarray, T_cam_cam0: np.ndarray,
+def read_road(frames, steps: Iterable[Step | None], K: np.ndarray, T_cam_cam0: np.ndarray,
               conf: RotationFallbackConfig) -> tuple[np.ndarray, np.ndarray]:
     """The road's metric step lengths and confidences (N-1,) on `road_pairs` of the pairs whose step is "ok" (NaN and
-    0 elsewhere; `fallback_tracking.ground_lengths`). The same from the run's worker thread (on the whole drive's
-    steps, beside the depth net) as here."""
+    0 elsewhere; `fallback_tracking.ground_lengths`). ``steps``: the N-1 steps, or an iterator giving them as the
+    tracker makes them (the run's worker: each pair read beside the tracking); the same result either way."""
     if conf.ground.camera_height is None and conf.scale_source != "depth":
         raise InputError(f"fallback.scale_source {conf.scale_source!r} needs the camera's height (fallback.ground.camera_height)")
-    wanted = np.array([s is not None and s.status == "ok" for s in steps]) if conf.length_blend > 0 else np.zeros(len(steps), bool)
+    steps, judged = itertools.tee(steps)
+    wanted = (conf.length_blend > 0 and s is not None and s.status == "ok" for s in judged)
     return ground_lengths(frames, steps, road_pairs(wanted, conf), K, T_cam_cam0, conf.ground)
 
 

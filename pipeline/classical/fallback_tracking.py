@@ -126,10 +126,17 @@ def ground_lengths(frames, steps: list[Step | None], pairs: np.ndarray, K: np.nd
     """(camera 0's metric step lengths (N-1,), the road plane's confidences (N-1,)) of the pairs where ``pairs``
     (N-1,) bool holds and their step is "ok", from the road plane and ``conf.camera_height`` (`scale.ground_heights`,
     each the running median of `scale.ground_step_lengths` over the pairs around it that saw the road); NaN and 0
-    elsewhere. frames: the N lazy frames the steps were tracked on, K (3, 3) at their size."""
-    todo = [s if s is not None and use and s.status == "ok" else Step(np.eye(3), np.zeros(3), "untracked")
-            for s, use in zip(steps, pairs)]
-    heights, confidence = ground_heights(frames, todo, K, conf)
+    elsewhere. frames: the N lazy frames the steps were tracked on, K (3, 3) at their size. ``steps`` and ``pairs``
+    may be iterables read together, once (a worker's steps as they come: each pair read as soon as its step is made)."""
+    seen: list[Step | None] = []
+
+    def todo():
+        for s, use in zip(steps, pairs):
+            seen.append(s)
+            yield s if s is not None and use and s.status == "ok" else Step(np.eye(3), np.zeros(3), "untracked")
+
+    heights, confidence = ground_heights(frames, todo(), K, conf)
+    steps = seen
     out = np.full(len(steps), np.nan)
     along = ground_step_lengths(heights, conf.camera_height, conf.window)
     if along is not None:

@@ -2,7 +2,7 @@
 from __future__ import annotations
 
 import logging
-from typing import Sequence as Seq
+from typing import Iterator, Sequence as Seq
 
 import numpy as np
 
@@ -18,9 +18,13 @@ log = logging.getLogger(__name__)
 def estimate_steps(images: Seq[np.ndarray], K: np.ndarray, conf: ClassicalVOConfig, progress: bool = True) -> list[Step]:
     """N frames (H, W, 3) uint8 RGB or (H, W) grey, intrinsics K (3, 3) -> N-1 Steps (failed ones hold
     the previous motion, status "failed")."""
+    return list(iter_steps(images, K, conf, progress))
+
+
+def iter_steps(images: Seq[np.ndarray], K: np.ndarray, conf: ClassicalVOConfig, progress: bool = True) -> Iterator[Step]:
+    """`estimate_steps`, each Step yielded as soon as it is made (a consumer can start on the first pairs)."""
     from advo.depth.rig import map_pixels
 
-    steps: list[Step] = []
     last = Step(np.eye(3), np.zeros(3), "static")
     for _, p0, p1, Kt, small, full in tracked_pairs(images, K, conf.tracker, progress, desc="baseline"):
         ok = last.status == "ok"
@@ -31,8 +35,7 @@ def estimate_steps(images: Seq[np.ndarray], K: np.ndarray, conf: ClassicalVOConf
             if small != full:  # pixels back to full size for the depth lookup
                 step.pixels = map_pixels(step.pixels, small, full)
             last = step
-        steps.append(step)
-    return steps
+        yield step
 
 
 def chain(steps: list[Step], scales: np.ndarray) -> np.ndarray:

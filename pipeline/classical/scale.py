@@ -64,12 +64,14 @@ def ground_heights(images, steps: list[Step], K: np.ndarray, conf: GroundConfig)
     """N frames (H, W, 3) RGB or (H, W) grey (len() and [i]), their N-1 steps and the intrinsics K (3, 3) at the
     frames' size -> (heights (N-1,), confidences (N-1,)): the distance of each pair's road plane from camera i in
     units of its step (`ground.road_distance`; nan, confidence 0, where the step did not succeed or the plane is not
-    seen). Each frame is read once."""
+    seen). Each frame is read once. ``steps`` may be any iterable (read once, in order: a worker's steps as they come)."""
     from advo.pipeline.classical.tracking import to_gray
 
-    heights, confidences = np.full(len(steps), np.nan), np.zeros(len(steps))
+    heights, confidences = [], []
     prev = None
     for k, step in enumerate(steps):
+        heights.append(np.nan)
+        confidences.append(0.0)
         if step.status != "ok":
             prev = None
             continue
@@ -79,7 +81,7 @@ def ground_heights(images, steps: list[Step], K: np.ndarray, conf: GroundConfig)
         found = road_distance(I0, I1, K, R, -R @ step.t, conf)
         if found is not None:
             heights[k], confidences[k] = found
-    return heights, confidences
+    return np.array(heights, dtype=np.float64), np.array(confidences, dtype=np.float64)
 
 
 def ground_step_lengths(heights: np.ndarray, camera_height: float, window: int) -> np.ndarray | None:

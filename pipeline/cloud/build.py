@@ -48,6 +48,7 @@ def build_cloud(
     conf: CloudConfig = CloudConfig(),
     frames: Sequence[int] | None = None,
     progress: bool = True,
+    readers: int = 1,
 ) -> CloudResult:
     """Back-project every ``conf.stride``-th frame, filter, colour, transform, accumulate, clean.
 
@@ -61,7 +62,9 @@ def build_cloud(
         colour camera); identity when the images are camera 0's. The camera pose is
         T_w_cam = T_w_cam0 @ inv(T_cam_cam0).
     frames: explicit frame indices (default: range(0, N, conf.stride)).
-    Only the frames used are read, one at a time, so lazy sequences keep memory bounded.
+    Only the frames used are read, a few ahead, so lazy sequences keep memory bounded; ``readers`` threads
+    read them (more than one only where ``images`` and the maps may be read from several threads at once), and as
+    many count the voxels' neighbours.
     """
     from tqdm import tqdm
 
@@ -102,7 +105,7 @@ def build_cloud(
 
         mesher = TSDFMesher(conf.mesh_voxel, conf.mesh_trunc_voxels, conf.max_depth, conf.device, conf.mesh_min_weight)
     raw = 0
-    rays_cache: dict = {}  # frames of a sequence share one size: their rays are made once
+    rays_of: list = [(None, None)]  # [(key, rays)]: frames of a sequence share one size, so their rays are made once
 
     def read(i: int):
         """Frame i read and back-projected (in the reader thread, beside the accumulation of earlier frames):
@@ -118,14 +121,14 @@ def build_cloud(
         T_w_cam = poses[i] @ cam0_from_cam
         img_s, depth_s, K_s = working_frame(image, depth, K, conf.max_width)
         mask = keep_mask(depth_s, K_s[0, 0], conf)
-        key = (depth_s.shape, K_s.tobytes())
-        if key not in rays_cache:
-            rays_cache.clear()
-            rays_cache[key] = pixel_rays(K_s, depth_s.shape)
-        xyz = backproject_world(depth_s, rays_cache[key], mask, T_w_cam)
+        key, rays = rays_of[0]
+        if key != (depth_s.shape, K_s.tobytes()):
+            key, rays = (depth_s.shape, K_s.tobytes()), pixel_rays(K_s, depth_s.shape)
+            rays_of[0] = key, rays  # one item replaced: a reader in another thread sees the old pair or the new
+        xyz = backproject_world(depth_s, rays, mask, T_w_cam)
         return xyz, img_s[mask], (img_s, depth_s, K_s, mask, T_w_cam) if mesher is not None else None
 
-    frame_data = prefetch(frames, read)
+    frame_data = prefetch(frames, read, ahead=2 * max(1, readers) + 1, readers=readers)
     try:
         for _, (xyz, rgb, working) in zip(tqdm(frames, desc="cloud", unit="frame", disable=None if progress else True),
                                           frame_data):
@@ -140,7 +143,7 @@ def build_cloud(
     if conf.min_voxel_neighbors > 0 and conf.voxel_size > 0 and voxels:  # no grid (voxel_size 0): nothing to count
         from advo.pipeline.cloud.isolated import grid_neighbours
 
-        keep = grid_neighbours(acc.keys(), up_to=conf.min_voxel_neighbors) >= conf.min_voxel_neighbors
+        keep = grid_neighbours(acc.keys(), up_to=conf.min_voxel_neighbors, threads=readers) >= conf.min_voxel_neighbors
     if keep is not None:
         acc.compress(keep)  # one column at a time
     # the two halves taken out one after the other, each freeing its sums: the cloud's peak stays near the grid's
@@ -171,15 +174,16 @@ def empty_cloud_message(conf: CloudConfig, stats: dict) -> str:
             f"{conf.min_voxel_neighbors} occupied neighbours); lower it or use a coarser cloud.voxel_size")
 
 
-def prefetch(frames: Iterable[int], read: Callable[[int], Any], ahead: int = 3) -> Iterator[Any]:
+def prefetch(frames: Iterable[int], read: Callable[[int], Any], ahead: int = 3, readers: int = 1) -> Iterator[Any]:
     """Yield ``read(i)`` for each i of ``frames`` in order, reading up to ``ahead`` frames in advance.
 
-    One background thread does every read, in order, so sequences need not be thread-safe; PNG
-    decoding and file reads release the GIL, so they overlap the back-projection of earlier frames.
-    At most ``ahead`` frames are held beyond the current one; exceptions surface at their frame.
+    ``readers`` background threads do the reads (one: every read in order, so sequences need not be
+    thread-safe; more only for sequences that are); PNG decoding, file reads and numpy release the GIL,
+    so they overlap the accumulation of earlier frames. At most ``ahead`` frames are held beyond the
+    current one; exceptions surface at their frame.
     """
     frames = iter(frames)
-    with ThreadPoolExecutor(1, thread_name_prefix="cloud-read") as pool:
+    with ThreadPoolExecutor(max(1, readers), thread_name_prefix="cloud-read") as pool:
         queue = deque(pool.submit(read, i) for _, i in zip(range(max(1, ahead)), frames))
         try:
             while queue:

@@ -56,11 +56,12 @@ def occupied_neighbours(index: np.ndarray, up_to: int | None = None) -> np.ndarr
     return out
 
 
-def grid_neighbours(keys: np.ndarray, up_to: int | None = None, chunk: int = 1 << 20) -> np.ndarray:
+def grid_neighbours(keys: np.ndarray, up_to: int | None = None, chunk: int = 1 << 20, threads: int = 1) -> np.ndarray:
     """`occupied_neighbours` of a `advo.pipeline.cloud.voxel_grid.VoxelAccumulator`'s voxels, read from its sorted
     Morton keys (V,) int64 in place of their (V, 3) indices: the same counts, with working memory of ``chunk``
-    voxels at a time beside the keys (the cloud's largest arrays are its voxels)."""
-    from advo.pipeline.cloud.voxel_grid import morton_index, morton_keys
+    voxels at a time beside the keys (the cloud's largest arrays are its voxels), per thread: ``threads`` count
+    their own chunks (numpy's searches release the GIL)."""
+    from concurrent.futures import ThreadPoolExecutor
 
     keys = np.asarray(keys, dtype=np.int64)
     if keys.ndim != 1 or (len(keys) > 1 and not (keys[1:] > keys[:-1]).all()):
@@ -68,22 +69,37 @@ def grid_neighbours(keys: np.ndarray, up_to: int | None = None, chunk: int = 1 <
     cap = 26 if up_to is None else int(up_to)
     if not 0 <= cap <= 26:
         raise ValueError(f"grid_neighbours: up_to must lie in 0..26, got {up_to}")
-    v, top = len(keys), (1 << 21) - 1
+    v = len(keys)
     out = np.zeros(v, np.int64)
     if v == 0 or cap == 0:
         return out
-    for a in range(0, v, chunk):
-        index = morton_index(keys[a:a + chunk])
-        counts = out[a:a + chunk]
-        active = np.arange(len(index))
-        for offset in _OFFSETS:
-            shifted = index[active] + offset
-            inside = ((shifted >= 0) & (shifted <= top)).all(1)  # beyond the 21-bit keys: no voxel there
-            probe = morton_keys(np.clip(shifted, 0, top))
-            at = np.minimum(np.searchsorted(keys, probe), v - 1)
-            counts[active] += (keys[at] == probe) & inside
-            if cap < 26:
-                active = active[counts[active] < cap]
-                if not len(active):
-                    break
+    threads = max(1, int(threads))
+    chunk = max(1, min(chunk, -(-v // threads)))  # every thread a chunk of its own, none above ``chunk``
+    starts = range(0, v, chunk)
+    if threads == 1 or len(starts) == 1:
+        for a in starts:
+            _count_chunk(keys, out, a, chunk, cap)
+    else:
+        with ThreadPoolExecutor(threads, thread_name_prefix="cloud-neighbours") as pool:
+            list(pool.map(lambda a: _count_chunk(keys, out, a, chunk, cap), starts))
     return out
+
+
+def _count_chunk(keys: np.ndarray, out: np.ndarray, a: int, chunk: int, cap: int) -> None:
+    """`grid_neighbours`'s counts of the voxels ``keys[a:a + chunk]``, written into ``out[a:a + chunk]``."""
+    from advo.pipeline.cloud.voxel_grid import morton_index, morton_keys
+
+    v, top = len(keys), (1 << 21) - 1
+    index = morton_index(keys[a:a + chunk])
+    counts = out[a:a + chunk]
+    active = np.arange(len(index))
+    for offset in _OFFSETS:
+        shifted = index[active] + offset
+        inside = ((shifted >= 0) & (shifted <= top)).all(1)  # beyond the 21-bit keys: no voxel there
+        probe = morton_keys(np.clip(shifted, 0, top))
+        at = np.minimum(np.searchsorted(keys, probe), v - 1)
+        counts[active] += (keys[at] == probe) & inside
+        if cap < 26:
+            active = active[counts[active] < cap]
+            if not len(active):
+                break

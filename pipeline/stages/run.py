@@ -134,7 +134,9 @@ def main(conf: RunConfig) -> Path:
     baseline, baseline_from = seq.calib.disparity_baseline(cam, conf.baseline, trained, str(depth_ckpt))
     log.info("metric scale: stereo baseline %.4f m (%s)", baseline, baseline_from)
     vo_ckpt = Path(conf.vo_ckpt) if conf.vo_ckpt else shipped("vo.pt")
-    predictor = PosePredictor.from_checkpoint(vo_ckpt, device=device, precision=precision, symmetric=conf.vo_symmetric)
+    # int8 is the depth net's; AD-VO (a small share of the arithmetic) runs in the float precision auto picks here
+    vo_precision = resolve_precision("auto", device) if precision.name == "int8" else precision
+    predictor = PosePredictor.from_checkpoint(vo_ckpt, device=device, precision=vo_precision, symmetric=conf.vo_symmetric)
     conf = replace(conf, depth_ckpt=str(depth_ckpt), vo_ckpt=str(vo_ckpt), cam=cam, precision=precision.name,
                    vo_symmetric=predictor.symmetric)  # saved resolved
     if predictor.input_kind != "disparity":
@@ -178,7 +180,8 @@ def main(conf: RunConfig) -> Path:
             if tracking is not None:
                 timings["tracking_s"] = tracking.seconds  # the worker's own time, beside the depth net
 
-    summary = {"input": str(conf.input), "frames": len(seq), "precision": precision.name, "device": str(device),
+    summary = {"input": str(conf.input), "frames": len(seq), "precision": precision.name,
+               "vo_precision": predictor.precision.name, "device": str(device),
                "baseline_m": baseline, "baseline_from": baseline_from, "path_length_m": path_length(poses),
                "timings": timings, "outputs": [], "cache": str(cache_dir), "vo_input_mismatches": input_mismatches,
                **counts}

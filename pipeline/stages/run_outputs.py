@@ -28,6 +28,7 @@ from advo.vo import devkit
 from advo.vo.pose_io import write_kitti_poses, write_tum
 
 # Every file `advo run` writes at the top of OUT (the cache and decoded frames live in subfolders).
+CLOUD_READERS = 2  # the cloud's reader threads: it runs last, when the depth net and the tracker have left both cores
 RUN_OUTPUTS = ("trajectory.txt", "trajectory_tum.txt", "trajectory.png", "metrics.json", "cloud.ply", "cloud.png", "mesh.ply",
                "run_config.yaml", "summary.json")
 
@@ -100,8 +101,9 @@ def write_cloud(out: Path, seq, cam: int, poses: np.ndarray, disparity, conf: Cl
     """cloud.ply (+ mesh.ply) and, with ``picture``, cloud.png; returns the paths written. ``baseline``: the one the
     disparity encodes (the rule of `advo.depth.rig`)."""
     calib = seq.calib
+    # the run's frames (image files) and maps (a memmapped cache) may be read from two threads at once
     result = build_cloud(CameraImages(seq, cam), poses, calib.K(cam), disparities=disparity,
-                         baseline=baseline, T_cam_cam0=calib.T_cam_cam0(cam), conf=conf)
+                         baseline=baseline, T_cam_cam0=calib.T_cam_cam0(cam), conf=conf, readers=CLOUD_READERS)
     mesh_path = out / "mesh.ply" if conf.mesh else None
     written = [write_ply(result, out / "cloud.ply", mesh_path)] + ([mesh_path] if result.mesh is not None else [])
     if picture:
