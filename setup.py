@@ -33,10 +33,10 @@ setup(
         "tqdm>=4.60",
         "matplotlib>=3.6",
         "pyyaml>=6.0",
+        "openvino>=2024.0",  # the depth net in int8 (advo.depth.quantize): auto's choice on CPUs with VNNI or AMX-INT8
     ],
     extras_require={
-        "int8": ["openvino>=2024.0"],  # --precision int8: the depth net quantized (advo.depth.quantize)
-        "dev": ["pytest>=7.0", "pytest-timeout>=2.1", "openvino>=2024.0"],  # the tests cover the int8 path too
+        "dev": ["pytest>=7.0", "pytest-timeout>=2.1"],
         "tensorboard": ["tensorboard>=2.10"],
     },
     entry_points={"console_scripts": ["advo = advo.pipeline.cli:console"]},

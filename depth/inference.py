@@ -14,8 +14,9 @@ in bf16 cast to bfloat16 as a whole instead of autocast (`Precision.inference_co
 
 ``precision="int8"`` (CPU with VNNI/AMX-INT8 and openvino; `advo.depth.quantize`) runs the folded net
 quantized to int8. It is calibrated on ``calibration`` (N, 3, h, w) frames at the input size when given,
-else on the first batch ``predict`` receives (with its mirror images under ``post_process``), once: the
-same drive read in the same batches gives the same values.
+else on the ranges the checkpoint carries (``int8_ranges``, measured on its training frames when it was
+exported: `advo.depth.quantize.measured_ranges`), else on the first batch ``predict`` receives (with its
+mirror images under ``post_process``), once: the same drive read in the same batches gives the same values.
 """
 from __future__ import annotations
 
@@ -53,17 +54,27 @@ class DisparityPredictor:
         self.meta = dict(meta or {})  # e.g. {"baseline_m": ..., "fx_over_width": ...} of the training rig
         self.config: dict | None = None  # {"model", "train"} configs of the checkpoint (from_checkpoint)
         self.int8 = None  # the quantized net (`advo.depth.quantize.CompiledNet`) of precision int8, once calibrated
+        self.int8_ranges: dict | None = None  # the checkpoint's (`from_checkpoint`): what int8 calibrates on first
         if calibration is not None:
             if self.precision.name != "int8":
                 raise InputError(f"calibration frames are for precision int8, not {self.precision.name}")
             self.calibrate(calibration)
 
-    def calibrate(self, images: torch.Tensor) -> None:
-        """precision int8: quantize the net on ``images`` (N, 3, h, w) in [0, 1] at `input_size` (inside
-        `advo.depth.quantize.stored_in`: its ranges and converted net kept in that store)."""
-        from advo.depth.quantize import quantize_depth_net
+    def calibrate(self, images: torch.Tensor | dict) -> None:
+        """precision int8: quantize the net on ``images`` (N, 3, h, w) in [0, 1] at `input_size`, or on ranges measured
+        already (`advo.depth.quantize.measured_ranges` at that size) (inside `advo.depth.quantize.stored_in`: its
+        ranges and converted net kept in that store)."""
+        from advo.depth.quantize import quantize_depth_net, read_ranges
 
         width, height = self.input_size
+        if isinstance(images, dict):
+            try:
+                if read_ranges(images)[0] != (height, width):
+                    raise ValueError(f"int8 ranges measured at {read_ranges(images)[0]}, the net runs at {(height, width)}")
+                self.int8 = quantize_depth_net(self.model, images)
+            except ValueError as exc:  # ranges of another net, or not ranges at all
+                raise InputError(str(exc).strip().splitlines()[0][:200]) from None
+            return
         if images.ndim != 4 or tuple(images.shape[1:]) != (3, height, width):
             raise InputError(f"calibration: expected images (N,3,{height},{width}), got {tuple(images.shape)}")
         self.int8 = quantize_depth_net(self.model, images.float().cpu())
@@ -85,6 +96,15 @@ class DisparityPredictor:
             raise InputError(f"{path}: depth checkpoint does not match the network ({str(exc).strip().splitlines()[0][:160]})") from None
         predictor = cls(model, (width, height), device, post_process, state.get("meta"), precision, calibration)
         predictor.config = {"model": state.get("model_config"), "train": state.get("config")}
+        ranges = state.get("int8_ranges")  # measured on the training frames when the weights were exported
+        if ranges is not None and predictor.precision.name == "int8":
+            from advo.depth.quantize import read_ranges
+
+            try:
+                size = read_ranges(ranges)[0]
+            except ValueError as exc:
+                raise InputError(f"{path}: {exc}") from None
+            predictor.int8_ranges = ranges if size == (height, width) else None  # another size: calibrated on frames
         return predictor
 
     def predict(self, images: torch.Tensor) -> torch.Tensor:
@@ -100,7 +120,7 @@ class DisparityPredictor:
                 x = torch.cat([x, x.flip(-1)], 0)
             if self.precision.name == "int8":
                 if self.int8 is None:
-                    self.calibrate(x)
+                    self.calibrate(self.int8_ranges if self.int8_ranges is not None else x)
                 disp = self.int8(x).to(self.device)
             else:
                 with self.precision.inference_autocast():

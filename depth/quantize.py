@@ -4,7 +4,8 @@
     disp = net(images)                                 # (B, 3, H, W) float in [0, 1] -> (B, 1, H, W) float32
 
 ``calibration``: float (N, 3, H, W) RGB in [0, 1] at the size the net will run at (the size is fixed by
-it). The steps, each a function:
+it), or the ranges `measured_ranges` took on such frames earlier (a checkpoint's ``int8_ranges``, measured on
+its training frames: no calibration pass at run time). The steps, each a function:
 
 1. `conv_input_ranges`: the (min, max) of every convolution's input over ``calibration`` (min-max);
 2. `fake_quantized`: a copy of the net whose convolutions read their input rounded to 256 levels of that
@@ -285,33 +286,68 @@ def _stored_template(store: Store | None, name: str, identity: dict, ranges: dic
     return template
 
 
-def quantize_depth_net(model: nn.Module, calibration: torch.Tensor, threads: int | None = None,
-                       store: Store | None = None) -> CompiledNet:
-    """``model`` (a `DepthNet`, eval) quantized to int8 on ``calibration`` (N, 3, H, W) RGB in [0, 1]; see the
-    module docstring. The net runs at the calibration's (H, W). With ``store``: the ranges are kept under the
-    weights' and the calibration frames' sha256 (and torch's version), the converted template under the weights'
-    sha256, the input size and OpenVINO's version; both under `QUANTIZER_VERSION`. None: `stored_in`'s, if any."""
+def measured_ranges(model: nn.Module, calibration: torch.Tensor) -> dict:
+    """The ranges `quantize_depth_net` calibrates ``model`` (a `DepthNet`, eval) to on ``calibration`` (N, 3, H, W)
+    RGB in [0, 1], in the form a checkpoint keeps them (its ``int8_ranges``, which `quantize_depth_net` takes in place
+    of frames): {"input_size": [H, W], "frames": N, "calibration_sha256", "ranges": {convolution: [min, max]}}."""
     if calibration.ndim != 4 or calibration.shape[1] != 3 or len(calibration) < 1:
+        raise ValueError(f"calibration: expected images (N,3,H,W) with N >= 1, got {tuple(calibration.shape)}")
+    with torch.inference_mode(False):
+        model = copy.deepcopy(model).eval().float().to(memory_format=torch.contiguous_format)
+        calibration = calibration.detach().float().cpu().contiguous()
+        ranges = conv_input_ranges(model, calibration)
+    return {"input_size": [int(v) for v in calibration.shape[-2:]], "frames": len(calibration),
+            "calibration_sha256": tensor_sha256(calibration), "ranges": {k: [lo, hi] for k, (lo, hi) in ranges.items()}}
+
+
+def read_ranges(measured: dict) -> tuple[tuple[int, int], dict[str, tuple[float, float]]]:
+    """`measured_ranges`' dict -> ((H, W), {convolution: (min, max)}); ValueError when it is not one."""
+    try:
+        size = tuple(int(v) for v in measured["input_size"])
+        ranges = {str(k): (float(lo), float(hi)) for k, (lo, hi) in measured["ranges"].items()}
+        int(measured["frames"]), str(measured["calibration_sha256"])
+    except (KeyError, TypeError, ValueError, AttributeError) as exc:
+        raise ValueError(f"int8 ranges: not a measured_ranges dict ({exc})") from None
+    if len(size) != 2 or min(size) < 1 or not ranges or not all(np.isfinite([lo, hi]).all() and lo <= hi
+                                                                for lo, hi in ranges.values()):
+        raise ValueError("int8 ranges: an input size of two positive sides and finite (min <= max) ranges expected")
+    return size, ranges
+
+
+def quantize_depth_net(model: nn.Module, calibration: torch.Tensor | dict, threads: int | None = None,
+                       store: Store | None = None) -> CompiledNet:
+    """``model`` (a `DepthNet`, eval) quantized to int8 on ``calibration`` (N, 3, H, W) RGB in [0, 1], or on ranges
+    measured already (`measured_ranges`: a checkpoint's, from its training frames); see the module docstring. The net
+    runs at the calibration's (H, W). With ``store``: the ranges are kept under the weights' and the calibration
+    frames' sha256 (and torch's version), the converted template under the weights' sha256, the input size and
+    OpenVINO's version; both under `QUANTIZER_VERSION`. None: `stored_in`'s, if any."""
+    measured = calibration if isinstance(calibration, dict) else None
+    if measured is None and (calibration.ndim != 4 or calibration.shape[1] != 3 or len(calibration) < 1):
         raise ValueError(f"calibration: expected images (N,3,H,W) with N >= 1, got {tuple(calibration.shape)}")
     if model.training:
         raise ValueError("quantize_depth_net: the model must be in eval mode")
     import openvino as ov
 
     store = store if store is not None else _STORE.get()
-    size = tuple(int(v) for v in calibration.shape[-2:])
     with torch.inference_mode(False):  # a predictor calibrates inside its predict's inference mode
         model = copy.deepcopy(model).float().to(memory_format=torch.contiguous_format)
-        calibration = calibration.detach().float().cpu().contiguous()
-        weights, frames = weights_sha256(model), tensor_sha256(calibration)
+        weights = weights_sha256(model)
         base = {"quantizer": QUANTIZER_VERSION, "weights_sha256": weights}
+        if measured is not None:
+            size, ranges = read_ranges(measured)
+            frames, count = measured["calibration_sha256"], int(measured["frames"])
+        else:
+            size, count = tuple(int(v) for v in calibration.shape[-2:]), len(calibration)
+            calibration = calibration.detach().float().cpu().contiguous()
+            frames = tensor_sha256(calibration)
 
-        def calibrate():
-            log.info("int8: calibrating the depth net at %dx%d on %d frames", size[1], size[0], len(calibration))
-            return conv_input_ranges(model, calibration)
+            def calibrate():
+                log.info("int8: calibrating the depth net at %dx%d on %d frames", size[1], size[0], len(calibration))
+                return conv_input_ranges(model, calibration)
 
-        ranges = _stored_ranges(store, f"ranges-{weights[:12]}-cal{frames[:12]}-q{QUANTIZER_VERSION}",
-                                {**base, "calibration_sha256": frames, "calibration_shape": list(calibration.shape),
-                                 "torch": torch.__version__}, calibrate)
+            ranges = _stored_ranges(store, f"ranges-{weights[:12]}-cal{frames[:12]}-q{QUANTIZER_VERSION}",
+                                    {**base, "calibration_sha256": frames, "calibration_shape": list(calibration.shape),
+                                     "torch": torch.__version__}, calibrate)
 
         def build():
             log.info("int8: converting the depth net at %dx%d (OpenVINO %s)", size[1], size[0], ov.__version__)
@@ -322,6 +358,7 @@ def quantize_depth_net(model: nn.Module, calibration: torch.Tensor, threads: int
         identity = {**base, "input_size": [size[1], size[0]], "openvino": ov.__version__}
         template = _stored_template(store, name, identity, ranges, build)
     net = CompiledNet(template, size, threads)
-    net.provenance = {**base, "calibration_sha256": frames, "calibration_frames": len(calibration),
+    net.provenance = {**base, "calibration_sha256": frames, "calibration_frames": count,
+                      "calibrated_on": "the checkpoint's ranges" if measured is not None else "the input's frames",
                       "openvino": ov.__version__}
     return net

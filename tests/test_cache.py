@@ -234,6 +234,8 @@ SCRIPT = """
 import sys
 sys.path.insert(0, {tests!r})
 from test_cache import FakePredictor
+import advo.depth.engine.precision as policy
+policy.AUTO_INT8 = False  # as the conftest pins it in the test process, whose resume must find the same cache
 from advo.pipeline.cache import CacheConfig, main
 conf = CacheConfig(ckpt={ckpt!r}, data={data!r}, out={out!r}, batch_size=2, workers=1, sync_seconds=0)
 print(main(conf, predictor=FakePredictor(delay=float(sys.argv[1]))))

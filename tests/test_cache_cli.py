@@ -49,7 +49,7 @@ def test_cli_end_to_end_with_a_real_checkpoint(setup, capsys):
     assert cli.main(argv) == 0
     printed = capsys.readouterr().out.strip().splitlines()
     path = Path(printed[-1])
-    auto = resolve_precision("auto", torch.device("cpu")).name  # bf16 on AMX / AVX512-BF16 CPUs, else fp32
+    auto = resolve_precision("auto", torch.device("cpu"), inference=True).name  # bf16 or fp32 (conftest: no int8 here)
     assert path.parent == out and path.name.endswith(f"-64x32-pp-{auto}")  # post-processing on by default
     assert json.loads((path / "cache.json").read_text())["precision"] == auto
 
@@ -81,7 +81,7 @@ def test_cli_end_to_end_with_a_real_checkpoint(setup, capsys):
 def test_torchrun_two_cpu_processes_give_the_same_bytes(setup, capsys):
     tmp, data, ckpt = setup
     common = ["--ckpt", str(ckpt), "--data", str(data), "--seqs", "00", "01", "--batch-size", "2",
-              "--workers", "0", "--device", "cpu", "--threads", "1", "--no-post-process"]
+              "--workers", "0", "--device", "cpu", "--threads", "1", "--no-post-process", "--precision", "fp32"]
     assert cli.main(advo(*common, "--out", str(tmp / "one"))) == 0
     one = Path(capsys.readouterr().out.strip().splitlines()[-1])
     torch.set_num_threads(2)  # --threads 1 above set it for this process; the conftest default again

@@ -81,6 +81,78 @@ def test_int8_without_calibration_frames_calibrates_on_its_first_batch_once():
     assert torch.equal(p.predict(frames), first) and p.int8 is compiled
 
 
+def _tiny(seed: int = 0):
+    torch.manual_seed(seed)
+    return DepthNet(DepthNetConfig(encoder="lite")).eval()
+
+
+def test_ranges_measured_earlier_quantize_as_the_frames_they_were_measured_on():
+    """`measured_ranges` of frames, kept (as JSON-able data, a checkpoint's ``int8_ranges``) and handed to the
+    quantizer in place of the frames, give the same int8 net: bit-equal outputs, no calibration pass. Ranges that
+    are not ranges are refused."""
+    pytest.importorskip("openvino")
+    from advo.depth.quantize import measured_ranges, quantize_depth_net, read_ranges
+
+    p = DisparityPredictor(_tiny(), (64, 32), "cpu", post_process=False, precision=INT8)
+    frames, x = torch.rand(4, 3, 32, 64), torch.rand(2, 3, 32, 64)
+    measured = json.loads(json.dumps(measured_ranges(p.model, frames)))  # as a checkpoint keeps it
+    assert measured["input_size"] == [32, 64] and measured["frames"] == 4 and len(measured["ranges"]) > 5
+    on_frames, on_ranges = quantize_depth_net(p.model, frames), quantize_depth_net(p.model, measured)
+    assert torch.equal(on_frames(x), on_ranges(x))
+    assert on_ranges.provenance["calibrated_on"] == "the checkpoint's ranges"
+    assert on_frames.provenance["calibration_sha256"] == on_ranges.provenance["calibration_sha256"]
+    other = quantize_depth_net(p.model, torch.rand(4, 3, 32, 64) * 0.5)
+    assert not torch.equal(other(x), on_ranges(x))  # other frames, other ranges: the ranges really were used
+    name = next(iter(measured["ranges"]))
+    for broken in ({**measured, "ranges": {**measured["ranges"], name: [1.0, 0.0]}},
+                   {**measured, "ranges": {**measured["ranges"], name: [0.0, float("nan")]}},
+                   {k: v for k, v in measured.items() if k != "input_size"}, {**measured, "ranges": {}}):
+        with pytest.raises(ValueError, match="int8 ranges"):
+            read_ranges(broken)
+
+
+def test_a_checkpoint_with_int8_ranges_is_quantized_on_them_not_on_the_input(tmp_path, monkeypatch):
+    """A depth checkpoint carrying ``int8_ranges`` (measured on its training frames at export) is quantized on them:
+    the values of those ranges whatever the input, and the cache's calibration pass is skipped (the manifest says what
+    calibrated the net). Ranges of another size are left for the input's frames; ranges of another net are one line."""
+    pytest.importorskip("openvino")
+    from advo.depth.engine.checkpoint import save_checkpoint
+    from advo.depth.engine.config import to_dict
+    from advo.depth.quantize import measured_ranges, quantize_depth_net
+
+    monkeypatch.setenv("ADVO_CACHE_DIR", str(tmp_path / "user-cache"))
+    net, training = _tiny(), torch.rand(4, 3, 32, 64)
+    folded = DisparityPredictor(net, (64, 32), "cpu", post_process=False, precision="fp32").model
+    measured = measured_ranges(folded, training)
+
+    def ckpt(name, ranges):
+        state = {"kind": "depth", "model_config": to_dict(DepthNetConfig(encoder="lite")), "input_size": [64, 32],
+                 "model": net.state_dict(), **({"int8_ranges": ranges} if ranges else {})}
+        return save_checkpoint(tmp_path / name, state)
+
+    p = DisparityPredictor.from_checkpoint(ckpt("ranged.pt", measured), "cpu", post_process=False, precision=INT8)
+    assert p.int8_ranges == measured
+    drive = torch.rand(3, 3, 32, 64) * 0.3  # unlike the training frames: its own calibration would differ
+    want = quantize_depth_net(folded, training)(drive)
+    assert torch.equal(p.predict(drive), want)
+    assert DisparityPredictor.from_checkpoint(ckpt("ranged.pt", measured), "cpu", post_process=False,
+                                              precision="fp32").int8_ranges is None
+    resized = {**measured, "input_size": [64, 128]}
+    assert DisparityPredictor.from_checkpoint(ckpt("other-size.pt", resized), "cpu", post_process=False,
+                                              precision=INT8).int8_ranges is None
+    foreign = {**measured, "ranges": {"net.elsewhere": [0.0, 1.0]}}
+    q = DisparityPredictor.from_checkpoint(ckpt("foreign.pt", foreign), "cpu", post_process=False, precision=INT8)
+    with pytest.raises(InputError) as err:
+        q.predict(drive)
+    assert "\n" not in str(err.value) and "ranges differ" in str(err.value)
+
+    from advo.pipeline.cache.calibration import calibrate_int8
+
+    r = DisparityPredictor.from_checkpoint(ckpt("ranged.pt", measured), "cpu", post_process=False, precision=INT8)
+    calibrate_int8(r, sequences=[], cams=(2,), input_size=(64, 32))  # no frame read: there are none to read
+    assert r.int8.provenance["calibrated_on"] == "the checkpoint's ranges" and torch.equal(r.predict(drive), want)
+
+
 def test_activation_levels_are_hand_worked():
     assert activation_qparams(0.0, 2.55) == pytest.approx((0.01, 0))  # ReLU output: zero point 0
     scale, zero = activation_qparams(-1.0, 1.55)  # ELU output dips to -1
@@ -124,7 +196,11 @@ def test_int8_is_refused_in_one_line_where_it_cannot_run(monkeypatch):
     refused("openvino", "int8", CPU, flags=VNNI, inference=True)
 
 
-def test_training_configs_refuse_int8_and_auto_never_picks_it():
+def test_training_configs_refuse_int8_and_auto_picks_it_for_inference_only(monkeypatch):
+    """auto: int8 for the depth net's inference on a CPU with int8 dot products and openvino; never for training,
+    nor without the package; bf16 / fp32 as before elsewhere."""
+    import importlib.util
+
     from advo.depth.train import DepthTrainConfig
     from advo.vo.train import VOTrainConfig
 
@@ -132,7 +208,16 @@ def test_training_configs_refuse_int8_and_auto_never_picks_it():
     for conf in (DepthTrainConfig, VOTrainConfig):
         with pytest.raises(InputError, match="precision"):
             conf(precision="int8")
-    assert resolve_precision("auto", CPU, flags=VNNI | {"avx512_bf16"}, inference=True).name != "int8"
+    real = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: object() if name == "openvino" else real(name, *a))
+    bf16 = VNNI | {"avx512_bf16"}
+    assert resolve_precision("auto", CPU, flags=bf16, inference=True).name == "int8"
+    assert resolve_precision("auto", CPU, flags={"avx2", "amx_bf16", "amx_int8"}, inference=True).name == "int8"
+    assert resolve_precision("auto", CPU, flags=bf16).name == "bf16"  # training, and AD-VO beside an int8 depth net
+    assert resolve_precision("auto", CPU, flags=PLAIN, inference=True).name == "fp32"
+    assert resolve_precision("auto", CPU, flags={"avx2", "avx512_bf16"}, inference=True).name == "bf16"
+    monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "openvino" else real(name, *a))
+    assert resolve_precision("auto", CPU, flags=bf16, inference=True).name == "bf16"
 
 
 def test_the_cache_identity_carries_int8(shipped_pair, synth_root, tmp_path, monkeypatch):

@@ -88,7 +88,7 @@ def test_run_records_the_resolved_precision_and_fp32_gets_its_own_cache(ckpts, w
     from advo.depth.engine.precision import resolve_precision
 
     out = tmp_path / "run"
-    auto = resolve_precision("auto", "cpu").name  # bf16 on AMX / AVX512-BF16 CPUs, else fp32
+    auto = resolve_precision("auto", "cpu", inference=True).name  # the depth net's (conftest: no int8 in-process)
     assert _run(ckpts, "--input", str(world), "--seq", "00", "--out", str(out), "--no-cloud") == 0
     assert json.loads((out / "summary.json").read_text())["precision"] == auto
     assert f"precision: {auto}" in (out / "run_config.yaml").read_text()

@@ -14,7 +14,8 @@ Steps (each a stage `main`, so this is also a worked example of the Python API):
 3. `advo cache`: its disparities of every left frame of the AD-VO slices, post-processed as `advo run`
    does by default, so the VO learns from what it will be given.
 4. `advo vo train`: AD-VO on the cached disparities.
-5. Export: model weights only (no optimiser state) to pipeline/weights/{depth,vo}.pt + weights.json.
+5. Export: model weights only (no optimiser state) to pipeline/weights/{depth,vo}.pt + weights.json; depth.pt
+   also carries the int8 ranges measured on its training frames (`--stamp-int8` adds them to older weights).
 
 Everything resumes: rerun the same command after an interruption. These are synthetic-world weights:
 for real KITTI, train on KITTI with `advo depth train` / `advo cache` / `advo vo train` (README).
@@ -65,6 +66,9 @@ def parse_args(argv=None) -> argparse.Namespace:
                         "lr_schedule=step); repeatable")
     p.add_argument("--vo-set", action="append", default=[], metavar="KEY=VALUE",
                    help="override of the AD-VO recipe (VOTrainConfig keys, e.g. time_reversal=false); repeatable")
+    p.add_argument("--stamp-int8", action="store_true",
+                   help="only measure the int8 ranges of the exported depth.pt in --export on the depth training slices "
+                        "(rendered when missing) and write them into it (weights exported before the ranges existed)")
     p.add_argument("--export-dtype", choices=["float32", "float16"], default="float16",
                    help="dtype of the exported weights (float16 halves the files; inference runs in float32 or bf16 either way)")
     return p.parse_args(argv)
@@ -206,6 +210,28 @@ def export(depth_ckpt: Path, vo_ckpt: Path, dest: Path, record: dict, dtype: str
     (dest / "weights.json").write_text(json.dumps(record, indent=2) + "\n")
 
 
+def stamp_int8_ranges(depth_pt: Path, data: Path, names: list[str]) -> dict:
+    """Measure the int8 ranges of the exported depth net ``depth_pt`` (as it loads: the exported dtype read back in
+    float32) on its training frames, camera 2 of the slices ``names`` under ``data`` (two frames a slice and their
+    mirrors, as the run post-processes), and write them into it (``int8_ranges``: no drive is calibrated at run time).
+    Returns what weights.json records of them."""
+    from advo.depth.engine.checkpoint import load_checkpoint, save_checkpoint
+    from advo.depth.inference import DisparityPredictor
+    from advo.depth.quantize import measured_ranges
+    from advo.pipeline.cache.calibration import calibration_images
+    from advo.pipeline.data.kitti import open_sequence
+
+    predictor = DisparityPredictor.from_checkpoint(depth_pt, "cpu", post_process=True, precision="fp32")
+    sequences = [open_sequence(data, name) for name in names]
+    images = calibration_images(sequences, (2,), predictor.input_size, mirrored=True, total=2 * len(names))
+    ranges = measured_ranges(predictor.model, images)
+    state = load_checkpoint(depth_pt, kind="depth")
+    state["int8_ranges"] = ranges
+    save_checkpoint(depth_pt, state)
+    return {"frames": ranges["frames"], "calibration_sha256": ranges["calibration_sha256"],
+            "on": f"camera 2 of the {len(names)} depth training slices, two frames each, and their mirrors"}
+
+
 def main(argv=None) -> int:
     args = parse_args(argv)
     from advo.pipeline.cli import disable_numpy_hugepage_advice
@@ -236,6 +262,14 @@ def main(argv=None) -> int:
     families = tuple(args.families)
     suffix = "" if families == ("streets",) else "-" + "-".join(families)  # the shipped renders keep their folders
     data, names = synthesize(work / f"data{suffix}", size, args.frames, args.slices, families=families)
+    if args.stamp_int8:  # exported weights of an earlier recipe: their int8 ranges only
+        depth_pt = Path(args.export) / "depth.pt"
+        stamped = stamp_int8_ranges(depth_pt, data, names)
+        weights_json = Path(args.export) / "weights.json"
+        if weights_json.is_file():
+            weights_json.write_text(json.dumps({**json.loads(weights_json.read_text()), "int8_ranges": stamped}, indent=2) + "\n")
+        print(json.dumps(stamped, indent=2))
+        return 0
     vo_data, vo_names = data, names
     if args.vo_slices != args.slices:  # other slices: other start frames, so a second world of its own
         vo_data, vo_names = synthesize(work / f"data-vo-{args.vo_slices}{suffix}", size, args.frames, args.vo_slices,
@@ -271,6 +305,8 @@ def main(argv=None) -> int:
 
     vo_inputs = training_inputs(DisparityCache(cache_dir).identity, Path(cache_dir).name)
     export(depth_ckpt, vo_ckpt, Path(args.export), record, args.export_dtype, vo_inputs)
+    record["int8_ranges"] = stamp_int8_ranges(Path(args.export) / "depth.pt", data, names)
+    (Path(args.export) / "weights.json").write_text(json.dumps(record, indent=2) + "\n")
     print(json.dumps(record, indent=2))
     return 0
 

@@ -15,9 +15,10 @@ Names (the ``--precision`` flag and the ``precision`` config key of every stage)
 - ``int8``: inference only (``resolve_precision(..., inference=True)``; the depth net's
   `advo.depth.inference.DisparityPredictor`): post-training static quantization run by OpenVINO
   (`advo.depth.quantize`). Needs a CPU with int8 dot products (AVX512-VNNI, AVX-VNNI or AMX-INT8) and
-  the openvino package; refused with a one-line InputError elsewhere. ``auto`` never picks it.
-- ``auto``: CUDA -> fp16 AMP (what advo always did on GPUs); a CPU whose flags include
-  ``amx_bf16`` or ``avx512_bf16`` -> bf16; any other CPU -> fp32.
+  the openvino package; refused with a one-line InputError elsewhere.
+- ``auto``: CUDA -> fp16 AMP (what advo always did on GPUs); for the depth net's inference, a CPU with
+  int8 dot products -> int8 (several times bf16's speed at the same depth error, BENCHMARKS.md); a CPU
+  whose flags include ``amx_bf16`` or ``avx512_bf16`` -> bf16; any other CPU -> fp32.
 
 Master weights, optimiser state and losses stay float32 whatever the precision: autocast only
 changes the dtype of the ops inside it. channels_last (NHWC) is used for every precision unless the
@@ -43,6 +44,7 @@ INFERENCE_PRECISIONS = PRECISIONS + ("int8",)     # the depth net's inference al
 RESOLVED = ("fp32", "bf16", "fp16", "int8")
 CPU_BF16_FLAGS = ("amx_bf16", "avx512_bf16")
 CPU_INT8_FLAGS = ("avx512_vnni", "avx_vnni", "amx_int8")
+AUTO_INT8 = True  # auto's first choice for the depth net's inference where int8 runs (the tests pin it off)
 _DTYPES = {"fp32": None, "bf16": torch.bfloat16, "fp16": torch.float16, "int8": None}
 
 
@@ -156,7 +158,7 @@ def int8_unavailable(device: torch.device | str, flags: set[str] | None = None) 
     if not flags & set(CPU_INT8_FLAGS):
         return "this CPU has no int8 dot products (AVX512-VNNI, AVX-VNNI or AMX-INT8)"
     if importlib.util.find_spec("openvino") is None:
-        return 'needs the openvino package (pip install "advo[int8]")'
+        return "needs the openvino package (pip install openvino; advo installs it)"
     return None
 
 
@@ -165,7 +167,8 @@ def resolve_precision(name: str, device: torch.device | str, channels_last: bool
     """``name`` in `PRECISIONS` on ``device`` -> a `Precision`; InputError for a choice the device cannot run.
 
     ``flags``: the CPU flags to decide ``auto`` by (default: read from /proc/cpuinfo). ``inference``: the
-    caller only infers with the depth net, so ``int8`` is a choice too (`INFERENCE_PRECISIONS`).
+    caller only infers with the depth net, so ``int8`` is a choice too (`INFERENCE_PRECISIONS`), and ``auto``'s
+    first choice on a CPU that runs it (`int8_unavailable`).
     """
     device = torch.device(device)
     names = INFERENCE_PRECISIONS if inference else PRECISIONS
@@ -180,6 +183,8 @@ def resolve_precision(name: str, device: torch.device | str, channels_last: bool
     if name == "auto":
         if device.type == "cuda":
             name = "fp16"
+        elif inference and AUTO_INT8 and int8_unavailable(device, flags) is None:
+            name = "int8"
         elif has_fast_bf16(device, flags):  # a CPU here: CUDA took fp16 above
             name = "bf16"
         else:

@@ -1,4 +1,5 @@
-"""The int8 depth net's calibration frames: a fixed sample spread over every sequence and camera of a cache.
+"""The int8 depth net's calibration: the ranges its checkpoint carries, else a fixed sample of frames spread over every
+sequence and camera of a cache.
 
 Quantized on whatever batch came first, the net's activation ranges would depend on where a run starts (a dark
 tunnel at frame 0 clips every later frame), on which rank it runs, and on where a resumed run picks up. The same
@@ -27,12 +28,28 @@ def calibration_frames(lengths: list[int], total: int = CALIBRATION_FRAMES) -> l
 
 def calibrate_int8(predictor, sequences: list, cams: tuple[int, ...], input_size: tuple[int, int],
                    store: Int8Store | None | str = "default") -> None:
-    """Quantize ``predictor`` (precision int8, not yet calibrated) on `calibration_frames` of ``sequences`` x ``cams``,
-    mirrored too when it post-processes (the net then also reads the flipped frames). ``store``: where its ranges
-    and converted graph are kept between runs ("default": `Int8Store.default`; None: nowhere)."""
+    """Quantize ``predictor`` (precision int8, not yet calibrated) on the ranges its checkpoint carries (measured on its
+    training frames), else on `calibration_frames` of ``sequences`` x ``cams``, mirrored too when it post-processes
+    (the net then also reads the flipped frames). ``store``: where its ranges and converted graph are kept between
+    runs ("default": `Int8Store.default`; None: nowhere)."""
+    from advo.depth.quantize import stored_in
+
+    store = Int8Store.default() if store == "default" else store
+    if getattr(predictor, "int8_ranges", None) is not None:
+        with stored_in(store):
+            predictor.calibrate(predictor.int8_ranges)
+        return
+    with stored_in(store):
+        predictor.calibrate(calibration_images(sequences, cams, input_size, getattr(predictor, "post_process", False)))
+
+
+def calibration_images(sequences: list, cams: tuple[int, ...], input_size: tuple[int, int], mirrored: bool,
+                       total: int = CALIBRATION_FRAMES) -> torch.Tensor:
+    """(N, 3, H, W) float RGB in [0, 1] at ``input_size`` (W, H): `calibration_frames` (about ``total``) of
+    ``sequences`` x ``cams`` as the cache reads them, and their mirror images after them with ``mirrored``."""
     streams = [(seq, cam) for seq in sequences for cam in cams]
     images = []
-    for (seq, cam), frames in zip(streams, calibration_frames([len(seq) for seq, _ in streams])):
+    for (seq, cam), frames in zip(streams, calibration_frames([len(seq) for seq, _ in streams], total)):
         data = FrameDataset(seq, cam, input_size)
         for i in frames:
             _, image = data[i]
@@ -40,9 +57,4 @@ def calibrate_int8(predictor, sequences: list, cams: tuple[int, ...], input_size
                 raise InputError(image)
             images.append(image)
     x = torch.stack(images)
-    if getattr(predictor, "post_process", False):
-        x = torch.cat([x, x.flip(-1)], 0)
-    from advo.depth.quantize import stored_in
-
-    with stored_in(Int8Store.default() if store == "default" else store):
-        predictor.calibrate(x)
+    return torch.cat([x, x.flip(-1)], 0) if mirrored else x

@@ -129,7 +129,8 @@ def _run(conf: CacheConfig, predictor: Predictor | None, device: torch.device, i
         from advo.pipeline.cache.calibration import calibrate_int8
 
         calibrate_int8(predictor, sequences, cams, input_size)  # the same frames on every rank and every resume
-        identity["int8"] = getattr(predictor.int8, "provenance", {})  # the manifests record what calibrated the net
+    if precision == "int8" and getattr(predictor, "int8", None) is not None:  # the manifests record what calibrated it
+        identity["int8"] = getattr(predictor.int8, "provenance", {})
     predict = predictor.predict  # DisparityPredictor sets eval mode, precision and channels_last itself
     for plan in plans:
         if plan.cams_todo:
