@@ -527,6 +527,37 @@ def test_the_workers_then_reads_each_step_as_it_is_made():
     assert len(reads) < 2_000
 
 
+def test_recent_frames_decode_each_frame_once_while_it_is_kept():
+    """`RecentFrames`: frame i read again while among the last ``keep`` read comes from memory (the same read-only
+    array), else is read again; readers in several threads get the frames the list itself holds."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    from advo.pipeline.classical.background import RecentFrames
+
+    reads = []
+
+    class Frames:
+        def __len__(self):
+            return 10
+
+        def __getitem__(self, i):
+            reads.append(i)
+            return np.full((2, 2, 3), i, np.uint8)
+
+    recent = RecentFrames(Frames(), keep=3)
+    assert len(recent) == 10
+    a = recent[0]
+    assert recent[0] is a and not a.flags.writeable and reads == [0]
+    for i in (1, 2, 3):
+        recent[i]
+    assert recent[3] is recent[3] and reads == [0, 1, 2, 3]
+    recent[0]  # pushed out by three later frames: read again
+    assert reads == [0, 1, 2, 3, 0]
+    with ThreadPoolExecutor(4) as pool:
+        got = list(pool.map(lambda i: int(recent[i % 10][0, 0, 0]), range(200)))
+    assert got == [i % 10 for i in range(200)]
+
+
 def test_the_worker_starts_only_when_every_pair_is_tracked(monkeypatch):
     """The run starts the worker thread exactly when `spans_to_track` knows, before any depth, that every pair is
     tracked: a blend on; not in the fast mode, nor with the fallback off. The road is read in the worker too exactly

@@ -42,6 +42,34 @@ class CancellableFrames:
         return self.frames[i]
 
 
+class RecentFrames:
+    """A lazy frame list (``len()`` and ``[i]``) that keeps its last ``keep`` frames read, for readers in several
+    threads: the road's pass reads again, a moment later, the two frames the tracker has just decoded. The frames
+    it hands out are read-only (one array serves every reader)."""
+
+    def __init__(self, frames, keep: int = 16):
+        from collections import OrderedDict
+
+        self.frames, self.keep = frames, int(keep)
+        self._kept: OrderedDict = OrderedDict()
+        self._lock = threading.Lock()
+
+    def __len__(self) -> int:
+        return len(self.frames)
+
+    def __getitem__(self, i: int):
+        with self._lock:
+            if i in self._kept:
+                return self._kept[i]
+        frame = np.asarray(self.frames[i])  # decoded outside the lock: readers decode other frames meanwhile
+        frame.flags.writeable = False
+        with self._lock:
+            self._kept[i] = frame
+            while len(self._kept) > self.keep:
+                self._kept.popitem(last=False)
+        return frame
+
+
 class _Handed:
     """Steps handed from the tracking thread to the ``then`` thread: iterating waits for each one, ends at `END`,
     and raises `_Cancelled` at `STOPPED` (the tracker failed or was stopped: the consumer ends too)."""
@@ -166,11 +194,20 @@ class SharedCores:
         return max(1, self._cores - 1) if beside else self._cores
 
     def predict(self, images):
+        self._set_threads()
+        return self._predictor.predict(images)
+
+    def calibrate(self, images) -> None:
+        """The int8 net is compiled for the intra-op threads of its moment (`advo.depth.quantize.CompiledNet`): those
+        of `threads`, as every batch after it while the worker runs (an int8 net is done long before the tracker)."""
+        self._set_threads()
+        self._predictor.calibrate(images)
+
+    def _set_threads(self) -> None:
         import torch
 
         if torch.get_num_threads() != self.threads():
             torch.set_num_threads(self.threads())
-        return self._predictor.predict(images)
 
     def restore(self) -> None:
         import torch

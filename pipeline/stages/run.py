@@ -226,8 +226,8 @@ def _background_tracking(conf: RunConfig, seq, cam: int):
     with background.opencv_threads():  # the worker tracks with one OpenCV thread
         if early is not None:  # the road read in the worker too, on the steps it tracked (beside the depth net)
             road = partial(read_road, K=seq.calib.K(cam), T_cam_cam0=seq.calib.T_cam_cam0(cam), conf=conf.fallback)
-            tracking = background.BackgroundSteps(CameraImages(seq, cam), seq.calib.K(cam), conf.fallback.tracker,
-                                                  then=road if conf.fallback.length_blend > 0 else None)
+            tracking = background.BackgroundSteps(background.RecentFrames(CameraImages(seq, cam)), seq.calib.K(cam),
+                                                  conf.fallback.tracker, then=road if conf.fallback.length_blend > 0 else None)
         try:
             yield tracking
         finally:
