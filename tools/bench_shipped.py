@@ -167,16 +167,22 @@ def classical_drive(world: Path, seq: str, out: Path, cache: str | None = None, 
     return path
 
 
-def depth_error(world: Path, seqs: list[str], ckpt: str, out_root: Path, post_process: bool) -> dict:
-    """`advo depth eval` of ``ckpt`` on ``seqs`` of ``world``, kept under OUT_ROOT/depth-eval/ by what it
-    depends on (the checkpoint's bytes, the drives' render settings, the post-processing): an A/B of VO
-    checkpoints with one depth net evaluates it once, and another depth net or world is evaluated anew."""
+def depth_error(world: Path, seqs: list[str], ckpt: str, out_root: Path, post_process: bool,
+                precision: str = "auto") -> dict:
+    """`advo depth eval` of ``ckpt`` on ``seqs`` of ``world`` in ``precision`` (advo run's), kept under
+    OUT_ROOT/depth-eval/ by what it depends on (the checkpoint's bytes, the drives' render settings, the
+    post-processing, the precision resolved here): an A/B of VO checkpoints with one depth net evaluates it once,
+    and another depth net, world or precision is evaluated anew."""
     import hashlib
 
+    from advo.depth.engine.device import resolve_device
+    from advo.depth.engine.precision import resolve_precision
     from advo.pipeline.cache.model import checkpoint_sha
     from advo.pipeline.stages.depth_eval import DepthEvalConfig, evaluate
 
+    precision = resolve_precision(precision, resolve_device("auto"), inference=True).name
     key = hashlib.sha256(checkpoint_sha(ckpt).encode())
+    key.update(b"" if precision == "bf16" else precision.encode())  # bf16: the key of the evaluations before it
     for seq in seqs:  # what rendered each drive
         stamp = render_stamp(world, seq)
         key.update(f"{seq}:{stamp.read_text() if stamp.is_file() else '?'};".encode())
@@ -186,7 +192,7 @@ def depth_error(world: Path, seqs: list[str], ckpt: str, out_root: Path, post_pr
     if saved.is_file():
         return json.loads(saved.read_text())
     return evaluate(DepthEvalConfig(ckpt=ckpt, data=str(world), sequences=tuple(seqs), caps=(80.0,), out=str(out),
-                                    post_process=post_process))
+                                    post_process=post_process, precision=precision))
 
 
 @functools.lru_cache(maxsize=None)  # main scores two methods on the same drives: read their depth once
@@ -359,7 +365,7 @@ def main(argv=None) -> int:
     seqs = names["kitti"] + names["unseen"]
     methods = {"advo run": pred_advo, CLASSICAL_DISPARITY: classical_disparity, CLASSICAL_GT: classical}
     scores = devkit(world / "poses", methods, seqs)
-    depth = {group: depth_error(world, names[group], depth_ckpt, work, run_base.post_process)
+    depth = {group: depth_error(world, names[group], depth_ckpt, work, run_base.post_process, run_base.precision)
              for group in names if names[group]}
     report = {"command": "bench_shipped.py " + " ".join(sys.argv[1:] if argv is None else argv),
               "depth_ckpt": depth_ckpt, "vo_ckpt": args.vo_ckpt or str(shipped("vo.pt")), "size": list(size),

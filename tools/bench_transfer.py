@@ -146,12 +146,12 @@ def render_family(world: Path, family: str, frames: int, size: str, world_seed: 
     return list(train_demo_weights.VALIDATION_WINDOWS)
 
 
-def depth_rows(world: Path, seqs: list[str], args, post_process: bool) -> dict[str, dict]:
+def depth_rows(world: Path, seqs: list[str], args, post_process: bool, precision: str = "auto") -> dict[str, dict]:
     """The depth net's error on every drive of one rendered world -> {seq: {depth metric: value}} (abs rel at the
     80 m cap and by distance band; `bench_shipped.depth_error`, kept under WORK/depth-eval by what it depends on)."""
     from advo.pipeline.weights import shipped
 
-    depth = depth_error(world, seqs, args.depth_ckpt or str(shipped("depth.pt")), Path(args.work), post_process)
+    depth = depth_error(world, seqs, args.depth_ckpt or str(shipped("depth.pt")), Path(args.work), post_process, precision)
     rows = {}
     for seq in seqs:
         bands = (depth.get("sequence_bands") or {}).get(seq) or {}
@@ -175,7 +175,7 @@ def measure_world(world: Path, out: Path, classical: Path, seqs: list[str], args
         classical_drive(world, seq, classical)
         classical_drive(world, seq, methods[CLASSICAL_GROUND], scale="ground")
     scores = devkit(world / "poses", methods, seqs)
-    depth = depth_rows(world, seqs, args, run_base.post_process)
+    depth = depth_rows(world, seqs, args, run_base.post_process, run_base.precision)
     rows = {}
     for seq in seqs:
         ratio = path_ratio(world, seq, summaries[seq]["path_length_m"])
@@ -289,7 +289,7 @@ def main(argv=None) -> int:
             world = work / "worlds" / f"{family}-s{seed}"
             seqs = render_family(world, family, args.frames, size, seed)
             if args.only == "depth":
-                drives.setdefault(family, {})[seed] = depth_rows(world, seqs, args, run_base.post_process)
+                drives.setdefault(family, {})[seed] = depth_rows(world, seqs, args, run_base.post_process, run_base.precision)
                 continue
             out = work / args.label / f"{family}-s{seed}"
             drives.setdefault(family, {})[seed] = measure_world(world, out, work / "classical" / f"{family}-s{seed}",

@@ -191,8 +191,12 @@ class VoxelAccumulator:
         keep = np.asarray(keep, dtype=bool)
         if keep.shape != self._keys.shape:
             raise ValueError(f"VoxelAccumulator.compress: expected a mask of shape {self._keys.shape}, got {keep.shape}")
-        self._keys, self._count = self._keys[keep], self._count[keep]
-        self._sums = [None if c is None else c[keep] for c in self._sums]
+        self._keys = self._keys[keep]  # each column replaced before the next is copied: one column's room beside the grid
+        self._count = self._count[keep]
+        for j, column in enumerate(self._sums):
+            self._sums[j] = None  # the list's reference gone, so the old column goes when ``column`` does
+            self._sums[j] = None if column is None else column[keep]
+            del column
 
     def means(self, what: str, keep: np.ndarray | None = None, release: bool = False) -> np.ndarray:
         """(K, 3) float64 means of the voxels where ``keep`` (V,) bool holds (all without it): ``what`` "xyz"

@@ -158,6 +158,7 @@ def main(conf: RunConfig) -> Path:
                                    worker_start="spawn" if tracking is not None else None)  # no fork beside the tracker's thread
         finally:
             shared.restore()
+        del shared, depth_net  # the net's memory (an int8 net's runtime: a few hundred MB) back before the cloud's peak
         run_cache = DisparityCache(cache_dir)
         input_mismatches = warn_mismatches(predictor.trained_on, run_cache.identity, vo_ckpt, log)  # also kept in summary.json
         disparity = run_cache.sequence(seq.name, cam=cam)
