@@ -849,3 +849,8 @@ def test_means_with_a_mask_and_release_give_the_points_and_free_the_sums():
     assert len(small) == keep.sum() and small.nbytes == 48 * keep.sum()
     np.testing.assert_array_equal(small.means("xyz"), xyz[keep])
     np.testing.assert_array_equal(small.means("rgb"), rgb[keep])
+    into = np.full((len(small), 3), np.nan)
+    assert small.means("rgb", out=into) is into  # written in place (an Open3D cloud's own memory)
+    np.testing.assert_array_equal(into, rgb[keep])
+    with pytest.raises(ValueError, match="out must be"):
+        small.means("xyz", out=np.empty((len(small), 3), np.float32))

@@ -232,6 +232,7 @@ def test_the_cache_identity_carries_int8(shipped_pair, synth_root, tmp_path, mon
     _, _, frames = shipped_pair
     monkeypatch.setenv("ADVO_CACHE_DIR", str(tmp_path / "user-cache"))  # the int8 store: never the user's own
     int8 = DisparityPredictor.from_checkpoint(shipped("depth.pt"), "cpu", post_process=False, precision=INT8)
+    int8.int8_ranges = None  # as a checkpoint without ranges of its own: calibrated on the drive (the ranges' test above)
     asked = []
     monkeypatch.setattr(writer, "load_predictor", lambda ckpt, device, pp, precision: asked.append(precision) or int8)
     import advo.depth.engine.precision as policy

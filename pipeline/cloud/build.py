@@ -146,12 +146,15 @@ def build_cloud(
         keep = grid_neighbours(acc.keys(), up_to=conf.min_voxel_neighbors, threads=readers) >= conf.min_voxel_neighbors
     if keep is not None:
         acc.compress(keep)  # one column at a time
-    # the two halves taken out one after the other, each freeing its sums: the cloud's peak stays near the grid's
-    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(acc.means("xyz", release=True)))
-    rgb = acc.means("rgb", release=True)
-    del acc  # the keys and counts too, before open3d copies the colours
-    cloud.colors = o3d.utility.Vector3dVector(np.clip(rgb, 0, 1, out=rgb))
-    del rgb
+    # the two halves written straight into the cloud's own arrays (np.empty's pages are never touched, so only the
+    # cloud's copy takes room), one after the other, each freeing its sums: the peak stays near the grid's
+    cloud = o3d.geometry.PointCloud()
+    cloud.points = o3d.utility.Vector3dVector(np.empty((len(acc), 3)))
+    acc.means("xyz", release=True, out=np.asarray(cloud.points))
+    cloud.colors = o3d.utility.Vector3dVector(np.empty((len(acc), 3)))
+    rgb = acc.means("rgb", release=True, out=np.asarray(cloud.colors))
+    np.clip(rgb, 0, 1, out=rgb)
+    del acc, rgb
     stats = {"frames": len(frames), "raw_points": raw, "voxels": voxels, "points": len(cloud.points)}
     mesh = None
     if mesher is not None:

@@ -198,11 +198,13 @@ class VoxelAccumulator:
             self._sums[j] = None if column is None else column[keep]
             del column
 
-    def means(self, what: str, keep: np.ndarray | None = None, release: bool = False) -> np.ndarray:
+    def means(self, what: str, keep: np.ndarray | None = None, release: bool = False,
+              out: np.ndarray | None = None) -> np.ndarray:
         """(K, 3) float64 means of the voxels where ``keep`` (V,) bool holds (all without it): ``what`` "xyz"
         (points) or "rgb" (colours in [0, 1]); the values of `points`. ``release`` frees those sums column by
         column as the means are made (the grid cannot give them again), so a cloud taken out in its two halves
-        needs about one half's room beside the grid."""
+        needs about one half's room beside the grid; ``out`` (K, 3) float64, when given, receives them (an Open3D
+        cloud's own memory: no copy beside it) and is returned."""
         if what not in ("xyz", "rgb"):
             raise ValueError(f"VoxelAccumulator.means: what must be 'xyz' or 'rgb', got {what!r}")
         self._merge()
@@ -210,7 +212,10 @@ class VoxelAccumulator:
         if any(c is None for c in self._sums[first:first + 3]):
             raise ValueError(f"VoxelAccumulator.means: the {what} sums were released")
         n = self._count.astype(np.float64) if keep is None else self._count[keep].astype(np.float64)
-        out = np.empty((len(n), 3))
+        if out is None:
+            out = np.empty((len(n), 3))
+        elif out.shape != (len(n), 3) or out.dtype != np.float64:
+            raise ValueError(f"VoxelAccumulator.means: out must be float64 ({len(n)}, 3), got {out.dtype} {out.shape}")
         for j in range(3):
             col = self._sums[first + j]
             np.divide(col if keep is None else col[keep], n, out=out[:, j])
