@@ -129,7 +129,7 @@ def test_only_depth_measures_the_depth_net_alone_and_keeps_the_full_report(tools
     monkeypatch.setattr(bench, "measure_world", lambda *a: pytest.fail("--only depth ran a drive"))
     rel = {"streets": 0.1, "open-road": 0.3}
 
-    def depth_rows(world, seqs, args, post_process):
+    def depth_rows(world, seqs, args, post_process, precision="auto"):
         family, seed = world.name.rsplit("-s", 1)
         return {seq: {"depth_abs_rel": rel[family] + 0.02 * int(seed), "depth_0-10": 0.05} for seq in seqs}
 

@@ -258,3 +258,20 @@ def test_the_cache_identity_carries_int8(shipped_pair, synth_root, tmp_path, mon
     disp = DisparityCache(folder).sequence(SEQ)[:]
     want = int8.predict(frames)[:, 0].numpy()
     np.testing.assert_allclose(disp, want, rtol=2e-3, atol=1e-5)  # the cache stores float16
+
+
+def test_the_shipped_depth_net_carries_int8_ranges_of_its_training_frames():
+    """The shipped depth.pt holds ranges for every convolution of its net at its input size (no drive is calibrated
+    at run time), and weights.json records what they were measured on."""
+    from advo.depth.engine.checkpoint import load_checkpoint
+    from advo.depth.quantize import read_ranges
+    from advo.pipeline.weights import shipped
+
+    state = load_checkpoint(shipped("depth.pt"), kind="depth")
+    size, ranges = read_ranges(state["int8_ranges"])
+    width, height = state["input_size"]
+    p = DisparityPredictor.from_checkpoint(shipped("depth.pt"), "cpu", post_process=True, precision="fp32")
+    convs = {name for name, m in p.model.named_modules() if isinstance(m, torch.nn.Conv2d)}
+    assert size == (height, width) and set(ranges) <= convs and len(ranges) > 20
+    record = json.loads(shipped("weights.json").read_text())["int8_ranges"]
+    assert record["calibration_sha256"] == state["int8_ranges"]["calibration_sha256"] and record["frames"] == 128
