@@ -151,6 +151,14 @@ def test_a_checkpoint_with_int8_ranges_is_quantized_on_them_not_on_the_input(tmp
     r = DisparityPredictor.from_checkpoint(ckpt("ranged.pt", measured), "cpu", post_process=False, precision=INT8)
     calibrate_int8(r, sequences=[], cams=(2,), input_size=(64, 32))  # no frame read: there are none to read
     assert r.int8.provenance["calibrated_on"] == "the checkpoint's ranges" and torch.equal(r.predict(drive), want)
+    from advo.pipeline.cache.calibration import quantize_on_checkpoint_ranges
+
+    ranged = DisparityPredictor.from_checkpoint(ckpt("ranged.pt", measured), "cpu", post_process=False, precision=INT8)
+    plain = DisparityPredictor.from_checkpoint(ckpt("plain.pt", None), "cpu", post_process=False, precision=INT8)
+    quantize_on_checkpoint_ranges(ranged)
+    quantize_on_checkpoint_ranges(plain)  # no ranges: left to calibrate on its first batch
+    assert ranged.int8 is not None and plain.int8 is None and torch.equal(ranged.predict(drive), want)
+    assert sorted(p.name.split("-")[0] for p in (tmp_path / "user-cache" / "int8").iterdir()) == ["net"]
 
 
 def test_activation_levels_are_hand_worked():

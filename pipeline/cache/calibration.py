@@ -34,13 +34,18 @@ def calibrate_int8(predictor, sequences: list, cams: tuple[int, ...], input_size
     runs ("default": `Int8Store.default`; None: nowhere)."""
     from advo.depth.quantize import stored_in
 
-    store = Int8Store.default() if store == "default" else store
-    if getattr(predictor, "int8_ranges", None) is not None:
-        with stored_in(store):
-            predictor.calibrate(predictor.int8_ranges)
-        return
-    with stored_in(store):
-        predictor.calibrate(calibration_images(sequences, cams, input_size, getattr(predictor, "post_process", False)))
+    ranges = getattr(predictor, "int8_ranges", None)
+    with stored_in(Int8Store.default() if store == "default" else store):
+        predictor.calibrate(ranges if ranges is not None else
+                            calibration_images(sequences, cams, input_size, getattr(predictor, "post_process", False)))
+
+
+def quantize_on_checkpoint_ranges(predictor, store: Int8Store | None | str = "default") -> None:
+    """A predictor of precision int8 whose checkpoint carries ranges, quantized now with the store's converted net
+    (the stages that are not the cache's: depth eval, depth predict); any other left as it is (an int8 one without
+    ranges calibrates on its first batch)."""
+    if getattr(predictor, "int8_ranges", None) is not None and getattr(predictor, "int8", False) is None:
+        calibrate_int8(predictor, [], (), predictor.input_size, store)
 
 
 def calibration_images(sequences: list, cams: tuple[int, ...], input_size: tuple[int, int], mirrored: bool,

@@ -90,10 +90,11 @@ class BackgroundSteps:
     """``estimate(frames, K, conf, progress=False)`` (default: `advo.pipeline.classical.odometry.iter_steps`; any
     iterable of the steps) of ``frames`` (N lazy frames of one camera) with intrinsics K (3, 3), started in a worker
     thread when made. `steps` waits for the N-1 Steps (and raises what the worker raised), `raise_if_failed` raises a
-    failure already seen without waiting, `cancel` stops the worker at its next frame and waits for it; ``seconds`` is
-    the worker's own time. ``then(frames, steps)``, when given, runs in a second thread on the steps as they are made
-    (an iterator: the road's pass, a pair as soon as its step is there, so the two use both cores once the depth net
-    is done), its result in `then_result`; the worker waits for it and raises what it raised."""
+    failure already seen without waiting, `cancel` stops the worker at its next frame, waits for it and drops what it
+    made; ``seconds`` is the worker's own time. ``then(frames, steps)``, when given, runs in a second thread on the
+    steps as they are made (an iterator: the road's pass, a pair as soon as its step is there, so the two use both
+    cores once the depth net is done), its result in `then_result`; the worker waits for it and raises what it
+    raised."""
 
     def __init__(self, frames, K: np.ndarray, conf: ClassicalVOConfig, name: str = "advo-classical-tracking",
                  estimate=None, then=None):
@@ -171,6 +172,7 @@ class BackgroundSteps:
     def cancel(self) -> None:
         self.stop.set()
         self._thread.join()
+        self._result = self.then_result = None  # a long drive's tracks are large: gone with the worker
 
 
 class SharedCores:

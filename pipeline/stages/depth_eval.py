@@ -176,9 +176,11 @@ def evaluate(conf: DepthEvalConfig) -> dict:
     """Evaluate and return {"caps": {"80": metrics, ...}, "sequences": {...}, ...}; with ``out`` also writes
     ``OUT/metrics.json`` (this report) and ``OUT/config.yaml``."""
     from advo.depth.inference import DisparityPredictor
+    from advo.pipeline.cache.calibration import quantize_on_checkpoint_ranges
 
     predictor = DisparityPredictor.from_checkpoint(conf.ckpt, device=conf.device, post_process=conf.post_process,
                                                    precision=conf.precision)
+    quantize_on_checkpoint_ranges(predictor)  # int8: the converted net from the user's store, not traced again
     conf = replace(conf, precision=predictor.precision.name)  # the config saved below records what ran
     sets = eval_sets(conf)
     baseline, baseline_source = choose_baseline(conf.baseline, training_rig(predictor.meta), None)

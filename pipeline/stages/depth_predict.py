@@ -118,11 +118,13 @@ def main(conf: DepthPredictConfig) -> Path:
     from tqdm import tqdm
 
     from advo.depth.inference import DisparityPredictor
+    from advo.pipeline.cache.calibration import quantize_on_checkpoint_ranges
 
     if not conf.out:
         raise InputError("--out: no output folder given")
     predictor = DisparityPredictor.from_checkpoint(conf.ckpt, device=conf.device, post_process=conf.post_process,
                                                    precision=conf.precision)
+    quantize_on_checkpoint_ranges(predictor)  # int8: the converted net from the user's store, not traced again
     conf = replace(conf, precision=predictor.precision.name)  # the config saved below records what ran
     frames = open_frames(conf)
     baseline, baseline_source = choose_baseline(conf.baseline, training_rig(predictor.meta), frames.baseline_m)

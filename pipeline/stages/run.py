@@ -177,6 +177,7 @@ def main(conf: RunConfig) -> Path:
                                                image_size=calib.image_size(cam), fx_over_width=calib.fx_over_width(cam),
                                                baseline=baseline, conf=conf.fallback, whole_drive=whole_drive,
                                                road=tracking.then_result if tracking is not None else None)
+            del whole_drive  # the tracks of every pair: not kept through the cloud's peak
             _timed(timings, "fallback_s", t0)  # beyond the depth and VO stages: the wait for the tracker included
             if tracking is not None:
                 timings["tracking_s"] = tracking.seconds  # the worker's own time, beside the depth net
