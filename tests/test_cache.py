@@ -139,6 +139,9 @@ def test_write_and_read_back(tmp_path):
     np.testing.assert_array_equal(seq[2:5], np.stack([seq[2], seq[3], seq[4]]))
     np.testing.assert_array_equal(seq[[5, 0, 5]], np.stack([seq[5], seq[0], seq[5]]))
     np.testing.assert_array_equal(seq[np.array([1, 3])], np.stack([seq[1], seq[3]]))
+    before = seq[:]
+    seq.release_pages()  # out of resident memory, not out of the file: read again alike
+    np.testing.assert_array_equal(seq[:], before)
     with pytest.raises(IndexError):
         seq[7]
     np.testing.assert_array_equal(cache.sequence("01")[3], expected(data, "01", 3).astype(np.float32))

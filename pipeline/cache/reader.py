@@ -81,6 +81,16 @@ class CachedSequence:
         for i in range(len(self)):
             yield self[i]
 
+    def release_pages(self) -> None:
+        """Drop the mapped frames read so far from this process's resident memory (the page cache keeps them and a
+        later read maps them again): a long drive's maps that one stage read all of are not counted through the next
+        stage's peak."""
+        import mmap
+
+        mapped = getattr(self.raw, "_mmap", None)
+        if mapped is not None and hasattr(mmap, "MADV_DONTNEED"):
+            mapped.madvise(mmap.MADV_DONTNEED)
+
     def __repr__(self) -> str:
         return f"CachedSequence({self.name!r}, cam={self.cam}, frames={len(self)}, shape={self.shape})"
 

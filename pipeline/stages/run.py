@@ -187,6 +187,7 @@ def main(conf: RunConfig) -> Path:
                "baseline_m": baseline, "baseline_from": baseline_from, "path_length_m": path_length(poses),
                "timings": timings, "outputs": [], "cache": str(cache_dir), "vo_input_mismatches": input_mismatches,
                **counts}
+    disparity.release_pages()  # the fallback read every map; the cloud reads a third of them again
     # the cloud at the trajectory's scale: with the road's, each frame's depth times the factor its steps took
     if depth_scale is not None:
         disparity = ScaledMaps(disparity, 1.0 / depth_scale)
