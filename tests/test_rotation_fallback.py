@@ -527,6 +527,20 @@ def test_the_workers_then_reads_each_step_as_it_is_made():
     assert len(reads) < 2_000
 
 
+class _Recorded:
+    """A lazy list of ``n`` items ``make(i)`` that records in ``reads`` each index read."""
+
+    def __init__(self, n: int, make):
+        self.n, self.make, self.reads = n, make, []
+
+    def __len__(self) -> int:
+        return self.n
+
+    def __getitem__(self, i):
+        self.reads.append(i)
+        return self.make(i)
+
+
 def test_recent_frames_decode_each_frame_once_while_it_is_kept():
     """`RecentFrames`: frame i read again while among the last ``keep`` read comes from memory (the same read-only
     array), else is read again; readers in several threads get the frames the list itself holds."""
@@ -534,17 +548,9 @@ def test_recent_frames_decode_each_frame_once_while_it_is_kept():
 
     from advo.pipeline.classical.background import RecentFrames
 
-    reads = []
-
-    class Frames:
-        def __len__(self):
-            return 10
-
-        def __getitem__(self, i):
-            reads.append(i)
-            return np.full((2, 2, 3), i, np.uint8)
-
-    recent = RecentFrames(Frames(), keep=3)
+    frames = _Recorded(10, lambda i: np.full((2, 2, 3), i, np.uint8))
+    reads = frames.reads
+    recent = RecentFrames(frames, keep=3)
     assert len(recent) == 10
     a = recent[0]
     assert recent[0] is a and not a.flags.writeable and reads == [0]
@@ -607,21 +613,13 @@ def test_the_clouds_maps_take_each_frames_factor_lazily():
     map itself where the factor is 1; counts must agree."""
     from advo.pipeline.stages.run import ScaledMaps
 
-    reads = []
-
-    class Maps:
-        def __len__(self):
-            return 3
-
-        def __getitem__(self, i):
-            reads.append(i)
-            return np.full((2, 2), 0.1 * (i + 1), dtype=np.float32)
-
-    scaled = ScaledMaps(Maps(), 1.0 / np.array([2.0, 1.0, 0.5]))
+    maps = _Recorded(3, lambda i: np.full((2, 2), 0.1 * (i + 1), dtype=np.float32))
+    reads = maps.reads
+    scaled = ScaledMaps(maps, 1.0 / np.array([2.0, 1.0, 0.5]))
     assert len(scaled) == 3 and reads == []
     np.testing.assert_allclose(scaled[0], 0.05, rtol=1e-6)
     np.testing.assert_allclose(scaled[2], 0.6, rtol=1e-6)
     middle = scaled[1]
     assert middle.dtype == np.float32 and middle[0, 0] == np.float32(0.2) and reads == [0, 2, 1]
     with pytest.raises(ValueError, match="3 maps and 2 factors"):
-        ScaledMaps(Maps(), np.ones(2))
+        ScaledMaps(maps, np.ones(2))
