@@ -286,16 +286,25 @@ def _stored_template(store: Store | None, name: str, identity: dict, ranges: dic
     return template
 
 
+def _calibration_frames(calibration: torch.Tensor) -> torch.Tensor:
+    """``calibration`` (N, 3, H, W), N >= 1, as contiguous float32 on the CPU; ValueError for another shape."""
+    if calibration.ndim != 4 or calibration.shape[1] != 3 or len(calibration) < 1:
+        raise ValueError(f"calibration: expected images (N,3,H,W) with N >= 1, got {tuple(calibration.shape)}")
+    return calibration.detach().float().cpu().contiguous()
+
+
+def _float_copy(model: nn.Module) -> nn.Module:
+    """A float32, NCHW copy of ``model`` (call outside inference mode): the net the quantizer reads."""
+    return copy.deepcopy(model).eval().float().to(memory_format=torch.contiguous_format)
+
+
 def measured_ranges(model: nn.Module, calibration: torch.Tensor) -> dict:
     """The ranges `quantize_depth_net` calibrates ``model`` (a `DepthNet`, eval) to on ``calibration`` (N, 3, H, W)
     RGB in [0, 1], in the form a checkpoint keeps them (its ``int8_ranges``, which `quantize_depth_net` takes in place
     of frames): {"input_size": [H, W], "frames": N, "calibration_sha256", "ranges": {convolution: [min, max]}}."""
-    if calibration.ndim != 4 or calibration.shape[1] != 3 or len(calibration) < 1:
-        raise ValueError(f"calibration: expected images (N,3,H,W) with N >= 1, got {tuple(calibration.shape)}")
+    calibration = _calibration_frames(calibration)
     with torch.inference_mode(False):
-        model = copy.deepcopy(model).eval().float().to(memory_format=torch.contiguous_format)
-        calibration = calibration.detach().float().cpu().contiguous()
-        ranges = conv_input_ranges(model, calibration)
+        ranges = conv_input_ranges(_float_copy(model), calibration)
     return {"input_size": [int(v) for v in calibration.shape[-2:]], "frames": len(calibration),
             "calibration_sha256": tensor_sha256(calibration), "ranges": {k: [lo, hi] for k, (lo, hi) in ranges.items()}}
 
@@ -322,15 +331,15 @@ def quantize_depth_net(model: nn.Module, calibration: torch.Tensor | dict, threa
     frames' sha256 (and torch's version), the converted template under the weights' sha256, the input size and
     OpenVINO's version; both under `QUANTIZER_VERSION`. None: `stored_in`'s, if any."""
     measured = calibration if isinstance(calibration, dict) else None
-    if measured is None and (calibration.ndim != 4 or calibration.shape[1] != 3 or len(calibration) < 1):
-        raise ValueError(f"calibration: expected images (N,3,H,W) with N >= 1, got {tuple(calibration.shape)}")
+    if measured is None:
+        calibration = _calibration_frames(calibration)
     if model.training:
         raise ValueError("quantize_depth_net: the model must be in eval mode")
     import openvino as ov
 
     store = store if store is not None else _STORE.get()
     with torch.inference_mode(False):  # a predictor calibrates inside its predict's inference mode
-        model = copy.deepcopy(model).float().to(memory_format=torch.contiguous_format)
+        model = _float_copy(model)
         weights = weights_sha256(model)
         base = {"quantizer": QUANTIZER_VERSION, "weights_sha256": weights}
         if measured is not None:
@@ -338,7 +347,6 @@ def quantize_depth_net(model: nn.Module, calibration: torch.Tensor | dict, threa
             frames, count = measured["calibration_sha256"], int(measured["frames"])
         else:
             size, count = tuple(int(v) for v in calibration.shape[-2:]), len(calibration)
-            calibration = calibration.detach().float().cpu().contiguous()
             frames = tensor_sha256(calibration)
 
             def calibrate():

@@ -240,6 +240,7 @@ def main(argv=None) -> int:
     logging.basicConfig(level=logging.INFO, format="%(message)s")
     import torch
 
+    from advo.depth.engine.checkpoint import load_checkpoint
     from advo.depth.engine.config import to_dict
     from advo.pipeline.data.sizes import parse_size
     from advo.pipeline.stages.run import RunConfig
@@ -278,6 +279,9 @@ def main(argv=None) -> int:
     t0 = time.perf_counter()
     depth_ckpt = train_depth(work, data, names, depth_conf)
     timings["depth_train_s"] = round(time.perf_counter() - t0, 1)
+    if "int8_ranges" not in load_checkpoint(depth_ckpt, kind="depth"):
+        # before the cache: under int8 its disparities are then the ones `advo run` computes with these weights
+        stamp_int8_ranges(depth_ckpt, data, names)
     t0 = time.perf_counter()
     cache_dir = cache(work, vo_data, vo_names, depth_ckpt)
     timings["cache_s"] = round(time.perf_counter() - t0, 1)

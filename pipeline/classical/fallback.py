@@ -51,6 +51,11 @@ CALIBRATION_MIN_PAIRS = 15
 ROAD_EVERY = 3
 
 
+def blended_pairs(statuses: Iterable[str | None], conf: RotationFallbackConfig) -> Iterator[bool]:
+    """Per pair (its step's status, None for no step, as they come): whether the length blend moves its length."""
+    return (conf.length_blend > 0 and status == "ok" for status in statuses)
+
+
 def road_pairs(wanted: Iterable[bool], conf: RotationFallbackConfig) -> Iterator[bool]:
     """Of the read pairs that the length blend moves (``wanted``, one bool per pair, as they come), those whose road the
     run reads: every `ROAD_EVERY`-th with ``scale_source`` "road", every `RATIO_EVERY`-th with "depth" (the summary's
@@ -71,7 +76,7 @@ def read_road(frames, steps: Iterable[Step | None], K: np.ndarray, T_cam_cam0: n
     if conf.ground.camera_height is None and conf.scale_source != "depth":
         raise InputError(f"fallback.scale_source {conf.scale_source!r} needs the camera's height (fallback.ground.camera_height)")
     steps, judged = itertools.tee(steps)
-    wanted = (conf.length_blend > 0 and s is not None and s.status == "ok" for s in judged)
+    wanted = blended_pairs((None if s is None else s.status for s in judged), conf)
     return ground_lengths(frames, steps, road_pairs(wanted, conf), K, T_cam_cam0, conf.ground)
 
 
@@ -107,7 +112,7 @@ def classical_fallback(poses: np.ndarray, frames, disparity, *, K: np.ndarray, T
     spans = spans_to_track(conf, n, facing)
     steps = track_pairs(frames, K, spans, conf.tracker, whole_drive)
     classical, status = classical_motions(steps, T_cam_cam0)
-    wanted = status == "ok" if conf.length_blend > 0 else np.zeros(n - 1, bool)
+    wanted = np.fromiter(blended_pairs(status, conf), bool, count=n - 1)
     lengths = metric_lengths(steps, wanted, MetricDepths(disparity, fx_over_width, baseline), image_size, T_cam_cam0,
                              conf.tracker)
     motions, counts = combine_motions(relative_poses(poses), classical, status, lengths, facing, conf)
