@@ -736,6 +736,22 @@ def test_build_cloud_checks_the_reach_of_the_trajectory_before_any_frame():
                     progress=False)
 
 
+def test_the_reach_counts_the_rays_length_at_the_image_corners():
+    # fx = fy = 16 on a 64x32 image with the principal point at its centre: the corner pixel's ray is (-2, -1, 1),
+    # sqrt(6) = 2.449 long, so a 1 m depth there lies 2.449 m from the camera and two such points 4.9 m apart.
+    # 3e-6 m voxels reach 2^20 * 3e-6 = 3.15 m: more than the 2 m the depths alone need, less than the rays'
+    wide = np.array([[16.0, 0, 32], [0, 16.0, 16], [0, 0, 1]])
+    conf = CloudConfig(stride=1, voxel_size=3e-6, max_depth=1.0, min_depth=0.1, max_width=0)
+    conf.check()  # up front it passes
+    img, depth = np.zeros((32, 64, 3), np.uint8), np.full((32, 64), 0.5, np.float32)
+    with pytest.raises(InputError, match=r"too fine for a cloud reaching 4.899 m"):
+        build_cloud([img], POSES[:1], wide, depths=[depth], conf=conf, progress=False)
+    coarser = build_cloud([img], POSES[:1], wide, depths=[depth], conf=CloudConfig(stride=1, voxel_size=5e-6, max_depth=1.0,
+                                                                                   min_depth=0.1, max_width=0,
+                                                                                   min_voxel_neighbors=0), progress=False)
+    assert coarser.stats["raw_points"] > 0  # 2^20 * 5e-6 = 5.2 m holds it
+
+
 @pytest.mark.parametrize("max_width, border, size, ok", [
     (1, 0.02, (320, 96), False),   # 1x1 working frame
     (12, 0.02, (320, 96), False),  # 12x4: no pixel inside the 1 px border

@@ -96,7 +96,8 @@ def build_cloud(
     if not np.isfinite(poses[frames]).all():  # rows of frames not used may be NaN (a trajectory with gaps)
         raise InputError("build_cloud: poses of the frames used contain NaN or inf")
     centres = poses[frames, :3, 3]
-    conf.check_reach(2 * conf.max_depth + float(np.linalg.norm(centres - centres[0], axis=1).max()))  # before any frame
+    travel = float(np.linalg.norm(centres - centres[0], axis=1).max())
+    conf.check_reach(2 * conf.max_depth + travel)  # before any frame: depth along the optical axis bounds it from below
 
     acc = VoxelAccumulator(conf.voxel_size)
     mesher = None
@@ -124,6 +125,8 @@ def build_cloud(
         key, rays = rays_of[0]
         if key != (depth_s.shape, K_s.tobytes()):
             key, rays = (depth_s.shape, K_s.tobytes()), pixel_rays(K_s, depth_s.shape)
+            # a point lies max_depth times its ray's length from its camera, not max_depth: wide images reach farther
+            conf.check_reach(2 * conf.max_depth * float(np.sqrt((rays ** 2).sum(axis=-1)).max()) + travel)
             rays_of[0] = key, rays  # one item replaced: a reader in another thread sees the old pair or the new
         xyz = backproject_world(depth_s, rays, mask, T_w_cam)
         return xyz, img_s[mask], (img_s, depth_s, K_s, mask, T_w_cam) if mesher is not None else None
