@@ -26,7 +26,7 @@ def test_bench_int8_on_a_tiny_net(tools_module, synth_root, tmp_path, capsys):  
     report = json.loads(out.read_text())
     assert "avx512_vnni" in report["machine"]["flags"] and "avx512_vnni" in capsys.readouterr().out
     assert report["speed"]["fp32"]["speed_vs_fp32_median"] == 1.0 and report["accuracy"]["fp32"]["abs_rel_80m"] > 0
-    if int8_unavailable("cpu") is not None:  # a CPU without int8 dot products: the arms are left out, said so
+    if int8_unavailable("cpu") is not None:  # a CPU without int8 arithmetic: the arms are left out, said so
         assert set(report["speed"]) == {"fp32"}
         return
     assert set(report["accuracy"]) == {"fp32", "int8", "int8+pp"} and set(report["speed"]) == {"fp32", "int8"}

@@ -27,3 +27,18 @@ def test_cpu_flags_names_the_arithmetic_the_cpu_has_and_counts_processors():
 def test_frames_per_second():
     assert bench.frames_per_second(300, 12.0) == 25.0
     assert math.isnan(bench.frames_per_second(300, 0.0))
+
+
+def test_the_avx2_emulation_caps_every_library_and_the_policy_reads_an_avx2_cpu():
+    from advo.depth.engine.precision import resolve_precision
+
+    epyc = set(CPUINFO.split("flags\t\t: ")[1].split("\n")[0].split())
+    capped = bench.capped_flags(epyc | {"amx_int8", "amx_bf16", "fma"})
+    assert capped == {"fpu", "sse", "avx2", "fma"}
+    assert bench.emulation("native") == {}
+    env = bench.emulation("avx2")
+    assert env["ONEDNN_MAX_CPU_ISA"] == "AVX2" and env["ATEN_CPU_CAPABILITY"] == "avx2"
+    assert "AVX512_SKX" in env["OPENCV_CPU_DISABLE"].split(",") and "AVX512F" in env["NPY_DISABLE_CPU_FEATURES"].split()
+    # what `advo run` then resolves: no bf16 for AD-VO, which a capped oneDNN would emulate
+    assert resolve_precision("auto", "cpu", flags=capped).name == "fp32"
+    assert resolve_precision("auto", "cpu", flags=epyc).name == "bf16"

@@ -15,7 +15,8 @@ from advo.depth.quantize import FakeQuantConv, activation_qparams, conv_input_ra
 
 CPU = torch.device("cpu")
 VNNI = {"fpu", "avx2", "avx512f", "avx512_vnni"}
-PLAIN = {"fpu", "sse2", "avx2"}
+PLAIN = {"fpu", "sse2", "sse4_2"}  # no AVX2: no int8 path
+AVX2 = {"fpu", "sse2", "avx", "avx2", "fma"}  # int8 through AVX2's multiply-add pairs
 INT8 = Precision("int8", "cpu")  # built directly: the agreement tests run on any CPU OpenVINO runs on
 
 
@@ -196,7 +197,8 @@ def test_int8_is_refused_in_one_line_where_it_cannot_run(monkeypatch):
     with monkeypatch.context() as m:  # as where openvino is installed, whether or not it is here
         m.setattr(importlib.util, "find_spec", lambda name, *a: object() if name == "openvino" else real(name, *a))
         assert resolve_precision("int8", CPU, flags=VNNI, inference=True).name == "int8"
-        refused("no int8 dot products", "int8", CPU, flags=PLAIN, inference=True)
+        refused("no int8 arithmetic", "int8", CPU, flags=PLAIN, inference=True)
+        assert resolve_precision("int8", CPU, flags=AVX2, inference=True).name == "int8"
         refused("CPU only", "int8", torch.device("cuda"), inference=True)
         refused("inference only", "int8", CPU, flags=VNNI)  # training configs resolve without inference=True
         assert int8_unavailable(CPU, VNNI) is None and int8_unavailable(CPU, PLAIN) is not None
@@ -205,7 +207,7 @@ def test_int8_is_refused_in_one_line_where_it_cannot_run(monkeypatch):
 
 
 def test_training_configs_refuse_int8_and_auto_picks_it_for_inference_only(monkeypatch):
-    """auto: int8 for the depth net's inference on a CPU with int8 dot products and openvino; never for training,
+    """auto: int8 for the depth net's inference on a CPU with int8 arithmetic and openvino; never for training,
     nor without the package; bf16 / fp32 as before elsewhere."""
     import importlib.util
 
@@ -223,7 +225,10 @@ def test_training_configs_refuse_int8_and_auto_picks_it_for_inference_only(monke
     assert resolve_precision("auto", CPU, flags={"avx2", "amx_bf16", "amx_int8"}, inference=True).name == "int8"
     assert resolve_precision("auto", CPU, flags=bf16).name == "bf16"  # training, and AD-VO beside an int8 depth net
     assert resolve_precision("auto", CPU, flags=PLAIN, inference=True).name == "fp32"
-    assert resolve_precision("auto", CPU, flags={"avx2", "avx512_bf16"}, inference=True).name == "bf16"
+    assert resolve_precision("auto", CPU, flags=AVX2, inference=True).name == "int8"  # over twice fp32's speed there
+    assert resolve_precision("auto", CPU, flags=AVX2).name == "fp32"  # and AD-VO beside it stays fp32
+    assert resolve_precision("auto", CPU, flags={"avx2", "avx512_bf16"}, inference=True).name == "int8"  # int8 first
+    assert resolve_precision("auto", CPU, flags={"sse2", "avx512_bf16"}, inference=True).name == "bf16"  # then bf16
     monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "openvino" else real(name, *a))
     assert resolve_precision("auto", CPU, flags=bf16, inference=True).name == "bf16"
 

@@ -10,11 +10,15 @@ Each run starts in a fresh process with a fresh output folder (the depth stage r
 memory is the run's own. ``--frames`` caps the drive (``advo run --max-frames``); a drive rendered with
 ``advo synth --size 640x192`` gives the issue's case. Wall seconds on a shared machine are noise; CPU seconds and
 the peak are far steadier. Needs no GPU.
+
+``--isa avx2`` runs the child as an AVX2-only CPU would, on a CPU with more (`emulation`): a proxy for that
+machine kind (its cores and memory are not this one's), never a number to report as that machine's.
 """
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import subprocess
 import sys
 import tempfile
@@ -36,6 +40,25 @@ def cpu_flags(cpuinfo: str) -> dict:
         elif key == "flags" and not flags:
             flags = set(value.split())
     return {"model": model, "flags": [f for f in FLAGS if f in flags], "cores": cores}
+
+
+# What `--isa avx2` caps, each library by its own switch: oneDNN (torch's convolutions, OpenVINO's kernels), ATen's
+# vector kernels, OpenCV's and NumPy's dispatch; advo's precision policy reads the CPU flags without these.
+AVX512_OPENCV = "AVX512_COMMON,AVX512_SKX,AVX512_KNL,AVX512_KNM,AVX512_CNL,AVX512_CLX,AVX512_ICL"
+AVX512_NUMPY = "AVX512F AVX512CD AVX512_KNL AVX512_KNM AVX512_SKX AVX512_CLX AVX512_CNL AVX512_ICL AVX512_SPR"
+
+
+def emulation(isa: str) -> dict:
+    """Environment of a child that runs as a CPU of ``isa`` ("native": as this one; "avx2": AVX2 and FMA only)."""
+    if isa == "native":
+        return {}
+    return {"ONEDNN_MAX_CPU_ISA": "AVX2", "ATEN_CPU_CAPABILITY": "avx2", "OPENCV_CPU_DISABLE": AVX512_OPENCV,
+            "NPY_DISABLE_CPU_FEATURES": AVX512_NUMPY}
+
+
+def capped_flags(flags: set[str]) -> set[str]:
+    """CPU flags as an AVX2-only CPU reports them: no AVX512, AMX or AVX-VNNI."""
+    return {f for f in flags if not f.startswith(("avx512", "amx", "avx_vnni"))}
 
 
 def frames_per_second(frames: int, seconds: float) -> float:
@@ -91,6 +114,11 @@ def _child(args) -> int:
 
         background.TRACKER_OPENCV_THREADS = 0
         background.SharedCores.threads = lambda self: self._cores
+    if args.isa == "avx2":  # the precision policy as on that CPU (auto: int8 depth net, fp32 AD-VO)
+        from advo.depth.engine import precision
+
+        real = precision.cpu_flags
+        precision.cpu_flags = lambda *a: capped_flags(real(*a))
     if args.cv2_threads is not None:
         cv2.setNumThreads(args.cv2_threads)
     if args.torch_threads is not None:
@@ -104,7 +132,8 @@ def _child(args) -> int:
     row = {"frames": summary["frames"], "wall_s": round(wall, 2), "cpu_s": round(cpu, 2),
            "frames_per_s": frames_per_second(summary["frames"], wall), "peak_rss_mb": round(usage.ru_maxrss / 1024, 1),
            "timings": summary["timings"], "stage_cpu_and_peak": meter, "torch_threads": torch.get_num_threads(), "cv2_threads": cv2.getNumThreads(),
-           "precision": summary["precision"], "trajectory": str(out / "trajectory.txt")}
+           "precision": summary["precision"], "vo_precision": summary.get("vo_precision"), "isa": args.isa,
+           "trajectory": str(out / "trajectory.txt")}
     print("BENCH " + json.dumps(row), flush=True)
     return 0
 
@@ -121,6 +150,9 @@ def main(argv=None) -> int:
                    help="shared: advo run's (the net one thread fewer while the tracker runs, the tracker on one "
                         "OpenCV thread); plain: the net on every core, OpenCV's default threads beside it")
     p.add_argument("--precision", default="auto", help="advo run --precision (default: auto)")
+    p.add_argument("--isa", choices=("native", "avx2"), default="native",
+                   help="avx2: run as an AVX2-only CPU would (oneDNN, ATen, OpenCV, NumPy and advo's flags capped): "
+                        "a proxy for that machine kind on this one")
     p.add_argument("--keep", default=None, metavar="DIR", help="write the (last) run's outputs here and keep them")
     p.add_argument("--out", default=None, help=argparse.SUPPRESS)  # the child's output folder
     p.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
@@ -133,10 +165,10 @@ def main(argv=None) -> int:
             out = args.keep or tmp
             cmd = [sys.executable, __file__, "--child", "--input", args.input, "--frames", str(args.frames), "--out", out]
             cmd += ["--seq", args.seq] if args.seq else []
-            cmd += ["--schedule", args.schedule, "--precision", args.precision]
+            cmd += ["--schedule", args.schedule, "--precision", args.precision, "--isa", args.isa]
             cmd += ["--cv2-threads", str(args.cv2_threads)] if args.cv2_threads is not None else []
             cmd += ["--torch-threads", str(args.torch_threads)] if args.torch_threads is not None else []
-            done = subprocess.run(cmd, capture_output=True, text=True)
+            done = subprocess.run(cmd, capture_output=True, text=True, env={**os.environ, **emulation(args.isa)})
             rows = [line[6:] for line in done.stdout.splitlines() if line.startswith("BENCH ")]
             if done.returncode or not rows:
                 print(done.stderr[-2000:], file=sys.stderr)

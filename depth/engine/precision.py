@@ -14,11 +14,12 @@ Names (the ``--precision`` flag and the ``precision`` config key of every stage)
 - ``fp16``: float16 autocast with loss scaling; CUDA only (the CPU has no fast fp16 path).
 - ``int8``: inference only (``resolve_precision(..., inference=True)``; the depth net's
   `advo.depth.inference.DisparityPredictor`): post-training static quantization run by OpenVINO
-  (`advo.depth.quantize`). Needs a CPU with int8 dot products (AVX512-VNNI, AVX-VNNI or AMX-INT8) and
-  the openvino package; refused with a one-line InputError elsewhere.
-- ``auto``: CUDA -> fp16 AMP (what advo always did on GPUs); for the depth net's inference, a CPU with
-  int8 dot products -> int8 (several times bf16's speed at the same depth error, BENCHMARKS.md); a CPU
-  whose flags include ``amx_bf16`` or ``avx512_bf16`` -> bf16; any other CPU -> fp32.
+  (`advo.depth.quantize`). Needs a CPU with int8 dot products (AVX512-VNNI, AVX-VNNI or AMX-INT8) or
+  AVX2's multiply-add of int8 pairs, and the openvino package; refused with a one-line InputError elsewhere.
+- ``auto``: CUDA -> fp16 AMP (what advo always did on GPUs); for the depth net's inference, a CPU that
+  runs int8 -> int8 (several times bf16's speed with VNNI, over twice fp32's on AVX2 alone, at the same
+  depth error: BENCHMARKS.md); a CPU whose flags include ``amx_bf16`` or ``avx512_bf16`` -> bf16; any
+  other CPU -> fp32.
 
 Master weights, optimiser state and losses stay float32 whatever the precision: autocast only
 changes the dtype of the ops inside it. channels_last (NHWC) is used for every precision unless the
@@ -43,7 +44,8 @@ PRECISIONS = ("auto", "fp32", "bf16", "fp16")   # every net, training and infere
 INFERENCE_PRECISIONS = PRECISIONS + ("int8",)     # the depth net's inference also takes int8
 RESOLVED = ("fp32", "bf16", "fp16", "int8")
 CPU_BF16_FLAGS = ("amx_bf16", "avx512_bf16")
-CPU_INT8_FLAGS = ("avx512_vnni", "avx_vnni", "amx_int8")
+# int8 runs natively with int8 dot products, or with AVX2's multiply-add of int8 pairs (half VNNI's rate)
+CPU_INT8_FLAGS = ("avx512_vnni", "avx_vnni", "amx_int8", "avx2")
 AUTO_INT8 = True  # auto's first choice for the depth net's inference where int8 runs (the tests pin it off)
 _DTYPES = {"fp32": None, "bf16": torch.bfloat16, "fp16": torch.float16, "int8": None}
 
@@ -150,13 +152,13 @@ def has_fast_bf16(device: torch.device | str, flags: set[str] | None = None) -> 
 
 def int8_unavailable(device: torch.device | str, flags: set[str] | None = None) -> str | None:
     """None when int8 inference runs natively on ``device``; else why not (one line): not a CPU, a CPU
-    without int8 dot products (``flags`` default: this machine's), or no openvino package."""
+    without int8 arithmetic (`CPU_INT8_FLAGS`; ``flags`` default: this machine's), or no openvino package."""
     device = torch.device(device)
     if device.type != "cpu":
         return f"runs on the CPU only (this device is {device.type})"
     flags = cpu_flags() if flags is None else set(flags)
     if not flags & set(CPU_INT8_FLAGS):
-        return "this CPU has no int8 dot products (AVX512-VNNI, AVX-VNNI or AMX-INT8)"
+        return "this CPU has no int8 arithmetic (AVX512-VNNI, AVX-VNNI, AMX-INT8 or AVX2)"
     if importlib.util.find_spec("openvino") is None:
         return "needs the openvino package (pip install openvino; advo installs it)"
     return None
