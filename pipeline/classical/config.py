@@ -22,7 +22,8 @@ class TrackerConfig:
     min_tracks: int = 600  # re-detect when fewer tracks survive
     quality: float = 0.01  # goodFeaturesToTrack qualityLevel
     min_distance: float = 0.01  # between corners, as a fraction of the image width (12 px on KITTI)
-    lk_window: int = 21  # Lucas-Kanade window (px)
+    # Lucas-Kanade window (px); its reach, about window / 2 x 2^levels px, spans the sharpest KITTI turn at full size
+    lk_window: int = 15
     lk_levels: int = 3  # pyramid levels
     fb_max_error: float = 1.0  # px, forward-backward consistency
     border: float = 0.01  # corners this close to the edge (fraction of the width) are not used
