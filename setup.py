@@ -33,7 +33,7 @@ setup(
         "tqdm>=4.60",
         "matplotlib>=3.6",
         "pyyaml>=6.0",
-        "openvino>=2024.0",  # the depth net in int8 (advo.depth.quantize): auto's choice on CPUs with VNNI or AMX-INT8
+        "openvino>=2024.0",  # the depth net in int8 (advo.depth.quantize): auto's on VNNI, AMX or AVX2 CPUs
     ],
     extras_require={
         "dev": ["pytest>=7.0", "pytest-timeout>=2.1"],

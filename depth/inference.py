@@ -7,13 +7,13 @@
 
 Images are resized (bilinear, antialiased) to the network's input size. With ``post_process`` the
 batch is run together with its mirror image and blended with Godard's edge ramps (twice the compute).
-``precision`` (`advo.depth.engine.precision`; ``auto``: int8 on CPUs with VNNI or AMX, else bf16 on CPUs with
+``precision`` (`advo.depth.engine.precision`; ``auto``: int8 on CPUs with VNNI, AMX or AVX2, else bf16 on CPUs with
 AVX512-BF16, fp16 on CUDA) is the autocast of the network; the returned disparity is float32 either way. The
 predictor runs a copy of the net with its BatchNorms folded into the convolutions (`advo.depth.networks.fold`: the
 same function, fewer memory passes), in bf16 cast to bfloat16 as a whole instead of autocast
 (`Precision.inference_copy`: faster on the CPU).
 
-``precision="int8"`` (CPU with VNNI/AMX-INT8 and openvino; `advo.depth.quantize`) runs the folded net
+``precision="int8"`` (a CPU with VNNI, AMX-INT8 or AVX2, and openvino; `advo.depth.quantize`) runs the folded net
 quantized to int8. It is calibrated on ``calibration`` (N, 3, h, w) frames at the input size when given,
 else on the ranges the checkpoint carries (``int8_ranges``, measured on its training frames when it was
 exported: `advo.depth.quantize.measured_ranges`), else on the first batch ``predict`` receives (with its

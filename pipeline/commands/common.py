@@ -67,7 +67,7 @@ def typed_dests(parser: argparse.ArgumentParser, argv: list[str] | None) -> froz
 # The same names as `advo.depth.engine.precision.INFERENCE_PRECISIONS` (a test keeps them equal); not imported
 # from there because that module imports torch.
 PRECISIONS = ("auto", "fp32", "bf16", "fp16", "int8")
-PRECISION_HELP = ("auto (default): fp16 AMP on CUDA; on CPUs with VNNI or AMX the depth net's inference in int8; "
+PRECISION_HELP = ("auto (default): fp16 AMP on CUDA; on CPUs with VNNI, AMX or AVX2 the depth net's inference in int8; "
                   "else (and for training and AD-VO) bf16 autocast on CPUs with AMX/AVX512-BF16, fp32 elsewhere; "
                   "fp16 needs CUDA; int8: the depth net's inference quantized (OpenVINO) on the ranges its checkpoint "
                   "carries, else calibrated on the input; not for training. Weights and losses stay float32")
