@@ -22,8 +22,9 @@ class RotationFallbackConfig:
     near_m: float = 11.0  # the faced surface must be nearer than this (metres, median of the central half)
     min_yaw_deg: float = 0.42  # and the classical estimate must turn at least this much per frame
     # each pair the tracker reads outside the gated ones: AD-VO's rotation moved this far toward the classical
-    # one (geodesic); 0 = only the gated pairs
-    blend: float = 0.5
+    # one (geodesic); 0 = only the gated pairs. The tracker's rotation is the truer one (its error a pair is a third
+    # to a fifth of AD-VO's), their errors only partly shared: most of the way, not all (docs/experiments.md)
+    blend: float = 0.75
     # each read pair's step length (AD-VO's direction kept) moved this far toward the metric length of the
     # tracker's triangulated points on the run's cached depth; 0 = AD-VO's lengths
     length_blend: float = 0.5

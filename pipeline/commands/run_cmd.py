@@ -54,7 +54,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "(fallback.max_direction_deg) takes the tracker's. none: AD-VO alone (the paper's method)")
     parser.add_argument("--rotation-blend", type=float, metavar="W", default=None,
                         help="every pair the tracker reads, outside those turns, takes AD-VO's rotation moved W of the "
-                             "way (geodesic) toward the classical one (default 0.5; W in [0, 1]). With --length-blend 0 "
+                             "way (geodesic) toward the classical one (default 0.75; W in [0, 1]). With --length-blend 0 "
                              "too, the tracker runs only over the near-surface turns (the fast mode)")
     parser.add_argument("--length-blend", type=float, metavar="W", default=None,
                         help="every pair the tracker reads has its step length moved W of "
