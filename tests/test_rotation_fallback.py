@@ -52,7 +52,8 @@ def test_the_combine_blends_gates_and_keeps_what_the_tracker_did_not_read():
     status = np.array(["ok", "ok", "failed", "static", "untracked"])
     lengths = np.array([2.0, 2.0, 2.0, 2.0, 2.0])  # the caller's, even where the tracker did not read: never used
     facing = np.array([NEAR, FAR, NEAR, NEAR, NEAR, FAR])
-    out, counts = combine_motions(advo, classical, status, lengths, facing, RotationFallbackConfig(max_direction_deg=180.0))
+    conf = RotationFallbackConfig(blend=0.5, length_blend=0.5, max_direction_deg=180.0)
+    out, counts = combine_motions(advo, classical, status, lengths, facing, conf)
     np.testing.assert_allclose(_yaws(out), [4.0, 2.0, 0.0, 0.0, 0.0], atol=1e-9)
     np.testing.assert_allclose(out[:, :3, 3], [[0.9, 0.0, 1.2], [0.9, 0.0, 1.2], [0.6, 0.0, 0.8], [0.6, 0.0, 0.8],
                                                [0.6, 0.0, 0.8]], atol=1e-12)  # AD-VO's direction at 1.5 m where read
@@ -244,7 +245,7 @@ def test_a_bad_fallback_setting_fails_where_the_config_is_built(tmp_path):
         with pytest.raises(InputError, match=removed):
             resolve_config(RunConfig, None, {f"fallback.{removed}": 1})
     assert RunConfig().rotation_fallback == "classical"
-    assert (RunConfig().fallback.blend, RunConfig().fallback.length_blend) == (0.5, 0.5)
+    assert (RunConfig().fallback.blend, RunConfig().fallback.length_blend) == (0.75, 0.5)
 
 
 @pytest.fixture(scope="module")
@@ -330,7 +331,7 @@ def test_run_takes_the_baselines_rotations_where_the_gate_opens(drive, tmp_path)
     # the combine reads the tracker's unit step carried to camera 0; the baseline's metric one differs in direction by
     # the lever arm of camera c's offset through the turn, (R - I) t / length: below 1e-4 on this drive
     np.testing.assert_allclose(unit(relative_poses(every)), unit(relative_poses(classical)), atol=1e-4)
-    # the gate shut, the default blend: each rotation halfway between the net's and the baseline's (flag beats file)
+    # the gate shut, a blend of 0.5: each rotation halfway between the net's and the baseline's (flag beats file)
     halfway, summary = _run(drive, tmp_path / "half", "--config", str(closed), "--rotation-blend", "0.5")
     assert summary["rotation_fallback_pairs"] == 0 and summary["rotation_blended_pairs"] == len(plain) - 1
     R_net, R_half = relative_poses(plain)[:, :3, :3], relative_poses(halfway)[:, :3, :3]
@@ -340,7 +341,7 @@ def test_run_takes_the_baselines_rotations_where_the_gate_opens(drive, tmp_path)
     ground = saved["fallback"].pop("ground")  # the road scale's settings, its camera height resolved from the input
     assert ground["camera_height"] > 0 and ground["camera_height_source"]
     assert saved["rotation_fallback"] == "classical" and saved["fallback"] == {"near_m": 1e9, "min_yaw_deg": 0.0,
-                                                                               "blend": 0.5, "length_blend": 0.0,
+                                                                               "blend": 0.75, "length_blend": 0.0,
                                                                                "max_direction_deg": 1e-6, "scale_source": "road"}
 
 
