@@ -1,7 +1,11 @@
-"""tools/bench_realtime.py's pure parts: the CPU's flags read from /proc/cpuinfo text, frames per second."""
+"""tools/bench_realtime.py's pure parts: the CPU's flags read from /proc/cpuinfo text, frames per second, the tracker
+settings of an A/B."""
+import dataclasses
 import importlib.util
 import math
 from pathlib import Path
+
+import pytest
 
 _spec = importlib.util.spec_from_file_location("bench_realtime", Path(__file__).resolve().parents[1] / "tools" / "bench_realtime.py")
 bench = importlib.util.module_from_spec(_spec)
@@ -42,3 +46,18 @@ def test_the_avx2_emulation_caps_every_library_and_the_policy_reads_an_avx2_cpu(
     # what `advo run` then resolves: no bf16 for AD-VO, which a capped oneDNN would emulate
     assert resolve_precision("auto", "cpu", flags=capped).name == "fp32"
     assert resolve_precision("auto", "cpu", flags=epyc).name == "bf16"
+
+
+def test_tracker_settings_change_the_fallbacks_tracker_and_refuse_other_keys(monkeypatch):
+    from advo.pipeline.classical.fallback_config import RotationFallbackConfig
+
+    assert bench.tracker_settings(["lk_window=15", "lk_levels=4"]) == {"lk_window": 15, "lk_levels": 4}
+    for bad in (["lk_window"], ["ransac_threshold=1"]):  # not a TrackerConfig key
+        with pytest.raises(SystemExit, match="KEY=VALUE"):
+            bench.tracker_settings(bad)
+    monkeypatch.setattr(RotationFallbackConfig, "tracker", RotationFallbackConfig.tracker)  # restored after the test
+    default = RotationFallbackConfig().tracker
+    bench.use_tracker({"lk_window": 15})
+    changed = RotationFallbackConfig().tracker
+    assert changed.tracker.lk_window == 15 and changed.tracker.lk_window != default.tracker.lk_window
+    assert dataclasses.replace(changed, tracker=default.tracker) == default  # nothing else moved

@@ -11,6 +11,9 @@ memory is the run's own. ``--frames`` caps the drive (``advo run --max-frames``)
 ``advo synth --size 640x192`` gives the issue's case. Wall seconds on a shared machine are noise; CPU seconds and
 the peak are far steadier. Needs no GPU.
 
+``--tracker KEY=VALUE`` (keys of `TrackerConfig`, e.g. ``lk_window=15``) changes the fallback's tracker for an A/B
+of its settings' cost; interleave the arms (``--runs 1`` each, in turn), as the machine's speed drifts.
+
 ``--isa avx2`` runs the child as an AVX2-only CPU would, on a CPU with more (`emulation`): a proxy for that
 machine kind (its cores and memory are not this one's), never a number to report as that machine's.
 """
@@ -119,6 +122,8 @@ def _child(args) -> int:
 
         real = precision.cpu_flags
         precision.cpu_flags = lambda *a: capped_flags(real(*a))
+    if args.tracker:
+        use_tracker(tracker_settings(args.tracker))
     if args.cv2_threads is not None:
         cv2.setNumThreads(args.cv2_threads)
     if args.torch_threads is not None:
@@ -138,6 +143,36 @@ def _child(args) -> int:
     return 0
 
 
+def tracker_settings(items: list[str]) -> dict:
+    """``--tracker KEY=VALUE`` items -> {key: value} of `TrackerConfig` fields (YAML values); SystemExit otherwise."""
+    import dataclasses
+
+    import yaml
+
+    from advo.pipeline.classical.config import TrackerConfig
+
+    keys = {f.name for f in dataclasses.fields(TrackerConfig)}
+    out = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or key not in keys:
+            raise SystemExit(f"bench_realtime: --tracker {item!r}: expected KEY=VALUE with KEY one of {', '.join(sorted(keys))}")
+        out[key] = yaml.safe_load(value)
+    return out
+
+
+def use_tracker(changed: dict) -> None:
+    """The fallback's tracker (`RotationFallbackConfig.tracker`: advo baseline's defaults) with ``changed`` settings, in
+    this process."""
+    from dataclasses import replace
+
+    from advo.pipeline.classical.config import ClassicalVOConfig
+    from advo.pipeline.classical.fallback_config import RotationFallbackConfig
+
+    base = ClassicalVOConfig()
+    RotationFallbackConfig.tracker = property(lambda self: replace(base, tracker=replace(base.tracker, **changed)))
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--input", required=True, help="KITTI-layout root or sequence folder (advo run's input)")
@@ -153,10 +188,13 @@ def main(argv=None) -> int:
     p.add_argument("--isa", choices=("native", "avx2"), default="native",
                    help="avx2: run as an AVX2-only CPU would (oneDNN, ATen, OpenCV, NumPy and advo's flags capped): "
                         "a proxy for that machine kind on this one")
+    p.add_argument("--tracker", action="append", default=[], metavar="KEY=VALUE",
+                   help="a TrackerConfig setting of the fallback's tracker changed (an A/B of its cost), repeatable")
     p.add_argument("--keep", default=None, metavar="DIR", help="write the (last) run's outputs here and keep them")
     p.add_argument("--out", default=None, help=argparse.SUPPRESS)  # the child's output folder
     p.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
     args = p.parse_args(argv)
+    tracker_settings(args.tracker)  # a bad key fails here, not in the child
     if args.child:
         return _child(args)
     print(json.dumps({"cpu": cpu_flags(Path("/proc/cpuinfo").read_text()) if Path("/proc/cpuinfo").exists() else {}}))
@@ -168,6 +206,7 @@ def main(argv=None) -> int:
             cmd += ["--schedule", args.schedule, "--precision", args.precision, "--isa", args.isa]
             cmd += ["--cv2-threads", str(args.cv2_threads)] if args.cv2_threads is not None else []
             cmd += ["--torch-threads", str(args.torch_threads)] if args.torch_threads is not None else []
+            cmd += [f"--tracker={item}" for item in args.tracker]
             done = subprocess.run(cmd, capture_output=True, text=True, env={**os.environ, **emulation(args.isa)})
             rows = [line[6:] for line in done.stdout.splitlines() if line.startswith("BENCH ")]
             if done.returncode or not rows:
