@@ -112,3 +112,31 @@ def test_background_steps_with_one_opencv_thread_equal_the_inline_steps_and_the_
     assert len(steps) == 5 and [s.status for s in steps] == [s.status for s in inline]
     assert all(np.array_equal(a.R, b.R) and np.array_equal(a.t, b.t) for a, b in zip(steps, inline))
     assert any(s.status == "ok" for s in steps)  # the case tracks something
+
+
+def test_pyramid_levels_grow_with_the_width_beyond_640_px():
+    from advo.pipeline.classical.tracking import lk_pyramid_levels
+
+    # log2(W / 640) rounded: 1241 -> 0.955 -> one more; 900 -> 0.49 -> none; 1920 -> 1.58 -> two more
+    assert [lk_pyramid_levels(w, 3) for w in (96, 640, 900, 1241, 1920, 2560)] == [3, 3, 3, 4, 5, 5]
+    assert lk_pyramid_levels(1241, 2) == 3
+
+
+def test_the_default_tracker_follows_the_sharpest_kitti_turn_at_full_size(monkeypatch):
+    """KITTI's sharpest turn (4.8 deg in one frame, 00 at 3685) moves a 1241-px image by about 60 px: the default
+    window with the levels for that width follows it; the same window with 640 px's levels does not."""
+    import advo.pipeline.classical.tracking as tracking
+
+    rng = np.random.default_rng(0)
+    texture = cv2.GaussianBlur((rng.random((376, 1400)) * 255).astype(np.uint8), (9, 9), 3)
+    a, b = texture[:, 100:1341], np.roll(texture, 60, axis=1)[:, 100:1341]
+
+    def followed() -> float:
+        t = Tracker(TrackerConfig())
+        t.step(a)
+        p0, p1 = t.step(b)
+        return float(np.mean(np.abs(p1[:, 0] - p0[:, 0] - 60) < 0.5)) if len(p0) else 0.0
+
+    assert followed() > 0.8
+    monkeypatch.setattr(tracking, "lk_pyramid_levels", lambda width, levels: levels)
+    assert followed() < 0.3

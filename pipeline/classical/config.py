@@ -22,9 +22,10 @@ class TrackerConfig:
     min_tracks: int = 600  # re-detect when fewer tracks survive
     quality: float = 0.01  # goodFeaturesToTrack qualityLevel
     min_distance: float = 0.01  # between corners, as a fraction of the image width (12 px on KITTI)
-    # Lucas-Kanade window (px); its reach, about window / 2 x 2^levels px, spans the sharpest KITTI turn at full size
-    lk_window: int = 15
-    lk_levels: int = 3  # pyramid levels
+    # Lucas-Kanade window (px); its reach, about window / 2 x 2^levels px, spans the sharpest KITTI turn (4.8 deg a
+    # frame: 31 px at 640 wide, 60 at 1241) with the levels `lk_pyramid_levels` gives
+    lk_window: int = 11
+    lk_levels: int = 3  # pyramid levels up to 640 px wide; one more per doubling of the width beyond
     fb_max_error: float = 1.0  # px, forward-backward consistency
     border: float = 0.01  # corners this close to the edge (fraction of the width) are not used
     max_width: int = 0  # track on images shrunk to at most this width (0 = full size)

@@ -43,6 +43,12 @@ def corner_mask(shape: tuple[int, int], border: int, existing: np.ndarray, radiu
     return mask
 
 
+def lk_pyramid_levels(width: int, levels: int) -> int:
+    """Lucas-Kanade pyramid levels for frames ``width`` px wide: ``levels`` up to 640 px, one more per doubling beyond
+    (rounded), so the reach keeps its share of the width: a turn moves the image by a fixed share of it."""
+    return levels + max(0, round(float(np.log2(width / 640.0)))) if width > 0 else levels
+
+
 class Tracker:
     """Keeps a set of corners alive from frame to frame. ``step(gray) -> (p_prev (M, 2), p_cur (M, 2))``
     float32 pixel coordinates of the tracks that survived from the previous frame (empty at the first)."""
@@ -70,7 +76,7 @@ class Tracker:
         import cv2
 
         c = self.conf
-        lk = dict(winSize=(c.lk_window, c.lk_window), maxLevel=c.lk_levels,
+        lk = dict(winSize=(c.lk_window, c.lk_window), maxLevel=lk_pyramid_levels(gray.shape[1], c.lk_levels),
                   criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 0.01))
         fwd, st1, _ = cv2.calcOpticalFlowPyrLK(self.prev, gray, self.points.reshape(-1, 1, 2), None, **lk)
         fwd = fwd.reshape(-1, 2)
