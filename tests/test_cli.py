@@ -69,7 +69,7 @@ def test_run_flags_reach_the_config(monkeypatch, tmp_path):
                                                                                              "v.pt", "09")
     assert fast.depth_ckpt is None and fast.vo_ckpt is None  # the shipped weights
     assert (default.post_process, default.cloud.min_voxel_neighbors, default.vo_symmetric) == (True, 1, None)
-    assert (default.fallback.blend, default.fallback.length_blend, default.rotation_fallback) == (0.5, 0.5, "classical")
+    assert (default.fallback.blend, default.fallback.length_blend, default.rotation_fallback) == (0.75, 0.5, "classical")
     assert (fast.post_process, fast.cloud.min_voxel_neighbors, fast.vo_symmetric) == (False, 3, False)
     assert (fast.fallback.blend, fast.fallback.length_blend) == (0.0, 0.0)  # the flag beats --set
     assert (on.post_process, on.vo_symmetric, on.batch_size, on.cloud.mesh, on.rotation_fallback) == (True, True, 4, True, "none")
