@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import shutil
 import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -38,20 +39,28 @@ def publish_run(out: Path, seq, cam: int, poses: np.ndarray, disparity, baseline
     ``out``; ``summary`` (a dict, its ``timings`` completed here) becomes summary.json. poses (N, 4, 4) T_w_cam0;
     disparity: the N maps of camera ``cam``. Returns the published paths."""
     stage = staging_dir(out)
+    # the trajectory's picture is drawn beside the cloud's build, which leaves most of a core idle; the cloud's own
+    # picture waits for it (one matplotlib figure at a time)
+    pool = ThreadPoolExecutor(1, thread_name_prefix="plot")
     try:
-        written = write_trajectory(stage, seq, poses, conf.plot)
+        plotted = pool.submit(plot_xz, stage / "trajectory.png", seq, poses) if conf.plot else None
+        written = write_trajectory(stage, seq, poses, plot=False)
         if seq.poses is not None:
             written.append(write_metrics(stage, seq, poses))
         if conf.write_cloud:
             t0 = time.perf_counter()
-            written += write_cloud(stage, seq, cam, poses, disparity, conf.cloud, baseline, conf.plot)
+            written += write_cloud(stage, seq, cam, poses, disparity, conf.cloud, baseline, conf.plot,
+                                   before_picture=plotted.result if plotted is not None else None)
             summary["timings"]["cloud_s"] = round(time.perf_counter() - t0, 3)
+        if plotted is not None:
+            written.insert(2, plotted.result())  # after trajectory.txt and trajectory_tum.txt, as always
         finals = [out / p.name for p in written] + [out / "run_config.yaml", out / "summary.json"]
         summary["outputs"] = [str(p) for p in finals[:-2]]
         save_config(conf, stage / "run_config.yaml")
         atomic_write_text(stage / "summary.json", json.dumps(summary, indent=2) + "\n")
         publish_outputs(stage, out, RUN_OUTPUTS)  # summary.json last; only the previous run's files removed
     finally:
+        pool.shutdown(wait=True)  # a failed cloud still waits for the picture before the staging folder goes
         shutil.rmtree(stage, ignore_errors=True)
     return finals
 
@@ -97,9 +106,10 @@ def write_metrics(out: Path, seq, poses: np.ndarray) -> Path:
 
 
 def write_cloud(out: Path, seq, cam: int, poses: np.ndarray, disparity, conf: CloudConfig, baseline: float,
-                picture: bool) -> list[Path]:
+                picture: bool, before_picture=None) -> list[Path]:
     """cloud.ply (+ mesh.ply) and, with ``picture``, cloud.png; returns the paths written. ``baseline``: the one the
-    disparity encodes (the rule of `advo.depth.rig`)."""
+    disparity encodes (the rule of `advo.depth.rig`); ``before_picture``: called before cloud.png is drawn (the wait
+    for another figure)."""
     calib = seq.calib
     # the run's frames (image files) and maps (a memmapped cache) may be read from two threads at once
     result = build_cloud(CameraImages(seq, cam), poses, calib.K(cam), disparities=disparity,
@@ -107,6 +117,8 @@ def write_cloud(out: Path, seq, cam: int, poses: np.ndarray, disparity, conf: Cl
     mesh_path = out / "mesh.ply" if conf.mesh else None
     written = [write_ply(result, out / "cloud.ply", mesh_path)] + ([mesh_path] if result.mesh is not None else [])
     if picture:
+        if before_picture is not None:
+            before_picture()
         # poses are T_w_cam0, so their translations are the camera-0 centres in the cloud's world frame
         written.append(save_cloud_picture(out / "cloud.png", np.asarray(result.cloud.points), np.asarray(result.cloud.colors),
                                           poses[:, :3, 3], title=f"advo run: {seq.name}"))
