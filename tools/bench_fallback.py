@@ -191,18 +191,18 @@ def score(folders: list[Path], settings: dict, calibration_pairs: int | None) ->
 
 
 def parse_settings(items: list[str]) -> dict:
-    import yaml
-
+    from advo.depth.engine.config import parse_set_overrides
+    from advo.depth.errors import InputError
     from advo.pipeline.classical.fallback_config import RotationFallbackConfig
 
     # the road was read on the pairs the run's settings chose: those that choose them are not replayed
     keys = {f.name for f in dataclasses.fields(RotationFallbackConfig)} - {"ground", "scale_source"}
-    settings = {}
-    for item in items:
-        key, sep, value = item.partition("=")
-        if not sep or key not in keys:
-            raise SystemExit(f"bench_fallback: --set {item!r}: expected KEY=VALUE with KEY one of {', '.join(sorted(keys))}")
-        settings[key] = yaml.safe_load(value)
+    try:
+        settings = parse_set_overrides(items)
+    except InputError as exc:
+        raise SystemExit(f"bench_fallback: {exc}") from None
+    for key in settings.keys() - keys:
+        raise SystemExit(f"bench_fallback: --set {key!r}: expected KEY=VALUE with KEY one of {', '.join(sorted(keys))}")
     return settings
 
 

@@ -147,17 +147,17 @@ def tracker_settings(items: list[str]) -> dict:
     """``--tracker KEY=VALUE`` items -> {key: value} of `TrackerConfig` fields (YAML values); SystemExit otherwise."""
     import dataclasses
 
-    import yaml
-
+    from advo.depth.engine.config import parse_set_overrides
+    from advo.depth.errors import InputError
     from advo.pipeline.classical.config import TrackerConfig
 
     keys = {f.name for f in dataclasses.fields(TrackerConfig)}
-    out = {}
-    for item in items:
-        key, sep, value = item.partition("=")
-        if not sep or key not in keys:
-            raise SystemExit(f"bench_realtime: --tracker {item!r}: expected KEY=VALUE with KEY one of {', '.join(sorted(keys))}")
-        out[key] = yaml.safe_load(value)
+    try:
+        out = parse_set_overrides(items, flag="--tracker")
+    except InputError as exc:
+        raise SystemExit(f"bench_realtime: {exc}") from None
+    for key in out.keys() - keys:
+        raise SystemExit(f"bench_realtime: --tracker {key!r}: expected KEY=VALUE with KEY one of {', '.join(sorted(keys))}")
     return out
 
 

@@ -44,7 +44,7 @@ def publish_run(out: Path, seq, cam: int, poses: np.ndarray, disparity, baseline
     pool = ThreadPoolExecutor(1, thread_name_prefix="plot")
     try:
         plotted = pool.submit(plot_xz, stage / "trajectory.png", seq, poses) if conf.plot else None
-        written = write_trajectory(stage, seq, poses, plot=False)
+        written = write_trajectory(stage, seq, poses)
         if seq.poses is not None:
             written.append(write_metrics(stage, seq, poses))
         if conf.write_cloud:
@@ -79,13 +79,11 @@ def path_length(poses: np.ndarray) -> float:
     return float(np.linalg.norm(np.diff(poses[:, :3, 3], axis=0), axis=1).sum())
 
 
-def write_trajectory(out: Path, seq, poses: np.ndarray, plot: bool) -> list[Path]:
-    """trajectory.txt (KITTI), trajectory_tum.txt and, with ``plot``, trajectory.png."""
+def write_trajectory(out: Path, seq, poses: np.ndarray) -> list[Path]:
+    """trajectory.txt (KITTI) and trajectory_tum.txt (trajectory.png: `plot_xz`, drawn beside the cloud)."""
     written = [write_kitti_poses(out / "trajectory.txt", poses)]
     stamps = seq.timestamps if seq.timestamps is not None else np.arange(len(poses)) * 0.1  # KITTI's 10 Hz
     written.append(write_tum(out / "trajectory_tum.txt", poses, stamps))
-    if plot:
-        written.append(plot_xz(out / "trajectory.png", seq, poses))
     return written
 
 
