@@ -238,22 +238,34 @@ def weights_sha256(model: nn.Module) -> str:
 
 class CompiledNet:
     """An OpenVINO model (of `convert`) compiled for the CPU: ``net(x (B, 3, H, W) float) -> (B, 1, H, W)
-    float32``, at ``size`` (H, W) only, any batch. ``provenance``: what made it (`quantize_depth_net`), or {}."""
+    float32``, at ``size`` (H, W) only, any batch. ``threads``: its intra-op threads; None: torch's count at each
+    call, compiled once per count met (a net that shares the cores with a worker gets them all back when the worker
+    ends; the outputs do not depend on the count). ``provenance``: what made it (`quantize_depth_net`), or {}."""
 
     def __init__(self, converted, size: tuple[int, int], threads: int | None = None) -> None:
-        import openvino as ov
-
         self.size = tuple(int(v) for v in size)
         self.provenance: dict = {}
-        # f32: the ops between the int8 convolutions in float32 (the CPU plugin's default on bf16 CPUs is bf16)
-        config = {"INFERENCE_NUM_THREADS": int(threads or torch.get_num_threads()), "INFERENCE_PRECISION_HINT": "f32"}
-        self.compiled = ov.Core().compile_model(converted, "CPU", config)
+        self.threads = None if threads is None else int(threads)
+        # a private copy: the caller may patch its template's ranges (`set_ranges`) for another net later
+        self._converted = converted.clone() if self.threads is None else converted
+        self._compiled: dict[int, object] = {}
+        self._compile(self.threads or torch.get_num_threads())
+
+    def _compile(self, threads: int):
+        if threads not in self._compiled:
+            import openvino as ov
+
+            # f32: the ops between the int8 convolutions in float32 (the CPU plugin's default on bf16 CPUs is bf16)
+            config = {"INFERENCE_NUM_THREADS": int(threads), "INFERENCE_PRECISION_HINT": "f32"}
+            self._compiled[threads] = ov.Core().compile_model(self._converted, "CPU", config)
+        return self._compiled[threads]
 
     def __call__(self, x: torch.Tensor) -> torch.Tensor:
         if x.ndim != 4 or x.shape[1] != 3 or tuple(x.shape[-2:]) != self.size:
             raise ValueError(f"CompiledNet: expected images (B,3,{self.size[0]},{self.size[1]}), got {tuple(x.shape)}")
         array = np.ascontiguousarray(x.detach().float().cpu().numpy())
-        return torch.from_numpy(np.array(self.compiled(array)[0], dtype=np.float32))
+        compiled = self._compile(self.threads or torch.get_num_threads())
+        return torch.from_numpy(np.array(compiled(array)[0], dtype=np.float32))
 
 
 def _stored_ranges(store: Store | None, name: str, identity: dict, compute) -> dict[str, tuple[float, float]]:

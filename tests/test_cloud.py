@@ -827,6 +827,26 @@ def test_voxel_grid_colour_sums_widen_before_they_overflow_and_float_colours_joi
     np.testing.assert_allclose(mixed.points()[0], [[0.6, 0.5, 0.5]], atol=1e-12)
 
 
+def test_morton_step_moves_a_key_one_voxel_as_encoding_the_moved_index_does():
+    from advo.pipeline.cloud.isolated import morton_step
+
+    top = (1 << 21) - 1
+    rng = np.random.default_rng(9)
+    idx = np.concatenate([rng.integers(0, top + 1, (500, 3)), [[0, 0, 0], [top, top, top], [7, 8, 15], [top, 0, 5]]])
+    keys = morton_keys(idx).view(np.uint64)
+    for axis in range(3):
+        for step in (1, -1):
+            moved, inside = morton_step(keys, axis, step)
+            target = idx.copy()
+            target[:, axis] += step
+            want_inside = (target[:, axis] >= 0) & (target[:, axis] <= top)
+            np.testing.assert_array_equal(inside, want_inside)
+            np.testing.assert_array_equal(moved[inside], morton_keys(target[want_inside]).view(np.uint64))
+    # hand-worked: (7, 8, 15) one voxel up in x is (8, 8, 15); x = 7 -> 8 carries through three of x's bits
+    moved, inside = morton_step(morton_keys(np.array([[7, 8, 15]])).view(np.uint64), 0, 1)
+    assert inside[0] and moved[0] == morton_keys(np.array([[8, 8, 15]])).view(np.uint64)[0]
+
+
 def test_grid_neighbours_from_morton_keys_equal_occupied_neighbours_in_chunks_and_at_the_key_edge():
     from advo.pipeline.cloud.isolated import grid_neighbours, occupied_neighbours
     from advo.pipeline.cloud.voxel_grid import morton_index

@@ -68,6 +68,28 @@ def test_a_patched_template_gives_the_calibrated_conversions_values(tiny):
         Q.set_ranges(template, {k: v for k, v in list(ranges.items())[1:]})
 
 
+def test_a_net_without_a_thread_count_follows_torchs_and_keeps_its_own_copy(tiny):
+    pytest.importorskip("openvino")
+    net, calib, x = tiny
+    ranges = Q.conv_input_ranges(net, calib)
+    template = Q.convert_template(net, SIZE)
+    Q.set_ranges(template, ranges)
+    fixed = _run(Q.CompiledNet(template, SIZE, 1), x)
+    found = torch.get_num_threads()
+    try:
+        torch.set_num_threads(1)
+        follows = Q.CompiledNet(template, SIZE)
+        Q.set_ranges(template, {k: (0.0, 1.0) for k in ranges})  # the caller's template patched after: not its copy
+        one = _run(follows, x)
+        torch.set_num_threads(2)
+        two = _run(follows, x)  # compiled again, for two threads, from its own copy
+    finally:
+        torch.set_num_threads(found)
+    assert sorted(follows._compiled) == [1, 2]
+    np.testing.assert_array_equal(one, fixed)
+    np.testing.assert_array_equal(two, fixed)  # threads split the work, not the sums
+
+
 def test_the_store_keeps_ranges_and_graph_and_reuses_them_whole(tiny, stored, tmp_path, monkeypatch):
     import openvino as ov
 

@@ -200,8 +200,8 @@ class SharedCores:
         return self._predictor.predict(images)
 
     def calibrate(self, images) -> None:
-        """The int8 net is compiled for the intra-op threads of its moment (`advo.depth.quantize.CompiledNet`): those
-        of `threads`, as every batch after it while the worker runs (an int8 net is done long before the tracker)."""
+        """The int8 net follows torch's intra-op threads at each batch (`advo.depth.quantize.CompiledNet`, compiled
+        once per count): `threads` while the worker runs, all the cores after it."""
         self._set_threads()
         self._predictor.calibrate(images)
 

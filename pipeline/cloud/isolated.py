@@ -85,20 +85,37 @@ def grid_neighbours(keys: np.ndarray, up_to: int | None = None, chunk: int = 1 <
     return out
 
 
-def _count_chunk(keys: np.ndarray, out: np.ndarray, a: int, chunk: int, cap: int) -> None:
-    """`grid_neighbours`'s counts of the voxels ``keys[a:a + chunk]``, written into ``out[a:a + chunk]``."""
-    from advo.pipeline.cloud.voxel_grid import morton_index, morton_keys
+# the bits of each axis in a Morton key (`advo.pipeline.cloud.voxel_grid.morton_keys`: axis a on bits a, a + 3, ...)
+_AXIS_BITS = [np.uint64(0x1249249249249249 << a) for a in range(3)]
 
-    v, top = len(keys), (1 << 21) - 1
-    index = morton_index(keys[a:a + chunk])
+
+def morton_step(keys: np.ndarray, axis: int, step: int) -> tuple[np.ndarray, np.ndarray]:
+    """Morton keys (M,) uint64 moved one voxel along ``axis`` (0, 1, 2), ``step`` +1 or -1, without decoding them:
+    the axis's bits incremented (the others set, so the carry runs through them) or decremented in place. Returns
+    the moved keys and (M,) bool: which stay on the 21-bit grid (the others wrapped: no voxel there)."""
+    bits = _AXIS_BITS[axis]
+    own, rest = keys & bits, keys & ~bits
+    if step > 0:
+        return (((keys | ~bits) + np.uint64(1)) & bits) | rest, own != bits
+    return ((own - np.uint64(1)) & bits) | rest, own != 0
+
+
+def _count_chunk(keys: np.ndarray, out: np.ndarray, a: int, chunk: int, cap: int) -> None:
+    """`grid_neighbours`'s counts of the voxels ``keys[a:a + chunk]``, written into ``out[a:a + chunk]``: each
+    neighbour's key made from the voxel's by `morton_step`, then searched."""
+    v = len(keys)
+    unsigned = keys.view(np.uint64)  # the keys are >= 0: the same order
+    mine = unsigned[a:a + chunk]
     counts = out[a:a + chunk]
-    active = np.arange(len(index))
+    active = np.arange(len(mine))
     for offset in _OFFSETS:
-        shifted = index[active] + offset
-        inside = ((shifted >= 0) & (shifted <= top)).all(1)  # beyond the 21-bit keys: no voxel there
-        probe = morton_keys(np.clip(shifted, 0, top))
-        at = np.minimum(np.searchsorted(keys, probe), v - 1)
-        counts[active] += (keys[at] == probe) & inside
+        probe, inside = mine[active], np.ones(len(active), bool)
+        for axis, step in enumerate(offset):
+            if step:
+                probe, stays = morton_step(probe, axis, step)
+                inside &= stays
+        at = np.minimum(np.searchsorted(unsigned, probe), v - 1)
+        counts[active] += (unsigned[at] == probe) & inside
         if cap < 26:
             active = active[counts[active] < cap]
             if not len(active):
