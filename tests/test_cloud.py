@@ -308,7 +308,9 @@ def test_build_cloud_equals_a_per_pixel_reference_on_random_frames():
     assert len(ref_xyz) < 0.5 * res.stats["raw_points"] and len(xyz) == len(ref_xyz)  # voxels do average
     xyz, rgb = _sorted_rows(xyz, rgb)
     ref_xyz, ref_rgb = _sorted_rows(ref_xyz, ref_rgb)
-    np.testing.assert_allclose(xyz, ref_xyz, atol=1e-9)
+    # the grid sums float32 offsets from each voxel's corner: float32's 2^-24 of the edge, a few times over
+    np.testing.assert_allclose(xyz, ref_xyz, rtol=0, atol=1e-6 * conf.voxel_size)
+    assert np.abs(xyz - ref_xyz).max() > 1e-12  # (float64 sums would agree to 1e-12: the tolerance is float32's)
     np.testing.assert_allclose(rgb, ref_rgb, atol=1e-12)
 
 
@@ -404,6 +406,27 @@ def test_ply_reads_back_with_colours(tmp_path):
     np.testing.assert_allclose(np.asarray(back.points), np.asarray(res.cloud.points), atol=1e-6)
     np.testing.assert_allclose(np.asarray(back.colors), np.asarray(res.cloud.colors), atol=1 / 255 + 1e-6)
     assert sorted(p.name for p in out.parent.iterdir()) == ["cloud.ply"]  # no temporary left behind
+
+
+def test_a_cloud_kept_as_its_grid_writes_the_same_file_a_chunk_at_a_time(tmp_path):
+    from advo.pipeline.cloud import build
+
+    depths, images = zip(*(render(T) for T in POSES))
+    conf = CloudConfig(stride=1, voxel_size=0.1, min_voxel_neighbors=1)
+    whole = build_cloud(list(images), POSES, K, depths=list(depths), conf=conf, progress=False)
+    kept = build_cloud(list(images), POSES, K, depths=list(depths), conf=conf, progress=False, materialise=False)
+    assert kept.cloud is None and kept.stats == whole.stats and len(kept.grid) == whole.stats["points"] > 100
+    xyz, rgb = kept.grid.points()
+    np.testing.assert_array_equal(xyz, np.asarray(whole.cloud.points))
+    np.testing.assert_array_equal(rgb, np.asarray(whole.cloud.colors))
+    a, b = kept.grid.chunk_points(7, 40)
+    np.testing.assert_array_equal(a, xyz[7:40])
+    np.testing.assert_array_equal(b, rgb[7:40])
+    write_cloud(whole, tmp_path / "whole.ply")
+    write_cloud(kept, tmp_path / "kept.ply")
+    build.write_grid_ply(str(tmp_path / "chunks.ply"), kept.grid, chunk=13)  # chunks that do not divide the grid
+    assert (tmp_path / "kept.ply").read_bytes() == (tmp_path / "whole.ply").read_bytes()
+    assert (tmp_path / "chunks.ply").read_bytes() == (tmp_path / "whole.ply").read_bytes()
 
 
 def test_tsdf_mesh_lies_on_the_ground(tmp_path):
@@ -793,9 +816,9 @@ def test_open3d_is_quiet():
     assert mod.utility.get_verbosity_level() == mod.utility.VerbosityLevel.Error
 
 
-def test_voxel_grid_holds_48_bytes_a_voxel_and_merges_in_place_as_one_merge():
-    """uint8 colours: key 8 + coordinate sums 24 + integer colour sums 12 + count 4 bytes a voxel; merging in many
-    small batches (sums in place, new voxels inserted) gives the one-merge result, colours exactly."""
+def test_voxel_grid_holds_36_bytes_a_voxel_and_merges_in_place_as_one_merge():
+    """uint8 colours: key 8 + float32 coordinate offsets 12 + integer colour sums 12 + count 4 bytes a voxel; merging
+    in many small batches (sums in place, new voxels inserted) gives the one-merge result, colours exactly."""
     rng = np.random.default_rng(5)
     pts = rng.uniform(-2, 2, (3000, 3))
     cols = rng.integers(0, 256, (3000, 3)).astype(np.uint8)
@@ -805,8 +828,9 @@ def test_voxel_grid_holds_48_bytes_a_voxel_and_merges_in_place_as_one_merge():
         many.add(pts[k:k + 100], cols[k:k + 100])
     (p1, c1), (p2, c2) = one.points(), many.points()
     assert len(one) == len(many) == 64  # 4 x 4 x 4 cells of 1 m over 4 m, all occupied
-    assert one.nbytes == many.nbytes == 48 * 64
-    np.testing.assert_allclose(p2, p1, atol=1e-12)
+    assert one.nbytes == many.nbytes == 36 * 64
+    np.testing.assert_allclose(p2, p1, rtol=0, atol=1e-6)  # float32 offsets summed in another order: 1e-6 of the edge
+    np.testing.assert_allclose(p1, [pts[np.all(np.floor(pts) == np.floor(q), axis=1)].mean(0) for q in p1], rtol=0, atol=1e-6)
     np.testing.assert_array_equal(c2, c1)  # integer sums: no rounding order
     keys = np.floor(pts).astype(int)
     first = np.all(keys == keys[0], axis=1)
@@ -873,7 +897,7 @@ def test_means_with_a_mask_and_release_give_the_points_and_free_the_sums():
     keep = rng.random(len(acc)) < 0.5
     before = acc.nbytes
     np.testing.assert_array_equal(acc.means("xyz", keep, release=True), xyz[keep])
-    assert acc.nbytes == before - 24 * len(keep)
+    assert acc.nbytes == before - 12 * len(keep)  # three float32 offset sums a voxel
     np.testing.assert_array_equal(acc.means("rgb", keep, release=True), rgb[keep])
     with pytest.raises(ValueError, match="released"):
         acc.means("xyz")
@@ -882,7 +906,7 @@ def test_means_with_a_mask_and_release_give_the_points_and_free_the_sums():
     xyz, rgb = small.points()
     keep = rng.random(len(small)) < 0.3
     small.compress(keep)
-    assert len(small) == keep.sum() and small.nbytes == 48 * keep.sum()
+    assert len(small) == keep.sum() and small.nbytes == 36 * keep.sum()
     np.testing.assert_array_equal(small.means("xyz"), xyz[keep])
     np.testing.assert_array_equal(small.means("rgb"), rgb[keep])
     into = np.full((len(small), 3), np.nan)

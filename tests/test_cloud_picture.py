@@ -71,3 +71,18 @@ def test_save_cloud_picture_writes_a_png(tmp_path, points):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["cloud.png"]  # written atomically, no temporary left
     with pytest.raises(ValueError, match="shape"):
         save_cloud_picture(tmp_path / "bad.png", xyz[:, :2], xyz[:, :2], positions)
+
+
+def test_a_cloud_sampled_by_picture_sample_first_draws_the_same_picture(tmp_path):
+    from advo.pipeline.cloud.picture import picture_sample
+
+    rng = np.random.default_rng(3)
+    xyz = rng.uniform(-10, 10, (5000, 3))
+    rgb = rng.uniform(0, 1, (5000, 3))
+    positions = np.array([[0.0, 0.0, 0.0], [0.0, 0.0, 5.0]])
+    assert picture_sample(1000, 1000) is None
+    sample = picture_sample(len(xyz), 800)
+    assert len(sample) == 800 and (np.diff(sample) > 0).all()
+    whole = save_cloud_picture(tmp_path / "whole.png", xyz, rgb, positions, max_points=800)
+    first = save_cloud_picture(tmp_path / "first.png", xyz[sample], rgb[sample], positions, max_points=800)
+    assert whole.read_bytes() == first.read_bytes()  # what advo run does with a cloud kept as its grid

@@ -135,10 +135,14 @@ def time_stage(impls: dict, images, poses, K, kw: dict, conf_fields: dict, repea
     interleaved (a shared machine's load then hits every implementation alike; CPU seconds vary less)."""
     keys = ("build_s", "write_s", "total_s", "total_cpu_s")
     best = {name: dict.fromkeys(keys, float("inf")) for name in impls}
+    import inspect
+
     for _ in range(repeat):
         for name, (build_cloud, write_cloud, CloudConfig) in impls.items():
+            # as advo run calls it: the grid streamed into the file, where the revision has that
+            streamed = {"materialise": False} if "materialise" in inspect.signature(build_cloud).parameters else {}
             t0, c0 = time.perf_counter(), time.process_time()
-            res = build_cloud(images, poses, K, conf=CloudConfig(**conf_fields), progress=False, **kw)
+            res = build_cloud(images, poses, K, conf=CloudConfig(**conf_fields), progress=False, **kw, **streamed)
             t1 = time.perf_counter()
             write_cloud(res, out / f"{name}.ply")
             t2, c2 = time.perf_counter(), time.process_time()

@@ -27,13 +27,16 @@ log = logging.getLogger(__name__)
 @dataclass
 class CloudResult:
     """``cloud``: open3d.geometry.PointCloud (world frame = first camera-0 frame, metres, colours; one
-    point per voxel, in the Morton order of the voxels, see `VoxelAccumulator`);
-    ``mesh``: open3d.geometry.TriangleMesh or None; ``frames``: indices used; ``stats``: counts."""
+    point per voxel, in the Morton order of the voxels, see `VoxelAccumulator`), or None where the points are
+    kept as ``grid`` (`build_cloud` with ``materialise=False``: the cleaned `VoxelAccumulator` whose `points`
+    they are, which `write_cloud` streams); ``mesh``: open3d.geometry.TriangleMesh or None; ``frames``:
+    indices used; ``stats``: counts."""
 
-    cloud: Any
+    cloud: Any = None
     mesh: Any = None
     frames: list[int] = field(default_factory=list)
     stats: dict = field(default_factory=dict)
+    grid: VoxelAccumulator | None = None
 
 
 def build_cloud(
@@ -49,6 +52,7 @@ def build_cloud(
     frames: Sequence[int] | None = None,
     progress: bool = True,
     readers: int = 1,
+    materialise: bool = True,
 ) -> CloudResult:
     """Back-project every ``conf.stride``-th frame, filter, colour, transform, accumulate, clean.
 
@@ -64,7 +68,8 @@ def build_cloud(
     frames: explicit frame indices (default: range(0, N, conf.stride)).
     Only the frames used are read, a few ahead, so lazy sequences keep memory bounded; ``readers`` threads
     read them (more than one only where ``images`` and the maps may be read from several threads at once), and as
-    many count the voxels' neighbours.
+    many count the voxels' neighbours. ``materialise=False`` returns the cleaned grid in place of an Open3D cloud
+    (`CloudResult`): a long drive's points are then never held whole beside it (the writer streams them).
     """
     from tqdm import tqdm
 
@@ -149,6 +154,12 @@ def build_cloud(
         keep = grid_neighbours(acc.keys(), up_to=conf.min_voxel_neighbors, threads=readers) >= conf.min_voxel_neighbors
     if keep is not None:
         acc.compress(keep)  # one column at a time
+    del keep
+    mesh = None
+    if mesher is not None:
+        mesh = mesher.mesh()
+    if not materialise:
+        return _result(conf, CloudResult(grid=acc, mesh=mesh, frames=frames), raw, voxels, len(acc))
     # the two halves written straight into the cloud's own arrays (np.empty's pages are never touched, so only the
     # cloud's copy takes room), one after the other, each freeing its sums: the peak stays near the grid's
     cloud = o3d.geometry.PointCloud()
@@ -158,15 +169,19 @@ def build_cloud(
     rgb = acc.means("rgb", release=True, out=np.asarray(cloud.colors))
     np.clip(rgb, 0, 1, out=rgb)
     del acc, rgb
-    stats = {"frames": len(frames), "raw_points": raw, "voxels": voxels, "points": len(cloud.points)}
-    mesh = None
-    if mesher is not None:
-        mesh = mesher.mesh()
-        stats["mesh_vertices"], stats["mesh_triangles"] = len(mesh.vertices), len(mesh.triangles)
+    return _result(conf, CloudResult(cloud=cloud, mesh=mesh, frames=frames), raw, voxels, len(cloud.points))
+
+
+def _result(conf: CloudConfig, result: CloudResult, raw: int, voxels: int, points: int) -> CloudResult:
+    """``result`` with its stats filled in, logged (a warning where nothing was kept)."""
+    stats = {"frames": len(result.frames), "raw_points": raw, "voxels": voxels, "points": points}
+    if result.mesh is not None:
+        stats["mesh_vertices"], stats["mesh_triangles"] = len(result.mesh.vertices), len(result.mesh.triangles)
     log.info("cloud: %(frames)d frames, %(raw_points)d points back-projected, %(voxels)d voxels, %(points)d kept", stats)
     if not stats["points"]:
         log.warning(empty_cloud_message(conf, stats))
-    return CloudResult(cloud=cloud, mesh=mesh, frames=frames, stats=stats)
+    result.stats = stats
+    return result
 
 
 def empty_cloud_message(conf: CloudConfig, stats: dict) -> str:
@@ -233,13 +248,24 @@ def write_ply_xyzrgb(path: str, xyz: np.ndarray, rgb: np.ndarray, chunk: int = 1
     one buffered write instead of open3d's per-value rply calls. N = 0 writes a valid PLY of no vertex
     (open3d writes nothing then). Returns True."""
     n = len(xyz)
+    return _write_ply_chunks(path, n, ((xyz[a:min(n, a + chunk)], rgb[a:min(n, a + chunk)]) for a in range(0, n, chunk)))
+
+
+def write_grid_ply(path: str, grid: VoxelAccumulator, chunk: int = 1 << 20) -> bool:
+    """A grid's `VoxelAccumulator.points` -> the PLY `write_ply_xyzrgb` writes of them, made ``chunk`` voxels at a
+    time. Returns True."""
+    n = len(grid)
+    return _write_ply_chunks(path, n, (grid.chunk_points(a, min(n, a + chunk)) for a in range(0, n, chunk)))
+
+
+def _write_ply_chunks(path: str, n: int, chunks) -> bool:
+    """The PLY of ``n`` vertices whose (xyz (K, 3), rgb (K, 3) in [0, 1]) come in ``chunks``, in order."""
     with open(path, "wb") as f:
         f.write(_PLY_HEADER.format(n=n).encode("ascii"))
-        for a in range(0, n, chunk):  # in chunks: a long drive's cloud is not copied whole
-            b = min(n, a + chunk)
-            rows = np.empty(b - a, dtype=[("xyz", "<f8", (3,)), ("rgb", "u1", (3,))])  # packed: 27 bytes a vertex
-            rows["xyz"] = xyz[a:b]
-            rows["rgb"] = np.floor(np.clip(rgb[a:b], 0.0, 1.0) * 255.0 + 0.5)  # open3d rounds half away from zero
+        for xyz, rgb in chunks:  # in chunks: a long drive's cloud is not copied whole
+            rows = np.empty(len(xyz), dtype=[("xyz", "<f8", (3,)), ("rgb", "u1", (3,))])  # packed: 27 bytes a vertex
+            rows["xyz"] = xyz
+            rows["rgb"] = np.floor(np.clip(rgb, 0.0, 1.0) * 255.0 + 0.5)  # open3d rounds half away from zero
             rows.tofile(f)
     return True
 
@@ -252,9 +278,11 @@ def write_cloud(result: CloudResult, path: str | os.PathLike, mesh_path: str | o
     o3d = open3d()
     path = Path(path)
     cloud = result.cloud
-    if len(cloud.points) == 0:
+    if (len(result.grid) if cloud is None else len(cloud.points)) == 0:
         log.warning("%s: the cloud is empty: written as a PLY of no point", path)
-    if len(cloud.points) == 0 or (cloud.has_colors() and not cloud.has_normals()):  # build_cloud's: the fast writer
+    if cloud is None:  # kept as its grid: streamed
+        _write_open3d(path, lambda p: write_grid_ply(p, result.grid))
+    elif len(cloud.points) == 0 or (cloud.has_colors() and not cloud.has_normals()):  # build_cloud's: the fast writer
         xyz, rgb = np.asarray(cloud.points), np.asarray(cloud.colors)
         _write_open3d(path, lambda p: write_ply_xyzrgb(p, xyz, rgb))
     else:

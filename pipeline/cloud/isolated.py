@@ -58,7 +58,7 @@ def occupied_neighbours(index: np.ndarray, up_to: int | None = None) -> np.ndarr
 
 def grid_neighbours(keys: np.ndarray, up_to: int | None = None, chunk: int = 1 << 20, threads: int = 1) -> np.ndarray:
     """`occupied_neighbours` of a `advo.pipeline.cloud.voxel_grid.VoxelAccumulator`'s voxels, read from its sorted
-    Morton keys (V,) int64 in place of their (V, 3) indices: the same counts, with working memory of ``chunk``
+    Morton keys (V,) int64 in place of their (V, 3) indices: the same counts (uint8), with working memory of ``chunk``
     voxels at a time beside the keys (the cloud's largest arrays are its voxels), per thread: ``threads`` count
     their own chunks (numpy's searches release the GIL)."""
     from concurrent.futures import ThreadPoolExecutor
@@ -70,7 +70,7 @@ def grid_neighbours(keys: np.ndarray, up_to: int | None = None, chunk: int = 1 <
     if not 0 <= cap <= 26:
         raise ValueError(f"grid_neighbours: up_to must lie in 0..26, got {up_to}")
     v = len(keys)
-    out = np.zeros(v, np.int64)
+    out = np.zeros(v, np.uint8)  # counts <= 26: a byte a voxel beside the grid at its largest
     if v == 0 or cap == 0:
         return out
     threads = max(1, int(threads))

@@ -22,6 +22,7 @@ import numpy as np
 from advo.depth.engine.atomic import atomic_open
 
 BACKGROUND = np.array([0.08, 0.08, 0.1])
+MAX_POINTS = 600_000  # drawn at most (a seeded sample beyond)
 
 
 def _check(xyz: np.ndarray, rgb: np.ndarray) -> None:
@@ -141,8 +142,15 @@ def chase_camera(positions: np.ndarray, back: float = 12.0, up: float = 7.0, ahe
     return look_at(eye, start + ahead_m * heading + np.array([0.0, 1.5, 0.0]))  # the road, ~1.5 m below the camera
 
 
+def picture_sample(n: int, max_points: int = MAX_POINTS, seed: int = 0) -> np.ndarray | None:
+    """The sorted indices (max_points,) of the points `save_cloud_picture` draws of a cloud of ``n``; None: all."""
+    if n <= max_points:
+        return None
+    return np.sort(np.random.default_rng(seed).choice(n, max_points, replace=False))
+
+
 def save_cloud_picture(path: str | Path, xyz: np.ndarray, rgb: np.ndarray, positions: np.ndarray,
-                       title: str = "", max_points: int = 600_000, seed: int = 0) -> Path:
+                       title: str = "", max_points: int = MAX_POINTS, seed: int = 0) -> Path:
     """Write ``path`` (PNG): top view with the camera path, and the chase-camera perspective view.
 
     xyz, rgb: (N, 3) cloud in the world frame (colours in [0, 1]); positions: (M, 3) camera centres.
@@ -153,8 +161,8 @@ def save_cloud_picture(path: str | Path, xyz: np.ndarray, rgb: np.ndarray, posit
     xyz, rgb = np.asarray(xyz), np.asarray(rgb)
     positions = np.asarray(positions, np.float64).reshape(-1, 3)
     _check(xyz, rgb)
-    if len(xyz) > max_points:  # subsampled before any copy: a long drive's cloud is not copied whole
-        keep = np.sort(np.random.default_rng(seed).choice(len(xyz), max_points, replace=False))
+    keep = picture_sample(len(xyz), max_points, seed)
+    if keep is not None:  # subsampled before any copy: a long drive's cloud is not copied whole
         xyz, rgb = xyz[keep], rgb[keep]
     xyz = np.asarray(xyz, np.float32)  # float32: half the memory traffic, centimetres at kilometres
     rgb = np.clip(np.asarray(rgb, np.float32), 0.0, 1.0)

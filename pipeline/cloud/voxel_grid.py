@@ -73,20 +73,24 @@ def reduce_by_key(keys: np.ndarray, xyz: np.ndarray, rgb: np.ndarray, count: np.
 class VoxelAccumulator:
     """Add (M, 3) points with (M, 3) colours frame by frame; read back one averaged point per voxel.
 
-    The grid is kept as columns sorted by key: the key (int64), the three coordinate sums (float64), the three
-    colour sums (uint32 sums of uint8 colours, exact; float64 once a float colour was added) and the count
-    (uint32): 48 bytes a voxel with uint8 colours. New points are kept raw (key, xyz, uint8 colour: 35 bytes a
-    point) until ``pending_limit`` of them wait; then they are reduced among themselves and merged into the grid
-    in place (sums of voxels already there) and by insertion (new voxels), one column at a time, so a merge needs
-    one column's worth of room beyond the grid. ``voxel_size <= 0`` keeps every point (no down-sampling; memory
-    grows with the frames).
+    The grid is kept as columns sorted by key: the key (int64), the three coordinate sums (float32 sums of each
+    point's offset from its voxel's corner: a voxel's points lie within one edge of it, so float32 keeps them to
+    well below a millimetre however many there are), the three colour sums (uint32 sums of uint8 colours, exact;
+    float64 once a float colour was added) and the count (uint32): 36 bytes a voxel with uint8 colours. New points
+    are kept raw (key, offset, uint8 colour: 23 bytes a point) until ``pending_limit`` of them wait; then they are
+    reduced among themselves and merged into the grid in place (sums of voxels already there) and by insertion
+    (new voxels), one column at a time, so a merge needs one column's worth of room beyond the grid.
+    ``voxel_size <= 0`` keeps every point (no down-sampling, its coordinates in float64; memory grows with the
+    frames).
     """
 
     def __init__(self, voxel_size: float, pending_limit: int = 1_000_000):
         self.voxel_size = float(voxel_size)
         self.pending_limit = int(pending_limit)
         self._keys = np.empty(0, np.int64)
-        self._sums: list[np.ndarray] = [np.empty(0) for _ in range(3)] + [np.empty(0, np.uint32) for _ in range(3)]
+        self._xyz_dtype = np.float32 if self.voxel_size > 0 else np.float64  # offsets in a voxel, or coordinates
+        self._sums: list[np.ndarray] = ([np.empty(0, self._xyz_dtype) for _ in range(3)]
+                                        + [np.empty(0, np.uint32) for _ in range(3)])
         self._count = np.empty(0, np.uint32)
         self._float_colours = False  # colour sums in uint8 units (integers) until a float colour arrives
         self._pending: list[tuple] = []  # (keys, xyz, rgb) of single points
@@ -103,29 +107,37 @@ class VoxelAccumulator:
         return self._keys.nbytes + self._count.nbytes + sum(c.nbytes for c in self._sums if c is not None)
 
 
-    def _keys_of(self, xyz: np.ndarray) -> np.ndarray:
+    def _keys_of(self, xyz: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Points (M, 3) float64 -> their voxels' keys (M,) and their offsets (M, 3) float32 from those voxels' corners."""
         idx = np.floor(xyz / self.voxel_size).astype(np.int64)
+        offsets = (xyz - idx * self.voxel_size).astype(np.float32)
         if self._origin is None:
             self._origin = idx[0].copy()
         idx -= self._origin
         if np.abs(idx).max(initial=0) >= _OFFSET:
             raise ValueError(f"VoxelAccumulator: points span more than {_OFFSET * self.voxel_size:.0f} m from the first one")
         idx += _OFFSET
-        return morton_keys(idx)
+        return morton_keys(idx), offsets
+
+    def _corner(self, keys: np.ndarray, axis: int) -> np.ndarray:
+        """The corners' coordinate ``axis`` (K,) float64 of the voxels ``keys`` (K,)."""
+        origin = 0 if self._origin is None else self._origin[axis]  # no point added yet: no voxel either
+        return (_compact_bits(keys >> axis) - _OFFSET + origin) * self.voxel_size
 
     def add(self, xyz: np.ndarray, rgb: np.ndarray) -> None:
         """xyz (M, 3) metres, rgb (M, 3) uint8 (or float in [0, 1]) for the same points."""
-        # both are kept until the merge, so copied (the caller may reuse its buffers); uint8 stays compact
-        xyz = np.array(xyz, dtype=np.float64)
+        xyz = np.asarray(xyz, dtype=np.float64)
         if xyz.ndim != 2 or xyz.shape[1] != 3 or np.shape(rgb) != xyz.shape:
             raise ValueError(f"VoxelAccumulator.add: expected xyz (M, 3) and rgb (M, 3), got {xyz.shape}, {np.shape(rgb)}")
         if len(xyz) == 0:
             return
+        # both are kept until the merge, so copied (the caller may reuse its buffers); uint8 stays compact
         rgb = np.array(rgb, dtype=np.uint8 if np.asarray(rgb).dtype == np.uint8 else np.float64)
         if self.voxel_size <= 0:
             keys = np.arange(self._pending_len, self._pending_len + len(xyz), dtype=np.int64) + len(self._keys)
+            xyz = xyz.copy()
         else:
-            keys = self._keys_of(xyz)
+            keys, xyz = self._keys_of(xyz)
         self._pending.append((keys, xyz, rgb))
         self._pending_len += len(xyz)
         if self._pending_len >= self.pending_limit:
@@ -216,14 +228,32 @@ class VoxelAccumulator:
             out = np.empty((len(n), 3))
         elif out.shape != (len(n), 3) or out.dtype != np.float64:
             raise ValueError(f"VoxelAccumulator.means: out must be float64 ({len(n)}, 3), got {out.dtype} {out.shape}")
+        keys = None if what == "rgb" or self.voxel_size <= 0 else (self._keys if keep is None else self._keys[keep])
         for j in range(3):
             col = self._sums[first + j]
             np.divide(col if keep is None else col[keep], n, out=out[:, j])
+            if keys is not None:  # offsets from the voxels' corners
+                out[:, j] += self._corner(keys, j)
             if release:
                 self._sums[first + j] = None
         if what == "rgb" and not self._float_colours:
             out /= 255.0  # integer sums of uint8 colours: the mean in [0, 1] units
         return out
+
+    def chunk_points(self, a: int, b: int) -> tuple[np.ndarray, np.ndarray]:
+        """(points (K, 3), colours (K, 3) in [0, 1]) float64 of the voxels ``a:b``: the values of `points` there,
+        made a chunk at a time (a writer streams a long drive's cloud without the whole of it beside the grid)."""
+        self._merge()
+        if any(c is None for c in self._sums):
+            raise ValueError("VoxelAccumulator.chunk_points: sums were released")
+        n = self._count[a:b].astype(np.float64)
+        xyz, rgb = (np.stack([self._sums[first + j][a:b] / n for j in range(3)], axis=1) for first in (0, 3))
+        if self.voxel_size > 0:  # offsets from the voxels' corners
+            for j in range(3):
+                xyz[:, j] += self._corner(self._keys[a:b], j)
+        if not self._float_colours:
+            rgb /= 255.0
+        return xyz, rgb
 
     def points(self) -> tuple[np.ndarray, np.ndarray]:
         """(points (V, 3) float64 voxel means, colours (V, 3) float64 in [0, 1]), in Morton order of the voxels."""

@@ -146,8 +146,8 @@ def main(conf: ExportConfig) -> Path:
     seq, frames, kwargs = resolve_inputs(conf)
     conf.cloud.check_input(_depth_size(kwargs))  # settings that cannot work on these maps: before any frame is read
     log.info("cloud of %s: %d of %d frames, camera %s", seq.name, len(frames), len(seq), conf.cam if conf.cam is not None else "auto")
-    result = build_cloud(conf=conf.cloud, frames=frames, **kwargs)
+    result = build_cloud(conf=conf.cloud, frames=frames, materialise=False, **kwargs)  # streamed into the file
     write_cloud(result, out)
     save_config(conf, out.with_suffix(".yaml"))
-    log.info("wrote %s (%d points)", out, len(result.cloud.points))
+    log.info("wrote %s (%d points)", out, result.stats["points"])
     return out

@@ -20,7 +20,7 @@ from advo.depth.engine.config import save_config
 from advo.pipeline.cloud.build import build_cloud
 from advo.pipeline.cloud.build import write_cloud as write_ply
 from advo.pipeline.cloud.config import CloudConfig
-from advo.pipeline.cloud.picture import save_cloud_picture
+from advo.pipeline.cloud.picture import picture_sample, save_cloud_picture
 from advo.pipeline.data.kitti import CameraImages
 from advo.pipeline.data.outputs import publish_outputs
 from advo.pipeline.plots.odometry import plot_estimate, plot_trajectory
@@ -110,14 +110,20 @@ def write_cloud(out: Path, seq, cam: int, poses: np.ndarray, disparity, conf: Cl
     for another figure)."""
     calib = seq.calib
     # the run's frames (image files) and maps (a memmapped cache) may be read from two threads at once
-    result = build_cloud(CameraImages(seq, cam), poses, calib.K(cam), disparities=disparity,
-                         baseline=baseline, T_cam_cam0=calib.T_cam_cam0(cam), conf=conf, readers=CLOUD_READERS)
+    # kept as its grid and streamed into the file: a long drive's points are never held whole beside it
+    result = build_cloud(CameraImages(seq, cam), poses, calib.K(cam), disparities=disparity, baseline=baseline,
+                         T_cam_cam0=calib.T_cam_cam0(cam), conf=conf, readers=CLOUD_READERS, materialise=False)
     mesh_path = out / "mesh.ply" if conf.mesh else None
     written = [write_ply(result, out / "cloud.ply", mesh_path)] + ([mesh_path] if result.mesh is not None else [])
     if picture:
         if before_picture is not None:
             before_picture()
+        grid, sample = result.grid, picture_sample(len(result.grid))
+        keep = None
+        if sample is not None:  # the points the picture draws, and only those, taken out of the grid
+            keep = np.zeros(len(grid), bool)
+            keep[sample] = True
         # poses are T_w_cam0, so their translations are the camera-0 centres in the cloud's world frame
-        written.append(save_cloud_picture(out / "cloud.png", np.asarray(result.cloud.points), np.asarray(result.cloud.colors),
+        written.append(save_cloud_picture(out / "cloud.png", grid.means("xyz", keep), grid.means("rgb", keep),
                                           poses[:, :3, 3], title=f"advo run: {seq.name}"))
     return written
