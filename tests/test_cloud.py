@@ -429,6 +429,19 @@ def test_a_cloud_kept_as_its_grid_writes_the_same_file_a_chunk_at_a_time(tmp_pat
     assert (tmp_path / "chunks.ply").read_bytes() == (tmp_path / "whole.ply").read_bytes()
 
 
+def test_a_streamed_cloud_is_built_and_written_without_open3d(tmp_path, monkeypatch):
+    import sys
+
+    depths, images = zip(*(render(T) for T in POSES))
+    monkeypatch.setitem(sys.modules, "open3d", None)  # any `import open3d` now raises ImportError
+    kept = build_cloud(list(images), POSES, K, depths=list(depths), conf=CloudConfig(stride=1, voxel_size=0.1),
+                       progress=False, materialise=False)
+    write_cloud(kept, tmp_path / "cloud.ply")  # advo run's path: Open3D's import (a second and more) never paid
+    assert (tmp_path / "cloud.ply").stat().st_size > 27 * 100
+    with pytest.raises(ImportError):
+        build_cloud(list(images), POSES, K, depths=list(depths), conf=CloudConfig(stride=1, voxel_size=0.1), progress=False)
+
+
 def test_tsdf_mesh_lies_on_the_ground(tmp_path):
     import open3d as o3d
 

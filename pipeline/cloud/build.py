@@ -73,9 +73,6 @@ def build_cloud(
     """
     from tqdm import tqdm
 
-    from advo.pipeline.cloud.open3d_quiet import open3d
-
-    o3d = open3d()
     conf.check()
     if (disparities is None) == (depths is None):
         raise InputError("build_cloud: give exactly one of disparities or depths")
@@ -160,6 +157,9 @@ def build_cloud(
         mesh = mesher.mesh()
     if not materialise:
         return _result(conf, CloudResult(grid=acc, mesh=mesh, frames=frames), raw, voxels, len(acc))
+    from advo.pipeline.cloud.open3d_quiet import open3d  # only here and for a mesh: a streamed grid never loads it
+
+    o3d = open3d()
     # the two halves written straight into the cloud's own arrays (np.empty's pages are never touched, so only the
     # cloud's copy takes room), one after the other, each freeing its sums: the peak stays near the grid's
     cloud = o3d.geometry.PointCloud()
@@ -275,7 +275,6 @@ def write_cloud(result: CloudResult, path: str | os.PathLike, mesh_path: str | o
     ``mesh_path`` (default: ``<stem>_mesh.ply`` beside it). Returns ``path``."""
     from advo.pipeline.cloud.open3d_quiet import open3d
 
-    o3d = open3d()
     path = Path(path)
     cloud = result.cloud
     if (len(result.grid) if cloud is None else len(cloud.points)) == 0:
@@ -286,8 +285,8 @@ def write_cloud(result: CloudResult, path: str | os.PathLike, mesh_path: str | o
         xyz, rgb = np.asarray(cloud.points), np.asarray(cloud.colors)
         _write_open3d(path, lambda p: write_ply_xyzrgb(p, xyz, rgb))
     else:
-        _write_open3d(path, lambda p: o3d.io.write_point_cloud(p, cloud, write_ascii=False, compressed=False))
+        _write_open3d(path, lambda p: open3d().io.write_point_cloud(p, cloud, write_ascii=False, compressed=False))
     if result.mesh is not None:
         mesh_path = Path(mesh_path) if mesh_path else path.with_name(f"{path.stem}_mesh.ply")
-        _write_open3d(mesh_path, lambda p: o3d.io.write_triangle_mesh(p, result.mesh, write_ascii=False))
+        _write_open3d(mesh_path, lambda p: open3d().io.write_triangle_mesh(p, result.mesh, write_ascii=False))
     return path
