@@ -517,8 +517,9 @@ def _wait_for_mapping(proc: subprocess.Popen, needle: str, timeout: float = 120.
 def test_ctrl_c_during_the_import_of_open3d_is_one_line(world, tmp_path):
     import signal
 
+    # with a mesh (Open3D's TSDF): a streamed cloud alone never imports Open3D
     proc = _console(["export-ply", "--data", str(world["data"]), "--seq", "00", "--exact-depth", "--poses", "gt",
-                     "--out", str(tmp_path / "x.ply")], tmp_path)
+                     "--mesh", "--out", str(tmp_path / "x.ply")], tmp_path)
     assert _wait_for_mapping(proc, "open3d"), proc.communicate()
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=120)
