@@ -84,5 +84,8 @@ def test_a_cloud_sampled_by_picture_sample_first_draws_the_same_picture(tmp_path
     sample = picture_sample(len(xyz), 800)
     assert len(sample) == 800 and (np.diff(sample) > 0).all()
     whole = save_cloud_picture(tmp_path / "whole.png", xyz, rgb, positions, max_points=800)
-    first = save_cloud_picture(tmp_path / "first.png", xyz[sample], rgb[sample], positions, max_points=800)
+    first = save_cloud_picture(tmp_path / "first.png", xyz[sample], rgb[sample], positions, max_points=800,
+                               total=len(xyz))
     assert whole.read_bytes() == first.read_bytes()  # what advo run does with a cloud kept as its grid
+    untold = save_cloud_picture(tmp_path / "untold.png", xyz[sample], rgb[sample], positions, max_points=800)
+    assert untold.read_bytes() != whole.read_bytes()  # the title: "800 points" against "800 of 5,000 points"

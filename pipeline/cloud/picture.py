@@ -150,17 +150,19 @@ def picture_sample(n: int, max_points: int = MAX_POINTS, seed: int = 0) -> np.nd
 
 
 def save_cloud_picture(path: str | Path, xyz: np.ndarray, rgb: np.ndarray, positions: np.ndarray,
-                       title: str = "", max_points: int = MAX_POINTS, seed: int = 0) -> Path:
+                       title: str = "", max_points: int = MAX_POINTS, seed: int = 0, total: int | None = None) -> Path:
     """Write ``path`` (PNG): top view with the camera path, and the chase-camera perspective view.
 
     xyz, rgb: (N, 3) cloud in the world frame (colours in [0, 1]); positions: (M, 3) camera centres.
-    More than ``max_points`` points are subsampled (seeded, so the picture is reproducible).
+    More than ``max_points`` points are subsampled (seeded, so the picture is reproducible). ``total``: the cloud's
+    size where ``xyz`` is already `picture_sample`'s sample of it (the title says both).
     """
     from matplotlib.figure import Figure
 
     xyz, rgb = np.asarray(xyz), np.asarray(rgb)
     positions = np.asarray(positions, np.float64).reshape(-1, 3)
     _check(xyz, rgb)
+    total = len(xyz) if total is None else int(total)
     keep = picture_sample(len(xyz), max_points, seed)
     if keep is not None:  # subsampled before any copy: a long drive's cloud is not copied whole
         xyz, rgb = xyz[keep], rgb[keep]
@@ -197,7 +199,8 @@ def save_cloud_picture(path: str | Path, xyz: np.ndarray, rgb: np.ndarray, posit
         ax_view.set_ylim(size[1], 0)
     ax_view.set_axis_off()
     ax_view.set_title("view from behind the start")
-    fig.suptitle(f"{title}{' - ' if title else ''}{len(xyz):,} points", fontsize=11)
+    drawn = f"{len(xyz):,} points" if len(xyz) == total else f"{len(xyz):,} of {total:,} points"
+    fig.suptitle(f"{title}{' - ' if title else ''}{drawn}", fontsize=11)
     path = Path(path)
     with atomic_open(path, "wb") as handle:
         fig.savefig(handle, format="png")

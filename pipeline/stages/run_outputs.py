@@ -125,5 +125,5 @@ def write_cloud(out: Path, seq, cam: int, poses: np.ndarray, disparity, conf: Cl
             keep[sample] = True
         # poses are T_w_cam0, so their translations are the camera-0 centres in the cloud's world frame
         written.append(save_cloud_picture(out / "cloud.png", grid.means("xyz", keep), grid.means("rgb", keep),
-                                          poses[:, :3, 3], title=f"advo run: {seq.name}"))
+                                          poses[:, :3, 3], title=f"advo run: {seq.name}", total=len(grid)))
     return written
