@@ -419,9 +419,10 @@ def test_a_cloud_kept_as_its_grid_writes_the_same_file_a_chunk_at_a_time(tmp_pat
     xyz, rgb = kept.grid.points()
     np.testing.assert_array_equal(xyz, np.asarray(whole.cloud.points))
     np.testing.assert_array_equal(rgb, np.asarray(whole.cloud.colors))
-    a, b = kept.grid.chunk_points(7, 40)
-    np.testing.assert_array_equal(a, xyz[7:40])
-    np.testing.assert_array_equal(b, rgb[7:40])
+    np.testing.assert_array_equal(kept.grid.means("xyz", slice(7, 40)), xyz[7:40])  # a writer's chunk
+    np.testing.assert_array_equal(kept.grid.means("rgb", slice(7, 40)), rgb[7:40])
+    picked = np.array([3, 8, 60])  # sorted indices: the picture's sample
+    np.testing.assert_array_equal(kept.grid.means("xyz", picked), xyz[picked])
     write_cloud(whole, tmp_path / "whole.ply")
     write_cloud(kept, tmp_path / "kept.ply")
     build.write_grid_ply(str(tmp_path / "chunks.ply"), kept.grid, chunk=13)  # chunks that do not divide the grid

@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import inspect
 import json
 import subprocess
 import sys
@@ -135,8 +136,6 @@ def time_stage(impls: dict, images, poses, K, kw: dict, conf_fields: dict, repea
     interleaved (a shared machine's load then hits every implementation alike; CPU seconds vary less)."""
     keys = ("build_s", "write_s", "total_s", "total_cpu_s")
     best = {name: dict.fromkeys(keys, float("inf")) for name in impls}
-    import inspect
-
     for _ in range(repeat):
         for name, (build_cloud, write_cloud, CloudConfig) in impls.items():
             # as advo run calls it: the grid streamed into the file, where the revision has that

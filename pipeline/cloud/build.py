@@ -255,7 +255,8 @@ def write_grid_ply(path: str, grid: VoxelAccumulator, chunk: int = 1 << 20) -> b
     """A grid's `VoxelAccumulator.points` -> the PLY `write_ply_xyzrgb` writes of them, made ``chunk`` voxels at a
     time. Returns True."""
     n = len(grid)
-    return _write_ply_chunks(path, n, (grid.chunk_points(a, min(n, a + chunk)) for a in range(0, n, chunk)))
+    rows = (slice(a, min(n, a + chunk)) for a in range(0, n, chunk))
+    return _write_ply_chunks(path, n, ((grid.means("xyz", r), grid.means("rgb", r)) for r in rows))
 
 
 def _write_ply_chunks(path: str, n: int, chunks) -> bool:

@@ -88,8 +88,8 @@ class VoxelAccumulator:
         self.voxel_size = float(voxel_size)
         self.pending_limit = int(pending_limit)
         self._keys = np.empty(0, np.int64)
-        self._xyz_dtype = np.float32 if self.voxel_size > 0 else np.float64  # offsets in a voxel, or coordinates
-        self._sums: list[np.ndarray] = ([np.empty(0, self._xyz_dtype) for _ in range(3)]
+        xyz_dtype = np.float32 if self.voxel_size > 0 else np.float64  # offsets in a voxel, or coordinates
+        self._sums: list[np.ndarray] = ([np.empty(0, xyz_dtype) for _ in range(3)]
                                         + [np.empty(0, np.uint32) for _ in range(3)])
         self._count = np.empty(0, np.uint32)
         self._float_colours = False  # colour sums in uint8 units (integers) until a float colour arrives
@@ -108,7 +108,8 @@ class VoxelAccumulator:
 
 
     def _keys_of(self, xyz: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Points (M, 3) float64 -> their voxels' keys (M,) and their offsets (M, 3) float32 from those voxels' corners."""
+        """Points (M, 3) float64 -> their voxels' keys (M,) and their offsets (M, 3) float32 from those voxels'
+        corners."""
         idx = np.floor(xyz / self.voxel_size).astype(np.int64)
         offsets = (xyz - idx * self.voxel_size).astype(np.float32)
         if self._origin is None:
@@ -212,11 +213,11 @@ class VoxelAccumulator:
 
     def means(self, what: str, keep: np.ndarray | None = None, release: bool = False,
               out: np.ndarray | None = None) -> np.ndarray:
-        """(K, 3) float64 means of the voxels where ``keep`` (V,) bool holds (all without it): ``what`` "xyz"
-        (points) or "rgb" (colours in [0, 1]); the values of `points`. ``release`` frees those sums column by
-        column as the means are made (the grid cannot give them again), so a cloud taken out in its two halves
-        needs about one half's room beside the grid; ``out`` (K, 3) float64, when given, receives them (an Open3D
-        cloud's own memory: no copy beside it) and is returned."""
+        """(K, 3) float64 means of the voxels ``keep`` picks (a (V,) bool mask, sorted indices or a slice: a writer's
+        chunk; all without it): ``what`` "xyz" (points) or "rgb" (colours in [0, 1]); the values of `points`.
+        ``release`` frees those sums column by column as the means are made (the grid cannot give them again), so a
+        cloud taken out in its two halves needs about one half's room beside the grid; ``out`` (K, 3) float64, when
+        given, receives them (an Open3D cloud's own memory: no copy beside it) and is returned."""
         if what not in ("xyz", "rgb"):
             raise ValueError(f"VoxelAccumulator.means: what must be 'xyz' or 'rgb', got {what!r}")
         self._merge()
@@ -239,21 +240,6 @@ class VoxelAccumulator:
         if what == "rgb" and not self._float_colours:
             out /= 255.0  # integer sums of uint8 colours: the mean in [0, 1] units
         return out
-
-    def chunk_points(self, a: int, b: int) -> tuple[np.ndarray, np.ndarray]:
-        """(points (K, 3), colours (K, 3) in [0, 1]) float64 of the voxels ``a:b``: the values of `points` there,
-        made a chunk at a time (a writer streams a long drive's cloud without the whole of it beside the grid)."""
-        self._merge()
-        if any(c is None for c in self._sums):
-            raise ValueError("VoxelAccumulator.chunk_points: sums were released")
-        n = self._count[a:b].astype(np.float64)
-        xyz, rgb = (np.stack([self._sums[first + j][a:b] / n for j in range(3)], axis=1) for first in (0, 3))
-        if self.voxel_size > 0:  # offsets from the voxels' corners
-            for j in range(3):
-                xyz[:, j] += self._corner(self._keys[a:b], j)
-        if not self._float_colours:
-            rgb /= 255.0
-        return xyz, rgb
 
     def points(self) -> tuple[np.ndarray, np.ndarray]:
         """(points (V, 3) float64 voxel means, colours (V, 3) float64 in [0, 1]), in Morton order of the voxels."""

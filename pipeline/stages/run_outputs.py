@@ -118,12 +118,9 @@ def write_cloud(out: Path, seq, cam: int, poses: np.ndarray, disparity, conf: Cl
     if picture:
         if before_picture is not None:
             before_picture()
-        grid, sample = result.grid, picture_sample(len(result.grid))
-        keep = None
-        if sample is not None:  # the points the picture draws, and only those, taken out of the grid
-            keep = np.zeros(len(grid), bool)
-            keep[sample] = True
+        grid = result.grid
+        sample = picture_sample(len(grid))  # the points the picture draws, and only those, taken out of the grid
         # poses are T_w_cam0, so their translations are the camera-0 centres in the cloud's world frame
-        written.append(save_cloud_picture(out / "cloud.png", grid.means("xyz", keep), grid.means("rgb", keep),
+        written.append(save_cloud_picture(out / "cloud.png", grid.means("xyz", sample), grid.means("rgb", sample),
                                           poses[:, :3, 3], title=f"advo run: {seq.name}", total=len(grid)))
     return written
