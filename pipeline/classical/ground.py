@@ -23,6 +23,7 @@ Pure: arrays in, a `RoadPlane` or None out; deterministic.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 
@@ -85,13 +86,21 @@ class RoadPlane:
 
 def road_region(K: np.ndarray, size: tuple[int, int], conf: GroundConfig) -> np.ndarray:
     """Intrinsics K (3, 3) of images of ``size`` (W, H) -> the road region's pixel coordinates (M, 2), every
-    ``stride``-th row and column, 2 px clear of the border."""
-    W, H = size
-    v, u = np.mgrid[2:H - 2:conf.stride, 2:W - 2:conf.stride].astype(np.float64)
+    ``stride``-th row and column, 2 px clear of the border (read-only: one array serves every pair of a drive)."""
+    K = np.asarray(K, dtype=np.float64)
+    return _region(K.tobytes(), int(size[0]), int(size[1]), conf.min_depression_deg, conf.max_lateral, conf.stride)
+
+
+@lru_cache(maxsize=8)
+def _region(K_bytes: bytes, W: int, H: int, min_depression_deg: float, max_lateral: float, stride: int) -> np.ndarray:
+    K = np.frombuffer(K_bytes, dtype=np.float64).reshape(3, 3)
+    v, u = np.mgrid[2:H - 2:stride, 2:W - 2:stride].astype(np.float64)
     rays = np.stack([u, v, np.ones_like(u)], -1) @ np.linalg.inv(K).T
     x, y = rays[..., 0], rays[..., 1]
-    inside = (y >= np.tan(np.radians(conf.min_depression_deg))) & (np.abs(x) <= conf.max_lateral * y)
-    return np.stack([u[inside], v[inside]], -1)
+    inside = (y >= np.tan(np.radians(min_depression_deg))) & (np.abs(x) <= max_lateral * y)
+    pixels = np.stack([u[inside], v[inside]], -1)
+    pixels.flags.writeable = False
+    return pixels
 
 
 _ROW = 1024
@@ -108,17 +117,19 @@ class _Matcher:
         self.gx = cv2.Sobel(I1, cv2.CV_32F, 1, 0, ksize=3) / 8
         self.gy = cv2.Sobel(I1, cv2.CV_32F, 0, 1, ksize=3) / 8
         self.q = np.c_[pixels, np.ones(len(pixels))] @ np.linalg.inv(K).T  # rays of frame i (M, 3)
-        self.a = self.q @ (K @ R).T  # the rotation's part of the homography (M, 3)
+        a = self.q @ (K @ R).T  # the rotation's part of the homography (M, 3), kept by column: a warp reads columns
+        self._a = [np.ascontiguousarray(a[:, j]) for j in range(3)]
         self.b = K @ np.asarray(t, dtype=np.float64).ravel()  # the translation's (3,)
-        self.ref = self._sample(I0, self._maps(pixels)).astype(np.float64)
+        rows = -(-len(pixels) // _ROW)  # cv2.remap's two maps, filled in place at every warp (their tail stays 0)
+        self._map = (np.zeros((rows, _ROW), np.float32), np.zeros((rows, _ROW), np.float32))
+        self.ref = self._sample(I0, self._maps(pixels[:, 0], pixels[:, 1])).astype(np.float64)
         self.huber = huber
 
-    @staticmethod
-    def _maps(w: np.ndarray):
-        """Points (M, 2) -> cv2.remap's two maps, rows of `_ROW` (remap takes fewer than 2^15 columns)."""
-        pad = np.zeros(((-len(w)) % _ROW, 2))
-        w = np.concatenate([w, pad]).astype(np.float32)
-        return w[:, 0].reshape(-1, _ROW), w[:, 1].reshape(-1, _ROW)
+    def _maps(self, x: np.ndarray, y: np.ndarray):
+        """Coordinates (M,) and (M,) -> cv2.remap's two maps, rows of `_ROW` (remap takes fewer than 2^15 columns)."""
+        for buffer, values in zip(self._map, (x, y)):
+            buffer.reshape(-1)[:len(values)] = values
+        return self._map
 
     def _sample(self, image: np.ndarray, maps) -> np.ndarray:
         """``image`` read bilinearly at the maps' points -> (M,)."""
@@ -127,19 +138,21 @@ class _Matcher:
         return cv2.remap(image, *maps, cv2.INTER_LINEAR).ravel()[:len(self.q)]
 
     def _warp(self, m: np.ndarray):
-        p = self.a + np.outer(self.q @ m, self.b)
-        ok = p[:, 2] > 1e-9
-        w = p[:, :2] / np.where(ok, p[:, 2], 1.0)[:, None]
-        return p, w, ok
+        """-> (the warped points' x, y (M,) and depth factor z (M,), 1 where not in front; in front (M,) bool)."""
+        s = self.q @ m
+        p = [a + s * b for a, b in zip(self._a, self.b)]  # a + s b^T, one column at a time
+        ok = p[2] > 1e-9
+        z = np.where(ok, p[2], 1.0)
+        return p[0] / z, p[1] / z, z, ok
 
     def residuals(self, m: np.ndarray):
         """-> (residuals (M,) grey levels, 0 where the match leaves frame i+1; valid (M,) bool; warp data)."""
-        p, w, ok = self._warp(m)
+        x, y, z, ok = self._warp(m)
         H, W = self.I1.shape
-        ok &= (w[:, 0] >= 0) & (w[:, 0] <= W - 1) & (w[:, 1] >= 0) & (w[:, 1] <= H - 1)
-        maps = self._maps(np.where(ok[:, None], w, 0.0))
+        ok &= (x >= 0) & (x <= W - 1) & (y >= 0) & (y <= H - 1)
+        maps = self._maps(np.where(ok, x, 0.0), np.where(ok, y, 0.0))
         r = self._sample(self.I1, maps) - self.ref
-        return np.where(ok, r, 0.0), ok, (p, w, maps)
+        return np.where(ok, r, 0.0), ok, (x, y, z, maps)
 
     def _weights(self, r: np.ndarray, ok: np.ndarray, tukey: float | None) -> np.ndarray:
         """Huber's weights, or Tukey's biweight of width ``tukey`` (grey levels: 0 beyond it)."""
@@ -159,14 +172,14 @@ class _Matcher:
     def normal_equations(self, m: np.ndarray, tukey: float | None = None):
         """-> (J^T W J (3, 3), J^T W r (3,), residuals (M,), valid (M,)) of the robustly weighted Gauss-Newton step
         (Huber's weights, or Tukey's of width ``tukey``)."""
-        r, ok, (p, w, maps) = self.residuals(m)
+        r, ok, (x, y, z, maps) = self.residuals(m)
         gx, gy = self._sample(self.gx, maps), self._sample(self.gy, maps)
-        z = np.where(ok, p[:, 2], 1.0)
+        z = np.where(ok, z, 1.0)
         # d(pixel)/dm = (b_xy - w b_z) / z  (x)  q^T: the image gradient along it, times the ray
-        s = (gx * (self.b[0] - w[:, 0] * self.b[2]) + gy * (self.b[1] - w[:, 1] * self.b[2])) / z
+        s = (gx * (self.b[0] - x * self.b[2]) + gy * (self.b[1] - y * self.b[2])) / z
         J = s[:, None] * self.q
-        wt = self._weights(r, ok, tukey)
-        return (J * wt[:, None]).T @ J, (J * wt[:, None]).T @ r, r, ok
+        Jw = J * self._weights(r, ok, tukey)[:, None]
+        return Jw.T @ J, Jw.T @ r, r, ok
 
 
 def _gauss_newton(match: _Matcher, m: np.ndarray, iterations: int, tukey: float | None) -> np.ndarray | None:
@@ -190,6 +203,12 @@ def fit_road_plane(I0: np.ndarray, I1: np.ndarray, K: np.ndarray, R: np.ndarray,
     """Grey frames i and i+1 (H, W) (any dtype), intrinsics K (3, 3) at their size and the pair's motion: [R | t]
     (3, 3), (3,) maps frame-i coordinates to frame-(i+1) ones, |t| = 1 -> the road's plane in frame i in units of the
     step, or None where the road is not seen (see the module's checks)."""
+    I0, I1 = _prepared(I0, I1, conf)
+    return _fit(I0, I1, K, R, t, conf)
+
+
+def _prepared(I0: np.ndarray, I1: np.ndarray, conf: GroundConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Two grey frames (H, W) -> float32 and blurred by ``conf.blur_px``, as the matcher reads them."""
     import cv2
 
     I0, I1 = (np.asarray(I, dtype=np.float32) for I in (I0, I1))
@@ -197,6 +216,12 @@ def fit_road_plane(I0: np.ndarray, I1: np.ndarray, K: np.ndarray, R: np.ndarray,
         raise ValueError(f"fit_road_plane: expected two grey images (H, W) of one size, got {I0.shape} and {I1.shape}")
     if conf.blur_px > 0:
         I0, I1 = (cv2.GaussianBlur(I, (0, 0), conf.blur_px) for I in (I0, I1))
+    return I0, I1
+
+
+def _fit(I0: np.ndarray, I1: np.ndarray, K: np.ndarray, R: np.ndarray, t: np.ndarray,
+         conf: GroundConfig) -> RoadPlane | None:
+    """`fit_road_plane` of frames already `_prepared`."""
     pixels = road_region(K, (I0.shape[1], I0.shape[0]), conf)
     if len(pixels) < 100:
         return None
@@ -232,7 +257,8 @@ def road_distance(I0: np.ndarray, I1: np.ndarray, K: np.ndarray, R: np.ndarray, 
     alone stands in where the other sees no plane."""
     R = np.asarray(R, dtype=np.float64)
     t = np.asarray(t, dtype=np.float64).ravel()
-    planes = [fit_road_plane(I0, I1, K, R, t, conf), fit_road_plane(I1, I0, K, R.T, -R.T @ t, conf)]
+    I0, I1 = _prepared(I0, I1, conf)  # blurred once for both ways
+    planes = [_fit(I0, I1, K, R, t, conf), _fit(I1, I0, K, R.T, -R.T @ t, conf)]
     seen = [p for p in planes if p is not None]
     if not seen:
         return None

@@ -12,6 +12,7 @@ import shutil
 import time
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 
@@ -39,21 +40,28 @@ def publish_run(out: Path, seq, cam: int, poses: np.ndarray, disparity, baseline
     ``out``; ``summary`` (a dict, its ``timings`` completed here) becomes summary.json. poses (N, 4, 4) T_w_cam0;
     disparity: the N maps of camera ``cam``. Returns the published paths."""
     stage = staging_dir(out)
-    # the trajectory's picture is drawn beside the cloud's build, which leaves most of a core idle; the cloud's own
-    # picture waits for it (one matplotlib figure at a time)
+    # The pictures are drawn in one thread (one matplotlib figure at a time) from the end of the cloud's build on,
+    # beside the writing of cloud.ply: not beside the build, whose readers and accumulation need the interpreter's
+    # lock that matplotlib's import holds for most of its half second.
     pool = ThreadPoolExecutor(1, thread_name_prefix="plot")
+    plotted: list = []
     try:
-        plotted = pool.submit(plot_xz, stage / "trajectory.png", seq, poses) if conf.plot else None
+        def draw_trajectory() -> None:
+            if conf.plot:
+                plotted.append(pool.submit(plot_xz, stage / "trajectory.png", seq, poses))
+
         written = write_trajectory(stage, seq, poses)
         if seq.poses is not None:
             written.append(write_metrics(stage, seq, poses))
         if conf.write_cloud:
             t0 = time.perf_counter()
-            written += write_cloud(stage, seq, cam, poses, disparity, conf.cloud, baseline, conf.plot,
-                                   before_picture=plotted.result if plotted is not None else None)
+            written += write_cloud(stage, seq, cam, poses, disparity, conf.cloud, baseline, pool if conf.plot else None,
+                                   after_build=draw_trajectory)
             summary["timings"]["cloud_s"] = round(time.perf_counter() - t0, 3)
-        if plotted is not None:
-            written.insert(2, plotted.result())  # after trajectory.txt and trajectory_tum.txt, as always
+        else:
+            draw_trajectory()
+        if plotted:
+            written.insert(2, plotted[0].result())  # after trajectory.txt and trajectory_tum.txt, as always
         finals = [out / p.name for p in written] + [out / "run_config.yaml", out / "summary.json"]
         summary["outputs"] = [str(p) for p in finals[:-2]]
         save_config(conf, stage / "run_config.yaml")
@@ -104,23 +112,26 @@ def write_metrics(out: Path, seq, poses: np.ndarray) -> Path:
 
 
 def write_cloud(out: Path, seq, cam: int, poses: np.ndarray, disparity, conf: CloudConfig, baseline: float,
-                picture: bool, before_picture=None) -> list[Path]:
-    """cloud.ply (+ mesh.ply) and, with ``picture``, cloud.png; returns the paths written. ``baseline``: the one the
-    disparity encodes (the rule of `advo.depth.rig`); ``before_picture``: called before cloud.png is drawn (the wait
-    for another figure)."""
+                pictures: ThreadPoolExecutor | None = None, after_build: Callable[[], None] | None = None) -> list[Path]:
+    """cloud.ply (+ mesh.ply) and, with ``pictures`` (the executor that draws, after what it was given before),
+    cloud.png; returns the paths written. ``baseline``: the one the disparity encodes (the rule of `advo.depth.rig`);
+    ``after_build``: called once the cloud is built, before anything is written."""
     calib = seq.calib
     # the run's frames (image files) and maps (a memmapped cache) may be read from two threads at once
     # kept as its grid and streamed into the file: a long drive's points are never held whole beside it
     result = build_cloud(CameraImages(seq, cam), poses, calib.K(cam), disparities=disparity, baseline=baseline,
                          T_cam_cam0=calib.T_cam_cam0(cam), conf=conf, readers=CLOUD_READERS, materialise=False)
-    mesh_path = out / "mesh.ply" if conf.mesh else None
-    written = [write_ply(result, out / "cloud.ply", mesh_path)] + ([mesh_path] if result.mesh is not None else [])
-    if picture:
-        if before_picture is not None:
-            before_picture()
+    if after_build is not None:
+        after_build()
+    drawn = None
+    if pictures is not None:  # drawn beside the writing of the file
         grid = result.grid
         sample = picture_sample(len(grid))  # the points the picture draws, and only those, taken out of the grid
         # poses are T_w_cam0, so their translations are the camera-0 centres in the cloud's world frame
-        written.append(save_cloud_picture(out / "cloud.png", grid.means("xyz", sample), grid.means("rgb", sample),
-                                          poses[:, :3, 3], title=f"advo run: {seq.name}", total=len(grid)))
+        drawn = pictures.submit(save_cloud_picture, out / "cloud.png", grid.means("xyz", sample), grid.means("rgb", sample),
+                                poses[:, :3, 3], title=f"advo run: {seq.name}", total=len(grid))
+    mesh_path = out / "mesh.ply" if conf.mesh else None
+    written = [write_ply(result, out / "cloud.ply", mesh_path)] + ([mesh_path] if result.mesh is not None else [])
+    if drawn is not None:
+        written.append(drawn.result())
     return written
