@@ -97,6 +97,22 @@ def test_a_parked_car_in_the_lane_is_rejected_by_the_robust_fit():
     assert plane.share < 0.95  # the car's pixels do not match
 
 
+def test_road_distance_is_the_two_one_way_fits_combined():
+    """`road_distance` blurs the pair once for both ways: its distance is exactly the harmonic mean of the two public
+    one-way fits (frame i onto i+1 under the motion, i+1 onto i under its inverse), its confidence the smaller."""
+    from advo.pipeline.classical.ground import road_distance
+
+    T0, T1 = pose([0.0, 0.0, 0.0]), pose([0.05, 0.0, 1.1], yaw_deg=0.8)
+    I0, I1 = render(T0), render(T1)
+    R, t, length = motion(T0, T1)
+    ways = [fit_road_plane(I0, I1, K, R, t, CONF), fit_road_plane(I1, I0, K, R.T, -R.T @ t, CONF)]
+    assert all(w is not None for w in ways)
+    distance, confidence = road_distance(I0, I1, K, R, t, CONF)
+    assert distance == 2 / sum(1.0 / w.distance for w in ways)  # the same arithmetic to the bit
+    assert confidence == min(w.confidence for w in ways)
+    assert HEIGHT / distance == pytest.approx(length, rel=0.01)
+
+
 def test_ground_heights_read_each_pair_and_skip_failed_ones():
     poses = [pose([0.0, 0.0, z]) for z in (0.0, 0.8, 1.8)]
     images = [render(T) for T in poses]
