@@ -114,6 +114,41 @@ def test_background_steps_with_one_opencv_thread_equal_the_inline_steps_and_the_
     assert any(s.status == "ok" for s in steps)  # the case tracks something
 
 
+def test_a_widened_worker_tracks_on_more_opencv_threads_from_its_next_frame_with_the_same_steps():
+    """`BackgroundSteps.widen` (the run's depth stage is done): the worker takes the threads between two frames, the
+    steps are the one-thread ones to the bit, and the caller's count comes back afterwards."""
+    import threading
+
+    from advo.pipeline.classical import odometry
+    from advo.pipeline.classical.background import BackgroundSteps, opencv_threads
+    from advo.pipeline.classical.config import ClassicalVOConfig
+
+    rng = np.random.default_rng(3)
+    world = cv2.GaussianBlur((rng.random((96, 400)) * 255).astype(np.uint8), (5, 5), 1.2)
+    frames = [np.ascontiguousarray(world[16:80, 8 * k:8 * k + 128]) for k in range(8)]
+    K = np.array([[100.0, 0, 64], [0, 100.0, 32], [0, 0, 1]])
+    conf = ClassicalVOConfig()
+    inline = odometry.estimate_steps(frames, K, conf, progress=False)
+    widened, seen = threading.Event(), []
+
+    def estimate(frames, K, conf, progress=False):  # the tracker's own steps, the thread count noted at each
+        for k, step in enumerate(odometry.iter_steps(frames, K, conf, progress=progress)):
+            seen.append(cv2.getNumThreads())
+            if k == 2:
+                widened.wait(10)
+            yield step
+
+    found = cv2.getNumThreads()
+    with opencv_threads():
+        worker = BackgroundSteps(frames, K, conf, estimate=estimate)
+        worker.widen(2)
+        widened.set()
+        steps = worker.steps()
+    assert cv2.getNumThreads() == found
+    assert seen[0] == 1 and seen[-1] == 2  # one thread beside the net, two once widened
+    assert all(np.array_equal(a.R, b.R) and np.array_equal(a.t, b.t) for a, b in zip(steps, inline))
+
+
 def test_pyramid_levels_grow_with_the_width_beyond_640_px():
     from advo.pipeline.classical.tracking import lk_pyramid_levels
 

@@ -4,8 +4,8 @@ When `advo run`'s fallback blends every pair (`advo.pipeline.classical.fallback`
 needs only the RGB frames, not the disparity, so it can start before the depth net runs.
 OpenCV's tracking and RANSAC release the GIL, so the thread runs beside the net on cores the net leaves idle.
 The worker tracks with one OpenCV thread, and `SharedCores` gives the net one intra-op thread fewer than the cores
-while the worker runs (all of them again once it is done): a thread per core, none spinning on a core another
-needs. Neither changes a result (the tracks and the net's outputs do not depend on the thread counts).
+while the worker runs (all of them again once it is done; the worker takes them all, `BackgroundSteps.widen`, once
+the net is done first): a thread per core, none spinning on a core another needs. Neither changes a result (the tracks and the net's outputs do not depend on the thread counts).
 """
 from __future__ import annotations
 
@@ -100,6 +100,7 @@ class BackgroundSteps:
                  estimate=None, then=None):
         self.stop = threading.Event()
         self.seconds = 0.0
+        self._widen_to = 0  # OpenCV threads the worker takes at its next frame (0: as it is)
         self._result: list | None = None
         self.then_result = None
         self._error: BaseException | None = None
@@ -128,9 +129,12 @@ class BackgroundSteps:
                         self.stop.set()  # the tracker ends at its next frame: its steps are of no use now
                 consumer = threading.Thread(target=consume, name=name + "-then", daemon=True)
                 consumer.start()
-            result = []
+            result, threads = [], cv2.getNumThreads()
             for step in (estimate or odometry.iter_steps)(frames, K, conf, progress=False):
                 result.append(step)
+                if self._widen_to and self._widen_to != threads:  # between frames: no OpenCV call of its own runs
+                    threads = self._widen_to
+                    cv2.setNumThreads(threads)
                 if handed is not None:
                     handed.queue.put(step)
             if handed is not None:
@@ -151,6 +155,11 @@ class BackgroundSteps:
                 handed.queue.put(handed.STOPPED)  # unread after END; else the consumer ends at it
                 consumer.join()
         self.seconds = round(time.perf_counter() - t0, 3)
+
+    def widen(self, threads: int) -> None:
+        """Let the worker track on ``threads`` OpenCV threads from its next frame on (the caller's other work is done:
+        its cores are free). The tracks do not depend on the count."""
+        self._widen_to = int(threads)
 
     def steps(self) -> list:
         self._thread.join()

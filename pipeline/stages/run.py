@@ -159,6 +159,8 @@ def main(conf: RunConfig) -> Path:
         finally:
             shared.restore()
         del shared, depth_net  # the net's memory (an int8 net's runtime: a few hundred MB) back before the cloud's peak
+        if tracking is not None:  # a tracker still running (a cached or fast depth stage) takes every core from here on
+            tracking.widen(os.cpu_count() or 1)
         run_cache = DisparityCache(cache_dir)
         input_mismatches = warn_mismatches(predictor.trained_on, run_cache.identity, vo_ckpt, log)  # also kept in summary.json
         disparity = run_cache.sequence(seq.name, cam=cam)
