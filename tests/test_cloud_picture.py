@@ -89,3 +89,17 @@ def test_a_cloud_sampled_by_picture_sample_first_draws_the_same_picture(tmp_path
     assert whole.read_bytes() == first.read_bytes()  # what advo run does with a cloud kept as its grid
     untold = save_cloud_picture(tmp_path / "untold.png", xyz[sample], rgb[sample], positions, max_points=800)
     assert untold.read_bytes() != whole.read_bytes()  # the title: "800 points" against "800 of 5,000 points"
+
+
+def test_the_pictures_import_ahead_loads_matplotlibs_figure_in_a_thread():
+    """`advo.pipeline.plots.import_ahead` (advo run, while it waits for the tracker): in a fresh interpreter the figure
+    module is not loaded before and is once the returned thread is done, and the caller went on meanwhile."""
+    import subprocess
+    import sys
+
+    code = ("import sys, threading\nfrom advo.pipeline.plots import import_ahead\n"
+            "assert 'matplotlib.figure' not in sys.modules\nt = import_ahead()\n"
+            "assert isinstance(t, threading.Thread) and t is not threading.current_thread()\n"
+            "t.join()\nassert 'matplotlib.figure' in sys.modules\nprint('ok')\n")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert done.returncode == 0 and done.stdout.strip() == "ok", done.stderr

@@ -42,6 +42,7 @@ from advo.pipeline.cloud.config import CloudConfig
 from advo.pipeline.data.camera_height import camera_height
 from advo.pipeline.data.inputs import open_input
 from advo.pipeline.data.kitti import CameraImages
+from advo.pipeline.plots import import_ahead
 from advo.pipeline.stages.run_outputs import path_length, publish_run
 from advo.pipeline.weights import shipped
 from advo.vo.inference import PosePredictor
@@ -174,6 +175,8 @@ def main(conf: RunConfig) -> Path:
         _timed(timings, "vo_s", t0)
         if conf.rotation_fallback == "classical":
             t0 = time.perf_counter()
+            if conf.plot and tracking is not None and tracking.running:  # the pictures' import while the run waits
+                import_ahead()
             whole_drive = tracking.steps() if tracking is not None else None  # waits for the worker thread
             poses, counts, depth_scale = classical_fallback(poses, frames, disparity, K=calib.K(cam), T_cam_cam0=calib.T_cam_cam0(cam),
                                                image_size=calib.image_size(cam), fx_over_width=calib.fx_over_width(cam),
