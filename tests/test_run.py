@@ -84,6 +84,20 @@ def test_run_on_a_kitti_odometry_sequence_writes_every_output(ckpts, world, tmp_
     assert (cache_dirs[0] / "00" / "manifest.json").stat().st_mtime_ns == stamp
 
 
+def test_run_draws_the_pictures_asked_for_beside_or_without_the_cloud(ckpts, world, tmp_path):
+    """The pictures are drawn in their own thread once the cloud is built (or at once without a cloud): each one
+    asked for is written and listed, none that was not."""
+    no_plot, no_cloud = tmp_path / "no-plot", tmp_path / "no-cloud"
+    assert _run(ckpts, "--input", str(world), "--seq", "00", "--out", str(no_plot), "--no-plot") == 0
+    assert (no_plot / "cloud.ply").is_file() and not list(no_plot.glob("*.png"))
+    assert _run(ckpts, "--input", str(world), "--seq", "00", "--out", str(no_cloud), "--no-cloud") == 0
+    assert cv2.imread(str(no_cloud / "trajectory.png")) is not None
+    assert not (no_cloud / "cloud.png").exists() and not (no_cloud / "cloud.ply").exists()
+    for out in (no_plot, no_cloud):
+        listed = {Path(p).name for p in json.loads((out / "summary.json").read_text())["outputs"]}
+        assert listed == {p.name for p in out.iterdir() if p.is_file() and p.name not in ("summary.json", "run_config.yaml")}
+
+
 def test_run_records_the_resolved_precision_and_fp32_gets_its_own_cache(ckpts, world, tmp_path):
     from advo.depth.engine.precision import resolve_precision
 
