@@ -84,7 +84,12 @@ class DisparityPredictor:
     def from_checkpoint(cls, path: str | Path, device: str | torch.device = "auto", post_process: bool = True,
                         precision: str | Precision = "auto", calibration: torch.Tensor | None = None) -> "DisparityPredictor":
         """Rebuild the network from a "depth" checkpoint alone (full training state or exported model)."""
-        state = load_checkpoint(path, kind="depth")
+        return cls.from_state(load_checkpoint(path, kind="depth"), path, device, post_process, precision, calibration)
+
+    @classmethod
+    def from_state(cls, state: dict, path: str | Path, device: str | torch.device = "auto", post_process: bool = True,
+                   precision: str | Precision = "auto", calibration: torch.Tensor | None = None) -> "DisparityPredictor":
+        """`from_checkpoint` of a "depth" checkpoint already loaded (`load_checkpoint`) from ``path`` (named in errors)."""
         try:
             conf = from_dict(DepthNetConfig, state["model_config"], f"{path}: model_config")
             model = build_model(conf, load_encoder_weights=False)

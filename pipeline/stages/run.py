@@ -25,6 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
+from advo.depth.engine.checkpoint import load_checkpoint
 from advo.depth.engine.device import resolve_device
 from advo.depth.engine.precision import resolve_precision
 from advo.depth.engine.ranges import check_ranges
@@ -106,14 +107,13 @@ def main(conf: RunConfig) -> Path:
     out = Path(conf.out)
     # Both checkpoints are checked before anything is written: a broken one must not cost the depth stage.
     depth_ckpt = Path(conf.depth_ckpt) if conf.depth_ckpt else shipped("depth.pt")
-    # loaded once (finite weights checked) and handed to the cache stage
-    depth_net = DisparityPredictor.from_checkpoint(depth_ckpt, device, conf.post_process, precision)
-    if conf.write_cloud:  # cloud settings that cannot work at the net's size fail before any frame is read
-        conf.cloud.check_input(depth_net.input_size)
+    # read once here; its net is built (finite weights checked) once the tracker's worker runs, then handed to the cache
+    depth_state = load_checkpoint(depth_ckpt, kind="depth")
     # The rig (depth.rig): the disparity encodes the depth net's TRAINING baseline, so metric depth is
     # (fx / W of this input's camera) * (--baseline, else the checkpoint's training rig, else the input's
     # own stereo pair) / disparity. Image folders and videos get that baseline as their virtual camera 3.
-    trained = training_rig(depth_net.meta)
+    meta = depth_state.get("meta")
+    trained = training_rig(meta if isinstance(meta, dict) else None)
     seq = open_input(conf.input, seq=conf.seq, intrinsics=conf.intrinsics,
                      baseline=conf.baseline if conf.baseline is not None else (trained or {}).get("baseline_m"),
                      calib_file=conf.calib, work_dir=out, max_frames=conf.max_frames)
@@ -147,7 +147,11 @@ def main(conf: RunConfig) -> Path:
     timings: dict[str, float] = {}
     counts: dict[str, int] = {}
     depth_scale = None
-    with _background_tracking(conf, seq, cam) as tracking:
+    with _background_tracking(conf, seq, cam) as tracking:  # the tracker starts here, the net is built beside it
+        depth_net = DisparityPredictor.from_state(depth_state, depth_ckpt, device, conf.post_process, precision)
+        del depth_state
+        if conf.write_cloud:  # cloud settings that cannot work at the net's size fail before the depth stage
+            conf.cloud.check_input(depth_net.input_size)
         # Stage 1+2: disparity of every frame, cached on disk under the output (reused when present).
         t0 = time.perf_counter()
         cache_conf = CacheConfig(ckpt=str(depth_ckpt), data=str(seq.path), seqs=(seq.name,), out=str(out / "cache"),
