@@ -142,7 +142,6 @@ def main(conf: RunConfig) -> Path:
                    vo_symmetric=predictor.symmetric)  # saved resolved
     if predictor.input_kind != "disparity":
         raise InputError(f"{vo_ckpt}: a {predictor.input_kind!r}-input VO checkpoint; `advo run` needs a disparity-input (AD-VO / D-VO) one")
-    out.mkdir(parents=True, exist_ok=True)
     frames, calib = CameraImages(seq, cam), seq.calib
     timings: dict[str, float] = {}
     counts: dict[str, int] = {}
@@ -152,6 +151,7 @@ def main(conf: RunConfig) -> Path:
         del depth_state
         if conf.write_cloud:  # cloud settings that cannot work at the net's size fail before the depth stage
             conf.cloud.check_input(depth_net.input_size)
+        out.mkdir(parents=True, exist_ok=True)  # both checkpoints checked: nothing was written before
         # Stage 1+2: disparity of every frame, cached on disk under the output (reused when present).
         t0 = time.perf_counter()
         cache_conf = CacheConfig(ckpt=str(depth_ckpt), data=str(seq.path), seqs=(seq.name,), out=str(out / "cache"),
