@@ -404,7 +404,7 @@ def test_the_background_tracker_hands_on_its_error_and_stops_with_a_failed_run(d
     args = ["run", "--input", str(d / "world"), "--seq", "00", "--depth-ckpt", str(depth), "--vo-ckpt", str(vo),
             "--no-cloud", "--no-plot"]
 
-    def broken(images, K, conf, progress=True):
+    def broken(images, K, conf, progress=True, cores_free=None):
         raise InputError("frame 3: the tracker's test failure")
 
     monkeypatch.setattr(odometry, "iter_steps", broken)
@@ -415,7 +415,7 @@ def test_the_background_tracker_hands_on_its_error_and_stops_with_a_failed_run(d
     assert not (tmp_path / "a" / "trajectory.txt").exists()
     monkeypatch.undo()
 
-    def endless(images, K, conf, progress=True):  # a tracker that would read frames until told to stop
+    def endless(images, K, conf, progress=True, cores_free=None):  # a tracker that would read frames until told to stop
         import time
 
         while True:

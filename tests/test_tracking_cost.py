@@ -1,6 +1,7 @@
 """The tracker's cheaper forms give the same tracks as the plain ones (`advo.pipeline.classical.tracking`)."""
 import cv2
 import numpy as np
+import pytest
 
 from advo.pipeline.classical.config import TrackerConfig
 from advo.pipeline.classical.tracking import Tracker, corner_mask
@@ -175,3 +176,81 @@ def test_the_default_tracker_follows_the_sharpest_kitti_turn_at_full_size(monkey
     assert followed() > 0.8
     monkeypatch.setattr(tracking, "lk_pyramid_levels", lambda width, levels: levels)
     assert followed() < 0.3
+
+
+def test_read_ahead_keeps_order_stays_bounded_raises_in_place_and_stops_when_closed():
+    import threading
+    import time
+
+    from advo.pipeline.classical.read_ahead import read_ahead
+
+    made = []
+
+    def items(n, fail_at=None):
+        for k in range(n):
+            if k == fail_at:
+                raise ValueError(f"item {k}")
+            made.append(k)
+            yield k
+
+    assert list(read_ahead(items(10), 2)) == list(range(10))
+    made.clear()
+    reader = read_ahead(items(100), 3)
+    assert next(reader) == 0
+    time.sleep(0.2)  # the thread runs ahead, but no further than its bound
+    assert len(made) <= 1 + 3 + 1  # the one taken, three waiting, one being put
+    reader.close()  # the thread stops and is waited for
+    assert not any(t.name == "read-ahead" for t in threading.enumerate())
+    got = []
+    with pytest.raises(ValueError, match="item 4"):
+        for k in read_ahead(items(10, fail_at=4), 2):
+            got.append(k)
+    assert got == [0, 1, 2, 3]  # the items before the failure all arrive first
+
+
+def test_a_widened_worker_reads_its_tracks_ahead_in_a_thread_with_the_same_steps(monkeypatch):
+    """Widened before its first frame, the worker's default steps (`odometry.iter_steps`) have their frames tracked in a
+    read-ahead thread from the first pair on: the steps are the inline ones to the bit."""
+    from advo.pipeline.classical import odometry
+    from advo.pipeline.classical.background import BackgroundSteps, opencv_threads
+    from advo.pipeline.classical.config import ClassicalVOConfig
+
+    rng = np.random.default_rng(4)
+    world = cv2.GaussianBlur((rng.random((96, 400)) * 255).astype(np.uint8), (5, 5), 1.2)
+    frames = [np.ascontiguousarray(world[16:80, 8 * k:8 * k + 128]) for k in range(8)]
+    K = np.array([[100.0, 0, 64], [0, 100.0, 32], [0, 0, 1]])
+    conf = ClassicalVOConfig()
+    inline = odometry.estimate_steps(frames, K, conf, progress=False)
+    ahead = []
+
+    def spy(items, n, name="read-ahead"):
+        ahead.append(name)
+        return read_ahead(items, n, name)
+
+    from advo.pipeline.classical.read_ahead import read_ahead
+
+    monkeypatch.setattr(odometry, "read_ahead", spy)
+    with opencv_threads():
+        worker = BackgroundSteps(_Slow(frames), K, conf)
+        worker.widen(2)
+        steps = worker.steps()
+    assert ahead == ["advo-tracks"]
+    assert len(steps) == len(inline) and all(np.array_equal(a.R, b.R) and np.array_equal(a.t, b.t)
+                                            for a, b in zip(steps, inline))
+
+
+class _Slow:
+    """Frames read slowly at first, so a widening made after the worker started lands before its second pair."""
+
+    def __init__(self, frames):
+        self.frames = frames
+
+    def __len__(self):
+        return len(self.frames)
+
+    def __getitem__(self, i):
+        if i < 2:
+            import time
+
+            time.sleep(0.2)
+        return self.frames[i]

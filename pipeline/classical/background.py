@@ -131,9 +131,13 @@ class BackgroundSteps:
                 consumer = threading.Thread(target=consume, name=name + "-then", daemon=True)
                 consumer.start()
             result, threads = [], cv2.getNumThreads()
-            for step in (estimate or odometry.iter_steps)(frames, K, conf, progress=False):
+            if estimate is None:  # the tracks read ahead in a thread of their own once the caller's cores are free
+                steps = odometry.iter_steps(frames, K, conf, progress=False, cores_free=lambda: self._widen_to > 1)
+            else:
+                steps = estimate(frames, K, conf, progress=False)
+            for step in steps:
                 result.append(step)
-                if self._widen_to and self._widen_to != threads:  # between frames: no OpenCV call of its own runs
+                if self._widen_to and self._widen_to != threads:  # between frames (safe beside another thread's call)
                     threads = self._widen_to
                     cv2.setNumThreads(threads)
                 if handed is not None:
@@ -159,7 +163,8 @@ class BackgroundSteps:
 
     def widen(self, threads: int) -> None:
         """Let the worker track on ``threads`` OpenCV threads from its next frame on (the caller's other work is done:
-        its cores are free). The tracks do not depend on the count."""
+        its cores are free); with more than one, the frames are also read and tracked in a thread of their own ahead
+        of the two-view estimates (`odometry.iter_steps`). The tracks and steps do not depend on either."""
         self._widen_to = int(threads)
 
     def steps(self) -> list:

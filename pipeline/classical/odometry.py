@@ -2,17 +2,20 @@
 from __future__ import annotations
 
 import logging
-from typing import Iterator, Sequence as Seq
+from typing import Callable, Iterator, Sequence as Seq
 
 import numpy as np
 
 from advo.depth.errors import InputError
 from advo.pipeline.classical.config import ClassicalVOConfig
+from advo.pipeline.classical.read_ahead import read_ahead
 from advo.pipeline.classical.scale import ground_scales, gt_range_scale, step_scale
 from advo.pipeline.classical.tracking import tracked_pairs
 from advo.pipeline.classical.two_view import Step, heading_angles, two_view, yaw_angle
 
 log = logging.getLogger(__name__)
+
+TRACKS_AHEAD = 4  # tracked pairs waiting for their two-view estimate, at most
 
 
 def estimate_steps(images: Seq[np.ndarray], K: np.ndarray, conf: ClassicalVOConfig, progress: bool = True) -> list[Step]:
@@ -21,12 +24,19 @@ def estimate_steps(images: Seq[np.ndarray], K: np.ndarray, conf: ClassicalVOConf
     return list(iter_steps(images, K, conf, progress))
 
 
-def iter_steps(images: Seq[np.ndarray], K: np.ndarray, conf: ClassicalVOConfig, progress: bool = True) -> Iterator[Step]:
-    """`estimate_steps`, each Step yielded as soon as it is made (a consumer can start on the first pairs)."""
+def iter_steps(images: Seq[np.ndarray], K: np.ndarray, conf: ClassicalVOConfig, progress: bool = True,
+               cores_free: Callable[[], bool] | None = None) -> Iterator[Step]:
+    """`estimate_steps`, each Step yielded as soon as it is made (a consumer can start on the first pairs).
+
+    The frames are read and tracked in a second thread, a few pairs ahead of the two-view estimates made here (the
+    tracks do not depend on the estimates, and both stages release the interpreter's lock in OpenCV and numpy): from
+    the start, or with ``cores_free`` from the first pair after it returns True. Two threads of work cost more CPU
+    than one (a fifth more here) and pay only where a core would idle: not beside a depth net that takes the other."""
     from advo.depth.rig import map_pixels
 
     last = Step(np.eye(3), np.zeros(3), "static")
-    for _, p0, p1, Kt, small, full in tracked_pairs(images, K, conf.tracker, progress, desc="baseline"):
+    pairs = tracked_pairs(images, K, conf.tracker, progress, desc="baseline")
+    for _, p0, p1, Kt, small, full in _tracks(pairs, cores_free):
         ok = last.status == "ok"
         step = two_view(p0, p1, Kt, conf, heading_angles(last.t) if ok else (0.0, 0.0), yaw_angle(last.R) if ok else 0.0)
         if step is None:
@@ -36,6 +46,18 @@ def iter_steps(images: Seq[np.ndarray], K: np.ndarray, conf: ClassicalVOConfig, 
                 step.pixels = map_pixels(step.pixels, small, full)
             last = step
         yield step
+
+
+def _tracks(pairs: Iterator, cores_free: Callable[[], bool] | None) -> Iterator:
+    """``pairs`` (one `tracked_pairs` generator) made here until ``cores_free()`` (None: at once), then in a thread."""
+    if cores_free is not None:
+        for pair in pairs:
+            yield pair
+            if cores_free():
+                break
+        else:
+            return
+    yield from read_ahead(pairs, TRACKS_AHEAD, "advo-tracks")
 
 
 def chain(steps: list[Step], scales: np.ndarray) -> np.ndarray:

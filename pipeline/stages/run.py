@@ -164,8 +164,6 @@ def main(conf: RunConfig) -> Path:
         finally:
             shared.restore()
         del shared, depth_net  # the net's memory (an int8 net's runtime: a few hundred MB) back before the cloud's peak
-        if tracking is not None:  # a tracker still running (a cached or fast depth stage) takes every core from here on
-            tracking.widen(os.cpu_count() or 1)
         run_cache = DisparityCache(cache_dir)
         input_mismatches = warn_mismatches(predictor.trained_on, run_cache.identity, vo_ckpt, log)  # also kept in summary.json
         disparity = run_cache.sequence(seq.name, cam=cam)
@@ -179,8 +177,10 @@ def main(conf: RunConfig) -> Path:
         _timed(timings, "vo_s", t0)
         if conf.rotation_fallback == "classical":
             t0 = time.perf_counter()
-            if conf.plot and tracking is not None and tracking.running:  # the pictures' import while the run waits
-                import_ahead()
+            if tracking is not None and tracking.running:  # the run waits for it (a cached or fast depth stage):
+                tracking.widen(os.cpu_count() or 1)  # it takes every core from here on
+                if conf.plot:
+                    import_ahead()  # and the pictures' import is done meanwhile
             whole_drive = tracking.steps() if tracking is not None else None  # waits for the worker thread
             poses, counts, depth_scale = classical_fallback(poses, frames, disparity, K=calib.K(cam), T_cam_cam0=calib.T_cam_cam0(cam),
                                                image_size=calib.image_size(cam), fx_over_width=calib.fx_over_width(cam),
