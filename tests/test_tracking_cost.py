@@ -94,15 +94,20 @@ def test_shared_cores_gives_the_net_one_thread_fewer_while_the_tracker_runs_and_
     assert SharedCores(net, _Worker(True), cores=1).threads() == 1 and SharedCores(net, None, cores=2).threads() == 2
 
 
+def _pan(seed: int, n: int):
+    """n frames (64, 128) of a sideways pan over a blurred noise texture, 8 px a frame, and their intrinsics K."""
+    rng = np.random.default_rng(seed)
+    world = cv2.GaussianBlur((rng.random((96, 400)) * 255).astype(np.uint8), (5, 5), 1.2)
+    frames = [np.ascontiguousarray(world[16:80, 8 * k:8 * k + 128]) for k in range(n)]
+    return frames, np.array([[100.0, 0, 64], [0, 100.0, 32], [0, 0, 1]])
+
+
 def test_background_steps_with_one_opencv_thread_equal_the_inline_steps_and_the_count_comes_back():
     from advo.pipeline.classical import odometry
     from advo.pipeline.classical.background import BackgroundSteps, opencv_threads
     from advo.pipeline.classical.config import ClassicalVOConfig
 
-    rng = np.random.default_rng(2)
-    world = cv2.GaussianBlur((rng.random((96, 400)) * 255).astype(np.uint8), (5, 5), 1.2)
-    frames = [np.ascontiguousarray(world[16:80, 8 * k:8 * k + 128]) for k in range(6)]  # a sideways pan
-    K = np.array([[100.0, 0, 64], [0, 100.0, 32], [0, 0, 1]])
+    frames, K = _pan(seed=2, n=6)
     conf = ClassicalVOConfig()
     inline = odometry.estimate_steps(frames, K, conf, progress=False)
     found = cv2.getNumThreads()
@@ -124,10 +129,7 @@ def test_a_widened_worker_tracks_on_more_opencv_threads_from_its_next_frame_with
     from advo.pipeline.classical.background import BackgroundSteps, opencv_threads
     from advo.pipeline.classical.config import ClassicalVOConfig
 
-    rng = np.random.default_rng(3)
-    world = cv2.GaussianBlur((rng.random((96, 400)) * 255).astype(np.uint8), (5, 5), 1.2)
-    frames = [np.ascontiguousarray(world[16:80, 8 * k:8 * k + 128]) for k in range(8)]
-    K = np.array([[100.0, 0, 64], [0, 100.0, 32], [0, 0, 1]])
+    frames, K = _pan(seed=3, n=8)
     conf = ClassicalVOConfig()
     inline = odometry.estimate_steps(frames, K, conf, progress=False)
     widened, seen = threading.Event(), []
@@ -215,10 +217,7 @@ def test_a_widened_worker_reads_its_tracks_ahead_in_a_thread_with_the_same_steps
     from advo.pipeline.classical.background import BackgroundSteps, opencv_threads
     from advo.pipeline.classical.config import ClassicalVOConfig
 
-    rng = np.random.default_rng(4)
-    world = cv2.GaussianBlur((rng.random((96, 400)) * 255).astype(np.uint8), (5, 5), 1.2)
-    frames = [np.ascontiguousarray(world[16:80, 8 * k:8 * k + 128]) for k in range(8)]
-    K = np.array([[100.0, 0, 64], [0, 100.0, 32], [0, 0, 1]])
+    frames, K = _pan(seed=4, n=8)
     conf = ClassicalVOConfig()
     inline = odometry.estimate_steps(frames, K, conf, progress=False)
     ahead = []
