@@ -5,8 +5,8 @@ needs only the RGB frames, not the disparity, so it can start before the depth n
 OpenCV's tracking and RANSAC release the GIL, so the thread runs beside the net on cores the net leaves idle.
 The worker tracks with one OpenCV thread, and `SharedCores` gives the net one intra-op thread fewer than the cores
 while the worker runs (all of them again once it is done; the worker takes them all, `BackgroundSteps.widen`, once
-the net is done first): a thread per core, none spinning on a core another needs. Neither changes a result (the
-tracks and the net's outputs do not depend on the thread counts).
+the caller has nothing left but to wait for it): a thread per core, none spinning on a core another needs. Neither
+changes a result (the tracks and the net's outputs do not depend on the thread counts).
 """
 from __future__ import annotations
 
