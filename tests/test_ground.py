@@ -92,7 +92,7 @@ def test_a_wall_across_the_road_is_no_plane():
 
 def test_a_parked_car_in_the_lane_is_rejected_by_the_robust_fit():
     T0, T1 = pose([0.0, 0.0, 0.0]), pose([0.0, 0.0, 1.0])
-    plane, length = step_length(T0, T1, car=(9.0, 0.3, 2.5))  # its back covers part of the lane ahead
+    plane, length = step_length(T0, T1, car=(11.0, 0.3, 2.5))  # its back covers part of the lane ahead
     assert plane is not None and HEIGHT / plane.distance == pytest.approx(length, rel=0.01)
     assert plane.share < 0.95  # the car's pixels do not match
 
@@ -300,3 +300,43 @@ def test_the_road_source_carries_the_trajectory_onto_the_road():
     assert (confidence > 0).all()
     own = 0.8 * road
     np.testing.assert_allclose(own * road_calibration(own, road, 301, 3), road, rtol=1e-12)
+
+
+def test_pairs_between_the_roads_readings_take_their_running_median():
+    """The road read on pairs 0 and 3 of four (steps 0.8, 1.0, 0.6, 0.8 m): with a window of 3 pairs 1 and 2 take
+    the length of the read pair beside them; with a window of 1 they have none."""
+    from advo.pipeline.classical.fallback_tracking import ground_lengths
+
+    frames, steps = _drive((0.0, 0.8, 1.8, 2.4, 3.2))
+    asked = np.array([True, False, False, True])
+    lengths, confidence = ground_lengths(frames, steps, asked, K, np.eye(4), GroundConfig(camera_height=HEIGHT, window=3))
+    assert (confidence[[0, 3]] > 0).all() and (confidence[[1, 2]] == 0).all()
+    np.testing.assert_allclose(lengths, [0.8, 0.8, 0.8, 0.8], rtol=0.01)
+    assert lengths[1] == lengths[0] and lengths[2] == lengths[3]
+    alone = ground_lengths(frames, steps, asked, K, np.eye(4), GroundConfig(camera_height=HEIGHT, window=1))[0]
+    assert np.isnan(alone[[1, 2]]).all() and alone[0] == pytest.approx(0.8, rel=0.01)
+    steps[1] = Step(steps[1].R, steps[1].t, "failed")  # a pair the tracker failed on has no step to give a length
+    assert np.isnan(ground_lengths(frames, steps, asked, K, np.eye(4), GroundConfig(camera_height=HEIGHT, window=3))[0][1])
+
+
+def test_steps_take_the_roads_lengths_where_it_gives_one_hand_worked():
+    """`onto_road`: the road's length where it has one, the calibration's factor elsewhere, a standing step kept;
+    `fallback.road_scale` on motions whose lengths change with the speed while the net's scale drifts."""
+    from advo.pipeline.classical import fallback
+    from advo.pipeline.classical.fallback_combine import onto_road
+
+    own = np.array([1.0, 1.0, 2.0, 0.0, 1.0])
+    road = np.array([1.2, np.nan, 2.6, 1.0, np.nan])
+    np.testing.assert_allclose(onto_road(own, road, np.full(5, 1.1)), [1.2, 1.1, 1.3, 1.0, 1.1])
+    with pytest.raises(ValueError, match="onto_road"):
+        onto_road(own, road[:3], np.ones(5))
+    true = np.linspace(0.5, 1.5, 40)  # speeding up; the net reads 0.6 of it at first, 0.9 at the end
+    motions = np.tile(np.eye(4), (40, 1, 1))
+    motions[:, 2, 3] = true * np.linspace(0.6, 0.9, 40)
+    seen = np.where(np.arange(40) % 2 == 0, true, np.nan)  # the road gives every other pair's length
+    factors, calibration = fallback.road_scale(motions, seen)
+    lengths = motions[:, 2, 3] * factors
+    np.testing.assert_allclose(lengths[::2], true[::2], rtol=1e-12)  # the road's own, exactly
+    ratio = seen[::2] / motions[::2, 2, 3]
+    np.testing.assert_allclose(calibration, np.median(ratio))  # a window wider than the drive: one factor
+    np.testing.assert_allclose(lengths[1::2], motions[1::2, 2, 3] * np.median(ratio), rtol=1e-12)

@@ -355,7 +355,8 @@ def test_run_blends_step_lengths_toward_the_baselines_metric_ones(drive, tmp_pat
     d, _, _ = drive
     plain, _ = _run(drive, tmp_path / "plain", "--rotation-fallback", "none")
     closed = tmp_path / "closed.yaml"
-    closed.write_text(yaml.safe_dump({"fallback": {"near_m": 1e-6, "blend": 0.0, "max_direction_deg": 180.0}}))
+    closed.write_text(yaml.safe_dump({"fallback": {"near_m": 1e-6, "blend": 0.0, "max_direction_deg": 180.0,
+                                                   "scale_source": "depth"}}))  # the road's lengths not taken
     whole, summary = _run(drive, tmp_path / "whole", "--config", str(closed), "--length-blend", "1")
     assert summary["rotation_blended_pairs"] == 0 and summary["length_blended_pairs"] == len(plain) - 1
     assert cli(["baseline", "--data", str(d / "world"), "--seq", "00", "--out", str(tmp_path / "bl"), "--config",

@@ -58,16 +58,15 @@ def digest(path: Path) -> str:
 
 
 def combine(parts: dict, conf, calibration_pairs: int | None = None) -> np.ndarray:
-    """The run's combine on dumped parts -> poses (N, 4, 4) from the identity: `combine_motions`, then the road
-    calibration where ``conf.scale_source`` is "road" (as `classical_fallback`)."""
+    """The run's combine on dumped parts -> poses (N, 4, 4) from the identity: `combine_motions`, then the road's
+    lengths and calibration where ``conf.scale_source`` is "road" (`fallback.road_scale`, as `classical_fallback`)."""
     from advo.pipeline.classical import fallback
-    from advo.pipeline.classical.fallback_combine import combine_motions, road_calibration
+    from advo.pipeline.classical.fallback_combine import combine_motions
     from advo.vo.geometry import integrate
 
     motions, _ = combine_motions(parts["advo"], parts["classical"], parts["status"], parts["lengths"], parts["facing"], conf)
     if conf.scale_source == "road" and conf.length_blend > 0:
-        factors = road_calibration(np.linalg.norm(motions[:, :3, 3], axis=1), parts["road"],
-                                   calibration_pairs or fallback.CALIBRATION_PAIRS, fallback.CALIBRATION_MIN_PAIRS)
+        factors, _ = fallback.road_scale(motions, parts["road"], calibration_pairs)
         motions[:, :3, 3] *= factors[:, None]
     return integrate(motions[:, :3, :3], motions[:, :3, 3], np.eye(3), np.zeros(3))
 

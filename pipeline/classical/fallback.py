@@ -10,9 +10,10 @@ toward the classical one and its step length ``length_blend`` of the way toward 
 cached depth: two readings with partly independent errors, averaged. AD-VO's direction of travel is kept unless it
 lies more than ``max_direction_deg`` from the tracker's: out of its training domain the net errs in direction by
 large angles (even backwards), which the epipolar geometry and its cheirality do not. With
-``scale_source`` "road" the whole trajectory's scale then follows the road plane's (the camera's height over the
-road, as ``advo baseline --scale ground``): a depth net's scale error is slow and bound to the scene, the road's
-noise is per pair, so a running median of their ratio carries one onto the other. The summary reports the median
+``scale_source`` "road" the steps then take the road plane's lengths (the camera's height over the near road, as
+``advo baseline --scale ground``), which no depth net's error reaches: a net that reads a scene it never saw gets
+its step lengths wrong stretch by stretch. Where the road is not seen a running median of the two lengths' ratio
+carries the steps onto the road's scale. The summary reports the median
 ratio of the road's lengths to the depth's either way. A pair the tracker failed on, or
 where it stood still, keeps AD-VO's motion. The results behind these choices: docs/experiments.md.
 
@@ -29,7 +30,7 @@ from typing import Iterable, Iterator
 import numpy as np
 
 from advo.depth.errors import InputError
-from advo.pipeline.classical.fallback_combine import combine_motions, road_calibration
+from advo.pipeline.classical.fallback_combine import combine_motions, onto_road, road_calibration
 from advo.pipeline.classical.fallback_config import RotationFallbackConfig
 from advo.pipeline.classical.fallback_tracking import (classical_motions, facing_depth,
                                                        ground_lengths, metric_lengths, scale_ratio, spans_to_track,
@@ -42,12 +43,14 @@ __all__ = ["RotationFallbackConfig", "classical_fallback"]
 
 log = logging.getLogger(__name__)
 RATIO_EVERY = 10  # with the depth's lengths blended, every this-many-th read pair also gets the road's, for the summary
-# scale_source "road": the trajectory's scale follows the road over this many pairs (30 s of a 10 Hz drive: a net's
-# scale error changes with the scene), from at least this many pairs that saw it
+# scale_source "road": where the road gives no length, the steps' (and the cloud's depth's) scale follows the road over
+# this many pairs (30 s of a 10 Hz drive: a net's scale error changes with the scene), from at least this many pairs
+# that saw it
 CALIBRATION_PAIRS = 301
 CALIBRATION_MIN_PAIRS = 15
-# and the road is read on every this-many-th read pair: the calibration is a median of a slow ratio, which a third
-# of the pairs carry as well as all of them, at a third of the road's cost (two plane fits per pair)
+# and the road is read on every this-many-th read pair, at a third of the road's cost (two plane fits per pair): its
+# lengths are running medians over `GroundConfig.window` pairs, which hold a few readings each (every pair in
+# between takes their median, `fallback_tracking.ground_lengths`)
 ROAD_EVERY = 3
 
 
@@ -78,6 +81,16 @@ def read_road(frames, steps: Iterable[Step | None], K: np.ndarray, T_cam_cam0: n
     steps, judged = itertools.tee(steps)
     wanted = blended_pairs((None if s is None else s.status for s in judged), conf)
     return ground_lengths(frames, steps, road_pairs(wanted, conf), K, T_cam_cam0, conf.ground)
+
+
+def road_scale(motions: np.ndarray, road: np.ndarray, calibration_pairs: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """The combined motions (N-1, 4, 4) and the road's lengths (N-1,) (NaN: none) -> (the factor each step's length
+    takes (N-1,): onto the road's where it gives one, else the calibration's (`fallback_combine.onto_road`); the
+    calibration (N-1,): the running median of road / own over ``calibration_pairs`` (None: `CALIBRATION_PAIRS`), the
+    depth's slow scale error, which the cloud's depth takes)."""
+    own = np.linalg.norm(motions[:, :3, 3], axis=1)
+    calibration = road_calibration(own, road, calibration_pairs or CALIBRATION_PAIRS, CALIBRATION_MIN_PAIRS)
+    return onto_road(own, road, calibration), calibration
 
 
 def _road_report(depth: np.ndarray, road: tuple[np.ndarray, np.ndarray], conf: RotationFallbackConfig) -> dict:
@@ -121,12 +134,12 @@ def classical_fallback(poses: np.ndarray, frames, disparity, *, K: np.ndarray, T
         if road is None or whole_drive is None:  # read here unless the worker read it on these very steps
             road = read_road(frames, steps, K, T_cam_cam0, conf)
         counts.update(_road_report(lengths, road, conf))
-        if conf.scale_source == "road":  # the combined steps' scale carried onto the road's
-            factors = road_calibration(np.linalg.norm(motions[:, :3, 3], axis=1), road[0], CALIBRATION_PAIRS,
-                                       CALIBRATION_MIN_PAIRS)
+        if conf.scale_source == "road":  # the combined steps' lengths carried onto the road's
+            factors, calibration = road_scale(motions, road[0])
             motions[:, :3, 3] *= factors[:, None]
-            depth_scale[:-1], depth_scale[-1] = factors, factors[-1]
-            counts["road_calibration_median"] = float(np.median(factors))
+            depth_scale[:-1], depth_scale[-1] = calibration, calibration[-1]
+            counts["road_calibration_median"] = float(np.median(calibration))
+            counts["road_length_pairs"] = int((np.isfinite(road[0]) & (np.linalg.norm(motions[:, :3, 3], axis=1) > 1e-12)).sum())
             counts["road_calibrated_pairs"] = int((factors != 1.0).sum())
     log.info("rotation fallback: tracked %d of %d frames in %d span(s) (%d pairs failed, %d stood still); %d pairs "
              "took the classical rotation (facing < %.1f m, |yaw| >= %.2f deg), %d were blended %.2f of the way toward "

@@ -5,7 +5,9 @@ does). A pair the tracker read (status "ok") takes the classical rotation whole 
 (`fallback_mask`), else AD-VO's rotation moved ``blend`` of the way toward it (`blend_rotations`); its step keeps
 AD-VO's direction of travel, its length moved ``length_blend`` of the way toward the metric one where there is one
 (`blend_lengths`), and its direction is the tracker's where AD-VO's lies more than ``max_direction_deg`` from it
-(`redirect_steps`). Every other pair keeps AD-VO's motion.
+(`redirect_steps`). Every other pair keeps AD-VO's motion. With the road's scale the combined steps then take the
+road's lengths where it gives one (`onto_road`), and elsewhere the scale of a running median of the two
+(`road_calibration`).
 """
 from __future__ import annotations
 
@@ -91,6 +93,18 @@ def road_calibration(own: np.ndarray, road: np.ndarray, window: int, min_pairs: 
         near = np.abs(both - k) <= window // 2
         out[k] = np.median(ratio[near]) if near.sum() >= min_pairs else whole
     return out
+
+
+def onto_road(own: np.ndarray, road: np.ndarray, calibration: np.ndarray) -> np.ndarray:
+    """Factors (N,) that carry the step lengths ``own`` (N,) onto the road's ``road`` (N,) wherever the road gives one
+    (road / own there: the pair takes the road's length) and by ``calibration`` (N,) elsewhere (`road_calibration`:
+    the net's slowly changing scale error, where the road is not seen). A standing step (own 0) keeps factor 1."""
+    own, road, calibration = (np.asarray(a, dtype=np.float64) for a in (own, road, calibration))
+    if own.ndim != 1 or road.shape != own.shape or calibration.shape != own.shape:
+        raise ValueError(f"onto_road: expected three (N,) arrays, got {own.shape}, {road.shape} and {calibration.shape}")
+    moving = own > 1e-12
+    use = moving & np.isfinite(road) & (road > 0)
+    return np.where(use, road / np.where(use, own, 1.0), np.where(moving, calibration, 1.0))
 
 
 def combine_motions(advo: np.ndarray, classical: np.ndarray, status: np.ndarray, lengths: np.ndarray,

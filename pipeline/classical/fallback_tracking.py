@@ -123,11 +123,13 @@ def metric_lengths(steps: list[Step | None], pairs: np.ndarray, depths, image_si
 
 def ground_lengths(frames, steps: list[Step | None], pairs: np.ndarray, K: np.ndarray, T_cam_cam0: np.ndarray,
                    conf: GroundConfig) -> tuple[np.ndarray, np.ndarray]:
-    """(camera 0's metric step lengths (N-1,), the road plane's confidences (N-1,)) of the pairs where ``pairs``
-    (N-1,) bool holds and their step is "ok", from the road plane and ``conf.camera_height`` (`scale.ground_heights`,
-    each the running median of `scale.ground_step_lengths` over the pairs around it that saw the road); NaN and 0
-    elsewhere. frames: the N lazy frames the steps were tracked on, K (3, 3) at their size. ``steps`` and ``pairs``
-    may be iterables read together, once (a worker's steps as they come: each pair read as soon as its step is made)."""
+    """(camera 0's metric step lengths (N-1,), the road plane's confidences (N-1,)): the road plane read on the pairs
+    where ``pairs`` (N-1,) bool holds and their step is "ok" (`scale.ground_heights`, with ``conf.camera_height``);
+    the lengths of every pair whose step is "ok" and which lies within ``conf.window`` // 2 of a pair that saw the
+    road: the running median of those pairs' (`scale.ground_step_lengths`); NaN elsewhere, and confidence 0 where
+    the road was not read or not seen. frames: the N lazy frames the steps were tracked on, K (3, 3) at their size.
+    ``steps`` and ``pairs`` may be iterables read together, once (a worker's steps as they come: each pair read as
+    soon as its step is made)."""
     seen: list[Step | None] = []
 
     def todo():
@@ -140,8 +142,10 @@ def ground_lengths(frames, steps: list[Step | None], pairs: np.ndarray, K: np.nd
     out = np.full(len(steps), np.nan)
     along = ground_step_lengths(heights, conf.camera_height, conf.window)
     if along is not None:
-        for k in np.flatnonzero(confidence > 0):  # only pairs that saw the road themselves
-            out[k] = np.linalg.norm(cam0_motion(steps[k], along[k], T_cam_cam0)[:3, 3])
+        read = np.flatnonzero(confidence > 0)
+        for k, s in enumerate(steps):  # a running median needs a pair of its own window that saw the road
+            if s is not None and s.status == "ok" and (np.abs(read - k) <= conf.window // 2).any():
+                out[k] = np.linalg.norm(cam0_motion(s, along[k], T_cam_cam0)[:3, 3])
     return out, confidence
 
 

@@ -37,7 +37,9 @@ class GroundConfig:
 
     camera_height: float | None = None  # metres of the tracked camera over the road (None: the stage reads the input's own)
     camera_height_source: str | None = None  # where camera_height came from (the stage fills it in)
-    min_depression_deg: float = 3.0  # the road region starts this far below the optical axis
+    # the road region starts this far below the optical axis: the near road (within about 10 camera heights), the
+    # car's own lane even in a turn and flat over a crest or a sag; further rows reach the verge and bend
+    min_depression_deg: float = 6.0
     max_lateral: float = 1.5  # and reaches this many times the camera's height to either side (the lane ahead)
     blur_px: float = 1.0  # Gaussian sigma of the images before matching
     huber: float = 4.0  # grey levels (0-255): residuals beyond it are down-weighted
