@@ -61,6 +61,11 @@ def test_the_rule_needs_a_gain_beyond_the_spread_and_no_family_worse_beyond_its_
     assert v["adopt"] and v["held_out_gain"] == 3.0 and v["held_out_spread"] == 2.0
     assert not bench.verdict(ref, summary(5.5, 1.0, 9.0, 2.0))["adopt"]  # the own family worse beyond its spread
     assert not bench.verdict(ref, summary(4.0, 1.0, 10.5, 2.0))["adopt"]  # held-out gain 1.5 within its spread
+    # only the held-out family driven (no own family's mean): the rule on the held-out family alone
+    alone = {"summary": {"open-road": summary(0, 0, 12.0, 2.0)["summary"]["open-road"],
+                         "own families": {"t_err_pct": {"mean": None, "spread": None}}}, "held_out": "open-road"}
+    v = bench.verdict(alone, dict(alone, summary=dict(alone["summary"], **{"open-road": {"t_err_pct": {"mean": 9.0, "spread": 1.0}}})))
+    assert v["adopt"] and v["gain"] is None and v["held_out_gain"] == 3.0
 
 
 def test_render_family_drives_the_validation_windows_in_the_family(tools_module, tmp_path, monkeypatch):

@@ -109,7 +109,8 @@ def aggregate(drives: dict[str, dict[int, dict[str, dict]]], families: list[str]
 
 def verdict(reference: dict, candidate: dict, metric: str = "t_err_pct") -> dict:
     """The rule (`RULE`) for a metric where lower is better, over two reports' ``summary`` (`aggregate`) and the
-    candidate's ``held_out`` family: {"adopt", "gain", "spread" (the own families'), "held_out_gain",
+    candidate's ``held_out`` family: {"adopt", "gain" (None where no own family was driven), "spread" (the own
+    families'), "held_out_gain",
     "held_out_spread", "worse": [families whose mean rose by more than their spread]}."""
     ref, cand = reference["summary"], candidate["summary"]
 
@@ -117,14 +118,15 @@ def verdict(reference: dict, candidate: dict, metric: str = "t_err_pct") -> dict
         return max(ref[name][metric]["spread"] or 0.0, cand[name][metric]["spread"] or 0.0)
 
     own = "own families"
-    gain = ref[own][metric]["mean"] - cand[own][metric]["mean"]
+    means = (ref[own][metric]["mean"], cand[own][metric]["mean"])  # None where only the held-out family was driven
+    gain = None if None in means else means[0] - means[1]
     worse = [f for f in ref if f != own and f in cand and ref[f][metric]["mean"] is not None
              and cand[f][metric]["mean"] is not None and cand[f][metric]["mean"] - ref[f][metric]["mean"] > spread(f)]
     held = candidate.get("held_out")
     held_gain = (ref[held][metric]["mean"] - cand[held][metric]["mean"]
                  if held in ref and held in cand and None not in (ref[held][metric]["mean"], cand[held][metric]["mean"]) else None)
     held_spread = spread(held) if held_gain is not None else None
-    better = gain > spread(own) or (held_gain is not None and held_gain > held_spread)
+    better = (gain is not None and gain > spread(own)) or (held_gain is not None and held_gain > held_spread)
     return {"metric": metric, "adopt": better and not worse, "gain": gain, "spread": spread(own),
             "held_out_gain": held_gain, "held_out_spread": held_spread, "worse": worse}
 
@@ -315,7 +317,8 @@ def main(argv=None) -> int:
         v = report["verdict"]
         held = "" if v["held_out_gain"] is None else (f"; held-out gain {v['held_out_gain']:.3f} against spread "
                                                       f"{v['held_out_spread']:.3f}")
-        print(f"\nagainst {args.compare}: {v['metric']} own-family gain {v['gain']:.3f} against spread {v['spread']:.3f}{held}; "
+        own = "none driven" if v["gain"] is None else f"{v['gain']:.3f} against spread {v['spread']:.3f}"
+        print(f"\nagainst {args.compare}: {v['metric']} own-family gain {own}{held}; "
               f"worse beyond spread: {', '.join(v['worse']) or 'none'} -> {'ADOPT' if v['adopt'] else 'do not adopt'}")
     return 0
 
