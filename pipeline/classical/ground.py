@@ -38,7 +38,7 @@ class GroundConfig:
     camera_height: float | None = None  # metres of the tracked camera over the road (None: the stage reads the input's own)
     camera_height_source: str | None = None  # where camera_height came from (the stage fills it in)
     # the road region starts this far below the optical axis: the near road (within about 10 camera heights), the
-    # car's own lane even in a turn and flat over a crest or a sag; further rows reach the verge and bend
+    # car's own lane and flat over a crest or a sag, where further rows reach the verge and bend
     min_depression_deg: float = 6.0
     max_lateral: float = 1.5  # and reaches this many times the camera's height to either side (the lane ahead)
     blur_px: float = 1.0  # Gaussian sigma of the images before matching
