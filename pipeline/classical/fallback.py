@@ -148,6 +148,10 @@ def classical_fallback(poses: np.ndarray, frames, disparity, *, K: np.ndarray, T
              sum(b - a for a, b in spans), n, len(spans), counts["tracker_failed_pairs"], counts["tracker_static_pairs"],
              counts["rotation_fallback_pairs"], conf.near_m, conf.min_yaw_deg, counts["rotation_blended_pairs"],
              conf.blend, counts["redirected_pairs"], conf.max_direction_deg, counts["length_blended_pairs"], conf.length_blend)
+    if "road_length_pairs" in counts:
+        log.info("road scale: %d of %d step lengths from the road plane (the camera %.2f m above it: %s); the rest "
+                 "at the road's running scale (median factor %.3f)", counts["road_length_pairs"], n - 1,
+                 conf.ground.camera_height, conf.ground.camera_height_source, counts["road_calibration_median"])
     changed = (counts["rotation_fallback_pairs"] + counts["rotation_blended_pairs"] + counts["redirected_pairs"]
                + counts["length_blended_pairs"]
                + counts.get("road_calibrated_pairs", 0))
