@@ -134,6 +134,8 @@ def test_step_lengths_are_running_medians_of_the_pairs_that_saw_the_road():
     np.testing.assert_allclose(got, [1.0, 1.5, 1.6, 1.6, 1.2, 1.2, 0.5, 0.5])
     np.testing.assert_allclose(ground_step_lengths(heights, 3.3, window=1)[[0, 2, 3, 7]], [2.0, 4.0, 2.4, 1.0])
     assert ground_step_lengths(np.full(4, np.nan), 1.65, 3) is None
+    held = ground_step_lengths(heights, 1.65, window=3, hold=False)  # pair 5 has none in its window: none
+    assert np.isnan(held[5]) and np.array_equal(np.delete(held, 5), np.delete(got, 5))
 
 
 @pytest.mark.parametrize("bad", [0.0, -1.65, float("nan"), float("inf")])

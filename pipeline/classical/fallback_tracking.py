@@ -140,11 +140,10 @@ def ground_lengths(frames, steps: list[Step | None], pairs: np.ndarray, K: np.nd
     heights, confidence = ground_heights(frames, todo(), K, conf)
     steps = seen
     out = np.full(len(steps), np.nan)
-    along = ground_step_lengths(heights, conf.camera_height, conf.window)
+    along = ground_step_lengths(heights, conf.camera_height, conf.window, hold=False)  # none beyond the window
     if along is not None:
-        read = np.flatnonzero(confidence > 0)
-        for k, s in enumerate(steps):  # a running median needs a pair of its own window that saw the road
-            if s is not None and s.status == "ok" and (np.abs(read - k) <= conf.window // 2).any():
+        for k, s in enumerate(steps):
+            if s is not None and s.status == "ok" and np.isfinite(along[k]):
                 out[k] = np.linalg.norm(cam0_motion(s, along[k], T_cam_cam0)[:3, 3])
     return out, confidence
 

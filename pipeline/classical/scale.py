@@ -84,11 +84,12 @@ def ground_heights(images, steps: list[Step], K: np.ndarray, conf: GroundConfig)
     return np.array(heights, dtype=np.float64), np.array(confidences, dtype=np.float64)
 
 
-def ground_step_lengths(heights: np.ndarray, camera_height: float, window: int) -> np.ndarray | None:
+def ground_step_lengths(heights: np.ndarray, camera_height: float, window: int, hold: bool = True) -> np.ndarray | None:
     """Per-pair road-plane distances at unit step (S,) (nan: no plane) and the camera's height (metres) -> metric step
     lengths (S,): camera_height / height, each the median over the ``window`` pairs around it that saw the road (the
     true height is constant, so the median only removes a pair's noise; a speed change within the window shifts it
-    little). A pair with none in its window takes the nearest pair's that saw one; None if no pair did."""
+    little). A pair with none in its window takes the nearest pair's that saw one (``hold``), else nan; None if no
+    pair did."""
     heights = np.asarray(heights, dtype=np.float64)
     seen = np.flatnonzero(np.isfinite(heights) & (heights > 0))
     if len(seen) == 0:
@@ -98,7 +99,7 @@ def ground_step_lengths(heights: np.ndarray, camera_height: float, window: int) 
     out = np.empty(len(heights))
     for k in range(len(heights)):
         near = np.abs(seen - k) <= half
-        out[k] = np.median(raw[near]) if near.any() else raw[np.argmin(np.abs(seen - k))]
+        out[k] = np.median(raw[near]) if near.any() else raw[np.argmin(np.abs(seen - k))] if hold else np.nan
     return out
 
 
