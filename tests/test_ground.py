@@ -329,14 +329,17 @@ def test_steps_take_the_roads_lengths_where_it_gives_one_hand_worked():
 
     own = np.array([1.0, 1.0, 2.0, 0.0, 1.0])
     road = np.array([1.2, np.nan, 2.6, 1.0, np.nan])
-    np.testing.assert_allclose(onto_road(own, road, np.full(5, 1.1)), [1.2, 1.1, 1.3, 1.0, 1.1])
+    factors, taken = onto_road(own, road, np.full(5, 1.1))
+    np.testing.assert_allclose(factors, [1.2, 1.1, 1.3, 1.0, 1.1])
+    assert taken.tolist() == [True, False, True, False, False]  # the standing step takes no length
     with pytest.raises(ValueError, match="onto_road"):
         onto_road(own, road[:3], np.ones(5))
     true = np.linspace(0.5, 1.5, 40)  # speeding up; the net reads 0.6 of it at first, 0.9 at the end
     motions = np.tile(np.eye(4), (40, 1, 1))
     motions[:, 2, 3] = true * np.linspace(0.6, 0.9, 40)
     seen = np.where(np.arange(40) % 2 == 0, true, np.nan)  # the road gives every other pair's length
-    factors, calibration = fallback.road_scale(motions, seen)
+    factors, taken, calibration = fallback.road_scale(motions, seen)
+    assert np.array_equal(taken, np.isfinite(seen))
     lengths = motions[:, 2, 3] * factors
     np.testing.assert_allclose(lengths[::2], true[::2], rtol=1e-12)  # the road's own, exactly
     ratio = seen[::2] / motions[::2, 2, 3]

@@ -66,7 +66,7 @@ def combine(parts: dict, conf, calibration_pairs: int | None = None) -> np.ndarr
 
     motions, _ = combine_motions(parts["advo"], parts["classical"], parts["status"], parts["lengths"], parts["facing"], conf)
     if conf.scale_source == "road" and conf.length_blend > 0:
-        factors, _ = fallback.road_scale(motions, parts["road"], calibration_pairs)
+        factors, _, _ = fallback.road_scale(motions, parts["road"], calibration_pairs)
         motions[:, :3, 3] *= factors[:, None]
     return integrate(motions[:, :3, :3], motions[:, :3, 3], np.eye(3), np.zeros(3))
 

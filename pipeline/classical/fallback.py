@@ -83,14 +83,16 @@ def read_road(frames, steps: Iterable[Step | None], K: np.ndarray, T_cam_cam0: n
     return ground_lengths(frames, steps, road_pairs(wanted, conf), K, T_cam_cam0, conf.ground)
 
 
-def road_scale(motions: np.ndarray, road: np.ndarray, calibration_pairs: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+def road_scale(motions: np.ndarray, road: np.ndarray,
+               calibration_pairs: int | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The combined motions (N-1, 4, 4) and the road's lengths (N-1,) (NaN: none) -> (the factor each step's length
-    takes (N-1,): onto the road's where it gives one, else the calibration's (`fallback_combine.onto_road`); the
-    calibration (N-1,): the running median of road / own over ``calibration_pairs`` (None: `CALIBRATION_PAIRS`), the
-    depth's slow scale error, which the cloud's depth takes)."""
+    takes (N-1,): onto the road's where it gives one, else the calibration's; the (N-1,) mask of the steps that took
+    the road's length (`fallback_combine.onto_road`); the calibration (N-1,): the running median of road / own over
+    ``calibration_pairs`` (None: `CALIBRATION_PAIRS`), the depth's slow scale error, which the cloud's depth takes)."""
     own = np.linalg.norm(motions[:, :3, 3], axis=1)
     calibration = road_calibration(own, road, calibration_pairs or CALIBRATION_PAIRS, CALIBRATION_MIN_PAIRS)
-    return onto_road(own, road, calibration), calibration
+    factors, taken = onto_road(own, road, calibration)
+    return factors, taken, calibration
 
 
 def _road_report(depth: np.ndarray, road: tuple[np.ndarray, np.ndarray], conf: RotationFallbackConfig) -> dict:
@@ -135,11 +137,11 @@ def classical_fallback(poses: np.ndarray, frames, disparity, *, K: np.ndarray, T
             road = read_road(frames, steps, K, T_cam_cam0, conf)
         counts.update(_road_report(lengths, road, conf))
         if conf.scale_source == "road":  # the combined steps' lengths carried onto the road's
-            factors, calibration = road_scale(motions, road[0])
+            factors, taken, calibration = road_scale(motions, road[0])
             motions[:, :3, 3] *= factors[:, None]
             depth_scale[:-1], depth_scale[-1] = calibration, calibration[-1]
             counts["road_calibration_median"] = float(np.median(calibration))
-            counts["road_length_pairs"] = int((np.isfinite(road[0]) & (np.linalg.norm(motions[:, :3, 3], axis=1) > 1e-12)).sum())
+            counts["road_length_pairs"] = int(taken.sum())
             counts["road_calibrated_pairs"] = int((factors != 1.0).sum())
     log.info("rotation fallback: tracked %d of %d frames in %d span(s) (%d pairs failed, %d stood still); %d pairs "
              "took the classical rotation (facing < %.1f m, |yaw| >= %.2f deg), %d were blended %.2f of the way toward "

@@ -95,16 +95,17 @@ def road_calibration(own: np.ndarray, road: np.ndarray, window: int, min_pairs: 
     return out
 
 
-def onto_road(own: np.ndarray, road: np.ndarray, calibration: np.ndarray) -> np.ndarray:
+def onto_road(own: np.ndarray, road: np.ndarray, calibration: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Factors (N,) that carry the step lengths ``own`` (N,) onto the road's ``road`` (N,) wherever the road gives one
     (road / own there: the pair takes the road's length) and by ``calibration`` (N,) elsewhere (`road_calibration`:
-    the net's slowly changing scale error, where the road is not seen). A standing step (own 0) keeps factor 1."""
+    the net's slowly changing scale error, where the road is not seen), and the (N,) mask of the pairs that took the
+    road's length. A standing step (own 0) keeps factor 1."""
     own, road, calibration = (np.asarray(a, dtype=np.float64) for a in (own, road, calibration))
     if own.ndim != 1 or road.shape != own.shape or calibration.shape != own.shape:
         raise ValueError(f"onto_road: expected three (N,) arrays, got {own.shape}, {road.shape} and {calibration.shape}")
     moving = own > 1e-12
     use = moving & np.isfinite(road) & (road > 0)
-    return np.where(use, road / np.where(use, own, 1.0), np.where(moving, calibration, 1.0))
+    return np.where(use, road / np.where(use, own, 1.0), np.where(moving, calibration, 1.0)), use
 
 
 def combine_motions(advo: np.ndarray, classical: np.ndarray, status: np.ndarray, lengths: np.ndarray,
