@@ -75,6 +75,7 @@ class DepthTrainConfig:
     lr_schedule: str = "step"  # step: Godard's decays at lr_decay_at | cosine: linear warm-up, then cosine to 0
     warmup_fraction: float = 0.05  # cosine only: fraction of all steps of linear warm-up from 0
     max_steps_per_epoch: int | None = None  # cap for quick runs (None: the whole dataset each epoch)
+    init_weights: str | None = None  # a trained depth checkpoint whose network this run starts from (fine-tuning)
     seed: int = 0
     deterministic: bool = False  # deterministic kernels (exact resume on CPU)
     device: str = "auto"  # auto | cpu | cuda | cuda:N
@@ -222,6 +223,16 @@ def model_state(model, conf: DepthTrainConfig, epoch: int, step: int, history: l
             "epoch": epoch, "step": step, "metrics": history[-1] if history else {}, "history": history, "meta": meta}
 
 
+def load_init_weights(model: torch.nn.Module, path: str | Path) -> None:
+    """Start ``model`` from the network of a trained depth checkpoint (a training run's or an exported one, any
+    float dtype); its architecture must be ``model``'s. Raises `InputError` naming the file."""
+    state = load_checkpoint(path, kind=CHECKPOINT_KIND)
+    try:
+        model.load_state_dict({k: v.float() if v.is_floating_point() else v for k, v in state["model"].items()})
+    except (KeyError, RuntimeError) as exc:
+        raise InputError(f"{path}: its network does not match train.model ({str(exc).strip().splitlines()[0][:160]})") from None
+
+
 def restore(path: Path, model, optimizer, scheduler, scaler, conf: DepthTrainConfig) -> tuple[int, int, list[dict]]:
     """Load a full checkpoint into the training objects; returns (epochs done, global step, history)."""
     state = load_checkpoint(path, kind=CHECKPOINT_KIND)
@@ -258,7 +269,10 @@ def train(conf: DepthTrainConfig, dataset: Dataset, out_dir: str | Path, resume:
     conf = replace(conf, precision=precision.name)  # saved resolved: a resume must keep the precision
     info = dist.init_distributed(device)
     seed_everything(conf.seed)
-    model = build_model(conf.model, load_encoder_weights=not resume).to(device)  # resume: weights come from the checkpoint
+    model = build_model(conf.model, load_encoder_weights=not resume and not conf.init_weights)
+    if conf.init_weights and not resume:  # resume: the weights come from the run's own checkpoint
+        load_init_weights(model, conf.init_weights)
+    model = model.to(device)
     model = precision.to_memory_format(model)
     loader, sampler = make_loader(dataset, conf, info, device)
     steps_per_epoch = epoch_steps(loader, conf)

@@ -106,3 +106,20 @@ def test_an_augmentation_probability_outside_0_1_is_one_line(key):
     for bad in (-0.1, 1.5, float("nan")):
         with pytest.raises(InputError, match=f"augment.{key} must lie in"):
             AugmentConfig(**{key: bad})
+
+
+def test_a_run_starts_from_the_weights_it_is_given_and_refuses_another_network(tmp_path):
+    data = ShiftedTextures(n=2)
+    first = train(tiny_conf(epochs=1), data, tmp_path / "a")
+    given = load_checkpoint(first, kind="depth")["model"]
+    # another seed and a rate that barely moves the weights: fresh, the run keeps its own draw; with init_weights, the given net
+    fresh = load_checkpoint(train(tiny_conf(epochs=1, seed=4, lr=1e-12), data, tmp_path / "b"), kind="depth")["model"]
+    tuned = train(tiny_conf(epochs=1, seed=4, lr=1e-12, init_weights=str(first)), data, tmp_path / "c")
+    tuned = load_checkpoint(tuned, kind="depth")["model"]
+    for key in (next(iter(given)), "decoder.disp_heads.0.weight"):  # the encoder's first weight, a head's
+        assert torch.allclose(tuned[key], given[key], atol=1e-6), key
+        assert not torch.allclose(fresh[key], given[key], atol=1e-3), key
+    with pytest.raises(InputError, match="does not match train.model"):
+        train(tiny_conf(epochs=1, model=DepthNetConfig(encoder="resnet18"), init_weights=str(first)), data, tmp_path / "d")
+    with pytest.raises(InputError, match="missing.pt"):
+        train(tiny_conf(epochs=1, init_weights=str(tmp_path / "missing.pt")), data, tmp_path / "e")

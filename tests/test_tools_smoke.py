@@ -152,3 +152,15 @@ def test_bench_cloud_renames_a_copied_cloud_package(tools_module, tmp_path):  # 
         sys.path.remove(str(tmp_path))
         for name in [n for n in sys.modules if n.startswith("cloud_HEAD")]:
             del sys.modules[name]
+
+
+def test_bench_real_road_reads_a_flat_road_as_one_and_a_near_one_as_its_ratio(tools_module):  # noqa: F811
+    road = tools_module("bench_real_road")
+    fx, cx, cy, h, w = 700.0, 600.0, 180.0, 370, 1200
+    y = np.arange(h, dtype=np.float64)[:, None].repeat(w, 1)
+    flat = np.where(y - cy > 0.5, fx * road.CAMERA_HEIGHT / np.maximum(y - cy, 0.5), 1e3)  # the road's exact depth
+    for scale in (1.0, 0.5):
+        ratios = road.road_ratios(scale * flat, fx, cx, cy)
+        assert set(ratios) == {"5-10 m", "10-20 m", "20-40 m"} and all(len(r) > 100 for r in ratios.values())
+        for r in ratios.values():
+            np.testing.assert_allclose(r, scale, rtol=1e-9)

@@ -43,6 +43,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     t.add_argument("--cams", nargs=2, type=int, metavar=("LEFT", "RIGHT"), help="stereo cameras (default 2 3)")
     t.add_argument("--encoder", choices=["vgg", "resnet18", "resnet50", "lite"], help="train.model.encoder (default vgg)")
     t.add_argument("--encoder-weights", metavar="FILE", help="state dict for the encoder (e.g. torchvision ImageNet ResNet)")
+    t.add_argument("--init", metavar="CKPT", help="start from this trained depth net's weights (fine-tuning, e.g. the "
+                   "shipped pipeline/weights/depth.pt on your own stereo pairs; train.init_weights)")
     add_size(t, "training size, WxH or W H (default 512x256)")
     t.add_argument("--epochs", type=int)
     t.add_argument("--batch-size", type=int)
@@ -117,6 +119,7 @@ def run(args: argparse.Namespace) -> int:
 
         flags = {"data.root": args.data, "data.sequences": args.sequences, "data.cams": args.cams,
                  "train.model.encoder": args.encoder, "train.model.encoder_weights": args.encoder_weights,
+                 "train.init_weights": args.init,
                  "train.width": args.size[0] if args.size else None, "train.height": args.size[1] if args.size else None,
                  "train.epochs": args.epochs, "train.batch_size": args.batch_size, "train.lr": args.lr,
                  "train.lr_schedule": args.lr_schedule, "train.loss.full_resolution": args.full_resolution,
