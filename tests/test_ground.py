@@ -84,6 +84,23 @@ def test_a_camera_pitched_two_degrees_still_gives_the_step_length():
     assert np.degrees(np.arccos(np.clip(plane.normal @ T0[:3, :3][1], -1, 1))) < 0.5
 
 
+def test_a_lens_falloff_fixed_in_the_image_does_not_shorten_the_step():
+    """Both frames darkened towards the corners as a lens's vignetting does (1 - 0.35 r^2, r the offset from the
+    image's centre over half its width and height, the synthetic world's model; and a round falloff over the
+    half-diagonal): the falloff stays where it is while the road moves through the image, which pulled a fit of the
+    plane alone towards less motion (4-10 % short); the fit's own falloff gains keep the step."""
+    W, H = SIZE
+    v, u = np.mgrid[0:H, 0:W].astype(np.float64)
+    oval = 1 - 0.35 * (((u - (W - 1) / 2) / ((W - 1) / 2)) ** 2 + ((v - (H - 1) / 2) / ((H - 1) / 2)) ** 2) / 2
+    round_ = 1 - 0.35 * ((u - (W - 1) / 2) ** 2 + (v - (H - 1) / 2) ** 2) / ((W / 2) ** 2 + (H / 2) ** 2)
+    T0, T1 = pose([0.0, 0.0, 0.0]), pose([0.02, 0.0, 1.0], yaw_deg=0.3)
+    R, t, length = motion(T0, T1)
+    I0, I1 = render(T0), render(T1)
+    for falloff in (oval, round_):
+        plane = fit_road_plane(I0 * falloff, I1 * falloff, K, R, t, CONF)
+        assert plane is not None and HEIGHT / plane.distance == pytest.approx(length, rel=0.01)
+
+
 def test_a_wall_across_the_road_is_no_plane():
     T0, T1 = pose([0.0, 0.0, 0.0]), pose([0.0, 0.0, 1.0])
     assert step_length(T0, T1, wall_z=4.0)[0] is None  # the whole road region sees the wall

@@ -12,6 +12,10 @@ pixel of the road votes, not just the few corners a tracker keeps on asphalt.
    trapezoid over the lane ahead; both ratios hold at any scale, so no metric depth is needed).
 2. A coarse search over level planes (d log-spaced over ``search_range``), then Gauss-Newton over the three entries
    of m with Huber weights (``huber`` grey levels): a parked car or a vehicle ahead in the region is down-weighted.
+   With m, two gains of the image's fixed brightness falloff (a lens's vignetting: both frames read as divided by
+   ``1 - c_x u^2 - c_y v^2``, u, v the pixel's offset from the principal point over half the image's width and height):
+   a falloff that stays in the image while the road moves through it otherwise pulls the fit towards less motion
+   (a third darker at the corners: an analytic road's step read 19 % short, rendered drives' 4-10 %).
 3. The plane stands only where it is the road: its normal within ``max_tilt_deg`` of the camera's down axis (a small
    pitch, roll or grade passes, a wall across the road does not), at least ``min_share`` of the region's pixels
    that stay in view within ``huber`` of their match, and the road explaining the motion: its cost at most ``max_cost_ratio`` times
@@ -125,6 +129,9 @@ class _Matcher:
         rows = -(-len(pixels) // _ROW)  # cv2.remap's two maps, filled in place at every warp (their tail stays 0)
         self._map = (np.zeros((rows, _ROW), np.float32), np.zeros((rows, _ROW), np.float32))
         self.ref = self._sample(I0, self._maps(pixels[:, 0], pixels[:, 1])).astype(np.float64)
+        H, W = I1.shape
+        self._centre = (float(K[0, 2]), float(K[1, 2]), 0.5 * W, 0.5 * H)
+        self.ref_falloff = self._falloff(pixels[:, 0], pixels[:, 1])  # (M, 2)
         self.huber = huber
 
     def _maps(self, x: np.ndarray, y: np.ndarray):
@@ -139,22 +146,31 @@ class _Matcher:
 
         return cv2.remap(image, *maps, cv2.INTER_LINEAR).ravel()[:len(self.q)]
 
-    def _warp(self, m: np.ndarray):
-        """-> (the warped points' x, y (M,) and depth factor z (M,), 1 where not in front; in front (M,) bool)."""
-        s = self.q @ m
-        p = [a + s * b for a, b in zip(self._a, self.b)]  # a + s b^T, one column at a time
-        ok = p[2] > 1e-9
-        z = np.where(ok, p[2], 1.0)
-        return p[0] / z, p[1] / z, z, ok
+    def _falloff(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """Pixels (M,), (M,) -> (M, 2): their squared offsets from the principal point over half the width, height."""
+        cx, cy, half_w, half_h = self._centre
+        return np.stack([((x - cx) / half_w) ** 2, ((y - cy) / half_h) ** 2], -1)
 
-    def residuals(self, m: np.ndarray):
-        """-> (residuals (M,) grey levels, 0 where the match leaves frame i+1; valid (M,) bool; warp data)."""
-        x, y, z, ok = self._warp(m)
+    def _warp(self, p: np.ndarray):
+        """Parameters p (5,) (the plane's m first) -> (the warped points' x, y (M,) and depth factor z (M,), 1 where not
+        in front; in front (M,) bool)."""
+        s = self.q @ p[:3]
+        w = [a + s * b for a, b in zip(self._a, self.b)]  # a + s b^T, one column at a time
+        ok = w[2] > 1e-9
+        z = np.where(ok, w[2], 1.0)
+        return w[0] / z, w[1] / z, z, ok
+
+    def residuals(self, p: np.ndarray):
+        """Parameters p (5,): the plane's m (3,) and the falloff's gains (2,) -> (residuals (M,) grey levels, 0 where
+        the match leaves frame i+1; valid (M,) bool; warp data). Both frames are read divided by the falloff, to first
+        order: times ``1 + c . falloff``."""
+        x, y, z, ok = self._warp(p)
         H, W = self.I1.shape
         ok &= (x >= 0) & (x <= W - 1) & (y >= 0) & (y <= H - 1)
         maps = self._maps(np.where(ok, x, 0.0), np.where(ok, y, 0.0))
-        r = self._sample(self.I1, maps) - self.ref
-        return np.where(ok, r, 0.0), ok, (x, y, z, maps)
+        read, falloff = self._sample(self.I1, maps), self._falloff(x, y)
+        r = read * (1.0 + falloff @ p[3:]) - self.ref * (1.0 + self.ref_falloff @ p[3:])
+        return np.where(ok, r, 0.0), ok, (x, y, z, maps, read, falloff)
 
     def _weights(self, r: np.ndarray, ok: np.ndarray, tukey: float | None) -> np.ndarray:
         """Huber's weights, or Tukey's biweight of width ``tukey`` (grey levels: 0 beyond it)."""
@@ -163,41 +179,42 @@ class _Matcher:
             return np.where(a < tukey, (1 - (a / tukey) ** 2) ** 2, 0.0) * ok
         return np.where(a <= self.huber, 1.0, self.huber / np.maximum(a, 1e-12)) * ok
 
-    def cost(self, m: np.ndarray) -> float:
+    def cost(self, p: np.ndarray) -> float:
         """Mean Huber cost over the pixels that stay in frame i+1 (inf if fewer than half do)."""
-        r, ok, _ = self.residuals(m)
+        r, ok, _ = self.residuals(p)
         if ok.sum() < 0.5 * len(ok):
             return np.inf
         a = np.abs(r[ok])
         return float(np.where(a <= self.huber, 0.5 * a ** 2, self.huber * (a - 0.5 * self.huber)).mean())
 
-    def normal_equations(self, m: np.ndarray, tukey: float | None = None):
-        """-> (J^T W J (3, 3), J^T W r (3,), residuals (M,), valid (M,)) of the robustly weighted Gauss-Newton step
+    def normal_equations(self, p: np.ndarray, tukey: float | None = None):
+        """-> (J^T W J (5, 5), J^T W r (5,), residuals (M,), valid (M,)) of the robustly weighted Gauss-Newton step
         (Huber's weights, or Tukey's of width ``tukey``)."""
-        r, ok, (x, y, z, maps) = self.residuals(m)
+        r, ok, (x, y, z, maps, read, falloff) = self.residuals(p)
         gx, gy = self._sample(self.gx, maps), self._sample(self.gy, maps)
         z = np.where(ok, z, 1.0)
-        # d(pixel)/dm = (b_xy - w b_z) / z  (x)  q^T: the image gradient along it, times the ray
-        s = (gx * (self.b[0] - x * self.b[2]) + gy * (self.b[1] - y * self.b[2])) / z
-        J = s[:, None] * self.q
+        # d(pixel)/dm = (b_xy - w b_z) / z  (x)  q^T: the image gradient along it, times the ray (and the gain there)
+        s = (gx * (self.b[0] - x * self.b[2]) + gy * (self.b[1] - y * self.b[2])) / z * (1.0 + falloff @ p[3:])
+        J = np.concatenate([s[:, None] * self.q, read[:, None] * falloff - self.ref[:, None] * self.ref_falloff], 1)
         Jw = J * self._weights(r, ok, tukey)[:, None]
         return Jw.T @ J, Jw.T @ r, r, ok
 
 
-def _gauss_newton(match: _Matcher, m: np.ndarray, iterations: int, tukey: float | None) -> np.ndarray | None:
-    """Robust Gauss-Newton over the plane's m (3,) from ``m``; None where the match leaves frame i+1 or degenerates."""
+def _gauss_newton(match: _Matcher, p: np.ndarray, iterations: int, tukey: float | None) -> np.ndarray | None:
+    """Robust Gauss-Newton over the plane's m and the falloff's gains, p (5,), from ``p``; None where the match leaves
+    frame i+1 or degenerates."""
     for _ in range(iterations):
-        A, g, _, ok = match.normal_equations(m, tukey)
+        A, g, _, ok = match.normal_equations(p, tukey)
         if ok.sum() < 0.5 * len(ok):
             return None
         try:
-            dm = -np.linalg.solve(A + 1e-9 * np.trace(A) * np.eye(3), g)
+            dp = -np.linalg.solve(A + np.diag(1e-9 * np.diag(A) + 1e-12), g)  # damped by each column's own size
         except np.linalg.LinAlgError:
             return None
-        m = m + dm
-        if np.linalg.norm(dm) < 1e-6 * np.linalg.norm(m):
+        p = p + dp
+        if np.linalg.norm(dp[:3]) < 1e-6 * np.linalg.norm(p[:3]):
             break
-    return m
+    return p
 
 
 def fit_road_plane(I0: np.ndarray, I1: np.ndarray, K: np.ndarray, R: np.ndarray, t: np.ndarray,
@@ -229,20 +246,21 @@ def _fit(I0: np.ndarray, I1: np.ndarray, K: np.ndarray, R: np.ndarray, t: np.nda
         return None
     match = _Matcher(I0, I1, K, R, t, pixels, conf.huber)
     lo, hi = conf.search_range
-    candidates = [np.array([0.0, 1.0 / d, 0.0]) for d in np.geomspace(lo, hi, conf.search_steps)]
-    m = _gauss_newton(match, min(candidates, key=match.cost), conf.iterations, None)
-    if m is not None:  # Huber's fit converged: Tukey's, whose weights reach 0, then drops what does not match
-        r, ok, _ = match.residuals(m)
+    candidates = [np.array([0.0, 1.0 / d, 0.0, 0.0, 0.0]) for d in np.geomspace(lo, hi, conf.search_steps)]
+    p = _gauss_newton(match, min(candidates, key=match.cost), conf.iterations, None)
+    if p is not None:  # Huber's fit converged: Tukey's, whose weights reach 0, then drops what does not match
+        r, ok, _ = match.residuals(p)
         mad = 1.4826 * float(np.median(np.abs(r[ok]))) if ok.any() else 0.0
-        m = _gauss_newton(match, m, conf.iterations, 4.685 * max(mad, 0.25 * conf.huber))
-    if m is None:
+        p = _gauss_newton(match, p, conf.iterations, 4.685 * max(mad, 0.25 * conf.huber))
+    if p is None:
         return None
+    m = p[:3]
     norm = float(np.linalg.norm(m))
     if not np.isfinite(norm) or norm <= 0:
         return None
     normal, distance = m / norm, 1.0 / norm
-    cost, cost_inf = match.cost(m), match.cost(np.zeros(3))
-    r, ok, _ = match.residuals(m)
+    cost, cost_inf = match.cost(p), match.cost(np.r_[0.0, 0.0, 0.0, p[3:]])  # the plane at infinity under the same falloff
+    r, ok, _ = match.residuals(p)
     share = float((np.abs(r[ok]) <= conf.huber).mean()) if ok.any() else 0.0
     ratio = cost / cost_inf if cost_inf > 0 else np.inf
     if normal[1] < np.cos(np.radians(conf.max_tilt_deg)) or share < conf.min_share or not ratio <= conf.max_cost_ratio:
