@@ -156,7 +156,7 @@ def test_only_depth_measures_the_depth_net_alone_and_keeps_the_full_report(tools
         bench.parse_args(common + ["--metric", "t_err_pct"])
 
 
-def test_a_ground_baseline_is_reused_only_at_the_drives_own_camera_height(tools_module, tmp_path, monkeypatch):
+def test_a_ground_baseline_is_reused_only_at_the_drives_own_camera_height_and_code(tools_module, tmp_path, monkeypatch):
     from types import SimpleNamespace
 
     import advo.pipeline.data.kitti as kitti
@@ -185,3 +185,9 @@ def test_a_ground_baseline_is_reused_only_at_the_drives_own_camera_height(tools_
     assert ran == [1.5, 1.6]
     shipped.classical_drive(tmp_path / "world", "40", tmp_path / "out")  # the GT scale is another config
     assert len(ran) == 3
+    for _ in range(2):
+        shipped.classical_drive(tmp_path / "world", "40", tmp_path / "out", scale="ground")
+    assert len(ran) == 4  # back to the ground's config once, then reused
+    monkeypatch.setattr(shipped, "classical_code", lambda: "another tracker")  # the classical code changed
+    shipped.classical_drive(tmp_path / "world", "40", tmp_path / "out", scale="ground")
+    assert len(ran) == 5 and (tmp_path / "out" / "40_code.txt").read_text() == "another tracker"

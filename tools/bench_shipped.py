@@ -151,8 +151,8 @@ def classical_drive(world: Path, seq: str, out: Path, cache: str | None = None, 
     """`advo baseline` on drive ``seq`` of ``world`` into ``out``: ``--scale gt``, ``--scale disparity`` from the
     disparity cache ``cache`` (the default ``scale`` where one is given), or ``scale="ground"`` (the road plane, with
     the drive's own camera height). A finished one is reused only if the config it saved is the one that would run
-    now (a changed default reruns it; for ``ground`` with the camera height resolved as the stage resolves it) and
-    not ``rerun`` (the cache it read was rewritten)."""
+    now (a changed default reruns it; for ``ground`` with the camera height resolved as the stage resolves it), the
+    classical code that made it is today's (`classical_code`) and not ``rerun`` (the cache it read was rewritten)."""
     from advo.depth.engine.config import load_yaml, to_dict
     from advo.pipeline.classical.config import ClassicalVOConfig
     from advo.pipeline.data.kitti import open_sequence
@@ -161,10 +161,26 @@ def classical_drive(world: Path, seq: str, out: Path, cache: str | None = None, 
     scale = scale or ("gt" if cache is None else "disparity")
     conf = ClassicalVOConfig(data=str(world), seq=seq, out=str(out), scale=scale, cache=cache).check()
     wanted = with_camera_height(conf, open_sequence(world, seq).path) if scale == "ground" else conf
-    path, saved = out / f"{seq}.txt", out / f"{seq}_baseline.yaml"
-    if rerun or not (path.is_file() and saved.is_file() and load_yaml(saved) == to_dict(wanted)):
+    path, saved, code = out / f"{seq}.txt", out / f"{seq}_baseline.yaml", out / f"{seq}_code.txt"
+    if rerun or not (path.is_file() and saved.is_file() and load_yaml(saved) == to_dict(wanted)
+                     and code.is_file() and code.read_text() == classical_code()):
         classical_main(conf)
+        code.write_text(classical_code())
     return path
+
+
+@functools.lru_cache(maxsize=1)
+def classical_code() -> str:
+    """sha256 of the classical tracker's and the road's source (`advo.pipeline.classical`): a baseline kept across labels
+    is reused only while the code that made it is the code that would run (its config alone does not change with it)."""
+    import hashlib
+
+    import advo.pipeline.classical as classical
+
+    digest = hashlib.sha256()
+    for source in sorted(Path(classical.__file__).parent.glob("*.py")):
+        digest.update(source.name.encode() + source.read_bytes())
+    return digest.hexdigest()
 
 
 def depth_error(world: Path, seqs: list[str], ckpt: str, out_root: Path, post_process: bool,
