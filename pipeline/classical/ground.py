@@ -132,6 +132,7 @@ class _Matcher:
         H, W = I1.shape
         self._centre = (float(K[0, 2]), float(K[1, 2]), 0.5 * W, 0.5 * H)
         self.ref_falloff = self._falloff(pixels[:, 0], pixels[:, 1])  # (M, 2)
+        self._ref_times_falloff = self.ref[:, None] * self.ref_falloff  # the gains' Jacobian's frame-i part
         self.huber = huber
 
     def _maps(self, x: np.ndarray, y: np.ndarray):
@@ -149,7 +150,10 @@ class _Matcher:
     def _falloff(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
         """Pixels (M,), (M,) -> (M, 2): their squared offsets from the principal point over half the width, height."""
         cx, cy, half_w, half_h = self._centre
-        return np.stack([((x - cx) / half_w) ** 2, ((y - cy) / half_h) ** 2], -1)
+        out = np.empty((len(x), 2))
+        np.square((x - cx) * (1.0 / half_w), out=out[:, 0])
+        np.square((y - cy) * (1.0 / half_h), out=out[:, 1])
+        return out
 
     def _warp(self, p: np.ndarray):
         """Parameters p (5,) (the plane's m first) -> (the warped points' x, y (M,) and depth factor z (M,), 1 where not
@@ -168,9 +172,14 @@ class _Matcher:
         H, W = self.I1.shape
         ok &= (x >= 0) & (x <= W - 1) & (y >= 0) & (y <= H - 1)
         maps = self._maps(np.where(ok, x, 0.0), np.where(ok, y, 0.0))
-        read, falloff = self._sample(self.I1, maps), self._falloff(x, y)
-        r = read * (1.0 + falloff @ p[3:]) - self.ref * (1.0 + self.ref_falloff @ p[3:])
-        return np.where(ok, r, 0.0), ok, (x, y, z, maps, read, falloff)
+        read, gains, falloff, gain = self._sample(self.I1, maps), p[3:], None, 1.0
+        if gains.any():
+            falloff = self._falloff(x, y)
+            gain = 1.0 + falloff @ gains
+            r = read * gain - self.ref * (1.0 + self.ref_falloff @ gains)
+        else:  # the coarse search's level planes: no falloff yet, none to compute
+            r = read - self.ref
+        return np.where(ok, r, 0.0), ok, (x, y, z, maps, read, falloff, gain)
 
     def _weights(self, r: np.ndarray, ok: np.ndarray, tukey: float | None) -> np.ndarray:
         """Huber's weights, or Tukey's biweight of width ``tukey`` (grey levels: 0 beyond it)."""
@@ -190,12 +199,15 @@ class _Matcher:
     def normal_equations(self, p: np.ndarray, tukey: float | None = None):
         """-> (J^T W J (5, 5), J^T W r (5,), residuals (M,), valid (M,)) of the robustly weighted Gauss-Newton step
         (Huber's weights, or Tukey's of width ``tukey``)."""
-        r, ok, (x, y, z, maps, read, falloff) = self.residuals(p)
+        r, ok, (x, y, z, maps, read, falloff, gain) = self.residuals(p)
+        falloff = self._falloff(x, y) if falloff is None else falloff
         gx, gy = self._sample(self.gx, maps), self._sample(self.gy, maps)
         z = np.where(ok, z, 1.0)
         # d(pixel)/dm = (b_xy - w b_z) / z  (x)  q^T: the image gradient along it, times the ray (and the gain there)
-        s = (gx * (self.b[0] - x * self.b[2]) + gy * (self.b[1] - y * self.b[2])) / z * (1.0 + falloff @ p[3:])
-        J = np.concatenate([s[:, None] * self.q, read[:, None] * falloff - self.ref[:, None] * self.ref_falloff], 1)
+        s = (gx * (self.b[0] - x * self.b[2]) + gy * (self.b[1] - y * self.b[2])) * (gain / z)
+        J = np.empty((len(r), 5))
+        np.multiply(s[:, None], self.q, out=J[:, :3])
+        np.subtract(read[:, None] * falloff, self._ref_times_falloff, out=J[:, 3:])
         Jw = J * self._weights(r, ok, tukey)[:, None]
         return Jw.T @ J, Jw.T @ r, r, ok
 
