@@ -36,17 +36,17 @@ def road_ratios(depth: np.ndarray, fx: float, cx: float, cy: float) -> dict[str,
     below = y - cy
     flat = np.where(below > 0.5, fx * CAMERA_HEIGHT / np.maximum(below, 0.5), np.inf)
     road = (below > 0.5) & (np.abs(x - cx) <= HALF_WIDTH / CAMERA_HEIGHT * below)
-    return {f"{lo:g}-{hi:g} m": depth[road & (flat >= lo) & (flat < hi)] / flat[road & (flat >= lo) & (flat < hi)]
-            for lo, hi in BANDS}
+    bands = {f"{lo:g}-{hi:g} m": road & (flat >= lo) & (flat < hi) for lo, hi in BANDS}
+    return {band: depth[mask] / flat[mask] for band, mask in bands.items()}
 
 
 def measure(ckpt: str) -> dict[str, float]:
     """{band: median predicted / flat-road depth} of one depth checkpoint over the six real frames."""
-    import torch
     import torch.nn.functional as F
 
     from advo.depth.inference import DisparityPredictor
     from advo.depth.rig import disparity_to_depth
+    from advo.pipeline.cache.frames import prepare_image
     from advo.pipeline.data.kitti import open_sequence
 
     seq = open_sequence(REAL, "00")
@@ -54,11 +54,10 @@ def measure(ckpt: str) -> dict[str, float]:
     predictor = DisparityPredictor.from_checkpoint(ckpt, "cpu", precision="fp32")
     ratios: dict[str, list] = {}
     for i in range(len(seq)):
-        grey = seq.image(i, cam=0)
-        image = torch.from_numpy(np.ascontiguousarray(grey)).float().div(255)
-        image = (image[None, None].expand(1, 3, -1, -1) if image.ndim == 2 else image.permute(2, 0, 1)[None])
-        disp = F.interpolate(predictor.predict(image), size=image.shape[-2:], mode="bilinear", align_corners=False)
-        depth = disparity_to_depth(disp[0, 0].numpy(), fx / image.shape[-1], predictor.meta["baseline_m"])
+        frame = seq.image(i, cam=0)  # (H, W, 3): the grey camera's frame in three equal channels, as advo run reads it
+        disp = predictor.predict(prepare_image(frame, predictor.input_size)[None])
+        disp = F.interpolate(disp, size=frame.shape[:2], mode="bilinear", align_corners=False)
+        depth = disparity_to_depth(disp[0, 0].numpy(), fx / frame.shape[1], predictor.meta["baseline_m"])
         for band, r in road_ratios(depth, fx, cx, cy).items():
             ratios.setdefault(band, []).append(r)
     return {band: round(float(np.median(np.concatenate(r))), 3) for band, r in ratios.items()}
