@@ -101,6 +101,24 @@ def test_a_lens_falloff_fixed_in_the_image_does_not_shorten_the_step():
         assert plane is not None and HEIGHT / plane.distance == pytest.approx(length, rel=0.01)
 
 
+def test_a_turn_read_with_the_trackers_errors_gives_the_true_step():
+    """A sharp turn (3 degrees a frame) handed to the fit with a tracker's errors there: its rotation 0.1 / 0.2 / 0.1
+    degrees off in pitch / yaw / roll, its direction of travel 4-5 degrees off. A plane fitted under that motion bends
+    to it (18 % short, or no plane at all); the road read with the motion free gives the step's length and direction."""
+    from advo.pipeline.classical.ground import road_distance
+
+    T0, T1 = pose([0.0, 0.0, 0.0]), pose([0.05, 0.0, 1.0], yaw_deg=3.0)
+    R, t, length = motion(T0, T1)
+    I0, I1 = render(T0), render(T1)
+    centre = -R.T @ t  # camera 1's centre in frame 0
+    for rotation_error, direction_error in (([0.1, 0.2, 0.1], 4.0), ([0.1, -0.2, -0.1], -5.0)):
+        R_trk = euler_to_matrix(np.radians(rotation_error)) @ R
+        t_trk = euler_to_matrix(np.radians([0.0, direction_error, 0.0])) @ t
+        distance, _, direction = road_distance(I0, I1, K, R_trk, t_trk, CONF)
+        assert HEIGHT / distance == pytest.approx(length, rel=0.015)
+        assert np.degrees(np.arccos(np.clip(direction @ centre, -1, 1))) < 0.3
+
+
 def test_a_wall_across_the_road_is_no_plane():
     T0, T1 = pose([0.0, 0.0, 0.0]), pose([0.0, 0.0, 1.0])
     assert step_length(T0, T1, wall_z=4.0)[0] is None  # the whole road region sees the wall
@@ -110,7 +128,8 @@ def test_a_wall_across_the_road_is_no_plane():
 def test_a_parked_car_in_the_lane_is_rejected_by_the_robust_fit():
     T0, T1 = pose([0.0, 0.0, 0.0]), pose([0.0, 0.0, 1.0])
     plane, length = step_length(T0, T1, car=(11.0, 0.3, 2.5))  # its back covers part of the lane ahead
-    assert plane is not None and HEIGHT / plane.distance == pytest.approx(length, rel=0.01)
+    # with the motion free as well as the plane, the car's back still pulls the fit by about 2 %
+    assert plane is not None and HEIGHT / plane.distance == pytest.approx(length, rel=0.025)
     assert plane.share < 0.95  # the car's pixels do not match
 
 
@@ -124,10 +143,15 @@ def test_road_distance_is_the_two_one_way_fits_combined():
     R, t, length = motion(T0, T1)
     ways = [fit_road_plane(I0, I1, K, R, t, CONF), fit_road_plane(I1, I0, K, R.T, -R.T @ t, CONF)]
     assert all(w is not None for w in ways)
-    distance, confidence = road_distance(I0, I1, K, R, t, CONF)
+    distance, confidence, centre = road_distance(I0, I1, K, R, t, CONF)
     assert distance == 2 / sum(1.0 / w.distance for w in ways)  # the same arithmetic to the bit
     assert confidence == min(w.confidence for w in ways)
     assert HEIGHT / distance == pytest.approx(length, rel=0.01)
+    # the direction: camera 1's centre in frame 0, forward -R^T t of that way's own fit, backward its t
+    both = -ways[0].rotation.T @ ways[0].direction + ways[1].direction
+    np.testing.assert_allclose(centre, both / np.linalg.norm(both), atol=1e-12)
+    true = -R.T @ t
+    assert np.degrees(np.arccos(centre @ true)) < 0.5
 
 
 def test_ground_heights_read_each_pair_and_skip_failed_ones():
@@ -138,9 +162,11 @@ def test_ground_heights_read_each_pair_and_skip_failed_ones():
         R, t, _ = motion(T0, T1)
         steps.append(Step(R.T, -R.T @ t, "ok"))  # `two_view.Step` holds the inverse motion
     steps.append(Step(np.eye(3), np.zeros(3), "failed"))
-    h, c = ground_heights(images + [images[-1]], steps, K, CONF)
+    h, c, d = ground_heights(images + [images[-1]], steps, K, CONF)
     np.testing.assert_allclose(HEIGHT / h[:2], [0.8, 1.0], rtol=0.01)
     assert np.isnan(h[2]) and c[2] == 0 and (c[:2] > 0.5).all()
+    np.testing.assert_allclose(d[:2], [[0.0, 0.0, 1.0]] * 2, atol=0.005)  # straight ahead, as the step's t
+    assert np.isnan(d[2]).all()
 
 
 def test_step_lengths_are_running_medians_of_the_pairs_that_saw_the_road():
@@ -178,9 +204,10 @@ def test_ground_lengths_of_the_pairs_asked_for():
     frames, steps = _drive((0.0, 0.8, 1.8, 2.4))
     steps[2] = None  # untracked
     conf = GroundConfig(camera_height=HEIGHT, window=1)
-    lengths, confidence = ground_lengths(frames, steps, np.array([True, False, True]), K, np.eye(4), conf)
+    lengths, confidence, directions = ground_lengths(frames, steps, np.array([True, False, True]), K, np.eye(4), conf)
     assert lengths[0] == pytest.approx(0.8, rel=0.01) and confidence[0] > 0.5
     assert np.isnan(lengths[1:]).all() and (confidence[1:] == 0).all()
+    np.testing.assert_allclose(directions[0], [0.0, 0.0, 1.0], atol=0.005) and np.isnan(directions[1:]).all()
     T = np.eye(4)
     T[0, 3] = -0.06  # camera 2 beside camera 0: a straight step is as long for both
     assert ground_lengths(frames, steps, np.array([True, False, False]), K, T, conf)[0][0] == pytest.approx(lengths[0])
@@ -217,7 +244,7 @@ def test_the_runs_road_and_its_report(monkeypatch):
     assert RotationFallbackConfig().scale_source == "road"  # the default (docs/experiments.md)
     ground = GroundConfig(camera_height=HEIGHT, camera_height_source="test", window=1)
     conf = RotationFallbackConfig(ground=ground)
-    lengths, confidence = fallback.read_road(frames, steps, K, np.eye(4), conf)  # every third read pair: pair 0
+    lengths, confidence, _ = fallback.read_road(frames, steps, K, np.eye(4), conf)  # every third read pair: pair 0
     assert lengths[0] == pytest.approx(0.8, rel=0.01) and np.isnan(lengths[1]) and confidence[1] == 0
     monkeypatch.setattr(fallback, "ROAD_EVERY", 1)
     road = fallback.read_road(frames, steps, K, np.eye(4), conf)
@@ -243,7 +270,7 @@ def test_the_matcher_reads_more_points_than_remap_takes_in_one_row():
     v, u = np.mgrid[0:64, 0:96].astype(np.float32)
     ramp = 2.0 * u + 3.0 * v
     pts = np.random.default_rng(0).uniform([0, 0], [95, 63], (40000, 2))
-    match = _Matcher(ramp, ramp, K, np.eye(3), np.array([0.0, 0.0, -1.0]), pts, 4.0)
+    match = _Matcher(ramp, ramp, K, np.eye(3), pts, 4.0)
     np.testing.assert_allclose(match.ref, 2.0 * pts[:, 0] + 3.0 * pts[:, 1], atol=1e-2)
 
 
@@ -278,7 +305,7 @@ def test_real_kitti_frames_road_step_is_the_stereo_step():
 
     step = estimate_steps([seq.image(0, 0), seq.image(1, 0)], K0, ClassicalVOConfig(), progress=False)[0]
     R = step.R.T  # `two_view.Step` holds the inverse motion
-    distance, _ = road_distance(L, I1, K0, R, -R @ step.t, GroundConfig())
+    distance, _, _ = road_distance(L, I1, K0, R, -R @ step.t, GroundConfig())
     assert 0.6 < stereo_step < 0.75
     assert 1.65 / distance == pytest.approx(stereo_step, rel=0.03)
 
@@ -315,7 +342,7 @@ def test_the_road_source_carries_the_trajectory_onto_the_road():
 
     frames, steps = _drive((0.0, 0.8, 1.8, 2.4))
     ground = GroundConfig(camera_height=HEIGHT, camera_height_source="test", window=1)
-    road, confidence = fallback.ground_lengths(frames, steps, np.ones(3, bool), K, np.eye(4), ground)
+    road, confidence, _ = fallback.ground_lengths(frames, steps, np.ones(3, bool), K, np.eye(4), ground)
     assert (confidence > 0).all()
     own = 0.8 * road
     np.testing.assert_allclose(own * road_calibration(own, road, 301, 3), road, rtol=1e-12)
@@ -328,10 +355,10 @@ def test_pairs_between_the_roads_readings_take_their_running_median():
 
     frames, steps = _drive((0.0, 0.8, 1.8, 2.4, 3.2))
     asked = np.array([True, False, False, True])
-    lengths, confidence = ground_lengths(frames, steps, asked, K, np.eye(4), GroundConfig(camera_height=HEIGHT, window=3))
+    lengths, confidence, _ = ground_lengths(frames, steps, asked, K, np.eye(4), GroundConfig(camera_height=HEIGHT, window=3))
     assert (confidence[[0, 3]] > 0).all() and (confidence[[1, 2]] == 0).all()
-    np.testing.assert_allclose(lengths, [0.8, 0.8, 0.8, 0.8], rtol=0.01)
-    assert lengths[1] == lengths[0] and lengths[2] == lengths[3]
+    np.testing.assert_allclose(lengths, [0.8, 0.8, 0.8, 0.8], rtol=0.03)  # one pair's reading: within 3 %
+    assert lengths[1] == pytest.approx(lengths[0], rel=1e-12) and lengths[2] == pytest.approx(lengths[3], rel=1e-12)
     alone = ground_lengths(frames, steps, asked, K, np.eye(4), GroundConfig(camera_height=HEIGHT, window=1))[0]
     assert np.isnan(alone[[1, 2]]).all() and alone[0] == pytest.approx(0.8, rel=0.01)
     steps[1] = Step(steps[1].R, steps[1].t, "failed")  # a pair the tracker failed on has no step to give a length
@@ -362,3 +389,20 @@ def test_steps_take_the_roads_lengths_where_it_gives_one_hand_worked():
     ratio = seen[::2] / motions[::2, 2, 3]
     np.testing.assert_allclose(calibration, np.median(ratio))  # a window wider than the drive: one factor
     np.testing.assert_allclose(lengths[1::2], motions[1::2, 2, 3] * np.median(ratio), rtol=1e-12)
+
+
+def test_steps_take_the_roads_directions_where_it_read_one_hand_worked():
+    """`fallback.onto_road_directions`: a step the road read is turned onto the road's direction, its length kept;
+    a step it did not read (NaN) and a standing one are kept; the rotations are never touched."""
+    from advo.pipeline.classical import fallback
+
+    motions = np.tile(np.eye(4), (3, 1, 1))
+    motions[:, :3, 3] = [[0.0, 0.0, 2.0], [0.3, 0.0, 0.4], [0.0, 0.0, 0.0]]
+    motions[1, :3, :3] = euler_to_matrix(np.radians([0.0, 3.0, 0.0]))
+    directions = np.array([[0.6, 0.0, 0.8], [np.nan] * 3, [0.0, 0.0, 1.0]])
+    before = motions.copy()
+    turned = fallback.onto_road_directions(motions, directions)
+    assert turned.tolist() == [True, False, False]
+    np.testing.assert_allclose(motions[0, :3, 3], [1.2, 0.0, 1.6], atol=1e-12)  # length 2 along (0.6, 0, 0.8)
+    np.testing.assert_array_equal(motions[1:], before[1:])
+    np.testing.assert_array_equal(motions[:, :3, :3], before[:, :3, :3])

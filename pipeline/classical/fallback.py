@@ -12,7 +12,8 @@ lies more than ``max_direction_deg`` from the tracker's: out of its training dom
 large angles (even backwards), which the epipolar geometry and its cheirality do not. With
 ``scale_source`` "road" the steps then take the road plane's lengths (the camera's height over the near road, as
 ``advo baseline --scale ground``), which no depth net's error reaches: a net that reads a scene it never saw gets
-its step lengths wrong stretch by stretch. Where the road is not seen a running median of the two lengths' ratio
+its step lengths wrong stretch by stretch; and on the pairs the road was read on, its direction of travel (the
+road's fit frees the motion, `ground`: in sharp turns the tracker's direction errs by degrees). Where the road is not seen a running median of the two lengths' ratio
 carries the steps onto the road's scale. The summary reports the median
 ratio of the road's lengths to the depth's either way. A pair the tracker failed on, or
 where it stood still, keeps AD-VO's motion. The results behind these choices: docs/experiments.md.
@@ -30,9 +31,9 @@ from typing import Iterable, Iterator
 import numpy as np
 
 from advo.depth.errors import InputError
-from advo.pipeline.classical.fallback_combine import combine_motions, onto_road, road_calibration
+from advo.pipeline.classical.fallback_combine import combine_motions, onto_road, redirect_steps, road_calibration
 from advo.pipeline.classical.fallback_config import RotationFallbackConfig
-from advo.pipeline.classical.fallback_tracking import (classical_motions, facing_depth,
+from advo.pipeline.classical.fallback_tracking import (RoadReadings, classical_motions, facing_depth,
                                                        ground_lengths, metric_lengths, scale_ratio, spans_to_track,
                                                        track_pairs)
 from advo.pipeline.classical.scale import MetricDepths
@@ -72,15 +73,23 @@ def road_pairs(wanted: Iterable[bool], conf: RotationFallbackConfig) -> Iterator
 
 
 def read_road(frames, steps: Iterable[Step | None], K: np.ndarray, T_cam_cam0: np.ndarray,
-              conf: RotationFallbackConfig) -> tuple[np.ndarray, np.ndarray]:
-    """The road's metric step lengths and confidences (N-1,) on `road_pairs` of the pairs whose step is "ok" (NaN and
-    0 elsewhere; `fallback_tracking.ground_lengths`). ``steps``: the N-1 steps, or an iterator giving them as the
+              conf: RotationFallbackConfig) -> RoadReadings:
+    """The road's metric step lengths, confidences and directions on `road_pairs` of the pairs whose step is "ok"
+    (`fallback_tracking.ground_lengths`). ``steps``: the N-1 steps, or an iterator giving them as the
     tracker makes them (the run's worker: each pair read beside the tracking); the same result either way."""
     if conf.ground.camera_height is None and conf.scale_source != "depth":
         raise InputError(f"fallback.scale_source {conf.scale_source!r} needs the camera's height (fallback.ground.camera_height)")
     steps, judged = itertools.tee(steps)
     wanted = blended_pairs((None if s is None else s.status for s in judged), conf)
     return ground_lengths(frames, steps, road_pairs(wanted, conf), K, T_cam_cam0, conf.ground)
+
+
+def onto_road_directions(motions: np.ndarray, directions: np.ndarray) -> np.ndarray:
+    """The combined motions (N-1, 4, 4), their steps turned onto the road's ``directions`` (N-1, 3) (NaN rows: none),
+    in place, their lengths kept -> the (N-1,) mask of those turned. In a sharp turn the tracker, reading features
+    10-80 m out, errs in its direction of travel by degrees; the road, read with the motion free, by about one."""
+    motions[:, :3, 3], turned = redirect_steps(motions[:, :3, 3], directions, 0.0)
+    return turned
 
 
 def road_scale(motions: np.ndarray, road: np.ndarray,
@@ -95,10 +104,10 @@ def road_scale(motions: np.ndarray, road: np.ndarray,
     return factors, taken, calibration
 
 
-def _road_report(depth: np.ndarray, road: tuple[np.ndarray, np.ndarray], conf: RotationFallbackConfig) -> dict:
+def _road_report(depth: np.ndarray, road: RoadReadings, conf: RotationFallbackConfig) -> dict:
     """What the summary reports of the road: the camera height, its source, the pairs that saw the road and the
     median ratio of the road's lengths over the depth's; nothing with ``depth`` and no camera height (no road read)."""
-    lengths, confidence = road
+    lengths, confidence = road.lengths, road.confidence
     g = conf.ground
     if conf.scale_source == "depth" and g.camera_height is None:
         return {}
@@ -109,7 +118,7 @@ def _road_report(depth: np.ndarray, road: tuple[np.ndarray, np.ndarray], conf: R
 def classical_fallback(poses: np.ndarray, frames, disparity, *, K: np.ndarray, T_cam_cam0: np.ndarray,
                        image_size: tuple[int, int], fx_over_width: float, baseline: float, conf: RotationFallbackConfig,
                        whole_drive: list[Step] | None = None,
-                       road: tuple[np.ndarray, np.ndarray] | None = None) -> tuple[np.ndarray, dict, np.ndarray]:
+                       road: RoadReadings | None = None) -> tuple[np.ndarray, dict, np.ndarray]:
     """AD-VO's poses (N, 4, 4) T_w_cam0 with the classical fallback, its counts (`combine_motions`) with the road's
     report (`_road_report`), and the factor (N,) each frame's depth takes to match the trajectory's scale (the road
     calibration's at the frame's pair onward, the last frame its last pair's; ones without the road's scale).
@@ -136,8 +145,9 @@ def classical_fallback(poses: np.ndarray, frames, disparity, *, K: np.ndarray, T
         if road is None or whole_drive is None:  # read here unless the worker read it on these very steps
             road = read_road(frames, steps, K, T_cam_cam0, conf)
         counts.update(_road_report(lengths, road, conf))
-        if conf.scale_source == "road":  # the combined steps' lengths carried onto the road's
-            factors, taken, calibration = road_scale(motions, road[0])
+        if conf.scale_source == "road":  # the combined steps carried onto the road's directions and lengths
+            counts["road_directed_pairs"] = int(onto_road_directions(motions, road.directions).sum())
+            factors, taken, calibration = road_scale(motions, road.lengths)
             motions[:, :3, 3] *= factors[:, None]
             depth_scale[:-1], depth_scale[-1] = calibration, calibration[-1]
             counts["road_calibration_median"] = float(np.median(calibration))
@@ -152,11 +162,12 @@ def classical_fallback(poses: np.ndarray, frames, disparity, *, K: np.ndarray, T
              conf.blend, counts["redirected_pairs"], conf.max_direction_deg, counts["length_blended_pairs"], conf.length_blend)
     if "road_length_pairs" in counts:
         log.info("road scale: %d of %d step lengths from the road plane (the camera %.2f m above it: %s); the rest "
-                 "at the road's running scale (median factor %.3f)", counts["road_length_pairs"], n - 1,
-                 conf.ground.camera_height, conf.ground.camera_height_source, counts["road_calibration_median"])
+                 "at the road's running scale (median factor %.3f); %d steps took the road's direction",
+                 counts["road_length_pairs"], n - 1, conf.ground.camera_height, conf.ground.camera_height_source,
+                 counts["road_calibration_median"], counts["road_directed_pairs"])
     changed = (counts["rotation_fallback_pairs"] + counts["rotation_blended_pairs"] + counts["redirected_pairs"]
                + counts["length_blended_pairs"]
-               + counts.get("road_calibrated_pairs", 0))
+               + counts.get("road_calibrated_pairs", 0) + counts.get("road_directed_pairs", 0))
     if not changed:
         return poses.copy(), counts, depth_scale  # nothing changed: AD-VO's trajectory, not re-chained
     return integrate(motions[:, :3, :3], motions[:, :3, 3], poses[0, :3, :3], poses[0, :3, 3]), counts, depth_scale

@@ -6,8 +6,8 @@ does). A pair the tracker read (status "ok") takes the classical rotation whole 
 AD-VO's direction of travel, its length moved ``length_blend`` of the way toward the metric one where there is one
 (`blend_lengths`), and its direction is the tracker's where AD-VO's lies more than ``max_direction_deg`` from it
 (`redirect_steps`). Every other pair keeps AD-VO's motion. With the road's scale the combined steps then take the
-road's lengths where it gives one (`onto_road`), and elsewhere the scale of a running median of the two
-(`road_calibration`).
+road's directions where it read the pair (`redirect_steps` onto them) and its lengths where it gives one
+(`onto_road`), and elsewhere the scale of a running median of the two (`road_calibration`).
 """
 from __future__ import annotations
 

@@ -10,6 +10,8 @@ disparity`` scales its steps), `ground_lengths` from the road plane and the came
 """
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 from tqdm import tqdm
 
@@ -121,15 +123,23 @@ def metric_lengths(steps: list[Step | None], pairs: np.ndarray, depths, image_si
     return out
 
 
+class RoadReadings(NamedTuple):
+    """What the road gives a run's pairs: camera 0's metric step ``lengths`` (N-1,), the plane's ``confidence``
+    (N-1,) (0: not read or not seen) and camera 0's ``directions`` of travel (N-1, 3) unit (NaN: not read or not seen)."""
+
+    lengths: np.ndarray
+    confidence: np.ndarray
+    directions: np.ndarray
+
+
 def ground_lengths(frames, steps: list[Step | None], pairs: np.ndarray, K: np.ndarray, T_cam_cam0: np.ndarray,
-                   conf: GroundConfig) -> tuple[np.ndarray, np.ndarray]:
-    """(camera 0's metric step lengths (N-1,), the road plane's confidences (N-1,)): the road plane read on the pairs
-    where ``pairs`` (N-1,) bool holds and their step is "ok" (`scale.ground_heights`, with ``conf.camera_height``);
-    the lengths of every pair whose step is "ok" and which lies within ``conf.window`` // 2 of a pair that saw the
-    road: the running median of those pairs' (`scale.ground_step_lengths`); NaN elsewhere, and confidence 0 where
-    the road was not read or not seen. frames: the N lazy frames the steps were tracked on, K (3, 3) at their size.
-    ``steps`` and ``pairs`` may be iterables read together, once (a worker's steps as they come: each pair read as
-    soon as its step is made)."""
+                   conf: GroundConfig) -> RoadReadings:
+    """The road plane read on the pairs where ``pairs`` (N-1,) bool holds and their step is "ok"
+    (`scale.ground_heights`, with ``conf.camera_height``): their confidences and directions of travel, and the
+    lengths of every pair whose step is "ok" and which lies within ``conf.window`` // 2 of a pair that saw the road
+    (the running median of those pairs', `scale.ground_step_lengths`; NaN elsewhere). frames: the N lazy frames the
+    steps were tracked on, K (3, 3) at their size. ``steps`` and ``pairs`` may be iterables read together, once (a
+    worker's steps as they come: each pair read as soon as its step is made)."""
     seen: list[Step | None] = []
 
     def todo():
@@ -137,15 +147,19 @@ def ground_lengths(frames, steps: list[Step | None], pairs: np.ndarray, K: np.nd
             seen.append(s)
             yield s if s is not None and use and s.status == "ok" else Step(np.eye(3), np.zeros(3), "untracked")
 
-    heights, confidence = ground_heights(frames, todo(), K, conf)
+    heights, confidence, road_t = ground_heights(frames, todo(), K, conf)
     steps = seen
-    out = np.full(len(steps), np.nan)
+    out, directions = np.full(len(steps), np.nan), np.full((len(steps), 3), np.nan)
     along = ground_step_lengths(heights, conf.camera_height, conf.window, hold=False)  # none beyond the window
     if along is not None:
         for k, s in enumerate(steps):
             if s is not None and s.status == "ok" and np.isfinite(along[k]):
-                out[k] = np.linalg.norm(cam0_motion(s, along[k], T_cam_cam0)[:3, 3])
-    return out, confidence
+                read = np.isfinite(road_t[k]).all()  # the road's own direction where it read this pair
+                t = cam0_motion(Step(s.R, road_t[k], s.status) if read else s, along[k], T_cam_cam0)[:3, 3]
+                out[k] = np.linalg.norm(t)
+                if read:
+                    directions[k] = t / out[k]
+    return RoadReadings(out, confidence, directions)
 
 
 def scale_ratio(depth: np.ndarray, ground: np.ndarray) -> float | None:

@@ -1,7 +1,7 @@
 """The road plane of one frame pair, by the homography that carries the road's pixels from frame i onto frame i+1.
 
 A car's camera rides at a known, constant height H over the road. Given the pair's rotation and unit translation
-(the tracker's two-view step), a plane n . X = d of frame i (n unit, X in camera coordinates, x right, y down)
+(the tracker's two-view step, where the fit starts), a plane n . X = d of frame i (n unit, X in camera coordinates, x right, y down)
 maps pixel x of frame i to K (R + t m^T) K^-1 x in frame i+1, with m = n / d. The m whose homography best carries
 the road region of frame i onto frame i+1 (photometrically, every pixel of it, Huber-robust) gives the road's
 distance d = 1 / |m| in units of the step, so the step is H / d metres long (`scale.ground_step_lengths`). Every
@@ -16,10 +16,15 @@ pixel of the road votes, not just the few corners a tracker keeps on asphalt.
    ``1 - c_x u^2 - c_y v^2``, u, v the pixel's offset from the principal point over half the image's width and height):
    a falloff that stays in the image while the road moves through it otherwise pulls the fit towards less motion
    (a third darker at the corners: an analytic road's step read 19 % short, rendered drives' 4-10 %).
-3. The plane stands only where it is the road: its normal within ``max_tilt_deg`` of the camera's down axis (a small
+3. From there Tukey's weights (zero beyond a few times the residuals' MAD) and the motion freed with the plane:
+   K (R' + tau n^T) K^-1 over R' = exp([w]x) R, tau = t' / d and the normal n, the road's own reading of the pair's
+   rotation, direction of travel and distance (d = 1 / |tau|). A tracker reading features 10-80 m out errs in a
+   sharp turn by a fifth of a degree in rotation and degrees in direction, and a plane held to that motion bends to
+   it: 15-25 % long on rendered drives, an analytic road 18 % short or no plane.
+4. The plane stands only where it is the road: its normal within ``max_tilt_deg`` of the camera's down axis (a small
    pitch, roll or grade passes, a wall across the road does not), at least ``min_share`` of the region's pixels
    that stay in view within ``huber`` of their match, and the road explaining the motion: its cost at most ``max_cost_ratio`` times
-   that of a plane at infinity (the rotation alone; a textureless region or a crest's sky fails it). Otherwise the
+   that of a plane at infinity (the fitted rotation alone; a textureless region or a crest's sky fails it). Otherwise the
    pair reports no plane (None) and its step length falls back.
 
 Pure: arrays in, a `RoadPlane` or None out; deterministic.
@@ -80,11 +85,15 @@ class GroundConfig:
 @dataclass(frozen=True)
 class RoadPlane:
     """A plane n . X = distance in frame i's camera coordinates: ``normal`` (3,) unit, towards the road (near +y);
-    ``distance`` > 0 in units of the step; ``share`` of the region's pixels matched within ``huber``; ``cost_ratio``
+    ``distance`` > 0 in units of the step; ``direction`` (3,) unit: the step's direction of travel as the road reads it
+    (the t of [R | t]); ``rotation`` (3, 3) the pair's
+    rotation as the road reads it (the R of [R | t]); ``share`` of the region's pixels matched within ``huber``; ``cost_ratio``
     of its cost over a plane at infinity's; ``confidence`` in (0, 1]."""
 
     normal: np.ndarray
     distance: float
+    direction: np.ndarray
+    rotation: np.ndarray
     share: float
     cost_ratio: float
     confidence: float
@@ -110,27 +119,30 @@ def _region(K_bytes: bytes, W: int, H: int, min_depression_deg: float, max_later
 
 
 _ROW = 1024
+ROT, U, V, GAINS = slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 11)  # the parts of a matcher's parameters p (11,)
 
 
 class _Matcher:
-    """Frame i's road pixels against frame i+1 under plane homographies: ``cost(m)`` and ``normal_equations(m)``."""
+    """Frame i's road pixels against frame i+1 under plane homographies K (R + u v^T) K^-1: ``cost(p)`` and
+    ``normal_equations(p, basis)``. Parameters p (11,): w (3) a rotation vector, R = exp([w]x) R0 (R0 the pair's
+    rotation); u (3) the translation's part (the unit step, or tau = t / d); v (3) the plane's (m = n / d, or its
+    normal); the falloff's two gains. ``basis`` (11, k): the k directions of p a fit moves."""
 
-    def __init__(self, I0: np.ndarray, I1: np.ndarray, K: np.ndarray, R: np.ndarray, t: np.ndarray,
-                 pixels: np.ndarray, huber: float):
+    def __init__(self, I0: np.ndarray, I1: np.ndarray, K: np.ndarray, R: np.ndarray, pixels: np.ndarray, huber: float):
         import cv2
 
         self.I1 = I1
         self.gx = cv2.Sobel(I1, cv2.CV_32F, 1, 0, ksize=3) / 8
         self.gy = cv2.Sobel(I1, cv2.CV_32F, 0, 1, ksize=3) / 8
-        self.q = np.c_[pixels, np.ones(len(pixels))] @ np.linalg.inv(K).T  # rays of frame i (M, 3)
-        a = self.q @ (K @ R).T  # the rotation's part of the homography (M, 3), kept by column: a warp reads columns
-        self._a = [np.ascontiguousarray(a[:, j]) for j in range(3)]
-        self.b = K @ np.asarray(t, dtype=np.float64).ravel()  # the translation's (3,)
+        self.K = np.asarray(K, dtype=np.float64)
+        self.q = np.c_[pixels, np.ones(len(pixels))] @ np.linalg.inv(self.K).T  # rays of frame i (M, 3)
+        self.R0 = np.asarray(R, dtype=np.float64)
+        self._rotation = (None, None)  # the last rotation vector and its rotated rays (M, 3): R q, by column
         rows = -(-len(pixels) // _ROW)  # cv2.remap's two maps, filled in place at every warp (their tail stays 0)
         self._map = (np.zeros((rows, _ROW), np.float32), np.zeros((rows, _ROW), np.float32))
         self.ref = self._sample(I0, self._maps(pixels[:, 0], pixels[:, 1])).astype(np.float64)
         H, W = I1.shape
-        self._centre = (float(K[0, 2]), float(K[1, 2]), 0.5 * W, 0.5 * H)
+        self._centre = (float(self.K[0, 2]), float(self.K[1, 2]), 0.5 * W, 0.5 * H)
         self.ref_falloff = self._falloff(pixels[:, 0], pixels[:, 1])  # (M, 2)
         self._ref_times_falloff = self.ref[:, None] * self.ref_falloff  # the gains' Jacobian's frame-i part
         self.huber = huber
@@ -155,31 +167,46 @@ class _Matcher:
         np.square((y - cy) * (1.0 / half_h), out=out[:, 1])
         return out
 
+    def rotation(self, w: np.ndarray) -> np.ndarray:
+        """Rotation vector w (3,) -> R (3, 3) = exp([w]x) R0."""
+        import cv2
+
+        return cv2.Rodrigues(np.asarray(w, dtype=np.float64))[0] @ self.R0
+
+    def rotated(self, w: np.ndarray) -> list[np.ndarray]:
+        """Rotation vector w (3,) -> the rays rotated, R q (M, 3), as three columns (a warp reads columns)."""
+        if self._rotation[0] is None or not np.array_equal(self._rotation[0], w):
+            R = self.rotation(w) if w.any() else self.R0
+            Rq = self.q @ R.T
+            self._rotation = (w.copy(), [np.ascontiguousarray(Rq[:, j]) for j in range(3)])
+        return self._rotation[1]
+
     def _warp(self, p: np.ndarray):
-        """Parameters p (5,) (the plane's m first) -> (the warped points' x, y (M,) and depth factor z (M,), 1 where not
-        in front; in front (M,) bool)."""
-        s = self.q @ p[:3]
-        w = [a + s * b for a, b in zip(self._a, self.b)]  # a + s b^T, one column at a time
+        """Parameters p (11,) -> (the warped points' x, y (M,) and depth factor z (M,), 1 where not in front; in front
+        (M,) bool; the rays' plane term s = q . v (M,); b = K u (3,))."""
+        s, b = self.q @ p[V], self.K @ p[U]
+        Rq = self.rotated(p[ROT])
+        a = [self.K[j, 0] * Rq[0] + self.K[j, 1] * Rq[1] + self.K[j, 2] * Rq[2] for j in range(3)]
+        w = [aj + s * bj for aj, bj in zip(a, b)]  # K R q + s K u, one column at a time
         ok = w[2] > 1e-9
         z = np.where(ok, w[2], 1.0)
-        return w[0] / z, w[1] / z, z, ok
+        return w[0] / z, w[1] / z, z, ok, s, b
 
     def residuals(self, p: np.ndarray):
-        """Parameters p (5,): the plane's m (3,) and the falloff's gains (2,) -> (residuals (M,) grey levels, 0 where
-        the match leaves frame i+1; valid (M,) bool; warp data). Both frames are read divided by the falloff, to first
-        order: times ``1 + c . falloff``."""
-        x, y, z, ok = self._warp(p)
+        """Parameters p (11,) -> (residuals (M,) grey levels, 0 where the match leaves frame i+1; valid (M,) bool; warp
+        data). Both frames are read divided by the falloff, to first order: times ``1 + c . falloff``."""
+        x, y, z, ok, s, b = self._warp(p)
         H, W = self.I1.shape
         ok &= (x >= 0) & (x <= W - 1) & (y >= 0) & (y <= H - 1)
         maps = self._maps(np.where(ok, x, 0.0), np.where(ok, y, 0.0))
-        read, gains, falloff, gain = self._sample(self.I1, maps), p[3:], None, 1.0
+        read, gains, falloff, gain = self._sample(self.I1, maps), p[GAINS], None, 1.0
         if gains.any():
             falloff = self._falloff(x, y)
             gain = 1.0 + falloff @ gains
             r = read * gain - self.ref * (1.0 + self.ref_falloff @ gains)
         else:  # the coarse search's level planes: no falloff yet, none to compute
             r = read - self.ref
-        return np.where(ok, r, 0.0), ok, (x, y, z, maps, read, falloff, gain)
+        return np.where(ok, r, 0.0), ok, (x, y, z, s, b, maps, read, falloff, gain)
 
     def _weights(self, r: np.ndarray, ok: np.ndarray, tukey: float | None) -> np.ndarray:
         """Huber's weights, or Tukey's biweight of width ``tukey`` (grey levels: 0 beyond it)."""
@@ -196,35 +223,48 @@ class _Matcher:
         a = np.abs(r[ok])
         return float(np.where(a <= self.huber, 0.5 * a ** 2, self.huber * (a - 0.5 * self.huber)).mean())
 
-    def normal_equations(self, p: np.ndarray, tukey: float | None = None):
-        """-> (J^T W J (5, 5), J^T W r (5,), residuals (M,), valid (M,)) of the robustly weighted Gauss-Newton step
-        (Huber's weights, or Tukey's of width ``tukey``)."""
-        r, ok, (x, y, z, maps, read, falloff, gain) = self.residuals(p)
+    def normal_equations(self, p: np.ndarray, basis: np.ndarray, tukey: float | None = None):
+        """-> (J^T W J (k, k), J^T W r (k,), residuals (M,), valid (M,)) of the robustly weighted Gauss-Newton step
+        along the k columns of ``basis`` (11, k) (Huber's weights, or Tukey's of width ``tukey``)."""
+        r, ok, (x, y, z, s, b, maps, read, falloff, gain) = self.residuals(p)
         falloff = self._falloff(x, y) if falloff is None else falloff
         gx, gy = self._sample(self.gx, maps), self._sample(self.gy, maps)
-        z = np.where(ok, z, 1.0)
-        # d(pixel)/dm = (b_xy - w b_z) / z  (x)  q^T: the image gradient along it, times the ray (and the gain there)
-        s = (gx * (self.b[0] - x * self.b[2]) + gy * (self.b[1] - y * self.b[2])) * (gain / z)
-        J = np.empty((len(r), 5))
-        np.multiply(s[:, None], self.q, out=J[:, :3])
-        np.subtract(read[:, None] * falloff, self._ref_times_falloff, out=J[:, 3:])
+        scale = gain / np.where(ok, z, 1.0)
+        gx, gy = gx * scale, gy * scale
+        J = np.zeros((len(r), 11))
+        # the image gradient along d(pixel)/dh = [e_x - x e_z; e_y - y e_z] / z at h = K R q + s K u (the homogeneous
+        # point), times dh/du = s K, dh/dv = K u q^T and, for a rotation exp([dw]x) R, dh/dw = -K [R q]x; only the
+        # parts the basis moves
+        moves = basis.any(1)
+        if moves[ROT].any() or moves[U].any():
+            K = self.K
+            gK = gx[:, None] * (K[0] - x[:, None] * K[2]) + gy[:, None] * (K[1] - y[:, None] * K[2])  # (M, 3)
+            np.multiply(gK, s[:, None], out=J[:, U])
+            J[:, ROT] = np.cross(np.stack(self.rotated(p[ROT]), -1), gK)  # gK . (-[Rq]x dw) = dw . (Rq x gK)
+        np.multiply((gx * (b[0] - x * b[2]) + gy * (b[1] - y * b[2]))[:, None], self.q, out=J[:, V])
+        np.subtract(read[:, None] * falloff, self._ref_times_falloff, out=J[:, GAINS])
+        J = J[:, moves] @ basis[moves]
         Jw = J * self._weights(r, ok, tukey)[:, None]
         return Jw.T @ J, Jw.T @ r, r, ok
 
 
-def _gauss_newton(match: _Matcher, p: np.ndarray, iterations: int, tukey: float | None) -> np.ndarray | None:
-    """Robust Gauss-Newton over the plane's m and the falloff's gains, p (5,), from ``p``; None where the match leaves
-    frame i+1 or degenerates."""
+_PLANE = np.eye(11)[:, 6:]  # the plane's m and the gains move, the motion held
+
+
+def _gauss_newton(match: _Matcher, p: np.ndarray, basis: np.ndarray, iterations: int,
+                  tukey: float | None) -> np.ndarray | None:
+    """Robust Gauss-Newton of p (11,) along ``basis`` (11, k), from ``p``; None where the match leaves frame i+1 or
+    degenerates."""
     for _ in range(iterations):
-        A, g, _, ok = match.normal_equations(p, tukey)
+        A, g, _, ok = match.normal_equations(p, basis, tukey)
         if ok.sum() < 0.5 * len(ok):
             return None
         try:
-            dp = -np.linalg.solve(A + np.diag(1e-9 * np.diag(A) + 1e-12), g)  # damped by each column's own size
+            dp = basis @ -np.linalg.solve(A + np.diag(1e-9 * np.diag(A) + 1e-12), g)  # damped by each column's size
         except np.linalg.LinAlgError:
             return None
         p = p + dp
-        if np.linalg.norm(dp[:3]) < 1e-6 * np.linalg.norm(p[:3]):
+        if np.linalg.norm(dp[:9]) < 1e-5 * np.linalg.norm(p[:9]):  # lengths to 1e-4, directions to 1e-3 degrees
             break
     return p
 
@@ -250,48 +290,73 @@ def _prepared(I0: np.ndarray, I1: np.ndarray, conf: GroundConfig) -> tuple[np.nd
     return I0, I1
 
 
+def _joint(p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """A plane fit's p (11,) (the unit step u, the plane's m) -> (p with u as tau = u |m| and v the plane's unit
+    normal; the basis (11, 10) of the joint fit: the rotation, tau, the normal's two tangent directions, the gains)."""
+    p = p.copy()
+    norm = np.linalg.norm(p[V])
+    p[U], p[V] = p[U] * norm, p[V] / norm
+    tangent = np.linalg.svd(p[V][None])[2][1:]  # (2, 3): orthonormal, orthogonal to the normal
+    basis = np.zeros((11, 10))
+    basis[:6, :6], basis[V, 6:8], basis[GAINS, 8:] = np.eye(6), tangent.T, np.eye(2)
+    return p, basis
+
+
 def _fit(I0: np.ndarray, I1: np.ndarray, K: np.ndarray, R: np.ndarray, t: np.ndarray,
          conf: GroundConfig) -> RoadPlane | None:
     """`fit_road_plane` of frames already `_prepared`."""
     pixels = road_region(K, (I0.shape[1], I0.shape[0]), conf)
     if len(pixels) < 100:
         return None
-    match = _Matcher(I0, I1, K, R, t, pixels, conf.huber)
+    match = _Matcher(I0, I1, K, R, pixels, conf.huber)
+    t = np.asarray(t, dtype=np.float64).ravel()
     lo, hi = conf.search_range
-    candidates = [np.array([0.0, 1.0 / d, 0.0, 0.0, 0.0]) for d in np.geomspace(lo, hi, conf.search_steps)]
-    p = _gauss_newton(match, min(candidates, key=match.cost), conf.iterations, None)
-    if p is not None:  # Huber's fit converged: Tukey's, whose weights reach 0, then drops what does not match
-        r, ok, _ = match.residuals(p)
-        mad = 1.4826 * float(np.median(np.abs(r[ok]))) if ok.any() else 0.0
-        p = _gauss_newton(match, p, conf.iterations, 4.685 * max(mad, 0.25 * conf.huber))
+    candidates = [np.r_[0.0, 0.0, 0.0, t, 0.0, 1.0 / d, 0.0, 0.0, 0.0] for d in np.geomspace(lo, hi, conf.search_steps)]
+    p = _gauss_newton(match, min(candidates, key=match.cost), _PLANE, conf.iterations, None)
+    if p is None or not np.linalg.norm(p[V]) > 0:
+        return None
+    # Huber's fit converged under the tracker's motion: Tukey's, whose weights reach 0, then drops what does not match,
+    # the motion freed with the plane (the module's step 3)
+    r, ok, _ = match.residuals(p)
+    mad = 1.4826 * float(np.median(np.abs(r[ok]))) if ok.any() else 0.0
+    p, basis = _joint(p)
+    p = _gauss_newton(match, p, basis, conf.iterations, 4.685 * max(mad, 0.25 * conf.huber))
     if p is None:
         return None
-    m = p[:3]
-    norm = float(np.linalg.norm(m))
+    tau = p[U] * np.linalg.norm(p[V])  # tau n^T = u v^T with n = v / |v|
+    norm = float(np.linalg.norm(tau))
     if not np.isfinite(norm) or norm <= 0:
         return None
-    normal, distance = m / norm, 1.0 / norm
-    cost, cost_inf = match.cost(p), match.cost(np.r_[0.0, 0.0, 0.0, p[3:]])  # the plane at infinity under the same falloff
+    normal, distance = p[V] / np.linalg.norm(p[V]), 1.0 / norm
+    infinity = p.copy()
+    infinity[U] = 0.0  # the plane at infinity: the rotation alone, under the same falloff
+    cost, cost_inf = match.cost(p), match.cost(infinity)
     r, ok, _ = match.residuals(p)
     share = float((np.abs(r[ok]) <= conf.huber).mean()) if ok.any() else 0.0
     ratio = cost / cost_inf if cost_inf > 0 else np.inf
     if normal[1] < np.cos(np.radians(conf.max_tilt_deg)) or share < conf.min_share or not ratio <= conf.max_cost_ratio:
         return None
-    return RoadPlane(normal, distance, share, ratio, share * (1.0 - ratio))
+    return RoadPlane(normal, distance, tau / norm, match.rotation(p[ROT]), share, ratio, share * (1.0 - ratio))
 
 
 def road_distance(I0: np.ndarray, I1: np.ndarray, K: np.ndarray, R: np.ndarray, t: np.ndarray,
-                  conf: GroundConfig) -> tuple[float, float] | None:
+                  conf: GroundConfig) -> tuple[float, float, np.ndarray] | None:
     """`fit_road_plane` both ways, frame i onto i+1 and i+1 onto i (the inverse motion): -> (the camera's distance
-    from the road in units of the step, confidence), or None where neither way sees the road. The two ways' step
-    lengths (1 / distance) are averaged: matched forward, the nearest road leaves the next frame and the far road is
-    matched onto a sharper view of itself, backward the reverse, and their small opposite biases cancel. One way
-    alone stands in where the other sees no plane."""
+    from the road in units of the step, confidence, the direction of travel as the road reads it: camera i+1's centre
+    in frame i (3,), unit), or None where neither way sees the road. The two ways' step lengths (1 / distance) and
+    directions are averaged: matched forward, the nearest road leaves the next frame and the far road is matched onto
+    a sharper view of itself, backward the reverse, and their small opposite biases cancel. One way alone stands in
+    where the other sees no plane."""
     R = np.asarray(R, dtype=np.float64)
     t = np.asarray(t, dtype=np.float64).ravel()
     I0, I1 = _prepared(I0, I1, conf)  # blurred once for both ways
-    planes = [_fit(I0, I1, K, R, t, conf), _fit(I1, I0, K, R.T, -R.T @ t, conf)]
-    seen = [p for p in planes if p is not None]
+    ways = [_fit(I0, I1, K, R, t, conf), _fit(I1, I0, K, R.T, -R.T @ t, conf)]
+    seen = [w for w in ways if w is not None]
     if not seen:
         return None
-    return len(seen) / sum(1.0 / p.distance for p in seen), min(p.confidence for p in seen)
+    # forward, camera i+1's centre in frame i is -R^T t of the fit's [R | t]; backward, the fit's t itself
+    centres = [c for c in (ways[0] and -ways[0].rotation.T @ ways[0].direction, ways[1] and ways[1].direction)
+               if c is not None]
+    centre = np.sum(centres, axis=0)
+    return (len(seen) / sum(1.0 / w.distance for w in seen), min(w.confidence for w in seen),
+            centre / np.linalg.norm(centre))

@@ -60,18 +60,21 @@ def gt_range_scale(est_positions: np.ndarray, gt_positions: np.ndarray) -> float
     return float(np.linalg.norm(e_gt) / np.linalg.norm(e_est))
 
 
-def ground_heights(images, steps: list[Step], K: np.ndarray, conf: GroundConfig) -> tuple[np.ndarray, np.ndarray]:
+def ground_heights(images, steps: list[Step], K: np.ndarray,
+                   conf: GroundConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """N frames (H, W, 3) RGB or (H, W) grey (len() and [i]), their N-1 steps and the intrinsics K (3, 3) at the
-    frames' size -> (heights (N-1,), confidences (N-1,)): the distance of each pair's road plane from camera i in
-    units of its step (`ground.road_distance`; nan, confidence 0, where the step did not succeed or the plane is not
-    seen). Each frame is read once. ``steps`` may be any iterable (read once, in order: a worker's steps as they come)."""
+    frames' size -> (heights (N-1,), confidences (N-1,), directions (N-1, 3)): the distance of each pair's road plane
+    from camera i in units of its step (`ground.road_distance`) and the step's direction of travel as the road reads
+    it (unit, in frame i: a `Step`'s t); nan, confidence 0, where the step did not succeed or the plane is not seen.
+    Each frame is read once. ``steps`` may be any iterable (read once, in order: a worker's steps as they come)."""
     from advo.pipeline.classical.tracking import to_gray
 
-    heights, confidences = [], []
+    heights, confidences, directions = [], [], []
     prev = None
     for k, step in enumerate(steps):
         heights.append(np.nan)
         confidences.append(0.0)
+        directions.append(np.full(3, np.nan))
         if step.status != "ok":
             prev = None
             continue
@@ -80,8 +83,9 @@ def ground_heights(images, steps: list[Step], K: np.ndarray, conf: GroundConfig)
         R = step.R.T  # [R | t] maps frame-i coordinates to frame-(i+1) ones (`two_view.Step` holds its inverse)
         found = road_distance(I0, I1, K, R, -R @ step.t, conf)
         if found is not None:
-            heights[k], confidences[k] = found
-    return np.array(heights, dtype=np.float64), np.array(confidences, dtype=np.float64)
+            heights[k], confidences[k], directions[k] = found
+    return (np.array(heights, dtype=np.float64), np.array(confidences, dtype=np.float64),
+            np.array(directions, dtype=np.float64).reshape(-1, 3))
 
 
 def ground_step_lengths(heights: np.ndarray, camera_height: float, window: int, hold: bool = True) -> np.ndarray | None:
@@ -111,7 +115,7 @@ def ground_scales(images, steps: list[Step], K: np.ndarray, conf: GroundConfig) 
 
     if conf.camera_height is None:
         raise InputError("scale 'ground' needs the camera's height over the road (ground.camera_height)")
-    heights, confidence = ground_heights(images, steps, K, conf)
+    heights, confidence, _ = ground_heights(images, steps, K, conf)
     lengths = ground_step_lengths(heights, conf.camera_height, conf.window)
     if lengths is None:
         log.warning("no frame pair saw the road plane: unit steps")
