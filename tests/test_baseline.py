@@ -202,9 +202,7 @@ def test_synthetic_world_gt_and_exact_depth_scale(tmp_path_factory):
 def test_ground_scale_from_the_road_recovers_metric_steps(steady):
     """The corridor's road lies 1.65 m below the camera: with that height and no ground truth or depth, each step's
     length comes from the road plane (the corridor's fine texture aliases at 320x96, so a few per cent per pair: the
-    root mean square over the pairs, as a lone pair's error moves with the tracker's settings; the fit frees the
-    pair's motion with the plane, which reads sharp turns right and a lone straight pair less steadily: 5.7 % here
-    against 4.3 % with the motion held)."""
+    root mean square over the pairs, as a lone pair's error moves with the tracker's settings)."""
     import dataclasses
 
     poses, images, _ = steady
@@ -213,7 +211,7 @@ def test_ground_scale_from_the_road_recovers_metric_steps(steady):
     est, stats = classical_vo(images, K, conf, progress=False)
     ratio = steps(est) / steps(poses)
     assert stats["road_seen"] == N - 1 and stats["camera_height_m"] == HEIGHT_M
-    assert abs(ratio.mean() - 1) < 0.03 and np.sqrt(np.mean((ratio - 1) ** 2)) < 0.07 and np.abs(ratio - 1).max() < 0.15
+    assert abs(ratio.mean() - 1) < 0.05 and np.sqrt(np.mean((ratio - 1) ** 2)) < 0.05 and np.abs(ratio - 1).max() < 0.12
     # twice the height, twice the steps
     double = dataclasses.replace(conf, ground=dataclasses.replace(conf.ground, camera_height=2 * HEIGHT_M))
     np.testing.assert_allclose(steps(classical_vo(images, K, double, progress=False)[0]), 2 * steps(est), rtol=1e-9)

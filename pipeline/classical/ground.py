@@ -248,17 +248,25 @@ class _Matcher:
         return Jw.T @ J, Jw.T @ r, r, ok
 
 
+# the tracker's rotation is good to about this (its median error on the validation drives): the freed fit moves it
+# only where the road's own evidence outweighs that (a sharp turn's), and holds it where the road cannot tell pitch
+# from the plane's tilt and its length (a straight, a small or coarse road region)
+ROTATION_SIGMA_DEG = 0.05
 _PLANE = np.eye(11)[:, 6:]  # the plane's m and the gains move, the motion held
 
 
 def _gauss_newton(match: _Matcher, p: np.ndarray, basis: np.ndarray, iterations: int,
-                  tukey: float | None) -> np.ndarray | None:
-    """Robust Gauss-Newton of p (11,) along ``basis`` (11, k), from ``p``; None where the match leaves frame i+1 or
-    degenerates."""
+                  tukey: float | None, rotation_precision: float = 0.0) -> np.ndarray | None:
+    """Robust Gauss-Newton of p (11,) along ``basis`` (11, k), from ``p``, with a Gaussian prior of
+    ``rotation_precision`` (squared grey levels per squared radian) holding the rotation vector near 0, the pair's
+    own rotation; None where the match leaves frame i+1 or degenerates."""
+    B = basis[ROT]  # (3, k): how the fit's coordinates move the rotation
+    prior = rotation_precision * (B.T @ B)
     for _ in range(iterations):
         A, g, _, ok = match.normal_equations(p, basis, tukey)
         if ok.sum() < 0.5 * len(ok):
             return None
+        A, g = A + prior, g + rotation_precision * (B.T @ p[ROT])
         try:
             dp = basis @ -np.linalg.solve(A + np.diag(1e-9 * np.diag(A) + 1e-12), g)  # damped by each column's size
         except np.linalg.LinAlgError:
@@ -320,7 +328,8 @@ def _fit(I0: np.ndarray, I1: np.ndarray, K: np.ndarray, R: np.ndarray, t: np.nda
     r, ok, _ = match.residuals(p)
     mad = 1.4826 * float(np.median(np.abs(r[ok]))) if ok.any() else 0.0
     p, basis = _joint(p)
-    p = _gauss_newton(match, p, basis, conf.iterations, 4.685 * max(mad, 0.25 * conf.huber))
+    noise = max(mad, 0.25 * conf.huber)
+    p = _gauss_newton(match, p, basis, conf.iterations, 4.685 * noise, (noise / np.radians(ROTATION_SIGMA_DEG)) ** 2)
     if p is None:
         return None
     tau = p[U] * np.linalg.norm(p[V])  # tau n^T = u v^T with n = v / |v|
