@@ -238,9 +238,14 @@ class _Matcher:
         moves = basis.any(1)
         if moves[ROT].any() or moves[U].any():
             K = self.K
-            gK = gx[:, None] * (K[0] - x[:, None] * K[2]) + gy[:, None] * (K[1] - y[:, None] * K[2])  # (M, 3)
-            np.multiply(gK, s[:, None], out=J[:, U])
-            J[:, ROT] = np.cross(np.stack(self.rotated(p[ROT]), -1), gK)  # gK . (-[Rq]x dw) = dw . (Rq x gK)
+            gxy = gx * x + gy * y
+            g0, g1, g2 = (gx * K[0, j] + gy * K[1, j] - gxy * K[2, j] for j in range(3))  # the gradient times K
+            for j, g in enumerate((g0, g1, g2)):
+                np.multiply(g, s, out=J[:, U.start + j])
+            a0, a1, a2 = self.rotated(p[ROT])  # gK . (-[Rq]x dw) = dw . (Rq x gK)
+            np.subtract(a1 * g2, a2 * g1, out=J[:, 0])
+            np.subtract(a2 * g0, a0 * g2, out=J[:, 1])
+            np.subtract(a0 * g1, a1 * g0, out=J[:, 2])
         np.multiply((gx * (b[0] - x * b[2]) + gy * (b[1] - y * b[2]))[:, None], self.q, out=J[:, V])
         np.subtract(read[:, None] * falloff, self._ref_times_falloff, out=J[:, GAINS])
         J = J[:, moves] @ basis[moves]

@@ -103,7 +103,10 @@ def ground_step_lengths(heights: np.ndarray, camera_height: float, window: int, 
     out = np.empty(len(heights))
     for k in range(len(heights)):
         near = np.abs(seen - k) <= half
-        out[k] = np.median(raw[near]) if near.any() else raw[np.argmin(np.abs(seen - k))] if hold else np.nan
+        if near.any():
+            out[k] = np.median(raw[near])
+        else:  # none in its window: the nearest pair's that saw the road, or none
+            out[k] = raw[np.argmin(np.abs(seen - k))] if hold else np.nan
     return out
 
 
