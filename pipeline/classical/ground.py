@@ -1,8 +1,8 @@
 """The road plane of one frame pair, by the homography that carries the road's pixels from frame i onto frame i+1.
 
 A car's camera rides at a known, constant height H over the road. Given the pair's rotation and unit translation
-(the tracker's two-view step, where the fit starts), a plane n . X = d of frame i (n unit, X in camera coordinates, x right, y down)
-maps pixel x of frame i to K (R + t m^T) K^-1 x in frame i+1, with m = n / d. The m whose homography best carries
+(the tracker's two-view step, where the fit starts), a plane n . X = d of frame i (n unit, X in camera coordinates,
+x right, y down) maps pixel x of frame i to K (R + t m^T) K^-1 x in frame i+1, with m = n / d. The m whose homography best carries
 the road region of frame i onto frame i+1 (photometrically, every pixel of it, Huber-robust) gives the road's
 distance d = 1 / |m| in units of the step, so the step is H / d metres long (`scale.ground_step_lengths`). Every
 pixel of the road votes, not just the few corners a tracker keeps on asphalt.
@@ -20,7 +20,8 @@ pixel of the road votes, not just the few corners a tracker keeps on asphalt.
    K (R' + tau n^T) K^-1 over R' = exp([w]x) R, tau = t' / d and the normal n, the road's own reading of the pair's
    rotation, direction of travel and distance (d = 1 / |tau|). A tracker reading features 10-80 m out errs in a
    sharp turn by a fifth of a degree in rotation and degrees in direction, and a plane held to that motion bends to
-   it: 15-25 % long on rendered drives, an analytic road 18 % short or no plane.
+   it: 15-25 % long on rendered drives, an analytic road 10 % short or no plane. A Gaussian prior of the tracker's
+   usual accuracy (``ROTATION_SIGMA_DEG``) holds the rotation where the road cannot tell it from the plane's tilt.
 4. The plane stands only where it is the road: its normal within ``max_tilt_deg`` of the camera's down axis (a small
    pitch, roll or grade passes, a wall across the road does not), at least ``min_share`` of the region's pixels
    that stay in view within ``huber`` of their match, and the road explaining the motion: its cost at most ``max_cost_ratio`` times
