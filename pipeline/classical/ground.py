@@ -138,7 +138,7 @@ class _Matcher:
         self.K = np.asarray(K, dtype=np.float64)
         self.q = np.c_[pixels, np.ones(len(pixels))] @ np.linalg.inv(self.K).T  # rays of frame i (M, 3)
         self.R0 = np.asarray(R, dtype=np.float64)
-        self._rotation = (None, None)  # the last rotation vector and its rotated rays (M, 3): R q, by column
+        self._rotation = (None, None, None)  # the last rotation vector, its rays R q and K R q (by column)
         rows = -(-len(pixels) // _ROW)  # cv2.remap's two maps, filled in place at every warp (their tail stays 0)
         self._map = (np.zeros((rows, _ROW), np.float32), np.zeros((rows, _ROW), np.float32))
         self.ref = self._sample(I0, self._maps(pixels[:, 0], pixels[:, 1])).astype(np.float64)
@@ -174,21 +174,22 @@ class _Matcher:
 
         return cv2.Rodrigues(np.asarray(w, dtype=np.float64))[0] @ self.R0
 
-    def rotated(self, w: np.ndarray) -> list[np.ndarray]:
-        """Rotation vector w (3,) -> the rays rotated, R q (M, 3), as three columns (a warp reads columns)."""
+    def rotated(self, w: np.ndarray) -> tuple[list[np.ndarray], list[np.ndarray]]:
+        """Rotation vector w (3,) -> (the rays rotated, R q, and their homography's rotation part, K R q), each (M, 3)
+        as three columns (a warp reads columns); kept for the last w: the plane's fit never moves it."""
         if self._rotation[0] is None or not np.array_equal(self._rotation[0], w):
             R = self.rotation(w) if w.any() else self.R0
             Rq = self.q @ R.T
-            self._rotation = (w.copy(), [np.ascontiguousarray(Rq[:, j]) for j in range(3)])
-        return self._rotation[1]
+            Rq = [np.ascontiguousarray(Rq[:, j]) for j in range(3)]
+            KRq = [self.K[j, 0] * Rq[0] + self.K[j, 1] * Rq[1] + self.K[j, 2] * Rq[2] for j in range(3)]
+            self._rotation = (w.copy(), Rq, KRq)
+        return self._rotation[1], self._rotation[2]
 
     def _warp(self, p: np.ndarray):
         """Parameters p (11,) -> (the warped points' x, y (M,) and depth factor z (M,), 1 where not in front; in front
         (M,) bool; the rays' plane term s = q . v (M,); b = K u (3,))."""
         s, b = self.q @ p[V], self.K @ p[U]
-        Rq = self.rotated(p[ROT])
-        a = [self.K[j, 0] * Rq[0] + self.K[j, 1] * Rq[1] + self.K[j, 2] * Rq[2] for j in range(3)]
-        w = [aj + s * bj for aj, bj in zip(a, b)]  # K R q + s K u, one column at a time
+        w = [a + s * bj for a, bj in zip(self.rotated(p[ROT])[1], b)]  # K R q + s K u, one column at a time
         ok = w[2] > 1e-9
         z = np.where(ok, w[2], 1.0)
         return w[0] / z, w[1] / z, z, ok, s, b
@@ -243,7 +244,7 @@ class _Matcher:
             g0, g1, g2 = (gx * K[0, j] + gy * K[1, j] - gxy * K[2, j] for j in range(3))  # the gradient times K
             for j, g in enumerate((g0, g1, g2)):
                 np.multiply(g, s, out=J[:, U.start + j])
-            a0, a1, a2 = self.rotated(p[ROT])  # gK . (-[Rq]x dw) = dw . (Rq x gK)
+            a0, a1, a2 = self.rotated(p[ROT])[0]  # gK . (-[Rq]x dw) = dw . (Rq x gK)
             np.subtract(a1 * g2, a2 * g1, out=J[:, 0])
             np.subtract(a2 * g0, a0 * g2, out=J[:, 1])
             np.subtract(a0 * g1, a1 * g0, out=J[:, 2])
