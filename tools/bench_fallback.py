@@ -7,7 +7,8 @@ scored again in seconds.
 ``dump``: for every finished run under --runs (``**/runs/SEQ`` with its run_config.yaml and summary.json, as
 `bench_transfer` and `bench_shipped` leave them), what `advo.pipeline.classical.fallback.classical_fallback` combines:
 AD-VO's motions (the run's VO checkpoint read again on the run's own cache, in the run's VO precision), the tracker's
-steps, their metric lengths on the cached depth, the road's lengths and directions and the facing depth, into RUN/fallback_parts.npz.
+steps, their metric lengths on the cached depth, the road's lengths and directions and the facing depth, into
+RUN/fallback_parts.npz.
 Each dump is checked: combined with the run's own settings the parts must give the run's trajectory (to 1e-6 m),
 else the drive is reported and left out. A dump is reused while its run's trajectory is the one it was checked on.
 
@@ -59,16 +60,15 @@ def digest(path: Path) -> str:
 
 def combine(parts: dict, conf, calibration_pairs: int | None = None) -> np.ndarray:
     """The run's combine on dumped parts -> poses (N, 4, 4) from the identity: `combine_motions`, then the road's
-    lengths and calibration where ``conf.scale_source`` is "road" (`fallback.road_scale`, as `classical_fallback`)."""
+    directions, lengths and calibration where ``conf.scale_source`` is "road" (`fallback.onto_road_motions`, as
+    `classical_fallback`)."""
     from advo.pipeline.classical import fallback
     from advo.pipeline.classical.fallback_combine import combine_motions
     from advo.vo.geometry import integrate
 
     motions, _ = combine_motions(parts["advo"], parts["classical"], parts["status"], parts["lengths"], parts["facing"], conf)
     if conf.scale_source == "road" and conf.length_blend > 0:
-        fallback.onto_road_directions(motions, parts["road_directions"])
-        factors, _, _ = fallback.road_scale(motions, parts["road"], calibration_pairs)
-        motions[:, :3, 3] *= factors[:, None]
+        fallback.onto_road_motions(motions, parts["road"], parts["road_directions"], calibration_pairs)
     return integrate(motions[:, :3, :3], motions[:, :3, 3], np.eye(3), np.zeros(3))
 
 
@@ -113,7 +113,8 @@ def dump_one(run: Path) -> dict:
                              calib.T_cam_cam0(cam), conf.fallback.tracker)
     road = read_road(frames, steps, calib.K(cam), calib.T_cam_cam0(cam), conf.fallback)
     parts = {"advo": advo, "classical": classical, "status": status.astype(str), "lengths": lengths, "facing": facing,
-             "road": road.lengths, "road_directions": road.directions, "poses_gt": seq.poses if seq.poses is not None else np.zeros((0, 4, 4)),
+             "road": road.lengths, "road_directions": road.directions,
+             "poses_gt": seq.poses if seq.poses is not None else np.zeros((0, 4, 4)),
              "trajectory_sha256": digest(run / "trajectory.txt")}
     ran = read_kitti_poses(run / "trajectory.txt")
     ran = np.linalg.inv(ran[0]) @ ran

@@ -13,8 +13,8 @@ large angles (even backwards), which the epipolar geometry and its cheirality do
 ``scale_source`` "road" the steps then take the road plane's lengths (the camera's height over the near road, as
 ``advo baseline --scale ground``), which no depth net's error reaches: a net that reads a scene it never saw gets
 its step lengths wrong stretch by stretch; and on the pairs the road was read on, its direction of travel (the
-road's fit frees the motion, `ground`: in sharp turns the tracker's direction errs by degrees). Where the road is not seen a running median of the two lengths' ratio
-carries the steps onto the road's scale. The summary reports the median
+road's fit frees the motion, `ground`: in sharp turns the tracker's direction errs by degrees). Where the road is
+not seen a running median of the two lengths' ratio carries the steps onto the road's scale. The summary reports the median
 ratio of the road's lengths to the depth's either way. A pair the tracker failed on, or
 where it stood still, keeps AD-VO's motion. The results behind these choices: docs/experiments.md.
 
@@ -104,6 +104,18 @@ def road_scale(motions: np.ndarray, road: np.ndarray,
     return factors, taken, calibration
 
 
+def onto_road_motions(motions: np.ndarray, lengths: np.ndarray, directions: np.ndarray,
+                      calibration_pairs: int | None = None) -> dict[str, np.ndarray]:
+    """The combined motions (N-1, 4, 4) carried onto the road, in place: turned onto its ``directions`` (N-1, 3)
+    where it read the pair (`onto_road_directions`), then at its ``lengths`` (N-1,) and elsewhere its calibration's
+    scale (`road_scale`). -> {"turned", "taken": (N-1,) masks; "factors", "calibration": (N-1,)}. One sequence for
+    `classical_fallback` and the offline replay (tools/bench_fallback.py)."""
+    turned = onto_road_directions(motions, directions)
+    factors, taken, calibration = road_scale(motions, lengths, calibration_pairs)
+    motions[:, :3, 3] *= factors[:, None]
+    return {"turned": turned, "taken": taken, "factors": factors, "calibration": calibration}
+
+
 def _road_report(depth: np.ndarray, road: RoadReadings, conf: RotationFallbackConfig) -> dict:
     """What the summary reports of the road: the camera height, its source, the pairs that saw the road and the
     median ratio of the road's lengths over the depth's; nothing with ``depth`` and no camera height (no road read)."""
@@ -146,13 +158,13 @@ def classical_fallback(poses: np.ndarray, frames, disparity, *, K: np.ndarray, T
             road = read_road(frames, steps, K, T_cam_cam0, conf)
         counts.update(_road_report(lengths, road, conf))
         if conf.scale_source == "road":  # the combined steps carried onto the road's directions and lengths
-            counts["road_directed_pairs"] = int(onto_road_directions(motions, road.directions).sum())
-            factors, taken, calibration = road_scale(motions, road.lengths)
-            motions[:, :3, 3] *= factors[:, None]
+            carried = onto_road_motions(motions, road.lengths, road.directions)
+            calibration = carried["calibration"]
             depth_scale[:-1], depth_scale[-1] = calibration, calibration[-1]
+            counts["road_directed_pairs"] = int(carried["turned"].sum())
             counts["road_calibration_median"] = float(np.median(calibration))
-            counts["road_length_pairs"] = int(taken.sum())
-            counts["road_calibrated_pairs"] = int((factors != 1.0).sum())
+            counts["road_length_pairs"] = int(carried["taken"].sum())
+            counts["road_calibrated_pairs"] = int((carried["factors"] != 1.0).sum())
     log.info("rotation fallback: tracked %d of %d frames in %d span(s) (%d pairs failed, %d stood still); %d pairs "
              "took the classical rotation (facing < %.1f m, |yaw| >= %.2f deg), %d were blended %.2f of the way toward "
              "it; %d took the tracker's direction (AD-VO's > %.0f deg off); %d step lengths were blended %.2f of the way "
