@@ -2,10 +2,10 @@
 
 A car's camera rides at a known, constant height H over the road. Given the pair's rotation and unit translation
 (the tracker's two-view step, where the fit starts), a plane n . X = d of frame i (n unit, X in camera coordinates,
-x right, y down) maps pixel x of frame i to K (R + t m^T) K^-1 x in frame i+1, with m = n / d. The m whose homography best carries
-the road region of frame i onto frame i+1 (photometrically, every pixel of it, Huber-robust) gives the road's
-distance d = 1 / |m| in units of the step, so the step is H / d metres long (`scale.ground_step_lengths`). Every
-pixel of the road votes, not just the few corners a tracker keeps on asphalt.
+x right, y down) maps pixel x of frame i to K (R + t m^T) K^-1 x in frame i+1, with m = n / d. The m whose
+homography best carries the road region of frame i onto frame i+1 (photometrically, every pixel of it,
+Huber-robust) gives the road's distance d = 1 / |m| in units of the step, so the step is H / d metres long
+(`scale.ground_step_lengths`). Every pixel of the road votes, not just the few corners a tracker keeps on asphalt.
 
 1. The road region: the pixels whose rays point at least ``min_depression_deg`` below the optical axis and at
    most ``max_lateral`` times their height below the camera to either side (``|x| <= max_lateral * y``: a
@@ -86,10 +86,9 @@ class GroundConfig:
 @dataclass(frozen=True)
 class RoadPlane:
     """A plane n . X = distance in frame i's camera coordinates: ``normal`` (3,) unit, towards the road (near +y);
-    ``distance`` > 0 in units of the step; ``direction`` (3,) unit: the step's direction of travel as the road reads it
-    (the t of [R | t]); ``rotation`` (3, 3) the pair's
-    rotation as the road reads it (the R of [R | t]); ``share`` of the region's pixels matched within ``huber``; ``cost_ratio``
-    of its cost over a plane at infinity's; ``confidence`` in (0, 1]."""
+    ``distance`` > 0 in units of the step; ``direction`` (3,) unit and ``rotation`` (3, 3): the t and R of the pair's
+    [R | t] as the road reads them; ``share`` of the region's pixels matched within ``huber``; ``cost_ratio`` of its
+    cost over a plane at infinity's; ``confidence`` in (0, 1]."""
 
     normal: np.ndarray
     distance: float
