@@ -209,7 +209,8 @@ def test_ground_lengths_of_the_pairs_asked_for():
     lengths, confidence, directions = ground_lengths(frames, steps, np.array([True, False, True]), K, np.eye(4), conf)
     assert lengths[0] == pytest.approx(0.8, rel=0.01) and confidence[0] > 0.5
     assert np.isnan(lengths[1:]).all() and (confidence[1:] == 0).all()
-    np.testing.assert_allclose(directions[0], [0.0, 0.0, 1.0], atol=0.005) and np.isnan(directions[1:]).all()
+    np.testing.assert_allclose(directions[0], [0.0, 0.0, 1.0], atol=0.005)
+    assert np.isnan(directions[1:]).all()
     T = np.eye(4)
     T[0, 3] = -0.06  # camera 2 beside camera 0: a straight step is as long for both
     assert ground_lengths(frames, steps, np.array([True, False, False]), K, T, conf)[0][0] == pytest.approx(lengths[0])
