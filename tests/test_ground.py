@@ -277,6 +277,26 @@ def test_the_matcher_reads_more_points_than_remap_takes_in_one_row():
     np.testing.assert_allclose(match.ref, 2.0 * pts[:, 0] + 3.0 * pts[:, 1], atol=1e-2)
 
 
+def test_the_coarse_match_is_the_full_match_on_every_kth_pixel():
+    """The coarse search's matcher reads the same frames at every k-th region pixel: its residuals are the full
+    matcher's at those pixels, under a motion, a plane and gains alike."""
+    from advo.pipeline.classical.ground import _Matcher
+
+    rng = np.random.default_rng(3)
+    I0, I1 = (rng.uniform(0, 255, (64, 96)).astype(np.float32) for _ in range(2))
+    pts = rng.uniform([10, 30], [85, 60], (1001, 2))
+    full = _Matcher(I0, I1, K, np.eye(3), pts, 4.0)
+    sub = full.coarse(4)
+    p = np.r_[0.001, -0.002, 0.0005, 0.01, 0.0, -1.0, 0.0, 0.6, 0.05, 0.02, -0.01]
+    r_full, ok_full, _ = full.residuals(p)
+    r_sub, ok_sub, _ = sub.residuals(p)
+    assert len(r_sub) == 251 and ok_full[::4].any()
+    np.testing.assert_array_equal(ok_sub, ok_full[::4])
+    np.testing.assert_allclose(r_sub, r_full[::4], rtol=0, atol=1e-9)
+    full.residuals(p * 0.5)  # the full matcher's buffers and rotation cache are its own
+    np.testing.assert_allclose(sub.residuals(p)[0], r_sub, rtol=0, atol=0)
+
+
 def test_real_kitti_frames_road_step_is_the_stereo_step():
     """Six real KITTI frames (sequence 00, grey camera 0, full size): the road plane's step 0 -> 1, at KITTI's 1.65 m
     and the tracker's own motion, is the step KITTI's calibrated stereo pair measures (frame 0's SGBM depth, PnP onto

@@ -11,7 +11,8 @@ Huber-robust) gives the road's distance d = 1 / |m| in units of the step, so the
    most ``max_lateral`` times their height below the camera to either side (``|x| <= max_lateral * y``: a
    trapezoid over the lane ahead; both ratios hold at any scale, so no metric depth is needed).
 2. A coarse search over level planes (d log-spaced over ``search_range``), then Gauss-Newton over the three entries
-   of m with Huber weights (``huber`` grey levels): a parked car or a vehicle ahead in the region is down-weighted.
+   of m with Huber weights (``huber`` grey levels), both on a quarter of the region's pixels (`COARSE_STEP`): a
+   parked car or a vehicle ahead in the region is down-weighted.
    With m, two gains of the image's fixed brightness falloff (a lens's vignetting: both frames read as divided by
    ``1 - c_x u^2 - c_y v^2``, u, v the pixel's offset from the principal point over half the image's width and height):
    a falloff that stays in the image while the road moves through it otherwise pulls the fit towards less motion
@@ -147,6 +148,19 @@ class _Matcher:
         self._ref_times_falloff = self.ref[:, None] * self.ref_falloff  # the gains' Jacobian's frame-i part
         self.huber = huber
 
+    def coarse(self, step: int) -> "_Matcher":
+        """The same match on every ``step``-th of the region's pixels (in the region's order), sharing the images."""
+        import copy
+
+        sub = copy.copy(self)
+        keep = slice(None, None, step)
+        sub.q, sub.ref, sub.ref_falloff = self.q[keep], self.ref[keep], self.ref_falloff[keep]
+        sub._ref_times_falloff = self._ref_times_falloff[keep]
+        sub._rotation = (None, None, None)
+        rows = -(-len(sub.q) // _ROW)
+        sub._map = (np.zeros((rows, _ROW), np.float32), np.zeros((rows, _ROW), np.float32))
+        return sub
+
     def _maps(self, x: np.ndarray, y: np.ndarray):
         """Coordinates (M,) and (M,) -> cv2.remap's two maps, rows of `_ROW` (remap takes fewer than 2^15 columns)."""
         for buffer, values in zip(self._map, (x, y)):
@@ -259,6 +273,9 @@ class _Matcher:
 # from the plane's tilt and its length (a straight, a small or coarse road region)
 ROTATION_SIGMA_DEG = 0.05
 _PLANE = np.eye(11)[:, 6:]  # the plane's m and the gains move, the motion held
+# the coarse search and Huber's plane fit read every this-many-th pixel of the region: they only find where Tukey's
+# fit starts (and its width), which reads them all; the blurred road's neighbouring pixels carry much the same
+COARSE_STEP = 4
 
 
 def _gauss_newton(match: _Matcher, p: np.ndarray, basis: np.ndarray, iterations: int,
@@ -326,7 +343,8 @@ def _fit(I0: np.ndarray, I1: np.ndarray, K: np.ndarray, R: np.ndarray, t: np.nda
     t = np.asarray(t, dtype=np.float64).ravel()
     lo, hi = conf.search_range
     candidates = [np.r_[0.0, 0.0, 0.0, t, 0.0, 1.0 / d, 0.0, 0.0, 0.0] for d in np.geomspace(lo, hi, conf.search_steps)]
-    p = _gauss_newton(match, min(candidates, key=match.cost), _PLANE, conf.iterations, None)
+    coarse = match.coarse(COARSE_STEP)
+    p = _gauss_newton(coarse, min(candidates, key=coarse.cost), _PLANE, conf.iterations, None)
     if p is None or not np.linalg.norm(p[V]) > 0:
         return None
     # Huber's fit converged under the tracker's motion: Tukey's, whose weights reach 0, then drops what does not match,
