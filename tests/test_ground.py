@@ -17,6 +17,8 @@ SIZE = (640, 192)  # the shipped weights' size: enough rows of road to tell a ti
 K = C.intrinsics(*SIZE)
 HEIGHT = 1.65
 CONF = GroundConfig()
+# `road_distance` reads one way (backward): on this road's texture a step then reads up to about 1.2 % off
+ROAD_REL = 0.015
 
 
 def pose(position, pitch_deg=0.0, yaw_deg=0.0):
@@ -135,25 +137,34 @@ def test_a_parked_car_in_the_lane_is_rejected_by_the_robust_fit():
     assert plane.share < 0.95  # the car's pixels do not match
 
 
-def test_road_distance_is_the_two_one_way_fits_combined():
-    """`road_distance` blurs the pair once for both ways: its distance is exactly the harmonic mean of the two public
-    one-way fits (frame i onto i+1 under the motion, i+1 onto i under its inverse), its confidence the smaller."""
-    from advo.pipeline.classical.ground import road_distance
+def test_road_distance_is_the_backward_fit():
+    """`road_distance` reads frame i+1's road back onto frame i under the inverse motion: exactly the public one-way
+    fit that way round (the same blur, the same arithmetic to the bit), its direction that fit's t (camera 1's centre
+    in frame 0). Forward, the nearest rows leave frame 1 (fewer pixels in view); backward, all of them stay."""
+    from advo.pipeline.classical.ground import road_distance, road_region, _prepared, _Matcher
 
     T0, T1 = pose([0.0, 0.0, 0.0]), pose([0.05, 0.0, 1.1], yaw_deg=0.8)
     I0, I1 = render(T0), render(T1)
     R, t, length = motion(T0, T1)
-    ways = [fit_road_plane(I0, I1, K, R, t, CONF), fit_road_plane(I1, I0, K, R.T, -R.T @ t, CONF)]
-    assert all(w is not None for w in ways)
+    back = fit_road_plane(I1, I0, K, R.T, -R.T @ t, CONF)
+    assert back is not None
     distance, confidence, centre = road_distance(I0, I1, K, R, t, CONF)
-    assert distance == 2 / sum(1.0 / w.distance for w in ways)  # the same arithmetic to the bit
-    assert confidence == min(w.confidence for w in ways)
+    assert distance == back.distance and confidence == back.confidence
+    np.testing.assert_array_equal(centre, back.direction)
     assert HEIGHT / distance == pytest.approx(length, rel=0.01)
-    # the direction: camera 1's centre in frame 0, forward -R^T t of that way's own fit, backward its t
-    both = -ways[0].rotation.T @ ways[0].direction + ways[1].direction
-    np.testing.assert_allclose(centre, both / np.linalg.norm(both), atol=1e-12)
     true = -R.T @ t
-    assert np.degrees(np.arccos(centre @ true)) < 0.5
+    assert np.degrees(np.arccos(np.clip(centre @ true, -1, 1))) < 0.5
+    # the true plane's homography: backward every region pixel lands inside frame 0, forward some leave frame 1
+    P0, P1 = _prepared(I0, I1, CONF)
+    pixels = road_region(K, SIZE, CONF)
+    n = np.array([0.0, 1.0, 0.0])
+    in_view = []
+    for (A, B, Rw, tw, T_from) in ((P0, P1, R, t * length, T0), (P1, P0, R.T, -R.T @ t * length, T1)):
+        m = _Matcher(A, B, K, Rw, pixels, CONF.huber)
+        d = HEIGHT - T_from[1, 3]
+        p = np.r_[0.0, 0.0, 0.0, tw, n / d, 0.0, 0.0]
+        in_view.append(m.residuals(p)[1].mean())
+    assert in_view[1] == 1.0 and in_view[0] < 0.99
 
 
 def test_ground_heights_read_each_pair_and_skip_failed_ones():
@@ -165,7 +176,7 @@ def test_ground_heights_read_each_pair_and_skip_failed_ones():
         steps.append(Step(R.T, -R.T @ t, "ok"))  # `two_view.Step` holds the inverse motion
     steps.append(Step(np.eye(3), np.zeros(3), "failed"))
     h, c, d = ground_heights(images + [images[-1]], steps, K, CONF)
-    np.testing.assert_allclose(HEIGHT / h[:2], [0.8, 1.0], rtol=0.01)
+    np.testing.assert_allclose(HEIGHT / h[:2], [0.8, 1.0], rtol=ROAD_REL)
     assert np.isnan(h[2]) and c[2] == 0 and (c[:2] > 0.5).all()
     np.testing.assert_allclose(d[:2], [[0.0, 0.0, 1.0]] * 2, atol=0.005)  # straight ahead, as the step's t
     assert np.isnan(d[2]).all()
@@ -207,7 +218,7 @@ def test_ground_lengths_of_the_pairs_asked_for():
     steps[2] = None  # untracked
     conf = GroundConfig(camera_height=HEIGHT, window=1)
     lengths, confidence, directions = ground_lengths(frames, steps, np.array([True, False, True]), K, np.eye(4), conf)
-    assert lengths[0] == pytest.approx(0.8, rel=0.01) and confidence[0] > 0.5
+    assert lengths[0] == pytest.approx(0.8, rel=ROAD_REL) and confidence[0] > 0.5
     assert np.isnan(lengths[1:]).all() and (confidence[1:] == 0).all()
     np.testing.assert_allclose(directions[0], [0.0, 0.0, 1.0], atol=0.005)
     assert np.isnan(directions[1:]).all()
@@ -229,10 +240,10 @@ def test_the_pairs_whose_road_the_run_reads():
     from advo.pipeline.classical import fallback
     from advo.pipeline.classical.fallback_config import RotationFallbackConfig
 
-    assert (fallback.ROAD_EVERY, fallback.RATIO_EVERY) == (3, 10)
+    assert (fallback.ROAD_EVERY, fallback.RATIO_EVERY) == (2, 10)
     wanted = np.array([True, False, True, True, True, True, True, True])  # read pairs 0, 2, 3, 4, 5, 6, 7
     ground = GroundConfig(camera_height=HEIGHT)
-    assert np.flatnonzero(list(fallback.road_pairs(wanted, RotationFallbackConfig(ground=ground)))).tolist() == [0, 4, 7]
+    assert np.flatnonzero(list(fallback.road_pairs(wanted, RotationFallbackConfig(ground=ground)))).tolist() == [0, 3, 5, 7]
     depth = RotationFallbackConfig(scale_source="depth", ground=ground)
     assert np.flatnonzero(list(fallback.road_pairs(wanted, depth))).tolist() == [0]
     assert not any(fallback.road_pairs(wanted, RotationFallbackConfig(scale_source="depth")))
@@ -247,11 +258,11 @@ def test_the_runs_road_and_its_report(monkeypatch):
     assert RotationFallbackConfig().scale_source == "road"  # the default (docs/experiments.md)
     ground = GroundConfig(camera_height=HEIGHT, camera_height_source="test", window=1)
     conf = RotationFallbackConfig(ground=ground)
-    lengths, confidence, _ = fallback.read_road(frames, steps, K, np.eye(4), conf)  # every third read pair: pair 0
-    assert lengths[0] == pytest.approx(0.8, rel=0.01) and np.isnan(lengths[1]) and confidence[1] == 0
+    lengths, confidence, _ = fallback.read_road(frames, steps, K, np.eye(4), conf)  # every second read pair: pair 0
+    assert lengths[0] == pytest.approx(0.8, rel=ROAD_REL) and np.isnan(lengths[1]) and confidence[1] == 0
     monkeypatch.setattr(fallback, "ROAD_EVERY", 1)
     road = fallback.read_road(frames, steps, K, np.eye(4), conf)
-    np.testing.assert_allclose(road[0], [0.8, 1.0], rtol=0.01)
+    np.testing.assert_allclose(road[0], [0.8, 1.0], rtol=ROAD_REL)
     report = fallback._road_report(depth, road, conf)
     assert report["road_seen_pairs"] == 2 and report["camera_height_source"] == "test"
     assert report["ground_to_depth_scale_median"] == pytest.approx(np.median(road[0] / depth))
@@ -383,7 +394,7 @@ def test_pairs_between_the_roads_readings_take_their_running_median():
     np.testing.assert_allclose(lengths, [0.8, 0.8, 0.8, 0.8], rtol=0.03)  # one pair's reading: within 3 %
     assert lengths[1] == pytest.approx(lengths[0], rel=1e-12) and lengths[2] == pytest.approx(lengths[3], rel=1e-12)
     alone = ground_lengths(frames, steps, asked, K, np.eye(4), GroundConfig(camera_height=HEIGHT, window=1))[0]
-    assert np.isnan(alone[[1, 2]]).all() and alone[0] == pytest.approx(0.8, rel=0.01)
+    assert np.isnan(alone[[1, 2]]).all() and alone[0] == pytest.approx(0.8, rel=ROAD_REL)
     steps[1] = Step(steps[1].R, steps[1].t, "failed")  # a pair the tracker failed on has no step to give a length
     assert np.isnan(ground_lengths(frames, steps, asked, K, np.eye(4), GroundConfig(camera_height=HEIGHT, window=3))[0][1])
 

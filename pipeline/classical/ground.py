@@ -374,22 +374,17 @@ def _fit(I0: np.ndarray, I1: np.ndarray, K: np.ndarray, R: np.ndarray, t: np.nda
 
 def road_distance(I0: np.ndarray, I1: np.ndarray, K: np.ndarray, R: np.ndarray, t: np.ndarray,
                   conf: GroundConfig) -> tuple[float, float, np.ndarray] | None:
-    """`fit_road_plane` both ways, frame i onto i+1 and i+1 onto i (the inverse motion): -> (the camera's distance
-    from the road in units of the step, confidence, the direction of travel as the road reads it: camera i+1's centre
-    in frame i (3,), unit), or None where neither way sees the road. The two ways' step lengths (1 / distance) and
-    directions are averaged: matched forward, the nearest road leaves the next frame and the far road is matched onto
-    a sharper view of itself, backward the reverse, and their small opposite biases cancel. One way alone stands in
-    where the other sees no plane."""
+    """The pair's road read backward, frame i+1's region matched onto frame i under the inverse motion (`_fit`): ->
+    (the camera's distance from the road in units of the step, confidence, the direction of travel as the road reads
+    it: camera i+1's centre in frame i (3,), unit), or None where the road is not seen. Backward, every pixel of the
+    region stays in view (frame i was taken further back: it sees the same road further ahead); forward, the nearest
+    rows, whose motion tells the distance best, leave the next frame (on rendered drives forward alone, and the two
+    ways' mean, read turns less truly)."""
     R = np.asarray(R, dtype=np.float64)
     t = np.asarray(t, dtype=np.float64).ravel()
-    I0, I1 = _prepared(I0, I1, conf)  # blurred once for both ways
-    ways = [_fit(I0, I1, K, R, t, conf), _fit(I1, I0, K, R.T, -R.T @ t, conf)]
-    seen = [w for w in ways if w is not None]
-    if not seen:
+    I0, I1 = _prepared(I0, I1, conf)
+    plane = _fit(I1, I0, K, R.T, -R.T @ t, conf)
+    if plane is None:
         return None
-    # forward, camera i+1's centre in frame i is -R^T t of the fit's [R | t]; backward, the fit's t itself
-    centres = [c for c in (ways[0] and -ways[0].rotation.T @ ways[0].direction, ways[1] and ways[1].direction)
-               if c is not None]
-    centre = np.sum(centres, axis=0)
-    return (len(seen) / sum(1.0 / w.distance for w in seen), min(w.confidence for w in seen),
-            centre / np.linalg.norm(centre))
+    # the backward fit's [R | t] maps frame-(i+1) coordinates to frame-i ones: its t is camera i+1's centre in frame i
+    return plane.distance, plane.confidence, plane.direction
