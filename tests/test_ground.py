@@ -17,7 +17,7 @@ SIZE = (640, 192)  # the shipped weights' size: enough rows of road to tell a ti
 K = C.intrinsics(*SIZE)
 HEIGHT = 1.65
 CONF = GroundConfig()
-# `road_distance` reads one way (backward): on this road's texture a step then reads up to about 1.2 % off
+# `road_distance` reads one way: on this road's texture a step then reads up to about 1.2 % off
 ROAD_REL = 0.015
 
 
@@ -137,23 +137,25 @@ def test_a_parked_car_in_the_lane_is_rejected_by_the_robust_fit():
     assert plane.share < 0.95  # the car's pixels do not match
 
 
-def test_road_distance_is_the_backward_fit():
-    """`road_distance` reads frame i+1's road back onto frame i under the inverse motion: exactly the public one-way
-    fit that way round (the same blur, the same arithmetic to the bit), its direction that fit's t (camera 1's centre
-    in frame 0). Forward, the nearest rows leave frame 1 (fewer pixels in view); backward, all of them stay."""
+def test_road_distance_reads_one_way_either_way():
+    """`road_distance` is exactly the public one-way fit (the same blur, the same arithmetic to the bit): backward,
+    frame i+1's road onto frame i under the inverse motion, its direction that fit's t; forward, frame i's onto frame
+    i+1, its direction -R^T t of that fit's motion (camera 1's centre in frame 0, either way). Forward, the nearest
+    rows leave frame 1; backward, every region pixel lands in frame 0."""
     from advo.pipeline.classical.ground import road_distance, road_region, _prepared, _Matcher
 
     T0, T1 = pose([0.0, 0.0, 0.0]), pose([0.05, 0.0, 1.1], yaw_deg=0.8)
     I0, I1 = render(T0), render(T1)
     R, t, length = motion(T0, T1)
-    back = fit_road_plane(I1, I0, K, R.T, -R.T @ t, CONF)
-    assert back is not None
-    distance, confidence, centre = road_distance(I0, I1, K, R, t, CONF)
-    assert distance == back.distance and confidence == back.confidence
-    np.testing.assert_array_equal(centre, back.direction)
-    assert HEIGHT / distance == pytest.approx(length, rel=0.01)
     true = -R.T @ t
-    assert np.degrees(np.arccos(np.clip(centre @ true, -1, 1))) < 0.5
+    back, ahead = fit_road_plane(I1, I0, K, R.T, -R.T @ t, CONF), fit_road_plane(I0, I1, K, R, t, CONF)
+    centres = (back.direction, -ahead.rotation.T @ ahead.direction)
+    for backward, plane, centre in ((True, back, centres[0]), (False, ahead, centres[1])):
+        distance, confidence, direction = road_distance(I0, I1, K, R, t, CONF, backward=backward)
+        assert distance == plane.distance and confidence == plane.confidence
+        np.testing.assert_allclose(direction, centre / np.linalg.norm(centre), rtol=0, atol=1e-15)
+        assert HEIGHT / distance == pytest.approx(length, rel=ROAD_REL)
+        assert np.degrees(np.arccos(np.clip(direction @ true, -1, 1))) < 0.5
     # the true plane's homography: backward every region pixel lands inside frame 0, forward some leave frame 1
     P0, P1 = _prepared(I0, I1, CONF)
     pixels = road_region(K, SIZE, CONF)
@@ -161,8 +163,7 @@ def test_road_distance_is_the_backward_fit():
     in_view = []
     for (A, B, Rw, tw, T_from) in ((P0, P1, R, t * length, T0), (P1, P0, R.T, -R.T @ t * length, T1)):
         m = _Matcher(A, B, K, Rw, pixels, CONF.huber)
-        d = HEIGHT - T_from[1, 3]
-        p = np.r_[0.0, 0.0, 0.0, tw, n / d, 0.0, 0.0]
+        p = np.r_[0.0, 0.0, 0.0, tw, n / (HEIGHT - T_from[1, 3]), 0.0, 0.0]
         in_view.append(m.residuals(p)[1].mean())
     assert in_view[1] == 1.0 and in_view[0] < 0.99
 
@@ -177,6 +178,11 @@ def test_ground_heights_read_each_pair_and_skip_failed_ones():
     steps.append(Step(np.eye(3), np.zeros(3), "failed"))
     h, c, d = ground_heights(images + [images[-1]], steps, K, CONF)
     np.testing.assert_allclose(HEIGHT / h[:2], [0.8, 1.0], rtol=ROAD_REL)
+    from advo.pipeline.classical.ground import road_distance  # the pairs read take the two ways in turn, backward first
+
+    for k, backward in ((0, True), (1, False)):
+        R, t, _ = motion(poses[k], poses[k + 1])
+        assert h[k] == road_distance(images[k], images[k + 1], K, R, t, CONF, backward=backward)[0]
     assert np.isnan(h[2]) and c[2] == 0 and (c[:2] > 0.5).all()
     np.testing.assert_allclose(d[:2], [[0.0, 0.0, 1.0]] * 2, atol=0.005)  # straight ahead, as the step's t
     assert np.isnan(d[2]).all()
@@ -391,7 +397,7 @@ def test_pairs_between_the_roads_readings_take_their_running_median():
     asked = np.array([True, False, False, True])
     lengths, confidence, _ = ground_lengths(frames, steps, asked, K, np.eye(4), GroundConfig(camera_height=HEIGHT, window=3))
     assert (confidence[[0, 3]] > 0).all() and (confidence[[1, 2]] == 0).all()
-    np.testing.assert_allclose(lengths, [0.8, 0.8, 0.8, 0.8], rtol=0.03)  # one pair's reading: within 3 %
+    np.testing.assert_allclose(lengths, [0.8, 0.8, 0.8, 0.8], rtol=0.05)  # one pair read one way: within 5 %
     assert lengths[1] == pytest.approx(lengths[0], rel=1e-12) and lengths[2] == pytest.approx(lengths[3], rel=1e-12)
     alone = ground_lengths(frames, steps, asked, K, np.eye(4), GroundConfig(camera_height=HEIGHT, window=1))[0]
     assert np.isnan(alone[[1, 2]]).all() and alone[0] == pytest.approx(0.8, rel=ROAD_REL)

@@ -49,9 +49,9 @@ RATIO_EVERY = 10  # with the depth's lengths blended, every this-many-th read pa
 # that saw it
 CALIBRATION_PAIRS = 301
 CALIBRATION_MIN_PAIRS = 15
-# and the road is read on every this-many-th read pair, at half the road's cost (one plane fit a pair): its lengths are
-# running medians over `GroundConfig.window` pairs, which hold a few readings each (every pair in between takes
-# their median, `fallback_tracking.ground_lengths`)
+# and the road is read on every this-many-th read pair, one plane fit each, the two ways in turn: its lengths are
+# running medians over `GroundConfig.window` pairs, which hold a few readings of each way (every pair in between
+# takes their median, `fallback_tracking.ground_lengths`)
 ROAD_EVERY = 2
 
 

@@ -373,18 +373,22 @@ def _fit(I0: np.ndarray, I1: np.ndarray, K: np.ndarray, R: np.ndarray, t: np.nda
 
 
 def road_distance(I0: np.ndarray, I1: np.ndarray, K: np.ndarray, R: np.ndarray, t: np.ndarray,
-                  conf: GroundConfig) -> tuple[float, float, np.ndarray] | None:
-    """The pair's road read backward, frame i+1's region matched onto frame i under the inverse motion (`_fit`): ->
-    (the camera's distance from the road in units of the step, confidence, the direction of travel as the road reads
-    it: camera i+1's centre in frame i (3,), unit), or None where the road is not seen. Backward, every pixel of the
-    region stays in view (frame i was taken further back: it sees the same road further ahead); forward, the nearest
-    rows, whose motion tells the distance best, leave the next frame (on rendered drives forward alone, and the two
-    ways' mean, read turns less truly)."""
+                  conf: GroundConfig, backward: bool = True) -> tuple[float, float, np.ndarray] | None:
+    """The pair's road read one way (`_fit`): backward, frame i+1's region matched onto frame i under the inverse
+    motion, or forward, frame i's onto frame i+1 -> (the camera's distance from the road in units of the step,
+    confidence, the direction of travel as the road reads it: camera i+1's centre in frame i (3,), unit), or None
+    where the road is not seen. Backward every pixel of the region stays in view (frame i sees the same road further
+    ahead), forward the nearest rows leave the next frame; and each way matches a view of the road onto a finer or
+    coarser one of itself, so their lengths err oppositely (about 1 % each way at 320x96). Callers alternate the ways
+    over the pairs they read (`scale.ground_heights`): a running median over pairs then holds both, at one fit a
+    reading."""
     R = np.asarray(R, dtype=np.float64)
     t = np.asarray(t, dtype=np.float64).ravel()
     I0, I1 = _prepared(I0, I1, conf)
-    plane = _fit(I1, I0, K, R.T, -R.T @ t, conf)
+    plane = _fit(I1, I0, K, R.T, -R.T @ t, conf) if backward else _fit(I0, I1, K, R, t, conf)
     if plane is None:
         return None
-    # the backward fit's [R | t] maps frame-(i+1) coordinates to frame-i ones: its t is camera i+1's centre in frame i
-    return plane.distance, plane.confidence, plane.direction
+    # backward, the fit's [R | t] maps frame-(i+1) coordinates to frame-i ones: its t is camera i+1's centre in frame
+    # i; forward, that centre is -R^T t of the fit's own motion
+    centre = plane.direction if backward else -plane.rotation.T @ plane.direction
+    return plane.distance, plane.confidence, centre / np.linalg.norm(centre)

@@ -66,11 +66,12 @@ def ground_heights(images, steps: list[Step], K: np.ndarray,
     frames' size -> (heights (N-1,), confidences (N-1,), directions (N-1, 3)): the distance of each pair's road plane
     from camera i in units of its step (`ground.road_distance`) and the step's direction of travel as the road reads
     it (unit, in frame i: a `Step`'s t); nan, confidence 0, where the step did not succeed or the plane is not seen.
-    Each frame is read once. ``steps`` may be any iterable (read once, in order: a worker's steps as they come)."""
+    The pairs read take the road's two ways in turn, backward first (`ground.road_distance`). Each frame is read
+    once. ``steps`` may be any iterable (read once, in order: a worker's steps as they come)."""
     from advo.pipeline.classical.tracking import to_gray
 
     heights, confidences, directions = [], [], []
-    prev = None
+    prev, read = None, 0
     for k, step in enumerate(steps):
         heights.append(np.nan)
         confidences.append(0.0)
@@ -81,7 +82,8 @@ def ground_heights(images, steps: list[Step], K: np.ndarray,
         I0 = prev if prev is not None else to_gray(np.asarray(images[k]), 0)
         I1 = prev = to_gray(np.asarray(images[k + 1]), 0)
         R = step.R.T  # [R | t] maps frame-i coordinates to frame-(i+1) ones (`two_view.Step` holds its inverse)
-        found = road_distance(I0, I1, K, R, -R @ step.t, conf)
+        found = road_distance(I0, I1, K, R, -R @ step.t, conf, backward=read % 2 == 0)
+        read += 1
         if found is not None:
             heights[k], confidences[k], directions[k] = found
     return (np.array(heights, dtype=np.float64), np.array(confidences, dtype=np.float64),
