@@ -120,6 +120,12 @@ def _region(K_bytes: bytes, W: int, H: int, min_depression_deg: float, max_later
 
 
 _ROW = 1024
+
+
+def _map_buffers(n: int) -> tuple[np.ndarray, np.ndarray]:
+    """cv2.remap's two maps for n points, rows of `_ROW`, filled in place at every warp (their tail stays 0)."""
+    rows = -(-n // _ROW)
+    return np.zeros((rows, _ROW), np.float32), np.zeros((rows, _ROW), np.float32)
 ROT, U, V, GAINS = slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 11)  # the parts of a matcher's parameters p (11,)
 
 
@@ -139,8 +145,7 @@ class _Matcher:
         self.q = np.c_[pixels, np.ones(len(pixels))] @ np.linalg.inv(self.K).T  # rays of frame i (M, 3)
         self.R0 = np.asarray(R, dtype=np.float64)
         self._rotation = (None, None, None)  # the last rotation vector, its rays R q and K R q (by column)
-        rows = -(-len(pixels) // _ROW)  # cv2.remap's two maps, filled in place at every warp (their tail stays 0)
-        self._map = (np.zeros((rows, _ROW), np.float32), np.zeros((rows, _ROW), np.float32))
+        self._map = _map_buffers(len(pixels))
         self.ref = self._sample(I0, self._maps(pixels[:, 0], pixels[:, 1])).astype(np.float64)
         H, W = I1.shape
         self._centre = (float(self.K[0, 2]), float(self.K[1, 2]), 0.5 * W, 0.5 * H)
@@ -155,10 +160,8 @@ class _Matcher:
         sub = copy.copy(self)
         keep = slice(None, None, step)
         sub.q, sub.ref, sub.ref_falloff = self.q[keep], self.ref[keep], self.ref_falloff[keep]
-        sub._ref_times_falloff = self._ref_times_falloff[keep]
-        sub._rotation = (None, None, None)
-        rows = -(-len(sub.q) // _ROW)
-        sub._map = (np.zeros((rows, _ROW), np.float32), np.zeros((rows, _ROW), np.float32))
+        sub._ref_times_falloff, sub._rotation = self._ref_times_falloff[keep], (None, None, None)
+        sub._map = _map_buffers(len(sub.q))
         return sub
 
     def _maps(self, x: np.ndarray, y: np.ndarray):
@@ -232,7 +235,10 @@ class _Matcher:
 
     def cost(self, p: np.ndarray) -> float:
         """Mean Huber cost over the pixels that stay in frame i+1 (inf if fewer than half do)."""
-        r, ok, _ = self.residuals(p)
+        return self.huber_cost(*self.residuals(p)[:2])
+
+    def huber_cost(self, r: np.ndarray, ok: np.ndarray) -> float:
+        """`cost` of residuals already read: r (M,), valid (M,) bool."""
         if ok.sum() < 0.5 * len(ok):
             return np.inf
         a = np.abs(r[ok])
@@ -363,8 +369,8 @@ def _fit(I0: np.ndarray, I1: np.ndarray, K: np.ndarray, R: np.ndarray, t: np.nda
     normal, distance = p[V] / np.linalg.norm(p[V]), 1.0 / norm
     infinity = p.copy()
     infinity[U] = 0.0  # the plane at infinity: the rotation alone, under the same falloff
-    cost, cost_inf = match.cost(p), match.cost(infinity)
     r, ok, _ = match.residuals(p)
+    cost, cost_inf = match.huber_cost(r, ok), match.cost(infinity)
     share = float((np.abs(r[ok]) <= conf.huber).mean()) if ok.any() else 0.0
     ratio = cost / cost_inf if cost_inf > 0 else np.inf
     if normal[1] < np.cos(np.radians(conf.max_tilt_deg)) or share < conf.min_share or not ratio <= conf.max_cost_ratio:
